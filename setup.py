@@ -1,0 +1,36 @@
+"""ament_python package set-up (also a plain pip-installable Python package)."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = "marsupial_deploy_ros"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "test.*"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/config", glob("config/*.yaml")),
+        ("share/" + package_name + "/config/scenarios", glob("config/scenarios/*.yaml")),
+    ],
+    package_data={package_name: ["data/*", "data/**/*", "msg/*.msg"]},
+    include_package_data=True,
+    install_requires=["setuptools", "numpy", "scipy", "PyYAML", "rosbags", "mcap"],
+    zip_safe=True,
+    maintainer="marsupial_deploy_ros maintainers",
+    maintainer_email="maintainers@marsupial-deploy.org",
+    description="Online deployment planning (SSAP, MCTS-SSAP, closed-loop) for marsupial robot teams.",
+    license="BSD-3-Clause",
+    tests_require=["pytest"],
+    entry_points={
+        "console_scripts": [
+            "marsupial-deploy = marsupial_deploy_ros.cli:main",
+            "deploy_planner = marsupial_deploy_ros.planner_node:main",
+            "decision_point_replay = marsupial_deploy_ros.replay_node:main",
+            "carrier_simulator = marsupial_deploy_ros.simulator_node:main",
+        ],
+    },
+)
