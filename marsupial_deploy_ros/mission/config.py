@@ -1,0 +1,489 @@
+"""Planner parameters -> validated PlannerConfig (one-line MissionError naming the parameter).
+
+The deploy_planner node declares every entry of `PARAMETERS` (``declare_parameter(p.name, p.default,
+descriptor)``; `Parameter.ros_type` names the rclpy ParameterType) and passes the resulting
+``{name: value}`` dict to `config_from_parameters`. A missing key takes its default; an unknown key,
+a wrong type or a bad value raises ``MissionError("parameter '<name>': ...")``.
+
+Two ways to describe the mission:
+
+* ``scenario: path/to/file.yaml`` -- the scenario (planning.scenario.load_scenario) fixes carriers,
+  passengers, stages, priors, conflicts and the validity schedule exactly as
+  ``marsupial-deploy evaluate --scenario`` sees them. ``carrier_ids`` / ``passengers`` /
+  ``num_stages`` may be left unset or must agree; ``prior`` / ``prior_recording`` / ``overlaps`` /
+  ``conflict_radius`` must be left at their defaults.
+* otherwise ``carrier_ids``, ``passengers`` (one int per carrier, or one int for all) and
+  ``num_stages`` are required; the prior is ``prior`` (a spec string such as ``poisson:lam=4``,
+  ``cmp:lam=3,nu=0.7``, parsed by planning.priors.parse_prior) or, with ``prior_recording``, the
+  family named by ``prior`` fitted to that recording's valid values; conflicts come from explicit
+  ``overlaps`` (YAML/JSON text) or from ``conflict_radius`` on the positions carriers report.
+  Future stages are assumed valid unless a carrier reports otherwise.
+
+`PlannerConfig.problem()` builds the static Problem, `PlannerConfig.new_planner()` the planner
+(``make_planner(algorithm, seed=seed, iterations=..., time_budget=..., exploration=...)``, the same
+call `evaluate` makes for its trial 0), `PlannerConfig.fingerprint()` the hash a journal is tied to.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from marsupial_deploy_ros.mission.errors import MissionError
+
+DEFAULT_ALGORITHM = "rollout_ssap"
+DEFAULT_PRIOR = "poisson:lam=4"
+
+# A carrier id becomes a topic namespace (/<carrier_id>/decision_point): one ROS name token.
+_CARRIER_ID = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One node parameter: name, default, type and a one-line description (README table, rclpy)."""
+
+    name: str
+    default: Any
+    type: str  # "string" | "integer" | "double" | "bool" | "string_array" | "integer_array"
+    description: str
+
+    @property
+    def ros_type(self) -> str:
+        """Name of the rclpy ``ParameterType`` member (e.g. ``PARAMETER_STRING_ARRAY``)."""
+        return "PARAMETER_" + self.type.upper()
+
+
+PARAMETERS: tuple[Parameter, ...] = (
+    Parameter(
+        "carrier_ids", [], "string_array", "carrier ids, one topic namespace each (required without scenario)"
+    ),
+    Parameter(
+        "passengers",
+        [],
+        "integer_array",
+        "passengers per carrier, in carrier_ids order; one value applies to every carrier",
+    ),
+    Parameter("num_stages", 0, "integer", "number of stages N (required without scenario)"),
+    Parameter("prior", DEFAULT_PRIOR, "string", "value prior spec, e.g. poisson:lam=4, cmp:lam=3,nu=0.7"),
+    Parameter(
+        "prior_recording",
+        "",
+        "string",
+        "rosbag2 recording whose valid values the family of 'prior' is fitted to (empty = use 'prior')",
+    ),
+    Parameter(
+        "algorithm", DEFAULT_ALGORITHM, "string", "online planner name (see marsupial-deploy evaluate)"
+    ),
+    Parameter("iterations", 0, "integer", "planner iterations per decision (0 = planner default)"),
+    Parameter("time_budget", 0.0, "double", "planner time budget per decision in seconds (0 = none)"),
+    Parameter("exploration", 0.0, "double", "MCTS exploration constant (0 = planner default)"),
+    Parameter(
+        "conflict_radius", 0.0, "double", "points closer than this (m) overlap (0 = no position conflicts)"
+    ),
+    Parameter(
+        "overlaps",
+        "",
+        "string",
+        "explicit overlaps as YAML/JSON, a list of overlaps, each a list of [carrier_id, stage] points",
+    ),
+    Parameter(
+        "scenario", "", "string", "scenario file fixing carriers/passengers/stages/prior/conflicts/validity"
+    ),
+    Parameter(
+        "stage_timeout",
+        5.0,
+        "double",
+        "seconds to wait for the other carriers after a stage's first point; missing ones count invalid",
+    ),
+    Parameter("seed", 0, "integer", "planner random seed (same as evaluate --seed)"),
+    Parameter("journal", "", "string", "append-only journal file for restart recovery (empty = none)"),
+)
+
+_BY_NAME = {p.name: p for p in PARAMETERS}
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Validated planner configuration; carrier_ids/passengers/num_stages are final (scenario applied)."""
+
+    carrier_ids: tuple[str, ...]
+    passengers: tuple[int, ...]
+    num_stages: int
+    prior_text: str  # the spec the prior came from ("" when a scenario fixes the priors)
+    prior_recording: str
+    algorithm: str
+    iterations: int | None
+    time_budget: float | None
+    exploration: float | None
+    conflict_radius: float
+    overlaps: Any  # parsed overlaps (list) or None
+    scenario_path: str
+    stage_timeout: float
+    seed: int
+    journal: str
+    prior: Any = field(default=None, compare=False, repr=False)  # planning.priors.Prior (None with scenario)
+    scenario: Any = field(default=None, compare=False, repr=False)  # planning.scenario.Scenario or None
+    raw: Mapping[str, Any] = field(default_factory=dict, compare=False, repr=False)
+
+    def problem(self, positions: Any = None) -> Any:
+        """The Problem the planner sees: the scenario's, or built from the parameters.
+
+        `positions` ((C, N, 3), NaN where unknown) adds conflicts by `conflict_radius`; without a
+        scenario every stage is valid in the schedule (reports update `StageState.valid`).
+        """
+        if self.scenario is not None:
+            return self.scenario.problem
+        from marsupial_deploy_ros.planning.conflicts import Conflicts
+        from marsupial_deploy_ros.planning.problem import Problem
+
+        conflicts = None
+        if self.overlaps is not None:
+            conflicts = Conflicts.from_overlaps(self.overlaps, self.carrier_ids, self.num_stages)
+        elif self.conflict_radius > 0 and positions is not None:
+            conflicts = Conflicts.from_positions(positions, self.conflict_radius)
+        return Problem.stationary(
+            self.carrier_ids, list(self.passengers), self.num_stages, self.prior, conflicts=conflicts
+        )
+
+    def new_planner(self) -> Any:
+        """A fresh planner, made exactly as `evaluate` makes the one for trial 0."""
+        from marsupial_deploy_ros.planning.planner import make_planner
+
+        options: dict[str, Any] = {}
+        if self.exploration is not None:
+            options["exploration"] = self.exploration
+        return make_planner(
+            self.algorithm,
+            seed=self.seed,
+            iterations=self.iterations,
+            time_budget=self.time_budget,
+            **options,
+        )
+
+    @property
+    def positions_matter(self) -> bool:
+        """True when conflicts are derived from reported positions (Problem rebuilt as they arrive)."""
+        return self.scenario is None and self.overlaps is None and self.conflict_radius > 0
+
+    def fingerprint(self) -> str:
+        """sha256 over everything that defines the mission and its decisions (journal identity)."""
+        scenario_digest = ""
+        if self.scenario_path:
+            try:
+                scenario_digest = hashlib.sha256(Path(self.scenario_path).read_bytes()).hexdigest()
+            except OSError:
+                scenario_digest = "unreadable"
+        data = {
+            "carrier_ids": list(self.carrier_ids),
+            "passengers": list(self.passengers),
+            "num_stages": self.num_stages,
+            "prior": self.prior_text,
+            "prior_recording": self.prior_recording,
+            "conflict_radius": self.conflict_radius,
+            "overlaps": self.overlaps,
+            "scenario": scenario_digest,
+        }
+        text = json.dumps(data, sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    def summary(self) -> dict[str, Any]:
+        """Plain dict of the configuration (journal header, diagnostics)."""
+        return {
+            "carrier_ids": list(self.carrier_ids),
+            "passengers": list(self.passengers),
+            "num_stages": self.num_stages,
+            "prior": self.prior_text,
+            "prior_recording": self.prior_recording,
+            "algorithm": self.algorithm,
+            "iterations": self.iterations,
+            "time_budget": self.time_budget,
+            "exploration": self.exploration,
+            "conflict_radius": self.conflict_radius,
+            "overlaps": self.overlaps,
+            "scenario": self.scenario_path,
+            "stage_timeout": self.stage_timeout,
+            "seed": self.seed,
+        }
+
+
+def _fail(name: str, message: str) -> MissionError:
+    return MissionError(f"parameter '{name}': {message}")
+
+
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _check_type(name: str, value: Any) -> Any:
+    """Check `value` against the declared type of parameter `name`; return it normalised."""
+    kind = _BY_NAME[name].type
+    if kind == "string":
+        if not isinstance(value, str):
+            raise _fail(name, f"expected a string, got {_short(value)}")
+        return value
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise _fail(name, f"expected true or false, got {_short(value)}")
+        return value
+    if kind == "integer":
+        if isinstance(value, bool) or not isinstance(value, int):
+            if isinstance(value, float) and value.is_integer():
+                return int(value)
+            raise _fail(name, f"expected an integer, got {_short(value)}")
+        return int(value)
+    if kind == "double":
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise _fail(name, f"expected a number, got {_short(value)}")
+        if not math.isfinite(float(value)):
+            raise _fail(name, f"must be finite, got {value}")
+        return float(value)
+    if kind == "string_array":
+        if isinstance(value, str):
+            value = [value] if value else []
+        if not isinstance(value, list | tuple) or not all(isinstance(v, str) for v in value):
+            raise _fail(name, f"expected a list of strings, got {_short(value)}")
+        return [str(v) for v in value]
+    if kind == "integer_array":
+        if isinstance(value, bool):
+            raise _fail(name, f"expected an integer or a list of integers, got {_short(value)}")
+        if isinstance(value, int):
+            return int(value)  # one value for every carrier
+        if not isinstance(value, list | tuple) or not all(
+            isinstance(v, int) and not isinstance(v, bool) for v in value
+        ):
+            raise _fail(name, f"expected an integer or a list of integers, got {_short(value)}")
+        return [int(v) for v in value]
+    raise AssertionError(kind)  # pragma: no cover - PARAMETERS only uses the kinds above
+
+
+def _parse_prior(name: str, text: str) -> Any:
+    from marsupial_deploy_ros.planning.errors import PlanningError
+    from marsupial_deploy_ros.planning.priors import parse_prior
+
+    try:
+        return parse_prior(text)
+    except PlanningError as exc:
+        raise _fail(name, str(exc)) from None
+    except Exception as exc:  # a parser bug must still not become a traceback for the user
+        raise _fail(name, f"cannot parse {text!r}: {exc}") from None
+
+
+def _fit_prior(family_text: str, path: str) -> Any:
+    """Fit the family named by `family_text` to the valid values of the recording at `path`."""
+    import numpy as np
+
+    from marsupial_deploy_ros.errors import USER_ERRORS
+    from marsupial_deploy_ros.planning import fitting
+
+    family = family_text.split(":", 1)[0].strip().lower() or "poisson"
+    if not Path(path).exists():
+        raise _fail("prior_recording", f"no such file: {path}")
+    try:
+        from marsupial_deploy_ros.recording import read_mission
+
+        mission = read_mission(path)
+        values = np.asarray(mission.values, dtype=float)
+        values = values[np.isfinite(values)]
+        if values.size == 0:
+            raise _fail("prior_recording", f"{path} holds no valid decision-point values")
+        fitter = getattr(fitting, f"fit_{family}", None)
+        if fitter is None:
+            raise _fail("prior", f"cannot fit family {family!r} to a recording (poisson, cmp, histogram)")
+        return fitter(values)
+    except MissionError:
+        raise
+    except USER_ERRORS as exc:
+        raise _fail("prior_recording", str(exc)) from None
+
+
+def _parse_overlaps(text: str) -> Any:
+    import yaml
+
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        first = str(exc).splitlines()[0] if str(exc) else "invalid YAML"
+        raise _fail("overlaps", f"not YAML/JSON: {first}") from None
+    if data is None:
+        return None
+    if not isinstance(data, list):
+        raise _fail("overlaps", f"expected a list of overlaps, got {type(data).__name__}")
+    return data
+
+
+def config_from_parameters(params: Mapping[str, Any]) -> PlannerConfig:
+    """Validate node parameters (missing keys take their defaults) and build a PlannerConfig.
+
+    Raises MissionError with one line naming the parameter for unknown keys, wrong types, an empty
+    carrier list, more passengers than stages, an unknown prior family or algorithm, and so on.
+    """
+    if not isinstance(params, Mapping):
+        raise MissionError(f"parameters: expected a mapping, got {type(params).__name__}")
+    for key in params:
+        if key not in _BY_NAME:
+            raise _fail(str(key), f"unknown parameter (known: {', '.join(_BY_NAME)})")
+    v = {p.name: _check_type(p.name, params.get(p.name, p.default)) for p in PARAMETERS}
+
+    for name in ("iterations", "seed", "num_stages"):
+        if v[name] < 0:
+            raise _fail(name, f"must be >= 0, got {v[name]}")
+    for name in ("time_budget", "exploration", "conflict_radius"):
+        if v[name] < 0:
+            raise _fail(name, f"must be >= 0, got {v[name]}")
+    if v["stage_timeout"] <= 0:
+        raise _fail("stage_timeout", f"must be > 0 seconds, got {v['stage_timeout']}")
+
+    overlaps = _parse_overlaps(v["overlaps"]) if v["overlaps"].strip() else None
+    if overlaps is not None and v["conflict_radius"] > 0:
+        raise _fail("overlaps", "give either overlaps or conflict_radius, not both")
+
+    scenario = None
+    prior = None
+    prior_text = v["prior"]
+    if v["scenario"]:
+        scenario = _load_scenario(v["scenario"])
+        problem = scenario.problem
+        carriers = tuple(str(c) for c in problem.carriers)
+        passengers = tuple(int(p) for p in problem.passengers)
+        stages = int(problem.stages)
+        if v["carrier_ids"] and tuple(v["carrier_ids"]) != carriers:
+            raise _fail("carrier_ids", f"{v['carrier_ids']} differ from the scenario's {list(carriers)}")
+        given = v["passengers"]
+        if given != [] and (
+            list(given) != list(passengers)
+            if isinstance(given, list)
+            else any(p != given for p in passengers)
+        ):
+            raise _fail("passengers", f"{given} differ from the scenario's {list(passengers)}")
+        if v["num_stages"] and v["num_stages"] != stages:
+            raise _fail("num_stages", f"{v['num_stages']} differs from the scenario's {stages}")
+        for name in ("prior", "prior_recording", "overlaps", "conflict_radius"):
+            if v[name] != _BY_NAME[name].default:
+                raise _fail(name, "the scenario fixes it; leave it at its default")
+        prior_text = ""
+        for c in carriers:
+            _check_carrier_id(c)
+    else:
+        carriers = tuple(v["carrier_ids"])
+        if not carriers:
+            raise _fail("carrier_ids", "required: a non-empty list of carrier ids (or give 'scenario')")
+        for c in carriers:
+            _check_carrier_id(c)
+        if len(set(carriers)) != len(carriers):
+            dupes = sorted({c for c in carriers if carriers.count(c) > 1})
+            raise _fail("carrier_ids", f"duplicate carrier id {dupes[0]!r}")
+        stages = v["num_stages"]
+        if stages < 1:
+            raise _fail("num_stages", f"required: an integer >= 1, got {stages}")
+        given = v["passengers"]
+        if isinstance(given, int):
+            passengers = (given,) * len(carriers)
+        elif not given:
+            raise _fail("passengers", "required: one integer per carrier (or one integer for all)")
+        elif len(given) == 1:
+            passengers = (given[0],) * len(carriers)
+        elif len(given) != len(carriers):
+            raise _fail("passengers", f"{len(given)} values for {len(carriers)} carriers")
+        else:
+            passengers = tuple(given)
+        for c, p in zip(carriers, passengers, strict=True):
+            if p < 0:
+                raise _fail("passengers", f"must be >= 0, got {p} for carrier {c!r}")
+            if p > stages:
+                raise _fail("passengers", f"{p} passengers but only {stages} stages for carrier {c!r}")
+        if v["prior_recording"]:
+            prior = _fit_prior(v["prior"], v["prior_recording"])
+            prior_text = _prior_spec_text(prior, v["prior"])
+        else:
+            if not prior_text.strip():
+                raise _fail("prior", "required: a prior spec such as poisson:lam=4")
+            prior = _parse_prior("prior", prior_text)
+        if overlaps is not None:
+            _check_overlaps(overlaps, carriers, stages)
+
+    config = PlannerConfig(
+        carrier_ids=carriers,
+        passengers=passengers,
+        num_stages=stages,
+        prior_text=prior_text,
+        prior_recording=v["prior_recording"],
+        algorithm=v["algorithm"],
+        iterations=v["iterations"] or None,
+        time_budget=v["time_budget"] or None,
+        exploration=v["exploration"] or None,
+        conflict_radius=v["conflict_radius"],
+        overlaps=overlaps,
+        scenario_path=v["scenario"],
+        stage_timeout=v["stage_timeout"],
+        seed=v["seed"],
+        journal=v["journal"],
+        prior=prior,
+        scenario=scenario,
+        raw=dict(v),
+    )
+    _check_algorithm(config)
+    return config
+
+
+def _check_carrier_id(carrier: str) -> None:
+    if not carrier:
+        raise _fail("carrier_ids", "empty carrier id")
+    if not _CARRIER_ID.match(carrier):
+        raise _fail(
+            "carrier_ids", f"{carrier!r} is not a ROS name token (letters, digits, _; no leading digit)"
+        )
+
+
+def _load_scenario(path: str) -> Any:
+    from marsupial_deploy_ros.errors import USER_ERRORS
+    from marsupial_deploy_ros.planning.scenario import load_scenario
+
+    if not Path(path).is_file():
+        raise _fail("scenario", f"no such file: {path}")
+    try:
+        return load_scenario(path)
+    except USER_ERRORS as exc:
+        raise _fail("scenario", str(exc)) from None
+    except Exception as exc:  # never a traceback for a bad file
+        raise _fail("scenario", f"cannot load {path}: {type(exc).__name__}: {exc}") from None
+
+
+def _prior_spec_text(prior: Any, fallback: str) -> str:
+    try:
+        spec = prior.to_spec()
+    except Exception:
+        return fallback
+    return json.dumps(spec, sort_keys=True, default=str)
+
+
+def _check_overlaps(overlaps: Any, carriers: tuple[str, ...], stages: int) -> None:
+    from marsupial_deploy_ros.errors import USER_ERRORS
+    from marsupial_deploy_ros.planning.conflicts import Conflicts
+
+    try:
+        Conflicts.from_overlaps(overlaps, carriers, stages)
+    except USER_ERRORS as exc:
+        raise _fail("overlaps", str(exc)) from None
+    except Exception as exc:
+        raise _fail("overlaps", f"{type(exc).__name__}: {exc}") from None
+
+
+def _check_algorithm(config: PlannerConfig) -> None:
+    """The algorithm must exist and be an online planner (hindsight planners cannot run live)."""
+    from marsupial_deploy_ros.errors import USER_ERRORS
+
+    try:
+        planner = config.new_planner()
+    except USER_ERRORS as exc:
+        raise _fail("algorithm", str(exc)) from None
+    except TypeError as exc:
+        raise _fail("algorithm", f"{config.algorithm!r} rejects the options: {exc}") from None
+    if not callable(getattr(planner, "decide", None)):
+        raise _fail("algorithm", f"{config.algorithm!r} is an offline (hindsight) planner; use an online one")

@@ -1,0 +1,548 @@
+"""Mission coordinator: stage aggregation, point validation, timeouts, decisions, idempotent commands.
+
+The deploy_planner node is a thin adapter over this class (no planning logic in ROS callbacks)::
+
+    config = config_from_parameters(params)            # MissionError -> print, exit non-zero
+    coord = Coordinator(config, journal_path=config.journal or None)
+    # on every DecisionPoint message:
+    for cmd in coord.on_point(PointIn(carrier_id, stage, valid, value, (x, y, z), passengers_remaining),
+                              now=time.monotonic()):
+        publish(cmd)                                   # on /<cmd.carrier_id>/deploy_command
+    # on a timer (e.g. 10 Hz):
+    for cmd in coord.on_tick(time.monotonic()):
+        publish(cmd)
+    for report in coord.drain_reports():              # log report.line() at report.level
+        ...
+    coord.status()                                    # -> dict for /diagnostics
+    coord.finished                                    # every stage decided
+
+`PointIn` and `CommandOut` have the field names of recording.DecisionPointRecord and
+DeployCommandRecord (minus stamp), so records convert with ``PointIn(**asdict(rec))``-style code.
+
+Stage rule: stages are decided in order. Stage j is decided as soon as every carrier has a point
+for j, or is *lost* (timed out earlier and silent since), or has already reported a later stage
+(it skipped j). The stage timer starts at the first point received for any stage >= j; after
+`stage_timeout` seconds the missing carriers count invalid for j (one warning each), become lost,
+and later stages no longer wait for them. A lost carrier that reports again rejoins and is planned
+for with its remaining passengers and stages. Every stage yields one command per carrier (deploy or
+continue); an invalid carrier always gets "continue". Decisions come from
+``planning.evaluation.decide_stage(problem, planner, state)``, the stepping function of
+``marsupial-deploy evaluate``, with the Problem built as evaluate builds it (config.problem()), so
+on the same observations and seed the node decides exactly what evaluate decides.
+
+Bad points (each gives one `Report` naming the field, counted in status()["rejected"]):
+
+==============================================  =================================================
+case                                            outcome
+==============================================  =================================================
+unknown / empty / non-string carrier_id          ignored (no command)
+stage < 0 or stage >= num_stages                 ignored (no command)
+stage already decided                            the stored command is returned again (idempotent)
+duplicate point (same carrier and stage)         ignored; the first point is kept
+valid with NaN / inf / negative value            the carrier counts invalid at that stage
+valid at a stage the scenario schedule marks     the carrier counts invalid at that stage
+invalid
+non-finite position                              position ignored (no conflicts from it)
+passengers_remaining != planner's count          field ignored; the planner's (journal) count rules
+carrier with no passengers left                  point recorded; command is "continue"
+==============================================  =================================================
+
+A deployment is only ever commanded at a valid stage of a carrier with passengers left, so no
+carrier exceeds its payload whatever arrives. With a journal every decided stage is written and
+fsync'd before its commands are returned; a restarted coordinator recovers deployments, remaining
+passengers, observations and decided stages from it and goes on from the first undecided stage
+(a fresh planner is made with the same seed, so later decisions may differ from an uninterrupted
+run with a randomised planner, but nothing decided is ever changed or repeated).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from marsupial_deploy_ros.mission.config import PlannerConfig
+from marsupial_deploy_ros.mission.errors import MissionError
+from marsupial_deploy_ros.mission.journal import Journal
+
+NAN = float("nan")
+
+
+@dataclass(frozen=True)
+class PointIn:
+    """One decision point as received (DecisionPoint message fields)."""
+
+    carrier_id: str
+    stage: int
+    valid: bool
+    value: float
+    position: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    passengers_remaining: int | None = None  # None = not reported (no cross-check)
+    stamp_ns: int = 0
+
+
+@dataclass(frozen=True)
+class CommandOut:
+    """One command to publish (DeployCommand message fields)."""
+
+    carrier_id: str
+    stage: int
+    deploy: bool
+    value: float
+    threshold: float
+    expected_reward: float
+    algorithm: str
+
+    def as_dict(self) -> dict[str, Any]:
+        """Plain dict (journal, recording.DeployCommandRecord(**d, stamp_ns=...))."""
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class Report:
+    """A log line for the node: level is "info", "warning" or "error"; field names the culprit."""
+
+    level: str
+    carrier_id: str
+    field: str
+    message: str
+
+    def line(self) -> str:
+        """The one log line, e.g. "carrier 'c1' value: nan is not a finite value >= 0; ..."."""
+        who = f"carrier {self.carrier_id!r} " if self.carrier_id else ""
+        return f"{who}{self.field}: {self.message}"
+
+
+@dataclass
+class _Entry:
+    """An accepted point waiting for its stage to be decided."""
+
+    valid: bool
+    value: float
+    position: tuple[float, float, float] | None
+    passengers_remaining: int | None
+
+
+def _per_carrier(info: Any, key: str, c: int) -> float:
+    """Entry c of planner.last_info[key] (array per carrier or scalar); NaN when absent."""
+    if not isinstance(info, dict) or key not in info:
+        return NAN
+    try:
+        arr = np.asarray(info[key], dtype=float)
+        value = float(arr) if arr.ndim == 0 else float(arr.reshape(-1)[c])
+    except (TypeError, ValueError, IndexError):
+        return NAN
+    return value
+
+
+class Coordinator:
+    """Collects decision points per stage, decides each stage, returns one command per carrier."""
+
+    def __init__(self, config: PlannerConfig, journal_path: str | None = None) -> None:
+        self.config = config
+        self.carriers: tuple[str, ...] = tuple(config.carrier_ids)
+        self._index = {c: i for i, c in enumerate(self.carriers)}
+        self.num_stages = int(config.num_stages)
+        C, N = len(self.carriers), self.num_stages
+        self._problem = config.problem()
+        self._planner = config.new_planner()
+        self._algorithm = config.algorithm
+        self._passengers = np.asarray(self._problem.passengers, dtype=np.int64).copy()
+        self._valid = np.asarray(self._problem.valid, dtype=bool).copy()  # schedule, updated as stages pass
+        self._schedule = self._valid.copy()
+        self._observed = np.full((C, N), np.nan)
+        self._positions = np.full((C, N, 3), np.nan)
+        self._deployed = np.zeros((C, N), dtype=bool)
+        self.stage = 0  # first undecided stage
+        self._pending: dict[int, dict[int, _Entry]] = {}
+        self._latest = np.full(C, -1, dtype=np.int64)  # latest stage each carrier reported
+        self._lost: set[int] = set()
+        self._timer: float | None = None
+        self._commands: dict[tuple[int, int], CommandOut] = {}
+        self._reports: list[Report] = []
+        self.counters: dict[str, int] = {
+            "points": 0,
+            "accepted": 0,
+            "resent": 0,
+            "commands": 0,
+            "timeouts": 0,
+        }
+        self.rejected: dict[str, int] = {}
+        self.decide_seconds: list[float] = []
+        self._journal: Journal | None = None
+        if journal_path:
+            self._open_journal(journal_path)
+
+    # ------------------------------------------------------------------ public API
+    @property
+    def finished(self) -> bool:
+        """True once every stage has been decided."""
+        return self.stage >= self.num_stages
+
+    @property
+    def remaining(self) -> np.ndarray:
+        """(C,) passengers each carrier still holds by the planner's count."""
+        return self._passengers - self._deployed.sum(axis=1)
+
+    @property
+    def deployments(self) -> np.ndarray:
+        """(C, N) bool copy of the commanded deployments."""
+        return self._deployed.copy()
+
+    def command(self, carrier_id: str, stage: int) -> CommandOut | None:
+        """The command already decided for (carrier_id, stage), if any."""
+        c = self._index.get(carrier_id)
+        return None if c is None else self._commands.get((c, stage))
+
+    def drain_reports(self) -> list[Report]:
+        """Reports since the last call (each one log line + a diagnostics entry)."""
+        out, self._reports = self._reports, []
+        return out
+
+    def on_point(self, point: PointIn, now: float | None = None) -> list[CommandOut]:
+        """Take one decision point; return the commands it made decidable (or the re-sent one)."""
+        now = time.monotonic() if now is None else float(now)
+        self.counters["points"] += 1
+        cid = getattr(point, "carrier_id", None)
+        if not isinstance(cid, str) or not cid:
+            self._reject("", "carrier_id", f"empty or not a string ({cid!r}); point ignored")
+            return []
+        c = self._index.get(cid)
+        if c is None:
+            self._reject(
+                "", "carrier_id", f"unknown carrier {cid!r} (known: {', '.join(self.carriers)}); ignored"
+            )
+            return []
+        stage = getattr(point, "stage", None)
+        if isinstance(stage, bool) or not isinstance(stage, int | np.integer):
+            self._reject(cid, "stage", f"not an integer ({stage!r}); point ignored")
+            return []
+        stage = int(stage)
+        if not 0 <= stage < self.num_stages:
+            self._reject(
+                cid, "stage", f"{stage} outside 0..{self.num_stages - 1} (num_stages); point ignored"
+            )
+            return []
+        self._rejoin(c, stage)
+        if stage < self.stage:
+            cmd = self._commands.get((c, stage))
+            self._reject(
+                cid, "stage", f"stage {stage} already decided; its command is sent again", level="info"
+            )
+            self.counters["resent"] += 1
+            return [cmd] if cmd is not None else []
+        pend = self._pending.setdefault(stage, {})
+        value = _as_float(getattr(point, "value", None))
+        if c in pend:
+            first = pend[c]
+            same = (first.value == value) or (math.isnan(first.value) and math.isnan(value))
+            detail = "same value" if same else f"different value {value!r}, first {first.value!r} kept"
+            self._reject(cid, "stage", f"duplicate point for stage {stage} ({detail}); ignored", level="info")
+            return []
+        entry = self._entry(cid, c, stage, point, value)
+        pend[c] = entry
+        self.counters["accepted"] += 1
+        self._latest[c] = max(self._latest[c], stage)
+        if self._timer is None:
+            self._timer = now
+        return self._advance(now, timed_out=False)
+
+    def on_tick(self, now: float | None = None) -> list[CommandOut]:
+        """Apply stage_timeout: decide the current stage without the carriers still missing."""
+        now = time.monotonic() if now is None else float(now)
+        if self.finished or self._timer is None or now - self._timer < self.config.stage_timeout:
+            return []
+        return self._advance(now, timed_out=True)
+
+    def status(self) -> dict[str, Any]:
+        """Diagnostics: stage, per-carrier state, counters, rejected points by field."""
+        remaining = self.remaining
+        waiting = self._waiting(self.stage) if not self.finished else []
+        return {
+            "stage": self.stage,
+            "num_stages": self.num_stages,
+            "finished": self.finished,
+            "algorithm": self._algorithm,
+            "journal": str(self._journal.path) if self._journal else "",
+            "carriers": {
+                cid: {
+                    "passengers": int(self._passengers[c]),
+                    "remaining": int(remaining[c]),
+                    "deployed_stages": [int(j) for j in np.flatnonzero(self._deployed[c])],
+                    "lost": c in self._lost,
+                    "latest_stage": int(self._latest[c]),
+                    "waiting_for": c in waiting,
+                }
+                for c, cid in enumerate(self.carriers)
+            },
+            "counters": dict(self.counters),
+            "rejected": dict(self.rejected),
+            "last_decide_seconds": self.decide_seconds[-1] if self.decide_seconds else None,
+        }
+
+    def close(self) -> None:
+        """Close the journal (all written stages are already fsync'd)."""
+        if self._journal is not None:
+            self._journal.close()
+
+    # ------------------------------------------------------------------ internals
+    def _report(self, level: str, cid: str, field: str, message: str) -> None:
+        self._reports.append(Report(level, cid, field, message))
+
+    def _reject(self, cid: str, field: str, message: str, level: str = "warning") -> None:
+        self.rejected[field] = self.rejected.get(field, 0) + 1
+        self._report(level, cid, field, message)
+
+    def _rejoin(self, c: int, stage: int) -> None:
+        if c in self._lost:
+            self._lost.discard(c)
+            self._report(
+                "info",
+                self.carriers[c],
+                "carrier_id",
+                f"reporting again (stage {stage}); planned for with {int(self.remaining[c])} passengers left",
+            )
+
+    def _entry(self, cid: str, c: int, stage: int, point: Any, value: float) -> _Entry:
+        valid = getattr(point, "valid", False)
+        if not isinstance(valid, bool | np.bool_):
+            self._reject(cid, "valid", f"not a bool ({valid!r}); counted invalid at stage {stage}")
+            valid = False
+        valid = bool(valid)
+        if valid and not (math.isfinite(value) and value >= 0):
+            self._reject(
+                cid, "value", f"{value!r} is not a finite value >= 0; counted invalid at stage {stage}"
+            )
+            valid = False
+        if valid and not self._schedule[c, stage]:
+            self._reject(cid, "valid", f"stage {stage} is invalid in the scenario schedule; counted invalid")
+            valid = False
+        position = _as_position(getattr(point, "position", None))
+        if position is None and self.config.positions_matter:
+            self._reject(cid, "position", f"not three finite numbers at stage {stage}; no conflicts from it")
+        remaining = getattr(point, "passengers_remaining", None)
+        if remaining is not None and (
+            isinstance(remaining, bool) or not isinstance(remaining, int | np.integer)
+        ):
+            self._reject(cid, "passengers_remaining", f"not an integer ({remaining!r}); field ignored")
+            remaining = None
+        return _Entry(valid, value if valid else NAN, position, None if remaining is None else int(remaining))
+
+    def _waiting(self, j: int) -> list[int]:
+        pend = self._pending.get(j, {})
+        return [
+            c
+            for c in range(len(self.carriers))
+            if c not in pend and c not in self._lost and self._latest[c] <= j
+        ]
+
+    def _advance(self, now: float, timed_out: bool) -> list[CommandOut]:
+        out: list[CommandOut] = []
+        while not self.finished:
+            j = self.stage
+            waiting = self._waiting(j)
+            if waiting and not timed_out:
+                break
+            for c in waiting:
+                self.counters["timeouts"] += 1
+                self._lost.add(c)
+                self._report(
+                    "warning",
+                    self.carriers[c],
+                    "stage",
+                    f"no point for stage {j} within stage_timeout {self.config.stage_timeout:g}s; counted "
+                    "invalid, later stages go on without it until it reports again",
+                )
+            out.extend(self._decide(j))
+            timed_out = False
+            later = any(k >= self.stage for k in self._pending)
+            self._timer = now if later else None
+        return out
+
+    def _decide(self, j: int) -> list[CommandOut]:
+        """Decide stage j from the pending points; journal it; return its commands."""
+        C = len(self.carriers)
+        pend = self._pending.pop(j, {})
+        remaining = self.remaining
+        for c in range(C):
+            e = pend.get(c)
+            if e is None:
+                if c not in self._lost and self._latest[c] > j:
+                    self._report(
+                        "info",
+                        self.carriers[c],
+                        "stage",
+                        f"skipped stage {j} (reported stage {self._latest[c]})",
+                    )
+                self._valid[c, j] = False
+                continue
+            cid = self.carriers[c]
+            if e.passengers_remaining is not None and e.passengers_remaining != int(remaining[c]):
+                self._reject(
+                    cid,
+                    "passengers_remaining",
+                    f"carrier says {e.passengers_remaining}, planner's count is {int(remaining[c])} "
+                    f"at stage {j}; the planner's count is used",
+                )
+            if remaining[c] == 0 and e.valid:
+                self._report(
+                    "info", cid, "passengers_remaining", f"no passengers left at stage {j}; continue"
+                )
+            self._valid[c, j] = e.valid
+            self._observed[c, j] = e.value if e.valid else np.nan
+            if e.position is not None:
+                self._positions[c, j] = e.position
+        if self.config.positions_matter:
+            self._problem = self._rebuild_problem()
+        action = self._plan(j, remaining)
+        info = getattr(self._planner, "last_info", None)
+        commands = [
+            CommandOut(
+                carrier_id=self.carriers[c],
+                stage=j,
+                deploy=bool(action[c]),
+                value=float(self._observed[c, j]),
+                threshold=_per_carrier(info, "threshold", c),
+                expected_reward=_per_carrier(info, "expected_reward", c),
+                algorithm=self._algorithm,
+            )
+            for c in range(C)
+        ]
+        if self._journal is not None:
+            self._journal.append_stage(
+                j,
+                [cmd.as_dict() for cmd in commands],
+                [bool(v) for v in self._valid[:, j]],
+                [None if np.isnan(p).any() else tuple(float(x) for x in p) for p in self._positions[:, j]],
+            )
+        self._apply(j, commands)
+        if self.finished:
+            left = self.remaining
+            for c in np.flatnonzero(left > 0):
+                self._report(
+                    "error",
+                    self.carriers[c],
+                    "passengers",
+                    f"{int(left[c])} passengers not deployed: too few valid stages "
+                    "(timeouts or invalid points)",
+                )
+        return commands
+
+    def _apply(self, j: int, commands: list[CommandOut]) -> None:
+        for c, cmd in enumerate(commands):
+            self._deployed[c, j] = cmd.deploy
+            self._commands[(c, j)] = cmd
+        self.counters["commands"] += len(commands)
+        self.stage = j + 1
+
+    def _state(self, j: int, remaining: np.ndarray) -> Any:
+        from marsupial_deploy_ros.planning.problem import StageState
+
+        observed = self._observed.copy()
+        observed[:, j + 1 :] = np.nan
+        return StageState(
+            stage=j,
+            observed=observed,
+            valid=self._valid.copy(),
+            deployed=self._deployed.copy(),
+            remaining=remaining.astype(np.int64).copy(),
+        )
+
+    def _plan(self, j: int, remaining: np.ndarray) -> np.ndarray:
+        """decide_stage, then a final guard: deploy only at valid stages with passengers left."""
+        from marsupial_deploy_ros.planning.evaluation import decide_stage
+
+        C = len(self.carriers)
+        state = self._state(j, remaining)
+        start = time.perf_counter()
+        try:
+            action = np.asarray(decide_stage(self._problem, self._planner, state), dtype=bool).reshape(C)
+        except Exception as exc:  # a planner failure must not stop the mission
+            self._report(
+                "error",
+                "",
+                "algorithm",
+                f"{self._algorithm} failed at stage {j} ({type(exc).__name__}: {exc}); "
+                "only forced deployments",
+            )
+            action = self._forced(j, remaining)
+        self.decide_seconds.append(time.perf_counter() - start)
+        allowed = self._valid[:, j] & (remaining > 0)
+        if np.any(action & ~allowed):  # decide_stage enforces this already; never trust, always check
+            self._report(
+                "error", "", "algorithm", f"planner deployed where not allowed at stage {j}; dropped"
+            )
+        return action & allowed
+
+    def _forced(self, j: int, remaining: np.ndarray) -> np.ndarray:
+        valid_left = self._valid[:, j:].sum(axis=1)
+        return self._valid[:, j] & (remaining > 0) & (remaining >= valid_left)
+
+    def _rebuild_problem(self) -> Any:
+        return self.config.problem(positions=self._positions.copy())
+
+    def _open_journal(self, path: str) -> None:
+        journal, entries, notes = Journal.open(
+            path, self.config.fingerprint(), self.config.summary(), carriers=len(self.carriers)
+        )
+        self._journal = journal
+        for note in notes:
+            self._report("warning", "", "journal", note.removeprefix("journal: "))
+        for entry in entries:
+            if entry.stage >= self.num_stages:
+                raise MissionError(
+                    f"journal: {path} holds stage {entry.stage} >= num_stages {self.num_stages}"
+                )
+            commands = []
+            for c, raw in enumerate(entry.commands):
+                if raw["carrier_id"] != self.carriers[c] or raw["stage"] != entry.stage:
+                    raise MissionError(f"journal: {path} stage {entry.stage} lists carriers out of order")
+                cmd = CommandOut(**{k: raw[k] for k in CommandOut.__dataclass_fields__})
+                if cmd.deploy and not entry.valid[c]:
+                    raise MissionError(f"journal: {path} deploys at an invalid stage {entry.stage}")
+                commands.append(cmd)
+                self._valid[c, entry.stage] = entry.valid[c]
+                self._observed[c, entry.stage] = cmd.value if entry.valid[c] else np.nan
+                if entry.positions[c] is not None:
+                    self._positions[c, entry.stage] = entry.positions[c]
+            self._apply(entry.stage, commands)
+            if np.any(self.remaining < 0):
+                raise MissionError(f"journal: {path} deploys more passengers than a carrier holds")
+        if entries:
+            self.counters["commands"] = 0
+            self._report(
+                "info",
+                "",
+                "journal",
+                f"recovered {len(entries)} decided stages from {path}; "
+                f"{int(self._deployed.sum())} deployments kept, continuing at stage {self.stage}",
+            )
+            if self.config.positions_matter:
+                self._problem = self._rebuild_problem()
+
+
+def _as_float(value: Any) -> float:
+    try:
+        if isinstance(value, bool):
+            return NAN
+        return float(value)
+    except (TypeError, ValueError, OverflowError):
+        return NAN
+
+
+def _as_position(value: Any) -> tuple[float, float, float] | None:
+    """(x, y, z) from a tuple/list or an object with x, y, z; None when not three finite numbers."""
+    if value is None:
+        return None
+    if all(hasattr(value, a) for a in ("x", "y", "z")):
+        value = (value.x, value.y, value.z)
+    try:
+        xyz = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        return None
+    if len(xyz) != 3 or not all(math.isfinite(v) for v in xyz):
+        return None
+    return xyz  # type: ignore[return-value]
