@@ -1,0 +1,189 @@
+"""Deployment conflicts between carriers (thesis Sec. 4.2: the overlap set O and the 1/p penalty).
+
+An overlap is a set of (carrier, stage) points. Two deployed points conflict when they share at least
+one overlap; a deployment at a point with value x earns x / (1 + k), k = the number of *other*
+deployed points in conflict with it. Everything is computed from one boolean adjacency matrix over
+the points p = c * N + j, so rewards of many deployment sets are one matrix product.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from marsupial_deploy_ros.planning.errors import PlanningError
+
+
+@dataclass(frozen=True, eq=False)
+class Conflicts:
+    """Conflict structure of a mission with C carriers and N stages."""
+
+    adjacency: np.ndarray  # (C*N, C*N) bool, symmetric, diagonal False
+    overlaps: tuple[frozenset[tuple[int, int]], ...]
+    carriers: int = 0  # C
+    stages: int = 0  # N
+    _adj_f32: np.ndarray | None = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        adj = np.asarray(self.adjacency, dtype=bool)
+        if adj.ndim != 2 or adj.shape[0] != adj.shape[1]:
+            raise PlanningError(f"conflicts.adjacency: must be square, got shape {adj.shape}") from None
+        if self.carriers * self.stages != adj.shape[0]:
+            raise PlanningError(
+                f"conflicts.adjacency: shape {adj.shape} does not match {self.carriers} carriers x "
+                f"{self.stages} stages"
+            ) from None
+        object.__setattr__(self, "adjacency", adj)
+        object.__setattr__(self, "_adj_f32", adj.astype(np.float32))
+
+    # -- constructors -------------------------------------------------------------------------------
+    @classmethod
+    def none(cls, carriers: int, stages: int) -> Conflicts:
+        """No conflicts at all."""
+        p = carriers * stages
+        return cls(np.zeros((p, p), dtype=bool), (), carriers, stages)
+
+    @classmethod
+    def from_overlaps(
+        cls,
+        overlaps: Iterable[Iterable[Sequence[Any]]],
+        carriers: Sequence[str] | int,
+        stages: int,
+        field: str = "overlaps",
+    ) -> Conflicts:
+        """Overlaps as lists of (carrier, stage) points; carrier is an id from ``carriers`` or an index."""
+        ids = [str(c) for c in range(carriers)] if isinstance(carriers, int) else [str(c) for c in carriers]
+        index = {c: i for i, c in enumerate(ids)}
+        n_c = len(ids)
+        if isinstance(overlaps, str | bytes) or not isinstance(overlaps, Iterable):
+            raise PlanningError(
+                f"{field}: must be a list of overlaps, got {type(overlaps).__name__}"
+            ) from None
+        sets: list[frozenset[tuple[int, int]]] = []
+        for i, overlap in enumerate(overlaps):
+            if isinstance(overlap, str | bytes) or not isinstance(overlap, Iterable):
+                raise PlanningError(
+                    f"{field}[{i}]: must be a list of [carrier, stage] points, got {overlap!r}"
+                ) from None
+            points: set[tuple[int, int]] = set()
+            for k, point in enumerate(overlap):
+                where = f"{field}[{i}][{k}]"
+                if isinstance(point, str | bytes) or not isinstance(point, Sequence) or len(point) != 2:
+                    raise PlanningError(f"{where}: must be [carrier, stage], got {point!r}") from None
+                carrier, stage = point
+                if isinstance(carrier, str):
+                    if carrier not in index:
+                        raise PlanningError(
+                            f"{where}: unknown carrier {carrier!r} (carriers: {', '.join(ids)})"
+                        ) from None
+                    c = index[carrier]
+                elif isinstance(carrier, int | np.integer) and not isinstance(carrier, bool):
+                    if not 0 <= int(carrier) < n_c:
+                        raise PlanningError(
+                            f"{where}: carrier index {carrier} out of range 0..{n_c - 1}"
+                        ) from None
+                    c = int(carrier)
+                else:
+                    raise PlanningError(f"{where}: carrier must be an id string, got {carrier!r}") from None
+                if isinstance(stage, bool) or not isinstance(stage, int | np.integer):
+                    if isinstance(stage, float) and stage.is_integer():
+                        stage = int(stage)
+                    else:
+                        raise PlanningError(f"{where}: stage must be an integer, got {stage!r}") from None
+                if not 0 <= int(stage) < stages:
+                    raise PlanningError(f"{where}: stage {stage} out of range 0..{stages - 1}") from None
+                points.add((c, int(stage)))
+            sets.append(frozenset(points))
+        p = n_c * stages
+        adj = np.zeros((p, p), dtype=bool)
+        for s in sets:
+            idx = np.array([c * stages + j for c, j in sorted(s)], dtype=np.int64)
+            if idx.size > 1:
+                adj[np.ix_(idx, idx)] = True
+        np.fill_diagonal(adj, False)
+        return cls(adj, tuple(sets), n_c, stages)
+
+    @classmethod
+    def from_positions(
+        cls,
+        positions: np.ndarray,
+        radius: float,
+        valid: np.ndarray | None = None,
+        field: str = "conflict_radius",
+    ) -> Conflicts:
+        """Any two valid points of *different* carriers within ``radius`` (metres, <=) share an overlap.
+
+        positions: (C, N, 2 or 3); points with a NaN coordinate or an invalid stage take part in none.
+        """
+        pos = np.asarray(positions, dtype=np.float64)
+        if pos.ndim != 3 or pos.shape[2] not in (2, 3):
+            raise PlanningError(f"positions: must have shape (C, N, 3), got {pos.shape}") from None
+        if isinstance(radius, bool) or not isinstance(radius, int | float | np.integer | np.floating):
+            raise PlanningError(f"{field}: must be a number, got {radius!r}") from None
+        if not math.isfinite(float(radius)) or radius < 0:
+            raise PlanningError(f"{field}: must be a finite number >= 0, got {radius}") from None
+        n_c, n_s = pos.shape[:2]
+        ok = np.all(np.isfinite(pos), axis=2)
+        if valid is not None:
+            ok &= np.asarray(valid, dtype=bool)
+        flat = pos.reshape(n_c * n_s, -1)
+        okf = ok.reshape(-1)
+        owner = np.repeat(np.arange(n_c), n_s)
+        adj = np.zeros((n_c * n_s, n_c * n_s), dtype=bool)
+        idx = np.flatnonzero(okf)
+        if idx.size:
+            pts = flat[idx]
+            # Row blocks keep the (P, P) distance matrix small for large missions.
+            block = max(1, 4_000_000 // max(1, idx.size))
+            for start in range(0, idx.size, block):
+                sl = slice(start, start + block)
+                d2 = ((pts[sl, None, :] - pts[None, :, :]) ** 2).sum(axis=2)
+                near = (d2 <= float(radius) ** 2) & (owner[idx][sl, None] != owner[idx][None, :])
+                rows = idx[sl]
+                adj[np.ix_(rows, idx)] = near
+        np.fill_diagonal(adj, False)
+        ii, jj = np.nonzero(np.triu(adj))
+        overlaps = tuple(
+            frozenset({(int(a // n_s), int(a % n_s)), (int(b // n_s), int(b % n_s))})
+            for a, b in zip(ii, jj, strict=True)
+        )
+        return cls(adj, overlaps, n_c, n_s)
+
+    # -- rewards --------------------------------------------------------------------------------------
+    def penalty_count(self, deployed: np.ndarray) -> np.ndarray:
+        """k per point: the number of *other* deployed points in conflict with it; shape of ``deployed``."""
+        d = np.asarray(deployed, dtype=bool)
+        shape = d.shape
+        flat = d.reshape(-1, self.carriers * self.stages).astype(np.float32)
+        k = flat @ self._adj_f32
+        return np.rint(k).astype(np.int64).reshape(shape)
+
+    def reward(self, values: np.ndarray, deployed: np.ndarray) -> float:
+        """Mission reward of one deployment set: sum of x / (1 + k) over deployed points."""
+        return float(self.reward_batch(np.asarray(values)[None], np.asarray(deployed)[None])[0])
+
+    def reward_batch(self, values: np.ndarray, deployed: np.ndarray) -> np.ndarray:
+        """Rewards of B deployment sets at once: values (B, C, N) (NaN allowed where not deployed)."""
+        d = np.asarray(deployed, dtype=bool)
+        v = np.asarray(values, dtype=np.float64)
+        k = self.penalty_count(d)
+        gain = np.where(d, np.nan_to_num(v, nan=0.0) / (1.0 + k), 0.0)
+        return gain.reshape(gain.shape[0], -1).sum(axis=1)
+
+    def point_index(self, carrier: int, stage: int) -> int:
+        """Flat point index p = c * N + j."""
+        return carrier * self.stages + stage
+
+    def neighbours(self, carrier: int, stage: int) -> np.ndarray:
+        """(M, 2) int array of the (carrier, stage) points in conflict with the given point."""
+        p = np.flatnonzero(self.adjacency[self.point_index(carrier, stage)])
+        return np.stack([p // self.stages, p % self.stages], axis=1)
+
+    @property
+    def any(self) -> bool:
+        """True when at least one pair of points conflicts."""
+        return bool(self.adjacency.any())

@@ -1,0 +1,480 @@
+"""Prior distributions of the value observed at a decision point (thesis Sec. 3.3: Poisson, CMP, histogram).
+
+Every prior exposes ``expect_clip(lo, hi) = E[clip(X, lo, hi)]``, the one integral the SSAP recurrence
+(3.4) needs. For discrete priors it is evaluated from the stop-loss transform S(t) = E[(X - t)^+], a
+piecewise-linear function with knots at the support points, tabulated once with cumulative sums:
+
+    E[clip(X, lo, hi)] = H(lo) - S(hi),   H(t) = E[max(X, t)] = t + S(t),  H(-inf) = E[X],  S(+inf) = 0,
+
+so one evaluation is two ``np.interp`` calls, exact on the (tail-truncated) support, with no
+``+-inf * 0`` special cases and none of the floor/ceiling ties of (3.6).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import ArrayLike
+from scipy import special, stats
+
+from marsupial_deploy_ros.planning.errors import PlanningError
+
+# Probability mass left out on each side when a discrete support is truncated.
+TAIL_EPS = 1e-15
+# At most this many support points are kept; wider supports are lumped onto an evenly spaced grid.
+MAX_SUPPORT = 65_536
+FAMILIES = ("poisson", "cmp", "histogram", "pmf", "normal")
+
+
+@runtime_checkable
+class Prior(Protocol):
+    """What the planners need from a prior of one decision point's value."""
+
+    discrete: bool
+    dist: Any
+
+    def mean(self) -> float: ...
+    def expect_clip(self, lo: ArrayLike, hi: ArrayLike) -> np.ndarray: ...
+    def sample(self, rng: np.random.Generator, size: Any = None) -> np.ndarray: ...
+    def ppf(self, q: float) -> float: ...
+    def support(self) -> tuple[np.ndarray, np.ndarray]: ...
+    def to_spec(self) -> dict: ...
+
+
+class DiscretePrior:
+    """A prior on finitely many sorted values (the truncated support) with probabilities summing to 1.
+
+    Subclasses set the support; this class provides the fast E[clip] and sampling.
+    """
+
+    discrete = True
+
+    def __init__(self, values: np.ndarray, probs: np.ndarray) -> None:
+        values = np.asarray(values, dtype=np.float64)
+        probs = np.asarray(probs, dtype=np.float64)
+        keep = probs > 0
+        values, probs = values[keep], probs[keep]
+        probs = probs / probs.sum()
+        self._values = values
+        self._probs = probs
+        self._cdf = np.cumsum(probs)
+        self._cdf[-1] = 1.0
+        # Upper-tail sums from the right for accuracy: G_k = P(X > v_k), T_k = E[X; X > v_k].
+        rp = probs[::-1]
+        tail_p = np.concatenate([np.cumsum(rp)[::-1][1:], [0.0]])
+        tail_m = np.concatenate([np.cumsum((values * probs)[::-1])[::-1][1:], [0.0]])
+        self._stoploss = np.maximum(tail_m - values * tail_p, 0.0)  # S(v_k)
+        self._mean = float(np.dot(values, probs))
+        self._dist: Any = None
+
+    # -- Prior protocol ---------------------------------------------------------------------------
+    @property
+    def dist(self) -> Any:
+        """scipy.stats distribution (rv_discrete on the support unless a subclass has an exact one)."""
+        if self._dist is None:
+            self._dist = stats.rv_discrete(name=type(self).__name__, values=(self._values, self._probs))
+        return self._dist
+
+    def mean(self) -> float:
+        """Mean of the (truncated) support, consistent with expect_clip(-inf, inf)."""
+        return self._mean
+
+    def support(self) -> tuple[np.ndarray, np.ndarray]:
+        """(values, probs), sorted, tail-truncated, probs sum to 1. Do not modify the arrays."""
+        return self._values, self._probs
+
+    def stoploss(self, t: ArrayLike) -> np.ndarray:
+        """S(t) = E[(X - t)^+], vectorised; S(-inf) = +inf, S(+inf) = 0."""
+        t = np.asarray(t, dtype=np.float64)
+        v = self._values
+        s = np.interp(t, v, self._stoploss)
+        below = t < v[0]
+        if np.any(below):
+            s = np.where(below, self._mean - t, s)
+        return s
+
+    def expect_clip(self, lo: ArrayLike, hi: ArrayLike) -> np.ndarray:
+        """E[clip(X, lo, hi)] (numpy clip semantics: hi wins if lo > hi), vectorised, lo/hi may be +-inf."""
+        lo, hi = np.broadcast_arrays(np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64))
+        v = self._values
+        # H(lo) = E[max(X, lo)]: mean below the support, lo above it, interpolated between.
+        h_lo = np.interp(lo, v, v + self._stoploss)
+        h_lo = np.where(lo > v[-1], lo, h_lo)
+        s_hi = np.interp(hi, v, self._stoploss)
+        s_hi = np.where(hi < v[0], self._mean - hi, s_hi)
+        with np.errstate(invalid="ignore"):
+            out = h_lo - s_hi
+        out = np.where(lo > hi, hi, out)
+        # Both bounds -inf (or both +inf): the clip is that constant.
+        out = np.where((lo == hi) & np.isinf(lo), lo, out)
+        return out
+
+    def sample(self, rng: np.random.Generator, size: Any = None) -> np.ndarray:
+        idx = np.searchsorted(self._cdf, rng.random(size), side="right")
+        return self._values[np.minimum(idx, self._values.size - 1)]
+
+    def ppf(self, q: float) -> float:
+        """Smallest support value v with P(X <= v) >= q."""
+        idx = int(np.searchsorted(self._cdf, q - 1e-12, side="left"))
+        return float(self._values[min(idx, self._values.size - 1)])
+
+    def to_spec(self) -> dict:  # pragma: no cover - subclasses override
+        raise NotImplementedError
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.to_spec()})"
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, DiscretePrior) and self.to_spec() == other.to_spec()
+
+    def __hash__(self) -> int:
+        return hash(repr(self.to_spec()))
+
+
+def _integer_window_probs(logpmf, lo: int, hi: int) -> tuple[np.ndarray, np.ndarray]:
+    """Support lo..hi (lumped onto at most MAX_SUPPORT evenly spaced integers), normalised in log space."""
+    width = hi - lo + 1
+    if width <= MAX_SUPPORT:
+        x = np.arange(lo, hi + 1, dtype=np.float64)
+    else:
+        x = np.unique(np.round(np.linspace(float(lo), float(hi), MAX_SUPPORT)))
+    logp = logpmf(x)
+    logp = logp - special.logsumexp(logp)
+    p = np.exp(logp)
+    keep = p > 0
+    return x[keep], p[keep]
+
+
+class Poisson(DiscretePrior):
+    """Poisson(lam) on 0, 1, 2, ... (thesis (3.5)); support truncated to mass 1 - 2e-15."""
+
+    def __init__(self, lam: float) -> None:
+        self.lam = float(lam)
+        d = stats.poisson(self.lam)
+        lo = int(max(0.0, d.ppf(TAIL_EPS) - 1)) if self.lam > 50 else 0
+        hi = int(d.isf(TAIL_EPS)) + 1
+        x, p = _integer_window_probs(d.logpmf, lo, hi)
+        super().__init__(x, p)
+        self._dist = d
+
+    def sample(self, rng: np.random.Generator, size: Any = None) -> np.ndarray:
+        return rng.poisson(self.lam, size).astype(np.float64)
+
+    def to_spec(self) -> dict:
+        return {"family": "poisson", "lam": self.lam}
+
+
+# Above this mode the CMP support (sd ~ sqrt(mode / nu)) is described by its normal limit.
+CMP_EXACT_MODE = 1e9
+
+
+class CMP(DiscretePrior):
+    """Conway–Maxwell–Poisson(lam, nu): P(x) ∝ lam^x / (x!)^nu (thesis (3.7)).
+
+    The normaliser Z(lam, nu) is a log-sum-exp over a window around the mode floor(lam^(1/nu)) that is
+    widened until both edges are 40 nats below the mode (the log-pmf is concave, so the tails beyond
+    hold < 1e-17). Windows wider than MAX_SUPPORT are lumped onto an evenly spaced integer grid; a mode
+    beyond 1e9 (e.g. lam = 1e3, nu < 1/3) uses the asymptotic normal limit (mean lam^(1/nu) - (nu-1)/(2 nu),
+    variance lam^(1/nu) / nu) on that grid, since log-pmf differences are not representable in float64.
+    """
+
+    def __init__(self, lam: float, nu: float) -> None:
+        self.lam = float(lam)
+        self.nu = float(nu)
+        log_lam = math.log(self.lam)
+        log_mode = log_lam / self.nu
+        if log_mode > math.log(CMP_EXACT_MODE):
+            mode = math.exp(log_mode)
+            mu = mode - (self.nu - 1) / (2 * self.nu)
+            sd = math.sqrt(mode / self.nu)
+            lo, hi = max(0.0, float(math.floor(mu - 12 * sd))), float(math.ceil(mu + 12 * sd))
+            x = np.unique(np.round(np.linspace(lo, hi, MAX_SUPPORT)))
+            logp = -0.5 * ((x - mu) / sd) ** 2
+            p = np.exp(logp - special.logsumexp(logp))
+        else:
+            nu_, ll = self.nu, log_lam
+
+            def logpmf(x: np.ndarray) -> np.ndarray:
+                return x * ll - nu_ * special.gammaln(x + 1.0)
+
+            mode_i = math.floor(math.exp(log_mode)) if log_lam > 0 else 0
+            top = float(logpmf(np.array([float(mode_i)]))[0])
+            step = max(10, int(10 * math.sqrt(max(mode_i, 1) / self.nu)))
+            lo = max(0, mode_i - step)
+            while lo > 0 and float(logpmf(np.array([float(lo)]))[0]) > top - 40:
+                step *= 2
+                lo = max(0, mode_i - step)
+            step_hi = max(10, int(10 * math.sqrt(max(mode_i, 1) / self.nu)))
+            hi = mode_i + step_hi
+            while float(logpmf(np.array([float(hi)]))[0]) > top - 40:
+                step_hi *= 2
+                hi = mode_i + step_hi
+            x, p = _integer_window_probs(logpmf, lo, hi)
+        super().__init__(x, p)
+
+    def to_spec(self) -> dict:
+        return {"family": "cmp", "lam": self.lam, "nu": self.nu}
+
+
+class Pmf(DiscretePrior):
+    """An explicit pmf on finitely many non-negative values."""
+
+    def __init__(self, support: Sequence[float], probs: Sequence[float]) -> None:
+        s = np.asarray(support, dtype=np.float64)
+        p = np.asarray(probs, dtype=np.float64)
+        order = np.argsort(s, kind="stable")
+        self._spec_support = [float(v) for v in s]
+        self._spec_probs = [float(v) for v in p]
+        super().__init__(s[order], p[order])
+
+    def to_spec(self) -> dict:
+        return {"family": "pmf", "support": list(self._spec_support), "probs": list(self._spec_probs)}
+
+
+class Histogram(DiscretePrior):
+    """The empirical distribution of recorded values (thesis Sec. 3.3.3: SSAP-Hist)."""
+
+    def __init__(self, values: Sequence[float]) -> None:
+        v = np.asarray(values, dtype=np.float64)
+        self.values = tuple(float(x) for x in v)
+        uniq, counts = np.unique(v, return_counts=True)
+        super().__init__(uniq, counts / counts.sum())
+
+    def to_spec(self) -> dict:
+        return {"family": "histogram", "values": list(self.values)}
+
+
+class Normal:
+    """Normal(mean, std), e.g. a Gaussian-process prediction at the next location (thesis Sec. 4.3.4)."""
+
+    discrete = False
+
+    def __init__(self, mean: float, std: float) -> None:
+        self.mu = float(mean)
+        self.sigma = float(std)
+        self.dist = stats.norm(self.mu, self.sigma)
+
+    def mean(self) -> float:
+        return self.mu
+
+    def expect_clip(self, lo: ArrayLike, hi: ArrayLike) -> np.ndarray:
+        """Closed form: E[max(X, lo)] - E[(X - hi)^+], with hi winning if lo > hi."""
+        lo, hi = np.broadcast_arrays(np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64))
+        mu, sg = self.mu, self.sigma
+        with np.errstate(invalid="ignore"):
+            z_lo = (lo - mu) / sg
+            h_lo = mu + np.where(
+                np.isneginf(lo), 0.0, (lo - mu) * special.ndtr(z_lo) + sg * _phi(np.nan_to_num(z_lo))
+            )
+            h_lo = np.where(np.isposinf(lo), lo, h_lo)
+            z_hi = (mu - hi) / sg
+            s_hi = np.where(
+                np.isposinf(hi), 0.0, (mu - hi) * special.ndtr(z_hi) + sg * _phi(np.nan_to_num(z_hi))
+            )
+            s_hi = np.where(np.isneginf(hi), np.inf, s_hi)
+            out = h_lo - s_hi
+        out = np.where(lo > hi, hi, out)
+        out = np.where((lo == hi) & np.isinf(lo), lo, out)
+        return out
+
+    def sample(self, rng: np.random.Generator, size: Any = None) -> np.ndarray:
+        return rng.normal(self.mu, self.sigma, size)
+
+    def ppf(self, q: float) -> float:
+        return float(self.dist.ppf(q))
+
+    def support(self) -> tuple[np.ndarray, np.ndarray]:
+        raise PlanningError("prior: a normal prior is continuous and has no discrete support") from None
+
+    def to_spec(self) -> dict:
+        return {"family": "normal", "mean": self.mu, "std": self.sigma}
+
+    def __repr__(self) -> str:
+        return f"Normal({self.to_spec()})"
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Normal) and self.to_spec() == other.to_spec()
+
+    def __hash__(self) -> int:
+        return hash(repr(self.to_spec()))
+
+
+def _phi(z: np.ndarray) -> np.ndarray:
+    return np.exp(-0.5 * z * z) / math.sqrt(2 * math.pi)
+
+
+# -- constructors with validation ------------------------------------------------------------------
+
+
+def _number(spec: Mapping, key: str, field: str, *, positive: bool = False, nonneg: bool = False) -> float:
+    if key not in spec:
+        raise PlanningError(f"{field}.{key}: missing") from None
+    value = spec[key]
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise PlanningError(f"{field}.{key}: must be a number, got {value!r}") from None
+    value = float(value)
+    if not math.isfinite(value):
+        raise PlanningError(f"{field}.{key}: must be finite, got {value}") from None
+    if positive and value <= 0:
+        raise PlanningError(f"{field}.{key}: must be > 0, got {value:g}") from None
+    if nonneg and value < 0:
+        raise PlanningError(f"{field}.{key}: must be >= 0, got {value:g}") from None
+    return value
+
+
+def _number_list(spec: Mapping, key: str, field: str) -> np.ndarray:
+    if key not in spec:
+        raise PlanningError(f"{field}.{key}: missing") from None
+    value = spec[key]
+    if isinstance(value, str | bytes | Mapping) or not isinstance(value, Sequence | np.ndarray):
+        raise PlanningError(f"{field}.{key}: must be a list of numbers, got {type(value).__name__}") from None
+    if len(value) == 0:
+        raise PlanningError(f"{field}.{key}: must not be empty") from None
+    for i, v in enumerate(value):
+        if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating):
+            raise PlanningError(f"{field}.{key}[{i}]: must be a number, got {v!r}") from None
+        if not math.isfinite(float(v)):
+            raise PlanningError(f"{field}.{key}[{i}]: must be finite, got {v}") from None
+        if float(v) < 0:
+            raise PlanningError(f"{field}.{key}[{i}]: must be >= 0, got {v}") from None
+    return np.asarray(value, dtype=np.float64)
+
+
+_FIELDS = {
+    "poisson": ("lam",),
+    "cmp": ("lam", "nu"),
+    "histogram": ("values",),
+    "pmf": ("support", "probs"),
+    "normal": ("mean", "std"),
+}
+
+
+def prior_from_spec(spec: Any, field: str = "prior") -> Prior:
+    """Build a prior from ``{family: poisson, lam: 4}`` etc.; a bad field raises a one-line PlanningError."""
+    if isinstance(spec, Prior) and not isinstance(spec, Mapping):
+        return spec
+    if not isinstance(spec, Mapping):
+        raise PlanningError(
+            f"{field}: must be a mapping with a 'family', got {type(spec).__name__}"
+        ) from None
+    if "family" not in spec:
+        raise PlanningError(f"{field}.family: missing (one of {', '.join(FAMILIES)})") from None
+    family = spec["family"]
+    if not isinstance(family, str) or family.lower() not in _FIELDS:
+        raise PlanningError(
+            f"{field}.family: unknown family {family!r} (one of {', '.join(FAMILIES)})"
+        ) from None
+    family = family.lower()
+    for key in spec:
+        if key != "family" and key not in _FIELDS[family]:
+            raise PlanningError(
+                f"{field}.{key}: unknown field for family {family} (fields: {', '.join(_FIELDS[family])})"
+            ) from None
+    if family == "poisson":
+        lam = _number(spec, "lam", field, positive=True)
+        if lam > 1e7:
+            raise PlanningError(f"{field}.lam: must be <= 1e7, got {lam:g}") from None
+        return Poisson(lam)
+    if family == "cmp":
+        lam = _number(spec, "lam", field, positive=True)
+        nu = _number(spec, "nu", field, positive=True)
+        if nu > 5:
+            raise PlanningError(f"{field}.nu: must be in (0, 5], got {nu:g}") from None
+        if lam > 1e3:
+            raise PlanningError(f"{field}.lam: must be <= 1e3 for cmp, got {lam:g}") from None
+        if lam >= 1 and math.log(lam) / nu > 700:
+            raise PlanningError(
+                f"{field}.nu: CMP(lam={lam:g}, nu={nu:g}) has mode lam^(1/nu) beyond float range"
+            ) from None
+        if lam < 1 and nu < 1e-3:
+            raise PlanningError(f"{field}.nu: must be >= 1e-3 when lam < 1, got {nu:g}") from None
+        return CMP(lam, nu)
+    if family == "histogram":
+        return Histogram(_number_list(spec, "values", field))
+    if family == "pmf":
+        support = _number_list(spec, "support", field)
+        if "probs" not in spec:
+            raise PlanningError(f"{field}.probs: missing") from None
+        probs = _number_list(spec, "probs", field)
+        if probs.size != support.size:
+            raise PlanningError(
+                f"{field}.probs: has {probs.size} entries but support has {support.size}"
+            ) from None
+        if np.unique(support).size != support.size:
+            raise PlanningError(f"{field}.support: values must be distinct") from None
+        total = float(probs.sum())
+        if abs(total - 1.0) > 1e-6:
+            raise PlanningError(f"{field}.probs: must sum to 1, got {total:.9g}") from None
+        return Pmf(support, probs)
+    mean = _number(spec, "mean", field)
+    std = _number(spec, "std", field, positive=True)
+    return Normal(mean, std)
+
+
+def poisson(lam: float) -> Poisson:
+    """Validated Poisson(lam)."""
+    return prior_from_spec({"family": "poisson", "lam": lam})  # type: ignore[return-value]
+
+
+def cmp(lam: float, nu: float) -> CMP:
+    """Validated CMP(lam, nu)."""
+    return prior_from_spec({"family": "cmp", "lam": lam, "nu": nu})  # type: ignore[return-value]
+
+
+def histogram(values: Sequence[float]) -> Histogram:
+    """Validated empirical histogram of values."""
+    return prior_from_spec({"family": "histogram", "values": list(values)})  # type: ignore[return-value]
+
+
+def pmf(support: Sequence[float], probs: Sequence[float]) -> Pmf:
+    """Validated explicit pmf."""
+    return prior_from_spec({"family": "pmf", "support": list(support), "probs": list(probs)})  # type: ignore[return-value]
+
+
+def normal(mean: float, std: float) -> Normal:
+    """Validated Normal(mean, std)."""
+    return prior_from_spec({"family": "normal", "mean": mean, "std": std})  # type: ignore[return-value]
+
+
+def parse_prior(text: str, field: str = "prior") -> Prior:
+    """Parse ``"poisson:lam=4"``, ``"cmp:lam=3,nu=0.7"``, ``"normal:mean=1,std=2"``,
+    ``"pmf:support=0;1;2,probs=0.2;0.3;0.5"``, ``"histogram:values=1;2;2;5"`` or a YAML/JSON mapping."""
+    if not isinstance(text, str) or not text.strip():
+        raise PlanningError(f"{field}: empty prior text") from None
+    text = text.strip()
+    if text.startswith("{"):
+        import yaml
+
+        try:
+            data = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            raise PlanningError(
+                f"{field}: not a valid YAML/JSON mapping ({str(exc).splitlines()[0]})"
+            ) from None
+        return prior_from_spec(data, field)
+    family, _, rest = text.partition(":")
+    spec: dict[str, Any] = {"family": family.strip()}
+    if rest.strip():
+        for item in rest.split(","):
+            key, eq, value = item.partition("=")
+            key = key.strip()
+            if not eq or not key:
+                raise PlanningError(
+                    f"{field}: expected key=value, got {item.strip()!r} in {text!r}"
+                ) from None
+            if key in ("values", "support", "probs"):
+                parts = [p for p in value.replace(" ", ";").split(";") if p.strip()]
+                spec[key] = [_parse_float(p, f"{field}.{key}") for p in parts]
+            else:
+                spec[key] = _parse_float(value, f"{field}.{key}")
+    return prior_from_spec(spec, field)
+
+
+def _parse_float(text: str, field: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise PlanningError(f"{field}: not a number: {text.strip()!r}") from None

@@ -1,0 +1,180 @@
+"""SSAP deployment thresholds for one carrier (thesis Sec. 3.2, recurrence (3.4), Alg. 1).
+
+With n valid stages remaining, the thresholds -inf = a_{0,n} <= a_{1,n} <= ... <= a_{n,n} = +inf split
+the line into n intervals; a value in (a_{i-1,n}, a_{i,n}] is assigned the i-th smallest p. With r
+passengers left the p's are n - r zeros and r ones, so the carrier deploys iff x > a_{n-r,n} (or r >= n).
+The recurrence (3.4) is
+
+    a_{i,n+1} = E[clip(X, a_{i-1,n}, a_{i,n})],
+
+X the value at the stage that has n stages remaining (the first stage of the n-stage sub-problem).
+Only the R thresholds nearest the top are needed, so we store table[n, r] = a_{n-r,n}:
+
+    table[n+1, r] = E[clip(X_n, table[n, r], table[n, r-1])],   table[n, 0] = +inf,  table[n, r>=n] = -inf,
+
+one vectorised E[clip] over r = 1..R per n: O(N R) work in N numpy steps. a_{i,n+1} is also the
+expected value the i-th smallest p receives in the n-stage problem, so the optimal expected reward
+with n stages and r passengers is sum_{r'=1..r} table[n+1, r'] (Hardy: the r largest p's).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+try:  # the compiled np.interp without its Python-level argument checks (hot loop)
+    from numpy._core.multiarray import interp as _interp
+except ImportError:  # pragma: no cover - older numpy
+    _interp = np.interp
+
+from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.priors import DiscretePrior, Prior
+
+
+@dataclass(frozen=True, eq=False)
+class Thresholds:
+    """SSAP thresholds and optimal values of one carrier.
+
+    table[n, r]: the value to beat with n valid stages remaining (the current one included) and r
+    passengers left: a_{n-r,n}; -inf where r >= n (forced), +inf where r == 0. Shape (N+1, R+1).
+    values[n, r]: expected reward of the optimal policy from n stages remaining and r passengers, before
+    the current value is seen; for r > n it equals values[n, n] (every remaining stage deploys).
+    """
+
+    table: np.ndarray
+    values: np.ndarray
+
+    @property
+    def stages(self) -> int:
+        """N, the largest n in the table."""
+        return self.table.shape[0] - 1
+
+    @property
+    def passengers(self) -> int:
+        """R, the largest r in the table."""
+        return self.table.shape[1] - 1
+
+    @property
+    def expected_value(self) -> float:
+        """Optimal expected reward of the whole problem: values[N, R]."""
+        return float(self.values[-1, -1])
+
+    def threshold(self, n: ArrayLike, r: ArrayLike) -> np.ndarray:
+        """table[n, r], vectorised (n, r clipped into the table)."""
+        n = np.clip(np.asarray(n, dtype=np.int64), 0, self.stages)
+        r = np.clip(np.asarray(r, dtype=np.int64), 0, self.passengers)
+        return self.table[n, r]
+
+    def deploy(self, x: ArrayLike, n: ArrayLike, r: ArrayLike) -> bool | np.ndarray:
+        """Deploy iff r > 0 and (r >= n or x > table[n, r]); NaN x never deploys unless forced."""
+        x = np.asarray(x, dtype=np.float64)
+        n_a = np.asarray(n, dtype=np.int64)
+        r_a = np.asarray(r, dtype=np.int64)
+        with np.errstate(invalid="ignore"):
+            out = (r_a > 0) & ((r_a >= n_a) | (x > self.threshold(n_a, r_a)))
+        if out.ndim == 0:
+            return bool(out)
+        return out
+
+    def as_dict(self) -> dict:
+        """{"expected_value", "thresholds": {"<n>": [table[n, 1..R]]}} with None for +-inf (CLI JSON)."""
+        return {
+            "expected_value": self.expected_value,
+            "thresholds": {
+                str(n): [None if not np.isfinite(v) else float(v) for v in self.table[n, 1:]]
+                for n in range(1, self.stages + 1)
+            },
+        }
+
+
+def _knots(priors: Sequence[DiscretePrior]) -> tuple[np.ndarray, float, float]:
+    """Common range of all supports (thresholds stay inside it)."""
+    lo = min(float(p.support()[0][0]) for p in priors)
+    hi = max(float(p.support()[0][-1]) for p in priors)
+    return np.array([lo, hi]), lo, hi
+
+
+class _FastClip:
+    """E[clip(X, lo, hi)] of a discrete prior for lo, hi inside [lo_all, hi_all] or +-inf: two interps."""
+
+    def __init__(self, prior: DiscretePrior, lo_all: float, hi_all: float) -> None:
+        v, _ = prior.support()
+        s = prior.stoploss(v)
+        mean = prior.mean()
+        xs, hs, ss = v, v + s, s
+        if lo_all < v[0]:  # below the support: H = mean (constant), S = mean - t (linear)
+            xs = np.concatenate([[lo_all], xs])
+            hs = np.concatenate([[mean], hs])
+            ss = np.concatenate([[mean - lo_all], ss])
+        if hi_all > v[-1]:  # above: H = t, S = 0
+            xs = np.concatenate([xs, [hi_all]])
+            hs = np.concatenate([hs, [hi_all]])
+            ss = np.concatenate([ss, [0.0]])
+        self.xs, self.hs, self.ss = xs, hs, ss
+
+    def __call__(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        # interp clamps: H(-inf) -> H(lo_all) = mean, S(+inf) -> S(hi_all) = 0, exactly what we want.
+        return _interp(lo, self.xs, self.hs) - _interp(hi, self.xs, self.ss)
+
+    def step(self, prev: np.ndarray, out: np.ndarray) -> None:
+        """out[1:] = E[clip(X, prev[1:], prev[:-1])], row without -inf: lo + S(lo) - S(hi), one interp."""
+        s = _interp(prev, self.xs, self.ss)
+        np.add(prev[1:], s[1:], out=out[1:])
+        np.subtract(out[1:], s[:-1], out=out[1:])
+
+
+def compute_thresholds(prior: Prior | Sequence[Prior], stages: int, passengers: int) -> Thresholds:
+    """SSAP thresholds by recurrence (3.4) for ``stages`` valid stages and ``passengers`` passengers.
+
+    ``prior`` is one prior for every stage, or a sequence of ``stages`` priors in stage order
+    (non-stationary SSAP: stage k of the sequence has stages - k stages remaining).
+    """
+    if isinstance(stages, bool) or not isinstance(stages, int | np.integer) or stages < 0:
+        raise PlanningError(f"stages: must be an integer >= 0, got {stages!r}") from None
+    if isinstance(passengers, bool) or not isinstance(passengers, int | np.integer) or passengers < 0:
+        raise PlanningError(f"passengers: must be an integer >= 0, got {passengers!r}") from None
+    n_max, r_max = int(stages), int(passengers)
+    if isinstance(prior, Sequence) and not isinstance(prior, str):
+        seq = list(prior)
+        if len(seq) != n_max:
+            raise PlanningError(f"prior: {len(seq)} per-stage priors given for {n_max} stages") from None
+    else:
+        seq = [prior] * n_max  # type: ignore[list-item]
+    # by_remaining[n] = the prior of the stage with n stages remaining (n = 1..N).
+    by_remaining = [None, *reversed(seq)]
+
+    uniq = {id(p): p for p in seq}
+    fast: dict[int, object] = {}
+    dps = [p for p in uniq.values() if isinstance(p, DiscretePrior)]
+    if dps:
+        _, lo_all, hi_all = _knots(dps)
+        for p in dps:
+            fast[id(p)] = _FastClip(p, lo_all, hi_all)
+
+    # Rows 0..N+1: row N+1 is only needed for values[N, .].
+    table = np.full((n_max + 2, r_max + 1), -np.inf)
+    table[:, 0] = np.inf
+    for n in range(1, n_max + 1):
+        p = by_remaining[n]
+        clip = fast.get(id(p))
+        prev, nxt = table[n], table[n + 1]
+        if n > r_max and clip is not None:
+            clip.step(prev, nxt)  # the hot path: no -inf left in the row
+            continue
+        f = clip if clip is not None else p.expect_clip  # type: ignore[union-attr]
+        nxt[1:] = f(prev[1:], prev[:-1])
+        if n <= r_max:  # r >= n + 1 are forced (-inf); E[clip(X, -inf, -inf)] is not meaningful.
+            nxt[n + 1 :] = -np.inf
+    # values[n, r] = sum_{r'=1..min(r, n)} table[n+1, r'].
+    finite = np.where(np.isfinite(table[1:, 1:]), table[1:, 1:], 0.0)
+    values = np.zeros((n_max + 1, r_max + 1))
+    values[:, 1:] = np.cumsum(finite, axis=1)
+    return Thresholds(table=table[: n_max + 1].copy(), values=values)
+
+
+def policy_deploy(thresholds: Thresholds, x: ArrayLike, n: ArrayLike, r: ArrayLike) -> bool | np.ndarray:
+    """The SSAP policy (same as ``thresholds.deploy``)."""
+    return thresholds.deploy(x, n, r)
