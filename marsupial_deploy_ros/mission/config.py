@@ -213,6 +213,7 @@ class PlannerConfig:
 
 
 def _fail(name: str, message: str) -> MissionError:
+    message = message.removeprefix(f"{name}: ")  # the core's errors often start with the same name
     return MissionError(f"parameter '{name}': {message}")
 
 
@@ -482,7 +483,8 @@ def _check_algorithm(config: PlannerConfig) -> None:
     try:
         planner = config.new_planner()
     except USER_ERRORS as exc:
-        raise _fail("algorithm", str(exc)) from None
+        name = "exploration" if "exploration" in str(exc) else "algorithm"
+        raise _fail(name, str(exc)) from None
     except TypeError as exc:
         raise _fail("algorithm", f"{config.algorithm!r} rejects the options: {exc}") from None
     if not callable(getattr(planner, "decide", None)):

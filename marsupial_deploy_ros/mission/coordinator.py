@@ -443,10 +443,13 @@ class Coordinator:
 
         observed = self._observed.copy()
         observed[:, j + 1 :] = np.nan
+        # As evaluation.stage_state: the schedule, with column j = the actual validity now.
+        valid = self._schedule.copy()
+        valid[:, j] = self._valid[:, j]
         return StageState(
             stage=j,
             observed=observed,
-            valid=self._valid.copy(),
+            valid=valid,
             deployed=self._deployed.copy(),
             remaining=remaining.astype(np.int64).copy(),
         )

@@ -100,7 +100,7 @@ class Journal:
                 if end < 0:
                     raise ValueError("no newline")  # an unterminated line is torn, whatever it parses to
             except (ValueError, UnicodeDecodeError):
-                if last:
+                if last and header_seen:  # never cut a file that is not (yet) ours
                     notes.append(f"journal: dropped a torn last line ({len(raw)} bytes) of {path}")
                     break
                 raise MissionError(

@@ -1,0 +1,161 @@
+"""PlannerConfig validation: every bad parameter is one MissionError line naming it."""
+
+from __future__ import annotations
+
+import pytest
+
+from marsupial_deploy_ros.mission.config import (
+    DEFAULT_ALGORITHM,
+    PARAMETERS,
+    PlannerConfig,
+    config_from_parameters,
+)
+from marsupial_deploy_ros.mission.errors import MissionError
+
+BASE = {
+    "carrier_ids": ["c0", "c1"],
+    "passengers": [1, 2],
+    "num_stages": 5,
+    "prior": "poisson:lam=4",
+    "algorithm": "ssap",
+}
+
+
+def make(**changes) -> PlannerConfig:
+    params = {**BASE, **changes}
+    params = {k: v for k, v in params.items() if v is not ...}
+    return config_from_parameters(params)
+
+
+def test_parameters_table_is_complete_and_typed() -> None:
+    names = [p.name for p in PARAMETERS]
+    assert len(names) == len(set(names))
+    for required in (
+        "carrier_ids",
+        "passengers",
+        "num_stages",
+        "prior",
+        "prior_recording",
+        "algorithm",
+        "iterations",
+        "time_budget",
+        "exploration",
+        "conflict_radius",
+        "overlaps",
+        "scenario",
+        "stage_timeout",
+        "seed",
+        "journal",
+    ):
+        assert required in names
+    for p in PARAMETERS:
+        assert p.description and p.ros_type.startswith("PARAMETER_")
+    # The defaults alone describe no mission: carrier_ids is required.
+    with pytest.raises(MissionError, match="parameter 'carrier_ids'"):
+        config_from_parameters({p.name: p.default for p in PARAMETERS})
+
+
+def test_valid_config_fields() -> None:
+    cfg = make()
+    assert cfg.carrier_ids == ("c0", "c1")
+    assert cfg.passengers == (1, 2)
+    assert cfg.num_stages == 5
+    assert cfg.algorithm == "ssap"
+    assert cfg.iterations is None and cfg.time_budget is None and cfg.exploration is None
+    assert cfg.prior.mean() == pytest.approx(4.0)
+    assert cfg.overlaps is None and cfg.scenario is None
+
+
+def test_default_algorithm_is_a_registered_online_planner() -> None:
+    cfg = make(algorithm=...)
+    assert cfg.algorithm == DEFAULT_ALGORITHM
+    assert callable(cfg.new_planner().decide)
+
+
+def test_one_passenger_count_applies_to_every_carrier() -> None:
+    assert make(passengers=2).passengers == (2, 2)
+    assert make(passengers=[3]).passengers == (3, 3)
+
+
+def test_float_integers_and_int_doubles_are_accepted() -> None:
+    cfg = make(num_stages=5.0, stage_timeout=2, seed=3)
+    assert cfg.num_stages == 5 and cfg.stage_timeout == 2.0 and cfg.seed == 3
+
+
+@pytest.mark.parametrize(
+    ("changes", "name"),
+    [
+        ({"carrier_ids": []}, "carrier_ids"),
+        ({"carrier_ids": ...}, "carrier_ids"),
+        ({"carrier_ids": ["c0", ""]}, "carrier_ids"),
+        ({"carrier_ids": ["c0", "c0"]}, "carrier_ids"),
+        ({"carrier_ids": ["c0", "1bad"]}, "carrier_ids"),
+        ({"carrier_ids": [1, 2]}, "carrier_ids"),
+        ({"carrier_ids": 7}, "carrier_ids"),
+        ({"passengers": ...}, "passengers"),
+        ({"passengers": [1, 2, 3]}, "passengers"),
+        ({"passengers": [1, 6]}, "passengers"),  # more passengers than stages
+        ({"passengers": [-1, 1]}, "passengers"),
+        ({"passengers": "two"}, "passengers"),
+        ({"passengers": [1.5, 1]}, "passengers"),
+        ({"passengers": True}, "passengers"),
+        ({"num_stages": ...}, "num_stages"),
+        ({"num_stages": 0}, "num_stages"),
+        ({"num_stages": "5"}, "num_stages"),
+        ({"num_stages": 2.5}, "num_stages"),
+        ({"prior": "zeta:s=2"}, "prior"),  # unknown prior family
+        ({"prior": "poisson:lam=-1"}, "prior"),
+        ({"prior": ""}, "prior"),
+        ({"prior": 4}, "prior"),
+        ({"algorithm": "no_such_planner"}, "algorithm"),
+        ({"algorithm": "oracle"}, "algorithm"),  # hindsight planner cannot run online
+        ({"iterations": -5}, "iterations"),
+        ({"iterations": "many"}, "iterations"),
+        ({"time_budget": -0.1}, "time_budget"),
+        ({"time_budget": float("nan")}, "time_budget"),
+        ({"exploration": -1.0}, "exploration"),
+        ({"conflict_radius": -1.0}, "conflict_radius"),
+        ({"conflict_radius": "far"}, "conflict_radius"),
+        ({"stage_timeout": 0.0}, "stage_timeout"),
+        ({"stage_timeout": True}, "stage_timeout"),
+        ({"seed": -1}, "seed"),
+        ({"exploration": 2.0}, "exploration"),  # ssap takes no exploration constant
+        ({"overlaps": "[[[c0, 0], [c9, 1]]]"}, "overlaps"),
+        ({"overlaps": "{a: 1}"}, "overlaps"),
+        ({"overlaps": "[[[c0, 0], [c1, 1]]]", "conflict_radius": 1.0}, "overlaps"),
+        ({"overlaps": "[unclosed"}, "overlaps"),
+        ({"scenario": "/nonexistent/scenario.yaml"}, "scenario"),
+        ({"journal": 5}, "journal"),
+        ({"pasengers": 2}, "pasengers"),  # typo: unknown parameter
+    ],
+)
+def test_bad_parameter_is_one_line_naming_it(changes: dict, name: str) -> None:
+    with pytest.raises(MissionError) as info:
+        make(**changes)
+    message = str(info.value)
+    assert message.startswith(f"parameter '{name}':"), message
+    assert "\n" not in message
+
+
+def test_explicit_overlaps_parse(tmp_path) -> None:
+    cfg = make(overlaps='[[["c0", 0], ["c1", 1]]]')
+    problem = cfg.problem()
+    adj = problem.conflicts.adjacency
+    n = cfg.num_stages
+    assert adj[0 * n + 0, 1 * n + 1] and adj[1 * n + 1, 0 * n + 0]
+    assert adj.sum() == 2
+
+
+def test_problem_matches_parameters() -> None:
+    cfg = make()
+    problem = cfg.problem()
+    assert tuple(problem.carriers) == ("c0", "c1")
+    assert list(problem.passengers) == [1, 2]
+    assert problem.stages == 5
+    assert problem.valid.all()
+
+
+def test_fingerprint_changes_with_the_mission_not_the_timeout() -> None:
+    assert make().fingerprint() == make(stage_timeout=9.0).fingerprint()
+    assert make().fingerprint() != make(passengers=[2, 2]).fingerprint()
+    assert make().fingerprint() != make(prior="poisson:lam=5").fingerprint()
