@@ -370,7 +370,7 @@ def config_from_parameters(params: Mapping[str, Any]) -> PlannerConfig:
                 raise _fail(name, "the scenario fixes it; leave it at its default")
         prior_text = ""
         for c in carriers:
-            _check_carrier_id(c)
+            _check_carrier_id(c, "scenario")
     else:
         carriers = tuple(v["carrier_ids"])
         if not carriers:
@@ -433,12 +433,12 @@ def config_from_parameters(params: Mapping[str, Any]) -> PlannerConfig:
     return config
 
 
-def _check_carrier_id(carrier: str) -> None:
+def _check_carrier_id(carrier: str, name: str = "carrier_ids") -> None:
     if not carrier:
-        raise _fail("carrier_ids", "empty carrier id")
+        raise _fail(name, "empty carrier id")
     if not _CARRIER_ID.match(carrier):
         raise _fail(
-            "carrier_ids", f"{carrier!r} is not a ROS name token (letters, digits, _; no leading digit)"
+            name, f"carrier id {carrier!r} is not a ROS name token (letters, digits, _; no leading digit)"
         )
 
 
