@@ -1,0 +1,218 @@
+"""Stepping a mission and scoring it: the one place that runs planners against observations.
+
+``decide_stage`` is the single stepping function: the evaluation loop and the ROS coordinator both
+call it, so the planner node's decisions equal ``evaluate``'s. Feasibility is enforced here,
+outside the planner: no deployment at an invalid stage or without passengers, and forced
+deployments (r >= n) whatever the planner says. Hindsight planners (``solve``) get the whole
+observation matrix and their deployment set is checked for feasibility.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.planner import make_planner
+from marsupial_deploy_ros.planning.problem import Problem, StageState, enforce
+
+
+@dataclass
+class TrialResult:
+    """One mission: deployments (C, N) bool, reward (with conflicts), wall time of each decide."""
+
+    deployments: np.ndarray
+    reward: float
+    decide_seconds: list[float] = field(default_factory=list)
+    observations: np.ndarray | None = None
+    label: str | None = None  # e.g. "oracle(bound)" when a hindsight search hit its budget
+
+
+@dataclass
+class EvaluationResult:
+    """Trials of one algorithm on one problem; ``algorithm`` carries a label like "oracle(bound)"."""
+
+    algorithm: str
+    mean_reward: float
+    sem: float
+    trials: list[TrialResult]
+
+    @property
+    def rewards(self) -> np.ndarray:
+        return np.array([t.reward for t in self.trials], dtype=np.float64)
+
+
+def mean_sem(values: Sequence[float]) -> tuple[float, float]:
+    """Mean and standard error of the mean (ddof = 1; 0 for a single value)."""
+    v = np.asarray(values, dtype=np.float64)
+    if v.size == 0:
+        return math.nan, math.nan
+    sem = float(v.std(ddof=1) / math.sqrt(v.size)) if v.size > 1 else 0.0
+    return float(v.mean()), sem
+
+
+def sample_trials(problem: Problem, count: int, seed: int) -> list[np.ndarray]:
+    """``count`` observation matrices (C, N) sampled from the priors; NaN at invalid stages."""
+    if isinstance(count, bool) or not isinstance(count, int | np.integer) or count < 0:
+        raise PlanningError(f"trials: must be an integer >= 0, got {count!r}") from None
+    rng = np.random.default_rng(seed)
+    C, N = len(problem.carriers), problem.stages
+    groups: dict[int, tuple[object, list[int]]] = {}
+    for c in range(C):
+        for j in range(N):
+            p = problem.priors[c][j]
+            groups.setdefault(id(p), (p, []))[1].append(c * N + j)
+    valid = np.asarray(problem.valid, dtype=bool).reshape(-1)
+    out = []
+    for _ in range(int(count)):
+        x = np.empty(C * N)
+        for prior, idx in groups.values():
+            x[idx] = np.asarray(prior.sample(rng, len(idx)), dtype=np.float64)  # type: ignore[attr-defined]
+        x[~valid] = np.nan
+        out.append(x.reshape(C, N))
+    return out
+
+
+def check_observations(
+    problem: Problem, observations: np.ndarray, field_name: str = "observations"
+) -> np.ndarray:
+    """(C, N) float array; finite and >= 0 wherever the schedule is valid and the value given."""
+    C, N = len(problem.carriers), problem.stages
+    obs = np.asarray(observations, dtype=np.float64)
+    if obs.shape != (C, N):
+        raise PlanningError(f"{field_name}: shape must be ({C}, {N}), got {obs.shape}") from None
+    bad = ~np.isnan(obs) & (~np.isfinite(obs) | (obs < 0))
+    if bad.any():
+        c, j = map(int, np.argwhere(bad)[0])
+        raise PlanningError(
+            f"{field_name}[{problem.carriers[c]}][{j}]: must be finite and >= 0, got {obs[c, j]}"
+        ) from None
+    return obs
+
+
+def is_hindsight(planner: object) -> bool:
+    """True for offline planners (solve, no decide)."""
+    return hasattr(planner, "solve") and not hasattr(planner, "decide")
+
+
+def decide_stage(problem: Problem, planner, state: StageState) -> np.ndarray:
+    """The planner's joint action for ``state.stage``, made feasible: (action & allowed) | forced."""
+    C = len(problem.carriers)
+    action = np.asarray(planner.decide(problem, state), dtype=bool).reshape(C)
+    return np.asarray(enforce(problem, state, action), dtype=bool).reshape(C)
+
+
+def stage_state(problem: Problem, observations: np.ndarray, deployed: np.ndarray, stage: int) -> StageState:
+    """What an online planner may see at ``stage``: values at stages <= stage, the schedule with the
+    actual validity now (valid and observed), past deployments and passengers left."""
+    obs = np.asarray(observations, dtype=np.float64)
+    valid = np.asarray(problem.valid, dtype=bool).copy()
+    valid[:, stage] &= ~np.isnan(obs[:, stage])
+    seen = obs.copy()
+    seen[:, stage + 1 :] = np.nan
+    seen[~valid] = np.nan
+    dep = np.asarray(deployed, dtype=bool).copy()
+    dep[:, stage:] = False
+    remaining = np.asarray(problem.passengers, dtype=np.int64) - dep.sum(axis=1)
+    return StageState(stage=stage, observed=seen, valid=valid, deployed=dep, remaining=remaining)
+
+
+def run_trial(problem: Problem, planner, observations: np.ndarray) -> TrialResult:
+    """Run one mission: every stage through ``decide_stage`` (or ``solve`` for hindsight planners)."""
+    obs = check_observations(problem, observations)
+    C, N = len(problem.carriers), problem.stages
+    if is_hindsight(planner):
+        t0 = time.perf_counter()
+        dep = np.asarray(planner.solve(problem, obs), dtype=bool).reshape(C, N)
+        seconds = [time.perf_counter() - t0]
+        valid = np.asarray(problem.valid, dtype=bool) & ~np.isnan(obs)
+        if np.any(dep & ~valid):
+            raise PlanningError(f"{planner.name}: deployed at an invalid stage") from None
+        if np.any(dep.sum(axis=1) > np.asarray(problem.passengers)):
+            raise PlanningError(f"{planner.name}: deployed more passengers than a carrier has") from None
+        label = getattr(planner, "label", None)
+    else:
+        dep = np.zeros((C, N), dtype=bool)
+        seconds = []
+        for j in range(N):
+            state = stage_state(problem, obs, dep, j)
+            t0 = time.perf_counter()
+            dep[:, j] = decide_stage(problem, planner, state)
+            seconds.append(time.perf_counter() - t0)
+        label = None
+    reward = float(problem.conflicts.reward(np.nan_to_num(obs, nan=0.0), dep))
+    return TrialResult(dep, reward, seconds, obs, label)
+
+
+def evaluate_one(
+    problem: Problem,
+    algorithm: str,
+    observations: np.ndarray,
+    seed: int,
+    iterations: int | None = None,
+    time_budget: float | None = None,
+    **options,
+) -> TrialResult:
+    """One trial with a fresh planner made with ``seed`` (evaluate passes seed + trial index)."""
+    planner = make_planner(algorithm, seed=seed, iterations=iterations, time_budget=time_budget, **options)
+    return run_trial(problem, planner, observations)
+
+
+def _star(args: tuple) -> TrialResult:
+    problem, algorithm, obs, seed, iterations, time_budget, options = args
+    return evaluate_one(problem, algorithm, obs, seed, iterations, time_budget, **options)
+
+
+def evaluate(
+    problem: Problem,
+    algorithm: str,
+    trials: Sequence[np.ndarray] | int,
+    seed: int = 0,
+    iterations: int | None = None,
+    time_budget: float | None = None,
+    *,
+    workers: int = 1,
+    progress: Callable[[int], None] | None = None,
+    **options,
+) -> EvaluationResult:
+    """Evaluate ``algorithm`` on observation trials (or ``trials`` sampled ones, with ``seed``).
+
+    Trial i uses a fresh planner with seed ``seed + i``; ``workers`` > 1 runs trials in processes.
+    ``progress(k)`` is called with the number of trials just finished.
+    """
+    if isinstance(trials, int | np.integer) and not isinstance(trials, bool):
+        trials = sample_trials(problem, int(trials), seed)
+    trials = [check_observations(problem, t, f"trials[{i}]") for i, t in enumerate(trials)]
+    # Validate the name and options once, in this process, before any work.
+    make_planner(algorithm, seed=seed, iterations=iterations, time_budget=time_budget, **options)
+    jobs = [(problem, algorithm, t, seed + i, iterations, time_budget, options) for i, t in enumerate(trials)]
+    results: list[TrialResult]
+    workers = max(1, min(int(workers), len(jobs) or 1, os.cpu_count() or 1))
+    if workers > 1:
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("fork")
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            results = []
+            for res in pool.map(_star, jobs, chunksize=max(1, len(jobs) // (4 * workers))):
+                results.append(res)
+                if progress:
+                    progress(1)
+    else:
+        results = []
+        for job in jobs:
+            results.append(_star(job))
+            if progress:
+                progress(1)
+    mean, sem = mean_sem([r.reward for r in results])
+    labels = {r.label for r in results if r.label}
+    label = algorithm
+    if any(lab and lab != algorithm for lab in labels):
+        label = sorted(lab for lab in labels if lab != algorithm)[0]
+    return EvaluationResult(label, mean, sem, results)

@@ -1,0 +1,613 @@
+"""MCTS-SSAP (thesis Alg. 2): open-loop search over feasible joint actions with an SSAP rollout.
+
+Tree: the root is the current stage j; a node at depth d chooses the joint action of stage j + d.
+Children are the feasible joint actions (valid stage, passengers left, forced when r >= n). When a
+node has more than ``max_children`` feasible joint actions (e.g. 20 carriers: up to 2^20), it gets
+a fixed sampled candidate set instead: the forced-only action, (at the root) the per-carrier SSAP
+action, and distinct uniformly random feasible actions up to ``max_children``; nothing enumerates the
+full joint action space. Children are expanded one at a time in a seeded random order.
+
+Selection: UCT (4.2) ``mean + c * sqrt(ln t(n) / t(n'))`` with c = 0.05 * sqrt(2), rewards being
+mission rewards divided by the prior's 90th percentile (thesis 4.3.2.1). Best root child by mean.
+
+Rollout: future values are sampled from the priors; joint actions of the tree path are applied,
+then the rollout policy: SSAP per carrier (deploy iff r >= n or x / (1 + k) > a_{n-r,n}, k = the
+deployments already chosen on this trajectory, at earlier stages, that conflict with the point) or
+uniform random feasible (``mcts_random``). The trajectory is scored with the conflict reward.
+
+Batching (``mcts_ssap``, ``mcts_random``): each round selects ``leaves_per_batch`` leaves with
+pending-visit bookkeeping (a pending child counts as visited at its parent's mean, so the batch
+spreads over the tree) and runs ``rollouts_per_leaf`` rollouts from each, all in one numpy call
+(futures sampled at once, SSAP thresholds gathered from a (C, n, r) table, conflict counts from a
+sparse adjacency). One rollout = one iteration of the budget: 10,000 iterations = 10,000 rollouts.
+``mcts_ssap_loop`` is the faithful one-rollout-per-iteration pure-Python loop (the speed baseline).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from marsupial_deploy_ros.planning.baselines import ThresholdCache
+from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.planner import register_planner
+from marsupial_deploy_ros.planning.problem import Problem, StageState
+
+DEFAULT_C = 0.05 * math.sqrt(2.0)
+DEFAULT_ITERATIONS = 10_000
+
+
+# --------------------------------------------------------------------------------------------------
+# Problem context: everything a rollout needs, built once per (problem, schedule, stage)
+
+
+@dataclass
+class _Context:
+    C: int
+    N: int
+    stage: int
+    valid: np.ndarray  # (C, N) bool schedule (column `stage` = actual validity)
+    nrem: np.ndarray  # (C, N + 1) valid stages remaining from s
+    table: np.ndarray  # (C, nmax + 1, rmax + 1) SSAP thresholds per carrier
+    adj: sp.csr_matrix | None  # (C*N, C*N) float32 adjacency or None without conflicts
+    adj_rows: list  # per point p: neighbour indices (pure-Python loop)
+    stage_q: list  # per stage s: (Q_s indices, M_s (C, |Q_s|) float32) for conflict counts at s
+    groups: list  # [(prior, flat future point indices)] for sampling
+    norm: float  # reward normaliser (prior 90th percentile)
+    observed: np.ndarray  # (C, N) with NaN -> 0
+    child_cache: dict = field(default_factory=dict)  # (stage, r) -> enumerated joint actions
+
+
+def _build_context(problem: Problem, state: StageState, cache: ThresholdCache, static: dict) -> _Context:
+    C, N, j = len(problem.carriers), problem.stages, int(state.stage)
+    valid = np.asarray(state.valid, dtype=bool).copy()
+    nrem = np.zeros((C, N + 1), dtype=np.int64)
+    nrem[:, :N] = np.cumsum(valid[:, ::-1], axis=1)[:, ::-1]
+    rmax = int(np.max(problem.passengers)) if C else 0
+    nmax = N
+    table = np.full((C, nmax + 1, rmax + 1), np.inf)
+    for c in range(C):
+        th = cache.table(problem, valid, c, j).table
+        rows = min(th.shape[0], nmax + 1)
+        cols = min(th.shape[1], rmax + 1)
+        table[c, :rows, :cols] = th[:rows, :cols]
+    key = id(problem)
+    if static.get("key") != key:
+        adjacency = np.asarray(problem.conflicts.adjacency, dtype=bool)
+        if adjacency.any():
+            adj = sp.csr_matrix(adjacency.astype(np.float32))
+            rows_list = [adj.indices[adj.indptr[p] : adj.indptr[p + 1]].tolist() for p in range(C * N)]
+            stage_q = []
+            for s in range(N):
+                pts = np.arange(C) * N + s
+                sub = adjacency[pts]
+                q = np.flatnonzero(sub.any(axis=0))
+                stage_q.append((q, sub[:, q].astype(np.float32)) if q.size else (q, None))
+        else:
+            adj, rows_list, stage_q = None, [[] for _ in range(C * N)], [(np.zeros(0, int), None)] * N
+        distinct: dict[int, object] = {}
+        for c in range(C):
+            for p in problem.priors[c]:
+                distinct.setdefault(id(p), p)
+        q90 = [float(p.ppf(0.9)) for p in distinct.values()]
+        norm = float(np.mean(q90)) if q90 else 1.0
+        if not np.isfinite(norm) or norm <= 0:
+            norm = 1.0
+        static.clear()
+        static.update(key=key, adj=adj, rows=rows_list, stage_q=stage_q, norm=norm, groups={})
+    gkey = j
+    if gkey not in static["groups"]:
+        grp: dict[int, tuple[object, list[int]]] = {}
+        for c in range(C):
+            for s in range(j + 1, N):
+                p = problem.priors[c][s]
+                grp.setdefault(id(p), (p, []))[1].append(c * N + s)
+        static["groups"] = {gkey: [(_sampler(p), np.asarray(ix, dtype=np.int64)) for p, ix in grp.values()]}
+    observed = np.nan_to_num(np.asarray(state.observed, dtype=np.float64), nan=0.0)
+    return _Context(
+        C,
+        N,
+        j,
+        valid,
+        nrem,
+        table,
+        static["adj"],
+        static["rows"],
+        static["stage_q"],
+        static["groups"][gkey],
+        static["norm"],
+        observed,
+    )
+
+
+# --------------------------------------------------------------------------------------------------
+# Vectorised rollouts
+
+
+class _sampler:
+    """Draws from a prior; discrete priors by inverse CDF over their (tail-truncated) support, which
+    is cheaper than the generic sampler for large batches."""
+
+    def __init__(self, prior) -> None:
+        self.prior = prior
+        self.values = self.cdf = None
+        if getattr(prior, "discrete", False):
+            try:
+                values, probs = prior.support()
+            except Exception:  # any prior without a usable support: generic sampler
+                return
+            if 0 < len(values) <= 100_000:
+                self.values = np.asarray(values, dtype=np.float64)
+                cdf = np.cumsum(np.asarray(probs, dtype=np.float64))
+                self.cdf = cdf / cdf[-1]
+
+    def __call__(self, rng: np.random.Generator, size) -> np.ndarray:
+        if self.cdf is None:
+            return np.asarray(self.prior.sample(rng, size), dtype=np.float64)
+        i = np.searchsorted(self.cdf, rng.random(size), side="right")
+        return self.values[np.minimum(i, self.values.size - 1)]
+
+
+def sample_futures(ctx: _Context, rng: np.random.Generator, batch: int) -> np.ndarray:
+    """(B, C, N) values: observed at stages <= j, sampled from the priors after j."""
+    x = np.broadcast_to(ctx.observed.reshape(1, -1), (batch, ctx.C * ctx.N)).copy()
+    for sampler, idx in ctx.groups:
+        x[:, idx] = sampler(rng, (batch, idx.size))
+    return x.reshape(batch, ctx.C, ctx.N)
+
+
+def rollout_batch(
+    ctx: _Context,
+    rng: np.random.Generator,
+    imposed: np.ndarray,
+    depth: np.ndarray,
+    remaining: np.ndarray,
+    deployed0: np.ndarray,
+    policy: str,
+    x: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Run B rollouts from stage j; rows b apply ``imposed[b, :, d]`` at stage j + d for d < depth[b].
+
+    Returns (per-carrier reward (B, C), values (B, C, N)). ``deployed0`` (C, N) = past deployments.
+    """
+    B, C, N, j = imposed.shape[0], ctx.C, ctx.N, ctx.stage
+    if x is None:
+        x = sample_futures(ctx, rng, B)
+    flat_x = x.reshape(B, C * N)
+    dep = np.broadcast_to(deployed0.reshape(1, C * N), (B, C * N)).copy()
+    r = np.broadcast_to(remaining.reshape(1, C), (B, C)).astype(np.int64)
+    cidx = np.arange(C)
+    cols = cidx * N
+    for s in range(j, N):
+        d = s - j
+        valid_s = ctx.valid[:, s]
+        if not valid_s.any():
+            continue
+        n_s = ctx.nrem[:, s]
+        allowed = valid_s[None, :] & (r > 0)
+        forced = allowed & (r >= n_s[None, :])
+        xs = flat_x[:, cols + s]
+        if policy == "ssap":
+            q, m = ctx.stage_q[s]
+            if m is not None:
+                k = dep[:, q].astype(np.float32) @ m.T
+                xs = xs / (1.0 + k)
+            thr = ctx.table[cidx[None, :], n_s[None, :], r]
+            act = allowed & (forced | (xs > thr))
+        else:
+            act = allowed & (forced | (rng.random((B, C)) < 0.5))
+        if d < imposed.shape[2]:
+            use = depth > d
+            if use.any():
+                act = np.where(use[:, None], imposed[:, :, d], act)
+        dep[:, cols + s] = act
+        r = r - act
+    if ctx.adj is not None:
+        k_all = np.asarray((ctx.adj @ dep.T.astype(np.float32)).T)
+        gain = np.where(dep, flat_x / (1.0 + k_all), 0.0)
+    else:
+        gain = np.where(dep, flat_x, 0.0)
+    return gain.reshape(B, C, N).sum(axis=2), x
+
+
+# --------------------------------------------------------------------------------------------------
+# Tree
+
+
+def _feasible_children(
+    ctx: _Context, stage: int, r: np.ndarray, rng: np.random.Generator, max_children: int, extra=None
+) -> np.ndarray:
+    """(A, C) bool feasible joint actions at ``stage`` with ``r`` passengers left (sampled if too many)."""
+    C = ctx.C
+    key = (stage, r.tobytes())
+    if extra is None and key in ctx.child_cache:
+        return ctx.child_cache[key]
+    valid_s = ctx.valid[:, stage]
+    allowed = valid_s & (r > 0)
+    forced = allowed & (r >= ctx.nrem[:, stage])
+    free = np.flatnonzero(allowed & ~forced)
+    f = free.size
+    if f <= 20 and (1 << f) <= max_children:
+        codes = np.arange(1 << f, dtype=np.int64)
+        acts = np.broadcast_to(forced, (1 << f, C)).copy()
+        if f:
+            acts[:, free] = ((codes[:, None] >> np.arange(f)[None, :]) & 1).astype(bool)
+        acts.setflags(write=False)
+        ctx.child_cache[key] = acts
+        return acts
+    cand = [forced.copy()]
+    if extra is not None:
+        cand.append(np.asarray(extra, dtype=bool) & allowed | forced)
+    seen = {c.tobytes() for c in cand}
+    tries = 0
+    while len(cand) < max_children and tries < 20 * max_children:
+        tries += 1
+        a = forced.copy()
+        a[free] = rng.random(f) < 0.5
+        key = a.tobytes()
+        if key not in seen:
+            seen.add(key)
+            cand.append(a)
+    return np.array(cand, dtype=bool)
+
+
+class _Node:
+    """A tree node: the joint actions of ``stage`` and per-child statistics.
+
+    N and W include pending (virtual) visits of the batch being selected: a pending child counts
+    as visited at an estimate (its mean, or its parent's mean), so the batch spreads over the tree.
+    S counts scored (real) visits only.
+    """
+
+    __slots__ = (
+        "N",
+        "N_list",
+        "S",
+        "W",
+        "W_list",
+        "actions",
+        "actions_list",
+        "children",
+        "next",
+        "order",
+        "r",
+        "stage",
+        "terminal",
+        "total",
+    )
+
+    def __init__(self, ctx: _Context, stage: int, r: np.ndarray, rng, max_children: int, extra=None):
+        self.stage = stage
+        self.r = r
+        self.terminal = stage >= ctx.N
+        if self.terminal:
+            self.actions = np.zeros((0, ctx.C), dtype=bool)
+        else:
+            self.actions = _feasible_children(ctx, stage, r, rng, max_children, extra)
+        a = self.actions.shape[0]
+        self.N = np.zeros(a)
+        self.S = np.zeros(a)
+        self.W = np.zeros(a)
+        self.children: list[_Node | None] = [None] * a
+        self.order = rng.permutation(a) if a > 1 else np.zeros(a, dtype=np.int64)
+        self.next = 0
+        self.total = 0.0
+
+
+def _select(
+    root: _Node, ctx: _Context, rng, c: float, max_children: int, m: int
+) -> list[tuple[_Node, int, float]]:
+    """UCT descent adding ``m`` pending visits; expands one untried child; stops at an unscored child.
+
+    Returns the path as (node, child index, virtual value added per pending visit).
+    """
+    node = root
+    path: list[tuple[_Node, int, float]] = []
+    while not node.terminal:
+        a = node.actions.shape[0]
+        if node.next < a:
+            i = int(node.order[node.next])
+            node.next += 1
+            node.children[i] = _Node(ctx, node.stage + 1, node.r - node.actions[i], rng, max_children)
+            est = node.W.sum() / node.total if node.total > 0 else 0.0
+        else:
+            score = node.W / node.N + c * np.sqrt(math.log(node.total) / node.N)
+            i = int(score.argmax())
+            est = node.W[i] / node.N[i]
+        node.N[i] += m
+        node.W[i] += m * est
+        node.total += m
+        path.append((node, i, est))
+        if node.S[i] == 0:
+            return path
+        node = node.children[i]
+    return path
+
+
+@dataclass
+class MCTSPlanner:
+    """Batched MCTS-SSAP / MCTS-random (see module docstring)."""
+
+    rollout: str = "ssap"
+    seed: int = 0
+    iterations: int | None = None
+    time_budget: float | None = None
+    exploration: float = DEFAULT_C
+    leaves_per_batch: int = 32
+    rollouts_per_leaf: int = 16
+    max_children: int = 256
+    name: str = "mcts_ssap"
+    last_info: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.rollout not in ("ssap", "random"):
+            raise PlanningError(f"rollout: must be 'ssap' or 'random', got {self.rollout!r}") from None
+        if self.iterations is None and self.time_budget is None:
+            self.iterations = DEFAULT_ITERATIONS
+        if self.iterations is not None and self.iterations < 1:
+            raise PlanningError(f"iterations: must be >= 1, got {self.iterations}") from None
+        if self.time_budget is not None and not self.time_budget > 0:
+            raise PlanningError(f"time_budget: must be > 0, got {self.time_budget}") from None
+        if self.leaves_per_batch < 1 or self.rollouts_per_leaf < 1:
+            raise PlanningError("leaves_per_batch, rollouts_per_leaf: must be >= 1") from None
+        self._rng = np.random.default_rng(self.seed)
+        self._cache = ThresholdCache()
+        self._static: dict = {}
+
+    def _root_extra(self, ctx: _Context, state: StageState) -> np.ndarray:
+        """The per-carrier SSAP action at the root (a sampled-children candidate for large C)."""
+        j = ctx.stage
+        r = np.asarray(state.remaining, dtype=np.int64)
+        n = ctx.nrem[:, j]
+        thr = ctx.table[np.arange(ctx.C), n, r]
+        return ctx.valid[:, j] & (r > 0) & ((r >= n) | (ctx.observed[:, j] > thr))
+
+    def decide(self, problem: Problem, state: StageState) -> np.ndarray:
+        t0 = time.perf_counter()
+        ctx = _build_context(problem, state, self._cache, self._static)
+        rng = self._rng
+        C, j = ctx.C, ctx.stage
+        r0 = np.asarray(state.remaining, dtype=np.int64)
+        deployed0 = np.asarray(state.deployed, dtype=bool)
+        root = _Node(ctx, j, r0, rng, self.max_children, extra=self._root_extra(ctx, state))
+        A = root.actions.shape[0]
+        root_wc = np.zeros((A, C))
+        n_s = ctx.nrem[:, j]
+        threshold = ctx.table[np.arange(C), n_s, np.minimum(r0, ctx.table.shape[2] - 1)]
+        threshold = np.where(ctx.valid[:, j] & (r0 > 0), threshold, np.inf)
+        if A == 1:
+            self.last_info = {"threshold": threshold, "expected_reward": np.full(C, np.nan), "iterations": 0}
+            return root.actions[0].copy()
+        done = 0
+        m = self.rollouts_per_leaf
+        leaves = self.leaves_per_batch
+        last_batch = 0.0
+        while True:
+            if self.iterations is not None and done >= self.iterations:
+                break
+            elapsed = time.perf_counter() - t0
+            if self.time_budget is not None and done > 0 and elapsed + last_batch > self.time_budget:
+                break
+            want = leaves * m
+            if self.iterations is not None:
+                want = min(want, self.iterations - done)
+            nleaf = max(1, math.ceil(want / m))
+            tb = time.perf_counter()
+            paths = []
+            for _ in range(nleaf):
+                paths.append(_select(root, ctx, rng, self.exploration, self.max_children, m))
+            depth_max = max(len(p) for p in paths)
+            counts = np.full(nleaf, m)
+            counts[-1] = want - m * (nleaf - 1)
+            B = int(counts.sum())
+            imposed = np.zeros((B, C, depth_max), dtype=bool)
+            depth = np.zeros(B, dtype=np.int64)
+            row = 0
+            for path, cnt in zip(paths, counts, strict=True):
+                acts = np.array([node.actions[i] for node, i, _ in path])  # (d, C)
+                imposed[row : row + cnt, :, : len(path)] = acts.T[None]
+                depth[row : row + cnt] = len(path)
+                row += cnt
+            per_c, _ = rollout_batch(ctx, rng, imposed, depth, r0, deployed0, self.rollout)
+            value = per_c.sum(axis=1) / ctx.norm
+            row = 0
+            for path, cnt in zip(paths, counts, strict=True):
+                v = float(value[row : row + cnt].sum())
+                for node, i, est in path:
+                    node.N[i] += cnt - m
+                    node.W[i] += v - m * est
+                    node.S[i] += cnt
+                    node.total += cnt - m
+                root_wc[path[0][1]] += per_c[row : row + cnt].sum(axis=0)
+                row += cnt
+            done += B
+            last_batch = time.perf_counter() - tb
+        visited = root.S > 0
+        mean = np.where(visited, root.W / np.maximum(root.N, 1), -np.inf)
+        best = int(np.argmax(mean))
+        self.last_info = {
+            "threshold": threshold,
+            "expected_reward": root_wc[best] / max(root.S[best], 1),
+            "iterations": done,
+            "value": float(mean[best] * ctx.norm),
+            "children": A,
+        }
+        return root.actions[best].copy()
+
+
+# --------------------------------------------------------------------------------------------------
+# Faithful one-rollout-per-iteration pure-Python loop (speed and quality baseline)
+
+
+@dataclass
+class MCTSLoopPlanner:
+    """Thesis Alg. 2 as written: per iteration select (UCT), expand one child, sample one future,
+    SSAP rollout and score in pure Python, backpropagate. Same tree and rollout rules as MCTSPlanner."""
+
+    rollout: str = "ssap"
+    seed: int = 0
+    iterations: int | None = None
+    time_budget: float | None = None
+    exploration: float = DEFAULT_C
+    max_children: int = 256
+    name: str = "mcts_ssap_loop"
+    last_info: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.iterations is None and self.time_budget is None:
+            self.iterations = DEFAULT_ITERATIONS
+        self._rng = np.random.default_rng(self.seed)
+        self._cache = ThresholdCache()
+        self._static: dict = {}
+
+    def _rollout(self, ctx: _Context, path, r0, deployed0, x, table_rows) -> float:
+        C, N, j = ctx.C, ctx.N, ctx.stage
+        dep = set(deployed0)
+        r = list(r0)
+        valid = ctx.valid_list
+        nrem = ctx.nrem_list
+        rows = ctx.adj_rows
+        rnd = self._rng.random if self.rollout == "random" else None
+        for s in range(j, N):
+            d = s - j
+            imposed = path[d][0].actions_list[path[d][1]] if d < len(path) else None
+            new = []
+            for c in range(C):
+                if not valid[c][s] or r[c] <= 0:
+                    continue
+                p = c * N + s
+                if imposed is not None:
+                    go = imposed[c]
+                elif r[c] >= nrem[c][s]:
+                    go = True
+                elif rnd is not None:
+                    go = rnd() < 0.5
+                else:
+                    k = 0
+                    for q in rows[p]:
+                        if q in dep:
+                            k += 1
+                    go = x[p] / (1 + k) > table_rows[c][nrem[c][s]][r[c]]
+                if go:
+                    new.append(p)
+                    r[c] -= 1
+            dep.update(new)
+        total = 0.0
+        for p in dep:
+            k = 0
+            for q in rows[p]:
+                if q in dep:
+                    k += 1
+            total += x[p] / (1 + k)
+        return total
+
+    def decide(self, problem: Problem, state: StageState) -> np.ndarray:
+        t0 = time.perf_counter()
+        ctx = _build_context(problem, state, self._cache, self._static)
+        ctx.valid_list = ctx.valid.tolist()  # type: ignore[attr-defined]
+        ctx.nrem_list = ctx.nrem.tolist()  # type: ignore[attr-defined]
+        table_rows = ctx.table.tolist()
+        rng = self._rng
+        j = ctx.stage
+        r0 = [int(v) for v in state.remaining]
+        deployed0 = np.flatnonzero(np.asarray(state.deployed, dtype=bool).reshape(-1)).tolist()
+        root = _Node(ctx, j, np.asarray(r0), rng, self.max_children)
+        root.actions_list = root.actions.tolist()  # type: ignore[attr-defined]
+        A = root.actions.shape[0]
+        if A == 1:
+            self.last_info = {"iterations": 0}
+            return root.actions[0].copy()
+        obs = ctx.observed.reshape(-1).tolist()
+        c = self.exploration
+        done = 0
+        while True:
+            if self.iterations is not None and done >= self.iterations:
+                break
+            if self.time_budget is not None and done > 0 and time.perf_counter() - t0 > self.time_budget:
+                break
+            # selection + expansion (pure Python lists)
+            node = root
+            path = []
+            while not node.terminal and node.actions.shape[0]:
+                if node.next < len(node.actions_list):
+                    i = int(node.order[node.next])
+                    node.next += 1
+                    child = _Node(ctx, node.stage + 1, node.r - node.actions[i], rng, self.max_children)
+                    child.actions_list = child.actions.tolist()  # type: ignore[attr-defined]
+                    node.children[i] = child
+                    path.append((node, i))
+                    break
+                lt = math.log(node.total)
+                best, besti = -math.inf, 0
+                for i2, (ni, wi) in enumerate(zip(node.N_list, node.W_list, strict=True)):
+                    sc = wi / ni + c * math.sqrt(lt / ni)
+                    if sc > best:
+                        best, besti = sc, i2
+                path.append((node, besti))
+                node = node.children[besti]
+            # sample one future, rollout, score
+            x = list(obs)
+            for sampler, idx in ctx.groups:
+                vals = sampler.prior.sample(rng, idx.size).tolist()
+                for p, v in zip(idx.tolist(), vals, strict=True):
+                    x[p] = v
+            v = self._rollout(ctx, path, r0, deployed0, x, table_rows) / ctx.norm
+            for node, i in path:
+                if not hasattr(node, "N_list"):
+                    node.N_list = [0] * len(node.actions_list)
+                    node.W_list = [0.0] * len(node.actions_list)
+                node.N_list[i] += 1
+                node.W_list[i] += v
+                node.total += 1
+            done += 1
+        means = [w / n if n else -math.inf for n, w in zip(root.N_list, root.W_list, strict=True)]
+        best = int(np.argmax(means))
+        self.last_info = {"iterations": done, "value": means[best] * ctx.norm, "children": A}
+        return root.actions[best].copy()
+
+
+# --------------------------------------------------------------------------------------------------
+# Registry
+
+
+def _mcts_options(options: dict, allowed: tuple[str, ...]) -> dict:
+    out = {}
+    for key in allowed:
+        if key in options:
+            out[key] = options.pop(key)
+    if "c" in options:
+        out["exploration"] = float(options.pop("c"))
+    if options:
+        raise PlanningError(f"mcts: unknown option(s) {', '.join(sorted(options))}") from None
+    return out
+
+
+_BATCH_OPTS = ("exploration", "leaves_per_batch", "rollouts_per_leaf", "max_children")
+
+
+@register_planner("mcts_ssap")
+def _make_mcts_ssap(
+    seed: int = 0, iterations: int | None = None, time_budget: float | None = None, **options
+):
+    opts = _mcts_options(options, _BATCH_OPTS)
+    return MCTSPlanner("ssap", seed, iterations, time_budget, name="mcts_ssap", **opts)
+
+
+@register_planner("mcts_random")
+def _make_mcts_random(
+    seed: int = 0, iterations: int | None = None, time_budget: float | None = None, **options
+):
+    opts = _mcts_options(options, _BATCH_OPTS)
+    return MCTSPlanner("random", seed, iterations, time_budget, name="mcts_random", **opts)
+
+
+@register_planner("mcts_ssap_loop")
+def _make_mcts_ssap_loop(
+    seed: int = 0, iterations: int | None = None, time_budget: float | None = None, **options
+):
+    opts = _mcts_options(options, ("exploration", "max_children"))
+    return MCTSLoopPlanner("ssap", seed, iterations, time_budget, name="mcts_ssap_loop", **opts)
