@@ -26,6 +26,8 @@ from marsupial_deploy_ros.planning.errors import PlanningError
 TAIL_EPS = 1e-15
 # At most this many support points are kept; wider supports are lumped onto an evenly spaced grid.
 MAX_SUPPORT = 65_536
+# Above this mode the CMP support (sd ~ sqrt(mode / nu)) is described by its normal limit.
+CMP_EXACT_MODE = 1e9
 FAMILIES = ("poisson", "cmp", "histogram", "pmf", "normal")
 
 
@@ -134,18 +136,23 @@ class DiscretePrior:
         return hash(repr(self.to_spec()))
 
 
-def _integer_window_probs(logpmf, lo: int, hi: int) -> tuple[np.ndarray, np.ndarray]:
-    """Support lo..hi (lumped onto at most MAX_SUPPORT evenly spaced integers), normalised in log space."""
+def _integer_window_probs(logpmf, lo: int, hi: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """Support lo..hi (lumped onto at most MAX_SUPPORT evenly spaced integers), normalised in log space.
+
+    Returns (values, probs, log of the sum of the unnormalised pmf over lo..hi, estimated when lumped).
+    """
     width = hi - lo + 1
     if width <= MAX_SUPPORT:
         x = np.arange(lo, hi + 1, dtype=np.float64)
+        log_step = 0.0
     else:
         x = np.unique(np.round(np.linspace(float(lo), float(hi), MAX_SUPPORT)))
+        log_step = math.log((hi - lo) / (x.size - 1))
     logp = logpmf(x)
-    logp = logp - special.logsumexp(logp)
-    p = np.exp(logp)
+    log_z = float(special.logsumexp(logp))
+    p = np.exp(logp - log_z)
     keep = p > 0
-    return x[keep], p[keep]
+    return x[keep], p[keep], log_z + log_step
 
 
 class Poisson(DiscretePrior):
@@ -156,7 +163,7 @@ class Poisson(DiscretePrior):
         d = stats.poisson(self.lam)
         lo = int(max(0.0, d.ppf(TAIL_EPS) - 1)) if self.lam > 50 else 0
         hi = int(d.isf(TAIL_EPS)) + 1
-        x, p = _integer_window_probs(d.logpmf, lo, hi)
+        x, p, _ = _integer_window_probs(d.logpmf, lo, hi)
         super().__init__(x, p)
         self._dist = d
 
@@ -167,8 +174,43 @@ class Poisson(DiscretePrior):
         return {"family": "poisson", "lam": self.lam}
 
 
-# Above this mode the CMP support (sd ~ sqrt(mode / nu)) is described by its normal limit.
-CMP_EXACT_MODE = 1e9
+def cmp_window(lam: float, nu: float):
+    """(lo, hi, unnormalised log-pmf) of CMP(lam, nu) holding all but ~1e-17 of the mass; None when the mode
+    lam^(1/nu) exceeds CMP_EXACT_MODE (the normal limit is used there)."""
+    log_lam = math.log(lam)
+    log_mode = log_lam / nu
+    if log_mode > math.log(CMP_EXACT_MODE):
+        return None
+
+    def logpmf(x: np.ndarray) -> np.ndarray:
+        return x * log_lam - nu * special.gammaln(x + 1.0)
+
+    def at(x: int) -> float:
+        return float(logpmf(np.array([float(x)]))[0])
+
+    mode = math.floor(math.exp(log_mode)) if log_lam > 0 else 0
+    top = at(mode)
+    base = max(10, int(10 * math.sqrt(max(mode, 1) / nu)))
+    step = base
+    lo = max(0, mode - step)
+    while lo > 0 and at(lo) > top - 40:
+        step *= 2
+        lo = max(0, mode - step)
+    step = base
+    hi = mode + step
+    while at(hi) > top - 40:
+        step *= 2
+        hi = mode + step
+    return lo, hi, logpmf
+
+
+def cmp_log_normaliser(lam: float, nu: float) -> float:
+    """log Z(lam, nu) = log sum_x lam^x / (x!)^nu, by log-sum-exp over the adaptive window."""
+    window = cmp_window(lam, nu)
+    if window is None:
+        raise PlanningError(f"prior: CMP(lam={lam:g}, nu={nu:g}) mode beyond {CMP_EXACT_MODE:g}") from None
+    lo, hi, logpmf = window
+    return _integer_window_probs(logpmf, lo, hi)[2]
 
 
 class CMP(DiscretePrior):
@@ -184,10 +226,10 @@ class CMP(DiscretePrior):
     def __init__(self, lam: float, nu: float) -> None:
         self.lam = float(lam)
         self.nu = float(nu)
-        log_lam = math.log(self.lam)
-        log_mode = log_lam / self.nu
-        if log_mode > math.log(CMP_EXACT_MODE):
-            mode = math.exp(log_mode)
+        window = cmp_window(self.lam, self.nu)
+        self.log_normaliser: float | None = None  # log Z(lam, nu); None in the normal limit
+        if window is None:
+            mode = self.lam ** (1.0 / self.nu)
             mu = mode - (self.nu - 1) / (2 * self.nu)
             sd = math.sqrt(mode / self.nu)
             lo, hi = max(0.0, float(math.floor(mu - 12 * sd))), float(math.ceil(mu + 12 * sd))
@@ -195,25 +237,16 @@ class CMP(DiscretePrior):
             logp = -0.5 * ((x - mu) / sd) ** 2
             p = np.exp(logp - special.logsumexp(logp))
         else:
-            nu_, ll = self.nu, log_lam
-
-            def logpmf(x: np.ndarray) -> np.ndarray:
-                return x * ll - nu_ * special.gammaln(x + 1.0)
-
-            mode_i = math.floor(math.exp(log_mode)) if log_lam > 0 else 0
-            top = float(logpmf(np.array([float(mode_i)]))[0])
-            step = max(10, int(10 * math.sqrt(max(mode_i, 1) / self.nu)))
-            lo = max(0, mode_i - step)
-            while lo > 0 and float(logpmf(np.array([float(lo)]))[0]) > top - 40:
-                step *= 2
-                lo = max(0, mode_i - step)
-            step_hi = max(10, int(10 * math.sqrt(max(mode_i, 1) / self.nu)))
-            hi = mode_i + step_hi
-            while float(logpmf(np.array([float(hi)]))[0]) > top - 40:
-                step_hi *= 2
-                hi = mode_i + step_hi
-            x, p = _integer_window_probs(logpmf, lo, hi)
+            lo_i, hi_i, logpmf = window
+            x, p, self.log_normaliser = _integer_window_probs(logpmf, lo_i, hi_i)
         super().__init__(x, p)
+
+    def logpmf(self, x: ArrayLike) -> np.ndarray:
+        """log P(X = x) for integers x >= 0 (exact normaliser; needs the non-normal-limit regime)."""
+        x = np.asarray(x, dtype=np.float64)
+        if self.log_normaliser is None:
+            return np.asarray(self.dist.logpmf(x), dtype=np.float64)
+        return x * math.log(self.lam) - self.nu * special.gammaln(x + 1.0) - self.log_normaliser
 
     def to_spec(self) -> dict:
         return {"family": "cmp", "lam": self.lam, "nu": self.nu}

@@ -1,0 +1,52 @@
+"""`marsupial-deploy fit-prior`: fit a prior to recorded values; prints a spec usable as a scenario prior."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+import numpy as np
+
+
+def register(subparsers: Any) -> None:
+    from marsupial_deploy_ros.planning.fitting import CMP_METHODS, FIT_FAMILIES
+
+    p = subparsers.add_parser(
+        "fit-prior",
+        help="fit a Poisson / CMP / histogram prior to values from a CSV, YAML/JSON or recording",
+        description=(
+            "Fit a prior to decision-point values. FILE is a CSV (FILE.csv:COLUMN or --column), a YAML/JSON "
+            "list / {values: [...]} / scenario with observations, or a rosbag2 recording (.mcap, .db3 or "
+            "its directory; the values of the valid DecisionPoint messages)."
+        ),
+    )
+    p.add_argument("file", metavar="FILE", help="values source")
+    p.add_argument("--family", required=True, choices=FIT_FAMILIES, help="prior family to fit")
+    p.add_argument(
+        "--method",
+        choices=CMP_METHODS,
+        default="mse",
+        help="CMP only: mse = least squares to the histogram (the thesis), mle = maximum likelihood",
+    )
+    p.add_argument("--column", help="CSV column (header name or 0-based index)")
+    p.add_argument("--json", metavar="OUT", help="write the fitted prior spec as JSON to OUT ('-' = stdout)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from marsupial_deploy_ros.cli.thresholds import write_json
+    from marsupial_deploy_ros.planning.fitting import fit_prior, load_values
+
+    values = load_values(args.file, args.column)
+    prior = fit_prior(values, args.family, args.method)
+    spec = prior.to_spec()
+    if args.json:
+        write_json(spec, args.json)
+        return 0
+    import yaml
+
+    print(f"values: {values.size} (mean {float(np.mean(values)):.4f}, variance {float(np.var(values)):.4f})")
+    note = f" ({args.method})" if args.family == "cmp" else ""
+    print(f"fitted {args.family}{note}; scenario prior:")
+    print("prior: " + yaml.safe_dump(spec, default_flow_style=True, sort_keys=False, width=1 << 20).strip())
+    return 0
