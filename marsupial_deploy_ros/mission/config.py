@@ -277,27 +277,23 @@ def _parse_prior(name: str, text: str) -> Any:
 
 
 def _fit_prior(family_text: str, path: str) -> Any:
-    """Fit the family named by `family_text` to the valid values of the recording at `path`."""
-    import numpy as np
+    """Fit the family named by `family_text` (poisson, cmp, histogram) to a recording's valid values.
 
+    The same fit as ``marsupial-deploy fit-prior`` (planning.fitting.fit_prior, values_from_recording).
+    """
     from marsupial_deploy_ros.errors import USER_ERRORS
     from marsupial_deploy_ros.planning import fitting
 
     family = family_text.split(":", 1)[0].strip().lower() or "poisson"
+    if family not in getattr(fitting, "FIT_FAMILIES", ("poisson", "cmp", "histogram")):
+        raise _fail("prior", f"cannot fit family {family!r} to a recording (poisson, cmp or histogram)")
     if not Path(path).exists():
         raise _fail("prior_recording", f"no such file: {path}")
     try:
-        from marsupial_deploy_ros.recording import read_mission
-
-        mission = read_mission(path)
-        values = np.asarray(mission.values, dtype=float)
-        values = values[np.isfinite(values)]
-        if values.size == 0:
+        values = fitting.values_from_recording(path)
+        if len(values) == 0:
             raise _fail("prior_recording", f"{path} holds no valid decision-point values")
-        fitter = getattr(fitting, f"fit_{family}", None)
-        if fitter is None:
-            raise _fail("prior", f"cannot fit family {family!r} to a recording (poisson, cmp, histogram)")
-        return fitter(values)
+        return fitting.fit_prior(values, family)
     except MissionError:
         raise
     except USER_ERRORS as exc:

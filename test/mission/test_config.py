@@ -159,3 +159,43 @@ def test_fingerprint_changes_with_the_mission_not_the_timeout() -> None:
     assert make().fingerprint() == make(stage_timeout=9.0).fingerprint()
     assert make().fingerprint() != make(passengers=[2, 2]).fingerprint()
     assert make().fingerprint() != make(prior="poisson:lam=5").fingerprint()
+
+
+def _write_recording(path, values) -> None:
+    from marsupial_deploy_ros.recording import DecisionPointRecord, write_decision_points
+
+    records = [
+        DecisionPointRecord(stamp_ns=1000 + j, carrier_id="c0", stage=j, valid=True, value=float(v))
+        for j, v in enumerate(values)
+    ]
+    records.append(
+        DecisionPointRecord(stamp_ns=5000, carrier_id="c0", stage=len(values), valid=False, value=99.0)
+    )
+    write_decision_points(path, records)
+
+
+def test_prior_fitted_from_a_recording(tmp_path) -> None:
+    path = tmp_path / "points.mcap"
+    values = [2, 5, 3, 6, 4, 4]
+    _write_recording(path, values)
+    cfg = make(prior="poisson", prior_recording=str(path))
+    assert cfg.prior.mean() == pytest.approx(sum(values) / len(values))  # Poisson MLE = sample mean
+    assert cfg.fingerprint() != make().fingerprint()
+
+
+@pytest.mark.parametrize("content", [b"", b"\x89MCAP0\r\n\x00\x01", b"not a bag"])
+def test_damaged_prior_recording_is_one_line(tmp_path, content) -> None:
+    path = tmp_path / "points.mcap"
+    path.write_bytes(content)
+    with pytest.raises(MissionError) as info:
+        make(prior="poisson", prior_recording=str(path))
+    assert str(info.value).startswith("parameter 'prior_recording':") and "\n" not in str(info.value)
+
+
+def test_prior_recording_needs_a_fittable_family(tmp_path) -> None:
+    path = tmp_path / "points.mcap"
+    _write_recording(path, [1, 2, 3])
+    with pytest.raises(MissionError, match=r"^parameter 'prior':"):
+        make(prior="normal:mean=1,std=1", prior_recording=str(path))
+    with pytest.raises(MissionError, match=r"^parameter 'prior_recording':"):
+        make(prior="poisson", prior_recording=str(tmp_path / "missing.mcap"))
