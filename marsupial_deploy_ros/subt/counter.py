@@ -1,0 +1,166 @@
+"""Frontier counter: raw LiDAR recording -> per-scan frontier values -> decision points.
+
+Each carrier builds its own KnowledgeMap from its own scans (in time order). After integrating a
+scan, the value of the carrier's current position is the thesis's frontier count on the map
+known *at that moment* (what the carrier could act on). Decision points are then picked from
+this per-scan track: every `spacing` metres of travelled path (thesis chapter 3), or every
+`interval` seconds of mission time (chapter 4), invalid before a carrier starts and after it ends.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from marsupial_deploy_ros.subt.bags import Stream, odometry_positions, read_scans
+from marsupial_deploy_ros.subt.errors import SubtError
+from marsupial_deploy_ros.subt.frontiers import FrontierRule, KnowledgeMap
+
+
+@dataclass(frozen=True)
+class ValueTrack:
+    """One carrier's frontier value after each of its scans."""
+
+    carrier: str
+    stamps_ns: np.ndarray  # (K,) int64
+    positions: np.ndarray  # (K, 3) base positions
+    values: np.ndarray  # (K,) frontier counts
+
+    @property
+    def arc(self) -> np.ndarray:
+        """Distance travelled (m) at each scan."""
+        step = np.linalg.norm(np.diff(self.positions, axis=0), axis=1)
+        return np.concatenate([[0.0], np.cumsum(step)])
+
+
+def count_frontiers(
+    bag: str | Path,
+    streams: Sequence[Stream],
+    resolution: float = 0.5,
+    rule: FrontierRule | None = None,
+    sensor_height: float = 0.0,
+    max_range: float = 20.0,
+) -> list[ValueTrack]:
+    """Per-scan frontier values of every carrier of a raw recording (one map per carrier)."""
+    if not resolution > 0:
+        raise SubtError(f"resolution: must be > 0, got {resolution}") from None
+    rule = rule or FrontierRule()
+    if len({s.carrier for s in streams}) != len(streams):
+        raise SubtError("carriers: each cloud/odom pair needs its own carrier id") from None
+    odom = odometry_positions(bag, streams)
+    maps: dict[str, KnowledgeMap] = {}
+    for s in streams:
+        pos = odom[s.carrier]
+        if len(pos) == 0:
+            raise SubtError(f"bag: topic {s.odom_topic} has no messages") from None
+        reach = max_range + sensor_height + 1.0
+        box = np.concatenate([pos - reach, pos + reach])
+        maps[s.carrier] = KnowledgeMap.covering(box, resolution, margin=0.0)
+    rows: dict[str, list[tuple[int, np.ndarray, int]]] = {s.carrier: [] for s in streams}
+    for scan in read_scans(bag, streams, sensor_height):
+        km = maps[scan.carrier]
+        km.integrate(scan.sensor, scan.points)
+        rows[scan.carrier].append((scan.stamp_ns, scan.base, km.value(scan.base, rule)))
+    tracks = []
+    for s in streams:
+        got = rows[s.carrier]
+        if not got:
+            raise SubtError(f"bag: no {s.cloud_topic} cloud has an odometry pose before it") from None
+        tracks.append(
+            ValueTrack(
+                carrier=s.carrier,
+                stamps_ns=np.array([g[0] for g in got], dtype=np.int64),
+                positions=np.array([g[1] for g in got], dtype=np.float64),
+                values=np.array([g[2] for g in got], dtype=np.float64),
+            )
+        )
+    return tracks
+
+
+@dataclass(frozen=True)
+class DecisionSchedule:
+    """Decision points of several carriers as carrier-major arrays (stage j of carrier c)."""
+
+    carriers: tuple[str, ...]
+    values: np.ndarray  # (C, N) NaN where invalid
+    valid: np.ndarray  # (C, N) bool
+    positions: np.ndarray  # (C, N, 3)
+    stamps_ns: np.ndarray  # (C, N) int64
+
+
+def by_distance(track: ValueTrack, spacing: float = 2.5) -> DecisionSchedule:
+    """One carrier: a decision point at the first scan past every `spacing` metres of path (from 0)."""
+    if not spacing > 0:
+        raise SubtError(f"spacing: must be > 0, got {spacing}") from None
+    arc = track.arc
+    marks = np.arange(0.0, arc[-1] + 1e-9, spacing)
+    idx = np.unique(np.searchsorted(arc, marks - 1e-6))
+    idx = idx[idx < len(arc)]
+    return DecisionSchedule(
+        carriers=(track.carrier,),
+        values=track.values[idx][None, :],
+        valid=np.ones((1, len(idx)), dtype=bool),
+        positions=track.positions[idx][None, :, :],
+        stamps_ns=track.stamps_ns[idx][None, :],
+    )
+
+
+def by_interval(
+    tracks: Sequence[ValueTrack], interval: float = 100.0, stages: int = 19, start_ns: int | None = None
+) -> DecisionSchedule:
+    """Several carriers: stage j at mission time start + (j + 1) * interval (seconds).
+
+    A carrier's stage is valid while it is moving (its first scan <= t <= its last scan); its value
+    and position are those of its latest scan at or before t. Invalid stages keep the carrier's
+    start (before) or end (after) position and a NaN value.
+    """
+    if not interval > 0:
+        raise SubtError(f"interval: must be > 0, got {interval}") from None
+    if stages < 1:
+        raise SubtError(f"stages: must be >= 1, got {stages}") from None
+    t0 = min(int(t.stamps_ns[0]) for t in tracks) if start_ns is None else int(start_ns)
+    times = t0 + np.round((np.arange(stages) + 1) * interval * 1e9).astype(np.int64)
+    c, n = len(tracks), stages
+    values = np.full((c, n), np.nan)
+    valid = np.zeros((c, n), dtype=bool)
+    positions = np.zeros((c, n, 3))
+    for ci, tr in enumerate(tracks):
+        k = np.searchsorted(tr.stamps_ns, times, side="right") - 1
+        ok = (k >= 0) & (times <= tr.stamps_ns[-1])
+        kk = np.clip(k, 0, len(tr.stamps_ns) - 1)
+        valid[ci] = ok
+        values[ci, ok] = tr.values[kk[ok]]
+        positions[ci] = tr.positions[kk]
+    return DecisionSchedule(
+        carriers=tuple(t.carrier for t in tracks),
+        values=values,
+        valid=valid,
+        positions=positions,
+        stamps_ns=np.broadcast_to(times, (c, n)).copy(),
+    )
+
+
+def decision_records(schedule: DecisionSchedule, passengers: int | Sequence[int] = 0) -> list:
+    """DecisionPointRecord list (recording.py) for a schedule; invalid stages get value NaN."""
+    from marsupial_deploy_ros.recording import DecisionPointRecord
+
+    pas = np.broadcast_to(np.asarray(passengers, dtype=np.int64), (len(schedule.carriers),))
+    out = []
+    for ci, carrier in enumerate(schedule.carriers):
+        for j in range(schedule.values.shape[1]):
+            ok = bool(schedule.valid[ci, j])
+            out.append(
+                DecisionPointRecord(
+                    stamp_ns=int(schedule.stamps_ns[ci, j]),
+                    carrier_id=carrier,
+                    stage=j,
+                    valid=ok,
+                    value=float(schedule.values[ci, j]) if ok else float("nan"),
+                    position=tuple(float(v) for v in schedule.positions[ci, j]),
+                    passengers_remaining=int(pas[ci]),
+                )
+            )
+    return out
