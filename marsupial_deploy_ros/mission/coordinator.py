@@ -44,7 +44,8 @@ valid at a stage the scenario schedule marks     the carrier counts invalid at t
 invalid
 non-finite position                              position ignored (no conflicts from it)
 passengers_remaining != planner's count          field ignored; the planner's (journal) count rules
-carrier with no passengers left                  point recorded; command is "continue"
+                                                 (a repeat of the same disagreement is only counted)
+carrier with no passengers left                  point recorded; command is "continue" (reported once)
 ==============================================  =================================================
 
 A deployment is only ever commanded at a valid stage of a carrier with passengers left, so no
@@ -171,6 +172,7 @@ class Coordinator:
             "timeouts": 0,
         }
         self.rejected: dict[str, int] = {}
+        self._said: dict[tuple[int, str], Any] = {}  # once-per-carrier reports already made
         self.decide_seconds: list[float] = []
         self._journal: Journal | None = None
         if journal_path:
@@ -381,15 +383,24 @@ class Coordinator:
                 continue
             cid = self.carriers[c]
             if e.passengers_remaining is not None and e.passengers_remaining != int(remaining[c]):
-                self._reject(
+                pair = (e.passengers_remaining, int(remaining[c]))
+                if self._said.get((c, "mismatch")) == pair:  # the same disagreement again: count only
+                    self.rejected["passengers_remaining"] = self.rejected.get("passengers_remaining", 0) + 1
+                else:
+                    self._said[(c, "mismatch")] = pair
+                    self._reject(
+                        cid,
+                        "passengers_remaining",
+                        f"carrier says {pair[0]}, planner's count is {pair[1]} at stage {j}; the planner's "
+                        "count is used (the same disagreement again is counted, not logged)",
+                    )
+            if remaining[c] == 0 and e.valid and (c, "empty") not in self._said:
+                self._said[(c, "empty")] = j
+                self._report(
+                    "info",
                     cid,
                     "passengers_remaining",
-                    f"carrier says {e.passengers_remaining}, planner's count is {int(remaining[c])} "
-                    f"at stage {j}; the planner's count is used",
-                )
-            if remaining[c] == 0 and e.valid:
-                self._report(
-                    "info", cid, "passengers_remaining", f"no passengers left at stage {j}; continue"
+                    f"no passengers left at stage {j}; this and later points get continue",
                 )
             self._valid[c, j] = e.valid
             self._observed[c, j] = e.value if e.valid else np.nan

@@ -175,8 +175,10 @@ def test_passengers_remaining_disagreement_uses_the_planners_count() -> None:
     coord.on_point(point("c0", 0, 1.0, remaining=0), 0.0)  # carrier says 0, planner says 2
     (rep,) = reports_for(coord, "passengers_remaining")
     assert "planner's count is 2" in rep.message
-    feed_stage(coord, 1, [1.0])
-    feed_stage(coord, 2, [1.0])
+    coord.on_point(point("c0", 1, 1.0, remaining=0), 1.0)  # the same disagreement again
+    assert reports_for(coord, "passengers_remaining") == []  # counted, not logged again
+    assert coord.status()["rejected"]["passengers_remaining"] == 2
+    coord.on_point(point("c0", 2, 1.0, remaining=0), 2.0)
     assert coord.deployments.sum() == 2  # planner's count, and never more than the payload
 
 
