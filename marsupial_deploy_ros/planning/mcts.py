@@ -86,7 +86,7 @@ def _build_context(problem: Problem, state: StageState, cache: ThresholdCache, s
                 pts = np.arange(C) * N + s
                 sub = adjacency[pts]
                 q = np.flatnonzero(sub.any(axis=0))
-                stage_q.append((q, sub[:, q].astype(np.float32)) if q.size else (q, None))
+                stage_q.append((q, sp.csr_matrix(sub[:, q].astype(np.float32))) if q.size else (q, None))
         else:
             adj, rows_list, stage_q = None, [[] for _ in range(C * N)], [(np.zeros(0, int), None)] * N
         distinct: dict[int, object] = {}
@@ -153,11 +153,12 @@ class _sampler:
 
 
 def sample_futures(ctx: _Context, rng: np.random.Generator, batch: int) -> np.ndarray:
-    """(B, C, N) values: observed at stages <= j, sampled from the priors after j."""
-    x = np.broadcast_to(ctx.observed.reshape(1, -1), (batch, ctx.C * ctx.N)).copy()
+    """(C*N, B) values, point-major: observed at stages <= j, sampled from the priors after j."""
+    x = np.empty((ctx.C * ctx.N, batch))
+    x[:] = ctx.observed.reshape(-1, 1)
     for sampler, idx in ctx.groups:
-        x[:, idx] = sampler(rng, (batch, idx.size))
-    return x.reshape(batch, ctx.C, ctx.N)
+        x[idx] = sampler(rng, (idx.size, batch))
+    return x
 
 
 def rollout_batch(
@@ -170,48 +171,52 @@ def rollout_batch(
     policy: str,
     x: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Run B rollouts from stage j; rows b apply ``imposed[b, :, d]`` at stage j + d for d < depth[b].
+    """Run B rollouts from stage j; rollout b applies ``imposed[d, :, b]`` at stage j + d, d < depth[b].
 
-    Returns (per-carrier reward (B, C), values (B, C, N)). ``deployed0`` (C, N) = past deployments.
+    Arrays are point-major (point p = c * N + s first, rollout last) so per-stage rows are contiguous.
+    ``x`` (C*N, B) values (sampled when None); ``deployed0`` (C, N) = past deployments.
+    Returns (per-carrier reward (B, C), x (C*N, B)).
     """
-    B, C, N, j = imposed.shape[0], ctx.C, ctx.N, ctx.stage
+    B, C, N, j = depth.shape[0], ctx.C, ctx.N, ctx.stage
     if x is None:
         x = sample_futures(ctx, rng, B)
-    flat_x = x.reshape(B, C * N)
-    dep = np.broadcast_to(deployed0.reshape(1, C * N), (B, C * N)).copy()
-    r = np.broadcast_to(remaining.reshape(1, C), (B, C)).astype(np.int64)
-    cidx = np.arange(C)
-    cols = cidx * N
+    dep = np.empty((C * N, B), dtype=bool)
+    dep[:] = np.asarray(deployed0, dtype=bool).reshape(-1, 1)
+    dep[(np.arange(C)[:, None] * N + np.arange(j, N)[None, :]).reshape(-1)] = False
+    r = np.empty((C, B), dtype=np.int64)
+    r[:] = np.asarray(remaining, dtype=np.int64).reshape(C, 1)
+    cidx = np.arange(C)[:, None]
+    rows0 = np.arange(C) * N
     for s in range(j, N):
         d = s - j
         valid_s = ctx.valid[:, s]
         if not valid_s.any():
             continue
-        n_s = ctx.nrem[:, s]
-        allowed = valid_s[None, :] & (r > 0)
-        forced = allowed & (r >= n_s[None, :])
-        xs = flat_x[:, cols + s]
+        rows = rows0 + s
+        n_s = ctx.nrem[:, s][:, None]
+        allowed = valid_s[:, None] & (r > 0)
         if policy == "ssap":
+            xs = x[rows]
             q, m = ctx.stage_q[s]
             if m is not None:
-                k = dep[:, q].astype(np.float32) @ m.T
-                xs = xs / (1.0 + k)
-            thr = ctx.table[cidx[None, :], n_s[None, :], r]
-            act = allowed & (forced | (xs > thr))
+                xs = xs / (1.0 + m @ dep[q].astype(np.float32))
+            act = allowed & ((r >= n_s) | (xs > ctx.table[cidx, n_s, r]))
         else:
-            act = allowed & (forced | (rng.random((B, C)) < 0.5))
-        if d < imposed.shape[2]:
+            act = allowed & ((r >= n_s) | (rng.random((C, B)) < 0.5))
+        if d < imposed.shape[0]:
             use = depth > d
-            if use.any():
-                act = np.where(use[:, None], imposed[:, :, d], act)
-        dep[:, cols + s] = act
-        r = r - act
+            if use.all():
+                act = imposed[d]
+            elif use.any():
+                act = np.where(use[None, :], imposed[d], act)
+        dep[rows] = act
+        r -= act
     if ctx.adj is not None:
-        k_all = np.asarray((ctx.adj @ dep.T.astype(np.float32)).T)
-        gain = np.where(dep, flat_x / (1.0 + k_all), 0.0)
+        k_all = ctx.adj @ dep.astype(np.float32)
+        gain = np.where(dep, x / (1.0 + k_all), 0.0)
     else:
-        gain = np.where(dep, flat_x, 0.0)
-    return gain.reshape(B, C, N).sum(axis=2), x
+        gain = np.where(dep, x, 0.0)
+    return gain.reshape(C, N, B).sum(axis=1).T, x
 
 
 # --------------------------------------------------------------------------------------------------
@@ -220,12 +225,18 @@ def rollout_batch(
 
 def _feasible_children(
     ctx: _Context, stage: int, r: np.ndarray, rng: np.random.Generator, max_children: int, extra=None
-) -> np.ndarray:
-    """(A, C) bool feasible joint actions at ``stage`` with ``r`` passengers left (sampled if too many)."""
+) -> tuple[np.ndarray, tuple | None]:
+    """Feasible joint actions at ``stage`` with ``r`` passengers left.
+
+    Returns (actions (A, C) bool, None) when there are at most ``max_children`` of them (all
+    enumerated), else (first candidates, (forced, free, seen)) for lazily sampled children: the
+    forced-only action, ``extra`` (if given), then distinct uniformly random feasible actions drawn
+    one at a time as the node expands (see ``_Node.sample_child``).
+    """
     C = ctx.C
     key = (stage, r.tobytes())
     if extra is None and key in ctx.child_cache:
-        return ctx.child_cache[key]
+        return ctx.child_cache[key], None
     valid_s = ctx.valid[:, stage]
     allowed = valid_s & (r > 0)
     forced = allowed & (r >= ctx.nrem[:, stage])
@@ -238,21 +249,13 @@ def _feasible_children(
             acts[:, free] = ((codes[:, None] >> np.arange(f)[None, :]) & 1).astype(bool)
         acts.setflags(write=False)
         ctx.child_cache[key] = acts
-        return acts
+        return acts, None
     cand = [forced.copy()]
     if extra is not None:
-        cand.append(np.asarray(extra, dtype=bool) & allowed | forced)
-    seen = {c.tobytes() for c in cand}
-    tries = 0
-    while len(cand) < max_children and tries < 20 * max_children:
-        tries += 1
-        a = forced.copy()
-        a[free] = rng.random(f) < 0.5
-        key = a.tobytes()
-        if key not in seen:
-            seen.add(key)
-            cand.append(a)
-    return np.array(cand, dtype=bool)
+        e = (np.asarray(extra, dtype=bool) & allowed) | forced
+        if e.tobytes() != cand[0].tobytes():
+            cand.append(e)
+    return np.array(cand, dtype=bool), (forced, free, {c.tobytes() for c in cand})
 
 
 class _Node:
@@ -260,7 +263,8 @@ class _Node:
 
     N and W include pending (virtual) visits of the batch being selected: a pending child counts
     as visited at an estimate (its mean, or its parent's mean), so the batch spreads over the tree.
-    S counts scored (real) visits only.
+    S counts scored (real) visits only. Sampled nodes (too many joint actions) grow their action
+    list by one distinct random feasible action per expansion, up to ``max_children``.
     """
 
     __slots__ = (
@@ -271,7 +275,9 @@ class _Node:
         "W_list",
         "actions",
         "actions_list",
+        "cap",
         "children",
+        "lazy",
         "next",
         "order",
         "r",
@@ -285,17 +291,45 @@ class _Node:
         self.r = r
         self.terminal = stage >= ctx.N
         if self.terminal:
-            self.actions = np.zeros((0, ctx.C), dtype=bool)
+            self.actions, self.lazy = np.zeros((0, ctx.C), dtype=bool), None
         else:
-            self.actions = _feasible_children(ctx, stage, r, rng, max_children, extra)
-        a = self.actions.shape[0]
+            self.actions, self.lazy = _feasible_children(ctx, stage, r, rng, max_children, extra)
+        if self.lazy is None:
+            a = self.actions.shape[0]
+            self.order = rng.permutation(a) if a > 1 else np.zeros(a, dtype=np.int64)
+        else:
+            a = max_children
+            self.actions = np.concatenate([self.actions, np.zeros((a - len(self.actions), ctx.C), bool)])
+            self.order = np.arange(a)
+            self.lazy = (*self.lazy, len(self.lazy[2]))  # (forced, free, seen, filled)
+        self.cap = a
         self.N = np.zeros(a)
         self.S = np.zeros(a)
         self.W = np.zeros(a)
         self.children: list[_Node | None] = [None] * a
-        self.order = rng.permutation(a) if a > 1 else np.zeros(a, dtype=np.int64)
         self.next = 0
         self.total = 0.0
+
+    def sample_child(self, i: int, rng) -> bool:
+        """Make sure sampled row ``i`` holds a distinct feasible action; False when none is found
+        (the node then keeps the ``i`` children it has)."""
+        forced, free, seen, filled = self.lazy
+        if i < filled:
+            return True
+        for _ in range(64):
+            a = forced.copy()
+            a[free] = rng.random(free.size) < 0.5
+            key = a.tobytes()
+            if key not in seen:
+                seen.add(key)
+                self.actions[i] = a
+                self.lazy = (forced, free, seen, filled + 1)
+                return True
+        self.cap = i
+        self.actions = self.actions[:i]
+        self.N, self.S, self.W = self.N[:i], self.S[:i], self.W[:i]
+        self.children = self.children[:i]
+        return False
 
 
 def _select(
@@ -307,9 +341,8 @@ def _select(
     """
     node = root
     path: list[tuple[_Node, int, float]] = []
-    while not node.terminal:
-        a = node.actions.shape[0]
-        if node.next < a:
+    while not node.terminal and node.cap:
+        if node.next < node.cap and (node.lazy is None or node.sample_child(node.next, rng)):
             i = int(node.order[node.next])
             node.next += 1
             node.children[i] = _Node(ctx, node.stage + 1, node.r - node.actions[i], rng, max_children)
@@ -374,7 +407,7 @@ class MCTSPlanner:
         r0 = np.asarray(state.remaining, dtype=np.int64)
         deployed0 = np.asarray(state.deployed, dtype=bool)
         root = _Node(ctx, j, r0, rng, self.max_children, extra=self._root_extra(ctx, state))
-        A = root.actions.shape[0]
+        A = root.cap
         root_wc = np.zeros((A, C))
         n_s = ctx.nrem[:, j]
         threshold = ctx.table[np.arange(C), n_s, np.minimum(r0, ctx.table.shape[2] - 1)]
@@ -385,16 +418,22 @@ class MCTSPlanner:
         done = 0
         m = self.rollouts_per_leaf
         leaves = self.leaves_per_batch
-        last_batch = 0.0
+        per_rollout = None  # measured seconds per rollout (time budgets size the batches with it)
         while True:
             if self.iterations is not None and done >= self.iterations:
-                break
-            elapsed = time.perf_counter() - t0
-            if self.time_budget is not None and done > 0 and elapsed + last_batch > self.time_budget:
                 break
             want = leaves * m
             if self.iterations is not None:
                 want = min(want, self.iterations - done)
+            if self.time_budget is not None:
+                left = 0.97 * self.time_budget - (time.perf_counter() - t0)
+                if per_rollout is None:
+                    want = min(want, 2 * m)  # a small first batch calibrates the cost
+                else:
+                    fit = int(0.5 * left / per_rollout)
+                    if done > 0 and fit < min(m, want):
+                        break
+                    want = min(want, max(fit, 1))
             nleaf = max(1, math.ceil(want / m))
             tb = time.perf_counter()
             paths = []
@@ -404,12 +443,12 @@ class MCTSPlanner:
             counts = np.full(nleaf, m)
             counts[-1] = want - m * (nleaf - 1)
             B = int(counts.sum())
-            imposed = np.zeros((B, C, depth_max), dtype=bool)
+            imposed = np.zeros((depth_max, C, B), dtype=bool)
             depth = np.zeros(B, dtype=np.int64)
             row = 0
             for path, cnt in zip(paths, counts, strict=True):
                 acts = np.array([node.actions[i] for node, i, _ in path])  # (d, C)
-                imposed[row : row + cnt, :, : len(path)] = acts.T[None]
+                imposed[: len(path), :, row : row + cnt] = acts[:, :, None]
                 depth[row : row + cnt] = len(path)
                 row += cnt
             per_c, _ = rollout_batch(ctx, rng, imposed, depth, r0, deployed0, self.rollout)
@@ -425,7 +464,7 @@ class MCTSPlanner:
                 root_wc[path[0][1]] += per_c[row : row + cnt].sum(axis=0)
                 row += cnt
             done += B
-            last_batch = time.perf_counter() - tb
+            per_rollout = (time.perf_counter() - tb) / B
         visited = root.S > 0
         mean = np.where(visited, root.W / np.maximum(root.N, 1), -np.inf)
         best = int(np.argmax(mean))
@@ -434,7 +473,7 @@ class MCTSPlanner:
             "expected_reward": root_wc[best] / max(root.S[best], 1),
             "iterations": done,
             "value": float(mean[best] * ctx.norm),
-            "children": A,
+            "children": root.next,
         }
         return root.actions[best].copy()
 
