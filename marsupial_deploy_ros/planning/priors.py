@@ -300,12 +300,12 @@ class Normal:
         with np.errstate(invalid="ignore"):
             z_lo = (lo - mu) / sg
             h_lo = mu + np.where(
-                np.isneginf(lo), 0.0, (lo - mu) * special.ndtr(z_lo) + sg * _phi(np.nan_to_num(z_lo))
+                np.isneginf(lo), 0.0, (lo - mu) * special.ndtr(z_lo) + sg * _phi(z_lo)
             )
             h_lo = np.where(np.isposinf(lo), lo, h_lo)
             z_hi = (mu - hi) / sg
             s_hi = np.where(
-                np.isposinf(hi), 0.0, (mu - hi) * special.ndtr(z_hi) + sg * _phi(np.nan_to_num(z_hi))
+                np.isposinf(hi), 0.0, (mu - hi) * special.ndtr(z_hi) + sg * _phi(z_hi)
             )
             s_hi = np.where(np.isneginf(hi), np.inf, s_hi)
             out = h_lo - s_hi
@@ -336,6 +336,8 @@ class Normal:
 
 
 def _phi(z: np.ndarray) -> np.ndarray:
+    """Standard normal density; +-inf and NaN (from infinite bounds, masked by the caller) give 0."""
+    z = np.clip(np.nan_to_num(z, nan=0.0), -40.0, 40.0)
     return np.exp(-0.5 * z * z) / math.sqrt(2 * math.pi)
 
 
