@@ -197,6 +197,13 @@ def histogram_spec(values: np.ndarray) -> dict:
     return {"family": "histogram", "values": [float(x) for x in v]}
 
 
+def team_prior(singles: dict[str, np.ndarray]) -> dict:
+    """Per carrier: the histogram of the *other* carriers' values (inter-robot transfer)."""
+    if len(singles) == 1:
+        return {c: histogram_spec(v) for c, v in singles.items()}
+    return {c: histogram_spec(np.concatenate([v for o, v in singles.items() if o != c])) for c in singles}
+
+
 def run(
     scan: str | Path,
     waypoints: str | Path,
@@ -279,20 +286,17 @@ def run(
     mcap = out / f"{name}.mcap"
     write_decision_points(mcap, decision_records(team, config.passengers_team))
     files.append(mcap)
-    pooled = np.concatenate([s.values[0] for s in singles.values()])
+    prior = team_prior({c: s.values[0] for c, s in singles.items()})
     comment = (
         f"SubT Alpha, {len(carriers)} carriers with staggered starts: a decision point every "
         f"{config.interval:g} s of mission time, {config.stages} stages, overlaps by the "
         f"{config.conflict_radius:g} m rule; observations = {mcap.name}.\n"
-        "Prior: histogram of all carriers' one-carrier (2.5 m) recordings.\n"
+        "Prior per carrier: histogram of the other carriers' one-carrier (2.5 m) recordings.\n"
         f"Data: {PROVENANCE}. Regenerate: marsupial-deploy subt-recordings (docs/sections/subt.md)."
     )
     path = scen_dir / f"{name}.yaml"
     write_scenario(
-        path,
-        scenario_dict(
-            team, name, config.passengers_team, histogram_spec(pooled), config.conflict_radius, comment
-        ),
+        path, scenario_dict(team, name, config.passengers_team, prior, config.conflict_radius, comment)
     )
     files.append(path)
     timings["write"] = time.perf_counter() - t
