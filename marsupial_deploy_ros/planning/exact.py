@@ -1,0 +1,338 @@
+"""Bayes-optimal multi-carrier deployment by memoised expectimax (small discrete instances).
+
+The thesis's MCTS-SSAP is open-loop; this module computes the *closed-loop* optimum exactly, so it
+can serve as the test oracle and the reference of the optimality benchmark (issue 6).
+
+State at the start of stage t: (t, passengers remaining per carrier, the *active* deployments).
+A deployment is active while it still has a conflicting point at a stage >= t, because only then
+can its reward x / (1 + k) still change. Each active entry is (point, value, k so far), with k the
+number of deployed conflicting points seen so far. A deployment's reward is banked at the stage of
+its last conflicting point (or at once when it has none). Every deployed neighbour of a new
+deployment is necessarily still active (the new point is a later neighbour of it), so the k of a
+new deployment is computed exactly from the active set plus the same-stage deployments.
+
+At each stage the joint observation of the valid carriers is enumerated over the product of their
+discrete supports (vectorised in numpy); the joint action maximises immediate banked reward plus the
+memoised continuation. Priors are discrete; a support larger than ``max_support`` (default 10) is
+truncated to its ``max_support`` most probable values and renormalised (the exact value is then the
+optimum *for the truncated prior*; instances.py builds pmf priors that need no truncation).
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from marsupial_deploy_ros.planning.errors import PlanningError
+
+MAX_SUPPORT = 10
+MAX_STATES = 2_000_000
+MAX_CELLS = 2_000_000
+
+
+def truncate_support(values: np.ndarray, probs: np.ndarray, max_support: int = MAX_SUPPORT):
+    """Keep the ``max_support`` most probable support points (sorted by value), renormalised."""
+    values = np.asarray(values, dtype=float)
+    probs = np.asarray(probs, dtype=float)
+    keep = probs > 0
+    values, probs = values[keep], probs[keep]
+    if values.size == 0:
+        raise PlanningError("prior.support: empty support") from None
+    if values.size > max_support:
+        top = np.sort(np.argsort(-probs, kind="stable")[:max_support])
+        values, probs = values[top], probs[top]
+    order = np.argsort(values, kind="stable")
+    return values[order], probs[order] / probs.sum()
+
+
+@dataclass
+class ExactSolver:
+    """Memoised expectimax on plain arrays, vectorised over the values of the active deployments.
+
+    valid (C, N) bool schedule; passengers (C,) int; supports[c][j] = (values, probs) for valid
+    points (None elsewhere); adjacency (C*N, C*N) bool with point index p = c*N + j.
+
+    The memo maps a *structure* (stage, remaining, ((point, k), ...)) to an array of values with
+    one axis per active point (over that point's support), so the many value combinations of the
+    active deployments are handled in one numpy pass.
+    """
+
+    valid: np.ndarray
+    passengers: np.ndarray
+    supports: Sequence[Sequence[tuple[np.ndarray, np.ndarray] | None]]
+    adjacency: np.ndarray
+    max_states: int = MAX_STATES
+    max_cells: int = MAX_CELLS
+
+    def __post_init__(self) -> None:
+        self.valid = np.asarray(self.valid, dtype=bool)
+        self.passengers = np.asarray(self.passengers, dtype=np.int64)
+        self.adjacency = np.asarray(self.adjacency, dtype=bool)
+        c_count, n_stages = self.valid.shape
+        self.C, self.N = c_count, n_stages
+        if self.adjacency.shape != (c_count * n_stages, c_count * n_stages):
+            raise PlanningError("conflicts.adjacency: shape must be (C*N, C*N)") from None
+        self._nvalid = np.zeros((c_count, n_stages + 1), dtype=np.int64)
+        for t in range(n_stages - 1, -1, -1):
+            self._nvalid[:, t] = self._nvalid[:, t + 1] + self.valid[:, t]
+        self._nbrs = [
+            tuple(int(q) for q in np.flatnonzero(self.adjacency[p])) for p in range(c_count * n_stages)
+        ]
+        self._memo: dict = {}
+        self.peak_cells = 0
+
+    def _vals(self, p: int) -> np.ndarray:
+        return self.supports[p // self.N][p % self.N][0]
+
+    def _alive(self, q: int, t: int, remaining) -> bool:
+        """Can point q still be deployed after stage t, given passengers remaining?"""
+        c, j = divmod(q, self.N)
+        return j > t and bool(self.valid[c, j]) and remaining[c] > 0
+
+    def _actions(self, t: int, remaining) -> list[tuple[int, ...]]:
+        """Feasible joint actions at stage t as sorted tuples of deploying carriers."""
+        forced, free = [], []
+        for c in range(self.C):
+            if not self.valid[c, t] or remaining[c] <= 0:
+                continue
+            (forced if remaining[c] >= self._nvalid[c, t] else free).append(c)
+        out = []
+        for size in range(len(free) + 1):
+            for sub in itertools.combinations(free, size):
+                out.append(tuple(sorted(forced + list(sub))))
+        return out
+
+    def _q_arrays(self, t: int, remaining: tuple[int, ...], active: tuple, fixed: dict | None = None):
+        """Q(action) arrays over (active value axes..., observation axes...) at stage t.
+
+        ``fixed`` maps an observing carrier to one support index: its axis then has length 1
+        (used to chunk big stages and to evaluate one actual observation in decide).
+        """
+        fixed = fixed or {}
+        obs = [c for c in range(self.C) if self.valid[c, t] and remaining[c] > 0]
+        m = len(active)
+        act_sizes = [len(self._vals(p)) for p, _ in active]
+        obs_sizes = [1 if c in fixed else len(self.supports[c][t][0]) for c in obs]
+        shape = tuple(act_sizes + obs_sizes)
+        ndim = len(shape)
+        cells = int(np.prod(shape)) if shape else 1
+        self.peak_cells = max(self.peak_cells, cells)
+        active_points = {p for p, _ in active}
+        out = []
+
+        def along(vec, axis):
+            return vec.reshape([-1 if a == axis else 1 for a in range(ndim)])
+
+        def obs_vals(c):
+            vals = self.supports[c][t][0]
+            return vals[fixed[c] : fixed[c] + 1] if c in fixed else vals
+
+        for deploy in self._actions(t, remaining):
+            rem = list(remaining)
+            for c in deploy:
+                rem[c] -= 1
+            new_points = {c * self.N + t for c in deploy}
+            q = np.zeros([1] * ndim)
+            child_items = []  # (point, k, axis in the full array, fixed index or None)
+            for i, (p, k) in enumerate(active):
+                k2 = k + sum(1 for nb in self._nbrs[p] if nb in new_points)
+                if any(self._alive(nb, t, rem) for nb in self._nbrs[p]):
+                    child_items.append((p, k2, i, None))
+                else:
+                    q = q + along(self._vals(p) / (1.0 + k2), i)
+            for c in deploy:
+                p = c * self.N + t
+                k = sum(1 for nb in self._nbrs[p] if nb in active_points or (nb in new_points and nb != p))
+                if any(self._alive(nb, t, rem) for nb in self._nbrs[p]):
+                    child_items.append((p, k, m + obs.index(c), fixed.get(c)))
+                else:
+                    q = q + along(obs_vals(c) / (1.0 + k), m + obs.index(c))
+            child_items.sort(key=lambda item: item[0])
+            child = self.value(t + 1, tuple(rem), tuple((p, k) for p, k, _, _ in child_items))
+            if child_items:
+                for pos, (_, _, _, idx) in enumerate(child_items):
+                    if idx is not None:
+                        child = child[(slice(None),) * pos + (slice(idx, idx + 1),)]
+                axes = [a for _, _, a, _ in child_items]
+                child = np.transpose(child, np.argsort(axes))
+                full = [1] * ndim
+                for a in axes:
+                    full[a] = shape[a]
+                child = child.reshape(full)
+            out.append((deploy, q + child))
+        return obs, shape, out
+
+    def _stage_value(self, t: int, remaining, active, fixed: dict) -> np.ndarray:
+        """E over the unfixed observations of max_a Q, chunking on observations when too big."""
+        obs = [c for c in range(self.C) if self.valid[c, t] and remaining[c] > 0]
+        sizes = [len(self._vals(p)) for p, _ in active]
+        sizes += [1 if c in fixed else len(self.supports[c][t][0]) for c in obs]
+        free = [c for c in obs if c not in fixed]
+        if int(np.prod(sizes)) > self.max_cells and free:
+            c = free[0]
+            probs = self.supports[c][t][1]
+            total = None
+            for i, pr in enumerate(probs):
+                part = pr * self._stage_value(t, remaining, active, {**fixed, c: i})
+                total = part if total is None else total + part
+            return total
+        obs, shape, qs = self._q_arrays(t, remaining, active, fixed)
+        best = qs[0][1]
+        for _, q in qs[1:]:
+            best = np.maximum(best, q)
+        best = np.broadcast_to(best, shape)
+        for i in range(len(obs) - 1, -1, -1):  # expectation over observation axes (always the last)
+            c = obs[i]
+            best = best[..., 0] if c in fixed else best @ self.supports[c][t][1]
+        return best
+
+    def value(self, t: int, remaining: tuple[int, ...], active: tuple) -> np.ndarray:
+        """Expected final reward from the start of stage t, one axis per active deployment."""
+        if t >= self.N:
+            if active:  # cannot happen: actives finalise when no neighbour is alive
+                raise PlanningError("exact: active deployment after the last stage") from None
+            return np.zeros(())
+        key = (t, remaining, active)
+        hit = self._memo.get(key)
+        if hit is not None:
+            return hit
+        if len(self._memo) >= self.max_states:
+            raise PlanningError(f"exact: more than max_states={self.max_states} states") from None
+        result = np.array(self._stage_value(t, remaining, active, {}), dtype=float)
+        self._memo[key] = result
+        return result
+
+    def initial_value(self) -> float:
+        """Bayes-optimal expected reward of the whole mission."""
+        return float(self.value(0, tuple(int(r) for r in self.passengers), ()))
+
+    def active_from_history(self, t: int, remaining, deployed: np.ndarray) -> tuple:
+        """Active (point, k) entries at the start of stage t from the past deployments."""
+        deployed = np.asarray(deployed, dtype=bool)
+        points = [c * self.N + j for c in range(self.C) for j in range(t) if deployed[c, j]]
+        dep = set(points)
+        active = []
+        for p in points:
+            if any(self._alive(nb, t - 1, remaining) for nb in self._nbrs[p]):
+                active.append((p, sum(1 for nb in self._nbrs[p] if nb in dep)))
+        return tuple(sorted(active))
+
+    def q_at(self, t: int, remaining, active: tuple, observed: np.ndarray):
+        """[(deploying carriers, Q)] at stage t for the observed values (C, N)."""
+        remaining = tuple(int(r) for r in remaining)
+        obs = [c for c in range(self.C) if self.valid[c, t] and remaining[c] > 0]
+        fixed = {c: self._index(c * self.N + t, observed[c, t]) for c in obs}
+        _, shape, qs = self._q_arrays(t, remaining, active, fixed)
+        index = tuple(self._index(p, observed[p // self.N, p % self.N]) for p, _ in active)
+        index += (0,) * len(obs)
+        return [(deploy, float(np.broadcast_to(q, shape)[index])) for deploy, q in qs]
+
+    def _index(self, p: int, x: float) -> int:
+        hit = np.flatnonzero(self._vals(p) == x)
+        if hit.size == 0:
+            raise KeyError(p)
+        return int(hit[0])
+
+
+# -- Problem adapter and planner ------------------------------------------------------------------
+def solver_for(problem, valid: np.ndarray | None = None, max_support: int = MAX_SUPPORT) -> ExactSolver:
+    """Build an ExactSolver from a planning Problem (discrete priors only)."""
+    valid = np.asarray(problem.valid if valid is None else valid, dtype=bool)
+    c_count, n_stages = valid.shape
+    supports: list[list] = []
+    for c in range(c_count):
+        row = []
+        for j in range(n_stages):
+            if not valid[c, j]:
+                row.append(None)
+                continue
+            prior = problem.priors[c][j]
+            if not getattr(prior, "discrete", False):
+                raise PlanningError(
+                    f"prior: exact needs a discrete prior (carrier {problem.carriers[c]}, stage {j})"
+                ) from None
+            row.append(truncate_support(*prior.support(), max_support=max_support))
+        supports.append(row)
+    return ExactSolver(valid, np.asarray(problem.passengers), supports, problem.conflicts.adjacency)
+
+
+def exact_value(problem, max_support: int = MAX_SUPPORT) -> float:
+    """Bayes-optimal expected mission reward of ``problem`` (priors truncated to ``max_support``)."""
+    return solver_for(problem, max_support=max_support).initial_value()
+
+
+_CACHE: list[tuple[object, bytes, int, ExactSolver]] = []  # (problem, valid bytes, max_support, solver)
+_CACHE_SIZE = 4
+
+
+def cached_solver(problem, valid: np.ndarray, max_support: int = MAX_SUPPORT) -> ExactSolver:
+    """A solver shared by every ExactPlanner on the same problem and schedule (evaluate makes a fresh
+    planner per trial; the memo of the Bayes-optimal values is the same for all of them)."""
+    key = np.asarray(valid, dtype=bool).tobytes()
+    for i, (prob, vkey, ms, solver) in enumerate(_CACHE):
+        if prob is problem and vkey == key and ms == max_support:
+            _CACHE.append(_CACHE.pop(i))
+            return solver
+    solver = solver_for(problem, valid=valid, max_support=max_support)
+    _CACHE.append((problem, key, max_support, solver))
+    del _CACHE[:-_CACHE_SIZE]
+    return solver
+
+
+class ExactPlanner:
+    """Online planner that plays the Bayes-optimal policy (memoised values shared across trials).
+
+    An observed value outside the (truncated) support of its prior is not covered by the memo; the
+    planner then raises PlanningError (use the untruncated pmf priors of instances.py).
+    """
+
+    name = "exact"
+
+    def __init__(self, max_support: int = MAX_SUPPORT) -> None:
+        self.max_support = int(max_support)
+        self.last_info: dict = {}
+
+    def decide(self, problem, state) -> np.ndarray:
+        start = time.perf_counter()
+        valid = np.asarray(state.valid, dtype=bool)
+        solver = cached_solver(problem, valid, self.max_support)
+        t = int(state.stage)
+        remaining = tuple(int(r) for r in state.remaining)
+        active = solver.active_from_history(t, remaining, state.deployed)
+        try:
+            results = solver.q_at(t, remaining, active, np.asarray(state.observed, dtype=float))
+        except KeyError as exc:
+            c, j = divmod(int(exc.args[0]), solver.N)
+            raise PlanningError(
+                f"observed[{problem.carriers[c]}][{j}]: value outside the exact solver's prior support"
+            ) from None
+        deploy, q = max(results, key=lambda item: item[1])
+        action = np.zeros(solver.C, dtype=bool)
+        action[list(deploy)] = True
+        self.last_info = {
+            "expected_reward": float(q),
+            "states": len(solver._memo),
+            "seconds": time.perf_counter() - start,
+        }
+        return action
+
+
+def _register() -> None:
+    try:
+        from marsupial_deploy_ros.planning.planner import register_planner
+    except ImportError:  # planner registry not written yet
+        return
+
+    @register_planner("exact")
+    def _factory(seed: int = 0, iterations: int | None = None, time_budget: float | None = None, **options):
+        bad = sorted(set(options) - {"max_support"})
+        if bad:
+            raise PlanningError(f"{bad[0]}: unknown option for exact (known: max_support)") from None
+        return ExactPlanner(**options)
+
+
+_register()
