@@ -271,10 +271,21 @@ def oracle_solve(
             dfs(i + 1)
         remaining_conf[c] += 1
 
+    # Incumbent: top-D raw values per carrier (feasible; exact when nothing conflicts).
+    greedy = np.zeros((C, N), dtype=bool)
+    for c in range(C):
+        stages = np.flatnonzero(valid[c])
+        if passengers[c] > stages.size:
+            raise PlanningError(
+                f"passengers[{problem.carriers[c]}]: {passengers[c]} but only {stages.size} valid stages"
+            ) from None
+        greedy[c, stages[np.argsort(-x[c, stages], kind="stable")[: passengers[c]]]] = True
+    greedy_value = set_reward(x, greedy, adj)
+    best["value"] = greedy_value - 1e-9
     chosen_set: set[int] = set()
     dfs(0)
     if best["set"] is None:
-        raise PlanningError("oracle: no feasible deployment set found within the budget") from None
+        return OracleResult(greedy, greedy_value, not exhausted[0], nodes[0])
     deployed = np.zeros((C, N), dtype=bool)
     for i in best["set"]:
         c, j = cpoints[i]

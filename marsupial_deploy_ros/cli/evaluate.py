@@ -1,0 +1,152 @@
+"""`marsupial-deploy evaluate`: run a planner on a scenario's trials and score it (with conflicts).
+
+Trials are the scenario's observations (one mapping = one trial); when ``--trials K`` asks for
+more, the rest are sampled from the priors with ``--seed`` and echoed in the JSON. Trial i runs a
+fresh planner seeded ``seed + i`` through ``planning.evaluation`` (the same stepping as the node).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from typing import Any
+
+import numpy as np
+
+from marsupial_deploy_ros.planning.errors import PlanningError
+
+
+def _pos_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _int(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+
+
+def _pos_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a number > 0, got {text!r}")
+    return value
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "evaluate",
+        help="evaluate a deployment planner on a scenario file",
+        description=(
+            "Run ALG on the scenario's observation trials (sampling more from the prior with --seed when "
+            "--trials asks for more) and report the mean reward with conflicts, its standard error, and "
+            "each trial's deployments."
+        ),
+    )
+    p.add_argument("scenario", metavar="SCENARIO", help="scenario YAML or JSON file")
+    p.add_argument(
+        "--algorithm", "-a", required=True, metavar="ALG", help="planner name (e.g. mcts_ssap, ssap)"
+    )
+    p.add_argument(
+        "--trials",
+        type=_pos_int,
+        metavar="K",
+        help="number of trials (default: the scenario's observation trials, or 10 when it has none)",
+    )
+    p.add_argument("--seed", type=_int, default=0, help="seed for sampled trials and planners (default 0)")
+    budget = p.add_mutually_exclusive_group()
+    budget.add_argument("--iterations", type=_pos_int, metavar="I", help="MCTS iterations per decision")
+    budget.add_argument("--time-budget", type=_pos_float, metavar="SECONDS", help="seconds per decision")
+    p.add_argument("--workers", type=_pos_int, default=1, help="processes for trials (default 1)")
+    p.add_argument("--json", metavar="OUT", help="write JSON to OUT ('-' = stdout) instead of the summary")
+    p.set_defaults(func=run)
+
+
+def _none_nan(v: float) -> float | int | None:
+    if np.isnan(v):
+        return None
+    return int(v) if float(v).is_integer() else float(v)
+
+
+def build_trials(scenario, count: int | None, seed: int) -> list[np.ndarray]:
+    """The scenario's trials, first ``count`` of them, topped up with trials sampled with ``seed``."""
+    from marsupial_deploy_ros.planning.evaluation import sample_trials
+
+    given = list(scenario.trials or [])
+    if count is None:
+        count = len(given) or 10
+    trials = given[:count]
+    if len(trials) < count:
+        trials += sample_trials(scenario.problem, count - len(trials), seed)
+    return trials
+
+
+def result_to_json(problem, result) -> dict:
+    """The contract JSON: algorithm, mean_reward, sem, trials [{observations, deployments, reward}]."""
+    ids = problem.carriers
+    return {
+        "algorithm": result.algorithm,
+        "mean_reward": result.mean_reward,
+        "sem": result.sem,
+        "trials": [
+            {
+                "observations": {cid: [_none_nan(v) for v in t.observations[c]] for c, cid in enumerate(ids)},
+                "deployments": [
+                    [ids[int(c)], int(j)] for c, j in zip(*np.nonzero(t.deployments), strict=True)
+                ],
+                "reward": t.reward,
+            }
+            for t in result.trials
+        ],
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    from marsupial_deploy_ros.cli.thresholds import write_json
+    from marsupial_deploy_ros.planning.evaluation import evaluate
+    from marsupial_deploy_ros.planning.planner import make_planner
+    from marsupial_deploy_ros.planning.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    problem = scenario.problem
+    # Check the algorithm name and budget before sampling anything.
+    make_planner(args.algorithm, seed=args.seed, iterations=args.iterations, time_budget=args.time_budget)
+    trials = build_trials(scenario, args.trials, args.seed)
+    if not trials:
+        raise PlanningError("trials: nothing to evaluate") from None
+    result = evaluate(
+        problem,
+        args.algorithm,
+        trials,
+        seed=args.seed,
+        iterations=args.iterations,
+        time_budget=args.time_budget,
+        workers=args.workers,
+    )
+    if args.json:
+        write_json(result_to_json(problem, result), args.json)
+        return 0
+    ids = problem.carriers
+    print(f"scenario   {scenario.source}")
+    print(f"algorithm  {result.algorithm}")
+    print(f"trials     {len(result.trials)} (seed {args.seed})")
+    print(f"reward     {result.mean_reward:.4f} +- {result.sem:.4f} (mean +- SEM, with conflicts)")
+    seconds = [s for t in result.trials for s in t.decide_seconds]
+    if seconds:
+        print(f"decide     median {1e3 * float(np.median(seconds)):.2f} ms, max {1e3 * max(seconds):.2f} ms")
+    for i, t in enumerate(result.trials[:20]):
+        deps = ", ".join(f"{ids[int(c)]}@{int(j)}" for c, j in zip(*np.nonzero(t.deployments), strict=True))
+        print(f"  trial {i:3d}  reward {t.reward:9.3f}  deployments {deps}")
+    if len(result.trials) > 20:
+        print(f"  ... {len(result.trials) - 20} more trials (use --json for all)")
+    return 0

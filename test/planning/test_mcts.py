@@ -1,0 +1,144 @@
+"""MCTS-SSAP: feasibility, no look-ahead, reproducibility, rollout scoring, conflict avoidance, and the
+batched search against the faithful one-rollout-per-iteration loop."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from marsupial_deploy_ros.planning import mcts
+from marsupial_deploy_ros.planning.baselines import ThresholdCache
+from marsupial_deploy_ros.planning.conflicts import Conflicts
+from marsupial_deploy_ros.planning.evaluation import mean_sem, run_trial, sample_trials, stage_state
+from marsupial_deploy_ros.planning.planner import make_planner
+from marsupial_deploy_ros.planning.priors import Pmf, Poisson
+from marsupial_deploy_ros.planning.problem import Problem, feasible_joint_actions
+
+
+def instance(seed=0, C=3, N=6, D=2, n_overlaps=4, valid=None):
+    rng = np.random.default_rng(seed)
+    overlaps = []
+    for _ in range(n_overlaps):
+        cs = rng.choice(C, int(rng.integers(2, C + 1)), replace=False)
+        overlaps.append([[int(c), int(rng.integers(N))] for c in cs])
+    return Problem.stationary(C, D, N, Poisson(4.0), Conflicts.from_overlaps(overlaps, C, N), valid=valid)
+
+
+@pytest.mark.parametrize("algorithm", ["mcts_ssap", "mcts_random", "mcts_ssap_loop"])
+def test_payloads_and_invalid_stages(algorithm):
+    valid = np.ones((3, 6), dtype=bool)
+    valid[0, :2] = False  # late start
+    valid[2, 4:] = False  # early finish
+    prob = instance(valid=valid)
+    for i, obs in enumerate(sample_trials(prob, 3, seed=1)):
+        obs = obs.copy()
+        obs[1, 3] = np.nan  # carrier 1 stalls at stage 3 (not in the schedule)
+        res = run_trial(prob, make_planner(algorithm, seed=i, iterations=300), obs)
+        assert res.deployments.sum(axis=1).tolist() == [2, 2, 2]
+        assert not np.any(res.deployments & np.isnan(obs))
+
+
+def test_no_look_ahead():
+    prob = instance(seed=2)
+    obs = sample_trials(prob, 1, seed=3)[0]
+    other = obs.copy()
+    j = 2
+    other[:, j + 1 :] = np.random.default_rng(9).poisson(8.0, other[:, j + 1 :].shape)
+    a = run_trial(prob, make_planner("mcts_ssap", seed=5, iterations=500), obs)
+    b = run_trial(prob, make_planner("mcts_ssap", seed=5, iterations=500), other)
+    assert np.array_equal(a.deployments[:, : j + 1], b.deployments[:, : j + 1])
+
+
+def test_seeded_reproducible():
+    prob = instance(seed=4)
+    obs = sample_trials(prob, 1, seed=4)[0]
+    runs = [run_trial(prob, make_planner("mcts_ssap", seed=7, iterations=400), obs) for _ in range(2)]
+    assert np.array_equal(runs[0].deployments, runs[1].deployments)
+
+
+def test_root_children_are_the_feasible_joint_actions():
+    prob = instance(seed=5, C=4)
+    obs = sample_trials(prob, 1, seed=5)[0]
+    state = stage_state(prob, obs, np.zeros((4, 6), dtype=bool), 0)
+    ctx = mcts._build_context(prob, state, ThresholdCache(), {})
+    acts, lazy = mcts._feasible_children(ctx, 0, state.remaining, np.random.default_rng(0), 256)
+    assert lazy is None
+    want = feasible_joint_actions(prob, state)
+    assert sorted(map(tuple, acts.tolist())) == sorted(map(tuple, want.tolist()))
+
+
+def test_rollout_reward_equals_conflict_reward():
+    """The vectorised rollout's score equals Conflicts.reward_batch on the same deployments."""
+    prob = instance(seed=6, C=3, N=6, D=2, n_overlaps=6)
+    obs = sample_trials(prob, 1, seed=6)[0]
+    state = stage_state(prob, obs, np.zeros((3, 6), dtype=bool), 0)
+    ctx = mcts._build_context(prob, state, ThresholdCache(), {})
+    rng = np.random.default_rng(0)
+    B = 64
+    x = mcts.sample_futures(ctx, rng, B)
+    per_c, _ = mcts.rollout_batch(
+        ctx, rng, np.zeros((0, 3, B), bool), np.zeros(B, int), state.remaining, state.deployed, "ssap", x
+    )
+    # Replay the SSAP rollout independently, one trajectory at a time.
+    for b in range(B):
+        vals = x[:, b].reshape(3, 6)
+        dep = np.zeros((3, 6), dtype=bool)
+        r = np.array(prob.passengers)
+        for s in range(6):
+            for c in range(3):
+                n = 6 - s
+                if r[c] == 0:
+                    continue
+                k = sum(
+                    1
+                    for c2 in range(3)
+                    for s2 in range(s)
+                    if dep[c2, s2] and prob.conflicts.adjacency[c * 6 + s, c2 * 6 + s2]
+                )
+                th = prob.thresholds(c).table[n, r[c]]
+                if r[c] >= n or vals[c, s] / (1 + k) > th:
+                    dep[c, s] = True
+                    r[c] -= 1
+        assert per_c[b].sum() == pytest.approx(prob.conflicts.reward(vals, dep))
+
+
+def test_avoids_an_obvious_conflict():
+    """Two carriers, one passenger each, two stages; both see 10 now at conflicting points and the
+    future is worth 1: deploying both earns 10/2 + 10/2 = 10, one now and one later 10 + 1 = 11.
+    Per-carrier SSAP deploys both; MCTS-SSAP deploys exactly one."""
+    one = Pmf([1], [1.0])
+    conf = Conflicts.from_overlaps([[[0, 0], [1, 0]]], 2, 2)
+    prob = Problem.stationary(2, 1, 2, one, conf)
+    obs = np.array([[10.0, 1.0], [10.0, 1.0]])
+    ssap = run_trial(prob, make_planner("ssap"), obs)
+    assert ssap.deployments[:, 0].tolist() == [True, True] and ssap.reward == 10
+    for alg in ("mcts_ssap", "mcts_random", "mcts_ssap_loop"):
+        res = run_trial(prob, make_planner(alg, seed=0, iterations=200), obs)
+        assert res.deployments[:, 0].sum() == 1 and res.reward == 11
+
+
+def test_large_carrier_count_samples_children():
+    C, N = 20, 8
+    prob = Problem.stationary(C, 2, N, Poisson(4.0))
+    obs = sample_trials(prob, 1, seed=0)[0]
+    state = stage_state(prob, obs, np.zeros((C, N), dtype=bool), 0)
+    planner = make_planner("mcts_ssap", seed=0, iterations=2000, max_children=64)
+    action = planner.decide(prob, state)
+    assert action.shape == (C,)
+    assert planner.last_info["children"] <= 64
+    assert planner.last_info["threshold"].shape == (C,)
+    assert planner.last_info["expected_reward"].shape == (C,)
+
+
+def test_batched_matches_faithful_loop_quality():
+    """Same instance, same observation trials: the batched search is not worse than the faithful
+    loop beyond noise (paired difference within 3 standard errors, or better)."""
+    prob = instance(seed=11, C=2, N=5, D=1, n_overlaps=3)
+    trials = sample_trials(prob, 24, seed=12)
+    diffs = []
+    for i, obs in enumerate(trials):
+        a = run_trial(prob, make_planner("mcts_ssap", seed=i, iterations=1500), obs).reward
+        b = run_trial(prob, make_planner("mcts_ssap_loop", seed=i, iterations=1500), obs).reward
+        diffs.append(a - b)
+    mean, sem = mean_sem(diffs)
+    assert mean >= -3 * max(sem, 1e-9) - 1e-9
