@@ -119,11 +119,35 @@ class _FastClip:
         # interp clamps: H(-inf) -> H(lo_all) = mean, S(+inf) -> S(hi_all) = 0, exactly what we want.
         return _interp(lo, self.xs, self.hs) - _interp(hi, self.xs, self.ss)
 
-    def step(self, prev: np.ndarray, out: np.ndarray) -> None:
-        """out[1:] = E[clip(X, prev[1:], prev[:-1])], row without -inf: lo + S(lo) - S(hi), one interp."""
-        s = _interp(prev, self.xs, self.ss)
-        np.add(prev[1:], s[1:], out=out[1:])
-        np.subtract(out[1:], s[:-1], out=out[1:])
+
+def _tail(table: np.ndarray, by_remaining: list, fast: dict, start: int, stop: int) -> None:
+    """Rows n = start..stop (no -inf left): table[n+1, 1:] = E[clip(X_n, table[n, 1:], table[n, :-1])].
+
+    The hot loop: one interp per row for discrete priors (lo + S(lo) - S(hi)), pre-made row views.
+    """
+    rows = list(table)
+    lo = list(table[:, 1:])
+    add, sub = np.add, np.subtract
+    d = np.empty(table.shape[1] - 1)
+    first = by_remaining[start]
+    if all(p is first for p in by_remaining[start : stop + 1]) and id(first) in fast:
+        clip = fast[id(first)]
+        xs, ss = clip.xs, clip.ss
+        for n in range(start, stop + 1):
+            s = _interp(rows[n], xs, ss)
+            sub(s[1:], s[:-1], out=d)
+            add(lo[n], d, out=lo[n + 1])
+        return
+    for n in range(start, stop + 1):
+        p = by_remaining[n]
+        clip = fast.get(id(p))
+        if clip is not None:
+            s = _interp(rows[n], clip.xs, clip.ss)
+            sub(s[1:], s[:-1], out=d)
+            add(lo[n], d, out=lo[n + 1])
+        else:
+            prev = rows[n]
+            lo[n + 1][:] = p.expect_clip(prev[1:], prev[:-1])
 
 
 def compute_thresholds(prior: Prior | Sequence[Prior], stages: int, passengers: int) -> Thresholds:
@@ -157,22 +181,25 @@ def compute_thresholds(prior: Prior | Sequence[Prior], stages: int, passengers: 
     # Rows 0..N+1: row N+1 is only needed for values[N, .].
     table = np.full((n_max + 2, r_max + 1), -np.inf)
     table[:, 0] = np.inf
-    for n in range(1, n_max + 1):
+    head = min(n_max, r_max)  # rows n <= R still hold -inf (forced) entries
+    for n in range(1, head + 1):
         p = by_remaining[n]
         clip = fast.get(id(p))
-        prev, nxt = table[n], table[n + 1]
-        if n > r_max and clip is not None:
-            clip.step(prev, nxt)  # the hot path: no -inf left in the row
-            continue
         f = clip if clip is not None else p.expect_clip  # type: ignore[union-attr]
-        nxt[1:] = f(prev[1:], prev[:-1])
-        if n <= r_max:  # r >= n + 1 are forced (-inf); E[clip(X, -inf, -inf)] is not meaningful.
-            nxt[n + 1 :] = -np.inf
-    # values[n, r] = sum_{r'=1..min(r, n)} table[n+1, r'].
-    finite = np.where(np.isfinite(table[1:, 1:]), table[1:, 1:], 0.0)
+        prev, nxt = table[n], table[n + 1]
+        nxt[1 : n + 1] = f(prev[1 : n + 1], prev[:n])  # r >= n + 1 stay -inf (forced)
+    if n_max > head:
+        _tail(table, by_remaining, fast, head + 1, n_max)
+    # values[n, r] = sum_{r'=1..min(r, n)} table[n+1, r'] (-inf entries, r' > n, count 0).
     values = np.zeros((n_max + 1, r_max + 1))
-    values[:, 1:] = np.cumsum(finite, axis=1)
-    return Thresholds(table=table[: n_max + 1].copy(), values=values)
+    top = table[1 : head + 2, 1:]
+    values[: head + 1, 1:] = np.cumsum(np.where(np.isfinite(top), top, 0.0), axis=1)
+    if n_max > head:
+        np.cumsum(table[head + 2 :, 1:], axis=1, out=values[head + 1 :, 1:])
+    out = table[: n_max + 1]
+    out.flags.writeable = False
+    values.flags.writeable = False
+    return Thresholds(table=out, values=values)
 
 
 def policy_deploy(thresholds: Thresholds, x: ArrayLike, n: ArrayLike, r: ArrayLike) -> bool | np.ndarray:
