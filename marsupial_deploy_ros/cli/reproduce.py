@@ -1,0 +1,56 @@
+"""`marsupial-deploy reproduce`: the thesis's Figs. 3.3/3.4/4.2/4.3 as PNG plots + Markdown/JSON tables."""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from pathlib import Path
+from typing import Any
+
+from marsupial_deploy_ros.cli.evaluate import _int, _pos_int
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "reproduce",
+        help="reproduce the thesis's simulated comparisons (Figs. 3.3, 3.4, 4.2, 4.3)",
+        description=(
+            "Run every algorithm of the thesis's Poisson experiments on shared observation trials and write "
+            "PNG plots, results.md and results.json to --out. Defaults are the thesis's sizes."
+        ),
+    )
+    p.add_argument("--figures", default="3.3,3.4,4.2,4.3", help="comma list of 3.3, 3.4, 4.2, 4.3")
+    p.add_argument(
+        "--trials", type=_pos_int, help="trials per point for every figure (default 150 ch. 3, 50 ch. 4)"
+    )
+    p.add_argument("--iterations", type=_pos_int, default=10_000, help="MCTS iterations per stage (10000)")
+    p.add_argument("--overlaps", default="0-20", help="Fig. 4.2 overlap counts, e.g. '0-20' or '0-20:2'")
+    p.add_argument("--carriers", default="2-6", help="Fig. 4.3 carrier counts (default 2-6)")
+    p.add_argument("--workers", type=_pos_int, default=1, help="worker processes (default 1)")
+    p.add_argument("--seed", type=_int, default=0, help="seed (default 0)")
+    p.add_argument("--out", default="out/reproduce", help="output directory (default out/reproduce)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from marsupial_deploy_ros.planning import reproduce as rp
+
+    settings = rp.Settings(
+        figures=rp.parse_figures(args.figures),
+        iterations=args.iterations,
+        overlaps=rp.parse_grid(args.overlaps, "--overlaps", 0),
+        carriers=rp.parse_grid(args.carriers, "--carriers", 1),
+        seed=args.seed,
+        workers=args.workers,
+    )
+    if args.trials:
+        settings.trials_ch3 = settings.trials_ch4 = args.trials
+    results = rp.run(settings, progress=not args.no_progress)
+    command = "marsupial-deploy reproduce " + shlex.join(sys.argv[2:] if len(sys.argv) > 2 else [])
+    files = rp.write_outputs(results, Path(args.out), command.strip())
+    print(rp.markdown(results, command.strip()))
+    for f in files:
+        print(f"wrote {f}")
+    return 0
