@@ -1,0 +1,76 @@
+"""`marsupial-deploy benchmark`: speed (planning.benchmark) and optimality (planning.optimality)."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+from typing import Any
+
+from marsupial_deploy_ros.cli.evaluate import _int, _pos_int
+
+
+def _optimality_module():
+    try:
+        return importlib.import_module("marsupial_deploy_ros.planning.optimality")
+    except ModuleNotFoundError as exc:
+        if exc.name == "marsupial_deploy_ros.planning.optimality":
+            return None
+        raise
+
+
+def _speed_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--decisions", type=_pos_int, default=20, help="decisions timed per planner (20)")
+    p.add_argument(
+        "--quality-trials", type=_pos_int, default=10, help="trials for the reward comparison (10)"
+    )
+    p.add_argument("--iterations", type=_pos_int, default=10_000, help="MCTS iterations per decision (10000)")
+    p.add_argument("--seed", type=_int, default=0, help="seed (0)")
+    p.add_argument("--json", metavar="OUT", help="also write the measured figures as JSON ('-' = stdout)")
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser("benchmark", help="speed and optimality benchmarks (make bench)")
+    sub = p.add_subparsers(dest="benchmark", required=True, metavar="WHICH")
+    s = sub.add_parser("speed", help="thresholds, batched vs faithful MCTS, 20-carrier scale")
+    _speed_args(s)
+    s.set_defaults(func=run_speed)
+    opt = _optimality_module()
+    o = sub.add_parser("optimality", help="planners against the exact Bayes optimum (planning.optimality)")
+    if opt is not None:
+        opt.add_arguments(o)
+    o.set_defaults(func=run_optimality)
+    a = sub.add_parser("all", help="speed, then optimality (default options)")
+    _speed_args(a)
+    a.set_defaults(func=run_all)
+
+
+def run_speed(args: argparse.Namespace) -> int:
+    from marsupial_deploy_ros.cli.thresholds import write_json
+    from marsupial_deploy_ros.planning.benchmark import speed
+
+    rep = speed(args.decisions, args.quality_trials, args.iterations, args.seed)
+    if args.json != "-":
+        print(rep.table())
+    if args.json:
+        write_json({"rows": [r.__dict__ for r in rep.rows], "data": rep.data}, args.json)
+    return 0
+
+
+def run_optimality(args: argparse.Namespace) -> int:
+    opt = _optimality_module()
+    if opt is None:
+        print("benchmark optimality: marsupial_deploy_ros.planning.optimality is not available")
+        return 1
+    return int(opt.run(args) or 0)
+
+
+def run_all(args: argparse.Namespace) -> int:
+    status = run_speed(args)
+    opt = _optimality_module()
+    if opt is None:
+        print("benchmark optimality: marsupial_deploy_ros.planning.optimality is not available")
+        return status or 1
+    parser = argparse.ArgumentParser(prog="marsupial-deploy benchmark optimality")
+    opt.add_arguments(parser)
+    print()
+    return status or int(opt.run(parser.parse_args([])) or 0)
