@@ -1,0 +1,26 @@
+# deploy_planner parameters (ROS 2 params-file format):
+#   deploy_planner --ros-args --params-file config/planner.yaml
+#   ros2 run marsupial_deploy_ros deploy_planner --ros-args --params-file config/planner.yaml
+# Without `scenario`, carrier_ids / passengers / num_stages / prior describe the mission; with
+# `scenario: config/scenarios/<name>.yaml` the scenario fixes them (leave them out then).
+deploy_planner:
+  ros__parameters:
+    carrier_ids: [c0, c1, c2]
+    passengers: [3, 3, 3]          # per carrier (one value = every carrier)
+    num_stages: 10
+    prior: "poisson:lam=4"         # or cmp:lam=3,nu=0.7, normal:mean=1,std=2, ...
+    prior_recording: ""            # fit the family of `prior` to this recording's values instead
+    algorithm: mcts_ssap           # mcts_ssap | mcts_random | ssap | random | rollout_ssap | exact
+    iterations: 2000               # MCTS iterations per decision (0 = planner default)
+    time_budget: 0.0               # seconds per decision (0 = none; iterations keep it deterministic)
+    exploration: 0.0               # MCTS exploration constant (0 = planner default)
+    conflict_radius: 2.0           # points closer than this (m) overlap
+    overlaps: ""                   # or explicit overlaps, e.g. "[[[c0, 3], [c1, 4]]]"
+    scenario: ""
+    stage_timeout: 5.0             # s; a carrier missing then counts invalid for that stage
+    seed: 0
+    journal: ""                    # append-only journal for restart recovery, e.g. /tmp/planner.journal
+    tick_period: 0.1
+    diagnostics_period: 1.0
+    exit_when_finished: false
+    frame_id: map

@@ -1,0 +1,15 @@
+# decision_point_replay parameters (ROS 2 params-file format):
+#   decision_point_replay --ros-args --params-file config/replay.yaml
+decision_point_replay:
+  ros__parameters:
+    bag: marsupial_deploy_ros/data/demo_synthetic.mcap   # .mcap / .db3 file or rosbag2 directory
+    output: out/deploy_commands.mcap                      # commands received ("" = not written)
+    mode: lockstep                 # lockstep | clock
+    rate: 1.0                      # clock mode speed factor (0 = as fast as possible)
+    start_stage: 0                 # resume from this stage
+    allow_partial: false           # replay the readable part of a damaged recording
+    wait_for_subscribers: 10.0     # s to wait for the planner's subscriptions
+    lockstep_timeout: 30.0         # s to wait for one stage's commands
+    drain_timeout: 10.0            # s to wait for outstanding commands at the end
+    restamp: true                  # stamp points with the current time
+    track_passengers: true         # passengers_remaining from the commands received

@@ -1,0 +1,527 @@
+"""deploy_planner: the centralized deployment planner node (a thin rclpy adapter over mission/).
+
+Subscribes ``/<carrier_id>/decision_point`` (DecisionPoint) for every configured carrier, feeds the
+points to `mission.coordinator.Coordinator` (stage aggregation, validation, stage_timeout,
+decisions through planning.evaluation.decide_stage, journal) and publishes what it returns as
+DeployCommand on ``/<carrier_id>/deploy_command``. Also publishes ``/diagnostics``
+(DiagnosticArray: the mission status plus one entry per rejected point or warning) and
+``/deploy_planner/markers`` (MarkerArray: decision points and deployments, for RViz).
+
+Parameters: every entry of `mission.config.PARAMETERS` (see config/planner.yaml) plus the node's
+own `NODE_PARAMETERS`. They come from ``--ros-args --params-file FILE`` / ``-p name:=value`` as
+usual, or from a plain ``--params-file FILE`` (same ROS params-file format) without ROS args.
+A bad configuration prints one line and exits with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from marsupial_deploy_ros.recording import (
+    DeployCommandRecord,
+    decision_point_topic,
+    deploy_command_topic,
+    fill_command,
+    point_from_msg,
+)
+
+NODE_NAME = "deploy_planner"
+MARKERS_TOPIC = "/deploy_planner/markers"
+DIAGNOSTICS_TOPIC = "/diagnostics"
+
+
+@dataclass(frozen=True)
+class NodeParameter:
+    """A parameter of the node itself (not of the mission configuration)."""
+
+    name: str
+    default: Any
+    description: str
+
+
+NODE_PARAMETERS: tuple[NodeParameter, ...] = (
+    NodeParameter("tick_period", 0.1, "seconds between stage_timeout checks"),
+    NodeParameter("diagnostics_period", 1.0, "seconds between /diagnostics status messages"),
+    NodeParameter("exit_when_finished", False, "shut down (exit 0) once every stage is decided"),
+    NodeParameter("frame_id", "map", "frame of the RViz markers"),
+)
+
+
+class ConfigError(Exception):
+    """A parameters file or node parameter is unusable (one line)."""
+
+
+# --------------------------------------------------------------------------- parameters
+
+
+def load_params_file(path: str | Path, node_name: str = NODE_NAME) -> dict[str, Any]:
+    """Parameters for `node_name` from a ROS 2 params file (``/**`` entries first, then the node's).
+
+    The format is the one ``--ros-args --params-file`` reads::
+
+        deploy_planner:
+          ros__parameters:
+            carrier_ids: [c0, c1]
+    """
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except OSError as exc:
+        raise ConfigError(f"params file {path}: cannot read ({exc.strerror})") from None
+    except yaml.YAMLError as exc:
+        first = str(exc).splitlines()[0] if str(exc) else "invalid YAML"
+        raise ConfigError(f"params file {path}: not YAML ({first})") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"params file {path}: expected a mapping of node names")
+    merged: dict[str, Any] = {}
+    for key in ("/**", node_name, "/" + node_name):
+        section = data.get(key)
+        if section is None:
+            continue
+        if not isinstance(section, dict) or not isinstance(section.get("ros__parameters", {}), dict):
+            raise ConfigError(f"params file {path}: '{key}' must hold a 'ros__parameters' mapping")
+        merged.update(section.get("ros__parameters") or {})
+    if not merged and not any(k in data for k in ("/**", node_name, "/" + node_name)):
+        raise ConfigError(f"params file {path}: no '{node_name}: ros__parameters:' section")
+    return merged
+
+
+def split_parameters(params: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """(mission parameters for config_from_parameters, node parameters with defaults filled in)."""
+    node_names = {p.name for p in NODE_PARAMETERS}
+    mission = {k: v for k, v in params.items() if k not in node_names}
+    node = {p.name: params.get(p.name, p.default) for p in NODE_PARAMETERS}
+    for p in NODE_PARAMETERS:
+        value = node[p.name]
+        if isinstance(p.default, bool):
+            if not isinstance(value, bool):
+                raise ConfigError(f"parameter '{p.name}': expected true or false, got {value!r}")
+        elif isinstance(p.default, float):
+            if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+                raise ConfigError(f"parameter '{p.name}': expected a number, got {value!r}")
+            if value <= 0:
+                raise ConfigError(f"parameter '{p.name}': must be > 0, got {value}")
+            node[p.name] = float(value)
+        elif isinstance(p.default, str) and not isinstance(value, str):
+            raise ConfigError(f"parameter '{p.name}': expected a string, got {value!r}")
+    return mission, node
+
+
+def mission_config(params: Mapping[str, Any]) -> tuple[Any, dict[str, Any]]:
+    """Validated (PlannerConfig, node parameters) from a parameter dict; MissionError/ConfigError."""
+    from marsupial_deploy_ros.mission.config import config_from_parameters
+
+    mission, node = split_parameters(params)
+    return config_from_parameters(mission), node
+
+
+# --------------------------------------------------------------------------- message conversion
+
+
+def point_in_from_msg(msg: Any) -> Any:
+    """DecisionPoint message -> mission.coordinator.PointIn."""
+    from marsupial_deploy_ros.mission.coordinator import PointIn
+
+    r = point_from_msg(msg)
+    return PointIn(
+        carrier_id=r.carrier_id,
+        stage=r.stage,
+        valid=r.valid,
+        value=r.value,
+        position=r.position,
+        passengers_remaining=r.passengers_remaining,
+        stamp_ns=r.stamp_ns,
+    )
+
+
+def command_record(cmd: Any, stamp_ns: int) -> DeployCommandRecord:
+    """mission.coordinator.CommandOut -> DeployCommandRecord (stamped)."""
+    return DeployCommandRecord(
+        stamp_ns=int(stamp_ns),
+        carrier_id=cmd.carrier_id,
+        stage=int(cmd.stage),
+        deploy=bool(cmd.deploy),
+        value=float(cmd.value),
+        threshold=float(cmd.threshold),
+        expected_reward=float(cmd.expected_reward),
+        algorithm=str(cmd.algorithm),
+    )
+
+
+def command_msg(cmd: Any, stamp_ns: int) -> Any:
+    """mission.coordinator.CommandOut -> marsupial_deploy_msgs/DeployCommand."""
+    from marsupial_deploy_msgs.msg import DeployCommand
+
+    return fill_command(DeployCommand(), command_record(cmd, stamp_ns))
+
+
+def status_values(status: Mapping[str, Any]) -> list[tuple[str, str]]:
+    """Flatten Coordinator.status() into (key, value) pairs for a DiagnosticStatus."""
+    pairs: list[tuple[str, str]] = [
+        ("stage", str(status.get("stage"))),
+        ("num_stages", str(status.get("num_stages"))),
+        ("finished", str(status.get("finished"))),
+        ("algorithm", str(status.get("algorithm"))),
+    ]
+    for cid, info in (status.get("carriers") or {}).items():
+        pairs.append((f"{cid}.remaining", str(info.get("remaining"))))
+        pairs.append((f"{cid}.deployed_stages", str(info.get("deployed_stages"))))
+        pairs.append((f"{cid}.lost", str(info.get("lost"))))
+    for key, value in (status.get("counters") or {}).items():
+        pairs.append((f"counters.{key}", str(value)))
+    for key, value in (status.get("rejected") or {}).items():
+        pairs.append((f"rejected.{key}", str(value)))
+    seconds = status.get("last_decide_seconds")
+    if seconds is not None:
+        pairs.append(("last_decide_seconds", f"{seconds:.6f}"))
+    return pairs
+
+
+def qos_points(num_stages: int) -> Any:
+    """Reliable, volatile, keep-last deep enough for a whole mission per carrier."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=max(100, 2 * int(num_stages)),
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.VOLATILE,
+    )
+
+
+def qos_commands(num_stages: int) -> Any:
+    """Reliable, transient-local (late joiners get the mission's commands), keep-last >= stages."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=max(100, 2 * int(num_stages)),
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    )
+
+
+# --------------------------------------------------------------------------- the node
+
+
+def _make_node_class() -> type:
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    from marsupial_deploy_msgs.msg import DecisionPoint, DeployCommand
+    from rcl_interfaces.msg import ParameterDescriptor
+    from rclpy.node import Node
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    from marsupial_deploy_ros.mission.config import PARAMETERS
+    from marsupial_deploy_ros.mission.coordinator import Coordinator
+
+    levels = {"info": DiagnosticStatus.OK, "warning": DiagnosticStatus.WARN, "error": DiagnosticStatus.ERROR}
+
+    class PlannerNode(Node):
+        """deploy_planner; `overrides` are parameters given without ROS args (plain params file)."""
+
+        def __init__(self, overrides: Mapping[str, Any] | None = None, **node_kwargs: Any) -> None:
+            from rclpy.parameter import Parameter
+
+            given = [Parameter(k, value=v) for k, v in (overrides or {}).items()]
+            kwargs = dict(node_kwargs)
+            kwargs["parameter_overrides"] = list(kwargs.get("parameter_overrides") or []) + given
+            kwargs.setdefault("allow_undeclared_parameters", False)
+            kwargs.setdefault("automatically_declare_parameters_from_overrides", False)
+            super().__init__(NODE_NAME, **kwargs)
+            params: dict[str, Any] = {}
+            for p in (*PARAMETERS, *NODE_PARAMETERS):
+                desc = ParameterDescriptor(description=p.description, dynamic_typing=True)
+                params[p.name] = self.declare_parameter(p.name, p.default, desc).value
+            # a parameter given but unknown to us (typo) must not pass silently
+            known = set(params)
+            overrides_now = getattr(self, "_parameter_overrides", {})
+            unknown = sorted(set(overrides_now) - known - {"use_sim_time"})
+            if unknown:
+                params[unknown[0]] = overrides_now[unknown[0]].value
+            self.config, self.options = mission_config(params)
+            self.coordinator = Coordinator(self.config, journal_path=self.config.journal or None)
+            self.carriers = tuple(self.config.carrier_ids)
+            n = self.config.num_stages
+            self._command_pubs = {
+                c: self.create_publisher(
+                    DeployCommand,
+                    deploy_command_topic(c),
+                    qos_commands(n),
+                )
+                for c in self.carriers
+            }
+            self._point_subs = [
+                self.create_subscription(
+                    DecisionPoint,
+                    decision_point_topic(c),
+                    lambda msg, topic_carrier=c: self._on_point(topic_carrier, msg),
+                    qos_points(n),
+                )
+                for c in self.carriers
+            ]
+            self._diagnostics = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 100)
+            self._markers = self.create_publisher(MarkerArray, MARKERS_TOPIC, 10)
+            self._points: dict[tuple[str, int], tuple[float, float, float, bool, float]] = {}
+            self.published: list[DeployCommandRecord] = []  # every command sent (tests, demo)
+            self.finished_logged = False
+            self.create_timer(self.options["tick_period"], self._on_tick)
+            self.create_timer(self.options["diagnostics_period"], self._publish_status)
+            self._flush_reports()
+            self.get_logger().info(
+                f"planning {len(self.carriers)} carriers x {n} stages with {self.config.algorithm} "
+                f"(seed {self.config.seed}); starting at stage {self.coordinator.stage}"
+            )
+
+        # -------------------------------------------------------------- callbacks
+        def _on_point(self, topic_carrier: str, msg: Any) -> None:
+            """One DecisionPoint: validate the topic, hand it to the coordinator, publish."""
+            try:
+                if msg.carrier_id != topic_carrier:
+                    self._report_line(
+                        "warning",
+                        topic_carrier,
+                        "carrier_id",
+                        f"point names carrier {msg.carrier_id!r} on {decision_point_topic(topic_carrier)}; "
+                        "ignored",
+                    )
+                    return
+                point = point_in_from_msg(msg)
+                pos = point.position
+                self._points[(point.carrier_id, point.stage)] = (*pos, bool(point.valid), point.value)
+                self._publish(self.coordinator.on_point(point, now=time.monotonic()))
+            except Exception as exc:  # never crash on a message; say what happened
+                self.get_logger().error(f"decision point from {topic_carrier!r} not handled: {exc!r}")
+
+        def _on_tick(self) -> None:
+            try:
+                self._publish(self.coordinator.on_tick(time.monotonic()))
+            except Exception as exc:
+                self.get_logger().error(f"stage_timeout check failed: {exc!r}")
+            if self.coordinator.finished and not self.finished_logged:
+                self.finished_logged = True
+                remaining = self.coordinator.remaining
+                self.get_logger().info(
+                    f"mission finished: {int(self.coordinator.deployments.sum())} deployments, "
+                    f"passengers left {dict(zip(self.carriers, (int(r) for r in remaining), strict=True))}"
+                )
+                self._publish_status()
+
+        # -------------------------------------------------------------- output
+        def _publish(self, commands: Sequence[Any]) -> None:
+            stamp = self.get_clock().now().nanoseconds
+            for cmd in commands:
+                if cmd is None:
+                    continue
+                self._command_pubs[cmd.carrier_id].publish(command_msg(cmd, stamp))
+                self.published.append(command_record(cmd, stamp))
+                if cmd.deploy:
+                    self.get_logger().info(
+                        f"stage {cmd.stage}: {cmd.carrier_id} deploys (value {cmd.value:g}, "
+                        f"threshold {cmd.threshold:g})"
+                    )
+            self._flush_reports()
+            if commands:
+                self._publish_markers()
+
+        def _report_line(self, level: str, cid: str, field: str, message: str) -> None:
+            from marsupial_deploy_ros.mission.coordinator import Report
+
+            self._emit([Report(level, cid, field, message)])
+
+        def _flush_reports(self) -> None:
+            self._emit(self.coordinator.drain_reports())
+
+        def _emit(self, reports: Sequence[Any]) -> None:
+            if not reports:
+                return
+            log = self.get_logger()
+            array = DiagnosticArray()
+            array.header.stamp = self.get_clock().now().to_msg()
+            for report in reports:
+                line = report.line()
+                {"info": log.info, "warning": log.warning, "error": log.error}.get(report.level, log.warning)(
+                    line
+                )
+                status = DiagnosticStatus()
+                status.level = levels.get(report.level, DiagnosticStatus.WARN)
+                status.name = f"{NODE_NAME}: {report.field}"
+                status.message = line
+                status.hardware_id = report.carrier_id
+                status.values = [KeyValue(key="field", value=report.field)]
+                array.status.append(status)
+            self._diagnostics.publish(array)
+
+        def _publish_status(self) -> None:
+            try:
+                status = self.coordinator.status()
+            except Exception as exc:
+                self.get_logger().error(f"status failed: {exc!r}")
+                return
+            s = DiagnosticStatus()
+            lost = [c for c, info in status["carriers"].items() if info["lost"]]
+            s.level = DiagnosticStatus.WARN if lost else DiagnosticStatus.OK
+            s.name = f"{NODE_NAME}: mission"
+            s.hardware_id = NODE_NAME
+            done = "finished" if status["finished"] else f"stage {status['stage']}/{status['num_stages']}"
+            s.message = done + (f"; lost: {', '.join(lost)}" if lost else "")
+            s.values = [KeyValue(key=k, value=v) for k, v in status_values(status)]
+            array = DiagnosticArray()
+            array.header.stamp = self.get_clock().now().to_msg()
+            array.status = [s]
+            self._diagnostics.publish(array)
+
+        def _publish_markers(self) -> None:
+            deployed = self.coordinator.deployments
+            n = self.config.num_stages
+            array = MarkerArray()
+            stamp = self.get_clock().now().to_msg()
+            for (cid, stage), (x, y, z, valid, value) in self._points.items():
+                if cid not in self.coordinator._index or not all(map(math.isfinite, (x, y, z))):
+                    continue
+                c = self.coordinator._index[cid]
+                if not 0 <= stage < n:
+                    continue
+                m = Marker()
+                m.header.frame_id = self.options["frame_id"]
+                m.header.stamp = stamp
+                m.ns = "decision_points"
+                m.id = c * n + stage
+                m.type = Marker.SPHERE
+                m.action = Marker.ADD
+                m.pose.position.x, m.pose.position.y, m.pose.position.z = x, y, z
+                m.pose.orientation.w = 1.0
+                size = 0.3 + (0.1 * min(value, 20.0) if valid and math.isfinite(value) else 0.0)
+                m.scale.x = m.scale.y = m.scale.z = size
+                m.color.a = 1.0
+                if deployed[c, stage]:
+                    m.color.g = 1.0
+                elif valid:
+                    m.color.b = 1.0
+                else:
+                    m.color.r = m.color.g = m.color.b = 0.5
+                array.markers.append(m)
+                if deployed[c, stage]:
+                    d = Marker()
+                    d.header = m.header
+                    d.ns = "deployments"
+                    d.id = c * n + stage
+                    d.type = Marker.CYLINDER
+                    d.action = Marker.ADD
+                    d.pose.position.x, d.pose.position.y, d.pose.position.z = x, y, z + 0.5
+                    d.pose.orientation.w = 1.0
+                    d.scale.x = d.scale.y = 0.4
+                    d.scale.z = 1.0
+                    d.color.g = d.color.a = 1.0
+                    d.text = f"{cid} stage {stage}"
+                    array.markers.append(d)
+            self._markers.publish(array)
+
+        def destroy_node(self) -> None:
+            try:
+                self.coordinator.close()
+            finally:
+                super().destroy_node()
+
+    return PlannerNode
+
+
+_NODE_CLASS: type | None = None
+
+
+def planner_node_class() -> type:
+    """The PlannerNode class (built lazily so importing this module needs no ROS)."""
+    global _NODE_CLASS
+    if _NODE_CLASS is None:
+        _NODE_CLASS = _make_node_class()
+    return _NODE_CLASS
+
+
+def make_planner_node(overrides: Mapping[str, Any] | None = None, **node_kwargs: Any) -> Any:
+    """A PlannerNode (rclpy must be initialised; pass context=... for a non-default context)."""
+    return planner_node_class()(overrides, **node_kwargs)
+
+
+def _parse_plain_args(argv: Sequence[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        prog=NODE_NAME,
+        description="Centralized deployment planner (see docs: ROS parameters in config/planner.yaml).",
+    )
+    parser.add_argument(
+        "--params-file",
+        action="append",
+        default=[],
+        help="ROS 2 params file (also accepted without --ros-args); may repeat",
+    )
+    return parser.parse_args(list(argv))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console script deploy_planner: exit 0 on shutdown / finished, 2 on bad configuration."""
+    argv = list(sys.argv if argv is None else argv)
+    from marsupial_deploy_ros.errors import USER_ERRORS
+
+    try:
+        import rclpy
+        from rclpy.executors import ExternalShutdownException
+        from rclpy.utilities import remove_ros_args
+    except ImportError as exc:
+        print(f"{NODE_NAME}: error: rclpy not available ({exc})", file=sys.stderr)
+        return 2
+    args = _parse_plain_args(remove_ros_args(args=argv)[1:])
+    try:
+        overrides: dict[str, Any] = {}
+        for path in args.params_file:
+            overrides.update(load_params_file(path))
+    except ConfigError as exc:
+        print(f"{NODE_NAME}: error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        rclpy.init(args=argv)
+    except Exception as exc:  # e.g. an unparsable --ros-args params file
+        print(f"{NODE_NAME}: error: ROS arguments: {' '.join(str(exc).split())[:300]}", file=sys.stderr)
+        return 2
+    node = None
+    try:
+        try:
+            node = make_planner_node(overrides)
+        except (ConfigError, *USER_ERRORS) as exc:
+            print(f"{NODE_NAME}: error: {exc}", file=sys.stderr)
+            return 2
+        except Exception as exc:  # rclpy parameter errors (e.g. wrong override type): one line
+            print(
+                f"{NODE_NAME}: error: {type(exc).__name__}: {' '.join(str(exc).split())[:300]}",
+                file=sys.stderr,
+            )
+            return 2
+        while rclpy.ok():
+            rclpy.spin_once(node, timeout_sec=0.1)
+            if node.options["exit_when_finished"] and node.coordinator.finished:
+                node._publish_status()
+                # give reliable subscribers a moment to fetch the last commands
+                deadline = time.monotonic() + 0.5
+                while time.monotonic() < deadline:
+                    rclpy.spin_once(node, timeout_sec=0.05)
+                break
+        return 0
+    except (KeyboardInterrupt, ExternalShutdownException):
+        return 0
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
