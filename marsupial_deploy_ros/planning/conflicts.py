@@ -17,6 +17,17 @@ import numpy as np
 
 from marsupial_deploy_ros.planning.errors import PlanningError
 
+# At most this many decision points C * N: the adjacency is a dense (C*N, C*N) matrix.
+MAX_POINTS = 20_000
+
+
+def _check_points(carriers: int, stages: int) -> None:
+    if carriers * stages > MAX_POINTS:
+        raise PlanningError(
+            f"stages: {carriers} carriers x {stages} stages = {carriers * stages} decision points "
+            f"(limit {MAX_POINTS})"
+        ) from None
+
 
 @dataclass(frozen=True, eq=False)
 class Conflicts:
@@ -38,12 +49,12 @@ class Conflicts:
                 f"{self.stages} stages"
             ) from None
         object.__setattr__(self, "adjacency", adj)
-        object.__setattr__(self, "_adj_f32", adj.astype(np.float32))
 
     # -- constructors -------------------------------------------------------------------------------
     @classmethod
     def none(cls, carriers: int, stages: int) -> Conflicts:
         """No conflicts at all."""
+        _check_points(carriers, stages)
         p = carriers * stages
         return cls(np.zeros((p, p), dtype=bool), (), carriers, stages)
 
@@ -54,8 +65,12 @@ class Conflicts:
         carriers: Sequence[str] | int,
         stages: int,
         field: str = "overlaps",
+        ids_only: bool = False,
     ) -> Conflicts:
-        """Overlaps as lists of (carrier, stage) points; carrier is an id from ``carriers`` or an index."""
+        """Overlaps as lists of (carrier, stage) points; carrier is an id from ``carriers`` or an index.
+
+        With ``ids_only`` (scenario files) a carrier is always an id: ``1`` means the carrier named "1".
+        """
         ids = [str(c) for c in range(carriers)] if isinstance(carriers, int) else [str(c) for c in carriers]
         index = {c: i for i, c in enumerate(ids)}
         n_c = len(ids)
@@ -75,6 +90,8 @@ class Conflicts:
                 if isinstance(point, str | bytes) or not isinstance(point, Sequence) or len(point) != 2:
                     raise PlanningError(f"{where}: must be [carrier, stage], got {point!r}") from None
                 carrier, stage = point
+                if ids_only and isinstance(carrier, int) and not isinstance(carrier, bool):
+                    carrier = str(carrier)
                 if isinstance(carrier, str):
                     if carrier not in index:
                         raise PlanningError(
@@ -98,6 +115,7 @@ class Conflicts:
                     raise PlanningError(f"{where}: stage {stage} out of range 0..{stages - 1}") from None
                 points.add((c, int(stage)))
             sets.append(frozenset(points))
+        _check_points(n_c, stages)
         p = n_c * stages
         adj = np.zeros((p, p), dtype=bool)
         for s in sets:
@@ -127,6 +145,7 @@ class Conflicts:
         if not math.isfinite(float(radius)) or radius < 0:
             raise PlanningError(f"{field}: must be a finite number >= 0, got {radius}") from None
         n_c, n_s = pos.shape[:2]
+        _check_points(n_c, n_s)
         ok = np.all(np.isfinite(pos), axis=2)
         if valid is not None:
             ok &= np.asarray(valid, dtype=bool)
@@ -159,6 +178,8 @@ class Conflicts:
         d = np.asarray(deployed, dtype=bool)
         shape = d.shape
         flat = d.reshape(-1, self.carriers * self.stages).astype(np.float32)
+        if self._adj_f32 is None:  # float32 for a BLAS product; counts are exact below 2^24
+            object.__setattr__(self, "_adj_f32", self.adjacency.astype(np.float32))
         k = flat @ self._adj_f32
         return np.rint(k).astype(np.int64).reshape(shape)
 

@@ -28,6 +28,8 @@ TAIL_EPS = 1e-15
 MAX_SUPPORT = 65_536
 # Above this mode the CMP support (sd ~ sqrt(mode / nu)) is described by its normal limit.
 CMP_EXACT_MODE = 1e9
+# Largest value a pmf / histogram / normal prior may name (E[clip] keeps ~1e-16 x this absolute accuracy).
+MAX_VALUE = 1e12
 FAMILIES = ("poisson", "cmp", "histogram", "pmf", "normal")
 
 
@@ -299,14 +301,10 @@ class Normal:
         mu, sg = self.mu, self.sigma
         with np.errstate(invalid="ignore"):
             z_lo = (lo - mu) / sg
-            h_lo = mu + np.where(
-                np.isneginf(lo), 0.0, (lo - mu) * special.ndtr(z_lo) + sg * _phi(z_lo)
-            )
+            h_lo = mu + np.where(np.isneginf(lo), 0.0, (lo - mu) * special.ndtr(z_lo) + sg * _phi(z_lo))
             h_lo = np.where(np.isposinf(lo), lo, h_lo)
             z_hi = (mu - hi) / sg
-            s_hi = np.where(
-                np.isposinf(hi), 0.0, (mu - hi) * special.ndtr(z_hi) + sg * _phi(z_hi)
-            )
+            s_hi = np.where(np.isposinf(hi), 0.0, (mu - hi) * special.ndtr(z_hi) + sg * _phi(z_hi))
             s_hi = np.where(np.isneginf(hi), np.inf, s_hi)
             out = h_lo - s_hi
         out = np.where(lo > hi, hi, out)
@@ -375,6 +373,8 @@ def _number_list(spec: Mapping, key: str, field: str) -> np.ndarray:
             raise PlanningError(f"{field}.{key}[{i}]: must be finite, got {v}") from None
         if float(v) < 0:
             raise PlanningError(f"{field}.{key}[{i}]: must be >= 0, got {v}") from None
+        if float(v) > MAX_VALUE:
+            raise PlanningError(f"{field}.{key}[{i}]: must be <= {MAX_VALUE:g}, got {v}") from None
     return np.asarray(value, dtype=np.float64)
 
 
@@ -446,6 +446,8 @@ def prior_from_spec(spec: Any, field: str = "prior") -> Prior:
         return Pmf(support, probs)
     mean = _number(spec, "mean", field)
     std = _number(spec, "std", field, positive=True)
+    if abs(mean) > MAX_VALUE or std > MAX_VALUE:
+        raise PlanningError(f"{field}: normal mean and std must be within {MAX_VALUE:g} in size") from None
     return Normal(mean, std)
 
 

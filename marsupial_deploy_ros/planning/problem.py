@@ -20,6 +20,8 @@ from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.priors import Prior, prior_from_spec
 from marsupial_deploy_ros.planning.ssap import Thresholds, compute_thresholds
 
+# Sanity limits on problem sizes (a bad input must not exhaust memory).
+MAX_STAGES = 1_000_000
 # feasible_joint_actions refuses to enumerate more than this many joint actions.
 MAX_JOINT_ACTIONS = 1 << 20
 
@@ -108,6 +110,8 @@ class Problem:
             per = [prior_from_spec(prior)] * n_c
         if isinstance(stages, bool) or not isinstance(stages, int | np.integer) or stages < 1:
             raise PlanningError(f"stages: must be an integer >= 1, got {stages!r}") from None
+        if stages > MAX_STAGES:
+            raise PlanningError(f"stages: must be <= {MAX_STAGES}, got {stages}") from None
         priors = tuple((per[c],) * int(stages) for c in range(n_c))
         if conflicts is None:
             conflicts = Conflicts.none(n_c, int(stages))
@@ -253,6 +257,8 @@ def _passengers(passengers: Any, ids: tuple[str, ...], field: str = "passengers"
                 raise PlanningError(f"{where}: must be an integer, got {v!r}") from None
         if v < 0:
             raise PlanningError(f"{where}: must be >= 0, got {v}") from None
+        if v > MAX_STAGES:
+            raise PlanningError(f"{where}: must be <= {MAX_STAGES}, got {v}") from None
         return int(v)
 
     if isinstance(passengers, Mapping):

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from marsupial_deploy_ros.planning.conflicts import Conflicts
+from marsupial_deploy_ros.planning.conflicts import MAX_POINTS, Conflicts
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.priors import Prior, prior_from_spec
 from marsupial_deploy_ros.planning.problem import Problem, _passengers
@@ -189,6 +189,10 @@ def scenario_from_dict(data: Any, source: str = "scenario") -> Scenario:
         raise PlanningError(f"carriers: duplicate carrier id {dup!r}") from None
     n_c = len(ids)
     stages = _int(data["stages"], "stages", 1)
+    if n_c * stages > MAX_POINTS:
+        raise PlanningError(
+            f"stages: {n_c} carriers x {stages} stages = {n_c * stages} decision points (limit {MAX_POINTS})"
+        ) from None
     passengers = _passengers(data["passengers"], ids)
     priors = _priors(data["prior"], ids, stages)
 
@@ -271,7 +275,7 @@ def scenario_from_dict(data: Any, source: str = "scenario") -> Scenario:
         conflicts = Conflicts.from_positions(positions, float(radius), valid)
         radius = float(radius)
     elif data.get("overlaps") is not None:
-        conflicts = Conflicts.from_overlaps(data["overlaps"], ids, stages)
+        conflicts = Conflicts.from_overlaps(data["overlaps"], ids, stages, ids_only=True)
     else:
         conflicts = Conflicts.none(n_c, stages)
 

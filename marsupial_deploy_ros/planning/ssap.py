@@ -90,6 +90,10 @@ class Thresholds:
         }
 
 
+# (N + 2) * (R + 1) float64 cells at most (400 MB).
+MAX_TABLE_CELLS = 50_000_000
+
+
 def _knots(priors: Sequence[DiscretePrior]) -> tuple[np.ndarray, float, float]:
     """Common range of all supports (thresholds stay inside it)."""
     lo = min(float(p.support()[0][0]) for p in priors)
@@ -161,6 +165,10 @@ def compute_thresholds(prior: Prior | Sequence[Prior], stages: int, passengers: 
     if isinstance(passengers, bool) or not isinstance(passengers, int | np.integer) or passengers < 0:
         raise PlanningError(f"passengers: must be an integer >= 0, got {passengers!r}") from None
     n_max, r_max = int(stages), int(passengers)
+    if (n_max + 2) * (r_max + 1) > MAX_TABLE_CELLS:
+        raise PlanningError(
+            f"stages: a {n_max} x {r_max} threshold table is too large (limit {MAX_TABLE_CELLS} cells)"
+        ) from None
     if isinstance(prior, Sequence) and not isinstance(prior, str):
         seq = list(prior)
         if len(seq) != n_max:

@@ -215,6 +215,29 @@ def test_bad_scenarios_name_the_field(data, message):
     assert "\n" not in str(info.value)
 
 
+def test_numeric_carrier_ids_are_ids_not_indices():
+    data = {
+        "carriers": [1, 2],
+        "passengers": {1: 1, 2: 1},
+        "stages": 3,
+        "prior": {"family": "poisson", "lam": 1},
+        "overlaps": [[[2, 0], [1, 2]]],
+        "observations": {1: [1, 2, 3], 2: [4, 5, 6]},
+    }
+    sc = scenario_from_dict(data)
+    assert sc.problem.carriers == ("1", "2")
+    assert sc.problem.conflicts.overlaps == (frozenset({(1, 0), (0, 2)}),)
+    with pytest.raises(PlanningError, match=r"^overlaps\[0\]\[0\]: unknown carrier '0'"):
+        scenario_from_dict({**data, "overlaps": [[[0, 0]]]})
+
+
+def test_size_limits():
+    with pytest.raises(PlanningError, match=r"^stages: 3 carriers x 100000 stages = 300000 decision points"):
+        scenario_from_dict(with_(stages=100_000, overlaps=None))
+    with pytest.raises(PlanningError, match=r"^passengers: must be <= 1000000"):
+        scenario_from_dict(with_(passengers=10**30))
+
+
 def test_file_errors(tmp_path):
     with pytest.raises(PlanningError, match="no such scenario file"):
         load_scenario(tmp_path / "missing.yaml")
