@@ -113,7 +113,7 @@ def chapter3(singles: dict, config: CompareConfig) -> dict:
             if r > n:
                 continue
 
-            def run(prior, algorithm: str, seed: int = 0, obs=obs, r=r, n=n) -> float:
+            def run(prior, algorithm: str, seed: int = 0, obs=obs, r=r, n=n, c=c) -> float:
                 problem = Problem.stationary([c], r, n, prior)
                 return evaluate_one(problem, algorithm, obs, seed).reward
 
@@ -153,7 +153,7 @@ def chapter3(singles: dict, config: CompareConfig) -> dict:
         | {
             "mean": float(np.mean(_values(singles[c]))),
             "var": float(np.var(_values(singles[c]))),
-            "stages": int(len(_values(singles[c]))),
+            "stages": len(_values(singles[c])),
         }
         for c, f in fits.items()
     }
@@ -185,7 +185,7 @@ def variant_missions(singles: dict, config: CompareConfig) -> list[DecisionSched
         shifted = [
             ValueTrack(
                 t.carrier,
-                t.stamps_ns - t.stamps_ns[0] + int(round((off + phase) * 1e9)),
+                t.stamps_ns - t.stamps_ns[0] + round((off + phase) * 1e9),
                 t.positions,
                 t.values,
             )
@@ -248,6 +248,8 @@ def chapter4(singles: dict, team, config: CompareConfig) -> dict:
                 got.append(res.reward)
                 if mi == 0 and s == 0:
                     deployments[a] = res.deployments
+                if res.label:
+                    row.setdefault("labels", {})[a] = res.label
             results[a].extend(got)
             row[a] = float(np.mean(got))
         per_mission.append(row)
@@ -278,9 +280,13 @@ def plot_map(singles: dict, ch4: dict, out: Path, scan: str | Path | None) -> Pa
     panels = 1 + len(algos)
     cols = 3
     rows = math.ceil(panels / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 6.0 * rows), squeeze=False)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 7.0 * rows), squeeze=False)
     colours = ["tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown"]
     vmax = max(float(np.nanmax(_values(m))) for m in singles.values())
+
+    every = np.concatenate([np.asarray(m.positions[0]) for m in singles.values()])
+    lo = np.nanmin(every, axis=0) - 10.0
+    hi = np.nanmax(every, axis=0) + 10.0
 
     def background(ax) -> None:
         if points is not None:
@@ -289,6 +295,8 @@ def plot_map(singles: dict, ch4: dict, out: Path, scan: str | Path | None) -> Pa
         for k, m in enumerate(singles.values()):
             pos = np.asarray(m.positions[0])
             ax.plot(pos[:, 0], pos[:, 1], "-", lw=1.0, color=colours[k % 5], alpha=0.8, label=m.carriers[0])
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
         ax.set_aspect("equal")
         ax.set_xlabel("x (m, DARPA frame)")
         ax.set_ylabel("y (m)")
