@@ -266,7 +266,7 @@ def _make_node_class() -> type:
                 elif self._phase == "lockstep":
                     self._lockstep(now)
                 elif self._phase == "clock":
-                    self._clock(now)
+                    self._play_clock(now)
                 elif self._phase == "drain":
                     self._drain(now)
             except Exception as exc:  # never a traceback from a timer; end the replay with a clear line
@@ -311,7 +311,7 @@ def _make_node_class() -> type:
                 return
             self._publish_stage(now)
 
-        def _clock(self, now: float) -> None:
+        def _play_clock(self, now: float) -> None:
             points = self.plan.points
             if self._clock_origin is None:
                 self._clock_origin = now

@@ -1,0 +1,163 @@
+"""Parameter parsing: params files (with and without ROS args), shipped config files, node
+parameters, and the one-line errors for bad ones."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from marsupial_deploy_ros.mission.errors import MissionError
+from marsupial_deploy_ros.planner_node import (
+    NODE_PARAMETERS,
+    ConfigError,
+    load_params_file,
+    make_planner_node,
+    mission_config,
+    split_parameters,
+)
+from marsupial_deploy_ros.replay_node import PARAMETERS as REPLAY_PARAMETERS
+from marsupial_deploy_ros.replay_node import ReplayError, replay_config
+from marsupial_deploy_ros.simulator_node import PARAMETERS as SIM_PARAMETERS
+from marsupial_deploy_ros.simulator_node import SimulatorError, simulator_config
+
+CONFIG = Path(__file__).resolve().parents[2] / "config"
+
+
+def test_shipped_planner_config_is_valid():
+    params = load_params_file(CONFIG / "planner.yaml")
+    config, node = mission_config(params)
+    assert config.carrier_ids == ("c0", "c1", "c2")
+    assert config.passengers == (3, 3, 3)
+    assert config.num_stages == 10
+    assert config.algorithm == params["algorithm"]
+    assert node == {p.name: params.get(p.name, p.default) for p in NODE_PARAMETERS}
+
+
+def test_shipped_replay_and_simulator_configs_are_valid():
+    replay = replay_config(load_params_file(CONFIG / "replay.yaml", "decision_point_replay"))
+    assert replay.mode == "lockstep" and replay.bag.endswith("demo_synthetic.mcap")
+    sim = simulator_config(load_params_file(CONFIG / "simulator.yaml", "carrier_simulator"))
+    assert sim["passengers"] == [3, 3, 3] and sim["carrier_ids"] == ["c0", "c1", "c2"]
+    # every documented parameter appears in the shipped file
+    for path, node, names in (
+        (CONFIG / "replay.yaml", "decision_point_replay", [p.name for p in REPLAY_PARAMETERS]),
+        (CONFIG / "simulator.yaml", "carrier_simulator", [p.name for p in SIM_PARAMETERS]),
+    ):
+        assert set(load_params_file(path, node)) == set(names)
+
+
+def test_params_file_wildcard_and_node_sections(tmp_path):
+    f = tmp_path / "p.yaml"
+    f.write_text(
+        "/**:\n  ros__parameters:\n    seed: 4\n    num_stages: 3\n"
+        "deploy_planner:\n  ros__parameters:\n    num_stages: 5\n    carrier_ids: [x]\n"
+        "other_node:\n  ros__parameters:\n    seed: 99\n"
+    )
+    assert load_params_file(f) == {"seed": 4, "num_stages": 5, "carrier_ids": ["x"]}
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ("deploy_planner: [1, 2\n", "not YAML"),
+        ("- a\n- b\n", "mapping of node names"),
+        ("other:\n  ros__parameters: {a: 1}\n", "no 'deploy_planner: ros__parameters:' section"),
+        ("deploy_planner:\n  ros__parameters: [1]\n", "ros__parameters"),
+    ],
+)
+def test_bad_params_files(tmp_path, text, needle):
+    f = tmp_path / "p.yaml"
+    f.write_text(text)
+    with pytest.raises(ConfigError, match=needle):
+        load_params_file(f)
+
+
+def test_missing_params_file(tmp_path):
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_params_file(tmp_path / "nope.yaml")
+
+
+def test_node_parameters_validated():
+    mission, node = split_parameters({"carrier_ids": ["a"], "tick_period": 0.5})
+    assert mission == {"carrier_ids": ["a"]} and node["tick_period"] == 0.5
+    with pytest.raises(ConfigError, match="'tick_period'"):
+        split_parameters({"tick_period": 0})
+    with pytest.raises(ConfigError, match="'exit_when_finished'"):
+        split_parameters({"exit_when_finished": "yes"})
+
+
+@pytest.mark.parametrize(
+    ("params", "name"),
+    [
+        ({"carrier_ids": [], "passengers": [1], "num_stages": 3}, "carrier_ids"),
+        ({"carrier_ids": ["a"], "passengers": [4], "num_stages": 3}, "passengers"),
+        ({"carrier_ids": ["a"], "passengers": [1], "num_stages": 3, "prior": "zipf:a=2"}, "prior"),
+        ({"carrier_ids": ["a"], "passengers": [1], "num_stages": "3"}, "num_stages"),
+        ({"carrier_ids": ["a"], "passengers": [1], "num_stages": 3, "algorithm": "nope"}, "algorithm"),
+    ],
+)
+def test_bad_mission_parameters_name_the_parameter(params, name):
+    with pytest.raises(MissionError, match=f"parameter '{name}'"):
+        mission_config(params)
+
+
+def test_replay_config_errors():
+    with pytest.raises(ReplayError, match="'bag'"):
+        replay_config({})
+    with pytest.raises(ReplayError, match="'mode'"):
+        replay_config({"bag": "x.mcap", "mode": "fast"})
+    with pytest.raises(ReplayError, match="'rate'"):
+        replay_config({"bag": "x.mcap", "rate": -1.0})
+    with pytest.raises(ReplayError, match="'start_stage'"):
+        replay_config({"bag": "x.mcap", "start_stage": 1.5})
+    with pytest.raises(ReplayError, match="'bogus'"):
+        replay_config({"bag": "x.mcap", "bogus": 1})
+    assert replay_config({"bag": "x.mcap", "rate": 0}).rate == 0.0
+
+
+def test_simulator_config_errors():
+    with pytest.raises(SimulatorError, match="'carrier_ids'"):
+        simulator_config({"carrier_ids": []})
+    with pytest.raises(SimulatorError, match="'passengers'"):
+        simulator_config({"carrier_ids": ["a", "b"], "passengers": [1, 2, 3]})
+    with pytest.raises(SimulatorError, match="'lam'"):
+        simulator_config({"lam": -1.0})
+
+
+def test_node_declares_every_parameter_from_ros_overrides(ros_context, tmp_path):
+    """Parameters given as ROS overrides (what --params-file produces) reach the config."""
+    from rclpy.parameter import Parameter
+
+    from marsupial_deploy_ros.mission.config import PARAMETERS
+
+    node = make_planner_node(
+        None,
+        context=ros_context,
+        parameter_overrides=[
+            Parameter("carrier_ids", value=["p", "q"]),
+            Parameter("passengers", value=[1, 2]),
+            Parameter("num_stages", value=4),
+            Parameter("algorithm", value="ssap"),
+            Parameter("stage_timeout", value=2.5),
+        ],
+    )
+    try:
+        assert node.config.carrier_ids == ("p", "q")
+        assert node.config.passengers == (1, 2)
+        assert node.config.stage_timeout == 2.5
+        declared = {name for name in (p.name for p in (*PARAMETERS, *NODE_PARAMETERS))}
+        assert all(node.has_parameter(name) for name in declared)
+    finally:
+        node.destroy_node()
+
+
+def test_node_rejects_unknown_override(ros_context):
+    from rclpy.parameter import Parameter
+
+    with pytest.raises(MissionError, match="num_stage"):
+        make_planner_node(
+            {"carrier_ids": ["a"], "passengers": [1]},
+            context=ros_context,
+            parameter_overrides=[Parameter("num_stage", value=3)],
+        )
