@@ -130,6 +130,27 @@ def test_monte_carlo_large_instance_within_3_se():
     assert abs(reward.mean() - th.expected_value) < 3 * se
 
 
+@pytest.mark.parametrize("kind", ["normal", "non_stationary"])
+def test_monte_carlo_continuous_and_non_stationary_within_3_se(kind):
+    n_max, r_max, trials = 30, 4, 40000
+    rng = np.random.default_rng(13)
+    if kind == "normal":
+        seq = [normal(5.0, 2.0)] * n_max
+    else:  # a mix: normal stages with drifting means and a few Poisson stages
+        seq = [normal(2.0 + 0.2 * j, 1.0) if j % 3 else poisson(4.0) for j in range(n_max)]
+    th = compute_thresholds(seq, n_max, r_max)
+    x = np.stack([p.sample(rng, trials) for p in seq], axis=1)
+    remaining = np.full(trials, r_max)
+    reward = np.zeros(trials)
+    for j in range(n_max):
+        deploy = th.deploy(x[:, j], np.full(trials, n_max - j), remaining)
+        reward += np.where(deploy, x[:, j], 0.0)
+        remaining -= deploy
+    assert np.all(remaining == 0)
+    se = reward.std(ddof=1) / math.sqrt(trials)
+    assert abs(reward.mean() - th.expected_value) < 3 * se
+
+
 def test_cayley_moser_uniform_recurrence():
     n_max = 30
     th = compute_thresholds(Uniform01(), n_max, 1)
