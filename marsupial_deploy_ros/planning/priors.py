@@ -28,6 +28,8 @@ TAIL_EPS = 1e-15
 MAX_SUPPORT = 65_536
 # Above this mode the CMP support (sd ~ sqrt(mode / nu)) is described by its normal limit.
 CMP_EXACT_MODE = 1e9
+# A CMP whose upper tail (40 nats below the mode) reaches beyond this is refused.
+CMP_MAX_SUPPORT_VALUE = 1e15
 # Largest value a pmf / histogram / normal prior may name (E[clip] keeps ~1e-16 x this absolute accuracy).
 MAX_VALUE = 1e12
 FAMILIES = ("poisson", "cmp", "histogram", "pmf", "normal")
@@ -192,7 +194,7 @@ def cmp_window(lam: float, nu: float):
 
     mode = math.floor(math.exp(log_mode)) if log_lam > 0 else 0
     top = at(mode)
-    base = max(10, int(10 * math.sqrt(max(mode, 1) / nu)))
+    base = max(10, int(min(10 * math.sqrt(max(mode, 1) / nu), 1e7)))  # first guess: 10 sd; doubled below
     step = base
     lo = max(0, mode - step)
     while lo > 0 and at(lo) > top - 40:
@@ -200,9 +202,26 @@ def cmp_window(lam: float, nu: float):
         lo = max(0, mode - step)
     step = base
     hi = mode + step
-    while at(hi) > top - 40:
+    while at(hi) > top - 40 and hi <= CMP_MAX_SUPPORT_VALUE:
         step *= 2
         hi = mode + step
+    # Shrink to the interval where the (concave) log-pmf is above top - 40, by bisection on each side,
+    # so that a generous first guess never forces lumping of a narrow distribution.
+    cut = top - 40
+
+    def edge(inside: int, outside: int) -> int:
+        while abs(outside - inside) > 1:
+            mid = (inside + outside) // 2
+            if at(mid) > cut:
+                inside = mid
+            else:
+                outside = mid
+        return outside
+
+    if lo < mode and at(lo) <= cut:
+        lo = edge(mode, lo)
+    if at(hi) <= cut:
+        hi = edge(mode, hi)
     return lo, hi, logpmf
 
 
@@ -424,8 +443,14 @@ def prior_from_spec(spec: Any, field: str = "prior") -> Prior:
             raise PlanningError(
                 f"{field}.nu: CMP(lam={lam:g}, nu={nu:g}) has mode lam^(1/nu) beyond float range"
             ) from None
-        if lam < 1 and nu < 1e-3:
-            raise PlanningError(f"{field}.nu: must be >= 1e-3 when lam < 1, got {nu:g}") from None
+        try:
+            window = cmp_window(lam, nu)
+        except OverflowError:
+            window = False
+        if window is False or (window is not None and window[1] > CMP_MAX_SUPPORT_VALUE):
+            raise PlanningError(
+                f"{field}.nu: CMP(lam={lam:g}, nu={nu:g}) has a tail beyond {CMP_MAX_SUPPORT_VALUE:g}"
+            ) from None
         return CMP(lam, nu)
     if family == "histogram":
         return Histogram(_number_list(spec, "values", field))

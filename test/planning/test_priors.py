@@ -166,6 +166,22 @@ def test_cmp_huge_mode_uses_normal_limit(nu):
     assert sd == pytest.approx(math.sqrt(mode / nu), rel=1e-2)
 
 
+@pytest.mark.parametrize("lam", [0.3, 0.9])
+def test_cmp_with_tiny_nu_is_geometric(lam):
+    # nu -> 0 with lam < 1: P(x) = (1 - lam) lam^x, mean lam / (1 - lam).
+    prior = cmp(lam, 1e-200)
+    v, p = prior.support()
+    np.testing.assert_allclose(p, (1 - lam) * lam**v, rtol=1e-9, atol=1e-18)
+    assert prior.mean() == pytest.approx(lam / (1 - lam), rel=1e-9)
+
+
+def test_cmp_absurd_tails_are_refused():
+    with pytest.raises(PlanningError, match=r"^prior\.nu: CMP\(lam=1, nu=1e-300\) has a tail beyond"):
+        cmp(1.0, 1e-300)
+    with pytest.raises(PlanningError, match=r"^prior\.nu: .* beyond float range"):
+        cmp(1e3, 1e-3)
+
+
 def test_cmp_log_normaliser_function():
     assert cmp_log_normaliser(4.0, 1.0) == pytest.approx(4.0)
     _, log_z = direct_cmp(2.0, 0.7, 400)
