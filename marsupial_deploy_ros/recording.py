@@ -109,6 +109,7 @@ string algorithm
 """
 
 _UINT32_MAX = 2**32 - 1
+_STAMP_LIMIT = 2**31 * 1_000_000_000  # builtin_interfaces/Time.sec is int32
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
@@ -203,8 +204,8 @@ def typestore() -> Any:
 
 def _stamp_parts(stamp_ns: int) -> tuple[int, int]:
     stamp_ns = int(stamp_ns)
-    if stamp_ns < 0:
-        raise RecordingError(f"stamp_ns: must be >= 0, got {stamp_ns}")
+    if not 0 <= stamp_ns < _STAMP_LIMIT:
+        raise RecordingError(f"stamp_ns: must be in 0..{_STAMP_LIMIT - 1} (int32 seconds), got {stamp_ns}")
     return stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000
 
 
