@@ -7,8 +7,11 @@ a fixed sampled candidate set instead: the forced-only action, (at the root) the
 action, and distinct uniformly random feasible actions up to ``max_children``; nothing enumerates the
 full joint action space. Children are expanded one at a time in a seeded random order.
 
-Selection: UCT (4.2) ``mean + c * sqrt(ln t(n) / t(n'))`` with c = 0.05 * sqrt(2), rewards being
-mission rewards divided by the prior's 90th percentile (thesis 4.3.2.1). Best root child by mean.
+Selection: UCT (4.2) ``mean + c * sqrt(ln t(n) / t(n'))`` with c = 0.05 * sqrt(2). Rewards are
+normalised by the prior's 90th percentile q90 (thesis 4.3.2.1, "approximately in [0, 1]"): by default
+the value is the mission reward / (q90 * total passengers), the mean normalised reward per deployment,
+which is the reading that lands in [0, 1]; ``normalize="sum"`` divides the mission reward by q90 only
+(range about [0, C*D], i.e. an exploration constant C*D times smaller). Best root child by mean.
 
 Rollout: future values are sampled from the priors; joint actions of the tree path are applied,
 then the rollout policy: SSAP per carrier (deploy iff r >= n or x / (1 + k) > a_{n-r,n}, k = the
@@ -39,6 +42,9 @@ from marsupial_deploy_ros.planning.problem import Problem, StageState
 
 DEFAULT_C = 0.05 * math.sqrt(2.0)
 DEFAULT_ITERATIONS = 10_000
+# "deployment": mission reward / (q90 * total passengers), the mean normalised reward per deployment,
+# approximately in [0, 1] as thesis 4.3.2.1 asks; "sum": mission reward / q90 (range ~[0, C*D]).
+NORMALIZE = ("deployment", "sum")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -57,12 +63,14 @@ class _Context:
     adj_rows: list  # per point p: neighbour indices (pure-Python loop)
     stage_q: list  # per stage s: (Q_s indices, M_s (C, |Q_s|) float32) for conflict counts at s
     groups: list  # [(prior, flat future point indices)] for sampling
-    norm: float  # reward normaliser (prior 90th percentile)
+    norm: float  # reward normaliser: prior 90th percentile (x total passengers for "deployment")
     observed: np.ndarray  # (C, N) with NaN -> 0
     child_cache: dict = field(default_factory=dict)  # (stage, r) -> enumerated joint actions
 
 
-def _build_context(problem: Problem, state: StageState, cache: ThresholdCache, static: dict) -> _Context:
+def _build_context(
+    problem: Problem, state: StageState, cache: ThresholdCache, static: dict, normalize: str = "deployment"
+) -> _Context:
     C, N, j = len(problem.carriers), problem.stages, int(state.stage)
     valid = np.asarray(state.valid, dtype=bool).copy()
     nrem = np.zeros((C, N + 1), dtype=np.int64)
@@ -75,7 +83,7 @@ def _build_context(problem: Problem, state: StageState, cache: ThresholdCache, s
         rows = min(th.shape[0], nmax + 1)
         cols = min(th.shape[1], rmax + 1)
         table[c, :rows, :cols] = th[:rows, :cols]
-    key = id(problem)
+    key = (id(problem), normalize)
     if static.get("key") != key:
         adjacency = np.asarray(problem.conflicts.adjacency, dtype=bool)
         if adjacency.any():
@@ -97,6 +105,8 @@ def _build_context(problem: Problem, state: StageState, cache: ThresholdCache, s
         norm = float(np.mean(q90)) if q90 else 1.0
         if not np.isfinite(norm) or norm <= 0:
             norm = 1.0
+        if normalize == "deployment":
+            norm *= max(1, int(np.sum(problem.passengers)))
         static.clear()
         static.update(key=key, adj=adj, rows=rows_list, stage_q=stage_q, norm=norm, groups={})
     gkey = j
@@ -373,10 +383,15 @@ class MCTSPlanner:
     leaves_per_batch: int = 32
     rollouts_per_leaf: int = 16
     max_children: int = 256
+    normalize: str = "deployment"
     name: str = "mcts_ssap"
     last_info: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        if self.normalize not in NORMALIZE:
+            raise PlanningError(
+                f"normalize: must be one of {', '.join(NORMALIZE)}, got {self.normalize!r}"
+            ) from None
         if self.rollout not in ("ssap", "random"):
             raise PlanningError(f"rollout: must be 'ssap' or 'random', got {self.rollout!r}") from None
         if self.iterations is None and self.time_budget is None:
@@ -401,7 +416,7 @@ class MCTSPlanner:
 
     def decide(self, problem: Problem, state: StageState) -> np.ndarray:
         t0 = time.perf_counter()
-        ctx = _build_context(problem, state, self._cache, self._static)
+        ctx = _build_context(problem, state, self._cache, self._static, self.normalize)
         rng = self._rng
         C, j = ctx.C, ctx.stage
         r0 = np.asarray(state.remaining, dtype=np.int64)
@@ -493,10 +508,15 @@ class MCTSLoopPlanner:
     time_budget: float | None = None
     exploration: float = DEFAULT_C
     max_children: int = 256
+    normalize: str = "deployment"
     name: str = "mcts_ssap_loop"
     last_info: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        if self.normalize not in NORMALIZE:
+            raise PlanningError(
+                f"normalize: must be one of {', '.join(NORMALIZE)}, got {self.normalize!r}"
+            ) from None
         if self.iterations is None and self.time_budget is None:
             self.iterations = DEFAULT_ITERATIONS
         self._rng = np.random.default_rng(self.seed)
@@ -546,7 +566,7 @@ class MCTSLoopPlanner:
 
     def decide(self, problem: Problem, state: StageState) -> np.ndarray:
         t0 = time.perf_counter()
-        ctx = _build_context(problem, state, self._cache, self._static)
+        ctx = _build_context(problem, state, self._cache, self._static, self.normalize)
         ctx.valid_list = ctx.valid.tolist()  # type: ignore[attr-defined]
         ctx.nrem_list = ctx.nrem.tolist()  # type: ignore[attr-defined]
         table_rows = ctx.table.tolist()
@@ -625,7 +645,7 @@ def _mcts_options(options: dict, allowed: tuple[str, ...]) -> dict:
     return out
 
 
-_BATCH_OPTS = ("exploration", "leaves_per_batch", "rollouts_per_leaf", "max_children")
+_BATCH_OPTS = ("exploration", "leaves_per_batch", "rollouts_per_leaf", "max_children", "normalize")
 
 
 @register_planner("mcts_ssap")
@@ -648,5 +668,5 @@ def _make_mcts_random(
 def _make_mcts_ssap_loop(
     seed: int = 0, iterations: int | None = None, time_budget: float | None = None, **options
 ):
-    opts = _mcts_options(options, ("exploration", "max_children"))
+    opts = _mcts_options(options, ("exploration", "max_children", "normalize"))
     return MCTSLoopPlanner("ssap", seed, iterations, time_budget, name="mcts_ssap_loop", **opts)
