@@ -7,10 +7,13 @@ from typing import Any
 
 import numpy as np
 
+# Same as planning.fitting.FIT_FAMILIES / CMP_METHODS (a test checks), kept here so that building the
+# parser does not import scipy.optimize.
+FIT_FAMILIES = ("poisson", "cmp", "histogram")
+CMP_METHODS = ("mse", "mle")
+
 
 def register(subparsers: Any) -> None:
-    from marsupial_deploy_ros.planning.fitting import CMP_METHODS, FIT_FAMILIES
-
     p = subparsers.add_parser(
         "fit-prior",
         help="fit a Poisson / CMP / histogram prior to values from a CSV, YAML/JSON or recording",

@@ -18,7 +18,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy import special, stats
+from scipy import special
 
 from marsupial_deploy_ros.planning.errors import PlanningError
 
@@ -81,6 +81,8 @@ class DiscretePrior:
     def dist(self) -> Any:
         """scipy.stats distribution (rv_discrete on the support unless a subclass has an exact one)."""
         if self._dist is None:
+            from scipy import stats  # imported lazily: scipy.stats costs ~1 s of CLI start-up
+
             self._dist = stats.rv_discrete(name=type(self).__name__, values=(self._values, self._probs))
         return self._dist
 
@@ -164,12 +166,28 @@ class Poisson(DiscretePrior):
 
     def __init__(self, lam: float) -> None:
         self.lam = float(lam)
-        d = stats.poisson(self.lam)
-        lo = int(max(0.0, d.ppf(TAIL_EPS) - 1)) if self.lam > 50 else 0
-        hi = int(d.isf(TAIL_EPS)) + 1
-        x, p, _ = _integer_window_probs(d.logpmf, lo, hi)
-        super().__init__(x, p)
-        self._dist = d
+        log_lam, sd = math.log(self.lam), math.sqrt(self.lam)
+        lo = max(0, math.floor(self.lam - 9 * sd - 40))
+        hi = math.ceil(self.lam + 9 * sd + 40)
+
+        def logpmf(x: np.ndarray) -> np.ndarray:
+            return x * log_lam - self.lam - special.gammaln(x + 1.0)
+
+        x, p, _ = _integer_window_probs(logpmf, lo, hi)
+        # Cut each tail where it holds < TAIL_EPS.
+        cdf = np.cumsum(p)
+        sf = np.cumsum(p[::-1])[::-1]
+        keep = (cdf >= TAIL_EPS) & (sf >= TAIL_EPS)
+        super().__init__(x[keep], p[keep])
+
+    @property
+    def dist(self) -> Any:
+        """scipy.stats.poisson(lam) (exact, untruncated)."""
+        if self._dist is None:
+            from scipy import stats
+
+            self._dist = stats.poisson(self.lam)
+        return self._dist
 
     def sample(self, rng: np.random.Generator, size: Any = None) -> np.ndarray:
         return rng.poisson(self.lam, size).astype(np.float64)
@@ -309,7 +327,16 @@ class Normal:
     def __init__(self, mean: float, std: float) -> None:
         self.mu = float(mean)
         self.sigma = float(std)
-        self.dist = stats.norm(self.mu, self.sigma)
+        self._dist: Any = None
+
+    @property
+    def dist(self) -> Any:
+        """scipy.stats.norm(mean, std)."""
+        if self._dist is None:
+            from scipy import stats
+
+            self._dist = stats.norm(self.mu, self.sigma)
+        return self._dist
 
     def mean(self) -> float:
         return self.mu
@@ -334,7 +361,7 @@ class Normal:
         return rng.normal(self.mu, self.sigma, size)
 
     def ppf(self, q: float) -> float:
-        return float(self.dist.ppf(q))
+        return self.mu + self.sigma * float(special.ndtri(q))
 
     def support(self) -> tuple[np.ndarray, np.ndarray]:
         raise PlanningError("prior: a normal prior is continuous and has no discrete support") from None

@@ -92,6 +92,14 @@ def test_errors_exit_2(argv, message, csv_file, capsys, tmp_path, monkeypatch):
     assert err.count("\n") == 1 and message in err
 
 
+def test_cli_choices_match_the_fitting_module():
+    from marsupial_deploy_ros.cli import fit_prior
+    from marsupial_deploy_ros.planning import fitting
+
+    assert fit_prior.FIT_FAMILIES == fitting.FIT_FAMILIES
+    assert fit_prior.CMP_METHODS == fitting.CMP_METHODS
+
+
 def test_console_script_subprocess(csv_file):
     f, values = csv_file
     exe = Path(sys.executable).parent / "marsupial-deploy"
