@@ -5,7 +5,7 @@ ROS_DOMAIN_ID), then reads the commands they exchanged from ``out/deploy_command
 per-stage table of values and decisions and the captured reward beside ssap / random / oracle
 (from planning.evaluation on the same observations), and writes ``out/demo.png``.
 
-The recording is the SubT Alpha one when shipped (data/subt_alpha_3carriers.mcap), else the
+The recording is the SubT Alpha one when shipped (data/subt_alpha_team.mcap), else the
 synthetic one (data/demo_synthetic.mcap), each with its scenario file config/scenarios/<name>.yaml
 holding the same observations. ``python -m marsupial_deploy_ros.demo --regenerate`` rewrites the
 synthetic pair from `synthetic_demo` (deterministic).
@@ -40,9 +40,9 @@ PACKAGE_DIR = Path(__file__).resolve().parent
 REPO_DIR = PACKAGE_DIR.parent
 DATA_DIR = PACKAGE_DIR / "data"
 SYNTHETIC_NAME = "demo_synthetic"
-SUBT_NAME = "subt_alpha_3carriers"
+SUBT_NAMES = ("subt_alpha_3carriers", "subt_alpha_team")  # helper E ships the team recording
 DEMO_ALGORITHM = "mcts_ssap"
-DEMO_ITERATIONS = 2000
+DEMO_ITERATIONS = 0  # 0 = the planner's default budget (what plain `evaluate` uses)
 DEMO_SEED = 0
 
 # The synthetic mission: 3 carriers x 10 stages of the 2D Poisson world (lam 4, sensing radius 1 m,
@@ -78,7 +78,7 @@ def scenario_dir() -> Path:
 
 def shipped_recording(name: str | None = None) -> tuple[Path, Path]:
     """(recording, scenario) of the demo: SubT Alpha if shipped, else the synthetic one."""
-    names = [name] if name else [SUBT_NAME, SYNTHETIC_NAME]
+    names = [name] if name else [*SUBT_NAMES, SYNTHETIC_NAME]
     for candidate in names:
         bag, scen = DATA_DIR / f"{candidate}.mcap", scenario_dir() / f"{candidate}.yaml"
         if bag.exists() and scen.exists():
@@ -312,7 +312,7 @@ def baselines(scenario: Any, observations: np.ndarray, seed: int, algorithm: str
 
     out: dict[str, Any] = {}
     for name in dict.fromkeys((algorithm, "ssap", "random", "oracle")):
-        iters = iterations if name.startswith("mcts") else None
+        iters = iterations if iterations and name == algorithm else None
         res = evaluate(scenario.problem, name, [observations], seed, iterations=iters)
         out[name] = {"reward": float(res.mean_reward), "deployments": res.trials[0].deployments}
     return out
@@ -412,11 +412,12 @@ def run_demo(out: Path, name: str | None, algorithm: str, iterations: int, seed:
     output = out / "deploy_commands.mcap"
     print(
         f"demo: {bag.relative_to(REPO_DIR) if bag.is_relative_to(REPO_DIR) else bag} "
-        f"({len(carriers)} carriers x {n} stages), planner {algorithm} (iterations {iterations}, seed {seed})"
+        f"({len(carriers)} carriers x {n} stages), planner {algorithm} "
+        f"(iterations {iterations or 'default'}, seed {seed})"
     )
     start = time.monotonic()
     params = {"scenario": str(scen_path), "algorithm": algorithm, "seed": seed, "stage_timeout": 30.0}
-    if algorithm.startswith("mcts") or algorithm.startswith("rollout"):
+    if iterations:
         params["iterations"] = iterations
     replay_rc, planner_rc, replay_text, planner_text = run_nodes(bag, params, output, out)
     elapsed = time.monotonic() - start
@@ -469,7 +470,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="marsupial_deploy_ros.demo", description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("out"), help="output directory (default out/)")
     parser.add_argument(
-        "--recording", default=None, help=f"shipped recording name ({SUBT_NAME}, {SYNTHETIC_NAME})"
+        "--recording",
+        default=None,
+        help=f"shipped recording name ({', '.join(SUBT_NAMES)}, {SYNTHETIC_NAME})",
     )
     parser.add_argument(
         "--algorithm", default=DEMO_ALGORITHM, help=f"planner algorithm (default {DEMO_ALGORITHM})"
