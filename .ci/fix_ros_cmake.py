@@ -13,7 +13,9 @@ from pathlib import Path
 
 import numpy
 
-PATTERN = re.compile(r"/opt/python/cp3\d+-cp3\d+/(include/python3\.\d+|lib/python3\.\d+/site-packages/numpy/_core/include)")
+PATTERN = re.compile(
+    r"/opt/python/cp3\d+-cp3\d+/(include/python3\.\d+|lib/python3\.\d+/site-packages/numpy/_core/include)"
+)
 
 
 def main() -> int:
