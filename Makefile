@@ -27,6 +27,8 @@ export MPLBACKEND := Agg
 MSG_SOURCES := msg_defs/CMakeLists.txt msg_defs/package.xml $(wildcard msg_defs/msg/*.msg)
 
 .PHONY: setup test lint demo bench reproduce clean freeze
+# never delete the interpreter or stamps when make is interrupted
+.PRECIOUS: $(PY) $(STAMPS)/%
 
 setup: $(STAMPS)/package
 
