@@ -1,0 +1,67 @@
+"""reproduce: set-ups, overlap generation, tables and plots at a tiny size."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from marsupial_deploy_ros.planning import reproduce as rp
+from marsupial_deploy_ros.planning.errors import PlanningError
+
+
+def test_random_overlaps_distinct_carriers():
+    rng = np.random.default_rng(0)
+    for o in rp.random_overlaps(4, 10, 50, rng):
+        cs = [c for c, _ in o]
+        assert 2 <= len(o) <= 3 and len(set(cs)) == len(cs)
+        assert all(0 <= j < 10 for _, j in o)
+
+
+def test_ch4_problem_is_seeded():
+    a, b = rp.ch4_problem(4, 10, 3), rp.ch4_problem(4, 10, 3)
+    assert np.array_equal(a.conflicts.adjacency, b.conflicts.adjacency)
+    assert a.passengers.tolist() == [3, 3, 3, 3] and a.stages == 10
+    assert rp.ch4_problem(4, 0, 3).conflicts.adjacency.sum() == 0
+
+
+def test_tiny_run_tables_and_plots(tmp_path):
+    settings = rp.Settings(
+        trials_ch3=2,
+        trials_ch4=2,
+        iterations=32,
+        overlaps=(0, 4),
+        carriers=(2,),
+        passengers_ch3=(1, 3),
+    )
+    results = rp.run(settings, progress=False)
+    ch3 = results["ch3"]
+    for R in ("1", "3"):
+        assert ch3[R]["oracle"]["pct_oracle"] == pytest.approx(100.0)
+        for alg in rp.CH3_ALGORITHMS:
+            assert ch3[R][alg]["pct_oracle"] <= 100.0 + 1e-9
+    # R = 1: partition Cayley-Moser is SSAP (one partition)
+    assert ch3["1"]["partition_cayley_moser"]["mean"] == pytest.approx(ch3["1"]["ssap"]["mean"])
+    assert set(results["4.2"]["rows"]) == {"0", "4"}
+    assert set(results["4.3"]["rows"]) == {"2"}
+    assert len(results["4.2"]["overlaps"]["4"]) == 4
+    files = rp.write_outputs(results, tmp_path, "marsupial-deploy reproduce --tiny")
+    names = {f.name for f in files}
+    assert {"results.json", "results.md", "fig3_3.png", "fig3_4.png", "fig4_2.png", "fig4_3.png"} <= names
+    assert json.loads((tmp_path / "results.json").read_text())["settings"]["iterations"] == 32
+    md = (tmp_path / "results.md").read_text()
+    assert "Fig. 4.2" in md and "marsupial-deploy reproduce --tiny" in md
+
+
+def test_parse_arguments():
+    assert rp.parse_figures("4.2") == ("4.2",)
+    assert rp.parse_figures("3.3") == ("3.3", "3.4")
+    assert rp.parse_grid("0-20:5", "--overlaps", 0) == (0, 5, 10, 15, 20)
+    assert rp.parse_grid("2,4,3", "--carriers", 1) == (2, 3, 4)
+    with pytest.raises(PlanningError, match="--figures"):
+        rp.parse_figures("9.9")
+    with pytest.raises(PlanningError, match="--carriers"):
+        rp.parse_grid("0", "--carriers", 1)
+    with pytest.raises(PlanningError, match="--overlaps"):
+        rp.parse_grid("a-b", "--overlaps", 0)
