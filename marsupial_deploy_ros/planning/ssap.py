@@ -94,11 +94,11 @@ class Thresholds:
 MAX_TABLE_CELLS = 50_000_000
 
 
-def _knots(priors: Sequence[DiscretePrior]) -> tuple[np.ndarray, float, float]:
-    """Common range of all supports (thresholds stay inside it)."""
+def _support_range(priors: Sequence[DiscretePrior]) -> tuple[float, float]:
+    """Common range of all supports (finite thresholds of discrete stages stay inside it)."""
     lo = min(float(p.support()[0][0]) for p in priors)
     hi = max(float(p.support()[0][-1]) for p in priors)
-    return np.array([lo, hi]), lo, hi
+    return lo, hi
 
 
 class _FastClip:
@@ -169,7 +169,7 @@ def compute_thresholds(prior: Prior | Sequence[Prior], stages: int, passengers: 
         raise PlanningError(
             f"stages: a {n_max} x {r_max} threshold table is too large (limit {MAX_TABLE_CELLS} cells)"
         ) from None
-    if isinstance(prior, Sequence) and not isinstance(prior, str):
+    if isinstance(prior, Sequence | np.ndarray) and not isinstance(prior, str):
         seq = list(prior)
         if len(seq) != n_max:
             raise PlanningError(f"prior: {len(seq)} per-stage priors given for {n_max} stages") from None
@@ -181,8 +181,10 @@ def compute_thresholds(prior: Prior | Sequence[Prior], stages: int, passengers: 
     uniq = {id(p): p for p in seq}
     fast: dict[int, object] = {}
     dps = [p for p in uniq.values() if isinstance(p, DiscretePrior)]
-    if dps:
-        _, lo_all, hi_all = _knots(dps)
+    # The interp fast path needs every threshold inside the knots' range, which holds when every stage
+    # is discrete; with a continuous stage in the sequence all stages use their exact expect_clip.
+    if dps and len(dps) == len(uniq):
+        lo_all, hi_all = _support_range(dps)
         for p in dps:
             fast[id(p)] = _FastClip(p, lo_all, hi_all)
 

@@ -112,6 +112,16 @@ def test_non_stationary_mixed_supports_and_normal():
     assert th.table[3, 1] == pytest.approx(55.0, rel=1e-12)
 
 
+@pytest.mark.parametrize("mean", [100.0, -50.0])
+def test_non_stationary_thresholds_outside_the_discrete_support(mean):
+    # The last stage is normal(mean, 1); the first is a pmf on {0, 10}. One passenger, two stages.
+    th = compute_thresholds([pmf([0, 10], [0.5, 0.5]), normal(mean, 1.0)], 2, 1)
+    assert th.table[2, 1] == pytest.approx(mean)
+    assert th.values[2, 1] == pytest.approx(0.5 * max(0.0, mean) + 0.5 * max(10.0, mean))
+    th2 = compute_thresholds([pmf([0, 10], [0.5, 0.5]), normal(mean, 1.0)], 2, 2)
+    assert th2.values[2, 2] == pytest.approx(5.0 + mean)
+
+
 def test_monte_carlo_large_instance_within_3_se():
     prior = poisson(4.0)
     n_max, r_max, trials = 60, 3, 40000
