@@ -5,8 +5,9 @@ mission; for R passengers, SSAP runs with a Poisson prior (mean of the carrier's
 prior (least-squares fit to its own histogram, the thesis's method), its own histogram (the "ground
 truth" prior), and CMP / histogram priors fitted to *another* carrier's recording (inter-robot
 transfer: every ordered pair of carriers); partition_cayley_moser (with the transferred histogram),
-partition_secretary, partition_oracle and random are the baselines. Scores are % of the hindsight
-oracle of the same (carrier, R); the table gives mean and SEM over all (carrier[, source], R) cases.
+partition_secretary, partition_oracle and random (mean of >= 20 seeds per case) are the baselines.
+Scores are % of the hindsight oracle of the same (carrier, R); the table gives mean and SEM over
+all (carrier[, source], R) cases.
 
 Chapter 4 (thesis 4.3.3). Missions: the team recording (100 s stages, staggered starts) and
 `variants` launch-schedule variants built from the one-carrier tracks: carrier start offsets and
@@ -136,7 +137,9 @@ def chapter3(singles: dict, config: CompareConfig) -> dict:
                 add("partition_cayley_moser", r, pct(run(fits[o]["histogram"], "partition_cayley_moser")))
             add("partition_secretary", r, pct(run(fits[c]["histogram"], "partition_secretary")))
             add("partition_oracle", r, pct(run(fits[c]["histogram"], "partition_oracle")))
-            rand = [pct(run(fits[c]["histogram"], "random", config.seed + s)) for s in range(config.seeds)]
+            # random is cheap and very spread out: at least 20 seeds per case
+            seeds = range(max(20, config.seeds))
+            rand = [pct(run(fits[c]["histogram"], "random", config.seed + s)) for s in seeds]
             add("random", r, float(np.mean(rand)))
             raw.append({"carrier": c, "passengers": r, "stages": n, "oracle": oracle})
     table = {}
@@ -232,6 +235,7 @@ def chapter4(singles: dict, team, config: CompareConfig) -> dict:
     results: dict[str, list[float]] = {a: [] for a in [*algorithms, "oracle"]}
     per_mission: list[dict] = []
     deployments: dict[str, np.ndarray] = {}
+    shown: dict[str, float] = {}
     for mi, sched in enumerate(missions):
         problem = team_problem(sched, singles, config.team_passengers, config.conflict_radius)
         obs = np.where(sched.valid, sched.values, np.nan)
@@ -248,6 +252,7 @@ def chapter4(singles: dict, team, config: CompareConfig) -> dict:
                 got.append(res.reward)
                 if mi == 0 and s == 0:
                     deployments[a] = res.deployments
+                    shown[a] = res.reward
                 if res.label:
                     row.setdefault("labels", {})[a] = res.label
             results[a].extend(got)
@@ -257,7 +262,13 @@ def chapter4(singles: dict, team, config: CompareConfig) -> dict:
     for a, vals in results.items():
         mean, sem = _mean_sem(vals)
         table[a] = {"mean": mean, "sem": sem, "runs": len(vals), "thesis": THESIS_CH4.get(a)}
-    return {"table": table, "missions": per_mission, "deployments": deployments, "base": missions[0]}
+    return {
+        "table": table,
+        "missions": per_mission,
+        "deployments": deployments,
+        "shown": shown,
+        "base": missions[0],
+    }
 
 
 # ------------------------------------------------------------------------------------------ figure
@@ -278,7 +289,7 @@ def plot_map(singles: dict, ch4: dict, out: Path, scan: str | Path | None) -> Pa
     base: DecisionSchedule = ch4["base"]
     algos = list(ch4["deployments"])
     panels = 1 + len(algos)
-    cols = 3
+    cols = 4
     rows = math.ceil(panels / cols)
     fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 7.0 * rows), squeeze=False)
     colours = ["tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown"]
@@ -309,7 +320,7 @@ def plot_map(singles: dict, ch4: dict, out: Path, scan: str | Path | None) -> Pa
             pos[:, 0], pos[:, 1], c=m.values[0], s=10, cmap="viridis", vmin=0, vmax=vmax, zorder=3
         )
     fig.colorbar(sc, ax=ax, shrink=0.6, label="frontier value")
-    ax.set_title("one-carrier decision points (every 2.5 m)")
+    ax.set_title("scan, carrier paths, one-carrier\ndecision points (every 2.5 m)", fontsize=10)
     ax.legend(loc="upper right", fontsize=8)
     for i, a in enumerate(algos):
         ax = axes[(i + 1) // cols][(i + 1) % cols]
@@ -338,8 +349,11 @@ def plot_map(singles: dict, ch4: dict, out: Path, scan: str | Path | None) -> Pa
                 linewidths=1.8,
                 zorder=4,
             )
-        reward = ch4["table"][a]["mean"]
-        ax.set_title(f"{a}: team deployments (stars); mean {reward:.0f} features")
+        ax.set_title(
+            f"{a}: team mission, first seed\n{ch4['shown'][a]:.0f} features "
+            f"(mean over all runs {ch4['table'][a]['mean']:.0f})",
+            fontsize=10,
+        )
     for k in range(panels, rows * cols):
         axes[k // cols][k % cols].axis("off")
     fig.tight_layout()
