@@ -44,6 +44,12 @@ class _Stop(BaseException):
 @contextlib.contextmanager
 def _time_limit(seconds: float):
     def handler(signum, frame):
+        f = frame
+        while f is not None:  # never cut an import half-way (it would poison sys.modules): retry soon
+            if "importlib._bootstrap" in f.f_code.co_filename:
+                signal.setitimer(signal.ITIMER_REAL, 0.05)
+                return
+            f = f.f_back
         raise _Stop
 
     old = signal.signal(signal.SIGALRM, handler)
@@ -99,9 +105,21 @@ def nested(
 COMMANDS = [(path, p) for name, top in subcommands().items() for path, p in nested(top, (name,))]
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="module", autouse=True)
+def _preimport() -> None:
+    """Import the heavy modules the commands use before any call can be cut by the timer."""
+    import importlib
+
+    for name in ("scipy.stats", "scipy.optimize", "scipy.ndimage", "scipy.special", "matplotlib.pyplot"):
+        with contextlib.suppress(ImportError):
+            importlib.import_module(name)
+
+
+@pytest.fixture
 def fuzz_files(tmp_path_factory) -> list[str]:
-    """Paths of nasty inputs: missing, directory, empty, garbage, damaged MCAP/sqlite3, odd YAML."""
+    """Paths of nasty inputs: missing, directory, empty, garbage, damaged MCAP/sqlite3, odd YAML.
+
+    Fresh for every command (a command may write its output over one of them)."""
     d = tmp_path_factory.mktemp("fuzz")
     files = {
         "empty.yaml": b"",
