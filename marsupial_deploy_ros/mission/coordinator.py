@@ -367,7 +367,7 @@ class Coordinator:
     def _decide(self, j: int) -> list[CommandOut]:
         """Decide stage j from the pending points; journal it; return its commands."""
         C = len(self.carriers)
-        pend = self._pending.pop(j, {})
+        pend = self._pending.get(j, {})  # dropped only once journalled: a failed write retries
         remaining = self.remaining
         for c in range(C):
             e = pend.get(c)
@@ -430,6 +430,7 @@ class Coordinator:
                 [None if np.isnan(p).any() else tuple(float(x) for x in p) for p in self._positions[:, j]],
             )
         self._apply(j, commands)
+        self._pending.pop(j, None)
         if self.finished:
             left = self.remaining
             for c in np.flatnonzero(left > 0):

@@ -146,3 +146,21 @@ def test_foreign_files_are_refused(tmp_path, content) -> None:
 def test_directory_as_journal_is_refused(tmp_path) -> None:
     with pytest.raises(MissionError, match="directory"):
         Coordinator(make_config(), journal_path=str(tmp_path))
+
+
+def test_a_failed_journal_write_publishes_nothing_and_retries(tmp_path, monkeypatch) -> None:
+    path = tmp_path / "j.jsonl"
+    coord = Coordinator(make_config(), journal_path=str(path))
+    journal = coord._journal
+    real = journal.append_stage
+
+    def full_disk(*args, **kwargs):
+        raise MissionError(f"journal: cannot write {path}: No space left on device")
+
+    monkeypatch.setattr(journal, "append_stage", full_disk)
+    with pytest.raises(MissionError, match="No space"):
+        feed_stage(coord, 0, [1.0, 2.0, 3.0])
+    assert coord.stage == 0 and coord.deployments.sum() == 0  # nothing decided, nothing to publish
+    monkeypatch.setattr(journal, "append_stage", real)
+    out = coord.on_tick(100.0)  # the kept points are decided as soon as the journal works again
+    assert [c.stage for c in out] == [0, 0, 0] and [c.value for c in out] == [1.0, 2.0, 3.0]
