@@ -138,9 +138,9 @@ def run_load(
     workdir = Path(workdir or tempfile.mkdtemp(prefix="latency_"))
     params_file = workdir / "planner.yaml"
     params_file.write_text(yaml.safe_dump({"deploy_planner": {"ros__parameters": params}}))
-    domain = domain_id if domain_id is not None else random.randint(100, 199)
+    domain = domain_id if domain_id is not None else random.randint(101, 199)
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    os.environ.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
     result = LoadResult(carriers, stages)
     deployments = np.zeros((carriers, stages), dtype=bool)
@@ -159,7 +159,7 @@ def run_load(
             stderr=err,
         )
     context = rclpy.Context()
-    rclpy.init(context=context)
+    rclpy.init(context=context, domain_id=domain)
     node = rclpy.create_node("latency_driver", context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
@@ -271,9 +271,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--pace", choices=("flood", "lockstep"), default="flood")
     args = parser.parse_args(argv)
-    result, obs, params = run_load(
-        args.carriers, args.stages, args.passengers, args.algorithm, args.seed, args.pace
-    )
+    from marsupial_deploy_ros.demo import reserved_domain_id
+
+    with reserved_domain_id() as domain:  # a ROS_DOMAIN_ID no test or other run holds
+        result, obs, params = run_load(
+            args.carriers, args.stages, args.passengers, args.algorithm, args.seed, args.pace, domain
+        )
     expected = expected_deployments(params, obs)
     same = result.deployments is not None and np.array_equal(result.deployments, expected)
     lat = np.array(result.latencies) * 1e3
