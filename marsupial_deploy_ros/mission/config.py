@@ -131,10 +131,11 @@ class PlannerConfig:
     scenario: Any = field(default=None, compare=False, repr=False)  # planning.scenario.Scenario or None
     raw: Mapping[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
-    def problem(self, positions: Any = None) -> Any:
+    def problem(self, positions: Any = None, valid: Any = None) -> Any:
         """The Problem the planner sees: the scenario's, or built from the parameters.
 
-        `positions` ((C, N, 3), NaN where unknown) adds conflicts by `conflict_radius`; without a
+        `positions` ((C, N, 3), NaN where unknown) adds conflicts by `conflict_radius` between the
+        points of different carriers (only where `valid`, if given); without a
         scenario every stage is valid in the schedule (reports update `StageState.valid`).
         """
         if self.scenario is not None:
@@ -146,7 +147,7 @@ class PlannerConfig:
         if self.overlaps is not None:
             conflicts = Conflicts.from_overlaps(self.overlaps, self.carrier_ids, self.num_stages)
         elif self.conflict_radius > 0 and positions is not None:
-            conflicts = Conflicts.from_positions(positions, self.conflict_radius)
+            conflicts = Conflicts.from_positions(positions, self.conflict_radius, valid)
         return Problem.stationary(
             self.carrier_ids, list(self.passengers), self.num_stages, self.prior, conflicts=conflicts
         )

@@ -497,7 +497,7 @@ class Coordinator:
         return self._valid[:, j] & (remaining > 0) & (remaining >= valid_left)
 
     def _rebuild_problem(self) -> Any:
-        return self.config.problem(positions=self._positions.copy())
+        return self.config.problem(positions=self._positions.copy(), valid=self._valid.copy())
 
     def _open_journal(self, path: str) -> None:
         journal, entries, notes = Journal.open(

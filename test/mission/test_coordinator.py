@@ -310,3 +310,14 @@ def test_status_is_plain_data() -> None:
     json.dumps(status)
     assert status["stage"] == 1 and status["num_stages"] == 6 and not status["finished"]
     assert set(status["carriers"]) == {"c0", "c1", "c2"}
+
+
+def test_conflicts_come_from_reported_positions_within_the_radius() -> None:
+    coord = Coordinator(make_config(conflict_radius=2.0))
+    for cid, pos in (("c0", (0.0, 0.0, 0.0)), ("c1", (1.5, 0.0, 0.0)), ("c2", (9.0, 0.0, 0.0))):
+        coord.on_point(point(cid, 0, 1.0, position=pos), 0.0)
+    adj = coord._problem.conflicts.adjacency
+    n = coord.num_stages
+    assert adj[0 * n, 1 * n] and adj[1 * n, 0 * n]  # 1.5 m apart: overlap
+    assert not adj[0 * n, 2 * n] and not adj[1 * n, 2 * n]  # 9 m and 7.5 m: none
+    assert adj.sum() == 2
