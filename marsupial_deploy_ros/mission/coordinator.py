@@ -21,10 +21,11 @@ DeployCommandRecord (minus stamp), so records convert with ``PointIn(**asdict(re
 
 Stage rule: stages are decided in order. Stage j is decided as soon as every carrier has a point
 for j, or is *lost* (timed out earlier and silent since), or has already reported a later stage
-(it skipped j). The stage timer starts at the first point received for any stage >= j; after
-`stage_timeout` seconds the missing carriers count invalid for j (one warning each), become lost,
-and later stages no longer wait for them. A lost carrier that reports again rejoins and is planned
-for with its remaining passengers and stages. Every stage yields one command per carrier (deploy or
+(it skipped j), or is invalid at j in the schedule known in advance (a scenario's `valid`).
+The stage timer starts at the first point received for any stage >= j; after `stage_timeout`
+seconds the missing carriers count invalid for j (one warning each), become lost, and later
+stages no longer wait for them. A lost carrier that reports again rejoins and is planned for with
+its remaining passengers and stages. Every stage yields one command per carrier (deploy or
 continue); an invalid carrier always gets "continue". Decisions come from
 ``planning.evaluation.decide_stage(problem, planner, state)``, the stepping function of
 ``marsupial-deploy evaluate``, with the Problem built as evaluate builds it (config.problem()), so
@@ -231,9 +232,11 @@ class Coordinator:
         self._rejoin(c, stage)
         if stage < self.stage:
             cmd = self._commands.get((c, stage))
-            self._reject(
-                cid, "stage", f"stage {stage} already decided; its command is sent again", level="info"
-            )
+            if self._schedule[c, stage] or getattr(point, "valid", False) is not False:
+                self._reject(
+                    cid, "stage", f"stage {stage} already decided; its command is sent again", level="info"
+                )
+            # (a late "invalid" point at a stage the schedule marks invalid is expected: no report)
             self.counters["resent"] += 1
             return [cmd] if cmd is not None else []
         pend = self._pending.setdefault(stage, {})
@@ -338,7 +341,7 @@ class Coordinator:
         return [
             c
             for c in range(len(self.carriers))
-            if c not in pend and c not in self._lost and self._latest[c] <= j
+            if c not in pend and c not in self._lost and self._latest[c] <= j and self._schedule[c, j]
         ]
 
     def _advance(self, now: float, timed_out: bool) -> list[CommandOut]:

@@ -97,3 +97,16 @@ def test_scenario_round_trip_file_is_usable(tmp_path) -> None:
     path.write_text(yaml.safe_dump(data))
     cfg = config_from_parameters({"scenario": str(path), "algorithm": "ssap"})
     assert cfg.passengers == (1, 2, 1)
+
+
+def test_no_waiting_for_a_carrier_the_schedule_marks_invalid() -> None:
+    cfg = config_from_parameters({"scenario": str(EXAMPLE), "algorithm": "ssap"})
+    coord = Coordinator(cfg)
+    # r2 is invalid at stage 0 in the scenario: r1 and r3 decide the stage
+    assert coord.on_point(point("r1", 0, 3.0), 0.0) == []
+    out = coord.on_point(point("r3", 0, 2.0), 0.0)
+    assert [c.carrier_id for c in out] == ["r1", "r2", "r3"] and not out[1].deploy
+    coord.drain_reports()
+    # its late "invalid" point gets the stored command back, without a report
+    (again,) = coord.on_point(point("r2", 0, 0.0, valid=False), 0.1)
+    assert again == out[1] and coord.drain_reports() == []
