@@ -157,7 +157,13 @@ def _peak_mb() -> float:
 def run_recordings(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.subt.frontiers import FrontierRule
     from marsupial_deploy_ros.subt.lidar import LidarModel
-    from marsupial_deploy_ros.subt.pipeline import PipelineConfig, path_summary, run, stages_summary
+    from marsupial_deploy_ros.subt.pipeline import (
+        PipelineConfig,
+        overlap_summary,
+        path_summary,
+        run,
+        stages_summary,
+    )
 
     carriers = tuple(f"r{i + 1}" for i in range(args.carriers))
     config = PipelineConfig(
@@ -187,6 +193,17 @@ def run_recordings(args: argparse.Namespace) -> int:
     print(f"path lengths (m): {path_summary(result.paths)}")
     stages = stages_summary(result)
     print(f"one-carrier decision points: {stages['single']}; team valid stages: {stages['team_valid']}")
+    sets, share = overlap_summary(result.team, args.conflict_radius)
+    print(
+        f"team overlaps ({args.conflict_radius:g} m rule): {sets} sets; "
+        f"{share:.0f}% of cross-carrier point pairs"
+    )
+    for tr in result.tracks:
+        single = result.singles[tr.carrier].values[0]
+        print(
+            f"  {tr.carrier}: {len(tr.values)} scans; decision values mean {single.mean():.1f}, "
+            f"min {single.min():.0f}, max {single.max():.0f}"
+        )
     print(
         "timings (s): "
         + ", ".join(f"{k} {v:.1f}" for k, v in result.timings.items())

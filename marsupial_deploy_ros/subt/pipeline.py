@@ -324,3 +324,16 @@ def stages_summary(result: PipelineResult) -> dict[str, Sequence[int]]:
         "single": [int(s.values.shape[1]) for s in result.singles.values()],
         "team_valid": [int(v) for v in result.team.valid.sum(axis=1)],
     }
+
+
+def overlap_summary(team: DecisionSchedule, radius: float) -> tuple[int, float]:
+    """Overlap sets of the team mission and the share (%) of cross-carrier valid point pairs in conflict."""
+    from marsupial_deploy_ros.planning.conflicts import Conflicts
+
+    conflicts = Conflicts.from_positions(team.positions, radius, team.valid)
+    c, n = team.valid.shape
+    valid = team.valid.reshape(-1)
+    owner = np.repeat(np.arange(c), n)
+    cross = (owner[:, None] != owner[None, :]) & valid[:, None] & valid[None, :]
+    share = 100.0 * float(conflicts.adjacency[cross].mean()) if cross.any() else 0.0
+    return len(conflicts.overlaps), share
