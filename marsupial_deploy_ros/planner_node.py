@@ -350,9 +350,13 @@ def _make_node_class() -> type:
             array.header.stamp = self.get_clock().now().to_msg()
             for report in reports:
                 line = report.line()
-                {"info": log.info, "warning": log.warning, "error": log.error}.get(report.level, log.warning)(
-                    line
-                )
+                # one call site per severity: rclpy refuses a call site whose severity changes
+                if report.level == "info":
+                    log.info(line)
+                elif report.level == "error":
+                    log.error(line)
+                else:
+                    log.warning(line)
                 status = DiagnosticStatus()
                 status.level = levels.get(report.level, DiagnosticStatus.WARN)
                 status.name = f"{NODE_NAME}: {report.field}"
@@ -426,6 +430,17 @@ def _make_node_class() -> type:
                     d.text = f"{cid} stage {stage}"
                     array.markers.append(d)
             self._markers.publish(array)
+
+        def wait_for_acks(self, timeout: float) -> bool:
+            """Block until every subscriber acknowledged every command (or timeout seconds)."""
+            from rclpy.duration import Duration
+
+            deadline = time.monotonic() + timeout
+            ok = True
+            for pub in self._command_pubs.values():
+                left = max(0.0, deadline - time.monotonic())
+                ok = pub.wait_for_all_acked(Duration(seconds=left)) and ok
+            return ok
 
         def destroy_node(self) -> None:
             try:
@@ -508,10 +523,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             rclpy.spin_once(node, timeout_sec=0.1)
             if node.options["exit_when_finished"] and node.coordinator.finished:
                 node._publish_status()
-                # give reliable subscribers a moment to fetch the last commands
-                deadline = time.monotonic() + 0.5
-                while time.monotonic() < deadline:
-                    rclpy.spin_once(node, timeout_sec=0.05)
+                node.wait_for_acks(5.0)  # reliable subscribers must have every command before we go
                 break
         return 0
     except (KeyboardInterrupt, ExternalShutdownException):

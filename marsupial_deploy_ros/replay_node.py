@@ -62,6 +62,12 @@ PARAMETERS: tuple[ReplayParameter, ...] = (
         "wait_for_subscribers", 10.0, "seconds to wait for the planner's subscriptions (0 = no wait)"
     ),
     ReplayParameter("lockstep_timeout", 30.0, "lockstep: seconds to wait for one stage's commands"),
+    ReplayParameter(
+        "resend_period",
+        0.0,
+        "lockstep: also re-send a stage's unanswered points every this many seconds (0 = only when "
+        "a new planner subscribes, e.g. after a restart)",
+    ),
     ReplayParameter("drain_timeout", 10.0, "seconds to wait for outstanding commands after the last point"),
     ReplayParameter("restamp", True, "stamp published points with the current time (else the recorded one)"),
     ReplayParameter(
@@ -88,6 +94,7 @@ class ReplayConfig:
     allow_partial: bool = False
     wait_for_subscribers: float = 10.0
     lockstep_timeout: float = 30.0
+    resend_period: float = 0.0
     drain_timeout: float = 10.0
     restamp: bool = True
     track_passengers: bool = True
@@ -122,7 +129,7 @@ def replay_config(params: Mapping[str, Any]) -> ReplayConfig:
         raise ReplayError(f"parameter 'rate': must be >= 0, got {v['rate']}")
     if v["start_stage"] < 0:
         raise ReplayError(f"parameter 'start_stage': must be >= 0, got {v['start_stage']}")
-    for name in ("wait_for_subscribers",):
+    for name in ("wait_for_subscribers", "resend_period"):
         if v[name] < 0:
             raise ReplayError(f"parameter '{name}': must be >= 0, got {v[name]}")
     for name in ("lockstep_timeout", "drain_timeout"):
@@ -224,6 +231,9 @@ def _make_node_class() -> type:
             self.repeats = 0
             self.unexpected = 0
             self.published = 0
+            self.resent = 0
+            self._last_send = 0.0
+            self._sub_counts: dict[str, int] = {}
             self.done = False
             self.exit_code: int | None = None
             self.summary = ""
@@ -285,6 +295,7 @@ def _make_node_class() -> type:
                     f"{self.config.wait_for_subscribers:g}s; playing anyway"
                 )
             self._set_phase(self.config.mode, now)
+            self._new_subscriber()  # remember who is there now
             if self.config.mode == "lockstep":
                 self._publish_stage(now)
 
@@ -293,11 +304,32 @@ def _make_node_class() -> type:
             for record in self.plan.by_stage[stage]:
                 self._publish_point(record)
             self._phase_start = now
+            self._last_send = now
+
+        def _new_subscriber(self) -> bool:
+            """True when a point topic gained a subscriber since the last look (a (re)started planner)."""
+            grew = False
+            for c, pub in self._pubs.items():
+                count = pub.get_subscription_count()
+                grew = grew or count > self._sub_counts.get(c, 0)
+                self._sub_counts[c] = count
+            return grew
+
+        def _resend(self, now: float, stage: int, missing: list[str]) -> None:
+            """Unanswered points again (the planner ignores duplicates, re-sends decided commands)."""
+            self._last_send = now
+            records = [r for r in self.plan.by_stage[stage] if r.carrier_id in missing]
+            for record in records:
+                self._publish_point(record, resent=True)
+            self.resent += len(records)
 
         def _lockstep(self, now: float) -> None:
             stage = self.plan.stages[self._stage_index]
             missing = [c for c in self.plan.carriers if (c, stage) not in self.received]
             if missing and now - self._phase_start < self.config.lockstep_timeout:
+                period = self.config.resend_period
+                if self._new_subscriber() or (period > 0 and now - self._last_send >= period):
+                    self._resend(now, stage, missing)
                 return
             if missing:
                 self._timed_out.append((stage, missing))
@@ -337,7 +369,7 @@ def _make_node_class() -> type:
             self._phase = phase
             self._phase_start = now
 
-        def _publish_point(self, record: DecisionPointRecord) -> None:
+        def _publish_point(self, record: DecisionPointRecord, resent: bool = False) -> None:
             msg = self._msg_type()
             if self.config.restamp:
                 record = replace(record, stamp_ns=time.time_ns())
@@ -349,7 +381,8 @@ def _make_node_class() -> type:
                 record = replace(record, passengers_remaining=left)
             fill_point(msg, record)
             self._pubs[record.carrier_id].publish(msg)
-            self.published += 1
+            if not resent:
+                self.published += 1
 
         def commands(self) -> list[DeployCommandRecord]:
             """Received commands (first per (carrier, stage)), in stage then carrier order."""
@@ -369,13 +402,17 @@ def _make_node_class() -> type:
             self.summary = (
                 f"replay: published {self.published} points, received "
                 f"{len(self.expected) - len(missing)}/{len(self.expected)} expected commands "
-                f"({deployments} deployments, {self.repeats} repeats, {self.unexpected} unexpected)"
+                f"({deployments} deployments, {self.repeats} repeats, {self.unexpected} unexpected, "
+                f"{self.resent} points re-sent)"
                 + (f", wrote {self.config.output}" if self.config.output and code == 0 else "")
             )
             if missing:
                 shown = ", ".join(f"{c}@{j}" for c, j in missing[:10])
                 self.summary += f"; missing {len(missing)}: {shown}" + (" ..." if len(missing) > 10 else "")
-            (self.get_logger().info if code == 0 else self.get_logger().error)(self.summary)
+            if code == 0:
+                self.get_logger().info(self.summary)
+            else:
+                self.get_logger().error(self.summary)
             self.exit_code = code
             self.done = True
 
