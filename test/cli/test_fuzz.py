@@ -13,6 +13,7 @@ import argparse
 import contextlib
 import io
 import signal
+import traceback
 from pathlib import Path
 from typing import Any
 
@@ -30,9 +31,10 @@ from marsupial_deploy_ros.planning.scenario import load_scenario
 
 CALL_SECONDS = 1.0  # a call still running after this is valid work, not an error: stop it
 FUZZ = settings(
-    max_examples=25,
+    max_examples=40,
     deadline=None,
     database=None,
+    derandomize=True,  # the same examples on every run: `make test` does not flap
     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
 )
 
@@ -73,6 +75,9 @@ def run_cli(argv: list[str]) -> tuple[int | None, str]:
             status = exc.code if isinstance(exc.code, int) else 2
         except _Stop:
             status = None
+        except Exception:  # what the user would have seen
+            status = -1
+            err.write(traceback.format_exc())
     return status, err.getvalue()
 
 
@@ -274,7 +279,13 @@ scenario_dicts = st.fixed_dictionaries(
 )
 
 
-@settings(max_examples=150, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(
+    max_examples=150,
+    deadline=None,
+    database=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.too_slow],
+)
 @given(data=scenario_dicts, as_json=st.booleans())
 def test_scenario_files_fail_only_with_one_line(data, as_json, tmp_path_factory) -> None:
     path: Path = tmp_path_factory.mktemp("scn") / ("s.json" if as_json else "s.yaml")
@@ -292,7 +303,7 @@ def test_scenario_files_fail_only_with_one_line(data, as_json, tmp_path_factory)
         assert str(exc).startswith("parameter '") and "\n" not in str(exc)
 
 
-@settings(max_examples=150, deadline=None, database=None)
+@settings(max_examples=150, deadline=None, database=None, derandomize=True)
 @given(
     params=st.dictionaries(
         st.sampled_from(
@@ -323,3 +334,44 @@ def test_planner_parameters_fail_only_with_one_line(params) -> None:
     except USER_ERRORS as exc:
         assert isinstance(exc, MissionError), exc
         assert str(exc).startswith("parameter '") and "\n" not in str(exc)
+
+
+EDGE_VALUES = ("-1", "nan", "@file", "@dir")
+
+
+def _edge_cases() -> list[tuple[tuple[str, ...], list[str]]]:
+    """One option at a time set to an edge value, for every value-taking option of every command."""
+    cases = []
+    for path, parser in COMMANDS:
+        positionals = [a for a in parser._actions if not a.option_strings and a.nargs not in ("*", "?")]
+        for action in parser._actions:
+            if not action.option_strings or action.nargs == 0 or isinstance(action, argparse._HelpAction):
+                continue
+            if action.choices:
+                continue  # argparse itself rejects values outside the choices
+            for value in EDGE_VALUES:
+                cases.append((path, [action.option_strings[-1], value], len(positionals)))
+    return cases
+
+
+EDGES = _edge_cases()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("path", "option", "positionals"), EDGES, ids=[f"{' '.join(p)} {' '.join(o)}" for p, o, _ in EDGES]
+)
+def test_every_option_edge_value_gives_no_traceback(
+    path, option, positionals, fuzz_files, tmp_path, monkeypatch
+):
+    """Deterministic companion of the fuzz: each option alone at -1, NaN, an existing file, a directory."""
+    monkeypatch.chdir(tmp_path)
+    existing = tmp_path / "existing.yaml"
+    existing.write_text("x: 1\n")
+    (tmp_path / "a_dir").mkdir()
+    value = {"@file": str(existing), "@dir": str(tmp_path / "a_dir")}.get(option[1], option[1])
+    scenario = next(f for f in fuzz_files if f.endswith("scenario_ok.yaml"))
+    argv = [*path, *([scenario] * positionals), option[0], value]
+    status, err = run_cli(argv)
+    assert "Traceback" not in err, (argv, err)
+    assert status in (None, 0, 1, 2), (argv, status, err)
