@@ -164,6 +164,56 @@ def test_planner_sigkill_mid_mission_then_restart_with_the_journal(ros_env, tmp_
 
 
 @pytest.mark.slow
+def test_planner_sigkill_and_restart_while_the_carriers_keep_waiting(ros_env, tmp_path, procs) -> None:
+    """The carriers (replay, lockstep) stay up and re-send unanswered points; only the planner is
+    killed and restarted on the same domain and journal. The mission finishes as if nothing happened
+    to the deployments: none lost, none repeated, every passenger out."""
+    carriers = ("a", "b", "c")
+    passengers = (3, 2, 3)
+    mission = make_mission(tmp_path, carriers=carriers, stages=30, passengers=passengers, seed=6)
+    journal = tmp_path / "journal.jsonl"
+    planner_params = {
+        "scenario": str(mission["scenario"]),
+        "algorithm": "mcts_ssap",
+        "iterations": 400,
+        "seed": 1,
+        "journal": str(journal),
+        "exit_when_finished": True,
+    }
+    out = tmp_path / "out.mcap"
+    replay = procs.start(
+        "decision_point_replay",
+        {
+            "bag": str(mission["bag"]),
+            "mode": "lockstep",
+            "lockstep_timeout": 120.0,
+            "resend_period": 1.0,
+            "output": str(out),
+        },
+        ros_env,
+        "replay",
+    )
+    p1 = procs.start("deploy_planner", planner_params, ros_env, "planner1")
+    assert wait_for(lambda: len(journal_stages(journal)) >= 10 or p1.poll() is not None, 180.0)
+    os.kill(p1.pid, signal.SIGKILL)
+    p1.wait()
+    before = journal_stages(journal)
+    k = len(before)
+    assert 10 <= k < 30, k
+    p2 = procs.start("deploy_planner", planner_params, ros_env, "planner2")
+    assert replay.wait(timeout=300) == 0, procs.log(replay)
+    assert p2.wait(timeout=60) == 0, procs.log(p2)
+    after = journal_stages(journal)
+    assert [r["stage"] for r in after] == list(range(30))
+    assert after[:k] == before
+    dep = journal_deployments(after, carriers, 30)
+    assert dep.sum(axis=1).tolist() == list(passengers)
+    assert not np.any(dep & ~mission["valid"])
+    received = deployments_of(read_deploy_commands(out), list(carriers), 30)
+    np.testing.assert_array_equal(received, dep)  # the carriers got exactly the journalled decisions
+
+
+@pytest.mark.slow
 def test_replay_resumes_from_the_journals_next_stage(ros_env, tmp_path, procs) -> None:
     """Planner restarted on its journal, replay resumed with start_stage = first undecided stage."""
     carriers = ("a", "b", "c")
