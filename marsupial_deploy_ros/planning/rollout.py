@@ -7,8 +7,9 @@ reward counts every deployment, past, current and future, with its conflict pena
 a deployment made now can still lose value to a later conflicting one.
 
 Base policy (thesis Sec. 4.2.3): SSAP per carrier, where a value at a point conflicting with k
-deployments already made (at earlier stages, and with ``within_stage="sequential"`` also by
-lower-index carriers at the same stage) is divided by 1 + k before the threshold test.
+deployments already made at earlier stages is divided by 1 + k before the threshold test
+(``base="thesis"``, the default; ``base="marginal"`` also subtracts what the deployment takes from
+the conflicting deployments already made; measured no better, kept as an option).
 
 Unlike MCTS-SSAP's open-loop tree, the future decisions of a rollout react to the sampled
 observations, so "wait" is valued as a closed-loop policy would value it; a rollout policy is never
@@ -36,6 +37,7 @@ import numpy as np
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.problem import Problem, StageState
 
+BASE_POLICIES = ("thesis", "marginal")
 DEFAULT_SAMPLES = 256
 DEFAULT_MAX_ACTIONS = 64
 BATCH_CELLS = 4_000_000  # (actions x samples x points) per simulated batch
@@ -76,6 +78,7 @@ class _Static:
     conflicted: np.ndarray  # point indices with at least one neighbour
     adj_c: np.ndarray  # (|conflicted|, |conflicted|) float32
     stage_q: list  # per stage s: (neighbour point indices q, (|q|, C) float32 counts matrix)
+    stage_q2: list  # per stage s: (neighbours q2 of the q's, (|q2|, |q|) float32) for their k
     samplers: dict  # id(prior) -> _Sampler
     tables: dict = field(default_factory=dict)  # valid bytes + stage -> (C, n+1, r+1) table
 
@@ -85,18 +88,20 @@ def _static(problem: Problem) -> _Static:
     adj = np.asarray(problem.conflicts.adjacency, dtype=bool)
     conflicted = np.flatnonzero(adj.any(axis=1))
     adj_c = adj[np.ix_(conflicted, conflicted)].astype(np.float32)
-    stage_q = []
+    stage_q, stage_q2 = [], []
     for s in range(N):
         pts = np.arange(C) * N + s
         sub = adj[pts]  # (C, P)
         q = np.flatnonzero(sub.any(axis=0))
         stage_q.append((q, sub[:, q].T.astype(np.float32)))
+        q2 = np.flatnonzero(adj[q].any(axis=0)) if q.size else q
+        stage_q2.append((q2, adj[np.ix_(q2, q)].astype(np.float32)))
     samplers: dict = {}
     for c in range(C):
         for p in problem.priors[c]:
             if id(p) not in samplers:
                 samplers[id(p)] = _Sampler(p)
-    return _Static(problem, C, N, adj, conflicted, adj_c, stage_q, samplers)
+    return _Static(problem, C, N, adj, conflicted, adj_c, stage_q, stage_q2, samplers)
 
 
 def _tables(st: _Static, valid: np.ndarray, stage: int) -> np.ndarray:
@@ -140,7 +145,7 @@ class _Context:
     observed: np.ndarray  # (C, N) NaN -> 0
     deployed: np.ndarray  # (C, N) bool, stages < stage
     remaining: np.ndarray  # (C,)
-    within_stage: str = "simultaneous"
+    base: str = "thesis"
 
     @property
     def C(self) -> int:
@@ -151,7 +156,7 @@ class _Context:
         return self.st.N
 
 
-def make_context(st: _Static, state: StageState, within_stage: str = "simultaneous") -> _Context:
+def make_context(st: _Static, state: StageState, base: str = "thesis") -> _Context:
     valid = np.asarray(state.valid, dtype=bool)
     j = int(state.stage)
     nrem = np.zeros((st.C, st.N + 1), dtype=np.int64)
@@ -165,7 +170,7 @@ def make_context(st: _Static, state: StageState, within_stage: str = "simultaneo
         np.nan_to_num(np.asarray(state.observed, dtype=np.float64), nan=0.0),
         np.asarray(state.deployed, dtype=bool),
         np.asarray(state.remaining, dtype=np.int64),
-        within_stage,
+        base,
     )
 
 
@@ -191,30 +196,32 @@ def sample_futures(
 # Vectorised base-policy simulation
 
 
-def base_policy_step(ctx: _Context, s: int, x_s: np.ndarray, dep: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """Conflict-adjusted SSAP actions at stage s: x_s (..., C), dep (..., P), r (..., C) -> (..., C) bool."""
+def base_policy_step(ctx: _Context, s: int, x: np.ndarray, dep: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Base-policy actions at stage s: x (..., P) values, dep (..., P), r (..., C) -> (..., C) bool.
+
+    "thesis": deploy iff r >= n or x / (1 + k) > a_{n-r,n} (k = conflicting deployments so far).
+    "marginal": the value tested is the deployment's marginal gain, x / (1 + k) minus what it takes
+    from each conflicting deployment q already made, x_q / (1 + k_q) - x_q / (2 + k_q).
+    """
     valid_s = ctx.valid[:, s]
     n_s = ctx.nrem[:, s]
     allowed = valid_s & (r > 0)
-    q, m = ctx.st.stage_q[s]
     cidx = np.arange(ctx.C)
+    x_s = x[..., cidx * ctx.N + s]
     th = ctx.table[cidx, n_s, np.minimum(r, ctx.table.shape[2] - 1)]
+    q, m = ctx.st.stage_q[s]
     if q.size == 0:
         return allowed & ((r >= n_s) | (x_s > th))
-    k = dep[..., q].astype(np.float32) @ m
-    if ctx.within_stage != "sequential":
-        return allowed & ((r >= n_s) | (x_s / (1.0 + k) > th))
-    act = np.zeros(allowed.shape, dtype=bool)
-    rows = cidx * ctx.N + s
-    # same-stage conflicts between carriers at stage s (pairs c' < c)
-    same = ctx.st.adj[np.ix_(rows, rows)]
-    for c in range(ctx.C):
-        kc = k[..., c]
-        earlier = np.flatnonzero(same[c, :c])
-        if earlier.size:
-            kc = kc + act[..., earlier].sum(axis=-1)
-        act[..., c] = allowed[..., c] & ((r[..., c] >= n_s[c]) | (x_s[..., c] / (1.0 + kc) > th[..., c]))
-    return act
+    dq = dep[..., q]
+    k = dq.astype(np.float32) @ m
+    gain = x_s / (1.0 + k)
+    if ctx.base == "marginal":
+        q2, m2 = ctx.st.stage_q2[s]
+        kq = dep[..., q2].astype(np.float32) @ m2  # (..., |q|) conflicting deployments of each q
+        xq = np.broadcast_to(x, dep.shape)[..., q]
+        loss = np.where(dq, xq / ((1.0 + kq) * (2.0 + kq)), 0.0)
+        gain = gain - loss @ m
+    return allowed & ((r >= n_s) | (gain > th))
 
 
 def final_reward(st: _Static, x: np.ndarray, dep: np.ndarray) -> np.ndarray:
@@ -263,7 +270,7 @@ def simulate(
         if not ctx.valid[:, s].any():
             continue
         rows_s = np.arange(C) * N + s
-        act = base_policy_step(ctx, s, x[None, :, rows_s], dep, r)
+        act = base_policy_step(ctx, s, x[None], dep, r)
         dep[:, :, rows_s] = act
         r -= act
     return final_reward(ctx.st, x[None], dep)
@@ -278,8 +285,7 @@ def _fixed_and_free(ctx: _Context) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     j, N = ctx.stage, ctx.N
     allowed = ctx.valid[:, j] & (ctx.remaining > 0)
     forced = allowed & (ctx.remaining >= ctx.nrem[:, j])
-    x_now = ctx.observed[:, j]
-    base = base_policy_step(ctx, j, x_now, ctx.deployed.reshape(-1), ctx.remaining)
+    base = base_policy_step(ctx, j, ctx.observed.reshape(-1), ctx.deployed.reshape(-1), ctx.remaining)
     base = (base & allowed) | forced
     fixed = ~allowed | forced
     # carriers whose current and future points have no conflicts: SSAP is optimal for them
@@ -317,14 +323,14 @@ class RolloutPlanner:
     time_budget: float | None = None
     seed: int = 0
     max_actions: int = DEFAULT_MAX_ACTIONS
-    within_stage: str = "simultaneous"
+    base: str = "thesis"
     name: str = "rollout_ssap"
     last_info: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if self.within_stage not in ("simultaneous", "sequential"):
+        if self.base not in BASE_POLICIES:
             raise PlanningError(
-                f"within_stage: must be 'simultaneous' or 'sequential', got {self.within_stage!r}"
+                f"base: must be one of {', '.join(BASE_POLICIES)}, got {self.base!r}"
             ) from None
         if int(self.samples) < 1:
             raise PlanningError(f"iterations: must be >= 1 samples, got {self.samples}") from None
@@ -336,7 +342,7 @@ class RolloutPlanner:
     def _context(self, problem: Problem, state: StageState) -> _Context:
         if self._st is None or self._st.problem is not problem:
             self._st = _static(problem)
-        return make_context(self._st, state, self.within_stage)
+        return make_context(self._st, state, self.base)
 
     def _score(self, ctx: _Context, actions: np.ndarray, deadline: float | None) -> tuple[np.ndarray, int]:
         """Mean final reward per action with common random numbers; (means (A,), samples used)."""
@@ -401,78 +407,134 @@ class RolloutPlanner:
 
 
 @dataclass
+class BasePolicyPlanner(RolloutPlanner):
+    """ssap_conflict: the base policy itself (conflict-adjusted SSAP, no search); the rollout's baseline."""
+
+    name: str = "ssap_conflict"
+
+    def decide(self, problem: Problem, state: StageState) -> np.ndarray:
+        ctx = self._context(problem, state)
+        j = ctx.stage
+        allowed = ctx.valid[:, j] & (ctx.remaining > 0)
+        forced = allowed & (ctx.remaining >= ctx.nrem[:, j])
+        act = base_policy_step(ctx, j, ctx.observed.reshape(-1), ctx.deployed.reshape(-1), ctx.remaining)
+        self.last_info = {"threshold": self._thresholds(ctx)}
+        return (act & allowed) | forced
+
+
+@dataclass
 class LookaheadPlanner(RolloutPlanner):
-    """lookahead_ssap: two-step lookahead; the second decision is a rollout over the base policy.
+    """lookahead_ssap: two-step lookahead whose second decision is itself a rollout over the base policy.
 
     For each candidate first action a and each of S1 sampled stage-(j+1) observations, the stage
-    j+1 joint action is chosen (among the enumerated candidates there) by the mean over S2 shared
-    futures of the base policy's final reward; a's score is the mean over the S1 observations of the
-    chosen second action's estimate, evaluated on an independent set of futures so that picking the
-    best second action does not inflate the score. Budget: ``samples`` = S1 (S2 = ``inner``).
+    j+1 joint action b is chosen among all feasible ones by its mean final reward over S2 shared
+    futures under the base policy (a one-step rollout at j+1); a's score is the mean, over the S1
+    observations, of the chosen b evaluated on an *independent* set of S2 futures, so picking the
+    best b does not inflate the score. All (a, b, observation, future) combinations are simulated
+    in one numpy batch. Budget: ``samples`` = S1 per round (S2 = ``inner``, default 2 * S1); with
+    ``time_budget`` rounds repeat until the time is used and their scores are averaged. Falls back to
+    rollout_ssap
+    when the first or second stage has more than ``max_actions`` candidates (large C). With
+    ``keep`` > 0 only the ``keep`` first actions with the best one-step rollout score
+    (``prune_samples`` shared futures) are looked ahead (0 = all).
     """
 
     samples: int = 32
-    inner: int = 64
+    inner: int | None = None  # default 2 * samples
+    keep: int = 4
+    prune_samples: int = 128
     name: str = "lookahead_ssap"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.inner is not None and int(self.inner) < 1:
+            raise PlanningError(f"inner: must be >= 1 samples, got {self.inner}") from None
+        if int(self.keep) < 0 or int(self.prune_samples) < 1:
+            raise PlanningError("keep: must be >= 0 (and prune_samples >= 1)") from None
 
     def decide(self, problem: Problem, state: StageState) -> np.ndarray:
         start = time.perf_counter()
         ctx = self._context(problem, state)
         j = ctx.stage
         base, _fixed, free = _fixed_and_free(ctx)
-        info = {"threshold": self._thresholds(ctx), "candidates": 1, "samples": 0}
-        if free.size == 0 or (1 << free.size) > self.max_actions or j + 1 >= ctx.N:
-            action = super().decide(problem, state) if free.size else base
-            self.last_info = {**self.last_info, **{k: v for k, v in info.items() if k == "threshold"}}
-            return action
-        acts = _enumerate(base, free)
-        means = self._two_step(ctx, acts)
+        if free.size == 0:
+            self.last_info = {"threshold": self._thresholds(ctx), "candidates": 1, "samples": 0}
+            return base
+        acts = _enumerate(base, free) if (1 << free.size) <= self.max_actions else None
+        if acts is not None and self.keep and acts.shape[0] > self.keep:
+            # prune the first actions by a one-step rollout score (CRN), keep the best ``keep``
+            x = sample_futures(ctx, self.rng, int(self.prune_samples))
+            means = simulate(ctx, acts, x).mean(axis=1)
+            acts = acts[np.sort(np.argsort(-means, kind="stable")[: int(self.keep)])]
+        second = None if acts is None or j + 1 >= ctx.N else self._second_actions(ctx, acts)
+        if second is None:
+            return super().decide(problem, state)
+        deadline = None if self.time_budget is None else start + float(self.time_budget)
+        total = np.zeros(acts.shape[0])
+        rounds = 0
+        while True:
+            total += self._two_step(ctx, acts, second)
+            rounds += 1
+            if deadline is None or time.perf_counter() >= deadline:
+                break
+        means = total / rounds
         best = int(np.argmax(means))
-        info.update(candidates=len(acts), samples=int(self.samples), expected_reward=float(means[best]))
-        info["seconds"] = time.perf_counter() - start
-        self.last_info = info
+        self.last_info = {
+            "threshold": self._thresholds(ctx),
+            "candidates": int(acts.shape[0]),
+            "samples": int(self.samples) * rounds,
+            "expected_reward": float(means[best]),
+        }
         return acts[best]
 
-    def _two_step(self, ctx: _Context, acts: np.ndarray) -> np.ndarray:
-        """Score (A,) of each first action with a rollout-chosen second action."""
-        C, N, j = ctx.C, ctx.N, ctx.stage
-        P = C * N
-        s1, s2 = int(self.samples), int(self.inner)
-        A = acts.shape[0]
-        rows1 = np.arange(C) * N + j + 1
-        # stage j+1 observations (S1, C), futures after j+1: selection set and evaluation set
-        x1 = sample_futures(ctx, self.rng, s1)[:, rows1]
-        sel = sample_futures(ctx, self.rng, s2, start=j + 2)
-        ev = sample_futures(ctx, self.rng, s2, start=j + 2)
-        scores = np.zeros(A)
-        valid1 = ctx.valid[:, j + 1]
-        nrem1 = ctx.nrem[:, j + 1]
-        for a in range(A):
-            dep = ctx.deployed.reshape(-1).copy()
-            dep[np.arange(C) * N + j] = acts[a]
-            r = ctx.remaining - acts[a].astype(np.int64)
+    def _second_actions(self, ctx: _Context, acts: np.ndarray) -> np.ndarray | None:
+        """(A, B, C) feasible stage-(j+1) actions after each first action (padded by repetition)."""
+        j1 = ctx.stage + 1
+        valid1, nrem1 = ctx.valid[:, j1], ctx.nrem[:, j1]
+        sets = []
+        for a in acts:
+            r = ctx.remaining - a.astype(np.int64)
             allowed = valid1 & (r > 0)
             forced = allowed & (r >= nrem1)
             free1 = np.flatnonzero(allowed & ~forced)
-            cand = _enumerate(forced, free1) if (1 << free1.size) <= self.max_actions else None
-            if cand is None:  # too many second actions: base policy at j+1 (one-step rollout)
-                cand = None
-            total = 0.0
-            for i in range(s1):
-                xs = sel.copy()
-                xs[:, rows1] = x1[i]
-                if cand is None:
-                    b = base_policy_step(ctx, j + 1, x1[i], dep, r)[None]
-                else:
-                    b = cand
-                v_sel = simulate(ctx, b, xs, start=j + 2, dep0=dep, r0=r).mean(axis=1)
-                pick = b[int(np.argmax(v_sel))][None]
-                xe = ev.copy()
-                xe[:, rows1] = x1[i]
-                total += float(simulate(ctx, pick, xe, start=j + 2, dep0=dep, r0=r).mean())
-            scores[a] = total / s1
-        del P
-        return scores
+            if (1 << free1.size) > self.max_actions:
+                return None
+            sets.append(_enumerate(forced, free1))
+        width = max(len(x) for x in sets)
+        out = np.zeros((len(sets), width, ctx.C), dtype=bool)
+        for i, x in enumerate(sets):
+            out[i, : len(x)] = x
+            out[i, len(x) :] = x[0]
+        return out
+
+    def _two_step(self, ctx: _Context, acts: np.ndarray, second: np.ndarray) -> np.ndarray:
+        """One round: score (A,) of each first action with a rollout-chosen second action."""
+        C, N, j = ctx.C, ctx.N, ctx.stage
+        P = C * N
+        s1 = int(self.samples)
+        s2 = 2 * s1 if self.inner is None else int(self.inner)
+        A, B = second.shape[:2]
+        rows0 = np.arange(C) * N + j
+        rows1 = rows0 + 1
+        x1 = sample_futures(ctx, self.rng, s1)[:, rows1]  # (S1, C) stage j+1 observations
+
+        def futures() -> np.ndarray:  # (S1 * S2, P): block i = observation i + shared later futures
+            later = sample_futures(ctx, self.rng, s2, start=j + 2)
+            x = np.repeat(later[None], s1, axis=0)
+            x[:, :, rows1] = x1[:, None, :]
+            return x.reshape(s1 * s2, P)
+
+        dep0 = np.repeat(ctx.deployed.reshape(1, P), A, axis=0)
+        dep0[:, rows0] = acts
+        r0 = ctx.remaining[None, :] - acts.astype(np.int64)  # (A, C)
+        dep_ab = np.repeat(dep0, B, axis=0)[:, None, :]  # (A*B, 1, P)
+        r_ab = np.repeat(r0, B, axis=0)[:, None, :]
+        sel = simulate(ctx, second.reshape(A * B, C), futures(), start=j + 2, dep0=dep_ab, r0=r_ab)
+        pick = sel.reshape(A, B, s1, s2).mean(axis=3).argmax(axis=1)  # (A, S1)
+        chosen = second[np.arange(A)[:, None], pick]  # (A, S1, C)
+        chosen = np.repeat(chosen, s2, axis=1)  # (A, S1 * S2, C)
+        ev = simulate(ctx, chosen, futures(), start=j + 2, dep0=dep0[:, None, :], r0=r0[:, None, :])
+        return ev.mean(axis=1)
 
 
 def _options(name: str, options: dict, allowed: tuple[str, ...]) -> dict:
@@ -489,7 +551,7 @@ def _register() -> None:
     def _make_rollout(
         seed: int = 0, iterations: int | None = None, time_budget: float | None = None, **options
     ):
-        opts = _options("rollout_ssap", options, ("max_actions", "within_stage"))
+        opts = _options("rollout_ssap", options, ("max_actions", "base"))
         return RolloutPlanner(
             samples=DEFAULT_SAMPLES if iterations is None else int(iterations),
             time_budget=time_budget,
@@ -497,11 +559,15 @@ def _register() -> None:
             **opts,
         )
 
+    @register_planner("ssap_conflict")
+    def _make_base(seed: int = 0, iterations: int | None = None, time_budget: float | None = None, **options):
+        return BasePolicyPlanner(seed=seed, **_options("ssap_conflict", options, ("base",)))
+
     @register_planner("lookahead_ssap")
     def _make_lookahead(
         seed: int = 0, iterations: int | None = None, time_budget: float | None = None, **options
     ):
-        opts = _options("lookahead_ssap", options, ("max_actions", "within_stage", "inner"))
+        opts = _options("lookahead_ssap", options, ("max_actions", "base", "inner", "keep", "prune_samples"))
         return LookaheadPlanner(
             samples=32 if iterations is None else int(iterations), time_budget=time_budget, seed=seed, **opts
         )

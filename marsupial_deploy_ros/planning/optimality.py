@@ -1,0 +1,388 @@
+"""Optimality benchmark (issue 6): every planner against the Bayes-optimal ``exact`` policy.
+
+Part 1, random small instances (instances.random_instance, seeds seed..seed+K-1): for every
+instance, the exact optimum V* = E[reward of the Bayes-optimal policy] is computed; every planner
+runs the *same* sampled observation trials (a fresh planner per trial, seeded seed + trial, as in
+``evaluate``). Two paired estimates of a planner's fraction of the optimum are reported:
+
+- reward ratio: 1 + mean_t(R_planner,t - R_exact,t) / V*, the exact policy's reward on the same
+  trial as a control variate (the ratio of mean rewards, with the pairing removing most noise);
+- regret ratio: 1 - mean_t(sum_j [V*(s_j) - Q*(s_j, a_j)]) / V*, summing the exact one-step loss of
+  each decision the planner took (performance-difference lemma; unbiased for the same quantity,
+  far less noisy, and 1 exactly for ``exact``).
+
+Mean +- standard error over instances; seconds per decision (mean over all decisions).
+
+Part 2, the thesis's Fig. 4.2 set-up (4 carriers, D = 3, N = 10, Poisson(4), k random overlaps)
+and part 3, the SubT Alpha 3-carrier scenario (if shipped): the closed-loop planners against
+``mcts_ssap`` with 10,000 iterations on the same trials: paired mean difference +- SE and time per
+decision. Output: a Markdown table (stdout and/or file) and JSON.
+
+Run: ``marsupial-deploy benchmark optimality`` or ``python -m marsupial_deploy_ros.planning.optimality``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.evaluation import decide_stage, mean_sem, sample_trials, stage_state
+from marsupial_deploy_ros.planning.exact import cached_solver
+from marsupial_deploy_ros.planning.instances import describe, fig42_problem, random_instance
+from marsupial_deploy_ros.planning.planner import make_planner
+
+DEFAULT_PLANNERS = "exact,lookahead_ssap,rollout_ssap,mcts_ssap,ssap,random"
+DEFAULT_CLOSED_LOOP = "lookahead_ssap,rollout_ssap"
+SUBT_SCENARIOS = ("subt_alpha_3carriers.yaml", "subt_alpha_team.yaml")
+
+
+def _parse_spec(spec: str, mcts_iterations: int) -> tuple[str, str, dict]:
+    """'name' or 'name:key=value:key=value' -> (label, name, options); mcts gets the iteration budget."""
+    parts = spec.strip().split(":")
+    name, options = parts[0], {}
+    for item in parts[1:]:
+        if "=" not in item:
+            raise PlanningError(f"planners: option {item!r} of {name} must be key=value") from None
+        key, value = item.split("=", 1)
+        try:
+            options[key] = int(value)
+        except ValueError:
+            try:
+                options[key] = float(value)
+            except ValueError:
+                options[key] = value
+    if name.startswith("mcts") and "iterations" not in options:
+        options["iterations"] = mcts_iterations
+    label = spec.strip()
+    if name.startswith("mcts") and ":" not in spec:
+        label = f"{name} ({options['iterations']} it)"
+    return label, name, options
+
+
+def _planner(name: str, options: dict, seed: int):
+    opts = dict(options)
+    iterations = opts.pop("iterations", None)
+    time_budget = opts.pop("time_budget", None)
+    return make_planner(name, seed=seed, iterations=iterations, time_budget=time_budget, **opts)
+
+
+def run_with_regret(
+    problem, planner, observations: np.ndarray, solver=None
+) -> tuple[float, float, list[float]]:
+    """One trial stepped exactly like evaluation.run_trial; returns (reward, regret, decide seconds).
+
+    ``regret`` sums V*(s_j) - Q*(s_j, a_j) over the decisions (NaN without a solver).
+    """
+    obs = np.asarray(observations, dtype=float)
+    C, N = len(problem.carriers), problem.stages
+    dep = np.zeros((C, N), dtype=bool)
+    seconds, regret = [], 0.0
+    for j in range(N):
+        state = stage_state(problem, obs, dep, j)
+        t0 = time.perf_counter()
+        action = decide_stage(problem, planner, state)
+        seconds.append(time.perf_counter() - t0)
+        if solver is not None:
+            active = solver.active_from_history(j, state.remaining, state.deployed)
+            qs = dict(solver.q_at(j, state.remaining, active, state.observed))
+            regret += max(qs.values()) - qs[tuple(int(c) for c in np.flatnonzero(action))]
+        dep[:, j] = action
+    reward = float(problem.conflicts.reward(np.nan_to_num(obs, nan=0.0), dep))
+    return reward, (regret if solver is not None else math.nan), seconds
+
+
+def _ms(seconds: list[float]) -> float:
+    return 1000.0 * float(np.mean(seconds)) if seconds else math.nan
+
+
+def _progress(enabled: bool, text: str) -> None:
+    if enabled:
+        print(text, file=sys.stderr, flush=True)
+
+
+def optimality_part(args, specs) -> dict:
+    """Part 1: random small instances against the exact optimum."""
+    per_planner = {label: {"reward_ratio": [], "regret_ratio": [], "seconds": []} for label, _, _ in specs}
+    instances = []
+    for i in range(args.instances):
+        problem = random_instance(args.seed + i)
+        t0 = time.perf_counter()
+        solver = cached_solver(problem, problem.valid)
+        v_star = solver.initial_value()
+        solve_s = time.perf_counter() - t0
+        trials = sample_trials(problem, args.trials, args.seed + 10_000 + i)
+        exact_planner = make_planner("exact")
+        exact_rewards = np.array([run_with_regret(problem, exact_planner, o)[0] for o in trials])
+        row = {"seed": args.seed + i, **describe(problem), "v_star": v_star, "solve_seconds": solve_s}
+        row["exact_mean_reward"] = float(exact_rewards.mean())
+        row["planners"] = {}
+        for label, name, options in specs:
+            rewards, regrets, seconds = [], [], []
+            for t, obs in enumerate(trials):
+                planner = _planner(name, options, args.seed + t)
+                reward, regret, secs = run_with_regret(problem, planner, obs, solver)
+                rewards.append(reward)
+                regrets.append(regret)
+                seconds.extend(secs)
+            diff = np.array(rewards) - exact_rewards
+            rr = 1.0 + float(diff.mean()) / v_star
+            gr = 1.0 - float(np.mean(regrets)) / v_star
+            per_planner[label]["reward_ratio"].append(rr)
+            per_planner[label]["regret_ratio"].append(gr)
+            per_planner[label]["seconds"].extend(seconds)
+            row["planners"][label] = {
+                "mean_reward": float(np.mean(rewards)),
+                "reward_ratio": rr,
+                "regret_ratio": gr,
+                "ms_per_decision": _ms(seconds),
+            }
+        instances.append(row)
+        summary = " ".join(f"{lab}={row['planners'][lab]['regret_ratio']:.4f}" for lab, _, _ in specs)
+        _progress(args.progress, f"[optimality] instance {i + 1}/{args.instances} V*={v_star:.3f} {summary}")
+    table = {}
+    for label, _, _ in specs:
+        d = per_planner[label]
+        rr, rr_se = mean_sem(d["reward_ratio"])
+        gr, gr_se = mean_sem(d["regret_ratio"])
+        table[label] = {
+            "reward_ratio": rr,
+            "reward_ratio_se": rr_se,
+            "regret_ratio": gr,
+            "regret_ratio_se": gr_se,
+            "min_regret_ratio": float(np.min(d["regret_ratio"])) if d["regret_ratio"] else math.nan,
+            "ms_per_decision": _ms(d["seconds"]),
+            "median_ms_per_decision": 1000.0 * float(np.median(d["seconds"])) if d["seconds"] else math.nan,
+        }
+    return {"instances": instances, "summary": table, "trials": args.trials, "count": args.instances}
+
+
+def paired_part(problem, trials, specs, reference: str, seed: int, progress: bool, tag: str) -> dict:
+    """Planners on the same trials; paired differences against ``reference`` (a label in specs)."""
+    rewards, seconds = {}, {}
+    for label, name, options in specs:
+        rs, ss = [], []
+        for t, obs in enumerate(trials):
+            reward, _, secs = run_with_regret(problem, _planner(name, options, seed + t), obs)
+            rs.append(reward)
+            ss.extend(secs)
+        rewards[label], seconds[label] = np.array(rs), ss
+        _progress(progress, f"[{tag}] {label}: mean {np.mean(rs):.3f}, {_ms(ss):.1f} ms/decision")
+    out = {}
+    for label, _, _ in specs:
+        m, se = mean_sem(rewards[label])
+        entry = {"mean_reward": m, "sem": se, "ms_per_decision": _ms(seconds[label])}
+        if label != reference:
+            dm, dse = mean_sem(rewards[label] - rewards[reference])
+            entry.update(diff_vs_reference=dm, diff_se=dse)
+        out[label] = entry
+    return {"reference": reference, "trials": len(trials), "planners": out}
+
+
+def fig42_part(args, specs, reference) -> dict:
+    results = {}
+    for k in args.fig42_overlaps:
+        problem = fig42_problem(k, seed=args.seed)
+        trials = sample_trials(problem, args.fig42_trials, args.seed + 20_000 + k)
+        results[str(k)] = paired_part(
+            problem, trials, specs, reference, args.seed, args.progress, f"fig4.2 k={k}"
+        )
+    return results
+
+
+def subt_part(args, specs, reference) -> dict | None:
+    from marsupial_deploy_ros.planning.scenario import load_scenario
+
+    path = Path(args.subt_scenario) if args.subt_scenario else None
+    if path is None:
+        root = Path(__file__).resolve().parents[2] / "config" / "scenarios"
+        for name in SUBT_SCENARIOS:
+            if (root / name).exists():
+                path = root / name
+                break
+    if path is None or not path.exists():
+        _progress(args.progress, "[subt] no SubT 3-carrier scenario found; skipped")
+        return None
+    scenario = load_scenario(path)
+    problem = scenario.problem
+    out = {"scenario": str(path.name)}
+    if scenario.trials:
+        rec = paired_part(
+            problem,
+            list(scenario.trials) * args.subt_seeds,
+            specs,
+            reference,
+            args.seed,
+            args.progress,
+            "subt recorded",
+        )
+        rec["note"] = f"recorded trial(s) x {args.subt_seeds} planner seeds"
+        out["recorded"] = rec
+    trials = sample_trials(problem, args.subt_trials, args.seed + 30_000)
+    out["sampled"] = paired_part(problem, trials, specs, reference, args.seed, args.progress, "subt sampled")
+    return out
+
+
+def markdown(result: dict) -> str:
+    lines = []
+    opt = result.get("optimality")
+    if opt:
+        lines += [
+            f"Random small instances: {opt['count']} instances x {opt['trials']} paired trials "
+            "(fraction of the exact Bayes optimum, mean ± SE over instances).",
+            "",
+            "| planner | regret ratio | reward ratio | worst instance | ms / decision |",
+            "|---|---|---|---|---|",
+        ]
+        for label, row in opt["summary"].items():
+            lines.append(
+                f"| {label} | {row['regret_ratio']:.4f} ± {row['regret_ratio_se']:.4f} | "
+                f"{row['reward_ratio']:.4f} ± {row['reward_ratio_se']:.4f} | {row['min_regret_ratio']:.4f} | "
+                f"{row['ms_per_decision']:.2f} |"
+            )
+        lines.append("")
+    for key, title in (("fig42", "Fig. 4.2 set-up (4 carriers, D = 3, N = 10)"),):
+        part = result.get(key)
+        if not part:
+            continue
+        ref = next(iter(part.values()))["reference"]
+        labels = list(next(iter(part.values()))["planners"])
+        lines += [
+            f"{title}: paired difference vs {ref} (same trials), mean ± SE; ms / decision in brackets.",
+            "",
+            "| overlaps | " + " | ".join(labels) + " |",
+            "|---|" + "---|" * len(labels),
+        ]
+        for k, res in part.items():
+            cells = []
+            for label in labels:
+                e = res["planners"][label]
+                if label == ref:
+                    cells.append(f"{e['mean_reward']:.2f} ± {e['sem']:.2f} [{e['ms_per_decision']:.1f}]")
+                else:
+                    cells.append(
+                        f"{e['diff_vs_reference']:+.2f} ± {e['diff_se']:.2f} [{e['ms_per_decision']:.1f}]"
+                    )
+            lines.append(f"| {k} | " + " | ".join(cells) + " |")
+        lines.append("")
+    subt = result.get("subt")
+    if subt:
+        for sub in ("recorded", "sampled"):
+            if sub not in subt:
+                continue
+            res = subt[sub]
+            lines += [
+                f"SubT {subt['scenario']} ({sub}, {res['trials']} trials): "
+                f"paired difference vs {res['reference']}.",
+                "",
+                "| planner | mean reward | diff vs reference | ms / decision |",
+                "|---|---|---|---|",
+            ]
+            for label, e in res["planners"].items():
+                diff = (
+                    "—"
+                    if label == res["reference"]
+                    else f"{e['diff_vs_reference']:+.2f} ± {e['diff_se']:.2f}"
+                )
+                lines.append(
+                    f"| {label} | {e['mean_reward']:.2f} ± {e['sem']:.2f} | {diff} | "
+                    f"{e['ms_per_decision']:.1f} |"
+                )
+            lines.append("")
+    return "\n".join(lines)
+
+
+def _int_list(text: str) -> list[int]:
+    try:
+        return [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be comma-separated integers, got {text!r}") from None
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of `marsupial-deploy benchmark optimality`."""
+    parser.add_argument("--instances", type=int, default=20, help="random small instances (default 20)")
+    parser.add_argument("--trials", type=int, default=30, help="paired trials per instance (default 30)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--planners",
+        default=DEFAULT_PLANNERS,
+        help="comma list; options as name:key=value, e.g. rollout_ssap:iterations=1024",
+    )
+    parser.add_argument("--mcts-iterations", type=int, default=10_000)
+    parser.add_argument("--closed-loop", default=DEFAULT_CLOSED_LOOP, help="planners compared with mcts_ssap")
+    parser.add_argument("--fig42-overlaps", type=_int_list, default=[0, 5, 10, 15, 20])
+    parser.add_argument("--fig42-trials", type=int, default=30)
+    parser.add_argument("--subt-scenario", default=None, help="SubT 3-carrier scenario (default: shipped)")
+    parser.add_argument("--subt-trials", type=int, default=30)
+    parser.add_argument("--subt-seeds", type=int, default=5, help="planner seeds on each recorded trial")
+    parser.add_argument("--skip", default="", help="comma list of parts to skip: optimality,fig42,subt")
+    parser.add_argument("--json", dest="json_out", default=None, help="write the JSON here ('-' = stdout)")
+    parser.add_argument("--markdown", default=None, help="also write the Markdown table to this file")
+    parser.add_argument("--quiet", dest="progress", action="store_false", help="no progress lines on stderr")
+
+
+def run(args) -> int:
+    """Run the benchmark parts; prints the Markdown table; returns 0."""
+    for name in ("instances", "trials", "fig42_trials", "subt_trials", "subt_seeds", "mcts_iterations"):
+        if getattr(args, name) < 1:
+            raise PlanningError(
+                f"{name.replace('_', '-')}: must be >= 1, got {getattr(args, name)}"
+            ) from None
+    skip = {s.strip() for s in args.skip.split(",") if s.strip()}
+    unknown = skip - {"optimality", "fig42", "subt"}
+    if unknown:
+        raise PlanningError(f"skip: unknown part {sorted(unknown)[0]!r} (optimality, fig42, subt)") from None
+    specs = [_parse_spec(s, args.mcts_iterations) for s in args.planners.split(",") if s.strip()]
+    for _, name, options in specs:  # validate names/options before any work
+        _planner(name, options, 0)
+    mcts_ref = _parse_spec("mcts_ssap", args.mcts_iterations)
+    closed = [_parse_spec(s, args.mcts_iterations) for s in args.closed_loop.split(",") if s.strip()]
+    for _, name, options in closed:
+        _planner(name, options, 0)
+    result: dict = {"argv": sys.argv[1:]}
+    t0 = time.perf_counter()
+    if "optimality" not in skip:
+        result["optimality"] = optimality_part(args, specs)
+    if "fig42" not in skip and args.fig42_overlaps:
+        result["fig42"] = fig42_part(args, [mcts_ref, *closed], mcts_ref[0])
+    if "subt" not in skip:
+        subt = subt_part(args, [mcts_ref, *closed], mcts_ref[0])
+        if subt is not None:
+            result["subt"] = subt
+    result["seconds"] = time.perf_counter() - t0
+    text = markdown(result)
+    if args.json_out != "-":
+        print(text)
+    if args.markdown:
+        Path(args.markdown).write_text(text + "\n")
+    if args.json_out:
+        payload = json.dumps(result, indent=2, default=float)
+        if args.json_out == "-":
+            print(payload)
+        else:
+            Path(args.json_out).write_text(payload + "\n")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m marsupial_deploy_ros.planning.optimality", description=__doc__.split("\n")[0]
+    )
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        return run(args)
+    except PlanningError as exc:
+        print(f"optimality: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
