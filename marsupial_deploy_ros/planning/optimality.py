@@ -38,8 +38,8 @@ from marsupial_deploy_ros.planning.exact import cached_solver
 from marsupial_deploy_ros.planning.instances import describe, fig42_problem, random_instance
 from marsupial_deploy_ros.planning.planner import make_planner
 
-DEFAULT_PLANNERS = "exact,lookahead_ssap,rollout_ssap,mcts_ssap,ssap,random"
-DEFAULT_CLOSED_LOOP = "lookahead_ssap,rollout_ssap"
+DEFAULT_PLANNERS = "exact,lookahead_ssap,rollout_ssap,mcts_ssap,ssap_conflict,ssap,random"
+DEFAULT_CLOSED_LOOP = "lookahead_ssap,lookahead_ssap:max_rollouts=16384,rollout_ssap"
 SUBT_SCENARIOS = ("subt_alpha_3carriers.yaml", "subt_alpha_team.yaml")
 
 
@@ -177,7 +177,12 @@ def paired_part(problem, trials, specs, reference: str, seed: int, progress: boo
     out = {}
     for label, _, _ in specs:
         m, se = mean_sem(rewards[label])
-        entry = {"mean_reward": m, "sem": se, "ms_per_decision": _ms(seconds[label])}
+        entry = {
+            "mean_reward": m,
+            "sem": se,
+            "ms_per_decision": _ms(seconds[label]),
+            "rewards": [float(v) for v in rewards[label]],
+        }
         if label != reference:
             dm, dse = mean_sem(rewards[label] - rewards[reference])
             entry.update(diff_vs_reference=dm, diff_se=dse)
@@ -194,6 +199,27 @@ def fig42_part(args, specs, reference) -> dict:
             problem, trials, specs, reference, args.seed, args.progress, f"fig4.2 k={k}"
         )
     return results
+
+
+def pooled(part: dict) -> dict:
+    """Paired differences vs the reference pooled over every overlap count (one row 'all')."""
+    first = next(iter(part.values()))
+    ref = first["reference"]
+    out = {}
+    for label in first["planners"]:
+        rewards = np.concatenate([np.array(res["planners"][label]["rewards"]) for res in part.values()])
+        base = np.concatenate([np.array(res["planners"][ref]["rewards"]) for res in part.values()])
+        m, se = mean_sem(rewards)
+        dm, dse = mean_sem(rewards - base)
+        ms = float(np.mean([res["planners"][label]["ms_per_decision"] for res in part.values()]))
+        out[label] = {
+            "mean_reward": m,
+            "sem": se,
+            "diff_vs_reference": dm,
+            "diff_se": dse,
+            "ms_per_decision": ms,
+        }
+    return {"reference": ref, "trials": len(base), "planners": out}
 
 
 def subt_part(args, specs, reference) -> dict | None:
@@ -270,6 +296,18 @@ def markdown(result: dict) -> str:
                         f"{e['diff_vs_reference']:+.2f} ± {e['diff_se']:.2f} [{e['ms_per_decision']:.1f}]"
                     )
             lines.append(f"| {k} | " + " | ".join(cells) + " |")
+        pool = result.get(f"{key}_pooled")
+        if pool:
+            cells = []
+            for label in labels:
+                e = pool["planners"][label]
+                if label == ref:
+                    cells.append(f"{e['mean_reward']:.2f} ± {e['sem']:.2f} [{e['ms_per_decision']:.1f}]")
+                else:
+                    cells.append(
+                        f"{e['diff_vs_reference']:+.2f} ± {e['diff_se']:.2f} [{e['ms_per_decision']:.1f}]"
+                    )
+            lines.append(f"| all ({pool['trials']} paired) | " + " | ".join(cells) + " |")
         lines.append("")
     subt = result.get("subt")
     if subt:
@@ -318,7 +356,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mcts-iterations", type=int, default=10_000)
     parser.add_argument("--closed-loop", default=DEFAULT_CLOSED_LOOP, help="planners compared with mcts_ssap")
     parser.add_argument("--fig42-overlaps", type=_int_list, default=[0, 5, 10, 15, 20])
-    parser.add_argument("--fig42-trials", type=int, default=30)
+    parser.add_argument("--fig42-trials", type=int, default=50)
     parser.add_argument("--subt-scenario", default=None, help="SubT 3-carrier scenario (default: shipped)")
     parser.add_argument("--subt-trials", type=int, default=30)
     parser.add_argument("--subt-seeds", type=int, default=5, help="planner seeds on each recorded trial")
@@ -352,6 +390,7 @@ def run(args) -> int:
         result["optimality"] = optimality_part(args, specs)
     if "fig42" not in skip and args.fig42_overlaps:
         result["fig42"] = fig42_part(args, [mcts_ref, *closed], mcts_ref[0])
+        result["fig42_pooled"] = pooled(result["fig42"])
     if "subt" not in skip:
         subt = subt_part(args, [mcts_ref, *closed], mcts_ref[0])
         if subt is not None:

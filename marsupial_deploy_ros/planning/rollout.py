@@ -432,17 +432,18 @@ class LookaheadPlanner(RolloutPlanner):
     observations, of the chosen b evaluated on an *independent* set of S2 futures, so picking the
     best b does not inflate the score. All (a, b, observation, future) combinations are simulated
     in one numpy batch. Budget: ``samples`` = S1 per round (S2 = ``inner``, default 2 * S1); with
-    ``time_budget`` rounds repeat until the time is used and their scores are averaged. Falls back to
-    rollout_ssap
-    when the first or second stage has more than ``max_actions`` candidates (large C). With
+    ``time_budget`` rounds repeat until the time is used and their scores are averaged. Falls back
+    to rollout_ssap when the first or second stage has more than ``max_actions`` candidates (large C). With
     ``keep`` > 0 only the ``keep`` first actions with the best one-step rollout score
-    (``prune_samples`` shared futures) are looked ahead (0 = all).
+    (``prune_samples`` shared futures) are looked ahead (0 = all). A round simulates at most
+    ``max_rollouts`` = A * B * S1 * S2 trajectories twice: beyond it S1 and S2 shrink alike.
     """
 
     samples: int = 32
     inner: int | None = None  # default 2 * samples
     keep: int = 4
     prune_samples: int = 128
+    max_rollouts: int = 1 << 15  # cap on A * B * S1 * S2 per round (0 = none)
     name: str = "lookahead_ssap"
 
     def __post_init__(self) -> None:
@@ -514,6 +515,10 @@ class LookaheadPlanner(RolloutPlanner):
         s1 = int(self.samples)
         s2 = 2 * s1 if self.inner is None else int(self.inner)
         A, B = second.shape[:2]
+        if self.max_rollouts and A * B * s1 * s2 > self.max_rollouts:
+            # shrink both sample counts by the same factor to keep a round's batch bounded
+            f = (self.max_rollouts / (A * B * s1 * s2)) ** 0.5
+            s1, s2 = max(4, int(s1 * f)), max(8, int(s2 * f))
         rows0 = np.arange(C) * N + j
         rows1 = rows0 + 1
         x1 = sample_futures(ctx, self.rng, s1)[:, rows1]  # (S1, C) stage j+1 observations
@@ -567,7 +572,11 @@ def _register() -> None:
     def _make_lookahead(
         seed: int = 0, iterations: int | None = None, time_budget: float | None = None, **options
     ):
-        opts = _options("lookahead_ssap", options, ("max_actions", "base", "inner", "keep", "prune_samples"))
+        opts = _options(
+            "lookahead_ssap",
+            options,
+            ("max_actions", "base", "inner", "keep", "prune_samples", "max_rollouts"),
+        )
         return LookaheadPlanner(
             samples=32 if iterations is None else int(iterations), time_budget=time_budget, seed=seed, **opts
         )
