@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import os
 import resource
 import time
 import tracemalloc
@@ -126,6 +127,15 @@ def speed(
     decisions: int = 20, quality_trials: int = 10, iterations: int = 10_000, seed: int = 0
 ) -> SpeedReport:
     rep = SpeedReport()
+    load = os.getloadavg()
+    rep.rows.append(
+        Row(
+            "machine load average 1 / 5 min at start",
+            f"{load[0]:.1f} / {load[1]:.1f}",
+            f"{os.cpu_count()} cores",
+        )
+    )
+    rep.data["loadavg"] = load
     med, best = bench_thresholds()
     rep.rows.append(
         Row(

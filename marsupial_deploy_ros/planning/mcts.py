@@ -158,8 +158,27 @@ class _sampler:
     def __call__(self, rng: np.random.Generator, size) -> np.ndarray:
         if self.cdf is None:
             return np.asarray(self.prior.sample(rng, size), dtype=np.float64)
-        i = np.searchsorted(self.cdf, rng.random(size), side="right")
+        if self._lut is None:
+            self._make_lut()
+        u = rng.random(size)
+        k = (u * self._K).astype(np.intp)
+        i = self._lut[k]
+        amb = self._amb[k]
+        if amb.any():  # buckets holding a CDF step: exact search for those draws only
+            i[amb] = np.searchsorted(self.cdf, u[amb], side="right")
         return self.values[np.minimum(i, self.values.size - 1)]
+
+    _lut = None
+    _K = 4096
+
+    def _make_lut(self) -> None:
+        """Bucket table over [0, 1): the index every u in the bucket maps to, unless a CDF step lies
+        inside the bucket (then ``_amb`` is set and the draw is searched exactly)."""
+        edges = np.arange(self._K + 1) / self._K
+        lo = np.searchsorted(self.cdf, edges[:-1], side="right")
+        hi = np.searchsorted(self.cdf, np.nextafter(edges[1:], 0.0), side="right")
+        self._lut = lo
+        self._amb = lo != hi
 
 
 def sample_futures(ctx: _Context, rng: np.random.Generator, batch: int) -> np.ndarray:
@@ -306,7 +325,12 @@ class _Node:
             self.actions, self.lazy = _feasible_children(ctx, stage, r, rng, max_children, extra)
         if self.lazy is None:
             a = self.actions.shape[0]
-            self.order = rng.permutation(a) if a > 1 else np.zeros(a, dtype=np.int64)
+            key = (stage, r.tobytes(), "order")
+            order = ctx.child_cache.get(key)
+            if order is None:  # one random expansion order per (stage, r) and decision
+                order = rng.permutation(a) if a > 1 else np.zeros(a, dtype=np.int64)
+                ctx.child_cache[key] = order
+            self.order = order
         else:
             a = max_children
             self.actions = np.concatenate([self.actions, np.zeros((a - len(self.actions), ctx.C), bool)])

@@ -142,3 +142,22 @@ def test_batched_matches_faithful_loop_quality():
         diffs.append(a - b)
     mean, sem = mean_sem(diffs)
     assert mean >= -3 * max(sem, 1e-9) - 1e-9
+
+
+def test_rollout_sampler_is_the_inverse_cdf():
+    """The bucketed sampler returns exactly the inverse-CDF draw of the same uniforms, and the
+    empirical distribution matches the prior."""
+    sampler = mcts._sampler(Poisson(4.0))
+    u = np.random.default_rng(1).random(50_000)
+
+    class Fixed:
+        def random(self, size):
+            return u.reshape(size)
+
+    got = sampler(Fixed(), u.shape)
+    want = sampler.values[np.minimum(np.searchsorted(sampler.cdf, u, side="right"), sampler.values.size - 1)]
+    assert np.array_equal(got, want)
+    values, probs = Poisson(4.0).support()
+    x = sampler(np.random.default_rng(2), (200_000,))
+    emp = np.array([(x == v).mean() for v in values])
+    assert np.abs(emp - probs).max() < 0.005
