@@ -1,0 +1,86 @@
+"""optimality benchmark: the regret estimator, the paired tables, the CLI entry points (tiny sizes)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import pytest
+
+from marsupial_deploy_ros.planning import optimality
+from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.evaluation import run_trial, sample_trials
+from marsupial_deploy_ros.planning.exact import solver_for
+from marsupial_deploy_ros.planning.instances import random_instance
+from marsupial_deploy_ros.planning.planner import make_planner
+
+
+def parse(argv):
+    parser = argparse.ArgumentParser()
+    optimality.add_arguments(parser)
+    return parser.parse_args(argv)
+
+
+def test_run_with_regret_steps_like_run_trial_and_exact_has_zero_regret():
+    prob = random_instance(1)
+    solver = solver_for(prob)
+    for t, obs in enumerate(sample_trials(prob, 3, seed=4)):
+        for name in ("exact", "ssap", "rollout_ssap"):
+            reward, regret, secs = optimality.run_with_regret(prob, make_planner(name, seed=t), obs, solver)
+            assert reward == pytest.approx(run_trial(prob, make_planner(name, seed=t), obs).reward)
+            assert len(secs) == prob.stages and regret >= -1e-9
+            if name == "exact":
+                assert regret == pytest.approx(0.0, abs=1e-9)
+
+
+def test_regret_estimates_the_gap_to_the_optimum():
+    """Mean summed regret of ssap ~ V* - E[ssap reward] (performance-difference lemma), within noise."""
+    prob = random_instance(0)
+    solver = solver_for(prob)
+    v = solver.initial_value()
+    regrets, rewards = [], []
+    for obs in sample_trials(prob, 300, seed=8):
+        reward, regret, _ = optimality.run_with_regret(prob, make_planner("ssap"), obs, solver)
+        regrets.append(regret)
+        rewards.append(reward)
+    gap = v - np.mean(rewards)
+    se = np.std(np.array(rewards) + np.array(regrets), ddof=1) / np.sqrt(len(rewards))
+    assert abs(np.mean(regrets) - gap) < 4 * se + 1e-9
+
+
+def test_tiny_run_writes_markdown_and_json(tmp_path, capsys):
+    out, md = tmp_path / "o.json", tmp_path / "o.md"
+    args = parse(
+        [
+            "--instances", "2", "--trials", "2", "--planners", "exact,rollout_ssap:iterations=32,ssap",
+            "--mcts-iterations", "50", "--closed-loop", "rollout_ssap:iterations=16",
+            "--fig42-overlaps", "2", "--fig42-trials", "2", "--subt-scenario", str(tmp_path / "none.yaml"),
+            "--json", str(out), "--markdown", str(md), "--quiet",
+        ]
+    )  # fmt: skip
+    assert optimality.run(args) == 0
+    data = json.loads(out.read_text())
+    summary = data["optimality"]["summary"]
+    assert summary["exact"]["regret_ratio"] == pytest.approx(1.0)
+    assert summary["exact"]["reward_ratio"] == pytest.approx(1.0)
+    assert 0 < summary["ssap"]["regret_ratio"] <= 1.0 + 1e-12
+    assert set(data["fig42"]["2"]["planners"]) == {"mcts_ssap (50 it)", "rollout_ssap:iterations=16"}
+    assert "subt" not in data  # absent scenario: skipped gracefully
+    text = md.read_text()
+    assert "| exact |" in text and "Fig. 4.2" in text
+    assert "| exact |" in capsys.readouterr().out
+
+
+def test_bad_arguments_raise_planning_error():
+    with pytest.raises(PlanningError, match="instances"):
+        optimality.run(parse(["--instances", "0"]))
+    with pytest.raises(PlanningError, match="skip"):
+        optimality.run(parse(["--skip", "everything"]))
+    with pytest.raises(PlanningError, match="unknown planner"):
+        optimality.run(parse(["--planners", "nope", "--skip", "fig42,subt"]))
+
+
+def test_module_main_exit_status_on_bad_input(capsys):
+    assert optimality.main(["--instances", "0"]) == 2
+    assert "instances" in capsys.readouterr().err
