@@ -80,6 +80,7 @@ class _Static:
     stage_q: list  # per stage s: (neighbour point indices q, (|q|, C) float32 counts matrix)
     stage_q2: list  # per stage s: (neighbours q2 of the q's, (|q2|, |q|) float32) for their k
     samplers: dict  # id(prior) -> _Sampler
+    adj_sparse: object = None  # scipy.sparse CSR of adj_c when there are many conflicted points
     tables: dict = field(default_factory=dict)  # valid bytes + stage -> (C, n+1, r+1) table
 
 
@@ -101,7 +102,12 @@ def _static(problem: Problem) -> _Static:
         for p in problem.priors[c]:
             if id(p) not in samplers:
                 samplers[id(p)] = _Sampler(p)
-    return _Static(problem, C, N, adj, conflicted, adj_c, stage_q, stage_q2, samplers)
+    adj_sparse = None
+    if conflicted.size > 128:
+        import scipy.sparse as sp
+
+        adj_sparse = sp.csr_matrix(adj_c)
+    return _Static(problem, C, N, adj, conflicted, adj_c, stage_q, stage_q2, samplers, adj_sparse)
 
 
 def _tables(st: _Static, valid: np.ndarray, stage: int) -> np.ndarray:
@@ -231,7 +237,11 @@ def final_reward(st: _Static, x: np.ndarray, dep: np.ndarray) -> np.ndarray:
         return gain
     dc = dep[..., st.conflicted]
     xc = np.broadcast_to(x, dep.shape)[..., st.conflicted]
-    k = dc.astype(np.float32) @ st.adj_c
+    if st.adj_sparse is not None:  # many conflicted points: sparse product (adjacency is symmetric)
+        flat = dc.reshape(-1, dc.shape[-1]).astype(np.float32)
+        k = np.asarray(st.adj_sparse @ flat.T).T.reshape(dc.shape)
+    else:
+        k = dc.astype(np.float32) @ st.adj_c
     penalty = np.where(dc, xc * (1.0 - 1.0 / (1.0 + k)), 0.0).sum(axis=-1)
     return gain - penalty
 
@@ -380,8 +390,19 @@ class RolloutPlanner:
         return np.asarray(action, dtype=bool)
 
     def _coordinate_search(self, ctx, base, free, deadline):
-        """Best single-carrier flips from the base action, on one shared set of futures."""
+        """Best single-carrier flips from the base action, on one shared set of futures.
+
+        With a time budget the sample count is set from a timed first batch so that about
+        ``free`` rounds fit in the budget (at least 8 samples; never more than ``samples``).
+        """
         samples = int(self.samples)
+        if deadline is not None:
+            probe = min(samples, 8)
+            t0 = time.perf_counter()
+            simulate(ctx, _flips(base, free), sample_futures(ctx, self.rng, probe))
+            per_sample = (time.perf_counter() - t0) / probe
+            left = max(0.0, deadline - time.perf_counter())
+            samples = int(min(samples, max(8, left / max(per_sample * min(free.size, 4), 1e-9))))
         x = sample_futures(ctx, self.rng, samples)
         current = base.copy()
         current_value = None
