@@ -119,6 +119,7 @@ def run_load(
     domain_id: int | None = None,
     timeout: float = 300.0,
     workdir: Path | None = None,
+    profile: str | None = None,
 ) -> tuple[LoadResult, np.ndarray, dict]:
     """Run the planner process and the driver; return (result, observations, params)."""
     import rclpy
@@ -152,8 +153,11 @@ def run_load(
 
     stderr_path = workdir / "planner.stderr"
     with open(stderr_path, "w") as err:
+        command = [str(BIN / "deploy_planner"), "--params-file", str(params_file)]
+        if profile:
+            command = [sys.executable, "-m", "cProfile", "-o", profile, *command]
         planner = subprocess.Popen(
-            [str(BIN / "deploy_planner"), "--params-file", str(params_file)],
+            command,
             env=env,
             stdout=subprocess.DEVNULL,
             stderr=err,
@@ -270,12 +274,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--algorithm", default="ssap")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--pace", choices=("flood", "lockstep"), default="flood")
+    parser.add_argument("--profile", metavar="FILE", help="run the planner under cProfile, write FILE")
     args = parser.parse_args(argv)
     from marsupial_deploy_ros.demo import reserved_domain_id
 
     with reserved_domain_id() as domain:  # a ROS_DOMAIN_ID no test or other run holds
         result, obs, params = run_load(
-            args.carriers, args.stages, args.passengers, args.algorithm, args.seed, args.pace, domain
+            args.carriers,
+            args.stages,
+            args.passengers,
+            args.algorithm,
+            args.seed,
+            args.pace,
+            domain,
+            profile=args.profile,
         )
     expected = expected_deployments(params, obs)
     same = result.deployments is not None and np.array_equal(result.deployments, expected)
@@ -303,6 +315,19 @@ def main(argv: list[str] | None = None) -> int:
         f"  Coordinator alone (no ROS): p50 {np.percentile(inproc, 50):.3f} ms, "
         f"p99 {np.percentile(inproc, 99):.3f} ms per stage"
     )
+    if args.profile:
+        import pstats
+
+        stats = pstats.Stats(args.profile)
+        total = stats.total_tt
+        rows = [
+            (ct, f"{Path(fn).name}:{line}({name})")
+            for (fn, line, name), (_cc, _nc, _tt, ct, _callers) in stats.stats.items()
+            if "marsupial_deploy_ros" in fn and name not in ("main", "<module>", "<lambda>")
+        ]
+        print(f"  planner profile ({args.profile}, {total:.1f} s in all), cumulative:")
+        for ct, where in sorted(rows, reverse=True)[:6]:
+            print(f"    {ct:7.2f} s  {where}")
     if result.lost or not same:
         tail = "\n".join(result.planner_stderr.strip().splitlines()[-5:])
         print(f"  FAILED; planner stderr tail:\n{tail}", file=sys.stderr)
