@@ -106,3 +106,73 @@ def test_cut_down_regeneration_is_deterministic_and_readable(cut_down):
         first.paths["r1"][len(first.paths["r1"]) // 3], first.paths["r2"][len(first.paths["r2"]) // 3]
     )
     assert second.timings.keys() == first.timings.keys()
+
+
+def test_subt_recordings_cli_small(tmp_path, capsys):
+    if not SCAN.exists() or not ARTIFACTS.exists():
+        pytest.skip(f"SubT Alpha data not present at {SHARED} (needs the DARPA scan zip and artifact YAML)")
+    from marsupial_deploy_ros.cli import main
+
+    out = tmp_path / "rec"
+    code = main(
+        [
+            "subt-recordings",
+            "--scan",
+            str(SCAN),
+            "--waypoints",
+            str(ARTIFACTS),
+            "--out",
+            str(out),
+            "--carriers",
+            "2",
+            "--channels",
+            "5",
+            "--horizontal",
+            "60",
+            "--scan-spacing",
+            "5",
+            "--spacing",
+            "5",
+            "--max-range",
+            "10",
+            "--stages",
+            "6",
+            "--interval",
+            "300",
+            "--raw-bag",
+            str(tmp_path / "raw.mcap"),
+        ]
+    )
+    assert code == 0
+    text = capsys.readouterr().out
+    assert "team overlaps (30 m rule)" in text and "peak memory" in text
+    assert (tmp_path / "raw.mcap").exists()  # kept on request
+    team = read_mission(out / "subt_alpha_team.mcap")
+    assert team.carriers == ("r1", "r2") and team.values.shape == (2, 6)
+    # the kept raw bag is a valid input of frontier-counts
+    code = main(
+        [
+            "frontier-counts",
+            str(tmp_path / "raw.mcap"),
+            "--cloud-topic",
+            "/r1/lidar/points",
+            "--odom-topic",
+            "/r1/odom",
+            "--out",
+            str(tmp_path / "again.mcap"),
+            "--spacing",
+            "5",
+            "--max-range",
+            "10",
+        ]
+    )
+    assert code == 0
+    again = read_mission(tmp_path / "again.mcap")
+    single = read_mission(out / "subt_alpha_r1.mcap")
+    assert np.array_equal(again.values, single.values)  # same counter, same points
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("artifacts: 3\n")
+    capsys.readouterr()
+    code = main(["subt-recordings", "--scan", str(SCAN), "--waypoints", str(bad), "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2 and "waypoints" in err and len(err.strip().splitlines()) == 1
