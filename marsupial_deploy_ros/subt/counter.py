@@ -19,6 +19,8 @@ from marsupial_deploy_ros.subt.bags import Stream, odometry_positions, read_scan
 from marsupial_deploy_ros.subt.errors import SubtError
 from marsupial_deploy_ros.subt.frontiers import FrontierRule, KnowledgeMap
 
+MAX_MAP_CELLS = 4e8  # two bytes per cell: about 800 MB per carrier
+
 
 @dataclass(frozen=True)
 class ValueTrack:
@@ -58,6 +60,13 @@ def count_frontiers(
             raise SubtError(f"bag: topic {s.odom_topic} has no messages") from None
         reach = max_range + sensor_height + 1.0
         box = np.concatenate([pos - reach, pos + reach])
+        extent = (box.max(axis=0) - box.min(axis=0)) / resolution + 1
+        cells = float(np.prod(extent))
+        if cells > MAX_MAP_CELLS:
+            raise SubtError(
+                f"counter-resolution: a {resolution} m map of {s.carrier}'s area needs {cells:.2e} cells "
+                f"(limit {MAX_MAP_CELLS:.0e}); use a coarser resolution"
+            ) from None
         maps[s.carrier] = KnowledgeMap.covering(box, resolution, margin=0.0)
     rows: dict[str, list[tuple[int, np.ndarray, int]]] = {s.carrier: [] for s in streams}
     for scan in read_scans(bag, streams, sensor_height):

@@ -148,7 +148,14 @@ def plan_carrier_paths(
     for carrier, order in zip(config.carriers, orders, strict=True):
         path, _ = plan_path(floor, start, [waypoints[i].position for i in order])
         paths[carrier] = path
-    return paths, [w.name for w in waypoints]
+    # how far each waypoint is from the floor cell it snapped to (a far one is off this floor)
+    comp = int(floor.component[floor.nearest(start, xy_only=True)])
+    pos = floor.positions()
+    names = []
+    for w in waypoints:
+        snap = float(np.linalg.norm(pos[floor.nearest(w.position, component=comp)] - w.position))
+        names.append(w.name if snap <= 3.0 else f"{w.name} (snapped {snap:.1f} m away)")
+    return paths, names
 
 
 def scenario_dict(

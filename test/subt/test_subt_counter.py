@@ -160,3 +160,9 @@ def test_frontier_counts_cli(raw_bag, tmp_path, capsys):
     )
     err = capsys.readouterr().err
     assert code == 2 and "/nope" in err and len(err.strip().splitlines()) == 1
+
+
+def test_counter_refuses_a_map_too_large_for_memory(raw_bag):
+    _grid, _paths, _config, bag, streams = raw_bag
+    with pytest.raises(SubtError, match="counter-resolution"):
+        count_frontiers(bag, streams, resolution=0.005)
