@@ -44,12 +44,12 @@ class ThresholdCache:
         priors = problem.priors[carrier]
         first = priors[0]
         if all(p is first for p in priors):
-            key: tuple = ("stationary", id(first), problem.stages, passengers)
+            key: tuple = ("stationary", first, problem.stages, passengers)
             if key not in self._cache:
                 self._cache[key] = compute_thresholds(first, problem.stages, passengers)
             return self._cache[key]
         seq = [priors[j] for j in stages]
-        key = ("sequence", tuple(id(p) for p in seq), passengers)
+        key = ("sequence", tuple(seq), passengers)
         if key not in self._cache:
             if not seq:
                 seq = [first]

@@ -84,7 +84,7 @@ def _build_context(
         cols = min(th.shape[1], rmax + 1)
         table[c, :rows, :cols] = th[:rows, :cols]
     key = (id(problem), normalize)
-    if static.get("key") != key:
+    if static.get("key") != key or static.get("problem") is not problem:
         adjacency = np.asarray(problem.conflicts.adjacency, dtype=bool)
         if adjacency.any():
             adj = sp.csr_matrix(adjacency.astype(np.float32))
@@ -108,7 +108,9 @@ def _build_context(
         if normalize == "deployment":
             norm *= max(1, int(np.sum(problem.passengers)))
         static.clear()
-        static.update(key=key, adj=adj, rows=rows_list, stage_q=stage_q, norm=norm, groups={})
+        static.update(
+            key=key, problem=problem, adj=adj, rows=rows_list, stage_q=stage_q, norm=norm, groups={}
+        )
     gkey = j
     if gkey not in static["groups"]:
         grp: dict[int, tuple[object, list[int]]] = {}
