@@ -332,7 +332,7 @@ def _make_node_class() -> type:
                     )
             self._flush_reports()
             if commands:
-                self._publish_markers()
+                self._publish_markers(commands)
 
         def _report_line(self, level: str, cid: str, field: str, message: str) -> None:
             from marsupial_deploy_ros.mission.coordinator import Report
@@ -385,17 +385,25 @@ def _make_node_class() -> type:
             array.status = [s]
             self._diagnostics.publish(array)
 
-        def _publish_markers(self) -> None:
+        def _publish_markers(self, commands: Sequence[Any]) -> None:
+            """Markers of the points the commands decided (RViz keeps earlier ones by ns/id)."""
+            if self._markers.get_subscription_count() == 0:
+                return
             deployed = self.coordinator.deployments
             n = self.config.num_stages
+            index = {c: i for i, c in enumerate(self.carriers)}
             array = MarkerArray()
             stamp = self.get_clock().now().to_msg()
-            for (cid, stage), (x, y, z, valid, value) in self._points.items():
-                if cid not in self.coordinator._index or not all(map(math.isfinite, (x, y, z))):
+            for cmd in commands:
+                cid, stage = cmd.carrier_id, int(cmd.stage)
+                point = self._points.get((cid, stage))
+                if point is None or cid not in index or not 0 <= stage < n:
                     continue
-                c = self.coordinator._index[cid]
-                if not 0 <= stage < n:
+                x, y, z, valid, value = point
+                valid = valid and math.isfinite(cmd.value)  # the planner counted it invalid otherwise
+                if not all(map(math.isfinite, (x, y, z))):
                     continue
+                c = index[cid]
                 m = Marker()
                 m.header.frame_id = self.options["frame_id"]
                 m.header.stamp = stamp
