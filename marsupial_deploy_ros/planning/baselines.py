@@ -35,26 +35,29 @@ class ThresholdCache:
     """
 
     def __init__(self) -> None:
-        self._cache: dict[tuple, Thresholds] = {}
+        # key (ids of the priors, ...) -> (the priors themselves, thresholds); holding the priors
+        # keeps their ids from being reused while the entry exists, and hits are checked by identity.
+        self._cache: dict[tuple, tuple[tuple, Thresholds]] = {}
+
+    def _get(self, kind: str, priors: tuple, stages: int, passengers: int) -> Thresholds:
+        key = (kind, tuple(id(p) for p in priors), stages, passengers)
+        hit = self._cache.get(key)
+        if hit is not None and all(a is b for a, b in zip(hit[0], priors, strict=True)):
+            return hit[1]
+        arg = priors[0] if kind == "stationary" else list(priors)
+        th = compute_thresholds(arg, stages, passengers)
+        self._cache[key] = (priors, th)
+        return th
 
     def table(self, problem: Problem, valid: np.ndarray, carrier: int, stage: int) -> Thresholds:
         """Thresholds for ``carrier`` deciding at ``stage`` given the schedule ``valid`` (C, N)."""
-        stages = [j for j in range(stage, problem.stages) if valid[carrier, j]]
         passengers = int(problem.passengers[carrier])
         priors = problem.priors[carrier]
         first = priors[0]
         if all(p is first for p in priors):
-            key: tuple = ("stationary", first, problem.stages, passengers)
-            if key not in self._cache:
-                self._cache[key] = compute_thresholds(first, problem.stages, passengers)
-            return self._cache[key]
-        seq = [priors[j] for j in stages]
-        key = ("sequence", tuple(seq), passengers)
-        if key not in self._cache:
-            if not seq:
-                seq = [first]
-            self._cache[key] = compute_thresholds(seq, len(seq), passengers)
-        return self._cache[key]
+            return self._get("stationary", (first,), problem.stages, passengers)
+        seq = tuple(priors[j] for j in range(stage, problem.stages) if valid[carrier, j]) or (first,)
+        return self._get("sequence", seq, len(seq), passengers)
 
 
 def _allowed_forced(problem: Problem, state: StageState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

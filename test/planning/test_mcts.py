@@ -161,3 +161,16 @@ def test_rollout_sampler_is_the_inverse_cdf():
     x = sampler(np.random.default_rng(2), (200_000,))
     emp = np.array([(x == v).mean() for v in values])
     assert np.abs(emp - probs).max() < 0.005
+
+
+def test_non_stationary_priors_in_rollouts():
+    """Stage 1 is worth 10 for sure under its own prior: with 9 now, waiting is better; with 11 now,
+    deploying is better (one carrier, one passenger, no conflicts)."""
+    coin = Pmf([0, 10], [0.5, 0.5])
+    ten = Pmf([10], [1.0])
+    base = Problem.stationary(1, 1, 2, coin)
+    prob = Problem(base.carriers, base.passengers, 2, ((coin, ten),), base.conflicts)
+    for now, expect in ((9.0, [False, True]), (11.0, [True, False])):
+        for alg in ("mcts_ssap", "mcts_random", "mcts_ssap_loop"):
+            res = run_trial(prob, make_planner(alg, seed=0, iterations=100), np.array([[now, 10.0]]))
+            assert res.deployments[0].tolist() == expect
