@@ -30,8 +30,34 @@ def register(subparsers: Any) -> None:
     p.add_argument("--workers", type=_pos_int, default=1, help="worker processes (default 1)")
     p.add_argument("--seed", type=_int, default=0, help="seed (default 0)")
     p.add_argument("--out", default="out/reproduce", help="output directory (default out/reproduce)")
+    p.add_argument(
+        "--mcts-option",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="extra MCTS planner option, e.g. normalize=sum or exploration=0.5 (repeatable)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
+
+
+def _options(items: list[str]) -> dict:
+    """KEY=VALUE strings -> dict (numbers parsed); checked by make_planner before any work."""
+    from marsupial_deploy_ros.planning.errors import PlanningError
+    from marsupial_deploy_ros.planning.planner import make_planner
+
+    out: dict = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise PlanningError(f"--mcts-option: expected KEY=VALUE, got {item!r}") from None
+        try:
+            out[key.strip()] = int(value) if value.strip().lstrip("-").isdigit() else float(value)
+        except ValueError:
+            out[key.strip()] = value.strip()
+    for name in ("mcts_ssap", "mcts_random"):
+        make_planner(name, iterations=1, **out)
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
@@ -44,6 +70,7 @@ def run(args: argparse.Namespace) -> int:
         carriers=rp.parse_grid(args.carriers, "--carriers", 1),
         seed=args.seed,
         workers=args.workers,
+        mcts_options=_options(args.mcts_option),
     )
     if args.trials:
         settings.trials_ch3 = settings.trials_ch4 = args.trials

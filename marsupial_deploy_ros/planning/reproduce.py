@@ -20,7 +20,7 @@ import os
 import time
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -71,6 +71,7 @@ class Settings:
     passengers_ch3: tuple[int, ...] = (1, 2, 3, 4, 5, 6)
     seed: int = 0
     workers: int = 1
+    mcts_options: dict = field(default_factory=dict)  # extra options for the MCTS planners
 
 
 def random_overlaps(
@@ -142,7 +143,7 @@ def _jobs(settings: Settings) -> tuple[list[tuple], dict]:
                 for start in range(0, len(trials), step):
                     part = trials[start : start + step]
                     seeds = [s.seed + i for i in range(start, start + len(part))]
-                    jobs.append(((fig, x, alg, start), prob, alg, part, seeds, s.iterations))
+                    jobs.append(((fig, x, alg, start), prob, alg, part, seeds, s.iterations, s.mcts_options))
     # heavy (MCTS) jobs first for load balance
     jobs.sort(key=lambda j: 0 if j[2].startswith("mcts") else 1)
     return jobs, meta
@@ -203,6 +204,7 @@ def _tables(settings: Settings, rewards: dict, meta: dict, seconds: dict, wall: 
             "seed": s.seed,
             "workers": s.workers,
             "figures": list(s.figures),
+            "mcts_options": dict(s.mcts_options),
         },
         "wall_seconds": wall,
         "cpu_seconds": seconds,
@@ -250,6 +252,9 @@ def markdown(results: dict, command: str) -> str:
         f"with {s['workers']} worker process(es).",
         "",
     ]
+    if s.get("mcts_options"):
+        opts = ", ".join(f"{k}={v}" for k, v in s["mcts_options"].items())
+        lines += [f"MCTS planner options: {opts}.", ""]
     if "ch3" in results:
         lines += [
             f"### Figs. 3.3 / 3.4: one carrier, N = 60, {s['trials_ch3']} trials, "
