@@ -103,19 +103,19 @@ def ch4_problem(
 
 
 def _job(args: tuple) -> tuple[tuple, list[float], float]:
-    key, problem, algorithm, trials, seeds, iterations = args
+    key, problem, algorithm, trials, seeds, iterations, options = args
     t0 = time.perf_counter()
+    mcts = algorithm.startswith("mcts")
+    opts = options if mcts else {}
     rewards = [
-        evaluate_one(
-            problem, algorithm, obs, seed, iterations if algorithm.startswith("mcts") else None
-        ).reward
+        evaluate_one(problem, algorithm, obs, seed, iterations if mcts else None, **opts).reward
         for obs, seed in zip(trials, seeds, strict=True)
     ]
     return key, rewards, time.perf_counter() - t0
 
 
 def _jobs(settings: Settings) -> tuple[list[tuple], dict]:
-    """All work units: (key, problem, algorithm, trials, seeds, iterations); key = (figure, x, alg)."""
+    """Work units (key, problem, algorithm, trials, seeds, iterations, options); key = (figure, x, alg)."""
     jobs: list[tuple] = []
     meta: dict = {}
     s = settings
