@@ -125,7 +125,7 @@ def _jobs(settings: Settings) -> tuple[list[tuple], dict]:
             trials = sample_trials(prob, s.trials_ch3, s.seed + 1000 + R)
             for alg in CH3_ALGORITHMS:
                 jobs.append(
-                    (("ch3", R, alg), prob, alg, trials, [s.seed + i for i in range(len(trials))], None)
+                    (("ch3", R, alg), prob, alg, trials, [s.seed + i for i in range(len(trials))], None, {})
                 )
     chunk = 2
     for fig, grid, make in (
