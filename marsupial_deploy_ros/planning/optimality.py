@@ -39,7 +39,7 @@ from marsupial_deploy_ros.planning.instances import describe, fig42_problem, ran
 from marsupial_deploy_ros.planning.planner import make_planner
 
 DEFAULT_PLANNERS = "exact,lookahead_ssap,rollout_ssap,mcts_ssap,ssap_conflict,ssap,random"
-DEFAULT_CLOSED_LOOP = "lookahead_ssap,lookahead_ssap:max_rollouts=16384,rollout_ssap"
+DEFAULT_CLOSED_LOOP = "lookahead_ssap,rollout_ssap,rollout_ssap:iterations=2048"
 SUBT_SCENARIOS = ("subt_alpha_3carriers.yaml", "subt_alpha_team.yaml")
 
 
@@ -123,14 +123,16 @@ def optimality_part(args, specs) -> dict:
         row = {"seed": args.seed + i, **describe(problem), "v_star": v_star, "solve_seconds": solve_s}
         row["exact_mean_reward"] = float(exact_rewards.mean())
         row["planners"] = {}
-        for label, name, options in specs:
-            rewards, regrets, seconds = [], [], []
-            for t, obs in enumerate(trials):
+        acc = {label: ([], [], []) for label, _, _ in specs}
+        for t, obs in enumerate(trials):  # trial-major: machine load hits every planner alike
+            for label, name, options in specs:
                 planner = _planner(name, options, args.seed + t)
                 reward, regret, secs = run_with_regret(problem, planner, obs, solver)
-                rewards.append(reward)
-                regrets.append(regret)
-                seconds.extend(secs)
+                acc[label][0].append(reward)
+                acc[label][1].append(regret)
+                acc[label][2].extend(secs)
+        for label, _, _ in specs:
+            rewards, regrets, seconds = acc[label]
             diff = np.array(rewards) - exact_rewards
             rr = 1.0 + float(diff.mean()) / v_star
             gr = 1.0 - float(np.mean(regrets)) / v_star
@@ -165,15 +167,19 @@ def optimality_part(args, specs) -> dict:
 
 def paired_part(problem, trials, specs, reference: str, seed: int, progress: bool, tag: str) -> dict:
     """Planners on the same trials; paired differences against ``reference`` (a label in specs)."""
-    rewards, seconds = {}, {}
-    for label, name, options in specs:
-        rs, ss = [], []
-        for t, obs in enumerate(trials):
+    rewards = {label: [] for label, _, _ in specs}
+    seconds = {label: [] for label, _, _ in specs}
+    for t, obs in enumerate(trials):  # trial-major: machine load hits every planner alike
+        for label, name, options in specs:
             reward, _, secs = run_with_regret(problem, _planner(name, options, seed + t), obs)
-            rs.append(reward)
-            ss.extend(secs)
-        rewards[label], seconds[label] = np.array(rs), ss
-        _progress(progress, f"[{tag}] {label}: mean {np.mean(rs):.3f}, {_ms(ss):.1f} ms/decision")
+            rewards[label].append(reward)
+            seconds[label].extend(secs)
+    for label, _, _ in specs:
+        rewards[label] = np.array(rewards[label])
+        _progress(
+            progress,
+            f"[{tag}] {label}: mean {rewards[label].mean():.3f}, {_ms(seconds[label]):.1f} ms/decision",
+        )
     out = {}
     for label, _, _ in specs:
         m, se = mean_sem(rewards[label])

@@ -456,15 +456,16 @@ class LookaheadPlanner(RolloutPlanner):
     ``time_budget`` rounds repeat until the time is used and their scores are averaged. Falls back
     to rollout_ssap when the first or second stage has more than ``max_actions`` candidates (large C). With
     ``keep`` > 0 only the ``keep`` first actions with the best one-step rollout score
-    (``prune_samples`` shared futures) are looked ahead (0 = all). A round simulates at most
-    ``max_rollouts`` = A * B * S1 * S2 trajectories twice: beyond it S1 and S2 shrink alike.
+    (``prune_samples`` shared futures) are looked ahead (0 = all). A round's work is capped:
+    when A * B * S1 * S2 * (stages left after j+1) * C exceeds ``max_cells``, S1 and S2 shrink
+    alike (so 4 carriers x 10 stages cost about what 3 x 7 do; ~40 ms/decision for Fig. 4.2).
     """
 
     samples: int = 32
     inner: int | None = None  # default 2 * samples
     keep: int = 4
     prune_samples: int = 128
-    max_rollouts: int = 1 << 15  # cap on A * B * S1 * S2 per round (0 = none)
+    max_cells: int = 1 << 19  # cap on A * B * S1 * S2 * stages left * C per round (0 = none)
     name: str = "lookahead_ssap"
 
     def __post_init__(self) -> None:
@@ -536,9 +537,10 @@ class LookaheadPlanner(RolloutPlanner):
         s1 = int(self.samples)
         s2 = 2 * s1 if self.inner is None else int(self.inner)
         A, B = second.shape[:2]
-        if self.max_rollouts and A * B * s1 * s2 > self.max_rollouts:
-            # shrink both sample counts by the same factor to keep a round's batch bounded
-            f = (self.max_rollouts / (A * B * s1 * s2)) ** 0.5
+        cells = A * B * s1 * s2 * max(1, N - j - 2) * C
+        if self.max_cells and cells > self.max_cells:
+            # shrink both sample counts by the same factor to keep a round's work bounded
+            f = (self.max_cells / cells) ** 0.5
             s1, s2 = max(4, int(s1 * f)), max(8, int(s2 * f))
         rows0 = np.arange(C) * N + j
         rows1 = rows0 + 1
@@ -596,7 +598,7 @@ def _register() -> None:
         opts = _options(
             "lookahead_ssap",
             options,
-            ("max_actions", "base", "inner", "keep", "prune_samples", "max_rollouts"),
+            ("max_actions", "base", "inner", "keep", "prune_samples", "max_cells"),
         )
         return LookaheadPlanner(
             samples=32 if iterations is None else int(iterations), time_budget=time_budget, seed=seed, **opts
