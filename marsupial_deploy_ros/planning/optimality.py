@@ -362,7 +362,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mcts-iterations", type=int, default=10_000)
     parser.add_argument("--closed-loop", default=DEFAULT_CLOSED_LOOP, help="planners compared with mcts_ssap")
     parser.add_argument("--fig42-overlaps", type=_int_list, default=[0, 5, 10, 15, 20])
-    parser.add_argument("--fig42-trials", type=int, default=50)
+    parser.add_argument("--fig42-trials", type=int, default=30)
     parser.add_argument("--subt-scenario", default=None, help="SubT 3-carrier scenario (default: shipped)")
     parser.add_argument("--subt-trials", type=int, default=30)
     parser.add_argument("--subt-seeds", type=int, default=5, help="planner seeds on each recorded trial")
