@@ -278,10 +278,21 @@ def _make_node_class() -> type:
             self.create_timer(self.options["tick_period"], self._on_tick)
             self.create_timer(self.options["diagnostics_period"], self._publish_status)
             self._flush_reports()
+            self._republish_recovered()
             self.get_logger().info(
                 f"planning {len(self.carriers)} carriers x {n} stages with {self.config.algorithm} "
                 f"(seed {self.config.seed}); starting at stage {self.coordinator.stage}"
             )
+
+        def _republish_recovered(self) -> None:
+            """Commands recovered from the journal go out again (transient-local: late joiners get them)."""
+            stamp = self.get_clock().now().nanoseconds
+            for j in range(self.coordinator.stage):
+                for c in self.carriers:
+                    cmd = self.coordinator.command(c, j)
+                    if cmd is not None:
+                        self._command_pubs[c].publish(command_msg(cmd, stamp))
+                        self.published.append(command_record(cmd, stamp))
 
         # -------------------------------------------------------------- callbacks
         def _on_point(self, topic_carrier: str, msg: Any) -> None:

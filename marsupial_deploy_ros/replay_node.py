@@ -9,10 +9,11 @@ Modes:
   as fast as possible).
 
 ``start_stage`` skips the stages before it (resuming a mission, e.g. after a planner restart).
-The commands received (the first one per (carrier, stage); repeats are counted, not stored) are
-written to ``output`` (a rosbag2 MCAP file) when the replay ends. Exit status: 0 when every
-expected command arrived, 1 when some did not, 2 for a bad parameter or an unreadable recording
-(damaged files are replayed only with ``allow_partial: true``).
+The commands received for the played stages (the first one per (carrier, stage); repeats and
+commands for other stages are counted, not stored) are written to ``output`` (a rosbag2 MCAP
+file) when the replay ends. Exit status: 0 when every expected command arrived, 1 when some did
+not, 2 for a bad parameter or an unreadable recording (damaged files are replayed only with
+``allow_partial: true``).
 """
 
 from __future__ import annotations
@@ -385,9 +386,11 @@ def _make_node_class() -> type:
                 self.published += 1
 
         def commands(self) -> list[DeployCommandRecord]:
-            """Received commands (first per (carrier, stage)), in stage then carrier order."""
+            """Received commands of the played stages (first per (carrier, stage)), stage then carrier
+            order; commands for other stages (e.g. a restarted planner's recovered ones) are only counted."""
             order = {c: i for i, c in enumerate(self.plan.carriers)}
-            return sorted(self.received.values(), key=lambda r: (r.stage, order.get(r.carrier_id, 0)))
+            played = [r for k, r in self.received.items() if k in self.expected]
+            return sorted(played, key=lambda r: (r.stage, order.get(r.carrier_id, 0)))
 
         def _finish(self, code: int) -> None:
             missing = sorted(self.expected - set(self.received), key=lambda k: (k[1], k[0]))
@@ -398,7 +401,7 @@ def _make_node_class() -> type:
                 except (OSError, RecordingError) as exc:
                     self.get_logger().error(f"output {self.config.output}: cannot write ({exc})")
                     code = 1
-            deployments = sum(1 for r in self.received.values() if r.deploy)
+            deployments = sum(1 for r in self.commands() if r.deploy)
             self.summary = (
                 f"replay: published {self.published} points, received "
                 f"{len(self.expected) - len(missing)}/{len(self.expected)} expected commands "
