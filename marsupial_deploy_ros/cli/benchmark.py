@@ -6,7 +6,7 @@ import argparse
 import importlib
 from typing import Any
 
-from marsupial_deploy_ros.cli.evaluate import _int, _pos_int
+from marsupial_deploy_ros.cli.evaluate import _pos_int, _seed
 
 
 def _optimality_module():
@@ -24,7 +24,7 @@ def _speed_args(p: argparse.ArgumentParser) -> None:
         "--quality-trials", type=_pos_int, default=10, help="trials for the reward comparison (10)"
     )
     p.add_argument("--iterations", type=_pos_int, default=10_000, help="MCTS iterations per decision (10000)")
-    p.add_argument("--seed", type=_int, default=0, help="seed (0)")
+    p.add_argument("--seed", type=_seed, default=0, help="seed (0)")
     p.add_argument("--json", metavar="OUT", help="also write the measured figures as JSON ('-' = stdout)")
 
 
@@ -48,6 +48,14 @@ def run_speed(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.cli.thresholds import write_json
     from marsupial_deploy_ros.planning.benchmark import speed
 
+    if args.json and args.json != "-":
+        from pathlib import Path
+
+        from marsupial_deploy_ros.planning.errors import PlanningError
+
+        target = Path(args.json)
+        if target.is_dir() or not target.parent.is_dir():
+            raise PlanningError(f"--json: cannot write {target}") from None
     rep = speed(args.decisions, args.quality_trials, args.iterations, args.seed)
     if args.json != "-":
         print(rep.table())
@@ -61,6 +69,11 @@ def run_optimality(args: argparse.Namespace) -> int:
     if opt is None:
         print("benchmark optimality: marsupial_deploy_ros.planning.optimality is not available")
         return 1
+    seed = getattr(args, "seed", 0)
+    if isinstance(seed, int) and seed < 0:  # numpy generators reject negative seeds
+        from marsupial_deploy_ros.planning.errors import PlanningError
+
+        raise PlanningError(f"--seed: must be an integer >= 0, got {seed}") from None
     return int(opt.run(args) or 0)
 
 

@@ -33,6 +33,13 @@ def _int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
 
 
+def _seed(text: str) -> int:
+    value = _int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {value}")
+    return value
+
+
 def _pos_float(text: str) -> float:
     try:
         value = float(text)
@@ -63,7 +70,7 @@ def register(subparsers: Any) -> None:
         metavar="K",
         help="number of trials (default: the scenario's observation trials, or 10 when it has none)",
     )
-    p.add_argument("--seed", type=_int, default=0, help="seed for sampled trials and planners (default 0)")
+    p.add_argument("--seed", type=_seed, default=0, help="seed for sampled trials and planners (default 0)")
     budget = p.add_mutually_exclusive_group()
     budget.add_argument("--iterations", type=_pos_int, metavar="I", help="MCTS iterations per decision")
     budget.add_argument("--time-budget", type=_pos_float, metavar="SECONDS", help="seconds per decision")

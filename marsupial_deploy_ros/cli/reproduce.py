@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from marsupial_deploy_ros.cli.evaluate import _int, _pos_int
+from marsupial_deploy_ros.cli.evaluate import _pos_int, _seed
 
 
 def register(subparsers: Any) -> None:
@@ -28,7 +28,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--overlaps", default="0-20", help="Fig. 4.2 overlap counts, e.g. '0-20' or '0-20:2'")
     p.add_argument("--carriers", default="2-6", help="Fig. 4.3 carrier counts (default 2-6)")
     p.add_argument("--workers", type=_pos_int, default=1, help="worker processes (default 1)")
-    p.add_argument("--seed", type=_int, default=0, help="seed (default 0)")
+    p.add_argument("--seed", type=_seed, default=0, help="seed (default 0)")
     p.add_argument("--out", default="out/reproduce", help="output directory (default out/reproduce)")
     p.add_argument(
         "--mcts-option",
@@ -62,6 +62,13 @@ def _options(items: list[str]) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.planning import reproduce as rp
+    from marsupial_deploy_ros.planning.errors import PlanningError
+
+    out = Path(args.out)
+    try:  # fail before hours of work, not after
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise PlanningError(f"--out: cannot create directory {out}: {exc.strerror or exc}") from None
 
     settings = rp.Settings(
         figures=rp.parse_figures(args.figures),
@@ -76,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
         settings.trials_ch3 = settings.trials_ch4 = args.trials
     results = rp.run(settings, progress=not args.no_progress)
     command = "marsupial-deploy reproduce " + shlex.join(sys.argv[2:] if len(sys.argv) > 2 else [])
-    files = rp.write_outputs(results, Path(args.out), command.strip())
+    files = rp.write_outputs(results, out, command.strip())
     print(rp.markdown(results, command.strip()))
     for f in files:
         print(f"wrote {f}")

@@ -120,6 +120,8 @@ class RandomPlanner:
     last_info: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer) or self.seed < 0:
+            raise PlanningError(f"seed: must be an integer >= 0, got {self.seed!r}") from None
         self._rng = np.random.default_rng(self.seed)
 
     def decide(self, problem: Problem, state: StageState) -> np.ndarray:

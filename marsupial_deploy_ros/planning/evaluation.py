@@ -57,10 +57,18 @@ def mean_sem(values: Sequence[float]) -> tuple[float, float]:
     return float(v.mean()), sem
 
 
+def check_seed(seed: int, field_name: str = "seed") -> int:
+    """Seeds are integers >= 0 (numpy generators reject negative ones)."""
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise PlanningError(f"{field_name}: must be an integer >= 0, got {seed!r}") from None
+    return int(seed)
+
+
 def sample_trials(problem: Problem, count: int, seed: int) -> list[np.ndarray]:
     """``count`` observation matrices (C, N) sampled from the priors; NaN at invalid stages."""
     if isinstance(count, bool) or not isinstance(count, int | np.integer) or count < 0:
         raise PlanningError(f"trials: must be an integer >= 0, got {count!r}") from None
+    check_seed(seed)
     rng = np.random.default_rng(seed)
     C, N = len(problem.carriers), problem.stages
     groups: dict[int, tuple[object, list[int]]] = {}
@@ -186,6 +194,7 @@ def evaluate(
     Trial i uses a fresh planner with seed ``seed + i``; ``workers`` > 1 runs trials in processes.
     ``progress(k)`` is called with the number of trials just finished.
     """
+    check_seed(seed)
     if isinstance(trials, int | np.integer) and not isinstance(trials, bool):
         trials = sample_trials(problem, int(trials), seed)
     trials = [check_observations(problem, t, f"trials[{i}]") for i, t in enumerate(trials)]

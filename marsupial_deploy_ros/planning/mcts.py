@@ -428,6 +428,8 @@ class MCTSPlanner:
             raise PlanningError(f"time_budget: must be > 0, got {self.time_budget}") from None
         if self.leaves_per_batch < 1 or self.rollouts_per_leaf < 1:
             raise PlanningError("leaves_per_batch, rollouts_per_leaf: must be >= 1") from None
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer) or self.seed < 0:
+            raise PlanningError(f"seed: must be an integer >= 0, got {self.seed!r}") from None
         self._rng = np.random.default_rng(self.seed)
         self._cache = ThresholdCache()
         self._static: dict = {}
@@ -545,6 +547,8 @@ class MCTSLoopPlanner:
             ) from None
         if self.iterations is None and self.time_budget is None:
             self.iterations = DEFAULT_ITERATIONS
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer) or self.seed < 0:
+            raise PlanningError(f"seed: must be an integer >= 0, got {self.seed!r}") from None
         self._rng = np.random.default_rng(self.seed)
         self._cache = ThresholdCache()
         self._static: dict = {}
