@@ -408,7 +408,12 @@ def compare(
 ) -> dict:
     """Run both chapters, write Markdown + PNG to `out`; returns tables, markdown and file names."""
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise SubtError(f"--out: {out} exists and is not a directory") from None
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise SubtError(f"--out: cannot create {out}: {exc.strerror}") from None
     singles, team = load_recordings(data, config.prefix)
     ch3 = chapter3(singles, config)
     ch4 = chapter4(singles, team, config)
