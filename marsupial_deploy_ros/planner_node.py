@@ -21,10 +21,7 @@ import sys
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
-
-import yaml
 
 from marsupial_deploy_ros.recording import (
     DeployCommandRecord,
@@ -32,6 +29,16 @@ from marsupial_deploy_ros.recording import (
     deploy_command_topic,
     fill_command,
     point_from_msg,
+)
+from marsupial_deploy_ros.ros_common import (  # noqa: F401  (ConfigError, load_params_file: public here too)
+    ConfigError,
+    declare_parameters,
+    load_params_file,
+    params_files_overrides,
+    reliable_qos,
+    run_node,
+    unknown_overrides,
+    with_overrides,
 )
 
 NODE_NAME = "deploy_planner"
@@ -56,45 +63,7 @@ NODE_PARAMETERS: tuple[NodeParameter, ...] = (
 )
 
 
-class ConfigError(Exception):
-    """A parameters file or node parameter is unusable (one line)."""
-
-
 # --------------------------------------------------------------------------- parameters
-
-
-def load_params_file(path: str | Path, node_name: str = NODE_NAME) -> dict[str, Any]:
-    """Parameters for `node_name` from a ROS 2 params file (``/**`` entries first, then the node's).
-
-    The format is the one ``--ros-args --params-file`` reads::
-
-        deploy_planner:
-          ros__parameters:
-            carrier_ids: [c0, c1]
-    """
-    path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise ConfigError(f"params file {path}: cannot read ({exc.strerror})") from None
-    except yaml.YAMLError as exc:
-        first = str(exc).splitlines()[0] if str(exc) else "invalid YAML"
-        raise ConfigError(f"params file {path}: not YAML ({first})") from None
-    if data is None:
-        return {}
-    if not isinstance(data, dict):
-        raise ConfigError(f"params file {path}: expected a mapping of node names")
-    merged: dict[str, Any] = {}
-    for key in ("/**", node_name, "/" + node_name):
-        section = data.get(key)
-        if section is None:
-            continue
-        if not isinstance(section, dict) or not isinstance(section.get("ros__parameters", {}), dict):
-            raise ConfigError(f"params file {path}: '{key}' must hold a 'ros__parameters' mapping")
-        merged.update(section.get("ros__parameters") or {})
-    if not merged and not any(k in data for k in ("/**", node_name, "/" + node_name)):
-        raise ConfigError(f"params file {path}: no '{node_name}: ros__parameters:' section")
-    return merged
 
 
 def split_parameters(params: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -190,26 +159,12 @@ def status_values(status: Mapping[str, Any]) -> list[tuple[str, str]]:
 
 def qos_points(num_stages: int) -> Any:
     """Reliable, volatile, keep-last deep enough for a whole mission per carrier."""
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
-        depth=max(100, 2 * int(num_stages)),
-        reliability=ReliabilityPolicy.RELIABLE,
-        durability=DurabilityPolicy.VOLATILE,
-    )
+    return reliable_qos(max(100, 2 * int(num_stages)), transient_local=False)
 
 
 def qos_commands(num_stages: int) -> Any:
     """Reliable, transient-local (late joiners get the mission's commands), keep-last >= stages."""
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
-        depth=max(100, 2 * int(num_stages)),
-        reliability=ReliabilityPolicy.RELIABLE,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL,
-    )
+    return reliable_qos(max(100, 2 * int(num_stages)), transient_local=True)
 
 
 # --------------------------------------------------------------------------- the node
@@ -218,7 +173,6 @@ def qos_commands(num_stages: int) -> Any:
 def _make_node_class() -> type:
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from marsupial_deploy_msgs.msg import DecisionPoint, DeployCommand
-    from rcl_interfaces.msg import ParameterDescriptor
     from rclpy.node import Node
     from visualization_msgs.msg import Marker, MarkerArray
 
@@ -231,24 +185,15 @@ def _make_node_class() -> type:
         """deploy_planner; `overrides` are parameters given without ROS args (plain params file)."""
 
         def __init__(self, overrides: Mapping[str, Any] | None = None, **node_kwargs: Any) -> None:
-            from rclpy.parameter import Parameter
-
-            given = [Parameter(k, value=v) for k, v in (overrides or {}).items()]
-            kwargs = dict(node_kwargs)
-            kwargs["parameter_overrides"] = list(kwargs.get("parameter_overrides") or []) + given
+            kwargs = with_overrides(overrides, node_kwargs)
             kwargs.setdefault("allow_undeclared_parameters", False)
             kwargs.setdefault("automatically_declare_parameters_from_overrides", False)
             super().__init__(NODE_NAME, **kwargs)
-            params: dict[str, Any] = {}
-            for p in (*PARAMETERS, *NODE_PARAMETERS):
-                desc = ParameterDescriptor(description=p.description, dynamic_typing=True)
-                params[p.name] = self.declare_parameter(p.name, p.default, desc).value
+            params = declare_parameters(self, (*PARAMETERS, *NODE_PARAMETERS))
             # a parameter given but unknown to us (typo) must not pass silently
-            known = set(params)
-            overrides_now = getattr(self, "_parameter_overrides", {})
-            unknown = sorted(set(overrides_now) - known - {"use_sim_time"})
+            unknown = unknown_overrides(self, params)
             if unknown:
-                params[unknown[0]] = overrides_now[unknown[0]].value
+                params[unknown[0]] = self._parameter_overrides[unknown[0]].value
             self.config, self.options = mission_config(params)
             self.coordinator = Coordinator(self.config, journal_path=self.config.journal or None)
             self.carriers = tuple(self.config.carrier_ids)
@@ -486,7 +431,7 @@ def make_planner_node(overrides: Mapping[str, Any] | None = None, **node_kwargs:
     return planner_node_class()(overrides, **node_kwargs)
 
 
-def _parse_plain_args(argv: Sequence[str]) -> argparse.Namespace:
+def _plain_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=NODE_NAME,
         description="Centralized deployment planner (see docs: ROS parameters in config/planner.yaml).",
@@ -497,61 +442,33 @@ def _parse_plain_args(argv: Sequence[str]) -> argparse.Namespace:
         default=[],
         help="ROS 2 params file (also accepted without --ros-args); may repeat",
     )
-    return parser.parse_args(list(argv))
+    return parser
+
+
+def _spin(node: Any, rclpy: Any) -> int:
+    """Spin until shutdown, or (exit_when_finished) until every command is acknowledged."""
+    while rclpy.ok():
+        rclpy.spin_once(node, timeout_sec=0.1)
+        if node.options["exit_when_finished"] and node.coordinator.finished:
+            node._publish_status()
+            node.wait_for_acks(5.0)  # reliable subscribers must have every command before we go
+            break
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script deploy_planner: exit 0 on shutdown / finished, 2 on bad configuration."""
-    argv = list(sys.argv if argv is None else argv)
     from marsupial_deploy_ros.errors import USER_ERRORS
 
-    try:
-        import rclpy
-        from rclpy.executors import ExternalShutdownException
-        from rclpy.utilities import remove_ros_args
-    except ImportError as exc:
-        print(f"{NODE_NAME}: error: rclpy not available ({exc})", file=sys.stderr)
-        return 2
-    args = _parse_plain_args(remove_ros_args(args=argv)[1:])
-    try:
-        overrides: dict[str, Any] = {}
-        for path in args.params_file:
-            overrides.update(load_params_file(path))
-    except ConfigError as exc:
-        print(f"{NODE_NAME}: error: {exc}", file=sys.stderr)
-        return 2
-    try:
-        rclpy.init(args=argv)
-    except Exception as exc:  # e.g. an unparsable --ros-args params file
-        print(f"{NODE_NAME}: error: ROS arguments: {' '.join(str(exc).split())[:300]}", file=sys.stderr)
-        return 2
-    node = None
-    try:
-        try:
-            node = make_planner_node(overrides)
-        except (ConfigError, *USER_ERRORS) as exc:
-            print(f"{NODE_NAME}: error: {exc}", file=sys.stderr)
-            return 2
-        except Exception as exc:  # rclpy parameter errors (e.g. wrong override type): one line
-            print(
-                f"{NODE_NAME}: error: {type(exc).__name__}: {' '.join(str(exc).split())[:300]}",
-                file=sys.stderr,
-            )
-            return 2
-        while rclpy.ok():
-            rclpy.spin_once(node, timeout_sec=0.1)
-            if node.options["exit_when_finished"] and node.coordinator.finished:
-                node._publish_status()
-                node.wait_for_acks(5.0)  # reliable subscribers must have every command before we go
-                break
-        return 0
-    except (KeyboardInterrupt, ExternalShutdownException):
-        return 0
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.try_shutdown()
+    return run_node(
+        NODE_NAME,
+        argv,
+        _plain_parser(),
+        lambda args: params_files_overrides(args.params_file, NODE_NAME),
+        make_planner_node,
+        (ConfigError, *USER_ERRORS),
+        _spin,
+    )
 
 
 if __name__ == "__main__":

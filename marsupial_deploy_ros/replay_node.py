@@ -38,6 +38,14 @@ from marsupial_deploy_ros.recording import (
     load_decision_points,
     write_deploy_commands,
 )
+from marsupial_deploy_ros.ros_common import (
+    declare_parameters,
+    params_files_overrides,
+    reliable_qos,
+    run_node,
+    unknown_overrides,
+    with_overrides,
+)
 
 NODE_NAME = "decision_point_replay"
 MODES = ("lockstep", "clock")
@@ -177,44 +185,23 @@ def expected_commands(plan: Plan) -> set[tuple[str, int]]:
 
 def _make_node_class() -> type:
     from marsupial_deploy_msgs.msg import DecisionPoint, DeployCommand
-    from rcl_interfaces.msg import ParameterDescriptor
     from rclpy.node import Node
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     class ReplayNode(Node):
         """Publishes the plan's points, collects DeployCommands, sets `done` / `exit_code`."""
 
         def __init__(self, overrides: Mapping[str, Any] | None = None, **node_kwargs: Any) -> None:
-            from rclpy.parameter import Parameter
-
-            given = [Parameter(k, value=v) for k, v in (overrides or {}).items()]
-            kwargs = dict(node_kwargs)
-            kwargs["parameter_overrides"] = list(kwargs.get("parameter_overrides") or []) + given
-            super().__init__(NODE_NAME, **kwargs)
-            params = {}
-            for p in PARAMETERS:
-                desc = ParameterDescriptor(description=p.description, dynamic_typing=True)
-                params[p.name] = self.declare_parameter(p.name, p.default, desc).value
-            extra = sorted(set(getattr(self, "_parameter_overrides", {})) - set(params) - {"use_sim_time"})
+            super().__init__(NODE_NAME, **with_overrides(overrides, node_kwargs))
+            params = declare_parameters(self, PARAMETERS)
+            extra = unknown_overrides(self, params)
             if extra:
                 params[extra[0]] = None
             self.config = replay_config(params)
             self.plan = load_plan(self.config)
             if self.plan.damage:
                 self.get_logger().warning(f"allow_partial: {self.plan.damage}")
-            per_topic = max(len(self.plan.points), 10)
-            point_qos = QoSProfile(
-                history=HistoryPolicy.KEEP_LAST,
-                depth=per_topic,
-                reliability=ReliabilityPolicy.RELIABLE,
-                durability=DurabilityPolicy.VOLATILE,
-            )
-            command_qos = QoSProfile(
-                history=HistoryPolicy.KEEP_LAST,
-                depth=max(100, 2 * len(self.plan.stages)),
-                reliability=ReliabilityPolicy.RELIABLE,
-                durability=DurabilityPolicy.TRANSIENT_LOCAL,
-            )
+            point_qos = reliable_qos(max(len(self.plan.points), 10), transient_local=False)
+            command_qos = reliable_qos(max(100, 2 * len(self.plan.stages)), transient_local=True)
             self._pubs = {
                 c: self.create_publisher(DecisionPoint, decision_point_topic(c), point_qos)
                 for c in self.plan.carriers
@@ -438,61 +425,31 @@ def make_replay_node(overrides: Mapping[str, Any] | None = None, **node_kwargs: 
     return replay_node_class()(overrides, **node_kwargs)
 
 
+def _overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """Plain --params-file parameters, then the positional bag."""
+    overrides = params_files_overrides(args.params_file, NODE_NAME)
+    if args.bag:
+        overrides["bag"] = args.bag
+    return overrides
+
+
+def _spin(node: Any, rclpy: Any) -> int:
+    """Spin until the replay is done; print its summary; its exit code (1 if it never ended)."""
+    while rclpy.ok() and not node.done:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    if node.summary:
+        print(node.summary)
+    return int(node.exit_code if node.exit_code is not None else 1)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script decision_point_replay."""
-    from marsupial_deploy_ros.planner_node import ConfigError, load_params_file
-
-    argv = list(sys.argv if argv is None else argv)
-    try:
-        import rclpy
-        from rclpy.executors import ExternalShutdownException
-        from rclpy.utilities import remove_ros_args
-    except ImportError as exc:
-        print(f"{NODE_NAME}: error: rclpy not available ({exc})", file=sys.stderr)
-        return 2
     parser = argparse.ArgumentParser(prog=NODE_NAME, description="Replay DecisionPoint recordings.")
     parser.add_argument("--params-file", action="append", default=[], help="ROS 2 params file; may repeat")
     parser.add_argument("bag", nargs="?", help="recording to play (same as -p bag:=...)")
-    args = parser.parse_args(remove_ros_args(args=argv)[1:])
-    try:
-        overrides: dict[str, Any] = {}
-        for path in args.params_file:
-            overrides.update(load_params_file(path, NODE_NAME))
-        if args.bag:
-            overrides["bag"] = args.bag
-    except ConfigError as exc:
-        print(f"{NODE_NAME}: error: {exc}", file=sys.stderr)
-        return 2
-    try:
-        rclpy.init(args=argv)
-    except Exception as exc:
-        print(f"{NODE_NAME}: error: ROS arguments: {' '.join(str(exc).split())[:300]}", file=sys.stderr)
-        return 2
-    node = None
-    try:
-        try:
-            node = make_replay_node(overrides)
-        except (ReplayError, RecordingError) as exc:
-            print(f"{NODE_NAME}: error: {exc}", file=sys.stderr)
-            return 2
-        except Exception as exc:
-            print(
-                f"{NODE_NAME}: error: {type(exc).__name__}: {' '.join(str(exc).split())[:300]}",
-                file=sys.stderr,
-            )
-            return 2
-        while rclpy.ok() and not node.done:
-            rclpy.spin_once(node, timeout_sec=0.05)
-        if node.summary:
-            print(node.summary)
-        return int(node.exit_code if node.exit_code is not None else 1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        return 130
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.try_shutdown()
+    return run_node(
+        NODE_NAME, argv, parser, _overrides, make_replay_node, (ReplayError, RecordingError), _spin, 130
+    )
 
 
 if __name__ == "__main__":

@@ -32,6 +32,13 @@ from marsupial_deploy_ros.recording import (
     deploy_command_topic,
     fill_point,
 )
+from marsupial_deploy_ros.ros_common import (
+    declare_parameters,
+    params_files_overrides,
+    reliable_qos,
+    run_node,
+    with_overrides,
+)
 
 NODE_NAME = "carrier_simulator"
 
@@ -217,24 +224,14 @@ def simulator_config(params: Mapping[str, Any]) -> dict[str, Any]:
 
 def _make_node_class() -> type:
     from marsupial_deploy_msgs.msg import DecisionPoint, DeployCommand
-    from rcl_interfaces.msg import ParameterDescriptor
     from rclpy.node import Node
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     class SimulatorNode(Node):
         """Publishes the simulated mission stage by stage; reacts to deploy commands."""
 
         def __init__(self, overrides: Mapping[str, Any] | None = None, **node_kwargs: Any) -> None:
-            from rclpy.parameter import Parameter
-
-            given = [Parameter(k, value=v) for k, v in (overrides or {}).items()]
-            kwargs = dict(node_kwargs)
-            kwargs["parameter_overrides"] = list(kwargs.get("parameter_overrides") or []) + given
-            super().__init__(NODE_NAME, **kwargs)
-            params = {}
-            for p in PARAMETERS:
-                desc = ParameterDescriptor(description=p.description, dynamic_typing=True)
-                params[p.name] = self.declare_parameter(p.name, p.default, desc).value
+            super().__init__(NODE_NAME, **with_overrides(overrides, node_kwargs))
+            params = declare_parameters(self, PARAMETERS)
             self.cfg = simulator_config(params)
             ids = self.cfg["carrier_ids"]
             n = self.cfg["num_stages"]
@@ -250,15 +247,8 @@ def _make_node_class() -> type:
                 self.cfg["invalid_probability"],
             )
             depth = max(100, 2 * n)
-            qos = QoSProfile(
-                history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=ReliabilityPolicy.RELIABLE
-            )
-            cmd_qos = QoSProfile(
-                history=HistoryPolicy.KEEP_LAST,
-                depth=depth,
-                reliability=ReliabilityPolicy.RELIABLE,
-                durability=DurabilityPolicy.TRANSIENT_LOCAL,
-            )
+            qos = reliable_qos(depth, transient_local=False)  # QoSProfile's default durability
+            cmd_qos = reliable_qos(depth, transient_local=True)
             self._pubs = {c: self.create_publisher(DecisionPoint, decision_point_topic(c), qos) for c in ids}
             self._subs = [
                 self.create_subscription(DeployCommand, deploy_command_topic(c), self._on_command, cmd_qos)
@@ -325,56 +315,26 @@ def _make_node_class() -> type:
     return SimulatorNode
 
 
+def _spin(node: Any, rclpy: Any) -> int:
+    """Spin until shutdown, or until the mission is over when exit_when_finished."""
+    while rclpy.ok() and not (node.done and node.cfg["exit_when_finished"]):
+        rclpy.spin_once(node, timeout_sec=0.05)
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script carrier_simulator."""
-    from marsupial_deploy_ros.planner_node import ConfigError, load_params_file
-
-    argv = list(sys.argv if argv is None else argv)
-    try:
-        import rclpy
-        from rclpy.executors import ExternalShutdownException
-        from rclpy.utilities import remove_ros_args
-    except ImportError as exc:
-        print(f"{NODE_NAME}: error: rclpy not available ({exc})", file=sys.stderr)
-        return 2
     parser = argparse.ArgumentParser(prog=NODE_NAME, description="2D Poisson world carrier simulator.")
     parser.add_argument("--params-file", action="append", default=[], help="ROS 2 params file; may repeat")
-    args = parser.parse_args(remove_ros_args(args=argv)[1:])
-    try:
-        overrides: dict[str, Any] = {}
-        for path in args.params_file:
-            overrides.update(load_params_file(path, NODE_NAME))
-    except ConfigError as exc:
-        print(f"{NODE_NAME}: error: {exc}", file=sys.stderr)
-        return 2
-    try:
-        rclpy.init(args=argv)
-    except Exception as exc:
-        print(f"{NODE_NAME}: error: ROS arguments: {' '.join(str(exc).split())[:300]}", file=sys.stderr)
-        return 2
-    node = None
-    try:
-        try:
-            node = _make_node_class()(overrides)
-        except SimulatorError as exc:
-            print(f"{NODE_NAME}: error: {exc}", file=sys.stderr)
-            return 2
-        except Exception as exc:
-            print(
-                f"{NODE_NAME}: error: {type(exc).__name__}: {' '.join(str(exc).split())[:300]}",
-                file=sys.stderr,
-            )
-            return 2
-        while rclpy.ok() and not (node.done and node.cfg["exit_when_finished"]):
-            rclpy.spin_once(node, timeout_sec=0.05)
-        return 0
-    except (KeyboardInterrupt, ExternalShutdownException):
-        return 0
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.try_shutdown()
+    return run_node(
+        NODE_NAME,
+        argv,
+        parser,
+        lambda args: params_files_overrides(args.params_file, NODE_NAME),
+        lambda overrides: _make_node_class()(overrides),
+        (SimulatorError,),
+        _spin,
+    )
 
 
 if __name__ == "__main__":
