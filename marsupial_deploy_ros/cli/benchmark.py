@@ -6,7 +6,7 @@ import argparse
 import importlib
 from typing import Any
 
-from marsupial_deploy_ros.cli.evaluate import _pos_int, _seed
+from marsupial_deploy_ros.cli._common import pos_int, seed, write_json
 
 
 def _optimality_module():
@@ -19,12 +19,10 @@ def _optimality_module():
 
 
 def _speed_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--decisions", type=_pos_int, default=20, help="decisions timed per planner (20)")
-    p.add_argument(
-        "--quality-trials", type=_pos_int, default=10, help="trials for the reward comparison (10)"
-    )
-    p.add_argument("--iterations", type=_pos_int, default=10_000, help="MCTS iterations per decision (10000)")
-    p.add_argument("--seed", type=_seed, default=0, help="seed (0)")
+    p.add_argument("--decisions", type=pos_int, default=20, help="decisions timed per planner (20)")
+    p.add_argument("--quality-trials", type=pos_int, default=10, help="trials for the reward comparison (10)")
+    p.add_argument("--iterations", type=pos_int, default=10_000, help="MCTS iterations per decision (10000)")
+    p.add_argument("--seed", type=seed, default=0, help="seed (0)")
     p.add_argument("--json", metavar="OUT", help="also write the measured figures as JSON ('-' = stdout)")
 
 
@@ -45,7 +43,6 @@ def register(subparsers: Any) -> None:
 
 
 def run_speed(args: argparse.Namespace) -> int:
-    from marsupial_deploy_ros.cli.thresholds import write_json
     from marsupial_deploy_ros.planning.benchmark import speed
 
     if args.json and args.json != "-":

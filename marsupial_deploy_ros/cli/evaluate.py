@@ -8,46 +8,12 @@ fresh planner seeded ``seed + i`` through ``planning.evaluation`` (the same step
 from __future__ import annotations
 
 import argparse
-import math
 from typing import Any
 
 import numpy as np
 
+from marsupial_deploy_ros.cli._common import pos_float, pos_int, seed, write_json
 from marsupial_deploy_ros.planning.errors import PlanningError
-
-
-def _pos_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
-
-
-def _int(text: str) -> int:
-    try:
-        return int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
-
-
-def _seed(text: str) -> int:
-    value = _int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {value}")
-    return value
-
-
-def _pos_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a number > 0, got {text!r}")
-    return value
 
 
 def register(subparsers: Any) -> None:
@@ -66,15 +32,15 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument(
         "--trials",
-        type=_pos_int,
+        type=pos_int,
         metavar="K",
         help="number of trials (default: the scenario's observation trials, or 10 when it has none)",
     )
-    p.add_argument("--seed", type=_seed, default=0, help="seed for sampled trials and planners (default 0)")
+    p.add_argument("--seed", type=seed, default=0, help="seed for sampled trials and planners (default 0)")
     budget = p.add_mutually_exclusive_group()
-    budget.add_argument("--iterations", type=_pos_int, metavar="I", help="MCTS iterations per decision")
-    budget.add_argument("--time-budget", type=_pos_float, metavar="SECONDS", help="seconds per decision")
-    p.add_argument("--workers", type=_pos_int, default=1, help="processes for trials (default 1)")
+    budget.add_argument("--iterations", type=pos_int, metavar="I", help="MCTS iterations per decision")
+    budget.add_argument("--time-budget", type=pos_float, metavar="SECONDS", help="seconds per decision")
+    p.add_argument("--workers", type=pos_int, default=1, help="processes for trials (default 1)")
     p.add_argument("--json", metavar="OUT", help="write JSON to OUT ('-' = stdout) instead of the summary")
     p.set_defaults(func=run)
 
@@ -119,7 +85,6 @@ def result_to_json(problem, result) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    from marsupial_deploy_ros.cli.thresholds import write_json
     from marsupial_deploy_ros.planning.evaluation import evaluate
     from marsupial_deploy_ros.planning.planner import make_planner
     from marsupial_deploy_ros.planning.scenario import load_scenario

@@ -37,7 +37,7 @@ def register(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from marsupial_deploy_ros.cli.thresholds import write_json
+    from marsupial_deploy_ros.cli._common import write_json
     from marsupial_deploy_ros.planning.fitting import fit_prior, load_values
 
     values = load_values(args.file, args.column)

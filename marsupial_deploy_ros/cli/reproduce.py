@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from marsupial_deploy_ros.cli.evaluate import _pos_int, _seed
+from marsupial_deploy_ros.cli._common import pos_int, seed
 
 
 def register(subparsers: Any) -> None:
@@ -22,13 +22,13 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("--figures", default="3.3,3.4,4.2,4.3", help="comma list of 3.3, 3.4, 4.2, 4.3")
     p.add_argument(
-        "--trials", type=_pos_int, help="trials per point for every figure (default 150 ch. 3, 50 ch. 4)"
+        "--trials", type=pos_int, help="trials per point for every figure (default 150 ch. 3, 50 ch. 4)"
     )
-    p.add_argument("--iterations", type=_pos_int, default=10_000, help="MCTS iterations per stage (10000)")
+    p.add_argument("--iterations", type=pos_int, default=10_000, help="MCTS iterations per stage (10000)")
     p.add_argument("--overlaps", default="0-20", help="Fig. 4.2 overlap counts, e.g. '0-20' or '0-20:2'")
     p.add_argument("--carriers", default="2-6", help="Fig. 4.3 carrier counts (default 2-6)")
-    p.add_argument("--workers", type=_pos_int, default=1, help="worker processes (default 1)")
-    p.add_argument("--seed", type=_seed, default=0, help="seed (default 0)")
+    p.add_argument("--workers", type=pos_int, default=1, help="worker processes (default 1)")
+    p.add_argument("--seed", type=seed, default=0, help="seed (default 0)")
     p.add_argument("--out", default="out/reproduce", help="output directory (default out/reproduce)")
     p.add_argument(
         "--mcts-option",

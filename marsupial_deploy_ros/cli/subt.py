@@ -15,35 +15,12 @@ import time
 from pathlib import Path
 from typing import Any
 
+from marsupial_deploy_ros.cli._common import checked
 
-def _positive(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
-    return value
-
-
-def _nonneg(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
-    if not value >= 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
-    return value
-
-
-def _count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {text!r}")
-    return value
+# These accept inf (unlike evaluate's pos_float) and quote the text in their messages, as before.
+_positive = checked(float, lambda v: v > 0, "> 0", show_text=True)
+_nonneg = checked(float, lambda v: v >= 0, ">= 0", show_text=True)
+_count = checked(int, lambda v: v >= 1, ">= 1", show_text=True)
 
 
 def _frontier_options(p: argparse.ArgumentParser) -> None:

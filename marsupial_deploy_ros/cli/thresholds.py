@@ -3,23 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import sys
 from pathlib import Path
 from typing import Any
 
+from marsupial_deploy_ros.cli._common import nonneg_int, write_json
 from marsupial_deploy_ros.planning.errors import PlanningError
-
-
-def _nonneg_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
 
 
 def register(subparsers: Any) -> None:
@@ -37,8 +26,8 @@ def register(subparsers: Any) -> None:
         help='prior: "poisson:lam=4", "cmp:lam=3,nu=0.7", "normal:mean=1,std=2", '
         '"pmf:support=0;1;2,probs=0.2;0.3;0.5", or a YAML/JSON file holding a prior spec (fit-prior --json)',
     )
-    p.add_argument("--stages", required=True, type=_nonneg_int, help="N, the number of (valid) stages")
-    p.add_argument("--passengers", required=True, type=_nonneg_int, help="R, passengers to deploy")
+    p.add_argument("--stages", required=True, type=nonneg_int, help="N, the number of (valid) stages")
+    p.add_argument("--passengers", required=True, type=nonneg_int, help="R, passengers to deploy")
     p.add_argument("--json", metavar="OUT", help="write JSON to OUT ('-' = stdout) instead of the table")
     p.set_defaults(func=run)
 
@@ -57,18 +46,6 @@ def load_prior_arg(text: str):
             raise PlanningError(f"--prior: {path}: not a readable YAML/JSON prior spec") from None
         return prior_from_spec(spec, "prior")
     return parse_prior(text)
-
-
-def write_json(data: Any, out: str) -> None:
-    """JSON to a file, or to stdout for '-'."""
-    text = json.dumps(data, indent=2) + "\n"
-    if out == "-":
-        sys.stdout.write(text)
-        return
-    try:
-        Path(out).write_text(text, encoding="utf-8")
-    except OSError as exc:
-        raise PlanningError(f"--json: cannot write {out}: {exc.strerror}") from None
 
 
 def _cell(v: float) -> str:

@@ -1,0 +1,57 @@
+"""Argument helpers shared by the subcommands: checked number types and ``--json OUT|-`` output."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from marsupial_deploy_ros.planning.errors import PlanningError
+
+
+def _convert(text: str, kind: type) -> Any:
+    try:
+        return kind(text)
+    except ValueError:
+        what = "an integer" if kind is int else "a number"
+        raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}") from None
+
+
+def checked(kind: type, test: Callable[[Any], bool], need: str, *, show_text: bool = False) -> Callable:
+    """An argparse type: ``kind(text)`` that passes `test`, else "must be <need>, got <value>".
+
+    `show_text` quotes the text as given in the message (else the converted value is shown).
+    """
+
+    def parse(text: str) -> Any:
+        value = _convert(text, kind)
+        if not test(value):
+            shown = repr(text) if show_text else value
+            raise argparse.ArgumentTypeError(f"must be {need}, got {shown}")
+        return value
+
+    parse.__name__ = kind.__name__
+    return parse
+
+
+# evaluate / reproduce / benchmark / thresholds
+pos_int = checked(int, lambda v: v >= 1, ">= 1")
+nonneg_int = checked(int, lambda v: v >= 0, ">= 0")
+seed = checked(int, lambda v: v >= 0, "an integer >= 0")  # numpy generators reject negative seeds
+pos_float = checked(float, lambda v: math.isfinite(v) and v > 0, "a number > 0", show_text=True)
+
+
+def write_json(data: Any, out: str) -> None:
+    """JSON to a file, or to stdout for '-'; PlanningError naming --json when the file cannot be written."""
+    text = json.dumps(data, indent=2) + "\n"
+    if out == "-":
+        sys.stdout.write(text)
+        return
+    try:
+        Path(out).write_text(text, encoding="utf-8")
+    except OSError as exc:
+        raise PlanningError(f"--json: cannot write {out}: {exc.strerror}") from None
