@@ -25,7 +25,7 @@ import sqlite3
 import struct
 import tempfile
 import zlib
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -252,12 +252,17 @@ def command_from_msg(msg: Any) -> DeployCommandRecord:
     )
 
 
-def fill_point(msg: Any, record: DecisionPointRecord) -> Any:
-    """Write a record into an existing DecisionPoint message (rclpy or rosbags); returns msg."""
+def _fill_common(msg: Any, record: DecisionPointRecord | DeployCommandRecord) -> None:
+    """The fields both messages share: header (stamp, frame), carrier_id, stage."""
     msg.header.stamp.sec, msg.header.stamp.nanosec = _stamp_parts(record.stamp_ns)
     msg.header.frame_id = FRAME_ID
     msg.carrier_id = str(record.carrier_id)
     msg.stage = _uint32(record.stage, "stage")
+
+
+def fill_point(msg: Any, record: DecisionPointRecord) -> Any:
+    """Write a record into an existing DecisionPoint message (rclpy or rosbags); returns msg."""
+    _fill_common(msg, record)
     msg.valid = bool(record.valid)
     msg.value = float(record.value)
     x, y, z = (float(v) for v in record.position)
@@ -268,10 +273,7 @@ def fill_point(msg: Any, record: DecisionPointRecord) -> Any:
 
 def fill_command(msg: Any, record: DeployCommandRecord) -> Any:
     """Write a record into an existing DeployCommand message (rclpy or rosbags); returns msg."""
-    msg.header.stamp.sec, msg.header.stamp.nanosec = _stamp_parts(record.stamp_ns)
-    msg.header.frame_id = FRAME_ID
-    msg.carrier_id = str(record.carrier_id)
-    msg.stage = _uint32(record.stage, "stage")
+    _fill_common(msg, record)
     msg.deploy = bool(record.deploy)
     msg.value = float(record.value)
     msg.threshold = float(record.threshold)
@@ -440,21 +442,26 @@ def write_decision_points(
     path: str | Path, records: Iterable[DecisionPointRecord], storage: str = "mcap"
 ) -> Path:
     """Write DecisionPoint records, one topic per carrier (log time = stamp_ns)."""
-    rows = [
-        (decision_point_topic(r.carrier_id), DECISION_POINT_TYPE, _point_msg(r), int(r.stamp_ns))
-        for r in records
-    ]
-    return write_messages(path, rows, storage=storage)
+    return _write_records(path, records, decision_point_topic, DECISION_POINT_TYPE, _point_msg, storage)
 
 
 def write_deploy_commands(
     path: str | Path, records: Iterable[DeployCommandRecord], storage: str = "mcap"
 ) -> Path:
     """Write DeployCommand records, one topic per carrier (log time = stamp_ns)."""
-    rows = [
-        (deploy_command_topic(r.carrier_id), DEPLOY_COMMAND_TYPE, _command_msg(r), int(r.stamp_ns))
-        for r in records
-    ]
+    return _write_records(path, records, deploy_command_topic, DEPLOY_COMMAND_TYPE, _command_msg, storage)
+
+
+def _write_records(
+    path: str | Path,
+    records: Iterable[Any],
+    topic: Callable[[str], str],
+    msgtype: str,
+    to_msg: Callable[[Any], Any],
+    storage: str,
+) -> Path:
+    """Records as (topic of its carrier, msgtype, message, stamp_ns) rows through write_messages."""
+    rows = [(topic(r.carrier_id), msgtype, to_msg(r), int(r.stamp_ns)) for r in records]
     return write_messages(path, rows, storage=storage)
 
 
@@ -511,14 +518,18 @@ def _topic_types(path: Path) -> dict[str, set[str]]:
         raise RecordingError(f"{path}: damaged or unreadable recording ({_one_line(exc)})") from None
 
 
-def _check_point_topics(path: Path, topic_types: dict[str, set[str]]) -> list[str]:
-    topics = sorted(t for t in topic_types if carrier_of_topic(t) is not None)
+def _typed_topics(path: Path, topic_types: dict[str, set[str]], suffix: str, msgtype: str) -> list[str]:
+    """The `/<carrier_id><suffix>` topics, sorted; RecordingError if one holds another type."""
+    topics = sorted(t for t in topic_types if carrier_of_topic(t, suffix) is not None)
     for topic in topics:
-        wrong = topic_types[topic] - {DECISION_POINT_TYPE}
+        wrong = topic_types[topic] - {msgtype}
         if wrong:
-            raise RecordingError(
-                f"{path}: topic {topic} has type {sorted(wrong)[0]}, expected {DECISION_POINT_TYPE}"
-            )
+            raise RecordingError(f"{path}: topic {topic} has type {sorted(wrong)[0]}, expected {msgtype}")
+    return topics
+
+
+def _check_point_topics(path: Path, topic_types: dict[str, set[str]]) -> list[str]:
+    topics = _typed_topics(path, topic_types, DECISION_POINT_SUFFIX, DECISION_POINT_TYPE)
     if not topics:
         raise RecordingError(f"{path}: no decision-point topics (/<carrier_id>{DECISION_POINT_SUFFIX})")
     return topics
@@ -568,15 +579,7 @@ def read_deploy_commands(path: str | Path) -> list[DeployCommandRecord]:
     """DeployCommand records of a recording in log-time order (strict)."""
     path = Path(path)
     _check_path(path)
-    topic_types = _topic_types(path)
-    topics = []
-    for topic, types in topic_types.items():
-        if carrier_of_topic(topic, DEPLOY_COMMAND_SUFFIX) is None:
-            continue
-        if types - {DEPLOY_COMMAND_TYPE}:
-            wrong = sorted(types - {DEPLOY_COMMAND_TYPE})[0]
-            raise RecordingError(f"{path}: topic {topic} has type {wrong}, expected {DEPLOY_COMMAND_TYPE}")
-        topics.append(topic)
+    topics = _typed_topics(path, _topic_types(path), DEPLOY_COMMAND_SUFFIX, DEPLOY_COMMAND_TYPE)
     return [command_from_msg(msg) for _t, _m, msg, _s in read_messages(path, topics)]
 
 
