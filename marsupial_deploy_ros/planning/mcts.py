@@ -23,6 +23,10 @@ pending-visit bookkeeping (a pending child counts as visited at its parent's mea
 spreads over the tree) and runs ``rollouts_per_leaf`` rollouts from each, all in one numpy call
 (futures sampled at once, SSAP thresholds gathered from a (C, n, r) table, conflict counts from a
 sparse adjacency). One rollout = one iteration of the budget: 10,000 iterations = 10,000 rollouts.
+The batch shape scales with an iteration budget (``rollouts_per_leaf=None``, the default): a leaf gets
+``clip(iterations // 625, 1, 16)`` rollouts, so every budget expands about 625 leaves or more (the
+10,000-iteration design point, 32 x 16 per round, is unchanged); a fixed 16 per leaf at 2,000
+iterations expanded only 125 leaves and lost to the faithful loop on conflicts (docs/sections/mcts.md).
 ``mcts_ssap_loop`` is the faithful one-rollout-per-iteration pure-Python loop (the speed baseline).
 """
 
@@ -42,6 +46,10 @@ from marsupial_deploy_ros.planning.problem import Problem, StageState
 
 DEFAULT_C = 0.05 * math.sqrt(2.0)
 DEFAULT_ITERATIONS = 10_000
+# Budget-scaled batch shape: rollouts per leaf = clip(iterations // LEAVES_TARGET, 1, MAX_ROLLOUTS_PER_LEAF),
+# i.e. at least ~LEAVES_TARGET expanded leaves per decision; 16 per leaf with a wall-clock budget.
+LEAVES_TARGET = 625
+MAX_ROLLOUTS_PER_LEAF = 16
 # "deployment": mission reward / (q90 * total passengers), the mean normalised reward per deployment,
 # approximately in [0, 1] as thesis 4.3.2.1 asks; "sum": mission reward / q90 (range ~[0, C*D]).
 NORMALIZE = ("deployment", "sum")
@@ -397,6 +405,18 @@ def _select(
     return path
 
 
+def rollouts_per_leaf_for(iterations: int | None) -> int:
+    """Default rollouts per leaf: ``clip(iterations // 625, 1, 16)`` (16 with a wall-clock budget).
+
+    Why: the tree expands one leaf per ``rollouts_per_leaf`` iterations, so a fixed 16 starves small
+    budgets of expansions (2,000 iterations: 125 leaves against the faithful loop's 2,000); scaling
+    keeps at least ~625 leaves while leaving the 10,000-iteration shape (and its speed) as it was.
+    """
+    if iterations is None:
+        return MAX_ROLLOUTS_PER_LEAF
+    return int(min(MAX_ROLLOUTS_PER_LEAF, max(1, int(iterations) // LEAVES_TARGET)))
+
+
 @dataclass
 class MCTSPlanner:
     """Batched MCTS-SSAP / MCTS-random (see module docstring)."""
@@ -407,7 +427,7 @@ class MCTSPlanner:
     time_budget: float | None = None
     exploration: float = DEFAULT_C
     leaves_per_batch: int = 32
-    rollouts_per_leaf: int = 16
+    rollouts_per_leaf: int | None = None  # None: scaled to the iteration budget (rollouts_per_leaf_for)
     max_children: int = 256
     normalize: str = "deployment"
     name: str = "mcts_ssap"
@@ -426,8 +446,10 @@ class MCTSPlanner:
             raise PlanningError(f"iterations: must be >= 1, got {self.iterations}") from None
         if self.time_budget is not None and not self.time_budget > 0:
             raise PlanningError(f"time_budget: must be > 0, got {self.time_budget}") from None
-        if self.leaves_per_batch < 1 or self.rollouts_per_leaf < 1:
-            raise PlanningError("leaves_per_batch, rollouts_per_leaf: must be >= 1") from None
+        if self.leaves_per_batch < 1:
+            raise PlanningError(f"leaves_per_batch: must be >= 1, got {self.leaves_per_batch}") from None
+        if self.rollouts_per_leaf is not None and self.rollouts_per_leaf < 1:
+            raise PlanningError(f"rollouts_per_leaf: must be >= 1, got {self.rollouts_per_leaf}") from None
         if isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer) or self.seed < 0:
             raise PlanningError(f"seed: must be an integer >= 0, got {self.seed!r}") from None
         self._rng = np.random.default_rng(self.seed)
@@ -459,7 +481,10 @@ class MCTSPlanner:
             self.last_info = {"threshold": threshold, "expected_reward": np.full(C, np.nan), "iterations": 0}
             return root.actions[0].copy()
         done = 0
+        leaves_done = 0  # expanded / selected leaves (one tree path per leaf)
         m = self.rollouts_per_leaf
+        if m is None:
+            m = rollouts_per_leaf_for(self.iterations)
         leaves = self.leaves_per_batch
         per_rollout = None  # measured seconds per rollout (time budgets size the batches with it)
         while True:
@@ -507,6 +532,7 @@ class MCTSPlanner:
                 root_wc[path[0][1]] += per_c[row : row + cnt].sum(axis=0)
                 row += cnt
             done += B
+            leaves_done += nleaf
             per_rollout = (time.perf_counter() - tb) / B
         visited = root.S > 0
         mean = np.where(visited, root.W / np.maximum(root.N, 1), -np.inf)
@@ -517,6 +543,8 @@ class MCTSPlanner:
             "iterations": done,
             "value": float(mean[best] * ctx.norm),
             "children": root.next,
+            "rollouts_per_leaf": m,
+            "leaves": leaves_done,
         }
         return root.actions[best].copy()
 

@@ -174,3 +174,41 @@ def test_non_stationary_priors_in_rollouts():
         for alg in ("mcts_ssap", "mcts_random", "mcts_ssap_loop"):
             res = run_trial(prob, make_planner(alg, seed=0, iterations=100), np.array([[now, 10.0]]))
             assert res.deployments[0].tolist() == expect
+
+
+def test_batch_shape_scales_with_the_iteration_budget():
+    """Rollouts per leaf = clip(iterations // 625, 1, 16): small budgets still expand ~625+ leaves
+    (a fixed 16 gave 2,000 iterations only 125), and 10,000 iterations keep the 32 x 16 shape."""
+    assert [mcts.rollouts_per_leaf_for(n) for n in (1, 100, 624, 625, 2000, 5000, 10_000, 10**6)] == [
+        1,
+        1,
+        1,
+        1,
+        3,
+        8,
+        16,
+        16,
+    ]
+    assert mcts.rollouts_per_leaf_for(None) == 16  # wall-clock budget: the fixed shape
+    prob = instance(seed=6, C=4, N=8, D=2, n_overlaps=6)
+    obs = sample_trials(prob, 1, seed=6)[0]
+    state = stage_state(prob, obs, np.zeros((4, 8), dtype=bool), 0)
+    scaled = make_planner("mcts_ssap", seed=3, iterations=2000)
+    scaled.decide(prob, state)
+    assert scaled.last_info["iterations"] == 2000
+    assert scaled.last_info["rollouts_per_leaf"] == 3
+    assert scaled.last_info["leaves"] == -(-2000 // 3)  # one leaf per 3 rollouts (last one short)
+    fixed = make_planner("mcts_ssap", seed=3, iterations=2000, rollouts_per_leaf=16)
+    fixed.decide(prob, state)
+    assert fixed.last_info["leaves"] == 125
+    # 10,000 iterations: the default is exactly the explicit 16-per-leaf search (same seed).
+    a = make_planner("mcts_ssap", seed=4, iterations=10_000)
+    b = make_planner("mcts_ssap", seed=4, iterations=10_000, rollouts_per_leaf=16)
+    assert np.array_equal(a.decide(prob, state), b.decide(prob, state))
+    assert a.last_info["value"] == b.last_info["value"] and a.last_info["leaves"] == 625
+
+
+@pytest.mark.parametrize("option", ["rollouts_per_leaf", "leaves_per_batch"])
+def test_batch_shape_options_validated(option):
+    with pytest.raises(mcts.PlanningError, match=option):
+        make_planner("mcts_ssap", iterations=10, **{option: 0})
