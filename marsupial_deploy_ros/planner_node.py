@@ -16,11 +16,11 @@ A bad configuration prints one line and exits with status 2.
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import sys
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from typing import Any
 
 from marsupial_deploy_ros.recording import (
@@ -32,6 +32,7 @@ from marsupial_deploy_ros.recording import (
 )
 from marsupial_deploy_ros.ros_common import (  # noqa: F401  (ConfigError, load_params_file: public here too)
     ConfigError,
+    NodeParameter,
     declare_parameters,
     load_params_file,
     params_files_overrides,
@@ -44,15 +45,6 @@ from marsupial_deploy_ros.ros_common import (  # noqa: F401  (ConfigError, load_
 NODE_NAME = "deploy_planner"
 MARKERS_TOPIC = "/deploy_planner/markers"
 DIAGNOSTICS_TOPIC = "/diagnostics"
-
-
-@dataclass(frozen=True)
-class NodeParameter:
-    """A parameter of the node itself (not of the mission configuration)."""
-
-    name: str
-    default: Any
-    description: str
 
 
 NODE_PARAMETERS: tuple[NodeParameter, ...] = (
@@ -415,15 +407,10 @@ def _make_node_class() -> type:
     return PlannerNode
 
 
-_NODE_CLASS: type | None = None
-
-
+@functools.cache
 def planner_node_class() -> type:
     """The PlannerNode class (built lazily so importing this module needs no ROS)."""
-    global _NODE_CLASS
-    if _NODE_CLASS is None:
-        _NODE_CLASS = _make_node_class()
-    return _NODE_CLASS
+    return _make_node_class()
 
 
 def make_planner_node(overrides: Mapping[str, Any] | None = None, **node_kwargs: Any) -> Any:

@@ -19,6 +19,7 @@ not, 2 for a bad parameter or an unreadable recording (damaged files are replaye
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import sys
 import time
@@ -39,6 +40,7 @@ from marsupial_deploy_ros.recording import (
     write_deploy_commands,
 )
 from marsupial_deploy_ros.ros_common import (
+    NodeParameter,
     declare_parameters,
     params_files_overrides,
     reliable_qos,
@@ -51,13 +53,7 @@ NODE_NAME = "decision_point_replay"
 MODES = ("lockstep", "clock")
 
 
-@dataclass(frozen=True)
-class ReplayParameter:
-    """One replay parameter: name, default and description (README table, declare_parameter)."""
-
-    name: str
-    default: Any
-    description: str
+ReplayParameter = NodeParameter  # one replay parameter (README table, declare_parameter)
 
 
 PARAMETERS: tuple[ReplayParameter, ...] = (
@@ -409,15 +405,10 @@ def _make_node_class() -> type:
     return ReplayNode
 
 
-_NODE_CLASS: type | None = None
-
-
+@functools.cache
 def replay_node_class() -> type:
     """The ReplayNode class (built lazily so importing this module needs no ROS)."""
-    global _NODE_CLASS
-    if _NODE_CLASS is None:
-        _NODE_CLASS = _make_node_class()
-    return _NODE_CLASS
+    return _make_node_class()
 
 
 def make_replay_node(overrides: Mapping[str, Any] | None = None, **node_kwargs: Any) -> Any:

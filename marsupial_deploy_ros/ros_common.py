@@ -10,10 +10,20 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import yaml
+
+
+@dataclass(frozen=True)
+class NodeParameter:
+    """One node parameter: name, default (its type is the parameter's type) and description."""
+
+    name: str
+    default: Any
+    description: str
 
 
 class ConfigError(Exception):

@@ -33,6 +33,7 @@ from marsupial_deploy_ros.recording import (
     fill_point,
 )
 from marsupial_deploy_ros.ros_common import (
+    NodeParameter,
     declare_parameters,
     params_files_overrides,
     reliable_qos,
@@ -130,13 +131,7 @@ def simulate_mission(
     return SimulatedMission(values, valid, positions, world)
 
 
-@dataclass(frozen=True)
-class SimParameter:
-    """One simulator parameter: name, default, description."""
-
-    name: str
-    default: Any
-    description: str
+SimParameter = NodeParameter  # one simulator parameter
 
 
 PARAMETERS: tuple[SimParameter, ...] = (
