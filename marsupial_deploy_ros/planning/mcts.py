@@ -26,7 +26,12 @@ sparse adjacency). One rollout = one iteration of the budget: 10,000 iterations 
 The batch shape scales with an iteration budget (``rollouts_per_leaf=None``, the default): a leaf gets
 ``clip(iterations // 625, 1, 16)`` rollouts, so every budget expands about 625 leaves or more (the
 10,000-iteration design point, 32 x 16 per round, is unchanged); a fixed 16 per leaf at 2,000
-iterations expanded only 125 leaves and lost to the faithful loop on conflicts (docs/sections/mcts.md).
+iterations expanded only 125 leaves and lost to the faithful loop on conflicts (Fig. 4.2 set-up,
+10 overlaps, 30 trials, paired: -2.3 +- 0.7 with 16 per leaf, -0.8 +- 1.0 with the scaled 3).
+Open-loop caveat (thesis 4.2.4): tree nodes impose fixed future actions whatever the sampled values,
+so node values fall below the closed-loop SSAP rollout's as the tree deepens; with no conflicts more
+search can lose to plain SSAP (2 carriers x 1 passenger, N = 10: -0.2 at 100 iterations, -1.05 at
+10,000). That is the algorithm, not a bug; closed-loop planners live in rollout.py.
 ``mcts_ssap_loop`` is the faithful one-rollout-per-iteration pure-Python loop (the speed baseline).
 """
 
