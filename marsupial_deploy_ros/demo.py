@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from marsupial_deploy_ros.mission.config import DEFAULT_ALGORITHM
 from marsupial_deploy_ros.recording import (
     DecisionPointRecord,
     read_deploy_commands,
@@ -40,8 +41,7 @@ PACKAGE_DIR = Path(__file__).resolve().parent
 REPO_DIR = PACKAGE_DIR.parent
 DATA_DIR = PACKAGE_DIR / "data"
 SYNTHETIC_NAME = "demo_synthetic"
-SUBT_NAMES = ("subt_alpha_3carriers", "subt_alpha_team")  # helper E ships the team recording
-DEMO_ALGORITHM = "mcts_ssap"
+SUBT_NAMES = ("subt_alpha_team",)
 DEMO_ITERATIONS = 0  # 0 = the planner's default budget (what plain `evaluate` uses)
 DEMO_SEED = 0
 
@@ -307,11 +307,11 @@ def commands_to_arrays(path: Path, carriers: Sequence[str], stages: int) -> dict
 
 
 def baselines(scenario: Any, observations: np.ndarray, seed: int, algorithm: str, iterations: int) -> dict:
-    """Reward and deployments of the node's algorithm and ssap / random / oracle via evaluate."""
+    """Reward and deployments of the node's algorithm and mcts_ssap / ssap / random / oracle via evaluate."""
     from marsupial_deploy_ros.planning.evaluation import evaluate
 
     out: dict[str, Any] = {}
-    for name in dict.fromkeys((algorithm, "ssap", "random", "oracle")):
+    for name in dict.fromkeys((algorithm, "mcts_ssap", "ssap", "random", "oracle")):
         iters = iterations if iterations and name == algorithm else None
         res = evaluate(scenario.problem, name, [observations], seed, iterations=iters)
         out[name] = {"reward": float(res.mean_reward), "deployments": res.trials[0].deployments}
@@ -475,7 +475,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         help=f"shipped recording name ({', '.join(SUBT_NAMES)}, {SYNTHETIC_NAME})",
     )
     parser.add_argument(
-        "--algorithm", default=DEMO_ALGORITHM, help=f"planner algorithm (default {DEMO_ALGORITHM})"
+        "--algorithm",
+        default=DEFAULT_ALGORITHM,
+        help=f"planner algorithm (default: the planner node's, {DEFAULT_ALGORITHM})",
     )
     parser.add_argument(
         "--iterations", type=int, default=DEMO_ITERATIONS, help="MCTS iterations per decision"
