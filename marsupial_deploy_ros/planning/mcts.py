@@ -58,6 +58,9 @@ MAX_ROLLOUTS_PER_LEAF = 16
 # "deployment": mission reward / (q90 * total passengers), the mean normalised reward per deployment,
 # approximately in [0, 1] as thesis 4.3.2.1 asks; "sum": mission reward / q90 (range ~[0, C*D]).
 NORMALIZE = ("deployment", "sum")
+# Root child returned: "mean" = best by mean (thesis Alg. 2 line 11, the default); "visits" = most
+# scored rollouts (the robust child; less exposed to open-loop dilution of well-searched children).
+FINAL = ("mean", "visits")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -435,6 +438,7 @@ class MCTSPlanner:
     rollouts_per_leaf: int | None = None  # None: scaled to the iteration budget (rollouts_per_leaf_for)
     max_children: int = 256
     normalize: str = "deployment"
+    final: str = "mean"  # root child returned: "mean" (thesis, best by mean) | "visits" (most scored)
     name: str = "mcts_ssap"
     last_info: dict = field(default_factory=dict)
 
@@ -443,6 +447,8 @@ class MCTSPlanner:
             raise PlanningError(
                 f"normalize: must be one of {', '.join(NORMALIZE)}, got {self.normalize!r}"
             ) from None
+        if self.final not in FINAL:
+            raise PlanningError(f"final: must be one of {', '.join(FINAL)}, got {self.final!r}") from None
         if self.rollout not in ("ssap", "random"):
             raise PlanningError(f"rollout: must be 'ssap' or 'random', got {self.rollout!r}") from None
         if self.iterations is None and self.time_budget is None:
@@ -541,7 +547,7 @@ class MCTSPlanner:
             per_rollout = (time.perf_counter() - tb) / B
         visited = root.S > 0
         mean = np.where(visited, root.W / np.maximum(root.N, 1), -np.inf)
-        best = int(np.argmax(mean))
+        best = int(np.argmax(mean)) if self.final == "mean" else int(np.argmax(root.S))
         self.last_info = {
             "threshold": threshold,
             "expected_reward": root_wc[best] / max(root.S[best], 1),
@@ -550,6 +556,8 @@ class MCTSPlanner:
             "children": root.next,
             "rollouts_per_leaf": m,
             "leaves": leaves_done,
+            "visits": root.S.copy(),  # scored rollouts per root child (actions = root children order)
+            "best": best,
         }
         return root.actions[best].copy()
 
@@ -708,7 +716,7 @@ def _mcts_options(options: dict, allowed: tuple[str, ...]) -> dict:
     return out
 
 
-_BATCH_OPTS = ("exploration", "leaves_per_batch", "rollouts_per_leaf", "max_children", "normalize")
+_BATCH_OPTS = ("exploration", "leaves_per_batch", "rollouts_per_leaf", "max_children", "normalize", "final")
 
 
 @register_planner("mcts_ssap")

@@ -212,3 +212,22 @@ def test_batch_shape_scales_with_the_iteration_budget():
 def test_batch_shape_options_validated(option):
     with pytest.raises(mcts.PlanningError, match=option):
         make_planner("mcts_ssap", iterations=10, **{option: 0})
+
+
+def test_final_child_by_mean_or_by_visits():
+    """final="mean" returns the root child with the best mean (thesis), final="visits" the most
+    scored one; both report per-child visits that sum to the iteration budget."""
+    prob = instance(seed=8, C=3, N=6, D=2, n_overlaps=5)
+    obs = sample_trials(prob, 1, seed=8)[0]
+    state = stage_state(prob, obs, np.zeros((3, 6), dtype=bool), 0)
+    actions = feasible_joint_actions(prob, state)
+    for final in ("mean", "visits"):
+        planner = make_planner("mcts_ssap", seed=2, iterations=3000, final=final)
+        action = planner.decide(prob, state)
+        info = planner.last_info
+        assert info["visits"].sum() == 3000
+        if final == "visits":
+            assert info["best"] == int(np.argmax(info["visits"]))
+        assert any(np.array_equal(action, a) for a in actions)
+    with pytest.raises(mcts.PlanningError, match="final"):
+        make_planner("mcts_ssap", iterations=10, final="max")
