@@ -1,6 +1,6 @@
 # SubT Alpha, one carrier (r1): a decision point every 2.5 m of its path; observations = subt_alpha_r1.mcap.
 # Prior: histogram of carrier r2's recording (inter-robot transfer).
-# Data: DARPA Subterranean Challenge Urban Circuit ground truth (subtchallenge/systems_urban_ground_truth): Alpha course lower-floor survey scan and artifact positions (configuration 1). Regenerate: marsupial-deploy subt-recordings (docs/sections/subt.md).
+# Data: DARPA Subterranean Challenge Urban Circuit ground truth (subtchallenge/systems_urban_ground_truth): Alpha course lower-floor survey scan and artifact positions (configuration 1). Regenerate: marsupial-deploy subt-recordings (README.md, SubT section).
 name: subt_alpha_r1
 carriers: [r1]
 passengers: 3

@@ -1,6 +1,6 @@
 # SubT Alpha, one carrier (r2): a decision point every 2.5 m of its path; observations = subt_alpha_r2.mcap.
 # Prior: histogram of carrier r3's recording (inter-robot transfer).
-# Data: DARPA Subterranean Challenge Urban Circuit ground truth (subtchallenge/systems_urban_ground_truth): Alpha course lower-floor survey scan and artifact positions (configuration 1). Regenerate: marsupial-deploy subt-recordings (docs/sections/subt.md).
+# Data: DARPA Subterranean Challenge Urban Circuit ground truth (subtchallenge/systems_urban_ground_truth): Alpha course lower-floor survey scan and artifact positions (configuration 1). Regenerate: marsupial-deploy subt-recordings (README.md, SubT section).
 name: subt_alpha_r2
 carriers: [r2]
 passengers: 3

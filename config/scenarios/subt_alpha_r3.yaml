@@ -1,6 +1,6 @@
 # SubT Alpha, one carrier (r3): a decision point every 2.5 m of its path; observations = subt_alpha_r3.mcap.
 # Prior: histogram of carrier r1's recording (inter-robot transfer).
-# Data: DARPA Subterranean Challenge Urban Circuit ground truth (subtchallenge/systems_urban_ground_truth): Alpha course lower-floor survey scan and artifact positions (configuration 1). Regenerate: marsupial-deploy subt-recordings (docs/sections/subt.md).
+# Data: DARPA Subterranean Challenge Urban Circuit ground truth (subtchallenge/systems_urban_ground_truth): Alpha course lower-floor survey scan and artifact positions (configuration 1). Regenerate: marsupial-deploy subt-recordings (README.md, SubT section).
 name: subt_alpha_r3
 carriers: [r3]
 passengers: 3

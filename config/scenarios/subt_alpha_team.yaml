@@ -1,6 +1,6 @@
 # SubT Alpha, 3 carriers with staggered starts: a decision point every 100 s of mission time, 19 stages, overlaps by the 30 m rule; observations = subt_alpha_team.mcap.
 # Prior per carrier: histogram of the other carriers' one-carrier (2.5 m) recordings.
-# Data: DARPA Subterranean Challenge Urban Circuit ground truth (subtchallenge/systems_urban_ground_truth): Alpha course lower-floor survey scan and artifact positions (configuration 1). Regenerate: marsupial-deploy subt-recordings (docs/sections/subt.md).
+# Data: DARPA Subterranean Challenge Urban Circuit ground truth (subtchallenge/systems_urban_ground_truth): Alpha course lower-floor survey scan and artifact positions (configuration 1). Regenerate: marsupial-deploy subt-recordings (README.md, SubT section).
 name: subt_alpha_team
 carriers: [r1, r2, r3]
 passengers: 2

@@ -283,7 +283,7 @@ def run(
             f"SubT Alpha, one carrier ({carrier}): a decision point every {config.spacing} m of its path; "
             f"observations = {mcap.name}.\n"
             f"Prior: histogram of carrier {source}'s recording (inter-robot transfer).\n"
-            f"Data: {PROVENANCE}. Regenerate: marsupial-deploy subt-recordings (docs/sections/subt.md)."
+            f"Data: {PROVENANCE}. Regenerate: marsupial-deploy subt-recordings (README.md, SubT section)."
         )
         path = scen_dir / f"{name}.yaml"
         write_scenario(path, scenario_dict(sched, name, config.passengers_single, prior, None, comment))
@@ -299,7 +299,7 @@ def run(
         f"{config.interval:g} s of mission time, {config.stages} stages, overlaps by the "
         f"{config.conflict_radius:g} m rule; observations = {mcap.name}.\n"
         "Prior per carrier: histogram of the other carriers' one-carrier (2.5 m) recordings.\n"
-        f"Data: {PROVENANCE}. Regenerate: marsupial-deploy subt-recordings (docs/sections/subt.md)."
+        f"Data: {PROVENANCE}. Regenerate: marsupial-deploy subt-recordings (README.md, SubT section)."
     )
     path = scen_dir / f"{name}.yaml"
     write_scenario(
