@@ -66,11 +66,9 @@ def run_optimality(args: argparse.Namespace) -> int:
     if opt is None:
         print("benchmark optimality: marsupial_deploy_ros.planning.optimality is not available")
         return 1
-    seed = getattr(args, "seed", 0)
-    if isinstance(seed, int) and seed < 0:  # numpy generators reject negative seeds
-        from marsupial_deploy_ros.planning.errors import PlanningError
+    from marsupial_deploy_ros.planning.evaluation import check_seed
 
-        raise PlanningError(f"--seed: must be an integer >= 0, got {seed}") from None
+    check_seed(getattr(args, "seed", 0), "--seed")  # numpy generators reject negative seeds
     return int(opt.run(args) or 0)
 
 

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.evaluation import check_seed
 from marsupial_deploy_ros.planning.planner import register_planner
 from marsupial_deploy_ros.planning.problem import Problem, StageState, remaining_valid
 from marsupial_deploy_ros.planning.ssap import Thresholds, compute_thresholds
@@ -120,8 +121,7 @@ class RandomPlanner:
     last_info: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer) or self.seed < 0:
-            raise PlanningError(f"seed: must be an integer >= 0, got {self.seed!r}") from None
+        check_seed(self.seed)
         self._rng = np.random.default_rng(self.seed)
 
     def decide(self, problem: Problem, state: StageState) -> np.ndarray:

@@ -46,6 +46,7 @@ import scipy.sparse as sp
 
 from marsupial_deploy_ros.planning.baselines import ThresholdCache
 from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.evaluation import check_seed
 from marsupial_deploy_ros.planning.planner import register_planner
 from marsupial_deploy_ros.planning.problem import Problem, StageState
 
@@ -461,8 +462,7 @@ class MCTSPlanner:
             raise PlanningError(f"leaves_per_batch: must be >= 1, got {self.leaves_per_batch}") from None
         if self.rollouts_per_leaf is not None and self.rollouts_per_leaf < 1:
             raise PlanningError(f"rollouts_per_leaf: must be >= 1, got {self.rollouts_per_leaf}") from None
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer) or self.seed < 0:
-            raise PlanningError(f"seed: must be an integer >= 0, got {self.seed!r}") from None
+        check_seed(self.seed)
         self._rng = np.random.default_rng(self.seed)
         self._cache = ThresholdCache()
         self._static: dict = {}
@@ -588,8 +588,7 @@ class MCTSLoopPlanner:
             ) from None
         if self.iterations is None and self.time_budget is None:
             self.iterations = DEFAULT_ITERATIONS
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer) or self.seed < 0:
-            raise PlanningError(f"seed: must be an integer >= 0, got {self.seed!r}") from None
+        check_seed(self.seed)
         self._rng = np.random.default_rng(self.seed)
         self._cache = ThresholdCache()
         self._static: dict = {}
