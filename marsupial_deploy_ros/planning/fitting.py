@@ -8,7 +8,6 @@ DecisionPoint messages (the values of the valid points).
 from __future__ import annotations
 
 import csv
-import json
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -222,22 +221,10 @@ def values_from_recording(path: str | Path) -> np.ndarray:
 
 
 def _values_from_structured(path: Path) -> np.ndarray:
-    text = path.read_text(encoding="utf-8")
-    if path.suffix.lower() == ".json":
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise PlanningError(f"{path}: invalid JSON at line {exc.lineno}: {exc.msg}") from None
-    else:
-        import yaml
+    from marsupial_deploy_ros.planning.scenario import read_structured, scenario_from_dict
 
-        try:
-            data = yaml.safe_load(text)
-        except yaml.YAMLError:
-            raise PlanningError(f"{path}: invalid YAML") from None
+    data = read_structured(path)
     if isinstance(data, dict) and "observations" in data:
-        from marsupial_deploy_ros.planning.scenario import scenario_from_dict
-
         sc = scenario_from_dict(data, source=str(path))
         vals = np.concatenate([t[~np.isnan(t)] for t in sc.trials or []]) if sc.trials else np.empty(0)
         return vals

@@ -62,30 +62,33 @@ class Scenario:
 def load_scenario(path: str | Path) -> Scenario:
     """Read a YAML or JSON scenario file (JSON by the .json suffix, otherwise YAML)."""
     p = Path(path)
+    return scenario_from_dict(read_structured(p, "scenario file"), source=str(p))
+
+
+def read_structured(p: Path, what: str = "file") -> Any:
+    """Parsed content of a YAML or JSON file (JSON by the .json suffix); one-line PlanningError naming it."""
     try:
         text = p.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise PlanningError(f"{p}: no such scenario file") from None
+        raise PlanningError(f"{p}: no such {what}") from None
     except OSError as exc:
         raise PlanningError(f"{p}: cannot read ({exc.strerror})") from None
     except UnicodeDecodeError:
         raise PlanningError(f"{p}: not a UTF-8 text file") from None
     if p.suffix.lower() == ".json":
         try:
-            data = json.loads(text)
+            return json.loads(text)
         except json.JSONDecodeError as exc:
             raise PlanningError(f"{p}: invalid JSON at line {exc.lineno}: {exc.msg}") from None
-    else:
-        import yaml
+    import yaml
 
-        try:
-            data = yaml.safe_load(text)
-        except yaml.YAMLError as exc:
-            mark = getattr(exc, "problem_mark", None)
-            where = f" at line {mark.line + 1}" if mark is not None else ""
-            problem = getattr(exc, "problem", None) or "parse error"
-            raise PlanningError(f"{p}: invalid YAML{where}: {problem}") from None
-    return scenario_from_dict(data, source=str(p))
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        problem = getattr(exc, "problem", None) or "parse error"
+        raise PlanningError(f"{p}: invalid YAML{where}: {problem}") from None
 
 
 def _int(value: Any, field: str, minimum: int) -> int:
