@@ -1,0 +1,1 @@
+"""ROS 2 nodes of the package, one module per node, each a module-level class."""

@@ -1,0 +1,1 @@
+"""Planner families, one module each, built by the planner registry."""
