@@ -146,7 +146,7 @@ class DeployCommandRecord:
 
 @dataclass
 class Mission:
-    """The decision points of a recording as carrier-major arrays (see docs/ARCHITECTURE.md)."""
+    """The decision points of a recording as carrier-major arrays (see docs/architecture.md)."""
 
     carriers: tuple[str, ...]
     values: np.ndarray  # (C, N) float64, NaN where invalid or missing

@@ -1,7 +1,7 @@
 """`marsupial-deploy subt-recordings | frontier-counts | subt-compare`: the SubT Alpha pipeline.
 
 subt-recordings  survey scan + waypoints -> simulated LiDAR bag -> frontier values -> DecisionPoint
-                 recordings + companion scenarios (README.md, SubT section)
+                 recordings + companion scenarios (docs/subt.md)
 frontier-counts  any raw LiDAR rosbag2 (PointCloud2 + Odometry per carrier) -> DecisionPoint recording
 subt-compare     the thesis's chapter 3 / chapter 4 comparisons on the recordings; tables + map PNG
 """

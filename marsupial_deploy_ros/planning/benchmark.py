@@ -19,9 +19,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from marsupial_deploy_ros.planning.evaluation import mean_sem, run_trial, sample_trials, stage_state
+from marsupial_deploy_ros.planning.instances import fig42_problem
 from marsupial_deploy_ros.planning.planner import make_planner
 from marsupial_deploy_ros.planning.priors import Poisson
-from marsupial_deploy_ros.planning.reproduce import ch4_problem
 from marsupial_deploy_ros.planning.ssap import compute_thresholds
 
 
@@ -64,7 +64,7 @@ def bench_mcts(
     decisions: int = 20, quality_trials: int = 10, iterations: int = 10_000, seed: int = 0
 ) -> dict:
     """Batched vs faithful loop: decision times on stage-0 states and rewards on the same trials."""
-    prob = ch4_problem(4, 10, seed)
+    prob = fig42_problem(10, seed)
     trials = sample_trials(prob, max(decisions, quality_trials), seed + 77)
     zeros = np.zeros((4, 10), dtype=bool)
     out: dict = {"iterations": iterations}
@@ -98,7 +98,7 @@ def bench_mcts(
 
 def bench_scale(time_budget: float = 1.0, seed: int = 0, carriers: int = 20, stages: int = 200) -> dict:
     """One decision of the 20-carrier, N = 200, D = 3 mission within ``time_budget`` seconds."""
-    prob = ch4_problem(carriers, 400, seed, stages=stages)
+    prob = fig42_problem(400, seed, carriers=carriers, stages=stages, max_size=3)
     obs = sample_trials(prob, 1, seed)[0]
     state = stage_state(prob, obs, np.zeros((carriers, stages), dtype=bool), 0)
     planner = make_planner("mcts_ssap", seed=seed, time_budget=time_budget)

@@ -74,13 +74,23 @@ def random_instances(count: int, seed: int = 0) -> list[Problem]:
 
 
 def fig42_problem(
-    overlaps: int, seed: int = 0, carriers: int = 4, passengers: int = 3, stages: int = 10, lam: float = 4.0
+    overlaps: int,
+    seed: int = 0,
+    carriers: int = 4,
+    passengers: int = 3,
+    stages: int = 10,
+    lam: float = 4.0,
+    max_size: int | None = None,
 ) -> Problem:
-    """The thesis's Fig. 4.2 set-up with ``overlaps`` random overlaps (seeded)."""
+    """The thesis's Fig. 4.2 set-up with ``overlaps`` random overlaps (seeded).
+
+    The overlaps of ``k`` and ``k + 1`` share their first ``k`` (one seeded sequence), so a sweep over
+    the overlap count adds conflicts to the same instance. ``max_size`` caps the points per overlap.
+    """
     if overlaps < 0:
         raise PlanningError(f"overlaps: must be >= 0, got {overlaps}") from None
     rng = np.random.default_rng(seed)
-    ov = random_overlaps(rng, carriers, stages, int(overlaps))
+    ov = random_overlaps(rng, carriers, stages, int(overlaps), max_size)
     ids = [f"r{c + 1}" for c in range(carriers)]
     conflicts = Conflicts.from_overlaps(ov, carriers, stages)
     return Problem.stationary(ids, passengers, stages, poisson(lam), conflicts)

@@ -25,9 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.evaluation import evaluate_one, mean_sem, sample_trials
+from marsupial_deploy_ros.planning.instances import fig42_problem
 from marsupial_deploy_ros.planning.priors import Poisson
 from marsupial_deploy_ros.planning.problem import Problem
 
@@ -74,28 +74,8 @@ class Settings:
     mcts_options: dict = field(default_factory=dict)  # extra options for the MCTS planners
 
 
-def random_overlaps(
-    carriers: int, stages: int, count: int, rng: np.random.Generator
-) -> list[list[list[int]]]:
-    """``count`` overlaps of 2 or 3 points (distinct carriers, random stages)."""
-    out = []
-    for _ in range(count):
-        size = int(rng.integers(2, min(3, carriers) + 1))
-        cs = rng.choice(carriers, size, replace=False)
-        out.append([[int(c), int(rng.integers(stages))] for c in sorted(cs)])
-    return out
-
-
 def ch3_problem(passengers: int, stages: int = 60, lam: float = LAM) -> Problem:
     return Problem.stationary(1, passengers, stages, Poisson(lam))
-
-
-def ch4_problem(
-    carriers: int, overlaps: int, seed: int, passengers: int = 3, stages: int = 10, lam: float = LAM
-) -> Problem:
-    rng = np.random.default_rng([seed, carriers, overlaps])
-    conf = Conflicts.from_overlaps(random_overlaps(carriers, stages, overlaps, rng), carriers, stages)
-    return Problem.stationary(carriers, passengers, stages, Poisson(lam), conf)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -129,8 +109,8 @@ def _jobs(settings: Settings) -> tuple[list[tuple], dict]:
                 )
     chunk = 2
     for fig, grid, make in (
-        ("4.2", s.overlaps, lambda o: ch4_problem(4, o, s.seed)),
-        ("4.3", s.carriers, lambda c: ch4_problem(c, 10, s.seed)),
+        ("4.2", s.overlaps, lambda o: fig42_problem(o, s.seed)),
+        ("4.3", s.carriers, lambda c: fig42_problem(10, s.seed, carriers=c)),
     ):
         if fig not in s.figures:
             continue
@@ -425,12 +405,10 @@ __all__: Sequence[str] = (
     "LAM",
     "Settings",
     "ch3_problem",
-    "ch4_problem",
     "markdown",
     "parse_figures",
     "parse_grid",
     "plots",
-    "random_overlaps",
     "run",
     "write_outputs",
 )

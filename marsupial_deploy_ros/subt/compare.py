@@ -41,7 +41,7 @@ THESIS_CH4 = {"mcts_ssap": 157, "ssap": 122, "mcts_random": 114, "random": 68}
 
 @dataclass(frozen=True)
 class CompareConfig:
-    """What to run (defaults = the README's SubT section)."""
+    """What to run (defaults = docs/subt.md)."""
 
     passengers: tuple[int, ...] = (1, 2, 3, 4, 5)
     team_passengers: int = 2

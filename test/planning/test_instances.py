@@ -59,3 +59,20 @@ def test_fig42_setup():
     assert not fig42_problem(0).conflicts.any
     with pytest.raises(PlanningError, match="overlaps"):
         fig42_problem(-1)
+
+
+def test_fig42_overlaps_follow_the_thesis_definition():
+    """2..C points of distinct carriers at uniformly random stages; k + 1 overlaps extend k's."""
+    sizes = set()
+    for seed in range(20):
+        prob = fig42_problem(20, seed=seed)
+        for overlap in prob.conflicts.overlaps:
+            carriers = [c for c, _ in overlap]
+            assert len(carriers) == len(set(carriers)) and 2 <= len(carriers) <= 4
+            assert all(0 <= j < 10 for _, j in overlap)
+            sizes.add(len(carriers))
+        fewer = fig42_problem(5, seed=seed).conflicts.overlaps
+        assert set(fewer) <= set(prob.conflicts.overlaps)
+    assert sizes == {2, 3, 4}
+    capped = fig42_problem(50, seed=1, carriers=20, stages=30, max_size=3)
+    assert max(len(o) for o in capped.conflicts.overlaps) <= 3

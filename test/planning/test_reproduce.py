@@ -4,26 +4,11 @@ from __future__ import annotations
 
 import json
 
-import numpy as np
 import pytest
 
 from marsupial_deploy_ros.planning import reproduce as rp
 from marsupial_deploy_ros.planning.errors import PlanningError
-
-
-def test_random_overlaps_distinct_carriers():
-    rng = np.random.default_rng(0)
-    for o in rp.random_overlaps(4, 10, 50, rng):
-        cs = [c for c, _ in o]
-        assert 2 <= len(o) <= 3 and len(set(cs)) == len(cs)
-        assert all(0 <= j < 10 for _, j in o)
-
-
-def test_ch4_problem_is_seeded():
-    a, b = rp.ch4_problem(4, 10, 3), rp.ch4_problem(4, 10, 3)
-    assert np.array_equal(a.conflicts.adjacency, b.conflicts.adjacency)
-    assert a.passengers.tolist() == [3, 3, 3, 3] and a.stages == 10
-    assert rp.ch4_problem(4, 0, 3).conflicts.adjacency.sum() == 0
+from marsupial_deploy_ros.planning.instances import fig42_problem
 
 
 def test_tiny_run_tables_and_plots(tmp_path):
@@ -46,6 +31,9 @@ def test_tiny_run_tables_and_plots(tmp_path):
     assert set(results["4.2"]["rows"]) == {"0", "4"}
     assert set(results["4.3"]["rows"]) == {"2"}
     assert len(results["4.2"]["overlaps"]["4"]) == 4
+    # the one Fig. 4.2 generator: the overlaps the tables were made with are fig42_problem's
+    expected = fig42_problem(4, settings.seed).conflicts.overlaps
+    assert results["4.2"]["overlaps"]["4"] == [[list(map(int, sorted(p))) for p in o] for o in expected]
     files = rp.write_outputs(results, tmp_path, "marsupial-deploy reproduce --tiny")
     names = {f.name for f in files}
     assert {"results.json", "results.md", "fig3_3.png", "fig3_4.png", "fig4_2.png", "fig4_3.png"} <= names

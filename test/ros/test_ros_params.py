@@ -164,9 +164,9 @@ def test_node_rejects_unknown_override(ros_context):
 
 
 def test_docs_list_every_parameter():
-    """README.md has a table row for every parameter of every node."""
+    """docs/ros_interface.md has a table row for every parameter of every node."""
     from marsupial_deploy_ros.mission.config import PARAMETERS
 
-    doc = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "ros_interface.md").read_text()
     for p in (*PARAMETERS, *NODE_PARAMETERS, *REPLAY_PARAMETERS, *SIM_PARAMETERS):
         assert f"| `{p.name}` |" in doc, p.name
