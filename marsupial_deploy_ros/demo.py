@@ -308,7 +308,7 @@ def commands_to_arrays(path: Path, carriers: Sequence[str], stages: int) -> dict
 
 def baselines(scenario: Any, observations: np.ndarray, seed: int, algorithm: str, iterations: int) -> dict:
     """Reward and deployments of the node's algorithm and mcts_ssap / ssap / random / oracle via evaluate."""
-    from marsupial_deploy_ros.planning.evaluation import evaluate
+    from marsupial_deploy_ros.experiments.sweep import evaluate
 
     out: dict[str, Any] = {}
     for name in dict.fromkeys((algorithm, "mcts_ssap", "ssap", "random", "oracle")):

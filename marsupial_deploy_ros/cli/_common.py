@@ -45,6 +45,17 @@ seed = checked(int, lambda v: v >= 0, "an integer >= 0")  # numpy generators rej
 pos_float = checked(float, lambda v: math.isfinite(v) and v > 0, "a number > 0", show_text=True)
 
 
+def add_executor_arguments(parser: argparse.ArgumentParser) -> None:
+    """--workers N (local processes) and --scheduler ADDRESS (a Dask cluster) for the sweeps."""
+    parser.add_argument("--workers", type=pos_int, default=1, help="worker processes (default 1)")
+    parser.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        default=None,
+        help="run the sweep on the Dask scheduler at ADDRESS (e.g. tcp://host:8786) instead of --workers",
+    )
+
+
 def write_json(data: Any, out: str) -> None:
     """JSON to a file, or to stdout for '-'; PlanningError naming --json when the file cannot be written."""
     text = json.dumps(data, indent=2) + "\n"

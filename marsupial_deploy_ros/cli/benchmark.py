@@ -1,21 +1,19 @@
-"""`marsupial-deploy benchmark`: speed (planning.benchmark) and optimality (planning.optimality)."""
+"""`marsupial-deploy benchmark`: speed (experiments.benchmark) and optimality (experiments.optimality)."""
 
 from __future__ import annotations
 
 import argparse
-import importlib
+import dataclasses
 from typing import Any
 
-from marsupial_deploy_ros.cli._common import pos_int, seed, write_json
+from marsupial_deploy_ros.cli._common import add_executor_arguments, pos_int, seed, write_json
 
 
-def _optimality_module():
+def _int_list(text: str) -> list[int]:
     try:
-        return importlib.import_module("marsupial_deploy_ros.planning.optimality")
-    except ModuleNotFoundError as exc:
-        if exc.name == "marsupial_deploy_ros.planning.optimality":
-            return None
-        raise
+        return [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be comma-separated integers, got {text!r}") from None
 
 
 def _speed_args(p: argparse.ArgumentParser) -> None:
@@ -26,16 +24,54 @@ def _speed_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", metavar="OUT", help="also write the measured figures as JSON ('-' = stdout)")
 
 
+def _optimality_args(parser: argparse.ArgumentParser) -> None:
+    """Options of `marsupial-deploy benchmark optimality` (the fields of experiments.optimality.Settings)."""
+    from marsupial_deploy_ros.experiments.optimality import Settings
+
+    d = Settings()
+    parser.add_argument(
+        "--instances", type=int, default=d.instances, help="random small instances (default 20)"
+    )
+    parser.add_argument(
+        "--trials", type=int, default=d.trials, help="paired trials per instance (default 30)"
+    )
+    parser.add_argument("--seed", type=int, default=d.seed)
+    parser.add_argument(
+        "--planners",
+        default=d.planners,
+        help="comma list; options as name:key=value, e.g. rollout_ssap:iterations=1024",
+    )
+    parser.add_argument("--mcts-iterations", type=int, default=d.mcts_iterations)
+    parser.add_argument("--closed-loop", default=d.closed_loop, help="planners compared with mcts_ssap")
+    parser.add_argument("--fig42-overlaps", type=_int_list, default=list(d.fig42_overlaps))
+    parser.add_argument("--fig42-trials", type=int, default=d.fig42_trials)
+    parser.add_argument("--subt-scenario", default=None, help="SubT 3-carrier scenario (default: shipped)")
+    parser.add_argument("--subt-trials", type=int, default=d.subt_trials)
+    parser.add_argument(
+        "--subt-seeds", type=int, default=d.subt_seeds, help="planner seeds on each recorded trial"
+    )
+    parser.add_argument("--skip", default="", help="comma list of parts to skip: optimality,fig42,subt")
+    parser.add_argument("--json", dest="json_out", default=None, help="write the JSON here ('-' = stdout)")
+    parser.add_argument("--markdown", default=None, help="also write the Markdown table to this file")
+    parser.add_argument("--quiet", dest="progress", action="store_false", help="no progress lines on stderr")
+    add_executor_arguments(parser)
+
+
+def optimality_settings(args: argparse.Namespace):
+    """The parsed options as experiments.optimality.Settings."""
+    from marsupial_deploy_ros.experiments.optimality import Settings
+
+    return Settings(**{f.name: getattr(args, f.name) for f in dataclasses.fields(Settings)})
+
+
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser("benchmark", help="speed and optimality benchmarks (make bench)")
     sub = p.add_subparsers(dest="benchmark", required=True, metavar="WHICH")
     s = sub.add_parser("speed", help="thresholds, batched vs faithful MCTS, 20-carrier scale")
     _speed_args(s)
     s.set_defaults(func=run_speed)
-    opt = _optimality_module()
-    o = sub.add_parser("optimality", help="planners against the exact Bayes optimum (planning.optimality)")
-    if opt is not None:
-        opt.add_arguments(o)
+    o = sub.add_parser("optimality", help="planners against the exact Bayes optimum (experiments.optimality)")
+    _optimality_args(o)
     o.set_defaults(func=run_optimality)
     a = sub.add_parser("all", help="speed, then optimality (default options)")
     _speed_args(a)
@@ -43,7 +79,7 @@ def register(subparsers: Any) -> None:
 
 
 def run_speed(args: argparse.Namespace) -> int:
-    from marsupial_deploy_ros.planning.benchmark import speed
+    from marsupial_deploy_ros.experiments.benchmark import speed
 
     if args.json and args.json != "-":
         from pathlib import Path
@@ -62,23 +98,16 @@ def run_speed(args: argparse.Namespace) -> int:
 
 
 def run_optimality(args: argparse.Namespace) -> int:
-    opt = _optimality_module()
-    if opt is None:
-        print("benchmark optimality: marsupial_deploy_ros.planning.optimality is not available")
-        return 1
+    from marsupial_deploy_ros.experiments import optimality
     from marsupial_deploy_ros.planning.evaluation import check_seed
 
     check_seed(getattr(args, "seed", 0), "--seed")  # numpy generators reject negative seeds
-    return int(opt.run(args) or 0)
+    return int(optimality.run(optimality_settings(args)) or 0)
 
 
 def run_all(args: argparse.Namespace) -> int:
+    from marsupial_deploy_ros.experiments import optimality
+
     status = run_speed(args)
-    opt = _optimality_module()
-    if opt is None:
-        print("benchmark optimality: marsupial_deploy_ros.planning.optimality is not available")
-        return status or 1
-    parser = argparse.ArgumentParser(prog="marsupial-deploy benchmark optimality")
-    opt.add_arguments(parser)
     print()
-    return status or int(opt.run(parser.parse_args([])) or 0)
+    return status or int(optimality.run(optimality.Settings()) or 0)

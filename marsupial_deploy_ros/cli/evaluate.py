@@ -85,7 +85,7 @@ def result_to_json(problem, result) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    from marsupial_deploy_ros.planning.evaluation import evaluate
+    from marsupial_deploy_ros.experiments.sweep import evaluate
     from marsupial_deploy_ros.planning.planner import make_planner
     from marsupial_deploy_ros.planning.scenario import load_scenario
 

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from marsupial_deploy_ros.cli._common import pos_int, seed
+from marsupial_deploy_ros.cli._common import add_executor_arguments, pos_int, seed
 
 
 def register(subparsers: Any) -> None:
@@ -27,7 +27,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--iterations", type=pos_int, default=10_000, help="MCTS iterations per stage (10000)")
     p.add_argument("--overlaps", default="0-20", help="Fig. 4.2 overlap counts, e.g. '0-20' or '0-20:2'")
     p.add_argument("--carriers", default="2-6", help="Fig. 4.3 carrier counts (default 2-6)")
-    p.add_argument("--workers", type=pos_int, default=1, help="worker processes (default 1)")
+    add_executor_arguments(p)
     p.add_argument("--seed", type=seed, default=0, help="seed (default 0)")
     p.add_argument("--out", default="out/reproduce", help="output directory (default out/reproduce)")
     p.add_argument(
@@ -61,7 +61,7 @@ def _options(items: list[str]) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    from marsupial_deploy_ros.planning import reproduce as rp
+    from marsupial_deploy_ros.experiments import reproduce as rp
     from marsupial_deploy_ros.planning.errors import PlanningError
 
     out = Path(args.out)
@@ -77,6 +77,7 @@ def run(args: argparse.Namespace) -> int:
         carriers=rp.parse_grid(args.carriers, "--carriers", 1),
         seed=args.seed,
         workers=args.workers,
+        scheduler=args.scheduler,
         mcts_options=_options(args.mcts_option),
     )
     if args.trials:

@@ -9,11 +9,7 @@ observation matrix and their deployment set is checked for feasibility.
 
 from __future__ import annotations
 
-import math
-import os
 import time
-from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -32,29 +28,6 @@ class TrialResult:
     decide_seconds: list[float] = field(default_factory=list)
     observations: np.ndarray | None = None
     label: str | None = None  # e.g. "oracle(bound)" when a hindsight search hit its budget
-
-
-@dataclass
-class EvaluationResult:
-    """Trials of one algorithm on one problem; ``algorithm`` carries a label like "oracle(bound)"."""
-
-    algorithm: str
-    mean_reward: float
-    sem: float
-    trials: list[TrialResult]
-
-    @property
-    def rewards(self) -> np.ndarray:
-        return np.array([t.reward for t in self.trials], dtype=np.float64)
-
-
-def mean_sem(values: Sequence[float]) -> tuple[float, float]:
-    """Mean and standard error of the mean (ddof = 1; 0 for a single value)."""
-    v = np.asarray(values, dtype=np.float64)
-    if v.size == 0:
-        return math.nan, math.nan
-    sem = float(v.std(ddof=1) / math.sqrt(v.size)) if v.size > 1 else 0.0
-    return float(v.mean()), sem
 
 
 def check_seed(seed: int, field_name: str = "seed") -> int:
@@ -170,58 +143,3 @@ def evaluate_one(
     """One trial with a fresh planner made with ``seed`` (evaluate passes seed + trial index)."""
     planner = make_planner(algorithm, seed=seed, iterations=iterations, time_budget=time_budget, **options)
     return run_trial(problem, planner, observations)
-
-
-def _star(args: tuple) -> TrialResult:
-    problem, algorithm, obs, seed, iterations, time_budget, options = args
-    return evaluate_one(problem, algorithm, obs, seed, iterations, time_budget, **options)
-
-
-def evaluate(
-    problem: Problem,
-    algorithm: str,
-    trials: Sequence[np.ndarray] | int,
-    seed: int = 0,
-    iterations: int | None = None,
-    time_budget: float | None = None,
-    *,
-    workers: int = 1,
-    progress: Callable[[int], None] | None = None,
-    **options,
-) -> EvaluationResult:
-    """Evaluate ``algorithm`` on observation trials (or ``trials`` sampled ones, with ``seed``).
-
-    Trial i uses a fresh planner with seed ``seed + i``; ``workers`` > 1 runs trials in processes.
-    ``progress(k)`` is called with the number of trials just finished.
-    """
-    check_seed(seed)
-    if isinstance(trials, int | np.integer) and not isinstance(trials, bool):
-        trials = sample_trials(problem, int(trials), seed)
-    trials = [check_observations(problem, t, f"trials[{i}]") for i, t in enumerate(trials)]
-    # Validate the name and options once, in this process, before any work.
-    make_planner(algorithm, seed=seed, iterations=iterations, time_budget=time_budget, **options)
-    jobs = [(problem, algorithm, t, seed + i, iterations, time_budget, options) for i, t in enumerate(trials)]
-    results: list[TrialResult]
-    workers = max(1, min(int(workers), len(jobs) or 1, os.cpu_count() or 1))
-    if workers > 1:
-        import multiprocessing
-
-        ctx = multiprocessing.get_context("fork")
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            results = []
-            for res in pool.map(_star, jobs, chunksize=max(1, len(jobs) // (4 * workers))):
-                results.append(res)
-                if progress:
-                    progress(1)
-    else:
-        results = []
-        for job in jobs:
-            results.append(_star(job))
-            if progress:
-                progress(1)
-    mean, sem = mean_sem([r.reward for r in results])
-    labels = {r.label for r in results if r.label}
-    label = algorithm
-    if any(lab and lab != algorithm for lab in labels):
-        label = sorted(lab for lab in labels if lab != algorithm)[0]
-    return EvaluationResult(label, mean, sem, results)

@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from marsupial_deploy_ros.experiments.sweep import mean_sem
 from marsupial_deploy_ros.subt.counter import DecisionSchedule, ValueTrack, by_interval
 from marsupial_deploy_ros.subt.errors import SubtError
 
@@ -55,13 +56,6 @@ class CompareConfig:
     stages: int = 19
     conflict_radius: float = 30.0
     max_offset: float = 400.0  # s, latest start of a carrier in a variant
-
-
-def _mean_sem(values: list[float]) -> tuple[float, float]:
-    v = np.asarray(values, dtype=np.float64)
-    if v.size == 0:
-        return math.nan, math.nan
-    return float(v.mean()), float(v.std(ddof=1) / math.sqrt(v.size)) if v.size > 1 else 0.0
 
 
 def load_recordings(data: str | Path | None, prefix: str = "subt_alpha") -> tuple[dict, object]:
@@ -144,7 +138,7 @@ def chapter3(singles: dict, config: CompareConfig) -> dict:
             raw.append({"carrier": c, "passengers": r, "stages": n, "oracle": oracle})
     table = {}
     for name, vals in rows.items():
-        mean, sem = _mean_sem(vals)
+        mean, sem = mean_sem(vals)
         table[name] = {
             "mean_pct": mean,
             "sem": sem,
@@ -260,7 +254,7 @@ def chapter4(singles: dict, team, config: CompareConfig) -> dict:
         per_mission.append(row)
     table = {}
     for a, vals in results.items():
-        mean, sem = _mean_sem(vals)
+        mean, sem = mean_sem(vals)
         table[a] = {"mean": mean, "sem": sem, "runs": len(vals), "thesis": THESIS_CH4.get(a)}
     return {
         "table": table,

@@ -5,16 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from marsupial_deploy_ros.experiments.sweep import evaluate, mean_sem
 from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.errors import PlanningError
-from marsupial_deploy_ros.planning.evaluation import (
-    decide_stage,
-    evaluate,
-    mean_sem,
-    run_trial,
-    sample_trials,
-    stage_state,
-)
+from marsupial_deploy_ros.planning.evaluation import decide_stage, run_trial, sample_trials, stage_state
 from marsupial_deploy_ros.planning.planner import make_planner
 from marsupial_deploy_ros.planning.priors import Poisson
 from marsupial_deploy_ros.planning.problem import Problem

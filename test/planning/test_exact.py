@@ -8,9 +8,10 @@ import itertools
 import numpy as np
 import pytest
 
+from marsupial_deploy_ros.experiments.sweep import mean_sem
 from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.errors import PlanningError
-from marsupial_deploy_ros.planning.evaluation import mean_sem, run_trial, sample_trials, stage_state
+from marsupial_deploy_ros.planning.evaluation import run_trial, sample_trials, stage_state
 from marsupial_deploy_ros.planning.exact import ExactSolver, exact_value, solver_for, truncate_support
 from marsupial_deploy_ros.planning.planner import make_planner
 from marsupial_deploy_ros.planning.priors import Normal, Pmf

@@ -257,7 +257,7 @@ def test_replay_resumes_from_the_journals_next_stage(ros_env, tmp_path, procs) -
     assert dep.sum(axis=1).tolist() == [2, 2, 1]
     assert not np.any(dep & ~mission["valid"])
     # a deterministic planner resumed from the journal decides what an uninterrupted run decides
-    from marsupial_deploy_ros.planning.evaluation import evaluate
+    from marsupial_deploy_ros.experiments.sweep import evaluate
     from marsupial_deploy_ros.planning.scenario import load_scenario
 
     scenario = load_scenario(mission["scenario"])

@@ -1,4 +1,4 @@
-"""Seeded problem instances: random small instances (issue 6) and the thesis's Fig. 4.2 set-up.
+"""Seeded problem instances: random small instances and the thesis's Fig. 4.2 set-up (one overlap generator).
 
 Random small instances (for the optimality benchmark against ``exact``): 2-3 carriers, D = 1-3
 passengers each, N = 5-7 stages, a Poisson(lam) prior with lam uniform in [2, 4], and 3-5 random
@@ -6,12 +6,13 @@ overlaps. The prior is Poisson *truncated to its 10 most probable values and ren
 explicit ``pmf`` prior), so the exact solver needs no truncation of its own and every planner,
 the sampled trials and the exact optimum all use the same distribution.
 
-An overlap is a set of points of 2..C *distinct* carriers (the thesis's "no conflict with itself"),
-each at a uniformly random stage. The same (seed) always gives the same instance.
+An overlap is a set of points of 2..C *distinct* carriers (thesis Sec. 4.2: a carrier does not
+conflict with itself), each at a uniformly random stage; its size is uniform in 2..C (or 2..max_size).
+The same seed always gives the same instance.
 
 Fig. 4.2 set-up (thesis Sec. 4.3.2): 4 carriers, D = 3, N = 10, Poisson(lam = 4) (not truncated),
-``overlaps`` random overlaps drawn the same way. The thesis does not state lam nor how its overlaps
-were drawn; these are our choices.
+``overlaps`` random overlaps drawn the same way, fixed over the trials. The thesis does not state lam
+nor the distribution of its overlaps; these are our choices (docs/reproduction.md says why).
 """
 
 from __future__ import annotations

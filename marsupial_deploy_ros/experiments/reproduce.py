@@ -7,27 +7,26 @@ Set-ups (thesis Secs. 3.3.2 and 4.3.2; the thesis does not state the Poisson rat
 - Fig. 4.2: 4 carriers, D = 3 passengers each, N = 10, 50 trials, overlap counts 0..20, MCTS with
   10,000 iterations per stage: mcts_ssap, mcts_random, ssap, random.
 - Fig. 4.3: 2..6 carriers, D = 3, N = 10, 10 overlaps, otherwise as Fig. 4.2.
-Overlaps are random and fixed across trials (thesis 4.3.2.1): each has 2 or 3 points (as in Fig. 4.1)
-of distinct carriers at uniformly random stages, drawn with a seed per configuration. Every algorithm
-sees the same observation trials (paired comparison); planner seeds are seed + trial index.
+The multi-carrier instances come from ``instances.fig42_problem`` (the one overlap generator). Every
+algorithm sees the same observation trials (paired comparison); planner seeds are seed + trial index.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
-import multiprocessing
-import os
 import time
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import Executor
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from marsupial_deploy_ros.experiments.instances import fig42_problem
+from marsupial_deploy_ros.experiments.sweep import executor_for, mean_sem, run_jobs
 from marsupial_deploy_ros.planning.errors import PlanningError
-from marsupial_deploy_ros.planning.evaluation import evaluate_one, mean_sem, sample_trials
-from marsupial_deploy_ros.planning.instances import fig42_problem
+from marsupial_deploy_ros.planning.evaluation import evaluate_one, sample_trials
 from marsupial_deploy_ros.planning.priors import Poisson
 from marsupial_deploy_ros.planning.problem import Problem
 
@@ -71,6 +70,7 @@ class Settings:
     passengers_ch3: tuple[int, ...] = (1, 2, 3, 4, 5, 6)
     seed: int = 0
     workers: int = 1
+    scheduler: str | None = None  # Dask scheduler address; None = local processes
     mcts_options: dict = field(default_factory=dict)  # extra options for the MCTS planners
 
 
@@ -129,8 +129,9 @@ def _jobs(settings: Settings) -> tuple[list[tuple], dict]:
     return jobs, meta
 
 
-def run(settings: Settings, progress: bool = True) -> dict:
-    """Run every job (in ``settings.workers`` processes) and gather per-trial rewards."""
+def run(settings: Settings, progress: bool = True, executor: Executor | None = None) -> dict:
+    """Run every job on ``executor`` (default: ``executor_for(settings.workers, settings.scheduler)``)
+    and gather per-trial rewards; the tables do not depend on what ran the jobs."""
     jobs, meta = _jobs(settings)
     total = sum(len(j[3]) for j in jobs)
     rewards: dict[tuple, dict[int, float]] = {}
@@ -154,16 +155,11 @@ def run(settings: Settings, progress: bool = True) -> dict:
             bar.set_postfix_str(f"{fig} {base[1]} {base[2]}")
 
     t0 = time.perf_counter()
-    workers = max(1, min(int(settings.workers), os.cpu_count() or 1))
-    if workers > 1:
-        ctx = multiprocessing.get_context("fork")
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            futures = [pool.submit(_job, j) for j in jobs]
-            for f in as_completed(futures):
-                collect(*f.result())
-    else:
-        for j in jobs:
-            collect(*_job(j))
+    with contextlib.ExitStack() as stack:
+        if executor is None:
+            executor = stack.enter_context(executor_for(settings.workers, settings.scheduler))
+        for result in run_jobs(_job, jobs, executor):
+            collect(*result)
     if bar is not None:
         bar.close()
     wall = time.perf_counter() - t0
@@ -183,6 +179,7 @@ def _tables(settings: Settings, rewards: dict, meta: dict, seconds: dict, wall: 
             "passengers_ch3": list(s.passengers_ch3),
             "seed": s.seed,
             "workers": s.workers,
+            "scheduler": s.scheduler,
             "figures": list(s.figures),
             "mcts_options": dict(s.mcts_options),
         },
@@ -229,7 +226,11 @@ def markdown(results: dict, command: str) -> str:
         f"Command: `{command}`",
         "",
         f"Poisson lam = {s['lam']}, seed {s['seed']}, wall time {results['wall_seconds']:.0f} s "
-        f"with {s['workers']} worker process(es).",
+        + (
+            f"on the Dask scheduler {s['scheduler']}."
+            if s.get("scheduler")
+            else f"with {s['workers']} worker process(es)."
+        ),
         "",
     ]
     if s.get("mcts_options"):

@@ -8,18 +8,20 @@ import json
 import numpy as np
 import pytest
 
-from marsupial_deploy_ros.planning import optimality
+from marsupial_deploy_ros.cli import main
+from marsupial_deploy_ros.cli.benchmark import _optimality_args, optimality_settings
+from marsupial_deploy_ros.experiments import optimality
+from marsupial_deploy_ros.experiments.instances import random_instance
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.evaluation import run_trial, sample_trials
 from marsupial_deploy_ros.planning.exact import solver_for
-from marsupial_deploy_ros.planning.instances import random_instance
 from marsupial_deploy_ros.planning.planner import make_planner
 
 
 def parse(argv):
     parser = argparse.ArgumentParser()
-    optimality.add_arguments(parser)
-    return parser.parse_args(argv)
+    _optimality_args(parser)
+    return optimality_settings(parser.parse_args(argv))
 
 
 def test_run_with_regret_steps_like_run_trial_and_exact_has_zero_regret():
@@ -81,6 +83,10 @@ def test_bad_arguments_raise_planning_error():
         optimality.run(parse(["--planners", "nope", "--skip", "fig42,subt"]))
 
 
-def test_module_main_exit_status_on_bad_input(capsys):
-    assert optimality.main(["--instances", "0"]) == 2
+def test_cli_exit_status_on_bad_input(capsys):
+    assert main(["benchmark", "optimality", "--instances", "0"]) == 2
     assert "instances" in capsys.readouterr().err
+
+
+def test_defaults_are_the_documented_benchmark():
+    assert parse([]) == optimality.Settings()

@@ -1,11 +1,11 @@
-"""Speed benchmarks of the planning core (issue 2 "Speed"): measured figures, printed as a table.
+"""Speed benchmarks of the planning core: measured figures, printed as a table.
 
 - thresholds: compute_thresholds for N = 10,000, R = 100, Poisson(20) (target < 50 ms).
-- mcts_ssap: batched search vs the faithful one-rollout-per-iteration loop, 4 carriers, D = 3,
-  N = 10 (10 random overlaps), 10,000 iterations per decision: median decision time over stage-0
-  decisions of different trials, the ratio, and both planners' mean reward on the same trials.
-- scale: 20 carriers, N = 200, D = 3 (400 random overlaps), one decision with a 1 s time budget:
-  wall time, rollouts done, peak traced memory of the decision and the process's max RSS.
+- mcts_ssap: batched search vs the faithful one-rollout-per-iteration loop on the Fig. 4.2 set-up
+  (instances.fig42_problem, 10 overlaps), 10,000 iterations per decision: median decision time over
+  stage-0 decisions of different trials, the ratio, and both planners' mean reward on the same trials.
+- scale: 20 carriers, N = 200, D = 3 (400 random overlaps of 2-3 points), one decision with a 1 s
+  time budget: wall time, rollouts done, peak traced memory of the decision and the process's max RSS.
 """
 
 from __future__ import annotations
@@ -18,8 +18,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from marsupial_deploy_ros.planning.evaluation import mean_sem, run_trial, sample_trials, stage_state
-from marsupial_deploy_ros.planning.instances import fig42_problem
+from marsupial_deploy_ros.experiments.instances import fig42_problem
+from marsupial_deploy_ros.experiments.sweep import mean_sem
+from marsupial_deploy_ros.planning.evaluation import run_trial, sample_trials, stage_state
 from marsupial_deploy_ros.planning.planner import make_planner
 from marsupial_deploy_ros.planning.priors import Poisson
 from marsupial_deploy_ros.planning.ssap import compute_thresholds

@@ -1,4 +1,4 @@
-"""Optimality benchmark (issue 6): every planner against the Bayes-optimal ``exact`` policy.
+"""Optimality benchmark: every planner against the Bayes-optimal ``exact`` policy.
 
 Part 1, random small instances (instances.random_instance, seeds seed..seed+K-1): for every
 instance, the exact optimum V* = E[reward of the Bayes-optimal policy] is computed; every planner
@@ -18,28 +18,55 @@ and part 3, the SubT Alpha 3-carrier scenario (if shipped): the closed-loop plan
 ``mcts_ssap`` with 10,000 iterations on the same trials: paired mean difference +- SE and time per
 decision. Output: a Markdown table (stdout and/or file) and JSON.
 
-Run: ``marsupial-deploy benchmark optimality`` or ``python -m marsupial_deploy_ros.planning.optimality``.
+Run: ``marsupial-deploy benchmark optimality`` or ``python -m marsupial_deploy_ros.experiments.optimality``.
 """
 
 from __future__ import annotations
 
-import argparse
+import contextlib
 import json
 import math
 import sys
 import time
+from concurrent.futures import Executor
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from marsupial_deploy_ros.experiments.instances import describe, fig42_problem, random_instance
+from marsupial_deploy_ros.experiments.sweep import executor_for, mean_sem, run_jobs
 from marsupial_deploy_ros.planning.errors import PlanningError
-from marsupial_deploy_ros.planning.evaluation import decide_stage, mean_sem, sample_trials, stage_state
+from marsupial_deploy_ros.planning.evaluation import decide_stage, sample_trials, stage_state
 from marsupial_deploy_ros.planning.exact import cached_solver
-from marsupial_deploy_ros.planning.instances import describe, fig42_problem, random_instance
 from marsupial_deploy_ros.planning.planner import make_planner
 
-DEFAULT_PLANNERS = "exact,lookahead_ssap,rollout_ssap,mcts_ssap,ssap_conflict,ssap,random"
-DEFAULT_CLOSED_LOOP = "lookahead_ssap,rollout_ssap,rollout_ssap:iterations=2048"
+
+@dataclass
+class Settings:
+    """What to run; the defaults are the documented benchmark."""
+
+    instances: int = 20
+    trials: int = 30
+    seed: int = 0
+    planners: str = "exact,lookahead_ssap,rollout_ssap,mcts_ssap,ssap_conflict,ssap,random"
+    mcts_iterations: int = 10_000
+    closed_loop: str = "lookahead_ssap,rollout_ssap,rollout_ssap:iterations=2048"
+    fig42_overlaps: list[int] = field(default_factory=lambda: [0, 5, 10, 15, 20])
+    fig42_trials: int = 30
+    subt_scenario: str | None = None
+    subt_trials: int = 30
+    subt_seeds: int = 5
+    skip: str = ""
+    json_out: str | None = None
+    markdown: str | None = None
+    progress: bool = True
+    workers: int = 1
+    scheduler: str | None = None
+
+
+DEFAULT_PLANNERS = Settings.planners
+DEFAULT_CLOSED_LOOP = Settings.closed_loop
 SUBT_SCENARIOS = ("subt_alpha_3carriers.yaml", "subt_alpha_team.yaml")
 
 
@@ -107,47 +134,58 @@ def _progress(enabled: bool, text: str) -> None:
         print(text, file=sys.stderr, flush=True)
 
 
-def optimality_part(args, specs) -> dict:
+def _instance(job: tuple) -> dict:
+    """One random small instance: the exact optimum and every planner on the same trials."""
+    args, specs, i = job
+    problem = random_instance(args.seed + i)
+    t0 = time.perf_counter()
+    solver = cached_solver(problem, problem.valid)
+    v_star = solver.initial_value()
+    solve_s = time.perf_counter() - t0
+    trials = sample_trials(problem, args.trials, args.seed + 10_000 + i)
+    exact_planner = make_planner("exact")
+    exact_rewards = np.array([run_with_regret(problem, exact_planner, o)[0] for o in trials])
+    row = {"seed": args.seed + i, **describe(problem), "v_star": v_star, "solve_seconds": solve_s}
+    row["exact_mean_reward"] = float(exact_rewards.mean())
+    row["planners"] = {}
+    acc = {label: ([], [], []) for label, _, _ in specs}
+    for t, obs in enumerate(trials):  # trial-major: machine load hits every planner alike
+        for label, name, options in specs:
+            planner = _planner(name, options, args.seed + t)
+            reward, regret, secs = run_with_regret(problem, planner, obs, solver)
+            acc[label][0].append(reward)
+            acc[label][1].append(regret)
+            acc[label][2].extend(secs)
+    for label, _, _ in specs:
+        rewards, regrets, seconds = acc[label]
+        diff = np.array(rewards) - exact_rewards
+        row["planners"][label] = {
+            "mean_reward": float(np.mean(rewards)),
+            "reward_ratio": 1.0 + float(diff.mean()) / v_star,
+            "regret_ratio": 1.0 - float(np.mean(regrets)) / v_star,
+            "ms_per_decision": _ms(seconds),
+            "seconds": seconds,
+        }
+    summary = " ".join(f"{lab}={row['planners'][lab]['regret_ratio']:.4f}" for lab, _, _ in specs)
+    _progress(args.progress, f"[optimality] instance {i + 1}/{args.instances} V*={v_star:.3f} {summary}")
+    return row
+
+
+def optimality_part(args: Settings, specs, executor: Executor | None = None) -> dict:
     """Part 1: random small instances against the exact optimum."""
     per_planner = {label: {"reward_ratio": [], "regret_ratio": [], "seconds": []} for label, _, _ in specs}
+    rows = sorted(
+        run_jobs(_instance, [(args, specs, i) for i in range(args.instances)], executor),
+        key=lambda row: row["seed"],
+    )
     instances = []
-    for i in range(args.instances):
-        problem = random_instance(args.seed + i)
-        t0 = time.perf_counter()
-        solver = cached_solver(problem, problem.valid)
-        v_star = solver.initial_value()
-        solve_s = time.perf_counter() - t0
-        trials = sample_trials(problem, args.trials, args.seed + 10_000 + i)
-        exact_planner = make_planner("exact")
-        exact_rewards = np.array([run_with_regret(problem, exact_planner, o)[0] for o in trials])
-        row = {"seed": args.seed + i, **describe(problem), "v_star": v_star, "solve_seconds": solve_s}
-        row["exact_mean_reward"] = float(exact_rewards.mean())
-        row["planners"] = {}
-        acc = {label: ([], [], []) for label, _, _ in specs}
-        for t, obs in enumerate(trials):  # trial-major: machine load hits every planner alike
-            for label, name, options in specs:
-                planner = _planner(name, options, args.seed + t)
-                reward, regret, secs = run_with_regret(problem, planner, obs, solver)
-                acc[label][0].append(reward)
-                acc[label][1].append(regret)
-                acc[label][2].extend(secs)
+    for row in rows:
         for label, _, _ in specs:
-            rewards, regrets, seconds = acc[label]
-            diff = np.array(rewards) - exact_rewards
-            rr = 1.0 + float(diff.mean()) / v_star
-            gr = 1.0 - float(np.mean(regrets)) / v_star
-            per_planner[label]["reward_ratio"].append(rr)
-            per_planner[label]["regret_ratio"].append(gr)
-            per_planner[label]["seconds"].extend(seconds)
-            row["planners"][label] = {
-                "mean_reward": float(np.mean(rewards)),
-                "reward_ratio": rr,
-                "regret_ratio": gr,
-                "ms_per_decision": _ms(seconds),
-            }
+            entry = row["planners"][label]
+            per_planner[label]["reward_ratio"].append(entry["reward_ratio"])
+            per_planner[label]["regret_ratio"].append(entry["regret_ratio"])
+            per_planner[label]["seconds"].extend(entry.pop("seconds"))
         instances.append(row)
-        summary = " ".join(f"{lab}={row['planners'][lab]['regret_ratio']:.4f}" for lab, _, _ in specs)
-        _progress(args.progress, f"[optimality] instance {i + 1}/{args.instances} V*={v_star:.3f} {summary}")
     table = {}
     for label, _, _ in specs:
         d = per_planner[label]
@@ -196,15 +234,18 @@ def paired_part(problem, trials, specs, reference: str, seed: int, progress: boo
     return {"reference": reference, "trials": len(trials), "planners": out}
 
 
-def fig42_part(args, specs, reference) -> dict:
-    results = {}
-    for k in args.fig42_overlaps:
-        problem = fig42_problem(k, seed=args.seed)
-        trials = sample_trials(problem, args.fig42_trials, args.seed + 20_000 + k)
-        results[str(k)] = paired_part(
-            problem, trials, specs, reference, args.seed, args.progress, f"fig4.2 k={k}"
-        )
-    return results
+def _fig42(job: tuple) -> tuple[int, dict]:
+    args, specs, reference, k = job
+    problem = fig42_problem(k, seed=args.seed)
+    trials = sample_trials(problem, args.fig42_trials, args.seed + 20_000 + k)
+    return k, paired_part(problem, trials, specs, reference, args.seed, args.progress, f"fig4.2 k={k}")
+
+
+def fig42_part(args: Settings, specs, reference, executor: Executor | None = None) -> dict:
+    """Part 2: the Fig. 4.2 set-up at each overlap count, paired against ``reference``."""
+    jobs = [(args, specs, reference, k) for k in args.fig42_overlaps]
+    done = dict(run_jobs(_fig42, jobs, executor))
+    return {str(k): done[k] for k in args.fig42_overlaps}
 
 
 def pooled(part: dict) -> dict:
@@ -342,38 +383,9 @@ def markdown(result: dict) -> str:
     return "\n".join(lines)
 
 
-def _int_list(text: str) -> list[int]:
-    try:
-        return [int(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be comma-separated integers, got {text!r}") from None
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Options of `marsupial-deploy benchmark optimality`."""
-    parser.add_argument("--instances", type=int, default=20, help="random small instances (default 20)")
-    parser.add_argument("--trials", type=int, default=30, help="paired trials per instance (default 30)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument(
-        "--planners",
-        default=DEFAULT_PLANNERS,
-        help="comma list; options as name:key=value, e.g. rollout_ssap:iterations=1024",
-    )
-    parser.add_argument("--mcts-iterations", type=int, default=10_000)
-    parser.add_argument("--closed-loop", default=DEFAULT_CLOSED_LOOP, help="planners compared with mcts_ssap")
-    parser.add_argument("--fig42-overlaps", type=_int_list, default=[0, 5, 10, 15, 20])
-    parser.add_argument("--fig42-trials", type=int, default=30)
-    parser.add_argument("--subt-scenario", default=None, help="SubT 3-carrier scenario (default: shipped)")
-    parser.add_argument("--subt-trials", type=int, default=30)
-    parser.add_argument("--subt-seeds", type=int, default=5, help="planner seeds on each recorded trial")
-    parser.add_argument("--skip", default="", help="comma list of parts to skip: optimality,fig42,subt")
-    parser.add_argument("--json", dest="json_out", default=None, help="write the JSON here ('-' = stdout)")
-    parser.add_argument("--markdown", default=None, help="also write the Markdown table to this file")
-    parser.add_argument("--quiet", dest="progress", action="store_false", help="no progress lines on stderr")
-
-
-def run(args) -> int:
-    """Run the benchmark parts; prints the Markdown table; returns 0."""
+def run(args: Settings, executor: Executor | None = None) -> int:
+    """Run the benchmark parts on ``executor`` (default: ``executor_for(args.workers, args.scheduler)``);
+    prints the Markdown table; returns 0."""
     for name in ("instances", "trials", "fig42_trials", "subt_trials", "subt_seeds", "mcts_iterations"):
         if getattr(args, name) < 1:
             raise PlanningError(
@@ -392,11 +404,14 @@ def run(args) -> int:
         _planner(name, options, 0)
     result: dict = {"argv": sys.argv[1:]}
     t0 = time.perf_counter()
-    if "optimality" not in skip:
-        result["optimality"] = optimality_part(args, specs)
-    if "fig42" not in skip and args.fig42_overlaps:
-        result["fig42"] = fig42_part(args, [mcts_ref, *closed], mcts_ref[0])
-        result["fig42_pooled"] = pooled(result["fig42"])
+    with contextlib.ExitStack() as stack:
+        if executor is None:
+            executor = stack.enter_context(executor_for(args.workers, args.scheduler))
+        if "optimality" not in skip:
+            result["optimality"] = optimality_part(args, specs, executor)
+        if "fig42" not in skip and args.fig42_overlaps:
+            result["fig42"] = fig42_part(args, [mcts_ref, *closed], mcts_ref[0], executor)
+            result["fig42_pooled"] = pooled(result["fig42"])
     if "subt" not in skip:
         subt = subt_part(args, [mcts_ref, *closed], mcts_ref[0])
         if subt is not None:
@@ -414,20 +429,3 @@ def run(args) -> int:
         else:
             Path(args.json_out).write_text(payload + "\n")
     return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m marsupial_deploy_ros.planning.optimality", description=__doc__.split("\n")[0]
-    )
-    add_arguments(parser)
-    args = parser.parse_args(argv)
-    try:
-        return run(args)
-    except PlanningError as exc:
-        print(f"optimality: error: {exc}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from marsupial_deploy_ros.planning.errors import PlanningError
-from marsupial_deploy_ros.planning.instances import (
+from marsupial_deploy_ros.experiments.instances import (
     describe,
     fig42_problem,
     random_instance,
     random_instances,
     truncated_poisson,
 )
+from marsupial_deploy_ros.planning.errors import PlanningError
 
 
 def test_random_instances_respect_the_issue_ranges():

@@ -6,9 +6,9 @@ import json
 
 import pytest
 
-from marsupial_deploy_ros.planning import reproduce as rp
+from marsupial_deploy_ros.experiments import reproduce as rp
+from marsupial_deploy_ros.experiments.instances import fig42_problem
 from marsupial_deploy_ros.planning.errors import PlanningError
-from marsupial_deploy_ros.planning.instances import fig42_problem
 
 
 def test_tiny_run_tables_and_plots(tmp_path):
