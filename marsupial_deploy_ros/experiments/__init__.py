@@ -1,1 +1,1 @@
-"""Lab side of the package: thesis reproduction, benchmarks and instance generators (imports planning, never imported by it)."""
+"""The lab: thesis reproduction, benchmarks, instance generators; imports planning, never imported by it."""

@@ -34,9 +34,9 @@ import numpy as np
 
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.evaluation import decide_stage, mean_sem, sample_trials, stage_state
-from marsupial_deploy_ros.planning.exact import cached_solver
 from marsupial_deploy_ros.planning.instances import describe, fig42_problem, random_instance
 from marsupial_deploy_ros.planning.planner import make_planner
+from marsupial_deploy_ros.planning.planners.exact import cached_solver
 
 DEFAULT_PLANNERS = "exact,lookahead_ssap,rollout_ssap,mcts_ssap,ssap_conflict,ssap,random"
 DEFAULT_CLOSED_LOOP = "lookahead_ssap,rollout_ssap,rollout_ssap:iterations=2048"

@@ -2,8 +2,8 @@
 
 Modules register their factories with ``@register_planner("name")``; a factory is called as
 ``factory(seed=..., iterations=..., time_budget=..., **options)`` and returns a planner. The planner
-modules (baselines, mcts, exact, rollout) are imported lazily by ``make_planner`` / ``planner_names``
-so that importing this module stays cheap and a missing module only removes its planners.
+modules of ``planning.planners`` are imported on first use by ``make_planner`` / ``planner_names``
+(they import this module to register themselves).
 """
 
 from __future__ import annotations
@@ -19,10 +19,10 @@ from marsupial_deploy_ros.planning.problem import Problem, StageState
 
 # Modules that register planners when imported, in registry order.
 PLANNER_MODULES = (
-    "marsupial_deploy_ros.planning.baselines",
-    "marsupial_deploy_ros.planning.mcts",
-    "marsupial_deploy_ros.planning.exact",
-    "marsupial_deploy_ros.planning.rollout",
+    "marsupial_deploy_ros.planning.planners.baselines",
+    "marsupial_deploy_ros.planning.planners.mcts",
+    "marsupial_deploy_ros.planning.planners.exact",
+    "marsupial_deploy_ros.planning.planners.rollout",
 )
 
 
@@ -60,15 +60,11 @@ def register_planner(name: str) -> Callable[[Factory], Factory]:
 
 
 def load_planners() -> dict[str, Factory]:
-    """Import every planner module that exists (once) and return the registry."""
+    """Import every planner module (once) and return the registry."""
     global _loaded
     if not _loaded:
         for module in PLANNER_MODULES:
-            try:
-                importlib.import_module(module)
-            except ModuleNotFoundError as exc:
-                if exc.name != module:
-                    raise
+            importlib.import_module(module)
         _loaded = True
     return PLANNERS
 

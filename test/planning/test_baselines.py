@@ -8,10 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from marsupial_deploy_ros.planning.baselines import oracle_solve, partitions
 from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.evaluation import run_trial
 from marsupial_deploy_ros.planning.planner import make_planner
+from marsupial_deploy_ros.planning.planners.baselines import oracle_solve, partitions
 from marsupial_deploy_ros.planning.priors import Pmf, Poisson
 from marsupial_deploy_ros.planning.problem import Problem
 

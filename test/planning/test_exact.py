@@ -11,8 +11,13 @@ import pytest
 from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.evaluation import mean_sem, run_trial, sample_trials, stage_state
-from marsupial_deploy_ros.planning.exact import ExactSolver, exact_value, solver_for, truncate_support
 from marsupial_deploy_ros.planning.planner import make_planner
+from marsupial_deploy_ros.planning.planners.exact import (
+    ExactSolver,
+    exact_value,
+    solver_for,
+    truncate_support,
+)
 from marsupial_deploy_ros.planning.priors import Normal, Pmf
 from marsupial_deploy_ros.planning.problem import Problem
 from marsupial_deploy_ros.planning.ssap import compute_thresholds

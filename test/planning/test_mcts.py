@@ -6,11 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from marsupial_deploy_ros.planning import mcts
-from marsupial_deploy_ros.planning.baselines import ThresholdCache
 from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.evaluation import mean_sem, run_trial, sample_trials, stage_state
 from marsupial_deploy_ros.planning.planner import make_planner
+from marsupial_deploy_ros.planning.planners import mcts
+from marsupial_deploy_ros.planning.planners.baselines import ThresholdCache
 from marsupial_deploy_ros.planning.priors import Pmf, Poisson
 from marsupial_deploy_ros.planning.problem import Problem, feasible_joint_actions
 

@@ -11,9 +11,9 @@ import pytest
 from marsupial_deploy_ros.planning import optimality
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.evaluation import run_trial, sample_trials
-from marsupial_deploy_ros.planning.exact import solver_for
 from marsupial_deploy_ros.planning.instances import random_instance
 from marsupial_deploy_ros.planning.planner import make_planner
+from marsupial_deploy_ros.planning.planners.exact import solver_for
 
 
 def parse(argv):

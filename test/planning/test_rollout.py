@@ -6,13 +6,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from marsupial_deploy_ros.planning import rollout
 from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.evaluation import mean_sem, run_trial, sample_trials, stage_state
-from marsupial_deploy_ros.planning.exact import solver_for
 from marsupial_deploy_ros.planning.instances import random_instance
 from marsupial_deploy_ros.planning.planner import make_planner
+from marsupial_deploy_ros.planning.planners import rollout
+from marsupial_deploy_ros.planning.planners.exact import solver_for
 from marsupial_deploy_ros.planning.priors import Pmf, Poisson
 from marsupial_deploy_ros.planning.problem import Problem, allowed_mask, forced_mask
 

@@ -44,10 +44,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from marsupial_deploy_ros.planning.baselines import ThresholdCache
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.evaluation import check_seed
 from marsupial_deploy_ros.planning.planner import register_planner
+from marsupial_deploy_ros.planning.planners.baselines import ThresholdCache
 from marsupial_deploy_ros.planning.problem import Problem, StageState
 
 DEFAULT_C = 0.05 * math.sqrt(2.0)

@@ -322,10 +322,7 @@ class ExactPlanner:
 
 
 def _register() -> None:
-    try:
-        from marsupial_deploy_ros.planning.planner import register_planner
-    except ImportError:  # planner registry not written yet
-        return
+    from marsupial_deploy_ros.planning.planner import register_planner
 
     @register_planner("exact")
     def _factory(seed: int = 0, iterations: int | None = None, time_budget: float | None = None, **options):
