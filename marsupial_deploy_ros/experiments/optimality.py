@@ -38,8 +38,8 @@ from marsupial_deploy_ros.experiments.instances import describe, fig42_problem, 
 from marsupial_deploy_ros.experiments.sweep import executor_for, mean_sem, run_jobs
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.evaluation import decide_stage, sample_trials, stage_state
-from marsupial_deploy_ros.planning.exact import cached_solver
 from marsupial_deploy_ros.planning.planner import make_planner
+from marsupial_deploy_ros.planning.planners.exact import cached_solver
 
 
 @dataclass
