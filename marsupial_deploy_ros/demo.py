@@ -44,6 +44,8 @@ SYNTHETIC_NAME = "demo_synthetic"
 SUBT_NAMES = ("subt_alpha_team",)
 DEMO_ITERATIONS = 0  # 0 = the planner's default budget (what plain `evaluate` uses)
 DEMO_SEED = 0
+DEMO_TRIALS = 30  # missions sampled from the scenario priors for the mean +- SEM table
+SAMPLED_SEED_OFFSET = 30_000  # sampled missions use seed + this (the optimality benchmark's SubT draw)
 
 # The synthetic mission: 3 carriers x 10 stages of the 2D Poisson world (lam 4, sensing radius 1 m,
 # overlaps where sensing disks intersect: conflict_radius 2 m); c2 starts two stages late and c0's
@@ -311,32 +313,69 @@ def baselines(scenario: Any, observations: np.ndarray, seed: int, algorithm: str
     from marsupial_deploy_ros.experiments.sweep import evaluate
 
     out: dict[str, Any] = {}
-    for name in dict.fromkeys((algorithm, "mcts_ssap", "ssap", "random", "oracle")):
+    for name in comparison_planners(algorithm):
         iters = iterations if iterations and name == algorithm else None
         res = evaluate(scenario.problem, name, [observations], seed, iterations=iters)
         out[name] = {"reward": float(res.mean_reward), "deployments": res.trials[0].deployments}
     return out
 
 
-def ssap_thresholds(problem: Any, deploy: np.ndarray) -> np.ndarray:
-    """(C, N) SSAP threshold each carrier faced at each stage given the node's deployments."""
-    from marsupial_deploy_ros.planning.ssap import compute_thresholds
+def comparison_planners(algorithm: str) -> tuple[str, ...]:
+    """The node's algorithm first, then the thesis's planners and the hindsight oracle."""
+    return tuple(dict.fromkeys((algorithm, "mcts_ssap", "ssap", "random", "oracle")))
 
-    c_n, n = deploy.shape
-    out = np.full((c_n, n), np.nan)
-    for c in range(c_n):
-        valid_stages = [j for j in range(n) if problem.valid[c, j]]
-        priors = [problem.priors[c][j] for j in valid_stages]
-        if not priors:
-            continue
-        table = compute_thresholds(priors, len(priors), int(problem.passengers[c])).table
-        left = int(problem.passengers[c])
-        for k, j in enumerate(valid_stages):
-            remaining_valid = len(valid_stages) - k
-            if 0 < left < remaining_valid:
-                out[c, j] = float(table[remaining_valid, left])
-            if deploy[c, j]:
-                left -= 1
+
+def sampled(
+    problem: Any, algorithm: str, trials: int, seed: int, iterations: int, workers: int = 1
+) -> dict[str, dict[str, float]]:
+    """Every comparison planner on the same ``trials`` missions sampled from the scenario's priors.
+
+    Per planner: mean reward +- SEM and the paired difference to ``algorithm`` (same trials, planner
+    seed + trial index as in evaluate).
+    """
+    from marsupial_deploy_ros.experiments.sweep import evaluate, mean_sem
+    from marsupial_deploy_ros.planning.evaluation import sample_trials
+
+    missions = sample_trials(problem, trials, seed + SAMPLED_SEED_OFFSET)
+    rewards = {}
+    for name in comparison_planners(algorithm):
+        iters = iterations if iterations and name == algorithm else None
+        rewards[name] = evaluate(problem, name, missions, seed, iterations=iters, workers=workers).rewards
+    out = {}
+    for name, r in rewards.items():
+        mean, sem = mean_sem(r)
+        diff, diff_sem = mean_sem(r - rewards[algorithm])
+        out[name] = {"mean": mean, "sem": sem, "diff": diff, "diff_sem": diff_sem}
+    return out
+
+
+def explain(problem: Any, observations: np.ndarray, algorithm: str, seed: int, iterations: int) -> dict:
+    """What the planner compared at every stage, stepped exactly as evaluate steps the mission.
+
+    Per (carrier, stage), NaN where the planner did not report it: ``deploy_value`` and
+    ``continue_value`` (a closed-loop planner's estimated mission reward if the carrier deploys now /
+    goes on; ``last_info``), ``threshold`` (the SSAP value to beat; -inf when forced), and the
+    deployments.
+    """
+    from marsupial_deploy_ros.planning.evaluation import check_observations, decide_stage, stage_state
+    from marsupial_deploy_ros.planning.planner import make_planner
+
+    obs = check_observations(problem, observations)
+    planner = make_planner(algorithm, seed=seed, iterations=iterations or None)
+    c_n, n = obs.shape
+    deployed = np.zeros((c_n, n), dtype=bool)
+    keys = ("deploy_value", "continue_value", "threshold")
+    out = {k: np.full((c_n, n), np.nan) for k in keys}
+    for j in range(n):
+        state = stage_state(problem, obs, deployed, j)
+        deployed[:, j] = decide_stage(problem, planner, state)
+        info = getattr(planner, "last_info", None) or {}
+        live = state.valid[:, j] & (state.remaining > 0)
+        for k in keys:
+            if k in info:
+                value = np.broadcast_to(np.asarray(info[k], dtype=np.float64), (c_n,))
+                out[k][live, j] = value[live]
+    out["deployments"] = deployed
     return out
 
 
@@ -354,43 +393,170 @@ def format_table(carriers: Sequence[str], values: np.ndarray, deploy: np.ndarray
     return "\n".join(lines)
 
 
+def format_planners(
+    algorithm: str,
+    node_reward: float,
+    node_deploy: np.ndarray,
+    mission: dict,
+    samples: dict | None,
+    trials: int,
+) -> str:
+    """The planner table: this mission's reward per planner and, when sampled, mean +- SEM over trials."""
+    head = f"{'planner':<24} {'this mission':>12}   {'deployments':<11}"
+    if samples:
+        head += f"   {f'sampled ({trials} trials)':>22}   {f'paired vs {algorithm}':>22}"
+    lines = [head, "-" * len(head)]
+    rows = [(f"nodes: {algorithm}", node_reward, node_deploy, None)]
+    rows += [(f"evaluate: {k}", r["reward"], r["deployments"], k) for k, r in mission.items()]
+    for label, reward, deployed, name in rows:
+        line = f"{label:<24} {reward:12.2f}   {deployed.sum(axis=1).tolist()!s:<11}"
+        if samples and name is not None:
+            m = samples[name]
+            mean = f"{m['mean']:.2f} ± {m['sem']:.2f}"
+            diff = "—" if name == algorithm else f"{m['diff']:+.2f} ± {m['diff_sem']:.2f}"
+            line += f"   {mean:>22}   {diff:>22}"
+        lines.append(line.rstrip())
+    return "\n".join(lines)
+
+
 def plot(
     path: Path,
-    carriers: Sequence[str],
+    problem: Any,
     values: np.ndarray,
-    thresholds: np.ndarray,
     deploy: np.ndarray,
+    why: dict,
     title: str,
 ) -> None:
-    """Values, thresholds and deployments per carrier (one panel each)."""
+    """Per carrier two panels: values, overlaps and deployments; what the planner compared.
+
+    Top panel: the value at each stage (green = deployed, faded = no passenger left), a shaded band
+    where the point overlaps another carrier's deployment (darker = more), ÷k where a deployment
+    there shares its value k ways, and a dashed line between every two overlapping deployments.
+    Bottom panel: the closed-loop planner's estimated mission reward if the carrier deploys now
+    (triangle) or goes on (circle). Where it did not weigh the two (the carrier follows SSAP because
+    nothing ahead of it overlaps), the top panel shows the SSAP threshold instead.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.patches import ConnectionPatch, Patch
 
+    carriers = tuple(problem.carriers)
     c_n, n = values.shape
-    fig, axes = plt.subplots(c_n, 1, figsize=(8, 2.2 * c_n + 0.6), sharex=True, squeeze=False)
+    adj = np.asarray(problem.conflicts.adjacency, dtype=bool).reshape(c_n, n, c_n, n)
+    shared = (adj & deploy[None, None]).sum(axis=(2, 3))  # deployed points each point overlaps
+    left = np.asarray(problem.passengers)[:, None] - np.cumsum(deploy, axis=1) + deploy  # before stage j
+    fig, axes = plt.subplots(
+        2 * c_n,
+        1,
+        figsize=(10, 3.2 * c_n + 1.0),
+        sharex=True,
+        squeeze=False,
+        gridspec_kw={"height_ratios": [1.6, 1.0] * c_n},
+    )
     stages = np.arange(n)
-    for c, ax in enumerate(axes[:, 0]):
-        ax.plot(stages, values[c], "o-", color="tab:blue", label="value")
-        ax.step(stages, thresholds[c], where="mid", color="tab:orange", label="SSAP threshold")
-        hit = deploy[c]
-        ax.plot(stages[hit], values[c][hit], "*", markersize=16, color="tab:green", label="deployed")
-        bad = np.isnan(values[c])
-        ax.plot(stages[bad], np.zeros(bad.sum()), "x", color="grey", label="invalid")
-        ax.set_ylabel(carriers[c])
-        ax.grid(alpha=0.3)
-    axes[0, 0].legend(loc="upper right", fontsize=8, ncol=4)
-    axes[-1, 0].set_xlabel("stage")
+    top = float(np.nanmax(values)) if np.isfinite(values).any() else 1.0
+    est_values = np.concatenate([why["deploy_value"].ravel(), why["continue_value"].ravel()])
+    est_values = est_values[np.isfinite(est_values)]
+    for c in range(c_n):
+        ax, est = axes[2 * c, 0], axes[2 * c + 1, 0]
+        v = values[c]
+        valid = ~np.isnan(v)
+        empty = valid & (left[c] <= 0)
+        live = valid & ~empty
+        for j in np.flatnonzero(live & (shared[c] > 0) & ~deploy[c]):
+            ax.axvspan(j - 0.5, j + 0.5, color="tab:orange", alpha=min(0.15 * shared[c, j], 0.45), lw=0)
+        colors = np.where(deploy[c], "tab:green", "tab:blue")
+        ax.bar(stages[live], v[live], color=colors[live], width=0.7)
+        ax.bar(stages[empty], v[empty], color="tab:blue", alpha=0.25, width=0.7)
+        for j in np.flatnonzero(deploy[c]):
+            ax.plot(j, v[j] + 0.05 * top, "*", color="tab:green", markersize=15, markeredgecolor="black")
+        for j in np.flatnonzero(live & (shared[c] > 0)):
+            ax.text(j, 0.02 * top, f"÷{1 + shared[c, j]}", ha="center", va="bottom", fontsize=7)
+        for j in np.flatnonzero(~valid):
+            ax.text(j, 0.02 * top, "invalid", ha="center", va="bottom", fontsize=7, color="grey", rotation=90)
+        thr = why["threshold"][c]
+        dv, cv = why["deploy_value"][c], why["continue_value"][c]
+        both = np.isfinite(dv) & np.isfinite(cv)  # the planner weighed deploy against continue
+        ssap_only = live & np.isfinite(thr) & ~both
+        ax.plot(stages[ssap_only], thr[ssap_only], "_", color="black", markersize=18, mew=2)
+        for j in np.flatnonzero(live & np.isneginf(thr)):
+            ax.text(j, v[j] + 0.15 * top, "forced", ha="center", fontsize=7, color="tab:red")
+        ax.set_ylim(0, 1.25 * top)
+        ax.set_ylabel(f"{carriers[c]}\nvalue")
+        ax.grid(axis="y", alpha=0.3)
+        for j in np.flatnonzero(both):
+            est.plot([j, j], [cv[j], dv[j]], color="grey", lw=1)
+        est.plot(stages[both], dv[both], "^", color="tab:green", label="estimate if it deploys now")
+        est.plot(stages[both], cv[both], "o", color="tab:blue", mfc="white", label="estimate if it goes on")
+        chosen = both & deploy[c]
+        est.plot(stages[chosen], dv[chosen], "*", color="tab:green", markersize=13, markeredgecolor="black")
+        if est_values.size:
+            lo, hi = float(est_values.min()), float(est_values.max())
+            pad = 0.2 * (hi - lo or 1.0)
+            est.set_ylim(lo - pad, hi + pad)
+        if not both.any():
+            est.text(
+                0.5,
+                0.5,
+                "no overlap ahead of this carrier's decisions: it follows SSAP (threshold bars above)",
+                transform=est.transAxes,
+                ha="center",
+                va="center",
+                fontsize=8,
+                color="grey",
+            )
+        est.set_ylabel("est. mission\nreward")
+        est.grid(alpha=0.3)
+    # a dashed line between every two deployments that overlap (they share their values)
+    points = [(c, j) for c, j in zip(*np.nonzero(deploy), strict=True)]
+    for i, (c1, j1) in enumerate(points):
+        for c2, j2 in points[i + 1 :]:
+            if c1 != c2 and adj[c1, j1, c2, j2]:
+                fig.add_artist(
+                    ConnectionPatch(
+                        (j1, values[c1, j1] + 0.05 * top),
+                        (j2, values[c2, j2] + 0.05 * top),
+                        "data",
+                        "data",
+                        axesA=axes[2 * c1, 0],
+                        axesB=axes[2 * c2, 0],
+                        color="tab:red",
+                        ls="--",
+                        lw=1.2,
+                        alpha=0.8,
+                    )
+                )
+    handles = [
+        Patch(color="tab:blue", label="value, went on"),
+        Patch(color="tab:green", label="value, deployed"),
+        Patch(color="tab:blue", alpha=0.25, label="no passenger left"),
+        Patch(color="tab:orange", alpha=0.3, label="overlaps a deployment"),
+        plt.Line2D([], [], ls="--", color="tab:red", label="overlapping deployments"),
+        plt.Line2D([], [], ls="", marker="_", color="black", markersize=12, mew=2, label="SSAP threshold"),
+    ]
+    fig.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, 0.975), ncol=6, fontsize=7.5)
+    fig.legend(
+        handles=axes[1, 0].get_legend_handles_labels()[0],
+        loc="upper center",
+        bbox_to_anchor=(0.5, 0.955),
+        ncol=2,
+        fontsize=7.5,
+    )
+    axes[-1, 0].set_xlabel("stage   (÷k: a deployment at this point shares its value k ways)")
     axes[-1, 0].set_xticks(stages)
-    fig.suptitle(title)
-    fig.tight_layout()
+    axes[-1, 0].set_xlim(-0.6, n - 0.4)
+    fig.suptitle(title, y=0.995, fontsize=10)
+    fig.tight_layout(rect=(0, 0, 1, 0.945))
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
-def run_demo(out: Path, name: str | None, algorithm: str, iterations: int, seed: int) -> int:
+def run_demo(
+    out: Path, name: str | None, algorithm: str, iterations: int, seed: int, trials: int = 0, workers: int = 1
+) -> int:
     """The whole demo; returns the exit status."""
     from marsupial_deploy_ros.planning.scenario import load_scenario
 
@@ -434,29 +600,29 @@ def run_demo(out: Path, name: str | None, algorithm: str, iterations: int, seed:
     print(format_table(carriers, observations, deploy))
     print("(* = deployed, - = invalid stage)")
     results = baselines(scenario, observations, seed, algorithm, iterations)
+    samples = sampled(problem, algorithm, trials, seed, iterations, workers) if trials > 0 else None
     same = np.array_equal(results[algorithm]["deployments"], deploy)
     print()
-    print(f"{'planner':<22} reward   deployments per carrier")
-    print(f"{'nodes: ' + algorithm:<22} {reward:6.2f}   {deploy.sum(axis=1).tolist()}")
-    for name_, res in results.items():
-        label = f"evaluate: {name_}"
-        print(f"{label:<22} {res['reward']:6.2f}   {res['deployments'].sum(axis=1).tolist()}")
+    print(format_planners(algorithm, reward, deploy, results, samples, trials))
+    if samples:
+        print(
+            f"(sampled: {trials} missions drawn from {scen_path.name}'s priors with seed "
+            f"{seed + SAMPLED_SEED_OFFSET}; one recorded mission is one draw)"
+        )
     print(f"node decisions equal `evaluate --algorithm {algorithm} --seed {seed}`: {'yes' if same else 'NO'}")
     over = deploy.sum(axis=1) > problem.passengers
     invalid = deploy & ~problem.valid
-    thresholds = np.where(
-        np.isfinite(arrays["threshold"]), arrays["threshold"], ssap_thresholds(problem, deploy)
+    why = explain(problem, observations, algorithm, seed, iterations)
+    subtitle = (
+        f"{scen_path.stem}: {algorithm} reward {reward:.2f} on this mission "
+        f"(oracle {results['oracle']['reward']:.2f})"
     )
-    plot(
-        out / "demo.png",
-        carriers,
-        observations,
-        thresholds,
-        deploy,
-        f"{scen_path.stem}: {algorithm} reward {reward:.2f} (oracle {results['oracle']['reward']:.2f})",
-    )
+    if samples:
+        m = samples[algorithm]
+        subtitle += f"; {m['mean']:.0f} ± {m['sem']:.0f} over {trials} sampled missions"
+    plot(out / "demo.png", problem, observations, deploy, why, subtitle)
     print(f"wrote {output} and {out / 'demo.png'} ({elapsed:.1f} s for the node run)")
-    if over.any() or invalid.any() or not same:
+    if over.any() or invalid.any() or not same or not np.array_equal(why["deployments"], deploy):
         print(
             "demo: error: payload exceeded, deployment at an invalid stage or decisions differ",
             file=sys.stderr,
@@ -484,6 +650,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--seed", type=int, default=DEMO_SEED, help="planner seed")
     parser.add_argument(
+        "--trials",
+        type=int,
+        default=DEMO_TRIALS,
+        help=f"missions sampled from the scenario's priors for mean +- SEM (default {DEMO_TRIALS}; 0 = none)",
+    )
+    parser.add_argument("--workers", type=int, default=1, help="processes for the sampled missions")
+    parser.add_argument(
         "--regenerate", action="store_true", help="rewrite the synthetic recording + scenario"
     )
     args = parser.parse_args(argv)
@@ -494,7 +667,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     from marsupial_deploy_ros.errors import USER_ERRORS
 
     try:
-        return run_demo(args.out, args.recording, args.algorithm, args.iterations, args.seed)
+        return run_demo(
+            args.out, args.recording, args.algorithm, args.iterations, args.seed, args.trials, args.workers
+        )
     except (FileNotFoundError, *USER_ERRORS) as exc:
         print(f"demo: error: {exc}", file=sys.stderr)
         return 2

@@ -315,6 +315,15 @@ def _enumerate(base: np.ndarray, free: np.ndarray) -> np.ndarray:
     return acts
 
 
+def _compared(acts: np.ndarray, means: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per carrier, the best scored candidate that deploys it and the best that does not (C,) each;
+    NaN where no candidate makes that choice (a fixed carrier). Read-only: ``last_info`` reports it."""
+    score = means[:, None]
+    deploy = np.where(acts, score, -np.inf).max(axis=0)
+    go_on = np.where(~acts, score, -np.inf).max(axis=0)
+    return np.where(np.isfinite(deploy), deploy, np.nan), np.where(np.isfinite(go_on), go_on, np.nan)
+
+
 def _flips(current: np.ndarray, free: np.ndarray) -> np.ndarray:
     acts = np.repeat(current[None, :], free.size + 1, axis=0)
     acts[np.arange(1, free.size + 1), free] ^= True
@@ -383,13 +392,14 @@ class RolloutPlanner:
             best = int(np.argmax(means))
             action = acts[best]
             info.update(candidates=len(acts), samples=used, expected_reward=float(means[best]))
+            info.update(zip(("deploy_value", "continue_value"), _compared(acts, means), strict=True))
         else:
-            action, value, count, used = self._coordinate_search(ctx, base, free, deadline)
+            action, value, count, used = self._coordinate_search(ctx, base, free, deadline, info)
             info.update(candidates=count, samples=used, expected_reward=value)
         self.last_info = info
         return np.asarray(action, dtype=bool)
 
-    def _coordinate_search(self, ctx, base, free, deadline):
+    def _coordinate_search(self, ctx, base, free, deadline, info=None):
         """Best single-carrier flips from the base action, on one shared set of futures.
 
         With a time budget the sample count is set from a timed first batch so that about
@@ -410,6 +420,8 @@ class RolloutPlanner:
         for _ in range(free.size):
             acts = _flips(current, free)
             means = simulate(ctx, acts, x).mean(axis=1)
+            if info is not None:
+                info.update(zip(("deploy_value", "continue_value"), _compared(acts, means), strict=True))
             count += len(acts)
             current_value = float(means[0])
             best = int(np.argmax(means))
