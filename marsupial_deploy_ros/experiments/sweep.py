@@ -34,8 +34,8 @@ from marsupial_deploy_ros.planning.planner import make_planner
 from marsupial_deploy_ros.planning.problem import Problem
 
 J = TypeVar("J")
-# a Dask scheduler address: scheme://host:port or host:port
-_ADDRESS = re.compile(r"(?:(?:tcp|tls|inproc|ucx|ws|wss)://)?[A-Za-z0-9._\-\[\]:]+:\d{1,5}")
+# a Dask scheduler address: scheme://location (tcp://host:8786, inproc://..., tls://...) or host:port
+_ADDRESS = re.compile(r"(?:tcp|tls|inproc|ucx|ws|wss)://\S+|[A-Za-z0-9._\-\[\]:]+:\d{1,5}")
 R = TypeVar("R")
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -77,3 +79,24 @@ def test_dask_cluster_gives_the_process_pool_table():
     assert (remote.mean_reward, remote.sem) == (local.mean_reward, local.sem)
     md = rp.markdown(on_dask, "marsupial-deploy reproduce --tiny")
     assert md.split("\n", 4)[4] == rp.markdown(pooled, "marsupial-deploy reproduce --tiny").split("\n", 4)[4]
+
+
+@pytest.mark.slow
+def test_cli_scheduler_runs_the_sweep_on_a_dask_cluster(tmp_path, capsys):
+    """`reproduce --scheduler ADDRESS` connects to the cluster and writes the --workers run's tables."""
+    distributed = pytest.importorskip("dask.distributed")
+    from marsupial_deploy_ros.cli import main
+
+    argv = ["reproduce", "--figures", "4.2", "--trials", "2", "--iterations", "16", "--overlaps", "0,2"]
+    assert main([*argv, "--workers", "2", "--out", str(tmp_path / "pool"), "--no-progress"]) == 0
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None
+    ) as cluster:
+        address = cluster.scheduler_address
+        assert main([*argv, "--scheduler", address, "--out", str(tmp_path / "dask"), "--no-progress"]) == 0
+    pool = json.loads((tmp_path / "pool" / "results.json").read_text())
+    dask = json.loads((tmp_path / "dask" / "results.json").read_text())
+    assert dask["settings"]["scheduler"] == address
+    assert _tables(dask) == _tables(pool)
+    assert f"on the Dask scheduler {address}" in (tmp_path / "dask" / "results.md").read_text()
+    capsys.readouterr()
