@@ -24,7 +24,7 @@ export AMENT_PREFIX_PATH := $(VENV_ABS)$(if $(AMENT_PREFIX_PATH),:$(AMENT_PREFIX
 export PYTHONDONTWRITEBYTECODE := 1
 export MPLBACKEND := Agg
 
-MSG_SOURCES := msg_defs/CMakeLists.txt msg_defs/package.xml $(wildcard msg_defs/msg/*.msg)
+MSG_SOURCES := msg_defs/CMakeLists.txt msg_defs/package.xml $(wildcard msg_defs/msg/*.msg) $(wildcard msg_defs/srv/*.srv)
 
 .PHONY: setup test lint demo bench reproduce clean freeze
 # never delete the interpreter or stamps when make is interrupted

@@ -28,9 +28,9 @@ setup(
     entry_points={
         "console_scripts": [
             "marsupial-deploy = marsupial_deploy_ros.cli:main",
-            "deploy_planner = marsupial_deploy_ros.planner_node:main",
-            "decision_point_replay = marsupial_deploy_ros.replay_node:main",
-            "carrier_simulator = marsupial_deploy_ros.simulator_node:main",
+            "deploy_planner = marsupial_deploy_ros.nodes.deploy_planner:main",
+            "decision_point_replay = marsupial_deploy_ros.nodes.decision_point_replay:main",
+            "carrier_simulator = marsupial_deploy_ros.nodes.carrier_simulator:main",
         ],
     },
 )

@@ -126,7 +126,7 @@ def run_load(
     from marsupial_deploy_msgs.msg import DecisionPoint, DeployCommand
     from rclpy.executors import SingleThreadedExecutor
 
-    from marsupial_deploy_ros.planner_node import qos_commands, qos_points
+    from marsupial_deploy_ros.nodes.common import qos_commands, qos_points
     from marsupial_deploy_ros.recording import (
         DecisionPointRecord,
         decision_point_topic,

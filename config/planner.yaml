@@ -24,3 +24,4 @@ deploy_planner:
     diagnostics_period: 1.0
     exit_when_finished: false
     frame_id: map
+    autostart: true                # configure + activate at start (false: wait for lifecycle transitions)

@@ -91,7 +91,7 @@ def shipped_recording(name: str | None = None) -> tuple[Path, Path]:
 
 def synthetic_demo(seed: int | None = None) -> tuple[list[DecisionPointRecord], dict[str, Any]]:
     """The synthetic demo mission: DecisionPoint records and the scenario dict (same observations)."""
-    from marsupial_deploy_ros.simulator_node import simulate_mission
+    from marsupial_deploy_ros.mission.world import simulate_mission
 
     spec = SYNTHETIC
     carriers = spec["carriers"]
@@ -208,12 +208,7 @@ def node_command(script: str) -> list[str]:
     exe = Path(sys.executable).parent / script
     if exe.exists():
         return [str(exe)]
-    module = {
-        "deploy_planner": "planner_node",
-        "decision_point_replay": "replay_node",
-        "carrier_simulator": "simulator_node",
-    }[script]
-    return [sys.executable, "-m", f"marsupial_deploy_ros.{module}"]
+    return [sys.executable, "-m", f"marsupial_deploy_ros.nodes.{script}"]
 
 
 def write_params(path: Path, node: str, params: dict[str, Any]) -> Path:

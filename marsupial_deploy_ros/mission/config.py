@@ -1,9 +1,10 @@
 """Planner parameters -> validated PlannerConfig (one-line MissionError naming the parameter).
 
-The deploy_planner node declares every entry of `PARAMETERS` (``declare_parameter(p.name, p.default,
-descriptor)``; `Parameter.ros_type` names the rclpy ParameterType) and passes the resulting
-``{name: value}`` dict to `config_from_parameters`. A missing key takes its default; an unknown key,
-a wrong type or a bad value raises ``MissionError("parameter '<name>': ...")``.
+The deploy_planner node declares every entry of `PARAMETERS` (mission.parameters.ParameterSpec:
+typed, ranged, read-only unless tunable) and passes the resulting ``{name: value}`` dict to
+`config_from_parameters`. A missing key takes its default; an unknown key, a wrong type or a bad
+value raises ``MissionError("parameter '<name>': ...")``. `retune` applies the tunables
+(`TUNABLE`) to a running mission's config.
 
 Two ways to describe the mission:
 
@@ -28,14 +29,14 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import re
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from marsupial_deploy_ros.mission.errors import MissionError
+from marsupial_deploy_ros.mission.parameters import Kind, ParameterSpec, fail, validate
 
 DEFAULT_ALGORITHM = "rollout_ssap"
 DEFAULT_PRIOR = "poisson:lam=4"
@@ -44,66 +45,96 @@ DEFAULT_PRIOR = "poisson:lam=4"
 _CARRIER_ID = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 
-@dataclass(frozen=True)
-class Parameter:
-    """One node parameter: name, default, type and a one-line description (README table, rclpy)."""
-
-    name: str
-    default: Any
-    type: str  # "string" | "integer" | "double" | "bool" | "string_array" | "integer_array"
-    description: str
-
-    @property
-    def ros_type(self) -> str:
-        """Name of the rclpy ``ParameterType`` member (e.g. ``PARAMETER_STRING_ARRAY``)."""
-        return "PARAMETER_" + self.type.upper()
-
-
-PARAMETERS: tuple[Parameter, ...] = (
-    Parameter(
-        "carrier_ids", [], "string_array", "carrier ids, one topic namespace each (required without scenario)"
+PARAMETERS: tuple[ParameterSpec, ...] = (
+    ParameterSpec(
+        "carrier_ids",
+        [],
+        Kind.STRING_ARRAY,
+        "carrier ids, one topic namespace each (required without scenario)",
     ),
-    Parameter(
+    ParameterSpec(
         "passengers",
         [],
-        "integer_array",
+        Kind.INTEGER_ARRAY,
         "passengers per carrier, in carrier_ids order; one value applies to every carrier",
+        minimum=0,
     ),
-    Parameter("num_stages", 0, "integer", "number of stages N (required without scenario)"),
-    Parameter("prior", DEFAULT_PRIOR, "string", "value prior spec, e.g. poisson:lam=4, cmp:lam=3,nu=0.7"),
-    Parameter(
+    ParameterSpec("num_stages", 0, Kind.INTEGER, "number of stages N (required without scenario)", minimum=0),
+    ParameterSpec(
+        "prior", DEFAULT_PRIOR, Kind.STRING, "value prior spec, e.g. poisson:lam=4, cmp:lam=3,nu=0.7"
+    ),
+    ParameterSpec(
         "prior_recording",
         "",
-        "string",
+        Kind.STRING,
         "rosbag2 recording whose valid values the family of 'prior' is fitted to (empty = use 'prior')",
     ),
-    Parameter(
-        "algorithm", DEFAULT_ALGORITHM, "string", "online planner name (see marsupial-deploy evaluate)"
+    ParameterSpec(
+        "algorithm",
+        DEFAULT_ALGORITHM,
+        Kind.STRING,
+        "online planner name (see marsupial-deploy evaluate --help)",
+        tunable=True,
     ),
-    Parameter("iterations", 0, "integer", "planner iterations per decision (0 = planner default)"),
-    Parameter("time_budget", 0.0, "double", "planner time budget per decision in seconds (0 = none)"),
-    Parameter("exploration", 0.0, "double", "MCTS exploration constant (0 = planner default)"),
-    Parameter(
-        "conflict_radius", 0.0, "double", "points closer than this (m) overlap (0 = no position conflicts)"
+    ParameterSpec(
+        "iterations",
+        0,
+        Kind.INTEGER,
+        "planner iterations per decision (0 = planner default)",
+        minimum=0,
+        tunable=True,
     ),
-    Parameter(
+    ParameterSpec(
+        "time_budget",
+        0.0,
+        Kind.DOUBLE,
+        "planner time budget per decision in seconds (0 = none)",
+        minimum=0.0,
+        tunable=True,
+    ),
+    ParameterSpec(
+        "exploration",
+        0.0,
+        Kind.DOUBLE,
+        "MCTS exploration constant (0 = planner default)",
+        minimum=0.0,
+        tunable=True,
+    ),
+    ParameterSpec(
+        "conflict_radius",
+        0.0,
+        Kind.DOUBLE,
+        "points closer than this (m) overlap (0 = no position conflicts)",
+        minimum=0.0,
+    ),
+    ParameterSpec(
         "overlaps",
         "",
-        "string",
+        Kind.STRING,
         "explicit overlaps as YAML/JSON, a list of overlaps, each a list of [carrier_id, stage] points",
     ),
-    Parameter(
-        "scenario", "", "string", "scenario file fixing carriers/passengers/stages/prior/conflicts/validity"
+    ParameterSpec(
+        "scenario",
+        "",
+        Kind.STRING,
+        "scenario file fixing carriers/passengers/stages/prior/conflicts/validity",
     ),
-    Parameter(
+    ParameterSpec(
         "stage_timeout",
         5.0,
-        "double",
-        "seconds to wait for the other carriers after a stage's first point; missing ones count invalid",
+        Kind.DOUBLE,
+        "seconds (node clock) to wait for the other carriers after a stage's first point; missing ones "
+        "count invalid",
+        minimum=0.0,
+        exclusive_minimum=True,
+        tunable=True,
     ),
-    Parameter("seed", 0, "integer", "planner random seed (same as evaluate --seed)"),
-    Parameter("journal", "", "string", "append-only journal file for restart recovery (empty = none)"),
+    ParameterSpec("seed", 0, Kind.INTEGER, "planner random seed (same as evaluate --seed)", minimum=0),
+    ParameterSpec("journal", "", Kind.STRING, "append-only journal file for restart recovery (empty = none)"),
 )
+
+#: The mission parameters that may change while the planner runs (from the next decision on).
+TUNABLE = tuple(p.name for p in PARAMETERS if p.tunable)
 
 _BY_NAME = {p.name: p for p in PARAMETERS}
 
@@ -213,58 +244,6 @@ class PlannerConfig:
         }
 
 
-def _fail(name: str, message: str) -> MissionError:
-    message = message.removeprefix(f"{name}: ")  # the core's errors often start with the same name
-    return MissionError(f"parameter '{name}': {message}")
-
-
-def _short(value: Any) -> str:
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
-
-
-def _check_type(name: str, value: Any) -> Any:
-    """Check `value` against the declared type of parameter `name`; return it normalised."""
-    kind = _BY_NAME[name].type
-    if kind == "string":
-        if not isinstance(value, str):
-            raise _fail(name, f"expected a string, got {_short(value)}")
-        return value
-    if kind == "bool":
-        if not isinstance(value, bool):
-            raise _fail(name, f"expected true or false, got {_short(value)}")
-        return value
-    if kind == "integer":
-        if isinstance(value, bool) or not isinstance(value, int):
-            if isinstance(value, float) and value.is_integer():
-                return int(value)
-            raise _fail(name, f"expected an integer, got {_short(value)}")
-        return int(value)
-    if kind == "double":
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise _fail(name, f"expected a number, got {_short(value)}")
-        if not math.isfinite(float(value)):
-            raise _fail(name, f"must be finite, got {value}")
-        return float(value)
-    if kind == "string_array":
-        if isinstance(value, str):
-            value = [value] if value else []
-        if not isinstance(value, list | tuple) or not all(isinstance(v, str) for v in value):
-            raise _fail(name, f"expected a list of strings, got {_short(value)}")
-        return [str(v) for v in value]
-    if kind == "integer_array":
-        if isinstance(value, bool):
-            raise _fail(name, f"expected an integer or a list of integers, got {_short(value)}")
-        if isinstance(value, int):
-            return int(value)  # one value for every carrier
-        if not isinstance(value, list | tuple) or not all(
-            isinstance(v, int) and not isinstance(v, bool) for v in value
-        ):
-            raise _fail(name, f"expected an integer or a list of integers, got {_short(value)}")
-        return [int(v) for v in value]
-    raise AssertionError(kind)  # pragma: no cover - PARAMETERS only uses the kinds above
-
-
 def _parse_prior(name: str, text: str) -> Any:
     from marsupial_deploy_ros.planning.errors import PlanningError
     from marsupial_deploy_ros.planning.priors import parse_prior
@@ -272,9 +251,9 @@ def _parse_prior(name: str, text: str) -> Any:
     try:
         return parse_prior(text)
     except PlanningError as exc:
-        raise _fail(name, str(exc)) from None
+        raise fail(name, str(exc)) from None
     except Exception as exc:  # a parser bug must still not become a traceback for the user
-        raise _fail(name, f"cannot parse {text!r}: {exc}") from None
+        raise fail(name, f"cannot parse {text!r}: {exc}") from None
 
 
 def _fit_prior(family_text: str, path: str) -> Any:
@@ -287,18 +266,18 @@ def _fit_prior(family_text: str, path: str) -> Any:
 
     family = family_text.split(":", 1)[0].strip().lower() or "poisson"
     if family not in getattr(fitting, "FIT_FAMILIES", ("poisson", "cmp", "histogram")):
-        raise _fail("prior", f"cannot fit family {family!r} to a recording (poisson, cmp or histogram)")
+        raise fail("prior", f"cannot fit family {family!r} to a recording (poisson, cmp or histogram)")
     if not Path(path).exists():
-        raise _fail("prior_recording", f"no such file: {path}")
+        raise fail("prior_recording", f"no such file: {path}")
     try:
         values = fitting.values_from_recording(path)
         if len(values) == 0:
-            raise _fail("prior_recording", f"{path} holds no valid decision-point values")
+            raise fail("prior_recording", f"{path} holds no valid decision-point values")
         return fitting.fit_prior(values, family)
     except MissionError:
         raise
     except USER_ERRORS as exc:
-        raise _fail("prior_recording", str(exc)) from None
+        raise fail("prior_recording", str(exc)) from None
 
 
 def _parse_overlaps(text: str) -> Any:
@@ -308,11 +287,11 @@ def _parse_overlaps(text: str) -> Any:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         first = str(exc).splitlines()[0] if str(exc) else "invalid YAML"
-        raise _fail("overlaps", f"not YAML/JSON: {first}") from None
+        raise fail("overlaps", f"not YAML/JSON: {first}") from None
     if data is None:
         return None
     if not isinstance(data, list):
-        raise _fail("overlaps", f"expected a list of overlaps, got {type(data).__name__}")
+        raise fail("overlaps", f"expected a list of overlaps, got {type(data).__name__}")
     return data
 
 
@@ -324,23 +303,11 @@ def config_from_parameters(params: Mapping[str, Any]) -> PlannerConfig:
     """
     if not isinstance(params, Mapping):
         raise MissionError(f"parameters: expected a mapping, got {type(params).__name__}")
-    for key in params:
-        if key not in _BY_NAME:
-            raise _fail(str(key), f"unknown parameter (known: {', '.join(_BY_NAME)})")
-    v = {p.name: _check_type(p.name, params.get(p.name, p.default)) for p in PARAMETERS}
-
-    for name in ("iterations", "seed", "num_stages"):
-        if v[name] < 0:
-            raise _fail(name, f"must be >= 0, got {v[name]}")
-    for name in ("time_budget", "exploration", "conflict_radius"):
-        if v[name] < 0:
-            raise _fail(name, f"must be >= 0, got {v[name]}")
-    if v["stage_timeout"] <= 0:
-        raise _fail("stage_timeout", f"must be > 0 seconds, got {v['stage_timeout']}")
+    v = validate(PARAMETERS, params)
 
     overlaps = _parse_overlaps(v["overlaps"]) if v["overlaps"].strip() else None
     if overlaps is not None and v["conflict_radius"] > 0:
-        raise _fail("overlaps", "give either overlaps or conflict_radius, not both")
+        raise fail("overlaps", "give either overlaps or conflict_radius, not both")
 
     scenario = None
     prior = None
@@ -352,56 +319,50 @@ def config_from_parameters(params: Mapping[str, Any]) -> PlannerConfig:
         passengers = tuple(int(p) for p in problem.passengers)
         stages = int(problem.stages)
         if v["carrier_ids"] and tuple(v["carrier_ids"]) != carriers:
-            raise _fail("carrier_ids", f"{v['carrier_ids']} differ from the scenario's {list(carriers)}")
+            raise fail("carrier_ids", f"{v['carrier_ids']} differ from the scenario's {list(carriers)}")
         given = v["passengers"]
-        if given != [] and (
-            list(given) != list(passengers)
-            if isinstance(given, list)
-            else any(p != given for p in passengers)
-        ):
-            raise _fail("passengers", f"{given} differ from the scenario's {list(passengers)}")
+        if given and given != list(passengers) and not (len(given) == 1 and set(passengers) == set(given)):
+            raise fail("passengers", f"{given} differ from the scenario's {list(passengers)}")
         if v["num_stages"] and v["num_stages"] != stages:
-            raise _fail("num_stages", f"{v['num_stages']} differs from the scenario's {stages}")
+            raise fail("num_stages", f"{v['num_stages']} differs from the scenario's {stages}")
         for name in ("prior", "prior_recording", "overlaps", "conflict_radius"):
             if v[name] != _BY_NAME[name].default:
-                raise _fail(name, "the scenario fixes it; leave it at its default")
+                raise fail(name, "the scenario fixes it; leave it at its default")
         prior_text = ""
         for c in carriers:
             _check_carrier_id(c, "scenario")
     else:
         carriers = tuple(v["carrier_ids"])
         if not carriers:
-            raise _fail("carrier_ids", "required: a non-empty list of carrier ids (or give 'scenario')")
+            raise fail("carrier_ids", "required: a non-empty list of carrier ids (or give 'scenario')")
         for c in carriers:
             _check_carrier_id(c)
         if len(set(carriers)) != len(carriers):
             dupes = sorted({c for c in carriers if carriers.count(c) > 1})
-            raise _fail("carrier_ids", f"duplicate carrier id {dupes[0]!r}")
+            raise fail("carrier_ids", f"duplicate carrier id {dupes[0]!r}")
         stages = v["num_stages"]
         if stages < 1:
-            raise _fail("num_stages", f"required: an integer >= 1, got {stages}")
+            raise fail("num_stages", f"required: an integer >= 1, got {stages}")
         given = v["passengers"]
-        if isinstance(given, int):
-            passengers = (given,) * len(carriers)
-        elif not given:
-            raise _fail("passengers", "required: one integer per carrier (or one integer for all)")
+        if not given:
+            raise fail("passengers", "required: one integer per carrier (or one integer for all)")
         elif len(given) == 1:
             passengers = (given[0],) * len(carriers)
         elif len(given) != len(carriers):
-            raise _fail("passengers", f"{len(given)} values for {len(carriers)} carriers")
+            raise fail("passengers", f"{len(given)} values for {len(carriers)} carriers")
         else:
             passengers = tuple(given)
         for c, p in zip(carriers, passengers, strict=True):
             if p < 0:
-                raise _fail("passengers", f"must be >= 0, got {p} for carrier {c!r}")
+                raise fail("passengers", f"must be >= 0, got {p} for carrier {c!r}")
             if p > stages:
-                raise _fail("passengers", f"{p} passengers but only {stages} stages for carrier {c!r}")
+                raise fail("passengers", f"{p} passengers but only {stages} stages for carrier {c!r}")
         if v["prior_recording"]:
             prior = _fit_prior(v["prior"], v["prior_recording"])
             prior_text = _prior_spec_text(prior, v["prior"])
         else:
             if not prior_text.strip():
-                raise _fail("prior", "required: a prior spec such as poisson:lam=4")
+                raise fail("prior", "required: a prior spec such as poisson:lam=4")
             prior = _parse_prior("prior", prior_text)
         if overlaps is not None:
             _check_overlaps(overlaps, carriers, stages)
@@ -430,11 +391,30 @@ def config_from_parameters(params: Mapping[str, Any]) -> PlannerConfig:
     return config
 
 
+def retune(config: PlannerConfig, changes: Mapping[str, object]) -> PlannerConfig:
+    """`config` with new values of tunable parameters (validated as at start-up); MissionError.
+
+    Structural parameters cannot change here: they define the mission (and its journal)."""
+    specs = {p.name: p for p in PARAMETERS}
+    updates: dict[str, object] = {}
+    for name, raw in changes.items():
+        spec = specs.get(name)
+        if spec is None or not spec.tunable:
+            raise fail(name, "read-only while the node runs (restart or reconfigure the node)")
+        value = spec.check(raw)
+        if name in ("iterations", "time_budget", "exploration"):
+            value = value or None  # 0 = the planner's default, as at start-up
+        updates[name] = value
+    new = replace(config, **updates, raw={**config.raw, **{k: specs[k].check(v) for k, v in changes.items()}})
+    _check_algorithm(new)
+    return new
+
+
 def _check_carrier_id(carrier: str, name: str = "carrier_ids") -> None:
     if not carrier:
-        raise _fail(name, "empty carrier id")
+        raise fail(name, "empty carrier id")
     if not _CARRIER_ID.match(carrier):
-        raise _fail(
+        raise fail(
             name, f"carrier id {carrier!r} is not a ROS name token (letters, digits, _; no leading digit)"
         )
 
@@ -444,13 +424,13 @@ def _load_scenario(path: str) -> Any:
     from marsupial_deploy_ros.planning.scenario import load_scenario
 
     if not Path(path).is_file():
-        raise _fail("scenario", f"no such file: {path}")
+        raise fail("scenario", f"no such file: {path}")
     try:
         return load_scenario(path)
     except USER_ERRORS as exc:
-        raise _fail("scenario", str(exc)) from None
+        raise fail("scenario", str(exc)) from None
     except Exception as exc:  # never a traceback for a bad file
-        raise _fail("scenario", f"cannot load {path}: {type(exc).__name__}: {exc}") from None
+        raise fail("scenario", f"cannot load {path}: {type(exc).__name__}: {exc}") from None
 
 
 def _prior_spec_text(prior: Any, fallback: str) -> str:
@@ -468,9 +448,9 @@ def _check_overlaps(overlaps: Any, carriers: tuple[str, ...], stages: int) -> No
     try:
         Conflicts.from_overlaps(overlaps, carriers, stages)
     except USER_ERRORS as exc:
-        raise _fail("overlaps", str(exc)) from None
+        raise fail("overlaps", str(exc)) from None
     except Exception as exc:
-        raise _fail("overlaps", f"{type(exc).__name__}: {exc}") from None
+        raise fail("overlaps", f"{type(exc).__name__}: {exc}") from None
 
 
 def _check_algorithm(config: PlannerConfig) -> None:
@@ -481,8 +461,8 @@ def _check_algorithm(config: PlannerConfig) -> None:
         planner = config.new_planner()
     except USER_ERRORS as exc:
         name = "exploration" if "exploration" in str(exc) else "algorithm"
-        raise _fail(name, str(exc)) from None
+        raise fail(name, str(exc)) from None
     except TypeError as exc:
-        raise _fail("algorithm", f"{config.algorithm!r} rejects the options: {exc}") from None
+        raise fail("algorithm", f"{config.algorithm!r} rejects the options: {exc}") from None
     if not callable(getattr(planner, "decide", None)):
-        raise _fail("algorithm", f"{config.algorithm!r} is an offline (hindsight) planner; use an online one")
+        raise fail("algorithm", f"{config.algorithm!r} is an offline (hindsight) planner; use an online one")

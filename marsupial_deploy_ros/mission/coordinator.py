@@ -118,6 +118,21 @@ class Report:
         return f"{who}{self.field}: {self.message}"
 
 
+@dataclass(frozen=True)
+class CarrierThresholds:
+    """A carrier's SSAP thresholds now: table[k, q] for k = n..1 valid stages remaining and
+    q = 1..r passengers (as ``marsupial-deploy thresholds`` prints them), and the current one."""
+
+    carrier_id: str
+    stage: int
+    stages_remaining: int
+    passengers: int
+    prior_spec: dict[str, Any]
+    threshold: float
+    table: np.ndarray  # (n, r): row i is k = n - i
+    expected_value: float
+
+
 @dataclass
 class _Entry:
     """An accepted point waiting for its stage to be decided."""
@@ -287,6 +302,50 @@ class Coordinator:
             "rejected": dict(self.rejected),
             "last_decide_seconds": self.decide_seconds[-1] if self.decide_seconds else None,
         }
+
+    def retune(self, config: PlannerConfig) -> None:
+        """Use `config`'s tunables (stage_timeout, algorithm, planner options) from the next decision
+        on; a new planner is made when the algorithm or its options changed. The mission (carriers,
+        passengers, stages, priors, conflicts, journal) stays."""
+        old = self.config
+        self.config = config
+        planner_keys = ("algorithm", "iterations", "time_budget", "exploration", "seed")
+        if any(getattr(old, k) != getattr(config, k) for k in planner_keys):
+            self._planner = config.new_planner()
+            self._algorithm = config.algorithm
+
+    def thresholds(self, carrier_id: str) -> CarrierThresholds:
+        """SSAP thresholds of `carrier_id` at the current stage (its prior there, its valid stages
+        remaining in the schedule, its passengers left); MissionError for an unknown carrier."""
+        from marsupial_deploy_ros.planning.ssap import compute_thresholds
+
+        c = self._index.get(carrier_id)
+        if c is None:
+            raise MissionError(
+                f"carrier_id: unknown carrier {carrier_id!r} (known: {', '.join(self.carriers)})"
+            )
+        j = min(self.stage, self.num_stages - 1)
+        n = int(self._schedule[c, self.stage :].sum()) if not self.finished else 0
+        r = int(self.remaining[c])
+        prior = self._problem.priors[c][j]
+        th = compute_thresholds(prior, n, min(r, n))
+        table = np.array([[float(th.table[k, q]) for q in range(1, min(r, n) + 1)] for k in range(n, 0, -1)])
+        if r == 0 or n == 0:
+            current = math.inf
+        elif r >= n:
+            current = -math.inf
+        else:
+            current = float(th.table[n, r])
+        return CarrierThresholds(
+            carrier_id,
+            self.stage,
+            n,
+            r,
+            prior.to_spec(),
+            current,
+            table.reshape(n, min(r, n)),
+            float(th.expected_value),
+        )
 
     def close(self) -> None:
         """Close the journal (all written stages are already fsync'd)."""

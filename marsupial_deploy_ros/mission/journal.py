@@ -211,3 +211,24 @@ def _fsync_dir(directory: Path) -> None:
         pass
     finally:
         os.close(fd)
+
+
+def rotate(path: str | Path) -> Path | None:
+    """Keep a finished mission's journal: rename `path` to ``<path>.<k>`` (the first unused k >= 1)
+    so the next mission starts a new file; None when there is no journal file. Never overwrites."""
+    path = Path(path)
+    if not path.exists():
+        return None
+    k = 1
+    while True:
+        target = path.with_name(f"{path.name}.{k}")
+        try:
+            os.link(path, target)  # fails if target exists: no race can overwrite a kept journal
+        except FileExistsError:
+            k += 1
+            continue
+        except OSError as exc:
+            raise MissionError(f"journal: cannot keep {path} as {target}: {exc.strerror}") from None
+        os.unlink(path)
+        _fsync_dir(path.parent)
+        return target

@@ -1,8 +1,10 @@
-"""What the three nodes (deploy_planner, decision_point_replay, carrier_simulator) share.
+"""What the three nodes share: topic names, QoS, typed parameter declaration, params files, start-up.
 
-Params-file reading, QoS profiles, parameter declaration and the console-script start-up /
-shutdown / error handling. No rclpy import at module level: the nodes' ROS-free parts (config
-validation, params files) must import without ROS.
+Topic names are relative (``<carrier_id>/decision_point``), so ``__ns`` and remaps move them;
+``/diagnostics`` is the one absolute name. Parameters come from one schema
+(mission.parameters.ParameterSpec) and are declared with typed, ranged, read-only-unless-tunable
+ROS descriptors. An unknown parameter name that reaches the node through ROS (a ``/**:``
+section, ``-p``) is a warning; one in the node's own section of a params file is an error.
 """
 
 from __future__ import annotations
@@ -10,58 +12,49 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, TypedDict, TypeVar
 
 import yaml
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from marsupial_deploy_ros.mission.parameters import Kind, ParameterError, ParameterSpec, Value, fail
 
-@dataclass(frozen=True)
-class NodeParameter:
-    """One node parameter: name, default (its type is the parameter's type) and description."""
+if TYPE_CHECKING:
+    from rclpy.context import Context
 
-    name: str
-    default: Any
-    description: str
+DIAGNOSTICS_TOPIC = "/diagnostics"
+DECISION_POINT = "decision_point"
+DEPLOY_COMMAND = "deploy_command"
+
+_INT_MAX = 2**63 - 1
+_FLOAT_MAX = sys.float_info.max
+
+_ROS_TYPES = {
+    Kind.BOOL: ParameterType.PARAMETER_BOOL,
+    Kind.INTEGER: ParameterType.PARAMETER_INTEGER,
+    Kind.DOUBLE: ParameterType.PARAMETER_DOUBLE,
+    Kind.STRING: ParameterType.PARAMETER_STRING,
+    Kind.STRING_ARRAY: ParameterType.PARAMETER_STRING_ARRAY,
+    Kind.INTEGER_ARRAY: ParameterType.PARAMETER_INTEGER_ARRAY,
+}
 
 
 class ConfigError(Exception):
-    """A parameters file or node parameter is unusable (one line)."""
+    """A parameters file is unusable (one line)."""
 
 
-def load_params_file(path: str | Path, node_name: str = "deploy_planner") -> dict[str, Any]:
-    """Parameters for `node_name` from a ROS 2 params file (``/**`` entries first, then the node's).
+def point_topic(carrier_id: str) -> str:
+    """Relative topic of a carrier's decision points (``<carrier_id>/decision_point``)."""
+    return f"{carrier_id}/{DECISION_POINT}"
 
-    The format is the one ``--ros-args --params-file`` reads::
 
-        deploy_planner:
-          ros__parameters:
-            carrier_ids: [c0, c1]
-    """
-    path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise ConfigError(f"params file {path}: cannot read ({exc.strerror})") from None
-    except yaml.YAMLError as exc:
-        first = str(exc).splitlines()[0] if str(exc) else "invalid YAML"
-        raise ConfigError(f"params file {path}: not YAML ({first})") from None
-    if data is None:
-        return {}
-    if not isinstance(data, dict):
-        raise ConfigError(f"params file {path}: expected a mapping of node names")
-    merged: dict[str, Any] = {}
-    for key in ("/**", node_name, "/" + node_name):
-        section = data.get(key)
-        if section is None:
-            continue
-        if not isinstance(section, dict) or not isinstance(section.get("ros__parameters", {}), dict):
-            raise ConfigError(f"params file {path}: '{key}' must hold a 'ros__parameters' mapping")
-        merged.update(section.get("ros__parameters") or {})
-    if not merged and not any(k in data for k in ("/**", node_name, "/" + node_name)):
-        raise ConfigError(f"params file {path}: no '{node_name}: ros__parameters:' section")
-    return merged
+def command_topic(carrier_id: str) -> str:
+    """Relative topic of a carrier's deploy commands (``<carrier_id>/deploy_command``)."""
+    return f"{carrier_id}/{DEPLOY_COMMAND}"
 
 
 def one_line(exc: BaseException) -> str:
@@ -69,10 +62,8 @@ def one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split())[:300]
 
 
-def reliable_qos(depth: int, *, transient_local: bool) -> Any:
+def reliable_qos(depth: int, *, transient_local: bool) -> QoSProfile:
     """Reliable keep-last QoS of `depth`; transient-local (late joiners get history) or volatile."""
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
         depth=int(depth),
@@ -81,63 +72,236 @@ def reliable_qos(depth: int, *, transient_local: bool) -> Any:
     )
 
 
-def with_overrides(overrides: Mapping[str, Any] | None, node_kwargs: Mapping[str, Any]) -> dict[str, Any]:
-    """Node keyword arguments with `overrides` (parameters given without ROS args) appended."""
-    from rclpy.parameter import Parameter
+def qos_points(num_stages: int) -> QoSProfile:
+    """Decision points: reliable, volatile, keep-last deep enough for a whole mission per carrier."""
+    return reliable_qos(max(100, 2 * int(num_stages)), transient_local=False)
 
+
+def qos_commands(num_stages: int) -> QoSProfile:
+    """Deploy commands: reliable, transient-local (late joiners get the mission's), depth >= stages."""
+    return reliable_qos(max(100, 2 * int(num_stages)), transient_local=True)
+
+
+def latched_qos(depth: int = 1) -> QoSProfile:
+    """Status-like topics: reliable, transient-local, keep-last `depth` (late subscribers get it)."""
+    return reliable_qos(depth, transient_local=True)
+
+
+# --------------------------------------------------------------------------- parameters
+
+
+def descriptor(spec: ParameterSpec) -> ParameterDescriptor:
+    """The typed ROS descriptor of `spec` (what ``ros2 param describe`` shows)."""
+    d = ParameterDescriptor(
+        name=spec.name,
+        type=_ROS_TYPES[spec.kind],
+        description=spec.description,
+        additional_constraints=spec.constraint(),
+        read_only=spec.read_only,
+    )
+    lo, hi = spec.minimum, spec.maximum
+    if lo is not None or hi is not None:
+        if spec.kind is Kind.INTEGER:
+            d.integer_range = [
+                IntegerRange(
+                    from_value=int(lo if lo is not None else -_INT_MAX),
+                    to_value=int(hi if hi is not None else _INT_MAX),
+                    step=0,
+                )
+            ]
+        elif spec.kind is Kind.DOUBLE:
+            d.floating_point_range = [
+                FloatingPointRange(
+                    from_value=float(lo if lo is not None else -_FLOAT_MAX),
+                    to_value=float(hi if hi is not None else _FLOAT_MAX),
+                    step=0.0,
+                )
+            ]
+    return d
+
+
+class RosArgs(TypedDict, total=False):
+    """The rclpy Node arguments a node class passes on (tests: context=..., namespace=...)."""
+
+    context: Context | None
+    namespace: str | None
+    parameter_overrides: Sequence[Parameter] | None
+    cli_args: list[str] | None
+
+
+class NodeInit(TypedDict):
+    """What the node classes give rclpy's Node.__init__ after their name."""
+
+    context: Context | None
+    namespace: str | None
+    parameter_overrides: list[Parameter]
+    cli_args: list[str] | None
+    allow_undeclared_parameters: bool
+    automatically_declare_parameters_from_overrides: bool
+
+
+def node_init(overrides: Mapping[str, Value] | None, ros: RosArgs) -> NodeInit:
+    """Node.__init__ arguments: `ros`, with `overrides` (parameters given without ROS args)
+    appended to the parameter overrides; every parameter must be declared."""
     given = [Parameter(k, value=v) for k, v in (overrides or {}).items()]
-    kwargs = dict(node_kwargs)
-    kwargs["parameter_overrides"] = list(kwargs.get("parameter_overrides") or []) + given
-    return kwargs
+    return NodeInit(
+        context=ros.get("context"),
+        namespace=ros.get("namespace"),
+        parameter_overrides=[*(ros.get("parameter_overrides") or []), *given],
+        cli_args=ros.get("cli_args"),
+        allow_undeclared_parameters=False,
+        automatically_declare_parameters_from_overrides=False,
+    )
 
 
-def declare_parameters(node: Any, parameters: Iterable[Any]) -> dict[str, Any]:
-    """Declare each (name, default, description) parameter on `node`; {name: value}."""
-    from rcl_interfaces.msg import ParameterDescriptor
+def declare(node: Node, specs: Sequence[ParameterSpec], strict: Iterable[str] = ()) -> dict[str, Value]:
+    """Declare every spec on `node` with its typed descriptor; {name: checked value}.
 
-    values: dict[str, Any] = {}
-    for p in parameters:
-        desc = ParameterDescriptor(description=p.description, dynamic_typing=True)
-        values[p.name] = node.declare_parameter(p.name, p.default, desc).value
+    Overrides are checked against the schema first (one-line ParameterError naming the parameter;
+    an int given for a double or an integer array is converted). Unknown override names in
+    `strict` raise ParameterError; the other unknown names are logged as one warning.
+    """
+    known = {s.name for s in specs} | {"use_sim_time"}
+    given: dict[str, Parameter] = dict(node._parameter_overrides)  # rclpy keeps no public view
+    unknown = sorted(set(given) - known)
+    strict_unknown = [n for n in unknown if n in set(strict)]
+    if strict_unknown:
+        raise fail(strict_unknown[0], f"unknown parameter (known: {', '.join(s.name for s in specs)})")
+    if unknown:
+        node.get_logger().warning(f"ignoring parameters this node does not have: {', '.join(unknown)}")
+    values: dict[str, Value] = {}
+    for spec in specs:
+        override = given.get(spec.name)
+        if override is not None and override.type_ != Parameter.Type.NOT_SET:
+            value = spec.check(override.value)
+            node._parameter_overrides[spec.name] = Parameter(spec.name, value=value)
+        default = spec.check(spec.default)
+        # rclpy cannot type an empty list: declare by type (the override applies, else unset)
+        initial = Parameter.Type(_ROS_TYPES[spec.kind]) if default == [] else default
+        value = node.declare_parameter(spec.name, initial, descriptor(spec)).value
+        values[spec.name] = default if value is None else spec.check(value)
     return values
 
 
-def unknown_overrides(node: Any, known: Iterable[str]) -> list[str]:
-    """Overridden parameter names the node does not declare (typos), sorted; use_sim_time allowed."""
-    overrides = getattr(node, "_parameter_overrides", {})
-    return sorted(set(overrides) - set(known) - {"use_sim_time"})
+# --------------------------------------------------------------------------- params files
+
+
+def _read_yaml(path: Path) -> object:
+    try:
+        return yaml.safe_load(path.read_text())
+    except OSError as exc:
+        raise ConfigError(f"params file {path}: cannot read ({exc.strerror})") from None
+    except yaml.YAMLError as exc:
+        first = str(exc).splitlines()[0] if str(exc) else "invalid YAML"
+        raise ConfigError(f"params file {path}: not YAML ({first})") from None
+
+
+def params_sections(path: str | Path, node_name: str) -> tuple[dict[str, Value], dict[str, Value]]:
+    """(``/**`` parameters, the node's own parameters) of a ROS 2 params file.
+
+    The node's own section is keyed by its name, ``/name`` or ``/namespace/name``::
+
+        deploy_planner:
+          ros__parameters:
+            carrier_ids: [c0, c1]
+    """
+    path = Path(path)
+    data = _read_yaml(path)
+    if data is None:
+        return {}, {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"params file {path}: expected a mapping of node names")
+    wildcard: dict[str, Value] = {}
+    own: dict[str, Value] = {}
+    found = False
+    for key, section in data.items():
+        key = str(key)
+        is_wild = key in ("/**", "**")
+        is_own = key.rstrip("/").rsplit("/", 1)[-1] == node_name
+        if not (is_wild or is_own):
+            continue
+        found = True
+        params = section.get("ros__parameters", {}) if isinstance(section, dict) else None
+        if not isinstance(params, dict | None):
+            params = None
+        if params is None:
+            raise ConfigError(f"params file {path}: '{key}' must hold a 'ros__parameters' mapping")
+        (wildcard if is_wild else own).update(params)
+    if not found:
+        raise ConfigError(f"params file {path}: no '{node_name}: ros__parameters:' section")
+    return wildcard, own
+
+
+def load_params_file(path: str | Path, node_name: str = "deploy_planner") -> dict[str, Value]:
+    """Parameters for `node_name` from a ROS 2 params file (``/**`` entries first, then the node's)."""
+    wildcard, own = params_sections(path, node_name)
+    return {**wildcard, **own}
+
+
+def ros_params_files(argv: Sequence[str]) -> list[str]:
+    """The ``--params-file`` paths inside ``--ros-args`` sections of `argv`."""
+    out: list[str] = []
+    inside = False
+    args = list(argv)
+    for i, arg in enumerate(args):
+        if arg == "--ros-args":
+            inside = True
+        elif arg == "--":
+            inside = False
+        elif inside and arg == "--params-file" and i + 1 < len(args):
+            out.append(args[i + 1])
+    return out
+
+
+def own_unknown(paths: Iterable[str], node_name: str, specs: Sequence[ParameterSpec]) -> str | None:
+    """The first parameter name in a node-specific section of `paths` the node does not have."""
+    known = {s.name for s in specs} | {"use_sim_time"}
+    for path in paths:
+        _wildcard, own = params_sections(path, node_name)
+        for name in own:
+            if name not in known:
+                return f"parameter '{name}': unknown parameter in {path} (known: {', '.join(sorted(known))})"
+    return None
+
+
+N = TypeVar("N", bound=Node)
 
 
 def run_node(
     name: str,
     argv: Sequence[str] | None,
     parser: argparse.ArgumentParser,
-    overrides_from_args: Callable[[argparse.Namespace], dict[str, Any]],
-    make_node: Callable[[dict[str, Any]], Any],
+    specs: Sequence[ParameterSpec],
+    make_node: Callable[[dict[str, Value], set[str]], N],
     user_errors: tuple[type[Exception], ...],
-    spin: Callable[[Any, Any], int],
+    spin: Callable[[N], int],
     interrupted: int = 0,
+    from_args: Callable[[argparse.Namespace], dict[str, Value]] | None = None,
 ) -> int:
     """A node's console script: parse, read params files, init rclpy, build, spin, shut down.
 
-    Every start-up failure (no rclpy, a bad params file or ROS argument, `user_errors` or any
-    other exception from the node's constructor) is one ``<name>: error: ...`` line and exit 2.
-    `spin(node, rclpy)` runs the node and returns the exit status; Ctrl-C / external shutdown
-    returns `interrupted`.
+    `parser` has a ``--params-file`` option (plain params files, read here); `from_args` adds
+    parameters given as other arguments. `make_node(values, strict)` builds the node (`strict`:
+    the names from node-specific sections, which must be known). Every start-up failure (a bad
+    params file or ROS argument, `user_errors` or any other exception from the node's
+    constructor) is one ``<name>: error: ...`` line and exit 2. `spin(node)` runs the node and
+    returns the exit status; Ctrl-C / external shutdown returns `interrupted`.
     """
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.utilities import remove_ros_args
+
     argv = list(sys.argv if argv is None else argv)
-    try:
-        import rclpy
-        from rclpy.executors import ExternalShutdownException
-        from rclpy.utilities import remove_ros_args
-    except ImportError as exc:
-        print(f"{name}: error: rclpy not available ({exc})", file=sys.stderr)
-        return 2
     args = parser.parse_args(remove_ros_args(args=argv)[1:])
     try:
-        overrides = overrides_from_args(args)
+        values, strict = plain_overrides(args.params_file, name)
+        values.update(from_args(args) if from_args else {})
+        problem = own_unknown(ros_params_files(argv), name, specs)
     except ConfigError as exc:
         print(f"{name}: error: {exc}", file=sys.stderr)
+        return 2
+    if problem:
+        print(f"{name}: error: {problem}", file=sys.stderr)
         return 2
     try:
         rclpy.init(args=argv)
@@ -147,14 +311,14 @@ def run_node(
     node = None
     try:
         try:
-            node = make_node(overrides)
-        except user_errors as exc:
+            node = make_node(values, strict)
+        except (ParameterError, *user_errors) as exc:
             print(f"{name}: error: {exc}", file=sys.stderr)
             return 2
         except Exception as exc:  # rclpy parameter errors (e.g. wrong override type): one line
             print(f"{name}: error: {type(exc).__name__}: {one_line(exc)}", file=sys.stderr)
             return 2
-        return spin(node, rclpy)
+        return spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         return interrupted
     finally:
@@ -164,9 +328,26 @@ def run_node(
             rclpy.try_shutdown()
 
 
-def params_files_overrides(paths: Iterable[str], node_name: str) -> dict[str, Any]:
-    """Parameters of every plain ``--params-file`` in order (later files win); ConfigError."""
-    overrides: dict[str, Any] = {}
+def params_parser(name: str, description: str) -> argparse.ArgumentParser:
+    """The console script's parser: ``--params-file FILE`` (repeatable) without ``--ros-args``."""
+    parser = argparse.ArgumentParser(prog=name, description=description)
+    parser.add_argument(
+        "--params-file",
+        action="append",
+        default=[],
+        help="ROS 2 params file (also accepted without --ros-args); may repeat",
+    )
+    return parser
+
+
+def plain_overrides(paths: Iterable[str], node_name: str) -> tuple[dict[str, Value], set[str]]:
+    """(parameters of every plain ``--params-file`` in order, later files winning; the names from
+    node-specific sections, which must all be known)."""
+    merged: dict[str, Value] = {}
+    own_names: set[str] = set()
     for path in paths:
-        overrides.update(load_params_file(path, node_name))
-    return overrides
+        wildcard, own = params_sections(path, node_name)
+        merged.update(wildcard)
+        merged.update(own)
+        own_names |= set(own)
+    return merged, own_names

@@ -1,99 +1,131 @@
-"""deploy_planner: the centralized deployment planner node (a thin rclpy adapter over mission/).
+"""deploy_planner: the centralized deployment planner, a lifecycle node over mission.coordinator.
 
-Subscribes ``/<carrier_id>/decision_point`` (DecisionPoint) for every configured carrier, feeds the
-points to `mission.coordinator.Coordinator` (stage aggregation, validation, stage_timeout,
-decisions through planning.evaluation.decide_stage, journal) and publishes what it returns as
-DeployCommand on ``/<carrier_id>/deploy_command``. Also publishes ``/diagnostics``
-(DiagnosticArray: the mission status plus one entry per rejected point or warning) and
-``/deploy_planner/markers`` (MarkerArray: decision points and deployments, for RViz).
+Subscribes ``<carrier_id>/decision_point`` (DecisionPoint) for every configured carrier, feeds the
+points to `mission.coordinator.Coordinator` (stage aggregation, validation, stage_timeout on the
+node clock, decisions through planning.evaluation.decide_stage, journal) and publishes what it
+returns as DeployCommand on ``<carrier_id>/deploy_command``. Also publishes ``~/mission_status``
+(MissionStatus, transient-local, on change), ``~/markers`` (MarkerArray, transient-local, every
+decision point and deployment so far) and ``/diagnostics`` (every status entry each period).
 
-Parameters: every entry of `mission.config.PARAMETERS` (see config/planner.yaml) plus the node's
-own `NODE_PARAMETERS`. They come from ``--ros-args --params-file FILE`` / ``-p name:=value`` as
-usual, or from a plain ``--params-file FILE`` (same ROS params-file format) without ROS args.
-A bad configuration prints one line and exits with status 2.
+Lifecycle: configure validates the parameters and opens the mission (and its journal); active
+publishes commands; inactive keeps the points that arrive and decides them on activation;
+cleanup (and the ``~/reset_mission`` service) ends the mission, keeping its journal under a new
+name. ``autostart`` (default true) configures and activates at start-up. ``~/get_thresholds``
+(GetThresholds) answers a carrier's SSAP thresholds at the current stage.
+
+Parameters: `PARAMETERS` (mission.config.PARAMETERS + `NODE_PARAMETERS`), typed and ranged;
+structural ones are read-only, the tunables apply from the next decision on.
 """
 
 from __future__ import annotations
 
-import argparse
-import functools
 import math
 import sys
 import time
-from collections.abc import Mapping, Sequence
-from typing import Any
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, replace
+from typing import Unpack
 
-from marsupial_deploy_ros.recording import (
-    DeployCommandRecord,
-    decision_point_topic,
-    deploy_command_topic,
-    fill_command,
-    point_from_msg,
-)
-from marsupial_deploy_ros.ros_common import (  # noqa: F401  (ConfigError, load_params_file: public here too)
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from marsupial_deploy_msgs.msg import CarrierStatus, DecisionPoint, DeployCommand, MissionStatus
+from marsupial_deploy_msgs.srv import GetThresholds
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.duration import Duration
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.parameter import Parameter
+from rclpy.publisher import Publisher
+from rclpy.subscription import Subscription
+from rclpy.timer import Timer
+from std_srvs.srv import Trigger
+from visualization_msgs.msg import Marker, MarkerArray
+
+from marsupial_deploy_ros.mission import journal
+from marsupial_deploy_ros.mission.config import PARAMETERS as MISSION_PARAMETERS
+from marsupial_deploy_ros.mission.config import TUNABLE, PlannerConfig, config_from_parameters, retune
+from marsupial_deploy_ros.mission.coordinator import CommandOut, Coordinator, PointIn, Report
+from marsupial_deploy_ros.mission.parameters import Kind, ParameterSpec, Value, validate
+from marsupial_deploy_ros.nodes.common import (
+    DIAGNOSTICS_TOPIC,
     ConfigError,
-    NodeParameter,
-    declare_parameters,
-    load_params_file,
-    params_files_overrides,
-    reliable_qos,
+    RosArgs,
+    command_topic,
+    declare,
+    latched_qos,
+    node_init,
+    params_parser,
+    point_topic,
+    qos_commands,
+    qos_points,
     run_node,
-    unknown_overrides,
-    with_overrides,
 )
+from marsupial_deploy_ros.recording import DeployCommandRecord, fill_command, point_from_msg
 
 NODE_NAME = "deploy_planner"
-MARKERS_TOPIC = "/deploy_planner/markers"
-DIAGNOSTICS_TOPIC = "/diagnostics"
+MARKERS_TOPIC = "~/markers"
+STATUS_TOPIC = "~/mission_status"
 
-
-NODE_PARAMETERS: tuple[NodeParameter, ...] = (
-    NodeParameter("tick_period", 0.1, "seconds between stage_timeout checks"),
-    NodeParameter("diagnostics_period", 1.0, "seconds between /diagnostics status messages"),
-    NodeParameter("exit_when_finished", False, "shut down (exit 0) once every stage is decided"),
-    NodeParameter("frame_id", "map", "frame of the RViz markers"),
+NODE_PARAMETERS: tuple[ParameterSpec, ...] = (
+    ParameterSpec(
+        "tick_period",
+        0.1,
+        Kind.DOUBLE,
+        "seconds (node clock) between stage_timeout checks",
+        minimum=0.0,
+        exclusive_minimum=True,
+    ),
+    ParameterSpec(
+        "diagnostics_period",
+        1.0,
+        Kind.DOUBLE,
+        "seconds (node clock) between /diagnostics messages (every status entry each time)",
+        minimum=0.0,
+        exclusive_minimum=True,
+        tunable=True,
+    ),
+    ParameterSpec("exit_when_finished", False, Kind.BOOL, "shut down (exit 0) once every stage is decided"),
+    ParameterSpec("frame_id", "map", Kind.STRING, "frame of the RViz markers"),
+    ParameterSpec(
+        "autostart", True, Kind.BOOL, "configure and activate at start-up (else wait for lifecycle)"
+    ),
 )
+
+PARAMETERS: tuple[ParameterSpec, ...] = (*MISSION_PARAMETERS, *NODE_PARAMETERS)
+_NODE_NAMES = frozenset(p.name for p in NODE_PARAMETERS)
+_LEVELS = {"info": DiagnosticStatus.OK, "warning": DiagnosticStatus.WARN, "error": DiagnosticStatus.ERROR}
+
+
+@dataclass(frozen=True)
+class PlannerOptions:
+    """The node's own (non-mission) parameters, validated."""
+
+    tick_period: float
+    diagnostics_period: float
+    exit_when_finished: bool
+    frame_id: str
+    autostart: bool
 
 
 # --------------------------------------------------------------------------- parameters
 
 
-def split_parameters(params: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
-    """(mission parameters for config_from_parameters, node parameters with defaults filled in)."""
-    node_names = {p.name for p in NODE_PARAMETERS}
-    mission = {k: v for k, v in params.items() if k not in node_names}
-    node = {p.name: params.get(p.name, p.default) for p in NODE_PARAMETERS}
-    for p in NODE_PARAMETERS:
-        value = node[p.name]
-        if isinstance(p.default, bool):
-            if not isinstance(value, bool):
-                raise ConfigError(f"parameter '{p.name}': expected true or false, got {value!r}")
-        elif isinstance(p.default, float):
-            if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-                raise ConfigError(f"parameter '{p.name}': expected a number, got {value!r}")
-            if value <= 0:
-                raise ConfigError(f"parameter '{p.name}': must be > 0, got {value}")
-            node[p.name] = float(value)
-        elif isinstance(p.default, str) and not isinstance(value, str):
-            raise ConfigError(f"parameter '{p.name}': expected a string, got {value!r}")
-    return mission, node
+def split_parameters(params: Mapping[str, Value]) -> tuple[dict[str, Value], PlannerOptions]:
+    """(mission parameters for config_from_parameters, the node's options, validated)."""
+    mission = {k: v for k, v in params.items() if k not in _NODE_NAMES}
+    node = validate(NODE_PARAMETERS, {k: v for k, v in params.items() if k in _NODE_NAMES})
+    return mission, PlannerOptions(**node)  # type: ignore[arg-type]
 
 
-def mission_config(params: Mapping[str, Any]) -> tuple[Any, dict[str, Any]]:
-    """Validated (PlannerConfig, node parameters) from a parameter dict; MissionError/ConfigError."""
-    from marsupial_deploy_ros.mission.config import config_from_parameters
-
-    mission, node = split_parameters(params)
-    return config_from_parameters(mission), node
+def mission_config(params: Mapping[str, Value]) -> tuple[PlannerConfig, PlannerOptions]:
+    """Validated (PlannerConfig, options) from a parameter dict; MissionError naming the parameter."""
+    mission, options = split_parameters(params)
+    return config_from_parameters(mission), options
 
 
 # --------------------------------------------------------------------------- message conversion
 
 
-def point_in_from_msg(msg: Any) -> Any:
+def point_in_from_msg(msg: DecisionPoint) -> PointIn:
     """DecisionPoint message -> mission.coordinator.PointIn."""
-    from marsupial_deploy_ros.mission.coordinator import PointIn
-
     r = point_from_msg(msg)
     return PointIn(
         carrier_id=r.carrier_id,
@@ -106,7 +138,7 @@ def point_in_from_msg(msg: Any) -> Any:
     )
 
 
-def command_record(cmd: Any, stamp_ns: int) -> DeployCommandRecord:
+def command_record(cmd: CommandOut, stamp_ns: int) -> DeployCommandRecord:
     """mission.coordinator.CommandOut -> DeployCommandRecord (stamped)."""
     return DeployCommandRecord(
         stamp_ns=int(stamp_ns),
@@ -120,14 +152,12 @@ def command_record(cmd: Any, stamp_ns: int) -> DeployCommandRecord:
     )
 
 
-def command_msg(cmd: Any, stamp_ns: int) -> Any:
+def command_msg(cmd: CommandOut, stamp_ns: int) -> DeployCommand:
     """mission.coordinator.CommandOut -> marsupial_deploy_msgs/DeployCommand."""
-    from marsupial_deploy_msgs.msg import DeployCommand
-
     return fill_command(DeployCommand(), command_record(cmd, stamp_ns))
 
 
-def status_values(status: Mapping[str, Any]) -> list[tuple[str, str]]:
+def status_values(status: Mapping[str, object]) -> list[tuple[str, str]]:
     """Flatten Coordinator.status() into (key, value) pairs for a DiagnosticStatus."""
     pairs: list[tuple[str, str]] = [
         ("stage", str(status.get("stage"))),
@@ -135,309 +165,613 @@ def status_values(status: Mapping[str, Any]) -> list[tuple[str, str]]:
         ("finished", str(status.get("finished"))),
         ("algorithm", str(status.get("algorithm"))),
     ]
-    for cid, info in (status.get("carriers") or {}).items():
+    carriers = status.get("carriers") or {}
+    assert isinstance(carriers, Mapping)
+    for cid, info in carriers.items():
         pairs.append((f"{cid}.remaining", str(info.get("remaining"))))
         pairs.append((f"{cid}.deployed_stages", str(info.get("deployed_stages"))))
         pairs.append((f"{cid}.lost", str(info.get("lost"))))
-    for key, value in (status.get("counters") or {}).items():
-        pairs.append((f"counters.{key}", str(value)))
-    for key, value in (status.get("rejected") or {}).items():
-        pairs.append((f"rejected.{key}", str(value)))
+    for group in ("counters", "rejected"):
+        values = status.get(group) or {}
+        assert isinstance(values, Mapping)
+        for key, value in values.items():
+            pairs.append((f"{group}.{key}", str(value)))
     seconds = status.get("last_decide_seconds")
-    if seconds is not None:
+    if isinstance(seconds, float):
         pairs.append(("last_decide_seconds", f"{seconds:.6f}"))
     return pairs
 
 
-def qos_points(num_stages: int) -> Any:
-    """Reliable, volatile, keep-last deep enough for a whole mission per carrier."""
-    return reliable_qos(max(100, 2 * int(num_stages)), transient_local=False)
+def mission_expected_reward(commands: Sequence[CommandOut]) -> float:
+    """The planner's mission estimate at a decision: its one value when every carrier's command
+    carries the same, else the sum of the finite per-carrier values (NaN when none)."""
+    values = [c.expected_reward for c in commands if math.isfinite(c.expected_reward)]
+    if not values:
+        return math.nan
+    if len(values) == len(commands) and len(set(values)) == 1:
+        return values[0]
+    return float(sum(values))
 
 
-def qos_commands(num_stages: int) -> Any:
-    """Reliable, transient-local (late joiners get the mission's commands), keep-last >= stages."""
-    return reliable_qos(max(100, 2 * int(num_stages)), transient_local=True)
+def mission_status_msg(
+    coordinator: Coordinator | None, lifecycle_state: str, mission: int, algorithm: str
+) -> MissionStatus:
+    """The MissionStatus of `coordinator` (header left empty; an empty mission when unconfigured)."""
+    msg = MissionStatus(lifecycle_state=lifecycle_state, mission=mission, algorithm=algorithm)
+    msg.expected_reward = math.nan
+    if coordinator is None:
+        return msg
+    status = coordinator.status()
+    msg.stage = int(status["stage"])
+    msg.num_stages = int(status["num_stages"])
+    msg.finished = bool(status["finished"])
+    last = [coordinator.command(c, coordinator.stage - 1) for c in coordinator.carriers]
+    decided = [c for c in last if c is not None]
+    msg.expected_reward = mission_expected_reward(decided)
+    for cid, info in status["carriers"].items():
+        cmd = coordinator.command(cid, coordinator.stage - 1)
+        msg.carriers.append(
+            CarrierStatus(
+                carrier_id=cid,
+                passengers=int(info["passengers"]),
+                passengers_remaining=max(0, int(info["remaining"])),
+                deployed_stages=[int(j) for j in info["deployed_stages"]],
+                lost=bool(info["lost"]),
+                expected_reward=math.nan if cmd is None else float(cmd.expected_reward),
+            )
+        )
+    return msg
+
+
+@dataclass(frozen=True)
+class SeenPoint:
+    """What the markers show of one decision point."""
+
+    position: tuple[float, float, float]
+    valid: bool
+    value: float
+
+
+def point_markers(
+    carrier_index: int,
+    carrier_id: str,
+    stage: int,
+    num_stages: int,
+    point: SeenPoint,
+    deployed: bool,
+    frame_id: str,
+) -> list[Marker]:
+    """The markers of one decided point: a sphere (green deployed, blue valid, grey invalid;
+    bigger for bigger values) and, where deployed, a labelled cylinder above it. Ids are unique
+    per (carrier, stage) in each namespace."""
+    x, y, z = point.position
+    if not all(map(math.isfinite, (x, y, z))):
+        return []
+    m = Marker()
+    m.header.frame_id = frame_id
+    m.ns = "decision_points"
+    m.id = carrier_index * num_stages + stage
+    m.type = Marker.SPHERE
+    m.action = Marker.ADD
+    m.pose.position.x, m.pose.position.y, m.pose.position.z = x, y, z
+    m.pose.orientation.w = 1.0
+    size = 0.3 + (0.1 * min(point.value, 20.0) if point.valid and math.isfinite(point.value) else 0.0)
+    m.scale.x = m.scale.y = m.scale.z = size
+    m.color.a = 1.0
+    if deployed:
+        m.color.g = 1.0
+    elif point.valid:
+        m.color.b = 1.0
+    else:
+        m.color.r = m.color.g = m.color.b = 0.5
+    out = [m]
+    if deployed:
+        d = Marker()
+        d.header.frame_id = frame_id
+        d.ns = "deployments"
+        d.id = m.id
+        d.type = Marker.CYLINDER
+        d.action = Marker.ADD
+        d.pose.position.x, d.pose.position.y, d.pose.position.z = x, y, z + 0.5
+        d.pose.orientation.w = 1.0
+        d.scale.x = d.scale.y = 0.4
+        d.scale.z = 1.0
+        d.color.g = d.color.a = 1.0
+        d.text = f"{carrier_id} stage {stage}"
+        out.append(d)
+    return out
+
+
+def clear_markers(frame_id: str) -> Marker:
+    """A DELETEALL marker (RViz forgets the previous mission's markers)."""
+    m = Marker()
+    m.header.frame_id = frame_id
+    m.action = Marker.DELETEALL
+    return m
 
 
 # --------------------------------------------------------------------------- the node
 
 
-def _make_node_class() -> type:
-    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-    from marsupial_deploy_msgs.msg import DecisionPoint, DeployCommand
-    from rclpy.node import Node
-    from visualization_msgs.msg import Marker, MarkerArray
+class DeployPlanner(LifecycleNode):
+    """deploy_planner. `overrides` are parameters given without ROS args (e.g. a plain params
+    file); an unknown name among them (or among `strict`) is an error, other unknown names (a
+    ``/**`` section) are a warning."""
 
-    from marsupial_deploy_ros.mission.config import PARAMETERS
-    from marsupial_deploy_ros.mission.coordinator import Coordinator
+    def __init__(
+        self,
+        overrides: Mapping[str, Value] | None = None,
+        *,
+        strict: Iterable[str] | None = None,
+        **ros: Unpack[RosArgs],
+    ) -> None:
+        super().__init__(NODE_NAME, **node_init(overrides, ros))
+        self.params = declare(self, PARAMETERS, set(overrides or {}) if strict is None else strict)
+        _mission, self.options = split_parameters(self.params)
+        self.config: PlannerConfig | None = None
+        self.coordinator: Coordinator | None = None
+        self.lifecycle_state = "unconfigured"
+        self.mission = 0
+        self.published: list[DeployCommandRecord] = []  # every command sent (tests, demo)
+        self.finished_logged = False
+        self.error: Exception | None = None  # why the last configure failed
+        self._active = False
+        self._buffer: list[PointIn] = []
+        self._points: dict[tuple[str, int], SeenPoint] = {}
+        self._markers_list: list[Marker] = []
+        self._command_pubs: dict[str, Publisher] = {}
+        self._point_subs: list[Subscription] = []
+        self._entries: dict[tuple[str, str], DiagnosticStatus] = {}
+        self._last_status: MissionStatus | None = None
+        self._recovered = False
+        self._starting = False
+        self._diagnostics = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 100)
+        self._status_pub = self.create_publisher(MissionStatus, STATUS_TOPIC, latched_qos())
+        self._markers = self.create_publisher(MarkerArray, MARKERS_TOPIC, latched_qos())
+        self.create_service(Trigger, "~/reset_mission", self._on_reset)
+        self.create_service(GetThresholds, "~/get_thresholds", self._on_get_thresholds)
+        self._tick_timer: Timer = self.create_timer(self.options.tick_period, self._on_tick)
+        self._diag_timer: Timer = self.create_timer(self.options.diagnostics_period, self.publish_diagnostics)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._after_set_parameters)
+        self._publish_status()
+        if self.options.autostart:
+            self._starting = True
+            self.trigger_configure()
+            self._starting = False
+            if self.error is not None:
+                self.destroy_node()
+                raise self.error
+            self.trigger_activate()
 
-    levels = {"info": DiagnosticStatus.OK, "warning": DiagnosticStatus.WARN, "error": DiagnosticStatus.ERROR}
-
-    class PlannerNode(Node):
-        """deploy_planner; `overrides` are parameters given without ROS args (plain params file)."""
-
-        def __init__(self, overrides: Mapping[str, Any] | None = None, **node_kwargs: Any) -> None:
-            kwargs = with_overrides(overrides, node_kwargs)
-            kwargs.setdefault("allow_undeclared_parameters", False)
-            kwargs.setdefault("automatically_declare_parameters_from_overrides", False)
-            super().__init__(NODE_NAME, **kwargs)
-            params = declare_parameters(self, (*PARAMETERS, *NODE_PARAMETERS))
-            # a parameter given but unknown to us (typo) must not pass silently
-            unknown = unknown_overrides(self, params)
-            if unknown:
-                params[unknown[0]] = self._parameter_overrides[unknown[0]].value
-            self.config, self.options = mission_config(params)
+    # -------------------------------------------------------------- lifecycle
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Validate the parameters, open the mission (journal recovery included)."""
+        try:
+            self.config, self.options = mission_config(self.params)
             self.coordinator = Coordinator(self.config, journal_path=self.config.journal or None)
-            self.carriers = tuple(self.config.carrier_ids)
-            n = self.config.num_stages
-            self._command_pubs = {
-                c: self.create_publisher(
-                    DeployCommand,
-                    deploy_command_topic(c),
-                    qos_commands(n),
-                )
-                for c in self.carriers
-            }
-            self._point_subs = [
-                self.create_subscription(
-                    DecisionPoint,
-                    decision_point_topic(c),
-                    lambda msg, topic_carrier=c: self._on_point(topic_carrier, msg),
-                    qos_points(n),
-                )
-                for c in self.carriers
-            ]
-            self._diagnostics = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 100)
-            self._markers = self.create_publisher(MarkerArray, MARKERS_TOPIC, 10)
-            self._points: dict[tuple[str, int], tuple[float, float, float, bool, float]] = {}
-            self.published: list[DeployCommandRecord] = []  # every command sent (tests, demo)
-            self.finished_logged = False
-            self.create_timer(self.options["tick_period"], self._on_tick)
-            self.create_timer(self.options["diagnostics_period"], self._publish_status)
-            self._flush_reports()
+        except Exception as exc:  # a bad configuration: one line, state stays unconfigured
+            self.error = exc
+            self.config = self.coordinator = None
+            if not self._starting:  # autostart raises it: the console script prints one line
+                self.get_logger().error(f"configure failed: {exc}")
+            return TransitionCallbackReturn.FAILURE
+        self.error = None
+        self.mission += 1
+        self._recovered = self.coordinator.stage > 0
+        self._open_topics()
+        self.lifecycle_state = "inactive"
+        self._flush_reports()
+        self._publish_status()
+        self.get_logger().info(
+            f"mission {self.mission}: {len(self.config.carrier_ids)} carriers x {self.config.num_stages} "
+            f"stages with {self.config.algorithm} (seed {self.config.seed}); starting at stage "
+            f"{self.coordinator.stage}"
+        )
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Publish commands from now on: the journal's recovered ones, then the kept points'."""
+        self._active = True
+        self.lifecycle_state = "active"
+        if self._recovered:
+            self._recovered = False
             self._republish_recovered()
-            self.get_logger().info(
-                f"planning {len(self.carriers)} carriers x {n} stages with {self.config.algorithm} "
-                f"(seed {self.config.seed}); starting at stage {self.coordinator.stage}"
+        kept, self._buffer = self._buffer, []
+        for point in kept:
+            self._take(point)
+        self._publish_status()
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Stop publishing commands; points that arrive are kept for activation."""
+        self._active = False
+        self.lifecycle_state = "inactive"
+        self._publish_status()
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """End the mission: its journal is kept under a new name; the next configure starts anew."""
+        self._end_mission()
+        self._close_topics()
+        self.config = None
+        self.lifecycle_state = "unconfigured"
+        self._publish_status()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Close the journal as it is (a restart recovers from it)."""
+        self._active = False
+        if self.coordinator is not None:
+            self.coordinator.close()
+        self.lifecycle_state = "finalized"
+        self._publish_status()
+        return TransitionCallbackReturn.SUCCESS
+
+    def _open_topics(self) -> None:
+        assert self.config is not None
+        n = self.config.num_stages
+        self._command_pubs = {
+            c: self.create_publisher(DeployCommand, command_topic(c), qos_commands(n))
+            for c in self.config.carrier_ids
+        }
+        self._point_subs = [
+            self.create_subscription(
+                DecisionPoint,
+                point_topic(c),
+                lambda msg, topic_carrier=c: self._on_point(topic_carrier, msg),
+                qos_points(n),
             )
+            for c in self.config.carrier_ids
+        ]
 
-        def _republish_recovered(self) -> None:
-            """Commands recovered from the journal go out again (transient-local: late joiners get them)."""
-            stamp = self.get_clock().now().nanoseconds
-            for j in range(self.coordinator.stage):
-                for c in self.carriers:
-                    cmd = self.coordinator.command(c, j)
-                    if cmd is not None:
-                        self._command_pubs[c].publish(command_msg(cmd, stamp))
-                        self.published.append(command_record(cmd, stamp))
+    def _close_topics(self) -> None:
+        for pub in self._command_pubs.values():
+            self.destroy_publisher(pub)
+        for sub in self._point_subs:
+            self.destroy_subscription(sub)
+        self._command_pubs, self._point_subs = {}, []
 
-        # -------------------------------------------------------------- callbacks
-        def _on_point(self, topic_carrier: str, msg: Any) -> None:
-            """One DecisionPoint: validate the topic, hand it to the coordinator, publish."""
-            try:
-                if msg.carrier_id != topic_carrier:
-                    self._report_line(
-                        "warning",
-                        topic_carrier,
-                        "carrier_id",
-                        f"point names carrier {msg.carrier_id!r} on {decision_point_topic(topic_carrier)}; "
-                        "ignored",
-                    )
-                    return
-                point = point_in_from_msg(msg)
-                pos = point.position
-                self._points[(point.carrier_id, point.stage)] = (*pos, bool(point.valid), point.value)
-                self._publish(self.coordinator.on_point(point, now=time.monotonic()))
-            except Exception as exc:  # never crash on a message; say what happened
-                self.get_logger().error(f"decision point from {topic_carrier!r} not handled: {exc!r}")
+    def _end_mission(self) -> str:
+        """Close the coordinator, keep its journal aside, forget points and markers; a line."""
+        kept = ""
+        if self.coordinator is not None:
+            self.coordinator.close()
+            if self.config is not None and self.config.journal:
+                target = journal.rotate(self.config.journal)
+                kept = f"; journal kept as {target}" if target else ""
+        self.coordinator = None
+        self._buffer, self._points, self._markers_list = [], {}, []
+        self.published = []
+        self.finished_logged = False
+        self._markers.publish(MarkerArray(markers=[clear_markers(self.options.frame_id)]))
+        return kept
 
-        def _on_tick(self) -> None:
-            try:
-                self._publish(self.coordinator.on_tick(time.monotonic()))
-            except Exception as exc:
-                self.get_logger().error(f"stage_timeout check failed: {exc!r}")
-            if self.coordinator.finished and not self.finished_logged:
-                self.finished_logged = True
-                remaining = self.coordinator.remaining
-                self.get_logger().info(
-                    f"mission finished: {int(self.coordinator.deployments.sum())} deployments, "
-                    f"passengers left {dict(zip(self.carriers, (int(r) for r in remaining), strict=True))}"
+    # -------------------------------------------------------------- services
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        """~/reset_mission: end the mission and start a new one with the current parameters."""
+        if self.config is None:
+            response.success = False
+            response.message = f"not configured (lifecycle state {self.lifecycle_state})"
+            return response
+        try:
+            kept = self._end_mission()
+            self._close_topics()  # new publishers: late joiners get no command of the old mission
+            self.coordinator = Coordinator(self.config, journal_path=self.config.journal or None)
+            self.mission += 1
+            self._open_topics()
+        except Exception as exc:
+            response.success = False
+            response.message = f"reset failed: {exc}"
+            self.get_logger().error(response.message)
+            return response
+        response.success = True
+        response.message = f"mission {self.mission} started{kept}"
+        self.get_logger().info(response.message)
+        self._flush_reports()
+        self._publish_status()
+        return response
+
+    def _on_get_thresholds(
+        self, request: GetThresholds.Request, response: GetThresholds.Response
+    ) -> GetThresholds.Response:
+        """~/get_thresholds: a carrier's SSAP thresholds at the current stage."""
+        if self.coordinator is None:
+            response.success = False
+            response.message = f"not configured (lifecycle state {self.lifecycle_state})"
+            return response
+        try:
+            th = self.coordinator.thresholds(request.carrier_id)
+        except Exception as exc:
+            response.success = False
+            response.message = str(exc)
+            return response
+        import json
+
+        response.success = True
+        response.stage = th.stage
+        response.stages_remaining = th.stages_remaining
+        response.passengers = th.passengers
+        response.prior = json.dumps(th.prior_spec, sort_keys=True, default=float)
+        response.threshold = th.threshold
+        response.table = [float(v) for v in th.table.ravel()]
+        response.expected_reward = th.expected_value
+        response.message = (
+            f"{th.carrier_id}: stage {th.stage}, {th.stages_remaining} valid stages left, "
+            f"{th.passengers} passengers; deploy iff value > {th.threshold:g}"
+        )
+        return response
+
+    # -------------------------------------------------------------- parameters
+    def _on_set_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        """Accept tunables that validate (rclpy has refused read-only / mistyped / out-of-range)."""
+        changes = {p.name: p.value for p in parameters if p.name in TUNABLE}
+        try:
+            for p in parameters:
+                if p.name in _NODE_NAMES:
+                    split_parameters({**self.params, p.name: p.value})
+            if self.config is not None and changes:
+                retune(self.config, changes)
+            elif changes:
+                validate(MISSION_PARAMETERS, changes)
+        except Exception as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _after_set_parameters(self, parameters: list[Parameter]) -> None:
+        """Apply accepted values: the next decision uses them."""
+        self.params = {**self.params, **{p.name: p.value for p in parameters if p.name in self.params}}
+        _mission, options = split_parameters(self.params)
+        if options.diagnostics_period != self.options.diagnostics_period:
+            self.destroy_timer(self._diag_timer)
+            self._diag_timer = self.create_timer(options.diagnostics_period, self.publish_diagnostics)
+        self.options = options
+        changes = {p.name: p.value for p in parameters if p.name in TUNABLE}
+        if self.config is not None and changes:
+            self.config = retune(self.config, changes)
+            if self.coordinator is not None:
+                self.coordinator.retune(self.config)
+            self.get_logger().info(
+                "from the next decision on: " + ", ".join(f"{k} = {v!r}" for k, v in changes.items())
+            )
+        self._publish_status()
+
+    # -------------------------------------------------------------- callbacks
+    def now_seconds(self) -> float:
+        """The node clock in seconds (simulated time with use_sim_time)."""
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _on_point(self, topic_carrier: str, msg: DecisionPoint) -> None:
+        """One DecisionPoint: check its topic, hand it to the coordinator (or keep it), publish."""
+        try:
+            if msg.carrier_id != topic_carrier:
+                self._emit(
+                    [
+                        Report(
+                            "warning",
+                            topic_carrier,
+                            "carrier_id",
+                            f"point names carrier {msg.carrier_id!r} on "
+                            f"{point_topic(topic_carrier)}; ignored",
+                        )
+                    ]
                 )
-                self._publish_status()
+                return
+            point = point_in_from_msg(msg)
+            if self._active:
+                self._take(point)
+            else:
+                self._buffer.append(point)
+        except Exception as exc:  # never crash on a message; say what happened
+            self.get_logger().error(f"decision point from {topic_carrier!r} not handled: {exc!r}")
 
-        # -------------------------------------------------------------- output
-        def _publish(self, commands: Sequence[Any]) -> None:
-            stamp = self.get_clock().now().nanoseconds
-            for cmd in commands:
-                if cmd is None:
-                    continue
-                self._command_pubs[cmd.carrier_id].publish(command_msg(cmd, stamp))
-                self.published.append(command_record(cmd, stamp))
-                if cmd.deploy:
-                    self.get_logger().info(
-                        f"stage {cmd.stage}: {cmd.carrier_id} deploys (value {cmd.value:g}, "
-                        f"threshold {cmd.threshold:g})"
-                    )
-            self._flush_reports()
-            if commands:
-                self._publish_markers(commands)
+    def _take(self, point: PointIn) -> None:
+        assert self.coordinator is not None
+        self._points.setdefault(
+            (point.carrier_id, point.stage),
+            SeenPoint(tuple(point.position), bool(point.valid), float(point.value)),  # type: ignore[arg-type]
+        )
+        self._publish(self.coordinator.on_point(point, now=self.now_seconds()))
 
-        def _report_line(self, level: str, cid: str, field: str, message: str) -> None:
-            from marsupial_deploy_ros.mission.coordinator import Report
+    def _on_tick(self) -> None:
+        if not self._active or self.coordinator is None:
+            return
+        try:
+            self._publish(self.coordinator.on_tick(self.now_seconds()))
+        except Exception as exc:
+            self.get_logger().error(f"stage_timeout check failed: {exc!r}")
+        if self.coordinator.finished and not self.finished_logged:
+            self.finished_logged = True
+            remaining = self.coordinator.remaining
+            left = dict(zip(self.coordinator.carriers, (int(r) for r in remaining), strict=True))
+            self.get_logger().info(
+                f"mission finished: {int(self.coordinator.deployments.sum())} deployments, "
+                f"passengers left {left}"
+            )
+            self.publish_diagnostics()
 
-            self._emit([Report(level, cid, field, message)])
+    # -------------------------------------------------------------- output
+    def _republish_recovered(self) -> None:
+        """Commands recovered from the journal go out again (transient-local: late joiners get them)."""
+        assert self.coordinator is not None
+        self._publish(
+            [
+                cmd
+                for j in range(self.coordinator.stage)
+                for c in self.coordinator.carriers
+                if (cmd := self.coordinator.command(c, j)) is not None
+            ],
+            log=False,
+        )
 
-        def _flush_reports(self) -> None:
+    def _publish(self, commands: Sequence[CommandOut | None], log: bool = True) -> None:
+        stamp = self.get_clock().now().nanoseconds
+        sent = [cmd for cmd in commands if cmd is not None]
+        for cmd in sent:
+            self._command_pubs[cmd.carrier_id].publish(command_msg(cmd, stamp))
+            self.published.append(command_record(cmd, stamp))
+            if cmd.deploy and log:
+                self.get_logger().info(
+                    f"stage {cmd.stage}: {cmd.carrier_id} deploys (value {cmd.value:g}, "
+                    f"threshold {cmd.threshold:g})"
+                )
+        self._flush_reports()
+        if sent:
+            self._add_markers(sent)
+            self._publish_status()
+
+    def _flush_reports(self) -> None:
+        if self.coordinator is not None:
             self._emit(self.coordinator.drain_reports())
 
-        def _emit(self, reports: Sequence[Any]) -> None:
-            if not reports:
-                return
-            log = self.get_logger()
+    def _emit(self, reports: Sequence[Report]) -> None:
+        """Log each report and publish it at once; it stays a status entry of every period."""
+        if not reports:
+            return
+        log = self.get_logger()
+        array = DiagnosticArray()
+        array.header.stamp = self.get_clock().now().to_msg()
+        for report in reports:
+            line = report.line()
+            # one call site per severity: rclpy refuses a call site whose severity changes
+            if report.level == "info":
+                log.info(line)
+            elif report.level == "error":
+                log.error(line)
+            else:
+                log.warning(line)
+            key = (report.field, report.carrier_id)
+            entry = self._entries.get(key)
+            count = 1 if entry is None else int(entry.values[1].value) + 1
+            status = DiagnosticStatus(
+                level=_LEVELS.get(report.level, DiagnosticStatus.WARN),
+                name=f"{NODE_NAME}: {report.field}",
+                message=line,
+                hardware_id=report.carrier_id,
+                values=[KeyValue(key="field", value=report.field), KeyValue(key="count", value=str(count))],
+            )
+            self._entries[key] = status
+            array.status.append(status)
+        self._diagnostics.publish(array)
+
+    def _mission_entry(self) -> DiagnosticStatus:
+        s = DiagnosticStatus(name=f"{NODE_NAME}: mission", hardware_id=NODE_NAME)
+        if self.coordinator is None:
+            s.level = DiagnosticStatus.WARN if self.error else DiagnosticStatus.OK
+            s.message = self.lifecycle_state + (f"; configure failed: {self.error}" if self.error else "")
+            return s
+        status = self.coordinator.status()
+        lost = [c for c, info in status["carriers"].items() if info["lost"]]
+        s.level = DiagnosticStatus.WARN if lost else DiagnosticStatus.OK
+        done = "finished" if status["finished"] else f"stage {status['stage']}/{status['num_stages']}"
+        s.message = f"{self.lifecycle_state}, {done}" + (f"; lost: {', '.join(lost)}" if lost else "")
+        s.values = [
+            KeyValue(key="lifecycle_state", value=self.lifecycle_state),
+            KeyValue(key="mission", value=str(self.mission)),
+            *(KeyValue(key=k, value=v) for k, v in status_values(status)),
+        ]
+        return s
+
+    def publish_diagnostics(self) -> None:
+        """The mission entry and every report entry so far (diagnostic_updater style)."""
+        try:
+            self._flush_reports()
             array = DiagnosticArray()
             array.header.stamp = self.get_clock().now().to_msg()
-            for report in reports:
-                line = report.line()
-                # one call site per severity: rclpy refuses a call site whose severity changes
-                if report.level == "info":
-                    log.info(line)
-                elif report.level == "error":
-                    log.error(line)
-                else:
-                    log.warning(line)
-                status = DiagnosticStatus()
-                status.level = levels.get(report.level, DiagnosticStatus.WARN)
-                status.name = f"{NODE_NAME}: {report.field}"
-                status.message = line
-                status.hardware_id = report.carrier_id
-                status.values = [KeyValue(key="field", value=report.field)]
-                array.status.append(status)
+            array.status = [self._mission_entry(), *self._entries.values()]
             self._diagnostics.publish(array)
+        except Exception as exc:
+            self.get_logger().error(f"diagnostics failed: {exc!r}")
 
-        def _publish_status(self) -> None:
-            try:
-                status = self.coordinator.status()
-            except Exception as exc:
-                self.get_logger().error(f"status failed: {exc!r}")
-                return
-            s = DiagnosticStatus()
-            lost = [c for c, info in status["carriers"].items() if info["lost"]]
-            s.level = DiagnosticStatus.WARN if lost else DiagnosticStatus.OK
-            s.name = f"{NODE_NAME}: mission"
-            s.hardware_id = NODE_NAME
-            done = "finished" if status["finished"] else f"stage {status['stage']}/{status['num_stages']}"
-            s.message = done + (f"; lost: {', '.join(lost)}" if lost else "")
-            s.values = [KeyValue(key=k, value=v) for k, v in status_values(status)]
-            array = DiagnosticArray()
-            array.header.stamp = self.get_clock().now().to_msg()
-            array.status = [s]
-            self._diagnostics.publish(array)
+    def _publish_status(self) -> None:
+        """MissionStatus on change (transient-local: a late subscriber gets the latest)."""
+        algorithm = self.config.algorithm if self.config is not None else str(self.params["algorithm"])
+        msg = mission_status_msg(self.coordinator, self.lifecycle_state, self.mission, algorithm)
+        if self._last_status is not None and _same_status(msg, self._last_status):
+            return
+        self._last_status = msg
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self._status_pub.publish(msg)
 
-        def _publish_markers(self, commands: Sequence[Any]) -> None:
-            """Markers of the points the commands decided (RViz keeps earlier ones by ns/id)."""
-            if self._markers.get_subscription_count() == 0:
-                return
-            deployed = self.coordinator.deployments
-            n = self.config.num_stages
-            index = {c: i for i, c in enumerate(self.carriers)}
-            array = MarkerArray()
-            stamp = self.get_clock().now().to_msg()
-            for cmd in commands:
-                cid, stage = cmd.carrier_id, int(cmd.stage)
-                point = self._points.get((cid, stage))
-                if point is None or cid not in index or not 0 <= stage < n:
-                    continue
-                x, y, z, valid, value = point
-                valid = valid and math.isfinite(cmd.value)  # the planner counted it invalid otherwise
-                if not all(map(math.isfinite, (x, y, z))):
-                    continue
-                c = index[cid]
-                m = Marker()
-                m.header.frame_id = self.options["frame_id"]
+    def _add_markers(self, commands: Sequence[CommandOut]) -> None:
+        """Add the decided points' markers; publish the whole history (transient-local, depth 1)."""
+        assert self.coordinator is not None and self.config is not None
+        deployed = self.coordinator.deployments
+        index = {c: i for i, c in enumerate(self.coordinator.carriers)}
+        stamp = self.get_clock().now().to_msg()
+        n = self.config.num_stages
+        for cmd in commands:
+            cid, stage = cmd.carrier_id, int(cmd.stage)
+            point = self._points.get((cid, stage))
+            if point is None or cid not in index or not 0 <= stage < n:
+                continue
+            point = replace(point, valid=point.valid and math.isfinite(cmd.value))
+            for m in point_markers(
+                index[cid], cid, stage, n, point, bool(deployed[index[cid], stage]), self.options.frame_id
+            ):
                 m.header.stamp = stamp
-                m.ns = "decision_points"
-                m.id = c * n + stage
-                m.type = Marker.SPHERE
-                m.action = Marker.ADD
-                m.pose.position.x, m.pose.position.y, m.pose.position.z = x, y, z
-                m.pose.orientation.w = 1.0
-                size = 0.3 + (0.1 * min(value, 20.0) if valid and math.isfinite(value) else 0.0)
-                m.scale.x = m.scale.y = m.scale.z = size
-                m.color.a = 1.0
-                if deployed[c, stage]:
-                    m.color.g = 1.0
-                elif valid:
-                    m.color.b = 1.0
-                else:
-                    m.color.r = m.color.g = m.color.b = 0.5
-                array.markers.append(m)
-                if deployed[c, stage]:
-                    d = Marker()
-                    d.header = m.header
-                    d.ns = "deployments"
-                    d.id = c * n + stage
-                    d.type = Marker.CYLINDER
-                    d.action = Marker.ADD
-                    d.pose.position.x, d.pose.position.y, d.pose.position.z = x, y, z + 0.5
-                    d.pose.orientation.w = 1.0
-                    d.scale.x = d.scale.y = 0.4
-                    d.scale.z = 1.0
-                    d.color.g = d.color.a = 1.0
-                    d.text = f"{cid} stage {stage}"
-                    array.markers.append(d)
-            self._markers.publish(array)
+                self._markers_list = [x for x in self._markers_list if (x.ns, x.id) != (m.ns, m.id)]
+                self._markers_list.append(m)
+        self._markers.publish(MarkerArray(markers=list(self._markers_list)))
 
-        def wait_for_acks(self, timeout: float) -> bool:
-            """Block until every subscriber acknowledged every command (or timeout seconds)."""
-            from rclpy.duration import Duration
+    def wait_for_acks(self, timeout: float) -> bool:
+        """Block until every subscriber acknowledged every command (or `timeout` wall seconds)."""
+        deadline = time.monotonic() + timeout
+        ok = True
+        for pub in self._command_pubs.values():
+            left = max(0.0, deadline - time.monotonic())
+            ok = pub.wait_for_all_acked(Duration(seconds=left)) and ok
+        return ok
 
-            deadline = time.monotonic() + timeout
-            ok = True
-            for pub in self._command_pubs.values():
-                left = max(0.0, deadline - time.monotonic())
-                ok = pub.wait_for_all_acked(Duration(seconds=left)) and ok
-            return ok
-
-        def destroy_node(self) -> None:
-            try:
+    def destroy_node(self) -> None:
+        try:
+            if self.coordinator is not None:
                 self.coordinator.close()
-            finally:
-                super().destroy_node()
-
-    return PlannerNode
+        finally:
+            super().destroy_node()
 
 
-@functools.cache
-def planner_node_class() -> type:
-    """The PlannerNode class (built lazily so importing this module needs no ROS)."""
-    return _make_node_class()
+def _same_status(a: MissionStatus, b: MissionStatus) -> bool:
+    """Equal apart from the header (NaN equals NaN)."""
+
+    def key(m: MissionStatus) -> tuple[object, ...]:
+        nan = "nan"
+        return (
+            m.lifecycle_state,
+            m.mission,
+            m.stage,
+            m.num_stages,
+            m.finished,
+            m.algorithm,
+            nan if math.isnan(m.expected_reward) else m.expected_reward,
+            tuple(
+                (
+                    c.carrier_id,
+                    c.passengers,
+                    c.passengers_remaining,
+                    tuple(c.deployed_stages),
+                    c.lost,
+                    nan if math.isnan(c.expected_reward) else c.expected_reward,
+                )
+                for c in m.carriers
+            ),
+        )
+
+    return key(a) == key(b)
 
 
-def make_planner_node(overrides: Mapping[str, Any] | None = None, **node_kwargs: Any) -> Any:
-    """A PlannerNode (rclpy must be initialised; pass context=... for a non-default context)."""
-    return planner_node_class()(overrides, **node_kwargs)
+# --------------------------------------------------------------------------- console script
 
 
-def _plain_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog=NODE_NAME,
-        description="Centralized deployment planner (see docs: ROS parameters in config/planner.yaml).",
-    )
-    parser.add_argument(
-        "--params-file",
-        action="append",
-        default=[],
-        help="ROS 2 params file (also accepted without --ros-args); may repeat",
-    )
-    return parser
-
-
-def _spin(node: Any, rclpy: Any) -> int:
+def _spin(node: DeployPlanner) -> int:
     """Spin until shutdown, or (exit_when_finished) until every command is acknowledged."""
+    import rclpy
+
     while rclpy.ok():
         rclpy.spin_once(node, timeout_sec=0.1)
-        if node.options["exit_when_finished"] and node.coordinator.finished:
-            node._publish_status()
+        coordinator = node.coordinator
+        if node.options.exit_when_finished and coordinator is not None and coordinator.finished:
+            node.publish_diagnostics()
             node.wait_for_acks(5.0)  # reliable subscribers must have every command before we go
             break
     return 0
@@ -450,9 +784,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     return run_node(
         NODE_NAME,
         argv,
-        _plain_parser(),
-        lambda args: params_files_overrides(args.params_file, NODE_NAME),
-        make_planner_node,
+        params_parser(NODE_NAME, "Centralized deployment planner (parameters: docs/ros_interface.md)."),
+        PARAMETERS,
+        lambda values, strict: DeployPlanner(values, strict=strict),
         (ConfigError, *USER_ERRORS),
         _spin,
     )

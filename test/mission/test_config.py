@@ -7,10 +7,12 @@ import pytest
 from marsupial_deploy_ros.mission.config import (
     DEFAULT_ALGORITHM,
     PARAMETERS,
+    TUNABLE,
     PlannerConfig,
     config_from_parameters,
 )
 from marsupial_deploy_ros.mission.errors import MissionError
+from marsupial_deploy_ros.mission.parameters import Kind
 
 BASE = {
     "carrier_ids": ["c0", "c1"],
@@ -49,7 +51,9 @@ def test_parameters_table_is_complete_and_typed() -> None:
     ):
         assert required in names
     for p in PARAMETERS:
-        assert p.description and p.ros_type.startswith("PARAMETER_")
+        assert p.description and p.kind in Kind
+        assert p.check(p.default) == p.default
+    assert set(TUNABLE) == {"stage_timeout", "algorithm", "iterations", "time_budget", "exploration"}
     # The defaults alone describe no mission: carrier_ids is required.
     with pytest.raises(MissionError, match="parameter 'carrier_ids'"):
         config_from_parameters({p.name: p.default for p in PARAMETERS})

@@ -10,7 +10,12 @@ from rclpy.serialization import deserialize_message, serialize_message
 
 from marsupial_deploy_ros import recording as rec
 from marsupial_deploy_ros.mission.coordinator import CommandOut
-from marsupial_deploy_ros.planner_node import command_msg, command_record, point_in_from_msg, status_values
+from marsupial_deploy_ros.nodes.deploy_planner import (
+    command_msg,
+    command_record,
+    point_in_from_msg,
+    status_values,
+)
 from marsupial_deploy_ros.recording import DecisionPointRecord
 
 POINT = DecisionPointRecord(

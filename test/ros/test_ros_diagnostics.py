@@ -8,7 +8,8 @@ import math
 from marsupial_deploy_msgs.msg import DecisionPoint, DeployCommand
 from ros_helpers import spin_until
 
-from marsupial_deploy_ros.planner_node import MARKERS_TOPIC, make_planner_node, qos_commands, qos_points
+from marsupial_deploy_ros.nodes.common import latched_qos, qos_commands, qos_points
+from marsupial_deploy_ros.nodes.deploy_planner import DeployPlanner
 from marsupial_deploy_ros.recording import DecisionPointRecord, fill_point
 
 
@@ -18,7 +19,7 @@ def test_bad_points_reported_on_diagnostics(ros_context):
     from rclpy.node import Node
     from visualization_msgs.msg import MarkerArray
 
-    planner = make_planner_node(
+    planner = DeployPlanner(
         {
             "carrier_ids": ["a", "b"],
             "passengers": [1],
@@ -34,7 +35,7 @@ def test_bad_points_reported_on_diagnostics(ros_context):
     markers: list = []
     commands: list = []
     probe.create_subscription(DiagnosticArray, "/diagnostics", diagnostics.append, 100)
-    probe.create_subscription(MarkerArray, MARKERS_TOPIC, markers.append, 10)
+    probe.create_subscription(MarkerArray, "/deploy_planner/markers", markers.append, latched_qos())
     for c in ("a", "b"):
         probe.create_subscription(DeployCommand, f"/{c}/deploy_command", commands.append, qos_commands(3))
     pubs = {

@@ -8,19 +8,19 @@ import numpy as np
 import pytest
 from ros_helpers import deployments_of, evaluate_deployments, make_mission, spin_until
 
-from marsupial_deploy_ros.planner_node import make_planner_node
+from marsupial_deploy_ros.nodes.decision_point_replay import DecisionPointReplay
+from marsupial_deploy_ros.nodes.deploy_planner import DeployPlanner
 from marsupial_deploy_ros.recording import read_deploy_commands
-from marsupial_deploy_ros.replay_node import make_replay_node
 
 
 def run_in_process(ctx, mission, tmp_path, planner_params, replay_params=None, multi=False):
     """Spin both nodes until the replay is done; return (replay node, planner node)."""
     from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
 
-    planner = make_planner_node(
+    planner = DeployPlanner(
         {"scenario": str(mission["scenario"]), "stage_timeout": 20.0, **planner_params}, context=ctx
     )
-    replay = make_replay_node(
+    replay = DecisionPointReplay(
         {
             "bag": str(mission["bag"]),
             "output": str(tmp_path / "commands.mcap"),

@@ -8,18 +8,18 @@ from pathlib import Path
 import pytest
 
 from marsupial_deploy_ros.mission.errors import MissionError
-from marsupial_deploy_ros.planner_node import (
+from marsupial_deploy_ros.mission.parameters import ParameterError
+from marsupial_deploy_ros.nodes.carrier_simulator import PARAMETERS as SIM_PARAMETERS
+from marsupial_deploy_ros.nodes.carrier_simulator import SimulatorError, simulator_config
+from marsupial_deploy_ros.nodes.common import ConfigError, load_params_file
+from marsupial_deploy_ros.nodes.decision_point_replay import PARAMETERS as REPLAY_PARAMETERS
+from marsupial_deploy_ros.nodes.decision_point_replay import ReplayError, replay_config
+from marsupial_deploy_ros.nodes.deploy_planner import (
     NODE_PARAMETERS,
-    ConfigError,
-    load_params_file,
-    make_planner_node,
+    DeployPlanner,
     mission_config,
     split_parameters,
 )
-from marsupial_deploy_ros.replay_node import PARAMETERS as REPLAY_PARAMETERS
-from marsupial_deploy_ros.replay_node import ReplayError, replay_config
-from marsupial_deploy_ros.simulator_node import PARAMETERS as SIM_PARAMETERS
-from marsupial_deploy_ros.simulator_node import SimulatorError, simulator_config
 
 CONFIG = Path(__file__).resolve().parents[2] / "config"
 
@@ -31,14 +31,14 @@ def test_shipped_planner_config_is_valid():
     assert config.passengers == (3, 3, 3)
     assert config.num_stages == 10
     assert config.algorithm == params["algorithm"]
-    assert node == {p.name: params.get(p.name, p.default) for p in NODE_PARAMETERS}
+    assert vars(node) == {p.name: params.get(p.name, p.default) for p in NODE_PARAMETERS}
 
 
 def test_shipped_replay_and_simulator_configs_are_valid():
     replay = replay_config(load_params_file(CONFIG / "replay.yaml", "decision_point_replay"))
     assert replay.mode == "lockstep" and replay.bag.endswith("demo_synthetic.mcap")
     sim = simulator_config(load_params_file(CONFIG / "simulator.yaml", "carrier_simulator"))
-    assert sim["passengers"] == [3, 3, 3] and sim["carrier_ids"] == ["c0", "c1", "c2"]
+    assert sim.passengers == (3, 3, 3) and sim.carrier_ids == ("c0", "c1", "c2")
     # every documented parameter appears in the shipped file
     for path, node, names in (
         (CONFIG / "replay.yaml", "decision_point_replay", [p.name for p in REPLAY_PARAMETERS]),
@@ -80,10 +80,10 @@ def test_missing_params_file(tmp_path):
 
 def test_node_parameters_validated():
     mission, node = split_parameters({"carrier_ids": ["a"], "tick_period": 0.5})
-    assert mission == {"carrier_ids": ["a"]} and node["tick_period"] == 0.5
-    with pytest.raises(ConfigError, match="'tick_period'"):
+    assert mission == {"carrier_ids": ["a"]} and node.tick_period == 0.5
+    with pytest.raises(ParameterError, match="'tick_period'"):
         split_parameters({"tick_period": 0})
-    with pytest.raises(ConfigError, match="'exit_when_finished'"):
+    with pytest.raises(ParameterError, match="'exit_when_finished'"):
         split_parameters({"exit_when_finished": "yes"})
 
 
@@ -105,13 +105,13 @@ def test_bad_mission_parameters_name_the_parameter(params, name):
 def test_replay_config_errors():
     with pytest.raises(ReplayError, match="'bag'"):
         replay_config({})
-    with pytest.raises(ReplayError, match="'mode'"):
+    with pytest.raises(ParameterError, match="'mode'"):
         replay_config({"bag": "x.mcap", "mode": "fast"})
-    with pytest.raises(ReplayError, match="'rate'"):
+    with pytest.raises(ParameterError, match="'rate'"):
         replay_config({"bag": "x.mcap", "rate": -1.0})
-    with pytest.raises(ReplayError, match="'start_stage'"):
+    with pytest.raises(ParameterError, match="'start_stage'"):
         replay_config({"bag": "x.mcap", "start_stage": 1.5})
-    with pytest.raises(ReplayError, match="'bogus'"):
+    with pytest.raises(ParameterError, match="'bogus'"):
         replay_config({"bag": "x.mcap", "bogus": 1})
     assert replay_config({"bag": "x.mcap", "rate": 0}).rate == 0.0
 
@@ -121,7 +121,7 @@ def test_simulator_config_errors():
         simulator_config({"carrier_ids": []})
     with pytest.raises(SimulatorError, match="'passengers'"):
         simulator_config({"carrier_ids": ["a", "b"], "passengers": [1, 2, 3]})
-    with pytest.raises(SimulatorError, match="'lam'"):
+    with pytest.raises(ParameterError, match="'lam'"):
         simulator_config({"lam": -1.0})
 
 
@@ -131,7 +131,7 @@ def test_node_declares_every_parameter_from_ros_overrides(ros_context, tmp_path)
 
     from marsupial_deploy_ros.mission.config import PARAMETERS
 
-    node = make_planner_node(
+    node = DeployPlanner(
         None,
         context=ros_context,
         parameter_overrides=[
@@ -152,21 +152,18 @@ def test_node_declares_every_parameter_from_ros_overrides(ros_context, tmp_path)
         node.destroy_node()
 
 
-def test_node_rejects_unknown_override(ros_context):
-    from rclpy.parameter import Parameter
-
+def test_node_rejects_unknown_own_parameter(ros_context):
+    """A typo among the node's own parameters is an error naming it."""
     with pytest.raises(MissionError, match="num_stage"):
-        make_planner_node(
-            {"carrier_ids": ["a"], "passengers": [1]},
-            context=ros_context,
-            parameter_overrides=[Parameter("num_stage", value=3)],
-        )
+        DeployPlanner({"carrier_ids": ["a"], "passengers": [1], "num_stage": 3}, context=ros_context)
 
 
-def test_docs_list_every_parameter():
-    """README.md has a table row for every parameter of every node."""
-    from marsupial_deploy_ros.mission.config import PARAMETERS
+def test_docs_parameter_tables_are_current():
+    """docs/ros_interface.md holds the tables the schema writes (parameter_docs regenerates them)."""
+    from marsupial_deploy_ros.nodes.parameter_docs import DOC, main, render
 
-    doc = (Path(__file__).resolve().parents[2] / "README.md").read_text()
-    for p in (*PARAMETERS, *NODE_PARAMETERS, *REPLAY_PARAMETERS, *SIM_PARAMETERS):
-        assert f"| `{p.name}` |" in doc, p.name
+    text = DOC.read_text()
+    assert render(text) == text, "run python -m marsupial_deploy_ros.nodes.parameter_docs"
+    assert main(["--check"]) == 0
+    for p in (*NODE_PARAMETERS, *REPLAY_PARAMETERS, *SIM_PARAMETERS):
+        assert f"| `{p.name}` |" in text, p.name

@@ -6,13 +6,9 @@ from __future__ import annotations
 import numpy as np
 from ros_helpers import spin_until
 
-from marsupial_deploy_ros.planner_node import make_planner_node
-from marsupial_deploy_ros.simulator_node import (
-    PoissonWorld,
-    _make_node_class,
-    carrier_paths,
-    simulate_mission,
-)
+from marsupial_deploy_ros.mission.world import PoissonWorld, carrier_paths, simulate_mission
+from marsupial_deploy_ros.nodes.carrier_simulator import CarrierSimulator
+from marsupial_deploy_ros.nodes.deploy_planner import DeployPlanner
 
 
 def test_world_counts_features_in_disk():
@@ -45,7 +41,7 @@ def test_live_mission_with_planner(ros_context):
     from rclpy.executors import SingleThreadedExecutor
 
     ids = ["s0", "s1"]
-    sim = _make_node_class()(
+    sim = CarrierSimulator(
         {
             "carrier_ids": ids,
             "passengers": [2, 1],
@@ -56,7 +52,7 @@ def test_live_mission_with_planner(ros_context):
         },
         context=ros_context,
     )
-    planner = make_planner_node(
+    planner = DeployPlanner(
         {
             "carrier_ids": ids,
             "passengers": [2, 1],
