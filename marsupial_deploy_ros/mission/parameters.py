@@ -46,9 +46,9 @@ def _short(value: object) -> str:
 
 @dataclass(frozen=True)
 class ParameterSpec:
-    """One parameter: name, default, kind, description. `minimum`/`maximum` bound numbers (inclusive unless `exclusive_minimum`);
-    `choices` closes a string; `tunable` parameters may change while the node runs, the others
-    are read-only once declared."""
+    """One parameter: name, default, kind, description. `minimum`/`maximum` bound numbers
+    (inclusive unless `exclusive_minimum`); `choices` closes a string; `tunable` parameters may
+    change while the node runs, the others are read-only once declared."""
 
     name: str
     default: Value
