@@ -345,6 +345,13 @@ class DecisionPointReplay(Node):
         waited = now - self._phase_start
         if missing and waited < self.config.wait_for_subscribers:
             return
+        clock_pub = self._clock_pub
+        if (
+            clock_pub is not None
+            and clock_pub.get_subscription_count() == 0
+            and waited < min(1.0, self.config.wait_for_subscribers)
+        ):
+            return  # a moment for use_sim_time nodes' /clock subscriptions to be matched too
         if missing and self.config.wait_for_subscribers > 0:
             self.get_logger().warning(
                 f"no subscriber on {', '.join(self._pubs[c].topic_name for c in missing)} after "
@@ -418,13 +425,16 @@ class DecisionPointReplay(Node):
         self._set_phase("drain", now)
 
     def _tick_clock(self, now: float, force: bool = False) -> None:
-        """/clock at clock_frequency (and before every point), once playback started."""
-        if self._clock_pub is None or self._clock_origin is None:
+        """/clock at clock_frequency and before every point: held at the first point's stamp until
+        playback starts, then the played clock."""
+        if self._clock_pub is None:
             return
         if not force and now - self._last_clock < 1.0 / self.config.clock_frequency:
             return
         self._last_clock = now
-        self._clock_pub.publish(ClockMsg(clock=_time_msg(self._playback.now_ns(now))))
+        started = self._clock_origin is not None
+        stamp = self._playback.now_ns(now) if started else self.plan.points[0].stamp_ns
+        self._clock_pub.publish(ClockMsg(clock=_time_msg(stamp)))
 
     def _drain(self, now: float) -> None:
         missing = self.expected - set(self.received)
