@@ -118,3 +118,48 @@ def test_replay_missing_bag_parameter(ros_env):
     res = _run([*node_command("decision_point_replay")], ros_env)
     assert res.returncode == 2 and "parameter 'bag'" in res.stderr, res.stderr
     _no_traceback(res.stderr)
+
+
+def test_shared_params_file_with_wildcard_section(ros_env, tmp_path):
+    """One nav2-style params file for both nodes: `/**` names another node's parameter (a warning),
+    each node's section holds its own; the mission runs. A typo in a node's own section: exit 2."""
+    mission = make_mission(tmp_path)
+    output = tmp_path / "commands.mcap"
+    shared = {
+        "/**": {"ros__parameters": {"use_sim_time": False, "robot_radius": 0.4}},
+        "deploy_planner": {
+            "ros__parameters": {
+                "scenario": str(mission["scenario"]),
+                "algorithm": "ssap",
+                "exit_when_finished": True,
+            }
+        },
+        "decision_point_replay": {"ros__parameters": {"bag": str(mission["bag"]), "output": str(output)}},
+    }
+    params = tmp_path / "fleet.yaml"
+    params.write_text(yaml.safe_dump(shared))
+    args = ["--ros-args", "--params-file", str(params)]
+    with open(tmp_path / "planner.log", "w") as log:
+        planner = subprocess.Popen(
+            [*node_command("deploy_planner"), *args], env=ros_env, stdout=log, stderr=log
+        )
+    try:
+        replay = _run([*node_command("decision_point_replay"), *args], ros_env, timeout=120)
+        assert replay.returncode == 0, replay.stdout + replay.stderr
+        assert planner.wait(timeout=60) == 0
+    finally:
+        if planner.poll() is None:
+            planner.kill()
+            planner.wait()
+    planner_text = (tmp_path / "planner.log").read_text()
+    assert "robot_radius" in planner_text and "robot_radius" in replay.stderr  # one warning each
+    dep = deployments_of(read_deploy_commands(output), mission["carriers"], mission["stages"])
+    np.testing.assert_array_equal(dep, evaluate_deployments(mission["scenario"], "ssap", 0, tmp_path))
+
+    shared["deploy_planner"]["ros__parameters"]["num_stagez"] = 6
+    params.write_text(yaml.safe_dump(shared))
+    res = _run([*node_command("deploy_planner"), *args], ros_env)
+    assert res.returncode == 2, res.stderr
+    _no_traceback(res.stderr)
+    lines = [line for line in res.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and "parameter 'num_stagez'" in lines[0], res.stderr
