@@ -82,6 +82,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         Kind.INTEGER,
         "planner iterations per decision (0 = planner default)",
         minimum=0,
+        maximum=10_000_000,
         tunable=True,
     ),
     ParameterSpec(
@@ -90,6 +91,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         Kind.DOUBLE,
         "planner time budget per decision in seconds (0 = none)",
         minimum=0.0,
+        maximum=3600.0,
         tunable=True,
     ),
     ParameterSpec(
@@ -98,6 +100,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         Kind.DOUBLE,
         "MCTS exploration constant (0 = planner default)",
         minimum=0.0,
+        maximum=1e6,
         tunable=True,
     ),
     ParameterSpec(
@@ -127,9 +130,12 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         "count invalid",
         minimum=0.0,
         exclusive_minimum=True,
+        maximum=1e6,
         tunable=True,
     ),
-    ParameterSpec("seed", 0, Kind.INTEGER, "planner random seed (same as evaluate --seed)", minimum=0),
+    ParameterSpec(
+        "seed", 0, Kind.INTEGER, "planner random seed (same as evaluate --seed)", minimum=0, maximum=2**63 - 1
+    ),
     ParameterSpec("journal", "", Kind.STRING, "append-only journal file for restart recovery (empty = none)"),
 )
 
