@@ -290,6 +290,41 @@ def clear_markers(frame_id: str) -> Marker:
     return m
 
 
+def report_entry(report: Report, previous: DiagnosticStatus | None) -> DiagnosticStatus:
+    """The status entry of one (field, carrier): the latest report's level and line, and how
+    many reports it has had."""
+    count = 1 if previous is None else int(previous.values[1].value) + 1
+    return DiagnosticStatus(
+        level=_LEVELS.get(report.level, DiagnosticStatus.WARN),
+        name=f"{NODE_NAME}: {report.field}",
+        message=report.line(),
+        hardware_id=report.carrier_id,
+        values=[KeyValue(key="field", value=report.field), KeyValue(key="count", value=str(count))],
+    )
+
+
+def mission_entry(
+    coordinator: Coordinator | None, lifecycle_state: str, mission: int, error: Exception | None
+) -> DiagnosticStatus:
+    """The ``deploy_planner: mission`` entry: lifecycle state, stage, lost carriers, counters."""
+    s = DiagnosticStatus(name=f"{NODE_NAME}: mission", hardware_id=NODE_NAME)
+    if coordinator is None:
+        s.level = DiagnosticStatus.WARN if error else DiagnosticStatus.OK
+        s.message = lifecycle_state + (f"; configure failed: {error}" if error else "")
+        return s
+    status = coordinator.status()
+    lost = [c for c, info in status["carriers"].items() if info["lost"]]
+    s.level = DiagnosticStatus.WARN if lost else DiagnosticStatus.OK
+    done = "finished" if status["finished"] else f"stage {status['stage']}/{status['num_stages']}"
+    s.message = f"{lifecycle_state}, {done}" + (f"; lost: {', '.join(lost)}" if lost else "")
+    s.values = [
+        KeyValue(key="lifecycle_state", value=lifecycle_state),
+        KeyValue(key="mission", value=str(mission)),
+        *(KeyValue(key=k, value=v) for k, v in status_values(status)),
+    ]
+    return s
+
+
 # --------------------------------------------------------------------------- the node
 
 
@@ -318,7 +353,7 @@ class DeployPlanner(LifecycleNode):
         self._active = False
         self._buffer: list[PointIn] = []
         self._points: dict[tuple[str, int], SeenPoint] = {}
-        self._markers_list: list[Marker] = []
+        self._marker_history: dict[tuple[str, int], Marker] = {}  # (ns, id) -> latest marker
         self._command_pubs: dict[str, Publisher] = {}
         self._point_subs: list[Subscription] = []
         self._entries: dict[tuple[str, str], DiagnosticStatus] = {}
@@ -441,7 +476,7 @@ class DeployPlanner(LifecycleNode):
                 target = journal.rotate(self.config.journal)
                 kept = f"; journal kept as {target}" if target else ""
         self.coordinator = None
-        self._buffer, self._points, self._markers_list = [], {}, []
+        self._buffer, self._points, self._marker_history = [], {}, {}
         self.published = []
         self.finished_logged = False
         self._markers.publish(MarkerArray(markers=[clear_markers(self.options.frame_id)]))
@@ -641,36 +676,9 @@ class DeployPlanner(LifecycleNode):
             else:
                 log.warning(line)
             key = (report.field, report.carrier_id)
-            entry = self._entries.get(key)
-            count = 1 if entry is None else int(entry.values[1].value) + 1
-            status = DiagnosticStatus(
-                level=_LEVELS.get(report.level, DiagnosticStatus.WARN),
-                name=f"{NODE_NAME}: {report.field}",
-                message=line,
-                hardware_id=report.carrier_id,
-                values=[KeyValue(key="field", value=report.field), KeyValue(key="count", value=str(count))],
-            )
-            self._entries[key] = status
+            self._entries[key] = status = report_entry(report, self._entries.get(key))
             array.status.append(status)
         self._diagnostics.publish(array)
-
-    def _mission_entry(self) -> DiagnosticStatus:
-        s = DiagnosticStatus(name=f"{NODE_NAME}: mission", hardware_id=NODE_NAME)
-        if self.coordinator is None:
-            s.level = DiagnosticStatus.WARN if self.error else DiagnosticStatus.OK
-            s.message = self.lifecycle_state + (f"; configure failed: {self.error}" if self.error else "")
-            return s
-        status = self.coordinator.status()
-        lost = [c for c, info in status["carriers"].items() if info["lost"]]
-        s.level = DiagnosticStatus.WARN if lost else DiagnosticStatus.OK
-        done = "finished" if status["finished"] else f"stage {status['stage']}/{status['num_stages']}"
-        s.message = f"{self.lifecycle_state}, {done}" + (f"; lost: {', '.join(lost)}" if lost else "")
-        s.values = [
-            KeyValue(key="lifecycle_state", value=self.lifecycle_state),
-            KeyValue(key="mission", value=str(self.mission)),
-            *(KeyValue(key=k, value=v) for k, v in status_values(status)),
-        ]
-        return s
 
     def publish_diagnostics(self) -> None:
         """The mission entry and every report entry so far (diagnostic_updater style)."""
@@ -678,7 +686,8 @@ class DeployPlanner(LifecycleNode):
             self._flush_reports()
             array = DiagnosticArray()
             array.header.stamp = self.get_clock().now().to_msg()
-            array.status = [self._mission_entry(), *self._entries.values()]
+            entry = mission_entry(self.coordinator, self.lifecycle_state, self.mission, self.error)
+            array.status = [entry, *self._entries.values()]
             self._diagnostics.publish(array)
         except Exception as exc:
             self.get_logger().error(f"diagnostics failed: {exc!r}")
@@ -710,9 +719,8 @@ class DeployPlanner(LifecycleNode):
                 index[cid], cid, stage, n, point, bool(deployed[index[cid], stage]), self.options.frame_id
             ):
                 m.header.stamp = stamp
-                self._markers_list = [x for x in self._markers_list if (x.ns, x.id) != (m.ns, m.id)]
-                self._markers_list.append(m)
-        self._markers.publish(MarkerArray(markers=list(self._markers_list)))
+                self._marker_history[(m.ns, m.id)] = m
+        self._markers.publish(MarkerArray(markers=list(self._marker_history.values())))
 
     def wait_for_acks(self, timeout: float) -> bool:
         """Block until every subscriber acknowledged every command (or `timeout` wall seconds)."""

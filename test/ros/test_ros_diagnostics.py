@@ -78,6 +78,16 @@ def test_bad_points_reported_on_diagnostics(ros_context):
         ns = {m.ns for arr in markers for m in arr.markers}
         assert "decision_points" in ns
         assert planner.coordinator.stage == 1
+        # diagnostic_updater habit: each period's array repeats every entry, not only the mission's
+        diagnostics.clear()
+        wanted = {"deploy_planner: mission", "deploy_planner: value", "deploy_planner: carrier_id"}
+        assert spin_until(ex, lambda: any(wanted <= {s.name for s in arr.status} for arr in diagnostics), 5)
+        periodic = next(arr for arr in diagnostics if wanted <= {s.name for s in arr.status})
+        value_entry = next(s for s in periodic.status if s.name == "deploy_planner: value")
+        assert (
+            value_entry.level == value_entry.WARN
+            and dict((v.key, v.value) for v in value_entry.values)["count"] == "1"
+        )
     finally:
         ex.shutdown()
         probe.destroy_node()
