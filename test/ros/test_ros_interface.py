@@ -425,3 +425,25 @@ def test_shipped_planner_yaml_has_autostart(tmp_path):
 
     params = load_params_file(Path(__file__).resolve().parents[2] / "config" / "planner.yaml")
     assert params["autostart"] is True
+
+
+def test_bad_configuration_fails_the_configure_transition(ros_context):
+    """autostart false: a bad parameter makes configure fail (state stays unconfigured) with the
+    one-line reason; autostart true raises it (the console script prints it and exits 2)."""
+    from rclpy.lifecycle import TransitionCallbackReturn
+
+    from marsupial_deploy_ros.mission.errors import MissionError
+    from marsupial_deploy_ros.nodes.deploy_planner import mission_entry
+
+    bad = mission_params(passengers=[5], autostart=False)
+    planner = DeployPlanner(bad, context=ros_context)
+    try:
+        assert planner.trigger_configure() == TransitionCallbackReturn.FAILURE
+        assert planner.lifecycle_state == "unconfigured" and planner.coordinator is None
+        assert "parameter 'passengers'" in str(planner.error)
+        entry = mission_entry(planner.coordinator, planner.lifecycle_state, planner.mission, planner.error)
+        assert entry.level == entry.WARN and "parameter 'passengers'" in entry.message
+    finally:
+        planner.destroy_node()
+    with pytest.raises(MissionError, match="parameter 'passengers'"):
+        DeployPlanner(mission_params(passengers=[5]), context=ros_context)
