@@ -360,6 +360,7 @@ class DeployPlanner(LifecycleNode):
         self._last_status: MissionStatus | None = None
         self._recovered = False
         self._starting = False
+        self._said_full = False
         self._diagnostics = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 100)
         self._status_pub = self.create_publisher(MissionStatus, STATUS_TOPIC, latched_qos())
         self._markers = self.create_publisher(MarkerArray, MARKERS_TOPIC, latched_qos())
@@ -596,9 +597,20 @@ class DeployPlanner(LifecycleNode):
             if self._active:
                 self._take(point)
             else:
-                self._buffer.append(point)
+                self._keep(point)
         except Exception as exc:  # never crash on a message; say what happened
             self.get_logger().error(f"decision point from {topic_carrier!r} not handled: {exc!r}")
+
+    def _keep(self, point: PointIn) -> None:
+        """Inactive: keep the point for activation (at most a few missions' worth; the oldest go)."""
+        assert self.config is not None
+        limit = max(1000, 4 * len(self.config.carrier_ids) * self.config.num_stages)
+        if len(self._buffer) >= limit:
+            del self._buffer[0]
+            if not self._said_full:
+                self._said_full = True
+                self.get_logger().warning(f"inactive: more than {limit} points kept; dropping the oldest")
+        self._buffer.append(point)
 
     def _take(self, point: PointIn) -> None:
         assert self.coordinator is not None
