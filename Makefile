@@ -85,3 +85,17 @@ freeze: $(STAMPS)/deps
 clean:
 	rm -rf build install log out .pytest_cache .ruff_cache .hypothesis
 	rm -f $(STAMPS)/msgs $(STAMPS)/package
+
+# Mutation score of the core modules against their own tests (cosmic-ray; slow, not part of `make test`
+# or CI). tools/mutation/modules.toml maps each module to its tests; docs/mutation.md has the scores.
+#   make mutation                          every module of the config, a seeded sample of mutants each
+#   make mutation MODULES="ssap exact"     some modules;  SAMPLE=0 runs every mutant (hours)
+.PHONY: mutation
+MODULES ?=
+SAMPLE ?=
+mutation: $(STAMPS)/mutation-deps
+	nice -n 10 $(PY) tools/mutation/run.py $(foreach m,$(MODULES),--module $(m)) $(if $(SAMPLE),--sample $(SAMPLE))
+
+$(STAMPS)/mutation-deps: requirements/mutation.txt $(STAMPS)/package
+	$(PY) -m pip install --disable-pip-version-check -q -r requirements/mutation.txt -c requirements/constraints.txt
+	touch $@

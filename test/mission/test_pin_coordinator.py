@@ -1,0 +1,165 @@
+"""Coordinator pinned by what it commands: every carrier's deploy flag, threshold and expected reward
+against an independent optimal-stopping program, the stage timer when a later stage is buffered, and
+conflicts from positions recovered from the journal."""
+
+from __future__ import annotations
+
+import math
+from functools import cache
+
+import numpy as np
+import pytest
+from mission_helpers import feed_stage, make_config, point
+
+from marsupial_deploy_ros.mission.coordinator import Coordinator
+from marsupial_deploy_ros.planning.priors import poisson
+
+
+@cache
+def stopping(n: int, r: int) -> tuple[float, float]:
+    """(threshold, optimal value) of one carrier with n Poisson(4) stages left and r passengers, by a DP."""
+    vals, probs = poisson(4.0).support()
+
+    @cache
+    def value(k: int, rr: int) -> float:
+        if k == 0 or rr == 0:
+            return 0.0
+        if rr >= k:
+            return float(vals @ probs) + value(k - 1, rr - 1)
+        keep, take = value(k - 1, rr), value(k - 1, rr - 1)
+        return float(np.maximum(vals + take, keep) @ probs)
+
+    if r == 0:
+        return math.inf, 0.0
+    threshold = -math.inf if r >= n else value(n - 1, r) - value(n - 1, r - 1)
+    return threshold, value(n, r)
+
+
+OBS = np.array(
+    [
+        [3.0, 9.0, 2.0, np.nan, 7.0, 1.0],
+        [6.0, 1.0, np.nan, 8.0, 2.0, 5.0],
+        [0.0, 5.0, 11.0, 4.0, 3.0, 2.0],
+    ]
+)
+
+
+@pytest.mark.parametrize("algorithm", ["ssap", "ssap_conflict", "rollout_ssap"])
+def test_every_command_carries_its_carriers_decision_threshold_and_value(algorithm) -> None:
+    coord = Coordinator(make_config(algorithm=algorithm))  # passengers 1, 2, 2; Poisson(4); 6 stages
+    remaining = [1, 2, 2]
+    for j in range(6):
+        commands = feed_stage(coord, j, OBS[:, j], now=float(j))
+        assert [c.carrier_id for c in commands] == ["c0", "c1", "c2"]
+        for c, cmd in enumerate(commands):
+            x = OBS[c, j]
+            valid_now = not np.isnan(x)
+            n = int(valid_now) + 5 - j  # later stages: the schedule (all valid) is all it knows
+            threshold, value = stopping(n, remaining[c])
+            want = valid_now and remaining[c] > 0 and (remaining[c] >= n or x > threshold)
+            assert cmd.stage == j and cmd.deploy == want, (j, c)
+            assert cmd.threshold == pytest.approx(threshold), (j, c)
+            if algorithm == "ssap":
+                assert cmd.expected_reward == pytest.approx(value), (j, c)
+            assert cmd.algorithm == algorithm
+            assert (math.isnan(cmd.value) and not valid_now) or cmd.value == x
+            remaining[c] -= int(want)
+    assert coord.finished and coord.remaining.tolist() == [0, 0, 0]
+    assert coord.deployments.sum(axis=1).tolist() == [1, 2, 2]
+
+
+def test_the_stage_timer_restarts_when_a_later_stage_is_already_buffered() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=3))
+    assert coord.on_point(point("c0", 0, 1.0), 0.0) == []
+    assert coord.on_point(point("c0", 1, 1.0), 0.1) == []  # stage 1 is buffered
+    out = coord.on_point(point("c1", 0, 1.0), 0.5)  # stage 0 decided at t = 0.5
+    assert [c.stage for c in out] == [0, 0]
+    # the timer of stage 1 starts when stage 0 is decided (0.5), not at the first point (0.0)
+    assert coord.on_tick(1.2) == []
+    assert coord.stage == 1
+    out = coord.on_tick(1.6)
+    assert [(c.carrier_id, c.stage) for c in out] == [("c0", 1), ("c1", 1)]
+    assert math.isnan(out[1].value) and not out[1].deploy  # the missing carrier counts invalid
+    assert coord.counters["timeouts"] == 1
+    # nothing buffered for stage 2: no timer until its first point
+    assert coord.on_tick(100.0) == []
+    assert coord.stage == 2
+
+
+def test_no_timer_runs_once_every_buffered_stage_is_decided() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=3))
+    coord.on_point(point("c0", 0, 1.0), 0.0)
+    coord.on_point(point("c1", 0, 1.0), 0.2)
+    assert coord.on_tick(50.0) == []
+    assert coord.stage == 1
+    assert coord.on_point(point("c1", 1, 1.0), 60.0) == []
+    assert coord.on_tick(60.9) == []
+    out = coord.on_tick(61.0)  # exactly stage_timeout after the first point of stage 1
+    assert [c.stage for c in out] == [1, 1]
+
+
+def radius_config(**changes):
+    params = {
+        "carrier_ids": ["c0", "c1"],
+        "passengers": [1, 1],
+        "num_stages": 3,
+        "algorithm": "ssap_conflict",
+        "conflict_radius": 2.0,
+    }
+    params.update(changes)
+    return make_config(**params)
+
+
+def run_stage(coord, j, points):
+    out = []
+    for cid, value, pos in points:
+        out.extend(coord.on_point(point(cid, j, value, position=pos), float(j)))
+    return out
+
+
+STAGE0 = [("c0", 50.0, (0.0, 0.0, 0.0)), ("c1", 0.0, (100.0, 0.0, 0.0))]
+# c1 at stage 1 is 1 m from c0's stage-0 deployment: 7 / (1 + 1) = 3.5 < E[Poisson(4)] = 4 waits;
+# without that conflict 7 > 4 would deploy.
+STAGE1 = [("c0", 1.0, (50.0, 0.0, 0.0)), ("c1", 7.0, (1.0, 0.0, 0.0))]
+
+
+def test_a_conflict_with_a_past_deployment_changes_the_decision() -> None:
+    coord = Coordinator(radius_config())
+    assert [c.deploy for c in run_stage(coord, 0, STAGE0)] == [True, False]
+    assert [c.deploy for c in run_stage(coord, 1, STAGE1)] == [False, False]
+    far = Coordinator(radius_config())
+    run_stage(far, 0, STAGE0)
+    moved = [STAGE1[0], ("c1", 7.0, (9.0, 0.0, 0.0))]
+    assert [c.deploy for c in run_stage(far, 1, moved)] == [False, True]
+
+
+def test_positions_are_restored_from_the_journal(tmp_path) -> None:
+    path = str(tmp_path / "journal.jsonl")
+    first = Coordinator(radius_config(), journal_path=path)
+    run_stage(first, 0, STAGE0)
+    first.close()
+    second = Coordinator(radius_config(), journal_path=path)
+    assert second.stage == 1
+    # the recovered stage-0 deployment still conflicts with c1's stage-1 point
+    assert [c.deploy for c in run_stage(second, 1, STAGE1)] == [False, False]
+    out = run_stage(second, 2, [("c0", 1.0, (80.0, 0.0, 0.0)), ("c1", 0.0, (90.0, 0.0, 0.0))])
+    assert [c.deploy for c in out] == [False, True]  # c1 forced at its last stage
+    second.close()
+
+
+def test_recovered_observations_and_validity_feed_later_decisions(tmp_path) -> None:
+    # ssap_conflict's stage-1 test divides by the conflicts with recovered deployments only; a carrier
+    # invalid at a recovered stage stays invalid there (its stage counts as used).
+    path = str(tmp_path / "journal.jsonl")
+    first = Coordinator(radius_config(), journal_path=path)
+    first.on_point(point("c0", 0, 50.0, position=(0.0, 0.0, 0.0)), 0.0)
+    first.on_point(point("c1", 0, 0.0, valid=False, position=(0.0, 0.0, 0.0)), 0.0)
+    first.close()
+    second = Coordinator(radius_config(), journal_path=path)
+    status = second.status()
+    assert status["carriers"]["c0"]["deployed_stages"] == [0]
+    assert status["carriers"]["c0"]["remaining"] == 0 and status["carriers"]["c1"]["remaining"] == 1
+    assert second.command("c1", 0).deploy is False and math.isnan(second.command("c1", 0).value)
+    assert second.command("c0", 0).value == 50.0
+    out = run_stage(second, 1, STAGE1)
+    assert [c.deploy for c in out] == [False, False]

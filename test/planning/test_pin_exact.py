@@ -1,0 +1,122 @@
+"""exact pinned against a brute-force expectimax over whole histories: its decisions and estimates at
+every stage, its solver cache across problems and schedules, and its chunked stage value."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pin_helpers import BayesOptimum
+
+from marsupial_deploy_ros.planning.conflicts import Conflicts
+from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.evaluation import run_trial, sample_trials, stage_state
+from marsupial_deploy_ros.planning.exact import exact_value, solver_for
+from marsupial_deploy_ros.planning.planner import make_planner
+from marsupial_deploy_ros.planning.priors import pmf
+from marsupial_deploy_ros.planning.problem import Problem
+
+
+def instance(seed, prior=None, valid=None, carriers=2, stages=4, passengers=2):
+    rng = np.random.default_rng(seed)
+    overlaps = []
+    for _ in range(3):
+        cs = rng.choice(carriers, 2, replace=False)
+        overlaps.append([[int(c), int(rng.integers(stages))] for c in cs])
+    prior = prior or pmf([0, 2, 5], [0.3, 0.4, 0.3])
+    conflicts = Conflicts.from_overlaps(overlaps, carriers, stages)
+    return Problem.stationary(carriers, passengers, stages, prior, conflicts, valid=valid)
+
+
+def history(dep, obs, stages):
+    return tuple(sorted((int(c * stages + s), float(obs[c, s])) for c, s in np.argwhere(dep)))
+
+
+def check_trial(prob, planner, obs, bayes):
+    """Every decision of ``planner`` is a Bayes-optimal action; its first estimate is that action's value."""
+    dep = np.zeros(obs.shape, dtype=bool)
+    n = prob.stages
+    for j in range(n):
+        state = stage_state(prob, obs, dep, j)
+        act = np.asarray(planner.decide(prob, state), dtype=bool)
+        x = {c: float(obs[c, j]) for c in range(prob.n_carriers) if state.valid[c, j]}
+        q = bayes.q(j, tuple(int(r) for r in state.remaining), history(dep, obs, n), x)
+        chosen = tuple(int(c) for c in np.flatnonzero(act))
+        assert chosen in q, (j, chosen)
+        assert q[chosen] == pytest.approx(max(q.values()), abs=1e-9), j
+        if j == 0:  # later estimates leave out the rewards already settled
+            assert planner.last_info["expected_reward"] == pytest.approx(q[chosen], abs=1e-9)
+        dep[:, j] = act
+    return dep
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_every_decision_is_bayes_optimal(seed):
+    prob = instance(seed)
+    bayes = BayesOptimum(prob)
+    assert exact_value(prob) == pytest.approx(bayes.initial_value(), abs=1e-9)
+    for t, obs in enumerate(sample_trials(prob, 3, seed=seed)):
+        check_trial(prob, make_planner("exact", seed=t), obs, bayes)
+
+
+def test_schedule_gaps_and_a_stalled_carrier():
+    valid = np.ones((2, 4), dtype=bool)
+    valid[0, 0] = False
+    prob = instance(5, valid=valid)
+    obs = sample_trials(prob, 1, seed=2)[0]
+    obs[1, 1] = np.nan  # carrier 1 is not valid at stage 1 after all (not in the schedule)
+    planner = make_planner("exact")
+    res = run_trial(prob, planner, obs)
+    assert not res.deployments[0, 0] and not res.deployments[1, 1]
+    assert res.deployments.sum(axis=1).tolist() == [2, 2]
+    # Against the brute force on the schedule the planner saw from stage 1 on.
+    seen_valid = valid.copy()
+    seen_valid[1, 1] = False
+    seen = Problem(prob.carriers, prob.passengers, 4, prob.priors, prob.conflicts, seen_valid)
+    assert exact_value(seen) == pytest.approx(BayesOptimum(seen).initial_value(), abs=1e-9)
+
+
+def test_solver_cache_never_mixes_problems_or_schedules():
+    # Same shape and schedule, different priors and conflicts: the second problem's decisions must be
+    # its own optimum, not the first one's memo.
+    first = instance(1, prior=pmf([0, 2, 5], [0.3, 0.4, 0.3]))
+    second = instance(2, prior=pmf([1, 4, 6], [0.5, 0.25, 0.25]))
+    run_trial(first, make_planner("exact"), sample_trials(first, 1, seed=0)[0])
+    bayes = BayesOptimum(second)
+    for t, obs in enumerate(sample_trials(second, 2, seed=4)):
+        check_trial(second, make_planner("exact", seed=t), obs, bayes)
+    # A different schedule of the same problem object gets its own solver too.
+    gap = first.valid.copy()
+    gap[0, 2] = False
+    other = Problem(first.carriers, first.passengers, 4, first.priors, first.conflicts, gap)
+    obs = sample_trials(other, 1, seed=3)[0]
+    check_trial(other, make_planner("exact"), obs, BayesOptimum(other))
+
+
+def test_max_support_truncates_to_the_most_probable_values():
+    wide = pmf([0, 1, 3, 6, 9], [0.1, 0.3, 0.35, 0.2, 0.05])
+    prob = instance(3, prior=wide)
+    top3 = pmf([1, 3, 6], np.array([0.3, 0.35, 0.2]) / 0.85)
+    truncated = instance(3, prior=top3)
+    want = BayesOptimum(truncated).initial_value()
+    assert exact_value(prob, max_support=3) == pytest.approx(want, abs=1e-9)
+    assert exact_value(prob) == pytest.approx(BayesOptimum(prob).initial_value(), abs=1e-9)
+    obs = sample_trials(truncated, 1, seed=1)[0]
+    check_trial(prob, make_planner("exact", max_support=3), obs, BayesOptimum(truncated))
+    with pytest.raises(PlanningError, match="value outside the exact solver's prior support"):
+        run_trial(prob, make_planner("exact", max_support=3), np.full((2, 4), 9.0))
+
+
+def test_chunked_stage_values_equal_the_unchunked_ones():
+    prob = instance(4, carriers=3, stages=3, passengers=1)
+    whole = solver_for(prob)
+    chunked = solver_for(prob)
+    chunked.max_cells = 1  # chunk over every observation axis
+    assert chunked.initial_value() == pytest.approx(whole.initial_value(), abs=1e-12)
+    assert whole.initial_value() == pytest.approx(BayesOptimum(prob).initial_value(), abs=1e-9)
+    for key, value in whole._memo.items():
+        np.testing.assert_allclose(chunked.value(*key), value, atol=1e-12)
+
+
+def test_unknown_option_is_refused():
+    with pytest.raises(PlanningError, match=r"^depth: unknown option for exact \(known: max_support\)$"):
+        make_planner("exact", depth=3)

@@ -1,0 +1,284 @@
+"""rollout_ssap, lookahead_ssap and ssap_conflict pinned by their decisions and estimates: hand-built
+instances with closed-form values, deterministic futures, brute-force Bayes optima, and equality with
+optimal single-carrier stopping where nothing couples the carriers."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from pin_helpers import BayesOptimum, single_carrier_decisions, single_carrier_dp
+
+from marsupial_deploy_ros.planning.conflicts import Conflicts
+from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.evaluation import run_trial, sample_trials, stage_state
+from marsupial_deploy_ros.planning.planner import make_planner
+from marsupial_deploy_ros.planning.priors import normal, pmf
+from marsupial_deploy_ros.planning.problem import Problem
+
+COIN = pmf([0, 1], [0.5, 0.5])
+FIRST = pmf([9, 10], [0.5, 0.5])
+ROLLOUTS = ("rollout_ssap", "lookahead_ssap")
+
+
+def two_carrier_clash(prior=COIN, stages=3, first=FIRST):
+    """Two carriers, one passenger each, their stage-0 points overlap; nothing else conflicts.
+
+    Stage 0 has the prior ``first`` (the 9 and 10 observed there are in its support), later stages ``prior``.
+    """
+    conflicts = Conflicts.from_overlaps([[[0, 0], [1, 0]]], 2, stages)
+    row = ((first or prior), *([prior] * (stages - 1)))
+    return Problem(("0", "1"), np.array([1, 1]), stages, (row, row), conflicts)
+
+
+def first_state(problem, values):
+    obs = np.full((problem.n_carriers, problem.stages), np.nan)
+    obs[:, 0] = values
+    return stage_state(problem, obs, np.zeros(obs.shape, dtype=bool), 0)
+
+
+# -- the best first action on a hand-built conflict ------------------------------------------------------
+
+
+def test_clash_bayes_values_by_closed_form():
+    # One passenger over the two coin stages after the clash: deploy a 1 at stage 1, else take stage 2.
+    wait = 0.5 * 1 + 0.5 * 0.5
+    q = BayesOptimum(two_carrier_clash()).q(0, (1, 1), (), {0: 10.0, 1: 9.0})
+    assert q == pytest.approx({(0,): 10 + wait, (1,): 9 + wait, (0, 1): 9.5, (): 2 * wait})
+
+
+@pytest.mark.parametrize("algorithm", [*ROLLOUTS, "exact", "mcts_ssap"])
+def test_the_best_first_action_is_taken(algorithm):
+    prob = two_carrier_clash()
+    planner = make_planner(algorithm, seed=3, iterations=256)
+    action = planner.decide(prob, first_state(prob, [10.0, 9.0]))
+    assert np.asarray(action, dtype=bool).tolist() == [True, False]
+
+
+@pytest.mark.parametrize("algorithm", ROLLOUTS)
+def test_the_estimate_of_the_chosen_action_is_its_bayes_value(algorithm):
+    prob = two_carrier_clash()
+    planner = make_planner(algorithm, seed=1, iterations=256)
+    planner.decide(prob, first_state(prob, [10.0, 9.0]))
+    assert planner.last_info["expected_reward"] == pytest.approx(10.75, abs=0.15)
+    assert planner.last_info["candidates"] == 4
+
+
+def test_rollout_coordinate_search_reaches_the_best_action():
+    # max_actions=2 < 4 joint actions: start from the base action (both deploy) and flip one carrier.
+    prob = two_carrier_clash()
+    planner = make_planner("rollout_ssap", seed=0, iterations=256, max_actions=2)
+    action = planner.decide(prob, first_state(prob, [10.0, 9.0]))
+    assert action.tolist() == [True, False]
+    assert planner.last_info["candidates"] == 6  # two rounds of (current + 2 flips)
+    assert planner.last_info["expected_reward"] == pytest.approx(10.75, abs=0.15)
+
+
+def test_lookahead_keep_prunes_the_first_actions():
+    prob = two_carrier_clash()
+    for keep, candidates in ((1, 1), (2, 2), (0, 4)):
+        planner = make_planner("lookahead_ssap", seed=0, iterations=64, keep=keep)
+        action = planner.decide(prob, first_state(prob, [10.0, 9.0]))
+        assert action.tolist() == [True, False], keep
+        assert planner.last_info["candidates"] == candidates
+
+
+def test_iterations_are_the_sample_budget():
+    prob = two_carrier_clash()
+    for algorithm, samples in (("rollout_ssap", 40), ("lookahead_ssap", 24)):
+        planner = make_planner(algorithm, seed=0, iterations=samples)
+        planner.decide(prob, first_state(prob, [10.0, 9.0]))
+        assert planner.last_info["samples"] == samples
+
+
+# -- deterministic futures: the base policy's value is exact ---------------------------------------------
+
+
+def base_policy_problem():
+    """c0 and c1 hold one passenger; (c0, 0) overlaps (c1, 1); later values are certain.
+
+    Carrier c0 sees 22 now, then 3 and 4; c1 sees 0 now, then 12 and 4. Hand values (x / (1 + k)):
+      thesis base after c0 deploys now: c1's 12 / 2 = 6 > 4 deploys at stage 1 -> 11 + 6 = 17;
+      marginal base: 6 - (22 - 11) < 4 waits, 4 at stage 2 -> 22 + 4 = 26;
+      both deploy now: 22 + 0 = 22; nobody now: c1 takes 12 at stage 1, c0 forced 4 -> 16.
+    """
+    first = pmf([0, 30], [0.5, 0.5])
+    priors = ((first, pmf([3], [1.0]), pmf([4], [1.0])), (first, pmf([12], [1.0]), pmf([4], [1.0])))
+    conflicts = Conflicts.from_overlaps([[[0, 0], [1, 1]]], 2, 3)
+    return Problem(("c0", "c1"), np.array([1, 1]), 3, priors, conflicts)
+
+
+OBS = np.array([[22.0, 3.0, 4.0], [0.0, 12.0, 4.0]])
+
+
+@pytest.mark.parametrize(
+    ("base", "deployments", "reward"),
+    [("thesis", [[1, 0, 0], [0, 1, 0]], 17.0), ("marginal", [[1, 0, 0], [0, 0, 1]], 26.0)],
+)
+def test_ssap_conflict_base_policies_by_hand(base, deployments, reward):
+    prob = base_policy_problem()
+    res = run_trial(prob, make_planner("ssap_conflict", base=base), OBS)
+    assert res.deployments.astype(int).tolist() == deployments
+    assert res.reward == pytest.approx(reward)
+
+
+@pytest.mark.parametrize(
+    ("algorithm", "base", "action", "value"),
+    [
+        ("rollout_ssap", "thesis", [True, True], 22.0),
+        ("rollout_ssap", "marginal", [True, False], 26.0),
+        ("lookahead_ssap", "thesis", [True, False], 26.0),  # the stage-1 rollout waits for the 4
+        ("lookahead_ssap", "marginal", [True, False], 26.0),
+    ],
+)
+def test_rollout_values_are_the_base_policy_values(algorithm, base, action, value):
+    prob = base_policy_problem()
+    obs = OBS.copy()
+    obs[:, 1:] = np.nan
+    planner = make_planner(algorithm, seed=0, iterations=16, base=base)
+    got = planner.decide(prob, stage_state(prob, obs, np.zeros((2, 3), dtype=bool), 0))
+    assert got.tolist() == action
+    assert planner.last_info["expected_reward"] == pytest.approx(value)
+    # thresholds reported for the stage-0 decision: c0 waits for max(3, 4), c1 for 12 then 4
+    assert planner.last_info["threshold"].tolist() == pytest.approx([4.0, 12.0])
+
+
+# -- equality with optimal stopping where nothing couples the carriers -----------------------------------
+
+
+def non_stationary_problem(valid=None):
+    """Two carriers, no conflicts, a different prior at every stage (thresholds outside other supports)."""
+    rng = np.random.default_rng(4)
+    rows = []
+    for _c in range(2):
+        row = []
+        for _j in range(6):
+            base = float(rng.choice([0, 20, 60]))
+            row.append(pmf([base, base + 3, base + 11], [0.5, 0.3, 0.2]))
+        rows.append(tuple(row))
+    return Problem(("a", "b"), np.array([2, 1]), 6, tuple(rows), Conflicts.none(2, 6), valid)
+
+
+@pytest.mark.parametrize("algorithm", ["ssap", "ssap_conflict", *ROLLOUTS, "exact"])
+@pytest.mark.parametrize("late_start", [False, True])
+def test_without_conflicts_every_planner_stops_optimally(algorithm, late_start):
+    valid = None
+    if late_start:
+        valid = np.ones((2, 6), dtype=bool)
+        valid[0, :2] = False
+        valid[1, 4] = False
+    prob = non_stationary_problem(valid)
+    for i, obs in enumerate(sample_trials(prob, 4, seed=8)):
+        res = run_trial(prob, make_planner(algorithm, seed=i, iterations=32), obs)
+        for c in range(2):
+            stages = np.flatnonzero(prob.valid[c])
+            supports = [tuple(map(list, prob.priors[c][j].support())) for j in stages]
+            want = single_carrier_decisions(supports, int(prob.passengers[c]), list(obs[c, stages]))
+            assert res.deployments[c, stages].tolist() == want, (algorithm, i, c)
+            assert not res.deployments[c, ~prob.valid[c]].any()
+
+
+@pytest.mark.parametrize("algorithm", ["ssap", "ssap_conflict", *ROLLOUTS])
+def test_reported_thresholds_are_the_optimal_stopping_thresholds(algorithm):
+    prob = non_stationary_problem()
+    obs = sample_trials(prob, 1, seed=3)[0]
+    planner = make_planner(algorithm, seed=0, iterations=8)
+    dep = np.zeros((2, 6), dtype=bool)
+    for j in range(6):
+        state = stage_state(prob, obs, dep, j)
+        dep[:, j] = planner.decide(prob, state)
+        for c in range(2):
+            supports = [tuple(map(list, prob.priors[c][s].support())) for s in range(6)]
+            _, threshold = single_carrier_dp(supports, int(prob.passengers[c]))
+            r = int(state.remaining[c])
+            if r == 0:
+                continue
+            assert planner.last_info["threshold"][c] == pytest.approx(threshold(j, r)), (j, c)
+
+
+def test_one_carrier_rollouts_equal_ssap_on_a_continuous_prior():
+    prob = Problem.stationary(1, 2, 7, normal(5.0, 2.0))
+    for i, obs in enumerate(sample_trials(prob, 4, seed=2)):
+        want = run_trial(prob, make_planner("ssap"), obs).deployments
+        for algorithm in (*ROLLOUTS, "ssap_conflict"):
+            got = run_trial(prob, make_planner(algorithm, seed=i, iterations=16), obs).deployments
+            assert np.array_equal(got, want), (algorithm, i)
+
+
+# -- continuous priors with conflicts -------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("algorithm", [*ROLLOUTS, "mcts_ssap"])
+def test_normal_prior_conflict_is_avoided(algorithm):
+    # Deploy both into the clash: 20 / 2 + 19 / 2 = 19.5; c0 alone: 20 + E[X] = 25; c1 alone: 24.
+    prob = two_carrier_clash(normal(5.0, 1.0), stages=2, first=None)
+    planner = make_planner(algorithm, seed=2, iterations=256)
+    action = planner.decide(prob, first_state(prob, [20.0, 19.0]))
+    assert np.asarray(action).tolist() == [True, False]
+    if algorithm != "mcts_ssap":
+        assert planner.last_info["expected_reward"] == pytest.approx(25.0, abs=0.4)
+
+
+# -- quality against the Bayes optimum on small random instances -----------------------------------------
+
+
+def small_instance(seed):
+    rng = np.random.default_rng(seed)
+    overlaps = [[[0, int(rng.integers(4))], [1, int(rng.integers(4))]] for _ in range(3)]
+    prior = pmf([0, 2, 5], [0.3, 0.4, 0.3])
+    return Problem.stationary(2, 2, 4, prior, Conflicts.from_overlaps(overlaps, 2, 4))
+
+
+@pytest.mark.parametrize("algorithm", ROLLOUTS)
+def test_regret_against_the_bayes_optimum_is_small(algorithm):
+    """Sum over stages of max_a Q*(a) - Q*(chosen), by brute-force expectimax, is a few % of V*."""
+    regrets, values = [], []
+    for seed in range(3):
+        prob = small_instance(seed)
+        bayes = BayesOptimum(prob)
+        values.append(bayes.initial_value())
+        for t, obs in enumerate(sample_trials(prob, 4, seed=10 + seed)):
+            planner = make_planner(algorithm, seed=t, iterations=128 if algorithm == "rollout_ssap" else 24)
+            dep = np.zeros(obs.shape, dtype=bool)
+            regret = 0.0
+            for j in range(prob.stages):
+                state = stage_state(prob, obs, dep, j)
+                act = planner.decide(prob, state)
+                history = tuple(sorted((int(c * 4 + s), float(obs[c, s])) for c, s in np.argwhere(dep)))
+                x = {c: float(obs[c, j]) for c in range(2)}
+                q = bayes.q(j, tuple(int(r) for r in state.remaining), history, x)
+                regret += max(q.values()) - q[tuple(int(c) for c in np.flatnonzero(act))]
+                dep[:, j] = act
+            regrets.append(regret)
+    assert np.mean(regrets) < 0.03 * np.mean(values)
+
+
+# -- time budgets ---------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("algorithm", ROLLOUTS)
+@pytest.mark.parametrize("max_actions", [64, 2])
+def test_a_time_budget_is_used_until_its_deadline(algorithm, max_actions):
+    prob = two_carrier_clash()
+    planner = make_planner(algorithm, seed=0, time_budget=0.1, max_actions=max_actions)
+    start = time.perf_counter()
+    action = planner.decide(prob, first_state(prob, [10.0, 9.0]))
+    assert time.perf_counter() - start >= 0.1 or max_actions == 2  # coordinate search sizes one batch
+    assert action.tolist() == [True, False]
+    assert planner.last_info["samples"] >= 8
+
+
+def test_options_are_checked():
+    with pytest.raises(PlanningError, match=r"^max_actions: must be >= 2"):
+        make_planner("rollout_ssap", max_actions=1)
+    with pytest.raises(PlanningError, match=r"^iterations: must be >= 1"):
+        make_planner("rollout_ssap", iterations=0)
+    with pytest.raises(PlanningError, match=r"^keep: must be >= 0"):
+        make_planner("lookahead_ssap", keep=-1)
+    with pytest.raises(PlanningError, match=r"^keep: must be >= 0"):
+        make_planner("lookahead_ssap", prune_samples=0)
+    with pytest.raises(PlanningError, match=r"^max_cells: unknown option for ssap_conflict"):
+        make_planner("ssap_conflict", max_cells=4)
+    with pytest.raises(PlanningError, match=r"^keep: unknown option for rollout_ssap"):
+        make_planner("rollout_ssap", keep=4)
