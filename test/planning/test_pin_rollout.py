@@ -282,3 +282,72 @@ def test_options_are_checked():
         make_planner("ssap_conflict", max_cells=4)
     with pytest.raises(PlanningError, match=r"^keep: unknown option for rollout_ssap"):
         make_planner("rollout_ssap", keep=4)
+
+
+# -- lookahead's second stage: forced carriers, too many actions, the work cap --------------------------
+
+
+def forced_second_stage_problem():
+    """c0 sees 22 and c1 sees 0 at stage 0, overlapping; c1's certain 12 at stage 1 overlaps c0's stage 0.
+
+    By hand: c0 now and c1 forced at 1: 22/2 + 12/2 = 17; both now: 22/2 + 0/2 = 11; c1 now: 0 + 3;
+    nobody now: both forced at 1, 3 + 12 = 15. Skipping c1's forced deployment would be worth 22.
+    """
+    first = pmf([0, 30], [0.5, 0.5])
+    priors = ((first, pmf([3], [1.0])), (first, pmf([12], [1.0])))
+    conflicts = Conflicts.from_overlaps([[[0, 0], [1, 1]], [[0, 0], [1, 0]]], 2, 2)
+    return Problem(("c0", "c1"), np.array([1, 1]), 2, priors, conflicts)
+
+
+def test_lookahead_never_skips_a_forced_deployment_at_the_next_stage():
+    prob = forced_second_stage_problem()
+    obs = np.array([[22.0, np.nan], [0.0, np.nan]])
+    planner = make_planner("lookahead_ssap", seed=0, iterations=8)
+    action = planner.decide(prob, stage_state(prob, obs, np.zeros((2, 2), dtype=bool), 0))
+    assert action.tolist() == [True, False]
+    assert planner.last_info["expected_reward"] == pytest.approx(17.0)
+
+
+def three_carrier_problem():
+    """base_policy_problem plus c2: invalid at stage 0, then a certain 6 and 5, no conflicts (+6)."""
+    two = base_policy_problem()
+    first = two.priors[0][0]
+    priors = (*two.priors, (first, pmf([6], [1.0]), pmf([5], [1.0])))
+    valid = np.ones((3, 3), dtype=bool)
+    valid[2, 0] = False
+    conflicts = Conflicts.from_overlaps([[[0, 0], [1, 1]]], 3, 3)
+    return Problem(("c0", "c1", "c2"), np.array([1, 1, 1]), 3, priors, conflicts, valid)
+
+
+@pytest.mark.parametrize(
+    ("max_actions", "action", "value"),
+    [(8, [True, False, False], 32.0), (4, [True, True, False], 28.0)],  # 4: 8 second actions -> rollout
+)
+def test_lookahead_falls_back_to_rollout_when_the_next_stage_has_too_many_actions(max_actions, action, value):
+    prob = three_carrier_problem()
+    obs = np.full((3, 3), np.nan)
+    obs[:2, 0] = [22.0, 0.0]
+    planner = make_planner("lookahead_ssap", seed=0, iterations=8, max_actions=max_actions)
+    got = planner.decide(prob, stage_state(prob, obs, np.zeros((3, 3), dtype=bool), 0))
+    assert got.tolist() == action
+    assert planner.last_info["expected_reward"] == pytest.approx(value)
+
+
+def test_lookahead_work_cap_shrinks_both_sample_counts_alike():
+    # Clash at stage 0: A = 4 first actions, at most B = 4 second ones, one stage after j + 1, C = 2:
+    # a round is A * B * S1 * S2 * 1 * C = 32 * 32 * 64 = 65536 cells with S1 = 32, S2 = 64.
+    prob = two_carrier_clash()
+    state = first_state(prob, [10.0, 9.0])
+
+    def run(**options):
+        planner = make_planner("lookahead_ssap", seed=5, **options)
+        action = planner.decide(prob, state)
+        return action.tolist(), planner.last_info["expected_reward"]
+
+    free = run(iterations=32, max_cells=0)
+    assert run(iterations=32, max_cells=65536) == free  # at the cap: unchanged
+    # half the cap: both counts shrink by sqrt(1/2): S1 = int(32 * 0.707) = 22, S2 = int(64 * 0.707) = 45
+    assert run(iterations=32, max_cells=32768) == run(iterations=22, inner=45, max_cells=0)
+    assert run(iterations=32, max_cells=65535) != free
+    tiny = run(iterations=32, max_cells=1)  # floors: S1 = 4, S2 = 8
+    assert tiny == run(iterations=4, inner=8, max_cells=0)

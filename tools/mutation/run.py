@@ -12,6 +12,7 @@ Mutants listed under [[equivalent]] in the config (cannot change behaviour) are 
 from __future__ import annotations
 
 import argparse
+import ast
 import os
 import random
 import shlex
@@ -43,6 +44,7 @@ class Score:
     timeout: int = 0
     survived: int = 0
     equivalent: int = 0
+    annotations: int = 0
     incompetent: int = 0
     survivors: list[str] = field(default_factory=list)
 
@@ -95,6 +97,38 @@ def _order(item) -> tuple:
     return (str(m.module_path), tuple(m.start_pos), tuple(m.end_pos), m.operator_name, m.occurrence)
 
 
+def annotation_spans(source: str) -> list[tuple[tuple[int, int], tuple[int, int]]]:
+    """(start, end) (line, column) of every annotation, when the module postpones their evaluation.
+
+    With ``from __future__ import annotations`` an annotation is a string that nothing in the package
+    evaluates, so a mutant inside one cannot change behaviour; without the import there are none.
+    """
+    tree = ast.parse(source)
+    future = any(
+        isinstance(node, ast.ImportFrom) and node.module == "__future__"
+        and any(a.name == "annotations" for a in node.names)
+        for node in tree.body
+    )
+    if not future:
+        return []
+    spans = []
+    for node in ast.walk(tree):
+        ann = None
+        if isinstance(node, ast.arg | ast.AnnAssign):
+            ann = node.annotation
+        elif isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+            ann = node.returns
+        if ann is not None:
+            spans.append(((ann.lineno, ann.col_offset), (ann.end_lineno, ann.end_col_offset)))
+    return spans
+
+
+def _in_annotation(item, spans) -> bool:
+    m = item.mutations[0]
+    start, end = tuple(m.start_pos), tuple(m.end_pos)
+    return any(lo <= start and end <= hi for lo, hi in spans)
+
+
 def _scratch_copy(dest: Path) -> None:
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc", ".hypothesis")
     shutil.copytree(ROOT / "marsupial_deploy_ros", dest / "marsupial_deploy_ros", ignore=ignore)
@@ -135,9 +169,17 @@ def run_module(name: str, mod: dict, config: dict, sample: int, seed: int, timeo
             [*COSMIC_RAY, "init", str(cfg), str(session)],
             cwd=work, env=env, check=True,
         )
+        spans = annotation_spans((ROOT / mod["path"]).read_text(encoding="utf-8"))
         with use_db(str(session), WorkDB.Mode.open) as db:
             items = sorted(db.work_items, key=_order)
             score.total = len(items)
+            notes = [w.job_id for w in items if _in_annotation(w, spans)]
+            score.annotations = len(notes)
+            if notes:
+                db.set_multiple_results(
+                    notes, WorkResult(worker_outcome=WorkerOutcome.SKIPPED, output="annotation")
+                )
+            items = [w for w in items if not _in_annotation(w, spans)]
             rng = random.Random(f"{seed}:{name}")
             chosen = set(rng.sample(range(len(items)), min(sample, len(items)))) if sample else None
             skip = [w.job_id for i, w in enumerate(items) if chosen is not None and i not in chosen]
@@ -145,9 +187,10 @@ def run_module(name: str, mod: dict, config: dict, sample: int, seed: int, timeo
                 db.set_multiple_results(
                     skip, WorkResult(worker_outcome=WorkerOutcome.SKIPPED, output="not sampled")
                 )
-        est = (score.total - len(skip)) * baseline
+        est = (len(items) - len(skip)) * baseline
         print(
-            f"[{name}] {score.total} mutants, running {score.total - len(skip)} "
+            f"[{name}] {score.total} mutants ({score.annotations} in annotations, not run), "
+            f"running {len(items) - len(skip)} "
             f"(tests take {baseline:.1f} s each: ~{est / 60:.0f} min)",
             flush=True,
         )
@@ -209,20 +252,18 @@ def main(argv: list[str] | None = None) -> int:
         print(f"mutation: cosmic-ray failed ({exc})", file=sys.stderr)
         return 2
     print()
-    head = ("module", "mutants", "run", "killed", "survived", "equiv.", "score")
-    print(f"{head[0]:<12} {head[1]:>8} {head[2]:>5} {head[3]:>7} {head[4]:>9} {head[5]:>7} {head[6]:>7}")
+    cols = ("module", "mutants", "annot.", "run", "killed", "survived", "equiv.", "score")
+    line = "{:<12} {:>8} {:>7} {:>5} {:>7} {:>9} {:>7} {:>7}"
+    print(line.format(*cols))
     for s in scores:
-        print(
-            f"{s.name:<12} {s.total:>8} {s.run:>5} {s.killed:>7} {s.survived:>9} {s.equivalent:>7} "
-            f"{s.score:>6.1f}%"
-        )
+        print(line.format(s.name, s.total, s.annotations, s.run, s.killed, s.survived, s.equivalent,
+                          f"{s.score:.1f}%"))
     killed = sum(s.killed for s in scores)
     survived = sum(s.survived for s in scores)
     total = 100.0 * killed / (killed + survived) if killed + survived else float("nan")
-    print(
-        f"{'total':<12} {sum(s.total for s in scores):>8} {sum(s.run for s in scores):>5} {killed:>7} "
-        f"{survived:>9} {sum(s.equivalent for s in scores):>7} {total:>6.1f}%"
-    )
+    sums = [sum(getattr(s, k) for s in scores) for k in ("total", "annotations", "run")]
+    equiv = sum(s.equivalent for s in scores)
+    print(line.format("total", *sums, killed, survived, equiv, f"{total:.1f}%"))
     print(f"survivors' diffs: {OUT.relative_to(ROOT)}/<module>.survivors.diff")
     return 0
 

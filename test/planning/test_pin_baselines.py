@@ -1,0 +1,160 @@
+"""Baselines pinned by their decisions and reported numbers: per-carrier SSAP with per-stage priors,
+schedule gaps and surprise invalid stages against a brute-force stopping program; random's
+probabilities; the partition methods' thresholds; the oracle's options."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from pin_helpers import single_carrier_dp
+
+from marsupial_deploy_ros.planning.conflicts import Conflicts
+from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.evaluation import run_trial, sample_trials, stage_state
+from marsupial_deploy_ros.planning.planner import make_planner
+from marsupial_deploy_ros.planning.priors import pmf, poisson
+from marsupial_deploy_ros.planning.problem import Problem
+
+
+def per_stage_problem(valid=None, passengers=(2, 1, 3)):
+    rng = np.random.default_rng(7)
+    rows = []
+    for _c in range(3):
+        rows.append(
+            tuple(
+                pmf([b, b + 2, b + 9], [0.5, 0.3, 0.2]) for b in rng.choice([0.0, 15.0, 70.0], size=7)
+            )
+        )
+    return Problem(("a", "b", "c"), np.array(passengers), 7, tuple(rows), Conflicts.none(3, 7), valid)
+
+
+def expected_stopping(problem, state, c):
+    """(threshold, expected value) of carrier c from the state's valid stages >= the current one."""
+    j = state.stage
+    stages = [s for s in range(j, problem.stages) if state.valid[c, s]]
+    r = int(state.remaining[c])
+    if not stages:
+        return math.inf, 0.0
+    supports = [tuple(map(list, problem.priors[c][s].support())) for s in stages]
+    value, threshold = single_carrier_dp(supports, int(problem.passengers[c]))
+    return threshold(0, r), value(0, r)
+
+
+@pytest.mark.parametrize("gaps", [False, True])
+def test_ssap_decisions_and_reports_follow_the_per_stage_program(gaps):
+    valid = None
+    if gaps:
+        valid = np.ones((3, 7), dtype=bool)
+        valid[0, [1, 4]] = False
+        valid[2, 0] = False
+    prob = per_stage_problem(valid)
+    for t, obs in enumerate(sample_trials(prob, 4, seed=1)):
+        obs = obs.copy()
+        if t % 2:
+            obs[1, 2] = np.nan  # a surprise: carrier b is not valid at stage 2
+        planner = make_planner("ssap")
+        dep = np.zeros((3, 7), dtype=bool)
+        for j in range(7):
+            state = stage_state(prob, obs, dep, j)
+            act = planner.decide(prob, state)
+            for c in range(3):
+                threshold, value = expected_stopping(prob, state, c)
+                r = int(state.remaining[c])
+                n = int(state.valid[c, j:].sum())
+                want = bool(state.valid[c, j] and r > 0 and (r >= n or obs[c, j] > threshold))
+                assert bool(act[c]) == want, (t, j, c)
+                assert planner.last_info["threshold"][c] == pytest.approx(threshold), (t, j, c)
+                assert planner.last_info["expected_reward"][c] == pytest.approx(value), (t, j, c)
+            dep[:, j] = act
+        assert dep.sum(axis=1).tolist() == prob.passengers.tolist()
+
+
+def test_ssap_carrier_without_valid_stages_left_reports_nothing_to_gain():
+    valid = np.ones((1, 3), dtype=bool)
+    prob = Problem.stationary(1, 1, 3, poisson(3.0), valid=valid)
+    obs = np.array([[5.0, np.nan, np.nan]])
+    planner = make_planner("ssap")
+    state = stage_state(prob, obs, np.array([[True, False, False]]), 2)
+    assert planner.decide(prob, state).tolist() == [False]
+    assert planner.last_info["threshold"][0] == math.inf
+    assert planner.last_info["expected_reward"][0] == 0.0
+
+
+def test_random_reports_its_deploy_probability_and_only_deploys_where_allowed():
+    valid = np.array([[True, True, True, True], [False, True, True, True]])
+    prob = Problem.stationary(2, [2, 1], 4, poisson(3.0), valid=valid)
+    planner = make_planner("random", seed=4)
+    state = stage_state(prob, np.full((2, 4), 1.0), np.zeros((2, 4), dtype=bool), 0)
+    counts = np.zeros(2)
+    for _ in range(400):
+        act = planner.decide(prob, state)
+        counts += act
+        assert planner.last_info["expected_reward"].tolist() == [0.5, pytest.approx(1 / 3)]
+    assert counts[1] == 0  # invalid now
+    assert 160 < counts[0] < 240  # p = r / n = 2 / 4
+    again = [make_planner("random", seed=4).decide(prob, state).tolist() for _ in range(2)]
+    assert again[0] == again[1]
+    with pytest.raises(PlanningError, match=r"^seed: must be an integer >= 0"):
+        make_planner("random", seed=-1)
+
+
+def test_partition_cayley_moser_thresholds_use_each_partitions_own_priors():
+    # One passenger per partition of 3 stages; stage priors differ, so each partition has its own table.
+    lo, mid, hi = pmf([0, 4], [0.5, 0.5]), pmf([10, 20], [0.5, 0.5]), pmf([1, 3], [0.5, 0.5])
+    priors = ((mid, lo, hi, lo, hi, mid),)
+    prob = Problem(("a",), np.array([2]), 6, priors, Conflicts.none(1, 6))
+    planner = make_planner("partition_cayley_moser")
+    obs = np.array([[12.0, 1.0, 2.0, 3.0, 2.0, 15.0]])
+    dep = np.zeros((1, 6), dtype=bool)
+    thresholds = []
+    for j in range(6):
+        state = stage_state(prob, obs, dep, j)
+        dep[:, j] = planner.decide(prob, state)
+        thresholds.append(float(planner.last_info["threshold"][0]))
+    # partition [0, 1, 2]: at 0, E[max(X_1, E X_2)] = E[max(lo, 2)] = 3 -> 12 deploys
+    # partition [3, 4, 5]: at 3, E[max(hi, 15)] = 15 -> 3 waits; at 4, E[mid] = 15 -> 2 waits; 5 forced
+    assert thresholds[0] == pytest.approx(3.0)
+    assert thresholds[3] == pytest.approx(15.0) and thresholds[4] == pytest.approx(15.0)
+    assert thresholds[5] == -math.inf
+    assert dep[0].tolist() == [True, False, False, False, False, True]
+
+
+def test_partition_secretary_reports_the_best_seen():
+    prob = Problem.stationary(1, 1, 6, poisson(3.0))
+    obs = np.array([[3.0, 5.0, 4.0, 6.0, 9.0, 2.0]])
+    planner = make_planner("partition_secretary")
+    dep = np.zeros((1, 6), dtype=bool)
+    seen = []
+    for j in range(6):
+        dep[:, j] = planner.decide(prob, stage_state(prob, obs, dep, j))
+        seen.append(float(planner.last_info["threshold"][0]))
+        if dep[0, j]:
+            break
+    assert seen == [math.inf, math.inf, 5.0, 5.0]  # observe 2 (int(6 / e)), then beat their best
+    assert np.flatnonzero(dep[0]).tolist() == [3]
+
+
+def test_oracle_options_and_labels():
+    prob = Problem.stationary(
+        2, 1, 3, poisson(3.0), Conflicts.from_overlaps([[[0, 0], [1, 0]], [[0, 1], [1, 1]]], 2, 3)
+    )
+    obs = np.array([[9.0, 8.0, 1.0], [9.0, 7.0, 1.0]])
+    planner = make_planner("oracle")
+    res = run_trial(prob, planner, obs)
+    # Best: c0 at 0 (9) and c1 at 1 (7), or c1 at 0 and c0 at 1 (8): 9 + 8 = 17 beats 9 + 7.
+    assert res.reward == pytest.approx(17.0)
+    assert res.deployments.astype(int).tolist() == [[0, 1, 0], [1, 0, 0]]
+    assert planner.last_info["exact"] is True and planner.label == "oracle"
+    assert make_planner("oracle", time_budget=2.5).time_budget == 2.5
+    assert make_planner("oracle").time_budget == 10.0
+    assert make_planner("oracle", node_budget=7).node_budget == 7
+
+
+@pytest.mark.parametrize(
+    "name", ["ssap", "random", "oracle", "partition_oracle", "partition_cayley_moser", "partition_secretary"]
+)
+def test_unknown_options_are_refused(name):
+    with pytest.raises(PlanningError, match=rf"^{name}: unknown option\(s\) depth$"):
+        make_planner(name, depth=2)

@@ -1,0 +1,130 @@
+"""Conflicts pinned at the edges the rewards depend on: id and index carriers, scenario ids, stage
+forms, positions in blocks and in 2-D, the size limit, and rewards against plain loops."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pin_helpers import mission_reward
+
+from marsupial_deploy_ros.planning import conflicts as conflicts_module
+from marsupial_deploy_ros.planning.conflicts import Conflicts
+from marsupial_deploy_ros.planning.errors import PlanningError
+
+
+def test_ids_only_reads_integers_as_carrier_names():
+    ids = ["1", "0"]
+    cf = Conflicts.from_overlaps([[[1, 0], [0, 2]]], ids, 3, ids_only=True)
+    # "1" is carrier index 0, "0" is index 1
+    assert cf.overlaps == (frozenset({(0, 0), (1, 2)}),)
+    as_index = Conflicts.from_overlaps([[[1, 0], [0, 2]]], ids, 3)
+    assert as_index.overlaps == (frozenset({(1, 0), (0, 2)}),)
+    with pytest.raises(PlanningError, match=r"^overlaps\[0\]\[0\]: unknown carrier '5'"):
+        Conflicts.from_overlaps([[[5, 0]]], ids, 3, ids_only=True)
+
+
+def test_integer_count_carriers_floats_as_stages_and_single_points():
+    cf = Conflicts.from_overlaps([[[0, 1.0], [1, np.int64(2)]], [[1, 0]]], 2, 3)
+    assert cf.carriers == 2 and cf.stages == 3
+    assert cf.adjacency[cf.point_index(0, 1), cf.point_index(1, 2)]
+    assert cf.adjacency.sum() == 2  # the one-point overlap conflicts with nothing
+    assert cf.overlaps[1] == frozenset({(1, 0)})
+    with pytest.raises(PlanningError, match=r"^overlaps\[0\]\[0\]: carrier index 2 out of range 0\.\.1$"):
+        Conflicts.from_overlaps([[[2, 0]]], 2, 3)
+    with pytest.raises(PlanningError, match=r"^overlaps\[0\]\[0\]: carrier must be an id string, got True"):
+        Conflicts.from_overlaps([[[True, 0]]], 2, 3)
+    with pytest.raises(PlanningError, match=r"^overlaps\[0\]\[0\]: stage must be an integer, got True"):
+        Conflicts.from_overlaps([[[0, True]]], 2, 3)
+    with pytest.raises(PlanningError, match=r"^scenario\.overlaps: must be a list"):
+        Conflicts.from_overlaps(5, 2, 3, field="scenario.overlaps")
+
+
+def test_same_carrier_points_of_one_overlap_conflict():
+    cf = Conflicts.from_overlaps([[[0, 0], [0, 2]]], 1, 3)
+    deployed = np.array([[True, False, True]])
+    assert cf.reward(np.array([[4.0, 0.0, 6.0]]), deployed) == pytest.approx(5.0)
+    np.testing.assert_array_equal(cf.neighbours(0, 0), [[0, 2]])
+    assert cf.neighbours(0, 1).shape == (0, 2)
+
+
+def test_point_limit(monkeypatch):
+    monkeypatch.setattr(conflicts_module, "MAX_POINTS", 6)
+    assert Conflicts.none(2, 3).adjacency.shape == (6, 6)  # 6 points: the limit is allowed
+    Conflicts.from_overlaps([], 2, 3)
+    limit = r"^stages: 2 carriers x 4 stages = 8 decision points \(limit 6\)$"
+    with pytest.raises(PlanningError, match=limit):
+        Conflicts.none(2, 4)
+    with pytest.raises(PlanningError, match=r"decision points"):
+        Conflicts.from_overlaps([], 7, 1)
+    with pytest.raises(PlanningError, match=r"decision points"):
+        Conflicts.from_positions(np.zeros((7, 1, 2)), 1.0)
+
+
+def pairwise(pos, radius, valid):
+    c_count, n = pos.shape[:2]
+    adj = np.zeros((c_count * n, c_count * n), dtype=bool)
+    flat = pos.reshape(c_count * n, -1)
+    ok = np.isfinite(flat).all(axis=1) & valid.reshape(-1)
+    idx = np.flatnonzero(ok)
+    dist = np.sqrt(((flat[idx, None, :] - flat[None, idx, :]) ** 2).sum(axis=2))
+    owner = idx // n
+    adj[np.ix_(idx, idx)] = (dist <= radius) & (owner[:, None] != owner[None, :])
+    return adj
+
+
+def test_positions_in_several_row_blocks_match_a_pairwise_loop():
+    # 3 x 700 points: the distance matrix is built in row blocks (4e6 // 2100 = 1904 rows each).
+    rng = np.random.default_rng(0)
+    pos = np.cumsum(rng.normal(0.0, 1.0, (3, 700, 2)), axis=1)
+    pos[1, 5] = np.nan
+    valid = rng.random((3, 700)) < 0.9
+    cf = Conflicts.from_positions(pos, 1.5, valid)
+    want = pairwise(pos, 1.5, valid)
+    np.testing.assert_array_equal(cf.adjacency, want)
+    assert len(cf.overlaps) == int(np.triu(want).sum())
+    for o in cf.overlaps[:20]:
+        (c1, j1), (c2, j2) = sorted(o)
+        assert want[c1 * 700 + j1, c2 * 700 + j2]
+
+
+def test_radius_boundary_zero_radius_and_three_dimensions():
+    pos = np.zeros((2, 2, 3))
+    pos[1, 0] = (0.0, 3.0, 4.0)  # 5 m from (0, 0) and from c0's stage-1 point
+    pos[1, 1] = (0.0, 0.0, 0.0)  # same place as c0's points
+    cf = Conflicts.from_positions(pos, 5.0)
+    assert cf.adjacency[0 * 2 + 0, 1 * 2 + 0] and cf.adjacency[1 * 2 + 0, 0 * 2 + 1]
+    zero = Conflicts.from_positions(pos, 0)
+    assert zero.adjacency.sum() == 4  # only the coincident pairs (c0 s0 / s1 with c1 s1)
+    assert not zero.adjacency[0, 2]
+    with pytest.raises(PlanningError, match=r"^radius_m: must be a number, got '1'$"):
+        Conflicts.from_positions(pos, "1", field="radius_m")
+    with pytest.raises(PlanningError, match=r"^conflict_radius: must be a finite number >= 0, got inf$"):
+        Conflicts.from_positions(pos, float("inf"))
+
+
+def test_batch_rewards_equal_plain_loops():
+    rng = np.random.default_rng(3)
+    overlaps = [[[int(c), int(rng.integers(5))] for c in rng.choice(3, 2, replace=False)] for _ in range(5)]
+    cf = Conflicts.from_overlaps(overlaps, 3, 5)
+    values = rng.integers(0, 9, (6, 3, 5)).astype(float)
+    deployed = rng.random((6, 3, 5)) < 0.4
+    values[~deployed] = np.nan  # values where nothing deployed do not count
+    got = cf.reward_batch(values, deployed)
+    for b in range(6):
+        want = mission_reward(np.nan_to_num(values[b]), deployed[b], cf.adjacency)
+        assert got[b] == pytest.approx(want)
+        assert cf.reward(values[b], deployed[b]) == pytest.approx(want)
+        k = cf.penalty_count(deployed[b])
+        for c, j in zip(*np.nonzero(deployed[b]), strict=True):
+            p = c * 5 + j
+            assert k[c, j] == sum(deployed[b].reshape(-1)[q] for q in np.flatnonzero(cf.adjacency[p]))
+    assert cf.penalty_count(deployed).shape == (6, 3, 5)
+
+
+def test_adjacency_is_checked_and_stored_as_bool():
+    cf = Conflicts(np.eye(4, dtype=int)[::-1], (), 2, 2)
+    assert cf.adjacency.dtype == bool
+    with pytest.raises(PlanningError, match=r"^conflicts\.adjacency: must be square, got shape \(4, 2\)$"):
+        Conflicts(np.zeros((4, 2), dtype=bool), (), 2, 2)
+    with pytest.raises(PlanningError, match=r"must be square"):
+        Conflicts(np.zeros(4, dtype=bool), (), 2, 2)

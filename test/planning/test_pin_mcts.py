@@ -1,0 +1,209 @@
+"""MCTS-SSAP pinned by its decisions, its reported numbers and the effect of every option, on a
+hand-built conflict whose Bayes values are known in closed form."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+from pin_helpers import mission_reward
+
+from marsupial_deploy_ros.planning.conflicts import Conflicts
+from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.evaluation import run_trial, sample_trials, stage_state
+from marsupial_deploy_ros.planning.planner import make_planner
+from marsupial_deploy_ros.planning.priors import normal, pmf, poisson
+from marsupial_deploy_ros.planning.problem import Problem
+
+COIN = pmf([0, 1], [0.5, 0.5])
+FIRST = pmf([9, 10], [0.5, 0.5])
+MCTS = ("mcts_ssap", "mcts_random", "mcts_ssap_loop")
+
+
+def clash(stages=3):
+    """Two carriers with one passenger each; only their stage-0 points overlap.
+
+    Seeing (10, 9) at stage 0: c0 alone is worth 10 + 0.75 (the 0.75 of one passenger over two coin
+    stages), c1 alone 9.75, both 9.5, nobody 1.5.
+    """
+    conflicts = Conflicts.from_overlaps([[[0, 0], [1, 0]]], 2, stages)
+    row = (FIRST, *([COIN] * (stages - 1)))
+    return Problem(("0", "1"), np.array([1, 1]), stages, (row, row), conflicts)
+
+
+def first_state(problem, values):
+    obs = np.full((problem.n_carriers, problem.stages), np.nan)
+    obs[:, 0] = values
+    return stage_state(problem, obs, np.zeros(obs.shape, dtype=bool), 0)
+
+
+@pytest.mark.parametrize("algorithm", MCTS)
+def test_the_best_first_action_and_its_value(algorithm):
+    prob = clash()
+    planner = make_planner(algorithm, seed=1, iterations=1000)
+    action = planner.decide(prob, first_state(prob, [10.0, 9.0]))
+    assert action.tolist() == [True, False]
+    info = planner.last_info
+    assert info["iterations"] == 1000
+    assert info["children"] == 4
+    # open-loop: the subtree's fixed later actions can only lose against the closed-loop 10.75
+    assert 10.2 < info["value"] <= 10.75 + 0.05
+
+
+@pytest.mark.parametrize("algorithm", ["mcts_ssap", "mcts_random"])
+def test_reported_thresholds_and_per_carrier_rewards(algorithm):
+    prob = clash()
+    planner = make_planner(algorithm, seed=1, iterations=1000)
+    planner.decide(prob, first_state(prob, [10.0, 9.0]))
+    info = planner.last_info
+    # SSAP thresholds with 3 stages left and 1 passenger: the value of waiting, 0.75 for both
+    assert info["threshold"].tolist() == pytest.approx([0.75, 0.75])
+    assert info["expected_reward"][0] == pytest.approx(10.0)  # c0 banks its 10, no conflict left
+    assert 0.3 < info["expected_reward"][1] <= 0.8
+    assert info["expected_reward"].sum() == pytest.approx(info["value"])
+    assert info["visits"].sum() == 1000
+    assert info["best"] == int(np.argmax(info["visits"]))
+
+
+def test_forced_and_blocked_carriers_need_no_search():
+    prob = clash(stages=2)
+    obs = np.array([[10.0, 1.0], [9.0, 0.0]])
+    dep = np.array([[True, False], [False, False]])
+    state = stage_state(prob, obs, dep, 1)  # c0 has no passenger; c1 is forced at its last stage
+    for algorithm in MCTS:
+        planner = make_planner(algorithm, seed=0, iterations=50)
+        assert planner.decide(prob, state).tolist() == [False, True]
+        assert planner.last_info["iterations"] == 0
+    planner = make_planner("mcts_ssap", seed=0, iterations=50)
+    planner.decide(prob, state)
+    assert planner.last_info["threshold"][0] == math.inf  # no passenger: nothing to beat
+
+
+def test_exploration_constant_spreads_the_visits():
+    prob = clash()
+    state = first_state(prob, [10.0, 9.0])
+    shares = {}
+    for c in (0.0, 5.0):
+        planner = make_planner("mcts_ssap", seed=1, iterations=2000, c=c)
+        assert planner.decide(prob, state).tolist() == [True, False]
+        v = planner.last_info["visits"]
+        shares[c] = v.max() / v.sum()
+    assert shares[0.0] > 0.9 > 0.6 > shares[5.0]
+    assert make_planner("mcts_ssap", exploration=0.3).exploration == 0.3
+
+
+def test_normalisation_only_rescales_the_exploration():
+    # "sum" divides by q90 only, "deployment" by q90 x passengers (2): with exploration doubled under
+    # "deployment" the UCT scores are proportional, so the search is the same.
+    prob = clash()
+    state = first_state(prob, [10.0, 9.0])
+    a = make_planner("mcts_ssap", seed=3, iterations=640, normalize="sum", c=0.2)
+    b = make_planner("mcts_ssap", seed=3, iterations=640, normalize="deployment", c=0.1)
+    a.decide(prob, state)
+    b.decide(prob, state)
+    np.testing.assert_array_equal(a.last_info["visits"], b.last_info["visits"])
+    assert a.last_info["value"] == pytest.approx(b.last_info["value"])
+    c = make_planner("mcts_ssap", seed=3, iterations=640, normalize="sum", c=0.1)
+    c.decide(prob, state)
+    assert not np.array_equal(a.last_info["visits"], c.last_info["visits"])
+
+
+def test_final_child_by_visits_or_by_mean():
+    prob = clash()
+    state = first_state(prob, [10.0, 9.0])
+    planner = make_planner("mcts_ssap", seed=0, iterations=300, final="visits", c=50.0)
+    planner.decide(prob, state)
+    info = planner.last_info
+    assert info["best"] == int(np.argmax(info["visits"]))
+
+
+@pytest.mark.parametrize(("iterations", "per_leaf"), [(100, 1), (1250, 2), (10_000, 16), (50_000, 16)])
+def test_rollouts_per_leaf_scale_with_the_budget(iterations, per_leaf):
+    prob = clash()
+    planner = make_planner("mcts_ssap", seed=0, iterations=iterations, leaves_per_batch=64)
+    if iterations > 2000:  # only the reported shape is checked for big budgets
+        from marsupial_deploy_ros.planning.mcts import rollouts_per_leaf_for
+
+        assert rollouts_per_leaf_for(iterations) == per_leaf
+        return
+    planner.decide(prob, first_state(prob, [10.0, 9.0]))
+    assert planner.last_info["rollouts_per_leaf"] == per_leaf
+    assert planner.last_info["leaves"] == math.ceil(iterations / per_leaf)
+    assert planner.last_info["iterations"] == iterations
+
+
+def test_explicit_rollouts_per_leaf_and_batch_size():
+    prob = clash()
+    planner = make_planner("mcts_ssap", seed=0, iterations=100, rollouts_per_leaf=8, leaves_per_batch=3)
+    planner.decide(prob, first_state(prob, [10.0, 9.0]))
+    assert planner.last_info["rollouts_per_leaf"] == 8
+    assert planner.last_info["leaves"] == 13  # ceil(100 / 8): the last leaf gets the 4 left over
+    assert planner.last_info["iterations"] == 100
+
+
+def test_max_children_caps_sampled_root_actions():
+    C, N = 9, 3
+    prob = Problem.stationary(C, 1, N, poisson(4.0), Conflicts.from_overlaps([[[0, 0], [1, 0]]], C, N))
+    obs = np.full((C, N), np.nan)
+    obs[:, 0] = 6.0
+    state = stage_state(prob, obs, np.zeros((C, N), dtype=bool), 0)
+    planner = make_planner("mcts_ssap", seed=0, iterations=400, max_children=16)
+    action = planner.decide(prob, state)
+    assert planner.last_info["children"] <= 16
+    assert len(planner.last_info["visits"]) <= 16
+    assert action.dtype == bool and action.shape == (C,)
+
+
+@pytest.mark.parametrize("algorithm", ["mcts_ssap", "mcts_ssap_loop"])
+def test_a_time_budget_is_spent(algorithm):
+    prob = clash()
+    planner = make_planner(algorithm, seed=0, time_budget=0.2)
+    start = time.perf_counter()
+    planner.decide(prob, first_state(prob, [10.0, 9.0]))
+    assert time.perf_counter() - start >= 0.1
+    assert planner.last_info["iterations"] > 64
+
+
+def test_trial_rewards_are_the_conflict_rewards_and_payloads_hold():
+    overlaps = [[[0, 1], [1, 2]], [[0, 3], [1, 3], [2, 0]]]
+    prob = Problem.stationary(3, 2, 5, poisson(3.0), Conflicts.from_overlaps(overlaps, 3, 5))
+    for t, obs in enumerate(sample_trials(prob, 2, seed=5)):
+        res = run_trial(prob, make_planner("mcts_ssap", seed=t, iterations=200), obs)
+        assert res.deployments.sum(axis=1).tolist() == [2, 2, 2]
+        assert res.reward == pytest.approx(mission_reward(obs, res.deployments, prob.conflicts.adjacency))
+
+
+def test_continuous_prior_rollouts():
+    prob = Problem.stationary(1, 1, 4, normal(5.0, 1.0))
+    planner = make_planner("mcts_ssap", seed=0, iterations=400)
+    obs = np.full((1, 4), np.nan)
+    obs[0, 0] = 9.0  # far above any later value: deploy now
+    assert planner.decide(prob, stage_state(prob, obs, np.zeros((1, 4), bool), 0)).tolist() == [True]
+    obs[0, 0] = 1.0
+    assert planner.decide(prob, stage_state(prob, obs, np.zeros((1, 4), bool), 0)).tolist() == [False]
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"normalize": "max"}, r"^normalize: must be one of deployment, sum"),
+        ({"final": "best"}, r"^final: must be one of mean, visits"),
+        ({"leaves_per_batch": 0}, r"^leaves_per_batch: must be >= 1"),
+        ({"rollouts_per_leaf": 0}, r"^rollouts_per_leaf: must be >= 1"),
+        ({"depth": 2}, r"^mcts: unknown option\(s\) depth$"),
+    ],
+)
+def test_options_are_checked(options, message):
+    with pytest.raises(PlanningError, match=message):
+        make_planner("mcts_ssap", **options)
+
+
+def test_loop_options_are_checked():
+    with pytest.raises(PlanningError, match=r"^normalize: must be one of"):
+        make_planner("mcts_ssap_loop", normalize="max")
+    with pytest.raises(PlanningError, match=r"^mcts: unknown option\(s\) final$"):
+        make_planner("mcts_ssap_loop", final="mean")
+    with pytest.raises(PlanningError, match=r"^seed: must be an integer >= 0"):
+        make_planner("mcts_ssap", seed=-2)

@@ -1,0 +1,151 @@
+"""Problem pinned where a change would go unnoticed elsewhere: per-stage thresholds over the valid
+schedule against a brute-force stopping program, joint-action order and limits, constructor limits,
+and the state transitions' copies."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from pin_helpers import single_carrier_dp
+
+from marsupial_deploy_ros.planning import problem as problem_module
+from marsupial_deploy_ros.planning.conflicts import Conflicts
+from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.priors import pmf, poisson
+from marsupial_deploy_ros.planning.problem import (
+    MAX_STAGES,
+    Problem,
+    StageState,
+    allowed_mask,
+    feasible_joint_actions,
+    forced_mask,
+)
+
+
+def per_stage(valid=None):
+    rows = []
+    for c in range(2):
+        rows.append(tuple(pmf([b, b + 4], [0.6, 0.4]) for b in (50.0, 0.0, 20.0, 90.0, 5.0)[c:] + (1.0,) * c))
+    return Problem(("a", "b"), np.array([2, 1]), 5, tuple(rows), Conflicts.none(2, 5), valid)
+
+
+@pytest.mark.parametrize("gaps", [False, True])
+def test_per_stage_thresholds_follow_each_stages_prior_over_the_schedule(gaps):
+    valid = None
+    if gaps:
+        valid = np.ones((2, 5), dtype=bool)
+        valid[0, 1] = valid[1, 3] = False
+    prob = per_stage(valid)
+    assert not prob.is_stationary
+    for c in range(2):
+        stages = np.flatnonzero(prob.valid[c])
+        supports = [tuple(map(list, prob.priors[c][j].support())) for j in stages]
+        r_max = int(prob.passengers[c])
+        value, threshold = single_carrier_dp(supports, r_max)
+        th = prob.thresholds(c)
+        n_max = len(stages)
+        assert th.table.shape == (n_max + 1, r_max + 1)
+        for n in range(1, n_max + 1):
+            for r in range(1, r_max + 1):
+                want = threshold(n_max - n, r)
+                assert th.table[n, r] == (want if math.isinf(want) else pytest.approx(want)), (c, n, r)
+        assert th.expected_value == pytest.approx(value(0, r_max))
+
+
+def test_stationary_rows_share_one_table_with_equal_priors():
+    prob = Problem.stationary(2, [1, 2], 6, poisson(3.0))
+    assert prob.is_stationary
+    assert prob.thresholds(0).table.shape == (7, 2) and prob.thresholds(1).table.shape == (7, 3)
+    # one prior object per carrier: both carriers stationary, but not the same object -> not stationary
+    two = Problem.stationary(2, 1, 6, [poisson(3.0), poisson(3.0)])
+    assert not two.is_stationary
+    np.testing.assert_allclose(two.thresholds(0).table, two.thresholds(1).table)
+
+
+def test_joint_actions_in_binary_order_carrier_zero_lowest():
+    prob = Problem.stationary(3, 1, 2, poisson(2.0))
+    state = prob.initial_state(np.array([1.0, 1.0, 1.0]))
+    acts = feasible_joint_actions(prob, state)
+    want = [[(i >> c) & 1 for c in range(3)] for i in range(8)]
+    assert acts.astype(int).tolist() == want
+
+
+def test_joint_action_limit(monkeypatch):
+    prob = Problem.stationary(3, 1, 2, poisson(2.0))
+    state = prob.initial_state(np.array([1.0, 1.0, 1.0]))
+    monkeypatch.setattr(problem_module, "MAX_JOINT_ACTIONS", 8)
+    assert feasible_joint_actions(prob, state).shape == (8, 3)  # 2^3 = the limit: allowed
+    monkeypatch.setattr(problem_module, "MAX_JOINT_ACTIONS", 7)
+    with pytest.raises(PlanningError, match=r"^carriers: 3 carriers free to deploy at stage 0 give 8"):
+        feasible_joint_actions(prob, state)
+
+
+def test_no_free_carrier_gives_the_forced_action_only():
+    prob = Problem.stationary(2, 1, 2, poisson(2.0))
+    state = StageState(1, np.ones((2, 2)), np.ones((2, 2), bool), np.array([[True, False], [False, False]]),
+                       np.array([0, 1]))
+    assert forced_mask(prob, state).tolist() == [False, True]
+    assert allowed_mask(prob, state).tolist() == [False, True]
+    assert feasible_joint_actions(prob, state).tolist() == [[False, True]]
+
+
+def test_forced_needs_a_passenger_and_validity_now():
+    prob = Problem.stationary(2, 1, 3, poisson(2.0))
+    valid = np.array([[True, True, False], [True, False, True]])
+    state = StageState(1, np.ones((2, 3)), valid, np.zeros((2, 3), bool), np.array([1, 1]))
+    # a: 1 left, 1 valid stage left (this one) -> forced; b: invalid now -> neither
+    assert forced_mask(prob, state).tolist() == [True, False]
+    state = StageState(1, np.ones((2, 3)), valid, np.zeros((2, 3), bool), np.array([0, 1]))
+    assert forced_mask(prob, state).tolist() == [False, False]  # 0 >= 0 stages, but no passenger
+
+
+def test_stationary_constructor_limits():
+    with pytest.raises(PlanningError, match=rf"^stages: must be <= {MAX_STAGES}"):
+        Problem.stationary(1, 1, MAX_STAGES + 1, poisson(2.0))
+    with pytest.raises(PlanningError, match=rf"^passengers: must be <= {MAX_STAGES}"):
+        Problem.stationary(1, MAX_STAGES + 1, 3, poisson(2.0))
+    with pytest.raises(PlanningError, match=r"^stages: must be an integer >= 1"):
+        Problem.stationary(1, 1, True, poisson(2.0))
+    with pytest.raises(PlanningError, match=r"^prior: 1 priors given for 2 carriers$"):
+        Problem.stationary(2, 1, 3, [poisson(2.0)])
+    with pytest.raises(PlanningError, match=r"^prior\[1\]\.lam: must be > 0"):
+        Problem.stationary(2, 1, 3, [poisson(2.0), {"family": "poisson", "lam": 0}])
+    with pytest.raises(PlanningError, match=r"^passengers\.1: must be an integer, got True$"):
+        Problem.stationary(2, [1, True], 3, poisson(2.0))
+    ok = Problem.stationary(["x"], 2.0, 3, {"family": "poisson", "lam": 2})
+    assert ok.passengers.tolist() == [2] and ok.passengers.dtype == np.int64
+    assert Problem.stationary(1, np.array([1]), 3, poisson(2.0)).passengers.tolist() == [1]
+    assert Problem.stationary(1, 0, 3, poisson(2.0)).passengers.tolist() == [0]
+
+
+def test_direct_constructor_checks():
+    pr = poisson(1.0)
+    with pytest.raises(PlanningError, match=r"^passengers: must be 2 integers"):
+        Problem(("a", "b"), np.array([1.0, 1.0]), 3, ((pr,) * 3,) * 2, Conflicts.none(2, 3))
+    with pytest.raises(PlanningError, match=r"^passengers\.b: must be >= 0, got -1$"):
+        Problem(("a", "b"), np.array([1, -1]), 3, ((pr,) * 3,) * 2, Conflicts.none(2, 3))
+    with pytest.raises(PlanningError, match=r"^priors: must be 2 rows of 3 priors$"):
+        Problem(("a", "b"), np.array([1, 1]), 3, ((pr,) * 3, (pr,) * 2), Conflicts.none(2, 3))
+    p = Problem([1, 2], np.array([1, 1]), np.int64(3), ((pr,) * 3,) * 2, Conflicts.none(2, 3))
+    assert p.carriers == ("1", "2") and p.stages == 3 and type(p.stages) is int
+    assert not p.valid.flags.writeable and not p.passengers.flags.writeable
+
+
+def test_observe_overrides_validity_and_after_copies():
+    prob = Problem.stationary(2, 1, 3, poisson(2.0))
+    state = prob.initial_state(np.array([4.0, 5.0]), valid=np.array([True, False]))
+    assert state.valid[:, 0].tolist() == [True, False]
+    assert state.values_now()[0] == 4.0 and math.isnan(state.values_now()[1])
+    with pytest.raises(PlanningError, match=r"^valid: must have 2 values"):
+        state.observe(None, np.array([True]))
+    again = state.observe(None)  # keeps the current values and validity
+    np.testing.assert_array_equal(again.observed, state.observed)
+    nxt = state.after(np.array([True, False]), np.array([1.0, 2.0]))
+    assert nxt.remaining.tolist() == [0, 1] and nxt.deployed[:, 0].tolist() == [True, False]
+    nxt.observed[0, 0] = 99.0
+    assert state.observed[0, 0] == 4.0
+    last = nxt.after(np.zeros(2, bool), np.array([3.0, 3.0])).after(np.zeros(2, bool), np.array([7.0, 7.0]))
+    assert last.done and last.observed[:, 2].tolist() == [3.0, 3.0]  # values beyond the end are dropped
+    assert last.n_carriers == 2 and last.stages == 3

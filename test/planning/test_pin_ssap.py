@@ -1,0 +1,140 @@
+"""SSAP thresholds pinned against a brute-force optimal-stopping program where the fast paths of the
+recurrence are most fragile: per-stage priors whose thresholds fall below or above other stages'
+supports, rows after the forced head, repeated and alternating priors, the table's edges and limits."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from pin_helpers import single_carrier_dp
+
+from marsupial_deploy_ros.planning import ssap
+from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.priors import normal, pmf, poisson
+from marsupial_deploy_ros.planning.ssap import compute_thresholds, policy_deploy
+
+
+def assert_matches_dp(th, seq, passengers):
+    """table[n, r] and values[n, r] against the DP of the stage sequence (stage k has N - k left)."""
+    n_max = len(seq)
+    supports = [tuple(map(list, p.support())) for p in seq]
+    value, threshold = single_carrier_dp(supports, passengers)
+    for n in range(1, n_max + 1):
+        for r in range(passengers + 1):
+            want = threshold(n_max - n, r)
+            got = th.table[n, r]
+            if math.isinf(want):
+                assert got == want, (n, r)
+            else:
+                assert got == pytest.approx(want, rel=1e-10, abs=1e-9), (n, r)
+            assert th.values[n, r] == pytest.approx(value(n_max - n, r), rel=1e-10, abs=1e-9), (n, r)
+
+
+def shifted(base, offset, weights=(0.5, 0.3, 0.2)):
+    return pmf([offset + v for v in base], list(weights))
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize(("stages", "passengers"), [(9, 3), (4, 4), (7, 1), (3, 5)])
+def test_disjoint_stage_supports_match_the_dp(seed, stages, passengers):
+    # Each stage's support sits at 0, 40 or 200: most thresholds lie outside most supports.
+    rng = np.random.default_rng(seed)
+    seq = [shifted([0, 3, 11], float(rng.choice([0, 40, 200]))) for _ in range(stages)]
+    assert_matches_dp(compute_thresholds(seq, stages, passengers), seq, passengers)
+
+
+def test_a_repeated_prior_object_after_the_head_takes_the_shared_fast_path():
+    low, high = shifted([0, 1, 2], 0.0), shifted([0, 5, 9], 100.0)
+    # rows n > R all use `low` (one object), the head's rows use `high` (below / above each other).
+    seq = [low] * 6 + [high] * 2
+    assert_matches_dp(compute_thresholds(seq, 8, 2), seq, 2)
+    seq = [high] * 6 + [low] * 2
+    assert_matches_dp(compute_thresholds(seq, 8, 2), seq, 2)
+
+
+def test_equal_priors_that_are_different_objects_agree_with_one_shared_object():
+    seq = [pmf([0, 4, 9], [0.2, 0.5, 0.3]) for _ in range(7)]
+    one = compute_thresholds(seq[0], 7, 2)
+    many = compute_thresholds(seq, 7, 2)
+    np.testing.assert_allclose(many.table, one.table, rtol=1e-12)
+    np.testing.assert_allclose(many.values, one.values, rtol=1e-12)
+    assert_matches_dp(many, seq, 2)
+
+
+def test_a_continuous_stage_switches_every_stage_to_exact_clips():
+    # The normal stage's thresholds are far below the pmf supports (the interp knots would clamp).
+    last = pmf([60, 63], [0.5, 0.5])
+    seq = [shifted([0, 3, 11], 50.0), shifted([0, 3, 11], 80.0), normal(-30.0, 1.0), last]
+    th = compute_thresholds(seq, 4, 1)
+    # Last stage alone: E = 61.5; with 2 left the normal stage (always below 61.5) waits: threshold 61.5.
+    assert th.table[1, 1] == -math.inf
+    assert th.table[2, 1] == pytest.approx(0.5 * 60 + 0.5 * 63)
+    assert th.table[3, 1] == pytest.approx(61.5)  # E[max(N(-30, 1), 61.5)]
+    # With 4 left: E[max(X_80, 61.5)] = X_80 always, = 80 + 0.3 * 3 + 0.2 * 11.
+    assert th.table[4, 1] == pytest.approx(80 + 0.9 + 2.2)
+    # Stage 0 (at most 61) never beats 83.1: the optimal value is 83.1.
+    assert th.values[4, 1] == pytest.approx(83.1) == th.expected_value
+    assert th.values[2, 1] == pytest.approx(61.5)
+
+
+def test_table_edges_and_clipping():
+    th = compute_thresholds(poisson(4.0), 5, 2)
+    assert th.stages == 5 and th.passengers == 2
+    assert th.threshold(99, 99) == th.table[5, 2]
+    assert th.threshold(-3, -3) == th.table[0, 0]
+    np.testing.assert_array_equal(th.threshold([5, 1], [1, 1]), [th.table[5, 1], -math.inf])
+    # values for r > n equal values[n, n]: every remaining stage deploys
+    assert th.values[1, 2] == pytest.approx(th.values[1, 1]) == pytest.approx(4.0)
+    assert th.expected_value == th.values[5, 2]
+    assert not th.table.flags.writeable and not th.values.flags.writeable
+
+
+def test_deploy_rule_scalars_arrays_and_the_policy_alias():
+    th = compute_thresholds(pmf([0, 10], [0.5, 0.5]), 3, 1)
+    t = th.table[3, 1]  # E[max(X, 5)] = 7.5
+    assert t == pytest.approx(7.5)
+    assert th.deploy(7.6, 3, 1) is True and th.deploy(7.5, 3, 1) is False
+    assert th.deploy(0.0, 1, 1) is True  # forced: r >= n
+    assert th.deploy(1e9, 3, 0) is False
+    x = np.array([7.6, 7.5, np.nan, np.nan, 9.0])
+    n = np.array([3, 3, 3, 1, 2])
+    r = np.array([1, 1, 1, 1, 0])
+    want = [True, False, False, True, False]
+    assert th.deploy(x, n, r).tolist() == want
+    assert policy_deploy(th, x, n, r).tolist() == want
+    assert policy_deploy(th, 7.6, 3, 1) is True
+
+
+def test_as_dict_lists_rows_one_to_n():
+    th = compute_thresholds(pmf([0, 10], [0.5, 0.5]), 3, 2)
+    d = th.as_dict()
+    assert d["expected_value"] == pytest.approx(th.values[3, 2])
+    assert list(d["thresholds"]) == ["1", "2", "3"]
+    assert d["thresholds"]["1"] == [None, None]
+    assert d["thresholds"]["2"] == [pytest.approx(5.0), None]
+    assert d["thresholds"]["3"] == [pytest.approx(7.5), pytest.approx(10.0 - 7.5)]  # V(2, 2) - V(2, 1)
+
+
+def test_size_limit_is_inclusive(monkeypatch):
+    monkeypatch.setattr(ssap, "MAX_TABLE_CELLS", 12)
+    compute_thresholds(poisson(2.0), 4, 1)  # (4 + 2) * (1 + 1) = 12 cells: allowed
+    too_large = r"^stages: a 5 x 1 threshold table is too large \(limit 12 cells\)$"
+    with pytest.raises(PlanningError, match=too_large):
+        compute_thresholds(poisson(2.0), 5, 1)
+
+
+@pytest.mark.parametrize("bad", [True, 2.0, -1, "3"])
+def test_stage_and_passenger_counts_are_checked(bad):
+    with pytest.raises(PlanningError, match=r"^stages: must be an integer >= 0"):
+        compute_thresholds(poisson(2.0), bad, 1)
+    with pytest.raises(PlanningError, match=r"^passengers: must be an integer >= 0"):
+        compute_thresholds(poisson(2.0), 3, bad)
+
+
+def test_numpy_integers_are_counts():
+    th = compute_thresholds(poisson(2.0), np.int64(3), np.int32(1))
+    assert th.table.shape == (4, 2)
+    with pytest.raises(PlanningError, match=r"^prior: 2 per-stage priors given for 3 stages$"):
+        compute_thresholds(np.array([poisson(2.0), poisson(3.0)], dtype=object), 3, 1)
