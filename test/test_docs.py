@@ -46,3 +46,13 @@ def test_no_path_of_one_machine(page):
     text = page.read_text(encoding="utf-8")
     for needle in ("/work/", "/tmp/", "/root/", "/home/"):
         assert needle not in text, f"{page.name} mentions {needle}"
+
+
+def test_readme_python_example_runs(monkeypatch, capsys):
+    """The README's Python example works as printed (run from the repository root)."""
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    block = re.search(r"```python\n(.*?)```", readme, re.S)
+    assert block is not None
+    monkeypatch.chdir(ROOT)
+    exec(compile(block.group(1), "README.md", "exec"), {})
+    assert "rollout_ssap" in capsys.readouterr().out
