@@ -126,13 +126,13 @@ def run_load(
     from marsupial_deploy_msgs.msg import DecisionPoint, DeployCommand
     from rclpy.executors import SingleThreadedExecutor
 
-    from marsupial_deploy_ros.planner_node import qos_commands, qos_points
-    from marsupial_deploy_ros.recording import (
+    from marsupial_deploy_ros.io.bags import (
         DecisionPointRecord,
         decision_point_topic,
         deploy_command_topic,
         fill_point,
     )
+    from marsupial_deploy_ros.planner_node import qos_commands, qos_points
 
     ids, obs = mission(carriers, stages, seed)
     params = planner_params(ids, stages, passengers, algorithm, seed)

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from marsupial_deploy_ros.recording import (
+from marsupial_deploy_ros.io.bags import (
     DecisionPointRecord,
     DeployCommandRecord,
     RecordingError,

@@ -1,4 +1,4 @@
-"""recording.py: round trips (MCAP file, sqlite3 file, rosbag2 directories), the .msg texts equal
+"""io/bags.py: round trips (MCAP file, sqlite3 file, rosbag2 directories), the .msg texts equal
 msg_defs/msg, and every damaged / wrong recording is one RecordingError line (salvage only with
 allow_partial)."""
 
@@ -13,8 +13,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from marsupial_deploy_ros import recording as rec
-from marsupial_deploy_ros.recording import DecisionPointRecord, DeployCommandRecord, RecordingError
+from marsupial_deploy_ros.io import bags as rec
+from marsupial_deploy_ros.io.bags import DecisionPointRecord, DeployCommandRecord, RecordingError
 
 MSG_DIR = Path(__file__).resolve().parents[1] / "msg_defs" / "msg"
 

@@ -195,7 +195,7 @@ def run_recordings(args: argparse.Namespace) -> int:
 
 
 def run_frontier_counts(args: argparse.Namespace) -> int:
-    from marsupial_deploy_ros.recording import write_decision_points
+    from marsupial_deploy_ros.io.bags import write_decision_points
     from marsupial_deploy_ros.subt.bags import Stream
     from marsupial_deploy_ros.subt.counter import by_distance, by_interval, count_frontiers, decision_records
     from marsupial_deploy_ros.subt.errors import SubtError

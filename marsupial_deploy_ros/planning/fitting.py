@@ -213,8 +213,8 @@ def values_from_csv(path: str | Path, column: str | None = None) -> np.ndarray:
 
 
 def values_from_recording(path: str | Path) -> np.ndarray:
-    """Values of the valid DecisionPoint records of a rosbag2 recording (recording.read_decision_points)."""
-    from marsupial_deploy_ros.recording import read_decision_points
+    """Values of the valid DecisionPoint records of a rosbag2 recording (io.bags.read_decision_points)."""
+    from marsupial_deploy_ros.io.bags import read_decision_points
 
     records = read_decision_points(str(path))
     return np.asarray([r.value for r in records if r.valid and math.isfinite(r.value)], dtype=np.float64)

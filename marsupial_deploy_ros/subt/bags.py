@@ -1,6 +1,6 @@
 """Raw LiDAR recordings: sensor_msgs/PointCloud2 scans + nav_msgs/Odometry poses in rosbag2.
 
-Writing uses recording.write_messages (MCAP, Jazzy types). Reading streams any rosbag2 (ROS 2, or
+Writing uses io.bags.write_messages (MCAP, Jazzy types). Reading streams any rosbag2 (ROS 2, or
 ROS 1 bags converted by rosbags) with rosbags' AnyReader, pairing each cloud with the latest
 odometry pose at or before its header stamp. Clouds are in the sensor frame, which sits
 `sensor_height` metres above the odometry pose (the carrier's base) and turns with its yaw.
@@ -143,7 +143,7 @@ class Stream:
 def _open(path: Path):
     from rosbags.highlevel import AnyReader
 
-    from marsupial_deploy_ros.recording import typestore
+    from marsupial_deploy_ros.io.bags import typestore
 
     if not path.exists():
         raise SubtError(f"bag: no such recording {path}") from None

@@ -66,7 +66,7 @@ def _mean_sem(values: list[float]) -> tuple[float, float]:
 
 def load_recordings(data: str | Path | None, prefix: str = "subt_alpha") -> tuple[dict, object]:
     """One-carrier missions {carrier: Mission} and the team Mission from a data directory."""
-    from marsupial_deploy_ros.recording import read_mission
+    from marsupial_deploy_ros.io.bags import read_mission
 
     folder = Path(data) if data is not None else DATA_DIR
     singles = {}

@@ -153,8 +153,8 @@ def by_interval(
 
 
 def decision_records(schedule: DecisionSchedule, passengers: int | Sequence[int] = 0) -> list:
-    """DecisionPointRecord list (recording.py) for a schedule; invalid stages get value NaN."""
-    from marsupial_deploy_ros.recording import DecisionPointRecord
+    """DecisionPointRecord list (io/bags.py) for a schedule; invalid stages get value NaN."""
+    from marsupial_deploy_ros.io.bags import DecisionPointRecord
 
     pas = np.broadcast_to(np.asarray(passengers, dtype=np.int64), (len(schedule.carriers),))
     out = []

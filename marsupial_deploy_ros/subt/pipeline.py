@@ -110,7 +110,7 @@ def simulate_bag(
     grid: VoxelGrid, paths: dict[str, np.ndarray], config: PipelineConfig, bag: Path
 ) -> list[Stream]:
     """Ray-cast a scan every scan_spacing metres of each path and write the raw MCAP."""
-    from marsupial_deploy_ros.recording import write_messages
+    from marsupial_deploy_ros.io.bags import write_messages
 
     world = grid
     if config.close_walls:
@@ -223,7 +223,7 @@ def run(
     """Run everything; recordings go to `out`, scenarios to `scenario_dir` (default: `out`)."""
     import tempfile
 
-    from marsupial_deploy_ros.recording import write_decision_points
+    from marsupial_deploy_ros.io.bags import write_decision_points
     from marsupial_deploy_ros.subt.counter import decision_records
 
     if len(config.carriers) < 1:

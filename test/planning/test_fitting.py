@@ -139,7 +139,7 @@ def test_values_from_yaml_json_and_scenario(tmp_path):
 
 
 def test_values_from_recording(tmp_path):
-    recording = pytest.importorskip("marsupial_deploy_ros.recording")
+    recording = pytest.importorskip("marsupial_deploy_ros.io.bags")
     if not hasattr(recording, "write_decision_points"):
         pytest.skip("recording writer not available")
     records = [

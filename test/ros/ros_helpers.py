@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from marsupial_deploy_ros.demo import write_scenario
-from marsupial_deploy_ros.recording import DecisionPointRecord, DeployCommandRecord, write_decision_points
+from marsupial_deploy_ros.io.bags import DecisionPointRecord, DeployCommandRecord, write_decision_points
 
 
 def make_mission(

@@ -8,10 +8,10 @@ import math
 from marsupial_deploy_msgs.msg import DecisionPoint, DeployCommand
 from rclpy.serialization import deserialize_message, serialize_message
 
-from marsupial_deploy_ros import recording as rec
+from marsupial_deploy_ros.io import bags as rec
+from marsupial_deploy_ros.io.bags import DecisionPointRecord
 from marsupial_deploy_ros.mission.coordinator import CommandOut
 from marsupial_deploy_ros.planner_node import command_msg, command_record, point_in_from_msg, status_values
-from marsupial_deploy_ros.recording import DecisionPointRecord
 
 POINT = DecisionPointRecord(
     stamp_ns=1_234_567_890_123,

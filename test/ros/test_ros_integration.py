@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from ros_helpers import deployments_of, evaluate_deployments, make_mission, spin_until
 
+from marsupial_deploy_ros.io.bags import read_deploy_commands
 from marsupial_deploy_ros.planner_node import make_planner_node
-from marsupial_deploy_ros.recording import read_deploy_commands
 from marsupial_deploy_ros.replay_node import make_replay_node
 
 

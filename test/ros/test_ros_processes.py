@@ -10,7 +10,7 @@ import yaml
 from ros_helpers import deployments_of, evaluate_deployments, make_mission
 
 from marsupial_deploy_ros.demo import node_command, run_nodes
-from marsupial_deploy_ros.recording import read_deploy_commands
+from marsupial_deploy_ros.io.bags import read_deploy_commands
 
 
 def _no_traceback(text: str) -> None:

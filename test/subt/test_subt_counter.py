@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from marsupial_deploy_ros.cli import main
-from marsupial_deploy_ros.recording import read_mission
+from marsupial_deploy_ros.io.bags import read_mission
 from marsupial_deploy_ros.subt.bags import read_scans
 from marsupial_deploy_ros.subt.counter import ValueTrack, by_distance, by_interval, count_frontiers
 from marsupial_deploy_ros.subt.errors import SubtError
