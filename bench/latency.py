@@ -126,7 +126,7 @@ def run_load(
     from marsupial_deploy_msgs.msg import DecisionPoint, DeployCommand
     from rclpy.executors import SingleThreadedExecutor
 
-    from marsupial_deploy_ros.io.bags import (
+    from marsupial_deploy_ros.io.messages import (
         DecisionPointRecord,
         decision_point_topic,
         deploy_command_topic,

@@ -29,12 +29,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from marsupial_deploy_ros.io.bags import (
-    DecisionPointRecord,
-    read_deploy_commands,
-    read_mission,
-    write_decision_points,
-)
+from marsupial_deploy_ros.io.bags import read_deploy_commands, read_mission, write_decision_points
+from marsupial_deploy_ros.io.messages import DecisionPointRecord
 from marsupial_deploy_ros.mission.config import DEFAULT_ALGORITHM
 
 PACKAGE_DIR = Path(__file__).resolve().parent

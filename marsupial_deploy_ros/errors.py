@@ -1,7 +1,7 @@
 """The user-facing error classes of every package, gathered for the CLI and the nodes.
 
 Each package keeps its own error class (planning.errors.PlanningError, mission.errors.MissionError,
-io.bags.RecordingError, subt.errors.SubtError); front ends catch USER_ERRORS and print one line.
+io.errors.RecordingError, subt.errors.SubtError); front ends catch USER_ERRORS and print one line.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ def _collect() -> tuple[type[Exception], ...]:
     found: list[type[Exception]] = [PlanningError]
     for module, name in (
         ("marsupial_deploy_ros.mission.errors", "MissionError"),
-        ("marsupial_deploy_ros.io.bags", "RecordingError"),
+        ("marsupial_deploy_ros.io.errors", "RecordingError"),
         ("marsupial_deploy_ros.subt.errors", "SubtError"),
     ):
         try:

@@ -23,7 +23,7 @@ import time
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from marsupial_deploy_ros.io.bags import (
+from marsupial_deploy_ros.io.messages import (
     DeployCommandRecord,
     decision_point_topic,
     deploy_command_topic,

@@ -28,16 +28,15 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from marsupial_deploy_ros.io.bags import (
+from marsupial_deploy_ros.io.bags import load_decision_points, write_deploy_commands
+from marsupial_deploy_ros.io.errors import RecordingError
+from marsupial_deploy_ros.io.messages import (
     DecisionPointRecord,
     DeployCommandRecord,
-    RecordingError,
     command_from_msg,
     decision_point_topic,
     deploy_command_topic,
     fill_point,
-    load_decision_points,
-    write_deploy_commands,
 )
 from marsupial_deploy_ros.ros_common import (
     NodeParameter,

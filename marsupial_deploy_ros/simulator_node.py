@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from marsupial_deploy_ros.io.bags import (
+from marsupial_deploy_ros.io.messages import (
     DecisionPointRecord,
     command_from_msg,
     decision_point_topic,

@@ -143,7 +143,7 @@ class Stream:
 def _open(path: Path):
     from rosbags.highlevel import AnyReader
 
-    from marsupial_deploy_ros.io.bags import typestore
+    from marsupial_deploy_ros.io.messages import typestore
 
     if not path.exists():
         raise SubtError(f"bag: no such recording {path}") from None

@@ -154,7 +154,7 @@ def by_interval(
 
 def decision_records(schedule: DecisionSchedule, passengers: int | Sequence[int] = 0) -> list:
     """DecisionPointRecord list (io/bags.py) for a schedule; invalid stages get value NaN."""
-    from marsupial_deploy_ros.io.bags import DecisionPointRecord
+    from marsupial_deploy_ros.io.messages import DecisionPointRecord
 
     pas = np.broadcast_to(np.asarray(passengers, dtype=np.int64), (len(schedule.carriers),))
     out = []

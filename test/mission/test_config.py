@@ -162,7 +162,8 @@ def test_fingerprint_changes_with_the_mission_not_the_timeout() -> None:
 
 
 def _write_recording(path, values) -> None:
-    from marsupial_deploy_ros.io.bags import DecisionPointRecord, write_decision_points
+    from marsupial_deploy_ros.io.bags import write_decision_points
+    from marsupial_deploy_ros.io.messages import DecisionPointRecord
 
     records = [
         DecisionPointRecord(stamp_ns=1000 + j, carrier_id="c0", stage=j, valid=True, value=float(v))

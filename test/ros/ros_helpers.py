@@ -12,7 +12,8 @@ from typing import Any
 import numpy as np
 
 from marsupial_deploy_ros.demo import write_scenario
-from marsupial_deploy_ros.io.bags import DecisionPointRecord, DeployCommandRecord, write_decision_points
+from marsupial_deploy_ros.io.bags import write_decision_points
+from marsupial_deploy_ros.io.messages import DecisionPointRecord, DeployCommandRecord
 
 
 def make_mission(

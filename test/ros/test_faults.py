@@ -17,12 +17,8 @@ from ros_helpers import deployments_of, make_mission
 
 from marsupial_deploy_ros.demo import node_command, reserved_domain_id, write_params
 from marsupial_deploy_ros.demo import ros_env as env_for_domain
-from marsupial_deploy_ros.io.bags import (
-    DecisionPointRecord,
-    read_deploy_commands,
-    write_decision_points,
-    write_messages,
-)
+from marsupial_deploy_ros.io.bags import read_deploy_commands, write_decision_points, write_messages
+from marsupial_deploy_ros.io.messages import DecisionPointRecord
 
 pytestmark = pytest.mark.ros
 
@@ -277,7 +273,7 @@ def test_silent_carrier_times_out_and_rejoins(ros_env, ros_context, tmp_path, pr
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-    from marsupial_deploy_ros.io.bags import decision_point_topic, deploy_command_topic, fill_point
+    from marsupial_deploy_ros.io.messages import decision_point_topic, deploy_command_topic, fill_point
 
     carriers, stages = ("a", "b", "c"), 8
     params = {

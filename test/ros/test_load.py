@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from marsupial_deploy_ros.demo import node_command, write_params
-from marsupial_deploy_ros.io.bags import DecisionPointRecord, read_deploy_commands, write_decision_points
+from marsupial_deploy_ros.io.bags import read_deploy_commands, write_decision_points
+from marsupial_deploy_ros.io.messages import DecisionPointRecord
 
 pytestmark = pytest.mark.ros
 

@@ -8,8 +8,8 @@ import math
 from marsupial_deploy_msgs.msg import DecisionPoint, DeployCommand
 from rclpy.serialization import deserialize_message, serialize_message
 
-from marsupial_deploy_ros.io import bags as rec
-from marsupial_deploy_ros.io.bags import DecisionPointRecord
+from marsupial_deploy_ros.io import messages as rec
+from marsupial_deploy_ros.io.messages import DecisionPointRecord
 from marsupial_deploy_ros.mission.coordinator import CommandOut
 from marsupial_deploy_ros.planner_node import command_msg, command_record, point_in_from_msg, status_values
 
@@ -71,13 +71,13 @@ def test_rclpy_cdr_equals_rosbags_cdr():
     store = rec.typestore()
     raw = serialize_message(rec.fill_point(DecisionPoint(), POINT))
     assert rec.point_from_msg(store.deserialize_cdr(raw, rec.DECISION_POINT_TYPE)) == POINT
-    ours = bytes(store.serialize_cdr(rec._point_msg(POINT), rec.DECISION_POINT_TYPE))
+    ours = bytes(store.serialize_cdr(rec.point_message(POINT), rec.DECISION_POINT_TYPE))
     assert len(ours) == len(raw)  # same layout (padding bytes may differ)
     assert rec.point_from_msg(deserialize_message(ours, DecisionPoint)) == POINT
     record = command_record(CMD, 42)
     raw = serialize_message(command_msg(CMD, 42))
     assert rec.command_from_msg(store.deserialize_cdr(raw, rec.DEPLOY_COMMAND_TYPE)) == record
-    ours = bytes(store.serialize_cdr(rec._command_msg(record), rec.DEPLOY_COMMAND_TYPE))
+    ours = bytes(store.serialize_cdr(rec.command_message(record), rec.DEPLOY_COMMAND_TYPE))
     assert rec.command_from_msg(deserialize_message(ours, DeployCommand)) == record
 
 

@@ -8,7 +8,7 @@ import math
 from marsupial_deploy_msgs.msg import DecisionPoint, DeployCommand
 from ros_helpers import spin_until
 
-from marsupial_deploy_ros.io.bags import DecisionPointRecord, fill_point
+from marsupial_deploy_ros.io.messages import DecisionPointRecord, fill_point
 from marsupial_deploy_ros.planner_node import MARKERS_TOPIC, make_planner_node, qos_commands, qos_points
 
 

@@ -14,9 +14,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from marsupial_deploy_ros.io import bags as rec
-from marsupial_deploy_ros.io.bags import DecisionPointRecord, DeployCommandRecord, RecordingError
+from marsupial_deploy_ros.io import messages as msgs
+from marsupial_deploy_ros.io.errors import RecordingError
+from marsupial_deploy_ros.io.messages import DecisionPointRecord, DeployCommandRecord
 
-MSG_DIR = Path(__file__).resolve().parents[1] / "msg_defs" / "msg"
+MSG_DIR = Path(__file__).resolve().parents[2] / "msg_defs" / "msg"
 
 
 def points(carriers=("a", "b"), stages=5) -> list[DecisionPointRecord]:
@@ -38,15 +40,15 @@ def points(carriers=("a", "b"), stages=5) -> list[DecisionPointRecord]:
 
 
 def test_msg_texts_equal_msg_defs():
-    assert (MSG_DIR / "DecisionPoint.msg").read_text() == rec.DECISION_POINT_MSG
-    assert (MSG_DIR / "DeployCommand.msg").read_text() == rec.DEPLOY_COMMAND_MSG
+    assert (MSG_DIR / "DecisionPoint.msg").read_text() == msgs.DECISION_POINT_MSG
+    assert (MSG_DIR / "DeployCommand.msg").read_text() == msgs.DEPLOY_COMMAND_MSG
 
 
 def test_field_order_is_the_contract():
-    store = rec.typestore()
-    names = [n for n, _ in store.get_msgdef(rec.DECISION_POINT_TYPE).fields]
+    store = msgs.typestore()
+    names = [n for n, _ in store.get_msgdef(msgs.DECISION_POINT_TYPE).fields]
     assert names == ["header", "carrier_id", "stage", "valid", "value", "position", "passengers_remaining"]
-    names = [n for n, _ in store.get_msgdef(rec.DEPLOY_COMMAND_TYPE).fields]
+    names = [n for n, _ in store.get_msgdef(msgs.DEPLOY_COMMAND_TYPE).fields]
     assert names == [
         "header",
         "carrier_id",
@@ -110,7 +112,7 @@ def test_mission_from_records_keeps_first_duplicate_and_marks_missing():
         DecisionPointRecord(2, "a", 0, True, 9.0),
         DecisionPointRecord(3, "a", 2, True, 4.0),
     ]
-    m = rec.mission_from_records(recs)
+    m = msgs.mission_from_records(recs)
     assert m.values[0, 0] == 2.0 and not m.valid[0, 1] and m.values[0, 2] == 4.0
 
 
@@ -233,7 +235,7 @@ def test_wrong_type_on_decision_point_topic(tmp_path):
         tmp_path / "w.mcap",
         [
             ("/a/decision_point", "std_msgs/msg/String", {"data": "x"}, 1),
-            ("/b/decision_point", rec.DECISION_POINT_TYPE, rec._point_msg(points(("b",), 1)[0]), 2),
+            ("/b/decision_point", msgs.DECISION_POINT_TYPE, msgs.point_message(points(("b",), 1)[0]), 2),
         ],
     )
     for partial in (False, True):
@@ -250,8 +252,8 @@ def test_no_decision_point_topics(tmp_path):
 
 
 def test_carrier_id_must_match_topic(tmp_path):
-    msg = rec._point_msg(DecisionPointRecord(1, "b", 0, True, 1.0))
-    path = rec.write_messages(tmp_path / "m.mcap", [("/a/decision_point", rec.DECISION_POINT_TYPE, msg, 1)])
+    msg = msgs.point_message(DecisionPointRecord(1, "b", 0, True, 1.0))
+    path = rec.write_messages(tmp_path / "m.mcap", [("/a/decision_point", msgs.DECISION_POINT_TYPE, msg, 1)])
     with pytest.raises(RecordingError, match="carrier 'b'"):
         rec.read_decision_points(path)
 
@@ -280,7 +282,7 @@ def test_shipped_recordings_match_their_scenarios():
     """Every data/*.mcap has config/scenarios/<name>.yaml with the same observations."""
     from marsupial_deploy_ros.planning.scenario import load_scenario
 
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     bags = sorted((root / "marsupial_deploy_ros" / "data").glob("*.mcap"))
     assert bags, "no shipped recording"
     for bag in bags:
@@ -296,7 +298,7 @@ def test_shipped_recordings_match_their_scenarios():
 def test_synthetic_demo_is_regenerable(tmp_path):
     from marsupial_deploy_ros.demo import write_synthetic_demo
 
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     bag, scen = write_synthetic_demo(tmp_path / "d.mcap", tmp_path / "d.yaml")
     assert rec.read_decision_points(bag) == rec.read_decision_points(
         root / "marsupial_deploy_ros" / "data" / "demo_synthetic.mcap"
