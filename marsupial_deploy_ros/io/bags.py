@@ -38,6 +38,15 @@ from marsupial_deploy_ros.io.messages import (
     point_message,
     typestore,
 )
+from marsupial_deploy_ros.io.metadata import (
+    BAG_VERSION,
+    METADATA_RECORD,
+    bag_information,
+    channel_metadata,
+    offered_qos,
+    rosbags_qos,
+    serialized_metadata,
+)
 from marsupial_deploy_ros.io.salvage import check_mcap_checksums, salvage
 
 __all__ = [
@@ -110,7 +119,8 @@ def _remove(path: Path) -> None:
 
 
 def _write_mcap_file(path: Path, rows: Sequence[tuple[str, str, bytes, int]]) -> None:
-    """A single MCAP file (ros2 profile, ros2msg schemas, CDR, CRC-checked uncompressed chunks)."""
+    """A single MCAP file as rosbag2 writes one: ros2 profile, ros2msg schemas, CDR, channel
+    metadata (offered QoS, type hash), the rosbag2 metadata record; CRC-checked uncompressed chunks."""
     from mcap.writer import CompressionType, Writer
 
     store = typestore()
@@ -125,26 +135,31 @@ def _write_mcap_file(path: Path, rows: Sequence[tuple[str, str, bytes, int]]) ->
                 msgdef, _ = store.generate_msgdef(msgtype, ros_version=2)
                 schemas[msgtype] = writer.register_schema(msgtype, "ros2msg", msgdef.encode())
             if (topic, msgtype) not in channels:
-                channels[(topic, msgtype)] = writer.register_channel(topic, "cdr", schemas[msgtype])
+                channels[(topic, msgtype)] = writer.register_channel(
+                    topic, "cdr", schemas[msgtype], metadata=channel_metadata(topic, msgtype)
+                )
         for sequence, (topic, msgtype, raw, stamp) in enumerate(rows):
             writer.add_message(channels[(topic, msgtype)], stamp, raw, stamp, sequence)
+        writer.add_metadata(METADATA_RECORD, serialized_metadata(bag_information(path.name, rows)))
         writer.finish()
     _remove(path)
     tmp.replace(path)
 
 
 def _write_bag_dir(path: Path, rows: Sequence[tuple[str, str, bytes, int]], storage: str) -> None:
-    """A rosbag2 directory (metadata.yaml + one storage file) via rosbags' writer."""
+    """A rosbag2 directory (metadata.yaml + one storage file) via rosbags' writer, with offered QoS."""
     from rosbags.rosbag2 import StoragePlugin, Writer
 
     store = typestore()
     _remove(path)
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
-    with Writer(path, version=9, storage_plugin=plugin) as writer:
+    with Writer(path, version=BAG_VERSION, storage_plugin=plugin) as writer:
         connections: dict[tuple[str, str], Any] = {}
         for topic, msgtype, _raw, _stamp in rows:
             if (topic, msgtype) not in connections:
-                connections[(topic, msgtype)] = writer.add_connection(topic, msgtype, typestore=store)
+                connections[(topic, msgtype)] = writer.add_connection(
+                    topic, msgtype, typestore=store, offered_qos_profiles=[rosbags_qos(offered_qos(topic))]
+                )
         for topic, msgtype, raw, stamp in rows:
             writer.write(connections[(topic, msgtype)], stamp, raw)
 

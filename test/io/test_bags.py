@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from mcap.reader import make_reader
 
 from marsupial_deploy_ros.io import bags as rec
 from marsupial_deploy_ros.io import messages as msgs
@@ -183,9 +184,11 @@ def test_truncated_mcap_strict_and_partial(tmp_path):
 
 def test_corrupt_mcap_chunk_detected(tmp_path):
     path = rec.write_decision_points(tmp_path / "p.mcap", points())
+    with path.open("rb") as stream:
+        (chunk,) = make_reader(stream).get_summary().chunk_indexes
     data = bytearray(path.read_bytes())
-    start = data.find(b"/a/decision_point")
-    data[start + 400 : start + 420] = b"\x00" * 20  # inside the chunk: checksum mismatch
+    start = chunk.chunk_start_offset + chunk.chunk_length // 2
+    data[start : start + 20] = b"\x00" * 20  # inside the chunk: checksum mismatch
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(bytes(data))
     with pytest.raises(RecordingError) as exc:
