@@ -2,7 +2,7 @@
 #   decision_point_replay --ros-args --params-file config/replay.yaml
 decision_point_replay:
   ros__parameters:
-    bag: marsupial_deploy_ros/data/demo_synthetic.mcap   # .mcap / .db3 file or rosbag2 directory
+    bag: demo_synthetic.mcap       # .mcap / .db3 file, rosbag2 directory, or an installed recording
     output: out/deploy_commands.mcap                      # commands received ("" = not written)
     mode: lockstep                 # lockstep | clock
     rate: 1.0                      # clock mode speed factor (0 = as fast as possible)
