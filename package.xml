@@ -8,8 +8,8 @@
   <license>BSD-3-Clause</license>
 
   <!-- One key per third-party module the code imports (test/packaging/test_package_xml.py walks
-       the imports). python3-*-pip keys are not in rosdistro: rosdep/marsupial_deploy.yaml
-       defines them (see docs/ros_interface.md). -->
+       the imports). The python3-*-pip keys and python3-dask-distributed are not in rosdistro:
+       rosdep/marsupial_deploy.yaml defines them (see docs/ros_interface.md). -->
   <exec_depend>rclpy</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>lifecycle_msgs</exec_depend>
@@ -31,6 +31,7 @@
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
   <exec_depend>python3-mcap-pip</exec_depend>
+  <exec_depend>python3-dask-distributed</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-pytest-timeout</test_depend>

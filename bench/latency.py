@@ -132,7 +132,7 @@ def run_load(
         deploy_command_topic,
         fill_point,
     )
-    from marsupial_deploy_ros.planner_node import qos_commands, qos_points
+    from marsupial_deploy_ros.nodes.common import qos_commands, qos_points
 
     ids, obs = mission(carriers, stages, seed)
     params = planner_params(ids, stages, passengers, algorithm, seed)

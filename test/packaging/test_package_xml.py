@@ -25,6 +25,20 @@ PYTHON_KEYS = {
     "pytest": "python3-pytest",
     "hypothesis": "python3-hypothesis",
     "catkin_pkg": "python3-catkin-pkg-modules",
+    "dask": "python3-dask-distributed",
+}
+# The keys above that rosdistro's rosdep/python.yaml defines (looked up there); the others are
+# defined in rosdep/marsupial_deploy.yaml.
+ROSDISTRO_KEYS = {
+    "python3-numpy",
+    "python3-scipy",
+    "python3-yaml",
+    "python3-matplotlib",
+    "python3-tqdm",
+    "python3-pytest",
+    "python3-pytest-timeout",
+    "python3-hypothesis",
+    "python3-catkin-pkg-modules",
 }
 # ROS packages the launch file imports; not installable from the wheels, so not in the ament index here.
 ROS_PACKAGES_NOT_HERE = {"launch", "launch_ros"}
@@ -123,16 +137,20 @@ def test_no_key_is_unused():
     assert not unused, f"package.xml keys nothing imports: {sorted(unused)} (or say why in NOT_IMPORTED)"
 
 
-def test_pip_keys_are_defined_in_the_package_rosdep_file():
+def test_keys_rosdistro_lacks_are_defined_in_the_package_rosdep_file():
     defined = yaml.safe_load((ROOT / "rosdep" / "marsupial_deploy.yaml").read_text())
     listed = set().union(*package_dependencies().values())
-    pip_keys = {k for k in listed if k.endswith("-pip")}
-    assert pip_keys == set(defined)
+    ours = {k for k in listed if k.startswith("python3-")} - ROSDISTRO_KEYS
+    assert ours == set(defined)
     for key, rules in defined.items():
         module = next(m for m, k in PYTHON_KEYS.items() if k == key)
         for distro in ("ubuntu", "debian"):
-            (package,) = rules[distro]["pip"]["packages"]
-            assert package.replace("-", "_") == module  # the pip distribution that provides the module
+            rule = rules[distro]
+            if key.endswith("-pip"):
+                (package,) = rule["pip"]["packages"]
+                assert package.replace("-", "_") == module  # the pip distribution providing the module
+            else:
+                assert f"python3-{module}" in rule  # the distribution's package of the module
 
 
 def test_pip_keys_match_the_pinned_requirements():
@@ -142,5 +160,6 @@ def test_pip_keys_match_the_pinned_requirements():
         if "==" in line and not line.startswith("#")
     }
     defined = yaml.safe_load((ROOT / "rosdep" / "marsupial_deploy.yaml").read_text())
-    for rules in defined.values():
-        assert set(rules["ubuntu"]["pip"]["packages"]) <= pins
+    for key, rules in defined.items():
+        if key.endswith("-pip"):
+            assert set(rules["ubuntu"]["pip"]["packages"]) <= pins

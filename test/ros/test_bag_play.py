@@ -16,8 +16,9 @@ from ros_helpers import deployments_of, evaluate_deployments, make_mission, spin
 
 from marsupial_deploy_ros.io.bags import read_deploy_commands, read_messages
 from marsupial_deploy_ros.io.metadata import TopicMetadata, read_recorded_metadata
-from marsupial_deploy_ros.planner_node import make_planner_node, qos_commands
-from marsupial_deploy_ros.replay_node import make_replay_node
+from marsupial_deploy_ros.nodes.common import qos_commands
+from marsupial_deploy_ros.nodes.decision_point_replay import DecisionPointReplay
+from marsupial_deploy_ros.nodes.deploy_planner import DeployPlanner
 
 pytestmark = pytest.mark.ros
 
@@ -103,7 +104,7 @@ def play(executor: Any, player: Player, until: Any, timeout: float) -> bool:
 
 
 def replay_node(ctx: Any, mission: dict, output: Path) -> Any:
-    return make_replay_node(
+    return DecisionPointReplay(
         {"bag": str(mission["bag"]), "output": str(output), "wait_for_subscribers": 0.0}, context=ctx
     )
 
@@ -113,7 +114,7 @@ def recorded_commands(ctx: Any, mission: dict, tmp_path: Path) -> Path:
     from rclpy.executors import SingleThreadedExecutor
 
     params = {"scenario": str(mission["scenario"]), "stage_timeout": 20.0, "algorithm": "ssap", "seed": 3}
-    planner = make_planner_node(params, context=ctx)
+    planner = DeployPlanner(params, context=ctx)
     replay = replay_node(ctx, mission, tmp_path / "commands.mcap")
     executor = SingleThreadedExecutor(context=ctx)
     for node in (planner, replay):
@@ -192,7 +193,7 @@ def test_decision_point_recording_drives_the_planner(ros_context, tmp_path):
 
     mission = make_mission(tmp_path)
     carriers, stages = mission["carriers"], mission["stages"]
-    planner = make_planner_node(
+    planner = DeployPlanner(
         {"scenario": str(mission["scenario"]), "stage_timeout": 20.0, "algorithm": "ssap", "seed": 3},
         context=ros_context,
     )

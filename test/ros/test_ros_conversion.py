@@ -11,7 +11,12 @@ from rclpy.serialization import deserialize_message, serialize_message
 from marsupial_deploy_ros.io import messages as rec
 from marsupial_deploy_ros.io.messages import DecisionPointRecord
 from marsupial_deploy_ros.mission.coordinator import CommandOut
-from marsupial_deploy_ros.planner_node import command_msg, command_record, point_in_from_msg, status_values
+from marsupial_deploy_ros.nodes.deploy_planner import (
+    command_msg,
+    command_record,
+    point_in_from_msg,
+    status_values,
+)
 
 POINT = DecisionPointRecord(
     stamp_ns=1_234_567_890_123,
