@@ -15,10 +15,10 @@ from marsupial_deploy_msgs.msg import DecisionPoint, DeployCommand, MissionStatu
 from marsupial_deploy_msgs.srv import GetThresholds
 from ros_helpers import make_mission, spin_until
 
+from marsupial_deploy_ros.io.messages import DecisionPointRecord, fill_point
 from marsupial_deploy_ros.nodes.common import latched_qos, qos_commands, qos_points
 from marsupial_deploy_ros.nodes.decision_point_replay import DecisionPointReplay
 from marsupial_deploy_ros.nodes.deploy_planner import DeployPlanner
-from marsupial_deploy_ros.recording import DecisionPointRecord, fill_point
 
 CARRIERS = ("a", "b")
 
