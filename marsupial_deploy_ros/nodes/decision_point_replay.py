@@ -33,6 +33,14 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 
+from marsupial_deploy_ros.io.bags import load_decision_points, write_deploy_commands
+from marsupial_deploy_ros.io.errors import RecordingError
+from marsupial_deploy_ros.io.messages import (
+    DecisionPointRecord,
+    DeployCommandRecord,
+    command_from_msg,
+    fill_point,
+)
 from marsupial_deploy_ros.mission.parameters import Kind, ParameterError, ParameterSpec, Value, validate
 from marsupial_deploy_ros.nodes.common import (
     ConfigError,
@@ -44,15 +52,6 @@ from marsupial_deploy_ros.nodes.common import (
     point_topic,
     reliable_qos,
     run_node,
-)
-from marsupial_deploy_ros.recording import (
-    DecisionPointRecord,
-    DeployCommandRecord,
-    RecordingError,
-    command_from_msg,
-    fill_point,
-    load_decision_points,
-    write_deploy_commands,
 )
 
 NODE_NAME = "decision_point_replay"

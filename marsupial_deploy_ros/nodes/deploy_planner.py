@@ -39,6 +39,7 @@ from rclpy.timer import Timer
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
+from marsupial_deploy_ros.io.messages import DeployCommandRecord, fill_command, point_from_msg
 from marsupial_deploy_ros.mission import journal
 from marsupial_deploy_ros.mission.config import PARAMETERS as MISSION_PARAMETERS
 from marsupial_deploy_ros.mission.config import TUNABLE, PlannerConfig, config_from_parameters, retune
@@ -58,7 +59,6 @@ from marsupial_deploy_ros.nodes.common import (
     qos_points,
     run_node,
 )
-from marsupial_deploy_ros.recording import DeployCommandRecord, fill_command, point_from_msg
 
 NODE_NAME = "deploy_planner"
 MARKERS_TOPIC = "~/markers"
