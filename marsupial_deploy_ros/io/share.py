@@ -15,7 +15,7 @@ import os
 from enum import Enum
 from pathlib import Path
 
-__all__ = ["PACKAGE", "Resource", "find", "share_directory"]
+__all__ = ["PACKAGE", "Resource", "find", "resolve", "share_directory"]
 
 PACKAGE = "marsupial_deploy_ros"
 _PACKAGE_DIR = Path(__file__).resolve().parents[1]
@@ -93,3 +93,14 @@ def find(name: str | os.PathLike[str], kind: Resource) -> Path:
                     return candidate
     where = f" nor in {', '.join(str(s) for s in searched)}" if searched else ""
     raise FileNotFoundError(f"{name}: no such file here{where}")
+
+
+def resolve(name: str, kind: Resource) -> str:
+    """`find` for parameter values: the file found, or `name` unchanged when there is none (so the
+    caller's own check reports the missing file in its words). An empty name stays empty."""
+    if not name:
+        return name
+    try:
+        return str(find(name, kind))
+    except FileNotFoundError:
+        return name

@@ -35,6 +35,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from marsupial_deploy_ros.io.share import Resource, resolve
 from marsupial_deploy_ros.mission.errors import MissionError
 from marsupial_deploy_ros.mission.parameters import Kind, ParameterSpec, fail, validate
 
@@ -67,7 +68,8 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         "prior_recording",
         "",
         Kind.STRING,
-        "rosbag2 recording whose valid values the family of 'prior' is fitted to (empty = use 'prior')",
+        "rosbag2 recording (path or installed name) whose valid values the family of 'prior' is fitted to "
+        "(empty = use 'prior')",
     ),
     ParameterSpec(
         "algorithm",
@@ -120,7 +122,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         "scenario",
         "",
         Kind.STRING,
-        "scenario file fixing carriers/passengers/stages/prior/conflicts/validity",
+        "scenario file (path or installed name) fixing carriers/passengers/stages/prior/conflicts/validity",
     ),
     ParameterSpec(
         "stage_timeout",
@@ -310,6 +312,9 @@ def config_from_parameters(params: Mapping[str, Any]) -> PlannerConfig:
     if not isinstance(params, Mapping):
         raise MissionError(f"parameters: expected a mapping, got {type(params).__name__}")
     v = validate(PARAMETERS, params)
+    # a path, or the name of a scenario / recording installed with the package
+    v["scenario"] = resolve(v["scenario"], Resource.SCENARIO)
+    v["prior_recording"] = resolve(v["prior_recording"], Resource.RECORDING)
 
     overlaps = _parse_overlaps(v["overlaps"]) if v["overlaps"].strip() else None
     if overlaps is not None and v["conflict_radius"] > 0:

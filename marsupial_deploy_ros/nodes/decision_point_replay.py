@@ -41,6 +41,7 @@ from marsupial_deploy_ros.io.messages import (
     command_from_msg,
     fill_point,
 )
+from marsupial_deploy_ros.io.share import Resource, resolve
 from marsupial_deploy_ros.mission.parameters import Kind, ParameterError, ParameterSpec, Value, validate
 from marsupial_deploy_ros.nodes.common import (
     ConfigError,
@@ -60,7 +61,10 @@ CLOCK_TOPIC = "/clock"
 
 PARAMETERS: tuple[ParameterSpec, ...] = (
     ParameterSpec(
-        "bag", "", Kind.STRING, "recording to play: .mcap file, .db3 file or rosbag2 directory (required)"
+        "bag",
+        "",
+        Kind.STRING,
+        "recording to play: .mcap file, .db3 file, rosbag2 directory or installed name (required)",
     ),
     ParameterSpec(
         "output", "", Kind.STRING, "MCAP file the received commands are written to (empty = not written)"
@@ -167,6 +171,7 @@ def replay_config(params: Mapping[str, Value]) -> ReplayConfig:
     v = validate(PARAMETERS, params)
     if not v["bag"]:
         raise ReplayError("parameter 'bag': required: the recording to play")
+    v["bag"] = resolve(str(v["bag"]), Resource.RECORDING)  # a path, or an installed recording's name
     return ReplayConfig(**v)  # type: ignore[arg-type]
 
 

@@ -59,3 +59,18 @@ def test_prefix_path_index_is_read_like_ament_index(monkeypatch, tmp_path):
         marker.write_text("")
     monkeypatch.setenv("AMENT_PREFIX_PATH", f"{tmp_path / 'none'}:{first}:{second}")
     assert share._share_from_prefix_path() == first / "share" / share.PACKAGE  # first prefix wins
+
+
+def test_planner_parameters_take_installed_names(not_installed):
+    """`scenario` and `prior_recording` given as names (the working directory has neither)."""
+    from marsupial_deploy_ros.mission.config import config_from_parameters
+
+    config = config_from_parameters({"scenario": "demo_synthetic"})
+    assert Path(config.scenario_path) == ROOT / "config" / "scenarios" / "demo_synthetic.yaml"
+    assert config.carrier_ids == ("c0", "c1", "c2")
+    fitted = config_from_parameters(
+        {"carrier_ids": ["c0"], "passengers": [1], "num_stages": 10, "prior_recording": "demo_synthetic.mcap"}
+    )
+    assert Path(fitted.prior_recording) == ROOT / "marsupial_deploy_ros" / "data" / "demo_synthetic.mcap"
+    with pytest.raises(Exception, match="scenario"):  # a name found nowhere is the parameter's own error
+        config_from_parameters({"scenario": "no_such_scenario"})

@@ -219,3 +219,12 @@ def test_decision_point_recording_drives_the_planner(ros_context, tmp_path):
         node.destroy_node()
     dep = deployments_of(got, carriers, stages)
     assert (dep == evaluate_deployments(mission["scenario"], "ssap", 3, tmp_path)).all()
+
+
+def test_replay_takes_an_installed_recording_name(tmp_path, monkeypatch):
+    from marsupial_deploy_ros.nodes.decision_point_replay import replay_config
+
+    monkeypatch.chdir(tmp_path)
+    config = replay_config({"bag": "demo_synthetic.mcap"})
+    assert Path(config.bag).name == "demo_synthetic.mcap" and Path(config.bag).is_file()
+    assert replay_config({"bag": "missing.mcap"}).bag == "missing.mcap"  # reported when opened
