@@ -61,26 +61,19 @@ SYNTHETIC = {
 # --------------------------------------------------------------------------- data locations
 
 
-def scenario_dir() -> Path:
-    """config/scenarios of the source tree, or of the installed share/ directory."""
-    here = REPO_DIR / "config" / "scenarios"
-    if here.is_dir():
-        return here
-    try:
-        from ament_index_python.packages import get_package_share_directory
-
-        return Path(get_package_share_directory("marsupial_deploy_ros")) / "config" / "scenarios"
-    except Exception:
-        return here
-
-
 def shipped_recording(name: str | None = None) -> tuple[Path, Path]:
-    """(recording, scenario) of the demo: SubT Alpha if shipped, else the synthetic one."""
+    """(recording, scenario) of the demo: SubT Alpha if shipped, else the synthetic one.
+
+    Found by name as the nodes find them (io.share: installed share/, else the source tree).
+    """
+    from marsupial_deploy_ros.io.share import Resource, find
+
     names = [name] if name else [*SUBT_NAMES, SYNTHETIC_NAME]
     for candidate in names:
-        bag, scen = DATA_DIR / f"{candidate}.mcap", scenario_dir() / f"{candidate}.yaml"
-        if bag.exists() and scen.exists():
-            return bag, scen
+        try:
+            return find(f"{candidate}.mcap", Resource.RECORDING), find(f"{candidate}.yaml", Resource.SCENARIO)
+        except FileNotFoundError:
+            continue
     raise FileNotFoundError(f"no shipped recording among {names} (looked in {DATA_DIR})")
 
 
