@@ -228,3 +228,35 @@ def test_replay_takes_an_installed_recording_name(tmp_path, monkeypatch):
     config = replay_config({"bag": "demo_synthetic.mcap"})
     assert Path(config.bag).name == "demo_synthetic.mcap" and Path(config.bag).is_file()
     assert replay_config({"bag": "missing.mcap"}).bag == "missing.mcap"  # reported when opened
+
+
+def test_recorded_profile_and_type_hash_are_what_the_nodes_announce(ros_context, tmp_path):
+    """What rosbag2 would record from the running nodes (discovered reliability, durability and type
+    hash) equals what io.metadata writes for the same topics."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+
+    from marsupial_deploy_ros.io.messages import decision_point_topic, deploy_command_topic
+    from marsupial_deploy_ros.io.metadata import offered_qos, type_hash
+
+    mission = make_mission(tmp_path, carriers=("a",), stages=3, passengers=(1,))
+    params = {"scenario": str(mission["scenario"]), "stage_timeout": 20.0, "algorithm": "ssap"}
+    planner = DeployPlanner(params, context=ros_context)
+    replay = replay_node(ros_context, mission, tmp_path / "out.mcap")
+    observer = rclpy.create_node("observer", context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    for node in (planner, replay, observer):
+        executor.add_node(node)
+    try:
+        for topic in (deploy_command_topic("a"), decision_point_topic("a")):
+            assert spin_until(executor, lambda t=topic: bool(observer.get_publishers_info_by_topic(t)), 20.0)
+            for info in observer.get_publishers_info_by_topic(topic):
+                expected = offered_qos(topic)
+                assert ReliabilityPolicy(info.qos_profile.reliability).name.lower() == expected["reliability"]
+                assert DurabilityPolicy(info.qos_profile.durability).name.lower() == expected["durability"]
+                assert str(info.topic_type_hash) == type_hash(info.topic_type), topic
+    finally:
+        executor.shutdown()
+        for node in (planner, replay, observer):
+            node.destroy_node()
