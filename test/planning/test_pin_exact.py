@@ -10,8 +10,8 @@ from pin_helpers import BayesOptimum
 from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.evaluation import run_trial, sample_trials, stage_state
-from marsupial_deploy_ros.planning.exact import exact_value, solver_for
 from marsupial_deploy_ros.planning.planner import make_planner
+from marsupial_deploy_ros.planning.planners.exact import exact_value, solver_for
 from marsupial_deploy_ros.planning.priors import pmf
 from marsupial_deploy_ros.planning.problem import Problem
 

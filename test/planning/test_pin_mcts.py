@@ -124,7 +124,7 @@ def test_rollouts_per_leaf_scale_with_the_budget(iterations, per_leaf):
     prob = clash()
     planner = make_planner("mcts_ssap", seed=0, iterations=iterations, leaves_per_batch=64)
     if iterations > 2000:  # only the reported shape is checked for big budgets
-        from marsupial_deploy_ros.planning.mcts import rollouts_per_leaf_for
+        from marsupial_deploy_ros.planning.planners.mcts import rollouts_per_leaf_for
 
         assert rollouts_per_leaf_for(iterations) == per_leaf
         return
