@@ -1,0 +1,231 @@
+"""Priors pinned at their limits and corners: every validation bound on both sides, the stop-loss
+transform and E[clip] outside the support and at crossed or infinite bounds, quantiles at exact CDF
+steps, sampling frequencies, lumped and normal-limit CMP supports, and the normal closed form."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from marsupial_deploy_ros.planning import priors as priors_module
+from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.priors import (
+    CMP,
+    MAX_SUPPORT,
+    MAX_VALUE,
+    Histogram,
+    Normal,
+    Pmf,
+    Poisson,
+    cmp,
+    histogram,
+    normal,
+    parse_prior,
+    pmf,
+    poisson,
+    prior_from_spec,
+)
+
+INF = math.inf
+
+
+def brute_clip(values, probs, lo, hi):
+    if lo > hi:
+        return hi
+    return float(sum(p * min(max(v, lo), hi) for v, p in zip(values, probs, strict=True)))
+
+
+PMF = pmf([2, 5, 9], [0.2, 0.5, 0.3])
+
+
+@pytest.mark.parametrize(
+    ("lo", "hi"),
+    [(-INF, INF), (-INF, 1.0), (-INF, 3.0), (0.0, 20.0), (3.0, 7.0), (10.0, 30.0), (6.0, 4.0), (20.0, -5.0),
+     (5.0, 5.0), (-3.0, 1.0)],
+)
+def test_expect_clip_against_the_sum(lo, hi):
+    v, p = PMF.support()
+    assert float(PMF.expect_clip(lo, hi)) == pytest.approx(brute_clip(v, p, lo, hi), rel=1e-12)
+
+
+def test_expect_clip_with_equal_infinite_bounds_is_that_bound():
+    assert float(PMF.expect_clip(INF, INF)) == INF
+    assert float(PMF.expect_clip(-INF, -INF)) == -INF
+    assert float(normal(1.0, 2.0).expect_clip(INF, INF)) == INF
+    assert float(normal(1.0, 2.0).expect_clip(-INF, -INF)) == -INF
+
+
+def test_stoploss_inside_below_and_above_the_support():
+    # S(t) = E[(X - t)^+]
+    got = PMF.stoploss(np.array([-4.0, 2.0, 3.5, 9.0, 12.0]))
+    want = [PMF.mean() + 4.0, 0.5 * 3 + 0.3 * 7, 0.5 * 1.5 + 0.3 * 5.5, 0.0, 0.0]
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+    assert PMF.mean() == pytest.approx(0.4 + 2.5 + 2.7)
+
+
+def test_quantiles_at_exact_cdf_steps():
+    q = pmf([1, 2, 3], [0.2, 0.3, 0.5])
+    assert q.ppf(0.0) == 1.0
+    assert q.ppf(0.2) == 1.0  # P(X <= 1) = 0.2 >= 0.2
+    assert q.ppf(0.2000001) == 2.0
+    assert q.ppf(0.5) == 2.0
+    assert q.ppf(0.51) == 3.0
+    assert q.ppf(1.0) == 3.0
+    assert normal(3.0, 2.0).ppf(0.975) == pytest.approx(3.0 + 2.0 * 1.959963984540054)
+
+
+def test_sampling_frequencies_and_reproducibility():
+    q = pmf([1, 2, 3], [0.2, 0.3, 0.5])
+    x = q.sample(np.random.default_rng(1), 40_000)
+    assert set(np.unique(x)) == {1.0, 2.0, 3.0}
+    freq = [(x == v).mean() for v in (1, 2, 3)]
+    np.testing.assert_allclose(freq, [0.2, 0.3, 0.5], atol=0.01)
+    a, b = q.sample(np.random.default_rng(7), 5), q.sample(np.random.default_rng(7), 5)
+    np.testing.assert_array_equal(a, b)
+    assert q.sample(np.random.default_rng(0), (2, 3)).shape == (2, 3)
+    lam = poisson(3.0).sample(np.random.default_rng(2), 40_000)
+    assert lam.dtype == np.float64 and abs(lam.mean() - 3.0) < 0.05
+    n = normal(-2.0, 0.5).sample(np.random.default_rng(3), 40_000)
+    assert abs(n.mean() + 2.0) < 0.02 and abs(n.std() - 0.5) < 0.02
+
+
+def test_zero_probabilities_are_dropped_and_probabilities_renormalised():
+    q = Pmf([0, 1, 2], [0.0, 2.0, 6.0])
+    v, p = q.support()
+    assert v.tolist() == [1.0, 2.0] and p.tolist() == [0.25, 0.75]
+    assert q.dist.pmf(2.0) == pytest.approx(0.75)
+    assert q.ppf(0.25) == 1.0
+
+
+def test_unsorted_pmf_keeps_its_spec_and_sorts_its_support():
+    q = pmf([5, 1, 3], [0.5, 0.2, 0.3])
+    assert q.support()[0].tolist() == [1.0, 3.0, 5.0]
+    assert q.support()[1].tolist() == pytest.approx([0.2, 0.3, 0.5])
+    assert q.to_spec() == {"family": "pmf", "support": [5.0, 1.0, 3.0], "probs": [0.5, 0.2, 0.3]}
+    assert q == pmf([5, 1, 3], [0.5, 0.2, 0.3]) and hash(q) == hash(pmf([5, 1, 3], [0.5, 0.2, 0.3]))
+    assert q != pmf([1, 3, 5], [0.2, 0.3, 0.5])  # same distribution, another spec
+    assert q != Normal(1.0, 1.0) and Normal(1.0, 1.0) != q
+    assert hash(Normal(1.0, 2.0)) == hash(normal(1.0, 2.0))
+    assert repr(q).startswith("Pmf(")
+
+
+def test_histogram_is_the_empirical_distribution():
+    h = histogram([4, 1, 4, 4, 2])
+    assert isinstance(h, Histogram)
+    assert h.support()[0].tolist() == [1.0, 2.0, 4.0]
+    assert h.support()[1].tolist() == pytest.approx([0.2, 0.2, 0.6])
+    assert h.values == (4.0, 1.0, 4.0, 4.0, 2.0)
+    assert h.mean() == pytest.approx(3.0)
+
+
+def test_poisson_support_is_cut_where_the_tails_are_negligible():
+    p = poisson(0.5)
+    v, probs = p.support()
+    assert v[0] == 0.0  # nothing cut at the bottom
+    assert stats.poisson(0.5).sf(v[-1]) < 1e-14
+    assert probs[-1] >= 1e-17
+    big = poisson(5e5)
+    bv, _ = big.support()
+    assert stats.poisson(5e5).cdf(bv[0] - 1) < 1e-14 and bv[0] > 4.9e5
+    assert isinstance(p.dist, type(stats.poisson(1.0))) and p.dist.mean() == 0.5
+
+
+def test_cmp_supports_lumped_and_in_the_normal_limit():
+    wide = cmp(1000.0, 0.4)  # mode 1000^2.5 = 3.2e7, sd ~ 9e3: lumped onto a grid
+    v, p = wide.support()
+    assert v.size <= MAX_SUPPORT and p.sum() == pytest.approx(1.0)
+    mode = 1000.0**2.5
+    assert wide.mean() == pytest.approx(mode - (0.4 - 1) / 0.8, rel=1e-4)
+    sd = math.sqrt(float(((v - wide.mean()) ** 2) @ p))
+    assert sd == pytest.approx(math.sqrt(mode / 0.4), rel=0.02)
+    assert wide.log_normaliser is not None
+    limit = CMP(1000.0, 0.3)  # mode 1000^(10/3) = 1e10 > 1e9: the normal limit
+    assert limit.log_normaliser is None
+    m = 1000.0 ** (1 / 0.3)
+    assert limit.mean() == pytest.approx(m - (0.3 - 1) / 0.6, rel=1e-6)
+    lv, lp = limit.support()
+    mid = lv[lv.size // 2 : lv.size // 2 + 1]
+    assert float(limit.logpmf(mid)[0]) == pytest.approx(math.log(lp[lv.size // 2]), rel=1e-9)
+    exact = cmp(3.0, 0.7)
+    x = np.arange(0, 200)
+    assert np.exp(exact.logpmf(x)).sum() == pytest.approx(1.0, rel=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("spec", "ok"),
+    [
+        ({"family": "poisson", "lam": 1e7}, True),
+        ({"family": "poisson", "lam": 1.0000001e7}, False),
+        ({"family": "cmp", "lam": 3, "nu": 5}, True),
+        ({"family": "cmp", "lam": 3, "nu": 5.0001}, False),
+        ({"family": "cmp", "lam": 1000, "nu": 1}, True),
+        ({"family": "cmp", "lam": 1000.001, "nu": 1}, False),
+        ({"family": "cmp", "lam": 1000, "nu": 0.005}, False),  # log(lam) / nu > 700
+        ({"family": "pmf", "support": [0, 1], "probs": [0.5, 0.5000009]}, True),
+        ({"family": "pmf", "support": [0, 1], "probs": [0.5, 0.500002]}, False),
+        ({"family": "histogram", "values": [0, MAX_VALUE]}, True),
+        ({"family": "histogram", "values": [0, MAX_VALUE * 1.0000001]}, False),
+        ({"family": "normal", "mean": -MAX_VALUE, "std": MAX_VALUE}, True),
+        ({"family": "normal", "mean": -MAX_VALUE * 1.01, "std": 1}, False),
+        ({"family": "normal", "mean": 0, "std": MAX_VALUE * 1.01}, False),
+        ({"family": "normal", "mean": -3, "std": 1}, True),
+        ({"family": "histogram", "values": [0, float("inf")]}, False),
+        ({"family": "histogram", "values": [0]}, True),
+        ({"family": "POISSON", "lam": 2}, True),
+    ],
+)
+def test_validation_bounds(spec, ok):
+    if ok:
+        prior_from_spec(spec)
+    else:
+        with pytest.raises(PlanningError, match=r"^prior[.:]"):
+            prior_from_spec(spec)
+
+
+def test_cmp_tail_beyond_the_value_limit_is_refused(monkeypatch):
+    monkeypatch.setattr(priors_module, "CMP_MAX_SUPPORT_VALUE", 50.0)
+    with pytest.raises(PlanningError, match=r"^prior\.nu: CMP\(lam=30, nu=1\) has a tail beyond 50$"):
+        prior_from_spec({"family": "cmp", "lam": 30, "nu": 1})
+    prior_from_spec({"family": "cmp", "lam": 3, "nu": 1})
+
+
+def test_objects_and_helpers_pass_through():
+    p = poisson(2.0)
+    assert prior_from_spec(p) is p
+    assert isinstance(poisson(2.0), Poisson) and isinstance(cmp(2.0, 1.0), CMP)
+    with pytest.raises(PlanningError, match=r"^prior: must be a mapping with a 'family', got str$"):
+        prior_from_spec("poisson")
+    with pytest.raises(PlanningError, match=r"^prior\.family: unknown family 3"):
+        prior_from_spec({"family": 3})
+    with pytest.raises(PlanningError, match=r"^prior: a normal prior is continuous"):
+        normal(0.0, 1.0).support()
+
+
+def test_parse_prior_lists_spaces_and_yaml_errors():
+    h = parse_prior("histogram:values=1 2;2 5")
+    assert h.support()[0].tolist() == [1.0, 2.0, 5.0]
+    assert parse_prior("  poisson : lam = 3 ").to_spec() == {"family": "poisson", "lam": 3.0}
+    with pytest.raises(PlanningError, match=r"^prior: not a valid YAML/JSON mapping"):
+        parse_prior("{family: [")
+    with pytest.raises(PlanningError, match=r"^prior\.lam: missing$"):
+        parse_prior("poisson:")
+    with pytest.raises(PlanningError, match=r"^scenario\.prior: expected key=value, got '=3'"):
+        parse_prior("poisson:=3", "scenario.prior")
+    with pytest.raises(PlanningError, match=r"^prior: empty prior text$"):
+        parse_prior(None)  # type: ignore[arg-type]
+
+
+def test_normal_clip_closed_form_and_its_infinite_bounds():
+    n = normal(1.0, 2.0)
+    grid = np.linspace(1.0 - 16.0, 1.0 + 16.0, 400_001)
+    dens = stats.norm(1.0, 2.0).pdf(grid)
+    dens /= dens.sum()
+    for lo, hi in ((-INF, INF), (0.0, 3.0), (2.5, INF), (-INF, -1.0), (4.0, 2.0)):
+        want = float(np.clip(grid, lo, hi) @ dens) if lo <= hi else hi
+        assert float(n.expect_clip(lo, hi)) == pytest.approx(want, abs=1e-6), (lo, hi)
+    assert float(n.expect_clip(-INF, INF)) == pytest.approx(1.0, abs=1e-12)
+    assert n.dist.std() == 2.0 and not n.discrete
+    assert repr(n) == "Normal({'family': 'normal', 'mean': 1.0, 'std': 2.0})"
