@@ -3,6 +3,8 @@ forms, positions in blocks and in 2-D, the size limit, and rewards against plain
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from pin_helpers import mission_reward
@@ -73,18 +75,18 @@ def pairwise(pos, radius, valid):
 
 
 def test_positions_in_several_row_blocks_match_a_pairwise_loop():
-    # 3 x 700 points: the distance matrix is built in row blocks (4e6 // 2100 = 1904 rows each).
+    # 3 x 900 points, ~2430 valid: the distance matrix is built in two row blocks (4e6 // 2430 rows).
+    n = 900
     rng = np.random.default_rng(0)
-    pos = np.cumsum(rng.normal(0.0, 1.0, (3, 700, 2)), axis=1)
+    pos = np.cumsum(rng.normal(0.0, 1.0, (3, n, 2)), axis=1)
     pos[1, 5] = np.nan
-    valid = rng.random((3, 700)) < 0.9
+    valid = rng.random((3, n)) < 0.9
+    assert np.isfinite(pos).all(axis=2)[valid].sum() > 2000
     cf = Conflicts.from_positions(pos, 1.5, valid)
     want = pairwise(pos, 1.5, valid)
     np.testing.assert_array_equal(cf.adjacency, want)
-    assert len(cf.overlaps) == int(np.triu(want).sum())
-    for o in cf.overlaps[:20]:
-        (c1, j1), (c2, j2) = sorted(o)
-        assert want[c1 * 700 + j1, c2 * 700 + j2]
+    pairs = {frozenset({(int(a // n), int(a % n)), (int(b // n), int(b % n))}) for a, b in np.argwhere(want)}
+    assert set(cf.overlaps) == pairs and len(cf.overlaps) == len(pairs)
 
 
 def test_radius_boundary_zero_radius_and_three_dimensions():
@@ -119,6 +121,21 @@ def test_batch_rewards_equal_plain_loops():
             p = c * 5 + j
             assert k[c, j] == sum(deployed[b].reshape(-1)[q] for q in np.flatnonzero(cf.adjacency[p]))
     assert cf.penalty_count(deployed).shape == (6, 3, 5)
+
+
+def test_stage_beyond_the_end_is_refused():
+    with pytest.raises(PlanningError, match=r"^overlaps\[0\]\[1\]: stage 5 out of range 0\.\.2$"):
+        Conflicts.from_overlaps([[[0, 0], [1, 5]]], 2, 3)
+
+
+def test_conflicts_are_frozen_values_compared_by_identity():
+    cf = Conflicts.none(2, 3)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cf.carriers = 3  # type: ignore[misc]
+    same = Conflicts.none(2, 3)
+    assert cf == cf and cf != same  # caches key on the object, never on array contents
+    assert len({cf, same}) == 2
+    assert Conflicts(np.zeros((0, 0), dtype=bool), ()).carriers == 0
 
 
 def test_adjacency_is_checked_and_stored_as_bool():

@@ -222,6 +222,11 @@ def run_module(name: str, mod: dict, config: dict, sample: int, seed: int, timeo
                         score.timeout += 1
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / f"{name}.survivors.diff").write_text("\n\n".join(score.survivors), encoding="utf-8")
+    print(
+        f"[{name}] killed {score.killed} of {score.killed + score.survived} "
+        f"({score.equivalent} equivalent apart): {score.score:.1f}%",
+        flush=True,
+    )
     return score
 
 
