@@ -149,3 +149,19 @@ def test_observe_overrides_validity_and_after_copies():
     last = nxt.after(np.zeros(2, bool), np.array([3.0, 3.0])).after(np.zeros(2, bool), np.array([7.0, 7.0]))
     assert last.done and last.observed[:, 2].tolist() == [3.0, 3.0]  # values beyond the end are dropped
     assert last.n_carriers == 2 and last.stages == 3
+
+
+def test_many_carriers():
+    # counts above CPython's small-integer cache: identity and equality of ints differ there
+    prob = Problem.stationary(300, 1, 2, poisson(2.0))
+    assert prob.n_carriers == 300 and prob.conflicts.carriers == 300
+    with pytest.raises(PlanningError, match=r"^carriers: duplicate carrier id '7'$"):
+        Problem.stationary([str(c) for c in range(299)] + ["7"], 1, 2, poisson(2.0))
+
+
+def test_states_are_values_compared_by_identity():
+    prob = Problem.stationary(2, 1, 3, poisson(2.0))
+    state = prob.initial_state(np.array([1.0, 2.0]))
+    same = state.observe(None)
+    assert state == state and state != same
+    assert len({state, same}) == 2
