@@ -4,6 +4,7 @@ conflicts from positions recovered from the journal."""
 
 from __future__ import annotations
 
+import json
 import math
 from functools import cache
 
@@ -12,6 +13,7 @@ import pytest
 from mission_helpers import feed_stage, make_config, point
 
 from marsupial_deploy_ros.mission.coordinator import Coordinator
+from marsupial_deploy_ros.mission.errors import MissionError
 from marsupial_deploy_ros.planning.priors import poisson
 
 
@@ -163,3 +165,114 @@ def test_recovered_observations_and_validity_feed_later_decisions(tmp_path) -> N
     assert second.command("c0", 0).value == 50.0
     out = run_stage(second, 1, STAGE1)
     assert [c.deploy for c in out] == [False, False]
+
+
+def test_scalar_and_missing_planner_reports_reach_every_command() -> None:
+    cfg = make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=2, algorithm="random", seed=3)
+    coord = Coordinator(cfg)
+    out = feed_stage(coord, 0, [1.0, 2.0])
+    # random reports no threshold (NaN) and its deploy probability r / n = 1 / 2 per carrier
+    assert all(math.isnan(c.threshold) for c in out)
+    assert [c.expected_reward for c in out] == [0.5, 0.5]
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=2,
+                                    algorithm="mcts_ssap", iterations=64))
+    out = feed_stage(coord, 0, [1.0, 2.0])
+    assert all(np.isfinite(c.threshold) for c in out)
+
+
+def journal_lines(tmp_path, name="journal.jsonl", stages=1):
+    """A journal of the first ``stages`` stages: (path, config, header line, stage records)."""
+    path = tmp_path / name
+    cfg = radius_config()
+    coord = Coordinator(cfg, journal_path=str(path))
+    for j, points in enumerate([STAGE0, STAGE1, STAGE1][:stages]):
+        run_stage(coord, j, points)
+    coord.close()
+    lines = path.read_text().splitlines()
+    records = [json.loads(line) for line in lines[1:]]
+    return path, cfg, lines[0], records if stages > 1 else records[0]
+
+
+def rewrite(path, header, *stages):
+    path.write_text("\n".join([header, *(json.dumps(s) for s in stages)]) + "\n")
+
+
+def test_journal_stage_beyond_the_mission_is_refused(tmp_path) -> None:
+    path, cfg, header, stages = journal_lines(tmp_path, stages=3)
+    extra = json.loads(json.dumps(stages[2]))
+    extra["stage"] = 3
+    for c in extra["commands"]:
+        c["stage"] = 3
+        c["deploy"] = False
+    rewrite(path, header, *stages, extra)
+    with pytest.raises(MissionError, match=r"holds stage 3 >= num_stages 3$"):
+        Coordinator(cfg, journal_path=str(path))
+
+
+def test_journal_carriers_out_of_order_are_refused(tmp_path) -> None:
+    path, cfg, header, stage = journal_lines(tmp_path)
+    stage["commands"].reverse()
+    rewrite(path, header, stage)
+    with pytest.raises(MissionError, match=r"stage 0 lists carriers out of order$"):
+        Coordinator(cfg, journal_path=str(path))
+    path, cfg, header, stage = journal_lines(tmp_path, "other.jsonl")
+    stage["commands"][1]["stage"] = 1
+    rewrite(path, header, stage)
+    with pytest.raises(MissionError, match=r"stage 0 lists carriers out of order$"):
+        Coordinator(cfg, journal_path=str(path))
+
+
+def test_journal_deployment_at_an_invalid_stage_is_refused(tmp_path) -> None:
+    path, cfg, header, stage = journal_lines(tmp_path)
+    stage["valid"][0] = False
+    rewrite(path, header, stage)
+    with pytest.raises(MissionError, match=r"deploys at an invalid stage 0$"):
+        Coordinator(cfg, journal_path=str(path))
+
+
+def test_recovery_report_and_counters(tmp_path) -> None:
+    path, cfg, _header, _stage = journal_lines(tmp_path)
+    coord = Coordinator(cfg, journal_path=str(path))
+    (rep,) = [r for r in coord.drain_reports() if r.field == "journal"]
+    assert rep.level == "info" and "recovered 1 decided stages" in rep.message
+    assert "1 deployments kept, continuing at stage 1" in rep.message
+    assert coord.counters["commands"] == 0  # nothing published by this process yet
+    assert coord.deployments[:, 0].tolist() == [True, False]
+
+
+def test_lost_carrier_status_and_rejoin() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 2], num_stages=4))
+    coord.on_point(point("c0", 0, 1.0), 0.0)
+    status = coord.status()
+    assert status["carriers"]["c1"]["waiting_for"] and not status["carriers"]["c0"]["waiting_for"]
+    coord.on_tick(1.0)  # c1 times out at stage 0 and is lost
+    status = coord.status()
+    assert status["carriers"]["c1"]["lost"] and status["carriers"]["c0"]["latest_stage"] == 0
+    assert status["counters"]["timeouts"] == 1
+    # stage 1 does not wait for the lost carrier
+    out = coord.on_point(point("c0", 1, 1.0), 2.0)
+    assert [c.stage for c in out] == [1, 1]
+    coord.drain_reports()
+    out = coord.on_point(point("c1", 2, 9.0), 3.0)  # c1 reports again and is waited for again
+    (rep,) = [r for r in coord.drain_reports() if r.field == "carrier_id"]
+    assert rep.level == "info" and "2 passengers left" in rep.message
+    assert not coord.status()["carriers"]["c1"]["lost"]
+    assert out == []  # stage 2 waits for c0 now
+    out = coord.on_point(point("c0", 2, 1.0), 3.5)
+    assert [c.stage for c in out] == [2, 2]
+    assert out[1].deploy  # 2 passengers, 2 stages left: forced
+    assert coord.status()["carriers"]["c1"]["remaining"] == 1
+    assert coord.status()["finished"] is False
+    out = feed_stage(coord, 3, [1.0, 1.0], now=4.0)
+    assert coord.finished and coord.status()["finished"] is True
+    assert out[1].deploy and coord.remaining.tolist() == [0, 0]
+
+
+def test_report_line_names_the_carrier_and_field() -> None:
+    coord = Coordinator(make_config())
+    coord.on_point(point("c0", 0, -3.0), 0.0)
+    (rep,) = [r for r in coord.drain_reports() if r.field == "value"]
+    assert rep.line() == "carrier 'c0' value: -3.0 is not a finite value >= 0; counted invalid at stage 0"
+    coord.on_point(point("ghost", 0, 1.0), 0.0)
+    (rep,) = coord.drain_reports()
+    assert rep.line().startswith("carrier_id: unknown carrier 'ghost'")
