@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import ast
+import json
 import os
 import random
 import shlex
@@ -47,6 +48,7 @@ class Score:
     annotations: int = 0
     incompetent: int = 0
     survivors: list[str] = field(default_factory=list)
+    equivalent_diffs: list[str] = field(default_factory=list)
 
     @property
     def score(self) -> float:
@@ -76,7 +78,7 @@ def check_paths(config_path: Path, name: str, mod: dict) -> None:
 
 
 def _equivalent(config: dict, name: str) -> list[dict]:
-    return [e for e in config.get("equivalent", []) if e.get("module") == name]
+    return [e for e in config.get("equivalent", []) if e.get("module") in (name, "*")]
 
 
 def _changed_lines(diff: str) -> tuple[str, str]:
@@ -86,9 +88,20 @@ def _changed_lines(diff: str) -> tuple[str, str]:
     return (minus[0] if minus else "", plus[0] if plus else "")
 
 
+def _matches(entry: dict, before: str, after: str) -> bool:
+    """An [[equivalent]] entry: `before` (the exact line) or `before_contains` (a part of it), and
+    `after` (the exact mutated line, or "*" for any mutant of that line)."""
+    if "before_contains" in entry:
+        hit = entry["before_contains"].strip() in before
+    else:
+        hit = entry.get("before", "").strip() == before
+    want = entry.get("after", "").strip()
+    return hit and (want == "*" or want == after)
+
+
 def _is_equivalent(diff: str, entries: list[dict]) -> bool:
     before, after = _changed_lines(diff)
-    return any(e.get("before", "").strip() == before and e.get("after", "").strip() == after for e in entries)
+    return any(_matches(e, before, after) for e in entries)
 
 
 def _order(item) -> tuple:
@@ -210,6 +223,7 @@ def run_module(name: str, mod: dict, config: dict, sample: int, seed: int, timeo
                 if result.test_outcome == TestOutcome.SURVIVED:
                     if _is_equivalent(diff, entries):
                         score.equivalent += 1
+                        score.equivalent_diffs.append(diff)
                     else:
                         score.survived += 1
                         score.survivors.append(diff)
@@ -222,11 +236,31 @@ def run_module(name: str, mod: dict, config: dict, sample: int, seed: int, timeo
                         score.timeout += 1
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / f"{name}.survivors.diff").write_text("\n\n".join(score.survivors), encoding="utf-8")
+    record = {k: getattr(score, k) for k in ("name", "total", "annotations", "run", "killed", "timeout")}
+    record["surviving_diffs"] = score.survivors + score.equivalent_diffs
+    (OUT / f"{name}.json").write_text(json.dumps(record, indent=1), encoding="utf-8")
     print(
         f"[{name}] killed {score.killed} of {score.killed + score.survived} "
         f"({score.equivalent} equivalent apart): {score.score:.1f}%",
         flush=True,
     )
+    return score
+
+
+def rescore(name: str, config: dict) -> Score:
+    """The score of the last run of ``name`` with the equivalents of the config as it is now."""
+    data = json.loads((OUT / f"{name}.json").read_text(encoding="utf-8"))
+    score = Score(
+        name, total=data["total"], run=data["run"], killed=data["killed"], timeout=data["timeout"],
+        annotations=data["annotations"],
+    )
+    entries = _equivalent(config, name)
+    for diff in data["surviving_diffs"]:
+        if _is_equivalent(diff, entries):
+            score.equivalent += 1
+        else:
+            score.survived += 1
+            score.survivors.append(diff)
     return score
 
 
@@ -236,6 +270,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--module", action="append", help="module name from the config (repeatable)")
     parser.add_argument("--sample", type=int, help="mutants per module (0 = all; default from config)")
     parser.add_argument("--seed", type=int, help="sampling seed (default from config)")
+    parser.add_argument(
+        "--report", action="store_true",
+        help="no run: the table of the last run's build/mutation/<module>.json, with today's equivalents",
+    )
     args = parser.parse_args(argv)
     try:
         config = load_config(args.config)
@@ -247,9 +285,12 @@ def main(argv: list[str] | None = None) -> int:
         unknown = [n for n in names if n not in config["modules"]]
         if unknown:
             raise ConfigError(f"module: unknown {unknown[0]!r} (known: {', '.join(config['modules'])})")
-        for n in names:
-            check_paths(args.config, n, config["modules"][n])
-        scores = [run_module(n, config["modules"][n], config, sample, seed, timeout) for n in names]
+        if args.report:
+            scores = [rescore(n, config) for n in names if (OUT / f"{n}.json").is_file()]
+        else:
+            for n in names:
+                check_paths(args.config, n, config["modules"][n])
+            scores = [run_module(n, config["modules"][n], config, sample, seed, timeout) for n in names]
     except ConfigError as exc:
         print(f"mutation: {exc}", file=sys.stderr)
         return 2
