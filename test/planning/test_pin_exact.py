@@ -120,3 +120,12 @@ def test_chunked_stage_values_equal_the_unchunked_ones():
 def test_unknown_option_is_refused():
     with pytest.raises(PlanningError, match=r"^depth: unknown option for exact \(known: max_support\)$"):
         make_planner("exact", depth=3)
+
+
+def test_a_support_without_mass_is_refused():
+    from marsupial_deploy_ros.planning.planners.exact import truncate_support
+
+    with pytest.raises(PlanningError, match=r"^prior\.support: empty support$"):
+        truncate_support(np.array([1.0, 2.0]), np.array([0.0, 0.0]))
+    v, p = truncate_support(np.array([3.0, 1.0, 2.0]), np.array([0.5, 0.0, 0.5]), 5)
+    assert v.tolist() == [2.0, 3.0] and p.tolist() == [0.5, 0.5]
