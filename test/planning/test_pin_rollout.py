@@ -351,3 +351,27 @@ def test_lookahead_work_cap_shrinks_both_sample_counts_alike():
     assert run(iterations=32, max_cells=65535) != free
     tiny = run(iterations=32, max_cells=1)  # floors: S1 = 4, S2 = 8
     assert tiny == run(iterations=4, inner=8, max_cells=0)
+
+
+@pytest.mark.parametrize(("stages", "cells"), [(2, 4 * 1 * 32 * 64 * 1 * 2), (4, 4 * 4 * 32 * 64 * 2 * 2)])
+def test_lookahead_work_cap_counts_the_stages_after_the_next(stages, cells):
+    # (stages left after j + 1) is at least 1: 2 stages -> 1 (second stage forced: B = 1), 4 -> 2
+    prob = two_carrier_clash(stages=stages)
+    state = first_state(prob, [10.0, 9.0])
+
+    def run(**options):
+        planner = make_planner("lookahead_ssap", seed=5, **options)
+        return planner.decide(prob, state).tolist(), planner.last_info["expected_reward"]
+
+    assert run(iterations=32, max_cells=cells) == run(iterations=32, max_cells=0)
+    assert run(iterations=32, max_cells=cells // 2) == run(iterations=22, inner=45, max_cells=0)
+
+
+def test_class_defaults_are_the_registry_defaults():
+    from marsupial_deploy_ros.planning.planners.rollout import LookaheadPlanner, RolloutPlanner
+
+    assert LookaheadPlanner().samples == 32 == make_planner("lookahead_ssap").samples
+    assert RolloutPlanner().samples == 256 == make_planner("rollout_ssap").samples
+    assert LookaheadPlanner().keep == 4 and LookaheadPlanner().prune_samples == 128
+    assert LookaheadPlanner().max_cells == 1 << 19 and LookaheadPlanner().inner is None
+    assert RolloutPlanner().max_actions == 64 and RolloutPlanner().base == "thesis"
