@@ -13,12 +13,15 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
-        ("share/" + package_name + "/config", glob("config/*.yaml")),
-        ("share/" + package_name + "/config/scenarios", glob("config/scenarios/*.yaml")),
+        ("share/" + package_name + "/config", sorted(glob("config/*.yaml"))),
+        ("share/" + package_name + "/config/scenarios", sorted(glob("config/scenarios/*.yaml"))),
+        ("share/" + package_name + "/launch", sorted(glob("launch/*.launch.py"))),
+        ("share/" + package_name + "/data", sorted(glob(package_name + "/data/*.mcap"))),
+        ("share/" + package_name + "/rosdep", ["rosdep/marsupial_deploy.yaml"]),
     ],
     package_data={package_name: ["data/*", "data/**/*", "msg/*.msg"]},
     include_package_data=True,
-    install_requires=["setuptools", "numpy", "scipy", "PyYAML", "rosbags", "mcap"],
+    install_requires=["setuptools", "numpy", "scipy", "PyYAML", "rosbags", "mcap", "matplotlib", "tqdm"],
     zip_safe=True,
     maintainer="marsupial_deploy_ros maintainers",
     maintainer_email="maintainers@marsupial-deploy.org",
@@ -28,9 +31,9 @@ setup(
     entry_points={
         "console_scripts": [
             "marsupial-deploy = marsupial_deploy_ros.cli:main",
-            "deploy_planner = marsupial_deploy_ros.planner_node:main",
-            "decision_point_replay = marsupial_deploy_ros.replay_node:main",
-            "carrier_simulator = marsupial_deploy_ros.simulator_node:main",
+            "deploy_planner = marsupial_deploy_ros.nodes.deploy_planner:main",
+            "decision_point_replay = marsupial_deploy_ros.nodes.decision_point_replay:main",
+            "carrier_simulator = marsupial_deploy_ros.nodes.carrier_simulator:main",
         ],
     },
 )

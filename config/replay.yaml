@@ -2,7 +2,7 @@
 #   decision_point_replay --ros-args --params-file config/replay.yaml
 decision_point_replay:
   ros__parameters:
-    bag: marsupial_deploy_ros/data/demo_synthetic.mcap   # .mcap / .db3 file or rosbag2 directory
+    bag: demo_synthetic.mcap       # .mcap / .db3 file, rosbag2 directory, or an installed recording
     output: out/deploy_commands.mcap                      # commands received ("" = not written)
     mode: lockstep                 # lockstep | clock
     rate: 1.0                      # clock mode speed factor (0 = as fast as possible)
@@ -14,3 +14,5 @@ decision_point_replay:
     drain_timeout: 10.0            # s to wait for outstanding commands at the end
     restamp: true                  # stamp points with the current time
     track_passengers: true         # passengers_remaining from the commands received
+    publish_clock: true            # clock mode: publish the recorded clock on /clock
+    clock_frequency: 50.0          # clock mode: /clock messages per second
