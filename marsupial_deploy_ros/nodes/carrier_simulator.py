@@ -17,6 +17,7 @@ from typing import Unpack
 from marsupial_deploy_msgs.msg import DecisionPoint, DeployCommand
 from rclpy.node import Node
 
+from marsupial_deploy_ros.io.messages import DecisionPointRecord, command_from_msg, fill_point
 from marsupial_deploy_ros.mission.parameters import Kind, ParameterError, ParameterSpec, Value, validate
 from marsupial_deploy_ros.mission.world import PoissonWorld, carrier_paths, simulate_mission
 from marsupial_deploy_ros.nodes.common import (
@@ -31,7 +32,6 @@ from marsupial_deploy_ros.nodes.common import (
     qos_points,
     run_node,
 )
-from marsupial_deploy_ros.recording import DecisionPointRecord, command_from_msg, fill_point
 
 __all__ = ["CarrierSimulator", "PoissonWorld", "SimulatorConfig", "carrier_paths", "simulate_mission"]
 
