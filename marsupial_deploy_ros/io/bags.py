@@ -154,6 +154,8 @@ def _write_bag_dir(path: Path, rows: Sequence[tuple[str, str, bytes, int]], stor
     _remove(path)
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
     with Writer(path, version=BAG_VERSION, storage_plugin=plugin) as writer:
+        # rosbag2 reads custom_data as a mapping; rosbags writes null when it is empty
+        writer.set_custom_data("recorded_by", "marsupial_deploy_ros")
         connections: dict[tuple[str, str], Any] = {}
         for topic, msgtype, _raw, _stamp in rows:
             if (topic, msgtype) not in connections:

@@ -165,6 +165,7 @@ def test_directory_bags_record_the_profiles(tmp_path):
         bag = write_deploy_commands(tmp_path / f"dir_{storage}", COMMANDS, storage=storage)
         info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
         assert info["version"] == 9
+        assert isinstance(info["custom_data"], dict)  # rosbag2 reads it as a mapping (null fails there)
         for topic in info["topics_with_message_count"]:
             meta = topic["topic_metadata"]
             assert md.parse_qos(meta["offered_qos_profiles"], 9) == (md.offered_qos(meta["name"]),)
