@@ -47,7 +47,7 @@ NOT_IMPORTED = {
     "lifecycle_msgs": "the planner's lifecycle services (rclpy.lifecycle) speak lifecycle_msgs",
     "std_msgs": "the header field of DecisionPoint / DeployCommand",
     "geometry_msgs": "the position field of DecisionPoint",
-    "sensor_msgs": "the SubT pipeline's raw LiDAR bags hold sensor_msgs/PointCloud2 (played with ros2 bag play)",
+    "sensor_msgs": "the SubT pipeline's raw LiDAR bags hold sensor_msgs/PointCloud2",
     "nav_msgs": "the SubT pipeline's raw LiDAR bags hold nav_msgs/Odometry",
     "python3-pytest-timeout": "pytest plugin (timeout in pyproject.toml)",
 }
