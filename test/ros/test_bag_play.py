@@ -1,7 +1,8 @@
 """Recordings played the way `ros2 bag play` plays them reach the nodes: one publisher per topic with
 the QoS rosbag2's player derives from the file's offered_qos_profiles, serialized messages in
 log-time order. A command recording (transient-local) feeds the replay node's command
-subscriptions; a decision-point recording drives the planner to the decisions of `evaluate`.
+subscriptions; every shipped and a written decision-point recording drive the planner to the
+decisions of `evaluate`.
 Without the metadata (rosbag2's reliable + volatile fallback) the command subscriptions get nothing."""
 
 from __future__ import annotations
@@ -184,19 +185,30 @@ def test_without_metadata_commands_are_not_delivered(ros_context, tmp_path):
     assert player.done and got == []
 
 
-def test_decision_point_recording_drives_the_planner(ros_context, tmp_path):
+DATA = Path(__file__).resolve().parents[2] / "marsupial_deploy_ros" / "data"
+SHIPPED = sorted(p.stem for p in DATA.glob("*.mcap"))
+
+
+@pytest.mark.parametrize("name", ["written", *SHIPPED])
+def test_decision_point_recording_drives_the_planner(ros_context, tmp_path, name):
+    """Written and shipped recordings alike: the planner hears every point and decides as `evaluate`."""
     import rclpy
     from marsupial_deploy_msgs.msg import DeployCommand
     from rclpy.executors import SingleThreadedExecutor
 
     from marsupial_deploy_ros.io.messages import command_from_msg, deploy_command_topic
+    from marsupial_deploy_ros.io.share import Resource, find
+    from marsupial_deploy_ros.planning.scenario import load_scenario
 
-    mission = make_mission(tmp_path)
-    carriers, stages = mission["carriers"], mission["stages"]
-    planner = DeployPlanner(
-        {"scenario": str(mission["scenario"]), "stage_timeout": 20.0, "algorithm": "ssap", "seed": 3},
-        context=ros_context,
-    )
+    if name == "written":
+        mission = make_mission(tmp_path)
+        bag, scenario = mission["bag"], mission["scenario"]
+    else:
+        bag, scenario = find(name, Resource.RECORDING), find(name, Resource.SCENARIO)
+    problem = load_scenario(scenario).problem
+    carriers, stages = tuple(problem.carriers), int(problem.stages)
+    params = {"scenario": str(scenario), "stage_timeout": 20.0, "algorithm": "ssap", "seed": 3}
+    planner = DeployPlanner(params, context=ros_context)
     node = rclpy.create_node("rosbag2_player", context=ros_context)
     got: list[Any] = []
     for carrier in carriers:
@@ -206,7 +218,9 @@ def test_decision_point_recording_drives_the_planner(ros_context, tmp_path):
             lambda msg: got.append(command_from_msg(msg)),
             qos_commands(stages),
         )
-    player = Player(node, mission["bag"], rate=1.0)
+    player = Player(node, bag)
+    span = (player.messages[-1][1] - player.messages[0][1]) / 1e9
+    player.rate = max(1.0, span / 2.0)  # `ros2 bag play --rate`: the whole file in about 2 s
     executor = SingleThreadedExecutor(context=ros_context)
     for each in (planner, node):
         executor.add_node(each)
@@ -218,7 +232,7 @@ def test_decision_point_recording_drives_the_planner(ros_context, tmp_path):
         planner.destroy_node()
         node.destroy_node()
     dep = deployments_of(got, carriers, stages)
-    assert (dep == evaluate_deployments(mission["scenario"], "ssap", 3, tmp_path)).all()
+    assert (dep == evaluate_deployments(scenario, "ssap", 3, tmp_path)).all()
 
 
 def test_replay_takes_an_installed_recording_name(tmp_path, monkeypatch):
