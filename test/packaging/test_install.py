@@ -22,13 +22,15 @@ pytestmark = pytest.mark.slow
 
 def repository_files() -> list[str]:
     """Tracked and not-ignored files: what a clone of this tree holds."""
-    out = subprocess.run(
+    listed = subprocess.run(
         ["git", "ls-files", "--cached", "--others", "--exclude-standard"],
         cwd=ROOT,
         capture_output=True,
         text=True,
-        check=True,
-    ).stdout.split("\n")
+    )
+    if listed.returncode != 0:
+        pytest.skip("not a git checkout: cannot tell the repository's files from build output")
+    out = listed.stdout.split("\n")
     return [f for f in out if f and (ROOT / f).is_file()]
 
 
