@@ -2,7 +2,8 @@
 #   deploy_planner --ros-args --params-file config/planner.yaml
 #   ros2 run marsupial_deploy_ros deploy_planner --ros-args --params-file config/planner.yaml
 # Without `scenario`, carrier_ids / passengers / num_stages / prior describe the mission; with
-# `scenario: config/scenarios/<name>.yaml` the scenario fixes them (leave them out then).
+# `scenario: <name>.yaml` (a scenario installed with the package, e.g. subt_alpha_team.yaml, or a
+# path) the scenario fixes them (leave them out then). prior_recording takes a path or a name too.
 deploy_planner:
   ros__parameters:
     carrier_ids: [c0, c1, c2]
