@@ -6,23 +6,9 @@ recording.RecordingError, subt.errors.SubtError); front ends catch USER_ERRORS a
 
 from __future__ import annotations
 
-import importlib
-
+from marsupial_deploy_ros.mission.errors import MissionError
 from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.recording import RecordingError
+from marsupial_deploy_ros.subt.errors import SubtError
 
-
-def _collect() -> tuple[type[Exception], ...]:
-    found: list[type[Exception]] = [PlanningError]
-    for module, name in (
-        ("marsupial_deploy_ros.mission.errors", "MissionError"),
-        ("marsupial_deploy_ros.recording", "RecordingError"),
-        ("marsupial_deploy_ros.subt.errors", "SubtError"),
-    ):
-        try:
-            found.append(getattr(importlib.import_module(module), name))
-        except (ImportError, AttributeError):
-            pass
-    return tuple(found)
-
-
-USER_ERRORS: tuple[type[Exception], ...] = _collect()
+USER_ERRORS: tuple[type[Exception], ...] = (PlanningError, MissionError, RecordingError, SubtError)

@@ -13,7 +13,7 @@ import os
 import sys
 from collections.abc import Sequence
 
-# Subcommand modules, in the order `--help` lists them. A module missing here is a bug.
+# Subcommand modules, in the order `--help` lists them.
 SUBCOMMANDS = (
     "evaluate",
     "thresholds",
@@ -31,13 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in SUBCOMMANDS:
-        try:
-            module = importlib.import_module(f"{__name__}.{name}")
-        except ModuleNotFoundError as exc:
-            if exc.name == f"{__name__}.{name}":
-                continue  # subcommand not written yet
-            raise
-        module.register(sub)
+        importlib.import_module(f"{__name__}.{name}").register(sub)
     return parser
 
 

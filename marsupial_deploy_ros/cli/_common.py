@@ -55,3 +55,25 @@ def write_json(data: Any, out: str) -> None:
         Path(out).write_text(text, encoding="utf-8")
     except OSError as exc:
         raise PlanningError(f"--json: cannot write {out}: {exc.strerror}") from None
+
+
+class ProgressBar:
+    """A core progress callback ``(done, total)`` drawn as a tqdm bar on stderr from its first report."""
+
+    def __init__(self, desc: str, unit: str = "cell") -> None:
+        self.desc, self.unit = desc, unit
+        self._bar: Any = None
+
+    def __call__(self, done: float, total: float) -> None:
+        if self._bar is None:
+            from tqdm import tqdm
+
+            self._bar = tqdm(total=total, desc=self.desc, unit=self.unit, unit_scale=True, file=sys.stderr)
+        self._bar.total = total
+        self._bar.n = done
+        self._bar.refresh()
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from marsupial_deploy_ros.cli._common import pos_float, pos_int, seed, write_json
+from marsupial_deploy_ros.cli._common import ProgressBar, pos_float, pos_int, seed, write_json
 from marsupial_deploy_ros.planning.errors import PlanningError
 
 
@@ -85,8 +85,9 @@ def result_to_json(problem, result) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    from marsupial_deploy_ros.experiments import faithful_mcts  # noqa: F401  (registers mcts_ssap_loop)
     from marsupial_deploy_ros.planning.evaluation import evaluate
-    from marsupial_deploy_ros.planning.planner import make_planner
+    from marsupial_deploy_ros.planning.planner import load_planners, make_planner
     from marsupial_deploy_ros.planning.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
@@ -96,15 +97,23 @@ def run(args: argparse.Namespace) -> int:
     trials = build_trials(scenario, args.trials, args.seed)
     if not trials:
         raise PlanningError("trials: nothing to evaluate") from None
-    result = evaluate(
-        problem,
-        args.algorithm,
-        trials,
-        seed=args.seed,
-        iterations=args.iterations,
-        time_budget=args.time_budget,
-        workers=args.workers,
-    )
+    options = {}
+    if "solve_progress" in load_planners()[args.algorithm].options and args.workers == 1:
+        options["solve_progress"] = ProgressBar(f"{args.algorithm} solve")  # drawn once solving takes > 1 s
+    try:
+        result = evaluate(
+            problem,
+            args.algorithm,
+            trials,
+            seed=args.seed,
+            iterations=args.iterations,
+            time_budget=args.time_budget,
+            workers=args.workers,
+            **options,
+        )
+    finally:
+        if "solve_progress" in options:
+            options["solve_progress"].close()
     if args.json:
         write_json(result_to_json(problem, result), args.json)
         return 0

@@ -38,7 +38,8 @@ def register(subparsers: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.cli._common import write_json
-    from marsupial_deploy_ros.planning.fitting import fit_prior, load_values
+    from marsupial_deploy_ros.io.values import load_values
+    from marsupial_deploy_ros.planning.fitting import fit_prior
 
     values = load_values(args.file, args.column)
     prior = fit_prior(values, args.family, args.method)

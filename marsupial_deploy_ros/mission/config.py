@@ -280,9 +280,10 @@ def _parse_prior(name: str, text: str) -> Any:
 def _fit_prior(family_text: str, path: str) -> Any:
     """Fit the family named by `family_text` (poisson, cmp, histogram) to a recording's valid values.
 
-    The same fit as ``marsupial-deploy fit-prior`` (planning.fitting.fit_prior, values_from_recording).
+    The same fit as ``marsupial-deploy fit-prior`` (fitting.fit_prior on io.values.values_from_recording).
     """
     from marsupial_deploy_ros.errors import USER_ERRORS
+    from marsupial_deploy_ros.io.values import values_from_recording
     from marsupial_deploy_ros.planning import fitting
 
     family = family_text.split(":", 1)[0].strip().lower() or "poisson"
@@ -291,7 +292,7 @@ def _fit_prior(family_text: str, path: str) -> Any:
     if not Path(path).exists():
         raise _fail("prior_recording", f"no such file: {path}")
     try:
-        values = fitting.values_from_recording(path)
+        values = values_from_recording(path)
         if len(values) == 0:
             raise _fail("prior_recording", f"{path} holds no valid decision-point values")
         return fitting.fit_prior(values, family)

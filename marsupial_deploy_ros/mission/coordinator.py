@@ -411,7 +411,7 @@ class Coordinator:
                 self._positions[c, j] = e.position
         if self.config.positions_matter:
             self._problem = self._rebuild_problem()
-        action = self._plan(j, remaining)
+        action = self._plan(j)
         info = getattr(self._planner, "last_info", None)
         commands = [
             CommandOut(
@@ -453,28 +453,15 @@ class Coordinator:
         self.counters["commands"] += len(commands)
         self.stage = j + 1
 
-    def _state(self, j: int, remaining: np.ndarray) -> Any:
-        from marsupial_deploy_ros.planning.problem import StageState
-
-        observed = self._observed.copy()
-        observed[:, j + 1 :] = np.nan
-        # As evaluation.stage_state: the schedule, with column j = the actual validity now.
-        valid = self._schedule.copy()
-        valid[:, j] = self._valid[:, j]
-        return StageState(
-            stage=j,
-            observed=observed,
-            valid=valid,
-            deployed=self._deployed.copy(),
-            remaining=remaining.astype(np.int64).copy(),
-        )
-
-    def _plan(self, j: int, remaining: np.ndarray) -> np.ndarray:
-        """decide_stage, then a final guard: deploy only at valid stages with passengers left."""
-        from marsupial_deploy_ros.planning.evaluation import decide_stage
+    def _plan(self, j: int) -> np.ndarray:
+        """decide_stage, then a final guard: deploy only where the stage view allows it."""
+        from marsupial_deploy_ros.planning.evaluation import decide_stage, stage_state
+        from marsupial_deploy_ros.planning.stage_view import StageView
 
         C = len(self.carriers)
-        state = self._state(j, remaining)
+        # As evaluate sees stage j: the schedule with column j = the actual validity now.
+        state = stage_state(self._problem, self._observed, self._deployed, j)
+        view = StageView.of(self._problem, state)
         start = time.perf_counter()
         try:
             action = np.asarray(decide_stage(self._problem, self._planner, state), dtype=bool).reshape(C)
@@ -486,18 +473,13 @@ class Coordinator:
                 f"{self._algorithm} failed at stage {j} ({type(exc).__name__}: {exc}); "
                 "only forced deployments",
             )
-            action = self._forced(j, remaining)
+            action = view.forced.copy()
         self.decide_seconds.append(time.perf_counter() - start)
-        allowed = self._valid[:, j] & (remaining > 0)
-        if np.any(action & ~allowed):  # decide_stage enforces this already; never trust, always check
+        if np.any(action & ~view.allowed):  # decide_stage enforces this already; never trust, always check
             self._report(
                 "error", "", "algorithm", f"planner deployed where not allowed at stage {j}; dropped"
             )
-        return action & allowed
-
-    def _forced(self, j: int, remaining: np.ndarray) -> np.ndarray:
-        valid_left = self._valid[:, j:].sum(axis=1)
-        return self._valid[:, j] & (remaining > 0) & (remaining >= valid_left)
+        return action & view.allowed
 
     def _rebuild_problem(self) -> Any:
         return self.config.problem(positions=self._positions.copy(), valid=self._valid.copy())

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from marsupial_deploy_ros.experiments import faithful_mcts  # noqa: F401  (registers mcts_ssap_loop)
 from marsupial_deploy_ros.planning.evaluation import mean_sem, run_trial, sample_trials, stage_state
 from marsupial_deploy_ros.planning.instances import fig42_problem
 from marsupial_deploy_ros.planning.planner import make_planner

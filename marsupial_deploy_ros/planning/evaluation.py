@@ -19,8 +19,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from marsupial_deploy_ros.planning.errors import PlanningError
-from marsupial_deploy_ros.planning.planner import make_planner
-from marsupial_deploy_ros.planning.problem import Problem, StageState, enforce
+from marsupial_deploy_ros.planning.planner import is_hindsight, make_planner
+from marsupial_deploy_ros.planning.problem import Problem, StageState
+from marsupial_deploy_ros.planning.stage_view import StageView
 
 
 @dataclass
@@ -104,16 +105,11 @@ def check_observations(
     return obs
 
 
-def is_hindsight(planner: object) -> bool:
-    """True for offline planners (solve, no decide)."""
-    return hasattr(planner, "solve") and not hasattr(planner, "decide")
-
-
 def decide_stage(problem: Problem, planner, state: StageState) -> np.ndarray:
     """The planner's joint action for ``state.stage``, made feasible: (action & allowed) | forced."""
     C = len(problem.carriers)
     action = np.asarray(planner.decide(problem, state), dtype=bool).reshape(C)
-    return np.asarray(enforce(problem, state, action), dtype=bool).reshape(C)
+    return StageView.of(problem, state).enforce(action)
 
 
 def stage_state(problem: Problem, observations: np.ndarray, deployed: np.ndarray, stage: int) -> StageState:

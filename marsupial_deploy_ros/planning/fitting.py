@@ -1,16 +1,12 @@
 """Fit a prior to recorded decision-point values (thesis Sec. 3.3.3: Poisson, CMP by MSE, histogram).
 
-Values come from a list, a CSV column (``file.csv:column`` or ``column=``), a YAML/JSON file (a list
-of numbers, ``values: [...]``, or a scenario's ``observations``), or a rosbag2 recording of
-DecisionPoint messages (the values of the valid points).
+The values are a sequence of numbers; reading them from files and recordings is ``io.values``.
 """
 
 from __future__ import annotations
 
-import csv
 import math
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -33,7 +29,8 @@ LOG_LAM_BOUNDS = (math.log(1e-6), math.log(1e3))
 LOG_NU_BOUNDS = (math.log(1e-2), math.log(5.0))
 
 
-def _check_values(values: Any, field: str = "values", integer: bool = False) -> np.ndarray:
+def check_values(values: Any, field: str = "values", integer: bool = False) -> np.ndarray:
+    """(K,) float array of finite values >= 0 (integers if ``integer``); one-line errors name the entry."""
     if isinstance(values, str | bytes) or not isinstance(values, Sequence | np.ndarray):
         raise PlanningError(f"{field}: must be a list of numbers, got {type(values).__name__}") from None
     arr = np.empty(len(values))
@@ -57,7 +54,7 @@ def _check_values(values: Any, field: str = "values", integer: bool = False) -> 
 
 def fit_poisson(values: Sequence[float]) -> Poisson:
     """Maximum-likelihood Poisson: lam = the sample mean."""
-    x = _check_values(values, integer=True)
+    x = check_values(values, integer=True)
     lam = float(x.mean())
     if lam <= 0:
         raise PlanningError("values: all zero; a Poisson prior needs lam > 0") from None
@@ -66,7 +63,7 @@ def fit_poisson(values: Sequence[float]) -> Poisson:
 
 def fit_histogram(values: Sequence[float]) -> Histogram:
     """The empirical distribution of the values (the thesis's SSAP-Hist prior)."""
-    x = _check_values(values)
+    x = check_values(values)
     return prior_from_spec({"family": "histogram", "values": x.tolist()})  # type: ignore[return-value]
 
 
@@ -98,7 +95,7 @@ def fit_cmp(values: Sequence[float], method: str = "mse") -> CMP:
     0..max(values), the thesis's method) or ``mle`` (maximum likelihood)."""
     if method not in CMP_METHODS:
         raise PlanningError(f"method: must be one of {', '.join(CMP_METHODS)}, got {method!r}") from None
-    x = _check_values(values, integer=True)
+    x = check_values(values, integer=True)
     if float(x.max()) == 0:
         raise PlanningError("values: all zero; a CMP prior needs lam > 0") from None
     grid = np.arange(0, int(x.max()) + 1, dtype=np.float64)
@@ -147,111 +144,3 @@ def fit_prior(values: Sequence[float], family: str, method: str = "mse"):
     if family == "histogram":
         return fit_histogram(values)
     raise PlanningError(f"family: must be one of {', '.join(FIT_FAMILIES)}, got {family!r}") from None
-
-
-# -- value sources ------------------------------------------------------------------------------------
-
-RECORDING_SUFFIXES = (".mcap", ".db3")
-
-
-def _split_column(source: str) -> tuple[str, str | None]:
-    """``file.csv:column`` -> (file.csv, column) unless the whole string is an existing path."""
-    if Path(source).exists() or ":" not in source:
-        return source, None
-    path, _, column = source.rpartition(":")
-    return path, column or None
-
-
-def values_from_csv(path: str | Path, column: str | None = None) -> np.ndarray:
-    """Numbers of one CSV column (by header name or 0-based index); empty, nan and null cells are skipped.
-
-    Without a column the file must have a single column (with or without a header).
-    """
-    p = Path(path)
-    try:
-        with p.open(newline="", encoding="utf-8") as fh:
-            rows = [r for r in csv.reader(fh) if any(cell.strip() for cell in r)]
-    except FileNotFoundError:
-        raise PlanningError(f"{p}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise PlanningError(f"{p}: cannot read ({exc})") from None
-    if not rows:
-        raise PlanningError(f"{p}: empty CSV file") from None
-
-    def is_number(text: str) -> bool:
-        try:
-            float(text)
-        except ValueError:
-            return False
-        return True
-
-    header = None if all(is_number(c) or not c.strip() for c in rows[0]) else [c.strip() for c in rows[0]]
-    body = rows[1:] if header is not None else rows
-    if column is None:
-        width = max(len(r) for r in rows)
-        if width != 1:
-            names = ", ".join(header) if header else f"0..{width - 1}"
-            raise PlanningError(f"{p}: has {width} columns; choose one with --column ({names})") from None
-        idx = 0
-    elif header is not None and column in header:
-        idx = header.index(column)
-    elif column.isdigit():
-        idx = int(column)
-    else:
-        known = ", ".join(header) if header else "no header"
-        raise PlanningError(f"{p}:{column}: no such column ({known})") from None
-    out: list[float] = []
-    for line, row in enumerate(body, start=2 if header is not None else 1):
-        cell = row[idx].strip() if idx < len(row) else ""
-        if cell == "" or cell.lower() in ("nan", "null", "none"):
-            continue
-        try:
-            out.append(float(cell))
-        except ValueError:
-            raise PlanningError(f"{p}:{column or idx} line {line}: not a number: {cell!r}") from None
-    return np.asarray(out)
-
-
-def values_from_recording(path: str | Path) -> np.ndarray:
-    """Values of the valid DecisionPoint records of a rosbag2 recording (recording.read_decision_points)."""
-    from marsupial_deploy_ros.recording import read_decision_points
-
-    records = read_decision_points(str(path))
-    return np.asarray([r.value for r in records if r.valid and math.isfinite(r.value)], dtype=np.float64)
-
-
-def _values_from_structured(path: Path) -> np.ndarray:
-    from marsupial_deploy_ros.planning.scenario import read_structured, scenario_from_dict
-
-    data = read_structured(path)
-    if isinstance(data, dict) and "observations" in data:
-        sc = scenario_from_dict(data, source=str(path))
-        vals = np.concatenate([t[~np.isnan(t)] for t in sc.trials or []]) if sc.trials else np.empty(0)
-        return vals
-    if isinstance(data, dict) and "values" in data:
-        data = data["values"]
-    return _check_values(data, f"{path}")
-
-
-def load_values(source: Any, column: str | None = None) -> np.ndarray:
-    """Values to fit from a list, ``file.csv[:column]``, a YAML/JSON file, or a recording (.mcap/.db3 or a
-    rosbag2 directory)."""
-    if not isinstance(source, str | Path):
-        return _check_values(source)
-    text = str(source)
-    path_text, col = _split_column(text)
-    column = column or col
-    p = Path(path_text)
-    if not p.exists():
-        raise PlanningError(f"{p}: no such file") from None
-    if p.is_dir() or p.suffix.lower() in RECORDING_SUFFIXES:
-        if column is not None:
-            raise PlanningError(f"{p}: a recording has no columns (drop --column)") from None
-        values = values_from_recording(p)
-    elif p.suffix.lower() in (".yaml", ".yml", ".json"):
-        values = _values_from_structured(p)
-    else:
-        values = values_from_csv(p, column)
-    if values.size == 0:
-        raise PlanningError(f"{text}: no valid values found") from None
-    return values

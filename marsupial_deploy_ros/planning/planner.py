@@ -1,15 +1,22 @@
 """Planner protocols and the planner registry (``make_planner``).
 
-Modules register their factories with ``@register_planner("name")``; a factory is called as
-``factory(seed=..., iterations=..., time_budget=..., **options)`` and returns a planner. The planner
-modules of ``planning.planners`` are imported on first use by ``make_planner`` / ``planner_names``
-(they import this module to register themselves).
+A planner is a small dataclass; its init fields are its options. A planner module registers each
+name once with ``register_planner(name, cls, ...)``, saying which field the common ``iterations``
+budget sets and which fields the name fixes (e.g. ``mcts_random`` = MCTSPlanner with a random
+rollout policy). ``make_planner`` checks the options against the fields, converts each value to its
+field's type (a string names an Enum member), and builds the dataclass, whose ``__post_init__``
+checks ranges; every refusal is one PlanningError naming the option. The modules of
+``planning.planners`` are imported on first use (they import this module to register themselves).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import enum
 import importlib
-from collections.abc import Callable
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -24,6 +31,8 @@ PLANNER_MODULES = (
     "marsupial_deploy_ros.planning.planners.exact",
     "marsupial_deploy_ros.planning.planners.rollout",
 )
+# Init fields that are never options.
+_NOT_OPTIONS = frozenset({"name", "seed", "time_budget", "last_info"})
 
 
 @runtime_checkable
@@ -44,22 +53,66 @@ class HindsightPlanner(Protocol):
     def solve(self, problem: Problem, observations: np.ndarray) -> np.ndarray: ...
 
 
-Factory = Callable[..., "Planner | HindsightPlanner"]
-PLANNERS: dict[str, Factory] = {}
+@dataclass(frozen=True)
+class PlannerEntry:
+    """How the registry builds one planner name.
+
+    ``iterations``: the field the common iteration budget sets (None: the planner has no such budget
+    and ignores it); ``fixed``: field values the name fixes; ``aliases``: option name -> field name.
+    ``seed`` and ``time_budget`` go to the fields of that name when the class has them.
+    """
+
+    name: str
+    cls: type
+    iterations: str | None = None
+    fixed: Mapping[str, Any] = field(default_factory=dict)
+    aliases: Mapping[str, str] = field(default_factory=dict)
+
+    @property
+    def options(self) -> dict[str, dataclasses.Field]:
+        """Option name -> field, for the fields a user may set."""
+        skip = _NOT_OPTIONS | set(self.fixed) | {self.iterations}
+        return {f.name: f for f in dataclasses.fields(self.cls) if f.init and f.name not in skip}
+
+    def build(self, seed: int, iterations: int | None, time_budget: float | None, options: dict) -> Any:
+        known = self.options
+        hints = typing.get_type_hints(self.cls)
+        kwargs: dict[str, Any] = dict(self.fixed)
+        for key, value in options.items():
+            name = self.aliases.get(key, key)
+            if name not in known:
+                listed = ", ".join(sorted([*known, *self.aliases])) or "none"
+                raise PlanningError(f"{key}: unknown option for {self.name} (known: {listed})") from None
+            kwargs[name] = _convert(key, value, hints[name])
+        fields = {f.name for f in dataclasses.fields(self.cls) if f.init}
+        if "name" in fields:
+            kwargs["name"] = self.name
+        if "seed" in fields:
+            kwargs["seed"] = seed
+        if "time_budget" in fields and time_budget is not None:
+            kwargs["time_budget"] = float(time_budget)
+        if self.iterations is not None and iterations is not None:
+            kwargs[self.iterations] = int(iterations)
+        return self.cls(**kwargs)
+
+
+PLANNERS: dict[str, PlannerEntry] = {}
 _loaded = False
 
 
-def register_planner(name: str) -> Callable[[Factory], Factory]:
-    """Decorator: register ``factory(seed, iterations, time_budget, **options)`` under ``name``."""
+def register_planner(
+    name: str,
+    cls: type,
+    *,
+    iterations: str | None = None,
+    fixed: Mapping[str, Any] | None = None,
+    aliases: Mapping[str, str] | None = None,
+) -> None:
+    """Register the dataclass ``cls`` under ``name`` (see PlannerEntry)."""
+    PLANNERS[name] = PlannerEntry(name, cls, iterations, dict(fixed or {}), dict(aliases or {}))
 
-    def deco(factory: Factory) -> Factory:
-        PLANNERS[name] = factory
-        return factory
 
-    return deco
-
-
-def load_planners() -> dict[str, Factory]:
+def load_planners() -> dict[str, PlannerEntry]:
     """Import every planner module (once) and return the registry."""
     global _loaded
     if not _loaded:
@@ -96,4 +149,41 @@ def make_planner(
         raise PlanningError(f"iterations: must be >= 1, got {iterations!r}") from None
     if time_budget is not None and not float(time_budget) > 0:
         raise PlanningError(f"time_budget: must be > 0 seconds, got {time_budget!r}") from None
-    return registry[name](seed=seed, iterations=iterations, time_budget=time_budget, **options)
+    return registry[name].build(seed, iterations, time_budget, options)
+
+
+def _convert(key: str, value: Any, hint: Any) -> Any:
+    """``value`` as the field type ``hint`` (int, float, an Enum, or Optional of one); one-line errors."""
+    kinds = [t for t in typing.get_args(hint) if t is not type(None)] if typing.get_args(hint) else [hint]
+    if value is None and type(None) in typing.get_args(hint):
+        return None
+    kind = kinds[0]
+    if isinstance(kind, type) and issubclass(kind, enum.Enum):
+        if isinstance(value, kind):
+            return value
+        try:
+            return kind(value)
+        except ValueError:
+            allowed = ", ".join(str(m.value) for m in kind)
+            raise PlanningError(f"{key}: must be one of {allowed}, got {value!r}") from None
+    if kind is bool:
+        if not isinstance(value, bool | np.bool_):
+            raise PlanningError(f"{key}: must be true or false, got {value!r}") from None
+        return bool(value)
+    if isinstance(value, str) and kind in (int, float):
+        try:
+            value = kind(value.strip())
+        except ValueError:
+            what = "an integer" if kind is int else "a number"
+            raise PlanningError(f"{key}: must be {what}, got {value!r}") from None
+    if kind is int:
+        if isinstance(value, bool) or not (
+            isinstance(value, int | np.integer) or (isinstance(value, float) and value.is_integer())
+        ):
+            raise PlanningError(f"{key}: must be an integer, got {value!r}") from None
+        return int(value)
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+            raise PlanningError(f"{key}: must be a number, got {value!r}") from None
+        return float(value)
+    return value

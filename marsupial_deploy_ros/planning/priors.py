@@ -45,6 +45,7 @@ class Prior(Protocol):
     def mean(self) -> float: ...
     def expect_clip(self, lo: ArrayLike, hi: ArrayLike) -> np.ndarray: ...
     def sample(self, rng: np.random.Generator, size: Any = None) -> np.ndarray: ...
+    def draw(self, rng: np.random.Generator, size: Any = None) -> np.ndarray: ...
     def ppf(self, q: float) -> float: ...
     def support(self) -> tuple[np.ndarray, np.ndarray]: ...
     def to_spec(self) -> dict: ...
@@ -54,9 +55,14 @@ class DiscretePrior:
     """A prior on finitely many sorted values (the truncated support) with probabilities summing to 1.
 
     Subclasses set the support; this class provides the fast E[clip] and sampling.
+    ``draw`` is the inverse-CDF sampler over the (truncated) support, one uniform of ``rng`` per draw:
+    the planners sample futures with it. ``sample`` is the distribution's own sampler (the same
+    inverse CDF unless a subclass has an exact one, e.g. Poisson).
     """
 
     discrete = True
+    # Buckets of the inverse-CDF look-up table over [0, 1) (a power of two, so u * K is exact).
+    _LUT_BUCKETS = 4096
 
     def __init__(self, values: np.ndarray, probs: np.ndarray) -> None:
         values = np.asarray(values, dtype=np.float64)
@@ -75,6 +81,7 @@ class DiscretePrior:
         self._stoploss = np.maximum(tail_m - values * tail_p, 0.0)  # S(v_k)
         self._mean = float(np.dot(values, probs))
         self._dist: Any = None
+        self._lut: tuple[np.ndarray, np.ndarray] | None = None
 
     # -- Prior protocol ---------------------------------------------------------------------------
     @property
@@ -121,8 +128,33 @@ class DiscretePrior:
         return out
 
     def sample(self, rng: np.random.Generator, size: Any = None) -> np.ndarray:
-        idx = np.searchsorted(self._cdf, rng.random(size), side="right")
+        """Draws from the prior (here: ``draw``)."""
+        return self.draw(rng, size)
+
+    def draw(self, rng: np.random.Generator, size: Any = None) -> np.ndarray:
+        """Inverse-CDF draws over the support: value k for u = rng.random() in [cdf[k-1], cdf[k])."""
+        u = rng.random(size)
+        if np.ndim(u) == 0:
+            idx = np.searchsorted(self._cdf, u, side="right")
+        else:
+            idx = self._inverse_cdf(u)
         return self._values[np.minimum(idx, self._values.size - 1)]
+
+    def _inverse_cdf(self, u: np.ndarray) -> np.ndarray:
+        """searchsorted(cdf, u, "right") by a bucket table: a bucket without a CDF step maps every u
+        in it to one index; only the draws in buckets holding a step are searched."""
+        if self._lut is None:
+            edges = np.arange(self._LUT_BUCKETS + 1) / self._LUT_BUCKETS
+            lo = np.searchsorted(self._cdf, edges[:-1], side="right")
+            hi = np.searchsorted(self._cdf, np.nextafter(edges[1:], 0.0), side="right")
+            self._lut = (lo, lo != hi)
+        lut, ambiguous = self._lut
+        k = (u * self._LUT_BUCKETS).astype(np.intp)
+        idx = lut[k]
+        amb = ambiguous[k]
+        if amb.any():
+            idx[amb] = np.searchsorted(self._cdf, u[amb], side="right")
+        return idx
 
     def ppf(self, q: float) -> float:
         """Smallest support value v with P(X <= v) >= q."""
@@ -190,6 +222,7 @@ class Poisson(DiscretePrior):
         return self._dist
 
     def sample(self, rng: np.random.Generator, size: Any = None) -> np.ndarray:
+        """Exact Poisson draws (untruncated); ``draw`` samples the truncated support by inverse CDF."""
         return rng.poisson(self.lam, size).astype(np.float64)
 
     def to_spec(self) -> dict:
@@ -359,6 +392,10 @@ class Normal:
 
     def sample(self, rng: np.random.Generator, size: Any = None) -> np.ndarray:
         return rng.normal(self.mu, self.sigma, size)
+
+    def draw(self, rng: np.random.Generator, size: Any = None) -> np.ndarray:
+        """The planners' sampler: a continuous prior has no support to invert, so ``sample``."""
+        return self.sample(rng, size)
 
     def ppf(self, q: float) -> float:
         return self.mu + self.sigma * float(special.ndtri(q))
@@ -535,15 +572,9 @@ def parse_prior(text: str, field: str = "prior") -> Prior:
         raise PlanningError(f"{field}: empty prior text") from None
     text = text.strip()
     if text.startswith("{"):
-        import yaml
+        from marsupial_deploy_ros.planning.scenario import parse_yaml_text  # scenario parsing is YAML's home
 
-        try:
-            data = yaml.safe_load(text)
-        except yaml.YAMLError as exc:
-            raise PlanningError(
-                f"{field}: not a valid YAML/JSON mapping ({str(exc).splitlines()[0]})"
-            ) from None
-        return prior_from_spec(data, field)
+        return prior_from_spec(parse_yaml_text(text, field), field)
     family, _, rest = text.partition(":")
     spec: dict[str, Any] = {"family": family.strip()}
     if rest.strip():

@@ -1,9 +1,9 @@
 """The multi-carrier deployment problem and the state of a mission at one stage.
 
-Conventions (issue 2): carriers c = 0..C-1 in ``Problem.carriers`` order, stages j = 0..N-1, arrays
+Conventions: carriers c = 0..C-1 in ``Problem.carriers`` order, stages j = 0..N-1, arrays
 carrier-major (C, N), NaN = invalid or not yet observed. "n stages remaining" at stage j counts the
-carrier's valid stages >= j. Feasibility helpers live here so that every planner, the evaluation loop
-and the ROS coordinator apply exactly the same rules.
+carrier's valid stages >= j. The rules that follow from a state (allowed, forced, thresholds, joint
+actions) are in ``stage_view``.
 """
 
 from __future__ import annotations
@@ -18,18 +18,11 @@ import numpy as np
 from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.priors import Prior, prior_from_spec
-from marsupial_deploy_ros.planning.ssap import Thresholds, compute_thresholds
+from marsupial_deploy_ros.planning.ssap import Thresholds
+from marsupial_deploy_ros.planning.stage_view import ThresholdTables, stages_left
 
 # Sanity limits on problem sizes (a bad input must not exhaust memory).
 MAX_STAGES = 1_000_000
-# feasible_joint_actions refuses to enumerate more than this many joint actions.
-MAX_JOINT_ACTIONS = 1 << 20
-
-
-def remaining_valid(valid: np.ndarray, stage: int) -> np.ndarray:
-    """(C,) int: the number of valid stages >= ``stage`` per carrier."""
-    v = np.asarray(valid, dtype=bool)
-    return v[:, stage:].sum(axis=1).astype(np.int64)
 
 
 @dataclass(frozen=True, eq=False)
@@ -136,23 +129,16 @@ class Problem:
         return all(p is first for row in self.priors for p in row)
 
     @cached_property
-    def _thresholds(self) -> tuple[Thresholds, ...]:
-        out = []
-        for c in range(self.n_carriers):
-            stages = np.flatnonzero(self.valid[c])
-            seq = [self.priors[c][j] for j in stages]
-            if seq and all(p is seq[0] for p in seq):
-                out.append(compute_thresholds(seq[0], len(seq), int(self.passengers[c])))
-            else:
-                out.append(compute_thresholds(seq, len(seq), int(self.passengers[c])))
-        return tuple(out)
+    def tables(self) -> ThresholdTables:
+        """The problem's one threshold cache (planners, stage views and ``thresholds`` share it)."""
+        return ThresholdTables(self)
 
     def thresholds(self, carrier: int) -> Thresholds:
         """SSAP thresholds of one carrier over its scheduled valid stages (cached).
 
-        table[n, r] with n = remaining_valid(...) is the value to beat at that point.
+        table[n, r] with n = the carrier's valid stages left is the value to beat at that point.
         """
-        return self._thresholds[carrier]
+        return self.tables.carrier(carrier, self.valid, 0)
 
     def initial_state(
         self, observed: np.ndarray | None = None, valid: np.ndarray | None = None
@@ -201,7 +187,7 @@ class StageState:
 
     def remaining_valid(self) -> np.ndarray:
         """(C,) valid stages >= the current one (current validity + schedule)."""
-        return remaining_valid(self.valid, self.stage)
+        return stages_left(self.valid)[:, self.stage]
 
     def observe(self, observed: np.ndarray | None, valid: np.ndarray | None = None) -> StageState:
         """Set the current stage's values (C,); validity defaults to schedule & value not NaN."""
@@ -280,40 +266,3 @@ def _passengers(passengers: Any, ids: tuple[str, ...], field: str = "passengers"
         )
     return np.array([one(passengers, field)] * len(ids), dtype=np.int64)
 
-
-def forced_mask(problem: Problem, state: StageState) -> np.ndarray:
-    """(C,) bool: carriers that must deploy now (valid now and remaining >= valid stages left)."""
-    j = state.stage
-    now = state.valid[:, j]
-    return now & (state.remaining > 0) & (state.remaining >= remaining_valid(state.valid, j))
-
-
-def allowed_mask(problem: Problem, state: StageState) -> np.ndarray:
-    """(C,) bool: carriers that may deploy now (valid now and a passenger left)."""
-    return state.valid[:, state.stage] & (state.remaining > 0)
-
-
-def enforce(problem: Problem, state: StageState, action: np.ndarray) -> np.ndarray:
-    """(action & allowed) | forced: the joint action actually executed."""
-    a = np.asarray(action, dtype=bool).reshape(-1)
-    return (a & allowed_mask(problem, state)) | forced_mask(problem, state)
-
-
-def feasible_joint_actions(problem: Problem, state: StageState) -> np.ndarray:
-    """(A, C) bool: every joint action between forced and allowed; row 0 deploys only the forced ones.
-
-    Rows enumerate the free carriers (allowed, not forced) in binary order, carrier 0 the lowest bit.
-    """
-    forced = forced_mask(problem, state)
-    free = np.flatnonzero(allowed_mask(problem, state) & ~forced)
-    count = 1 << free.size
-    if count > MAX_JOINT_ACTIONS:
-        raise PlanningError(
-            f"carriers: {free.size} carriers free to deploy at stage {state.stage} give {count} "
-            f"joint actions (limit {MAX_JOINT_ACTIONS})"
-        ) from None
-    out = np.repeat(forced[None, :], count, axis=0)
-    if free.size:
-        bits = (np.arange(count)[:, None] >> np.arange(free.size)[None, :]) & 1
-        out[:, free] = bits.astype(bool)
-    return out

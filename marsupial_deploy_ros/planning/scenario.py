@@ -1,4 +1,4 @@
-"""Scenario files (YAML or JSON, issue 2): a mission's carriers, passengers, stages, prior, conflicts
+"""Scenario files (YAML or JSON): a mission's carriers, passengers, stages, prior, conflicts
 and optionally its observed values, turned into a Problem plus trials.
 
     carriers: [r1, r2, r3]
@@ -89,6 +89,16 @@ def read_structured(p: Path, what: str = "file") -> Any:
         where = f" at line {mark.line + 1}" if mark is not None else ""
         problem = getattr(exc, "problem", None) or "parse error"
         raise PlanningError(f"{p}: invalid YAML{where}: {problem}") from None
+
+
+def parse_yaml_text(text: str, field: str) -> Any:
+    """Parsed inline YAML/JSON text (e.g. a prior given as a mapping); one-line PlanningError naming field."""
+    import yaml
+
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise PlanningError(f"{field}: not a valid YAML/JSON mapping ({str(exc).splitlines()[0]})") from None
 
 
 def _int(value: Any, field: str, minimum: int) -> int:

@@ -212,3 +212,36 @@ def test_state_budget_raises_planning_error():
     solver.max_states = 5
     with pytest.raises(PlanningError, match="max_states"):
         solver.initial_value()
+
+
+def test_too_large_instance_is_refused_before_solving_in_one_line():
+    """The size walk bounds the solve: the Fig. 4.2 set-up with conflicts is refused at once with the
+    estimated size and the planners that fit; a small instance is solved."""
+    from marsupial_deploy_ros.planning.instances import fig42_problem
+
+    with pytest.raises(PlanningError) as err:
+        exact_value(fig42_problem(3))
+    line = str(err.value)
+    assert "\n" not in line and "cell evaluations" in line and "rollout_ssap" in line and "exact," not in line
+    prob = fig42_problem(0, stages=4, carriers=2, passengers=1)
+    states, work, held = solver_for(prob).size()
+    assert states > 0 and work >= held > 0
+    with pytest.raises(PlanningError, match="too large"):
+        exact_value(prob, max_work=work / 2)
+    assert exact_value(prob, max_work=work) > 0
+
+
+def test_progress_is_reported_for_a_long_solve(monkeypatch):
+    from marsupial_deploy_ros.planning.planners import exact
+
+    monkeypatch.setattr(exact, "PROGRESS_AFTER", 0.0)
+    monkeypatch.setattr(exact, "PROGRESS_EVERY", 0.0)
+    prior = Pmf([0, 1, 2, 3], [0.25] * 4)
+    overlaps = [[[0, 1], [1, 2]], [[1, 0], [2, 3]]]
+    prob = Problem.stationary(3, 2, 5, prior, Conflicts.from_overlaps(overlaps, 3, 5))
+    seen: list[tuple[float, float]] = []
+    exact_value(prob, progress=lambda done, total: seen.append((done, total)))
+    assert seen and all(0 < d <= t for d, t in seen)
+    assert [d for d, _ in seen] == sorted(d for d, _ in seen)
+    planner = make_planner("exact", solve_progress=lambda d, t: None)
+    assert planner.solve_progress is not None

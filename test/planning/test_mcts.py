@@ -6,13 +6,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from marsupial_deploy_ros.experiments import faithful_mcts  # noqa: F401  (registers mcts_ssap_loop)
 from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.evaluation import mean_sem, run_trial, sample_trials, stage_state
 from marsupial_deploy_ros.planning.planner import make_planner
 from marsupial_deploy_ros.planning.planners import mcts
-from marsupial_deploy_ros.planning.planners.baselines import ThresholdCache
 from marsupial_deploy_ros.planning.priors import Pmf, Poisson
-from marsupial_deploy_ros.planning.problem import Problem, feasible_joint_actions
+from marsupial_deploy_ros.planning.problem import Problem
+from marsupial_deploy_ros.planning.stage_view import StageView
 
 
 def instance(seed=0, C=3, N=6, D=2, n_overlaps=4, valid=None):
@@ -60,10 +61,10 @@ def test_root_children_are_the_feasible_joint_actions():
     prob = instance(seed=5, C=4)
     obs = sample_trials(prob, 1, seed=5)[0]
     state = stage_state(prob, obs, np.zeros((4, 6), dtype=bool), 0)
-    ctx = mcts._build_context(prob, state, ThresholdCache(), {})
+    ctx = mcts._build_context(prob, state, mcts._ProblemData.of(prob, mcts.Normalize.DEPLOYMENT))
     acts, lazy = mcts._feasible_children(ctx, 0, state.remaining, np.random.default_rng(0), 256)
     assert lazy is None
-    want = feasible_joint_actions(prob, state)
+    want = StageView.of(prob, state).joint_actions()
     assert sorted(map(tuple, acts.tolist())) == sorted(map(tuple, want.tolist()))
 
 
@@ -72,12 +73,13 @@ def test_rollout_reward_equals_conflict_reward():
     prob = instance(seed=6, C=3, N=6, D=2, n_overlaps=6)
     obs = sample_trials(prob, 1, seed=6)[0]
     state = stage_state(prob, obs, np.zeros((3, 6), dtype=bool), 0)
-    ctx = mcts._build_context(prob, state, ThresholdCache(), {})
+    ctx = mcts._build_context(prob, state, mcts._ProblemData.of(prob, mcts.Normalize.DEPLOYMENT))
     rng = np.random.default_rng(0)
     B = 64
     x = mcts.sample_futures(ctx, rng, B)
     per_c, _ = mcts.rollout_batch(
-        ctx, rng, np.zeros((0, 3, B), bool), np.zeros(B, int), state.remaining, state.deployed, "ssap", x
+        ctx, rng, np.zeros((0, 3, B), bool), np.zeros(B, int), state.remaining, state.deployed,
+        mcts.SSAPRollout(), x,
     )
     # Replay the SSAP rollout independently, one trajectory at a time.
     for b in range(B):
@@ -145,20 +147,21 @@ def test_batched_matches_faithful_loop_quality():
 
 
 def test_rollout_sampler_is_the_inverse_cdf():
-    """The bucketed sampler returns exactly the inverse-CDF draw of the same uniforms, and the
-    empirical distribution matches the prior."""
-    sampler = mcts._sampler(Poisson(4.0))
+    """The bucketed sampler (``DiscretePrior.draw``) returns exactly the inverse-CDF draw of the same
+    uniforms, and the empirical distribution matches the prior."""
+    prior = Poisson(4.0)
     u = np.random.default_rng(1).random(50_000)
 
     class Fixed:
         def random(self, size):
             return u.reshape(size)
 
-    got = sampler(Fixed(), u.shape)
-    want = sampler.values[np.minimum(np.searchsorted(sampler.cdf, u, side="right"), sampler.values.size - 1)]
+    got = prior.draw(Fixed(), u.shape)
+    values, probs = prior.support()
+    cdf = np.cumsum(probs)
+    want = values[np.minimum(np.searchsorted(cdf, u, side="right"), values.size - 1)]
     assert np.array_equal(got, want)
-    values, probs = Poisson(4.0).support()
-    x = sampler(np.random.default_rng(2), (200_000,))
+    x = prior.draw(np.random.default_rng(2), (200_000,))
     emp = np.array([(x == v).mean() for v in values])
     assert np.abs(emp - probs).max() < 0.005
 
@@ -220,7 +223,7 @@ def test_final_child_by_mean_or_by_visits():
     prob = instance(seed=8, C=3, N=6, D=2, n_overlaps=5)
     obs = sample_trials(prob, 1, seed=8)[0]
     state = stage_state(prob, obs, np.zeros((3, 6), dtype=bool), 0)
-    actions = feasible_joint_actions(prob, state)
+    actions = StageView.of(prob, state).joint_actions()
     for final in ("mean", "visits"):
         planner = make_planner("mcts_ssap", seed=2, iterations=3000, final=final)
         action = planner.decide(prob, state)

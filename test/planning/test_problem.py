@@ -1,8 +1,6 @@
-"""Problem / StageState and the shared feasibility helpers."""
+"""Problem / StageState (the rules that follow from a state are tested in test_stage_view.py)."""
 
 from __future__ import annotations
-
-import itertools
 
 import numpy as np
 import pytest
@@ -10,15 +8,7 @@ import pytest
 from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.priors import normal, poisson
-from marsupial_deploy_ros.planning.problem import (
-    Problem,
-    StageState,
-    allowed_mask,
-    enforce,
-    feasible_joint_actions,
-    forced_mask,
-    remaining_valid,
-)
+from marsupial_deploy_ros.planning.problem import Problem
 from marsupial_deploy_ros.planning.ssap import compute_thresholds
 
 NAN = np.nan
@@ -28,13 +18,6 @@ def make(valid=None, passengers=2, carriers=("a", "b", "c"), stages=5):
     return Problem.stationary(
         list(carriers), passengers, stages, {"family": "poisson", "lam": 3.0}, valid=valid
     )
-
-
-def test_remaining_valid():
-    valid = np.array([[1, 1, 0, 1], [0, 0, 1, 1]], dtype=bool)
-    np.testing.assert_array_equal(remaining_valid(valid, 0), [3, 2])
-    np.testing.assert_array_equal(remaining_valid(valid, 2), [1, 2])
-    np.testing.assert_array_equal(remaining_valid(valid, 4), [0, 0])
 
 
 def test_stationary_builds_shared_priors_and_defaults():
@@ -112,44 +95,6 @@ def test_initial_state_observe_and_after():
         s.after(np.zeros(2, bool))
     with pytest.raises(PlanningError, match="observed: must have 3 values"):
         p.initial_state(np.zeros(4))
-
-
-def test_masks_and_enforce():
-    p = make(passengers=2, stages=4)
-    s = StageState(
-        stage=2,
-        observed=np.full((3, 4), 1.0),
-        valid=np.array([[1, 1, 1, 1], [1, 1, 0, 1], [1, 1, 1, 1]], dtype=bool),
-        deployed=np.zeros((3, 4), bool),
-        remaining=np.array([2, 1, 0]),
-    )
-    # a: 2 left, 2 valid stages left -> forced. b: invalid now. c: nothing left.
-    np.testing.assert_array_equal(forced_mask(p, s), [True, False, False])
-    np.testing.assert_array_equal(allowed_mask(p, s), [True, False, False])
-    np.testing.assert_array_equal(enforce(p, s, np.array([False, True, True])), [True, False, False])
-    s = StageState(2, s.observed, np.ones((3, 4), bool), s.deployed, np.array([1, 2, 1]))
-    np.testing.assert_array_equal(forced_mask(p, s), [False, True, False])
-    np.testing.assert_array_equal(allowed_mask(p, s), [True, True, True])
-    np.testing.assert_array_equal(enforce(p, s, np.array([False, False, True])), [False, True, True])
-
-
-def test_feasible_joint_actions_enumerates_between_forced_and_allowed():
-    p = make(passengers=1, carriers=("a", "b", "c", "d"), stages=3)
-    s = StageState(
-        stage=1,
-        observed=np.ones((4, 3)),
-        valid=np.array([[1, 1, 1], [1, 1, 1], [1, 0, 1], [1, 1, 0]], dtype=bool),
-        deployed=np.zeros((4, 3), bool),
-        remaining=np.array([1, 1, 1, 1]),
-    )
-    # a, b free; c invalid now; d forced (1 left, last valid stage).
-    acts = feasible_joint_actions(p, s)
-    assert acts.shape == (4, 4)
-    np.testing.assert_array_equal(acts[0], [False, False, False, True])
-    want = {(a, b, False, True) for a, b in itertools.product([False, True], repeat=2)}
-    assert {tuple(map(bool, row)) for row in acts} == want
-    for row in acts:
-        np.testing.assert_array_equal(enforce(p, s, row), row)
 
 
 def test_problem_thresholds_follow_the_schedule():

@@ -14,7 +14,8 @@ from marsupial_deploy_ros.planning.planner import make_planner
 from marsupial_deploy_ros.planning.planners import rollout
 from marsupial_deploy_ros.planning.planners.exact import solver_for
 from marsupial_deploy_ros.planning.priors import Pmf, Poisson
-from marsupial_deploy_ros.planning.problem import Problem, allowed_mask, forced_mask
+from marsupial_deploy_ros.planning.problem import Problem
+from marsupial_deploy_ros.planning.stage_view import StageView
 
 PLANNERS = ["rollout_ssap", "lookahead_ssap", "ssap_conflict", "exact"]
 PRIOR = Pmf([0, 1, 2, 3, 5, 8], [0.1, 0.2, 0.3, 0.2, 0.15, 0.05])
@@ -37,7 +38,8 @@ class Recorder:
 
     def decide(self, problem, state):
         action = np.asarray(self.inner.decide(problem, state), dtype=bool)
-        self.raw.append((action, allowed_mask(problem, state), forced_mask(problem, state)))
+        view = StageView.of(problem, state)
+        self.raw.append((action, view.allowed, view.forced))
         return action
 
 
@@ -108,7 +110,7 @@ def test_simulation_matches_direct_loop():
     ctx = rollout.make_context(rollout._static(prob), state)
     x = rollout.sample_futures(ctx, np.random.default_rng(0), 40)
     actions = np.array([[False, False, False], [True, False, True], [False, True, False]])
-    actions &= allowed_mask(prob, state)
+    actions &= StageView.of(prob, state).allowed
     got = rollout.simulate(ctx, actions, x)
     for a, act in enumerate(actions):
         for s in range(x.shape[0]):

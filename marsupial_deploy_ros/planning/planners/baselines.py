@@ -20,56 +20,8 @@ import numpy as np
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.evaluation import check_seed
 from marsupial_deploy_ros.planning.planner import register_planner
-from marsupial_deploy_ros.planning.problem import Problem, StageState, remaining_valid
-from marsupial_deploy_ros.planning.ssap import Thresholds, compute_thresholds
-
-# --------------------------------------------------------------------------------------------------
-# Thresholds per carrier (shared with mcts.py)
-
-
-class ThresholdCache:
-    """SSAP threshold tables per carrier for the valid schedule seen from a stage.
-
-    With n valid stages remaining the table row n uses the prior of the stage being decided, so a
-    per-stage (non-stationary) prior sequence is the carrier's priors at its valid stages >= stage,
-    in stage order. Stationary carriers share one table for every stage.
-    """
-
-    def __init__(self) -> None:
-        # key (ids of the priors, ...) -> (the priors themselves, thresholds); holding the priors
-        # keeps their ids from being reused while the entry exists, and hits are checked by identity.
-        self._cache: dict[tuple, tuple[tuple, Thresholds]] = {}
-
-    def _get(self, kind: str, priors: tuple, stages: int, passengers: int) -> Thresholds:
-        key = (kind, tuple(id(p) for p in priors), stages, passengers)
-        hit = self._cache.get(key)
-        if hit is not None and all(a is b for a, b in zip(hit[0], priors, strict=True)):
-            return hit[1]
-        arg = priors[0] if kind == "stationary" else list(priors)
-        th = compute_thresholds(arg, stages, passengers)
-        self._cache[key] = (priors, th)
-        return th
-
-    def table(self, problem: Problem, valid: np.ndarray, carrier: int, stage: int) -> Thresholds:
-        """Thresholds for ``carrier`` deciding at ``stage`` given the schedule ``valid`` (C, N)."""
-        passengers = int(problem.passengers[carrier])
-        priors = problem.priors[carrier]
-        first = priors[0]
-        if all(p is first for p in priors):
-            return self._get("stationary", (first,), problem.stages, passengers)
-        seq = tuple(priors[j] for j in range(stage, problem.stages) if valid[carrier, j]) or (first,)
-        return self._get("sequence", seq, len(seq), passengers)
-
-
-def _allowed_forced(problem: Problem, state: StageState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(allowed, forced, n) at the current stage: n = valid stages remaining per carrier."""
-    valid_now = state.valid[:, state.stage].astype(bool)
-    n = np.asarray(remaining_valid(state.valid, state.stage), dtype=np.int64)
-    r = np.asarray(state.remaining, dtype=np.int64)
-    allowed = valid_now & (r > 0)
-    forced = allowed & (r >= n)
-    return allowed, forced, n
-
+from marsupial_deploy_ros.planning.problem import Problem, StageState
+from marsupial_deploy_ros.planning.stage_view import StageView
 
 # --------------------------------------------------------------------------------------------------
 # ssap: Single Robot SSAP
@@ -80,28 +32,12 @@ class SSAPPlanner:
     """Per-carrier SSAP (thesis "Single Robot SSAP"): deploy iff r >= n or x > a_{n-r,n}; no conflicts."""
 
     name: str = "ssap"
-    last_info: dict = field(default_factory=dict)
-    _cache: ThresholdCache = field(default_factory=ThresholdCache)
+    last_info: dict = field(default_factory=dict, init=False)
 
     def decide(self, problem: Problem, state: StageState) -> np.ndarray:
-        allowed, forced, n = _allowed_forced(problem, state)
-        x = state.observed[:, state.stage]
-        C = len(problem.carriers)
-        action = np.zeros(C, dtype=bool)
-        threshold = np.full(C, np.inf)
-        expected = np.zeros(C)
-        for c in range(C):
-            r = int(state.remaining[c])
-            nc = int(n[c])
-            if nc <= 0:
-                continue
-            th = self._cache.table(problem, state.valid, c, state.stage)
-            threshold[c] = th.table[nc, r]
-            expected[c] = th.values[nc, r]
-            if allowed[c]:
-                action[c] = bool(forced[c] or x[c] > th.table[nc, r])
-        self.last_info = {"threshold": threshold, "expected_reward": expected}
-        return action
+        view = StageView.of(problem, state)
+        self.last_info = {"threshold": view.threshold_now(), "expected_reward": view.value_now()}
+        return view.ssap_action(state.values_now())
 
 
 # --------------------------------------------------------------------------------------------------
@@ -118,18 +54,20 @@ class RandomPlanner:
 
     seed: int = 0
     name: str = "random"
-    last_info: dict = field(default_factory=dict)
+    last_info: dict = field(default_factory=dict, init=False)
+    _rng: np.random.Generator = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         check_seed(self.seed)
         self._rng = np.random.default_rng(self.seed)
 
     def decide(self, problem: Problem, state: StageState) -> np.ndarray:
-        allowed, _forced, n = _allowed_forced(problem, state)
+        view = StageView.of(problem, state)
+        n = view.n
         r = np.asarray(state.remaining, dtype=np.float64)
         p = np.divide(r, n, out=np.zeros_like(r), where=n > 0)
         u = self._rng.random(len(problem.carriers))
-        action = allowed & (u < p)
+        action = view.allowed & (u < p)
         self.last_info = {"threshold": np.full(len(problem.carriers), np.nan), "expected_reward": p}
         return action
 
@@ -311,7 +249,8 @@ class OraclePlanner:
     node_budget: int = 200_000
     time_budget: float = 10.0
     name: str = "oracle"
-    last_info: dict = field(default_factory=dict)
+    last_info: dict = field(default_factory=dict, init=False)
+    label: str = field(default="oracle", init=False)  # "oracle(bound)" when the search hit its budget
 
     def solve(self, problem: Problem, observations: np.ndarray) -> np.ndarray:
         res = oracle_solve(problem, observations, node_budget=self.node_budget, time_budget=self.time_budget)
@@ -341,7 +280,7 @@ class PartitionOraclePlanner:
     """Hindsight: the best point of each partition (thesis "Partition Oracle", Oracle-P)."""
 
     name: str = "partition_oracle"
-    last_info: dict = field(default_factory=dict)
+    last_info: dict = field(default_factory=dict, init=False)
 
     def solve(self, problem: Problem, observations: np.ndarray) -> np.ndarray:
         obs = np.asarray(observations, dtype=np.float64)
@@ -354,13 +293,12 @@ class PartitionOraclePlanner:
         return deployed
 
 
+@dataclass
 class _PartitionOnline:
     """Shared bookkeeping for online per-partition stopping rules (one deployment per partition)."""
 
-    name = "partition"
-
-    def __init__(self) -> None:
-        self.last_info: dict = {}
+    name: str = "partition"
+    last_info: dict = field(default_factory=dict, init=False)
 
     def _rule(
         self, problem: Problem, state: StageState, c: int, part: list[int], pos: int
@@ -368,7 +306,7 @@ class _PartitionOnline:
         raise NotImplementedError
 
     def decide(self, problem: Problem, state: StageState) -> np.ndarray:
-        allowed, _forced, _n = _allowed_forced(problem, state)
+        allowed = StageView.of(problem, state).allowed
         C = len(problem.carriers)
         action = np.zeros(C, dtype=bool)
         threshold = np.full(C, np.inf)
@@ -393,35 +331,27 @@ class _PartitionOnline:
         return action
 
 
+@dataclass
 class PartitionCayleyMoserPlanner(_PartitionOnline):
     """Cayley–Moser (SSAP with R = 1) within each partition, thresholds for the partition's length."""
 
-    name = "partition_cayley_moser"
-
-    def __init__(self) -> None:
-        super().__init__()
-        self._cache: dict[tuple, Thresholds] = {}
+    name: str = "partition_cayley_moser"
 
     def _rule(
         self, problem: Problem, state: StageState, c: int, part: list[int], pos: int
     ) -> tuple[bool, float]:
-        priors = [problem.priors[c][s] for s in part]
-        key = tuple(id(p) for p in priors)
-        if key not in self._cache:
-            if all(p is priors[0] for p in priors):
-                self._cache[key] = compute_thresholds(priors[0], len(part), 1)
-            else:
-                self._cache[key] = compute_thresholds(priors, len(part), 1)
+        th = problem.tables.for_priors([problem.priors[c][s] for s in part], 1)
         n = len(part) - pos
-        a = float(self._cache[key].table[n, 1])
+        a = float(th.table[n, 1])
         return bool(state.observed[c, state.stage] > a), a
 
 
+@dataclass
 class PartitionSecretaryPlanner(_PartitionOnline):
     """Classic secretary per partition: observe the first floor(L/e) points, then take the first value
     above the best seen (strictly), forced at the partition's end."""
 
-    name = "partition_secretary"
+    name: str = "partition_secretary"
 
     def _rule(
         self, problem: Problem, state: StageState, c: int, part: list[int], pos: int
@@ -437,50 +367,9 @@ class PartitionSecretaryPlanner(_PartitionOnline):
 # --------------------------------------------------------------------------------------------------
 # Registry
 
-
-def _no_options(name: str, options: dict) -> None:
-    if options:
-        raise PlanningError(f"{name}: unknown option(s) {', '.join(sorted(options))}") from None
-
-
-@register_planner("ssap")
-def _make_ssap(seed: int = 0, iterations: int | None = None, time_budget: float | None = None, **options):
-    _no_options("ssap", options)
-    return SSAPPlanner()
-
-
-@register_planner("random")
-def _make_random(seed: int = 0, iterations: int | None = None, time_budget: float | None = None, **options):
-    _no_options("random", options)
-    return RandomPlanner(seed=seed)
-
-
-@register_planner("oracle")
-def _make_oracle(seed: int = 0, iterations: int | None = None, time_budget: float | None = None, **options):
-    node_budget = int(options.pop("node_budget", 200_000))
-    _no_options("oracle", options)
-    return OraclePlanner(node_budget=node_budget, time_budget=float(time_budget or 10.0))
-
-
-@register_planner("partition_oracle")
-def _make_partition_oracle(
-    seed: int = 0, iterations: int | None = None, time_budget: float | None = None, **options
-):
-    _no_options("partition_oracle", options)
-    return PartitionOraclePlanner()
-
-
-@register_planner("partition_cayley_moser")
-def _make_partition_cm(
-    seed: int = 0, iterations: int | None = None, time_budget: float | None = None, **options
-):
-    _no_options("partition_cayley_moser", options)
-    return PartitionCayleyMoserPlanner()
-
-
-@register_planner("partition_secretary")
-def _make_partition_secretary(
-    seed: int = 0, iterations: int | None = None, time_budget: float | None = None, **options
-):
-    _no_options("partition_secretary", options)
-    return PartitionSecretaryPlanner()
+register_planner("ssap", SSAPPlanner)
+register_planner("random", RandomPlanner)
+register_planner("oracle", OraclePlanner)
+register_planner("partition_oracle", PartitionOraclePlanner)
+register_planner("partition_cayley_moser", PartitionCayleyMoserPlanner)
+register_planner("partition_secretary", PartitionSecretaryPlanner)

@@ -1,7 +1,7 @@
 """Bayes-optimal multi-carrier deployment by memoised expectimax (small discrete instances).
 
 The thesis's MCTS-SSAP is open-loop; this module computes the *closed-loop* optimum exactly, so it
-can serve as the test oracle and the reference of the optimality benchmark (issue 6).
+can serve as the test oracle and the reference of the optimality benchmark.
 
 State at the start of stage t: (t, passengers remaining per carrier, the *active* deployments).
 A deployment is active while it still has a conflicting point at a stage >= t, because only then
@@ -15,23 +15,39 @@ At each stage the joint observation of the valid carriers is enumerated over the
 discrete supports (vectorised in numpy); the joint action maximises immediate banked reward plus the
 memoised continuation. Priors are discrete; a support larger than ``max_support`` (default 10) is
 truncated to its ``max_support`` most probable values and renormalised (the exact value is then the
-optimum *for the truncated prior*; instances.py builds pmf priors that need no truncation).
+optimum *for the truncated prior*; pmf priors with a small support need no truncation).
 """
 
 from __future__ import annotations
 
 import itertools
+import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
 from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.planner import register_planner
+from marsupial_deploy_ros.planning.stage_view import deploy_masks, stages_left
 
 MAX_SUPPORT = 10
 MAX_STATES = 2_000_000
 MAX_CELLS = 2_000_000
+# Cells an exact solve may evaluate (value arrays x joint actions, summed over its states); at the
+# tens of millions of cells per second numpy reaches here, the limit is minutes of work.
+MAX_WORK = 1e10
+# Solving reports progress once it has run this long (seconds), then at most every PROGRESS_EVERY.
+PROGRESS_AFTER = 1.0
+PROGRESS_EVERY = 0.25
+
+
+class SolveProgress(Protocol):
+    """Told how far a long exact solve is: cells evaluated so far, of ``total`` (the size walk's)."""
+
+    def __call__(self, done: float, total: float) -> None: ...
 
 
 def truncate_support(values: np.ndarray, probs: np.ndarray, max_support: int = MAX_SUPPORT):
@@ -67,6 +83,7 @@ class ExactSolver:
     adjacency: np.ndarray
     max_states: int = MAX_STATES
     max_cells: int = MAX_CELLS
+    progress: SolveProgress | None = None
 
     def __post_init__(self) -> None:
         self.valid = np.asarray(self.valid, dtype=bool)
@@ -76,14 +93,17 @@ class ExactSolver:
         self.C, self.N = c_count, n_stages
         if self.adjacency.shape != (c_count * n_stages, c_count * n_stages):
             raise PlanningError("conflicts.adjacency: shape must be (C*N, C*N)") from None
-        self._nvalid = np.zeros((c_count, n_stages + 1), dtype=np.int64)
-        for t in range(n_stages - 1, -1, -1):
-            self._nvalid[:, t] = self._nvalid[:, t + 1] + self.valid[:, t]
+        self._nvalid = stages_left(self.valid)
         self._nbrs = [
             tuple(int(q) for q in np.flatnonzero(self.adjacency[p])) for p in range(c_count * n_stages)
         ]
         self._memo: dict = {}
+        self._moves: dict = {}  # (t, remaining, active) -> _transitions(...), shared by size and solve
         self.peak_cells = 0
+        self.work = 0.0  # cells evaluated so far
+        self._total = 0.0
+        self._started: float | None = None
+        self._reported = 0.0
 
     def _vals(self, p: int) -> np.ndarray:
         return self.supports[p // self.N][p % self.N][0]
@@ -95,16 +115,86 @@ class ExactSolver:
 
     def _actions(self, t: int, remaining) -> list[tuple[int, ...]]:
         """Feasible joint actions at stage t as sorted tuples of deploying carriers."""
-        forced, free = [], []
-        for c in range(self.C):
-            if not self.valid[c, t] or remaining[c] <= 0:
-                continue
-            (forced if remaining[c] >= self._nvalid[c, t] else free).append(c)
+        allowed, must = deploy_masks(self.valid[:, t], np.asarray(remaining), self._nvalid[:, t])
+        forced = np.flatnonzero(must).tolist()
+        free = np.flatnonzero(allowed & ~must).tolist()
         out = []
         for size in range(len(free) + 1):
             for sub in itertools.combinations(free, size):
                 out.append(tuple(sorted(forced + list(sub))))
         return out
+
+    def _transitions(self, t: int, remaining: tuple[int, ...], active: tuple) -> list:
+        """[(deploying carriers, remaining after, items)] for each feasible joint action at stage t.
+
+        items: (point, k, axis, kept) for every active point (axis = its position in ``active``) and
+        then every new deployment (axis = len(active) + its index among the observing carriers), with
+        its conflict count after the action; ``kept`` = still active at t + 1, else banked now.
+        """
+        key = (t, remaining, active)
+        hit = self._moves.get(key)
+        if hit is not None:
+            return hit
+        obs = [c for c in range(self.C) if self.valid[c, t] and remaining[c] > 0]
+        m = len(active)
+        active_points = {p for p, _ in active}
+        out = []
+        for deploy in self._actions(t, remaining):
+            rem = list(remaining)
+            for c in deploy:
+                rem[c] -= 1
+            new_points = {c * self.N + t for c in deploy}
+            items = []
+            for i, (p, k) in enumerate(active):
+                k2 = k + sum(1 for nb in self._nbrs[p] if nb in new_points)
+                items.append((p, k2, i, any(self._alive(nb, t, rem) for nb in self._nbrs[p])))
+            for c in deploy:
+                p = c * self.N + t
+                k = sum(1 for nb in self._nbrs[p] if nb in active_points or (nb in new_points and nb != p))
+                items.append((p, k, m + obs.index(c), any(self._alive(nb, t, rem) for nb in self._nbrs[p])))
+            out.append((deploy, tuple(rem), items))
+        self._moves[key] = out
+        return out
+
+    def size(self, max_cells: float = math.inf) -> tuple[int, float, float]:
+        """(states, cells evaluated, cells held) of the whole expectimax, walked without any values.
+
+        Stops early once the cells evaluated pass ``max_cells`` or the states pass ``max_states``.
+        """
+        start = (0, tuple(int(r) for r in self.passengers), ())
+        seen = {start}
+        stack = [start]
+        work = held = 0.0
+        while stack:
+            t, rem, active = stack.pop()
+            obs_cells = math.prod(
+                len(self.supports[c][t][0]) for c in range(self.C) if self.valid[c, t] and rem[c] > 0
+            )
+            act_cells = math.prod(len(self._vals(p)) for p, _ in active)
+            moves = self._transitions(t, rem, active)
+            held += act_cells
+            work += act_cells * obs_cells * len(moves)
+            if work > max_cells or len(seen) > self.max_states:
+                break
+            if t + 1 < self.N:
+                for _, rem2, items in moves:
+                    key = (t + 1, rem2, tuple(sorted((p, k) for p, k, _, kept in items if kept)))
+                    if key not in seen:
+                        seen.add(key)
+                        stack.append(key)
+        return len(seen), work, held
+
+    def check_size(self, max_work: float = MAX_WORK, fits: str = "") -> None:
+        """Refuse (PlanningError, one line) an instance whose solve would evaluate more than
+        ``max_work`` cells or hold more than ``max_states`` states, before any solving."""
+        states, work, _ = self.size(max_cells=max_work)
+        self._total = work
+        if work > max_work or states > self.max_states:
+            more = "+" if work > max_work else ""
+            raise PlanningError(
+                f"exact: instance too large, about {work:.1e}{more} cell evaluations over {states}{more} "
+                f"states (limits {max_work:.0e} cells, {self.max_states} states); planners that fit: {fits}"
+            ) from None
 
     def _q_arrays(self, t: int, remaining: tuple[int, ...], active: tuple, fixed: dict | None = None):
         """Q(action) arrays over (active value axes..., observation axes...) at stage t.
@@ -121,7 +211,8 @@ class ExactSolver:
         ndim = len(shape)
         cells = int(np.prod(shape)) if shape else 1
         self.peak_cells = max(self.peak_cells, cells)
-        active_points = {p for p, _ in active}
+        moves = self._transitions(t, remaining, active)
+        self._tell(cells * len(moves))
         out = []
 
         def along(vec, axis):
@@ -131,28 +222,17 @@ class ExactSolver:
             vals = self.supports[c][t][0]
             return vals[fixed[c] : fixed[c] + 1] if c in fixed else vals
 
-        for deploy in self._actions(t, remaining):
-            rem = list(remaining)
-            for c in deploy:
-                rem[c] -= 1
-            new_points = {c * self.N + t for c in deploy}
+        for deploy, rem, items in moves:
             q = np.zeros([1] * ndim)
             child_items = []  # (point, k, axis in the full array, fixed index or None)
-            for i, (p, k) in enumerate(active):
-                k2 = k + sum(1 for nb in self._nbrs[p] if nb in new_points)
-                if any(self._alive(nb, t, rem) for nb in self._nbrs[p]):
-                    child_items.append((p, k2, i, None))
+            for p, k, axis, kept in items:
+                new = axis >= m
+                if kept:
+                    child_items.append((p, k, axis, fixed.get(p // self.N) if new else None))
                 else:
-                    q = q + along(self._vals(p) / (1.0 + k2), i)
-            for c in deploy:
-                p = c * self.N + t
-                k = sum(1 for nb in self._nbrs[p] if nb in active_points or (nb in new_points and nb != p))
-                if any(self._alive(nb, t, rem) for nb in self._nbrs[p]):
-                    child_items.append((p, k, m + obs.index(c), fixed.get(c)))
-                else:
-                    q = q + along(obs_vals(c) / (1.0 + k), m + obs.index(c))
+                    q = q + along((obs_vals(p // self.N) if new else self._vals(p)) / (1.0 + k), axis)
             child_items.sort(key=lambda item: item[0])
-            child = self.value(t + 1, tuple(rem), tuple((p, k) for p, k, _, _ in child_items))
+            child = self.value(t + 1, rem, tuple((p, k) for p, k, _, _ in child_items))
             if child_items:
                 for pos, (_, _, _, idx) in enumerate(child_items):
                     if idx is not None:
@@ -206,6 +286,18 @@ class ExactSolver:
         self._memo[key] = result
         return result
 
+    def _tell(self, cells: float) -> None:
+        """Count evaluated cells; report to ``progress`` once solving has run PROGRESS_AFTER seconds."""
+        self.work += cells
+        if self.progress is None:
+            return
+        now = time.perf_counter()
+        if self._started is None:
+            self._started = now
+        elif now - self._started >= PROGRESS_AFTER and now - self._reported >= PROGRESS_EVERY:
+            self._reported = now
+            self.progress(self.work, max(self._total, self.work))
+
     def initial_value(self) -> float:
         """Bayes-optimal expected reward of the whole mission."""
         return float(self.value(0, tuple(int(r) for r in self.passengers), ()))
@@ -239,8 +331,15 @@ class ExactSolver:
 
 
 # -- Problem adapter and planner ------------------------------------------------------------------
-def solver_for(problem, valid: np.ndarray | None = None, max_support: int = MAX_SUPPORT) -> ExactSolver:
-    """Build an ExactSolver from a planning Problem (discrete priors only)."""
+def solver_for(
+    problem,
+    valid: np.ndarray | None = None,
+    max_support: int = MAX_SUPPORT,
+    *,
+    max_work: float = MAX_WORK,
+    progress: SolveProgress | None = None,
+) -> ExactSolver:
+    """An ExactSolver for a planning Problem (discrete priors only), refused when too large to solve."""
     valid = np.asarray(problem.valid if valid is None else valid, dtype=bool)
     c_count, n_stages = valid.shape
     supports: list[list] = []
@@ -257,49 +356,78 @@ def solver_for(problem, valid: np.ndarray | None = None, max_support: int = MAX_
                 ) from None
             row.append(truncate_support(*prior.support(), max_support=max_support))
         supports.append(row)
-    return ExactSolver(valid, np.asarray(problem.passengers), supports, problem.conflicts.adjacency)
+    solver = ExactSolver(
+        valid, np.asarray(problem.passengers), supports, problem.conflicts.adjacency, progress=progress
+    )
+    solver.check_size(max_work, ", ".join(_planners_that_fit()))
+    return solver
 
 
-def exact_value(problem, max_support: int = MAX_SUPPORT) -> float:
+def _planners_that_fit() -> list[str]:
+    """The registered online planners other than exact (they scale to any instance)."""
+    from marsupial_deploy_ros.planning.planner import load_planners
+
+    return [n for n, e in load_planners().items() if n != "exact" and hasattr(e.cls, "decide")]
+
+
+def exact_value(
+    problem,
+    max_support: int = MAX_SUPPORT,
+    *,
+    max_work: float = MAX_WORK,
+    progress: SolveProgress | None = None,
+) -> float:
     """Bayes-optimal expected mission reward of ``problem`` (priors truncated to ``max_support``)."""
-    return solver_for(problem, max_support=max_support).initial_value()
+    return solver_for(problem, max_support=max_support, max_work=max_work, progress=progress).initial_value()
 
 
 _CACHE: list[tuple[object, bytes, int, ExactSolver]] = []  # (problem, valid bytes, max_support, solver)
 _CACHE_SIZE = 4
 
 
-def cached_solver(problem, valid: np.ndarray, max_support: int = MAX_SUPPORT) -> ExactSolver:
+def cached_solver(
+    problem,
+    valid: np.ndarray,
+    max_support: int = MAX_SUPPORT,
+    *,
+    max_work: float = MAX_WORK,
+    progress: SolveProgress | None = None,
+) -> ExactSolver:
     """A solver shared by every ExactPlanner on the same problem and schedule (evaluate makes a fresh
-    planner per trial; the memo of the Bayes-optimal values is the same for all of them)."""
+    planner per trial; the memo of the Bayes-optimal values is the same for all of them). ``progress``
+    becomes the solver's reporter (also on a cache hit)."""
     key = np.asarray(valid, dtype=bool).tobytes()
     for i, (prob, vkey, ms, solver) in enumerate(_CACHE):
         if prob is problem and vkey == key and ms == max_support:
             _CACHE.append(_CACHE.pop(i))
+            solver.progress = progress
             return solver
-    solver = solver_for(problem, valid=valid, max_support=max_support)
+    solver = solver_for(problem, valid=valid, max_support=max_support, max_work=max_work, progress=progress)
     _CACHE.append((problem, key, max_support, solver))
     del _CACHE[:-_CACHE_SIZE]
     return solver
 
 
+@dataclass
 class ExactPlanner:
     """Online planner that plays the Bayes-optimal policy (memoised values shared across trials).
 
     An observed value outside the (truncated) support of its prior is not covered by the memo; the
-    planner then raises PlanningError (use the untruncated pmf priors of instances.py).
+    planner then raises PlanningError (use priors with a small support, e.g. pmf priors).
     """
 
-    name = "exact"
-
-    def __init__(self, max_support: int = MAX_SUPPORT) -> None:
-        self.max_support = int(max_support)
-        self.last_info: dict = {}
+    max_support: int = MAX_SUPPORT
+    max_work: float = MAX_WORK  # refuse instances whose solve would evaluate more cells (see check_size)
+    solve_progress: SolveProgress | None = None  # told how far a solve is once it runs for a second
+    name: str = "exact"
+    last_info: dict = field(default_factory=dict, init=False)
 
     def decide(self, problem, state) -> np.ndarray:
         start = time.perf_counter()
         valid = np.asarray(state.valid, dtype=bool)
-        solver = cached_solver(problem, valid, self.max_support)
+        solver = cached_solver(
+            problem, valid, self.max_support, max_work=self.max_work, progress=self.solve_progress
+        )
         t = int(state.stage)
         remaining = tuple(int(r) for r in state.remaining)
         active = solver.active_from_history(t, remaining, state.deployed)
@@ -321,15 +449,4 @@ class ExactPlanner:
         return action
 
 
-def _register() -> None:
-    from marsupial_deploy_ros.planning.planner import register_planner
-
-    @register_planner("exact")
-    def _factory(seed: int = 0, iterations: int | None = None, time_budget: float | None = None, **options):
-        bad = sorted(set(options) - {"max_support"})
-        if bad:
-            raise PlanningError(f"{bad[0]}: unknown option for exact (known: max_support)") from None
-        return ExactPlanner(**options)
-
-
-_register()
+register_planner("exact", ExactPlanner)

@@ -1,4 +1,4 @@
-"""Closed-loop rollout planners over the conflict-adjusted SSAP base policy (issue 6).
+"""Closed-loop rollout planners over the conflict-adjusted SSAP base policy.
 
 ``rollout_ssap`` (one-step policy rollout): at stage j, every candidate joint action is scored by
 the mean final mission reward of applying it and then following the *base policy* from j + 1 on,
@@ -8,8 +8,8 @@ a deployment made now can still lose value to a later conflicting one.
 
 Base policy (thesis Sec. 4.2.3): SSAP per carrier, where a value at a point conflicting with k
 deployments already made at earlier stages is divided by 1 + k before the threshold test
-(``base="thesis"``, the default; ``base="marginal"`` also subtracts what the deployment takes from
-the conflicting deployments already made; measured no better, kept as an option).
+(``BasePolicy.THESIS``, the default); ``BasePolicy.MARGINAL`` also subtracts what the deployment takes
+from the conflicting deployments already made.
 
 Unlike MCTS-SSAP's open-loop tree, the future decisions of a rollout react to the sampled
 observations, so "wait" is valued as a closed-loop policy would value it; a rollout policy is never
@@ -29,15 +29,27 @@ carriers cost O(free^2) candidates, never 2^20.
 
 from __future__ import annotations
 
+import enum
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.sparse as sp
 
 from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.planner import register_planner
+from marsupial_deploy_ros.planning.priors import Prior
 from marsupial_deploy_ros.planning.problem import Problem, StageState
+from marsupial_deploy_ros.planning.stage_view import StageView, deploy_masks, enumerate_actions, ssap_deploy
 
-BASE_POLICIES = ("thesis", "marginal")
+
+class BasePolicy(enum.Enum):
+    """The value the base policy tests against the SSAP threshold."""
+
+    THESIS = "thesis"  # x / (1 + k), k = conflicting deployments made so far (thesis Sec. 4.2.3)
+    MARGINAL = "marginal"  # that, minus what the deployment takes from the conflicting ones
+
+
 DEFAULT_SAMPLES = 256
 DEFAULT_MAX_ACTIONS = 64
 BATCH_CELLS = 4_000_000  # (actions x samples x points) per simulated batch
@@ -45,26 +57,6 @@ BATCH_CELLS = 4_000_000  # (actions x samples x points) per simulated batch
 
 # --------------------------------------------------------------------------------------------------
 # Context: everything the vectorised simulation needs, built per (problem, schedule, stage)
-
-
-class _Sampler:
-    """Samples one prior; discrete priors by inverse CDF over their support (fast for big batches)."""
-
-    def __init__(self, prior) -> None:
-        self.prior = prior
-        self.values = self.cdf = None
-        if getattr(prior, "discrete", False):
-            values, probs = prior.support()
-            if 0 < len(values) <= 100_000:
-                self.values = np.asarray(values, dtype=np.float64)
-                cdf = np.cumsum(np.asarray(probs, dtype=np.float64))
-                self.cdf = cdf / cdf[-1]
-
-    def __call__(self, rng: np.random.Generator, size) -> np.ndarray:
-        if self.cdf is None:
-            return np.asarray(self.prior.sample(rng, size), dtype=np.float64)
-        i = np.searchsorted(self.cdf, rng.random(size), side="right")
-        return self.values[np.minimum(i, self.values.size - 1)]
 
 
 @dataclass
@@ -79,9 +71,7 @@ class _Static:
     adj_c: np.ndarray  # (|conflicted|, |conflicted|) float32
     stage_q: list  # per stage s: (neighbour point indices q, (|q|, C) float32 counts matrix)
     stage_q2: list  # per stage s: (neighbours q2 of the q's, (|q2|, |q|) float32) for their k
-    samplers: dict  # id(prior) -> _Sampler
-    adj_sparse: object = None  # scipy.sparse CSR of adj_c when there are many conflicted points
-    tables: dict = field(default_factory=dict)  # valid bytes + stage -> (C, n+1, r+1) table
+    adj_sparse: sp.csr_matrix | None = None  # CSR of adj_c when there are many conflicted points
 
 
 def _static(problem: Problem) -> _Static:
@@ -97,61 +87,24 @@ def _static(problem: Problem) -> _Static:
         stage_q.append((q, sub[:, q].T.astype(np.float32)))
         q2 = np.flatnonzero(adj[q].any(axis=0)) if q.size else q
         stage_q2.append((q2, adj[np.ix_(q2, q)].astype(np.float32)))
-    samplers: dict = {}
-    for c in range(C):
-        for p in problem.priors[c]:
-            if id(p) not in samplers:
-                samplers[id(p)] = _Sampler(p)
-    adj_sparse = None
-    if conflicted.size > 128:
-        import scipy.sparse as sp
-
-        adj_sparse = sp.csr_matrix(adj_c)
-    return _Static(problem, C, N, adj, conflicted, adj_c, stage_q, stage_q2, samplers, adj_sparse)
-
-
-def _tables(st: _Static, valid: np.ndarray, stage: int) -> np.ndarray:
-    """(C, N + 1, R + 1) SSAP thresholds table[c, n, r] for the schedule ``valid`` seen from ``stage``."""
-    from marsupial_deploy_ros.planning.ssap import compute_thresholds
-
-    problem = st.problem
-    key = (valid.tobytes(), stage if not problem.is_stationary else 0)
-    hit = st.tables.get(key)
-    if hit is not None:
-        return hit
-    rmax = int(np.max(problem.passengers)) if st.C else 0
-    table = np.full((st.C, st.N + 1, rmax + 1), np.inf)
-    for c in range(st.C):
-        stages = [j for j in range(stage, st.N) if valid[c, j]]
-        seq = [problem.priors[c][j] for j in stages]
-        passengers = int(problem.passengers[c])
-        if not seq or passengers == 0:
-            continue
-        if all(p is seq[0] for p in seq):
-            th = compute_thresholds(seq[0], len(seq), passengers).table
-        else:
-            th = compute_thresholds(seq, len(seq), passengers).table
-        rows, cols = min(th.shape[0], st.N + 1), min(th.shape[1], rmax + 1)
-        table[c, :rows, :cols] = th[:rows, :cols]
-    if len(st.tables) > 64:
-        st.tables.clear()
-    st.tables[key] = table
-    return table
+    adj_sparse = sp.csr_matrix(adj_c) if conflicted.size > 128 else None
+    return _Static(problem, C, N, adj, conflicted, adj_c, stage_q, stage_q2, adj_sparse)
 
 
 @dataclass
 class _Context:
-    """One decision: the stage, the schedule, the history, and the SSAP tables."""
+    """One decision: the stage view, the history, and the base policy."""
 
     st: _Static
+    view: StageView
     stage: int
     valid: np.ndarray  # (C, N)
-    nrem: np.ndarray  # (C, N + 1) valid stages >= s
-    table: np.ndarray  # (C, N + 1, R + 1)
+    nrem: np.ndarray  # (C, N + 1) valid stages >= s (the view's stages_left)
+    table: np.ndarray  # (C, N + 1, R + 1) (the view's thresholds)
     observed: np.ndarray  # (C, N) NaN -> 0
     deployed: np.ndarray  # (C, N) bool, stages < stage
     remaining: np.ndarray  # (C,)
-    base: str = "thesis"
+    base: BasePolicy = BasePolicy.THESIS
 
     @property
     def C(self) -> int:
@@ -162,22 +115,33 @@ class _Context:
         return self.st.N
 
 
-def make_context(st: _Static, state: StageState, base: str = "thesis") -> _Context:
-    valid = np.asarray(state.valid, dtype=bool)
-    j = int(state.stage)
-    nrem = np.zeros((st.C, st.N + 1), dtype=np.int64)
-    nrem[:, : st.N] = np.cumsum(valid[:, ::-1], axis=1)[:, ::-1]
+def make_context(st: _Static, state: StageState, base: BasePolicy = BasePolicy.THESIS) -> _Context:
+    view = StageView.of(st.problem, state)
     return _Context(
         st,
-        j,
-        valid,
-        nrem,
-        _tables(st, valid, j),
+        view,
+        view.stage,
+        view.valid,
+        view.stages_left,
+        view.thresholds,
         np.nan_to_num(np.asarray(state.observed, dtype=np.float64), nan=0.0),
         np.asarray(state.deployed, dtype=bool),
-        np.asarray(state.remaining, dtype=np.int64),
+        view.passengers,
         base,
     )
+
+
+@dataclass
+class _Contexts:
+    """Builds a planner's decision contexts; the problem's static data is kept while it is the same."""
+
+    base: BasePolicy = BasePolicy.THESIS
+    _st: _Static | None = None
+
+    def __call__(self, problem: Problem, state: StageState) -> _Context:
+        if self._st is None or self._st.problem is not problem:
+            self._st = _static(problem)
+        return make_context(self._st, state, self.base)
 
 
 def sample_futures(
@@ -188,13 +152,14 @@ def sample_futures(
     start = ctx.stage + 1 if start is None else start
     x = np.empty((samples, st.C * st.N))
     x[:] = ctx.observed.reshape(1, -1)
-    groups: dict[int, list[int]] = {}
+    groups: dict[int, tuple[Prior, list[int]]] = {}
     for c in range(st.C):
         for s in range(start, st.N):
             if ctx.valid[c, s]:
-                groups.setdefault(id(st.problem.priors[c][s]), []).append(c * st.N + s)
-    for pid, idx in groups.items():
-        x[:, idx] = st.samplers[pid](rng, (samples, len(idx)))
+                p = st.problem.priors[c][s]
+                groups.setdefault(id(p), (p, []))[1].append(c * st.N + s)
+    for prior, idx in groups.values():
+        x[:, idx] = prior.draw(rng, (samples, len(idx)))
     return x
 
 
@@ -205,29 +170,28 @@ def sample_futures(
 def base_policy_step(ctx: _Context, s: int, x: np.ndarray, dep: np.ndarray, r: np.ndarray) -> np.ndarray:
     """Base-policy actions at stage s: x (..., P) values, dep (..., P), r (..., C) -> (..., C) bool.
 
-    "thesis": deploy iff r >= n or x / (1 + k) > a_{n-r,n} (k = conflicting deployments so far).
-    "marginal": the value tested is the deployment's marginal gain, x / (1 + k) minus what it takes
+    THESIS: deploy iff r >= n or x / (1 + k) > a_{n-r,n} (k = conflicting deployments so far).
+    MARGINAL: the value tested is the deployment's marginal gain, x / (1 + k) minus what it takes
     from each conflicting deployment q already made, x_q / (1 + k_q) - x_q / (2 + k_q).
     """
-    valid_s = ctx.valid[:, s]
     n_s = ctx.nrem[:, s]
-    allowed = valid_s & (r > 0)
+    allowed, forced = deploy_masks(ctx.valid[:, s], r, n_s)
     cidx = np.arange(ctx.C)
     x_s = x[..., cidx * ctx.N + s]
     th = ctx.table[cidx, n_s, np.minimum(r, ctx.table.shape[2] - 1)]
     q, m = ctx.st.stage_q[s]
     if q.size == 0:
-        return allowed & ((r >= n_s) | (x_s > th))
+        return ssap_deploy(x_s, th, allowed, forced)
     dq = dep[..., q]
     k = dq.astype(np.float32) @ m
     gain = x_s / (1.0 + k)
-    if ctx.base == "marginal":
+    if ctx.base is BasePolicy.MARGINAL:
         q2, m2 = ctx.st.stage_q2[s]
         kq = dep[..., q2].astype(np.float32) @ m2  # (..., |q|) conflicting deployments of each q
         xq = np.broadcast_to(x, dep.shape)[..., q]
         loss = np.where(dq, xq / ((1.0 + kq) * (2.0 + kq)), 0.0)
         gain = gain - loss @ m
-    return allowed & ((r >= n_s) | (gain > th))
+    return ssap_deploy(gain, th, allowed, forced)
 
 
 def final_reward(st: _Static, x: np.ndarray, dep: np.ndarray) -> np.ndarray:
@@ -290,14 +254,18 @@ def simulate(
 # Candidate actions
 
 
+def _base_action(ctx: _Context) -> np.ndarray:
+    """(C,) the base policy's action at the context's stage, made feasible."""
+    j = ctx.stage
+    act = base_policy_step(ctx, j, ctx.observed.reshape(-1), ctx.deployed.reshape(-1), ctx.remaining)
+    return ctx.view.enforce(act)
+
+
 def _fixed_and_free(ctx: _Context) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(base action (C,), fixed mask, free carrier indices) at the context's stage."""
     j, N = ctx.stage, ctx.N
-    allowed = ctx.valid[:, j] & (ctx.remaining > 0)
-    forced = allowed & (ctx.remaining >= ctx.nrem[:, j])
-    base = base_policy_step(ctx, j, ctx.observed.reshape(-1), ctx.deployed.reshape(-1), ctx.remaining)
-    base = (base & allowed) | forced
-    fixed = ~allowed | forced
+    base = _base_action(ctx)
+    fixed = ~ctx.view.allowed | ctx.view.forced
     # carriers whose current and future points have no conflicts: SSAP is optimal for them
     adj = ctx.st.adj
     for c in np.flatnonzero(~fixed):
@@ -305,14 +273,6 @@ def _fixed_and_free(ctx: _Context) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if not adj[pts].any():
             fixed[c] = True
     return base, fixed, np.flatnonzero(~fixed)
-
-
-def _enumerate(base: np.ndarray, free: np.ndarray) -> np.ndarray:
-    count = 1 << free.size
-    acts = np.repeat(base[None, :], count, axis=0)
-    if free.size:
-        acts[:, free] = ((np.arange(count)[:, None] >> np.arange(free.size)[None, :]) & 1).astype(bool)
-    return acts
 
 
 def _flips(current: np.ndarray, free: np.ndarray) -> np.ndarray:
@@ -333,26 +293,19 @@ class RolloutPlanner:
     time_budget: float | None = None
     seed: int = 0
     max_actions: int = DEFAULT_MAX_ACTIONS
-    base: str = "thesis"
+    base: BasePolicy = BasePolicy.THESIS
     name: str = "rollout_ssap"
-    last_info: dict = field(default_factory=dict)
+    last_info: dict = field(default_factory=dict, init=False)
+    rng: np.random.Generator = field(init=False, repr=False)
+    _context: _Contexts = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        if self.base not in BASE_POLICIES:
-            raise PlanningError(
-                f"base: must be one of {', '.join(BASE_POLICIES)}, got {self.base!r}"
-            ) from None
         if int(self.samples) < 1:
             raise PlanningError(f"iterations: must be >= 1 samples, got {self.samples}") from None
         if int(self.max_actions) < 2:
             raise PlanningError(f"max_actions: must be >= 2, got {self.max_actions}") from None
         self.rng = np.random.default_rng(self.seed)
-        self._st: _Static | None = None
-
-    def _context(self, problem: Problem, state: StageState) -> _Context:
-        if self._st is None or self._st.problem is not problem:
-            self._st = _static(problem)
-        return make_context(self._st, state, self.base)
+        self._context = _Contexts(self.base)
 
     def _score(self, ctx: _Context, actions: np.ndarray, deadline: float | None) -> tuple[np.ndarray, int]:
         """Mean final reward per action with common random numbers; (means (A,), samples used)."""
@@ -374,11 +327,11 @@ class RolloutPlanner:
         ctx = self._context(problem, state)
         base, _fixed, free = _fixed_and_free(ctx)
         deadline = None if self.time_budget is None else start + float(self.time_budget)
-        info = {"threshold": self._thresholds(ctx), "candidates": 1, "samples": 0}
+        info = {"threshold": ctx.view.threshold_now(), "candidates": 1, "samples": 0}
         if free.size == 0:
             action = base
         elif (1 << free.size) <= self.max_actions:
-            acts = _enumerate(base, free)
+            acts = enumerate_actions(base, free)
             means, used = self._score(ctx, acts, deadline)
             best = int(np.argmax(means))
             action = acts[best]
@@ -421,26 +374,24 @@ class RolloutPlanner:
                 break
         return current, current_value, count, samples
 
-    def _thresholds(self, ctx: _Context) -> np.ndarray:
-        j = ctx.stage
-        r = np.minimum(ctx.remaining, ctx.table.shape[2] - 1)
-        return ctx.table[np.arange(ctx.C), ctx.nrem[:, j], r]
 
 
 @dataclass
-class BasePolicyPlanner(RolloutPlanner):
+class BasePolicyPlanner:
     """ssap_conflict: the base policy itself (conflict-adjusted SSAP, no search); the rollout's baseline."""
 
+    base: BasePolicy = BasePolicy.THESIS
     name: str = "ssap_conflict"
+    last_info: dict = field(default_factory=dict, init=False)
+    _context: _Contexts = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self._context = _Contexts(self.base)
 
     def decide(self, problem: Problem, state: StageState) -> np.ndarray:
         ctx = self._context(problem, state)
-        j = ctx.stage
-        allowed = ctx.valid[:, j] & (ctx.remaining > 0)
-        forced = allowed & (ctx.remaining >= ctx.nrem[:, j])
-        act = base_policy_step(ctx, j, ctx.observed.reshape(-1), ctx.deployed.reshape(-1), ctx.remaining)
-        self.last_info = {"threshold": self._thresholds(ctx)}
-        return (act & allowed) | forced
+        self.last_info = {"threshold": ctx.view.threshold_now()}
+        return _base_action(ctx)
 
 
 @dataclass
@@ -458,7 +409,7 @@ class LookaheadPlanner(RolloutPlanner):
     ``keep`` > 0 only the ``keep`` first actions with the best one-step rollout score
     (``prune_samples`` shared futures) are looked ahead (0 = all). A round's work is capped:
     when A * B * S1 * S2 * (stages left after j+1) * C exceeds ``max_cells``, S1 and S2 shrink
-    alike (so 4 carriers x 10 stages cost about what 3 x 7 do; ~40 ms/decision for Fig. 4.2).
+    alike (so a round on 4 carriers x 10 stages costs about what one on 3 x 7 does).
     """
 
     samples: int = 32
@@ -481,9 +432,9 @@ class LookaheadPlanner(RolloutPlanner):
         j = ctx.stage
         base, _fixed, free = _fixed_and_free(ctx)
         if free.size == 0:
-            self.last_info = {"threshold": self._thresholds(ctx), "candidates": 1, "samples": 0}
+            self.last_info = {"threshold": ctx.view.threshold_now(), "candidates": 1, "samples": 0}
             return base
-        acts = _enumerate(base, free) if (1 << free.size) <= self.max_actions else None
+        acts = enumerate_actions(base, free) if (1 << free.size) <= self.max_actions else None
         if acts is not None and self.keep and acts.shape[0] > self.keep:
             # prune the first actions by a one-step rollout score (CRN), keep the best ``keep``
             x = sample_futures(ctx, self.rng, int(self.prune_samples))
@@ -503,7 +454,7 @@ class LookaheadPlanner(RolloutPlanner):
         means = total / rounds
         best = int(np.argmax(means))
         self.last_info = {
-            "threshold": self._thresholds(ctx),
+            "threshold": ctx.view.threshold_now(),
             "candidates": int(acts.shape[0]),
             "samples": int(self.samples) * rounds,
             "expected_reward": float(means[best]),
@@ -517,12 +468,11 @@ class LookaheadPlanner(RolloutPlanner):
         sets = []
         for a in acts:
             r = ctx.remaining - a.astype(np.int64)
-            allowed = valid1 & (r > 0)
-            forced = allowed & (r >= nrem1)
+            allowed, forced = deploy_masks(valid1, r, nrem1)
             free1 = np.flatnonzero(allowed & ~forced)
             if (1 << free1.size) > self.max_actions:
                 return None
-            sets.append(_enumerate(forced, free1))
+            sets.append(enumerate_actions(forced, free1))
         width = max(len(x) for x in sets)
         out = np.zeros((len(sets), width, ctx.C), dtype=bool)
         for i, x in enumerate(sets):
@@ -565,44 +515,6 @@ class LookaheadPlanner(RolloutPlanner):
         return ev.mean(axis=1)
 
 
-def _options(name: str, options: dict, allowed: tuple[str, ...]) -> dict:
-    bad = sorted(set(options) - set(allowed))
-    if bad:
-        raise PlanningError(f"{bad[0]}: unknown option for {name} (known: {', '.join(allowed)})") from None
-    return options
-
-
-def _register() -> None:
-    from marsupial_deploy_ros.planning.planner import register_planner
-
-    @register_planner("rollout_ssap")
-    def _make_rollout(
-        seed: int = 0, iterations: int | None = None, time_budget: float | None = None, **options
-    ):
-        opts = _options("rollout_ssap", options, ("max_actions", "base"))
-        return RolloutPlanner(
-            samples=DEFAULT_SAMPLES if iterations is None else int(iterations),
-            time_budget=time_budget,
-            seed=seed,
-            **opts,
-        )
-
-    @register_planner("ssap_conflict")
-    def _make_base(seed: int = 0, iterations: int | None = None, time_budget: float | None = None, **options):
-        return BasePolicyPlanner(seed=seed, **_options("ssap_conflict", options, ("base",)))
-
-    @register_planner("lookahead_ssap")
-    def _make_lookahead(
-        seed: int = 0, iterations: int | None = None, time_budget: float | None = None, **options
-    ):
-        opts = _options(
-            "lookahead_ssap",
-            options,
-            ("max_actions", "base", "inner", "keep", "prune_samples", "max_cells"),
-        )
-        return LookaheadPlanner(
-            samples=32 if iterations is None else int(iterations), time_budget=time_budget, seed=seed, **opts
-        )
-
-
-_register()
+register_planner("rollout_ssap", RolloutPlanner, iterations="samples")
+register_planner("ssap_conflict", BasePolicyPlanner)
+register_planner("lookahead_ssap", LookaheadPlanner, iterations="samples")

@@ -1,0 +1,241 @@
+"""One view of a stage: who may and who must deploy, the SSAP thresholds in force, the joint actions.
+
+Every planner, the stepping function (``evaluation.decide_stage``) and the mission coordinator read
+these rules from here, so a rule is written once:
+
+- stages left: ``n[c, s]`` = carrier c's valid stages >= s (the current one included);
+- allowed: valid now and a passenger left; forced: allowed and ``r >= n`` (every valid stage left
+  must deploy);
+- the SSAP test: an allowed carrier deploys iff it is forced or its value beats the threshold;
+- joint actions: the free carriers (allowed, not forced) in binary order, carrier ``free[0]`` the
+  lowest bit, the others as the base action says;
+- threshold tables ``[C, N + 1, R + 1]`` from one cache per problem (``ThresholdTables``).
+
+Threshold tables follow the actual validity schedule: with n valid stages left, row n uses the prior
+of the stage being decided, so a carrier whose priors differ by stage (non-stationary) has the table
+of the priors at its valid stages >= the current stage, in stage order. That table is exact for every
+later stage of the same schedule too (row n always names the stage with n valid stages left), which
+is why one table per (schedule, stage) serves a whole rollout. A carrier with one prior for all its
+stages has one table, whatever the schedule: row n depends on n only.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import cached_property
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.ssap import Thresholds, compute_thresholds
+
+if TYPE_CHECKING:
+    from marsupial_deploy_ros.planning.priors import Prior
+    from marsupial_deploy_ros.planning.problem import Problem, StageState
+
+# enumerate_actions refuses to list more than this many joint actions.
+MAX_JOINT_ACTIONS = 1 << 20
+# Entries kept by each memo of ThresholdTables before it starts afresh.
+_MEMO_LIMIT = 1024
+
+
+def stages_left(valid: np.ndarray) -> np.ndarray:
+    """(C, N + 1) int64: ``[c, s]`` = carrier c's valid stages >= s; column N is 0."""
+    v = np.asarray(valid, dtype=bool)
+    out = np.zeros((v.shape[0], v.shape[1] + 1), dtype=np.int64)
+    out[:, :-1] = np.cumsum(v[:, ::-1], axis=1)[:, ::-1]
+    return out
+
+
+def deploy_masks(
+    valid_now: np.ndarray, passengers: np.ndarray, left: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(allowed, forced), broadcast over the inputs: valid now with a passenger left; and r >= n.
+
+    ``passengers`` = r, passengers left; ``left`` = n, valid stages left (the current one included).
+    """
+    allowed = valid_now & (passengers > 0)
+    return allowed, allowed & (passengers >= left)
+
+
+def ssap_deploy(x: np.ndarray, threshold: np.ndarray, allowed: np.ndarray, forced: np.ndarray) -> np.ndarray:
+    """The SSAP test (thesis Alg. 1): an allowed carrier deploys iff forced or x > threshold (NaN x never)."""
+    return allowed & (forced | (x > threshold))
+
+
+def enumerate_actions(base: np.ndarray, free: np.ndarray, limit: int = MAX_JOINT_ACTIONS) -> np.ndarray:
+    """(2^F, C) bool: ``base`` (C,) with the F ``free`` carriers set to every bit pattern.
+
+    Row k sets carrier ``free[i]`` to bit i of k, so row 0 leaves every free carrier idle.
+    """
+    count = 1 << int(free.size)
+    if count > limit:
+        raise PlanningError(
+            f"carriers: {free.size} carriers free to deploy give {count} joint actions (limit {limit})"
+        ) from None
+    acts = np.repeat(np.asarray(base, dtype=bool)[None, :], count, axis=0)
+    if free.size:
+        acts[:, free] = ((np.arange(count)[:, None] >> np.arange(free.size)[None, :]) & 1).astype(bool)
+    return acts
+
+
+class ThresholdTables:
+    """The threshold cache of one problem: SSAP tables by prior sequence, and the ``[C, N + 1, R + 1]``
+    arrays of a (schedule, stage).
+
+    ``Problem.tables`` holds one per problem; the priors are the problem's, so their ids are stable
+    keys for its lifetime. A sequence of one prior object is computed once for the problem's N stages
+    and sliced: its rows n <= len are those of the shorter table.
+    """
+
+    def __init__(self, problem: Problem) -> None:
+        self.problem = problem
+        self._by_priors: dict[tuple, Thresholds] = {}
+        self._arrays: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+        self._uniform = tuple(
+            all(p is row[0] for p in row) for row in problem.priors
+        )  # carrier c has one prior for every stage
+
+    def for_priors(self, priors: Sequence[Prior], passengers: int) -> Thresholds:
+        """Thresholds for ``passengers`` over the stages whose priors are ``priors``, in stage order."""
+        seq = tuple(priors)
+        n = len(seq)
+        if n and all(p is seq[0] for p in seq):
+            key: tuple = ("one", id(seq[0]), passengers, n)
+            th = self._by_priors.get(key)
+            if th is None:
+                stages = self.problem.stages
+                full = self._by_priors.get(("one", id(seq[0]), passengers, stages))
+                if full is None:
+                    full = self._store(
+                        ("one", id(seq[0]), passengers, stages),
+                        compute_thresholds(seq[0], stages, passengers),
+                    )
+                th = (
+                    full
+                    if n == stages
+                    else self._store(key, Thresholds(full.table[: n + 1], full.values[: n + 1]))
+                )
+            return th
+        key = ("seq", tuple(id(p) for p in seq), passengers)
+        th = self._by_priors.get(key)
+        if th is None:
+            th = self._store(key, compute_thresholds(list(seq), n, passengers))
+        return th
+
+    def carrier(self, c: int, valid: np.ndarray, stage: int) -> Thresholds:
+        """Carrier c's thresholds over its valid stages >= ``stage`` of the schedule ``valid`` (C, N)."""
+        priors = self.problem.priors[c]
+        seq = [priors[j] for j in range(stage, self.problem.stages) if valid[c, j]]
+        return self.for_priors(seq, int(self.problem.passengers[c]))
+
+    def arrays(self, valid: np.ndarray, stage: int) -> tuple[np.ndarray, np.ndarray]:
+        """(thresholds, values), each (C, N + 1, R + 1) read-only, for deciding at ``stage`` or later.
+
+        ``[c, n, r]`` = the carrier's table at n valid stages left and r passengers, R = the largest
+        payload. Row 0 (no valid stage left) and the entries a carrier cannot reach (more passengers than
+        it carries, rows beyond its valid stages left) hold +inf thresholds and 0 values.
+        """
+        problem = self.problem
+        C, N = problem.n_carriers, problem.stages
+        valid = np.asarray(valid, dtype=bool)
+        key = ("all",) if all(self._uniform) else (valid.tobytes(), stage)
+        hit = self._arrays.get(key)
+        if hit is not None:
+            return hit
+        rmax = int(np.max(problem.passengers)) if C else 0
+        table = np.full((C, N + 1, rmax + 1), np.inf)
+        values = np.zeros((C, N + 1, rmax + 1))
+        for c in range(C):
+            if self._uniform[c]:
+                th = self.for_priors((problem.priors[c][0],) * N, int(problem.passengers[c]))
+            else:
+                th = self.carrier(c, valid, stage)
+            rows, cols = th.table.shape
+            table[c, 1:rows, :cols] = th.table[1:]
+            values[c, 1:rows, :cols] = th.values[1:]
+        table.setflags(write=False)
+        values.setflags(write=False)
+        if len(self._arrays) >= _MEMO_LIMIT:
+            self._arrays.clear()
+        self._arrays[key] = (table, values)
+        return table, values
+
+    def _store(self, key: tuple, th: Thresholds) -> Thresholds:
+        if len(self._by_priors) >= _MEMO_LIMIT:
+            self._by_priors.clear()
+        self._by_priors[key] = th
+        return th
+
+
+@dataclass(frozen=True, eq=False)
+class StageView:
+    """The rules at ``stage`` for a state: stages left, allowed and forced carriers, thresholds in force.
+
+    ``stages_left`` and the threshold arrays serve every later stage of the same schedule as well
+    (rollouts read ``stages_left[:, s]`` and ``thresholds[c, n, r]`` at stage s >= stage).
+    """
+
+    problem: Problem
+    stage: int
+    valid: np.ndarray  # (C, N) the schedule, column `stage` = the actual validity now
+    stages_left: np.ndarray  # (C, N + 1) valid stages >= s
+    passengers: np.ndarray  # (C,) passengers left (r)
+    allowed: np.ndarray  # (C,) may deploy now
+    forced: np.ndarray  # (C,) must deploy now
+
+    @classmethod
+    def of(cls, problem: Problem, state: StageState) -> StageView:
+        """The view of ``state`` (its schedule, stage and passengers left) on ``problem``."""
+        valid = np.asarray(state.valid, dtype=bool)
+        j = int(state.stage)
+        left = stages_left(valid)
+        r = np.asarray(state.remaining, dtype=np.int64)
+        allowed, forced = deploy_masks(valid[:, j], r, left[:, j])
+        return cls(problem, j, valid, left, r, allowed, forced)
+
+    @cached_property
+    def thresholds(self) -> np.ndarray:
+        """(C, N + 1, R + 1) SSAP thresholds ``[c, n, r]`` (see ``ThresholdTables.arrays``)."""
+        return self.problem.tables.arrays(self.valid, self.stage)[0]
+
+    @cached_property
+    def values(self) -> np.ndarray:
+        """(C, N + 1, R + 1) SSAP expected rewards before the value is seen, as ``thresholds``."""
+        return self.problem.tables.arrays(self.valid, self.stage)[1]
+
+    @property
+    def n(self) -> np.ndarray:
+        """(C,) valid stages left now, the current one included."""
+        return self.stages_left[:, self.stage]
+
+    @property
+    def free(self) -> np.ndarray:
+        """Indices of the carriers free to choose now (allowed, not forced)."""
+        return np.flatnonzero(self.allowed & ~self.forced)
+
+    def threshold_now(self) -> np.ndarray:
+        """(C,) the value each carrier has to beat now (+inf without a valid stage or passenger)."""
+        C = self.valid.shape[0]
+        r = np.minimum(self.passengers, self.thresholds.shape[2] - 1)
+        return self.thresholds[np.arange(C), self.n, r]
+
+    def value_now(self) -> np.ndarray:
+        """(C,) each carrier's SSAP expected reward from now on, before the current value is seen."""
+        C = self.valid.shape[0]
+        r = np.minimum(self.passengers, self.values.shape[2] - 1)
+        return self.values[np.arange(C), self.n, r]
+
+    def ssap_action(self, x: np.ndarray) -> np.ndarray:
+        """(C,) per-carrier SSAP at this stage for the values ``x`` (C,)."""
+        return ssap_deploy(x, self.threshold_now(), self.allowed, self.forced)
+
+    def enforce(self, action: np.ndarray) -> np.ndarray:
+        """(action & allowed) | forced: the joint action actually executed."""
+        return (np.asarray(action, dtype=bool).reshape(-1) & self.allowed) | self.forced
+
+    def joint_actions(self, limit: int = MAX_JOINT_ACTIONS) -> np.ndarray:
+        """(A, C) every joint action between forced and allowed; row 0 deploys the forced ones only."""
+        return enumerate_actions(self.forced, self.free, limit)
