@@ -45,6 +45,17 @@ seed = checked(int, lambda v: v >= 0, "an integer >= 0")  # numpy generators rej
 pos_float = checked(float, lambda v: math.isfinite(v) and v > 0, "a number > 0", show_text=True)
 
 
+def add_executor_arguments(parser: argparse.ArgumentParser) -> None:
+    """--workers N (local processes) and --scheduler ADDRESS (a Dask cluster) for the sweeps."""
+    parser.add_argument("--workers", type=pos_int, default=1, help="worker processes (default 1)")
+    parser.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        default=None,
+        help="run the sweep on the Dask scheduler at ADDRESS (e.g. tcp://host:8786) instead of --workers",
+    )
+
+
 def write_json(data: Any, out: str) -> None:
     """JSON to a file, or to stdout for '-'; PlanningError naming --json when the file cannot be written."""
     text = json.dumps(data, indent=2) + "\n"
@@ -58,7 +69,7 @@ def write_json(data: Any, out: str) -> None:
 
 
 class ProgressBar:
-    """A core progress callback ``(done, total)`` drawn as a tqdm bar on stderr from its first report."""
+    """A core progress callback ``(done, total)`` drawn as a tqdm bar on stderr (first report to close)."""
 
     def __init__(self, desc: str, unit: str = "cell") -> None:
         self.desc, self.unit = desc, unit
@@ -68,7 +79,9 @@ class ProgressBar:
         if self._bar is None:
             from tqdm import tqdm
 
-            self._bar = tqdm(total=total, desc=self.desc, unit=self.unit, unit_scale=True, file=sys.stderr)
+            self._bar = tqdm(
+                total=total, desc=self.desc, unit=self.unit, unit_scale=True, file=sys.stderr, leave=False
+            )
         self._bar.total = total
         self._bar.n = done
         self._bar.refresh()

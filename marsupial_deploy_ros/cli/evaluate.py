@@ -86,7 +86,7 @@ def result_to_json(problem, result) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.experiments import faithful_mcts  # noqa: F401  (registers mcts_ssap_loop)
-    from marsupial_deploy_ros.planning.evaluation import evaluate
+    from marsupial_deploy_ros.experiments.sweep import evaluate
     from marsupial_deploy_ros.planning.planner import load_planners, make_planner
     from marsupial_deploy_ros.planning.scenario import load_scenario
 

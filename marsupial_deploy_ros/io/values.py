@@ -14,10 +14,10 @@ from typing import Any
 
 import numpy as np
 
+from marsupial_deploy_ros.io.bags import read_decision_points
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.fitting import check_values
 from marsupial_deploy_ros.planning.scenario import read_structured, scenario_from_dict
-from marsupial_deploy_ros.recording import read_decision_points
 
 RECORDING_SUFFIXES = (".mcap", ".db3")
 
@@ -81,7 +81,7 @@ def values_from_csv(path: str | Path, column: str | None = None) -> np.ndarray:
 
 
 def values_from_recording(path: str | Path) -> np.ndarray:
-    """Values of the valid DecisionPoint records of a rosbag2 recording (recording.read_decision_points)."""
+    """Values of the valid DecisionPoint records of a rosbag2 recording (io.bags.read_decision_points)."""
     records = read_decision_points(str(path))
     return np.asarray([r.value for r in records if r.valid and math.isfinite(r.value)], dtype=np.float64)
 

@@ -65,15 +65,20 @@ def ssap_deploy(x: np.ndarray, threshold: np.ndarray, allowed: np.ndarray, force
     return allowed & (forced | (x > threshold))
 
 
-def enumerate_actions(base: np.ndarray, free: np.ndarray, limit: int = MAX_JOINT_ACTIONS) -> np.ndarray:
+def enumerate_actions(
+    base: np.ndarray, free: np.ndarray, limit: int | None = None, stage: int | None = None
+) -> np.ndarray:
     """(2^F, C) bool: ``base`` (C,) with the F ``free`` carriers set to every bit pattern.
 
-    Row k sets carrier ``free[i]`` to bit i of k, so row 0 leaves every free carrier idle.
+    Row k sets carrier ``free[i]`` to bit i of k, so row 0 leaves every free carrier idle. More than
+    ``limit`` (default MAX_JOINT_ACTIONS) rows is refused (``stage`` only names where in the message).
     """
+    limit = MAX_JOINT_ACTIONS if limit is None else limit
     count = 1 << int(free.size)
     if count > limit:
+        where = "" if stage is None else f" at stage {stage}"
         raise PlanningError(
-            f"carriers: {free.size} carriers free to deploy give {count} joint actions (limit {limit})"
+            f"carriers: {free.size} carriers free to deploy{where} give {count} joint actions (limit {limit})"
         ) from None
     acts = np.repeat(np.asarray(base, dtype=bool)[None, :], count, axis=0)
     if free.size:
@@ -236,6 +241,6 @@ class StageView:
         """(action & allowed) | forced: the joint action actually executed."""
         return (np.asarray(action, dtype=bool).reshape(-1) & self.allowed) | self.forced
 
-    def joint_actions(self, limit: int = MAX_JOINT_ACTIONS) -> np.ndarray:
+    def joint_actions(self, limit: int | None = None) -> np.ndarray:
         """(A, C) every joint action between forced and allowed; row 0 deploys the forced ones only."""
-        return enumerate_actions(self.forced, self.free, limit)
+        return enumerate_actions(self.forced, self.free, limit, self.stage)

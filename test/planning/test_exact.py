@@ -8,9 +8,10 @@ import itertools
 import numpy as np
 import pytest
 
+from marsupial_deploy_ros.experiments.sweep import mean_sem
 from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.errors import PlanningError
-from marsupial_deploy_ros.planning.evaluation import mean_sem, run_trial, sample_trials, stage_state
+from marsupial_deploy_ros.planning.evaluation import run_trial, sample_trials, stage_state
 from marsupial_deploy_ros.planning.planner import make_planner
 from marsupial_deploy_ros.planning.planners.exact import (
     ExactSolver,
@@ -217,7 +218,7 @@ def test_state_budget_raises_planning_error():
 def test_too_large_instance_is_refused_before_solving_in_one_line():
     """The size walk bounds the solve: the Fig. 4.2 set-up with conflicts is refused at once with the
     estimated size and the planners that fit; a small instance is solved."""
-    from marsupial_deploy_ros.planning.instances import fig42_problem
+    from marsupial_deploy_ros.experiments.instances import fig42_problem
 
     with pytest.raises(PlanningError) as err:
         exact_value(fig42_problem(3))
