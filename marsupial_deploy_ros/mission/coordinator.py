@@ -317,7 +317,7 @@ class Coordinator:
     def thresholds(self, carrier_id: str) -> CarrierThresholds:
         """SSAP thresholds of `carrier_id` at the current stage (its prior there, its valid stages
         remaining in the schedule, its passengers left); MissionError for an unknown carrier."""
-        from marsupial_deploy_ros.planning.ssap import compute_thresholds
+        from marsupial_deploy_ros.planning.stage_view import stages_left
 
         c = self._index.get(carrier_id)
         if c is None:
@@ -325,17 +325,13 @@ class Coordinator:
                 f"carrier_id: unknown carrier {carrier_id!r} (known: {', '.join(self.carriers)})"
             )
         j = min(self.stage, self.num_stages - 1)
-        n = int(self._schedule[c, self.stage :].sum()) if not self.finished else 0
+        n = int(stages_left(self._schedule)[c, self.stage])
         r = int(self.remaining[c])
         prior = self._problem.priors[c][j]
-        th = compute_thresholds(prior, n, min(r, n))
-        table = np.array([[float(th.table[k, q]) for q in range(1, min(r, n) + 1)] for k in range(n, 0, -1)])
-        if r == 0 or n == 0:
-            current = math.inf
-        elif r >= n:
-            current = -math.inf
-        else:
-            current = float(th.table[n, r])
+        thresholds, values = self._problem.tables.arrays(self._schedule, self.stage)
+        th = self._problem.tables.carrier(c, self._schedule, self.stage)
+        table = np.array(th.table[n:0:-1, 1 : min(r, n) + 1], dtype=float)
+        current = float(thresholds[c, n, r])  # +inf without a stage or passenger left, -inf when forced
         return CarrierThresholds(
             carrier_id,
             self.stage,
@@ -344,7 +340,7 @@ class Coordinator:
             prior.to_spec(),
             current,
             table.reshape(n, min(r, n)),
-            float(th.expected_value),
+            float(values[c, n, r]),
         )
 
     def close(self) -> None:
@@ -470,7 +466,7 @@ class Coordinator:
                 self._positions[c, j] = e.position
         if self.config.positions_matter:
             self._problem = self._rebuild_problem()
-        action = self._plan(j, remaining)
+        action = self._plan(j)
         info = getattr(self._planner, "last_info", None)
         commands = [
             CommandOut(
@@ -512,28 +508,15 @@ class Coordinator:
         self.counters["commands"] += len(commands)
         self.stage = j + 1
 
-    def _state(self, j: int, remaining: np.ndarray) -> Any:
-        from marsupial_deploy_ros.planning.problem import StageState
-
-        observed = self._observed.copy()
-        observed[:, j + 1 :] = np.nan
-        # As evaluation.stage_state: the schedule, with column j = the actual validity now.
-        valid = self._schedule.copy()
-        valid[:, j] = self._valid[:, j]
-        return StageState(
-            stage=j,
-            observed=observed,
-            valid=valid,
-            deployed=self._deployed.copy(),
-            remaining=remaining.astype(np.int64).copy(),
-        )
-
-    def _plan(self, j: int, remaining: np.ndarray) -> np.ndarray:
-        """decide_stage, then a final guard: deploy only at valid stages with passengers left."""
-        from marsupial_deploy_ros.planning.evaluation import decide_stage
+    def _plan(self, j: int) -> np.ndarray:
+        """decide_stage, then a final guard: deploy only where the stage view allows it."""
+        from marsupial_deploy_ros.planning.evaluation import decide_stage, stage_state
+        from marsupial_deploy_ros.planning.stage_view import StageView
 
         C = len(self.carriers)
-        state = self._state(j, remaining)
+        # As evaluate sees stage j: the schedule with column j = the actual validity now.
+        state = stage_state(self._problem, self._observed, self._deployed, j)
+        view = StageView.of(self._problem, state)
         start = time.perf_counter()
         try:
             action = np.asarray(decide_stage(self._problem, self._planner, state), dtype=bool).reshape(C)
@@ -545,18 +528,13 @@ class Coordinator:
                 f"{self._algorithm} failed at stage {j} ({type(exc).__name__}: {exc}); "
                 "only forced deployments",
             )
-            action = self._forced(j, remaining)
+            action = view.forced.copy()
         self.decide_seconds.append(time.perf_counter() - start)
-        allowed = self._valid[:, j] & (remaining > 0)
-        if np.any(action & ~allowed):  # decide_stage enforces this already; never trust, always check
+        if np.any(action & ~view.allowed):  # decide_stage enforces this already; never trust, always check
             self._report(
                 "error", "", "algorithm", f"planner deployed where not allowed at stage {j}; dropped"
             )
-        return action & allowed
-
-    def _forced(self, j: int, remaining: np.ndarray) -> np.ndarray:
-        valid_left = self._valid[:, j:].sum(axis=1)
-        return self._valid[:, j] & (remaining > 0) & (remaining >= valid_left)
+        return action & view.allowed
 
     def _rebuild_problem(self) -> Any:
         return self.config.problem(positions=self._positions.copy(), valid=self._valid.copy())
