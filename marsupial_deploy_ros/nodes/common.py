@@ -10,6 +10,7 @@ section, ``-p``) is a warning; one in the node's own section of a params file is
 from __future__ import annotations
 
 import argparse
+import itertools
 import sys
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
@@ -196,7 +197,15 @@ def _read_yaml(path: Path) -> object:
         raise ConfigError(f"params file {path}: not YAML ({first})") from None
 
 
-def params_sections(path: str | Path, node_name: str) -> tuple[dict[str, Value], dict[str, Value]]:
+def section_keys(node_name: str, namespace: str = "/") -> set[str]:
+    """The keys of a params file that address this node: its name, ``/name`` and ``/ns/name``."""
+    ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
+    return {node_name, f"/{node_name}", f"{ns}/{node_name}"}
+
+
+def params_sections(
+    path: str | Path, node_name: str, namespace: str = "/", *, require: bool = True
+) -> tuple[dict[str, Value], dict[str, Value]]:
     """(``/**`` parameters, the node's own parameters) of a ROS 2 params file.
 
     The node's own section is keyed by its name, ``/name`` or ``/namespace/name``::
@@ -204,6 +213,8 @@ def params_sections(path: str | Path, node_name: str) -> tuple[dict[str, Value],
         deploy_planner:
           ros__parameters:
             carrier_ids: [c0, c1]
+
+    `require`: a file with neither section is a ConfigError (a file given to this node only).
     """
     path = Path(path)
     data = _read_yaml(path)
@@ -211,14 +222,14 @@ def params_sections(path: str | Path, node_name: str) -> tuple[dict[str, Value],
         return {}, {}
     if not isinstance(data, dict):
         raise ConfigError(f"params file {path}: expected a mapping of node names")
+    keys = section_keys(node_name, namespace)
     wildcard: dict[str, Value] = {}
     own: dict[str, Value] = {}
     found = False
     for key, section in data.items():
         key = str(key)
         is_wild = key in ("/**", "**")
-        is_own = key.rstrip("/").rsplit("/", 1)[-1] == node_name
-        if not (is_wild or is_own):
+        if not (is_wild or key in keys):
             continue
         found = True
         params = section.get("ros__parameters", {}) if isinstance(section, dict) else None
@@ -227,7 +238,7 @@ def params_sections(path: str | Path, node_name: str) -> tuple[dict[str, Value],
         if params is None:
             raise ConfigError(f"params file {path}: '{key}' must hold a 'ros__parameters' mapping")
         (wildcard if is_wild else own).update(params)
-    if not found:
+    if require and not found:
         raise ConfigError(f"params file {path}: no '{node_name}: ros__parameters:' section")
     return wildcard, own
 
@@ -238,26 +249,46 @@ def load_params_file(path: str | Path, node_name: str = "deploy_planner") -> dic
     return {**wildcard, **own}
 
 
+def _ros_args(argv: Sequence[str]) -> list[list[str]]:
+    """The ``--ros-args`` sections of `argv` (each up to ``--`` or the next section)."""
+    sections: list[list[str]] = []
+    current: list[str] | None = None
+    for arg in argv:
+        if arg == "--ros-args":
+            current = []
+            sections.append(current)
+        elif arg == "--":
+            current = None
+        elif current is not None:
+            current.append(arg)
+    return sections
+
+
 def ros_params_files(argv: Sequence[str]) -> list[str]:
     """The ``--params-file`` paths inside ``--ros-args`` sections of `argv`."""
     out: list[str] = []
-    inside = False
-    args = list(argv)
-    for i, arg in enumerate(args):
-        if arg == "--ros-args":
-            inside = True
-        elif arg == "--":
-            inside = False
-        elif inside and arg == "--params-file" and i + 1 < len(args):
-            out.append(args[i + 1])
+    for args in _ros_args(argv):
+        out += [args[i + 1] for i, a in enumerate(args[:-1]) if a == "--params-file"]
     return out
 
 
-def own_unknown(paths: Iterable[str], node_name: str, specs: Sequence[ParameterSpec]) -> str | None:
-    """The first parameter name in a node-specific section of `paths` the node does not have."""
+def ros_namespace(argv: Sequence[str]) -> str:
+    """The namespace ``-r __ns:=/x`` (or ``--remap``) in `argv` gives the node, "/" without one."""
+    namespace = "/"
+    for args in _ros_args(argv):
+        for flag, value in itertools.pairwise(args):
+            if flag in ("-r", "--remap") and value.startswith("__ns:="):
+                namespace = value.removeprefix("__ns:=")
+    return namespace
+
+
+def own_unknown(
+    paths: Iterable[str], node_name: str, specs: Sequence[ParameterSpec], namespace: str = "/"
+) -> str | None:
+    """The first parameter name in a section of `paths` addressing this node that it does not have."""
     known = {s.name for s in specs} | {"use_sim_time"}
     for path in paths:
-        _wildcard, own = params_sections(path, node_name)
+        _wildcard, own = params_sections(path, node_name, namespace, require=False)
         for name in own:
             if name not in known:
                 return f"parameter '{name}': unknown parameter in {path} (known: {', '.join(sorted(known))})"
@@ -294,9 +325,10 @@ def run_node(
     argv = list(sys.argv if argv is None else argv)
     args = parser.parse_args(remove_ros_args(args=argv)[1:])
     try:
-        values, strict = plain_overrides(args.params_file, name)
+        namespace = ros_namespace(argv)
+        values, strict = plain_overrides(args.params_file, name, namespace)
         values.update(from_args(args) if from_args else {})
-        problem = own_unknown(ros_params_files(argv), name, specs)
+        problem = own_unknown(ros_params_files(argv), name, specs, namespace)
     except ConfigError as exc:
         print(f"{name}: error: {exc}", file=sys.stderr)
         return 2
@@ -340,13 +372,15 @@ def params_parser(name: str, description: str) -> argparse.ArgumentParser:
     return parser
 
 
-def plain_overrides(paths: Iterable[str], node_name: str) -> tuple[dict[str, Value], set[str]]:
+def plain_overrides(
+    paths: Iterable[str], node_name: str, namespace: str = "/"
+) -> tuple[dict[str, Value], set[str]]:
     """(parameters of every plain ``--params-file`` in order, later files winning; the names from
     node-specific sections, which must all be known)."""
     merged: dict[str, Value] = {}
     own_names: set[str] = set()
     for path in paths:
-        wildcard, own = params_sections(path, node_name)
+        wildcard, own = params_sections(path, node_name, namespace)
         merged.update(wildcard)
         merged.update(own)
         own_names |= set(own)

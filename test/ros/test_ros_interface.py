@@ -348,7 +348,7 @@ def test_unknown_name_in_own_section_is_an_error(tmp_path):
         "/**:\n  ros__parameters:\n    robot_radius: 1.0\n"
         "/fleet/deploy_planner:\n  ros__parameters:\n    num_stagez: 3\n"
     )
-    problem = own_unknown([str(params)], "deploy_planner", PARAMETERS)
+    problem = own_unknown([str(params)], "deploy_planner", PARAMETERS, "/fleet")
     assert problem is not None and "num_stagez" in problem and "robot_radius" not in problem
 
 
@@ -447,3 +447,26 @@ def test_bad_configuration_fails_the_configure_transition(ros_context):
         planner.destroy_node()
     with pytest.raises(MissionError, match="parameter 'passengers'"):
         DeployPlanner(mission_params(passengers=[5]), context=ros_context)
+
+
+def test_params_file_sections_follow_the_namespace(tmp_path):
+    """A node in /fleet_a reads `/**`, `deploy_planner` and `/fleet_a/deploy_planner`, not
+    `/fleet_b/deploy_planner`; a ROS-args file without a section for it is not an error."""
+    from marsupial_deploy_ros.nodes.common import own_unknown, params_sections, plain_overrides, ros_namespace
+    from marsupial_deploy_ros.nodes.deploy_planner import PARAMETERS
+
+    params = tmp_path / "fleet.yaml"
+    params.write_text(
+        "/**:\n  ros__parameters:\n    seed: 1\n"
+        "/fleet_a/deploy_planner:\n  ros__parameters:\n    num_stages: 4\n"
+        "/fleet_b/deploy_planner:\n  ros__parameters:\n    num_stages: 9\n    typo_b: 1\n"
+    )
+    argv = ["deploy_planner", "--ros-args", "-r", "__ns:=/fleet_a", "--params-file", str(params)]
+    assert ros_namespace(argv) == "/fleet_a" and ros_namespace(["x"]) == "/"
+    assert params_sections(params, "deploy_planner", "/fleet_a") == ({"seed": 1}, {"num_stages": 4})
+    assert plain_overrides([str(params)], "deploy_planner", "fleet_a")[0] == {"seed": 1, "num_stages": 4}
+    assert own_unknown([str(params)], "deploy_planner", PARAMETERS, "/fleet_a") is None
+    assert "typo_b" in own_unknown([str(params)], "deploy_planner", PARAMETERS, "/fleet_b")
+    other = tmp_path / "other.yaml"
+    other.write_text("controller_server:\n  ros__parameters:\n    frequency: 20.0\n")
+    assert own_unknown([str(other)], "deploy_planner", PARAMETERS) is None
