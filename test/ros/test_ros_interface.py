@@ -413,9 +413,11 @@ def test_replay_clock_drives_a_sim_time_planner(ros_context, rig, tmp_path):
     first = min(r.stamp_ns for r in mission["records"])
     last = max(r.stamp_ns for r in mission["records"])
     stamps = [r.stamp_ns for r in replay.commands()]
-    assert all(first <= s <= last + 5 * 10**9 for s in stamps), (first, last, stamps[:3])
+    # recorded time (2001 here), not the wall clock (decades later): the planner ran on /clock
+    slack = 600 * 10**9  # the played clock runs on at `rate` while the planner decides
+    assert all(first <= s <= last + slack for s in stamps), (first, last, stamps[:3])
     now = planner.get_clock().now().nanoseconds
-    assert first <= now <= last + 60 * 10**9  # the planner's clock is the recording's
+    assert first <= now <= last + slack
     dep = deployments_of(replay.commands(), mission["carriers"], mission["stages"])
     np.testing.assert_array_equal(dep, evaluate_deployments(mission["scenario"], "ssap", 1, tmp_path))
 
