@@ -100,14 +100,46 @@ class DecisionSchedule:
     stamps_ns: np.ndarray  # (C, N) int64
 
 
+class DistanceStages:
+    """The distance rule, one scan at a time: a stage at the first scan past every `spacing` m of path.
+
+    Marks lie at 0, spacing, 2 * spacing, ... metres of travelled distance (odometry path from the
+    first scan); a scan is the next stage when its distance reaches a mark not yet passed (several
+    marks passed by one scan give one stage). At most `num_stages` stages when given.
+    """
+
+    def __init__(self, spacing: float = 2.5, num_stages: int | None = None) -> None:
+        if not spacing > 0:
+            raise SubtError(f"spacing: must be > 0, got {spacing}") from None
+        if num_stages is not None and num_stages < 1:
+            raise SubtError(f"num_stages: must be >= 1, got {num_stages}") from None
+        self.spacing = float(spacing)
+        self.num_stages = num_stages
+        self.arc = 0.0
+        self.stage = 0  # stages given so far
+        self._mark = 0
+        self._last: np.ndarray | None = None
+
+    def step(self, position: np.ndarray) -> int | None:
+        """The stage index this scan (at `position`) is, or None."""
+        position = np.asarray(position, dtype=np.float64)
+        if self._last is not None:
+            self.arc += float(np.linalg.norm((position - self._last)[None, :], axis=1)[0])
+        self._last = position
+        if self.num_stages is not None and self.stage >= self.num_stages:
+            return None
+        if self.arc < self._mark * self.spacing - 1e-6:
+            return None
+        while self._mark * self.spacing - 1e-6 <= self.arc:
+            self._mark += 1
+        self.stage += 1
+        return self.stage - 1
+
+
 def by_distance(track: ValueTrack, spacing: float = 2.5) -> DecisionSchedule:
     """One carrier: a decision point at the first scan past every `spacing` metres of path (from 0)."""
-    if not spacing > 0:
-        raise SubtError(f"spacing: must be > 0, got {spacing}") from None
-    arc = track.arc
-    marks = np.arange(0.0, arc[-1] + 1e-9, spacing)
-    idx = np.unique(np.searchsorted(arc, marks - 1e-6))
-    idx = idx[idx < len(arc)]
+    rule = DistanceStages(spacing)
+    idx = np.array([i for i, p in enumerate(track.positions) if rule.step(p) is not None], dtype=np.int64)
     return DecisionSchedule(
         carriers=(track.carrier,),
         values=track.values[idx][None, :],
@@ -115,6 +147,55 @@ def by_distance(track: ValueTrack, spacing: float = 2.5) -> DecisionSchedule:
         positions=track.positions[idx][None, :, :],
         stamps_ns=track.stamps_ns[idx][None, :],
     )
+
+
+class IntervalStages:
+    """The interval rule, one scan at a time: stage j at mission time start + (j + 1) * interval (s).
+
+    Stage j takes the latest scan at or before its time; it is valid while the carrier is
+    scanning (its first scan <= t <= its last). `due(stamp)` lists the stages a scan at `stamp`
+    closes (their time is before it: the previous scan is their latest); `rest(last)` closes the
+    others once no scan will follow (valid only if their time is that last scan's).
+    """
+
+    def __init__(self, interval: float = 100.0, stages: int = 19, start_ns: int | None = None) -> None:
+        if not interval > 0:
+            raise SubtError(f"interval: must be > 0, got {interval}") from None
+        if stages < 1:
+            raise SubtError(f"stages: must be >= 1, got {stages}") from None
+        self.interval = float(interval)
+        self.num_stages = int(stages)
+        self.times: np.ndarray | None = None
+        self.next = 0  # first stage not yet closed
+        if start_ns is not None:
+            self.start(start_ns)
+
+    def start(self, start_ns: int) -> None:
+        """Fix the mission clock's start (ns)."""
+        offsets = np.round((np.arange(self.num_stages) + 1) * self.interval * 1e9).astype(np.int64)
+        self.times = int(start_ns) + offsets
+
+    def due(self, stamp_ns: int) -> list[int]:
+        """Stages whose time is before a new scan at `stamp_ns` (closed now, in order)."""
+        if self.times is None:
+            self.start(stamp_ns)
+        assert self.times is not None
+        out = []
+        while self.next < self.num_stages and self.times[self.next] < stamp_ns:
+            out.append(self.next)
+            self.next += 1
+        return out
+
+    def rest(self, last_ns: int | None, until_ns: int | None = None) -> list[tuple[int, bool]]:
+        """Close the stages left (up to time `until_ns` when given): (stage, valid) after a last scan."""
+        out = []
+        while self.next < self.num_stages and self.times is not None:
+            t = int(self.times[self.next])
+            if until_ns is not None and t > until_ns:
+                break
+            out.append((self.next, last_ns is not None and t <= last_ns))
+            self.next += 1
+        return out
 
 
 def by_interval(
@@ -126,29 +207,31 @@ def by_interval(
     and position are those of its latest scan at or before t. Invalid stages keep the carrier's
     start (before) or end (after) position and a NaN value.
     """
-    if not interval > 0:
-        raise SubtError(f"interval: must be > 0, got {interval}") from None
     if stages < 1:
         raise SubtError(f"stages: must be >= 1, got {stages}") from None
     t0 = min(int(t.stamps_ns[0]) for t in tracks) if start_ns is None else int(start_ns)
-    times = t0 + np.round((np.arange(stages) + 1) * interval * 1e9).astype(np.int64)
     c, n = len(tracks), stages
     values = np.full((c, n), np.nan)
     valid = np.zeros((c, n), dtype=bool)
     positions = np.zeros((c, n, 3))
     for ci, tr in enumerate(tracks):
-        k = np.searchsorted(tr.stamps_ns, times, side="right") - 1
-        ok = (k >= 0) & (times <= tr.stamps_ns[-1])
-        kk = np.clip(k, 0, len(tr.stamps_ns) - 1)
-        valid[ci] = ok
-        values[ci, ok] = tr.values[kk[ok]]
-        positions[ci] = tr.positions[kk]
+        rule = IntervalStages(interval, stages, t0)
+        for k, stamp in enumerate(tr.stamps_ns):
+            for j in rule.due(int(stamp)):
+                valid[ci, j] = k > 0
+                values[ci, j] = tr.values[k - 1] if k > 0 else np.nan
+                positions[ci, j] = tr.positions[max(k - 1, 0)]
+        for j, ok in rule.rest(int(tr.stamps_ns[-1])):
+            valid[ci, j] = ok
+            values[ci, j] = tr.values[-1] if ok else np.nan
+            positions[ci, j] = tr.positions[-1]
+    assert rule.times is not None
     return DecisionSchedule(
         carriers=tuple(t.carrier for t in tracks),
         values=values,
         valid=valid,
         positions=positions,
-        stamps_ns=np.broadcast_to(times, (c, n)).copy(),
+        stamps_ns=np.broadcast_to(rule.times, (c, n)).copy(),
     )
 
 

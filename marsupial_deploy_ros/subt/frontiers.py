@@ -36,14 +36,16 @@ class FrontierRule:
 
 
 def frontier_mask(state: np.ndarray) -> np.ndarray:
-    """(X, Y, Z) bool: known-free cells with at least one unknown 6-neighbour (outside = unknown)."""
+    """Bool mask of known-free cells with at least one unknown axis neighbour (outside = unknown).
+
+    Works for any number of axes: 6-neighbours of a 3D map, 4-neighbours of a 2D grid.
+    """
     unknown = np.pad(state == UNKNOWN, 1, constant_values=True)
     near = np.zeros(state.shape, dtype=bool)
-    sx, sy, sz = state.shape
-    for axis in range(3):
+    for axis in range(state.ndim):
         for shift in (-1, 1):
-            sl = [slice(1, sx + 1), slice(1, sy + 1), slice(1, sz + 1)]
-            sl[axis] = slice(1 + shift, (sx, sy, sz)[axis] + 1 + shift)
+            sl = [slice(1, n + 1) for n in state.shape]
+            sl[axis] = slice(1 + shift, state.shape[axis] + 1 + shift)
             near |= unknown[tuple(sl)]
     return (state == FREE) & near
 
@@ -70,6 +72,36 @@ class KnowledgeMap:
         hi = points.max(axis=0) + margin
         shape = tuple(int(s) for s in np.floor((hi - lo) / resolution).astype(np.int64) + 1)
         return cls(lo, resolution, shape)
+
+    @property
+    def cells(self) -> int:
+        """Number of cells of the map's box."""
+        return int(np.prod(self.shape))
+
+    def cells_to_cover(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, tuple[int, int, int]]:
+        """Origin and shape of the smallest box on this map's cell lattice holding the map and [lo, hi]."""
+        res = self.resolution
+        low = np.minimum(self.origin, np.floor(np.asarray(lo, dtype=np.float64) / res) * res)
+        top = np.maximum(self.origin + np.asarray(self.shape) * res, np.asarray(hi, dtype=np.float64))
+        shape = tuple(int(s) for s in np.floor((top - low) / res).astype(np.int64) + 1)
+        return low, shape  # type: ignore[return-value]
+
+    def extend(self, origin: np.ndarray, shape: tuple[int, int, int]) -> None:
+        """Grow the box to `origin`/`shape` (same lattice, holding the current box), keeping all knowledge."""
+        origin = np.asarray(origin, dtype=np.float64)
+        shift = np.rint((self.origin - origin) / self.resolution).astype(np.int64)
+        shape = tuple(int(s) for s in shape)
+        if np.any(shift < 0) or np.any(shift + np.asarray(self.shape) > np.asarray(shape)):
+            raise SubtError("map: an extended box must contain the current one") from None
+        size = int(np.prod(shape))
+        hit = np.zeros(size + 1, dtype=bool)
+        free = np.zeros(size + 1, dtype=bool)
+        box = tuple(slice(int(a), int(a) + int(n)) for a, n in zip(shift, self.shape, strict=True))
+        hit[:-1].reshape(shape)[box] = self._hit[:-1].reshape(self.shape)
+        free[:-1].reshape(shape)[box] = self._free[:-1].reshape(self.shape)
+        self.origin = origin
+        self.shape = shape  # type: ignore[assignment]
+        self._hit, self._free, self._outside = hit, free, size
 
     def _flat(self, points: np.ndarray) -> np.ndarray:
         idx = np.floor((points - self.origin) / self.resolution).astype(np.int64)
