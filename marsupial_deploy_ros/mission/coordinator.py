@@ -44,7 +44,11 @@ valid with NaN / inf / negative value            the carrier counts invalid at t
 valid at a stage the scenario schedule marks     the carrier counts invalid at that stage
 invalid
 non-finite position                              position ignored (no conflicts from it)
-passengers_remaining != planner's count          field ignored; the planner's (journal) count rules
+passengers_remaining > planner's count           taken as the truth (a release failed or was
+                                                 skipped): the carrier's latest deployments are
+                                                 undone, journalled, and planned with (capped at
+                                                 its payload)
+passengers_remaining < planner's count           field ignored; the planner's (journal) count rules
                                                  (a repeat of the same disagreement is only counted)
 carrier with no passengers left                  point recorded; command is "continue" (reported once)
 ==============================================  =================================================
@@ -171,6 +175,7 @@ class Coordinator:
             "resent": 0,
             "commands": 0,
             "timeouts": 0,
+            "returned": 0,
         }
         self.rejected: dict[str, int] = {}
         self._said: dict[tuple[int, str], Any] = {}  # once-per-carrier reports already made
@@ -371,6 +376,7 @@ class Coordinator:
         """Decide stage j from the pending points; journal it; return its commands."""
         C = len(self.carriers)
         pend = self._pending.get(j, {})  # dropped only once journalled: a failed write retries
+        returned = self._take_reported_counts(j, pend)
         remaining = self.remaining
         for c in range(C):
             e = pend.get(c)
@@ -385,7 +391,7 @@ class Coordinator:
                 self._valid[c, j] = False
                 continue
             cid = self.carriers[c]
-            if e.passengers_remaining is not None and e.passengers_remaining != int(remaining[c]):
+            if e.passengers_remaining is not None and e.passengers_remaining < int(remaining[c]):
                 pair = (e.passengers_remaining, int(remaining[c]))
                 if self._said.get((c, "mismatch")) == pair:  # the same disagreement again: count only
                     self.rejected["passengers_remaining"] = self.rejected.get("passengers_remaining", 0) + 1
@@ -431,6 +437,7 @@ class Coordinator:
                 [cmd.as_dict() for cmd in commands],
                 [bool(v) for v in self._valid[:, j]],
                 [None if np.isnan(p).any() else tuple(float(x) for x in p) for p in self._positions[:, j]],
+                returned=returned,
             )
         self._apply(j, commands)
         self._pending.pop(j, None)
@@ -445,6 +452,43 @@ class Coordinator:
                     "(timeouts or invalid points)",
                 )
         return commands
+
+    def _take_reported_counts(self, j: int, pend: dict[int, _Entry]) -> list[list[int]]:
+        """A carrier reporting more passengers aboard than the planner counts is right: undo deployments.
+
+        Its latest commanded deployments (before stage j) are taken back, as many as the report
+        exceeds the planner's count, never beyond the carrier's payload. Returns, per carrier, the
+        stages taken back (journalled with stage j).
+        """
+        out: list[list[int]] = [[] for _ in self.carriers]
+        remaining = self.remaining
+        for c, e in pend.items():
+            said = e.passengers_remaining
+            if said is None or said <= int(remaining[c]):
+                continue
+            cid = self.carriers[c]
+            payload = int(self._passengers[c])
+            if said > payload:
+                self._reject(
+                    cid, "passengers_remaining", f"carrier says {said}, more than its {payload} passengers"
+                )
+            done = [int(k) for k in np.flatnonzero(self._deployed[c, :j])]
+            back = done[len(done) - min(said, payload) + int(remaining[c]) :] if done else []
+            if not back:
+                continue
+            self._deployed[c, back] = False
+            out[c] = back
+            self.counters["returned"] += len(back)
+            self._report(
+                "warning",
+                cid,
+                "passengers_remaining",
+                f"carrier says {min(said, payload)} aboard at stage {j}, planner counted "
+                f"{int(remaining[c])}: "
+                f"the deployment at stage(s) {', '.join(map(str, back))} did not happen; planning with "
+                f"{int(self.remaining[c])} aboard",
+            )
+        return out
 
     def _apply(self, j: int, commands: list[CommandOut]) -> None:
         for c, cmd in enumerate(commands):
@@ -522,6 +566,8 @@ class Coordinator:
                 if cmd.deploy and not entry.valid[c]:
                     raise MissionError(f"journal: {path} deploys at an invalid stage {entry.stage}")
                 commands.append(cmd)
+                if entry.returned:
+                    self._deployed[c, list(entry.returned[c])] = False
                 self._valid[c, entry.stage] = entry.valid[c]
                 self._observed[c, entry.stage] = cmd.value if entry.valid[c] else np.nan
                 if entry.positions[c] is not None:

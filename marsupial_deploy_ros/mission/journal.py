@@ -7,7 +7,9 @@ Format: JSON lines (UTF-8, one object per line, non-finite floats written as nul
   refused with a MissionError naming the journal.
 * then one ``{"kind": "stage", "stage": j, "commands": [...], "valid": [...], "positions": [...]}``
   line per decided stage, holding every carrier's command for that stage (carrier_id, stage, deploy,
-  value, threshold, expected_reward, algorithm) and what the planner observed. A stage is one line,
+  value, threshold, expected_reward, algorithm) and what the planner observed; an optional
+  ``"returned"`` (per carrier, earlier stages whose deployment did not happen: the carrier reported
+  more passengers aboard than the planner counted) is applied before the stage. A stage is one line,
   written and fsync'd *before* its commands are published (write-ahead), so a stage is either
   wholly in the journal or was never published.
 * ``{"kind": "resume", "stage": j}`` marks a restart (informative).
@@ -39,6 +41,8 @@ class StageEntry:
     commands: tuple[dict[str, Any], ...]  # one per carrier, in carrier order
     valid: tuple[bool, ...]
     positions: tuple[tuple[float, float, float] | None, ...]
+    # per carrier: earlier stages whose deployment did not happen (the carrier reported more aboard)
+    returned: tuple[tuple[int, ...], ...] = ()
 
 
 def _clean(value: Any) -> Any:
@@ -156,6 +160,7 @@ class Journal:
             positions = tuple(
                 None if p is None else (_float(p[0]), _float(p[1]), _float(p[2])) for p in record["positions"]
             )
+            returned = tuple(tuple(int(k) for k in r) for r in record.get("returned", ()))
             for c in commands:
                 c["stage"] = int(c["stage"])
                 c["deploy"] = bool(c["deploy"])
@@ -169,7 +174,11 @@ class Journal:
             raise MissionError(f"{where}: stage {stage} out of order (expected {expected})")
         if not (len(commands) == len(valid) == len(positions) == carriers):
             raise MissionError(f"{where}: {len(commands)} commands for {carriers} carriers")
-        return StageEntry(stage, commands, valid, positions)
+        if returned and len(returned) != carriers:
+            raise MissionError(f"{where}: 'returned' lists {len(returned)} carriers, not {carriers}")
+        if any(k >= stage or k < 0 for r in returned for k in r):
+            raise MissionError(f"{where}: 'returned' names a stage that is not an earlier one")
+        return StageEntry(stage, commands, valid, positions, returned)
 
     def append_stage(
         self,
@@ -177,11 +186,23 @@ class Journal:
         commands: list[dict[str, Any]],
         valid: list[bool],
         positions: list[tuple[float, float, float] | None],
+        returned: list[list[int]] | None = None,
     ) -> None:
-        """Write one decided stage and fsync it (call before publishing its commands)."""
-        self._append(
-            {"kind": "stage", "stage": stage, "commands": commands, "valid": valid, "positions": positions}
-        )
+        """Write one decided stage and fsync it (call before publishing its commands).
+
+        `returned`: per carrier, the earlier stages whose deployment the carrier's reported count
+        showed did not happen (written only when there are any).
+        """
+        record: dict[str, Any] = {
+            "kind": "stage",
+            "stage": stage,
+            "commands": commands,
+            "valid": valid,
+            "positions": positions,
+        }
+        if returned and any(returned):
+            record["returned"] = returned
+        self._append(record)
 
     def _append(self, record: dict[str, Any]) -> None:
         line = json.dumps(_clean(record), separators=(",", ":"), allow_nan=False) + "\n"
