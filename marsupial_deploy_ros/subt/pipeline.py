@@ -43,10 +43,30 @@ from marsupial_deploy_ros.subt.paths import (
     resample,
 )
 
-PROVENANCE = (
-    "DARPA Subterranean Challenge Urban Circuit ground truth (subtchallenge/systems_urban_ground_truth): "
-    "Alpha course lower-floor survey scan and artifact positions (configuration 1)"
+_GROUND_TRUTH = (
+    "DARPA Subterranean Challenge Urban Circuit ground truth (subtchallenge/systems_urban_ground_truth)"
 )
+# sha256 of the published files -> what they are; any other input is named by file and hash only
+KNOWN_INPUTS = {
+    "0608915fba61a77f014647710f91fb98c296a9adb3397894207e6737e57a6d20": (
+        f"{_GROUND_TRUTH}: Alpha course lower-floor survey scan"
+    ),
+    "93aebc0f602cd2fa6b3687a27147c275561cd549447ae4725d5bdda511558da4": (
+        f"{_GROUND_TRUTH}: Alpha course artifact positions (configuration 1)"
+    ),
+}
+
+
+def provenance(scan: str | Path, waypoints: str | Path) -> str:
+    """One line naming the actual inputs: file name, sha256 prefix and, when known, what they are."""
+    import hashlib
+
+    parts = []
+    for role, path in (("scan", Path(scan)), ("waypoints", Path(waypoints))):
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()
+        known = KNOWN_INPUTS.get(digest)
+        parts.append(f"{role} {path.name} (sha256 {digest[:12]}" + (f"; {known})" if known else ")"))
+    return "; ".join(parts)
 
 
 @dataclass(frozen=True)
@@ -240,6 +260,7 @@ def run(
     timings["grid"] = time.perf_counter() - t
     t = time.perf_counter()
     paths, names = plan_carrier_paths(grid, waypoints, config)
+    data_source = provenance(scan, waypoints)
     timings["paths"] = time.perf_counter() - t
     tmp = None
     if raw_bag is None:
@@ -283,7 +304,7 @@ def run(
             f"SubT Alpha, one carrier ({carrier}): a decision point every {config.spacing} m of its path; "
             f"observations = {mcap.name}.\n"
             f"Prior: histogram of carrier {source}'s recording (inter-robot transfer).\n"
-            f"Data: {PROVENANCE}. Regenerate: marsupial-deploy subt-recordings (README.md, SubT section)."
+            f"Data: {data_source}. Regenerate: marsupial-deploy subt-recordings (README.md, SubT section)."
         )
         path = scen_dir / f"{name}.yaml"
         write_scenario(path, scenario_dict(sched, name, config.passengers_single, prior, None, comment))
@@ -299,7 +320,7 @@ def run(
         f"{config.interval:g} s of mission time, {config.stages} stages, overlaps by the "
         f"{config.conflict_radius:g} m rule; observations = {mcap.name}.\n"
         "Prior per carrier: histogram of the other carriers' one-carrier (2.5 m) recordings.\n"
-        f"Data: {PROVENANCE}. Regenerate: marsupial-deploy subt-recordings (README.md, SubT section)."
+        f"Data: {data_source}. Regenerate: marsupial-deploy subt-recordings (README.md, SubT section)."
     )
     path = scen_dir / f"{name}.yaml"
     write_scenario(
