@@ -31,6 +31,8 @@ setup(
             "deploy_planner = marsupial_deploy_ros.planner_node:main",
             "decision_point_replay = marsupial_deploy_ros.replay_node:main",
             "carrier_simulator = marsupial_deploy_ros.simulator_node:main",
+            "frontier_value_source = marsupial_deploy_ros.nodes.frontier_value_source:main",
+            "passenger_release = marsupial_deploy_ros.nodes.passenger_release:main",
         ],
     },
 )

@@ -16,7 +16,8 @@ Three rules (`StageRule`):
   start + (j + 1) * interval, taking the latest update at or before it; stages whose time passes
   `stage_deadline` seconds with no later update are closed as after the carrier's last scan.
 
-A reached point whose map cell is occupied is published invalid. Values come from a callback
+A reached route point whose map cell is occupied is published invalid (under the distance and
+interval rules the point is where the carrier is). Values come from a callback
 evaluated on the map as known at the moment of reaching (causal).
 """
 
@@ -224,9 +225,7 @@ class StageTracker:
             k = self._distance.step(position)
             if k is None:
                 return []
-            self.published += 1
-            if occupied(position):
-                return [StagePoint(k, False, NAN, here, int(stamp_ns), "occupied")]
+            self.published += 1  # the carrier is at its point: it is not occupied
             return [StagePoint(k, True, float(value(position)), here, int(stamp_ns))]
         return self._route_update(position, int(stamp_ns), now, value, occupied)
 

@@ -96,7 +96,7 @@ def _yaw(q: Any) -> float:
     return float(np.arctan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z)))
 
 
-def _rotation(q: Any) -> np.ndarray:
+def quaternion_matrix(q: Any) -> np.ndarray:
     """Rotation matrix of a geometry_msgs/Quaternion (normalised)."""
     v = np.array([q.w, q.x, q.y, q.z], dtype=np.float64)
     norm = np.linalg.norm(v)
@@ -196,7 +196,7 @@ def read_scans(path: str | Path, streams: Sequence[Stream], sensor_height: float
             msg = reader.deserialize(raw, conn.msgtype)
             if role == "odom":
                 p = msg.pose.pose.position
-                pose[carrier] = (np.array([p.x, p.y, p.z]), _rotation(msg.pose.pose.orientation))
+                pose[carrier] = (np.array([p.x, p.y, p.z]), quaternion_matrix(msg.pose.pose.orientation))
                 continue
             if carrier not in pose:
                 continue  # no pose yet: the cloud cannot be placed

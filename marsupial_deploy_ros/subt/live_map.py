@@ -115,11 +115,15 @@ class LiveMap:
         return self.map.value(np.asarray(position, dtype=np.float64), self.rule)
 
     def occupied(self, position: np.ndarray) -> bool:
-        """True when the cell holding `position` has had a return."""
+        """True when the cell at sensor height above `position` has had a return (no room there).
+
+        (The cell of a ground position itself holds the floor's returns.)
+        """
         if self.map is None:
             return False
         m = self.map
-        idx = np.floor((np.asarray(position, dtype=np.float64) - m.origin) / m.resolution).astype(np.int64)
+        where = np.asarray(position, dtype=np.float64) + np.array([0.0, 0.0, self.offset[2]])
+        idx = np.floor((where - m.origin) / m.resolution).astype(np.int64)
         return bool(m.local_state(idx, idx + 1).reshape(-1)[:1].tolist() == [OCCUPIED])
 
     @property
