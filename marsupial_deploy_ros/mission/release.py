@@ -6,7 +6,8 @@ Rules:
   command never releases a second passenger. Commands with deploy=false are only recorded.
 * Passengers go in the order of the list. A release takes the first passenger aboard; while it is
   under way the passenger no longer counts aboard (the carrier's next decision point must not
-  offer it again). A release that fails or is skipped puts it back first in line.
+  offer it again). A skipped release puts the passenger back first in line; a failed one puts it
+  last (its release mechanism may be at fault: the next deployment tries another passenger).
 * With `require_confirmation` a release first waits up to `confirm_deadline` seconds for the
   operator (yes: release; no: skip); with no answer it follows `on_no_answer` (deploy | skip).
 * An attempt (topic and/or service, done by the node) that fails is retried every `retry_period`
@@ -158,7 +159,7 @@ class ReleaseBook:
                 continue
             if now - rel.started >= self.settings.release_deadline:
                 rel.phase, rel.in_attempt = Phase.FAILED, False
-                self._back_aboard(rel)
+                self._back_aboard(rel, first=False)
                 self._event(
                     "error",
                     rel,
@@ -247,11 +248,12 @@ class ReleaseBook:
         self._back_aboard(rel)
         self._event("warning", rel, f"{why}; the passenger stays aboard")
 
-    def _back_aboard(self, rel: Release) -> None:
+    def _back_aboard(self, rel: Release, first: bool = True) -> None:
         if rel.passenger is not None and rel.passenger not in self.aboard:
-            order = list(self.settings.passengers)
-            self.aboard.append(rel.passenger)
-            self.aboard.sort(key=order.index)
+            if first:
+                self.aboard.insert(0, rel.passenger)
+            else:
+                self.aboard.append(rel.passenger)
 
     def _event(self, level: str, rel: Release, message: str) -> None:
         self.events.append(Event(level, rel.stage, rel.passenger, message))

@@ -41,12 +41,12 @@ def test_failed_attempts_retry_until_the_deadline_then_the_passenger_stays_aboar
             b.attempt_result(rel.stage, False, t, "no listener")
         t += 0.25
     assert attempts == 5  # at 0, 1, 2, 3, 4 s; the deadline is 5 s
-    assert b.releases[0].phase is Phase.FAILED and b.aboard == ["d1", "d2"] and b.released == []
-    # the next command releases d1 again (first in line); a late success of the old one is not lost
-    b.on_command(1, True, 7.0)
-    assert b.releases[1].passenger == "d1" and b.aboard == ["d2"]
+    assert b.releases[0].phase is Phase.FAILED and b.aboard == ["d2", "d1"] and b.released == []
+    # the next command tries d2 (d1 went last in line), the one after d1 again
+    assert b.on_command(1, True, 7.0).passenger == "d2"
+    assert b.on_command(2, True, 7.0).passenger == "d1" and b.aboard == []
     b.attempt_result(0, True, 7.1)  # stage 0's last attempt did work: d1 left after all
-    assert b.releases[0].phase is Phase.RELEASED and b.releases[1].passenger == "d2" and b.aboard == []
+    assert b.releases[0].phase is Phase.RELEASED and b.releases[2].phase is Phase.NONE_ABOARD
     b.due(7.2)
     b.attempt_result(1, True, 7.3)
     assert b.released == ["d1", "d2"]  # each once
@@ -56,8 +56,8 @@ def test_late_success_after_the_deadline_counts_once():
     b = book()
     b.on_command(0, True, 0.0)
     b.due(0.0)  # attempt in flight, no answer
-    b.due(5.0)  # deadline: failed, d1 back aboard
-    assert b.aboard == ["d1", "d2"]
+    b.due(5.0)  # deadline: failed, d1 back aboard (last)
+    assert b.aboard == ["d2", "d1"]
     b.attempt_result(0, True, 5.5)
     assert b.aboard == ["d2"] and b.released == ["d1"]
 
@@ -91,8 +91,8 @@ def test_skipped_passenger_keeps_its_place_in_line():
     assert b.aboard == ["d2"]
     b.due(0.3)
     b.attempt_result(0, False, 0.4, "service error")
-    b.due(10.0)  # d1's release failed
-    assert b.aboard == ["d1", "d2"]
+    b.due(10.0)  # d1's release failed: last in line
+    assert b.aboard == ["d2", "d1"]
 
 
 def test_settings_name_the_bad_field():

@@ -152,6 +152,22 @@ class Listener:
                 break
         return done()
 
+    def wait_for_graph(
+        self, carriers: Sequence[str], point_readers: int, command_readers: int, timeout: float
+    ) -> bool:
+        """Wait until each carrier's decision_point / deploy_command topics have their readers matched."""
+        node = self.node
+
+        def ready() -> bool:
+            return all(
+                node.count_publishers(f"/{c}/decision_point") >= 1
+                and node.count_subscribers(f"/{c}/decision_point") >= point_readers
+                and node.count_subscribers(f"/{c}/deploy_command") >= command_readers
+                for c in carriers
+            )
+
+        return self.spin_until(ready, timeout)
+
     def close(self) -> None:
         self.executor.shutdown()
         self.node.destroy_node()

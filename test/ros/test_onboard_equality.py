@@ -39,6 +39,7 @@ def run_sources(ros_context, ros_env, tmp_path, bag, params, expected):
     listener = Listener(ros_context, carriers, {})
     procs = [start(source_command(c, params[c]), ros_env, tmp_path / f"source_{c}.log") for c in carriers]
     try:
+        assert listener.wait_for_graph(carriers, 1, 2, 60.0), logs(tmp_path)
         procs.append(start(player_command(bag, "--gap", "0.05"), ros_env, tmp_path / "player.log"))
         want = {c: sum(1 for p in expected if p.carrier_id == c) for c in carriers}
         done = listener.spin_until(

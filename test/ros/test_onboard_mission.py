@@ -1,0 +1,171 @@
+"""The whole on-robot loop as separate processes: raw LiDAR recording -> three frontier_value_source
+-> deploy_planner -> three passenger_release -> detach topics (and the failure paths)."""
+
+from __future__ import annotations
+
+import numpy as np
+from onboard_helpers import (
+    Listener,
+    logs,
+    player_command,
+    raw_recording,
+    release_command,
+    source_command,
+    start,
+    stop,
+)
+from ros_helpers import deployments_of
+
+from marsupial_deploy_ros.cli import main as cli_main
+from marsupial_deploy_ros.demo import node_command, write_params, write_scenario
+
+CARRIERS = ("r1", "r2", "r3")
+PASSENGERS = {c: [f"{c}_d1", f"{c}_d2"] for c in CARRIERS}
+STAGES = 8  # 14 m paths, a point every 2 m (0, 2, ..., 14)
+PRIOR_LAM = 150.0
+PATHS = {
+    "r1": np.array([[1.0, 1.5, 0.4], [15.0, 1.5, 0.4]]),
+    "r2": np.array([[28.0, 3.0, 0.4], [14.0, 3.0, 0.4]]),
+    "r3": np.array([[8.0, 4.5, 0.4], [22.0, 4.5, 0.4]]),
+}
+SOURCE = {
+    "max_range": 8.0,
+    "sensor_offset": [0.0, 0.0, 0.6],
+    "spacing": 2.0,
+    "num_stages": STAGES,
+    "passengers": 2,
+    "pending_scans": 500,
+}
+
+
+def planner_params(tmp_path, **extra):
+    params = {
+        "carrier_ids": list(CARRIERS),
+        "passengers": [2, 2, 2],
+        "num_stages": STAGES,
+        "prior": f"poisson:lam={PRIOR_LAM:g}",
+        "algorithm": "mcts_ssap",
+        "iterations": 200,
+        "seed": 5,
+        "stage_timeout": 60.0,
+        "exit_when_finished": True,
+        **extra,
+    }
+    return write_params(tmp_path / "planner.yaml", "deploy_planner", params)
+
+
+def run_loop(ros_context, ros_env, tmp_path, release_params, listen_to, journal=None, on_spin=None):
+    bag = raw_recording(tmp_path / "raw.mcap", PATHS)
+    listener = Listener(ros_context, CARRIERS, listen_to)
+    extra = {"journal": str(journal)} if journal else {}
+    procs = [
+        start(
+            [
+                *node_command("deploy_planner"),
+                "--ros-args",
+                "--params-file",
+                str(planner_params(tmp_path, **extra)),
+            ],
+            ros_env,
+            tmp_path / "planner.log",
+        )
+    ]
+    procs += [start(source_command(c, SOURCE), ros_env, tmp_path / f"source_{c}.log") for c in CARRIERS]
+    procs += [
+        start(release_command(c, release_params[c]), ros_env, tmp_path / f"release_{c}.log") for c in CARRIERS
+    ]
+    planner = procs[0]
+    # planner + listener read the points; source + release + listener the commands
+    assert listener.wait_for_graph(CARRIERS, 2, 3, 60.0), logs(tmp_path)
+    listener.spin_until(lambda: False, 1.0)  # discovery settles on the nodes' side too
+    player = start(player_command(bag, "--gap", "0.05"), ros_env, tmp_path / "player.log")
+    try:
+
+        def finished() -> bool:
+            if on_spin is not None:
+                on_spin(listener)
+            return planner.poll() is not None
+
+        assert listener.spin_until(finished, 240.0, procs), logs(tmp_path)
+        assert planner.returncode == 0, logs(tmp_path)
+        listener.spin_until(lambda: False, 2.0)  # releases in flight finish, detaches arrive
+    finally:
+        stop([player, *procs])
+    listener.close()
+    return listener
+
+
+def evaluate_on(points, tmp_path):
+    """Deployments of `marsupial-deploy evaluate` on a scenario holding the published points."""
+    import json
+
+    values = {c: [None] * STAGES for c in CARRIERS}
+    positions = {c: [[0.0, 0.0, 0.0]] * STAGES for c in CARRIERS}
+    for c in CARRIERS:
+        for p in points[c]:
+            values[c][p.stage] = int(p.value) if p.valid else None
+            positions[c][p.stage] = list(p.position)
+    scenario = {
+        "name": "onboard",
+        "carriers": list(CARRIERS),
+        "passengers": {c: 2 for c in CARRIERS},
+        "stages": STAGES,
+        "prior": {"family": "poisson", "lam": PRIOR_LAM},
+        "positions": positions,
+        "observations": values,
+    }
+    path = tmp_path / "published.yaml"
+    write_scenario(path, scenario, "the points the sources published")
+    out = tmp_path / "evaluate.json"
+    argv = [
+        "evaluate",
+        str(path),
+        "--algorithm",
+        "mcts_ssap",
+        "--seed",
+        "5",
+        "--iterations",
+        "200",
+        "--json",
+        str(out),
+    ]
+    assert cli_main(argv) == 0
+    dep = np.zeros((len(CARRIERS), STAGES), dtype=bool)
+    for cid, j in json.loads(out.read_text())["trials"][0]["deployments"]:
+        dep[CARRIERS.index(cid), int(j)] = True
+    return dep
+
+
+def test_lidar_to_released_passengers(ros_context, ros_env, tmp_path):
+    release = {
+        c: {"passengers": PASSENGERS[c], "retry_period": 0.2, "release_deadline": 5.0} for c in CARRIERS
+    }
+    listener = run_loop(ros_context, ros_env, tmp_path, release, PASSENGERS)
+    for c in CARRIERS:
+        assert [p.stage for p in listener.points[c]] == list(range(STAGES)), logs(tmp_path)
+        assert all(p.valid for p in listener.points[c])
+    commands = [r for c in CARRIERS for r in listener.commands[c]]
+    planned = deployments_of(commands, list(CARRIERS), STAGES)
+    assert planned.sum(axis=1).tolist() == [2, 2, 2]
+    # the planner decided what evaluate decides on the points the sources published
+    np.testing.assert_array_equal(planned, evaluate_on(listener.points, tmp_path))
+    # every passenger released exactly once, in order, each right after its deploy command
+    names = [(c, n) for c, n, _t in listener.detached]
+    assert sorted(names) == sorted((c, n) for c in CARRIERS for n in PASSENGERS[c]), names
+    for c in CARRIERS:
+        seq = [
+            ("deploy", e[2].stage) if e[0] == "command" else ("detach", e[2])
+            for e in listener.events
+            if e[1] == c and (e[0] == "detach" or e[2].deploy)
+        ]
+        stages = [int(j) for j in np.flatnonzero(planned[CARRIERS.index(c)])]
+        want = [
+            ("deploy", stages[0]),
+            ("detach", PASSENGERS[c][0]),
+            ("deploy", stages[1]),
+            ("detach", PASSENGERS[c][1]),
+        ]
+        assert seq[:4] == want and len(seq) == 4, seq
+        # the carrier's points report what is still aboard before each stage's decision
+        aboard = [p.passengers_remaining for p in listener.points[c]]
+        assert aboard == [2 - int(planned[CARRIERS.index(c), :j].sum()) for j in range(STAGES)], aboard
