@@ -118,7 +118,13 @@ def spin_lifecycle(node: Any, rclpy: Any, autostart: bool) -> int:
     from rclpy.lifecycle import TransitionCallbackReturn
 
     if autostart:
-        if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+        try:
+            result = node.trigger_configure()
+        except Exception as exc:  # a bug in a configure callback: say it in one line
+            result = None
+            node.get_logger().error(f"configure failed: {type(exc).__name__}: {exc}")
+        if result != TransitionCallbackReturn.SUCCESS:
+            print(f"{node.get_name()}: error: configuring failed (see the log above)", file=sys.stderr)
             return 2
         node.trigger_activate()
     rclpy.spin(node)
@@ -137,7 +143,12 @@ def run_lifecycle(name: str, argv: Sequence[str] | None, node_class: type) -> in
 
     argv = list(sys.argv if argv is None else argv)
     parser = argparse.ArgumentParser(prog=name, description=f"{name} (parameters via --ros-args -p ...)")
-    parser.parse_args(remove_ros_args(args=argv)[1:])
+    try:
+        plain = remove_ros_args(args=argv)[1:]
+    except Exception as exc:  # an unparsable --ros-args part
+        print(f"{name}: error: ROS arguments: {one_line(exc)}", file=sys.stderr)
+        return 2
+    parser.parse_args(plain)
     try:
         rclpy.init(args=argv)
     except Exception as exc:

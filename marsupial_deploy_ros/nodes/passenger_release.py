@@ -44,8 +44,8 @@ NODE_NAME = "passenger_release"
 PARAMETERS: tuple[Param, ...] = (
     Param("carrier_id", "", "carrier whose commands are followed (default: the namespace without '/')"),
     Param("passengers", [""], "passenger names in release order (non-empty, distinct)"),
-    Param("release_topic", "{passenger}/detach", "std_msgs/Empty topic pattern ('' = no topic)"),
-    Param("release_service", "", "std_srvs/Trigger service pattern, e.g. '{passenger}/release' ('' = none)"),
+    Param("release_topic", "<passenger>/detach", "std_msgs/Empty topic pattern ('' = no topic)"),
+    Param("release_service", "", "std_srvs/Trigger service pattern, e.g. '<passenger>/release' ('' = none)"),
     Param("require_confirmation", False, "wait for the operator on ~/confirm before each release"),
     Param("confirm_deadline", 30.0, "seconds to wait for the operator", low=1e-3),
     Param("on_no_answer", "deploy", "without an answer in time", choices=("deploy", "skip")),
@@ -65,8 +65,8 @@ def release_settings(v: dict[str, Any]) -> ReleaseSettings:
     if not v["release_topic"] and not v["release_service"]:
         raise MissionError("release_topic/release_service: at least one must be set")
     for key in ("release_topic", "release_service"):
-        if v[key] and "{passenger}" not in v[key]:
-            raise MissionError(f"{key}: must contain {{passenger}}, got {v[key]!r}")
+        if v[key] and "<passenger>" not in v[key]:
+            raise MissionError(f"{key}: must contain <passenger>, got {v[key]!r}")
     return ReleaseSettings(
         passengers=names,
         require_confirmation=bool(v["require_confirmation"]),
@@ -97,16 +97,18 @@ class PassengerRelease(LifecycleNode):
         self.book = ReleaseBook(self.settings)
         self._handled = 0  # leading stages with a command handled
         self._seen: set[int] = set()
-        self._topics = {}
-        self._clients = {}
+        self._release_topics = {}
+        self._release_clients = {}
         for name in self.settings.passengers:
             if v["release_topic"]:
-                topic = v["release_topic"].format(passenger=name)
-                self._topics[name] = self.create_publisher(
+                topic = v["release_topic"].replace("<passenger>", name)
+                self._release_topics[name] = self.create_publisher(
                     Empty, topic, reliable_qos(10, transient_local=False)
                 )
             if v["release_service"]:
-                self._clients[name] = self.create_client(Trigger, v["release_service"].format(passenger=name))
+                self._release_clients[name] = self.create_client(
+                    Trigger, v["release_service"].replace("<passenger>", name)
+                )
         self._pending: dict[int, dict[str, Any]] = {}  # stage -> attempt in flight
         self._aboard_pub = self.create_publisher(
             UInt32MultiArray, "passengers_aboard", reliable_qos(1, transient_local=True)
@@ -184,14 +186,14 @@ class PassengerRelease(LifecycleNode):
         assert name is not None
         now = self._now()
         ok, why = True, ""
-        if name in self._topics:
-            pub = self._topics[name]
+        if name in self._release_topics:
+            pub = self._release_topics[name]
             if pub.get_subscription_count() == 0:
                 ok, why = False, f"no listener on {pub.topic_name}"
             else:
                 pub.publish(Empty())
-        if name in self._clients and ok:
-            client = self._clients[name]
+        if name in self._release_clients and ok:
+            client = self._release_clients[name]
             if not client.service_is_ready():
                 ok, why = False, f"service {client.srv_name} not available"
             else:

@@ -75,6 +75,8 @@ def player_command(bag: Path, *extra: str) -> list[str]:
 def _ros_value(v: Any) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
+    if v == "":
+        return "''"
     if isinstance(v, list | tuple):
         return "[" + ", ".join(_ros_value(x) for x in v) + "]"
     return str(v)
@@ -133,6 +135,32 @@ class Listener:
                 self.node.create_subscription(
                     Empty, f"/{c}/{name}/detach", lambda _m, c=c, n=name: self._detach(c, n), 10
                 )
+
+    def listen_diagnostics(self) -> None:
+        """Keep the latest /diagnostics status per name in self.status ({key: value})."""
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        self.status: dict[str, dict[str, str]] = {}
+
+        def on_array(msg: Any) -> None:
+            for st in msg.status:
+                self.status[st.name] = {kv.key: kv.value for kv in st.values}
+
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", on_array, 100)
+
+    def serve_trigger(self, name: str, success: bool, message: str = "") -> list[float]:
+        """A std_srvs/Trigger server answering `success`; returns the list of call times."""
+        from std_srvs.srv import Trigger
+
+        calls: list[float] = []
+
+        def answer(_req: Any, res: Any) -> Any:
+            calls.append(time.monotonic())
+            res.success, res.message = success, message
+            return res
+
+        self.node.create_service(Trigger, name, answer)
+        return calls
 
     def _command(self, carrier: str, record: Any) -> None:
         self.commands[carrier].append(record)

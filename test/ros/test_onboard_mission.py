@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import ast
+
 import numpy as np
 from onboard_helpers import (
     Listener,
@@ -54,9 +56,10 @@ def planner_params(tmp_path, **extra):
     return write_params(tmp_path / "planner.yaml", "deploy_planner", params)
 
 
-def run_loop(ros_context, ros_env, tmp_path, release_params, listen_to, journal=None, on_spin=None):
+def run_loop(ros_context, ros_env, tmp_path, release_params, listen_to, journal=None, setup=None, gap=0.05):
     bag = raw_recording(tmp_path / "raw.mcap", PATHS)
     listener = Listener(ros_context, CARRIERS, listen_to)
+    on_spin = setup(listener) if setup is not None else None
     extra = {"journal": str(journal)} if journal else {}
     procs = [
         start(
@@ -78,7 +81,7 @@ def run_loop(ros_context, ros_env, tmp_path, release_params, listen_to, journal=
     # planner + listener read the points; source + release + listener the commands
     assert listener.wait_for_graph(CARRIERS, 2, 3, 60.0), logs(tmp_path)
     listener.spin_until(lambda: False, 1.0)  # discovery settles on the nodes' side too
-    player = start(player_command(bag, "--gap", "0.05"), ros_env, tmp_path / "player.log")
+    player = start(player_command(bag, "--gap", str(gap)), ros_env, tmp_path / "player.log")
     try:
 
         def finished() -> bool:
@@ -169,3 +172,110 @@ def test_lidar_to_released_passengers(ros_context, ros_env, tmp_path):
         # the carrier's points report what is still aboard before each stage's decision
         aboard = [p.passengers_remaining for p in listener.points[c]]
         assert aboard == [2 - int(planned[CARRIERS.index(c), :j].sum()) for j in range(STAGES)], aboard
+
+
+class Operator:
+    """Answers r3's confirmation requests: no to the first deployment, yes to the others."""
+
+    def __init__(self, listener) -> None:
+        from std_srvs.srv import SetBool
+
+        self.client = listener.node.create_client(SetBool, "/r3/passenger_release/confirm")
+        self.answers: list[bool] = []  # answers the release node accepted
+        self.future = None
+        self.next_try = 0.0
+
+    def __call__(self, listener) -> None:
+        import time
+
+        from std_srvs.srv import SetBool
+
+        if self.future is not None:
+            if not self.future.done():
+                return
+            if self.future.result().success:
+                self.answers.append(self.asked)
+            self.future = None
+        deploys = sum(1 for r in listener.commands["r3"] if r.deploy)
+        if (
+            len(self.answers) >= deploys
+            or time.monotonic() < self.next_try
+            or not self.client.service_is_ready()
+        ):
+            return
+        self.asked = bool(self.answers)  # the first answer is no
+        self.future = self.client.call_async(SetBool.Request(data=self.asked))
+        self.next_try = time.monotonic() + 0.2
+
+
+def journal_deployments(path):
+    """(C,) deployments per carrier the planner ended with (commands minus the ones it took back)."""
+    import json
+
+    count = np.zeros(len(CARRIERS), dtype=int)
+    returned = 0
+    for line in path.read_text().splitlines():
+        rec = json.loads(line)
+        if rec.get("kind") != "stage":
+            continue
+        for c, back in enumerate(rec.get("returned", [[]] * len(CARRIERS))):
+            count[c] -= len(back)
+            returned += len(back)
+        for c, cmd in enumerate(rec["commands"]):
+            count[c] += bool(cmd["deploy"])
+    return count, returned
+
+
+def test_failed_and_refused_releases_keep_passengers_aboard(ros_context, ros_env, tmp_path):
+    release = {
+        "r1": {"passengers": PASSENGERS["r1"], "retry_period": 0.2, "release_deadline": 1.0},
+        "r2": {
+            "passengers": PASSENGERS["r2"],
+            "release_topic": "",
+            "release_service": "<passenger>/release",
+            "retry_period": 0.2,
+            "release_deadline": 1.0,
+        },
+        "r3": {
+            "passengers": PASSENGERS["r3"],
+            "require_confirmation": True,
+            "confirm_deadline": 30.0,
+            "on_no_answer": "skip",
+        },
+    }
+    # nobody listens on r1_d1's detach topic; r2_d1's release service fails, r2_d2's works
+    listen = {"r1": ["r1_d2"], "r3": PASSENGERS["r3"]}
+    journal = tmp_path / "journal.jsonl"
+    calls = {}
+
+    def setup(listener):
+        listener.listen_diagnostics()
+        calls["r2_d1"] = listener.serve_trigger("/r2/r2_d1/release", False, "latch jammed")
+        calls["r2_d2"] = listener.serve_trigger("/r2/r2_d2/release", True)
+        return Operator(listener)
+
+    listener = run_loop(
+        ros_context, ros_env, tmp_path, release, listen, journal=journal, setup=setup, gap=0.2
+    )
+    text = logs(tmp_path)
+    status = {c: listener.status.get(f"passenger_release: {c}", {}) for c in CARRIERS}
+    aboard = {c: ast.literal_eval(status[c].get("aboard", "None")) for c in CARRIERS}
+    released = {c: ast.literal_eval(status[c].get("released", "None")) for c in CARRIERS}
+    detached = [(c, n) for c, n, _t in listener.detached]
+    assert len(detached) == len(set(detached)), detached  # never twice
+    for c in CARRIERS:
+        assert aboard[c] is not None and released[c] is not None, text
+        # every passenger is released or still aboard (reported), never both, never lost
+        assert sorted(aboard[c] + released[c]) == sorted(PASSENGERS[c]), (c, aboard[c], released[c])
+    assert "r1_d1" in aboard["r1"] and "no listener" in text
+    assert set(released["r1"]) == {n for c, n in detached if c == "r1"}
+    assert "r2_d1" in aboard["r2"] and len(calls["r2_d1"]) >= 2 and "latch jammed" in text  # retried
+    assert len(calls["r2_d2"]) == int("r2_d2" in released["r2"]) <= 1
+    assert set(released["r3"]) == {n for c, n in detached if c == "r3"}
+    assert "operator said no" in text
+    # the planner took the carriers' larger counts as the truth (journalled), and never counted a
+    # passenger as deployed twice or beyond the payload
+    planned, returned = journal_deployments(journal)
+    assert returned >= 1 and "did not happen" in text
+    for i, c in enumerate(CARRIERS):
+        assert len(released[c]) <= planned[i] <= 2
