@@ -44,9 +44,9 @@ from std_msgs.msg import UInt32MultiArray
 
 from marsupial_deploy_ros.mission.errors import MissionError
 from marsupial_deploy_ros.mission.stages import StagePoint, StageRule, StageSettings, StageTracker
+from marsupial_deploy_ros.nodes.common import one_line, reliable_qos
 from marsupial_deploy_ros.nodes.node_support import Param, ParameterError, declare, run_lifecycle
 from marsupial_deploy_ros.recording import DecisionPointRecord, fill_point
-from marsupial_deploy_ros.ros_common import one_line, reliable_qos
 from marsupial_deploy_ros.subt.bags import cloud_points, quaternion_matrix
 from marsupial_deploy_ros.subt.counter import MAX_MAP_CELLS
 from marsupial_deploy_ros.subt.errors import SubtError

@@ -138,7 +138,7 @@ def run_lifecycle(name: str, argv: Sequence[str] | None, node_class: type) -> in
     from rclpy.utilities import remove_ros_args
 
     from marsupial_deploy_ros.mission.errors import MissionError
-    from marsupial_deploy_ros.ros_common import one_line
+    from marsupial_deploy_ros.nodes.common import one_line
     from marsupial_deploy_ros.subt.errors import SubtError
 
     argv = list(sys.argv if argv is None else argv)

@@ -36,8 +36,8 @@ from std_srvs.srv import SetBool, Trigger
 
 from marsupial_deploy_ros.mission.errors import MissionError
 from marsupial_deploy_ros.mission.release import OnNoAnswer, Release, ReleaseBook, ReleaseSettings
+from marsupial_deploy_ros.nodes.common import one_line, reliable_qos
 from marsupial_deploy_ros.nodes.node_support import Param, ParameterError, declare, run_lifecycle
-from marsupial_deploy_ros.ros_common import one_line, reliable_qos
 
 NODE_NAME = "passenger_release"
 

@@ -8,7 +8,8 @@ import math
 from marsupial_deploy_msgs.msg import DecisionPoint, DeployCommand
 from ros_helpers import spin_until
 
-from marsupial_deploy_ros.planner_node import MARKERS_TOPIC, make_planner_node, qos_commands, qos_points
+from marsupial_deploy_ros.nodes.common import latched_qos, qos_commands, qos_points
+from marsupial_deploy_ros.nodes.deploy_planner import DeployPlanner
 from marsupial_deploy_ros.recording import DecisionPointRecord, fill_point
 
 
@@ -18,7 +19,7 @@ def test_bad_points_reported_on_diagnostics(ros_context):
     from rclpy.node import Node
     from visualization_msgs.msg import MarkerArray
 
-    planner = make_planner_node(
+    planner = DeployPlanner(
         {
             "carrier_ids": ["a", "b"],
             "passengers": [1],
@@ -34,7 +35,7 @@ def test_bad_points_reported_on_diagnostics(ros_context):
     markers: list = []
     commands: list = []
     probe.create_subscription(DiagnosticArray, "/diagnostics", diagnostics.append, 100)
-    probe.create_subscription(MarkerArray, MARKERS_TOPIC, markers.append, 10)
+    probe.create_subscription(MarkerArray, "/deploy_planner/markers", markers.append, latched_qos())
     for c in ("a", "b"):
         probe.create_subscription(DeployCommand, f"/{c}/deploy_command", commands.append, qos_commands(3))
     pubs = {
@@ -77,6 +78,16 @@ def test_bad_points_reported_on_diagnostics(ros_context):
         ns = {m.ns for arr in markers for m in arr.markers}
         assert "decision_points" in ns
         assert planner.coordinator.stage == 1
+        # diagnostic_updater habit: each period's array repeats every entry, not only the mission's
+        diagnostics.clear()
+        wanted = {"deploy_planner: mission", "deploy_planner: value", "deploy_planner: carrier_id"}
+        assert spin_until(ex, lambda: any(wanted <= {s.name for s in arr.status} for arr in diagnostics), 5)
+        periodic = next(arr for arr in diagnostics if wanted <= {s.name for s in arr.status})
+        value_entry = next(s for s in periodic.status if s.name == "deploy_planner: value")
+        assert (
+            value_entry.level == value_entry.WARN
+            and dict((v.key, v.value) for v in value_entry.values)["count"] == "1"
+        )
     finally:
         ex.shutdown()
         probe.destroy_node()
