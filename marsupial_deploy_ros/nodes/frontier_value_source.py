@@ -31,8 +31,8 @@ from __future__ import annotations
 
 import sys
 from collections import deque
-from collections.abc import Sequence
-from typing import Any
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any, Unpack
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -43,9 +43,17 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import UInt32MultiArray
 
 from marsupial_deploy_ros.mission.errors import MissionError
+from marsupial_deploy_ros.mission.parameters import Kind, ParameterError, ParameterSpec, Value
 from marsupial_deploy_ros.mission.stages import StagePoint, StageRule, StageSettings, StageTracker
-from marsupial_deploy_ros.nodes.common import one_line, reliable_qos
-from marsupial_deploy_ros.nodes.node_support import Param, ParameterError, declare, run_lifecycle
+from marsupial_deploy_ros.nodes.common import (
+    RosArgs,
+    declare,
+    node_init,
+    one_line,
+    params_parser,
+    reliable_qos,
+    run_node,
+)
 from marsupial_deploy_ros.recording import DecisionPointRecord, fill_point
 from marsupial_deploy_ros.subt.bags import cloud_points, quaternion_matrix
 from marsupial_deploy_ros.subt.counter import MAX_MAP_CELLS
@@ -55,38 +63,115 @@ from marsupial_deploy_ros.subt.live_map import GridMap, GridRule, LiveMap
 
 NODE_NAME = "frontier_value_source"
 
-PARAMETERS: tuple[Param, ...] = (
-    Param("carrier_id", "", "carrier id in the points (default: the namespace without '/')"),
-    Param("input", "3d", "3d: lidar/points + odom; 2d: map + odom", choices=("3d", "2d")),
-    Param("passengers", 1, "passengers aboard at the start", low=0, high=1000),
-    Param(
+PARAMETERS: tuple[ParameterSpec, ...] = (
+    ParameterSpec(
+        "carrier_id", "", Kind.STRING, "carrier id in the points (default: the namespace without '/')"
+    ),
+    ParameterSpec(
+        "input", "3d", Kind.STRING, "3d: lidar/points + odom; 2d: map + odom", choices=("3d", "2d")
+    ),
+    ParameterSpec("passengers", 1, Kind.INTEGER, "passengers aboard at the start", minimum=0, maximum=1000),
+    ParameterSpec(
         "stage_rule",
         "distance",
+        Kind.STRING,
         "distance: every spacing m of path (a route, when one arrives, takes over); route: wait for a "
         "route; interval: every interval s of mission time",
         choices=("distance", "route", "interval"),
     ),
-    Param("spacing", 2.5, "metres between decision points (path or route)", low=1e-3),
-    Param("num_stages", 19, "stages without a route (distance and interval rules)", low=1, high=100000),
-    Param("arrival_radius", 1.5, "a route point is reached within this distance (m)", low=1e-3),
-    Param("route_tolerance", 3.0, "progress along the route counts within this distance of it (m)", low=1e-3),
-    Param("stage_deadline", 30.0, "seconds a skipped / unfinished stage is waited for", low=0.0),
-    Param("interval", 100.0, "interval rule: seconds of mission time between stages", low=1e-3),
-    Param("mission_start", 0, "interval rule: mission clock start (ns); 0 = the first scan", low=0),
-    Param("resolution", 0.5, "3D map voxel size (m)", low=1e-3),
-    Param("max_range", 20.0, "LiDAR range (m): the map covers this much around every pose", low=1e-3),
-    Param("sensor_offset", [0.0, 0.0, 0.6], "sensor origin in the base frame (x, y, z m)"),
-    Param("radius", 10.0, "frontier cells within this distance count (m)", low=1e-3),
-    Param("above", 1.0, "3D: count frontiers more than this above the robot (m)", low=0.0),
-    Param("below", 0.1, "3D: ... or more than this below it (m)", low=0.0),
-    Param("max_cells", float(MAX_MAP_CELLS), "3D map cell limit (a scan needing more is refused)", low=1.0),
-    Param("free_threshold", 25, "2D: occupancy <= this is free", low=0, high=100),
-    Param("occupied_threshold", 65, "2D: occupancy >= this is occupied", low=0, high=100),
-    Param("command_wait", 10.0, "seconds a point waits for the previous stage's command", low=0.0),
-    Param("pending_scans", 20, "scan queue depth (also while waiting for their pose)", low=1, high=10000),
-    Param("tick_period", 0.1, "seconds between deadline checks", low=1e-3, read_only=False),
-    Param("diagnostics_period", 1.0, "seconds between /diagnostics status messages", low=1e-3),
-    Param("autostart", True, "configure and activate at start-up"),
+    ParameterSpec(
+        "spacing", 2.5, Kind.DOUBLE, "metres between decision points (path or route)", 0.0, 1e6, True
+    ),
+    ParameterSpec(
+        "num_stages", 19, Kind.INTEGER, "stages without a route (distance and interval rules)", 1, 100000
+    ),
+    ParameterSpec(
+        "arrival_radius",
+        1.5,
+        Kind.DOUBLE,
+        "a route point is reached within this distance (m)",
+        0.0,
+        1e6,
+        True,
+    ),
+    ParameterSpec(
+        "route_tolerance",
+        3.0,
+        Kind.DOUBLE,
+        "progress along the route counts within this distance of it (m)",
+        0.0,
+        1e6,
+        True,
+    ),
+    ParameterSpec(
+        "stage_deadline", 30.0, Kind.DOUBLE, "seconds a skipped / unfinished stage is waited for", 0.0, 1e6
+    ),
+    ParameterSpec(
+        "interval",
+        100.0,
+        Kind.DOUBLE,
+        "interval rule: seconds of mission time between stages",
+        0.0,
+        1e9,
+        True,
+    ),
+    ParameterSpec(
+        "mission_start",
+        0,
+        Kind.INTEGER,
+        "interval rule: mission clock start (ns); 0 = the first scan",
+        0,
+        2**62,
+    ),
+    ParameterSpec("resolution", 0.5, Kind.DOUBLE, "3D map voxel size (m)", 0.0, 100.0, True),
+    ParameterSpec(
+        "max_range",
+        20.0,
+        Kind.DOUBLE,
+        "LiDAR range (m): the map covers this much around every pose",
+        0.0,
+        1e4,
+        True,
+    ),
+    ParameterSpec("sensor_x", 0.0, Kind.DOUBLE, "sensor origin in the base frame: x (m)", -100.0, 100.0),
+    ParameterSpec("sensor_y", 0.0, Kind.DOUBLE, "sensor origin in the base frame: y (m)", -100.0, 100.0),
+    ParameterSpec("sensor_z", 0.6, Kind.DOUBLE, "sensor origin in the base frame: z (m)", -100.0, 100.0),
+    ParameterSpec(
+        "radius", 10.0, Kind.DOUBLE, "frontier cells within this distance count (m)", 0.0, 1e4, True
+    ),
+    ParameterSpec(
+        "above", 1.0, Kind.DOUBLE, "3D: count frontiers more than this above the robot (m)", 0.0, 1e4
+    ),
+    ParameterSpec("below", 0.1, Kind.DOUBLE, "3D: ... or more than this below it (m)", 0.0, 1e4),
+    ParameterSpec(
+        "max_cells",
+        float(MAX_MAP_CELLS),
+        Kind.DOUBLE,
+        "3D map cell limit (a scan needing more is refused)",
+        1.0,
+        1e12,
+    ),
+    ParameterSpec("free_threshold", 25, Kind.INTEGER, "2D: occupancy <= this is free", 0, 100),
+    ParameterSpec("occupied_threshold", 65, Kind.INTEGER, "2D: occupancy >= this is occupied", 0, 100),
+    ParameterSpec(
+        "command_wait", 10.0, Kind.DOUBLE, "seconds a point waits for the previous stage's command", 0.0, 1e6
+    ),
+    ParameterSpec(
+        "pending_scans", 20, Kind.INTEGER, "scan queue depth (also while waiting for their pose)", 1, 10000
+    ),
+    ParameterSpec("tick_period", 0.1, Kind.DOUBLE, "seconds between deadline checks", 0.0, 60.0, True),
+    ParameterSpec(
+        "diagnostics_period",
+        1.0,
+        Kind.DOUBLE,
+        "seconds between /diagnostics status messages",
+        0.0,
+        3600.0,
+        True,
+    ),
+    ParameterSpec(
+        "autostart", True, Kind.BOOL, "configure and activate at start-up (else wait for lifecycle)"
+    ),
 )
 
 
@@ -107,16 +192,31 @@ def stage_settings(v: dict[str, Any]) -> StageSettings:
 class FrontierValueSource(LifecycleNode):
     """frontier_value_source (see the module docstring)."""
 
-    def __init__(self, **node_kwargs: Any) -> None:
-        super().__init__(NODE_NAME, **node_kwargs)
-        self.values = declare(self, PARAMETERS)
+    def __init__(
+        self,
+        overrides: Mapping[str, Value] | None = None,
+        *,
+        strict: Iterable[str] | None = None,
+        **ros: Unpack[RosArgs],
+    ) -> None:
+        super().__init__(NODE_NAME, **node_init(overrides, ros))
+        self.values: dict[str, Any] = declare(
+            self, PARAMETERS, set(overrides or {}) if strict is None else strict
+        )
         ns = self.get_namespace().strip("/")
-        self.carrier_id = self.values["carrier_id"] or ns.replace("/", "_")
+        self.carrier_id = str(self.values["carrier_id"]) or ns.replace("/", "_")
         if not self.carrier_id:
             raise ParameterError("parameter 'carrier_id': empty and the node has no namespace")
         self.published: list[DecisionPointRecord] = []
         self._active = False
         self._configured = False
+        self.error: Exception | None = None
+        if self.values["autostart"]:
+            if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+                error = self.error
+                self.destroy_node()
+                raise error or ParameterError("configure failed")
+            self.trigger_activate()
 
     # ------------------------------------------------------------------ lifecycle
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -124,12 +224,13 @@ class FrontierValueSource(LifecycleNode):
         try:
             self.tracker = StageTracker(stage_settings(v))
             rule = FrontierRule(radius=v["radius"], above=v["above"], below=v["below"])
-            self.live = LiveMap(
-                v["resolution"], rule, tuple(v["sensor_offset"]), v["max_range"], v["max_cells"]
-            )
+            offset = (v["sensor_x"], v["sensor_y"], v["sensor_z"])
+            self.live = LiveMap(v["resolution"], rule, offset, v["max_range"], v["max_cells"])
             self.grid = GridMap(GridRule(v["free_threshold"], v["occupied_threshold"], v["radius"]))
         except (MissionError, SubtError) as exc:
-            self.get_logger().error(str(exc))
+            self.error = exc
+            if not self.values["autostart"]:  # autostart raises it: the console script prints one line
+                self.get_logger().error(f"configure failed: {exc}")
             return TransitionCallbackReturn.FAILURE
         self.three_d = v["input"] == "3d"
         self._poses: deque[tuple[int, np.ndarray, np.ndarray]] = deque(maxlen=400)
@@ -383,9 +484,24 @@ def _stamp_ns(msg: Any) -> int:
     return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
 
 
+def _spin(node: LifecycleNode) -> int:
+    import rclpy
+
+    rclpy.spin(node)
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Console script frontier_value_source (parameters via --ros-args; exit 2 on a bad one)."""
-    return run_lifecycle(NODE_NAME, argv, FrontierValueSource)
+    """Console script frontier_value_source: exit 0 on shutdown, 2 on a bad parameter."""
+    return run_node(
+        NODE_NAME,
+        argv,
+        params_parser(NODE_NAME, "A carrier's decision points from its LiDAR or map (docs/on_robot.md)."),
+        PARAMETERS,
+        lambda values, strict: FrontierValueSource(values, strict=strict),
+        (MissionError, SubtError),
+        _spin,
+    )
 
 
 if __name__ == "__main__":

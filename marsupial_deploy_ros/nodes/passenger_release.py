@@ -25,8 +25,8 @@ configured, both must succeed. A LifecycleNode (`autostart` configures and activ
 from __future__ import annotations
 
 import sys
-from collections.abc import Sequence
-from typing import Any
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any, Unpack
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from marsupial_deploy_msgs.msg import DeployCommand
@@ -35,32 +35,67 @@ from std_msgs.msg import Empty, MultiArrayDimension, UInt32MultiArray
 from std_srvs.srv import SetBool, Trigger
 
 from marsupial_deploy_ros.mission.errors import MissionError
+from marsupial_deploy_ros.mission.parameters import Kind, ParameterError, ParameterSpec, Value
 from marsupial_deploy_ros.mission.release import OnNoAnswer, Release, ReleaseBook, ReleaseSettings
-from marsupial_deploy_ros.nodes.common import one_line, reliable_qos
-from marsupial_deploy_ros.nodes.node_support import Param, ParameterError, declare, run_lifecycle
+from marsupial_deploy_ros.nodes.common import (
+    RosArgs,
+    declare,
+    node_init,
+    one_line,
+    params_parser,
+    reliable_qos,
+    run_node,
+)
 
 NODE_NAME = "passenger_release"
 
-PARAMETERS: tuple[Param, ...] = (
-    Param("carrier_id", "", "carrier whose commands are followed (default: the namespace without '/')"),
-    Param("passengers", [""], "passenger names in release order (non-empty, distinct)"),
-    Param("release_topic", "<passenger>/detach", "std_msgs/Empty topic pattern ('' = no topic)"),
-    Param("release_service", "", "std_srvs/Trigger service pattern, e.g. '<passenger>/release' ('' = none)"),
-    Param("require_confirmation", False, "wait for the operator on ~/confirm before each release"),
-    Param("confirm_deadline", 30.0, "seconds to wait for the operator", low=1e-3),
-    Param("on_no_answer", "deploy", "without an answer in time", choices=("deploy", "skip")),
-    Param("retry_period", 1.0, "seconds between attempts", low=1e-3),
-    Param("release_deadline", 10.0, "seconds from the start of a release to giving up", low=1e-3),
-    Param("tick_period", 0.05, "seconds between deadline checks", low=1e-3),
-    Param("diagnostics_period", 1.0, "seconds between /diagnostics status messages", low=1e-3),
-    Param("autostart", True, "configure and activate at start-up"),
+PARAMETERS: tuple[ParameterSpec, ...] = (
+    ParameterSpec(
+        "carrier_id", "", Kind.STRING, "carrier whose commands are followed (default: the namespace)"
+    ),
+    ParameterSpec(
+        "passengers", [], Kind.STRING_ARRAY, "passenger names in release order (non-empty, distinct)"
+    ),
+    ParameterSpec(
+        "release_topic", "<passenger>/detach", Kind.STRING, "std_msgs/Empty topic pattern ('' = none)"
+    ),
+    ParameterSpec(
+        "release_service",
+        "",
+        Kind.STRING,
+        "std_srvs/Trigger service pattern, e.g. <passenger>/release ('' = none)",
+    ),
+    ParameterSpec(
+        "require_confirmation", False, Kind.BOOL, "wait for the operator on ~/confirm before each release"
+    ),
+    ParameterSpec("confirm_deadline", 30.0, Kind.DOUBLE, "seconds to wait for the operator", 0.0, 1e6, True),
+    ParameterSpec(
+        "on_no_answer", "deploy", Kind.STRING, "without an answer in time", choices=("deploy", "skip")
+    ),
+    ParameterSpec("retry_period", 1.0, Kind.DOUBLE, "seconds between attempts", 0.0, 3600.0, True),
+    ParameterSpec(
+        "release_deadline", 10.0, Kind.DOUBLE, "seconds from a release's start to giving up", 0.0, 1e6, True
+    ),
+    ParameterSpec("tick_period", 0.05, Kind.DOUBLE, "seconds between deadline checks", 0.0, 60.0, True),
+    ParameterSpec(
+        "diagnostics_period",
+        1.0,
+        Kind.DOUBLE,
+        "seconds between /diagnostics status messages",
+        0.0,
+        3600.0,
+        True,
+    ),
+    ParameterSpec(
+        "autostart", True, Kind.BOOL, "configure and activate at start-up (else wait for lifecycle)"
+    ),
 )
 
 
 def release_settings(v: dict[str, Any]) -> ReleaseSettings:
     """The release parameters (MissionError names a bad one)."""
     names = tuple(v["passengers"])
-    if names == ("",):
+    if not names:
         raise MissionError("passengers: give the passenger names (e.g. -p passengers:=[d1, d2])")
     if not v["release_topic"] and not v["release_service"]:
         raise MissionError("release_topic/release_service: at least one must be set")
@@ -80,16 +115,27 @@ def release_settings(v: dict[str, Any]) -> ReleaseSettings:
 class PassengerRelease(LifecycleNode):
     """passenger_release (see the module docstring)."""
 
-    def __init__(self, **node_kwargs: Any) -> None:
-        super().__init__(NODE_NAME, **node_kwargs)
-        self.values = declare(self, PARAMETERS)
+    def __init__(
+        self,
+        overrides: Mapping[str, Value] | None = None,
+        *,
+        strict: Iterable[str] | None = None,
+        **ros: Unpack[RosArgs],
+    ) -> None:
+        super().__init__(NODE_NAME, **node_init(overrides, ros))
+        self.values: dict[str, Any] = declare(
+            self, PARAMETERS, set(overrides or {}) if strict is None else strict
+        )
         ns = self.get_namespace().strip("/")
-        self.carrier_id = self.values["carrier_id"] or ns.replace("/", "_")
+        self.carrier_id = str(self.values["carrier_id"]) or ns.replace("/", "_")
         if not self.carrier_id:
             raise ParameterError("parameter 'carrier_id': empty and the node has no namespace")
         self.settings = release_settings(self.values)  # a bad configuration fails at start-up
         self._active = False
         self._configured = False
+        if self.values["autostart"]:
+            self.trigger_configure()
+            self.trigger_activate()
 
     # ------------------------------------------------------------------ lifecycle
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -261,9 +307,24 @@ class PassengerRelease(LifecycleNode):
         self._diag.publish(array)
 
 
+def _spin(node: LifecycleNode) -> int:
+    import rclpy
+
+    rclpy.spin(node)
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Console script passenger_release (parameters via --ros-args; exit 2 on a bad one)."""
-    return run_lifecycle(NODE_NAME, argv, PassengerRelease)
+    """Console script passenger_release: exit 0 on shutdown, 2 on a bad parameter."""
+    return run_node(
+        NODE_NAME,
+        argv,
+        params_parser(NODE_NAME, "Deploy commands -> passengers released (docs/on_robot.md)."),
+        PARAMETERS,
+        lambda values, strict: PassengerRelease(values, strict=strict),
+        (MissionError,),
+        _spin,
+    )
 
 
 if __name__ == "__main__":

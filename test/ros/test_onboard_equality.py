@@ -11,7 +11,7 @@ from marsupial_deploy_ros.recording import read_decision_points
 
 COMMON = {
     "max_range": 8.0,
-    "sensor_offset": [0.0, 0.0, 0.6],
+    "sensor_z": 0.6,
     "resolution": 0.5,
     "command_wait": 0.0,
     "pending_scans": 500,

@@ -32,7 +32,7 @@ PATHS = {
 }
 SOURCE = {
     "max_range": 8.0,
-    "sensor_offset": [0.0, 0.0, 0.6],
+    "sensor_z": 0.6,
     "spacing": 2.0,
     "num_stages": STAGES,
     "passengers": 2,
@@ -78,11 +78,11 @@ def run_loop(ros_context, ros_env, tmp_path, release_params, listen_to, journal=
         start(release_command(c, release_params[c]), ros_env, tmp_path / f"release_{c}.log") for c in CARRIERS
     ]
     planner = procs[0]
-    # planner + listener read the points; source + release + listener the commands
-    assert listener.wait_for_graph(CARRIERS, 2, 3, 60.0), logs(tmp_path)
-    listener.spin_until(lambda: False, 1.0)  # discovery settles on the nodes' side too
-    player = start(player_command(bag, "--gap", str(gap)), ros_env, tmp_path / "player.log")
     try:
+        # planner + listener read the points; source + release + listener the commands
+        assert listener.wait_for_graph(CARRIERS, 2, 3, 60.0), logs(tmp_path)
+        listener.spin_until(lambda: False, 1.0)  # discovery settles on the nodes' side too
+        procs.append(start(player_command(bag, "--gap", str(gap)), ros_env, tmp_path / "player.log"))
 
         def finished() -> bool:
             if on_spin is not None:
@@ -93,8 +93,8 @@ def run_loop(ros_context, ros_env, tmp_path, release_params, listen_to, journal=
         assert planner.returncode == 0, logs(tmp_path)
         listener.spin_until(lambda: False, 2.0)  # releases in flight finish, detaches arrive
     finally:
-        stop([player, *procs])
-    listener.close()
+        stop(procs)
+        listener.close()
     return listener
 
 

@@ -1,0 +1,59 @@
+"""The on-robot nodes' parameters: typed descriptors from the schema, one-line errors, lifecycle."""
+
+from __future__ import annotations
+
+import subprocess
+
+import pytest
+
+from marsupial_deploy_ros.demo import node_command
+
+
+@pytest.mark.parametrize(
+    ("script", "args", "needle"),
+    [
+        ("frontier_value_source", ["-p", "spacing:=-1.0"], "parameter 'spacing'"),
+        ("frontier_value_source", ["-p", "stage_rule:=sometimes"], "parameter 'stage_rule'"),
+        ("frontier_value_source", ["-p", "free_threshold:=70"], "free_threshold"),
+        ("passenger_release", [], "passengers"),
+        ("passenger_release", ["-p", "passengers:=[a, a]"], "distinct"),
+        ("passenger_release", ["-p", "passengers:=[a]", "-p", "release_topic:=detach"], "<passenger>"),
+        ("passenger_release", ["-p", "passengers:=[a]", "-p", "on_no_answer:=maybe"], "on_no_answer"),
+    ],
+)
+def test_bad_parameter_is_one_line_and_exit_2(ros_env, script, args, needle):
+    cmd = [*node_command(script), "--ros-args", "-r", "__ns:=/r1", *args]
+    res = subprocess.run(cmd, env=ros_env, capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2, res.stderr
+    lines = [line for line in res.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and needle in lines[0] and "Traceback" not in res.stderr, res.stderr
+
+
+def test_descriptors_and_lifecycle(ros_context):
+    from rclpy.executors import SingleThreadedExecutor
+
+    from marsupial_deploy_ros.nodes.frontier_value_source import FrontierValueSource
+    from marsupial_deploy_ros.nodes.passenger_release import PassengerRelease
+
+    source = FrontierValueSource({"autostart": False}, context=ros_context, namespace="/r7")
+    release = PassengerRelease({"passengers": ["d1"]}, context=ros_context, namespace="/r7")
+    try:
+        d = source.describe_parameter("spacing")
+        assert d.read_only and d.floating_point_range[0].to_value == 1e6
+        assert d.additional_constraints == "0 < x <= 1e+06"
+        assert source.carrier_id == "r7" and release.carrier_id == "r7"
+        assert not source._configured  # autostart false: waits for the lifecycle
+        source.trigger_configure()
+        source.trigger_activate()
+        assert source._configured and source._active
+        names = {n for n, _ in source.get_publisher_names_and_types_by_node("frontier_value_source", "/r7")}
+        assert "/r7/decision_point" in names
+        names = {n for n, _ in release.get_publisher_names_and_types_by_node("passenger_release", "/r7")}
+        assert {"/r7/d1/detach", "/r7/passengers_aboard"} <= names
+        executor = SingleThreadedExecutor(context=ros_context)
+        executor.add_node(source)
+        executor.spin_once(timeout_sec=0.1)
+        executor.shutdown()
+    finally:
+        source.destroy_node()
+        release.destroy_node()
