@@ -1,14 +1,15 @@
-"""Regenerate alpha_slice_grid.npz: a nav_msgs/OccupancyGrid-style map from a slice of the SubT Alpha scan.
+"""Regenerate alpha_slice_grid.npz: an OccupancyGrid-style map from a slice of the SubT Alpha scan.
 
     python test/data/make_alpha_grid.py SCAN.pcd.zip [OUT.npz]
 
-SCAN is DARPA's Alpha course lower-floor survey scan (Urban_Circuit_LowRes_Scan_alpha_LowerFloor.pcd.zip,
-subtchallenge/systems_urban_ground_truth). The slice is the scan between z -6.8 and -5.8 (about
-1.5 to 2.5 m above the lower floor near the entrance): a 0.5 m cell holding a point is a wall. A
-carrier driving the first 16 m of the shipped subt_alpha_r1 recording's path (its decision-point
-positions, WAYPOINTS) "maps" it as a 2D SLAM would: 720 rays every 0.5 m of path, 15 m range, cells crossed before a wall known free (0), walls occupied (100),
-everything else unknown (-1). Saved: data (int8, rows along y as OccupancyGrid.data),
-resolution, origin (x, y) and the path, for test/ros/test_onboard_grid.py.
+SCAN is DARPA's Alpha course lower-floor survey scan
+(Urban_Circuit_LowRes_Scan_alpha_LowerFloor.pcd.zip, subtchallenge/systems_urban_ground_truth).
+The slice is the scan between z -6.8 and -5.8 (about 1.5 to 2.5 m above the lower floor near the
+entrance): a 0.5 m cell holding a point is a wall. A carrier driving the first 16 m of the
+shipped subt_alpha_r1 recording's path (its decision-point positions, WAYPOINTS) "maps" it as a
+2D SLAM would: 720 rays every 0.5 m of path, 15 m range, cells crossed before a wall known free
+(0), walls occupied (100), everything else unknown (-1). Saved: data (int8, rows along y as in
+OccupancyGrid.data), resolution, origin (x, y) and the path, for test/ros/test_onboard_grid.py.
 """
 
 from __future__ import annotations
