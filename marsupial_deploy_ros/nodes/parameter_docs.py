@@ -21,12 +21,20 @@ _BLOCK = re.compile(r"(<!-- parameters: (?P<node>\w+) -->\n)(?P<body>.*?)(<!-- /
 
 def node_parameters() -> dict[str, tuple[ParameterSpec, ...]]:
     """{node name: its parameter schema}."""
-    from marsupial_deploy_ros.nodes import carrier_simulator, decision_point_replay, deploy_planner
+    from marsupial_deploy_ros.nodes import (
+        carrier_simulator,
+        decision_point_replay,
+        deploy_planner,
+        frontier_value_source,
+        passenger_release,
+    )
 
     return {
         deploy_planner.NODE_NAME: deploy_planner.PARAMETERS,
         decision_point_replay.NODE_NAME: decision_point_replay.PARAMETERS,
         carrier_simulator.NODE_NAME: carrier_simulator.PARAMETERS,
+        frontier_value_source.NODE_NAME: frontier_value_source.PARAMETERS,
+        passenger_release.NODE_NAME: passenger_release.PARAMETERS,
     }
 
 

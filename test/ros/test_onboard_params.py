@@ -57,3 +57,13 @@ def test_descriptors_and_lifecycle(ros_context):
     finally:
         source.destroy_node()
         release.destroy_node()
+
+
+def test_on_robot_doc_tables_are_current():
+    """docs/on_robot.md holds the tables the schema writes (parameter_docs regenerates them)."""
+    from marsupial_deploy_ros.nodes.parameter_docs import DOC, render
+
+    doc = DOC.with_name("on_robot.md")
+    text = doc.read_text(encoding="utf-8")
+    assert "<!-- parameters: frontier_value_source -->" in text
+    assert render(text) == text, f"run python -m marsupial_deploy_ros.nodes.parameter_docs {doc}"
