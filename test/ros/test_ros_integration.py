@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from ros_helpers import deployments_of, evaluate_deployments, make_mission, spin_until
 
+from marsupial_deploy_ros.io.bags import read_deploy_commands
 from marsupial_deploy_ros.nodes.decision_point_replay import DecisionPointReplay
 from marsupial_deploy_ros.nodes.deploy_planner import DeployPlanner
-from marsupial_deploy_ros.recording import read_deploy_commands
 
 
 def run_in_process(ctx, mission, tmp_path, planner_params, replay_params=None, multi=False):
