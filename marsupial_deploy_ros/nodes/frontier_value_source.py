@@ -42,6 +42,7 @@ from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackRet
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import UInt32MultiArray
 
+from marsupial_deploy_ros.io.messages import DecisionPointRecord, fill_point
 from marsupial_deploy_ros.mission.errors import MissionError
 from marsupial_deploy_ros.mission.parameters import Kind, ParameterError, ParameterSpec, Value
 from marsupial_deploy_ros.mission.stages import StagePoint, StageRule, StageSettings, StageTracker
@@ -54,7 +55,6 @@ from marsupial_deploy_ros.nodes.common import (
     reliable_qos,
     run_node,
 )
-from marsupial_deploy_ros.recording import DecisionPointRecord, fill_point
 from marsupial_deploy_ros.subt.bags import cloud_points, quaternion_matrix
 from marsupial_deploy_ros.subt.counter import MAX_MAP_CELLS
 from marsupial_deploy_ros.subt.errors import SubtError

@@ -19,7 +19,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.highlevel import AnyReader
 from rosgraph_msgs.msg import Clock
 
-from marsupial_deploy_ros.recording import typestore
+from marsupial_deploy_ros.io.messages import typestore
 
 TYPES = {
     "sensor_msgs/msg/PointCloud2": "sensor_msgs.msg.PointCloud2",

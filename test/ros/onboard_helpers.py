@@ -108,8 +108,8 @@ class Listener:
         from rclpy.node import Node
         from std_msgs.msg import Empty
 
+        from marsupial_deploy_ros.io.messages import command_from_msg, point_from_msg
         from marsupial_deploy_ros.nodes.common import reliable_qos
-        from marsupial_deploy_ros.recording import command_from_msg, point_from_msg
 
         self.node = Node("onboard_listener", context=context)
         self.executor = SingleThreadedExecutor(context=context)

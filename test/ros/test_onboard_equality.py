@@ -4,10 +4,11 @@ offline on it: same stages, validity, positions and values (one carrier by dista
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from onboard_helpers import Listener, logs, player_command, raw_recording, source_command, start, stop
 
 from marsupial_deploy_ros.cli import main as cli_main
-from marsupial_deploy_ros.recording import read_decision_points
+from marsupial_deploy_ros.io.bags import read_decision_points
 
 COMMON = {
     "max_range": 8.0,
@@ -16,6 +17,8 @@ COMMON = {
     "command_wait": 0.0,
     "pending_scans": 500,
 }
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 
 def offline(bag, out, carriers, *extra):

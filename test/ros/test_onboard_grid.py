@@ -10,6 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 from onboard_helpers import Listener, logs, source_command, start, stop
 
 from marsupial_deploy_ros.mission.stages import route_points
@@ -18,6 +19,8 @@ from marsupial_deploy_ros.subt.live_map import GridMap, GridRule
 GRID = Path(__file__).resolve().parents[1] / "data" / "alpha_slice_grid.npz"
 SPACING = 3.0
 RADIUS = 6.0
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 
 def grid_message(data: np.ndarray, resolution: float, origin: np.ndarray):

@@ -6,6 +6,7 @@ from __future__ import annotations
 import ast
 
 import numpy as np
+import pytest
 from onboard_helpers import (
     Listener,
     logs,
@@ -38,6 +39,8 @@ SOURCE = {
     "passengers": 2,
     "pending_scans": 500,
 }
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 
 def planner_params(tmp_path, **extra):

@@ -8,6 +8,8 @@ import pytest
 
 from marsupial_deploy_ros.demo import node_command
 
+pytestmark = pytest.mark.ros
+
 
 @pytest.mark.parametrize(
     ("script", "args", "needle"),
