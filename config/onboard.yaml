@@ -1,0 +1,24 @@
+# One carrier's on-robot nodes (launch/carrier_onboard.launch.py runs them in the carrier's
+# namespace; every parameter and its range: docs/on_robot.md). Change the passenger names,
+# the sensor offset and num_stages (= the planner's) for your carriers.
+frontier_value_source:
+  ros__parameters:
+    input: 3d                 # 3d: lidar/points + odom; 2d: map + odom
+    passengers: 2
+    stage_rule: distance      # a route on `route` takes over when one arrives
+    spacing: 2.5
+    num_stages: 19
+    max_range: 20.0
+    sensor_x: 0.0
+    sensor_y: 0.0
+    sensor_z: 0.6
+    resolution: 0.5
+passenger_release:
+  ros__parameters:
+    passengers: [drone_1, drone_2]
+    release_topic: <passenger>/detach
+    release_service: ""
+    require_confirmation: false
+    on_no_answer: deploy
+    retry_period: 1.0
+    release_deadline: 10.0
