@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from marsupial_deploy_ros.planning.exact import exact_value, solver_for
 from pin_helpers import BayesOptimum
 
 from marsupial_deploy_ros.planning.conflicts import Conflicts
