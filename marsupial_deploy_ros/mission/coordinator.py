@@ -44,7 +44,11 @@ valid with NaN / inf / negative value            the carrier counts invalid at t
 valid at a stage the scenario schedule marks     the carrier counts invalid at that stage
 invalid
 non-finite position                              position ignored (no conflicts from it)
-passengers_remaining != planner's count          field ignored; the planner's (journal) count rules
+passengers_remaining > planner's count           taken as the truth (a release failed or was
+                                                 skipped): the carrier's latest deployments are
+                                                 undone, journalled, and planned with (capped at
+                                                 its payload)
+passengers_remaining < planner's count           field ignored; the planner's (journal) count rules
                                                  (a repeat of the same disagreement is only counted)
 carrier with no passengers left                  point recorded; command is "continue" (reported once)
 ==============================================  =================================================
@@ -186,6 +190,7 @@ class Coordinator:
             "resent": 0,
             "commands": 0,
             "timeouts": 0,
+            "returned": 0,
         }
         self.rejected: dict[str, int] = {}
         self._said: dict[tuple[int, str], Any] = {}  # once-per-carrier reports already made
@@ -317,7 +322,7 @@ class Coordinator:
     def thresholds(self, carrier_id: str) -> CarrierThresholds:
         """SSAP thresholds of `carrier_id` at the current stage (its prior there, its valid stages
         remaining in the schedule, its passengers left); MissionError for an unknown carrier."""
-        from marsupial_deploy_ros.planning.ssap import compute_thresholds
+        from marsupial_deploy_ros.planning.stage_view import stages_left
 
         c = self._index.get(carrier_id)
         if c is None:
@@ -325,17 +330,13 @@ class Coordinator:
                 f"carrier_id: unknown carrier {carrier_id!r} (known: {', '.join(self.carriers)})"
             )
         j = min(self.stage, self.num_stages - 1)
-        n = int(self._schedule[c, self.stage :].sum()) if not self.finished else 0
+        n = int(stages_left(self._schedule)[c, self.stage])
         r = int(self.remaining[c])
         prior = self._problem.priors[c][j]
-        th = compute_thresholds(prior, n, min(r, n))
-        table = np.array([[float(th.table[k, q]) for q in range(1, min(r, n) + 1)] for k in range(n, 0, -1)])
-        if r == 0 or n == 0:
-            current = math.inf
-        elif r >= n:
-            current = -math.inf
-        else:
-            current = float(th.table[n, r])
+        thresholds, values = self._problem.tables.arrays(self._schedule, self.stage)
+        th = self._problem.tables.carrier(c, self._schedule, self.stage)
+        table = np.array(th.table[n:0:-1, 1 : min(r, n) + 1], dtype=float)
+        current = float(thresholds[c, n, r])  # +inf without a stage or passenger left, -inf when forced
         return CarrierThresholds(
             carrier_id,
             self.stage,
@@ -344,7 +345,7 @@ class Coordinator:
             prior.to_spec(),
             current,
             table.reshape(n, min(r, n)),
-            float(th.expected_value),
+            float(values[c, n, r]),
         )
 
     def close(self) -> None:
@@ -430,6 +431,7 @@ class Coordinator:
         """Decide stage j from the pending points; journal it; return its commands."""
         C = len(self.carriers)
         pend = self._pending.get(j, {})  # dropped only once journalled: a failed write retries
+        returned = self._take_reported_counts(j, pend)
         remaining = self.remaining
         for c in range(C):
             e = pend.get(c)
@@ -444,7 +446,7 @@ class Coordinator:
                 self._valid[c, j] = False
                 continue
             cid = self.carriers[c]
-            if e.passengers_remaining is not None and e.passengers_remaining != int(remaining[c]):
+            if e.passengers_remaining is not None and e.passengers_remaining < int(remaining[c]):
                 pair = (e.passengers_remaining, int(remaining[c]))
                 if self._said.get((c, "mismatch")) == pair:  # the same disagreement again: count only
                     self.rejected["passengers_remaining"] = self.rejected.get("passengers_remaining", 0) + 1
@@ -470,7 +472,7 @@ class Coordinator:
                 self._positions[c, j] = e.position
         if self.config.positions_matter:
             self._problem = self._rebuild_problem()
-        action = self._plan(j, remaining)
+        action = self._plan(j)
         info = getattr(self._planner, "last_info", None)
         commands = [
             CommandOut(
@@ -490,6 +492,7 @@ class Coordinator:
                 [cmd.as_dict() for cmd in commands],
                 [bool(v) for v in self._valid[:, j]],
                 [None if np.isnan(p).any() else tuple(float(x) for x in p) for p in self._positions[:, j]],
+                returned=returned,
             )
         self._apply(j, commands)
         self._pending.pop(j, None)
@@ -505,6 +508,43 @@ class Coordinator:
                 )
         return commands
 
+    def _take_reported_counts(self, j: int, pend: dict[int, _Entry]) -> list[list[int]]:
+        """A carrier reporting more passengers aboard than the planner counts is right: undo deployments.
+
+        Its latest commanded deployments (before stage j) are taken back, as many as the report
+        exceeds the planner's count, never beyond the carrier's payload. Returns, per carrier, the
+        stages taken back (journalled with stage j).
+        """
+        out: list[list[int]] = [[] for _ in self.carriers]
+        remaining = self.remaining
+        for c, e in pend.items():
+            said = e.passengers_remaining
+            if said is None or said <= int(remaining[c]):
+                continue
+            cid = self.carriers[c]
+            payload = int(self._passengers[c])
+            if said > payload:
+                self._reject(
+                    cid, "passengers_remaining", f"carrier says {said}, more than its {payload} passengers"
+                )
+            done = [int(k) for k in np.flatnonzero(self._deployed[c, :j])]
+            back = done[len(done) - min(said, payload) + int(remaining[c]) :] if done else []
+            if not back:
+                continue
+            self._deployed[c, back] = False
+            out[c] = back
+            self.counters["returned"] += len(back)
+            self._report(
+                "warning",
+                cid,
+                "passengers_remaining",
+                f"carrier says {min(said, payload)} aboard at stage {j}, planner counted "
+                f"{int(remaining[c])}: "
+                f"the deployment at stage(s) {', '.join(map(str, back))} did not happen; planning with "
+                f"{int(self.remaining[c])} aboard",
+            )
+        return out
+
     def _apply(self, j: int, commands: list[CommandOut]) -> None:
         for c, cmd in enumerate(commands):
             self._deployed[c, j] = cmd.deploy
@@ -512,28 +552,15 @@ class Coordinator:
         self.counters["commands"] += len(commands)
         self.stage = j + 1
 
-    def _state(self, j: int, remaining: np.ndarray) -> Any:
-        from marsupial_deploy_ros.planning.problem import StageState
-
-        observed = self._observed.copy()
-        observed[:, j + 1 :] = np.nan
-        # As evaluation.stage_state: the schedule, with column j = the actual validity now.
-        valid = self._schedule.copy()
-        valid[:, j] = self._valid[:, j]
-        return StageState(
-            stage=j,
-            observed=observed,
-            valid=valid,
-            deployed=self._deployed.copy(),
-            remaining=remaining.astype(np.int64).copy(),
-        )
-
-    def _plan(self, j: int, remaining: np.ndarray) -> np.ndarray:
-        """decide_stage, then a final guard: deploy only at valid stages with passengers left."""
-        from marsupial_deploy_ros.planning.evaluation import decide_stage
+    def _plan(self, j: int) -> np.ndarray:
+        """decide_stage, then a final guard: deploy only where the stage view allows it."""
+        from marsupial_deploy_ros.planning.evaluation import decide_stage, stage_state
+        from marsupial_deploy_ros.planning.stage_view import StageView
 
         C = len(self.carriers)
-        state = self._state(j, remaining)
+        # As evaluate sees stage j: the schedule with column j = the actual validity now.
+        state = stage_state(self._problem, self._observed, self._deployed, j)
+        view = StageView.of(self._problem, state)
         start = time.perf_counter()
         try:
             action = np.asarray(decide_stage(self._problem, self._planner, state), dtype=bool).reshape(C)
@@ -545,18 +572,13 @@ class Coordinator:
                 f"{self._algorithm} failed at stage {j} ({type(exc).__name__}: {exc}); "
                 "only forced deployments",
             )
-            action = self._forced(j, remaining)
+            action = view.forced.copy()
         self.decide_seconds.append(time.perf_counter() - start)
-        allowed = self._valid[:, j] & (remaining > 0)
-        if np.any(action & ~allowed):  # decide_stage enforces this already; never trust, always check
+        if np.any(action & ~view.allowed):  # decide_stage enforces this already; never trust, always check
             self._report(
                 "error", "", "algorithm", f"planner deployed where not allowed at stage {j}; dropped"
             )
-        return action & allowed
-
-    def _forced(self, j: int, remaining: np.ndarray) -> np.ndarray:
-        valid_left = self._valid[:, j:].sum(axis=1)
-        return self._valid[:, j] & (remaining > 0) & (remaining >= valid_left)
+        return action & view.allowed
 
     def _rebuild_problem(self) -> Any:
         return self.config.problem(positions=self._positions.copy(), valid=self._valid.copy())
@@ -581,6 +603,8 @@ class Coordinator:
                 if cmd.deploy and not entry.valid[c]:
                     raise MissionError(f"journal: {path} deploys at an invalid stage {entry.stage}")
                 commands.append(cmd)
+                if entry.returned:
+                    self._deployed[c, list(entry.returned[c])] = False
                 self._valid[c, entry.stage] = entry.valid[c]
                 self._observed[c, entry.stage] = cmd.value if entry.valid[c] else np.nan
                 if entry.positions[c] is not None:

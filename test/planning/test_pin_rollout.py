@@ -14,6 +14,7 @@ from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.evaluation import run_trial, sample_trials, stage_state
 from marsupial_deploy_ros.planning.planner import make_planner
+from marsupial_deploy_ros.planning.planners.rollout import BasePolicy
 from marsupial_deploy_ros.planning.priors import normal, pmf
 from marsupial_deploy_ros.planning.problem import Problem
 
@@ -374,4 +375,4 @@ def test_class_defaults_are_the_registry_defaults():
     assert RolloutPlanner().samples == 256 == make_planner("rollout_ssap").samples
     assert LookaheadPlanner().keep == 4 and LookaheadPlanner().prune_samples == 128
     assert LookaheadPlanner().max_cells == 1 << 19 and LookaheadPlanner().inner is None
-    assert RolloutPlanner().max_actions == 64 and RolloutPlanner().base == "thesis"
+    assert RolloutPlanner().max_actions == 64 and RolloutPlanner().base is BasePolicy.THESIS
