@@ -45,20 +45,30 @@ class _Stop(BaseException):
 
 @contextlib.contextmanager
 def _time_limit(seconds: float):
+    """Raise _Stop in the call after ``seconds``, and again every 0.05 s until it returns.
+
+    The repeat matters: a stop that lands in a finaliser (``__del__``, a weakref callback) is
+    swallowed by Python ("Exception ignored in ..."), and a one-shot timer would then let the call
+    run unbounded.
+    """
+    active = True
+
     def handler(signum, frame):
+        if not active:
+            return
         f = frame
         while f is not None:  # never cut an import half-way (it would poison sys.modules): retry soon
             if "importlib._bootstrap" in f.f_code.co_filename:
-                signal.setitimer(signal.ITIMER_REAL, 0.05)
-                return
+                return  # the interval timer fires again in 0.05 s
             f = f.f_back
         raise _Stop
 
     old = signal.signal(signal.SIGALRM, handler)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
+    signal.setitimer(signal.ITIMER_REAL, seconds, 0.05)
     try:
         yield
     finally:
+        active = False
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, old)
 
