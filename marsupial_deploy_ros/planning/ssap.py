@@ -70,11 +70,13 @@ class Thresholds:
 
     def deploy(self, x: ArrayLike, n: ArrayLike, r: ArrayLike) -> bool | np.ndarray:
         """Deploy iff r > 0 and (r >= n or x > table[n, r]); NaN x never deploys unless forced."""
+        from marsupial_deploy_ros.planning.stage_view import deploy_masks, ssap_deploy  # the one SSAP test
+
         x = np.asarray(x, dtype=np.float64)
         n_a = np.asarray(n, dtype=np.int64)
         r_a = np.asarray(r, dtype=np.int64)
-        with np.errstate(invalid="ignore"):
-            out = (r_a > 0) & ((r_a >= n_a) | (x > self.threshold(n_a, r_a)))
+        allowed, forced = deploy_masks(np.True_, r_a, n_a)
+        out = np.asarray(ssap_deploy(x, self.threshold(n_a, r_a), allowed, forced))
         if out.ndim == 0:
             return bool(out)
         return out
