@@ -32,8 +32,9 @@ import numpy as np
 from marsupial_deploy_ros.experiments.sweep import mean_sem
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.evaluation import check_observations, check_seed, sample_trials
-from marsupial_deploy_ros.planning.planners.baselines import ThresholdCache, oracle_solve, set_reward
-from marsupial_deploy_ros.planning.problem import Problem, remaining_valid
+from marsupial_deploy_ros.planning.planners.baselines import oracle_solve, set_reward
+from marsupial_deploy_ros.planning.problem import Problem
+from marsupial_deploy_ros.planning.stage_view import stages_left
 
 NODE_BUDGET = 200_000
 TIME_BUDGET = 10.0
@@ -50,15 +51,15 @@ class SSAPPenalty:
     @classmethod
     def for_problem(cls, problem: Problem) -> SSAPPenalty:
         valid = np.asarray(problem.valid, dtype=bool)
-        cache = ThresholdCache()
+        left = stages_left(valid)
         tables = []
         for c in range(len(problem.carriers)):
             d = int(problem.passengers[c])
             w = np.zeros((problem.stages + 1, d + 1))
             for t in range(problem.stages):
-                n = int(remaining_valid(valid, t)[c])
+                n = int(left[c, t])
                 if n > 0:
-                    th = cache.table(problem, valid, c, t)
+                    th = problem.tables.carrier(c, valid, t)
                     w[t] = th.values[n, : d + 1]
             tables.append(w)
         return cls(problem, tuple(tables))
@@ -68,7 +69,7 @@ class SSAPPenalty:
         w = self.values[c]
         if t >= self.problem.stages or not bool(self.problem.valid[c, t]) or not np.isfinite(x):
             return w[min(t, self.problem.stages)].copy() if t < self.problem.stages else np.zeros(w.shape[1])
-        n = int(remaining_valid(self.problem.valid, t)[c])
+        n = int(stages_left(self.problem.valid)[c, t])
         nxt = w[t + 1]
         out = np.zeros(w.shape[1])
         for r in range(1, w.shape[1]):
