@@ -79,8 +79,9 @@ class ProgressBar:
         if self._bar is None:
             from tqdm import tqdm
 
-            self._bar = tqdm(
-                total=total, desc=self.desc, unit=self.unit, unit_scale=True, file=sys.stderr, leave=False
+            self._bar = tqdm(  # starts at `done`: the rate counts the work seen while the bar shows
+                total=total, initial=done, desc=self.desc, unit=self.unit, unit_scale=True, file=sys.stderr,
+                leave=False,
             )
         self._bar.total = total
         self._bar.n = done
