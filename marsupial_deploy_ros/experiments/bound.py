@@ -51,15 +51,15 @@ class SSAPPenalty:
     @classmethod
     def for_problem(cls, problem: Problem) -> SSAPPenalty:
         valid = np.asarray(problem.valid, dtype=bool)
-        cache = problem.tables  # the problem's one threshold cache
+        left = stages_left(valid)
         tables = []
         for c in range(len(problem.carriers)):
             d = int(problem.passengers[c])
             w = np.zeros((problem.stages + 1, d + 1))
             for t in range(problem.stages):
-                n = int(stages_left(valid)[c, t])
+                n = int(left[c, t])
                 if n > 0:
-                    th = cache.carrier(c, valid, t)
+                    th = problem.tables.carrier(c, valid, t)
                     w[t] = th.values[n, : d + 1]
             tables.append(w)
         return cls(problem, tuple(tables))
