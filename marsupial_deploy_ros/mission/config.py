@@ -139,14 +139,6 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         "seed", 0, Kind.INTEGER, "planner random seed (same as evaluate --seed)", minimum=0, maximum=2**63 - 1
     ),
     ParameterSpec("journal", "", Kind.STRING, "append-only journal file for restart recovery (empty = none)"),
-    ParameterSpec(
-        "trust_reported_passengers",
-        False,
-        Kind.BOOL,
-        "a carrier reporting more passengers aboard than the planner counts had a release fail: undo its "
-        "latest deployments and plan them again (set with passenger_release; a replayed or bag-played "
-        "recording reports the original mission's counts, so it stays off there)",
-    ),
 )
 
 #: The mission parameters that may change while the planner runs (from the next decision on).
@@ -174,7 +166,6 @@ class PlannerConfig:
     stage_timeout: float
     seed: int
     journal: str
-    trust_reported_passengers: bool = False
     prior: Any = field(default=None, compare=False, repr=False)  # planning.priors.Prior (None with scenario)
     scenario: Any = field(default=None, compare=False, repr=False)  # planning.scenario.Scenario or None
     raw: Mapping[str, Any] = field(default_factory=dict, compare=False, repr=False)
@@ -404,7 +395,6 @@ def config_from_parameters(params: Mapping[str, Any]) -> PlannerConfig:
         stage_timeout=v["stage_timeout"],
         seed=v["seed"],
         journal=v["journal"],
-        trust_reported_passengers=v["trust_reported_passengers"],
         prior=prior,
         scenario=scenario,
         raw=dict(v),

@@ -44,11 +44,10 @@ valid with NaN / inf / negative value            the carrier counts invalid at t
 valid at a stage the scenario schedule marks     the carrier counts invalid at that stage
 invalid
 non-finite position                              position ignored (no conflicts from it)
-passengers_remaining > planner's count           with trust_reported_passengers: taken as the truth
-                                                 (a release failed or was skipped): the carrier's
-                                                 latest deployments are undone, journalled, and
-                                                 planned with (capped at its payload); without it,
-                                                 as the next row
+passengers_remaining > planner's count           taken as the truth (a release failed or was
+                                                 skipped): the carrier's latest deployments are
+                                                 undone, journalled, and planned with (capped at
+                                                 its payload)
 passengers_remaining < planner's count           field ignored; the planner's (journal) count rules
                                                  (a repeat of the same disagreement is only counted)
 carrier with no passengers left                  point recorded; command is "continue" (reported once)
@@ -447,11 +446,7 @@ class Coordinator:
                 self._valid[c, j] = False
                 continue
             cid = self.carriers[c]
-            said = e.passengers_remaining
-            if said is not None and (
-                said < int(remaining[c])
-                or (said > int(remaining[c]) and not self.config.trust_reported_passengers)
-            ):
+            if e.passengers_remaining is not None and e.passengers_remaining < int(remaining[c]):
                 pair = (e.passengers_remaining, int(remaining[c]))
                 if self._said.get((c, "mismatch")) == pair:  # the same disagreement again: count only
                     self.rejected["passengers_remaining"] = self.rejected.get("passengers_remaining", 0) + 1
@@ -526,8 +521,6 @@ class Coordinator:
             said = e.passengers_remaining
             if said is None or said <= int(remaining[c]):
                 continue
-            if not self.config.trust_reported_passengers:
-                continue  # a disagreement like any other (on_point reports it)
             cid = self.carriers[c]
             payload = int(self._passengers[c])
             if said > payload:

@@ -16,7 +16,7 @@ def reports(coord: Coordinator, field: str) -> list:
 
 def test_a_larger_reported_count_is_the_truth_and_is_planned_with(tmp_path) -> None:
     path = tmp_path / "journal.jsonl"
-    cfg = make_config(carrier_ids=["c0"], passengers=2, num_stages=4, trust_reported_passengers=True)
+    cfg = make_config(carrier_ids=["c0"], passengers=2, num_stages=4)
     coord = Coordinator(cfg, journal_path=str(path))
     (cmd,) = coord.on_point(point("c0", 0, 1000.0, remaining=2), 0.0)
     assert cmd.deploy and int(coord.remaining[0]) == 1
@@ -39,9 +39,7 @@ def test_a_larger_reported_count_is_the_truth_and_is_planned_with(tmp_path) -> N
 
 
 def test_a_report_above_the_payload_is_capped_and_named() -> None:
-    coord = Coordinator(
-        make_config(carrier_ids=["c0"], passengers=1, num_stages=3, trust_reported_passengers=True)
-    )
+    coord = Coordinator(make_config(carrier_ids=["c0"], passengers=1, num_stages=3))
     coord.on_point(point("c0", 0, 1000.0), 0.0)
     coord.drain_reports()
     coord.on_point(point("c0", 1, 0.0, remaining=5), 1.0)
@@ -56,15 +54,3 @@ def test_a_smaller_report_still_leaves_the_planners_count() -> None:
     coord = Coordinator(make_config(carrier_ids=["c0"], passengers=2, num_stages=4))
     (cmd,) = coord.on_point(point("c0", 0, 0.0, remaining=1), 0.0)
     assert not cmd.deploy and int(coord.remaining[0]) == 2 and coord.status()["counters"]["returned"] == 0
-
-
-def test_without_trust_a_larger_report_is_ignored_and_nothing_is_deployed_twice() -> None:
-    """A replayed or bag-played recording reports the original mission's counts: never a redeploy."""
-    coord = Coordinator(make_config(carrier_ids=["c0"], passengers=1, num_stages=4))
-    first = coord.on_point(point("c0", 0, 100.0, remaining=1))
-    assert [c.deploy for c in first] == [True]
-    deploys = 1
-    for j in range(1, 4):
-        deploys += sum(c.deploy for c in coord.on_point(point("c0", j, 100.0, remaining=1)))
-    assert deploys == 1
-    assert coord.rejected.get("passengers_remaining", 0) == 3

@@ -54,7 +54,6 @@ def planner_params(tmp_path, **extra):
         "seed": 5,
         "stage_timeout": 60.0,
         "exit_when_finished": True,
-        "trust_reported_passengers": True,
         **extra,
     }
     return write_params(tmp_path / "planner.yaml", "deploy_planner", params)
