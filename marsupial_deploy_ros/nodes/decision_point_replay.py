@@ -212,11 +212,22 @@ def expected_commands(plan: Plan) -> set[tuple[str, int]]:
 
 
 def passengers_left(
-    initial: Mapping[str, int], received: Mapping[tuple[str, int], DeployCommandRecord], carrier_id: str
+    initial: Mapping[str, int],
+    received: Mapping[tuple[str, int], DeployCommandRecord],
+    carrier_id: str,
+    stage: int,
 ) -> int:
-    """What a carrier holds after the deployments commanded so far (as a real carrier counts)."""
-    deployed = sum(1 for (c, _j), r in received.items() if c == carrier_id and r.deploy)
-    return max(0, initial[carrier_id] - deployed)
+    """What a carrier can vouch it holds before `stage`, from the commands received so far.
+
+    An earlier stage whose command has not arrived yet counts as a deployment, so the count never
+    exceeds the planner's own: the planner takes a larger count as a failed release and plans the
+    passenger again, which a report sent ahead of the commands (clock mode, fastest replay, a
+    restarted planner) must not trigger. In lockstep every earlier command has arrived and the count
+    is exact.
+    """
+    deployed = sum(1 for (c, j), r in received.items() if c == carrier_id and j < stage and r.deploy)
+    pending = sum(1 for j in range(stage) if (carrier_id, j) not in received)
+    return max(0, initial[carrier_id] - deployed - pending)
 
 
 @dataclass
@@ -459,7 +470,9 @@ class DecisionPointReplay(Node):
                 stamp = self.get_clock().now().nanoseconds
             record = replace(record, stamp_ns=stamp)
         if self.config.track_passengers:
-            left = passengers_left(self.plan.initial_passengers, self.received, record.carrier_id)
+            left = passengers_left(
+                self.plan.initial_passengers, self.received, record.carrier_id, record.stage
+            )
             record = replace(record, passengers_remaining=left)
         self._pubs[record.carrier_id].publish(fill_point(DecisionPoint(), record))
         if not resent:
