@@ -139,6 +139,13 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         "seed", 0, Kind.INTEGER, "planner random seed (same as evaluate --seed)", minimum=0, maximum=2**63 - 1
     ),
     ParameterSpec("journal", "", Kind.STRING, "append-only journal file for restart recovery (empty = none)"),
+    ParameterSpec(
+        "trust_carrier_counts",
+        False,
+        Kind.BOOL,
+        "a carrier-reported passengers_remaining larger than the planner's count is the truth (carriers "
+        "running passenger_release); off for recordings, whose counts do not follow the commands",
+    ),
 )
 
 #: The mission parameters that may change while the planner runs (from the next decision on).
@@ -166,6 +173,7 @@ class PlannerConfig:
     stage_timeout: float
     seed: int
     journal: str
+    trust_carrier_counts: bool = False
     prior: Any = field(default=None, compare=False, repr=False)  # planning.priors.Prior (None with scenario)
     scenario: Any = field(default=None, compare=False, repr=False)  # planning.scenario.Scenario or None
     raw: Mapping[str, Any] = field(default_factory=dict, compare=False, repr=False)
@@ -394,6 +402,7 @@ def config_from_parameters(params: Mapping[str, Any]) -> PlannerConfig:
         stage_timeout=v["stage_timeout"],
         seed=v["seed"],
         journal=v["journal"],
+        trust_carrier_counts=bool(v["trust_carrier_counts"]),
         prior=prior,
         scenario=scenario,
         raw=dict(v),

@@ -44,11 +44,11 @@ valid with NaN / inf / negative value            the carrier counts invalid at t
 valid at a stage the scenario schedule marks     the carrier counts invalid at that stage
 invalid
 non-finite position                              position ignored (no conflicts from it)
-passengers_remaining > planner's count           taken as the truth (a release failed or was
-                                                 skipped): the carrier's latest deployments are
+passengers_remaining > planner's count, with     taken as the truth (a release failed or was
+trust_carrier_counts                             skipped): the carrier's latest deployments are
                                                  undone, journalled, and planned with (capped at
                                                  its payload)
-passengers_remaining < planner's count           field ignored; the planner's (journal) count rules
+other passengers_remaining != planner's count    field ignored; the planner's (journal) count rules
                                                  (a repeat of the same disagreement is only counted)
 carrier with no passengers left                  point recorded; command is "continue" (reported once)
 ==============================================  =================================================
@@ -450,7 +450,7 @@ class Coordinator:
                 self._valid[c, j] = False
                 continue
             cid = self.carriers[c]
-            if e.passengers_remaining is not None and e.passengers_remaining < int(remaining[c]):
+            if e.passengers_remaining is not None and e.passengers_remaining != int(remaining[c]):
                 pair = (e.passengers_remaining, int(remaining[c]))
                 if self._said.get((c, "mismatch")) == pair:  # the same disagreement again: count only
                     self.rejected["passengers_remaining"] = self.rejected.get("passengers_remaining", 0) + 1
@@ -520,6 +520,8 @@ class Coordinator:
         stages taken back (journalled with stage j).
         """
         out: list[list[int]] = [[] for _ in self.carriers]
+        if not self.config.trust_carrier_counts:
+            return out
         remaining = self.remaining
         for c, e in pend.items():
             said = e.passengers_remaining

@@ -31,29 +31,24 @@ from __future__ import annotations
 
 import sys
 from collections import deque
-from collections.abc import Iterable, Mapping, Sequence
-from typing import Any, Unpack
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from marsupial_deploy_msgs.msg import DecisionPoint, DeployCommand
 from nav_msgs.msg import OccupancyGrid, Odometry, Path
-from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import UInt32MultiArray
 
 from marsupial_deploy_ros.io.messages import DecisionPointRecord, fill_point
 from marsupial_deploy_ros.mission.errors import MissionError
-from marsupial_deploy_ros.mission.parameters import Kind, ParameterError, ParameterSpec, Value
+from marsupial_deploy_ros.mission.parameters import Kind, ParameterSpec
 from marsupial_deploy_ros.mission.stages import StagePoint, StageRule, StageSettings, StageTracker
+from marsupial_deploy_ros.nodes.carrier_node import CarrierNode, console
 from marsupial_deploy_ros.nodes.common import (
-    RosArgs,
-    declare,
-    node_init,
     one_line,
-    params_parser,
     reliable_qos,
-    run_node,
 )
 from marsupial_deploy_ros.subt.bags import cloud_points, quaternion_matrix
 from marsupial_deploy_ros.subt.counter import MAX_MAP_CELLS
@@ -189,34 +184,14 @@ def stage_settings(v: dict[str, Any]) -> StageSettings:
     )
 
 
-class FrontierValueSource(LifecycleNode):
+class FrontierValueSource(CarrierNode):
     """frontier_value_source (see the module docstring)."""
 
-    def __init__(
-        self,
-        overrides: Mapping[str, Value] | None = None,
-        *,
-        strict: Iterable[str] | None = None,
-        **ros: Unpack[RosArgs],
-    ) -> None:
-        super().__init__(NODE_NAME, **node_init(overrides, ros))
-        self.values: dict[str, Any] = declare(
-            self, PARAMETERS, set(overrides or {}) if strict is None else strict
-        )
-        ns = self.get_namespace().strip("/")
-        self.carrier_id = str(self.values["carrier_id"]) or ns.replace("/", "_")
-        if not self.carrier_id:
-            raise ParameterError("parameter 'carrier_id': empty and the node has no namespace")
+    NODE_NAME = NODE_NAME
+    PARAMETERS = PARAMETERS
+
+    def check(self) -> None:
         self.published: list[DecisionPointRecord] = []
-        self._active = False
-        self._configured = False
-        self.error: Exception | None = None
-        if self.values["autostart"]:
-            if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
-                error = self.error
-                self.destroy_node()
-                raise error or ParameterError("configure failed")
-            self.trigger_activate()
 
     # ------------------------------------------------------------------ lifecycle
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -228,10 +203,7 @@ class FrontierValueSource(LifecycleNode):
             self.live = LiveMap(v["resolution"], rule, offset, v["max_range"], v["max_cells"])
             self.grid = GridMap(GridRule(v["free_threshold"], v["occupied_threshold"], v["radius"]))
         except (MissionError, SubtError) as exc:
-            self.error = exc
-            if not self.values["autostart"]:  # autostart raises it: the console script prints one line
-                self.get_logger().error(f"configure failed: {exc}")
-            return TransitionCallbackReturn.FAILURE
+            return self.failed(exc)
         self.three_d = v["input"] == "3d"
         self._poses: deque[tuple[int, np.ndarray, np.ndarray]] = deque(maxlen=400)
         self._clouds: deque[Any] = deque()
@@ -245,7 +217,6 @@ class FrontierValueSource(LifecycleNode):
         self._pub = self.create_lifecycle_publisher(
             DecisionPoint, "decision_point", reliable_qos(1000, transient_local=False)
         )
-        self._diag = self.create_publisher(DiagnosticArray, "/diagnostics", 100)
         depth = int(v["pending_scans"])
         self.create_subscription(Odometry, "odom", self._on_odom, max(100, 4 * depth))
         if self.three_d:
@@ -269,14 +240,6 @@ class FrontierValueSource(LifecycleNode):
             f"(spacing {v['spacing']:g} m, {v['num_stages']} stages without a route)"
         )
         return TransitionCallbackReturn.SUCCESS
-
-    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._active = True
-        return super().on_activate(state)
-
-    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._active = False
-        return super().on_deactivate(state)
 
     # ------------------------------------------------------------------ inputs
     def _now(self) -> tuple[float, int]:
@@ -467,40 +430,22 @@ class FrontierValueSource(LifecycleNode):
     def _publish_status(self) -> None:
         if not self._configured:
             return
-        s = DiagnosticStatus()
-        s.name = f"{NODE_NAME}: {self.carrier_id}"
-        s.hardware_id = self.carrier_id
         values = self.status()
-        s.level = DiagnosticStatus.WARN if values["refused"] or values["dropped"] else DiagnosticStatus.OK
-        s.message = f"stage {values['stages_published']}/{values['num_stages']}; {values['scans']} scans"
-        s.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
-        array = DiagnosticArray()
-        array.header.stamp = self.get_clock().now().to_msg()
-        array.status = [s]
-        self._diag.publish(array)
+        message = f"stage {values['stages_published']}/{values['num_stages']}; {values['scans']} scans"
+        self.publish_status(bool(values["refused"] or values["dropped"]), message, values)
 
 
 def _stamp_ns(msg: Any) -> int:
     return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
 
 
-def _spin(node: LifecycleNode) -> int:
-    import rclpy
-
-    rclpy.spin(node)
-    return 0
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script frontier_value_source: exit 0 on shutdown, 2 on a bad parameter."""
-    return run_node(
-        NODE_NAME,
+    return console(
+        FrontierValueSource,
         argv,
-        params_parser(NODE_NAME, "A carrier's decision points from its LiDAR or map (docs/on_robot.md)."),
-        PARAMETERS,
-        lambda values, strict: FrontierValueSource(values, strict=strict),
+        "A carrier's decision points from its LiDAR or map (docs/on_robot.md).",
         (MissionError, SubtError),
-        _spin,
     )
 
 

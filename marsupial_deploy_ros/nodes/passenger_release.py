@@ -25,26 +25,21 @@ configured, both must succeed. A LifecycleNode (`autostart` configures and activ
 from __future__ import annotations
 
 import sys
-from collections.abc import Iterable, Mapping, Sequence
-from typing import Any, Unpack
+from collections.abc import Sequence
+from typing import Any
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from marsupial_deploy_msgs.msg import DeployCommand
-from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 from std_msgs.msg import Empty, MultiArrayDimension, UInt32MultiArray
 from std_srvs.srv import SetBool, Trigger
 
 from marsupial_deploy_ros.mission.errors import MissionError
-from marsupial_deploy_ros.mission.parameters import Kind, ParameterError, ParameterSpec, Value
+from marsupial_deploy_ros.mission.parameters import Kind, ParameterSpec
 from marsupial_deploy_ros.mission.release import OnNoAnswer, Release, ReleaseBook, ReleaseSettings
+from marsupial_deploy_ros.nodes.carrier_node import CarrierNode, console
 from marsupial_deploy_ros.nodes.common import (
-    RosArgs,
-    declare,
-    node_init,
     one_line,
-    params_parser,
     reliable_qos,
-    run_node,
 )
 
 NODE_NAME = "passenger_release"
@@ -112,30 +107,14 @@ def release_settings(v: dict[str, Any]) -> ReleaseSettings:
     )
 
 
-class PassengerRelease(LifecycleNode):
+class PassengerRelease(CarrierNode):
     """passenger_release (see the module docstring)."""
 
-    def __init__(
-        self,
-        overrides: Mapping[str, Value] | None = None,
-        *,
-        strict: Iterable[str] | None = None,
-        **ros: Unpack[RosArgs],
-    ) -> None:
-        super().__init__(NODE_NAME, **node_init(overrides, ros))
-        self.values: dict[str, Any] = declare(
-            self, PARAMETERS, set(overrides or {}) if strict is None else strict
-        )
-        ns = self.get_namespace().strip("/")
-        self.carrier_id = str(self.values["carrier_id"]) or ns.replace("/", "_")
-        if not self.carrier_id:
-            raise ParameterError("parameter 'carrier_id': empty and the node has no namespace")
+    NODE_NAME = NODE_NAME
+    PARAMETERS = PARAMETERS
+
+    def check(self) -> None:
         self.settings = release_settings(self.values)  # a bad configuration fails at start-up
-        self._active = False
-        self._configured = False
-        if self.values["autostart"]:
-            self.trigger_configure()
-            self.trigger_activate()
 
     # ------------------------------------------------------------------ lifecycle
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -159,7 +138,6 @@ class PassengerRelease(LifecycleNode):
         self._aboard_pub = self.create_publisher(
             UInt32MultiArray, "passengers_aboard", reliable_qos(1, transient_local=True)
         )
-        self._diag = self.create_publisher(DiagnosticArray, "/diagnostics", 100)
         self.create_subscription(
             DeployCommand, "deploy_command", self._on_command, reliable_qos(1000, transient_local=True)
         )
@@ -175,14 +153,6 @@ class PassengerRelease(LifecycleNode):
             + (" after operator confirmation" if self.settings.require_confirmation else "")
         )
         return TransitionCallbackReturn.SUCCESS
-
-    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._active = True
-        return super().on_activate(state)
-
-    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._active = False
-        return super().on_deactivate(state)
 
     # ------------------------------------------------------------------ inputs
     def _now(self) -> float:
@@ -284,46 +254,19 @@ class PassengerRelease(LifecycleNode):
         if not self._configured:
             return
         st = self.book.status()
-        s = DiagnosticStatus()
-        s.name = f"{NODE_NAME}: {self.carrier_id}"
-        s.hardware_id = self.carrier_id
         failed = [k for k, r in st["stages"].items() if r["phase"] in ("failed", "none_aboard")]
-        s.level = DiagnosticStatus.WARN if failed else DiagnosticStatus.OK
-        s.message = (
-            f"aboard {', '.join(st['aboard']) or 'none'}; released {', '.join(st['released']) or 'none'}"
-        )
-        s.values = [
-            KeyValue(key="aboard", value=str(st["aboard"])),
-            KeyValue(key="released", value=str(st["released"])),
-        ]
-        s.values += [
-            KeyValue(key=f"stage.{k}", value=f"{r['passenger']} {r['phase']} ({r['attempts']} attempts)")
-            for k, r in st["stages"].items()
-        ]
-        s.values.append(KeyValue(key="duplicates", value=str(st["duplicates"])))
-        array = DiagnosticArray()
-        array.header.stamp = self.get_clock().now().to_msg()
-        array.status = [s]
-        self._diag.publish(array)
-
-
-def _spin(node: LifecycleNode) -> int:
-    import rclpy
-
-    rclpy.spin(node)
-    return 0
+        aboard, released = ", ".join(st["aboard"]) or "none", ", ".join(st["released"]) or "none"
+        values: dict[str, object] = {"aboard": st["aboard"], "released": st["released"]}
+        for k, r in st["stages"].items():
+            values[f"stage.{k}"] = f"{r['passenger']} {r['phase']} ({r['attempts']} attempts)"
+        values["duplicates"] = st["duplicates"]
+        self.publish_status(bool(failed), f"aboard {aboard}; released {released}", values)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script passenger_release: exit 0 on shutdown, 2 on a bad parameter."""
-    return run_node(
-        NODE_NAME,
-        argv,
-        params_parser(NODE_NAME, "Deploy commands -> passengers released (docs/on_robot.md)."),
-        PARAMETERS,
-        lambda values, strict: PassengerRelease(values, strict=strict),
-        (MissionError,),
-        _spin,
+    return console(
+        PassengerRelease, argv, "Deploy commands -> passengers released (docs/on_robot.md).", (MissionError,)
     )
 
 

@@ -16,7 +16,7 @@ def reports(coord: Coordinator, field: str) -> list:
 
 def test_a_larger_reported_count_is_the_truth_and_is_planned_with(tmp_path) -> None:
     path = tmp_path / "journal.jsonl"
-    cfg = make_config(carrier_ids=["c0"], passengers=2, num_stages=4)
+    cfg = make_config(carrier_ids=["c0"], passengers=2, num_stages=4, trust_carrier_counts=True)
     coord = Coordinator(cfg, journal_path=str(path))
     (cmd,) = coord.on_point(point("c0", 0, 1000.0, remaining=2), 0.0)
     assert cmd.deploy and int(coord.remaining[0]) == 1
@@ -39,7 +39,9 @@ def test_a_larger_reported_count_is_the_truth_and_is_planned_with(tmp_path) -> N
 
 
 def test_a_report_above_the_payload_is_capped_and_named() -> None:
-    coord = Coordinator(make_config(carrier_ids=["c0"], passengers=1, num_stages=3))
+    coord = Coordinator(
+        make_config(carrier_ids=["c0"], passengers=1, num_stages=3, trust_carrier_counts=True)
+    )
     coord.on_point(point("c0", 0, 1000.0), 0.0)
     coord.drain_reports()
     coord.on_point(point("c0", 1, 0.0, remaining=5), 1.0)
@@ -51,6 +53,16 @@ def test_a_report_above_the_payload_is_capped_and_named() -> None:
 
 
 def test_a_smaller_report_still_leaves_the_planners_count() -> None:
-    coord = Coordinator(make_config(carrier_ids=["c0"], passengers=2, num_stages=4))
+    coord = Coordinator(
+        make_config(carrier_ids=["c0"], passengers=2, num_stages=4, trust_carrier_counts=True)
+    )
     (cmd,) = coord.on_point(point("c0", 0, 0.0, remaining=1), 0.0)
     assert not cmd.deploy and int(coord.remaining[0]) == 2 and coord.status()["counters"]["returned"] == 0
+
+
+def test_without_trust_a_recording_s_constant_count_changes_nothing() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0"], passengers=1, num_stages=3))
+    (cmd,) = coord.on_point(point("c0", 0, 1000.0, remaining=1), 0.0)
+    assert cmd.deploy
+    coord.on_point(point("c0", 1, 1000.0, remaining=1), 1.0)  # a recording: the count never moves
+    assert coord.deployments.sum() == 1 and coord.status()["counters"]["returned"] == 0

@@ -54,6 +54,7 @@ def planner_params(tmp_path, **extra):
         "seed": 5,
         "stage_timeout": 60.0,
         "exit_when_finished": True,
+        "trust_carrier_counts": True,
         **extra,
     }
     return write_params(tmp_path / "planner.yaml", "deploy_planner", params)
