@@ -20,6 +20,7 @@ SUBCOMMANDS = (
     "fit_prior",
     "reproduce",
     "benchmark",
+    "bound",
     "subt",
 )
 

@@ -108,33 +108,38 @@ class InnerResult:
     nodes: int
 
 
-def _carrier_dp(gain: np.ndarray, status: np.ndarray, phi: np.ndarray, d: int) -> tuple[float, np.ndarray]:
+def _carrier_dp(gain, status, phi, d: int) -> tuple[float, np.ndarray]:
     """Best sum of gains - penalties over one carrier's deployment sets of size d.
 
     gain (N,), status (N,) int: 0 free, 1 must deploy (gain already counted elsewhere), 2 may not;
-    phi (N, d + 1). Returns (value, deployed (N,) bool); value -inf when infeasible.
+    phi (N, d + 1). Returns (value, deployed (N,) bool); value -inf when infeasible. Plain Python
+    floats: d is a handful of passengers, so numpy's per-call overhead would dominate.
     """
-    n = gain.size
-    best = np.full(d + 1, -math.inf)
-    best[0] = 0.0
-    take = np.zeros((n, d + 1), dtype=bool)
+    n = len(gain)
+    ninf = -math.inf
+    best = [0.0] + [ninf] * d
+    take = [[False] * (d + 1) for _ in range(n)]
     for t in range(n - 1, -1, -1):
-        stay = best - phi[t, : d + 1] if status[t] != 1 else np.full(d + 1, -math.inf)
-        new = stay.copy()
-        if status[t] != 2:
-            # deploy with r passengers: gain + continue with r - 1 (phi charged at r - 1)
-            dep = np.full(d + 1, -math.inf)
-            dep[1:] = gain[t] - phi[t, :d] + best[:-1]
-            better = dep > new
-            new = np.where(better, dep, new)
-            take[t] = better
+        st = int(status[t])
+        pt = phi[t]
+        g = float(gain[t])
+        new = [ninf] * (d + 1)
+        if st != 1:
+            new = [best[r] - pt[r] for r in range(d + 1)]
+        if st != 2:
+            row = take[t]
+            for r in range(1, d + 1):
+                v = g - pt[r - 1] + best[r - 1]
+                if v > new[r]:
+                    new[r] = v
+                    row[r] = True
         best = new
-    value = float(best[d])
+    value = best[d]
     deployed = np.zeros(n, dtype=bool)
-    if math.isfinite(value):
+    if value > ninf:
         r = d
         for t in range(n):
-            if r > 0 and take[t, r]:
+            if r > 0 and take[t][r]:
                 deployed[t] = True
                 r -= 1
     return value, deployed
@@ -161,14 +166,16 @@ def penalised_hindsight(
     pidx = [c * N + j for c, j in cpoints]
     pval = np.array([x[p] for p in cpoints]) if P else np.zeros(0)
     nbrs = [np.flatnonzero(adj[pidx[i], pidx]).tolist() for i in range(P)] if P else []
-    status = np.where(valid, 0, 2).astype(np.int64)
-    phis = [phi[c, :, : passengers[c] + 1] for c in range(C)]
+    status = np.where(valid, 0, 2).astype(np.int64).tolist()
+    phis = [phi[c, :, : passengers[c] + 1].tolist() for c in range(C)]
+    xs = x.tolist()
 
     def carrier_bound(c: int) -> tuple[float, np.ndarray]:
         """Carrier c's best completion: undecided conflict points at their raw value, chosen ones at 0
         (their reward is in chosen_value), skipped ones forbidden."""
-        gain = np.where(status[c] == 1, 0.0, x[c])
-        return _carrier_dp(gain, status[c], phis[c], passengers[c])
+        row = status[c]
+        gain = [0.0 if row[j] == 1 else xs[c][j] for j in range(N)]
+        return _carrier_dp(gain, row, phis[c], passengers[c])
 
     dp = [carrier_bound(c) for c in range(C)]
     if any(not math.isfinite(v) for v, _ in dp):
@@ -208,7 +215,7 @@ def penalised_hindsight(
         c, j = cpoints[i]
         saved = dp[c]
         # branch 1: deploy at this conflict point
-        status[c, j] = 1
+        status[c][j] = 1
         dp[c] = carrier_bound(c)
         if math.isfinite(dp[c][0]):
             chosen.append(i)
@@ -225,10 +232,10 @@ def penalised_hindsight(
             k[i] = 0
             chosen.pop()
         # branch 2: skip it
-        status[c, j] = 2
+        status[c][j] = 2
         dp[c] = carrier_bound(c)
         dfs(i + 1)
-        status[c, j] = 0
+        status[c][j] = 0
         dp[c] = saved
 
     dfs(0)
@@ -237,13 +244,13 @@ def penalised_hindsight(
     return InnerResult(float(value), np.asarray(best["set"], dtype=bool), exact, int(state["nodes"]))
 
 
-def _path_penalty(deployed: np.ndarray, phi: np.ndarray, d: int) -> float:
+def _path_penalty(deployed: np.ndarray, phi: list, d: int) -> float:
     """Penalty of one carrier's deployment stages: sum_t phi[t, r after t]."""
     r = d
     total = 0.0
     for t in range(deployed.size):
         r -= int(deployed[t])
-        total += float(phi[t, r])
+        total += float(phi[t][r])
     return total
 
 

@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from marsupial_deploy_ros.experiments.bound import upper_bound
 from marsupial_deploy_ros.experiments.instances import describe, fig42_problem, random_instance
 from marsupial_deploy_ros.experiments.sweep import executor_for, mean_sem, run_jobs
 from marsupial_deploy_ros.planning.errors import PlanningError
@@ -147,6 +148,8 @@ def _instance(job: tuple) -> dict:
     exact_rewards = np.array([run_with_regret(problem, exact_planner, o)[0] for o in trials])
     row = {"seed": args.seed + i, **describe(problem), "v_star": v_star, "solve_seconds": solve_s}
     row["exact_mean_reward"] = float(exact_rewards.mean())
+    bound = upper_bound(problem, trials)
+    row["bound"] = {"upper_bound": bound.upper_bound, "sem": bound.sem, "oracle": bound.oracle}
     row["planners"] = {}
     acc = {label: ([], [], []) for label, _, _ in specs}
     for t, obs in enumerate(trials):  # trial-major: machine load hits every planner alike
@@ -179,7 +182,10 @@ def optimality_part(args: Settings, specs, executor: Executor | None = None) -> 
         key=lambda row: row["seed"],
     )
     instances = []
+    bound_ratio, oracle_ratio = [], []
     for row in rows:
+        bound_ratio.append(row["bound"]["upper_bound"] / row["v_star"])
+        oracle_ratio.append(row["bound"]["oracle"] / row["v_star"])
         for label, _, _ in specs:
             entry = row["planners"][label]
             per_planner[label]["reward_ratio"].append(entry["reward_ratio"])
@@ -200,7 +206,22 @@ def optimality_part(args: Settings, specs, executor: Executor | None = None) -> 
             "ms_per_decision": _ms(d["seconds"]),
             "median_ms_per_decision": 1000.0 * float(np.median(d["seconds"])) if d["seconds"] else math.nan,
         }
-    return {"instances": instances, "summary": table, "trials": args.trials, "count": args.instances}
+    bm, bse = mean_sem(bound_ratio)
+    om, ose = mean_sem(oracle_ratio)
+    bounds = {
+        "bound_ratio": bm,
+        "bound_ratio_se": bse,
+        "max_bound_ratio": float(np.max(bound_ratio)),
+        "oracle_ratio": om,
+        "oracle_ratio_se": ose,
+    }
+    return {
+        "instances": instances,
+        "summary": table,
+        "bounds": bounds,
+        "trials": args.trials,
+        "count": args.instances,
+    }
 
 
 def paired_part(problem, trials, specs, reference: str, seed: int, progress: bool, tag: str) -> dict:
@@ -218,20 +239,31 @@ def paired_part(problem, trials, specs, reference: str, seed: int, progress: boo
             progress,
             f"[{tag}] {label}: mean {rewards[label].mean():.3f}, {_ms(seconds[label]):.1f} ms/decision",
         )
+    bound = upper_bound(problem, trials)
+    values = np.array(bound.values)
+    _progress(progress, f"[{tag}] upper bound {bound.upper_bound:.3f} +- {bound.sem:.3f}")
     out = {}
     for label, _, _ in specs:
         m, se = mean_sem(rewards[label])
+        fm, fse = mean_sem(rewards[label] - values)  # paired: the bound's noise is shared
         entry = {
             "mean_reward": m,
             "sem": se,
             "ms_per_decision": _ms(seconds[label]),
             "rewards": [float(v) for v in rewards[label]],
+            "fraction_of_bound": 1.0 + fm / bound.upper_bound,
+            "fraction_of_bound_se": fse / bound.upper_bound,
         }
         if label != reference:
             dm, dse = mean_sem(rewards[label] - rewards[reference])
             entry.update(diff_vs_reference=dm, diff_se=dse)
         out[label] = entry
-    return {"reference": reference, "trials": len(trials), "planners": out}
+    return {
+        "reference": reference,
+        "trials": len(trials),
+        "planners": out,
+        "bound": {**bound.as_dict(), "values": [float(v) for v in values]},
+    }
 
 
 def _fig42(job: tuple) -> tuple[int, dict]:
@@ -302,6 +334,18 @@ def subt_part(args, specs, reference) -> dict | None:
     return out
 
 
+def _bound_cell(res: dict) -> str:
+    b = res.get("bound")
+    return f"{b['upper_bound']:.2f} ± {b['sem']:.2f}" if b else "—"
+
+
+def _fraction(entry: dict) -> str:
+    """' (97.1 ± 0.4%)': a planner's mean reward as a fraction of the upper bound (paired SE)."""
+    if "fraction_of_bound" not in entry:
+        return ""
+    return f" ({100 * entry['fraction_of_bound']:.1f} ± {100 * entry['fraction_of_bound_se']:.1f}%)"
+
+
 def markdown(result: dict) -> str:
     lines = []
     opt = result.get("optimality")
@@ -319,6 +363,14 @@ def markdown(result: dict) -> str:
                 f"{row['reward_ratio']:.4f} ± {row['reward_ratio_se']:.4f} | {row['min_regret_ratio']:.4f} | "
                 f"{row['ms_per_decision']:.2f} |"
             )
+        b = opt.get("bounds")
+        if b:
+            lines += [
+                "",
+                f"Upper bound (information relaxation, SSAP penalty) / V*: {b['bound_ratio']:.4f} ± "
+                f"{b['bound_ratio_se']:.4f} (worst {b['max_bound_ratio']:.4f}); plain hindsight oracle / V*: "
+                f"{b['oracle_ratio']:.4f} ± {b['oracle_ratio_se']:.4f}.",
+            ]
         lines.append("")
     for key, title in (("fig42", "Fig. 4.2 set-up (4 carriers, D = 3, N = 10)"),):
         part = result.get(key)
@@ -327,13 +379,14 @@ def markdown(result: dict) -> str:
         ref = next(iter(part.values()))["reference"]
         labels = list(next(iter(part.values()))["planners"])
         lines += [
-            f"{title}: paired difference vs {ref} (same trials), mean ± SE; ms / decision in brackets.",
+            f"{title}: paired difference vs {ref} (same trials), mean ± SE; ms / decision in brackets; "
+            "in parentheses the fraction of the upper bound on the optimum (at least that close to optimal).",
             "",
-            "| overlaps | " + " | ".join(labels) + " |",
-            "|---|" + "---|" * len(labels),
+            "| overlaps | upper bound | " + " | ".join(labels) + " |",
+            "|---|---|" + "---|" * len(labels),
         ]
         for k, res in part.items():
-            cells = []
+            cells = [_bound_cell(res)]
             for label in labels:
                 e = res["planners"][label]
                 if label == ref:
@@ -342,10 +395,11 @@ def markdown(result: dict) -> str:
                     cells.append(
                         f"{e['diff_vs_reference']:+.2f} ± {e['diff_se']:.2f} [{e['ms_per_decision']:.1f}]"
                     )
+                cells[-1] += _fraction(e)
             lines.append(f"| {k} | " + " | ".join(cells) + " |")
         pool = result.get(f"{key}_pooled")
         if pool:
-            cells = []
+            cells = ["—"]
             for label in labels:
                 e = pool["planners"][label]
                 if label == ref:
@@ -364,10 +418,10 @@ def markdown(result: dict) -> str:
             res = subt[sub]
             lines += [
                 f"SubT {subt['scenario']} ({sub}, {res['trials']} trials): "
-                f"paired difference vs {res['reference']}.",
+                f"paired difference vs {res['reference']}; upper bound on the optimum {_bound_cell(res)}.",
                 "",
-                "| planner | mean reward | diff vs reference | ms / decision |",
-                "|---|---|---|---|",
+                "| planner | mean reward | diff vs reference | fraction of the bound | ms / decision |",
+                "|---|---|---|---|---|",
             ]
             for label, e in res["planners"].items():
                 diff = (
@@ -375,8 +429,9 @@ def markdown(result: dict) -> str:
                     if label == res["reference"]
                     else f"{e['diff_vs_reference']:+.2f} ± {e['diff_se']:.2f}"
                 )
+                frac = _fraction(e).strip(" ()") or "—"
                 lines.append(
-                    f"| {label} | {e['mean_reward']:.2f} ± {e['sem']:.2f} | {diff} | "
+                    f"| {label} | {e['mean_reward']:.2f} ± {e['sem']:.2f} | {diff} | {frac} | "
                     f"{e['ms_per_decision']:.1f} |"
                 )
             lines.append("")

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from marsupial_deploy_ros.experiments.bound import upper_bound
 from marsupial_deploy_ros.experiments.instances import fig42_problem
 from marsupial_deploy_ros.experiments.sweep import executor_for, mean_sem, run_jobs
 from marsupial_deploy_ros.planning.errors import PlanningError
@@ -49,6 +50,7 @@ CH3_LABELS = {
     "random": "Random",
 }
 CH4_ALGORITHMS = ("mcts_ssap", "mcts_random", "ssap", "random")
+BOUND = "bound"  # the information-relaxation upper bound on the optimum, on the same trials
 CH4_LABELS = {
     "mcts_ssap": "MCTS SSAP Rollout",
     "mcts_random": "MCTS Random Rollout",
@@ -85,6 +87,8 @@ def ch3_problem(passengers: int, stages: int = 60, lam: float = LAM) -> Problem:
 def _job(args: tuple) -> tuple[tuple, list[float], float]:
     key, problem, algorithm, trials, seeds, iterations, options = args
     t0 = time.perf_counter()
+    if algorithm == BOUND:
+        return key, upper_bound(problem, trials).values, time.perf_counter() - t0
     mcts = algorithm.startswith("mcts")
     opts = options if mcts else {}
     rewards = [
@@ -118,6 +122,7 @@ def _jobs(settings: Settings) -> tuple[list[tuple], dict]:
             prob = make(x)
             trials = sample_trials(prob, s.trials_ch4, s.seed + 2000 + 100 * x + (0 if fig == "4.2" else 50))
             meta[(fig, x)] = [[list(map(int, sorted(p))) for p in o] for o in prob.conflicts.overlaps]
+            jobs.append(((fig, x, BOUND), prob, BOUND, trials, [], None, {}))
             for alg in CH4_ALGORITHMS:
                 step = chunk if alg.startswith("mcts") else len(trials)
                 for start in range(0, len(trials), step):
@@ -206,10 +211,19 @@ def _tables(settings: Settings, rewards: dict, meta: dict, seconds: dict, wall: 
         tab: dict = {}
         for x in grid:
             row = {}
+            bound = np.array([rewards[(fig, x, BOUND)][i] for i in range(s.trials_ch4)])
+            bm, be = mean_sem(bound)
             for alg in CH4_ALGORITHMS:
                 r = [rewards[(fig, x, alg)][i] for i in range(s.trials_ch4)]
                 m, e = mean_sem(r)
-                row[alg] = {"mean": m, "sem": e}
+                fm, fe = mean_sem(np.array(r) - bound)  # paired with the bound's trials
+                row[alg] = {
+                    "mean": m,
+                    "sem": e,
+                    "pct_bound": 100.0 * (1 + fm / bm),
+                    "pct_bound_sem": 100.0 * fe / bm,
+                }
+            row[BOUND] = {"mean": bm, "sem": be}
             tab[str(x)] = row
         out[fig] = {"rows": tab, "overlaps": {str(x): meta[(fig, x)] for x in grid}}
     return out
@@ -266,11 +280,22 @@ def markdown(results: dict, command: str) -> str:
             f"### Fig. {fig}: {what}, {s['trials_ch4']} trials, {s['iterations']} MCTS iterations per stage "
             "(mean reward +- SEM)",
             "",
+            f"| {xname} | " + " | ".join(CH4_LABELS[a] for a in CH4_ALGORITHMS) + " | upper bound |",
+            "|---|" + "---|" * len(CH4_ALGORITHMS) + "---|",
+        ]
+        for x, row in results[fig]["rows"].items():
+            cells = [f"{row[a]['mean']:.2f} +- {row[a]['sem']:.2f}" for a in (*CH4_ALGORITHMS, BOUND)]
+            lines.append(f"| {x} | " + " | ".join(cells) + " |")
+        lines += [
+            "",
+            f"Fig. {fig}, % of the upper bound on the Bayes optimum (paired, mean +- SEM; each planner is "
+            "at least this close to optimal):",
+            "",
             f"| {xname} | " + " | ".join(CH4_LABELS[a] for a in CH4_ALGORITHMS) + " |",
             "|---|" + "---|" * len(CH4_ALGORITHMS),
         ]
         for x, row in results[fig]["rows"].items():
-            cells = [f"{row[a]['mean']:.2f} +- {row[a]['sem']:.2f}" for a in CH4_ALGORITHMS]
+            cells = [f"{row[a]['pct_bound']:.1f} +- {row[a]['pct_bound_sem']:.1f}" for a in CH4_ALGORITHMS]
             lines.append(f"| {x} | " + " | ".join(cells) + " |")
         lines.append("")
     return "\n".join(lines)

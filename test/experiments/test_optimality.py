@@ -69,8 +69,15 @@ def test_tiny_run_writes_markdown_and_json(tmp_path, capsys):
     assert 0 < summary["ssap"]["regret_ratio"] <= 1.0 + 1e-12
     assert set(data["fig42"]["2"]["planners"]) == {"mcts_ssap (50 it)", "rollout_ssap:iterations=16"}
     assert "subt" not in data  # absent scenario: skipped gracefully
+    bounds = data["optimality"]["bounds"]
+    assert np.isfinite(bounds["bound_ratio"]) and np.isfinite(bounds["oracle_ratio"])  # 2 trials: noise only
+    assert all("upper_bound" in row["bound"] for row in data["optimality"]["instances"])
+    fig = data["fig42"]["2"]
+    assert fig["bound"]["trials"] == 2
+    for entry in fig["planners"].values():
+        assert "fraction_of_bound" in entry
     text = md.read_text()
-    assert "| exact |" in text and "Fig. 4.2" in text
+    assert "| exact |" in text and "Fig. 4.2" in text and "upper bound" in text
     assert "| exact |" in capsys.readouterr().out
 
 

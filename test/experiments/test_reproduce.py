@@ -31,6 +31,11 @@ def test_tiny_run_tables_and_plots(tmp_path):
     assert set(results["4.2"]["rows"]) == {"0", "4"}
     assert set(results["4.3"]["rows"]) == {"2"}
     assert len(results["4.2"]["overlaps"]["4"]) == 4
+    # the bound column: an upper bound on the optimum, so no planner is above 100% of it beyond noise
+    for row in results["4.2"]["rows"].values():
+        assert row["bound"]["mean"] > 0
+        for alg in rp.CH4_ALGORITHMS:
+            assert row[alg]["pct_bound"] <= 100.0 + 3 * row[alg]["pct_bound_sem"] + 1e-9
     # the one Fig. 4.2 generator: the overlaps the tables were made with are fig42_problem's
     expected = fig42_problem(4, settings.seed).conflicts.overlaps
     assert results["4.2"]["overlaps"]["4"] == [[list(map(int, sorted(p))) for p in o] for o in expected]
@@ -40,6 +45,7 @@ def test_tiny_run_tables_and_plots(tmp_path):
     assert json.loads((tmp_path / "results.json").read_text())["settings"]["iterations"] == 32
     md = (tmp_path / "results.md").read_text()
     assert "Fig. 4.2" in md and "marsupial-deploy reproduce --tiny" in md
+    assert "upper bound" in md and "% of the upper bound" in md
 
 
 def test_parse_arguments():

@@ -84,6 +84,46 @@ class ExactSolver:
         ]
         self._memo: dict = {}
         self.peak_cells = 0
+        self._ssap = [self._ssap_values(c) for c in range(c_count)]
+
+    def _ssap_values(self, c: int) -> np.ndarray:
+        """W[t, r]: carrier c's optimal expected reward from stage t with r passengers, alone (SSAP)."""
+        d = int(self.passengers[c])
+        w = np.full((self.N + 1, d + 1), -np.inf)
+        w[self.N, 0] = 0.0
+        for t in range(self.N - 1, -1, -1):
+            if not self.valid[c, t]:
+                w[t] = w[t + 1]
+                continue
+            vals, probs = self.supports[c][t]
+            w[t, 0] = 0.0
+            for r in range(1, d + 1):
+                # -inf (more passengers than valid stages) propagates; probs are > 0, so no NaN
+                w[t, r] = float(probs @ np.maximum(vals + w[t + 1, r - 1], w[t + 1, r]))
+        return w
+
+    def _independent(self, t: int, remaining, active) -> list[int]:
+        """Carriers whose points from stage t on conflict with no active deployment and no point of
+        another carrier that can still deploy: their future is a one-carrier SSAP problem."""
+        active_points = {p for p, _ in active}
+        out = []
+        for c in range(self.C):
+            if remaining[c] <= 0:
+                continue
+            free = True
+            for j in range(t, self.N):
+                if not self.valid[c, j]:
+                    continue
+                for nb in self._nbrs[c * self.N + j]:
+                    d, jn = divmod(nb, self.N)
+                    if nb in active_points or (jn >= t and remaining[d] > 0 and self.valid[d, jn]):
+                        free = False
+                        break
+                if not free:
+                    break
+            if free:
+                out.append(c)
+        return out
 
     def _vals(self, p: int) -> np.ndarray:
         return self.supports[p // self.N][p % self.N][0]
@@ -196,6 +236,11 @@ class ExactSolver:
             if active:  # cannot happen: actives finalise when no neighbour is alive
                 raise PlanningError("exact: active deployment after the last stage") from None
             return np.zeros(())
+        independent = self._independent(t, remaining, active)
+        if independent:  # state aggregation: solve them by SSAP, key the memo by the reduced state
+            alone = sum(float(self._ssap[c][t, remaining[c]]) for c in independent)
+            reduced = tuple(0 if c in independent else r for c, r in enumerate(remaining))
+            return alone + self.value(t, reduced, active)
         key = (t, remaining, active)
         hit = self._memo.get(key)
         if hit is not None:

@@ -1,0 +1,60 @@
+"""`marsupial-deploy bound`: a certified upper bound on a scenario's Bayes-optimal expected reward.
+
+Trials are sampled from the scenario's priors with ``--seed`` (the bound is on the optimum *for the
+priors*, so recorded observations are not used); see ``experiments.bound`` for the method.
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from marsupial_deploy_ros.cli._common import nonneg_int, pos_int, seed, write_json
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "bound",
+        help="upper bound on the Bayes-optimal value (information relaxation)",
+        description=(
+            "Sample K trials from the scenario's priors and solve each trial's hindsight problem with a "
+            "penalty for using future information (the SSAP value function as a martingale penalty). "
+            "The mean is an upper bound on the expected reward of any planner; the plain hindsight "
+            "oracle on the same trials is printed for comparison."
+        ),
+    )
+    p.add_argument("scenario", metavar="SCENARIO", help="scenario YAML or JSON file")
+    p.add_argument("--trials", type=pos_int, default=100, metavar="K", help="sampled trials (default 100)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of the sampled trials (default 0)")
+    p.add_argument(
+        "--node-budget",
+        type=nonneg_int,
+        default=200_000,
+        metavar="NODES",
+        help="branch-and-bound nodes per trial (default 200000); a cut search still gives a valid bound",
+    )
+    p.add_argument("--json", metavar="OUT", help="write JSON to OUT ('-' = stdout) instead of the summary")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from marsupial_deploy_ros.experiments.bound import upper_bound
+    from marsupial_deploy_ros.planning.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    result = upper_bound(scenario.problem, args.trials, args.seed, node_budget=args.node_budget)
+    data = {"scenario": scenario.source, "seed": args.seed, **result.as_dict()}
+    if args.json:
+        write_json(data, args.json)
+        return 0
+    lo, hi = data["ci95"]
+    print(f"scenario     {scenario.source}")
+    print(f"trials       {result.trials} sampled from the priors (seed {args.seed})")
+    print(f"upper bound  {result.upper_bound:.4f} +- {result.sem:.4f} (95% CI {lo:.4f} .. {hi:.4f})")
+    print(f"oracle       {result.oracle:.4f} +- {result.oracle_sem:.4f} (hindsight, no penalty)")
+    if result.exact_trials < result.trials:
+        print(
+            f"note         {result.trials - result.exact_trials} trials hit the node budget (still valid)"
+        )
+    print(f"seconds      {result.seconds:.2f}")
+    return 0
