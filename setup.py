@@ -34,6 +34,8 @@ setup(
             "deploy_planner = marsupial_deploy_ros.nodes.deploy_planner:main",
             "decision_point_replay = marsupial_deploy_ros.nodes.decision_point_replay:main",
             "carrier_simulator = marsupial_deploy_ros.nodes.carrier_simulator:main",
+            "frontier_value_source = marsupial_deploy_ros.nodes.frontier_value_source:main",
+            "passenger_release = marsupial_deploy_ros.nodes.passenger_release:main",
         ],
     },
 )

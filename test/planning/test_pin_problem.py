@@ -10,18 +10,24 @@ import numpy as np
 import pytest
 from pin_helpers import single_carrier_dp
 
-from marsupial_deploy_ros.planning import problem as problem_module
+from marsupial_deploy_ros.planning import stage_view as stage_view_module
 from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.priors import pmf, poisson
-from marsupial_deploy_ros.planning.problem import (
-    MAX_STAGES,
-    Problem,
-    StageState,
-    allowed_mask,
-    feasible_joint_actions,
-    forced_mask,
-)
+from marsupial_deploy_ros.planning.problem import MAX_STAGES, Problem, StageState
+from marsupial_deploy_ros.planning.stage_view import StageView
+
+
+def feasible_joint_actions(prob, state):
+    return StageView.of(prob, state).joint_actions()
+
+
+def forced_mask(prob, state):
+    return StageView.of(prob, state).forced
+
+
+def allowed_mask(prob, state):
+    return StageView.of(prob, state).allowed
 
 
 def per_stage(valid=None):
@@ -75,9 +81,9 @@ def test_joint_actions_in_binary_order_carrier_zero_lowest():
 def test_joint_action_limit(monkeypatch):
     prob = Problem.stationary(3, 1, 2, poisson(2.0))
     state = prob.initial_state(np.array([1.0, 1.0, 1.0]))
-    monkeypatch.setattr(problem_module, "MAX_JOINT_ACTIONS", 8)
+    monkeypatch.setattr(stage_view_module, "MAX_JOINT_ACTIONS", 8)
     assert feasible_joint_actions(prob, state).shape == (8, 3)  # 2^3 = the limit: allowed
-    monkeypatch.setattr(problem_module, "MAX_JOINT_ACTIONS", 7)
+    monkeypatch.setattr(stage_view_module, "MAX_JOINT_ACTIONS", 7)
     with pytest.raises(PlanningError, match=r"^carriers: 3 carriers free to deploy at stage 0 give 8"):
         feasible_joint_actions(prob, state)
 
