@@ -224,8 +224,13 @@ def optimality_part(args: Settings, specs, executor: Executor | None = None) -> 
     }
 
 
-def paired_part(problem, trials, specs, reference: str, seed: int, progress: bool, tag: str) -> dict:
-    """Planners on the same trials; paired differences against ``reference`` (a label in specs)."""
+def paired_part(
+    problem, trials, specs, reference: str, seed: int, progress: bool, tag: str, bound: bool = True
+) -> dict:
+    """Planners on the same trials; paired differences against ``reference`` (a label in specs).
+
+    ``bound``: also the upper bound on the optimum and each planner's fraction of it (trials sampled
+    from the priors only; the bound says nothing about one recorded trial)."""
     rewards = {label: [] for label, _, _ in specs}
     seconds = {label: [] for label, _, _ in specs}
     for t, obs in enumerate(trials):  # trial-major: machine load hits every planner alike
@@ -239,31 +244,32 @@ def paired_part(problem, trials, specs, reference: str, seed: int, progress: boo
             progress,
             f"[{tag}] {label}: mean {rewards[label].mean():.3f}, {_ms(seconds[label]):.1f} ms/decision",
         )
-    bound = upper_bound(problem, trials)
-    values = np.array(bound.values)
-    _progress(progress, f"[{tag}] upper bound {bound.upper_bound:.3f} +- {bound.sem:.3f}")
+    result = upper_bound(problem, trials) if bound else None
+    if result is not None:
+        _progress(progress, f"[{tag}] upper bound {result.upper_bound:.3f} +- {result.sem:.3f}")
     out = {}
     for label, _, _ in specs:
         m, se = mean_sem(rewards[label])
-        fm, fse = mean_sem(rewards[label] - values)  # paired: the bound's noise is shared
         entry = {
             "mean_reward": m,
             "sem": se,
             "ms_per_decision": _ms(seconds[label]),
             "rewards": [float(v) for v in rewards[label]],
-            "fraction_of_bound": 1.0 + fm / bound.upper_bound,
-            "fraction_of_bound_se": fse / bound.upper_bound,
         }
+        if result is not None:
+            fm, fse = mean_sem(rewards[label] - np.array(result.values))  # paired: shared noise
+            entry.update(
+                fraction_of_bound=1.0 + fm / result.upper_bound,
+                fraction_of_bound_se=fse / result.upper_bound,
+            )
         if label != reference:
             dm, dse = mean_sem(rewards[label] - rewards[reference])
             entry.update(diff_vs_reference=dm, diff_se=dse)
         out[label] = entry
-    return {
-        "reference": reference,
-        "trials": len(trials),
-        "planners": out,
-        "bound": {**bound.as_dict(), "values": [float(v) for v in values]},
-    }
+    part = {"reference": reference, "trials": len(trials), "planners": out}
+    if result is not None:
+        part["bound"] = {**result.as_dict(), "values": [float(v) for v in result.values]}
+    return part
 
 
 def _fig42(job: tuple) -> tuple[int, dict]:
@@ -326,6 +332,7 @@ def subt_part(args, specs, reference) -> dict | None:
             args.seed,
             args.progress,
             "subt recorded",
+            bound=False,
         )
         rec["note"] = f"recorded trial(s) x {args.subt_seeds} planner seeds"
         out["recorded"] = rec
