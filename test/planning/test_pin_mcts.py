@@ -207,3 +207,90 @@ def test_loop_options_are_checked():
         make_planner("mcts_ssap_loop", final="mean")
     with pytest.raises(PlanningError, match=r"^seed: must be an integer >= 0"):
         make_planner("mcts_ssap", seed=-2)
+
+
+# -- certain futures: every estimate is exact ----------------------------------------------------------
+
+
+def certain(*values):
+    return tuple(pmf([v], [1.0]) for v in values)
+
+
+@pytest.mark.parametrize("algorithm", ["mcts_ssap", "mcts_ssap_loop"])
+@pytest.mark.parametrize(("now", "later", "deploy", "value"), [(5.0, (8.0,), False, 8.0),
+                                                               (9.0, (8.0,), True, 9.0),
+                                                               (5.0, (3.0, 8.0), False, 8.0),
+                                                               (5.0, (6.0, 8.0), False, 8.0)])
+def test_one_carrier_with_certain_later_values(algorithm, now, later, deploy, value):
+    stages = 1 + len(later)
+    prob = Problem(("a",), np.array([1]), stages, ((pmf([0, 30], [0.5, 0.5]), *certain(*later)),),
+                   Conflicts.none(1, stages))
+    planner = make_planner(algorithm, seed=0, iterations=400)
+    obs = np.full((1, stages), np.nan)
+    obs[0, 0] = now
+    action = planner.decide(prob, stage_state(prob, obs, np.zeros((1, stages), dtype=bool), 0))
+    assert action.tolist() == [deploy]
+    if stages == 2:  # the waiting child has one (forced) continuation: its mean is exact
+        assert planner.last_info["value"] == pytest.approx(value)
+    else:  # open loop: the mean mixes the plans tried below the child, each at most the best plan
+        assert now < planner.last_info["value"] <= value + 1e-9
+
+
+def clash_with_certain_futures(c1_next):
+    """c0 sees 22, c1 sees 0 at stage 0; (c0, 0) overlaps (c1, 1); later values are certain:
+    c0 then 3 and 4, c1 then ``c1_next`` and 4 (one passenger each)."""
+    first = pmf([0, 30], [0.5, 0.5])
+    priors = ((first, *certain(3.0, 4.0)), (first, *certain(c1_next, 4.0)))
+    conflicts = Conflicts.from_overlaps([[[0, 0], [1, 1]]], 2, 3)
+    return Problem(("c0", "c1"), np.array([1, 1]), 3, priors, conflicts)
+
+
+@pytest.mark.parametrize("algorithm", ["mcts_ssap", "mcts_ssap_loop"])
+@pytest.mark.parametrize(
+    ("c1_next", "action", "value", "per_carrier"),
+    [
+        # c0 now, then SSAP with conflicts: c1's 7 / 2 = 3.5 < 4 waits for the 4 -> 22 + 4 = 26
+        (7.0, [True, False], 26.0, [22.0, 4.0]),
+        # 9 / 2 = 4.5 > 4 deploys into the conflict: 11 + 4.5 = 15.5 < both now (22 + 0)
+        (9.0, [True, True], 22.0, [22.0, 0.0]),
+    ],
+)
+def test_first_rollouts_score_the_root_actions_exactly(algorithm, c1_next, action, value, per_carrier):
+    # 4 root actions x 8 rollouts each, all in the first batch: every root child is scored by the
+    # SSAP rollout policy alone (by hand: nobody now 11 or 13, c1 now 0 + 4).
+    prob = clash_with_certain_futures(c1_next)
+    obs = np.full((2, 3), np.nan)
+    obs[:, 0] = [22.0, 0.0]
+    state = stage_state(prob, obs, np.zeros((2, 3), dtype=bool), 0)
+    options = {"rollouts_per_leaf": 8, "leaves_per_batch": 4} if algorithm == "mcts_ssap" else {}
+    planner = make_planner(algorithm, seed=0, iterations=32 if algorithm == "mcts_ssap" else 4, **options)
+    assert planner.decide(prob, state).tolist() == action
+    assert planner.last_info["value"] == pytest.approx(value)
+    if algorithm == "mcts_ssap":
+        assert planner.last_info["expected_reward"].tolist() == pytest.approx(per_carrier)
+        assert planner.last_info["visits"].tolist() == [8, 8, 8, 8]
+
+
+def test_rollout_samples_follow_the_prior():
+    # Waiting is worth E[X] = 1 of a uniform {0, 1, 2}; deploying now 0.9.
+    prob = Problem(("a",), np.array([1]), 2, ((pmf([0, 30], [0.5, 0.5]), pmf([0, 1, 2], [1 / 3] * 3)),),
+                   Conflicts.none(1, 2))
+    obs = np.array([[0.9, np.nan]])
+    for algorithm in ("mcts_ssap", "mcts_ssap_loop"):
+        planner = make_planner(algorithm, seed=0, iterations=3000)
+        assert planner.decide(prob, stage_state(prob, obs, np.zeros((1, 2), bool), 0)).tolist() == [False]
+        assert planner.last_info["value"] == pytest.approx(1.0, abs=0.06)
+
+
+def test_many_carriers_keep_the_ssap_action_among_sampled_children():
+    # 12 free carriers: 4096 joint actions > max_children, so the root samples its children; the
+    # per-carrier SSAP action (deploy the 100s, wait on the 0s) is always one of them, and it is best.
+    C = 12
+    prob = Problem.stationary(C, 1, 2, poisson(4.0), Conflicts.from_overlaps([[[0, 1], [1, 1]]], C, 2))
+    obs = np.full((C, 2), np.nan)
+    obs[:, 0] = [100.0, 0.0] * 6
+    state = stage_state(prob, obs, np.zeros((C, 2), dtype=bool), 0)
+    planner = make_planner("mcts_ssap", seed=0, iterations=600, max_children=32)
+    action = planner.decide(prob, state)
+    assert action.tolist() == [True, False] * 6
+    assert planner.last_info["children"] <= 32
