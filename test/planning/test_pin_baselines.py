@@ -158,3 +158,34 @@ def test_oracle_options_and_labels():
 def test_unknown_options_are_refused(name):
     with pytest.raises(PlanningError, match=rf"^{name}: unknown option\(s\) depth$"):
         make_planner(name, depth=2)
+
+
+def big_oracle_instance():
+    """5 carriers x 12 stages, 4 passengers each, 40 random pair overlaps: ~2,000 search nodes."""
+    rng = np.random.default_rng(0)
+    ov = [[[int(c), int(rng.integers(12))] for c in rng.choice(5, 2, replace=False)] for _ in range(40)]
+    prob = Problem.stationary(5, 4, 12, poisson(4.0), Conflicts.from_overlaps(ov, 5, 12))
+    obs = rng.poisson(4.0, (5, 12)).astype(float) + rng.random((5, 12))
+    return prob, obs
+
+
+@pytest.mark.parametrize(("budget", "exact"), [(1e6, True), (0.95, True), (1e-9, False)])
+def test_oracle_time_budget(budget, exact):
+    # The clock is checked every 1,024 nodes; a search of ~2,000 nodes takes well under a second.
+    prob, obs = big_oracle_instance()
+    planner = make_planner("oracle", time_budget=budget)
+    res = run_trial(prob, planner, obs)
+    assert planner.last_info["exact"] is exact
+    assert res.label == ("oracle" if exact else "oracle(bound)")
+    assert res.deployments.sum(axis=1).tolist() == [4] * 5
+    if exact:
+        assert planner.last_info["nodes"] > 1024
+    best = run_trial(prob, make_planner("oracle"), obs).reward
+    assert res.reward <= best + 1e-9
+
+
+def test_oracle_class_defaults_are_the_registry_defaults():
+    from marsupial_deploy_ros.planning.planners.baselines import OraclePlanner
+
+    assert OraclePlanner().node_budget == 200_000 == make_planner("oracle").node_budget
+    assert OraclePlanner().time_budget == 10.0
