@@ -276,3 +276,147 @@ def test_report_line_names_the_carrier_and_field() -> None:
     coord.on_point(point("ghost", 0, 1.0), 0.0)
     (rep,) = coord.drain_reports()
     assert rep.line().startswith("carrier_id: unknown carrier 'ghost'")
+
+
+# -- the thresholds service, retuning, and the coordinator's own guards ---------------------------------
+
+
+def test_thresholds_of_a_carrier_now() -> None:
+    coord = Coordinator(make_config())  # passengers 1, 2, 2; Poisson(4); 6 stages
+    th = coord.thresholds("c1")
+    assert (th.carrier_id, th.stage, th.stages_remaining, th.passengers) == ("c1", 0, 6, 2)
+    assert th.prior_spec == {"family": "poisson", "lam": 4.0}
+    assert th.table.shape == (6, 2)
+    for i, k in enumerate(range(6, 0, -1)):  # row i is k = 6 - i stages remaining
+        for q in (1, 2):
+            assert th.table[i, q - 1] == pytest.approx(stopping(k, q)[0]), (k, q)
+    assert th.threshold == pytest.approx(stopping(6, 2)[0])
+    assert th.expected_value == pytest.approx(stopping(6, 2)[1])
+    feed_stage(coord, 0, [100.0, 100.0, 0.0])  # c0 and c1 deploy
+    feed_stage(coord, 1, [0.0, 0.0, 0.0])
+    th = coord.thresholds("c0")  # no passenger left
+    assert th.passengers == 0 and th.threshold == math.inf and th.table.shape == (4, 0)
+    th = coord.thresholds("c1")
+    assert (th.stage, th.stages_remaining, th.passengers) == (2, 4, 1)
+    assert th.threshold == pytest.approx(stopping(4, 1)[0]) and th.table.shape == (4, 1)
+    for j in range(2, 5):
+        feed_stage(coord, j, [0.0, 0.0, 0.0])
+    th = coord.thresholds("c2")  # the last stage (c2 was forced at stage 4 and has one left): forced
+    assert (th.stages_remaining, th.passengers, th.threshold) == (1, 1, -math.inf)
+    assert th.table.shape == (1, 1)
+    feed_stage(coord, 5, [0.0, 0.0, 0.0])
+    th = coord.thresholds("c2")
+    assert coord.finished and th.stages_remaining == 0 and th.threshold == math.inf
+    with pytest.raises(MissionError, match=r"^carrier_id: unknown carrier 'ghost' \(known: c0, c1, c2\)$"):
+        coord.thresholds("ghost")
+
+
+def test_retune_changes_the_planner_and_timeout_from_the_next_stage() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=4))
+    out = feed_stage(coord, 0, [1.0, 1.0])
+    assert {c.algorithm for c in out} == {"ssap"}
+    coord.retune(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=4,
+                             algorithm="random", stage_timeout=5.0))
+    coord.on_point(point("c0", 1, 1.0), 10.0)
+    assert coord.on_tick(14.0) == []  # the new timeout (5 s) applies, not the old 1 s
+    out = coord.on_tick(15.0)
+    assert {c.algorithm for c in out} == {"random"}
+    assert all(math.isnan(c.threshold) for c in out)
+    same = coord._planner
+    coord.retune(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=4,
+                             algorithm="random", stage_timeout=2.0))
+    assert coord._planner is same  # only the timeout changed: the planner (and its random state) stays
+
+
+def test_deployments_the_planner_may_not_make_are_dropped_and_reported(monkeypatch) -> None:
+    import marsupial_deploy_ros.planning.evaluation as evaluation
+
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=3))
+    feed_stage(coord, 0, [100.0, 0.0])  # c0 deploys its only passenger
+    coord.drain_reports()
+    monkeypatch.setattr(evaluation, "decide_stage", lambda problem, planner, state: np.array([True, True]))
+    out = feed_stage(coord, 1, [5.0, float("nan")])  # c0: no passenger left; c1: invalid now
+    assert [c.deploy for c in out] == [False, False]
+    errors = [r for r in coord.drain_reports() if r.level == "error"]
+    assert [r.field for r in errors] == ["algorithm"] and "not allowed at stage 1" in errors[0].message
+    assert coord.remaining.tolist() == [0, 1]
+
+
+def test_a_normal_mission_reports_no_error() -> None:
+    coord = Coordinator(make_config())
+    for j in range(6):
+        feed_stage(coord, j, OBS[:, j], now=float(j))
+    assert not [r for r in coord.drain_reports() if r.level == "error"]
+    assert coord.counters["commands"] == 18
+
+
+def test_counters_start_at_zero() -> None:
+    coord = Coordinator(make_config())
+    zero = {"points": 0, "accepted": 0, "resent": 0, "commands": 0, "timeouts": 0}
+    assert coord.status()["counters"] == zero
+    feed_stage(coord, 0, [1.0, 1.0, 1.0])
+    assert coord.status()["counters"]["commands"] == 3
+
+
+def test_the_timer_restarts_for_a_stage_buffered_two_ahead() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=4))
+    coord.on_point(point("c0", 0, 1.0), 0.0)
+    coord.on_point(point("c0", 2, 1.0), 0.0)  # c0 skips stage 1
+    assert [c.stage for c in coord.on_point(point("c1", 0, 1.0), 0.5)] == [0, 0]
+    assert coord.on_tick(1.4) == []
+    out = coord.on_tick(1.5)  # stage 1: c1 timed out, c0 skipped it; stage 2 then waits for no one
+    assert [c.stage for c in out] == [1, 1, 2, 2]
+
+
+def test_a_long_mission_finishes() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0"], passengers=[1], num_stages=300))
+    for j in range(300):
+        assert not coord.finished
+        coord.on_point(point("c0", j, 0.0), float(j))
+    assert coord.finished and coord.stage == 300 and coord.remaining.tolist() == [0]
+
+
+def test_the_default_position_is_the_origin() -> None:
+    from marsupial_deploy_ros.mission.coordinator import PointIn
+
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=2,
+                                    conflict_radius=0.6))
+    coord.on_point(PointIn("c0", 0, True, 1.0), 0.0)  # no position given
+    coord.on_point(point("c1", 0, 1.0, position=(-0.5, 0.0, 0.0)), 0.0)
+    adj = coord._problem.conflicts.adjacency
+    assert adj[0, 2] and adj[2, 0]  # 0.5 m apart
+
+
+def test_report_details() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[2, 1], num_stages=3))
+    coord.on_point(point("c0", 0, 5.0), 0.0)
+    coord.on_point(point("c0", 0, 1.0), 0.0)
+    coord.on_point(point("c0", 0, 5.0), 0.0)
+    coord.on_point(point("c0", 0, 9.0), 0.0)
+    details = [r.message for r in coord.drain_reports() if r.field == "stage"]
+    assert details == [
+        "duplicate point for stage 0 (different value 1.0, first 5.0 kept); ignored",
+        "duplicate point for stage 0 (same value); ignored",
+        "duplicate point for stage 0 (different value 9.0, first 5.0 kept); ignored",
+    ]
+    coord.on_point(point("c0", 7, 1.0), 0.0)
+    (rep,) = coord.drain_reports()
+    assert rep.message == "7 outside 0..2 (num_stages); point ignored"
+    coord.on_point(point("c1", 0, 1.0, remaining=0), 0.0)
+    (rep,) = [r for r in coord.drain_reports() if r.field == "passengers_remaining"]
+    assert rep.message.startswith("carrier says 0, planner's count is 1 at stage 0")
+
+
+def test_unusable_planner_reports_become_nan(monkeypatch) -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=2))
+    real = coord._planner.decide
+
+    def decide(problem, state):
+        action = real(problem, state)
+        coord._planner.last_info = {"threshold": "n/a", "expected_reward": [1.0]}
+        return action
+
+    monkeypatch.setattr(coord._planner, "decide", decide)
+    out = feed_stage(coord, 0, [1.0, 1.0])
+    assert all(math.isnan(c.threshold) for c in out)
+    assert out[0].expected_reward == 1.0 and math.isnan(out[1].expected_reward)
