@@ -35,6 +35,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from marsupial_deploy_ros.io.share import Resource, resolve
 from marsupial_deploy_ros.mission.errors import MissionError
 from marsupial_deploy_ros.mission.parameters import Kind, ParameterSpec, fail, validate
 
@@ -67,7 +68,8 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         "prior_recording",
         "",
         Kind.STRING,
-        "rosbag2 recording whose valid values the family of 'prior' is fitted to (empty = use 'prior')",
+        "rosbag2 recording (path or installed name) whose valid values the family of 'prior' is fitted to "
+        "(empty = use 'prior')",
     ),
     ParameterSpec(
         "algorithm",
@@ -120,7 +122,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         "scenario",
         "",
         Kind.STRING,
-        "scenario file fixing carriers/passengers/stages/prior/conflicts/validity",
+        "scenario file (path or installed name) fixing carriers/passengers/stages/prior/conflicts/validity",
     ),
     ParameterSpec(
         "stage_timeout",
@@ -265,9 +267,10 @@ def _parse_prior(name: str, text: str) -> Any:
 def _fit_prior(family_text: str, path: str) -> Any:
     """Fit the family named by `family_text` (poisson, cmp, histogram) to a recording's valid values.
 
-    The same fit as ``marsupial-deploy fit-prior`` (planning.fitting.fit_prior, values_from_recording).
+    The same fit as ``marsupial-deploy fit-prior`` (fitting.fit_prior on io.values.values_from_recording).
     """
     from marsupial_deploy_ros.errors import USER_ERRORS
+    from marsupial_deploy_ros.io.values import values_from_recording
     from marsupial_deploy_ros.planning import fitting
 
     family = family_text.split(":", 1)[0].strip().lower() or "poisson"
@@ -276,7 +279,7 @@ def _fit_prior(family_text: str, path: str) -> Any:
     if not Path(path).exists():
         raise fail("prior_recording", f"no such file: {path}")
     try:
-        values = fitting.values_from_recording(path)
+        values = values_from_recording(path)
         if len(values) == 0:
             raise fail("prior_recording", f"{path} holds no valid decision-point values")
         return fitting.fit_prior(values, family)
@@ -310,6 +313,9 @@ def config_from_parameters(params: Mapping[str, Any]) -> PlannerConfig:
     if not isinstance(params, Mapping):
         raise MissionError(f"parameters: expected a mapping, got {type(params).__name__}")
     v = validate(PARAMETERS, params)
+    # a path, or the name of a scenario / recording installed with the package
+    v["scenario"] = resolve(v["scenario"], Resource.SCENARIO)
+    v["prior_recording"] = resolve(v["prior_recording"], Resource.RECORDING)
 
     overlaps = _parse_overlaps(v["overlaps"]) if v["overlaps"].strip() else None
     if overlaps is not None and v["conflict_radius"] > 0:

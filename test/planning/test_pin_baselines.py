@@ -156,7 +156,7 @@ def test_oracle_options_and_labels():
     "name", ["ssap", "random", "oracle", "partition_oracle", "partition_cayley_moser", "partition_secretary"]
 )
 def test_unknown_options_are_refused(name):
-    with pytest.raises(PlanningError, match=rf"^{name}: unknown option\(s\) depth$"):
+    with pytest.raises(PlanningError, match=rf"^depth: unknown option for {name} \(known: "):
         make_planner(name, depth=2)
 
 
