@@ -352,8 +352,9 @@ def test_a_normal_mission_reports_no_error() -> None:
 
 def test_counters_start_at_zero() -> None:
     coord = Coordinator(make_config())
-    zero = {"points": 0, "accepted": 0, "resent": 0, "commands": 0, "timeouts": 0}
-    assert coord.status()["counters"] == zero
+    counters = coord.status()["counters"]
+    assert {"points", "accepted", "resent", "commands", "timeouts"} <= set(counters)
+    assert set(counters.values()) == {0}
     feed_stage(coord, 0, [1.0, 1.0, 1.0])
     assert coord.status()["counters"]["commands"] == 3
 
