@@ -33,6 +33,8 @@ CMP_MAX_SUPPORT_VALUE = 1e15
 # Largest value a pmf / histogram / normal prior may name (E[clip] keeps ~1e-16 x this absolute accuracy).
 MAX_VALUE = 1e12
 FAMILIES = ("poisson", "cmp", "histogram", "pmf", "normal")
+# Priors with a hyperprior that learn from the values seen (planning.learning).
+UNCERTAIN_FAMILIES = ("poisson_gamma", "dirichlet", "cmp_refit")
 
 
 @runtime_checkable
@@ -190,7 +192,7 @@ class Poisson(DiscretePrior):
         return self._dist
 
     def sample(self, rng: np.random.Generator, size: Any = None) -> np.ndarray:
-        return rng.poisson(self.lam, size).astype(np.float64)
+        return np.asarray(rng.poisson(self.lam, size), dtype=np.float64)
 
     def to_spec(self) -> dict:
         return {"family": "poisson", "lam": self.lam}
@@ -441,13 +443,16 @@ def prior_from_spec(spec: Any, field: str = "prior") -> Prior:
         raise PlanningError(
             f"{field}: must be a mapping with a 'family', got {type(spec).__name__}"
         ) from None
+    known = ", ".join(FAMILIES + UNCERTAIN_FAMILIES)
     if "family" not in spec:
-        raise PlanningError(f"{field}.family: missing (one of {', '.join(FAMILIES)})") from None
+        raise PlanningError(f"{field}.family: missing (one of {known})") from None
     family = spec["family"]
+    if isinstance(family, str) and family.lower() in UNCERTAIN_FAMILIES:
+        from marsupial_deploy_ros.planning.learning import uncertain_from_spec
+
+        return uncertain_from_spec(spec, field)
     if not isinstance(family, str) or family.lower() not in _FIELDS:
-        raise PlanningError(
-            f"{field}.family: unknown family {family!r} (one of {', '.join(FAMILIES)})"
-        ) from None
+        raise PlanningError(f"{field}.family: unknown family {family!r} (one of {known})") from None
     family = family.lower()
     for key in spec:
         if key != "family" and key not in _FIELDS[family]:
@@ -528,9 +533,33 @@ def normal(mean: float, std: float) -> Normal:
     return prior_from_spec({"family": "normal", "mean": mean, "std": std})  # type: ignore[return-value]
 
 
+# Compact-form keys whose value is a list ("0;1;2" or "[0,1,2]").
+LIST_KEYS = ("values", "support", "probs", "concentration")
+
+
+def _split_items(text: str) -> list[str]:
+    """Split ``a=1,b=[1,2],c=3`` at the commas outside brackets."""
+    items, depth, cur = [], 0, []
+    for ch in text:
+        if ch == "[":
+            depth += 1
+        elif ch == "]":
+            depth -= 1
+        if ch == "," and depth == 0:
+            items.append("".join(cur))
+            cur = []
+        else:
+            cur.append(ch)
+    items.append("".join(cur))
+    return items
+
+
 def parse_prior(text: str, field: str = "prior") -> Prior:
     """Parse ``"poisson:lam=4"``, ``"cmp:lam=3,nu=0.7"``, ``"normal:mean=1,std=2"``,
-    ``"pmf:support=0;1;2,probs=0.2;0.3;0.5"``, ``"histogram:values=1;2;2;5"`` or a YAML/JSON mapping."""
+    ``"pmf:support=0;1;2,probs=0.2;0.3;0.5"``, ``"histogram:values=1;2;2;5"``, the uncertain forms
+    ``"poisson_gamma:shape=8,rate=2"``, ``"dirichlet:support=[0,1,2],concentration=[1,1,1]"``,
+    ``"dirichlet:values=[1,2,2,5],weight=10"``, ``"cmp_refit:lam=3,nu=0.7,weight=10"``, or a YAML/JSON
+    mapping. Lists are ``a;b;c`` or ``[a,b,c]``."""
     if not isinstance(text, str) or not text.strip():
         raise PlanningError(f"{field}: empty prior text") from None
     text = text.strip()
@@ -547,14 +576,19 @@ def parse_prior(text: str, field: str = "prior") -> Prior:
     family, _, rest = text.partition(":")
     spec: dict[str, Any] = {"family": family.strip()}
     if rest.strip():
-        for item in rest.split(","):
+        if rest.count("[") != rest.count("]"):
+            raise PlanningError(f"{field}: unbalanced brackets in {text!r}") from None
+        for item in _split_items(rest):
             key, eq, value = item.partition("=")
             key = key.strip()
             if not eq or not key:
                 raise PlanningError(
                     f"{field}: expected key=value, got {item.strip()!r} in {text!r}"
                 ) from None
-            if key in ("values", "support", "probs"):
+            if key in LIST_KEYS:
+                value = value.strip()
+                if value.startswith("[") and value.endswith("]"):
+                    value = value[1:-1].replace(",", ";")
                 parts = [p for p in value.replace(" ", ";").split(";") if p.strip()]
                 spec[key] = [_parse_float(p, f"{field}.{key}") for p in parts]
             else:

@@ -1,0 +1,509 @@
+"""Uncertain priors: a hyperprior over the value distribution, updated by the values seen so far.
+
+Each uncertain prior *is* an ordinary discrete Prior, namely its posterior predictive, so the SSAP
+recurrence, the samplers and every planner use it unchanged; ``posterior(values)`` returns the same
+family conditioned on more values. The posterior state (``state``) is hashable, and equal states give
+the same object (memoised), so threshold tables cache by posterior state.
+
+- ``poisson_gamma``: X | lam ~ Poisson(lam), lam ~ Gamma(shape, rate). Predictive: negative binomial
+  with n = shape, p = rate / (rate + 1); posterior: Gamma(shape + sum x, rate + count).
+- ``dirichlet``: X ~ pmf p on a support, p ~ Dirichlet(concentration). Predictive: concentration
+  normalised; posterior: concentration + counts. A value off the support becomes a new atom (the
+  Dirichlet-process posterior with the declared pmf, times its total concentration, as base measure).
+  Built from ``support`` + ``concentration``, or from a borrowed ``values`` list / ``support`` + ``probs``
+  with a pseudo-count ``weight`` (concentration = weight x borrowed pmf).
+- ``cmp_refit``: CMP refitted by maximum likelihood to the values seen so far plus ``weight`` pseudo-
+  observations drawn from the starting CMP(lam, nu) (a borrowed fit); with no values it is that start.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter, OrderedDict
+from collections.abc import Iterable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from scipy import special
+
+from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.priors import (
+    CMP,
+    MAX_VALUE,
+    TAIL_EPS,
+    UNCERTAIN_FAMILIES,
+    DiscretePrior,
+    Poisson,
+    Prior,
+    _integer_window_probs,
+    _number,
+    _number_list,
+    prior_from_spec,
+)
+
+if TYPE_CHECKING:
+    from marsupial_deploy_ros.planning.problem import Problem, StageState
+
+__all__ = ["UNCERTAIN_FAMILIES", "CMPRefit", "DirichletPmf", "PoissonGamma", "UncertainPrior"]
+LEARNING_MODES = ("carrier", "team", "off")
+UNCERTAIN_FIELDS = {
+    "poisson_gamma": ("shape", "rate"),
+    "dirichlet": ("support", "concentration", "probs", "values", "weight"),
+    "cmp_refit": ("lam", "nu", "weight", "observed"),
+}
+# Posterior objects kept (each holds its predictive support).
+MEMO_SIZE = 4096
+# Largest predictive mean of a Poisson-Gamma prior (as for a Poisson's lam).
+MAX_MEAN = 1e7
+
+_MEMO: OrderedDict[tuple, UncertainPrior] = OrderedDict()
+
+
+def _memo(key: tuple, build) -> Any:
+    hit = _MEMO.get(key)
+    if hit is not None:
+        _MEMO.move_to_end(key)
+        return hit
+    obj = build()
+    _MEMO[key] = obj
+    if len(_MEMO) > MEMO_SIZE:
+        _MEMO.popitem(last=False)
+    return obj
+
+
+def _values(values: Iterable[float]) -> np.ndarray:
+    """Finite values >= 0 (NaN = invalid stage, dropped)."""
+    x = np.asarray(list(values) if not isinstance(values, np.ndarray) else values, dtype=np.float64)
+    x = x.reshape(-1)
+    x = x[~np.isnan(x)]
+    if np.any(~np.isfinite(x) | (x < 0)):
+        raise PlanningError("observed: learning needs finite values >= 0") from None
+    return x
+
+
+class UncertainPrior(DiscretePrior):
+    """A discrete prior with a hyperprior: the pmf is the posterior predictive given ``observed`` values."""
+
+    family: str = ""
+
+    @property
+    def state(self) -> tuple:
+        """Hashable posterior state; equal states have equal predictives."""
+        raise NotImplementedError
+
+    def posterior(self, values: Iterable[float]) -> UncertainPrior:
+        """The posterior given these further values (NaN entries ignored); ``self`` when there are none."""
+        raise NotImplementedError
+
+    def sample_world(self, rng: np.random.Generator) -> DiscretePrior:
+        """A value distribution drawn from the (hyper)posterior: the world one trial is played in."""
+        raise NotImplementedError
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, UncertainPrior) and self.state == other.state
+
+    def __hash__(self) -> int:
+        return hash(self.state)
+
+
+# -- Poisson with a Gamma hyperprior ---------------------------------------------------------------
+
+
+def _nbinom_window(a: float, p: float) -> tuple[int, int]:
+    """Integers lo..hi outside which NB(n=a, p) holds < TAIL_EPS / 10 on each side (CDF via betainc)."""
+    q = 1.0 - p
+    mean = a * q / p
+    sd = math.sqrt(a * q) / p
+    eps = TAIL_EPS / 10
+
+    def sf(k: float) -> float:  # P(X > k)
+        return float(special.betainc(k + 1.0, a, q))
+
+    def cdf(k: float) -> float:  # P(X <= k)
+        return float(special.betainc(a, k + 1.0, p))
+
+    hi = math.ceil(mean + 10 * sd + 40)
+    while sf(hi) > eps:
+        hi = 2 * hi + 1
+    lo = max(0, math.floor(mean - 10 * sd - 40))
+    # Bisection: smallest hi with sf(hi) <= eps, largest lo with cdf(lo - 1) <= eps.
+    inside = max(lo, math.floor(mean))
+    out = hi
+    while out - inside > 1:
+        mid = (inside + out) // 2
+        if sf(mid) > eps:
+            inside = mid
+        else:
+            out = mid
+    hi = out
+    if lo > 0:
+        inside, out = math.floor(mean), lo
+        while inside - out > 1:
+            mid = (inside + out) // 2
+            if cdf(mid - 1) > eps:
+                inside = mid
+            else:
+                out = mid
+        lo = out
+    return lo, hi
+
+
+class PoissonGamma(UncertainPrior):
+    """Poisson(lam) with lam ~ Gamma(shape, rate): the predictive is NB(n=shape, p=rate/(rate+1))."""
+
+    family = "poisson_gamma"
+
+    def __init__(self, shape: float, rate: float) -> None:
+        self.shape = float(shape)
+        self.rate = float(rate)
+        a, p = self.shape, self.rate / (self.rate + 1.0)
+        lo, hi = _nbinom_window(a, p)
+        log_p, log_q = math.log(p), math.log1p(-p)
+
+        def logpmf(x: np.ndarray) -> np.ndarray:
+            return special.gammaln(x + a) - special.gammaln(x + 1.0) + x * log_q
+
+        x, probs, _ = _integer_window_probs(logpmf, lo, hi)
+        del log_p  # the factor p^a cancels in the normalisation
+        super().__init__(x, probs)
+
+    @property
+    def state(self) -> tuple:
+        return (self.family, self.shape, self.rate)
+
+    @property
+    def dist(self) -> Any:
+        """scipy.stats.nbinom(shape, rate / (rate + 1)) (exact, untruncated)."""
+        if self._dist is None:
+            from scipy import stats
+
+            self._dist = stats.nbinom(self.shape, self.rate / (self.rate + 1.0))
+        return self._dist
+
+    def posterior(self, values: Iterable[float]) -> PoissonGamma:
+        x = _values(values)
+        if x.size == 0:
+            return self
+        if np.any(x != np.round(x)):
+            raise PlanningError("observed: a poisson_gamma prior learns from integer counts") from None
+        return poisson_gamma(self.shape + float(x.sum()), self.rate + float(x.size))
+
+    def sample_world(self, rng: np.random.Generator) -> Poisson:
+        lam = max(float(rng.gamma(self.shape, 1.0 / self.rate)), 1e-12)
+        return Poisson(lam)
+
+    def to_spec(self) -> dict:
+        return {"family": self.family, "shape": self.shape, "rate": self.rate}
+
+
+def poisson_gamma(shape: float, rate: float) -> PoissonGamma:
+    """Validated, memoised Poisson-Gamma prior."""
+    spec = {"family": "poisson_gamma", "shape": shape, "rate": rate}
+    return uncertain_from_spec(spec)  # type: ignore[return-value]
+
+
+# -- pmf with a Dirichlet hyperprior ---------------------------------------------------------------
+
+
+class DirichletPmf(UncertainPrior):
+    """A pmf on ``support`` with probabilities ~ Dirichlet(``concentration``); predictive = alpha / sum."""
+
+    family = "dirichlet"
+
+    def __init__(self, support: Sequence[float], concentration: Sequence[float]) -> None:
+        s = np.asarray(support, dtype=np.float64)
+        a = np.asarray(concentration, dtype=np.float64)
+        order = np.argsort(s, kind="stable")
+        self.atoms = tuple(float(v) for v in s[order])
+        self.concentration = tuple(float(v) for v in a[order])
+        super().__init__(s[order], a[order] / a.sum())
+
+    @property
+    def state(self) -> tuple:
+        return (self.family, self.atoms, self.concentration)
+
+    def posterior(self, values: Iterable[float]) -> DirichletPmf:
+        x = _values(values)
+        if x.size == 0:
+            return self
+        alpha = dict(zip(self.atoms, self.concentration, strict=True))
+        for v, k in Counter(float(v) for v in x).items():
+            alpha[v] = alpha.get(v, 0.0) + float(k)
+        atoms = sorted(alpha)
+        key = (self.family, tuple(atoms), tuple(alpha[v] for v in atoms))
+        return _memo(key, lambda: DirichletPmf(atoms, [alpha[v] for v in atoms]))
+
+    def sample_world(self, rng: np.random.Generator) -> DiscretePrior:
+        from marsupial_deploy_ros.planning.priors import Pmf
+
+        p = rng.dirichlet(np.asarray(self.concentration))
+        keep = p > 0
+        return Pmf(np.asarray(self.atoms)[keep], p[keep] / p[keep].sum())
+
+    def to_spec(self) -> dict:
+        return {"family": self.family, "support": list(self.atoms), "concentration": list(self.concentration)}
+
+
+def dirichlet(support: Sequence[float], concentration: Sequence[float]) -> DirichletPmf:
+    """Validated, memoised Dirichlet pmf prior."""
+    spec = {"family": "dirichlet", "support": list(support), "concentration": list(concentration)}
+    return uncertain_from_spec(spec)  # type: ignore[return-value]
+
+
+# -- CMP refitted to the values seen so far --------------------------------------------------------
+
+
+def _cmp_moments(prior: CMP) -> tuple[float, float]:
+    """(E[X], E[log X!]) of a CMP (its sufficient statistics)."""
+    v, p = prior.support()
+    return float(np.dot(v, p)), float(np.dot(special.gammaln(v + 1.0), p))
+
+
+def refit_cmp(start: CMP, weight: float, observed: Sequence[tuple[float, int]]) -> CMP:
+    """Maximum-likelihood CMP for ``observed`` (value, count) pairs plus ``weight`` pseudo-observations
+    from ``start``: the CMP whose E[X] and E[log X!] equal the pooled ones (exponential family), found
+    by Newton steps on the natural parameters (log lam, -nu) from ``start``."""
+    from marsupial_deploy_ros.planning.priors import cmp_window
+
+    if not observed:
+        return start
+    vals = np.array([v for v, _ in observed], dtype=np.float64)
+    cnt = np.array([k for _, k in observed], dtype=np.float64)
+    m_start = _cmp_moments(start)
+    total = weight + float(cnt.sum())
+    t1 = (weight * m_start[0] + float(np.dot(cnt, vals))) / total
+    t2 = (weight * m_start[1] + float(np.dot(cnt, special.gammaln(vals + 1.0)))) / total
+
+    def ok(theta: np.ndarray) -> bool:
+        lam, nu = math.exp(theta[0]), -theta[1]
+        if not (1e-6 <= lam <= 1e3 and 1e-2 <= nu <= 5.0):
+            return False
+        try:
+            w = cmp_window(lam, nu)
+        except OverflowError:
+            return False
+        return w is not None and w[1] <= 1e7
+
+    def loss(theta: np.ndarray) -> tuple[float, np.ndarray, np.ndarray, CMP]:
+        prior = CMP(math.exp(theta[0]), -theta[1])
+        v, p = prior.support()
+        s = np.stack([v, special.gammaln(v + 1.0)])
+        mean = s @ p
+        cov = (s * p) @ s.T - np.outer(mean, mean)
+        log_z = prior.log_normaliser if prior.log_normaliser is not None else math.nan
+        # negative mean log-likelihood: log Z - theta . t
+        value = float(log_z - theta[0] * t1 - theta[1] * t2)
+        return value, mean - np.array([t1, t2]), cov, prior
+
+    theta = np.array([math.log(start.lam), -start.nu])
+    f, g, h, prior = loss(theta)
+    for _ in range(100):
+        try:
+            step = np.linalg.solve(h + 1e-12 * np.eye(2), g)
+        except np.linalg.LinAlgError:
+            step = g
+        t = 1.0
+        while t > 1e-6:
+            cand = theta - t * step
+            if ok(cand):
+                f2, g2, h2, prior2 = loss(cand)
+                if math.isfinite(f2) and f2 <= f + 1e-12:
+                    break
+            t /= 2
+        else:
+            break
+        converged = abs(f - f2) < 1e-13 and float(np.max(np.abs(g2))) < 1e-9
+        theta, f, g, h, prior = cand, f2, g2, h2, prior2
+        if converged:
+            break
+    return prior
+
+
+class CMPRefit(UncertainPrior):
+    """CMP refitted to the values seen so far plus ``weight`` pseudo-observations of the start CMP."""
+
+    family = "cmp_refit"
+
+    def __init__(
+        self, lam: float, nu: float, weight: float, observed: Sequence[tuple[float, int]] = ()
+    ) -> None:
+        self.lam = float(lam)
+        self.nu = float(nu)
+        self.weight = float(weight)
+        self.observed = tuple((float(v), int(k)) for v, k in sorted(observed))
+        self.start = CMP(self.lam, self.nu)
+        self.fit = refit_cmp(self.start, self.weight, self.observed)
+        v, p = self.fit.support()
+        super().__init__(v, p)
+
+    @property
+    def state(self) -> tuple:
+        return (self.family, self.lam, self.nu, self.weight, self.observed)
+
+    def posterior(self, values: Iterable[float]) -> CMPRefit:
+        x = _values(values)
+        if x.size == 0:
+            return self
+        if np.any(x != np.round(x)):
+            raise PlanningError("observed: a cmp_refit prior learns from integer counts") from None
+        counts = Counter(dict(self.observed))
+        counts.update(float(v) for v in x)
+        obs = tuple(sorted((v, int(k)) for v, k in counts.items()))
+        key = (self.family, self.lam, self.nu, self.weight, obs)
+        return _memo(key, lambda: CMPRefit(self.lam, self.nu, self.weight, obs))
+
+    def sample_world(self, rng: np.random.Generator) -> DiscretePrior:
+        """The refit has no hyperprior to draw from: every world is the current fit."""
+        return self.fit
+
+    def to_spec(self) -> dict:
+        out: dict[str, Any] = {"family": self.family, "lam": self.lam, "nu": self.nu, "weight": self.weight}
+        if self.observed:
+            out["observed"] = [[v, k] for v, k in self.observed]
+        return out
+
+
+# -- construction from a spec ----------------------------------------------------------------------
+
+
+def uncertain_from_spec(spec: Mapping, field: str = "prior") -> UncertainPrior:
+    """Build an uncertain prior from its spec mapping (family one of UNCERTAIN_FAMILIES); memoised."""
+    family = str(spec["family"]).lower()
+    for key in spec:
+        if key != "family" and key not in UNCERTAIN_FIELDS[family]:
+            raise PlanningError(
+                f"{field}.{key}: unknown field for family {family} "
+                f"(fields: {', '.join(UNCERTAIN_FIELDS[family])})"
+            ) from None
+    if family == "poisson_gamma":
+        shape = _number(spec, "shape", field, positive=True)
+        rate = _number(spec, "rate", field, positive=True)
+        if shape / rate > MAX_MEAN:
+            raise PlanningError(
+                f"{field}: mean shape/rate must be <= {MAX_MEAN:g}, got {shape / rate:g}"
+            ) from None
+        if shape > 1e12 or rate > 1e12 or rate < 1e-9:
+            raise PlanningError(f"{field}: shape and rate must be within [1e-9, 1e12]") from None
+        key = (family, shape, rate)
+        return _memo(key, lambda: PoissonGamma(shape, rate))
+    if family == "dirichlet":
+        return _dirichlet_from_spec(spec, field)
+    lam = _number(spec, "lam", field, positive=True)
+    nu = _number(spec, "nu", field, positive=True)
+    weight = _number(spec, "weight", field, positive=True) if "weight" in spec else 1.0
+    start = prior_from_spec({"family": "cmp", "lam": lam, "nu": nu}, field)
+    del start  # validated there
+    observed: list[tuple[float, int]] = []
+    if "observed" in spec:
+        items = spec["observed"]
+        if isinstance(items, str | bytes | Mapping) or not isinstance(items, Sequence):
+            raise PlanningError(f"{field}.observed: must be a list of [value, count] pairs") from None
+        for i, item in enumerate(items):
+            if (
+                isinstance(item, str | bytes | Mapping)
+                or not isinstance(item, Sequence)
+                or len(item) != 2
+                or any(isinstance(v, bool) or not isinstance(v, int | float) for v in item)
+                or not math.isfinite(float(item[0]))
+                or float(item[0]) < 0
+                or not float(item[0]).is_integer()
+                or float(item[1]) < 1
+                or not float(item[1]).is_integer()
+            ):
+                raise PlanningError(
+                    f"{field}.observed[{i}]: must be [value, count] with an integer value >= 0 and count >= 1"
+                ) from None
+            observed.append((float(item[0]), int(item[1])))
+        merged = Counter()
+        for v, k in observed:
+            merged[v] += k
+        observed = sorted(merged.items())
+    obs = tuple(observed)
+    key = (family, lam, nu, weight, obs)
+    return _memo(key, lambda: CMPRefit(lam, nu, weight, obs))
+
+
+def _dirichlet_from_spec(spec: Mapping, field: str) -> DirichletPmf:
+    has = {k for k in ("support", "concentration", "probs", "values") if k in spec}
+    if has == {"support", "concentration"}:
+        if "weight" in spec:
+            raise PlanningError(f"{field}.weight: not used with concentration (give probs instead)") from None
+        support = _number_list(spec, "support", field)
+        alpha = _number_list(spec, "concentration", field)
+        if alpha.size != support.size:
+            raise PlanningError(
+                f"{field}.concentration: has {alpha.size} entries but support has {support.size}"
+            ) from None
+        if np.any(alpha <= 0):
+            raise PlanningError(f"{field}.concentration: every entry must be > 0") from None
+    elif has in ({"support", "probs"}, {"values"}):
+        if "weight" not in spec:
+            raise PlanningError(f"{field}.weight: missing (the pseudo-count of the borrowed pmf)") from None
+        weight = _number(spec, "weight", field, positive=True)
+        if has == {"values"}:
+            values = _number_list(spec, "values", field)
+            support, counts = np.unique(values, return_counts=True)
+            probs = counts / counts.sum()
+        else:
+            support = _number_list(spec, "support", field)
+            probs = _number_list(spec, "probs", field)
+            if probs.size != support.size:
+                raise PlanningError(
+                    f"{field}.probs: has {probs.size} entries but support has {support.size}"
+                ) from None
+            if abs(float(probs.sum()) - 1.0) > 1e-6:
+                raise PlanningError(f"{field}.probs: must sum to 1, got {float(probs.sum()):.9g}") from None
+            keep = probs > 0
+            support, probs = support[keep], probs[keep] / probs[keep].sum()
+        alpha = weight * probs
+    else:
+        raise PlanningError(
+            f"{field}: a dirichlet prior needs support + concentration, support + probs + weight, "
+            "or values + weight"
+        ) from None
+    if np.unique(support).size != support.size:
+        raise PlanningError(f"{field}.support: values must be distinct") from None
+    if float(support.max()) > MAX_VALUE:
+        raise PlanningError(f"{field}.support: values must be <= {MAX_VALUE:g}") from None
+    order = np.argsort(support, kind="stable")
+    atoms = tuple(float(v) for v in support[order])
+    conc = tuple(float(v) for v in alpha[order])
+    return _memo(("dirichlet", atoms, conc), lambda: DirichletPmf(atoms, conc))
+
+
+def is_uncertain(prior: Any) -> bool:
+    """True for a prior that learns (has a posterior)."""
+    return isinstance(prior, UncertainPrior)
+
+
+# -- learning during a mission ---------------------------------------------------------------------
+
+
+def check_learning(mode: Any, field: str = "learning") -> str:
+    """One of LEARNING_MODES (``carrier``: each carrier learns from its own values; ``team``: from all)."""
+    if not isinstance(mode, str) or mode not in LEARNING_MODES:
+        raise PlanningError(f"{field}: must be one of {', '.join(LEARNING_MODES)}, got {mode!r}") from None
+    return mode
+
+
+def seen_values(problem: Problem, state: StageState, carrier: int) -> np.ndarray:
+    """The values the carrier's posterior is conditioned on at ``state.stage`` (the current one included):
+    its own valid values, or every carrier's with ``learning: team`` whose prior is the same object."""
+    j = state.stage
+    upto = min(j + 1, state.stages)
+    if problem.learning == "team":
+        mine = problem.priors[carrier][0]
+        rows = [c for c in range(problem.n_carriers) if problem.priors[c][0] is mine]
+        x = state.observed[rows, :upto].reshape(-1)
+    else:
+        x = state.observed[carrier, :upto]
+    return x[~np.isnan(x)]
+
+
+def posterior_prior(problem: Problem, state: StageState, carrier: int) -> Prior:
+    """The prior a learning planner uses for the carrier's future stages at ``state.stage``: the posterior
+    predictive given the values seen so far (the prior itself when it is certain or learning is off)."""
+    prior = problem.priors[carrier][min(state.stage, problem.stages - 1)]
+    if problem.learning == "off" or not isinstance(prior, UncertainPrior):
+        return prior
+    return prior.posterior(seen_values(problem, state, carrier))
