@@ -124,11 +124,23 @@ class _FastClip:
         return _interp(lo, self.xs, self.hs) - _interp(hi, self.xs, self.ss)
 
 
-def _tail(table: np.ndarray, by_remaining: list, fast: dict, start: int, stop: int) -> None:
+def _tail(
+    table: np.ndarray, by_remaining: list, fast: dict, start: int, stop: int, scale: _Scale | None = None
+) -> None:
     """Rows n = start..stop (no -inf left): table[n+1, 1:] = E[clip(X_n, table[n, 1:], table[n, :-1])].
 
     The hot loop: one interp per row for discrete priors (lo + S(lo) - S(hi)), pre-made row views.
+    With ``scale`` (a random horizon) each new row is kept unscaled for the values and then scaled.
     """
+    if scale is not None:
+        for n in range(start, stop + 1):
+            p = by_remaining[n]
+            clip = fast.get(id(p))
+            f = clip if clip is not None else p.expect_clip
+            prev = table[n]
+            table[n + 1, 1:] = f(prev[1:], prev[:-1])
+            scale(n + 1)
+        return
     rows = list(table)
     lo = list(table[:, 1:])
     add, sub = np.add, np.subtract
@@ -154,11 +166,55 @@ def _tail(table: np.ndarray, by_remaining: list, fast: dict, start: int, stop: i
             lo[n + 1][:] = p.expect_clip(prev[1:], prev[:-1])
 
 
-def compute_thresholds(prior: Prior | Sequence[Prior], stages: int, passengers: int) -> Thresholds:
+class _Scale:
+    """The survival factor of a random horizon: keeps row m unscaled (for the values), then scales it."""
+
+    def __init__(self, table: np.ndarray, survival_by_remaining: np.ndarray) -> None:
+        self.table = table
+        self.s = survival_by_remaining
+        self.unscaled = np.zeros_like(table)
+
+    def __call__(self, m: int) -> None:
+        row = self.table[m, 1:]
+        self.unscaled[m, 1:] = row
+        if m < self.s.size:
+            finite = np.isfinite(row)
+            row[finite] *= self.s[m]
+
+
+def _survival(survival: float | Sequence[float] | np.ndarray | None, n_max: int) -> np.ndarray | None:
+    """(n_max + 2,) survival by stages remaining, or None for a known horizon (every factor 1)."""
+    if survival is None:
+        return None
+    arr = np.asarray(survival, dtype=np.float64)
+    if arr.ndim == 0:
+        arr = np.full(n_max, float(arr))
+    if arr.shape != (n_max,):
+        raise PlanningError(f"survival: {arr.size} factors given for {n_max} stages") from None
+    if np.any(~np.isfinite(arr) | (arr < 0) | (arr > 1)):
+        raise PlanningError("survival: factors must be in [0, 1]") from None
+    if np.all(arr == 1.0):
+        return None
+    # by remaining: the stage with m stages remaining is stage n_max - m of the sequence; row m of the
+    # table is used there and is scaled by that stage's survival to the next one.
+    out = np.ones(n_max + 2)
+    out[1 : n_max + 1] = arr[::-1]
+    return out
+
+
+def compute_thresholds(
+    prior: Prior | Sequence[Prior],
+    stages: int,
+    passengers: int,
+    survival: float | Sequence[float] | np.ndarray | None = None,
+) -> Thresholds:
     """SSAP thresholds by recurrence (3.4) for ``stages`` valid stages and ``passengers`` passengers.
 
     ``prior`` is one prior for every stage, or a sequence of ``stages`` priors in stage order
-    (non-stationary SSAP: stage k of the sequence has stages - k stages remaining).
+    (non-stationary SSAP: stage k of the sequence has stages - k stages remaining). ``survival``
+    (a random horizon, planning.horizon) is the probability of reaching the next stage from each
+    stage (one number, or one per stage in stage order); values[n, r] then is the expected reward
+    from a stage that was reached. None or all ones is the known horizon, computed unchanged.
     """
     if isinstance(stages, bool) or not isinstance(stages, int | np.integer) or stages < 0:
         raise PlanningError(f"stages: must be an integer >= 0, got {stages!r}") from None
@@ -183,14 +239,18 @@ def compute_thresholds(prior: Prior | Sequence[Prior], stages: int, passengers: 
     dps = [p for p in uniq.values() if isinstance(p, DiscretePrior)]
     # The interp fast path needs every threshold inside the knots' range, which holds when every stage
     # is discrete; with a continuous stage in the sequence all stages use their exact expect_clip.
+    surv = _survival(survival, n_max)
     if dps and len(dps) == len(uniq):
         lo_all, hi_all = _support_range(dps)
+        if surv is not None:  # scaled thresholds lie in [0, hi_all] for supports >= 0
+            lo_all = min(lo_all, 0.0)
         for p in dps:
             fast[id(p)] = _FastClip(p, lo_all, hi_all)
 
     # Rows 0..N+1: row N+1 is only needed for values[N, .].
     table = np.full((n_max + 2, r_max + 1), -np.inf)
     table[:, 0] = np.inf
+    scale = _Scale(table, surv) if surv is not None else None
     head = min(n_max, r_max)  # rows n <= R still hold -inf (forced) entries
     for n in range(1, head + 1):
         p = by_remaining[n]
@@ -198,14 +258,18 @@ def compute_thresholds(prior: Prior | Sequence[Prior], stages: int, passengers: 
         f = clip if clip is not None else p.expect_clip  # type: ignore[union-attr]
         prev, nxt = table[n], table[n + 1]
         nxt[1 : n + 1] = f(prev[1 : n + 1], prev[:n])  # r >= n + 1 stay -inf (forced)
+        if scale is not None:
+            scale(n + 1)
     if n_max > head:
-        _tail(table, by_remaining, fast, head + 1, n_max)
-    # values[n, r] = sum_{r'=1..min(r, n)} table[n+1, r'] (-inf entries, r' > n, count 0).
+        _tail(table, by_remaining, fast, head + 1, n_max, scale)
+    # values[n, r] = sum_{r'=1..min(r, n)} table[n+1, r'] (-inf entries, r' > n, count 0); with a
+    # random horizon the unscaled rows (the reward from the n-stage sub-problem, once reached).
+    src = table if scale is None else scale.unscaled
     values = np.zeros((n_max + 1, r_max + 1))
-    top = table[1 : head + 2, 1:]
+    top = src[1 : head + 2, 1:]
     values[: head + 1, 1:] = np.cumsum(np.where(np.isfinite(top), top, 0.0), axis=1)
     if n_max > head:
-        np.cumsum(table[head + 2 :, 1:], axis=1, out=values[head + 1 :, 1:])
+        np.cumsum(src[head + 2 :, 1:], axis=1, out=values[head + 1 :, 1:])
     out = table[: n_max + 1]
     out.flags.writeable = False
     values.flags.writeable = False
