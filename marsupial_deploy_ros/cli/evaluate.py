@@ -65,23 +65,38 @@ def build_trials(scenario, count: int | None, seed: int) -> list[np.ndarray]:
 
 
 def result_to_json(problem, result) -> dict:
-    """The contract JSON: algorithm, mean_reward, sem, trials [{observations, deployments, reward}]."""
+    """The contract JSON: algorithm, mean_reward, sem, trials [{observations, deployments, reward}];
+    with a random horizon each trial also has ``last`` (the last stage each carrier reached) and
+    ``aboard`` (passengers still carried at the end), and the summary ``ended_with_passengers``."""
     ids = problem.carriers
-    return {
+    hazard = problem.has_hazard
+
+    def trial(t) -> dict:
+        out = {
+            "observations": {cid: [_none_nan(v) for v in t.observations[c]] for c, cid in enumerate(ids)},
+            "deployments": [[ids[int(c)], int(j)] for c, j in zip(*np.nonzero(t.deployments), strict=True)],
+            "reward": t.reward,
+        }
+        if hazard:
+            out["last"] = {cid: int(t.last[c]) for c, cid in enumerate(ids)}
+            out["aboard"] = {cid: int(t.aboard[c]) for c, cid in enumerate(ids)}
+        return out
+
+    data = {
         "algorithm": result.algorithm,
         "mean_reward": result.mean_reward,
         "sem": result.sem,
-        "trials": [
-            {
-                "observations": {cid: [_none_nan(v) for v in t.observations[c]] for c, cid in enumerate(ids)},
-                "deployments": [
-                    [ids[int(c)], int(j)] for c, j in zip(*np.nonzero(t.deployments), strict=True)
-                ],
-                "reward": t.reward,
-            }
-            for t in result.trials
-        ],
+        "trials": [trial(t) for t in result.trials],
     }
+    if hazard:
+        data["ended_with_passengers"] = ended_with_passengers(result)
+    return data
+
+
+def ended_with_passengers(result) -> float:
+    """Fraction of (trial, carrier) missions that ended with a passenger still aboard."""
+    aboard = np.array([t.aboard for t in result.trials])
+    return float((aboard > 0).mean()) if aboard.size else 0.0
 
 
 def run(args: argparse.Namespace) -> int:
@@ -113,6 +128,10 @@ def run(args: argparse.Namespace) -> int:
     print(f"algorithm  {result.algorithm}")
     print(f"trials     {len(result.trials)} (seed {args.seed})")
     print(f"reward     {result.mean_reward:.4f} +- {result.sem:.4f} (mean +- SEM, with conflicts)")
+    if problem.has_hazard:
+        print(
+            f"aboard     {100 * ended_with_passengers(result):.1f}% of carrier missions ended with passengers"
+        )
     seconds = [s for t in result.trials for s in t.decide_seconds]
     if seconds:
         print(f"decide     median {1e3 * float(np.median(seconds)):.2f} ms, max {1e3 * max(seconds):.2f} ms")

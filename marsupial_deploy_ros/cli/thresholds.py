@@ -28,6 +28,18 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("--stages", required=True, type=nonneg_int, help="N, the number of (valid) stages")
     p.add_argument("--passengers", required=True, type=nonneg_int, help="R, passengers to deploy")
+    p.add_argument(
+        "--hazard",
+        metavar="H",
+        help="random horizon: the mission may end after any stage with probability H (0 <= H < 1); or "
+        'per-stage hazards "h0;h1;...", or a distribution over N "{stages: [8, 10], probs: [0.3, 0.7]}"',
+    )
+    p.add_argument(
+        "--observed",
+        metavar="X;X;...",
+        help="with an uncertain prior (poisson_gamma, dirichlet, cmp_refit): the values seen so far; the "
+        "thresholds are those of the posterior predictive",
+    )
     p.add_argument("--json", metavar="OUT", help="write JSON to OUT ('-' = stdout) instead of the table")
     p.set_defaults(func=run)
 
@@ -55,6 +67,9 @@ def _cell(v: float) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from marsupial_deploy_ros.planning.horizon import KNOWN, parse_hazard
     from marsupial_deploy_ros.planning.ssap import compute_thresholds
 
     prior = load_prior_arg(args.prior)
@@ -62,15 +77,30 @@ def run(args: argparse.Namespace) -> int:
         raise PlanningError(
             f"passengers: {args.passengers} passengers but only {args.stages} stages"
         ) from None
-    th = compute_thresholds(prior, args.stages, args.passengers)
+    if args.observed is not None:
+        if not hasattr(prior, "posterior"):
+            raise PlanningError(
+                "--observed: needs an uncertain prior (poisson_gamma, dirichlet, cmp_refit)"
+            ) from None
+        try:
+            seen = [float(v) for v in args.observed.replace(",", ";").split(";") if v.strip()]
+        except ValueError:
+            raise PlanningError(f"--observed: not a list of numbers: {args.observed!r}") from None
+        prior = prior.posterior(seen)
+    horizon = parse_hazard(args.hazard) if args.hazard is not None else KNOWN
+    survival = None if horizon.known else horizon.survival(np.ones(args.stages, dtype=bool))
+    th = compute_thresholds(prior, args.stages, args.passengers, survival=survival)
     if args.json:
         data = th.as_dict()
         data.update({"prior": prior.to_spec(), "stages": args.stages, "passengers": args.passengers})
+        if not horizon.known:
+            data["hazard"] = horizon.to_spec()
         write_json(data, args.json)
         return 0
     spec = prior.to_spec()
     brief = ", ".join(f"{k}={v}" for k, v in spec.items() if k != "family" and not isinstance(v, list))
-    print(f"prior: {spec['family']}({brief})  stages N={args.stages}  passengers R={args.passengers}")
+    hz = "" if horizon.known else f"  hazard {horizon.to_spec()}"
+    print(f"prior: {spec['family']}({brief})  stages N={args.stages}  passengers R={args.passengers}{hz}")
     print(f"optimal expected reward: {th.expected_value:.6f}")
     print(
         "deploy iff value > threshold[n, r] (n = valid stages remaining incl. this one, r = passengers left)"

@@ -19,7 +19,9 @@ import numpy as np
 
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.evaluation import check_seed
+from marsupial_deploy_ros.planning.learning import posterior_prior
 from marsupial_deploy_ros.planning.planner import register_planner
+from marsupial_deploy_ros.planning.priors import Prior
 from marsupial_deploy_ros.planning.problem import Problem, StageState, remaining_valid
 from marsupial_deploy_ros.planning.ssap import Thresholds, compute_thresholds
 
@@ -32,7 +34,9 @@ class ThresholdCache:
 
     With n valid stages remaining the table row n uses the prior of the stage being decided, so a
     per-stage (non-stationary) prior sequence is the carrier's priors at its valid stages >= stage,
-    in stage order. Stationary carriers share one table for every stage.
+    in stage order. Stationary carriers share one table for every stage. A learning planner passes
+    the posterior predictive as ``prior``; posteriors are memoised by state, so a table is computed
+    once per posterior state. A random horizon adds the survival factors of the valid stages.
     """
 
     def __init__(self) -> None:
@@ -40,25 +44,43 @@ class ThresholdCache:
         # keeps their ids from being reused while the entry exists, and hits are checked by identity.
         self._cache: dict[tuple, tuple[tuple, Thresholds]] = {}
 
-    def _get(self, kind: str, priors: tuple, stages: int, passengers: int) -> Thresholds:
-        key = (kind, tuple(id(p) for p in priors), stages, passengers)
+    def _get(
+        self, kind: str, priors: tuple, stages: int, passengers: int, survival: float | tuple | None = None
+    ) -> Thresholds:
+        key = (kind, tuple(id(p) for p in priors), stages, passengers, survival)
         hit = self._cache.get(key)
         if hit is not None and all(a is b for a, b in zip(hit[0], priors, strict=True)):
             return hit[1]
         arg = priors[0] if kind == "stationary" else list(priors)
-        th = compute_thresholds(arg, stages, passengers)
+        th = compute_thresholds(arg, stages, passengers, survival=survival)
         self._cache[key] = (priors, th)
         return th
 
-    def table(self, problem: Problem, valid: np.ndarray, carrier: int, stage: int) -> Thresholds:
-        """Thresholds for ``carrier`` deciding at ``stage`` given the schedule ``valid`` (C, N)."""
+    def table(
+        self, problem: Problem, valid: np.ndarray, carrier: int, stage: int, prior: Prior | None = None
+    ) -> Thresholds:
+        """Thresholds for ``carrier`` deciding at ``stage`` given the schedule ``valid`` (C, N);
+        ``prior`` replaces the carrier's (stationary) prior, e.g. by a posterior predictive."""
         passengers = int(problem.passengers[carrier])
         priors = problem.priors[carrier]
-        first = priors[0]
-        if all(p is first for p in priors):
-            return self._get("stationary", (first,), problem.stages, passengers)
-        seq = tuple(priors[j] for j in range(stage, problem.stages) if valid[carrier, j]) or (first,)
-        return self._get("sequence", seq, len(seq), passengers)
+        first = priors[0] if prior is None else prior
+        horizon = problem.horizons[carrier]
+        stationary = prior is not None or all(p is first for p in priors)
+        if horizon.known or (
+            stationary and len(horizon.hazards) == 1 and bool(np.all(valid[carrier, stage:]))
+        ):
+            # Rows depend on n only: one table for every stage.
+            survival = None if horizon.known else 1.0 - horizon.hazards[0]
+            if stationary:
+                return self._get("stationary", (first,), problem.stages, passengers, survival)
+            seq = tuple(priors[j] for j in range(stage, problem.stages) if valid[carrier, j]) or (first,)
+            return self._get("sequence", seq, len(seq), passengers)
+        rest = np.zeros(problem.stages, dtype=bool)
+        rest[stage:] = valid[carrier, stage:]
+        idx = np.flatnonzero(rest)
+        seq = tuple(first if stationary else priors[j] for j in idx) or (first,)
+        surv = tuple(float(v) for v in horizon.survival(rest)) if idx.size else None
+        return self._get("sequence", seq, len(seq), passengers, surv)
 
 
 def _allowed_forced(problem: Problem, state: StageState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -77,7 +99,11 @@ def _allowed_forced(problem: Problem, state: StageState) -> tuple[np.ndarray, np
 
 @dataclass
 class SSAPPlanner:
-    """Per-carrier SSAP (thesis "Single Robot SSAP"): deploy iff r >= n or x > a_{n-r,n}; no conflicts."""
+    """Per-carrier SSAP (thesis "Single Robot SSAP"): deploy iff r >= n or x > a_{n-r,n}; no conflicts.
+
+    With an uncertain prior the thresholds are those of the posterior predictive given the values seen
+    (``Problem.learning``); with a random horizon they carry its survival factors.
+    """
 
     name: str = "ssap"
     last_info: dict = field(default_factory=dict)
@@ -95,7 +121,8 @@ class SSAPPlanner:
             nc = int(n[c])
             if nc <= 0:
                 continue
-            th = self._cache.table(problem, state.valid, c, state.stage)
+            prior = posterior_prior(problem, state, c) if problem.learns else None
+            th = self._cache.table(problem, state.valid, c, state.stage, prior)
             threshold[c] = th.table[nc, r]
             expected[c] = th.values[nc, r]
             if allowed[c]:

@@ -25,13 +25,19 @@ from marsupial_deploy_ros.planning.problem import Problem, StageState, enforce
 
 @dataclass
 class TrialResult:
-    """One mission: deployments (C, N) bool, reward (with conflicts), wall time of each decide."""
+    """One mission: deployments (C, N) bool, reward (with conflicts), wall time of each decide.
+
+    ``last`` (C,) is the last stage each carrier reached (N - 1 unless its horizon ended early) and
+    ``aboard`` (C,) the passengers it still carried at the end (reported, not lost; no reward).
+    """
 
     deployments: np.ndarray
     reward: float
     decide_seconds: list[float] = field(default_factory=list)
     observations: np.ndarray | None = None
     label: str | None = None  # e.g. "oracle(bound)" when a hindsight search hit its budget
+    last: np.ndarray | None = None
+    aboard: np.ndarray | None = None
 
 
 @dataclass
@@ -65,7 +71,11 @@ def check_seed(seed: int, field_name: str = "seed") -> int:
 
 
 def sample_trials(problem: Problem, count: int, seed: int) -> list[np.ndarray]:
-    """``count`` observation matrices (C, N) sampled from the priors; NaN at invalid stages."""
+    """``count`` observation matrices (C, N) sampled from the priors; NaN at invalid stages.
+
+    An uncertain prior (planning.learning) first draws the trial's world from its hyperprior (one per
+    trial, shared by the carriers holding that prior object), then the values from that world.
+    """
     if isinstance(count, bool) or not isinstance(count, int | np.integer) or count < 0:
         raise PlanningError(f"trials: must be an integer >= 0, got {count!r}") from None
     check_seed(seed)
@@ -81,10 +91,41 @@ def sample_trials(problem: Problem, count: int, seed: int) -> list[np.ndarray]:
     for _ in range(int(count)):
         x = np.empty(C * N)
         for prior, idx in groups.values():
-            x[idx] = np.asarray(prior.sample(rng, len(idx)), dtype=np.float64)  # type: ignore[attr-defined]
+            world = prior.sample_world(rng) if hasattr(prior, "sample_world") else prior
+            x[idx] = np.asarray(world.sample(rng, len(idx)), dtype=np.float64)  # type: ignore[attr-defined]
         x[~valid] = np.nan
         out.append(x.reshape(C, N))
     return out
+
+
+def sample_ends(problem: Problem, count: int, seed: int) -> list[np.ndarray]:
+    """``count`` arrays (C,): the last stage each carrier reaches, drawn from its horizon with a stream of
+    its own (so the same seed gives the same observations with or without a hazard)."""
+    check_seed(seed)
+    rng = np.random.default_rng([seed, 0x4A7A])
+    N = problem.stages
+    return [
+        np.array([h.sample_last(rng, N) for h in problem.horizons], dtype=np.int64) for _ in range(int(count))
+    ]
+
+
+def check_last(problem: Problem, last: np.ndarray | None, field_name: str = "last") -> np.ndarray:
+    """(C,) int in 0..N-1 (default N - 1: every carrier reaches its last stage)."""
+    C, N = len(problem.carriers), problem.stages
+    if last is None:
+        return np.full(C, N - 1, dtype=np.int64)
+    arr = np.asarray(last)
+    if arr.shape != (C,) or not np.issubdtype(arr.dtype, np.integer) or np.any((arr < 0) | (arr >= N)):
+        raise PlanningError(f"{field_name}: must be {C} stage indices in 0..{N - 1}, got {last!r}") from None
+    return arr.astype(np.int64)
+
+
+def reached(observations: np.ndarray, last: np.ndarray) -> np.ndarray:
+    """The observations with the stages after each carrier's last one marked invalid (NaN)."""
+    obs = np.array(observations, dtype=np.float64)
+    beyond = np.arange(obs.shape[1])[None, :] > np.asarray(last)[:, None]
+    obs[beyond] = np.nan
+    return obs
 
 
 def check_observations(
@@ -131,10 +172,19 @@ def stage_state(problem: Problem, observations: np.ndarray, deployed: np.ndarray
     return StageState(stage=stage, observed=seen, valid=valid, deployed=dep, remaining=remaining)
 
 
-def run_trial(problem: Problem, planner, observations: np.ndarray) -> TrialResult:
-    """Run one mission: every stage through ``decide_stage`` (or ``solve`` for hindsight planners)."""
-    obs = check_observations(problem, observations)
+def run_trial(
+    problem: Problem, planner, observations: np.ndarray, last: np.ndarray | None = None
+) -> TrialResult:
+    """Run one mission: every stage through ``decide_stage`` (or ``solve`` for hindsight planners).
+
+    ``last`` (C,): the last stage each carrier reaches (a random horizon's draw); the stages after it
+    are not reached (invalid, and unknown to the planner until then). Passengers not deployed by then
+    are reported in ``aboard``; the reward counts only what was deployed.
+    """
+    full = check_observations(problem, observations)
     C, N = len(problem.carriers), problem.stages
+    last = check_last(problem, last)
+    obs = reached(full, last)
     if is_hindsight(planner):
         t0 = time.perf_counter()
         dep = np.asarray(planner.solve(problem, obs), dtype=bool).reshape(C, N)
@@ -155,7 +205,8 @@ def run_trial(problem: Problem, planner, observations: np.ndarray) -> TrialResul
             seconds.append(time.perf_counter() - t0)
         label = None
     reward = float(problem.conflicts.reward(np.nan_to_num(obs, nan=0.0), dep))
-    return TrialResult(dep, reward, seconds, obs, label)
+    aboard = np.asarray(problem.passengers, dtype=np.int64) - dep.sum(axis=1)
+    return TrialResult(dep, reward, seconds, full, label, last, aboard)
 
 
 def evaluate_one(
@@ -165,16 +216,17 @@ def evaluate_one(
     seed: int,
     iterations: int | None = None,
     time_budget: float | None = None,
+    last: np.ndarray | None = None,
     **options,
 ) -> TrialResult:
     """One trial with a fresh planner made with ``seed`` (evaluate passes seed + trial index)."""
     planner = make_planner(algorithm, seed=seed, iterations=iterations, time_budget=time_budget, **options)
-    return run_trial(problem, planner, observations)
+    return run_trial(problem, planner, observations, last)
 
 
 def _star(args: tuple) -> TrialResult:
-    problem, algorithm, obs, seed, iterations, time_budget, options = args
-    return evaluate_one(problem, algorithm, obs, seed, iterations, time_budget, **options)
+    problem, algorithm, obs, seed, iterations, time_budget, options, last = args
+    return evaluate_one(problem, algorithm, obs, seed, iterations, time_budget, last, **options)
 
 
 def evaluate(
@@ -187,20 +239,30 @@ def evaluate(
     *,
     workers: int = 1,
     progress: Callable[[int], None] | None = None,
+    ends: Sequence[np.ndarray] | None = None,
     **options,
 ) -> EvaluationResult:
     """Evaluate ``algorithm`` on observation trials (or ``trials`` sampled ones, with ``seed``).
 
     Trial i uses a fresh planner with seed ``seed + i``; ``workers`` > 1 runs trials in processes.
-    ``progress(k)`` is called with the number of trials just finished.
+    ``progress(k)`` is called with the number of trials just finished. ``ends`` (one (C,) array per
+    trial, see run_trial) defaults to draws from the carriers' horizons with ``seed`` (sample_ends).
     """
     check_seed(seed)
     if isinstance(trials, int | np.integer) and not isinstance(trials, bool):
         trials = sample_trials(problem, int(trials), seed)
     trials = [check_observations(problem, t, f"trials[{i}]") for i, t in enumerate(trials)]
+    if ends is None:
+        ends = sample_ends(problem, len(trials), seed)
+    if len(ends) != len(trials):
+        raise PlanningError(f"ends: {len(ends)} given for {len(trials)} trials") from None
+    ends = [check_last(problem, e, f"ends[{i}]") for i, e in enumerate(ends)]
     # Validate the name and options once, in this process, before any work.
     make_planner(algorithm, seed=seed, iterations=iterations, time_budget=time_budget, **options)
-    jobs = [(problem, algorithm, t, seed + i, iterations, time_budget, options) for i, t in enumerate(trials)]
+    jobs = [
+        (problem, algorithm, t, seed + i, iterations, time_budget, options, e)
+        for i, (t, e) in enumerate(zip(trials, ends, strict=True))
+    ]
     results: list[TrialResult]
     workers = max(1, min(int(workers), len(jobs) or 1, os.cpu_count() or 1))
     if workers > 1:

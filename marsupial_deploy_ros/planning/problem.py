@@ -17,6 +17,7 @@ import numpy as np
 
 from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.horizon import KNOWN, Horizon, horizon_from_spec
 from marsupial_deploy_ros.planning.priors import Prior, prior_from_spec
 from marsupial_deploy_ros.planning.ssap import Thresholds, compute_thresholds
 
@@ -34,7 +35,12 @@ def remaining_valid(valid: np.ndarray, stage: int) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class Problem:
-    """Carriers, passengers, stages, per-stage priors, the validity schedule and the conflicts."""
+    """Carriers, passengers, stages, per-stage priors, the validity schedule and the conflicts.
+
+    ``horizons`` (one per carrier, default the known horizon) say when a mission may end early;
+    ``learning`` says whose values an uncertain prior learns from: ``carrier`` (its own), ``team``
+    (every carrier sharing that prior object) or ``off`` (plan with the prior predictive throughout).
+    """
 
     carriers: tuple[str, ...]
     passengers: np.ndarray  # (C,) int64
@@ -42,6 +48,8 @@ class Problem:
     priors: tuple[tuple[Prior, ...], ...]  # [c][j]
     conflicts: Conflicts
     valid: np.ndarray = field(default=None)  # type: ignore[assignment]  # (C, N) bool, default all True
+    horizons: tuple[Horizon, ...] = field(default=None)  # type: ignore[assignment]  # (C,), default KNOWN
+    learning: str = "carrier"
 
     def __post_init__(self) -> None:
         carriers = tuple(str(c) for c in self.carriers)
@@ -78,6 +86,26 @@ class Problem:
                 f"conflicts: built for {self.conflicts.carriers} carriers x {self.conflicts.stages} stages, "
                 f"problem has {n_c} x {n_s}"
             ) from None
+        from marsupial_deploy_ros.planning.learning import UncertainPrior, check_learning
+
+        for c, row in enumerate(self.priors):
+            if any(isinstance(p, UncertainPrior) for p in row) and any(p is not row[0] for p in row):
+                raise PlanningError(
+                    f"prior.{carriers[c]}: an uncertain (learning) prior must be the same at every stage"
+                ) from None
+        object.__setattr__(self, "learning", check_learning(self.learning))
+        horizons = self.horizons
+        if horizons is None:
+            horizons = (KNOWN,) * n_c
+        elif isinstance(horizons, Horizon):
+            horizons = (horizons,) * n_c
+        if len(horizons) != n_c:
+            raise PlanningError(f"hazard: {len(horizons)} horizons given for {n_c} carriers") from None
+        object.__setattr__(
+            self,
+            "horizons",
+            tuple(horizon_from_spec(h, f"hazard.{cid}") for h, cid in zip(horizons, carriers, strict=True)),
+        )
         pas.setflags(write=False)
         valid = valid.copy()
         valid.setflags(write=False)
@@ -95,8 +123,14 @@ class Problem:
         prior: Prior | Mapping | Sequence[Prior | Mapping],
         conflicts: Conflicts | None = None,
         valid: np.ndarray | None = None,
+        hazard: Any = None,
+        learning: str = "carrier",
     ) -> Problem:
-        """One prior for every stage (or one per carrier); carriers may be a count (ids "0", "1", ...)."""
+        """One prior for every stage (or one per carrier); carriers may be a count (ids "0", "1", ...).
+
+        ``hazard``: a hazard spec (planning.horizon) for every carrier, or a mapping carrier -> spec
+        (carriers left out have the known horizon).
+        """
         ids = (
             tuple(str(c) for c in range(carriers)) if isinstance(carriers, int) else tuple(map(str, carriers))
         )
@@ -115,7 +149,15 @@ class Problem:
         priors = tuple((per[c],) * int(stages) for c in range(n_c))
         if conflicts is None:
             conflicts = Conflicts.none(n_c, int(stages))
-        return cls(ids, pas, int(stages), priors, conflicts, valid)
+        if isinstance(hazard, Mapping) and set(map(str, hazard)) != {"stages", "probs"}:
+            by = {str(k): v for k, v in hazard.items()}
+            for k in by:
+                if k not in ids:
+                    raise PlanningError(f"hazard.{k}: unknown carrier (carriers: {', '.join(ids)})") from None
+            horizons = tuple(horizon_from_spec(by.get(cid), f"hazard.{cid}") for cid in ids)
+        else:
+            horizons = (horizon_from_spec(hazard),) * n_c
+        return cls(ids, pas, int(stages), priors, conflicts, valid, horizons, learning)
 
     # -- derived --------------------------------------------------------------------------------------
     @property
@@ -135,16 +177,36 @@ class Problem:
         first = self.priors[0][0]
         return all(p is first for row in self.priors for p in row)
 
+    @property
+    def has_hazard(self) -> bool:
+        """True when some carrier's mission may end before its last scheduled stage."""
+        return not all(h.known for h in self.horizons)
+
+    @cached_property
+    def learns(self) -> bool:
+        """True when some carrier has an uncertain prior and learning is on."""
+        from marsupial_deploy_ros.planning.learning import UncertainPrior
+
+        return self.learning != "off" and any(isinstance(row[0], UncertainPrior) for row in self.priors)
+
+    def survival(self, carrier: int, valid: np.ndarray | None = None) -> np.ndarray | None:
+        """Survival factors of the carrier's valid stages (None for a known horizon)."""
+        horizon = self.horizons[carrier]
+        if horizon.known:
+            return None
+        return horizon.survival(self.valid[carrier] if valid is None else valid)
+
     @cached_property
     def _thresholds(self) -> tuple[Thresholds, ...]:
         out = []
         for c in range(self.n_carriers):
             stages = np.flatnonzero(self.valid[c])
             seq = [self.priors[c][j] for j in stages]
+            surv = self.survival(c)
             if seq and all(p is seq[0] for p in seq):
-                out.append(compute_thresholds(seq[0], len(seq), int(self.passengers[c])))
+                out.append(compute_thresholds(seq[0], len(seq), int(self.passengers[c]), survival=surv))
             else:
-                out.append(compute_thresholds(seq, len(seq), int(self.passengers[c])))
+                out.append(compute_thresholds(seq, len(seq), int(self.passengers[c]), survival=surv))
         return tuple(out)
 
     def thresholds(self, carrier: int) -> Thresholds:

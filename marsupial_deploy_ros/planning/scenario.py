@@ -9,6 +9,10 @@ and optionally its observed values, turned into a Problem plus trials.
     positions: {r1: [[x, y, z], ...], ...}                         # optional, null = unknown
     observations: {r1: [3, 5, null, ...], ...}                     # optional; a list = one trial each
     valid: {r1: [true, true, false, ...], ...}                      # optional validity schedule
+    hazard: 0.05                  # optional: the mission may end after any stage; or a per-stage list,
+                                  # {stages: [8, 10], probs: [0.3, 0.7]} (a distribution over N), or per
+                                  # carrier {r1: 0.05, r2: 0.1}
+    learning: carrier             # optional, with an uncertain prior: carrier (default) | team | off
     name: demo                                                      # optional
 
 ``null`` in observations marks an invalid stage (carrier not started, stalled, finished). The validity
@@ -30,6 +34,8 @@ import numpy as np
 
 from marsupial_deploy_ros.planning.conflicts import MAX_POINTS, Conflicts
 from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.horizon import Horizon, horizon_from_spec
+from marsupial_deploy_ros.planning.learning import check_learning
 from marsupial_deploy_ros.planning.priors import Prior, prior_from_spec
 from marsupial_deploy_ros.planning.problem import Problem, _passengers
 
@@ -44,6 +50,8 @@ FIELDS = (
     "positions",
     "observations",
     "valid",
+    "hazard",
+    "learning",
 )
 
 
@@ -164,6 +172,14 @@ def _priors(spec: Any, ids: tuple[str, ...], stages: int) -> tuple[tuple[Prior, 
     return tuple((prior,) * stages for _ in ids)
 
 
+def _horizons(spec: Any, ids: tuple[str, ...]) -> tuple[Horizon, ...]:
+    """``hazard``: one spec for every carrier, or a mapping carrier -> spec."""
+    if isinstance(spec, Mapping) and set(map(str, spec)) != {"stages", "probs"}:
+        per = _per_carrier(spec, ids, "hazard")
+        return tuple(horizon_from_spec(per[c], f"hazard.{c}") for c in ids)
+    return (horizon_from_spec(spec, "hazard"),) * len(ids)
+
+
 def scenario_from_dict(data: Any, source: str = "scenario") -> Scenario:
     """Validate a scenario mapping (as parsed from YAML/JSON) and build the Scenario."""
     if not isinstance(data, Mapping):
@@ -282,7 +298,9 @@ def scenario_from_dict(data: Any, source: str = "scenario") -> Scenario:
     else:
         conflicts = Conflicts.none(n_c, stages)
 
-    problem = Problem(ids, passengers, stages, priors, conflicts, valid)
+    horizons = _horizons(data.get("hazard"), ids)
+    learning = check_learning(data.get("learning", "carrier"))
+    problem = Problem(ids, passengers, stages, priors, conflicts, valid, horizons, learning)
     return Scenario(problem, trials, positions, source, name, radius)
 
 
@@ -329,4 +347,13 @@ def scenario_to_dict(scenario: Scenario) -> dict:
         out["observations"] = rows[0] if len(rows) == 1 else rows
     elif not prob.valid.all():
         out["valid"] = {cid: [bool(v) for v in prob.valid[c]] for c, cid in enumerate(ids)}
+    if prob.has_hazard:
+        specs = [h.to_spec() for h in prob.horizons]
+        out["hazard"] = (
+            specs[0]
+            if all(h == prob.horizons[0] for h in prob.horizons)
+            else dict(zip(ids, specs, strict=True))
+        )
+    if prob.learning != "carrier":
+        out["learning"] = prob.learning
     return out

@@ -1,0 +1,79 @@
+"""`thresholds --hazard / --observed` and `evaluate` on scenarios with a hazard and an uncertain prior."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+
+from marsupial_deploy_ros.cli import main
+from marsupial_deploy_ros.planning.learning import poisson_gamma
+from marsupial_deploy_ros.planning.priors import poisson
+from marsupial_deploy_ros.planning.ssap import compute_thresholds
+
+
+def test_thresholds_hazard_json(capsys):
+    args = ["thresholds", "--prior", "poisson:lam=4", "--stages", "30", "--passengers", "3"]
+    assert main([*args, "--hazard", "0.05", "--json", "-"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    th = compute_thresholds(poisson(4.0), 30, 3, survival=0.95)
+    assert data["hazard"] == 0.05
+    assert data["expected_value"] == pytest.approx(th.expected_value, rel=1e-12)
+    np.testing.assert_allclose(data["thresholds"]["30"], th.table[30, 1:], rtol=1e-12)
+    # Hazard 0 is the known horizon, identical to no --hazard.
+    assert main([*args, "--hazard", "0", "--json", "-"]) == 0
+    zero = json.loads(capsys.readouterr().out)
+    assert main([*args, "--json", "-"]) == 0
+    assert zero["thresholds"] == json.loads(capsys.readouterr().out)["thresholds"]
+
+
+def test_thresholds_observed_uses_the_posterior(capsys):
+    args = ["thresholds", "--prior", "poisson_gamma:shape=8,rate=2", "--stages", "10", "--passengers", "2"]
+    assert main([*args, "--observed", "3;9;8", "--json", "-"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["prior"] == {"family": "poisson_gamma", "shape": 28.0, "rate": 5.0}
+    th = compute_thresholds(poisson_gamma(8, 2).posterior([3, 9, 8]), 10, 2)
+    np.testing.assert_allclose(data["thresholds"]["10"], th.table[10, 1:], rtol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--hazard", "1.5"], "--hazard: must be in [0, 1]"),
+        (["--hazard", "x"], "--hazard: not a number"),
+        (["--observed", "1;2"], "--observed: needs an uncertain prior"),
+    ],
+)
+def test_thresholds_bad_flags_one_line(capsys, extra, message):
+    args = ["thresholds", "--prior", "poisson:lam=4", "--stages", "5", "--passengers", "1"]
+    assert main([*args, *extra]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_evaluate_reports_ends_and_passengers_aboard(tmp_path, capsys):
+    scenario = tmp_path / "s.yaml"
+    scenario.write_text(
+        yaml.safe_dump(
+            {
+                "carriers": ["a", "b"],
+                "passengers": 2,
+                "stages": 10,
+                "prior": {"family": "poisson_gamma", "shape": 8, "rate": 2},
+                "hazard": {"a": 0.2, "b": 0.0},
+                "learning": "team",
+            }
+        )
+    )
+    assert main(["evaluate", str(scenario), "-a", "ssap", "--trials", "30", "--json", "-"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert 0 < data["ended_with_passengers"] < 1
+    for t in data["trials"]:
+        assert t["last"]["b"] == 9
+        deployed = {c: sum(1 for cc, _ in t["deployments"] if cc == c) for c in ("a", "b")}
+        assert all(deployed[c] + t["aboard"][c] == 2 for c in ("a", "b"))
+        assert all(j <= t["last"][c] for c, j in t["deployments"])
+    assert main(["evaluate", str(scenario), "-a", "ssap", "--trials", "5"]) == 0
+    assert "ended with passengers" in capsys.readouterr().out
