@@ -159,3 +159,20 @@ def parse_hazard(text: str, field: str = "--hazard") -> Horizon:
     if not values or any(math.isnan(v) for v in values):
         raise PlanningError(f"{field}: not a number: {text!r}") from None
     return horizon_from_spec(values[0] if len(values) == 1 else values, field)
+
+
+def sample_alive(
+    horizons: Sequence[Horizon], stage: int, stages: int, rng: np.random.Generator, size: int
+) -> np.ndarray | None:
+    """(C, stages, size) bool: whether each carrier's mission still runs at each stage in each of
+    ``size`` sampled futures, given that ``stage`` was reached (True up to it); None when every
+    horizon is known (nothing to sample)."""
+    if all(h.known for h in horizons):
+        return None
+    out = np.ones((len(horizons), stages, size), dtype=bool)
+    for c, h in enumerate(horizons):
+        if h.known:
+            continue
+        for s in range(stage + 1, stages):
+            out[c, s] = out[c, s - 1] & (rng.random(size) >= h.hazard(s - 1))
+    return out

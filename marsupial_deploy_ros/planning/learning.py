@@ -29,6 +29,7 @@ from scipy import special
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.priors import (
     CMP,
+    MAX_SUPPORT,
     MAX_VALUE,
     TAIL_EPS,
     UNCERTAIN_FAMILIES,
@@ -163,8 +164,14 @@ class PoissonGamma(UncertainPrior):
         def logpmf(x: np.ndarray) -> np.ndarray:
             return special.gammaln(x + a) - special.gammaln(x + 1.0) + x * log_q
 
-        x, probs, _ = _integer_window_probs(logpmf, lo, hi)
         del log_p  # the factor p^a cancels in the normalisation
+        if hi - lo + 1 <= MAX_SUPPORT:  # the common case, without logsumexp's per-call overhead
+            x = np.arange(lo, hi + 1, dtype=np.float64)
+            logp = logpmf(x)
+            probs = np.exp(logp - logp.max())
+            probs /= probs.sum()
+        else:
+            x, probs, _ = _integer_window_probs(logpmf, lo, hi)
         super().__init__(x, probs)
 
     @property
@@ -507,3 +514,15 @@ def posterior_prior(problem: Problem, state: StageState, carrier: int) -> Prior:
     if problem.learning == "off" or not isinstance(prior, UncertainPrior):
         return prior
     return prior.posterior(seen_values(problem, state, carrier))
+
+
+def planning_priors(problem: Problem, state: StageState) -> tuple[Prior | None, ...]:
+    """Per carrier, the prior its future stages are planned with at ``state.stage``: the posterior
+    predictive when it learns, None when the problem's own (per-stage) priors apply."""
+    if not problem.learns:
+        return (None,) * problem.n_carriers
+    out: list[Prior | None] = []
+    for c in range(problem.n_carriers):
+        prior = problem.priors[c][0]
+        out.append(posterior_prior(problem, state, c) if isinstance(prior, UncertainPrior) else None)
+    return tuple(out)

@@ -156,3 +156,70 @@ def test_learning_does_not_lose_against_the_fixed_prior_predictive():
     b = evaluate(fixed, "ssap", trials, seed=2).rewards
     d = a - b
     assert d.mean() > -3 * d.std(ddof=1) / math.sqrt(d.size)
+
+
+PLANNERS = ["ssap", "ssap_conflict", "rollout_ssap", "lookahead_ssap", "mcts_ssap"]
+
+
+@pytest.mark.parametrize("name", PLANNERS)
+def test_every_planner_uses_the_posterior_thresholds(name):
+    """At each stage the threshold a planner reports is the posterior predictive's SSAP threshold."""
+    prior = poisson_gamma(2.0, 1.0)
+    prob = Problem.stationary(["a", "b"], 2, 6, prior)
+    obs = np.array([[9, 11, 8, 2, 10, 30], [1, 0, 2, 1, 3, 0]], dtype=float)
+    planner = make_planner(name, seed=1, iterations=64)
+    from marsupial_deploy_ros.planning.evaluation import decide_stage, stage_state
+
+    dep = np.zeros((2, 6), dtype=bool)
+    for j in range(6):
+        state = stage_state(prob, obs, dep, j)
+        dep[:, j] = decide_stage(prob, planner, state)
+        for c in range(2):
+            r = int(state.remaining[c])
+            if 0 < r < 6 - j:
+                post = prior.posterior(obs[c, : j + 1])
+                want = compute_thresholds(post, 6, 2).table[6 - j, r]
+                assert planner.last_info["threshold"][c] == pytest.approx(want, rel=1e-12)
+
+
+def test_rollout_futures_sample_the_posterior_and_the_horizon():
+    from marsupial_deploy_ros.planning.evaluation import stage_state
+    from marsupial_deploy_ros.planning.planners import mcts, rollout
+
+    prior = poisson_gamma(2.0, 1.0)
+    prob = Problem.stationary(1, 2, 12, prior, hazard=0.2)
+    obs = np.array([[9, 11, 8, 12] + [0] * 8], dtype=float)
+    state = stage_state(prob, obs, np.zeros((1, 12), dtype=bool), 3)
+    post = prior.posterior(obs[0, :4])
+    rng = np.random.default_rng(0)
+    ctx_r = rollout.make_context(rollout._static(prob), state)
+    x_r = rollout.sample_futures(ctx_r, rng, 20_000)  # (S, P)
+    ctx_m = mcts._build_context(prob, state, mcts.ThresholdCache(), {})
+    x_m = mcts.sample_futures(ctx_m, rng, 20_000).T  # (S, P)
+    for x in (x_r, x_m):
+        assert np.array_equal(x[:, :4], np.broadcast_to(obs[0, :4], (x.shape[0], 4)))
+        # Stage 4 (the next) is reached with probability 0.8, stage 6 with 0.8^3.
+        for s, reach in [(4, 0.8), (6, 0.8**3)]:
+            v = x[:, s]
+            want = reach * post.mean()
+            assert abs(v.mean() - want) < 3 * v.std(ddof=1) / math.sqrt(v.size)
+
+
+@pytest.mark.parametrize("name", PLANNERS)
+def test_every_planner_uses_the_hazard_thresholds(name):
+    prob = Problem.stationary(["a", "b"], 2, 8, poisson(4.0), hazard={"a": 0.1})
+    obs = sample_trials(prob, 1, seed=5)[0]
+    planner = make_planner(name, seed=1, iterations=64)
+    from marsupial_deploy_ros.planning.evaluation import decide_stage, stage_state
+
+    tables = [compute_thresholds(poisson(4.0), 8, 2, survival=0.9), compute_thresholds(poisson(4.0), 8, 2)]
+    dep = np.zeros((2, 8), dtype=bool)
+    for j in range(8):
+        state = stage_state(prob, obs, dep, j)
+        dep[:, j] = decide_stage(prob, planner, state)
+        for c in range(2):
+            r = int(state.remaining[c])
+            if 0 < r < 8 - j:
+                assert planner.last_info["threshold"][c] == pytest.approx(
+                    tables[c].table[8 - j, r], rel=1e-12
+                )

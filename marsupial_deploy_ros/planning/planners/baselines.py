@@ -71,6 +71,9 @@ class ThresholdCache:
         ):
             # Rows depend on n only: one table for every stage.
             survival = None if horizon.known else 1.0 - horizon.hazards[0]
+            if prior is not None:  # a posterior: a new table per state, so only the rows still needed
+                rows = max(int(valid[carrier, stage:].sum()), 1)
+                return self._get("stationary", (first,), rows, passengers, survival)
             if stationary:
                 return self._get("stationary", (first,), problem.stages, passengers, survival)
             seq = tuple(priors[j] for j in range(stage, problem.stages) if valid[carrier, j]) or (first,)

@@ -46,6 +46,8 @@ import scipy.sparse as sp
 
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.evaluation import check_seed
+from marsupial_deploy_ros.planning.horizon import sample_alive
+from marsupial_deploy_ros.planning.learning import planning_priors
 from marsupial_deploy_ros.planning.planner import register_planner
 from marsupial_deploy_ros.planning.planners.baselines import ThresholdCache
 from marsupial_deploy_ros.planning.problem import Problem, StageState
@@ -83,6 +85,7 @@ class _Context:
     norm: float  # reward normaliser: prior 90th percentile (x total passengers for "deployment")
     observed: np.ndarray  # (C, N) with NaN -> 0
     child_cache: dict = field(default_factory=dict)  # (stage, r) -> enumerated joint actions
+    horizons: tuple = ()  # per carrier Horizon when some mission may end early (rollouts sample it)
 
 
 def _build_context(
@@ -95,8 +98,9 @@ def _build_context(
     rmax = int(np.max(problem.passengers)) if C else 0
     nmax = N
     table = np.full((C, nmax + 1, rmax + 1), np.inf)
+    priors = planning_priors(problem, state)
     for c in range(C):
-        th = cache.table(problem, valid, c, j).table
+        th = cache.table(problem, valid, c, j, priors[c]).table
         rows = min(th.shape[0], nmax + 1)
         cols = min(th.shape[1], rmax + 1)
         table[c, :rows, :cols] = th[:rows, :cols]
@@ -128,12 +132,12 @@ def _build_context(
         static.update(
             key=key, problem=problem, adj=adj, rows=rows_list, stage_q=stage_q, norm=norm, groups={}
         )
-    gkey = j
+    gkey = (j, tuple(id(p) for p in priors))
     if gkey not in static["groups"]:
         grp: dict[int, tuple[object, list[int]]] = {}
         for c in range(C):
             for s in range(j + 1, N):
-                p = problem.priors[c][s]
+                p = priors[c] if priors[c] is not None else problem.priors[c][s]
                 grp.setdefault(id(p), (p, []))[1].append(c * N + s)
         static["groups"] = {gkey: [(_sampler(p), np.asarray(ix, dtype=np.int64)) for p, ix in grp.values()]}
     observed = np.nan_to_num(np.asarray(state.observed, dtype=np.float64), nan=0.0)
@@ -150,6 +154,7 @@ def _build_context(
         static["groups"][gkey],
         static["norm"],
         observed,
+        horizons=problem.horizons if problem.has_hazard else (),
     )
 
 
@@ -201,11 +206,16 @@ class _sampler:
 
 
 def sample_futures(ctx: _Context, rng: np.random.Generator, batch: int) -> np.ndarray:
-    """(C*N, B) values, point-major: observed at stages <= j, sampled from the priors after j."""
+    """(C*N, B) values, point-major: observed at stages <= j, sampled from the priors after j (a learning
+    planner's posterior predictives); with a random horizon each rollout also draws where each
+    carrier's mission ends, and the stages after it hold 0 (nothing more is gained there)."""
     x = np.empty((ctx.C * ctx.N, batch))
     x[:] = ctx.observed.reshape(-1, 1)
     for sampler, idx in ctx.groups:
         x[idx] = sampler(rng, (idx.size, batch))
+    if ctx.horizons:
+        alive = sample_alive(ctx.horizons, ctx.stage, ctx.N, rng, batch)
+        x[~alive.reshape(ctx.C * ctx.N, batch)] = 0.0
     return x
 
 

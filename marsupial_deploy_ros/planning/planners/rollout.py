@@ -35,6 +35,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.horizon import sample_alive
+from marsupial_deploy_ros.planning.learning import planning_priors
+from marsupial_deploy_ros.planning.planners.baselines import ThresholdCache
 from marsupial_deploy_ros.planning.problem import Problem, StageState
 
 BASE_POLICIES = ("thesis", "marginal")
@@ -82,6 +85,7 @@ class _Static:
     samplers: dict  # id(prior) -> _Sampler
     adj_sparse: object = None  # scipy.sparse CSR of adj_c when there are many conflicted points
     tables: dict = field(default_factory=dict)  # valid bytes + stage -> (C, n+1, r+1) table
+    cache: ThresholdCache = field(default_factory=ThresholdCache)
 
 
 def _static(problem: Problem) -> _Static:
@@ -110,27 +114,23 @@ def _static(problem: Problem) -> _Static:
     return _Static(problem, C, N, adj, conflicted, adj_c, stage_q, stage_q2, samplers, adj_sparse)
 
 
-def _tables(st: _Static, valid: np.ndarray, stage: int) -> np.ndarray:
-    """(C, N + 1, R + 1) SSAP thresholds table[c, n, r] for the schedule ``valid`` seen from ``stage``."""
-    from marsupial_deploy_ros.planning.ssap import compute_thresholds
-
+def _tables(st: _Static, valid: np.ndarray, stage: int, priors: tuple = ()) -> np.ndarray:
+    """(C, N + 1, R + 1) SSAP thresholds table[c, n, r] for the schedule ``valid`` seen from ``stage``;
+    ``priors`` (per carrier, None = the problem's) are a learning planner's posterior predictives."""
     problem = st.problem
-    key = (valid.tobytes(), stage if not problem.is_stationary else 0)
+    stationary = problem.is_stationary and not problem.has_hazard
+    key = (valid.tobytes(), stage if not stationary else 0, tuple(id(p) for p in priors))
     hit = st.tables.get(key)
     if hit is not None:
         return hit
     rmax = int(np.max(problem.passengers)) if st.C else 0
     table = np.full((st.C, st.N + 1, rmax + 1), np.inf)
     for c in range(st.C):
-        stages = [j for j in range(stage, st.N) if valid[c, j]]
-        seq = [problem.priors[c][j] for j in stages]
         passengers = int(problem.passengers[c])
-        if not seq or passengers == 0:
+        if passengers == 0 or not valid[c, stage:].any():
             continue
-        if all(p is seq[0] for p in seq):
-            th = compute_thresholds(seq[0], len(seq), passengers).table
-        else:
-            th = compute_thresholds(seq, len(seq), passengers).table
+        prior = priors[c] if priors else None
+        th = st.cache.table(problem, valid, c, stage, prior).table
         rows, cols = min(th.shape[0], st.N + 1), min(th.shape[1], rmax + 1)
         table[c, :rows, :cols] = th[:rows, :cols]
     if len(st.tables) > 64:
@@ -152,6 +152,7 @@ class _Context:
     deployed: np.ndarray  # (C, N) bool, stages < stage
     remaining: np.ndarray  # (C,)
     base: str = "thesis"
+    priors: tuple = ()  # per carrier: the posterior predictive a learning planner samples, or None
 
     @property
     def C(self) -> int:
@@ -167,34 +168,46 @@ def make_context(st: _Static, state: StageState, base: str = "thesis") -> _Conte
     j = int(state.stage)
     nrem = np.zeros((st.C, st.N + 1), dtype=np.int64)
     nrem[:, : st.N] = np.cumsum(valid[:, ::-1], axis=1)[:, ::-1]
+    priors = planning_priors(st.problem, state) if st.problem.learns else ()
     return _Context(
         st,
         j,
         valid,
         nrem,
-        _tables(st, valid, j),
+        _tables(st, valid, j, priors),
         np.nan_to_num(np.asarray(state.observed, dtype=np.float64), nan=0.0),
         np.asarray(state.deployed, dtype=bool),
         np.asarray(state.remaining, dtype=np.int64),
         base,
+        priors,
     )
 
 
 def sample_futures(
     ctx: _Context, rng: np.random.Generator, samples: int, start: int | None = None
 ) -> np.ndarray:
-    """(S, C*N) values: observed at stages < ``start`` (default stage + 1), sampled from the priors after."""
+    """(S, C*N) values: observed at stages < ``start`` (default stage + 1), sampled from the priors after
+    (a learning planner's posterior predictives). With a random horizon each sample also draws where
+    each carrier's mission ends; the stages after it hold 0 (nothing more is gained there)."""
     st = ctx.st
     start = ctx.stage + 1 if start is None else start
     x = np.empty((samples, st.C * st.N))
     x[:] = ctx.observed.reshape(1, -1)
-    groups: dict[int, list[int]] = {}
+    groups: dict[int, tuple[object, list[int]]] = {}
     for c in range(st.C):
+        override = ctx.priors[c] if ctx.priors else None
         for s in range(start, st.N):
             if ctx.valid[c, s]:
-                groups.setdefault(id(st.problem.priors[c][s]), []).append(c * st.N + s)
-    for pid, idx in groups.items():
-        x[:, idx] = st.samplers[pid](rng, (samples, len(idx)))
+                prior = override if override is not None else st.problem.priors[c][s]
+                groups.setdefault(id(prior), (prior, []))[1].append(c * st.N + s)
+    for pid, (prior, idx) in groups.items():
+        sampler = st.samplers.get(pid)
+        if sampler is None or sampler.prior is not prior:
+            sampler = st.samplers[pid] = _Sampler(prior)
+        x[:, idx] = sampler(rng, (samples, len(idx)))
+    alive = sample_alive(st.problem.horizons, start - 1, st.N, rng, samples)
+    if alive is not None:
+        x[~alive.reshape(st.C * st.N, samples).T] = 0.0
     return x
 
 
