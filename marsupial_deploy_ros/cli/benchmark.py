@@ -37,6 +37,22 @@ def register(subparsers: Any) -> None:
     if opt is not None:
         opt.add_arguments(o)
     o.set_defaults(func=run_optimality)
+    lp = sub.add_parser(
+        "learning",
+        help="learning the prior and random horizons: SubT, synthetic, hazard, latency (docs/learning.md)",
+    )
+    lp.add_argument(
+        "--parts",
+        default="subt,synthetic,hazard,latency",
+        help="comma-separated parts: subt, synthetic, hazard, latency (default all)",
+    )
+    lp.add_argument("--permutations", type=pos_int, default=10, help="SubT trials per carrier (10)")
+    lp.add_argument("--synthetic-trials", type=pos_int, default=300, help="synthetic worlds (300)")
+    lp.add_argument("--hazard-trials", type=pos_int, default=2000, help="missions per hazard (2000)")
+    lp.add_argument("--seed", type=seed, default=0, help="seed (0)")
+    lp.add_argument("--out", metavar="MD", help="also write the markdown tables to MD")
+    lp.add_argument("--json", metavar="OUT", help="also write the measured figures as JSON ('-' = stdout)")
+    lp.set_defaults(func=run_learning)
     a = sub.add_parser("all", help="speed, then optimality (default options)")
     _speed_args(a)
     a.set_defaults(func=run_all)
@@ -58,6 +74,38 @@ def run_speed(args: argparse.Namespace) -> int:
         print(rep.table())
     if args.json:
         write_json({"rows": [r.__dict__ for r in rep.rows], "data": rep.data}, args.json)
+    return 0
+
+
+def run_learning(args: argparse.Namespace) -> int:
+    import shlex
+    import sys
+
+    from marsupial_deploy_ros.experiments.learning import LearningConfig, markdown, run
+    from marsupial_deploy_ros.planning.errors import PlanningError
+
+    parts = [p.strip() for p in args.parts.split(",") if p.strip()]
+    known = ("subt", "synthetic", "hazard", "latency")
+    for part in parts:
+        if part not in known:
+            raise PlanningError(f"--parts: unknown part {part!r} (one of {', '.join(known)})") from None
+    config = LearningConfig(
+        permutations=args.permutations,
+        synthetic_trials=args.synthetic_trials,
+        hazard_trials=args.hazard_trials,
+        seed=args.seed,
+    )
+    results = run(parts, config)
+    command = "marsupial-deploy benchmark learning " + " ".join(shlex.quote(a) for a in sys.argv[3:])
+    text = markdown(results, command.strip())
+    if args.json != "-":
+        print(text)
+    if args.out:
+        from pathlib import Path
+
+        Path(args.out).write_text(text + "\n", encoding="utf-8")
+    if args.json:
+        write_json(results, args.json)
     return 0
 
 

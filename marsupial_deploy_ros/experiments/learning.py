@@ -1,0 +1,301 @@
+"""Measurements of learning the prior and of planning for a random horizon (docs/learning.md).
+
+- ``subt``: each SubT carrier's recorded values, SSAP with (a) its own histogram, (b) a histogram
+  borrowed from another carrier, (c) the carrier's Poisson fit scaled by 0.5 and by 2, and (d) (b) and
+  (c) as the start of learning (a Dirichlet prior with pseudo-count ``weight`` whose base is that pmf).
+  Trials: the recorded order and ``permutations - 1`` seeded random orders of the same values (the
+  values SSAP assumes exchangeable). Every variant runs on the same trials (paired); scores are % of
+  the true-histogram policy's reward, with the paired SEM.
+- ``synthetic``: Poisson worlds with lam drawn from a Gamma hyperprior; SSAP with the true lam,
+  with the fixed prior predictive (learning off), learning from the hyperprior, and learning from a
+  wrong start (the hyperprior's mean scaled by 0.5 and 2 at the same pseudo-count).
+- ``hazard``: the thesis's chapter-3 set-up (Poisson(4), N = 60, R = 3) with a per-stage hazard h:
+  hazard-aware SSAP against fixed-N SSAP on the same missions (values and ends), the expected value
+  (closed form for the aware policy) and the fraction of missions ending with passengers aboard.
+- ``latency``: decide time of a planner with learning on and off on the same missions.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from marsupial_deploy_ros.planning.evaluation import evaluate, mean_sem, sample_ends, sample_trials
+from marsupial_deploy_ros.planning.problem import Problem
+
+
+@dataclass(frozen=True)
+class LearningConfig:
+    """What to run (defaults = docs/learning.md)."""
+
+    passengers: tuple[int, ...] = (1, 3, 5)
+    permutations: int = 10
+    weights: tuple[float, ...] = (1.0, 5.0, 20.0)
+    seed: int = 0
+    synthetic_trials: int = 300
+    synthetic_stages: int = 60
+    synthetic_passengers: int = 3
+    shape: float = 2.0
+    rate: float = 0.25
+    hazard_trials: int = 2000
+    hazards: tuple[float, ...] = (0.0, 0.02, 0.05, 0.1)
+
+
+def _paired(values: np.ndarray, reference: np.ndarray) -> tuple[float, float]:
+    """100 x mean(values) / mean(reference) and its SEM by the delta method over paired trials."""
+    ref = float(reference.mean())
+    ratio = values / ref
+    return 100.0 * float(ratio.mean()), 100.0 * float(
+        (values - reference * values.mean() / ref).std(ddof=1) / ref / math.sqrt(values.size)
+    )
+
+
+def _rewards(problem: Problem, trials: Sequence[np.ndarray], algorithm: str = "ssap") -> np.ndarray:
+    return evaluate(problem, algorithm, list(trials), seed=0).rewards
+
+
+def subt(config: LearningConfig, data=None) -> dict:
+    """SubT table: per prior variant, % of the true-histogram policy (mean over carriers, passengers)."""
+    from marsupial_deploy_ros.planning.fitting import fit_histogram, fit_poisson
+    from marsupial_deploy_ros.planning.priors import poisson, prior_from_spec
+    from marsupial_deploy_ros.subt.compare import _values, load_recordings
+
+    singles, _team = load_recordings(data)
+    carriers = list(singles)
+    values = {c: _values(singles[c]) for c in carriers}
+    rows: dict[str, list[tuple[float, float]]] = {}
+    cases = []
+    rng = np.random.default_rng(config.seed)
+    for c in carriers:
+        v = values[c]
+        n = v.size
+        trials = [v[None, :]] + [rng.permutation(v)[None, :] for _ in range(config.permutations - 1)]
+        lam = fit_poisson(v).lam
+        variants = {"true histogram": fit_histogram(v)}
+        for o in carriers:
+            if o == c:
+                continue
+            variants[f"borrowed histogram ({o})"] = fit_histogram(values[o])
+            for w in config.weights:
+                variants[f"learn from borrowed, weight {w:g} ({o})"] = prior_from_spec(
+                    {"family": "dirichlet", "values": values[o].tolist(), "weight": w}
+                )
+        for scale in (0.5, 2.0):
+            wrong = poisson(lam * scale)
+            variants[f"wrong: Poisson fit x {scale:g}"] = wrong
+            sv, sp = wrong.support()
+            variants[f"learn from Poisson fit x {scale:g}"] = prior_from_spec(
+                {
+                    "family": "dirichlet",
+                    "support": sv.tolist(),
+                    "probs": (sp / sp.sum()).tolist(),
+                    "weight": w,
+                }
+            )
+        for r in config.passengers:
+            if r > n:
+                continue
+            rewards = {
+                name: _rewards(Problem.stationary([c], r, n, prior), trials)
+                for name, prior in variants.items()
+            }
+            ref = rewards["true histogram"]
+            for name, rew in rewards.items():
+                key = name.split(" (")[0]
+                rows.setdefault(key, []).append(_paired(rew, ref))
+            cases.append({"carrier": c, "passengers": r, "stages": n, "true_reward": float(ref.mean())})
+    table = {}
+    for name, vals in rows.items():
+        pct = np.array([p for p, _ in vals])
+        sem = np.array([s for _, s in vals])
+        table[name] = {
+            "mean_pct": float(pct.mean()),
+            "min_pct": float(pct.min()),
+            "sem": float(math.sqrt(float((sem**2).sum())) / pct.size),
+            "cases": int(pct.size),
+        }
+    return {"table": table, "cases": cases}
+
+
+def synthetic(config: LearningConfig) -> dict:
+    """Synthetic Poisson worlds, lam ~ Gamma(shape, rate): % of the true-lam policy."""
+    from marsupial_deploy_ros.planning.learning import poisson_gamma
+    from marsupial_deploy_ros.planning.priors import poisson
+
+    hyper = poisson_gamma(config.shape, config.rate)
+    N, R = config.synthetic_stages, config.synthetic_passengers
+    rng = np.random.default_rng(config.seed)
+    lams = rng.gamma(config.shape, 1.0 / config.rate, config.synthetic_trials)
+    lams = np.maximum(lams, 1e-6)
+    trials = [rng.poisson(lam, N).astype(np.float64)[None, :] for lam in lams]
+    true = np.array(
+        [
+            _rewards(Problem.stationary(1, R, N, poisson(float(lam))), [t])[0]
+            for lam, t in zip(lams, trials, strict=True)
+        ]
+    )
+    variants = {
+        "fixed prior predictive (learning off)": Problem.stationary(1, R, N, hyper, learning="off"),
+        "learning from the hyperprior": Problem.stationary(1, R, N, hyper),
+    }
+    for scale in (0.5, 2.0):
+        wrong = poisson_gamma(config.shape, config.rate / scale)  # same pseudo-count, mean x scale
+        variants[f"fixed wrong start (mean x {scale:g})"] = Problem.stationary(1, R, N, wrong, learning="off")
+        variants[f"learning from wrong start (mean x {scale:g})"] = Problem.stationary(1, R, N, wrong)
+    table = {"true lam": {"mean_pct": 100.0, "sem": 0.0, "mean_reward": float(true.mean())}}
+    for name, prob in variants.items():
+        rew = _rewards(prob, trials)
+        pct, sem = _paired(rew, true)
+        table[name] = {"mean_pct": pct, "sem": sem, "mean_reward": float(rew.mean())}
+    return {"table": table, "trials": len(trials), "stages": N, "passengers": R}
+
+
+def hazard(config: LearningConfig) -> dict:
+    """Chapter-3 set-up with a hazard: aware vs fixed-N SSAP on the same missions."""
+    from marsupial_deploy_ros.planning.priors import poisson
+    from marsupial_deploy_ros.planning.ssap import compute_thresholds
+
+    N, R, lam = 60, 3, 4.0
+    rows = []
+    base = Problem.stationary(1, R, N, poisson(lam))
+    trials = sample_trials(base, config.hazard_trials, config.seed)
+    for h in config.hazards:
+        aware = Problem.stationary(1, R, N, poisson(lam), hazard=h)
+        ends = sample_ends(aware, len(trials), config.seed)
+        res_a = evaluate(aware, "ssap", trials, seed=config.seed, ends=ends)
+        res_f = evaluate(base, "ssap", trials, seed=config.seed, ends=ends)
+        a, f = res_a.rewards, res_f.rewards
+        d = a - f
+        closed = compute_thresholds(poisson(lam), N, R, survival=1.0 - h if h else None).expected_value
+        rows.append(
+            {
+                "hazard": h,
+                "aware_mean": float(a.mean()),
+                "aware_sem": float(a.std(ddof=1) / math.sqrt(a.size)),
+                "aware_closed_form": float(closed),
+                "fixed_mean": float(f.mean()),
+                "fixed_sem": float(f.std(ddof=1) / math.sqrt(f.size)),
+                "gain": float(d.mean()),
+                "gain_sem": float(d.std(ddof=1) / math.sqrt(d.size)),
+                "aware_aboard_pct": 100.0 * float(np.mean([t.aboard[0] > 0 for t in res_a.trials])),
+                "fixed_aboard_pct": 100.0 * float(np.mean([t.aboard[0] > 0 for t in res_f.trials])),
+            }
+        )
+    return {"rows": rows, "trials": len(trials), "stages": N, "passengers": R, "lam": lam}
+
+
+def latency(
+    algorithms: Sequence[str] = ("ssap", "rollout_ssap", "mcts_ssap"),
+    carriers: int = 4,
+    stages: int = 30,
+    passengers: int = 3,
+    trials: int = 3,
+    iterations: int = 2000,
+    seed: int = 0,
+) -> list[dict]:
+    """Median decide time per algorithm with learning on (poisson_gamma, own carrier) and off."""
+    from marsupial_deploy_ros.planning.evaluation import evaluate_one
+    from marsupial_deploy_ros.planning.learning import poisson_gamma
+
+    hyper = poisson_gamma(8.0, 2.0)
+    learn = Problem.stationary(carriers, passengers, stages, hyper)
+    fixed = Problem.stationary(carriers, passengers, stages, hyper, learning="off")
+    obs = sample_trials(learn, trials, seed)
+    out = []
+    for alg in algorithms:
+        times = {}
+        for label, prob in (("fixed", fixed), ("learning", learn)):
+            secs: list[float] = []
+            for i, t in enumerate(obs):
+                its = iterations if alg.startswith("mcts") else None
+                secs += evaluate_one(prob, alg, t, seed + i, its).decide_seconds
+            times[label] = float(np.median(secs))
+        out.append(
+            {
+                "algorithm": alg,
+                "fixed_ms": 1e3 * times["fixed"],
+                "learning_ms": 1e3 * times["learning"],
+                "ratio": times["learning"] / times["fixed"],
+            }
+        )
+    return out
+
+
+def markdown(results: dict, command: str) -> str:
+    """The docs/learning.md tables."""
+    lines = [f"Regenerate: `{command}` ({results.get('wall_seconds', 0):.0f} s).", ""]
+    if "subt" in results:
+        lines += [
+            "| prior (SSAP, one carrier, SubT) | % of true-histogram policy | min over cases | SEM | cases |",
+            "|---|---:|---:|---:|---:|",
+        ]
+        for name, row in results["subt"]["table"].items():
+            cells = f"{row['mean_pct']:.1f} | {row['min_pct']:.1f} | {row['sem']:.1f} | {row['cases']}"
+            lines.append(f"| {name} | {cells} |")
+        lines.append("")
+    if "synthetic" in results:
+        s = results["synthetic"]
+        lines += [
+            f"Synthetic Poisson worlds (lam ~ hyperprior), N = {s['stages']}, R = {s['passengers']}, "
+            f"{s['trials']} worlds:",
+            "",
+            "| policy | % of true-lam policy | SEM (paired) | mean reward |",
+            "|---|---:|---:|---:|",
+        ]
+        for name, row in s["table"].items():
+            lines.append(f"| {name} | {row['mean_pct']:.1f} | {row['sem']:.1f} | {row['mean_reward']:.2f} |")
+        lines.append("")
+    if "hazard" in results:
+        hz = results["hazard"]
+        lines += [
+            f"Hazard, chapter-3 set-up (Poisson({hz['lam']:g}), N = {hz['stages']}, R = {hz['passengers']}), "
+            f"{hz['trials']} missions (same values and ends for both policies):",
+            "",
+            "| hazard h | aware SSAP | closed form | fixed-N SSAP | gain (paired) | ended with passengers:"
+            " aware | fixed-N |",
+            "|---:|---:|---:|---:|---:|---:|---:|",
+        ]
+        for r in hz["rows"]:
+            aware = f"{r['aware_mean']:.3f} ± {r['aware_sem']:.3f}"
+            fixed = f"{r['fixed_mean']:.3f} ± {r['fixed_sem']:.3f}"
+            gain = f"{r['gain']:+.3f} ± {r['gain_sem']:.3f}"
+            lines.append(
+                f"| {r['hazard']:g} | {aware} | {r['aware_closed_form']:.3f} | {fixed} | {gain} | "
+                f"{r['aware_aboard_pct']:.1f}% | {r['fixed_aboard_pct']:.1f}% |"
+            )
+        lines.append("")
+    if "latency" in results:
+        lines += [
+            "| planner | decide, fixed prior (ms) | decide, learning (ms) | ratio |",
+            "|---|---:|---:|---:|",
+        ]
+        for r in results["latency"]:
+            lines.append(
+                f"| {r['algorithm']} | {r['fixed_ms']:.2f} | {r['learning_ms']:.2f} | {r['ratio']:.2f} |"
+            )
+        lines.append("")
+    return "\n".join(lines)
+
+
+def run(parts: Sequence[str], config: LearningConfig) -> dict:
+    """Run the named parts (subt, synthetic, hazard, latency) and time the whole."""
+    t0 = time.perf_counter()
+    out: dict = {}
+    for part in parts:
+        if part == "subt":
+            out["subt"] = subt(config)
+        elif part == "synthetic":
+            out["synthetic"] = synthetic(config)
+        elif part == "hazard":
+            out["hazard"] = hazard(config)
+        elif part == "latency":
+            out["latency"] = latency(seed=config.seed)
+    out["wall_seconds"] = time.perf_counter() - t0
+    return out
+
+
+__all__ = ["LearningConfig", "hazard", "latency", "markdown", "mean_sem", "run", "subt", "synthetic"]
