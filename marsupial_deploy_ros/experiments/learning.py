@@ -24,7 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from marsupial_deploy_ros.planning.evaluation import evaluate, mean_sem, sample_ends, sample_trials
+from marsupial_deploy_ros.experiments.sweep import evaluate
+from marsupial_deploy_ros.planning.evaluation import sample_ends, sample_trials
 from marsupial_deploy_ros.planning.problem import Problem
 
 
@@ -298,4 +299,4 @@ def run(parts: Sequence[str], config: LearningConfig) -> dict:
     return out
 
 
-__all__ = ["LearningConfig", "hazard", "latency", "markdown", "mean_sem", "run", "subt", "synthetic"]
+__all__ = ["LearningConfig", "hazard", "latency", "markdown", "run", "subt", "synthetic"]

@@ -7,8 +7,9 @@ import math
 import numpy as np
 import pytest
 
+from marsupial_deploy_ros.experiments.sweep import evaluate
 from marsupial_deploy_ros.planning.errors import PlanningError
-from marsupial_deploy_ros.planning.evaluation import evaluate, run_trial, sample_ends, sample_trials
+from marsupial_deploy_ros.planning.evaluation import run_trial, sample_ends, sample_trials
 from marsupial_deploy_ros.planning.horizon import Horizon
 from marsupial_deploy_ros.planning.learning import poisson_gamma
 from marsupial_deploy_ros.planning.planner import make_planner
