@@ -86,6 +86,9 @@ float64 value
 geometry_msgs/Point position
 # Passengers the carrier still carries before this stage's decision.
 uint32 passengers_remaining
+# True: the carrier's mission ends with this point (no later point will come; with valid=false,
+# the mission has ended before this stage). Points recorded without the field read as false.
+bool last
 """
 
 DEPLOY_COMMAND_MSG = """\
@@ -128,6 +131,7 @@ class DecisionPointRecord:
     value: float
     position: tuple[float, float, float] = (0.0, 0.0, 0.0)
     passengers_remaining: int = 0
+    last: bool = False
 
 
 @dataclass
@@ -235,6 +239,7 @@ def point_from_msg(msg: Any) -> DecisionPointRecord:
         value=float(msg.value),
         position=(float(pos.x), float(pos.y), float(pos.z)),
         passengers_remaining=int(msg.passengers_remaining),
+        last=bool(getattr(msg, "last", False)),
     )
 
 
@@ -268,6 +273,8 @@ def fill_point(msg: Any, record: DecisionPointRecord) -> Any:
     x, y, z = (float(v) for v in record.position)
     msg.position.x, msg.position.y, msg.position.z = x, y, z
     msg.passengers_remaining = _uint32(record.passengers_remaining, "passengers_remaining")
+    if hasattr(msg, "last"):
+        msg.last = bool(record.last)
     return msg
 
 

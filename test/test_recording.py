@@ -45,7 +45,17 @@ def test_msg_texts_equal_msg_defs():
 def test_field_order_is_the_contract():
     store = rec.typestore()
     names = [n for n, _ in store.get_msgdef(rec.DECISION_POINT_TYPE).fields]
-    assert names == ["header", "carrier_id", "stage", "valid", "value", "position", "passengers_remaining"]
+    # Fields are only appended: `last` (the mission ends with this point) came after the original seven.
+    assert names == [
+        "header",
+        "carrier_id",
+        "stage",
+        "valid",
+        "value",
+        "position",
+        "passengers_remaining",
+        "last",
+    ]
     names = [n for n, _ in store.get_msgdef(rec.DEPLOY_COMMAND_TYPE).fields]
     assert names == [
         "header",
@@ -302,3 +312,19 @@ def test_synthetic_demo_is_regenerable(tmp_path):
         root / "marsupial_deploy_ros" / "data" / "demo_synthetic.mcap"
     )
     assert scen.read_text() == (root / "config" / "scenarios" / "demo_synthetic.yaml").read_text()
+
+
+def test_recordings_made_before_the_last_field_read_as_not_last():
+    """The shipped recordings predate DecisionPoint.last: their points read with last = False."""
+    data = Path(rec.__file__).resolve().parent / "data" / "subt_alpha_r1.mcap"
+    points_read = rec.read_decision_points(data)
+    assert points_read and not any(p.last for p in points_read)
+
+
+def test_last_round_trips(tmp_path):
+    records = [
+        rec.DecisionPointRecord(1, "a", 0, True, 3.0),
+        rec.DecisionPointRecord(2, "a", 1, False, 0.0, last=True),
+    ]
+    path = rec.write_decision_points(tmp_path / "l.mcap", records)
+    assert [p.last for p in rec.read_decision_points(path)] == [False, True]

@@ -61,7 +61,31 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     ),
     ParameterSpec("num_stages", 0, Kind.INTEGER, "number of stages N (required without scenario)", minimum=0),
     ParameterSpec(
-        "prior", DEFAULT_PRIOR, Kind.STRING, "value prior spec, e.g. poisson:lam=4, cmp:lam=3,nu=0.7"
+        "prior",
+        DEFAULT_PRIOR,
+        Kind.STRING,
+        "value prior spec, e.g. poisson:lam=4, cmp:lam=3,nu=0.7, poisson_gamma:shape=8,rate=2 (learns), "
+        "or a YAML/JSON file holding one (e.g. a previous mission's prior_out)",
+    ),
+    ParameterSpec(
+        "learning",
+        "carrier",
+        Kind.STRING,
+        "with an uncertain prior: carrier (each learns from its own values), team (from all), off",
+    ),
+    ParameterSpec(
+        "prior_out",
+        "",
+        Kind.STRING,
+        "file the posterior of an uncertain prior is written to at mission end (empty = none)",
+    ),
+    ParameterSpec(
+        "hazard",
+        "",
+        Kind.STRING,
+        "random horizon: the mission may end after any stage with this probability, e.g. 0.05; per stage "
+        "'0.1;0.2', a distribution over N '{stages: [8, 10], probs: [0.3, 0.7]}', or per carrier "
+        "'{r1: 0.05}' (empty = the known horizon)",
     ),
     ParameterSpec(
         "prior_recording",
@@ -164,6 +188,10 @@ class PlannerConfig:
     stage_timeout: float
     seed: int
     journal: str
+    learning: str = "carrier"
+    prior_out: str = ""
+    hazard_text: str = ""
+    horizons: Any = field(default=None, compare=False, repr=False)  # planning.horizon specs (None: known)
     prior: Any = field(default=None, compare=False, repr=False)  # planning.priors.Prior (None with scenario)
     scenario: Any = field(default=None, compare=False, repr=False)  # planning.scenario.Scenario or None
     raw: Mapping[str, Any] = field(default_factory=dict, compare=False, repr=False)
@@ -186,7 +214,13 @@ class PlannerConfig:
         elif self.conflict_radius > 0 and positions is not None:
             conflicts = Conflicts.from_positions(positions, self.conflict_radius, valid)
         return Problem.stationary(
-            self.carrier_ids, list(self.passengers), self.num_stages, self.prior, conflicts=conflicts
+            self.carrier_ids,
+            list(self.passengers),
+            self.num_stages,
+            self.prior,
+            conflicts=conflicts,
+            hazard=self.horizons,
+            learning=self.learning,
         )
 
     def new_planner(self) -> Any:
@@ -223,6 +257,8 @@ class PlannerConfig:
             "num_stages": self.num_stages,
             "prior": self.prior_text,
             "prior_recording": self.prior_recording,
+            "learning": self.learning,
+            "hazard": self.hazard_text,
             "conflict_radius": self.conflict_radius,
             "overlaps": self.overlaps,
             "scenario": scenario_digest,
@@ -238,6 +274,9 @@ class PlannerConfig:
             "num_stages": self.num_stages,
             "prior": self.prior_text,
             "prior_recording": self.prior_recording,
+            "learning": self.learning,
+            "prior_out": self.prior_out,
+            "hazard": self.hazard_text,
             "algorithm": self.algorithm,
             "iterations": self.iterations,
             "time_budget": self.time_budget,
@@ -248,6 +287,35 @@ class PlannerConfig:
             "stage_timeout": self.stage_timeout,
             "seed": self.seed,
         }
+
+
+def _is_file_spec(text: str) -> bool:
+    return Path(text.strip()).suffix.lower() in (".yaml", ".yml", ".json")
+
+
+def _parse_hazard(text: str, carriers: tuple[str, ...]) -> Any:
+    """The ``hazard`` parameter: None (known horizon) or a spec Problem.stationary accepts."""
+    from marsupial_deploy_ros.planning.errors import PlanningError
+    from marsupial_deploy_ros.planning.horizon import horizon_from_spec, parse_hazard
+
+    if not text.strip():
+        return None
+    try:
+        if text.strip().startswith("{"):
+            import yaml
+
+            try:
+                data = yaml.safe_load(text)
+            except yaml.YAMLError:
+                raise fail("hazard", f"not YAML/JSON: {text!r}") from None
+            if isinstance(data, Mapping) and set(map(str, data)) != {"stages", "probs"}:
+                for k in data:
+                    if str(k) not in carriers:
+                        raise fail("hazard", f"unknown carrier {k!r} (carriers: {', '.join(carriers)})")
+                return {str(k): horizon_from_spec(h, f"hazard.{k}") for k, h in data.items()}
+        return parse_hazard(text, "hazard")
+    except PlanningError as exc:
+        raise fail("hazard", str(exc)) from None
 
 
 def _parse_prior(name: str, text: str) -> Any:
@@ -310,6 +378,13 @@ def config_from_parameters(params: Mapping[str, Any]) -> PlannerConfig:
     if not isinstance(params, Mapping):
         raise MissionError(f"parameters: expected a mapping, got {type(params).__name__}")
     v = validate(PARAMETERS, params)
+    from marsupial_deploy_ros.planning.errors import PlanningError
+    from marsupial_deploy_ros.planning.learning import check_learning
+
+    try:
+        learning = check_learning(v["learning"])
+    except PlanningError as exc:
+        raise fail("learning", str(exc)) from None
 
     overlaps = _parse_overlaps(v["overlaps"]) if v["overlaps"].strip() else None
     if overlaps is not None and v["conflict_radius"] > 0:
@@ -331,7 +406,7 @@ def config_from_parameters(params: Mapping[str, Any]) -> PlannerConfig:
             raise fail("passengers", f"{given} differ from the scenario's {list(passengers)}")
         if v["num_stages"] and v["num_stages"] != stages:
             raise fail("num_stages", f"{v['num_stages']} differs from the scenario's {stages}")
-        for name in ("prior", "prior_recording", "overlaps", "conflict_radius"):
+        for name in ("prior", "prior_recording", "overlaps", "conflict_radius", "hazard", "learning"):
             if v[name] != _BY_NAME[name].default:
                 raise fail(name, "the scenario fixes it; leave it at its default")
         prior_text = ""
@@ -370,9 +445,18 @@ def config_from_parameters(params: Mapping[str, Any]) -> PlannerConfig:
             if not prior_text.strip():
                 raise fail("prior", "required: a prior spec such as poisson:lam=4")
             prior = _parse_prior("prior", prior_text)
+            if _is_file_spec(prior_text):  # pin the journal to the file's content, not its name
+                prior_text = _prior_spec_text(prior, prior_text)
         if overlaps is not None:
             _check_overlaps(overlaps, carriers, stages)
 
+    horizons = _parse_hazard(v["hazard"], carriers) if scenario is None else None
+    if v["prior_out"]:
+        from marsupial_deploy_ros.planning.learning import is_uncertain
+
+        uncertain = prior if scenario is None else scenario.problem.priors[0][0]
+        if not is_uncertain(uncertain):
+            raise fail("prior_out", "needs an uncertain prior (poisson_gamma, dirichlet, cmp_refit)")
     config = PlannerConfig(
         carrier_ids=carriers,
         passengers=passengers,
@@ -389,6 +473,10 @@ def config_from_parameters(params: Mapping[str, Any]) -> PlannerConfig:
         stage_timeout=v["stage_timeout"],
         seed=v["seed"],
         journal=v["journal"],
+        learning=learning if scenario is None else scenario.problem.learning,
+        prior_out=v["prior_out"],
+        hazard_text=v["hazard"],
+        horizons=horizons,
         prior=prior,
         scenario=scenario,
         raw=dict(v),

@@ -62,6 +62,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -84,6 +85,7 @@ class PointIn:
     position: tuple[float, float, float] = (0.0, 0.0, 0.0)
     passengers_remaining: int | None = None  # None = not reported (no cross-check)
     stamp_ns: int = 0
+    last: bool = False  # the carrier's mission ends with this point: no later point will come
 
 
 @dataclass(frozen=True)
@@ -141,6 +143,7 @@ class _Entry:
     value: float
     position: tuple[float, float, float] | None
     passengers_remaining: int | None
+    last: bool = False
 
 
 def _per_carrier(info: Any, key: str, c: int) -> float:
@@ -173,6 +176,7 @@ class Coordinator:
         self._observed = np.full((C, N), np.nan)
         self._positions = np.full((C, N, 3), np.nan)
         self._deployed = np.zeros((C, N), dtype=bool)
+        self._ended = np.full(C, -1, dtype=np.int64)  # stage each carrier's mission ended with (-1: not)
         self.stage = 0  # first undecided stage
         self._pending: dict[int, dict[int, _Entry]] = {}
         self._latest = np.full(C, -1, dtype=np.int64)  # latest stage each carrier reported
@@ -393,7 +397,17 @@ class Coordinator:
         ):
             self._reject(cid, "passengers_remaining", f"not an integer ({remaining!r}); field ignored")
             remaining = None
-        return _Entry(valid, value if valid else NAN, position, None if remaining is None else int(remaining))
+        last = getattr(point, "last", False)
+        if not isinstance(last, bool | np.bool_):
+            self._reject(cid, "last", f"not a bool ({last!r}); taken as false at stage {stage}")
+            last = False
+        return _Entry(
+            valid,
+            value if valid else NAN,
+            position,
+            None if remaining is None else int(remaining),
+            bool(last),
+        )
 
     def _waiting(self, j: int) -> list[int]:
         pend = self._pending.get(j, {})
@@ -466,6 +480,8 @@ class Coordinator:
                 )
             self._valid[c, j] = e.valid
             self._observed[c, j] = e.value if e.valid else np.nan
+            if e.last:
+                self._end_mission(c, j)
             if e.position is not None:
                 self._positions[c, j] = e.position
         if self.config.positions_matter:
@@ -490,12 +506,22 @@ class Coordinator:
                 [cmd.as_dict() for cmd in commands],
                 [bool(v) for v in self._valid[:, j]],
                 [None if np.isnan(p).any() else tuple(float(x) for x in p) for p in self._positions[:, j]],
+                [self._ended[c] == j for c in range(C)],
             )
         self._apply(j, commands)
         self._pending.pop(j, None)
         if self.finished:
             left = self.remaining
             for c in np.flatnonzero(left > 0):
+                if self._ended[c] >= 0:
+                    self._report(
+                        "warning",
+                        self.carriers[c],
+                        "passengers",
+                        f"{int(left[c])} passengers not deployed: the mission ended (last point at stage "
+                        f"{int(self._ended[c])}); still aboard",
+                    )
+                    continue
                 self._report(
                     "error",
                     self.carriers[c],
@@ -503,7 +529,55 @@ class Coordinator:
                     f"{int(left[c])} passengers not deployed: too few valid stages "
                     "(timeouts or invalid points)",
                 )
+            self._write_prior_out()
         return commands
+
+    def _end_mission(self, c: int, j: int, report: bool = True) -> None:
+        """The carrier's mission ends with stage j (DecisionPoint ``last``): no later stage is valid."""
+        if self._ended[c] >= 0:
+            return
+        self._ended[c] = j
+        self._schedule[c, j + 1 :] = False
+        self._valid[c, j + 1 :] = False
+        if report:
+            self._report(
+                "info",
+                self.carriers[c],
+                "last",
+                f"mission ended (last point at stage {j}); later stages are not planned for this carrier",
+            )
+
+    def posterior(self) -> Any:
+        """The posterior of the problem's uncertain prior given every valid value observed so far (all
+        carriers holding that prior), or None with a certain prior."""
+        from marsupial_deploy_ros.planning.learning import is_uncertain
+
+        prior = self._problem.priors[0][0]
+        if not is_uncertain(prior):
+            return None
+        rows = [c for c in range(len(self.carriers)) if self._problem.priors[c][0] is prior]
+        seen = self._observed[rows].reshape(-1)
+        return prior.posterior(seen[~np.isnan(seen)])
+
+    def _write_prior_out(self) -> None:
+        """Write the posterior to ``prior_out`` (atomically) for a later mission's ``prior``."""
+        path = getattr(self.config, "prior_out", "")
+        post = self.posterior() if path else None
+        if post is None:
+            return
+        import os
+
+        import yaml
+
+        target = Path(path)
+        tmp = target.with_name(target.name + ".tmp")
+        try:
+            tmp.write_text(yaml.safe_dump(post.to_spec(), sort_keys=False), encoding="utf-8")
+            os.replace(tmp, target)
+        except OSError as exc:
+            self._report("error", "", "prior_out", f"cannot write {target}: {exc.strerror or exc}")
+            return
+        self._report("info", "", "prior_out", f"posterior written to {target}")
 
     def _apply(self, j: int, commands: list[CommandOut]) -> None:
         for c, cmd in enumerate(commands):
@@ -581,6 +655,8 @@ class Coordinator:
                 if cmd.deploy and not entry.valid[c]:
                     raise MissionError(f"journal: {path} deploys at an invalid stage {entry.stage}")
                 commands.append(cmd)
+                if entry.ended and entry.ended[c]:
+                    self._end_mission(c, entry.stage, report=False)
                 self._valid[c, entry.stage] = entry.valid[c]
                 self._observed[c, entry.stage] = cmd.value if entry.valid[c] else np.nan
                 if entry.positions[c] is not None:

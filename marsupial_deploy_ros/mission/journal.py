@@ -7,7 +7,10 @@ Format: JSON lines (UTF-8, one object per line, non-finite floats written as nul
   refused with a MissionError naming the journal.
 * then one ``{"kind": "stage", "stage": j, "commands": [...], "valid": [...], "positions": [...]}``
   line per decided stage, holding every carrier's command for that stage (carrier_id, stage, deploy,
-  value, threshold, expected_reward, algorithm) and what the planner observed. A stage is one line,
+  value, threshold, expected_reward, algorithm) and what the planner observed; ``"ended": [...]``
+  (optional) marks the carriers whose mission ended with that stage (DecisionPoint ``last``). The
+  observed values are all a learning planner's posterior depends on, so a restart resumes with the
+  same posterior. A stage is one line,
   written and fsync'd *before* its commands are published (write-ahead), so a stage is either
   wholly in the journal or was never published.
 * ``{"kind": "resume", "stage": j}`` marks a restart (informative).
@@ -39,6 +42,7 @@ class StageEntry:
     commands: tuple[dict[str, Any], ...]  # one per carrier, in carrier order
     valid: tuple[bool, ...]
     positions: tuple[tuple[float, float, float] | None, ...]
+    ended: tuple[bool, ...] = ()  # carriers whose mission ended with this stage (empty: none)
 
 
 def _clean(value: Any) -> Any:
@@ -156,6 +160,7 @@ class Journal:
             positions = tuple(
                 None if p is None else (_float(p[0]), _float(p[1]), _float(p[2])) for p in record["positions"]
             )
+            ended = tuple(bool(v) for v in record.get("ended", ()))
             for c in commands:
                 c["stage"] = int(c["stage"])
                 c["deploy"] = bool(c["deploy"])
@@ -167,9 +172,9 @@ class Journal:
             raise MissionError(f"{where}: malformed stage record") from None
         if stage != expected:
             raise MissionError(f"{where}: stage {stage} out of order (expected {expected})")
-        if not (len(commands) == len(valid) == len(positions) == carriers):
+        if not (len(commands) == len(valid) == len(positions) == carriers) or len(ended) not in (0, carriers):
             raise MissionError(f"{where}: {len(commands)} commands for {carriers} carriers")
-        return StageEntry(stage, commands, valid, positions)
+        return StageEntry(stage, commands, valid, positions, ended)
 
     def append_stage(
         self,
@@ -177,11 +182,19 @@ class Journal:
         commands: list[dict[str, Any]],
         valid: list[bool],
         positions: list[tuple[float, float, float] | None],
+        ended: list[bool] | None = None,
     ) -> None:
         """Write one decided stage and fsync it (call before publishing its commands)."""
-        self._append(
-            {"kind": "stage", "stage": stage, "commands": commands, "valid": valid, "positions": positions}
-        )
+        record = {
+            "kind": "stage",
+            "stage": stage,
+            "commands": commands,
+            "valid": valid,
+            "positions": positions,
+        }
+        if ended is not None and any(ended):
+            record["ended"] = ended
+        self._append(record)
 
     def _append(self, record: dict[str, Any]) -> None:
         line = json.dumps(_clean(record), separators=(",", ":"), allow_nan=False) + "\n"

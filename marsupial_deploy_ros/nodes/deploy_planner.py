@@ -135,6 +135,7 @@ def point_in_from_msg(msg: DecisionPoint) -> PointIn:
         position=r.position,
         passengers_remaining=r.passengers_remaining,
         stamp_ns=r.stamp_ns,
+        last=r.last,
     )
 
 

@@ -173,6 +173,9 @@ def run_trial(
         seconds = []
         for j in range(N):
             state = stage_state(problem, obs, dep, j)
+            gone = last < j  # missions that have ended: known from now on, as a `last` point tells the node
+            if gone.any():
+                state.valid[gone, j:] = False
             t0 = time.perf_counter()
             dep[:, j] = decide_stage(problem, planner, state)
             seconds.append(time.perf_counter() - t0)

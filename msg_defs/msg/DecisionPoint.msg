@@ -15,3 +15,6 @@ float64 value
 geometry_msgs/Point position
 # Passengers the carrier still carries before this stage's decision.
 uint32 passengers_remaining
+# True: the carrier's mission ends with this point (no later point will come; with valid=false,
+# the mission has ended before this stage). Points recorded without the field read as false.
+bool last
