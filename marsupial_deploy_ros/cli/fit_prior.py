@@ -32,16 +32,25 @@ def register(subparsers: Any) -> None:
         help="CMP only: mse = least squares to the histogram (the thesis), mle = maximum likelihood",
     )
     p.add_argument("--column", help="CSV column (header name or 0-based index)")
+    p.add_argument(
+        "--hyperprior",
+        type=float,
+        metavar="WEIGHT",
+        help="emit the uncertain (learning) form, trusting the fit like WEIGHT observations: poisson -> "
+        "poisson_gamma, histogram -> dirichlet, cmp -> cmp_refit",
+    )
     p.add_argument("--json", metavar="OUT", help="write the fitted prior spec as JSON to OUT ('-' = stdout)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.cli._common import write_json
-    from marsupial_deploy_ros.planning.fitting import fit_prior, load_values
+    from marsupial_deploy_ros.planning.fitting import fit_prior, hyperprior_of, load_values
 
     values = load_values(args.file, args.column)
     prior = fit_prior(values, args.family, args.method)
+    if args.hyperprior is not None:
+        prior = hyperprior_of(prior, args.hyperprior)
     spec = prior.to_spec()
     if args.json:
         write_json(spec, args.json)
@@ -50,6 +59,7 @@ def run(args: argparse.Namespace) -> int:
 
     print(f"values: {values.size} (mean {float(np.mean(values)):.4f}, variance {float(np.var(values)):.4f})")
     note = f" ({args.method})" if args.family == "cmp" else ""
-    print(f"fitted {args.family}{note}; scenario prior:")
+    form = f" as {spec['family']} (weight {args.hyperprior:g})" if args.hyperprior is not None else ""
+    print(f"fitted {args.family}{note}{form}; scenario prior:")
     print("prior: " + yaml.safe_dump(spec, default_flow_style=True, sort_keys=False, width=1 << 20).strip())
     return 0

@@ -149,6 +149,28 @@ def fit_prior(values: Sequence[float], family: str, method: str = "mse"):
     raise PlanningError(f"family: must be one of {', '.join(FIT_FAMILIES)}, got {family!r}") from None
 
 
+def hyperprior_of(prior, weight: float):
+    """The uncertain (learning) form of a fitted prior, trusting it like ``weight`` observations:
+    Poisson(lam) -> poisson_gamma(shape = weight lam, rate = weight) (predictive mean lam);
+    a histogram -> dirichlet with concentration weight x its pmf; CMP(lam, nu) -> cmp_refit."""
+    if (
+        isinstance(weight, bool)
+        or not isinstance(weight, int | float)
+        or not math.isfinite(weight)
+        or weight <= 0
+    ):
+        raise PlanningError(f"weight: must be a number > 0, got {weight!r}") from None
+    if isinstance(prior, Poisson):
+        spec = {"family": "poisson_gamma", "shape": weight * prior.lam, "rate": float(weight)}
+    elif isinstance(prior, CMP):
+        spec = {"family": "cmp_refit", "lam": prior.lam, "nu": prior.nu, "weight": float(weight)}
+    elif isinstance(prior, Histogram):
+        spec = {"family": "dirichlet", "values": list(prior.values), "weight": float(weight)}
+    else:
+        raise PlanningError(f"family: no hyperprior form for {type(prior).__name__}") from None
+    return prior_from_spec(spec)
+
+
 # -- value sources ------------------------------------------------------------------------------------
 
 RECORDING_SUFFIXES = (".mcap", ".db3")

@@ -77,3 +77,24 @@ def test_evaluate_reports_ends_and_passengers_aboard(tmp_path, capsys):
         assert all(j <= t["last"][c] for c, j in t["deployments"])
     assert main(["evaluate", str(scenario), "-a", "ssap", "--trials", "5"]) == 0
     assert "ended with passengers" in capsys.readouterr().out
+
+
+def test_fit_prior_emits_the_hyperprior_form(tmp_path, capsys):
+    values = tmp_path / "v.yaml"
+    values.write_text("values: [2, 4, 4, 6]\n")
+    assert main(["fit-prior", str(values), "--family", "poisson", "--hyperprior", "10", "--json", "-"]) == 0
+    spec = json.loads(capsys.readouterr().out)
+    assert spec == {"family": "poisson_gamma", "shape": 40.0, "rate": 10.0}  # predictive mean 4
+    assert main(["fit-prior", str(values), "--family", "histogram", "--hyperprior", "8", "--json", "-"]) == 0
+    spec = json.loads(capsys.readouterr().out)
+    assert spec == {"family": "dirichlet", "support": [2.0, 4.0, 6.0], "concentration": [2.0, 4.0, 2.0]}
+    assert main(["fit-prior", str(values), "--family", "cmp", "--hyperprior", "5", "--json", "-"]) == 0
+    spec = json.loads(capsys.readouterr().out)
+    assert spec["family"] == "cmp_refit" and spec["weight"] == 5.0
+    # The emitted spec is a prior the thresholds command (and scenarios, and the node) accept.
+    out = tmp_path / "p.json"
+    out.write_text(json.dumps(spec))
+    assert main(["thresholds", "--prior", str(out), "--stages", "5", "--passengers", "1"]) == 0
+    capsys.readouterr()
+    assert main(["fit-prior", str(values), "--family", "poisson", "--hyperprior", "0"]) == 2
+    assert "weight: must be a number > 0" in capsys.readouterr().err
