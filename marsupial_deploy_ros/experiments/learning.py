@@ -12,6 +12,9 @@
 - ``hazard``: the thesis's chapter-3 set-up (Poisson(4), N = 60, R = 3) with a per-stage hazard h:
   hazard-aware SSAP against fixed-N SSAP on the same missions (values and ends), the expected value
   (closed form for the aware policy) and the fraction of missions ending with passengers aboard.
+- ``bayes``: small instances with a Dirichlet hyperprior, where the Bayes optimum (the posterior in the
+  state, planners.exact.bayes_value) and the exact values of learning and fixed-prior SSAP are computed
+  without sampling.
 - ``latency``: decide time of a planner with learning on and off on the same missions.
 """
 
@@ -189,6 +192,40 @@ def hazard(config: LearningConfig) -> dict:
     return {"rows": rows, "trials": len(trials), "stages": N, "passengers": R, "lam": lam}
 
 
+def bayes(instances: Sequence[tuple[int, int]] = ((6, 2), (8, 2), (8, 3), (10, 3))) -> dict:
+    """Exact values under the hyperprior Dirichlet(0.5 x 5) on {0, 1, 2, 4, 8}: % of the Bayes optimum."""
+    from marsupial_deploy_ros.planning.learning import dirichlet
+    from marsupial_deploy_ros.planning.planners.exact import bayes_value
+    from marsupial_deploy_ros.planning.ssap import compute_thresholds
+
+    prior = dirichlet([0, 1, 2, 4, 8], [0.5] * 5)
+    rows = []
+    for n_stages, r in instances:
+        fixed_th = compute_thresholds(prior, n_stages, r)
+        best = bayes_value(prior, n_stages, r)
+        learn = bayes_value(
+            prior,
+            n_stages,
+            r,
+            policy=lambda post, n, k, x: bool(x > compute_thresholds(post, n, k).table[n, k]),
+        )
+        fixed = bayes_value(
+            prior, n_stages, r, policy=lambda post, n, k, x, th=fixed_th: bool(x > th.table[n, k])
+        )
+        rows.append(
+            {
+                "stages": n_stages,
+                "passengers": r,
+                "bayes_optimum": best,
+                "learning_ssap": learn,
+                "fixed_ssap": fixed,
+                "learning_pct": 100 * learn / best,
+                "fixed_pct": 100 * fixed / best,
+            }
+        )
+    return {"prior": prior.to_spec(), "rows": rows}
+
+
 def latency(
     algorithms: Sequence[str] = ("ssap", "rollout_ssap", "mcts_ssap"),
     carriers: int = 4,
@@ -269,6 +306,19 @@ def markdown(results: dict, command: str) -> str:
                 f"{r['aware_aboard_pct']:.1f}% | {r['fixed_aboard_pct']:.1f}% |"
             )
         lines.append("")
+    if "bayes" in results:
+        lines += [
+            "Exact values under a Dirichlet hyperprior (concentration 0.5 on {0, 1, 2, 4, 8}), one carrier:",
+            "",
+            "| N | R | Bayes optimum | learning SSAP | % | fixed-prior SSAP | % |",
+            "|---:|---:|---:|---:|---:|---:|---:|",
+        ]
+        for r in results["bayes"]["rows"]:
+            head = (
+                f"| {r['stages']} | {r['passengers']} | {r['bayes_optimum']:.4f} | {r['learning_ssap']:.4f}"
+            )
+            lines.append(f"{head} | {r['learning_pct']:.1f} | {r['fixed_ssap']:.4f} | {r['fixed_pct']:.1f} |")
+        lines.append("")
     if "latency" in results:
         lines += [
             "| planner | decide, fixed prior (ms) | decide, learning (ms) | ratio |",
@@ -293,10 +343,12 @@ def run(parts: Sequence[str], config: LearningConfig) -> dict:
             out["synthetic"] = synthetic(config)
         elif part == "hazard":
             out["hazard"] = hazard(config)
+        elif part == "bayes":
+            out["bayes"] = bayes()
         elif part == "latency":
             out["latency"] = latency(seed=config.seed)
     out["wall_seconds"] = time.perf_counter() - t0
     return out
 
 
-__all__ = ["LearningConfig", "hazard", "latency", "markdown", "run", "subt", "synthetic"]
+__all__ = ["LearningConfig", "bayes", "hazard", "latency", "markdown", "run", "subt", "synthetic"]

@@ -224,3 +224,38 @@ def test_every_planner_uses_the_hazard_thresholds(name):
                 assert planner.last_info["threshold"][c] == pytest.approx(
                     tables[c].table[8 - j, r], rel=1e-12
                 )
+
+
+def _ssap_policy(post, n, r, x):
+    return bool(x > compute_thresholds(post, n, r).table[n, r])
+
+
+def test_bayes_value_reduces_to_ssap_for_a_known_prior():
+    from marsupial_deploy_ros.planning.planners.exact import bayes_value
+    from marsupial_deploy_ros.planning.priors import pmf
+
+    prior = pmf([0, 1, 3, 7], [0.4, 0.3, 0.2, 0.1])
+    for survival in (1.0, 0.9):
+        want = compute_thresholds(prior, 9, 3, survival=None if survival == 1 else survival).expected_value
+        assert bayes_value(prior, 9, 3, survival) == pytest.approx(want, rel=1e-12)
+        th = compute_thresholds(prior, 9, 3, survival=None if survival == 1 else survival)
+        policy = lambda post, n, r, x, th=th: bool(x > th.table[n, r])  # noqa: E731
+        assert bayes_value(prior, 9, 3, survival, policy=policy) == pytest.approx(want, rel=1e-12)
+
+
+def test_bayes_optimum_under_a_dirichlet_hyperprior_bounds_learning_ssap_and_matches_monte_carlo():
+    from marsupial_deploy_ros.planning.learning import dirichlet
+    from marsupial_deploy_ros.planning.planners.exact import bayes_value
+
+    prior = dirichlet([0, 1, 2, 4, 8], [0.5, 0.5, 0.5, 0.5, 0.5])
+    N, R = 7, 2
+    best = bayes_value(prior, N, R)
+    learn = bayes_value(prior, N, R, policy=_ssap_policy)
+    fixed_th = compute_thresholds(prior, N, R)
+    fixed = bayes_value(prior, N, R, policy=lambda post, n, r, x: bool(x > fixed_th.table[n, r]))
+    assert best >= learn - 1e-12 and best >= fixed - 1e-12
+    assert learn > fixed  # learning pays under this hyperprior
+    # The exact value of learning SSAP against simulated missions in worlds drawn from the hyperprior.
+    prob = Problem.stationary(1, R, N, prior)
+    res = evaluate(prob, "ssap", 1500, seed=4)
+    assert abs(res.mean_reward - learn) < 3 * res.sem

@@ -333,3 +333,58 @@ def _register() -> None:
 
 
 _register()
+
+
+# --------------------------------------------------------------------------------------------------
+# One carrier under an uncertain prior: the Bayes optimum with the posterior in the state
+
+
+def bayes_value(
+    prior,
+    stages: int,
+    passengers: int,
+    survival: float = 1.0,
+    policy=None,
+    max_support: int = MAX_SUPPORT,
+    max_states: int = MAX_STATES,
+) -> float:
+    """Expected reward of one carrier with a (possibly uncertain) prior, by expectimax over
+    (stages left, passengers left, posterior state); the posterior after each value is the prior's
+    ``posterior([x])`` chain, so learning is part of the state. ``policy(posterior, n, r, x)`` -> bool
+    evaluates that policy exactly instead of the optimum (forced deployments r >= n apply to both).
+    ``survival``: probability of reaching the next stage (a constant hazard 1 - survival). Supports
+    wider than ``max_support`` are truncated to their most probable values (as ``truncate_support``).
+    """
+    memo: dict[tuple, float] = {}
+
+    def support(post) -> tuple[np.ndarray, np.ndarray]:
+        return truncate_support(*post.support(), max_support)
+
+    def value(n: int, r: int, post) -> float:
+        if n == 0 or r == 0:
+            return 0.0
+        key = (n, r, getattr(post, "state", id(post)))
+        hit = memo.get(key)
+        if hit is not None:
+            return hit
+        if len(memo) >= max_states:
+            raise PlanningError(
+                f"stages: more than {max_states} posterior states (instance too large)"
+            ) from None
+        xs, ps = support(post)
+        total = 0.0
+        for x, p in zip(xs, ps, strict=True):
+            nxt = post.posterior([x]) if hasattr(post, "posterior") else post
+            deploy_v = x + survival * value(n - 1, r - 1, nxt)
+            wait_v = survival * value(n - 1, r, nxt)
+            if r >= n:
+                v = deploy_v
+            elif policy is None:
+                v = max(deploy_v, wait_v)
+            else:
+                v = deploy_v if policy(nxt, n, r, x) else wait_v
+            total += p * v
+        memo[key] = total
+        return total
+
+    return value(int(stages), int(passengers), prior)
