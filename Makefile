@@ -73,6 +73,7 @@ demo: $(STAMPS)/package
 
 bench: $(STAMPS)/package
 	$(VENV_ABS)/bin/marsupial-deploy benchmark all
+	$(VENV_ABS)/bin/marsupial-deploy benchmark learning --parts latency
 	@if [ -f bench/latency.py ]; then $(PY) bench/latency.py; fi
 
 reproduce: $(STAMPS)/package

@@ -227,21 +227,29 @@ def bayes(instances: Sequence[tuple[int, int]] = ((6, 2), (8, 2), (8, 3), (10, 3
 
 
 def latency(
-    algorithms: Sequence[str] = ("ssap", "rollout_ssap", "mcts_ssap"),
-    carriers: int = 4,
-    stages: int = 30,
-    passengers: int = 3,
+    algorithms: Sequence[str] = ("ssap", "ssap_conflict", "rollout_ssap", "mcts_ssap"),
+    overlaps: int = 10,
     trials: int = 3,
     iterations: int = 2000,
     seed: int = 0,
 ) -> list[dict]:
-    """Median decide time per algorithm with learning on (poisson_gamma, own carrier) and off."""
+    """Median decide time per algorithm on the thesis's Fig. 4.2 instance (4 carriers x 3 passengers x
+    10 stages, ``overlaps`` overlaps) with the prior Poisson(4) fixed and with poisson_gamma(8, 2)
+    (predictive mean 4) learning from each carrier's values; the same missions for both."""
+    from marsupial_deploy_ros.experiments.instances import fig42_problem
     from marsupial_deploy_ros.planning.evaluation import evaluate_one
     from marsupial_deploy_ros.planning.learning import poisson_gamma
 
+    fixed = fig42_problem(overlaps, seed)
     hyper = poisson_gamma(8.0, 2.0)
-    learn = Problem.stationary(carriers, passengers, stages, hyper)
-    fixed = Problem.stationary(carriers, passengers, stages, hyper, learning="off")
+    learn = Problem(
+        fixed.carriers,
+        fixed.passengers,
+        fixed.stages,
+        tuple((hyper,) * fixed.stages for _ in fixed.carriers),
+        fixed.conflicts,
+        fixed.valid,
+    )
     obs = sample_trials(learn, trials, seed)
     out = []
     for alg in algorithms:
