@@ -8,9 +8,9 @@ import math
 from marsupial_deploy_msgs.msg import DecisionPoint, DeployCommand
 from ros_helpers import spin_until
 
+from marsupial_deploy_ros.io.messages import DecisionPointRecord, fill_point
 from marsupial_deploy_ros.nodes.common import latched_qos, qos_commands, qos_points
 from marsupial_deploy_ros.nodes.deploy_planner import DeployPlanner
-from marsupial_deploy_ros.recording import DecisionPointRecord, fill_point
 
 
 def test_bad_points_reported_on_diagnostics(ros_context):
