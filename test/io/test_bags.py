@@ -319,11 +319,14 @@ def test_synthetic_demo_is_regenerable(tmp_path):
     assert scen.read_text() == (root / "config" / "scenarios" / "demo_synthetic.yaml").read_text()
 
 
-def test_recordings_made_before_the_last_field_read_as_not_last():
-    """The shipped recordings predate DecisionPoint.last: their points read with last = False."""
-    data = Path(msgs.__file__).resolve().parents[1] / "data" / "subt_alpha_r1.mcap"
-    points_read = rec.read_decision_points(data)
-    assert points_read and not any(p.last for p in points_read)
+def test_recordings_made_before_the_last_field_read_as_not_last(tmp_path, monkeypatch):
+    """A recording written with the DecisionPoint definition before `last` reads with last = False."""
+    records = [DecisionPointRecord(1, "a", 0, True, 3.0), DecisionPointRecord(2, "a", 1, True, 5.0)]
+    before = msgs.DECISION_POINT_MSG.split("# True: the carrier's mission ends")[0]
+    monkeypatch.setattr(msgs, "DECISION_POINT_MSG", before)
+    path = rec.write_decision_points(tmp_path / "old.mcap", records)
+    monkeypatch.undo()
+    assert rec.read_decision_points(path) == records
 
 
 def test_last_round_trips(tmp_path):
