@@ -23,6 +23,7 @@ def make_mission(
     passengers: Sequence[int] = (2, 2, 1),
     seed: int = 11,
     storage: str = "mcap",
+    prior: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """A mission with invalid stages and position overlaps, as recording + scenario file."""
     rng = np.random.default_rng(seed)
@@ -58,7 +59,7 @@ def make_mission(
         "carriers": list(carriers),
         "passengers": dict(zip(carriers, (int(p) for p in passengers), strict=True)),
         "stages": stages,
-        "prior": {"family": "poisson", "lam": 4.0},
+        "prior": prior or {"family": "poisson", "lam": 4.0},
         "conflict_radius": 2.0,
         "positions": {cid: positions[c].tolist() for c, cid in enumerate(carriers)},
         "observations": {

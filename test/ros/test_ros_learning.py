@@ -1,0 +1,30 @@
+"""The planner node with an uncertain prior: decisions equal `evaluate` on the same recording, and the
+posterior is written to prior_out at mission end."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import yaml
+from ros_helpers import deployments_of, evaluate_deployments, make_mission
+from test_ros_integration import check_mission, run_in_process
+
+from marsupial_deploy_ros.io.bags import read_deploy_commands
+from marsupial_deploy_ros.planning.learning import poisson_gamma
+
+
+@pytest.mark.parametrize("algorithm", ["ssap", "rollout_ssap"])
+def test_learning_node_matches_evaluate_and_writes_the_posterior(ros_context, tmp_path, algorithm):
+    prior = {"family": "poisson_gamma", "shape": 2.0, "rate": 1.0}
+    mission = make_mission(tmp_path, prior=prior)
+    out = tmp_path / "posterior.yaml"
+    params = {"algorithm": algorithm, "seed": 2, "prior_out": str(out)}
+    replay, _planner = run_in_process(ros_context, mission, tmp_path, params)
+    assert replay.exit_code == 0, replay.summary
+    dep = deployments_of(
+        read_deploy_commands(tmp_path / "commands.mcap"), mission["carriers"], mission["stages"]
+    )
+    check_mission(mission, dep)
+    np.testing.assert_array_equal(dep, evaluate_deployments(mission["scenario"], algorithm, 2, tmp_path))
+    seen = mission["values"][~np.isnan(mission["values"])]
+    assert yaml.safe_load(out.read_text()) == poisson_gamma(2.0, 1.0).posterior(seen).to_spec()
