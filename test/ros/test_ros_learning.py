@@ -28,3 +28,13 @@ def test_learning_node_matches_evaluate_and_writes_the_posterior(ros_context, tm
     np.testing.assert_array_equal(dep, evaluate_deployments(mission["scenario"], algorithm, 2, tmp_path))
     seen = mission["values"][~np.isnan(mission["values"])]
     assert yaml.safe_load(out.read_text()) == poisson_gamma(2.0, 1.0).posterior(seen).to_spec()
+
+
+def test_decision_point_last_reaches_the_coordinator():
+    from marsupial_deploy_msgs.msg import DecisionPoint
+
+    from marsupial_deploy_ros.nodes.deploy_planner import point_in_from_msg
+
+    msg = DecisionPoint(carrier_id="a", stage=3, valid=False, last=True)
+    assert point_in_from_msg(msg).last is True
+    assert point_in_from_msg(DecisionPoint(carrier_id="a", stage=3)).last is False
