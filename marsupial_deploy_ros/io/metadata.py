@@ -52,7 +52,12 @@ _POLICY_NAMES = {
     "reliability": ("system_default", "reliable", "best_effort", "unknown", "best_available"),
     "durability": ("system_default", "transient_local", "volatile", "unknown", "best_available"),
     "liveliness": (
-        "system_default", "automatic", "manual_by_node", "manual_by_topic", "unknown", "best_available"
+        "system_default",
+        "automatic",
+        "manual_by_node",
+        "manual_by_topic",
+        "unknown",
+        "best_available",
     ),
 }
 

@@ -7,8 +7,10 @@ Format: JSON lines (UTF-8, one object per line, non-finite floats written as nul
   refused with a MissionError naming the journal.
 * then one ``{"kind": "stage", "stage": j, "commands": [...], "valid": [...], "positions": [...]}``
   line per decided stage, holding every carrier's command for that stage (carrier_id, stage, deploy,
-  value, threshold, expected_reward, algorithm) and what the planner observed; ``"ended": [...]``
-  (optional) marks the carriers whose mission ended with that stage (DecisionPoint ``last``). The
+  value, threshold, expected_reward, algorithm) and what the planner observed; an optional
+  ``"returned"`` (per carrier, earlier stages whose deployment did not happen: the carrier reported
+  more passengers aboard than the planner counted) is applied before the stage; an optional ``"ended"``
+  (per carrier) marks the carriers whose mission ended with that stage (DecisionPoint ``last``). The
   observed values are all a learning planner's posterior depends on, so a restart resumes with the
   same posterior. A stage is one line,
   written and fsync'd *before* its commands are published (write-ahead), so a stage is either
@@ -42,6 +44,8 @@ class StageEntry:
     commands: tuple[dict[str, Any], ...]  # one per carrier, in carrier order
     valid: tuple[bool, ...]
     positions: tuple[tuple[float, float, float] | None, ...]
+    # per carrier: earlier stages whose deployment did not happen (the carrier reported more aboard)
+    returned: tuple[tuple[int, ...], ...] = ()
     ended: tuple[bool, ...] = ()  # carriers whose mission ended with this stage (empty: none)
 
 
@@ -160,6 +164,7 @@ class Journal:
             positions = tuple(
                 None if p is None else (_float(p[0]), _float(p[1]), _float(p[2])) for p in record["positions"]
             )
+            returned = tuple(tuple(int(k) for k in r) for r in record.get("returned", ()))
             ended = tuple(bool(v) for v in record.get("ended", ()))
             for c in commands:
                 c["stage"] = int(c["stage"])
@@ -172,9 +177,15 @@ class Journal:
             raise MissionError(f"{where}: malformed stage record") from None
         if stage != expected:
             raise MissionError(f"{where}: stage {stage} out of order (expected {expected})")
-        if not (len(commands) == len(valid) == len(positions) == carriers) or len(ended) not in (0, carriers):
+        if not (len(commands) == len(valid) == len(positions) == carriers):
             raise MissionError(f"{where}: {len(commands)} commands for {carriers} carriers")
-        return StageEntry(stage, commands, valid, positions, ended)
+        if returned and len(returned) != carriers:
+            raise MissionError(f"{where}: 'returned' lists {len(returned)} carriers, not {carriers}")
+        if any(k >= stage or k < 0 for r in returned for k in r):
+            raise MissionError(f"{where}: 'returned' names a stage that is not an earlier one")
+        if len(ended) not in (0, carriers):
+            raise MissionError(f"{where}: 'ended' lists {len(ended)} carriers, not {carriers}")
+        return StageEntry(stage, commands, valid, positions, returned, ended)
 
     def append_stage(
         self,
@@ -182,16 +193,23 @@ class Journal:
         commands: list[dict[str, Any]],
         valid: list[bool],
         positions: list[tuple[float, float, float] | None],
+        returned: list[list[int]] | None = None,
         ended: list[bool] | None = None,
     ) -> None:
-        """Write one decided stage and fsync it (call before publishing its commands)."""
-        record = {
+        """Write one decided stage and fsync it (call before publishing its commands).
+
+        `returned`: per carrier, the earlier stages whose deployment the carrier's reported count
+        showed did not happen (written only when there are any).
+        """
+        record: dict[str, Any] = {
             "kind": "stage",
             "stage": stage,
             "commands": commands,
             "valid": valid,
             "positions": positions,
         }
+        if returned and any(returned):
+            record["returned"] = returned
         if ended is not None and any(ended):
             record["ended"] = ended
         self._append(record)

@@ -144,13 +144,9 @@ def parse_hazard(text: str, field: str = "--hazard") -> Horizon:
     """A hazard from the command line: ``0.05``, ``0.1;0.1;0.5`` (per stage) or YAML/JSON."""
     text = text.strip()
     if text.startswith(("{", "[")):
-        import yaml
+        from marsupial_deploy_ros.planning.scenario import parse_yaml_text  # scenario parsing is YAML's home
 
-        try:
-            data = yaml.safe_load(text)
-        except yaml.YAMLError:
-            raise PlanningError(f"{field}: not valid YAML/JSON: {text!r}") from None
-        return horizon_from_spec(data, field)
+        return horizon_from_spec(parse_yaml_text(text, field), field)
     parts = [p for p in text.split(";") if p.strip()]
     try:
         values = [float(p) for p in parts]

@@ -118,7 +118,8 @@ def test_chunked_stage_values_equal_the_unchunked_ones():
 
 
 def test_unknown_option_is_refused():
-    with pytest.raises(PlanningError, match=r"^depth: unknown option for exact \(known: max_support\)$"):
+    known = "max_support, max_work, solve_progress"
+    with pytest.raises(PlanningError, match=rf"^depth: unknown option for exact \(known: {known}\)$"):
         make_planner("exact", depth=3)
 
 
