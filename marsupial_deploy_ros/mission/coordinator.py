@@ -634,6 +634,8 @@ class Coordinator:
         C = len(self.carriers)
         # As evaluate sees stage j: the schedule with column j = the actual validity now.
         state = stage_state(self._problem, self._observed, self._deployed, j)
+        for c in np.flatnonzero(self._ended >= 0):  # a `last` point: no later stage for that carrier
+            state.valid[c, self._ended[c] + 1 :] = False
         view = StageView.of(self._problem, state)
         start = time.perf_counter()
         try:

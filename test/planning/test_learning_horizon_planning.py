@@ -195,7 +195,7 @@ def test_rollout_futures_sample_the_posterior_and_the_horizon():
     rng = np.random.default_rng(0)
     ctx_r = rollout.make_context(rollout._static(prob), state)
     x_r = rollout.sample_futures(ctx_r, rng, 20_000)  # (S, P)
-    ctx_m = mcts._build_context(prob, state, mcts.ThresholdCache(), {})
+    ctx_m = mcts._build_context(prob, state, mcts._ProblemData.of(prob, mcts.Normalize.DEPLOYMENT))
     x_m = mcts.sample_futures(ctx_m, rng, 20_000).T  # (S, P)
     for x in (x_r, x_m):
         assert np.array_equal(x[:, :4], np.broadcast_to(obs[0, :4], (x.shape[0], 4)))
