@@ -45,6 +45,7 @@ import scipy.sparse as sp
 
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.evaluation import check_seed
+from marsupial_deploy_ros.planning.horizon import sample_alive
 from marsupial_deploy_ros.planning.planner import register_planner
 from marsupial_deploy_ros.planning.priors import Prior
 from marsupial_deploy_ros.planning.problem import Problem, StageState
@@ -113,18 +114,21 @@ class _ProblemData:
             norm *= max(1, int(np.sum(problem.passengers)))
         return cls(problem, normalize, adj, stage_q, norm)
 
-    def future_groups(self, stage: int) -> list[tuple[Prior, np.ndarray]]:
-        """[(prior, flat indices of the points after ``stage`` with that prior)] (latest stage cached)."""
-        if stage not in self.groups:
+    def future_groups(self, stage: int, priors: tuple = ()) -> list[tuple[Prior, np.ndarray]]:
+        """[(prior, flat indices of the points after ``stage`` with that prior)] (latest stage cached);
+        ``priors`` (per carrier, None = its own) are a learning planner's posterior predictives."""
+        key = (stage, tuple(id(p) for p in priors))
+        if key not in self.groups:
             problem = self.problem
             C, N = problem.n_carriers, problem.stages
+            override = priors or (None,) * C
             grp: dict[int, tuple[Prior, list[int]]] = {}
             for c in range(C):
                 for s in range(stage + 1, N):
-                    p = problem.priors[c][s]
+                    p = override[c] if override[c] is not None else problem.priors[c][s]
                     grp.setdefault(id(p), (p, []))[1].append(c * N + s)
-            self.groups = {stage: [(p, np.asarray(ix, dtype=np.int64)) for p, ix in grp.values()]}
-        return self.groups[stage]
+            self.groups = {key: [(p, np.asarray(ix, dtype=np.int64)) for p, ix in grp.values()]}
+        return self.groups[key]
 
 
 @dataclass
@@ -159,7 +163,7 @@ def _build_context(problem: Problem, state: StageState, data: _ProblemData) -> _
         view.thresholds,
         data.adj,
         data.stage_q,
-        data.future_groups(j),
+        data.future_groups(j, view.priors),
         data.norm,
         observed,
         view,
@@ -206,11 +210,17 @@ class RandomRollout:
 
 
 def sample_futures(ctx: _Context, rng: np.random.Generator, batch: int) -> np.ndarray:
-    """(C*N, B) values, point-major: observed at stages <= j, sampled from the priors after j."""
+    """(C*N, B) values, point-major: observed at stages <= j, sampled from the priors after j (a learning
+    planner's posterior predictives); with a random horizon each rollout also draws where each
+    carrier's mission ends, and the stages after it hold 0 (nothing more is gained there)."""
     x = np.empty((ctx.C * ctx.N, batch))
     x[:] = ctx.observed.reshape(-1, 1)
     for prior, idx in ctx.groups:
         x[idx] = prior.draw(rng, (idx.size, batch))
+    horizons = ctx.view.problem.horizons
+    alive = sample_alive(horizons, ctx.stage, ctx.N, rng, batch)
+    if alive is not None:
+        x[~alive.reshape(ctx.C * ctx.N, batch)] = 0.0
     return x
 
 

@@ -37,6 +37,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.horizon import sample_alive
 from marsupial_deploy_ros.planning.planner import register_planner
 from marsupial_deploy_ros.planning.priors import Prior
 from marsupial_deploy_ros.planning.problem import Problem, StageState
@@ -147,19 +148,25 @@ class _Contexts:
 def sample_futures(
     ctx: _Context, rng: np.random.Generator, samples: int, start: int | None = None
 ) -> np.ndarray:
-    """(S, C*N) values: observed at stages < ``start`` (default stage + 1), sampled from the priors after."""
+    """(S, C*N) values: observed at stages < ``start`` (default stage + 1), sampled from the priors after
+    (a learning planner's posterior predictives, ``view.priors``). With a random horizon each sample
+    also draws where each carrier's mission ends; the stages after it hold 0 (nothing more is gained)."""
     st = ctx.st
     start = ctx.stage + 1 if start is None else start
     x = np.empty((samples, st.C * st.N))
     x[:] = ctx.observed.reshape(1, -1)
+    override = ctx.view.priors or (None,) * st.C
     groups: dict[int, tuple[Prior, list[int]]] = {}
     for c in range(st.C):
         for s in range(start, st.N):
             if ctx.valid[c, s]:
-                p = st.problem.priors[c][s]
+                p = override[c] if override[c] is not None else st.problem.priors[c][s]
                 groups.setdefault(id(p), (p, []))[1].append(c * st.N + s)
     for prior, idx in groups.values():
         x[:, idx] = prior.draw(rng, (samples, len(idx)))
+    alive = sample_alive(st.problem.horizons, start - 1, st.N, rng, samples)
+    if alive is not None:
+        x[~alive.reshape(st.C * st.N, samples).T] = 0.0
     return x
 
 
@@ -385,7 +392,6 @@ class RolloutPlanner:
             if deadline is not None and time.perf_counter() >= deadline:
                 break
         return current, current_value, count, samples
-
 
 
 @dataclass
