@@ -400,7 +400,9 @@ def test_replay_clock_drives_a_sim_time_planner(ros_context, rig, tmp_path):
     mission = make_mission(tmp_path, stages=5, passengers=(1, 2, 1))
     planner = add(
         DeployPlanner(
-            {"scenario": str(mission["scenario"]), "algorithm": "ssap", "seed": 1},
+            # stage_timeout in simulated seconds: the played clock runs 4x, a loaded machine may
+            # take a wall second between a stage's points, and evaluate waits for every point
+            {"scenario": str(mission["scenario"]), "algorithm": "ssap", "seed": 1, "stage_timeout": 600.0},
             context=ros_context,
             parameter_overrides=[Parameter("use_sim_time", value=True)],
         )
