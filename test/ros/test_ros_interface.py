@@ -286,7 +286,10 @@ def test_late_subscriber_gets_mission_status_and_every_marker(ros_context, rig, 
     executor, add = rig
     mission = make_mission(tmp_path)
     planner = add(
-        DeployPlanner({"scenario": str(mission["scenario"]), "algorithm": "ssap"}, context=ros_context)
+        DeployPlanner(
+            {"scenario": str(mission["scenario"]), "algorithm": "ssap", "stage_timeout": 30.0},
+            context=ros_context,
+        )
     )
     replay = add(DecisionPointReplay({"bag": str(mission["bag"])}, context=ros_context))
     assert spin_until(executor, lambda: replay.done, 120)

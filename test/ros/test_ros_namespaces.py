@@ -27,7 +27,7 @@ def test_two_namespaced_fleets_without_crosstalk(ros_context, tmp_path):
     try:
         for name, (d, mission) in fleets.items():
             planner = DeployPlanner(
-                {"scenario": str(mission["scenario"]), "algorithm": "ssap", "seed": 2},
+                {"scenario": str(mission["scenario"]), "algorithm": "ssap", "seed": 2, "stage_timeout": 30.0},
                 context=ros_context,
                 namespace=f"/{name}",
             )
