@@ -323,5 +323,3 @@ def read_deploy_commands(path: str | Path) -> list[DeployCommandRecord]:
 def read_mission(path: str | Path, *, allow_partial: bool = False) -> Mission:
     """The recording's decision points as a Mission (values NaN where invalid)."""
     return mission_from_records(read_decision_points(path, allow_partial=allow_partial))
-
-

@@ -48,7 +48,17 @@ def test_msg_texts_equal_msg_defs():
 def test_field_order_is_the_contract():
     store = msgs.typestore()
     names = [n for n, _ in store.get_msgdef(msgs.DECISION_POINT_TYPE).fields]
-    assert names == ["header", "carrier_id", "stage", "valid", "value", "position", "passengers_remaining"]
+    # Fields are only appended: `last` (the mission ends with this point) came after the original seven.
+    assert names == [
+        "header",
+        "carrier_id",
+        "stage",
+        "valid",
+        "value",
+        "position",
+        "passengers_remaining",
+        "last",
+    ]
     names = [n for n, _ in store.get_msgdef(msgs.DEPLOY_COMMAND_TYPE).fields]
     assert names == [
         "header",
@@ -307,3 +317,22 @@ def test_synthetic_demo_is_regenerable(tmp_path):
         root / "marsupial_deploy_ros" / "data" / "demo_synthetic.mcap"
     )
     assert scen.read_text() == (root / "config" / "scenarios" / "demo_synthetic.yaml").read_text()
+
+
+def test_recordings_made_before_the_last_field_read_as_not_last(tmp_path, monkeypatch):
+    """A recording written with the DecisionPoint definition before `last` reads with last = False."""
+    records = [DecisionPointRecord(1, "a", 0, True, 3.0), DecisionPointRecord(2, "a", 1, True, 5.0)]
+    before = msgs.DECISION_POINT_MSG.split("# True: the carrier's mission ends")[0]
+    monkeypatch.setattr(msgs, "DECISION_POINT_MSG", before)
+    path = rec.write_decision_points(tmp_path / "old.mcap", records)
+    monkeypatch.undo()
+    assert rec.read_decision_points(path) == records
+
+
+def test_last_round_trips(tmp_path):
+    records = [
+        DecisionPointRecord(1, "a", 0, True, 3.0),
+        DecisionPointRecord(2, "a", 1, False, 0.0, last=True),
+    ]
+    path = rec.write_decision_points(tmp_path / "l.mcap", records)
+    assert [p.last for p in rec.read_decision_points(path)] == [False, True]

@@ -100,10 +100,57 @@ class ExactSolver:
         self._memo: dict = {}
         self._moves: dict = {}  # (t, remaining, active) -> _transitions(...), shared by size and solve
         self.peak_cells = 0
+        self._ssap = [self._ssap_values(c) for c in range(c_count)]
         self.work = 0.0  # cells evaluated so far
         self._total = 0.0
         self._started: float | None = None
         self._reported = 0.0
+
+    def _ssap_values(self, c: int) -> np.ndarray:
+        """W[t, r]: carrier c's optimal expected reward from stage t with r passengers, alone (SSAP)."""
+        d = int(self.passengers[c])
+        w = np.full((self.N + 1, d + 1), -np.inf)
+        w[self.N, 0] = 0.0
+        for t in range(self.N - 1, -1, -1):
+            if not self.valid[c, t]:
+                w[t] = w[t + 1]
+                continue
+            vals, probs = self.supports[c][t]
+            w[t, 0] = 0.0
+            for r in range(1, d + 1):
+                # -inf (more passengers than valid stages) propagates; probs are > 0, so no NaN
+                w[t, r] = float(probs @ np.maximum(vals + w[t + 1, r - 1], w[t + 1, r]))
+        return w
+
+    def _independent(self, t: int, remaining, active) -> list[int]:
+        """Carriers whose points from stage t on conflict with no active deployment and no point of
+        another carrier that can still deploy: their future is a one-carrier SSAP problem."""
+        active_points = {p for p, _ in active}
+        out = []
+        for c in range(self.C):
+            if remaining[c] <= 0:
+                continue
+            free = True
+            for j in range(t, self.N):
+                if not self.valid[c, j]:
+                    continue
+                for nb in self._nbrs[c * self.N + j]:
+                    d, jn = divmod(nb, self.N)
+                    if nb in active_points or (jn >= t and remaining[d] > 0 and self.valid[d, jn]):
+                        free = False
+                        break
+                if not free:
+                    break
+            if free:
+                out.append(c)
+        return out
+
+    def _reduce(self, t: int, remaining: tuple[int, ...], active: tuple) -> tuple[tuple[int, ...], list[int]]:
+        """(remaining with the independent carriers set to 0, those carriers): the memo's reduced state."""
+        independent = self._independent(t, remaining, active)
+        if not independent:
+            return remaining, []
+        return tuple(0 if c in independent else r for c, r in enumerate(remaining)), independent
 
     def _vals(self, p: int) -> np.ndarray:
         return self.supports[p // self.N][p % self.N][0]
@@ -161,7 +208,7 @@ class ExactSolver:
 
         Stops early once the cells evaluated pass ``max_cells`` or the states pass ``max_states``.
         """
-        start = (0, tuple(int(r) for r in self.passengers), ())
+        start = (0, self._reduce(0, tuple(int(r) for r in self.passengers), ())[0], ())
         seen = {start}
         stack = [start]
         work = held = 0.0
@@ -178,7 +225,8 @@ class ExactSolver:
                 break
             if t + 1 < self.N:
                 for _, rem2, items in moves:
-                    key = (t + 1, rem2, tuple(sorted((p, k) for p, k, _, kept in items if kept)))
+                    act2 = tuple(sorted((p, k) for p, k, _, kept in items if kept))
+                    key = (t + 1, self._reduce(t + 1, rem2, act2)[0], act2)
                     if key not in seen:
                         seen.add(key)
                         stack.append(key)
@@ -276,6 +324,10 @@ class ExactSolver:
             if active:  # cannot happen: actives finalise when no neighbour is alive
                 raise PlanningError("exact: active deployment after the last stage") from None
             return np.zeros(())
+        reduced, independent = self._reduce(t, remaining, active)
+        if independent:  # state aggregation: solve them by SSAP, key the memo by the reduced state
+            alone = sum(float(self._ssap[c][t, remaining[c]]) for c in independent)
+            return alone + self.value(t, reduced, active)
         key = (t, remaining, active)
         hit = self._memo.get(key)
         if hit is not None:
@@ -450,3 +502,58 @@ class ExactPlanner:
 
 
 register_planner("exact", ExactPlanner)
+
+
+# --------------------------------------------------------------------------------------------------
+# One carrier under an uncertain prior: the Bayes optimum with the posterior in the state
+
+
+def bayes_value(
+    prior,
+    stages: int,
+    passengers: int,
+    survival: float = 1.0,
+    policy=None,
+    max_support: int = MAX_SUPPORT,
+    max_states: int = MAX_STATES,
+) -> float:
+    """Expected reward of one carrier with a (possibly uncertain) prior, by expectimax over
+    (stages left, passengers left, posterior state); the posterior after each value is the prior's
+    ``posterior([x])`` chain, so learning is part of the state. ``policy(posterior, n, r, x)`` -> bool
+    evaluates that policy exactly instead of the optimum (forced deployments r >= n apply to both).
+    ``survival``: probability of reaching the next stage (a constant hazard 1 - survival). Supports
+    wider than ``max_support`` are truncated to their most probable values (as ``truncate_support``).
+    """
+    memo: dict[tuple, float] = {}
+
+    def support(post) -> tuple[np.ndarray, np.ndarray]:
+        return truncate_support(*post.support(), max_support)
+
+    def value(n: int, r: int, post) -> float:
+        if n == 0 or r == 0:
+            return 0.0
+        key = (n, r, getattr(post, "state", id(post)))
+        hit = memo.get(key)
+        if hit is not None:
+            return hit
+        if len(memo) >= max_states:
+            raise PlanningError(
+                f"stages: more than {max_states} posterior states (instance too large)"
+            ) from None
+        xs, ps = support(post)
+        total = 0.0
+        for x, p in zip(xs, ps, strict=True):
+            nxt = post.posterior([x]) if hasattr(post, "posterior") else post
+            deploy_v = x + survival * value(n - 1, r - 1, nxt)
+            wait_v = survival * value(n - 1, r, nxt)
+            if r >= n:
+                v = deploy_v
+            elif policy is None:
+                v = max(deploy_v, wait_v)
+            else:
+                v = deploy_v if policy(nxt, n, r, x) else wait_v
+            total += p * v
+        memo[key] = total
+        return total
+
+    return value(int(stages), int(passengers), prior)
