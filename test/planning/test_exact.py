@@ -246,3 +246,24 @@ def test_progress_is_reported_for_a_long_solve(monkeypatch):
     assert [d for d, _ in seen] == sorted(d for d, _ in seen)
     planner = make_planner("exact", solve_progress=lambda d, t: None)
     assert planner.solve_progress is not None
+
+
+def test_carriers_without_conflicts_left_are_solved_by_ssap_and_leave_the_memo_key():
+    """State aggregation: a carrier none of whose remaining points conflicts is its SSAP value, so the
+    memo is keyed without it; the optimum is the two-carrier optimum plus that SSAP value."""
+    from marsupial_deploy_ros.experiments.instances import truncated_poisson
+    from marsupial_deploy_ros.planning.conflicts import Conflicts
+    from marsupial_deploy_ros.planning.problem import Problem
+    from marsupial_deploy_ros.planning.ssap import compute_thresholds
+
+    prior = truncated_poisson(3.0)
+    overlaps = [[(0, 1), (1, 1)], [(0, 3), (1, 2)]]
+    three = Problem.stationary(["a", "b", "c"], 2, 5, prior, Conflicts.from_overlaps(overlaps, 3, 5))
+    two = Problem.stationary(["a", "b"], 2, 5, prior, Conflicts.from_overlaps(overlaps, 2, 5))
+    solver = solver_for(three)
+    value = solver.initial_value()
+    alone = compute_thresholds(prior, 5, 2).expected_value
+    assert value == pytest.approx(exact_value(two) + alone, abs=1e-9)
+    assert all(key[1][2] == 0 for key in solver._memo)  # carrier c never in a memo key
+    # after the last conflicting stage (3) every carrier is independent: beyond it only the empty state
+    assert all(key[0] <= 3 or not any(key[1]) for key in solver._memo)
