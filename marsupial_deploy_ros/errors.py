@@ -1,7 +1,8 @@
 """The user-facing error classes of every package, gathered for the CLI and the nodes.
 
 Each package keeps its own error class (planning.errors.PlanningError, mission.errors.MissionError,
-recording.RecordingError, subt.errors.SubtError); front ends catch USER_ERRORS and print one line.
+recording.RecordingError, subt.errors.SubtError, io.files.FileError); front ends catch USER_ERRORS
+and print one line.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ def _collect() -> tuple[type[Exception], ...]:
         ("marsupial_deploy_ros.mission.errors", "MissionError"),
         ("marsupial_deploy_ros.recording", "RecordingError"),
         ("marsupial_deploy_ros.subt.errors", "SubtError"),
+        ("marsupial_deploy_ros.io.files", "FileError"),
     ):
         try:
             found.append(getattr(importlib.import_module(module), name))

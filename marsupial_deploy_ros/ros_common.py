@@ -14,8 +14,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 
 @dataclass(frozen=True)
 class NodeParameter:
@@ -39,14 +37,13 @@ def load_params_file(path: str | Path, node_name: str = "deploy_planner") -> dic
           ros__parameters:
             carrier_ids: [c0, c1]
     """
+    from marsupial_deploy_ros.io.files import FileError, load_yaml, read_text
+
     path = Path(path)
     try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise ConfigError(f"params file {path}: cannot read ({exc.strerror})") from None
-    except yaml.YAMLError as exc:
-        first = str(exc).splitlines()[0] if str(exc) else "invalid YAML"
-        raise ConfigError(f"params file {path}: not YAML ({first})") from None
+        data = load_yaml(read_text(path, "params file"), f"params file {path}")
+    except FileError as exc:
+        raise ConfigError(str(exc)) from None
     if data is None:
         return {}
     if not isinstance(data, dict):

@@ -10,6 +10,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from marsupial_deploy_ros.io.files import brief
 from marsupial_deploy_ros.planning.errors import PlanningError
 
 
@@ -18,7 +19,7 @@ def _convert(text: str, kind: type) -> Any:
         return kind(text)
     except ValueError:
         what = "an integer" if kind is int else "a number"
-        raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"must be {what}, got {brief(text)}") from None
 
 
 def checked(kind: type, test: Callable[[Any], bool], need: str, *, show_text: bool = False) -> Callable:

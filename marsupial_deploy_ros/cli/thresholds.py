@@ -38,12 +38,12 @@ def load_prior_arg(text: str):
 
     path = Path(text)
     if path.suffix.lower() in (".json", ".yaml", ".yml") and path.is_file():
-        import yaml
+        from marsupial_deploy_ros.io.files import FileError, read_structured
 
         try:
-            spec = yaml.safe_load(path.read_text(encoding="utf-8"))
-        except (yaml.YAMLError, OSError, UnicodeDecodeError):
-            raise PlanningError(f"--prior: {path}: not a readable YAML/JSON prior spec") from None
+            spec = read_structured(path, "prior spec file")
+        except FileError as exc:
+            raise PlanningError(f"--prior: {exc}") from None
         return prior_from_spec(spec, "prior")
     return parse_prior(text)
 

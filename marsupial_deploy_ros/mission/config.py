@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from marsupial_deploy_ros.io.files import brief
 from marsupial_deploy_ros.mission.errors import MissionError
 
 DEFAULT_ALGORITHM = "rollout_ssap"
@@ -176,9 +177,11 @@ class PlannerConfig:
         """sha256 over everything that defines the mission and its decisions (journal identity)."""
         scenario_digest = ""
         if self.scenario_path:
+            from marsupial_deploy_ros.io.files import FileError, read_bytes
+
             try:
-                scenario_digest = hashlib.sha256(Path(self.scenario_path).read_bytes()).hexdigest()
-            except OSError:
+                scenario_digest = hashlib.sha256(read_bytes(self.scenario_path, "scenario file")).hexdigest()
+            except FileError:
                 scenario_digest = "unreadable"
         data = {
             "carrier_ids": list(self.carrier_ids),
@@ -218,31 +221,27 @@ def _fail(name: str, message: str) -> MissionError:
     return MissionError(f"parameter '{name}': {message}")
 
 
-def _short(value: Any) -> str:
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
-
 
 def _check_type(name: str, value: Any) -> Any:
     """Check `value` against the declared type of parameter `name`; return it normalised."""
     kind = _BY_NAME[name].type
     if kind == "string":
         if not isinstance(value, str):
-            raise _fail(name, f"expected a string, got {_short(value)}")
+            raise _fail(name, f"expected a string, got {brief(value)}")
         return value
     if kind == "bool":
         if not isinstance(value, bool):
-            raise _fail(name, f"expected true or false, got {_short(value)}")
+            raise _fail(name, f"expected true or false, got {brief(value)}")
         return value
     if kind == "integer":
         if isinstance(value, bool) or not isinstance(value, int):
             if isinstance(value, float) and value.is_integer():
                 return int(value)
-            raise _fail(name, f"expected an integer, got {_short(value)}")
+            raise _fail(name, f"expected an integer, got {brief(value)}")
         return int(value)
     if kind == "double":
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise _fail(name, f"expected a number, got {_short(value)}")
+            raise _fail(name, f"expected a number, got {brief(value)}")
         if not math.isfinite(float(value)):
             raise _fail(name, f"must be finite, got {value}")
         return float(value)
@@ -250,17 +249,17 @@ def _check_type(name: str, value: Any) -> Any:
         if isinstance(value, str):
             value = [value] if value else []
         if not isinstance(value, list | tuple) or not all(isinstance(v, str) for v in value):
-            raise _fail(name, f"expected a list of strings, got {_short(value)}")
+            raise _fail(name, f"expected a list of strings, got {brief(value)}")
         return [str(v) for v in value]
     if kind == "integer_array":
         if isinstance(value, bool):
-            raise _fail(name, f"expected an integer or a list of integers, got {_short(value)}")
+            raise _fail(name, f"expected an integer or a list of integers, got {brief(value)}")
         if isinstance(value, int):
             return int(value)  # one value for every carrier
         if not isinstance(value, list | tuple) or not all(
             isinstance(v, int) and not isinstance(v, bool) for v in value
         ):
-            raise _fail(name, f"expected an integer or a list of integers, got {_short(value)}")
+            raise _fail(name, f"expected an integer or a list of integers, got {brief(value)}")
         return [int(v) for v in value]
     raise AssertionError(kind)  # pragma: no cover - PARAMETERS only uses the kinds above
 
@@ -274,7 +273,7 @@ def _parse_prior(name: str, text: str) -> Any:
     except PlanningError as exc:
         raise _fail(name, str(exc)) from None
     except Exception as exc:  # a parser bug must still not become a traceback for the user
-        raise _fail(name, f"cannot parse {text!r}: {exc}") from None
+        raise _fail(name, f"cannot parse {brief(text)}: {exc}") from None
 
 
 def _fit_prior(family_text: str, path: str) -> Any:
@@ -287,7 +286,7 @@ def _fit_prior(family_text: str, path: str) -> Any:
 
     family = family_text.split(":", 1)[0].strip().lower() or "poisson"
     if family not in getattr(fitting, "FIT_FAMILIES", ("poisson", "cmp", "histogram")):
-        raise _fail("prior", f"cannot fit family {family!r} to a recording (poisson, cmp or histogram)")
+        raise _fail("prior", f"cannot fit family {brief(family)} to a recording (poisson, cmp or histogram)")
     if not Path(path).exists():
         raise _fail("prior_recording", f"no such file: {path}")
     try:
@@ -302,13 +301,12 @@ def _fit_prior(family_text: str, path: str) -> Any:
 
 
 def _parse_overlaps(text: str) -> Any:
-    import yaml
+    from marsupial_deploy_ros.io.files import FileError, load_yaml
 
     try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        first = str(exc).splitlines()[0] if str(exc) else "invalid YAML"
-        raise _fail("overlaps", f"not YAML/JSON: {first}") from None
+        data = load_yaml(text, "overlaps")
+    except FileError as exc:
+        raise _fail("overlaps", f"not YAML/JSON: {exc}") from None
     if data is None:
         return None
     if not isinstance(data, list):
@@ -376,7 +374,7 @@ def config_from_parameters(params: Mapping[str, Any]) -> PlannerConfig:
             _check_carrier_id(c)
         if len(set(carriers)) != len(carriers):
             dupes = sorted({c for c in carriers if carriers.count(c) > 1})
-            raise _fail("carrier_ids", f"duplicate carrier id {dupes[0]!r}")
+            raise _fail("carrier_ids", f"duplicate carrier id {brief(dupes[0])}")
         stages = v["num_stages"]
         if stages < 1:
             raise _fail("num_stages", f"required: an integer >= 1, got {stages}")
@@ -393,9 +391,9 @@ def config_from_parameters(params: Mapping[str, Any]) -> PlannerConfig:
             passengers = tuple(given)
         for c, p in zip(carriers, passengers, strict=True):
             if p < 0:
-                raise _fail("passengers", f"must be >= 0, got {p} for carrier {c!r}")
+                raise _fail("passengers", f"must be >= 0, got {p} for carrier {brief(c)}")
             if p > stages:
-                raise _fail("passengers", f"{p} passengers but only {stages} stages for carrier {c!r}")
+                raise _fail("passengers", f"{p} passengers but only {stages} stages for carrier {brief(c)}")
         if v["prior_recording"]:
             prior = _fit_prior(v["prior"], v["prior_recording"])
             prior_text = _prior_spec_text(prior, v["prior"])
@@ -435,7 +433,8 @@ def _check_carrier_id(carrier: str, name: str = "carrier_ids") -> None:
         raise _fail(name, "empty carrier id")
     if not _CARRIER_ID.match(carrier):
         raise _fail(
-            name, f"carrier id {carrier!r} is not a ROS name token (letters, digits, _; no leading digit)"
+            name,
+            f"carrier id {brief(carrier)} is not a ROS name token (letters, digits, _; no leading digit)",
         )
 
 
@@ -443,8 +442,6 @@ def _load_scenario(path: str) -> Any:
     from marsupial_deploy_ros.errors import USER_ERRORS
     from marsupial_deploy_ros.planning.scenario import load_scenario
 
-    if not Path(path).is_file():
-        raise _fail("scenario", f"no such file: {path}")
     try:
         return load_scenario(path)
     except USER_ERRORS as exc:
@@ -483,6 +480,8 @@ def _check_algorithm(config: PlannerConfig) -> None:
         name = "exploration" if "exploration" in str(exc) else "algorithm"
         raise _fail(name, str(exc)) from None
     except TypeError as exc:
-        raise _fail("algorithm", f"{config.algorithm!r} rejects the options: {exc}") from None
+        raise _fail("algorithm", f"{brief(config.algorithm)} rejects the options: {exc}") from None
     if not callable(getattr(planner, "decide", None)):
-        raise _fail("algorithm", f"{config.algorithm!r} is an offline (hindsight) planner; use an online one")
+        raise _fail(
+            "algorithm", f"{brief(config.algorithm)} is an offline (hindsight) planner; use an online one"
+        )

@@ -66,6 +66,7 @@ from typing import Any
 
 import numpy as np
 
+from marsupial_deploy_ros.io.files import brief
 from marsupial_deploy_ros.mission.config import PlannerConfig
 from marsupial_deploy_ros.mission.errors import MissionError
 from marsupial_deploy_ros.mission.journal import Journal
@@ -114,7 +115,7 @@ class Report:
 
     def line(self) -> str:
         """The one log line, e.g. "carrier 'c1' value: nan is not a finite value >= 0; ..."."""
-        who = f"carrier {self.carrier_id!r} " if self.carrier_id else ""
+        who = f"carrier {brief(self.carrier_id)} " if self.carrier_id else ""
         return f"{who}{self.field}: {self.message}"
 
 
@@ -211,17 +212,17 @@ class Coordinator:
         self.counters["points"] += 1
         cid = getattr(point, "carrier_id", None)
         if not isinstance(cid, str) or not cid:
-            self._reject("", "carrier_id", f"empty or not a string ({cid!r}); point ignored")
+            self._reject("", "carrier_id", f"empty or not a string ({brief(cid)}); point ignored")
             return []
         c = self._index.get(cid)
         if c is None:
             self._reject(
-                "", "carrier_id", f"unknown carrier {cid!r} (known: {', '.join(self.carriers)}); ignored"
+                "", "carrier_id", f"unknown carrier {brief(cid)} (known: {', '.join(self.carriers)}); ignored"
             )
             return []
         stage = getattr(point, "stage", None)
         if isinstance(stage, bool) or not isinstance(stage, int | np.integer):
-            self._reject(cid, "stage", f"not an integer ({stage!r}); point ignored")
+            self._reject(cid, "stage", f"not an integer ({brief(stage)}); point ignored")
             return []
         stage = int(stage)
         if not 0 <= stage < self.num_stages:
@@ -244,7 +245,9 @@ class Coordinator:
         if c in pend:
             first = pend[c]
             same = (first.value == value) or (math.isnan(first.value) and math.isnan(value))
-            detail = "same value" if same else f"different value {value!r}, first {first.value!r} kept"
+            detail = (
+                "same value" if same else f"different value {brief(value)}, first {brief(first.value)} kept"
+            )
             self._reject(cid, "stage", f"duplicate point for stage {stage} ({detail}); ignored", level="info")
             return []
         entry = self._entry(cid, c, stage, point, value)
@@ -314,12 +317,12 @@ class Coordinator:
     def _entry(self, cid: str, c: int, stage: int, point: Any, value: float) -> _Entry:
         valid = getattr(point, "valid", False)
         if not isinstance(valid, bool | np.bool_):
-            self._reject(cid, "valid", f"not a bool ({valid!r}); counted invalid at stage {stage}")
+            self._reject(cid, "valid", f"not a bool ({brief(valid)}); counted invalid at stage {stage}")
             valid = False
         valid = bool(valid)
         if valid and not (math.isfinite(value) and value >= 0):
             self._reject(
-                cid, "value", f"{value!r} is not a finite value >= 0; counted invalid at stage {stage}"
+                cid, "value", f"{brief(value)} is not a finite value >= 0; counted invalid at stage {stage}"
             )
             valid = False
         if valid and not self._schedule[c, stage]:
@@ -332,7 +335,7 @@ class Coordinator:
         if remaining is not None and (
             isinstance(remaining, bool) or not isinstance(remaining, int | np.integer)
         ):
-            self._reject(cid, "passengers_remaining", f"not an integer ({remaining!r}); field ignored")
+            self._reject(cid, "passengers_remaining", f"not an integer ({brief(remaining)}); field ignored")
             remaining = None
         return _Entry(valid, value if valid else NAN, position, None if remaining is None else int(remaining))
 

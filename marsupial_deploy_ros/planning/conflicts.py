@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from marsupial_deploy_ros.io.files import brief
 from marsupial_deploy_ros.planning.errors import PlanningError
 
 # At most this many decision points C * N: the adjacency is a dense (C*N, C*N) matrix.
@@ -82,20 +83,20 @@ class Conflicts:
         for i, overlap in enumerate(overlaps):
             if isinstance(overlap, str | bytes) or not isinstance(overlap, Iterable):
                 raise PlanningError(
-                    f"{field}[{i}]: must be a list of [carrier, stage] points, got {overlap!r}"
+                    f"{field}[{i}]: must be a list of [carrier, stage] points, got {brief(overlap)}"
                 ) from None
             points: set[tuple[int, int]] = set()
             for k, point in enumerate(overlap):
                 where = f"{field}[{i}][{k}]"
                 if isinstance(point, str | bytes) or not isinstance(point, Sequence) or len(point) != 2:
-                    raise PlanningError(f"{where}: must be [carrier, stage], got {point!r}") from None
+                    raise PlanningError(f"{where}: must be [carrier, stage], got {brief(point)}") from None
                 carrier, stage = point
                 if ids_only and isinstance(carrier, int) and not isinstance(carrier, bool):
                     carrier = str(carrier)
                 if isinstance(carrier, str):
                     if carrier not in index:
                         raise PlanningError(
-                            f"{where}: unknown carrier {carrier!r} (carriers: {', '.join(ids)})"
+                            f"{where}: unknown carrier {brief(carrier)} (carriers: {', '.join(ids)})"
                         ) from None
                     c = index[carrier]
                 elif isinstance(carrier, int | np.integer) and not isinstance(carrier, bool):
@@ -105,12 +106,16 @@ class Conflicts:
                         ) from None
                     c = int(carrier)
                 else:
-                    raise PlanningError(f"{where}: carrier must be an id string, got {carrier!r}") from None
+                    raise PlanningError(
+                        f"{where}: carrier must be an id string, got {brief(carrier)}"
+                    ) from None
                 if isinstance(stage, bool) or not isinstance(stage, int | np.integer):
                     if isinstance(stage, float) and stage.is_integer():
                         stage = int(stage)
                     else:
-                        raise PlanningError(f"{where}: stage must be an integer, got {stage!r}") from None
+                        raise PlanningError(
+                            f"{where}: stage must be an integer, got {brief(stage)}"
+                        ) from None
                 if not 0 <= int(stage) < stages:
                     raise PlanningError(f"{where}: stage {stage} out of range 0..{stages - 1}") from None
                 points.add((c, int(stage)))
@@ -141,7 +146,7 @@ class Conflicts:
         if pos.ndim != 3 or pos.shape[2] not in (2, 3):
             raise PlanningError(f"positions: must have shape (C, N, 3), got {pos.shape}") from None
         if isinstance(radius, bool) or not isinstance(radius, int | float | np.integer | np.floating):
-            raise PlanningError(f"{field}: must be a number, got {radius!r}") from None
+            raise PlanningError(f"{field}: must be a number, got {brief(radius)}") from None
         if not math.isfinite(float(radius)) or radius < 0:
             raise PlanningError(f"{field}: must be a finite number >= 0, got {radius}") from None
         n_c, n_s = pos.shape[:2]

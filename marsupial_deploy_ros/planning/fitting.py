@@ -8,6 +8,7 @@ DecisionPoint messages (the values of the valid points).
 from __future__ import annotations
 
 import csv
+import io
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -16,6 +17,7 @@ from typing import Any
 import numpy as np
 from scipy import optimize, special
 
+from marsupial_deploy_ros.io.files import brief, read_text
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.priors import (
     CMP,
@@ -39,7 +41,7 @@ def _check_values(values: Any, field: str = "values", integer: bool = False) -> 
     arr = np.empty(len(values))
     for i, v in enumerate(values):
         if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating):
-            raise PlanningError(f"{field}[{i}]: must be a number, got {v!r}") from None
+            raise PlanningError(f"{field}[{i}]: must be a number, got {brief(v)}") from None
         x = float(v)
         if not math.isfinite(x):
             raise PlanningError(f"{field}[{i}]: must be finite, got {x}") from None
@@ -97,7 +99,7 @@ def fit_cmp(values: Sequence[float], method: str = "mse") -> CMP:
     """CMP(lam, nu) fitted by ``mse`` (mean-squared error between the CMP pmf and the histogram on
     0..max(values), the thesis's method) or ``mle`` (maximum likelihood)."""
     if method not in CMP_METHODS:
-        raise PlanningError(f"method: must be one of {', '.join(CMP_METHODS)}, got {method!r}") from None
+        raise PlanningError(f"method: must be one of {', '.join(CMP_METHODS)}, got {brief(method)}") from None
     x = _check_values(values, integer=True)
     if float(x.max()) == 0:
         raise PlanningError("values: all zero; a CMP prior needs lam > 0") from None
@@ -146,7 +148,7 @@ def fit_prior(values: Sequence[float], family: str, method: str = "mse"):
         return fit_cmp(values, method)
     if family == "histogram":
         return fit_histogram(values)
-    raise PlanningError(f"family: must be one of {', '.join(FIT_FAMILIES)}, got {family!r}") from None
+    raise PlanningError(f"family: must be one of {', '.join(FIT_FAMILIES)}, got {brief(family)}") from None
 
 
 # -- value sources ------------------------------------------------------------------------------------
@@ -168,13 +170,11 @@ def values_from_csv(path: str | Path, column: str | None = None) -> np.ndarray:
     Without a column the file must have a single column (with or without a header).
     """
     p = Path(path)
+    text = read_text(p, "values file")
     try:
-        with p.open(newline="", encoding="utf-8") as fh:
-            rows = [r for r in csv.reader(fh) if any(cell.strip() for cell in r)]
-    except FileNotFoundError:
-        raise PlanningError(f"{p}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise PlanningError(f"{p}: cannot read ({exc})") from None
+        rows = [r for r in csv.reader(io.StringIO(text, newline="")) if any(cell.strip() for cell in r)]
+    except csv.Error as exc:
+        raise PlanningError(f"{p}: not a CSV file ({brief(str(exc), 80)})") from None
     if not rows:
         raise PlanningError(f"{p}: empty CSV file") from None
 
@@ -208,7 +208,7 @@ def values_from_csv(path: str | Path, column: str | None = None) -> np.ndarray:
         try:
             out.append(float(cell))
         except ValueError:
-            raise PlanningError(f"{p}:{column or idx} line {line}: not a number: {cell!r}") from None
+            raise PlanningError(f"{p}:{column or idx} line {line}: not a number: {brief(cell)}") from None
     return np.asarray(out)
 
 
@@ -221,7 +221,8 @@ def values_from_recording(path: str | Path) -> np.ndarray:
 
 
 def _values_from_structured(path: Path) -> np.ndarray:
-    from marsupial_deploy_ros.planning.scenario import read_structured, scenario_from_dict
+    from marsupial_deploy_ros.io.files import read_structured
+    from marsupial_deploy_ros.planning.scenario import scenario_from_dict
 
     data = read_structured(path)
     if isinstance(data, dict) and "observations" in data:

@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy import special
 
+from marsupial_deploy_ros.io.files import brief
 from marsupial_deploy_ros.planning.errors import PlanningError
 
 # Probability mass left out on each side when a discrete support is truncated.
@@ -393,7 +394,7 @@ def _number(spec: Mapping, key: str, field: str, *, positive: bool = False, nonn
         raise PlanningError(f"{field}.{key}: missing") from None
     value = spec[key]
     if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise PlanningError(f"{field}.{key}: must be a number, got {value!r}") from None
+        raise PlanningError(f"{field}.{key}: must be a number, got {brief(value)}") from None
     value = float(value)
     if not math.isfinite(value):
         raise PlanningError(f"{field}.{key}: must be finite, got {value}") from None
@@ -414,7 +415,7 @@ def _number_list(spec: Mapping, key: str, field: str) -> np.ndarray:
         raise PlanningError(f"{field}.{key}: must not be empty") from None
     for i, v in enumerate(value):
         if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating):
-            raise PlanningError(f"{field}.{key}[{i}]: must be a number, got {v!r}") from None
+            raise PlanningError(f"{field}.{key}[{i}]: must be a number, got {brief(v)}") from None
         if not math.isfinite(float(v)):
             raise PlanningError(f"{field}.{key}[{i}]: must be finite, got {v}") from None
         if float(v) < 0:
@@ -446,7 +447,7 @@ def prior_from_spec(spec: Any, field: str = "prior") -> Prior:
     family = spec["family"]
     if not isinstance(family, str) or family.lower() not in _FIELDS:
         raise PlanningError(
-            f"{field}.family: unknown family {family!r} (one of {', '.join(FAMILIES)})"
+            f"{field}.family: unknown family {brief(family)} (one of {', '.join(FAMILIES)})"
         ) from None
     family = family.lower()
     for key in spec:
@@ -535,14 +536,12 @@ def parse_prior(text: str, field: str = "prior") -> Prior:
         raise PlanningError(f"{field}: empty prior text") from None
     text = text.strip()
     if text.startswith("{"):
-        import yaml
+        from marsupial_deploy_ros.io.files import FileError, load_yaml
 
         try:
-            data = yaml.safe_load(text)
-        except yaml.YAMLError as exc:
-            raise PlanningError(
-                f"{field}: not a valid YAML/JSON mapping ({str(exc).splitlines()[0]})"
-            ) from None
+            data = load_yaml(text, field)
+        except FileError as exc:
+            raise PlanningError(f"{field}: not a valid YAML/JSON mapping ({exc})") from None
         return prior_from_spec(data, field)
     family, _, rest = text.partition(":")
     spec: dict[str, Any] = {"family": family.strip()}
@@ -552,8 +551,10 @@ def parse_prior(text: str, field: str = "prior") -> Prior:
             key = key.strip()
             if not eq or not key:
                 raise PlanningError(
-                    f"{field}: expected key=value, got {item.strip()!r} in {text!r}"
+                    f"{field}: expected key=value, got {brief(item.strip())} in {brief(text)}"
                 ) from None
+            if key in spec:
+                raise PlanningError(f"{field}: {brief(key)} given twice in {brief(text)}") from None
             if key in ("values", "support", "probs"):
                 parts = [p for p in value.replace(" ", ";").split(";") if p.strip()]
                 spec[key] = [_parse_float(p, f"{field}.{key}") for p in parts]
@@ -566,4 +567,4 @@ def _parse_float(text: str, field: str) -> float:
     try:
         return float(text)
     except ValueError:
-        raise PlanningError(f"{field}: not a number: {text.strip()!r}") from None
+        raise PlanningError(f"{field}: not a number: {brief(text.strip())}") from None

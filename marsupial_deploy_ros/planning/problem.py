@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from marsupial_deploy_ros.io.files import brief
 from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.priors import Prior, prior_from_spec
@@ -51,14 +52,14 @@ class Problem:
             raise PlanningError("carriers: must list at least one carrier") from None
         if len(set(carriers)) != n_c:
             dup = next(c for c in carriers if carriers.count(c) > 1)
-            raise PlanningError(f"carriers: duplicate carrier id {dup!r}") from None
+            raise PlanningError(f"carriers: duplicate carrier id {brief(dup)}") from None
         if isinstance(self.stages, bool) or not isinstance(self.stages, int | np.integer) or self.stages < 1:
-            raise PlanningError(f"stages: must be an integer >= 1, got {self.stages!r}") from None
+            raise PlanningError(f"stages: must be an integer >= 1, got {brief(self.stages)}") from None
         n_s = int(self.stages)
         object.__setattr__(self, "stages", n_s)
         pas = np.asarray(self.passengers)
         if pas.shape != (n_c,) or not np.issubdtype(pas.dtype, np.integer):
-            raise PlanningError(f"passengers: must be {n_c} integers, got {self.passengers!r}") from None
+            raise PlanningError(f"passengers: must be {n_c} integers, got {brief(self.passengers)}") from None
         pas = pas.astype(np.int64)
         valid = np.ones((n_c, n_s), dtype=bool) if self.valid is None else np.asarray(self.valid, dtype=bool)
         if valid.shape != (n_c, n_s):
@@ -109,7 +110,7 @@ class Problem:
         else:
             per = [prior_from_spec(prior)] * n_c
         if isinstance(stages, bool) or not isinstance(stages, int | np.integer) or stages < 1:
-            raise PlanningError(f"stages: must be an integer >= 1, got {stages!r}") from None
+            raise PlanningError(f"stages: must be an integer >= 1, got {brief(stages)}") from None
         if stages > MAX_STAGES:
             raise PlanningError(f"stages: must be <= {MAX_STAGES}, got {stages}") from None
         priors = tuple((per[c],) * int(stages) for c in range(n_c))
@@ -127,7 +128,7 @@ class Problem:
         try:
             return self.carriers.index(str(carrier_id))
         except ValueError:
-            raise PlanningError(f"carrier: unknown carrier {carrier_id!r}") from None
+            raise PlanningError(f"carrier: unknown carrier {brief(carrier_id)}") from None
 
     @cached_property
     def is_stationary(self) -> bool:
@@ -254,7 +255,7 @@ def _passengers(passengers: Any, ids: tuple[str, ...], field: str = "passengers"
             if isinstance(v, float) and v.is_integer():
                 v = int(v)
             else:
-                raise PlanningError(f"{where}: must be an integer, got {v!r}") from None
+                raise PlanningError(f"{where}: must be an integer, got {brief(v)}") from None
         if v < 0:
             raise PlanningError(f"{where}: must be >= 0, got {v}") from None
         if v > MAX_STAGES:

@@ -19,7 +19,6 @@ one-line PlanningError naming the field.
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -28,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from marsupial_deploy_ros.io.files import brief, read_structured
 from marsupial_deploy_ros.planning.conflicts import MAX_POINTS, Conflicts
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.priors import Prior, prior_from_spec
@@ -65,38 +65,12 @@ def load_scenario(path: str | Path) -> Scenario:
     return scenario_from_dict(read_structured(p, "scenario file"), source=str(p))
 
 
-def read_structured(p: Path, what: str = "file") -> Any:
-    """Parsed content of a YAML or JSON file (JSON by the .json suffix); one-line PlanningError naming it."""
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise PlanningError(f"{p}: no such {what}") from None
-    except OSError as exc:
-        raise PlanningError(f"{p}: cannot read ({exc.strerror})") from None
-    except UnicodeDecodeError:
-        raise PlanningError(f"{p}: not a UTF-8 text file") from None
-    if p.suffix.lower() == ".json":
-        try:
-            return json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise PlanningError(f"{p}: invalid JSON at line {exc.lineno}: {exc.msg}") from None
-    import yaml
-
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark is not None else ""
-        problem = getattr(exc, "problem", None) or "parse error"
-        raise PlanningError(f"{p}: invalid YAML{where}: {problem}") from None
-
-
 def _int(value: Any, field: str, minimum: int) -> int:
     if isinstance(value, bool) or not isinstance(value, int | np.integer):
         if isinstance(value, float) and value.is_integer():
             value = int(value)
         else:
-            raise PlanningError(f"{field}: must be an integer, got {value!r}") from None
+            raise PlanningError(f"{field}: must be an integer, got {brief(value)}") from None
     if value < minimum:
         raise PlanningError(f"{field}: must be >= {minimum}, got {value}") from None
     return int(value)
@@ -136,7 +110,7 @@ def _observation_row(row: Any, field: str, stages: int) -> np.ndarray:
         if v is None:
             continue
         if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating):
-            raise PlanningError(f"{field}[{j}]: must be a number or null, got {v!r}") from None
+            raise PlanningError(f"{field}[{j}]: must be a number or null, got {brief(v)}") from None
         x = float(v)
         if math.isnan(x):
             raise PlanningError(f"{field}[{j}]: NaN observation (use null for an invalid stage)") from None
@@ -178,18 +152,20 @@ def scenario_from_dict(data: Any, source: str = "scenario") -> Scenario:
             raise PlanningError(f"{key}: missing") from None
     name = data.get("name")
     if name is not None and not isinstance(name, str):
-        raise PlanningError(f"name: must be a string, got {name!r}") from None
+        raise PlanningError(f"name: must be a string, got {brief(name)}") from None
 
     carriers = data["carriers"]
     if isinstance(carriers, str | bytes | Mapping) or not isinstance(carriers, Sequence) or not carriers:
-        raise PlanningError(f"carriers: must be a non-empty list of carrier ids, got {carriers!r}") from None
+        raise PlanningError(
+            f"carriers: must be a non-empty list of carrier ids, got {brief(carriers)}"
+        ) from None
     for i, c in enumerate(carriers):
         if isinstance(c, bool) or not isinstance(c, str | int) or str(c) == "":
-            raise PlanningError(f"carriers[{i}]: must be a non-empty string id, got {c!r}") from None
+            raise PlanningError(f"carriers[{i}]: must be a non-empty string id, got {brief(c)}") from None
     ids = tuple(str(c) for c in carriers)
     if len(set(ids)) != len(ids):
         dup = next(c for c in ids if ids.count(c) > 1)
-        raise PlanningError(f"carriers: duplicate carrier id {dup!r}") from None
+        raise PlanningError(f"carriers: duplicate carrier id {brief(dup)}") from None
     n_c = len(ids)
     stages = _int(data["stages"], "stages", 1)
     if n_c * stages > MAX_POINTS:
@@ -207,7 +183,7 @@ def scenario_from_dict(data: Any, source: str = "scenario") -> Scenario:
         for c, cid in enumerate(ids):
             for j, v in enumerate(_list(per[cid], f"valid.{cid}", stages)):
                 if not isinstance(v, bool):
-                    raise PlanningError(f"valid.{cid}[{j}]: must be true or false, got {v!r}") from None
+                    raise PlanningError(f"valid.{cid}[{j}]: must be true or false, got {brief(v)}") from None
                 valid[c, j] = v
 
     trials: list[np.ndarray] | None = None
@@ -252,11 +228,13 @@ def scenario_from_dict(data: Any, source: str = "scenario") -> Scenario:
                     or len(pt) not in (2, 3)
                 ):
                     raise PlanningError(
-                        f"{where}: must be [x, y, z] (or [x, y]) or null, got {pt!r}"
+                        f"{where}: must be [x, y, z] (or [x, y]) or null, got {brief(pt)}"
                     ) from None
                 for k, v in enumerate(pt):
                     if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(float(v)):
-                        raise PlanningError(f"{where}[{k}]: must be a finite number, got {v!r}") from None
+                        raise PlanningError(
+                            f"{where}[{k}]: must be a finite number, got {brief(v)}"
+                        ) from None
                 positions[c, j, : len(pt)] = [float(v) for v in pt]
                 if len(pt) == 2:
                     positions[c, j, 2] = 0.0
@@ -270,7 +248,7 @@ def scenario_from_dict(data: Any, source: str = "scenario") -> Scenario:
             or not isinstance(radius, int | float)
             or not math.isfinite(float(radius))
         ):
-            raise PlanningError(f"conflict_radius: must be a finite number, got {radius!r}") from None
+            raise PlanningError(f"conflict_radius: must be a finite number, got {brief(radius)}") from None
         if radius < 0:
             raise PlanningError(f"conflict_radius: must be >= 0, got {radius}") from None
         if positions is None:

@@ -13,11 +13,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import yaml
 from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 
+from marsupial_deploy_ros.io.files import FileError, load_yaml, read_text
 from marsupial_deploy_ros.subt.errors import SubtError
 from marsupial_deploy_ros.subt.grid import VoxelGrid
 
@@ -37,11 +37,9 @@ def load_waypoints(path: str | Path, z_max: float | None = -4.0) -> list[Waypoin
     """
     path = Path(path)
     try:
-        data = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise SubtError(f"waypoints: no such file {path}") from None
-    except yaml.YAMLError as exc:
-        raise SubtError(f"waypoints: {path} is not YAML ({str(exc).splitlines()[0]})") from None
+        data = load_yaml(read_text(path, "waypoints file"), str(path))
+    except FileError as exc:
+        raise SubtError(f"waypoints: {exc}") from None
     items = data.get("artifacts") if isinstance(data, dict) else None
     if not isinstance(items, list):
         raise SubtError(f"waypoints: {path} needs a list 'artifacts'") from None

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import yaml
 
+from marsupial_deploy_ros.io.files import FileError
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.priors import CMP, Normal, Poisson
 from marsupial_deploy_ros.planning.scenario import load_scenario, scenario_from_dict, scenario_to_dict
@@ -239,15 +240,15 @@ def test_size_limits():
 
 
 def test_file_errors(tmp_path):
-    with pytest.raises(PlanningError, match="no such scenario file"):
+    with pytest.raises(FileError, match="no such scenario file"):
         load_scenario(tmp_path / "missing.yaml")
     bad = tmp_path / "bad.yaml"
     bad.write_text("carriers: [r1\nstages: 3\n")
-    with pytest.raises(PlanningError, match=r"bad\.yaml: invalid YAML at line"):
+    with pytest.raises(FileError, match=r"bad\.yaml: invalid YAML at line"):
         load_scenario(bad)
     badj = tmp_path / "bad.json"
     badj.write_text("{")
-    with pytest.raises(PlanningError, match=r"bad\.json: invalid JSON at line 1"):
+    with pytest.raises(FileError, match=r"bad\.json: invalid JSON at line 1"):
         load_scenario(badj)
     empty = tmp_path / "empty.yaml"
     empty.write_text("")
