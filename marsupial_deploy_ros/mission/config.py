@@ -108,6 +108,16 @@ PARAMETERS: tuple[Parameter, ...] = (
 
 _BY_NAME = {p.name: p for p in PARAMETERS}
 
+# Upper bounds of the numeric parameters: a decision must end (iterations, time_budget) and the
+# arithmetic must hold (exploration scales UCB terms; conflict_radius is checked by planning.conflicts).
+UPPER_LIMITS: dict[str, float] = {
+    "iterations": 10_000_000,
+    "time_budget": 3600.0,
+    "exploration": 1e6,
+    "stage_timeout": 1e6,
+    "seed": 2**63 - 1,
+}
+
 
 @dataclass(frozen=True)
 class PlannerConfig:
@@ -335,6 +345,10 @@ def config_from_parameters(params: Mapping[str, Any]) -> PlannerConfig:
             raise _fail(name, f"must be >= 0, got {v[name]}")
     if v["stage_timeout"] <= 0:
         raise _fail("stage_timeout", f"must be > 0 seconds, got {v['stage_timeout']}")
+    for name, top in UPPER_LIMITS.items():
+        if v[name] > top:
+            raise _fail(name, f"must be <= {top:g}, got {v[name]:g}")
+    _check_radius(v["conflict_radius"])
 
     overlaps = _parse_overlaps(v["overlaps"]) if v["overlaps"].strip() else None
     if overlaps is not None and v["conflict_radius"] > 0:
@@ -426,6 +440,16 @@ def config_from_parameters(params: Mapping[str, Any]) -> PlannerConfig:
     )
     _check_algorithm(config)
     return config
+
+
+def _check_radius(radius: float) -> None:
+    from marsupial_deploy_ros.planning.conflicts import check_radius
+    from marsupial_deploy_ros.planning.errors import PlanningError
+
+    try:
+        check_radius(radius)
+    except PlanningError as exc:
+        raise _fail("conflict_radius", str(exc)) from None
 
 
 def _check_carrier_id(carrier: str, name: str = "carrier_ids") -> None:

@@ -49,6 +49,11 @@ passengers_remaining != planner's count          field ignored; the planner's (j
 carrier with no passengers left                  point recorded; command is "continue" (reported once)
 ==============================================  =================================================
 
+A failure inside a decision never stops the mission: a planner error gives an "error" report and
+only the forced deployments (a carrier deploys when it has as many passengers as valid stages
+left); a failure to derive conflicts from the positions gives an "error" report and the stage is
+planned with the conflicts known before it.
+
 A deployment is only ever commanded at a valid stage of a carrier with passengers left, so no
 carrier exceeds its payload whatever arrives. With a journal every decided stage is written and
 fsync'd before its commands are returned; a restarted coordinator recovers deployments, remaining
@@ -70,6 +75,7 @@ from marsupial_deploy_ros.io.files import brief
 from marsupial_deploy_ros.mission.config import PlannerConfig
 from marsupial_deploy_ros.mission.errors import MissionError
 from marsupial_deploy_ros.mission.journal import Journal
+from marsupial_deploy_ros.planning.conflicts import MAX_COORDINATE, usable_position
 
 NAN = float("nan")
 
@@ -330,7 +336,12 @@ class Coordinator:
             valid = False
         position = _as_position(getattr(point, "position", None))
         if position is None and self.config.positions_matter:
-            self._reject(cid, "position", f"not three finite numbers at stage {stage}; no conflicts from it")
+            self._reject(
+                cid,
+                "position",
+                f"not three finite numbers within +-{MAX_COORDINATE:g} m at stage {stage}; "
+                "no conflicts from it",
+            )
         remaining = getattr(point, "passengers_remaining", None)
         if remaining is not None and (
             isinstance(remaining, bool) or not isinstance(remaining, int | np.integer)
@@ -413,7 +424,16 @@ class Coordinator:
             if e.position is not None:
                 self._positions[c, j] = e.position
         if self.config.positions_matter:
-            self._problem = self._rebuild_problem()
+            try:
+                self._problem = self._rebuild_problem()
+            except Exception as exc:  # must not wedge the mission: plan with the conflicts known so far
+                self._report(
+                    "error",
+                    "",
+                    "conflict_radius",
+                    f"conflicts from the positions failed at stage {j} ({type(exc).__name__}: "
+                    f"{brief(str(exc), 120)}); the previous conflicts are kept",
+                )
         action = self._plan(j, remaining)
         info = getattr(self._planner, "last_info", None)
         commands = [
@@ -486,7 +506,7 @@ class Coordinator:
                 "error",
                 "",
                 "algorithm",
-                f"{self._algorithm} failed at stage {j} ({type(exc).__name__}: {exc}); "
+                f"{self._algorithm} failed at stage {j} ({type(exc).__name__}: {brief(str(exc), 120)}); "
                 "only forced deployments",
             )
             action = self._forced(j, remaining)
@@ -562,8 +582,6 @@ def _as_position(value: Any) -> tuple[float, float, float] | None:
         value = (value.x, value.y, value.z)
     try:
         xyz = tuple(float(v) for v in value)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         return None
-    if len(xyz) != 3 or not all(math.isfinite(v) for v in xyz):
-        return None
-    return xyz  # type: ignore[return-value]
+    return xyz if usable_position(xyz) else None  # type: ignore[return-value]

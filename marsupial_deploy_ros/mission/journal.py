@@ -1,8 +1,10 @@
 """Append-only, fsync'd journal of the commands the planner published; recovery after a restart.
 
-Format: JSON lines (UTF-8, one object per line, non-finite floats written as null).
+Format: JSON lines (UTF-8, one object per line, every line ends with a newline). Numbers are JSON
+numbers; a non-finite float is the string ``"inf"``, ``"-inf"`` or ``"nan"``, so what is read back is
+exactly what was written (a command re-sent after a restart is identical to the first).
 
-* line 1 ``{"kind": "header", "version": 1, "fingerprint": ..., "config": {...}}`` ties the file to
+* line 1 ``{"kind": "header", "version": 2, "fingerprint": ..., "config": {...}}`` ties the file to
   one mission configuration (`PlannerConfig.fingerprint`); a restart with another configuration is
   refused with a MissionError naming the journal.
 * then one ``{"kind": "stage", "stage": j, "commands": [...], "valid": [...], "positions": [...]}``
@@ -10,15 +12,23 @@ Format: JSON lines (UTF-8, one object per line, non-finite floats written as nul
   value, threshold, expected_reward, algorithm) and what the planner observed. A stage is one line,
   written and fsync'd *before* its commands are published (write-ahead), so a stage is either
   wholly in the journal or was never published.
-* ``{"kind": "resume", "stage": j}`` marks a restart (informative).
+* ``{"kind": "resume", "stage": j, "pid": p}`` marks a restart (informative).
 
-Recovery reads the stages back in order; a torn last line (the planner was killed while writing)
-is dropped and cut off the file, since its commands were never published. Any other damage is a
-MissionError: the planner refuses to guess what it has deployed.
+Reading is strict: every field has its type (``deploy`` a JSON boolean, ``stage`` an integer, ...),
+and only a last line *without* its newline counts as torn (the planner was killed while writing
+it): it is dropped and cut off the file, since its commands were never published. A torn header
+(killed while creating the file) is replaced by a fresh one. Any other damage, a complete line
+included, is a MissionError naming the journal and the line: the planner refuses to guess what it
+has deployed.
+
+One planner at a time: `Journal.open` takes an exclusive lock (``fcntl.lockf``) on
+``<journal>.lock``, which holds the pid of the planner using it; a second planner on the same
+journal gets a MissionError naming that pid.
 """
 
 from __future__ import annotations
 
+import fcntl
 import json
 import math
 import os
@@ -26,9 +36,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from marsupial_deploy_ros.io.files import FileError, brief, check_file, load_json, read_bytes
 from marsupial_deploy_ros.mission.errors import MissionError
 
-VERSION = 1
+VERSION = 2
+MAX_JOURNAL_BYTES = 256 * 1024 * 1024
+_NON_FINITE = {"inf": math.inf, "-inf": -math.inf, "nan": math.nan}
+_HEADER_PREFIX = b'{"kind":"header"'
+_COMMAND_KEYS = ("carrier_id", "stage", "deploy", "value", "threshold", "expected_reward", "algorithm")
 
 
 @dataclass(frozen=True)
@@ -42,7 +57,7 @@ class StageEntry:
 
 
 def _clean(value: Any) -> Any:
-    """JSON-safe copy: non-finite floats -> None, tuples -> lists, numpy scalars -> Python."""
+    """JSON-safe copy: non-finite floats -> "inf"/"-inf"/"nan", tuples -> lists, numpy scalars -> Python."""
     if isinstance(value, dict):
         return {str(k): _clean(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
@@ -51,39 +66,123 @@ def _clean(value: Any) -> Any:
         return value
     if hasattr(value, "item") and not isinstance(value, int | float):
         value = value.item()  # numpy scalar
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
+    if isinstance(value, float) and not math.isfinite(value):
+        return "nan" if math.isnan(value) else ("inf" if value > 0 else "-inf")
     return value
 
 
-def _float(value: Any) -> float:
-    return float("nan") if value is None else float(value)
+class _Bad(Exception):
+    """A record does not fit the schema (the message says which field)."""
+
+
+def _number(value: Any, field: str) -> float:
+    if isinstance(value, str) and value in _NON_FINITE:
+        return _NON_FINITE[value]
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise _Bad(f"{field} must be a number or \"inf\"/\"-inf\"/\"nan\", got {brief(value)}")
+    return float(value)
+
+
+def _integer(value: Any, field: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise _Bad(f"{field} must be an integer, got {brief(value)}")
+    return value
+
+
+def _boolean(value: Any, field: str) -> bool:
+    if not isinstance(value, bool):
+        raise _Bad(f"{field} must be true or false, got {brief(value)}")
+    return value
+
+
+def _string(value: Any, field: str) -> str:
+    if not isinstance(value, str):
+        raise _Bad(f"{field} must be a string, got {brief(value)}")
+    return value
+
+
+def _list(value: Any, field: str, length: int) -> list[Any]:
+    if not isinstance(value, list) or len(value) != length:
+        raise _Bad(f"{field} must be a list of {length}, got {brief(value)}")
+    return value
+
+
+def _keys(record: dict[str, Any], keys: tuple[str, ...], field: str) -> None:
+    if set(record) != set(keys):
+        extra = sorted(set(record) - set(keys))
+        missing = sorted(set(keys) - set(record))
+        what = f"unknown field {brief(extra[0])}" if extra else f"missing field {missing[0]!r}"
+        raise _Bad(f"{field}: {what}")
+
+
+def _command(raw: Any, field: str) -> dict[str, Any]:
+    if not isinstance(raw, dict):
+        raise _Bad(f"{field} must be an object, got {brief(raw)}")
+    _keys(raw, _COMMAND_KEYS, field)
+    return {
+        "carrier_id": _string(raw["carrier_id"], f"{field}.carrier_id"),
+        "stage": _integer(raw["stage"], f"{field}.stage"),
+        "deploy": _boolean(raw["deploy"], f"{field}.deploy"),
+        "value": _number(raw["value"], f"{field}.value"),
+        "threshold": _number(raw["threshold"], f"{field}.threshold"),
+        "expected_reward": _number(raw["expected_reward"], f"{field}.expected_reward"),
+        "algorithm": _string(raw["algorithm"], f"{field}.algorithm"),
+    }
+
+
+def _position(raw: Any, field: str) -> tuple[float, float, float] | None:
+    if raw is None:
+        return None
+    xyz = _list(raw, field, 3)
+    out = tuple(_number(v, f"{field}[{k}]") for k, v in enumerate(xyz))
+    if not all(math.isfinite(v) for v in out):
+        raise _Bad(f"{field} must be finite or null")
+    return out  # type: ignore[return-value]
 
 
 class Journal:
     """The journal file of one mission; `open` recovers what it already holds."""
 
-    def __init__(self, path: Path, handle: Any) -> None:
+    def __init__(self, path: Path, handle: Any, lock: int | None = None) -> None:
         self.path = path
         self._handle = handle
+        self._lock = lock
 
     @classmethod
     def open(
         cls, path: str | os.PathLike[str], fingerprint: str, config: dict[str, Any], carriers: int
     ) -> tuple[Journal, list[StageEntry], list[str]]:
-        """Open (or create) the journal at `path`; return it, the recovered stages and notes.
+        """Lock, open (or create) the journal at `path`; return it, the recovered stages and notes.
 
         Notes are one-line remarks for the log (e.g. a torn last line that was dropped).
         """
         path = Path(path)
+        try:
+            exists = check_file(path, "journal") is not None
+        except FileError as exc:
+            raise MissionError(f"journal: {exc}") from None
+        if not exists and path.parent and not path.parent.exists():
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise MissionError(f"journal: cannot create {path.parent}: {exc.strerror}") from None
+        lock = _lock(path)
+        try:
+            return cls._open_locked(path, lock, fingerprint, config, carriers)
+        except BaseException:
+            os.close(lock)
+            raise
+
+    @classmethod
+    def _open_locked(
+        cls, path: Path, lock: int, fingerprint: str, config: dict[str, Any], carriers: int
+    ) -> tuple[Journal, list[StageEntry], list[str]]:
         notes: list[str] = []
         entries: list[StageEntry] = []
-        if path.is_dir():
-            raise MissionError(f"journal: {path} is a directory")
         try:
-            data = path.read_bytes() if path.exists() else b""
-        except OSError as exc:
-            raise MissionError(f"journal: cannot read {path}: {exc.strerror}") from None
+            data = read_bytes(path, "journal", MAX_JOURNAL_BYTES) if path.exists() else b""
+        except FileError as exc:
+            raise MissionError(f"journal: {exc}") from None
         good_end = 0
         header_seen = False
         pos = 0
@@ -91,38 +190,39 @@ class Journal:
         while pos < len(data):
             end = data.find(b"\n", pos)
             line_no += 1
-            last = end < 0 or end == len(data) - 1
-            raw = data[pos:] if end < 0 else data[pos:end]
-            try:
-                record = json.loads(raw.decode("utf-8"))
-                if not isinstance(record, dict):
-                    raise ValueError("not an object")
-                if end < 0:
-                    raise ValueError("no newline")  # an unterminated line is torn, whatever it parses to
-            except (ValueError, UnicodeDecodeError):
-                if last and header_seen:  # never cut a file that is not (yet) ours
+            where = f"journal: line {line_no} of {path}"
+            if end < 0:  # no newline: killed while writing this line, so it was never published
+                raw = data[pos:]
+                if header_seen:
                     notes.append(f"journal: dropped a torn last line ({len(raw)} bytes) of {path}")
-                    break
-                raise MissionError(
-                    f"journal: line {line_no} of {path} is damaged (not a JSON object)"
-                ) from None
-            pos = len(data) if end < 0 else end + 1
+                elif _HEADER_PREFIX.startswith(raw) or raw.startswith(_HEADER_PREFIX):
+                    notes.append(f"journal: replaced a torn header ({len(raw)} bytes) of {path}")
+                else:  # never cut a file that is not (yet) ours
+                    raise MissionError(f"{where} is not a journal header")
+                break
+            raw = data[pos:end]
+            try:
+                record = load_json(raw.decode("utf-8"), where)
+            except (FileError, UnicodeDecodeError):
+                raise MissionError(f"{where} is damaged (not JSON)") from None
+            if not isinstance(record, dict):
+                raise MissionError(f"{where} is damaged (not a JSON object)")
+            pos = end + 1
             kind = record.get("kind")
-            if not header_seen:
-                if kind != "header":
-                    raise MissionError(f"journal: {path} does not start with a header line")
-                if record.get("fingerprint") != fingerprint:
-                    raise MissionError(
-                        f"journal: {path} belongs to another configuration (fingerprint "
-                        f"{record.get('fingerprint')} != {fingerprint}); use a new journal path"
-                    )
-                header_seen = True
-            elif kind == "stage":
-                entries.append(cls._entry(record, len(entries), carriers, path, line_no))
-            elif kind == "resume":
-                pass
-            else:
-                raise MissionError(f"journal: line {line_no} of {path} has unknown kind {kind!r}")
+            try:
+                if not header_seen:
+                    if kind != "header":
+                        raise MissionError(f"journal: {path} does not start with a header line")
+                    cls._header(record, fingerprint, path)
+                    header_seen = True
+                elif kind == "stage":
+                    entries.append(cls._entry(record, len(entries), carriers, where))
+                elif kind == "resume":
+                    _integer(record.get("stage"), "stage")
+                else:
+                    raise MissionError(f"{where} has unknown kind {brief(kind)}")
+            except _Bad as exc:
+                raise MissionError(f"{where} is damaged ({exc})") from None
             good_end = pos
         try:
             if good_end < len(data):
@@ -130,45 +230,50 @@ class Journal:
                     fh.truncate(good_end)
                     fh.flush()
                     os.fsync(fh.fileno())
-            new = not header_seen
-            if new and path.parent and not path.parent.exists():
-                path.parent.mkdir(parents=True, exist_ok=True)
             handle = open(path, "ab")
         except OSError as exc:
             raise MissionError(f"journal: cannot write {path}: {exc.strerror}") from None
-        journal = cls(path, handle)
-        if new:
+        journal = cls(path, handle, lock)
+        if not header_seen:
             journal._append(
                 {"kind": "header", "version": VERSION, "fingerprint": fingerprint, "config": config}
             )
             _fsync_dir(path.parent)
         elif entries:
-            journal._append({"kind": "resume", "stage": len(entries)})
+            journal._append({"kind": "resume", "stage": len(entries), "pid": os.getpid()})
         return journal, entries, notes
 
     @staticmethod
-    def _entry(record: dict[str, Any], expected: int, carriers: int, path: Path, line_no: int) -> StageEntry:
-        where = f"journal: line {line_no} of {path}"
-        try:
-            stage = int(record["stage"])
-            commands = tuple(dict(c) for c in record["commands"])
-            valid = tuple(bool(v) for v in record["valid"])
-            positions = tuple(
-                None if p is None else (_float(p[0]), _float(p[1]), _float(p[2])) for p in record["positions"]
+    def _header(record: dict[str, Any], fingerprint: str, path: Path) -> None:
+        version = record.get("version")
+        if version != VERSION:
+            raise MissionError(
+                f"journal: {path} has format version {brief(version)} (this planner reads {VERSION}); "
+                "use a new journal path"
             )
-            for c in commands:
-                c["stage"] = int(c["stage"])
-                c["deploy"] = bool(c["deploy"])
-                for key in ("value", "threshold", "expected_reward"):
-                    c[key] = _float(c.get(key))
-                c["carrier_id"] = str(c["carrier_id"])
-                c["algorithm"] = str(c.get("algorithm", ""))
-        except (KeyError, TypeError, ValueError, IndexError):
-            raise MissionError(f"{where}: malformed stage record") from None
+        if record.get("fingerprint") != fingerprint:
+            raise MissionError(
+                f"journal: {path} belongs to another configuration (fingerprint "
+                f"{brief(record.get('fingerprint'))} != {fingerprint}); use a new journal path"
+            )
+
+    @staticmethod
+    def _entry(record: dict[str, Any], expected: int, carriers: int, where: str) -> StageEntry:
+        _keys(record, ("kind", "stage", "commands", "valid", "positions"), "stage record")
+        stage = _integer(record["stage"], "stage")
+        commands = tuple(
+            _command(c, f"commands[{i}]")
+            for i, c in enumerate(_list(record["commands"], "commands", carriers))
+        )
+        valid = tuple(
+            _boolean(v, f"valid[{i}]") for i, v in enumerate(_list(record["valid"], "valid", carriers))
+        )
+        positions = tuple(
+            _position(p, f"positions[{i}]")
+            for i, p in enumerate(_list(record["positions"], "positions", carriers))
+        )
         if stage != expected:
             raise MissionError(f"{where}: stage {stage} out of order (expected {expected})")
-        if not (len(commands) == len(valid) == len(positions) == carriers):
-            raise MissionError(f"{where}: {len(commands)} commands for {carriers} carriers")
         return StageEntry(stage, commands, valid, positions)
 
     def append_stage(
@@ -193,11 +298,50 @@ class Journal:
             raise MissionError(f"journal: cannot write {self.path}: {exc.strerror}") from None
 
     def close(self) -> None:
-        """Close the file (everything written is already on disk)."""
+        """Close the file (everything written is already on disk) and release the lock."""
         try:
             self._handle.close()
         except OSError:
             pass
+        if self._lock is not None:
+            os.close(self._lock)
+            self._lock = None
+
+
+def lock_path(path: Path) -> Path:
+    """The lock file next to a journal: ``<journal>.lock``."""
+    return path.with_name(path.name + ".lock")
+
+
+def _lock(path: Path) -> int:
+    """An exclusive lock on `lock_path(path)` holding our pid; MissionError naming the holder."""
+    lpath = lock_path(path)
+    try:
+        fd = os.open(lpath, os.O_RDWR | os.O_CREAT | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0), 0o644)
+    except OSError as exc:
+        raise MissionError(f"journal: cannot create the lock file {lpath}: {exc.strerror}") from None
+    try:
+        if not os.path.isfile(lpath) or not _regular(fd):
+            raise MissionError(f"journal: lock file {lpath} is not a regular file")
+        try:
+            fcntl.lockf(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            holder = os.pread(fd, 64, 0).decode("ascii", "replace").strip() or "unknown"
+            raise MissionError(
+                f"journal: {path} is in use by another planner (pid {brief(holder, 30)}, lock {lpath})"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+    except BaseException:
+        os.close(fd)
+        raise
+    return fd
+
+
+def _regular(fd: int) -> bool:
+    import stat
+
+    return stat.S_ISREG(os.fstat(fd).st_mode)
 
 
 def _fsync_dir(directory: Path) -> None:

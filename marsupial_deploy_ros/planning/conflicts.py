@@ -20,6 +20,40 @@ from marsupial_deploy_ros.planning.errors import PlanningError
 
 # At most this many decision points C * N: the adjacency is a dense (C*N, C*N) matrix.
 MAX_POINTS = 20_000
+# Largest |coordinate| and conflict radius (metres): squared distances between such points stay finite
+# and well inside float64 (a radius of 1e200 or a position of 1e308 would overflow them).
+MAX_COORDINATE = 1e12
+MAX_RADIUS = MAX_COORDINATE
+
+
+def check_radius(radius: Any, field: str = "conflict_radius") -> float:
+    """`radius` as a float in [0, MAX_RADIUS]; one-line PlanningError naming `field` otherwise."""
+    if isinstance(radius, bool) or not isinstance(radius, int | float | np.integer | np.floating):
+        raise PlanningError(f"{field}: must be a number, got {brief(radius)}") from None
+    r = float(radius)
+    if not math.isfinite(r) or not 0 <= r <= MAX_RADIUS:
+        raise PlanningError(f"{field}: must be a number in 0..{MAX_RADIUS:g} (metres), got {r:g}") from None
+    return r
+
+
+def check_coordinate(value: Any, field: str) -> float:
+    """One position coordinate as a float with |value| <= MAX_COORDINATE; PlanningError otherwise."""
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise PlanningError(f"{field}: must be a number, got {brief(value)}") from None
+    x = float(value)
+    if not math.isfinite(x) or abs(x) > MAX_COORDINATE:
+        raise PlanningError(
+            f"{field}: must be a finite number within +-{MAX_COORDINATE:g} (metres), got {x:g}"
+        ) from None
+    return x
+
+
+def usable_position(xyz: Any) -> bool:
+    """True when `xyz` is three finite coordinates within +-MAX_COORDINATE (a point that can conflict)."""
+    try:
+        return len(xyz) == 3 and all(math.isfinite(float(v)) and abs(float(v)) <= MAX_COORDINATE for v in xyz)
+    except (TypeError, ValueError, OverflowError):
+        return False
 
 
 def _check_points(carriers: int, stages: int) -> None:
@@ -145,13 +179,17 @@ class Conflicts:
         pos = np.asarray(positions, dtype=np.float64)
         if pos.ndim != 3 or pos.shape[2] not in (2, 3):
             raise PlanningError(f"positions: must have shape (C, N, 3), got {pos.shape}") from None
-        if isinstance(radius, bool) or not isinstance(radius, int | float | np.integer | np.floating):
-            raise PlanningError(f"{field}: must be a number, got {brief(radius)}") from None
-        if not math.isfinite(float(radius)) or radius < 0:
-            raise PlanningError(f"{field}: must be a finite number >= 0, got {radius}") from None
+        radius = check_radius(radius, field)
         n_c, n_s = pos.shape[:2]
         _check_points(n_c, n_s)
         ok = np.all(np.isfinite(pos), axis=2)
+        with np.errstate(invalid="ignore"):
+            far = ok & np.any(np.abs(pos) > MAX_COORDINATE, axis=2)
+        if far.any():
+            c, j = (int(v[0]) for v in np.nonzero(far))
+            raise PlanningError(
+                f"positions: point ({c}, {j}) lies beyond +-{MAX_COORDINATE:g} m (MAX_COORDINATE)"
+            ) from None
         if valid is not None:
             ok &= np.asarray(valid, dtype=bool)
         flat = pos.reshape(n_c * n_s, -1)

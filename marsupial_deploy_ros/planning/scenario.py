@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from marsupial_deploy_ros.io.files import brief, read_structured
-from marsupial_deploy_ros.planning.conflicts import MAX_POINTS, Conflicts
+from marsupial_deploy_ros.planning.conflicts import MAX_POINTS, Conflicts, check_coordinate, check_radius
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.priors import Prior, prior_from_spec
 from marsupial_deploy_ros.planning.problem import Problem, _passengers
@@ -230,12 +230,8 @@ def scenario_from_dict(data: Any, source: str = "scenario") -> Scenario:
                     raise PlanningError(
                         f"{where}: must be [x, y, z] (or [x, y]) or null, got {brief(pt)}"
                     ) from None
-                for k, v in enumerate(pt):
-                    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(float(v)):
-                        raise PlanningError(
-                            f"{where}[{k}]: must be a finite number, got {brief(v)}"
-                        ) from None
-                positions[c, j, : len(pt)] = [float(v) for v in pt]
+                xyz = [check_coordinate(v, f"{where}[{k}]") for k, v in enumerate(pt)]
+                positions[c, j, : len(pt)] = xyz
                 if len(pt) == 2:
                     positions[c, j, 2] = 0.0
 
@@ -243,18 +239,10 @@ def scenario_from_dict(data: Any, source: str = "scenario") -> Scenario:
     if radius is not None and data.get("overlaps") is not None:
         raise PlanningError("conflict_radius: give either overlaps or conflict_radius, not both") from None
     if radius is not None:
-        if (
-            isinstance(radius, bool)
-            or not isinstance(radius, int | float)
-            or not math.isfinite(float(radius))
-        ):
-            raise PlanningError(f"conflict_radius: must be a finite number, got {brief(radius)}") from None
-        if radius < 0:
-            raise PlanningError(f"conflict_radius: must be >= 0, got {radius}") from None
+        radius = check_radius(radius)
         if positions is None:
             raise PlanningError("conflict_radius: needs positions (carrier -> [[x, y, z], ...])") from None
-        conflicts = Conflicts.from_positions(positions, float(radius), valid)
-        radius = float(radius)
+        conflicts = Conflicts.from_positions(positions, radius, valid)
     elif data.get("overlaps") is not None:
         conflicts = Conflicts.from_overlaps(data["overlaps"], ids, stages, ids_only=True)
     else:
