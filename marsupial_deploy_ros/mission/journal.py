@@ -220,7 +220,7 @@ class Journal:
                 elif kind == "resume":
                     _integer(record.get("stage"), "stage")
                 else:
-                    raise MissionError(f"{where} has unknown kind {brief(kind)}")
+                    raise _Bad(f"unknown kind {brief(kind)}")
             except _Bad as exc:
                 raise MissionError(f"{where} is damaged ({exc})") from None
             good_end = pos
@@ -326,9 +326,10 @@ def _lock(path: Path) -> int:
         try:
             fcntl.lockf(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
-            holder = os.pread(fd, 64, 0).decode("ascii", "replace").strip() or "unknown"
+            text = os.pread(fd, 32, 0).decode("ascii", "replace").strip()
+            holder = text if text.isdigit() else "unknown"
             raise MissionError(
-                f"journal: {path} is in use by another planner (pid {brief(holder, 30)}, lock {lpath})"
+                f"journal: {path} is in use by another planner (pid {holder}, lock {lpath})"
             ) from None
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
