@@ -61,6 +61,12 @@ def brief(value: Any, limit: int = BRIEF_CHARS) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
+def _clip(text: str, limit: int = 100) -> str:
+    """A library's error text on one line, at most `limit` characters (not quoted)."""
+    text = " ".join(str(text).split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 # ---------------------------------------------------------------------------------------------- files
 
 _KINDS = (
@@ -168,7 +174,7 @@ def load_json(text: str, where: str = "JSON text", max_depth: int = MAX_DEPTH) -
     except json.JSONDecodeError as exc:
         raise FileError(f"{where}: invalid JSON at line {exc.lineno}: {exc.msg}") from None
     except (ValueError, RecursionError) as exc:  # e.g. an integer beyond the digit limit
-        raise FileError(f"{where}: invalid JSON: {brief(str(exc), 80)}") from None
+        raise FileError(f"{where}: invalid JSON: {_clip(str(exc))}") from None
 
 
 # ---------------------------------------------------------------------------------------------- YAML
@@ -290,8 +296,8 @@ def load_yaml(text: str, where: str = "YAML text") -> Any:
         mark = getattr(exc, "problem_mark", None)
         at = f" at line {mark.line + 1}" if mark is not None else ""
         problem = getattr(exc, "problem", None) or "parse error"
-        raise FileError(f"{where}: invalid YAML{at}: {brief(problem, 80)}") from None
+        raise FileError(f"{where}: invalid YAML{at}: {_clip(problem)}") from None
     except (ValueError, RecursionError, OverflowError) as exc:  # e.g. an integer beyond the digit limit
-        raise FileError(f"{where}: invalid YAML: {brief(str(exc), 80)}") from None
+        raise FileError(f"{where}: invalid YAML: {_clip(str(exc))}") from None
     finally:
         loader.dispose()

@@ -31,15 +31,19 @@ def check_radius(radius: Any, field: str = "conflict_radius") -> float:
     if isinstance(radius, bool) or not isinstance(radius, int | float | np.integer | np.floating):
         raise PlanningError(f"{field}: must be a number, got {brief(radius)}") from None
     r = float(radius)
-    if not math.isfinite(r) or not 0 <= r <= MAX_RADIUS:
-        raise PlanningError(f"{field}: must be a number in 0..{MAX_RADIUS:g} (metres), got {r:g}") from None
+    if not math.isfinite(r) or r < 0:
+        raise PlanningError(f"{field}: must be a finite number >= 0, got {r}") from None
+    if r > MAX_RADIUS:
+        raise PlanningError(
+            f"{field}: must be a finite number <= {MAX_RADIUS:g} (metres), got {r:g}"
+        ) from None
     return r
 
 
 def check_coordinate(value: Any, field: str) -> float:
     """One position coordinate as a float with |value| <= MAX_COORDINATE; PlanningError otherwise."""
     if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise PlanningError(f"{field}: must be a number, got {brief(value)}") from None
+        raise PlanningError(f"{field}: must be a finite number, got {brief(value)}") from None
     x = float(value)
     if not math.isfinite(x) or abs(x) > MAX_COORDINATE:
         raise PlanningError(

@@ -51,7 +51,7 @@ def test_a_huge_conflict_radius_is_refused_by_evaluate_in_one_line(tmp_path) -> 
 
 
 def test_huge_radius_and_positions_are_refused_in_scenarios() -> None:
-    with pytest.raises(PlanningError, match=r"^conflict_radius: must be a number in 0\.\.1e\+12"):
+    with pytest.raises(PlanningError, match=r"^conflict_radius: must be a finite number <= 1e\+12"):
         scenario_from_dict(scenario(conflict_radius=1e200))
     far = {"a": [[0, 0, 0], [1e308, -1e308, 0], [2, 2, 2]], "b": [[0, 0, 0], [1, 1, 1], [2, 2, 2]]}
     with warnings.catch_warnings():

@@ -195,7 +195,7 @@ def obs_with(carrier, index, value):
         (with_(overlaps=None, conflict_radius=30), r"^conflict_radius: needs positions"),
         (
             with_(overlaps=None, conflict_radius=-3, positions={c: [None] * 10 for c in ("r1", "r2", "r3")}),
-            r"^conflict_radius: must be >= 0",
+            r"^conflict_radius: must be a finite number >= 0",
         ),
         (
             with_(positions={"r1": [[0, 0, "a"]] * 10, "r2": [None] * 10, "r3": [None] * 10}),

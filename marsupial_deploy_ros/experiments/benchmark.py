@@ -1,11 +1,11 @@
-"""Speed benchmarks of the planning core (issue 2 "Speed"): measured figures, printed as a table.
+"""Speed benchmarks of the planning core: measured figures, printed as a table.
 
 - thresholds: compute_thresholds for N = 10,000, R = 100, Poisson(20) (target < 50 ms).
-- mcts_ssap: batched search vs the faithful one-rollout-per-iteration loop, 4 carriers, D = 3,
-  N = 10 (10 random overlaps), 10,000 iterations per decision: median decision time over stage-0
-  decisions of different trials, the ratio, and both planners' mean reward on the same trials.
-- scale: 20 carriers, N = 200, D = 3 (400 random overlaps), one decision with a 1 s time budget:
-  wall time, rollouts done, peak traced memory of the decision and the process's max RSS.
+- mcts_ssap: batched search vs the faithful one-rollout-per-iteration loop on the Fig. 4.2 set-up
+  (instances.fig42_problem, 10 overlaps), 10,000 iterations per decision: median decision time over
+  stage-0 decisions of different trials, the ratio, and both planners' mean reward on the same trials.
+- scale: 20 carriers, N = 200, D = 3 (400 random overlaps of 2-3 points), one decision with a 1 s
+  time budget: wall time, rollouts done, peak traced memory of the decision and the process's max RSS.
 """
 
 from __future__ import annotations
@@ -18,10 +18,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from marsupial_deploy_ros.planning.evaluation import mean_sem, run_trial, sample_trials, stage_state
+from marsupial_deploy_ros.experiments.instances import fig42_problem
+from marsupial_deploy_ros.experiments.sweep import mean_sem
+from marsupial_deploy_ros.planning.evaluation import run_trial, sample_trials, stage_state
 from marsupial_deploy_ros.planning.planner import make_planner
 from marsupial_deploy_ros.planning.priors import Poisson
-from marsupial_deploy_ros.planning.reproduce import ch4_problem
 from marsupial_deploy_ros.planning.ssap import compute_thresholds
 
 
@@ -64,7 +65,7 @@ def bench_mcts(
     decisions: int = 20, quality_trials: int = 10, iterations: int = 10_000, seed: int = 0
 ) -> dict:
     """Batched vs faithful loop: decision times on stage-0 states and rewards on the same trials."""
-    prob = ch4_problem(4, 10, seed)
+    prob = fig42_problem(10, seed)
     trials = sample_trials(prob, max(decisions, quality_trials), seed + 77)
     zeros = np.zeros((4, 10), dtype=bool)
     out: dict = {"iterations": iterations}
@@ -98,7 +99,7 @@ def bench_mcts(
 
 def bench_scale(time_budget: float = 1.0, seed: int = 0, carriers: int = 20, stages: int = 200) -> dict:
     """One decision of the 20-carrier, N = 200, D = 3 mission within ``time_budget`` seconds."""
-    prob = ch4_problem(carriers, 400, seed, stages=stages)
+    prob = fig42_problem(400, seed, carriers=carriers, stages=stages, max_size=3)
     obs = sample_trials(prob, 1, seed)[0]
     state = stage_state(prob, obs, np.zeros((carriers, stages), dtype=bool), 0)
     planner = make_planner("mcts_ssap", seed=seed, time_budget=time_budget)
