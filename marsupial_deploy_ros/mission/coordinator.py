@@ -31,7 +31,10 @@ continue); an invalid carrier always gets "continue". Decisions come from
 ``marsupial-deploy evaluate``, with the Problem built as evaluate builds it (config.problem()), so
 on the same observations and seed the node decides exactly what evaluate decides.
 
-Bad points (each gives one `Report` naming the field, counted in status()["rejected"]):
+Bad points (each counted in status()["rejected"] by field and reported in one `Report` naming the
+field, at most `REPORT_BURST` reports per carrier and field per `REPORT_PERIOD` seconds; the rest
+are only counted, in counters["reports_suppressed"]). A malformed point is rejected before it
+touches any stage, so a flood of junk cannot take the place of a carrier's real point:
 
 ==============================================  =================================================
 case                                            outcome
@@ -40,7 +43,8 @@ unknown / empty / non-string carrier_id          ignored (no command)
 stage < 0 or stage >= num_stages                 ignored (no command)
 stage already decided                            the stored command is returned again (idempotent)
 duplicate point (same carrier and stage)         ignored; the first point is kept
-valid with NaN / inf / negative value            the carrier counts invalid at that stage
+valid with NaN / inf / negative value, or a      ignored; the stage waits for a well-formed point
+non-bool valid                                   (or stage_timeout counts the carrier invalid)
 valid at a stage the scenario schedule marks     the carrier counts invalid at that stage
 invalid
 non-finite position                              position ignored (no conflicts from it)
@@ -78,6 +82,9 @@ from marsupial_deploy_ros.mission.journal import Journal
 from marsupial_deploy_ros.planning.conflicts import MAX_COORDINATE, usable_position
 
 NAN = float("nan")
+# Reports of rejected inputs: at most REPORT_BURST per (carrier, field) in REPORT_PERIOD seconds.
+REPORT_BURST = 10
+REPORT_PERIOD = 1.0
 
 
 @dataclass(frozen=True)
@@ -193,8 +200,10 @@ class Coordinator:
             "resent": 0,
             "commands": 0,
             "timeouts": 0,
+            "reports_suppressed": 0,
         }
         self.rejected: dict[str, int] = {}
+        self._report_window: dict[tuple[str, str], tuple[float, int]] = {}
         self._said: dict[tuple[int, str], Any] = {}  # once-per-carrier reports already made
         self.decide_seconds: list[float] = []
         self._journal: Journal | None = None
@@ -233,43 +242,58 @@ class Coordinator:
         self.counters["points"] += 1
         cid = getattr(point, "carrier_id", None)
         if not isinstance(cid, str) or not cid:
-            self._reject("", "carrier_id", f"empty or not a string ({brief(cid)}); point ignored")
+            self.reject("", "carrier_id", f"empty or not a string ({brief(cid)}); point ignored")
             return []
         c = self._index.get(cid)
         if c is None:
-            self._reject(
+            self.reject(
                 "", "carrier_id", f"unknown carrier {brief(cid)} (known: {', '.join(self.carriers)}); ignored"
             )
             return []
         stage = getattr(point, "stage", None)
         if isinstance(stage, bool) or not isinstance(stage, int | np.integer):
-            self._reject(cid, "stage", f"not an integer ({brief(stage)}); point ignored")
+            self.reject(cid, "stage", f"not an integer ({brief(stage)}); point ignored")
             return []
         stage = int(stage)
         if not 0 <= stage < self.num_stages:
-            self._reject(
+            self.reject(
                 cid, "stage", f"{stage} outside 0..{self.num_stages - 1} (num_stages); point ignored"
             )
+            return []
+        value = _as_float(getattr(point, "value", None))
+        valid = getattr(point, "valid", False)
+        if not isinstance(valid, bool | np.bool_):
+            self.reject(cid, "valid", f"not a bool ({brief(valid)}); point ignored")
+            return []
+        if valid and not (math.isfinite(value) and value >= 0):
+            # malformed: rejected before it touches the stage, so junk cannot take a real point's place
+            self.reject(
+                cid,
+                "value",
+                f"{brief(value)} is not a finite value >= 0; point ignored (stage {stage} waits for a "
+                "well-formed point or stage_timeout)",
+            )
+            if self._timer is None and stage >= self.stage:  # a carrier sending only bad values times out
+                self._timer = now
             return []
         self._rejoin(c, stage)
         if stage < self.stage:
             cmd = self._commands.get((c, stage))
             if self._schedule[c, stage] or getattr(point, "valid", False) is not False:
-                self._reject(
+                self.reject(
                     cid, "stage", f"stage {stage} already decided; its command is sent again", level="info"
                 )
             # (a late "invalid" point at a stage the schedule marks invalid is expected: no report)
             self.counters["resent"] += 1
             return [cmd] if cmd is not None else []
         pend = self._pending.setdefault(stage, {})
-        value = _as_float(getattr(point, "value", None))
         if c in pend:
             first = pend[c]
             same = (first.value == value) or (math.isnan(first.value) and math.isnan(value))
             detail = (
                 "same value" if same else f"different value {brief(value)}, first {brief(first.value)} kept"
             )
-            self._reject(cid, "stage", f"duplicate point for stage {stage} ({detail}); ignored", level="info")
+            self.reject(cid, "stage", f"duplicate point for stage {stage} ({detail}); ignored", level="info")
             return []
         entry = self._entry(cid, c, stage, point, value)
         pend[c] = entry
@@ -365,9 +389,26 @@ class Coordinator:
     def _report(self, level: str, cid: str, field: str, message: str) -> None:
         self._reports.append(Report(level, cid, field, message))
 
-    def _reject(self, cid: str, field: str, message: str, level: str = "warning") -> None:
+    def reject(self, carrier_id: str, field: str, message: str, level: str = "warning") -> None:
+        """Count a rejected input under `field`; report it unless (carrier, field) is flooding.
+
+        At most `REPORT_BURST` reports per (carrier, field) in any `REPORT_PERIOD` seconds; the rest
+        are counted only (``counters["reports_suppressed"]``), so a junk flood costs a counter
+        increment per point and a bounded number of log lines.
+        """
         self.rejected[field] = self.rejected.get(field, 0) + 1
-        self._report(level, cid, field, message)
+        key = (carrier_id if carrier_id in self._index else "", field)
+        now = time.monotonic()
+        start, count = self._report_window.get(key, (now, 0))
+        if now - start >= REPORT_PERIOD:
+            start, count = now, 0
+        if count >= REPORT_BURST:
+            self.counters["reports_suppressed"] += 1
+            self._report_window[key] = (start, count)
+            return
+        self._report_window[key] = (start, count + 1)
+        self._report(level, carrier_id, field, message)
+
 
     def _rejoin(self, c: int, stage: int) -> None:
         if c in self._lost:
@@ -380,22 +421,13 @@ class Coordinator:
             )
 
     def _entry(self, cid: str, c: int, stage: int, point: Any, value: float) -> _Entry:
-        valid = getattr(point, "valid", False)
-        if not isinstance(valid, bool | np.bool_):
-            self._reject(cid, "valid", f"not a bool ({brief(valid)}); counted invalid at stage {stage}")
-            valid = False
-        valid = bool(valid)
-        if valid and not (math.isfinite(value) and value >= 0):
-            self._reject(
-                cid, "value", f"{brief(value)} is not a finite value >= 0; counted invalid at stage {stage}"
-            )
-            valid = False
+        valid = bool(getattr(point, "valid", False))  # a bool, checked by on_point
         if valid and not self._schedule[c, stage]:
-            self._reject(cid, "valid", f"stage {stage} is invalid in the scenario schedule; counted invalid")
+            self.reject(cid, "valid", f"stage {stage} is invalid in the scenario schedule; counted invalid")
             valid = False
         position = _as_position(getattr(point, "position", None))
         if position is None and self.config.positions_matter:
-            self._reject(
+            self.reject(
                 cid,
                 "position",
                 f"not three finite numbers within +-{MAX_COORDINATE:g} m at stage {stage}; "
@@ -405,7 +437,7 @@ class Coordinator:
         if remaining is not None and (
             isinstance(remaining, bool) or not isinstance(remaining, int | np.integer)
         ):
-            self._reject(cid, "passengers_remaining", f"not an integer ({brief(remaining)}); field ignored")
+            self.reject(cid, "passengers_remaining", f"not an integer ({brief(remaining)}); field ignored")
             remaining = None
         return _Entry(valid, value if valid else NAN, position, None if remaining is None else int(remaining))
 
@@ -464,7 +496,7 @@ class Coordinator:
                     self.rejected["passengers_remaining"] = self.rejected.get("passengers_remaining", 0) + 1
                 else:
                     self._said[(c, "mismatch")] = pair
-                    self._reject(
+                    self.reject(
                         cid,
                         "passengers_remaining",
                         f"carrier says {pair[0]}, planner's count is {pair[1]} at stage {j}; the planner's "

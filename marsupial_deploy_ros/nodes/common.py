@@ -72,9 +72,16 @@ def reliable_qos(depth: int, *, transient_local: bool) -> QoSProfile:
     )
 
 
-def qos_points(num_stages: int) -> QoSProfile:
-    """Decision points: reliable, volatile, keep-last deep enough for a whole mission per carrier."""
-    return reliable_qos(max(100, 2 * int(num_stages)), transient_local=False)
+def qos_points(num_stages: int, carriers: int = 1, *, keep_all: bool = False) -> QoSProfile:
+    """Decision points: reliable, volatile, keep-last deep enough for a whole mission of every carrier
+    (4 x carriers x stages, at least 1000, at most 100000). With `keep_all` (the planner's
+    subscriptions) the reader keeps every sample: when a junk flood outruns the planner, DDS flow
+    control holds the writers back instead of the reader dropping queued points, real ones included."""
+    depth = min(100_000, max(1000, 4 * int(carriers) * int(num_stages)))
+    qos = reliable_qos(depth, transient_local=False)
+    if keep_all:
+        qos.history = HistoryPolicy.KEEP_ALL
+    return qos
 
 
 def qos_commands(num_stages: int) -> QoSProfile:

@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+from collections import deque
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Unpack
@@ -39,6 +40,7 @@ from rclpy.timer import Timer
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
+from marsupial_deploy_ros.io.files import brief
 from marsupial_deploy_ros.mission import journal
 from marsupial_deploy_ros.mission.config import PARAMETERS as MISSION_PARAMETERS
 from marsupial_deploy_ros.mission.config import TUNABLE, PlannerConfig, config_from_parameters, retune
@@ -61,6 +63,7 @@ from marsupial_deploy_ros.nodes.common import (
 from marsupial_deploy_ros.recording import DeployCommandRecord, fill_command, point_from_msg
 
 NODE_NAME = "deploy_planner"
+PUBLISHED_KEPT = 100_000  # commands kept in `published` (tests, demo): bounded under a re-send flood
 MARKERS_TOPIC = "~/markers"
 STATUS_TOPIC = "~/mission_status"
 
@@ -347,7 +350,7 @@ class DeployPlanner(LifecycleNode):
         self.coordinator: Coordinator | None = None
         self.lifecycle_state = "unconfigured"
         self.mission = 0
-        self.published: list[DeployCommandRecord] = []  # every command sent (tests, demo)
+        self.published: deque[DeployCommandRecord] = deque(maxlen=PUBLISHED_KEPT)  # last commands sent
         self.finished_logged = False
         self.error: Exception | None = None  # why the last configure failed
         self._active = False
@@ -456,7 +459,7 @@ class DeployPlanner(LifecycleNode):
                 DecisionPoint,
                 point_topic(c),
                 lambda msg, topic_carrier=c: self._on_point(topic_carrier, msg),
-                qos_points(n),
+                qos_points(n, len(self.config.carrier_ids), keep_all=True),
             )
             for c in self.config.carrier_ids
         ]
@@ -478,7 +481,7 @@ class DeployPlanner(LifecycleNode):
                 kept = f"; journal kept as {target}" if target else ""
         self.coordinator = None
         self._buffer, self._points, self._marker_history = [], {}, {}
-        self.published = []
+        self.published = deque(maxlen=PUBLISHED_KEPT)
         self.finished_logged = False
         self._markers.publish(MarkerArray(markers=[clear_markers(self.options.frame_id)]))
         return kept
@@ -581,16 +584,12 @@ class DeployPlanner(LifecycleNode):
         """One DecisionPoint: check its topic, hand it to the coordinator (or keep it), publish."""
         try:
             if msg.carrier_id != topic_carrier:
-                self._emit(
-                    [
-                        Report(
-                            "warning",
-                            topic_carrier,
-                            "carrier_id",
-                            f"point names carrier {msg.carrier_id!r} on "
-                            f"{point_topic(topic_carrier)}; ignored",
-                        )
-                    ]
+                if self.coordinator is not None:
+                    self.coordinator.counters["points"] += 1  # received, rejected before the coordinator
+                self._reject(
+                    topic_carrier,
+                    "carrier_id",
+                    f"point names carrier {brief(msg.carrier_id)} on {point_topic(topic_carrier)}; ignored",
                 )
                 return
             point = point_in_from_msg(msg)
@@ -598,8 +597,21 @@ class DeployPlanner(LifecycleNode):
                 self._take(point)
             else:
                 self._keep(point)
-        except Exception as exc:  # never crash on a message; say what happened
-            self.get_logger().error(f"decision point from {topic_carrier!r} not handled: {exc!r}")
+        except Exception as exc:  # never crash on a message; say what happened (log and /diagnostics)
+            self._reject(
+                topic_carrier,
+                "decision_point",
+                f"not handled ({type(exc).__name__}: {brief(str(exc), 120)})",
+                level="error",
+            )
+
+    def _reject(self, carrier_id: str, field: str, message: str, level: str = "warning") -> None:
+        """A rejected message: counted and reported through the coordinator's flood limit."""
+        if self.coordinator is None:
+            self._emit([Report(level, carrier_id, field, message)])
+            return
+        self.coordinator.reject(carrier_id, field, message, level=level)
+        self._flush_reports()
 
     def _keep(self, point: PointIn) -> None:
         """Inactive: keep the point for activation (at most a few missions' worth; the oldest go)."""
@@ -614,10 +626,11 @@ class DeployPlanner(LifecycleNode):
 
     def _take(self, point: PointIn) -> None:
         assert self.coordinator is not None
-        self._points.setdefault(
-            (point.carrier_id, point.stage),
-            SeenPoint(tuple(point.position), bool(point.valid), float(point.value)),  # type: ignore[arg-type]
-        )
+        if 0 <= point.stage < self.coordinator.num_stages:  # markers only for real stages: bounded
+            self._points.setdefault(
+                (point.carrier_id, point.stage),
+                SeenPoint(tuple(point.position), bool(point.valid), float(point.value)),  # type: ignore[arg-type]
+            )
         self._publish(self.coordinator.on_point(point, now=self.now_seconds()))
 
     def _on_tick(self) -> None:
@@ -627,15 +640,22 @@ class DeployPlanner(LifecycleNode):
             self._publish(self.coordinator.on_tick(self.now_seconds()))
         except Exception as exc:
             self.get_logger().error(f"stage_timeout check failed: {exc!r}")
-        if self.coordinator.finished and not self.finished_logged:
-            self.finished_logged = True
-            remaining = self.coordinator.remaining
-            left = dict(zip(self.coordinator.carriers, (int(r) for r in remaining), strict=True))
-            self.get_logger().info(
-                f"mission finished: {int(self.coordinator.deployments.sum())} deployments, "
-                f"passengers left {left}"
-            )
-            self.publish_diagnostics()
+        if self.coordinator.finished:
+            self.log_finished()
+
+    def log_finished(self) -> None:
+        """Once per mission: the deployments, passengers left and the point counters, one line."""
+        if self.coordinator is None or self.finished_logged:
+            return
+        self.finished_logged = True
+        remaining = self.coordinator.remaining
+        left = dict(zip(self.coordinator.carriers, (int(r) for r in remaining), strict=True))
+        counts = {**self.coordinator.counters, "rejected": sum(self.coordinator.rejected.values())}
+        self.get_logger().info(
+            f"mission finished: {int(self.coordinator.deployments.sum())} deployments, "
+            f"passengers left {left}; counters " + " ".join(f"{k}={v}" for k, v in counts.items())
+        )
+        self.publish_diagnostics()
 
     # -------------------------------------------------------------- output
     def _republish_recovered(self) -> None:
@@ -791,6 +811,7 @@ def _spin(node: DeployPlanner) -> int:
         rclpy.spin_once(node, timeout_sec=0.1)
         coordinator = node.coordinator
         if node.options.exit_when_finished and coordinator is not None and coordinator.finished:
+            node.log_finished()
             node.publish_diagnostics()
             node.wait_for_acks(5.0)  # reliable subscribers must have every command before we go
             break

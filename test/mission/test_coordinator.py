@@ -106,23 +106,27 @@ def reports_for(coord: Coordinator, field: str):
 
 
 @pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf, -1.0])
-def test_bad_value_counts_invalid_and_never_deploys(value) -> None:
+def test_bad_value_is_ignored_and_the_stage_waits_for_a_well_formed_point(value) -> None:
     cfg = make_config(carrier_ids=["c0"], passengers=1, num_stages=3)
     coord = Coordinator(cfg)
-    out = coord.on_point(point("c0", 0, value), 0.0)
-    assert len(out) == 1 and not out[0].deploy and math.isnan(out[0].value)
+    assert coord.on_point(point("c0", 0, value), 0.0) == []
     (rep,) = reports_for(coord, "value")
-    assert rep.level == "warning" and rep.carrier_id == "c0" and "invalid" in rep.message
+    assert rep.level == "warning" and rep.carrier_id == "c0" and "ignored" in rep.message
     assert coord.status()["rejected"]["value"] == 1
-    # the carrier still gets its passenger out at the remaining valid stages
-    feed_stage(coord, 1, [2.0])
-    feed_stage(coord, 2, [2.0])
-    assert coord.deployments.sum() == 1 and not coord.deployments[0, 0]
+    # the real point still decides the stage; a carrier sending only bad values times out
+    (cmd,) = coord.on_point(point("c0", 0, 2.0), 0.5)
+    assert cmd.value == 2.0
+    coord.on_point(point("c0", 1, value), 1.0)
+    out = coord.on_tick(1.0 + cfg.stage_timeout)
+    assert out and out[0].stage == 1 and not out[0].deploy and math.isnan(out[0].value)
+    assert coord.deployments.sum() <= 1 and not coord.deployments[0, 1]
 
 
 def test_bad_value_at_a_forced_stage_does_not_deploy() -> None:
-    coord = Coordinator(make_config(carrier_ids=["c0"], passengers=1, num_stages=1))
-    (cmd,) = coord.on_point(point("c0", 0, math.nan), 0.0)
+    cfg = make_config(carrier_ids=["c0"], passengers=1, num_stages=1)
+    coord = Coordinator(cfg)
+    assert coord.on_point(point("c0", 0, math.nan), 0.0) == []
+    (cmd,) = coord.on_tick(cfg.stage_timeout)
     assert not cmd.deploy and coord.remaining[0] == 1
     assert any(r.field == "passengers" and r.level == "error" for r in coord.drain_reports())
 
@@ -213,9 +217,10 @@ def test_bad_types_never_raise() -> None:
     ]
     for p in weird:
         coord.on_point(p, 0.0)
-    assert coord.stage == 1  # c0 (bad valid), c1 (bad value) and c2 made stage 0 complete
-    assert not coord.deployments[:, 0][:2].any()
+    assert coord.stage == 0  # c0 (bad valid) and c1 (bad value) are ignored: stage 0 waits for them
     assert len(coord.drain_reports()) >= len(weird)
+    coord.on_tick(coord.config.stage_timeout)  # ... until stage_timeout counts them invalid
+    assert coord.stage >= 1 and not coord.deployments[:, 0][:2].any()
 
 
 def test_mission_never_exceeds_payload_under_random_garbage() -> None:

@@ -1,0 +1,36 @@
+"""A junk flood into a deploy_planner process: every real point decided, every passenger deployed,
+the log bounded (bench/flood.py measures the rate)."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.ros
+
+BENCH = Path(__file__).resolve().parents[2] / "bench" / "flood.py"
+
+
+def _flood_module():
+    spec = importlib.util.spec_from_file_location("flood_bench", BENCH)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.slow
+def test_a_seeded_junk_flood_loses_no_real_point(ros_domain, tmp_path) -> None:
+    flood = _flood_module()
+    r = flood.run(carriers=2, stages=10, passengers=2, junk=5000, seed=0, workdir=tmp_path)
+    log = (tmp_path / "planner.log").read_text(errors="replace")
+    assert r["junk"] == 5000 and r["real"] == 20
+    assert r["decided"] == 20, (r, log[-2000:])  # every real point decided ...
+    assert r["every_passenger"], r  # ... and every passenger deployed
+    assert r["counters"].get("timeouts") == 0, r  # by the real points, not by stage_timeout
+    assert r["planner_rc"] == 0, log[-2000:]
+    assert "Traceback" not in log
+    # reports are bounded per (carrier, field) and second: far fewer lines than junk points
+    assert r["log_lines"] < 1000, r["log_lines"]
