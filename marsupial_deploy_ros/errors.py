@@ -1,7 +1,7 @@
 """The user-facing error classes of every package, gathered for the CLI and the nodes.
 
 Each package keeps its own error class (planning.errors.PlanningError, mission.errors.MissionError,
-recording.RecordingError, subt.errors.SubtError, io.files.FileError); front ends catch USER_ERRORS
+io.errors.RecordingError, subt.errors.SubtError, io.files.FileError); front ends catch USER_ERRORS
 and print one line.
 """
 
@@ -16,7 +16,7 @@ def _collect() -> tuple[type[Exception], ...]:
     found: list[type[Exception]] = [PlanningError]
     for module, name in (
         ("marsupial_deploy_ros.mission.errors", "MissionError"),
-        ("marsupial_deploy_ros.recording", "RecordingError"),
+        ("marsupial_deploy_ros.io.errors", "RecordingError"),
         ("marsupial_deploy_ros.subt.errors", "SubtError"),
         ("marsupial_deploy_ros.io.files", "FileError"),
     ):

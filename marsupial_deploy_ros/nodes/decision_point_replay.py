@@ -33,6 +33,15 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 
+from marsupial_deploy_ros.io.bags import load_decision_points, write_deploy_commands
+from marsupial_deploy_ros.io.errors import RecordingError
+from marsupial_deploy_ros.io.messages import (
+    DecisionPointRecord,
+    DeployCommandRecord,
+    command_from_msg,
+    fill_point,
+)
+from marsupial_deploy_ros.io.share import Resource, resolve
 from marsupial_deploy_ros.mission.parameters import Kind, ParameterError, ParameterSpec, Value, validate
 from marsupial_deploy_ros.nodes.common import (
     ConfigError,
@@ -45,15 +54,6 @@ from marsupial_deploy_ros.nodes.common import (
     reliable_qos,
     run_node,
 )
-from marsupial_deploy_ros.recording import (
-    DecisionPointRecord,
-    DeployCommandRecord,
-    RecordingError,
-    command_from_msg,
-    fill_point,
-    load_decision_points,
-    write_deploy_commands,
-)
 
 NODE_NAME = "decision_point_replay"
 MODES = ("lockstep", "clock")
@@ -61,7 +61,10 @@ CLOCK_TOPIC = "/clock"
 
 PARAMETERS: tuple[ParameterSpec, ...] = (
     ParameterSpec(
-        "bag", "", Kind.STRING, "recording to play: .mcap file, .db3 file or rosbag2 directory (required)"
+        "bag",
+        "",
+        Kind.STRING,
+        "recording to play: .mcap file, .db3 file, rosbag2 directory or installed name (required)",
     ),
     ParameterSpec(
         "output", "", Kind.STRING, "MCAP file the received commands are written to (empty = not written)"
@@ -168,6 +171,7 @@ def replay_config(params: Mapping[str, Value]) -> ReplayConfig:
     v = validate(PARAMETERS, params)
     if not v["bag"]:
         raise ReplayError("parameter 'bag': required: the recording to play")
+    v["bag"] = resolve(str(v["bag"]), Resource.RECORDING)  # a path, or an installed recording's name
     return ReplayConfig(**v)  # type: ignore[arg-type]
 
 
