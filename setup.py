@@ -31,9 +31,9 @@ setup(
     entry_points={
         "console_scripts": [
             "marsupial-deploy = marsupial_deploy_ros.cli:main",
-            "deploy_planner = marsupial_deploy_ros.nodes.deploy_planner:main",
-            "decision_point_replay = marsupial_deploy_ros.nodes.decision_point_replay:main",
-            "carrier_simulator = marsupial_deploy_ros.nodes.carrier_simulator:main",
+            "deploy_planner = marsupial_deploy_ros.nodes.console:deploy_planner",
+            "decision_point_replay = marsupial_deploy_ros.nodes.console:decision_point_replay",
+            "carrier_simulator = marsupial_deploy_ros.nodes.console:carrier_simulator",
         ],
     },
 )

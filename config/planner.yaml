@@ -15,7 +15,9 @@ deploy_planner:
     time_budget: 0.0               # seconds per decision (0 = none; iterations keep it deterministic)
     exploration: 0.0               # MCTS exploration constant (0 = planner default)
     conflict_radius: 2.0           # points closer than this (m) overlap
-    overlaps: ""                   # or explicit overlaps, e.g. "[[[c0, 3], [c1, 4]]]"
+    overlaps: ""                   # or explicit overlaps as a string, e.g. "[[[c0, 3], [c1, 4]]]";
+                                   # on the command line quoted inside too: -p 'overlaps:="[[[c0, 3], [c1, 4]]]"'
+                                   # (the rcl parser refuses nested lists: the value must be a string)
     scenario: ""
     stage_timeout: 5.0             # s; a carrier missing then counts invalid for that stage
     seed: 0

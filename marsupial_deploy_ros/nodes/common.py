@@ -297,11 +297,20 @@ def run_node(
     from rclpy.utilities import remove_ros_args
 
     argv = list(sys.argv if argv is None else argv)
-    args = parser.parse_args(remove_ros_args(args=argv)[1:])
+    try:
+        # the --ros-args params files through the bounded reader first: rcl never sees a hostile one
+        problem = own_unknown(ros_params_files(argv), name, specs)
+        plain = remove_ros_args(args=argv)[1:]
+    except ConfigError as exc:
+        print(f"{name}: error: {exc}", file=sys.stderr)
+        return 2
+    except Exception as exc:  # rcl's argument parser: a bad -p rule, a params file it cannot read
+        print(f"{name}: error: ROS arguments: {ros_error(exc)}", file=sys.stderr)
+        return 2
+    args = parser.parse_args(plain)
     try:
         values, strict = plain_overrides(args.params_file, name)
         values.update(from_args(args) if from_args else {})
-        problem = own_unknown(ros_params_files(argv), name, specs)
     except ConfigError as exc:
         print(f"{name}: error: {exc}", file=sys.stderr)
         return 2
@@ -311,8 +320,10 @@ def run_node(
     try:
         rclpy.init(args=argv)
     except Exception as exc:  # e.g. an unparsable --ros-args params file
-        print(f"{name}: error: ROS arguments: {one_line(exc)}", file=sys.stderr)
+        print(f"{name}: error: ROS arguments: {ros_error(exc)}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        return interrupted
     node = None
     try:
         try:
@@ -331,6 +342,16 @@ def run_node(
             node.destroy_node()
         if rclpy.ok():
             rclpy.try_shutdown()
+
+
+def ros_error(exc: BaseException) -> str:
+    """rcl's error text on one line, without its source locations (``, at /path/file.c:123``)."""
+    import re
+
+    text = re.sub(r",? at [^ ,]+\.c:\d+", "", " ".join(str(exc).split()))
+    if "overlaps:=" in text:
+        text += """ (overlaps is a string: -p 'overlaps:="[[[c0, 3], [c1, 4]]]"')"""
+    return text[:400]
 
 
 def params_parser(name: str, description: str) -> argparse.ArgumentParser:

@@ -806,9 +806,16 @@ def _same_status(a: MissionStatus, b: MissionStatus) -> bool:
 def _spin(node: DeployPlanner) -> int:
     """Spin until shutdown, or (exit_when_finished) until every command is acknowledged."""
     import rclpy
+    from rclpy.executors import ExternalShutdownException
 
     while rclpy.ok():
-        rclpy.spin_once(node, timeout_sec=0.1)
+        try:
+            rclpy.spin_once(node, timeout_sec=0.1)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            raise
+        except Exception as exc:  # a library callback (e.g. the /clock time source on a bad message)
+            why = f"{type(exc).__name__}: {brief(str(exc), 120)}"
+            node._reject("", "callback", f"a callback failed ({why}); the node goes on", "error")
         coordinator = node.coordinator
         if node.options.exit_when_finished and coordinator is not None and coordinator.finished:
             node.log_finished()
