@@ -9,7 +9,9 @@ import tracemalloc
 import numpy as np
 from mission_helpers import make_config
 
-from marsupial_deploy_ros.mission.coordinator import REPORT_BURST, Coordinator, PointIn
+from marsupial_deploy_ros.mission.coordinator import Coordinator, PointIn
+
+REPORT_BURST = 10  # documented: at most 10 reports per carrier and field in any second
 
 
 def junk(rng: np.random.Generator, carriers: tuple[str, ...], stages: int, decided: int) -> PointIn:
@@ -55,6 +57,12 @@ def test_junk_interleaved_with_real_points_loses_none() -> None:
     # a flood costs counters, not log lines: at most REPORT_BURST per (carrier, field) per second
     assert len(reports) <= REPORT_BURST * 4 * 6 * 2 + 100, len(reports)
     assert coord.counters["reports_suppressed"] > 0
+
+
+def test_the_report_limit_is_the_documented_one() -> None:
+    from marsupial_deploy_ros.mission import coordinator
+
+    assert (coordinator.REPORT_BURST, coordinator.REPORT_PERIOD) == (REPORT_BURST, 1.0)
 
 
 def test_memory_for_rejected_points_is_bounded() -> None:

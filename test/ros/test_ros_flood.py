@@ -34,3 +34,23 @@ def test_a_seeded_junk_flood_loses_no_real_point(ros_domain, tmp_path) -> None:
     assert "Traceback" not in log
     # reports are bounded per (carrier, field) and second: far fewer lines than junk points
     assert r["log_lines"] < 1000, r["log_lines"]
+
+
+def test_the_node_keeps_nothing_per_rejected_point(ros_context) -> None:
+    """Points with distinct stages outside the mission leave no marker state, and re-sent commands
+    for decided stages are kept in a bounded history."""
+    from marsupial_deploy_msgs.msg import DecisionPoint
+
+    from marsupial_deploy_ros.nodes.deploy_planner import PUBLISHED_KEPT, DeployPlanner
+
+    params = {"carrier_ids": ["a"], "passengers": [1], "num_stages": 3, "algorithm": "ssap"}
+    planner = DeployPlanner(params, context=ros_context)
+    try:
+        for stage in range(10, 20_010):  # distinct, beyond the mission
+            planner._on_point("a", DecisionPoint(carrier_id="a", stage=stage, valid=True, value=1.0))
+        assert len(planner._points) == 0
+        planner._on_point("a", DecisionPoint(carrier_id="a", stage=0, valid=True, value=1.0))
+        assert len(planner._points) == 1
+        assert planner.published.maxlen == PUBLISHED_KEPT
+    finally:
+        planner.destroy_node()
