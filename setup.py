@@ -34,6 +34,8 @@ setup(
             "deploy_planner = marsupial_deploy_ros.nodes.console:deploy_planner",
             "decision_point_replay = marsupial_deploy_ros.nodes.console:decision_point_replay",
             "carrier_simulator = marsupial_deploy_ros.nodes.console:carrier_simulator",
+            "frontier_value_source = marsupial_deploy_ros.nodes.console:frontier_value_source",
+            "passenger_release = marsupial_deploy_ros.nodes.console:passenger_release",
         ],
     },
 )

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from marsupial_deploy_ros.experiments import faithful_mcts  # noqa: F401  (registers mcts_ssap_loop)
 from marsupial_deploy_ros.experiments.instances import fig42_problem
 from marsupial_deploy_ros.experiments.sweep import mean_sem
 from marsupial_deploy_ros.planning.evaluation import run_trial, sample_trials, stage_state

@@ -18,47 +18,25 @@ from __future__ import annotations
 import json
 import os
 import re
-import reprlib
 import stat
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from marsupial_deploy_ros.planning.errors import brief
+
 MAX_BYTES = 16 * 1024 * 1024  # per file
 MAX_DEPTH = 64  # nesting of YAML/JSON collections
 MAX_ALIASES = 64  # YAML alias uses per document
 MAX_ALIAS_NODES = 100_000  # nodes YAML aliases may expand to, in all
-BRIEF_CHARS = 60  # longest quoted value in an error message
+BRIEF_CHARS = 60  # longest quoted value in an error message (planning.errors.brief)
 
 _CHUNK = 1 << 20
 
 
 class FileError(ValueError):
     """A file (or a structured text) cannot be used; the one-line message names the path and why."""
-
-
-# ---------------------------------------------------------------------------------------------- brief
-
-_REPR = reprlib.Repr()
-_REPR.maxlevel = 3
-_REPR.maxlist = _REPR.maxtuple = _REPR.maxset = _REPR.maxdict = 4
-_REPR.maxstring = _REPR.maxother = BRIEF_CHARS
-_REPR.maxlong = 40
-
-
-def brief(value: Any, limit: int = BRIEF_CHARS) -> str:
-    """A short quotation of `value` for an error message: at most `limit` characters.
-
-    Bounded work whatever the value (a huge, deep or alias-shared structure, a huge integer):
-    only a prefix is ever formatted.
-    """
-    try:
-        text = _REPR.repr(value)
-    except Exception:  # e.g. an int beyond the interpreter's digit limit
-        text = f"<{type(value).__name__}>"
-    text = " ".join(text.split())
-    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _clip(text: str, limit: int = 100) -> str:

@@ -9,7 +9,9 @@ exactly what was written (a command re-sent after a restart is identical to the 
   refused with a MissionError naming the journal.
 * then one ``{"kind": "stage", "stage": j, "commands": [...], "valid": [...], "positions": [...]}``
   line per decided stage, holding every carrier's command for that stage (carrier_id, stage, deploy,
-  value, threshold, expected_reward, algorithm) and what the planner observed. A stage is one line,
+  value, threshold, expected_reward, algorithm) and what the planner observed; an optional
+  ``"returned"`` (per carrier, earlier stages whose deployment did not happen: the carrier reported
+  more passengers aboard than the planner counted) is applied before the stage. A stage is one line,
   written and fsync'd *before* its commands are published (write-ahead), so a stage is either
   wholly in the journal or was never published.
 * ``{"kind": "resume", "stage": j, "pid": p}`` marks a restart (informative).
@@ -54,6 +56,8 @@ class StageEntry:
     commands: tuple[dict[str, Any], ...]  # one per carrier, in carrier order
     valid: tuple[bool, ...]
     positions: tuple[tuple[float, float, float] | None, ...]
+    # per carrier: earlier stages whose deployment did not happen (the carrier reported more aboard)
+    returned: tuple[tuple[int, ...], ...] = ()
 
 
 def _clean(value: Any) -> Any:
@@ -259,7 +263,8 @@ class Journal:
 
     @staticmethod
     def _entry(record: dict[str, Any], expected: int, carriers: int, where: str) -> StageEntry:
-        _keys(record, ("kind", "stage", "commands", "valid", "positions"), "stage record")
+        keys = ("kind", "stage", "commands", "valid", "positions")
+        _keys(record, (*keys, "returned") if "returned" in record else keys, "stage record")
         stage = _integer(record["stage"], "stage")
         commands = tuple(
             _command(c, f"commands[{i}]")
@@ -272,9 +277,17 @@ class Journal:
             _position(p, f"positions[{i}]")
             for i, p in enumerate(_list(record["positions"], "positions", carriers))
         )
+        returned: tuple[tuple[int, ...], ...] = ()
+        if "returned" in record:
+            returned = tuple(
+                tuple(_integer(k, f"returned[{i}][]") for k in _list(r, f"returned[{i}]", len(r or [])))
+                for i, r in enumerate(_list(record["returned"], "returned", carriers))
+            )
         if stage != expected:
             raise MissionError(f"{where}: stage {stage} out of order (expected {expected})")
-        return StageEntry(stage, commands, valid, positions)
+        if any(k >= stage or k < 0 for r in returned for k in r):
+            raise MissionError(f"{where}: 'returned' names a stage that is not an earlier one")
+        return StageEntry(stage, commands, valid, positions, returned)
 
     def append_stage(
         self,
@@ -282,11 +295,23 @@ class Journal:
         commands: list[dict[str, Any]],
         valid: list[bool],
         positions: list[tuple[float, float, float] | None],
+        returned: list[list[int]] | None = None,
     ) -> None:
-        """Write one decided stage and fsync it (call before publishing its commands)."""
-        self._append(
-            {"kind": "stage", "stage": stage, "commands": commands, "valid": valid, "positions": positions}
-        )
+        """Write one decided stage and fsync it (call before publishing its commands).
+
+        `returned`: per carrier, the earlier stages whose deployment the carrier's reported count
+        showed did not happen (written only when there are any).
+        """
+        record: dict[str, Any] = {
+            "kind": "stage",
+            "stage": stage,
+            "commands": commands,
+            "valid": valid,
+            "positions": positions,
+        }
+        if returned and any(returned):
+            record["returned"] = returned
+        self._append(record)
 
     def _append(self, record: dict[str, Any]) -> None:
         line = json.dumps(_clean(record), separators=(",", ":"), allow_nan=False) + "\n"

@@ -33,5 +33,16 @@ def carrier_simulator() -> int:
     return _run("carrier_simulator")
 
 
+
+def frontier_value_source() -> int:
+    """Console script ``frontier_value_source`` (nodes.frontier_value_source.main)."""
+    return _run("frontier_value_source")
+
+
+def passenger_release() -> int:
+    """Console script ``passenger_release`` (nodes.passenger_release.main)."""
+    return _run("passenger_release")
+
+
 if __name__ == "__main__":
     sys.exit(_run(sys.argv.pop(1)))

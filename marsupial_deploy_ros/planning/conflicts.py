@@ -15,8 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from marsupial_deploy_ros.io.files import brief
-from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.errors import PlanningError, brief
 
 # At most this many decision points C * N: the adjacency is a dense (C*N, C*N) matrix.
 MAX_POINTS = 20_000

@@ -1,4 +1,4 @@
-"""Scenario files (YAML or JSON, issue 2): a mission's carriers, passengers, stages, prior, conflicts
+"""Scenario files (YAML or JSON): a mission's carriers, passengers, stages, prior, conflicts
 and optionally its observed values, turned into a Problem plus trials.
 
     carriers: [r1, r2, r3]
@@ -27,9 +27,9 @@ from typing import Any
 
 import numpy as np
 
-from marsupial_deploy_ros.io.files import brief, read_structured
+from marsupial_deploy_ros.io.files import read_structured as _read_structured
 from marsupial_deploy_ros.planning.conflicts import MAX_POINTS, Conflicts, check_coordinate, check_radius
-from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.errors import PlanningError, brief
 from marsupial_deploy_ros.planning.priors import Prior, prior_from_spec
 from marsupial_deploy_ros.planning.problem import Problem, _passengers
 
@@ -63,6 +63,21 @@ def load_scenario(path: str | Path) -> Scenario:
     """Read a YAML or JSON scenario file (JSON by the .json suffix, otherwise YAML)."""
     p = Path(path)
     return scenario_from_dict(read_structured(p, "scenario file"), source=str(p))
+
+
+def read_structured(p: Path, what: str = "file") -> Any:
+    """Parsed content of a YAML or JSON file through the bounded reader (io.files.read_structured)."""
+    return _read_structured(p, what)
+
+
+def parse_yaml_text(text: str, field: str) -> Any:
+    """Parsed inline YAML/JSON text (e.g. a prior given as a mapping); one-line PlanningError naming field."""
+    from marsupial_deploy_ros.io.files import FileError, load_yaml
+
+    try:
+        return load_yaml(text, field)
+    except FileError as exc:
+        raise PlanningError(f"{field}: not a valid YAML/JSON mapping ({exc})") from None
 
 
 def _int(value: Any, field: str, minimum: int) -> int:

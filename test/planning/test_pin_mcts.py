@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from pin_helpers import mission_reward
 
+from marsupial_deploy_ros.experiments import faithful_mcts  # noqa: F401  (registers mcts_ssap_loop)
 from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.evaluation import run_trial, sample_trials, stage_state
@@ -192,7 +193,7 @@ def test_continuous_prior_rollouts():
         ({"final": "best"}, r"^final: must be one of mean, visits"),
         ({"leaves_per_batch": 0}, r"^leaves_per_batch: must be >= 1"),
         ({"rollouts_per_leaf": 0}, r"^rollouts_per_leaf: must be >= 1"),
-        ({"depth": 2}, r"^mcts: unknown option\(s\) depth$"),
+        ({"depth": 2}, r"^depth: unknown option for mcts_ssap \(known: c, exploration, "),
     ],
 )
 def test_options_are_checked(options, message):
@@ -203,7 +204,7 @@ def test_options_are_checked(options, message):
 def test_loop_options_are_checked():
     with pytest.raises(PlanningError, match=r"^normalize: must be one of"):
         make_planner("mcts_ssap_loop", normalize="max")
-    with pytest.raises(PlanningError, match=r"^mcts: unknown option\(s\) final$"):
+    with pytest.raises(PlanningError, match=r"^final: unknown option for mcts_ssap_loop \(known: "):
         make_planner("mcts_ssap_loop", final="mean")
     with pytest.raises(PlanningError, match=r"^seed: must be an integer >= 0"):
         make_planner("mcts_ssap", seed=-2)
