@@ -16,12 +16,12 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, TypedDict, TypeVar
 
-import yaml
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from marsupial_deploy_ros.io.files import FileError, load_yaml, read_text
 from marsupial_deploy_ros.mission.parameters import Kind, ParameterError, ParameterSpec, Value, fail
 
 if TYPE_CHECKING:
@@ -73,9 +73,16 @@ def reliable_qos(depth: int, *, transient_local: bool) -> QoSProfile:
     )
 
 
-def qos_points(num_stages: int) -> QoSProfile:
-    """Decision points: reliable, volatile, keep-last deep enough for a whole mission per carrier."""
-    return reliable_qos(max(100, 2 * int(num_stages)), transient_local=False)
+def qos_points(num_stages: int, carriers: int = 1, *, keep_all: bool = False) -> QoSProfile:
+    """Decision points: reliable, volatile, keep-last deep enough for a whole mission of every carrier
+    (4 x carriers x stages, at least 1000, at most 100000). With `keep_all` (the planner's
+    subscriptions) the reader keeps every sample: when a junk flood outruns the planner, DDS flow
+    control holds the writers back instead of the reader dropping queued points, real ones included."""
+    depth = min(100_000, max(1000, 4 * int(carriers) * int(num_stages)))
+    qos = reliable_qos(depth, transient_local=False)
+    if keep_all:
+        qos.history = HistoryPolicy.KEEP_ALL
+    return qos
 
 
 def qos_commands(num_stages: int) -> QoSProfile:
@@ -188,13 +195,11 @@ def declare(node: Node, specs: Sequence[ParameterSpec], strict: Iterable[str] = 
 
 
 def _read_yaml(path: Path) -> object:
+    """A params file through the bounded reader (regular file, size, depth and alias limits)."""
     try:
-        return yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise ConfigError(f"params file {path}: cannot read ({exc.strerror})") from None
-    except yaml.YAMLError as exc:
-        first = str(exc).splitlines()[0] if str(exc) else "invalid YAML"
-        raise ConfigError(f"params file {path}: not YAML ({first})") from None
+        return load_yaml(read_text(path, "params file"), f"params file {path}")
+    except FileError as exc:
+        raise ConfigError(str(exc)) from None
 
 
 def section_keys(node_name: str, namespace: str = "/") -> set[str]:
@@ -323,12 +328,21 @@ def run_node(
     from rclpy.utilities import remove_ros_args
 
     argv = list(sys.argv if argv is None else argv)
-    args = parser.parse_args(remove_ros_args(args=argv)[1:])
+    try:
+        # the --ros-args params files through the bounded reader first: rcl never sees a hostile one
+        problem = own_unknown(ros_params_files(argv), name, specs, ros_namespace(argv))
+        plain = remove_ros_args(args=argv)[1:]
+    except ConfigError as exc:
+        print(f"{name}: error: {exc}", file=sys.stderr)
+        return 2
+    except Exception as exc:  # rcl's argument parser: a bad -p rule, a params file it cannot read
+        print(f"{name}: error: ROS arguments: {ros_error(exc)}", file=sys.stderr)
+        return 2
+    args = parser.parse_args(plain)
     try:
         namespace = ros_namespace(argv)
         values, strict = plain_overrides(args.params_file, name, namespace)
         values.update(from_args(args) if from_args else {})
-        problem = own_unknown(ros_params_files(argv), name, specs, namespace)
     except ConfigError as exc:
         print(f"{name}: error: {exc}", file=sys.stderr)
         return 2
@@ -338,8 +352,10 @@ def run_node(
     try:
         rclpy.init(args=argv)
     except Exception as exc:  # e.g. an unparsable --ros-args params file
-        print(f"{name}: error: ROS arguments: {one_line(exc)}", file=sys.stderr)
+        print(f"{name}: error: ROS arguments: {ros_error(exc)}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        return interrupted
     node = None
     try:
         try:
@@ -358,6 +374,16 @@ def run_node(
             node.destroy_node()
         if rclpy.ok():
             rclpy.try_shutdown()
+
+
+def ros_error(exc: BaseException) -> str:
+    """rcl's error text on one line, without its source locations (``, at /path/file.c:123``)."""
+    import re
+
+    text = re.sub(r",? at [^ ,]+\.c:\d+", "", " ".join(str(exc).split()))
+    if "overlaps:=" in text:
+        text += """ (overlaps is a string: -p 'overlaps:="[[[c0, 3], [c1, 4]]]"')"""
+    return text[:400]
 
 
 def params_parser(name: str, description: str) -> argparse.ArgumentParser:

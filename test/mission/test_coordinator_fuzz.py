@@ -53,8 +53,15 @@ def test_any_stream_keeps_payload_validity_and_idempotence(stream, algorithm) ->
         else:
             _, cid, stage, valid, value, remaining = event
             key = (cid, stage)
-            if cid in CARRIERS and 0 <= stage < STAGES and key not in accepted_valid and stage >= coord.stage:
-                accepted_valid[key] = bool(valid and math.isfinite(value) and value >= 0)
+            malformed = valid and not (math.isfinite(value) and value >= 0)  # ignored, takes no slot
+            if (
+                cid in CARRIERS
+                and 0 <= stage < STAGES
+                and key not in accepted_valid
+                and stage >= coord.stage
+                and not malformed
+            ):
+                accepted_valid[key] = bool(valid)
             out = coord.on_point(PointIn(cid, stage, valid, value, (0.0, 0.0, 0.0), remaining), now)
         for cmd in out:
             key = (cmd.carrier_id, cmd.stage)

@@ -125,7 +125,7 @@ def test_waypoints_yaml(tmp_path):
     f.write_text("artifacts:\n  - type: vent\n    position: [1, 2]\n")
     with pytest.raises(SubtError, match=r"artifacts\[0\]\.position"):
         load_waypoints(f)
-    with pytest.raises(SubtError, match="no such file"):
+    with pytest.raises(SubtError, match="no such waypoints file"):
         load_waypoints(tmp_path / "missing.yaml")
 
 
