@@ -44,11 +44,11 @@ valid with NaN / inf / negative value            the carrier counts invalid at t
 valid at a stage the scenario schedule marks     the carrier counts invalid at that stage
 invalid
 non-finite position                              position ignored (no conflicts from it)
-passengers_remaining > planner's count           taken as the truth (a release failed or was
-                                                 skipped): the carrier's latest deployments are
+passengers_remaining > planner's count, with     taken as the truth (a release failed or was
+trust_carrier_counts                             skipped): the carrier's latest deployments are
                                                  undone, journalled, and planned with (capped at
                                                  its payload)
-passengers_remaining < planner's count           field ignored; the planner's (journal) count rules
+other passengers_remaining != planner's count    field ignored; the planner's (journal) count rules
                                                  (a repeat of the same disagreement is only counted)
 carrier with no passengers left                  point recorded; command is "continue" (reported once)
 ==============================================  =================================================
@@ -66,6 +66,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -88,6 +89,7 @@ class PointIn:
     position: tuple[float, float, float] = (0.0, 0.0, 0.0)
     passengers_remaining: int | None = None  # None = not reported (no cross-check)
     stamp_ns: int = 0
+    last: bool = False  # the carrier's mission ends with this point: no later point will come
 
 
 @dataclass(frozen=True)
@@ -145,6 +147,7 @@ class _Entry:
     value: float
     position: tuple[float, float, float] | None
     passengers_remaining: int | None
+    last: bool = False
 
 
 def _per_carrier(info: Any, key: str, c: int) -> float:
@@ -177,6 +180,7 @@ class Coordinator:
         self._observed = np.full((C, N), np.nan)
         self._positions = np.full((C, N, 3), np.nan)
         self._deployed = np.zeros((C, N), dtype=bool)
+        self._ended = np.full(C, -1, dtype=np.int64)  # stage each carrier's mission ended with (-1: not)
         self.stage = 0  # first undecided stage
         self._pending: dict[int, dict[int, _Entry]] = {}
         self._latest = np.full(C, -1, dtype=np.int64)  # latest stage each carrier reported
@@ -394,7 +398,17 @@ class Coordinator:
         ):
             self._reject(cid, "passengers_remaining", f"not an integer ({remaining!r}); field ignored")
             remaining = None
-        return _Entry(valid, value if valid else NAN, position, None if remaining is None else int(remaining))
+        last = getattr(point, "last", False)
+        if not isinstance(last, bool | np.bool_):
+            self._reject(cid, "last", f"not a bool ({last!r}); taken as false at stage {stage}")
+            last = False
+        return _Entry(
+            valid,
+            value if valid else NAN,
+            position,
+            None if remaining is None else int(remaining),
+            bool(last),
+        )
 
     def _waiting(self, j: int) -> list[int]:
         pend = self._pending.get(j, {})
@@ -446,7 +460,7 @@ class Coordinator:
                 self._valid[c, j] = False
                 continue
             cid = self.carriers[c]
-            if e.passengers_remaining is not None and e.passengers_remaining < int(remaining[c]):
+            if e.passengers_remaining is not None and e.passengers_remaining != int(remaining[c]):
                 pair = (e.passengers_remaining, int(remaining[c]))
                 if self._said.get((c, "mismatch")) == pair:  # the same disagreement again: count only
                     self.rejected["passengers_remaining"] = self.rejected.get("passengers_remaining", 0) + 1
@@ -468,6 +482,8 @@ class Coordinator:
                 )
             self._valid[c, j] = e.valid
             self._observed[c, j] = e.value if e.valid else np.nan
+            if e.last:
+                self._end_mission(c, j)
             if e.position is not None:
                 self._positions[c, j] = e.position
         if self.config.positions_matter:
@@ -493,12 +509,22 @@ class Coordinator:
                 [bool(v) for v in self._valid[:, j]],
                 [None if np.isnan(p).any() else tuple(float(x) for x in p) for p in self._positions[:, j]],
                 returned=returned,
+                ended=[bool(self._ended[c] == j) for c in range(C)],
             )
         self._apply(j, commands)
         self._pending.pop(j, None)
         if self.finished:
             left = self.remaining
             for c in np.flatnonzero(left > 0):
+                if self._ended[c] >= 0:
+                    self._report(
+                        "warning",
+                        self.carriers[c],
+                        "passengers",
+                        f"{int(left[c])} passengers not deployed: the mission ended (last point at stage "
+                        f"{int(self._ended[c])}); still aboard",
+                    )
+                    continue
                 self._report(
                     "error",
                     self.carriers[c],
@@ -506,7 +532,55 @@ class Coordinator:
                     f"{int(left[c])} passengers not deployed: too few valid stages "
                     "(timeouts or invalid points)",
                 )
+            self._write_prior_out()
         return commands
+
+    def _end_mission(self, c: int, j: int, report: bool = True) -> None:
+        """The carrier's mission ends with stage j (DecisionPoint ``last``): no later stage is valid."""
+        if self._ended[c] >= 0:
+            return
+        self._ended[c] = j
+        self._schedule[c, j + 1 :] = False
+        self._valid[c, j + 1 :] = False
+        if report:
+            self._report(
+                "info",
+                self.carriers[c],
+                "last",
+                f"mission ended (last point at stage {j}); later stages are not planned for this carrier",
+            )
+
+    def posterior(self) -> Any:
+        """The posterior of the problem's uncertain prior given every valid value observed so far (all
+        carriers holding that prior), or None with a certain prior."""
+        from marsupial_deploy_ros.planning.learning import is_uncertain
+
+        prior = self._problem.priors[0][0]
+        if not is_uncertain(prior):
+            return None
+        rows = [c for c in range(len(self.carriers)) if self._problem.priors[c][0] is prior]
+        seen = self._observed[rows].reshape(-1)
+        return prior.posterior(seen[~np.isnan(seen)])
+
+    def _write_prior_out(self) -> None:
+        """Write the posterior to ``prior_out`` (atomically) for a later mission's ``prior``."""
+        path = getattr(self.config, "prior_out", "")
+        post = self.posterior() if path else None
+        if post is None:
+            return
+        import os
+
+        import yaml
+
+        target = Path(path)
+        tmp = target.with_name(target.name + ".tmp")
+        try:
+            tmp.write_text(yaml.safe_dump(post.to_spec(), sort_keys=False), encoding="utf-8")
+            os.replace(tmp, target)
+        except OSError as exc:
+            self._report("error", "", "prior_out", f"cannot write {target}: {exc.strerror or exc}")
+            return
+        self._report("info", "", "prior_out", f"posterior written to {target}")
 
     def _take_reported_counts(self, j: int, pend: dict[int, _Entry]) -> list[list[int]]:
         """A carrier reporting more passengers aboard than the planner counts is right: undo deployments.
@@ -516,6 +590,8 @@ class Coordinator:
         stages taken back (journalled with stage j).
         """
         out: list[list[int]] = [[] for _ in self.carriers]
+        if not self.config.trust_carrier_counts:
+            return out
         remaining = self.remaining
         for c, e in pend.items():
             said = e.passengers_remaining
@@ -560,6 +636,8 @@ class Coordinator:
         C = len(self.carriers)
         # As evaluate sees stage j: the schedule with column j = the actual validity now.
         state = stage_state(self._problem, self._observed, self._deployed, j)
+        for c in np.flatnonzero(self._ended >= 0):  # a `last` point: no later stage for that carrier
+            state.valid[c, self._ended[c] + 1 :] = False
         view = StageView.of(self._problem, state)
         start = time.perf_counter()
         try:
@@ -605,6 +683,8 @@ class Coordinator:
                 commands.append(cmd)
                 if entry.returned:
                     self._deployed[c, list(entry.returned[c])] = False
+                if entry.ended and entry.ended[c]:
+                    self._end_mission(c, entry.stage, report=False)
                 self._valid[c, entry.stage] = entry.valid[c]
                 self._observed[c, entry.stage] = cmd.value if entry.valid[c] else np.nan
                 if entry.positions[c] is not None:

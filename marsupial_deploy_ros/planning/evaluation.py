@@ -22,13 +22,19 @@ from marsupial_deploy_ros.planning.stage_view import StageView
 
 @dataclass
 class TrialResult:
-    """One mission: deployments (C, N) bool, reward (with conflicts), wall time of each decide."""
+    """One mission: deployments (C, N) bool, reward (with conflicts), wall time of each decide.
+
+    ``last`` (C,) is the last stage each carrier reached (N - 1 unless its horizon ended early) and
+    ``aboard`` (C,) the passengers it still carried at the end (reported, not lost; no reward).
+    """
 
     deployments: np.ndarray
     reward: float
     decide_seconds: list[float] = field(default_factory=list)
     observations: np.ndarray | None = None
     label: str | None = None  # e.g. "oracle(bound)" when a hindsight search hit its budget
+    last: np.ndarray | None = None
+    aboard: np.ndarray | None = None
 
 
 def check_seed(seed: int, field_name: str = "seed") -> int:
@@ -39,7 +45,11 @@ def check_seed(seed: int, field_name: str = "seed") -> int:
 
 
 def sample_trials(problem: Problem, count: int, seed: int) -> list[np.ndarray]:
-    """``count`` observation matrices (C, N) sampled from the priors; NaN at invalid stages."""
+    """``count`` observation matrices (C, N) sampled from the priors; NaN at invalid stages.
+
+    An uncertain prior (planning.learning) first draws the trial's world from its hyperprior (one per
+    trial, shared by the carriers holding that prior object), then the values from that world.
+    """
     if isinstance(count, bool) or not isinstance(count, int | np.integer) or count < 0:
         raise PlanningError(f"trials: must be an integer >= 0, got {count!r}") from None
     check_seed(seed)
@@ -55,10 +65,41 @@ def sample_trials(problem: Problem, count: int, seed: int) -> list[np.ndarray]:
     for _ in range(int(count)):
         x = np.empty(C * N)
         for prior, idx in groups.values():
-            x[idx] = np.asarray(prior.sample(rng, len(idx)), dtype=np.float64)  # type: ignore[attr-defined]
+            world = prior.sample_world(rng) if hasattr(prior, "sample_world") else prior
+            x[idx] = np.asarray(world.sample(rng, len(idx)), dtype=np.float64)  # type: ignore[attr-defined]
         x[~valid] = np.nan
         out.append(x.reshape(C, N))
     return out
+
+
+def sample_ends(problem: Problem, count: int, seed: int) -> list[np.ndarray]:
+    """``count`` arrays (C,): the last stage each carrier reaches, drawn from its horizon with a stream of
+    its own (so the same seed gives the same observations with or without a hazard)."""
+    check_seed(seed)
+    rng = np.random.default_rng([seed, 0x4A7A])
+    N = problem.stages
+    return [
+        np.array([h.sample_last(rng, N) for h in problem.horizons], dtype=np.int64) for _ in range(int(count))
+    ]
+
+
+def check_last(problem: Problem, last: np.ndarray | None, field_name: str = "last") -> np.ndarray:
+    """(C,) int in 0..N-1 (default N - 1: every carrier reaches its last stage)."""
+    C, N = len(problem.carriers), problem.stages
+    if last is None:
+        return np.full(C, N - 1, dtype=np.int64)
+    arr = np.asarray(last)
+    if arr.shape != (C,) or not np.issubdtype(arr.dtype, np.integer) or np.any((arr < 0) | (arr >= N)):
+        raise PlanningError(f"{field_name}: must be {C} stage indices in 0..{N - 1}, got {last!r}") from None
+    return arr.astype(np.int64)
+
+
+def reached(observations: np.ndarray, last: np.ndarray) -> np.ndarray:
+    """The observations with the stages after each carrier's last one marked invalid (NaN)."""
+    obs = np.array(observations, dtype=np.float64)
+    beyond = np.arange(obs.shape[1])[None, :] > np.asarray(last)[:, None]
+    obs[beyond] = np.nan
+    return obs
 
 
 def check_observations(
@@ -100,10 +141,19 @@ def stage_state(problem: Problem, observations: np.ndarray, deployed: np.ndarray
     return StageState(stage=stage, observed=seen, valid=valid, deployed=dep, remaining=remaining)
 
 
-def run_trial(problem: Problem, planner, observations: np.ndarray) -> TrialResult:
-    """Run one mission: every stage through ``decide_stage`` (or ``solve`` for hindsight planners)."""
-    obs = check_observations(problem, observations)
+def run_trial(
+    problem: Problem, planner, observations: np.ndarray, last: np.ndarray | None = None
+) -> TrialResult:
+    """Run one mission: every stage through ``decide_stage`` (or ``solve`` for hindsight planners).
+
+    ``last`` (C,): the last stage each carrier reaches (a random horizon's draw); the stages after it
+    are not reached (invalid, and unknown to the planner until then). Passengers not deployed by then
+    are reported in ``aboard``; the reward counts only what was deployed.
+    """
+    full = check_observations(problem, observations)
     C, N = len(problem.carriers), problem.stages
+    last = check_last(problem, last)
+    obs = reached(full, last)
     if is_hindsight(planner):
         t0 = time.perf_counter()
         dep = np.asarray(planner.solve(problem, obs), dtype=bool).reshape(C, N)
@@ -119,12 +169,16 @@ def run_trial(problem: Problem, planner, observations: np.ndarray) -> TrialResul
         seconds = []
         for j in range(N):
             state = stage_state(problem, obs, dep, j)
+            gone = last < j  # missions that have ended: known from now on, as a `last` point tells the node
+            if gone.any():
+                state.valid[gone, j:] = False
             t0 = time.perf_counter()
             dep[:, j] = decide_stage(problem, planner, state)
             seconds.append(time.perf_counter() - t0)
         label = None
     reward = float(problem.conflicts.reward(np.nan_to_num(obs, nan=0.0), dep))
-    return TrialResult(dep, reward, seconds, obs, label)
+    aboard = np.asarray(problem.passengers, dtype=np.int64) - dep.sum(axis=1)
+    return TrialResult(dep, reward, seconds, full, label, last, aboard)
 
 
 def evaluate_one(
@@ -134,8 +188,10 @@ def evaluate_one(
     seed: int,
     iterations: int | None = None,
     time_budget: float | None = None,
+    last: np.ndarray | None = None,
     **options,
 ) -> TrialResult:
-    """One trial with a fresh planner made with ``seed`` (evaluate passes seed + trial index)."""
+    """One trial with a fresh planner made with ``seed`` (evaluate passes seed + trial index);
+    ``last``: where each carrier's horizon ends (run_trial)."""
     planner = make_planner(algorithm, seed=seed, iterations=iterations, time_budget=time_budget, **options)
-    return run_trial(problem, planner, observations)
+    return run_trial(problem, planner, observations, last)

@@ -17,6 +17,11 @@ of the priors at its valid stages >= the current stage, in stage order. That tab
 later stage of the same schedule too (row n always names the stage with n valid stages left), which
 is why one table per (schedule, stage) serves a whole rollout. A carrier with one prior for all its
 stages has one table, whatever the schedule: row n depends on n only.
+
+A learning planner (planning.learning) plans with the posterior predictive of an uncertain prior given
+the values seen so far: the view carries those priors (``StageView.priors``) and the tables are those
+of the posterior, cached by its (memoised) object. A random horizon (planning.horizon) adds its
+survival factors to the recurrence.
 """
 
 from __future__ import annotations
@@ -99,54 +104,77 @@ class ThresholdTables:
         self.problem = problem
         self._by_priors: dict[tuple, Thresholds] = {}
         self._arrays: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+        # posterior priors keyed by id above: held while their entries live, so an id is never reused
+        self._keep: list = []
         self._uniform = tuple(
             all(p is row[0] for p in row) for row in problem.priors
         )  # carrier c has one prior for every stage
 
-    def for_priors(self, priors: Sequence[Prior], passengers: int) -> Thresholds:
-        """Thresholds for ``passengers`` over the stages whose priors are ``priors``, in stage order."""
+    def for_priors(
+        self, priors: Sequence[Prior], passengers: int, survival: float | tuple | None = None
+    ) -> Thresholds:
+        """Thresholds for ``passengers`` over the stages whose priors are ``priors``, in stage order;
+        ``survival``: a random horizon's factor (one number: rows depend on n only) or one per stage."""
         seq = tuple(priors)
         n = len(seq)
-        if n and all(p is seq[0] for p in seq):
-            key: tuple = ("one", id(seq[0]), passengers, n)
+        if n and all(p is seq[0] for p in seq) and not isinstance(survival, tuple):
+            key: tuple = ("one", id(seq[0]), passengers, n, survival)
             th = self._by_priors.get(key)
             if th is None:
                 stages = self.problem.stages
-                full = self._by_priors.get(("one", id(seq[0]), passengers, stages))
+                full = self._by_priors.get(("one", id(seq[0]), passengers, stages, survival))
                 if full is None:
                     full = self._store(
-                        ("one", id(seq[0]), passengers, stages),
-                        compute_thresholds(seq[0], stages, passengers),
+                        ("one", id(seq[0]), passengers, stages, survival),
+                        compute_thresholds(seq[0], stages, passengers, survival=survival),
                     )
+                    self._keep.append(seq[0])
                 th = (
                     full
                     if n == stages
                     else self._store(key, Thresholds(full.table[: n + 1], full.values[: n + 1]))
                 )
             return th
-        key = ("seq", tuple(id(p) for p in seq), passengers)
+        key = ("seq", tuple(id(p) for p in seq), passengers, survival)
         th = self._by_priors.get(key)
         if th is None:
-            th = self._store(key, compute_thresholds(list(seq), n, passengers))
+            th = self._store(key, compute_thresholds(list(seq), n, passengers, survival=survival))
+            self._keep.extend(seq)
         return th
 
-    def carrier(self, c: int, valid: np.ndarray, stage: int) -> Thresholds:
-        """Carrier c's thresholds over its valid stages >= ``stage`` of the schedule ``valid`` (C, N)."""
+    def carrier(self, c: int, valid: np.ndarray, stage: int, prior: Prior | None = None) -> Thresholds:
+        """Carrier c's thresholds over its valid stages >= ``stage`` of the schedule ``valid`` (C, N);
+        ``prior`` (a posterior predictive) replaces the carrier's prior at every one of them."""
         priors = self.problem.priors[c]
-        seq = [priors[j] for j in range(stage, self.problem.stages) if valid[c, j]]
-        return self.for_priors(seq, int(self.problem.passengers[c]))
+        idx = [j for j in range(stage, self.problem.stages) if valid[c, j]]
+        seq = [prior if prior is not None else priors[j] for j in idx]
+        return self.for_priors(seq, int(self.problem.passengers[c]), self._survival(c, valid, stage, idx))
 
-    def arrays(self, valid: np.ndarray, stage: int) -> tuple[np.ndarray, np.ndarray]:
+    def _survival(self, c: int, valid: np.ndarray, stage: int, idx: list[int]) -> float | tuple | None:
+        """The random horizon's survival factors for carrier c's valid stages ``idx`` (>= ``stage``)."""
+        horizon = self.problem.horizons[c]
+        if horizon.known:
+            return None
+        if len(horizon.hazards) == 1 and bool(np.all(valid[c, stage:])):
+            return 1.0 - horizon.hazards[0]  # rows depend on n only
+        rest = np.zeros(self.problem.stages, dtype=bool)
+        rest[idx] = True
+        return tuple(float(v) for v in horizon.survival(rest)) if idx else None
+
+    def arrays(self, valid: np.ndarray, stage: int, priors: Sequence = ()) -> tuple[np.ndarray, np.ndarray]:
         """(thresholds, values), each (C, N + 1, R + 1) read-only, for deciding at ``stage`` or later.
 
         ``[c, n, r]`` = the carrier's table at n valid stages left and r passengers, R = the largest
         payload. Row 0 (no valid stage left) and the entries a carrier cannot reach (more passengers than
-        it carries, rows beyond its valid stages left) hold +inf thresholds and 0 values.
+        it carries, rows beyond its valid stages left) hold +inf thresholds and 0 values. ``priors``
+        (per carrier, None = its own) are a learning planner's posterior predictives.
         """
         problem = self.problem
         C, N = problem.n_carriers, problem.stages
         valid = np.asarray(valid, dtype=bool)
-        key = ("all",) if all(self._uniform) else (valid.tobytes(), stage)
+        priors = tuple(priors) or (None,) * C
+        plain = all(self._uniform) and not problem.has_hazard and all(p is None for p in priors)
+        key = ("all",) if plain else (valid.tobytes(), stage, tuple(id(p) for p in priors))
         hit = self._arrays.get(key)
         if hit is not None:
             return hit
@@ -154,10 +182,10 @@ class ThresholdTables:
         table = np.full((C, N + 1, rmax + 1), np.inf)
         values = np.zeros((C, N + 1, rmax + 1))
         for c in range(C):
-            if self._uniform[c]:
+            if self._uniform[c] and priors[c] is None and problem.horizons[c].known:
                 th = self.for_priors((problem.priors[c][0],) * N, int(problem.passengers[c]))
             else:
-                th = self.carrier(c, valid, stage)
+                th = self.carrier(c, valid, stage, priors[c])
             rows, cols = th.table.shape
             table[c, 1:rows, :cols] = th.table[1:]
             values[c, 1:rows, :cols] = th.values[1:]
@@ -166,11 +194,15 @@ class ThresholdTables:
         if len(self._arrays) >= _MEMO_LIMIT:
             self._arrays.clear()
         self._arrays[key] = (table, values)
+        if plain is False:
+            self._keep.extend(p for p in priors if p is not None)
         return table, values
 
     def _store(self, key: tuple, th: Thresholds) -> Thresholds:
         if len(self._by_priors) >= _MEMO_LIMIT:
             self._by_priors.clear()
+            self._arrays.clear()
+            self._keep.clear()
         self._by_priors[key] = th
         return th
 
@@ -190,6 +222,7 @@ class StageView:
     passengers: np.ndarray  # (C,) passengers left (r)
     allowed: np.ndarray  # (C,) may deploy now
     forced: np.ndarray  # (C,) must deploy now
+    priors: tuple = ()  # per carrier: the posterior predictive it plans with (None = its own priors)
 
     @classmethod
     def of(cls, problem: Problem, state: StageState) -> StageView:
@@ -199,17 +232,22 @@ class StageView:
         left = stages_left(valid)
         r = np.asarray(state.remaining, dtype=np.int64)
         allowed, forced = deploy_masks(valid[:, j], r, left[:, j])
-        return cls(problem, j, valid, left, r, allowed, forced)
+        priors = ()
+        if problem.learns:
+            from marsupial_deploy_ros.planning.learning import planning_priors
+
+            priors = planning_priors(problem, state)
+        return cls(problem, j, valid, left, r, allowed, forced, priors)
 
     @cached_property
     def thresholds(self) -> np.ndarray:
         """(C, N + 1, R + 1) SSAP thresholds ``[c, n, r]`` (see ``ThresholdTables.arrays``)."""
-        return self.problem.tables.arrays(self.valid, self.stage)[0]
+        return self.problem.tables.arrays(self.valid, self.stage, self.priors)[0]
 
     @cached_property
     def values(self) -> np.ndarray:
         """(C, N + 1, R + 1) SSAP expected rewards before the value is seen, as ``thresholds``."""
-        return self.problem.tables.arrays(self.valid, self.stage)[1]
+        return self.problem.tables.arrays(self.valid, self.stage, self.priors)[1]
 
     @property
     def n(self) -> np.ndarray:
