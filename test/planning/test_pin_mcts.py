@@ -295,3 +295,25 @@ def test_many_carriers_keep_the_ssap_action_among_sampled_children():
     action = planner.decide(prob, state)
     assert action.tolist() == [True, False] * 6
     assert planner.last_info["children"] <= 32
+
+
+@pytest.mark.parametrize(("normalize", "c"), [("deployment", 0.5), ("sum", 0.05), ("deployment", 2.0)])
+def test_root_visits_follow_uct_on_two_certain_arms(normalize, c):
+    """One leaf and one rollout per round: the root's visits are plain UCT (thesis (4.2)) on two
+    arms with certain rewards, replayed here: score = W / N + c * sqrt(ln(total) / N)."""
+    prob = Problem(("a",), np.array([1]), 2, ((pmf([0, 30], [0.5, 0.5]), pmf([8], [1.0])),),
+                   Conflicts.none(1, 2))
+    obs = np.array([[5.0, np.nan]])
+    iterations = 60
+    planner = make_planner("mcts_ssap", seed=0, iterations=iterations, c=c, normalize=normalize,
+                           leaves_per_batch=1, rollouts_per_leaf=1)
+    planner.decide(prob, stage_state(prob, obs, np.zeros((1, 2), dtype=bool), 0))
+    norm = (30 + 8) / 2  # mean 90th percentile of the priors (x 1 passenger for "deployment")
+    reward = np.array([8.0, 5.0]) / norm  # root actions in binary order: wait, deploy
+    visits, wins, total = np.ones(2), reward.copy(), 2.0
+    for _ in range(iterations - 2):
+        i = int(np.argmax(wins / visits + c * np.sqrt(math.log(total) / visits)))
+        visits[i] += 1
+        wins[i] += reward[i]
+        total += 1
+    assert planner.last_info["visits"].tolist() == visits.tolist()
