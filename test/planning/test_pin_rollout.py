@@ -96,7 +96,7 @@ def test_iterations_are_the_sample_budget():
 # -- deterministic futures: the base policy's value is exact ---------------------------------------------
 
 
-def base_policy_problem():
+def base_policy_problem(c1_next=12.0):
     """c0 and c1 hold one passenger; (c0, 0) overlaps (c1, 1); later values are certain.
 
     Carrier c0 sees 22 now, then 3 and 4; c1 sees 0 now, then 12 and 4. Hand values (x / (1 + k)):
@@ -105,7 +105,7 @@ def base_policy_problem():
       both deploy now: 22 + 0 = 22; nobody now: c1 takes 12 at stage 1, c0 forced 4 -> 16.
     """
     first = pmf([0, 30], [0.5, 0.5])
-    priors = ((first, pmf([3], [1.0]), pmf([4], [1.0])), (first, pmf([12], [1.0]), pmf([4], [1.0])))
+    priors = ((first, pmf([3], [1.0]), pmf([4], [1.0])), (first, pmf([c1_next], [1.0]), pmf([4], [1.0])))
     conflicts = Conflicts.from_overlaps([[[0, 0], [1, 1]]], 2, 3)
     return Problem(("c0", "c1"), np.array([1, 1]), 3, priors, conflicts)
 
@@ -376,3 +376,63 @@ def test_class_defaults_are_the_registry_defaults():
     assert LookaheadPlanner().keep == 4 and LookaheadPlanner().prune_samples == 128
     assert LookaheadPlanner().max_cells == 1 << 19 and LookaheadPlanner().inner is None
     assert RolloutPlanner().max_actions == 64 and RolloutPlanner().base is BasePolicy.THESIS
+
+
+def test_marginal_loss_is_what_the_deployment_takes_from_its_neighbour():
+    # c0 deploys 5 now; c1's certain 14 at stage 1 overlaps it. Marginal gain of c1 there:
+    # 14 / 2 - (5 / 1 - 5 / 2) = 4.5 > 4 (the stage-2 value): deploy -> 5 / 2 + 14 / 2 = 9.5.
+    prob = base_policy_problem(c1_next=14.0)
+    obs = np.array([[5.0, 3.0, 4.0], [0.0, 14.0, 4.0]])
+    res = run_trial(prob, make_planner("ssap_conflict", base="marginal"), obs)
+    assert res.deployments.astype(int).tolist() == [[1, 0, 0], [0, 1, 0]]
+    assert res.reward == pytest.approx(9.5)
+
+
+def test_lookahead_with_too_many_first_actions_is_the_rollout():
+    # 2 free carriers = 4 first actions > max_actions = 2: rollout_ssap's coordinate search decides
+    # (thesis base: c0 now and c1 now, 22), not the lookahead (26).
+    prob = base_policy_problem()
+    obs = OBS.copy()
+    obs[:, 1:] = np.nan
+    planner = make_planner("lookahead_ssap", seed=0, iterations=16, max_actions=2)
+    got = planner.decide(prob, stage_state(prob, obs, np.zeros((2, 3), dtype=bool), 0))
+    assert got.tolist() == [True, True]
+    assert planner.last_info["expected_reward"] == pytest.approx(22.0)
+
+
+def test_coordinate_search_with_a_long_budget_runs_every_round():
+    prob = two_carrier_clash()
+    planner = make_planner("rollout_ssap", seed=0, time_budget=30.0, max_actions=2)
+    assert planner.decide(prob, first_state(prob, [10.0, 9.0])).tolist() == [True, False]
+    assert planner.last_info["candidates"] == 6  # both rounds: the deadline is far away
+
+
+def test_many_conflicted_points_give_the_same_estimates():
+    # 45 extra carriers with no passenger and no valid stage, their 135 points all in overlaps: the
+    # reward takes its sparse path (> 128 conflicted points) but nothing they hold can deploy.
+    clash = two_carrier_clash()
+    C = 47
+    valid = np.zeros((C, 3), dtype=bool)
+    valid[:2] = True
+    row = clash.priors[0]
+    overlaps = [[[0, 0], [1, 0]]] + [[[c, j], [c + 1, j]] for c in range(2, C - 1) for j in range(3)]
+    dense_conflicts = Conflicts.from_overlaps([[[0, 0], [1, 0]]], C, 3)
+    sparse_conflicts = Conflicts.from_overlaps(overlaps, C, 3)
+    passengers = np.array([1, 1] + [0] * (C - 2))
+    dense = Problem(tuple(map(str, range(C))), passengers, 3, (row,) * C, dense_conflicts, valid)
+    sparse = Problem(tuple(map(str, range(C))), passengers, 3, (row,) * C, sparse_conflicts, valid)
+    results = []
+    for prob in (dense, sparse):
+        obs = np.full((C, 3), np.nan)
+        obs[:2, 0] = [10.0, 9.0]
+        planner = make_planner("rollout_ssap", seed=4, iterations=64)
+        action = planner.decide(prob, stage_state(prob, obs, np.zeros((C, 3), dtype=bool), 0))
+        results.append((action.tolist(), planner.last_info["expected_reward"]))
+    assert results[0] == results[1]
+    assert results[0][0][:2] == [True, False]
+
+
+def test_one_prune_sample_is_enough():
+    prob = two_carrier_clash()
+    planner = make_planner("lookahead_ssap", seed=0, iterations=16, keep=1, prune_samples=1)
+    assert planner.decide(prob, first_state(prob, [10.0, 9.0])).shape == (2,)
