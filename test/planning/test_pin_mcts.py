@@ -317,3 +317,14 @@ def test_root_visits_follow_uct_on_two_certain_arms(normalize, c):
         wins[i] += reward[i]
         total += 1
     assert planner.last_info["visits"].tolist() == visits.tolist()
+
+
+def test_the_last_stages_of_a_long_mission():
+    # stage numbers above CPython's small-integer cache: the tree must still end at the last stage
+    prob = Problem.stationary(1, 1, 300, poisson(4.0))
+    obs = np.full((1, 300), np.nan)
+    obs[0, :299] = 1.0
+    state = stage_state(prob, obs, np.zeros((1, 300), dtype=bool), 298)
+    planner = make_planner("mcts_ssap", seed=0, iterations=200)
+    assert planner.decide(prob, state).tolist() == [False]  # 1 now, E[Poisson(4)] = 4 at the last stage
+    assert planner.last_info["value"] == pytest.approx(4.0, abs=0.5)
