@@ -390,11 +390,12 @@ def test_marginal_loss_is_what_the_deployment_takes_from_its_neighbour():
 
 def test_lookahead_with_too_many_first_actions_is_the_rollout():
     # 2 free carriers = 4 first actions > max_actions = 2: rollout_ssap's coordinate search decides
-    # (thesis base: c0 now and c1 now, 22), not the lookahead (26).
+    # (thesis base: c0 now and c1 now, 22), not the lookahead (26) -- although keep=2 would leave two
+    # first actions whose next stages fit max_actions.
     prob = base_policy_problem()
     obs = OBS.copy()
     obs[:, 1:] = np.nan
-    planner = make_planner("lookahead_ssap", seed=0, iterations=16, max_actions=2)
+    planner = make_planner("lookahead_ssap", seed=0, iterations=16, max_actions=2, keep=2)
     got = planner.decide(prob, stage_state(prob, obs, np.zeros((2, 3), dtype=bool), 0))
     assert got.tolist() == [True, True]
     assert planner.last_info["expected_reward"] == pytest.approx(22.0)
