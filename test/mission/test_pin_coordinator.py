@@ -421,3 +421,10 @@ def test_unusable_planner_reports_become_nan(monkeypatch) -> None:
     out = feed_stage(coord, 0, [1.0, 1.0])
     assert all(math.isnan(c.threshold) for c in out)
     assert out[0].expected_reward == 1.0 and math.isnan(out[1].expected_reward)
+
+
+def test_a_position_of_two_numbers_is_refused() -> None:
+    coord = Coordinator(make_config(conflict_radius=2.0))
+    coord.on_point(point("c0", 0, 5.0, position=(1.0, 2.0)), 0.0)
+    (rep,) = [r for r in coord.drain_reports() if r.field == "position"]
+    assert rep.carrier_id == "c0" and "not three finite numbers" in rep.message
