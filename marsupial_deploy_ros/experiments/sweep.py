@@ -25,9 +25,11 @@ from scipy import stats
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.evaluation import (
     TrialResult,
+    check_last,
     check_observations,
     check_seed,
     evaluate_one,
+    sample_ends,
     sample_trials,
 )
 from marsupial_deploy_ros.planning.planner import make_planner
@@ -107,8 +109,8 @@ class EvaluationResult:
 
 
 def _trial(args: tuple) -> tuple[int, TrialResult]:
-    index, problem, algorithm, obs, seed, iterations, time_budget, options = args
-    return index, evaluate_one(problem, algorithm, obs, seed, iterations, time_budget, **options)
+    index, problem, algorithm, obs, seed, iterations, time_budget, options, last = args
+    return index, evaluate_one(problem, algorithm, obs, seed, iterations, time_budget, last, **options)
 
 
 def evaluate(
@@ -122,22 +124,31 @@ def evaluate(
     workers: int = 1,
     executor: Executor | None = None,
     progress: Callable[[int], None] | None = None,
+    ends: Sequence[np.ndarray] | None = None,
     **options: Any,
 ) -> EvaluationResult:
     """Evaluate ``algorithm`` on observation trials (or ``trials`` sampled ones, with ``seed``).
 
     Trial i uses a fresh planner with seed ``seed + i``. The trials run on ``executor`` when given,
     else in ``workers`` forked processes. ``progress(k)`` is called with the number of trials just
-    finished. The result lists the trials in input order, whatever ran them.
+    finished. The result lists the trials in input order, whatever ran them. ``ends`` (one (C,) array
+    per trial: the last stage each carrier reaches, see run_trial) defaults to draws from the
+    carriers' horizons with ``seed`` (every stage when no horizon has a hazard).
     """
     check_seed(seed)
     if isinstance(trials, int | np.integer) and not isinstance(trials, bool):
         trials = sample_trials(problem, int(trials), seed)
     trials = [check_observations(problem, t, f"trials[{i}]") for i, t in enumerate(trials)]
+    if ends is None:
+        ends = sample_ends(problem, len(trials), seed)
+    if len(ends) != len(trials):
+        raise PlanningError(f"ends: {len(ends)} given for {len(trials)} trials") from None
+    ends = [check_last(problem, e, f"ends[{i}]") for i, e in enumerate(ends)]
     # Validate the name and options once, in this process, before any work.
     make_planner(algorithm, seed=seed, iterations=iterations, time_budget=time_budget, **options)
     jobs = [
-        (i, problem, algorithm, t, seed + i, iterations, time_budget, options) for i, t in enumerate(trials)
+        (i, problem, algorithm, t, seed + i, iterations, time_budget, options, e)
+        for i, (t, e) in enumerate(zip(trials, ends, strict=True))
     ]
     results: list[TrialResult | None] = [None] * len(jobs)
     with contextlib.ExitStack() as stack:

@@ -8,6 +8,7 @@ rosbag2 directory) of DecisionPoint messages, whose valid points' values count.
 from __future__ import annotations
 
 import csv
+import io
 import math
 from pathlib import Path
 from typing import Any
@@ -15,9 +16,10 @@ from typing import Any
 import numpy as np
 
 from marsupial_deploy_ros.io.bags import read_decision_points
+from marsupial_deploy_ros.io.files import brief, read_structured, read_text
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.fitting import check_values
-from marsupial_deploy_ros.planning.scenario import read_structured, scenario_from_dict
+from marsupial_deploy_ros.planning.scenario import scenario_from_dict
 
 RECORDING_SUFFIXES = (".mcap", ".db3")
 
@@ -36,13 +38,11 @@ def values_from_csv(path: str | Path, column: str | None = None) -> np.ndarray:
     Without a column the file must have a single column (with or without a header).
     """
     p = Path(path)
+    text = read_text(p, "values file")
     try:
-        with p.open(newline="", encoding="utf-8") as fh:
-            rows = [r for r in csv.reader(fh) if any(cell.strip() for cell in r)]
-    except FileNotFoundError:
-        raise PlanningError(f"{p}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise PlanningError(f"{p}: cannot read ({exc})") from None
+        rows = [r for r in csv.reader(io.StringIO(text, newline="")) if any(cell.strip() for cell in r)]
+    except csv.Error as exc:
+        raise PlanningError(f"{p}: not a CSV file ({brief(str(exc), 80)})") from None
     if not rows:
         raise PlanningError(f"{p}: empty CSV file") from None
 

@@ -13,6 +13,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from enum import Enum
 
+from marsupial_deploy_ros.io.files import brief
 from marsupial_deploy_ros.mission.errors import MissionError
 
 #: A parameter value as ROS params files and rclpy hold them.
@@ -37,11 +38,6 @@ class Kind(Enum):
 def fail(name: str, message: str) -> ParameterError:
     """The one-line error for parameter `name` (a leading ``name: `` in `message` is dropped)."""
     return ParameterError(f"parameter '{name}': {message.removeprefix(f'{name}: ')}")
-
-
-def _short(value: object) -> str:
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
 
 
 @dataclass(frozen=True)
@@ -85,24 +81,24 @@ class ParameterSpec:
         kind = self.kind
         if kind is Kind.STRING:
             if not isinstance(value, str):
-                raise fail(name, f"expected a string, got {_short(value)}")
+                raise fail(name, f"expected a string, got {brief(value)}")
             if self.choices and value not in self.choices:
-                raise fail(name, f"must be one of {', '.join(self.choices)}, got {value!r}")
+                raise fail(name, f"must be one of {', '.join(self.choices)}, got {brief(value)}")
             return value
         if kind is Kind.BOOL:
             if not isinstance(value, bool):
-                raise fail(name, f"expected true or false, got {_short(value)}")
+                raise fail(name, f"expected true or false, got {brief(value)}")
             return value
         if kind is Kind.INTEGER:
             if isinstance(value, float) and value.is_integer():
                 value = int(value)
             if isinstance(value, bool) or not isinstance(value, int):
-                raise fail(name, f"expected an integer, got {_short(value)}")
+                raise fail(name, f"expected an integer, got {brief(value)}")
             self._check_range(value)
             return int(value)
         if kind is Kind.DOUBLE:
             if isinstance(value, bool) or not isinstance(value, int | float):
-                raise fail(name, f"expected a number, got {_short(value)}")
+                raise fail(name, f"expected a number, got {brief(value)}")
             if not math.isfinite(float(value)):
                 raise fail(name, f"must be finite, got {value}")
             self._check_range(float(value))
@@ -111,7 +107,7 @@ class ParameterSpec:
             if isinstance(value, str):
                 value = [value] if value else []
             if not isinstance(value, list | tuple) or not all(isinstance(v, str) for v in value):
-                raise fail(name, f"expected a list of strings, got {_short(value)}")
+                raise fail(name, f"expected a list of strings, got {brief(value)}")
             return [str(v) for v in value]
         if kind is Kind.INTEGER_ARRAY:
             if isinstance(value, int) and not isinstance(value, bool):
@@ -119,7 +115,7 @@ class ParameterSpec:
             if not isinstance(value, list | tuple) or not all(
                 isinstance(v, int) and not isinstance(v, bool) for v in value
             ):
-                raise fail(name, f"expected an integer or a list of integers, got {_short(value)}")
+                raise fail(name, f"expected an integer or a list of integers, got {brief(value)}")
             for v in value:
                 self._check_range(v)
             return [int(v) for v in value]

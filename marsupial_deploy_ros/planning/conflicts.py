@@ -15,10 +15,48 @@ from typing import Any
 
 import numpy as np
 
-from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.errors import PlanningError, brief
 
 # At most this many decision points C * N: the adjacency is a dense (C*N, C*N) matrix.
 MAX_POINTS = 20_000
+# Largest |coordinate| and conflict radius (metres): squared distances between such points stay finite
+# and well inside float64 (a radius of 1e200 or a position of 1e308 would overflow them).
+MAX_COORDINATE = 1e12
+MAX_RADIUS = MAX_COORDINATE
+
+
+def check_radius(radius: Any, field: str = "conflict_radius") -> float:
+    """`radius` as a float in [0, MAX_RADIUS]; one-line PlanningError naming `field` otherwise."""
+    if isinstance(radius, bool) or not isinstance(radius, int | float | np.integer | np.floating):
+        raise PlanningError(f"{field}: must be a number, got {brief(radius)}") from None
+    r = float(radius)
+    if not math.isfinite(r) or r < 0:
+        raise PlanningError(f"{field}: must be a finite number >= 0, got {r}") from None
+    if r > MAX_RADIUS:
+        raise PlanningError(
+            f"{field}: must be a finite number <= {MAX_RADIUS:g} (metres), got {r:g}"
+        ) from None
+    return r
+
+
+def check_coordinate(value: Any, field: str) -> float:
+    """One position coordinate as a float with |value| <= MAX_COORDINATE; PlanningError otherwise."""
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise PlanningError(f"{field}: must be a finite number, got {brief(value)}") from None
+    x = float(value)
+    if not math.isfinite(x) or abs(x) > MAX_COORDINATE:
+        raise PlanningError(
+            f"{field}: must be a finite number within +-{MAX_COORDINATE:g} (metres), got {x:g}"
+        ) from None
+    return x
+
+
+def usable_position(xyz: Any) -> bool:
+    """True when `xyz` is three finite coordinates within +-MAX_COORDINATE (a point that can conflict)."""
+    try:
+        return len(xyz) == 3 and all(math.isfinite(float(v)) and abs(float(v)) <= MAX_COORDINATE for v in xyz)
+    except (TypeError, ValueError, OverflowError):
+        return False
 
 
 def _check_points(carriers: int, stages: int) -> None:
@@ -82,20 +120,20 @@ class Conflicts:
         for i, overlap in enumerate(overlaps):
             if isinstance(overlap, str | bytes) or not isinstance(overlap, Iterable):
                 raise PlanningError(
-                    f"{field}[{i}]: must be a list of [carrier, stage] points, got {overlap!r}"
+                    f"{field}[{i}]: must be a list of [carrier, stage] points, got {brief(overlap)}"
                 ) from None
             points: set[tuple[int, int]] = set()
             for k, point in enumerate(overlap):
                 where = f"{field}[{i}][{k}]"
                 if isinstance(point, str | bytes) or not isinstance(point, Sequence) or len(point) != 2:
-                    raise PlanningError(f"{where}: must be [carrier, stage], got {point!r}") from None
+                    raise PlanningError(f"{where}: must be [carrier, stage], got {brief(point)}") from None
                 carrier, stage = point
                 if ids_only and isinstance(carrier, int) and not isinstance(carrier, bool):
                     carrier = str(carrier)
                 if isinstance(carrier, str):
                     if carrier not in index:
                         raise PlanningError(
-                            f"{where}: unknown carrier {carrier!r} (carriers: {', '.join(ids)})"
+                            f"{where}: unknown carrier {brief(carrier)} (carriers: {', '.join(ids)})"
                         ) from None
                     c = index[carrier]
                 elif isinstance(carrier, int | np.integer) and not isinstance(carrier, bool):
@@ -105,12 +143,16 @@ class Conflicts:
                         ) from None
                     c = int(carrier)
                 else:
-                    raise PlanningError(f"{where}: carrier must be an id string, got {carrier!r}") from None
+                    raise PlanningError(
+                        f"{where}: carrier must be an id string, got {brief(carrier)}"
+                    ) from None
                 if isinstance(stage, bool) or not isinstance(stage, int | np.integer):
                     if isinstance(stage, float) and stage.is_integer():
                         stage = int(stage)
                     else:
-                        raise PlanningError(f"{where}: stage must be an integer, got {stage!r}") from None
+                        raise PlanningError(
+                            f"{where}: stage must be an integer, got {brief(stage)}"
+                        ) from None
                 if not 0 <= int(stage) < stages:
                     raise PlanningError(f"{where}: stage {stage} out of range 0..{stages - 1}") from None
                 points.add((c, int(stage)))
@@ -140,13 +182,17 @@ class Conflicts:
         pos = np.asarray(positions, dtype=np.float64)
         if pos.ndim != 3 or pos.shape[2] not in (2, 3):
             raise PlanningError(f"positions: must have shape (C, N, 3), got {pos.shape}") from None
-        if isinstance(radius, bool) or not isinstance(radius, int | float | np.integer | np.floating):
-            raise PlanningError(f"{field}: must be a number, got {radius!r}") from None
-        if not math.isfinite(float(radius)) or radius < 0:
-            raise PlanningError(f"{field}: must be a finite number >= 0, got {radius}") from None
+        radius = check_radius(radius, field)
         n_c, n_s = pos.shape[:2]
         _check_points(n_c, n_s)
         ok = np.all(np.isfinite(pos), axis=2)
+        with np.errstate(invalid="ignore"):
+            far = ok & np.any(np.abs(pos) > MAX_COORDINATE, axis=2)
+        if far.any():
+            c, j = (int(v[0]) for v in np.nonzero(far))
+            raise PlanningError(
+                f"positions: point ({c}, {j}) lies beyond +-{MAX_COORDINATE:g} m (MAX_COORDINATE)"
+            ) from None
         if valid is not None:
             ok &= np.asarray(valid, dtype=bool)
         flat = pos.reshape(n_c * n_s, -1)

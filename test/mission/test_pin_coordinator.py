@@ -272,7 +272,10 @@ def test_report_line_names_the_carrier_and_field() -> None:
     coord = Coordinator(make_config())
     coord.on_point(point("c0", 0, -3.0), 0.0)
     (rep,) = [r for r in coord.drain_reports() if r.field == "value"]
-    assert rep.line() == "carrier 'c0' value: -3.0 is not a finite value >= 0; counted invalid at stage 0"
+    assert rep.line() == (
+        "carrier 'c0' value: -3.0 is not a finite value >= 0; point ignored (stage 0 waits for a "
+        "well-formed point or stage_timeout)"
+    )
     coord.on_point(point("ghost", 0, 1.0), 0.0)
     (rep,) = coord.drain_reports()
     assert rep.line().startswith("carrier_id: unknown carrier 'ghost'")
