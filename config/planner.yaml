@@ -22,7 +22,7 @@ deploy_planner:
     scenario: ""
     stage_timeout: 5.0             # s; a carrier missing then counts invalid for that stage
     seed: 0
-    journal: ""                    # append-only journal for restart recovery, e.g. /tmp/planner.journal
+    journal: ""                    # append-only journal for restart recovery, e.g. planner.journal
     tick_period: 0.1
     diagnostics_period: 1.0
     exit_when_finished: false

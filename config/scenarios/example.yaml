@@ -1,4 +1,4 @@
-# The example scenario of issue 2: three carriers, three passengers each, ten stages.
+# An example scenario: three carriers, three passengers each, ten stages.
 # Run: .venv/bin/marsupial-deploy evaluate config/scenarios/example.yaml --algorithm mcts_ssap
 name: example
 carriers: [r1, r2, r3]
