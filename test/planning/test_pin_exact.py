@@ -130,3 +130,43 @@ def test_a_support_without_mass_is_refused():
         truncate_support(np.array([1.0, 2.0]), np.array([0.0, 0.0]))
     v, p = truncate_support(np.array([3.0, 1.0, 2.0]), np.array([0.5, 0.0, 0.5]), 5)
     assert v.tolist() == [2.0, 3.0] and p.tolist() == [0.5, 0.5]
+
+
+def _two_by_two(overlaps):
+    """Two carriers, one passenger each, two stages, values 1 or 3 with probability 1/2."""
+    from marsupial_deploy_ros.planning.priors import Pmf
+
+    return Problem.stationary(2, 1, 2, Pmf([1, 3], [0.5, 0.5]), Conflicts.from_overlaps(overlaps, 2, 2))
+
+
+def test_size_counts_the_states_and_cells_of_a_tiny_expectimax():
+    """The size walk's figures, counted by hand from the expectimax's definition: per reachable state,
+    (value combinations of the still-active deployments) x (observation combinations) x (joint actions).
+
+    Same-stage conflicts: stage 0 observes 2 x 2 values and has 4 actions (16 cells); after waiting,
+    stage 1 forces both (4 cells); after any deployment the rest is one-carrier SSAP, which the memo
+    folds into one empty state (1 cell). 3 states, 21 cells, 3 held.
+    Cross-stage conflict (carrier 0 at stage 0 with carrier 1 at stage 1): stage 0 again 16 cells; if
+    carrier 0 deployed, its value (2) stays active while carrier 1 observes (2) its forced stage (4
+    cells); every other branch folds into the empty state (1 cell). 3 states, 21 cells, 1 + 1 + 2 held.
+    """
+    same = _two_by_two([[[0, 0], [1, 0]], [[0, 1], [1, 1]]])
+    assert solver_for(same).size() == (3, 21.0, 3.0)
+    cross = _two_by_two([[[0, 0], [1, 1]]])
+    assert solver_for(cross).size() == (3, 21.0, 4.0)
+
+
+def test_refusal_marks_the_limit_that_was_passed():
+    """Passing the work limit stops the walk, so both figures are lower bounds ("+"); passing only the
+    state limit gives the figures as counted."""
+    prob = _two_by_two([[[0, 0], [1, 0]], [[0, 1], [1, 1]]])
+    with pytest.raises(PlanningError) as err:
+        solver_for(prob, max_work=20)
+    assert "about 2.1e+01+ cell evaluations over 3+ states" in str(err.value)
+    solver = solver_for(prob)
+    solver.max_states = 2
+    with pytest.raises(PlanningError) as err:
+        solver.check_size(max_work=1e9, fits="rollout_ssap")
+    line = str(err.value)
+    assert "+ cell" not in line
+    assert "3 states (limits 1e+09 cells, 2 states); planners that fit: rollout_ssap" in line

@@ -328,3 +328,29 @@ def test_the_last_stages_of_a_long_mission():
     planner = make_planner("mcts_ssap", seed=0, iterations=200)
     assert planner.decide(prob, state).tolist() == [False]  # 1 now, E[Poisson(4)] = 4 at the last stage
     assert planner.last_info["value"] == pytest.approx(4.0, abs=0.5)
+
+
+def test_a_partly_filled_last_leaf_counts_only_its_rollouts(monkeypatch):
+    """The pending visits a descent adds are taken back to the rollouts actually run: 100 iterations
+    of 8 per leaf leave a last leaf of 4, and every node's total (UCT's log term) still equals the
+    visits of its children, which equal their scored rollouts."""
+    from marsupial_deploy_ros.planning.planners import mcts
+
+    nodes = {}
+    select = mcts._select
+
+    def recording(root, *args):
+        path = select(root, *args)
+        for node, _, _ in path:
+            nodes[id(node)] = node
+        return path
+
+    monkeypatch.setattr(mcts, "_select", recording)
+    prob = clash()
+    planner = make_planner("mcts_ssap", seed=0, iterations=100, rollouts_per_leaf=8, leaves_per_batch=3)
+    planner.decide(prob, first_state(prob, [10.0, 9.0]))
+    assert planner.last_info["leaves"] == 13 and len(nodes) > 1
+    root_total = max(node.total for node in nodes.values())
+    assert root_total == 100
+    for node in nodes.values():
+        assert node.total == node.N.sum() == node.S.sum()
