@@ -5,14 +5,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from pin_helpers import BayesOptimum
+from pin_helpers import BayesOptimum, single_carrier_dp
 
 from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.evaluation import run_trial, sample_trials, stage_state
 from marsupial_deploy_ros.planning.planner import make_planner
-from marsupial_deploy_ros.planning.planners.exact import exact_value, solver_for
-from marsupial_deploy_ros.planning.priors import pmf
+from marsupial_deploy_ros.planning.planners.exact import bayes_value, exact_value, solver_for
+from marsupial_deploy_ros.planning.priors import Pmf, pmf
 from marsupial_deploy_ros.planning.problem import Problem
 
 
@@ -134,8 +134,6 @@ def test_a_support_without_mass_is_refused():
 
 def _two_by_two(overlaps):
     """Two carriers, one passenger each, two stages, values 1 or 3 with probability 1/2."""
-    from marsupial_deploy_ros.planning.priors import Pmf
-
     return Problem.stationary(2, 1, 2, Pmf([1, 3], [0.5, 0.5]), Conflicts.from_overlaps(overlaps, 2, 2))
 
 
@@ -170,3 +168,28 @@ def test_refusal_marks_the_limit_that_was_passed():
     line = str(err.value)
     assert "+ cell" not in line
     assert "3 states (limits 1e+09 cells, 2 states); planners that fit: rollout_ssap" in line
+
+
+def test_the_solve_counts_the_cells_the_size_walk_estimated():
+    """Progress is reported in the size walk's unit: a whole solve evaluates exactly its estimate."""
+    for overlaps in ([[[0, 0], [1, 0]], [[0, 1], [1, 1]]], [[[0, 0], [1, 1]]]):
+        solver = solver_for(_two_by_two(overlaps))
+        solver.initial_value()
+        assert solver.work == 21.0
+
+
+def test_bayes_value_of_one_carrier_with_a_known_prior():
+    """With a known prior (no posterior) bayes_value is plain optimal stopping (the brute-force
+    program); a survival probability discounts every later stage; a policy is evaluated, not optimised."""
+    vals, probs = [0.0, 1.0, 4.0], [0.5, 0.3, 0.2]
+    prior = Pmf(vals, probs)
+    for stages, passengers in ((4, 2), (5, 2), (5, 3), (3, 1)):
+        value, _ = single_carrier_dp([(vals, probs)] * stages, passengers)
+        assert bayes_value(prior, stages, passengers) == pytest.approx(value(0, passengers))
+    coin = Pmf([1.0, 3.0], [0.5, 0.5])
+    # two stages, one passenger: wait is worth survival * E[x] = 2 s; deploy x now
+    assert bayes_value(coin, 2, 1) == pytest.approx(0.5 * 2 + 0.5 * 3)  # max(x, 2)
+    assert bayes_value(coin, 2, 1, survival=0.5) == pytest.approx(0.5 * 1 + 0.5 * 3)  # max(x, 1)
+    assert bayes_value(coin, 2, 1, survival=0.5, policy=lambda *a: False) == pytest.approx(1.0)
+    # never deploying unless forced, two passengers over three stages: stage 0 waits, then both forced
+    assert bayes_value(coin, 3, 2, survival=0.5, policy=lambda *a: False) == pytest.approx(0.5 * 2 + 0.25 * 2)
