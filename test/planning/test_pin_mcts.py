@@ -354,3 +354,24 @@ def test_a_partly_filled_last_leaf_counts_only_its_rollouts(monkeypatch):
     assert root_total == 100
     for node in nodes.values():
         assert node.total == node.N.sum() == node.S.sum()
+
+
+def test_a_time_budget_starts_with_a_small_calibrating_batch(monkeypatch):
+    """Under a time budget the cost per rollout is unknown at first: the first batch is two leaves'
+    rollouts, however many leaves a batch may hold, and later batches are sized from its cost."""
+    from marsupial_deploy_ros.planning.planners import mcts
+
+    sizes = []
+    batch = mcts.rollout_batch
+
+    def recording(ctx, rng, imposed, *args):
+        sizes.append(imposed.shape[2])
+        return batch(ctx, rng, imposed, *args)
+
+    monkeypatch.setattr(mcts, "rollout_batch", recording)
+    prob = clash()
+    planner = make_planner(
+        "mcts_ssap", seed=0, time_budget=0.3, rollouts_per_leaf=4, leaves_per_batch=16
+    )
+    planner.decide(prob, first_state(prob, [10.0, 9.0]))
+    assert sizes[0] == 2 * 4 and len(sizes) > 1
