@@ -229,3 +229,15 @@ def test_normal_clip_closed_form_and_its_infinite_bounds():
     assert float(n.expect_clip(-INF, INF)) == pytest.approx(1.0, abs=1e-12)
     assert n.dist.std() == 2.0 and not n.discrete
     assert repr(n) == "Normal({'family': 'normal', 'mean': 1.0, 'std': 2.0})"
+
+
+def test_cmp_limits_at_their_documented_values():
+    """A mode of exactly 1e9 (lam = 1e3, nu = 1/3) is still summed exactly; just above it the normal
+    limit takes over (no normaliser). A window wider than 65,536 integers is lumped onto exactly
+    65,536 distinct grid points."""
+    assert CMP(1e3, 1 / 3).log_normaliser is not None
+    assert CMP(1e9, 1.0).log_normaliser is not None
+    assert CMP(1e3, 0.33).log_normaliser is None
+    values, probs = CMP(1e3, 0.4).support()  # window of ~1.6e5 integers around the mode 3.2e7
+    assert values.size == 65_536 and np.unique(values).size == 65_536
+    assert probs.sum() == pytest.approx(1.0)
