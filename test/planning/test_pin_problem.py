@@ -171,3 +171,27 @@ def test_states_are_values_compared_by_identity():
     same = state.observe(None)
     assert state == state and state != same
     assert len({state, same}) == 2
+
+
+def test_limits_and_checks_at_their_edges():
+    """The size limit is 1,000,000 (inclusive): a million passengers pass the size check and are then
+    refused for lack of stages. Stages must be a true integer; conflicts must match both dimensions."""
+    with pytest.raises(PlanningError, match=r"^passengers\.0: 1000000 passengers but only 3 valid stages$"):
+        Problem.stationary(1, 1_000_000, 3, poisson(2.0))
+    with pytest.raises(PlanningError, match=r"^passengers: must be <= 1000000, got 1000001$"):
+        Problem.stationary(1, 1_000_001, 3, poisson(2.0))
+    pr = poisson(1.0)
+    for stages in (2.5, True, 3.0):
+        with pytest.raises(PlanningError, match=r"^stages: must be an integer >= 1, got "):
+            Problem(("a",), np.array([1]), stages, ((pr,) * 3,), Conflicts.none(1, 3))
+    for conflicts in (Conflicts.none(1, 2), Conflicts.none(1, 4), Conflicts.none(2, 3)):
+        with pytest.raises(PlanningError, match=r"^conflicts: built for \d carriers x \d stages"):
+            Problem(("a",), np.array([1]), 3, ((pr,) * 3,), conflicts)
+
+
+def test_a_stage_state_is_frozen():
+    import dataclasses
+
+    state = Problem.stationary(2, 1, 3, poisson(2.0)).initial_state(np.array([4.0, 5.0]))
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        state.stage = 1
