@@ -145,3 +145,17 @@ def test_adjacency_is_checked_and_stored_as_bool():
         Conflicts(np.zeros((4, 2), dtype=bool), (), 2, 2)
     with pytest.raises(PlanningError, match=r"must be square"):
         Conflicts(np.zeros(4, dtype=bool), (), 2, 2)
+
+
+def test_a_position_coordinate_is_a_finite_number_within_range():
+    from marsupial_deploy_ros.planning.conflicts import check_coordinate
+
+    for value, want in ((3, 3.0), (-2.5, -2.5), (np.int32(7), 7.0), (np.float32(0.5), 0.5), (1e12, 1e12)):
+        got = check_coordinate(value, "positions.a[0]")
+        assert got == want and type(got) is float
+    for value in (True, "1", None, [1.0]):
+        with pytest.raises(PlanningError, match=r"^positions\.a\[0\]: must be a finite number, got "):
+            check_coordinate(value, "positions.a[0]")
+    for value in (float("nan"), float("inf"), -1.0001e12):
+        with pytest.raises(PlanningError, match=r"^pos\[0\]: must be a finite number within \+-1e\+12"):
+            check_coordinate(value, "pos[0]")
