@@ -189,3 +189,40 @@ def test_oracle_class_defaults_are_the_registry_defaults():
 
     assert OraclePlanner().node_budget == 200_000 == make_planner("oracle").node_budget
     assert OraclePlanner().time_budget == 10.0
+
+
+def test_oracle_node_budget_is_inclusive():
+    """A budget of exactly the nodes an unlimited search visits still finishes it (exact)."""
+    from marsupial_deploy_ros.planning.planners.baselines import oracle_solve
+
+    prob, obs = big_oracle_instance()
+    full = oracle_solve(prob, obs)
+    assert full.exact and full.nodes > 1
+    same = oracle_solve(prob, obs, node_budget=full.nodes)
+    assert same.exact and same.nodes == full.nodes and same.reward == full.reward
+    assert not oracle_solve(prob, obs, node_budget=full.nodes - 1).exact
+
+
+def test_partition_oracle_takes_valid_observed_stages_only():
+    """Hindsight per partition: the best point among the stages that are valid and observed; a high value
+    at an invalid stage or a NaN at a valid one is never taken."""
+    valid = np.array([[True, False, True, True, True, True]])
+    prob = Problem(("a",), np.array([2]), 6, ((poisson(3.0),) * 6,), Conflicts.none(1, 6), valid)
+    # the valid observed stages 0, 2, 4, 5 split into the partitions [0, 2] and [4, 5]
+    obs = np.array([[1.0, 99.0, 2.0, np.nan, 5.0, 4.0]])
+    res = run_trial(prob, make_planner("partition_oracle"), obs)
+    assert res.deployments.astype(int).tolist() == [[0, 0, 1, 0, 1, 0]]
+
+
+def test_planner_constructors_take_only_their_options():
+    """Every init field of a registered planner class is an option or set by the registry (name, seed,
+    budgets, fixed fields); run-time reports such as last_info are not constructor arguments."""
+    import dataclasses
+
+    from marsupial_deploy_ros.planning.planner import PLANNERS, load_planners
+
+    load_planners()
+    for entry in PLANNERS.values():
+        init = {f.name for f in dataclasses.fields(entry.cls) if f.init}
+        extra = init - set(entry.options) - {"name", "seed", "time_budget", entry.iterations, *entry.fixed}
+        assert not extra, (entry.name, extra)
