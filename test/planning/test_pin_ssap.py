@@ -138,3 +138,49 @@ def test_numpy_integers_are_counts():
     assert th.table.shape == (4, 2)
     with pytest.raises(PlanningError, match=r"^prior: 2 per-stage priors given for 3 stages$"):
         compute_thresholds(np.array([poisson(2.0), poisson(3.0)], dtype=object), 3, 1)
+
+
+def discounted_stopping(supports, passengers, survival):
+    """Optimal stopping with survival[k] = P(reach stage k + 1 | stage k reached), by plain recursion.
+
+    Returns (value, threshold) over stage indices k: value(k, r) from stage k reached, threshold(k, r)
+    the deploy threshold there."""
+    n = len(supports)
+
+    def value(k, r):
+        if k >= n or r == 0:
+            return 0.0
+        vals, probs = supports[k]
+        take = survival[k] * value(k + 1, r - 1)
+        if r >= n - k:
+            return float(np.dot(vals, probs)) + take
+        keep = survival[k] * value(k + 1, r)
+        return float(sum(p * max(v + take, keep) for v, p in zip(vals, probs, strict=True)))
+
+    def threshold(k, r):
+        return survival[k] * (value(k + 1, r) - value(k + 1, r - 1))
+
+    return value, threshold
+
+
+@pytest.mark.parametrize("per_stage", [False, True])
+def test_survival_discounts_each_stage_by_its_own_factor(per_stage):
+    """A random horizon's survival factors (stage order, 1 allowed) give the discounted optimal-stopping
+    thresholds and values, read at n = stages - k stages remaining."""
+    stages, passengers = 5, 2
+    survival = (1.0, 0.9, 0.5, 0.8, 1.0)
+    base = [pmf([0.0, 2.0, 7.0], [0.5, 0.3, 0.2]), pmf([1.0, 3.0], [0.6, 0.4])]
+    priors = [base[k % 2] for k in range(stages)] if per_stage else [base[0]] * stages
+    supports = [tuple(map(list, p.support())) for p in priors]
+    value, threshold = discounted_stopping(supports, passengers, survival)
+    th = compute_thresholds(priors if per_stage else priors[0], stages, passengers, survival=survival)
+    for k in range(stages):
+        n = stages - k
+        for r in range(1, passengers + 1):
+            assert th.values[n, r] == pytest.approx(value(k, r))
+            if r < n:
+                assert th.table[n, r] == pytest.approx(threshold(k, r))
+    with pytest.raises(PlanningError, match=r"^survival: factors must be in \[0, 1\]$"):
+        compute_thresholds(priors[0], stages, passengers, survival=(1.0, 1.1, 1.0, 1.0, 1.0))
+    with pytest.raises(PlanningError, match=r"^survival: 2 factors given for 5 stages$"):
+        compute_thresholds(priors[0], stages, passengers, survival=(0.5, 0.5))
