@@ -33,6 +33,13 @@ def register(subparsers: Any) -> None:
         metavar="NODES",
         help="branch-and-bound nodes per trial (default 200000); a cut search still gives a valid bound",
     )
+    p.add_argument(
+        "--penalty-scale",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="multiply the SSAP penalty by S (default 1; every S is valid, 0 = hindsight oracle)",
+    )
     p.add_argument("--json", metavar="OUT", help="write JSON to OUT ('-' = stdout) instead of the summary")
     p.set_defaults(func=run)
 
@@ -42,7 +49,9 @@ def run(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.planning.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
-    result = upper_bound(scenario.problem, args.trials, args.seed, node_budget=args.node_budget)
+    result = upper_bound(
+        scenario.problem, args.trials, args.seed, node_budget=args.node_budget, scale=args.penalty_scale
+    )
     data = {"scenario": scenario.source, "seed": args.seed, **result.as_dict()}
     if args.json:
         write_json(data, args.json)

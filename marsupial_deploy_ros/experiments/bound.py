@@ -267,6 +267,7 @@ class BoundResult:
     values: list[float]
     oracle_values: list[float]
     seconds: float
+    scale: float = 1.0
 
     def as_dict(self) -> dict:
         return {
@@ -278,6 +279,7 @@ class BoundResult:
             "trials": self.trials,
             "exact_trials": self.exact_trials,
             "penalty": "ssap",
+            "penalty_scale": self.scale,
             "seconds": self.seconds,
         }
 
@@ -298,9 +300,16 @@ def upper_bound(
     *,
     node_budget: int = NODE_BUDGET,
     time_budget: float = TIME_BUDGET,
+    scale: float = 1.0,
 ) -> BoundResult:
-    """The information-relaxation upper bound (SSAP penalty) and the plain oracle on the same trials."""
+    """The information-relaxation upper bound (SSAP penalty) and the plain oracle on the same trials.
+
+    ``scale`` multiplies the penalty: any scale keeps its mean zero, so every scale gives a valid bound
+    (0: the hindsight oracle's value, solved by the same search); choose it on other trials than the
+    ones reported, or the choice itself biases the bound down."""
     check_seed(seed)
+    if isinstance(scale, bool) or not isinstance(scale, int | float) or not math.isfinite(scale):
+        raise PlanningError(f"penalty_scale: must be a finite number, got {scale!r}") from None
     if isinstance(trials, int):
         if trials < 1:
             raise PlanningError(f"trials: must be >= 1, got {trials}") from None
@@ -313,8 +322,10 @@ def upper_bound(
     for obs in trials:
         obs = check_observations(problem, obs)
         phi, constant = penalty.terms(obs)
-        res = penalised_hindsight(problem, obs, phi, node_budget=node_budget, time_budget=time_budget)
-        values.append(res.value - constant)
+        res = penalised_hindsight(
+            problem, obs, scale * phi, node_budget=node_budget, time_budget=time_budget
+        )
+        values.append(res.value - scale * constant)
         exact += int(res.exact)
         orc = oracle_solve(problem, obs, node_budget=node_budget, time_budget=time_budget)
         oracle_values.append(float(orc.reward))
@@ -330,4 +341,5 @@ def upper_bound(
         values,
         oracle_values,
         time.perf_counter() - start,
+        float(scale),
     )

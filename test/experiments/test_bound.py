@@ -94,3 +94,16 @@ def test_bad_input_is_one_line():
         upper_bound(prob, 0)
     with pytest.raises(PlanningError, match="seed"):
         upper_bound(prob, 3, seed=-1)
+
+
+def test_every_penalty_scale_is_a_valid_bound_and_scale_zero_is_the_oracle():
+    prob = random_instance(2)
+    optimum = exact_value(prob)
+    trials = sample_trials(prob, 40, seed=9)
+    zero = upper_bound(prob, trials, scale=0.0)
+    assert zero.values == pytest.approx(zero.oracle_values)
+    for scale in (0.5, 2.0):
+        res = upper_bound(prob, trials, scale=scale)
+        assert res.upper_bound + 3 * res.sem >= optimum and res.as_dict()["penalty_scale"] == scale
+    with pytest.raises(PlanningError, match="penalty_scale"):
+        upper_bound(prob, 2, scale=float("nan"))
