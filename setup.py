@@ -31,11 +31,11 @@ setup(
     entry_points={
         "console_scripts": [
             "marsupial-deploy = marsupial_deploy_ros.cli:main",
-            "deploy_planner = marsupial_deploy_ros.nodes.deploy_planner:main",
-            "decision_point_replay = marsupial_deploy_ros.nodes.decision_point_replay:main",
-            "carrier_simulator = marsupial_deploy_ros.nodes.carrier_simulator:main",
-            "frontier_value_source = marsupial_deploy_ros.nodes.frontier_value_source:main",
-            "passenger_release = marsupial_deploy_ros.nodes.passenger_release:main",
+            "deploy_planner = marsupial_deploy_ros.nodes.console:deploy_planner",
+            "decision_point_replay = marsupial_deploy_ros.nodes.console:decision_point_replay",
+            "carrier_simulator = marsupial_deploy_ros.nodes.console:carrier_simulator",
+            "frontier_value_source = marsupial_deploy_ros.nodes.console:frontier_value_source",
+            "passenger_release = marsupial_deploy_ros.nodes.console:passenger_release",
         ],
     },
 )

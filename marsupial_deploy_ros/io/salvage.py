@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from marsupial_deploy_ros.io.errors import RecordingError, one_line
+from marsupial_deploy_ros.io.files import FileError, read_bytes
 from marsupial_deploy_ros.io.messages import typestore
 
 if TYPE_CHECKING:
@@ -25,6 +26,7 @@ __all__ = ["Row", "check_mcap_checksums", "salvage"]
 Row = tuple[str, str, Any, int]  # topic, msgtype, rosbags message, log_time_ns
 
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
+MAX_RECORDING_BYTES = 1 << 30  # a damaged recording is salvaged in memory: at most 1 GiB
 
 
 def salvage(path: Path) -> tuple[list[Row], str]:
@@ -73,7 +75,10 @@ def _salvage_mcap(file: Path) -> tuple[list[Row], str]:
     """Every complete, decodable message of an MCAP file, and what was wrong with the file."""
     from mcap.records import Channel, Message, Schema
 
-    data = file.read_bytes()
+    try:
+        data = read_bytes(file, "recording", MAX_RECORDING_BYTES)
+    except FileError as exc:
+        raise RecordingError(str(exc)) from None
     if not data.startswith(_MCAP_MAGIC):
         raise RecordingError(f"{file}: not an MCAP file (bad magic)")
     records, problems = _mcap_records(data)

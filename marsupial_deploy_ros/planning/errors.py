@@ -1,4 +1,6 @@
-"""The one error class of the planning core."""
+"""The one error class of the planning core, and `brief` for quoting values in its messages."""
+
+import reprlib
 
 
 class PlanningError(ValueError):
@@ -7,3 +9,24 @@ class PlanningError(ValueError):
     Raise it with ``raise PlanningError("field: what is wrong") from None`` so a user sees the
     message, not a traceback through our internals.
     """
+
+
+_REPR = reprlib.Repr()
+_REPR.maxlevel = 3
+_REPR.maxlist = _REPR.maxtuple = _REPR.maxset = _REPR.maxdict = 4
+_REPR.maxstring = _REPR.maxother = 60
+_REPR.maxlong = 40
+
+
+def brief(value: object, limit: int = 60) -> str:
+    """A short quotation of `value` for an error message: at most `limit` characters.
+
+    Bounded work whatever the value (a huge, deep or alias-shared structure, a huge integer):
+    only a prefix is ever formatted. Every error message that quotes a user value uses it.
+    """
+    try:
+        text = _REPR.repr(value)
+    except Exception:  # e.g. an int beyond the interpreter's digit limit
+        text = f"<{type(value).__name__}>"
+    text = " ".join(text.split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."

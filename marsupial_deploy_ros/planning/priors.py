@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy import special
 
-from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.errors import PlanningError, brief
 
 # Probability mass left out on each side when a discrete support is truncated.
 TAIL_EPS = 1e-15
@@ -432,7 +432,7 @@ def _number(spec: Mapping, key: str, field: str, *, positive: bool = False, nonn
         raise PlanningError(f"{field}.{key}: missing") from None
     value = spec[key]
     if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise PlanningError(f"{field}.{key}: must be a number, got {value!r}") from None
+        raise PlanningError(f"{field}.{key}: must be a number, got {brief(value)}") from None
     value = float(value)
     if not math.isfinite(value):
         raise PlanningError(f"{field}.{key}: must be finite, got {value}") from None
@@ -453,7 +453,7 @@ def _number_list(spec: Mapping, key: str, field: str) -> np.ndarray:
         raise PlanningError(f"{field}.{key}: must not be empty") from None
     for i, v in enumerate(value):
         if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating):
-            raise PlanningError(f"{field}.{key}[{i}]: must be a number, got {v!r}") from None
+            raise PlanningError(f"{field}.{key}[{i}]: must be a number, got {brief(v)}") from None
         if not math.isfinite(float(v)):
             raise PlanningError(f"{field}.{key}[{i}]: must be finite, got {v}") from None
         if float(v) < 0:
@@ -489,7 +489,7 @@ def prior_from_spec(spec: Any, field: str = "prior") -> Prior:
 
         return uncertain_from_spec(spec, field)
     if not isinstance(family, str) or family.lower() not in _FIELDS:
-        raise PlanningError(f"{field}.family: unknown family {family!r} (one of {known})") from None
+        raise PlanningError(f"{field}.family: unknown family {brief(family)} (one of {known})") from None
     family = family.lower()
     for key in spec:
         if key != "family" and key not in _FIELDS[family]:
@@ -615,14 +615,16 @@ def parse_prior(text: str, field: str = "prior") -> Prior:
     spec: dict[str, Any] = {"family": family.strip()}
     if rest.strip():
         if rest.count("[") != rest.count("]"):
-            raise PlanningError(f"{field}: unbalanced brackets in {text!r}") from None
+            raise PlanningError(f"{field}: unbalanced brackets in {brief(text)}") from None
         for item in _split_items(rest):
             key, eq, value = item.partition("=")
             key = key.strip()
             if not eq or not key:
                 raise PlanningError(
-                    f"{field}: expected key=value, got {item.strip()!r} in {text!r}"
+                    f"{field}: expected key=value, got {brief(item.strip())} in {brief(text)}"
                 ) from None
+            if key in spec:
+                raise PlanningError(f"{field}: {brief(key)} given twice in {brief(text)}") from None
             if key in LIST_KEYS:
                 value = value.strip()
                 if value.startswith("[") and value.endswith("]"):
@@ -638,4 +640,4 @@ def _parse_float(text: str, field: str) -> float:
     try:
         return float(text)
     except ValueError:
-        raise PlanningError(f"{field}: not a number: {text.strip()!r}") from None
+        raise PlanningError(f"{field}: not a number: {brief(text.strip())}") from None

@@ -286,7 +286,10 @@ def test_late_subscriber_gets_mission_status_and_every_marker(ros_context, rig, 
     executor, add = rig
     mission = make_mission(tmp_path)
     planner = add(
-        DeployPlanner({"scenario": str(mission["scenario"]), "algorithm": "ssap"}, context=ros_context)
+        DeployPlanner(
+            {"scenario": str(mission["scenario"]), "algorithm": "ssap", "stage_timeout": 30.0},
+            context=ros_context,
+        )
     )
     replay = add(DecisionPointReplay({"bag": str(mission["bag"])}, context=ros_context))
     assert spin_until(executor, lambda: replay.done, 120)
@@ -400,7 +403,9 @@ def test_replay_clock_drives_a_sim_time_planner(ros_context, rig, tmp_path):
     mission = make_mission(tmp_path, stages=5, passengers=(1, 2, 1))
     planner = add(
         DeployPlanner(
-            {"scenario": str(mission["scenario"]), "algorithm": "ssap", "seed": 1},
+            # stage_timeout in simulated seconds: the played clock runs 4x, a loaded machine may
+            # take a wall second between a stage's points, and evaluate waits for every point
+            {"scenario": str(mission["scenario"]), "algorithm": "ssap", "seed": 1, "stage_timeout": 600.0},
             context=ros_context,
             parameter_overrides=[Parameter("use_sim_time", value=True)],
         )

@@ -60,7 +60,7 @@ def test_params_file_wildcard_and_node_sections(tmp_path):
 @pytest.mark.parametrize(
     ("text", "needle"),
     [
-        ("deploy_planner: [1, 2\n", "not YAML"),
+        ("deploy_planner: [1, 2\n", "invalid YAML"),
         ("- a\n- b\n", "mapping of node names"),
         ("other:\n  ros__parameters: {a: 1}\n", "no 'deploy_planner: ros__parameters:' section"),
         ("deploy_planner:\n  ros__parameters: [1]\n", "ros__parameters"),
@@ -74,7 +74,7 @@ def test_bad_params_files(tmp_path, text, needle):
 
 
 def test_missing_params_file(tmp_path):
-    with pytest.raises(ConfigError, match="cannot read"):
+    with pytest.raises(ConfigError, match="no such params file"):
         load_params_file(tmp_path / "nope.yaml")
 
 
