@@ -40,6 +40,14 @@ def register(subparsers: Any) -> None:
     budget = p.add_mutually_exclusive_group()
     budget.add_argument("--iterations", type=pos_int, metavar="I", help="MCTS iterations per decision")
     budget.add_argument("--time-budget", type=pos_float, metavar="SECONDS", help="seconds per decision")
+    p.add_argument(
+        "--comms",
+        metavar="SPEC",
+        help=(
+            "communication model for decentralized planners, e.g. loss=0.5,delay=1,blackout=3-5 "
+            "(default: the scenario's comms field, else every message arrives)"
+        ),
+    )
     p.add_argument("--workers", type=pos_int, default=1, help="processes for trials (default 1)")
     p.add_argument("--json", metavar="OUT", help="write JSON to OUT ('-' = stdout) instead of the summary")
     p.set_defaults(func=run)
@@ -87,17 +95,30 @@ def result_to_json(problem, result) -> dict:
 def run(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.experiments import faithful_mcts  # noqa: F401  (registers mcts_ssap_loop)
     from marsupial_deploy_ros.experiments.sweep import evaluate
+    from marsupial_deploy_ros.planning.comms import comms_to_dict, parse_comms
     from marsupial_deploy_ros.planning.planner import load_planners, make_planner
     from marsupial_deploy_ros.planning.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
     problem = scenario.problem
+    options: dict[str, Any] = {}
+    comms = parse_comms(args.comms) if args.comms is not None else scenario.comms
+    if comms is not None and args.algorithm in load_planners():
+        if "comms" in load_planners()[args.algorithm].options:
+            comms.arrivals(problem.carriers, 1, 0)  # checks the carrier ids of its links
+            options["comms"] = comms
+        elif args.comms is not None:
+            raise PlanningError(
+                f"--comms: {args.algorithm} plans centrally and does not model communication "
+                "(decentralized: dec_rollout)"
+            ) from None
     # Check the algorithm name and budget before sampling anything.
-    make_planner(args.algorithm, seed=args.seed, iterations=args.iterations, time_budget=args.time_budget)
+    make_planner(
+        args.algorithm, seed=args.seed, iterations=args.iterations, time_budget=args.time_budget, **options
+    )
     trials = build_trials(scenario, args.trials, args.seed)
     if not trials:
         raise PlanningError("trials: nothing to evaluate") from None
-    options = {}
     if "solve_progress" in load_planners()[args.algorithm].options and args.workers == 1:
         options["solve_progress"] = ProgressBar(f"{args.algorithm} solve")  # drawn once solving takes > 1 s
     try:
@@ -121,6 +142,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"scenario   {scenario.source}")
     print(f"algorithm  {result.algorithm}")
     print(f"trials     {len(result.trials)} (seed {args.seed})")
+    if "comms" in options:
+        print(f"comms      {comms_to_dict(options['comms'])}")
     print(f"reward     {result.mean_reward:.4f} +- {result.sem:.4f} (mean +- SEM, with conflicts)")
     seconds = [s for t in result.trials for s in t.decide_seconds]
     if seconds:

@@ -30,6 +30,7 @@ PLANNER_MODULES = (
     "marsupial_deploy_ros.planning.planners.mcts",
     "marsupial_deploy_ros.planning.planners.exact",
     "marsupial_deploy_ros.planning.planners.rollout",
+    "marsupial_deploy_ros.planning.planners.decentralized",
 )
 # Init fields that are never options.
 _NOT_OPTIONS = frozenset({"name", "seed", "time_budget", "last_info"})

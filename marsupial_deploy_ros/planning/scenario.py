@@ -10,6 +10,7 @@ and optionally its observed values, turned into a Problem plus trials.
     observations: {r1: [3, 5, null, ...], ...}                     # optional; a list = one trial each
     valid: {r1: [true, true, false, ...], ...}                      # optional validity schedule
     name: demo                                                      # optional
+    comms: {loss: 0.25, delay: 1}                                   # optional (planning.comms)
 
 ``null`` in observations marks an invalid stage (carrier not started, stalled, finished). The validity
 schedule is part of the Problem (planners know it in advance), so every trial must have its nulls at
@@ -28,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from marsupial_deploy_ros.planning.comms import Comms, comms_from_dict, comms_to_dict
 from marsupial_deploy_ros.planning.conflicts import MAX_POINTS, Conflicts
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.priors import Prior, prior_from_spec
@@ -44,6 +46,7 @@ FIELDS = (
     "positions",
     "observations",
     "valid",
+    "comms",
 )
 
 
@@ -57,6 +60,7 @@ class Scenario:
     source: str = "scenario"
     name: str | None = None
     conflict_radius: float | None = None
+    comms: Comms | None = None  # the communication model decentralized planners are evaluated with
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -293,7 +297,11 @@ def scenario_from_dict(data: Any, source: str = "scenario") -> Scenario:
         conflicts = Conflicts.none(n_c, stages)
 
     problem = Problem(ids, passengers, stages, priors, conflicts, valid)
-    return Scenario(problem, trials, positions, source, name, radius)
+    comms = None
+    if data.get("comms") is not None:
+        comms = comms_from_dict(data["comms"])
+        comms.arrivals(ids, 1, 0)  # checks the carrier ids of its links
+    return Scenario(problem, trials, positions, source, name, radius, comms)
 
 
 def _number(x: float) -> int | float:
@@ -339,4 +347,6 @@ def scenario_to_dict(scenario: Scenario) -> dict:
         out["observations"] = rows[0] if len(rows) == 1 else rows
     elif not prob.valid.all():
         out["valid"] = {cid: [bool(v) for v in prob.valid[c]] for c, cid in enumerate(ids)}
+    if scenario.comms is not None:
+        out["comms"] = comms_to_dict(scenario.comms)
     return out

@@ -1,0 +1,317 @@
+"""dec_rollout: decentralized rollout planning, each carrier choosing only its own action.
+
+At stage j carrier i knows its own values (stages <= j), its own deployments and passengers left,
+and, from every teammate k, the last message it has heard (``comms``): k's stage t, passengers left,
+deployments up to t, and an *intent* ``q[s]`` = the probability that k deploys at stage s > t, taken
+from k's own rollouts. Teammates are modelled by a product distribution (Dec-MCTS, Best et al. 2019):
+k deploys at each unknown stage s independently with probability q[s], never beyond its passengers
+left. A teammate not heard from is modelled by its base policy under the prior: the per-stage
+deployment probabilities of its SSAP thresholds, estimated once per problem. So a carrier learns of a
+teammate's deployment late (the message is delayed) or never (lost), and plans over that uncertainty.
+
+Carrier i scores "deploy now" and "go on" by the mean team reward (conflicts x / (1 + k), as the
+evaluation counts them) over S sampled futures shared by both choices: its own later values drawn
+from its priors, its later decisions by the conflict-adjusted SSAP base policy, teammates' deployments
+drawn from their distributions. Only the points that matter to carrier i's choice are simulated:
+its own points and the teammates' points that conflict with them. Forced and impossible deployments
+follow the stage view; a carrier with no conflicting point follows plain SSAP. After deciding, the
+carrier's intent is the deployment frequency of its own later stages in the rollouts of its choice.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from marsupial_deploy_ros.planning.comms import NEVER, Comms
+from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.planner import register_planner
+from marsupial_deploy_ros.planning.problem import Problem, StageState
+from marsupial_deploy_ros.planning.stage_view import StageView, deploy_masks, ssap_deploy, stages_left
+
+DEFAULT_SAMPLES = 256
+# Stages simulated after the current one (0 = to the end); the SSAP value of the passengers left
+# stands for the stages beyond.
+DEFAULT_HORIZON = 20
+# Prior samples behind the base-policy deployment probabilities of a teammate not heard from.
+PRIOR_SAMPLES = 2048
+
+
+@dataclass(frozen=True)
+class FleetMessage:
+    """What a carrier tells its teammates after deciding ``stage`` (the fleet topic's content)."""
+
+    carrier: int
+    stage: int  # t: the last stage decided
+    remaining: int  # passengers left after stage t
+    deployed: tuple[int, ...]  # stages <= t at which it deployed
+    intent: np.ndarray  # (N,) probability of deploying at each stage > t (0 at stages <= t)
+
+
+def base_policy_marginals(problem: Problem, samples: int, seed: int) -> np.ndarray:
+    """(C, N) probability that each carrier's SSAP (thresholds under its prior, no conflicts) deploys
+    at each stage of the schedule, estimated from ``samples`` prior draws."""
+    C, N = problem.n_carriers, problem.stages
+    valid = np.asarray(problem.valid, dtype=bool)
+    table = problem.tables.arrays(valid, 0)[0]
+    left = stages_left(valid)
+    rng = np.random.default_rng(seed)
+    r = np.repeat(np.asarray(problem.passengers, dtype=np.int64)[None, :], samples, axis=0)
+    out = np.zeros((C, N))
+    cidx = np.arange(C)
+    for s in range(N):
+        x = np.empty((samples, C))
+        for c in range(C):
+            x[:, c] = problem.priors[c][s].draw(rng, samples)
+        allowed, forced = deploy_masks(valid[:, s], r, left[:, s])
+        th = table[cidx, left[:, s], np.minimum(r, table.shape[2] - 1)]
+        act = ssap_deploy(x, th, allowed, forced)
+        out[:, s] = act.mean(axis=0)
+        r -= act
+    return out
+
+
+@dataclass
+class _Window:
+    """The points of carrier i's decision at stage j over stages < ``hi``: its deployed past points
+    and its stages j..hi-1 (``own``), the teammates' points conflicting with them (``q``)."""
+
+    own_stage: np.ndarray  # (M,) own stages, past deployed ones first
+    q_carrier: np.ndarray  # (Q,) teammates' carriers
+    q_stage: np.ndarray  # (Q,) their stages
+    adj: np.ndarray  # (M + Q, M + Q) float32 adjacency over own + q
+    before: np.ndarray  # (Q, M) float32: q conflicts with the own point and is at an earlier stage
+    own_adj: np.ndarray | None  # (M, M) float32 own-own conflicts at earlier stages, None if none
+
+
+def _window(adj: np.ndarray, N: int, i: int, past: np.ndarray, j: int, hi: int) -> _Window:
+    own_stage = np.concatenate([past, np.arange(j, hi)])
+    own = i * N + own_stage
+    near = adj[own].any(axis=0)
+    near[i * N : (i + 1) * N] = False
+    q = np.flatnonzero(near)
+    q = q[q % N < hi]
+    pts = np.concatenate([own, q])
+    sub = adj[np.ix_(pts, pts)]
+    q_stage = q % N
+    before = sub[own.size :, : own.size] & (q_stage[:, None] < own_stage[None, :])
+    own_sub = sub[: own.size, : own.size] & (own_stage[:, None] < own_stage[None, :])
+    return _Window(
+        own_stage,
+        q // N,
+        q_stage,
+        sub.astype(np.float32),
+        before.astype(np.float32),
+        own_sub.astype(np.float32) if own_sub.any() else None,
+    )
+
+
+def draw_values(problem: Problem, rng: np.random.Generator, carriers, stages, samples: int) -> np.ndarray:
+    """(samples, len(stages)) values of the points (carriers[m], stages[m]) from their priors, one
+    draw per distinct prior."""
+    out = np.empty((samples, len(stages)))
+    groups: dict[int, tuple[object, list[int]]] = {}
+    for m, (c, s) in enumerate(zip(carriers, stages, strict=True)):
+        p = problem.priors[int(c)][int(s)]
+        groups.setdefault(id(p), (p, []))[1].append(m)
+    for prior, idx in groups.values():
+        out[:, idx] = prior.draw(rng, (samples, len(idx)))  # type: ignore[attr-defined]
+    return out
+
+
+@dataclass
+class DecentralizedPlanner:
+    """dec_rollout: per-carrier rollout over teammates' communicated intents (module docstring).
+
+    ``comms`` = the communication model (None: every message arrives at the next stage); its drop
+    sequence is drawn from ``seed``. ``samples`` = futures per carrier decision; ``horizon`` = stages
+    simulated after the current one (0 = all), the stage view's SSAP value standing for the rest.
+    """
+
+    samples: int = DEFAULT_SAMPLES
+    comms: Comms | None = None
+    horizon: int = DEFAULT_HORIZON
+    seed: int = 0
+    name: str = "dec_rollout"
+    last_info: dict = field(default_factory=dict, init=False)
+    rng: np.random.Generator = field(init=False, repr=False)
+    _problem: Problem | None = field(default=None, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.samples, bool) or int(self.samples) < 1:
+            raise PlanningError(f"iterations: must be >= 1 samples, got {self.samples}") from None
+        if isinstance(self.horizon, bool) or int(self.horizon) < 0:
+            raise PlanningError(f"horizon: must be an integer >= 0 stages, got {self.horizon!r}") from None
+        if self.comms is not None and not isinstance(self.comms, Comms):
+            raise PlanningError(f"comms: must be a communication model, got {self.comms!r}") from None
+        self.rng = np.random.default_rng((int(self.seed), 1))
+
+    # -- mission bookkeeping ---------------------------------------------------------------------------
+    def reset(self, problem: Problem) -> None:
+        """Start a mission: draw its message fates, forget every message."""
+        C, N = problem.n_carriers, problem.stages
+        comms = self.comms or Comms()
+        self._problem = problem
+        self._arrival = comms.arrivals(problem.carriers, N, int(self.seed))
+        self._adj = np.asarray(problem.conflicts.adjacency, dtype=bool)
+        self._prior = base_policy_marginals(problem, PRIOR_SAMPLES, int(self.seed))
+        self._pending: list[tuple[int, int, FleetMessage]] = []  # (arrival, receiver, message)
+        self._heard: list[dict[int, FleetMessage]] = [{} for _ in range(C)]
+        self._intent = [np.zeros(N) for _ in range(C)]
+        self._next_stage = 0
+
+    def messages(self, state: StageState) -> list[FleetMessage]:
+        """The messages the carriers send after stage ``state.stage - 1`` (their broadcast)."""
+        t = state.stage - 1
+        dep = np.asarray(state.deployed, dtype=bool)
+        return [
+            FleetMessage(
+                a,
+                t,
+                int(state.remaining[a]),
+                tuple(int(s) for s in np.flatnonzero(dep[a, : t + 1])),
+                self._intent[a],
+            )
+            for a in range(state.n_carriers)
+        ]
+
+    def receive(self, carrier: int, message: FleetMessage) -> None:
+        """Carrier ``carrier`` hears ``message``; an older one than what it holds is ignored."""
+        held = self._heard[carrier].get(message.carrier)
+        if held is None or held.stage < message.stage:
+            self._heard[carrier][message.carrier] = message
+
+    def _exchange(self, state: StageState) -> None:
+        j = state.stage
+        if j > 0:
+            for msg in self.messages(state):
+                for b in range(state.n_carriers):
+                    due = int(self._arrival[j - 1, msg.carrier, b])
+                    if b != msg.carrier and due != NEVER:
+                        self._pending.append((due, b, msg))
+        keep = []
+        for due, b, msg in self._pending:
+            if due <= j:
+                self.receive(b, msg)
+            else:
+                keep.append((due, b, msg))
+        self._pending = keep
+
+    # -- deciding --------------------------------------------------------------------------------------
+    def decide(self, problem: Problem, state: StageState) -> np.ndarray:
+        if self._problem is not problem or state.stage == 0 or state.stage != self._next_stage:
+            self.reset(problem)
+        self._exchange(state)
+        view = StageView.of(problem, state)
+        C = problem.n_carriers
+        action = np.zeros(C, dtype=bool)
+        for i in range(C):
+            action[i], self._intent[i] = self.decide_carrier(problem, view, state, i)
+        self._next_stage = state.stage + 1
+        self.last_info = {"threshold": view.threshold_now(), "heard": [len(h) for h in self._heard]}
+        return action
+
+    def decide_carrier(
+        self, problem: Problem, view: StageView, state: StageState, i: int
+    ) -> tuple[bool, np.ndarray]:
+        """Carrier i's own action at ``view.stage`` and its intent, from its own row and its inbox."""
+        j, N = view.stage, problem.stages
+        hi = N if not self.horizon else min(N, j + 1 + int(self.horizon))
+        past = np.flatnonzero(np.asarray(state.deployed[i, :j], dtype=bool))
+        win = _window(self._adj, N, i, past, j, hi)
+        if not view.allowed[i]:
+            choices = [False]
+        elif view.forced[i]:
+            choices = [True]
+        elif win.q_stage.size == 0 and win.own_adj is None:
+            choices = [bool(view.ssap_action(np.asarray(state.observed[:, j]))[i])]
+        else:
+            choices = [False, True]
+        S = int(self.samples)
+        rng = self.rng
+        M, P = win.own_stage.size, past.size
+        # own values: observed up to j, drawn after
+        x_own = np.zeros((S, M))
+        x_own[:, : P + 1] = np.nan_to_num(np.asarray(state.observed[i, win.own_stage[: P + 1]]), nan=0.0)
+        later = np.flatnonzero(view.valid[i, win.own_stage[P + 1 :]]) + P + 1
+        if later.size:
+            x_own[:, later] = draw_values(problem, rng, [i] * later.size, win.own_stage[later], S)
+        # teammates' conflicting points: values from the priors, deployments from what i heard
+        x_q = draw_values(problem, rng, win.q_carrier, win.q_stage, S)
+        d_q = np.zeros((S, win.q_stage.size), dtype=bool)
+        for k in np.unique(win.q_carrier):
+            cols = np.flatnonzero(win.q_carrier == k)
+            d_q[:, cols] = self._teammate(problem, i, int(k), S, hi)[:, win.q_stage[cols]]
+        k_q = d_q.astype(np.float32) @ win.before
+        xs = np.concatenate([x_own, x_q], axis=1)
+        means, own_rollouts = [], []
+        for a in choices:
+            dep = np.zeros((S, M), dtype=bool)
+            dep[:, :P] = True
+            dep[:, P] = a
+            tail = self._own_future(view, i, win, x_own, dep, k_q, int(view.passengers[i]) - int(a), hi)
+            both = np.concatenate([dep, d_q], axis=1)
+            k = both.astype(np.float32) @ win.adj
+            reward = np.where(both, xs / (1.0 + k), 0.0).sum(axis=1) + tail
+            means.append(float(reward.mean()))
+            own_rollouts.append(dep)
+        best = int(np.argmax(means))
+        intent = np.zeros(N)
+        intent[hi:] = self._prior[i, hi:]  # beyond the horizon: the base policy under the prior
+        intent[win.own_stage[P + 1 :]] = own_rollouts[best][:, P + 1 :].mean(axis=0)
+        return choices[best], intent
+
+    def _own_future(
+        self,
+        view: StageView,
+        i: int,
+        win: _Window,
+        x: np.ndarray,
+        dep: np.ndarray,
+        k_q: np.ndarray,
+        r0: int,
+        hi: int,
+    ) -> np.ndarray:
+        """Fill ``dep`` at the own stages after the current one with carrier i's conflict-adjusted SSAP
+        (in place); return (S,) the SSAP expected reward of the passengers left at stage ``hi``."""
+        S = x.shape[0]
+        P = int(np.count_nonzero(win.own_stage < view.stage))
+        r = np.full(S, r0, dtype=np.int64)
+        table = view.thresholds[i]
+        left = view.stages_left[i]
+        rmax = table.shape[1] - 1
+        for m in range(P + 1, win.own_stage.size):
+            s = int(win.own_stage[m])
+            if not view.valid[i, s]:
+                continue
+            if not r.any():
+                break
+            k = k_q[:, m]
+            if win.own_adj is not None:
+                k = k + dep[:, :m].astype(np.float32) @ win.own_adj[:m, m]
+            allowed, forced = deploy_masks(True, r, left[s])
+            act = ssap_deploy(x[:, m] / (1.0 + k), table[left[s], np.minimum(r, rmax)], allowed, forced)
+            dep[:, m] = act
+            r -= act
+        return view.values[i, left[hi], np.minimum(r, rmax)]
+
+    def _teammate(self, problem: Problem, i: int, k: int, S: int, hi: int) -> np.ndarray:
+        """(S, N) sampled deployments of teammate k at stages < ``hi`` as carrier i believes them."""
+        N = problem.stages
+        msg = self._heard[i].get(k)
+        out = np.zeros((S, N), dtype=bool)
+        if msg is None:
+            p, start, r = self._prior[k], 0, int(problem.passengers[k])
+        else:
+            out[:, list(msg.deployed)] = True
+            p, start, r = msg.intent, msg.stage + 1, msg.remaining
+        if r <= 0 or start >= hi:
+            return out
+        draw = self.rng.random((S, hi - start)) < p[None, start:hi]
+        draw &= np.cumsum(draw, axis=1) <= r
+        out[:, start:hi] = draw
+        return out
+
+
+register_planner("dec_rollout", DecentralizedPlanner, iterations="samples")
