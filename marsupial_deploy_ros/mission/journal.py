@@ -9,7 +9,10 @@ Format: JSON lines (UTF-8, one object per line, non-finite floats written as nul
   line per decided stage, holding every carrier's command for that stage (carrier_id, stage, deploy,
   value, threshold, expected_reward, algorithm) and what the planner observed; an optional
   ``"returned"`` (per carrier, earlier stages whose deployment did not happen: the carrier reported
-  more passengers aboard than the planner counted) is applied before the stage. A stage is one line,
+  more passengers aboard than the planner counted) is applied before the stage; an optional ``"ended"``
+  (per carrier) marks the carriers whose mission ended with that stage (DecisionPoint ``last``). The
+  observed values are all a learning planner's posterior depends on, so a restart resumes with the
+  same posterior. A stage is one line,
   written and fsync'd *before* its commands are published (write-ahead), so a stage is either
   wholly in the journal or was never published.
 * ``{"kind": "resume", "stage": j}`` marks a restart (informative).
@@ -43,6 +46,7 @@ class StageEntry:
     positions: tuple[tuple[float, float, float] | None, ...]
     # per carrier: earlier stages whose deployment did not happen (the carrier reported more aboard)
     returned: tuple[tuple[int, ...], ...] = ()
+    ended: tuple[bool, ...] = ()  # carriers whose mission ended with this stage (empty: none)
 
 
 def _clean(value: Any) -> Any:
@@ -161,6 +165,7 @@ class Journal:
                 None if p is None else (_float(p[0]), _float(p[1]), _float(p[2])) for p in record["positions"]
             )
             returned = tuple(tuple(int(k) for k in r) for r in record.get("returned", ()))
+            ended = tuple(bool(v) for v in record.get("ended", ()))
             for c in commands:
                 c["stage"] = int(c["stage"])
                 c["deploy"] = bool(c["deploy"])
@@ -178,7 +183,9 @@ class Journal:
             raise MissionError(f"{where}: 'returned' lists {len(returned)} carriers, not {carriers}")
         if any(k >= stage or k < 0 for r in returned for k in r):
             raise MissionError(f"{where}: 'returned' names a stage that is not an earlier one")
-        return StageEntry(stage, commands, valid, positions, returned)
+        if len(ended) not in (0, carriers):
+            raise MissionError(f"{where}: 'ended' lists {len(ended)} carriers, not {carriers}")
+        return StageEntry(stage, commands, valid, positions, returned, ended)
 
     def append_stage(
         self,
@@ -187,6 +194,7 @@ class Journal:
         valid: list[bool],
         positions: list[tuple[float, float, float] | None],
         returned: list[list[int]] | None = None,
+        ended: list[bool] | None = None,
     ) -> None:
         """Write one decided stage and fsync it (call before publishing its commands).
 
@@ -202,6 +210,8 @@ class Journal:
         }
         if returned and any(returned):
             record["returned"] = returned
+        if ended is not None and any(ended):
+            record["ended"] = ended
         self._append(record)
 
     def _append(self, record: dict[str, Any]) -> None:
