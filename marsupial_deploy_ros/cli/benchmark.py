@@ -57,6 +57,71 @@ def _optimality_args(parser: argparse.ArgumentParser) -> None:
     add_executor_arguments(parser)
 
 
+def _float_list(text: str) -> list[float]:
+    try:
+        return [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be comma-separated numbers, got {text!r}") from None
+
+
+def _comms_args(p: argparse.ArgumentParser) -> None:
+    """Options of `marsupial-deploy benchmark comms` (experiments.decentralized.Settings)."""
+    p.add_argument("--trials", type=pos_int, default=30, help="paired trials per instance (30)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of trials and planners (0)")
+    p.add_argument("--losses", type=_float_list, default=[0.0, 0.25, 0.5, 0.9, 1.0], help="message losses")
+    p.add_argument("--delays", type=_int_list, default=[0, 1, 2], help="message delays in stages (0,1,2)")
+    p.add_argument("--overlaps", type=_int_list, default=[5, 10, 20], help="Fig. 4.2 overlap counts")
+    p.add_argument("--samples", type=pos_int, default=256, help="dec_rollout futures per decision (256)")
+    p.add_argument("--rollout-samples", type=pos_int, default=256, help="rollout_ssap futures (256)")
+    p.add_argument("--subt-scenario", default=None, help="SubT team scenario (default: shipped)")
+    p.add_argument("--scale-carriers", type=pos_int, default=20, help="carriers of the timing part (20)")
+    p.add_argument("--scale-stages", type=pos_int, default=200, help="stages of the timing part (200)")
+    p.add_argument("--skip", default="", help="comma list of parts to skip: fig42,subt,scale")
+    p.add_argument("--workers", type=pos_int, default=1, help="processes for trials (1)")
+    p.add_argument("--json", metavar="OUT", help="write the measured figures as JSON ('-' = stdout)")
+    p.add_argument("--markdown", metavar="OUT", help="also write the Markdown table to OUT")
+    p.add_argument("--plot", metavar="PNG", help="also write the reward-vs-loss plot to PNG")
+    p.add_argument("--quiet", dest="progress", action="store_false", help="no progress lines on stderr")
+
+
+def run_comms(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from marsupial_deploy_ros.experiments import decentralized
+    from marsupial_deploy_ros.planning.errors import PlanningError
+
+    for opt in ("json", "markdown", "plot"):
+        out = getattr(args, opt)
+        if out and out != "-" and (Path(out).is_dir() or not Path(out).parent.is_dir()):
+            raise PlanningError(f"--{opt}: cannot write {out}") from None
+    settings = decentralized.Settings(
+        trials=args.trials,
+        seed=args.seed,
+        losses=tuple(args.losses),
+        delays=tuple(args.delays),
+        overlaps=tuple(args.overlaps),
+        samples=args.samples,
+        rollout_samples=args.rollout_samples,
+        subt_scenario=args.subt_scenario,
+        scale_carriers=args.scale_carriers,
+        scale_stages=args.scale_stages,
+        skip=tuple(s.strip() for s in args.skip.split(",") if s.strip()),
+        workers=args.workers,
+        progress=args.progress,
+    )
+    report = decentralized.run(settings)
+    table = decentralized.markdown(report)
+    if args.json != "-":
+        print(table)
+    if args.markdown:
+        Path(args.markdown).write_text(table + "\n")
+    if args.plot:
+        decentralized.plot(report, args.plot, settings.delays)
+    if args.json:
+        write_json(report, args.json)
+    return 0
+
+
 def optimality_settings(args: argparse.Namespace):
     """The parsed options as experiments.optimality.Settings."""
     from marsupial_deploy_ros.experiments.optimality import Settings
@@ -89,6 +154,9 @@ def register(subparsers: Any) -> None:
     lp.add_argument("--out", metavar="MD", help="also write the markdown tables to MD")
     lp.add_argument("--json", metavar="OUT", help="also write the measured figures as JSON ('-' = stdout)")
     lp.set_defaults(func=run_learning)
+    c = sub.add_parser("comms", help="decentralized dec_rollout vs central planners under message loss")
+    _comms_args(c)
+    c.set_defaults(func=run_comms)
     a = sub.add_parser("all", help="speed, then optimality (default options)")
     _speed_args(a)
     a.set_defaults(func=run_all)

@@ -11,7 +11,7 @@ teammate's deployment late (the message is delayed) or never (lost), and plans o
 
 Carrier i scores "deploy now" and "go on" by the mean team reward (conflicts x / (1 + k), as the
 evaluation counts them) over S sampled futures shared by both choices: its own later values drawn
-from its priors, its later decisions by the conflict-adjusted SSAP base policy, teammates' deployments
+from its priors, its later decisions by its SSAP thresholds (``future``), teammates' deployments
 drawn from their distributions. Only the points that matter to carrier i's choice are simulated:
 its own points and the teammates' points that conflict with them. Forced and impossible deployments
 follow the stage view; a carrier with no conflicting point follows plain SSAP. After deciding, the
@@ -20,6 +20,8 @@ carrier's intent is the deployment frequency of its own later stages in the roll
 
 from __future__ import annotations
 
+import enum
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -34,6 +36,15 @@ DEFAULT_SAMPLES = 256
 # Stages simulated after the current one (0 = to the end); the SSAP value of the passengers left
 # stands for the stages beyond.
 DEFAULT_HORIZON = 20
+
+
+class OwnFuture(enum.Enum):
+    """How a carrier's rollouts play its own later stages."""
+
+    SSAP = "ssap"  # its SSAP thresholds on the raw value (the final reward still counts conflicts)
+    THESIS = "thesis"  # x / (1 + k) against the threshold, k = conflicting deployments so far
+
+
 # Prior samples behind the base-policy deployment probabilities of a teammate not heard from.
 PRIOR_SAMPLES = 2048
 
@@ -126,12 +137,14 @@ class DecentralizedPlanner:
 
     ``comms`` = the communication model (None: every message arrives at the next stage); its drop
     sequence is drawn from ``seed``. ``samples`` = futures per carrier decision; ``horizon`` = stages
-    simulated after the current one (0 = all), the stage view's SSAP value standing for the rest.
+    simulated after the current one (0 = all), the stage view's SSAP value standing for the rest;
+    ``future`` = how the rollouts play the carrier's own later stages (OwnFuture).
     """
 
     samples: int = DEFAULT_SAMPLES
     comms: Comms | None = None
     horizon: int = DEFAULT_HORIZON
+    future: OwnFuture = OwnFuture.SSAP
     seed: int = 0
     name: str = "dec_rollout"
     last_info: dict = field(default_factory=dict, init=False)
@@ -206,10 +219,17 @@ class DecentralizedPlanner:
         view = StageView.of(problem, state)
         C = problem.n_carriers
         action = np.zeros(C, dtype=bool)
+        seconds = np.zeros(C)
         for i in range(C):
+            t0 = time.perf_counter()
             action[i], self._intent[i] = self.decide_carrier(problem, view, state, i)
+            seconds[i] = time.perf_counter() - t0
         self._next_stage = state.stage + 1
-        self.last_info = {"threshold": view.threshold_now(), "heard": [len(h) for h in self._heard]}
+        self.last_info = {
+            "threshold": view.threshold_now(),
+            "heard": [len(h) for h in self._heard],
+            "carrier_seconds": seconds,  # wall time of each carrier's own decision
+        }
         return action
 
     def decide_carrier(
@@ -243,7 +263,10 @@ class DecentralizedPlanner:
         for k in np.unique(win.q_carrier):
             cols = np.flatnonzero(win.q_carrier == k)
             d_q[:, cols] = self._teammate(problem, i, int(k), S, hi)[:, win.q_stage[cols]]
-        k_q = d_q.astype(np.float32) @ win.before
+        if self.future is OwnFuture.THESIS:
+            k_q = d_q.astype(np.float32) @ win.before
+        else:
+            k_q = np.zeros((S, win.own_stage.size), dtype=np.float32)
         xs = np.concatenate([x_own, x_q], axis=1)
         means, own_rollouts = [], []
         for a in choices:
@@ -273,7 +296,7 @@ class DecentralizedPlanner:
         r0: int,
         hi: int,
     ) -> np.ndarray:
-        """Fill ``dep`` at the own stages after the current one with carrier i's conflict-adjusted SSAP
+        """Fill ``dep`` at the own stages after the current one with carrier i's SSAP (OwnFuture)
         (in place); return (S,) the SSAP expected reward of the passengers left at stage ``hi``."""
         S = x.shape[0]
         P = int(np.count_nonzero(win.own_stage < view.stage))
@@ -288,7 +311,7 @@ class DecentralizedPlanner:
             if not r.any():
                 break
             k = k_q[:, m]
-            if win.own_adj is not None:
+            if win.own_adj is not None and self.future is OwnFuture.THESIS:
                 k = k + dep[:, :m].astype(np.float32) @ win.own_adj[:m, m]
             allowed, forced = deploy_masks(True, r, left[s])
             act = ssap_deploy(x[:, m] / (1.0 + k), table[left[s], np.minimum(r, rmax)], allowed, forced)
