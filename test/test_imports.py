@@ -14,6 +14,9 @@ PACKAGE = Path(__file__).resolve().parents[1] / "marsupial_deploy_ros"
 CORE = PACKAGE / "planning"
 # Third-party modules the core may import, and where.
 CORE_THIRD_PARTY = {"numpy": None, "scipy": None, "yaml": {"scenario.py"}}
+# The core reads scenario files through the one bounded reader, which itself imports no more than
+# the core may (test_the_bounded_reader_imports_what_the_core_may below).
+BOUNDED_READER = "marsupial_deploy_ros.io.files"
 # Never in the core, whatever the route (these are also not stdlib-allowed in the core).
 CORE_FORBIDDEN = ("argparse", "tqdm", "matplotlib", "rclpy", "rosbags", "mcap", "dask")
 
@@ -54,6 +57,8 @@ def test_core_imports_numpy_scipy_and_itself_only(path):
         if top == "marsupial_deploy_ros":
             if module.startswith("marsupial_deploy_ros.planning") or module == "marsupial_deploy_ros":
                 continue
+            if module.startswith(BOUNDED_READER) and path.name in ("scenario.py",):
+                continue  # the one bounded file reader (stdlib, numpy, PyYAML and planning.errors only)
             bad.append((line, module))
         elif top in CORE_FORBIDDEN or top.endswith("_msgs"):
             bad.append((line, module))
@@ -84,3 +89,14 @@ def test_nothing_below_the_lab_imports_it():
         if module.startswith(lab)
     ]
     assert not users, users
+
+
+def test_the_bounded_reader_imports_what_the_core_may():
+    path = PACKAGE / "io" / "files.py"
+    for module, line in imports(path):
+        top = module.split(".")[0]
+        if top == "marsupial_deploy_ros":
+            assert module.startswith("marsupial_deploy_ros.planning.errors"), (line, module)
+        else:
+            allowed = top in CORE_THIRD_PARTY or top in sys.stdlib_module_names or top == "__future__"
+            assert allowed, (line, module)

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 import yaml
 
 from marsupial_deploy_ros.io.errors import RecordingError, one_line
+from marsupial_deploy_ros.io.files import FileError, load_yaml
 from marsupial_deploy_ros.io.messages import topic_durability, typestore
 
 if TYPE_CHECKING:
@@ -113,7 +114,10 @@ def parse_qos(value: str | list | None, version: int) -> tuple[QosProfile, ...]:
     rosbag2 reads reliability, durability and liveliness as integers in bags of version <= 8 and
     as names from version 9 on (history either way); the other form is an error there, so here too.
     """
-    items = yaml.safe_load(value) if isinstance(value, str) else value
+    try:
+        items = load_yaml(value, "offered_qos_profiles") if isinstance(value, str) else value
+    except FileError as exc:
+        raise RecordingError(str(exc)) from None
     if not items:
         return ()
     if not isinstance(items, list) or not all(isinstance(item, dict) for item in items):
@@ -237,7 +241,7 @@ def read_recorded_metadata(file: str | Path) -> RecordedMetadata:
             for record in reader.iter_metadata():
                 if record.name != METADATA_RECORD:
                     continue
-                info = yaml.safe_load(record.metadata.get("serialized_metadata", "")) or {}
+                info = load_yaml(record.metadata.get("serialized_metadata", ""), "serialized_metadata") or {}
                 version = int(info.get("version", version))
                 distro = str(info.get("ros_distro", record.metadata.get("ROS_DISTRO", "")))
     except (OSError, ValueError, yaml.YAMLError) as exc:

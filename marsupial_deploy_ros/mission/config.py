@@ -35,9 +35,11 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from marsupial_deploy_ros.io.files import brief
 from marsupial_deploy_ros.io.share import Resource, resolve
 from marsupial_deploy_ros.mission.errors import MissionError
 from marsupial_deploy_ros.mission.parameters import Kind, ParameterSpec, fail, validate
+from marsupial_deploy_ros.planning.conflicts import MAX_RADIUS
 
 DEFAULT_ALGORITHM = "rollout_ssap"
 DEFAULT_PRIOR = "poisson:lam=4"
@@ -135,6 +137,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         Kind.DOUBLE,
         "points closer than this (m) overlap (0 = no position conflicts)",
         minimum=0.0,
+        maximum=MAX_RADIUS,
     ),
     ParameterSpec(
         "overlaps",
@@ -257,9 +260,11 @@ class PlannerConfig:
         """sha256 over everything that defines the mission and its decisions (journal identity)."""
         scenario_digest = ""
         if self.scenario_path:
+            from marsupial_deploy_ros.io.files import FileError, read_bytes
+
             try:
-                scenario_digest = hashlib.sha256(Path(self.scenario_path).read_bytes()).hexdigest()
-            except OSError:
+                scenario_digest = hashlib.sha256(read_bytes(self.scenario_path, "scenario file")).hexdigest()
+            except FileError:
                 scenario_digest = "unreadable"
         data = {
             "carrier_ids": list(self.carrier_ids),
@@ -337,7 +342,7 @@ def _parse_prior(name: str, text: str) -> Any:
     except PlanningError as exc:
         raise fail(name, str(exc)) from None
     except Exception as exc:  # a parser bug must still not become a traceback for the user
-        raise fail(name, f"cannot parse {text!r}: {exc}") from None
+        raise fail(name, f"cannot parse {brief(text)}: {exc}") from None
 
 
 def _fit_prior(family_text: str, path: str) -> Any:
@@ -351,7 +356,7 @@ def _fit_prior(family_text: str, path: str) -> Any:
 
     family = family_text.split(":", 1)[0].strip().lower() or "poisson"
     if family not in getattr(fitting, "FIT_FAMILIES", ("poisson", "cmp", "histogram")):
-        raise fail("prior", f"cannot fit family {family!r} to a recording (poisson, cmp or histogram)")
+        raise fail("prior", f"cannot fit family {brief(family)} to a recording (poisson, cmp or histogram)")
     if not Path(path).exists():
         raise fail("prior_recording", f"no such file: {path}")
     try:
@@ -366,13 +371,12 @@ def _fit_prior(family_text: str, path: str) -> Any:
 
 
 def _parse_overlaps(text: str) -> Any:
-    import yaml
+    from marsupial_deploy_ros.io.files import FileError, load_yaml
 
     try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        first = str(exc).splitlines()[0] if str(exc) else "invalid YAML"
-        raise fail("overlaps", f"not YAML/JSON: {first}") from None
+        data = load_yaml(text, "overlaps")
+    except FileError as exc:
+        raise fail("overlaps", f"not YAML/JSON: {exc}") from None
     if data is None:
         return None
     if not isinstance(data, list):
@@ -434,7 +438,7 @@ def config_from_parameters(params: Mapping[str, Any]) -> PlannerConfig:
             _check_carrier_id(c)
         if len(set(carriers)) != len(carriers):
             dupes = sorted({c for c in carriers if carriers.count(c) > 1})
-            raise fail("carrier_ids", f"duplicate carrier id {dupes[0]!r}")
+            raise fail("carrier_ids", f"duplicate carrier id {brief(dupes[0])}")
         stages = v["num_stages"]
         if stages < 1:
             raise fail("num_stages", f"required: an integer >= 1, got {stages}")
@@ -449,9 +453,9 @@ def config_from_parameters(params: Mapping[str, Any]) -> PlannerConfig:
             passengers = tuple(given)
         for c, p in zip(carriers, passengers, strict=True):
             if p < 0:
-                raise fail("passengers", f"must be >= 0, got {p} for carrier {c!r}")
+                raise fail("passengers", f"must be >= 0, got {p} for carrier {brief(c)}")
             if p > stages:
-                raise fail("passengers", f"{p} passengers but only {stages} stages for carrier {c!r}")
+                raise fail("passengers", f"{p} passengers but only {stages} stages for carrier {brief(c)}")
         if v["prior_recording"]:
             prior = _fit_prior(v["prior"], v["prior_recording"])
             prior_text = _prior_spec_text(prior, v["prior"])
@@ -524,7 +528,8 @@ def _check_carrier_id(carrier: str, name: str = "carrier_ids") -> None:
         raise fail(name, "empty carrier id")
     if not _CARRIER_ID.match(carrier):
         raise fail(
-            name, f"carrier id {carrier!r} is not a ROS name token (letters, digits, _; no leading digit)"
+            name,
+            f"carrier id {brief(carrier)} is not a ROS name token (letters, digits, _; no leading digit)",
         )
 
 
@@ -532,8 +537,6 @@ def _load_scenario(path: str) -> Any:
     from marsupial_deploy_ros.errors import USER_ERRORS
     from marsupial_deploy_ros.planning.scenario import load_scenario
 
-    if not Path(path).is_file():
-        raise fail("scenario", f"no such file: {path}")
     try:
         return load_scenario(path)
     except USER_ERRORS as exc:
@@ -572,6 +575,8 @@ def _check_algorithm(config: PlannerConfig) -> None:
         name = "exploration" if "exploration" in str(exc) else "algorithm"
         raise fail(name, str(exc)) from None
     except TypeError as exc:
-        raise fail("algorithm", f"{config.algorithm!r} rejects the options: {exc}") from None
+        raise fail("algorithm", f"{brief(config.algorithm)} rejects the options: {exc}") from None
     if not callable(getattr(planner, "decide", None)):
-        raise fail("algorithm", f"{config.algorithm!r} is an offline (hindsight) planner; use an online one")
+        raise fail(
+            "algorithm", f"{brief(config.algorithm)} is an offline (hindsight) planner; use an online one"
+        )

@@ -24,7 +24,6 @@ one-line PlanningError naming the field.
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -33,9 +32,10 @@ from typing import Any
 
 import numpy as np
 
+from marsupial_deploy_ros.io.files import read_structured as _read_structured
 from marsupial_deploy_ros.planning.comms import Comms, comms_from_dict, comms_to_dict
-from marsupial_deploy_ros.planning.conflicts import MAX_POINTS, Conflicts
-from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.conflicts import MAX_POINTS, Conflicts, check_coordinate, check_radius
+from marsupial_deploy_ros.planning.errors import PlanningError, brief
 from marsupial_deploy_ros.planning.horizon import Horizon, horizon_from_spec
 from marsupial_deploy_ros.planning.learning import check_learning
 from marsupial_deploy_ros.planning.priors import Prior, prior_from_spec
@@ -78,39 +78,18 @@ def load_scenario(path: str | Path) -> Scenario:
 
 
 def read_structured(p: Path, what: str = "file") -> Any:
-    """Parsed content of a YAML or JSON file (JSON by the .json suffix); one-line PlanningError naming it."""
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise PlanningError(f"{p}: no such {what}") from None
-    except OSError as exc:
-        raise PlanningError(f"{p}: cannot read ({exc.strerror})") from None
-    except UnicodeDecodeError:
-        raise PlanningError(f"{p}: not a UTF-8 text file") from None
-    if p.suffix.lower() == ".json":
-        try:
-            return json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise PlanningError(f"{p}: invalid JSON at line {exc.lineno}: {exc.msg}") from None
-    import yaml
-
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark is not None else ""
-        problem = getattr(exc, "problem", None) or "parse error"
-        raise PlanningError(f"{p}: invalid YAML{where}: {problem}") from None
+    """Parsed content of a YAML or JSON file through the bounded reader (io.files.read_structured)."""
+    return _read_structured(p, what)
 
 
 def parse_yaml_text(text: str, field: str) -> Any:
     """Parsed inline YAML/JSON text (e.g. a prior given as a mapping); one-line PlanningError naming field."""
-    import yaml
+    from marsupial_deploy_ros.io.files import FileError, load_yaml
 
     try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise PlanningError(f"{field}: not a valid YAML/JSON mapping ({str(exc).splitlines()[0]})") from None
+        return load_yaml(text, field)
+    except FileError as exc:
+        raise PlanningError(f"{field}: not a valid YAML/JSON mapping ({exc})") from None
 
 
 def _int(value: Any, field: str, minimum: int) -> int:
@@ -118,7 +97,7 @@ def _int(value: Any, field: str, minimum: int) -> int:
         if isinstance(value, float) and value.is_integer():
             value = int(value)
         else:
-            raise PlanningError(f"{field}: must be an integer, got {value!r}") from None
+            raise PlanningError(f"{field}: must be an integer, got {brief(value)}") from None
     if value < minimum:
         raise PlanningError(f"{field}: must be >= {minimum}, got {value}") from None
     return int(value)
@@ -158,7 +137,7 @@ def _observation_row(row: Any, field: str, stages: int) -> np.ndarray:
         if v is None:
             continue
         if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating):
-            raise PlanningError(f"{field}[{j}]: must be a number or null, got {v!r}") from None
+            raise PlanningError(f"{field}[{j}]: must be a number or null, got {brief(v)}") from None
         x = float(v)
         if math.isnan(x):
             raise PlanningError(f"{field}[{j}]: NaN observation (use null for an invalid stage)") from None
@@ -208,18 +187,20 @@ def scenario_from_dict(data: Any, source: str = "scenario") -> Scenario:
             raise PlanningError(f"{key}: missing") from None
     name = data.get("name")
     if name is not None and not isinstance(name, str):
-        raise PlanningError(f"name: must be a string, got {name!r}") from None
+        raise PlanningError(f"name: must be a string, got {brief(name)}") from None
 
     carriers = data["carriers"]
     if isinstance(carriers, str | bytes | Mapping) or not isinstance(carriers, Sequence) or not carriers:
-        raise PlanningError(f"carriers: must be a non-empty list of carrier ids, got {carriers!r}") from None
+        raise PlanningError(
+            f"carriers: must be a non-empty list of carrier ids, got {brief(carriers)}"
+        ) from None
     for i, c in enumerate(carriers):
         if isinstance(c, bool) or not isinstance(c, str | int) or str(c) == "":
-            raise PlanningError(f"carriers[{i}]: must be a non-empty string id, got {c!r}") from None
+            raise PlanningError(f"carriers[{i}]: must be a non-empty string id, got {brief(c)}") from None
     ids = tuple(str(c) for c in carriers)
     if len(set(ids)) != len(ids):
         dup = next(c for c in ids if ids.count(c) > 1)
-        raise PlanningError(f"carriers: duplicate carrier id {dup!r}") from None
+        raise PlanningError(f"carriers: duplicate carrier id {brief(dup)}") from None
     n_c = len(ids)
     stages = _int(data["stages"], "stages", 1)
     if n_c * stages > MAX_POINTS:
@@ -237,7 +218,7 @@ def scenario_from_dict(data: Any, source: str = "scenario") -> Scenario:
         for c, cid in enumerate(ids):
             for j, v in enumerate(_list(per[cid], f"valid.{cid}", stages)):
                 if not isinstance(v, bool):
-                    raise PlanningError(f"valid.{cid}[{j}]: must be true or false, got {v!r}") from None
+                    raise PlanningError(f"valid.{cid}[{j}]: must be true or false, got {brief(v)}") from None
                 valid[c, j] = v
 
     trials: list[np.ndarray] | None = None
@@ -282,12 +263,10 @@ def scenario_from_dict(data: Any, source: str = "scenario") -> Scenario:
                     or len(pt) not in (2, 3)
                 ):
                     raise PlanningError(
-                        f"{where}: must be [x, y, z] (or [x, y]) or null, got {pt!r}"
+                        f"{where}: must be [x, y, z] (or [x, y]) or null, got {brief(pt)}"
                     ) from None
-                for k, v in enumerate(pt):
-                    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(float(v)):
-                        raise PlanningError(f"{where}[{k}]: must be a finite number, got {v!r}") from None
-                positions[c, j, : len(pt)] = [float(v) for v in pt]
+                xyz = [check_coordinate(v, f"{where}[{k}]") for k, v in enumerate(pt)]
+                positions[c, j, : len(pt)] = xyz
                 if len(pt) == 2:
                     positions[c, j, 2] = 0.0
 
@@ -295,18 +274,10 @@ def scenario_from_dict(data: Any, source: str = "scenario") -> Scenario:
     if radius is not None and data.get("overlaps") is not None:
         raise PlanningError("conflict_radius: give either overlaps or conflict_radius, not both") from None
     if radius is not None:
-        if (
-            isinstance(radius, bool)
-            or not isinstance(radius, int | float)
-            or not math.isfinite(float(radius))
-        ):
-            raise PlanningError(f"conflict_radius: must be a finite number, got {radius!r}") from None
-        if radius < 0:
-            raise PlanningError(f"conflict_radius: must be >= 0, got {radius}") from None
+        radius = check_radius(radius)
         if positions is None:
             raise PlanningError("conflict_radius: needs positions (carrier -> [[x, y, z], ...])") from None
-        conflicts = Conflicts.from_positions(positions, float(radius), valid)
-        radius = float(radius)
+        conflicts = Conflicts.from_positions(positions, radius, valid)
     elif data.get("overlaps") is not None:
         conflicts = Conflicts.from_overlaps(data["overlaps"], ids, stages, ids_only=True)
     else:

@@ -1,4 +1,4 @@
-"""`marsupial-deploy benchmark comms`: a tiny run writes the table, the JSON and the plot; bad options exit 2."""
+"""`marsupial-deploy benchmark comms`: a tiny run writes the table, JSON and plot; bad options exit 2."""
 
 from __future__ import annotations
 
