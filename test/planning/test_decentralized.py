@@ -91,7 +91,7 @@ def test_messages_arrive_late_or_never():
         dep = np.zeros((4, 10), dtype=bool)
         for j in range(stage + 1):
             dep[:, j] = planner.decide(problem, stage_state(problem, obs, dep, j))
-        return planner._heard, dep
+        return [planner.heard(i) for i in range(4)], dep
 
     box, dep = heard("loss=0", 5)
     for i in range(4):
@@ -127,3 +127,18 @@ def test_option_errors():
         make_planner("dec_rollout", horizon=-1)
     with pytest.raises(PlanningError, match="comms"):
         make_planner("dec_rollout", comms="loss=0.5")
+
+
+def test_a_silent_pair_never_hears_each_other():
+    from marsupial_deploy_ros.planning.comms import comms_from_dict
+
+    problem = fig42_problem(10, seed=0)
+    obs = sample_trials(problem, 1, 0)[0]
+    comms = comms_from_dict({"links": [{"between": ["r1", "r2"], "loss": 1.0}]})
+    planner = make_planner("dec_rollout", seed=0, iterations=16, comms=comms)
+    dep = np.zeros((4, 10), dtype=bool)
+    for j in range(6):
+        dep[:, j] = planner.decide(problem, stage_state(problem, obs, dep, j))
+    box = [planner.heard(i) for i in range(4)]
+    assert sorted(box[0]) == [2, 3] and sorted(box[1]) == [2, 3]
+    assert sorted(box[2]) == [0, 1, 3] and all(m.stage == 4 for m in box[2].values())

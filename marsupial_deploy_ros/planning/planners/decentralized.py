@@ -189,6 +189,10 @@ class DecentralizedPlanner:
             for a in range(state.n_carriers)
         ]
 
+    def heard(self, carrier: int) -> dict[int, FleetMessage]:
+        """The last message carrier ``carrier`` holds from each teammate it has heard from."""
+        return dict(self._heard[carrier])
+
     def receive(self, carrier: int, message: FleetMessage) -> None:
         """Carrier ``carrier`` hears ``message``; an older one than what it holds is ignored."""
         held = self._heard[carrier].get(message.carrier)
