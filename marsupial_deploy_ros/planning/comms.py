@@ -195,7 +195,9 @@ def comms_from_dict(data: Any, where: str = "comms") -> Comms:
             raise PlanningError(f"{at}.between: must be two carrier ids, got {brief(pair)}") from None
         a, b = (str(v) for v in pair)
         if a == b:
-            raise PlanningError(f"{at}.between: must name two different carriers, got {brief(a)} twice") from None
+            raise PlanningError(
+                f"{at}.between: must name two different carriers, got {brief(a)} twice"
+            ) from None
         rest = {k: v for k, v in item.items() if k != "between"}
         links.append(LinkOverride((a, b), _link(rest, at)))
     return Comms(default, tuple(links))

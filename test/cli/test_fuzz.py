@@ -57,8 +57,16 @@ def _time_limit(seconds: float):
         if not active:
             return
         f = frame
-        while f is not None:  # never cut an import half-way (it would poison sys.modules): retry soon
-            if "importlib._bootstrap" in f.f_code.co_filename:
+        while f is not None:
+            # Never cut an import half-way (it would poison sys.modules), a finaliser (the stop would
+            # be swallowed as "Exception ignored") or pytest's unraisable-exception hook: retry soon.
+            code = f.f_code
+            if (
+                "importlib._bootstrap" in code.co_filename
+                or "unraisableexception" in code.co_filename
+                or "weakref" in code.co_filename
+                or code.co_name in ("__del__", "_unraisablehook")
+            ):
                 return  # the interval timer fires again in 0.05 s
             f = f.f_back
         raise _Stop
