@@ -14,6 +14,7 @@ and optionally its observed values, turned into a Problem plus trials.
                                   # carrier {r1: 0.05, r2: 0.1}
     learning: carrier             # optional, with an uncertain prior: carrier (default) | team | off
     name: demo                                                      # optional
+    comms: {loss: 0.25, delay: 1}                                   # optional (planning.comms)
 
 ``null`` in observations marks an invalid stage (carrier not started, stalled, finished). The validity
 schedule is part of the Problem (planners know it in advance), so every trial must have its nulls at
@@ -32,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from marsupial_deploy_ros.io.files import read_structured as _read_structured
+from marsupial_deploy_ros.planning.comms import Comms, comms_from_dict, comms_to_dict
 from marsupial_deploy_ros.planning.conflicts import MAX_POINTS, Conflicts, check_coordinate, check_radius
 from marsupial_deploy_ros.planning.errors import PlanningError, brief
 from marsupial_deploy_ros.planning.horizon import Horizon, horizon_from_spec
@@ -52,6 +54,7 @@ FIELDS = (
     "valid",
     "hazard",
     "learning",
+    "comms",
 )
 
 
@@ -65,6 +68,7 @@ class Scenario:
     source: str = "scenario"
     name: str | None = None
     conflict_radius: float | None = None
+    comms: Comms | None = None  # the communication model decentralized planners are evaluated with
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -282,7 +286,11 @@ def scenario_from_dict(data: Any, source: str = "scenario") -> Scenario:
     horizons = _horizons(data.get("hazard"), ids)
     learning = check_learning(data.get("learning", "carrier"))
     problem = Problem(ids, passengers, stages, priors, conflicts, valid, horizons, learning)
-    return Scenario(problem, trials, positions, source, name, radius)
+    comms = None
+    if data.get("comms") is not None:
+        comms = comms_from_dict(data["comms"])
+        comms.arrivals(ids, 1, 0)  # checks the carrier ids of its links
+    return Scenario(problem, trials, positions, source, name, radius, comms)
 
 
 def _number(x: float) -> int | float:
@@ -337,4 +345,6 @@ def scenario_to_dict(scenario: Scenario) -> dict:
         )
     if prob.learning != "carrier":
         out["learning"] = prob.learning
+    if scenario.comms is not None:
+        out["comms"] = comms_to_dict(scenario.comms)
     return out
