@@ -431,3 +431,22 @@ def test_a_position_of_two_numbers_is_refused() -> None:
     coord.on_point(point("c0", 0, 5.0, position=(1.0, 2.0)), 0.0)
     (rep,) = [r for r in coord.drain_reports() if r.field == "position"]
     assert rep.carrier_id == "c0" and "not three finite numbers" in rep.message
+
+
+def test_a_point_valid_where_the_scenario_schedule_is_not_counts_invalid(tmp_path) -> None:
+    """The scenario schedule wins: a carrier claiming a valid point at a stage its schedule marks invalid
+    is rejected (field "valid") and its high value is never deployed on."""
+    from mission_helpers import config_from_parameters
+
+    path = tmp_path / "schedule.yaml"
+    path.write_text(
+        "carriers: [a, b]\npassengers: 1\nstages: 3\nprior: {family: poisson, lam: 4}\n"
+        "valid: {a: [true, false, true], b: [true, true, true]}\n"
+    )
+    params = {"scenario": str(path), "algorithm": "ssap", "stage_timeout": 1.0}
+    coord = Coordinator(config_from_parameters(params))
+    assert len(coord.on_point(point("a", 0, 1.0), 0.0) + coord.on_point(point("b", 0, 1.0), 0.0)) == 2
+    out = coord.on_point(point("a", 1, 50.0), 0.1) + coord.on_point(point("b", 1, 1.0), 0.1)
+    a = next(c for c in out if c.carrier_id == "a")
+    assert not a.deploy and math.isnan(a.value)
+    assert coord.rejected == {"valid": 1} and coord.remaining.tolist() == [1, 1]
