@@ -18,7 +18,7 @@ from marsupial_deploy_ros.planning.priors import Pmf, Poisson
 from marsupial_deploy_ros.planning.problem import Problem
 from marsupial_deploy_ros.planning.stage_view import StageView
 
-PLANNERS = ["rollout_ssap", "lookahead_ssap", "ssap_conflict", "exact"]
+PLANNERS = ["rollout_ssap", "lookahead_ssap", "rollout_fleet", "ssap_conflict", "exact"]
 PRIOR = Pmf([0, 1, 2, 3, 5, 8], [0.1, 0.2, 0.3, 0.2, 0.15, 0.05])
 
 

@@ -19,6 +19,14 @@ worse in expectation than its base policy (policy improvement), up to sampling n
 after the first action, the stage j + 1 decision is itself taken by a rollout over the base policy
 (the best next action per sampled next observation, with shared futures). See ``LookaheadPlanner``.
 
+``rollout_fleet``: rollout_ssap for dense conflicts and large fleets (``FleetRolloutPlanner``). Each
+candidate is scored by the better of two base policies on the same futures (a parallel rollout): the
+thesis's, and ``BasePolicy.DISCOUNTED``, whose thresholds shrink by the conflicts a carrier's later
+points can expect (so "wait" is valued with a future that deploys more readily where conflicts thin
+the later values). Rollouts stop ``horizon`` stages ahead and value every carrier from there by its
+SSAP closed form; with many free carriers, coordinate rounds apply the improving flips of carriers
+that do not conflict with each other at once; ``time_budget`` sizes the samples from a timed probe.
+
 Action search: carriers that cannot deploy (invalid stage, no passenger) or must deploy (r >= n)
 are fixed; carriers whose current and future points have no conflicts follow plain SSAP (exactly
 optimal for them: nothing couples them to the others). The remaining "free" carriers are
@@ -49,6 +57,7 @@ class BasePolicy(enum.Enum):
 
     THESIS = "thesis"  # x / (1 + k), k = conflicting deployments made so far (thesis Sec. 4.2.3)
     MARGINAL = "marginal"  # that, minus what the deployment takes from the conflicting ones
+    DISCOUNTED = "discounted"  # THESIS against thresholds scaled by the later points' mean 1 / (1 + e)
 
 
 DEFAULT_SAMPLES = 256
@@ -72,6 +81,7 @@ class _Static:
     adj_c: np.ndarray  # (|conflicted|, |conflicted|) float32
     stage_q: list  # per stage s: (neighbour point indices q, (|q|, C) float32 counts matrix)
     stage_q2: list  # per stage s: (neighbours q2 of the q's, (|q2|, |q|) float32) for their k
+    discount: np.ndarray | None = None  # (C, N + 1) mean 1 / (1 + e) of the valid points after s
     adj_sparse: sp.csr_matrix | None = None  # CSR of adj_c when there are many conflicted points
 
 
@@ -89,7 +99,17 @@ def _static(problem: Problem) -> _Static:
         q2 = np.flatnonzero(adj[q].any(axis=0)) if q.size else q
         stage_q2.append((q2, adj[np.ix_(q2, q)].astype(np.float32)))
     adj_sparse = sp.csr_matrix(adj_c) if conflicted.size > 128 else None
-    return _Static(problem, C, N, adj, conflicted, adj_c, stage_q, stage_q2, adj_sparse)
+    valid = np.asarray(problem.valid, dtype=bool)
+    # conflict discount: e = the expected conflicting deployments at a point, each neighbour deployed at
+    # its carrier's mean rate (passengers / valid stages); a point's value is worth about 1 / (1 + e)
+    rate = np.asarray(problem.passengers, dtype=float) / np.maximum(valid.sum(axis=1), 1)
+    e = adj.astype(np.float32) @ np.repeat(rate, N).astype(np.float32)
+    f = np.where(valid, 1.0 / (1.0 + e.reshape(C, N)), 0.0)
+    tail = np.cumsum(f[:, ::-1], axis=1)[:, ::-1]  # sum over t >= s
+    count = np.cumsum(valid[:, ::-1], axis=1)[:, ::-1]
+    discount = np.ones((C, N + 1))
+    discount[:, : N - 1] = np.where(count[:, 1:] > 0, tail[:, 1:] / np.maximum(count[:, 1:], 1), 1.0)
+    return _Static(problem, C, N, adj, conflicted, adj_c, stage_q, stage_q2, discount, adj_sparse)
 
 
 @dataclass
@@ -106,6 +126,7 @@ class _Context:
     deployed: np.ndarray  # (C, N) bool, stages < stage
     remaining: np.ndarray  # (C,)
     base: BasePolicy = BasePolicy.THESIS
+    windows: dict = field(default_factory=dict)  # stop -> (point indices, adjacency), see _window
 
     @property
     def C(self) -> int:
@@ -146,19 +167,21 @@ class _Contexts:
 
 
 def sample_futures(
-    ctx: _Context, rng: np.random.Generator, samples: int, start: int | None = None
+    ctx: _Context, rng: np.random.Generator, samples: int, start: int | None = None, stop: int | None = None
 ) -> np.ndarray:
     """(S, C*N) values: observed at stages < ``start`` (default stage + 1), sampled from the priors after
     (a learning planner's posterior predictives, ``view.priors``). With a random horizon each sample
-    also draws where each carrier's mission ends; the stages after it hold 0 (nothing more is gained)."""
+    also draws where each carrier's mission ends; the stages after it hold 0 (nothing more is gained).
+    ``stop``: sample the stages before it only (the later ones hold 0; a rollout stopping there)."""
     st = ctx.st
     start = ctx.stage + 1 if start is None else start
+    stop = st.N if stop is None else min(int(stop), st.N)
     x = np.empty((samples, st.C * st.N))
     x[:] = ctx.observed.reshape(1, -1)
     override = ctx.view.priors or (None,) * st.C
     groups: dict[int, tuple[Prior, list[int]]] = {}
     for c in range(st.C):
-        for s in range(start, st.N):
+        for s in range(start, stop):
             if ctx.valid[c, s]:
                 p = override[c] if override[c] is not None else st.problem.priors[c][s]
                 groups.setdefault(id(p), (p, []))[1].append(c * st.N + s)
@@ -180,6 +203,8 @@ def base_policy_step(ctx: _Context, s: int, x: np.ndarray, dep: np.ndarray, r: n
     THESIS: deploy iff r >= n or x / (1 + k) > a_{n-r,n} (k = conflicting deployments so far).
     MARGINAL: the value tested is the deployment's marginal gain, x / (1 + k) minus what it takes
     from each conflicting deployment q already made, x_q / (1 + k_q) - x_q / (2 + k_q).
+    DISCOUNTED: THESIS with the threshold scaled by the carrier's conflict discount (``_Static``): the
+    value of waiting shrinks by the mean 1 / (1 + e) of its later points.
     """
     n_s = ctx.nrem[:, s]
     allowed, forced = deploy_masks(ctx.valid[:, s], r, n_s)
@@ -187,6 +212,8 @@ def base_policy_step(ctx: _Context, s: int, x: np.ndarray, dep: np.ndarray, r: n
     x_s = x[..., cidx * ctx.N + s]
     th = ctx.table[cidx, n_s, np.minimum(r, ctx.table.shape[2] - 1)]
     q, m = ctx.st.stage_q[s]
+    if ctx.base is BasePolicy.DISCOUNTED:
+        th = th * ctx.st.discount[:, s]
     if q.size == 0:
         return ssap_deploy(x_s, th, allowed, forced)
     dq = dep[..., q]
@@ -218,13 +245,21 @@ def final_reward(st: _Static, x: np.ndarray, dep: np.ndarray) -> np.ndarray:
 
 
 def simulate(
-    ctx: _Context, actions: np.ndarray, x: np.ndarray, start: int | None = None, dep0=None, r0=None
+    ctx: _Context,
+    actions: np.ndarray,
+    x: np.ndarray,
+    start: int | None = None,
+    dep0=None,
+    r0=None,
+    end: int | None = None,
 ) -> np.ndarray:
     """Final rewards (A, S): apply ``actions`` (A, C) at stage ``start - 1`` then the base policy.
 
     x (S, P) values (observed up to ``start - 1``, sampled after); dep0 (P,) or (A, S, P) and
     r0 (C,) or (A, S, C) override the history (default: the context's, then the action applied at
-    ctx.stage). Memory is bounded by splitting the samples into chunks.
+    ctx.stage). ``end`` < N stops the base policy before stage ``end``: the reward is then that of the
+    deployments made so far plus each carrier's SSAP value from ``end`` on with the passengers it has
+    left (``horizon_reward``). Memory is bounded by splitting the samples into chunks.
     """
     A = actions.shape[0]
     S, P = x.shape
@@ -233,7 +268,7 @@ def simulate(
     chunk = max(1, BATCH_CELLS // max(1, A * P))
     if S > chunk and dep0 is None:
         return np.concatenate(
-            [simulate(ctx, actions, x[i : i + chunk], start) for i in range(0, S, chunk)], axis=1
+            [simulate(ctx, actions, x[i : i + chunk], start, end=end) for i in range(0, S, chunk)], axis=1
         )
     rows = np.arange(C) * N + j
     if dep0 is None:
@@ -247,14 +282,48 @@ def simulate(
         r = np.array(np.broadcast_to(r0, (A, S, C))) - (
             actions[:, None, :] if actions.ndim == 2 else actions
         ).astype(np.int64)
-    for s in range(j + 1, N):
+    stop = N if end is None else max(j + 1, min(int(end), N))
+    for s in range(j + 1, stop):
         if not ctx.valid[:, s].any():
             continue
         rows_s = np.arange(C) * N + s
         act = base_policy_step(ctx, s, x[None], dep, r)
         dep[:, :, rows_s] = act
         r -= act
-    return final_reward(ctx.st, x[None], dep)
+    if stop >= N:
+        return final_reward(ctx.st, x[None], dep)
+    return horizon_reward(ctx, x[None], dep, r, stop)
+
+
+def horizon_reward(ctx: _Context, x: np.ndarray, dep: np.ndarray, r: np.ndarray, stop: int) -> np.ndarray:
+    """Reward (...) of deployments ``dep`` (..., P) made before stage ``stop``, plus each carrier's SSAP
+    value over its valid stages >= ``stop`` with ``r`` (..., C) passengers left (conflicts after
+    ``stop`` ignored). Only the points deployed in the past or at stages ``ctx.stage`` .. ``stop - 1``
+    can be deployed, so the conflict penalty is taken over those (``_window``)."""
+    idx, adj = _window(ctx, stop)
+    d = dep[..., idx]
+    xw = np.broadcast_to(x, dep.shape)[..., idx]
+    gain = np.where(d, xw, 0.0)
+    flat = d.reshape(-1, idx.size).astype(np.float32)
+    k = np.asarray(adj @ flat.T).T.reshape(d.shape)
+    reward = (gain / (1.0 + k)).sum(axis=-1)
+    cidx = np.arange(ctx.C)
+    rest = ctx.view.values[cidx, ctx.nrem[cidx, stop], np.minimum(r, ctx.view.values.shape[2] - 1)]
+    return reward + rest.sum(axis=-1)
+
+
+def _window(ctx: _Context, stop: int) -> tuple[np.ndarray, sp.csr_matrix]:
+    """(point indices, their CSR adjacency): the past deployments and every point of stages
+    ``ctx.stage`` .. ``stop - 1`` (cached on the context)."""
+    hit = ctx.windows.get(stop)
+    if hit is None:
+        C, N, j = ctx.C, ctx.N, ctx.stage
+        grid = np.zeros((C, N), dtype=bool)
+        grid[:, j:stop] = True
+        idx = np.flatnonzero(grid.reshape(-1) | ctx.deployed.reshape(-1))
+        hit = (idx, sp.csr_matrix(ctx.st.adj[np.ix_(idx, idx)].astype(np.float32)))
+        ctx.windows[stop] = hit
+    return hit
 
 
 # --------------------------------------------------------------------------------------------------
@@ -533,6 +602,154 @@ class LookaheadPlanner(RolloutPlanner):
         return ev.mean(axis=1)
 
 
+class Futures(enum.Enum):
+    """The base policies that score a candidate: its score is the best of their mean final rewards."""
+
+    THESIS = "thesis"  # BasePolicy.THESIS only (rollout_ssap's)
+    DISCOUNTED = "discounted"  # BasePolicy.DISCOUNTED only
+    BEST = "best"  # the better of THESIS and DISCOUNTED per candidate (a parallel rollout)
+
+    @property
+    def bases(self) -> tuple[BasePolicy, ...]:
+        if self is Futures.BEST:
+            return (BasePolicy.THESIS, BasePolicy.DISCOUNTED)
+        return (BasePolicy(self.value),)
+
+
+@dataclass
+class FleetRolloutPlanner:
+    """rollout_fleet: one-step rollout sized for fleets (module docstring; docs/planners.md).
+
+    - Candidates are scored by the best of several base policies on the same futures (``futures``;
+      a parallel rollout is at least as good as each of its base policies, up to sampling noise).
+    - Each rollout runs ``horizon`` stages ahead (0: to the end); after them every carrier is valued
+      by its SSAP closed form with the passengers it has left (``simulate(end=...)``).
+    - More than ``max_actions`` candidates: coordinate rounds from the base action, each scoring every
+      single-carrier flip and applying at once the improving flips of carriers that do not conflict
+      with each other inside the horizon (sparse conflicts: 20 carriers need a few rounds, not 20);
+      at most ``rounds`` rounds.
+    - ``time_budget``: the samples are sized from a timed probe so that the decision fits the budget
+      (at least ``min_samples``, at most ``samples``).
+    """
+
+    samples: int = 512
+    time_budget: float | None = None
+    seed: int = 0
+    max_actions: int = DEFAULT_MAX_ACTIONS
+    futures: Futures = Futures.BEST
+    horizon: int = 32
+    rounds: int = 4
+    min_samples: int = 16
+    name: str = "rollout_fleet"
+    last_info: dict = field(default_factory=dict, init=False)
+    rng: np.random.Generator = field(init=False, repr=False)
+    _contexts: dict = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        checks = (
+            ("iterations", self.samples, 1, "samples"),
+            ("max_actions", self.max_actions, 2, ""),
+            ("horizon", self.horizon, 0, "stages (0 = to the end)"),
+            ("rounds", self.rounds, 1, ""),
+            ("min_samples", self.min_samples, 1, ""),
+        )
+        for key, value, low, unit in checks:
+            if int(value) < low:
+                what = f"{low} {unit}".strip()
+                raise PlanningError(f"{key}: must be >= {what}, got {value}") from None
+        self.rng = np.random.default_rng(self.seed)
+        self._contexts = {b: _Contexts(b) for b in self.futures.bases}
+
+    def _end(self, ctx: _Context) -> int | None:
+        return None if self.horizon == 0 else ctx.stage + 1 + int(self.horizon)
+
+    def _score(self, ctxs: list[_Context], acts: np.ndarray, x: np.ndarray, end: int | None) -> np.ndarray:
+        """(A,) the best over the base policies of the mean final reward (common futures ``x``)."""
+        return np.max([simulate(c, acts, x, end=end).mean(axis=1) for c in ctxs], axis=0)
+
+    def _sized(self, ctxs, acts, end, deadline, passes: int) -> np.ndarray:
+        """Futures for the decision: ``samples`` of them, or as many as ``passes`` scorings of about
+        ``acts``' size fit before ``deadline`` (timed on a probe batch, which is kept)."""
+        if deadline is None:
+            return sample_futures(ctxs[0], self.rng, int(self.samples), stop=end)
+        probe = min(int(self.samples), int(self.min_samples))
+        t0 = time.perf_counter()
+        x = sample_futures(ctxs[0], self.rng, probe, stop=end)
+        self._score(ctxs, acts, x, end)
+        per_sample = (time.perf_counter() - t0) / probe
+        left = max(0.0, deadline - time.perf_counter())
+        more = int(min(int(self.samples), left / max(per_sample * passes, 1e-9))) - probe
+        if more > 0:
+            x = np.concatenate([x, sample_futures(ctxs[0], self.rng, more, stop=end)])
+        return x
+
+    def decide(self, problem: Problem, state: StageState) -> np.ndarray:
+        start = time.perf_counter()
+        deadline = None if self.time_budget is None else start + float(self.time_budget)
+        ctxs = [make(problem, state) for make in self._contexts.values()]
+        ctx = ctxs[0]
+        for other in ctxs[1:]:
+            other.windows = ctx.windows
+        base, _fixed, free = _fixed_and_free(ctx)
+        end = self._end(ctx)
+        info = {"threshold": ctx.view.threshold_now(), "candidates": 1, "samples": 0, "rounds": 0}
+        if free.size == 0:
+            self.last_info = info
+            return base
+        if (1 << free.size) <= self.max_actions:
+            acts = enumerate_actions(base, free)
+            x = self._sized(ctxs, acts, end, deadline, 1)
+            means = self._score(ctxs, acts, x, end)
+            best = int(np.argmax(means))
+            action, value, count, rounds = acts[best], float(means[best]), len(acts), 1
+            info.update(zip(("deploy_value", "continue_value"), _compared(acts, means), strict=True))
+        else:
+            x = self._sized(ctxs, _flips(base, free), end, deadline, min(int(self.rounds), 3))
+            action, value, count, rounds = self._rounds(ctxs, base, free, x, end, deadline)
+        info.update(candidates=count, samples=int(x.shape[0]), rounds=rounds, expected_reward=value)
+        self.last_info = info
+        return np.asarray(action, dtype=bool)
+
+    def _rounds(self, ctxs, base, free, x, end, deadline):
+        """Coordinate rounds: score every single flip of ``current``; apply the improving flips of
+        carriers that do not conflict with each other before ``end`` (best first); keep the result if
+        it scores above ``current`` (else the best single flip)."""
+        ctx = ctxs[0]
+        stop = ctx.N if end is None else min(end, ctx.N)
+        pts = free[:, None] * ctx.N + np.arange(ctx.stage, stop)[None, :]  # (F, stages) points
+        touch = ctx.st.adj[pts.reshape(-1)].reshape(free.size, -1, ctx.C, ctx.N)[..., ctx.stage : stop]
+        couple = touch.any(axis=(1, 3))[:, free]  # (F, F) carriers whose window points conflict
+        current = base.copy()
+        value, count, rounds = None, 0, 0
+        while rounds < int(self.rounds):
+            acts = _flips(current, free)
+            means = self._score(ctxs, acts, x, end)
+            count += len(acts)
+            rounds += 1
+            value = float(means[0])
+            gain = means[1:] - means[0]
+            order = [int(i) for i in np.argsort(-gain, kind="stable") if gain[i] > 0]
+            if not order:
+                break
+            chosen: list[int] = []
+            for i in order:
+                if not any(couple[i, c] for c in chosen):
+                    chosen.append(i)
+            if len(chosen) > 1:
+                joint = current.copy()
+                joint[free[chosen]] ^= True
+                both = self._score(ctxs, np.stack([acts[order[0] + 1], joint]), x, end)
+                count += 2
+                pick = 1 if both[1] > both[0] else 0
+                current, value = (joint, acts[order[0] + 1])[1 - pick], float(both[pick])
+            else:
+                current, value = acts[order[0] + 1], float(means[order[0] + 1])
+            if deadline is not None and time.perf_counter() >= deadline:
+                break
+        return current, value, count, rounds
+
+
 register_planner("rollout_ssap", RolloutPlanner, iterations="samples")
+register_planner("rollout_fleet", FleetRolloutPlanner, iterations="samples")
 register_planner("ssap_conflict", BasePolicyPlanner)
 register_planner("lookahead_ssap", LookaheadPlanner, iterations="samples")
