@@ -356,6 +356,11 @@ def run_node(
         return 2
     except KeyboardInterrupt:
         return interrupted
+    from marsupial_deploy_ros.nodes import console
+
+    if console.interrupted():  # a Ctrl-C before rclpy took over the signal that Python swallowed
+        rclpy.try_shutdown()
+        return interrupted
     node = None
     try:
         try:

@@ -2,18 +2,47 @@
 
 The node modules import rclpy at module level, which takes a while; a Ctrl-C during that import
 (or during start-up and shut-down outside the node's own handling) ends the process with status
-130 and no traceback.
+130 and no traceback. A Ctrl-C that lands inside a C extension's initialisation surfaces as an
+ImportError, and one that lands in a finaliser is swallowed by Python: the console script's own
+SIGINT handler records it, so either way the script still ends with 130 instead of a traceback or a
+node that runs on.
 """
 
 from __future__ import annotations
 
 import importlib
+import signal
 import sys
+from types import FrameType
+
+_interrupted = False
+
+
+def _on_sigint(signum: int, frame: FrameType | None) -> None:
+    global _interrupted
+    _interrupted = True
+    raise KeyboardInterrupt
+
+
+def interrupted() -> bool:
+    """True once a Ctrl-C has reached the console script (even one Python swallowed)."""
+    return _interrupted
 
 
 def _run(module: str) -> int:
+    signal.signal(signal.SIGINT, _on_sigint)
     try:
-        return int(importlib.import_module(f"marsupial_deploy_ros.nodes.{module}").main() or 0)
+        node_module = importlib.import_module(f"marsupial_deploy_ros.nodes.{module}")
+    except KeyboardInterrupt:
+        return 130
+    except BaseException:
+        if _interrupted:  # the Ctrl-C came back as another error (an extension's failed init)
+            return 130
+        raise
+    if _interrupted:
+        return 130
+    try:
+        return int(node_module.main() or 0)
     except KeyboardInterrupt:
         return 130
 

@@ -1,0 +1,69 @@
+"""The nodes' console scripts end a Ctrl-C at any moment of start-up with 130, never a traceback."""
+
+from __future__ import annotations
+
+import signal
+import sys
+import types
+
+import pytest
+
+from marsupial_deploy_ros.nodes import console
+
+
+@pytest.fixture
+def fresh_console(monkeypatch):
+    monkeypatch.setattr(console, "_interrupted", False)
+    previous = signal.getsignal(signal.SIGINT)
+    yield console
+    signal.signal(signal.SIGINT, previous)
+
+
+def _fake_module(monkeypatch, name: str, module: types.ModuleType) -> None:
+    monkeypatch.setitem(sys.modules, f"marsupial_deploy_ros.nodes.{name}", module)
+
+
+def test_a_ctrl_c_turned_into_an_import_error_ends_with_130(fresh_console, monkeypatch) -> None:
+    def failing_import(name, package=None):
+        try:
+            signal.raise_signal(signal.SIGINT)  # lands inside an extension's initialisation ...
+        except KeyboardInterrupt:
+            raise ImportError("initialization failed") from None  # ... which reports it so
+
+    monkeypatch.setattr(console.importlib, "import_module", failing_import)
+    assert fresh_console._run("deploy_planner") == 130
+    assert fresh_console.interrupted()
+
+
+def test_a_swallowed_ctrl_c_during_the_import_stops_before_main(fresh_console, monkeypatch) -> None:
+    ran = []
+    module = types.ModuleType("fake")
+    module.main = lambda: ran.append(True) or 0
+
+    def swallowing_import(name, package=None):
+        try:
+            signal.raise_signal(signal.SIGINT)
+        except KeyboardInterrupt:
+            pass  # as a finaliser's "Exception ignored" does
+        return module
+
+    monkeypatch.setattr(console.importlib, "import_module", swallowing_import)
+    assert fresh_console._run("deploy_planner") == 130
+    assert ran == []
+
+
+def test_an_import_error_without_ctrl_c_is_not_hidden(fresh_console, monkeypatch) -> None:
+    def broken_import(name, package=None):
+        raise ImportError("no such module")
+
+    monkeypatch.setattr(console.importlib, "import_module", broken_import)
+    with pytest.raises(ImportError, match="no such module"):
+        fresh_console._run("deploy_planner")
+
+
+def test_main_runs_and_its_status_is_returned(fresh_console, monkeypatch) -> None:
+    module = types.ModuleType("fake")
+    module.main = lambda: 2
+    monkeypatch.setattr(console.importlib, "import_module", lambda name, package=None: module)
+    assert fresh_console._run("deploy_planner") == 2
+    assert not fresh_console.interrupted()
