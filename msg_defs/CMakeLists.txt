@@ -1,7 +1,7 @@
 cmake_minimum_required(VERSION 3.8)
 project(marsupial_deploy_msgs)
 
-# Interface package: DecisionPoint, DeployCommand, MissionStatus (see msg/) and GetThresholds (srv/). Built by colcon on a ROS 2 Jazzy
+# Interface package: DecisionPoint, DeployCommand, MissionStatus, FleetState (see msg/) and GetThresholds (srv/). Built by colcon on a ROS 2 Jazzy
 # install, or by the Makefile against the PyPI ROS wheels (CMAKE_PREFIX_PATH = the virtualenv).
 
 find_package(ament_cmake REQUIRED)
@@ -14,6 +14,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/DeployCommand.msg"
   "msg/CarrierStatus.msg"
   "msg/MissionStatus.msg"
+  "msg/FleetState.msg"
   "srv/GetThresholds.srv"
   DEPENDENCIES std_msgs geometry_msgs
 )

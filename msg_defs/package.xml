@@ -3,7 +3,7 @@
 <package format="3">
   <name>marsupial_deploy_msgs</name>
   <version>0.1.0</version>
-  <description>Messages and services of marsupial_deploy_ros: DecisionPoint (a carrier's deployment opportunity), DeployCommand (the planner's decision), MissionStatus and CarrierStatus (the planner's latched mission state) and GetThresholds (a carrier's SSAP thresholds).</description>
+  <description>Messages and services of marsupial_deploy_ros: DecisionPoint (a carrier's deployment opportunity), DeployCommand (the planner's decision), MissionStatus and CarrierStatus (the planner's latched mission state), FleetState (what a carrier tells its teammates) and GetThresholds (a carrier's SSAP thresholds).</description>
   <maintainer email="maintainers@marsupial-deploy.org">marsupial_deploy_ros maintainers</maintainer>
   <license>BSD-3-Clause</license>
 

@@ -1,4 +1,4 @@
-"""DecisionPoint / DeployCommand: message types, records, topics, QoS and conversion, without ROS.
+"""DecisionPoint, DeployCommand, FleetState: message types, records, topics, QoS, conversion; no ROS.
 
 The message types are registered with `rosbags` from the same .msg text as the ament interface
 package `msg_defs/` (a test checks the texts are equal), so recordings made here play on a real
@@ -24,6 +24,7 @@ from marsupial_deploy_ros.io.errors import RecordingError
 
 DECISION_POINT_TYPE = "marsupial_deploy_msgs/msg/DecisionPoint"
 DEPLOY_COMMAND_TYPE = "marsupial_deploy_msgs/msg/DeployCommand"
+FLEET_STATE_TYPE = "marsupial_deploy_msgs/msg/FleetState"
 DECISION_POINT_SUFFIX = "/decision_point"
 DEPLOY_COMMAND_SUFFIX = "/deploy_command"
 FRAME_ID = "map"
@@ -101,6 +102,21 @@ class DeployCommandRecord:
     threshold: float = math.nan
     expected_reward: float = math.nan
     algorithm: str = ""
+
+
+@dataclass(frozen=True)
+class FleetStateRecord:
+    """One FleetState message, flattened: what carrier ``carrier_id`` did at ``stage`` and intends."""
+
+    stamp_ns: int
+    carrier_id: str
+    mission: int
+    stage: int
+    deploy: bool
+    local: bool  # decided without a central command: an announcement the central planner takes as fact
+    passengers_remaining: int
+    deployed_stages: tuple[int, ...] = ()
+    intent: tuple[float, ...] = ()  # per stage, probability of deploying there (0 at stages <= stage)
 
 
 @dataclass
@@ -217,7 +233,22 @@ def command_from_msg(msg: Any) -> DeployCommandRecord:
     )
 
 
-def _fill_common(msg: Any, record: DecisionPointRecord | DeployCommandRecord) -> None:
+def fleet_state_from_msg(msg: Any) -> FleetStateRecord:
+    """A FleetState message (rclpy or rosbags) -> FleetStateRecord."""
+    return FleetStateRecord(
+        stamp_ns=_stamp_ns_of(msg),
+        carrier_id=str(msg.carrier_id),
+        mission=int(msg.mission),
+        stage=int(msg.stage),
+        deploy=bool(msg.deploy),
+        local=bool(msg.local),
+        passengers_remaining=int(msg.passengers_remaining),
+        deployed_stages=tuple(int(s) for s in msg.deployed_stages),
+        intent=tuple(float(q) for q in msg.intent),
+    )
+
+
+def _fill_common(msg: Any, record: DecisionPointRecord | DeployCommandRecord | FleetStateRecord) -> None:
     """The fields both messages share: header (stamp, frame), carrier_id, stage."""
     msg.header.stamp.sec, msg.header.stamp.nanosec = _stamp_parts(record.stamp_ns)
     msg.header.frame_id = FRAME_ID
@@ -246,6 +277,18 @@ def fill_command(msg: Any, record: DeployCommandRecord) -> Any:
     msg.threshold = float(record.threshold)
     msg.expected_reward = float(record.expected_reward)
     msg.algorithm = str(record.algorithm)
+    return msg
+
+
+def fill_fleet_state(msg: Any, record: FleetStateRecord) -> Any:
+    """Write a record into an existing FleetState message (rclpy or rosbags); returns msg."""
+    _fill_common(msg, record)
+    msg.mission = _uint32(record.mission, "mission")
+    msg.deploy = bool(record.deploy)
+    msg.local = bool(record.local)
+    msg.passengers_remaining = _uint32(record.passengers_remaining, "passengers_remaining")
+    msg.deployed_stages = [_uint32(s, "deployed_stages") for s in record.deployed_stages]
+    msg.intent = [float(q) for q in record.intent]
     return msg
 
 

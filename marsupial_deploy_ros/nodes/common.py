@@ -30,6 +30,8 @@ if TYPE_CHECKING:
 DIAGNOSTICS_TOPIC = "/diagnostics"
 DECISION_POINT = "decision_point"
 DEPLOY_COMMAND = "deploy_command"
+# The fleet topic carriers exchange FleetState on (absolute: one topic for the whole fleet).
+FLEET_TOPIC = "/fleet/state"
 
 _INT_MAX = 2**63 - 1
 _FLOAT_MAX = sys.float_info.max
@@ -88,6 +90,17 @@ def qos_points(num_stages: int, carriers: int = 1, *, keep_all: bool = False) ->
 def qos_commands(num_stages: int) -> QoSProfile:
     """Deploy commands: reliable, transient-local (late joiners get the mission's), depth >= stages."""
     return reliable_qos(max(100, 2 * int(num_stages)), transient_local=True)
+
+
+def qos_fleet(carriers: int) -> QoSProfile:
+    """FleetState: best-effort, volatile, keep-last (a few messages per teammate): a lost message is
+    superseded by the sender's next one, so nothing is re-sent or kept for late joiners."""
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=max(10, 4 * int(carriers)),
+        reliability=ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.VOLATILE,
+    )
 
 
 def latched_qos(depth: int = 1) -> QoSProfile:
