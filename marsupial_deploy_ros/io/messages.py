@@ -117,6 +117,7 @@ class FleetStateRecord:
     passengers_remaining: int
     deployed_stages: tuple[int, ...] = ()
     intent: tuple[float, ...] = ()  # per stage, probability of deploying there (0 at stages <= stage)
+    value: float = math.nan  # the value seen at stage (NaN when invalid)
 
 
 @dataclass
@@ -245,6 +246,7 @@ def fleet_state_from_msg(msg: Any) -> FleetStateRecord:
         passengers_remaining=int(msg.passengers_remaining),
         deployed_stages=tuple(int(s) for s in msg.deployed_stages),
         intent=tuple(float(q) for q in msg.intent),
+        value=float(getattr(msg, "value", math.nan)),
     )
 
 
@@ -289,6 +291,7 @@ def fill_fleet_state(msg: Any, record: FleetStateRecord) -> Any:
     msg.passengers_remaining = _uint32(record.passengers_remaining, "passengers_remaining")
     msg.deployed_stages = [_uint32(s, "deployed_stages") for s in record.deployed_stages]
     msg.intent = [float(q) for q in record.intent]
+    msg.value = float(record.value)
     return msg
 
 

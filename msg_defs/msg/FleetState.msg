@@ -6,7 +6,8 @@
 std_msgs/Header header
 # Sender (one of the fleet's carrier ids).
 string carrier_id
-# The sender's mission number, counted from 1 (a new mission forgets the messages of the last).
+# The sender's mission number, counted from 1 (~/reset_mission starts the next); carriers ignore
+# teammates' messages of another mission than their own.
 uint32 mission
 # The last stage the sender decided (0-based).
 uint32 stage
@@ -22,3 +23,5 @@ uint32[] deployed_stages
 # Per stage of the mission, the probability that the sender deploys there (its own rollouts; the
 # base policy under the prior beyond its planning horizon); 0 at stages <= stage.
 float32[] intent
+# The value the sender saw at that stage (NaN when the stage was invalid for it).
+float64 value

@@ -9,7 +9,7 @@ from marsupial_deploy_ros.io.messages import FleetStateRecord, fill_fleet_state,
 
 def record(stages: int, deployed: int, carrier: str = "r1") -> FleetStateRecord:
     intent = tuple(0.0 if s <= 4 else 0.25 for s in range(stages))
-    return FleetStateRecord(10**9 + 5, carrier, 1, 4, True, True, 1, tuple(range(deployed)), intent)
+    return FleetStateRecord(10**9 + 5, carrier, 1, 4, True, True, 1, tuple(range(deployed)), intent, 6.0)
 
 
 def test_round_trip():
@@ -19,9 +19,9 @@ def test_round_trip():
     assert fleet_state_from_msg(fill_fleet_state(FleetState(), r)) == r
 
 
-@pytest.mark.parametrize(("stages", "deployed", "carrier", "size"), [(10, 3, "r1", 104), (200, 3, "r1", 864)])
+@pytest.mark.parametrize(("stages", "deployed", "carrier", "size"), [(10, 3, "r1", 116), (200, 3, "r1", 876)])
 def test_size_is_the_documented_one(stages, deployed, carrier, size):
-    """docs/decentralized.md: 60 bytes + 4 N + 4 D + the carrier id, rounded up to 4 bytes."""
+    """docs/decentralized.md: 116 bytes at N = 10, D = 3 for carrier r1; 876 bytes at N = 200."""
     from marsupial_deploy_msgs.msg import FleetState
     from rclpy.serialization import serialize_message
 
