@@ -36,6 +36,7 @@ setup(
             "carrier_simulator = marsupial_deploy_ros.nodes.console:carrier_simulator",
             "frontier_value_source = marsupial_deploy_ros.nodes.console:frontier_value_source",
             "passenger_release = marsupial_deploy_ros.nodes.console:passenger_release",
+            "carrier_planner = marsupial_deploy_ros.nodes.console:carrier_planner",
         ],
     },
 )

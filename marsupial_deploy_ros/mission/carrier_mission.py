@@ -359,4 +359,5 @@ class CarrierMission:
             passengers_remaining=d.remaining,
             deployed_stages=d.deployed,
             intent=tuple(float(q) for q in d.intent),
+            value=d.value,
         )

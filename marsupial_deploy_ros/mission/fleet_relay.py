@@ -52,6 +52,10 @@ class FleetRelay:
                 self.counters["held"] += 1
                 self._held.append((due, b, record))
 
+    def seen(self, sender: str, stage: int) -> bool:
+        """True once the message ``sender`` sent after ``stage`` has reached the relay."""
+        return (str(sender), int(stage)) in self._seen
+
     def due(self, receiver: str, stage: int) -> list[FleetStateRecord]:
         """The held messages ``receiver`` must hear before deciding ``stage`` (removed from the relay)."""
         b = self.carriers.index(receiver)

@@ -39,6 +39,11 @@ def frontier_value_source() -> int:
     return _run("frontier_value_source")
 
 
+def carrier_planner() -> int:
+    """Console script ``carrier_planner`` (nodes.carrier_planner.main)."""
+    return _run("carrier_planner")
+
+
 def passenger_release() -> int:
     """Console script ``passenger_release`` (nodes.passenger_release.main)."""
     return _run("passenger_release")

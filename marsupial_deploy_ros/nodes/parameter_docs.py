@@ -22,6 +22,7 @@ _BLOCK = re.compile(r"(<!-- parameters: (?P<node>\w+) -->\n)(?P<body>.*?)(<!-- /
 def node_parameters() -> dict[str, tuple[ParameterSpec, ...]]:
     """{node name: its parameter schema}."""
     from marsupial_deploy_ros.nodes import (
+        carrier_planner,
         carrier_simulator,
         decision_point_replay,
         deploy_planner,
@@ -35,6 +36,7 @@ def node_parameters() -> dict[str, tuple[ParameterSpec, ...]]:
         carrier_simulator.NODE_NAME: carrier_simulator.PARAMETERS,
         frontier_value_source.NODE_NAME: frontier_value_source.PARAMETERS,
         passenger_release.NODE_NAME: passenger_release.PARAMETERS,
+        carrier_planner.NODE_NAME: carrier_planner.PARAMETERS,
     }
 
 
