@@ -74,7 +74,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -83,13 +83,14 @@ import numpy as np
 from marsupial_deploy_ros.io.files import brief
 from marsupial_deploy_ros.mission.config import PlannerConfig
 from marsupial_deploy_ros.mission.errors import MissionError
-from marsupial_deploy_ros.mission.journal import Journal
+from marsupial_deploy_ros.mission.journal import AnnouncedEntry, Fact, Journal
 from marsupial_deploy_ros.planning.conflicts import MAX_COORDINATE, usable_position
 
 NAN = float("nan")
 # Reports of rejected inputs: at most REPORT_BURST per (carrier, field) in REPORT_PERIOD seconds.
 REPORT_BURST = 10
 REPORT_PERIOD = 1.0
+LOCAL = "local"  # CommandOut.algorithm of a stage its carrier decided (and announced) itself
 
 
 @dataclass(frozen=True)
@@ -121,6 +122,21 @@ class CommandOut:
     def as_dict(self) -> dict[str, Any]:
         """Plain dict (journal, recording.DeployCommandRecord(**d, stamp_ns=...))."""
         return asdict(self)
+
+
+@dataclass(frozen=True)
+class Announcement:
+    """What a carrier announced it did (FleetState fields): at `stage` it decided `deploy`, by
+    itself when `local` (no central command within its deadline). `deployed_stages` (None = not
+    given) are all its deployments at stages <= `stage`, ascending; `value` what it saw at
+    `stage` (NaN when unknown)."""
+
+    carrier_id: str
+    stage: int
+    deploy: bool
+    local: bool = True
+    deployed_stages: tuple[int, ...] | None = None
+    value: float = NAN
 
 
 @dataclass(frozen=True)
@@ -201,6 +217,9 @@ class Coordinator:
         self._lost: set[int] = set()
         self._timer: float | None = None
         self._commands: dict[tuple[int, int], CommandOut] = {}
+        self._facts: dict[tuple[int, int], Fact] = {}  # (carrier, stage) -> what it announced it did
+        self._overridden: set[tuple[int, int]] = set()  # issued commands an announcement contradicted
+        self._told = np.full(C, -1, dtype=np.int64)  # latest stage each carrier announced
         self._reports: list[Report] = []
         self.counters: dict[str, int] = {
             "points": 0,
@@ -210,6 +229,9 @@ class Coordinator:
             "timeouts": 0,
             "reports_suppressed": 0,
             "returned": 0,
+            "announcements": 0,
+            "facts": 0,
+            "overrides": 0,
         }
         self.rejected: dict[str, int] = {}
         self._report_window: dict[tuple[str, str], tuple[float, int]] = {}
@@ -319,6 +341,66 @@ class Coordinator:
             return []
         return self._advance(now, timed_out=True)
 
+    def on_announcement(self, note: Announcement, now: float | None = None) -> list[CommandOut]:
+        """Take a carrier's announcement of what it did as facts; return the commands it made decidable.
+
+        Each decision the announcement states (its `stage`, and with `deployed_stages` every stage up
+        to it) that the books do not already hold is journalled (before it is applied) and then
+        stands: at an undecided stage the carrier's action is fixed to it and the others are planned
+        around it; at a decided stage that contradicts the issued command, the carrier's word wins
+        (a warning; the stored command becomes the fact). The carrier is never counted with more
+        deployments than passengers: commanded deployments no fact confirms are taken back, latest
+        first; an announcement that itself exceeds the payload, or deploys at a stage the schedule
+        marks invalid, is rejected whole (one report naming the field).
+        """
+        now = time.monotonic() if now is None else float(now)
+        self.counters["announcements"] += 1
+        parsed = self._statements(note)
+        if parsed is None:
+            return []
+        c, said = parsed
+        cid = self.carriers[c]
+        t = int(note.stage)
+        self._rejoin(c, t)
+        new: list[Fact] = []
+        for k, deploy in sorted(said.items()):
+            old = self._facts.get((c, k))
+            if old is not None:
+                if old.deploy != deploy:
+                    self.reject(
+                        cid,
+                        "deployed_stages",
+                        f"stage {k}: now announced as {_verb(deploy)}, earlier as {_verb(old.deploy)}; "
+                        "the earlier announcement is kept",
+                    )
+                continue
+            local = bool(note.local) and k == t
+            if k < self.stage and bool(self._deployed[c, k]) == deploy and not local:
+                continue  # the books hold it already (the carrier followed the command)
+            if deploy and not self._schedule[c, k]:
+                self.reject(
+                    cid,
+                    "deploy",
+                    f"announced a deployment at stage {k}, which the scenario schedule marks invalid; "
+                    "announcement ignored",
+                    level="error",
+                )
+                return []
+            value = _as_float(note.value) if k == t else NAN
+            new.append(Fact(k, deploy, local, value if math.isfinite(value) and value >= 0 else NAN))
+        self._told[c] = max(self._told[c], t)
+        self._latest[c] = max(self._latest[c], t)
+        if new:
+            back = self._payload_check(c, new)
+            if back is None:
+                return []
+            if self._journal is not None:
+                self._journal.append_announced(cid, new, back)
+            self._take_facts(c, new, back)
+        if self._timer is None and t >= self.stage:
+            self._timer = now
+        return self._advance(now, timed_out=False)
+
     def status(self) -> dict[str, Any]:
         """Diagnostics: stage, per-carrier state, counters, rejected points by field."""
         remaining = self.remaining
@@ -337,6 +419,8 @@ class Coordinator:
                     "lost": c in self._lost,
                     "latest_stage": int(self._latest[c]),
                     "waiting_for": c in waiting,
+                    "local_stages": sorted(k for (cc, k), f in self._facts.items() if cc == c and f.local),
+                    "overridden_stages": sorted(k for cc, k in self._overridden if cc == c),
                 }
                 for c, cid in enumerate(self.carriers)
             },
@@ -425,6 +509,129 @@ class Coordinator:
                 f"reporting again (stage {stage}); planned for with {int(self.remaining[c])} passengers left",
             )
 
+    def _statements(self, note: Announcement) -> tuple[int, dict[int, bool]] | None:
+        """(carrier index, {stage: deployed}) an announcement states; None (reported) if malformed."""
+        cid = getattr(note, "carrier_id", None)
+        c = self._index.get(cid) if isinstance(cid, str) else None
+        if c is None:
+            self.reject("", "carrier_id", f"announcement from unknown carrier {brief(cid)}; ignored")
+            return None
+        t = getattr(note, "stage", None)
+        if isinstance(t, bool) or not isinstance(t, int | np.integer) or not 0 <= t < self.num_stages:
+            self.reject(
+                cid, "stage", f"announced stage {brief(t)} is not in 0..{self.num_stages - 1}; ignored"
+            )
+            return None
+        deploy = getattr(note, "deploy", None)
+        if not isinstance(deploy, bool | np.bool_):
+            self.reject(cid, "deploy", f"not a bool ({brief(deploy)}); announcement ignored")
+            return None
+        said = {int(t): bool(deploy)}
+        stages = getattr(note, "deployed_stages", None)
+        if stages is not None:
+            try:
+                ks = [int(k) for k in stages if not isinstance(k, bool)]
+            except (TypeError, ValueError, OverflowError):
+                ks = []
+                stages = [None]
+            if len(ks) != len(stages) or ks != sorted(set(ks)) or any(not 0 <= k <= t for k in ks):
+                self.reject(
+                    cid,
+                    "deployed_stages",
+                    f"{brief(list(stages))} is not ascending distinct stages in 0..{int(t)}; "
+                    "announcement ignored",
+                )
+                return None
+            if (int(t) in ks) != bool(deploy):
+                self.reject(
+                    cid,
+                    "deployed_stages",
+                    f"{brief(ks)} and deploy = {bool(deploy)} disagree at stage {int(t)}; "
+                    "announcement ignored",
+                )
+                return None
+            said = {k: k in ks for k in range(int(t) + 1)}
+        return int(c), said
+
+    def _payload_check(self, c: int, new: list[Fact]) -> list[int] | None:
+        """The commanded deployments of carrier c to take back so that its deployments with `new`
+        fit its payload (latest first; only those no fact confirms); None (reported) when the facts
+        alone exceed it."""
+        payload = int(self._passengers[c])
+        counted = self._deployed[c].copy()
+        fact = np.zeros(self.num_stages, dtype=bool)
+        for (cc, k), f in self._facts.items():
+            if cc == c:
+                fact[k] = True
+                counted[k] = f.deploy
+        for f in new:
+            fact[f.stage] = True
+            counted[f.stage] = f.deploy
+        if int((counted & fact).sum()) > payload:
+            self.reject(
+                self.carriers[c],
+                "deployed_stages",
+                f"announces {int((counted & fact).sum())} deployments, more than its {payload} passengers; "
+                "announcement ignored",
+                level="error",
+            )
+            return None
+        excess = int(counted.sum()) - payload
+        commanded = [int(k) for k in np.flatnonzero(counted & ~fact)]
+        return commanded[len(commanded) - excess :] if excess > 0 else []
+
+    def _take_facts(self, c: int, new: list[Fact], back: list[int], report: bool = True) -> None:
+        """Apply journalled facts of carrier c (and the commanded deployments they take back)."""
+        cid = self.carriers[c]
+        for k in back:
+            self._deployed[c, k] = False
+            self._overridden.add((c, k))
+            self.counters["returned"] += 1
+            cmd = self._commands.get((c, k))
+            if cmd is not None:
+                self._commands[(c, k)] = replace(cmd, deploy=False, algorithm=LOCAL)
+        changed = False
+        if back and report:
+            self._report(
+                "warning",
+                cid,
+                "local",
+                "its announced deployments leave no passenger for the deployment commanded at stage(s) "
+                f"{', '.join(map(str, back))}: taken back",
+            )
+        for f in new:
+            self._facts[(c, f.stage)] = f
+            self.counters["facts"] += 1
+            if f.stage >= self.stage:  # applied when the stage is decided
+                if f.local and report:
+                    self._report(
+                        "info", cid, "local", f"decided stage {f.stage} itself ({_verb(f.deploy)}); a fact"
+                    )
+                continue
+            if f.deploy or not math.isnan(f.value):
+                self._valid[c, f.stage] = True
+                if not math.isnan(f.value) and math.isnan(self._observed[c, f.stage]):
+                    self._observed[c, f.stage] = f.value
+            if bool(self._deployed[c, f.stage]) == f.deploy:
+                continue
+            self._deployed[c, f.stage] = f.deploy
+            self._overridden.add((c, f.stage))
+            self.counters["overrides"] += 1
+            changed = True
+            cmd = self._commands.get((c, f.stage))
+            if cmd is not None:
+                self._commands[(c, f.stage)] = replace(cmd, deploy=f.deploy, algorithm=LOCAL)
+            if report:
+                self._report(
+                    "warning",
+                    cid,
+                    "local",
+                    f"stage {f.stage}: the carrier announced {_verb(f.deploy)}, the planner had commanded "
+                    f"{_verb(not f.deploy)}; the carrier's decision stands",
+                )
+        if report and (back or changed):
+            self._report("info", cid, "local", f"{int(self.remaining[c])} passengers aboard by the facts")
+
     def _entry(self, cid: str, c: int, stage: int, point: Any, value: float) -> _Entry:
         valid = bool(getattr(point, "valid", False))  # a bool, checked by on_point
         if valid and not self._schedule[c, stage]:
@@ -446,7 +653,7 @@ class Coordinator:
             remaining = None
         last = getattr(point, "last", False)
         if not isinstance(last, bool | np.bool_):
-            self._reject(cid, "last", f"not a bool ({last!r}); taken as false at stage {stage}")
+            self.reject(cid, "last", f"not a bool ({brief(last)}); taken as false at stage {stage}")
             last = False
         return _Entry(
             valid,
@@ -461,7 +668,11 @@ class Coordinator:
         return [
             c
             for c in range(len(self.carriers))
-            if c not in pend and c not in self._lost and self._latest[c] <= j and self._schedule[c, j]
+            if c not in pend
+            and c not in self._lost
+            and self._latest[c] <= j
+            and self._schedule[c, j]
+            and (c, j) not in self._facts
         ]
 
     def _advance(self, now: float, timed_out: bool) -> list[CommandOut]:
@@ -495,6 +706,13 @@ class Coordinator:
         remaining = self.remaining
         for c in range(C):
             e = pend.get(c)
+            fact = self._facts.get((c, j))
+            if fact is not None:  # the carrier decided stage j itself: what it saw, if we know
+                seen = e is not None and e.valid
+                self._valid[c, j] = seen or fact.deploy or not math.isnan(fact.value)
+                self._observed[c, j] = e.value if seen else fact.value
+                if e is None:
+                    continue
             if e is None:
                 if c not in self._lost and self._latest[c] > j:
                     self._report(
@@ -526,8 +744,9 @@ class Coordinator:
                     "passengers_remaining",
                     f"no passengers left at stage {j}; this and later points get continue",
                 )
-            self._valid[c, j] = e.valid
-            self._observed[c, j] = e.value if e.valid else np.nan
+            if fact is None:
+                self._valid[c, j] = e.valid
+                self._observed[c, j] = e.value if e.valid else np.nan
             if e.last:
                 self._end_mission(c, j)
             if e.position is not None:
@@ -545,6 +764,12 @@ class Coordinator:
                 )
         action = self._plan(j)
         info = getattr(self._planner, "last_info", None)
+        local = np.zeros(C, dtype=bool)
+        for c in range(C):  # a carrier's own decision stands; one that is past j decided it unheard
+            fact = self._facts.get((c, j))
+            if fact is not None or self._told[c] > j:
+                local[c] = True
+                action[c] = fact is not None and fact.deploy
         commands = [
             CommandOut(
                 carrier_id=self.carriers[c],
@@ -553,7 +778,7 @@ class Coordinator:
                 value=float(self._observed[c, j]),
                 threshold=_per_carrier(info, "threshold", c),
                 expected_reward=_per_carrier(info, "expected_reward", c),
-                algorithm=self._algorithm,
+                algorithm=LOCAL if local[c] else self._algorithm,
             )
             for c in range(C)
         ]
@@ -723,7 +948,12 @@ class Coordinator:
         self._journal = journal
         for note in notes:
             self._report("warning", "", "journal", note.removeprefix("journal: "))
+        stages = 0
         for entry in entries:
+            if isinstance(entry, AnnouncedEntry):
+                self._replay_announced(path, entry)
+                continue
+            stages += 1
             if entry.stage >= self.num_stages:
                 raise MissionError(
                     f"journal: {path} holds stage {entry.stage} >= num_stages {self.num_stages}"
@@ -735,6 +965,11 @@ class Coordinator:
                 cmd = CommandOut(**{k: raw[k] for k in CommandOut.__dataclass_fields__})
                 if cmd.deploy and not entry.valid[c]:
                     raise MissionError(f"journal: {path} deploys at an invalid stage {entry.stage}")
+                fact = self._facts.get((c, entry.stage))
+                if fact is not None and fact.deploy != cmd.deploy:
+                    raise MissionError(
+                        f"journal: {path} stage {entry.stage} contradicts {raw['carrier_id']}'s announcement"
+                    )
                 commands.append(cmd)
                 if entry.returned:
                     self._deployed[c, list(entry.returned[c])] = False
@@ -753,11 +988,30 @@ class Coordinator:
                 "info",
                 "",
                 "journal",
-                f"recovered {len(entries)} decided stages from {path}; "
+                f"recovered {stages} decided stages and {len(self._facts)} announced decisions from "
+                f"{path}; "
                 f"{int(self._deployed.sum())} deployments kept, continuing at stage {self.stage}",
             )
             if self.config.positions_matter:
                 self._problem = self._rebuild_problem()
+
+    def _replay_announced(self, path: str, entry: AnnouncedEntry) -> None:
+        """Apply one journalled announcement again (it was checked before it was written)."""
+        c = self._index.get(entry.carrier_id)
+        if c is None or any(f.stage >= self.num_stages for f in entry.facts):
+            raise MissionError(f"journal: {path} holds an announcement of an unknown carrier or stage")
+        if any(not self._deployed[c, k] for k in entry.returned):
+            raise MissionError(f"journal: {path} takes back a deployment {entry.carrier_id} never had")
+        self._take_facts(c, list(entry.facts), list(entry.returned), report=False)
+        t = max(f.stage for f in entry.facts)
+        self._told[c] = max(self._told[c], t)
+        self._latest[c] = max(self._latest[c], t)
+        if self.remaining[c] < 0:
+            raise MissionError(f"journal: {path} deploys more passengers than {entry.carrier_id} holds")
+
+
+def _verb(deploy: bool) -> str:
+    return "deploy" if deploy else "continue"
 
 
 def _as_float(value: Any) -> float:

@@ -4,7 +4,7 @@ Format: JSON lines (UTF-8, one object per line, every line ends with a newline).
 numbers; a non-finite float is the string ``"inf"``, ``"-inf"`` or ``"nan"``, so what is read back is
 exactly what was written (a command re-sent after a restart is identical to the first).
 
-* line 1 ``{"kind": "header", "version": 2, "fingerprint": ..., "config": {...}}`` ties the file to
+* line 1 ``{"kind": "header", "version": 3, "fingerprint": ..., "config": {...}}`` ties the file to
   one mission configuration (`PlannerConfig.fingerprint`); a restart with another configuration is
   refused with a MissionError naming the journal.
 * then one ``{"kind": "stage", "stage": j, "commands": [...], "valid": [...], "positions": [...]}``
@@ -17,7 +17,15 @@ exactly what was written (a command re-sent after a restart is identical to the 
   same posterior. A stage is one line,
   written and fsync'd *before* its commands are published (write-ahead), so a stage is either
   wholly in the journal or was never published.
+* ``{"kind": "announced", "carrier_id": c, "facts": [{"stage": k, "deploy": b, "local": l, "value": x}, ...],
+  "returned": [...]}`` (version 3) records what a carrier announced it did (FleetState): each fact is
+  its decision at stage k, by itself when ``local``, with the value it saw there (``"nan"`` when
+  unknown); ``returned`` are earlier commanded deployments of that carrier that cannot have happened
+  (it would hold more than its payload). Written before the facts are applied, in arrival order
+  among the stage lines, and replayed in that order.
 * ``{"kind": "resume", "stage": j, "pid": p}`` marks a restart (informative).
+
+Version 2 files (without announcements) are read as they are; new files are version 3.
 
 Reading is strict: every field has its type (``deploy`` a JSON boolean, ``stage`` an integer, ...),
 and only a last line *without* its newline counts as torn (the planner was killed while writing
@@ -44,11 +52,14 @@ from typing import Any
 from marsupial_deploy_ros.io.files import FileError, brief, check_file, load_json, read_bytes
 from marsupial_deploy_ros.mission.errors import MissionError
 
-VERSION = 2
+VERSION = 3
+READABLE_VERSIONS = (2, 3)
 MAX_JOURNAL_BYTES = 256 * 1024 * 1024
 _NON_FINITE = {"inf": math.inf, "-inf": -math.inf, "nan": math.nan}
 _HEADER_PREFIX = b'{"kind":"header"'
 _COMMAND_KEYS = ("carrier_id", "stage", "deploy", "value", "threshold", "expected_reward", "algorithm")
+_ANNOUNCED_KEYS = ("kind", "carrier_id", "facts", "returned")
+_FACT_KEYS = ("stage", "deploy", "local", "value")
 
 
 @dataclass(frozen=True)
@@ -62,6 +73,26 @@ class StageEntry:
     # per carrier: earlier stages whose deployment did not happen (the carrier reported more aboard)
     returned: tuple[tuple[int, ...], ...] = ()
     ended: tuple[bool, ...] = ()  # carriers whose mission ended with this stage (empty: none)
+
+
+@dataclass(frozen=True)
+class Fact:
+    """One decision a carrier announced it made: at `stage` it deployed (or not), by itself when
+    `local`; `value` is what it saw there (NaN when unknown)."""
+
+    stage: int
+    deploy: bool
+    local: bool
+    value: float = math.nan
+
+
+@dataclass(frozen=True)
+class AnnouncedEntry:
+    """One carrier announcement as recovered from the journal (see the module docstring)."""
+
+    carrier_id: str
+    facts: tuple[Fact, ...]
+    returned: tuple[int, ...] = ()
 
 
 def _clean(value: Any) -> Any:
@@ -159,8 +190,9 @@ class Journal:
     @classmethod
     def open(
         cls, path: str | os.PathLike[str], fingerprint: str, config: dict[str, Any], carriers: int
-    ) -> tuple[Journal, list[StageEntry], list[str]]:
-        """Lock, open (or create) the journal at `path`; return it, the recovered stages and notes.
+    ) -> tuple[Journal, list[StageEntry | AnnouncedEntry], list[str]]:
+        """Lock, open (or create) the journal at `path`; return it, the recovered records (decided
+        stages and announcements, in file order) and notes.
 
         Notes are one-line remarks for the log (e.g. a torn last line that was dropped).
         """
@@ -184,9 +216,11 @@ class Journal:
     @classmethod
     def _open_locked(
         cls, path: Path, lock: int, fingerprint: str, config: dict[str, Any], carriers: int
-    ) -> tuple[Journal, list[StageEntry], list[str]]:
+    ) -> tuple[Journal, list[StageEntry | AnnouncedEntry], list[str]]:
         notes: list[str] = []
-        entries: list[StageEntry] = []
+        entries: list[StageEntry | AnnouncedEntry] = []
+        stages = 0
+        version = VERSION
         try:
             data = read_bytes(path, "journal", MAX_JOURNAL_BYTES) if path.exists() else b""
         except FileError as exc:
@@ -221,10 +255,13 @@ class Journal:
                 if not header_seen:
                     if kind != "header":
                         raise MissionError(f"journal: {path} does not start with a header line")
-                    cls._header(record, fingerprint, path)
+                    version = cls._header(record, fingerprint, path)
                     header_seen = True
                 elif kind == "stage":
-                    entries.append(cls._entry(record, len(entries), carriers, where))
+                    entries.append(cls._entry(record, stages, carriers, where))
+                    stages += 1
+                elif kind == "announced" and version >= 3:
+                    entries.append(cls._announced(record, stages))
                 elif kind == "resume":
                     _integer(record.get("stage"), "stage")
                 else:
@@ -248,15 +285,16 @@ class Journal:
             )
             _fsync_dir(path.parent)
         elif entries:
-            journal._append({"kind": "resume", "stage": len(entries), "pid": os.getpid()})
+            journal._append({"kind": "resume", "stage": stages, "pid": os.getpid()})
         return journal, entries, notes
 
     @staticmethod
-    def _header(record: dict[str, Any], fingerprint: str, path: Path) -> None:
+    def _header(record: dict[str, Any], fingerprint: str, path: Path) -> int:
         version = record.get("version")
-        if version != VERSION:
+        if isinstance(version, bool) or version not in READABLE_VERSIONS:
+            readable = ", ".join(map(str, READABLE_VERSIONS))
             raise MissionError(
-                f"journal: {path} has format version {brief(version)} (this planner reads {VERSION}); "
+                f"journal: {path} has format version {brief(version)} (this planner reads {readable}); "
                 "use a new journal path"
             )
         if record.get("fingerprint") != fingerprint:
@@ -264,6 +302,38 @@ class Journal:
                 f"journal: {path} belongs to another configuration (fingerprint "
                 f"{brief(record.get('fingerprint'))} != {fingerprint}); use a new journal path"
             )
+        return int(version)
+
+    @staticmethod
+    def _announced(record: dict[str, Any], stages: int) -> AnnouncedEntry:
+        _keys(record, _ANNOUNCED_KEYS, "announced record")
+        carrier = _string(record["carrier_id"], "carrier_id")
+        raw = record["facts"]
+        if not isinstance(raw, list) or not raw:
+            raise _Bad(f"facts must be a non-empty list, got {brief(raw)}")
+        facts = []
+        for i, f in enumerate(raw):
+            if not isinstance(f, dict):
+                raise _Bad(f"facts[{i}] must be an object, got {brief(f)}")
+            _keys(f, _FACT_KEYS, f"facts[{i}]")
+            stage = _integer(f["stage"], f"facts[{i}].stage")
+            if stage < 0:
+                raise _Bad(f"facts[{i}].stage must be >= 0, got {stage}")
+            facts.append(
+                Fact(
+                    stage,
+                    _boolean(f["deploy"], f"facts[{i}].deploy"),
+                    _boolean(f["local"], f"facts[{i}].local"),
+                    _number(f["value"], f"facts[{i}].value"),
+                )
+            )
+        back = record["returned"]
+        if not isinstance(back, list):
+            raise _Bad(f"returned must be a list, got {brief(back)}")
+        returned = tuple(_integer(k, f"returned[{i}]") for i, k in enumerate(back))
+        if any(not 0 <= k < stages for k in returned):
+            raise _Bad("returned names a stage that is not a decided one")
+        return AnnouncedEntry(carrier, tuple(facts), returned)
 
     @staticmethod
     def _entry(record: dict[str, Any], expected: int, carriers: int, where: str) -> StageEntry:
@@ -325,6 +395,19 @@ class Journal:
         if ended is not None and any(ended):
             record["ended"] = ended
         self._append(record)
+
+    def append_announced(self, carrier_id: str, facts: list[Fact], returned: list[int]) -> None:
+        """Write one carrier announcement's new facts and fsync it (call before applying them)."""
+        self._append(
+            {
+                "kind": "announced",
+                "carrier_id": carrier_id,
+                "facts": [
+                    {"stage": f.stage, "deploy": f.deploy, "local": f.local, "value": f.value} for f in facts
+                ],
+                "returned": list(returned),
+            }
+        )
 
     def _append(self, record: dict[str, Any]) -> None:
         line = json.dumps(_clean(record), separators=(",", ":"), allow_nan=False) + "\n"
