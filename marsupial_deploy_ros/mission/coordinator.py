@@ -57,6 +57,16 @@ other passengers_remaining != planner's count    field ignored; the planner's (j
 carrier with no passengers left                  point recorded; command is "continue" (reported once)
 ==============================================  =================================================
 
+Announcements (hybrid mode, `on_announcement`): a carrier that decided a stage itself (no
+command within its deadline) says so on the fleet topic, with all its deployments so far. What it
+did is a fact, never re-decided: journalled before it is applied; at a stage not yet decided its
+action is fixed to the fact, it is not waited for, and the others are planned with it; at a decided
+stage whose command it contradicts, the carrier's word wins (a warning; the stored command becomes
+the fact, so a re-sent command says what happened). A stage a carrier has announced it passed is
+never commanded to it as a deployment. No carrier is counted with more deployments than passengers:
+commanded deployments no fact confirms are taken back, latest first; an announcement that alone
+exceeds the payload, or deploys at a stage the schedule marks invalid, is rejected whole.
+
 A failure inside a decision never stops the mission: a planner error gives an "error" report and
 only the forced deployments (a carrier deploys when it has as many passengers as valid stages
 left); a failure to derive conflicts from the positions gives an "error" report and the stage is
@@ -918,6 +928,11 @@ class Coordinator:
         state = stage_state(self._problem, self._observed, self._deployed, j)
         for c in np.flatnonzero(self._ended >= 0):  # a `last` point: no later stage for that carrier
             state.valid[c, self._ended[c] + 1 :] = False
+        for c in range(C):  # a carrier that went on by itself (or passed j unheard) cannot deploy at j
+            fact = self._facts.get((c, j))
+            if (fact is not None and not fact.deploy) or (fact is None and self._told[c] > j):
+                state.valid[c, j] = False
+                state.observed[c, j] = np.nan
         view = StageView.of(self._problem, state)
         start = time.perf_counter()
         try:

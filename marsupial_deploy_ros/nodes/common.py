@@ -55,9 +55,10 @@ def point_topic(carrier_id: str) -> str:
     return f"{carrier_id}/{DECISION_POINT}"
 
 
-def command_topic(carrier_id: str) -> str:
-    """Relative topic of a carrier's deploy commands (``<carrier_id>/deploy_command``)."""
-    return f"{carrier_id}/{DEPLOY_COMMAND}"
+def command_topic(carrier_id: str, name: str = DEPLOY_COMMAND) -> str:
+    """Relative topic of a carrier's deploy commands (``<carrier_id>/deploy_command``, or another
+    `name` under the carrier's namespace)."""
+    return f"{carrier_id}/{name}"
 
 
 def one_line(exc: BaseException) -> str:

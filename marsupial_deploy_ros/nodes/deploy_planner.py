@@ -7,6 +7,12 @@ returns as DeployCommand on ``<carrier_id>/deploy_command``. Also publishes ``~/
 (MissionStatus, transient-local, on change), ``~/markers`` (MarkerArray, transient-local, every
 decision point and deployment so far) and ``/diagnostics`` (every status entry each period).
 
+Hybrid mode (docs/decentralized.md): with ``fleet_topic`` set (default ``/fleet/state``) the node
+subscribes the carriers' FleetState messages and hands each to the coordinator as an
+`Announcement`: what a carrier decided by itself (``local``) and its deployments so far are facts,
+journalled and planned around. ``command_topic`` names the topic under each carrier's namespace
+the commands go to (``central_command`` when carrier_planner nodes decide what is deployed).
+
 Lifecycle: configure validates the parameters and opens the mission (and its journal); active
 publishes commands; inactive keeps the points that arrive and decides them on activation;
 cleanup (and the ``~/reset_mission`` service) ends the mission, keeping its journal under a new
@@ -20,6 +26,7 @@ structural ones are read-only, the tunables apply from the next decision on.
 from __future__ import annotations
 
 import math
+import re
 import sys
 import time
 from collections import deque
@@ -28,7 +35,7 @@ from dataclasses import dataclass, replace
 from typing import Unpack
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from marsupial_deploy_msgs.msg import CarrierStatus, DecisionPoint, DeployCommand, MissionStatus
+from marsupial_deploy_msgs.msg import CarrierStatus, DecisionPoint, DeployCommand, FleetState, MissionStatus
 from marsupial_deploy_msgs.srv import GetThresholds
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.duration import Duration
@@ -41,14 +48,22 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
 from marsupial_deploy_ros.io.files import brief
-from marsupial_deploy_ros.io.messages import DeployCommandRecord, fill_command, point_from_msg
+from marsupial_deploy_ros.io.messages import (
+    DeployCommandRecord,
+    FleetStateRecord,
+    fill_command,
+    fleet_state_from_msg,
+    point_from_msg,
+)
 from marsupial_deploy_ros.mission import journal
 from marsupial_deploy_ros.mission.config import PARAMETERS as MISSION_PARAMETERS
 from marsupial_deploy_ros.mission.config import TUNABLE, PlannerConfig, config_from_parameters, retune
-from marsupial_deploy_ros.mission.coordinator import CommandOut, Coordinator, PointIn, Report
-from marsupial_deploy_ros.mission.parameters import Kind, ParameterSpec, Value, validate
+from marsupial_deploy_ros.mission.coordinator import Announcement, CommandOut, Coordinator, PointIn, Report
+from marsupial_deploy_ros.mission.parameters import Kind, ParameterSpec, Value, fail, validate
 from marsupial_deploy_ros.nodes.common import (
+    DEPLOY_COMMAND,
     DIAGNOSTICS_TOPIC,
+    FLEET_TOPIC,
     ConfigError,
     RosArgs,
     command_topic,
@@ -58,6 +73,7 @@ from marsupial_deploy_ros.nodes.common import (
     params_parser,
     point_topic,
     qos_commands,
+    qos_fleet,
     qos_points,
     run_node,
 )
@@ -66,6 +82,8 @@ NODE_NAME = "deploy_planner"
 PUBLISHED_KEPT = 100_000  # commands kept in `published` (tests, demo): bounded under a re-send flood
 MARKERS_TOPIC = "~/markers"
 STATUS_TOPIC = "~/mission_status"
+# A ROS topic name: tokens of letters, digits and underscores (not starting with a digit), '/' apart.
+_TOPIC = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*")
 
 NODE_PARAMETERS: tuple[ParameterSpec, ...] = (
     ParameterSpec(
@@ -90,6 +108,19 @@ NODE_PARAMETERS: tuple[ParameterSpec, ...] = (
     ParameterSpec(
         "autostart", True, Kind.BOOL, "configure and activate at start-up (else wait for lifecycle)"
     ),
+    ParameterSpec(
+        "fleet_topic",
+        FLEET_TOPIC,
+        Kind.STRING,
+        "FleetState topic whose carriers' own decisions are taken as facts (hybrid mode); empty: off",
+    ),
+    ParameterSpec(
+        "command_topic",
+        DEPLOY_COMMAND,
+        Kind.STRING,
+        "topic under each carrier's namespace the commands are published on (hybrid mode: "
+        "central_command, read by carrier_planner)",
+    ),
 )
 
 PARAMETERS: tuple[ParameterSpec, ...] = (*MISSION_PARAMETERS, *NODE_PARAMETERS)
@@ -106,6 +137,8 @@ class PlannerOptions:
     exit_when_finished: bool
     frame_id: str
     autostart: bool
+    fleet_topic: str
+    command_topic: str
 
 
 # --------------------------------------------------------------------------- parameters
@@ -115,6 +148,11 @@ def split_parameters(params: Mapping[str, Value]) -> tuple[dict[str, Value], Pla
     """(mission parameters for config_from_parameters, the node's options, validated)."""
     mission = {k: v for k, v in params.items() if k not in _NODE_NAMES}
     node = validate(NODE_PARAMETERS, {k: v for k, v in params.items() if k in _NODE_NAMES})
+    fleet, commands = str(node["fleet_topic"]), str(node["command_topic"])
+    if fleet and not _TOPIC.fullmatch(fleet.removeprefix("/")):
+        raise fail("fleet_topic", f"{brief(fleet)} is not a topic name (empty: off)")
+    if not _TOPIC.fullmatch(commands):
+        raise fail("command_topic", f"{brief(commands)} is not a relative topic name")
     return mission, PlannerOptions(**node)  # type: ignore[arg-type]
 
 
@@ -139,6 +177,17 @@ def point_in_from_msg(msg: DecisionPoint) -> PointIn:
         passengers_remaining=r.passengers_remaining,
         stamp_ns=r.stamp_ns,
         last=r.last,
+    )
+
+
+def announcement_from_record(record: FleetStateRecord) -> Announcement:
+    """FleetStateRecord -> mission.coordinator.Announcement (the carrier's word on what it did)."""
+    return Announcement(
+        carrier_id=record.carrier_id,
+        stage=record.stage,
+        deploy=record.deploy,
+        local=record.local,
+        deployed_stages=tuple(record.deployed_stages),
     )
 
 
@@ -175,6 +224,9 @@ def status_values(status: Mapping[str, object]) -> list[tuple[str, str]]:
         pairs.append((f"{cid}.remaining", str(info.get("remaining"))))
         pairs.append((f"{cid}.deployed_stages", str(info.get("deployed_stages"))))
         pairs.append((f"{cid}.lost", str(info.get("lost"))))
+        if info.get("local_stages") or info.get("overridden_stages"):
+            pairs.append((f"{cid}.local_stages", str(info.get("local_stages"))))
+            pairs.append((f"{cid}.overridden_stages", str(info.get("overridden_stages"))))
     for group in ("counters", "rejected"):
         values = status.get(group) or {}
         assert isinstance(values, Mapping)
@@ -222,6 +274,8 @@ def mission_status_msg(
                 deployed_stages=[int(j) for j in info["deployed_stages"]],
                 lost=bool(info["lost"]),
                 expected_reward=math.nan if cmd is None else float(cmd.expected_reward),
+                local_stages=[int(j) for j in info["local_stages"]],
+                overridden_stages=[int(j) for j in info["overridden_stages"]],
             )
         )
     return msg
@@ -355,11 +409,12 @@ class DeployPlanner(LifecycleNode):
         self.finished_logged = False
         self.error: Exception | None = None  # why the last configure failed
         self._active = False
-        self._buffer: list[PointIn] = []
+        self._buffer: list[PointIn | Announcement] = []
         self._points: dict[tuple[str, int], SeenPoint] = {}
         self._marker_history: dict[tuple[str, int], Marker] = {}  # (ns, id) -> latest marker
         self._command_pubs: dict[str, Publisher] = {}
         self._point_subs: list[Subscription] = []
+        self._fleet_sub: Subscription | None = None
         self._entries: dict[tuple[str, str], DiagnosticStatus] = {}
         self._last_status: MissionStatus | None = None
         self._recovered = False
@@ -452,9 +507,15 @@ class DeployPlanner(LifecycleNode):
         assert self.config is not None
         n = self.config.num_stages
         self._command_pubs = {
-            c: self.create_publisher(DeployCommand, command_topic(c), qos_commands(n))
+            c: self.create_publisher(
+                DeployCommand, command_topic(c, self.options.command_topic), qos_commands(n)
+            )
             for c in self.config.carrier_ids
         }
+        if self.options.fleet_topic:
+            self._fleet_sub = self.create_subscription(
+                FleetState, self.options.fleet_topic, self._on_fleet, qos_fleet(len(self.config.carrier_ids))
+            )
         self._point_subs = [
             self.create_subscription(
                 DecisionPoint,
@@ -470,7 +531,9 @@ class DeployPlanner(LifecycleNode):
             self.destroy_publisher(pub)
         for sub in self._point_subs:
             self.destroy_subscription(sub)
-        self._command_pubs, self._point_subs = {}, []
+        if self._fleet_sub is not None:
+            self.destroy_subscription(self._fleet_sub)
+        self._command_pubs, self._point_subs, self._fleet_sub = {}, [], None
 
     def _end_mission(self) -> str:
         """Close the coordinator, keep its journal aside, forget points and markers; a line."""
@@ -606,6 +669,18 @@ class DeployPlanner(LifecycleNode):
                 level="error",
             )
 
+    def _on_fleet(self, msg: FleetState) -> None:
+        """One FleetState: the carrier's word on what it did goes to the coordinator (or is kept)."""
+        try:
+            note = announcement_from_record(fleet_state_from_msg(msg))
+            if self._active:
+                self._take(note)
+            elif self.coordinator is not None:
+                self._keep(note)
+        except Exception as exc:  # never crash on a message
+            why = f"{type(exc).__name__}: {brief(str(exc), 120)}"
+            self._reject("", "fleet_state", f"not handled ({why})", level="error")
+
     def _reject(self, carrier_id: str, field: str, message: str, level: str = "warning") -> None:
         """A rejected message: counted and reported through the coordinator's flood limit."""
         if self.coordinator is None:
@@ -614,7 +689,7 @@ class DeployPlanner(LifecycleNode):
         self.coordinator.reject(carrier_id, field, message, level=level)
         self._flush_reports()
 
-    def _keep(self, point: PointIn) -> None:
+    def _keep(self, point: PointIn | Announcement) -> None:
         """Inactive: keep the point for activation (at most a few missions' worth; the oldest go)."""
         assert self.config is not None
         limit = max(1000, 4 * len(self.config.carrier_ids) * self.config.num_stages)
@@ -625,8 +700,12 @@ class DeployPlanner(LifecycleNode):
                 self.get_logger().warning(f"inactive: more than {limit} points kept; dropping the oldest")
         self._buffer.append(point)
 
-    def _take(self, point: PointIn) -> None:
+    def _take(self, point: PointIn | Announcement) -> None:
         assert self.coordinator is not None
+        if isinstance(point, Announcement):
+            self._publish(self.coordinator.on_announcement(point, now=self.now_seconds()))
+            self._publish_status()  # a fact may change a carrier's count without a new command
+            return
         if 0 <= point.stage < self.coordinator.num_stages:  # markers only for real stages: bounded
             self._points.setdefault(
                 (point.carrier_id, point.stage),
@@ -793,6 +872,8 @@ def _same_status(a: MissionStatus, b: MissionStatus) -> bool:
                     tuple(c.deployed_stages),
                     c.lost,
                     nan if math.isnan(c.expected_reward) else c.expected_reward,
+                    tuple(c.local_stages),
+                    tuple(c.overridden_stages),
                 )
                 for c in m.carriers
             ),

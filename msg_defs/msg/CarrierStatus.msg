@@ -11,3 +11,7 @@ uint32[] deployed_stages
 bool lost
 # The planner's expected reward for this carrier at its last decision (NaN when unknown).
 float64 expected_reward
+# Stages the carrier decided itself and announced on the fleet topic (hybrid mode), ascending.
+uint32[] local_stages
+# Stages whose commanded decision did not happen: the carrier's announcement overrode it, ascending.
+uint32[] overridden_stages
