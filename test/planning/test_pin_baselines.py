@@ -226,3 +226,40 @@ def test_planner_constructors_take_only_their_options():
         init = {f.name for f in dataclasses.fields(entry.cls) if f.init}
         extra = init - set(entry.options) - {"name", "seed", "time_budget", entry.iterations, *entry.fixed}
         assert not extra, (entry.name, extra)
+
+
+def greedy_optimal_clash():
+    """c0's 5 (stage 0) overlaps c1's 1 (stage 0); c0's 10 and c1's 0 (stage 1) conflict with nothing.
+
+    One passenger each: the top values, 10 + 1 = 11, are also the best set."""
+    prob = Problem.stationary(2, 1, 2, poisson(4.0), Conflicts.from_overlaps([[[0, 0], [1, 0]]], 2, 2))
+    return prob, np.array([[5.0, 10.0], [1.0, 0.0]])
+
+
+def test_oracle_search_starts_from_the_top_values():
+    # Search over the conflict points (c0's 5, c1's 1) from the top-values incumbent (11): 1 root
+    # (bound 10 + 1), 2 take the 5 (bound 5 + 1 = 6: pruned by the incumbent), 3 leave it (bound 11),
+    # 4 take the 1 (11, not below the incumbent), 5 leave it (10). Without the incumbent the search
+    # would first complete the 5's branch (3, then 5) and visit 7 nodes.
+    from marsupial_deploy_ros.planning.planners.baselines import oracle_solve
+
+    prob, obs = greedy_optimal_clash()
+    res = oracle_solve(prob, obs)
+    assert res.exact and res.nodes == 5 and res.reward == 11.0
+    assert res.deployments.tolist() == [[False, True], [True, False]]
+    # a search stopped at its first node keeps that incumbent: each carrier's top values
+    stopped = oracle_solve(prob, obs[:, ::-1], node_budget=0)
+    assert not stopped.exact and stopped.nodes == 1
+    assert stopped.deployments.tolist() == [[True, False], [False, True]]
+    assert stopped.reward == 11.0
+
+
+@pytest.mark.parametrize("stages", [1, 2])
+def test_partition_secretary_with_nothing_to_observe_takes_the_first_point(stages):
+    # A partition of 1 or 2 stages observes int(L / e) = 0 points: the first valid value beats -inf.
+    prob = Problem.stationary(1, 1, stages, poisson(3.0))
+    obs = np.array([[0.0, 7.0][:stages]])
+    planner = make_planner("partition_secretary")
+    action = planner.decide(prob, stage_state(prob, obs, np.zeros((1, stages), dtype=bool), 0))
+    assert action.tolist() == [True]
+    assert planner.last_info["threshold"].tolist() == [-math.inf]

@@ -193,3 +193,12 @@ def test_bayes_value_of_one_carrier_with_a_known_prior():
     assert bayes_value(coin, 2, 1, survival=0.5, policy=lambda *a: False) == pytest.approx(1.0)
     # never deploying unless forced, two passengers over three stages: stage 0 waits, then both forced
     assert bayes_value(coin, 3, 2, survival=0.5, policy=lambda *a: False) == pytest.approx(0.5 * 2 + 0.25 * 2)
+
+
+def test_bayes_value_deploys_at_most_once_per_stage():
+    # More passengers than stages: every stage is forced and the passengers left at the end stay aboard.
+    coin = Pmf([1.0, 3.0], [0.5, 0.5])
+    assert bayes_value(coin, 2, 3) == pytest.approx(2 * 2.0)
+    assert bayes_value(coin, 2, 3, survival=0.5) == pytest.approx(2.0 + 0.5 * 2.0)
+    assert bayes_value(coin, 0, 1) == 0.0
+    assert bayes_value(coin, 3, 0) == 0.0

@@ -195,3 +195,29 @@ def test_a_stage_state_is_frozen():
     state = Problem.stationary(2, 1, 3, poisson(2.0)).initial_state(np.array([4.0, 5.0]))
     with pytest.raises(dataclasses.FrozenInstanceError):
         state.stage = 1
+
+
+def test_one_horizon_per_carrier_or_one_for_all():
+    from marsupial_deploy_ros.planning.horizon import KNOWN, constant
+
+    pr = poisson(1.0)
+    rows = ((pr,) * 3,) * 2
+    for horizons in ((KNOWN,), (KNOWN, KNOWN, KNOWN)):
+        with pytest.raises(PlanningError, match=rf"^hazard: {len(horizons)} horizons given for 2 carriers$"):
+            Problem(("a", "b"), np.array([1, 1]), 3, rows, Conflicts.none(2, 3), horizons=horizons)
+    assert not Problem(("a", "b"), np.array([1, 1]), 3, rows, Conflicts.none(2, 3)).has_hazard
+    assert not Problem.stationary(2, 1, 3, pr, hazard=0.0).has_hazard
+    one = Problem(
+        ("a", "b"), np.array([1, 1]), 3, rows, Conflicts.none(2, 3), horizons=(KNOWN, constant(0.25))
+    )
+    assert one.has_hazard and one.horizons[1].hazards == (0.25,)
+    assert one.survival(0) is None and one.survival(1).tolist() == [0.75, 0.75, 1.0]
+    every = Problem(("a", "b"), np.array([1, 1]), 3, rows, Conflicts.none(2, 3), horizons=constant(0.5))
+    assert every.has_hazard and [h.hazards for h in every.horizons] == [(0.5,), (0.5,)]
+
+
+def test_stationary_checks_the_stages_before_the_hazard():
+    with pytest.raises(PlanningError, match=r"^stages: must be an integer >= 1, got 0$"):
+        Problem.stationary(1, 0, 0, poisson(2.0), hazard={"nobody": 0.1})
+    with pytest.raises(PlanningError, match=r"^hazard\.nobody: unknown carrier \(carriers: 0\)$"):
+        Problem.stationary(1, 0, 1, poisson(2.0), hazard={"nobody": 0.1})

@@ -437,3 +437,68 @@ def test_one_prune_sample_is_enough():
     prob = two_carrier_clash()
     planner = make_planner("lookahead_ssap", seed=0, iterations=16, keep=1, prune_samples=1)
     assert planner.decide(prob, first_state(prob, [10.0, 9.0])).shape == (2,)
+
+
+class _SimulatedClock:
+    """A clock that moves only while futures are simulated: ``cost`` seconds per sampled future."""
+
+    def __init__(self, simulate, cost):
+        self.now, self.cost, self._simulate = 0.0, cost, simulate
+
+    def perf_counter(self):
+        return self.now
+
+    def simulate(self, ctx, actions, x, *args, **kwargs):
+        self.now += self.cost * x.shape[0]
+        return self._simulate(ctx, actions, x, *args, **kwargs)
+
+
+def five_carrier_clash():
+    """Five carriers, one passenger each, all five stage-0 points in one overlap: five free carriers."""
+    conflicts = Conflicts.from_overlaps([[[c, 0] for c in range(5)]], 5, 3)
+    row = (FIRST, COIN, COIN)
+    return Problem(tuple(map(str, range(5))), np.array([1] * 5), 3, (row,) * 5, conflicts)
+
+
+@pytest.mark.parametrize(("budget", "samples"), [(408, 100), (8 + 4 * 3, 8), (4, 8), (8 + 4 * 5000, 1000)])
+def test_coordinate_search_sizes_its_samples_from_the_timed_probe(monkeypatch, budget, samples):
+    # The probe simulates 8 futures (8 cost); the rest of the budget is shared by min(free, 4) = 4
+    # rounds: (budget - 8) / (4 * cost) futures, at least 8, at most the planner's ``samples``.
+    from marsupial_deploy_ros.planning.planners import rollout
+
+    cost = 1.0 / 1024  # a power of two: the arithmetic is exact
+    clock = _SimulatedClock(rollout.simulate, cost)
+    monkeypatch.setattr(rollout, "time", clock)
+    monkeypatch.setattr(rollout, "simulate", clock.simulate)
+    prob = five_carrier_clash()
+    planner = make_planner("rollout_ssap", seed=0, iterations=1000, time_budget=budget * cost, max_actions=2)
+    planner.decide(prob, first_state(prob, [10.0, 9.0, 9.0, 9.0, 9.0]))
+    assert planner.last_info["samples"] == samples
+
+
+@pytest.mark.parametrize(
+    ("max_actions", "deploy", "go_on"),
+    [(64, [10.75, 9.75], [9.75, 10.75]), (2, [10.75, 9.5], [1.5, 10.75])],
+)
+def test_reported_deploy_and_continue_values_are_the_compared_estimates(max_actions, deploy, go_on):
+    # Per carrier, the best estimate among the scored actions that deploy it and that do not (Bayes
+    # values by closed form above: (0,) 10.75, (1,) 9.75, (0, 1) 9.5, () 1.5). The coordinate search
+    # reports its last round, the flips of [True, False]: itself, [False, False] and [True, True].
+    prob = two_carrier_clash()
+    planner = make_planner("rollout_ssap", seed=1, iterations=512, max_actions=max_actions)
+    planner.decide(prob, first_state(prob, [10.0, 9.0]))
+    assert planner.last_info["deploy_value"] == pytest.approx(deploy, abs=0.15)
+    assert planner.last_info["continue_value"] == pytest.approx(go_on, abs=0.15)
+
+
+def test_futures_simulated_in_chunks_give_the_same_estimates(monkeypatch):
+    from marsupial_deploy_ros.planning.planners import rollout
+
+    prob = two_carrier_clash()
+    infos = []
+    for cells in (rollout.BATCH_CELLS, 13):  # 13 cells: chunks of 13 // (4 actions x 6 points) -> 1 future
+        monkeypatch.setattr(rollout, "BATCH_CELLS", cells)
+        planner = make_planner("rollout_ssap", seed=2, iterations=64)
+        planner.decide(prob, first_state(prob, [10.0, 9.0]))
+        infos.append((planner.last_info["expected_reward"], planner.last_info["samples"]))
+    assert infos[0] == infos[1]

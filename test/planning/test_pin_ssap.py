@@ -52,6 +52,9 @@ def test_a_repeated_prior_object_after_the_head_takes_the_shared_fast_path():
     assert_matches_dp(compute_thresholds(seq, 8, 2), seq, 2)
     seq = [high] * 6 + [low] * 2
     assert_matches_dp(compute_thresholds(seq, 8, 2), seq, 2)
+    # only the first stage differs: its row (all 8 stages left) is the last the fast-path check covers
+    seq = [high] + [low] * 7
+    assert_matches_dp(compute_thresholds(seq, 8, 2), seq, 2)
 
 
 def test_equal_priors_that_are_different_objects_agree_with_one_shared_object():
