@@ -188,6 +188,11 @@ def test_ctrl_c_during_start_up_prints_no_traceback(ros_env, moment) -> None:
     else:
         time.sleep(float(moment.split()[0]))
     proc.send_signal(signal.SIGINT)
-    _out, err = proc.communicate(timeout=60)
+    try:
+        _out, err = proc.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        proc.kill()  # a node that ignored the Ctrl-C must not outlive the test
+        proc.communicate()
+        raise
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err[-3000:]
     assert proc.returncode in (0, 130), (proc.returncode, err[-2000:])
