@@ -20,6 +20,7 @@ def _speed_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--decisions", type=pos_int, default=20, help="decisions timed per planner (20)")
     p.add_argument("--quality-trials", type=pos_int, default=10, help="trials for the reward comparison (10)")
     p.add_argument("--iterations", type=pos_int, default=10_000, help="MCTS iterations per decision (10000)")
+    p.add_argument("--fleet-trials", type=pos_int, default=30, help="rollout_fleet's paired trials (30)")
     p.add_argument("--seed", type=seed, default=0, help="seed (0)")
     p.add_argument("--json", metavar="OUT", help="also write the measured figures as JSON ('-' = stdout)")
 
@@ -173,7 +174,7 @@ def run_speed(args: argparse.Namespace) -> int:
         target = Path(args.json)
         if target.is_dir() or not target.parent.is_dir():
             raise PlanningError(f"--json: cannot write {target}") from None
-    rep = speed(args.decisions, args.quality_trials, args.iterations, args.seed)
+    rep = speed(args.decisions, args.quality_trials, args.iterations, args.seed, args.fleet_trials)
     if args.json != "-":
         print(rep.table())
     if args.json:

@@ -6,6 +6,12 @@
   stage-0 decisions of different trials, the ratio, and both planners' mean reward on the same trials.
 - scale: 20 carriers, N = 200, D = 3 (400 random overlaps of 2-3 points), one decision with a 1 s
   time budget: wall time, rollouts done, peak traced memory of the decision and the process's max RSS.
+- rollout_fleet at scale: decisions of the same mission at stages 0, 50, 100, 150 (the base policy's
+  history) with a 50 ms budget: wall and CPU time per decision, against one rollout_ssap decision
+  with its default 256 samples.
+- rollout_fleet quality: paired trials on the Fig. 4.2 set-up at 20 overlaps against the thesis's
+  MCTS-SSAP (the faithful loop, 10,000 iterations, rewards divided by q90 as the thesis writes) and
+  rollout_ssap, and on the SubT team scenario's sampled trials against mcts_ssap (10,000 iterations).
 """
 
 from __future__ import annotations
@@ -15,6 +21,7 @@ import resource
 import time
 import tracemalloc
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -24,7 +31,11 @@ from marsupial_deploy_ros.experiments.sweep import mean_sem
 from marsupial_deploy_ros.planning.evaluation import run_trial, sample_trials, stage_state
 from marsupial_deploy_ros.planning.planner import make_planner
 from marsupial_deploy_ros.planning.priors import Poisson
+from marsupial_deploy_ros.planning.scenario import load_scenario
 from marsupial_deploy_ros.planning.ssap import compute_thresholds
+
+SUBT_TEAM = Path(__file__).resolve().parents[2] / "config" / "scenarios" / "subt_alpha_team.yaml"
+FLEET_BUDGET = 0.05  # seconds per decision of rollout_fleet at 20 carriers x 200 stages
 
 
 @dataclass
@@ -125,8 +136,116 @@ def bench_scale(time_budget: float = 1.0, seed: int = 0, carriers: int = 20, sta
     }
 
 
+def bench_fleet_scale(seed: int = 0, carriers: int = 20, stages: int = 200) -> dict:
+    """rollout_fleet decisions (``FLEET_BUDGET``) along one mission of the scale instance, and one
+    default rollout_ssap decision at its start."""
+    prob = fig42_problem(400, seed, carriers=carriers, stages=stages, max_size=3)
+    obs = sample_trials(prob, 1, seed)[0]
+    history = run_trial(prob, make_planner("ssap_conflict"), obs).deployments
+    planner = make_planner("rollout_fleet", seed=seed, time_budget=FLEET_BUDGET)
+    planner.decide(prob, stage_state(prob, obs, np.zeros_like(history), 0))  # per-problem set-up
+    wall, cpu, samples = [], [], []
+    for j in (0, 50, 100, 150):
+        dep = history.copy()
+        dep[:, j:] = False
+        state = stage_state(prob, obs, dep, j)
+        for _ in range(3):
+            w, c = time.perf_counter(), time.process_time()
+            planner.decide(prob, state)
+            wall.append(time.perf_counter() - w)
+            cpu.append(time.process_time() - c)
+            samples.append(int(planner.last_info.get("samples", 0)))
+    ref = make_planner("rollout_ssap", seed=seed)
+    state = stage_state(prob, obs, np.zeros_like(history), 0)
+    ref.decide(prob, state)
+    w = time.perf_counter()
+    ref.decide(prob, state)
+    return {
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "samples": samples,
+        "median_wall_s": float(np.median(wall)),
+        "max_wall_s": float(np.max(wall)),
+        "median_cpu_s": float(np.median(cpu)),
+        "rollout_ssap_s": time.perf_counter() - w,
+    }
+
+
+def _paired(problem, trials, specs: dict, seed: int) -> dict:
+    """Rewards and CPU seconds per mission of each planner spec on the same trials (trial-major)."""
+    out = {label: {"rewards": [], "cpu_s": []} for label in specs}
+    for t, obs in enumerate(trials):
+        for label, (name, options) in specs.items():
+            c = time.process_time()
+            reward = run_trial(problem, make_planner(name, seed=seed + t, **options), obs).reward
+            out[label]["cpu_s"].append(time.process_time() - c)
+            out[label]["rewards"].append(float(reward))
+    return out
+
+
+def bench_fleet_quality(trials: int = 10, seed: int = 0, iterations: int = 10_000) -> dict:
+    """rollout_fleet vs the thesis's MCTS-SSAP and rollout_ssap (Fig. 4.2, 20 overlaps), and vs mcts_ssap
+    and rollout_ssap on the SubT team scenario (sampled trials); paired differences."""
+    out: dict = {}
+    prob = fig42_problem(20, seed)
+    specs = {
+        "thesis": ("mcts_ssap_loop", {"iterations": iterations, "normalize": "sum"}),
+        "rollout_ssap": ("rollout_ssap", {}),
+        "rollout_fleet": ("rollout_fleet", {}),
+    }
+    out["fig42"] = _paired(prob, sample_trials(prob, trials, seed + 20_020), specs, seed)
+    if SUBT_TEAM.exists():
+        prob = load_scenario(SUBT_TEAM).problem
+        specs = {
+            "mcts_ssap": ("mcts_ssap", {"iterations": iterations}),
+            "rollout_ssap": ("rollout_ssap", {}),
+            "rollout_fleet": ("rollout_fleet", {}),
+        }
+        out["subt"] = _paired(prob, sample_trials(prob, trials, seed + 30_000), specs, seed)
+    for part in out.values():
+        for d in part.values():
+            d["mean"], d["sem"] = mean_sem(d["rewards"])
+            d["cpu_s_per_mission"] = float(np.mean(d["cpu_s"]))
+    return out
+
+
+def _fleet_rows(rep: SpeedReport, q: dict) -> None:
+    for part, ref in (("fig42", "thesis"), ("subt", "mcts_ssap")):
+        if part not in q:
+            continue
+        d = q[part]
+        base = np.array(d[ref]["rewards"])
+        where = "Fig. 4.2 k=20" if part == "fig42" else "SubT team"
+        rep.rows.append(
+            Row(
+                f"{where}, {len(base)} trials: {ref} mean reward",
+                f"{d[ref]['mean']:.2f} +- {d[ref]['sem']:.2f} "
+                f"({d[ref]['cpu_s_per_mission']:.2f} s CPU/mission)",
+                "reference",
+            )
+        )
+        for label in ("rollout_ssap", "rollout_fleet"):
+            m, e = mean_sem(np.array(d[label]["rewards"]) - base)
+            ratio = d[label]["cpu_s_per_mission"] / max(d[ref]["cpu_s_per_mission"], 1e-12)
+            ok = None
+            if label == "rollout_fleet" and part == "fig42":
+                ok = bool(m >= 0.08 * d[ref]["mean"] and ratio <= 0.1)
+            rep.rows.append(
+                Row(
+                    f"  {label} - {ref} (paired)",
+                    f"{m:+.2f} +- {e:.2f} ({100 * m / d[ref]['mean']:+.1f}%), time x{ratio:.3f}",
+                    ">= +8% at <= 1/10 time" if ok is not None else "",
+                    ok,
+                )
+            )
+
+
 def speed(
-    decisions: int = 20, quality_trials: int = 10, iterations: int = 10_000, seed: int = 0
+    decisions: int = 20,
+    quality_trials: int = 10,
+    iterations: int = 10_000,
+    seed: int = 0,
+    fleet_trials: int = 30,
 ) -> SpeedReport:
     rep = SpeedReport()
     load = os.getloadavg()
@@ -202,4 +321,25 @@ def speed(
             sc["max_rss_mib"] < 500,
         )
     )
+    fs = bench_fleet_scale(seed=seed)
+    rep.data["fleet_scale"] = fs
+    rep.rows.append(
+        Row(
+            f"rollout_fleet 20 carriers N=200 D=3, {1e3 * FLEET_BUDGET:.0f} ms budget, 12 decisions",
+            f"wall median {1e3 * fs['median_wall_s']:.0f} ms (max {1e3 * fs['max_wall_s']:.0f}), "
+            f"CPU median {1e3 * fs['median_cpu_s']:.0f} ms, {int(np.median(fs['samples']))} samples",
+            "< 100 ms",
+            fs["max_wall_s"] < 0.1,
+        )
+    )
+    rep.rows.append(
+        Row(
+            "  rollout_ssap (256 samples), same mission, stage 0",
+            f"{fs['rollout_ssap_s']:.2f} s",
+            "reference",
+        )
+    )
+    fq = bench_fleet_quality(fleet_trials, seed, iterations)
+    rep.data["fleet_quality"] = fq
+    _fleet_rows(rep, fq)
     return rep

@@ -50,9 +50,9 @@ class Settings:
     instances: int = 20
     trials: int = 30
     seed: int = 0
-    planners: str = "exact,lookahead_ssap,rollout_ssap,mcts_ssap,ssap_conflict,ssap,random"
+    planners: str = "exact,rollout_fleet,lookahead_ssap,rollout_ssap,mcts_ssap,ssap_conflict,ssap,random"
     mcts_iterations: int = 10_000
-    closed_loop: str = "lookahead_ssap,rollout_ssap,rollout_ssap:iterations=2048"
+    closed_loop: str = "rollout_fleet,lookahead_ssap,rollout_ssap,rollout_ssap:iterations=2048"
     fig42_overlaps: list[int] = field(default_factory=lambda: [0, 5, 10, 15, 20])
     fig42_trials: int = 30
     subt_scenario: str | None = None
