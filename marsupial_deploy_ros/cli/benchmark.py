@@ -6,7 +6,7 @@ import argparse
 import dataclasses
 from typing import Any
 
-from marsupial_deploy_ros.cli._common import add_executor_arguments, pos_int, seed, write_json
+from marsupial_deploy_ros.cli._common import add_executor_arguments, nonneg_int, pos_int, seed, write_json
 
 
 def _int_list(text: str) -> list[int]:
@@ -21,6 +21,12 @@ def _speed_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quality-trials", type=pos_int, default=10, help="trials for the reward comparison (10)")
     p.add_argument("--iterations", type=pos_int, default=10_000, help="MCTS iterations per decision (10000)")
     p.add_argument("--fleet-trials", type=pos_int, default=30, help="rollout_fleet's paired trials (30)")
+    p.add_argument(
+        "--fleet-missions",
+        type=nonneg_int,
+        default=0,
+        help="paired 20 x 200 missions of rollout_fleet (0; ~4 min each)",
+    )
     p.add_argument("--seed", type=seed, default=0, help="seed (0)")
     p.add_argument("--json", metavar="OUT", help="also write the measured figures as JSON ('-' = stdout)")
 
@@ -174,7 +180,14 @@ def run_speed(args: argparse.Namespace) -> int:
         target = Path(args.json)
         if target.is_dir() or not target.parent.is_dir():
             raise PlanningError(f"--json: cannot write {target}") from None
-    rep = speed(args.decisions, args.quality_trials, args.iterations, args.seed, args.fleet_trials)
+    rep = speed(
+        args.decisions,
+        args.quality_trials,
+        args.iterations,
+        args.seed,
+        args.fleet_trials,
+        args.fleet_missions,
+    )
     if args.json != "-":
         print(rep.table())
     if args.json:

@@ -171,6 +171,22 @@ def bench_fleet_scale(seed: int = 0, carriers: int = 20, stages: int = 200) -> d
     }
 
 
+def bench_fleet_missions(missions: int, seed: int = 0, carriers: int = 20, stages: int = 200) -> dict:
+    """Paired full missions on the scale instance: rollout_fleet (``FLEET_BUDGET``), rollout_ssap (1 s
+    budget) and ssap_conflict; rewards, CPU seconds per decision and wall seconds per decision."""
+    prob = fig42_problem(400, seed, carriers=carriers, stages=stages, max_size=3)
+    specs = {
+        "ssap_conflict": ("ssap_conflict", {}),
+        "rollout_fleet": ("rollout_fleet", {"time_budget": FLEET_BUDGET}),
+        "rollout_ssap": ("rollout_ssap", {"time_budget": 1.0}),
+    }
+    out = _paired(prob, sample_trials(prob, missions, seed + 7), specs, seed)
+    for d in out.values():
+        d["mean"], d["sem"] = mean_sem(d["rewards"])
+        d["cpu_s_per_decision"] = float(np.mean(d["cpu_s"])) / stages
+    return out
+
+
 def _paired(problem, trials, specs: dict, seed: int) -> dict:
     """Rewards and CPU seconds per mission of each planner spec on the same trials (trial-major)."""
     out = {label: {"rewards": [], "cpu_s": []} for label in specs}
@@ -246,6 +262,7 @@ def speed(
     iterations: int = 10_000,
     seed: int = 0,
     fleet_trials: int = 30,
+    fleet_missions: int = 0,
 ) -> SpeedReport:
     rep = SpeedReport()
     load = os.getloadavg()
@@ -342,4 +359,19 @@ def speed(
     fq = bench_fleet_quality(fleet_trials, seed, iterations)
     rep.data["fleet_quality"] = fq
     _fleet_rows(rep, fq)
+    if fleet_missions:
+        fm = bench_fleet_missions(fleet_missions, seed)
+        rep.data["fleet_missions"] = fm
+        base = np.array(fm["rollout_ssap"]["rewards"])
+        for label in ("rollout_fleet", "ssap_conflict"):
+            m, e = mean_sem(np.array(fm[label]["rewards"]) - base)
+            rep.rows.append(
+                Row(
+                    f"20x200, {fleet_missions} missions: {label} - rollout_ssap (1 s budget)",
+                    f"{m:+.2f} +- {e:.2f} (CPU {1e3 * fm[label]['cpu_s_per_decision']:.0f} ms/decision vs "
+                    f"{1e3 * fm['rollout_ssap']['cpu_s_per_decision']:.0f})",
+                    ">= 0" if label == "rollout_fleet" else "",
+                    bool(m >= 0) if label == "rollout_fleet" else None,
+                )
+            )
     return rep
