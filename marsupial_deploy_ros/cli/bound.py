@@ -18,9 +18,9 @@ def register(subparsers: Any) -> None:
         help="upper bound on the Bayes-optimal value (information relaxation)",
         description=(
             "Sample K trials from the scenario's priors and solve each trial's hindsight problem with a "
-            "penalty for using future information (the SSAP value function as a martingale penalty). "
-            "The mean is an upper bound on the expected reward of any planner; the plain hindsight "
-            "oracle on the same trials is printed for comparison."
+            "penalty for using future information (a martingale penalty from a conflict-aware value "
+            "function). The mean is an upper bound on the expected reward of any planner; the plain "
+            "hindsight oracle on the same trials is printed for comparison."
         ),
     )
     p.add_argument("scenario", metavar="SCENARIO", help="scenario YAML or JSON file")
@@ -34,11 +34,20 @@ def register(subparsers: Any) -> None:
         help="branch-and-bound nodes per trial (default 200000); a cut search still gives a valid bound",
     )
     p.add_argument(
+        "--penalty",
+        default="auto",
+        metavar="KIND",
+        help=(
+            "value function of the penalty: auto (default: the tightest on pilot trials of their own), "
+            "conflict, share, ssap, or none (the hindsight oracle)"
+        ),
+    )
+    p.add_argument(
         "--penalty-scale",
         type=float,
         default=1.0,
         metavar="S",
-        help="multiply the SSAP penalty by S (default 1; every S is valid, 0 = hindsight oracle)",
+        help="multiply the penalty by S (default 1; every S is valid, 0 = hindsight oracle)",
     )
     p.add_argument("--json", metavar="OUT", help="write JSON to OUT ('-' = stdout) instead of the summary")
     p.set_defaults(func=run)
@@ -50,7 +59,12 @@ def run(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario)
     result = upper_bound(
-        scenario.problem, args.trials, args.seed, node_budget=args.node_budget, scale=args.penalty_scale
+        scenario.problem,
+        args.trials,
+        args.seed,
+        node_budget=args.node_budget,
+        scale=args.penalty_scale,
+        penalty=args.penalty,
     )
     data = {"scenario": scenario.source, "seed": args.seed, **result.as_dict()}
     if args.json:
@@ -61,9 +75,9 @@ def run(args: argparse.Namespace) -> int:
     print(f"trials       {result.trials} sampled from the priors (seed {args.seed})")
     print(f"upper bound  {result.upper_bound:.4f} +- {result.sem:.4f} (95% CI {lo:.4f} .. {hi:.4f})")
     print(f"oracle       {result.oracle:.4f} +- {result.oracle_sem:.4f} (hindsight, no penalty)")
+    pilot = ", ".join(f"{k} {v:.2f}" for k, v in result.pilot.items())
+    print(f"penalty      {result.penalty.value}" + (f" (pilot bounds: {pilot})" if pilot else ""))
     if result.exact_trials < result.trials:
-        print(
-            f"note         {result.trials - result.exact_trials} trials hit the node budget (still valid)"
-        )
+        print(f"note         {result.trials - result.exact_trials} trials hit the node budget (still valid)")
     print(f"seconds      {result.seconds:.2f}")
     return 0

@@ -4,255 +4,202 @@ Per sampled trial the planner is allowed to see every value in advance (the hind
 pays a penalty for using that future information. With an approximate value function V, carrier c's
 penalty after its action at stage t is
 
-    phi_c(t, r') = V_c(t + 1, r', x_{c, t+1}) - E_x[V_c(t + 1, r', x)],
+    phi_c(t, r', k) = V_c(t + 1, r', k, x_{c, t+1}) - E_x[V_c(t + 1, r', k, x)],
 
-r' its passengers left after stage t. For any non-anticipative policy r' is fixed before x_{c,t+1} is
-drawn, so every term has mean zero; hence E[max over feasible deployment sets of (reward - penalty)]
-is at least the optimal expected reward, for *any* V. Here V_c is carrier c's SSAP value (closed form,
-conflicts ignored): without conflicts it is the true value function and the bound is exact with zero
-variance; conflicts leave a gap that ``exact`` measures on small instances. The constant term
-V_c(0, D_c, x_{c,0}) - E[V_c(0, D_c, x)] (mean zero as well) is subtracted too; it only reduces variance.
-
-The inner problem is deterministic: branch and bound over the points that have conflicts (as in the
-hindsight oracle, points in decreasing value), the other points chosen by a per-carrier dynamic program
-over (stage, passengers left) that carries the penalty. Undecided conflict points count at their raw
-value in the bound (a conflict can only lower a reward), so a budget-limited search still returns a
-valid upper bound (the largest bound of the unexplored nodes). With zero penalty the inner problem is
-the hindsight oracle's (``oracle_solve``).
+r' its passengers left after stage t and k the deployments already made (at stages <= t) at points
+that conflict with its point at stage t + 1. Both are fixed before x_{c,t+1} is drawn, so every term
+has mean zero under any non-anticipative policy; hence E[max over feasible deployment sets of
+(reward - penalty)] is at least the optimal expected reward, for *any* V. V_c is a per-carrier SSAP
+value over the effective reward b * x / (1 + k) (``Penalty.CONFLICT``: k counted, b the expected
+share a point keeps from later conflicting deployments of the conflict-aware base policy, estimated
+on trials of their own; ``Penalty.SSAP``: b = 1, k = 0, conflict-blind). Without conflicts both are the
+true value function and the bound is exact with zero variance. The constant term
+V_c(0, D_c, x_{c,0}) - E[V_c(0, D_c, x)] (mean zero as well) is subtracted too; it only reduces
+variance. The inner problem is ``baselines.hindsight_solve``, the hindsight oracle's branch and bound
+(zero penalty: the oracle).
 """
 
 from __future__ import annotations
 
+import enum
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from marsupial_deploy_ros.experiments.sweep import mean_sem
 from marsupial_deploy_ros.planning.errors import PlanningError
-from marsupial_deploy_ros.planning.evaluation import check_observations, check_seed, sample_trials
-from marsupial_deploy_ros.planning.planners.baselines import oracle_solve, set_reward
+from marsupial_deploy_ros.planning.evaluation import check_observations, check_seed, run_trial, sample_trials
+from marsupial_deploy_ros.planning.planner import make_planner
+from marsupial_deploy_ros.planning.planners.baselines import PathPenalty, hindsight_solve
 from marsupial_deploy_ros.planning.problem import Problem
 from marsupial_deploy_ros.planning.stage_view import stages_left
 
 NODE_BUDGET = 200_000
 TIME_BUDGET = 10.0
+SHARE_TRIALS = 200  # base-policy trials that estimate each point's expected share b
+SHARE_SEED = 1_000_003  # their seed, apart from any reported trials'
+PILOT_TRIALS = 8  # trials on which Penalty.AUTO compares the candidates
+PILOT_SEED = 1_000_004
+PILOT_SECONDS = 2.0  # search time per pilot trial
+
+
+class Penalty(enum.Enum):
+    """The approximate value function the penalty is built from."""
+
+    AUTO = "auto"  # the one of the others with the smallest bound on pilot trials of their own
+    CONFLICT = "conflict"  # b * x / (1 + k): k the conflicting deployments made, b later ones' share
+    SHARE = "share"  # b * x: b the expected share of each point (all its conflicts)
+    SSAP = "ssap"  # x: per-carrier SSAP values, conflicts ignored
+    NONE = "none"  # no penalty: the plain hindsight oracle
+
+
+CANDIDATES = (Penalty.CONFLICT, Penalty.SHARE, Penalty.SSAP, Penalty.NONE)
 
 
 # -- the penalty -----------------------------------------------------------------------------------
 @dataclass(frozen=True)
-class SSAPPenalty:
-    """Per-carrier SSAP value tables of a problem: W[c][t, r] = E[V_c] at the start of stage t."""
+class BaseStats:
+    """What the conflict-aware base policy (``ssap_conflict``) does, on trials of its own."""
 
-    problem: Problem
-    values: tuple[np.ndarray, ...]  # per carrier (N + 1, D_c + 1): W at stage t with r passengers left
+    share: np.ndarray  # (C, N) mean of 1 / (1 + k), k the point's conflicting deployments
+    share_later: np.ndarray  # (C, N) the same, k counting deployments at the same or later stages
 
     @classmethod
-    def for_problem(cls, problem: Problem) -> SSAPPenalty:
+    def of(cls, problem: Problem, trials: int = SHARE_TRIALS, seed: int = SHARE_SEED) -> BaseStats:
+        C, N = len(problem.carriers), problem.stages
+        adj = np.asarray(problem.conflicts.adjacency, dtype=bool)
+        stage = np.tile(np.arange(N), C)
+        later = adj & (stage[None, :] >= stage[:, None])
+        share, share_later = np.zeros(C * N), np.zeros(C * N)
+        planner = make_planner("ssap_conflict")
+        for obs in sample_trials(problem, trials, seed):
+            flat = run_trial(problem, planner, obs).deployments.reshape(-1)
+            share += 1.0 / (1.0 + adj[:, flat].sum(axis=1))
+            share_later += 1.0 / (1.0 + later[:, flat].sum(axis=1))
+        return cls((share / trials).reshape(C, N), (share_later / trials).reshape(C, N))
+
+
+def _stage_value(x: float, a: float, nxt: np.ndarray, n: int) -> np.ndarray:
+    """V(r, x) for r = 0..D at a stage with gain a * x, continuation nxt (D + 1,), n stages left."""
+    out = np.zeros(nxt.size)
+    g = a * x
+    for r in range(1, nxt.size):
+        if r > n:
+            out[r] = -math.inf  # more passengers than valid stages: unreachable
+        elif r == n:
+            out[r] = g + nxt[r - 1]
+        else:
+            out[r] = max(g + nxt[r - 1], nxt[r])
+    return out
+
+
+def _expected_stage_value(prior, a: float, nxt: np.ndarray, n: int) -> np.ndarray:
+    """E_x[V(r, x)] for r = 0..D (``_stage_value`` with x drawn from ``prior``, a >= 0)."""
+    out = np.zeros(nxt.size)
+    mean = float(prior.mean())
+    for r in range(1, nxt.size):
+        if r > n:
+            out[r] = -math.inf
+        elif r == n:
+            out[r] = a * mean + nxt[r - 1]
+        elif a <= 0:
+            out[r] = max(nxt[r - 1], nxt[r])
+        else:  # E[max(a X + A, B)] = B + a (E[max(X, z)] - z), z = (B - A) / a
+            z = (nxt[r] - nxt[r - 1]) / a
+            out[r] = nxt[r] + a * (float(prior.expect_clip(z, math.inf)) - z)
+    return out
+
+
+@dataclass(frozen=True)
+class ValuePenalty:
+    """Per-carrier value tables over the effective reward share * x / (1 + k) (module docstring).
+
+    ``values[c][t, r]``: E[V_c] at the start of stage t with r passengers left (k = 0); ``counted``
+    (``Penalty.CONFLICT``): per (c, t) the flat indices of the points at stages <= t that conflict with
+    (c, t + 1), whose deployments are its k."""
+
+    problem: Problem
+    kind: Penalty
+    share: np.ndarray  # (C, N)
+    values: tuple[np.ndarray, ...]  # per carrier (N + 1, D_c + 1)
+    counted: tuple[tuple[tuple[int, ...], ...], ...] = ()
+
+    @classmethod
+    def for_problem(cls, problem: Problem, kind: Penalty | str = Penalty.CONFLICT) -> ValuePenalty:
+        if not all(h.known for h in problem.horizons):
+            raise PlanningError("hazard: the bound needs the known horizon (a random one is not modelled)")
+        if any(hasattr(p, "sample_world") for row in problem.priors for p in row):
+            raise PlanningError(
+                "priors: the bound needs fixed priors, not uncertain (learning) ones"
+            ) from None
+        C, N = len(problem.carriers), problem.stages
+        kind = Penalty(kind)
+        adj = np.asarray(problem.conflicts.adjacency, dtype=bool)
+        share = np.ones((C, N))
+        if kind in (Penalty.SHARE, Penalty.CONFLICT) and adj.any():
+            stats = BaseStats.of(problem)
+            share = stats.share if kind is Penalty.SHARE else stats.share_later
         valid = np.asarray(problem.valid, dtype=bool)
-        left = stages_left(valid)
+        n_left = stages_left(valid)
         tables = []
-        for c in range(len(problem.carriers)):
-            d = int(problem.passengers[c])
-            w = np.zeros((problem.stages + 1, d + 1))
-            for t in range(problem.stages):
-                n = int(left[c, t])
-                if n > 0:
-                    th = problem.tables.carrier(c, valid, t)
-                    w[t] = th.values[n, : d + 1]
+        for c in range(C):
+            w = np.zeros((N + 1, int(problem.passengers[c]) + 1))
+            if kind is not Penalty.NONE:
+                for t in range(N - 1, -1, -1):
+                    w[t] = w[t + 1]
+                    if valid[c, t]:
+                        prior = problem.priors[c][t]
+                        w[t] = _expected_stage_value(prior, share[c, t], w[t + 1], int(n_left[c, t]))
             tables.append(w)
-        return cls(problem, tuple(tables))
+        counted: tuple = ()
+        if kind is Penalty.CONFLICT and adj.any():
+            stage = np.tile(np.arange(N), C)
+            counted = tuple(
+                tuple(
+                    tuple(int(q) for q in np.flatnonzero(adj[c * N + t + 1] & (stage <= t)))
+                    if t + 1 < N
+                    else ()
+                    for t in range(N)
+                )
+                for c in range(C)
+            )
+        return cls(problem, kind, share, tuple(tables), counted)
 
-    def stage_value(self, c: int, t: int, x: float) -> np.ndarray:
-        """V_c(t, r, x) for r = 0..D_c: the SSAP value at stage t after observing x (t = N: zeros)."""
-        w = self.values[c]
-        if t >= self.problem.stages or not bool(self.problem.valid[c, t]) or not np.isfinite(x):
-            return w[min(t, self.problem.stages)].copy() if t < self.problem.stages else np.zeros(w.shape[1])
-        n = int(stages_left(self.problem.valid)[c, t])
-        nxt = w[t + 1]
-        out = np.zeros(w.shape[1])
-        for r in range(1, w.shape[1]):
-            if r > n:
-                out[r] = -math.inf  # more passengers than valid stages: unreachable
-            elif r == n:
-                out[r] = x + nxt[r - 1]
-            else:
-                out[r] = max(x + nxt[r - 1], nxt[r])
-        return out
-
-    def terms(self, observations: np.ndarray) -> tuple[np.ndarray, float]:
-        """(phi (C, N, D_max + 1), constant): phi[c, t, r'] charged when c has r' left after stage t."""
+    def path_penalty(self, observations: np.ndarray, scale: float = 1.0) -> tuple[PathPenalty, float]:
+        """(penalty of one trial's hindsight problem, constant): scale * phi, scale * the stage-0 term;
+        phi[c, t, r', k] = V_c(t + 1, r', k, x) - E V_c(t + 1, r', k, .)."""
+        prob = self.problem
         obs = np.asarray(observations, dtype=float)
         C, N = obs.shape
-        dmax = int(max(self.problem.passengers)) if C else 0
-        phi = np.zeros((C, N, dmax + 1))
+        kmax = max((len(p) for row in self.counted for p in row), default=0)
+        phi = np.zeros((C, N, int(max(prob.passengers, default=0)) + 1, kmax + 1))
+        if self.kind is Penalty.NONE:
+            return PathPenalty(phi), 0.0
+        valid = np.asarray(prob.valid, dtype=bool) & np.isfinite(obs)
+        n_left = stages_left(np.asarray(prob.valid, dtype=bool))
         constant = 0.0
         for c in range(C):
             w = self.values[c]
             d = w.shape[1] - 1
-            for t in range(N - 1):
-                v = self.stage_value(c, t + 1, obs[c, t + 1])
-                diff = v - w[t + 1]
-                phi[c, t, : d + 1] = np.where(np.isfinite(diff), diff, 0.0)
-            v0 = self.stage_value(c, 0, obs[c, 0])[d]
-            constant += float(v0 - w[0, d])
-        return phi, constant
-
-
-# -- the inner (hindsight) problem ------------------------------------------------------------------
-@dataclass
-class InnerResult:
-    value: float  # an upper bound on max (reward - penalty); equal to it when exact
-    deployments: np.ndarray  # the best deployment set found (C, N)
-    exact: bool
-    nodes: int
-
-
-def _carrier_dp(gain, status, phi, d: int) -> tuple[float, np.ndarray]:
-    """Best sum of gains - penalties over one carrier's deployment sets of size d.
-
-    gain (N,), status (N,) int: 0 free, 1 must deploy (gain already counted elsewhere), 2 may not;
-    phi (N, d + 1). Returns (value, deployed (N,) bool); value -inf when infeasible. Plain Python
-    floats: d is a handful of passengers, so numpy's per-call overhead would dominate.
-    """
-    n = len(gain)
-    ninf = -math.inf
-    best = [0.0] + [ninf] * d
-    take = [[False] * (d + 1) for _ in range(n)]
-    for t in range(n - 1, -1, -1):
-        st = int(status[t])
-        pt = phi[t]
-        g = float(gain[t])
-        new = [ninf] * (d + 1)
-        if st != 1:
-            new = [best[r] - pt[r] for r in range(d + 1)]
-        if st != 2:
-            row = take[t]
-            for r in range(1, d + 1):
-                v = g - pt[r - 1] + best[r - 1]
-                if v > new[r]:
-                    new[r] = v
-                    row[r] = True
-        best = new
-    value = best[d]
-    deployed = np.zeros(n, dtype=bool)
-    if value > ninf:
-        r = d
-        for t in range(n):
-            if r > 0 and take[t][r]:
-                deployed[t] = True
-                r -= 1
-    return value, deployed
-
-
-def penalised_hindsight(
-    problem: Problem,
-    observations: np.ndarray,
-    phi: np.ndarray,
-    *,
-    node_budget: int = NODE_BUDGET,
-    time_budget: float = TIME_BUDGET,
-) -> InnerResult:
-    """max over feasible deployment sets of reward - sum_c sum_t phi[c, t, r_c after t] (B&B, module doc)."""
-    C, N = len(problem.carriers), problem.stages
-    obs = np.asarray(observations, dtype=float)
-    valid = np.asarray(problem.valid, dtype=bool) & ~np.isnan(obs)
-    x = np.where(valid, obs, 0.0)
-    adj = np.asarray(problem.conflicts.adjacency, dtype=bool)
-    passengers = [int(p) for p in problem.passengers]
-    has_conflict = adj.any(axis=1).reshape(C, N) & valid
-    cpoints = sorted(((c, j) for c in range(C) for j in range(N) if has_conflict[c, j]), key=lambda p: -x[p])
-    P = len(cpoints)
-    pidx = [c * N + j for c, j in cpoints]
-    pval = np.array([x[p] for p in cpoints]) if P else np.zeros(0)
-    nbrs = [np.flatnonzero(adj[pidx[i], pidx]).tolist() for i in range(P)] if P else []
-    status = np.where(valid, 0, 2).astype(np.int64).tolist()
-    phis = [phi[c, :, : passengers[c] + 1].tolist() for c in range(C)]
-    xs = x.tolist()
-
-    def carrier_bound(c: int) -> tuple[float, np.ndarray]:
-        """Carrier c's best completion: undecided conflict points at their raw value, chosen ones at 0
-        (their reward is in chosen_value), skipped ones forbidden."""
-        row = status[c]
-        gain = [0.0 if row[j] == 1 else xs[c][j] for j in range(N)]
-        return _carrier_dp(gain, row, phis[c], passengers[c])
-
-    dp = [carrier_bound(c) for c in range(C)]
-    if any(not math.isfinite(v) for v, _ in dp):
-        raise PlanningError("passengers: more passengers than valid stages for some carrier") from None
-    chosen: list[int] = []
-    chosen_set: set[int] = set()
-    k = [0] * P
-
-    def chosen_value() -> float:
-        return float(sum(pval[i] / (1 + k[i]) for i in chosen))
-
-    # incumbent: the conflict-blind optimum, scored with its real conflicts
-    greedy = np.stack([d for _, d in dp])
-    gpen = sum(_path_penalty(greedy[c], phis[c], passengers[c]) for c in range(C))
-    best = {"value": set_reward(x, greedy, adj) - gpen, "set": greedy.copy()}
-    state = {"nodes": 0, "open": -math.inf, "exhausted": False}
-    t0 = time.perf_counter()
-
-    def dfs(i: int) -> None:
-        state["nodes"] += 1
-        bound = chosen_value() + sum(v for v, _ in dp)
-        if not math.isfinite(bound) or bound <= best["value"] + 1e-12:
-            return
-        if (
-            state["exhausted"]
-            or state["nodes"] > node_budget
-            or (state["nodes"] % 1024 == 0 and time.perf_counter() - t0 > time_budget)
-        ):
-            state["exhausted"] = True
-            state["open"] = max(state["open"], bound)
-            return
-        if i == P:  # every conflict point decided: the DP completion is exact
-            best["value"] = bound
-            deployed = np.stack([d for _, d in dp])
-            best["set"] = deployed
-            return
-        c, j = cpoints[i]
-        saved = dp[c]
-        # branch 1: deploy at this conflict point
-        status[c][j] = 1
-        dp[c] = carrier_bound(c)
-        if math.isfinite(dp[c][0]):
-            chosen.append(i)
-            for q in nbrs[i]:
-                if q in chosen_set:
-                    k[q] += 1
-                    k[i] += 1
-            chosen_set.add(i)
-            dfs(i + 1)
-            chosen_set.discard(i)
-            for q in nbrs[i]:
-                if q in chosen_set:
-                    k[q] -= 1
-            k[i] = 0
-            chosen.pop()
-        # branch 2: skip it
-        status[c][j] = 2
-        dp[c] = carrier_bound(c)
-        dfs(i + 1)
-        status[c][j] = 0
-        dp[c] = saved
-
-    dfs(0)
-    exact = not state["exhausted"]
-    value = best["value"] if exact else max(best["value"], state["open"])
-    return InnerResult(float(value), np.asarray(best["set"], dtype=bool), exact, int(state["nodes"]))
-
-
-def _path_penalty(deployed: np.ndarray, phi: list, d: int) -> float:
-    """Penalty of one carrier's deployment stages: sum_t phi[t, r after t]."""
-    r = d
-    total = 0.0
-    for t in range(deployed.size):
-        r -= int(deployed[t])
-        total += float(phi[t][r])
-    return total
+            for t in range(-1, N - 1):
+                s = t + 1
+                if not valid[c, s]:
+                    continue  # nothing observed: V is its mean, the term is 0
+                n = int(n_left[c, s])
+                ks = len(self.counted[c][t]) + 1 if self.counted and t >= 0 else 1
+                for k in range(ks):
+                    share = self.share[c, s] / (1.0 + k)
+                    v = _stage_value(obs[c, s], share, w[s + 1], n)
+                    mean = w[s] if k == 0 else _expected_stage_value(prob.priors[c][s], share, w[s + 1], n)
+                    with np.errstate(invalid="ignore"):
+                        diff = np.where(np.isfinite(v) & np.isfinite(mean), v - mean, 0.0)
+                    if t < 0:
+                        constant += float(diff[d])
+                    else:
+                        phi[c, t, : d + 1, k] = diff
+        return PathPenalty(scale * phi, self.counted), scale * constant
 
 
 # -- the bound over trials --------------------------------------------------------------------------
@@ -268,6 +215,8 @@ class BoundResult:
     oracle_values: list[float]
     seconds: float
     scale: float = 1.0
+    penalty: Penalty = Penalty.CONFLICT
+    pilot: dict[str, float] = field(default_factory=dict)  # AUTO: each candidate's pilot bound
 
     def as_dict(self) -> dict:
         return {
@@ -278,19 +227,59 @@ class BoundResult:
             "oracle_sem": self.oracle_sem,
             "trials": self.trials,
             "exact_trials": self.exact_trials,
-            "penalty": "ssap",
+            "penalty": self.penalty.value,
             "penalty_scale": self.scale,
+            "pilot": dict(self.pilot),
             "seconds": self.seconds,
         }
 
 
-def trial_bound(problem: Problem, observations: np.ndarray, penalty: SSAPPenalty | None, **budget) -> float:
+def _solve(problem: Problem, obs: np.ndarray, pen: ValuePenalty, scale: float, **budget):
+    path, constant = pen.path_penalty(obs, scale)
+    res = hindsight_solve(problem, obs, path, **budget)
+    return res.value - constant, res
+
+
+def trial_bound(problem: Problem, observations: np.ndarray, penalty: ValuePenalty | None, **budget) -> float:
     """Penalised hindsight value of one trial (``penalty`` None: the hindsight oracle's reward)."""
     obs = check_observations(problem, observations)
     if penalty is None:
-        return float(oracle_solve(problem, obs, **budget).reward)
-    phi, constant = penalty.terms(obs)
-    return penalised_hindsight(problem, obs, phi, **budget).value - constant
+        return float(hindsight_solve(problem, obs, **budget).reward)
+    return _solve(problem, obs, penalty, 1.0, **budget)[0]
+
+
+def choose_penalty(
+    problem: Problem, scale: float = 1.0, *, node_budget: int = NODE_BUDGET, avoid_seed: int | None = None
+) -> tuple[ValuePenalty, dict[str, float]]:
+    """The candidate penalty with the smallest bound on ``PILOT_TRIALS`` pilot trials.
+
+    Candidates in ``CANDIDATES`` order; a later one replaces the choice only if its pilot bound is
+    lower by more than two paired standard errors (few pilots: no switch on noise). The pilot trials
+    have a seed of their own (not ``avoid_seed``, the reported trials'), so the choice is independent
+    of the reported trials and their bound stays valid. Pilot searches stop after ``PILOT_SECONDS``
+    each: a penalty whose search does not finish loses by its looser bound. Returns the choice and
+    each candidate's mean pilot bound."""
+    seed = PILOT_SEED if avoid_seed != PILOT_SEED else PILOT_SEED + 1
+    pilot = sample_trials(problem, PILOT_TRIALS, seed)
+    means: dict[str, float] = {}
+    best: tuple[ValuePenalty, np.ndarray] | None = None
+    for kind in CANDIDATES:
+        pen = ValuePenalty.for_problem(problem, kind)
+        values = np.array(
+            [
+                _solve(problem, o, pen, scale, node_budget=node_budget, time_budget=PILOT_SECONDS)[0]
+                for o in pilot
+            ]
+        )
+        means[kind.value] = float(values.mean())
+        if best is None:
+            best = (pen, values)
+            continue
+        diff, se = mean_sem(values - best[1])
+        if diff < -2.0 * se:
+            best = (pen, values)
+    assert best is not None
+    return best[0], means
 
 
 def upper_bound(
@@ -301,34 +290,41 @@ def upper_bound(
     node_budget: int = NODE_BUDGET,
     time_budget: float = TIME_BUDGET,
     scale: float = 1.0,
+    penalty: Penalty | str = Penalty.AUTO,
 ) -> BoundResult:
-    """The information-relaxation upper bound (SSAP penalty) and the plain oracle on the same trials.
+    """The information-relaxation upper bound and the plain oracle on the same trials.
 
-    ``scale`` multiplies the penalty: any scale keeps its mean zero, so every scale gives a valid bound
-    (0: the hindsight oracle's value, solved by the same search); choose it on other trials than the
-    ones reported, or the choice itself biases the bound down."""
+    ``penalty`` AUTO picks the candidate by pilot trials (``choose_penalty``). ``scale`` multiplies the
+    penalty: any scale keeps its mean zero, so every scale gives a valid bound; choose it on other
+    trials than the ones reported, or the choice itself biases the bound down."""
     check_seed(seed)
     if isinstance(scale, bool) or not isinstance(scale, int | float) or not math.isfinite(scale):
         raise PlanningError(f"penalty_scale: must be a finite number, got {scale!r}") from None
+    try:
+        kind = Penalty(penalty)
+    except ValueError:
+        choices = ", ".join(p.value for p in Penalty)
+        raise PlanningError(f"penalty: must be one of {choices}, got {penalty!r}") from None
     if isinstance(trials, int):
         if trials < 1:
             raise PlanningError(f"trials: must be >= 1, got {trials}") from None
         trials = sample_trials(problem, trials, seed)
     if not trials:
         raise PlanningError("trials: need at least one trial") from None
+    trials = [check_observations(problem, obs) for obs in trials]
     start = time.perf_counter()
-    penalty = SSAPPenalty.for_problem(problem)
+    pilot: dict[str, float] = {}
+    if kind is Penalty.AUTO:
+        pen, pilot = choose_penalty(problem, scale, node_budget=node_budget, avoid_seed=seed)
+    else:
+        pen = ValuePenalty.for_problem(problem, kind)
+    budget = {"node_budget": node_budget, "time_budget": time_budget}
     values, oracle_values, exact = [], [], 0
     for obs in trials:
-        obs = check_observations(problem, obs)
-        phi, constant = penalty.terms(obs)
-        res = penalised_hindsight(
-            problem, obs, scale * phi, node_budget=node_budget, time_budget=time_budget
-        )
-        values.append(res.value - scale * constant)
+        value, res = _solve(problem, obs, pen, scale, **budget)
+        values.append(value)
         exact += int(res.exact)
-        orc = oracle_solve(problem, obs, node_budget=node_budget, time_budget=time_budget)
-        oracle_values.append(float(orc.reward))
+        oracle_values.append(float(hindsight_solve(problem, obs, **budget).reward))
     ub, sem = mean_sem(values)
     om, osem = mean_sem(oracle_values)
     return BoundResult(
@@ -342,4 +338,6 @@ def upper_bound(
         oracle_values,
         time.perf_counter() - start,
         float(scale),
+        pen.kind,
+        pilot,
     )

@@ -47,3 +47,15 @@ def test_bad_numbers_are_argparse_errors(flag, capsys):
         main(["bound", SCENARIO, *flag])
     assert exc.value.code == 2
     assert "Traceback" not in capsys.readouterr().err
+
+
+def test_penalty_choice_is_reported_and_checked(capsys):
+    assert main(["bound", SCENARIO, "--trials", "3", "--penalty", "share", "--json", "-"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["penalty"] == "share" and data["pilot"] == {}
+    assert main(["bound", SCENARIO, "--trials", "3", "--penalty", "none", "--json", "-"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["upper_bound"] == pytest.approx(data["oracle"])
+    assert main(["bound", SCENARIO, "--trials", "3", "--penalty", "blind"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "penalty" in err and "\n" not in err

@@ -6,8 +6,10 @@ import numpy as np
 import pytest
 
 from marsupial_deploy_ros.experiments.bound import (
-    SSAPPenalty,
-    penalised_hindsight,
+    CANDIDATES,
+    Penalty,
+    ValuePenalty,
+    choose_penalty,
     trial_bound,
     upper_bound,
 )
@@ -16,20 +18,35 @@ from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.evaluation import run_trial, sample_trials
 from marsupial_deploy_ros.planning.planner import make_planner
-from marsupial_deploy_ros.planning.planners.baselines import oracle_solve
+from marsupial_deploy_ros.planning.planners.baselines import PathPenalty, hindsight_solve, oracle_solve
 from marsupial_deploy_ros.planning.planners.exact import exact_value
 from marsupial_deploy_ros.planning.problem import Problem
 
 
 def _zeros(problem):
-    return np.zeros((len(problem.carriers), problem.stages, int(max(problem.passengers)) + 1))
+    return PathPenalty(np.zeros((len(problem.carriers), problem.stages, int(max(problem.passengers)) + 1, 1)))
+
+
+def _charged(problem, deployments, path: PathPenalty) -> float:
+    """The penalty of a deployment path, counted stage by stage (independent of ``PathPenalty.charge``)."""
+    N = problem.stages
+    flat = deployments.reshape(-1)
+    total = 0.0
+    for c in range(len(problem.carriers)):
+        r = int(problem.passengers[c])
+        for j in range(N):
+            r -= int(deployments[c, j])
+            k = sum(int(flat[q]) for q in path.counted[c][j]) if path.counted else 0
+            assert all(q % N <= j for q in (path.counted[c][j] if path.counted else ()))  # non-anticipative
+            total += path.phi[c, j, r, k]
+    return total
 
 
 @pytest.mark.parametrize("seed", [0, 4, 7])
 def test_zero_penalty_is_the_hindsight_oracle(seed):
     prob = random_instance(seed)
     for obs in sample_trials(prob, 10, seed=seed):
-        res = penalised_hindsight(prob, obs, _zeros(prob))
+        res = hindsight_solve(prob, obs, _zeros(prob))
         oracle = oracle_solve(prob, obs)
         assert res.exact and oracle.exact
         assert res.value == pytest.approx(oracle.reward, abs=1e-9)
@@ -37,6 +54,32 @@ def test_zero_penalty_is_the_hindsight_oracle(seed):
         # the returned set is feasible and scores the value
         assert (res.deployments.sum(axis=1) == prob.passengers).all()
         assert prob.conflicts.reward(obs, res.deployments) == pytest.approx(res.value)
+        none = ValuePenalty.for_problem(prob, Penalty.NONE)
+        assert trial_bound(prob, obs, none) == pytest.approx(oracle.reward)
+
+
+@pytest.mark.parametrize("instance", [5, 12])
+def test_the_search_finds_the_best_penalised_set(instance):
+    """Brute force over every feasible deployment set of a tiny instance: the same maximum."""
+    from itertools import combinations, product
+
+    prob = random_instance(instance)
+    C, N = len(prob.carriers), prob.stages
+    sets = []
+    for choice in product(*[list(combinations(range(N), int(d))) for d in prob.passengers]):
+        dep = np.zeros((C, N), dtype=bool)
+        for c, stages in enumerate(choice):
+            dep[c, list(stages)] = True
+        sets.append(dep)
+    for kind in (Penalty.CONFLICT, Penalty.SHARE, Penalty.SSAP):
+        pen = ValuePenalty.for_problem(prob, kind)
+        for obs in sample_trials(prob, 1, seed=4):
+            path, _ = pen.path_penalty(obs)
+            best = max(prob.conflicts.reward(obs, dep) - _charged(prob, dep, path) for dep in sets)
+            res = hindsight_solve(prob, obs, path)
+            assert res.exact and res.value == pytest.approx(best)
+            assert res.objective == pytest.approx(res.value)
+            assert res.deployments.sum(axis=1).tolist() == list(prob.passengers)
 
 
 def test_without_conflicts_the_bound_is_the_ssap_optimum_on_every_trial():
@@ -49,43 +92,48 @@ def test_without_conflicts_the_bound_is_the_ssap_optimum_on_every_trial():
     assert res.oracle > optimum
 
 
-def test_penalty_has_mean_zero_along_a_non_anticipative_policy():
+@pytest.mark.parametrize("kind", [Penalty.CONFLICT, Penalty.SHARE])
+def test_penalty_has_mean_zero_along_a_non_anticipative_policy(kind):
     prob = fig42_problem(10)
-    pen = SSAPPenalty.for_problem(prob)
+    pen = ValuePenalty.for_problem(prob, kind)
     totals = []
-    for t, obs in enumerate(sample_trials(prob, 400, seed=5)):
+    for t, obs in enumerate(sample_trials(prob, 200, seed=5)):
         dep = run_trial(prob, make_planner("ssap_conflict", seed=t), obs).deployments
-        phi, constant = pen.terms(obs)
-        total = constant
-        for c in range(len(prob.carriers)):
-            r = int(prob.passengers[c])
-            for j in range(prob.stages):
-                r -= int(dep[c, j])
-                total += phi[c, j, r]
-        totals.append(total)
+        path, constant = pen.path_penalty(obs)
+        totals.append(constant + _charged(prob, dep, path))
+        assert path.charge(dep, prob.passengers) == pytest.approx(totals[-1] - constant)
     mean, sem = np.mean(totals), np.std(totals, ddof=1) / np.sqrt(len(totals))
-    assert abs(mean) < 4 * sem + 1e-9
+    assert sem > 0 and abs(mean) < 4 * sem
 
 
 @pytest.mark.parametrize("instance", range(8))
 def test_bound_is_never_below_the_exact_optimum(instance):
     prob = random_instance(instance)
     optimum = exact_value(prob)
-    for seed in (0, 1):
-        res = upper_bound(prob, 60, seed=seed)
+    for seed, kind in ((0, Penalty.CONFLICT), (1, Penalty.CONFLICT), (2, Penalty.SHARE)):
+        res = upper_bound(prob, 40, seed=seed, penalty=kind)
         assert res.upper_bound + 3 * res.sem >= optimum
         assert res.upper_bound < res.oracle  # and tighter than the plain oracle
 
 
+def test_auto_keeps_the_first_candidate_unless_a_pilot_shows_better():
+    prob = random_instance(1)
+    pen, pilot = choose_penalty(prob)
+    assert set(pilot) == {k.value for k in CANDIDATES}
+    assert pen.kind is Penalty.CONFLICT  # the oracle's noisy pilot mean does not win by chance
+    res = upper_bound(prob, 5, seed=3)
+    assert res.penalty is Penalty.CONFLICT and res.as_dict()["pilot"] == pytest.approx(pilot)
+
+
 def test_a_budget_limited_search_still_bounds_the_inner_maximum():
-    prob = fig42_problem(20)
-    pen = SSAPPenalty.for_problem(prob)
+    prob = fig42_problem(10)
+    pen = ValuePenalty.for_problem(prob, Penalty.CONFLICT)
     for obs in sample_trials(prob, 3, seed=1):
-        phi, _ = pen.terms(obs)
-        full = penalised_hindsight(prob, obs, phi)
-        cut = penalised_hindsight(prob, obs, phi, node_budget=20)
+        path, _ = pen.path_penalty(obs)
+        full = hindsight_solve(prob, obs, path)
+        cut = hindsight_solve(prob, obs, path, node_budget=20)
         assert full.exact and not cut.exact
-        assert cut.value >= full.value - 1e-9
+        assert cut.value >= full.value - 1e-9 and cut.objective <= full.value + 1e-9
 
 
 def test_bad_input_is_one_line():
@@ -94,16 +142,18 @@ def test_bad_input_is_one_line():
         upper_bound(prob, 0)
     with pytest.raises(PlanningError, match="seed"):
         upper_bound(prob, 3, seed=-1)
+    with pytest.raises(PlanningError, match="penalty"):
+        upper_bound(prob, 3, penalty="blind")
 
 
 def test_every_penalty_scale_is_a_valid_bound_and_scale_zero_is_the_oracle():
     prob = random_instance(2)
     optimum = exact_value(prob)
     trials = sample_trials(prob, 40, seed=9)
-    zero = upper_bound(prob, trials, scale=0.0)
+    zero = upper_bound(prob, trials, scale=0.0, penalty=Penalty.CONFLICT)
     assert zero.values == pytest.approx(zero.oracle_values)
     for scale in (0.5, 2.0):
-        res = upper_bound(prob, trials, scale=scale)
+        res = upper_bound(prob, trials, scale=scale, penalty=Penalty.CONFLICT)
         assert res.upper_bound + 3 * res.sem >= optimum and res.as_dict()["penalty_scale"] == scale
     with pytest.raises(PlanningError, match="penalty_scale"):
         upper_bound(prob, 2, scale=float("nan"))

@@ -73,7 +73,7 @@ class RandomPlanner:
 
 
 # --------------------------------------------------------------------------------------------------
-# Hindsight: oracle (branch and bound with conflicts)
+# Hindsight: the oracle and the penalised hindsight problem (one branch and bound)
 
 
 def _adjacency(problem: Problem) -> np.ndarray:
@@ -90,6 +90,247 @@ def set_reward(values: np.ndarray, deployed: np.ndarray, adjacency: np.ndarray) 
     return float((x[flat] / (1.0 + k)).sum())
 
 
+@dataclass(frozen=True)
+class PathPenalty:
+    """A charge on each carrier's path through a hindsight problem.
+
+    After stage t carrier c pays ``phi[c, t, r, k]``: r its passengers left after stage t, k how many
+    of the points ``counted[c][t]`` (flat indices c' * N + s of points that share an overlap) are
+    deployed. The k axis has length 1 when nothing is counted (``counted`` empty).
+    """
+
+    phi: np.ndarray  # (C, N, R_max + 1, K + 1)
+    counted: tuple[tuple[tuple[int, ...], ...], ...] = ()  # (C, N) flat point indices; () = none
+
+    def charge(self, deployed: np.ndarray, passengers: Sequence[int]) -> float:
+        """The total penalty of one deployment set (C, N)."""
+        dep = np.asarray(deployed, dtype=bool)
+        flat = dep.reshape(-1)
+        total = 0.0
+        for c in range(dep.shape[0]):
+            r = int(passengers[c])
+            for t in range(dep.shape[1]):
+                r -= int(dep[c, t])
+                k = int(flat[list(self.counted[c][t])].sum()) if self.counted and self.counted[c][t] else 0
+                total += float(self.phi[c, t, r, k])
+        return total
+
+
+@dataclass
+class HindsightResult:
+    """The best deployment set found for one trial's hindsight problem (reward minus penalty)."""
+
+    deployments: np.ndarray  # (C, N) bool, feasible: every passenger deployed at a valid stage
+    reward: float  # its mission reward
+    objective: float  # its reward minus its penalty
+    value: float  # an upper bound on the best objective (equal to ``objective`` when exact)
+    exact: bool
+    nodes: int
+
+
+def _carrier_dp(gain: list, status: list, rows: list, d: int) -> tuple[float, list]:
+    """Best sum of gains minus penalties over one carrier's deployment sets of size d.
+
+    status[t]: 0 free, 1 must deploy (its gain counted elsewhere: pass 0), 2 may not; rows[t][r]: the
+    penalty after stage t with r left. Returns (value, deployed stages); value -inf when infeasible.
+    Plain Python floats: d is a handful of passengers, numpy's per-call overhead would dominate.
+    """
+    n = len(gain)
+    ninf = -math.inf
+    best = [0.0] + [ninf] * d
+    take = [[False] * (d + 1) for _ in range(n)]
+    for t in range(n - 1, -1, -1):
+        st = status[t]
+        pt = rows[t]
+        g = gain[t]
+        new = [best[r] - pt[r] for r in range(d + 1)] if st != 1 else [ninf] * (d + 1)
+        if st != 2:
+            row = take[t]
+            for r in range(1, d + 1):
+                v = g - pt[r - 1] + best[r - 1]
+                if v > new[r]:
+                    new[r] = v
+                    row[r] = True
+        best = new
+    value = best[d]
+    stages = []
+    if value > ninf:
+        r = d
+        for t in range(n):
+            if r > 0 and take[t][r]:
+                stages.append(t)
+                r -= 1
+    return value, stages
+
+
+def hindsight_solve(
+    problem: Problem,
+    observations: np.ndarray,
+    penalty: PathPenalty | None = None,
+    *,
+    node_budget: int = 200_000,
+    time_budget: float = 10.0,
+) -> HindsightResult:
+    """max over feasible deployment sets of reward - penalty, for one observation matrix (C, N).
+
+    Branch and bound over the points that have conflicts, in decreasing value; each carrier's other
+    points are chosen by a dynamic program over (stage, passengers left) that carries the penalty. The
+    node bound counts undecided conflict points at their raw value (a conflict only lowers a reward)
+    and each penalty term at its smallest over the k still possible, so a search cut after
+    ``node_budget`` nodes or ``time_budget`` s (``exact=False``) still returns a valid upper bound
+    (``value``: the largest bound of the unexplored nodes) with the best set found. Without a penalty
+    this is the hindsight oracle; without conflicts, each carrier's best set by its DP.
+    """
+    C, N = len(problem.carriers), problem.stages
+    obs = np.asarray(observations, dtype=np.float64)
+    valid = np.asarray(problem.valid, dtype=bool) & ~np.isnan(obs)
+    x = np.where(valid, obs, 0.0)
+    adj = _adjacency(problem)
+    passengers = [int(p) for p in problem.passengers]
+    for c in range(C):
+        n_valid = int(valid[c].sum())
+        if passengers[c] > n_valid:
+            raise PlanningError(
+                f"passengers[{problem.carriers[c]}]: {passengers[c]} but only {n_valid} valid stages"
+            ) from None
+    phi = np.zeros((C, N, max(passengers, default=0) + 1, 1)) if penalty is None else np.asarray(penalty.phi)
+    counted = penalty.counted if penalty is not None else ()
+    has_conflict = adj.any(axis=1).reshape(C, N) & valid
+    cpoints = sorted(((c, j) for c in range(C) for j in range(N) if has_conflict[c, j]), key=lambda p: -x[p])
+    P = len(cpoints)
+    pidx = [c * N + j for c, j in cpoints]
+    order = {p: i for i, p in enumerate(pidx)}
+    pval = [float(x[p]) for p in cpoints]
+    nbrs = [np.flatnonzero(adj[pidx[i], pidx]).tolist() for i in range(P)] if P else []
+    status = np.where(valid, 0, 2).astype(np.int64).tolist()
+    xs = x.tolist()
+    # penalty rows: static per (c, t) at k = 0, and the terms whose k depends on conflict points
+    rows = [[phi[c, t, : passengers[c] + 1, 0].tolist() for t in range(N)] for c in range(C)]
+    terms: list[tuple[int, int, list[list[float]]]] = []  # (c, t, phi[c, t, r, :] per r)
+    low: list[int] = []  # per term: deployed among its counted points so far
+    open_: list[int] = []  # per term: undecided among them
+    watch: list[list[int]] = [[] for _ in range(P)]  # per conflict point: the terms counting it
+    for c in range(C if counted else 0):
+        for t in range(N):
+            pts = [order[p] for p in counted[c][t] if p in order]  # points never deployable count 0
+            if any(p not in order and valid.reshape(-1)[p] for p in counted[c][t]):
+                raise PlanningError("penalty: counted points must share an overlap") from None
+            if pts:
+                for i in pts:
+                    watch[i].append(len(terms))
+                terms.append((c, t, phi[c, t, : passengers[c] + 1, :].tolist()))
+                low.append(0)
+                open_.append(len(pts))
+    plain = [not np.any(phi[c, :, : passengers[c] + 1]) for c in range(C)]
+    carrier_terms = [[q for q, (cc, _, _) in enumerate(terms) if cc == c] for c in range(C)]
+    affected = [sorted({pidx[i] // N} | {terms[q][0] for q in watch[i]}) for i in range(P)]
+
+    def carrier_bound(c: int) -> tuple[float, list]:
+        """Carrier c's best completion: undecided conflict points at their raw value, chosen ones at 0
+        (their reward is in ``chosen_value``), skipped ones forbidden; each term at its best k."""
+        row = status[c]
+        if plain[c]:  # no penalty: the chosen points and the top other values
+            forced = [j for j in range(N) if row[j] == 1]
+            free = sorted((j for j in range(N) if row[j] == 0), key=lambda j: -xs[c][j])
+            need = passengers[c] - len(forced)
+            if need < 0 or need > len(free):
+                return -math.inf, []
+            return sum(xs[c][j] for j in free[:need]), forced + free[:need]
+        gain = [0.0 if row[j] == 1 else xs[c][j] for j in range(N)]
+        crow = rows[c]
+        if carrier_terms[c]:
+            crow = list(crow)
+            for q in carrier_terms[c]:
+                _, t, full = terms[q]
+                lo, hi = low[q], low[q] + open_[q]
+                crow[t] = [min(v[lo : hi + 1]) for v in full]
+        return _carrier_dp(gain, row, crow, passengers[c])
+
+    def as_set(dp: list) -> np.ndarray:
+        out = np.zeros((C, N), dtype=bool)
+        for c in range(C):
+            out[c, dp[c][1]] = True
+            for j in range(N):
+                if status[c][j] == 1:
+                    out[c, j] = True
+        return out
+
+    def objective(deployed: np.ndarray) -> float:
+        return set_reward(x, deployed, adj) - (penalty.charge(deployed, passengers) if penalty else 0.0)
+
+    dp = [carrier_bound(c) for c in range(C)]
+    chosen: list[int] = []
+    chosen_set: set[int] = set()
+    k = [0] * P
+    greedy = as_set(dp)  # incumbent: the conflict-blind optimum, scored with its real conflicts
+    best = {"value": objective(greedy), "set": greedy}
+    state = {"nodes": 0, "open": -math.inf, "exhausted": False}
+    t0 = time.perf_counter()
+
+    def dfs(i: int) -> None:
+        state["nodes"] += 1
+        bound = sum(pval[q] / (1 + k[q]) for q in chosen) + sum(v for v, _ in dp)
+        if (
+            state["exhausted"]
+            or state["nodes"] > node_budget
+            or (state["nodes"] % 1024 == 0 and time.perf_counter() - t0 > time_budget)
+        ):
+            state["exhausted"] = True
+            state["open"] = max(state["open"], bound)
+            return
+        if not math.isfinite(bound) or bound <= best["value"] + 1e-12:
+            return
+        if i == P:  # every conflict point decided: the DP completion is exact
+            best["value"] = bound
+            best["set"] = as_set(dp)
+            return
+        c = pidx[i] // N
+        j = pidx[i] % N
+        saved = {cc: dp[cc] for cc in affected[i]}
+        # branch 1: deploy at this conflict point
+        status[c][j] = 1
+        for q in watch[i]:
+            low[q] += 1
+            open_[q] -= 1
+        for cc in affected[i]:
+            dp[cc] = carrier_bound(cc)
+        if math.isfinite(dp[c][0]):
+            chosen.append(i)
+            for q in nbrs[i]:
+                if q in chosen_set:
+                    k[q] += 1
+                    k[i] += 1
+            chosen_set.add(i)
+            dfs(i + 1)
+            chosen_set.discard(i)
+            for q in nbrs[i]:
+                if q in chosen_set:
+                    k[q] -= 1
+            k[i] = 0
+            chosen.pop()
+        # branch 2: skip it
+        status[c][j] = 2
+        for q in watch[i]:
+            low[q] -= 1
+        for cc in affected[i]:
+            dp[cc] = carrier_bound(cc)
+        dfs(i + 1)
+        status[c][j] = 0
+        for q in watch[i]:
+            open_[q] += 1
+        for cc, v in saved.items():
+            dp[cc] = v
+
+    dfs(0)
+    exact = not state["exhausted"]
+    deployed = np.asarray(best["set"], dtype=bool)
+    obj = objective(deployed)
+    value = obj if exact else max(obj, state["open"])
+    return HindsightResult(
+        deployed, set_reward(x, deployed, adj), obj, float(value), exact, int(state["nodes"])
+    )
+
+
 @dataclass
 class OracleResult:
     deployments: np.ndarray
@@ -103,143 +344,11 @@ def oracle_solve(
 ) -> OracleResult:
     """Hindsight-best feasible deployment set (each carrier deploys all passengers at valid stages).
 
-    Exact branch and bound over the points that have conflicts; points without conflicts of a carrier
-    are always filled best-first (top values), so without conflicts this is top-D per carrier.
-    Bound: reward of the chosen conflict points among themselves (adding points never raises it) plus
-    each carrier's top remaining raw values. Stops after ``node_budget`` nodes or ``time_budget`` s
-    with the best set found (``exact=False``).
+    ``hindsight_solve`` without a penalty: without conflicts the top D values per carrier. Stops after
+    ``node_budget`` nodes or ``time_budget`` s with the best set found (``exact=False``).
     """
-    C, N = len(problem.carriers), problem.stages
-    obs = np.asarray(observations, dtype=np.float64)
-    valid = np.asarray(problem.valid, dtype=bool) & ~np.isnan(obs)
-    x = np.where(valid, obs, 0.0)
-    adj = _adjacency(problem)
-    passengers = [int(p) for p in problem.passengers]
-    has_conflict = adj.any(axis=1).reshape(C, N)
-    # Free points: valid, no conflict; sorted descending per carrier
-    free_vals: list[np.ndarray] = []
-    for c in range(C):
-        fv = np.sort(x[c][valid[c] & ~has_conflict[c]])[::-1]
-        free_vals.append(fv)
-    cpoints = [(c, j) for c in range(C) for j in range(N) if valid[c, j] and has_conflict[c, j]]
-    cpoints.sort(key=lambda p: -x[p])
-    P = len(cpoints)
-    pidx = [c * N + j for c, j in cpoints]
-    pval = np.array([x[p] for p in cpoints]) if P else np.zeros(0)
-    pcar = [c for c, _ in cpoints]
-    padj = adj[np.ix_(pidx, pidx)] if P else np.zeros((0, 0), dtype=bool)
-    nbrs = [np.flatnonzero(padj[i]).tolist() for i in range(P)]
-    # Remaining conflict candidates per carrier, suffix from position i (descending order preserved)
-    cand_after: list[list[list[float]]] = [[[] for _ in range(C)] for _ in range(P + 1)]
-    for i in range(P - 1, -1, -1):
-        for c in range(C):
-            cand_after[i][c] = list(cand_after[i + 1][c])
-        cand_after[i][pcar[i]].insert(0, float(pval[i]))
-    free_prefix = [np.concatenate([[0.0], np.cumsum(fv)]) for fv in free_vals]
-    conflict_total = [sum(1 for cc in pcar if cc == c) for c in range(C)]
-
-    def topk_sum(c: int, i: int, cap: int) -> float:
-        """Best raw sum for carrier c from conflict candidates >= i and free points, taking cap."""
-        a = cand_after[i][c]
-        f = free_vals[c]
-        s = 0.0
-        ia = jf = 0
-        for _ in range(cap):
-            va = a[ia] if ia < len(a) else -1.0
-            vf = f[jf] if jf < len(f) else -1.0
-            if va < 0 and vf < 0:
-                break
-            if va >= vf:
-                s += va
-                ia += 1
-            else:
-                s += vf
-                jf += 1
-        return s
-
-    chosen: list[int] = []
-    k = [0] * P  # conflicts among chosen
-    cap = list(passengers)
-    # Points each carrier has left to place if it is to deploy all passengers
-    remaining_conf = list(conflict_total)
-    best = {"value": -math.inf, "set": None}
-    nodes = [0]
-    t0 = time.perf_counter()
-    exhausted = [False]
-
-    def chosen_value() -> float:
-        return float(sum(pval[i] / (1 + k[i]) for i in chosen))
-
-    def complete_value() -> float | None:
-        total = chosen_value()
-        for c in range(C):
-            if cap[c] > len(free_vals[c]):
-                return None
-            total += float(free_prefix[c][cap[c]])
-        return total
-
-    def dfs(i: int) -> None:
-        nodes[0] += 1
-        if nodes[0] > node_budget or (nodes[0] % 1024 == 0 and time.perf_counter() - t0 > time_budget):
-            exhausted[0] = True
-            return
-        if i == P:
-            v = complete_value()
-            if v is not None and v > best["value"]:
-                best["value"] = v
-                best["set"] = list(chosen)
-            return
-        bound = chosen_value() + sum(topk_sum(c, i, cap[c]) for c in range(C))
-        if bound <= best["value"] + 1e-12:
-            return
-        c = pcar[i]
-        remaining_conf[c] -= 1
-        if cap[c] > 0:
-            chosen.append(i)
-            for q in nbrs[i]:
-                if q in chosen_set:
-                    k[q] += 1
-                    k[i] += 1
-            chosen_set.add(i)
-            cap[c] -= 1
-            dfs(i + 1)
-            cap[c] += 1
-            chosen_set.discard(i)
-            for q in nbrs[i]:
-                if q in chosen_set:
-                    k[q] -= 1
-            k[i] = 0
-            chosen.pop()
-        if not exhausted[0] and cap[c] <= len(free_vals[c]) + remaining_conf[c]:
-            dfs(i + 1)
-        remaining_conf[c] += 1
-
-    # Incumbent: top-D raw values per carrier (feasible; exact when nothing conflicts).
-    greedy = np.zeros((C, N), dtype=bool)
-    for c in range(C):
-        stages = np.flatnonzero(valid[c])
-        if passengers[c] > stages.size:
-            raise PlanningError(
-                f"passengers[{problem.carriers[c]}]: {passengers[c]} but only {stages.size} valid stages"
-            ) from None
-        greedy[c, stages[np.argsort(-x[c, stages], kind="stable")[: passengers[c]]]] = True
-    greedy_value = set_reward(x, greedy, adj)
-    best["value"] = greedy_value - 1e-9
-    chosen_set: set[int] = set()
-    dfs(0)
-    if best["set"] is None:
-        return OracleResult(greedy, greedy_value, not exhausted[0], nodes[0])
-    deployed = np.zeros((C, N), dtype=bool)
-    for i in best["set"]:
-        c, j = cpoints[i]
-        deployed[c, j] = True
-    used = deployed.sum(axis=1)
-    for c in range(C):
-        free_stages = [j for j in range(N) if valid[c, j] and not has_conflict[c, j]]
-        free_stages.sort(key=lambda j: -x[c, j])
-        for j in free_stages[: passengers[c] - int(used[c])]:
-            deployed[c, j] = True
-    return OracleResult(deployed, set_reward(x, deployed, adj), not exhausted[0], nodes[0])
+    res = hindsight_solve(problem, observations, node_budget=node_budget, time_budget=time_budget)
+    return OracleResult(res.deployments, res.reward, res.exact, res.nodes)
 
 
 @dataclass
