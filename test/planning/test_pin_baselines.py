@@ -237,15 +237,14 @@ def greedy_optimal_clash():
 
 
 def test_oracle_search_starts_from_the_top_values():
-    # Search over the conflict points (c0's 5, c1's 1) from the top-values incumbent (11): 1 root
-    # (bound 10 + 1), 2 take the 5 (bound 5 + 1 = 6: pruned by the incumbent), 3 leave it (bound 11),
-    # 4 take the 1 (11, not below the incumbent), 5 leave it (10). Without the incumbent the search
-    # would first complete the 5's branch (3, then 5) and visit 7 nodes.
+    # Search over the conflict points (c0's 5, c1's 1) from the top-values incumbent (11): the root's
+    # bound (10 + 1 = 11) does not beat the incumbent, so the search ends at its first node. Without
+    # the incumbent it would branch on the 5 and visit more nodes.
     from marsupial_deploy_ros.planning.planners.baselines import oracle_solve
 
     prob, obs = greedy_optimal_clash()
     res = oracle_solve(prob, obs)
-    assert res.exact and res.nodes == 5 and res.reward == 11.0
+    assert res.exact and res.nodes == 1 and res.reward == 11.0
     assert res.deployments.tolist() == [[False, True], [True, False]]
     # a search stopped at its first node keeps that incumbent: each carrier's top values
     stopped = oracle_solve(prob, obs[:, ::-1], node_budget=0)
