@@ -76,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"upper bound  {result.upper_bound:.4f} +- {result.sem:.4f} (95% CI {lo:.4f} .. {hi:.4f})")
     print(f"oracle       {result.oracle:.4f} +- {result.oracle_sem:.4f} (hindsight, no penalty)")
     pilot = ", ".join(f"{k} {v:.2f}" for k, v in result.pilot.items())
-    print(f"penalty      {result.penalty.value}" + (f" (pilot bounds: {pilot})" if pilot else ""))
+    print(f"penalty      {result.penalty}" + (f" (pilot bounds: {pilot})" if pilot else ""))
     if result.exact_trials < result.trials:
         print(f"note         {result.trials - result.exact_trials} trials hit the node budget (still valid)")
     print(f"seconds      {result.seconds:.2f}")

@@ -6,17 +6,19 @@ penalty after its action at stage t is
 
     phi_c(t, r', k) = V_c(t + 1, r', k, x_{c, t+1}) - E_x[V_c(t + 1, r', k, x)],
 
-r' its passengers left after stage t and k the deployments already made (at stages <= t) at points
-that conflict with its point at stage t + 1. Both are fixed before x_{c,t+1} is drawn, so every term
-has mean zero under any non-anticipative policy; hence E[max over feasible deployment sets of
-(reward - penalty)] is at least the optimal expected reward, for *any* V. V_c is a per-carrier SSAP
-value over the effective reward b * x / (1 + k) (``Penalty.CONFLICT``: k counted, b the expected
-share a point keeps from later conflicting deployments of the conflict-aware base policy, estimated
-on trials of their own; ``Penalty.SSAP``: b = 1, k = 0, conflict-blind). Without conflicts both are the
-true value function and the bound is exact with zero variance. The constant term
-V_c(0, D_c, x_{c,0}) - E[V_c(0, D_c, x)] (mean zero as well) is subtracted too; it only reduces
-variance. The inner problem is ``baselines.hindsight_solve``, the hindsight oracle's branch and bound
-(zero penalty: the oracle).
+r' its passengers left after stage t and k the deployments already made (at stages <= t, at values
+observed by then to be >= a multiple of the prior mean) at points that conflict with its point at stage
+t + 1. Both are fixed before x_{c,t+1} is drawn, so every term has mean zero under any
+non-anticipative policy; hence E[max over feasible deployment sets of (reward - penalty)] is at least
+the optimal expected reward, for *any* V. V_c is a per-carrier SSAP value over the effective reward
+b * x / (1 + k) (``Penalty.CONFLICT``: k counted, b the expected share a point keeps from conflicting
+deployments at the same or later stages along the conflict-aware base policy, measured on trials of
+their own; ``Penalty.SHARE``: k = 0, b the share from all conflicts; ``Penalty.SSAP``: b = 1, k = 0,
+conflict-blind). Without conflicts each is the true value function and the bound is exact with zero
+variance. The constant term V_c(0, D_c, x_{c,0}) - E[V_c(0, D_c, x)] (mean zero as well) is
+subtracted too; it only reduces variance. ``Penalty.AUTO`` picks one on pilot trials of their own. The
+inner problem is ``baselines.hindsight_solve``, the hindsight oracle's branch and bound (zero penalty:
+the oracle).
 """
 
 from __future__ import annotations
@@ -42,7 +44,7 @@ SHARE_TRIALS = 200  # base-policy trials that estimate each point's expected sha
 SHARE_SEED = 1_000_003  # their seed, apart from any reported trials'
 PILOT_TRIALS = 8  # trials on which Penalty.AUTO compares the candidates
 PILOT_SEED = 1_000_004
-PILOT_SECONDS = 2.0  # search time per pilot trial
+PILOT_NODES = 20_000  # search nodes per pilot trial (a node budget: the choice does not depend on load)
 
 
 class Penalty(enum.Enum):
@@ -55,7 +57,15 @@ class Penalty(enum.Enum):
     NONE = "none"  # no penalty: the plain hindsight oracle
 
 
-CANDIDATES = (Penalty.CONFLICT, Penalty.SHARE, Penalty.SSAP, Penalty.NONE)
+COUNT_ABOVE = 1.0  # CONFLICT counts conflicting deployments at values >= this multiple of the prior mean
+# AUTO's candidates (kind, count_above), in order of preference
+CANDIDATES = (
+    (Penalty.CONFLICT, COUNT_ABOVE),
+    (Penalty.CONFLICT, 1.5),
+    (Penalty.SHARE, 0.0),
+    (Penalty.SSAP, 0.0),
+    (Penalty.NONE, 0.0),
+)
 
 
 # -- the penalty -----------------------------------------------------------------------------------
@@ -125,9 +135,20 @@ class ValuePenalty:
     share: np.ndarray  # (C, N)
     values: tuple[np.ndarray, ...]  # per carrier (N + 1, D_c + 1)
     counted: tuple[tuple[tuple[int, ...], ...], ...] = ()
+    count_above: float = 0.0  # count only points whose value is >= this multiple of their prior's mean
 
     @classmethod
-    def for_problem(cls, problem: Problem, kind: Penalty | str = Penalty.CONFLICT) -> ValuePenalty:
+    def for_problem(
+        cls,
+        problem: Problem,
+        kind: Penalty | str = Penalty.CONFLICT,
+        count_above: float = COUNT_ABOVE,
+        stats: BaseStats | None = None,
+    ) -> ValuePenalty:
+        """The penalty of ``kind``; CONFLICT counts deployments at values >= ``count_above`` times the
+        point's prior mean (0: all; a value is observed by then, so the count stays non-anticipative,
+        and the rarely deployed low values, left out, keep the search small). ``stats``: the base
+        policy's, when already measured for this problem."""
         if not all(h.known for h in problem.horizons):
             raise PlanningError("hazard: the bound needs the known horizon (a random one is not modelled)")
         if any(hasattr(p, "sample_world") for row in problem.priors for p in row):
@@ -139,7 +160,7 @@ class ValuePenalty:
         adj = np.asarray(problem.conflicts.adjacency, dtype=bool)
         share = np.ones((C, N))
         if kind in (Penalty.SHARE, Penalty.CONFLICT) and adj.any():
-            stats = BaseStats.of(problem)
+            stats = stats or BaseStats.of(problem)
             share = stats.share if kind is Penalty.SHARE else stats.share_later
         valid = np.asarray(problem.valid, dtype=bool)
         n_left = stages_left(valid)
@@ -165,7 +186,14 @@ class ValuePenalty:
                 )
                 for c in range(C)
             )
-        return cls(problem, kind, share, tuple(tables), counted)
+        return cls(problem, kind, share, tuple(tables), counted, float(count_above))
+
+    @property
+    def label(self) -> str:
+        """'conflict' (counting values >= COUNT_ABOVE x the prior mean), 'conflict@1.5', 'share', ..."""
+        if self.kind is Penalty.CONFLICT and self.counted and self.count_above != COUNT_ABOVE:
+            return f"{self.kind.value}@{self.count_above:g}"
+        return self.kind.value
 
     def path_penalty(self, observations: np.ndarray, scale: float = 1.0) -> tuple[PathPenalty, float]:
         """(penalty of one trial's hindsight problem, constant): scale * phi, scale * the stage-0 term;
@@ -173,7 +201,13 @@ class ValuePenalty:
         prob = self.problem
         obs = np.asarray(observations, dtype=float)
         C, N = obs.shape
-        kmax = max((len(p) for row in self.counted for p in row), default=0)
+        counted = self.counted
+        if counted and self.count_above > 0:  # x_q of a counted q is observed by stage t: F_t-measurable
+            flat = obs.reshape(-1)
+            means = np.array([[float(pr.mean()) for pr in row] for row in prob.priors]).reshape(-1)
+            keep = np.nan_to_num(flat, nan=-np.inf) >= self.count_above * means
+            counted = tuple(tuple(tuple(q for q in pts if keep[q]) for pts in row) for row in counted)
+        kmax = max((len(p) for row in counted for p in row), default=0)
         phi = np.zeros((C, N, int(max(prob.passengers, default=0)) + 1, kmax + 1))
         if self.kind is Penalty.NONE:
             return PathPenalty(phi), 0.0
@@ -188,7 +222,7 @@ class ValuePenalty:
                 if not valid[c, s]:
                     continue  # nothing observed: V is its mean, the term is 0
                 n = int(n_left[c, s])
-                ks = len(self.counted[c][t]) + 1 if self.counted and t >= 0 else 1
+                ks = len(counted[c][t]) + 1 if counted and t >= 0 else 1
                 for k in range(ks):
                     share = self.share[c, s] / (1.0 + k)
                     v = _stage_value(obs[c, s], share, w[s + 1], n)
@@ -199,7 +233,7 @@ class ValuePenalty:
                         constant += float(diff[d])
                     else:
                         phi[c, t, : d + 1, k] = diff
-        return PathPenalty(scale * phi, self.counted), scale * constant
+        return PathPenalty(scale * phi, counted), scale * constant
 
 
 # -- the bound over trials --------------------------------------------------------------------------
@@ -215,7 +249,7 @@ class BoundResult:
     oracle_values: list[float]
     seconds: float
     scale: float = 1.0
-    penalty: Penalty = Penalty.CONFLICT
+    penalty: str = Penalty.CONFLICT.value  # the penalty's label (``ValuePenalty.label``)
     pilot: dict[str, float] = field(default_factory=dict)  # AUTO: each candidate's pilot bound
 
     def as_dict(self) -> dict:
@@ -227,7 +261,7 @@ class BoundResult:
             "oracle_sem": self.oracle_sem,
             "trials": self.trials,
             "exact_trials": self.exact_trials,
-            "penalty": self.penalty.value,
+            "penalty": self.penalty,
             "penalty_scale": self.scale,
             "pilot": dict(self.pilot),
             "seconds": self.seconds,
@@ -256,22 +290,21 @@ def choose_penalty(
     Candidates in ``CANDIDATES`` order; a later one replaces the choice only if its pilot bound is
     lower by more than two paired standard errors (few pilots: no switch on noise). The pilot trials
     have a seed of their own (not ``avoid_seed``, the reported trials'), so the choice is independent
-    of the reported trials and their bound stays valid. Pilot searches stop after ``PILOT_SECONDS``
+    of the reported trials and their bound stays valid. Pilot searches stop after ``PILOT_NODES`` nodes
     each: a penalty whose search does not finish loses by its looser bound. Returns the choice and
     each candidate's mean pilot bound."""
     seed = PILOT_SEED if avoid_seed != PILOT_SEED else PILOT_SEED + 1
     pilot = sample_trials(problem, PILOT_TRIALS, seed)
     means: dict[str, float] = {}
     best: tuple[ValuePenalty, np.ndarray] | None = None
-    for kind in CANDIDATES:
-        pen = ValuePenalty.for_problem(problem, kind)
+    adj = np.asarray(problem.conflicts.adjacency, dtype=bool)
+    stats = BaseStats.of(problem) if adj.any() else None
+    for kind, count_above in CANDIDATES:
+        pen = ValuePenalty.for_problem(problem, kind, count_above, stats)
         values = np.array(
-            [
-                _solve(problem, o, pen, scale, node_budget=node_budget, time_budget=PILOT_SECONDS)[0]
-                for o in pilot
-            ]
+            [_solve(problem, o, pen, scale, node_budget=min(node_budget, PILOT_NODES))[0] for o in pilot]
         )
-        means[kind.value] = float(values.mean())
+        means[pen.label] = float(values.mean())
         if best is None:
             best = (pen, values)
             continue
@@ -338,6 +371,6 @@ def upper_bound(
         oracle_values,
         time.perf_counter() - start,
         float(scale),
-        pen.kind,
+        pen.label,
         pilot,
     )

@@ -343,7 +343,16 @@ def subt_part(args, specs, reference) -> dict | None:
 
 def _bound_cell(res: dict) -> str:
     b = res.get("bound")
-    return f"{b['upper_bound']:.2f} ± {b['sem']:.2f}" if b else "—"
+    return f"{b['upper_bound']:.2f} ± {b['sem']:.2f} ({b['penalty']})" if b else "—"
+
+
+def _certified(res: dict) -> str:
+    """The best planner's fraction of the bound: it is at least that close to the optimum."""
+    fractions = {k: e["fraction_of_bound"] for k, e in res["planners"].items() if "fraction_of_bound" in e}
+    if not fractions:
+        return "—"
+    best = max(fractions, key=lambda k: fractions[k])
+    return f"{100 * fractions[best]:.1f}% ({best})"
 
 
 def _fraction(entry: dict) -> str:
@@ -374,7 +383,7 @@ def markdown(result: dict) -> str:
         if b:
             lines += [
                 "",
-                f"Upper bound (information relaxation, SSAP penalty) / V*: {b['bound_ratio']:.4f} ± "
+                f"Upper bound (information relaxation, auto penalty) / V*: {b['bound_ratio']:.4f} ± "
                 f"{b['bound_ratio_se']:.4f} (worst {b['max_bound_ratio']:.4f}); plain hindsight oracle / V*: "
                 f"{b['oracle_ratio']:.4f} ± {b['oracle_ratio_se']:.4f}.",
             ]
@@ -389,8 +398,8 @@ def markdown(result: dict) -> str:
             f"{title}: paired difference vs {ref} (same trials), mean ± SE; ms / decision in brackets; "
             "in parentheses the fraction of the upper bound on the optimum (at least that close to optimal).",
             "",
-            "| overlaps | upper bound | " + " | ".join(labels) + " |",
-            "|---|---|" + "---|" * len(labels),
+            "| overlaps | upper bound (penalty) | " + " | ".join(labels) + " | best certified |",
+            "|---|---|" + "---|" * len(labels) + "---|",
         ]
         for k, res in part.items():
             cells = [_bound_cell(res)]
@@ -403,6 +412,7 @@ def markdown(result: dict) -> str:
                         f"{e['diff_vs_reference']:+.2f} ± {e['diff_se']:.2f} [{e['ms_per_decision']:.1f}]"
                     )
                 cells[-1] += _fraction(e)
+            cells.append(_certified(res))
             lines.append(f"| {k} | " + " | ".join(cells) + " |")
         pool = result.get(f"{key}_pooled")
         if pool:
@@ -415,7 +425,7 @@ def markdown(result: dict) -> str:
                     cells.append(
                         f"{e['diff_vs_reference']:+.2f} ± {e['diff_se']:.2f} [{e['ms_per_decision']:.1f}]"
                     )
-            lines.append(f"| all ({pool['trials']} paired) | " + " | ".join(cells) + " |")
+            lines.append(f"| all ({pool['trials']} paired) | " + " | ".join(cells) + " | — |")
         lines.append("")
     subt = result.get("subt")
     if subt:
@@ -425,7 +435,8 @@ def markdown(result: dict) -> str:
             res = subt[sub]
             lines += [
                 f"SubT {subt['scenario']} ({sub}, {res['trials']} trials): "
-                f"paired difference vs {res['reference']}; upper bound on the optimum {_bound_cell(res)}.",
+                f"paired difference vs {res['reference']}; upper bound on the optimum {_bound_cell(res)}"
+                + (f"; best certified {_certified(res)}." if res.get("bound") else "."),
                 "",
                 "| planner | mean reward | diff vs reference | fraction of the bound | ms / decision |",
                 "|---|---|---|---|---|",

@@ -6,10 +6,8 @@ import numpy as np
 import pytest
 
 from marsupial_deploy_ros.experiments.bound import (
-    CANDIDATES,
     Penalty,
     ValuePenalty,
-    choose_penalty,
     trial_bound,
     upper_bound,
 )
@@ -71,8 +69,13 @@ def test_the_search_finds_the_best_penalised_set(instance):
         for c, stages in enumerate(choice):
             dep[c, list(stages)] = True
         sets.append(dep)
-    for kind in (Penalty.CONFLICT, Penalty.SHARE, Penalty.SSAP):
-        pen = ValuePenalty.for_problem(prob, kind)
+    for kind, above in (
+        (Penalty.CONFLICT, 0.0),
+        (Penalty.CONFLICT, 1.0),
+        (Penalty.SHARE, 0),
+        (Penalty.SSAP, 0),
+    ):
+        pen = ValuePenalty.for_problem(prob, kind, above)
         for obs in sample_trials(prob, 1, seed=4):
             path, _ = pen.path_penalty(obs)
             best = max(prob.conflicts.reward(obs, dep) - _charged(prob, dep, path) for dep in sets)
@@ -118,11 +121,12 @@ def test_bound_is_never_below_the_exact_optimum(instance):
 
 def test_auto_keeps_the_first_candidate_unless_a_pilot_shows_better():
     prob = random_instance(1)
-    pen, pilot = choose_penalty(prob)
-    assert set(pilot) == {k.value for k in CANDIDATES}
-    assert pen.kind is Penalty.CONFLICT  # the oracle's noisy pilot mean does not win by chance
     res = upper_bound(prob, 5, seed=3)
-    assert res.penalty is Penalty.CONFLICT and res.as_dict()["pilot"] == pytest.approx(pilot)
+    assert (
+        set(res.pilot) == {"conflict", "conflict@1.5", "share", "ssap", "none"} == set(res.as_dict()["pilot"])
+    )
+    assert res.pilot["none"] < res.pilot["conflict"]  # on these pilots the oracle's noisy mean is lower,
+    assert res.penalty == "conflict"  # but not by two paired standard errors: no switch on noise
 
 
 def test_a_budget_limited_search_still_bounds_the_inner_maximum():
