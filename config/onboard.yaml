@@ -22,3 +22,14 @@ passenger_release:
     on_no_answer: deploy
     retry_period: 1.0
     release_deadline: 10.0
+carrier_planner:               # only with carrier_planner:=true (docs/decentralized.md)
+  ros__parameters:
+    scenario: ""                # or a scenario file fixing carriers, passengers, stages, prior, overlaps
+    carrier_ids: [r1, r2, r3]
+    passengers: [2]
+    num_stages: 19              # = frontier_value_source's
+    prior: poisson:lam=4
+    overlaps: ""                # conflicts known in advance: [[[r1, 3], [r2, 3]], ...]
+    seed: 0
+    command_deadline: 0.0       # > 0: hybrid, follow the central planner's commands that come in time
+    fleet_topic: /fleet/state

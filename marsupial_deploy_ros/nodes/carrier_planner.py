@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 import sys
 from collections.abc import Sequence
+from dataclasses import replace
 from typing import Any
 
 from marsupial_deploy_msgs.msg import DecisionPoint, DeployCommand, FleetState
@@ -63,7 +64,8 @@ from marsupial_deploy_ros.nodes.common import (
 NODE_NAME = "carrier_planner"
 ALGORITHM = "dec_rollout"
 
-# The mission description, from the one schema (the central planner's names and checks).
+# The mission description, from the one schema (the central planner's names and checks); fixed
+# while the node runs (a new value applies at the next start).
 _MISSION_NAMES = (
     "carrier_ids",
     "passengers",
@@ -74,7 +76,7 @@ _MISSION_NAMES = (
     "seed",
     "iterations",
 )
-_MISSION = by_name(MISSION_PARAMETERS)
+_MISSION = {n: replace(s, tunable=False) for n, s in by_name(MISSION_PARAMETERS).items()}
 
 PARAMETERS: tuple[ParameterSpec, ...] = (
     ParameterSpec(

@@ -32,7 +32,7 @@ def test_executables_are_console_scripts_and_files_are_installed():
         assert exe in scripts, exe
         names.add(ast.literal_eval(call["name"]))
         assert isinstance(call["namespace"], ast.Name)  # the carrier's namespace
-    assert names == {"frontier_value_source", "passenger_release"}
+    assert names == {"frontier_value_source", "passenger_release", "carrier_planner"}
     installed = installed_data_files()
     assert f"share/{PACKAGE}/launch/carrier_onboard.launch.py" in installed
     assert f"share/{PACKAGE}/config/onboard.yaml" in installed
@@ -40,11 +40,13 @@ def test_executables_are_console_scripts_and_files_are_installed():
 
 @pytest.mark.ros
 def test_shipped_parameters_pass_the_schemas():
-    from marsupial_deploy_ros.nodes import frontier_value_source, passenger_release
+    from marsupial_deploy_ros.nodes import carrier_planner, frontier_value_source, passenger_release
 
     data = yaml.safe_load(CONFIG.read_text())
-    for module in (frontier_value_source, passenger_release):
+    for module in (frontier_value_source, passenger_release, carrier_planner):
         values = validate(module.PARAMETERS, data[module.NODE_NAME]["ros__parameters"])
         assert values  # every name known, every value in range
     release = data["passenger_release"]["ros__parameters"]
     passenger_release.release_settings(validate(passenger_release.PARAMETERS, release))
+    planner = data["carrier_planner"]["ros__parameters"]
+    carrier_planner.carrier_config(validate(carrier_planner.PARAMETERS, planner))
