@@ -37,6 +37,7 @@ setup(
             "frontier_value_source = marsupial_deploy_ros.nodes.console:frontier_value_source",
             "passenger_release = marsupial_deploy_ros.nodes.console:passenger_release",
             "carrier_planner = marsupial_deploy_ros.nodes.console:carrier_planner",
+            "fleet_relay = marsupial_deploy_ros.nodes.console:fleet_relay",
         ],
     },
 )

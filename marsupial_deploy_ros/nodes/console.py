@@ -73,6 +73,11 @@ def carrier_planner() -> int:
     return _run("carrier_planner")
 
 
+def fleet_relay() -> int:
+    """Console script ``fleet_relay`` (nodes.fleet_relay.main)."""
+    return _run("fleet_relay")
+
+
 def passenger_release() -> int:
     """Console script ``passenger_release`` (nodes.passenger_release.main)."""
     return _run("passenger_release")

@@ -26,6 +26,7 @@ def node_parameters() -> dict[str, tuple[ParameterSpec, ...]]:
         carrier_simulator,
         decision_point_replay,
         deploy_planner,
+        fleet_relay,
         frontier_value_source,
         passenger_release,
     )
@@ -37,6 +38,7 @@ def node_parameters() -> dict[str, tuple[ParameterSpec, ...]]:
         frontier_value_source.NODE_NAME: frontier_value_source.PARAMETERS,
         passenger_release.NODE_NAME: passenger_release.PARAMETERS,
         carrier_planner.NODE_NAME: carrier_planner.PARAMETERS,
+        fleet_relay.NODE_NAME: fleet_relay.PARAMETERS,
     }
 
 

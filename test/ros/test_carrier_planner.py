@@ -128,3 +128,25 @@ def test_parameter_table_is_current():
     text = doc.read_text()
     assert "<!-- parameters: carrier_planner -->" in text
     assert render(text) == text, f"run python -m marsupial_deploy_ros.nodes.parameter_docs {doc}"
+
+
+def test_relay_parameters_are_checked(ros_context):
+    from marsupial_deploy_ros.mission.errors import MissionError
+    from marsupial_deploy_ros.nodes.fleet_relay import LossyRelay
+
+    base = {"carrier_ids": ["a", "b"], "num_stages": 4}
+    with pytest.raises(MissionError, match=r"^parameter 'comms': comms.loss: must be in \[0, 1\], got 2"):
+        LossyRelay({**base, "comms": "loss=2"}, context=ros_context)
+    with pytest.raises(MissionError, match="parameter 'num_stages'"):
+        LossyRelay({**base, "num_stages": 0}, context=ros_context)
+    relay = LossyRelay({**base, "comms": "loss=0.5"}, context=ros_context)
+    try:
+        assert relay.describe_parameter("comms").read_only is False
+        from rclpy.parameter import Parameter
+
+        bad = relay.set_parameters([Parameter("comms", value="delay=-1")])[0]
+        assert not bad.successful and "comms.delay" in bad.reason
+        assert relay.set_parameters([Parameter("comms", value="loss=1")])[0].successful
+        assert relay.comms.default.loss == 1.0
+    finally:
+        relay.destroy_node()

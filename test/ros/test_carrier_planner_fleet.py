@@ -1,10 +1,10 @@
-"""Three carrier_planner processes linked by a lossy relay make evaluate's dec_rollout decisions.
+"""Three carrier_planner processes linked by a fleet_relay process make evaluate's dec_rollout decisions.
 
-The relay (`mission.fleet_relay.FleetRelay` in a test node) drops and delays FleetState with the
-drop sequence of ``Comms.arrivals`` for the same seed; the test steps the stages: it hands each
-carrier what is due, waits until the carrier's /diagnostics shows it heard it, publishes the stage's
-decision points and waits for the commands. One set of processes runs loss 0, then (after
-~/reset_mission) loss 0.5.
+The relay drops and delays FleetState with the drop sequence of ``Comms.arrivals`` for the same seed
+(`mission.fleet_relay.FleetRelay`); the test steps the stages: it waits until each carrier's
+/diagnostics shows it heard what is due by the stage, publishes the stage's decision points and
+waits for the commands. Loss 0 and loss 0.5 run one after the other on the same carriers (after
+~/reset_mission, the relay's comms parameter set to loss=0.5 in between).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from onboard_helpers import logs, start, stop
 
 from marsupial_deploy_ros.demo import node_command, write_scenario
 from marsupial_deploy_ros.mission.fleet_relay import FleetRelay
-from marsupial_deploy_ros.planning.comms import parse_comms
+from marsupial_deploy_ros.planning.comms import NEVER, parse_comms
 
 CARRIERS = ("a", "b", "c")
 PASSENGERS = {"a": 2, "b": 2, "c": 1}
@@ -65,23 +65,22 @@ def evaluate(path: Path, comms: str, tmp_path: Path) -> np.ndarray:
 
 
 class Fleet:
-    """The test's node: decision points out, commands and FleetState in, the relay's deliveries out."""
+    """The test's node: decision points out; commands and the carriers' /diagnostics in."""
 
     def __init__(self, context) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
-        from marsupial_deploy_msgs.msg import DecisionPoint, DeployCommand, FleetState
+        from marsupial_deploy_msgs.msg import DecisionPoint, DeployCommand
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
         from std_srvs.srv import Trigger
 
-        from marsupial_deploy_ros.io.messages import command_from_msg, fleet_state_from_msg
-        from marsupial_deploy_ros.nodes.common import qos_commands, qos_fleet, reliable_qos
+        from marsupial_deploy_ros.io.messages import command_from_msg
+        from marsupial_deploy_ros.nodes.common import qos_commands, reliable_qos
 
         self.node = Node("fleet_test", context=context)
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
         self.commands: dict[tuple[str, int], object] = {}
-        self.states: list = []
         self.heard: dict[str, dict[str, int]] = {c: {} for c in CARRIERS}
         self.mission: dict[str, int] = {c: 0 for c in CARRIERS}
         self.points = {
@@ -89,9 +88,6 @@ class Fleet:
                 DecisionPoint, f"/{c}/decision_point", reliable_qos(100, transient_local=False)
             )
             for c in CARRIERS
-        }
-        self.inbox = {
-            c: self.node.create_publisher(FleetState, f"/{c}/fleet_inbox", qos_fleet(3)) for c in CARRIERS
         }
         self.reset = {
             c: self.node.create_client(Trigger, f"/{c}/carrier_planner/reset_mission") for c in CARRIERS
@@ -103,11 +99,8 @@ class Fleet:
                 lambda m: self.commands.setdefault((m.carrier_id, m.stage), command_from_msg(m)),
                 qos_commands(STAGES),
             )
-        self.node.create_subscription(
-            FleetState, "/fleet/state", lambda m: self.states.append(fleet_state_from_msg(m)), qos_fleet(3)
-        )
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 100)
-        self._msg = (DecisionPoint, FleetState)
+        self._point = DecisionPoint
 
     def _on_diagnostics(self, array) -> None:
         for s in array.status:
@@ -117,6 +110,17 @@ class Fleet:
                 self.heard[s.hardware_id] = {
                     k.removeprefix("heard."): int(v) for k, v in values.items() if k.startswith("heard.")
                 }
+
+    def set_comms(self, comms: str) -> None:
+        from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+        from rcl_interfaces.srv import SetParameters
+
+        client = self.node.create_client(SetParameters, "/fleet_relay/set_parameters")
+        assert client.wait_for_service(timeout_sec=10.0)
+        value = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=comms)
+        future = client.call_async(SetParameters.Request(parameters=[Parameter(name="comms", value=value)]))
+        self.spin_until(future.done, 10.0, "the relay's set_parameters")
+        assert future.result().results[0].successful, future.result().results[0].reason
 
     def spin_until(self, done, timeout: float, what: str) -> None:
         deadline = time.monotonic() + timeout
@@ -135,44 +139,20 @@ class Fleet:
             value=0.0 if math.isnan(value) else value,
             passengers_remaining=PASSENGERS[carrier],
         )
-        self.points[carrier].publish(fill_point(self._msg[0](), record))
+        self.points[carrier].publish(fill_point(self._point(), record))
 
-    def deliver(self, carrier: str, records) -> None:
-        from marsupial_deploy_ros.io.messages import fill_fleet_state
-
-        for r in records:
-            self.inbox[carrier].publish(fill_fleet_state(self._msg[1](), r))
-
-    def run(self, relay: FleetRelay, values: np.ndarray, mission: int) -> np.ndarray:
-        """One mission in lockstep through `relay`: (C, N) deployments from the commands."""
-        fed = 0
-        held: dict[str, list] = {c: [] for c in CARRIERS}
+    def run(self, relay: FleetRelay, values: np.ndarray) -> np.ndarray:
+        """One mission in lockstep: (C, N) deployments from the commands; `relay` (the relay
+        process's drop sequence) says what each carrier must have heard at each stage."""
         for j in range(STAGES):
             for c in CARRIERS:
-                held[c] += relay.due(c, j)
                 expected = relay.expected(c, j)
-                deadline = time.monotonic() + 30.0
-                while self.heard[c] != expected:  # best-effort: re-send until the carrier shows it
-                    assert time.monotonic() < deadline, f"{c} heard {self.heard[c]}, expected {expected}"
-                    self.deliver(c, held[c])
-                    t = time.monotonic()
-                    while self.heard[c] != expected and time.monotonic() < t + 0.5:
-                        self.executor.spin_once(timeout_sec=0.05)
+                self.spin_until(lambda c=c, e=expected: self.heard[c] == e, 30.0, f"{c} to hear {expected}")
             for k, c in enumerate(CARRIERS):
                 self.point(c, j, float(values[k, j]))
             self.spin_until(
                 lambda j=j: all((c, j) in self.commands for c in CARRIERS), 60.0, f"stage {j} commands"
             )
-
-            def stage_states(j: int = j) -> bool:
-                nonlocal fed
-                for r in self.states[fed:]:
-                    if r.mission == mission:
-                        relay.on_message(r)
-                fed = len(self.states)
-                return all(relay.seen(c, j) for c in CARRIERS)
-
-            self.spin_until(stage_states, 30.0, f"stage {j} FleetState")
         dep = np.zeros((3, STAGES), dtype=bool)
         for (cid, j), cmd in self.commands.items():
             dep[CARRIERS.index(cid), j] = cmd.deploy
@@ -183,15 +163,22 @@ class Fleet:
         self.node.destroy_node()
 
 
+def relay_command(comms: str) -> list[str]:
+    args = ["-p", f"carrier_ids:=[{', '.join(CARRIERS)}]", "-p", f"num_stages:={STAGES}"]
+    args += ["-p", f"comms:={comms}", "-p", f"seed:={SEED}"]
+    return [*node_command("fleet_relay"), "--ros-args", *args]
+
+
 @pytest.mark.timeout(300)
 def test_three_carrier_processes_reproduce_evaluate(tmp_path, ros_context, ros_env):
     from std_srvs.srv import Trigger
 
     path, values = scenario(tmp_path)
     expected = {comms: evaluate(path, comms, tmp_path) for comms in ("loss=0", "loss=0.5")}
-    procs = []
+    procs, relay_proc = [], None
     fleet = Fleet(ros_context)
     try:
+        relay_proc = start(relay_command("loss=0"), ros_env, tmp_path / "relay.log")
         for c in CARRIERS:
             cmd = [*node_command("carrier_planner"), "--ros-args", "-r", f"__ns:=/{c}"]
             for k, v in {
@@ -210,7 +197,8 @@ def test_three_carrier_processes_reproduce_evaluate(tmp_path, ros_context, ros_e
             lambda: all(p.get_subscription_count() for p in fleet.points.values()), 30.0, "subscriptions"
         )
         for mission, comms in enumerate(("loss=0", "loss=0.5"), start=1):
-            if mission > 1:
+            if mission > 1:  # the relay's next mission with the new comms, on the same carriers
+                fleet.set_comms(comms)
                 fleet.commands.clear()
                 for c in CARRIERS:
                     assert fleet.reset[c].wait_for_service(timeout_sec=10.0)
@@ -222,12 +210,13 @@ def test_three_carrier_processes_reproduce_evaluate(tmp_path, ros_context, ros_e
                     10.0,
                     "mission 2",
                 )
-            relay = FleetRelay(parse_comms(comms), CARRIERS, STAGES, SEED)
-            got = fleet.run(relay, values, mission)
+            relay = FleetRelay(parse_comms(comms), CARRIERS, STAGES, SEED)  # what the relay process draws
+            got = fleet.run(relay, values)
             assert np.array_equal(got, expected[comms]), (comms, got, expected[comms], logs(tmp_path))
             assert got.sum(axis=1).tolist() == [PASSENGERS[c] for c in CARRIERS]
-            if comms == "loss=0.5":
-                assert relay.counters["dropped"] > 0
+            off_diagonal = ~np.eye(3, dtype=bool)[None, :, :]
+            lost = int(((relay.arrival == NEVER) & off_diagonal).sum())
+            assert (lost == 0) if comms == "loss=0" else (lost > 0), lost
     finally:
         fleet.close()
-        stop(procs)
+        stop([*procs, *([relay_proc] if relay_proc else [])])
