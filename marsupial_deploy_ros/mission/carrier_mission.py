@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from marsupial_deploy_ros.io.files import brief
 from marsupial_deploy_ros.io.messages import FleetStateRecord
 from marsupial_deploy_ros.mission.coordinator import Report
 from marsupial_deploy_ros.mission.errors import MissionError
@@ -301,7 +302,17 @@ class CarrierMission:
             self._observed[i, j] = np.nan
         state = self._state(j)
         view = StageView.of(self.problem, state)
-        own, intent = self.planner.decide_carrier(self.problem, view, state, i)
+        try:
+            own, intent = self.planner.decide_carrier(self.problem, view, state, i)
+        except Exception as exc:  # a planner failure must not stop the carrier: plain SSAP decides
+            own = bool(view.ssap_action(np.asarray(state.observed[:, j]))[i])
+            intent = self._base_intent(j)
+            self._report(
+                "error",
+                "algorithm",
+                f"dec_rollout failed at stage {j} ({type(exc).__name__}: {brief(str(exc), 100)}); "
+                "SSAP decides",
+            )
         mask = np.zeros(self.problem.n_carriers, dtype=bool)
         mask[i] = bool(own)
         deploy = bool(view.enforce(mask)[i])

@@ -231,7 +231,14 @@ class CarrierPlanner(CarrierNode):
         if msg.carrier_id != self.carrier_id:
             self._warn(f"central command for {brief(msg.carrier_id)} on {self.carrier_id}'s topic; ignored")
             return
-        self._publish(self.book.on_central(int(msg.stage), bool(msg.deploy), str(msg.algorithm), self._now()))
+        try:
+            out = self.book.on_central(int(msg.stage), bool(msg.deploy), str(msg.algorithm), self._now())
+        except Exception as exc:  # never crash on a message
+            self.get_logger().error(
+                f"central command not handled ({type(exc).__name__}: {brief(str(exc), 120)})"
+            )
+            return
+        self._publish(out)
 
     def _on_fleet(self, msg: FleetState) -> None:
         if not self._active:

@@ -166,3 +166,18 @@ def test_configuration_errors_name_the_field():
         mission(deadline=-1.0)
     with pytest.raises(MissionError, match="algorithm"):
         CarrierMission(config_from_parameters({**params(), "algorithm": "ssap"}), "a", 0.0)
+
+
+def test_a_planner_failure_falls_back_to_ssap(monkeypatch):
+    m = mission(deadline=0.0)
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(m.planner, "decide_carrier", broken)
+    (d,) = m.on_point(0, True, 50.0, now=0.0)
+    assert d.deploy and d.local and d.intent.shape == (STAGES,)
+    assert any(
+        "dec_rollout failed at stage 0 (RuntimeError: 'boom'); SSAP decides" in r.line()
+        for r in m.drain_reports()
+    )
