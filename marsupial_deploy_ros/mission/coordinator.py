@@ -205,8 +205,12 @@ def _per_carrier(info: Any, key: str, c: int) -> float:
 class Coordinator:
     """Collects decision points per stage, decides each stage, returns one command per carrier."""
 
-    def __init__(self, config: PlannerConfig, journal_path: str | None = None) -> None:
+    def __init__(self, config: PlannerConfig, journal_path: str | None = None, hybrid: bool = False) -> None:
+        """`hybrid`: the carriers decide by themselves when no command reaches them in time and
+        announce it, so a carrier that has passed a stage without announcing what it did there is
+        waited for (up to stage_timeout) rather than planned blind."""
         self.config = config
+        self._hybrid = bool(hybrid)
         self.carriers: tuple[str, ...] = tuple(config.carrier_ids)
         self._index = {c: i for i, c in enumerate(self.carriers)}
         self.num_stages = int(config.num_stages)
@@ -230,6 +234,7 @@ class Coordinator:
         self._facts: dict[tuple[int, int], Fact] = {}  # (carrier, stage) -> what it announced it did
         self._overridden: set[tuple[int, int]] = set()  # issued commands an announcement contradicted
         self._told = np.full(C, -1, dtype=np.int64)  # latest stage each carrier announced
+        self._blind = np.full(C, -1, dtype=np.int64)  # hybrid: stages up to this passed unheard, given up
         self._reports: list[Report] = []
         self.counters: dict[str, int] = {
             "points": 0,
@@ -678,12 +683,20 @@ class Coordinator:
         return [
             c
             for c in range(len(self.carriers))
-            if c not in pend
-            and c not in self._lost
-            and self._latest[c] <= j
+            if c not in self._lost
             and self._schedule[c, j]
             and (c, j) not in self._facts
+            and ((c not in pend and self._latest[c] <= j) or self._unheard(c, j))
         ]
+
+    def _unheard(self, c: int, j: int) -> bool:
+        """Hybrid: carrier c has passed stage j (it reported a later one), so it decided j by itself,
+        but has not announced what it did there."""
+        return self._hybrid and self._latest[c] > j and self._told[c] < j and j > self._blind[c]
+
+    def _passed(self, c: int, j: int) -> bool:
+        """Carrier c decided stage j by itself (announced a later stage, or passed it in hybrid mode)."""
+        return self._told[c] > j or (self._hybrid and self._latest[c] > j)
 
     def _advance(self, now: float, timed_out: bool) -> list[CommandOut]:
         out: list[CommandOut] = []
@@ -694,6 +707,17 @@ class Coordinator:
                 break
             for c in waiting:
                 self.counters["timeouts"] += 1
+                if self._unheard(c, j):  # alive (it sends points) but silent on the fleet topic
+                    self._blind[c] = self._latest[c] - 1
+                    self._report(
+                        "warning",
+                        self.carriers[c],
+                        "local",
+                        f"passed stages {j}..{self._blind[c]} without announcing what it did within "
+                        f"stage_timeout {self.config.stage_timeout:g}s; counted as not deployed there "
+                        "until it does",
+                    )
+                    continue
                 self._lost.add(c)
                 self._report(
                     "warning",
@@ -777,7 +801,7 @@ class Coordinator:
         local = np.zeros(C, dtype=bool)
         for c in range(C):  # a carrier's own decision stands; one that is past j decided it unheard
             fact = self._facts.get((c, j))
-            if fact is not None or self._told[c] > j:
+            if fact is not None or self._passed(c, j):
                 local[c] = True
                 action[c] = fact is not None and fact.deploy
         commands = [
@@ -930,7 +954,7 @@ class Coordinator:
             state.valid[c, self._ended[c] + 1 :] = False
         for c in range(C):  # a carrier that went on by itself (or passed j unheard) cannot deploy at j
             fact = self._facts.get((c, j))
-            if (fact is not None and not fact.deploy) or (fact is None and self._told[c] > j):
+            if (fact is not None and not fact.deploy) or (fact is None and self._passed(c, j)):
                 state.valid[c, j] = False
                 state.observed[c, j] = np.nan
         view = StageView.of(self._problem, state)

@@ -11,7 +11,8 @@ Hybrid mode (docs/decentralized.md): with ``fleet_topic`` set (default ``/fleet/
 subscribes the carriers' FleetState messages and hands each to the coordinator as an
 `Announcement`: what a carrier decided by itself (``local``) and its deployments so far are facts,
 journalled and planned around. ``command_topic`` names the topic under each carrier's namespace
-the commands go to (``central_command`` when carrier_planner nodes decide what is deployed).
+the commands go to (``central_command`` when carrier_planner nodes decide what is deployed: with
+both, the node runs the coordinator in hybrid mode).
 
 Lifecycle: configure validates the parameters and opens the mission (and its journal); active
 publishes commands; inactive keeps the points that arrive and decides them on activation;
@@ -139,6 +140,12 @@ class PlannerOptions:
     autostart: bool
     fleet_topic: str
     command_topic: str
+
+    @property
+    def hybrid(self) -> bool:
+        """Hybrid mode: announcements heard and the commands left to carrier_planner nodes (they
+        decide by themselves when no command reaches them in time)."""
+        return bool(self.fleet_topic) and self.command_topic != DEPLOY_COMMAND
 
 
 # --------------------------------------------------------------------------- parameters
@@ -444,7 +451,9 @@ class DeployPlanner(LifecycleNode):
         """Validate the parameters, open the mission (journal recovery included)."""
         try:
             self.config, self.options = mission_config(self.params)
-            self.coordinator = Coordinator(self.config, journal_path=self.config.journal or None)
+            self.coordinator = Coordinator(
+                self.config, journal_path=self.config.journal or None, hybrid=self.options.hybrid
+            )
         except Exception as exc:  # a bad configuration: one line, state stays unconfigured
             self.error = exc
             self.config = self.coordinator = None
@@ -560,7 +569,9 @@ class DeployPlanner(LifecycleNode):
         try:
             kept = self._end_mission()
             self._close_topics()  # new publishers: late joiners get no command of the old mission
-            self.coordinator = Coordinator(self.config, journal_path=self.config.journal or None)
+            self.coordinator = Coordinator(
+                self.config, journal_path=self.config.journal or None, hybrid=self.options.hybrid
+            )
             self.mission += 1
             self._open_topics()
         except Exception as exc:

@@ -257,3 +257,41 @@ def test_random_points_and_announcements_keep_every_invariant(tmp_path) -> None:
         for (c, j), deploy in told.items():
             assert dep[c, j] == deploy, (seed, c, j)
         coord.close()
+
+
+def test_hybrid_waits_for_the_history_of_a_carrier_that_passed_a_stage_unheard(tmp_path) -> None:
+    """Back after a crash, points of a later stage arrive before the carriers' FleetStates: in
+    hybrid mode the planner does not plan blind over the stages they decided meanwhile; it waits
+    for their announcements (or stage_timeout) and then plans stage 3 with their deployments."""
+    path = str(tmp_path / "j.jsonl")
+    cfg = make_config()
+    first = Coordinator(cfg, journal_path=path, hybrid=True)
+    feed_stage(first, 0, [1.0, 1.0, 1.0])
+    del first
+    second = Coordinator(cfg, journal_path=path, hybrid=True)
+    assert feed_stage(second, 3, [9.0, 9.0, 9.0], now=3.0) == []  # carriers are at stage 3 already
+    assert second.stage == 1
+    out = second.on_announcement(Announcement("c0", 2, False, deployed_stages=(1,)), now=3.1)
+    out += second.on_announcement(Announcement("c1", 2, True, deployed_stages=(1, 2)), now=3.1)
+    assert second.stage == 1  # c2 still unheard
+    out += second.on_announcement(Announcement("c2", 2, False, deployed_stages=()), now=3.2)
+    assert second.stage == 4
+    stage3 = {c.carrier_id: c.deploy for c in out if c.stage == 3}
+    assert stage3 == {"c0": False, "c1": False, "c2": True}  # c0 and c1 have no passenger left
+    assert second.deployments.sum(axis=1).tolist() == [1, 2, 1]
+
+    # without hybrid mode the same points decide at once (stages 1, 2 count as skipped)
+    blind = Coordinator(cfg)
+    feed_stage(blind, 0, [1.0, 1.0, 1.0])
+    feed_stage(blind, 3, [9.0, 9.0, 9.0], now=3.0)
+    assert blind.stage == 4
+
+
+def test_hybrid_a_carrier_that_never_tells_times_out() -> None:
+    coord = Coordinator(make_config(stage_timeout=1.0), hybrid=True)
+    feed_stage(coord, 1, [1.0, 1.0, 1.0], now=0.0)
+    assert coord.stage == 0 and coord.on_tick(0.5) == []
+    out = coord.on_tick(1.5)
+    assert coord.stage == 2 and not any(c.deploy for c in out if c.stage == 0)  # stage 1: its points
+    assert coord.counters["timeouts"] == 3 and not any(i["lost"] for i in coord.status()["carriers"].values())
+    assert [r.field for r in coord.drain_reports()].count("local") == 3
