@@ -389,8 +389,9 @@ class Coordinator:
                         "the earlier announcement is kept",
                     )
                 continue
-            local = bool(note.local) and k == t
-            if k < self.stage and bool(self._deployed[c, k]) == deploy and not local:
+            # decided without following a command: said so, or no command yet, or not the command's
+            local = (bool(note.local) and k == t) or k >= self.stage or bool(self._deployed[c, k]) != deploy
+            if not local:
                 continue  # the books hold it already (the carrier followed the command)
             if deploy and not self._schedule[c, k]:
                 self.reject(

@@ -59,7 +59,14 @@ from marsupial_deploy_ros.io.messages import (
 from marsupial_deploy_ros.mission import journal
 from marsupial_deploy_ros.mission.config import PARAMETERS as MISSION_PARAMETERS
 from marsupial_deploy_ros.mission.config import TUNABLE, PlannerConfig, config_from_parameters, retune
-from marsupial_deploy_ros.mission.coordinator import Announcement, CommandOut, Coordinator, PointIn, Report
+from marsupial_deploy_ros.mission.coordinator import (
+    LOCAL,
+    Announcement,
+    CommandOut,
+    Coordinator,
+    PointIn,
+    Report,
+)
 from marsupial_deploy_ros.mission.parameters import Kind, ParameterSpec, Value, fail, validate
 from marsupial_deploy_ros.nodes.common import (
     DEPLOY_COMMAND,
@@ -195,6 +202,7 @@ def announcement_from_record(record: FleetStateRecord) -> Announcement:
         deploy=record.deploy,
         local=record.local,
         deployed_stages=tuple(record.deployed_stages),
+        value=float(record.value),
     )
 
 
@@ -768,7 +776,9 @@ class DeployPlanner(LifecycleNode):
         for cmd in sent:
             self._command_pubs[cmd.carrier_id].publish(command_msg(cmd, stamp))
             self.published.append(command_record(cmd, stamp))
-            if cmd.deploy and log:
+            if cmd.deploy and log and cmd.algorithm == LOCAL:
+                self.get_logger().info(f"stage {cmd.stage}: {cmd.carrier_id} deployed (its own decision)")
+            elif cmd.deploy and log:
                 self.get_logger().info(
                     f"stage {cmd.stage}: {cmd.carrier_id} deploys (value {cmd.value:g}, "
                     f"threshold {cmd.threshold:g})"

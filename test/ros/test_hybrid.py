@@ -3,10 +3,18 @@ topic) as facts; with carrier_planner processes it can die mid-mission and come 
 
 from __future__ import annotations
 
+import math
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
 import pytest
 from marsupial_deploy_msgs.msg import DecisionPoint, DeployCommand, FleetState, MissionStatus
+from onboard_helpers import logs, start, stop
 from ros_helpers import spin_until
 
+from marsupial_deploy_ros.demo import node_command, write_scenario
 from marsupial_deploy_ros.io.messages import (
     DecisionPointRecord,
     FleetStateRecord,
@@ -129,3 +137,192 @@ def test_the_planner_takes_fleet_announcements_as_facts(ros_context, tmp_path) -
         executor.shutdown()
         fleet.node.destroy_node()
         planner.destroy_node()
+
+
+# --------------------------------------------------------------------------- processes
+
+P_CARRIERS = ("a", "b", "c")
+P_PASSENGERS = {"a": 2, "b": 2, "c": 1}
+P_STAGES = 6
+DEADLINE = 1.0  # command_deadline: how long a carrier waits for the central command
+
+
+def _mission_file(tmp_path: Path) -> tuple[Path, np.ndarray]:
+    values = np.random.default_rng(5).poisson(4.0, size=(3, P_STAGES)).astype(float)
+    values[0, 0] = np.nan  # a late start: a deploys nowhere at stage 0
+    data = {
+        "name": "hybrid_test",
+        "carriers": list(P_CARRIERS),
+        "passengers": P_PASSENGERS,
+        "stages": P_STAGES,
+        "prior": {"family": "poisson", "lam": 4.0},
+        "overlaps": [[["a", j], ["b", j]] for j in range(P_STAGES)],
+    }
+    path = tmp_path / "hybrid.yaml"
+    write_scenario(path, data, "three carriers, a and b overlapping")
+    return path, values
+
+
+class Carriers:
+    """The test's node: the carriers' decision points out; their deploy_command (what is done),
+    the central planner's central_command and mission status, and the fleet topic in."""
+
+    def __init__(self, ctx) -> None:
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+
+        from marsupial_deploy_ros.io.messages import command_from_msg, fleet_state_from_msg
+
+        self.node = Node("hybrid_test", context=ctx)
+        self.executor = SingleThreadedExecutor(context=ctx)
+        self.executor.add_node(self.node)
+        self.done: dict[tuple[str, int], list] = {}  # every deploy_command, by (carrier, stage)
+        self.central: list = []
+        self.states: list = []
+        self.status: list[MissionStatus] = []
+        self.points = {
+            c: self.node.create_publisher(DecisionPoint, f"/{c}/decision_point", qos_points(P_STAGES))
+            for c in P_CARRIERS
+        }
+        for c in P_CARRIERS:
+            self.node.create_subscription(
+                DeployCommand,
+                f"/{c}/deploy_command",
+                lambda m: self.done.setdefault((m.carrier_id, m.stage), []).append(command_from_msg(m)),
+                qos_commands(P_STAGES),
+            )
+            self.node.create_subscription(
+                DeployCommand, f"/{c}/central_command", self.central.append, qos_commands(P_STAGES)
+            )
+        self.node.create_subscription(
+            FleetState, FLEET_TOPIC, lambda m: self.states.append(fleet_state_from_msg(m)), qos_fleet(3)
+        )
+        self.node.create_subscription(
+            MissionStatus, "/deploy_planner/mission_status", self.status.append, latched_qos()
+        )
+
+    def spin_until(self, done, timeout: float, what: str, logs_of: Path) -> None:
+        deadline = time.monotonic() + timeout
+        while not done():
+            assert time.monotonic() < deadline, f"timed out waiting for {what}\n{logs(logs_of)}"
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def stage(self, j: int, values: np.ndarray, logs_of: Path) -> None:
+        """Every carrier's point of stage j; returns once every carrier has decided it."""
+        for k, c in enumerate(P_CARRIERS):
+            x = float(values[k, j])
+            aboard = P_PASSENGERS[c] - sum(m[0].deploy for (cid, _), m in self.done.items() if cid == c)
+            record = DecisionPointRecord(
+                10**18 + j,
+                c,
+                j,
+                not math.isnan(x),
+                0.0 if math.isnan(x) else x,
+                (float(j), float(k), 0.0),
+                aboard,
+            )
+            self.points[c].publish(fill_point(DecisionPoint(), record))
+        self.spin_until(
+            lambda: all((c, j) in self.done for c in P_CARRIERS), 60.0, f"stage {j} decisions", logs_of
+        )
+
+    def planner_status(self) -> MissionStatus | None:
+        return self.status[-1] if self.status else None
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+
+def _planner_command(params: dict[str, object]) -> list[str]:
+    cmd = [*node_command("deploy_planner"), "--ros-args"]
+    for k, v in params.items():
+        cmd += ["-p", f"{k}:={v}"]
+    return cmd
+
+
+@pytest.mark.timeout(300)
+def test_planner_killed_mid_mission_then_back(ros_context, ros_env, tmp_path) -> None:
+    """Hybrid mode with three carrier_planner processes: the central planner decides stages 0-1,
+    is killed (SIGKILL); the carriers decide stages 2-3 by themselves; a new planner on the same
+    journal resumes from it and the carriers' announcements and the mission ends with every
+    passenger deployed exactly once, the planner's books equal to what the carriers did."""
+    path, values = _mission_file(tmp_path)
+    journal = tmp_path / "planner.journal"
+    planner_params = {
+        "scenario": str(path),
+        "algorithm": "ssap_conflict",
+        "journal": str(journal),
+        "command_topic": "central_command",
+        "stage_timeout": 60.0,  # never decides on timing: every stage waits for every carrier
+    }
+    procs: list[subprocess.Popen] = []
+    fleet = Carriers(ros_context)
+    try:
+        for c in P_CARRIERS:
+            cmd = [*node_command("carrier_planner"), "--ros-args", "-r", f"__ns:=/{c}"]
+            for k, v in {
+                "scenario": str(path),
+                "iterations": 32,
+                "command_deadline": DEADLINE,
+                "fleet_period": 0.5,
+            }.items():
+                cmd += ["-p", f"{k}:={v}"]
+            procs.append(start(cmd, ros_env, tmp_path / f"{c}.log"))
+        planner = start(_planner_command(planner_params), ros_env, tmp_path / "planner1.log")
+        procs.append(planner)
+        fleet.spin_until(
+            lambda: (
+                all(p.get_subscription_count() >= 2 for p in fleet.points.values())
+                and (s := fleet.planner_status()) is not None
+                and s.lifecycle_state == "active"
+            ),
+            90.0,
+            "the planner and the carriers",
+            tmp_path,
+        )
+        for j in (0, 1):
+            fleet.stage(j, values, tmp_path)
+        fleet.spin_until(
+            lambda: (s := fleet.planner_status()) is not None and s.stage == 2, 30.0, "stage 2", tmp_path
+        )
+        planner.kill()  # mid-mission, no goodbye
+        planner.wait(timeout=30)
+
+        for j in (2, 3):  # nobody to hear: every carrier decides by itself after its deadline
+            fleet.stage(j, values, tmp_path)
+        for c in P_CARRIERS:
+            assert all(d.algorithm == "dec_rollout" for j in (2, 3) for d in fleet.done[(c, j)]), c
+
+        fleet.status.clear()
+        planner = start(_planner_command(planner_params), ros_env, tmp_path / "planner2.log")
+        procs.append(planner)
+        fleet.spin_until(  # journal (stages 0-1) + the carriers' FleetState (2-3)
+            lambda: (s := fleet.planner_status()) is not None and s.stage == 4, 90.0, "resume", tmp_path
+        )
+        back = fleet.planner_status()
+        for cs in back.carriers:
+            assert {2, 3} <= set(cs.local_stages), (cs.carrier_id, list(cs.local_stages))
+        for j in (4, 5):
+            fleet.stage(j, values, tmp_path)
+        fleet.spin_until(
+            lambda: (s := fleet.planner_status()) is not None and s.finished, 30.0, "finished", tmp_path
+        )
+
+        done = np.zeros((3, P_STAGES), dtype=bool)
+        for (cid, j), msgs in fleet.done.items():
+            assert len({m.deploy for m in msgs}) == 1, (cid, j, msgs)  # one decision per (carrier, stage)
+            done[P_CARRIERS.index(cid), j] = msgs[0].deploy
+        assert done.sum(axis=1).tolist() == [P_PASSENGERS[c] for c in P_CARRIERS]  # nothing lost
+        assert not np.any(done & np.isnan(values))  # never at an invalid stage
+        final = fleet.planner_status()
+        for cs in final.carriers:
+            k = P_CARRIERS.index(cs.carrier_id)
+            assert list(cs.deployed_stages) == np.flatnonzero(done[k]).tolist(), cs.carrier_id
+            assert cs.passengers_remaining == 0
+        text = (tmp_path / "planner2.log").read_text()
+        assert "recovered 2 decided stages" in text, text
+        assert "Traceback" not in logs(tmp_path)
+    finally:
+        fleet.close()
+        stop(procs)
