@@ -918,7 +918,8 @@ class Coordinator:
                 self.reject(
                     cid, "passengers_remaining", f"carrier says {said}, more than its {payload} passengers"
                 )
-            done = [int(k) for k in np.flatnonzero(self._deployed[c, :j])]
+            # a deployment the carrier announced is a fact: never taken back for a count
+            done = [int(k) for k in np.flatnonzero(self._deployed[c, :j]) if (c, int(k)) not in self._facts]
             back = done[len(done) - min(said, payload) + int(remaining[c]) :] if done else []
             if not back:
                 continue

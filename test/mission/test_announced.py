@@ -295,3 +295,14 @@ def test_hybrid_a_carrier_that_never_tells_times_out() -> None:
     assert coord.stage == 2 and not any(c.deploy for c in out if c.stage == 0)  # stage 1: its points
     assert coord.counters["timeouts"] == 3 and not any(i["lost"] for i in coord.status()["carriers"].values())
     assert [r.field for r in coord.drain_reports()].count("local") == 3
+
+
+def test_a_reported_count_never_takes_back_an_announced_deployment() -> None:
+    coord = Coordinator(make_config(trust_carrier_counts=True))
+    coord.on_announcement(Announcement("c1", 0, True, deployed_stages=(0,)), now=0.0)
+    feed_stage(coord, 0, [1.0, 1.0, 1.0])
+    assert coord.remaining[1] == 1
+    coord.on_point(point("c0", 1, 1.0), 1.0)
+    coord.on_point(point("c1", 1, 1.0, remaining=2), 1.0)  # says nothing was deployed
+    coord.on_point(point("c2", 1, 1.0), 1.0)
+    assert coord.stage == 2 and coord.deployments[1, 0]  # the fact stands
