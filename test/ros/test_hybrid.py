@@ -315,11 +315,17 @@ def test_planner_killed_mid_mission_then_back(ros_context, ros_env, tmp_path) ->
             done[P_CARRIERS.index(cid), j] = msgs[0].deploy
         assert done.sum(axis=1).tolist() == [P_PASSENGERS[c] for c in P_CARRIERS]  # nothing lost
         assert not np.any(done & np.isnan(values))  # never at an invalid stage
-        final = fleet.planner_status()
-        for cs in final.carriers:
-            k = P_CARRIERS.index(cs.carrier_id)
-            assert list(cs.deployed_stages) == np.flatnonzero(done[k]).tolist(), cs.carrier_id
-            assert cs.passengers_remaining == 0
+        truth = {c: np.flatnonzero(done[k]).tolist() for k, c in enumerate(P_CARRIERS)}
+
+        def books() -> dict[str, list[int]]:
+            s = fleet.planner_status()
+            return {cs.carrier_id: list(cs.deployed_stages) for cs in s.carriers} if s else {}
+
+        # a late command the carrier overrode is corrected by its next FleetState (re-sent each 0.5 s)
+        fleet.spin_until(
+            lambda: books() == truth, 30.0, f"the planner's books {books()} == {truth}", tmp_path
+        )
+        assert all(cs.passengers_remaining == 0 for cs in fleet.planner_status().carriers)
         text = (tmp_path / "planner2.log").read_text()
         assert "recovered 2 decided stages" in text, text
         assert "Traceback" not in logs(tmp_path)
