@@ -411,7 +411,10 @@ class Coordinator:
             if back is None:
                 return []
             if self._journal is not None:
-                self._journal.append_announced(cid, new, back)
+                overrides = [
+                    f.stage for f in new if f.stage < self.stage and self._deployed[c, f.stage] != f.deploy
+                ]
+                self._journal.append_announced(cid, new, back, overrides)
             self._take_facts(c, new, back)
         if self._timer is None and t >= self.stage:
             self._timer = now
@@ -1043,6 +1046,11 @@ class Coordinator:
             raise MissionError(f"journal: {path} holds an announcement of an unknown carrier or stage")
         if any(not self._deployed[c, k] for k in entry.returned):
             raise MissionError(f"journal: {path} takes back a deployment {entry.carrier_id} never had")
+        contradicted = [
+            f.stage for f in entry.facts if f.stage < self.stage and self._deployed[c, f.stage] != f.deploy
+        ]
+        if entry.overrides and list(entry.overrides) != contradicted:
+            raise MissionError(f"journal: {path} overrides of {entry.carrier_id} do not match its books")
         self._take_facts(c, list(entry.facts), list(entry.returned), report=False)
         t = max(f.stage for f in entry.facts)
         self._told[c] = max(self._told[c], t)

@@ -18,11 +18,12 @@ exactly what was written (a command re-sent after a restart is identical to the 
   written and fsync'd *before* its commands are published (write-ahead), so a stage is either
   wholly in the journal or was never published.
 * ``{"kind": "announced", "carrier_id": c, "facts": [{"stage": k, "deploy": b, "local": l, "value": x}, ...],
-  "returned": [...]}`` (version 3) records what a carrier announced it did (FleetState): each fact is
-  its decision at stage k, by itself when ``local``, with the value it saw there (``"nan"`` when
-  unknown); ``returned`` are earlier commanded deployments of that carrier that cannot have happened
-  (it would hold more than its payload). Written before the facts are applied, in arrival order
-  among the stage lines, and replayed in that order.
+  "returned": [...], "overrides": [...]}`` (version 3) records what a carrier announced it did
+  (FleetState): each fact is its decision at stage k, by itself when ``local``, with the value it
+  saw there (``"nan"`` when unknown); ``returned`` are earlier commanded deployments of that carrier
+  that cannot have happened (it would hold more than its payload); the optional ``overrides`` are
+  the stages whose issued command the facts contradict (the carrier's word won; a warning). Written
+  before the facts are applied, in arrival order among the stage lines, and replayed in that order.
 * ``{"kind": "resume", "stage": j, "pid": p}`` marks a restart (informative).
 
 Version 2 files (without announcements) are read as they are; new files are version 3.
@@ -93,6 +94,7 @@ class AnnouncedEntry:
     carrier_id: str
     facts: tuple[Fact, ...]
     returned: tuple[int, ...] = ()
+    overrides: tuple[int, ...] = ()  # stages whose issued command the facts contradict
 
 
 def _clean(value: Any) -> Any:
@@ -306,7 +308,7 @@ class Journal:
 
     @staticmethod
     def _announced(record: dict[str, Any], stages: int) -> AnnouncedEntry:
-        _keys(record, _ANNOUNCED_KEYS, "announced record")
+        _keys(record, _ANNOUNCED_KEYS + (("overrides",) if "overrides" in record else ()), "announced record")
         carrier = _string(record["carrier_id"], "carrier_id")
         raw = record["facts"]
         if not isinstance(raw, list) or not raw:
@@ -333,7 +335,15 @@ class Journal:
         returned = tuple(_integer(k, f"returned[{i}]") for i, k in enumerate(back))
         if any(not 0 <= k < stages for k in returned):
             raise _Bad("returned names a stage that is not a decided one")
-        return AnnouncedEntry(carrier, tuple(facts), returned)
+        overrides: tuple[int, ...] = ()
+        if "overrides" in record:
+            raw = record["overrides"]
+            if not isinstance(raw, list):
+                raise _Bad(f"overrides must be a list, got {brief(raw)}")
+            overrides = tuple(_integer(k, f"overrides[{i}]") for i, k in enumerate(raw))
+            if any(k not in {f.stage for f in facts} or k >= stages for k in overrides):
+                raise _Bad("overrides names a stage that is not a decided one among its facts")
+        return AnnouncedEntry(carrier, tuple(facts), returned, overrides)
 
     @staticmethod
     def _entry(record: dict[str, Any], expected: int, carriers: int, where: str) -> StageEntry:
@@ -396,18 +406,22 @@ class Journal:
             record["ended"] = ended
         self._append(record)
 
-    def append_announced(self, carrier_id: str, facts: list[Fact], returned: list[int]) -> None:
-        """Write one carrier announcement's new facts and fsync it (call before applying them)."""
-        self._append(
-            {
-                "kind": "announced",
-                "carrier_id": carrier_id,
-                "facts": [
-                    {"stage": f.stage, "deploy": f.deploy, "local": f.local, "value": f.value} for f in facts
-                ],
-                "returned": list(returned),
-            }
-        )
+    def append_announced(
+        self, carrier_id: str, facts: list[Fact], returned: list[int], overrides: list[int] | None = None
+    ) -> None:
+        """Write one carrier announcement's new facts and fsync it (call before applying them);
+        `overrides` (written only when there are any): the stages whose issued command they contradict."""
+        record: dict[str, Any] = {
+            "kind": "announced",
+            "carrier_id": carrier_id,
+            "facts": [
+                {"stage": f.stage, "deploy": f.deploy, "local": f.local, "value": f.value} for f in facts
+            ],
+            "returned": list(returned),
+        }
+        if overrides:
+            record["overrides"] = list(overrides)
+        self._append(record)
 
     def _append(self, record: dict[str, Any]) -> None:
         line = json.dumps(_clean(record), separators=(",", ":"), allow_nan=False) + "\n"

@@ -67,6 +67,8 @@ def test_an_announcement_contradicting_an_issued_command_wins_with_a_warning(tmp
     assert any(r.level == "warning" and r.field == "local" and "stands" in r.message for r in reports)
     assert coord.remaining[0] == 1 and not coord.deployments[0, 0]
     assert coord.status()["carriers"]["c0"]["overridden_stages"] == [0]
+    record = _lines(path)[-1]
+    assert record["kind"] == "announced" and record["overrides"] == [0]  # the journal says so too
     assert coord.counters["overrides"] == 1
     resent = coord.on_point(point("c0", 0, 20.0), 1.0)  # the stored command is the fact now
     assert len(resent) == 1 and not resent[0].deploy and resent[0].algorithm == LOCAL
@@ -306,3 +308,18 @@ def test_a_reported_count_never_takes_back_an_announced_deployment() -> None:
     coord.on_point(point("c1", 1, 1.0, remaining=2), 1.0)  # says nothing was deployed
     coord.on_point(point("c2", 1, 1.0), 1.0)
     assert coord.stage == 2 and coord.deployments[1, 0]  # the fact stands
+
+
+def test_a_journal_whose_overrides_disagree_with_its_books_is_refused(tmp_path) -> None:
+    path = tmp_path / "j.jsonl"
+    cfg = make_config()
+    coord = Coordinator(cfg, journal_path=str(path))
+    feed_stage(coord, 0, [20.0, 1.0, 1.0])
+    coord.on_announcement(Announcement("c1", 0, False), now=0.5)  # agrees with its command
+    coord.close()
+    lines = _lines(path)
+    assert lines[-1]["kind"] == "announced" and "overrides" not in lines[-1]  # local, nothing overridden
+    lines[-1]["overrides"] = [0]
+    path.write_text("".join(json.dumps(r) + "\n" for r in lines))
+    with pytest.raises(MissionError, match="overrides of c1 do not match"):
+        Coordinator(cfg, journal_path=str(path))
