@@ -49,6 +49,20 @@ def test_bad_topic_parameters_are_one_line_errors(name, value) -> None:
     assert mission_config(_params(fleet_topic=""))[1].fleet_topic == ""  # empty: off
 
 
+def test_diagnostics_list_a_carriers_local_and_overridden_stages() -> None:
+    from marsupial_deploy_ros.mission.coordinator import Announcement, Coordinator, PointIn
+    from marsupial_deploy_ros.nodes.deploy_planner import status_values
+
+    coord = Coordinator(mission_config(_params())[0])
+    coord.on_point(PointIn("a", 0, True, 30.0), 0.0)
+    coord.on_point(PointIn("b", 0, True, 1.0), 0.0)
+    assert coord.command("a", 0).deploy
+    coord.on_announcement(Announcement("a", 0, False), 0.1)
+    pairs = dict(status_values(coord.status()))
+    assert pairs["a.local_stages"] == "[0]" and pairs["a.overridden_stages"] == "[0]"
+    assert pairs["counters.overrides"] == "1" and "b.local_stages" not in pairs
+
+
 class Fleet:
     """A test node standing in for the carriers: points, FleetState announcements, and what the
     planner publishes on <carrier>/central_command and ~/mission_status."""
