@@ -149,6 +149,15 @@ def _nbinom_window(a: float, p: float) -> tuple[int, int]:
     return lo, hi
 
 
+def _nb_logpmf(x: np.ndarray, a: Any, log_q: Any) -> np.ndarray:
+    """log NB(n=a, p) pmf at x up to the factor p^a (which cancels in the normalisation); broadcasts."""
+    return special.gammaln(x + a) - special.gammaln(x + 1.0) + x * log_q
+
+
+# DiscretePrior's arrays, which a PoissonGamma builds on first use.
+_LAZY_SUPPORT = frozenset({"_values", "_probs", "_cdf", "_stoploss", "_mean"})
+
+
 class PoissonGamma(UncertainPrior):
     """Poisson(lam) with lam ~ Gamma(shape, rate): the predictive is NB(n=shape, p=rate/(rate+1))."""
 
@@ -157,14 +166,25 @@ class PoissonGamma(UncertainPrior):
     def __init__(self, shape: float, rate: float) -> None:
         self.shape = float(shape)
         self.rate = float(rate)
+        self._dist: Any = None
+        self._lut = None
+
+    def __getattr__(self, name: str) -> Any:
+        """The predictive's support is built on first use: a learning planner that only needs the
+        posterior's thresholds (``posterior_knots``) never builds it."""
+        if name in _LAZY_SUPPORT and "shape" in self.__dict__:
+            self._build_support()
+            return self.__dict__[name]
+        raise AttributeError(name)
+
+    def _build_support(self) -> None:
         a, p = self.shape, self.rate / (self.rate + 1.0)
         lo, hi = _nbinom_window(a, p)
-        log_p, log_q = math.log(p), math.log1p(-p)
+        log_q = math.log1p(-p)
 
         def logpmf(x: np.ndarray) -> np.ndarray:
-            return special.gammaln(x + a) - special.gammaln(x + 1.0) + x * log_q
+            return _nb_logpmf(x, a, log_q)
 
-        del log_p  # the factor p^a cancels in the normalisation
         if hi - lo + 1 <= MAX_SUPPORT:  # the common case, without logsumexp's per-call overhead
             x = np.arange(lo, hi + 1, dtype=np.float64)
             logp = logpmf(x)
@@ -172,7 +192,9 @@ class PoissonGamma(UncertainPrior):
             probs /= probs.sum()
         else:
             x, probs, _ = _integer_window_probs(logpmf, lo, hi)
-        super().__init__(x, probs)
+        dist, lut = self._dist, self._lut
+        DiscretePrior.__init__(self, x, probs)
+        self._dist, self._lut = dist, lut
 
     @property
     def state(self) -> tuple:
@@ -193,7 +215,16 @@ class PoissonGamma(UncertainPrior):
             return self
         if np.any(x != np.round(x)):
             raise PlanningError("observed: a poisson_gamma prior learns from integer counts") from None
-        return poisson_gamma(self.shape + float(x.sum()), self.rate + float(x.size))
+        return self._after(float(x.sum()), float(x.size))
+
+    def _after(self, total: float, count: float) -> PoissonGamma:
+        """The posterior after ``count`` values summing to ``total`` (memoised by its state)."""
+        shape, rate = self.shape + total, self.rate + count
+        hit = _MEMO.get((self.family, shape, rate))
+        if hit is not None:
+            _MEMO.move_to_end((self.family, shape, rate))
+            return hit  # type: ignore[return-value]
+        return poisson_gamma(shape, rate)
 
     def sample_world(self, rng: np.random.Generator) -> Poisson:
         lam = max(float(rng.gamma(self.shape, 1.0 / self.rate)), 1e-12)
@@ -521,8 +552,59 @@ def planning_priors(problem: Problem, state: StageState) -> tuple[Prior | None, 
     predictive when it learns, None when the problem's own (per-stage) priors apply."""
     if not problem.learns:
         return (None,) * problem.n_carriers
+    if problem.learning == "carrier" and all(isinstance(row[0], PoissonGamma) for row in problem.priors):
+        return _poisson_gamma_posteriors(problem, state)
     out: list[Prior | None] = []
     for c in range(problem.n_carriers):
         prior = problem.priors[c][0]
         out.append(posterior_prior(problem, state, c) if isinstance(prior, UncertainPrior) else None)
     return tuple(out)
+
+
+def _poisson_gamma_posteriors(problem: Problem, state: StageState) -> tuple[Prior, ...]:
+    """``posterior_prior`` of every carrier at once when each learns a Poisson-Gamma prior from its own
+    values: the sufficient statistics (sum, count) of all carriers in one pass over the observations."""
+    j = state.stage
+    obs = np.asarray(state.observed, dtype=np.float64)[:, : min(j + 1, state.stages)]
+    seen = ~np.isnan(obs)
+    x = np.where(seen, obs, 0.0)
+    if not np.all((x >= 0) & (np.mod(x, 1.0) == 0.0)):  # one pass; the message names the failure
+        if np.any(~np.isfinite(x) | (x < 0)):
+            raise PlanningError("observed: learning needs finite values >= 0") from None
+        raise PlanningError("observed: a poisson_gamma prior learns from integer counts") from None
+    totals, counts = x.sum(axis=1).tolist(), seen.sum(axis=1).tolist()
+    stage = min(j, problem.stages - 1)
+    out: list[Prior] = []
+    for c, row in enumerate(problem.priors):
+        prior = row[stage]
+        out.append(prior._after(totals[c], float(counts[c])) if counts[c] else prior)  # type: ignore[union-attr]
+    return tuple(out)
+
+
+def posterior_knots(priors: Sequence[DiscretePrior]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Stoploss knots (``ssap.stoploss_knots``) of each prior for ``ssap.batch_thresholds``. Poisson-Gamma
+    predictives whose support is not built yet are evaluated together on one integer grid 0..K holding
+    all but < TAIL_EPS / 10 of each one's mass, without building their supports."""
+    from marsupial_deploy_ros.planning.ssap import stoploss_knots
+
+    out: list = [None] * len(priors)
+    lazy = [i for i, p in enumerate(priors) if isinstance(p, PoissonGamma) and "_values" not in p.__dict__]
+    if lazy:
+        a = np.array([priors[i].shape for i in lazy])  # type: ignore[attr-defined]
+        b = np.array([priors[i].rate for i in lazy])  # type: ignore[attr-defined]
+        p = b / (b + 1.0)
+        q = 1.0 - p
+        k = math.ceil(float(np.max(a * q / p + 10.0 * np.sqrt(a * q) / p)) + 40.0)
+        if k + 1 <= MAX_SUPPORT and float(np.max(special.betainc(k + 1.0, a, q))) <= TAIL_EPS / 10:
+            x = np.arange(k + 1.0)
+            logp = _nb_logpmf(x, a[:, None], np.log1p(-p)[:, None])
+            pmf = np.exp(logp - logp.max(axis=1, keepdims=True))
+            pmf /= pmf.sum(axis=1, keepdims=True)
+            tail_p = np.zeros_like(pmf)  # P(X > k)
+            tail_m = np.zeros_like(pmf)  # E[X; X > k]
+            tail_p[:, :-1] = np.cumsum(pmf[:, :0:-1], axis=1)[:, ::-1]
+            tail_m[:, :-1] = np.cumsum((pmf * x)[:, :0:-1], axis=1)[:, ::-1]
+            stop = np.maximum(tail_m - x * tail_p, 0.0)
+            for row, i in enumerate(lazy):
+                out[i] = (x, stop[row])
+    return [kn if kn is not None else stoploss_knots(priors[i]) for i, kn in enumerate(out)]

@@ -278,6 +278,70 @@ def compute_thresholds(
     return Thresholds(table=out, values=values)
 
 
+def stoploss_knots(prior: DiscretePrior) -> tuple[np.ndarray, np.ndarray]:
+    """(xs, ss): the stoploss S(t) = E[(X - t)^+] of a discrete prior at sorted knots xs (its support,
+    with a knot at 0 prepended when the support lies above it), S linear between the knots."""
+    v, _ = prior.support()
+    s = prior.stoploss(v)
+    if v[0] > 0:  # below the support S(t) = mean - t: the knot at 0 holds the mean
+        return np.concatenate([[0.0], v]), np.concatenate([[float(s[0]) + float(v[0])], s])
+    return v, s
+
+
+def batch_thresholds(
+    knots: Sequence[tuple[np.ndarray, np.ndarray]],
+    stages: int,
+    passengers: int,
+    survival: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Recurrence (3.4) for C discrete priors at once, each the prior of every stage of its carrier.
+
+    ``knots[c]`` = (xs, ss): prior c's stoploss at sorted knots (``stoploss_knots``) whose first knot
+    is <= 0 and <= its support, so every threshold lies within the knots. ``survival`` (C,): a
+    per-carrier survival factor of a random horizon (None = known horizons). Returns (table, values),
+    each (C, stages + 1, passengers + 1), equal up to rounding to ``compute_thresholds(prior_c, stages,
+    passengers, survival_c)``: one interpolation per row serves every carrier (the knots of carrier c
+    are shifted to a range of their own, the queries clipped into it), so a decision that needs the
+    tables of several changing posteriors costs one small recurrence, not one per carrier.
+    """
+    C, n_max, r_max = len(knots), int(stages), int(passengers)
+    lo = np.empty(C)
+    hi = np.empty(C)
+    shift = np.empty(C)
+    base = 0.0
+    for c, (xs, _) in enumerate(knots):
+        lo[c], hi[c] = xs[0], xs[-1]
+        shift[c] = base - xs[0]
+        base += float(xs[-1] - xs[0]) + 1.0
+    xs_all = np.concatenate([xs + shift[c] for c, (xs, _) in enumerate(knots)])
+    ss_all = np.concatenate([ss for _, ss in knots])
+    # rows 0..N+1 (row N+1 only for the values), layout (row, r, carrier): every slice contiguous
+    table = np.full((n_max + 2, r_max + 1, C), -np.inf)
+    table[:, 0] = np.inf
+    unscaled = table if survival is None else table.copy()
+    factor = None if survival is None else np.asarray(survival, dtype=np.float64).reshape(C)
+    u = np.empty((r_max + 1, C))
+    w = np.empty((r_max + 1, C))
+    for n in range(1, n_max + 1):
+        np.minimum(np.maximum(table[n], lo, out=u), hi, out=u)  # -inf -> first knot (H = mean), +inf -> S = 0
+        np.add(u, shift, out=w)
+        s = _interp(w, xs_all, ss_all)
+        np.add(u, s, out=w)  # H(lo) = lo + S(lo)
+        nxt = unscaled[n + 1]
+        np.subtract(w[1:], s[:-1], out=nxt[1:])  # E[clip(X, lo, hi)] = H(lo) - S(hi)
+        if n < r_max:
+            nxt[n + 1 :] = -np.inf  # r >= n + 1: forced
+        if factor is not None:
+            row = table[n + 1]
+            row[1:] = nxt[1:]
+            if n + 1 <= n_max:
+                np.multiply(row, factor, out=row, where=np.isfinite(row))
+    top = unscaled[1:, 1:]
+    values = np.zeros((n_max + 1, r_max + 1, C))
+    np.cumsum(np.where(np.isfinite(top), top, 0.0), axis=1, out=values[:, 1:])
+    return table[: n_max + 1].transpose(2, 0, 1), values.transpose(2, 0, 1)
+
+
 def policy_deploy(thresholds: Thresholds, x: ArrayLike, n: ArrayLike, r: ArrayLike) -> bool | np.ndarray:
     """The SSAP policy (same as ``thresholds.deploy``)."""
     return thresholds.deploy(x, n, r)

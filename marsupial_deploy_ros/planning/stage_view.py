@@ -34,7 +34,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from marsupial_deploy_ros.planning.errors import PlanningError
-from marsupial_deploy_ros.planning.ssap import Thresholds, compute_thresholds
+from marsupial_deploy_ros.planning.ssap import Thresholds, batch_thresholds, compute_thresholds
 
 if TYPE_CHECKING:
     from marsupial_deploy_ros.planning.priors import Prior
@@ -106,6 +106,8 @@ class ThresholdTables:
         self._arrays: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
         # posterior priors keyed by id above: held while their entries live, so an id is never reused
         self._keep: list = []
+        # posterior tables by (posterior state, passengers, survival): rows 0..n computed so far
+        self._posterior: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
         self._uniform = tuple(
             all(p is row[0] for p in row) for row in problem.priors
         )  # carrier c has one prior for every stage
@@ -181,14 +183,10 @@ class ThresholdTables:
         rmax = int(np.max(problem.passengers)) if C else 0
         table = np.full((C, N + 1, rmax + 1), np.inf)
         values = np.zeros((C, N + 1, rmax + 1))
-        for c in range(C):
-            if self._uniform[c] and priors[c] is None and problem.horizons[c].known:
-                th = self.for_priors((problem.priors[c][0],) * N, int(problem.passengers[c]))
-            else:
-                th = self.carrier(c, valid, stage, priors[c])
-            rows, cols = th.table.shape
-            table[c, 1:rows, :cols] = th.table[1:]
-            values[c, 1:rows, :cols] = th.values[1:]
+        for c, (th_table, th_values) in enumerate(self._carrier_tables(valid, stage, priors, plain)):
+            rows, cols = th_table.shape
+            table[c, 1:rows, :cols] = th_table[1:]
+            values[c, 1:rows, :cols] = th_values[1:]
         table.setflags(write=False)
         values.setflags(write=False)
         if len(self._arrays) >= _MEMO_LIMIT:
@@ -197,6 +195,88 @@ class ThresholdTables:
         if plain is False:
             self._keep.extend(p for p in priors if p is not None)
         return table, values
+
+    def entries(
+        self, valid: np.ndarray, stage: int, priors: Sequence, n: np.ndarray, r: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(thresholds, values) (C,) at ``[c, n[c], r[c]]`` of ``arrays(valid, stage, priors)``, without
+        assembling the whole arrays (a decision that needs the current stage only)."""
+        C = self.problem.n_carriers
+        valid = np.asarray(valid, dtype=bool)
+        priors = tuple(priors) or (None,) * C
+        th = np.full(C, np.inf)
+        val = np.zeros(C)
+        for c, (table, values) in enumerate(self._carrier_tables(valid, stage, priors, False, n)):
+            nc, rc = int(n[c]), int(r[c])
+            if 0 < nc < table.shape[0] and rc < table.shape[1]:
+                th[c], val[c] = table[nc, rc], values[nc, rc]
+        return th, val
+
+    def _carrier_tables(
+        self, valid: np.ndarray, stage: int, priors: tuple, plain: bool, left: np.ndarray | None = None
+    ) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Per carrier, its (table, values) for deciding at ``stage`` or later (the source of ``arrays``);
+        ``left`` (C,): the valid stages >= ``stage`` when the caller has them."""
+        problem = self.problem
+        N = problem.stages
+        batch = {}
+        if not plain and any(p is not None for p in priors):
+            left = valid[:, stage:].sum(axis=1) if left is None else left
+            batch = self._posterior_tables(valid, stage, priors, left.tolist())
+        out = []
+        for c in range(problem.n_carriers):
+            if c in batch:
+                out.append(batch[c])
+                continue
+            if self._uniform[c] and priors[c] is None and problem.horizons[c].known:
+                th = self.for_priors((problem.priors[c][0],) * N, int(problem.passengers[c]))
+            else:
+                th = self.carrier(c, valid, stage, priors[c])
+            out.append((th.table, th.values))
+        return out
+
+    def _posterior_tables(
+        self, valid: np.ndarray, stage: int, priors: Sequence, left: list[int]
+    ) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        """(table, values) rows 0..n of the carriers planning with a discrete posterior predictive at
+        every valid stage left (n of them) under a known or constant-hazard horizon: cached by the
+        posterior's state, the missing ones computed together (``ssap.batch_thresholds``, rows up to
+        the largest n only). Other carriers are left to ``carrier``."""
+        from marsupial_deploy_ros.planning.learning import UncertainPrior, posterior_knots
+
+        problem = self.problem
+        out: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        todo: list[tuple[int, tuple, int, float | None]] = []
+        for c, prior in enumerate(priors):
+            if not isinstance(prior, UncertainPrior):
+                continue
+            horizon = problem.horizons[c]
+            survival: float | None = None
+            if not horizon.known:
+                if len(horizon.hazards) > 1 or horizon.hazards[0] >= 1.0 or not valid[c, stage:].all():
+                    continue
+                survival = 1.0 - horizon.hazards[0]
+            n = int(left[c])
+            key = (prior.state, int(problem.passengers[c]), survival)
+            hit = self._posterior.get(key)
+            if hit is not None and hit[0].shape[0] > n:
+                out[c] = (hit[0][: n + 1], hit[1][: n + 1])
+            else:
+                todo.append((c, key, n, survival))
+        if todo:
+            rows = max(n for _, _, n, _ in todo)
+            r_max = max(key[1] for _, key, _, _ in todo)
+            hazard = any(s is not None for _, _, _, s in todo)
+            surv = np.array([1.0 if s is None else s for _, _, _, s in todo]) if hazard else None
+            knots = posterior_knots([priors[c] for c, _, _, _ in todo])
+            table, values = batch_thresholds(knots, rows, r_max, surv)
+            if len(self._posterior) + len(todo) > _MEMO_LIMIT:
+                self._posterior.clear()
+            for i, (c, key, n, _) in enumerate(todo):
+                r = key[1]
+                self._posterior[key] = (table[i, :, : r + 1], values[i, :, : r + 1])
+                out[c] = (table[i, : n + 1, : r + 1], values[i, : n + 1, : r + 1])
+        return out
 
     def _store(self, key: tuple, th: Thresholds) -> Thresholds:
         if len(self._by_priors) >= _MEMO_LIMIT:
@@ -222,7 +302,7 @@ class StageView:
     passengers: np.ndarray  # (C,) passengers left (r)
     allowed: np.ndarray  # (C,) may deploy now
     forced: np.ndarray  # (C,) must deploy now
-    priors: tuple = ()  # per carrier: the posterior predictive it plans with (None = its own priors)
+    state: StageState | None = None  # the state viewed (its observations give a learner's posteriors)
 
     @classmethod
     def of(cls, problem: Problem, state: StageState) -> StageView:
@@ -232,12 +312,16 @@ class StageView:
         left = stages_left(valid)
         r = np.asarray(state.remaining, dtype=np.int64)
         allowed, forced = deploy_masks(valid[:, j], r, left[:, j])
-        priors = ()
-        if problem.learns:
-            from marsupial_deploy_ros.planning.learning import planning_priors
+        return cls(problem, j, valid, left, r, allowed, forced, state)
 
-            priors = planning_priors(problem, state)
-        return cls(problem, j, valid, left, r, allowed, forced, priors)
+    @cached_property
+    def priors(self) -> tuple:
+        """Per carrier, the posterior predictive it plans with (None = its own); () without learning."""
+        if not self.problem.learns or self.state is None:
+            return ()
+        from marsupial_deploy_ros.planning.learning import planning_priors
+
+        return planning_priors(self.problem, self.state)
 
     @cached_property
     def thresholds(self) -> np.ndarray:
@@ -259,17 +343,24 @@ class StageView:
         """Indices of the carriers free to choose now (allowed, not forced)."""
         return np.flatnonzero(self.allowed & ~self.forced)
 
+    @cached_property
+    def _now(self) -> tuple[np.ndarray, np.ndarray]:
+        """(threshold, value) (C,) at the current stage: read from the arrays when they are built (or
+        shared by the whole problem), else looked up per carrier (a learning planner's posteriors)."""
+        C = self.valid.shape[0]
+        if self.priors and any(p is not None for p in self.priors) and "thresholds" not in self.__dict__:
+            return self.problem.tables.entries(self.valid, self.stage, self.priors, self.n, self.passengers)
+        r = np.minimum(self.passengers, self.thresholds.shape[2] - 1)
+        idx = (np.arange(C), self.n, r)
+        return self.thresholds[idx], self.values[idx]
+
     def threshold_now(self) -> np.ndarray:
         """(C,) the value each carrier has to beat now (+inf without a valid stage or passenger)."""
-        C = self.valid.shape[0]
-        r = np.minimum(self.passengers, self.thresholds.shape[2] - 1)
-        return self.thresholds[np.arange(C), self.n, r]
+        return self._now[0]
 
     def value_now(self) -> np.ndarray:
         """(C,) each carrier's SSAP expected reward from now on, before the current value is seen."""
-        C = self.valid.shape[0]
-        r = np.minimum(self.passengers, self.values.shape[2] - 1)
-        return self.values[np.arange(C), self.n, r]
+        return self._now[1]
 
     def ssap_action(self, x: np.ndarray) -> np.ndarray:
         """(C,) per-carrier SSAP at this stage for the values ``x`` (C,)."""
