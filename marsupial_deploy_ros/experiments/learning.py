@@ -15,6 +15,9 @@
 - ``bayes``: small instances with a Dirichlet hyperprior, where the Bayes optimum (the posterior in the
   state, planners.exact.bayes_value) and the exact values of learning and fixed-prior SSAP are computed
   without sampling.
+- ``bayes_fleet``: two carriers with conflicts and a shared Dirichlet hyperprior: the exact Bayes
+  optimum (planners.exact.BayesSolver) against the planners learning per carrier, per team and not at
+  all, on the same trials drawn from the hyperprior.
 - ``latency``: decide time of a planner with learning on and off on the same missions.
 """
 
@@ -226,6 +229,63 @@ def bayes(instances: Sequence[tuple[int, int]] = ((6, 2), (8, 2), (8, 3), (10, 3
     return {"prior": prior.to_spec(), "rows": rows}
 
 
+def bayes_fleet(
+    instances: Sequence[tuple[int, tuple[int, ...]]] = ((4, (1, 1)), (5, (1, 2)), (6, (2, 2))),
+    trials: int = 400,
+    seed: int = 0,
+    algorithms: Sequence[str] = ("ssap", "ssap_conflict", "rollout_ssap"),
+) -> dict:
+    """Two carriers sharing the hyperprior Dirichlet(0.5 x 5) on {0, 1, 2, 4, 8} (one world per trial,
+    drawn from it), their points overlapping at every other stage from stage 1: the exact Bayes
+    optimum (planners.exact.BayesSolver), and on the same sampled trials the exact planner (that
+    optimum's policy) and each planner learning from its own carrier's values, from the team's, and
+    with the fixed prior predictive (learning off): mean reward, and % of the Bayes optimum as the
+    ratio to the exact planner's reward on the same trials (its expectation is the optimum), with the
+    paired SEM."""
+    from marsupial_deploy_ros.planning.conflicts import Conflicts
+    from marsupial_deploy_ros.planning.learning import dirichlet
+    from marsupial_deploy_ros.planning.planners.exact import BayesSolver
+
+    prior = dirichlet([0, 1, 2, 4, 8], [0.5] * 5)
+    rows = []
+    for n_stages, passengers in instances:
+        overlaps = [((0, j), (1, j)) for j in range(1, n_stages, 2)]
+        conflicts = Conflicts.from_overlaps(overlaps, 2, n_stages)
+        valid = np.ones((2, n_stages), dtype=bool)
+
+        def make(
+            learning: str, n_stages: int = n_stages, passengers=passengers, conflicts=conflicts, valid=valid
+        ):
+            priors = ((prior,) * n_stages,) * 2
+            return Problem(("a", "b"), passengers, n_stages, priors, conflicts, valid, learning=learning)
+
+        problems = {mode: make(mode) for mode in ("carrier", "team", "off")}
+        t0 = time.perf_counter()
+        optimum = BayesSolver(problems["carrier"]).initial_value()
+        solve_s = time.perf_counter() - t0
+        obs = sample_trials(problems["carrier"], trials, seed)
+        reference = _rewards(problems["carrier"], obs, "exact")
+        cases = [("exact", "carrier")] + [(a, m) for a in algorithms for m in ("carrier", "team", "off")]
+        for alg, mode in cases:
+            got = reference if alg == "exact" else _rewards(problems[mode], obs, alg)
+            pct, sem = _paired(got, reference)
+            rows.append(
+                {
+                    "stages": n_stages,
+                    "passengers": list(passengers),
+                    "bayes_optimum": optimum,
+                    "solve_seconds": solve_s,
+                    "algorithm": alg,
+                    "learning": "bayes" if alg == "exact" else mode,
+                    "mean_reward": float(got.mean()),
+                    "sem_reward": float(got.std(ddof=1) / math.sqrt(got.size)),
+                    "pct_of_optimum": pct,  # of the exact planner's reward on the same trials
+                    "sem_pct": sem,
+                }
+            )
+    return {"prior": prior.to_spec(), "trials": trials, "rows": rows}
+
+
 def latency(
     algorithms: Sequence[str] = ("ssap", "ssap_conflict", "rollout_ssap", "mcts_ssap"),
     overlaps: int = 10,
@@ -327,6 +387,23 @@ def markdown(results: dict, command: str) -> str:
             )
             lines.append(f"{head} | {r['learning_pct']:.1f} | {r['fixed_ssap']:.4f} | {r['fixed_pct']:.1f} |")
         lines.append("")
+    if "bayes_fleet" in results:
+        bf = results["bayes_fleet"]
+        lines += [
+            "Two carriers, conflicts at every other stage, one Dirichlet(0.5 x 5) world on {0, 1, 2, 4, 8} "
+            f"per trial, {bf['trials']} trials (the same for every row):",
+            "",
+            "| N | R | Bayes optimum | policy | learning | mean reward | % of Bayes optimum | SEM (paired) |",
+            "|---:|---|---:|---|---|---:|---:|---:|",
+        ]
+        for r in bf["rows"]:
+            head = f"| {r['stages']} | {','.join(map(str, r['passengers']))} | {r['bayes_optimum']:.3f}"
+            mean = f"{r['mean_reward']:.3f} ± {r['sem_reward']:.3f}"
+            lines.append(
+                f"{head} | {r['algorithm']} | {r['learning']} | {mean}"
+                f" | {r['pct_of_optimum']:.1f} | {r['sem_pct']:.1f} |"
+            )
+        lines.append("")
     if "latency" in results:
         lines += [
             "| planner | decide, fixed prior (ms) | decide, learning (ms) | ratio |",
@@ -341,7 +418,7 @@ def markdown(results: dict, command: str) -> str:
 
 
 def run(parts: Sequence[str], config: LearningConfig) -> dict:
-    """Run the named parts (subt, synthetic, hazard, latency) and time the whole."""
+    """Run the named parts (subt, synthetic, hazard, bayes, bayes_fleet, latency) and time the whole."""
     t0 = time.perf_counter()
     out: dict = {}
     for part in parts:
@@ -353,10 +430,22 @@ def run(parts: Sequence[str], config: LearningConfig) -> dict:
             out["hazard"] = hazard(config)
         elif part == "bayes":
             out["bayes"] = bayes()
+        elif part == "bayes_fleet":
+            out["bayes_fleet"] = bayes_fleet(seed=config.seed)
         elif part == "latency":
             out["latency"] = latency(seed=config.seed)
     out["wall_seconds"] = time.perf_counter() - t0
     return out
 
 
-__all__ = ["LearningConfig", "bayes", "hazard", "latency", "markdown", "run", "subt", "synthetic"]
+__all__ = [
+    "LearningConfig",
+    "bayes",
+    "bayes_fleet",
+    "hazard",
+    "latency",
+    "markdown",
+    "run",
+    "subt",
+    "synthetic",
+]

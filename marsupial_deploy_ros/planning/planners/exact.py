@@ -65,6 +65,24 @@ def truncate_support(values: np.ndarray, probs: np.ndarray, max_support: int = M
     return values[order], probs[order] / probs.sum()
 
 
+def _alive(valid: np.ndarray, q: int, t: int, remaining) -> bool:
+    """Can point q (= c * N + j) still be deployed after stage t, given passengers remaining?"""
+    c, j = divmod(q, valid.shape[1])
+    return j > t and bool(valid[c, j]) and remaining[c] > 0
+
+
+def _actions(valid: np.ndarray, nvalid: np.ndarray, t: int, remaining) -> list[tuple[int, ...]]:
+    """Feasible joint actions at stage t as sorted tuples of deploying carriers (forced ones always)."""
+    allowed, must = deploy_masks(valid[:, t], np.asarray(remaining), nvalid[:, t])
+    forced = np.flatnonzero(must).tolist()
+    free = np.flatnonzero(allowed & ~must).tolist()
+    out = []
+    for size in range(len(free) + 1):
+        for sub in itertools.combinations(free, size):
+            out.append(tuple(sorted(forced + list(sub))))
+    return out
+
+
 @dataclass
 class ExactSolver:
     """Memoised expectimax on plain arrays, vectorised over the values of the active deployments.
@@ -156,20 +174,10 @@ class ExactSolver:
         return self.supports[p // self.N][p % self.N][0]
 
     def _alive(self, q: int, t: int, remaining) -> bool:
-        """Can point q still be deployed after stage t, given passengers remaining?"""
-        c, j = divmod(q, self.N)
-        return j > t and bool(self.valid[c, j]) and remaining[c] > 0
+        return _alive(self.valid, q, t, remaining)
 
     def _actions(self, t: int, remaining) -> list[tuple[int, ...]]:
-        """Feasible joint actions at stage t as sorted tuples of deploying carriers."""
-        allowed, must = deploy_masks(self.valid[:, t], np.asarray(remaining), self._nvalid[:, t])
-        forced = np.flatnonzero(must).tolist()
-        free = np.flatnonzero(allowed & ~must).tolist()
-        out = []
-        for size in range(len(free) + 1):
-            for sub in itertools.combinations(free, size):
-                out.append(tuple(sorted(forced + list(sub))))
-        return out
+        return _actions(self.valid, self._nvalid, t, remaining)
 
     def _transitions(self, t: int, remaining: tuple[int, ...], active: tuple) -> list:
         """[(deploying carriers, remaining after, items)] for each feasible joint action at stage t.
@@ -433,7 +441,9 @@ def exact_value(
     return solver_for(problem, max_support=max_support, max_work=max_work, progress=progress).initial_value()
 
 
-_CACHE: list[tuple[object, bytes, int, ExactSolver]] = []  # (problem, valid bytes, max_support, solver)
+_CACHE: list[
+    tuple[object, bytes, int, ExactSolver | BayesSolver]
+] = []  # (problem, valid bytes, max_support, solver)
 _CACHE_SIZE = 4
 
 
@@ -444,17 +454,23 @@ def cached_solver(
     *,
     max_work: float = MAX_WORK,
     progress: SolveProgress | None = None,
-) -> ExactSolver:
+) -> ExactSolver | BayesSolver:
     """A solver shared by every ExactPlanner on the same problem and schedule (evaluate makes a fresh
     planner per trial; the memo of the Bayes-optimal values is the same for all of them). ``progress``
-    becomes the solver's reporter (also on a cache hit)."""
+    becomes the solver's reporter (also on a cache hit). A problem that learns gets a BayesSolver."""
     key = np.asarray(valid, dtype=bool).tobytes()
     for i, (prob, vkey, ms, solver) in enumerate(_CACHE):
         if prob is problem and vkey == key and ms == max_support:
             _CACHE.append(_CACHE.pop(i))
-            solver.progress = progress
+            if isinstance(solver, ExactSolver):
+                solver.progress = progress
             return solver
-    solver = solver_for(problem, valid=valid, max_support=max_support, max_work=max_work, progress=progress)
+    if problem.learns:
+        solver = BayesSolver(problem, valid, max_support)
+    else:
+        solver = solver_for(
+            problem, valid=valid, max_support=max_support, max_work=max_work, progress=progress
+        )
     _CACHE.append((problem, key, max_support, solver))
     del _CACHE[:-_CACHE_SIZE]
     return solver
@@ -482,9 +498,12 @@ class ExactPlanner:
         )
         t = int(state.stage)
         remaining = tuple(int(r) for r in state.remaining)
-        active = solver.active_from_history(t, remaining, state.deployed)
         try:
-            results = solver.q_at(t, remaining, active, np.asarray(state.observed, dtype=float))
+            if isinstance(solver, BayesSolver):
+                results = solver.q_at(t, remaining, state.deployed, state.observed)
+            else:
+                active = solver.active_from_history(t, remaining, state.deployed)
+                results = solver.q_at(t, remaining, active, np.asarray(state.observed, dtype=float))
         except KeyError as exc:
             c, j = divmod(int(exc.args[0]), solver.N)
             raise PlanningError(
@@ -557,3 +576,208 @@ def bayes_value(
         return total
 
     return value(int(stages), int(passengers), prior)
+
+
+# --------------------------------------------------------------------------------------------------
+# Several carriers under uncertain priors: the posteriors are part of the state
+
+
+class BayesSolver:
+    """Bayes-optimal multi-carrier deployment when priors learn (planning.learning): expectimax over
+    (stage, passengers left, active deployments with their values, posterior state of every learning
+    group), so the value of waiting includes what the next values teach.
+
+    The model is the one trials are drawn from (``evaluation.sample_trials``): one world per
+    uncertain prior object, shared by the carriers holding it, so the Bayes optimum pools their
+    values whatever the planners' ``learning`` mode (a planner learning from its own carrier's values
+    only is measured against it). Certain priors, and every prior with ``learning: off``, are the
+    problem's own per-stage priors. At stage t each carrier whose value matters (it can still
+    deploy, or its prior learns for one that can) observes a value from the posterior predictive
+    (support truncated as ``truncate_support``); the posterior then takes every value of the stage.
+    Rewards are those of the conflict model: x / (1 + k), banked once no conflicting point can still
+    be deployed. Known horizons only. Scalar memoised recursion: for small instances (two or three
+    carriers, a few stages).
+    """
+
+    def __init__(
+        self,
+        problem,
+        valid: np.ndarray | None = None,
+        max_support: int = MAX_SUPPORT,
+        max_states: int = MAX_STATES,
+    ) -> None:
+        from marsupial_deploy_ros.planning.learning import UncertainPrior
+
+        if problem.has_hazard:
+            raise PlanningError("hazard: the exact solver with learning needs known horizons") from None
+        self.problem = problem
+        self.max_support = int(max_support)
+        self.max_states = int(max_states)
+        self.valid = np.asarray(problem.valid if valid is None else valid, dtype=bool)
+        self.C, self.N = self.valid.shape
+        self.passengers = tuple(int(r) for r in problem.passengers)
+        adj = np.asarray(problem.conflicts.adjacency, dtype=bool)
+        self._nbrs = [tuple(int(q) for q in np.flatnonzero(adj[p])) for p in range(self.C * self.N)]
+        self._nvalid = stages_left(self.valid)
+        # group[c]: index into the posterior tuple, one per uncertain prior object (None: own priors)
+        self.group: list[int | None] = [None] * self.C
+        self.starts: list = []
+        for c in range(self.C):
+            prior = problem.priors[c][0]
+            if problem.learning == "off" or not isinstance(prior, UncertainPrior):
+                continue
+            for d in range(c):
+                if self.group[d] is not None and problem.priors[d][0] is prior:
+                    self.group[c] = self.group[d]
+                    break
+            if self.group[c] is None:
+                self.group[c] = len(self.starts)
+                self.starts.append(prior)
+        self.members = [[c for c in range(self.C) if self.group[c] == g] for g in range(len(self.starts))]
+        self._memo: dict[tuple, float] = {}
+        self._posts: dict[tuple, object] = {}  # posterior state -> posterior object
+        self._supports: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+        self._after: dict[tuple, tuple] = {}  # (posterior states, values seen) -> posterior states
+        self._steps: dict[tuple, tuple] = {}  # (t, remaining, active, deploy, their values) -> step(...)
+
+    # -- the model ---------------------------------------------------------------------------------
+    def _key(self, post) -> tuple:
+        key = post.state
+        self._posts.setdefault(key, post)
+        return key
+
+    def start(self) -> tuple:
+        """The posterior states at stage 0 (the priors)."""
+        return tuple(self._key(p) for p in self.starts)
+
+    def posts_at(self, observed: np.ndarray, t: int) -> tuple:
+        """The posterior states at the start of stage t given the values observed before it."""
+        out = []
+        for g, prior in enumerate(self.starts):
+            x = np.asarray(observed, dtype=float)[self.members[g], :t].reshape(-1)
+            out.append(self._key(prior.posterior(x[~np.isnan(x)])))
+        return tuple(out)
+
+    def _support(self, c: int, t: int, posts: tuple) -> tuple[np.ndarray, np.ndarray]:
+        g = self.group[c]
+        key = ("prior", c, t) if g is None else posts[g]
+        hit = self._supports.get(key)
+        if hit is None:
+            prior = self.problem.priors[c][t] if g is None else self._posts[posts[g]]
+            hit = self._supports[key] = truncate_support(*prior.support(), self.max_support)
+        return hit
+
+    def _observers(self, t: int, remaining: tuple) -> list[int]:
+        """Carriers whose stage-t value matters: valid, and able to deploy or teaching a group that can."""
+        out = []
+        for c in range(self.C):
+            if not self.valid[c, t]:
+                continue
+            g = self.group[c]
+            if remaining[c] > 0 or (g is not None and any(remaining[d] > 0 for d in self.members[g])):
+                out.append(c)
+        return out
+
+    def _next_posts(self, t: int, posts: tuple, xs: dict[int, float]) -> tuple:
+        key = (posts, tuple(sorted(xs.items())))
+        hit = self._after.get(key)
+        if hit is None:
+            hit = self._after[key] = self._update(posts, xs)
+        return hit
+
+    def _update(self, posts: tuple, xs: dict[int, float]) -> tuple:
+        out = list(posts)
+        for g in range(len(self.starts)):
+            seen = [xs[c] for c in self.members[g] if c in xs]
+            if seen:
+                out[g] = self._key(self._posts[posts[g]].posterior(seen))
+        return tuple(out)
+
+    def _alive(self, q: int, t: int, remaining) -> bool:
+        return _alive(self.valid, q, t, remaining)
+
+    def _actions(self, t: int, remaining) -> list[tuple[int, ...]]:
+        return _actions(self.valid, self._nvalid, t, remaining)
+
+    def step(self, t: int, remaining: tuple, active: tuple, deploy: tuple, xs: dict[int, float]):
+        """(banked reward, remaining after, active after) of deploying ``deploy`` at stage t."""
+        new = {c * self.N + t: xs[c] for c in deploy}
+        rem = list(remaining)
+        for c in deploy:
+            rem[c] -= 1
+        items = [(p, v, k + sum(1 for nb in self._nbrs[p] if nb in new)) for p, v, k in active]
+        points = {p for p, _, _ in active} | set(new)
+        items += [(p, v, sum(1 for nb in self._nbrs[p] if nb in points and nb != p)) for p, v in new.items()]
+        banked = 0.0
+        kept = []
+        for p, v, k in items:
+            if any(self._alive(nb, t, rem) for nb in self._nbrs[p]):
+                kept.append((p, v, k))
+            else:
+                banked += v / (1.0 + k)
+        return banked, tuple(rem), tuple(sorted(kept))
+
+    # -- values ------------------------------------------------------------------------------------
+    def value(self, t: int, remaining: tuple, active: tuple, posts: tuple) -> float:
+        """Bayes-optimal expected reward still to come from the start of stage t (banked rewards out)."""
+        if t >= self.N or not any(remaining):
+            return sum(v / (1.0 + k) for _, v, k in active)
+        key = (t, remaining, active, posts)
+        hit = self._memo.get(key)
+        if hit is not None:
+            return hit
+        if len(self._memo) >= self.max_states:
+            raise PlanningError(f"exact: more than max_states={self.max_states} states") from None
+        obs = self._observers(t, remaining)
+        sups = [list(zip(*(a.tolist() for a in self._support(c, t, posts)), strict=True)) for c in obs]
+        actions = self._actions(t, remaining)
+        total = 0.0
+        for combo in itertools.product(*sups):
+            prob = 1.0
+            xs: dict[int, float] = {}
+            for c, (x, p) in zip(obs, combo, strict=True):
+                prob *= p
+                xs[c] = x
+            nxt = self._next_posts(t, posts, xs)
+            total += prob * max(self._q(t, remaining, active, deploy, xs, nxt) for deploy in actions)
+        self._memo[key] = total
+        return total
+
+    def _q(self, t, remaining, active, deploy, xs, nxt) -> float:
+        key = (t, remaining, active, deploy, tuple(xs[c] for c in deploy))
+        hit = self._steps.get(key)
+        if hit is None:
+            hit = self._steps[key] = self.step(t, remaining, active, deploy, xs)
+        banked, rem, act = hit
+        return banked + self.value(t + 1, rem, act, nxt)
+
+    def initial_value(self) -> float:
+        """Bayes-optimal expected reward of the whole mission."""
+        return self.value(0, self.passengers, (), self.start())
+
+    def q_at(self, t: int, remaining: tuple, deployed: np.ndarray, observed: np.ndarray):
+        """[(deploying carriers, Q)] at stage t for the values observed up to and including t."""
+        remaining = tuple(int(r) for r in remaining)
+        observed = np.asarray(observed, dtype=float)
+        posts = self.posts_at(observed, t)
+        active = self.active_from_history(t, remaining, np.asarray(deployed, dtype=bool), observed)
+        obs = self._observers(t, remaining)
+        xs = {}
+        for c in obs:
+            x = float(observed[c, t])
+            if not np.any(self._support(c, t, posts)[0] == x):
+                raise KeyError(c * self.N + t)
+            xs[c] = x
+        nxt = self._next_posts(t, posts, xs)
+        return [(d, self._q(t, remaining, active, d, xs, nxt)) for d in self._actions(t, remaining)]
+
+    def active_from_history(self, t: int, remaining: tuple, deployed: np.ndarray, observed: np.ndarray):
+        """Active (point, value, k) entries at the start of stage t from the past deployments."""
+        points = [c * self.N + j for c in range(self.C) for j in range(t) if deployed[c, j]]
+        dep = set(points)
+        out = []
+        for p in points:
+            if any(self._alive(nb, t - 1, remaining) for nb in self._nbrs[p]):
+                k = sum(1 for nb in self._nbrs[p] if nb in dep)
+                out.append((p, float(observed[p // self.N, p % self.N]), k))
+        return tuple(sorted(out))
