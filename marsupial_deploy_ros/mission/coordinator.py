@@ -446,7 +446,7 @@ class Coordinator:
             remaining = None
         last = getattr(point, "last", False)
         if not isinstance(last, bool | np.bool_):
-            self._reject(cid, "last", f"not a bool ({last!r}); taken as false at stage {stage}")
+            self.reject(cid, "last", f"not a bool ({brief(last)}); taken as false at stage {stage}")
             last = False
         return _Entry(
             valid,

@@ -450,3 +450,125 @@ def test_a_point_valid_where_the_scenario_schedule_is_not_counts_invalid(tmp_pat
     a = next(c for c in out if c.carrier_id == "a")
     assert not a.deploy and math.isnan(a.value)
     assert coord.rejected == {"valid": 1} and coord.remaining.tolist() == [1, 1]
+
+
+# -- a carrier's mission end (`last`), the pooled posterior, the stages taken back ----------------------
+
+
+def last_point(cid, j, value):
+    from marsupial_deploy_ros.mission.coordinator import PointIn
+
+    return PointIn(cid, j, True, value, (0.0, 0.0, 0.0), None, last=True)
+
+
+def test_a_last_point_forces_the_carriers_deployment_and_ends_its_stages() -> None:
+    """With `last` at stage 1 the carrier has one valid stage left: its passenger is forced out on a value
+    SSAP would pass, the next stage does not wait for it, and its thresholds show no stage left."""
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=4))
+    feed_stage(coord, 0, [0.0, 0.0])
+    out = coord.on_point(point("c0", 1, 0.0), 1.0) + coord.on_point(last_point("c1", 1, 0.0), 1.0)
+    assert [(c.carrier_id, c.deploy) for c in out] == [("c0", False), ("c1", True)]
+    assert out[1].threshold == -math.inf  # forced: one valid stage, one passenger
+    assert coord.thresholds("c1").stages_remaining == 0
+    assert coord.thresholds("c0").stages_remaining == 2
+    assert not coord.status()["carriers"]["c1"]["waiting_for"]
+    out = coord.on_point(point("c0", 2, 0.0), 2.0)  # decided at once: c1 has no stage 2
+    assert [(c.carrier_id, c.stage, c.deploy) for c in out] == [("c0", 2, False), ("c1", 2, False)]
+    assert math.isnan(out[1].value) and coord.counters["timeouts"] == 0
+    out = coord.on_point(point("c0", 3, 0.0), 3.0)
+    assert [c.deploy for c in out] == [True, False] and coord.finished
+    assert coord.remaining.tolist() == [0, 0]
+
+
+def test_a_mission_end_is_recovered_from_the_journal(tmp_path) -> None:
+    path = str(tmp_path / "journal.jsonl")
+    cfg = make_config(carrier_ids=["c0", "c1"], passengers=[1, 2], num_stages=4)
+    first = Coordinator(cfg, journal_path=path)
+    feed_stage(first, 0, [0.0, 0.0])
+    first.on_point(point("c0", 1, 0.0), 1.0)
+    first.on_point(last_point("c1", 1, 0.0), 1.0)
+    first.close()
+    records = [json.loads(line) for line in (tmp_path / "journal.jsonl").read_text().splitlines()[1:]]
+    assert [r.get("ended") for r in records] in ([None, [False, True]], [[False, False], [False, True]])
+    again = Coordinator(cfg, journal_path=path)
+    assert again.thresholds("c1").stages_remaining == 0
+    out = again.on_point(point("c0", 2, 0.0), 2.0)  # the ended carrier is not waited for
+    assert [(c.carrier_id, c.stage) for c in out] == [("c0", 2), ("c1", 2)]
+    again.drain_reports()
+    again.on_point(point("c0", 3, 0.0), 3.0)
+    assert again.finished
+    (rep,) = [r for r in again.drain_reports() if r.field == "passengers"]
+    assert rep.level == "warning" and "last point at stage 1" in rep.message
+    again.close()
+
+
+def test_the_posterior_pools_the_carriers_holding_carrier_0s_prior(tmp_path) -> None:
+    from mission_helpers import config_from_parameters
+
+    from marsupial_deploy_ros.planning.learning import poisson_gamma
+
+    path = tmp_path / "team.yaml"
+    path.write_text(
+        "carriers: [a, b, c]\npassengers: 1\nstages: 3\nlearning: team\nprior:\n"
+        "  a: {family: poisson_gamma, shape: 8, rate: 2}\n"
+        "  b: {family: poisson_gamma, shape: 3, rate: 1}\n"
+        "  c: {family: poisson_gamma, shape: 8, rate: 2}\n"
+    )
+    coord = Coordinator(config_from_parameters({"scenario": str(path), "stage_timeout": 1.0}))
+    assert coord.posterior() is poisson_gamma(8.0, 2.0)
+    values = [[2.0, 5.0, 1.0], [30.0, 40.0, float("nan")], [7.0, float("nan"), 3.0]]
+    for j in range(3):
+        feed_stage(coord, j, [row[j] for row in values], now=float(j))
+    assert coord.finished
+    # a's and c's valid values (b holds another prior; NaN = invalid, not observed)
+    assert coord.posterior() is poisson_gamma(8.0, 2.0).posterior([2.0, 5.0, 1.0, 7.0, 3.0])
+
+
+def trusting(passengers=3, stages=6):
+    return Coordinator(make_config(carrier_ids=["c0"], passengers=[passengers], num_stages=stages,
+                                   trust_carrier_counts=True))
+
+
+def test_a_smaller_shortfall_takes_back_only_the_latest_deployments() -> None:
+    coord = trusting()
+    for j in range(3):
+        (cmd,) = coord.on_point(point("c0", j, 1000.0), float(j))
+        assert cmd.deploy
+    assert coord.remaining.tolist() == [0]
+    coord.drain_reports()
+    (cmd,) = coord.on_point(point("c0", 3, 0.0, remaining=1), 3.0)  # one release failed: the latest
+    assert coord.deployments[0].tolist()[:3] == [True, True, False]
+    assert coord.status()["counters"]["returned"] == 1
+    (rep,) = [r for r in coord.drain_reports() if r.field == "passengers_remaining"]
+    assert "stage(s) 2 did not happen" in rep.message and "planning with 1 aboard" in rep.message
+    assert not cmd.deploy  # one passenger, stages 3..5 left: SSAP waits on a value of 0
+
+
+def test_two_of_three_taken_back_and_a_count_above_the_payload_capped() -> None:
+    coord = trusting()
+    for j in range(3):
+        coord.on_point(point("c0", j, 1000.0), float(j))
+    coord.on_point(point("c0", 3, 0.0, remaining=2), 3.0)
+    assert coord.deployments[0].tolist()[:3] == [True, False, False]
+    coord = trusting()
+    for j in range(2):
+        coord.on_point(point("c0", j, 1000.0), float(j))
+    coord.drain_reports()
+    coord.on_point(point("c0", 2, 0.0, remaining=5), 2.0)  # more than its 3: both deployments undone
+    assert coord.deployments[0].tolist()[:2] == [False, False]
+    assert int(coord.remaining[0]) == 3 - int(coord.deployments[0, 2])
+    reps = [r for r in coord.drain_reports() if r.field == "passengers_remaining"]
+    assert "more than its 3 passengers" in reps[0].message
+    assert "carrier says 3 aboard at stage 2, planner counted 1" in reps[1].message
+
+
+def test_a_non_bool_last_is_reported_and_taken_as_false() -> None:
+    from marsupial_deploy_ros.mission.coordinator import PointIn
+
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=3))
+    coord.on_point(point("c0", 0, 0.0), 0.0)
+    out = coord.on_point(PointIn("c1", 0, True, 0.0, (0.0, 0.0, 0.0), None, last="yes"), 0.0)
+    assert [c.deploy for c in out] == [False, False]  # not ended: c1 still has stages 1 and 2
+    (rep,) = [r for r in coord.drain_reports() if r.field == "last"]
+    assert rep.line() == "carrier 'c1' last: not a bool ('yes'); taken as false at stage 0"
+    assert coord.rejected == {"last": 1} and coord.thresholds("c1").stages_remaining == 2
