@@ -572,3 +572,4 @@ def test_a_non_bool_last_is_reported_and_taken_as_false() -> None:
     (rep,) = [r for r in coord.drain_reports() if r.field == "last"]
     assert rep.line() == "carrier 'c1' last: not a bool ('yes'); taken as false at stage 0"
     assert coord.rejected == {"last": 1} and coord.thresholds("c1").stages_remaining == 2
+
