@@ -16,6 +16,10 @@ drawn from their distributions. Only the points that matter to carrier i's choic
 its own points and the teammates' points that conflict with them. Forced and impossible deployments
 follow the stage view; a carrier with no conflicting point follows plain SSAP. After deciding, the
 carrier's intent is the deployment frequency of its own later stages in the rollouts of its choice.
+
+Each carrier draws its futures from its own random stream (seed, carrier index), so its decisions
+depend only on its own row and its inbox, never on how many teammates decided before it: a carrier
+planning alone on its robot (`reset`, `receive`, `decide_carrier`) makes the decisions `decide` makes.
 """
 
 from __future__ import annotations
@@ -148,7 +152,7 @@ class DecentralizedPlanner:
     seed: int = 0
     name: str = "dec_rollout"
     last_info: dict = field(default_factory=dict, init=False)
-    rng: np.random.Generator = field(init=False, repr=False)
+    _rngs: list[np.random.Generator] = field(default_factory=list, init=False, repr=False)
     _problem: Problem | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -158,11 +162,11 @@ class DecentralizedPlanner:
             raise PlanningError(f"horizon: must be an integer >= 0 stages, got {self.horizon!r}") from None
         if self.comms is not None and not isinstance(self.comms, Comms):
             raise PlanningError(f"comms: must be a communication model, got {self.comms!r}") from None
-        self.rng = np.random.default_rng((int(self.seed), 1))
 
     # -- mission bookkeeping ---------------------------------------------------------------------------
     def reset(self, problem: Problem) -> None:
-        """Start a mission: draw its message fates, forget every message."""
+        """Start a mission: draw its message fates, forget every message, restart each carrier's
+        random stream."""
         C, N = problem.n_carriers, problem.stages
         comms = self.comms or Comms()
         self._problem = problem
@@ -172,6 +176,7 @@ class DecentralizedPlanner:
         self._pending: list[tuple[int, int, FleetMessage]] = []  # (arrival, receiver, message)
         self._heard: list[dict[int, FleetMessage]] = [{} for _ in range(C)]
         self._intent = [np.zeros(N) for _ in range(C)]
+        self._rngs = [np.random.default_rng((int(self.seed), 1, c)) for c in range(C)]
         self._next_stage = 0
 
     def messages(self, state: StageState) -> list[FleetMessage]:
@@ -253,7 +258,7 @@ class DecentralizedPlanner:
         else:
             choices = [False, True]
         S = int(self.samples)
-        rng = self.rng
+        rng = self._rngs[i]
         M, P = win.own_stage.size, past.size
         # own values: observed up to j, drawn after
         x_own = np.zeros((S, M))
@@ -335,7 +340,7 @@ class DecentralizedPlanner:
             p, start, r = msg.intent, msg.stage + 1, msg.remaining
         if r <= 0 or start >= hi:
             return out
-        draw = self.rng.random((S, hi - start)) < p[None, start:hi]
+        draw = self._rngs[i].random((S, hi - start)) < p[None, start:hi]
         draw &= np.cumsum(draw, axis=1) <= r
         out[:, start:hi] = draw
         return out
