@@ -573,3 +573,50 @@ def test_a_non_bool_last_is_reported_and_taken_as_false() -> None:
     assert rep.line() == "carrier 'c1' last: not a bool ('yes'); taken as false at stage 0"
     assert coord.rejected == {"last": 1} and coord.thresholds("c1").stages_remaining == 2
 
+
+
+# -- report flood limits, scalar planner reports, journal repair notes -----------------------------------
+
+
+def test_rejected_reports_are_limited_per_period_and_the_window_restarts(monkeypatch) -> None:
+    import marsupial_deploy_ros.mission.coordinator as coordinator
+
+    clock = [100.0]
+    monkeypatch.setattr(coordinator.time, "monotonic", lambda: clock[0])
+    coord = Coordinator(make_config())
+    for _ in range(coordinator.REPORT_BURST + 3):
+        coord.on_point(point("c0", 0, -1.0), 0.0)
+    assert len([r for r in coord.drain_reports() if r.field == "value"]) == coordinator.REPORT_BURST
+    assert coord.counters["reports_suppressed"] == 3
+    assert coord.rejected["value"] == coordinator.REPORT_BURST + 3
+    clock[0] += coordinator.REPORT_PERIOD  # a new window: a whole burst again
+    for _ in range(coordinator.REPORT_BURST + 1):
+        coord.on_point(point("c0", 0, -1.0), 0.0)
+    assert len([r for r in coord.drain_reports() if r.field == "value"]) == coordinator.REPORT_BURST
+    assert coord.counters["reports_suppressed"] == 4
+    coord.on_point(point("c1", 0, -1.0), 0.0)  # another carrier has its own window
+    assert len(coord.drain_reports()) == 1
+
+
+def test_a_scalar_planner_report_reaches_every_command(monkeypatch) -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=2))
+    real = coord._planner.decide
+
+    def decide(problem, state):
+        action = real(problem, state)
+        coord._planner.last_info = {"threshold": 2.5, "expected_reward": np.float64(7.0)}
+        return action
+
+    monkeypatch.setattr(coord._planner, "decide", decide)
+    out = feed_stage(coord, 0, [1.0, 1.0])
+    assert [(c.threshold, c.expected_reward) for c in out] == [(2.5, 7.0), (2.5, 7.0)]
+
+
+def test_a_torn_journal_line_is_reported_on_recovery(tmp_path) -> None:
+    path, cfg, header, stage = journal_lines(tmp_path)
+    path.write_text(header + "\n" + json.dumps(stage) + "\n" + '{"stage": 1, "comm')
+    coord = Coordinator(cfg, journal_path=str(path))
+    reps = [r for r in coord.drain_reports() if r.field == "journal"]
+    assert reps[0].level == "warning" and reps[0].message.startswith("dropped a torn last line")
+    assert reps[1].level == "info" and coord.stage == 1
+    coord.close()
