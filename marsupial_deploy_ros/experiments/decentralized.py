@@ -118,27 +118,46 @@ def scale(settings: Settings) -> dict:
     )
     dep = np.zeros((C, N), dtype=bool)
     secs: list[np.ndarray] = []
+    cpu: list[np.ndarray] = []
     t0 = time.perf_counter()
     for j in range(N):
         dep[:, j] = planner.decide(problem, stage_state(problem, obs, dep, j))
         secs.append(planner.last_info["carrier_seconds"])
+        cpu.append(planner.last_info["carrier_cpu_seconds"])
     wall = time.perf_counter() - t0
-    per = 1e3 * np.concatenate(secs)
     out = {
         "carriers": C,
         "stages": N,
         "loss": settings.scale_loss,
         "delay": 1,
-        "decisions": int(per.size),
-        "median_ms": float(np.median(per)),
-        "p95_ms": float(np.percentile(per, 95)),
-        "max_ms": float(per.max()),
         "mission_s": wall,
         "deployed": int(dep.sum()),
         "payload": int(problem.passengers.sum()),
+        "load_average": _load_average(),
     }
-    _say(settings, f"[scale] {C} x {N}: median {out['median_ms']:.2f} ms, p95 {out['p95_ms']:.2f} ms")
+    for key, times in (("", secs), ("cpu_", cpu)):
+        per = 1e3 * np.concatenate(times)
+        out["decisions"] = int(per.size)
+        out[f"{key}mean_ms"] = float(per.mean())
+        out[f"{key}median_ms"] = float(np.median(per))
+        out[f"{key}p95_ms"] = float(np.percentile(per, 95))
+        out[f"{key}max_ms"] = float(per.max())
+    _say(
+        settings,
+        f"[scale] {C} x {N}: wall median {out['median_ms']:.2f} ms, p95 {out['p95_ms']:.2f} ms, max "
+        f"{out['max_ms']:.2f} ms; CPU max {out['cpu_max_ms']:.2f} ms",
+    )
     return out
+
+
+def _load_average() -> float | None:
+    """The machine's 1-minute load average (None where the OS has none): the wall times' context."""
+    try:
+        import os
+
+        return float(os.getloadavg()[0])
+    except (AttributeError, OSError):
+        return None
 
 
 def run(settings: Settings) -> dict:
@@ -193,11 +212,20 @@ def markdown(report: dict) -> str:
         lines.append("")
     if "scale" in report:
         s = report["scale"]
+        load = s.get("load_average")
         lines += [
             f"**Scale** ({s['carriers']} carriers × {s['stages']} stages, loss {s['loss']:g}, "
-            f"delay {s['delay']}): {s['decisions']} carrier decisions, median {s['median_ms']:.2f} ms, "
-            f"p95 {s['p95_ms']:.2f} ms, max {s['max_ms']:.2f} ms per carrier decision; "
-            f"{s['deployed']} of {s['payload']} passengers deployed.",
+            f"delay {s['delay']}): {s['decisions']} carrier decisions; {s['deployed']} of {s['payload']} "
+            "passengers deployed.",
+            "",
+            "| per carrier decision | mean | median | p95 | max |",
+            "|---|---|---|---|---|",
+            f"| wall time (ms) | {s['mean_ms']:.2f} | {s['median_ms']:.2f} | {s['p95_ms']:.2f} | "
+            f"{s['max_ms']:.2f} |",
+            f"| CPU time (ms) | {s['cpu_mean_ms']:.2f} | {s['cpu_median_ms']:.2f} | {s['cpu_p95_ms']:.2f} | "
+            f"{s['cpu_max_ms']:.2f} |",
+            "",
+            f"Load average during the run: {load:.1f}." if load is not None else "",
             "",
         ]
     return "\n".join(lines)

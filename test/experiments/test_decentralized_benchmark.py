@@ -24,6 +24,8 @@ def test_tiny_run_writes_table_json_plot(tmp_path, capsys):
     }  # fmt: skip
     assert len(part["ssap"]["rewards"]) == 2
     assert report["scale"]["deployed"] == report["scale"]["payload"]
+    assert report["scale"]["decisions"] == 3 * 12 and report["scale"]["cpu_max_ms"] >= 0
+    assert "| CPU time (ms) |" in md.read_text()
     assert "vs rollout_ssap" in md.read_text() and png.stat().st_size > 1000
     assert "Fig. 4.2, 5 overlaps" in capsys.readouterr().out
 

@@ -142,3 +142,22 @@ def test_a_silent_pair_never_hears_each_other():
     box = [planner.heard(i) for i in range(4)]
     assert sorted(box[0]) == [2, 3] and sorted(box[1]) == [2, 3]
     assert sorted(box[2]) == [0, 1, 3] and all(m.stage == 4 for m in box[2].values())
+
+
+def test_a_carrier_with_no_passenger_left_goes_on_and_intends_nothing():
+    problem = fig42_problem(10, seed=1)
+    obs = sample_trials(problem, 1, 3)[0]
+    planner = make_planner("dec_rollout", seed=0, iterations=16, horizon=3)
+    dep = np.zeros((4, 10), dtype=bool)
+    dep[0, :3] = True  # carrier 0 deployed all 3 of its passengers
+    for j in range(4):
+        state = stage_state(problem, obs, dep, j)
+        act = planner.decide(problem, state)
+        dep[1:, j] = act[1:]
+    assert not act[0]
+    view = StageView.of(problem, state)
+    deploy, intent = planner.decide_carrier(problem, view, state, 0)
+    assert deploy is False and not intent[: 3 + 1 + 3].any()  # stages up to the horizon
+    info = planner.last_info
+    assert info["carrier_cpu_seconds"].shape == info["carrier_seconds"].shape == (4,)
+    assert np.all(info["carrier_cpu_seconds"] >= 0)

@@ -135,6 +135,11 @@ def draw_values(problem: Problem, rng: np.random.Generator, carriers, stages, sa
     return out
 
 
+def _rows(a: np.ndarray, times: int) -> np.ndarray:
+    """``a`` stacked ``times`` times along the rows (``a`` itself for once)."""
+    return a if times == 1 else np.tile(a, (times, 1))
+
+
 @dataclass
 class DecentralizedPlanner:
     """dec_rollout: per-carrier rollout over teammates' communicated intents (module docstring).
@@ -229,15 +234,18 @@ class DecentralizedPlanner:
         C = problem.n_carriers
         action = np.zeros(C, dtype=bool)
         seconds = np.zeros(C)
+        cpu = np.zeros(C)
         for i in range(C):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             action[i], self._intent[i] = self.decide_carrier(problem, view, state, i)
             seconds[i] = time.perf_counter() - t0
+            cpu[i] = time.thread_time() - c0
         self._next_stage = state.stage + 1
         self.last_info = {
             "threshold": view.threshold_now(),
             "heard": [len(h) for h in self._heard],
             "carrier_seconds": seconds,  # wall time of each carrier's own decision
+            "carrier_cpu_seconds": cpu,  # its CPU time (the wall time less any time the thread waited)
         }
         return action
 
@@ -247,6 +255,10 @@ class DecentralizedPlanner:
         """Carrier i's own action at ``view.stage`` and its intent, from its own row and its inbox."""
         j, N = view.stage, problem.stages
         hi = N if not self.horizon else min(N, j + 1 + int(self.horizon))
+        if view.passengers[i] <= 0:  # nothing left to deploy: no rollout can deploy either
+            intent = np.zeros(N)
+            intent[hi:] = self._prior[i, hi:]
+            return False, intent
         past = np.flatnonzero(np.asarray(state.deployed[i, :j], dtype=bool))
         win = _window(self._adj, N, i, past, j, hi)
         if not view.allowed[i]:
@@ -276,22 +288,23 @@ class DecentralizedPlanner:
             k_q = d_q.astype(np.float32) @ win.before
         else:
             k_q = np.zeros((S, win.own_stage.size), dtype=np.float32)
-        xs = np.concatenate([x_own, x_q], axis=1)
-        means, own_rollouts = [], []
-        for a in choices:
-            dep = np.zeros((S, M), dtype=bool)
-            dep[:, :P] = True
-            dep[:, P] = a
-            tail = self._own_future(view, i, win, x_own, dep, k_q, int(view.passengers[i]) - int(a), hi)
-            both = np.concatenate([dep, d_q], axis=1)
-            k = both.astype(np.float32) @ win.adj
-            reward = np.where(both, xs / (1.0 + k), 0.0).sum(axis=1) + tail
-            means.append(float(reward.mean()))
-            own_rollouts.append(dep)
+        # every choice on the same S futures, simulated in one batch: rows [a * S, (a + 1) * S) = choice a
+        A = len(choices)
+        now = np.repeat(np.asarray(choices, dtype=bool), S)
+        dep = np.zeros((A * S, M), dtype=bool)
+        dep[:, :P] = True
+        dep[:, P] = now
+        r0 = int(view.passengers[i]) - now.astype(np.int64)
+        tail = self._own_future(view, i, win, _rows(x_own, A), dep, _rows(k_q, A), r0, hi)
+        both = np.concatenate([dep, _rows(d_q, A)], axis=1)
+        k = both.astype(np.float32) @ win.adj
+        xs = _rows(np.concatenate([x_own, x_q], axis=1), A)
+        reward = np.where(both, xs / (1.0 + k), 0.0).sum(axis=1) + tail
+        means = reward.reshape(A, S).mean(axis=1)
         best = int(np.argmax(means))
         intent = np.zeros(N)
         intent[hi:] = self._prior[i, hi:]  # beyond the horizon: the base policy under the prior
-        intent[win.own_stage[P + 1 :]] = own_rollouts[best][:, P + 1 :].mean(axis=0)
+        intent[win.own_stage[P + 1 :]] = dep[best * S : (best + 1) * S, P + 1 :].mean(axis=0)
         return choices[best], intent
 
     def _own_future(
@@ -302,14 +315,14 @@ class DecentralizedPlanner:
         x: np.ndarray,
         dep: np.ndarray,
         k_q: np.ndarray,
-        r0: int,
+        r0: np.ndarray,
         hi: int,
     ) -> np.ndarray:
         """Fill ``dep`` at the own stages after the current one with carrier i's SSAP (OwnFuture)
-        (in place); return (S,) the SSAP expected reward of the passengers left at stage ``hi``."""
-        S = x.shape[0]
+        (in place), each row starting with ``r0`` passengers after the current stage; return (rows,)
+        the SSAP expected reward of the passengers left at stage ``hi``."""
         P = int(np.count_nonzero(win.own_stage < view.stage))
-        r = np.full(S, r0, dtype=np.int64)
+        r = np.array(r0, dtype=np.int64)
         table = view.thresholds[i]
         left = view.stages_left[i]
         rmax = table.shape[1] - 1
