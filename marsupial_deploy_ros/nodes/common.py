@@ -30,6 +30,8 @@ if TYPE_CHECKING:
 DIAGNOSTICS_TOPIC = "/diagnostics"
 DECISION_POINT = "decision_point"
 DEPLOY_COMMAND = "deploy_command"
+# The fleet topic carriers exchange FleetState on (absolute: one topic for the whole fleet).
+FLEET_TOPIC = "/fleet/state"
 
 _INT_MAX = 2**63 - 1
 _FLOAT_MAX = sys.float_info.max
@@ -53,9 +55,10 @@ def point_topic(carrier_id: str) -> str:
     return f"{carrier_id}/{DECISION_POINT}"
 
 
-def command_topic(carrier_id: str) -> str:
-    """Relative topic of a carrier's deploy commands (``<carrier_id>/deploy_command``)."""
-    return f"{carrier_id}/{DEPLOY_COMMAND}"
+def command_topic(carrier_id: str, name: str = DEPLOY_COMMAND) -> str:
+    """Relative topic of a carrier's deploy commands (``<carrier_id>/deploy_command``, or another
+    `name` under the carrier's namespace)."""
+    return f"{carrier_id}/{name}"
 
 
 def one_line(exc: BaseException) -> str:
@@ -88,6 +91,17 @@ def qos_points(num_stages: int, carriers: int = 1, *, keep_all: bool = False) ->
 def qos_commands(num_stages: int) -> QoSProfile:
     """Deploy commands: reliable, transient-local (late joiners get the mission's), depth >= stages."""
     return reliable_qos(max(100, 2 * int(num_stages)), transient_local=True)
+
+
+def qos_fleet(carriers: int) -> QoSProfile:
+    """FleetState: best-effort, volatile, keep-last (a few messages per teammate): a lost message is
+    superseded by the sender's next one, so nothing is re-sent or kept for late joiners."""
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=max(10, 4 * int(carriers)),
+        reliability=ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.VOLATILE,
+    )
 
 
 def latched_qos(depth: int = 1) -> QoSProfile:
@@ -355,6 +369,11 @@ def run_node(
         print(f"{name}: error: ROS arguments: {ros_error(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
+        return interrupted
+    from marsupial_deploy_ros.nodes import console
+
+    if console.interrupted():  # a Ctrl-C before rclpy took over the signal that Python swallowed
+        rclpy.try_shutdown()
         return interrupted
     node = None
     try:
