@@ -69,3 +69,26 @@ def test_planner_table_and_picture(synthetic, table, tmp_path):
     out = tmp_path / "demo.png"
     demo.plot(out, problem, obs, why["deployments"], why, "synthetic")
     assert out.stat().st_size > 10_000
+
+
+def test_drawn_thresholds_are_the_packages_ssap_thresholds(synthetic):
+    # The picture's threshold bars come from the planner's report, i.e. the stage view's table: the SSAP
+    # recurrence for the carrier's valid stages left and passengers left, computed here independently.
+    from marsupial_deploy_ros.planning.evaluation import stage_state
+    from marsupial_deploy_ros.planning.ssap import compute_thresholds
+
+    problem, obs = synthetic
+    why = demo.explain(problem, obs, "rollout_ssap", seed=0, iterations=0)
+    deployed = why["deployments"]
+    checked = 0
+    for j in range(problem.stages):
+        state = stage_state(problem, obs, deployed, j)
+        for c in range(problem.n_carriers):
+            if not (state.valid[c, j] and state.remaining[c] > 0):
+                continue
+            later = [s for s in range(j, problem.stages) if problem.valid[c, s]]
+            r = int(state.remaining[c])
+            table = compute_thresholds([problem.priors[c][s] for s in later], len(later), r).table
+            assert why["threshold"][c, j] == pytest.approx(table[len(later), r], rel=1e-12), (c, j)
+            checked += 1
+    assert checked > 0

@@ -16,6 +16,7 @@ import numpy as np
 
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.planner import is_hindsight, make_planner
+from marsupial_deploy_ros.planning.priors import PointPriors
 from marsupial_deploy_ros.planning.problem import Problem, StageState
 from marsupial_deploy_ros.planning.stage_view import StageView
 
@@ -55,18 +56,11 @@ def sample_trials(problem: Problem, count: int, seed: int) -> list[np.ndarray]:
     check_seed(seed)
     rng = np.random.default_rng(seed)
     C, N = len(problem.carriers), problem.stages
-    groups: dict[int, tuple[object, list[int]]] = {}
-    for c in range(C):
-        for j in range(N):
-            p = problem.priors[c][j]
-            groups.setdefault(id(p), (p, []))[1].append(c * N + j)
+    points = PointPriors([p for row in problem.priors for p in row])
     valid = np.asarray(problem.valid, dtype=bool).reshape(-1)
     out = []
     for _ in range(int(count)):
-        x = np.empty(C * N)
-        for prior, idx in groups.values():
-            world = prior.sample_world(rng) if hasattr(prior, "sample_world") else prior
-            x[idx] = np.asarray(world.sample(rng, len(idx)), dtype=np.float64)  # type: ignore[attr-defined]
+        x = points.sample_trial(rng)
         x[~valid] = np.nan
         out.append(x.reshape(C, N))
     return out

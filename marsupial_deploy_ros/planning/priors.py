@@ -570,6 +570,38 @@ def normal(mean: float, std: float) -> Normal:
     return prior_from_spec({"family": "normal", "mean": mean, "std": std})  # type: ignore[return-value]
 
 
+class PointPriors:
+    """The priors of a list of decision points, grouped by prior object: the one place that draws the
+    values of many points at once (trials, and the futures the planners simulate).
+
+    Points sharing a prior object are drawn in one call, groups in the order of their first point, so a
+    seed gives the same values wherever the same points are drawn.
+    """
+
+    def __init__(self, priors: Sequence[Prior]) -> None:
+        groups: dict[int, tuple[Prior, list[int]]] = {}
+        for m, p in enumerate(priors):
+            groups.setdefault(id(p), (p, []))[1].append(m)
+        self.size = len(priors)
+        self.groups = [(p, np.asarray(ix, dtype=np.intp)) for p, ix in groups.values()]
+
+    def draw(self, rng: np.random.Generator, samples: int) -> np.ndarray:
+        """(samples, points) values by each prior's ``draw`` (the planners' sampler)."""
+        out = np.empty((samples, self.size))
+        for p, ix in self.groups:
+            out[:, ix] = p.draw(rng, (samples, ix.size))
+        return out
+
+    def sample_trial(self, rng: np.random.Generator) -> np.ndarray:
+        """(points,) values of one trial by each prior's own ``sample``; an uncertain prior
+        (planning.learning) first draws the trial's world from its hyperprior, shared by its points."""
+        out = np.empty(self.size)
+        for p, ix in self.groups:
+            world = p.sample_world(rng) if hasattr(p, "sample_world") else p
+            out[ix] = np.asarray(world.sample(rng, ix.size), dtype=np.float64)
+        return out
+
+
 # Compact-form keys whose value is a list ("0;1;2" or "[0,1,2]").
 LIST_KEYS = ("values", "support", "probs", "concentration")
 

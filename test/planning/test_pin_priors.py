@@ -241,3 +241,67 @@ def test_cmp_limits_at_their_documented_values():
     values, probs = CMP(1e3, 0.4).support()  # window of ~1.6e5 integers around the mode 3.2e7
     assert values.size == 65_536 and np.unique(values).size == 65_536
     assert probs.sum() == pytest.approx(1.0)
+
+
+# -- the one sampler of many points: grouping, order, and its users ------------------------------------
+
+
+def test_point_priors_draw_each_prior_object_once_in_order_of_its_first_point():
+    from marsupial_deploy_ros.planning.priors import PointPriors
+
+    a, b = pmf([0, 1, 2], [0.2, 0.3, 0.5]), poisson(3.0)
+    points = PointPriors([a, b, a, a, b])
+    assert [(p, ix.tolist()) for p, ix in points.groups] == [(a, [0, 2, 3]), (b, [1, 4])]
+    got = points.draw(np.random.default_rng(5), 7)
+    rng = np.random.default_rng(5)
+    want = np.empty((7, 5))
+    want[:, [0, 2, 3]] = a.draw(rng, (7, 3))
+    want[:, [1, 4]] = b.draw(rng, (7, 2))
+    np.testing.assert_array_equal(got, want)
+    one = points.sample_trial(np.random.default_rng(5))
+    rng = np.random.default_rng(5)
+    np.testing.assert_array_equal(one[[0, 2, 3]], a.sample(rng, 3))
+    np.testing.assert_array_equal(one[[1, 4]], b.sample(rng, 2))
+    assert PointPriors([]).draw(np.random.default_rng(0), 3).shape == (3, 0)
+
+
+def test_an_uncertain_prior_draws_one_world_per_trial_for_all_its_points():
+    from marsupial_deploy_ros.planning.learning import poisson_gamma
+    from marsupial_deploy_ros.planning.priors import PointPriors
+
+    shared = poisson_gamma(2.0, 0.5)
+    trial = PointPriors([shared, shared, poisson(1.0)]).sample_trial(np.random.default_rng(9))
+    rng = np.random.default_rng(9)
+    world = shared.sample_world(rng)
+    np.testing.assert_array_equal(trial[:2], world.sample(rng, 2))
+    np.testing.assert_array_equal(trial[2:], poisson(1.0).sample(rng, 1))
+
+
+def test_trials_and_planner_futures_draw_through_the_point_sampler():
+    from marsupial_deploy_ros.planning.conflicts import Conflicts
+    from marsupial_deploy_ros.planning.evaluation import sample_trials, stage_state
+    from marsupial_deploy_ros.planning.planners import decentralized, rollout
+    from marsupial_deploy_ros.planning.priors import PointPriors
+    from marsupial_deploy_ros.planning.problem import Problem
+
+    lo, hi = pmf([0, 4], [0.5, 0.5]), poisson(6.0)
+    valid = np.ones((2, 4), dtype=bool)
+    valid[1, 2] = False
+    rows = ((lo, hi, lo, hi), (hi, hi, lo, lo))
+    prob = Problem(("a", "b"), np.array([1, 1]), 4, rows, Conflicts.none(2, 4), valid)
+    flat = [p for row in prob.priors for p in row]
+    trial = sample_trials(prob, 1, 4)[0]
+    want = PointPriors(flat).sample_trial(np.random.default_rng(4)).reshape(2, 4)
+    want[~valid] = np.nan
+    np.testing.assert_array_equal(trial, want)
+    # the rollout's futures after stage 0 (valid points only) and dec_rollout's points
+    state = stage_state(prob, trial, np.zeros((2, 4), dtype=bool), 0)
+    ctx = rollout._Contexts()(prob, state)
+    futures = rollout.sample_futures(ctx, np.random.default_rng(1), 6)
+    later = [(c, s) for c in range(2) for s in range(1, 4) if valid[c, s]]
+    drawn = PointPriors([prob.priors[c][s] for c, s in later]).draw(np.random.default_rng(1), 6)
+    np.testing.assert_array_equal(futures[:, [c * 4 + s for c, s in later]], drawn)
+    np.testing.assert_array_equal(futures[:, [0, 4]], np.broadcast_to(trial[:, 0], (6, 2)))
+    cs, ss = zip(*later, strict=True)
+    got = decentralized.draw_values(prob, np.random.default_rng(1), cs, ss, 6)
+    np.testing.assert_array_equal(got, drawn)

@@ -29,6 +29,7 @@ import numpy as np
 from marsupial_deploy_ros.planning.comms import NEVER, Comms
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.planner import register_planner
+from marsupial_deploy_ros.planning.priors import PointPriors
 from marsupial_deploy_ros.planning.problem import Problem, StageState
 from marsupial_deploy_ros.planning.stage_view import StageView, deploy_masks, ssap_deploy, stages_left
 
@@ -121,14 +122,8 @@ def _window(adj: np.ndarray, N: int, i: int, past: np.ndarray, j: int, hi: int) 
 def draw_values(problem: Problem, rng: np.random.Generator, carriers, stages, samples: int) -> np.ndarray:
     """(samples, len(stages)) values of the points (carriers[m], stages[m]) from their priors, one
     draw per distinct prior."""
-    out = np.empty((samples, len(stages)))
-    groups: dict[int, tuple[object, list[int]]] = {}
-    for m, (c, s) in enumerate(zip(carriers, stages, strict=True)):
-        p = problem.priors[int(c)][int(s)]
-        groups.setdefault(id(p), (p, []))[1].append(m)
-    for prior, idx in groups.values():
-        out[:, idx] = prior.draw(rng, (samples, len(idx)))  # type: ignore[attr-defined]
-    return out
+    points = [problem.priors[int(c)][int(s)] for c, s in zip(carriers, stages, strict=True)]
+    return PointPriors(points).draw(rng, samples)
 
 
 @dataclass

@@ -47,7 +47,7 @@ from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.evaluation import check_seed
 from marsupial_deploy_ros.planning.horizon import sample_alive
 from marsupial_deploy_ros.planning.planner import register_planner
-from marsupial_deploy_ros.planning.priors import Prior
+from marsupial_deploy_ros.planning.priors import PointPriors, Prior
 from marsupial_deploy_ros.planning.problem import Problem, StageState
 from marsupial_deploy_ros.planning.stage_view import StageView, deploy_masks, enumerate_actions, ssap_deploy
 
@@ -121,13 +121,13 @@ class _ProblemData:
         if key not in self.groups:
             problem = self.problem
             C, N = problem.n_carriers, problem.stages
-            override = priors or (None,) * C
-            grp: dict[int, tuple[Prior, list[int]]] = {}
-            for c in range(C):
-                for s in range(stage + 1, N):
-                    p = override[c] if override[c] is not None else problem.priors[c][s]
-                    grp.setdefault(id(p), (p, []))[1].append(c * N + s)
-            self.groups = {key: [(p, np.asarray(ix, dtype=np.int64)) for p, ix in grp.values()]}
+            own = priors or (None,) * C
+            later = range(stage + 1, N)
+            pts = np.array([c * N + s for c in range(C) for s in later], dtype=np.int64)
+            points = PointPriors(
+                [problem.priors[c][s] if own[c] is None else own[c] for c in range(C) for s in later]
+            )
+            self.groups = {key: [(p, pts[ix]) for p, ix in points.groups]}
         return self.groups[key]
 
 

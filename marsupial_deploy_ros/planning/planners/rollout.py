@@ -39,7 +39,7 @@ import scipy.sparse as sp
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.horizon import sample_alive
 from marsupial_deploy_ros.planning.planner import register_planner
-from marsupial_deploy_ros.planning.priors import Prior
+from marsupial_deploy_ros.planning.priors import PointPriors, Prior
 from marsupial_deploy_ros.planning.problem import Problem, StageState
 from marsupial_deploy_ros.planning.stage_view import StageView, deploy_masks, enumerate_actions, ssap_deploy
 
@@ -156,14 +156,14 @@ def sample_futures(
     x = np.empty((samples, st.C * st.N))
     x[:] = ctx.observed.reshape(1, -1)
     override = ctx.view.priors or (None,) * st.C
-    groups: dict[int, tuple[Prior, list[int]]] = {}
+    idx: list[int] = []
+    priors: list[Prior] = []
     for c in range(st.C):
         for s in range(start, st.N):
             if ctx.valid[c, s]:
-                p = override[c] if override[c] is not None else st.problem.priors[c][s]
-                groups.setdefault(id(p), (p, []))[1].append(c * st.N + s)
-    for prior, idx in groups.values():
-        x[:, idx] = prior.draw(rng, (samples, len(idx)))
+                idx.append(c * st.N + s)
+                priors.append(override[c] if override[c] is not None else st.problem.priors[c][s])
+    x[:, idx] = PointPriors(priors).draw(rng, samples)
     alive = sample_alive(st.problem.horizons, start - 1, st.N, rng, samples)
     if alive is not None:
         x[~alive.reshape(st.C * st.N, samples).T] = 0.0
