@@ -191,6 +191,27 @@ def test_oracle_class_defaults_are_the_registry_defaults():
     assert OraclePlanner().time_budget == 10.0
 
 
+def test_oracle_solve_defaults_are_the_planners():
+    import inspect
+
+    from marsupial_deploy_ros.planning.planners.baselines import OraclePlanner, oracle_solve
+
+    params = inspect.signature(oracle_solve).parameters
+    assert params["node_budget"].default == OraclePlanner().node_budget
+    assert params["time_budget"].default == OraclePlanner().time_budget
+
+
+def test_partition_cayley_moser_deploys_only_strictly_above_its_threshold():
+    # One passenger over two stages: the threshold at stage 0 is E[X] = 1, a support value; a tie goes on.
+    prob = Problem.stationary(1, 1, 2, pmf([0, 1, 2], [0.25, 0.5, 0.25]))
+    planner = make_planner("partition_cayley_moser")
+    for x, deploy in ((1.0, False), (2.0, True)):
+        obs = np.array([[x, 0.0]])
+        action = planner.decide(prob, stage_state(prob, obs, np.zeros((1, 2), dtype=bool), 0))
+        assert action.tolist() == [deploy]
+        assert planner.last_info["threshold"].tolist() == [1.0]
+
+
 def test_oracle_node_budget_is_inclusive():
     """A budget of exactly the nodes an unlimited search visits still finishes it (exact)."""
     from marsupial_deploy_ros.planning.planners.baselines import oracle_solve
