@@ -191,6 +191,27 @@ def test_oracle_class_defaults_are_the_registry_defaults():
     assert OraclePlanner().time_budget == 10.0
 
 
+def test_oracle_solve_defaults_are_the_planners():
+    import inspect
+
+    from marsupial_deploy_ros.planning.planners.baselines import OraclePlanner, oracle_solve
+
+    params = inspect.signature(oracle_solve).parameters
+    assert params["node_budget"].default == OraclePlanner().node_budget
+    assert params["time_budget"].default == OraclePlanner().time_budget
+
+
+def test_partition_cayley_moser_deploys_only_strictly_above_its_threshold():
+    # One passenger over two stages: the threshold at stage 0 is E[X] = 1, a support value; a tie goes on.
+    prob = Problem.stationary(1, 1, 2, pmf([0, 1, 2], [0.25, 0.5, 0.25]))
+    planner = make_planner("partition_cayley_moser")
+    for x, deploy in ((1.0, False), (2.0, True)):
+        obs = np.array([[x, 0.0]])
+        action = planner.decide(prob, stage_state(prob, obs, np.zeros((1, 2), dtype=bool), 0))
+        assert action.tolist() == [deploy]
+        assert planner.last_info["threshold"].tolist() == [1.0]
+
+
 def test_oracle_node_budget_is_inclusive():
     """A budget of exactly the nodes an unlimited search visits still finishes it (exact)."""
     from marsupial_deploy_ros.planning.planners.baselines import oracle_solve
@@ -237,15 +258,14 @@ def greedy_optimal_clash():
 
 
 def test_oracle_search_starts_from_the_top_values():
-    # Search over the conflict points (c0's 5, c1's 1) from the top-values incumbent (11): 1 root
-    # (bound 10 + 1), 2 take the 5 (bound 5 + 1 = 6: pruned by the incumbent), 3 leave it (bound 11),
-    # 4 take the 1 (11, not below the incumbent), 5 leave it (10). Without the incumbent the search
-    # would first complete the 5's branch (3, then 5) and visit 7 nodes.
+    # Search over the conflict points (c0's 5, c1's 1) from the top-values incumbent (11): the root's
+    # bound (10 + 1 = 11) does not beat the incumbent, so the search ends at its first node. Without
+    # the incumbent it would branch on the 5 and visit more nodes.
     from marsupial_deploy_ros.planning.planners.baselines import oracle_solve
 
     prob, obs = greedy_optimal_clash()
     res = oracle_solve(prob, obs)
-    assert res.exact and res.nodes == 5 and res.reward == 11.0
+    assert res.exact and res.nodes == 1 and res.reward == 11.0
     assert res.deployments.tolist() == [[False, True], [True, False]]
     # a search stopped at its first node keeps that incumbent: each carrier's top values
     stopped = oracle_solve(prob, obs[:, ::-1], node_budget=0)
