@@ -72,8 +72,9 @@ class _Central:
 class CarrierMission:
     """Carrier ``carrier_id``'s mission under ``config`` (algorithm dec_rollout) (module docstring).
 
-    The node feeds `on_point`, `on_central`, `on_fleet` and `on_tick` with its clock (seconds); each
-    returns the decisions made (in stage order) to publish. `drain_reports` gives the log lines.
+    The node feeds `on_point`, `on_central` and `on_tick` with its clock (seconds); each returns the
+    decisions made (in stage order) to publish. `on_fleet` files a teammate's FleetState in the
+    planner's inbox. `drain_reports` gives the log lines.
     """
 
     def __init__(self, config: PlannerConfig, carrier_id: str, command_deadline: float, mission: int = 1):
