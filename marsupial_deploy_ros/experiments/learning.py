@@ -236,8 +236,8 @@ def bayes_fleet(
     algorithms: Sequence[str] = ("ssap", "ssap_conflict", "rollout_ssap"),
 ) -> dict:
     """Two carriers sharing the hyperprior Dirichlet(0.5 x 5) on {0, 1, 2, 4, 8} (one world per trial,
-    drawn from it), their points overlapping at every other stage from stage 1: the exact Bayes
-    optimum (planners.exact.BayesSolver), and on the same sampled trials the exact planner (that
+    drawn from it), carrier b's stage j + 1 overlapping carrier a's stage j (j = 0, 2, 4, ...): the
+    exact Bayes optimum (planners.exact.BayesSolver), and on the same sampled trials the exact planner (that
     optimum's policy) and each planner learning from its own carrier's values, from the team's, and
     with the fixed prior predictive (learning off): mean reward, and % of the Bayes optimum as the
     ratio to the exact planner's reward on the same trials (its expectation is the optimum), with the
@@ -249,7 +249,7 @@ def bayes_fleet(
     prior = dirichlet([0, 1, 2, 4, 8], [0.5] * 5)
     rows = []
     for n_stages, passengers in instances:
-        overlaps = [((0, j), (1, j)) for j in range(1, n_stages, 2)]
+        overlaps = [((0, j), (1, j + 1)) for j in range(0, n_stages - 1, 2)]
         conflicts = Conflicts.from_overlaps(overlaps, 2, n_stages)
         valid = np.ones((2, n_stages), dtype=bool)
 
@@ -295,37 +295,40 @@ def latency(
 ) -> list[dict]:
     """Median decide time per algorithm on the thesis's Fig. 4.2 instance (4 carriers x 3 passengers x
     10 stages, ``overlaps`` overlaps) with the prior Poisson(4) fixed and with poisson_gamma(8, 2)
-    (predictive mean 4) learning from each carrier's values; the same missions for both."""
+    (predictive mean 4) learning from each carrier's values; the same missions for both. Each
+    algorithm gets fresh problems, so no threshold computed for one serves another; the posterior
+    tables are cached across that algorithm's missions (``learning_first_ms``: the first mission only,
+    where almost every posterior state is new)."""
     from marsupial_deploy_ros.experiments.instances import fig42_problem
     from marsupial_deploy_ros.planning.evaluation import evaluate_one
     from marsupial_deploy_ros.planning.learning import poisson_gamma
 
-    fixed = fig42_problem(overlaps, seed)
     hyper = poisson_gamma(8.0, 2.0)
-    learn = Problem(
-        fixed.carriers,
-        fixed.passengers,
-        fixed.stages,
-        tuple((hyper,) * fixed.stages for _ in fixed.carriers),
-        fixed.conflicts,
-        fixed.valid,
-    )
-    obs = sample_trials(learn, trials, seed)
+
+    def problems() -> tuple[Problem, Problem]:
+        fixed = fig42_problem(overlaps, seed)
+        priors = tuple((hyper,) * fixed.stages for _ in fixed.carriers)
+        learn = Problem(fixed.carriers, fixed.passengers, fixed.stages, priors, fixed.conflicts, fixed.valid)
+        return fixed, learn
+
+    obs = sample_trials(problems()[1], trials, seed)
     out = []
     for alg in algorithms:
-        times = {}
+        fixed, learn = problems()
+        times: dict[str, list[float]] = {}
         for label, prob in (("fixed", fixed), ("learning", learn)):
-            secs: list[float] = []
+            times[label] = []
             for i, t in enumerate(obs):
                 its = iterations if alg.startswith("mcts") else None
-                secs += evaluate_one(prob, alg, t, seed + i, its).decide_seconds
-            times[label] = float(np.median(secs))
+                times[label].append(evaluate_one(prob, alg, t, seed + i, its).decide_seconds)
+        med = {label: float(np.median(np.concatenate(secs))) for label, secs in times.items()}
         out.append(
             {
                 "algorithm": alg,
-                "fixed_ms": 1e3 * times["fixed"],
-                "learning_ms": 1e3 * times["learning"],
-                "ratio": times["learning"] / times["fixed"],
+                "fixed_ms": 1e3 * med["fixed"],
+                "learning_ms": 1e3 * med["learning"],
+                "learning_first_ms": 1e3 * float(np.median(times["learning"][0])),
+                "ratio": med["learning"] / med["fixed"],
             }
         )
     return out
@@ -390,8 +393,8 @@ def markdown(results: dict, command: str) -> str:
     if "bayes_fleet" in results:
         bf = results["bayes_fleet"]
         lines += [
-            "Two carriers, conflicts at every other stage, one Dirichlet(0.5 x 5) world on {0, 1, 2, 4, 8} "
-            f"per trial, {bf['trials']} trials (the same for every row):",
+            "Two carriers (b's stage j + 1 overlaps a's stage j, j = 0, 2, ...), one Dirichlet(0.5 x 5) "
+            f"world on {{0, 1, 2, 4, 8}} per trial, {bf['trials']} trials (the same for every row):",
             "",
             "| N | R | Bayes optimum | policy | learning | mean reward | % of Bayes optimum | SEM (paired) |",
             "|---:|---|---:|---|---|---:|---:|---:|",
@@ -406,12 +409,14 @@ def markdown(results: dict, command: str) -> str:
         lines.append("")
     if "latency" in results:
         lines += [
-            "| planner | decide, fixed prior (ms) | decide, learning (ms) | ratio |",
-            "|---|---:|---:|---:|",
+            "| planner | decide, fixed prior (ms) | decide, learning (ms) | ratio "
+            "| learning, first mission (ms) |",
+            "|---|---:|---:|---:|---:|",
         ]
         for r in results["latency"]:
             lines.append(
-                f"| {r['algorithm']} | {r['fixed_ms']:.2f} | {r['learning_ms']:.2f} | {r['ratio']:.2f} |"
+                f"| {r['algorithm']} | {r['fixed_ms']:.2f} | {r['learning_ms']:.2f} | {r['ratio']:.2f} "
+                f"| {r.get('learning_first_ms', math.nan):.2f} |"
             )
         lines.append("")
     return "\n".join(lines)

@@ -590,11 +590,14 @@ def posterior_knots(priors: Sequence[DiscretePrior]) -> list[tuple[np.ndarray, n
     out: list = [None] * len(priors)
     lazy = [i for i, p in enumerate(priors) if isinstance(p, PoissonGamma) and "_values" not in p.__dict__]
     if lazy:
-        a = np.array([priors[i].shape for i in lazy])  # type: ignore[attr-defined]
-        b = np.array([priors[i].rate for i in lazy])  # type: ignore[attr-defined]
+        shapes = [priors[i].shape for i in lazy]  # type: ignore[attr-defined]
+        rates = [priors[i].rate for i in lazy]  # type: ignore[attr-defined]
+        # mean + 10 sd + 40 of each NB(a, p = b / (b + 1)): mean a / b, sd sqrt(a (b + 1)) / b
+        ends = [a / b + 10.0 * math.sqrt(a * (b + 1.0)) / b for a, b in zip(shapes, rates, strict=True)]
+        k = math.ceil(max(ends) + 40.0)
+        a, b = np.array(shapes), np.array(rates)
         p = b / (b + 1.0)
         q = 1.0 - p
-        k = math.ceil(float(np.max(a * q / p + 10.0 * np.sqrt(a * q) / p)) + 40.0)
         if k + 1 <= MAX_SUPPORT and float(np.max(special.betainc(k + 1.0, a, q))) <= TAIL_EPS / 10:
             x = np.arange(k + 1.0)
             logp = _nb_logpmf(x, a[:, None], np.log1p(-p)[:, None])

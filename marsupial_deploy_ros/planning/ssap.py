@@ -323,14 +323,22 @@ def batch_thresholds(
     u = np.empty((r_max + 1, C))
     w = np.empty((r_max + 1, C))
     for n in range(1, n_max + 1):
-        np.minimum(np.maximum(table[n], lo, out=u), hi, out=u)  # -inf -> first knot (H = mean), +inf -> S = 0
-        np.add(u, shift, out=w)
-        s = _interp(w, xs_all, ss_all)
-        np.add(u, s, out=w)  # H(lo) = lo + S(lo)
         nxt = unscaled[n + 1]
-        np.subtract(w[1:], s[:-1], out=nxt[1:])  # E[clip(X, lo, hi)] = H(lo) - S(hi)
-        if n < r_max:
-            nxt[n + 1 :] = -np.inf  # r >= n + 1: forced
+        if n > r_max:  # no forced entry left: every threshold lies within its carrier's knots
+            row = table[n, 1:]
+            s = _interp(np.add(row, shift, out=w[1:]), xs_all, ss_all)
+            np.add(row, s, out=nxt[1:])  # H(lo) = lo + S(lo); S(hi) = S(+inf) = 0 for r = 1
+            np.subtract(nxt[2:], s[:-1], out=nxt[2:])  # E[clip(X, lo, hi)] = H(lo) - S(hi)
+        else:
+            np.minimum(
+                np.maximum(table[n], lo, out=u), hi, out=u
+            )  # -inf -> first knot (H = mean), +inf -> S = 0
+            np.add(u, shift, out=w)
+            s = _interp(w, xs_all, ss_all)
+            np.add(u, s, out=w)  # H(lo) = lo + S(lo)
+            np.subtract(w[1:], s[:-1], out=nxt[1:])  # E[clip(X, lo, hi)] = H(lo) - S(hi)
+            if n < r_max:
+                nxt[n + 1 :] = -np.inf  # r >= n + 1: forced
         if factor is not None:
             row = table[n + 1]
             row[1:] = nxt[1:]

@@ -101,11 +101,16 @@ class _Context:
     stage: int
     valid: np.ndarray  # (C, N)
     nrem: np.ndarray  # (C, N + 1) valid stages >= s (the view's stages_left)
-    table: np.ndarray  # (C, N + 1, R + 1) (the view's thresholds)
     observed: np.ndarray  # (C, N) NaN -> 0
     deployed: np.ndarray  # (C, N) bool, stages < stage
     remaining: np.ndarray  # (C,)
     base: BasePolicy = BasePolicy.THESIS
+
+    @property
+    def table(self) -> np.ndarray:
+        """(C, N + 1, R + 1) the view's thresholds (built on first use: a decision that only applies
+        the base policy at its own stage reads ``view.threshold_now()`` instead)."""
+        return self.view.thresholds
 
     @property
     def C(self) -> int:
@@ -124,7 +129,6 @@ def make_context(st: _Static, state: StageState, base: BasePolicy = BasePolicy.T
         view.stage,
         view.valid,
         view.stages_left,
-        view.thresholds,
         np.nan_to_num(np.asarray(state.observed, dtype=np.float64), nan=0.0),
         np.asarray(state.deployed, dtype=bool),
         view.passengers,
@@ -185,7 +189,10 @@ def base_policy_step(ctx: _Context, s: int, x: np.ndarray, dep: np.ndarray, r: n
     allowed, forced = deploy_masks(ctx.valid[:, s], r, n_s)
     cidx = np.arange(ctx.C)
     x_s = x[..., cidx * ctx.N + s]
-    th = ctx.table[cidx, n_s, np.minimum(r, ctx.table.shape[2] - 1)]
+    if s == ctx.stage and r is ctx.remaining:  # the decision's own stage: the view's thresholds now
+        th = ctx.view.threshold_now()
+    else:
+        th = ctx.table[cidx, n_s, np.minimum(r, ctx.table.shape[2] - 1)]
     q, m = ctx.st.stage_q[s]
     if q.size == 0:
         return ssap_deploy(x_s, th, allowed, forced)
