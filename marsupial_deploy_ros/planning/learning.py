@@ -566,13 +566,14 @@ def _poisson_gamma_posteriors(problem: Problem, state: StageState) -> tuple[Prio
     values: the sufficient statistics (sum, count) of all carriers in one pass over the observations."""
     j = state.stage
     obs = np.asarray(state.observed, dtype=np.float64)[:, : min(j + 1, state.stages)]
-    seen = ~np.isnan(obs)
+    seen = obs == obs  # not NaN
     x = np.where(seen, obs, 0.0)
-    if not np.all((x >= 0) & (np.mod(x, 1.0) == 0.0)):  # one pass; the message names the failure
+    totals = x.sum(axis=1).tolist()
+    if not ((x == np.abs(np.rint(x))).all() and math.isfinite(sum(totals))):  # integers >= 0, finite
         if np.any(~np.isfinite(x) | (x < 0)):
             raise PlanningError("observed: learning needs finite values >= 0") from None
         raise PlanningError("observed: a poisson_gamma prior learns from integer counts") from None
-    totals, counts = x.sum(axis=1).tolist(), seen.sum(axis=1).tolist()
+    counts = np.count_nonzero(seen, axis=1).tolist()
     stage = min(j, problem.stages - 1)
     out: list[Prior] = []
     for c, row in enumerate(problem.priors):
@@ -582,32 +583,52 @@ def _poisson_gamma_posteriors(problem: Problem, state: StageState) -> tuple[Prio
 
 
 def posterior_knots(priors: Sequence[DiscretePrior]) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Stoploss knots (``ssap.stoploss_knots``) of each prior for ``ssap.batch_thresholds``. Poisson-Gamma
-    predictives whose support is not built yet are evaluated together on one integer grid 0..K holding
-    all but < TAIL_EPS / 10 of each one's mass, without building their supports."""
+    """Stoploss knots (``ssap.stoploss_knots``) of each prior for ``ssap.batch_thresholds``; the
+    Poisson-Gamma predictives whose support is not built yet come from ``nb_stoploss_grid`` (their
+    supports are never built)."""
     from marsupial_deploy_ros.planning.ssap import stoploss_knots
 
     out: list = [None] * len(priors)
     lazy = [i for i, p in enumerate(priors) if isinstance(p, PoissonGamma) and "_values" not in p.__dict__]
     if lazy:
-        shapes = [priors[i].shape for i in lazy]  # type: ignore[attr-defined]
-        rates = [priors[i].rate for i in lazy]  # type: ignore[attr-defined]
-        # mean + 10 sd + 40 of each NB(a, p = b / (b + 1)): mean a / b, sd sqrt(a (b + 1)) / b
-        ends = [a / b + 10.0 * math.sqrt(a * (b + 1.0)) / b for a, b in zip(shapes, rates, strict=True)]
-        k = math.ceil(max(ends) + 40.0)
-        a, b = np.array(shapes), np.array(rates)
-        p = b / (b + 1.0)
-        q = 1.0 - p
-        if k + 1 <= MAX_SUPPORT and float(np.max(special.betainc(k + 1.0, a, q))) <= TAIL_EPS / 10:
-            x = np.arange(k + 1.0)
-            logp = _nb_logpmf(x, a[:, None], np.log1p(-p)[:, None])
-            pmf = np.exp(logp - logp.max(axis=1, keepdims=True))
-            pmf /= pmf.sum(axis=1, keepdims=True)
-            tail_p = np.zeros_like(pmf)  # P(X > k)
-            tail_m = np.zeros_like(pmf)  # E[X; X > k]
-            tail_p[:, :-1] = np.cumsum(pmf[:, :0:-1], axis=1)[:, ::-1]
-            tail_m[:, :-1] = np.cumsum((pmf * x)[:, :0:-1], axis=1)[:, ::-1]
-            stop = np.maximum(tail_m - x * tail_p, 0.0)
+        grid = nb_stoploss_grid(
+            [priors[i].shape for i in lazy],  # type: ignore[attr-defined]
+            [priors[i].rate for i in lazy],  # type: ignore[attr-defined]
+        )
+        if grid is not None:
+            x, stop = grid
             for row, i in enumerate(lazy):
                 out[i] = (x, stop[row])
     return [kn if kn is not None else stoploss_knots(priors[i]) for i, kn in enumerate(out)]
+
+
+def nb_stoploss_grid(shapes: Sequence[float], rates: Sequence[float]) -> tuple[np.ndarray, np.ndarray] | None:
+    """(x, S): the stoploss S[i, k] = E[(X_i - x_k)^+] of the predictive of each Poisson-Gamma(shape_i,
+    rate_i) on one integer grid x = 0..K holding all but < TAIL_EPS / 10 of every one's mass (the
+    support ``PoissonGamma`` truncates to, up to that mass); None when no such grid of at most
+    MAX_SUPPORT points is found (then use each prior's own support)."""
+    # mean + 10 sd + 40 of each NB(a, p = b / (b + 1)): mean a / b, sd sqrt(a (b + 1)) / b
+    ends = [a / b + 10.0 * math.sqrt(a * (b + 1.0)) / b for a, b in zip(shapes, rates, strict=True)]
+    k = math.ceil(max(ends) + 40.0)
+    a, b = np.asarray(shapes, dtype=np.float64), np.asarray(rates, dtype=np.float64)
+    p = b / (b + 1.0)
+    if k + 1 > MAX_SUPPORT or float(np.max(special.betainc(k + 1.0, a, 1.0 - p))) > TAIL_EPS / 10:
+        return None
+    x = np.arange(k + 1.0)
+    logp = _nb_logpmf(x, a[:, None], np.log1p(-p)[:, None])
+    pmf = np.exp(logp - logp.max(axis=1, keepdims=True))
+    pmf /= pmf.sum(axis=1, keepdims=True)
+    tail_p = np.zeros_like(pmf)  # P(X > k)
+    tail_m = np.zeros_like(pmf)  # E[X; X > k]
+    tail_p[:, :-1] = np.cumsum(pmf[:, :0:-1], axis=1)[:, ::-1]
+    tail_m[:, :-1] = np.cumsum((pmf * x)[:, :0:-1], axis=1)[:, ::-1]
+    return x, np.maximum(tail_m - x * tail_p, 0.0)
+
+
+def poisson_gamma_reach(prior: PoissonGamma, count: int, sds: float = 6.0) -> range:
+    """The sums of ``count`` values a mission is likely to see from this prior: 0..mean + sds sd + 10
+    of their prior predictive NB(shape, rate / (rate + count))."""
+    a, b = prior.shape, prior.rate
+    mean = a * count / b
+    sd = math.sqrt(a * count * (b + count)) / b
+    return range(math.ceil(mean + sds * sd + 10.0) + 1)

@@ -26,6 +26,7 @@ survival factors to the recurrence.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -44,6 +45,9 @@ if TYPE_CHECKING:
 MAX_JOINT_ACTIONS = 1 << 20
 # Entries kept by each memo of ThresholdTables before it starts afresh.
 _MEMO_LIMIT = 1024
+# Posterior tables kept, and the table cells one warm-up of a Poisson-Gamma prior may compute.
+_POSTERIOR_LIMIT = 65_536
+WARM_CELLS = 1_000_000
 
 
 def stages_left(valid: np.ndarray) -> np.ndarray:
@@ -108,9 +112,12 @@ class ThresholdTables:
         self._keep: list = []
         # posterior tables by (posterior state, passengers, survival): rows 0..n computed so far
         self._posterior: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+        self._warmed: dict[tuple, object] = {}  # (id(prior), passengers, survival) -> prior, warmed up
         self._uniform = tuple(
             all(p is row[0] for p in row) for row in problem.priors
         )  # carrier c has one prior for every stage
+        self._known = tuple(h.known for h in problem.horizons)
+        self._passengers = tuple(int(r) for r in problem.passengers)
 
     def for_priors(
         self, priors: Sequence[Prior], passengers: int, survival: float | tuple | None = None
@@ -183,7 +190,9 @@ class ThresholdTables:
         rmax = int(np.max(problem.passengers)) if C else 0
         table = np.full((C, N + 1, rmax + 1), np.inf)
         values = np.zeros((C, N + 1, rmax + 1))
-        for c, (th_table, th_values) in enumerate(self._carrier_tables(valid, stage, priors, plain)):
+        for c, (th_table, th_values) in enumerate(
+            self._carrier_tables(valid, stage, priors, plain, cut=True)
+        ):
             rows, cols = th_table.shape
             table[c, 1:rows, :cols] = th_table[1:]
             values[c, 1:rows, :cols] = th_values[1:]
@@ -204,25 +213,35 @@ class ThresholdTables:
         C = self.problem.n_carriers
         valid = np.asarray(valid, dtype=bool)
         priors = tuple(priors) or (None,) * C
-        th = np.full(C, np.inf)
-        val = np.zeros(C)
-        for c, (table, values) in enumerate(self._carrier_tables(valid, stage, priors, False, n)):
-            nc, rc = int(n[c]), int(r[c])
+        th = [math.inf] * C
+        val = [0.0] * C
+        tables = self._carrier_tables(valid, stage, priors, False, n)
+        for c, ((table, values), nc, rc) in enumerate(zip(tables, n.tolist(), r.tolist(), strict=True)):
             if 0 < nc < table.shape[0] and rc < table.shape[1]:
                 th[c], val[c] = table[nc, rc], values[nc, rc]
-        return th, val
+        return np.array(th, dtype=np.float64), np.array(val, dtype=np.float64)
 
     def _carrier_tables(
-        self, valid: np.ndarray, stage: int, priors: tuple, plain: bool, left: np.ndarray | None = None
+        self,
+        valid: np.ndarray,
+        stage: int,
+        priors: tuple,
+        plain: bool,
+        left: np.ndarray | None = None,
+        cut: bool = False,
     ) -> list[tuple[np.ndarray, np.ndarray]]:
         """Per carrier, its (table, values) for deciding at ``stage`` or later (the source of ``arrays``);
-        ``left`` (C,): the valid stages >= ``stage`` when the caller has them."""
+        ``left`` (C,): the valid stages >= ``stage`` when the caller has them. A posterior's cached
+        table may hold rows beyond them; ``cut`` drops those."""
         problem = self.problem
         N = problem.stages
         batch = {}
         if not plain and any(p is not None for p in priors):
             left = valid[:, stage:].sum(axis=1) if left is None else left
-            batch = self._posterior_tables(valid, stage, priors, left.tolist())
+            n_left = left.tolist()
+            batch = self._posterior_tables(valid, stage, priors, n_left)
+            if cut:
+                batch = {c: (t[: n_left[c] + 1], v[: n_left[c] + 1]) for c, (t, v) in batch.items()}
         out = []
         for c in range(problem.n_carriers):
             if c in batch:
@@ -238,10 +257,10 @@ class ThresholdTables:
     def _posterior_tables(
         self, valid: np.ndarray, stage: int, priors: Sequence, left: list[int]
     ) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-        """(table, values) rows 0..n of the carriers planning with a discrete posterior predictive at
-        every valid stage left (n of them) under a known or constant-hazard horizon: cached by the
-        posterior's state, the missing ones computed together (``ssap.batch_thresholds``, rows up to
-        the largest n only). Other carriers are left to ``carrier``."""
+        """(table, values), rows 0..n at least, of the carriers planning with a discrete posterior
+        predictive at every valid stage left (n of them) under a known or constant-hazard horizon:
+        cached by the posterior's state, the missing ones computed together (``ssap.batch_thresholds``,
+        rows up to the largest n only). Other carriers are left to ``carrier``."""
         from marsupial_deploy_ros.planning.learning import UncertainPrior, posterior_knots
 
         problem = self.problem
@@ -250,19 +269,28 @@ class ThresholdTables:
         for c, prior in enumerate(priors):
             if not isinstance(prior, UncertainPrior):
                 continue
-            horizon = problem.horizons[c]
             survival: float | None = None
-            if not horizon.known:
+            if not self._known[c]:
+                horizon = problem.horizons[c]
                 if len(horizon.hazards) > 1 or horizon.hazards[0] >= 1.0 or not valid[c, stage:].all():
                     continue
                 survival = 1.0 - horizon.hazards[0]
-            n = int(left[c])
-            key = (prior.state, int(problem.passengers[c]), survival)
+            n = left[c]
+            key = (prior.state, self._passengers[c], survival)
             hit = self._posterior.get(key)
             if hit is not None and hit[0].shape[0] > n:
-                out[c] = (hit[0][: n + 1], hit[1][: n + 1])
+                out[c] = hit
             else:
                 todo.append((c, key, n, survival))
+        if todo and self._warm_up(todo):  # the likely states are in now: look the misses up again
+            again = todo
+            todo = []
+            for c, key, n, survival in again:
+                hit = self._posterior.get(key)
+                if hit is not None and hit[0].shape[0] > n:
+                    out[c] = hit
+                else:
+                    todo.append((c, key, n, survival))
         if todo:
             rows = max(n for _, _, n, _ in todo)
             r_max = max(key[1] for _, key, _, _ in todo)
@@ -270,13 +298,59 @@ class ThresholdTables:
             surv = np.array([1.0 if s is None else s for _, _, _, s in todo]) if hazard else None
             knots = posterior_knots([priors[c] for c, _, _, _ in todo])
             table, values = batch_thresholds(knots, rows, r_max, surv)
-            if len(self._posterior) + len(todo) > _MEMO_LIMIT:
+            if len(self._posterior) + len(todo) > _POSTERIOR_LIMIT:
                 self._posterior.clear()
-            for i, (c, key, n, _) in enumerate(todo):
+                self._warmed.clear()
+            for i, (c, key, _, _) in enumerate(todo):
                 r = key[1]
-                self._posterior[key] = (table[i, :, : r + 1], values[i, :, : r + 1])
-                out[c] = (table[i, : n + 1, : r + 1], values[i, : n + 1, : r + 1])
+                self._posterior[key] = out[c] = (table[i, :, : r + 1], values[i, :, : r + 1])
         return out
+
+    def _warm_up(self, todo: list[tuple[int, tuple, int, float | None]]) -> bool:
+        """Once per (Poisson-Gamma prior, passengers, survival) of the carriers in ``todo``: the tables
+        of every posterior state a mission is likely to reach, (shape + sum, rate + count) for each
+        count of values and the sums ``learning.poisson_gamma_reach`` gives, one batched recurrence
+        per count (its rows: the valid stages that can be left with that many values seen), within
+        WARM_CELLS table cells. The posterior state space is small, so a learning decision then
+        costs a look-up, as a fixed-prior one does. True when something was added."""
+        from marsupial_deploy_ros.planning.learning import PoissonGamma, nb_stoploss_grid, poisson_gamma_reach
+
+        problem = self.problem
+        added = False
+        for c, key, _, survival in todo:
+            base = problem.priors[c][0]
+            passengers = key[1]
+            tag = (id(base), passengers, survival)
+            if not isinstance(base, PoissonGamma) or tag in self._warmed:
+                continue
+            self._warmed[tag] = base
+            added = True
+            group = 1
+            if problem.learning == "team":
+                group = sum(1 for row in problem.priors if row[0] is base)
+            n_max = problem.stages
+            budget = WARM_CELLS
+            for count in range(1, group * n_max + 1):
+                rows = n_max - (count - 1) // group  # count values: at least ceil(count / group) stages seen
+                sums = poisson_gamma_reach(base, count)
+                cells = len(sums) * (rows + 2) * (passengers + 1)
+                if cells > budget:
+                    break
+                budget -= cells
+                rate = base.rate + float(count)
+                shapes = [base.shape + float(total) for total in sums]
+                grid = nb_stoploss_grid(shapes, [rate] * len(shapes))
+                if grid is None:
+                    continue
+                x, stop = grid
+                surv = None if survival is None else np.full(len(shapes), survival)
+                table, values = batch_thresholds([(x, row) for row in stop], rows, passengers, surv)
+                for i, shape in enumerate(shapes):
+                    self._posterior[((base.family, shape, rate), passengers, survival)] = (
+                        table[i],
+                        values[i],
+                    )
+        return added
 
     def _store(self, key: tuple, th: Thresholds) -> Thresholds:
         if len(self._by_priors) >= _MEMO_LIMIT:

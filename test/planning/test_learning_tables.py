@@ -77,3 +77,31 @@ def test_stage_view_entries_equal_its_arrays(learning):
         idx = (np.arange(C), again.n, r)
         assert np.array_equal(th, again.thresholds[idx]) and np.array_equal(val, again.values[idx])
         deployed[:, j] = view.ssap_action(state.values_now())
+
+
+@pytest.mark.parametrize(("learning", "hazard"), [("carrier", 0.0), ("team", 0.05)])
+def test_warmed_up_posterior_tables_equal_compute_thresholds(learning, hazard):
+    from marsupial_deploy_ros.planning.horizon import Horizon
+
+    prior = poisson_gamma(6.0, 1.5)
+    C, N, R = 2, 6, 2
+    problem = Problem(
+        ("a", "b"),
+        (R, R),
+        N,
+        ((prior,) * N,) * C,
+        Conflicts.none(C, N),
+        np.ones((C, N), dtype=bool),
+        learning=learning,
+        horizons=(Horizon((hazard,)),) * C,
+    )
+    obs = np.random.default_rng(1).poisson(4.0, (C, N)).astype(float)
+    StageView.of(problem, stage_state(problem, obs, np.zeros((C, N), dtype=bool), 0)).threshold_now()
+    cache = problem.tables._posterior
+    assert len(cache) > 50  # the likely states of the mission, not only the ones seen
+    survival = None if hazard == 0.0 else 1.0 - hazard
+    for (state, passengers, surv), (table, values) in list(cache.items())[::17]:
+        assert passengers == R and surv == survival
+        want = compute_thresholds(PoissonGamma(state[1], state[2]), table.shape[0] - 1, R, survival=surv)
+        _close(table, want.table)
+        np.testing.assert_allclose(values, want.values, rtol=1e-12, atol=1e-12)
