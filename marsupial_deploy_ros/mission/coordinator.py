@@ -337,6 +337,7 @@ class Coordinator:
                     "lost": c in self._lost,
                     "latest_stage": int(self._latest[c]),
                     "waiting_for": c in waiting,
+                    "ended": bool(self._ended[c] >= 0),  # a `last` point ended its mission
                 }
                 for c, cid in enumerate(self.carriers)
             },

@@ -14,7 +14,8 @@ Topics are relative (``<carrier_id>/decision_point``, ``<carrier_id>/deploy_comm
 namespace or remap moves them as it moves the planner's. ``start_stage`` skips the stages before
 it (resuming a mission, e.g. after a planner restart). The commands received for the played
 stages (the first one per (carrier, stage); repeats and commands for other stages are counted,
-not stored) are written to ``output`` (a rosbag2 MCAP file) when the replay ends. Exit status: 0
+not stored) are written to ``output`` (a rosbag2 MCAP file) when the replay ends. Each carrier's
+final recorded point goes out with ``last: true`` (its mission ends there). Exit status: 0
 when every expected command arrived, 1 when some did not, 2 for a bad parameter or an unreadable
 recording (damaged files are replayed only with ``allow_partial: true``).
 """
@@ -187,14 +188,29 @@ class Plan:
     initial_passengers: dict[str, int] = field(default_factory=dict)
 
 
+def mark_last(records: Sequence[DecisionPointRecord]) -> list[DecisionPointRecord]:
+    """The records with each carrier's final recorded point (its highest stage; the latest of equal
+    ones) marked ``last``: the recording ends the carrier's mission there, so the planner ends it
+    too (a carrier whose recording stops early is not waited for, its passengers stay aboard)."""
+    final: dict[str, int] = {}
+    for i, r in enumerate(records):
+        k = final.get(r.carrier_id)
+        if k is None or r.stage >= records[k].stage:
+            final[r.carrier_id] = i
+    ends = set(final.values())
+    return [replace(r, last=True) if i in ends and not r.last else r for i, r in enumerate(records)]
+
+
 def load_plan(config: ReplayConfig) -> Plan:
-    """Read the recording (RecordingError for damaged / wrong files) and select stages >= start."""
+    """Read the recording (RecordingError for damaged / wrong files), mark each carrier's final point
+    ``last`` and select stages >= start."""
     read = load_decision_points(config.bag, allow_partial=config.allow_partial)
     carriers: list[str] = []
     for r in read.records:
         if r.carrier_id not in carriers:
             carriers.append(r.carrier_id)
-    points = [r for r in read.records if r.stage >= config.start_stage]
+    records = mark_last(read.records)
+    points = [r for r in records if r.stage >= config.start_stage]
     if not points:
         raise RecordingError(f"{config.bag}: no decision points at stage >= start_stage {config.start_stage}")
     by_stage: dict[int, list[DecisionPointRecord]] = {}

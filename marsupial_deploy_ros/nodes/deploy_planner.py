@@ -175,6 +175,8 @@ def status_values(status: Mapping[str, object]) -> list[tuple[str, str]]:
         pairs.append((f"{cid}.remaining", str(info.get("remaining"))))
         pairs.append((f"{cid}.deployed_stages", str(info.get("deployed_stages"))))
         pairs.append((f"{cid}.lost", str(info.get("lost"))))
+        if info.get("ended"):
+            pairs.append((f"{cid}.ended", "True"))
     for group in ("counters", "rejected"):
         values = status.get(group) or {}
         assert isinstance(values, Mapping)
@@ -222,6 +224,7 @@ def mission_status_msg(
                 deployed_stages=[int(j) for j in info["deployed_stages"]],
                 lost=bool(info["lost"]),
                 expected_reward=math.nan if cmd is None else float(cmd.expected_reward),
+                ended=bool(info.get("ended", False)),
             )
         )
     return msg
@@ -793,6 +796,7 @@ def _same_status(a: MissionStatus, b: MissionStatus) -> bool:
                     tuple(c.deployed_stages),
                     c.lost,
                     nan if math.isnan(c.expected_reward) else c.expected_reward,
+                    c.ended,
                 )
                 for c in m.carriers
             ),

@@ -11,3 +11,6 @@ uint32[] deployed_stages
 bool lost
 # The planner's expected reward for this carrier at its last decision (NaN when unknown).
 float64 expected_reward
+# True once the carrier's mission has ended (a DecisionPoint with last=true): no later stage is
+# planned for it, and its passengers_remaining stay aboard (reported, not lost).
+bool ended
