@@ -37,8 +37,8 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--observed",
         metavar="X;X;...",
-        help="with an uncertain prior (poisson_gamma, dirichlet, cmp_refit): the values seen so far; the "
-        "thresholds are those of the posterior predictive",
+        help="with an uncertain prior (poisson_gamma, dirichlet, cmp_refit, normal_gamma): the values seen "
+        "so far; the thresholds are those of the posterior predictive",
     )
     p.add_argument("--json", metavar="OUT", help="write JSON to OUT ('-' = stdout) instead of the table")
     p.set_defaults(func=run)
@@ -80,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
     if args.observed is not None:
         if not hasattr(prior, "posterior"):
             raise PlanningError(
-                "--observed: needs an uncertain prior (poisson_gamma, dirichlet, cmp_refit)"
+                "--observed: needs an uncertain prior (poisson_gamma, dirichlet, cmp_refit, normal_gamma)"
             ) from None
         try:
             seen = [float(v) for v in args.observed.replace(",", ";").split(";") if v.strip()]

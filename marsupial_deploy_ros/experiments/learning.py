@@ -39,6 +39,8 @@ class LearningConfig:
     passengers: tuple[int, ...] = (1, 3, 5)
     permutations: int = 10
     weights: tuple[float, ...] = (1.0, 5.0, 20.0)
+    poisson_weights: tuple[float, ...] = (1.0, 20.0)
+    normal_gamma_weights: tuple[float, ...] = (1.0, 5.0)
     seed: int = 0
     synthetic_trials: int = 300
     synthetic_stages: int = 60
@@ -62,54 +64,117 @@ def _rewards(problem: Problem, trials: Sequence[np.ndarray], algorithm: str = "s
     return evaluate(problem, algorithm, list(trials), seed=0).rewards
 
 
+def _learners(start_mean: float, start_var: float, config: LearningConfig) -> dict:
+    """The normal_gamma learners from a start with this mean and variance, per weight."""
+    from marsupial_deploy_ros.planning.learning import normal_gamma
+
+    return {w: normal_gamma(start_mean, max(start_var, 1e-6), w) for w in config.normal_gamma_weights}
+
+
+def _team(carriers: list, values: dict, trials: dict, prior_of, r: int) -> dict:
+    """Per carrier, the rewards of its own deployments when every carrier learns one shared prior from
+    the whole team's values (``learning: team``; no conflicts, each carrier its own recorded stages)."""
+    from marsupial_deploy_ros.planning.conflicts import Conflicts
+
+    n_max = max(values[c].size for c in carriers)
+    valid = np.zeros((len(carriers), n_max), dtype=bool)
+    for i, c in enumerate(carriers):
+        valid[i, : values[c].size] = True
+    prior = prior_of()
+    problem = Problem.stationary(
+        list(carriers), r, n_max, prior, Conflicts.none(len(carriers), n_max), valid, learning="team"
+    )
+    obs = []
+    for k in range(len(trials[carriers[0]])):
+        t = np.full((len(carriers), n_max), np.nan)
+        for i, c in enumerate(carriers):
+            t[i, : values[c].size] = trials[c][k][0]
+        obs.append(t)
+    res = evaluate(problem, "ssap", obs, seed=0)
+    out = {c: np.zeros(len(obs)) for c in carriers}
+    for k, trial in enumerate(res.trials):
+        for i, c in enumerate(carriers):
+            out[c][k] = float(np.nansum(np.where(trial.deployments[i], obs[k][i], 0.0)))
+    return out
+
+
 def subt(config: LearningConfig, data=None) -> dict:
     """SubT table: per prior variant, % of the true-histogram policy (mean over carriers, passengers)."""
     from marsupial_deploy_ros.planning.fitting import fit_histogram, fit_poisson
     from marsupial_deploy_ros.planning.priors import poisson, prior_from_spec
     from marsupial_deploy_ros.subt.compare import _values, load_recordings
 
-    singles, _team = load_recordings(data)
+    singles, _team_mission = load_recordings(data)
     carriers = list(singles)
     values = {c: _values(singles[c]) for c in carriers}
     rows: dict[str, list[tuple[float, float]]] = {}
     cases = []
     rng = np.random.default_rng(config.seed)
+    trials = {
+        c: [values[c][None, :]]
+        + [rng.permutation(values[c])[None, :] for _ in range(config.permutations - 1)]
+        for c in carriers
+    }
+    lams = {c: fit_poisson(values[c]).lam for c in carriers}
+    # learning: team from a wrong start, shared by the carriers: the start is the team's Poisson fit scaled
+    pooled = np.concatenate([values[c] for c in carriers])
+    team_rewards = {}
+    for scale in (0.5, 2.0):
+        m = fit_poisson(pooled).lam * scale
+        for w, _ in _learners(m, m, config).items():
+            for r in config.passengers:
+                key = f"learn (normal_gamma, weight {w:g}, learning: team) from team Poisson fit x {scale:g}"
+                team_rewards[(key, r)] = _team(
+                    carriers, values, trials, lambda m=m, w=w: _learners(m, m, config)[w], r
+                )
     for c in carriers:
         v = values[c]
         n = v.size
-        trials = [v[None, :]] + [rng.permutation(v)[None, :] for _ in range(config.permutations - 1)]
-        lam = fit_poisson(v).lam
+        lam = lams[c]
         variants = {"true histogram": fit_histogram(v)}
+        variants["fixed Normal fit (true mean and variance)"] = prior_from_spec(
+            {"family": "normal", "mean": float(v.mean()), "std": float(v.std())}
+        )
+        for w, prior in _learners(float(v.mean()), float(v.var()), config).items():
+            variants[f"learn (normal_gamma, weight {w:g}) from the true mean and variance"] = prior
         for o in carriers:
             if o == c:
                 continue
             variants[f"borrowed histogram ({o})"] = fit_histogram(values[o])
             for w in config.weights:
-                variants[f"learn from borrowed, weight {w:g} ({o})"] = prior_from_spec(
+                variants[f"learn (dirichlet, weight {w:g}) from borrowed ({o})"] = prior_from_spec(
                     {"family": "dirichlet", "values": values[o].tolist(), "weight": w}
                 )
+            for w, prior in _learners(float(values[o].mean()), float(values[o].var()), config).items():
+                variants[f"learn (normal_gamma, weight {w:g}) from borrowed ({o})"] = prior
         for scale in (0.5, 2.0):
             wrong = poisson(lam * scale)
             variants[f"wrong: Poisson fit x {scale:g}"] = wrong
             sv, sp = wrong.support()
-            variants[f"learn from Poisson fit x {scale:g}"] = prior_from_spec(
-                {
-                    "family": "dirichlet",
-                    "support": sv.tolist(),
-                    "probs": (sp / sp.sum()).tolist(),
-                    "weight": w,
-                }
-            )
+            for w in config.poisson_weights:
+                variants[f"learn (dirichlet, weight {w:g}) from Poisson fit x {scale:g}"] = prior_from_spec(
+                    {
+                        "family": "dirichlet",
+                        "support": sv.tolist(),
+                        "probs": (sp / sp.sum()).tolist(),
+                        "weight": w,
+                    }
+                )
+            for w, prior in _learners(lam * scale, lam * scale, config).items():
+                variants[f"learn (normal_gamma, weight {w:g}) from Poisson fit x {scale:g}"] = prior
         for r in config.passengers:
             if r > n:
                 continue
             rewards = {
-                name: _rewards(Problem.stationary([c], r, n, prior), trials)
+                name: _rewards(Problem.stationary([c], r, n, prior), trials[c])
                 for name, prior in variants.items()
             }
+            for (key, rr), per in team_rewards.items():
+                if rr == r:
+                    rewards[key] = per[c]
             ref = rewards["true histogram"]
             for name, rew in rewards.items():
-                key = name.split(" (")[0]
+                key = name.rsplit(" (", 1)[0] if name.endswith(tuple(f"({o})" for o in carriers)) else name
                 rows.setdefault(key, []).append(_paired(rew, ref))
             cases.append({"carrier": c, "passengers": r, "stages": n, "true_reward": float(ref.mean())})
     table = {}

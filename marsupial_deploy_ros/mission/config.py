@@ -474,7 +474,9 @@ def config_from_parameters(params: Mapping[str, Any]) -> PlannerConfig:
 
         uncertain = prior if scenario is None else scenario.problem.priors[0][0]
         if not is_uncertain(uncertain):
-            raise fail("prior_out", "needs an uncertain prior (poisson_gamma, dirichlet, cmp_refit)")
+            raise fail(
+                "prior_out", "needs an uncertain prior (poisson_gamma, dirichlet, cmp_refit, normal_gamma)"
+            )
     config = PlannerConfig(
         carrier_ids=carriers,
         passengers=passengers,

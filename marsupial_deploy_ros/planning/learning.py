@@ -12,6 +12,9 @@ the same object (memoised), so threshold tables cache by posterior state.
   Dirichlet-process posterior with the declared pmf, times its total concentration, as base measure).
   Built from ``support`` + ``concentration``, or from a borrowed ``values`` list / ``support`` + ``probs``
   with a pseudo-count ``weight`` (concentration = weight x borrowed pmf).
+- ``normal_gamma``: X ~ Normal(mu, 1/tau), (mu, tau) ~ Normal-Gamma from a start (mean, var) with a
+  pseudo-count ``weight``. Predictive: Student-t truncated to >= 0, as equal-probability atoms;
+  posterior: the conjugate update by the values' count, sum and sum of squares.
 - ``cmp_refit``: CMP refitted by maximum likelihood to the values seen so far plus ``weight`` pseudo-
   observations drawn from the starting CMP(lam, nu) (a borrowed fit); with no values it is that start.
 """
@@ -45,12 +48,13 @@ from marsupial_deploy_ros.planning.priors import (
 if TYPE_CHECKING:
     from marsupial_deploy_ros.planning.problem import Problem, StageState
 
-__all__ = ["UNCERTAIN_FAMILIES", "CMPRefit", "DirichletPmf", "PoissonGamma", "UncertainPrior"]
+__all__ = ["UNCERTAIN_FAMILIES", "CMPRefit", "DirichletPmf", "NormalGamma", "PoissonGamma", "UncertainPrior"]
 LEARNING_MODES = ("carrier", "team", "off")
 UNCERTAIN_FIELDS = {
     "poisson_gamma": ("shape", "rate"),
     "dirichlet": ("support", "concentration", "probs", "values", "weight"),
     "cmp_refit": ("lam", "nu", "weight", "observed"),
+    "normal_gamma": ("mean", "var", "weight", "observed"),
 }
 # Posterior objects kept (each holds its predictive support).
 MEMO_SIZE = 4096
@@ -370,6 +374,125 @@ class CMPRefit(UncertainPrior):
         return out
 
 
+# -- Normal with a Normal-Gamma hyperprior (location and scale learnt) ------------------------------
+
+# Equal-probability bins of a normal_gamma predictive (each an atom at the bin's conditional mean).
+NG_BINS = 512
+
+
+def _t_atoms(df: float, loc: float, scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """Student-t(df > 1, loc, scale) truncated to [0, inf) as NG_BINS atoms of equal probability, each
+    at the conditional mean of its bin (so the truncated mean is exact): E[T; a < T < b] uses the
+    antiderivative -(df + t^2) / (df - 1) f(t) of t f(t)."""
+    from scipy import stats
+
+    dist = stats.t(df)
+    z0 = -loc / scale
+    f0 = float(dist.cdf(z0))
+    if f0 >= 1.0 - 1e-12:  # (almost) all mass below 0: the value 0
+        return np.zeros(1), np.ones(1)
+    edges = dist.ppf(f0 + (1.0 - f0) * np.linspace(0.0, 1.0, NG_BINS + 1))
+    edges[0], edges[-1] = z0, np.inf
+    finite = np.isfinite(edges)
+    anti = np.zeros_like(edges)
+    anti[finite] = -(df + edges[finite] ** 2) / (df - 1.0) * dist.pdf(edges[finite])
+    mass = (1.0 - f0) / NG_BINS
+    z = (anti[1:] - anti[:-1]) / mass
+    x = np.clip(loc + scale * z, 0.0, None)
+    return x, np.full(x.size, 1.0 / x.size)
+
+
+class NormalGamma(UncertainPrior):
+    """X ~ Normal(mu, 1/tau) with (mu, tau) ~ Normal-Gamma: the mean and the spread are both learnt,
+    so a start with the wrong location *and* the wrong dispersion (a Poisson fit to over-dispersed
+    data) is left behind as values arrive.
+
+    The start gives the prior mean ``mean``, a prior guess ``var`` of the variance and a pseudo-count
+    ``weight`` w: kappa0 = w (w observations' worth for the mean), alpha0 = (w + 1) / 2 and
+    beta0 = alpha0 var (the precision's prior mean is 1 / var). The predictive is Student-t with
+    2 alpha_n degrees of freedom, location mu_n and scale sqrt(beta_n (kappa_n + 1) / (alpha_n kappa_n)),
+    truncated to values >= 0 and held as NG_BINS equal-probability atoms. The posterior state is the
+    start and the sufficient statistics (count, sum, sum of squares) of the values seen.
+    """
+
+    family = "normal_gamma"
+
+    def __init__(
+        self, mean: float, var: float, weight: float, observed: tuple[float, float, float] = (0, 0.0, 0.0)
+    ) -> None:
+        self.mean0, self.var0, self.weight = float(mean), float(var), float(weight)
+        self.observed = (float(observed[0]), float(observed[1]), float(observed[2]))
+        mu, kappa, alpha, beta = self.hyper
+        x, p = _t_atoms(2.0 * alpha, mu, math.sqrt(beta * (kappa + 1.0) / (alpha * kappa)))
+        super().__init__(x, p)
+
+    @property
+    def hyper(self) -> tuple[float, float, float, float]:
+        """Posterior (mu_n, kappa_n, alpha_n, beta_n)."""
+        k0, a0 = self.weight, (self.weight + 1.0) / 2.0
+        b0 = a0 * self.var0
+        n, s1, s2 = self.observed
+        if n == 0:
+            return self.mean0, k0, a0, b0
+        xbar = s1 / n
+        ss = max(s2 - n * xbar * xbar, 0.0)
+        kn = k0 + n
+        return (
+            (k0 * self.mean0 + s1) / kn,
+            kn,
+            a0 + n / 2.0,
+            b0 + 0.5 * ss + k0 * n * (xbar - self.mean0) ** 2 / (2.0 * kn),
+        )
+
+    @property
+    def state(self) -> tuple:
+        return (self.family, self.mean0, self.var0, self.weight, self.observed)
+
+    def posterior(self, values: Iterable[float]) -> NormalGamma:
+        x = _values(values)
+        if x.size == 0:
+            return self
+        n, s1, s2 = self.observed
+        obs = (n + x.size, s1 + float(x.sum()), s2 + float(np.dot(x, x)))
+        key = (self.family, self.mean0, self.var0, self.weight, obs)
+        return _memo(key, lambda: NormalGamma(self.mean0, self.var0, self.weight, obs))
+
+    def sample_world(self, rng: np.random.Generator) -> DiscretePrior:
+        """Normal(mu, 1/tau) with (mu, tau) drawn from the posterior, on integers >= 0."""
+        from marsupial_deploy_ros.planning.priors import Pmf
+
+        mu_n, kappa, alpha, beta = self.hyper
+        tau = float(rng.gamma(alpha, 1.0 / beta))
+        mu = float(rng.normal(mu_n, 1.0 / math.sqrt(kappa * tau)))
+        sd = 1.0 / math.sqrt(tau)
+        lo, hi = max(0, math.floor(mu - 10 * sd)), max(1, math.ceil(mu + 10 * sd))
+        v = (
+            np.arange(lo, hi + 1, dtype=np.float64)
+            if hi - lo <= MAX_SUPPORT
+            else np.linspace(lo, hi, MAX_SUPPORT)
+        )
+        logp = -0.5 * ((v - mu) / sd) ** 2
+        p = np.exp(logp - logp.max())
+        return Pmf(v, p / p.sum())
+
+    def to_spec(self) -> dict:
+        out: dict[str, Any] = {
+            "family": self.family,
+            "mean": self.mean0,
+            "var": self.var0,
+            "weight": self.weight,
+        }
+        if self.observed[0]:
+            out["observed"] = list(self.observed)
+        return out
+
+
+def normal_gamma(mean: float, var: float, weight: float = 1.0) -> NormalGamma:
+    """Validated, memoised Normal-Gamma prior."""
+    spec = {"family": "normal_gamma", "mean": mean, "var": var, "weight": weight}
+    return uncertain_from_spec(spec)  # type: ignore[return-value]
+
+
 # -- construction from a spec ----------------------------------------------------------------------
 
 
@@ -395,6 +518,8 @@ def uncertain_from_spec(spec: Mapping, field: str = "prior") -> UncertainPrior:
         return _memo(key, lambda: PoissonGamma(shape, rate))
     if family == "dirichlet":
         return _dirichlet_from_spec(spec, field)
+    if family == "normal_gamma":
+        return _normal_gamma_from_spec(spec, field)
     lam = _number(spec, "lam", field, positive=True)
     nu = _number(spec, "nu", field, positive=True)
     weight = _number(spec, "weight", field, positive=True) if "weight" in spec else 1.0
@@ -428,6 +553,34 @@ def uncertain_from_spec(spec: Mapping, field: str = "prior") -> UncertainPrior:
     obs = tuple(observed)
     key = (family, lam, nu, weight, obs)
     return _memo(key, lambda: CMPRefit(lam, nu, weight, obs))
+
+
+def _normal_gamma_from_spec(spec: Mapping, field: str) -> NormalGamma:
+    mean = _number(spec, "mean", field, nonneg=True)
+    var = _number(spec, "var", field, positive=True)
+    weight = _number(spec, "weight", field, positive=True) if "weight" in spec else 1.0
+    if mean > MAX_VALUE or var > MAX_VALUE**2:
+        raise PlanningError(f"{field}: mean must be <= {MAX_VALUE:g} and var <= {MAX_VALUE**2:g}") from None
+    obs: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    if "observed" in spec:
+        items = spec["observed"]
+        if (
+            isinstance(items, str | bytes | Mapping)
+            or not isinstance(items, Sequence)
+            or len(items) != 3
+            or any(
+                isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) for v in items
+            )
+            or not float(items[0]).is_integer()
+            or min(float(v) for v in items) < 0
+            or float(items[1]) ** 2 > float(items[0]) * float(items[2]) * (1 + 1e-9) + 1e-9
+        ):
+            raise PlanningError(
+                f"{field}.observed: must be [count, sum, sum of squares] of values >= 0 (count an integer)"
+            ) from None
+        obs = (float(items[0]), float(items[1]), float(items[2]))
+    key = ("normal_gamma", mean, var, weight, obs)
+    return _memo(key, lambda: NormalGamma(mean, var, weight, obs))
 
 
 def _dirichlet_from_spec(spec: Mapping, field: str) -> DirichletPmf:

@@ -34,7 +34,7 @@ CMP_MAX_SUPPORT_VALUE = 1e15
 MAX_VALUE = 1e12
 FAMILIES = ("poisson", "cmp", "histogram", "pmf", "normal")
 # Priors with a hyperprior that learn from the values seen (planning.learning).
-UNCERTAIN_FAMILIES = ("poisson_gamma", "dirichlet", "cmp_refit")
+UNCERTAIN_FAMILIES = ("poisson_gamma", "dirichlet", "cmp_refit", "normal_gamma")
 
 
 @runtime_checkable
@@ -595,7 +595,8 @@ def parse_prior(text: str, field: str = "prior") -> Prior:
     """Parse ``"poisson:lam=4"``, ``"cmp:lam=3,nu=0.7"``, ``"normal:mean=1,std=2"``,
     ``"pmf:support=0;1;2,probs=0.2;0.3;0.5"``, ``"histogram:values=1;2;2;5"``, the uncertain forms
     ``"poisson_gamma:shape=8,rate=2"``, ``"dirichlet:support=[0,1,2],concentration=[1,1,1]"``,
-    ``"dirichlet:values=[1,2,2,5],weight=10"``, ``"cmp_refit:lam=3,nu=0.7,weight=10"``, or a YAML/JSON
+    ``"dirichlet:values=[1,2,2,5],weight=10"``, ``"cmp_refit:lam=3,nu=0.7,weight=10"``,
+    ``"normal_gamma:mean=400,var=40000,weight=1"``, or a YAML/JSON
     mapping, or the name of a YAML/JSON file holding a spec (``*.yaml``, ``*.yml``, ``*.json``).
     Lists are ``a;b;c`` or ``[a,b,c]``."""
     if not isinstance(text, str) or not text.strip():
