@@ -440,6 +440,7 @@ class Coordinator:
                     "waiting_for": c in waiting,
                     "local_stages": sorted(k for (cc, k), f in self._facts.items() if cc == c and f.local),
                     "overridden_stages": sorted(k for cc, k in self._overridden if cc == c),
+                    "ended": bool(self._ended[c] >= 0),  # a `last` point ended its mission
                 }
                 for c, cid in enumerate(self.carriers)
             },

@@ -242,6 +242,8 @@ def status_values(status: Mapping[str, object]) -> list[tuple[str, str]]:
         if info.get("local_stages") or info.get("overridden_stages"):
             pairs.append((f"{cid}.local_stages", str(info.get("local_stages"))))
             pairs.append((f"{cid}.overridden_stages", str(info.get("overridden_stages"))))
+        if info.get("ended"):
+            pairs.append((f"{cid}.ended", "True"))
     for group in ("counters", "rejected"):
         values = status.get(group) or {}
         assert isinstance(values, Mapping)
@@ -291,6 +293,7 @@ def mission_status_msg(
                 expected_reward=math.nan if cmd is None else float(cmd.expected_reward),
                 local_stages=[int(j) for j in info["local_stages"]],
                 overridden_stages=[int(j) for j in info["overridden_stages"]],
+                ended=bool(info.get("ended", False)),
             )
         )
     return msg
@@ -895,6 +898,7 @@ def _same_status(a: MissionStatus, b: MissionStatus) -> bool:
                     nan if math.isnan(c.expected_reward) else c.expected_reward,
                     tuple(c.local_stages),
                     tuple(c.overridden_stages),
+                    c.ended,
                 )
                 for c in m.carriers
             ),
