@@ -161,3 +161,34 @@ def test_a_carrier_with_no_passenger_left_goes_on_and_intends_nothing():
     info = planner.last_info
     assert info["carrier_cpu_seconds"].shape == info["carrier_seconds"].shape == (4,)
     assert np.all(info["carrier_cpu_seconds"] >= 0)
+
+
+def test_a_rebuilt_problem_of_the_same_mission_keeps_the_inboxes():
+    """A mission coordinator rebuilds its problem as positions arrive: a new Problem with the same
+    carriers, stages, passengers, schedule and priors continues the mission (inboxes, intents, random
+    streams), and one with other conflicts plans with those conflicts from then on."""
+    problem = fig42_problem(10, seed=1)
+    obs = sample_trials(problem, 1, 2)[0]
+    comms = Comms(Link(0.3, 1))
+
+    def copy(p, conflicts=None):
+        return Problem(p.carriers, p.passengers, p.stages, p.priors, conflicts or p.conflicts, p.valid,
+                       p.horizons, p.learning)
+
+    same = make_planner("dec_rollout", seed=4, iterations=32, comms=comms)
+    rebuilt = make_planner("dec_rollout", seed=4, iterations=32, comms=comms)
+    dep = np.zeros((4, 10), dtype=bool)
+    for j in range(10):
+        state = stage_state(problem, obs, dep, j)
+        a = same.decide(problem, state)
+        b = rebuilt.decide(copy(problem), state)
+        assert np.array_equal(a, b), j
+        assert [rebuilt.heard(c).keys() for c in range(4)] == [same.heard(c).keys() for c in range(4)]
+        dep[:, j] = a
+    assert any(rebuilt.heard(c) for c in range(4))
+    alone = copy(problem, Conflicts.from_overlaps([], 4, 10))
+    planner = make_planner("dec_rollout", seed=4, iterations=32, comms=comms)
+    dep[:] = False
+    for j in range(10):
+        dep[:, j] = planner.decide(problem if j < 3 else alone, stage_state(problem, obs, dep, j))
+    assert planner._adj.sum() == 0  # conflicts of the rebuilt problem from stage 3 on

@@ -184,6 +184,28 @@ class DecentralizedPlanner:
         self._rngs = [np.random.default_rng((int(self.seed), 1, c)) for c in range(C)]
         self._next_stage = 0
 
+    def _same_mission(self, problem: Problem) -> bool:
+        """``problem`` differs from the mission's at most in its conflicts (a mission coordinator
+        rebuilds its problem as positions arrive): the inboxes, intents and streams stay."""
+        old = self._problem
+        if old is None:
+            return False
+        if old is problem:
+            return True
+        return (
+            tuple(old.carriers) == tuple(problem.carriers)
+            and old.stages == problem.stages
+            and np.array_equal(old.passengers, problem.passengers)
+            and np.array_equal(old.valid, problem.valid)
+            and all(
+                a is b
+                for ra, rb in zip(old.priors, problem.priors, strict=True)
+                for a, b in zip(ra, rb, strict=True)
+            )
+            and old.horizons == problem.horizons
+            and old.learning == problem.learning
+        )
+
     def messages(self, state: StageState) -> list[FleetMessage]:
         """The messages the carriers send after stage ``state.stage - 1`` (their broadcast)."""
         t = state.stage - 1
@@ -227,8 +249,11 @@ class DecentralizedPlanner:
 
     # -- deciding --------------------------------------------------------------------------------------
     def decide(self, problem: Problem, state: StageState) -> np.ndarray:
-        if self._problem is not problem or state.stage == 0 or state.stage != self._next_stage:
+        if state.stage == 0 or state.stage != self._next_stage or not self._same_mission(problem):
             self.reset(problem)
+        elif problem is not self._problem:  # the same mission with conflicts known from new positions
+            self._problem = problem
+            self._adj = np.asarray(problem.conflicts.adjacency, dtype=bool)
         self._exchange(state)
         view = StageView.of(problem, state)
         C = problem.n_carriers
