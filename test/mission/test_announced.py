@@ -67,6 +67,8 @@ def test_an_announcement_contradicting_an_issued_command_wins_with_a_warning(tmp
     assert any(r.level == "warning" and r.field == "local" and "stands" in r.message for r in reports)
     assert coord.remaining[0] == 1 and not coord.deployments[0, 0]
     assert coord.status()["carriers"]["c0"]["overridden_stages"] == [0]
+    record = _lines(path)[-1]
+    assert record["kind"] == "announced" and record["overrides"] == [0]  # the journal says so too
     assert coord.counters["overrides"] == 1
     resent = coord.on_point(point("c0", 0, 20.0), 1.0)  # the stored command is the fact now
     assert len(resent) == 1 and not resent[0].deploy and resent[0].algorithm == LOCAL
@@ -257,3 +259,67 @@ def test_random_points_and_announcements_keep_every_invariant(tmp_path) -> None:
         for (c, j), deploy in told.items():
             assert dep[c, j] == deploy, (seed, c, j)
         coord.close()
+
+
+def test_hybrid_waits_for_the_history_of_a_carrier_that_passed_a_stage_unheard(tmp_path) -> None:
+    """Back after a crash, points of a later stage arrive before the carriers' FleetStates: in
+    hybrid mode the planner does not plan blind over the stages they decided meanwhile; it waits
+    for their announcements (or stage_timeout) and then plans stage 3 with their deployments."""
+    path = str(tmp_path / "j.jsonl")
+    cfg = make_config()
+    first = Coordinator(cfg, journal_path=path, hybrid=True)
+    feed_stage(first, 0, [1.0, 1.0, 1.0])
+    del first
+    second = Coordinator(cfg, journal_path=path, hybrid=True)
+    assert feed_stage(second, 3, [9.0, 9.0, 9.0], now=3.0) == []  # carriers are at stage 3 already
+    assert second.stage == 1
+    out = second.on_announcement(Announcement("c0", 2, False, deployed_stages=(1,)), now=3.1)
+    out += second.on_announcement(Announcement("c1", 2, True, deployed_stages=(1, 2)), now=3.1)
+    assert second.stage == 1  # c2 still unheard
+    out += second.on_announcement(Announcement("c2", 2, False, deployed_stages=()), now=3.2)
+    assert second.stage == 4
+    stage3 = {c.carrier_id: c.deploy for c in out if c.stage == 3}
+    assert stage3 == {"c0": False, "c1": False, "c2": True}  # c0 and c1 have no passenger left
+    assert second.deployments.sum(axis=1).tolist() == [1, 2, 1]
+
+    # without hybrid mode the same points decide at once (stages 1, 2 count as skipped)
+    blind = Coordinator(cfg)
+    feed_stage(blind, 0, [1.0, 1.0, 1.0])
+    feed_stage(blind, 3, [9.0, 9.0, 9.0], now=3.0)
+    assert blind.stage == 4
+
+
+def test_hybrid_a_carrier_that_never_tells_times_out() -> None:
+    coord = Coordinator(make_config(stage_timeout=1.0), hybrid=True)
+    feed_stage(coord, 1, [1.0, 1.0, 1.0], now=0.0)
+    assert coord.stage == 0 and coord.on_tick(0.5) == []
+    out = coord.on_tick(1.5)
+    assert coord.stage == 2 and not any(c.deploy for c in out if c.stage == 0)  # stage 1: its points
+    assert coord.counters["timeouts"] == 3 and not any(i["lost"] for i in coord.status()["carriers"].values())
+    assert [r.field for r in coord.drain_reports()].count("local") == 3
+
+
+def test_a_reported_count_never_takes_back_an_announced_deployment() -> None:
+    coord = Coordinator(make_config(trust_carrier_counts=True))
+    coord.on_announcement(Announcement("c1", 0, True, deployed_stages=(0,)), now=0.0)
+    feed_stage(coord, 0, [1.0, 1.0, 1.0])
+    assert coord.remaining[1] == 1
+    coord.on_point(point("c0", 1, 1.0), 1.0)
+    coord.on_point(point("c1", 1, 1.0, remaining=2), 1.0)  # says nothing was deployed
+    coord.on_point(point("c2", 1, 1.0), 1.0)
+    assert coord.stage == 2 and coord.deployments[1, 0]  # the fact stands
+
+
+def test_a_journal_whose_overrides_disagree_with_its_books_is_refused(tmp_path) -> None:
+    path = tmp_path / "j.jsonl"
+    cfg = make_config()
+    coord = Coordinator(cfg, journal_path=str(path))
+    feed_stage(coord, 0, [20.0, 1.0, 1.0])
+    coord.on_announcement(Announcement("c1", 0, False), now=0.5)  # agrees with its command
+    coord.close()
+    lines = _lines(path)
+    assert lines[-1]["kind"] == "announced" and "overrides" not in lines[-1]  # local, nothing overridden
+    lines[-1]["overrides"] = [0]
+    path.write_text("".join(json.dumps(r) + "\n" for r in lines))
+    with pytest.raises(MissionError, match="overrides of c1 do not match"):
+        Coordinator(cfg, journal_path=str(path))
