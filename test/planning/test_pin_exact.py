@@ -202,3 +202,16 @@ def test_bayes_value_deploys_at_most_once_per_stage():
     assert bayes_value(coin, 2, 3, survival=0.5) == pytest.approx(2.0 + 0.5 * 2.0)
     assert bayes_value(coin, 0, 1) == 0.0
     assert bayes_value(coin, 3, 0) == 0.0
+
+
+def test_exact_constructor_takes_only_its_options():
+    """Every init field is an option of the registry entry or set by the registry; last_info is a report."""
+    import dataclasses
+
+    from marsupial_deploy_ros.planning.planner import PLANNERS, load_planners
+
+    load_planners()
+    entry = PLANNERS["exact"]
+    init = {f.name for f in dataclasses.fields(entry.cls) if f.init}
+    assert "last_info" not in init
+    assert not init - set(entry.options) - {"name", "seed", "time_budget", entry.iterations, *entry.fixed}

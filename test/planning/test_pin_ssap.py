@@ -187,3 +187,19 @@ def test_survival_discounts_each_stage_by_its_own_factor(per_stage):
         compute_thresholds(priors[0], stages, passengers, survival=(1.0, 1.1, 1.0, 1.0, 1.0))
     with pytest.raises(PlanningError, match=r"^survival: 2 factors given for 5 stages$"):
         compute_thresholds(priors[0], stages, passengers, survival=(0.5, 0.5))
+
+
+def test_survival_thresholds_below_the_support_are_exact():
+    # A strong hazard scales the thresholds far below the smallest value (10): the fast path must
+    # extend its knots down to 0, where S(t) = mean - t is still linear.
+    stages, passengers = 5, 2
+    survival = (0.1, 0.2, 0.1, 0.3, 1.0)
+    prior = pmf([10.0, 20.0], [0.5, 0.5])
+    value, threshold = discounted_stopping([([10.0, 20.0], [0.5, 0.5])] * stages, passengers, survival)
+    th = compute_thresholds(prior, stages, passengers, survival=survival)
+    for k in range(stages):
+        n = stages - k
+        for r in range(1, min(passengers, n - 1) + 1):
+            assert th.table[n, r] < 10.0
+            assert th.table[n, r] == pytest.approx(threshold(k, r)), (n, r)
+            assert th.values[n, r] == pytest.approx(value(k, r)), (n, r)
