@@ -305,3 +305,24 @@ def test_trials_and_planner_futures_draw_through_the_point_sampler():
     cs, ss = zip(*later, strict=True)
     got = decentralized.draw_values(prob, np.random.default_rng(1), cs, ss, 6)
     np.testing.assert_array_equal(got, drawn)
+
+
+def test_a_lumped_cmp_keeps_its_exact_normaliser():
+    # The window of ~1.6e5 integers is lumped onto a 65,536-point grid; log Z is the grid's sum scaled
+    # by its mean spacing, which a sum over every integer of the window (written here) confirms.
+    from scipy import special
+
+    lam, nu = 1000.0, 0.4
+    prior = CMP(lam, nu)
+    lo_i, hi_i, _ = priors_module.cmp_window(lam, nu)
+    x = np.arange(lo_i, hi_i + 1, dtype=np.float64)
+    assert x.size > MAX_SUPPORT
+    log_z = float(special.logsumexp(x * math.log(lam) - nu * special.gammaln(x + 1.0)))
+    assert prior.log_normaliser == pytest.approx(log_z, abs=1e-3)
+    assert np.exp(prior.logpmf(x)).sum() == pytest.approx(1.0, abs=1e-3)
+
+
+@pytest.mark.parametrize("lam", [0, -2.5])
+def test_a_cmp_rate_must_be_positive(lam):
+    with pytest.raises(PlanningError, match=r"^prior\.lam: must be > 0"):
+        prior_from_spec({"family": "cmp", "lam": lam, "nu": 1.0})
