@@ -159,3 +159,16 @@ def test_a_position_coordinate_is_a_finite_number_within_range():
     for value in (float("nan"), float("inf"), -1.0001e12):
         with pytest.raises(PlanningError, match=r"^pos\[0\]: must be a finite number within \+-1e\+12"):
             check_coordinate(value, "pos[0]")
+
+
+def test_positions_beyond_the_coordinate_limit_are_refused():
+    from marsupial_deploy_ros.planning.conflicts import MAX_COORDINATE
+
+    pos = np.zeros((2, 3, 2))
+    pos[1, 2, 0] = -2 * MAX_COORDINATE
+    with pytest.raises(PlanningError, match=r"^positions: point \(1, 2\) lies beyond \+-1e\+12 m"):
+        Conflicts.from_positions(pos, 1.0)
+    pos[1, 2, 0] = MAX_COORDINATE  # on the limit: accepted
+    pos[0, 1, 1] = np.nan  # a point without a position takes part in no overlap
+    conflicts = Conflicts.from_positions(pos, 1.0)
+    assert conflicts.adjacency[0 * 3 + 0, 1 * 3 + 0] and not conflicts.adjacency[0 * 3 + 1].any()
