@@ -136,3 +136,26 @@ class BayesOptimum:
 
     def initial_value(self) -> float:
         return self.value(0, self.passengers, ())
+
+
+def discounted_stopping(supports, passengers, survival):
+    """Optimal stopping with survival[k] = P(reach stage k + 1 | stage k reached), by plain recursion.
+
+    Returns (value, threshold) over stage indices k: value(k, r) from stage k reached, threshold(k, r)
+    the deploy threshold there."""
+    n = len(supports)
+
+    def value(k, r):
+        if k >= n or r == 0:
+            return 0.0
+        vals, probs = supports[k]
+        take = survival[k] * value(k + 1, r - 1)
+        if r >= n - k:
+            return float(np.dot(vals, probs)) + take
+        keep = survival[k] * value(k + 1, r)
+        return float(sum(p * max(v + take, keep) for v, p in zip(vals, probs, strict=True)))
+
+    def threshold(k, r):
+        return survival[k] * (value(k + 1, r) - value(k + 1, r - 1))
+
+    return value, threshold

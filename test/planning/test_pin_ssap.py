@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 import pytest
-from pin_helpers import single_carrier_dp
+from pin_helpers import discounted_stopping, single_carrier_dp
 
 from marsupial_deploy_ros.planning import ssap
 from marsupial_deploy_ros.planning.errors import PlanningError
@@ -141,29 +141,6 @@ def test_numpy_integers_are_counts():
     assert th.table.shape == (4, 2)
     with pytest.raises(PlanningError, match=r"^prior: 2 per-stage priors given for 3 stages$"):
         compute_thresholds(np.array([poisson(2.0), poisson(3.0)], dtype=object), 3, 1)
-
-
-def discounted_stopping(supports, passengers, survival):
-    """Optimal stopping with survival[k] = P(reach stage k + 1 | stage k reached), by plain recursion.
-
-    Returns (value, threshold) over stage indices k: value(k, r) from stage k reached, threshold(k, r)
-    the deploy threshold there."""
-    n = len(supports)
-
-    def value(k, r):
-        if k >= n or r == 0:
-            return 0.0
-        vals, probs = supports[k]
-        take = survival[k] * value(k + 1, r - 1)
-        if r >= n - k:
-            return float(np.dot(vals, probs)) + take
-        keep = survival[k] * value(k + 1, r)
-        return float(sum(p * max(v + take, keep) for v, p in zip(vals, probs, strict=True)))
-
-    def threshold(k, r):
-        return survival[k] * (value(k + 1, r) - value(k + 1, r - 1))
-
-    return value, threshold
 
 
 @pytest.mark.parametrize("per_stage", [False, True])
