@@ -14,6 +14,7 @@ from marsupial_deploy_ros.experiments import faithful_mcts  # noqa: F401  (regis
 from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.evaluation import run_trial, sample_trials, stage_state
+from marsupial_deploy_ros.planning.horizon import horizon_from_spec
 from marsupial_deploy_ros.planning.planner import make_planner
 from marsupial_deploy_ros.planning.priors import normal, pmf, poisson
 from marsupial_deploy_ros.planning.problem import Problem
@@ -375,3 +376,40 @@ def test_a_time_budget_starts_with_a_small_calibrating_batch(monkeypatch):
     )
     planner.decide(prob, first_state(prob, [10.0, 9.0]))
     assert sizes[0] == 2 * 4 and len(sizes) > 1
+
+
+def test_normalisation_falls_back_to_one_when_the_quantiles_are_zero():
+    from marsupial_deploy_ros.planning.planners.mcts import Normalize, _ProblemData
+
+    mostly_zero = Problem.stationary(2, 1, 3, pmf([0, 5], [0.95, 0.05]))  # 90% quantile 0
+    assert _ProblemData.of(mostly_zero, Normalize.SUM).norm == 1.0
+    assert _ProblemData.of(mostly_zero, Normalize.DEPLOYMENT).norm == 2.0  # x 2 passengers
+    assert _ProblemData.of(clash(), Normalize.SUM).norm == pytest.approx((10 + 1) / 2)
+
+
+def test_rollouts_follow_the_imposed_actions_only_to_their_depth():
+    # One carrier, one passenger: 1 now, a certain 10 next. Rollout 0 imposes "deploy now" (depth 1);
+    # rollout 1 (depth 0) follows SSAP and waits for the 10, whatever the imposed array holds there.
+    from marsupial_deploy_ros.planning.planners import mcts
+
+    prob = Problem(("0",), np.array([1]), 2, ((pmf([1], [1.0]), pmf([10], [1.0])),), Conflicts.none(1, 2))
+    ctx = mcts._build_context(prob, first_state(prob, [1.0]), mcts._ProblemData.of(prob, mcts.Normalize.SUM))
+    imposed = np.ones((1, 1, 2), dtype=bool)
+    x = np.array([[1.0, 1.0], [10.0, 10.0]])
+    rng, depth, dep0 = np.random.default_rng(0), np.array([1, 0]), np.zeros((1, 2), dtype=bool)
+    per_c, _ = mcts.rollout_batch(ctx, rng, imposed, depth, np.array([1]), dep0, mcts.SSAPRollout(), x)
+    assert per_c[:, 0].tolist() == [1.0, 10.0]
+
+
+@pytest.mark.parametrize(("hazard", "action"), [(0.0, [False, True]), (0.99, [True, True])])
+def test_a_mission_likely_to_end_deploys_now(hazard, action):
+    # Both see 1 now; their certain 10s at the next stage overlap. With the known horizon one waits
+    # (1 + 10 = 11); when the mission ends after this stage with probability 0.99, waiting is worth
+    # 0.01 x 10 and both deploy now (2).
+    conflicts = Conflicts.from_overlaps([[[0, 1], [1, 1]]], 2, 2)
+    row = (pmf([1], [1.0]), pmf([10], [1.0]))
+    horizon = horizon_from_spec(hazard)
+    prob = Problem(("0", "1"), np.array([1, 1]), 2, (row, row), conflicts, horizons=horizon)
+    planner = make_planner("mcts_ssap", seed=0, iterations=400)
+    got = planner.decide(prob, first_state(prob, [1.0, 1.0]))
+    assert sorted(got.tolist()) == action
