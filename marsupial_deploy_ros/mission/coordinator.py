@@ -232,7 +232,8 @@ class Coordinator:
         self._timer: float | None = None
         self._commands: dict[tuple[int, int], CommandOut] = {}
         self._facts: dict[tuple[int, int], Fact] = {}  # (carrier, stage) -> what it announced it did
-        self._overridden: set[tuple[int, int]] = set()  # issued commands an announcement contradicted
+        self._facts_of: list[dict[int, Fact]] = [{} for _ in range(C)]  # the same, per carrier
+        self._overridden: list[set[int]] = [set() for _ in range(C)]  # issued commands contradicted
         self._told = np.full(C, -1, dtype=np.int64)  # latest stage each carrier announced
         self._blind = np.full(C, -1, dtype=np.int64)  # hybrid: stages up to this passed unheard, given up
         self._reports: list[Report] = []
@@ -438,8 +439,8 @@ class Coordinator:
                     "lost": c in self._lost,
                     "latest_stage": int(self._latest[c]),
                     "waiting_for": c in waiting,
-                    "local_stages": sorted(k for (cc, k), f in self._facts.items() if cc == c and f.local),
-                    "overridden_stages": sorted(k for cc, k in self._overridden if cc == c),
+                    "local_stages": sorted(k for k, f in self._facts_of[c].items() if f.local),
+                    "overridden_stages": sorted(self._overridden[c]),
                 }
                 for c, cid in enumerate(self.carriers)
             },
@@ -579,10 +580,9 @@ class Coordinator:
         payload = int(self._passengers[c])
         counted = self._deployed[c].copy()
         fact = np.zeros(self.num_stages, dtype=bool)
-        for (cc, k), f in self._facts.items():
-            if cc == c:
-                fact[k] = True
-                counted[k] = f.deploy
+        for k, f in self._facts_of[c].items():
+            fact[k] = True
+            counted[k] = f.deploy
         for f in new:
             fact[f.stage] = True
             counted[f.stage] = f.deploy
@@ -604,7 +604,7 @@ class Coordinator:
         cid = self.carriers[c]
         for k in back:
             self._deployed[c, k] = False
-            self._overridden.add((c, k))
+            self._overridden[c].add(k)
             self.counters["returned"] += 1
             cmd = self._commands.get((c, k))
             if cmd is not None:
@@ -620,6 +620,7 @@ class Coordinator:
             )
         for f in new:
             self._facts[(c, f.stage)] = f
+            self._facts_of[c][f.stage] = f
             self.counters["facts"] += 1
             if f.stage >= self.stage:  # applied when the stage is decided
                 if f.local and report:
@@ -634,7 +635,7 @@ class Coordinator:
             if bool(self._deployed[c, f.stage]) == f.deploy:
                 continue
             self._deployed[c, f.stage] = f.deploy
-            self._overridden.add((c, f.stage))
+            self._overridden[c].add(f.stage)
             self.counters["overrides"] += 1
             changed = True
             cmd = self._commands.get((c, f.stage))
