@@ -430,6 +430,11 @@ class DeployPlanner(LifecycleNode):
         self._command_pubs: dict[str, Publisher] = {}
         self._point_subs: list[Subscription] = []
         self._fleet_sub: Subscription | None = None
+        # FleetState.mission per carrier: the number this mission follows, and the highest number
+        # an earlier mission of this process followed (older messages are stale)
+        self._fleet_mission: dict[str, int] = {}
+        self._fleet_floor: dict[str, int] = {}
+        self._said_missions: set[tuple[str, int]] = set()
         self._entries: dict[tuple[str, str], DiagnosticStatus] = {}
         self._last_status: MissionStatus | None = None
         self._recovered = False
@@ -555,6 +560,9 @@ class DeployPlanner(LifecycleNode):
     def _end_mission(self) -> str:
         """Close the coordinator, keep its journal aside, forget points and markers; a line."""
         kept = ""
+        for cid, number in self._fleet_mission.items():  # the next mission ignores these numbers
+            self._fleet_floor[cid] = max(self._fleet_floor.get(cid, 0), number)
+        self._fleet_mission, self._said_missions = {}, set()
         if self.coordinator is not None:
             self.coordinator.close()
             if self.config is not None and self.config.journal:
@@ -691,7 +699,10 @@ class DeployPlanner(LifecycleNode):
     def _on_fleet(self, msg: FleetState) -> None:
         """One FleetState: the carrier's word on what it did goes to the coordinator (or is kept)."""
         try:
-            note = announcement_from_record(fleet_state_from_msg(msg))
+            record = fleet_state_from_msg(msg)
+            if not self._same_mission(record):
+                return
+            note = announcement_from_record(record)
             if self._active:
                 self._take(note)
             elif self.coordinator is not None:
@@ -699,6 +710,24 @@ class DeployPlanner(LifecycleNode):
         except Exception as exc:  # never crash on a message
             why = f"{type(exc).__name__}: {brief(str(exc), 120)}"
             self._reject("", "fleet_state", f"not handled ({why})", level="error")
+
+    def _same_mission(self, record: FleetStateRecord) -> bool:
+        """Whether a FleetState belongs to this mission: the first carrier mission number heard
+        after the planner's mission started (above those of its earlier missions) is followed;
+        others are ignored (reported once per carrier and number)."""
+        cid, number = record.carrier_id, int(record.mission)
+        followed = self._fleet_mission.get(cid)
+        if followed is None and number > self._fleet_floor.get(cid, 0):
+            self._fleet_mission[cid] = followed = number
+        if number == followed:
+            return True
+        if self.coordinator is not None:
+            self.coordinator.counters["other_mission"] = self.coordinator.counters.get("other_mission", 0) + 1
+        if (cid, number) not in self._said_missions:
+            self._said_missions.add((cid, number))
+            why = f"this mission follows its mission {followed}" if followed else "from an earlier mission"
+            self._reject(cid, "mission", f"FleetState of its mission {number} ignored ({why})", level="info")
+        return False
 
     def _reject(self, carrier_id: str, field: str, message: str, level: str = "warning") -> None:
         """A rejected message: counted and reported through the coordinator's flood limit."""

@@ -94,8 +94,10 @@ class Fleet:
         record = DecisionPointRecord(0, carrier, stage, True, value, (0.0, 0.0, 0.0))
         self.points[carrier].publish(fill_point(DecisionPoint(), record))
 
-    def announce(self, carrier: str, stage: int, deploy: bool, deployed: tuple[int, ...], left: int) -> None:
-        record = FleetStateRecord(0, carrier, 1, stage, deploy, True, left, deployed, (0.0,) * 4)
+    def announce(
+        self, carrier: str, stage: int, deploy: bool, deployed: tuple[int, ...], left: int, mission: int = 1
+    ) -> None:
+        record = FleetStateRecord(0, carrier, mission, stage, deploy, True, left, deployed, (0.0,) * 4)
         self.fleet.publish(fill_fleet_state(FleetState(), record))
 
     def commands(self, carrier: str, stage: int) -> list[DeployCommand]:
@@ -147,6 +149,16 @@ def test_the_planner_takes_fleet_announcements_as_facts(ros_context, tmp_path) -
         assert fleet.direct == []  # deploy_command is left to the carrier_planner nodes
         kinds = [line.split('"kind":"')[1].split('"')[0] for line in journal.read_text().splitlines()]
         assert kinds == ["header", "announced", "stage", "stage", "announced"]
+
+        # a new mission of the planner ignores the carriers' messages of the mission it ended
+        from std_srvs.srv import Trigger
+
+        assert planner._on_reset(Trigger.Request(), Trigger.Response()).success
+        ignored = lambda: planner.coordinator.counters.get("other_mission", 0)  # noqa: E731
+        assert spin_until(executor, lambda: fleet.announce("b", 0, True, (0,), 1) or ignored() >= 1, 20)
+        assert planner.coordinator.counters["facts"] == 0
+        assert spin_until(executor, lambda: fleet.announce("b", 0, True, (0,), 1, 2) or facts() >= 1, 20)
+        assert planner.coordinator.status()["carriers"]["b"]["local_stages"] == [0]
     finally:
         executor.shutdown()
         fleet.node.destroy_node()
