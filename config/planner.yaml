@@ -28,3 +28,5 @@ deploy_planner:
     exit_when_finished: false
     frame_id: map
     autostart: true                # configure + activate at start (false: wait for lifecycle transitions)
+    fleet_topic: /fleet/state      # carriers' FleetState: their own decisions are taken as facts ("" = off)
+    command_topic: deploy_command  # hybrid mode with carrier_planner nodes: central_command
