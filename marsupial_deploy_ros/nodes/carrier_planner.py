@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 import sys
 from collections.abc import Sequence
+from dataclasses import replace
 from typing import Any
 
 from marsupial_deploy_msgs.msg import DecisionPoint, DeployCommand, FleetState
@@ -63,7 +64,8 @@ from marsupial_deploy_ros.nodes.common import (
 NODE_NAME = "carrier_planner"
 ALGORITHM = "dec_rollout"
 
-# The mission description, from the one schema (the central planner's names and checks).
+# The mission description, from the one schema (the central planner's names and checks); fixed
+# while the node runs (a new value applies at the next start).
 _MISSION_NAMES = (
     "carrier_ids",
     "passengers",
@@ -74,7 +76,7 @@ _MISSION_NAMES = (
     "seed",
     "iterations",
 )
-_MISSION = by_name(MISSION_PARAMETERS)
+_MISSION = {n: replace(s, tunable=False) for n, s in by_name(MISSION_PARAMETERS).items()}
 
 PARAMETERS: tuple[ParameterSpec, ...] = (
     ParameterSpec(
@@ -229,7 +231,14 @@ class CarrierPlanner(CarrierNode):
         if msg.carrier_id != self.carrier_id:
             self._warn(f"central command for {brief(msg.carrier_id)} on {self.carrier_id}'s topic; ignored")
             return
-        self._publish(self.book.on_central(int(msg.stage), bool(msg.deploy), str(msg.algorithm), self._now()))
+        try:
+            out = self.book.on_central(int(msg.stage), bool(msg.deploy), str(msg.algorithm), self._now())
+        except Exception as exc:  # never crash on a message
+            self.get_logger().error(
+                f"central command not handled ({type(exc).__name__}: {brief(str(exc), 120)})"
+            )
+            return
+        self._publish(out)
 
     def _on_fleet(self, msg: FleetState) -> None:
         if not self._active:
