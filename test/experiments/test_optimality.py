@@ -78,6 +78,9 @@ def test_tiny_run_writes_markdown_and_json(tmp_path, capsys):
         assert "fraction_of_bound" in entry
     text = md.read_text()
     assert "| exact |" in text and "Fig. 4.2" in text and "upper bound" in text
+    best = max(e["fraction_of_bound"] for e in fig["planners"].values())
+    assert "best certified" in text and f"{100 * best:.1f}% (" in text  # the certified fraction, printed
+    assert f"({fig['bound']['penalty']})" in text
     assert "| exact |" in capsys.readouterr().out
 
 
