@@ -220,11 +220,14 @@ class PoissonGamma(UncertainPrior):
     def _after(self, total: float, count: float) -> PoissonGamma:
         """The posterior after ``count`` values summing to ``total`` (memoised by its state)."""
         shape, rate = self.shape + total, self.rate + count
-        hit = _MEMO.get((self.family, shape, rate))
+        key = (self.family, shape, rate)
+        hit = _MEMO.get(key)
         if hit is not None:
-            _MEMO.move_to_end((self.family, shape, rate))
+            _MEMO.move_to_end(key)
             return hit  # type: ignore[return-value]
-        return poisson_gamma(shape, rate)
+        if shape <= 1e12 and rate <= 1e12 and shape <= MAX_MEAN * rate:  # within uncertain_from_spec's limits
+            return _memo(key, lambda: PoissonGamma(shape, rate))
+        return poisson_gamma(shape, rate)  # its one-line error
 
     def sample_world(self, rng: np.random.Generator) -> Poisson:
         lam = max(float(rng.gamma(self.shape, 1.0 / self.rate)), 1e-12)
@@ -552,7 +555,10 @@ def planning_priors(problem: Problem, state: StageState) -> tuple[Prior | None, 
     predictive when it learns, None when the problem's own (per-stage) priors apply."""
     if not problem.learns:
         return (None,) * problem.n_carriers
-    if problem.learning == "carrier" and all(isinstance(row[0], PoissonGamma) for row in problem.priors):
+    if problem.learning == "carrier" and (
+        isinstance(problem.priors[0][0], PoissonGamma)
+        and (problem.is_stationary or all(isinstance(row[0], PoissonGamma) for row in problem.priors))
+    ):
         return _poisson_gamma_posteriors(problem, state)
     out: list[Prior | None] = []
     for c in range(problem.n_carriers):
@@ -573,7 +579,7 @@ def _poisson_gamma_posteriors(problem: Problem, state: StageState) -> tuple[Prio
         if np.any(~np.isfinite(x) | (x < 0)):
             raise PlanningError("observed: learning needs finite values >= 0") from None
         raise PlanningError("observed: a poisson_gamma prior learns from integer counts") from None
-    counts = np.count_nonzero(seen, axis=1).tolist()
+    counts = seen.sum(axis=1).tolist()
     stage = min(j, problem.stages - 1)
     out: list[Prior] = []
     for c, row in enumerate(problem.priors):

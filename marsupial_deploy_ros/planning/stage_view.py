@@ -211,7 +211,6 @@ class ThresholdTables:
         """(thresholds, values) (C,) at ``[c, n[c], r[c]]`` of ``arrays(valid, stage, priors)``, without
         assembling the whole arrays (a decision that needs the current stage only)."""
         C = self.problem.n_carriers
-        valid = np.asarray(valid, dtype=bool)
         priors = tuple(priors) or (None,) * C
         th = [math.inf] * C
         val = [0.0] * C
