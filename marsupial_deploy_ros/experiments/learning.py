@@ -289,7 +289,7 @@ def bayes_fleet(
 def latency(
     algorithms: Sequence[str] = ("ssap", "ssap_conflict", "rollout_ssap", "mcts_ssap"),
     overlaps: int = 10,
-    trials: int = 3,
+    trials: int = 10,
     iterations: int = 2000,
     seed: int = 0,
 ) -> list[dict]:
@@ -297,8 +297,9 @@ def latency(
     10 stages, ``overlaps`` overlaps) with the prior Poisson(4) fixed and with poisson_gamma(8, 2)
     (predictive mean 4) learning from each carrier's values; the same missions for both. Each
     algorithm gets fresh problems, so no threshold computed for one serves another; the posterior
-    tables are cached across that algorithm's missions (``learning_first_ms``: the first mission only,
-    where almost every posterior state is new)."""
+    tables are cached across that algorithm's missions (``learning_first_ms``: the median over the
+    first mission only; ``*_first_decision_ms``: the very first decision, which computes the fixed
+    prior's table or warms up the posterior tables)."""
     from marsupial_deploy_ros.experiments.instances import fig42_problem
     from marsupial_deploy_ros.planning.evaluation import evaluate_one
     from marsupial_deploy_ros.planning.learning import poisson_gamma
@@ -315,11 +316,10 @@ def latency(
     out = []
     for alg in algorithms:
         fixed, learn = problems()
-        times: dict[str, list[float]] = {}
-        for label, prob in (("fixed", fixed), ("learning", learn)):
-            times[label] = []
-            for i, t in enumerate(obs):
-                its = iterations if alg.startswith("mcts") else None
+        times: dict[str, list[float]] = {"fixed": [], "learning": []}
+        its = iterations if alg.startswith("mcts") else None
+        for i, t in enumerate(obs):  # interleaved, so a change of the machine's load hits both alike
+            for label, prob in (("fixed", fixed), ("learning", learn)):
                 times[label].append(evaluate_one(prob, alg, t, seed + i, its).decide_seconds)
         med = {label: float(np.median(np.concatenate(secs))) for label, secs in times.items()}
         out.append(
@@ -328,6 +328,8 @@ def latency(
                 "fixed_ms": 1e3 * med["fixed"],
                 "learning_ms": 1e3 * med["learning"],
                 "learning_first_ms": 1e3 * float(np.median(times["learning"][0])),
+                "fixed_first_decision_ms": 1e3 * float(times["fixed"][0][0]),
+                "learning_first_decision_ms": 1e3 * float(times["learning"][0][0]),
                 "ratio": med["learning"] / med["fixed"],
             }
         )
@@ -410,13 +412,17 @@ def markdown(results: dict, command: str) -> str:
     if "latency" in results:
         lines += [
             "| planner | decide, fixed prior (ms) | decide, learning (ms) | ratio "
-            "| learning, first mission (ms) |",
-            "|---|---:|---:|---:|---:|",
+            "| learning, first mission (ms) | first decision, fixed / learning (ms) |",
+            "|---|---:|---:|---:|---:|---:|",
         ]
         for r in results["latency"]:
+            first = (
+                f"{r.get('fixed_first_decision_ms', math.nan):.1f} / "
+                f"{r.get('learning_first_decision_ms', math.nan):.1f}"
+            )
             lines.append(
                 f"| {r['algorithm']} | {r['fixed_ms']:.2f} | {r['learning_ms']:.2f} | {r['ratio']:.2f} "
-                f"| {r.get('learning_first_ms', math.nan):.2f} |"
+                f"| {r.get('learning_first_ms', math.nan):.2f} | {first} |"
             )
         lines.append("")
     return "\n".join(lines)

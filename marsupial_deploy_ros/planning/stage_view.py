@@ -214,8 +214,12 @@ class ThresholdTables:
         priors = tuple(priors) or (None,) * C
         th = [math.inf] * C
         val = [0.0] * C
-        tables = self._carrier_tables(valid, stage, priors, False, n)
-        for c, ((table, values), nc, rc) in enumerate(zip(tables, n.tolist(), r.tolist(), strict=True)):
+        n_left, r_left = n.tolist(), r.tolist()
+        tables = self._posterior_tables(valid, stage, priors, n_left)
+        if len(tables) < C:
+            tables = dict(enumerate(self._carrier_tables(valid, stage, priors, False, n)))
+        for c, (table, values) in tables.items():
+            nc, rc = n_left[c], r_left[c]
             if 0 < nc < table.shape[0] and rc < table.shape[1]:
                 th[c], val[c] = table[nc, rc], values[nc, rc]
         return np.array(th, dtype=np.float64), np.array(val, dtype=np.float64)
