@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 import pytest
-from pin_helpers import single_carrier_dp
+from pin_helpers import discounted_stopping, single_carrier_dp
 
 from marsupial_deploy_ros.planning import ssap
 from marsupial_deploy_ros.planning.errors import PlanningError
@@ -143,29 +143,6 @@ def test_numpy_integers_are_counts():
         compute_thresholds(np.array([poisson(2.0), poisson(3.0)], dtype=object), 3, 1)
 
 
-def discounted_stopping(supports, passengers, survival):
-    """Optimal stopping with survival[k] = P(reach stage k + 1 | stage k reached), by plain recursion.
-
-    Returns (value, threshold) over stage indices k: value(k, r) from stage k reached, threshold(k, r)
-    the deploy threshold there."""
-    n = len(supports)
-
-    def value(k, r):
-        if k >= n or r == 0:
-            return 0.0
-        vals, probs = supports[k]
-        take = survival[k] * value(k + 1, r - 1)
-        if r >= n - k:
-            return float(np.dot(vals, probs)) + take
-        keep = survival[k] * value(k + 1, r)
-        return float(sum(p * max(v + take, keep) for v, p in zip(vals, probs, strict=True)))
-
-    def threshold(k, r):
-        return survival[k] * (value(k + 1, r) - value(k + 1, r - 1))
-
-    return value, threshold
-
-
 @pytest.mark.parametrize("per_stage", [False, True])
 def test_survival_discounts_each_stage_by_its_own_factor(per_stage):
     """A random horizon's survival factors (stage order, 1 allowed) give the discounted optimal-stopping
@@ -187,3 +164,19 @@ def test_survival_discounts_each_stage_by_its_own_factor(per_stage):
         compute_thresholds(priors[0], stages, passengers, survival=(1.0, 1.1, 1.0, 1.0, 1.0))
     with pytest.raises(PlanningError, match=r"^survival: 2 factors given for 5 stages$"):
         compute_thresholds(priors[0], stages, passengers, survival=(0.5, 0.5))
+
+
+def test_survival_thresholds_below_the_support_are_exact():
+    # A strong hazard scales the thresholds far below the smallest value (10): the fast path must
+    # extend its knots down to 0, where S(t) = mean - t is still linear.
+    stages, passengers = 5, 2
+    survival = (0.1, 0.2, 0.1, 0.3, 1.0)
+    prior = pmf([10.0, 20.0], [0.5, 0.5])
+    value, threshold = discounted_stopping([([10.0, 20.0], [0.5, 0.5])] * stages, passengers, survival)
+    th = compute_thresholds(prior, stages, passengers, survival=survival)
+    for k in range(stages):
+        n = stages - k
+        for r in range(1, min(passengers, n - 1) + 1):
+            assert th.table[n, r] < 10.0
+            assert th.table[n, r] == pytest.approx(threshold(k, r)), (n, r)
+            assert th.values[n, r] == pytest.approx(value(k, r)), (n, r)
