@@ -3,14 +3,11 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import pytest
+from cli_helpers import run_main
 
 from marsupial_deploy_ros.cli import main
-
-RUN = "import sys; from marsupial_deploy_ros.cli import main; sys.exit(main(sys.argv[1:]))"
 
 SCENARIO = """
 carriers: [r1, r2, r3]
@@ -84,15 +81,10 @@ def test_summary(scenario, capsys):
         (SCENARIO.replace("stages: 6\n", ""), "stages"),
     ],
 )
-def test_bad_scenario_exit_2_one_line(tmp_path, text, field):
+def test_bad_scenario_exit_2_one_line(tmp_path, text, field, capfd):
     path = tmp_path / "bad.yaml"
     path.write_text(text)
-    proc = subprocess.run(
-        [sys.executable, "-c", RUN, "evaluate", str(path), "-a", "ssap"],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    proc = run_main(["evaluate", str(path), "-a", "ssap"], capfd)
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and field in lines[0]

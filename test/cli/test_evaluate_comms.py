@@ -3,15 +3,12 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import pytest
+from cli_helpers import run_main
 
 from marsupial_deploy_ros.cli import main
 from marsupial_deploy_ros.planning.scenario import load_scenario, scenario_from_dict, scenario_to_dict
-
-RUN = "import sys; from marsupial_deploy_ros.cli import main; sys.exit(main(sys.argv[1:]))"
 
 SCENARIO = """
 carriers: [r1, r2, r3]
@@ -71,15 +68,10 @@ def test_central_planner_ignores_the_scenario_field(scenario):
         (["-a", "dec_rollout"], SCENARIO.replace("[r1, r2]", "[r1, r7]"), "r7"),
     ],
 )
-def test_errors_exit_2_one_line(tmp_path, argv, text, word):
+def test_errors_exit_2_one_line(tmp_path, argv, text, word, capfd):
     path = tmp_path / "bad.yaml"
     path.write_text(text)
-    proc = subprocess.run(
-        [sys.executable, "-c", RUN, "evaluate", str(path), *argv],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    proc = run_main(["evaluate", str(path), *argv], capfd)
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and word in lines[0], proc.stderr

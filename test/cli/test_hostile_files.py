@@ -1,24 +1,23 @@
 """Hostile input files: every one is a one-line error with exit 2 within bounded time and memory.
 
-Each case runs ``marsupial-deploy evaluate`` in a child process with an address-space limit and a
-timeout, so a reader that blows up (a YAML bomb quoted by repr(), /dev/zero read whole, a FIFO that
-blocks) fails the test instead of the machine.
+Every case runs ``marsupial-deploy evaluate`` in one child process (one run per file) with an
+address-space limit and a timeout per run, so a reader that blows up (a YAML bomb quoted by repr(),
+/dev/zero read whole, a FIFO that blocks) fails the test instead of the machine.
 """
 
 from __future__ import annotations
 
 import os
-import resource
-import subprocess
-import sys
 import threading
 import time
+from pathlib import Path
 
 import pytest
+from cli_helpers import Run, run_in_child
 
-RUN = "import sys; from marsupial_deploy_ros.cli import main; sys.exit(main(sys.argv[1:]))"
 MAX_BYTES = 16 * 1024 * 1024  # io.files.MAX_BYTES (checked below)
 MEMORY = 3 * 1024**3  # address space of the child (the interpreter with numpy/scipy needs ~1 GB)
+TIMEOUT = 60  # seconds per file
 GOOD = {
     "name": "demo",
     "carriers": "[r1, r2]",
@@ -26,34 +25,8 @@ GOOD = {
     "stages": "3",
     "prior": "{family: poisson, lam: 4.0}",
 }
-
-
-def _limit() -> None:
-    resource.setrlimit(resource.RLIMIT_AS, (MEMORY, MEMORY))
-
-
-def evaluate(path: os.PathLike | str, timeout: float = 60.0) -> subprocess.CompletedProcess:
-    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
-    try:
-        return subprocess.run(
-            [sys.executable, "-c", RUN, "evaluate", str(path), "-a", "ssap", "--trials", "1"],
-            capture_output=True,
-            text=True,
-            timeout=timeout,
-            preexec_fn=_limit,
-            env=env,
-        )
-    except subprocess.TimeoutExpired:
-        pytest.fail(f"evaluate {path} did not finish within {timeout} s")
-
-
-def assert_one_line(proc: subprocess.CompletedProcess, *needles: str) -> None:
-    err = proc.stderr.strip()
-    assert proc.returncode == 2, (proc.returncode, err[-500:])
-    assert "\n" not in err and "Traceback" not in err, err[-500:]
-    assert len(err) < 400, err[:500]
-    for needle in needles:
-        assert needle in err, err
+BOMB_FIELDS = ["name", "carriers", "stages", "overlaps", "positions"]
+DEVICES = ["/dev/zero", "/dev/urandom"]
 
 
 def bomb(levels: int = 9) -> str:
@@ -68,53 +41,94 @@ def scenario_text(**fields: str) -> str:
     return "".join(f"{k}: {v}\n" for k, v in data.items())
 
 
-@pytest.mark.parametrize("field", ["name", "carriers", "stages", "overlaps", "positions"])
-def test_a_yaml_bomb_in_any_field_is_one_line(tmp_path, field) -> None:
-    path = tmp_path / "bomb.yaml"
-    path.write_text(scenario_text(**{field: bomb()}))
-    assert_one_line(evaluate(path), "bomb.yaml", "aliases")
-
-
-def test_deep_yaml_nesting_is_one_line(tmp_path) -> None:
-    path = tmp_path / "deep.yaml"
-    path.write_text(scenario_text(name="[" * 2000 + "]" * 2000))
-    assert_one_line(evaluate(path), "deep.yaml", "nested more than")
-
-
-def test_deep_json_nesting_is_one_line(tmp_path) -> None:
-    path = tmp_path / "deep.json"
-    path.write_text('{"name": ' + "[" * 100_000 + "]" * 100_000 + "}")
-    assert_one_line(evaluate(path), "deep.json", "nested 100001 levels deep")
-
-
-@pytest.mark.parametrize("device", ["/dev/zero", "/dev/urandom"])
-def test_a_device_is_refused_in_one_line(device) -> None:
-    assert_one_line(evaluate(device), device, "character device, not a regular file")
-
-
-def test_a_fifo_is_refused_without_blocking(tmp_path) -> None:
-    fifo = tmp_path / "scenario.yaml"
-    os.mkfifo(fifo)
+def hostile_files(root: Path) -> dict[str, Path | str]:
+    """Every hostile input of this module, by case name."""
+    files: dict[str, Path | str] = {}
+    for field in BOMB_FIELDS:
+        (root / field).mkdir()
+        files[f"bomb:{field}"] = root / field / "bomb.yaml"
+        files[f"bomb:{field}"].write_text(scenario_text(**{field: bomb()}))  # type: ignore[union-attr]
+    files["deep_yaml"] = root / "deep.yaml"
+    files["deep_yaml"].write_text(scenario_text(name="[" * 2000 + "]" * 2000))
+    files["deep_json"] = root / "deep.json"
+    files["deep_json"].write_text('{"name": ' + "[" * 100_000 + "]" * 100_000 + "}")
+    for device in DEVICES:
+        files[device] = device
     # nobody ever writes: a reader that opens it blocking waits for ever (the timeout fails the test)
-    assert_one_line(evaluate(fifo, timeout=60.0), "scenario.yaml", "FIFO, not a regular file")
-
-
-def test_a_directory_is_refused_in_one_line(tmp_path) -> None:
-    assert_one_line(evaluate(tmp_path), "directory, not a regular file")
-
-
-def test_a_file_beyond_the_size_cap_is_refused(tmp_path) -> None:
-    path = tmp_path / "big.yaml"
-    with path.open("w") as fh:
+    files["fifo"] = root / "scenario.yaml"
+    os.mkfifo(files["fifo"])
+    (root / "dir").mkdir()
+    files["directory"] = root / "dir"
+    files["big"] = root / "big.yaml"
+    with files["big"].open("w") as fh:
         fh.write(scenario_text())
         fh.write("# " + "x" * (MAX_BYTES + 10) + "\n")
-    assert_one_line(evaluate(path), "big.yaml", f"more than the limit of {MAX_BYTES}")
+    files["long"] = root / "long.yaml"
+    files["long"].write_text(scenario_text(name="[" + ", ".join(["x" * 50] * 2000) + "]"))
+    return files
 
 
-def test_error_messages_quote_only_a_prefix(tmp_path) -> None:
-    path = tmp_path / "long.yaml"
-    path.write_text(scenario_text(name="[" + ", ".join(["x" * 50] * 2000) + "]"))
-    proc = evaluate(path)
+@pytest.fixture(scope="module")
+def evaluated(tmp_path_factory) -> dict[str, tuple[str, Run | None]]:
+    """`marsupial-deploy evaluate FILE` on every hostile file, all in one memory-limited child
+    process, each run with its own timeout: {case: (path, run or None when it timed out)}."""
+    files = hostile_files(tmp_path_factory.mktemp("hostile"))
+    runs = run_in_child(
+        [["evaluate", str(path), "-a", "ssap", "--trials", "1"] for path in files.values()],
+        timeout=TIMEOUT,
+        memory=MEMORY,
+    )
+    return {case: (str(path), run) for (case, path), run in zip(files.items(), runs, strict=True)}
+
+
+def evaluate(evaluated: dict, case: str) -> Run:
+    path, run = evaluated[case]
+    if run is None:
+        pytest.fail(f"evaluate {path} did not finish within {TIMEOUT} s")
+    return run
+
+
+def assert_one_line(proc: Run, *needles: str) -> None:
+    err = proc.stderr.strip()
+    assert proc.returncode == 2, (proc.returncode, err[-500:])
+    assert "\n" not in err and "Traceback" not in err, err[-500:]
+    assert len(err) < 400, err[:500]
+    for needle in needles:
+        assert needle in err, err
+
+
+@pytest.mark.parametrize("field", BOMB_FIELDS)
+def test_a_yaml_bomb_in_any_field_is_one_line(evaluated, field) -> None:
+    assert_one_line(evaluate(evaluated, f"bomb:{field}"), "bomb.yaml", "aliases")
+
+
+def test_deep_yaml_nesting_is_one_line(evaluated) -> None:
+    assert_one_line(evaluate(evaluated, "deep_yaml"), "deep.yaml", "nested more than")
+
+
+def test_deep_json_nesting_is_one_line(evaluated) -> None:
+    assert_one_line(evaluate(evaluated, "deep_json"), "deep.json", "nested 100001 levels deep")
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_a_device_is_refused_in_one_line(evaluated, device) -> None:
+    assert_one_line(evaluate(evaluated, device), device, "character device, not a regular file")
+
+
+def test_a_fifo_is_refused_without_blocking(evaluated) -> None:
+    assert_one_line(evaluate(evaluated, "fifo"), "scenario.yaml", "FIFO, not a regular file")
+
+
+def test_a_directory_is_refused_in_one_line(evaluated) -> None:
+    assert_one_line(evaluate(evaluated, "directory"), "directory, not a regular file")
+
+
+def test_a_file_beyond_the_size_cap_is_refused(evaluated) -> None:
+    assert_one_line(evaluate(evaluated, "big"), "big.yaml", f"more than the limit of {MAX_BYTES}")
+
+
+def test_error_messages_quote_only_a_prefix(evaluated) -> None:
+    proc = evaluate(evaluated, "long")
     assert_one_line(proc, "name: must be a string")
     assert len(proc.stderr) < 250
 
