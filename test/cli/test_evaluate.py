@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
-from cli_helpers import run_main
+from child_runs import run_main
 
 from marsupial_deploy_ros.cli import main
 

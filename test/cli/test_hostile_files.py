@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
-from cli_helpers import Run, run_in_child
+from child_runs import Run, run_in_child
 
 MAX_BYTES = 16 * 1024 * 1024  # io.files.MAX_BYTES (checked below)
 MEMORY = 3 * 1024**3  # address space of the child (the interpreter with numpy/scipy needs ~1 GB)
@@ -74,7 +74,7 @@ def evaluated(tmp_path_factory) -> dict[str, tuple[str, Run | None]]:
     process, each run with its own timeout: {case: (path, run or None when it timed out)}."""
     files = hostile_files(tmp_path_factory.mktemp("hostile"))
     runs = run_in_child(
-        [["evaluate", str(path), "-a", "ssap", "--trials", "1"] for path in files.values()],
+        [["marsupial-deploy", "evaluate", str(p), "-a", "ssap", "--trials", "1"] for p in files.values()],
         timeout=TIMEOUT,
         memory=MEMORY,
     )

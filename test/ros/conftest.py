@@ -49,3 +49,10 @@ def ros_context(ros_domain: int):
 def ros_env(ros_domain: int) -> dict[str, str]:
     """Environment for node processes started by a test (same domain, loopback discovery)."""
     return _ros_env(ros_domain)
+
+
+@pytest.fixture(scope="module")
+def module_ros_env():
+    """Environment for node processes shared by one module's tests (a domain reserved for the module)."""
+    with reserved_domain_id() as domain:
+        yield _ros_env(domain)

@@ -2,30 +2,47 @@
 
 from __future__ import annotations
 
-import subprocess
-
 import pytest
-
-from marsupial_deploy_ros.demo import node_command
+from child_runs import Run, run_in_child
 
 pytestmark = pytest.mark.ros
 
 
-@pytest.mark.parametrize(
-    ("script", "args", "needle"),
-    [
-        ("frontier_value_source", ["-p", "spacing:=-1.0"], "parameter 'spacing'"),
-        ("frontier_value_source", ["-p", "stage_rule:=sometimes"], "parameter 'stage_rule'"),
-        ("frontier_value_source", ["-p", "free_threshold:=70"], "free_threshold"),
-        ("passenger_release", [], "passengers"),
-        ("passenger_release", ["-p", "passengers:=[a, a]"], "distinct"),
-        ("passenger_release", ["-p", "passengers:=[a]", "-p", "release_topic:=detach"], "<passenger>"),
-        ("passenger_release", ["-p", "passengers:=[a]", "-p", "on_no_answer:=maybe"], "on_no_answer"),
-    ],
-)
-def test_bad_parameter_is_one_line_and_exit_2(ros_env, script, args, needle):
-    cmd = [*node_command(script), "--ros-args", "-r", "__ns:=/r1", *args]
-    res = subprocess.run(cmd, env=ros_env, capture_output=True, text=True, timeout=60)
+BAD = [
+    ("frontier_value_source", ["-p", "spacing:=-1.0"], "parameter 'spacing'"),
+    ("frontier_value_source", ["-p", "stage_rule:=sometimes"], "parameter 'stage_rule'"),
+    ("frontier_value_source", ["-p", "free_threshold:=70"], "free_threshold"),
+    ("passenger_release", [], "passengers"),
+    ("passenger_release", ["-p", "passengers:=[a, a]"], "distinct"),
+    ("passenger_release", ["-p", "passengers:=[a]", "-p", "release_topic:=detach"], "<passenger>"),
+    ("passenger_release", ["-p", "passengers:=[a]", "-p", "on_no_answer:=maybe"], "on_no_answer"),
+]
+
+
+def bad_argv(script: str, args: list[str]) -> list[str]:
+    return [script, "--ros-args", "-r", "__ns:=/r1", *args]
+
+
+@pytest.fixture(scope="module")
+def started(module_ros_env) -> dict[tuple[str, str], Run | None]:
+    """Every bad start-up of BAD through the node's console script, one child process per script."""
+    out = {}
+    for script in dict.fromkeys(s for s, _, _ in BAD):
+        cases = [args for s, args, _ in BAD if s == script]
+        runs = run_in_child(
+            [bad_argv(script, args) for args in cases],
+            target=f"marsupial_deploy_ros.nodes.console:{script}",
+            env=module_ros_env,
+            preload=[f"marsupial_deploy_ros.nodes.{script}"],
+        )
+        out.update({(script, " ".join(args)): run for args, run in zip(cases, runs, strict=True)})
+    return out
+
+
+@pytest.mark.parametrize(("script", "args", "needle"), BAD)
+def test_bad_parameter_is_one_line_and_exit_2(started, script, args, needle):
+    res = started[script, " ".join(args)]
+    assert res is not None, f"{script} {args} did not exit within 60 s"
     assert res.returncode == 2, res.stderr
     lines = [line for line in res.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and needle in lines[0] and "Traceback" not in res.stderr, res.stderr

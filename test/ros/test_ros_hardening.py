@@ -3,24 +3,20 @@ exit 2 for bad arguments and files, no death on a negative /clock, no traceback 
 
 from __future__ import annotations
 
-import resource
 import signal
 import subprocess
 import time
 from pathlib import Path
 
 import pytest
+from child_runs import Run, run_in_child
 
 from marsupial_deploy_ros.demo import node_command, write_params
 
 pytestmark = pytest.mark.ros
 
-MEMORY = 3 * 1024**3
+MEMORY = 3 * 1024**3  # address space of the child that starts the planner
 MISSION = ["-p", "carrier_ids:=[a, b]", "-p", "passengers:=1", "-p", "num_stages:=3"]
-
-
-def _limit() -> None:
-    resource.setrlimit(resource.RLIMIT_AS, (MEMORY, MEMORY))
 
 
 def bomb_params(path: Path) -> Path:
@@ -37,18 +33,35 @@ def deep_params(path: Path) -> Path:
     return path
 
 
-def start_planner(args: list[str], env: dict, timeout: float = 60.0) -> subprocess.CompletedProcess:
-    try:
-        return subprocess.run(
-            [*node_command("deploy_planner"), *args],
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=timeout,
-            preexec_fn=_limit,
-        )
-    except subprocess.TimeoutExpired:
-        pytest.fail(f"deploy_planner {args} did not exit within {timeout} s")
+def bad_start_ups(root: Path) -> dict[str, tuple[list[str], str]]:
+    """Hostile start-up arguments of deploy_planner and what its one error line names, by case."""
+    bomb, deep = bomb_params(root / "bomb.yaml"), deep_params(root / "deep.yaml")
+    return {
+        "missing_ros_params_file": (["--ros-args", "--params-file", str(root / "NO.yaml")], "NO.yaml"),
+        "nested_list_override": (["--ros-args", *MISSION, "-p", "overlaps:=[[[a, 0], [b, 0]]]"], "overlaps"),
+        "ros_params_bomb": (["--ros-args", "--params-file", str(bomb)], "bomb.yaml"),
+        "ros_params_dev_zero": (["--ros-args", "--params-file", "/dev/zero"], "/dev/zero"),
+        "ros_params_deep": (["--ros-args", "--params-file", str(deep)], "nested more than"),
+        "plain_params_bomb": (["--params-file", str(bomb)], "aliases"),
+        "plain_params_dev_zero": (["--params-file", "/dev/zero"], "not a regular file"),
+        "plain_params_deep": (["--params-file", str(deep)], "nested more than"),
+        "duplicate_prior_key": (["--ros-args", *MISSION, "-p", "prior:=poisson:lam=4,lam=5"], "given twice"),
+    }
+
+
+@pytest.fixture(scope="module")
+def bad_started(module_ros_env, tmp_path_factory) -> dict[str, tuple[Run | None, str]]:
+    """Every bad start-up through the deploy_planner console script, all in one child process with
+    the memory limit and a timeout per start-up: {case: (run or None when it hung, needle)}."""
+    cases = bad_start_ups(tmp_path_factory.mktemp("hardening"))
+    runs = run_in_child(
+        [["deploy_planner", *args] for args, _ in cases.values()],
+        target="marsupial_deploy_ros.nodes.console:deploy_planner",
+        memory=MEMORY,
+        env=module_ros_env,
+        preload=["marsupial_deploy_ros.nodes.deploy_planner"],
+    )
+    return {case: (run, needle) for (case, (_, needle)), run in zip(cases.items(), runs, strict=True)}
 
 
 @pytest.mark.parametrize(
@@ -65,20 +78,10 @@ def start_planner(args: list[str], env: dict, timeout: float = 60.0) -> subproce
         "duplicate_prior_key",
     ],
 )
-def test_bad_start_up_input_is_one_line_and_exit_2(ros_env, tmp_path, case) -> None:
-    bomb, deep = bomb_params(tmp_path / "bomb.yaml"), deep_params(tmp_path / "deep.yaml")
-    args, needle = {
-        "missing_ros_params_file": (["--ros-args", "--params-file", str(tmp_path / "NO.yaml")], "NO.yaml"),
-        "nested_list_override": (["--ros-args", *MISSION, "-p", "overlaps:=[[[a, 0], [b, 0]]]"], "overlaps"),
-        "ros_params_bomb": (["--ros-args", "--params-file", str(bomb)], "bomb.yaml"),
-        "ros_params_dev_zero": (["--ros-args", "--params-file", "/dev/zero"], "/dev/zero"),
-        "ros_params_deep": (["--ros-args", "--params-file", str(deep)], "nested more than"),
-        "plain_params_bomb": (["--params-file", str(bomb)], "aliases"),
-        "plain_params_dev_zero": (["--params-file", "/dev/zero"], "not a regular file"),
-        "plain_params_deep": (["--params-file", str(deep)], "nested more than"),
-        "duplicate_prior_key": (["--ros-args", *MISSION, "-p", "prior:=poisson:lam=4,lam=5"], "given twice"),
-    }[case]
-    proc = start_planner(args, ros_env)
+def test_bad_start_up_input_is_one_line_and_exit_2(bad_started, case) -> None:
+    proc, needle = bad_started[case]
+    if proc is None:
+        pytest.fail(f"deploy_planner ({case}) did not exit within 60 s")
     err = proc.stderr.strip()
     assert proc.returncode == 2, (proc.returncode, err[-1500:])
     assert "Traceback" not in err and "\n" not in err, err[-1500:]

@@ -1,9 +1,10 @@
-"""Running `marsupial-deploy` for its exit status and stderr: in this process, or many runs in one
-child process (for inputs that must not be able to take the test runner down with them).
+"""Console scripts run for their exit status and stderr: `marsupial-deploy` in this process, or many
+runs of one script in one child process (inputs that must not take the test runner down with them,
+node start-up that needs a process of its own).
 
-A fresh interpreter per run costs seconds here (numpy/scipy imports, the ROS wheels' re-exec), so the
-one-line-error checks run ``cli.main`` directly; one test per console script still starts the real
-script (test_thresholds, test_fit_prior).
+A fresh interpreter per run costs seconds (numpy/scipy and rclpy imports, the ROS wheels' re-exec),
+so the one-line-error checks run the script's function; tests that are about the process itself
+(the console script file, Ctrl-C, a node's whole life) still start one per run.
 """
 
 from __future__ import annotations
@@ -48,10 +49,11 @@ def run_main(argv: Sequence[str], capfd) -> Run:
     return Run(int(code), err)
 
 
-# The child: runs every argv of a JSON list in turn with fd 2 redirected to a file per run and an
-# alarm per run, and appends one JSON line per run (status, stderr, timed out) to the results file.
+# The child: imports the script's function, then calls it once per argv of a JSON list (as
+# sys.argv, the way the console script sees it) with fd 2 redirected to a file per run and an alarm
+# per run, and appends one JSON line per run (status, stderr, timed out) to the results file.
 _CHILD = r"""
-import json, os, signal, sys, tempfile, traceback
+import importlib, json, os, signal, sys, tempfile, traceback
 
 class _Timeout(BaseException):
     pass
@@ -59,21 +61,23 @@ class _Timeout(BaseException):
 def _alarm(signum, frame):
     raise _Timeout
 
-from marsupial_deploy_ros.cli import build_parser, main
-
-build_parser()  # the subcommands' imports, outside every run's alarm
-signal.signal(signal.SIGALRM, _alarm)
-runs, timeout, results = json.loads(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
+target, runs, timeout, results = sys.argv[1], json.loads(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
+module, _, name = target.partition(":")
+script = getattr(importlib.import_module(module), name)
+for extra in sys.argv[5:]:
+    importlib.import_module(extra)  # imports outside every run's alarm
 saved = os.dup(2)
 for argv in runs:
     with tempfile.TemporaryFile() as err:
         sys.stderr.flush()
         os.dup2(err.fileno(), 2)
         timed_out = False
+        sys.argv = argv
+        signal.signal(signal.SIGALRM, _alarm)
         signal.alarm(timeout)
         try:
             try:
-                code = main(argv)
+                code = script()
             except SystemExit as exc:
                 code = exc.code if isinstance(exc.code, int) else 1
         except _Timeout:
@@ -91,28 +95,41 @@ for argv in runs:
         fh.write(json.dumps({"code": code, "stderr": text, "timeout": timed_out}) + "\n")
 """
 
+CLI = "marsupial_deploy_ros.cli:main"  # what the `marsupial-deploy` console script calls
+
 
 def run_in_child(
-    runs: Sequence[Sequence[str]], timeout: int = 60, memory: int | None = None
+    runs: Sequence[Sequence[str]],
+    target: str = CLI,
+    timeout: int = 60,
+    memory: int | None = None,
+    env: dict[str, str] | None = None,
+    preload: Sequence[str] | None = None,
 ) -> list[Run | None]:
-    """Every argv of `runs` through ``cli.main`` in ONE fresh interpreter, in order.
+    """Every argv of `runs` (argv[0] the script name) through the console script function
+    `target` ("module:function", called with sys.argv = argv) in ONE fresh interpreter, in order.
 
     Each run has `timeout` seconds (an alarm in the child; a run that blocks is ``None``) and the
     child an address-space limit of `memory` bytes, so a reader that blows up fails its test
-    instead of the machine. Stderr is captured at file descriptor 2, per run.
+    instead of the machine. Stderr is captured at file descriptor 2, per run. `preload` modules are
+    imported before the first run (outside the alarms); by default the CLI's subcommands.
     """
+    if preload is None:
+        from marsupial_deploy_ros.cli import SUBCOMMANDS
+
+        preload = [f"marsupial_deploy_ros.cli.{name}" for name in SUBCOMMANDS] if target == CLI else []
 
     def limit() -> None:
         if memory is not None:
             resource.setrlimit(resource.RLIMIT_AS, (memory, memory))
 
-    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
+    env = dict(os.environ if env is None else env, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
     with tempfile.TemporaryDirectory() as tmp:
         results = Path(tmp) / "runs.jsonl"
         results.touch()
-        argv = [json.dumps([list(map(str, r)) for r in runs]), str(timeout), str(results)]
+        argv = [target, json.dumps([list(map(str, r)) for r in runs]), str(timeout), str(results)]
         proc = subprocess.run(
-            [sys.executable, "-c", _CHILD, *argv],
+            [sys.executable, "-c", _CHILD, *argv, *preload],
             capture_output=True,
             text=True,
             timeout=timeout * len(runs) + 120,
