@@ -23,10 +23,11 @@ from pathlib import Path
 
 @dataclass(frozen=True)
 class Run:
-    """Exit status and stderr of one `marsupial-deploy ARGV` run."""
+    """Exit status, stderr and stdout of one console script run."""
 
     returncode: int
     stderr: str
+    stdout: str = ""
 
 
 def run_main(argv: Sequence[str], capfd) -> Run:
@@ -50,8 +51,8 @@ def run_main(argv: Sequence[str], capfd) -> Run:
 
 
 # The child: imports the script's function, then calls it once per argv of a JSON list (as
-# sys.argv, the way the console script sees it) with fd 2 redirected to a file per run and an alarm
-# per run, and appends one JSON line per run (status, stderr, timed out) to the results file.
+# sys.argv, the way the console script sees it) with fds 1 and 2 redirected to files per run and an
+# alarm per run, and appends one JSON line per run (status, stderr, stdout, timed out) to the results.
 _CHILD = r"""
 import importlib, json, os, signal, sys, tempfile, traceback
 
@@ -66,10 +67,12 @@ module, _, name = target.partition(":")
 script = getattr(importlib.import_module(module), name)
 for extra in sys.argv[5:]:
     importlib.import_module(extra)  # imports outside every run's alarm
-saved = os.dup(2)
+saved = os.dup(1), os.dup(2)
 for argv in runs:
-    with tempfile.TemporaryFile() as err:
+    with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
+        sys.stdout.flush()
         sys.stderr.flush()
+        os.dup2(out.fileno(), 1)
         os.dup2(err.fileno(), 2)
         timed_out = False
         sys.argv = argv
@@ -87,12 +90,17 @@ for argv in runs:
             code = 1
         finally:
             signal.alarm(0)
+            sys.stdout.flush()
             sys.stderr.flush()
-            os.dup2(saved, 2)
-        err.seek(0)
-        text = err.read().decode(errors="replace")
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+        texts = []
+        for fh in (err, out):
+            fh.seek(0)
+            texts.append(fh.read().decode(errors="replace"))
+    record = {"code": code, "stderr": texts[0], "stdout": texts[1], "timeout": timed_out}
     with open(results, "a") as fh:
-        fh.write(json.dumps({"code": code, "stderr": text, "timeout": timed_out}) + "\n")
+        fh.write(json.dumps(record) + "\n")
 """
 
 CLI = "marsupial_deploy_ros.cli:main"  # what the `marsupial-deploy` console script calls
@@ -111,8 +119,9 @@ def run_in_child(
 
     Each run has `timeout` seconds (an alarm in the child; a run that blocks is ``None``) and the
     child an address-space limit of `memory` bytes, so a reader that blows up fails its test
-    instead of the machine. Stderr is captured at file descriptor 2, per run. `preload` modules are
-    imported before the first run (outside the alarms); by default the CLI's subcommands.
+    instead of the machine. Stdout and stderr are captured at file descriptors 1 and 2, per run.
+    `preload` modules are imported before the first run (outside the alarms); by default the
+    CLI's subcommands.
     """
     if preload is None:
         from marsupial_deploy_ros.cli import SUBCOMMANDS
@@ -137,6 +146,8 @@ def run_in_child(
             env=env,
         )
         lines = [json.loads(line) for line in results.read_text().splitlines()]
-    out: list[Run | None] = [None if r["timeout"] else Run(r["code"], r["stderr"]) for r in lines]
+    out: list[Run | None] = [
+        None if r["timeout"] else Run(r["code"], r["stderr"], r["stdout"]) for r in lines
+    ]
     assert len(out) == len(runs), (proc.returncode, proc.stderr[-2000:])
     return out

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from child_runs import Run, run_in_child
 from ros_helpers import deployments_of, make_mission
 
 from marsupial_deploy_ros.demo import node_command, reserved_domain_id, write_params
@@ -409,19 +410,34 @@ DAMAGE = [
 ]
 
 
-@pytest.mark.parametrize("kind", DAMAGE)
-def test_damaged_recording_makes_replay_exit_non_zero_with_one_line(kind, ros_env, tmp_path) -> None:
-    bag = _damaged(tmp_path, kind)
-    params = write_params(
-        tmp_path / "replay.yaml", "decision_point_replay", {"bag": str(bag), "wait_for_subscribers": 0.0}
-    )
-    run = subprocess.run(
-        [*node_command("decision_point_replay"), "--ros-args", "--params-file", str(params)],
-        env=ros_env,
-        capture_output=True,
-        text=True,
+@pytest.fixture(scope="module")
+def damaged_replays(module_ros_env, tmp_path_factory) -> dict[str, tuple[Path, Run | None]]:
+    """decision_point_replay on every damaged recording of DAMAGE, one child process for them all
+    (each through the console script, with its own timeout): {kind: (bag, run or None if it hung)}."""
+    bags, argvs = {}, []
+    for kind in DAMAGE:
+        root = tmp_path_factory.mktemp(kind)
+        bags[kind] = _damaged(root, kind)
+        params = write_params(
+            root / "replay.yaml",
+            "decision_point_replay",
+            {"bag": str(bags[kind]), "wait_for_subscribers": 0.0},
+        )
+        argvs.append(["decision_point_replay", "--ros-args", "--params-file", str(params)])
+    runs = run_in_child(
+        argvs,
+        target="marsupial_deploy_ros.nodes.console:decision_point_replay",
         timeout=120,
+        env=module_ros_env,
+        preload=["marsupial_deploy_ros.nodes.decision_point_replay"],
     )
+    return {kind: (bags[kind], run) for kind, run in zip(DAMAGE, runs, strict=True)}
+
+
+@pytest.mark.parametrize("kind", DAMAGE)
+def test_damaged_recording_makes_replay_exit_non_zero_with_one_line(kind, damaged_replays) -> None:
+    bag, run = damaged_replays[kind]
+    assert run is not None, f"decision_point_replay on {kind} did not exit within 120 s"
     assert run.returncode != 0
     text = run.stdout + run.stderr
     assert "Traceback" not in text, text
@@ -472,32 +488,46 @@ GOOD = {
 }
 
 
-@pytest.mark.parametrize(
-    ("changes", "name"),
-    [
-        ({"carrier_ids": []}, "carrier_ids"),
-        ({"passengers": "two"}, "passengers"),
-        ({"prior": "zeta:s=2"}, "prior"),
-        ({"passengers": [1, 9]}, "passengers"),
-        ({"num_stages": 0}, "num_stages"),
-        ({"algorithm": "oracle"}, "algorithm"),
-        ({"stage_timeout": -1.0}, "stage_timeout"),
-        ({"pasengers": 1}, "pasengers"),
-        ({"journal": "/proc/no/such/dir/j.jsonl"}, "journal"),
-    ],
-)
-def test_bad_configuration_exits_non_zero_with_one_line(changes, name, ros_env, tmp_path) -> None:
-    params = {**GOOD, **changes}
-    if "carrier_ids" in changes and not changes["carrier_ids"]:
-        params.pop("carrier_ids")  # an empty list cannot be typed in a params file; missing = empty
-    path = write_params(tmp_path / "planner.yaml", "deploy_planner", params)
-    run = subprocess.run(
-        [*node_command("deploy_planner"), "--ros-args", "--params-file", str(path)],
-        env=ros_env,
-        capture_output=True,
-        text=True,
+BAD_CONFIGURATIONS = [
+    ({"carrier_ids": []}, "carrier_ids"),
+    ({"passengers": "two"}, "passengers"),
+    ({"prior": "zeta:s=2"}, "prior"),
+    ({"passengers": [1, 9]}, "passengers"),
+    ({"num_stages": 0}, "num_stages"),
+    ({"algorithm": "oracle"}, "algorithm"),
+    ({"stage_timeout": -1.0}, "stage_timeout"),
+    ({"pasengers": 1}, "pasengers"),
+    ({"journal": "/proc/no/such/dir/j.jsonl"}, "journal"),
+]
+
+
+@pytest.fixture(scope="module")
+def bad_planners(module_ros_env, tmp_path_factory) -> list[Run | None]:
+    """deploy_planner started with each bad configuration (BAD_CONFIGURATIONS, then one bad -p on the
+    command line), one child process for them all, each through the console script."""
+    root = tmp_path_factory.mktemp("bad_configuration")
+    argvs = []
+    for i, (changes, _name) in enumerate(BAD_CONFIGURATIONS):
+        params = {**GOOD, **changes}
+        if "carrier_ids" in changes and not changes["carrier_ids"]:
+            params.pop("carrier_ids")  # an empty list cannot be typed in a params file; missing = empty
+        path = write_params(root / f"planner{i}.yaml", "deploy_planner", params)
+        argvs.append(["deploy_planner", "--ros-args", "--params-file", str(path)])
+    path = write_params(root / "planner.yaml", "deploy_planner", GOOD)
+    argvs.append(["deploy_planner", "--ros-args", "--params-file", str(path), "-p", "num_stages:=abc"])
+    return run_in_child(
+        argvs,
+        target="marsupial_deploy_ros.nodes.console:deploy_planner",
         timeout=120,
+        env=module_ros_env,
+        preload=["marsupial_deploy_ros.nodes.deploy_planner"],
     )
+
+
+@pytest.mark.parametrize(("case", "name"), [(i, name) for i, (_, name) in enumerate(BAD_CONFIGURATIONS)])
+def test_bad_configuration_exits_non_zero_with_one_line(case, name, bad_planners) -> None:
+    run = bad_planners[case]
+    assert run is not None, f"deploy_planner with {BAD_CONFIGURATIONS[case][0]} did not exit within 120 s"
     assert run.returncode != 0
     assert "Traceback" not in run.stdout + run.stderr
     lines = [line for line in run.stderr.splitlines() if line.strip()]
@@ -505,15 +535,9 @@ def test_bad_configuration_exits_non_zero_with_one_line(changes, name, ros_env, 
     assert lines[0].startswith("deploy_planner: error:") and name in lines[0], lines[0]
 
 
-def test_bad_parameter_on_the_command_line_exits_non_zero(ros_env, tmp_path) -> None:
-    path = write_params(tmp_path / "planner.yaml", "deploy_planner", GOOD)
-    run = subprocess.run(
-        [*node_command("deploy_planner"), "--ros-args", "--params-file", str(path), "-p", "num_stages:=abc"],
-        env=ros_env,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+def test_bad_parameter_on_the_command_line_exits_non_zero(bad_planners) -> None:
+    run = bad_planners[-1]
+    assert run is not None, "deploy_planner with -p num_stages:=abc did not exit within 120 s"
     assert run.returncode != 0
     assert "Traceback" not in run.stderr
     lines = [line for line in run.stderr.splitlines() if line.strip()]
