@@ -15,3 +15,6 @@ float64 expected_reward
 uint32[] local_stages
 # Stages whose commanded decision did not happen: the carrier's announcement overrode it, ascending.
 uint32[] overridden_stages
+# True once the carrier's mission has ended (a DecisionPoint with last=true): no later stage is
+# planned for it, and its passengers_remaining stay aboard (reported, not lost).
+bool ended
