@@ -491,6 +491,7 @@ def test_a_mission_end_is_recovered_from_the_journal(tmp_path) -> None:
     records = [json.loads(line) for line in (tmp_path / "journal.jsonl").read_text().splitlines()[1:]]
     assert [r.get("ended") for r in records] in ([None, [False, True]], [[False, False], [False, True]])
     again = Coordinator(cfg, journal_path=path)
+    assert [r.field for r in again.drain_reports()] == ["journal"]  # the end is recovered, not re-announced
     assert again.thresholds("c1").stages_remaining == 0
     out = again.on_point(point("c0", 2, 0.0), 2.0)  # the ended carrier is not waited for
     assert [(c.carrier_id, c.stage) for c in out] == [("c0", 2), ("c1", 2)]
@@ -620,3 +621,66 @@ def test_a_torn_journal_line_is_reported_on_recovery(tmp_path) -> None:
     assert reps[0].level == "warning" and reps[0].message.startswith("dropped a torn last line")
     assert reps[1].level == "info" and coord.stage == 1
     coord.close()
+
+
+def test_a_repeated_count_disagreement_is_counted_each_time() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0"], passengers=[2], num_stages=4))
+    for j in range(3):
+        coord.on_point(point("c0", j, 0.0, remaining=5), float(j))
+    assert coord.rejected == {"passengers_remaining": 3}
+    assert len([r for r in coord.drain_reports() if r.field == "passengers_remaining"]) == 1
+
+
+def test_a_large_count_the_carrier_agrees_with_is_no_disagreement() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0"], passengers=[300], num_stages=300))
+    coord.on_point(point("c0", 0, 1.0, remaining=300), 0.0)
+    assert coord.rejected == {} and coord.stage == 1
+
+
+def test_a_late_point_at_a_decided_stage_is_reported_unless_expected(tmp_path) -> None:
+    """Resent commands: a late point is reported (info) unless it is an invalid point at a stage the
+    schedule marks invalid, which a carrier is expected to send."""
+    from mission_helpers import config_from_parameters
+
+    path = tmp_path / "schedule.yaml"
+    path.write_text(
+        "carriers: [a, b]\npassengers: 1\nstages: 3\nprior: {family: poisson, lam: 4}\n"
+        "valid: {a: [false, true, true], b: [true, true, true]}\n"
+    )
+    coord = Coordinator(config_from_parameters({"scenario": str(path), "stage_timeout": 1.0}))
+    out = coord.on_point(point("b", 0, 1.0), 0.0)  # a is invalid at 0 in the schedule: not waited for
+    assert [c.carrier_id for c in out] == ["a", "b"]
+    coord.drain_reports()
+    assert coord.on_point(point("a", 0, 0.0, valid=False), 0.1) != []
+    assert coord.drain_reports() == [] and coord.counters["resent"] == 1
+    coord.on_point(point("b", 0, 0.0, valid=False), 0.2)  # b was valid at 0: a late point is reported
+    (rep,) = coord.drain_reports()
+    assert rep.level == "info" and "already decided" in rep.message
+    coord.on_point(point("a", 0, 3.0), 0.3)  # a claims a valid point where its schedule has none
+    (rep,) = coord.drain_reports()
+    assert rep.carrier_id == "a" and "already decided" in rep.message
+
+
+def test_the_posterior_of_a_one_stage_mission() -> None:
+    from marsupial_deploy_ros.planning.learning import poisson_gamma
+
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=1,
+                                    prior="poisson_gamma:shape=8,rate=2", learning="team"))
+    feed_stage(coord, 0, [3.0, 5.0])
+    assert coord.finished and coord.posterior() is poisson_gamma(8.0, 2.0).posterior([3.0, 5.0])
+
+
+def test_an_announcement_that_agrees_with_the_books_changes_nothing_and_says_nothing() -> None:
+    from marsupial_deploy_ros.mission.coordinator import Announcement
+
+    coord = Coordinator(make_config())
+    assert [c.deploy for c in feed_stage(coord, 0, [20.0, 0.0, 0.0])] == [True, False, False]
+    coord.drain_reports()
+    coord.on_announcement(Announcement("c0", 0, True, local=False), now=0.5)  # it followed the command
+    coord.on_announcement(Announcement("c0", 0, True, local=True), now=0.5)  # it decided alike itself
+    assert [r.line() for r in coord.drain_reports() if r.field == "local"] == []
+    assert coord.status()["carriers"]["c0"]["local_stages"] == [0]
+    assert coord.remaining.tolist() == [0, 2, 2]
+    coord.on_announcement(Announcement("c1", 0, True, local=True), now=0.6)  # c1 did deploy after all
+    lines = [r.message for r in coord.drain_reports() if r.field == "local"]
+    assert lines[-1] == "1 passengers aboard by the facts" and coord.remaining.tolist() == [0, 1, 2]
