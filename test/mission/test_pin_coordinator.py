@@ -684,3 +684,26 @@ def test_an_announcement_that_agrees_with_the_books_changes_nothing_and_says_not
     coord.on_announcement(Announcement("c1", 0, True, local=True), now=0.6)  # c1 did deploy after all
     lines = [r.message for r in coord.drain_reports() if r.field == "local"]
     assert lines[-1] == "1 passengers aboard by the facts" and coord.remaining.tolist() == [0, 1, 2]
+
+
+def test_a_carrier_that_went_on_by_itself_is_planned_as_invalid_at_that_stage() -> None:
+    from marsupial_deploy_ros.mission.coordinator import Announcement
+
+    coord = Coordinator(make_config())  # passengers 1, 2, 2; Poisson(4); 6 stages
+    coord.on_announcement(Announcement("c2", 0, False, local=True), now=0.0)
+    out = feed_stage(coord, 0, [20.0, 20.0, 20.0])
+    assert [c.deploy for c in out[:3]] == [True, True, False]
+    # c2's threshold is the one of 5 valid stages left (stage 0 used up by going on), not 6
+    assert out[2].threshold == pytest.approx(stopping(5, 2)[0])
+    assert out[2].threshold != pytest.approx(stopping(6, 2)[0])
+
+
+def test_a_take_back_for_one_carrier_does_not_stop_the_next() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[2, 2], num_stages=5,
+                                    trust_carrier_counts=True))
+    assert [c.deploy for c in feed_stage(coord, 0, [0.0, 1000.0])] == [False, True]
+    coord.drain_reports()
+    coord.on_point(point("c0", 1, 0.0, remaining=3), 1.0)  # more than its payload, nothing to take back
+    coord.on_point(point("c1", 1, 0.0, remaining=2), 1.0)  # c1's stage-0 release failed
+    assert coord.deployments[:, 0].tolist() == [False, False] and coord.remaining.tolist()[1] >= 1
+    assert coord.status()["counters"]["returned"] == 1
