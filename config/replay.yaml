@@ -14,5 +14,6 @@ decision_point_replay:
     drain_timeout: 10.0            # s to wait for outstanding commands at the end
     restamp: true                  # stamp points with the current time
     track_passengers: true         # passengers_remaining from the commands received
+    mark_last: true                # each carrier's final recorded point ends its mission (last=true)
     publish_clock: true            # clock mode: publish the recorded clock on /clock
     clock_frequency: 50.0          # clock mode: /clock messages per second

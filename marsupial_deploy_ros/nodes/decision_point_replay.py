@@ -15,7 +15,8 @@ namespace or remap moves them as it moves the planner's. ``start_stage`` skips t
 it (resuming a mission, e.g. after a planner restart). The commands received for the played
 stages (the first one per (carrier, stage); repeats and commands for other stages are counted,
 not stored) are written to ``output`` (a rosbag2 MCAP file) when the replay ends. Each carrier's
-final recorded point goes out with ``last: true`` (its mission ends there). Exit status: 0
+final recorded point goes out with ``last: true`` (its mission ends there) unless ``mark_last`` is
+false (a recording cut short that a later replay continues). Exit status: 0
 when every expected command arrived, 1 when some did not, 2 for a bad parameter or an unreadable
 recording (damaged files are replayed only with ``allow_partial: true``).
 """
@@ -126,6 +127,13 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         "set passengers_remaining from the commands received (as a carrier would), else as recorded",
     ),
     ParameterSpec(
+        "mark_last",
+        True,
+        Kind.BOOL,
+        "send each carrier's final recorded point with last=true (its mission ends there); false for a "
+        "recording cut short that a later replay continues",
+    ),
+    ParameterSpec(
         "publish_clock",
         True,
         Kind.BOOL,
@@ -163,6 +171,7 @@ class ReplayConfig:
     drain_timeout: float = 10.0
     restamp: bool = True
     track_passengers: bool = True
+    mark_last: bool = True
     publish_clock: bool = True
     clock_frequency: float = 50.0
 
@@ -203,13 +212,13 @@ def mark_last(records: Sequence[DecisionPointRecord]) -> list[DecisionPointRecor
 
 def load_plan(config: ReplayConfig) -> Plan:
     """Read the recording (RecordingError for damaged / wrong files), mark each carrier's final point
-    ``last`` and select stages >= start."""
+    ``last`` (with ``mark_last``) and select stages >= start."""
     read = load_decision_points(config.bag, allow_partial=config.allow_partial)
     carriers: list[str] = []
     for r in read.records:
         if r.carrier_id not in carriers:
             carriers.append(r.carrier_id)
-    records = mark_last(read.records)
+    records = mark_last(read.records) if config.mark_last else list(read.records)
     points = [r for r in records if r.stage >= config.start_stage]
     if not points:
         raise RecordingError(f"{config.bag}: no decision points at stage >= start_stage {config.start_stage}")

@@ -225,7 +225,13 @@ def test_replay_resumes_from_the_journals_next_stage(ros_env, tmp_path, procs) -
     first = [r for r in mission["records"] if r.stage < 5]
     part = write_decision_points(tmp_path / "first.mcap", first)
     p1 = procs.start("deploy_planner", planner_params, ros_env, "planner1")
-    r1 = procs.start("decision_point_replay", {"bag": str(part), "mode": "lockstep"}, ros_env, "replay1")
+    # the cut-down recording does not end the missions: a later replay continues them
+    r1 = procs.start(
+        "decision_point_replay",
+        {"bag": str(part), "mode": "lockstep", "mark_last": False},
+        ros_env,
+        "replay1",
+    )
     assert r1.wait(timeout=120) == 0, procs.log(r1)
     assert wait_for(lambda: len(journal_stages(journal)) == 5, 30.0)
     os.kill(p1.pid, signal.SIGKILL)

@@ -124,6 +124,8 @@ def test_replay_marks_each_carriers_final_point_last(tmp_path):
         final = {("a", END_A + 1), ("b", STAGES - 1), ("c", STAGES - 1)}
         assert marked == {(c, j) for c, j in final if j >= start}
         assert all(r.stage >= start for r in plan.points)
+    unmarked = load_plan(replay_config({"bag": str(mission["bag"]), "mark_last": False}))
+    assert not any(r.last for r in unmarked.points)
 
 
 @pytest.mark.parametrize(
