@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from marsupial_deploy_ros.io.files import brief
 from marsupial_deploy_ros.io.messages import FleetStateRecord
 from marsupial_deploy_ros.mission.coordinator import Report
 from marsupial_deploy_ros.mission.errors import MissionError
@@ -71,8 +72,9 @@ class _Central:
 class CarrierMission:
     """Carrier ``carrier_id``'s mission under ``config`` (algorithm dec_rollout) (module docstring).
 
-    The node feeds `on_point`, `on_central`, `on_fleet` and `on_tick` with its clock (seconds); each
-    returns the decisions made (in stage order) to publish. `drain_reports` gives the log lines.
+    The node feeds `on_point`, `on_central` and `on_tick` with its clock (seconds); each returns the
+    decisions made (in stage order) to publish. `on_fleet` files a teammate's FleetState in the
+    planner's inbox. `drain_reports` gives the log lines.
     """
 
     def __init__(self, config: PlannerConfig, carrier_id: str, command_deadline: float, mission: int = 1):
@@ -301,7 +303,17 @@ class CarrierMission:
             self._observed[i, j] = np.nan
         state = self._state(j)
         view = StageView.of(self.problem, state)
-        own, intent = self.planner.decide_carrier(self.problem, view, state, i)
+        try:
+            own, intent = self.planner.decide_carrier(self.problem, view, state, i)
+        except Exception as exc:  # a planner failure must not stop the carrier: plain SSAP decides
+            own = bool(view.ssap_action(np.asarray(state.observed[:, j]))[i])
+            intent = self._base_intent(j)
+            self._report(
+                "error",
+                "algorithm",
+                f"dec_rollout failed at stage {j} ({type(exc).__name__}: {brief(str(exc), 100)}); "
+                "SSAP decides",
+            )
         mask = np.zeros(self.problem.n_carriers, dtype=bool)
         mask[i] = bool(own)
         deploy = bool(view.enforce(mask)[i])
