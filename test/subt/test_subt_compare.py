@@ -2,25 +2,39 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 
 import numpy as np
+import pytest
 
 from marsupial_deploy_ros.cli import main
-from marsupial_deploy_ros.subt.compare import CompareConfig, chapter3, load_recordings, variant_missions
+from marsupial_deploy_ros.subt.compare import CompareConfig, load_recordings, variant_missions
 
 
-def test_chapter3_oracle_is_the_top_r_sum_and_bounds_everything():
+@pytest.fixture(scope="module")
+def compared(tmp_path_factory) -> dict:
+    """One `marsupial-deploy subt-compare` run at a tiny size: its stdout, tables and output dir."""
+    out = tmp_path_factory.mktemp("subt") / "cmp"
+    argv = ["subt-compare", "--out", str(out), "--variants", "1", "--seeds", "1", "--iterations", "50"]
+    stdout = io.StringIO()
+    with contextlib.redirect_stdout(stdout):
+        code = main([*argv, "--passengers", "1", "2"])
+    return {"code": code, "text": stdout.getvalue(), "out": out}
+
+
+def test_chapter3_oracle_is_the_top_r_sum_and_bounds_everything(compared):
     singles, _team = load_recordings(None)
-    config = CompareConfig(passengers=(1, 3), seeds=1)
-    ch3 = chapter3(singles, config)
+    ch3 = json.loads((compared["out"] / "subt_compare.json").read_text())["chapter3"]
+    assert {case["passengers"] for case in ch3["cases"]} == {1, 2}
     for case in ch3["cases"]:
         m = singles[case["carrier"]]
         top = np.sort(m.values[0][m.valid[0]])[::-1][: case["passengers"]].sum()
         assert case["oracle"] == top  # no conflicts for one carrier: the best R values in hindsight
     for name, row in ch3["table"].items():
         assert 0 < row["mean_pct"] <= 100.0 + 1e-9, name
-    assert ch3["table"]["partition_oracle"]["by_passengers"][1] == 100.0  # one partition = the oracle
+    assert ch3["table"]["partition_oracle"]["by_passengers"]["1"] == 100.0  # one partition = the oracle
     # every ordered pair of carriers is a transfer case
     assert ch3["table"]["ssap_histogram_transfer"]["cases"] == 2 * ch3["table"]["ssap_histogram"]["cases"]
 
@@ -38,26 +52,10 @@ def test_variants_are_seeded_launch_schedules():
         assert sched.values.shape == (3, 19) and sched.valid[0, 0]  # carrier r1 starts at 0 s
 
 
-def test_subt_compare_cli_writes_tables_and_map(tmp_path, capsys):
-    out = tmp_path / "cmp"
-    code = main(
-        [
-            "subt-compare",
-            "--out",
-            str(out),
-            "--variants",
-            "1",
-            "--seeds",
-            "1",
-            "--iterations",
-            "50",
-            "--passengers",
-            "1",
-            "2",
-        ]
-    )
-    assert code == 0
-    text = capsys.readouterr().out
+def test_subt_compare_cli_writes_tables_and_map(compared):
+    out = compared["out"]
+    assert compared["code"] == 0
+    text = compared["text"]
     assert "Chapter 3" in text and "Chapter 4" in text and "mcts_ssap" in text
     tables = json.loads((out / "subt_compare.json").read_text())
     ch4 = tables["chapter4"]["table"]
