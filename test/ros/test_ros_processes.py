@@ -4,9 +4,12 @@ guarantees as in-process, and bad input ends a node with one line and a non-zero
 from __future__ import annotations
 
 import subprocess
+from pathlib import Path
 
 import numpy as np
+import pytest
 import yaml
+from child_runs import Run, run_in_child
 from ros_helpers import deployments_of, evaluate_deployments, make_mission
 
 from marsupial_deploy_ros.demo import node_command, run_nodes
@@ -42,9 +45,19 @@ def _run(cmd, env, timeout=60):
     return subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout)
 
 
-def test_planner_bad_config_one_line(ros_env, tmp_path):
-    params = tmp_path / "bad.yaml"
-    params.write_text(
+def _one_line(run: Run | None, needle: str) -> None:
+    assert run is not None, f"the node did not exit within 60 s ({needle})"
+    assert run.returncode == 2, run.stderr
+    _no_traceback(run.stderr)
+    lines = [line for line in run.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and needle in lines[0], run.stderr
+
+
+@pytest.fixture(scope="module")
+def bad_files(tmp_path_factory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("bad_input")
+    files = {"bad": root / "bad.yaml", "typo": root / "typo.yaml", "broken": root / "broken.yaml"}
+    files["bad"].write_text(
         yaml.safe_dump(
             {
                 "deploy_planner": {
@@ -53,37 +66,64 @@ def test_planner_bad_config_one_line(ros_env, tmp_path):
             }
         )
     )
-    for args in (["--ros-args", "--params-file", str(params)], ["--params-file", str(params)]):
-        res = _run([*node_command("deploy_planner"), *args], ros_env)
-        assert res.returncode == 2, res.stderr
-        _no_traceback(res.stderr)
-        lines = [line for line in res.stderr.splitlines() if line.strip()]
-        assert len(lines) == 1 and "parameter 'passengers'" in lines[0], res.stderr
-
-
-def test_planner_unknown_parameter_and_bad_file(ros_env, tmp_path):
-    typo = tmp_path / "typo.yaml"
-    typo.write_text("deploy_planner:\n  ros__parameters:\n    carrier_ids: [a]\n    num_stage: 3\n")
-    res = _run([*node_command("deploy_planner"), "--params-file", str(typo)], ros_env)
-    assert res.returncode == 2 and "num_stage" in res.stderr, res.stderr
-    _no_traceback(res.stderr)
-    broken = tmp_path / "broken.yaml"
-    broken.write_text("deploy_planner: [unclosed\n")
-    res = _run([*node_command("deploy_planner"), "--params-file", str(broken)], ros_env)
-    assert res.returncode == 2 and "params file" in res.stderr, res.stderr
-    _no_traceback(res.stderr)
-
-
-def test_replay_damaged_recording_exits_non_zero(ros_env, tmp_path):
-    mission = make_mission(tmp_path)
+    files["typo"].write_text("deploy_planner:\n  ros__parameters:\n    carrier_ids: [a]\n    num_stage: 3\n")
+    files["broken"].write_text("deploy_planner: [unclosed\n")
+    mission = make_mission(root)
     data = mission["bag"].read_bytes()
-    cut = tmp_path / "cut.mcap"
-    cut.write_bytes(data[: len(data) * 2 // 3])
-    res = _run([*node_command("decision_point_replay"), "--ros-args", "-p", f"bag:={cut}"], ros_env)
-    assert res.returncode == 2, res.stderr
-    _no_traceback(res.stderr)
-    lines = [line for line in res.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1 and str(cut) in lines[0] and "allow_partial" in lines[0], res.stderr
+    files["cut"] = root / "cut.mcap"
+    files["cut"].write_bytes(data[: len(data) * 2 // 3])
+    return files
+
+
+@pytest.fixture(scope="module")
+def bad_planner_runs(module_ros_env, bad_files) -> list[Run | None]:
+    """deploy_planner's console script on the bad files, all in one child process."""
+    argvs = [
+        ["deploy_planner", "--ros-args", "--params-file", str(bad_files["bad"])],
+        ["deploy_planner", "--params-file", str(bad_files["bad"])],
+        ["deploy_planner", "--params-file", str(bad_files["typo"])],
+        ["deploy_planner", "--params-file", str(bad_files["broken"])],
+    ]
+    return run_in_child(
+        argvs,
+        target="marsupial_deploy_ros.nodes.console:deploy_planner",
+        env=module_ros_env,
+        preload=["marsupial_deploy_ros.nodes.deploy_planner"],
+    )
+
+
+@pytest.fixture(scope="module")
+def bad_replay_runs(module_ros_env, bad_files) -> list[Run | None]:
+    """decision_point_replay's console script on a cut recording and without a bag, in one child."""
+    argvs = [
+        ["decision_point_replay", "--ros-args", "-p", f"bag:={bad_files['cut']}"],
+        ["decision_point_replay"],
+    ]
+    return run_in_child(
+        argvs,
+        target="marsupial_deploy_ros.nodes.console:decision_point_replay",
+        env=module_ros_env,
+        preload=["marsupial_deploy_ros.nodes.decision_point_replay"],
+    )
+
+
+def test_planner_bad_config_one_line(bad_planner_runs):
+    for run in bad_planner_runs[:2]:  # --ros-args --params-file, then the plain --params-file
+        _one_line(run, "parameter 'passengers'")
+
+
+def test_planner_unknown_parameter_and_bad_file(bad_planner_runs):
+    typo, broken = bad_planner_runs[2:]
+    assert typo is not None and typo.returncode == 2 and "num_stage" in typo.stderr, typo
+    _no_traceback(typo.stderr)
+    assert broken is not None and broken.returncode == 2 and "params file" in broken.stderr, broken
+    _no_traceback(broken.stderr)
+
+
+def test_replay_damaged_recording_exits_non_zero(bad_replay_runs, bad_files):
+    run = bad_replay_runs[0]
+    _one_line(run, str(bad_files["cut"]))
+    assert "allow_partial" in run.stderr.strip().splitlines()[0], run.stderr
 
 
 def test_replay_allow_partial_plays_readable_part(ros_env, tmp_path):
@@ -114,9 +154,9 @@ def test_replay_allow_partial_plays_readable_part(ros_env, tmp_path):
     assert "damaged recording" in res.stderr and "published" in res.stdout, res.stdout + res.stderr
 
 
-def test_replay_missing_bag_parameter(ros_env):
-    res = _run([*node_command("decision_point_replay")], ros_env)
-    assert res.returncode == 2 and "parameter 'bag'" in res.stderr, res.stderr
+def test_replay_missing_bag_parameter(bad_replay_runs):
+    res = bad_replay_runs[1]
+    assert res is not None and res.returncode == 2 and "parameter 'bag'" in res.stderr, res
     _no_traceback(res.stderr)
 
 
