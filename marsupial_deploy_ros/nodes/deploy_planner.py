@@ -11,7 +11,8 @@ Hybrid mode (docs/decentralized.md): with ``fleet_topic`` set (default ``/fleet/
 subscribes the carriers' FleetState messages and hands each to the coordinator as an
 `Announcement`: what a carrier decided by itself (``local``) and its deployments so far are facts,
 journalled and planned around. ``command_topic`` names the topic under each carrier's namespace
-the commands go to (``central_command`` when carrier_planner nodes decide what is deployed).
+the commands go to (``central_command`` when carrier_planner nodes decide what is deployed: with
+both, the node runs the coordinator in hybrid mode).
 
 Lifecycle: configure validates the parameters and opens the mission (and its journal); active
 publishes commands; inactive keeps the points that arrive and decides them on activation;
@@ -58,7 +59,14 @@ from marsupial_deploy_ros.io.messages import (
 from marsupial_deploy_ros.mission import journal
 from marsupial_deploy_ros.mission.config import PARAMETERS as MISSION_PARAMETERS
 from marsupial_deploy_ros.mission.config import TUNABLE, PlannerConfig, config_from_parameters, retune
-from marsupial_deploy_ros.mission.coordinator import Announcement, CommandOut, Coordinator, PointIn, Report
+from marsupial_deploy_ros.mission.coordinator import (
+    LOCAL,
+    Announcement,
+    CommandOut,
+    Coordinator,
+    PointIn,
+    Report,
+)
 from marsupial_deploy_ros.mission.parameters import Kind, ParameterSpec, Value, fail, validate
 from marsupial_deploy_ros.nodes.common import (
     DEPLOY_COMMAND,
@@ -140,6 +148,12 @@ class PlannerOptions:
     fleet_topic: str
     command_topic: str
 
+    @property
+    def hybrid(self) -> bool:
+        """Hybrid mode: announcements heard and the commands left to carrier_planner nodes (they
+        decide by themselves when no command reaches them in time)."""
+        return bool(self.fleet_topic) and self.command_topic != DEPLOY_COMMAND
+
 
 # --------------------------------------------------------------------------- parameters
 
@@ -188,6 +202,7 @@ def announcement_from_record(record: FleetStateRecord) -> Announcement:
         deploy=record.deploy,
         local=record.local,
         deployed_stages=tuple(record.deployed_stages),
+        value=float(record.value),
     )
 
 
@@ -227,6 +242,8 @@ def status_values(status: Mapping[str, object]) -> list[tuple[str, str]]:
         if info.get("local_stages") or info.get("overridden_stages"):
             pairs.append((f"{cid}.local_stages", str(info.get("local_stages"))))
             pairs.append((f"{cid}.overridden_stages", str(info.get("overridden_stages"))))
+        if info.get("ended"):
+            pairs.append((f"{cid}.ended", "True"))
     for group in ("counters", "rejected"):
         values = status.get(group) or {}
         assert isinstance(values, Mapping)
@@ -276,6 +293,7 @@ def mission_status_msg(
                 expected_reward=math.nan if cmd is None else float(cmd.expected_reward),
                 local_stages=[int(j) for j in info["local_stages"]],
                 overridden_stages=[int(j) for j in info["overridden_stages"]],
+                ended=bool(info.get("ended", False)),
             )
         )
     return msg
@@ -415,6 +433,11 @@ class DeployPlanner(LifecycleNode):
         self._command_pubs: dict[str, Publisher] = {}
         self._point_subs: list[Subscription] = []
         self._fleet_sub: Subscription | None = None
+        # FleetState.mission per carrier: the number this mission follows, and the highest number
+        # an earlier mission of this process followed (older messages are stale)
+        self._fleet_mission: dict[str, int] = {}
+        self._fleet_floor: dict[str, int] = {}
+        self._said_missions: set[tuple[str, int]] = set()
         self._entries: dict[tuple[str, str], DiagnosticStatus] = {}
         self._last_status: MissionStatus | None = None
         self._recovered = False
@@ -444,7 +467,9 @@ class DeployPlanner(LifecycleNode):
         """Validate the parameters, open the mission (journal recovery included)."""
         try:
             self.config, self.options = mission_config(self.params)
-            self.coordinator = Coordinator(self.config, journal_path=self.config.journal or None)
+            self.coordinator = Coordinator(
+                self.config, journal_path=self.config.journal or None, hybrid=self.options.hybrid
+            )
         except Exception as exc:  # a bad configuration: one line, state stays unconfigured
             self.error = exc
             self.config = self.coordinator = None
@@ -538,6 +563,9 @@ class DeployPlanner(LifecycleNode):
     def _end_mission(self) -> str:
         """Close the coordinator, keep its journal aside, forget points and markers; a line."""
         kept = ""
+        for cid, number in self._fleet_mission.items():  # the next mission ignores these numbers
+            self._fleet_floor[cid] = max(self._fleet_floor.get(cid, 0), number)
+        self._fleet_mission, self._said_missions = {}, set()
         if self.coordinator is not None:
             self.coordinator.close()
             if self.config is not None and self.config.journal:
@@ -560,7 +588,9 @@ class DeployPlanner(LifecycleNode):
         try:
             kept = self._end_mission()
             self._close_topics()  # new publishers: late joiners get no command of the old mission
-            self.coordinator = Coordinator(self.config, journal_path=self.config.journal or None)
+            self.coordinator = Coordinator(
+                self.config, journal_path=self.config.journal or None, hybrid=self.options.hybrid
+            )
             self.mission += 1
             self._open_topics()
         except Exception as exc:
@@ -672,7 +702,10 @@ class DeployPlanner(LifecycleNode):
     def _on_fleet(self, msg: FleetState) -> None:
         """One FleetState: the carrier's word on what it did goes to the coordinator (or is kept)."""
         try:
-            note = announcement_from_record(fleet_state_from_msg(msg))
+            record = fleet_state_from_msg(msg)
+            if not self._same_mission(record):
+                return
+            note = announcement_from_record(record)
             if self._active:
                 self._take(note)
             elif self.coordinator is not None:
@@ -680,6 +713,24 @@ class DeployPlanner(LifecycleNode):
         except Exception as exc:  # never crash on a message
             why = f"{type(exc).__name__}: {brief(str(exc), 120)}"
             self._reject("", "fleet_state", f"not handled ({why})", level="error")
+
+    def _same_mission(self, record: FleetStateRecord) -> bool:
+        """Whether a FleetState belongs to this mission: the first carrier mission number heard
+        after the planner's mission started (above those of its earlier missions) is followed;
+        others are ignored (reported once per carrier and number)."""
+        cid, number = record.carrier_id, int(record.mission)
+        followed = self._fleet_mission.get(cid)
+        if followed is None and number > self._fleet_floor.get(cid, 0):
+            self._fleet_mission[cid] = followed = number
+        if number == followed:
+            return True
+        if self.coordinator is not None:
+            self.coordinator.counters["other_mission"] = self.coordinator.counters.get("other_mission", 0) + 1
+        if (cid, number) not in self._said_missions:
+            self._said_missions.add((cid, number))
+            why = f"this mission follows its mission {followed}" if followed else "from an earlier mission"
+            self._reject(cid, "mission", f"FleetState of its mission {number} ignored ({why})", level="info")
+        return False
 
     def _reject(self, carrier_id: str, field: str, message: str, level: str = "warning") -> None:
         """A rejected message: counted and reported through the coordinator's flood limit."""
@@ -757,7 +808,9 @@ class DeployPlanner(LifecycleNode):
         for cmd in sent:
             self._command_pubs[cmd.carrier_id].publish(command_msg(cmd, stamp))
             self.published.append(command_record(cmd, stamp))
-            if cmd.deploy and log:
+            if cmd.deploy and log and cmd.algorithm == LOCAL:
+                self.get_logger().info(f"stage {cmd.stage}: {cmd.carrier_id} deployed (its own decision)")
+            elif cmd.deploy and log:
                 self.get_logger().info(
                     f"stage {cmd.stage}: {cmd.carrier_id} deploys (value {cmd.value:g}, "
                     f"threshold {cmd.threshold:g})"
@@ -874,6 +927,7 @@ def _same_status(a: MissionStatus, b: MissionStatus) -> bool:
                     nan if math.isnan(c.expected_reward) else c.expected_reward,
                     tuple(c.local_stages),
                     tuple(c.overridden_stages),
+                    c.ended,
                 )
                 for c in m.carriers
             ),

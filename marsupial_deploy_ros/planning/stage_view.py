@@ -26,6 +26,7 @@ survival factors to the recurrence.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -34,7 +35,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from marsupial_deploy_ros.planning.errors import PlanningError
-from marsupial_deploy_ros.planning.ssap import Thresholds, compute_thresholds
+from marsupial_deploy_ros.planning.ssap import Thresholds, batch_thresholds, compute_thresholds
 
 if TYPE_CHECKING:
     from marsupial_deploy_ros.planning.priors import Prior
@@ -44,6 +45,9 @@ if TYPE_CHECKING:
 MAX_JOINT_ACTIONS = 1 << 20
 # Entries kept by each memo of ThresholdTables before it starts afresh.
 _MEMO_LIMIT = 1024
+# Posterior tables kept, and the table cells one warm-up of a Poisson-Gamma prior may compute.
+_POSTERIOR_LIMIT = 65_536
+WARM_CELLS = 1_000_000
 
 
 def stages_left(valid: np.ndarray) -> np.ndarray:
@@ -106,9 +110,14 @@ class ThresholdTables:
         self._arrays: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
         # posterior priors keyed by id above: held while their entries live, so an id is never reused
         self._keep: list = []
+        # posterior tables by (posterior state, passengers, survival): rows 0..n computed so far
+        self._posterior: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+        self._warmed: dict[tuple, object] = {}  # (id(prior), passengers, survival) -> prior, warmed up
         self._uniform = tuple(
             all(p is row[0] for p in row) for row in problem.priors
         )  # carrier c has one prior for every stage
+        self._known = tuple(h.known for h in problem.horizons)
+        self._passengers = tuple(int(r) for r in problem.passengers)
 
     def for_priors(
         self, priors: Sequence[Prior], passengers: int, survival: float | tuple | None = None
@@ -181,14 +190,12 @@ class ThresholdTables:
         rmax = int(np.max(problem.passengers)) if C else 0
         table = np.full((C, N + 1, rmax + 1), np.inf)
         values = np.zeros((C, N + 1, rmax + 1))
-        for c in range(C):
-            if self._uniform[c] and priors[c] is None and problem.horizons[c].known:
-                th = self.for_priors((problem.priors[c][0],) * N, int(problem.passengers[c]))
-            else:
-                th = self.carrier(c, valid, stage, priors[c])
-            rows, cols = th.table.shape
-            table[c, 1:rows, :cols] = th.table[1:]
-            values[c, 1:rows, :cols] = th.values[1:]
+        for c, (th_table, th_values) in enumerate(
+            self._carrier_tables(valid, stage, priors, plain, cut=True)
+        ):
+            rows, cols = th_table.shape
+            table[c, 1:rows, :cols] = th_table[1:]
+            values[c, 1:rows, :cols] = th_values[1:]
         table.setflags(write=False)
         values.setflags(write=False)
         if len(self._arrays) >= _MEMO_LIMIT:
@@ -197,6 +204,156 @@ class ThresholdTables:
         if plain is False:
             self._keep.extend(p for p in priors if p is not None)
         return table, values
+
+    def entries(
+        self, valid: np.ndarray, stage: int, priors: Sequence, n: np.ndarray, r: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(thresholds, values) (C,) at ``[c, n[c], r[c]]`` of ``arrays(valid, stage, priors)``, without
+        assembling the whole arrays (a decision that needs the current stage only)."""
+        C = self.problem.n_carriers
+        priors = tuple(priors) or (None,) * C
+        th = [math.inf] * C
+        val = [0.0] * C
+        n_left, r_left = n.tolist(), r.tolist()
+        tables = self._posterior_tables(valid, stage, priors, n_left)
+        if len(tables) < C:
+            tables = dict(enumerate(self._carrier_tables(valid, stage, priors, False, n)))
+        for c, (table, values) in tables.items():
+            nc, rc = n_left[c], r_left[c]
+            if 0 < nc < table.shape[0] and rc < table.shape[1]:
+                th[c], val[c] = table[nc, rc], values[nc, rc]
+        return np.array(th, dtype=np.float64), np.array(val, dtype=np.float64)
+
+    def _carrier_tables(
+        self,
+        valid: np.ndarray,
+        stage: int,
+        priors: tuple,
+        plain: bool,
+        left: np.ndarray | None = None,
+        cut: bool = False,
+    ) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Per carrier, its (table, values) for deciding at ``stage`` or later (the source of ``arrays``);
+        ``left`` (C,): the valid stages >= ``stage`` when the caller has them. A posterior's cached
+        table may hold rows beyond them; ``cut`` drops those."""
+        problem = self.problem
+        N = problem.stages
+        batch = {}
+        if not plain and any(p is not None for p in priors):
+            left = valid[:, stage:].sum(axis=1) if left is None else left
+            n_left = left.tolist()
+            batch = self._posterior_tables(valid, stage, priors, n_left)
+            if cut:
+                batch = {c: (t[: n_left[c] + 1], v[: n_left[c] + 1]) for c, (t, v) in batch.items()}
+        out = []
+        for c in range(problem.n_carriers):
+            if c in batch:
+                out.append(batch[c])
+                continue
+            if self._uniform[c] and priors[c] is None and problem.horizons[c].known:
+                th = self.for_priors((problem.priors[c][0],) * N, int(problem.passengers[c]))
+            else:
+                th = self.carrier(c, valid, stage, priors[c])
+            out.append((th.table, th.values))
+        return out
+
+    def _posterior_tables(
+        self, valid: np.ndarray, stage: int, priors: Sequence, left: list[int]
+    ) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        """(table, values), rows 0..n at least, of the carriers planning with a discrete posterior
+        predictive at every valid stage left (n of them) under a known or constant-hazard horizon:
+        cached by the posterior's state, the missing ones computed together (``ssap.batch_thresholds``,
+        rows up to the largest n only). Other carriers are left to ``carrier``."""
+        from marsupial_deploy_ros.planning.learning import UncertainPrior, posterior_knots
+
+        problem = self.problem
+        out: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        todo: list[tuple[int, tuple, int, float | None]] = []
+        for c, prior in enumerate(priors):
+            if not isinstance(prior, UncertainPrior):
+                continue
+            survival: float | None = None
+            if not self._known[c]:
+                horizon = problem.horizons[c]
+                if len(horizon.hazards) > 1 or horizon.hazards[0] >= 1.0 or not valid[c, stage:].all():
+                    continue
+                survival = 1.0 - horizon.hazards[0]
+            n = left[c]
+            key = (prior.state, self._passengers[c], survival)
+            hit = self._posterior.get(key)
+            if hit is not None and hit[0].shape[0] > n:
+                out[c] = hit
+            else:
+                todo.append((c, key, n, survival))
+        if todo and self._warm_up(todo):  # the likely states are in now: look the misses up again
+            again = todo
+            todo = []
+            for c, key, n, survival in again:
+                hit = self._posterior.get(key)
+                if hit is not None and hit[0].shape[0] > n:
+                    out[c] = hit
+                else:
+                    todo.append((c, key, n, survival))
+        if todo:
+            rows = max(n for _, _, n, _ in todo)
+            r_max = max(key[1] for _, key, _, _ in todo)
+            hazard = any(s is not None for _, _, _, s in todo)
+            surv = np.array([1.0 if s is None else s for _, _, _, s in todo]) if hazard else None
+            knots = posterior_knots([priors[c] for c, _, _, _ in todo])
+            table, values = batch_thresholds(knots, rows, r_max, surv)
+            if len(self._posterior) + len(todo) > _POSTERIOR_LIMIT:
+                self._posterior.clear()
+                self._warmed.clear()
+            for i, (c, key, _, _) in enumerate(todo):
+                r = key[1]
+                self._posterior[key] = out[c] = (table[i, :, : r + 1], values[i, :, : r + 1])
+        return out
+
+    def _warm_up(self, todo: list[tuple[int, tuple, int, float | None]]) -> bool:
+        """Once per (Poisson-Gamma prior, passengers, survival) of the carriers in ``todo``: the tables
+        of every posterior state a mission is likely to reach, (shape + sum, rate + count) for each
+        count of values and the sums ``learning.poisson_gamma_reach`` gives, one batched recurrence
+        per count (its rows: the valid stages that can be left with that many values seen), within
+        WARM_CELLS table cells. The posterior state space is small, so a learning decision then
+        costs a look-up, as a fixed-prior one does. True when something was added."""
+        from marsupial_deploy_ros.planning.learning import PoissonGamma, nb_stoploss_grid, poisson_gamma_reach
+
+        problem = self.problem
+        added = False
+        for c, key, _, survival in todo:
+            base = problem.priors[c][0]
+            passengers = key[1]
+            tag = (id(base), passengers, survival)
+            if not isinstance(base, PoissonGamma) or tag in self._warmed:
+                continue
+            self._warmed[tag] = base
+            added = True
+            group = 1
+            if problem.learning == "team":
+                group = sum(1 for row in problem.priors if row[0] is base)
+            n_max = problem.stages
+            budget = WARM_CELLS
+            for count in range(1, group * n_max + 1):
+                rows = n_max - (count - 1) // group  # count values: at least ceil(count / group) stages seen
+                sums = poisson_gamma_reach(base, count)
+                cells = len(sums) * (rows + 2) * (passengers + 1)
+                if cells > budget:
+                    break
+                budget -= cells
+                rate = base.rate + float(count)
+                shapes = [base.shape + float(total) for total in sums]
+                grid = nb_stoploss_grid(shapes, [rate] * len(shapes))
+                if grid is None:
+                    continue
+                x, stop = grid
+                surv = None if survival is None else np.full(len(shapes), survival)
+                table, values = batch_thresholds([(x, row) for row in stop], rows, passengers, surv)
+                for i, shape in enumerate(shapes):
+                    self._posterior[((base.family, shape, rate), passengers, survival)] = (
+                        table[i],
+                        values[i],
+                    )
+        return added
 
     def _store(self, key: tuple, th: Thresholds) -> Thresholds:
         if len(self._by_priors) >= _MEMO_LIMIT:
@@ -222,7 +379,7 @@ class StageView:
     passengers: np.ndarray  # (C,) passengers left (r)
     allowed: np.ndarray  # (C,) may deploy now
     forced: np.ndarray  # (C,) must deploy now
-    priors: tuple = ()  # per carrier: the posterior predictive it plans with (None = its own priors)
+    state: StageState | None = None  # the state viewed (its observations give a learner's posteriors)
 
     @classmethod
     def of(cls, problem: Problem, state: StageState) -> StageView:
@@ -232,12 +389,16 @@ class StageView:
         left = stages_left(valid)
         r = np.asarray(state.remaining, dtype=np.int64)
         allowed, forced = deploy_masks(valid[:, j], r, left[:, j])
-        priors = ()
-        if problem.learns:
-            from marsupial_deploy_ros.planning.learning import planning_priors
+        return cls(problem, j, valid, left, r, allowed, forced, state)
 
-            priors = planning_priors(problem, state)
-        return cls(problem, j, valid, left, r, allowed, forced, priors)
+    @cached_property
+    def priors(self) -> tuple:
+        """Per carrier, the posterior predictive it plans with (None = its own); () without learning."""
+        if not self.problem.learns or self.state is None:
+            return ()
+        from marsupial_deploy_ros.planning.learning import planning_priors
+
+        return planning_priors(self.problem, self.state)
 
     @cached_property
     def thresholds(self) -> np.ndarray:
@@ -259,17 +420,24 @@ class StageView:
         """Indices of the carriers free to choose now (allowed, not forced)."""
         return np.flatnonzero(self.allowed & ~self.forced)
 
+    @cached_property
+    def _now(self) -> tuple[np.ndarray, np.ndarray]:
+        """(threshold, value) (C,) at the current stage: read from the arrays when they are built (or
+        shared by the whole problem), else looked up per carrier (a learning planner's posteriors)."""
+        C = self.valid.shape[0]
+        if self.priors and any(p is not None for p in self.priors) and "thresholds" not in self.__dict__:
+            return self.problem.tables.entries(self.valid, self.stage, self.priors, self.n, self.passengers)
+        r = np.minimum(self.passengers, self.thresholds.shape[2] - 1)
+        idx = (np.arange(C), self.n, r)
+        return self.thresholds[idx], self.values[idx]
+
     def threshold_now(self) -> np.ndarray:
         """(C,) the value each carrier has to beat now (+inf without a valid stage or passenger)."""
-        C = self.valid.shape[0]
-        r = np.minimum(self.passengers, self.thresholds.shape[2] - 1)
-        return self.thresholds[np.arange(C), self.n, r]
+        return self._now[0]
 
     def value_now(self) -> np.ndarray:
         """(C,) each carrier's SSAP expected reward from now on, before the current value is seen."""
-        C = self.valid.shape[0]
-        r = np.minimum(self.passengers, self.values.shape[2] - 1)
-        return self.values[np.arange(C), self.n, r]
+        return self._now[1]
 
     def ssap_action(self, x: np.ndarray) -> np.ndarray:
         """(C,) per-carrier SSAP at this stage for the values ``x`` (C,)."""

@@ -450,3 +450,260 @@ def test_a_point_valid_where_the_scenario_schedule_is_not_counts_invalid(tmp_pat
     a = next(c for c in out if c.carrier_id == "a")
     assert not a.deploy and math.isnan(a.value)
     assert coord.rejected == {"valid": 1} and coord.remaining.tolist() == [1, 1]
+
+
+# -- a carrier's mission end (`last`), the pooled posterior, the stages taken back ----------------------
+
+
+def last_point(cid, j, value):
+    from marsupial_deploy_ros.mission.coordinator import PointIn
+
+    return PointIn(cid, j, True, value, (0.0, 0.0, 0.0), None, last=True)
+
+
+def test_a_last_point_forces_the_carriers_deployment_and_ends_its_stages() -> None:
+    """With `last` at stage 1 the carrier has one valid stage left: its passenger is forced out on a value
+    SSAP would pass, the next stage does not wait for it, and its thresholds show no stage left."""
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=4))
+    feed_stage(coord, 0, [0.0, 0.0])
+    out = coord.on_point(point("c0", 1, 0.0), 1.0) + coord.on_point(last_point("c1", 1, 0.0), 1.0)
+    assert [(c.carrier_id, c.deploy) for c in out] == [("c0", False), ("c1", True)]
+    assert out[1].threshold == -math.inf  # forced: one valid stage, one passenger
+    assert coord.thresholds("c1").stages_remaining == 0
+    assert coord.thresholds("c0").stages_remaining == 2
+    assert not coord.status()["carriers"]["c1"]["waiting_for"]
+    out = coord.on_point(point("c0", 2, 0.0), 2.0)  # decided at once: c1 has no stage 2
+    assert [(c.carrier_id, c.stage, c.deploy) for c in out] == [("c0", 2, False), ("c1", 2, False)]
+    assert math.isnan(out[1].value) and coord.counters["timeouts"] == 0
+    out = coord.on_point(point("c0", 3, 0.0), 3.0)
+    assert [c.deploy for c in out] == [True, False] and coord.finished
+    assert coord.remaining.tolist() == [0, 0]
+
+
+def test_a_mission_end_is_recovered_from_the_journal(tmp_path) -> None:
+    path = str(tmp_path / "journal.jsonl")
+    cfg = make_config(carrier_ids=["c0", "c1"], passengers=[1, 2], num_stages=4)
+    first = Coordinator(cfg, journal_path=path)
+    feed_stage(first, 0, [0.0, 0.0])
+    first.on_point(point("c0", 1, 0.0), 1.0)
+    first.on_point(last_point("c1", 1, 0.0), 1.0)
+    first.close()
+    records = [json.loads(line) for line in (tmp_path / "journal.jsonl").read_text().splitlines()[1:]]
+    assert [r.get("ended") for r in records] in ([None, [False, True]], [[False, False], [False, True]])
+    again = Coordinator(cfg, journal_path=path)
+    assert [r.field for r in again.drain_reports()] == ["journal"]  # the end is recovered, not re-announced
+    assert again.thresholds("c1").stages_remaining == 0
+    out = again.on_point(point("c0", 2, 0.0), 2.0)  # the ended carrier is not waited for
+    assert [(c.carrier_id, c.stage) for c in out] == [("c0", 2), ("c1", 2)]
+    again.drain_reports()
+    again.on_point(point("c0", 3, 0.0), 3.0)
+    assert again.finished
+    (rep,) = [r for r in again.drain_reports() if r.field == "passengers"]
+    assert rep.level == "warning" and "last point at stage 1" in rep.message
+    again.close()
+
+
+def test_the_posterior_pools_the_carriers_holding_carrier_0s_prior(tmp_path) -> None:
+    from mission_helpers import config_from_parameters
+
+    from marsupial_deploy_ros.planning.learning import poisson_gamma
+
+    path = tmp_path / "team.yaml"
+    path.write_text(
+        "carriers: [a, b, c]\npassengers: 1\nstages: 3\nlearning: team\nprior:\n"
+        "  a: {family: poisson_gamma, shape: 8, rate: 2}\n"
+        "  b: {family: poisson_gamma, shape: 3, rate: 1}\n"
+        "  c: {family: poisson_gamma, shape: 8, rate: 2}\n"
+    )
+    coord = Coordinator(config_from_parameters({"scenario": str(path), "stage_timeout": 1.0}))
+    assert coord.posterior() is poisson_gamma(8.0, 2.0)
+    values = [[2.0, 5.0, 1.0], [30.0, 40.0, float("nan")], [7.0, float("nan"), 3.0]]
+    for j in range(3):
+        feed_stage(coord, j, [row[j] for row in values], now=float(j))
+    assert coord.finished
+    # a's and c's valid values (b holds another prior; NaN = invalid, not observed)
+    assert coord.posterior() is poisson_gamma(8.0, 2.0).posterior([2.0, 5.0, 1.0, 7.0, 3.0])
+
+
+def trusting(passengers=3, stages=6):
+    return Coordinator(make_config(carrier_ids=["c0"], passengers=[passengers], num_stages=stages,
+                                   trust_carrier_counts=True))
+
+
+def test_a_smaller_shortfall_takes_back_only_the_latest_deployments() -> None:
+    coord = trusting()
+    for j in range(3):
+        (cmd,) = coord.on_point(point("c0", j, 1000.0), float(j))
+        assert cmd.deploy
+    assert coord.remaining.tolist() == [0]
+    coord.drain_reports()
+    (cmd,) = coord.on_point(point("c0", 3, 0.0, remaining=1), 3.0)  # one release failed: the latest
+    assert coord.deployments[0].tolist()[:3] == [True, True, False]
+    assert coord.status()["counters"]["returned"] == 1
+    (rep,) = [r for r in coord.drain_reports() if r.field == "passengers_remaining"]
+    assert "stage(s) 2 did not happen" in rep.message and "planning with 1 aboard" in rep.message
+    assert not cmd.deploy  # one passenger, stages 3..5 left: SSAP waits on a value of 0
+
+
+def test_two_of_three_taken_back_and_a_count_above_the_payload_capped() -> None:
+    coord = trusting()
+    for j in range(3):
+        coord.on_point(point("c0", j, 1000.0), float(j))
+    coord.on_point(point("c0", 3, 0.0, remaining=2), 3.0)
+    assert coord.deployments[0].tolist()[:3] == [True, False, False]
+    coord = trusting()
+    for j in range(2):
+        coord.on_point(point("c0", j, 1000.0), float(j))
+    coord.drain_reports()
+    coord.on_point(point("c0", 2, 0.0, remaining=5), 2.0)  # more than its 3: both deployments undone
+    assert coord.deployments[0].tolist()[:2] == [False, False]
+    assert int(coord.remaining[0]) == 3 - int(coord.deployments[0, 2])
+    reps = [r for r in coord.drain_reports() if r.field == "passengers_remaining"]
+    assert "more than its 3 passengers" in reps[0].message
+    assert "carrier says 3 aboard at stage 2, planner counted 1" in reps[1].message
+
+
+def test_a_non_bool_last_is_reported_and_taken_as_false() -> None:
+    from marsupial_deploy_ros.mission.coordinator import PointIn
+
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=3))
+    coord.on_point(point("c0", 0, 0.0), 0.0)
+    out = coord.on_point(PointIn("c1", 0, True, 0.0, (0.0, 0.0, 0.0), None, last="yes"), 0.0)
+    assert [c.deploy for c in out] == [False, False]  # not ended: c1 still has stages 1 and 2
+    (rep,) = [r for r in coord.drain_reports() if r.field == "last"]
+    assert rep.line() == "carrier 'c1' last: not a bool ('yes'); taken as false at stage 0"
+    assert coord.rejected == {"last": 1} and coord.thresholds("c1").stages_remaining == 2
+
+
+
+# -- report flood limits, scalar planner reports, journal repair notes -----------------------------------
+
+
+def test_rejected_reports_are_limited_per_period_and_the_window_restarts(monkeypatch) -> None:
+    import marsupial_deploy_ros.mission.coordinator as coordinator
+
+    clock = [100.0]
+    monkeypatch.setattr(coordinator.time, "monotonic", lambda: clock[0])
+    coord = Coordinator(make_config())
+    for _ in range(coordinator.REPORT_BURST + 3):
+        coord.on_point(point("c0", 0, -1.0), 0.0)
+    assert len([r for r in coord.drain_reports() if r.field == "value"]) == coordinator.REPORT_BURST
+    assert coord.counters["reports_suppressed"] == 3
+    assert coord.rejected["value"] == coordinator.REPORT_BURST + 3
+    clock[0] += coordinator.REPORT_PERIOD  # a new window: a whole burst again
+    for _ in range(coordinator.REPORT_BURST + 1):
+        coord.on_point(point("c0", 0, -1.0), 0.0)
+    assert len([r for r in coord.drain_reports() if r.field == "value"]) == coordinator.REPORT_BURST
+    assert coord.counters["reports_suppressed"] == 4
+    coord.on_point(point("c1", 0, -1.0), 0.0)  # another carrier has its own window
+    assert len(coord.drain_reports()) == 1
+
+
+def test_a_scalar_planner_report_reaches_every_command(monkeypatch) -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=2))
+    real = coord._planner.decide
+
+    def decide(problem, state):
+        action = real(problem, state)
+        coord._planner.last_info = {"threshold": 2.5, "expected_reward": np.float64(7.0)}
+        return action
+
+    monkeypatch.setattr(coord._planner, "decide", decide)
+    out = feed_stage(coord, 0, [1.0, 1.0])
+    assert [(c.threshold, c.expected_reward) for c in out] == [(2.5, 7.0), (2.5, 7.0)]
+
+
+def test_a_torn_journal_line_is_reported_on_recovery(tmp_path) -> None:
+    path, cfg, header, stage = journal_lines(tmp_path)
+    path.write_text(header + "\n" + json.dumps(stage) + "\n" + '{"stage": 1, "comm')
+    coord = Coordinator(cfg, journal_path=str(path))
+    reps = [r for r in coord.drain_reports() if r.field == "journal"]
+    assert reps[0].level == "warning" and reps[0].message.startswith("dropped a torn last line")
+    assert reps[1].level == "info" and coord.stage == 1
+    coord.close()
+
+
+def test_a_repeated_count_disagreement_is_counted_each_time() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0"], passengers=[2], num_stages=4))
+    for j in range(3):
+        coord.on_point(point("c0", j, 0.0, remaining=5), float(j))
+    assert coord.rejected == {"passengers_remaining": 3}
+    assert len([r for r in coord.drain_reports() if r.field == "passengers_remaining"]) == 1
+
+
+def test_a_large_count_the_carrier_agrees_with_is_no_disagreement() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0"], passengers=[300], num_stages=300))
+    coord.on_point(point("c0", 0, 1.0, remaining=300), 0.0)
+    assert coord.rejected == {} and coord.stage == 1
+
+
+def test_a_late_point_at_a_decided_stage_is_reported_unless_expected(tmp_path) -> None:
+    """Resent commands: a late point is reported (info) unless it is an invalid point at a stage the
+    schedule marks invalid, which a carrier is expected to send."""
+    from mission_helpers import config_from_parameters
+
+    path = tmp_path / "schedule.yaml"
+    path.write_text(
+        "carriers: [a, b]\npassengers: 1\nstages: 3\nprior: {family: poisson, lam: 4}\n"
+        "valid: {a: [false, true, true], b: [true, true, true]}\n"
+    )
+    coord = Coordinator(config_from_parameters({"scenario": str(path), "stage_timeout": 1.0}))
+    out = coord.on_point(point("b", 0, 1.0), 0.0)  # a is invalid at 0 in the schedule: not waited for
+    assert [c.carrier_id for c in out] == ["a", "b"]
+    coord.drain_reports()
+    assert coord.on_point(point("a", 0, 0.0, valid=False), 0.1) != []
+    assert coord.drain_reports() == [] and coord.counters["resent"] == 1
+    coord.on_point(point("b", 0, 0.0, valid=False), 0.2)  # b was valid at 0: a late point is reported
+    (rep,) = coord.drain_reports()
+    assert rep.level == "info" and "already decided" in rep.message
+    coord.on_point(point("a", 0, 3.0), 0.3)  # a claims a valid point where its schedule has none
+    (rep,) = coord.drain_reports()
+    assert rep.carrier_id == "a" and "already decided" in rep.message
+
+
+def test_the_posterior_of_a_one_stage_mission() -> None:
+    from marsupial_deploy_ros.planning.learning import poisson_gamma
+
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=1,
+                                    prior="poisson_gamma:shape=8,rate=2", learning="team"))
+    feed_stage(coord, 0, [3.0, 5.0])
+    assert coord.finished and coord.posterior() is poisson_gamma(8.0, 2.0).posterior([3.0, 5.0])
+
+
+def test_an_announcement_that_agrees_with_the_books_changes_nothing_and_says_nothing() -> None:
+    from marsupial_deploy_ros.mission.coordinator import Announcement
+
+    coord = Coordinator(make_config())
+    assert [c.deploy for c in feed_stage(coord, 0, [20.0, 0.0, 0.0])] == [True, False, False]
+    coord.drain_reports()
+    coord.on_announcement(Announcement("c0", 0, True, local=False), now=0.5)  # it followed the command
+    coord.on_announcement(Announcement("c0", 0, True, local=True), now=0.5)  # it decided alike itself
+    assert [r.line() for r in coord.drain_reports() if r.field == "local"] == []
+    assert coord.status()["carriers"]["c0"]["local_stages"] == [0]
+    assert coord.remaining.tolist() == [0, 2, 2]
+    coord.on_announcement(Announcement("c1", 0, True, local=True), now=0.6)  # c1 did deploy after all
+    lines = [r.message for r in coord.drain_reports() if r.field == "local"]
+    assert lines[-1] == "1 passengers aboard by the facts" and coord.remaining.tolist() == [0, 1, 2]
+
+
+def test_a_carrier_that_went_on_by_itself_is_planned_as_invalid_at_that_stage() -> None:
+    from marsupial_deploy_ros.mission.coordinator import Announcement
+
+    coord = Coordinator(make_config())  # passengers 1, 2, 2; Poisson(4); 6 stages
+    coord.on_announcement(Announcement("c2", 0, False, local=True), now=0.0)
+    out = feed_stage(coord, 0, [20.0, 20.0, 20.0])
+    assert [c.deploy for c in out[:3]] == [True, True, False]
+    # c2's threshold is the one of 5 valid stages left (stage 0 used up by going on), not 6
+    assert out[2].threshold == pytest.approx(stopping(5, 2)[0])
+    assert out[2].threshold != pytest.approx(stopping(6, 2)[0])
+
+
+def test_a_take_back_for_one_carrier_does_not_stop_the_next() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[2, 2], num_stages=5,
+                                    trust_carrier_counts=True))
+    assert [c.deploy for c in feed_stage(coord, 0, [0.0, 1000.0])] == [False, True]
+    coord.drain_reports()
+    coord.on_point(point("c0", 1, 0.0, remaining=3), 1.0)  # more than its payload, nothing to take back
+    coord.on_point(point("c1", 1, 0.0, remaining=2), 1.0)  # c1's stage-0 release failed
+    assert coord.deployments[:, 0].tolist() == [False, False] and coord.remaining.tolist()[1] >= 1
+    assert coord.status()["counters"]["returned"] == 1

@@ -47,7 +47,7 @@ import scipy.sparse as sp
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.horizon import sample_alive
 from marsupial_deploy_ros.planning.planner import register_planner
-from marsupial_deploy_ros.planning.priors import Prior
+from marsupial_deploy_ros.planning.priors import PointPriors, Prior
 from marsupial_deploy_ros.planning.problem import Problem, StageState
 from marsupial_deploy_ros.planning.stage_view import StageView, deploy_masks, enumerate_actions, ssap_deploy
 
@@ -121,12 +121,17 @@ class _Context:
     stage: int
     valid: np.ndarray  # (C, N)
     nrem: np.ndarray  # (C, N + 1) valid stages >= s (the view's stages_left)
-    table: np.ndarray  # (C, N + 1, R + 1) (the view's thresholds)
     observed: np.ndarray  # (C, N) NaN -> 0
     deployed: np.ndarray  # (C, N) bool, stages < stage
     remaining: np.ndarray  # (C,)
     base: BasePolicy = BasePolicy.THESIS
     windows: dict = field(default_factory=dict)  # stop -> (point indices, adjacency), see _window
+
+    @property
+    def table(self) -> np.ndarray:
+        """(C, N + 1, R + 1) the view's thresholds (built on first use: a decision that only applies
+        the base policy at its own stage reads ``view.threshold_now()`` instead)."""
+        return self.view.thresholds
 
     @property
     def C(self) -> int:
@@ -145,7 +150,6 @@ def make_context(st: _Static, state: StageState, base: BasePolicy = BasePolicy.T
         view.stage,
         view.valid,
         view.stages_left,
-        view.thresholds,
         np.nan_to_num(np.asarray(state.observed, dtype=np.float64), nan=0.0),
         np.asarray(state.deployed, dtype=bool),
         view.passengers,
@@ -179,14 +183,14 @@ def sample_futures(
     x = np.empty((samples, st.C * st.N))
     x[:] = ctx.observed.reshape(1, -1)
     override = ctx.view.priors or (None,) * st.C
-    groups: dict[int, tuple[Prior, list[int]]] = {}
+    idx: list[int] = []
+    priors: list[Prior] = []
     for c in range(st.C):
         for s in range(start, stop):
             if ctx.valid[c, s]:
-                p = override[c] if override[c] is not None else st.problem.priors[c][s]
-                groups.setdefault(id(p), (p, []))[1].append(c * st.N + s)
-    for prior, idx in groups.values():
-        x[:, idx] = prior.draw(rng, (samples, len(idx)))
+                idx.append(c * st.N + s)
+                priors.append(override[c] if override[c] is not None else st.problem.priors[c][s])
+    x[:, idx] = PointPriors(priors).draw(rng, samples)
     alive = sample_alive(st.problem.horizons, start - 1, st.N, rng, samples)
     if alive is not None:
         x[~alive.reshape(st.C * st.N, samples).T] = 0.0
@@ -210,7 +214,10 @@ def base_policy_step(ctx: _Context, s: int, x: np.ndarray, dep: np.ndarray, r: n
     allowed, forced = deploy_masks(ctx.valid[:, s], r, n_s)
     cidx = np.arange(ctx.C)
     x_s = x[..., cidx * ctx.N + s]
-    th = ctx.table[cidx, n_s, np.minimum(r, ctx.table.shape[2] - 1)]
+    if s == ctx.stage and r is ctx.remaining:  # the decision's own stage: the view's thresholds now
+        th = ctx.view.threshold_now()
+    else:
+        th = ctx.table[cidx, n_s, np.minimum(r, ctx.table.shape[2] - 1)]
     q, m = ctx.st.stage_q[s]
     if ctx.base is BasePolicy.DISCOUNTED:
         th = th * ctx.st.discount[:, s]
