@@ -413,3 +413,27 @@ def test_a_mission_likely_to_end_deploys_now(hazard, action):
     planner = make_planner("mcts_ssap", seed=0, iterations=400)
     got = planner.decide(prob, first_state(prob, [1.0, 1.0]))
     assert sorted(got.tolist()) == action
+
+
+def test_a_new_childs_pending_visits_carry_its_parents_mean(monkeypatch):
+    """Within a batch, the visits a leaf adds before its rollouts are scored carry a virtual value:
+    for a child expanded now, the parent's mean so far (its UCT score is then that of an average child)."""
+    from marsupial_deploy_ros.planning.planners import mcts
+
+    expansions = []
+    select = mcts._select
+
+    def recording(root, ctx, rng, c, max_children, m):
+        before = (root.next, float(root.W.sum()), int(root.total))
+        path = select(root, ctx, rng, c, max_children, m)
+        if root.next > before[0] and before[2] > 0:
+            expansions.append((path[0][2], before[1] / before[2]))
+        return path
+
+    monkeypatch.setattr(mcts, "_select", recording)
+    prob = clash()
+    planner = make_planner("mcts_ssap", seed=0, iterations=64, rollouts_per_leaf=2, leaves_per_batch=1)
+    planner.decide(prob, first_state(prob, [10.0, 9.0]))
+    assert len(expansions) >= 2
+    assert [est for est, _ in expansions] == pytest.approx([mean for _, mean in expansions])
+    assert any(mean > 0 for _, mean in expansions)
