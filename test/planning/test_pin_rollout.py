@@ -502,3 +502,36 @@ def test_futures_simulated_in_chunks_give_the_same_estimates(monkeypatch):
         planner.decide(prob, first_state(prob, [10.0, 9.0]))
         infos.append((planner.last_info["expected_reward"], planner.last_info["samples"]))
     assert infos[0] == infos[1]
+
+
+@pytest.mark.parametrize("algorithm", ROLLOUTS)
+@pytest.mark.parametrize(("hazard", "action"), [(0.0, [False, True]), (0.99, [True, True])])
+def test_a_mission_likely_to_end_deploys_now(algorithm, hazard, action):
+    # Both see 1 now; their certain 10s at stage 1 overlap, stage 2 holds 0. With the known horizon one
+    # waits (1 + 10 = 11); when the mission ends after this stage with probability 0.99, waiting is
+    # worth 0.01 x 10 (the futures after a sampled end hold 0) and both deploy now (2).
+    from marsupial_deploy_ros.planning.horizon import horizon_from_spec
+
+    conflicts = Conflicts.from_overlaps([[[0, 1], [1, 1]]], 2, 3)
+    row = (pmf([1], [1.0]), pmf([10], [1.0]), pmf([0], [1.0]))
+    horizon = horizon_from_spec(hazard)
+    prob = Problem(("0", "1"), np.array([1, 1]), 3, (row, row), conflicts, horizons=horizon)
+    planner = make_planner(algorithm, seed=0, iterations=64)
+    got = planner.decide(prob, first_state(prob, [1.0, 1.0]))
+    assert sorted(got.tolist()) == action
+
+
+@pytest.mark.parametrize(("samples", "budget", "used"), [(256, 3 * 64, 192), (20, 50, 60), (3, 20, 24)])
+def test_a_time_budget_scores_in_batches_of_at_most_64_futures(monkeypatch, samples, budget, used):
+    # Enumerated actions under a time budget: batches of min(samples, 64) futures (at least 8) until
+    # the deadline; the simulated clock moves one cost per future, so the batches that fit are counted.
+    from marsupial_deploy_ros.planning.planners import rollout
+
+    cost = 1.0 / 1024
+    clock = _SimulatedClock(rollout.simulate, cost)
+    monkeypatch.setattr(rollout, "time", clock)
+    monkeypatch.setattr(rollout, "simulate", clock.simulate)
+    prob = two_carrier_clash()
+    planner = make_planner("rollout_ssap", seed=0, iterations=samples, time_budget=budget * cost)
+    planner.decide(prob, first_state(prob, [10.0, 9.0]))
+    assert planner.last_info["samples"] == used
