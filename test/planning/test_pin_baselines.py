@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 import pytest
-from pin_helpers import single_carrier_dp
+from pin_helpers import mission_reward, single_carrier_dp
 
 from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.errors import PlanningError
@@ -283,3 +283,106 @@ def test_partition_secretary_with_nothing_to_observe_takes_the_first_point(stage
     action = planner.decide(prob, stage_state(prob, obs, np.zeros((1, stages), dtype=bool), 0))
     assert action.tolist() == [True]
     assert planner.last_info["threshold"].tolist() == [-math.inf]
+
+
+# -- the hindsight search with a path penalty, against enumeration --------------------------------------
+
+
+def _brute_carrier(gain, status, rows, d):
+    """Best sum of gains minus the penalties rows[t][r left after t] over every allowed d-set."""
+    import itertools
+
+    n = len(gain)
+    best = -math.inf
+    for s in itertools.combinations(range(n), d):
+        if any(status[t] == 2 for t in s) or any(status[t] == 1 and t not in s for t in range(n)):
+            continue
+        r, v = d, 0.0
+        for t in range(n):
+            if t in s:
+                r -= 1
+                v += gain[t]
+            v -= rows[t][r]
+        best = max(best, v)
+    return best
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_carrier_dp_is_the_best_penalised_set(seed):
+    from marsupial_deploy_ros.planning.planners.baselines import _carrier_dp
+
+    rng = np.random.default_rng(seed)
+    n, d = 5, int(rng.integers(1, 4))
+    gain = rng.integers(0, 9, n).astype(float).tolist()
+    status = rng.choice([0, 0, 0, 1, 2], n).tolist()
+    gain = [0.0 if st == 1 else g for g, st in zip(gain, status, strict=True)]
+    rows = rng.integers(0, 4, (n, d + 1)).astype(float).tolist()
+    value, stages = _carrier_dp(gain, status, rows, d)
+    want = _brute_carrier(gain, status, rows, d)
+    assert value == want
+    if math.isfinite(want):
+        assert len(stages) == d and all(status[t] != 2 for t in stages)
+        assert {t for t in range(n) if status[t] == 1} <= set(stages)
+        r, v = d, 0.0
+        for t in range(n):
+            r -= t in stages
+            v += gain[t] if t in stages else 0.0
+            v -= rows[t][r]
+        assert v == value
+
+
+def penalised_instance(seed):
+    """2 carriers x 4 stages (2 and 1 passengers), random overlaps, values and a penalty that counts,
+    after each stage, the deployed conflict points of the other carrier up to that stage (4 each)."""
+    from marsupial_deploy_ros.planning.planners.baselines import PathPenalty
+
+    rng = np.random.default_rng(seed)
+    C, N = 2, 4
+    overlaps = [[[0, int(a)], [1, int(b)]] for a, b in rng.integers(0, N, (3, 2))]
+    prob = Problem.stationary(C, [2, 1], N, poisson(3.0), Conflicts.from_overlaps(overlaps, C, N))
+    adj = np.asarray(prob.conflicts.adjacency, dtype=bool)
+    conflict = adj.any(axis=1)
+    counted = tuple(
+        tuple(tuple(int(q) for q in np.flatnonzero(conflict) if q // N != c and q % N <= t) for t in range(N))
+        for c in range(C)
+    )
+    k_max = max(len(p) for row in counted for p in row)
+    phi = rng.integers(0, 3, (C, N, 3, k_max + 1)) + 4.0 * np.arange(k_max + 1)  # each counted one: 4 more
+    obs = rng.integers(0, 10, (C, N)).astype(float)
+    return prob, obs, PathPenalty(phi, counted), adj
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_hindsight_search_with_a_penalty_is_the_enumerated_optimum(seed):
+    import itertools
+
+    from marsupial_deploy_ros.planning.planners.baselines import hindsight_solve
+
+    prob, obs, penalty, adj = penalised_instance(seed)
+    C, N = obs.shape
+    best = -math.inf
+    for sets in itertools.product(*(itertools.combinations(range(N), int(p)) for p in prob.passengers)):
+        dep = np.zeros((C, N), dtype=bool)
+        for c, s in enumerate(sets):
+            dep[c, list(s)] = True
+        charge = 0.0
+        for c in range(C):
+            r = int(prob.passengers[c])
+            for t in range(N):
+                r -= int(dep[c, t])
+                charge += penalty.phi[c, t, r, int(sum(dep.reshape(-1)[q] for q in penalty.counted[c][t]))]
+        best = max(best, mission_reward(obs, dep, adj) - charge)
+    res = hindsight_solve(prob, obs, penalty)
+    assert res.exact and res.objective == pytest.approx(best) and res.value == pytest.approx(best)
+    assert res.deployments.sum(axis=1).tolist() == [2, 1]
+
+
+def test_the_oracle_takes_every_valid_stage_when_it_must_and_refuses_more_passengers():
+    prob = Problem.stationary(2, [2, 1], 2, poisson(3.0), Conflicts.from_overlaps([[[0, 0], [1, 0]]], 2, 2))
+    res = run_trial(prob, make_planner("oracle"), np.array([[4.0, 2.0], [6.0, 2.0]]))  # 4 + 2 + 2 > 2 + 2 + 3
+    assert res.deployments.tolist() == [[True, True], [False, True]]
+    too_many = Problem.stationary(1, 2, 3, poisson(3.0), valid=np.array([[True, False, True]]))
+    from marsupial_deploy_ros.planning.planners.baselines import oracle_solve
+
+    with pytest.raises(PlanningError, match=r"^passengers\[0\]: 2 but only 1 valid stages"):
+        oracle_solve(too_many, np.array([[4.0, 5.0, np.nan]]))
