@@ -221,3 +221,15 @@ def test_stationary_checks_the_stages_before_the_hazard():
         Problem.stationary(1, 0, 0, poisson(2.0), hazard={"nobody": 0.1})
     with pytest.raises(PlanningError, match=r"^hazard\.nobody: unknown carrier \(carriers: 0\)$"):
         Problem.stationary(1, 0, 1, poisson(2.0), hazard={"nobody": 0.1})
+
+
+def test_one_carrier_is_stationary_with_one_prior_and_counts_are_checked_both_ways():
+    assert Problem.stationary(1, 1, 3, poisson(2.0)).is_stationary
+    two = Problem(("a",), np.array([1]), 2, ((poisson(2.0), poisson(2.0)),), Conflicts.none(1, 2))
+    assert not two.is_stationary  # equal priors, but two objects
+    state = Problem.stationary(2, 1, 3, poisson(2.0)).initial_state(np.array([4.0, 5.0]))
+    for bad in (np.array([True]), np.array([True, True, True])):
+        with pytest.raises(PlanningError, match=rf"^valid: must have 2 values, got \({bad.size},\)"):
+            state.observe(None, bad)
+        with pytest.raises(PlanningError, match=rf"^observed: must have 2 values, got \({bad.size},\)"):
+            state.observe(bad.astype(float))
