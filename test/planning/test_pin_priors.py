@@ -326,3 +326,24 @@ def test_a_lumped_cmp_keeps_its_exact_normaliser():
 def test_a_cmp_rate_must_be_positive(lam):
     with pytest.raises(PlanningError, match=r"^prior\.lam: must be > 0"):
         prior_from_spec({"family": "cmp", "lam": lam, "nu": 1.0})
+
+
+@pytest.mark.parametrize(("lam", "nu"), [(100.0, 1.0), (30.0, 0.7), (5.0, 2.0), (900.0, 0.5)])
+def test_cmp_window_is_the_interval_40_nats_below_the_mode(lam, nu):
+    lo, hi, logpmf = priors_module.cmp_window(lam, nu)
+    x = np.arange(0, hi + 2, dtype=np.float64)
+    logp = logpmf(x)
+    cut = float(logp.max()) - 40
+    above = np.flatnonzero(logp > cut)
+    assert hi == above[-1] + 1  # the first point at or below the cut
+    assert lo == (0 if above[0] == 0 else above[0] - 1)
+
+
+def test_cmp_normal_limit_mean_and_the_float_range_limit():
+    # The normal limit's mean is mode - (nu - 1) / (2 nu), to well under one value of the support.
+    limit = CMP(1000.0, 0.3)
+    assert limit.mean() == pytest.approx(1000.0 ** (1 / 0.3) - (0.3 - 1) / 0.6, abs=0.01)
+    # log(lam) / nu above 700 (the mode beyond float range) is refused, however little above
+    nu = math.log(1000.0) / 700.5
+    with pytest.raises(PlanningError, match=r"^prior\.nu: CMP\(lam=1000, nu=0\.00986118\) has mode"):
+        prior_from_spec({"family": "cmp", "lam": 1000.0, "nu": nu})
