@@ -168,6 +168,9 @@ def test_positions_beyond_the_coordinate_limit_are_refused():
     pos[1, 2, 0] = -2 * MAX_COORDINATE
     with pytest.raises(PlanningError, match=r"^positions: point \(1, 2\) lies beyond \+-1e\+12 m"):
         Conflicts.from_positions(pos, 1.0)
+    pos[1, 2, 0] = 1e12 + 1  # the documented limit is 1e12 m
+    with pytest.raises(PlanningError, match=r"^positions: point \(1, 2\) lies beyond"):
+        Conflicts.from_positions(pos, 1.0)
     pos[1, 2, 0] = MAX_COORDINATE  # on the limit: accepted
     pos[0, 1, 1] = np.nan  # a point without a position takes part in no overlap
     conflicts = Conflicts.from_positions(pos, 1.0)
