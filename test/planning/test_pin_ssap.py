@@ -180,3 +180,10 @@ def test_survival_thresholds_below_the_support_are_exact():
             assert th.table[n, r] < 10.0
             assert th.table[n, r] == pytest.approx(threshold(k, r)), (n, r)
             assert th.values[n, r] == pytest.approx(value(k, r)), (n, r)
+
+
+def test_threshold_lookups_clip_into_the_table():
+    th = compute_thresholds(poisson(3.0), 4, 2)
+    assert th.threshold(-1, 1) == th.table[0, 1] and th.threshold(9, 1) == th.table[4, 1]
+    assert th.threshold(3, -2) == th.table[3, 0] and th.threshold(3, 7) == th.table[3, 2]
+    np.testing.assert_array_equal(th.threshold(np.array([-3, 2, 8]), 1), th.table[[0, 2, 4], 1])

@@ -42,3 +42,27 @@ def test_random_horizon_tables_are_discounted_optimal_stopping(hazard, stage):
     hazards = [hazard] if isinstance(hazard, float) else hazard
     for c in range(2):
         assert_discounted(view, problem, c, hazards)
+
+
+@pytest.mark.parametrize("hazard", [0.3, [1.0]])
+def test_learning_tables_under_a_constant_hazard_are_the_predictives_discounted_tables(hazard):
+    # A learning carrier's table is that of its posterior predictive over the stages left, discounted
+    # by the constant survival 1 - h (h = 1: the mission surely ends after this stage).
+    from marsupial_deploy_ros.planning.conflicts import Conflicts
+    from marsupial_deploy_ros.planning.horizon import horizon_from_spec
+    from marsupial_deploy_ros.planning.learning import poisson_gamma
+    from marsupial_deploy_ros.planning.ssap import compute_thresholds
+
+    prior = poisson_gamma(8.0, 2.0)
+    C, N = 2, 5
+    horizon = horizon_from_spec(hazard)
+    problem = Problem(("a", "b"), (2, 1), N, ((prior,) * N,) * C, Conflicts.none(C, N), horizons=horizon)
+    obs = np.random.default_rng(3).poisson(4.0, (C, N)).astype(float)
+    h = hazard if isinstance(hazard, float) else hazard[0]
+    for j in (1, 3):
+        view = StageView.of(problem, stage_state(problem, obs, np.zeros((C, N), dtype=bool), j))
+        got = view.threshold_now()
+        for c in range(C):
+            n, r = N - j, int(problem.passengers[c])
+            want = compute_thresholds(view.priors[c], n, r, survival=1.0 - h).table[n, r]
+            assert got[c] == pytest.approx(want, rel=1e-9, abs=1e-12), (j, c)
