@@ -72,7 +72,7 @@ def load_config(path: Path) -> dict:
 
 
 def check_paths(config_path: Path, name: str, mod: dict) -> None:
-    for rel in [mod["path"], *mod["tests"]]:
+    for rel in [mod["path"], *(t.split("::")[0] for t in mod["tests"])]:  # a test may be a node id
         if not (ROOT / rel).is_file():
             raise ConfigError(f"{config_path}: modules.{name}: {rel} does not exist (moved? fix the config)")
 
