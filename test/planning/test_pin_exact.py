@@ -215,3 +215,19 @@ def test_exact_constructor_takes_only_its_options():
     init = {f.name for f in dataclasses.fields(entry.cls) if f.init}
     assert "last_info" not in init
     assert not init - set(entry.options) - {"name", "seed", "time_budget", entry.iterations, *entry.fixed}
+
+
+def test_solve_progress_starts_after_a_second_then_every_quarter_second(monkeypatch):
+    from types import SimpleNamespace
+
+    from marsupial_deploy_ros.planning.planners import exact
+
+    times = iter([100.0, 100.5, 101.0, 101.1, 101.3, 101.4, 101.56])
+    monkeypatch.setattr(exact, "time", SimpleNamespace(perf_counter=lambda: next(times)))
+    seen = []
+    solver = solver_for(Problem.stationary(1, 1, 2, pmf([0, 1], [0.5, 0.5])))
+    solver.progress = lambda done, total: seen.append(done)
+    for _ in range(7):
+        solver._tell(1.0)
+    # 100 starts the clock; 101.0 is a second in; 101.3 and 101.56 are a quarter second after a report
+    assert seen == [3.0, 5.0, 7.0]
