@@ -386,3 +386,12 @@ def test_the_oracle_takes_every_valid_stage_when_it_must_and_refuses_more_passen
 
     with pytest.raises(PlanningError, match=r"^passengers\[0\]: 2 but only 1 valid stages"):
         oracle_solve(too_many, np.array([[4.0, 5.0, np.nan]]))
+
+
+def test_the_search_reads_the_clock_every_1024_nodes():
+    # A budget spent before the search starts still lets it visit its first 1,024 nodes.
+    from marsupial_deploy_ros.planning.planners.baselines import oracle_solve
+
+    prob, obs = big_oracle_instance()
+    res = oracle_solve(prob, obs, time_budget=1e-9)
+    assert not res.exact and res.nodes >= 1024
