@@ -227,7 +227,7 @@ def hindsight_solve(
 
     def carrier_bound(c: int) -> tuple[float, list]:
         """Carrier c's best completion: undecided conflict points at their raw value, chosen ones at 0
-        (their reward is in ``chosen_value``), skipped ones forbidden; each term at its best k."""
+        (their reward is counted with the chosen points), skipped ones forbidden; each term at its best k."""
         row = status[c]
         if plain[c]:  # no penalty: the chosen points and the top other values
             forced = [j for j in range(N) if row[j] == 1]
