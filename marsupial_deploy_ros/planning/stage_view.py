@@ -314,8 +314,9 @@ class ThresholdTables:
         of every posterior state a mission is likely to reach, (shape + sum, rate + count) for each
         count of values and the sums ``learning.poisson_gamma_reach`` gives, one batched recurrence
         per count (its rows: the valid stages that can be left with that many values seen), within
-        WARM_CELLS table cells. The posterior state space is small, so a learning decision then
-        costs a look-up, as a fixed-prior one does. True when something was added."""
+        WARM_CELLS cells of tables and predictive grids. The posterior state space is small, so a
+        learning decision then costs a look-up, as a fixed-prior one does. True when something was
+        added."""
         from marsupial_deploy_ros.planning.learning import PoissonGamma, nb_stoploss_grid, poisson_gamma_reach
 
         problem = self.problem
@@ -336,11 +337,13 @@ class ThresholdTables:
             for count in range(1, group * n_max + 1):
                 rows = n_max - (count - 1) // group  # count values: at least ceil(count / group) stages seen
                 sums = poisson_gamma_reach(base, count)
-                cells = len(sums) * (rows + 2) * (passengers + 1)
+                rate = base.rate + float(count)
+                top = base.shape + float(sums[-1])  # the widest predictive: its grid, mean + 10 sd + 40
+                grid = top / rate + 10.0 * math.sqrt(top * (rate + 1.0)) / rate + 40.0
+                cells = len(sums) * ((rows + 2) * (passengers + 1) + grid)
                 if cells > budget:
                     break
                 budget -= cells
-                rate = base.rate + float(count)
                 shapes = [base.shape + float(total) for total in sums]
                 grid = nb_stoploss_grid(shapes, [rate] * len(shapes))
                 if grid is None:
