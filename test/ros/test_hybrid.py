@@ -268,11 +268,13 @@ def _planner_command(params: dict[str, object]) -> list[str]:
 
 
 @pytest.mark.timeout(300)
-def test_planner_killed_mid_mission_then_back(ros_context, ros_env, tmp_path) -> None:
+@pytest.mark.parametrize("back", [4, P_STAGES], ids=["mid_mission", "after_the_carriers_finished"])
+def test_planner_killed_mid_mission_then_back(ros_context, ros_env, tmp_path, back: int) -> None:
     """Hybrid mode with three carrier_planner processes: the central planner decides stages 0-1,
-    is killed (SIGKILL); the carriers decide stages 2-3 by themselves; a new planner on the same
-    journal resumes from it and the carriers' announcements and the mission ends with every
-    passenger deployed exactly once, the planner's books equal to what the carriers did."""
+    is killed (SIGKILL); the carriers decide stages 2..back-1 by themselves (with back = N: the
+    rest of the mission); a new planner on the same journal resumes at stage `back` from it and the
+    carriers' announcements, and the mission ends with every passenger deployed exactly once, the
+    planner's books equal to what the carriers did."""
     path, values = _mission_file(tmp_path)
     journal = tmp_path / "planner.journal"
     planner_params = {
@@ -315,21 +317,21 @@ def test_planner_killed_mid_mission_then_back(ros_context, ros_env, tmp_path) ->
         planner.kill()  # mid-mission, no goodbye
         planner.wait(timeout=30)
 
-        for j in (2, 3):  # nobody to hear: every carrier decides by itself after its deadline
+        alone = range(2, back)
+        for j in alone:  # nobody to hear: every carrier decides by itself after its deadline
             fleet.stage(j, values, tmp_path)
         for c in P_CARRIERS:
-            assert all(d.algorithm == "dec_rollout" for j in (2, 3) for d in fleet.done[(c, j)]), c
+            assert all(d.algorithm == "dec_rollout" for j in alone for d in fleet.done[(c, j)]), c
 
         fleet.status.clear()
         planner = start(_planner_command(planner_params), ros_env, tmp_path / "planner2.log")
         procs.append(planner)
-        fleet.spin_until(  # journal (stages 0-1) + the carriers' FleetState (2-3)
-            lambda: (s := fleet.planner_status()) is not None and s.stage == 4, 90.0, "resume", tmp_path
+        fleet.spin_until(  # journal (stages 0-1) + the carriers' FleetState (2..back-1)
+            lambda: (s := fleet.planner_status()) is not None and s.stage == back, 90.0, "resume", tmp_path
         )
-        back = fleet.planner_status()
-        for cs in back.carriers:
-            assert {2, 3} <= set(cs.local_stages), (cs.carrier_id, list(cs.local_stages))
-        for j in (4, 5):
+        for cs in fleet.planner_status().carriers:
+            assert set(alone) <= set(cs.local_stages), (cs.carrier_id, list(cs.local_stages))
+        for j in range(back, P_STAGES):
             fleet.stage(j, values, tmp_path)
         fleet.spin_until(
             lambda: (s := fleet.planner_status()) is not None and s.finished, 30.0, "finished", tmp_path
@@ -337,8 +339,9 @@ def test_planner_killed_mid_mission_then_back(ros_context, ros_env, tmp_path) ->
 
         done = np.zeros((3, P_STAGES), dtype=bool)
         for (cid, j), msgs in fleet.done.items():
-            assert len({m.deploy for m in msgs}) == 1, (cid, j, msgs)  # one decision per (carrier, stage)
+            assert len(msgs) == 1, (cid, j, msgs)  # one decision per (carrier, stage), never twice
             done[P_CARRIERS.index(cid), j] = msgs[0].deploy
+        assert len(fleet.done) == len(P_CARRIERS) * P_STAGES  # every stage decided by every carrier
         assert done.sum(axis=1).tolist() == [P_PASSENGERS[c] for c in P_CARRIERS]  # nothing lost
         assert not np.any(done & np.isnan(values))  # never at an invalid stage
         truth = {c: np.flatnonzero(done[k]).tolist() for k, c in enumerate(P_CARRIERS)}
@@ -352,8 +355,10 @@ def test_planner_killed_mid_mission_then_back(ros_context, ros_env, tmp_path) ->
             lambda: books() == truth, 30.0, f"the planner's books {books()} == {truth}", tmp_path
         )
         assert all(cs.passengers_remaining == 0 for cs in fleet.planner_status().carriers)
-        text = (tmp_path / "planner2.log").read_text()
-        assert "recovered 2 decided stages" in text, text
+        log2 = tmp_path / "planner2.log"
+        fleet.spin_until(lambda: "mission finished" in log2.read_text(), 30.0, "its last log line", tmp_path)
+        assert "recovered 2 decided stages" in log2.read_text()
+        assert all(len(msgs) == 1 for msgs in fleet.done.values())  # its late commands redo nothing
         assert "Traceback" not in logs(tmp_path)
     finally:
         fleet.close()
