@@ -4,20 +4,17 @@ failure inside a decision is reported while the mission goes on."""
 from __future__ import annotations
 
 import dataclasses
-import subprocess
-import sys
 import warnings
 
 import numpy as np
 import pytest
+from child_runs import run_main
 from mission_helpers import feed_stage, make_config, point
 
 from marsupial_deploy_ros.mission.coordinator import Coordinator
 from marsupial_deploy_ros.mission.errors import MissionError
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.scenario import scenario_from_dict
-
-RUN = "import sys; from marsupial_deploy_ros.cli import main; sys.exit(main(sys.argv[1:]))"
 
 
 def scenario(**changes):
@@ -33,18 +30,13 @@ def scenario(**changes):
     return data
 
 
-def test_a_huge_conflict_radius_is_refused_by_evaluate_in_one_line(tmp_path) -> None:
+def test_a_huge_conflict_radius_is_refused_by_evaluate_in_one_line(tmp_path, capfd) -> None:
     path = tmp_path / "r.yaml"
     path.write_text(
         "carriers: [a, b]\npassengers: 1\nstages: 3\nprior: {family: poisson, lam: 4}\n"
         "conflict_radius: 1.0e+200\npositions: {a: [[0,0,0],[1,1,1],[2,2,2]], b: [[0,0,0],[1,1,1],[2,2,2]]}\n"
     )
-    proc = subprocess.run(
-        [sys.executable, "-c", RUN, "evaluate", str(path), "-a", "rollout_ssap", "--trials", "2"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    proc = run_main(["evaluate", str(path), "-a", "rollout_ssap", "--trials", "2"], capfd)
     err = proc.stderr.strip()
     assert proc.returncode == 2 and "\n" not in err and "Traceback" not in err, err
     assert err.startswith("marsupial-deploy evaluate: error: conflict_radius:"), err
@@ -60,18 +52,13 @@ def test_huge_radius_and_positions_are_refused_in_scenarios() -> None:
             scenario_from_dict(scenario(positions=far))
 
 
-def test_positions_of_1e308_print_no_overflow_warning(tmp_path) -> None:
+def test_positions_of_1e308_print_no_overflow_warning(tmp_path, capfd) -> None:
     path = tmp_path / "p.yaml"
     path.write_text(
         "carriers: [a, b]\npassengers: 1\nstages: 3\nprior: {family: poisson, lam: 4}\nconflict_radius: 3.0\n"
         "positions: {a: [[0,0,0],[1.0e+308,-1.0e+308,0],[2,2,2]], b: [[0,0,0],[1,1,1],[2,2,2]]}\n"
     )
-    proc = subprocess.run(
-        [sys.executable, "-c", RUN, "evaluate", str(path), "-a", "ssap", "--trials", "1"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    proc = run_main(["evaluate", str(path), "-a", "ssap", "--trials", "1"], capfd)
     assert "RuntimeWarning" not in proc.stderr and "overflow" not in proc.stderr, proc.stderr
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
 
