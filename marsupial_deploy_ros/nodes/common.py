@@ -383,6 +383,8 @@ def run_node(
             print(f"{name}: error: {exc}", file=sys.stderr)
             return 2
         except Exception as exc:  # rclpy parameter errors (e.g. wrong override type): one line
+            if not rclpy.ok():  # a Ctrl-C during construction shut the context down under it
+                return interrupted
             print(f"{name}: error: {type(exc).__name__}: {one_line(exc)}", file=sys.stderr)
             return 2
         return spin(node)

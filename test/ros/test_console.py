@@ -67,3 +67,28 @@ def test_main_runs_and_its_status_is_returned(fresh_console, monkeypatch) -> Non
     monkeypatch.setattr(console.importlib, "import_module", lambda name, package=None: module)
     assert fresh_console._run("deploy_planner") == 2
     assert not fresh_console.interrupted()
+
+
+def test_a_ctrl_c_while_the_node_is_built_ends_with_the_interrupt_status(ros_env, monkeypatch) -> None:
+    import rclpy
+
+    from marsupial_deploy_ros.nodes.common import params_parser, run_node
+
+    for key in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE"):
+        monkeypatch.setenv(key, ros_env[key])
+
+    def interrupted_construction(values, strict):
+        rclpy.shutdown()  # what rclpy's SIGINT handler does to the context
+        raise RuntimeError("context is not valid")  # what creating a node on it raises
+
+    def broken_construction(values, strict):
+        raise RuntimeError("something else")
+
+    def spin(node):
+        raise AssertionError("never spun")
+
+    for make_node, status in ((interrupted_construction, 130), (broken_construction, 2)):
+        argv = ["probe"]
+        code = run_node("probe", argv, params_parser("probe", ""), [], make_node, (), spin, interrupted=130)
+        assert code == status
+        assert not rclpy.ok()
