@@ -707,3 +707,37 @@ def test_a_take_back_for_one_carrier_does_not_stop_the_next() -> None:
     coord.on_point(point("c1", 1, 0.0, remaining=2), 1.0)  # c1's stage-0 release failed
     assert coord.deployments[:, 0].tolist() == [False, False] and coord.remaining.tolist()[1] >= 1
     assert coord.status()["counters"]["returned"] == 1
+
+
+def _announced_journal(tmp_path):
+    from marsupial_deploy_ros.mission.coordinator import Announcement
+
+    path = tmp_path / "j.jsonl"
+    cfg = make_config()
+    coord = Coordinator(cfg, journal_path=str(path))
+    assert [c.deploy for c in feed_stage(coord, 0, [20.0, 0.0, 0.0])] == [True, False, False]
+    # c0 (one passenger) says it deploys at stage 1 itself: the commanded stage-0 one did not happen
+    coord.on_announcement(Announcement("c0", 1, True, local=True), now=0.5)
+    coord.close()
+    return coord, cfg, path
+
+
+def test_an_announced_deployment_takes_back_the_commanded_one_not_itself(tmp_path) -> None:
+    coord, _cfg, path = _announced_journal(tmp_path)
+    assert not coord.deployments[0, 0] and coord.remaining.tolist() == [1, 2, 2]
+    record = json.loads(path.read_text().splitlines()[-1])
+    assert record["kind"] == "announced" and record["returned"] == [0]
+
+
+@pytest.mark.parametrize("change", ["carrier", "stage"])
+def test_a_journalled_announcement_of_an_unknown_carrier_or_stage_is_refused(tmp_path, change) -> None:
+    _coord, cfg, path = _announced_journal(tmp_path)
+    lines = path.read_text().splitlines()
+    record = json.loads(lines[-1])
+    if change == "carrier":
+        record["carrier_id"] = "ghost"
+    else:
+        record["facts"][0]["stage"] = 6
+    path.write_text("\n".join([*lines[:-1], json.dumps(record)]) + "\n")
+    with pytest.raises(MissionError, match=r"holds an announcement of an unknown carrier or stage$"):
+        Coordinator(cfg, journal_path=str(path))
