@@ -512,16 +512,16 @@ def test_the_posterior_pools_the_carriers_holding_carrier_0s_prior(tmp_path) -> 
     path.write_text(
         "carriers: [a, b, c]\npassengers: 1\nstages: 3\nlearning: team\nprior:\n"
         "  a: {family: poisson_gamma, shape: 8, rate: 2}\n"
-        "  b: {family: poisson_gamma, shape: 3, rate: 1}\n"
-        "  c: {family: poisson_gamma, shape: 8, rate: 2}\n"
+        "  b: {family: poisson_gamma, shape: 8, rate: 2}\n"
+        "  c: {family: poisson_gamma, shape: 3, rate: 1}\n"
     )
     coord = Coordinator(config_from_parameters({"scenario": str(path), "stage_timeout": 1.0}))
     assert coord.posterior() is poisson_gamma(8.0, 2.0)
-    values = [[2.0, 5.0, 1.0], [30.0, 40.0, float("nan")], [7.0, float("nan"), 3.0]]
+    values = [[2.0, 5.0, 1.0], [7.0, float("nan"), 3.0], [30.0, 40.0, float("nan")]]
     for j in range(3):
         feed_stage(coord, j, [row[j] for row in values], now=float(j))
     assert coord.finished
-    # a's and c's valid values (b holds another prior; NaN = invalid, not observed)
+    # a's and b's valid values (c holds another prior; NaN = invalid, not observed)
     assert coord.posterior() is poisson_gamma(8.0, 2.0).posterior([2.0, 5.0, 1.0, 7.0, 3.0])
 
 
@@ -741,3 +741,52 @@ def test_a_journalled_announcement_of_an_unknown_carrier_or_stage_is_refused(tmp
     path.write_text("\n".join([*lines[:-1], json.dumps(record)]) + "\n")
     with pytest.raises(MissionError, match=r"holds an announcement of an unknown carrier or stage$"):
         Coordinator(cfg, journal_path=str(path))
+
+
+def test_points_are_frozen_and_an_equal_duplicate_is_the_same_value() -> None:
+    import dataclasses
+
+    from marsupial_deploy_ros.mission.coordinator import PointIn
+
+    p = PointIn("c0", 0, True, 5.0)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        p.stage = 3  # type: ignore[misc]
+    coord = Coordinator(make_config())
+    coord.on_point(point("c0", 0, 5.0), 0.0)
+    coord.on_point(point("c0", 0, 5), 0.0)  # the same value as an int: another object
+    (rep,) = [r for r in coord.drain_reports() if r.field == "stage"]
+    assert rep.message == "duplicate point for stage 0 (same value); ignored"
+
+
+def test_an_announcement_beyond_the_payload_takes_back_the_latest_commanded_one() -> None:
+    from marsupial_deploy_ros.mission.coordinator import Announcement
+
+    coord = Coordinator(make_config())  # c1 carries 2
+    feed_stage(coord, 0, [0.0, 20.0, 0.0])
+    feed_stage(coord, 1, [0.0, 20.0, 0.0], now=1.0)
+    assert coord.deployments[1, :2].tolist() == [True, True]
+    coord.on_announcement(Announcement("c1", 2, True, local=True), now=1.5)
+    assert coord.deployments[1, :2].tolist() == [True, False]
+
+
+def test_a_count_take_back_is_recovered_from_the_journal(tmp_path) -> None:
+    path = str(tmp_path / "j.jsonl")
+    cfg = make_config(carrier_ids=["c0"], passengers=[3], num_stages=6, trust_carrier_counts=True)
+    coord = Coordinator(cfg, journal_path=path)
+    for j in range(3):
+        coord.on_point(point("c0", j, 1000.0), float(j))
+    coord.on_point(point("c0", 3, 0.0, remaining=1), 3.0)
+    coord.close()
+    again = Coordinator(cfg, journal_path=path)
+    assert again.deployments[0, :3].tolist() == [True, True, False] and again.remaining.tolist() == [1]
+    again.close()
+
+
+def test_the_points_after_an_announced_carrier_are_still_taken() -> None:
+    from marsupial_deploy_ros.mission.coordinator import Announcement
+
+    coord = Coordinator(make_config())
+    feed_stage(coord, 0, [1.0, 1.0, 1.0])
+    feed_stage(coord, 1, [1.0, 1.0, 3.0], now=1.0, skip=[1])  # c1's point never arrives
+    out = coord.on_announcement(Announcement("c1", 1, False, local=True), now=1.5)
+    assert [(c.carrier_id, c.value) for c in out][::2] == [("c0", 1.0), ("c2", 3.0)]
