@@ -790,3 +790,55 @@ def test_the_points_after_an_announced_carrier_are_still_taken() -> None:
     feed_stage(coord, 1, [1.0, 1.0, 3.0], now=1.0, skip=[1])  # c1's point never arrives
     out = coord.on_announcement(Announcement("c1", 1, False, local=True), now=1.5)
     assert [(c.carrier_id, c.value) for c in out][::2] == [("c0", 1.0), ("c2", 3.0)]
+
+
+def test_a_shortfall_with_passengers_still_aboard_takes_back_the_difference() -> None:
+    coord = trusting(passengers=4)
+    for j in range(3):
+        coord.on_point(point("c0", j, 1000.0), float(j))
+    assert coord.remaining.tolist() == [1]
+    coord.on_point(point("c0", 3, 0.0, remaining=2), 3.0)  # one more aboard than counted
+    assert coord.deployments[0].tolist()[:3] == [True, True, False]
+
+
+def test_status_shows_a_carriers_mission_end() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=4))
+    feed_stage(coord, 0, [0.0, 0.0])
+    assert [coord.status()["carriers"][c]["ended"] for c in ("c0", "c1")] == [False, False]
+    coord.on_point(point("c0", 1, 0.0), 1.0)
+    coord.on_point(last_point("c1", 1, 0.0), 1.0)
+    assert [coord.status()["carriers"][c]["ended"] for c in ("c0", "c1")] == [False, True]
+
+
+def test_a_point_without_a_valid_field_counts_invalid() -> None:
+    from types import SimpleNamespace
+
+    coord = Coordinator(make_config(carrier_ids=["c0"], passengers=[1], num_stages=3))
+    bare = SimpleNamespace(carrier_id="c0", stage=0, value=50.0, position=(0.0, 0.0, 0.0))
+    (cmd,) = coord.on_point(bare, 0.0)
+    assert not cmd.deploy and math.isnan(cmd.value)
+    bare = SimpleNamespace(carrier_id="c0", stage=1, value=float("nan"), position=(0.0, 0.0, 0.0))
+    (cmd,) = coord.on_point(bare, 1.0)  # an invalid point's value is not checked
+    assert not cmd.deploy and coord.rejected == {}
+
+
+def test_an_announced_stage_outside_the_mission_is_reported_with_its_range() -> None:
+    from marsupial_deploy_ros.mission.coordinator import Announcement
+
+    coord = Coordinator(make_config())  # 6 stages
+    assert coord.on_announcement(Announcement("c0", 6, True, local=True), now=0.0) == []
+    (rep,) = [r for r in coord.drain_reports() if r.field == "stage"]
+    assert rep.message == "announced stage 6 is not in 0..5; ignored"
+
+
+def test_prior_out_is_written_or_its_failure_reported(tmp_path) -> None:
+    obs = [[3.0, 9.0], [5.0, 5.0]]
+    for target, level in ((tmp_path / "post.yaml", "info"), (tmp_path / "missing" / "post.yaml", "error")):
+        coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=2,
+                                        prior="poisson_gamma:shape=8,rate=2", prior_out=str(target)))
+        for j in range(2):
+            feed_stage(coord, j, [obs[0][j], obs[1][j]], now=float(j))
+        (rep,) = [r for r in coord.drain_reports() if r.field == "prior_out"]
+        assert rep.level == level and coord.finished
+        assert target.exists() == (level == "info")
+        assert not (target.parent / "post.yaml.tmp").exists()
