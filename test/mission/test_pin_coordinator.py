@@ -582,6 +582,7 @@ def test_a_non_bool_last_is_reported_and_taken_as_false() -> None:
 def test_rejected_reports_are_limited_per_period_and_the_window_restarts(monkeypatch) -> None:
     import marsupial_deploy_ros.mission.coordinator as coordinator
 
+    assert (coordinator.REPORT_BURST, coordinator.REPORT_PERIOD) == (10, 1.0)  # as documented
     clock = [100.0]
     monkeypatch.setattr(coordinator.time, "monotonic", lambda: clock[0])
     coord = Coordinator(make_config())
