@@ -512,16 +512,16 @@ def test_the_posterior_pools_the_carriers_holding_carrier_0s_prior(tmp_path) -> 
     path.write_text(
         "carriers: [a, b, c]\npassengers: 1\nstages: 3\nlearning: team\nprior:\n"
         "  a: {family: poisson_gamma, shape: 8, rate: 2}\n"
-        "  b: {family: poisson_gamma, shape: 3, rate: 1}\n"
-        "  c: {family: poisson_gamma, shape: 8, rate: 2}\n"
+        "  b: {family: poisson_gamma, shape: 8, rate: 2}\n"
+        "  c: {family: poisson_gamma, shape: 3, rate: 1}\n"
     )
     coord = Coordinator(config_from_parameters({"scenario": str(path), "stage_timeout": 1.0}))
     assert coord.posterior() is poisson_gamma(8.0, 2.0)
-    values = [[2.0, 5.0, 1.0], [30.0, 40.0, float("nan")], [7.0, float("nan"), 3.0]]
+    values = [[2.0, 5.0, 1.0], [7.0, float("nan"), 3.0], [30.0, 40.0, float("nan")]]
     for j in range(3):
         feed_stage(coord, j, [row[j] for row in values], now=float(j))
     assert coord.finished
-    # a's and c's valid values (b holds another prior; NaN = invalid, not observed)
+    # a's and b's valid values (c holds another prior; NaN = invalid, not observed)
     assert coord.posterior() is poisson_gamma(8.0, 2.0).posterior([2.0, 5.0, 1.0, 7.0, 3.0])
 
 
@@ -582,6 +582,7 @@ def test_a_non_bool_last_is_reported_and_taken_as_false() -> None:
 def test_rejected_reports_are_limited_per_period_and_the_window_restarts(monkeypatch) -> None:
     import marsupial_deploy_ros.mission.coordinator as coordinator
 
+    assert (coordinator.REPORT_BURST, coordinator.REPORT_PERIOD) == (10, 1.0)  # as documented
     clock = [100.0]
     monkeypatch.setattr(coordinator.time, "monotonic", lambda: clock[0])
     coord = Coordinator(make_config())
@@ -707,3 +708,138 @@ def test_a_take_back_for_one_carrier_does_not_stop_the_next() -> None:
     coord.on_point(point("c1", 1, 0.0, remaining=2), 1.0)  # c1's stage-0 release failed
     assert coord.deployments[:, 0].tolist() == [False, False] and coord.remaining.tolist()[1] >= 1
     assert coord.status()["counters"]["returned"] == 1
+
+
+def _announced_journal(tmp_path):
+    from marsupial_deploy_ros.mission.coordinator import Announcement
+
+    path = tmp_path / "j.jsonl"
+    cfg = make_config()
+    coord = Coordinator(cfg, journal_path=str(path))
+    assert [c.deploy for c in feed_stage(coord, 0, [20.0, 0.0, 0.0])] == [True, False, False]
+    # c0 (one passenger) says it deploys at stage 1 itself: the commanded stage-0 one did not happen
+    coord.on_announcement(Announcement("c0", 1, True, local=True), now=0.5)
+    coord.close()
+    return coord, cfg, path
+
+
+def test_an_announced_deployment_takes_back_the_commanded_one_not_itself(tmp_path) -> None:
+    coord, _cfg, path = _announced_journal(tmp_path)
+    assert not coord.deployments[0, 0] and coord.remaining.tolist() == [1, 2, 2]
+    record = json.loads(path.read_text().splitlines()[-1])
+    assert record["kind"] == "announced" and record["returned"] == [0]
+
+
+@pytest.mark.parametrize("change", ["carrier", "stage"])
+def test_a_journalled_announcement_of_an_unknown_carrier_or_stage_is_refused(tmp_path, change) -> None:
+    _coord, cfg, path = _announced_journal(tmp_path)
+    lines = path.read_text().splitlines()
+    record = json.loads(lines[-1])
+    if change == "carrier":
+        record["carrier_id"] = "ghost"
+    else:
+        record["facts"][0]["stage"] = 6
+    path.write_text("\n".join([*lines[:-1], json.dumps(record)]) + "\n")
+    with pytest.raises(MissionError, match=r"holds an announcement of an unknown carrier or stage$"):
+        Coordinator(cfg, journal_path=str(path))
+
+
+def test_points_are_frozen_and_an_equal_duplicate_is_the_same_value() -> None:
+    import dataclasses
+
+    from marsupial_deploy_ros.mission.coordinator import PointIn
+
+    p = PointIn("c0", 0, True, 5.0)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        p.stage = 3  # type: ignore[misc]
+    coord = Coordinator(make_config())
+    coord.on_point(point("c0", 0, 5.0), 0.0)
+    coord.on_point(point("c0", 0, 5), 0.0)  # the same value as an int: another object
+    (rep,) = [r for r in coord.drain_reports() if r.field == "stage"]
+    assert rep.message == "duplicate point for stage 0 (same value); ignored"
+
+
+def test_an_announcement_beyond_the_payload_takes_back_the_latest_commanded_one() -> None:
+    from marsupial_deploy_ros.mission.coordinator import Announcement
+
+    coord = Coordinator(make_config())  # c1 carries 2
+    feed_stage(coord, 0, [0.0, 20.0, 0.0])
+    feed_stage(coord, 1, [0.0, 20.0, 0.0], now=1.0)
+    assert coord.deployments[1, :2].tolist() == [True, True]
+    coord.on_announcement(Announcement("c1", 2, True, local=True), now=1.5)
+    assert coord.deployments[1, :2].tolist() == [True, False]
+
+
+def test_a_count_take_back_is_recovered_from_the_journal(tmp_path) -> None:
+    path = str(tmp_path / "j.jsonl")
+    cfg = make_config(carrier_ids=["c0"], passengers=[3], num_stages=6, trust_carrier_counts=True)
+    coord = Coordinator(cfg, journal_path=path)
+    for j in range(3):
+        coord.on_point(point("c0", j, 1000.0), float(j))
+    coord.on_point(point("c0", 3, 0.0, remaining=1), 3.0)
+    coord.close()
+    again = Coordinator(cfg, journal_path=path)
+    assert again.deployments[0, :3].tolist() == [True, True, False] and again.remaining.tolist() == [1]
+    again.close()
+
+
+def test_the_points_after_an_announced_carrier_are_still_taken() -> None:
+    from marsupial_deploy_ros.mission.coordinator import Announcement
+
+    coord = Coordinator(make_config())
+    feed_stage(coord, 0, [1.0, 1.0, 1.0])
+    feed_stage(coord, 1, [1.0, 1.0, 3.0], now=1.0, skip=[1])  # c1's point never arrives
+    out = coord.on_announcement(Announcement("c1", 1, False, local=True), now=1.5)
+    assert [(c.carrier_id, c.value) for c in out][::2] == [("c0", 1.0), ("c2", 3.0)]
+
+
+def test_a_shortfall_with_passengers_still_aboard_takes_back_the_difference() -> None:
+    coord = trusting(passengers=4)
+    for j in range(3):
+        coord.on_point(point("c0", j, 1000.0), float(j))
+    assert coord.remaining.tolist() == [1]
+    coord.on_point(point("c0", 3, 0.0, remaining=2), 3.0)  # one more aboard than counted
+    assert coord.deployments[0].tolist()[:3] == [True, True, False]
+
+
+def test_status_shows_a_carriers_mission_end() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=4))
+    feed_stage(coord, 0, [0.0, 0.0])
+    assert [coord.status()["carriers"][c]["ended"] for c in ("c0", "c1")] == [False, False]
+    coord.on_point(point("c0", 1, 0.0), 1.0)
+    coord.on_point(last_point("c1", 1, 0.0), 1.0)
+    assert [coord.status()["carriers"][c]["ended"] for c in ("c0", "c1")] == [False, True]
+
+
+def test_a_point_without_a_valid_field_counts_invalid() -> None:
+    from types import SimpleNamespace
+
+    coord = Coordinator(make_config(carrier_ids=["c0"], passengers=[1], num_stages=3))
+    bare = SimpleNamespace(carrier_id="c0", stage=0, value=50.0, position=(0.0, 0.0, 0.0))
+    (cmd,) = coord.on_point(bare, 0.0)
+    assert not cmd.deploy and math.isnan(cmd.value)
+    bare = SimpleNamespace(carrier_id="c0", stage=1, value=float("nan"), position=(0.0, 0.0, 0.0))
+    (cmd,) = coord.on_point(bare, 1.0)  # an invalid point's value is not checked
+    assert not cmd.deploy and coord.rejected == {}
+
+
+def test_an_announced_stage_outside_the_mission_is_reported_with_its_range() -> None:
+    from marsupial_deploy_ros.mission.coordinator import Announcement
+
+    coord = Coordinator(make_config())  # 6 stages
+    assert coord.on_announcement(Announcement("c0", 6, True, local=True), now=0.0) == []
+    (rep,) = [r for r in coord.drain_reports() if r.field == "stage"]
+    assert rep.message == "announced stage 6 is not in 0..5; ignored"
+
+
+def test_prior_out_is_written_or_its_failure_reported(tmp_path) -> None:
+    obs = [[3.0, 9.0], [5.0, 5.0]]
+    for target, level in ((tmp_path / "post.yaml", "info"), (tmp_path / "missing" / "post.yaml", "error")):
+        coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=2,
+                                        prior="poisson_gamma:shape=8,rate=2", prior_out=str(target)))
+        for j in range(2):
+            feed_stage(coord, j, [obs[0][j], obs[1][j]], now=float(j))
+        (rep,) = [r for r in coord.drain_reports() if r.field == "prior_out"]
+        assert rep.level == level and coord.finished
+        assert target.exists() == (level == "info")
+        assert not (target.parent / "post.yaml.tmp").exists()
