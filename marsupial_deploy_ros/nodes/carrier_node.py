@@ -15,8 +15,25 @@ from typing import Any, ClassVar, Unpack
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 
-from marsupial_deploy_ros.mission.parameters import ParameterError, ParameterSpec, Value
+from marsupial_deploy_ros.mission.parameters import Kind, ParameterError, ParameterSpec, Value
 from marsupial_deploy_ros.nodes.common import RosArgs, declare, node_init, params_parser, run_node
+
+# The parameters every CarrierNode has, last in each node's PARAMETERS: its /diagnostics period and
+# its lifecycle start.
+CARRIER_NODE_PARAMETERS: tuple[ParameterSpec, ...] = (
+    ParameterSpec(
+        "diagnostics_period",
+        1.0,
+        Kind.DOUBLE,
+        "seconds between /diagnostics status messages",
+        0.0,
+        3600.0,
+        True,
+    ),
+    ParameterSpec(
+        "autostart", True, Kind.BOOL, "configure and activate at start-up (else wait for lifecycle)"
+    ),
+)
 
 
 class CarrierNode(LifecycleNode):

@@ -51,7 +51,7 @@ from marsupial_deploy_ros.mission.config import PlannerConfig, config_from_param
 from marsupial_deploy_ros.mission.coordinator import Report
 from marsupial_deploy_ros.mission.errors import MissionError
 from marsupial_deploy_ros.mission.parameters import Kind, ParameterSpec, by_name
-from marsupial_deploy_ros.nodes.carrier_node import CarrierNode, console
+from marsupial_deploy_ros.nodes.carrier_node import CARRIER_NODE_PARAMETERS, CarrierNode, console
 from marsupial_deploy_ros.nodes.common import (
     DECISION_POINT,
     DEPLOY_COMMAND,
@@ -115,18 +115,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     ParameterSpec(
         "tick_period", 0.05, Kind.DOUBLE, "seconds between command_deadline checks", 0.0, 60.0, True
     ),
-    ParameterSpec(
-        "diagnostics_period",
-        1.0,
-        Kind.DOUBLE,
-        "seconds between /diagnostics status messages",
-        0.0,
-        3600.0,
-        True,
-    ),
-    ParameterSpec(
-        "autostart", True, Kind.BOOL, "configure and activate at start-up (else wait for lifecycle)"
-    ),
+    *CARRIER_NODE_PARAMETERS,
 )
 
 

@@ -45,7 +45,7 @@ from marsupial_deploy_ros.io.messages import DecisionPointRecord, fill_point
 from marsupial_deploy_ros.mission.errors import MissionError
 from marsupial_deploy_ros.mission.parameters import Kind, ParameterSpec
 from marsupial_deploy_ros.mission.stages import StagePoint, StageRule, StageSettings, StageTracker
-from marsupial_deploy_ros.nodes.carrier_node import CarrierNode, console
+from marsupial_deploy_ros.nodes.carrier_node import CARRIER_NODE_PARAMETERS, CarrierNode, console
 from marsupial_deploy_ros.nodes.common import (
     one_line,
     reliable_qos,
@@ -155,18 +155,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         "pending_scans", 20, Kind.INTEGER, "scan queue depth (also while waiting for their pose)", 1, 10000
     ),
     ParameterSpec("tick_period", 0.1, Kind.DOUBLE, "seconds between deadline checks", 0.0, 60.0, True),
-    ParameterSpec(
-        "diagnostics_period",
-        1.0,
-        Kind.DOUBLE,
-        "seconds between /diagnostics status messages",
-        0.0,
-        3600.0,
-        True,
-    ),
-    ParameterSpec(
-        "autostart", True, Kind.BOOL, "configure and activate at start-up (else wait for lifecycle)"
-    ),
+    *CARRIER_NODE_PARAMETERS,
 )
 
 

@@ -36,7 +36,7 @@ from std_srvs.srv import SetBool, Trigger
 from marsupial_deploy_ros.mission.errors import MissionError
 from marsupial_deploy_ros.mission.parameters import Kind, ParameterSpec
 from marsupial_deploy_ros.mission.release import OnNoAnswer, Release, ReleaseBook, ReleaseSettings
-from marsupial_deploy_ros.nodes.carrier_node import CarrierNode, console
+from marsupial_deploy_ros.nodes.carrier_node import CARRIER_NODE_PARAMETERS, CarrierNode, console
 from marsupial_deploy_ros.nodes.common import (
     one_line,
     reliable_qos,
@@ -72,18 +72,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         "release_deadline", 10.0, Kind.DOUBLE, "seconds from a release's start to giving up", 0.0, 1e6, True
     ),
     ParameterSpec("tick_period", 0.05, Kind.DOUBLE, "seconds between deadline checks", 0.0, 60.0, True),
-    ParameterSpec(
-        "diagnostics_period",
-        1.0,
-        Kind.DOUBLE,
-        "seconds between /diagnostics status messages",
-        0.0,
-        3600.0,
-        True,
-    ),
-    ParameterSpec(
-        "autostart", True, Kind.BOOL, "configure and activate at start-up (else wait for lifecycle)"
-    ),
+    *CARRIER_NODE_PARAMETERS,
 )
 
 
