@@ -16,6 +16,18 @@ from marsupial_deploy_ros.io.bags import write_decision_points
 from marsupial_deploy_ros.io.messages import DecisionPointRecord, DeployCommandRecord
 
 
+def mission_params(carriers: Sequence[str] = ("a", "b"), **extra: object) -> dict[str, object]:
+    """deploy_planner parameters of a small two-carrier ssap mission, with `extra` overriding."""
+    return {
+        "carrier_ids": list(carriers),
+        "passengers": [1, 2],
+        "num_stages": 4,
+        "algorithm": "ssap",
+        "prior": "poisson:lam=4",
+        **extra,
+    }
+
+
 def make_mission(
     tmp_path: Path,
     carriers: Sequence[str] = ("a", "b", "c"),

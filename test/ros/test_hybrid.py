@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from marsupial_deploy_msgs.msg import DecisionPoint, DeployCommand, FleetState, MissionStatus
 from onboard_helpers import logs, start, stop
-from ros_helpers import spin_until
+from ros_helpers import mission_params, spin_until
 
 from marsupial_deploy_ros.demo import node_command, write_scenario
 from marsupial_deploy_ros.io.messages import (
@@ -29,31 +29,20 @@ from marsupial_deploy_ros.nodes.deploy_planner import DeployPlanner, mission_con
 CARRIERS = ("a", "b")
 
 
-def _params(**extra: object) -> dict[str, object]:
-    return {
-        "carrier_ids": list(CARRIERS),
-        "passengers": [1, 2],
-        "num_stages": 4,
-        "algorithm": "ssap",
-        "prior": "poisson:lam=4",
-        **extra,
-    }
-
-
 @pytest.mark.parametrize(
     ("name", "value"), [("command_topic", "/a/abs"), ("command_topic", ""), ("fleet_topic", "fleet//state")]
 )
 def test_bad_topic_parameters_are_one_line_errors(name, value) -> None:
     with pytest.raises(ParameterError, match=rf"^parameter '{name}': .*topic name"):
-        mission_config(_params(**{name: value}))
-    assert mission_config(_params(fleet_topic=""))[1].fleet_topic == ""  # empty: off
+        mission_config(mission_params(**{name: value}))
+    assert mission_config(mission_params(fleet_topic=""))[1].fleet_topic == ""  # empty: off
 
 
 def test_diagnostics_list_a_carriers_local_and_overridden_stages() -> None:
     from marsupial_deploy_ros.mission.coordinator import Announcement, Coordinator, PointIn
     from marsupial_deploy_ros.nodes.deploy_planner import status_values
 
-    coord = Coordinator(mission_config(_params())[0])
+    coord = Coordinator(mission_config(mission_params())[0])
     coord.on_point(PointIn("a", 0, True, 30.0), 0.0)
     coord.on_point(PointIn("b", 0, True, 1.0), 0.0)
     assert coord.command("a", 0).deploy
@@ -115,7 +104,7 @@ def test_the_planner_takes_fleet_announcements_as_facts(ros_context, tmp_path) -
 
     executor = SingleThreadedExecutor(context=ros_context)
     journal = tmp_path / "planner.journal"
-    params = _params(command_topic="central_command", journal=str(journal))
+    params = mission_params(command_topic="central_command", journal=str(journal))
     planner = DeployPlanner(params, context=ros_context)
     fleet = Fleet(ros_context)
     for node in (planner, fleet.node):

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from marsupial_deploy_msgs.msg import DecisionPoint, DeployCommand, MissionStatus
 from marsupial_deploy_msgs.srv import GetThresholds
-from ros_helpers import make_mission, spin_until
+from ros_helpers import make_mission, mission_params, spin_until
 
 from marsupial_deploy_ros.io.messages import DecisionPointRecord, fill_point
 from marsupial_deploy_ros.nodes.common import latched_qos, qos_commands, qos_points
@@ -21,17 +21,6 @@ from marsupial_deploy_ros.nodes.decision_point_replay import DecisionPointReplay
 from marsupial_deploy_ros.nodes.deploy_planner import DeployPlanner
 
 CARRIERS = ("a", "b")
-
-
-def mission_params(**extra: object) -> dict[str, object]:
-    return {
-        "carrier_ids": list(CARRIERS),
-        "passengers": [1, 2],
-        "num_stages": 4,
-        "algorithm": "ssap",
-        "prior": "poisson:lam=4",
-        **extra,
-    }
 
 
 class Probe:
