@@ -78,38 +78,53 @@ class _Static:
     N: int
     adj: np.ndarray  # (P, P) bool
     conflicted: np.ndarray  # point indices with at least one neighbour
-    adj_c: np.ndarray  # (|conflicted|, |conflicted|) float32
-    stage_q: list  # per stage s: (neighbour point indices q, (|q|, C) float32 counts matrix)
-    stage_q2: list  # per stage s: (neighbours q2 of the q's, (|q2|, |q|) float32) for their k
+    adj_c: sp.csr_matrix  # (|conflicted|, |conflicted|) adjacency of the conflicted points
+    stage_q: list  # per stage s: (neighbour point indices q, (C, |q|) CSR: which q conflict with c's point)
+    stage_q2: list  # per stage s: (neighbours q2 of the q's, (|q|, |q2|) CSR) for the q's own k
     discount: np.ndarray | None = None  # (C, N + 1) mean 1 / (1 + e) of the valid points after s
-    adj_sparse: sp.csr_matrix | None = None  # CSR of adj_c when there are many conflicted points
 
 
 def _static(problem: Problem) -> _Static:
     C, N = len(problem.carriers), problem.stages
     adj = np.asarray(problem.conflicts.adjacency, dtype=bool)
     conflicted = np.flatnonzero(adj.any(axis=1))
-    adj_c = adj[np.ix_(conflicted, conflicted)].astype(np.float32)
+    adj_c = _csr(adj[np.ix_(conflicted, conflicted)])
     stage_q, stage_q2 = [], []
     for s in range(N):
         pts = np.arange(C) * N + s
         sub = adj[pts]  # (C, P)
         q = np.flatnonzero(sub.any(axis=0))
-        stage_q.append((q, sub[:, q].T.astype(np.float32)))
+        stage_q.append((q, _csr(sub[:, q])))
         q2 = np.flatnonzero(adj[q].any(axis=0)) if q.size else q
-        stage_q2.append((q2, adj[np.ix_(q2, q)].astype(np.float32)))
-    adj_sparse = sp.csr_matrix(adj_c) if conflicted.size > 128 else None
+        stage_q2.append((q2, _csr(adj[np.ix_(q, q2)])))
     valid = np.asarray(problem.valid, dtype=bool)
     # conflict discount: e = the expected conflicting deployments at a point, each neighbour deployed at
     # its carrier's mean rate (passengers / valid stages); a point's value is worth about 1 / (1 + e)
     rate = np.asarray(problem.passengers, dtype=float) / np.maximum(valid.sum(axis=1), 1)
-    e = adj.astype(np.float32) @ np.repeat(rate, N).astype(np.float32)
+    e = _csr(adj) @ np.repeat(rate, N).astype(np.float32)
     f = np.where(valid, 1.0 / (1.0 + e.reshape(C, N)), 0.0)
     tail = np.cumsum(f[:, ::-1], axis=1)[:, ::-1]  # sum over t >= s
     count = np.cumsum(valid[:, ::-1], axis=1)[:, ::-1]
     discount = np.ones((C, N + 1))
     discount[:, : N - 1] = np.where(count[:, 1:] > 0, tail[:, 1:] / np.maximum(count[:, 1:], 1), 1.0)
-    return _Static(problem, C, N, adj, conflicted, adj_c, stage_q, stage_q2, discount, adj_sparse)
+    return _Static(problem, C, N, adj, conflicted, adj_c, stage_q, stage_q2, discount)
+
+
+def _csr(mask: np.ndarray) -> sp.csr_matrix:
+    """A 0/1 matrix in CSR form (float32), for ``_count``."""
+    return sp.csr_matrix(np.asarray(mask, dtype=np.float32))
+
+
+def _count(flags: np.ndarray, mt: sp.csr_matrix) -> np.ndarray:
+    """(..., m) float32: ``flags`` (..., n) times the (n, m) matrix whose transpose is ``mt`` (m, n).
+
+    A sparse product: the conflict structure is sparse, and a dense float product goes through BLAS,
+    whose threads contend with each other and with other processes on a loaded machine (the same small
+    product measured 10-50x slower in wall time than single-threaded)."""
+    flat = flags.reshape(-1, flags.shape[-1])
+    if flat.dtype == bool:
+        flat = flat.astype(np.float32)
+    return np.asarray(mt @ flat.T).T.reshape(*flags.shape[:-1], mt.shape[0])
 
 
 @dataclass
@@ -224,14 +239,14 @@ def base_policy_step(ctx: _Context, s: int, x: np.ndarray, dep: np.ndarray, r: n
     if q.size == 0:
         return ssap_deploy(x_s, th, allowed, forced)
     dq = dep[..., q]
-    k = dq.astype(np.float32) @ m
+    k = _count(dq, m)
     gain = x_s / (1.0 + k)
     if ctx.base is BasePolicy.MARGINAL:
         q2, m2 = ctx.st.stage_q2[s]
-        kq = dep[..., q2].astype(np.float32) @ m2  # (..., |q|) conflicting deployments of each q
+        kq = _count(dep[..., q2], m2)  # (..., |q|) conflicting deployments of each q
         xq = np.broadcast_to(x, dep.shape)[..., q]
         loss = np.where(dq, xq / ((1.0 + kq) * (2.0 + kq)), 0.0)
-        gain = gain - loss @ m
+        gain = gain - _count(loss, m)
     return ssap_deploy(gain, th, allowed, forced)
 
 
@@ -242,11 +257,7 @@ def final_reward(st: _Static, x: np.ndarray, dep: np.ndarray) -> np.ndarray:
         return gain
     dc = dep[..., st.conflicted]
     xc = np.broadcast_to(x, dep.shape)[..., st.conflicted]
-    if st.adj_sparse is not None:  # many conflicted points: sparse product (adjacency is symmetric)
-        flat = dc.reshape(-1, dc.shape[-1]).astype(np.float32)
-        k = np.asarray(st.adj_sparse @ flat.T).T.reshape(dc.shape)
-    else:
-        k = dc.astype(np.float32) @ st.adj_c
+    k = _count(dc, st.adj_c)  # the adjacency is symmetric
     penalty = np.where(dc, xc * (1.0 - 1.0 / (1.0 + k)), 0.0).sum(axis=-1)
     return gain - penalty
 
@@ -311,8 +322,7 @@ def horizon_reward(ctx: _Context, x: np.ndarray, dep: np.ndarray, r: np.ndarray,
     d = dep[..., idx]
     xw = np.broadcast_to(x, dep.shape)[..., idx]
     gain = np.where(d, xw, 0.0)
-    flat = d.reshape(-1, idx.size).astype(np.float32)
-    k = np.asarray(adj @ flat.T).T.reshape(d.shape)
+    k = _count(d, adj)  # the adjacency is symmetric
     reward = (gain / (1.0 + k)).sum(axis=-1)
     cidx = np.arange(ctx.C)
     rest = ctx.view.values[cidx, ctx.nrem[cidx, stop], np.minimum(r, ctx.view.values.shape[2] - 1)]
@@ -328,7 +338,7 @@ def _window(ctx: _Context, stop: int) -> tuple[np.ndarray, sp.csr_matrix]:
         grid = np.zeros((C, N), dtype=bool)
         grid[:, j:stop] = True
         idx = np.flatnonzero(grid.reshape(-1) | ctx.deployed.reshape(-1))
-        hit = (idx, sp.csr_matrix(ctx.st.adj[np.ix_(idx, idx)].astype(np.float32)))
+        hit = (idx, _csr(ctx.st.adj[np.ix_(idx, idx)]))
         ctx.windows[stop] = hit
     return hit
 
