@@ -74,7 +74,7 @@ def test_best_futures_score_is_the_better_base_policy():
     state = stage_state(prob, obs, np.zeros((3, 6), dtype=bool), 0)
     planner = make_planner("rollout_fleet", seed=0)
     ctxs = [make(prob, state) for make in planner._contexts.values()]
-    assert [c.base for c in ctxs] == [BasePolicy.THESIS, BasePolicy.DISCOUNTED]
+    assert [c.base for c in ctxs] == [BasePolicy.THESIS, BasePolicy.KEPT]
     acts = StageView.of(prob, state).joint_actions()
     x = rollout.sample_futures(ctxs[0], np.random.default_rng(1), 200)
     each = [rollout.simulate(c, acts, x).mean(axis=1) for c in ctxs]
@@ -98,6 +98,27 @@ def test_conflict_discount():
     dep, r = np.zeros((1, 8), dtype=bool), np.array([[1, 1]])
     assert not rollout.base_policy_step(thesis, 0, x, dep, r).any()
     assert rollout.base_policy_step(ctx, 0, x, dep, r).all()
+
+
+def test_kept_share_scales_the_value_of_a_point_contested_later():
+    """kept = 1 / (1 + e_later), e_later the later-stage neighbours' carrier rates: 1 at points without
+    later neighbours. KEPT tests the value times kept against DISCOUNTED's threshold."""
+    prob = Problem.stationary(2, 1, 4, PRIOR, Conflicts.from_overlaps([[[0, 0], [1, 3]]], 2, 4))
+    st = rollout._static(prob)
+    assert st.kept[0, 0] == pytest.approx(1 / 1.25)  # carrier 1 deploys at rate 1/4
+    assert st.kept[1, 3] == 1.0 and np.all(st.kept[:, 1:3] == 1.0)  # (1, 3)'s neighbour is earlier
+    obs = np.full((2, 4), np.nan)
+    obs[:, 0] = [4.0, 0.0]
+    state = stage_state(prob, obs, np.zeros((2, 4), dtype=bool), 0)
+    kept = rollout.make_context(st, state, BasePolicy.KEPT)
+    discounted = rollout.make_context(st, state, BasePolicy.DISCOUNTED)
+    x = np.zeros((1, 8))
+    x[0, 0] = 1.1 * prob.thresholds(0).table[4, 1] * st.discount[0, 0]  # above the discounted threshold
+    dep, r = np.zeros((1, 8), dtype=bool), np.array([[1, 1]])
+    assert rollout.base_policy_step(discounted, 0, x, dep, r).tolist() == [[True, False]]
+    assert rollout.base_policy_step(kept, 0, x, dep, r).tolist() == [[False, False]]  # 1.1 * 0.8 < 1
+    assert Futures.BEST.bases == (BasePolicy.THESIS, BasePolicy.KEPT)
+    assert make_planner("rollout_fleet", futures="kept").futures is Futures.KEPT
 
 
 def test_twenty_carriers_coordinate_rounds():
@@ -130,5 +151,5 @@ def test_options_checked_once():
     for key, value in (("horizon", -1), ("rounds", 0), ("min_samples", 0), ("max_actions", 1)):
         with pytest.raises(PlanningError, match=f"^{key}: must be >= "):
             make_planner("rollout_fleet", **{key: value})
-    with pytest.raises(PlanningError, match="futures: must be one of thesis, discounted, best"):
+    with pytest.raises(PlanningError, match="futures: must be one of thesis, discounted, kept, best"):
         make_planner("rollout_fleet", futures="greedy")

@@ -21,11 +21,13 @@ after the first action, the stage j + 1 decision is itself taken by a rollout ov
 
 ``rollout_fleet``: rollout_ssap for dense conflicts and large fleets (``FleetRolloutPlanner``). Each
 candidate is scored by the better of two base policies on the same futures (a parallel rollout): the
-thesis's, and ``BasePolicy.DISCOUNTED``, whose thresholds shrink by the conflicts a carrier's later
-points can expect (so "wait" is valued with a future that deploys more readily where conflicts thin
-the later values). Rollouts stop ``horizon`` stages ahead and value every carrier from there by its
-SSAP closed form; with many free carriers, coordinate rounds apply the improving flips of carriers
-that do not conflict with each other at once; ``time_budget`` sizes the samples from a timed probe.
+thesis's, and ``BasePolicy.KEPT``, whose thresholds shrink by the conflicts a carrier's later points
+can expect (so "wait" is valued with a future that deploys more readily where conflicts thin the later
+values) and whose values shrink by the share a point keeps from its later-stage neighbours' expected
+deployments (so a point the teammates will contest later is taken less readily). Rollouts stop
+``horizon`` stages ahead and value every carrier from there by its SSAP closed form; with many free
+carriers, coordinate rounds apply the improving flips of carriers that do not conflict with each other
+at once; ``time_budget`` sizes the samples from a timed probe.
 
 Action search: carriers that cannot deploy (invalid stage, no passenger) or must deploy (r >= n)
 are fixed; carriers whose current and future points have no conflicts follow plain SSAP (exactly
@@ -58,6 +60,7 @@ class BasePolicy(enum.Enum):
     THESIS = "thesis"  # x / (1 + k), k = conflicting deployments made so far (thesis Sec. 4.2.3)
     MARGINAL = "marginal"  # that, minus what the deployment takes from the conflicting ones
     DISCOUNTED = "discounted"  # THESIS against thresholds scaled by the later points' mean 1 / (1 + e)
+    KEPT = "kept"  # DISCOUNTED, the value also scaled by the share it keeps from later conflicting points
 
 
 DEFAULT_SAMPLES = 256
@@ -82,6 +85,7 @@ class _Static:
     stage_q: list  # per stage s: (neighbour point indices q, (C, |q|) CSR: which q conflict with c's point)
     stage_q2: list  # per stage s: (neighbours q2 of the q's, (|q|, |q2|) CSR) for the q's own k
     discount: np.ndarray | None = None  # (C, N + 1) mean 1 / (1 + e) of the valid points after s
+    kept: np.ndarray | None = None  # (C, N) 1 / (1 + e_later): e_later counts the later-stage neighbours
 
 
 def _static(problem: Problem) -> _Static:
@@ -101,13 +105,18 @@ def _static(problem: Problem) -> _Static:
     # conflict discount: e = the expected conflicting deployments at a point, each neighbour deployed at
     # its carrier's mean rate (passengers / valid stages); a point's value is worth about 1 / (1 + e)
     rate = np.asarray(problem.passengers, dtype=float) / np.maximum(valid.sum(axis=1), 1)
-    e = _csr(adj) @ np.repeat(rate, N).astype(np.float32)
+    point_rate = np.repeat(rate, N).astype(np.float32)
+    e = _csr(adj) @ point_rate
+    rows, cols = np.nonzero(adj)
+    later = cols % N > rows % N
+    e_later = np.bincount(rows[later], weights=point_rate[cols[later]], minlength=C * N)
+    kept = 1.0 / (1.0 + e_later.reshape(C, N))
     f = np.where(valid, 1.0 / (1.0 + e.reshape(C, N)), 0.0)
     tail = np.cumsum(f[:, ::-1], axis=1)[:, ::-1]  # sum over t >= s
     count = np.cumsum(valid[:, ::-1], axis=1)[:, ::-1]
     discount = np.ones((C, N + 1))
     discount[:, : N - 1] = np.where(count[:, 1:] > 0, tail[:, 1:] / np.maximum(count[:, 1:], 1), 1.0)
-    return _Static(problem, C, N, adj, conflicted, adj_c, stage_q, stage_q2, discount)
+    return _Static(problem, C, N, adj, conflicted, adj_c, stage_q, stage_q2, discount, kept)
 
 
 def _csr(mask: np.ndarray) -> sp.csr_matrix:
@@ -224,6 +233,9 @@ def base_policy_step(ctx: _Context, s: int, x: np.ndarray, dep: np.ndarray, r: n
     from each conflicting deployment q already made, x_q / (1 + k_q) - x_q / (2 + k_q).
     DISCOUNTED: THESIS with the threshold scaled by the carrier's conflict discount (``_Static``): the
     value of waiting shrinks by the mean 1 / (1 + e) of its later points.
+    KEPT: DISCOUNTED with the value tested also scaled by 1 / (1 + e_later), the share the point keeps
+    when its later-stage neighbours are deployed at their carriers' mean rates (``_Static.kept``): a
+    deployment at a point that later deployments will share is worth less than its value now.
     """
     n_s = ctx.nrem[:, s]
     allowed, forced = deploy_masks(ctx.valid[:, s], r, n_s)
@@ -234,8 +246,10 @@ def base_policy_step(ctx: _Context, s: int, x: np.ndarray, dep: np.ndarray, r: n
     else:
         th = ctx.table[cidx, n_s, np.minimum(r, ctx.table.shape[2] - 1)]
     q, m = ctx.st.stage_q[s]
-    if ctx.base is BasePolicy.DISCOUNTED:
+    if ctx.base in (BasePolicy.DISCOUNTED, BasePolicy.KEPT):
         th = th * ctx.st.discount[:, s]
+    if ctx.base is BasePolicy.KEPT:
+        x_s = x_s * ctx.st.kept[:, s]
     if q.size == 0:
         return ssap_deploy(x_s, th, allowed, forced)
     dq = dep[..., q]
@@ -624,12 +638,13 @@ class Futures(enum.Enum):
 
     THESIS = "thesis"  # BasePolicy.THESIS only (rollout_ssap's)
     DISCOUNTED = "discounted"  # BasePolicy.DISCOUNTED only
-    BEST = "best"  # the better of THESIS and DISCOUNTED per candidate (a parallel rollout)
+    KEPT = "kept"  # BasePolicy.KEPT only
+    BEST = "best"  # the better of THESIS and KEPT per candidate (a parallel rollout)
 
     @property
     def bases(self) -> tuple[BasePolicy, ...]:
         if self is Futures.BEST:
-            return (BasePolicy.THESIS, BasePolicy.DISCOUNTED)
+            return (BasePolicy.THESIS, BasePolicy.KEPT)
         return (BasePolicy(self.value),)
 
 
