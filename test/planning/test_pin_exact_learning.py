@@ -1,0 +1,177 @@
+"""exact with learning priors, pinned stage by stage: the planner's Q values on a trial's histories
+against a brute force over whole histories that recomputes every posterior from all values seen,
+the hyperprior solver's settling of the deployments still open, and its refusals."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from marsupial_deploy_ros.planning.conflicts import Conflicts
+from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.evaluation import run_trial, sample_trials, stage_state
+from marsupial_deploy_ros.planning.learning import UncertainPrior, dirichlet
+from marsupial_deploy_ros.planning.planner import make_planner
+from marsupial_deploy_ros.planning.planners.baselines import set_reward
+from marsupial_deploy_ros.planning.planners.exact import BayesSolver
+from marsupial_deploy_ros.planning.priors import Pmf
+from marsupial_deploy_ros.planning.problem import Problem
+from marsupial_deploy_ros.planning.stage_view import deploy_masks, stages_left
+
+PRIOR = dirichlet([1.0, 3.0, 6.0], [0.6, 0.8, 0.4])
+
+
+def _problem(priors, N, passengers, overlaps, learning="carrier", valid=None):
+    C = len(priors)
+    conflicts = Conflicts.from_overlaps(overlaps, C, N) if overlaps else Conflicts.none(C, N)
+    valid = np.ones((C, N), dtype=bool) if valid is None else valid
+    ids = tuple(f"c{i}" for i in range(C))
+    return Problem(
+        ids, tuple(passengers), N, tuple((p,) * N for p in priors), conflicts, valid, learning=learning
+    )
+
+
+class Brute:
+    """E[final mission reward] by enumeration of every later joint value and feasible joint action;
+    a learning prior's predictive is its posterior on every value of the carriers sharing it."""
+
+    def __init__(self, problem) -> None:
+        self.p = problem
+        self.C, self.N = problem.n_carriers, problem.stages
+        self.valid = np.asarray(problem.valid, dtype=bool)
+        self.adj = np.asarray(problem.conflicts.adjacency, dtype=bool)
+        self.left = stages_left(self.valid)
+
+    def predictive(self, c, observed, t):
+        prior = self.p.priors[c][t]
+        if not isinstance(prior, UncertainPrior) or self.p.learning == "off":
+            return prior.support()
+        rows = [d for d in range(self.C) if self.p.priors[d][0] is prior]
+        x = observed[rows, :t].reshape(-1)
+        return prior.posterior(x[~np.isnan(x)]).support()
+
+    def actions(self, t, remaining):
+        allowed, forced = deploy_masks(self.valid[:, t], np.asarray(remaining), self.left[:, t])
+        free = np.flatnonzero(allowed & ~forced).tolist()
+        for size in range(len(free) + 1):
+            for sub in itertools.combinations(free, size):
+                act = forced.copy()
+                act[list(sub)] = True
+                yield act
+
+    def q(self, t, observed, deployed, remaining):
+        """{deploying carriers: E[final reward]} at stage t, the values up to stage t in ``observed``."""
+        out = {}
+        for act in self.actions(t, remaining):
+            dep = deployed.copy()
+            dep[:, t] = act
+            out[tuple(np.flatnonzero(act).tolist())] = self.walk(
+                t + 1, observed, dep, np.asarray(remaining) - act
+            )
+        return out
+
+    def walk(self, t, observed, deployed, remaining):
+        if t == self.N:
+            return set_reward(observed, deployed, self.adj)
+        cs = [c for c in range(self.C) if self.valid[c, t]]
+        sups = [self.predictive(c, observed, t) for c in cs]
+        total = 0.0
+        for combo in itertools.product(*(range(len(v)) for v, _ in sups)):
+            obs = observed.copy()
+            prob = 1.0
+            for c, (v, p), i in zip(cs, sups, combo, strict=True):
+                obs[c, t], prob = v[i], prob * p[i]
+            total += prob * max(self.q(t, obs, deployed, remaining).values())
+        return total
+
+
+def _settled(problem, observed, deployed, t, remaining):
+    """Reward of the deployments before t with no conflicting point that can still deploy (k final)."""
+    N = problem.stages
+    adj = np.asarray(problem.conflicts.adjacency, dtype=bool)
+    valid = np.asarray(problem.valid, dtype=bool)
+    flat = deployed.reshape(-1)
+    total = 0.0
+    for p in np.flatnonzero(flat):
+        nbrs = np.flatnonzero(adj[p])
+        if any(q % N >= t and valid[q // N, q % N] and remaining[q // N] > 0 for q in nbrs):
+            continue
+        total += observed.reshape(-1)[p] / (1 + int(flat[nbrs].sum()))
+    return total
+
+
+@pytest.mark.parametrize(
+    ("priors", "passengers", "overlaps", "learning", "seed"),
+    [
+        # two carriers sharing one world; a cross-stage overlap keeps a deployment open
+        ([PRIOR, PRIOR], [1, 2], [((0, 0), (1, 2)), ((0, 1), (1, 1))], "team", 0),
+        ([PRIOR, PRIOR], [1, 2], [((0, 0), (1, 2)), ((0, 1), (1, 1))], "carrier", 3),
+        # a learning carrier next to a carrier with a fixed prior (its own per-stage priors)
+        ([PRIOR, Pmf([0.0, 4.0], [0.5, 0.5])], [2, 1], [((0, 0), (1, 1)), ((0, 2), (1, 2))], "carrier", 1),
+    ],
+)
+def test_every_q_value_on_a_trial_equals_the_brute_force(priors, passengers, overlaps, learning, seed):
+    """At every stage of sampled trials: each action's Q is the brute force's expected final reward
+    less the rewards already settled, and the planner plays the best action and reports its value."""
+    prob = _problem(priors, 3, passengers, overlaps, learning)
+    brute = Brute(prob)
+    assert BayesSolver(prob).initial_value() == pytest.approx(brute.walk(0, *_start(prob)), rel=1e-12)
+    for trial, obs in enumerate(sample_trials(prob, 2, seed)):
+        planner = make_planner("exact", seed=trial)
+        dep = np.zeros(obs.shape, dtype=bool)
+        for t in range(prob.stages):
+            state = stage_state(prob, obs, dep, t)
+            solver_q = dict(BayesSolver(prob).q_at(t, state.remaining, state.deployed, state.observed))
+            want = brute.q(t, state.observed, state.deployed, tuple(state.remaining))
+            assert set(solver_q) == set(want)
+            settled = _settled(prob, state.observed, state.deployed, t, state.remaining)
+            for act, q in want.items():
+                assert solver_q[act] == pytest.approx(q - settled, rel=1e-12, abs=1e-12), (t, act)
+            act = np.asarray(planner.decide(prob, state), dtype=bool)
+            chosen = tuple(np.flatnonzero(act).tolist())
+            assert want[chosen] == pytest.approx(max(want.values()), rel=1e-12), t
+            assert planner.last_info["expected_reward"] == pytest.approx(solver_q[chosen], rel=1e-12)
+            dep[:, t] = act
+
+
+def _start(prob):
+    C, N = prob.n_carriers, prob.stages
+    return np.full((C, N), np.nan), np.zeros((C, N), dtype=bool), np.asarray(prob.passengers)
+
+
+def test_open_deployments_are_settled_at_the_end():
+    """Past the last stage, or with no passenger left anywhere, every deployment still open earns
+    x / (1 + k) with its k so far."""
+    solver = BayesSolver(_problem([PRIOR, PRIOR], 2, [1, 1], [((0, 0), (1, 1))]))
+    posts = solver.start()
+    assert solver.value(2, (0, 0), ((0, 6.0, 1),), posts) == pytest.approx(3.0)
+    assert solver.value(1, (0, 0), ((0, 6.0, 2), (3, 3.0, 0)), posts) == pytest.approx(2.0 + 3.0)
+    assert solver.value(2, (1, 0), ((0, 5.0, 0),), posts) == pytest.approx(5.0)
+
+
+def test_a_value_outside_the_posterior_support_is_refused_by_name():
+    prob = _problem([PRIOR], 3, [1], ())
+    obs = np.array([[2.0, 3.0, 6.0]])  # 2 is not in the support {1, 3, 6}
+    message = r"^observed\[c0\]\[0\]: value outside the exact solver's prior support$"
+    with pytest.raises(PlanningError, match=message):
+        run_trial(prob, make_planner("exact"), obs)
+
+
+def test_the_state_limit_is_refused_with_one_line():
+    solver = BayesSolver(_problem([PRIOR, PRIOR], 3, [1, 1], [((0, 1), (1, 1))]), max_states=3)
+    with pytest.raises(PlanningError, match=r"^exact: more than max_states=3 states$"):
+        solver.initial_value()
+    assert len(solver._memo) == 3
+
+
+def test_learning_groups_one_per_prior_object():
+    other = dirichlet([0.0, 2.0], [1.0, 1.0])
+    fixed = Pmf([1.0, 2.0], [0.5, 0.5])
+    solver = BayesSolver(_problem([PRIOR, fixed, other, PRIOR, other], 2, [1] * 5, ()))
+    assert solver.group == [0, None, 1, 0, 1]
+    assert solver.members == [[0, 3], [2, 4]]
+    assert len(solver.starts) == 2 and solver.starts[0] is PRIOR and solver.starts[1] is other
+    off = BayesSolver(_problem([PRIOR, PRIOR], 2, [1, 1], (), learning="off"))
+    assert off.group == [None, None] and off.starts == []

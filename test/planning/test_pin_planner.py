@@ -1,0 +1,222 @@
+"""The planner registry pinned field by field: what ``PlannerEntry.build`` sets (name, seed, budgets,
+fixed fields, aliases), how ``_convert`` turns an option into its field's type, and the budget checks
+of ``make_planner`` at their boundaries."""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+
+from marsupial_deploy_ros.planning import planner as registry
+from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.planner import (
+    PLANNER_MODULES,
+    HindsightPlanner,
+    Planner,
+    PlannerEntry,
+    _convert,
+    is_hindsight,
+    load_planners,
+    make_planner,
+    planner_names,
+    register_planner,
+)
+
+
+class Mode(enum.Enum):
+    FAST = "fast"
+    SLOW = "slow"
+
+
+@dataclass
+class Toy:
+    """Every kind of field the registry converts."""
+
+    count: int = 1
+    scale: float = 1.0
+    flag: bool = False
+    mode: Mode = Mode.FAST
+    limit: int | None = None
+    budget: int = 10
+    policy: str = "plain"
+    seed: int = 0
+    time_budget: float | None = None
+    name: str = "toy"
+    last_info: dict = field(default_factory=dict, init=False)
+
+    def decide(self, problem, state):
+        return np.zeros(1, dtype=bool)
+
+
+@dataclass
+class Bare:
+    """No name, seed or time budget fields: the registry must not pass them."""
+
+    width: int = 2
+
+
+def entry(**kw) -> PlannerEntry:
+    return PlannerEntry("toy_fixed", Toy, **kw)
+
+
+def test_options_leave_out_the_report_the_registry_and_the_fixed_fields():
+    e = entry(iterations="budget", fixed={"policy": "special"}, aliases={"n": "count"})
+    assert sorted(e.options) == ["count", "flag", "limit", "mode", "scale"]
+    assert sorted(PlannerEntry("bare", Bare).options) == ["width"]
+    assert sorted(PlannerEntry("toy", Toy).options) == [
+        "budget",
+        "count",
+        "flag",
+        "limit",
+        "mode",
+        "policy",
+        "scale",
+    ]
+
+
+def test_build_sets_name_seed_budgets_fixed_fields_and_aliases():
+    e = entry(iterations="budget", fixed={"policy": "special"}, aliases={"n": "count"})
+    toy = e.build(7, 3, 0.25, {"n": "4", "scale": 2})
+    assert (toy.name, toy.seed, toy.budget, toy.time_budget) == ("toy_fixed", 7, 3, 0.25)
+    assert toy.policy == "special" and toy.count == 4 and isinstance(toy.count, int)
+    assert toy.scale == 2.0 and isinstance(toy.scale, float)
+    # no budget given: the dataclass defaults stay
+    toy = e.build(0, None, None, {})
+    assert (toy.budget, toy.time_budget, toy.count) == (10, None, 1)
+    # an entry without an iterations field ignores the common budget
+    assert PlannerEntry("toy", Toy).build(0, 5, None, {}).budget == 10
+    # a class without name / seed / time_budget fields is built with its options only
+    assert PlannerEntry("bare", Bare).build(3, 9, 1.0, {"width": 5}) == Bare(5)
+
+
+def test_unknown_options_list_the_known_ones_and_the_aliases_sorted():
+    e = entry(iterations="budget", fixed={"policy": "special"}, aliases={"n": "count"})
+    known = "count, flag, limit, mode, n, scale"
+    with pytest.raises(PlanningError, match=rf"^policy: unknown option for toy_fixed \(known: {known}\)$"):
+        e.build(0, None, None, {"policy": "x"})
+    with pytest.raises(PlanningError, match=r"^budget: unknown option for toy_fixed"):
+        e.build(0, None, None, {"budget": 3})
+    with pytest.raises(PlanningError, match=r"^last_info: unknown option for toy_fixed"):
+        e.build(0, None, None, {"last_info": {}})
+
+
+def test_register_planner_stores_the_entry():
+    saved = dict(load_planners())
+    try:
+        register_planner(
+            "toy_registered", Toy, iterations="budget", fixed={"policy": "p"}, aliases={"n": "count"}
+        )
+        e = registry.PLANNERS["toy_registered"]
+        assert (e.name, e.cls, e.iterations) == ("toy_registered", Toy, "budget")
+        assert e.fixed == {"policy": "p"} and e.aliases == {"n": "count"}
+        plain = PlannerEntry("x", Toy)
+        register_planner("toy_plain", Toy)
+        assert registry.PLANNERS["toy_plain"] == PlannerEntry("toy_plain", Toy, None, {}, {})
+        assert plain.fixed == {} and plain.aliases == {}
+        built = make_planner("toy_registered", seed=2, iterations=6, n=3)
+        assert isinstance(built, Toy) and (built.budget, built.count, built.seed, built.policy) == (
+            6,
+            3,
+            2,
+            "p",
+        )
+        registry.PLANNERS.clear()
+        none = r"^algorithm: unknown planner 'ssap' \(known: \(none registered\)\)$"
+        with pytest.raises(PlanningError, match=none):
+            make_planner("ssap")
+    finally:
+        registry.PLANNERS.clear()
+        registry.PLANNERS.update(saved)
+
+
+def test_the_entry_is_frozen():
+    e = entry()
+    with pytest.raises(AttributeError):
+        e.name = "other"
+
+
+@pytest.mark.parametrize(
+    ("value", "hint", "want"),
+    [
+        ("7", int, 7),
+        (" 7 ", int, 7),
+        (8.0, int, 8),
+        (np.int32(5), int, 5),
+        ("2.5", float, 2.5),
+        (3, float, 3.0),
+        (np.float32(0.5), float, 0.5),
+        (np.int64(4), float, 4.0),
+        (True, bool, True),
+        (np.bool_(False), bool, False),
+        ("slow", Mode, Mode.SLOW),
+        (Mode.FAST, Mode, Mode.FAST),
+        (None, int | None, None),
+        ("3", int | None, 3),
+        ("abc", str, "abc"),
+    ],
+)
+def test_convert_gives_the_fields_type(value, hint, want):
+    got = _convert("opt", value, hint)
+    assert got == want and type(got) is type(want)
+
+
+@pytest.mark.parametrize(
+    ("value", "hint", "message"),
+    [
+        ("x", int, r"^opt: must be an integer, got 'x'$"),
+        ("1.5", int, r"^opt: must be an integer, got '1.5'$"),
+        (2.5, int, r"^opt: must be an integer, got 2\.5$"),
+        (True, int, r"^opt: must be an integer, got True$"),
+        ([1], int, r"^opt: must be an integer, got \[1\]$"),
+        ("x", float, r"^opt: must be a number, got 'x'$"),
+        (False, float, r"^opt: must be a number, got False$"),
+        ([1.0], float, r"^opt: must be a number, got \[1\.0\]$"),
+        (1, bool, r"^opt: must be true or false, got 1$"),
+        ("true", bool, r"^opt: must be true or false, got 'true'$"),
+        ("fastest", Mode, r"^opt: must be one of fast, slow, got 'fastest'$"),
+        (None, int, r"^opt: must be an integer, got None$"),
+    ],
+)
+def test_convert_refuses_with_one_line_naming_the_option(value, hint, message):
+    with pytest.raises(PlanningError, match=message):
+        _convert("opt", value, hint)
+
+
+def test_iteration_and_time_budgets_at_their_limits():
+    assert make_planner("mcts_ssap", iterations=1).iterations == 1
+    for bad in (0, -1, True):
+        with pytest.raises(PlanningError, match=rf"^iterations: must be >= 1, got {bad!r}$"):
+            make_planner("mcts_ssap", iterations=bad)
+    assert make_planner("oracle", time_budget=1e-9).time_budget == 1e-9
+    for bad in (0, -0.5, float("nan")):
+        with pytest.raises(PlanningError, match=r"^time_budget: must be > 0 seconds, got "):
+            make_planner("oracle", time_budget=bad)
+
+
+def test_the_registry_loads_every_planner_module_once():
+    names = planner_names()
+    assert names == sorted(load_planners())
+    assert load_planners() is registry.PLANNERS
+    for want in ("ssap", "random", "oracle", "mcts_ssap", "exact", "rollout_ssap", "dec_rollout"):
+        assert want in names
+    modules = {e.cls.__module__ for e in load_planners().values()}
+    assert modules == set(PLANNER_MODULES)
+
+
+def test_protocols_and_hindsight_are_told_apart():
+    online, offline = make_planner("ssap"), make_planner("oracle")
+    assert isinstance(online, Planner) and not isinstance(online, HindsightPlanner)
+    assert isinstance(offline, HindsightPlanner) and not isinstance(offline, Planner)
+    assert not is_hindsight(online) and is_hindsight(offline)
+
+    class Both:
+        name = "both"
+
+        def decide(self, problem, state): ...
+
+        def solve(self, problem, observations): ...
+
+    assert not is_hindsight(Both())
