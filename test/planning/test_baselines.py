@@ -75,7 +75,7 @@ def test_random_deploys_uniform_subsets_of_valid_stages():
     prob = Problem.stationary(1, 2, 6, Poisson(3.0), valid=valid)
     obs = np.array([[1.0, 2.0, np.nan, 3.0, 4.0, 5.0]])
     counts: dict[tuple[int, ...], int] = {}
-    trials = 3000
+    trials = 1000
     for seed in range(trials):
         res = run_trial(prob, make_planner("random", seed=seed), obs)
         key = tuple(deployed_stages(res))

@@ -395,3 +395,31 @@ def test_the_search_reads_the_clock_every_1024_nodes():
     prob, obs = big_oracle_instance()
     res = oracle_solve(prob, obs, time_budget=1e-9)
     assert not res.exact and res.nodes >= 1024
+
+
+def test_small_pieces_of_the_hindsight_search_and_the_partitions():
+    from marsupial_deploy_ros.planning.planners.baselines import (
+        PathPenalty,
+        _PartitionOnline,
+        hindsight_solve,
+        partitions,
+        set_reward,
+    )
+
+    adj = ~np.eye(2, dtype=bool)
+    assert set_reward(np.array([[3.0, 5.0]]), np.zeros((1, 2), dtype=bool), adj) == 0.0
+    both = set_reward(np.array([[3.0, 5.0]]), np.ones((1, 2), dtype=bool), adj)
+    assert both == pytest.approx(3.0 / 2 + 5.0 / 2)
+    assert partitions([1, 2, 3], 0) == [] and partitions([1, 2, 3], -1) == []
+    assert partitions([1, 2, 3, 5, 8], 2) == [[1, 2, 3], [5, 8]]
+    # a penalty may count only points that share an overlap (or can never deploy)
+    conf = Conflicts.from_overlaps([[[0, 0], [1, 0]]], 2, 2)
+    prob = Problem.stationary(2, 1, 2, pmf([0, 1], [0.5, 0.5]), conf)
+    obs = np.array([[1.0, 2.0], [3.0, 4.0]])
+    phi = np.zeros((2, 2, 2, 2))
+    with pytest.raises(PlanningError, match=r"^penalty: counted points must share an overlap$"):
+        hindsight_solve(prob, obs, PathPenalty(phi, (((1,), ()), ((), ()))))
+    res = hindsight_solve(prob, obs, PathPenalty(phi, (((2,), ()), ((), ()))))
+    assert res.exact and res.deployments.tolist() == [[False, True], [False, True]]
+    with pytest.raises(NotImplementedError):
+        _PartitionOnline().decide(prob, prob.initial_state(observed=[1.0, 1.0]))

@@ -175,3 +175,33 @@ def test_positions_beyond_the_coordinate_limit_are_refused():
     pos[0, 1, 1] = np.nan  # a point without a position takes part in no overlap
     conflicts = Conflicts.from_positions(pos, 1.0)
     assert conflicts.adjacency[0 * 3 + 0, 1 * 3 + 0] and not conflicts.adjacency[0 * 3 + 1].any()
+
+
+def test_radius_limit_and_usable_positions_at_their_edges():
+    from marsupial_deploy_ros.planning.conflicts import (
+        MAX_COORDINATE,
+        MAX_RADIUS,
+        check_radius,
+        usable_position,
+    )
+
+    assert check_radius(MAX_RADIUS) == MAX_RADIUS and check_radius(0) == 0.0
+    message = r"^radius: must be a finite number <= 1e\+12 \(metres\), got 1\.1e\+12$"
+    with pytest.raises(PlanningError, match=message):
+        check_radius(1.1e12, "radius")
+    with pytest.raises(PlanningError, match=r"^conflict_radius: must be a finite number >= 0, got -1\.0$"):
+        check_radius(-1)
+    assert usable_position([0.0, -1.0, MAX_COORDINATE]) and usable_position((np.float32(1), 2, 3))
+    for bad in (
+        [0.0, 0.0],
+        [0.0, 0.0, 0.0, 0.0],
+        [0.0, np.nan, 0.0],
+        [np.inf, 0.0, 0.0],
+        [0.0, 0.0, -MAX_COORDINATE * (1 + 1e-9)],
+        [0.0, "x", 0.0],
+        [0.0, None, 0.0],
+        [10**400, 0.0, 0.0],
+        None,
+        5.0,
+    ):
+        assert usable_position(bad) is False, bad

@@ -21,6 +21,7 @@ from marsupial_deploy_ros.planning.problem import Problem
 from marsupial_deploy_ros.planning.stage_view import deploy_masks, stages_left
 
 PRIOR = dirichlet([1.0, 3.0, 6.0], [0.6, 0.8, 0.4])
+COIN = dirichlet([1.0, 6.0], [0.7, 0.5])  # two values: brute forces over whole trials stay fast
 
 
 def _problem(priors, N, passengers, overlaps, learning="carrier", valid=None):
@@ -43,6 +44,8 @@ class Brute:
         self.valid = np.asarray(problem.valid, dtype=bool)
         self.adj = np.asarray(problem.conflicts.adjacency, dtype=bool)
         self.left = stages_left(self.valid)
+        self.memo: dict = {}
+        self.acts: dict = {}
 
     def predictive(self, c, observed, t):
         prior = self.p.priors[c][t]
@@ -53,13 +56,17 @@ class Brute:
         return prior.posterior(x[~np.isnan(x)]).support()
 
     def actions(self, t, remaining):
-        allowed, forced = deploy_masks(self.valid[:, t], np.asarray(remaining), self.left[:, t])
-        free = np.flatnonzero(allowed & ~forced).tolist()
-        for size in range(len(free) + 1):
-            for sub in itertools.combinations(free, size):
-                act = forced.copy()
-                act[list(sub)] = True
-                yield act
+        key = (t, tuple(int(r) for r in remaining))
+        if key not in self.acts:
+            allowed, forced = deploy_masks(self.valid[:, t], np.asarray(remaining), self.left[:, t])
+            free = np.flatnonzero(allowed & ~forced).tolist()
+            self.acts[key] = []
+            for size in range(len(free) + 1):
+                for sub in itertools.combinations(free, size):
+                    act = forced.copy()
+                    act[list(sub)] = True
+                    self.acts[key].append(act)
+        return self.acts[key]
 
     def q(self, t, observed, deployed, remaining):
         """{deploying carriers: E[final reward]} at stage t, the values up to stage t in ``observed``."""
@@ -75,6 +82,12 @@ class Brute:
     def walk(self, t, observed, deployed, remaining):
         if t == self.N:
             return set_reward(observed, deployed, self.adj)
+        key = (t, observed[:, :t].tobytes(), deployed.tobytes(), tuple(remaining))
+        if key not in self.memo:
+            self.memo[key] = self._walk(t, observed, deployed, remaining)
+        return self.memo[key]
+
+    def _walk(self, t, observed, deployed, remaining):
         cs = [c for c in range(self.C) if self.valid[c, t]]
         sups = [self.predictive(c, observed, t) for c in cs]
         total = 0.0
@@ -106,10 +119,10 @@ def _settled(problem, observed, deployed, t, remaining):
     ("priors", "passengers", "overlaps", "learning", "seed"),
     [
         # two carriers sharing one world; a cross-stage overlap keeps a deployment open
-        ([PRIOR, PRIOR], [1, 2], [((0, 0), (1, 2)), ((0, 1), (1, 1))], "team", 0),
-        ([PRIOR, PRIOR], [1, 2], [((0, 0), (1, 2)), ((0, 1), (1, 1))], "carrier", 3),
+        ([COIN, COIN], [1, 2], [((0, 0), (1, 2)), ((0, 1), (1, 1))], "team", 0),
+        ([COIN, COIN], [1, 2], [((0, 0), (1, 2)), ((0, 1), (1, 1))], "carrier", 3),
         # a learning carrier next to a carrier with a fixed prior (its own per-stage priors)
-        ([PRIOR, Pmf([0.0, 4.0], [0.5, 0.5])], [2, 1], [((0, 0), (1, 1)), ((0, 2), (1, 2))], "carrier", 1),
+        ([COIN, Pmf([0.0, 4.0], [0.5, 0.5])], [2, 1], [((0, 0), (1, 1)), ((0, 2), (1, 2))], "carrier", 1),
     ],
 )
 def test_every_q_value_on_a_trial_equals_the_brute_force(priors, passengers, overlaps, learning, seed):
@@ -175,3 +188,64 @@ def test_learning_groups_one_per_prior_object():
     assert len(solver.starts) == 2 and solver.starts[0] is PRIOR and solver.starts[1] is other
     off = BayesSolver(_problem([PRIOR, PRIOR], 2, [1, 1], (), learning="off"))
     assert off.group == [None, None] and off.starts == []
+
+
+def _histories(prob, obs, t):
+    """Every feasible deployment set of the stages before t (each carrier at most its passengers)."""
+    C = prob.n_carriers
+    points = [(c, j) for c in range(C) for j in range(t) if prob.valid[c, j]]
+    for size in range(len(points) + 1):
+        for sub in itertools.combinations(points, size):
+            dep = np.zeros((C, prob.stages), dtype=bool)
+            for c, j in sub:
+                dep[c, j] = True
+            if np.all(dep.sum(axis=1) <= np.asarray(prob.passengers)):
+                yield dep
+
+
+def test_q_values_after_every_history_equal_the_brute_force():
+    """Deployments still open (a conflicting point of another carrier can still deploy) carry their
+    value and k into later stages; settled ones are out of the solver's Q."""
+    prob = _problem([PRIOR, PRIOR], 3, [1, 2], [((0, 0), (1, 2)), ((0, 1), (1, 1))], "team")
+    brute = Brute(prob)
+    solver = BayesSolver(prob)
+    obs = np.array([[6.0, 3.0, 1.0], [1.0, 6.0, 3.0]])
+    opened = 0
+    for t in (1, 2):
+        for dep in _histories(prob, obs, t):
+            state = stage_state(prob, obs, dep, t)
+            if np.any(state.remaining < 0) or np.any(state.remaining > stages_left(prob.valid)[:, t]):
+                continue
+            rem = tuple(state.remaining)
+            opened += len(solver.active_from_history(t, rem, state.deployed, state.observed))
+            got = dict(solver.q_at(t, state.remaining, state.deployed, state.observed))
+            want = brute.q(t, state.observed, state.deployed, tuple(state.remaining))
+            settled = _settled(prob, state.observed, state.deployed, t, state.remaining)
+            assert set(got) == set(want)
+            for act, q in want.items():
+                assert got[act] == pytest.approx(q - settled, rel=1e-12, abs=1e-12), (t, dep.tolist(), act)
+    assert opened > 0
+    # an open deployment carries its value and its k so far
+    dep = np.zeros((2, 3), dtype=bool)
+    dep[0, 0] = dep[1, 1] = True
+    assert solver.active_from_history(1, (0, 2), dep, obs) == ((0, 6.0, 0),)
+    dep[0, 1], dep[0, 0] = True, False
+    assert solver.active_from_history(2, (0, 1), dep, obs) == ()
+
+
+def test_exact_solver_guards():
+    from marsupial_deploy_ros.planning.planners.exact import ExactSolver, bayes_value
+
+    with pytest.raises(PlanningError, match=r"^conflicts\.adjacency: shape must be \(C\*N, C\*N\)$"):
+        ExactSolver(np.ones((1, 2), dtype=bool), [1], [[None, None]], np.zeros((3, 3), dtype=bool))
+    plain = Pmf([0.0, 1.0], [0.5, 0.5])
+    solver = ExactSolver(
+        np.ones((1, 2), dtype=bool), [1], [[plain.support()] * 2], np.zeros((2, 2), dtype=bool)
+    )
+    with pytest.raises(PlanningError, match=r"^exact: active deployment after the last stage$"):
+        solver.value(2, (0,), ((0, 0),))
+    assert solver.value(2, (0,), ()) == 0.0
+    # bayes_value's state limit: one state per (stages left, passengers left, posterior)
+    assert bayes_value(PRIOR, 2, 1, max_states=3) == pytest.approx(bayes_value(PRIOR, 2, 1))
+    with pytest.raises(PlanningError, match=r"^stages: more than 2 posterior states \(instance too large\)$"):
+        bayes_value(PRIOR, 2, 1, max_states=2)

@@ -233,3 +233,39 @@ def test_one_carrier_is_stationary_with_one_prior_and_counts_are_checked_both_wa
             state.observe(None, bad)
         with pytest.raises(PlanningError, match=rf"^observed: must have 2 values, got \({bad.size},\)"):
             state.observe(bad.astype(float))
+
+
+def test_an_uncertain_prior_is_one_object_over_the_stages_and_learns_unless_off():
+    from marsupial_deploy_ros.planning.learning import dirichlet
+
+    world = dirichlet([1.0, 3.0], [1.0, 1.0])
+    other = dirichlet([1.0, 3.0], [2.0, 1.0])
+    fixed = pmf([0, 1], [0.5, 0.5])
+    conf = Conflicts.none(2, 2)
+    message = r"^prior\.b: an uncertain \(learning\) prior must be the same at every stage$"
+    with pytest.raises(PlanningError, match=message):
+        Problem(("a", "b"), (1, 1), 2, ((fixed, fixed), (world, other)), conf)
+    with pytest.raises(PlanningError, match=r"^prior\.a: an uncertain"):
+        Problem(("a", "b"), (1, 1), 2, ((world, fixed), (fixed, fixed)), conf)
+    # certain priors may differ per stage; an uncertain one held at every stage is fine
+    mixed = Problem(("a", "b"), (1, 1), 2, ((fixed, pmf([2], [1.0])), (world, world)), conf)
+    assert mixed.learns and not mixed.is_stationary
+    assert not Problem(("a", "b"), (1, 1), 2, ((fixed, fixed), (world, world)), conf, learning="off").learns
+    assert not Problem.stationary(2, 1, 2, fixed).learns
+    assert Problem.stationary(2, 1, 2, [fixed, world]).learns
+    assert Problem.stationary(2, 1, 2, world, learning="team").learns
+
+
+def test_a_hazard_per_carrier_by_id():
+    prob = Problem.stationary(("a", "b", "c"), 1, 3, poisson(2.0), hazard={"b": 0.25, "c": None})
+    assert [h.known for h in prob.horizons] == [True, False, True]
+    assert prob.has_hazard and prob.survival(0) is None and prob.survival(2) is None
+    assert prob.survival(1).tolist() == pytest.approx([0.75, 0.75, 1.0])
+    with pytest.raises(PlanningError, match=r"^hazard\.d: unknown carrier \(carriers: a, b, c\)$"):
+        Problem.stationary(("a", "b", "c"), 1, 3, poisson(2.0), hazard={"b": 0.25, "d": 0.1})
+    with pytest.raises(PlanningError, match=r"^hazard\.b: "):
+        Problem.stationary(("a", "b", "c"), 1, 3, poisson(2.0), hazard={"b": 2.0})
+    # {stages, probs} is one distribution over N for every carrier, not carrier ids
+    over_n = {"stages": [2, 3], "probs": [0.5, 0.5]}
+    spread = Problem.stationary(("a", "b"), 1, 3, poisson(2.0), hazard=over_n)
+    assert not any(h.known for h in spread.horizons) and spread.horizons[0] is spread.horizons[1]
