@@ -249,3 +249,42 @@ def test_exact_solver_guards():
     assert bayes_value(PRIOR, 2, 1, max_states=3) == pytest.approx(bayes_value(PRIOR, 2, 1))
     with pytest.raises(PlanningError, match=r"^stages: more than 2 posterior states \(instance too large\)$"):
         bayes_value(PRIOR, 2, 1, max_states=2)
+
+
+def test_the_planner_reports_its_value_states_and_seconds(monkeypatch):
+    from types import SimpleNamespace
+
+    from marsupial_deploy_ros.planning.planners import exact
+
+    prob = Problem.stationary(1, 1, 2, Pmf([1.0, 3.0], [0.5, 0.5]))
+    clock = iter([10.0, 10.25])
+    monkeypatch.setattr(exact, "time", SimpleNamespace(perf_counter=lambda: next(clock)))
+    planner = make_planner("exact")
+    state = prob.initial_state(observed=[1.0])
+    assert planner.decide(prob, state).tolist() == [False]  # 1 < E[x] = 2: wait
+    solver = exact.cached_solver(prob, state.valid)
+    assert planner.last_info == {"expected_reward": 2.0, "states": len(solver._memo), "seconds": 0.25}
+    assert len(solver._memo) > 0
+
+
+def test_a_cached_solver_takes_the_new_progress_reporter():
+    from marsupial_deploy_ros.planning.planners.exact import ExactSolver, cached_solver
+
+    prob = Problem.stationary(
+        2, 1, 2, Pmf([1.0, 3.0], [0.5, 0.5]), Conflicts.from_overlaps([[[0, 0], [1, 1]]], 2, 2)
+    )
+
+    def first(done, total):
+        return None
+
+    def second(done, total):
+        return None
+
+    solver = cached_solver(prob, prob.valid, progress=first)
+    assert isinstance(solver, ExactSolver) and solver.progress is first
+    assert cached_solver(prob, prob.valid, progress=second) is solver and solver.progress is second
+    assert cached_solver(prob, prob.valid) is solver and solver.progress is None
+    assert cached_solver(prob, prob.valid, max_support=2) is not solver
+    learning = _problem([COIN, COIN], 2, [1, 1], [((0, 0), (1, 1))])
+    bayes = cached_solver(learning, learning.valid, progress=first)
+    assert isinstance(bayes, BayesSolver) and cached_solver(learning, learning.valid) is bayes
