@@ -269,3 +269,12 @@ def test_a_hazard_per_carrier_by_id():
     over_n = {"stages": [2, 3], "probs": [0.5, 0.5]}
     spread = Problem.stationary(("a", "b"), 1, 3, poisson(2.0), hazard=over_n)
     assert not any(h.known for h in spread.horizons) and spread.horizons[0] is spread.horizons[1]
+
+
+def test_one_prior_per_carrier_for_many_carriers():
+    """The count check compares numbers, not objects (ints above 256 are distinct objects)."""
+    priors = [poisson(1.0 + (c % 3)) for c in range(300)]
+    prob = Problem.stationary(300, 1, 2, priors)
+    assert prob.n_carriers == 300 and prob.priors[299][1] is priors[299]
+    with pytest.raises(PlanningError, match=r"^prior: 299 priors given for 300 carriers$"):
+        Problem.stationary(300, 1, 2, priors[:299])
