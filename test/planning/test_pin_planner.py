@@ -220,3 +220,7 @@ def test_protocols_and_hindsight_are_told_apart():
         def solve(self, problem, observations): ...
 
     assert not is_hindsight(Both())
+
+
+def test_the_default_seed_is_zero():
+    assert make_planner("random").seed == 0 == make_planner("mcts_ssap").seed
