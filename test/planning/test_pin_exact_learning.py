@@ -288,3 +288,15 @@ def test_a_cached_solver_takes_the_new_progress_reporter():
     learning = _problem([COIN, COIN], 2, [1, 1], [((0, 0), (1, 1))])
     bayes = cached_solver(learning, learning.valid, progress=first)
     assert isinstance(bayes, BayesSolver) and cached_solver(learning, learning.valid) is bayes
+
+
+def test_the_solver_cache_keys_on_the_exact_max_support():
+    """A solver truncated to fewer support points is never served for a wider max_support."""
+    from marsupial_deploy_ros.planning.planners.exact import cached_solver
+
+    prob = Problem.stationary(1, 1, 2, Pmf([0.0, 1.0, 8.0], [0.45, 0.45, 0.1]))
+    narrow = cached_solver(prob, prob.valid, max_support=2)
+    wide = cached_solver(prob, prob.valid, max_support=3)
+    assert wide is not narrow and cached_solver(prob, prob.valid, max_support=2) is narrow
+    assert narrow.initial_value() == pytest.approx(0.75)  # {0, 1} at 1/2 each: E[max(x, 1/2)]
+    assert wide.initial_value() == pytest.approx(0.45 * 1.25 + 0.45 * 1.25 + 0.1 * 8.0)  # wait on < 1.25

@@ -100,8 +100,10 @@ def _matches(entry: dict, before: str, after: str) -> bool:
 
 
 def _is_equivalent(diff: str, entries: list[dict]) -> bool:
+    """Some entry matches the mutated line; an entry's optional `context` (a part of the diff's
+    unchanged lines) tells apart lines of the same text in different places of a module."""
     before, after = _changed_lines(diff)
-    return any(_matches(e, before, after) for e in entries)
+    return any(_matches(e, before, after) and e.get("context", "") in diff for e in entries)
 
 
 def _order(item) -> tuple:
