@@ -13,25 +13,31 @@ import os
 import sys
 from collections.abc import Sequence
 
-# Subcommand modules, in the order `--help` lists them.
-SUBCOMMANDS = (
-    "evaluate",
-    "thresholds",
-    "fit_prior",
-    "reproduce",
-    "benchmark",
-    "bound",
-    "subt",
-)
+# Subcommand modules, in the order `--help` lists them, with the commands each one registers.
+SUBCOMMANDS: dict[str, tuple[str, ...]] = {
+    "evaluate": ("evaluate",),
+    "thresholds": ("thresholds",),
+    "fit_prior": ("fit-prior",),
+    "reproduce": ("reproduce",),
+    "benchmark": ("benchmark",),
+    "bound": ("bound",),
+    "subt": ("subt-recordings", "frontier-counts", "subt-compare"),
+}
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser of every subcommand, or only of ``command``'s module when it names one.
+
+    Registering one module keeps a run from importing the others (the benchmark's experiments
+    cost about a CPU-second); the parser of that command is the same either way.
+    """
     parser = argparse.ArgumentParser(
         prog="marsupial-deploy",
         description="Deployment planning for marsupial robot teams (SSAP, MCTS-SSAP, closed-loop).",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name in SUBCOMMANDS:
+    chosen = [m for m, commands in SUBCOMMANDS.items() if command in commands]
+    for name in chosen or SUBCOMMANDS:
         importlib.import_module(f"{__name__}.{name}").register(sub)
     return parser
 
@@ -40,8 +46,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit status (0 ok, 2 bad input, 1 other failure)."""
     from marsupial_deploy_ros.errors import USER_ERRORS
 
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    args_list = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(args_list[0] if args_list else None)
+    args = parser.parse_args(args_list)
     try:
         return int(args.func(args) or 0)
     except USER_ERRORS as exc:

@@ -393,3 +393,20 @@ def test_every_option_edge_value_gives_no_traceback(
     status, err = run_cli(argv)
     assert "Traceback" not in err, (argv, err)
     assert status in (None, 0, 1, 2), (argv, status, err)
+
+
+def test_one_command_parser_equals_the_full_one() -> None:
+    """The table of commands per module is complete, and a one-module parser parses as the full one."""
+    from marsupial_deploy_ros.cli import SUBCOMMANDS
+
+    full = build_parser()
+    sub = next(a for a in full._actions if isinstance(a, argparse._SubParsersAction))
+    assert sorted(sub.choices) == sorted(c for cs in SUBCOMMANDS.values() for c in cs)
+    for command, full_parser in sub.choices.items():
+        one = build_parser(command)
+        one_sub = next(a for a in one._actions if isinstance(a, argparse._SubParsersAction))
+        assert command in one_sub.choices
+        assert len(one_sub.choices) < len(sub.choices)
+        mine = one_sub.choices[command]
+        assert [a.option_strings for a in mine._actions] == [a.option_strings for a in full_parser._actions]
+        assert [a.default for a in mine._actions] == [a.default for a in full_parser._actions]
