@@ -347,3 +347,88 @@ def test_cmp_normal_limit_mean_and_the_float_range_limit():
     nu = math.log(1000.0) / 700.5
     with pytest.raises(PlanningError, match=r"^prior\.nu: CMP\(lam=1000, nu=0\.00986118\) has mode"):
         prior_from_spec({"family": "cmp", "lam": 1000.0, "nu": nu})
+
+
+def test_a_single_draw_is_the_inverse_cdf_of_one_uniform():
+    # draw(rng) without a size reads one uniform u and returns the first support value whose CDF
+    # exceeds u (a CDF step itself goes to the next value); the same u as a size-1 draw.
+    values, probs = [0.0, 2.0, 7.0], [0.25, 0.5, 0.25]
+    prior = pmf(values, probs)
+    cdf = np.cumsum(probs)
+    for seed in range(40):
+        u = np.random.default_rng(seed).random()
+        want = values[int(np.searchsorted(cdf, u, side="right"))]
+        got = prior.draw(np.random.default_rng(seed))
+        assert np.ndim(got) == 0 and float(got) == want
+        assert float(prior.draw(np.random.default_rng(seed), 1)[0]) == want
+
+    class StepRng:  # u exactly at a CDF step: the value after the step
+        def random(self, size=None):
+            return 0.25 if size is None else np.full(size, 0.25)
+
+    assert float(prior.draw(StepRng())) == 2.0 and prior.draw(StepRng(), 3).tolist() == [2.0] * 3
+
+
+def test_a_normal_prior_draws_its_own_samples():
+    n = normal(3.0, 0.5)
+    want = np.random.default_rng(5).normal(3.0, 0.5, (2, 3))
+    np.testing.assert_array_equal(n.draw(np.random.default_rng(5), (2, 3)), want)
+
+
+def test_list_and_sign_checks_name_the_field():
+    with pytest.raises(PlanningError, match=r"^p\.support: missing$"):
+        prior_from_spec({"family": "pmf", "probs": [1.0]}, "p")
+    with pytest.raises(PlanningError, match=r"^prior\.values\[0\]: must be finite, got inf$"):
+        prior_from_spec({"family": "histogram", "values": [math.inf]})
+    with pytest.raises(PlanningError, match=r"^prior\.values\[1\]: must be <= "):
+        prior_from_spec({"family": "histogram", "values": [1.0, MAX_VALUE * 2]})
+    assert prior_from_spec({"family": "histogram", "values": [0.0, MAX_VALUE]}).mean() == MAX_VALUE / 2
+    # a non-negative field (normal_gamma's mean): 0 passes, a negative one is refused naming it
+    assert prior_from_spec({"family": "normal_gamma", "mean": 0.0, "var": 4.0}).mean0 == 0.0
+    with pytest.raises(PlanningError, match=r"^prior\.mean: must be >= 0, got -0\.5$"):
+        prior_from_spec({"family": "normal_gamma", "mean": -0.5, "var": 4.0})
+
+
+def test_an_uncertain_family_goes_to_its_own_constructor():
+    from marsupial_deploy_ros.planning.learning import PoissonGamma, poisson_gamma
+
+    got = prior_from_spec({"family": "POISSON_GAMMA", "shape": 8, "rate": 2})
+    assert isinstance(got, PoissonGamma) and (got.shape, got.rate) == (8.0, 2.0)
+    assert got is poisson_gamma(8.0, 2.0)  # memoised
+    with pytest.raises(PlanningError, match=r"^q\.rate: must be > 0"):
+        prior_from_spec({"family": "poisson_gamma", "shape": 8, "rate": 0}, "q")
+
+
+def test_a_cmp_window_overflow_is_refused_naming_nu(monkeypatch):
+    def overflow(lam, nu):
+        raise OverflowError("math range error")
+
+    monkeypatch.setattr(priors_module, "cmp_window", overflow)
+    with pytest.raises(PlanningError, match=r"^prior\.nu: CMP\(lam=3, nu=0\.7\) has a tail beyond "):
+        prior_from_spec({"family": "cmp", "lam": 3, "nu": 0.7})
+
+
+def test_compact_lists_in_brackets_keep_their_commas_inside():
+    d = parse_prior("dirichlet:support=[0,1,2],concentration=[1, 2,3]")
+    want = {"family": "dirichlet", "support": [0.0, 1.0, 2.0], "concentration": [1.0, 2.0, 3.0]}
+    assert d.to_spec() == want
+    q = parse_prior("pmf:support=[0,5],probs=0.25;0.75")
+    assert q.support()[0].tolist() == [0.0, 5.0] and q.support()[1].tolist() == [0.25, 0.75]
+    with pytest.raises(PlanningError, match=r"^prior: unbalanced brackets in 'pmf:support=\[0,5,probs=1'$"):
+        parse_prior("pmf:support=[0,5,probs=1")
+    with pytest.raises(PlanningError, match=r"^prior: 'lam' given twice in 'poisson:lam=1,lam=2'$"):
+        parse_prior("poisson:lam=1,lam=2")
+
+
+def test_a_prior_file_name_is_read_as_its_spec(tmp_path):
+    files = (
+        ("p.yaml", "family: poisson\nlam: 2.5\n", {"family": "poisson", "lam": 2.5}),
+        ("p.JSON", '{"family": "cmp", "lam": 2, "nu": 1.5}', {"family": "cmp", "lam": 2.0, "nu": 1.5}),
+    )
+    for name, text, want in files:
+        path = tmp_path / name
+        path.write_text(text)
+        assert parse_prior(f"  {path}  ").to_spec() == want
+    with pytest.raises(PlanningError, match=r"^r1\.lam: must be > 0"):
+        (tmp_path / "bad.yml").write_text("family: poisson\nlam: -1\n")
+        parse_prior(str(tmp_path / "bad.yml"), "r1")

@@ -66,3 +66,88 @@ def test_learning_tables_under_a_constant_hazard_are_the_predictives_discounted_
             n, r = N - j, int(problem.passengers[c])
             want = compute_thresholds(view.priors[c], n, r, survival=1.0 - h).table[n, r]
             assert got[c] == pytest.approx(want, rel=1e-9, abs=1e-12), (j, c)
+
+
+def _learning_problem(horizons, valid=None, learning="carrier"):
+    """Three carriers over 6 stages: two learning Dirichlet pmfs (one object each) and a fixed pmf."""
+    from marsupial_deploy_ros.planning.conflicts import Conflicts
+    from marsupial_deploy_ros.planning.learning import dirichlet
+
+    a = dirichlet([0.0, 2.0, 5.0, 9.0], [1.0, 2.0, 1.5, 0.5])
+    b = dirichlet([1.0, 3.0, 4.0, 8.0], [0.5, 1.0, 2.0, 1.0])
+    N = 6
+    priors = ((a,) * N, (b,) * N, (PRIOR,) * N)
+    return Problem(("a", "b", "c"), (2, 3, 1), N, priors, Conflicts.none(3, N), valid, horizons, learning)
+
+
+def _posterior_reference(view, problem, c, hazard):
+    """compute_thresholds of carrier c's planning prior over its valid stages left (own prior: None)."""
+    from marsupial_deploy_ros.planning.ssap import compute_thresholds
+
+    j = view.stage
+    n = int(view.valid[c, j:].sum())
+    prior = view.priors[c] if view.priors[c] is not None else problem.priors[c][j]
+    survival = None if hazard == 0.0 else 1.0 - hazard
+    return compute_thresholds(prior, n, int(problem.passengers[c]), survival=survival), n
+
+
+@pytest.mark.parametrize("stage", [1, 3])
+def test_batched_posterior_tables_of_mixed_carriers_equal_each_ones_thresholds(stage):
+    # Dirichlet posteriors are not warmed up: both learning carriers go through one batched recurrence
+    # with their own passengers (2 and 3) and survival (known, then a constant hazard 0.2); the fixed
+    # carrier after them keeps its own prior's table.
+    from marsupial_deploy_ros.planning.horizon import Horizon
+
+    hazards = (0.0, 0.2, 0.0)
+    problem = _learning_problem(tuple(Horizon((h,)) for h in hazards))
+    obs = np.array([[2, 5, 0, 9, 2, 5], [3, 8, 4, 1, 3, 3], [1, 4, 9, 1, 4, 9]], dtype=float)
+    state = stage_state(problem, obs, np.zeros((3, 6), dtype=bool), stage)
+    view = StageView.of(problem, state)
+    assert view.priors[0] is not None and view.priors[1] is not None and view.priors[2] is None
+    th, val = view.threshold_now(), view.value_now()  # the per-carrier look-up first (no arrays yet)
+    for c in range(3):
+        want, n = _posterior_reference(view, problem, c, hazards[c])
+        r = int(problem.passengers[c])
+        assert th[c] == pytest.approx(want.table[n, r], rel=1e-9, abs=1e-12), c
+        assert val[c] == pytest.approx(want.values[n, r], rel=1e-9, abs=1e-12), c
+        # the whole arrays: every reachable row and column, +inf / 0 beyond them
+        np.testing.assert_allclose(
+            view.values[c, 1 : n + 1, : r + 1], want.values[1:, :], rtol=1e-9, atol=1e-12
+        )
+        finite = np.isfinite(want.table[1:])
+        got = view.thresholds[c, 1 : n + 1, : r + 1]
+        assert np.array_equal(np.isfinite(got), finite) and np.array_equal(
+            got == np.inf, want.table[1:] == np.inf
+        )
+        np.testing.assert_allclose(got[finite], want.table[1:][finite], rtol=1e-9, atol=1e-12)
+        if c < 2:  # a posterior's table ends at the valid stages left (a fixed prior's serves every stage)
+            assert np.all(view.thresholds[c, n + 1 :] == np.inf) and np.all(view.values[c, n + 1 :] == 0.0)
+        assert np.all(view.thresholds[c, 0] == np.inf) and np.all(view.thresholds[c, :, r + 1 :] == np.inf)
+
+
+def test_posterior_tables_outside_the_warm_up_and_cached_rows_are_recomputed():
+    # Poisson-Gamma values far above what the prior expects: the posterior is not among the warmed-up
+    # states, so it is computed on demand; a later decision with more valid stages left than the cached
+    # table holds (a second schedule) computes the longer table, not a look-up past its rows.
+    from marsupial_deploy_ros.planning.conflicts import Conflicts
+    from marsupial_deploy_ros.planning.learning import poisson_gamma
+    from marsupial_deploy_ros.planning.ssap import compute_thresholds
+
+    prior = poisson_gamma(2.0, 1.0)
+    N = 6
+    problem = Problem(("a", "b"), (2, 2), N, ((prior,) * N,) * 2, Conflicts.none(2, N))
+    obs = np.full((2, N), 40.0)
+    gaps = np.array([True, False, True, False, False, True])  # later stages only (stage j stays valid)
+    for j in (0, 2):
+        for later in (gaps, np.ones(N, dtype=bool)):  # the short table first, then a longer one
+            state = stage_state(problem, obs, np.zeros((2, N), dtype=bool), j)
+            valid = state.valid.copy()
+            valid[:, j + 1 :] = later[j + 1 :]
+            state = type(state)(j, state.observed, valid, state.deployed, state.remaining)
+            view = StageView.of(problem, state)
+            th, val = view.threshold_now(), view.value_now()
+            n = int(valid[0, j:].sum())
+            for c in range(2):
+                want = compute_thresholds(view.priors[c], n, 2)
+                assert th[c] == pytest.approx(want.table[n, 2], rel=1e-9), (j, n, c)
+                assert val[c] == pytest.approx(want.values[n, 2], rel=1e-9), (j, n, c)
