@@ -2,10 +2,12 @@
 
 - ``subt``: each SubT carrier's recorded values, SSAP with (a) its own histogram, (b) a histogram
   borrowed from another carrier, (c) the carrier's Poisson fit scaled by 0.5 and by 2, and (d) (b) and
-  (c) as the start of learning (a Dirichlet prior with pseudo-count ``weight`` whose base is that pmf).
+  (c) as the start of learning (a Dirichlet prior with pseudo-count ``weight`` whose base is that pmf,
+  the borrowed histogram also at the pseudo-count of its own values; a ``normal_gamma`` learner).
   Trials: the recorded order and ``permutations - 1`` seeded random orders of the same values (the
   values SSAP assumes exchangeable). Every variant runs on the same trials (paired); scores are % of
-  the true-histogram policy's reward, with the paired SEM.
+  the true-histogram policy's reward, with the paired SEM, and the same ratio on the recorded order
+  alone and on the random orders alone.
 - ``synthetic``: Poisson worlds with lam drawn from a Gamma hyperprior; SSAP with the true lam,
   with the fixed prior predictive (learning off), learning from the hyperprior, and learning from a
   wrong start (the hyperprior's mean scaled by 0.5 and 2 at the same pseudo-count).
@@ -27,12 +29,16 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from marsupial_deploy_ros.experiments.sweep import evaluate
 from marsupial_deploy_ros.planning.evaluation import sample_ends, sample_trials
 from marsupial_deploy_ros.planning.problem import Problem
+
+if TYPE_CHECKING:
+    from marsupial_deploy_ros.planning.learning import UncertainPrior
 
 
 @dataclass(frozen=True)
@@ -44,6 +50,8 @@ class LearningConfig:
     weights: tuple[float, ...] = (1.0, 5.0, 20.0)
     poisson_weights: tuple[float, ...] = (1.0, 20.0)
     normal_gamma_weights: tuple[float, ...] = (1.0, 5.0)
+    # normal_gamma pseudo-counts from the Poisson-fit starts (x 0.5, x 2), one carrier and team
+    wrong_start_weights: tuple[float, ...] = (0.3, 1.0, 5.0)
     seed: int = 0
     synthetic_trials: int = 300
     synthetic_stages: int = 60
@@ -63,15 +71,22 @@ def _paired(values: np.ndarray, reference: np.ndarray) -> tuple[float, float]:
     )
 
 
+def _orders(values: np.ndarray, reference: np.ndarray) -> tuple[float, float]:
+    """100 x the reward ratio on the first trial (the recorded order) and on the others (random
+    orders; NaN when there are none)."""
+    rest = 100.0 * float(values[1:].mean() / reference[1:].mean()) if values.size > 1 else math.nan
+    return 100.0 * float(values[0] / reference[0]), rest
+
+
 def _rewards(problem: Problem, trials: Sequence[np.ndarray], algorithm: str = "ssap") -> np.ndarray:
     return evaluate(problem, algorithm, list(trials), seed=0).rewards
 
 
-def _learners(start_mean: float, start_var: float, config: LearningConfig) -> dict:
+def _learners(start_mean: float, start_var: float, weights: Sequence[float]) -> dict[float, UncertainPrior]:
     """The normal_gamma learners from a start with this mean and variance, per weight."""
     from marsupial_deploy_ros.planning.learning import normal_gamma
 
-    return {w: normal_gamma(start_mean, max(start_var, 1e-6), w) for w in config.normal_gamma_weights}
+    return {w: normal_gamma(start_mean, max(start_var, 1e-6), w) for w in weights}
 
 
 def _team(carriers: list, values: dict, trials: dict, prior_of, r: int) -> dict:
@@ -103,14 +118,19 @@ def _team(carriers: list, values: dict, trials: dict, prior_of, r: int) -> dict:
 
 def subt(config: LearningConfig, data=None) -> dict:
     """SubT table: per prior variant, % of the true-histogram policy (mean over carriers, passengers)."""
-    from marsupial_deploy_ros.planning.fitting import fit_histogram, fit_poisson
-    from marsupial_deploy_ros.planning.priors import poisson, prior_from_spec
     from marsupial_deploy_ros.subt.compare import _values, load_recordings
 
     singles, _team_mission = load_recordings(data)
-    carriers = list(singles)
-    values = {c: _values(singles[c]) for c in carriers}
-    rows: dict[str, list[tuple[float, float]]] = {}
+    return subt_table({c: _values(m) for c, m in singles.items()}, config)
+
+
+def subt_table(values: dict[str, np.ndarray], config: LearningConfig) -> dict:
+    """The SubT table for these carriers' recorded values (in recorded order; at least two carriers)."""
+    from marsupial_deploy_ros.planning.fitting import fit_histogram, fit_poisson
+    from marsupial_deploy_ros.planning.priors import poisson, prior_from_spec
+
+    carriers = list(values)
+    rows: dict[str, list[tuple[float, float, float, float]]] = {}
     cases = []
     rng = np.random.default_rng(config.seed)
     trials = {
@@ -124,12 +144,10 @@ def subt(config: LearningConfig, data=None) -> dict:
     team_rewards = {}
     for scale in (0.5, 2.0):
         m = fit_poisson(pooled).lam * scale
-        for w, _ in _learners(m, m, config).items():
+        for w, prior in _learners(m, m, config.wrong_start_weights).items():
             for r in config.passengers:
                 key = f"learn (normal_gamma, weight {w:g}, learning: team) from team Poisson fit x {scale:g}"
-                team_rewards[(key, r)] = _team(
-                    carriers, values, trials, lambda m=m, w=w: _learners(m, m, config)[w], r
-                )
+                team_rewards[(key, r)] = _team(carriers, values, trials, lambda prior=prior: prior, r)
     for c in carriers:
         v = values[c]
         n = v.size
@@ -138,7 +156,7 @@ def subt(config: LearningConfig, data=None) -> dict:
         variants["fixed Normal fit (true mean and variance)"] = prior_from_spec(
             {"family": "normal", "mean": float(v.mean()), "std": float(v.std())}
         )
-        for w, prior in _learners(float(v.mean()), float(v.var()), config).items():
+        for w, prior in _learners(float(v.mean()), float(v.var()), config.normal_gamma_weights).items():
             variants[f"learn (normal_gamma, weight {w:g}) from the true mean and variance"] = prior
         for o in carriers:
             if o == c:
@@ -148,7 +166,12 @@ def subt(config: LearningConfig, data=None) -> dict:
                 variants[f"learn (dirichlet, weight {w:g}) from borrowed ({o})"] = prior_from_spec(
                     {"family": "dirichlet", "values": values[o].tolist(), "weight": w}
                 )
-            for w, prior in _learners(float(values[o].mean()), float(values[o].var()), config).items():
+            # the borrowed histogram trusted like the values it was estimated from
+            variants[f"learn (dirichlet, weight = its count) from borrowed ({o})"] = prior_from_spec(
+                {"family": "dirichlet", "values": values[o].tolist(), "weight": float(values[o].size)}
+            )
+            borrowed_moments = (float(values[o].mean()), float(values[o].var()))
+            for w, prior in _learners(*borrowed_moments, config.normal_gamma_weights).items():
                 variants[f"learn (normal_gamma, weight {w:g}) from borrowed ({o})"] = prior
         for scale in (0.5, 2.0):
             wrong = poisson(lam * scale)
@@ -163,7 +186,7 @@ def subt(config: LearningConfig, data=None) -> dict:
                         "weight": w,
                     }
                 )
-            for w, prior in _learners(lam * scale, lam * scale, config).items():
+            for w, prior in _learners(lam * scale, lam * scale, config.wrong_start_weights).items():
                 variants[f"learn (normal_gamma, weight {w:g}) from Poisson fit x {scale:g}"] = prior
         for r in config.passengers:
             if r > n:
@@ -178,17 +201,18 @@ def subt(config: LearningConfig, data=None) -> dict:
             ref = rewards["true histogram"]
             for name, rew in rewards.items():
                 key = name.rsplit(" (", 1)[0] if name.endswith(tuple(f"({o})" for o in carriers)) else name
-                rows.setdefault(key, []).append(_paired(rew, ref))
+                rows.setdefault(key, []).append(_paired(rew, ref) + _orders(rew, ref))
             cases.append({"carrier": c, "passengers": r, "stages": n, "true_reward": float(ref.mean())})
     table = {}
     for name, vals in rows.items():
-        pct = np.array([p for p, _ in vals])
-        sem = np.array([s for _, s in vals])
+        pct, sem, recorded, shuffled = (np.array(col) for col in zip(*vals, strict=True))
         table[name] = {
             "mean_pct": float(pct.mean()),
             "min_pct": float(pct.min()),
             "sem": float(math.sqrt(float((sem**2).sum())) / pct.size),
             "cases": int(pct.size),
+            "recorded_pct": float(recorded.mean()),
+            "random_pct": float(shuffled.mean()),
         }
     return {"table": table, "cases": cases}
 
@@ -406,11 +430,15 @@ def markdown(results: dict, command: str) -> str:
     lines = [f"Regenerate: `{command}` ({results.get('wall_seconds', 0):.0f} s).", ""]
     if "subt" in results:
         lines += [
-            "| prior (SSAP, one carrier, SubT) | % of true-histogram policy | min over cases | SEM | cases |",
-            "|---|---:|---:|---:|---:|",
+            "| prior (SSAP, one carrier, SubT) | % of true-histogram policy | min over cases | SEM | cases "
+            "| recorded order | random orders |",
+            "|---|---:|---:|---:|---:|---:|---:|",
         ]
         for name, row in results["subt"]["table"].items():
-            cells = f"{row['mean_pct']:.1f} | {row['min_pct']:.1f} | {row['sem']:.1f} | {row['cases']}"
+            cells = (
+                f"{row['mean_pct']:.1f} | {row['min_pct']:.1f} | {row['sem']:.1f} | {row['cases']}"
+                f" | {row.get('recorded_pct', math.nan):.1f} | {row.get('random_pct', math.nan):.1f}"
+            )
             lines.append(f"| {name} | {cells} |")
         lines.append("")
     if "synthetic" in results:
@@ -523,5 +551,6 @@ __all__ = [
     "markdown",
     "run",
     "subt",
+    "subt_table",
     "synthetic",
 ]
