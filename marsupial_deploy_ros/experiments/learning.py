@@ -3,7 +3,8 @@
 - ``subt``: each SubT carrier's recorded values, SSAP with (a) its own histogram, (b) a histogram
   borrowed from another carrier, (c) the carrier's Poisson fit scaled by 0.5 and by 2, and (d) (b) and
   (c) as the start of learning (a Dirichlet prior with pseudo-count ``weight`` whose base is that pmf,
-  the borrowed histogram also at the pseudo-count of its own values; a ``normal_gamma`` learner).
+  the borrowed histogram also at the pseudo-count of its own values; a ``normal_gamma`` learner), and
+  as references fixed Normal, negative binomial and log-normal fits to the carrier's own values.
   Trials: the recorded order and ``permutations - 1`` seeded random orders of the same values (the
   values SSAP assumes exchangeable). Every variant runs on the same trials (paired); scores are % of
   the true-histogram policy's reward, with the paired SEM, and the same ratio on the recorded order
@@ -39,6 +40,7 @@ from marsupial_deploy_ros.planning.problem import Problem
 
 if TYPE_CHECKING:
     from marsupial_deploy_ros.planning.learning import UncertainPrior
+    from marsupial_deploy_ros.planning.priors import Prior
 
 
 @dataclass(frozen=True)
@@ -87,6 +89,32 @@ def _learners(start_mean: float, start_var: float, weights: Sequence[float]) -> 
     from marsupial_deploy_ros.planning.learning import normal_gamma
 
     return {w: normal_gamma(start_mean, max(start_var, 1e-6), w) for w in weights}
+
+
+def _moment_fit(values: np.ndarray, family: str) -> Prior:
+    """A fixed pmf on the integers with the values' moments: ``nbinom`` (negative binomial with their
+    mean and variance; Poisson with their mean when the variance is not above it) or ``lognormal``
+    (the mean and SD of log values, each integer k holding the mass of [k - 1/2, k + 1/2)), cut where
+    less than 1e-12 of the mass is left."""
+    from scipy import stats
+
+    from marsupial_deploy_ros.planning.priors import pmf, poisson
+
+    if family == "nbinom":
+        m, var = float(values.mean()), float(values.var())
+        if var <= m:
+            return poisson(m)
+        size = m * m / (var - m)
+        dist = stats.nbinom(size, size / (size + m))
+        k = np.arange(0.0, float(dist.ppf(1.0 - 1e-12)) + 1.0)
+        probs = dist.pmf(k)
+    else:
+        logs = np.log(values[values > 0])
+        dist = stats.lognorm(float(logs.std()), scale=math.exp(float(logs.mean())))
+        k = np.arange(0.0, math.ceil(float(dist.ppf(1.0 - 1e-12))) + 1.0)
+        probs = np.diff(dist.cdf(np.concatenate([[0.0], k + 0.5])))
+    keep = probs > 0
+    return pmf(k[keep], probs[keep] / probs[keep].sum())
 
 
 def _team(carriers: list, values: dict, trials: dict, prior_of, r: int) -> dict:
@@ -156,6 +184,8 @@ def subt_table(values: dict[str, np.ndarray], config: LearningConfig) -> dict:
         variants["fixed Normal fit (true mean and variance)"] = prior_from_spec(
             {"family": "normal", "mean": float(v.mean()), "std": float(v.std())}
         )
+        variants["fixed negative binomial fit (true mean and variance)"] = _moment_fit(v, "nbinom")
+        variants["fixed log-normal fit (true mean and SD of log values)"] = _moment_fit(v, "lognormal")
         for w, prior in _learners(float(v.mean()), float(v.var()), config.normal_gamma_weights).items():
             variants[f"learn (normal_gamma, weight {w:g}) from the true mean and variance"] = prior
         for o in carriers:

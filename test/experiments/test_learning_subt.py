@@ -97,3 +97,21 @@ def test_count_weighted_dirichlet_trusts_the_borrowed_histogram_like_its_values(
     support, counts = np.unique(v, return_counts=True)
     assert prior.atoms == pytest.approx(support.tolist())
     assert prior.concentration == pytest.approx(counts.tolist())
+
+
+def test_moment_fits_match_scipy() -> None:
+    """The fixed negative binomial has the values' mean and variance; the log-normal's integer k holds
+    the mass of [k - 1/2, k + 1/2) of the log-normal with the log values' mean and SD."""
+    from scipy import stats
+
+    v = np.array([120.0, 300, 410, 95, 640, 220, 510, 380, 180, 760])
+    support, probs = lb._moment_fit(v, "nbinom").support()
+    mean = float(np.dot(support, probs))
+    assert mean == pytest.approx(v.mean(), rel=1e-9)
+    assert float(np.dot((support - mean) ** 2, probs)) == pytest.approx(v.var(), rel=1e-6)
+    support, probs = lb._moment_fit(v, "lognormal").support()
+    logs = np.log(v)
+    dist = stats.lognorm(logs.std(), scale=math.exp(logs.mean()))
+    cdf = np.cumsum(probs)
+    for k in (100, 250, 400, 900):
+        assert cdf[np.searchsorted(support, k)] == pytest.approx(dist.cdf(k + 0.5), abs=1e-9)
