@@ -80,6 +80,18 @@ def _orders(values: np.ndarray, reference: np.ndarray) -> tuple[float, float]:
     return 100.0 * float(values[0] / reference[0]), rest
 
 
+def _start_of(name: str) -> str | None:
+    """The fixed-prior variant a learning variant starts from (its name in ``subt_table``), or None."""
+    if not name.startswith("learn "):
+        return None
+    start = name.rsplit(" from ", 1)[1]
+    if start.startswith("borrowed ("):
+        return "borrowed histogram" + start[len("borrowed") :]
+    if start.startswith(("Poisson fit x ", "team Poisson fit x ")):
+        return "wrong: " + start
+    return None
+
+
 def _rewards(problem: Problem, trials: Sequence[np.ndarray], algorithm: str = "ssap") -> np.ndarray:
     return evaluate(problem, algorithm, list(trials), seed=0).rewards
 
@@ -158,7 +170,7 @@ def subt_table(values: dict[str, np.ndarray], config: LearningConfig) -> dict:
     from marsupial_deploy_ros.planning.priors import poisson, prior_from_spec
 
     carriers = list(values)
-    rows: dict[str, list[tuple[float, float, float, float]]] = {}
+    rows: dict[str, list[tuple[float, ...]]] = {}
     cases = []
     rng = np.random.default_rng(config.seed)
     trials = {
@@ -170,8 +182,10 @@ def subt_table(values: dict[str, np.ndarray], config: LearningConfig) -> dict:
     # learning: team from a wrong start, shared by the carriers: the start is the team's Poisson fit scaled
     pooled = np.concatenate([values[c] for c in carriers])
     team_rewards = {}
+    team_starts = {}
     for scale in (0.5, 2.0):
         m = fit_poisson(pooled).lam * scale
+        team_starts[f"wrong: team Poisson fit x {scale:g}"] = poisson(m)
         for w, prior in _learners(m, m, config.wrong_start_weights).items():
             for r in config.passengers:
                 key = f"learn (normal_gamma, weight {w:g}, learning: team) from team Poisson fit x {scale:g}"
@@ -225,17 +239,26 @@ def subt_table(values: dict[str, np.ndarray], config: LearningConfig) -> dict:
                 name: _rewards(Problem.stationary([c], r, n, prior), trials[c])
                 for name, prior in variants.items()
             }
+            for name, prior in team_starts.items():  # each carrier alone with the team's fixed start
+                rewards[name] = _rewards(Problem.stationary([c], r, n, prior), trials[c])
             for (key, rr), per in team_rewards.items():
                 if rr == r:
                     rewards[key] = per[c]
             ref = rewards["true histogram"]
             for name, rew in rewards.items():
                 key = name.rsplit(" (", 1)[0] if name.endswith(tuple(f"({o})" for o in carriers)) else name
-                rows.setdefault(key, []).append(_paired(rew, ref) + _orders(rew, ref))
+                start = _start_of(name)
+                if start is None:
+                    gain = (math.nan, math.nan)
+                else:  # points of the true-histogram reward gained over the fixed start, paired
+                    d = rew - rewards[start]
+                    pts = 100.0 / float(ref.mean())
+                    gain = (pts * float(d.mean()), pts * float(d.std(ddof=1)) / math.sqrt(d.size))
+                rows.setdefault(key, []).append(_paired(rew, ref) + _orders(rew, ref) + gain)
             cases.append({"carrier": c, "passengers": r, "stages": n, "true_reward": float(ref.mean())})
     table = {}
     for name, vals in rows.items():
-        pct, sem, recorded, shuffled = (np.array(col) for col in zip(*vals, strict=True))
+        pct, sem, recorded, shuffled, gain, gain_sem = (np.array(col) for col in zip(*vals, strict=True))
         table[name] = {
             "mean_pct": float(pct.mean()),
             "min_pct": float(pct.min()),
@@ -243,6 +266,8 @@ def subt_table(values: dict[str, np.ndarray], config: LearningConfig) -> dict:
             "cases": int(pct.size),
             "recorded_pct": float(recorded.mean()),
             "random_pct": float(shuffled.mean()),
+            "gain_over_start": float(gain.mean()),
+            "gain_sem": float(math.sqrt(float((gain_sem**2).sum())) / pct.size),
         }
     return {"table": table, "cases": cases}
 
@@ -461,13 +486,16 @@ def markdown(results: dict, command: str) -> str:
     if "subt" in results:
         lines += [
             "| prior (SSAP, one carrier, SubT) | % of true-histogram policy | min over cases | SEM | cases "
-            "| recorded order | random orders |",
-            "|---|---:|---:|---:|---:|---:|---:|",
+            "| recorded order | random orders | vs fixed start (points, paired SEM) |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|",
         ]
         for name, row in results["subt"]["table"].items():
+            gain = row.get("gain_over_start", math.nan)
+            vs_start = "" if math.isnan(gain) else f"{gain:+.1f} ± {row['gain_sem']:.1f}"
             cells = (
                 f"{row['mean_pct']:.1f} | {row['min_pct']:.1f} | {row['sem']:.1f} | {row['cases']}"
                 f" | {row.get('recorded_pct', math.nan):.1f} | {row.get('random_pct', math.nan):.1f}"
+                f" | {vs_start}"
             )
             lines.append(f"| {name} | {cells} |")
         lines.append("")

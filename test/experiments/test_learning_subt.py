@@ -89,6 +89,37 @@ def test_recorded_and_random_scores_are_the_paired_ratios(table: dict) -> None:
     assert row["min_pct"] == pytest.approx(100.0 * np.min(overall))
 
 
+def test_gain_over_the_fixed_start_is_the_paired_difference(table: dict) -> None:
+    """The normal_gamma learner from Poisson fit x 0.5 against that fixed start, recomputed."""
+    from marsupial_deploy_ros.planning.learning import normal_gamma
+
+    values = _carriers()
+    trials = _trials(values, TINY)
+    gains, sems = [], []
+    for c, v in values.items():
+        lam = 0.5 * fit_poisson(v).lam
+        for r in TINY.passengers:
+
+            def play(prior, c=c, r=r, v=v) -> np.ndarray:
+                return evaluate(Problem.stationary([c], r, v.size, prior), "ssap", trials[c], seed=0).rewards
+
+            ref = play(fit_histogram(v))
+            d = play(normal_gamma(lam, lam, 1.0)) - play(poisson(lam))
+            gains.append(100.0 * d.mean() / ref.mean())
+            sems.append(100.0 * d.std(ddof=1) / math.sqrt(d.size) / ref.mean())
+    row = table["table"]["learn (normal_gamma, weight 1) from Poisson fit x 0.5"]
+    assert row["gain_over_start"] == pytest.approx(np.mean(gains))
+    assert row["gain_sem"] == pytest.approx(math.sqrt(np.sum(np.square(sems))) / len(sems))
+    assert math.isnan(table["table"]["wrong: Poisson fit x 0.5"]["gain_over_start"])
+    for name in ("wrong: team Poisson fit x 0.5", "wrong: team Poisson fit x 2"):
+        assert table["table"][name]["cases"] == 3 * len(TINY.passengers)
+    assert lb._start_of("learn (dirichlet, weight 5) from borrowed (r2)") == "borrowed histogram (r2)"
+    assert lb._start_of("learn (normal_gamma, weight 1) from Poisson fit x 2") == "wrong: Poisson fit x 2"
+    team = "learn (normal_gamma, weight 1, learning: team) from team Poisson fit x 0.5"
+    assert lb._start_of(team) == "wrong: team Poisson fit x 0.5"
+    assert lb._start_of("learn (normal_gamma, weight 1) from the true mean and variance") is None
+
+
 def test_count_weighted_dirichlet_trusts_the_borrowed_histogram_like_its_values() -> None:
     """The borrowed histogram at the pseudo-count of its own values: concentration = the counts."""
     v = _carriers()["b"]
