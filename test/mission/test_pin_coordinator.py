@@ -843,3 +843,277 @@ def test_prior_out_is_written_or_its_failure_reported(tmp_path) -> None:
         assert rep.level == level and coord.finished
         assert target.exists() == (level == "info")
         assert not (target.parent / "post.yaml.tmp").exists()
+
+
+# -- announced decisions (hybrid mode): the stage timer, the local rule, long missions, replay ----------
+
+
+def _note(cid, stage, deploy, **kw):
+    from marsupial_deploy_ros.mission.coordinator import Announcement
+
+    return Announcement(cid, stage, deploy, **kw)
+
+
+def test_an_announcement_at_the_current_stage_starts_its_timer() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=3))
+    assert coord.on_announcement(_note("c0", 0, False), now=5.0) == []  # c1 is waited for
+    assert coord.on_tick(5.9) == []
+    out = coord.on_tick(6.0)  # stage_timeout after the announcement
+    assert [(c.carrier_id, c.stage, c.algorithm) for c in out] == [("c0", 0, "local"), ("c1", 0, "ssap")]
+
+
+def test_an_announcement_of_a_later_stage_starts_the_timer_of_the_current_one() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=3))
+    assert coord.on_announcement(_note("c0", 1, False, deployed_stages=()), now=2.0) == []
+    assert coord.on_tick(2.9) == []
+    out = coord.on_tick(3.0)  # c1 times out at stage 0 (lost); c0's stage 1 is a fact
+    assert [(c.carrier_id, c.stage) for c in out] == [("c0", 0), ("c1", 0), ("c0", 1), ("c1", 1)]
+    assert coord.stage == 2
+
+
+def test_an_announcement_does_not_restart_a_running_timer() -> None:
+    coord = Coordinator(make_config(passengers=[1, 1, 1]))
+    coord.on_point(point("c1", 0, 1.0), 0.0)  # the timer of stage 0 starts
+    assert coord.on_announcement(_note("c0", 0, False), now=0.8) == []  # c2 is still missing
+    out = coord.on_tick(1.0)
+    assert [(c.carrier_id, c.stage) for c in out] == [("c0", 0), ("c1", 0), ("c2", 0)]
+
+
+def test_an_announcement_of_a_decided_stage_starts_no_timer() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=3))
+    feed_stage(coord, 0, [1.0, 1.0])
+    coord.on_announcement(_note("c0", 0, False), now=3.0)  # what it was commanded: no news
+    assert coord.on_tick(100.0) == [] and coord.stage == 1
+
+
+def test_a_followed_command_announced_before_it_exists_is_a_fact() -> None:
+    """No command yet (an undecided stage): the carrier decided it, whatever its `local` says."""
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=3))
+    coord.on_announcement(_note("c0", 0, False, local=False), now=0.0)
+    out = coord.on_point(point("c1", 0, 1.0), 0.1)  # c0 is not waited for
+    assert [(c.carrier_id, c.deploy, c.algorithm) for c in out] == [
+        ("c0", False, "local"), ("c1", False, "ssap")
+    ]
+    coord.on_announcement(_note("c0", 2, False, local=False, deployed_stages=()), now=1.0)
+    out = coord.on_point(point("c1", 1, 1.0), 1.1)  # stage 1 is a fact too
+    assert [(c.carrier_id, c.stage, c.algorithm) for c in out] == [("c0", 1, "local"), ("c1", 1, "ssap")]
+    assert coord.status()["carriers"]["c0"]["local_stages"] == [0, 1, 2]
+
+
+def test_a_long_missions_announced_stage_is_recognised_among_its_history() -> None:
+    """Stages beyond 256 (distinct int objects): the announced stage keeps its value and `local`."""
+    coord = Coordinator(make_config(carrier_ids=["c0"], passengers=[1], num_stages=300))
+    for j in range(270):
+        coord.on_point(point("c0", j, 0.0, valid=j != 260), float(j))
+    assert coord.stage == 270
+    out = coord.on_announcement(_note("c0", 280, False, deployed_stages=(), value=7.5), now=300.0)
+    assert [c.stage for c in out] == list(range(270, 281))
+    assert all(c.algorithm == "local" and not c.deploy for c in out)
+    assert out[-1].value == 7.5 and all(math.isnan(c.value) for c in out[:-1])
+    # a stage decided by command, announced as decided by the carrier alike: a local fact, no override
+    coord.on_announcement(_note("c0", 260, False, deployed_stages=(), value=3.0), now=301.0)
+    assert coord.status()["carriers"]["c0"]["local_stages"] == [260, *range(270, 281)]
+    assert coord.status()["carriers"]["c0"]["overridden_stages"] == []
+
+
+def test_an_announced_value_fills_a_decided_stage_nobody_saw() -> None:
+    from marsupial_deploy_ros.planning.learning import poisson_gamma
+
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=3,
+                                    prior="poisson_gamma:shape=8,rate=2", learning="team"))
+    feed_stage(coord, 0, [np.nan, 3.0])
+    assert coord.posterior().to_spec() == poisson_gamma(8.0, 2.0).posterior([3.0]).to_spec()
+    coord.on_announcement(_note("c0", 0, False, value=5.0), now=0.5)  # what c0 saw at stage 0
+    assert coord.posterior().to_spec() == poisson_gamma(8.0, 2.0).posterior([3.0, 5.0]).to_spec()
+    coord.on_announcement(_note("c1", 0, False, value=9.0), now=0.6)  # c1's own point is kept
+    assert coord.posterior().to_spec() == poisson_gamma(8.0, 2.0).posterior([3.0, 5.0]).to_spec()
+
+
+def test_a_certain_prior_has_no_posterior() -> None:
+    assert Coordinator(make_config()).posterior() is None
+
+
+def _long_journal(tmp_path, stages):
+    """A journal of a 1-carrier mission with `stages` stages, every one decided "continue"."""
+    path = tmp_path / "long.jsonl"
+    cfg = make_config(carrier_ids=["c0"], passengers=[1], num_stages=stages)
+    coord = Coordinator(cfg, journal_path=str(path))
+    coord.on_point(point("c0", 0, 0.0), 0.0)
+    coord.close()
+    header, first = path.read_text().splitlines()
+    return path, cfg, header, json.loads(first)
+
+
+def _stage_record(record, j):
+    out = json.loads(json.dumps(record))
+    out["stage"] = j
+    for cmd in out["commands"]:
+        cmd["stage"] = j
+    return out
+
+
+def test_a_long_journal_holding_a_stage_beyond_the_mission_is_refused(tmp_path) -> None:
+    path, cfg, header, first = _long_journal(tmp_path, 257)
+    rewrite(path, header, *(_stage_record(first, j) for j in range(258)))
+    with pytest.raises(MissionError, match=r"holds stage 257 >= num_stages 257$"):
+        Coordinator(cfg, journal_path=str(path))
+
+
+def test_a_journalled_announcement_two_stages_beyond_the_mission_is_refused(tmp_path) -> None:
+    _coord, cfg, path = _announced_journal(tmp_path)
+    lines = path.read_text().splitlines()
+    record = json.loads(lines[-1])
+    record["facts"][0]["stage"] = 7  # 6 stages
+    path.write_text("\n".join([*lines[:-1], json.dumps(record)]) + "\n")
+    with pytest.raises(MissionError, match=r"holds an announcement of an unknown carrier or stage$"):
+        Coordinator(cfg, journal_path=str(path))
+
+
+def _history_journal(tmp_path):
+    """c1 (2 passengers) was commanded "continue" at stage 0 and announces it deployed at 0 and 1."""
+    path = tmp_path / "h.jsonl"
+    cfg = make_config()
+    coord = Coordinator(cfg, journal_path=str(path))
+    feed_stage(coord, 0, [0.0, 0.0, 0.0])
+    coord.on_announcement(_note("c1", 1, True, deployed_stages=(0, 1)), now=0.5)
+    coord.close()
+    return cfg, path
+
+
+def test_an_announced_history_overrides_only_the_decided_stages_and_replays(tmp_path) -> None:
+    cfg, path = _history_journal(tmp_path)
+    record = json.loads(path.read_text().splitlines()[-1])
+    assert record["overrides"] == [0] and [f["stage"] for f in record["facts"]] == [0, 1]
+    again = Coordinator(cfg, journal_path=str(path))
+    assert again.stage == 1 and again.deployments[1, :2].tolist() == [True, False]
+    assert again.status()["carriers"]["c1"]["overridden_stages"] == [0]
+    out = feed_stage(again, 1, [0.0, 0.0, 0.0], now=2.0, skip=[1])  # c1 is not waited for
+    assert [(c.carrier_id, c.deploy, c.algorithm) for c in out] == [
+        ("c0", False, "ssap"), ("c1", True, "local"), ("c2", False, "ssap")
+    ]
+    assert again.remaining.tolist() == [1, 0, 2]
+    again.close()
+
+
+def _edit_last(path, cfg, change):
+    """Change the journal's last record, after checking that the journal as written is recovered."""
+    import shutil
+
+    shutil.copy(path, path.with_suffix(".copy"))
+    Coordinator(cfg, journal_path=str(path.with_suffix(".copy"))).close()
+    lines = path.read_text().splitlines()
+    record = json.loads(lines[-1])
+    change(record)
+    path.write_text("\n".join([*lines[:-1], json.dumps(record)]) + "\n")
+
+
+def test_a_journalled_take_back_of_a_deployment_never_had_is_refused(tmp_path) -> None:
+    path = tmp_path / "j.jsonl"
+    cfg = make_config()
+    coord = Coordinator(cfg, journal_path=str(path))
+    feed_stage(coord, 0, [20.0, 0.0, 0.0])  # c0 deploys its one passenger
+    feed_stage(coord, 1, [0.0, 0.0, 0.0], now=1.0)
+    coord.on_announcement(_note("c0", 2, True), now=1.5)  # takes back the stage-0 deployment
+    coord.close()
+    assert json.loads(path.read_text().splitlines()[-1])["returned"] == [0]
+
+    def stage_one(record):
+        record["returned"] = [1]
+
+    _edit_last(path, cfg, stage_one)
+    with pytest.raises(MissionError, match=r"takes back a deployment c0 never had$"):
+        Coordinator(cfg, journal_path=str(path))
+
+
+def test_a_journalled_announcement_beyond_the_payload_is_refused(tmp_path) -> None:
+    path = tmp_path / "j.jsonl"
+    cfg = make_config()
+    coord = Coordinator(cfg, journal_path=str(path))
+    feed_stage(coord, 0, [20.0, 0.0, 0.0])  # c0 deploys its one passenger
+    feed_stage(coord, 1, [20.0, 0.0, 0.0], now=1.0)
+    coord.on_announcement(_note("c0", 1, False), now=1.5)  # it went on by itself, as commanded
+    coord.close()
+    assert json.loads(path.read_text().splitlines()[-1])["facts"][0]["stage"] == 1
+
+    def deploy(record):
+        record["facts"][0]["deploy"] = True  # a second deployment, nothing taken back
+
+    _edit_last(path, cfg, deploy)
+    with pytest.raises(MissionError, match=r"deploys more passengers than c0 holds$"):
+        Coordinator(cfg, journal_path=str(path))
+
+
+def test_a_journalled_stage_contradicting_an_announcement_is_refused(tmp_path) -> None:
+    path = tmp_path / "j.jsonl"
+    cfg = make_config()
+    coord = Coordinator(cfg, journal_path=str(path))
+    coord.on_announcement(_note("c1", 0, True), now=0.0)  # before stage 0 is decided
+    out = feed_stage(coord, 0, [0.0, 0.0, 0.0], skip=[1])
+    assert [c.deploy for c in out] == [False, True, False]
+    coord.close()
+
+    def contradict(record):
+        record["commands"][1]["deploy"] = False
+
+    _edit_last(path, cfg, contradict)
+    with pytest.raises(MissionError, match=r"stage 0 contradicts c1's announcement$"):
+        Coordinator(cfg, journal_path=str(path))
+
+
+def test_a_second_last_point_changes_nothing() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=4))
+    coord.on_point(last_point("c0", 1, 0.0), 0.0)  # c0 skipped stage 0
+    coord.on_point(point("c1", 0, 0.0), 0.0)
+    coord.on_point(point("c1", 1, 0.0), 1.0)
+    assert coord.stage == 2 and coord.deployments[0].tolist() == [False, True, False, False]
+    coord.on_point(last_point("c0", 3, 0.0), 2.0)  # junk after its mission end
+    coord.on_point(point("c1", 2, 0.0), 2.0)
+    coord.on_point(point("c1", 3, 0.0), 3.0)
+    assert coord.finished
+    assert [r.message for r in coord.drain_reports() if r.field == "last"] == [
+        "mission ended (last point at stage 1); later stages are not planned for this carrier"
+    ]
+
+
+def test_a_failure_to_rebuild_the_conflicts_keeps_the_known_ones(monkeypatch) -> None:
+    coord = Coordinator(radius_config())
+    before = coord._problem
+
+    def broken():
+        raise RuntimeError("no map")
+
+    monkeypatch.setattr(coord, "_rebuild_problem", broken)
+    out = run_stage(coord, 0, STAGE0)
+    assert [c.stage for c in out] == [0, 0] and coord._problem is before
+    (rep,) = [r for r in coord.drain_reports() if r.field == "conflict_radius"]
+    assert rep.level == "error" and rep.message == (
+        "conflicts from the positions failed at stage 0 (RuntimeError: 'no map'); the previous conflicts "
+        "are kept"
+    )
+
+
+def test_odd_values_and_positions() -> None:
+    from types import SimpleNamespace
+
+    from marsupial_deploy_ros.mission.coordinator import PointIn
+
+    coord = Coordinator(radius_config())
+    assert coord.on_point(PointIn("c0", 0, True, True), 0.0) == []  # a bool is not a value
+    (rep,) = coord.drain_reports()
+    assert rep.field == "value" and rep.message.startswith("nan is not a finite value")
+    coord.on_point(PointIn("c0", 0, True, 1.0, None), 0.0)  # no position at all
+    (rep,) = coord.drain_reports()
+    assert rep.field == "position" and rep.message.startswith("not three finite numbers")
+    coord.on_point(PointIn("c1", 0, True, 1.0, SimpleNamespace(x=1.0, y=2.0, z=3.0)), 0.0)  # a message
+    assert coord.drain_reports() == [] and coord.stage == 1
+    assert coord._positions[1, 0].tolist() == [1.0, 2.0, 3.0] and np.isnan(coord._positions[0, 0]).all()
+
+
+def test_point_defaults_and_status_before_any_point() -> None:
+    from marsupial_deploy_ros.mission.coordinator import PointIn
+
+    p = PointIn("c0", 0, True, 1.0)
+    assert (p.position, p.passengers_remaining, p.stamp_ns, p.last) == ((0.0, 0.0, 0.0), None, 0, False)
+    status = Coordinator(make_config()).status()
+    assert [s["latest_stage"] for s in status["carriers"].values()] == [-1, -1, -1]
+    assert not any(s["ended"] or s["lost"] for s in status["carriers"].values())
