@@ -1117,3 +1117,80 @@ def test_point_defaults_and_status_before_any_point() -> None:
     status = Coordinator(make_config()).status()
     assert [s["latest_stage"] for s in status["carriers"].values()] == [-1, -1, -1]
     assert not any(s["ended"] or s["lost"] for s in status["carriers"].values())
+
+
+def test_hybrid_gives_up_every_stage_a_silent_carrier_passed_at_once() -> None:
+    coord = Coordinator(make_config(stage_timeout=1.0), hybrid=True)
+    assert feed_stage(coord, 3, [0.0, 0.0, 0.0], now=0.0) == []  # every carrier is at stage 3 already
+    out = coord.on_tick(1.0)  # stage 0 times out: stages 0..2 passed unheard, stage 3 has its points
+    assert [c.stage for c in out] == [0] * 3 + [1] * 3 + [2] * 3 + [3] * 3
+    assert all(c.algorithm == "local" and not c.deploy for c in out[:9])
+    assert coord.stage == 4 and coord.counters["timeouts"] == 3
+    lines = [r.message for r in coord.drain_reports() if r.field == "local"]
+    assert lines[0].startswith("passed stages 0..2 without announcing what it did") and len(lines) == 3
+
+
+def test_an_announcement_below_the_payload_takes_nothing_back() -> None:
+    coord = Coordinator(make_config())  # c1 carries 2
+    assert [c.deploy for c in feed_stage(coord, 0, [0.0, 20.0, 0.0])] == [False, True, False]
+    coord.on_announcement(_note("c1", 1, False), now=0.5)  # one deployment of two: nothing to take back
+    assert coord.deployments[1, 0] and coord.remaining.tolist() == [1, 1, 2]
+    assert coord.counters["returned"] == 0
+
+
+def test_an_announcement_beyond_the_payload_takes_back_only_the_excess() -> None:
+    coord = Coordinator(make_config(passengers=[1, 3, 2]))
+    for j in range(3):
+        assert feed_stage(coord, j, [0.0, 50.0, 0.0], now=float(j))[1].deploy
+    # c1 says it deployed at stage 3 itself: 4 deployments of 3, so the latest commanded one goes back
+    coord.on_announcement(_note("c1", 3, True), now=3.5)
+    assert coord.deployments[1, :3].tolist() == [True, True, False]
+    assert coord.counters["returned"] == 1 and coord.status()["carriers"]["c1"]["overridden_stages"] == [2]
+
+
+@pytest.mark.parametrize("stage", [-1, 7, 1000])
+def test_an_announced_stage_far_outside_the_mission_is_refused(stage) -> None:
+    coord = Coordinator(make_config())  # 6 stages
+    assert coord.on_announcement(_note("c0", stage, True), now=0.0) == []
+    (rep,) = coord.drain_reports()
+    assert rep.field == "stage" and rep.message == f"announced stage {stage} is not in 0..5; ignored"
+    assert coord.status()["carriers"]["c0"]["latest_stage"] == -1
+
+
+def test_an_announced_later_stage_waits_for_its_stage() -> None:
+    coord = Coordinator(make_config())  # c0 carries 1
+    coord.on_announcement(_note("c0", 2, True, deployed_stages=(2,)), now=0.0)
+    status = coord.status()["carriers"]["c0"]
+    assert status["local_stages"] == [0, 1, 2] and status["overridden_stages"] == []
+    assert coord.counters["overrides"] == 0 and not coord.deployments.any()
+    assert [r.message for r in coord.drain_reports() if r.field == "local"] == [
+        "decided stage 0 itself (continue); a fact",
+        "decided stage 1 itself (continue); a fact",
+        "decided stage 2 itself (deploy); a fact",
+    ]
+    out = [c for j in range(3) for c in feed_stage(coord, j, [50.0, 0.0, 0.0], now=float(j), skip=[0])]
+    assert [(c.stage, c.deploy, c.algorithm) for c in out if c.carrier_id == "c0"] == [
+        (0, False, "local"), (1, False, "local"), (2, True, "local")
+    ]
+    assert coord.remaining.tolist() == [0, 2, 2] and coord.counters["overrides"] == 0
+
+
+def test_a_bad_value_for_a_later_stage_starts_the_timer() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=3))
+    assert coord.on_point(point("c0", 1, float("nan")), 0.0) == []
+    out = coord.on_tick(1.0)  # nobody sent a usable point for stage 0 in time: both lost
+    assert [c.stage for c in out] == [0, 0, 1, 1, 2, 2] and coord.counters["timeouts"] == 2
+
+
+def test_a_bad_value_for_a_decided_stage_starts_no_timer() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=3))
+    feed_stage(coord, 0, [1.0, 1.0])
+    assert coord.on_point(point("c0", 0, -1.0), 5.0) == []
+    assert coord.on_tick(100.0) == [] and coord.stage == 1
+
+
+def test_a_last_point_at_stage_0_forces_the_deployment() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=4))
+    out = coord.on_point(last_point("c0", 0, 0.0), 0.0) + coord.on_point(point("c1", 0, 0.0), 0.0)
+    assert [(c.carrier_id, c.deploy) for c in out] == [("c0", True), ("c1", False)]
+    assert out[0].threshold == -math.inf  # forced: one valid stage left
