@@ -437,3 +437,51 @@ def test_a_new_childs_pending_visits_carry_its_parents_mean(monkeypatch):
     assert len(expansions) >= 2
     assert [est for est, _ in expansions] == pytest.approx([mean for _, mean in expansions])
     assert any(mean > 0 for _, mean in expansions)
+
+
+def test_a_shallower_rollout_in_the_batch_follows_its_policy_below_its_depth():
+    # One carrier, one passenger, certain 1, 10, 20. Rollout 0 (depth 1) imposes "wait" at stage 0 and
+    # then follows SSAP: it waits past the 10 for the 20 (forced at the last stage). Rollout 1
+    # (depth 3) imposes wait, deploy, wait: the 10. The imposed array's stage-2 column of rollout 0
+    # (False) lies below its depth and is never applied.
+    from marsupial_deploy_ros.planning.planners import mcts
+
+    prob = Problem(("0",), np.array([1]), 3, (certain(1.0, 10.0, 20.0),), Conflicts.none(1, 3))
+    ctx = mcts._build_context(prob, first_state(prob, [1.0]), mcts._ProblemData.of(prob, mcts.Normalize.SUM))
+    imposed = np.zeros((3, 1, 2), dtype=bool)
+    imposed[1, 0, 1] = True
+    x = np.array([[1.0, 1.0], [10.0, 10.0], [20.0, 20.0]])
+    rng, depth, dep0 = np.random.default_rng(0), np.array([1, 3]), np.zeros((1, 3), dtype=bool)
+    per_c, _ = mcts.rollout_batch(ctx, rng, imposed, depth, np.array([1]), dep0, mcts.SSAPRollout(), x)
+    assert per_c[:, 0].tolist() == [20.0, 10.0]
+
+
+def test_sampled_children_are_distinct_feasible_actions_after_the_first_candidates():
+    # Three free carriers, 8 joint actions > max_children = 4: the node is sampled. Its first rows
+    # are the forced-only action and the extra (SSAP) one; every later row is drawn, distinct.
+    from marsupial_deploy_ros.planning.planners import mcts
+
+    prob = Problem.stationary(3, 1, 3, COIN)
+    ctx = mcts._build_context(
+        prob, first_state(prob, [1.0, 0.0, 0.0]), mcts._ProblemData.of(prob, mcts.Normalize.SUM)
+    )
+    rng = np.random.default_rng(0)
+    extra = np.array([True, False, False])
+    node = mcts._Node(ctx, 0, np.array([1, 1, 1]), rng, 4, extra=extra)
+    assert node.cap == 4 and node.lazy is not None
+    for i in range(4):
+        assert node.sample_child(i, rng)
+    rows = [tuple(a) for a in node.actions.tolist()]
+    assert rows[:2] == [(False, False, False), (True, False, False)]
+    assert len(set(rows)) == 4
+
+
+def test_the_returned_child_is_a_scored_one():
+    # Every value is 0, so every scored child's mean is 0; with one rollout only one root child is
+    # scored, and an unscored child (no mean) is never returned, whatever the expansion order.
+    prob = Problem.stationary(2, 1, 2, pmf([0], [1.0]), Conflicts.from_overlaps([[[0, 0], [1, 0]]], 2, 2))
+    for seed in range(6):
+        planner = make_planner("mcts_ssap", seed=seed, iterations=1)
+        planner.decide(prob, first_state(prob, [0.0, 0.0]))
+        info = planner.last_info
+        assert info["visits"].tolist().count(1) == 1 and info["visits"][info["best"]] == 1, seed
