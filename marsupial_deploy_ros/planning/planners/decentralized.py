@@ -154,6 +154,7 @@ class DecentralizedPlanner:
     last_info: dict = field(default_factory=dict, init=False)
     _rngs: list[np.random.Generator] = field(default_factory=list, init=False, repr=False)
     _problem: Problem | None = field(default=None, init=False, repr=False)
+    _next_stage: int = field(default=0, init=False, repr=False)  # the stage the mission expects next
 
     def __post_init__(self) -> None:
         if isinstance(self.samples, bool) or int(self.samples) < 1:
