@@ -1,0 +1,320 @@
+"""dec_rollout pinned by its decisions, intents and bookkeeping on instances with certain values (each
+later value has a one-point prior, so the rollouts and the teammates' base-policy marginals are exact):
+the deploy/go-on boundary of a conflict, the horizon's end in the intent, the thesis own future, the
+teammate model from a message, the decision window, message delivery and the mission's reset rules."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from marsupial_deploy_ros.planning.comms import Comms, Link
+from marsupial_deploy_ros.planning.conflicts import Conflicts
+from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.evaluation import stage_state
+from marsupial_deploy_ros.planning.horizon import horizon_from_spec
+from marsupial_deploy_ros.planning.planner import make_planner
+from marsupial_deploy_ros.planning.planners import decentralized as dec
+from marsupial_deploy_ros.planning.planners.decentralized import DecentralizedPlanner, FleetMessage
+from marsupial_deploy_ros.planning.priors import pmf
+from marsupial_deploy_ros.planning.problem import Problem
+from marsupial_deploy_ros.planning.stage_view import StageView
+
+COIN9 = pmf([0, 9], [0.5, 0.5])
+
+
+def certain(*values):
+    return tuple(pmf([v], [1.0]) for v in values)
+
+
+# -- the base-policy marginals of a teammate not heard from ----------------------------------------------
+
+
+def test_base_policy_marginals_with_certain_values():
+    # c0 (1 passenger; 3, 5, 4, 1): SSAP takes the 5 at stage 1. c1 (2 passengers, stage 2 invalid;
+    # 2, 6, -, 5): 2 is below the 5 it would give up, then 2 passengers for 2 valid stages: forced.
+    valid = np.array([[1, 1, 1, 1], [1, 1, 0, 1]], dtype=bool)
+    prob = Problem(
+        ("a", "b"),
+        np.array([1, 2]),
+        4,
+        (certain(3, 5, 4, 1), certain(2, 6, 7, 5)),
+        Conflicts.none(2, 4),
+        valid,
+    )
+    assert dec.base_policy_marginals(prob, 16, 0).tolist() == [[0, 1, 0, 0], [0, 1, 0, 1]]
+
+
+def test_base_policy_marginals_of_a_coin():
+    # One passenger over three {0, 1} coin stages: deploy a 1 at stage 0 (1/2), else a 1 at stage 1
+    # (1/4), else forced at stage 2 (1/4).
+    prob = Problem.stationary(1, 1, 3, pmf([0, 1], [0.5, 0.5]))
+    got = dec.base_policy_marginals(prob, 2048, 0)[0]
+    assert got == pytest.approx([0.5, 0.25, 0.25], abs=0.04)
+    assert got.sum() == pytest.approx(1.0)
+
+
+# -- one carrier's decision: the conflict boundary, the horizon in its intent ----------------------------
+
+
+def clash_problem(overlaps=((0, 0), (1, 0))) -> Problem:
+    """c0: a stage-0 value 0 or 9 (prior), then certain 4, 6, 1; c1: certain 10, 8, 1, 1 (its SSAP
+    deploys the 10 at stage 0: marginal 1). One passenger each; ``overlaps`` is one overlap.
+
+    c0's base policy under its prior: deploy a 9 at stage 0 (9 > 6), else wait past the 4 for the 6:
+    marginals about [1/2, 0, 1/2, 0]. Its rollouts after stage 0 wait past the 4 for the 6 (stage 2).
+    """
+    conflicts = Conflicts.from_overlaps([[list(p) for p in overlaps]], 2, 4)
+    return Problem(
+        ("a", "b"), np.array([1, 1]), 4, ((COIN9, *certain(4, 6, 1)), certain(10, 8, 1, 1)), conflicts
+    )
+
+
+def carrier_decision(prob, x, **options):
+    obs = np.full((2, 4), np.nan)
+    obs[:, 0] = [x, 10.0]
+    state = stage_state(prob, obs, np.zeros((2, 4), dtype=bool), 0)
+    planner = make_planner("dec_rollout", seed=0, iterations=4, **options)
+    planner.reset(prob)
+    deploy, intent = planner.decide_carrier(prob, StageView.of(prob, state), state, 0)
+    return deploy, intent, planner._prior[0]
+
+
+@pytest.mark.parametrize(("x", "deploy"), [(21.9, False), (22.1, True), (6.0, False)])
+def test_a_clash_with_a_teammate_that_deploys_now(x, deploy):
+    # c1 deploys its 10 at stage 0 (its marginal is 1): c0 now is worth x / 2 + 10 / 2, going on
+    # 6 + 10 = 16 (the 6 at stage 2 conflicts with nothing): c0 deploys iff x > 22.
+    got, intent, prior = carrier_decision(clash_problem(), x, horizon=0)
+    assert got is deploy
+    assert prior.tolist() == pytest.approx([0.5, 0, 0.5, 0], abs=0.04)
+    assert intent.tolist() == ([0, 0, 0, 0] if deploy else [0, 0, 1, 0])
+
+
+@pytest.mark.parametrize(
+    ("horizon", "simulated"),
+    [(0, 4), (1, 2), (2, 3), (3, 4), (20, 4)],  # stages j + 1 .. j + horizon are simulated
+)
+def test_the_intent_beyond_the_horizon_is_the_prior_marginal(horizon, simulated):
+    # Going on (x = 6): the rollouts deploy at stage 2 (intent 1) when it is simulated; beyond the
+    # horizon the intent is the base policy's marginal under the prior (about 1/2 at stage 2).
+    deploy, intent, prior = carrier_decision(clash_problem(), 6.0, horizon=horizon)
+    assert deploy is False
+    want = np.zeros(4)
+    want[simulated:] = prior[simulated:]
+    want[1:simulated] = [0, 1, 0][: simulated - 1]
+    assert intent.tolist() == pytest.approx(want.tolist())
+    assert 0.4 < prior[2] < 0.6
+
+
+@pytest.mark.parametrize(
+    ("future", "deploy", "intent"), [("ssap", True, [0, 0, 0, 0]), ("thesis", False, [0, 0, 1, 0])]
+)
+def test_the_thesis_own_future_counts_a_teammates_earlier_deployment(future, deploy, intent):
+    # c1's stage-0 point (deployed: marginal 1) overlaps c0's stage 1, where c0 would see a certain 6
+    # (row 0 or 9, 6, 4, 1). c0 sees 1 now: now 1 + 10 = 11. Going on, the SSAP own future takes the
+    # 6 into the conflict (6 / 2 + 10 / 2 = 8: c0 deploys now); the thesis one tests 6 / 2 < 4 and
+    # takes the 4 at stage 2 (4 + 10 = 14: c0 goes on).
+    conflicts = Conflicts.from_overlaps([[[1, 0], [0, 1]]], 2, 4)
+    prob = Problem(
+        ("a", "b"), np.array([1, 1]), 4, ((COIN9, *certain(6, 4, 1)), certain(10, 8, 1, 1)), conflicts
+    )
+    got, got_intent, _ = carrier_decision(prob, 1.0, horizon=0, future=future)
+    assert got is deploy
+    assert got_intent.tolist() == intent
+
+
+def test_no_passenger_left_intends_the_prior_beyond_the_horizon():
+    prob = clash_problem()
+    obs = np.full((2, 4), np.nan)
+    obs[:, :2] = [[9.0, 4.0], [10.0, 8.0]]
+    dep = np.zeros((2, 4), dtype=bool)
+    dep[0, 0] = True
+    state = stage_state(prob, obs, dep, 1)
+    planner = make_planner("dec_rollout", seed=0, iterations=4, horizon=1)
+    planner.reset(prob)
+    deploy, intent = planner.decide_carrier(prob, StageView.of(prob, state), state, 0)
+    assert deploy is False
+    assert intent[:3].tolist() == [0, 0, 0] and intent[3] == planner._prior[0, 3]  # hi = 1 + 1 + 1
+
+
+# -- the teammate model and the decision window ---------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("message", "hi", "row"),
+    [
+        (None, 4, [True, False, False, False]),  # not heard: its prior marginals (1, 0, 0, 0)
+        (FleetMessage(1, 0, 1, (), np.array([0, 1.0, 1.0, 0])), 4, [False, True, False, False]),  # one left
+        (FleetMessage(1, 0, 2, (), np.array([0, 1.0, 1.0, 0])), 4, [False, True, True, False]),
+        (FleetMessage(1, 0, 2, (), np.array([0, 1.0, 1.0, 0])), 2, [False, True, False, False]),  # < hi
+        (FleetMessage(1, 1, 1, (0,), np.array([0, 0, 1.0, 1.0])), 2, [True, False, False, False]),
+        (FleetMessage(1, 1, 0, (0, 1), np.array([0, 0, 1.0, 1.0])), 4, [True, True, False, False]),
+    ],
+)
+def test_a_teammate_is_sampled_from_what_was_heard(message, hi, row):
+    prob = clash_problem()
+    planner = make_planner("dec_rollout", seed=0)
+    planner.reset(prob)
+    if message is not None:
+        planner.receive(0, message)
+    out = planner._teammate(prob, 0, 1, 5, hi)
+    assert out.tolist() == [row] * 5
+
+
+def test_a_teammate_intent_is_a_per_stage_probability():
+    prob = Problem.stationary(2, 8, 8, pmf([1], [1.0]))
+    planner = make_planner("dec_rollout", seed=0)
+    planner.reset(prob)
+    planner.receive(0, FleetMessage(1, 1, 6, (), np.array([0, 0, 0.25, 0.25, 0.75, 0.75, 0, 0])))
+    out = planner._teammate(prob, 0, 1, 4000, 8)
+    assert out.mean(axis=0) == pytest.approx([0, 0, 0.25, 0.25, 0.75, 0.75, 0, 0], abs=0.03)
+
+
+def test_the_decision_window_by_hand():
+    # Carrier 0 deployed at stage 0 and decides stage 1 with hi = 3. Overlaps: (0,1)-(1,1),
+    # (0,2)-(1,3), (0,0)-(0,2), (1,0)-(0,1). Own points: stages 0 (past), 1, 2; teammate points
+    # conflicting with them before stage 3: (1,0) and (1,1) ((1,3) is past the window).
+    overlaps = [[[0, 1], [1, 1]], [[0, 2], [1, 3]], [[0, 0], [0, 2]], [[1, 0], [0, 1]]]
+    adj = np.asarray(Conflicts.from_overlaps(overlaps, 2, 4).adjacency, dtype=bool)
+    win = dec._window(adj, 4, 0, np.array([0]), 1, 3)
+    assert win.own_stage.tolist() == [0, 1, 2]
+    assert win.q_carrier.tolist() == [1, 1] and win.q_stage.tolist() == [0, 1]
+    # order: own 0, 1, 2, then (1,0), (1,1)
+    pairs = {(0, 2), (1, 3), (1, 4)}
+    want = [[float((a, b) in pairs or (b, a) in pairs) for b in range(5)] for a in range(5)]
+    assert win.adj.tolist() == want
+    assert win.before.tolist() == [[0, 1, 0], [0, 0, 0]]  # (1,0) is before (0,1); (1,1) is not
+    assert win.own_adj.tolist() == [[0, 0, 1], [0, 0, 0], [0, 0, 0]]  # stage 0 before stage 2
+    assert dec._window(adj, 4, 1, np.array([], dtype=int), 2, 4).own_adj is None
+
+
+# -- messages, delivery, the mission's reset rules ------------------------------------------------------
+
+
+def test_an_older_or_same_stage_message_does_not_replace_the_held_one():
+    prob = clash_problem()
+    planner = make_planner("dec_rollout", seed=0)
+    planner.reset(prob)
+    first = FleetMessage(1, 2, 1, (), np.zeros(4))
+    planner.receive(0, first)
+    planner.receive(0, FleetMessage(1, 2, 0, (1,), np.zeros(4)))
+    planner.receive(0, FleetMessage(1, 1, 0, (0,), np.zeros(4)))
+    assert planner.heard(0) == {1: first}
+    newer = FleetMessage(1, 3, 0, (3,), np.zeros(4))
+    planner.receive(0, newer)
+    assert planner.heard(0) == {1: newer} and planner.heard(1) == {}
+
+
+def test_the_messages_tell_the_last_stage_decided():
+    prob = Problem.stationary(2, 2, 4, pmf([1], [1.0]))
+    planner = make_planner("dec_rollout", seed=0)
+    planner.reset(prob)
+    dep = np.array([[1, 0, 1, 0], [0, 1, 0, 0]], dtype=bool)
+    state = stage_state(prob, np.ones((2, 4)), dep, 3)
+    msgs = planner.messages(state)
+    assert [(m.carrier, m.stage, m.remaining, m.deployed) for m in msgs] == [
+        (0, 2, 0, (0, 2)),
+        (1, 2, 1, (1,)),
+    ]
+
+
+def run_stages(planner, problems, obs, stages):
+    dep = np.zeros(obs.shape, dtype=bool)
+    for j in range(stages):
+        prob = problems(j)
+        dep[:, j] = planner.decide(prob, stage_state(prob, obs, dep, j))
+    return dep
+
+
+def delayed_problem(**changes) -> Problem:
+    base = {
+        "carriers": ("a", "b"),
+        "passengers": np.array([2, 2]),
+        "stages": 6,
+        "priors": (certain(1, 2, 3, 4, 5, 6), certain(6, 5, 4, 3, 2, 1)),
+        "conflicts": Conflicts.from_overlaps([[[0, 3], [1, 3]]], 2, 6),
+    }
+    base.update(changes)
+    return Problem(**base)
+
+
+@pytest.mark.parametrize("delay", [0, 1, 2])
+def test_messages_arrive_after_their_delay(delay):
+    prob = delayed_problem()
+    obs = np.array([[1, 2, 3, 4, 5, 6], [6, 5, 4, 3, 2, 1]], dtype=float)
+    planner = DecentralizedPlanner(samples=4, comms=Comms(Link(0.0, delay)))
+    run_stages(planner, lambda j: prob, obs, 4)
+    # stage-s messages arrive at s + 1 + delay; after deciding stage 3 the last one used is of 2 - delay
+    assert [m.stage for m in planner.heard(0).values()] == [2 - delay]
+    assert [m.stage for m in planner.heard(1).values()] == [2 - delay]
+
+
+@pytest.mark.parametrize(
+    ("change", "kept"),
+    [
+        ({}, True),
+        ({"passengers": np.array([2, 3])}, False),
+        ({"priors": (certain(1, 2, 3, 4, 5, 6), certain(6, 5, 4, 3, 2, 1))}, False),  # equal, not the same
+        ({"valid": np.array([[1, 1, 1, 1, 1, 0], [1] * 6], dtype=bool)}, False),
+        ({"horizons": horizon_from_spec(0.1)}, False),
+        ({"carriers": ("a", "c")}, False),
+        ({"conflicts": Conflicts.none(2, 6)}, True),
+    ],
+)
+def test_a_rebuilt_problem_continues_the_mission_only_if_only_its_conflicts_differ(change, kept):
+    # With a delay of 2 the inbox after stage 3 holds stage-0 messages, which a reset at stage 3 drops
+    # (the stage-2 messages it then sends arrive at stage 5).
+    prob = delayed_problem()
+    other = delayed_problem(priors=prob.priors, **{k: v for k, v in change.items() if k != "priors"})
+    if "priors" in change:
+        other = delayed_problem(priors=change["priors"])
+    obs = np.array([[1, 2, 3, 4, 5, 6], [6, 5, 4, 3, 2, 1]], dtype=float)
+    planner = DecentralizedPlanner(samples=4, comms=Comms(Link(0.0, 2)))
+    run_stages(planner, lambda j: prob if j < 3 else other, obs, 4)
+    assert bool(planner.heard(0)) is kept
+
+
+def test_a_skipped_stage_restarts_the_mission():
+    prob = delayed_problem()
+    obs = np.array([[1, 2, 3, 4, 5, 6], [6, 5, 4, 3, 2, 1]], dtype=float)
+    planner = DecentralizedPlanner(samples=4, comms=Comms(Link(0.0, 2)))
+    dep = run_stages(planner, lambda j: prob, obs, 3)
+    planner.decide(prob, stage_state(prob, obs, dep, 3))
+    assert planner.heard(0)
+    again = DecentralizedPlanner(samples=4, comms=Comms(Link(0.0, 2)))
+    run_stages(again, lambda j: prob, obs, 2)
+    again.decide(prob, stage_state(prob, obs, dep, 3))  # stage 2 was never decided: a new mission
+    assert not again.heard(0)
+
+
+def test_a_fresh_planner_can_start_mid_mission():
+    # e.g. a coordinator restarted from its journal: the first decision is at a later stage
+    prob = clash_problem()
+    obs = np.array([[0.0, 4.0, 6.0, np.nan], [10.0, 8.0, 1.0, np.nan]])
+    dep = np.zeros((2, 4), dtype=bool)
+    dep[1, 0] = True
+    planner = make_planner("dec_rollout", seed=0, iterations=4)
+    action = planner.decide(prob, stage_state(prob, obs, dep, 2))
+    assert action.tolist() == [True, False]  # c0 takes its 6 (its threshold is 1); c1 has deployed
+    assert planner.last_info["heard"] == [1, 1]  # the stage-1 messages, told from the state
+    assert planner.heard(0)[1].deployed == (0,) and planner.heard(0)[1].remaining == 0
+
+
+def test_option_limits():
+    assert DecentralizedPlanner(samples=1, horizon=0).horizon == 0
+    for options, message in (
+        ({"samples": 0}, "iterations: must be >= 1 samples, got 0"),
+        ({"samples": True}, "iterations: must be >= 1 samples, got True"),
+        ({"horizon": -1}, "horizon: must be an integer >= 0 stages, got -1"),
+        ({"horizon": True}, "horizon: must be an integer >= 0 stages, got True"),
+    ):
+        with pytest.raises(PlanningError) as err:
+            DecentralizedPlanner(**options)
+        assert str(err.value) == message
+    planner = make_planner("dec_rollout")
+    assert (planner.samples, planner.horizon, planner.future, planner.comms) == (
+        256,
+        20,
+        dec.OwnFuture.SSAP,
+        None,
+    )
