@@ -708,16 +708,23 @@ def planning_priors(problem: Problem, state: StageState) -> tuple[Prior | None, 
     predictive when it learns, None when the problem's own (per-stage) priors apply."""
     if not problem.learns:
         return (None,) * problem.n_carriers
-    if problem.learning == "carrier" and (
-        isinstance(problem.priors[0][0], PoissonGamma)
-        and (problem.is_stationary or all(isinstance(row[0], PoissonGamma) for row in problem.priors))
-    ):
+    if _poisson_gamma_fast(problem):
         return _poisson_gamma_posteriors(problem, state)
     out: list[Prior | None] = []
     for c in range(problem.n_carriers):
         prior = problem.priors[c][0]
         out.append(posterior_prior(problem, state, c) if isinstance(prior, UncertainPrior) else None)
     return tuple(out)
+
+
+def _poisson_gamma_fast(problem: Problem) -> bool:
+    """True when every carrier learns a Poisson-Gamma prior from its own values."""
+    return (
+        problem.learns
+        and problem.learning == "carrier"
+        and isinstance(problem.priors[0][0], PoissonGamma)
+        and (problem.is_stationary or all(isinstance(row[0], PoissonGamma) for row in problem.priors))
+    )
 
 
 def _poisson_gamma_posteriors(problem: Problem, state: StageState) -> tuple[Prior, ...]:
@@ -739,6 +746,81 @@ def _poisson_gamma_posteriors(problem: Problem, state: StageState) -> tuple[Prio
         prior = row[stage]
         out.append(prior._after(totals[c], float(counts[c])) if counts[c] else prior)  # type: ignore[union-attr]
     return tuple(out)
+
+
+# Largest sum of values the incremental statistics hold (integers are exact in float64 below 2^53).
+_EXACT_SUM = float(2**53)
+
+
+class PosteriorCache:
+    """``planning_priors`` of one problem's states, by the values seen so far (``Problem.tables`` holds
+    one). When each carrier learns a Poisson-Gamma prior from its own values, an entry also keeps the
+    sufficient statistics (sum, count) of every carrier, so the next stage of the same mission (the same
+    values plus one column) updates them in O(1) per carrier instead of re-reading the history; the
+    statistics are exact integers, so the posteriors are those ``planning_priors`` returns (same state).
+    Other states (another family, ``learning: team``, a value the update does not take) are computed
+    by ``planning_priors`` and cached the same way."""
+
+    def __init__(self, problem: Problem) -> None:
+        self.problem = problem
+        self._fast = _poisson_gamma_fast(problem)
+        # observed[:, :stage + 1] bytes -> (priors, totals, counts); totals None off the fast path
+        self._entries: dict[bytes, tuple[tuple, list[float] | None, list[int] | None]] = {}
+
+    def priors(self, state: StageState) -> tuple[Prior | None, ...]:
+        """``planning_priors(problem, state)``, from the cache or the previous stage's entry."""
+        j = int(state.stage)
+        obs = state.observed
+        if type(obs) is not np.ndarray or obs.dtype != np.float64:
+            obs = np.asarray(obs, dtype=np.float64)
+        if not 0 <= j < obs.shape[1]:
+            return planning_priors(self.problem, state)
+        key = obs[:, : j + 1].tobytes()
+        hit = self._entries.get(key)
+        if hit is not None:
+            return hit[0]
+        entry = self._update(j, obs) if self._fast else None
+        if entry is None:
+            priors = planning_priors(self.problem, state)
+            entry = self._from_scratch(j, obs, priors) if self._fast else (priors, None, None)
+        if len(self._entries) >= MEMO_SIZE:
+            self._entries.clear()
+        self._entries[key] = entry
+        return entry[0]
+
+    @staticmethod
+    def _from_scratch(j: int, obs: np.ndarray, priors: tuple) -> tuple:
+        """The entry of ``planning_priors``' result with the statistics for the next stage's update."""
+        x = obs[:, : j + 1]
+        seen = x == x
+        totals = np.where(seen, x, 0.0).sum(axis=1).tolist()
+        if max(totals, default=0.0) >= _EXACT_SUM:
+            return (priors, None, None)
+        return (priors, totals, seen.sum(axis=1).tolist())
+
+    def _update(self, j: int, obs: np.ndarray) -> tuple | None:
+        """The entry at stage j from the one at j - 1 (the priors themselves before stage 0) and column
+        j; None when that entry is missing or a value needs ``planning_priors`` (its checks, errors)."""
+        problem = self.problem
+        if j == 0:
+            C = obs.shape[0]
+            prev: tuple | None = (tuple(row[0] for row in problem.priors), [0.0] * C, [0] * C)
+        else:
+            prev = self._entries.get(obs[:, :j].tobytes())
+        if prev is None or prev[1] is None:
+            return None
+        totals, counts = list(prev[1]), list(prev[2])
+        out = list(prev[0])  # an uncertain prior is the same at every stage (Problem checks it)
+        for c, v in enumerate(obs[:, j].tolist()):
+            if v != v:  # NaN: no value at this stage, the posterior stays
+                continue
+            total = totals[c] + v
+            if not (0.0 <= v and total < _EXACT_SUM and v == math.floor(v)):
+                return None
+            totals[c] = total
+            counts[c] += 1
+            out[c] = problem.priors[c][0]._after(total, float(counts[c]))
+        return (tuple(out), totals, counts)
 
 
 def posterior_knots(priors: Sequence[DiscretePrior]) -> list[tuple[np.ndarray, np.ndarray]]:

@@ -38,6 +38,7 @@ from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.ssap import Thresholds, batch_thresholds, compute_thresholds
 
 if TYPE_CHECKING:
+    from marsupial_deploy_ros.planning.learning import PosteriorCache
     from marsupial_deploy_ros.planning.priors import Prior
     from marsupial_deploy_ros.planning.problem import Problem, StageState
 
@@ -118,6 +119,13 @@ class ThresholdTables:
         )  # carrier c has one prior for every stage
         self._known = tuple(h.known for h in problem.horizons)
         self._passengers = tuple(int(r) for r in problem.passengers)
+
+    @cached_property
+    def posteriors(self) -> PosteriorCache:
+        """The problem's learning planners' posterior predictives by state (``learning.PosteriorCache``)."""
+        from marsupial_deploy_ros.planning.learning import PosteriorCache
+
+        return PosteriorCache(self.problem)
 
     def for_priors(
         self, priors: Sequence[Prior], passengers: int, survival: float | tuple | None = None
@@ -221,7 +229,7 @@ class ThresholdTables:
         for c, (table, values) in tables.items():
             nc, rc = n_left[c], r_left[c]
             if 0 < nc < table.shape[0] and rc < table.shape[1]:
-                th[c], val[c] = table[nc, rc], values[nc, rc]
+                th[c], val[c] = table.item(nc, rc), values.item(nc, rc)
         return np.array(th, dtype=np.float64), np.array(val, dtype=np.float64)
 
     def _carrier_tables(
@@ -399,9 +407,7 @@ class StageView:
         """Per carrier, the posterior predictive it plans with (None = its own); () without learning."""
         if not self.problem.learns or self.state is None:
             return ()
-        from marsupial_deploy_ros.planning.learning import planning_priors
-
-        return planning_priors(self.problem, self.state)
+        return self.problem.tables.posteriors.priors(self.state)
 
     @cached_property
     def thresholds(self) -> np.ndarray:

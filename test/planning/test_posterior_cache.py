@@ -1,0 +1,129 @@
+"""The stage view's cached posteriors (``learning.PosteriorCache``) against ``planning_priors`` computed
+from scratch: the same posterior at every stage of every mission, in mission order and out of it,
+and the same one-line errors for values a prior cannot learn from."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from marsupial_deploy_ros.planning.conflicts import Conflicts
+from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.evaluation import stage_state
+from marsupial_deploy_ros.planning.learning import (
+    PosteriorCache,
+    dirichlet,
+    normal_gamma,
+    planning_priors,
+    poisson_gamma,
+    uncertain_from_spec,
+)
+from marsupial_deploy_ros.planning.priors import Poisson
+from marsupial_deploy_ros.planning.problem import Problem
+from marsupial_deploy_ros.planning.stage_view import StageView
+
+C, N = 3, 6
+
+
+def _problem(rows: tuple, learning: str = "carrier") -> Problem:
+    valid = np.ones((C, N), dtype=bool)
+    valid[1, 2] = valid[2, 0] = False
+    return Problem(("a", "b", "c"), (2, 1, 3), N, rows, Conflicts.none(C, N), valid, learning=learning)
+
+
+def _uniform(prior) -> tuple:
+    return ((prior,) * N,) * C
+
+
+PG = poisson_gamma(3.5, 0.7)
+CASES = {
+    "poisson_gamma": lambda: _problem(_uniform(PG)),
+    "poisson_gamma team": lambda: _problem(_uniform(PG), "team"),
+    "poisson_gamma per carrier": lambda: _problem(
+        ((PG,) * N, (poisson_gamma(8.0, 2.0),) * N, (poisson_gamma(1.0, 0.5),) * N)
+    ),
+    "poisson_gamma and a fixed prior": lambda: _problem(((PG,) * N, (Poisson(2.0),) * N, (PG,) * N)),
+    "dirichlet": lambda: _problem(_uniform(dirichlet([0.0, 1.0, 3.0, 6.0], [0.5, 1.0, 1.0, 0.5]))),
+    "normal_gamma": lambda: _problem(_uniform(normal_gamma(3.0, 4.0, 2.0))),
+    "cmp_refit team": lambda: _problem(
+        _uniform(uncertain_from_spec({"family": "cmp_refit", "lam": 3.0, "nu": 0.8, "weight": 4.0})), "team"
+    ),
+}
+
+
+def _missions(count: int, seed: int) -> list[np.ndarray]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(count):
+        x = rng.poisson(rng.uniform(1.0, 6.0), (C, N)).astype(float)
+        x[rng.random((C, N)) < 0.15] = np.nan  # invalid stages seen at decision time
+        out.append(x)
+    return out
+
+
+def _states(problem: Problem, missions: list[np.ndarray]) -> list:
+    states = []
+    for obs in missions:
+        deployed = np.zeros((C, N), dtype=bool)
+        for j in range(N):
+            state = stage_state(problem, obs, deployed, j)
+            states.append(state)
+            deployed[:, j] = StageView.of(problem, state).ssap_action(state.values_now())
+    return states
+
+
+def _same(got: tuple, want: tuple) -> None:
+    assert len(got) == len(want)
+    for g, w in zip(got, want, strict=True):
+        assert (g is None) == (w is None)
+        if w is not None:
+            assert type(g) is type(w) and g.state == w.state
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_cached_posteriors_equal_planning_priors(case):
+    problem = CASES[case]()
+    states = _states(problem, _missions(6, 11) * 2)  # every mission twice: the second time from the cache
+    for state in states:
+        view = StageView.of(problem, state)
+        _same(view.priors, planning_priors(problem, state))
+    # out of mission order (no previous stage cached): recomputed, still the same
+    cold = PosteriorCache(problem)
+    for state in states[::-1]:
+        _same(cold.priors(state), planning_priors(problem, state))
+
+
+def test_cached_decisions_equal_uncached_ones():
+    """The thresholds the stage view reads with cached posteriors are those of the uncached ones."""
+    cached, fresh = CASES["poisson_gamma per carrier"](), CASES["poisson_gamma per carrier"]()
+    for state in _states(cached, _missions(5, 4)):
+        view = StageView.of(cached, state)
+        table, values = fresh.tables.arrays(state.valid, state.stage, planning_priors(fresh, state))
+        r = np.minimum(view.passengers, table.shape[2] - 1)
+        idx = (np.arange(C), view.n, r)
+        assert np.array_equal(view.threshold_now(), table[idx])
+        assert np.array_equal(view.value_now(), values[idx])
+
+
+@pytest.mark.parametrize(
+    ("value", "message"),
+    [
+        (2.5, "observed: a poisson_gamma prior learns from integer counts"),
+        (-1.0, "observed: learning needs finite values >= 0"),
+        (np.inf, "observed: learning needs finite values >= 0"),
+    ],
+)
+def test_a_value_the_prior_cannot_learn_gives_planning_priors_error(value, message):
+    problem = CASES["poisson_gamma"]()
+    obs = np.full((C, N), 2.0)
+    cache = PosteriorCache(problem)
+    deployed = np.zeros((C, N), dtype=bool)
+    for j in range(2):  # the stages before are cached: stage 2 is an update of stage 1's entry
+        cache.priors(stage_state(problem, obs, deployed, j))
+    obs[0, 2] = value
+    state = stage_state(problem, obs, deployed, 2)
+    with pytest.raises(PlanningError) as uncached:
+        planning_priors(problem, state)
+    with pytest.raises(PlanningError) as got:
+        cache.priors(state)
+    assert str(got.value) == str(uncached.value) == message
