@@ -80,14 +80,31 @@ def carrier_decision(prob, x, **options):
     return deploy, intent, planner._prior[0]
 
 
+@pytest.mark.parametrize("horizon", [0, 1, 2])
 @pytest.mark.parametrize(("x", "deploy"), [(21.9, False), (22.1, True), (6.0, False)])
-def test_a_clash_with_a_teammate_that_deploys_now(x, deploy):
+def test_a_clash_with_a_teammate_that_deploys_now(x, deploy, horizon):
     # c1 deploys its 10 at stage 0 (its marginal is 1): c0 now is worth x / 2 + 10 / 2, going on
-    # 6 + 10 = 16 (the 6 at stage 2 conflicts with nothing): c0 deploys iff x > 22.
-    got, intent, prior = carrier_decision(clash_problem(), x, horizon=0)
+    # 6 + 10 = 16 (the 6 at stage 2 conflicts with nothing; with horizon 1 it is the SSAP value of
+    # the stages after the window, 2 and 3): c0 deploys iff x > 22.
+    got, intent, prior = carrier_decision(clash_problem(), x, horizon=horizon)
     assert got is deploy
     assert prior.tolist() == pytest.approx([0.5, 0, 0.5, 0], abs=0.04)
-    assert intent.tolist() == ([0, 0, 0, 0] if deploy else [0, 0, 1, 0])
+    if horizon == 0:
+        assert intent.tolist() == ([0, 0, 0, 0] if deploy else [0, 0, 1, 0])
+
+
+@pytest.mark.parametrize("horizon", [0, 1])
+@pytest.mark.parametrize(("x", "deploy"), [(13.9, False), (14.1, True)])
+def test_the_passengers_left_at_the_horizon_are_valued_by_the_later_stages(x, deploy, horizon):
+    # c0 carries 2 (then certain 8, 2, 1), c1 deploys its 10 at stage 0 into c0's stage-0 point.
+    # Going on: the 8 at stage 1, then the 2 (horizon 0) or, with horizon 1, the SSAP value of one
+    # passenger over stages 2 and 3 (2): 8 + 2 + 10 = 20. Now: x / 2 + 10 / 2 + 8. Deploy iff x > 14.
+    conflicts = Conflicts.from_overlaps([[[0, 0], [1, 0]]], 2, 4)
+    prob = Problem(
+        ("a", "b"), np.array([2, 1]), 4, ((COIN9, *certain(8, 2, 1)), certain(10, 8, 1, 1)), conflicts
+    )
+    got, _, _ = carrier_decision(prob, x, horizon=horizon)
+    assert got is deploy
 
 
 @pytest.mark.parametrize(
