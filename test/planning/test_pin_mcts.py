@@ -485,3 +485,61 @@ def test_the_returned_child_is_a_scored_one():
         planner.decide(prob, first_state(prob, [0.0, 0.0]))
         info = planner.last_info
         assert info["visits"].tolist().count(1) == 1 and info["visits"][info["best"]] == 1, seed
+
+
+def test_a_stage_no_carrier_can_deploy_at_is_skipped_not_the_end():
+    # One carrier, one passenger, stage 1 invalid: the rollout that waits at stage 0 takes the 10 at 2.
+    from marsupial_deploy_ros.planning.planners import mcts
+
+    valid = np.array([[True, False, True]])
+    prob = Problem(("0",), np.array([1]), 3, (certain(1.0, 50.0, 10.0),), Conflicts.none(1, 3), valid)
+    ctx = mcts._build_context(prob, first_state(prob, [1.0]), mcts._ProblemData.of(prob, mcts.Normalize.SUM))
+    imposed = np.zeros((1, 1, 1), dtype=bool)
+    rng, depth, dep0 = np.random.default_rng(0), np.array([1]), np.zeros((1, 3), dtype=bool)
+    per_c, _ = mcts.rollout_batch(ctx, rng, imposed, depth, np.array([1]), dep0, mcts.SSAPRollout())
+    assert per_c.tolist() == [[10.0]]
+
+
+class _Zeros:
+    """A stand-in generator whose uniform draws are all 0: every sampled action deploys every free carrier."""
+
+    def random(self, size):
+        return np.zeros(size)
+
+
+def test_a_sampled_node_keeps_the_children_it_has_when_no_new_action_is_found():
+    # Two free carriers (4 joint actions > max_children = 3): rows 0 and 1 are the forced-only action
+    # and the extra one (both deploy); every draw repeats the extra one, so after 64 tries row 2
+    # stays unfilled and the node shrinks to its 2 children.
+    from marsupial_deploy_ros.planning.planners import mcts
+
+    prob = Problem.stationary(2, 1, 3, COIN)
+    ctx = mcts._build_context(
+        prob, first_state(prob, [1.0, 1.0]), mcts._ProblemData.of(prob, mcts.Normalize.SUM)
+    )
+    node = mcts._Node(ctx, 0, np.array([1, 1]), np.random.default_rng(0), 3, extra=np.array([True, True]))
+    assert node.cap == 3 and node.sample_child(1, _Zeros())
+    assert not node.sample_child(2, _Zeros())
+    assert node.cap == 2 and node.actions.tolist() == [[False, False], [True, True]]
+    assert len(node.N) == len(node.S) == len(node.W) == len(node.children) == 2
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"iterations": 0}, "iterations: must be >= 1, got 0"),
+        ({"iterations": None, "time_budget": 0.0}, "time_budget: must be > 0, got 0.0"),
+        ({"leaves_per_batch": 0}, "leaves_per_batch: must be >= 1, got 0"),
+        ({"rollouts_per_leaf": 0}, "rollouts_per_leaf: must be >= 1, got 0"),
+    ],
+)
+def test_the_planner_class_checks_its_options(options, message):
+    from marsupial_deploy_ros.planning.planners.mcts import MCTSPlanner
+
+    with pytest.raises(PlanningError) as err:
+        MCTSPlanner(**options)
+    assert str(err.value) == message
+    lowest = MCTSPlanner(iterations=1, leaves_per_batch=1, rollouts_per_leaf=1)
+    assert (lowest.iterations, lowest.time_budget) == (1, None)
+    assert MCTSPlanner(time_budget=1e-3).iterations is None  # a time budget alone: no iteration cap
+    assert MCTSPlanner().iterations == 10_000
