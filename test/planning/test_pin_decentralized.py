@@ -140,6 +140,23 @@ def test_the_thesis_own_future_counts_a_teammates_earlier_deployment(future, dep
     assert got_intent.tolist() == intent
 
 
+@pytest.mark.parametrize(
+    ("future", "x", "deploy"),
+    [("ssap", 13.9, False), ("ssap", 14.1, True), ("thesis", 5.9, False), ("thesis", 6.1, True)],
+)
+def test_the_thesis_own_future_counts_the_carriers_own_earlier_deployment(future, x, deploy):
+    # c0 alone carries 2 (then certain 1, 6, 4); its own stage-0 and stage-2 points overlap. Going on:
+    # forced at stages 2 and 3 after passing the 1, 6 + 4 = 10. Deploying x now, the SSAP own future
+    # takes the 6 into its own conflict ((x + 6) / 2: deploy iff x > 14); the thesis one tests
+    # 6 / 2 < 4 and takes the 4 (x + 4: deploy iff x > 6).
+    conflicts = Conflicts.from_overlaps([[[0, 0], [0, 2]]], 2, 4)
+    prob = Problem(
+        ("a", "b"), np.array([2, 1]), 4, ((COIN9, *certain(1, 6, 4)), certain(10, 8, 1, 1)), conflicts
+    )
+    got, _, _ = carrier_decision(prob, x, horizon=0, future=future)
+    assert got is deploy
+
+
 def test_no_passenger_left_intends_the_prior_beyond_the_horizon():
     prob = clash_problem()
     obs = np.full((2, 4), np.nan)
