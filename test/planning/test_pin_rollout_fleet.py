@@ -365,3 +365,38 @@ def test_a_stage_no_carrier_can_deploy_at_is_skipped_not_the_end(algorithm):
     res = run_trial(prob, make_planner(algorithm, seed=0, iterations=8), obs)
     assert res.deployments.astype(int).tolist() == [[1, 0, 0], [0, 0, 1]]
     assert res.reward == pytest.approx(15.0)
+
+
+def test_futures_are_sampled_before_the_rollouts_stop_only():
+    prob, state = pair_state()
+    ctx = rollout.make_context(rollout._static(prob), state)
+    x = rollout.sample_futures(ctx, np.random.default_rng(0), 3, stop=2)
+    # observed 3 and 2 at stage 0, the certain 4 at stage 1, nothing sampled from stage 2 on
+    assert x.tolist() == [[3.0, 4.0, 0.0, 0.0, 2.0, 4.0, 0.0, 0.0]] * 3
+    assert rollout.sample_futures(ctx, np.random.default_rng(0), 1, stop=9).tolist() == [
+        [3.0, 4.0, 6.0, 1.0, 2.0, 4.0, 6.0, 1.0]
+    ]
+
+
+@pytest.mark.parametrize("horizon", [0, 1, 2])
+def test_a_past_deployment_conflicting_with_the_window_is_counted(horizon):
+    # c1 deployed its 8 at stage 0, which overlaps c0's stage-1 point; c0 (certain 3, 6, 1 from
+    # stage 1) decides stage 1: now 3 / 2 + 8 / 2 = 5.5, waiting for the 6: 6 + 8 = 14.
+    conflicts = Conflicts.from_overlaps([[[1, 0], [0, 1]]], 2, 4)
+    prob = Problem(
+        ("a", "b"),
+        np.array([1, 1]),
+        4,
+        (tuple(map(certain, (0, 3, 6, 1))), tuple(map(certain, (8, 1, 1, 1)))),
+        conflicts,
+    )
+    obs = np.array([[0.0, 3.0, np.nan, np.nan], [8.0, 1.0, np.nan, np.nan]])
+    dep = np.zeros((2, 4), dtype=bool)
+    dep[1, 0] = True
+    planner = make_planner("rollout_fleet", seed=0, iterations=8, horizon=horizon)
+    assert planner.decide(prob, stage_state(prob, obs, dep, 1)).tolist() == [False, False]
+    info = planner.last_info
+    assert info["expected_reward"] == pytest.approx(14.0)
+    assert info["deploy_value"][0] == pytest.approx(5.5) and np.isnan(info["deploy_value"][1])
+    assert info["continue_value"].tolist() == pytest.approx([14.0, 14.0])
+    assert info["candidates"] == 2
