@@ -203,7 +203,9 @@ def test_the_registry_loads_every_planner_module_once():
     for want in ("ssap", "random", "oracle", "mcts_ssap", "exact", "rollout_ssap", "dec_rollout"):
         assert want in names
     modules = {e.cls.__module__ for e in load_planners().values()}
-    assert modules == set(PLANNER_MODULES)
+    assert set(PLANNER_MODULES) <= modules
+    # Only the experiments add planners of their own (the thesis-faithful MCTS loop), once imported.
+    assert all(m in PLANNER_MODULES or m.startswith("marsupial_deploy_ros.experiments.") for m in modules)
 
 
 def test_protocols_and_hindsight_are_told_apart():
