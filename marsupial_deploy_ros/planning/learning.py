@@ -764,63 +764,79 @@ class PosteriorCache:
     def __init__(self, problem: Problem) -> None:
         self.problem = problem
         self._fast = _poisson_gamma_fast(problem)
-        # observed[:, :stage + 1] bytes -> (priors, totals, counts); totals None off the fast path
-        self._entries: dict[bytes, tuple[tuple, list[float] | None, list[int] | None]] = {}
+        # observed[:, :stage + 1] bytes -> [priors, totals, counts]; totals None off the fast path
+        self._entries: dict[bytes, list] = {}
 
     def priors(self, state: StageState) -> tuple[Prior | None, ...]:
         """``planning_priors(problem, state)``, from the cache or the previous stage's entry."""
+        entry = self._entry(state)
+        if entry is None:
+            return planning_priors(self.problem, state)
+        if entry[0] is None:
+            entry[0] = tuple(
+                row[0]._after(total, float(count)) if count else row[0]
+                for row, total, count in zip(self.problem.priors, entry[1], entry[2], strict=True)
+            )
+        return entry[0]
+
+    def stats(self, state: StageState) -> tuple[list[float], list[int]] | None:
+        """Per carrier, the sum and the count of the values its Poisson-Gamma posterior has learnt from
+        at ``state`` (its posterior: ``prior._after(sum, count)``), without forming the posteriors;
+        None off that case. Raises ``planning_priors``' errors."""
+        entry = self._entry(state) if self._fast else None
+        return None if entry is None or entry[1] is None else (entry[1], entry[2])
+
+    def _entry(self, state: StageState) -> list | None:
+        """[priors or None (not formed yet), totals, counts] of the state; None for a stage out of range."""
         j = int(state.stage)
         obs = state.observed
         if type(obs) is not np.ndarray or obs.dtype != np.float64:
             obs = np.asarray(obs, dtype=np.float64)
         if not 0 <= j < obs.shape[1]:
-            return planning_priors(self.problem, state)
+            return None
         key = obs[:, : j + 1].tobytes()
         hit = self._entries.get(key)
         if hit is not None:
-            return hit[0]
+            return hit
         entry = self._update(j, obs) if self._fast else None
         if entry is None:
             priors = planning_priors(self.problem, state)
-            entry = self._from_scratch(j, obs, priors) if self._fast else (priors, None, None)
+            entry = self._from_scratch(j, obs, priors) if self._fast else [priors, None, None]
         if len(self._entries) >= MEMO_SIZE:
             self._entries.clear()
         self._entries[key] = entry
-        return entry[0]
+        return entry
 
     @staticmethod
-    def _from_scratch(j: int, obs: np.ndarray, priors: tuple) -> tuple:
+    def _from_scratch(j: int, obs: np.ndarray, priors: tuple) -> list:
         """The entry of ``planning_priors``' result with the statistics for the next stage's update."""
         x = obs[:, : j + 1]
         seen = x == x
         totals = np.where(seen, x, 0.0).sum(axis=1).tolist()
         if max(totals, default=0.0) >= _EXACT_SUM:
-            return (priors, None, None)
-        return (priors, totals, seen.sum(axis=1).tolist())
+            return [priors, None, None]
+        return [priors, totals, seen.sum(axis=1).tolist()]
 
-    def _update(self, j: int, obs: np.ndarray) -> tuple | None:
-        """The entry at stage j from the one at j - 1 (the priors themselves before stage 0) and column
-        j; None when that entry is missing or a value needs ``planning_priors`` (its checks, errors)."""
-        problem = self.problem
+    def _update(self, j: int, obs: np.ndarray) -> list | None:
+        """The entry at stage j from the one at j - 1 (no values before stage 0) and column j; None
+        when that entry is missing or a value needs ``planning_priors`` (its checks and errors)."""
         if j == 0:
             C = obs.shape[0]
-            prev: tuple | None = (tuple(row[0] for row in problem.priors), [0.0] * C, [0] * C)
+            prev: list | None = [None, [0.0] * C, [0] * C]
         else:
             prev = self._entries.get(obs[:, :j].tobytes())
         if prev is None or prev[1] is None:
             return None
         totals, counts = list(prev[1]), list(prev[2])
-        out = list(prev[0])  # an uncertain prior is the same at every stage (Problem checks it)
         for c, v in enumerate(obs[:, j].tolist()):
-            if v != v:  # NaN: no value at this stage, the posterior stays
+            if v != v:  # NaN: no value at this stage
                 continue
             total = totals[c] + v
             if not (0.0 <= v and total < _EXACT_SUM and v == math.floor(v)):
                 return None
             totals[c] = total
             counts[c] += 1
-            out[c] = problem.priors[c][0]._after(total, float(counts[c]))
-        return (tuple(out), totals, counts)
+        return [None, totals, counts]
 
 
 def posterior_knots(priors: Sequence[DiscretePrior]) -> list[tuple[np.ndarray, np.ndarray]]:

@@ -20,8 +20,9 @@ stages has one table, whatever the schedule: row n depends on n only.
 
 A learning planner (planning.learning) plans with the posterior predictive of an uncertain prior given
 the values seen so far: the view carries those priors (``StageView.priors``) and the tables are those
-of the posterior, cached by its (memoised) object. A random horizon (planning.horizon) adds its
-survival factors to the recurrence.
+of the posterior, cached by its state; carriers learning Poisson-Gamma priors from their own values
+read the warmed-up tables by the posterior's sufficient statistics (count, sum) at a decision. A
+random horizon (planning.horizon) adds its survival factors to the recurrence.
 """
 
 from __future__ import annotations
@@ -114,11 +115,19 @@ class ThresholdTables:
         # posterior tables by (posterior state, passengers, survival): rows 0..n computed so far
         self._posterior: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
         self._warmed: dict[tuple, object] = {}  # (id(prior), passengers, survival) -> prior, warmed up
+        # warmed-up tables of a Poisson-Gamma prior learnt by one carrier under a known horizon:
+        # (id(prior), passengers) -> [count] -> (tables, values) (sums, rows, R + 1), None = not warmed
+        self._by_count: dict[tuple, list] = {}
         self._uniform = tuple(
             all(p is row[0] for p in row) for row in problem.priors
         )  # carrier c has one prior for every stage
         self._known = tuple(h.known for h in problem.horizons)
         self._passengers = tuple(int(r) for r in problem.passengers)
+        # per carrier, its key of _by_count (None: a random horizon, never there)
+        self._tags = tuple(
+            (id(row[0]), r) if known else None
+            for row, r, known in zip(problem.priors, self._passengers, self._known, strict=True)
+        )
 
     @cached_property
     def posteriors(self) -> PosteriorCache:
@@ -232,6 +241,34 @@ class ThresholdTables:
                 th[c], val[c] = table.item(nc, rc), values.item(nc, rc)
         return np.array(th, dtype=np.float64), np.array(val, dtype=np.float64)
 
+    def warmed_entries(
+        self, state: StageState, n: np.ndarray, r: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """``entries`` for a state whose carriers each learn a Poisson-Gamma prior from their own values
+        under a known horizon, read from the warmed-up tables by each posterior's statistics (count,
+        sum) without forming the posteriors; None when some carrier's table was not warmed up (or the
+        state is not of that kind): then the caller looks the tables up by posterior."""
+        stats = self.posteriors.stats(state) if self._by_count else None
+        if stats is None:
+            return None
+        th: list[float] = []
+        val: list[float] = []
+        for tag, total, count, nc, rc in zip(self._tags, *stats, n.tolist(), r.tolist(), strict=True):
+            by_count = self._by_count.get(tag)
+            if by_count is None or count >= len(by_count) or by_count[count] is None:
+                return None
+            table, values = by_count[count]
+            i = int(total)
+            if i >= table.shape[0] or nc >= table.shape[1]:
+                return None
+            if nc > 0 and rc < table.shape[2]:
+                th.append(table.item(i, nc, rc))
+                val.append(values.item(i, nc, rc))
+            else:
+                th.append(math.inf)
+                val.append(0.0)
+        return np.array(th, dtype=np.float64), np.array(val, dtype=np.float64)
+
     def _carrier_tables(
         self,
         valid: np.ndarray,
@@ -312,6 +349,7 @@ class ThresholdTables:
             if len(self._posterior) + len(todo) > _POSTERIOR_LIMIT:
                 self._posterior.clear()
                 self._warmed.clear()
+                self._by_count.clear()
             for i, (c, key, _, _) in enumerate(todo):
                 r = key[1]
                 self._posterior[key] = out[c] = (table[i, :, : r + 1], values[i, :, : r + 1])
@@ -340,6 +378,9 @@ class ThresholdTables:
             group = 1
             if problem.learning == "team":
                 group = sum(1 for row in problem.priors if row[0] is base)
+            by_count: list = [None]  # count 0: the prior itself, not warmed up
+            if group == 1 and survival is None:
+                self._by_count[(id(base), passengers)] = by_count
             n_max = problem.stages
             budget = WARM_CELLS
             for count in range(1, group * n_max + 1):
@@ -355,10 +396,12 @@ class ThresholdTables:
                 shapes = [base.shape + float(total) for total in sums]
                 grid = nb_stoploss_grid(shapes, [rate] * len(shapes))
                 if grid is None:
+                    by_count.append(None)
                     continue
                 x, stop = grid
                 surv = None if survival is None else np.full(len(shapes), survival)
                 table, values = batch_thresholds([(x, row) for row in stop], rows, passengers, surv)
+                by_count.append((table, values))
                 for i, shape in enumerate(shapes):
                     self._posterior[((base.family, shape, rate), passengers, survival)] = (
                         table[i],
@@ -434,6 +477,10 @@ class StageView:
         """(threshold, value) (C,) at the current stage: read from the arrays when they are built (or
         shared by the whole problem), else looked up per carrier (a learning planner's posteriors)."""
         C = self.valid.shape[0]
+        if self.problem.learns and self.state is not None and "thresholds" not in self.__dict__:
+            warmed = self.problem.tables.warmed_entries(self.state, self.n, self.passengers)
+            if warmed is not None:
+                return warmed
         if self.priors and any(p is not None for p in self.priors) and "thresholds" not in self.__dict__:
             return self.problem.tables.entries(self.valid, self.stage, self.priors, self.n, self.passengers)
         r = np.minimum(self.passengers, self.thresholds.shape[2] - 1)

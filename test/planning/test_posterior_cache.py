@@ -93,16 +93,39 @@ def test_cached_posteriors_equal_planning_priors(case):
         _same(cold.priors(state), planning_priors(problem, state))
 
 
-def test_cached_decisions_equal_uncached_ones():
-    """The thresholds the stage view reads with cached posteriors are those of the uncached ones."""
-    cached, fresh = CASES["poisson_gamma per carrier"](), CASES["poisson_gamma per carrier"]()
+def _hazard_on_b() -> Problem:
+    """Carriers a and b learn the same prior with the same passengers; b's mission may end early."""
+    from marsupial_deploy_ros.planning.horizon import Horizon
+
+    known = CASES["poisson_gamma"]()
+    valid = np.asarray(known.valid)
+    horizons = (Horizon((0.0,)), Horizon((0.1,)), Horizon((0.0,)))
+    conflicts = Conflicts.none(C, N)
+    return Problem(known.carriers, (2, 2, 3), N, known.priors, conflicts, valid, horizons=horizons)
+
+
+@pytest.mark.parametrize(
+    "make",
+    [CASES["poisson_gamma per carrier"], CASES["poisson_gamma"], _hazard_on_b],
+    ids=["per carrier", "shared", "hazard on b"],
+)
+def test_cached_decisions_equal_uncached_ones(make):
+    """The thresholds the stage view reads with cached posteriors (by their statistics from the
+    warmed-up tables where it can) are those of the uncached posteriors' full arrays."""
+    cached, fresh = make(), make()
+    warmed = 0
     for state in _states(cached, _missions(5, 4)):
         view = StageView.of(cached, state)
+        warmed += cached.tables.warmed_entries(state, view.n, view.passengers) is not None
         table, values = fresh.tables.arrays(state.valid, state.stage, planning_priors(fresh, state))
         r = np.minimum(view.passengers, table.shape[2] - 1)
         idx = (np.arange(C), view.n, r)
         assert np.array_equal(view.threshold_now(), table[idx])
         assert np.array_equal(view.value_now(), values[idx])
+    if make is _hazard_on_b:
+        assert warmed == 0  # b's random horizon is never read from a's warmed-up tables
+    else:
+        assert warmed > 20
 
 
 @pytest.mark.parametrize(
