@@ -304,27 +304,41 @@ def _cmp_moments(prior: CMP) -> tuple[float, float]:
     return float(np.dot(v, p)), float(np.dot(special.gammaln(v + 1.0), p))
 
 
-def refit_cmp(start: CMP, weight: float, observed: Sequence[tuple[float, int]]) -> CMP:
+def refit_cmp(
+    start: CMP, weight: float, observed: Sequence[tuple[float, int]], init: CMP | None = None
+) -> CMP:
     """Maximum-likelihood CMP for ``observed`` (value, count) pairs plus ``weight`` pseudo-observations
-    from ``start``: the CMP whose E[X] and E[log X!] equal the pooled ones (exponential family), found
-    by Newton steps on the natural parameters (log lam, -nu) from ``start``."""
+    from ``start`` (``refit_cmp_counted`` with its iteration count dropped)."""
+    return refit_cmp_counted(start, weight, observed, init)[0]
+
+
+def refit_cmp_counted(
+    start: CMP, weight: float, observed: Sequence[tuple[float, int]], init: CMP | None = None
+) -> tuple[CMP, int]:
+    """(fit, iterations): the maximum-likelihood CMP for ``observed`` (value, count) pairs plus ``weight``
+    pseudo-observations from ``start``, i.e. the CMP whose E[X] and E[log X!] equal the pooled ones
+    (exponential family), within the CMP fit's box of (lam, nu) (``fitting.LOG_LAM_BOUNDS`` and
+    ``LOG_NU_BOUNDS``). The negative log-likelihood is convex in the natural parameters (log lam,
+    -nu), so projected Newton steps (a projected gradient step where Newton's does not descend) from
+    ``init`` (default ``start``; a warm start: the previous fit) reach the optimum, on the box's edge
+    when it lies beyond. ``iterations`` counts the steps taken."""
+    from marsupial_deploy_ros.planning.fitting import LOG_LAM_BOUNDS, LOG_NU_BOUNDS
     from marsupial_deploy_ros.planning.priors import cmp_window
 
     if not observed:
-        return start
+        return start, 0
     vals = np.array([v for v, _ in observed], dtype=np.float64)
     cnt = np.array([k for _, k in observed], dtype=np.float64)
     m_start = _cmp_moments(start)
     total = weight + float(cnt.sum())
     t1 = (weight * m_start[0] + float(np.dot(cnt, vals))) / total
     t2 = (weight * m_start[1] + float(np.dot(cnt, special.gammaln(vals + 1.0)))) / total
+    lo = np.array([LOG_LAM_BOUNDS[0], -math.exp(LOG_NU_BOUNDS[1])])
+    hi = np.array([LOG_LAM_BOUNDS[1], -math.exp(LOG_NU_BOUNDS[0])])
 
     def ok(theta: np.ndarray) -> bool:
-        lam, nu = math.exp(theta[0]), -theta[1]
-        if not (1e-6 <= lam <= 1e3 and 1e-2 <= nu <= 5.0):
-            return False
         try:
-            w = cmp_window(lam, nu)
+            w = cmp_window(math.exp(theta[0]), -theta[1])
         except OverflowError:
             return False
         return w is not None and w[1] <= 1e7
@@ -340,44 +354,71 @@ def refit_cmp(start: CMP, weight: float, observed: Sequence[tuple[float, int]]) 
         value = float(log_z - theta[0] * t1 - theta[1] * t2)
         return value, mean - np.array([t1, t2]), cov, prior
 
+    def free(theta: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """The coordinates not held at a bound by a gradient pointing out of the box."""
+        return ~(((theta <= lo) & (g > 0)) | ((theta >= hi) & (g < 0)))
+
     theta = np.array([math.log(start.lam), -start.nu])
+    if init is not None:
+        warm = np.clip(np.array([math.log(init.lam), -init.nu]), lo, hi)
+        if ok(warm):
+            theta = warm
     f, g, h, prior = loss(theta)
+    steps = 0
     for _ in range(100):
-        try:
-            step = np.linalg.solve(h + 1e-12 * np.eye(2), g)
-        except np.linalg.LinAlgError:
-            step = g
-        t = 1.0
-        while t > 1e-6:
-            cand = theta - t * step
-            if ok(cand):
-                f2, g2, h2, prior2 = loss(cand)
-                if math.isfinite(f2) and f2 <= f + 1e-12:
-                    break
-            t /= 2
-        else:
+        on = free(theta, g)
+        if not on.any():
             break
-        converged = abs(f - f2) < 1e-13 and float(np.max(np.abs(g2))) < 1e-9
+        grad = np.where(on, g, 0.0)
+        newton = np.zeros(2)
+        try:
+            sub = np.ix_(on, on)
+            newton[on] = np.linalg.solve(h[sub] + 1e-12 * np.eye(int(on.sum())), g[on])
+        except np.linalg.LinAlgError:
+            newton = grad
+        found = None
+        for step, t in ((newton, 1.0), (grad, 1.0 / max(float(np.trace(h)), 1e-12))):
+            while found is None and t > 1e-9:
+                cand = np.clip(theta - t * step, lo, hi)
+                if ok(cand):
+                    f2, g2, h2, prior2 = loss(cand)
+                    if math.isfinite(f2) and f2 <= f + 1e-12:
+                        found = cand, f2, g2, h2, prior2
+                t /= 2
+        if found is None:
+            break
+        cand, f2, g2, h2, prior2 = found
+        steps += 1
+        pg = np.where(free(cand, g2), g2, 0.0)
+        converged = abs(f - f2) < 1e-13 and float(np.max(np.abs(pg))) < 1e-9
         theta, f, g, h, prior = cand, f2, g2, h2, prior2
         if converged:
             break
-    return prior
+    return prior, steps
 
 
 class CMPRefit(UncertainPrior):
-    """CMP refitted to the values seen so far plus ``weight`` pseudo-observations of the start CMP."""
+    """CMP refitted to the values seen so far plus ``weight`` pseudo-observations of the start CMP (the
+    borrowed fit, also where learning starts: the prior before any value, and the first refit's
+    starting point). ``init``: where the refit's optimiser starts (a posterior starts from the fit it
+    updates, a warm start); ``iterations``: the steps its refit took."""
 
     family = "cmp_refit"
 
     def __init__(
-        self, lam: float, nu: float, weight: float, observed: Sequence[tuple[float, int]] = ()
+        self,
+        lam: float,
+        nu: float,
+        weight: float,
+        observed: Sequence[tuple[float, int]] = (),
+        init: CMP | None = None,
     ) -> None:
         self.lam = float(lam)
         self.nu = float(nu)
         self.weight = float(weight)
         self.observed = tuple((float(v), int(k)) for v, k in sorted(observed))
         self.start = CMP(self.lam, self.nu)
-        self.fit = refit_cmp(self.start, self.weight, self.observed)
+        self.fit, self.iterations = refit_cmp_counted(self.start, self.weight, self.observed, init)
         v, p = self.fit.support()
         super().__init__(v, p)
 
@@ -395,7 +436,7 @@ class CMPRefit(UncertainPrior):
         counts.update(float(v) for v in x)
         obs = tuple(sorted((v, int(k)) for v, k in counts.items()))
         key = (self.family, self.lam, self.nu, self.weight, obs)
-        return _memo(key, lambda: CMPRefit(self.lam, self.nu, self.weight, obs))
+        return _memo(key, lambda: CMPRefit(self.lam, self.nu, self.weight, obs, self.fit))
 
     def sample_world(self, rng: np.random.Generator) -> DiscretePrior:
         """The refit has no hyperprior to draw from: every world is the current fit."""
