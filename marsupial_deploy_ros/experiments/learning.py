@@ -357,47 +357,50 @@ def latency(
     trials: int = 10,
     iterations: int = 2000,
     seed: int = 0,
+    learners: Sequence[str] = ("poisson_gamma:shape=8,rate=2", "cmp_refit:lam=4,nu=1,weight=10"),
 ) -> list[dict]:
-    """Median decide time per algorithm on the thesis's Fig. 4.2 instance (4 carriers x 3 passengers x
-    10 stages, ``overlaps`` overlaps) with the prior Poisson(4) fixed and with poisson_gamma(8, 2)
-    (predictive mean 4) learning from each carrier's values; the same missions for both. Each
-    algorithm gets fresh problems, so no threshold computed for one serves another; the posterior
-    tables are cached across that algorithm's missions (``learning_first_ms``: the median over the
-    first mission only; ``*_first_decision_ms``: the very first decision, which computes the fixed
-    prior's table or warms up the posterior tables)."""
+    """Median decide time per learning prior and algorithm on the thesis's Fig. 4.2 instance (4 carriers
+    x 3 passengers x 10 stages, ``overlaps`` overlaps) with the prior Poisson(4) fixed and with each of
+    ``learners`` (specs, predictive mean 4 before any value) learning from each carrier's values; the
+    same missions (drawn from poisson_gamma(8, 2)) for all. Each (learner, algorithm) gets fresh
+    problems, so no threshold computed for one serves another; the posterior tables are cached across
+    that algorithm's missions (``learning_first_ms``: the median over the first mission only;
+    ``*_first_decision_ms``: the very first decision, which computes the fixed prior's table or warms
+    up the posterior tables)."""
     from marsupial_deploy_ros.experiments.instances import fig42_problem
     from marsupial_deploy_ros.planning.evaluation import evaluate_one
     from marsupial_deploy_ros.planning.learning import poisson_gamma
+    from marsupial_deploy_ros.planning.priors import parse_prior
 
-    hyper = poisson_gamma(8.0, 2.0)
-
-    def problems() -> tuple[Problem, Problem]:
+    def problems(learner) -> tuple[Problem, Problem]:
         fixed = fig42_problem(overlaps, seed)
-        priors = tuple((hyper,) * fixed.stages for _ in fixed.carriers)
+        priors = tuple((learner,) * fixed.stages for _ in fixed.carriers)
         learn = Problem(fixed.carriers, fixed.passengers, fixed.stages, priors, fixed.conflicts, fixed.valid)
         return fixed, learn
 
-    obs = sample_trials(problems()[1], trials, seed)
+    obs = sample_trials(problems(poisson_gamma(8.0, 2.0))[1], trials, seed)
     out = []
-    for alg in algorithms:
-        fixed, learn = problems()
-        times: dict[str, list[float]] = {"fixed": [], "learning": []}
-        its = iterations if alg.startswith("mcts") else None
-        for i, t in enumerate(obs):  # interleaved, so a change of the machine's load hits both alike
-            for label, prob in (("fixed", fixed), ("learning", learn)):
-                times[label].append(evaluate_one(prob, alg, t, seed + i, its).decide_seconds)
-        med = {label: float(np.median(np.concatenate(secs))) for label, secs in times.items()}
-        out.append(
-            {
-                "algorithm": alg,
-                "fixed_ms": 1e3 * med["fixed"],
-                "learning_ms": 1e3 * med["learning"],
-                "learning_first_ms": 1e3 * float(np.median(times["learning"][0])),
-                "fixed_first_decision_ms": 1e3 * float(times["fixed"][0][0]),
-                "learning_first_decision_ms": 1e3 * float(times["learning"][0][0]),
-                "ratio": med["learning"] / med["fixed"],
-            }
-        )
+    for spec in learners:
+        for alg in algorithms:
+            fixed, learn = problems(parse_prior(spec))
+            times: dict[str, list[float]] = {"fixed": [], "learning": []}
+            its = iterations if alg.startswith("mcts") else None
+            for i, t in enumerate(obs):  # interleaved, so a change of the machine's load hits both alike
+                for label, prob in (("fixed", fixed), ("learning", learn)):
+                    times[label].append(evaluate_one(prob, alg, t, seed + i, its).decide_seconds)
+            med = {label: float(np.median(np.concatenate(secs))) for label, secs in times.items()}
+            out.append(
+                {
+                    "algorithm": alg,
+                    "learner": spec.split(":")[0],
+                    "fixed_ms": 1e3 * med["fixed"],
+                    "learning_ms": 1e3 * med["learning"],
+                    "learning_first_ms": 1e3 * float(np.median(times["learning"][0])),
+                    "fixed_first_decision_ms": 1e3 * float(times["fixed"][0][0]),
+                    "learning_first_decision_ms": 1e3 * float(times["learning"][0][0]),
+                    "ratio": med["learning"] / med["fixed"],
+                }
+            )
     return out
 
 
@@ -476,9 +479,9 @@ def markdown(results: dict, command: str) -> str:
         lines.append("")
     if "latency" in results:
         lines += [
-            "| planner | decide, fixed prior (ms) | decide, learning (ms) | ratio "
+            "| planner | learning prior | decide, fixed prior (ms) | decide, learning (ms) | ratio "
             "| learning, first mission (ms) | first decision, fixed / learning (ms) |",
-            "|---|---:|---:|---:|---:|---:|",
+            "|---|---|---:|---:|---:|---:|---:|",
         ]
         for r in results["latency"]:
             first = (
@@ -486,7 +489,8 @@ def markdown(results: dict, command: str) -> str:
                 f"{r.get('learning_first_decision_ms', math.nan):.1f}"
             )
             lines.append(
-                f"| {r['algorithm']} | {r['fixed_ms']:.2f} | {r['learning_ms']:.2f} | {r['ratio']:.2f} "
+                f"| {r['algorithm']} | {r.get('learner', 'poisson_gamma')} | {r['fixed_ms']:.2f} "
+                f"| {r['learning_ms']:.2f} | {r['ratio']:.2f} "
                 f"| {r.get('learning_first_ms', math.nan):.2f} | {first} |"
             )
         lines.append("")

@@ -1,0 +1,20 @@
+"""The learning benchmark's latency part: one row per learning prior and planner, in the docs table."""
+
+from __future__ import annotations
+
+import math
+
+from marsupial_deploy_ros.experiments.learning import latency, markdown
+
+
+def test_latency_rows_per_learner_and_planner():
+    rows = latency(algorithms=("ssap",), overlaps=2, trials=1)
+    assert [(r["learner"], r["algorithm"]) for r in rows] == [
+        ("poisson_gamma", "ssap"),
+        ("cmp_refit", "ssap"),
+    ]
+    for r in rows:
+        assert r["fixed_ms"] > 0 and r["learning_ms"] > 0
+        assert math.isclose(r["ratio"], r["learning_ms"] / r["fixed_ms"])
+    table = markdown({"latency": rows}, "cmd")
+    assert "| ssap | poisson_gamma |" in table and "| ssap | cmp_refit |" in table
