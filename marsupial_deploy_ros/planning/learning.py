@@ -791,6 +791,8 @@ def _poisson_gamma_posteriors(problem: Problem, state: StageState) -> tuple[Prio
 
 # Largest sum of values the incremental statistics hold (integers are exact in float64 below 2^53).
 _EXACT_SUM = float(2**53)
+# States a PosteriorCache keeps before it starts afresh (a mission needs the previous stage's only).
+CACHED_STATES = 1024
 
 
 class PosteriorCache:
@@ -843,7 +845,7 @@ class PosteriorCache:
         if entry is None:
             priors = planning_priors(self.problem, state)
             entry = self._from_scratch(j, obs, priors) if self._fast else [priors, None, None]
-        if len(self._entries) >= MEMO_SIZE:
+        if len(self._entries) >= CACHED_STATES:
             self._entries.clear()
         self._entries[key] = entry
         return entry

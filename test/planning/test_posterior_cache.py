@@ -150,3 +150,13 @@ def test_a_value_the_prior_cannot_learn_gives_planning_priors_error(value, messa
     with pytest.raises(PlanningError) as got:
         cache.priors(state)
     assert str(got.value) == str(uncached.value) == message
+
+
+def test_a_cache_that_starts_afresh_keeps_the_posteriors(monkeypatch):
+    import marsupial_deploy_ros.planning.learning as learning
+
+    monkeypatch.setattr(learning, "CACHED_STATES", 3)
+    problem = CASES["poisson_gamma"]()
+    for state in _states(problem, _missions(4, 2)):
+        _same(StageView.of(problem, state).priors, planning_priors(problem, state))
+    assert len(problem.tables.posteriors._entries) <= 3
