@@ -363,13 +363,13 @@ def latency(
     x 3 passengers x 10 stages, ``overlaps`` overlaps) with the prior Poisson(4) fixed and with each of
     ``learners`` (specs, predictive mean 4 before any value) learning from each carrier's values; the
     same missions (drawn from poisson_gamma(8, 2)) for all. Each (learner, algorithm) gets fresh
-    problems, so no threshold computed for one serves another; the posterior tables are cached across
-    that algorithm's missions (``learning_first_ms``: the median over the first mission only;
-    ``*_first_decision_ms``: the very first decision, which computes the fixed prior's table or warms
-    up the posterior tables)."""
+    problems and an empty memo of posteriors, so no threshold or refit computed for one serves
+    another; the posterior tables are cached across that algorithm's missions (``learning_first_ms``:
+    the median over the first mission only; ``*_first_decision_ms``: the very first decision, which
+    computes the fixed prior's table or warms up the posterior tables)."""
     from marsupial_deploy_ros.experiments.instances import fig42_problem
     from marsupial_deploy_ros.planning.evaluation import evaluate_one
-    from marsupial_deploy_ros.planning.learning import poisson_gamma
+    from marsupial_deploy_ros.planning.learning import forget_posteriors, poisson_gamma
     from marsupial_deploy_ros.planning.priors import parse_prior
 
     def problems(learner) -> tuple[Problem, Problem]:
@@ -382,6 +382,7 @@ def latency(
     out = []
     for spec in learners:
         for alg in algorithms:
+            forget_posteriors()
             fixed, learn = problems(parse_prior(spec))
             times: dict[str, list[float]] = {"fixed": [], "learning": []}
             its = iterations if alg.startswith("mcts") else None

@@ -76,6 +76,12 @@ def _memo(key: tuple, build) -> Any:
     return obj
 
 
+def forget_posteriors() -> None:
+    """Empty the memo of posterior objects (a benchmark's fresh start: no refit of one run serves the
+    next); objects still held elsewhere stay valid."""
+    _MEMO.clear()
+
+
 def _values(values: Iterable[float]) -> np.ndarray:
     """Finite values >= 0 (NaN = invalid stage, dropped)."""
     x = np.asarray(list(values) if not isinstance(values, np.ndarray) else values, dtype=np.float64)
