@@ -290,3 +290,11 @@ def test_mapping_errors_exact(data, message) -> None:
 def test_mapping_form_names_its_place() -> None:
     with pytest.raises(PlanningError, match=r"^scenario\.comms\.loss"):
         comms_from_dict({"loss": 5}, "scenario.comms")
+
+
+def test_a_links_between_key_read_from_a_file_is_its_pair() -> None:
+    """Keys parsed from a file are new string objects: compared by value."""
+    between = "".join(["betw", "een"])  # built at run time, as a parser builds it
+    assert between == "between" and id(between) != id("between")
+    c = comms_from_dict({"links": [{between: ["r1", "r2"], "loss": 1.0}]})
+    assert c.links == (LinkOverride(("r1", "r2"), Link(1.0)),)
