@@ -1194,3 +1194,76 @@ def test_a_last_point_at_stage_0_forces_the_deployment() -> None:
     out = coord.on_point(last_point("c0", 0, 0.0), 0.0) + coord.on_point(point("c1", 0, 0.0), 0.0)
     assert [(c.carrier_id, c.deploy) for c in out] == [("c0", True), ("c1", False)]
     assert out[0].threshold == -math.inf  # forced: one valid stage left
+
+
+def test_announcement_reports_word_for_word() -> None:
+    coord = Coordinator(make_config())  # passengers 1, 2, 2; 6 stages
+    assert [c.deploy for c in feed_stage(coord, 0, [0.0, 20.0, 0.0])] == [False, True, False]
+    coord.drain_reports()
+    notes = [
+        _note("c1", 0, False),  # c1 did not deploy at stage 0 after all
+        _note("c1", 0, True),  # and now says it did
+        _note("c0", 1, False, deployed_stages=(1, 0)),
+        _note("c0", 1, False, deployed_stages=(1,)),
+        _note("c0", 1, "yes"),
+        _note("ghost", 1, False),
+        _note("c2", 3, True, deployed_stages=(1, 2, 3)),  # 3 deployments, 2 passengers
+    ]
+    for k, note in enumerate(notes):
+        assert coord.on_announcement(note, now=0.5 + k) == []
+    assert [r.line() for r in coord.drain_reports()] == [
+        "carrier 'c1' local: stage 0: the carrier announced continue, the planner had commanded deploy; "
+        "the carrier's decision stands",
+        "carrier 'c1' local: 2 passengers aboard by the facts",
+        "carrier 'c1' deployed_stages: stage 0: now announced as deploy, earlier as continue; "
+        "the earlier announcement is kept",
+        "carrier 'c0' deployed_stages: [1, 0] is not ascending distinct stages in 0..1; announcement ignored",
+        "carrier 'c0' deployed_stages: [1] and deploy = False disagree at stage 1; announcement ignored",
+        "carrier 'c0' deploy: not a bool ('yes'); announcement ignored",
+        "carrier_id: announcement from unknown carrier 'ghost'; ignored",
+        "carrier 'c2' deployed_stages: announces 3 deployments, more than its 2 passengers; "
+        "announcement ignored",
+    ]
+    assert coord.deployments.sum() == 0 and coord.counters["announcements"] == len(notes)
+
+
+def test_a_take_back_for_an_announcement_is_reported_word_for_word() -> None:
+    coord = Coordinator(make_config(passengers=[1, 3, 2]))
+    for j in range(3):
+        feed_stage(coord, j, [0.0, 50.0, 0.0], now=float(j))
+    coord.drain_reports()
+    coord.on_announcement(_note("c1", 3, True), now=3.5)
+    assert [r.line() for r in coord.drain_reports()] == [
+        "carrier 'c1' local: its announced deployments leave no passenger for the deployment commanded at "
+        "stage(s) 2: taken back",
+        "carrier 'c1' local: decided stage 3 itself (deploy); a fact",
+        "carrier 'c1' local: 1 passengers aboard by the facts",
+    ]
+
+
+def test_timeout_and_end_of_mission_reports_word_for_word() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 2], num_stages=3))
+    coord.on_point(point("c0", 0, 0.0), 0.0)
+    coord.on_tick(1.0)  # c1 is lost at stage 0
+    coord.on_point(point("c0", 2, 0.0), 2.0)  # c0 skips stage 1
+    assert coord.finished and coord.remaining.tolist() == [0, 2]
+    assert [r.line() for r in coord.drain_reports()] == [
+        "carrier 'c1' stage: no point for stage 0 within stage_timeout 1s; counted invalid, later stages go "
+        "on without it until it reports again",
+        "carrier 'c0' stage: skipped stage 1 (reported stage 2)",
+        "carrier 'c1' passengers: 2 passengers not deployed: too few valid stages "
+        "(timeouts or invalid points)",
+    ]
+
+
+def test_a_hybrid_give_up_is_reported_word_for_word() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0"], passengers=[1], num_stages=6, stage_timeout=2.5),
+                        hybrid=True)
+    coord.on_point(point("c0", 4, 0.0), 0.0)
+    coord.on_tick(2.5)
+    assert [r.line() for r in coord.drain_reports() if r.field == "local"] == [
+        "carrier 'c0' local: passed stages 0..3 without announcing what it did within stage_timeout 2.5s; "
+        "counted as not deployed there until it does",
+    ]
+    assert coord.stage == 5
+
