@@ -1207,7 +1207,7 @@ def test_announcement_reports_word_for_word() -> None:
         _note("c0", 1, False, deployed_stages=(1,)),
         _note("c0", 1, "yes"),
         _note("ghost", 1, False),
-        _note("c2", 3, True, deployed_stages=(1, 2, 3)),  # 3 deployments, 2 passengers
+        _note("c2", 4, True, deployed_stages=(1, 2, 4)),  # 3 deployments, 2 passengers
     ]
     for k, note in enumerate(notes):
         assert coord.on_announcement(note, now=0.5 + k) == []
