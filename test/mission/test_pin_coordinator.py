@@ -1267,3 +1267,68 @@ def test_a_hybrid_give_up_is_reported_word_for_word() -> None:
     ]
     assert coord.stage == 5
 
+
+
+@pytest.mark.parametrize("stages", [(True, 2), (1, 1, 2), (-1, 2), (0, 2, 3), None])
+def test_deployed_stages_must_be_distinct_stages_up_to_the_announced_one(stages) -> None:
+    coord = Coordinator(make_config())
+    if stages is None:  # the edges are fine: stage 0 and the announced stage itself
+        coord.on_announcement(_note("c1", 2, True, deployed_stages=(0, 2)), now=0.0)
+        assert coord.rejected == {} and coord.status()["carriers"]["c1"]["local_stages"] == [0, 1, 2]
+        return
+    assert coord.on_announcement(_note("c1", 2, True, deployed_stages=stages), now=0.0) == []
+    assert coord.rejected == {"deployed_stages": 1} and coord.counters["facts"] == 0
+
+
+@pytest.mark.parametrize(("value", "seen"), [(0.0, 0.0), (4, 4.0), (-1.0, math.nan), (math.inf, math.nan),
+                                             ("x", math.nan), (None, math.nan), (True, math.nan)])
+def test_an_announced_value_is_kept_only_when_finite_and_not_negative(value, seen) -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=3))
+    coord.on_announcement(_note("c0", 0, False, value=value), now=0.0)
+    out = coord.on_point(point("c1", 0, 1.0), 0.0)
+    assert (math.isnan(seen) and math.isnan(out[0].value)) or out[0].value == seen
+
+
+def test_status_before_and_after_a_decision_and_a_stage_0_mission_end() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=4))
+    assert coord.status()["last_decide_seconds"] is None
+    coord.on_point(last_point("c0", 0, 0.0), 0.0)
+    coord.on_point(point("c1", 0, 0.0), 0.0)
+    coord.on_point(point("c1", 1, 0.0), 1.0)
+    status = coord.status()
+    assert [status["carriers"][c]["ended"] for c in ("c0", "c1")] == [True, False]
+    assert len(coord.decide_seconds) == 2 and status["last_decide_seconds"] == coord.decide_seconds[1]
+
+
+def test_thresholds_after_the_mission_finished() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0"], passengers=[2], num_stages=2))
+    feed_stage(coord, 0, [0.0])
+    feed_stage(coord, 1, [0.0], now=1.0)
+    assert coord.finished and coord.remaining.tolist() == [0]
+    th = coord.thresholds("c0")
+    assert (th.stage, th.stages_remaining, th.passengers, th.table.shape) == (2, 0, 0, (0, 0))
+    assert th.prior_spec == {"family": "poisson", "lam": 4.0}
+    with pytest.raises(MissionError, match=r"^carrier_id: unknown carrier 'zz' \(known: c0\)$"):
+        coord.thresholds("zz")
+
+
+def test_a_taken_back_command_is_sent_again_as_what_happened() -> None:
+    coord = Coordinator(make_config(passengers=[1, 3, 2]))
+    for j in range(3):
+        feed_stage(coord, j, [0.0, 50.0, 0.0], now=float(j))
+    coord.on_announcement(_note("c1", 3, True), now=3.5)  # stage 2's deployment is taken back
+    cmd = coord.command("c1", 2)
+    assert (cmd.deploy, cmd.algorithm) == (False, "local")
+    assert coord.command("c1", 1).deploy and coord.command("c1", 1).algorithm == "ssap"
+    assert coord.on_point(point("c1", 2, 50.0), 4.0) == [cmd]
+    assert coord.command("zz", 2) is None and coord.command("c1", 5) is None
+
+
+@pytest.mark.parametrize("remaining", ["2", True, 2.0])
+def test_a_passenger_count_that_is_not_an_integer_is_ignored(remaining) -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0"], passengers=[2], num_stages=3,
+                                    trust_carrier_counts=True))
+    (cmd,) = coord.on_point(point("c0", 0, 0.0, remaining=remaining), 0.0)
+    assert coord.rejected == {"passengers_remaining": 1} and not cmd.deploy
+    (rep,) = coord.drain_reports()
+    assert rep.message == f"not an integer ({remaining!r}); field ignored"
