@@ -298,3 +298,10 @@ def test_a_links_between_key_read_from_a_file_is_its_pair() -> None:
     assert between == "between" and id(between) != id("between")
     c = comms_from_dict({"links": [{between: ["r1", "r2"], "loss": 1.0}]})
     assert c.links == (LinkOverride(("r1", "r2"), Link(1.0)),)
+
+
+def test_overlapping_blackouts_join() -> None:
+    lk = Link(blackouts=((3, 5), (4, 7), (5, 5)))
+    assert np.flatnonzero(lk.blacked_out(np.arange(10))).tolist() == [3, 4, 5, 6, 7]
+    a = Comms(lk).arrivals(IDS, 10, 0)[:, 0, 1]
+    assert np.flatnonzero(a == NEVER).tolist() == [2, 3, 4, 5, 6, 7]  # sent or due (s + 1) in 3..7
