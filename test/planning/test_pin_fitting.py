@@ -198,3 +198,74 @@ def test_hyperprior_forms():
 def test_hyperprior_weight_errors(weight):
     with pytest.raises(PlanningError, match=r"^weight: must be a number > 0, got "):
         hyperprior_of(Poisson(2.0), weight)
+
+
+class _Spy:
+    """Records each Nelder-Mead call of the CMP fit; ``replace`` maps a call index to the point it
+    should report instead of its own result (to see which start the fit keeps)."""
+
+    def __init__(self, monkeypatch, replace=None):
+        self.calls: list[dict] = []
+        self.replace = replace or {}
+        real = fitting.optimize.minimize
+
+        def minimize(fun, x0, **kwargs):
+            res = real(fun, x0, **kwargs)
+            i = len(self.calls)
+            self.calls.append({"fun": fun, "x0": np.array(x0), "kwargs": kwargs, "x": res.x.copy()})
+            if i in self.replace:
+                res.x = np.asarray(self.replace[i](self.calls), dtype=float)
+            return res
+
+        monkeypatch.setattr(fitting.optimize, "minimize", minimize)
+
+
+VALUES = [0, 1, 1, 2, 2, 2, 3, 3, 4, 6, 2, 1, 0, 2, 3]
+
+
+@pytest.mark.parametrize("method", ["mse", "mle"])
+def test_cmp_fit_search_settings(monkeypatch, method):
+    """Two Nelder-Mead searches (the moment start, then Poisson's), on the objective scaled by 1e6 for
+    the mse (so that fatol = 1e-12 still means something) and unscaled for the mle."""
+    spy = _Spy(monkeypatch)
+    fit_cmp(VALUES, method)
+    assert len(spy.calls) == 2
+    x = np.asarray(VALUES, dtype=float)
+    start = fitting._start(x)
+    assert spy.calls[0]["x0"].tolist() == start.tolist()
+    assert spy.calls[1]["x0"].tolist() == [math.log(x.mean()), 0.0]
+    for call in spy.calls:
+        assert call["kwargs"] == {
+            "method": "Nelder-Mead",
+            "options": {"xatol": 1e-7, "fatol": 1e-12, "maxiter": 4000},
+        }
+    grid = np.arange(0, x.max() + 1)
+    counts = np.bincount(x.astype(int), minlength=grid.size)
+    for theta in ([0.5, 0.1], [1.0, -0.3], [2.0, 0.4]):
+        lam, nu = math.exp(theta[0]), math.exp(theta[1])
+        lp = _cmp_log_pmf(lam, nu, grid)
+        if method == "mse":
+            want = 1e6 * float(np.mean((np.exp(lp) - counts / x.size) ** 2))
+        else:
+            want = -float(np.dot(counts, lp)) / x.size
+        assert spy.calls[0]["fun"](np.array(theta)) == pytest.approx(want, rel=1e-9)
+    # outside the box the objective is a wall
+    assert spy.calls[0]["fun"](np.array([math.log(1e4), 0.0])) >= 1e30
+
+
+@pytest.mark.parametrize("better", [0, 1])
+def test_cmp_fit_keeps_the_better_start(monkeypatch, better):
+    # the other search reports its start point, which is worse than the search's own result
+    spy = _Spy(monkeypatch, replace={1 - better: lambda calls: calls[-1]["x0"]})
+    fit = fit_cmp(VALUES, "mle")
+    want = spy.calls[better]["x"]
+    assert (math.log(fit.lam), math.log(fit.nu)) == pytest.approx(tuple(want), rel=1e-12, abs=1e-12)
+
+
+def test_cmp_fit_starts_are_clipped_to_the_box(monkeypatch):
+    spy = _Spy(monkeypatch)
+    fit = fit_cmp([1500, 2500, 2100, 1900], "mle")
+    # the Poisson start log(mean) = log 2000 lies beyond log 1e3: it starts on the edge
+    assert spy.calls[1]["x0"].tolist() == [math.log(1e3), 0.0]
+    assert spy.calls[0]["x0"].tolist() == fitting._start(np.array([1500.0, 2500, 2100, 1900])).tolist()
+    assert fit.mean() == pytest.approx(2000.0, rel=0.01)

@@ -145,6 +145,29 @@ def test_poisson_gamma_wide_support_is_lumped():
     assert float(np.sqrt(np.dot((v - 1e6) ** 2, p))) == pytest.approx(sd, rel=1e-3)
 
 
+@pytest.mark.parametrize(
+    "rate",
+    # windows of 65,535 to 65,539 integers (hi - lo + 1) around MAX_SUPPORT = 65,536, for shape 1e4
+    [
+        0.025413673370506994,
+        0.025413226924038877,
+        0.025413003703745878,
+        0.025412334054630916,
+        0.02541211084218055,
+    ],
+)
+def test_poisson_gamma_support_never_exceeds_max_support(rate):
+    v = poisson_gamma(1e4, rate).support()[0]
+    width = int(v[-1] - v[0]) + 1  # the window's ends are kept exactly, lumped or not
+    assert v.size <= MAX_SUPPORT
+    if width <= MAX_SUPPORT:
+        assert v.size == width and np.all(np.diff(v) == 1)
+    else:
+        assert np.all(v == np.round(v)) and np.any(np.diff(v) > 1)
+    ref = stats.nbinom(1e4, rate / (rate + 1.0))
+    assert ref.sf(v[-1]) <= EPS * 1.01 and ref.cdf(v[0] - 1) <= EPS * 1.01
+
+
 def test_poisson_gamma_lazy_attributes_and_copies():
     prior = PoissonGamma(6.0, 1.5)
     assert not hasattr(prior, "no_such_attribute")
@@ -370,6 +393,7 @@ def _moments(prior):
         (3.0, 0.7, 10.0, [(8.0, 1), (9.0, 2), (12.0, 1), (15.0, 1)]),
         (2.0, 1.0, 0.5, [(0.0, 3), (1.0, 2), (4.0, 1)]),
         (20.0, 1.5, 3.0, [(5.0, 4), (7.0, 1), (6.0, 2)]),
+        (0.5, 1.0, 1.0, [(0.0, 5), (1.0, 2)]),  # lam well below 1
     ],
 )
 def test_refit_equates_the_pooled_sufficient_statistics(lam, nu, weight, observed):
@@ -388,7 +412,8 @@ def test_refit_stays_in_its_box():
     # values far more regular than any CMP with nu <= 5 allows: the fit stops at the box
     start = CMP(3.0, 1.0)
     fit = refit_cmp(start, 1e-3, [(4.0, 200)])
-    assert 1e-2 <= fit.nu <= 5.0 and 1e-6 <= fit.lam <= 1e3
+    assert 1e-2 <= fit.nu <= 5.0
+    assert 999.0 < fit.lam <= 1e3  # the fit rides the edge lam = 1e3
     assert fit.nu > 4.0
     assert fit.mean() == pytest.approx(4.0, abs=0.3)
 
