@@ -543,3 +543,46 @@ def test_the_planner_class_checks_its_options(options, message):
     assert (lowest.iterations, lowest.time_budget) == (1, None)
     assert MCTSPlanner(time_budget=1e-3).iterations is None  # a time budget alone: no iteration cap
     assert MCTSPlanner().iterations == 10_000
+
+
+class _RolloutClock:
+    """A clock that moves only in rollout batches: ``cost`` seconds per rollout."""
+
+    def __init__(self, batch, cost):
+        self.now, self.cost, self._batch = 0.0, cost, batch
+        self.sizes: list[int] = []
+
+    def perf_counter(self):
+        return self.now
+
+    def rollout_batch(self, ctx, rng, imposed, *args):
+        self.sizes.append(imposed.shape[2])
+        self.now += self.cost * imposed.shape[2]
+        return self._batch(ctx, rng, imposed, *args)
+
+
+@pytest.mark.parametrize(("budget", "per_leaf", "leaves"), [(1.0, 4, 16), (0.25, 2, 32), (0.05, 4, 16)])
+def test_time_budget_batches_take_half_the_time_left(monkeypatch, budget, per_leaf, leaves):
+    # The search plans for 97% of the budget: a first batch of two leaves' rollouts times the cost
+    # per rollout; each later batch takes half the time left (at most a full batch, at least one
+    # rollout), and the search stops when less than one leaf's rollouts fit.
+    from marsupial_deploy_ros.planning.planners import mcts
+
+    cost = 1.0 / 1024  # a power of two: the arithmetic is exact
+    clock = _RolloutClock(mcts.rollout_batch, cost)
+    monkeypatch.setattr(mcts, "time", clock)
+    monkeypatch.setattr(mcts, "rollout_batch", clock.rollout_batch)
+    prob = clash()
+    planner = make_planner(
+        "mcts_ssap", seed=0, time_budget=budget, rollouts_per_leaf=per_leaf, leaves_per_batch=leaves
+    )
+    planner.decide(prob, first_state(prob, [10.0, 9.0]))
+    want, used = [2 * per_leaf], 2 * per_leaf
+    while True:
+        fit = int(0.5 * (0.97 * budget - used * cost) / cost)
+        if fit < min(per_leaf, leaves * per_leaf):
+            break
+        want.append(min(leaves * per_leaf, fit))
+        used += want[-1]
+    assert clock.sizes == want
+    assert planner.last_info["iterations"] == sum(want)
