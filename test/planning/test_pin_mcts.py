@@ -586,3 +586,19 @@ def test_time_budget_batches_take_half_the_time_left(monkeypatch, budget, per_le
         used += want[-1]
     assert clock.sizes == want
     assert planner.last_info["iterations"] == sum(want)
+
+
+def test_a_learning_carrier_samples_its_futures_from_its_posterior_predictive():
+    # Dirichlet over {0, 10} with concentration (1, 1): the prior predictive mean is 5; after its own
+    # 10, c0's is 10 x 2/3, after its own 0, c1's is 10 x 1/3.
+    from marsupial_deploy_ros.planning.learning import dirichlet
+    from marsupial_deploy_ros.planning.planners import mcts
+
+    clash = Conflicts.from_overlaps([[[0, 0], [1, 0]]], 2, 4)
+    prob = Problem.stationary(2, 1, 4, dirichlet([0, 10], [1, 1]), clash)
+    data = mcts._ProblemData.of(prob, mcts.Normalize.SUM)
+    ctx = mcts._build_context(prob, first_state(prob, [10.0, 0.0]), data)
+    x = mcts.sample_futures(ctx, np.random.default_rng(0), 6000).reshape(2, 4, -1)
+    assert x[:, 0].tolist() == [[10.0] * 6000, [0.0] * 6000]
+    assert x[0, 1:].mean() == pytest.approx(20 / 3, abs=0.2)
+    assert x[1, 1:].mean() == pytest.approx(10 / 3, abs=0.2)

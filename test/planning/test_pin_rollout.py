@@ -535,3 +535,18 @@ def test_a_time_budget_scores_in_batches_of_at_most_64_futures(monkeypatch, samp
     planner = make_planner("rollout_ssap", seed=0, iterations=samples, time_budget=budget * cost)
     planner.decide(prob, first_state(prob, [10.0, 9.0]))
     assert planner.last_info["samples"] == used
+
+
+def test_a_learning_carrier_samples_its_futures_from_its_posterior_predictive():
+    # Dirichlet over {0, 10} with concentration (1, 1): the prior predictive mean is 5; after its own
+    # 10, c0's is 10 x 2/3, after its own 0, c1's is 10 x 1/3.
+    from marsupial_deploy_ros.planning.learning import dirichlet
+    from marsupial_deploy_ros.planning.planners import rollout
+
+    clash = Conflicts.from_overlaps([[[0, 0], [1, 0]]], 2, 4)
+    prob = Problem.stationary(2, 1, 4, dirichlet([0, 10], [1, 1]), clash)
+    ctx = rollout.make_context(rollout._static(prob), first_state(prob, [10.0, 0.0]))
+    x = rollout.sample_futures(ctx, np.random.default_rng(0), 6000).reshape(-1, 2, 4)
+    assert x[:, :, 0].tolist() == [[10.0, 0.0]] * 6000
+    assert x[:, 0, 1:].mean() == pytest.approx(20 / 3, abs=0.2)
+    assert x[:, 1, 1:].mean() == pytest.approx(10 / 3, abs=0.2)
