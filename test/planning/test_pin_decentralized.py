@@ -93,6 +93,18 @@ def test_a_clash_with_a_teammate_that_deploys_now(x, deploy, horizon):
         assert intent.tolist() == ([0, 0, 0, 0] if deploy else [0, 0, 1, 0])
 
 
+@pytest.mark.parametrize(("x", "deploy"), [(21.9, False), (22.1, True)])
+def test_an_invalid_own_stage_is_passed_over_in_the_rollouts(x, deploy):
+    # clash_problem with c0's stage 1 invalid: going on still takes the 6 at stage 2 (16 with c1's 10).
+    base = clash_problem()
+    valid = np.ones((2, 4), dtype=bool)
+    valid[0, 1] = False
+    prob = Problem(base.carriers, base.passengers, 4, base.priors, base.conflicts, valid)
+    got, intent, _ = carrier_decision(prob, x, horizon=0)
+    assert got is deploy
+    assert intent.tolist() == ([0, 0, 0, 0] if deploy else [0, 0, 1, 0])
+
+
 @pytest.mark.parametrize("horizon", [0, 1])
 @pytest.mark.parametrize(("x", "deploy"), [(13.9, False), (14.1, True)])
 def test_the_passengers_left_at_the_horizon_are_valued_by_the_later_stages(x, deploy, horizon):
