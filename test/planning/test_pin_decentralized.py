@@ -105,6 +105,26 @@ def test_an_invalid_own_stage_is_passed_over_in_the_rollouts(x, deploy):
     assert intent.tolist() == ([0, 0, 0, 0] if deploy else [0, 0, 1, 0])
 
 
+@pytest.mark.parametrize(("x", "deploy"), [(21.9, False), (22.1, True)])
+def test_the_rollouts_start_after_the_past_deployments(x, deploy):
+    # c0 (2 passengers) deployed its 9 at stage 0 and decides stage 1 (x; then certain 6, 1); c1's
+    # SSAP deploys its certain 10 at stage 1 (marginal 1), where the two clash. Now: 9 + x / 2 + 5;
+    # going on: 9 + 6 + 10 = 25: deploy iff x > 22. The past deployment is never played again.
+    conflicts = Conflicts.from_overlaps([[[0, 1], [1, 1]]], 2, 4)
+    prob = Problem(
+        ("a", "b"), np.array([2, 1]), 4, ((COIN9, *certain(4, 6, 1)), certain(1, 10, 1, 1)), conflicts
+    )
+    obs = np.array([[9.0, x, np.nan, np.nan], [1.0, 10.0, np.nan, np.nan]])
+    dep = np.zeros((2, 4), dtype=bool)
+    dep[0, 0] = True
+    state = stage_state(prob, obs, dep, 1)
+    planner = make_planner("dec_rollout", seed=0, iterations=4, horizon=0)
+    planner.reset(prob)
+    got, intent = planner.decide_carrier(prob, StageView.of(prob, state), state, 0)
+    assert got is deploy
+    assert intent.tolist() == ([0, 0, 0, 0] if deploy else [0, 0, 1, 0])
+
+
 @pytest.mark.parametrize("horizon", [0, 1])
 @pytest.mark.parametrize(("x", "deploy"), [(13.9, False), (14.1, True)])
 def test_the_passengers_left_at_the_horizon_are_valued_by_the_later_stages(x, deploy, horizon):
