@@ -384,3 +384,39 @@ def test_option_limits():
         dec.OwnFuture.SSAP,
         None,
     )
+
+
+class _TickingClock:
+    """Wall and thread clocks that advance by 1 and 2 at every read: each carrier's decision spans
+    exactly one tick of each."""
+
+    def __init__(self):
+        self.wall, self.cpu = 0.0, 0.0
+
+    def perf_counter(self):
+        self.wall += 1.0
+        return self.wall
+
+    def thread_time(self):
+        self.cpu += 2.0
+        return self.cpu
+
+
+def test_each_carrier_decision_is_timed_on_its_own(monkeypatch):
+    monkeypatch.setattr(dec, "time", _TickingClock())
+    prob = clash_problem()
+    obs = np.full((2, 4), np.nan)
+    obs[:, 0] = [6.0, 10.0]
+    planner = make_planner("dec_rollout", seed=0, iterations=4)
+    planner.decide(prob, stage_state(prob, obs, np.zeros((2, 4), dtype=bool), 0))
+    assert planner.last_info["carrier_seconds"].tolist() == [1.0, 1.0]
+    assert planner.last_info["carrier_cpu_seconds"].tolist() == [2.0, 2.0]
+
+
+def test_the_prior_marginals_are_frequencies_over_the_prior_draws():
+    prob = Problem.stationary(1, 1, 3, pmf([0, 1], [0.5, 0.5]))
+    planner = make_planner("dec_rollout", seed=3)
+    planner.reset(prob)
+    counts = planner._prior * dec.PRIOR_SAMPLES
+    assert dec.PRIOR_SAMPLES == 2048 and np.allclose(counts, np.round(counts)) and counts.sum() == 2048
+    assert planner._prior.tolist() == dec.base_policy_marginals(prob, 2048, 3).tolist()
