@@ -93,6 +93,38 @@ def test_a_clash_with_a_teammate_that_deploys_now(x, deploy, horizon):
         assert intent.tolist() == ([0, 0, 0, 0] if deploy else [0, 0, 1, 0])
 
 
+@pytest.mark.parametrize(("x", "deploy"), [(21.9, False), (22.1, True)])
+def test_an_invalid_own_stage_is_passed_over_in_the_rollouts(x, deploy):
+    # clash_problem with c0's stage 1 invalid: going on still takes the 6 at stage 2 (16 with c1's 10).
+    base = clash_problem()
+    valid = np.ones((2, 4), dtype=bool)
+    valid[0, 1] = False
+    prob = Problem(base.carriers, base.passengers, 4, base.priors, base.conflicts, valid)
+    got, intent, _ = carrier_decision(prob, x, horizon=0)
+    assert got is deploy
+    assert intent.tolist() == ([0, 0, 0, 0] if deploy else [0, 0, 1, 0])
+
+
+@pytest.mark.parametrize(("x", "deploy"), [(21.9, False), (22.1, True)])
+def test_the_rollouts_start_after_the_past_deployments(x, deploy):
+    # c0 (2 passengers) deployed its 9 at stage 0 and decides stage 1 (x; then certain 6, 1); c1's
+    # SSAP deploys its certain 10 at stage 1 (marginal 1), where the two clash. Now: 9 + x / 2 + 5;
+    # going on: 9 + 6 + 10 = 25: deploy iff x > 22. The past deployment is never played again.
+    conflicts = Conflicts.from_overlaps([[[0, 1], [1, 1]]], 2, 4)
+    prob = Problem(
+        ("a", "b"), np.array([2, 1]), 4, ((COIN9, *certain(4, 6, 1)), certain(1, 10, 1, 1)), conflicts
+    )
+    obs = np.array([[9.0, x, np.nan, np.nan], [1.0, 10.0, np.nan, np.nan]])
+    dep = np.zeros((2, 4), dtype=bool)
+    dep[0, 0] = True
+    state = stage_state(prob, obs, dep, 1)
+    planner = make_planner("dec_rollout", seed=0, iterations=4, horizon=0)
+    planner.reset(prob)
+    got, intent = planner.decide_carrier(prob, StageView.of(prob, state), state, 0)
+    assert got is deploy
+    assert intent.tolist() == ([0, 0, 0, 0] if deploy else [0, 0, 1, 0])
+
+
 @pytest.mark.parametrize("horizon", [0, 1])
 @pytest.mark.parametrize(("x", "deploy"), [(13.9, False), (14.1, True)])
 def test_the_passengers_left_at_the_horizon_are_valued_by_the_later_stages(x, deploy, horizon):
@@ -352,3 +384,39 @@ def test_option_limits():
         dec.OwnFuture.SSAP,
         None,
     )
+
+
+class _TickingClock:
+    """Wall and thread clocks that advance by 1 and 2 at every read: each carrier's decision spans
+    exactly one tick of each."""
+
+    def __init__(self):
+        self.wall, self.cpu = 0.0, 0.0
+
+    def perf_counter(self):
+        self.wall += 1.0
+        return self.wall
+
+    def thread_time(self):
+        self.cpu += 2.0
+        return self.cpu
+
+
+def test_each_carrier_decision_is_timed_on_its_own(monkeypatch):
+    monkeypatch.setattr(dec, "time", _TickingClock())
+    prob = clash_problem()
+    obs = np.full((2, 4), np.nan)
+    obs[:, 0] = [6.0, 10.0]
+    planner = make_planner("dec_rollout", seed=0, iterations=4)
+    planner.decide(prob, stage_state(prob, obs, np.zeros((2, 4), dtype=bool), 0))
+    assert planner.last_info["carrier_seconds"].tolist() == [1.0, 1.0]
+    assert planner.last_info["carrier_cpu_seconds"].tolist() == [2.0, 2.0]
+
+
+def test_the_prior_marginals_are_frequencies_over_the_prior_draws():
+    prob = Problem.stationary(1, 1, 3, pmf([0, 1], [0.5, 0.5]))
+    planner = make_planner("dec_rollout", seed=3)
+    planner.reset(prob)
+    counts = planner._prior * dec.PRIOR_SAMPLES
+    assert dec.PRIOR_SAMPLES == 2048 and np.allclose(counts, np.round(counts)) and counts.sum() == 2048
+    assert planner._prior.tolist() == dec.base_policy_marginals(prob, 2048, 3).tolist()
