@@ -151,3 +151,34 @@ def test_posterior_tables_outside_the_warm_up_and_cached_rows_are_recomputed():
                 want = compute_thresholds(view.priors[c], n, 2)
                 assert th[c] == pytest.approx(want.table[n, 2], rel=1e-9), (j, n, c)
                 assert val[c] == pytest.approx(want.values[n, 2], rel=1e-9), (j, n, c)
+
+
+def test_one_stage_problem_thresholds_and_values():
+    # One stage: a carrier with a passenger is forced (r >= n = 1) and expects the prior's mean.
+    problem = Problem.stationary(2, [1, 0], 1, PRIOR)
+    view = StageView.of(problem, stage_state(problem, np.full((2, 1), 4.0), np.zeros((2, 1), dtype=bool), 0))
+    assert view.forced.tolist() == [True, False] and view.allowed.tolist() == [True, False]
+    assert view.thresholds.shape == (2, 2, 2)
+    assert view.thresholds[0, 1, 1] == -np.inf and view.values[0, 1, 1] == pytest.approx(PRIOR.mean())
+    assert view.threshold_now().tolist() == [-np.inf, np.inf] and view.value_now()[1] == 0.0
+
+
+def test_a_carrier_with_no_valid_stage_left_has_no_table():
+    # Per-stage priors (no shared table) and a schedule with nothing valid from the stage on: the
+    # carrier's rows are all +inf thresholds and 0 values; the other carrier keeps its table.
+    from marsupial_deploy_ros.planning.conflicts import Conflicts
+    from marsupial_deploy_ros.planning.priors import poisson
+    from marsupial_deploy_ros.planning.ssap import compute_thresholds
+
+    N = 4
+    per_stage = tuple(poisson(float(j + 1)) for j in range(N))
+    valid = np.ones((2, N), dtype=bool)
+    valid[0, 2:] = False
+    problem = Problem(("a", "b"), (1, 1), N, (per_stage, per_stage), Conflicts.none(2, N), valid)
+    state = stage_state(problem, np.full((2, N), 2.0), np.zeros((2, N), dtype=bool), 2)
+    view = StageView.of(problem, state)
+    assert np.all(view.thresholds[0] == np.inf) and np.all(view.values[0] == 0.0)
+    assert view.threshold_now()[0] == np.inf and view.value_now()[0] == 0.0 and not view.allowed[0]
+    want = compute_thresholds(list(per_stage[2:]), 2, 1)
+    assert view.thresholds[1, 2, 1] == pytest.approx(want.table[2, 1])
+    assert view.values[1, 2, 1] == pytest.approx(want.values[2, 1])
