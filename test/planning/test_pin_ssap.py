@@ -187,3 +187,15 @@ def test_threshold_lookups_clip_into_the_table():
     assert th.threshold(-1, 1) == th.table[0, 1] and th.threshold(9, 1) == th.table[4, 1]
     assert th.threshold(3, -2) == th.table[3, 0] and th.threshold(3, 7) == th.table[3, 2]
     np.testing.assert_array_equal(th.threshold(np.array([-3, 2, 8]), 1), th.table[[0, 2, 4], 1])
+
+
+@pytest.mark.parametrize("survival", [0.5, [0.5]])
+def test_one_stage_with_survival_is_the_forced_mean(survival):
+    # One stage: the carrier deploys there whatever it sees (forced) and, once reached, expects the
+    # mean; the survival factor to a next stage that does not exist changes nothing.
+    prior = pmf([1.0, 4.0, 9.0], [0.5, 0.3, 0.2])
+    th = compute_thresholds(prior, 1, 1, survival=survival)
+    assert th.table.shape == (2, 2) and th.table[1, 1] == -math.inf and th.table[1, 0] == math.inf
+    assert th.values[1, 1] == pytest.approx(prior.mean()) and th.expected_value == pytest.approx(prior.mean())
+    two = compute_thresholds(prior, 2, 1, survival=0.5)  # two stages: the first stage's value is scaled
+    assert two.table[2, 1] == pytest.approx(0.5 * prior.mean())
