@@ -437,3 +437,168 @@ def test_a_new_childs_pending_visits_carry_its_parents_mean(monkeypatch):
     assert len(expansions) >= 2
     assert [est for est, _ in expansions] == pytest.approx([mean for _, mean in expansions])
     assert any(mean > 0 for _, mean in expansions)
+
+
+def test_a_shallower_rollout_in_the_batch_follows_its_policy_below_its_depth():
+    # One carrier, one passenger, certain 1, 10, 20. Rollout 0 (depth 1) imposes "wait" at stage 0 and
+    # then follows SSAP: it waits past the 10 for the 20 (forced at the last stage). Rollout 1
+    # (depth 3) imposes wait, deploy, wait: the 10. The imposed array's stage-2 column of rollout 0
+    # (False) lies below its depth and is never applied.
+    from marsupial_deploy_ros.planning.planners import mcts
+
+    prob = Problem(("0",), np.array([1]), 3, (certain(1.0, 10.0, 20.0),), Conflicts.none(1, 3))
+    ctx = mcts._build_context(prob, first_state(prob, [1.0]), mcts._ProblemData.of(prob, mcts.Normalize.SUM))
+    imposed = np.zeros((3, 1, 2), dtype=bool)
+    imposed[1, 0, 1] = True
+    x = np.array([[1.0, 1.0], [10.0, 10.0], [20.0, 20.0]])
+    rng, depth, dep0 = np.random.default_rng(0), np.array([1, 3]), np.zeros((1, 3), dtype=bool)
+    per_c, _ = mcts.rollout_batch(ctx, rng, imposed, depth, np.array([1]), dep0, mcts.SSAPRollout(), x)
+    assert per_c[:, 0].tolist() == [20.0, 10.0]
+
+
+def test_sampled_children_are_distinct_feasible_actions_after_the_first_candidates():
+    # Three free carriers, 8 joint actions > max_children = 4: the node is sampled. Its first rows
+    # are the forced-only action and the extra (SSAP) one; every later row is drawn, distinct.
+    from marsupial_deploy_ros.planning.planners import mcts
+
+    prob = Problem.stationary(3, 1, 3, COIN)
+    ctx = mcts._build_context(
+        prob, first_state(prob, [1.0, 0.0, 0.0]), mcts._ProblemData.of(prob, mcts.Normalize.SUM)
+    )
+    rng = np.random.default_rng(0)
+    extra = np.array([True, False, False])
+    node = mcts._Node(ctx, 0, np.array([1, 1, 1]), rng, 4, extra=extra)
+    assert node.cap == 4 and node.lazy is not None
+    for i in range(4):
+        assert node.sample_child(i, rng)
+    rows = [tuple(a) for a in node.actions.tolist()]
+    assert rows[:2] == [(False, False, False), (True, False, False)]
+    assert len(set(rows)) == 4
+
+
+def test_the_returned_child_is_a_scored_one():
+    # Every value is 0, so every scored child's mean is 0; with one rollout only one root child is
+    # scored, and an unscored child (no mean) is never returned, whatever the expansion order.
+    prob = Problem.stationary(2, 1, 2, pmf([0], [1.0]), Conflicts.from_overlaps([[[0, 0], [1, 0]]], 2, 2))
+    for seed in range(6):
+        planner = make_planner("mcts_ssap", seed=seed, iterations=1)
+        planner.decide(prob, first_state(prob, [0.0, 0.0]))
+        info = planner.last_info
+        assert info["visits"].tolist().count(1) == 1 and info["visits"][info["best"]] == 1, seed
+
+
+def test_a_stage_no_carrier_can_deploy_at_is_skipped_not_the_end():
+    # One carrier, one passenger, stage 1 invalid: the rollout that waits at stage 0 takes the 10 at 2.
+    from marsupial_deploy_ros.planning.planners import mcts
+
+    valid = np.array([[True, False, True]])
+    prob = Problem(("0",), np.array([1]), 3, (certain(1.0, 50.0, 10.0),), Conflicts.none(1, 3), valid)
+    ctx = mcts._build_context(prob, first_state(prob, [1.0]), mcts._ProblemData.of(prob, mcts.Normalize.SUM))
+    imposed = np.zeros((1, 1, 1), dtype=bool)
+    rng, depth, dep0 = np.random.default_rng(0), np.array([1]), np.zeros((1, 3), dtype=bool)
+    per_c, _ = mcts.rollout_batch(ctx, rng, imposed, depth, np.array([1]), dep0, mcts.SSAPRollout())
+    assert per_c.tolist() == [[10.0]]
+
+
+class _Zeros:
+    """A stand-in generator whose uniform draws are all 0: every sampled action deploys every free carrier."""
+
+    def random(self, size):
+        return np.zeros(size)
+
+
+def test_a_sampled_node_keeps_the_children_it_has_when_no_new_action_is_found():
+    # Two free carriers (4 joint actions > max_children = 3): rows 0 and 1 are the forced-only action
+    # and the extra one (both deploy); every draw repeats the extra one, so after 64 tries row 2
+    # stays unfilled and the node shrinks to its 2 children.
+    from marsupial_deploy_ros.planning.planners import mcts
+
+    prob = Problem.stationary(2, 1, 3, COIN)
+    ctx = mcts._build_context(
+        prob, first_state(prob, [1.0, 1.0]), mcts._ProblemData.of(prob, mcts.Normalize.SUM)
+    )
+    node = mcts._Node(ctx, 0, np.array([1, 1]), np.random.default_rng(0), 3, extra=np.array([True, True]))
+    assert node.cap == 3 and node.sample_child(1, _Zeros())
+    assert not node.sample_child(2, _Zeros())
+    assert node.cap == 2 and node.actions.tolist() == [[False, False], [True, True]]
+    assert len(node.N) == len(node.S) == len(node.W) == len(node.children) == 2
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"iterations": 0}, "iterations: must be >= 1, got 0"),
+        ({"iterations": None, "time_budget": 0.0}, "time_budget: must be > 0, got 0.0"),
+        ({"leaves_per_batch": 0}, "leaves_per_batch: must be >= 1, got 0"),
+        ({"rollouts_per_leaf": 0}, "rollouts_per_leaf: must be >= 1, got 0"),
+    ],
+)
+def test_the_planner_class_checks_its_options(options, message):
+    from marsupial_deploy_ros.planning.planners.mcts import MCTSPlanner
+
+    with pytest.raises(PlanningError) as err:
+        MCTSPlanner(**options)
+    assert str(err.value) == message
+    lowest = MCTSPlanner(iterations=1, leaves_per_batch=1, rollouts_per_leaf=1)
+    assert (lowest.iterations, lowest.time_budget) == (1, None)
+    assert MCTSPlanner(time_budget=1e-3).iterations is None  # a time budget alone: no iteration cap
+    assert MCTSPlanner().iterations == 10_000
+
+
+class _RolloutClock:
+    """A clock that moves only in rollout batches: ``cost`` seconds per rollout."""
+
+    def __init__(self, batch, cost):
+        self.now, self.cost, self._batch = 0.0, cost, batch
+        self.sizes: list[int] = []
+
+    def perf_counter(self):
+        return self.now
+
+    def rollout_batch(self, ctx, rng, imposed, *args):
+        self.sizes.append(imposed.shape[2])
+        self.now += self.cost * imposed.shape[2]
+        return self._batch(ctx, rng, imposed, *args)
+
+
+@pytest.mark.parametrize(("budget", "per_leaf", "leaves"), [(1.0, 4, 16), (0.25, 2, 32), (0.05, 4, 16)])
+def test_time_budget_batches_take_half_the_time_left(monkeypatch, budget, per_leaf, leaves):
+    # The search plans for 97% of the budget: a first batch of two leaves' rollouts times the cost
+    # per rollout; each later batch takes half the time left (at most a full batch, at least one
+    # rollout), and the search stops when less than one leaf's rollouts fit.
+    from marsupial_deploy_ros.planning.planners import mcts
+
+    cost = 1.0 / 1024  # a power of two: the arithmetic is exact
+    clock = _RolloutClock(mcts.rollout_batch, cost)
+    monkeypatch.setattr(mcts, "time", clock)
+    monkeypatch.setattr(mcts, "rollout_batch", clock.rollout_batch)
+    prob = clash()
+    planner = make_planner(
+        "mcts_ssap", seed=0, time_budget=budget, rollouts_per_leaf=per_leaf, leaves_per_batch=leaves
+    )
+    planner.decide(prob, first_state(prob, [10.0, 9.0]))
+    want, used = [2 * per_leaf], 2 * per_leaf
+    while True:
+        fit = int(0.5 * (0.97 * budget - used * cost) / cost)
+        if fit < min(per_leaf, leaves * per_leaf):
+            break
+        want.append(min(leaves * per_leaf, fit))
+        used += want[-1]
+    assert clock.sizes == want
+    assert planner.last_info["iterations"] == sum(want)
+
+
+def test_a_learning_carrier_samples_its_futures_from_its_posterior_predictive():
+    # Dirichlet over {0, 10} with concentration (1, 1): the prior predictive mean is 5; after its own
+    # 10, c0's is 10 x 2/3, after its own 0, c1's is 10 x 1/3.
+    from marsupial_deploy_ros.planning.learning import dirichlet
+    from marsupial_deploy_ros.planning.planners import mcts
+
+    clash = Conflicts.from_overlaps([[[0, 0], [1, 0]]], 2, 4)
+    prob = Problem.stationary(2, 1, 4, dirichlet([0, 10], [1, 1]), clash)
+    data = mcts._ProblemData.of(prob, mcts.Normalize.SUM)
+    ctx = mcts._build_context(prob, first_state(prob, [10.0, 0.0]), data)
+    x = mcts.sample_futures(ctx, np.random.default_rng(0), 6000).reshape(2, 4, -1)
+    assert x[:, 0].tolist() == [[10.0] * 6000, [0.0] * 6000]
+    assert x[0, 1:].mean() == pytest.approx(20 / 3, abs=0.2)
+    assert x[1, 1:].mean() == pytest.approx(10 / 3, abs=0.2)
