@@ -194,11 +194,12 @@ def test_oracle_class_defaults_are_the_registry_defaults():
 def test_oracle_solve_defaults_are_the_planners():
     import inspect
 
-    from marsupial_deploy_ros.planning.planners.baselines import OraclePlanner, oracle_solve
+    from marsupial_deploy_ros.planning.planners.baselines import OraclePlanner, hindsight_solve, oracle_solve
 
-    params = inspect.signature(oracle_solve).parameters
-    assert params["node_budget"].default == OraclePlanner().node_budget
-    assert params["time_budget"].default == OraclePlanner().time_budget
+    for solve in (oracle_solve, hindsight_solve):
+        params = inspect.signature(solve).parameters
+        assert params["node_budget"].default == OraclePlanner().node_budget == 200_000
+        assert params["time_budget"].default == OraclePlanner().time_budget == 10.0
 
 
 def test_partition_cayley_moser_deploys_only_strictly_above_its_threshold():
