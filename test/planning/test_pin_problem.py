@@ -278,3 +278,11 @@ def test_one_prior_per_carrier_for_many_carriers():
     assert prob.n_carriers == 300 and prob.priors[299][1] is priors[299]
     with pytest.raises(PlanningError, match=r"^prior: 299 priors given for 300 carriers$"):
         Problem.stationary(300, 1, 2, priors[:299])
+
+
+def test_problems_are_compared_by_identity_and_hashable():
+    """Caches key on the problem object: two equal-looking problems are two keys."""
+    prob = Problem.stationary(2, 1, 3, poisson(2.0))
+    twin = Problem.stationary(2, 1, 3, poisson(2.0))
+    assert prob == prob and prob != twin
+    assert len({prob, twin, prob}) == 2
