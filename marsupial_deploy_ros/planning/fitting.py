@@ -16,6 +16,8 @@ from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.priors import (
     CMP,
     CMP_EXACT_MODE,
+    LOG_LAM_BOUNDS,
+    LOG_NU_BOUNDS,
     Histogram,
     Poisson,
     cmp_log_normaliser,
@@ -24,9 +26,7 @@ from marsupial_deploy_ros.planning.priors import (
 
 FIT_FAMILIES = ("poisson", "cmp", "histogram")
 CMP_METHODS = ("mse", "mle")
-# Search box of the CMP fit: lam in [1e-6, 1e3], nu in [1e-2, 5] (and mode lam^(1/nu) <= CMP_EXACT_MODE).
-LOG_LAM_BOUNDS = (math.log(1e-6), math.log(1e3))
-LOG_NU_BOUNDS = (math.log(1e-2), math.log(5.0))
+# The CMP fit searches priors.LOG_LAM_BOUNDS x LOG_NU_BOUNDS with mode lam^(1/nu) <= CMP_EXACT_MODE.
 
 
 def check_values(values: Any, field: str = "values", integer: bool = False) -> np.ndarray:

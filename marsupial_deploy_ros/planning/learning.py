@@ -323,13 +323,12 @@ def refit_cmp_counted(
 ) -> tuple[CMP, int]:
     """(fit, iterations): the maximum-likelihood CMP for ``observed`` (value, count) pairs plus ``weight``
     pseudo-observations from ``start``, i.e. the CMP whose E[X] and E[log X!] equal the pooled ones
-    (exponential family), within the CMP fit's box of (lam, nu) (``fitting.LOG_LAM_BOUNDS`` and
+    (exponential family), within the CMP fit's box of (lam, nu) (``priors.LOG_LAM_BOUNDS`` and
     ``LOG_NU_BOUNDS``). The negative log-likelihood is convex in the natural parameters (log lam,
     -nu), so projected Newton steps (a projected gradient step where Newton's does not descend) from
     ``init`` (default ``start``; a warm start: the previous fit) reach the optimum, on the box's edge
     when it lies beyond. ``iterations`` counts the steps taken."""
-    from marsupial_deploy_ros.planning.fitting import LOG_LAM_BOUNDS, LOG_NU_BOUNDS
-    from marsupial_deploy_ros.planning.priors import cmp_window
+    from marsupial_deploy_ros.planning.priors import LOG_LAM_BOUNDS, LOG_NU_BOUNDS, cmp_window
 
     if not observed:
         return start, 0
@@ -382,6 +381,8 @@ def refit_cmp_counted(
             newton[on] = np.linalg.solve(h[sub] + 1e-12 * np.eye(int(on.sum())), g[on])
         except np.linalg.LinAlgError:
             newton = grad
+        if float(np.max(np.abs(grad))) < 1e-9 and 0.5 * float(np.dot(grad, newton)) < 1e-14:
+            break  # Newton's predicted decrease is below what a step could confirm: converged
         found = None
         for step, t in ((newton, 1.0), (grad, 1.0 / max(float(np.trace(h)), 1e-12))):
             while found is None and t > 1e-9:

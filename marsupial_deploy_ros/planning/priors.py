@@ -28,6 +28,9 @@ TAIL_EPS = 1e-15
 MAX_SUPPORT = 65_536
 # Above this mode the CMP support (sd ~ sqrt(mode / nu)) is described by its normal limit.
 CMP_EXACT_MODE = 1e9
+# Search box of a CMP fit (fitting) and refit (learning): lam in [1e-6, 1e3], nu in [1e-2, 5].
+LOG_LAM_BOUNDS = (math.log(1e-6), math.log(1e3))
+LOG_NU_BOUNDS = (math.log(1e-2), math.log(5.0))
 # A CMP whose upper tail (40 nats below the mode) reaches beyond this is refused.
 CMP_MAX_SUPPORT_VALUE = 1e15
 # Largest value a pmf / histogram / normal prior may name (E[clip] keeps ~1e-16 x this absolute accuracy).

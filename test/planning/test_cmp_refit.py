@@ -10,9 +10,8 @@ import numpy as np
 import pytest
 from scipy import optimize
 
-from marsupial_deploy_ros.planning.fitting import LOG_LAM_BOUNDS, LOG_NU_BOUNDS
 from marsupial_deploy_ros.planning.learning import CMPRefit, refit_cmp, refit_cmp_counted, uncertain_from_spec
-from marsupial_deploy_ros.planning.priors import CMP
+from marsupial_deploy_ros.planning.priors import CMP, LOG_LAM_BOUNDS, LOG_NU_BOUNDS
 
 
 def _nll(lam: float, nu: float, start: CMP, weight: float, observed: list) -> float:
