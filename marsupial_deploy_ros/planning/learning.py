@@ -808,12 +808,19 @@ class PosteriorCache:
     sufficient statistics (sum, count) of every carrier, so the next stage of the same mission (the same
     values plus one column) updates them in O(1) per carrier instead of re-reading the history; the
     statistics are exact integers, so the posteriors are those ``planning_priors`` returns (same state).
-    Other states (another family, ``learning: team``, a value the update does not take) are computed
-    by ``planning_priors`` and cached the same way."""
+    When every learning carrier refits a CMP (``cmp_refit``) to its own values, the next stage's
+    posterior is the previous stage's conditioned on the new value: the same state, its refit started
+    from the previous fit (a warm start). Other states (another family, ``learning: team``, a value
+    the update does not take) are computed by ``planning_priors`` and cached the same way."""
 
     def __init__(self, problem: Problem) -> None:
         self.problem = problem
         self._fast = _poisson_gamma_fast(problem)
+        self._chain = (
+            problem.learns
+            and problem.learning == "carrier"
+            and all(isinstance(row[0], CMPRefit) or not is_uncertain(row[0]) for row in problem.priors)
+        )
         # observed[:, :stage + 1] bytes -> [priors, totals, counts]; totals None off the fast path
         self._entries: dict[bytes, list] = {}
 
@@ -848,7 +855,7 @@ class PosteriorCache:
         hit = self._entries.get(key)
         if hit is not None:
             return hit
-        entry = self._update(j, obs) if self._fast else None
+        entry = self._update(j, obs) if self._fast else self._chained(j, obs) if self._chain else None
         if entry is None:
             priors = planning_priors(self.problem, state)
             entry = self._from_scratch(j, obs, priors) if self._fast else [priors, None, None]
@@ -856,6 +863,18 @@ class PosteriorCache:
             self._entries.clear()
         self._entries[key] = entry
         return entry
+
+    def _chained(self, j: int, obs: np.ndarray) -> list | None:
+        """The entry at stage j > 0 from the one at j - 1: each learning carrier's posterior conditioned
+        on its value at stage j (None when that entry is missing)."""
+        prev = self._entries.get(obs[:, :j].tobytes()) if j > 0 else None
+        if prev is None:
+            return None
+        out = list(prev[0])
+        for c, v in enumerate(obs[:, j].tolist()):
+            if out[c] is not None and v == v:  # a learning carrier with a value at this stage
+                out[c] = out[c].posterior([v])
+        return [tuple(out), None, None]
 
     @staticmethod
     def _from_scratch(j: int, obs: np.ndarray, priors: tuple) -> list:

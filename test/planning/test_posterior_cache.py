@@ -48,6 +48,13 @@ CASES = {
     "cmp_refit team": lambda: _problem(
         _uniform(uncertain_from_spec({"family": "cmp_refit", "lam": 3.0, "nu": 0.8, "weight": 4.0})), "team"
     ),
+    "cmp_refit and a fixed prior": lambda: _problem(
+        (
+            (uncertain_from_spec({"family": "cmp_refit", "lam": 3.0, "nu": 0.8, "weight": 4.0}),) * N,
+            (Poisson(2.0),) * N,
+            (uncertain_from_spec({"family": "cmp_refit", "lam": 5.0, "nu": 1.2, "weight": 2.0}),) * N,
+        )
+    ),
 }
 
 
@@ -160,3 +167,25 @@ def test_a_cache_that_starts_afresh_keeps_the_posteriors(monkeypatch):
     for state in _states(problem, _missions(4, 2)):
         _same(StageView.of(problem, state).priors, planning_priors(problem, state))
     assert len(problem.tables.posteriors._entries) <= 3
+
+
+def test_cached_cmp_refits_start_from_the_previous_fit():
+    """Along a mission each carrier's refit starts from its previous stage's fit: the fit of a refit from
+    the borrowed fit (within tolerance), in fewer iterations over the missions."""
+    from marsupial_deploy_ros.planning.learning import CMPRefit, forget_posteriors
+
+    forget_posteriors()  # no refit of another test serves this one
+    spec = {"family": "cmp_refit", "lam": 3.3, "nu": 0.9, "weight": 2.5}
+    problem = _problem(_uniform(uncertain_from_spec(spec)))
+    warm = cold = 0
+    for state in _states(problem, _missions(3, 8)):
+        if state.stage == 0:
+            continue  # the first refit of a mission starts from the borrowed fit itself
+        for post in StageView.of(problem, state).priors:
+            if post.observed:
+                again = CMPRefit(3.3, 0.9, 2.5, post.observed)  # from the borrowed fit
+                assert post.fit.lam == pytest.approx(again.fit.lam, rel=1e-8)
+                assert post.fit.nu == pytest.approx(again.fit.nu, rel=1e-8)
+                warm += post.iterations
+                cold += again.iterations
+    assert warm < cold
