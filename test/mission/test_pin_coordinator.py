@@ -1332,3 +1332,15 @@ def test_a_passenger_count_that_is_not_an_integer_is_ignored(remaining) -> None:
     assert coord.rejected == {"passengers_remaining": 1} and not cmd.deploy
     (rep,) = coord.drain_reports()
     assert rep.message == f"not an integer ({remaining!r}); field ignored"
+
+
+def test_an_announced_deployment_at_a_stage_seen_invalid_conflicts_from_its_position() -> None:
+    """The carrier's word makes the stage valid: its position there now counts for conflicts."""
+    coord = Coordinator(radius_config())
+    out = run_stage(coord, 0, [("c1", 0.0, (100.0, 0.0, 0.0))])
+    out += coord.on_point(point("c0", 0, 0.0, valid=False, position=(0.0, 0.0, 0.0)), 0.0)
+    assert [c.deploy for c in out] == [False, False]
+    coord.on_announcement(_note("c0", 0, True), now=0.5)  # it did deploy there (value unknown)
+    assert coord.deployments[0].tolist() == [True, False, False]
+    # c1 at stage 1 is 1 m from that deployment: 7 / 2 < 4 waits (without the conflict it deploys)
+    assert [c.deploy for c in run_stage(coord, 1, STAGE1)] == [False, False]
