@@ -1344,3 +1344,71 @@ def test_an_announced_deployment_at_a_stage_seen_invalid_conflicts_from_its_posi
     assert coord.deployments[0].tolist() == [True, False, False]
     # c1 at stage 1 is 1 m from that deployment: 7 / 2 < 4 waits (without the conflict it deploys)
     assert [c.deploy for c in run_stage(coord, 1, STAGE1)] == [False, False]
+
+
+def test_a_mission_ended_at_stage_0_with_passengers_aboard_is_a_warning() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0"], passengers=[2], num_stages=3))
+    out = coord.on_point(last_point("c0", 0, 0.0), 0.0)
+    assert [c.deploy for c in out] == [True, False, False]  # one valid stage: one passenger forced out
+    assert coord.finished  # no later stage waits for it
+    (rep,) = [r for r in coord.drain_reports() if r.field == "passengers"]
+    assert rep.level == "warning" and rep.message == (
+        "1 passengers not deployed: the mission ended (last point at stage 0); still aboard"
+    )
+
+
+def test_a_carrier_that_went_on_after_its_point_is_planned_without_that_stage() -> None:
+    coord = Coordinator(make_config())  # passengers 1, 2, 2; Poisson(4); 6 stages
+    coord.on_announcement(_note("c2", 0, False), now=0.0)
+    assert coord.on_point(point("c2", 0, 20.0), 0.0) == []  # its point arrives, but it went on
+    out = feed_stage(coord, 0, [20.0, 20.0, 20.0], skip=[2])
+    assert [(c.deploy, c.algorithm) for c in out] == [(True, "ssap"), (True, "ssap"), (False, "local")]
+    assert out[2].value == 20.0  # what it saw
+    assert out[2].threshold == pytest.approx(stopping(5, 2)[0])  # planned with 5 valid stages left
+
+
+def test_a_carrier_that_deployed_by_itself_is_planned_with_that_stage() -> None:
+    coord = Coordinator(make_config())
+    coord.on_announcement(_note("c2", 0, True), now=0.0)
+    coord.on_point(point("c2", 0, 0.0), 0.0)
+    out = feed_stage(coord, 0, [20.0, 20.0, 20.0], skip=[2])
+    assert [(c.deploy, c.algorithm) for c in out] == [(True, "ssap"), (True, "ssap"), (True, "local")]
+    assert out[2].threshold == pytest.approx(stopping(6, 2)[0])  # planned with the stage it used
+
+
+def test_a_carrier_past_a_stage_it_did_not_announce_is_planned_without_it() -> None:
+    coord = Coordinator(make_config())
+    coord.on_point(point("c2", 0, 20.0), 0.0)
+    coord.on_announcement(_note("c2", 2, False), now=0.1)  # at stage 2 already; stage 0 unknown
+    out = feed_stage(coord, 0, [20.0, 20.0, 20.0], skip=[2])
+    assert [(c.deploy, c.algorithm) for c in out] == [(True, "ssap"), (True, "ssap"), (False, "local")]
+    assert out[2].threshold == pytest.approx(stopping(5, 2)[0])
+
+
+def test_a_refused_announcement_leaves_its_stage_to_the_carriers_point() -> None:
+    coord = Coordinator(make_config())  # c0 carries 1
+    coord.on_announcement(_note("c0", 1, True, deployed_stages=(0, 1)), now=0.0)  # 2 > 1: refused
+    assert coord.rejected == {"deployed_stages": 1}
+    coord.on_point(point("c0", 0, 0.0), 0.1)
+    feed_stage(coord, 0, [0.0, 0.0, 0.0], now=0.2, skip=[0])
+    assert coord.stage == 1
+    assert feed_stage(coord, 1, [0.0, 0.0, 0.0], now=1.0, skip=[0]) == []  # stage 1 waits for c0
+    (cmd,) = [c for c in coord.on_point(point("c0", 1, 50.0), 1.1) if c.carrier_id == "c0"]
+    assert (cmd.deploy, cmd.algorithm) == (True, "ssap")
+
+
+def test_recovered_observations_feed_the_posterior(tmp_path) -> None:
+    from marsupial_deploy_ros.planning.learning import poisson_gamma
+
+    path = str(tmp_path / "j.jsonl")
+    cfg = make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=4,
+                      prior="poisson_gamma:shape=8,rate=2", learning="team")
+    first = Coordinator(cfg, journal_path=path)
+    feed_stage(first, 0, [3.0, np.nan])
+    feed_stage(first, 1, [1.0, 6.0], now=1.0)
+    want = first.posterior().to_spec()
+    assert want == poisson_gamma(8.0, 2.0).posterior([3.0, 1.0, 6.0]).to_spec()
+    first.close()
+    second = Coordinator(cfg, journal_path=path)
+    assert second.stage == 2 and second.posterior().to_spec() == want
+    second.close()
