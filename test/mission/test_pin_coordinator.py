@@ -1412,3 +1412,11 @@ def test_recovered_observations_feed_the_posterior(tmp_path) -> None:
     second = Coordinator(cfg, journal_path=path)
     assert second.stage == 2 and second.posterior().to_spec() == want
     second.close()
+
+
+def test_a_journal_naming_a_carrier_twice_is_refused(tmp_path) -> None:
+    path, cfg, header, stage = journal_lines(tmp_path)
+    stage["commands"][1]["carrier_id"] = "c0"  # c0, c0 instead of c0, c1
+    rewrite(path, header, stage)
+    with pytest.raises(MissionError, match=r"stage 0 lists carriers out of order$"):
+        Coordinator(cfg, journal_path=str(path))
