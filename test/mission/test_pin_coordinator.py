@@ -1420,3 +1420,28 @@ def test_a_journal_naming_a_carrier_twice_is_refused(tmp_path) -> None:
     rewrite(path, header, stage)
     with pytest.raises(MissionError, match=r"stage 0 lists carriers out of order$"):
         Coordinator(cfg, journal_path=str(path))
+
+
+def test_a_carrier_id_that_is_not_a_string_is_named_so() -> None:
+    from marsupial_deploy_ros.mission.coordinator import PointIn
+
+    coord = Coordinator(make_config())
+    assert coord.on_point(PointIn(5, 0, True, 1.0), 0.0) == []  # type: ignore[arg-type]
+    (rep,) = coord.drain_reports()
+    assert rep.line() == "carrier_id: empty or not a string (5); point ignored"
+
+
+def test_a_valid_duplicate_of_an_invalid_point_is_a_different_value() -> None:
+    coord = Coordinator(make_config())
+    coord.on_point(point("c0", 0, 0.0, valid=False), 0.0)
+    coord.on_point(point("c0", 0, 5.0), 0.0)
+    (rep,) = [r for r in coord.drain_reports() if r.field == "stage"]
+    assert rep.message == "duplicate point for stage 0 (different value 5.0, first nan kept); ignored"
+
+
+def test_a_count_equal_to_the_payload_is_believed_without_complaint() -> None:
+    coord = trusting(passengers=2)
+    coord.on_point(point("c0", 0, 1000.0), 0.0)
+    assert coord.remaining.tolist() == [1]
+    coord.on_point(point("c0", 1, 0.0, remaining=2), 1.0)  # both aboard: stage 0's release failed
+    assert coord.deployments[0, 0] == False and coord.rejected == {}  # noqa: E712
