@@ -305,3 +305,17 @@ def test_overlapping_blackouts_join() -> None:
     assert np.flatnonzero(lk.blacked_out(np.arange(10))).tolist() == [3, 4, 5, 6, 7]
     a = Comms(lk).arrivals(IDS, 10, 0)[:, 0, 1]
     assert np.flatnonzero(a == NEVER).tolist() == [2, 3, 4, 5, 6, 7]  # sent or due (s + 1) in 3..7
+
+
+def test_a_pair_of_equal_ids_read_from_a_file_is_refused() -> None:
+    a, b = "".join(["r", "1"]), "".join(["r", "1"])  # equal ids, two string objects (as a parser makes)
+    assert a == b and id(a) != id(b)
+    with pytest.raises(PlanningError, match=r"must name two different carriers, got 'r1' twice$"):
+        comms_from_dict({"links": [{"between": [a, b]}]})
+
+
+def test_a_carriers_link_to_itself_is_the_default() -> None:
+    c = Comms(Link(delay=2), (LinkOverride(("r1", "r2"), Link(loss=1.0)),))
+    assert c.link(IDS, 0, 0) is c.default and c.link(IDS, 1, 1) is c.default
+    assert c.link(["r1", "r1"], 0, 1) is c.default  # one id twice is not the pair r1, r2
+
