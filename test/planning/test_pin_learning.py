@@ -133,6 +133,14 @@ def test_poisson_gamma_support_is_the_smallest_window(shape, rate):
     assert p.sum() == pytest.approx(1.0, abs=1e-14)
 
 
+def test_poisson_gamma_support_from_zero_when_the_guess_reaches_it():
+    """The left edge is searched only when mean - 10 sd - 40 > 0; below that the support starts at 0
+    (here P(0) ~ 6e-22, kept with its own probability)."""
+    v, p = poisson_gamma(1e3, 20.0).support()
+    assert v[0] == 0.0 and v[1] == 1.0
+    assert p[0] == pytest.approx(stats.nbinom(1e3, 20 / 21).pmf(0), rel=1e-9)
+
+
 def test_poisson_gamma_wide_support_is_lumped():
     prior = poisson_gamma(1e4, 0.01)  # mean 1e6, sd ~ 1e4: a window of ~2e5 integers
     v, p = prior.support()
@@ -546,6 +554,10 @@ def test_normal_gamma_world_is_a_posterior_draw():
         w = stats.norm.pdf(v, mu, sd)
         got_v, got_p = world.support()
         assert np.array_equal(got_v, v) and got_p == pytest.approx(w / w.sum(), rel=1e-9, abs=1e-300)
+    # far from 0 with a small spread: the integers around the mean
+    far = normal_gamma(1e5, 100.0, 50.0).posterior([1e5 + 3, 1e5 - 2]).sample_world(np.random.default_rng(0))
+    fv = far.support()[0]
+    assert fv[0] > 9e4 and np.all(np.diff(fv) == 1.0) and fv.size < 1000
     # near zero the grid starts at 0 and has at least the points 0 and 1
     small = normal_gamma(0.0, 1e-6, 1.0).sample_world(np.random.default_rng(1))
     assert small.to_spec()["support"] == [0.0, 1.0] and small.support()[0].tolist() == [0.0]
@@ -658,6 +670,11 @@ def test_seen_values_own_or_team():
     assert seen_values(carrier, last, 2).tolist() == [5, 6, 7, 8]
     done = StageState(4, np.asarray(OBS, dtype=float), last.valid, last.deployed, last.remaining)
     assert seen_values(carrier, done, 1).tolist() == [10, 20, 30, 40]
+    # after the last stage every posterior holds every value
+    got = planning_priors(carrier, done)
+    assert got[0] is a.posterior([1, 2, 4]) and got[1] is a.posterior([10, 20, 30, 40])
+    assert got[2] is b.posterior([5, 6, 7, 8])
+    assert posterior_prior(team, done, 2) is b.posterior([5, 6, 7, 8])
 
 
 def test_posterior_prior_and_planning_priors():
