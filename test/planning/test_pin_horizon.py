@@ -65,6 +65,8 @@ def test_sample_last_uses_the_hazards_of_the_stages_before():
     rng = np.random.default_rng(3)
     assert KNOWN.sample_last(rng, 7) == 6
     assert rng.random() == np.random.default_rng(3).random()
+    # no scheduled stage: the last stage reached is -1, as for a known horizon
+    assert Horizon((0.5,)).sample_last(np.random.default_rng(0), 0) == -1 == KNOWN.sample_last(rng, 0)
     # one scheduled stage: nothing to draw, the stream is untouched
     rng = np.random.default_rng(5)
     assert Horizon((0.5,)).sample_last(rng, 1) == 0
@@ -75,6 +77,7 @@ def test_to_spec_forms():
     assert Horizon((0.25,)).to_spec() == 0.25
     assert Horizon((0.25, 0.5)).to_spec() == [0.25, 0.5]
     assert horizon_from_spec(Horizon((0.25, 0.5)).to_spec()) == Horizon((0.25, 0.5))
+    assert Horizon(()).to_spec() == []  # a number only for exactly one hazard
 
 
 def test_constructors():
