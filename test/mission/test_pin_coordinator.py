@@ -843,3 +843,492 @@ def test_prior_out_is_written_or_its_failure_reported(tmp_path) -> None:
         assert rep.level == level and coord.finished
         assert target.exists() == (level == "info")
         assert not (target.parent / "post.yaml.tmp").exists()
+
+
+# -- announced decisions (hybrid mode): the stage timer, the local rule, long missions, replay ----------
+
+
+def _note(cid, stage, deploy, **kw):
+    from marsupial_deploy_ros.mission.coordinator import Announcement
+
+    return Announcement(cid, stage, deploy, **kw)
+
+
+def test_an_announcement_at_the_current_stage_starts_its_timer() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=3))
+    assert coord.on_announcement(_note("c0", 0, False), now=5.0) == []  # c1 is waited for
+    assert coord.on_tick(5.9) == []
+    out = coord.on_tick(6.0)  # stage_timeout after the announcement
+    assert [(c.carrier_id, c.stage, c.algorithm) for c in out] == [("c0", 0, "local"), ("c1", 0, "ssap")]
+
+
+def test_an_announcement_of_a_later_stage_starts_the_timer_of_the_current_one() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=3))
+    assert coord.on_announcement(_note("c0", 1, False, deployed_stages=()), now=2.0) == []
+    assert coord.on_tick(2.9) == []
+    out = coord.on_tick(3.0)  # c1 times out at stage 0 (lost); c0's stage 1 is a fact
+    assert [(c.carrier_id, c.stage) for c in out] == [("c0", 0), ("c1", 0), ("c0", 1), ("c1", 1)]
+    assert coord.stage == 2
+
+
+def test_an_announcement_does_not_restart_a_running_timer() -> None:
+    coord = Coordinator(make_config(passengers=[1, 1, 1]))
+    coord.on_point(point("c1", 0, 1.0), 0.0)  # the timer of stage 0 starts
+    assert coord.on_announcement(_note("c0", 0, False), now=0.8) == []  # c2 is still missing
+    out = coord.on_tick(1.0)
+    assert [(c.carrier_id, c.stage) for c in out] == [("c0", 0), ("c1", 0), ("c2", 0)]
+
+
+def test_an_announcement_of_a_decided_stage_starts_no_timer() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=3))
+    feed_stage(coord, 0, [1.0, 1.0])
+    coord.on_announcement(_note("c0", 0, False), now=3.0)  # what it was commanded: no news
+    assert coord.on_tick(100.0) == [] and coord.stage == 1
+
+
+def test_a_followed_command_announced_before_it_exists_is_a_fact() -> None:
+    """No command yet (an undecided stage): the carrier decided it, whatever its `local` says."""
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=3))
+    coord.on_announcement(_note("c0", 0, False, local=False), now=0.0)
+    out = coord.on_point(point("c1", 0, 1.0), 0.1)  # c0 is not waited for
+    assert [(c.carrier_id, c.deploy, c.algorithm) for c in out] == [
+        ("c0", False, "local"), ("c1", False, "ssap")
+    ]
+    coord.on_announcement(_note("c0", 2, False, local=False, deployed_stages=()), now=1.0)
+    out = coord.on_point(point("c1", 1, 1.0), 1.1)  # stage 1 is a fact too
+    assert [(c.carrier_id, c.stage, c.algorithm) for c in out] == [("c0", 1, "local"), ("c1", 1, "ssap")]
+    assert coord.status()["carriers"]["c0"]["local_stages"] == [0, 1, 2]
+
+
+def test_a_long_missions_announced_stage_is_recognised_among_its_history() -> None:
+    """Stages beyond 256 (distinct int objects): the announced stage keeps its value and `local`."""
+    coord = Coordinator(make_config(carrier_ids=["c0"], passengers=[1], num_stages=300))
+    for j in range(270):
+        coord.on_point(point("c0", j, 0.0, valid=j != 260), float(j))
+    assert coord.stage == 270
+    out = coord.on_announcement(_note("c0", 280, False, deployed_stages=(), value=7.5), now=300.0)
+    assert [c.stage for c in out] == list(range(270, 281))
+    assert all(c.algorithm == "local" and not c.deploy for c in out)
+    assert out[-1].value == 7.5 and all(math.isnan(c.value) for c in out[:-1])
+    # a stage decided by command, announced as decided by the carrier alike: a local fact, no override
+    coord.on_announcement(_note("c0", 260, False, deployed_stages=(), value=3.0), now=301.0)
+    assert coord.status()["carriers"]["c0"]["local_stages"] == [260, *range(270, 281)]
+    assert coord.status()["carriers"]["c0"]["overridden_stages"] == []
+
+
+def test_an_announced_value_fills_a_decided_stage_nobody_saw() -> None:
+    from marsupial_deploy_ros.planning.learning import poisson_gamma
+
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=3,
+                                    prior="poisson_gamma:shape=8,rate=2", learning="team"))
+    feed_stage(coord, 0, [np.nan, 3.0])
+    assert coord.posterior().to_spec() == poisson_gamma(8.0, 2.0).posterior([3.0]).to_spec()
+    coord.on_announcement(_note("c0", 0, False, value=5.0), now=0.5)  # what c0 saw at stage 0
+    assert coord.posterior().to_spec() == poisson_gamma(8.0, 2.0).posterior([3.0, 5.0]).to_spec()
+    coord.on_announcement(_note("c1", 0, False, value=9.0), now=0.6)  # c1's own point is kept
+    assert coord.posterior().to_spec() == poisson_gamma(8.0, 2.0).posterior([3.0, 5.0]).to_spec()
+
+
+def test_a_certain_prior_has_no_posterior() -> None:
+    assert Coordinator(make_config()).posterior() is None
+
+
+def _long_journal(tmp_path, stages):
+    """A journal of a 1-carrier mission with `stages` stages, every one decided "continue"."""
+    path = tmp_path / "long.jsonl"
+    cfg = make_config(carrier_ids=["c0"], passengers=[1], num_stages=stages)
+    coord = Coordinator(cfg, journal_path=str(path))
+    coord.on_point(point("c0", 0, 0.0), 0.0)
+    coord.close()
+    header, first = path.read_text().splitlines()
+    return path, cfg, header, json.loads(first)
+
+
+def _stage_record(record, j):
+    out = json.loads(json.dumps(record))
+    out["stage"] = j
+    for cmd in out["commands"]:
+        cmd["stage"] = j
+    return out
+
+
+def test_a_long_journal_holding_a_stage_beyond_the_mission_is_refused(tmp_path) -> None:
+    path, cfg, header, first = _long_journal(tmp_path, 257)
+    rewrite(path, header, *(_stage_record(first, j) for j in range(258)))
+    with pytest.raises(MissionError, match=r"holds stage 257 >= num_stages 257$"):
+        Coordinator(cfg, journal_path=str(path))
+
+
+def test_a_journalled_announcement_two_stages_beyond_the_mission_is_refused(tmp_path) -> None:
+    _coord, cfg, path = _announced_journal(tmp_path)
+    lines = path.read_text().splitlines()
+    record = json.loads(lines[-1])
+    record["facts"][0]["stage"] = 7  # 6 stages
+    path.write_text("\n".join([*lines[:-1], json.dumps(record)]) + "\n")
+    with pytest.raises(MissionError, match=r"holds an announcement of an unknown carrier or stage$"):
+        Coordinator(cfg, journal_path=str(path))
+
+
+def _history_journal(tmp_path):
+    """c1 (2 passengers) was commanded "continue" at stage 0 and announces it deployed at 0 and 1."""
+    path = tmp_path / "h.jsonl"
+    cfg = make_config()
+    coord = Coordinator(cfg, journal_path=str(path))
+    feed_stage(coord, 0, [0.0, 0.0, 0.0])
+    coord.on_announcement(_note("c1", 1, True, deployed_stages=(0, 1)), now=0.5)
+    coord.close()
+    return cfg, path
+
+
+def test_an_announced_history_overrides_only_the_decided_stages_and_replays(tmp_path) -> None:
+    cfg, path = _history_journal(tmp_path)
+    record = json.loads(path.read_text().splitlines()[-1])
+    assert record["overrides"] == [0] and [f["stage"] for f in record["facts"]] == [0, 1]
+    again = Coordinator(cfg, journal_path=str(path))
+    assert again.stage == 1 and again.deployments[1, :2].tolist() == [True, False]
+    assert again.status()["carriers"]["c1"]["overridden_stages"] == [0]
+    out = feed_stage(again, 1, [0.0, 0.0, 0.0], now=2.0, skip=[1])  # c1 is not waited for
+    assert [(c.carrier_id, c.deploy, c.algorithm) for c in out] == [
+        ("c0", False, "ssap"), ("c1", True, "local"), ("c2", False, "ssap")
+    ]
+    assert again.remaining.tolist() == [1, 0, 2]
+    again.close()
+
+
+def _edit_last(path, cfg, change):
+    """Change the journal's last record, after checking that the journal as written is recovered."""
+    import shutil
+
+    shutil.copy(path, path.with_suffix(".copy"))
+    Coordinator(cfg, journal_path=str(path.with_suffix(".copy"))).close()
+    lines = path.read_text().splitlines()
+    record = json.loads(lines[-1])
+    change(record)
+    path.write_text("\n".join([*lines[:-1], json.dumps(record)]) + "\n")
+
+
+def test_a_journalled_take_back_of_a_deployment_never_had_is_refused(tmp_path) -> None:
+    path = tmp_path / "j.jsonl"
+    cfg = make_config()
+    coord = Coordinator(cfg, journal_path=str(path))
+    feed_stage(coord, 0, [20.0, 0.0, 0.0])  # c0 deploys its one passenger
+    feed_stage(coord, 1, [0.0, 0.0, 0.0], now=1.0)
+    coord.on_announcement(_note("c0", 2, True), now=1.5)  # takes back the stage-0 deployment
+    coord.close()
+    assert json.loads(path.read_text().splitlines()[-1])["returned"] == [0]
+
+    def stage_one(record):
+        record["returned"] = [1]
+
+    _edit_last(path, cfg, stage_one)
+    with pytest.raises(MissionError, match=r"takes back a deployment c0 never had$"):
+        Coordinator(cfg, journal_path=str(path))
+
+
+def test_a_journalled_announcement_beyond_the_payload_is_refused(tmp_path) -> None:
+    path = tmp_path / "j.jsonl"
+    cfg = make_config()
+    coord = Coordinator(cfg, journal_path=str(path))
+    feed_stage(coord, 0, [20.0, 0.0, 0.0])  # c0 deploys its one passenger
+    feed_stage(coord, 1, [20.0, 0.0, 0.0], now=1.0)
+    coord.on_announcement(_note("c0", 1, False), now=1.5)  # it went on by itself, as commanded
+    coord.close()
+    assert json.loads(path.read_text().splitlines()[-1])["facts"][0]["stage"] == 1
+
+    def deploy(record):
+        record["facts"][0]["deploy"] = True  # a second deployment, nothing taken back
+
+    _edit_last(path, cfg, deploy)
+    with pytest.raises(MissionError, match=r"deploys more passengers than c0 holds$"):
+        Coordinator(cfg, journal_path=str(path))
+
+
+def test_a_journalled_stage_contradicting_an_announcement_is_refused(tmp_path) -> None:
+    path = tmp_path / "j.jsonl"
+    cfg = make_config()
+    coord = Coordinator(cfg, journal_path=str(path))
+    coord.on_announcement(_note("c1", 0, True), now=0.0)  # before stage 0 is decided
+    out = feed_stage(coord, 0, [0.0, 0.0, 0.0], skip=[1])
+    assert [c.deploy for c in out] == [False, True, False]
+    coord.close()
+
+    def contradict(record):
+        record["commands"][1]["deploy"] = False
+
+    _edit_last(path, cfg, contradict)
+    with pytest.raises(MissionError, match=r"stage 0 contradicts c1's announcement$"):
+        Coordinator(cfg, journal_path=str(path))
+
+
+def test_a_second_last_point_changes_nothing() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=4))
+    coord.on_point(last_point("c0", 1, 0.0), 0.0)  # c0 skipped stage 0
+    coord.on_point(point("c1", 0, 0.0), 0.0)
+    coord.on_point(point("c1", 1, 0.0), 1.0)
+    assert coord.stage == 2 and coord.deployments[0].tolist() == [False, True, False, False]
+    coord.on_point(last_point("c0", 3, 0.0), 2.0)  # junk after its mission end
+    coord.on_point(point("c1", 2, 0.0), 2.0)
+    coord.on_point(point("c1", 3, 0.0), 3.0)
+    assert coord.finished
+    assert [r.message for r in coord.drain_reports() if r.field == "last"] == [
+        "mission ended (last point at stage 1); later stages are not planned for this carrier"
+    ]
+
+
+def test_a_failure_to_rebuild_the_conflicts_keeps_the_known_ones(monkeypatch) -> None:
+    coord = Coordinator(radius_config())
+    before = coord._problem
+
+    def broken():
+        raise RuntimeError("no map")
+
+    monkeypatch.setattr(coord, "_rebuild_problem", broken)
+    out = run_stage(coord, 0, STAGE0)
+    assert [c.stage for c in out] == [0, 0] and coord._problem is before
+    (rep,) = [r for r in coord.drain_reports() if r.field == "conflict_radius"]
+    assert rep.level == "error" and rep.message == (
+        "conflicts from the positions failed at stage 0 (RuntimeError: 'no map'); the previous conflicts "
+        "are kept"
+    )
+
+
+def test_odd_values_and_positions() -> None:
+    from types import SimpleNamespace
+
+    from marsupial_deploy_ros.mission.coordinator import PointIn
+
+    coord = Coordinator(radius_config())
+    assert coord.on_point(PointIn("c0", 0, True, True), 0.0) == []  # a bool is not a value
+    (rep,) = coord.drain_reports()
+    assert rep.field == "value" and rep.message.startswith("nan is not a finite value")
+    coord.on_point(PointIn("c0", 0, True, 1.0, None), 0.0)  # no position at all
+    (rep,) = coord.drain_reports()
+    assert rep.field == "position" and rep.message.startswith("not three finite numbers")
+    coord.on_point(PointIn("c1", 0, True, 1.0, SimpleNamespace(x=1.0, y=2.0, z=3.0)), 0.0)  # a message
+    assert coord.drain_reports() == [] and coord.stage == 1
+    assert coord._positions[1, 0].tolist() == [1.0, 2.0, 3.0] and np.isnan(coord._positions[0, 0]).all()
+
+
+def test_point_defaults_and_status_before_any_point() -> None:
+    from marsupial_deploy_ros.mission.coordinator import PointIn
+
+    p = PointIn("c0", 0, True, 1.0)
+    assert (p.position, p.passengers_remaining, p.stamp_ns, p.last) == ((0.0, 0.0, 0.0), None, 0, False)
+    status = Coordinator(make_config()).status()
+    assert [s["latest_stage"] for s in status["carriers"].values()] == [-1, -1, -1]
+    assert not any(s["ended"] or s["lost"] for s in status["carriers"].values())
+
+
+def test_hybrid_gives_up_every_stage_a_silent_carrier_passed_at_once() -> None:
+    coord = Coordinator(make_config(stage_timeout=1.0), hybrid=True)
+    assert feed_stage(coord, 3, [0.0, 0.0, 0.0], now=0.0) == []  # every carrier is at stage 3 already
+    out = coord.on_tick(1.0)  # stage 0 times out: stages 0..2 passed unheard, stage 3 has its points
+    assert [c.stage for c in out] == [0] * 3 + [1] * 3 + [2] * 3 + [3] * 3
+    assert all(c.algorithm == "local" and not c.deploy for c in out[:9])
+    assert coord.stage == 4 and coord.counters["timeouts"] == 3
+    lines = [r.message for r in coord.drain_reports() if r.field == "local"]
+    assert lines[0].startswith("passed stages 0..2 without announcing what it did") and len(lines) == 3
+
+
+def test_an_announcement_below_the_payload_takes_nothing_back() -> None:
+    coord = Coordinator(make_config())  # c1 carries 2
+    assert [c.deploy for c in feed_stage(coord, 0, [0.0, 20.0, 0.0])] == [False, True, False]
+    coord.on_announcement(_note("c1", 1, False), now=0.5)  # one deployment of two: nothing to take back
+    assert coord.deployments[1, 0] and coord.remaining.tolist() == [1, 1, 2]
+    assert coord.counters["returned"] == 0
+
+
+def test_an_announcement_beyond_the_payload_takes_back_only_the_excess() -> None:
+    coord = Coordinator(make_config(passengers=[1, 3, 2]))
+    for j in range(3):
+        assert feed_stage(coord, j, [0.0, 50.0, 0.0], now=float(j))[1].deploy
+    # c1 says it deployed at stage 3 itself: 4 deployments of 3, so the latest commanded one goes back
+    coord.on_announcement(_note("c1", 3, True), now=3.5)
+    assert coord.deployments[1, :3].tolist() == [True, True, False]
+    assert coord.counters["returned"] == 1 and coord.status()["carriers"]["c1"]["overridden_stages"] == [2]
+
+
+@pytest.mark.parametrize("stage", [-1, 7, 1000])
+def test_an_announced_stage_far_outside_the_mission_is_refused(stage) -> None:
+    coord = Coordinator(make_config())  # 6 stages
+    assert coord.on_announcement(_note("c0", stage, True), now=0.0) == []
+    (rep,) = coord.drain_reports()
+    assert rep.field == "stage" and rep.message == f"announced stage {stage} is not in 0..5; ignored"
+    assert coord.status()["carriers"]["c0"]["latest_stage"] == -1
+
+
+def test_an_announced_later_stage_waits_for_its_stage() -> None:
+    coord = Coordinator(make_config())  # c0 carries 1
+    coord.on_announcement(_note("c0", 2, True, deployed_stages=(2,)), now=0.0)
+    status = coord.status()["carriers"]["c0"]
+    assert status["local_stages"] == [0, 1, 2] and status["overridden_stages"] == []
+    assert coord.counters["overrides"] == 0 and not coord.deployments.any()
+    assert [r.message for r in coord.drain_reports() if r.field == "local"] == [
+        "decided stage 0 itself (continue); a fact",
+        "decided stage 1 itself (continue); a fact",
+        "decided stage 2 itself (deploy); a fact",
+    ]
+    out = [c for j in range(3) for c in feed_stage(coord, j, [50.0, 0.0, 0.0], now=float(j), skip=[0])]
+    assert [(c.stage, c.deploy, c.algorithm) for c in out if c.carrier_id == "c0"] == [
+        (0, False, "local"), (1, False, "local"), (2, True, "local")
+    ]
+    assert coord.remaining.tolist() == [0, 2, 2] and coord.counters["overrides"] == 0
+
+
+def test_a_bad_value_for_a_later_stage_starts_the_timer() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=3))
+    assert coord.on_point(point("c0", 1, float("nan")), 0.0) == []
+    out = coord.on_tick(1.0)  # nobody sent a usable point for stage 0 in time: both lost
+    assert [c.stage for c in out] == [0, 0, 1, 1, 2, 2] and coord.counters["timeouts"] == 2
+
+
+def test_a_bad_value_for_a_decided_stage_starts_no_timer() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=3))
+    feed_stage(coord, 0, [1.0, 1.0])
+    assert coord.on_point(point("c0", 0, -1.0), 5.0) == []
+    assert coord.on_tick(100.0) == [] and coord.stage == 1
+
+
+def test_a_last_point_at_stage_0_forces_the_deployment() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=4))
+    out = coord.on_point(last_point("c0", 0, 0.0), 0.0) + coord.on_point(point("c1", 0, 0.0), 0.0)
+    assert [(c.carrier_id, c.deploy) for c in out] == [("c0", True), ("c1", False)]
+    assert out[0].threshold == -math.inf  # forced: one valid stage left
+
+
+def test_announcement_reports_word_for_word() -> None:
+    coord = Coordinator(make_config())  # passengers 1, 2, 2; 6 stages
+    assert [c.deploy for c in feed_stage(coord, 0, [0.0, 20.0, 0.0])] == [False, True, False]
+    coord.drain_reports()
+    notes = [
+        _note("c1", 0, False),  # c1 did not deploy at stage 0 after all
+        _note("c1", 0, True),  # and now says it did
+        _note("c0", 1, False, deployed_stages=(1, 0)),
+        _note("c0", 1, False, deployed_stages=(1,)),
+        _note("c0", 1, "yes"),
+        _note("ghost", 1, False),
+        _note("c2", 4, True, deployed_stages=(1, 2, 4)),  # 3 deployments, 2 passengers
+    ]
+    for k, note in enumerate(notes):
+        assert coord.on_announcement(note, now=0.5 + k) == []
+    assert [r.line() for r in coord.drain_reports()] == [
+        "carrier 'c1' local: stage 0: the carrier announced continue, the planner had commanded deploy; "
+        "the carrier's decision stands",
+        "carrier 'c1' local: 2 passengers aboard by the facts",
+        "carrier 'c1' deployed_stages: stage 0: now announced as deploy, earlier as continue; "
+        "the earlier announcement is kept",
+        "carrier 'c0' deployed_stages: [1, 0] is not ascending distinct stages in 0..1; announcement ignored",
+        "carrier 'c0' deployed_stages: [1] and deploy = False disagree at stage 1; announcement ignored",
+        "carrier 'c0' deploy: not a bool ('yes'); announcement ignored",
+        "carrier_id: announcement from unknown carrier 'ghost'; ignored",
+        "carrier 'c2' deployed_stages: announces 3 deployments, more than its 2 passengers; "
+        "announcement ignored",
+    ]
+    assert coord.deployments.sum() == 0 and coord.counters["announcements"] == len(notes)
+
+
+def test_a_take_back_for_an_announcement_is_reported_word_for_word() -> None:
+    coord = Coordinator(make_config(passengers=[1, 3, 2]))
+    for j in range(3):
+        feed_stage(coord, j, [0.0, 50.0, 0.0], now=float(j))
+    coord.drain_reports()
+    coord.on_announcement(_note("c1", 3, True), now=3.5)
+    assert [r.line() for r in coord.drain_reports()] == [
+        "carrier 'c1' local: its announced deployments leave no passenger for the deployment commanded at "
+        "stage(s) 2: taken back",
+        "carrier 'c1' local: decided stage 3 itself (deploy); a fact",
+        "carrier 'c1' local: 1 passengers aboard by the facts",
+    ]
+
+
+def test_timeout_and_end_of_mission_reports_word_for_word() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 2], num_stages=3))
+    coord.on_point(point("c0", 0, 0.0), 0.0)
+    coord.on_tick(1.0)  # c1 is lost at stage 0
+    coord.on_point(point("c0", 2, 0.0), 2.0)  # c0 skips stage 1
+    assert coord.finished and coord.remaining.tolist() == [0, 2]
+    assert [r.line() for r in coord.drain_reports()] == [
+        "carrier 'c1' stage: no point for stage 0 within stage_timeout 1s; counted invalid, later stages go "
+        "on without it until it reports again",
+        "carrier 'c0' stage: skipped stage 1 (reported stage 2)",
+        "carrier 'c1' passengers: 2 passengers not deployed: too few valid stages "
+        "(timeouts or invalid points)",
+    ]
+
+
+def test_a_hybrid_give_up_is_reported_word_for_word() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0"], passengers=[1], num_stages=6, stage_timeout=2.5),
+                        hybrid=True)
+    coord.on_point(point("c0", 4, 0.0), 0.0)
+    coord.on_tick(2.5)
+    assert [r.line() for r in coord.drain_reports() if r.field == "local"] == [
+        "carrier 'c0' local: passed stages 0..3 without announcing what it did within stage_timeout 2.5s; "
+        "counted as not deployed there until it does",
+    ]
+    assert coord.stage == 5
+
+
+
+@pytest.mark.parametrize("stages", [(True, 2), (1, 1, 2), (-1, 2), (0, 2, 3), None])
+def test_deployed_stages_must_be_distinct_stages_up_to_the_announced_one(stages) -> None:
+    coord = Coordinator(make_config())
+    if stages is None:  # the edges are fine: stage 0 and the announced stage itself
+        coord.on_announcement(_note("c1", 2, True, deployed_stages=(0, 2)), now=0.0)
+        assert coord.rejected == {} and coord.status()["carriers"]["c1"]["local_stages"] == [0, 1, 2]
+        return
+    assert coord.on_announcement(_note("c1", 2, True, deployed_stages=stages), now=0.0) == []
+    assert coord.rejected == {"deployed_stages": 1} and coord.counters["facts"] == 0
+
+
+@pytest.mark.parametrize(("value", "seen"), [(0.0, 0.0), (4, 4.0), (-1.0, math.nan), (math.inf, math.nan),
+                                             ("x", math.nan), (None, math.nan), (True, math.nan)])
+def test_an_announced_value_is_kept_only_when_finite_and_not_negative(value, seen) -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=3))
+    coord.on_announcement(_note("c0", 0, False, value=value), now=0.0)
+    out = coord.on_point(point("c1", 0, 1.0), 0.0)
+    assert (math.isnan(seen) and math.isnan(out[0].value)) or out[0].value == seen
+
+
+def test_status_before_and_after_a_decision_and_a_stage_0_mission_end() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=4))
+    assert coord.status()["last_decide_seconds"] is None
+    coord.on_point(last_point("c0", 0, 0.0), 0.0)
+    coord.on_point(point("c1", 0, 0.0), 0.0)
+    coord.on_point(point("c1", 1, 0.0), 1.0)
+    status = coord.status()
+    assert [status["carriers"][c]["ended"] for c in ("c0", "c1")] == [True, False]
+    assert len(coord.decide_seconds) == 2 and status["last_decide_seconds"] == coord.decide_seconds[1]
+
+
+def test_thresholds_after_the_mission_finished() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0"], passengers=[2], num_stages=2))
+    feed_stage(coord, 0, [0.0])
+    feed_stage(coord, 1, [0.0], now=1.0)
+    assert coord.finished and coord.remaining.tolist() == [0]
+    th = coord.thresholds("c0")
+    assert (th.stage, th.stages_remaining, th.passengers, th.table.shape) == (2, 0, 0, (0, 0))
+    assert th.prior_spec == {"family": "poisson", "lam": 4.0}
+    with pytest.raises(MissionError, match=r"^carrier_id: unknown carrier 'zz' \(known: c0\)$"):
+        coord.thresholds("zz")
+
+
+def test_a_taken_back_command_is_sent_again_as_what_happened() -> None:
+    coord = Coordinator(make_config(passengers=[1, 3, 2]))
+    for j in range(3):
+        feed_stage(coord, j, [0.0, 50.0, 0.0], now=float(j))
+    coord.on_announcement(_note("c1", 3, True), now=3.5)  # stage 2's deployment is taken back
+    cmd = coord.command("c1", 2)
+    assert (cmd.deploy, cmd.algorithm) == (False, "local")
+    assert coord.command("c1", 1).deploy and coord.command("c1", 1).algorithm == "ssap"
+    assert coord.on_point(point("c1", 2, 50.0), 4.0) == [cmd]
+    assert coord.command("zz", 2) is None and coord.command("c1", 5) is None
+
+
+@pytest.mark.parametrize("remaining", ["2", True, 2.0])
+def test_a_passenger_count_that_is_not_an_integer_is_ignored(remaining) -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0"], passengers=[2], num_stages=3,
+                                    trust_carrier_counts=True))
+    (cmd,) = coord.on_point(point("c0", 0, 0.0, remaining=remaining), 0.0)
+    assert coord.rejected == {"passengers_remaining": 1} and not cmd.deploy
+    (rep,) = coord.drain_reports()
+    assert rep.message == f"not an integer ({remaining!r}); field ignored"
