@@ -753,3 +753,37 @@ def test_uncertain_from_spec_families_and_fields():
         uncertain_from_spec({"family": "cmp_refit", "lam": 1, "nu": 1, "shape": 2})
     with pytest.raises(PlanningError, match=r"^prior\.rate: unknown field for family normal_gamma"):
         uncertain_from_spec({"family": "normal_gamma", "mean": 1, "var": 1, "rate": 2})
+
+
+def test_forget_posteriors_empties_the_memo(monkeypatch):
+    monkeypatch.setattr(learning, "_MEMO", OrderedDict())
+    a = poisson_gamma(2.0, 1.0)
+    post = a.posterior([3])
+    assert poisson_gamma(2.0, 1.0) is a
+    learning.forget_posteriors()
+    assert len(learning._MEMO) == 0
+    fresh = poisson_gamma(2.0, 1.0)
+    assert fresh is not a and fresh == a and fresh.posterior([3]) is not post and post.shape == 5.0
+
+
+def test_refit_from_a_held_corner_takes_no_step():
+    """All zeros pull lam down and nu up: from the corner (1e-6, 5) no coordinate may move."""
+    fit, steps = learning.refit_cmp_counted(CMP(1e-6, 5.0), 1e-3, [(0.0, 50)])
+    assert steps == 0
+    assert fit.lam == pytest.approx(1e-6, rel=1e-12) and fit.nu == pytest.approx(5.0, rel=1e-12)
+
+
+def test_posterior_cache_outside_the_stages_and_other_arrays():
+    a = poisson_gamma(2.0, 1.0)
+    prob = _problem([a, a])
+    cache = learning.PosteriorCache(prob)
+    obs = np.asarray(OBS[:2], dtype=float)
+    done = StageState(4, obs, np.ones((2, 4), dtype=bool), np.zeros((2, 4), dtype=bool), np.ones(2, int))
+    assert cache.priors(done) == planning_priors(prob, done) == (a.posterior([1, 2, 4]), a.posterior(obs[1]))
+    assert cache.stats(done) is None
+    # observed as float32 (or a list) is read as float64: the same entries as the float64 state
+    st = _state(OBS[:2], 2)
+    want = cache.priors(st)
+    as32 = StageState(2, st.observed.astype(np.float32), st.valid, st.deployed, st.remaining)
+    assert cache.priors(as32) is want
+    assert cache.stats(as32) == ([3.0, 60.0], [2, 3])
