@@ -18,6 +18,7 @@ from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.learning import (
     NG_BINS,
+    CMPRefit,
     DirichletPmf,
     NormalGamma,
     PoissonGamma,
@@ -787,3 +788,41 @@ def test_posterior_cache_outside_the_stages_and_other_arrays():
     as32 = StageState(2, st.observed.astype(np.float32), st.valid, st.deployed, st.remaining)
     assert cache.priors(as32) is want
     assert cache.stats(as32) == ([3.0, 60.0], [2, 3])
+
+
+def test_no_values_give_the_prior_itself_even_unmemoised():
+    for prior in (
+        PoissonGamma(2.5, 1.5),
+        DirichletPmf([0.0, 2.0], [1.0, 3.0]),
+        NormalGamma(4.0, 9.0, 2.0),
+        CMPRefit(2.5, 0.9, 3.0),
+    ):
+        assert prior.posterior([]) is prior and prior.posterior([np.nan, np.nan]) is prior
+
+
+def test_posteriors_never_read_values_after_the_current_stage():
+    """A state that still holds later values (not blanked) is learnt from up to its stage only."""
+    a, d = poisson_gamma(2.0, 1.0), dirichlet([1.0, 2.0, 4.0, 5.0, 6.0, 7.0, 8.0], [1.0] * 7)
+    obs = np.array([[1.0, 2.0, 4.0, 5.0], [5.0, 6.0, 7.0, 8.0]])
+    st = StageState(1, obs, np.ones((2, 4), dtype=bool), np.zeros((2, 4), dtype=bool), np.ones(2, int))
+    assert seen_values(_problem([a, a]), st, 0).tolist() == [1.0, 2.0]
+    got = planning_priors(_problem([a, a]), st)  # the Poisson-Gamma pass over every carrier
+    assert got[0] is a.posterior([1, 2]) and got[1] is a.posterior([5, 6])
+    got = planning_priors(_problem([d, d]), st)
+    assert got[0] is d.posterior([1, 2]) and got[1] is d.posterior([5, 6])
+    assert sorted(seen_values(_problem([a, a], "team"), st, 1).tolist()) == [1.0, 2.0, 5.0, 6.0]
+
+
+def test_one_stage_problem_after_its_stage():
+    a = poisson_gamma(2.0, 1.0)
+    prob = _problem([a, a], stages=1)
+    done = StageState(
+        1,
+        np.array([[3.0], [4.0]]),
+        np.ones((2, 1), dtype=bool),
+        np.zeros((2, 1), dtype=bool),
+        np.zeros(2, int),
+    )
+    got = planning_priors(prob, done)
+    assert got[0] is a.posterior([3]) and got[1] is a.posterior([4])
+    assert posterior_prior(prob, done, 1) is a.posterior([4])
