@@ -18,6 +18,7 @@ from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.learning import (
     NG_BINS,
+    CMPRefit,
     DirichletPmf,
     NormalGamma,
     PoissonGamma,
@@ -131,6 +132,14 @@ def test_poisson_gamma_support_is_the_smallest_window(shape, rate):
         assert ref.cdf(lo - 1) <= EPS * (1 + 1e-9) and ref.cdf(lo) > EPS * (1 - 1e-9)
     np.testing.assert_allclose(p, ref.pmf(v) / ref.pmf(v).sum(), rtol=1e-7, atol=1e-14)
     assert p.sum() == pytest.approx(1.0, abs=1e-14)
+
+
+def test_poisson_gamma_support_from_zero_when_the_guess_reaches_it():
+    """The left edge is searched only when mean - 10 sd - 40 > 0; below that the support starts at 0
+    (here P(0) ~ 6e-22, kept with its own probability)."""
+    v, p = poisson_gamma(1e3, 20.0).support()
+    assert v[0] == 0.0 and v[1] == 1.0
+    assert p[0] == pytest.approx(stats.nbinom(1e3, 20 / 21).pmf(0), rel=1e-9)
 
 
 def test_poisson_gamma_wide_support_is_lumped():
@@ -546,6 +555,10 @@ def test_normal_gamma_world_is_a_posterior_draw():
         w = stats.norm.pdf(v, mu, sd)
         got_v, got_p = world.support()
         assert np.array_equal(got_v, v) and got_p == pytest.approx(w / w.sum(), rel=1e-9, abs=1e-300)
+    # far from 0 with a small spread: the integers around the mean
+    far = normal_gamma(1e5, 100.0, 50.0).posterior([1e5 + 3, 1e5 - 2]).sample_world(np.random.default_rng(0))
+    fv = far.support()[0]
+    assert fv[0] > 9e4 and np.all(np.diff(fv) == 1.0) and fv.size < 1000
     # near zero the grid starts at 0 and has at least the points 0 and 1
     small = normal_gamma(0.0, 1e-6, 1.0).sample_world(np.random.default_rng(1))
     assert small.to_spec()["support"] == [0.0, 1.0] and small.support()[0].tolist() == [0.0]
@@ -658,6 +671,11 @@ def test_seen_values_own_or_team():
     assert seen_values(carrier, last, 2).tolist() == [5, 6, 7, 8]
     done = StageState(4, np.asarray(OBS, dtype=float), last.valid, last.deployed, last.remaining)
     assert seen_values(carrier, done, 1).tolist() == [10, 20, 30, 40]
+    # after the last stage every posterior holds every value
+    got = planning_priors(carrier, done)
+    assert got[0] is a.posterior([1, 2, 4]) and got[1] is a.posterior([10, 20, 30, 40])
+    assert got[2] is b.posterior([5, 6, 7, 8])
+    assert posterior_prior(team, done, 2) is b.posterior([5, 6, 7, 8])
 
 
 def test_posterior_prior_and_planning_priors():
@@ -736,3 +754,75 @@ def test_uncertain_from_spec_families_and_fields():
         uncertain_from_spec({"family": "cmp_refit", "lam": 1, "nu": 1, "shape": 2})
     with pytest.raises(PlanningError, match=r"^prior\.rate: unknown field for family normal_gamma"):
         uncertain_from_spec({"family": "normal_gamma", "mean": 1, "var": 1, "rate": 2})
+
+
+def test_forget_posteriors_empties_the_memo(monkeypatch):
+    monkeypatch.setattr(learning, "_MEMO", OrderedDict())
+    a = poisson_gamma(2.0, 1.0)
+    post = a.posterior([3])
+    assert poisson_gamma(2.0, 1.0) is a
+    learning.forget_posteriors()
+    assert len(learning._MEMO) == 0
+    fresh = poisson_gamma(2.0, 1.0)
+    assert fresh is not a and fresh == a and fresh.posterior([3]) is not post and post.shape == 5.0
+
+
+def test_refit_from_a_held_corner_takes_no_step():
+    """All zeros pull lam down and nu up: from the corner (1e-6, 5) no coordinate may move."""
+    fit, steps = learning.refit_cmp_counted(CMP(1e-6, 5.0), 1e-3, [(0.0, 50)])
+    assert steps == 0
+    assert fit.lam == pytest.approx(1e-6, rel=1e-12) and fit.nu == pytest.approx(5.0, rel=1e-12)
+
+
+def test_posterior_cache_outside_the_stages_and_other_arrays():
+    a = poisson_gamma(2.0, 1.0)
+    prob = _problem([a, a])
+    cache = learning.PosteriorCache(prob)
+    obs = np.asarray(OBS[:2], dtype=float)
+    done = StageState(4, obs, np.ones((2, 4), dtype=bool), np.zeros((2, 4), dtype=bool), np.ones(2, int))
+    assert cache.priors(done) == planning_priors(prob, done) == (a.posterior([1, 2, 4]), a.posterior(obs[1]))
+    assert cache.stats(done) is None
+    # observed as float32 (or a list) is read as float64: the same entries as the float64 state
+    st = _state(OBS[:2], 2)
+    want = cache.priors(st)
+    as32 = StageState(2, st.observed.astype(np.float32), st.valid, st.deployed, st.remaining)
+    assert cache.priors(as32) is want
+    assert cache.stats(as32) == ([3.0, 60.0], [2, 3])
+
+
+def test_no_values_give_the_prior_itself_even_unmemoised():
+    for prior in (
+        PoissonGamma(2.5, 1.5),
+        DirichletPmf([0.0, 2.0], [1.0, 3.0]),
+        NormalGamma(4.0, 9.0, 2.0),
+        CMPRefit(2.5, 0.9, 3.0),
+    ):
+        assert prior.posterior([]) is prior and prior.posterior([np.nan, np.nan]) is prior
+
+
+def test_posteriors_never_read_values_after_the_current_stage():
+    """A state that still holds later values (not blanked) is learnt from up to its stage only."""
+    a, d = poisson_gamma(2.0, 1.0), dirichlet([1.0, 2.0, 4.0, 5.0, 6.0, 7.0, 8.0], [1.0] * 7)
+    obs = np.array([[1.0, 2.0, 4.0, 5.0], [5.0, 6.0, 7.0, 8.0]])
+    st = StageState(1, obs, np.ones((2, 4), dtype=bool), np.zeros((2, 4), dtype=bool), np.ones(2, int))
+    assert seen_values(_problem([a, a]), st, 0).tolist() == [1.0, 2.0]
+    got = planning_priors(_problem([a, a]), st)  # the Poisson-Gamma pass over every carrier
+    assert got[0] is a.posterior([1, 2]) and got[1] is a.posterior([5, 6])
+    got = planning_priors(_problem([d, d]), st)
+    assert got[0] is d.posterior([1, 2]) and got[1] is d.posterior([5, 6])
+    assert sorted(seen_values(_problem([a, a], "team"), st, 1).tolist()) == [1.0, 2.0, 5.0, 6.0]
+
+
+def test_one_stage_problem_after_its_stage():
+    a = poisson_gamma(2.0, 1.0)
+    prob = _problem([a, a], stages=1)
+    done = StageState(
+        1,
+        np.array([[3.0], [4.0]]),
+        np.ones((2, 1), dtype=bool),
+        np.zeros((2, 1), dtype=bool),
+        np.zeros(2, int),
+    )
+    got = planning_priors(prob, done)
+    assert got[0] is a.posterior([3]) and got[1] is a.posterior([4])
+    assert posterior_prior(prob, done, 1) is a.posterior([4])
