@@ -550,3 +550,20 @@ def test_a_learning_carrier_samples_its_futures_from_its_posterior_predictive():
     assert x[:, :, 0].tolist() == [[10.0, 0.0]] * 6000
     assert x[:, 0, 1:].mean() == pytest.approx(20 / 3, abs=0.2)
     assert x[:, 1, 1:].mean() == pytest.approx(10 / 3, abs=0.2)
+
+
+@pytest.mark.parametrize(("budget", "rounds"), [(3 * 64, 3), (3 * 64 + 32, 4), (1, 1)])
+def test_lookahead_rounds_repeat_until_the_deadline(monkeypatch, budget, rounds):
+    # S1 = 4 observations x S2 = 8 futures: a round simulates 32 futures to choose the second actions
+    # and 32 to score them (64 costs); rounds repeat until the clock reaches the deadline.
+    from marsupial_deploy_ros.planning.planners import rollout
+
+    cost = 1.0 / 1024
+    clock = _SimulatedClock(rollout.simulate, cost)
+    monkeypatch.setattr(rollout, "time", clock)
+    monkeypatch.setattr(rollout, "simulate", clock.simulate)
+    prob = two_carrier_clash()
+    planner = make_planner("lookahead_ssap", seed=0, iterations=4, time_budget=budget * cost)
+    assert planner.decide(prob, first_state(prob, [10.0, 9.0])).tolist() == [True, False]
+    assert planner.last_info["samples"] == 4 * rounds
+    assert clock.now == 64 * rounds * cost
