@@ -602,3 +602,31 @@ def test_a_learning_carrier_samples_its_futures_from_its_posterior_predictive():
     assert x[:, 0].tolist() == [[10.0] * 6000, [0.0] * 6000]
     assert x[0, 1:].mean() == pytest.approx(20 / 3, abs=0.2)
     assert x[1, 1:].mean() == pytest.approx(10 / 3, abs=0.2)
+
+
+def test_random_rollouts_deploy_each_free_carrier_with_probability_one_half():
+    from marsupial_deploy_ros.planning.planners import mcts
+
+    prob = clash()
+    data = mcts._ProblemData.of(prob, mcts.Normalize.SUM)
+    ctx = mcts._build_context(prob, first_state(prob, [10.0, 9.0]), data)
+    allowed = np.ones((2, 4000), dtype=bool)
+    allowed[0, :2000] = False
+    forced = np.zeros((2, 4000), dtype=bool)
+    forced[1] = True
+    r, rng = np.ones((2, 4000), dtype=int), np.random.default_rng(0)
+    act = mcts.RandomRollout().act(ctx, 1, None, None, r, allowed, forced, rng)
+    assert not act[0, :2000].any() and act[1].all()  # not allowed: never; forced: always
+    assert act[0, 2000:].mean() == pytest.approx(0.5, abs=0.04)
+
+
+def test_deployment_normalisation_counts_every_passenger_once():
+    from marsupial_deploy_ros.planning.planners.mcts import Normalize, _ProblemData
+
+    one = Problem.stationary(1, 1, 3, pmf([0, 10], [0.5, 0.5]))  # 90% quantile 10
+    assert _ProblemData.of(one, Normalize.DEPLOYMENT).norm == 10.0
+    none = Problem.stationary(2, 0, 3, pmf([0, 10], [0.5, 0.5]))
+    assert _ProblemData.of(none, Normalize.DEPLOYMENT).norm == 10.0  # no passenger: x 1
+    row = (pmf([0, 10], [0.5, 0.5]),) * 3
+    five = Problem(("a", "b"), np.array([2, 3]), 3, (row, row), Conflicts.none(2, 3))
+    assert _ProblemData.of(five, Normalize.DEPLOYMENT).norm == 50.0
