@@ -529,6 +529,7 @@ def test_a_sampled_node_keeps_the_children_it_has_when_no_new_action_is_found():
     [
         ({"iterations": 0}, "iterations: must be >= 1, got 0"),
         ({"iterations": None, "time_budget": 0.0}, "time_budget: must be > 0, got 0.0"),
+        ({"iterations": None, "time_budget": -1.0}, "time_budget: must be > 0, got -1.0"),
         ({"leaves_per_batch": 0}, "leaves_per_batch: must be >= 1, got 0"),
         ({"rollouts_per_leaf": 0}, "rollouts_per_leaf: must be >= 1, got 0"),
     ],
@@ -630,3 +631,26 @@ def test_deployment_normalisation_counts_every_passenger_once():
     row = (pmf([0, 10], [0.5, 0.5]),) * 3
     five = Problem(("a", "b"), np.array([2, 3]), 3, (row, row), Conflicts.none(2, 3))
     assert _ProblemData.of(five, Normalize.DEPLOYMENT).norm == 50.0
+
+
+def test_the_default_exploration_constant_is_the_thesis_one():
+    from marsupial_deploy_ros.planning.planners.mcts import MCTSPlanner
+
+    assert MCTSPlanner().exploration == pytest.approx(0.0707106781186548)  # 0.05 * sqrt(2)
+    assert make_planner("mcts_ssap").exploration == MCTSPlanner().exploration
+
+
+@pytest.mark.parametrize(("max_children", "enumerated"), [(4, True), (3, False)])
+def test_children_are_enumerated_up_to_max_children(max_children, enumerated):
+    # Two free carriers: 4 joint actions, all enumerated when max_children allows 4, else sampled.
+    from marsupial_deploy_ros.planning.planners import mcts
+
+    prob = clash()
+    data = mcts._ProblemData.of(prob, mcts.Normalize.SUM)
+    ctx = mcts._build_context(prob, first_state(prob, [10.0, 9.0]), data)
+    acts, lazy = mcts._feasible_children(ctx, 0, np.array([1, 1]), np.random.default_rng(0), max_children)
+    assert (lazy is None) is enumerated
+    if enumerated:
+        assert sorted(map(tuple, acts.tolist())) == [(0, 0), (0, 1), (1, 0), (1, 1)]
+    else:
+        assert acts.tolist() == [[False, False]]  # the forced-only action first; the rest drawn later
