@@ -2,10 +2,13 @@
 
 - ``subt``: each SubT carrier's recorded values, SSAP with (a) its own histogram, (b) a histogram
   borrowed from another carrier, (c) the carrier's Poisson fit scaled by 0.5 and by 2, and (d) (b) and
-  (c) as the start of learning (a Dirichlet prior with pseudo-count ``weight`` whose base is that pmf).
+  (c) as the start of learning (a Dirichlet prior with pseudo-count ``weight`` whose base is that pmf,
+  the borrowed histogram also at the pseudo-count of its own values; a ``normal_gamma`` learner), and
+  as references fixed Normal, negative binomial and log-normal fits to the carrier's own values.
   Trials: the recorded order and ``permutations - 1`` seeded random orders of the same values (the
   values SSAP assumes exchangeable). Every variant runs on the same trials (paired); scores are % of
-  the true-histogram policy's reward, with the paired SEM.
+  the true-histogram policy's reward, with the paired SEM, and the same ratio on the recorded order
+  alone and on the random orders alone.
 - ``synthetic``: Poisson worlds with lam drawn from a Gamma hyperprior; SSAP with the true lam,
   with the fixed prior predictive (learning off), learning from the hyperprior, and learning from a
   wrong start (the hyperprior's mean scaled by 0.5 and 2 at the same pseudo-count).
@@ -27,12 +30,17 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from marsupial_deploy_ros.experiments.sweep import evaluate
 from marsupial_deploy_ros.planning.evaluation import sample_ends, sample_trials
 from marsupial_deploy_ros.planning.problem import Problem
+
+if TYPE_CHECKING:
+    from marsupial_deploy_ros.planning.learning import UncertainPrior
+    from marsupial_deploy_ros.planning.priors import Prior
 
 
 @dataclass(frozen=True)
@@ -44,6 +52,8 @@ class LearningConfig:
     weights: tuple[float, ...] = (1.0, 5.0, 20.0)
     poisson_weights: tuple[float, ...] = (1.0, 20.0)
     normal_gamma_weights: tuple[float, ...] = (1.0, 5.0)
+    # normal_gamma pseudo-counts from the Poisson-fit starts (x 0.5, x 2), one carrier and team
+    wrong_start_weights: tuple[float, ...] = (0.3, 1.0, 5.0)
     seed: int = 0
     synthetic_trials: int = 300
     synthetic_stages: int = 60
@@ -63,15 +73,60 @@ def _paired(values: np.ndarray, reference: np.ndarray) -> tuple[float, float]:
     )
 
 
+def _orders(values: np.ndarray, reference: np.ndarray) -> tuple[float, float]:
+    """100 x the reward ratio on the first trial (the recorded order) and on the others (random
+    orders; NaN when there are none)."""
+    rest = 100.0 * float(values[1:].mean() / reference[1:].mean()) if values.size > 1 else math.nan
+    return 100.0 * float(values[0] / reference[0]), rest
+
+
+def _start_of(name: str) -> str | None:
+    """The fixed-prior variant a learning variant starts from (its name in ``subt_table``), or None."""
+    if not name.startswith("learn "):
+        return None
+    start = name.rsplit(" from ", 1)[1]
+    if start.startswith("borrowed ("):
+        return "borrowed histogram" + start[len("borrowed") :]
+    if start.startswith(("Poisson fit x ", "team Poisson fit x ")):
+        return "wrong: " + start
+    return None
+
+
 def _rewards(problem: Problem, trials: Sequence[np.ndarray], algorithm: str = "ssap") -> np.ndarray:
     return evaluate(problem, algorithm, list(trials), seed=0).rewards
 
 
-def _learners(start_mean: float, start_var: float, config: LearningConfig) -> dict:
+def _learners(start_mean: float, start_var: float, weights: Sequence[float]) -> dict[float, UncertainPrior]:
     """The normal_gamma learners from a start with this mean and variance, per weight."""
     from marsupial_deploy_ros.planning.learning import normal_gamma
 
-    return {w: normal_gamma(start_mean, max(start_var, 1e-6), w) for w in config.normal_gamma_weights}
+    return {w: normal_gamma(start_mean, max(start_var, 1e-6), w) for w in weights}
+
+
+def _moment_fit(values: np.ndarray, family: str) -> Prior:
+    """A fixed pmf on the integers with the values' moments: ``nbinom`` (negative binomial with their
+    mean and variance; Poisson with their mean when the variance is not above it) or ``lognormal``
+    (the mean and SD of log values, each integer k holding the mass of [k - 1/2, k + 1/2)), cut where
+    less than 1e-12 of the mass is left."""
+    from scipy import stats
+
+    from marsupial_deploy_ros.planning.priors import pmf, poisson
+
+    if family == "nbinom":
+        m, var = float(values.mean()), float(values.var())
+        if var <= m:
+            return poisson(m)
+        size = m * m / (var - m)
+        dist = stats.nbinom(size, size / (size + m))
+        k = np.arange(0.0, float(dist.ppf(1.0 - 1e-12)) + 1.0)
+        probs = dist.pmf(k)
+    else:
+        logs = np.log(values[values > 0])
+        dist = stats.lognorm(float(logs.std()), scale=math.exp(float(logs.mean())))
+        k = np.arange(0.0, math.ceil(float(dist.ppf(1.0 - 1e-12))) + 1.0)
+        probs = np.diff(dist.cdf(np.concatenate([[0.0], k + 0.5])))
+    keep = probs > 0
+    return pmf(k[keep], probs[keep] / probs[keep].sum())
 
 
 def _team(carriers: list, values: dict, trials: dict, prior_of, r: int) -> dict:
@@ -103,14 +158,19 @@ def _team(carriers: list, values: dict, trials: dict, prior_of, r: int) -> dict:
 
 def subt(config: LearningConfig, data=None) -> dict:
     """SubT table: per prior variant, % of the true-histogram policy (mean over carriers, passengers)."""
-    from marsupial_deploy_ros.planning.fitting import fit_histogram, fit_poisson
-    from marsupial_deploy_ros.planning.priors import poisson, prior_from_spec
     from marsupial_deploy_ros.subt.compare import _values, load_recordings
 
     singles, _team_mission = load_recordings(data)
-    carriers = list(singles)
-    values = {c: _values(singles[c]) for c in carriers}
-    rows: dict[str, list[tuple[float, float]]] = {}
+    return subt_table({c: _values(m) for c, m in singles.items()}, config)
+
+
+def subt_table(values: dict[str, np.ndarray], config: LearningConfig) -> dict:
+    """The SubT table for these carriers' recorded values (in recorded order; at least two carriers)."""
+    from marsupial_deploy_ros.planning.fitting import fit_histogram, fit_poisson
+    from marsupial_deploy_ros.planning.priors import poisson, prior_from_spec
+
+    carriers = list(values)
+    rows: dict[str, list[tuple[float, ...]]] = {}
     cases = []
     rng = np.random.default_rng(config.seed)
     trials = {
@@ -122,14 +182,14 @@ def subt(config: LearningConfig, data=None) -> dict:
     # learning: team from a wrong start, shared by the carriers: the start is the team's Poisson fit scaled
     pooled = np.concatenate([values[c] for c in carriers])
     team_rewards = {}
+    team_starts = {}
     for scale in (0.5, 2.0):
         m = fit_poisson(pooled).lam * scale
-        for w, _ in _learners(m, m, config).items():
+        team_starts[f"wrong: team Poisson fit x {scale:g}"] = poisson(m)
+        for w, prior in _learners(m, m, config.wrong_start_weights).items():
             for r in config.passengers:
                 key = f"learn (normal_gamma, weight {w:g}, learning: team) from team Poisson fit x {scale:g}"
-                team_rewards[(key, r)] = _team(
-                    carriers, values, trials, lambda m=m, w=w: _learners(m, m, config)[w], r
-                )
+                team_rewards[(key, r)] = _team(carriers, values, trials, lambda prior=prior: prior, r)
     for c in carriers:
         v = values[c]
         n = v.size
@@ -138,7 +198,9 @@ def subt(config: LearningConfig, data=None) -> dict:
         variants["fixed Normal fit (true mean and variance)"] = prior_from_spec(
             {"family": "normal", "mean": float(v.mean()), "std": float(v.std())}
         )
-        for w, prior in _learners(float(v.mean()), float(v.var()), config).items():
+        variants["fixed negative binomial fit (true mean and variance)"] = _moment_fit(v, "nbinom")
+        variants["fixed log-normal fit (true mean and SD of log values)"] = _moment_fit(v, "lognormal")
+        for w, prior in _learners(float(v.mean()), float(v.var()), config.normal_gamma_weights).items():
             variants[f"learn (normal_gamma, weight {w:g}) from the true mean and variance"] = prior
         for o in carriers:
             if o == c:
@@ -148,7 +210,12 @@ def subt(config: LearningConfig, data=None) -> dict:
                 variants[f"learn (dirichlet, weight {w:g}) from borrowed ({o})"] = prior_from_spec(
                     {"family": "dirichlet", "values": values[o].tolist(), "weight": w}
                 )
-            for w, prior in _learners(float(values[o].mean()), float(values[o].var()), config).items():
+            # the borrowed histogram trusted like the values it was estimated from
+            variants[f"learn (dirichlet, weight = its count) from borrowed ({o})"] = prior_from_spec(
+                {"family": "dirichlet", "values": values[o].tolist(), "weight": float(values[o].size)}
+            )
+            borrowed_moments = (float(values[o].mean()), float(values[o].var()))
+            for w, prior in _learners(*borrowed_moments, config.normal_gamma_weights).items():
                 variants[f"learn (normal_gamma, weight {w:g}) from borrowed ({o})"] = prior
         for scale in (0.5, 2.0):
             wrong = poisson(lam * scale)
@@ -163,7 +230,7 @@ def subt(config: LearningConfig, data=None) -> dict:
                         "weight": w,
                     }
                 )
-            for w, prior in _learners(lam * scale, lam * scale, config).items():
+            for w, prior in _learners(lam * scale, lam * scale, config.wrong_start_weights).items():
                 variants[f"learn (normal_gamma, weight {w:g}) from Poisson fit x {scale:g}"] = prior
         for r in config.passengers:
             if r > n:
@@ -172,23 +239,35 @@ def subt(config: LearningConfig, data=None) -> dict:
                 name: _rewards(Problem.stationary([c], r, n, prior), trials[c])
                 for name, prior in variants.items()
             }
+            for name, prior in team_starts.items():  # each carrier alone with the team's fixed start
+                rewards[name] = _rewards(Problem.stationary([c], r, n, prior), trials[c])
             for (key, rr), per in team_rewards.items():
                 if rr == r:
                     rewards[key] = per[c]
             ref = rewards["true histogram"]
             for name, rew in rewards.items():
                 key = name.rsplit(" (", 1)[0] if name.endswith(tuple(f"({o})" for o in carriers)) else name
-                rows.setdefault(key, []).append(_paired(rew, ref))
+                start = _start_of(name)
+                if start is None:
+                    gain = (math.nan, math.nan)
+                else:  # points of the true-histogram reward gained over the fixed start, paired
+                    d = rew - rewards[start]
+                    pts = 100.0 / float(ref.mean())
+                    gain = (pts * float(d.mean()), pts * float(d.std(ddof=1)) / math.sqrt(d.size))
+                rows.setdefault(key, []).append(_paired(rew, ref) + _orders(rew, ref) + gain)
             cases.append({"carrier": c, "passengers": r, "stages": n, "true_reward": float(ref.mean())})
     table = {}
     for name, vals in rows.items():
-        pct = np.array([p for p, _ in vals])
-        sem = np.array([s for _, s in vals])
+        pct, sem, recorded, shuffled, gain, gain_sem = (np.array(col) for col in zip(*vals, strict=True))
         table[name] = {
             "mean_pct": float(pct.mean()),
             "min_pct": float(pct.min()),
             "sem": float(math.sqrt(float((sem**2).sum())) / pct.size),
             "cases": int(pct.size),
+            "recorded_pct": float(recorded.mean()),
+            "random_pct": float(shuffled.mean()),
+            "gain_over_start": float(gain.mean()),
+            "gain_sem": float(math.sqrt(float((gain_sem**2).sum())) / pct.size),
         }
     return {"table": table, "cases": cases}
 
@@ -357,47 +436,51 @@ def latency(
     trials: int = 10,
     iterations: int = 2000,
     seed: int = 0,
+    learners: Sequence[str] = ("poisson_gamma:shape=8,rate=2", "cmp_refit:lam=4,nu=1,weight=10"),
 ) -> list[dict]:
-    """Median decide time per algorithm on the thesis's Fig. 4.2 instance (4 carriers x 3 passengers x
-    10 stages, ``overlaps`` overlaps) with the prior Poisson(4) fixed and with poisson_gamma(8, 2)
-    (predictive mean 4) learning from each carrier's values; the same missions for both. Each
-    algorithm gets fresh problems, so no threshold computed for one serves another; the posterior
-    tables are cached across that algorithm's missions (``learning_first_ms``: the median over the
-    first mission only; ``*_first_decision_ms``: the very first decision, which computes the fixed
-    prior's table or warms up the posterior tables)."""
+    """Median decide time per learning prior and algorithm on the thesis's Fig. 4.2 instance (4 carriers
+    x 3 passengers x 10 stages, ``overlaps`` overlaps) with the prior Poisson(4) fixed and with each of
+    ``learners`` (specs, predictive mean 4 before any value) learning from each carrier's values; the
+    same missions (drawn from poisson_gamma(8, 2)) for all. Each (learner, algorithm) gets fresh
+    problems and an empty memo of posteriors, so no threshold or refit computed for one serves
+    another; the posterior tables are cached across that algorithm's missions (``learning_first_ms``:
+    the median over the first mission only; ``*_first_decision_ms``: the very first decision, which
+    computes the fixed prior's table or warms up the posterior tables)."""
     from marsupial_deploy_ros.experiments.instances import fig42_problem
     from marsupial_deploy_ros.planning.evaluation import evaluate_one
-    from marsupial_deploy_ros.planning.learning import poisson_gamma
+    from marsupial_deploy_ros.planning.learning import forget_posteriors, poisson_gamma
+    from marsupial_deploy_ros.planning.priors import parse_prior
 
-    hyper = poisson_gamma(8.0, 2.0)
-
-    def problems() -> tuple[Problem, Problem]:
+    def problems(learner) -> tuple[Problem, Problem]:
         fixed = fig42_problem(overlaps, seed)
-        priors = tuple((hyper,) * fixed.stages for _ in fixed.carriers)
+        priors = tuple((learner,) * fixed.stages for _ in fixed.carriers)
         learn = Problem(fixed.carriers, fixed.passengers, fixed.stages, priors, fixed.conflicts, fixed.valid)
         return fixed, learn
 
-    obs = sample_trials(problems()[1], trials, seed)
+    obs = sample_trials(problems(poisson_gamma(8.0, 2.0))[1], trials, seed)
     out = []
-    for alg in algorithms:
-        fixed, learn = problems()
-        times: dict[str, list[float]] = {"fixed": [], "learning": []}
-        its = iterations if alg.startswith("mcts") else None
-        for i, t in enumerate(obs):  # interleaved, so a change of the machine's load hits both alike
-            for label, prob in (("fixed", fixed), ("learning", learn)):
-                times[label].append(evaluate_one(prob, alg, t, seed + i, its).decide_seconds)
-        med = {label: float(np.median(np.concatenate(secs))) for label, secs in times.items()}
-        out.append(
-            {
-                "algorithm": alg,
-                "fixed_ms": 1e3 * med["fixed"],
-                "learning_ms": 1e3 * med["learning"],
-                "learning_first_ms": 1e3 * float(np.median(times["learning"][0])),
-                "fixed_first_decision_ms": 1e3 * float(times["fixed"][0][0]),
-                "learning_first_decision_ms": 1e3 * float(times["learning"][0][0]),
-                "ratio": med["learning"] / med["fixed"],
-            }
-        )
+    for spec in learners:
+        for alg in algorithms:
+            forget_posteriors()
+            fixed, learn = problems(parse_prior(spec))
+            times: dict[str, list[float]] = {"fixed": [], "learning": []}
+            its = iterations if alg.startswith("mcts") else None
+            for i, t in enumerate(obs):  # interleaved, so a change of the machine's load hits both alike
+                for label, prob in (("fixed", fixed), ("learning", learn)):
+                    times[label].append(evaluate_one(prob, alg, t, seed + i, its).decide_seconds)
+            med = {label: float(np.median(np.concatenate(secs))) for label, secs in times.items()}
+            out.append(
+                {
+                    "algorithm": alg,
+                    "learner": spec.split(":")[0],
+                    "fixed_ms": 1e3 * med["fixed"],
+                    "learning_ms": 1e3 * med["learning"],
+                    "learning_first_ms": 1e3 * float(np.median(times["learning"][0])),
+                    "fixed_first_decision_ms": 1e3 * float(times["fixed"][0][0]),
+                    "learning_first_decision_ms": 1e3 * float(times["learning"][0][0]),
+                    "ratio": med["learning"] / med["fixed"],
+                }
+            )
     return out
 
 
@@ -406,11 +489,18 @@ def markdown(results: dict, command: str) -> str:
     lines = [f"Regenerate: `{command}` ({results.get('wall_seconds', 0):.0f} s).", ""]
     if "subt" in results:
         lines += [
-            "| prior (SSAP, one carrier, SubT) | % of true-histogram policy | min over cases | SEM | cases |",
-            "|---|---:|---:|---:|---:|",
+            "| prior (SSAP, one carrier, SubT) | % of true-histogram policy | min over cases | SEM | cases "
+            "| recorded order | random orders | vs fixed start (points, paired SEM) |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|",
         ]
         for name, row in results["subt"]["table"].items():
-            cells = f"{row['mean_pct']:.1f} | {row['min_pct']:.1f} | {row['sem']:.1f} | {row['cases']}"
+            gain = row.get("gain_over_start", math.nan)
+            vs_start = "" if math.isnan(gain) else f"{gain:+.1f} ± {row['gain_sem']:.1f}"
+            cells = (
+                f"{row['mean_pct']:.1f} | {row['min_pct']:.1f} | {row['sem']:.1f} | {row['cases']}"
+                f" | {row.get('recorded_pct', math.nan):.1f} | {row.get('random_pct', math.nan):.1f}"
+                f" | {vs_start}"
+            )
             lines.append(f"| {name} | {cells} |")
         lines.append("")
     if "synthetic" in results:
@@ -476,9 +566,9 @@ def markdown(results: dict, command: str) -> str:
         lines.append("")
     if "latency" in results:
         lines += [
-            "| planner | decide, fixed prior (ms) | decide, learning (ms) | ratio "
+            "| planner | learning prior | decide, fixed prior (ms) | decide, learning (ms) | ratio "
             "| learning, first mission (ms) | first decision, fixed / learning (ms) |",
-            "|---|---:|---:|---:|---:|---:|",
+            "|---|---|---:|---:|---:|---:|---:|",
         ]
         for r in results["latency"]:
             first = (
@@ -486,7 +576,8 @@ def markdown(results: dict, command: str) -> str:
                 f"{r.get('learning_first_decision_ms', math.nan):.1f}"
             )
             lines.append(
-                f"| {r['algorithm']} | {r['fixed_ms']:.2f} | {r['learning_ms']:.2f} | {r['ratio']:.2f} "
+                f"| {r['algorithm']} | {r.get('learner', 'poisson_gamma')} | {r['fixed_ms']:.2f} "
+                f"| {r['learning_ms']:.2f} | {r['ratio']:.2f} "
                 f"| {r.get('learning_first_ms', math.nan):.2f} | {first} |"
             )
         lines.append("")
@@ -523,5 +614,6 @@ __all__ = [
     "markdown",
     "run",
     "subt",
+    "subt_table",
     "synthetic",
 ]

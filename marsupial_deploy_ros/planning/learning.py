@@ -76,6 +76,12 @@ def _memo(key: tuple, build) -> Any:
     return obj
 
 
+def forget_posteriors() -> None:
+    """Empty the memo of posterior objects (a benchmark's fresh start: no refit of one run serves the
+    next); objects still held elsewhere stay valid."""
+    _MEMO.clear()
+
+
 def _values(values: Iterable[float]) -> np.ndarray:
     """Finite values >= 0 (NaN = invalid stage, dropped)."""
     x = np.asarray(list(values) if not isinstance(values, np.ndarray) else values, dtype=np.float64)
@@ -304,27 +310,41 @@ def _cmp_moments(prior: CMP) -> tuple[float, float]:
     return float(np.dot(v, p)), float(np.dot(special.gammaln(v + 1.0), p))
 
 
-def refit_cmp(start: CMP, weight: float, observed: Sequence[tuple[float, int]]) -> CMP:
+def refit_cmp(
+    start: CMP, weight: float, observed: Sequence[tuple[float, int]], init: CMP | None = None
+) -> CMP:
     """Maximum-likelihood CMP for ``observed`` (value, count) pairs plus ``weight`` pseudo-observations
-    from ``start``: the CMP whose E[X] and E[log X!] equal the pooled ones (exponential family), found
-    by Newton steps on the natural parameters (log lam, -nu) from ``start``."""
+    from ``start`` (``refit_cmp_counted`` with its iteration count dropped)."""
+    return refit_cmp_counted(start, weight, observed, init)[0]
+
+
+def refit_cmp_counted(
+    start: CMP, weight: float, observed: Sequence[tuple[float, int]], init: CMP | None = None
+) -> tuple[CMP, int]:
+    """(fit, iterations): the maximum-likelihood CMP for ``observed`` (value, count) pairs plus ``weight``
+    pseudo-observations from ``start``, i.e. the CMP whose E[X] and E[log X!] equal the pooled ones
+    (exponential family), within the CMP fit's box of (lam, nu) (``fitting.LOG_LAM_BOUNDS`` and
+    ``LOG_NU_BOUNDS``). The negative log-likelihood is convex in the natural parameters (log lam,
+    -nu), so projected Newton steps (a projected gradient step where Newton's does not descend) from
+    ``init`` (default ``start``; a warm start: the previous fit) reach the optimum, on the box's edge
+    when it lies beyond. ``iterations`` counts the steps taken."""
+    from marsupial_deploy_ros.planning.fitting import LOG_LAM_BOUNDS, LOG_NU_BOUNDS
     from marsupial_deploy_ros.planning.priors import cmp_window
 
     if not observed:
-        return start
+        return start, 0
     vals = np.array([v for v, _ in observed], dtype=np.float64)
     cnt = np.array([k for _, k in observed], dtype=np.float64)
     m_start = _cmp_moments(start)
     total = weight + float(cnt.sum())
     t1 = (weight * m_start[0] + float(np.dot(cnt, vals))) / total
     t2 = (weight * m_start[1] + float(np.dot(cnt, special.gammaln(vals + 1.0)))) / total
+    lo = np.array([LOG_LAM_BOUNDS[0], -math.exp(LOG_NU_BOUNDS[1])])
+    hi = np.array([LOG_LAM_BOUNDS[1], -math.exp(LOG_NU_BOUNDS[0])])
 
     def ok(theta: np.ndarray) -> bool:
-        lam, nu = math.exp(theta[0]), -theta[1]
-        if not (1e-6 <= lam <= 1e3 and 1e-2 <= nu <= 5.0):
-            return False
         try:
-            w = cmp_window(lam, nu)
+            w = cmp_window(math.exp(theta[0]), -theta[1])
         except OverflowError:
             return False
         return w is not None and w[1] <= 1e7
@@ -340,44 +360,71 @@ def refit_cmp(start: CMP, weight: float, observed: Sequence[tuple[float, int]]) 
         value = float(log_z - theta[0] * t1 - theta[1] * t2)
         return value, mean - np.array([t1, t2]), cov, prior
 
+    def free(theta: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """The coordinates not held at a bound by a gradient pointing out of the box."""
+        return ~(((theta <= lo) & (g > 0)) | ((theta >= hi) & (g < 0)))
+
     theta = np.array([math.log(start.lam), -start.nu])
+    if init is not None:
+        warm = np.clip(np.array([math.log(init.lam), -init.nu]), lo, hi)
+        if ok(warm):
+            theta = warm
     f, g, h, prior = loss(theta)
+    steps = 0
     for _ in range(100):
-        try:
-            step = np.linalg.solve(h + 1e-12 * np.eye(2), g)
-        except np.linalg.LinAlgError:
-            step = g
-        t = 1.0
-        while t > 1e-6:
-            cand = theta - t * step
-            if ok(cand):
-                f2, g2, h2, prior2 = loss(cand)
-                if math.isfinite(f2) and f2 <= f + 1e-12:
-                    break
-            t /= 2
-        else:
+        on = free(theta, g)
+        if not on.any():
             break
-        converged = abs(f - f2) < 1e-13 and float(np.max(np.abs(g2))) < 1e-9
+        grad = np.where(on, g, 0.0)
+        newton = np.zeros(2)
+        try:
+            sub = np.ix_(on, on)
+            newton[on] = np.linalg.solve(h[sub] + 1e-12 * np.eye(int(on.sum())), g[on])
+        except np.linalg.LinAlgError:
+            newton = grad
+        found = None
+        for step, t in ((newton, 1.0), (grad, 1.0 / max(float(np.trace(h)), 1e-12))):
+            while found is None and t > 1e-9:
+                cand = np.clip(theta - t * step, lo, hi)
+                if ok(cand):
+                    f2, g2, h2, prior2 = loss(cand)
+                    if math.isfinite(f2) and f2 <= f + 1e-12:
+                        found = cand, f2, g2, h2, prior2
+                t /= 2
+        if found is None:
+            break
+        cand, f2, g2, h2, prior2 = found
+        steps += 1
+        pg = np.where(free(cand, g2), g2, 0.0)
+        converged = abs(f - f2) < 1e-13 and float(np.max(np.abs(pg))) < 1e-9
         theta, f, g, h, prior = cand, f2, g2, h2, prior2
         if converged:
             break
-    return prior
+    return prior, steps
 
 
 class CMPRefit(UncertainPrior):
-    """CMP refitted to the values seen so far plus ``weight`` pseudo-observations of the start CMP."""
+    """CMP refitted to the values seen so far plus ``weight`` pseudo-observations of the start CMP (the
+    borrowed fit, also where learning starts: the prior before any value, and the first refit's
+    starting point). ``init``: where the refit's optimiser starts (a posterior starts from the fit it
+    updates, a warm start); ``iterations``: the steps its refit took."""
 
     family = "cmp_refit"
 
     def __init__(
-        self, lam: float, nu: float, weight: float, observed: Sequence[tuple[float, int]] = ()
+        self,
+        lam: float,
+        nu: float,
+        weight: float,
+        observed: Sequence[tuple[float, int]] = (),
+        init: CMP | None = None,
     ) -> None:
         self.lam = float(lam)
         self.nu = float(nu)
         self.weight = float(weight)
         self.observed = tuple((float(v), int(k)) for v, k in sorted(observed))
         self.start = CMP(self.lam, self.nu)
-        self.fit = refit_cmp(self.start, self.weight, self.observed)
+        self.fit, self.iterations = refit_cmp_counted(self.start, self.weight, self.observed, init)
         v, p = self.fit.support()
         super().__init__(v, p)
 
@@ -395,7 +442,7 @@ class CMPRefit(UncertainPrior):
         counts.update(float(v) for v in x)
         obs = tuple(sorted((v, int(k)) for v, k in counts.items()))
         key = (self.family, self.lam, self.nu, self.weight, obs)
-        return _memo(key, lambda: CMPRefit(self.lam, self.nu, self.weight, obs))
+        return _memo(key, lambda: CMPRefit(self.lam, self.nu, self.weight, obs, self.fit))
 
     def sample_world(self, rng: np.random.Generator) -> DiscretePrior:
         """The refit has no hyperprior to draw from: every world is the current fit."""
@@ -708,16 +755,23 @@ def planning_priors(problem: Problem, state: StageState) -> tuple[Prior | None, 
     predictive when it learns, None when the problem's own (per-stage) priors apply."""
     if not problem.learns:
         return (None,) * problem.n_carriers
-    if problem.learning == "carrier" and (
-        isinstance(problem.priors[0][0], PoissonGamma)
-        and (problem.is_stationary or all(isinstance(row[0], PoissonGamma) for row in problem.priors))
-    ):
+    if _poisson_gamma_fast(problem):
         return _poisson_gamma_posteriors(problem, state)
     out: list[Prior | None] = []
     for c in range(problem.n_carriers):
         prior = problem.priors[c][0]
         out.append(posterior_prior(problem, state, c) if isinstance(prior, UncertainPrior) else None)
     return tuple(out)
+
+
+def _poisson_gamma_fast(problem: Problem) -> bool:
+    """True when every carrier learns a Poisson-Gamma prior from its own values."""
+    return (
+        problem.learns
+        and problem.learning == "carrier"
+        and isinstance(problem.priors[0][0], PoissonGamma)
+        and (problem.is_stationary or all(isinstance(row[0], PoissonGamma) for row in problem.priors))
+    )
 
 
 def _poisson_gamma_posteriors(problem: Problem, state: StageState) -> tuple[Prior, ...]:
@@ -739,6 +793,99 @@ def _poisson_gamma_posteriors(problem: Problem, state: StageState) -> tuple[Prio
         prior = row[stage]
         out.append(prior._after(totals[c], float(counts[c])) if counts[c] else prior)  # type: ignore[union-attr]
     return tuple(out)
+
+
+# Largest sum of values the incremental statistics hold (integers are exact in float64 below 2^53).
+_EXACT_SUM = float(2**53)
+# States a PosteriorCache keeps before it starts afresh (a mission needs the previous stage's only).
+CACHED_STATES = 1024
+
+
+class PosteriorCache:
+    """``planning_priors`` of one problem's states, by the values seen so far (``Problem.tables`` holds
+    one). When each carrier learns a Poisson-Gamma prior from its own values, an entry also keeps the
+    sufficient statistics (sum, count) of every carrier, so the next stage of the same mission (the same
+    values plus one column) updates them in O(1) per carrier instead of re-reading the history; the
+    statistics are exact integers, so the posteriors are those ``planning_priors`` returns (same state).
+    Other states (another family, ``learning: team``, a value the update does not take) are computed
+    by ``planning_priors`` and cached the same way."""
+
+    def __init__(self, problem: Problem) -> None:
+        self.problem = problem
+        self._fast = _poisson_gamma_fast(problem)
+        # observed[:, :stage + 1] bytes -> [priors, totals, counts]; totals None off the fast path
+        self._entries: dict[bytes, list] = {}
+
+    def priors(self, state: StageState) -> tuple[Prior | None, ...]:
+        """``planning_priors(problem, state)``, from the cache or the previous stage's entry."""
+        entry = self._entry(state)
+        if entry is None:
+            return planning_priors(self.problem, state)
+        if entry[0] is None:
+            entry[0] = tuple(
+                row[0]._after(total, float(count)) if count else row[0]
+                for row, total, count in zip(self.problem.priors, entry[1], entry[2], strict=True)
+            )
+        return entry[0]
+
+    def stats(self, state: StageState) -> tuple[list[float], list[int]] | None:
+        """Per carrier, the sum and the count of the values its Poisson-Gamma posterior has learnt from
+        at ``state`` (its posterior: ``prior._after(sum, count)``), without forming the posteriors;
+        None off that case. Raises ``planning_priors``' errors."""
+        entry = self._entry(state) if self._fast else None
+        return None if entry is None or entry[1] is None else (entry[1], entry[2])
+
+    def _entry(self, state: StageState) -> list | None:
+        """[priors or None (not formed yet), totals, counts] of the state; None for a stage out of range."""
+        j = int(state.stage)
+        obs = state.observed
+        if type(obs) is not np.ndarray or obs.dtype != np.float64:
+            obs = np.asarray(obs, dtype=np.float64)
+        if not 0 <= j < obs.shape[1]:
+            return None
+        key = obs[:, : j + 1].tobytes()
+        hit = self._entries.get(key)
+        if hit is not None:
+            return hit
+        entry = self._update(j, obs) if self._fast else None
+        if entry is None:
+            priors = planning_priors(self.problem, state)
+            entry = self._from_scratch(j, obs, priors) if self._fast else [priors, None, None]
+        if len(self._entries) >= CACHED_STATES:
+            self._entries.clear()
+        self._entries[key] = entry
+        return entry
+
+    @staticmethod
+    def _from_scratch(j: int, obs: np.ndarray, priors: tuple) -> list:
+        """The entry of ``planning_priors``' result with the statistics for the next stage's update."""
+        x = obs[:, : j + 1]
+        seen = x == x
+        totals = np.where(seen, x, 0.0).sum(axis=1).tolist()
+        if max(totals, default=0.0) >= _EXACT_SUM:
+            return [priors, None, None]
+        return [priors, totals, seen.sum(axis=1).tolist()]
+
+    def _update(self, j: int, obs: np.ndarray) -> list | None:
+        """The entry at stage j from the one at j - 1 (no values before stage 0) and column j; None
+        when that entry is missing or a value needs ``planning_priors`` (its checks and errors)."""
+        if j == 0:
+            C = obs.shape[0]
+            prev: list | None = [None, [0.0] * C, [0] * C]
+        else:
+            prev = self._entries.get(obs[:, :j].tobytes())
+        if prev is None or prev[1] is None:
+            return None
+        totals, counts = list(prev[1]), list(prev[2])
+        for c, v in enumerate(obs[:, j].tolist()):
+            if v != v:  # NaN: no value at this stage
+                continue
+            total = totals[c] + v
+            if not (0.0 <= v and total < _EXACT_SUM and v == math.floor(v)):
+                return None
+            totals[c] = total
+            counts[c] += 1
+        return [None, totals, counts]
 
 
 def posterior_knots(priors: Sequence[DiscretePrior]) -> list[tuple[np.ndarray, np.ndarray]]:
