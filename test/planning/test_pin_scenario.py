@@ -9,10 +9,16 @@ import copy
 import numpy as np
 import pytest
 
+from marsupial_deploy_ros.io.files import FileError
 from marsupial_deploy_ros.planning.conflicts import MAX_POINTS
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.horizon import Horizon
-from marsupial_deploy_ros.planning.scenario import parse_yaml_text, scenario_from_dict, scenario_to_dict
+from marsupial_deploy_ros.planning.scenario import (
+    load_scenario,
+    parse_yaml_text,
+    scenario_from_dict,
+    scenario_to_dict,
+)
 
 IDS = ("r1", "r2")
 BASE = {"carriers": list(IDS), "passengers": 1, "stages": 3, "prior": {"family": "poisson", "lam": 2.0}}
@@ -208,3 +214,22 @@ def test_the_mapping_form_writes_each_field_in_its_shortest_form():
     assert type(obs["r1"][0]) is int and type(obs["r2"][0]) is float and "valid" not in scenario_to_dict(sc)
     two = scenario_to_dict(scenario_from_dict(make(observations=[{"r1": [1, 1, 1], "r2": [2, 2, 2]}] * 2)))
     assert two["observations"] == [{"r1": [1, 1, 1], "r2": [2, 2, 2]}] * 2
+
+
+def test_files_load_by_their_suffix_and_name_their_source(tmp_path):
+    import json
+
+    import yaml
+
+    data = make(observations={"r1": [1, None, 3], "r2": [0, 2, 2]}, hazard=0.1, name="f")
+    for name, text in (("s.yml", yaml.safe_dump(data)), ("s.json", json.dumps(data))):
+        path = tmp_path / name
+        path.write_text(text)
+        sc = load_scenario(path)
+        assert sc.source == str(path) and sc.name == "f" and sc.problem.carriers == IDS
+        assert np.isnan(sc.trials[0][0, 1]) and sc.trials[0][1].tolist() == [0.0, 2.0, 2.0]
+        assert scenario_to_dict(sc) == scenario_to_dict(scenario_from_dict(data))
+    assert scenario_from_dict(data).source == "scenario"
+    (tmp_path / "yaml.json").write_text("carriers: [r1]\n")  # a .json file is read as JSON only
+    with pytest.raises(FileError, match=r"yaml\.json: invalid JSON"):
+        load_scenario(tmp_path / "yaml.json")
