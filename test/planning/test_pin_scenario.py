@@ -233,3 +233,11 @@ def test_files_load_by_their_suffix_and_name_their_source(tmp_path):
     (tmp_path / "yaml.json").write_text("carriers: [r1]\n")  # a .json file is read as JSON only
     with pytest.raises(FileError, match=r"yaml\.json: invalid JSON"):
         load_scenario(tmp_path / "yaml.json")
+
+
+def test_a_prior_mapping_is_per_carrier_only_when_every_key_is_a_carrier():
+    fails(make(prior={}), r"^prior\.family: missing \(one of ")
+    fails(make(prior={"r1": {"family": "poisson", "lam": 1}, "lam": 2}), r"^prior\.family: missing \(one of ")
+    # a carrier named "family" still has the shared spec read as one prior
+    sc = scenario_from_dict(make(carriers=["family", "r2"], prior={"family": "poisson", "lam": 3.0}))
+    assert sc.problem.priors[0][0].lam == 3.0 and sc.problem.priors[1][0] is sc.problem.priors[0][0]
