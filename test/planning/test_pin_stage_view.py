@@ -138,8 +138,12 @@ def test_posterior_tables_outside_the_warm_up_and_cached_rows_are_recomputed():
     problem = Problem(("a", "b"), (2, 2), N, ((prior,) * N,) * 2, Conflicts.none(2, N))
     obs = np.full((2, N), 40.0)
     gaps = np.array([True, False, True, False, False, True])  # later stages only (stage j stays valid)
+    seen = []
     for j in (0, 2):
-        for later in (gaps, np.ones(N, dtype=bool)):  # the short table first, then a longer one
+        one_more = gaps.copy()
+        one_more[4] = True
+        # the short table first, then one row longer (a cached table of n rows cannot serve n), then all
+        for later in (gaps, one_more, np.ones(N, dtype=bool)):
             state = stage_state(problem, obs, np.zeros((2, N), dtype=bool), j)
             valid = state.valid.copy()
             valid[:, j + 1 :] = later[j + 1 :]
@@ -147,10 +151,12 @@ def test_posterior_tables_outside_the_warm_up_and_cached_rows_are_recomputed():
             view = StageView.of(problem, state)
             th, val = view.threshold_now(), view.value_now()
             n = int(valid[0, j:].sum())
+            seen.append(n)
             for c in range(2):
                 want = compute_thresholds(view.priors[c], n, 2)
                 assert th[c] == pytest.approx(want.table[n, 2], rel=1e-9), (j, n, c)
                 assert val[c] == pytest.approx(want.values[n, 2], rel=1e-9), (j, n, c)
+    assert seen == [3, 4, 6, 2, 3, 4]
 
 
 def test_one_stage_problem_thresholds_and_values():
@@ -182,3 +188,71 @@ def test_a_carrier_with_no_valid_stage_left_has_no_table():
     want = compute_thresholds(list(per_stage[2:]), 2, 1)
     assert view.thresholds[1, 2, 1] == pytest.approx(want.table[2, 1])
     assert view.values[1, 2, 1] == pytest.approx(want.values[2, 1])
+
+
+def test_one_problem_decides_later_stages_under_per_stage_hazards():
+    # The tables of a random horizon depend on the stage (per-stage hazards): deciding stage 0 first
+    # and then stage 2 on the same problem gives stage 2 its own discounted tables, not stage 0's.
+    hazards = [0.1, 0.5, 0.2]
+    problem = Problem.stationary(2, [2, 1], STAGES, PRIOR, hazard=hazards)
+    obs = np.full((2, STAGES), 4.0)
+    for stage in (0, 2, 1):
+        view = StageView.of(problem, stage_state(problem, obs, np.zeros((2, STAGES), dtype=bool), stage))
+        for c in range(2):
+            assert_discounted(view, problem, c, hazards)
+
+
+def test_a_random_horizon_with_a_changed_schedule_gets_its_own_tables():
+    # Under a random horizon the tables follow the schedule: after a view of the full schedule, a state
+    # whose carrier 0 has lost stage 3 (a schedule with a gap) is discounted over its valid stages only,
+    # the gap's two hazards in one factor.
+    hazards = [0.1, 0.5, 0.2]
+    problem = Problem.stationary(2, [2, 1], STAGES, PRIOR, hazard=hazards)
+    obs = np.full((2, STAGES), 4.0)
+    state = stage_state(problem, obs, np.zeros((2, STAGES), dtype=bool), 1)
+    assert_discounted(StageView.of(problem, state), problem, 0, hazards)
+    valid = state.valid.copy()
+    valid[0, 3] = False
+    view = StageView.of(problem, type(state)(1, state.observed, valid, state.deployed, state.remaining))
+    h = [hazards[min(s, len(hazards) - 1)] for s in range(STAGES)]
+    survival = [1 - h[1], (1 - h[2]) * (1 - h[3]), 1.0]  # carrier 0's valid stages 1, 2 and 4
+    value, threshold = discounted_stopping([tuple(map(list, PRIOR.support()))] * 3, 2, survival)
+    assert view.thresholds[0, 3, 1] == pytest.approx(threshold(0, 1))
+    assert view.thresholds[0, 3, 2] == pytest.approx(threshold(0, 2))
+    assert view.values[0, 3, 2] == pytest.approx(value(0, 2))
+    assert view.values[0, 2, 1] == pytest.approx(value(1, 1))
+
+
+@pytest.mark.parametrize("short", [2, 3])
+def test_a_short_cached_posterior_table_is_not_served_after_a_warm_up(short):
+    # A Dirichlet learner's table is cached for `short` valid stages left; the same posterior is then
+    # asked for 4 stages left in the decision that first warms up a Poisson-Gamma carrier (until then
+    # skipped: a gap ahead under its hazard). The longer table is computed, not the short one served.
+    from marsupial_deploy_ros.planning.conflicts import Conflicts
+    from marsupial_deploy_ros.planning.horizon import Horizon
+    from marsupial_deploy_ros.planning.learning import dirichlet, poisson_gamma
+    from marsupial_deploy_ros.planning.ssap import compute_thresholds
+
+    N, j = 6, 2
+    d = dirichlet([0.0, 2.0, 5.0, 9.0], [1.0, 2.0, 1.5, 0.5])
+    g = poisson_gamma(3.0, 1.0)
+    problem = Problem(
+        ("d", "g"), (2, 1), N, ((d,) * N, (g,) * N), Conflicts.none(2, N), None, (Horizon(), Horizon((0.2,)))
+    )
+    obs = np.array([[2, 5, 0, 9, 2, 5], [3, 1, 4, 1, 5, 9]], dtype=float)
+    state = stage_state(problem, obs, np.zeros((2, N), dtype=bool), j)
+    first = state.valid.copy()
+    first[0, j + short :] = False  # carrier d: `short` valid stages left
+    first[1, 4] = False  # carrier g: a gap ahead, so no batched table for it yet
+    view = StageView.of(problem, type(state)(j, state.observed, first, state.deployed, state.remaining))
+    assert view.threshold_now()[0] == (
+        -np.inf
+        if short == 2
+        else pytest.approx(compute_thresholds(view.priors[0], short, 2).table[short, 2], rel=1e-9)
+    )
+    view = StageView.of(problem, state)  # the whole schedule: 4 stages left for both
+    th, val = view.threshold_now(), view.value_now()
+    want = compute_thresholds(view.priors[0], 4, 2)
+    assert th[0] == pytest.approx(want.table[4, 2], rel=1e-9) and val[0] == pytest.approx(want.values[4, 2])
+    want = compute_thresholds(view.priors[1], 4, 1, survival=0.8)
+    assert th[1] == pytest.approx(want.table[4, 1], rel=1e-9) and val[1] == pytest.approx(want.values[4, 1])
