@@ -256,3 +256,32 @@ def test_a_short_cached_posterior_table_is_not_served_after_a_warm_up(short):
     assert th[0] == pytest.approx(want.table[4, 2], rel=1e-9) and val[0] == pytest.approx(want.values[4, 2])
     want = compute_thresholds(view.priors[1], 4, 1, survival=0.8)
     assert th[1] == pytest.approx(want.table[4, 1], rel=1e-9) and val[1] == pytest.approx(want.values[4, 1])
+
+
+def test_warmed_look_up_of_a_carrier_with_nothing_left():
+    # Carriers learning Poisson-Gamma priors from their own values read the warmed-up tables by their
+    # statistics; a carrier with no valid stage left has +inf to beat and expects 0, the others their
+    # posterior's table entries.
+    from marsupial_deploy_ros.planning.conflicts import Conflicts
+    from marsupial_deploy_ros.planning.learning import poisson_gamma
+    from marsupial_deploy_ros.planning.ssap import compute_thresholds
+
+    N = 5
+    a, b = poisson_gamma(6.0, 1.5), poisson_gamma(3.0, 1.0)
+    problem = Problem(("a", "b"), (2, 1), N, ((a,) * N, (b,) * N), Conflicts.none(2, N))
+    obs = np.array([[4, 3, 5, 4, 2], [2, 3, 1, 2, 4]], dtype=float)
+    StageView.of(
+        problem, stage_state(problem, obs, np.zeros((2, N), dtype=bool), 0)
+    ).threshold_now()  # warm up
+    for j in (1, 3):
+        state = stage_state(problem, obs, np.zeros((2, N), dtype=bool), j)
+        valid = state.valid.copy()
+        valid[1, j:] = False  # b: nothing valid from stage j on
+        state = type(state)(j, state.observed, valid, state.deployed, state.remaining)
+        view = StageView.of(problem, state)
+        assert problem.tables.warmed_entries(state, view.n, view.passengers) is not None
+        th, val = view.threshold_now(), view.value_now()
+        want = compute_thresholds(view.priors[0], N - j, 2)
+        assert th[0] == pytest.approx(want.table[N - j, 2], rel=1e-9)
+        assert val[0] == pytest.approx(want.values[N - j, 2], rel=1e-9)
+        assert th[1] == np.inf and val[1] == 0.0
