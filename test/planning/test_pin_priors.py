@@ -432,3 +432,32 @@ def test_a_prior_file_name_is_read_as_its_spec(tmp_path):
     with pytest.raises(PlanningError, match=r"^r1\.lam: must be > 0"):
         (tmp_path / "bad.yml").write_text("family: poisson\nlam: -1\n")
         parse_prior(str(tmp_path / "bad.yml"), "r1")
+
+
+def test_cmp_value_limit_is_inclusive(monkeypatch):
+    # A window ending exactly at CMP_MAX_SUPPORT_VALUE passes; one integer beyond it is refused.
+    real = priors_module.cmp_window
+
+    def ending_at(end):
+        def window(lam, nu):
+            lo, _, logpmf = real(lam, nu)
+            return lo, end, logpmf
+
+        return window
+
+    monkeypatch.setattr(priors_module, "cmp_window", ending_at(10**15))
+    assert isinstance(prior_from_spec({"family": "cmp", "lam": 3, "nu": 1}), CMP)
+    monkeypatch.setattr(priors_module, "cmp_window", ending_at(10**15 + 1))
+    with pytest.raises(PlanningError, match=r"^prior\.nu: CMP\(lam=3, nu=1\) has a tail beyond 1e\+15$"):
+        prior_from_spec({"family": "cmp", "lam": 3, "nu": 1})
+
+
+@pytest.mark.parametrize("lam", [1.0, 1.5])
+def test_cmp_float_range_limit_below_a_rate_of_two(lam):
+    # log(lam) / nu > 700 is refused for any rate >= 1 (at lam = 1 the mode is 1: accepted)
+    nu = 1e-4
+    if lam == 1.0:
+        assert prior_from_spec({"family": "cmp", "lam": lam, "nu": nu}).mean() > 0
+        return
+    with pytest.raises(PlanningError, match=r"^prior\.nu: CMP\(lam=1\.5, nu=0\.0001\) has mode lam\^"):
+        prior_from_spec({"family": "cmp", "lam": lam, "nu": nu})
