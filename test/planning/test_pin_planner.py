@@ -226,3 +226,10 @@ def test_protocols_and_hindsight_are_told_apart():
 
 def test_the_default_seed_is_zero():
     assert make_planner("random").seed == 0 == make_planner("mcts_ssap").seed
+
+
+def test_a_fixed_registry_field_is_never_an_option():
+    """Fixing one of the fields the registry sets (name, seed, time_budget) keeps it out of the options."""
+    e = entry(fixed={"time_budget": 2.0, "seed": 4})
+    assert "time_budget" not in e.options and "seed" not in e.options
+    assert sorted(e.options) == ["budget", "count", "flag", "limit", "mode", "policy", "scale"]
