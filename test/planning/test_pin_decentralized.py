@@ -254,6 +254,21 @@ def test_the_decision_window_by_hand():
     assert dec._window(adj, 4, 1, np.array([], dtype=int), 2, 4).own_adj is None
 
 
+def test_the_decision_window_of_a_later_carrier_excludes_its_own_points():
+    # Three carriers, N = 3. Carrier 1 decides stage 0 (nothing deployed, hi = 3): its own points
+    # (1, 0) and (1, 2) overlap each other (an own conflict, not a teammate), (1, 1) overlaps (0, 1)
+    # and (2, 2) overlaps (1, 2). Carrier 0 with the same overlaps sees only (1, 1).
+    overlaps = [[[1, 0], [1, 2]], [[1, 1], [0, 1]], [[2, 2], [1, 2]]]
+    adj = np.asarray(Conflicts.from_overlaps(overlaps, 3, 3).adjacency, dtype=bool)
+    win = dec._window(adj, 3, 1, np.array([], dtype=int), 0, 3)
+    assert win.own_stage.tolist() == [0, 1, 2]
+    assert list(zip(win.q_carrier.tolist(), win.q_stage.tolist(), strict=True)) == [(0, 1), (2, 2)]
+    assert win.own_adj.tolist() == [[0, 0, 1], [0, 0, 0], [0, 0, 0]]
+    first = dec._window(adj, 3, 0, np.array([], dtype=int), 0, 3)
+    assert list(zip(first.q_carrier.tolist(), first.q_stage.tolist(), strict=True)) == [(1, 1)]
+    assert first.own_adj is None
+
+
 # -- messages, delivery, the mission's reset rules ------------------------------------------------------
 
 
@@ -340,6 +355,15 @@ def test_a_rebuilt_problem_continues_the_mission_only_if_only_its_conflicts_diff
     assert bool(planner.heard(0)) is kept
 
 
+def test_an_earlier_stage_decided_again_restarts_the_mission():
+    prob = delayed_problem()
+    obs = np.array([[1, 2, 3, 4, 5, 6], [6, 5, 4, 3, 2, 1]], dtype=float)
+    planner = DecentralizedPlanner(samples=4, comms=Comms(Link(0.0, 2)))
+    dep = run_stages(planner, lambda j: prob, obs, 4)
+    planner.decide(prob, stage_state(prob, obs, dep, 3))  # stage 3 again: a new mission from there
+    assert not planner.heard(0)
+
+
 def test_a_skipped_stage_restarts_the_mission():
     prob = delayed_problem()
     obs = np.array([[1, 2, 3, 4, 5, 6], [6, 5, 4, 3, 2, 1]], dtype=float)
@@ -420,3 +444,7 @@ def test_the_prior_marginals_are_frequencies_over_the_prior_draws():
     counts = planner._prior * dec.PRIOR_SAMPLES
     assert dec.PRIOR_SAMPLES == 2048 and np.allclose(counts, np.round(counts)) and counts.sum() == 2048
     assert planner._prior.tolist() == dec.base_policy_marginals(prob, 2048, 3).tolist()
+
+
+def test_the_default_seed_is_zero():
+    assert make_planner("dec_rollout").seed == 0 == DecentralizedPlanner().seed
