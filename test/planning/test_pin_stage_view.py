@@ -285,3 +285,24 @@ def test_warmed_look_up_of_a_carrier_with_nothing_left():
         assert th[0] == pytest.approx(want.table[N - j, 2], rel=1e-9)
         assert val[0] == pytest.approx(want.values[N - j, 2], rel=1e-9)
         assert th[1] == np.inf and val[1] == 0.0
+
+
+def test_counts_beyond_a_budget_limited_warm_up_are_looked_up_by_posterior(monkeypatch):
+    # With a small warm-up budget only the first counts of values are warmed up; a decision after more
+    # values than that (several counts beyond) reads its posterior's own table.
+    from marsupial_deploy_ros.planning import stage_view as stage_view_module
+    from marsupial_deploy_ros.planning.conflicts import Conflicts
+    from marsupial_deploy_ros.planning.learning import poisson_gamma
+    from marsupial_deploy_ros.planning.ssap import compute_thresholds
+
+    monkeypatch.setattr(stage_view_module, "WARM_CELLS", 20_000)  # counts 1 to 3 of 8
+    N = 8
+    prior = poisson_gamma(6.0, 1.5)
+    problem = Problem(("a",), (2,), N, ((prior,) * N,), Conflicts.none(1, N))
+    obs = np.array([[4, 3, 5, 4, 2, 6, 3, 4]], dtype=float)
+    for j in (0, 5, 6):
+        view = StageView.of(problem, stage_state(problem, obs, np.zeros((1, N), dtype=bool), j))
+        n = N - j
+        want = compute_thresholds(view.priors[0], n, 2)
+        assert view.threshold_now()[0] == pytest.approx(want.table[n, 2], rel=1e-9), j
+        assert view.value_now()[0] == pytest.approx(want.values[n, 2], rel=1e-9), j
