@@ -461,3 +461,13 @@ def test_cmp_float_range_limit_below_a_rate_of_two(lam):
         return
     with pytest.raises(PlanningError, match=r"^prior\.nu: CMP\(lam=1\.5, nu=0\.0001\) has mode lam\^"):
         prior_from_spec({"family": "cmp", "lam": lam, "nu": nu})
+
+
+def test_the_cmp_search_box_is_the_documented_one():
+    # The fit's and refit's box: lam in [1e-6, 1e3], nu in [1e-2, 5]; its upper corners are the largest
+    # CMP that prior_from_spec accepts (lam <= 1e3, nu <= 5).
+    lam_lo, lam_hi = (math.exp(b) for b in priors_module.LOG_LAM_BOUNDS)
+    nu_lo, nu_hi = (math.exp(b) for b in priors_module.LOG_NU_BOUNDS)
+    assert lam_lo == pytest.approx(1e-6, rel=1e-12) and lam_hi == pytest.approx(1e3, rel=1e-12)
+    assert nu_lo == pytest.approx(1e-2, rel=1e-12) and nu_hi == pytest.approx(5.0, rel=1e-12)
+    assert isinstance(prior_from_spec({"family": "cmp", "lam": 1e3, "nu": 5.0}), CMP)
