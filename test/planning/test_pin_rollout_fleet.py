@@ -303,7 +303,8 @@ def test_the_discounted_threshold_is_the_thesis_threshold_times_the_discount(off
 def test_futures_name_their_base_policies():
     assert Futures.THESIS.bases == (BasePolicy.THESIS,)
     assert Futures.DISCOUNTED.bases == (BasePolicy.DISCOUNTED,)
-    assert Futures.BEST.bases == (BasePolicy.THESIS, BasePolicy.DISCOUNTED)
+    assert Futures.KEPT.bases == (BasePolicy.KEPT,)
+    assert Futures.BEST.bases == (BasePolicy.THESIS, BasePolicy.KEPT)
     planner = make_planner("rollout_fleet", futures="discounted")
     assert list(planner._contexts) == [BasePolicy.DISCOUNTED]
 
