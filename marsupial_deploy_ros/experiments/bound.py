@@ -291,7 +291,8 @@ def choose_penalty(
     lower by more than two paired standard errors (few pilots: no switch on noise). The pilot trials
     have a seed of their own (not ``avoid_seed``, the reported trials'), so the choice is independent
     of the reported trials and their bound stays valid. Pilot searches stop after ``PILOT_NODES`` nodes
-    each: a penalty whose search does not finish loses by its looser bound. Returns the choice and
+    each and never on the clock (the choice does not depend on the machine's load): a penalty whose
+    search does not finish loses by its looser bound. Returns the choice and
     each candidate's mean pilot bound."""
     seed = PILOT_SEED if avoid_seed != PILOT_SEED else PILOT_SEED + 1
     pilot = sample_trials(problem, PILOT_TRIALS, seed)
@@ -299,11 +300,10 @@ def choose_penalty(
     best: tuple[ValuePenalty, np.ndarray] | None = None
     adj = np.asarray(problem.conflicts.adjacency, dtype=bool)
     stats = BaseStats.of(problem) if adj.any() else None
+    budget = {"node_budget": min(node_budget, PILOT_NODES), "time_budget": math.inf}
     for kind, count_above in CANDIDATES:
         pen = ValuePenalty.for_problem(problem, kind, count_above, stats)
-        values = np.array(
-            [_solve(problem, o, pen, scale, node_budget=min(node_budget, PILOT_NODES))[0] for o in pilot]
-        )
+        values = np.array([_solve(problem, o, pen, scale, **budget)[0] for o in pilot])
         means[pen.label] = float(values.mean())
         if best is None:
             best = (pen, values)

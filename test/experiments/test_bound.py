@@ -130,6 +130,20 @@ def test_auto_keeps_the_first_candidate_unless_a_pilot_shows_better():
     assert res.penalty == "conflict"  # but not by two paired standard errors: no switch on noise
 
 
+def test_the_pilot_choice_does_not_depend_on_the_clock(monkeypatch):
+    """Pilot searches stop on their node budget only: a clock that runs 1000 s per reading (a loaded
+    machine) gives the same pilot bounds and choice."""
+    from marsupial_deploy_ros.experiments.bound import choose_penalty
+    from marsupial_deploy_ros.planning.planners import baselines
+
+    prob = fig42_problem(10)
+    calm, calm_means = choose_penalty(prob, node_budget=2048)
+    clock = iter(range(0, 10**9, 1000))
+    monkeypatch.setattr(baselines.time, "perf_counter", lambda: float(next(clock)))
+    slow, slow_means = choose_penalty(prob, node_budget=2048)
+    assert slow.label == calm.label and slow_means == calm_means
+
+
 def test_a_budget_limited_search_still_bounds_the_inner_maximum():
     prob = fig42_problem(10)
     pen = ValuePenalty.for_problem(prob, Penalty.CONFLICT)
