@@ -255,3 +255,18 @@ def test_trial_result_defaults():
     assert r.decide_seconds == [] and r.observations is None and r.label is None
     assert r.last is None and r.aboard is None
     assert TrialResult(np.zeros((1, 1), dtype=bool), 0.0).decide_seconds is not r.decide_seconds
+
+
+def test_decide_seconds_are_the_clock_differences(monkeypatch):
+    """Each decide (or the one solve) is timed as end - start of the clock (a scripted clock here)."""
+    from types import SimpleNamespace
+
+    from marsupial_deploy_ros.planning import evaluation
+
+    prob = problem()
+    clock = iter([5.0, 5.5])
+    monkeypatch.setattr(evaluation, "time", SimpleNamespace(perf_counter=lambda: next(clock)))
+    dep = np.array([[False, True, False, False], [False, True, True, False]])
+    assert run_trial(prob, Fixed(dep), OBS).decide_seconds == [0.5]
+    clock = iter([1.0, 1.25, 2.0, 2.5, 3.0, 3.125, 4.0, 4.0])
+    assert run_trial(prob, Recorder(), OBS).decide_seconds == [0.25, 0.5, 0.125, 0.0]
