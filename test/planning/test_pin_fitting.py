@@ -269,3 +269,12 @@ def test_cmp_fit_starts_are_clipped_to_the_box(monkeypatch):
     assert spy.calls[1]["x0"].tolist() == [math.log(1e3), 0.0]
     assert spy.calls[0]["x0"].tolist() == fitting._start(np.array([1500.0, 2500, 2100, 1900])).tolist()
     assert fit.mean() == pytest.approx(2000.0, rel=0.01)
+
+
+def test_fit_prior_reads_the_family_by_value():
+    """A family name built at run time (not the interned literal) selects the same fit."""
+    family = "".join(["histo", "gram"])
+    assert family == "histogram" and family is not "histogram"  # noqa: F632
+    assert type(fit_prior([1.5, 3], family)) is Histogram
+    assert type(fit_prior([1, 3], "".join(["pois", "son"]))) is Poisson
+    assert type(fit_prior([1, 3, 3, 5], "".join(["c", "mp"]))) is CMP
