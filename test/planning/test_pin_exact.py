@@ -231,3 +231,40 @@ def test_solve_progress_starts_after_a_second_then_every_quarter_second(monkeypa
         solver._tell(1.0)
     # 100 starts the clock; 101.0 is a second in; 101.3 and 101.56 are a quarter second after a report
     assert seen == [3.0, 5.0, 7.0]
+
+
+def test_q_after_every_history_equals_the_brute_force():
+    """Mid-trial Q values: the open deployments rebuilt from the history carry their k (one per
+    deployed conflicting point); each action's Q is the brute force's less the rewards settled."""
+    conf = Conflicts.from_overlaps([[[0, 0], [1, 0], [1, 2]], [[0, 1], [1, 1]]], 2, 3)
+    prob = Problem.stationary(2, [1, 2], 3, pmf([1, 4], [0.5, 0.5]), conf)
+    solver = solver_for(prob)
+    bayes = BayesOptimum(prob)
+    adj = np.asarray(conf.adjacency, dtype=bool)
+    obs = np.array([[4.0, 1.0, 4.0], [1.0, 4.0, 4.0]])
+    dep = np.zeros((2, 3), dtype=bool)
+    dep[0, 0] = dep[1, 0] = True
+    assert solver.active_from_history(1, (0, 1), dep) == ((0, 1), (3, 1))
+    for t in (1, 2):
+        for mask in range(1 << (2 * t)):
+            dep = np.zeros((2, 3), dtype=bool)
+            for c in range(2):
+                for j in range(t):
+                    dep[c, j] = bool(mask >> (c * t + j) & 1)
+            remaining = np.asarray(prob.passengers) - dep.sum(axis=1)
+            if np.any(remaining < 0) or np.any(remaining > 3 - t):
+                continue
+            rem = tuple(int(r) for r in remaining)
+            active = solver.active_from_history(t, rem, dep)
+            got = dict(solver.q_at(t, rem, active, obs))
+            x = {c: float(obs[c, t]) for c in range(2) if rem[c] > 0}
+            want = bayes.q(t, rem, history(dep, obs, 3), x)
+            open_points = {p for p, _ in active}
+            settled = dep.reshape(-1).copy()
+            settled[list(open_points)] = False
+            # the settled points' reward with their final k (every conflicting point already decided)
+            k = adj[np.ix_(settled, dep.reshape(-1))].sum(axis=1)
+            banked = float((obs.reshape(-1)[settled] / (1 + k)).sum())
+            assert set(got) == set(want)
+            for act, q in want.items():
+                assert got[act] == pytest.approx(q - banked, abs=1e-9), (t, mask, act)
