@@ -567,3 +567,23 @@ def test_lookahead_rounds_repeat_until_the_deadline(monkeypatch, budget, rounds)
     assert planner.decide(prob, first_state(prob, [10.0, 9.0])).tolist() == [True, False]
     assert planner.last_info["samples"] == 4 * rounds
     assert clock.now == 64 * rounds * cost
+
+
+def test_lookahead_without_a_free_carrier_returns_the_base_action_unscored():
+    prob = non_stationary_problem()
+    obs = sample_trials(prob, 1, seed=3)[0]
+    planner = make_planner("lookahead_ssap", seed=0, iterations=8)
+    planner.decide(prob, stage_state(prob, obs, np.zeros((2, 6), dtype=bool), 0))
+    assert (planner.last_info["candidates"], planner.last_info["samples"]) == (1, 0)
+
+
+def test_coordinate_search_stops_at_the_first_round_without_a_gain():
+    # Five carriers clash at stage 0 seeing 10, 9 and three 0.5s; each waiting one is worth 0.75.
+    # The base action deploys the 10 and the 9 (9.5 + 2.25); round 1 takes back the 9 (10 + 3 = 13),
+    # round 2 finds no gain and the search stops there: 2 rounds of 6 candidates, not 5.
+    prob = five_carrier_clash()
+    planner = make_planner("rollout_ssap", seed=0, iterations=512, max_actions=2)
+    action = planner.decide(prob, first_state(prob, [10.0, 9.0, 0.5, 0.5, 0.5]))
+    assert action.tolist() == [True, False, False, False, False]
+    assert planner.last_info["candidates"] == 12
+    assert planner.last_info["expected_reward"] == pytest.approx(13.0, abs=0.2)

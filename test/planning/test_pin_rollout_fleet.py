@@ -400,3 +400,25 @@ def test_a_past_deployment_conflicting_with_the_window_is_counted(horizon):
     assert info["deploy_value"][0] == pytest.approx(5.5) and np.isnan(info["deploy_value"][1])
     assert info["continue_value"].tolist() == pytest.approx([14.0, 14.0])
     assert info["candidates"] == 2
+
+
+def test_a_rollout_that_ends_before_the_next_stage_ends_right_after_the_action():
+    # end <= stage + 1: nothing after the action is simulated; each carrier's passengers left are
+    # valued by SSAP from the next stage on. c0 deploys its 3 now, c1 waits (the 6 later): 3 + 6.
+    prob, state = pair_state()
+    ctx = rollout.make_context(rollout._static(prob), state)
+    x = rollout.sample_futures(ctx, np.random.default_rng(0), 4)
+    acts = np.array([[True, False], [False, False]])
+    for end in (0, 1):
+        assert rollout.simulate(ctx, acts, x, end=end).tolist() == [[9.0] * 4, [12.0] * 4]
+
+
+def test_the_single_flip_of_the_second_carrier_reports_its_own_score():
+    # pair_problem with c1 seeing 3 and c0 2: c1 now (3 + 6 = 9) is the best flip; one round only.
+    prob = pair_problem()
+    obs = np.full((2, 4), np.nan)
+    obs[:, 0] = [2.0, 3.0]
+    state = stage_state(prob, obs, np.zeros((2, 4), dtype=bool), 0)
+    planner = make_planner("rollout_fleet", seed=0, iterations=8, horizon=0, max_actions=2, rounds=1)
+    assert planner.decide(prob, state).tolist() == [False, True]
+    assert planner.last_info["expected_reward"] == pytest.approx(9.0)
