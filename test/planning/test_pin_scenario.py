@@ -241,3 +241,17 @@ def test_a_prior_mapping_is_per_carrier_only_when_every_key_is_a_carrier():
     # a carrier named "family" still has the shared spec read as one prior
     sc = scenario_from_dict(make(carriers=["family", "r2"], prior={"family": "poisson", "lam": 3.0}))
     assert sc.problem.priors[0][0].lam == 3.0 and sc.problem.priors[1][0] is sc.problem.priors[0][0]
+
+
+def test_the_parser_compiles_without_warnings():
+    # scenario.py compiles cleanly (no SyntaxWarning, e.g. an `is` comparison with a literal).
+    import warnings
+    from pathlib import Path
+
+    from marsupial_deploy_ros.planning import scenario as scenario_module
+
+    path = Path(scenario_module.__file__)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        compile(path.read_text(encoding="utf-8"), str(path), "exec")
+    fails(make(carriers=["r1", ""]), r"^carriers\[1\]: must be a non-empty string id, got ''$")

@@ -306,3 +306,18 @@ def test_counts_beyond_a_budget_limited_warm_up_are_looked_up_by_posterior(monke
         want = compute_thresholds(view.priors[0], n, 2)
         assert view.threshold_now()[0] == pytest.approx(want.table[n, 2], rel=1e-9), j
         assert view.value_now()[0] == pytest.approx(want.values[n, 2], rel=1e-9), j
+
+
+def test_ssap_deploy_on_python_booleans_and_integer_masks():
+    # The SSAP test is a logical one whatever the masks' type: Python booleans give booleans, 0/1
+    # integer masks the same decisions (a forced carrier whose value also beats the threshold deploys).
+    from marsupial_deploy_ros.planning.stage_view import ssap_deploy
+
+    assert ssap_deploy(5.0, 3.0, True, True) is True
+    assert ssap_deploy(1.0, 3.0, True, True) is True and ssap_deploy(5.0, 3.0, True, False) is True
+    assert ssap_deploy(1.0, 3.0, True, False) is False and ssap_deploy(5.0, 3.0, False, True) is False
+    x = np.array([5.0, 1.0, 5.0, 1.0, 5.0, np.nan])
+    th = np.full(6, 3.0)
+    allowed = np.array([1, 1, 1, 1, 0, 1])
+    forced = np.array([1, 1, 0, 0, 1, 0])
+    assert ssap_deploy(x, th, allowed, forced).tolist() == [1, 1, 1, 0, 0, 0]
