@@ -223,11 +223,12 @@ def test_a_random_horizon_with_a_changed_schedule_gets_its_own_tables():
     assert view.values[0, 2, 1] == pytest.approx(value(1, 1))
 
 
-@pytest.mark.parametrize("short", [2, 3])
-def test_a_short_cached_posterior_table_is_not_served_after_a_warm_up(short):
+@pytest.mark.parametrize(("short", "long", "payload"), [(2, 4, 2), (3, 4, 2), (2, 3, 3)])
+def test_a_short_cached_posterior_table_is_not_served_after_a_warm_up(short, long, payload):
     # A Dirichlet learner's table is cached for `short` valid stages left; the same posterior is then
-    # asked for 4 stages left in the decision that first warms up a Poisson-Gamma carrier (until then
-    # skipped: a gap ahead under its hazard). The longer table is computed, not the short one served.
+    # asked for `long` stages left in the decision that first warms up a Poisson-Gamma carrier (until
+    # then skipped: a gap ahead under its hazard). The longer table is computed, not the short one
+    # served (whatever the payload: a table's columns are not its rows).
     from marsupial_deploy_ros.planning.conflicts import Conflicts
     from marsupial_deploy_ros.planning.horizon import Horizon
     from marsupial_deploy_ros.planning.learning import dirichlet, poisson_gamma
@@ -236,26 +237,46 @@ def test_a_short_cached_posterior_table_is_not_served_after_a_warm_up(short):
     N, j = 6, 2
     d = dirichlet([0.0, 2.0, 5.0, 9.0], [1.0, 2.0, 1.5, 0.5])
     g = poisson_gamma(3.0, 1.0)
-    problem = Problem(
-        ("d", "g"), (2, 1), N, ((d,) * N, (g,) * N), Conflicts.none(2, N), None, (Horizon(), Horizon((0.2,)))
-    )
+    horizons = (Horizon(), Horizon((0.2,)))
+    problem = Problem(("d", "g"), (payload, 1), N, ((d,) * N, (g,) * N), Conflicts.none(2, N), None, horizons)
     obs = np.array([[2, 5, 0, 9, 2, 5], [3, 1, 4, 1, 5, 9]], dtype=float)
     state = stage_state(problem, obs, np.zeros((2, N), dtype=bool), j)
     first = state.valid.copy()
     first[0, j + short :] = False  # carrier d: `short` valid stages left
     first[1, 4] = False  # carrier g: a gap ahead, so no batched table for it yet
     view = StageView.of(problem, type(state)(j, state.observed, first, state.deployed, state.remaining))
-    assert view.threshold_now()[0] == (
-        -np.inf
-        if short == 2
-        else pytest.approx(compute_thresholds(view.priors[0], short, 2).table[short, 2], rel=1e-9)
-    )
-    view = StageView.of(problem, state)  # the whole schedule: 4 stages left for both
+    want = compute_thresholds(view.priors[0], short, payload)
+    assert view.threshold_now()[0] == pytest.approx(want.table[short, min(payload, short)], rel=1e-9)
+    later = state.valid.copy()
+    later[0, j + long :] = False  # carrier d: `long` valid stages left; g: the whole schedule
+    view = StageView.of(problem, type(state)(j, state.observed, later, state.deployed, state.remaining))
     th, val = view.threshold_now(), view.value_now()
-    want = compute_thresholds(view.priors[0], 4, 2)
-    assert th[0] == pytest.approx(want.table[4, 2], rel=1e-9) and val[0] == pytest.approx(want.values[4, 2])
+    want = compute_thresholds(view.priors[0], long, payload)
+    assert th[0] == pytest.approx(want.table[long, payload], rel=1e-9)
+    assert val[0] == pytest.approx(want.values[long, payload], rel=1e-9)
     want = compute_thresholds(view.priors[1], 4, 1, survival=0.8)
     assert th[1] == pytest.approx(want.table[4, 1], rel=1e-9) and val[1] == pytest.approx(want.values[4, 1])
+
+
+def test_a_learning_carrier_under_per_stage_hazards_is_discounted_stage_by_stage():
+    # Per-stage hazards are not one constant survival: a learning carrier's table there is its
+    # posterior predictive's over the stages left, each discounted by its own stage's survival.
+    from marsupial_deploy_ros.planning.conflicts import Conflicts
+    from marsupial_deploy_ros.planning.horizon import Horizon
+    from marsupial_deploy_ros.planning.learning import dirichlet
+    from marsupial_deploy_ros.planning.ssap import compute_thresholds
+
+    N, hazards = 6, (0.1, 0.5, 0.3, 0.05)
+    d = dirichlet([0.0, 2.0, 5.0, 9.0], [1.0, 2.0, 1.5, 0.5])
+    problem = Problem(("d",), (2,), N, ((d,) * N,), Conflicts.none(1, N), None, (Horizon(hazards),))
+    obs = np.array([[2, 5, 0, 9, 2, 5]], dtype=float)
+    for j in (0, 1, 2):
+        view = StageView.of(problem, stage_state(problem, obs, np.zeros((1, N), dtype=bool), j))
+        survival = [1.0 - hazards[min(s, len(hazards) - 1)] for s in range(j, N)]
+        survival[-1] = 1.0  # unused after the last stage
+        want = compute_thresholds(view.priors[0], N - j, 2, survival=survival)
+        assert view.threshold_now()[0] == pytest.approx(want.table[N - j, 2], rel=1e-9), j
+        assert view.value_now()[0] == pytest.approx(want.values[N - j, 2], rel=1e-9), j
 
 
 def test_warmed_look_up_of_a_carrier_with_nothing_left():
