@@ -1445,3 +1445,44 @@ def test_a_count_equal_to_the_payload_is_believed_without_complaint() -> None:
     assert coord.remaining.tolist() == [1]
     coord.on_point(point("c0", 1, 0.0, remaining=2), 1.0)  # both aboard: stage 0's release failed
     assert coord.deployments[0, 0] == False and coord.rejected == {}  # noqa: E712
+
+
+def test_a_journal_naming_the_second_carrier_first_is_refused(tmp_path) -> None:
+    path, cfg, header, stage = journal_lines(tmp_path)
+    stage["commands"][0]["carrier_id"] = "c1"  # c1, c1 instead of c0, c1
+    rewrite(path, header, stage)
+    with pytest.raises(MissionError, match=r"stage 0 lists carriers out of order$"):
+        Coordinator(cfg, journal_path=str(path))
+
+
+def test_a_journalled_deployment_contradicting_an_announced_continue_is_refused(tmp_path) -> None:
+    path = tmp_path / "j.jsonl"
+    cfg = make_config()
+    coord = Coordinator(cfg, journal_path=str(path))
+    coord.on_announcement(_note("c1", 0, False), now=0.0)  # it went on at stage 0
+    out = feed_stage(coord, 0, [0.0, 20.0, 0.0])  # its point arrives too: a valid stage
+    assert [(c.deploy, c.algorithm) for c in out[:3]] == [(False, "ssap"), (False, "local"), (False, "ssap")]
+    coord.close()
+
+    def contradict(record):
+        record["commands"][1]["deploy"] = True
+
+    _edit_last(path, cfg, contradict)
+    with pytest.raises(MissionError, match=r"stage 0 contradicts c1's announcement$"):
+        Coordinator(cfg, journal_path=str(path))
+
+
+def test_an_announced_later_deployment_is_journalled_without_overrides_and_replayed(tmp_path) -> None:
+    path = tmp_path / "j.jsonl"
+    cfg = make_config()
+    coord = Coordinator(cfg, journal_path=str(path))
+    feed_stage(coord, 0, [0.0, 0.0, 0.0])
+    coord.on_announcement(_note("c1", 3, True, deployed_stages=(3,)), now=0.5)  # stages 1..3 ahead
+    coord.close()
+    record = json.loads(path.read_text().splitlines()[-1])
+    assert [f["stage"] for f in record["facts"]] == [1, 2, 3] and "overrides" not in record
+    again = Coordinator(cfg, journal_path=str(path))
+    assert again.stage == 1 and again.status()["carriers"]["c1"]["local_stages"] == [1, 2, 3]
+    out = [c for j in (1, 2, 3) for c in feed_stage(again, j, [0.0, 0.0, 0.0], now=float(j), skip=[1])]
+    assert [(c.stage, c.deploy) for c in out if c.carrier_id == "c1"] == [(1, False), (2, False), (3, True)]
+    again.close()
