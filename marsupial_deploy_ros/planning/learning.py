@@ -323,13 +323,12 @@ def refit_cmp_counted(
 ) -> tuple[CMP, int]:
     """(fit, iterations): the maximum-likelihood CMP for ``observed`` (value, count) pairs plus ``weight``
     pseudo-observations from ``start``, i.e. the CMP whose E[X] and E[log X!] equal the pooled ones
-    (exponential family), within the CMP fit's box of (lam, nu) (``fitting.LOG_LAM_BOUNDS`` and
+    (exponential family), within the CMP fit's box of (lam, nu) (``priors.LOG_LAM_BOUNDS`` and
     ``LOG_NU_BOUNDS``). The negative log-likelihood is convex in the natural parameters (log lam,
     -nu), so projected Newton steps (a projected gradient step where Newton's does not descend) from
     ``init`` (default ``start``; a warm start: the previous fit) reach the optimum, on the box's edge
     when it lies beyond. ``iterations`` counts the steps taken."""
-    from marsupial_deploy_ros.planning.fitting import LOG_LAM_BOUNDS, LOG_NU_BOUNDS
-    from marsupial_deploy_ros.planning.priors import cmp_window
+    from marsupial_deploy_ros.planning.priors import LOG_LAM_BOUNDS, LOG_NU_BOUNDS, cmp_window
 
     if not observed:
         return start, 0
@@ -382,6 +381,8 @@ def refit_cmp_counted(
             newton[on] = np.linalg.solve(h[sub] + 1e-12 * np.eye(int(on.sum())), g[on])
         except np.linalg.LinAlgError:
             newton = grad
+        if float(np.max(np.abs(grad))) < 1e-9 and 0.5 * float(np.dot(grad, newton)) < 1e-14:
+            break  # Newton's predicted decrease is below what a step could confirm: converged
         found = None
         for step, t in ((newton, 1.0), (grad, 1.0 / max(float(np.trace(h)), 1e-12))):
             while found is None and t > 1e-9:
@@ -807,12 +808,19 @@ class PosteriorCache:
     sufficient statistics (sum, count) of every carrier, so the next stage of the same mission (the same
     values plus one column) updates them in O(1) per carrier instead of re-reading the history; the
     statistics are exact integers, so the posteriors are those ``planning_priors`` returns (same state).
-    Other states (another family, ``learning: team``, a value the update does not take) are computed
-    by ``planning_priors`` and cached the same way."""
+    When every learning carrier refits a CMP (``cmp_refit``) to its own values, the next stage's
+    posterior is the previous stage's conditioned on the new value: the same state, its refit started
+    from the previous fit (a warm start). Other states (another family, ``learning: team``, a value
+    the update does not take) are computed by ``planning_priors`` and cached the same way."""
 
     def __init__(self, problem: Problem) -> None:
         self.problem = problem
         self._fast = _poisson_gamma_fast(problem)
+        self._chain = (
+            problem.learns
+            and problem.learning == "carrier"
+            and all(isinstance(row[0], CMPRefit) or not is_uncertain(row[0]) for row in problem.priors)
+        )
         # observed[:, :stage + 1] bytes -> [priors, totals, counts]; totals None off the fast path
         self._entries: dict[bytes, list] = {}
 
@@ -847,7 +855,7 @@ class PosteriorCache:
         hit = self._entries.get(key)
         if hit is not None:
             return hit
-        entry = self._update(j, obs) if self._fast else None
+        entry = self._update(j, obs) if self._fast else self._chained(j, obs) if self._chain else None
         if entry is None:
             priors = planning_priors(self.problem, state)
             entry = self._from_scratch(j, obs, priors) if self._fast else [priors, None, None]
@@ -855,6 +863,18 @@ class PosteriorCache:
             self._entries.clear()
         self._entries[key] = entry
         return entry
+
+    def _chained(self, j: int, obs: np.ndarray) -> list | None:
+        """The entry at stage j > 0 from the one at j - 1: each learning carrier's posterior conditioned
+        on its value at stage j (None when that entry is missing)."""
+        prev = self._entries.get(obs[:, :j].tobytes()) if j > 0 else None
+        if prev is None:
+            return None
+        out = list(prev[0])
+        for c, v in enumerate(obs[:, j].tolist()):
+            if out[c] is not None and v == v:  # a learning carrier with a value at this stage
+                out[c] = out[c].posterior([v])
+        return [tuple(out), None, None]
 
     @staticmethod
     def _from_scratch(j: int, obs: np.ndarray, priors: tuple) -> list:
