@@ -201,3 +201,10 @@ def test_sample_alive_against_the_same_stream():
     # hazard 0 then 1: every future survives stage 1 and none stage 2
     alive = sample_alive([Horizon((0.0, 1.0))], 0, 3, np.random.default_rng(0), 4)
     assert alive[0, 1].all() and not alive[0, 2].any()
+
+
+def test_sample_alive_warns_nothing():
+    """Dead futures (False) are combined without numpy warnings (no division by a False)."""
+    with np.errstate(all="raise"):
+        alive = sample_alive((Horizon((0.5,)), Horizon((1.0,))), 0, 4, np.random.default_rng(0), 8)
+    assert not alive[1, 1:].any() and not alive[0].all()
