@@ -424,3 +424,9 @@ def test_small_pieces_of_the_hindsight_search_and_the_partitions():
     assert res.exact and res.deployments.tolist() == [[False, True], [False, True]]
     with pytest.raises(NotImplementedError):
         _PartitionOnline().decide(prob, prob.initial_state(observed=[1.0, 1.0]))
+
+
+def test_random_planner_default_seed_is_zero():
+    from marsupial_deploy_ros.planning.planners.baselines import RandomPlanner
+
+    assert RandomPlanner().seed == 0 == make_planner("random").seed
