@@ -270,3 +270,11 @@ def test_decide_seconds_are_the_clock_differences(monkeypatch):
     assert run_trial(prob, Fixed(dep), OBS).decide_seconds == [0.5]
     clock = iter([1.0, 1.25, 2.0, 2.5, 3.0, 3.125, 4.0, 4.0])
     assert run_trial(prob, Recorder(), OBS).decide_seconds == [0.25, 0.5, 0.125, 0.0]
+
+
+def test_the_observation_check_raises_no_floating_point_warning():
+    prob = problem()
+    obs = OBS.copy()
+    obs[0, 1] = np.nan
+    with np.errstate(all="raise"):
+        assert np.array_equal(check_observations(prob, obs), obs, equal_nan=True)

@@ -286,3 +286,10 @@ def test_problems_are_compared_by_identity_and_hashable():
     twin = Problem.stationary(2, 1, 3, poisson(2.0))
     assert prob == prob and prob != twin
     assert len({prob, twin, prob}) == 2
+
+
+def test_observe_raises_no_floating_point_warning():
+    prob = Problem.stationary(2, 1, 3, poisson(2.0))
+    with np.errstate(all="raise"):
+        state = prob.initial_state(np.array([1.0, np.nan]))
+    assert state.valid[:, 0].tolist() == [True, False] and np.isnan(state.observed[1, 0])
