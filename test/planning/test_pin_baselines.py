@@ -430,3 +430,23 @@ def test_random_planner_default_seed_is_zero():
     from marsupial_deploy_ros.planning.planners.baselines import RandomPlanner
 
     assert RandomPlanner().seed == 0 == make_planner("random").seed
+
+
+def test_the_search_reads_the_clock_at_multiples_of_1024_nodes(monkeypatch):
+    """The node count at every clock read (taken from the search's frame) is a multiple of 1,024."""
+    import sys
+    from types import SimpleNamespace
+
+    from marsupial_deploy_ros.planning.planners import baselines
+
+    seen = []
+
+    def clock():
+        seen.append(sys._getframe(1).f_locals["state"]["nodes"])
+        return 0.0
+
+    monkeypatch.setattr(baselines, "time", SimpleNamespace(perf_counter=clock))
+    prob, obs = big_oracle_instance()
+    res = baselines.oracle_solve(prob, obs)
+    assert res.exact and res.nodes > 1024
+    assert seen == list(range(0, res.nodes + 1, 1024))
