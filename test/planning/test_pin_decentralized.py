@@ -448,3 +448,20 @@ def test_the_prior_marginals_are_frequencies_over_the_prior_draws():
 
 def test_the_default_seed_is_zero():
     assert make_planner("dec_rollout").seed == 0 == DecentralizedPlanner().seed
+
+
+@pytest.mark.parametrize(("x", "deploy"), [(21.9, False), (22.1, True)])
+def test_each_teammate_is_sampled_at_its_own_points(x, deploy):
+    # clash_problem plus c2 (certain 1, 8, 1, 1: its SSAP deploys the 8 at stage 1), whose stage-1
+    # point overlaps c0's stage 1. Now: x / 2 + 10 / 2 + 8; going on (the 6 at stage 2): 6 + 10 + 8.
+    # c0 deploys iff x > 22; c1's deployment at stage 0 must not be read from c2's row (0 there).
+    conflicts = Conflicts.from_overlaps([[[0, 0], [1, 0]], [[2, 1], [0, 1]]], 3, 4)
+    priors = ((COIN9, *certain(4, 6, 1)), certain(10, 8, 1, 1), certain(1, 8, 1, 1))
+    prob = Problem(("a", "b", "c"), np.array([1, 1, 1]), 4, priors, conflicts)
+    obs = np.full((3, 4), np.nan)
+    obs[:, 0] = [x, 10.0, 1.0]
+    state = stage_state(prob, obs, np.zeros((3, 4), dtype=bool), 0)
+    planner = make_planner("dec_rollout", seed=0, iterations=4, horizon=0)
+    planner.reset(prob)
+    got, _ = planner.decide_carrier(prob, StageView.of(prob, state), state, 0)
+    assert got is deploy
