@@ -1486,3 +1486,39 @@ def test_an_announced_later_deployment_is_journalled_without_overrides_and_repla
     out = [c for j in (1, 2, 3) for c in feed_stage(again, j, [0.0, 0.0, 0.0], now=float(j), skip=[1])]
     assert [(c.stage, c.deploy) for c in out if c.carrier_id == "c1"] == [(1, False), (2, False), (3, True)]
     again.close()
+
+
+def test_a_late_invalid_point_at_a_carriers_last_stage_is_reported() -> None:
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=4))
+    feed_stage(coord, 0, [0.0, 0.0])
+    coord.on_point(point("c0", 1, 0.0), 1.0)
+    coord.on_point(last_point("c1", 1, 0.0), 1.0)  # c1's mission ends with stage 1
+    coord.drain_reports()
+    for j in (0, 1):  # its stages 0 and 1 were in its schedule: a late point there is news
+        coord.on_point(point("c1", j, 0.0, valid=False), 2.0)
+        (rep,) = coord.drain_reports()
+        assert rep.message == f"stage {j} already decided; its command is sent again"
+
+
+def test_a_late_point_without_validity_at_a_stage_the_schedule_marks_invalid_is_expected(tmp_path) -> None:
+    from types import SimpleNamespace
+
+    from mission_helpers import config_from_parameters
+
+    path = tmp_path / "schedule.yaml"
+    path.write_text(
+        "carriers: [a, b]\npassengers: 1\nstages: 3\nprior: {family: poisson, lam: 4}\n"
+        "valid: {a: [false, true, true], b: [true, true, true]}\n"
+    )
+    coord = Coordinator(config_from_parameters({"scenario": str(path), "stage_timeout": 1.0}))
+    coord.on_point(point("b", 0, 1.0), 0.0)
+    coord.drain_reports()
+    bare = SimpleNamespace(carrier_id="a", stage=0, value=0.0, position=(0.0, 0.0, 0.0))
+    assert len(coord.on_point(bare, 0.1)) == 1 and coord.drain_reports() == []
+
+
+def test_a_restart_replays_announcements_silently(tmp_path) -> None:
+    cfg, path = _history_journal(tmp_path)
+    again = Coordinator(cfg, journal_path=str(path))
+    assert [(r.field, r.level) for r in again.drain_reports()] == [("journal", "info")]
+    again.close()
