@@ -405,12 +405,12 @@ class Coordinator:
                 return []
             value = _as_float(note.value) if k == t else NAN
             new.append(Fact(k, deploy, local, value if math.isfinite(value) and value >= 0 else NAN))
+        back = self._payload_check(c, new) if new else []
+        if back is None:
+            return []  # rejected whole, like a deployment at an invalid stage: the books do not move
         self._told[c] = max(self._told[c], t)
         self._latest[c] = max(self._latest[c], t)
         if new:
-            back = self._payload_check(c, new)
-            if back is None:
-                return []
             if self._journal is not None:
                 overrides = [
                     f.stage for f in new if f.stage < self.stage and self._deployed[c, f.stage] != f.deploy

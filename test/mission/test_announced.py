@@ -323,3 +323,14 @@ def test_a_journal_whose_overrides_disagree_with_its_books_is_refused(tmp_path) 
     path.write_text("".join(json.dumps(r) + "\n" for r in lines))
     with pytest.raises(MissionError, match="overrides of c1 do not match"):
         Coordinator(cfg, journal_path=str(path))
+
+
+def test_an_announcement_rejected_whole_moves_nothing() -> None:
+    """Beyond the payload or at an invalid stage, a rejected announcement leaves the books as they were:
+    where the carrier was last heard, what it told, and so what a restart from the journal recovers."""
+    coord = Coordinator(make_config())
+    before = coord.status()["carriers"]["c1"]
+    coord.on_announcement(Announcement("c1", 3, True, deployed_stages=(0, 1, 3)), now=0.3)
+    assert coord.rejected["deployed_stages"] == 1
+    assert coord.status()["carriers"]["c1"] == before
+    assert coord.counters["facts"] == 0 and not coord.deployments.any()
