@@ -468,6 +468,7 @@ def test_coordinate_search_sizes_its_samples_from_the_timed_probe(monkeypatch, b
 
     cost = 1.0 / 1024  # a power of two: the arithmetic is exact
     clock = _SimulatedClock(rollout.simulate, cost)
+    clock.now = 64.0  # the clock's origin is arbitrary: only differences count
     monkeypatch.setattr(rollout, "time", clock)
     monkeypatch.setattr(rollout, "simulate", clock.simulate)
     prob = five_carrier_clash()
@@ -587,3 +588,17 @@ def test_coordinate_search_stops_at_the_first_round_without_a_gain():
     assert action.tolist() == [True, False, False, False, False]
     assert planner.last_info["candidates"] == 12
     assert planner.last_info["expected_reward"] == pytest.approx(13.0, abs=0.2)
+
+
+def test_marginal_loss_counts_the_neighbours_own_deployed_neighbours():
+    # c0's 5 and c1's 6 are deployed at stage 0, overlapping; c2's stage-1 point overlaps c1's. c2
+    # sees 10 (then a certain 3): its marginal gain is 10 / 2 minus what it takes from c1's 6, which
+    # already shares with c0: 6 / 2 - 6 / 3 = 1, so 4 > 3 (deploy); counting c1 alone would take 3.
+    conflicts = Conflicts.from_overlaps([[[0, 0], [1, 0]], [[1, 0], [2, 1]]], 3, 3)
+    row = (pmf([0, 6], [0.5, 0.5]), pmf([0, 10], [0.5, 0.5]), pmf([3], [1.0]))
+    prob = Problem(("a", "b", "c"), np.array([1, 1, 1]), 3, (row,) * 3, conflicts)
+    obs = np.array([[5.0, 0.0, np.nan], [6.0, 0.0, np.nan], [0.0, 10.0, np.nan]])
+    dep = np.zeros((3, 3), dtype=bool)
+    dep[:2, 0] = True
+    planner = make_planner("ssap_conflict", base="marginal")
+    assert planner.decide(prob, stage_state(prob, obs, dep, 1)).tolist() == [False, False, True]
