@@ -159,3 +159,18 @@ def discounted_stopping(supports, passengers, survival):
         return survival[k] * (value(k + 1, r) - value(k + 1, r - 1))
 
     return value, threshold
+
+
+class SimulatedClock:
+    """A clock for a rollout planner's time budget that moves only while futures are simulated:
+    ``cost`` seconds per sampled future (patch ``perf_counter`` and ``simulate`` with it)."""
+
+    def __init__(self, simulate, cost):
+        self.now, self.cost, self._simulate = 0.0, cost, simulate
+
+    def perf_counter(self):
+        return self.now
+
+    def simulate(self, ctx, actions, x, *args, **kwargs):
+        self.now += self.cost * x.shape[0]
+        return self._simulate(ctx, actions, x, *args, **kwargs)

@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 import pytest
-from pin_helpers import BayesOptimum, single_carrier_decisions, single_carrier_dp
+from pin_helpers import BayesOptimum, SimulatedClock, single_carrier_decisions, single_carrier_dp
 
 from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.errors import PlanningError
@@ -439,20 +439,6 @@ def test_one_prune_sample_is_enough():
     assert planner.decide(prob, first_state(prob, [10.0, 9.0])).shape == (2,)
 
 
-class _SimulatedClock:
-    """A clock that moves only while futures are simulated: ``cost`` seconds per sampled future."""
-
-    def __init__(self, simulate, cost):
-        self.now, self.cost, self._simulate = 0.0, cost, simulate
-
-    def perf_counter(self):
-        return self.now
-
-    def simulate(self, ctx, actions, x, *args, **kwargs):
-        self.now += self.cost * x.shape[0]
-        return self._simulate(ctx, actions, x, *args, **kwargs)
-
-
 def five_carrier_clash():
     """Five carriers, one passenger each, all five stage-0 points in one overlap: five free carriers."""
     conflicts = Conflicts.from_overlaps([[[c, 0] for c in range(5)]], 5, 3)
@@ -467,7 +453,7 @@ def test_coordinate_search_sizes_its_samples_from_the_timed_probe(monkeypatch, b
     from marsupial_deploy_ros.planning.planners import rollout
 
     cost = 1.0 / 1024  # a power of two: the arithmetic is exact
-    clock = _SimulatedClock(rollout.simulate, cost)
+    clock = SimulatedClock(rollout.simulate, cost)
     clock.now = 64.0  # the clock's origin is arbitrary: only differences count
     monkeypatch.setattr(rollout, "time", clock)
     monkeypatch.setattr(rollout, "simulate", clock.simulate)
@@ -529,7 +515,7 @@ def test_a_time_budget_scores_in_batches_of_at_most_64_futures(monkeypatch, samp
     from marsupial_deploy_ros.planning.planners import rollout
 
     cost = 1.0 / 1024
-    clock = _SimulatedClock(rollout.simulate, cost)
+    clock = SimulatedClock(rollout.simulate, cost)
     monkeypatch.setattr(rollout, "time", clock)
     monkeypatch.setattr(rollout, "simulate", clock.simulate)
     prob = two_carrier_clash()
@@ -560,7 +546,7 @@ def test_lookahead_rounds_repeat_until_the_deadline(monkeypatch, budget, rounds)
     from marsupial_deploy_ros.planning.planners import rollout
 
     cost = 1.0 / 1024
-    clock = _SimulatedClock(rollout.simulate, cost)
+    clock = SimulatedClock(rollout.simulate, cost)
     monkeypatch.setattr(rollout, "time", clock)
     monkeypatch.setattr(rollout, "simulate", clock.simulate)
     prob = two_carrier_clash()

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from pin_helpers import SimulatedClock
 
 from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.errors import PlanningError
@@ -205,26 +206,12 @@ def test_without_a_free_carrier_the_base_action_is_returned_unscored():
 # -- samples sized from the timed probe -----------------------------------------------------------------
 
 
-class _SimulatedClock:
-    """A clock that moves only while futures are simulated: ``cost`` seconds per future and call."""
-
-    def __init__(self, simulate, cost):
-        self.now, self.cost, self._simulate = 0.0, cost, simulate
-
-    def perf_counter(self):
-        return self.now
-
-    def simulate(self, ctx, actions, x, *args, **kwargs):
-        self.now += self.cost * x.shape[0]
-        return self._simulate(ctx, actions, x, *args, **kwargs)
-
-
 COST = 1.0 / 1024  # a power of two: the arithmetic below is exact
 
 
 @pytest.fixture
 def clock(monkeypatch):
-    clock = _SimulatedClock(rollout.simulate, COST)
+    clock = SimulatedClock(rollout.simulate, COST)
     monkeypatch.setattr(rollout, "time", clock)
     monkeypatch.setattr(rollout, "simulate", clock.simulate)
     return clock
