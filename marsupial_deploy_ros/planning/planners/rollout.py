@@ -127,9 +127,8 @@ def _csr(mask: np.ndarray) -> sp.csr_matrix:
 def _count(flags: np.ndarray, mt: sp.csr_matrix) -> np.ndarray:
     """(..., m) float32: ``flags`` (..., n) times the (n, m) matrix whose transpose is ``mt`` (m, n).
 
-    A sparse product: the conflict structure is sparse, and a dense float product goes through BLAS,
-    whose threads contend with each other and with other processes on a loaded machine (the same small
-    product measured 10-50x slower in wall time than single-threaded)."""
+    A sparse product: the conflict structure is sparse, and a dense float product would go through
+    BLAS, whose threads contend with each other and with other processes on a loaded machine."""
     flat = flags.reshape(-1, flags.shape[-1])
     if flat.dtype == bool:
         flat = flat.astype(np.float32)
