@@ -38,8 +38,7 @@ from marsupial_deploy_ros.planning.planners.baselines import PathPenalty, hindsi
 from marsupial_deploy_ros.planning.problem import Problem
 from marsupial_deploy_ros.planning.stage_view import stages_left
 
-NODE_BUDGET = 200_000
-TIME_BUDGET = 10.0
+NODE_BUDGET = 200_000  # search nodes per reported trial (never a clock: the bound does not depend on load)
 SHARE_TRIALS = 200  # base-policy trials that estimate each point's expected share b
 SHARE_SEED = 1_000_003  # their seed, apart from any reported trials'
 PILOT_TRIALS = 8  # trials on which Penalty.AUTO compares the candidates
@@ -251,6 +250,7 @@ class BoundResult:
     scale: float = 1.0
     penalty: str = Penalty.CONFLICT.value  # the penalty's label (``ValuePenalty.label``)
     pilot: dict[str, float] = field(default_factory=dict)  # AUTO: each candidate's pilot bound
+    value_penalty: ValuePenalty | None = field(default=None, repr=False, compare=False)  # the one used
 
     def as_dict(self) -> dict:
         return {
@@ -266,6 +266,24 @@ class BoundResult:
             "pilot": dict(self.pilot),
             "seconds": self.seconds,
         }
+
+
+def controlled_reward(
+    penalty: ValuePenalty,
+    observations: np.ndarray,
+    deployments: np.ndarray,
+    reward: float,
+    scale: float = 1.0,
+) -> float:
+    """A non-anticipative planner's reward on one trial minus the penalty its own path pays.
+
+    Every penalty term has mean zero along any real planner, so this has the planner's expected
+    reward as its mean; where V is close to the value function it cancels most of the trial's luck
+    (without conflicts, and for an optimal planner, it is the optimum on every trial). A control
+    variate for a planner's fraction of the bound, paired with the bound's trials."""
+    prob = penalty.problem
+    path, constant = penalty.path_penalty(check_observations(prob, observations), scale)
+    return float(reward) - path.charge(np.asarray(deployments, dtype=bool), prob.passengers) - constant
 
 
 def _solve(problem: Problem, obs: np.ndarray, pen: ValuePenalty, scale: float, **budget):
@@ -321,15 +339,16 @@ def upper_bound(
     seed: int = 0,
     *,
     node_budget: int = NODE_BUDGET,
-    time_budget: float = TIME_BUDGET,
     scale: float = 1.0,
     penalty: Penalty | str = Penalty.AUTO,
 ) -> BoundResult:
     """The information-relaxation upper bound and the plain oracle on the same trials.
 
-    ``penalty`` AUTO picks the candidate by pilot trials (``choose_penalty``). ``scale`` multiplies the
-    penalty: any scale keeps its mean zero, so every scale gives a valid bound; choose it on other
-    trials than the ones reported, or the choice itself biases the bound down."""
+    Every search (pilot or reported) stops after its node budget only, never on the clock, so the
+    same trials give the same bound on any machine at any load. ``penalty`` AUTO picks the candidate
+    by pilot trials (``choose_penalty``). ``scale`` multiplies the penalty: any scale keeps its mean
+    zero, so every scale gives a valid bound; choose it on other trials than the ones reported, or
+    the choice itself biases the bound down."""
     check_seed(seed)
     if isinstance(scale, bool) or not isinstance(scale, int | float) or not math.isfinite(scale):
         raise PlanningError(f"penalty_scale: must be a finite number, got {scale!r}") from None
@@ -351,7 +370,7 @@ def upper_bound(
         pen, pilot = choose_penalty(problem, scale, node_budget=node_budget, avoid_seed=seed)
     else:
         pen = ValuePenalty.for_problem(problem, kind)
-    budget = {"node_budget": node_budget, "time_budget": time_budget}
+    budget = {"node_budget": node_budget, "time_budget": math.inf}
     values, oracle_values, exact = [], [], 0
     for obs in trials:
         value, res = _solve(problem, obs, pen, scale, **budget)
@@ -373,4 +392,5 @@ def upper_bound(
         float(scale),
         pen.label,
         pilot,
+        pen,
     )

@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from marsupial_deploy_ros.experiments.bound import upper_bound
+from marsupial_deploy_ros.experiments.bound import controlled_reward, upper_bound
 from marsupial_deploy_ros.experiments.instances import describe, fig42_problem, random_instance
 from marsupial_deploy_ros.experiments.sweep import executor_for, mean_sem, run_jobs
 from marsupial_deploy_ros.planning.errors import PlanningError
@@ -108,6 +108,13 @@ def run_with_regret(
 
     ``regret`` sums V*(s_j) - Q*(s_j, a_j) over the decisions (NaN without a solver).
     """
+    return run_stepped(problem, planner, observations, solver)[:3]
+
+
+def run_stepped(
+    problem, planner, observations: np.ndarray, solver=None
+) -> tuple[float, float, list[float], np.ndarray]:
+    """``run_with_regret`` with the deployments (C, N) made, as a fourth element."""
     obs = np.asarray(observations, dtype=float)
     C, N = len(problem.carriers), problem.stages
     dep = np.zeros((C, N), dtype=bool)
@@ -123,7 +130,7 @@ def run_with_regret(
             regret += max(qs.values()) - qs[tuple(int(c) for c in np.flatnonzero(action))]
         dep[:, j] = action
     reward = float(problem.conflicts.reward(np.nan_to_num(obs, nan=0.0), dep))
-    return reward, (regret if solver is not None else math.nan), seconds
+    return reward, (regret if solver is not None else math.nan), seconds, dep
 
 
 def _ms(seconds: list[float]) -> float:
@@ -230,14 +237,18 @@ def paired_part(
     """Planners on the same trials; paired differences against ``reference`` (a label in specs).
 
     ``bound``: also the upper bound on the optimum and each planner's fraction of it (trials sampled
-    from the priors only; the bound says nothing about one recorded trial)."""
+    from the priors only; the bound says nothing about one recorded trial), its reward controlled by
+    the bound's penalty along its own path (``bound.controlled_reward``: the same mean, less noise);
+    ``fraction_of_bound_plain`` is the uncontrolled fraction."""
     rewards = {label: [] for label, _, _ in specs}
     seconds = {label: [] for label, _, _ in specs}
+    paths = {label: [] for label, _, _ in specs}
     for t, obs in enumerate(trials):  # trial-major: machine load hits every planner alike
         for label, name, options in specs:
-            reward, _, secs = run_with_regret(problem, _planner(name, options, seed + t), obs)
+            reward, _, secs, dep = run_stepped(problem, _planner(name, options, seed + t), obs)
             rewards[label].append(reward)
             seconds[label].extend(secs)
+            paths[label].append(dep)
     for label, _, _ in specs:
         rewards[label] = np.array(rewards[label])
         _progress(
@@ -257,10 +268,22 @@ def paired_part(
             "rewards": [float(v) for v in rewards[label]],
         }
         if result is not None:
-            fm, fse = mean_sem(rewards[label] - np.array(result.values))  # paired: shared noise
+            bound_values = np.array(result.values)
+            fm, fse = mean_sem(rewards[label] - bound_values)  # paired: shared noise
+            pen = result.value_penalty
+            controlled = np.array(
+                [
+                    controlled_reward(pen, obs, dep, r, result.scale)
+                    for obs, dep, r in zip(trials, paths[label], rewards[label], strict=True)
+                ]
+            )
+            cm, cse = mean_sem(controlled - bound_values)
             entry.update(
-                fraction_of_bound=1.0 + fm / result.upper_bound,
-                fraction_of_bound_se=fse / result.upper_bound,
+                fraction_of_bound=1.0 + cm / result.upper_bound,
+                fraction_of_bound_se=cse / result.upper_bound,
+                fraction_of_bound_plain=1.0 + fm / result.upper_bound,
+                fraction_of_bound_plain_se=fse / result.upper_bound,
+                controlled_mean_reward=float(controlled.mean()),
             )
         if label != reference:
             dm, dse = mean_sem(rewards[label] - rewards[reference])

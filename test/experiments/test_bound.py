@@ -8,6 +8,7 @@ import pytest
 from marsupial_deploy_ros.experiments.bound import (
     Penalty,
     ValuePenalty,
+    controlled_reward,
     trial_bound,
     upper_bound,
 )
@@ -93,6 +94,11 @@ def test_without_conflicts_the_bound_is_the_ssap_optimum_on_every_trial():
     assert res.exact_trials == 15
     assert np.allclose(res.values, optimum, atol=1e-9)  # perfect penalty: zero variance
     assert res.oracle > optimum
+    # the optimal planner's reward, controlled by the same penalty along its own path, is the optimum
+    for t, obs in enumerate(sample_trials(prob, 15, seed=2)):
+        run = run_trial(prob, make_planner("ssap", seed=t), obs)
+        controlled = controlled_reward(res.value_penalty, obs, run.deployments, run.reward)
+        assert controlled == pytest.approx(optimum, abs=1e-9)
 
 
 @pytest.mark.parametrize("kind", [Penalty.CONFLICT, Penalty.SHARE])
@@ -105,6 +111,7 @@ def test_penalty_has_mean_zero_along_a_non_anticipative_policy(kind):
         path, constant = pen.path_penalty(obs)
         totals.append(constant + _charged(prob, dep, path))
         assert path.charge(dep, prob.passengers) == pytest.approx(totals[-1] - constant)
+        assert controlled_reward(pen, obs, dep, 10.0) == pytest.approx(10.0 - totals[-1])
     mean, sem = np.mean(totals), np.std(totals, ddof=1) / np.sqrt(len(totals))
     assert sem > 0 and abs(mean) < 4 * sem
 
@@ -142,6 +149,21 @@ def test_the_pilot_choice_does_not_depend_on_the_clock(monkeypatch):
     monkeypatch.setattr(baselines.time, "perf_counter", lambda: float(next(clock)))
     slow, slow_means = choose_penalty(prob, node_budget=2048)
     assert slow.label == calm.label and slow_means == calm_means
+
+
+def test_the_reported_searches_do_not_depend_on_the_clock(monkeypatch):
+    """The reported trials' searches stop on their node budget only (some are cut here): a clock
+    that runs 1000 s per reading gives the same bound."""
+    from marsupial_deploy_ros.planning.planners import baselines
+
+    prob = fig42_problem(10)
+    trials = sample_trials(prob, 4, seed=1)
+    calm = upper_bound(prob, trials, node_budget=2500, penalty=Penalty.CONFLICT)  # the clock is read
+    assert 0 < calm.exact_trials < len(trials)  # every 1,024 nodes: some searches run past a reading
+    clock = iter(range(0, 10**9, 1000))
+    monkeypatch.setattr(baselines.time, "perf_counter", lambda: float(next(clock)))
+    slow = upper_bound(prob, trials, node_budget=2500, penalty=Penalty.CONFLICT)
+    assert slow.values == calm.values and slow.oracle_values == calm.oracle_values
 
 
 def test_a_budget_limited_search_still_bounds_the_inner_maximum():
