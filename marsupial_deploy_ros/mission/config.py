@@ -41,7 +41,7 @@ from marsupial_deploy_ros.mission.errors import MissionError
 from marsupial_deploy_ros.mission.parameters import Kind, ParameterSpec, fail, validate
 from marsupial_deploy_ros.planning.conflicts import MAX_RADIUS
 
-DEFAULT_ALGORITHM = "rollout_ssap"
+DEFAULT_ALGORITHM = "rollout_fleet"
 DEFAULT_PRIOR = "poisson:lam=4"
 
 # A carrier id becomes a topic namespace (/<carrier_id>/decision_point): one ROS name token.
