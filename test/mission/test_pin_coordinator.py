@@ -1522,3 +1522,25 @@ def test_a_restart_replays_announcements_silently(tmp_path) -> None:
     again = Coordinator(cfg, journal_path=str(path))
     assert [(r.field, r.level) for r in again.drain_reports()] == [("journal", "info")]
     again.close()
+
+
+def test_announcements_and_their_payload_check_raise_no_numpy_warning() -> None:
+    # Accepted, contradicting and beyond-the-payload announcements, the stages they decide and the
+    # reports, all under numpy's errstate(all="raise"): no floating-point or division warning anywhere.
+    from marsupial_deploy_ros.mission.coordinator import Announcement
+
+    coord = Coordinator(make_config())
+    with np.errstate(all="raise"):
+        coord.on_announcement(Announcement("c1", 0, True, local=True, value=2.0), now=0.0)
+        out = feed_stage(coord, 0, [20.0, 1.0, 1.0])
+        assert [(c.carrier_id, c.deploy) for c in out] == [("c0", True), ("c1", True), ("c2", False)]
+        coord.on_announcement(Announcement("c2", 1, True, deployed_stages=(0, 1)), now=1.0)
+        coord.on_announcement(Announcement("c1", 2, True, deployed_stages=(0, 1, 2)), now=1.1)
+        assert coord.rejected["deployed_stages"] == 1  # c1 (2 passengers) announced 3 deployments
+        assert coord.remaining.tolist() == [0, 1, 1]  # c2's stage-1 deployment counts once decided
+        out = feed_stage(coord, 1, [1.0, 1.0, 1.0], now=2.0)  # c0 has no passenger left: not allowed
+    # decided once c0 and c1 are in (c2's deployment is a fact); c2's point gets its command again
+    got = [(c.carrier_id, c.deploy) for c in out]
+    assert got == [("c0", False), ("c1", False), ("c2", True), ("c2", True)]
+    assert coord.remaining.tolist() == [0, 1, 0]
+    assert coord.status()["carriers"]["c2"]["overridden_stages"] == [0]

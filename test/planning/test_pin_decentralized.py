@@ -13,7 +13,7 @@ from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.evaluation import stage_state
 from marsupial_deploy_ros.planning.horizon import horizon_from_spec
-from marsupial_deploy_ros.planning.planner import make_planner
+from marsupial_deploy_ros.planning.planner import load_planners, make_planner
 from marsupial_deploy_ros.planning.planners import decentralized as dec
 from marsupial_deploy_ros.planning.planners.decentralized import DecentralizedPlanner, FleetMessage
 from marsupial_deploy_ros.planning.priors import pmf
@@ -52,6 +52,13 @@ def test_base_policy_marginals_of_a_coin():
     got = dec.base_policy_marginals(prob, 2048, 0)[0]
     assert got == pytest.approx([0.5, 0.25, 0.25], abs=0.04)
     assert got.sum() == pytest.approx(1.0)
+
+
+def test_base_policy_marginals_read_the_row_of_the_passengers_left():
+    # Two passengers over certain 5, 6, 1: at stage 0, 5 + 6 (deploy, then the 6) beats 6 + 1, so SSAP
+    # deploys; one passenger would wait for the 6. Then the 6 with one passenger left: [1, 1, 0].
+    prob = Problem(("a",), np.array([2]), 3, (certain(5, 6, 1),), Conflicts.none(1, 3))
+    assert dec.base_policy_marginals(prob, 8, 0).tolist() == [[1, 1, 0]]
 
 
 # -- one carrier's decision: the conflict boundary, the horizon in its intent ----------------------------
@@ -465,3 +472,34 @@ def test_each_teammate_is_sampled_at_its_own_points(x, deploy):
     planner.reset(prob)
     got, _ = planner.decide_carrier(prob, StageView.of(prob, state), state, 0)
     assert got is deploy
+
+
+def test_the_options_are_the_user_fields_only():
+    # The bookkeeping fields (the stage the mission expects next, the streams, the problem, last_info)
+    # are neither constructor arguments, registry options nor part of the repr.
+    assert set(load_planners()["dec_rollout"].options) == {"comms", "horizon", "future"}
+    for name in ("last_info", "_rngs", "_problem", "_next_stage"):
+        with pytest.raises(TypeError, match=name):
+            DecentralizedPlanner(**{name: None})
+    with pytest.raises(PlanningError, match="_next_stage: unknown option for dec_rollout"):
+        make_planner("dec_rollout", _next_stage=3)
+    assert repr(DecentralizedPlanner()) == (
+        "DecentralizedPlanner(samples=256, comms=None, horizon=20, future=<OwnFuture.SSAP: 'ssap'>, "
+        "seed=0, name='dec_rollout', last_info={})"
+    )
+
+
+def test_a_teammate_with_no_passenger_left_costs_no_draw():
+    # Heard with 0 passengers left it deploys nowhere after its message, and carrier 0's random stream
+    # is left as it was, so its later draws are those it would make without that teammate.
+    prob = clash_problem()
+    planner = make_planner("dec_rollout", seed=0)
+    planner.reset(prob)
+    planner.receive(0, FleetMessage(1, 0, 0, (0,), np.array([0, 1.0, 1.0, 1.0])))
+    before = planner._rngs[0].bit_generator.state
+    out = planner._teammate(prob, 0, 1, 5, 4)
+    assert out.tolist() == [[True, False, False, False]] * 5
+    assert planner._rngs[0].bit_generator.state == before
+    planner.receive(0, FleetMessage(1, 1, 1, (0,), np.array([0, 0, 1.0, 1.0])))  # one left: drawn
+    planner._teammate(prob, 0, 1, 5, 4)
+    assert planner._rngs[0].bit_generator.state != before
