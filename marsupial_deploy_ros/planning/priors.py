@@ -88,6 +88,13 @@ class DiscretePrior:
         self._dist: Any = None
         self._lut: tuple[np.ndarray, np.ndarray] | None = None
 
+    def share_support(self, other: DiscretePrior) -> None:
+        """Become a prior with ``other``'s pmf: its support and tables are taken, not recomputed."""
+        self._values, self._probs, self._cdf = other._values, other._probs, other._cdf
+        self._stoploss, self._mean = other._stoploss, other._mean
+        self._dist = None
+        self._lut = None
+
     # -- Prior protocol ---------------------------------------------------------------------------
     @property
     def dist(self) -> Any:
@@ -179,18 +186,21 @@ class DiscretePrior:
         return hash(repr(self.to_spec()))
 
 
+def _integer_grid(lo: int, hi: int) -> tuple[np.ndarray, float]:
+    """(x, log_step): the integers lo..hi, or at most MAX_SUPPORT evenly spaced ones when wider (each
+    standing for ``exp(log_step)`` integers of a lumped window)."""
+    if hi - lo + 1 <= MAX_SUPPORT:
+        return np.arange(lo, hi + 1, dtype=np.float64), 0.0
+    x = np.unique(np.round(np.linspace(float(lo), float(hi), MAX_SUPPORT)))
+    return x, math.log((hi - lo) / (x.size - 1))
+
+
 def _integer_window_probs(logpmf, lo: int, hi: int) -> tuple[np.ndarray, np.ndarray, float]:
     """Support lo..hi (lumped onto at most MAX_SUPPORT evenly spaced integers), normalised in log space.
 
     Returns (values, probs, log of the sum of the unnormalised pmf over lo..hi, estimated when lumped).
     """
-    width = hi - lo + 1
-    if width <= MAX_SUPPORT:
-        x = np.arange(lo, hi + 1, dtype=np.float64)
-        log_step = 0.0
-    else:
-        x = np.unique(np.round(np.linspace(float(lo), float(hi), MAX_SUPPORT)))
-        log_step = math.log((hi - lo) / (x.size - 1))
+    x, log_step = _integer_grid(lo, hi)
     logp = logpmf(x)
     log_z = float(special.logsumexp(logp))
     p = np.exp(logp - log_z)
@@ -281,13 +291,99 @@ def cmp_window(lam: float, nu: float):
     return lo, hi, logpmf
 
 
+# Nats below its largest log-weight at which a CMP window's edge must lie to hold the distribution.
+CMP_EDGE_NATS = 40.0
+
+
+class CMPTerms:
+    """The integers of a CMP window with their log x!: the one home of the CMP normaliser.
+
+    Under CMP(lam, nu) the integer x has log-weight x log lam - nu log x!; ``normalise`` turns the
+    log-weights over the window into probabilities and log Z (a log-sum-exp). One window serves every
+    (lam, nu) it ``covers``, so a refit's steps share one array of x and log x!. A window wider than
+    MAX_SUPPORT is lumped onto an evenly spaced grid (``_integer_grid``); Z is then estimated.
+    """
+
+    def __init__(self, lo: int, hi: int, stats: np.ndarray | None = None) -> None:
+        """``stats``: the rows below for the integers lo..hi (cut from a wider window), not computed."""
+        self.lo, self.hi = int(lo), int(hi)
+        if stats is None:
+            x, self.log_step = _integer_grid(self.lo, self.hi)
+            stats = np.stack([x, special.gammaln(x + 1.0)])
+        else:
+            self.log_step = 0.0
+        self.lumped = self.log_step != 0.0
+        # rows: x and log x! (the CMP's sufficient statistics) at each point of the window
+        self.stats = stats
+
+    @classmethod
+    def around(cls, lam: float, nu: float) -> CMPTerms | None:
+        """The terms of ``cmp_window(lam, nu)``; None in the normal limit (may raise OverflowError)."""
+        window = cmp_window(lam, nu)
+        return None if window is None else cls(window[0], window[1])
+
+    def widened(self) -> CMPTerms:
+        """This window with half its width more on each side (within MAX_SUPPORT and >= 0), so the
+        (lam, nu) near the one it was made for are covered too (a refit's next candidates)."""
+        pad = (self.hi - self.lo) // 2 + 1
+        if self.lumped or self.hi - self.lo + 1 + 2 * pad > MAX_SUPPORT:
+            return self
+        return CMPTerms(max(0, self.lo - pad), self.hi + pad)
+
+    @property
+    def x(self) -> np.ndarray:
+        return self.stats[0]
+
+    def log_weights(self, log_lam: float, nu: float) -> np.ndarray:
+        """x log lam - nu log x! at every x of the window."""
+        return self.stats[0] * log_lam - nu * self.stats[1]
+
+    def within(self, lam: float, nu: float) -> CMPTerms | None:
+        """The terms of ``cmp_window(lam, nu)`` cut from this window without searching (the interval
+        where the log-weight is above its value at the mode less CMP_EDGE_NATS, and one integer more
+        on each side); None when this window does not hold it (or is lumped, or in the normal limit)."""
+        log_lam = math.log(lam)
+        log_mode = log_lam / nu
+        if self.lumped or log_mode > math.log(CMP_EXACT_MODE):
+            return None
+        mode = math.floor(math.exp(log_mode)) if log_lam > 0 else 0
+        if not self.lo <= mode <= self.hi:
+            return None
+        logw = self.log_weights(log_lam, nu)
+        inside = np.flatnonzero(logw > float(logw[mode - self.lo]) - CMP_EDGE_NATS)
+        lo, hi = self.lo + int(inside[0]), self.lo + int(inside[-1]) + 1
+        lo = lo - 1 if lo > 0 else 0
+        if lo < self.lo or hi > self.hi:
+            return None
+        return CMPTerms(lo, hi, self.stats[:, lo - self.lo : hi - self.lo + 1])
+
+    def covers(self, logw: np.ndarray) -> bool:
+        """Whether these log-weights fall CMP_EDGE_NATS below their largest at both ends of the window
+        (or it starts at 0): the log-weight is concave in x, so the window then holds all but < 1e-17
+        of the distribution. A lumped window covers only the (lam, nu) it was made for."""
+        if self.lumped:
+            return False
+        cut = float(logw.max()) - CMP_EDGE_NATS
+        return (self.lo == 0 or float(logw[0]) <= cut) and float(logw[-1]) <= cut
+
+    def normalise(self, logw: np.ndarray) -> tuple[np.ndarray, float]:
+        """(probs over the window, log Z): one exp of the log-weights less their largest, whose own
+        term (1) is kept out of the sum for log1p's accuracy when the others are small."""
+        i = int(logw.argmax())
+        top = float(logw[i])
+        w = np.exp(logw - top)
+        w[i] = 0.0
+        rest = float(w.sum())
+        w[i] = 1.0
+        return w / (1.0 + rest), top + math.log1p(rest) + self.log_step
+
+
 def cmp_log_normaliser(lam: float, nu: float) -> float:
     """log Z(lam, nu) = log sum_x lam^x / (x!)^nu, by log-sum-exp over the adaptive window."""
-    window = cmp_window(lam, nu)
-    if window is None:
+    terms = CMPTerms.around(lam, nu)
+    if terms is None:
         raise PlanningError(f"prior: CMP(lam={lam:g}, nu={nu:g}) mode beyond {CMP_EXACT_MODE:g}") from None
-    lo, hi, logpmf = window
-    return _integer_window_probs(logpmf, lo, hi)[2]
+    return terms.normalise(terms.log_weights(math.log(lam), nu))[1]
 
 
 class CMP(DiscretePrior):
@@ -300,12 +396,18 @@ class CMP(DiscretePrior):
     variance lam^(1/nu) / nu) on that grid, since log-pmf differences are not representable in float64.
     """
 
-    def __init__(self, lam: float, nu: float) -> None:
+    def __init__(self, lam: float, nu: float, terms: CMPTerms | None = None) -> None:
+        """``terms``: a window holding CMP(lam, nu)'s, which is then cut from it (``CMPTerms.within``)
+        instead of searched for; the prior is the same."""
         self.lam = float(lam)
         self.nu = float(nu)
-        window = cmp_window(self.lam, self.nu)
+        own = None if terms is None else terms.within(self.lam, self.nu)
+        if own is None:
+            own = terms = CMPTerms.around(self.lam, self.nu)
+        # a window holding this CMP (``terms`` when given): where a refit warm-started here begins
+        self.terms: CMPTerms | None = terms
         self.log_normaliser: float | None = None  # log Z(lam, nu); None in the normal limit
-        if window is None:
+        if own is None:
             mode = self.lam ** (1.0 / self.nu)
             mu = mode - (self.nu - 1) / (2 * self.nu)
             sd = math.sqrt(mode / self.nu)
@@ -314,8 +416,8 @@ class CMP(DiscretePrior):
             logp = -0.5 * ((x - mu) / sd) ** 2
             p = np.exp(logp - special.logsumexp(logp))
         else:
-            lo_i, hi_i, logpmf = window
-            x, p, self.log_normaliser = _integer_window_probs(logpmf, lo_i, hi_i)
+            p, self.log_normaliser = own.normalise(own.log_weights(math.log(self.lam), self.nu))
+            x = own.x
         super().__init__(x, p)
 
     def logpmf(self, x: ArrayLike) -> np.ndarray:
