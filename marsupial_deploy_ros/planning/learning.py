@@ -327,8 +327,13 @@ def refit_cmp_counted(
     ``LOG_NU_BOUNDS``). The negative log-likelihood is convex in the natural parameters (log lam,
     -nu), so projected Newton steps (a projected gradient step where Newton's does not descend) from
     ``init`` (default ``start``; a warm start: the previous fit) reach the optimum, on the box's edge
-    when it lies beyond. ``iterations`` counts the steps taken."""
-    from marsupial_deploy_ros.planning.priors import LOG_LAM_BOUNDS, LOG_NU_BOUNDS, cmp_window
+    when it lies beyond. ``iterations`` counts the steps taken.
+
+    The data enter through their sufficient statistics only (the pooled means of x and log x!); a step
+    needs log Z and the first two moments of (x, log x!) under the candidate CMP, from one window of
+    integers (``priors.CMPTerms``) kept while it holds the candidates (searched again when one leaves
+    it); a candidate whose window is not exact or reaches beyond 1e7 is outside the refit's domain."""
+    from marsupial_deploy_ros.planning.priors import LOG_LAM_BOUNDS, LOG_NU_BOUNDS, CMPTerms
 
     if not observed:
         return start, 0
@@ -338,77 +343,104 @@ def refit_cmp_counted(
     total = weight + float(cnt.sum())
     t1 = (weight * m_start[0] + float(np.dot(cnt, vals))) / total
     t2 = (weight * m_start[1] + float(np.dot(cnt, special.gammaln(vals + 1.0)))) / total
-    lo = np.array([LOG_LAM_BOUNDS[0], -math.exp(LOG_NU_BOUNDS[1])])
-    hi = np.array([LOG_LAM_BOUNDS[1], -math.exp(LOG_NU_BOUNDS[0])])
+    # the box in theta = (log lam, -nu)
+    lo = (LOG_LAM_BOUNDS[0], -math.exp(LOG_NU_BOUNDS[1]))
+    hi = (LOG_LAM_BOUNDS[1], -math.exp(LOG_NU_BOUNDS[0]))
+    terms: CMPTerms | None = None if init is None else init.terms
 
-    def ok(theta: np.ndarray) -> bool:
-        try:
-            w = cmp_window(math.exp(theta[0]), -theta[1])
-        except OverflowError:
-            return False
-        return w is not None and w[1] <= 1e7
+    def loss(a: float, b: float, anywhere: bool = False) -> tuple[float, ...] | None:
+        """(value, gradient (2), Hessian (00, 01, 11)) of the negative mean log-likelihood
+        log Z - theta . (t1, t2) at theta = (a, b); None outside the domain (``anywhere``: any window
+        with an exact normaliser will do)."""
+        nonlocal terms
+        logw = None if terms is None else terms.log_weights(a, -b)
+        if logw is None or not terms.covers(logw):  # type: ignore[union-attr]
+            try:
+                found = CMPTerms.around(math.exp(a), -b)
+            except OverflowError:
+                return None
+            if found is None or (found.hi > 1e7 and not anywhere):
+                return None
+            terms = found.widened()
+            logw = terms.log_weights(a, -b)
+        p, log_z = terms.normalise(logw)
+        s = terms.stats
+        m0, m1 = (s @ p).tolist()
+        (c00, c01), (_, c11) = ((s * p) @ s.T).tolist()
+        return (
+            log_z - (a * t1 + b * t2),
+            m0 - t1,
+            m1 - t2,
+            c00 - m0 * m0,
+            c01 - m0 * m1,
+            c11 - m1 * m1,
+        )
 
-    def loss(theta: np.ndarray) -> tuple[float, np.ndarray, np.ndarray, CMP]:
-        prior = CMP(math.exp(theta[0]), -theta[1])
-        v, p = prior.support()
-        s = np.stack([v, special.gammaln(v + 1.0)])
-        mean = s @ p
-        cov = (s * p) @ s.T - np.outer(mean, mean)
-        log_z = prior.log_normaliser if prior.log_normaliser is not None else math.nan
-        # negative mean log-likelihood: log Z - theta . t
-        value = float(log_z - theta[0] * t1 - theta[1] * t2)
-        return value, mean - np.array([t1, t2]), cov, prior
+    def clip(a: float, b: float) -> tuple[float, float]:
+        return min(max(a, lo[0]), hi[0]), min(max(b, lo[1]), hi[1])
 
-    def free(theta: np.ndarray, g: np.ndarray) -> np.ndarray:
+    def free(a: float, b: float, g0: float, g1: float) -> tuple[bool, bool]:
         """The coordinates not held at a bound by a gradient pointing out of the box."""
-        return ~(((theta <= lo) & (g > 0)) | ((theta >= hi) & (g < 0)))
+        return (
+            not ((a <= lo[0] and g0 > 0) or (a >= hi[0] and g0 < 0)),
+            not ((b <= lo[1] and g1 > 0) or (b >= hi[1] and g1 < 0)),
+        )
 
-    theta = np.array([math.log(start.lam), -start.nu])
+    a, b = math.log(start.lam), -start.nu
+    here = None
     if init is not None:
-        warm = np.clip(np.array([math.log(init.lam), -init.nu]), lo, hi)
-        if ok(warm):
-            theta = warm
-    f, g, h, prior = loss(theta)
+        warm = clip(math.log(init.lam), -init.nu)
+        here = loss(*warm)
+        if here is not None:
+            a, b = warm
+    if here is None:
+        here = loss(a, b, anywhere=True)
+        if here is None:  # the start in the normal limit: nothing to step from
+            return start, 0
+    f, g0, g1, h00, h01, h11 = here
     steps = 0
     for _ in range(100):
-        on = free(theta, g)
-        if not on.any():
+        on0, on1 = free(a, b, g0, g1)
+        if not (on0 or on1):
             break
-        grad = np.where(on, g, 0.0)
-        newton = np.zeros(2)
-        try:
-            sub = np.ix_(on, on)
-            newton[on] = np.linalg.solve(h[sub] + 1e-12 * np.eye(int(on.sum())), g[on])
-        except np.linalg.LinAlgError:
-            newton = grad
-        if float(np.max(np.abs(grad))) < 1e-9 and 0.5 * float(np.dot(grad, newton)) < 1e-14:
+        d0, d1 = (g0 if on0 else 0.0), (g1 if on1 else 0.0)  # the projected gradient
+        # Newton's step on the free coordinates (the Hessian regularised by 1e-12)
+        e00, e11 = h00 + 1e-12, h11 + 1e-12
+        det = e00 * e11 - h01 * h01 if on0 and on1 else e00 if on0 else e11
+        if det == 0.0 or not math.isfinite(det):
+            n0, n1 = d0, d1
+        elif on0 and on1:
+            n0, n1 = (e11 * g0 - h01 * g1) / det, (e00 * g1 - h01 * g0) / det
+        else:
+            n0, n1 = (g0 / det, 0.0) if on0 else (0.0, g1 / det)
+        if max(abs(d0), abs(d1)) < 1e-9 and 0.5 * (d0 * n0 + d1 * n1) < 1e-14:
             break  # Newton's predicted decrease is below what a step could confirm: converged
         found = None
-        for step, t in ((newton, 1.0), (grad, 1.0 / max(float(np.trace(h)), 1e-12))):
-            while found is None and t > 1e-9:
-                cand = np.clip(theta - t * step, lo, hi)
-                if ok(cand):
-                    f2, g2, h2, prior2 = loss(cand)
-                    if math.isfinite(f2) and f2 <= f + 1e-12:
-                        found = cand, f2, g2, h2, prior2
-                t /= 2
+        for (s0, s1), size in (((n0, n1), 1.0), ((d0, d1), 1.0 / max(h00 + h11, 1e-12))):
+            while found is None and size > 1e-9:
+                cand = clip(a - size * s0, b - size * s1)
+                res = loss(*cand)
+                if res is not None and math.isfinite(res[0]) and res[0] <= f + 1e-12:
+                    found = cand, res
+                size /= 2
         if found is None:
             break
-        cand, f2, g2, h2, prior2 = found
+        (a, b), (f2, g0, g1, h00, h01, h11) = found
         steps += 1
-        pg = np.where(free(cand, g2), g2, 0.0)
-        converged = abs(f - f2) < 1e-13 and float(np.max(np.abs(pg))) < 1e-9
-        theta, f, g, h, prior = cand, f2, g2, h2, prior2
+        p0, p1 = free(a, b, g0, g1)
+        converged = abs(f - f2) < 1e-13 and max(abs(g0) if p0 else 0.0, abs(g1) if p1 else 0.0) < 1e-9
+        f = f2
         if converged:
             break
-    return prior, steps
+    return CMP(math.exp(a), -b, terms), steps
 
 
 class CMPRefit(UncertainPrior):
     """CMP refitted to the values seen so far plus ``weight`` pseudo-observations of the start CMP (the
     borrowed fit, also where learning starts: the prior before any value, and the first refit's
     starting point). ``init``: where the refit's optimiser starts (a posterior starts from the fit it
-    updates, a warm start); ``iterations``: the steps its refit took."""
+    updates, a warm start); ``iterations``: the steps its refit took; ``start``: CMP(lam, nu) when it is
+    built already (a posterior shares its prior's). The predictive is the fit (its support and tables)."""
 
     family = "cmp_refit"
 
@@ -419,15 +451,15 @@ class CMPRefit(UncertainPrior):
         weight: float,
         observed: Sequence[tuple[float, int]] = (),
         init: CMP | None = None,
+        start: CMP | None = None,
     ) -> None:
         self.lam = float(lam)
         self.nu = float(nu)
         self.weight = float(weight)
         self.observed = tuple((float(v), int(k)) for v, k in sorted(observed))
-        self.start = CMP(self.lam, self.nu)
+        self.start = CMP(self.lam, self.nu) if start is None else start
         self.fit, self.iterations = refit_cmp_counted(self.start, self.weight, self.observed, init)
-        v, p = self.fit.support()
-        super().__init__(v, p)
+        self.share_support(self.fit)
 
     @property
     def state(self) -> tuple:
@@ -443,7 +475,7 @@ class CMPRefit(UncertainPrior):
         counts.update(float(v) for v in x)
         obs = tuple(sorted((v, int(k)) for v, k in counts.items()))
         key = (self.family, self.lam, self.nu, self.weight, obs)
-        return _memo(key, lambda: CMPRefit(self.lam, self.nu, self.weight, obs, self.fit))
+        return _memo(key, lambda: CMPRefit(self.lam, self.nu, self.weight, obs, self.fit, self.start))
 
     def sample_world(self, rng: np.random.Generator) -> DiscretePrior:
         """The refit has no hyperprior to draw from: every world is the current fit."""

@@ -104,3 +104,55 @@ def test_refit_counted_from_its_own_optimum_takes_at_most_one_step():
     again, more = refit_cmp_counted(start, weight, observed, init=fit)
     assert more <= 1
     assert again.lam == pytest.approx(fit.lam, rel=1e-10) and again.nu == pytest.approx(fit.nu, rel=1e-10)
+
+
+@pytest.mark.parametrize(
+    ("lam", "nu"), [(4.0, 1.0), (3.0, 0.7), (20.0, 1.5), (0.5, 1.0), (1e-6, 5.0), (7.3, 0.33)]
+)
+def test_a_cmp_cut_from_a_wider_window_is_the_cmp_itself(lam, nu):
+    """The window a refit keeps serves the fit: cut from it (no search), the CMP has the same support,
+    probabilities and normaliser as one built alone; its log Z is scipy's log-sum-exp over the window."""
+    from scipy import special
+
+    from marsupial_deploy_ros.planning.priors import CMPTerms
+
+    alone = CMP(lam, nu)
+    wide = CMPTerms(max(0, alone.terms.lo - 37), alone.terms.hi + 41)
+    cut = CMP(lam, nu, wide)
+    assert cut.terms is wide
+    assert np.array_equal(cut.support()[0], alone.support()[0])
+    assert np.array_equal(cut.support()[1], alone.support()[1])
+    assert cut.log_normaliser == alone.log_normaliser
+    x = alone.terms.x
+    want = float(special.logsumexp(x * math.log(lam) - nu * special.gammaln(x + 1.0)))
+    assert alone.log_normaliser == pytest.approx(want, rel=1e-15, abs=1e-300)
+
+
+def test_a_window_that_does_not_hold_the_cmp_is_not_used():
+    from marsupial_deploy_ros.planning.priors import CMPTerms
+
+    alone = CMP(30.0, 1.0)
+    narrow = CMPTerms(alone.terms.lo + 5, alone.terms.hi)
+    assert narrow.within(30.0, 1.0) is None
+    assert not narrow.covers(narrow.log_weights(math.log(30.0), 1.0))
+    built = CMP(30.0, 1.0, narrow)
+    assert np.array_equal(built.support()[0], alone.support()[0]) and built.terms is not narrow
+
+
+def test_refits_along_a_mission_search_few_windows(monkeypatch):
+    """Each refit starts in the window its warm start was fitted in (widened when searched) and searches
+    for a new one only when a candidate leaves it: along a mission almost no refit searches one (the
+    Newton steps, 46 here, each searched one before)."""
+    import marsupial_deploy_ros.planning.priors as priors_module
+    from marsupial_deploy_ros.planning.learning import forget_posteriors
+
+    forget_posteriors()
+    prior = uncertain_from_spec({"family": "cmp_refit", "lam": 2.7, "nu": 0.65, "weight": 3.5})
+    searches = []
+    real = priors_module.cmp_window
+    monkeypatch.setattr(priors_module, "cmp_window", lambda lam, nu: searches.append(lam) or real(lam, nu))
+    steps = 0
+    for x in [11, 7, 12, 9, 10, 14, 8, 9, 13, 10, 6, 11]:
+        prior = prior.posterior([x])
+        steps += prior.iterations
+    assert steps > 30 and len(searches) <= 2
