@@ -205,3 +205,13 @@ def test_radius_limit_and_usable_positions_at_their_edges():
         5.0,
     ):
         assert usable_position(bad) is False, bad
+
+
+def test_of_several_points_beyond_the_limit_the_first_in_carrier_stage_order_is_named():
+    from marsupial_deploy_ros.planning.conflicts import MAX_COORDINATE
+
+    pos = np.zeros((2, 3, 3))
+    pos[0, 2, 1] = 3 * MAX_COORDINATE
+    pos[1, 0, 2] = -3 * MAX_COORDINATE
+    with pytest.raises(PlanningError, match=r"^positions: point \(0, 2\) lies beyond \+-1e\+12 m"):
+        Conflicts.from_positions(pos, 1.0)

@@ -199,3 +199,42 @@ def test_one_stage_with_survival_is_the_forced_mean(survival):
     assert th.values[1, 1] == pytest.approx(prior.mean()) and th.expected_value == pytest.approx(prior.mean())
     two = compute_thresholds(prior, 2, 1, survival=0.5)  # two stages: the first stage's value is scaled
     assert two.table[2, 1] == pytest.approx(0.5 * prior.mean())
+
+
+def test_the_table_size_limit_is_fifty_million_cells_inclusive():
+    # (stages + 2) * (passengers + 1) cells: 50,000,000 pass the size check (the sequence check after it
+    # then names the priors), 50,000,001 = 3 x 16,666,667 are refused first, naming the limit.
+    with pytest.raises(PlanningError, match=r"^prior: 1 per-stage priors given for 4999998 stages$"):
+        compute_thresholds([poisson(1.0)], 4_999_998, 9)  # 5,000,000 x 10
+    too_large = r"^stages: a 16666665 x 2 threshold table is too large \(limit 50000000 cells\)$"
+    with pytest.raises(PlanningError, match=too_large):
+        compute_thresholds([poisson(1.0)], 16_666_665, 2)
+
+
+@pytest.mark.parametrize(
+    "survival", [(0.5, math.nan, 0.5), (0.5, -0.5, 1.0), -0.5, (1.0, -1e-9, 1.0), math.nan]
+)
+def test_a_survival_factor_outside_zero_to_one_or_nan_is_refused(survival):
+    with pytest.raises(PlanningError, match=r"^survival: factors must be in \[0, 1\]$"):
+        compute_thresholds(poisson(2.0), 3, 1, survival=survival)
+
+
+def test_batch_thresholds_with_first_knots_below_zero_equal_each_carriers_table():
+    # Knots may start below 0 (the stoploss is mean - t below the support): each carrier's knots are
+    # shifted to a range of their own, so two such carriers still get their own tables.
+    from marsupial_deploy_ros.planning.ssap import batch_thresholds
+
+    a, b = pmf([1.0, 4.0], [0.6, 0.4]), pmf([2.0, 3.0, 7.0], [0.2, 0.5, 0.3])
+    knots = []
+    for prior, first in ((a, -2.0), (b, -5.0)):
+        v, p = prior.support()
+        s = np.array([float(np.sum(p * np.maximum(v - t, 0.0))) for t in v])  # E[(X - t)^+] by hand
+        mean = float(np.sum(p * v))
+        knots.append((np.concatenate([[first], v]), np.concatenate([[mean - first], s])))
+    table, values = batch_thresholds(knots, 6, 3)
+    for c, prior in enumerate((a, b)):
+        want = compute_thresholds(prior, 6, 3)
+        finite = np.isfinite(want.table)
+        assert np.array_equal(np.isfinite(table[c]), finite) and np.array_equal(table[c] > 0, want.table > 0)
+        np.testing.assert_allclose(table[c][finite], want.table[finite], rtol=1e-12)
+        np.testing.assert_allclose(values[c], want.values, rtol=1e-12, atol=1e-12)

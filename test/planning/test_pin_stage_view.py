@@ -342,3 +342,47 @@ def test_ssap_deploy_on_python_booleans_and_integer_masks():
     allowed = np.array([1, 1, 1, 1, 0, 1])
     forced = np.array([1, 1, 0, 0, 1, 0])
     assert ssap_deploy(x, th, allowed, forced).tolist() == [1, 1, 1, 0, 0, 0]
+
+
+def test_entries_are_the_arrays_entries_at_every_stages_left_and_passengers():
+    # entries reads [c, n[c], r[c]] of arrays(valid, stage, priors) for any n and r within the arrays,
+    # without priors (the arrays' default) too: +inf and 0 beyond a carrier's payload or stages left.
+    from marsupial_deploy_ros.planning.priors import poisson
+
+    N = 4
+    problem = Problem.stationary(2, [1, 3], N, [poisson(3.0), PRIOR])
+    valid = np.ones((2, N), dtype=bool)
+    valid[1, 2] = False
+    for stage in (0, 1):
+        table, values = problem.tables.arrays(valid, stage)
+        for n in range(N + 1):
+            for r in range(4):
+                ns, rs = np.array([n, n]), np.array([r, r])
+                th, val = problem.tables.entries(valid, stage, (), ns, rs)
+                assert th.tolist() == table[[0, 1], ns, rs].tolist(), (stage, n, r)
+                assert val.tolist() == values[[0, 1], ns, rs].tolist(), (stage, n, r)
+                if r > 1:  # beyond carrier 0's payload
+                    assert th[0] == np.inf and val[0] == 0.0
+
+
+def test_warmed_look_up_beyond_a_warmed_table_is_the_arrays_entry_or_none():
+    # The warmed-up look-up reads [c, n[c], r[c]] of the posterior tables: +inf and 0 for passengers
+    # beyond a carrier's payload, and None (look the tables up by posterior) for more stages left than
+    # the warmed table of that count of values holds.
+    from marsupial_deploy_ros.planning.conflicts import Conflicts
+    from marsupial_deploy_ros.planning.learning import poisson_gamma
+
+    N = 6
+    a, b = poisson_gamma(6.0, 1.5), poisson_gamma(3.0, 1.0)
+    problem = Problem(("a", "b"), (2, 1), N, ((a,) * N, (b,) * N), Conflicts.none(2, N))
+    obs = np.array([[4, 3, 5, 4, 2, 3], [2, 3, 1, 2, 4, 1]], dtype=float)
+    state = stage_state(problem, obs, np.zeros((2, N), dtype=bool), 3)  # 4 values seen each
+    view = StageView.of(problem, state)
+    view.threshold_now()  # the first learning decision warms the tables up
+    assert problem.tables.warmed_entries(state, view.n, view.passengers) is not None
+    n, r = view.n, np.array([2, 2])  # b: one passenger more than its payload
+    th, val = problem.tables.warmed_entries(state, n, r)
+    want_th, want_val = problem.tables.entries(state.valid, 3, view.priors, n, r)
+    assert th.tolist() == want_th.tolist() and val.tolist() == want_val.tolist()
+    assert th[1] == np.inf and val[1] == 0.0 and np.isfinite(th[0]) and val[0] > 0
+    assert problem.tables.warmed_entries(state, np.array([N, N]), view.passengers) is None

@@ -90,13 +90,15 @@ def _changed_lines(diff: str) -> tuple[str, str]:
 
 def _matches(entry: dict, before: str, after: str) -> bool:
     """An [[equivalent]] entry: `before` (the exact line) or `before_contains` (a part of it), and
-    `after` (the exact mutated line, or "*" for any mutant of that line)."""
+    `after` (the exact mutated line, a list of them, or "*" for any mutant of that line)."""
     if "before_contains" in entry:
         hit = entry["before_contains"].strip() in before
     else:
         hit = entry.get("before", "").strip() == before
-    want = entry.get("after", "").strip()
-    return hit and (want == "*" or want == after)
+    want = entry.get("after", "")
+    if isinstance(want, list):
+        return hit and after in {w.strip() for w in want}
+    return hit and (want.strip() == "*" or want.strip() == after)
 
 
 def _is_equivalent(diff: str, entries: list[dict]) -> bool:
