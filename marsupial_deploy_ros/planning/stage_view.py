@@ -350,9 +350,10 @@ class ThresholdTables:
                 self._posterior.clear()
                 self._warmed.clear()
                 self._by_count.clear()
+            first: dict[tuple, int] = {}  # carriers of one posterior state (a team) share its first row
             for i, (c, key, _, _) in enumerate(todo):
-                r = key[1]
-                self._posterior[key] = out[c] = (table[i, :, : r + 1], values[i, :, : r + 1])
+                k, r = first.setdefault(key, i), key[1]
+                self._posterior[key] = out[c] = (table[k, :, : r + 1], values[k, :, : r + 1])
         return out
 
     def _warm_up(self, todo: list[tuple[int, tuple, int, float | None]]) -> bool:

@@ -386,3 +386,30 @@ def test_warmed_look_up_beyond_a_warmed_table_is_the_arrays_entry_or_none():
     assert th.tolist() == want_th.tolist() and val.tolist() == want_val.tolist()
     assert th[1] == np.inf and val[1] == 0.0 and np.isfinite(th[0]) and val[0] > 0
     assert problem.tables.warmed_entries(state, np.array([N, N]), view.passengers) is None
+
+
+def test_carriers_of_one_team_posterior_share_its_table_computed_on_demand(monkeypatch):
+    # Without a warm-up every posterior table is computed when asked, the carriers that need one in one
+    # batch: carriers of one team posterior with the same passengers plan with one table (the same
+    # thresholds, to the last bit), and a second look at the state reads the same numbers.
+    from marsupial_deploy_ros.planning import stage_view as stage_view_module
+    from marsupial_deploy_ros.planning.conflicts import Conflicts
+    from marsupial_deploy_ros.planning.learning import poisson_gamma
+    from marsupial_deploy_ros.planning.ssap import compute_thresholds
+
+    monkeypatch.setattr(stage_view_module, "WARM_CELLS", 0)
+    N = 6
+    prior = poisson_gamma(8.0, 2.0)
+    priors = ((prior,) * N,) * 3
+    problem = Problem(("a", "b", "c"), (2, 2, 2), N, priors, Conflicts.none(3, N), learning="team")
+    obs = np.random.default_rng(0).poisson(4.0, (3, N)).astype(float)
+    for j in range(N - 1):
+        state = stage_state(problem, obs, np.zeros((3, N), dtype=bool), j)
+        view = StageView.of(problem, state)
+        th, val = view.threshold_now(), view.value_now()
+        assert th.tolist() == [th[0]] * 3 and val.tolist() == [val[0]] * 3, j
+        again = StageView.of(problem, state)
+        assert again.threshold_now().tolist() == th.tolist() and again.value_now().tolist() == val.tolist()
+        want = compute_thresholds(view.priors[0], N - j, 2)
+        assert th[0] == pytest.approx(want.table[N - j, 2], rel=1e-9), j
+        assert val[0] == pytest.approx(want.values[N - j, 2], rel=1e-9), j
