@@ -83,6 +83,7 @@ run with a randomised planner, but nothing decided is ever changed or repeated).
 from __future__ import annotations
 
 import math
+import operator
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -551,7 +552,7 @@ class Coordinator:
         stages = getattr(note, "deployed_stages", None)
         if stages is not None:
             try:
-                ks = [int(k) for k in stages if not isinstance(k, bool)]
+                ks = [operator.index(k) for k in stages if not isinstance(k, bool)]  # no float, no str
             except (TypeError, ValueError, OverflowError):
                 ks = []
                 stages = [None]

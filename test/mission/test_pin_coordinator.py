@@ -1544,3 +1544,27 @@ def test_announcements_and_their_payload_check_raise_no_numpy_warning() -> None:
     assert got == [("c0", False), ("c1", False), ("c2", True), ("c2", True)]
     assert coord.remaining.tolist() == [0, 1, 0]
     assert coord.status()["carriers"]["c2"]["overridden_stages"] == [0]
+
+
+@pytest.mark.parametrize("stages", [(0, 2.5), (0.0, 2), ("0", 2), (np.float64(0.0), 2)])
+def test_deployed_stages_that_are_not_integers_are_refused(stages) -> None:
+    # int() would truncate 2.5 to stage 2 (or parse "0"): a stage that is not an integer is bad input.
+    coord = Coordinator(make_config())
+    assert coord.on_announcement(_note("c1", 2, True, deployed_stages=stages), now=0.0) == []
+    assert coord.rejected == {"deployed_stages": 1} and coord.counters["facts"] == 0
+    (rep,) = coord.drain_reports()
+    assert "is not ascending distinct stages in 0..2; announcement ignored" in rep.message
+
+
+@pytest.mark.parametrize("stage", [2.0, 2.5, "2"])
+def test_an_announced_stage_that_is_not_an_integer_is_refused(stage) -> None:
+    coord = Coordinator(make_config())
+    assert coord.on_announcement(_note("c1", stage, True), now=0.0) == []
+    assert coord.rejected == {"stage": 1} and coord.counters["facts"] == 0
+
+
+def test_numpy_integer_stages_are_accepted() -> None:
+    coord = Coordinator(make_config())
+    note = _note("c1", np.int64(2), True, deployed_stages=np.array([0, 2], dtype=np.int32))
+    coord.on_announcement(note, now=0.0)
+    assert coord.rejected == {} and coord.status()["carriers"]["c1"]["local_stages"] == [0, 1, 2]
