@@ -654,3 +654,42 @@ def test_children_are_enumerated_up_to_max_children(max_children, enumerated):
         assert sorted(map(tuple, acts.tolist())) == [(0, 0), (0, 1), (1, 0), (1, 1)]
     else:
         assert acts.tolist() == [[False, False]]  # the forced-only action first; the rest drawn later
+
+
+@pytest.mark.parametrize("stage", [1, 2, 3])
+def test_futures_keep_the_values_seen_up_to_the_stage_and_sample_the_later_ones(stage):
+    # Rollouts from stage j see the observed values at stages <= j (the current one included) and
+    # draw the later ones from the priors (here a coin of 0 and 10).
+    from marsupial_deploy_ros.planning.planners import mcts
+
+    N = 5
+    prob = Problem.stationary(2, 2, N, pmf([0, 10], [0.5, 0.5]))
+    obs = np.array([[1.0, 2.0, 3.0, 4.0, 5.0], [6.0, 7.0, 8.0, 9.0, 11.0]])
+    state = stage_state(prob, obs, np.zeros((2, N), dtype=bool), stage)
+    ctx = mcts._build_context(prob, state, mcts._ProblemData.of(prob, mcts.Normalize.SUM))
+    x = mcts.sample_futures(ctx, np.random.default_rng(1), 3000).reshape(2, N, -1)
+    for c in range(2):
+        for s in range(stage + 1):
+            assert (x[c, s] == obs[c, s]).all(), (c, s)
+        later = x[c, stage + 1 :]
+        assert set(np.unique(later).tolist()) == {0.0, 10.0}
+        assert later.mean() == pytest.approx(5.0, abs=0.3)
+
+
+def test_random_rollouts_draw_each_free_carrier_from_the_stream():
+    # A free carrier deploys where its uniform of the rollout stream is below 1/2 (the draws of the
+    # same stream, made here), as a boolean action.
+    from marsupial_deploy_ros.planning.planners import mcts
+
+    prob = clash()
+    data = mcts._ProblemData.of(prob, mcts.Normalize.SUM)
+    ctx = mcts._build_context(prob, first_state(prob, [10.0, 9.0]), data)
+    allowed = np.ones((2, 64), dtype=bool)
+    allowed[1, :8] = False
+    forced = np.zeros((2, 64), dtype=bool)
+    forced[0, :4] = True
+    r = np.ones((2, 64), dtype=int)
+    act = mcts.RandomRollout().act(ctx, 1, None, None, r, allowed, forced, np.random.default_rng(5))
+    u = np.random.default_rng(5).random((2, 64))
+    want = [[bool(allowed[c, b] and (forced[c, b] or u[c, b] < 0.5)) for b in range(64)] for c in range(2)]
+    assert act.dtype == bool and act.tolist() == want
