@@ -471,3 +471,117 @@ def test_the_cmp_search_box_is_the_documented_one():
     assert lam_lo == pytest.approx(1e-6, rel=1e-12) and lam_hi == pytest.approx(1e3, rel=1e-12)
     assert nu_lo == pytest.approx(1e-2, rel=1e-12) and nu_hi == pytest.approx(5.0, rel=1e-12)
     assert isinstance(prior_from_spec({"family": "cmp", "lam": 1e3, "nu": 5.0}), CMP)
+
+
+def _cmp_logw_by_hand(lam: float, nu: float, lo: int, hi: int) -> np.ndarray:
+    return np.array([x * math.log(lam) - nu * math.lgamma(x + 1.0) for x in range(lo, hi + 1)])
+
+
+@pytest.mark.parametrize(
+    ("lam", "nu"), [(4.0, 1.0), (30.0, 1.0), (0.5, 0.3), (3.3, 0.9), (2.0, 3.0), (1.0, 1.0), (27000.0, 3.0)]
+)
+def test_cmp_terms_cut_from_a_wider_window_are_the_window_by_hand(lam, nu):
+    # within(): the integers whose log-weight x log lam - nu log x! is above the mode's less 40 nats,
+    # one more on each side (not below 0), each with its log x!; the prior cut from it is CMP(lam, nu).
+    from marsupial_deploy_ros.planning.priors import CMP, CMPTerms
+
+    wide = CMPTerms(0, 400)
+    terms = wide.within(lam, nu)
+    logw = _cmp_logw_by_hand(lam, nu, 0, 400)
+    mode = math.floor(lam ** (1.0 / nu)) if lam > 1 else 0
+    inside = np.flatnonzero(logw > logw[mode] - 40.0)
+    assert (terms.lo, terms.hi) == (max(0, int(inside[0]) - 1), int(inside[-1]) + 1)
+    assert terms.x.tolist() == list(range(terms.lo, terms.hi + 1)) and not terms.lumped
+    np.testing.assert_allclose(terms.stats[1], [math.lgamma(x + 1.0) for x in range(terms.lo, terms.hi + 1)])
+    assert terms.log_step == 0.0
+    cut, own = CMP(lam, nu, terms=wide), CMP(lam, nu)
+    assert cut.support()[0].tolist() == own.support()[0].tolist()
+    np.testing.assert_allclose(cut.support()[1], own.support()[1], rtol=1e-13, atol=1e-300)
+    assert cut.log_normaliser == pytest.approx(own.log_normaliser, rel=1e-14, abs=1e-14)
+    assert cut.terms is wide and own.terms is not wide
+
+
+def test_cmp_terms_within_refuses_what_the_window_cannot_hold():
+    # CMP(27000, 3): mode 30, its 40-nat window 6..62 (by hand, as above).
+    from marsupial_deploy_ros.planning.priors import CMPTerms
+
+    window = CMPTerms(5, 80)
+    assert (window.within(27000.0, 3.0).lo, window.within(27000.0, 3.0).hi) == (6, 62)
+    assert window.within(27.0, 3.0) is None  # mode 3 below the window
+    assert window.within(1e6, 3.0) is None  # mode 100 above it
+    assert window.within(8000.0, 3.0) is None  # mode 19 inside, the cut's lower edge (1) outside
+    assert window.within(91125.0, 3.0) is None  # mode 44 inside, the cut's upper edge (84) outside
+    lumped = CMPTerms(0, 3 * priors_module.MAX_SUPPORT)
+    assert lumped.lumped and lumped.within(100.0, 1.0) is None
+    assert CMPTerms(0, 400).within(1e10, 1.0) is None  # a mode beyond CMP_EXACT_MODE: the normal limit
+
+
+def test_cmp_terms_cover_when_both_ends_lie_forty_nats_below_the_top():
+    from marsupial_deploy_ros.planning.priors import CMPTerms
+
+    t = CMPTerms(5, 80)
+    for lam, covered in [(27000.0, True), (8000.0, False), (91125.0, False)]:
+        logw = _cmp_logw_by_hand(lam, 3.0, 5, 80)
+        by_hand = bool(logw.max() - logw[0] >= 40 and logw.max() - logw[-1] >= 40)
+        assert by_hand is covered and t.covers(t.log_weights(math.log(lam), 3.0)) is covered, lam
+    at0 = CMPTerms(0, 40)  # a window starting at 0 needs only its upper end below the cut
+    logw = _cmp_logw_by_hand(2.0, 1.0, 0, 40)
+    assert logw.max() - logw[0] < 40 < logw.max() - logw[-1]
+    assert at0.covers(at0.log_weights(math.log(2.0), 1.0))
+    lumped = CMPTerms(0, 3 * priors_module.MAX_SUPPORT)
+    assert not lumped.covers(lumped.log_weights(math.log(100.0), 1.0))
+
+
+def test_cmp_terms_widen_by_half_their_width_on_each_side_within_the_limits():
+    from marsupial_deploy_ros.planning.priors import CMPTerms
+
+    w = CMPTerms(40, 60).widened()  # width 20: pad 11
+    assert (w.lo, w.hi) == (29, 71)
+    w = CMPTerms(3, 11).widened()  # pad 5, not below 0
+    assert (w.lo, w.hi) == (0, 16)
+    big = CMPTerms(0, 40_000)  # 40,001 + 2 * 20,001 > MAX_SUPPORT: kept
+    assert big.widened() is big
+    fits = CMPTerms(0, 21_000)  # 21,001 + 2 * 10,501 = 42,003 <= MAX_SUPPORT
+    assert (fits.widened().lo, fits.widened().hi) == (0, 31_501)
+    lumped = CMPTerms(0, 3 * priors_module.MAX_SUPPORT)
+    assert lumped.widened() is lumped
+
+
+def test_cmp_terms_normalise_is_a_log_sum_exp():
+    from scipy.special import logsumexp
+
+    from marsupial_deploy_ros.planning.priors import CMPTerms
+
+    for lam, nu in [(4.0, 1.0), (30.0, 0.5), (0.2, 2.0)]:
+        t = CMPTerms(0, 300)
+        logw = _cmp_logw_by_hand(lam, nu, 0, 300)
+        probs, log_z = t.normalise(t.log_weights(math.log(lam), nu))
+        assert log_z == pytest.approx(float(logsumexp(logw)), rel=1e-14, abs=1e-14)
+        np.testing.assert_allclose(probs, np.exp(logw - logsumexp(logw)), rtol=1e-12, atol=1e-300)
+        assert probs.sum() == pytest.approx(1.0, abs=1e-14)
+    lumped = CMPTerms(0, 3 * priors_module.MAX_SUPPORT)
+    logw = np.zeros(lumped.x.size)  # equal weights: log Z = log(points) + log of the integers per point
+    assert lumped.normalise(logw)[1] == pytest.approx(math.log(lumped.x.size) + lumped.log_step, rel=1e-14)
+    assert lumped.log_step == pytest.approx(math.log(3 * priors_module.MAX_SUPPORT / (lumped.x.size - 1)))
+
+
+def test_cmp_log_normaliser_refuses_the_normal_limit_with_one_line():
+    from marsupial_deploy_ros.planning.priors import cmp_log_normaliser
+
+    with pytest.raises(PlanningError, match=r"^prior: CMP\(lam=1e\+10, nu=1\) mode beyond 1e\+09$"):
+        cmp_log_normaliser(1e10, 1.0)
+    assert cmp_log_normaliser(4.0, 1.0) == pytest.approx(4.0, rel=1e-14)  # Poisson: log e^lam
+
+
+def test_a_prior_sharing_another_ones_support_is_that_prior():
+    from marsupial_deploy_ros.planning.priors import pmf
+
+    a, b = pmf([1.0, 2.0, 6.0], [0.2, 0.5, 0.3]), pmf([5.0, 9.0], [0.5, 0.5])
+    b.draw(np.random.default_rng(0), 10)  # b's own look-up table and distribution are built
+    b.dist  # noqa: B018
+    b.share_support(a)
+    assert b.support()[0].tolist() == [1.0, 2.0, 6.0] and b.support()[1].tolist() == [0.2, 0.5, 0.3]
+    assert b.mean() == pytest.approx(0.2 + 1.0 + 1.8)
+    assert b.draw(np.random.default_rng(3), 50).tolist() == a.draw(np.random.default_rng(3), 50).tolist()
+    assert b.dist.mean() == pytest.approx(3.0)
+    assert b.stoploss(np.array([2.0])).tolist() == a.stoploss(np.array([2.0])).tolist()
