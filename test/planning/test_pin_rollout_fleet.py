@@ -410,3 +410,51 @@ def test_the_single_flip_of_the_second_carrier_reports_its_own_score():
     planner = make_planner("rollout_fleet", seed=0, iterations=8, horizon=0, max_actions=2, rounds=1)
     assert planner.decide(prob, state).tolist() == [False, True]
     assert planner.last_info["expected_reward"] == pytest.approx(9.0)
+
+
+def test_kept_share_by_hand():
+    """kept = 1 / (1 + e_later): e_later sums the rates (passengers / valid stages) of a point's
+    neighbours at later stages only, never those at its own or an earlier stage. Rates: c0 2/3 (valid
+    0, 2, 3), c1 1/4, c2 1 (valid 0, 1, 2). Overlaps: (0, 3)-(1, 3), (0, 2)-(1, 3), the clique
+    (2, 0)-(0, 2)-(1, 1), (2, 1)-(1, 1). By hand: (0, 2) has (1, 3) later: 1 / 1.25; (2, 0) has (0, 2)
+    and (1, 1) later: 1 / (1 + 2/3 + 1/4) = 12/23; (1, 1) has (0, 2) later ((2, 0) is earlier, (2, 1)
+    the same stage): 3/5; every other point 1."""
+    N = 4
+    valid = np.array([[1, 0, 1, 1], [1, 1, 1, 1], [1, 1, 1, 0]], dtype=bool)
+    groups = [[[0, 3], [1, 3]], [[0, 2], [1, 3]], [[2, 0], [0, 2], [1, 1]], [[2, 1], [1, 1]]]
+    row = tuple(certain(1.0) for _ in range(N))
+    conflicts = Conflicts.from_overlaps(groups, 3, N)
+    prob = Problem(("a", "b", "c"), np.array([2, 1, 3]), N, (row,) * 3, conflicts, valid)
+    want = np.ones((3, N))
+    want[0, 2], want[2, 0], want[1, 1] = 1 / 1.25, 12 / 23, 3 / 5
+    assert rollout._static(prob).kept == pytest.approx(want, rel=1e-6)
+    # the same rule by plain loops over the overlap groups
+    rate = [2 / 3, 1 / 4, 1.0]
+    loops = np.ones((3, N))
+    for c in range(3):
+        for t in range(N):
+            later = {(d, u) for g in groups if [c, t] in g for d, u in g if u > t}
+            loops[c, t] = 1.0 / (1.0 + sum(rate[d] for d, _ in later))
+    assert loops == pytest.approx(want)
+
+
+@pytest.mark.parametrize("N", [4, 300])
+def test_a_rollout_ending_at_the_last_stage_is_the_whole_rollout_to_the_bit(N):
+    """``end`` = N is no early stop: the reward is ``final_reward``'s bit for bit, also where three
+    carriers clash at one point (k = 2, where x / 3 summed and x - x (1 - 1/3) differ in their last
+    bits) and where the end is an equal but distinct int (N > 256)."""
+    overlaps = [[[0, N - 1], [1, N - 1], [2, N - 1]]]
+    prob = Problem.stationary(3, 1, N, certain(3.0), Conflicts.from_overlaps(overlaps, 3, N))
+    obs = np.full((3, N), np.nan)
+    obs[:, 0] = 0.0
+    state = stage_state(prob, obs, np.zeros((3, N), dtype=bool), 0)
+    ctx = rollout.make_context(rollout._static(prob), state)
+    x = np.zeros((2, 3 * N))
+    x[:, [N - 1, 2 * N - 1, 3 * N - 1]] = 3.0  # the forced deployments at the last stage, k = 2 each
+    acts = np.zeros((1, 3), dtype=bool)
+    whole = rollout.simulate(ctx, acts, x)
+    assert whole == pytest.approx(np.full((1, 2), 3.0))  # each of the three points keeps 3 / 3
+    dep = np.zeros((1, 2, 3 * N), dtype=bool)
+    dep[..., [N - 1, 2 * N - 1, 3 * N - 1]] = True
+    assert np.array_equal(whole, rollout.final_reward(ctx.st, x[None], dep))
+    assert np.array_equal(rollout.simulate(ctx, acts, x, end=int(str(N))), whole)
