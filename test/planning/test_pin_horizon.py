@@ -36,6 +36,13 @@ def test_reach_by_hand():
     assert h.reach(2).tolist() == pytest.approx([1.0, 0.9], rel=1e-15)
 
 
+@pytest.mark.parametrize("stages", [3.0, np.float64(3.0)])
+def test_reach_takes_a_whole_number_of_stages(stages):
+    """A stage count that is not an int is a TypeError saying an integer is needed (range's own)."""
+    with pytest.raises(TypeError, match="cannot be interpreted as an integer"):
+        Horizon((0.1, 0.5)).reach(stages)
+
+
 def test_survival_over_schedule_gaps_by_hand():
     h = Horizon((0.1, 0.2, 0.5, 0.25))
     valid = np.array([True, False, True, True, False, False, True])
