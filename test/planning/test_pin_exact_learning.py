@@ -203,28 +203,35 @@ def _histories(prob, obs, t):
                 yield dep
 
 
-def test_q_values_after_every_history_equal_the_brute_force():
-    """Deployments still open (a conflicting point of another carrier can still deploy) carry their
-    value and k into later stages; settled ones are out of the solver's Q."""
-    prob = _problem([PRIOR, PRIOR], 3, [1, 2], [((0, 0), (1, 2)), ((0, 1), (1, 1))], "team")
+def _every_history_equals_the_brute_force(prob, obs) -> list:
+    """Checks the solver's Q of every action after every feasible history of stages 1 and 2 against
+    the brute force less the settled rewards; returns the open (point, value, k) entries met."""
     brute = Brute(prob)
     solver = BayesSolver(prob)
-    obs = np.array([[6.0, 3.0, 1.0], [1.0, 6.0, 3.0]])
-    opened = 0
+    opened = []
     for t in (1, 2):
         for dep in _histories(prob, obs, t):
             state = stage_state(prob, obs, dep, t)
             if np.any(state.remaining < 0) or np.any(state.remaining > stages_left(prob.valid)[:, t]):
                 continue
             rem = tuple(state.remaining)
-            opened += len(solver.active_from_history(t, rem, state.deployed, state.observed))
+            opened += solver.active_from_history(t, rem, state.deployed, state.observed)
             got = dict(solver.q_at(t, state.remaining, state.deployed, state.observed))
             want = brute.q(t, state.observed, state.deployed, tuple(state.remaining))
             settled = _settled(prob, state.observed, state.deployed, t, state.remaining)
             assert set(got) == set(want)
             for act, q in want.items():
                 assert got[act] == pytest.approx(q - settled, rel=1e-12, abs=1e-12), (t, dep.tolist(), act)
-    assert opened > 0
+    return opened
+
+
+def test_q_values_after_every_history_equal_the_brute_force():
+    """Deployments still open (a conflicting point of another carrier can still deploy) carry their
+    value and k into later stages; settled ones are out of the solver's Q."""
+    prob = _problem([PRIOR, PRIOR], 3, [1, 2], [((0, 0), (1, 2)), ((0, 1), (1, 1))], "team")
+    solver = BayesSolver(prob)
+    obs = np.array([[6.0, 3.0, 1.0], [1.0, 6.0, 3.0]])
+    assert _every_history_equals_the_brute_force(prob, obs)
     # an open deployment carries its value and its k so far
     dep = np.zeros((2, 3), dtype=bool)
     dep[0, 0] = dep[1, 1] = True
@@ -232,6 +239,16 @@ def test_q_values_after_every_history_equal_the_brute_force():
     dep[0, 1], dep[0, 0] = True, False
     assert solver.active_from_history(2, (0, 1), dep, obs) == ()
 
+
+def test_an_open_deployment_with_a_deployed_neighbour_carries_its_k():
+    """(0, 0) overlaps (1, 0) and (1, 2): after both deploy at stage 0, (0, 0) stays open (carrier 1
+    can still deploy at (1, 2)) with k = 1, and every Q after every history is the brute force's."""
+    prob = _problem([PRIOR, PRIOR], 3, [1, 2], [((0, 0), (1, 0)), ((0, 0), (1, 2))], "carrier")
+    obs = np.array([[6.0, 3.0, 1.0], [3.0, 6.0, 1.0]])
+    assert (0, 6.0, 1) in _every_history_equals_the_brute_force(prob, obs)
+    dep = np.zeros((2, 3), dtype=bool)
+    dep[:, 0] = True
+    assert BayesSolver(prob).active_from_history(1, (0, 1), dep, obs) == ((0, 6.0, 1),)
 
 def test_exact_solver_guards():
     from marsupial_deploy_ros.planning.planners.exact import ExactSolver, bayes_value
