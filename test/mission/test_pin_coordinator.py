@@ -1568,3 +1568,20 @@ def test_numpy_integer_stages_are_accepted() -> None:
     note = _note("c1", np.int64(2), True, deployed_stages=np.array([0, 2], dtype=np.int32))
     coord.on_announcement(note, now=0.0)
     assert coord.rejected == {} and coord.status()["carriers"]["c1"]["local_stages"] == [0, 1, 2]
+
+
+def test_a_second_last_point_after_a_mission_ended_at_stage_0_changes_nothing() -> None:
+    # c0's mission ends with stage 0; a later `last` point neither ends it again nor moves its end.
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[2, 2], num_stages=4))
+    coord.on_point(last_point("c0", 0, 0.0), 0.0)
+    coord.on_point(point("c1", 0, 0.0), 0.0)
+    assert [r.line() for r in coord.drain_reports()] == [
+        "carrier 'c0' last: mission ended (last point at stage 0); "
+        "later stages are not planned for this carrier"
+    ]
+    coord.on_point(last_point("c0", 1, 0.0), 1.0)
+    coord.on_point(point("c1", 1, 0.0), 1.0)
+    assert [r.line() for r in coord.drain_reports()] == [
+        "carrier 'c0' valid: stage 1 is invalid in the scenario schedule; counted invalid"
+    ]
+    assert coord.status()["carriers"]["c0"]["ended"] and coord.thresholds("c0").stages_remaining == 0
