@@ -413,3 +413,65 @@ def test_carriers_of_one_team_posterior_share_its_table_computed_on_demand(monke
         want = compute_thresholds(view.priors[0], N - j, 2)
         assert th[0] == pytest.approx(want.table[N - j, 2], rel=1e-9), j
         assert val[0] == pytest.approx(want.values[N - j, 2], rel=1e-9), j
+
+
+def test_the_first_count_beyond_a_budget_limited_warm_up_is_looked_up_by_posterior(monkeypatch):
+    # Counts 1 to 3 warmed up: after exactly 4 values (stage 3) the warmed look-up has no table and
+    # says so (None); the decision reads the posterior's own table.
+    from marsupial_deploy_ros.planning import stage_view as stage_view_module
+    from marsupial_deploy_ros.planning.conflicts import Conflicts
+    from marsupial_deploy_ros.planning.learning import poisson_gamma
+    from marsupial_deploy_ros.planning.ssap import compute_thresholds
+
+    monkeypatch.setattr(stage_view_module, "WARM_CELLS", 20_000)
+    N = 8
+    prior = poisson_gamma(6.0, 1.5)
+    problem = Problem(("a",), (2,), N, ((prior,) * N,), Conflicts.none(1, N))
+    obs = np.array([[4, 3, 5, 4, 2, 6, 3, 4]], dtype=float)
+    deployed = np.zeros((1, N), dtype=bool)
+    StageView.of(problem, stage_state(problem, obs, deployed, 0)).threshold_now()  # warm up
+    assert len(problem.tables._by_count[(id(prior), 2)]) == 4  # the prior and counts 1..3
+    for j in (2, 3):
+        state = stage_state(problem, obs, deployed, j)
+        view = StageView.of(problem, state)
+        assert (problem.tables.warmed_entries(state, view.n, view.passengers) is None) is (j == 3)
+        want = compute_thresholds(view.priors[0], N - j, 2)
+        assert view.threshold_now()[0] == pytest.approx(want.table[N - j, 2], rel=1e-9), j
+        assert view.value_now()[0] == pytest.approx(want.values[N - j, 2], rel=1e-9), j
+
+
+def test_joint_actions_are_refused_beyond_two_to_the_twentieth():
+    from marsupial_deploy_ros.planning.errors import PlanningError
+    from marsupial_deploy_ros.planning.stage_view import enumerate_actions
+
+    free = np.arange(21)
+    with pytest.raises(PlanningError) as err:
+        enumerate_actions(np.zeros(21, dtype=bool), free, stage=4)
+    want = "carriers: 21 carriers free to deploy at stage 4 give 2097152 joint actions (limit 1048576)"
+    assert str(err.value) == want
+    assert enumerate_actions(np.zeros(3, dtype=bool), np.arange(3), limit=8).shape == (8, 3)
+
+
+def test_per_stage_priors_follow_the_schedule_even_when_equal():
+    # A carrier with one prior object for every stage has one table whatever the schedule; a carrier
+    # with per-stage priors (here equal ones, distinct objects) has the table of its valid stages left:
+    # rows beyond them hold +inf. The decision is the same.
+    from marsupial_deploy_ros.planning.conflicts import Conflicts
+    from marsupial_deploy_ros.planning.priors import poisson
+
+    N = 5
+    valid = np.ones((2, N), dtype=bool)
+    valid[0, 1:3] = False  # carrier a: 3 valid stages from stage 0
+    b = (poisson(2.0),) * N
+    rows = {"one": ((poisson(3.0),) * N, b), "per stage": (tuple(poisson(3.0) for _ in range(N)), b)}
+    views = {}
+    for name, priors in rows.items():
+        problem = Problem(("a", "b"), (2, 1), N, priors, Conflicts.none(2, N), valid)
+        obs = np.full((2, N), 3.0)
+        views[name] = StageView.of(problem, stage_state(problem, obs, np.zeros((2, N), dtype=bool), 0))
+    one, per_stage = views["one"], views["per stage"]
+    assert np.isfinite(one.thresholds[0, 4:, 1]).all()
+    assert per_stage.thresholds[0, 4:, 1].tolist() == [np.inf, np.inf]
+    assert per_stage.values[0, 4:, 1].tolist() == [0.0, 0.0]
+    assert per_stage.thresholds[0, :4].tolist() == one.thresholds[0, :4].tolist()
+    assert per_stage.threshold_now().tolist() == one.threshold_now().tolist()
