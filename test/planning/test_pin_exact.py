@@ -233,33 +233,58 @@ def test_solve_progress_starts_after_a_second_then_every_quarter_second(monkeypa
     assert seen == [3.0, 5.0, 7.0]
 
 
-def test_q_after_every_history_equals_the_brute_force():
+def test_solve_progress_whatever_the_clock_origin(monkeypatch):
+    """perf_counter's origin is arbitrary: on a clock reading -10 at the start the first report still
+    comes a second in, then every quarter second."""
+    from types import SimpleNamespace
+
+    from marsupial_deploy_ros.planning.planners import exact
+
+    times = iter([-10.0, -9.5, -9.0, -8.9, -8.7, -8.6, -8.44])
+    monkeypatch.setattr(exact, "time", SimpleNamespace(perf_counter=lambda: next(times)))
+    seen = []
+    solver = solver_for(Problem.stationary(1, 1, 2, pmf([0, 1], [0.5, 0.5])))
+    solver.progress = lambda done, total: seen.append(done)
+    for _ in range(7):
+        solver._tell(1.0)
+    assert seen == [3.0, 5.0, 7.0]
+
+
+@pytest.mark.parametrize("N", [3, 4])
+def test_q_after_every_history_equals_the_brute_force(N):
     """Mid-trial Q values: the open deployments rebuilt from the history carry their k (one per
-    deployed conflicting point); each action's Q is the brute force's less the rewards settled."""
-    conf = Conflicts.from_overlaps([[[0, 0], [1, 0], [1, 2]], [[0, 1], [1, 1]]], 2, 3)
-    prob = Problem.stationary(2, [1, 2], 3, pmf([1, 4], [0.5, 0.5]), conf)
+    deployed conflicting point); each action's Q is the brute force's less the rewards settled. With
+    four stages, a deployment whose last open neighbour was at the stage before is settled."""
+    conf = Conflicts.from_overlaps([[[0, 0], [1, 0], [1, 2]], [[0, 1], [1, 1]]], 2, N)
+    prob = Problem.stationary(2, [1, 2], N, pmf([1, 4], [0.5, 0.5]), conf)
     solver = solver_for(prob)
     bayes = BayesOptimum(prob)
     adj = np.asarray(conf.adjacency, dtype=bool)
-    obs = np.array([[4.0, 1.0, 4.0], [1.0, 4.0, 4.0]])
-    dep = np.zeros((2, 3), dtype=bool)
+    obs = np.array([[4.0, 1.0, 4.0, 1.0], [1.0, 4.0, 4.0, 4.0]])[:, :N]
+    dep = np.zeros((2, N), dtype=bool)
     dep[0, 0] = dep[1, 0] = True
-    assert solver.active_from_history(1, (0, 1), dep) == ((0, 1), (3, 1))
-    for t in (1, 2):
+    assert solver.active_from_history(1, (0, 1), dep) == ((0, 1), (N, 1))
+    for t in range(1, N):
         for mask in range(1 << (2 * t)):
-            dep = np.zeros((2, 3), dtype=bool)
+            dep = np.zeros((2, N), dtype=bool)
             for c in range(2):
                 for j in range(t):
                     dep[c, j] = bool(mask >> (c * t + j) & 1)
             remaining = np.asarray(prob.passengers) - dep.sum(axis=1)
-            if np.any(remaining < 0) or np.any(remaining > 3 - t):
+            if np.any(remaining < 0) or np.any(remaining > N - t):
                 continue
             rem = tuple(int(r) for r in remaining)
             active = solver.active_from_history(t, rem, dep)
             got = dict(solver.q_at(t, rem, active, obs))
             x = {c: float(obs[c, t]) for c in range(2) if rem[c] > 0}
-            want = bayes.q(t, rem, history(dep, obs, 3), x)
-            open_points = {p for p, _ in active}
+            want = bayes.q(t, rem, history(dep, obs, N), x)
+            # open: a deployed point with a conflicting point that can still deploy (stage >= t)
+            open_points = {
+                int(p)
+                for p in np.flatnonzero(dep)
+                if any(q % N >= t and rem[q // N] > 0 for q in np.flatnonzero(adj[p]))
+            }
+            assert {p for p, _ in active} == open_points
             settled = dep.reshape(-1).copy()
             settled[list(open_points)] = False
             # the settled points' reward with their final k (every conflicting point already decided)

@@ -122,7 +122,7 @@ class ExactSolver:
         self.work = 0.0  # cells evaluated so far
         self._total = 0.0
         self._started: float | None = None
-        self._reported = 0.0
+        self._reported = -math.inf  # no report yet (perf_counter's origin is arbitrary)
 
     def _ssap_values(self, c: int) -> np.ndarray:
         """W[t, r]: carrier c's optimal expected reward from stage t with r passengers, alone (SSAP)."""
