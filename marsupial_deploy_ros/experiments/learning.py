@@ -21,13 +21,15 @@
 - ``bayes_fleet``: two carriers with conflicts and a shared Dirichlet hyperprior: the exact Bayes
   optimum (planners.exact.BayesSolver) against the planners learning per carrier, per team and not at
   all, on the same trials drawn from the hyperprior.
-- ``latency``: decide time of a planner with learning on and off on the same missions.
+- ``latency``: decide time of a planner with learning on (prepared between decision points, and cold)
+  and off on the same missions, and the preparation's time.
 """
 
 from __future__ import annotations
 
 import math
 import time
+from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -440,47 +442,81 @@ def latency(
 ) -> list[dict]:
     """Median decide time per learning prior and algorithm on the thesis's Fig. 4.2 instance (4 carriers
     x 3 passengers x 10 stages, ``overlaps`` overlaps) with the prior Poisson(4) fixed and with each of
-    ``learners`` (specs, predictive mean 4 before any value) learning from each carrier's values; the
-    same missions (drawn from poisson_gamma(8, 2)) for all. Each (learner, algorithm) gets fresh
-    problems and an empty memo of posteriors, so no threshold or refit computed for one serves
-    another; the posterior tables are cached across that algorithm's missions (``learning_first_ms``:
-    the median over the first mission only; ``*_first_decision_ms``: the very first decision, which
-    computes the fixed prior's table or warms up the posterior tables)."""
+    ``learners`` (specs, predictive mean 4 before any value) learning from each carrier's values, on
+    the same missions (drawn from poisson_gamma(8, 2)). Learning is timed twice: ``prepared``, with
+    ``evaluation.prepare_stage`` run after each decision (as the planner node does between decision
+    points; its own time is ``prepare_ms``, the median per stage), and ``cold``, without it. Each
+    (learner, algorithm) gets fresh problems (the posterior tables are cached across its missions)
+    and each run of a mission its own memo of posteriors, empty at the start; the stages of a
+    mission are stepped together, the three decisions of a stage back to back (their order rotating
+    by mission) after the previous stage's preparation, so that they meet the same machine state.
+    The decisions of the prepared and the cold runs are compared (``same_decisions``). The very
+    first decision (``*_first_decision_ms``) computes the fixed prior's table or warms up the
+    posterior tables."""
     from marsupial_deploy_ros.experiments.instances import fig42_problem
-    from marsupial_deploy_ros.planning.evaluation import evaluate_one
-    from marsupial_deploy_ros.planning.learning import forget_posteriors, poisson_gamma
+    from marsupial_deploy_ros.planning.evaluation import decide_stage, prepare_stage, stage_state
+    from marsupial_deploy_ros.planning.learning import poisson_gamma, use_memo
+    from marsupial_deploy_ros.planning.planner import make_planner
     from marsupial_deploy_ros.planning.priors import parse_prior
 
-    def problems(learner) -> tuple[Problem, Problem]:
-        fixed = fig42_problem(overlaps, seed)
+    def with_prior(fixed: Problem, learner) -> Problem:
         priors = tuple((learner,) * fixed.stages for _ in fixed.carriers)
-        learn = Problem(fixed.carriers, fixed.passengers, fixed.stages, priors, fixed.conflicts, fixed.valid)
-        return fixed, learn
+        return Problem(fixed.carriers, fixed.passengers, fixed.stages, priors, fixed.conflicts, fixed.valid)
 
-    obs = sample_trials(problems(poisson_gamma(8.0, 2.0))[1], trials, seed)
+    base = fig42_problem(overlaps, seed)
+    obs = sample_trials(with_prior(base, poisson_gamma(8.0, 2.0)), trials, seed)
+    labels = ("fixed", "cold", "prepared")
     out = []
-    for spec in learners:
-        for alg in algorithms:
-            forget_posteriors()
-            fixed, learn = problems(parse_prior(spec))
-            times: dict[str, list[float]] = {"fixed": [], "learning": []}
-            its = iterations if alg.startswith("mcts") else None
-            for i, t in enumerate(obs):  # interleaved, so a change of the machine's load hits both alike
-                for label, prob in (("fixed", fixed), ("learning", learn)):
-                    times[label].append(evaluate_one(prob, alg, t, seed + i, its).decide_seconds)
-            med = {label: float(np.median(np.concatenate(secs))) for label, secs in times.items()}
-            out.append(
-                {
-                    "algorithm": alg,
-                    "learner": spec.split(":")[0],
-                    "fixed_ms": 1e3 * med["fixed"],
-                    "learning_ms": 1e3 * med["learning"],
-                    "learning_first_ms": 1e3 * float(np.median(times["learning"][0])),
-                    "fixed_first_decision_ms": 1e3 * float(times["fixed"][0][0]),
-                    "learning_first_decision_ms": 1e3 * float(times["learning"][0][0]),
-                    "ratio": med["learning"] / med["fixed"],
-                }
-            )
+    kept = use_memo(OrderedDict())
+    try:
+        for spec in learners:
+            for alg in algorithms:
+                learner = parse_prior(spec)
+                problems = {"fixed": fig42_problem(overlaps, seed)}
+                problems["cold"] = with_prior(problems["fixed"], learner)
+                problems["prepared"] = with_prior(problems["fixed"], learner)
+                its = iterations if alg.startswith("mcts") else None
+                times: dict[str, list[float]] = {label: [] for label in labels}
+                prep: list[float] = []
+                same = True
+                for i, t in enumerate(obs):
+                    memos: dict = {label: OrderedDict() for label in labels}  # each run's own, empty
+                    planners = {label: make_planner(alg, seed=seed + i, iterations=its) for label in labels}
+                    dep = {label: np.zeros(t.shape, dtype=bool) for label in labels}
+                    order = labels[i % 3 :] + labels[: i % 3]
+                    for j in range(base.stages):
+                        states = {}
+                        for label in order:
+                            prob = problems[label]
+                            use_memo(memos[label])
+                            states[label] = stage_state(prob, t, dep[label], j)
+                            t0 = time.perf_counter()
+                            dep[label][:, j] = decide_stage(prob, planners[label], states[label])
+                            times[label].append(time.perf_counter() - t0)
+                        if j + 1 < base.stages:
+                            use_memo(memos["prepared"])
+                            t0 = time.perf_counter()
+                            prepare_stage(problems["prepared"], planners["prepared"], states["prepared"])
+                            prep.append(time.perf_counter() - t0)
+                    same = same and bool(np.array_equal(dep["cold"], dep["prepared"]))
+                med = {label: 1e3 * float(np.median(secs)) for label, secs in times.items()}
+                out.append(
+                    {
+                        "algorithm": alg,
+                        "learner": spec.split(":")[0],
+                        "fixed_ms": med["fixed"],
+                        "learning_ms": med["prepared"],
+                        "learning_cold_ms": med["cold"],
+                        "prepare_ms": 1e3 * float(np.median(prep)),
+                        "fixed_first_decision_ms": 1e3 * times["fixed"][0],
+                        "learning_first_decision_ms": 1e3 * times["prepared"][0],
+                        "ratio": med["prepared"] / med["fixed"],
+                        "cold_ratio": med["cold"] / med["fixed"],
+                        "same_decisions": same,
+                    }
+                )
+    finally:
+        use_memo(kept)
     return out
 
 
@@ -566,19 +602,18 @@ def markdown(results: dict, command: str) -> str:
         lines.append("")
     if "latency" in results:
         lines += [
-            "| planner | learning prior | decide, fixed prior (ms) | decide, learning (ms) | ratio "
-            "| learning, first mission (ms) | first decision, fixed / learning (ms) |",
-            "|---|---|---:|---:|---:|---:|---:|",
+            "| planner | learning prior | decide, fixed prior (ms) | decide, learning, prepared (ms) | ratio "
+            "| decide, learning, cold (ms) | ratio | prepare, per stage (ms) | same decisions "
+            "| first decision, fixed / learning (ms) |",
+            "|---|---|---:|---:|---:|---:|---:|---:|---|---:|",
         ]
         for r in results["latency"]:
-            first = (
-                f"{r.get('fixed_first_decision_ms', math.nan):.1f} / "
-                f"{r.get('learning_first_decision_ms', math.nan):.1f}"
-            )
+            first = f"{r['fixed_first_decision_ms']:.1f} / {r['learning_first_decision_ms']:.1f}"
             lines.append(
-                f"| {r['algorithm']} | {r.get('learner', 'poisson_gamma')} | {r['fixed_ms']:.2f} "
+                f"| {r['algorithm']} | {r['learner']} | {r['fixed_ms']:.2f} "
                 f"| {r['learning_ms']:.2f} | {r['ratio']:.2f} "
-                f"| {r.get('learning_first_ms', math.nan):.2f} | {first} |"
+                f"| {r['learning_cold_ms']:.2f} | {r['cold_ratio']:.2f} | {r['prepare_ms']:.2f} "
+                f"| {'yes' if r['same_decisions'] else 'no'} | {first} |"
             )
         lines.append("")
     return "\n".join(lines)

@@ -36,6 +36,7 @@ class TrialResult:
     label: str | None = None  # e.g. "oracle(bound)" when a hindsight search hit its budget
     last: np.ndarray | None = None
     aboard: np.ndarray | None = None
+    prepare_seconds: list[float] = field(default_factory=list)  # wall time of each prepare_stage
 
 
 def check_seed(seed: int, field_name: str = "seed") -> int:
@@ -120,6 +121,18 @@ def decide_stage(problem: Problem, planner, state: StageState) -> np.ndarray:
     return StageView.of(problem, state).enforce(action)
 
 
+def prepare_stage(problem: Problem, planner, state: StageState) -> int:
+    """Between decision points, after ``state.stage`` is decided and before the next stage's values
+    arrive: get the planner ready for that decision, off its path. The online planners plan with the
+    posterior predictives through the problem's tables (StageView), so their preparation is the
+    tables' (``ThresholdTables.prepare``: the next stage's refitted posteriors and their thresholds);
+    decisions are the same with or without it. Returns the number of posteriors prepared (0 for a
+    problem that does not learn and for a hindsight planner)."""
+    if not problem.learns or is_hindsight(planner):
+        return 0
+    return problem.tables.prepare(state)
+
+
 def stage_state(problem: Problem, observations: np.ndarray, deployed: np.ndarray, stage: int) -> StageState:
     """What an online planner may see at ``stage``: values at stages <= stage, the schedule with the
     actual validity now (valid and observed), past deployments and passengers left."""
@@ -136,18 +149,24 @@ def stage_state(problem: Problem, observations: np.ndarray, deployed: np.ndarray
 
 
 def run_trial(
-    problem: Problem, planner, observations: np.ndarray, last: np.ndarray | None = None
+    problem: Problem,
+    planner,
+    observations: np.ndarray,
+    last: np.ndarray | None = None,
+    prepare: bool = False,
 ) -> TrialResult:
     """Run one mission: every stage through ``decide_stage`` (or ``solve`` for hindsight planners).
 
     ``last`` (C,): the last stage each carrier reaches (a random horizon's draw); the stages after it
     are not reached (invalid, and unknown to the planner until then). Passengers not deployed by then
-    are reported in ``aboard``; the reward counts only what was deployed.
+    are reported in ``aboard``; the reward counts only what was deployed. ``prepare``: between two
+    decisions ``prepare_stage`` runs (as the planner node does), timed apart from the decisions.
     """
     full = check_observations(problem, observations)
     C, N = len(problem.carriers), problem.stages
     last = check_last(problem, last)
     obs = reached(full, last)
+    prepared: list[float] = []
     if is_hindsight(planner):
         t0 = time.perf_counter()
         dep = np.asarray(planner.solve(problem, obs), dtype=bool).reshape(C, N)
@@ -169,10 +188,14 @@ def run_trial(
             t0 = time.perf_counter()
             dep[:, j] = decide_stage(problem, planner, state)
             seconds.append(time.perf_counter() - t0)
+            if prepare and j + 1 < N:
+                t0 = time.perf_counter()
+                prepare_stage(problem, planner, state)
+                prepared.append(time.perf_counter() - t0)
         label = None
     reward = float(problem.conflicts.reward(np.nan_to_num(obs, nan=0.0), dep))
     aboard = np.asarray(problem.passengers, dtype=np.int64) - dep.sum(axis=1)
-    return TrialResult(dep, reward, seconds, full, label, last, aboard)
+    return TrialResult(dep, reward, seconds, full, label, last, aboard, prepared)
 
 
 def evaluate_one(
@@ -183,9 +206,10 @@ def evaluate_one(
     iterations: int | None = None,
     time_budget: float | None = None,
     last: np.ndarray | None = None,
+    prepare: bool = False,
     **options,
 ) -> TrialResult:
     """One trial with a fresh planner made with ``seed`` (evaluate passes seed + trial index);
-    ``last``: where each carrier's horizon ends (run_trial)."""
+    ``last``: where each carrier's horizon ends, ``prepare``: prepare between decisions (run_trial)."""
     planner = make_planner(algorithm, seed=seed, iterations=iterations, time_budget=time_budget, **options)
-    return run_trial(problem, planner, observations, last)
+    return run_trial(problem, planner, observations, last, prepare)

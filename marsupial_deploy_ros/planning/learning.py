@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter, OrderedDict
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -74,6 +74,20 @@ def _memo(key: tuple, build) -> Any:
     if len(_MEMO) > MEMO_SIZE:
         _MEMO.popitem(last=False)
     return obj
+
+
+def adopt(key: tuple, posterior: UncertainPrior) -> UncertainPrior:
+    """The memo's object for ``key``, entering ``posterior`` (built for that key) when it has none:
+    what the posterior call that ``key`` stands for returns."""
+    return _memo(key, lambda: posterior)
+
+
+def use_memo(memo: OrderedDict[tuple, UncertainPrior]) -> OrderedDict[tuple, UncertainPrior]:
+    """Make ``memo`` the memo of posterior objects and return the one it replaces (a benchmark keeps
+    one per run it times, so that no run reuses another's refits)."""
+    global _MEMO
+    old, _MEMO = _MEMO, memo
+    return old
 
 
 def forget_posteriors() -> None:
@@ -310,6 +324,11 @@ def _cmp_moments(prior: CMP) -> tuple[float, float]:
     return float(np.dot(v, p)), float(np.dot(special.gammaln(v + 1.0), p))
 
 
+# Largest value a refitted CMP's window may reach (its domain), and its log.
+REFIT_MAX_VALUE = 1e7
+_LOG_REFIT_MAX = math.log(REFIT_MAX_VALUE)
+
+
 def refit_cmp(
     start: CMP, weight: float, observed: Sequence[tuple[float, int]], init: CMP | None = None
 ) -> CMP:
@@ -332,7 +351,8 @@ def refit_cmp_counted(
     The data enter through their sufficient statistics only (the pooled means of x and log x!); a step
     needs log Z and the first two moments of (x, log x!) under the candidate CMP, from one window of
     integers (``priors.CMPTerms``) kept while it holds the candidates (searched again when one leaves
-    it); a candidate whose window is not exact or reaches beyond 1e7 is outside the refit's domain."""
+    it); a candidate whose window is not exact or reaches beyond REFIT_MAX_VALUE is outside the
+    refit's domain."""
     from marsupial_deploy_ros.planning.priors import LOG_LAM_BOUNDS, LOG_NU_BOUNDS, CMPTerms
 
     if not observed:
@@ -348,18 +368,29 @@ def refit_cmp_counted(
     hi = (LOG_LAM_BOUNDS[1], -math.exp(LOG_NU_BOUNDS[0]))
     terms: CMPTerms | None = None if init is None else init.terms
 
-    def loss(a: float, b: float, anywhere: bool = False) -> tuple[float, ...] | None:
+    def loss(
+        a: float, b: float, anywhere: bool = False, ceiling: float = math.inf
+    ) -> tuple[float, ...] | None:
         """(value, gradient (2), Hessian (00, 01, 11)) of the negative mean log-likelihood
         log Z - theta . (t1, t2) at theta = (a, b); None outside the domain (``anywhere``: any window
-        with an exact normaliser will do)."""
+        with an exact normaliser will do) and, before any window search, where the value is surely
+        above ``ceiling`` (log Z >= the log-weight at the mode: a candidate the line search would
+        refuse, told without building its window)."""
         nonlocal terms
         logw = None if terms is None else terms.log_weights(a, -b)
-        if logw is None or not terms.covers(logw):  # type: ignore[union-attr]
+        if logw is None or not terms.covers(a, -b, logw):  # type: ignore[union-attr]
+            if a / -b > _LOG_REFIT_MAX and not anywhere:
+                return None  # the mode lam^(1/nu), inside the window, is beyond the domain: no search
+            if ceiling < math.inf:
+                mode = math.floor(math.exp(a / -b)) if a > 0 else 0
+                least = a * (mode - t1) + b * (math.lgamma(mode + 1.0) - t2)
+                if least > ceiling + 1e-9 * (1.0 + abs(least)):
+                    return None
             try:
                 found = CMPTerms.around(math.exp(a), -b)
             except OverflowError:
                 return None
-            if found is None or (found.hi > 1e7 and not anywhere):
+            if found is None or (found.hi > REFIT_MAX_VALUE and not anywhere):
                 return None
             terms = found.widened()
             logw = terms.log_weights(a, -b)
@@ -419,7 +450,7 @@ def refit_cmp_counted(
         for (s0, s1), size in (((n0, n1), 1.0), ((d0, d1), 1.0 / max(h00 + h11, 1e-12))):
             while found is None and size > 1e-9:
                 cand = clip(a - size * s0, b - size * s1)
-                res = loss(*cand)
+                res = loss(*cand, ceiling=f + 1e-12)
                 if res is not None and math.isfinite(res[0]) and res[0] <= f + 1e-12:
                     found = cand, res
                 size /= 2
@@ -471,11 +502,31 @@ class CMPRefit(UncertainPrior):
             return self
         if np.any(x != np.round(x)):
             raise PlanningError("observed: a cmp_refit prior learns from integer counts") from None
+        return _memo(*self._after(x))
+
+    def _after(self, x: np.ndarray) -> tuple[tuple, Callable[[], CMPRefit]]:
+        """(memo key, builder) of the posterior given the integer values ``x``: its refit starts from
+        this fit."""
         counts = Counter(dict(self.observed))
         counts.update(float(v) for v in x)
         obs = tuple(sorted((v, int(k)) for v, k in counts.items()))
         key = (self.family, self.lam, self.nu, self.weight, obs)
-        return _memo(key, lambda: CMPRefit(self.lam, self.nu, self.weight, obs, self.fit, self.start))
+        return key, lambda: CMPRefit(self.lam, self.nu, self.weight, obs, self.fit, self.start)
+
+    def next_posteriors(self, limit: int) -> dict[float, tuple[tuple, CMPRefit]]:
+        """Value -> (memo key, ``posterior([value])`` built as it would be): for the ``limit`` most
+        likely values of the predictive, the memo's object where it holds one, else a new one kept
+        out of the memo (``adopt`` enters it when it is used), so preparing changes no later
+        ``posterior`` call."""
+        v, p = self.support()
+        if v.size > limit:
+            v = np.sort(v[np.argsort(p, kind="stable")[::-1][:limit]])
+        out: dict[float, tuple[tuple, CMPRefit]] = {}
+        for value in v.tolist():
+            key, build = self._after(np.array([value]))
+            hit = _MEMO.get(key)
+            out[value] = (key, hit if hit is not None else build())  # type: ignore[assignment]
+        return out
 
     def sample_world(self, rng: np.random.Generator) -> DiscretePrior:
         """The refit has no hyperprior to draw from: every world is the current fit."""
@@ -832,6 +883,8 @@ def _poisson_gamma_posteriors(problem: Problem, state: StageState) -> tuple[Prio
 _EXACT_SUM = float(2**53)
 # States a PosteriorCache keeps before it starts afresh (a mission needs the previous stage's only).
 CACHED_STATES = 1024
+# Next values a carrier's refitted posterior is prepared for (the predictive's most likely ones).
+PREPARED_VALUES = 256
 
 
 class PosteriorCache:
@@ -843,7 +896,11 @@ class PosteriorCache:
     When every learning carrier refits a CMP (``cmp_refit``) to its own values, the next stage's
     posterior is the previous stage's conditioned on the new value: the same state, its refit started
     from the previous fit (a warm start). Other states (another family, ``learning: team``, a value
-    the update does not take) are computed by ``planning_priors`` and cached the same way."""
+    the update does not take) are computed by ``planning_priors`` and cached the same way.
+
+    ``prepare`` (between decision points) builds the refitted posteriors of the next stage for each
+    likely value; the next stage's entry takes them instead of refitting: the same objects
+    ``posterior`` returns, so decisions do not depend on whether it was called."""
 
     def __init__(self, problem: Problem) -> None:
         self.problem = problem
@@ -867,6 +924,26 @@ class PosteriorCache:
                 for row, total, count in zip(self.problem.priors, entry[1], entry[2], strict=True)
             )
         return entry[0]
+
+    def prepare(self, state: StageState) -> dict[int, dict[float, tuple[tuple, UncertainPrior]]]:
+        """Per carrier whose posterior at ``state`` refits a CMP: value -> (memo key, its posterior
+        given that value at the next stage) for its PREPARED_VALUES most likely next values
+        (``CMPRefit.next_posteriors``), kept with the state's entry (built once); empty when the
+        posteriors do not chain (another family, ``learning: team``) or no stage follows."""
+        if not self._chain or not 0 <= int(state.stage) < state.stages - 1:
+            return {}
+        entry = self._entry(state)
+        if entry is None:
+            return {}
+        if len(entry) < 4:
+            entry.append(
+                {
+                    c: post.next_posteriors(PREPARED_VALUES)
+                    for c, post in enumerate(entry[0])
+                    if isinstance(post, CMPRefit)
+                }
+            )
+        return entry[3]
 
     def stats(self, state: StageState) -> tuple[list[float], list[int]] | None:
         """Per carrier, the sum and the count of the values its Poisson-Gamma posterior has learnt from
@@ -903,9 +980,11 @@ class PosteriorCache:
         if prev is None:
             return None
         out = list(prev[0])
+        ready = prev[3] if len(prev) > 3 else {}
         for c, v in enumerate(obs[:, j].tolist()):
             if out[c] is not None and v == v:  # a learning carrier with a value at this stage
-                out[c] = out[c].posterior([v])
+                hit = ready.get(c, {}).get(v)
+                out[c] = out[c].posterior([v]) if hit is None else adopt(*hit)
         return [tuple(out), None, None]
 
     @staticmethod

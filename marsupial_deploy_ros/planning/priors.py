@@ -338,33 +338,39 @@ class CMPTerms:
         """x log lam - nu log x! at every x of the window."""
         return self.stats[0] * log_lam - nu * self.stats[1]
 
-    def within(self, lam: float, nu: float) -> CMPTerms | None:
-        """The terms of ``cmp_window(lam, nu)`` cut from this window without searching (the interval
-        where the log-weight is above its value at the mode less CMP_EDGE_NATS, and one integer more
-        on each side); None when this window does not hold it (or is lumped, or in the normal limit)."""
-        log_lam = math.log(lam)
+    def _cut(self, log_lam: float, nu: float, logw: np.ndarray) -> float | None:
+        """``cmp_window``'s cut: the log-weight at the mode floor(lam^(1/nu)) less CMP_EDGE_NATS; None
+        when the mode lies outside this window (or the window is lumped, or in the normal limit)."""
         log_mode = log_lam / nu
         if self.lumped or log_mode > math.log(CMP_EXACT_MODE):
             return None
         mode = math.floor(math.exp(log_mode)) if log_lam > 0 else 0
         if not self.lo <= mode <= self.hi:
             return None
+        return float(logw[mode - self.lo]) - CMP_EDGE_NATS
+
+    def covers(self, log_lam: float, nu: float, logw: np.ndarray) -> bool:
+        """Whether this window holds ``cmp_window(lam, nu)`` (its log-weights ``logw`` at or below the
+        cut at both ends, or the window starts at 0): the log-weight is concave in x, so the window
+        then holds all but < 1e-17 of CMP(lam, nu), and ``within`` finds that CMP's own window."""
+        cut = self._cut(log_lam, nu, logw)
+        return cut is not None and (self.lo == 0 or float(logw[0]) <= cut) and float(logw[-1]) <= cut
+
+    def within(self, lam: float, nu: float) -> CMPTerms | None:
+        """The terms of ``cmp_window(lam, nu)`` cut from this window without searching (the interval
+        where the log-weight is above the cut, and one integer more on each side); None when this
+        window does not hold it."""
+        log_lam = math.log(lam)
         logw = self.log_weights(log_lam, nu)
-        inside = np.flatnonzero(logw > float(logw[mode - self.lo]) - CMP_EDGE_NATS)
+        cut = self._cut(log_lam, nu, logw)
+        if cut is None:
+            return None
+        inside = np.flatnonzero(logw > cut)
         lo, hi = self.lo + int(inside[0]), self.lo + int(inside[-1]) + 1
         lo = lo - 1 if lo > 0 else 0
         if lo < self.lo or hi > self.hi:
             return None
         return CMPTerms(lo, hi, self.stats[:, lo - self.lo : hi - self.lo + 1])
-
-    def covers(self, logw: np.ndarray) -> bool:
-        """Whether these log-weights fall CMP_EDGE_NATS below their largest at both ends of the window
-        (or it starts at 0): the log-weight is concave in x, so the window then holds all but < 1e-17
-        of the distribution. A lumped window covers only the (lam, nu) it was made for."""
-        if self.lumped:
-            return False
-        cut = float(logw.max()) - CMP_EDGE_NATS
-        return (self.lo == 0 or float(logw[0]) <= cut) and float(logw[-1]) <= cut
 
     def normalise(self, logw: np.ndarray) -> tuple[np.ndarray, float]:
         """(probs over the window, log Z): one exp of the log-weights less their largest, whose own

@@ -115,6 +115,11 @@ class ThresholdTables:
         # posterior tables by (posterior state, passengers, survival): rows 0..n computed so far
         self._posterior: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
         self._warmed: dict[tuple, object] = {}  # (id(prior), passengers, survival) -> prior, warmed up
+        # tables of the posteriors prepared for the next decision: key as _posterior -> (posterior, table)
+        self._prepared: dict[tuple, tuple[object, tuple[np.ndarray, np.ndarray]]] = {}
+        # the same by carrier and value: (stage, values before it as bytes, per carrier (value ->
+        # table, its table without a value)); None when some carrier is not prepared
+        self._ready: tuple[int, bytes, list] | None = None
         # warmed-up tables of a Poisson-Gamma prior learnt by one carrier under a known horizon:
         # (id(prior), passengers) -> [count] -> (tables, values) (sums, rows, R + 1), None = not warmed
         self._by_count: dict[tuple, list] = {}
@@ -302,30 +307,144 @@ class ThresholdTables:
             out.append((th.table, th.values))
         return out
 
+    def prepare(self, state: StageState) -> int:
+        """Between decision points, off a decision's path: the posteriors the decision after ``state``
+        (at stage ``state.stage + 1``) may plan with, one per likely value of each refitting carrier
+        (``PosteriorCache.prepare``), and their threshold tables for the stages that can be left
+        then, so that decision looks both up instead of refitting (``prepared_entries`` reads its
+        thresholds by each carrier's value). A decision reads the tables of a prepared posterior only
+        when it plans with that very object (otherwise it computes its own), so decisions are those
+        without preparing, up to the rounding of the batched recurrence. Keeps the last call's tables
+        only; returns the number of posteriors prepared."""
+        ready = self.posteriors.prepare(state)
+        stage = int(state.stage) + 1
+        valid = np.asarray(state.valid, dtype=bool)
+        todo: list[tuple[int, tuple, int, float | None]] = []
+        posts: list = []
+        prepared: dict[tuple, tuple[object, tuple[np.ndarray, np.ndarray]]] = {}
+        by_value: list = []
+        now = self.posteriors.priors(state) if ready else ()
+        for c, post_now in enumerate(now):
+            n = int(valid[c, stage:].sum())
+            options = ready.get(c)
+            if options is None:
+                by_value.append(None)
+                continue
+            keys: dict = {}  # value (None: no value at that stage) -> table key
+            for value, (_, post) in [(None, (None, post_now)), *options.items()]:
+                found = self._posterior_key(c, post, valid, stage)
+                if found is None:
+                    break
+                key = keys[value] = found[0]
+                if key in prepared or (key in self._posterior and self._posterior[key][0].shape[0] > n):
+                    continue
+                kept = self._prepared.get(key)  # the last call's, for this very posterior
+                if kept is not None and kept[0] is post and kept[1][0].shape[0] > n:
+                    prepared[key] = kept
+                    continue
+                prepared[key] = (post, (np.empty((0, 0)), np.empty((0, 0))))
+                todo.append((c, key, n, found[1]))
+                posts.append(post)
+            by_value.append(keys if len(keys) == len(options) + 1 else None)
+        for (_, key, _, _), table in zip(todo, self._tabulate(todo, posts), strict=True):
+            prepared[key] = (prepared[key][0], table)
+        self._prepared = prepared
+        self._ready = None
+        if now and all(self._known) and all(keys is not None for keys in by_value):
+            rows = []
+            for keys in by_value:
+                tables = {v: prepared[k][1] if k in prepared else self._posterior[k] for v, k in keys.items()}
+                rows.append((tables, tables.pop(None)))
+            obs = np.asarray(state.observed, dtype=np.float64)
+            self._ready = (stage, obs[:, :stage].tobytes(), rows)
+        return sum(len(options) for options in ready.values())
+
+    def prepared_entries(
+        self, state: StageState, n: np.ndarray, r: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """``entries`` for the state ``prepare`` got ready for (every carrier refitting under a known
+        horizon, the same values before this stage), read from the prepared tables by each carrier's
+        value now, without forming the posteriors; None otherwise (a value not prepared included)."""
+        ready = self._ready
+        if ready is None or ready[0] != state.stage:
+            return None
+        j = ready[0]
+        obs = state.observed
+        if type(obs) is not np.ndarray or obs.dtype != np.float64:
+            obs = np.asarray(obs, dtype=np.float64)
+        if obs[:, :j].tobytes() != ready[1]:
+            return None
+        th: list[float] = []
+        val: list[float] = []
+        for (tables, stay), v, nc, rc in zip(
+            ready[2], obs[:, j].tolist(), n.tolist(), r.tolist(), strict=True
+        ):
+            table, values = stay if v != v else tables.get(v, (None, None))
+            if table is None or nc >= table.shape[0]:
+                return None
+            if nc > 0 and rc < table.shape[1]:
+                th.append(table.item(nc, rc))
+                val.append(values.item(nc, rc))
+            else:
+                th.append(math.inf)
+                val.append(0.0)
+        return np.array(th, dtype=np.float64), np.array(val, dtype=np.float64)
+
+    def _posterior_key(
+        self, c: int, prior: Prior, valid: np.ndarray, stage: int
+    ) -> tuple[tuple, float | None] | None:
+        """(cache key, survival factor) of carrier c's posterior table when it plans with ``prior`` at
+        every valid stage >= ``stage`` under a known or constant-hazard horizon; None otherwise."""
+        from marsupial_deploy_ros.planning.learning import UncertainPrior
+
+        if not isinstance(prior, UncertainPrior):
+            return None
+        survival: float | None = None
+        if not self._known[c]:
+            horizon = self.problem.horizons[c]
+            if len(horizon.hazards) > 1 or horizon.hazards[0] >= 1.0 or not valid[c, stage:].all():
+                return None
+            survival = 1.0 - horizon.hazards[0]
+        return (prior.state, self._passengers[c], survival), survival
+
+    def _tabulate(
+        self, todo: list[tuple[int, tuple, int, float | None]], priors: Sequence
+    ) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The (table, values) of each (carrier, key, rows, survival) of ``todo`` with the posterior
+        ``priors[i]``: one batched recurrence (``ssap.batch_thresholds``) up to the largest rows."""
+        from marsupial_deploy_ros.planning.learning import posterior_knots
+
+        if not todo:
+            return []
+        rows = max(n for _, _, n, _ in todo)
+        r_max = max(key[1] for _, key, _, _ in todo)
+        hazard = any(s is not None for _, _, _, s in todo)
+        surv = np.array([1.0 if s is None else s for _, _, _, s in todo]) if hazard else None
+        table, values = batch_thresholds(posterior_knots(priors), rows, r_max, surv)
+        return [
+            (table[i, :, : key[1] + 1], values[i, :, : key[1] + 1]) for i, (_, key, _, _) in enumerate(todo)
+        ]
+
     def _posterior_tables(
         self, valid: np.ndarray, stage: int, priors: Sequence, left: list[int]
     ) -> dict[int, tuple[np.ndarray, np.ndarray]]:
         """(table, values), rows 0..n at least, of the carriers planning with a discrete posterior
         predictive at every valid stage left (n of them) under a known or constant-hazard horizon:
-        cached by the posterior's state, the missing ones computed together (``ssap.batch_thresholds``,
-        rows up to the largest n only). Other carriers are left to ``carrier``."""
-        from marsupial_deploy_ros.planning.learning import UncertainPrior, posterior_knots
-
-        problem = self.problem
+        cached by the posterior's state (or prepared for this very posterior), the missing ones
+        computed together (``_tabulate``). Other carriers are left to ``carrier``."""
         out: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         todo: list[tuple[int, tuple, int, float | None]] = []
         for c, prior in enumerate(priors):
-            if not isinstance(prior, UncertainPrior):
+            found = self._posterior_key(c, prior, valid, stage)
+            if found is None:
                 continue
-            survival: float | None = None
-            if not self._known[c]:
-                horizon = problem.horizons[c]
-                if len(horizon.hazards) > 1 or horizon.hazards[0] >= 1.0 or not valid[c, stage:].all():
-                    continue
-                survival = 1.0 - horizon.hazards[0]
+            key, survival = found
             n = left[c]
-            key = (prior.state, self._passengers[c], survival)
             hit = self._posterior.get(key)
+            if hit is None and key in self._prepared:
+                post, table = self._prepared.pop(key)
+                if post is prior:
+                    hit = self._posterior[key] = table
             if hit is not None and hit[0].shape[0] > n:
                 out[c] = hit
             else:
@@ -340,19 +459,13 @@ class ThresholdTables:
                 else:
                     todo.append((c, key, n, survival))
         if todo:
-            rows = max(n for _, _, n, _ in todo)
-            r_max = max(key[1] for _, key, _, _ in todo)
-            hazard = any(s is not None for _, _, _, s in todo)
-            surv = np.array([1.0 if s is None else s for _, _, _, s in todo]) if hazard else None
-            knots = posterior_knots([priors[c] for c, _, _, _ in todo])
-            table, values = batch_thresholds(knots, rows, r_max, surv)
+            tables = self._tabulate(todo, [priors[c] for c, _, _, _ in todo])
             if len(self._posterior) + len(todo) > _POSTERIOR_LIMIT:
                 self._posterior.clear()
                 self._warmed.clear()
                 self._by_count.clear()
-            for i, (c, key, _, _) in enumerate(todo):
-                r = key[1]
-                self._posterior[key] = out[c] = (table[i, :, : r + 1], values[i, :, : r + 1])
+            for (c, key, _, _), table in zip(todo, tables, strict=True):
+                self._posterior[key] = out[c] = table
         return out
 
     def _warm_up(self, todo: list[tuple[int, tuple, int, float | None]]) -> bool:
@@ -478,7 +591,10 @@ class StageView:
         shared by the whole problem), else looked up per carrier (a learning planner's posteriors)."""
         C = self.valid.shape[0]
         if self.problem.learns and self.state is not None and "thresholds" not in self.__dict__:
-            warmed = self.problem.tables.warmed_entries(self.state, self.n, self.passengers)
+            tables = self.problem.tables
+            warmed = tables.warmed_entries(self.state, self.n, self.passengers)
+            if warmed is None:
+                warmed = tables.prepared_entries(self.state, self.n, self.passengers)
             if warmed is not None:
                 return warmed
         if self.priors and any(p is not None for p in self.priors) and "thresholds" not in self.__dict__:

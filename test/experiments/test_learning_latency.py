@@ -1,4 +1,5 @@
-"""The learning benchmark's latency part: one row per learning prior and planner, in the docs table."""
+"""The learning benchmark's latency part: one row per learning prior and planner (decide times fixed,
+learning prepared and cold, the preparation's time), in the docs table."""
 
 from __future__ import annotations
 
@@ -14,7 +15,11 @@ def test_latency_rows_per_learner_and_planner():
         ("cmp_refit", "ssap"),
     ]
     for r in rows:
-        assert r["fixed_ms"] > 0 and r["learning_ms"] > 0
+        assert (
+            r["fixed_ms"] > 0 and r["learning_ms"] > 0 and r["learning_cold_ms"] > 0 and r["prepare_ms"] > 0
+        )
         assert math.isclose(r["ratio"], r["learning_ms"] / r["fixed_ms"])
+        assert math.isclose(r["cold_ratio"], r["learning_cold_ms"] / r["fixed_ms"])
+        assert r["same_decisions"] is True
     table = markdown({"latency": rows}, "cmd")
     assert "| ssap | poisson_gamma |" in table and "| ssap | cmp_refit |" in table

@@ -134,7 +134,7 @@ def test_a_window_that_does_not_hold_the_cmp_is_not_used():
     alone = CMP(30.0, 1.0)
     narrow = CMPTerms(alone.terms.lo + 5, alone.terms.hi)
     assert narrow.within(30.0, 1.0) is None
-    assert not narrow.covers(narrow.log_weights(math.log(30.0), 1.0))
+    assert not narrow.covers(math.log(30.0), 1.0, narrow.log_weights(math.log(30.0), 1.0))
     built = CMP(30.0, 1.0, narrow)
     assert np.array_equal(built.support()[0], alone.support()[0]) and built.terms is not narrow
 

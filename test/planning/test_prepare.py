@@ -1,0 +1,93 @@
+"""Preparing between decision points (``evaluation.prepare_stage``): the next stage's refitted
+posteriors and their tables are built off the decision's path, and a mission's commands are the
+same with and without it, for every planner that plans with the posterior; the prepared decision
+refits nothing; a problem that does not refit prepares nothing."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import marsupial_deploy_ros.planning.learning as learning
+from marsupial_deploy_ros.planning.conflicts import Conflicts
+from marsupial_deploy_ros.planning.evaluation import decide_stage, prepare_stage, run_trial, stage_state
+from marsupial_deploy_ros.planning.learning import poisson_gamma, uncertain_from_spec
+from marsupial_deploy_ros.planning.planner import make_planner
+from marsupial_deploy_ros.planning.priors import Poisson
+from marsupial_deploy_ros.planning.problem import Problem
+
+C, N = 3, 5
+CMP_SPEC = {"family": "cmp_refit", "lam": 3.0, "nu": 0.9, "weight": 4.0}
+
+
+def _problem(rows: tuple) -> Problem:
+    valid = np.ones((C, N), dtype=bool)
+    valid[1, 2] = False
+    conflicts = Conflicts.from_overlaps([[(0, 1), (1, 1)], [(0, 3), (2, 3)]], C, N)
+    return Problem(("a", "b", "c"), (2, 1, 2), N, rows, conflicts, valid)
+
+
+def _refitting() -> Problem:
+    return _problem(((uncertain_from_spec(CMP_SPEC),) * N,) * C)
+
+
+def _missions(count: int, seed: int) -> list[np.ndarray]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(count):
+        x = rng.poisson(rng.uniform(1.0, 6.0), (C, N)).astype(float)
+        x[0, 1] = 40.0 if len(out) == 1 else x[0, 1]  # a value no preparation covers: refit then
+        x[rng.random((C, N)) < 0.1] = np.nan
+        out.append(x)
+    return out
+
+
+@pytest.mark.parametrize("algorithm", ["ssap", "ssap_conflict", "rollout_ssap", "mcts_ssap"])
+def test_commands_are_the_same_with_and_without_preparing(algorithm):
+    its = 60 if algorithm.startswith("mcts") else None
+    got = {}
+    for prepare in (False, True):
+        learning.forget_posteriors()  # neither run reuses the other's refits
+        problem = _refitting()
+        got[prepare] = [
+            run_trial(problem, make_planner(algorithm, seed=i, iterations=its), obs, prepare=prepare)
+            for i, obs in enumerate(_missions(2, 7))
+        ]
+    for cold, ready in zip(got[False], got[True], strict=True):
+        assert np.array_equal(cold.deployments, ready.deployments)
+        assert cold.reward == ready.reward
+        assert not cold.prepare_seconds and len(ready.prepare_seconds) == N - 1
+
+
+def test_a_prepared_decision_refits_nothing_and_reads_the_prepared_thresholds(monkeypatch):
+    learning.forget_posteriors()
+    problem = _refitting()
+    planner = make_planner("ssap")
+    obs = _missions(1, 3)[0]
+    deployed = np.zeros((C, N), dtype=bool)
+    refits = []
+    real = learning.refit_cmp_counted
+    monkeypatch.setattr(learning, "refit_cmp_counted", lambda *a: refits.append(a) or real(*a))
+    for j in range(N):
+        state = stage_state(problem, obs, deployed, j)
+        refits.clear()
+        deployed[:, j] = decide_stage(problem, planner, state)
+        if j > 0:
+            assert refits == []  # every value of this mission lies in the prepared window
+            want = learning.planning_priors(problem, state)  # the posteriors from scratch
+            got = problem.tables.posteriors.priors(state)
+            assert [p.state for p in got] == [p.state for p in want]
+            assert [p.fit.lam for p in got] == [p.fit.lam for p in want]  # the very same refit
+        if j + 1 < N:
+            assert prepare_stage(problem, planner, state) > 0
+
+
+def test_problems_that_do_not_refit_prepare_nothing():
+    obs = _missions(1, 1)[0]
+    for problem, algorithm in (
+        (_problem(((Poisson(3.0),) * N,) * C), "ssap"),  # no learning
+        (_problem(((poisson_gamma(3.0, 1.0),) * N,) * C), "ssap"),  # its warmed-up tables serve
+        (_refitting(), "oracle"),  # a hindsight planner
+    ):
+        state = stage_state(problem, obs, np.zeros((C, N), dtype=bool), 0)
+        assert prepare_stage(problem, make_planner(algorithm), state) == 0
