@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter, OrderedDict
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -74,6 +74,20 @@ def _memo(key: tuple, build) -> Any:
     if len(_MEMO) > MEMO_SIZE:
         _MEMO.popitem(last=False)
     return obj
+
+
+def adopt(key: tuple, posterior: UncertainPrior) -> UncertainPrior:
+    """The memo's object for ``key``, entering ``posterior`` (built for that key) when it has none:
+    what the posterior call that ``key`` stands for returns."""
+    return _memo(key, lambda: posterior)
+
+
+def use_memo(memo: OrderedDict[tuple, UncertainPrior]) -> OrderedDict[tuple, UncertainPrior]:
+    """Make ``memo`` the memo of posterior objects and return the one it replaces (a benchmark keeps
+    one per run it times, so that no run reuses another's refits)."""
+    global _MEMO
+    old, _MEMO = _MEMO, memo
+    return old
 
 
 def forget_posteriors() -> None:
@@ -310,6 +324,11 @@ def _cmp_moments(prior: CMP) -> tuple[float, float]:
     return float(np.dot(v, p)), float(np.dot(special.gammaln(v + 1.0), p))
 
 
+# Largest value a refitted CMP's window may reach (its domain), and its log.
+REFIT_MAX_VALUE = 1e7
+_LOG_REFIT_MAX = math.log(REFIT_MAX_VALUE)
+
+
 def refit_cmp(
     start: CMP, weight: float, observed: Sequence[tuple[float, int]], init: CMP | None = None
 ) -> CMP:
@@ -327,8 +346,14 @@ def refit_cmp_counted(
     ``LOG_NU_BOUNDS``). The negative log-likelihood is convex in the natural parameters (log lam,
     -nu), so projected Newton steps (a projected gradient step where Newton's does not descend) from
     ``init`` (default ``start``; a warm start: the previous fit) reach the optimum, on the box's edge
-    when it lies beyond. ``iterations`` counts the steps taken."""
-    from marsupial_deploy_ros.planning.priors import LOG_LAM_BOUNDS, LOG_NU_BOUNDS, cmp_window
+    when it lies beyond. ``iterations`` counts the steps taken.
+
+    The data enter through their sufficient statistics only (the pooled means of x and log x!); a step
+    needs log Z and the first two moments of (x, log x!) under the candidate CMP, from one window of
+    integers (``priors.CMPTerms``) kept while it holds the candidates (searched again when one leaves
+    it); a candidate whose window is not exact or reaches beyond REFIT_MAX_VALUE is outside the
+    refit's domain."""
+    from marsupial_deploy_ros.planning.priors import LOG_LAM_BOUNDS, LOG_NU_BOUNDS, CMPTerms
 
     if not observed:
         return start, 0
@@ -338,77 +363,115 @@ def refit_cmp_counted(
     total = weight + float(cnt.sum())
     t1 = (weight * m_start[0] + float(np.dot(cnt, vals))) / total
     t2 = (weight * m_start[1] + float(np.dot(cnt, special.gammaln(vals + 1.0)))) / total
-    lo = np.array([LOG_LAM_BOUNDS[0], -math.exp(LOG_NU_BOUNDS[1])])
-    hi = np.array([LOG_LAM_BOUNDS[1], -math.exp(LOG_NU_BOUNDS[0])])
+    # the box in theta = (log lam, -nu)
+    lo = (LOG_LAM_BOUNDS[0], -math.exp(LOG_NU_BOUNDS[1]))
+    hi = (LOG_LAM_BOUNDS[1], -math.exp(LOG_NU_BOUNDS[0]))
+    terms: CMPTerms | None = None if init is None else init.terms
 
-    def ok(theta: np.ndarray) -> bool:
-        try:
-            w = cmp_window(math.exp(theta[0]), -theta[1])
-        except OverflowError:
-            return False
-        return w is not None and w[1] <= 1e7
+    def loss(
+        a: float, b: float, anywhere: bool = False, ceiling: float = math.inf
+    ) -> tuple[float, ...] | None:
+        """(value, gradient (2), Hessian (00, 01, 11)) of the negative mean log-likelihood
+        log Z - theta . (t1, t2) at theta = (a, b); None outside the domain (``anywhere``: any window
+        with an exact normaliser will do) and, before any window search, where the value is surely
+        above ``ceiling`` (log Z >= the log-weight at the mode: a candidate the line search would
+        refuse, told without building its window)."""
+        nonlocal terms
+        logw = None if terms is None else terms.log_weights(a, -b)
+        if logw is None or not terms.covers(a, -b, logw):  # type: ignore[union-attr]
+            if a / -b > _LOG_REFIT_MAX and not anywhere:
+                return None  # the mode lam^(1/nu), inside the window, is beyond the domain: no search
+            if ceiling < math.inf:
+                mode = math.floor(math.exp(a / -b)) if a > 0 else 0
+                least = a * (mode - t1) + b * (math.lgamma(mode + 1.0) - t2)
+                if least > ceiling + 1e-9 * (1.0 + abs(least)):
+                    return None
+            try:
+                found = CMPTerms.around(math.exp(a), -b)
+            except OverflowError:
+                return None
+            if found is None or (found.hi > REFIT_MAX_VALUE and not anywhere):
+                return None
+            terms = found.widened()
+            logw = terms.log_weights(a, -b)
+        p, log_z = terms.normalise(logw)
+        s = terms.stats
+        m0, m1 = (s @ p).tolist()
+        (c00, c01), (_, c11) = ((s * p) @ s.T).tolist()
+        return (
+            log_z - (a * t1 + b * t2),
+            m0 - t1,
+            m1 - t2,
+            c00 - m0 * m0,
+            c01 - m0 * m1,
+            c11 - m1 * m1,
+        )
 
-    def loss(theta: np.ndarray) -> tuple[float, np.ndarray, np.ndarray, CMP]:
-        prior = CMP(math.exp(theta[0]), -theta[1])
-        v, p = prior.support()
-        s = np.stack([v, special.gammaln(v + 1.0)])
-        mean = s @ p
-        cov = (s * p) @ s.T - np.outer(mean, mean)
-        log_z = prior.log_normaliser if prior.log_normaliser is not None else math.nan
-        # negative mean log-likelihood: log Z - theta . t
-        value = float(log_z - theta[0] * t1 - theta[1] * t2)
-        return value, mean - np.array([t1, t2]), cov, prior
+    def clip(a: float, b: float) -> tuple[float, float]:
+        return min(max(a, lo[0]), hi[0]), min(max(b, lo[1]), hi[1])
 
-    def free(theta: np.ndarray, g: np.ndarray) -> np.ndarray:
+    def free(a: float, b: float, g0: float, g1: float) -> tuple[bool, bool]:
         """The coordinates not held at a bound by a gradient pointing out of the box."""
-        return ~(((theta <= lo) & (g > 0)) | ((theta >= hi) & (g < 0)))
+        return (
+            not ((a <= lo[0] and g0 > 0) or (a >= hi[0] and g0 < 0)),
+            not ((b <= lo[1] and g1 > 0) or (b >= hi[1] and g1 < 0)),
+        )
 
-    theta = np.array([math.log(start.lam), -start.nu])
+    a, b = math.log(start.lam), -start.nu
+    here = None
     if init is not None:
-        warm = np.clip(np.array([math.log(init.lam), -init.nu]), lo, hi)
-        if ok(warm):
-            theta = warm
-    f, g, h, prior = loss(theta)
+        warm = clip(math.log(init.lam), -init.nu)
+        here = loss(*warm)
+        if here is not None:
+            a, b = warm
+    if here is None:
+        here = loss(a, b, anywhere=True)
+        if here is None:  # the start in the normal limit: nothing to step from
+            return start, 0
+    f, g0, g1, h00, h01, h11 = here
     steps = 0
     for _ in range(100):
-        on = free(theta, g)
-        if not on.any():
+        on0, on1 = free(a, b, g0, g1)
+        if not (on0 or on1):
             break
-        grad = np.where(on, g, 0.0)
-        newton = np.zeros(2)
-        try:
-            sub = np.ix_(on, on)
-            newton[on] = np.linalg.solve(h[sub] + 1e-12 * np.eye(int(on.sum())), g[on])
-        except np.linalg.LinAlgError:
-            newton = grad
-        if float(np.max(np.abs(grad))) < 1e-9 and 0.5 * float(np.dot(grad, newton)) < 1e-14:
+        d0, d1 = (g0 if on0 else 0.0), (g1 if on1 else 0.0)  # the projected gradient
+        # Newton's step on the free coordinates (the Hessian regularised by 1e-12)
+        e00, e11 = h00 + 1e-12, h11 + 1e-12
+        det = e00 * e11 - h01 * h01 if on0 and on1 else e00 if on0 else e11
+        if det == 0.0 or not math.isfinite(det):
+            n0, n1 = d0, d1
+        elif on0 and on1:
+            n0, n1 = (e11 * g0 - h01 * g1) / det, (e00 * g1 - h01 * g0) / det
+        else:
+            n0, n1 = (g0 / det, 0.0) if on0 else (0.0, g1 / det)
+        if max(abs(d0), abs(d1)) < 1e-9 and 0.5 * (d0 * n0 + d1 * n1) < 1e-14:
             break  # Newton's predicted decrease is below what a step could confirm: converged
         found = None
-        for step, t in ((newton, 1.0), (grad, 1.0 / max(float(np.trace(h)), 1e-12))):
-            while found is None and t > 1e-9:
-                cand = np.clip(theta - t * step, lo, hi)
-                if ok(cand):
-                    f2, g2, h2, prior2 = loss(cand)
-                    if math.isfinite(f2) and f2 <= f + 1e-12:
-                        found = cand, f2, g2, h2, prior2
-                t /= 2
+        for (s0, s1), size in (((n0, n1), 1.0), ((d0, d1), 1.0 / max(h00 + h11, 1e-12))):
+            while found is None and size > 1e-9:
+                cand = clip(a - size * s0, b - size * s1)
+                res = loss(*cand, ceiling=f + 1e-12)
+                if res is not None and math.isfinite(res[0]) and res[0] <= f + 1e-12:
+                    found = cand, res
+                size /= 2
         if found is None:
             break
-        cand, f2, g2, h2, prior2 = found
+        (a, b), (f2, g0, g1, h00, h01, h11) = found
         steps += 1
-        pg = np.where(free(cand, g2), g2, 0.0)
-        converged = abs(f - f2) < 1e-13 and float(np.max(np.abs(pg))) < 1e-9
-        theta, f, g, h, prior = cand, f2, g2, h2, prior2
+        p0, p1 = free(a, b, g0, g1)
+        converged = abs(f - f2) < 1e-13 and max(abs(g0) if p0 else 0.0, abs(g1) if p1 else 0.0) < 1e-9
+        f = f2
         if converged:
             break
-    return prior, steps
+    return CMP(math.exp(a), -b, terms), steps
 
 
 class CMPRefit(UncertainPrior):
     """CMP refitted to the values seen so far plus ``weight`` pseudo-observations of the start CMP (the
     borrowed fit, also where learning starts: the prior before any value, and the first refit's
     starting point). ``init``: where the refit's optimiser starts (a posterior starts from the fit it
-    updates, a warm start); ``iterations``: the steps its refit took."""
+    updates, a warm start); ``iterations``: the steps its refit took; ``start``: CMP(lam, nu) when it is
+    built already (a posterior shares its prior's). The predictive is the fit (its support and tables)."""
 
     family = "cmp_refit"
 
@@ -419,15 +482,15 @@ class CMPRefit(UncertainPrior):
         weight: float,
         observed: Sequence[tuple[float, int]] = (),
         init: CMP | None = None,
+        start: CMP | None = None,
     ) -> None:
         self.lam = float(lam)
         self.nu = float(nu)
         self.weight = float(weight)
         self.observed = tuple((float(v), int(k)) for v, k in sorted(observed))
-        self.start = CMP(self.lam, self.nu)
+        self.start = CMP(self.lam, self.nu) if start is None else start
         self.fit, self.iterations = refit_cmp_counted(self.start, self.weight, self.observed, init)
-        v, p = self.fit.support()
-        super().__init__(v, p)
+        self.share_support(self.fit)
 
     @property
     def state(self) -> tuple:
@@ -439,11 +502,31 @@ class CMPRefit(UncertainPrior):
             return self
         if np.any(x != np.round(x)):
             raise PlanningError("observed: a cmp_refit prior learns from integer counts") from None
+        return _memo(*self._after(x))
+
+    def _after(self, x: np.ndarray) -> tuple[tuple, Callable[[], CMPRefit]]:
+        """(memo key, builder) of the posterior given the integer values ``x``: its refit starts from
+        this fit."""
         counts = Counter(dict(self.observed))
         counts.update(float(v) for v in x)
         obs = tuple(sorted((v, int(k)) for v, k in counts.items()))
         key = (self.family, self.lam, self.nu, self.weight, obs)
-        return _memo(key, lambda: CMPRefit(self.lam, self.nu, self.weight, obs, self.fit))
+        return key, lambda: CMPRefit(self.lam, self.nu, self.weight, obs, self.fit, self.start)
+
+    def next_posteriors(self, limit: int) -> dict[float, tuple[tuple, CMPRefit]]:
+        """Value -> (memo key, ``posterior([value])`` built as it would be): for the ``limit`` most
+        likely values of the predictive, the memo's object where it holds one, else a new one kept
+        out of the memo (``adopt`` enters it when it is used), so preparing changes no later
+        ``posterior`` call."""
+        v, p = self.support()
+        if v.size > limit:
+            v = np.sort(v[np.argsort(p, kind="stable")[::-1][:limit]])
+        out: dict[float, tuple[tuple, CMPRefit]] = {}
+        for value in v.tolist():
+            key, build = self._after(np.array([value]))
+            hit = _MEMO.get(key)
+            out[value] = (key, hit if hit is not None else build())  # type: ignore[assignment]
+        return out
 
     def sample_world(self, rng: np.random.Generator) -> DiscretePrior:
         """The refit has no hyperprior to draw from: every world is the current fit."""
@@ -800,6 +883,8 @@ def _poisson_gamma_posteriors(problem: Problem, state: StageState) -> tuple[Prio
 _EXACT_SUM = float(2**53)
 # States a PosteriorCache keeps before it starts afresh (a mission needs the previous stage's only).
 CACHED_STATES = 1024
+# Next values a carrier's refitted posterior is prepared for (the predictive's most likely ones).
+PREPARED_VALUES = 256
 
 
 class PosteriorCache:
@@ -811,7 +896,11 @@ class PosteriorCache:
     When every learning carrier refits a CMP (``cmp_refit``) to its own values, the next stage's
     posterior is the previous stage's conditioned on the new value: the same state, its refit started
     from the previous fit (a warm start). Other states (another family, ``learning: team``, a value
-    the update does not take) are computed by ``planning_priors`` and cached the same way."""
+    the update does not take) are computed by ``planning_priors`` and cached the same way.
+
+    ``prepare`` (between decision points) builds the refitted posteriors of the next stage for each
+    likely value; the next stage's entry takes them instead of refitting: the same objects
+    ``posterior`` returns, so decisions do not depend on whether it was called."""
 
     def __init__(self, problem: Problem) -> None:
         self.problem = problem
@@ -835,6 +924,26 @@ class PosteriorCache:
                 for row, total, count in zip(self.problem.priors, entry[1], entry[2], strict=True)
             )
         return entry[0]
+
+    def prepare(self, state: StageState) -> dict[int, dict[float, tuple[tuple, UncertainPrior]]]:
+        """Per carrier whose posterior at ``state`` refits a CMP: value -> (memo key, its posterior
+        given that value at the next stage) for its PREPARED_VALUES most likely next values
+        (``CMPRefit.next_posteriors``), kept with the state's entry (built once); empty when the
+        posteriors do not chain (another family, ``learning: team``) or no stage follows."""
+        if not self._chain or not 0 <= int(state.stage) < state.stages - 1:
+            return {}
+        entry = self._entry(state)
+        if entry is None:
+            return {}
+        if len(entry) < 4:
+            entry.append(
+                {
+                    c: post.next_posteriors(PREPARED_VALUES)
+                    for c, post in enumerate(entry[0])
+                    if isinstance(post, CMPRefit)
+                }
+            )
+        return entry[3]
 
     def stats(self, state: StageState) -> tuple[list[float], list[int]] | None:
         """Per carrier, the sum and the count of the values its Poisson-Gamma posterior has learnt from
@@ -871,9 +980,11 @@ class PosteriorCache:
         if prev is None:
             return None
         out = list(prev[0])
+        ready = prev[3] if len(prev) > 3 else {}
         for c, v in enumerate(obs[:, j].tolist()):
             if out[c] is not None and v == v:  # a learning carrier with a value at this stage
-                out[c] = out[c].posterior([v])
+                hit = ready.get(c, {}).get(v)
+                out[c] = out[c].posterior([v]) if hit is None else adopt(*hit)
         return [tuple(out), None, None]
 
     @staticmethod
