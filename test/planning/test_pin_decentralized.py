@@ -503,3 +503,14 @@ def test_a_teammate_with_no_passenger_left_costs_no_draw():
     planner.receive(0, FleetMessage(1, 1, 1, (0,), np.array([0, 0, 1.0, 1.0])))  # one left: drawn
     planner._teammate(prob, 0, 1, 5, 4)
     assert planner._rngs[0].bit_generator.state != before
+
+
+def test_messages_are_delivered_at_their_stage_beyond_256():
+    # Stages compared by value: beyond 256 equal ints are distinct objects. A fresh planner deciding
+    # stage 257 hears the stage-256 messages it tells from the state (no delay: due at 257).
+    prob = Problem.stationary(2, 1, 259, pmf([1], [1.0]))
+    obs = np.ones((2, 259))
+    planner = make_planner("dec_rollout", seed=0, iterations=4)
+    planner.decide(prob, stage_state(prob, obs, np.zeros((2, 259), dtype=bool), 257))
+    assert planner.last_info["heard"] == [1, 1]
+    assert planner.heard(0)[1].stage == 256 and planner.heard(1)[0].stage == 256
