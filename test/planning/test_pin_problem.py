@@ -293,3 +293,8 @@ def test_observe_raises_no_floating_point_warning():
     with np.errstate(all="raise"):
         state = prob.initial_state(np.array([1.0, np.nan]))
     assert state.valid[:, 0].tolist() == [True, False] and np.isnan(state.observed[1, 0])
+
+
+def test_more_priors_than_carriers_are_refused_with_one_line():
+    with pytest.raises(PlanningError, match=r"^prior: 3 priors given for 2 carriers$"):
+        Problem.stationary(2, 1, 3, [poisson(1.0), poisson(2.0), poisson(3.0)])
