@@ -1522,3 +1522,49 @@ def test_a_restart_replays_announcements_silently(tmp_path) -> None:
     again = Coordinator(cfg, journal_path=str(path))
     assert [(r.field, r.level) for r in again.drain_reports()] == [("journal", "info")]
     again.close()
+
+
+def test_announcements_and_their_payload_check_raise_no_numpy_warning() -> None:
+    # Accepted, contradicting and beyond-the-payload announcements, the stages they decide and the
+    # reports, all under numpy's errstate(all="raise"): no floating-point or division warning anywhere.
+    from marsupial_deploy_ros.mission.coordinator import Announcement
+
+    coord = Coordinator(make_config())
+    with np.errstate(all="raise"):
+        coord.on_announcement(Announcement("c1", 0, True, local=True, value=2.0), now=0.0)
+        out = feed_stage(coord, 0, [20.0, 1.0, 1.0])
+        assert [(c.carrier_id, c.deploy) for c in out] == [("c0", True), ("c1", True), ("c2", False)]
+        coord.on_announcement(Announcement("c2", 1, True, deployed_stages=(0, 1)), now=1.0)
+        coord.on_announcement(Announcement("c1", 2, True, deployed_stages=(0, 1, 2)), now=1.1)
+        assert coord.rejected["deployed_stages"] == 1  # c1 (2 passengers) announced 3 deployments
+        assert coord.remaining.tolist() == [0, 1, 1]  # c2's stage-1 deployment counts once decided
+        out = feed_stage(coord, 1, [1.0, 1.0, 1.0], now=2.0)  # c0 has no passenger left: not allowed
+    # decided once c0 and c1 are in (c2's deployment is a fact); c2's point gets its command again
+    got = [(c.carrier_id, c.deploy) for c in out]
+    assert got == [("c0", False), ("c1", False), ("c2", True), ("c2", True)]
+    assert coord.remaining.tolist() == [0, 1, 0]
+    assert coord.status()["carriers"]["c2"]["overridden_stages"] == [0]
+
+
+@pytest.mark.parametrize("stages", [(0, 2.5), (0.0, 2), ("0", 2), (np.float64(0.0), 2)])
+def test_deployed_stages_that_are_not_integers_are_refused(stages) -> None:
+    # int() would truncate 2.5 to stage 2 (or parse "0"): a stage that is not an integer is bad input.
+    coord = Coordinator(make_config())
+    assert coord.on_announcement(_note("c1", 2, True, deployed_stages=stages), now=0.0) == []
+    assert coord.rejected == {"deployed_stages": 1} and coord.counters["facts"] == 0
+    (rep,) = coord.drain_reports()
+    assert "is not ascending distinct stages in 0..2; announcement ignored" in rep.message
+
+
+@pytest.mark.parametrize("stage", [2.0, 2.5, "2"])
+def test_an_announced_stage_that_is_not_an_integer_is_refused(stage) -> None:
+    coord = Coordinator(make_config())
+    assert coord.on_announcement(_note("c1", stage, True), now=0.0) == []
+    assert coord.rejected == {"stage": 1} and coord.counters["facts"] == 0
+
+
+def test_numpy_integer_stages_are_accepted() -> None:
+    coord = Coordinator(make_config())
+    note = _note("c1", np.int64(2), True, deployed_stages=np.array([0, 2], dtype=np.int32))
+    coord.on_announcement(note, now=0.0)
+    assert coord.rejected == {} and coord.status()["carriers"]["c1"]["local_stages"] == [0, 1, 2]
