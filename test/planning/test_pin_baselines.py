@@ -136,6 +136,21 @@ def test_partition_secretary_reports_the_best_seen():
     assert np.flatnonzero(dep[0]).tolist() == [3]
 
 
+@pytest.mark.parametrize("name", ["partition_secretary", "partition_cayley_moser"])
+def test_a_partitions_last_stage_deploys_below_the_rule(name):
+    """Two passengers over six stages: the partitions [0, 1, 2] and [3, 4, 5]. The secretary observes
+    int(3 / e) = 1 point (best 2) and 1 does not beat it; Cayley-Moser waits at 2 and 1 (below E X = 3);
+    yet stage 2 ends the partition: both deploy its 0 there, threshold -inf."""
+    prob = Problem.stationary(1, 2, 6, poisson(3.0))
+    obs = np.array([[2.0, 1.0, 0.0, 1.0, 9.0, 4.0]])
+    planner = make_planner(name)
+    dep = np.zeros((1, 6), dtype=bool)
+    for j in range(3):
+        dep[:, j] = planner.decide(prob, stage_state(prob, obs, dep, j))
+    assert dep[0, :3].tolist() == [False, False, True]
+    assert planner.last_info["threshold"].tolist() == [-math.inf]
+
+
 def test_oracle_options_and_labels():
     prob = Problem.stationary(
         2, 1, 3, poisson(3.0), Conflicts.from_overlaps([[[0, 0], [1, 0]], [[0, 1], [1, 1]]], 2, 3)
