@@ -465,3 +465,26 @@ def test_the_search_reads_the_clock_at_multiples_of_1024_nodes(monkeypatch):
     res = baselines.oracle_solve(prob, obs)
     assert res.exact and res.nodes > 1024
     assert seen == list(range(0, res.nodes + 1, 1024))
+
+
+def test_a_cut_search_bounds_by_its_feasible_unexplored_nodes_only():
+    """c0 must deploy at both its stages; (0, 0) overlaps (1, 0); values c0 (5, 1), c1 (4, 3). With a
+    one-node budget the cut leaves two nodes: deploying at (0, 0) (bound 5 + 1 + 4 = 10) and skipping
+    it, where c0 cannot carry out its passengers: no bound. The reported bound is 10, above the optimum
+    9 (c1 at stage 1: 5 + 1 + 3)."""
+    from marsupial_deploy_ros.planning.planners.baselines import hindsight_solve
+
+    prob = Problem.stationary(2, [2, 1], 2, poisson(3.0), Conflicts.from_overlaps([[[0, 0], [1, 0]]], 2, 2))
+    obs = np.array([[5.0, 1.0], [4.0, 3.0]])
+    assert hindsight_solve(prob, obs).value == pytest.approx(9.0)
+    cut = hindsight_solve(prob, obs, node_budget=1)
+    assert not cut.exact and cut.value == pytest.approx(10.0)
+
+
+def test_set_reward_counts_a_deployment_without_a_value_as_zero():
+    """A deployed point whose value is NaN (never observed) adds 0, and still counts for its neighbour's
+    k: 6 / 2 + 0."""
+    from marsupial_deploy_ros.planning.planners.baselines import set_reward
+
+    adj = np.array([[False, True], [True, False]])
+    assert set_reward(np.array([6.0, np.nan]), np.array([True, True]), adj) == pytest.approx(3.0)
