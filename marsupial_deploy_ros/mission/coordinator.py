@@ -254,6 +254,8 @@ class Coordinator:
         self._report_window: dict[tuple[str, str], tuple[float, int]] = {}
         self._said: dict[tuple[int, str], Any] = {}  # once-per-carrier reports already made
         self.decide_seconds: list[float] = []
+        self.prepare_seconds: list[float] = []  # wall time of each prepare()
+        self._prepared_after = -1  # the last decided stage prepare() ran after
         self._journal: Journal | None = None
         if journal_path:
             self._open_journal(journal_path)
@@ -350,6 +352,33 @@ class Coordinator:
         if self._timer is None:
             self._timer = now
         return self._advance(now, timed_out=False)
+
+    def prepare(self) -> int:
+        """Between decision points (the node calls it once a stage's commands are out): get the
+        planner ready for the next stage from the values seen so far (``evaluation.prepare_stage``:
+        with a refitting prior, the next stage's posteriors and thresholds), off that decision's path;
+        once per decided stage. Decisions are the same without it. Returns the posteriors prepared."""
+        from marsupial_deploy_ros.planning.evaluation import prepare_stage, stage_state
+
+        j = self.stage - 1
+        if j < 0 or j == self._prepared_after or self.finished or self.config.positions_matter:
+            return 0  # nothing decided yet, done already, or the next stage plans on a rebuilt problem
+        self._prepared_after = j
+        state = stage_state(self._problem, self._observed, self._deployed, j)  # as the next stage sees it
+        start = time.perf_counter()
+        try:
+            count = prepare_stage(self._problem, self._planner, state)
+        except Exception as exc:  # preparing only saves time: it must never stop the mission
+            self._report(
+                "warning",
+                "",
+                "algorithm",
+                f"preparing stage {j + 1} failed ({type(exc).__name__}: {brief(str(exc), 120)}); "
+                "it is decided without",
+            )
+            return 0
+        self.prepare_seconds.append(time.perf_counter() - start)
+        return count
 
     def on_tick(self, now: float | None = None) -> list[CommandOut]:
         """Apply stage_timeout: decide the current stage without the carriers still missing."""

@@ -756,6 +756,7 @@ class DeployPlanner(LifecycleNode):
         if isinstance(point, Announcement):
             self._publish(self.coordinator.on_announcement(point, now=self.now_seconds()))
             self._publish_status()  # a fact may change a carrier's count without a new command
+            self.coordinator.prepare()
             return
         if 0 <= point.stage < self.coordinator.num_stages:  # markers only for real stages: bounded
             self._points.setdefault(
@@ -763,12 +764,14 @@ class DeployPlanner(LifecycleNode):
                 SeenPoint(tuple(point.position), bool(point.valid), float(point.value)),  # type: ignore[arg-type]
             )
         self._publish(self.coordinator.on_point(point, now=self.now_seconds()))
+        self.coordinator.prepare()  # the commands are out: get ready for the next stage meanwhile
 
     def _on_tick(self) -> None:
         if not self._active or self.coordinator is None:
             return
         try:
             self._publish(self.coordinator.on_tick(self.now_seconds()))
+            self.coordinator.prepare()
         except Exception as exc:
             self.get_logger().error(f"stage_timeout check failed: {exc!r}")
         if self.coordinator.finished:

@@ -16,7 +16,7 @@ from marsupial_deploy_ros.planning.planner import make_planner
 from marsupial_deploy_ros.planning.priors import Poisson
 from marsupial_deploy_ros.planning.problem import Problem
 
-C, N = 3, 5
+C, N = 3, 4
 CMP_SPEC = {"family": "cmp_refit", "lam": 3.0, "nu": 0.9, "weight": 4.0}
 
 
@@ -43,7 +43,8 @@ def _missions(count: int, seed: int) -> list[np.ndarray]:
 
 
 @pytest.mark.parametrize("algorithm", ["ssap", "ssap_conflict", "rollout_ssap", "mcts_ssap"])
-def test_commands_are_the_same_with_and_without_preparing(algorithm):
+def test_commands_are_the_same_with_and_without_preparing(algorithm, monkeypatch):
+    monkeypatch.setattr(learning, "PREPARED_VALUES", 8)  # the likeliest values; the others on demand
     its = 60 if algorithm.startswith("mcts") else None
     got = {}
     for prepare in (False, True):
@@ -60,6 +61,7 @@ def test_commands_are_the_same_with_and_without_preparing(algorithm):
 
 
 def test_a_prepared_decision_refits_nothing_and_reads_the_prepared_thresholds(monkeypatch):
+    monkeypatch.setattr(learning, "PREPARED_VALUES", 12)
     learning.forget_posteriors()
     problem = _refitting()
     planner = make_planner("ssap")

@@ -10,12 +10,19 @@ from ros_helpers import deployments_of, evaluate_deployments, make_mission
 from test_ros_integration import check_mission, run_in_process
 
 from marsupial_deploy_ros.io.bags import read_deploy_commands
-from marsupial_deploy_ros.planning.learning import poisson_gamma
+from marsupial_deploy_ros.planning.learning import uncertain_from_spec
 
 
-@pytest.mark.parametrize("algorithm", ["ssap", "rollout_ssap"])
-def test_learning_node_matches_evaluate_and_writes_the_posterior(ros_context, tmp_path, algorithm):
-    prior = {"family": "poisson_gamma", "shape": 2.0, "rate": 1.0}
+@pytest.mark.parametrize(
+    ("algorithm", "prior"),
+    [
+        ("ssap", {"family": "poisson_gamma", "shape": 2.0, "rate": 1.0}),
+        ("rollout_ssap", {"family": "poisson_gamma", "shape": 2.0, "rate": 1.0}),
+        # refitted between decision points (the node prepares the next stage once its commands are out)
+        ("ssap", {"family": "cmp_refit", "lam": 2.0, "nu": 1.0, "weight": 3.0}),
+    ],
+)
+def test_learning_node_matches_evaluate_and_writes_the_posterior(ros_context, tmp_path, algorithm, prior):
     mission = make_mission(tmp_path, prior=prior)
     out = tmp_path / "posterior.yaml"
     params = {"algorithm": algorithm, "seed": 2, "prior_out": str(out)}
@@ -27,7 +34,7 @@ def test_learning_node_matches_evaluate_and_writes_the_posterior(ros_context, tm
     check_mission(mission, dep)
     np.testing.assert_array_equal(dep, evaluate_deployments(mission["scenario"], algorithm, 2, tmp_path))
     seen = mission["values"][~np.isnan(mission["values"])]
-    assert yaml.safe_load(out.read_text()) == poisson_gamma(2.0, 1.0).posterior(seen).to_spec()
+    assert yaml.safe_load(out.read_text()) == uncertain_from_spec(prior).posterior(seen).to_spec()
 
 
 def test_decision_point_last_reaches_the_coordinator():
