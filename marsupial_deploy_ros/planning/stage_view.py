@@ -464,10 +464,9 @@ class ThresholdTables:
                 self._posterior.clear()
                 self._warmed.clear()
                 self._by_count.clear()
-            # carriers of one posterior state (a team) share its first row
-            first: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
-            for (c, key, _, _), table in zip(todo, tables, strict=True):
-                self._posterior[key] = out[c] = first.setdefault(key, table)
+            first: dict[tuple, int] = {}  # carriers of one posterior state (a team) share its first row
+            for i, (c, key, _, _) in enumerate(todo):
+                self._posterior[key] = out[c] = tables[first.setdefault(key, i)]
         return out
 
     def _warm_up(self, todo: list[tuple[int, tuple, int, float | None]]) -> bool:
