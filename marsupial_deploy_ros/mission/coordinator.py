@@ -363,6 +363,8 @@ class Coordinator:
         j = self.stage - 1
         if j < 0 or j == self._prepared_after or self.finished or self.config.positions_matter:
             return 0  # nothing decided yet, done already, or the next stage plans on a rebuilt problem
+        if not self._problem.learns:
+            return 0  # nothing to prepare (the fixed priors' tables serve every stage)
         self._prepared_after = j
         state = stage_state(self._problem, self._observed, self._deployed, j)  # as the next stage sees it
         start = time.perf_counter()
