@@ -899,8 +899,8 @@ class PosteriorCache:
     the update does not take) are computed by ``planning_priors`` and cached the same way.
 
     ``prepare`` (between decision points) builds the refitted posteriors of the next stage for each
-    likely value; the next stage's entry takes them instead of refitting: the same objects
-    ``posterior`` returns, so decisions do not depend on whether it was called."""
+    likely value; the next stage's entry takes them instead of refitting (and drops the others): the
+    same objects ``posterior`` returns, so decisions do not depend on whether it was called."""
 
     def __init__(self, problem: Problem) -> None:
         self.problem = problem
@@ -980,7 +980,7 @@ class PosteriorCache:
         if prev is None:
             return None
         out = list(prev[0])
-        ready = prev[3] if len(prev) > 3 else {}
+        ready = prev.pop() if len(prev) > 3 else {}  # used once: the mission has moved on
         for c, v in enumerate(obs[:, j].tolist()):
             if out[c] is not None and v == v:  # a learning carrier with a value at this stage
                 hit = ready.get(c, {}).get(v)
