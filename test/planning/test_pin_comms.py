@@ -191,6 +191,8 @@ def test_text_form_exact() -> None:
         ("delay=1,delay=1", "--comms: delay given twice"),
         ("loss=0.1,blackout=1-2,loss=0.1", "--comms: loss given twice"),
         ("speed=3", "--comms: unknown key 'speed' (keys: loss, delay, blackout)"),
+        ("bandwidth=1-2", "--comms: unknown key 'bandwidth' (keys: loss, delay, blackout)"),  # < "blackout"
+        ("blackouts=1-2", "--comms: unknown key 'blackouts' (keys: loss, delay, blackout)"),  # > "blackout"
         ("loss=0.1,delay", "--comms: 'delay' must be key=value (loss, delay, blackout)"),
         ("blackout=1-2-3", "--comms.blackouts[0]: must be FIRST-LAST stages, got '1-2-3'"),
         ("blackout=1-2,blackout=x-3", "--comms.blackouts[1]: must be an integer, got 'x'"),
@@ -319,3 +321,13 @@ def test_a_carriers_link_to_itself_is_the_default() -> None:
     assert c.link(IDS, 0, 0) is c.default and c.link(IDS, 1, 1) is c.default
     assert c.link(["r1", "r1"], 0, 1) is c.default  # one id twice is not the pair r1, r2
 
+
+
+def test_an_override_applies_to_exactly_the_pair_it_names() -> None:
+    # An override naming one carrier twice (built in Python; the mapping form refuses it) or another
+    # pair is not the link of (a, b): the default is.
+    ids = ["a", "b", "c"]
+    for between in (("a", "a"), ("b", "b"), ("a", "c")):
+        comms = Comms(Link(0.0, 1), (LinkOverride(between, Link(1.0, 0)),))
+        assert comms.link(ids, 0, 1) == Link(0.0, 1) == comms.link(ids, 1, 0)
+        assert comms.arrivals(ids, 2, 0)[:, 0, 1].tolist() == [2, 3]
