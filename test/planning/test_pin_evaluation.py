@@ -140,6 +140,11 @@ def test_check_observations_at_its_limits():
             check_observations(prob, bad)
     with pytest.raises(PlanningError, match=r"^trial: shape must be \(2, 4\), got \(4, 2\)$"):
         check_observations(prob, OBS.T, "trial")
+    # shapes that sort before (2, 4) too: fewer stages, fewer carriers, one row, a flat array
+    for shape in ((2, 3), (1, 4), (1, 9), (2,), (8,)):
+        with pytest.raises(PlanningError) as err:
+            check_observations(prob, np.zeros(shape), "trial")
+        assert str(err.value) == f"trial: shape must be (2, 4), got {shape}"
 
 
 def test_stage_state_shows_the_past_and_the_present_only():
