@@ -585,3 +585,28 @@ def test_a_prior_sharing_another_ones_support_is_that_prior():
     assert b.draw(np.random.default_rng(3), 50).tolist() == a.draw(np.random.default_rng(3), 50).tolist()
     assert b.dist.mean() == pytest.approx(3.0)
     assert b.stoploss(np.array([2.0])).tolist() == a.stoploss(np.array([2.0])).tolist()
+
+
+@pytest.mark.parametrize("start", [0, 1, 2, 3])
+def test_cmp_terms_cut_the_same_window_from_windows_starting_anywhere_below_it(start):
+    # CMP(13824, 3): mode 24, log-weights above the mode's less 40 nats on 4..52, so its window is 3..53
+    # (by hand below) whatever integer the holding window starts at; one starting at 4 cannot hold it.
+    from marsupial_deploy_ros.planning.priors import CMPTerms
+
+    logw = _cmp_logw_by_hand(13824.0, 3.0, 0, 90)
+    inside = np.flatnonzero(logw > logw[24] - 40.0)
+    assert (int(inside[0]), int(inside[-1])) == (4, 52)
+    cut = CMPTerms(start, 90).within(13824.0, 3.0)
+    assert (cut.lo, cut.hi) == (3, 53) and cut.x.tolist() == list(range(3, 54))
+    assert CMPTerms(4, 90).within(13824.0, 3.0) is None
+
+
+def test_cmp_terms_are_lumped_beyond_max_support_integers():
+    from marsupial_deploy_ros.planning.priors import MAX_SUPPORT, CMPTerms
+
+    whole = CMPTerms(7, 7 + MAX_SUPPORT - 1)  # exactly MAX_SUPPORT integers: every one
+    assert not whole.lumped and whole.x.size == MAX_SUPPORT and whole.log_step == 0.0
+    lumped = CMPTerms(7, 7 + MAX_SUPPORT)  # one more: lumped onto at most MAX_SUPPORT points
+    assert lumped.lumped and lumped.x.size <= MAX_SUPPORT
+    assert lumped.x[0] == 7 and lumped.x[-1] == 7 + MAX_SUPPORT
+    assert lumped.log_step == pytest.approx(math.log(MAX_SUPPORT / (lumped.x.size - 1)))
