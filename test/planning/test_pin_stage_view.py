@@ -475,3 +475,48 @@ def test_per_stage_priors_follow_the_schedule_even_when_equal():
     assert per_stage.values[0, 4:, 1].tolist() == [0.0, 0.0]
     assert per_stage.thresholds[0, :4].tolist() == one.thresholds[0, :4].tolist()
     assert per_stage.threshold_now().tolist() == one.threshold_now().tolist()
+
+
+def test_deploy_masks_on_python_scalars_are_booleans():
+    from marsupial_deploy_ros.planning.stage_view import deploy_masks
+
+    assert deploy_masks(True, 2, 2) == (True, True) and deploy_masks(True, 2, 3) == (True, False)
+    allowed, forced = deploy_masks(True, 2, 2)
+    assert allowed is True and forced is True
+    assert deploy_masks(False, 2, 2)[1] is False and deploy_masks(True, 0, 0) == (False, False)
+
+
+def test_posterior_priors_of_a_memoised_array_are_held():
+    # The arrays memo keys on the priors' ids: the posterior predictives it was built for are held
+    # while it lives, so no other object can take one of their ids.
+    from marsupial_deploy_ros.planning.conflicts import Conflicts
+    from marsupial_deploy_ros.planning.learning import poisson_gamma
+
+    N = 4
+    a = poisson_gamma(6.0, 1.5)
+    problem = Problem(("a", "b"), (2, 1), N, ((a,) * N, (PRIOR,) * N), Conflicts.none(2, N))
+    obs = np.full((2, N), 3.0)
+    view = StageView.of(problem, stage_state(problem, obs, np.zeros((2, N), dtype=bool), 1))
+    view.thresholds  # noqa: B018  (the arrays of the posterior)
+    held = problem.tables._keep
+    assert view.priors[0] is not None and any(p is view.priors[0] for p in held)
+
+
+def test_a_learning_carrier_under_a_constant_hazard_with_a_schedule_gap_is_discounted_over_the_gap():
+    # A constant hazard with a gap in the valid stages left: the survival between two valid stages
+    # spans the gap ((1 - h) per stage), so the batched constant-survival tables do not apply.
+    from marsupial_deploy_ros.planning.conflicts import Conflicts
+    from marsupial_deploy_ros.planning.horizon import horizon_from_spec
+    from marsupial_deploy_ros.planning.learning import dirichlet
+
+    N, h = 5, 0.3
+    prior = dirichlet([1.0, 4.0, 9.0], [1.0, 1.0, 1.0])
+    valid = np.ones((1, N), dtype=bool)
+    valid[0, 3] = False  # valid stages 1, 2 and 4 from stage 1
+    problem = Problem(("a",), (2,), N, ((prior,) * N,), Conflicts.none(1, N), valid, horizon_from_spec(h))
+    obs = np.full((1, N), 4.0)
+    view = StageView.of(problem, stage_state(problem, obs, np.zeros((1, N), dtype=bool), 1))
+    supports = [tuple(map(list, view.priors[0].support()))] * 3
+    value, threshold = discounted_stopping(supports, 2, [1 - h, (1 - h) ** 2, 1.0])
+    assert view.threshold_now()[0] == pytest.approx(threshold(0, 2), rel=1e-9)
+    assert view.value_now()[0] == pytest.approx(value(0, 2), rel=1e-9)
