@@ -238,3 +238,21 @@ def test_batch_thresholds_with_first_knots_below_zero_equal_each_carriers_table(
         assert np.array_equal(np.isfinite(table[c]), finite) and np.array_equal(table[c] > 0, want.table > 0)
         np.testing.assert_allclose(table[c][finite], want.table[finite], rtol=1e-12)
         np.testing.assert_allclose(values[c], want.values, rtol=1e-12, atol=1e-12)
+
+
+def test_survival_thresholds_below_one_are_exact():
+    # A very strong hazard scales the thresholds below 1 (the support starts at 2): the fast path's
+    # knots reach down to 0, not only to 1.
+    stages, passengers = 5, 2
+    survival = (0.02, 0.05, 0.03, 0.04, 1.0)
+    support = ([2.0, 5.0], [0.5, 0.5])
+    value, threshold = discounted_stopping([support] * stages, passengers, survival)
+    th = compute_thresholds(pmf(*support), stages, passengers, survival=survival)
+    below_one = 0
+    for k in range(stages):
+        n = stages - k
+        for r in range(1, min(passengers, n - 1) + 1):
+            below_one += th.table[n, r] < 1.0
+            assert th.table[n, r] == pytest.approx(threshold(k, r)), (n, r)
+            assert th.values[n, r] == pytest.approx(value(k, r)), (n, r)
+    assert below_one >= 3
