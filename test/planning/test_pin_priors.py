@@ -517,19 +517,23 @@ def test_cmp_terms_within_refuses_what_the_window_cannot_hold():
 
 
 def test_cmp_terms_cover_when_both_ends_lie_forty_nats_below_the_top():
+    # covers(): the mode floor(lam^(1/nu)) inside the window and both ends at or below its log-weight
+    # less 40 nats (a window starting at 0 needs only its upper end there).
     from marsupial_deploy_ros.planning.priors import CMPTerms
 
     t = CMPTerms(5, 80)
-    for lam, covered in [(27000.0, True), (8000.0, False), (91125.0, False)]:
+    for lam, mode, covered in [(27000.0, 30, True), (8000.0, 19, False), (91125.0, 44, False)]:
         logw = _cmp_logw_by_hand(lam, 3.0, 5, 80)
-        by_hand = bool(logw.max() - logw[0] >= 40 and logw.max() - logw[-1] >= 40)
-        assert by_hand is covered and t.covers(t.log_weights(math.log(lam), 3.0)) is covered, lam
-    at0 = CMPTerms(0, 40)  # a window starting at 0 needs only its upper end below the cut
+        cut = logw[mode - 5] - 40.0
+        assert bool(logw[0] <= cut and logw[-1] <= cut) is covered, lam
+        assert t.covers(math.log(lam), 3.0, t.log_weights(math.log(lam), 3.0)) is covered, lam
+    assert not t.covers(math.log(1e6), 3.0, t.log_weights(math.log(1e6), 3.0))  # mode 100 outside
+    at0 = CMPTerms(0, 40)
     logw = _cmp_logw_by_hand(2.0, 1.0, 0, 40)
-    assert logw.max() - logw[0] < 40 < logw.max() - logw[-1]
-    assert at0.covers(at0.log_weights(math.log(2.0), 1.0))
+    assert logw[0] > logw[2] - 40 > logw[-1]
+    assert at0.covers(math.log(2.0), 1.0, at0.log_weights(math.log(2.0), 1.0))
     lumped = CMPTerms(0, 3 * priors_module.MAX_SUPPORT)
-    assert not lumped.covers(lumped.log_weights(math.log(100.0), 1.0))
+    assert not lumped.covers(math.log(100.0), 1.0, lumped.log_weights(math.log(100.0), 1.0))
 
 
 def test_cmp_terms_widen_by_half_their_width_on_each_side_within_the_limits():
