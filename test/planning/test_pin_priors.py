@@ -517,19 +517,23 @@ def test_cmp_terms_within_refuses_what_the_window_cannot_hold():
 
 
 def test_cmp_terms_cover_when_both_ends_lie_forty_nats_below_the_top():
+    # covers(): the mode floor(lam^(1/nu)) inside the window and both ends at or below its log-weight
+    # less 40 nats (a window starting at 0 needs only its upper end there).
     from marsupial_deploy_ros.planning.priors import CMPTerms
 
     t = CMPTerms(5, 80)
-    for lam, covered in [(27000.0, True), (8000.0, False), (91125.0, False)]:
+    for lam, mode, covered in [(27000.0, 30, True), (8000.0, 19, False), (91125.0, 44, False)]:
         logw = _cmp_logw_by_hand(lam, 3.0, 5, 80)
-        by_hand = bool(logw.max() - logw[0] >= 40 and logw.max() - logw[-1] >= 40)
-        assert by_hand is covered and t.covers(t.log_weights(math.log(lam), 3.0)) is covered, lam
-    at0 = CMPTerms(0, 40)  # a window starting at 0 needs only its upper end below the cut
+        cut = logw[mode - 5] - 40.0
+        assert bool(logw[0] <= cut and logw[-1] <= cut) is covered, lam
+        assert t.covers(math.log(lam), 3.0, t.log_weights(math.log(lam), 3.0)) is covered, lam
+    assert not t.covers(math.log(1e6), 3.0, t.log_weights(math.log(1e6), 3.0))  # mode 100 outside
+    at0 = CMPTerms(0, 40)
     logw = _cmp_logw_by_hand(2.0, 1.0, 0, 40)
-    assert logw.max() - logw[0] < 40 < logw.max() - logw[-1]
-    assert at0.covers(at0.log_weights(math.log(2.0), 1.0))
+    assert logw[0] > logw[2] - 40 > logw[-1]
+    assert at0.covers(math.log(2.0), 1.0, at0.log_weights(math.log(2.0), 1.0))
     lumped = CMPTerms(0, 3 * priors_module.MAX_SUPPORT)
-    assert not lumped.covers(lumped.log_weights(math.log(100.0), 1.0))
+    assert not lumped.covers(math.log(100.0), 1.0, lumped.log_weights(math.log(100.0), 1.0))
 
 
 def test_cmp_terms_widen_by_half_their_width_on_each_side_within_the_limits():
@@ -585,3 +589,28 @@ def test_a_prior_sharing_another_ones_support_is_that_prior():
     assert b.draw(np.random.default_rng(3), 50).tolist() == a.draw(np.random.default_rng(3), 50).tolist()
     assert b.dist.mean() == pytest.approx(3.0)
     assert b.stoploss(np.array([2.0])).tolist() == a.stoploss(np.array([2.0])).tolist()
+
+
+@pytest.mark.parametrize("start", [0, 1, 2, 3])
+def test_cmp_terms_cut_the_same_window_from_windows_starting_anywhere_below_it(start):
+    # CMP(13824, 3): mode 24, log-weights above the mode's less 40 nats on 4..52, so its window is 3..53
+    # (by hand below) whatever integer the holding window starts at; one starting at 4 cannot hold it.
+    from marsupial_deploy_ros.planning.priors import CMPTerms
+
+    logw = _cmp_logw_by_hand(13824.0, 3.0, 0, 90)
+    inside = np.flatnonzero(logw > logw[24] - 40.0)
+    assert (int(inside[0]), int(inside[-1])) == (4, 52)
+    cut = CMPTerms(start, 90).within(13824.0, 3.0)
+    assert (cut.lo, cut.hi) == (3, 53) and cut.x.tolist() == list(range(3, 54))
+    assert CMPTerms(4, 90).within(13824.0, 3.0) is None
+
+
+def test_cmp_terms_are_lumped_beyond_max_support_integers():
+    from marsupial_deploy_ros.planning.priors import MAX_SUPPORT, CMPTerms
+
+    whole = CMPTerms(7, 7 + MAX_SUPPORT - 1)  # exactly MAX_SUPPORT integers: every one
+    assert not whole.lumped and whole.x.size == MAX_SUPPORT and whole.log_step == 0.0
+    lumped = CMPTerms(7, 7 + MAX_SUPPORT)  # one more: lumped onto at most MAX_SUPPORT points
+    assert lumped.lumped and lumped.x.size <= MAX_SUPPORT
+    assert lumped.x[0] == 7 and lumped.x[-1] == 7 + MAX_SUPPORT
+    assert lumped.log_step == pytest.approx(math.log(MAX_SUPPORT / (lumped.x.size - 1)))
