@@ -826,3 +826,26 @@ def test_one_stage_problem_after_its_stage():
     got = planning_priors(prob, done)
     assert got[0] is a.posterior([3]) and got[1] is a.posterior([4])
     assert posterior_prior(prob, done, 1) is a.posterior([4])
+
+
+# CMP(40.4, 0.165): mode about 40.4^(1 / 0.165) ~ 5e9, in the normal limit (no exact normaliser)
+NORMAL_LIMIT = (40.37697563322989, 0.16542309806451722)
+UNDER = (CMP(3.0, 0.7), 10.0, [(8.0, 1), (9.0, 1), (10.0, 1), (11.0, 2), (12.0, 1), (15.0, 1)])
+
+
+def test_a_refit_from_a_start_in_the_normal_limit_is_the_start_itself():
+    from marsupial_deploy_ros.planning.priors import CMPTerms
+
+    assert CMPTerms.around(*NORMAL_LIMIT) is None
+    start = CMP(*NORMAL_LIMIT)
+    fit, steps = learning.refit_cmp_counted(start, 3.5, [(20.0, 1)])
+    assert fit is start and steps == 0
+
+
+def test_a_warm_start_in_the_normal_limit_refits_from_the_start():
+    """A warm start outside the refit's domain is dropped: the same fit in the same steps as cold."""
+    start, weight, observed = UNDER
+    cold, cold_steps = learning.refit_cmp_counted(start, weight, observed)
+    warm, warm_steps = learning.refit_cmp_counted(start, weight, observed, init=CMP(*NORMAL_LIMIT))
+    assert cold_steps > 1 and warm_steps == cold_steps
+    assert (warm.lam, warm.nu) == (cold.lam, cold.nu)
