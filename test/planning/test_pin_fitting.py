@@ -278,3 +278,11 @@ def test_fit_prior_reads_the_family_by_value():
     assert type(fit_prior([1.5, 3], family)) is Histogram
     assert type(fit_prior([1, 3], "".join(["pois", "son"]))) is Poisson
     assert type(fit_prior([1, 3, 3, 5], "".join(["c", "mp"]))) is CMP
+
+
+@pytest.mark.parametrize("values", [[0, 0, 1], [0, 0, 0, 2, 0, 0, 0, 0, 0, 0]])
+def test_the_poisson_start_of_a_mean_below_one(monkeypatch, values):
+    """The second search starts at (log mean, 0) also for a mean below 1 (the floor is 1e-3)."""
+    spy = _Spy(monkeypatch)
+    fit_cmp(values, "mle")
+    assert spy.calls[1]["x0"].tolist() == pytest.approx([math.log(np.mean(values)), 0.0], rel=1e-15)
