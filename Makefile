@@ -1,6 +1,7 @@
 # marsupial_deploy_ros: set-up, tests, demo and benchmarks without a ROS install.
 #
 #   make test   virtualenv + pinned install + interface build + editable install, then ruff + pytest
+#               (on every core through pytest-xdist; PYTEST_WORKERS=N to choose, 0 for one process)
 #   make demo   the same set-up, then the shipped recording through the planner and replay nodes
 #
 # Every step leaves a stamp under $(VENV)/.stamps, so a second run does nothing but the tests.
@@ -17,6 +18,8 @@ PY := $(VENV_ABS)/bin/python
 STAMPS := $(VENV_ABS)/.stamps
 BUILD := build/msgs
 PYTEST_ARGS ?=
+# pytest-xdist workers for `make test` (one per core; PYTEST_WORKERS=0 runs the suite in this process)
+PYTEST_WORKERS ?= auto
 
 # Loopback-only DDS discovery for everything make starts; tests pick their own ROS_DOMAIN_ID.
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
@@ -66,7 +69,7 @@ lint: $(STAMPS)/package
 
 test: $(STAMPS)/package
 	$(VENV_ABS)/bin/ruff check .
-	$(PY) -m pytest -q -p no:cacheprovider $(PYTEST_ARGS)
+	$(PY) -m pytest -q -p no:cacheprovider -n $(PYTEST_WORKERS) --dist loadfile $(PYTEST_ARGS)
 
 demo: $(STAMPS)/package
 	$(PY) -m marsupial_deploy_ros.demo --out out
