@@ -4,9 +4,13 @@ the log bounded (bench/flood.py measures the rate)."""
 from __future__ import annotations
 
 import importlib.util
+import re
+from collections import Counter
 from pathlib import Path
 
 import pytest
+
+from marsupial_deploy_ros.mission.coordinator import REPORT_BURST, REPORT_PERIOD
 
 pytestmark = pytest.mark.ros
 
@@ -32,8 +36,14 @@ def test_a_seeded_junk_flood_loses_no_real_point(ros_domain, tmp_path) -> None:
     assert r["counters"].get("timeouts") == 0, r  # by the real points, not by stage_timeout
     assert r["planner_rc"] == 0, log[-2000:]
     assert "Traceback" not in log
-    # reports are bounded per (carrier, field) and second: far fewer lines than junk points
-    assert r["log_lines"] < 1000, r["log_lines"]
+    # reports are bounded per (carrier, field): at most REPORT_BURST in each REPORT_PERIOD of the
+    # planner's life, however long a loaded machine makes that life; every other line is a decision
+    stamps = [float(t) for t in re.findall(r"^\[[A-Z]+\] \[(\d+\.\d+)\]", log, re.M)]
+    windows = (max(stamps) - min(stamps)) / REPORT_PERIOD + 2
+    report = r"^\[[A-Z]+\] \[[\d.]+\] \[deploy_planner\]: carrier '([^']*)' (\w+):"
+    reports = Counter(re.findall(report, log, re.M))
+    assert reports and max(reports.values()) <= REPORT_BURST * windows, (reports, windows)
+    assert r["log_lines"] - sum(reports.values()) <= 3 * (r["real"] + r["resent"]) + 5, r["log_lines"]
 
 
 def test_the_node_keeps_nothing_per_rejected_point(ros_context) -> None:
