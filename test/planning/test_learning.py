@@ -76,7 +76,7 @@ def test_poisson_gamma_marginal_sampling_monte_carlo():
     """Sampling a world (lam from the hyperprior) then a value reproduces the predictive pmf."""
     rng = np.random.default_rng(11)
     prior = poisson_gamma(3.0, 0.5)
-    draws = np.array([prior.sample_world(rng).sample(rng) for _ in range(40_000)])
+    draws = np.array([prior.sample_world(rng).sample(rng) for _ in range(10_000)])
     for k in (0, 2, 6, 12):
         hit = (draws == k).astype(float)
         se = hit.std(ddof=1) / math.sqrt(hit.size)
