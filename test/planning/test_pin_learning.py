@@ -849,3 +849,11 @@ def test_a_warm_start_in_the_normal_limit_refits_from_the_start():
     warm, warm_steps = learning.refit_cmp_counted(start, weight, observed, init=CMP(*NORMAL_LIMIT))
     assert cold_steps > 1 and warm_steps == cold_steps
     assert (warm.lam, warm.nu) == (cold.lam, cold.nu)
+
+
+def test_a_normal_gamma_world_across_two_to_the_16_is_its_integers():
+    """A small spread around 65,536: the window lo..hi straddles 2^16 (its width is far below
+    MAX_SUPPORT, though lo and hi differ in every low bit), so the world is every integer of it."""
+    post = normal_gamma(65536.0, 100.0, 50.0).posterior([65539.0, 65534.0])
+    fv = post.sample_world(np.random.default_rng(0)).support()[0]
+    assert fv[0] < 65536 < fv[-1] and np.all(np.diff(fv) == 1.0) and fv.size < 1000
