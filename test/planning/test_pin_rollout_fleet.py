@@ -458,3 +458,36 @@ def test_a_rollout_ending_at_the_last_stage_is_the_whole_rollout_to_the_bit(N):
     dep[..., [N - 1, 2 * N - 1, 3 * N - 1]] = True
     assert np.array_equal(whole, rollout.final_reward(ctx.st, x[None], dep))
     assert np.array_equal(rollout.simulate(ctx, acts, x, end=int(str(N))), whole)
+
+
+def test_the_kept_base_policy_scales_the_value_by_the_kept_share():
+    """(0, 0) keeps 1 / 1.25 = 0.8 of its value; a value of 1.05 / 0.8 times the discounted threshold
+    keeps 1.05 times it and deploys; 0.95 / 0.8 times it does not."""
+    prob = Problem.stationary(
+        2,
+        1,
+        4,
+        pmf([0, 1, 2, 3, 5, 8], [0.1, 0.2, 0.3, 0.2, 0.15, 0.05]),
+        Conflicts.from_overlaps([[[0, 0], [1, 3]]], 2, 4),
+    )
+    st = rollout._static(prob)
+    obs = np.full((2, 4), np.nan)
+    obs[:, 0] = [4.0, 0.0]
+    state = stage_state(prob, obs, np.zeros((2, 4), dtype=bool), 0)
+    kept = rollout.make_context(st, state, BasePolicy.KEPT)
+    th = prob.thresholds(0).table[4, 1] * st.discount[0, 0]
+    dep, r = np.zeros((1, 8), dtype=bool), np.array([[1, 1]])
+    for factor, deploys in ((1.05, True), (0.95, False)):
+        x = np.zeros((1, 8))
+        x[0, 0] = factor * th / 0.8
+        assert rollout.base_policy_step(kept, 0, x, dep, r).tolist() == [[deploys, False]]
+
+
+def test_a_context_factory_builds_the_static_part_of_each_new_problem():
+    a, _ = pair_state()
+    b = Problem.stationary(2, 1, 4, certain(1.0))
+    factory = make_planner("rollout_fleet")._contexts[BasePolicy.THESIS]
+    st_a = factory(a, stage_state(a, np.zeros((2, 4)), np.zeros((2, 4), dtype=bool), 0)).st
+    assert st_a.problem is a
+    assert factory(a, stage_state(a, np.zeros((2, 4)), np.zeros((2, 4), dtype=bool), 0)).st is st_a
+    assert factory(b, stage_state(b, np.zeros((2, 4)), np.zeros((2, 4), dtype=bool), 0)).st.problem is b
