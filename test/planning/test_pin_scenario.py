@@ -61,6 +61,8 @@ def test_integer_fields_at_their_bounds():
     fine = scenario_from_dict(make(stages=MAX_POINTS // 2, passengers=0))
     assert fine.problem.stages * fine.problem.n_carriers == MAX_POINTS
     fails(make(stages=MAX_POINTS // 2 + 1), rf"^stages: 2 carriers x {MAX_POINTS // 2 + 1} stages = ")
+    # checked on the product, before any field sized by the stages (a bad one is not reached)
+    fails(make(stages=MAX_POINTS // 2 + 1, passengers=-1), rf"^stages: 2 carriers x {MAX_POINTS // 2 + 1} ")
 
 
 @pytest.mark.parametrize(
