@@ -5,6 +5,7 @@ the mapping form (one number or one per carrier, one trial or a list, valid only
 from __future__ import annotations
 
 import copy
+import dataclasses
 
 import numpy as np
 import pytest
@@ -257,3 +258,9 @@ def test_the_parser_compiles_without_warnings():
         warnings.simplefilter("error")
         compile(path.read_text(encoding="utf-8"), str(path), "exec")
     fails(make(carriers=["r1", ""]), r"^carriers\[1\]: must be a non-empty string id, got ''$")
+
+
+def test_a_scenario_is_frozen():
+    scenario = scenario_from_dict(make())
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        scenario.name = "other"
