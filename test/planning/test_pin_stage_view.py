@@ -413,3 +413,110 @@ def test_carriers_of_one_team_posterior_share_its_table_computed_on_demand(monke
         want = compute_thresholds(view.priors[0], N - j, 2)
         assert th[0] == pytest.approx(want.table[N - j, 2], rel=1e-9), j
         assert val[0] == pytest.approx(want.values[N - j, 2], rel=1e-9), j
+
+
+def test_the_first_count_beyond_a_budget_limited_warm_up_is_looked_up_by_posterior(monkeypatch):
+    # Counts 1 to 3 warmed up: after exactly 4 values (stage 3) the warmed look-up has no table and
+    # says so (None); the decision reads the posterior's own table.
+    from marsupial_deploy_ros.planning import stage_view as stage_view_module
+    from marsupial_deploy_ros.planning.conflicts import Conflicts
+    from marsupial_deploy_ros.planning.learning import poisson_gamma
+    from marsupial_deploy_ros.planning.ssap import compute_thresholds
+
+    monkeypatch.setattr(stage_view_module, "WARM_CELLS", 20_000)
+    N = 8
+    prior = poisson_gamma(6.0, 1.5)
+    problem = Problem(("a",), (2,), N, ((prior,) * N,), Conflicts.none(1, N))
+    obs = np.array([[4, 3, 5, 4, 2, 6, 3, 4]], dtype=float)
+    deployed = np.zeros((1, N), dtype=bool)
+    StageView.of(problem, stage_state(problem, obs, deployed, 0)).threshold_now()  # warm up
+    assert len(problem.tables._by_count[(id(prior), 2)]) == 4  # the prior and counts 1..3
+    for j in (2, 3):
+        state = stage_state(problem, obs, deployed, j)
+        view = StageView.of(problem, state)
+        assert (problem.tables.warmed_entries(state, view.n, view.passengers) is None) is (j == 3)
+        want = compute_thresholds(view.priors[0], N - j, 2)
+        assert view.threshold_now()[0] == pytest.approx(want.table[N - j, 2], rel=1e-9), j
+        assert view.value_now()[0] == pytest.approx(want.values[N - j, 2], rel=1e-9), j
+
+
+def test_joint_actions_are_refused_beyond_two_to_the_twentieth():
+    from marsupial_deploy_ros.planning.errors import PlanningError
+    from marsupial_deploy_ros.planning.stage_view import enumerate_actions
+
+    free = np.arange(21)
+    with pytest.raises(PlanningError) as err:
+        enumerate_actions(np.zeros(21, dtype=bool), free, stage=4)
+    want = "carriers: 21 carriers free to deploy at stage 4 give 2097152 joint actions (limit 1048576)"
+    assert str(err.value) == want
+    assert enumerate_actions(np.zeros(3, dtype=bool), np.arange(3), limit=8).shape == (8, 3)
+
+
+def test_per_stage_priors_follow_the_schedule_even_when_equal():
+    # A carrier with one prior object for every stage has one table whatever the schedule; a carrier
+    # with per-stage priors (here equal ones, distinct objects) has the table of its valid stages left:
+    # rows beyond them hold +inf. The decision is the same.
+    from marsupial_deploy_ros.planning.conflicts import Conflicts
+    from marsupial_deploy_ros.planning.priors import poisson
+
+    N = 5
+    valid = np.ones((2, N), dtype=bool)
+    valid[0, 1:3] = False  # carrier a: 3 valid stages from stage 0
+    b = (poisson(2.0),) * N
+    rows = {"one": ((poisson(3.0),) * N, b), "per stage": (tuple(poisson(3.0) for _ in range(N)), b)}
+    views = {}
+    for name, priors in rows.items():
+        problem = Problem(("a", "b"), (2, 1), N, priors, Conflicts.none(2, N), valid)
+        obs = np.full((2, N), 3.0)
+        views[name] = StageView.of(problem, stage_state(problem, obs, np.zeros((2, N), dtype=bool), 0))
+    one, per_stage = views["one"], views["per stage"]
+    assert np.isfinite(one.thresholds[0, 4:, 1]).all()
+    assert per_stage.thresholds[0, 4:, 1].tolist() == [np.inf, np.inf]
+    assert per_stage.values[0, 4:, 1].tolist() == [0.0, 0.0]
+    assert per_stage.thresholds[0, :4].tolist() == one.thresholds[0, :4].tolist()
+    assert per_stage.threshold_now().tolist() == one.threshold_now().tolist()
+
+
+def test_deploy_masks_on_python_scalars_are_booleans():
+    from marsupial_deploy_ros.planning.stage_view import deploy_masks
+
+    assert deploy_masks(True, 2, 2) == (True, True) and deploy_masks(True, 2, 3) == (True, False)
+    allowed, forced = deploy_masks(True, 2, 2)
+    assert allowed is True and forced is True
+    assert deploy_masks(False, 2, 2)[1] is False and deploy_masks(True, 0, 0) == (False, False)
+
+
+def test_posterior_priors_of_a_memoised_array_are_held():
+    # The arrays memo keys on the priors' ids: the posterior predictives it was built for are held
+    # while it lives, so no other object can take one of their ids.
+    from marsupial_deploy_ros.planning.conflicts import Conflicts
+    from marsupial_deploy_ros.planning.learning import poisson_gamma
+
+    N = 4
+    a = poisson_gamma(6.0, 1.5)
+    problem = Problem(("a", "b"), (2, 1), N, ((a,) * N, (PRIOR,) * N), Conflicts.none(2, N))
+    obs = np.full((2, N), 3.0)
+    view = StageView.of(problem, stage_state(problem, obs, np.zeros((2, N), dtype=bool), 1))
+    view.thresholds  # noqa: B018  (the arrays of the posterior)
+    held = problem.tables._keep
+    assert view.priors[0] is not None and any(p is view.priors[0] for p in held)
+
+
+def test_a_learning_carrier_under_a_constant_hazard_with_a_schedule_gap_is_discounted_over_the_gap():
+    # A constant hazard with a gap in the valid stages left: the survival between two valid stages
+    # spans the gap ((1 - h) per stage), so the batched constant-survival tables do not apply.
+    from marsupial_deploy_ros.planning.conflicts import Conflicts
+    from marsupial_deploy_ros.planning.horizon import horizon_from_spec
+    from marsupial_deploy_ros.planning.learning import dirichlet
+
+    N, h = 5, 0.3
+    prior = dirichlet([1.0, 4.0, 9.0], [1.0, 1.0, 1.0])
+    valid = np.ones((1, N), dtype=bool)
+    valid[0, 3] = False  # valid stages 1, 2 and 4 from stage 1
+    problem = Problem(("a",), (2,), N, ((prior,) * N,), Conflicts.none(1, N), valid, horizon_from_spec(h))
+    obs = np.full((1, N), 4.0)
+    view = StageView.of(problem, stage_state(problem, obs, np.zeros((1, N), dtype=bool), 1))
+    supports = [tuple(map(list, view.priors[0].support()))] * 3
+    value, threshold = discounted_stopping(supports, 2, [1 - h, (1 - h) ** 2, 1.0])
+    assert view.threshold_now()[0] == pytest.approx(threshold(0, 2), rel=1e-9)
+    assert view.value_now()[0] == pytest.approx(value(0, 2), rel=1e-9)
