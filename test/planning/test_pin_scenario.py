@@ -5,6 +5,7 @@ the mapping form (one number or one per carrier, one trial or a list, valid only
 from __future__ import annotations
 
 import copy
+import dataclasses
 
 import numpy as np
 import pytest
@@ -61,6 +62,8 @@ def test_integer_fields_at_their_bounds():
     fine = scenario_from_dict(make(stages=MAX_POINTS // 2, passengers=0))
     assert fine.problem.stages * fine.problem.n_carriers == MAX_POINTS
     fails(make(stages=MAX_POINTS // 2 + 1), rf"^stages: 2 carriers x {MAX_POINTS // 2 + 1} stages = ")
+    # checked on the product, before any field sized by the stages (a bad one is not reached)
+    fails(make(stages=MAX_POINTS // 2 + 1, passengers=-1), rf"^stages: 2 carriers x {MAX_POINTS // 2 + 1} ")
 
 
 @pytest.mark.parametrize(
@@ -255,3 +258,9 @@ def test_the_parser_compiles_without_warnings():
         warnings.simplefilter("error")
         compile(path.read_text(encoding="utf-8"), str(path), "exec")
     fails(make(carriers=["r1", ""]), r"^carriers\[1\]: must be a non-empty string id, got ''$")
+
+
+def test_a_scenario_is_frozen():
+    scenario = scenario_from_dict(make())
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        scenario.name = "other"
