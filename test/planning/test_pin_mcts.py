@@ -693,3 +693,38 @@ def test_random_rollouts_draw_each_free_carrier_from_the_stream():
     u = np.random.default_rng(5).random((2, 64))
     want = [[bool(allowed[c, b] and (forced[c, b] or u[c, b] < 0.5)) for b in range(64)] for c in range(2)]
     assert act.dtype == bool and act.tolist() == want
+
+
+@pytest.mark.parametrize(
+    ("extra", "want"),
+    [([0, 0], [[0, 0]]), ([1, 0], [[0, 0], [1, 0]]), ([1, 1], [[0, 0], [1, 1]]), ([0, 1], [[0, 0], [0, 1]])],
+)
+def test_sampled_children_start_with_the_forced_only_action_and_a_distinct_extra(extra, want):
+    # Children sampled (max_children 3 < 4 joint actions): the first candidates are the forced-only
+    # action and the extra one (the base policy's, made feasible) when it differs, as boolean rows.
+    from marsupial_deploy_ros.planning.planners import mcts
+
+    prob = clash()
+    data = mcts._ProblemData.of(prob, mcts.Normalize.SUM)
+    ctx = mcts._build_context(prob, first_state(prob, [10.0, 9.0]), data)
+    acts, lazy = mcts._feasible_children(
+        ctx, 0, np.array([1, 1]), np.random.default_rng(0), 3, extra=np.array(extra, dtype=bool)
+    )
+    assert acts.dtype == bool and acts.tolist() == [[bool(v) for v in row] for row in want]
+    assert lazy is not None and len(lazy[2]) == len(want)
+
+
+def test_the_extra_first_child_deploys_the_forced_carriers():
+    # Carrier 0 must deploy (its last valid stage); the base action leaving it idle is made feasible.
+    from marsupial_deploy_ros.planning.planners import mcts
+
+    valid = np.ones((3, 3), dtype=bool)
+    valid[0, 1:] = False
+    prob = Problem(("a", "b", "c"), np.array([1, 1, 1]), 3, ((COIN,) * 3,) * 3, Conflicts.none(3, 3), valid)
+    state = stage_state(prob, np.full((3, 3), 1.0), np.zeros((3, 3), dtype=bool), 0)
+    ctx = mcts._build_context(prob, state, mcts._ProblemData.of(prob, mcts.Normalize.SUM))
+    for extra, second in (([0, 1, 0], [True, True, False]), ([1, 0, 1], [True, False, True])):
+        acts, lazy = mcts._feasible_children(
+            ctx, 0, np.array([1, 1, 1]), np.random.default_rng(0), 3, extra=np.array(extra, dtype=bool)
+        )
+        assert acts.tolist() == [[True, False, False], second] and len(lazy[2]) == 2
