@@ -520,3 +520,18 @@ def test_a_learning_carrier_under_a_constant_hazard_with_a_schedule_gap_is_disco
     value, threshold = discounted_stopping(supports, 2, [1 - h, (1 - h) ** 2, 1.0])
     assert view.threshold_now()[0] == pytest.approx(threshold(0, 2), rel=1e-9)
     assert view.value_now()[0] == pytest.approx(value(0, 2), rel=1e-9)
+
+
+def test_enforce_raises_no_floating_point_warning():
+    # The executed action (action & allowed) | forced, with carriers that may not deploy, under numpy's
+    # strictest error state.
+    from marsupial_deploy_ros.planning.priors import poisson
+
+    N = 3
+    valid = np.ones((3, N), dtype=bool)
+    valid[1, 0] = False  # b may not deploy now
+    problem = Problem.stationary(3, [1, 1, 0], N, poisson(2.0), valid=valid)
+    view = StageView.of(problem, stage_state(problem, np.full((3, N), 2.0), np.zeros((3, N), dtype=bool), 0))
+    with np.errstate(all="raise"):
+        done = view.enforce(np.array([True, True, True]))
+    assert done.dtype == bool and done.tolist() == [True, False, False]
