@@ -614,3 +614,30 @@ def test_cmp_terms_are_lumped_beyond_max_support_integers():
     assert lumped.lumped and lumped.x.size <= MAX_SUPPORT
     assert lumped.x[0] == 7 and lumped.x[-1] == 7 + MAX_SUPPORT
     assert lumped.log_step == pytest.approx(math.log(MAX_SUPPORT / (lumped.x.size - 1)))
+
+
+def test_quantiles_and_draws_of_a_pmf_follow_its_cdf_by_hand():
+    from marsupial_deploy_ros.planning.priors import pmf
+
+    prior = pmf([0.0, 1.0, 2.0, 5.0], [0.2, 0.3, 0.1, 0.4])  # CDF 0.2, 0.5, 0.6, 1.0
+
+    def by_hand(u: float) -> float:
+        return next(v for v, c in ((0.0, 0.2), (1.0, 0.5), (2.0, 0.6), (5.0, 1.0)) if u < c)
+
+    u = np.random.default_rng(7).random(400)
+    assert prior.draw(np.random.default_rng(7), 400).tolist() == [by_hand(x) for x in u]
+    assert [prior.ppf(q) for q in (0.1, 0.3, 0.55, 0.9)] == [0.0, 1.0, 2.0, 5.0]
+
+
+def test_cmp_terms_widen_only_within_max_support_at_its_edge():
+    from marsupial_deploy_ros.planning.priors import MAX_SUPPORT, CMPTerms
+
+    width = (MAX_SUPPORT - 2) // 2  # pad = width // 2 + 1: widened width = width + 1 + 2 * pad
+    for hi in range(width - 3, width + 3):
+        t = CMPTerms(40_000, 40_000 + hi)
+        pad = hi // 2 + 1
+        wider = t.widened()
+        if hi + 1 + 2 * pad > MAX_SUPPORT:
+            assert wider is t, hi
+        else:
+            assert (wider.lo, wider.hi) == (40_000 - pad, 40_000 + hi + pad), hi
