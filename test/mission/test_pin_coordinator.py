@@ -1585,3 +1585,25 @@ def test_a_second_last_point_after_a_mission_ended_at_stage_0_changes_nothing() 
         "carrier 'c0' valid: stage 1 is invalid in the scenario schedule; counted invalid"
     ]
     assert coord.status()["carriers"]["c0"]["ended"] and coord.thresholds("c0").stages_remaining == 0
+
+
+def test_prepare_does_nothing_for_fixed_priors_and_a_failure_only_warns(monkeypatch) -> None:
+    import marsupial_deploy_ros.planning.evaluation as evaluation
+
+    coord = Coordinator(make_config())  # poisson: fixed priors, nothing to prepare
+    feed_stage(coord, 0, [1.0, 1.0, 1.0])
+    assert coord.prepare() == 0 and coord.prepare_seconds == []
+
+    def broken(*args):
+        raise RuntimeError("no tables")
+
+    coord = Coordinator(make_config(prior="cmp_refit:lam=3,nu=0.9,weight=4"))
+    monkeypatch.setattr(evaluation, "prepare_stage", broken)
+    feed_stage(coord, 0, [1.0, 1.0, 1.0])
+    coord.drain_reports()
+    assert coord.prepare() == 0 and coord.prepare_seconds == []
+    assert [r.line() for r in coord.drain_reports()] == [
+        "algorithm: preparing stage 1 failed (RuntimeError: 'no tables'); it is decided without"
+    ]
+    assert coord.prepare() == 0 and coord.drain_reports() == []  # once per decided stage
+    assert len(feed_stage(coord, 1, [1.0, 1.0, 1.0], now=1.0)) == 3  # the mission goes on
