@@ -283,3 +283,24 @@ def test_the_observation_check_raises_no_floating_point_warning():
     obs[0, 1] = np.nan
     with np.errstate(all="raise"):
         assert np.array_equal(check_observations(prob, obs), obs, equal_nan=True)
+
+
+def test_passengers_left_and_aboard_are_the_payload_less_the_deployments():
+    # Three passengers, certain values 5, 1, 1, 1: SSAP deploys the 5 at stage 0, then waits; the
+    # mission ends with stage 1 (last), so 3 - 1 = 2 stay aboard. The state at stage 1 has 2 left.
+    prob = Problem(
+        ("a",), np.array([3]), 4, (tuple(Pmf([v], [1.0]) for v in (5, 1, 1, 1)),), Conflicts.none(1, 4)
+    )
+    obs = np.array([[5.0, 1.0, 1.0, 1.0]])
+    dep = np.array([[True, False, False, False]])
+    assert stage_state(prob, obs, dep, 1).remaining.tolist() == [2]
+    res = run_trial(prob, make_planner("ssap"), obs, last=np.array([1]))
+    assert res.deployments.tolist() == [[True, False, False, False]] and res.aboard.tolist() == [2]
+
+
+def test_a_hindsight_trial_raises_no_numpy_warning():
+    prob = Problem.stationary(2, 1, 3, Poisson(4.0))
+    obs = np.array([[1.0, 5.0, 2.0], [3.0, 1.0, 4.0]])
+    with np.errstate(all="raise"):
+        res = run_trial(prob, make_planner("oracle"), obs)
+    assert res.deployments.tolist() == [[False, True, False], [False, False, True]]  # each its largest
