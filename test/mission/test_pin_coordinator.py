@@ -1607,3 +1607,14 @@ def test_prepare_does_nothing_for_fixed_priors_and_a_failure_only_warns(monkeypa
     ]
     assert coord.prepare() == 0 and coord.drain_reports() == []  # once per decided stage
     assert len(feed_stage(coord, 1, [1.0, 1.0, 1.0], now=1.0)) == 3  # the mission goes on
+
+
+def test_a_carrier_whose_count_agrees_does_not_stop_the_next_take_back() -> None:
+    coord = Coordinator(
+        make_config(carrier_ids=["c0", "c1"], passengers=[2, 2], num_stages=5, trust_carrier_counts=True)
+    )
+    assert [c.deploy for c in feed_stage(coord, 0, [0.0, 1000.0])] == [False, True]
+    coord.on_point(point("c0", 1, 0.0, remaining=2), 1.0)  # agrees with the planner's count
+    coord.on_point(point("c1", 1, 0.0, remaining=2), 1.0)  # c1's stage-0 release failed
+    assert coord.deployments[:, 0].tolist() == [False, False]
+    assert coord.status()["counters"]["returned"] == 1
