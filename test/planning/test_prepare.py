@@ -93,3 +93,15 @@ def test_problems_that_do_not_refit_prepare_nothing():
     ):
         state = stage_state(problem, obs, np.zeros((C, N), dtype=bool), 0)
         assert prepare_stage(problem, make_planner(algorithm), state) == 0
+
+
+def test_prepared_seconds_are_end_less_start(monkeypatch):
+    import itertools
+    from types import SimpleNamespace
+
+    import marsupial_deploy_ros.planning.evaluation as evaluation
+
+    clock = (10.0**k for k in itertools.count())  # every reading 10x the last: end % start would be 0
+    monkeypatch.setattr(evaluation, "time", SimpleNamespace(perf_counter=lambda: next(clock)))
+    res = run_trial(_refitting(), make_planner("ssap"), _missions(1, 3)[0], prepare=True)
+    assert len(res.prepare_seconds) == N - 1 and all(s >= 9.0 for s in res.prepare_seconds)
