@@ -1585,3 +1585,36 @@ def test_a_second_last_point_after_a_mission_ended_at_stage_0_changes_nothing() 
         "carrier 'c0' valid: stage 1 is invalid in the scenario schedule; counted invalid"
     ]
     assert coord.status()["carriers"]["c0"]["ended"] and coord.thresholds("c0").stages_remaining == 0
+
+
+def test_prepare_does_nothing_for_fixed_priors_and_a_failure_only_warns(monkeypatch) -> None:
+    import marsupial_deploy_ros.planning.evaluation as evaluation
+
+    coord = Coordinator(make_config())  # poisson: fixed priors, nothing to prepare
+    feed_stage(coord, 0, [1.0, 1.0, 1.0])
+    assert coord.prepare() == 0 and coord.prepare_seconds == []
+
+    def broken(*args):
+        raise RuntimeError("no tables")
+
+    coord = Coordinator(make_config(prior="cmp_refit:lam=3,nu=0.9,weight=4"))
+    monkeypatch.setattr(evaluation, "prepare_stage", broken)
+    feed_stage(coord, 0, [1.0, 1.0, 1.0])
+    coord.drain_reports()
+    assert coord.prepare() == 0 and coord.prepare_seconds == []
+    assert [r.line() for r in coord.drain_reports()] == [
+        "algorithm: preparing stage 1 failed (RuntimeError: 'no tables'); it is decided without"
+    ]
+    assert coord.prepare() == 0 and coord.drain_reports() == []  # once per decided stage
+    assert len(feed_stage(coord, 1, [1.0, 1.0, 1.0], now=1.0)) == 3  # the mission goes on
+
+
+def test_a_carrier_whose_count_agrees_does_not_stop_the_next_take_back() -> None:
+    coord = Coordinator(
+        make_config(carrier_ids=["c0", "c1"], passengers=[2, 2], num_stages=5, trust_carrier_counts=True)
+    )
+    assert [c.deploy for c in feed_stage(coord, 0, [0.0, 1000.0])] == [False, True]
+    coord.on_point(point("c0", 1, 0.0, remaining=2), 1.0)  # agrees with the planner's count
+    coord.on_point(point("c1", 1, 0.0, remaining=2), 1.0)  # c1's stage-0 release failed
+    assert coord.deployments[:, 0].tolist() == [False, False]
+    assert coord.status()["counters"]["returned"] == 1
