@@ -59,7 +59,8 @@ def usable_position(xyz: Any) -> bool:
         return False
 
 
-def _check_points(carriers: int, stages: int) -> None:
+def check_points(carriers: int, stages: int) -> None:
+    """Refuse more decision points than MAX_POINTS (the one size limit of a problem or scenario)."""
     if carriers * stages > MAX_POINTS:
         raise PlanningError(
             f"stages: {carriers} carriers x {stages} stages = {carriers * stages} decision points "
@@ -92,7 +93,7 @@ class Conflicts:
     @classmethod
     def none(cls, carriers: int, stages: int) -> Conflicts:
         """No conflicts at all."""
-        _check_points(carriers, stages)
+        check_points(carriers, stages)
         p = carriers * stages
         return cls(np.zeros((p, p), dtype=bool), (), carriers, stages)
 
@@ -157,7 +158,7 @@ class Conflicts:
                     raise PlanningError(f"{where}: stage {stage} out of range 0..{stages - 1}") from None
                 points.add((c, int(stage)))
             sets.append(frozenset(points))
-        _check_points(n_c, stages)
+        check_points(n_c, stages)
         p = n_c * stages
         adj = np.zeros((p, p), dtype=bool)
         for s in sets:
@@ -184,7 +185,7 @@ class Conflicts:
             raise PlanningError(f"positions: must have shape (C, N, 3), got {pos.shape}") from None
         radius = check_radius(radius, field)
         n_c, n_s = pos.shape[:2]
-        _check_points(n_c, n_s)
+        check_points(n_c, n_s)
         ok = np.all(np.isfinite(pos), axis=2)
         with np.errstate(invalid="ignore"):
             far = ok & np.any(np.abs(pos) > MAX_COORDINATE, axis=2)

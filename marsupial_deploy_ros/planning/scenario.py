@@ -34,7 +34,12 @@ import numpy as np
 
 from marsupial_deploy_ros.io.files import read_structured as _read_structured
 from marsupial_deploy_ros.planning.comms import Comms, comms_from_dict, comms_to_dict
-from marsupial_deploy_ros.planning.conflicts import MAX_POINTS, Conflicts, check_coordinate, check_radius
+from marsupial_deploy_ros.planning.conflicts import (
+    Conflicts,
+    check_coordinate,
+    check_points,
+    check_radius,
+)
 from marsupial_deploy_ros.planning.errors import PlanningError, brief
 from marsupial_deploy_ros.planning.horizon import Horizon, horizon_from_spec
 from marsupial_deploy_ros.planning.learning import check_learning
@@ -203,10 +208,7 @@ def scenario_from_dict(data: Any, source: str = "scenario") -> Scenario:
         raise PlanningError(f"carriers: duplicate carrier id {brief(dup)}") from None
     n_c = len(ids)
     stages = _int(data["stages"], "stages", 1)
-    if n_c * stages > MAX_POINTS:
-        raise PlanningError(
-            f"stages: {n_c} carriers x {stages} stages = {n_c * stages} decision points (limit {MAX_POINTS})"
-        ) from None
+    check_points(n_c, stages)
     passengers = _passengers(data["passengers"], ids)
     priors = _priors(data["prior"], ids, stages)
 
