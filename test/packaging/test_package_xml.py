@@ -75,13 +75,13 @@ def package_sources() -> list[Path]:
     return sorted((ROOT / PACKAGE).rglob("*.py")) + sorted((ROOT / "launch").glob("*.py"))
 
 
-def test_sources() -> list[Path]:
+def suite_sources() -> list[Path]:
     return sorted((ROOT / "test").rglob("*.py")) + sorted((ROOT / "bench").rglob("*.py"))
 
 
 def local_modules() -> set[str]:
     """Modules of this repository: the package, and the tests' helper modules."""
-    return {PACKAGE} | {p.stem for p in test_sources()}
+    return {PACKAGE} | {p.stem for p in suite_sources()}
 
 
 def is_ros_package(module: str) -> bool:
@@ -125,7 +125,7 @@ def test_every_imported_module_has_a_run_dependency():
 def test_every_test_module_has_a_dependency():
     deps = package_dependencies()
     every = set().union(*deps.values())
-    modules = imported_modules(test_sources())
+    modules = imported_modules(suite_sources())
     for local in local_modules():
         modules.pop(local, None)
     assert not check_keys(modules, every)
@@ -134,7 +134,7 @@ def test_every_test_module_has_a_dependency():
 def test_no_key_is_unused():
     deps = package_dependencies()
     listed = set().union(*deps.values())
-    used = {key_of(m) for m in imported_modules(package_sources() + test_sources())}
+    used = {key_of(m) for m in imported_modules(package_sources() + suite_sources())}
     unused = listed - used - set(NOT_IMPORTED)
     assert not unused, f"package.xml keys nothing imports: {sorted(unused)} (or say why in NOT_IMPORTED)"
 
