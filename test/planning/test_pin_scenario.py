@@ -264,3 +264,20 @@ def test_a_scenario_is_frozen():
     scenario = scenario_from_dict(make())
     with pytest.raises(dataclasses.FrozenInstanceError):
         scenario.name = "other"
+
+
+def test_written_values_are_integers_where_whole_below_two_to_the_53():
+    big = float(2**53)
+    sc = scenario_from_dict(
+        make(
+            observations={"r1": [3.0, 2.5, 1e16], "r2": [big, big - 1, 0.0]},
+            positions={"r1": [[1.0, 2.0, 0.0]] * 3, "r2": [[0.5, 4.0, 0.0]] * 3},
+            conflict_radius=1.0,
+        )
+    )
+    out = scenario_to_dict(sc)
+    obs = out["observations"]
+    assert [type(v) for v in obs["r1"]] == [int, float, float] and obs["r1"][0] == 3
+    assert [type(v) for v in obs["r2"]] == [float, int, int] and obs["r2"][1] == 2**53 - 1
+    assert [type(v) for v in out["positions"]["r1"][0]] == [int, int, int]
+    assert [type(v) for v in out["positions"]["r2"][0]] == [float, int, int]
