@@ -4,6 +4,7 @@ forms, positions in blocks and in 2-D, the size limit, and rewards against plain
 from __future__ import annotations
 
 import dataclasses
+import re
 
 import numpy as np
 import pytest
@@ -215,3 +216,11 @@ def test_of_several_points_beyond_the_limit_the_first_in_carrier_stage_order_is_
     pos[1, 0, 2] = -3 * MAX_COORDINATE
     with pytest.raises(PlanningError, match=r"^positions: point \(0, 2\) lies beyond \+-1e\+12 m"):
         Conflicts.from_positions(pos, 1.0)
+
+
+@pytest.mark.parametrize("shape", [(2, 3), (2, 3, 3, 1), (2, 3, 2, 2), (2, 3, 1), (2, 3, 4), (6,)])
+def test_positions_of_any_other_shape_than_c_n_2_or_3_are_refused(shape):
+    # a 4-D array whose third axis has 2 or 3 entries is refused too, not read as extra coordinates
+    message = rf"^positions: must have shape \(C, N, 3\), got {re.escape(str(shape))}$"
+    with pytest.raises(PlanningError, match=message):
+        Conflicts.from_positions(np.zeros(shape), 1.0)
