@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from marsupial_deploy_ros.experiments.bound import upper_bound
+from marsupial_deploy_ros.experiments.bound import controlled_reward, upper_bound
 from marsupial_deploy_ros.experiments.instances import fig42_problem
 from marsupial_deploy_ros.experiments.sweep import executor_for, mean_sem, run_jobs
 from marsupial_deploy_ros.planning.errors import PlanningError
@@ -84,18 +84,26 @@ def ch3_problem(passengers: int, stages: int = 60, lam: float = LAM) -> Problem:
 # Jobs
 
 
-def _job(args: tuple) -> tuple[tuple, list[float], float]:
+def _job(args: tuple) -> tuple[tuple, list[float], float, object]:
+    """(key, per-trial values, CPU seconds, extra): extra is the bound's (penalty, scale) for BOUND, the
+    planner's deployment sets otherwise (the bound's penalty controls their rewards in ``_tables``)."""
     key, problem, algorithm, trials, seeds, iterations, options = args
     t0 = time.perf_counter()
     if algorithm == BOUND:
-        return key, upper_bound(problem, trials).values, time.perf_counter() - t0
+        res = upper_bound(problem, trials)
+        return key, res.values, time.perf_counter() - t0, (res.value_penalty, res.scale)
     mcts = algorithm.startswith("mcts")
     opts = options if mcts else {}
-    rewards = [
-        evaluate_one(problem, algorithm, obs, seed, iterations if mcts else None, **opts).reward
+    runs = [
+        evaluate_one(problem, algorithm, obs, seed, iterations if mcts else None, **opts)
         for obs, seed in zip(trials, seeds, strict=True)
     ]
-    return key, rewards, time.perf_counter() - t0
+    return key, [r.reward for r in runs], time.perf_counter() - t0, [r.deployments for r in runs]
+
+
+def _ch4_seed(settings: Settings, fig: str, x: int) -> int:
+    """The trials' seed of one Fig. 4.2 / 4.3 row (``x``: its overlaps or carriers)."""
+    return settings.seed + 2000 + 100 * x + (0 if fig == "4.2" else 50)
 
 
 def _jobs(settings: Settings) -> tuple[list[tuple], dict]:
@@ -120,7 +128,7 @@ def _jobs(settings: Settings) -> tuple[list[tuple], dict]:
             continue
         for x in grid:
             prob = make(x)
-            trials = sample_trials(prob, s.trials_ch4, s.seed + 2000 + 100 * x + (0 if fig == "4.2" else 50))
+            trials = sample_trials(prob, s.trials_ch4, _ch4_seed(s, fig, x))
             meta[(fig, x)] = [[list(map(int, sorted(p))) for p in o] for o in prob.conflicts.overlaps]
             jobs.append(((fig, x, BOUND), prob, BOUND, trials, [], None, {}))
             for alg in CH4_ALGORITHMS:
@@ -140,6 +148,7 @@ def run(settings: Settings, progress: bool = True, executor: Executor | None = N
     jobs, meta = _jobs(settings)
     total = sum(len(j[3]) for j in jobs)
     rewards: dict[tuple, dict[int, float]] = {}
+    extras: dict[tuple, dict[int, object]] = {}  # per trial: deployments; per bound: (penalty, scale)
     seconds: dict[str, float] = {}
     bar = None
     if progress:
@@ -147,13 +156,19 @@ def run(settings: Settings, progress: bool = True, executor: Executor | None = N
 
         bar = tqdm(total=total, desc="reproduce", unit="trial", smoothing=0.05)
 
-    def collect(key, values, secs):
+    def collect(key, values, secs, extra):
         fig = key[0]
         base = key[:3]
         start = key[3] if len(key) > 3 else 0
         slot = rewards.setdefault(base, {})
         for i, v in enumerate(values):
             slot[start + i] = v
+        if base[2] == BOUND:
+            extras[base] = {0: extra}
+        elif extra is not None:
+            paths = extras.setdefault(base, {})
+            for i, dep in enumerate(extra):
+                paths[start + i] = dep
         seconds[fig] = seconds.get(fig, 0.0) + secs
         if bar is not None:
             bar.update(len(values))
@@ -168,10 +183,10 @@ def run(settings: Settings, progress: bool = True, executor: Executor | None = N
     if bar is not None:
         bar.close()
     wall = time.perf_counter() - t0
-    return _tables(settings, rewards, meta, seconds, wall)
+    return _tables(settings, rewards, extras, meta, seconds, wall)
 
 
-def _tables(settings: Settings, rewards: dict, meta: dict, seconds: dict, wall: float) -> dict:
+def _tables(settings: Settings, rewards: dict, extras: dict, meta: dict, seconds: dict, wall: float) -> dict:
     s = settings
     out: dict = {
         "settings": {
@@ -213,17 +228,28 @@ def _tables(settings: Settings, rewards: dict, meta: dict, seconds: dict, wall: 
             row = {}
             bound = np.array([rewards[(fig, x, BOUND)][i] for i in range(s.trials_ch4)])
             bm, be = mean_sem(bound)
+            penalty, scale = extras[(fig, x, BOUND)][0]
+            trials = sample_trials(penalty.problem, s.trials_ch4, _ch4_seed(s, fig, x))
             for alg in CH4_ALGORITHMS:
-                r = [rewards[(fig, x, alg)][i] for i in range(s.trials_ch4)]
+                r = np.array([rewards[(fig, x, alg)][i] for i in range(s.trials_ch4)])
+                controlled = np.array(
+                    [
+                        controlled_reward(penalty, obs, extras[(fig, x, alg)][i], r[i], scale)
+                        for i, obs in enumerate(trials)
+                    ]
+                )
                 m, e = mean_sem(r)
-                fm, fe = mean_sem(np.array(r) - bound)  # paired with the bound's trials
+                fm, fe = mean_sem(controlled - bound)  # paired with the bound's trials, controlled
+                pm, pe = mean_sem(r - bound)  # paired, uncontrolled
                 row[alg] = {
                     "mean": m,
                     "sem": e,
                     "pct_bound": 100.0 * (1 + fm / bm),
                     "pct_bound_sem": 100.0 * fe / bm,
+                    "pct_bound_plain": 100.0 * (1 + pm / bm),
+                    "pct_bound_plain_sem": 100.0 * pe / bm,
                 }
-            row[BOUND] = {"mean": bm, "sem": be}
+            row[BOUND] = {"mean": bm, "sem": be, "penalty": penalty.label}
             tab[str(x)] = row
         out[fig] = {"rows": tab, "overlaps": {str(x): meta[(fig, x)] for x in grid}}
     return out
@@ -288,15 +314,20 @@ def markdown(results: dict, command: str) -> str:
             lines.append(f"| {x} | " + " | ".join(cells) + " |")
         lines += [
             "",
-            f"Fig. {fig}, % of the upper bound on the Bayes optimum (paired, mean +- SEM; each planner is "
-            "at least this close to optimal):",
+            f"Fig. {fig}, % of the upper bound on the Bayes optimum (paired with the bound's trials, mean "
+            "+- SEM; each planner is at least this close to optimal): controlled (each reward minus the "
+            "penalty its own path pays: the same mean, less noise), then in brackets uncontrolled:",
             "",
-            f"| {xname} | " + " | ".join(CH4_LABELS[a] for a in CH4_ALGORITHMS) + " |",
-            "|---|" + "---|" * len(CH4_ALGORITHMS),
+            f"| {xname} | penalty | " + " | ".join(CH4_LABELS[a] for a in CH4_ALGORITHMS) + " |",
+            "|---|---|" + "---|" * len(CH4_ALGORITHMS),
         ]
         for x, row in results[fig]["rows"].items():
-            cells = [f"{row[a]['pct_bound']:.1f} +- {row[a]['pct_bound_sem']:.1f}" for a in CH4_ALGORITHMS]
-            lines.append(f"| {x} | " + " | ".join(cells) + " |")
+            cells = [
+                f"{row[a]['pct_bound']:.1f} +- {row[a]['pct_bound_sem']:.1f} "
+                f"({row[a]['pct_bound_plain']:.1f} +- {row[a]['pct_bound_plain_sem']:.1f})"
+                for a in CH4_ALGORITHMS
+            ]
+            lines.append(f"| {x} | {row[BOUND]['penalty']} | " + " | ".join(cells) + " |")
         lines.append("")
     return "\n".join(lines)
 

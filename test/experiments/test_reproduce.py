@@ -36,6 +36,12 @@ def test_tiny_run_tables_and_plots(tmp_path):
         assert row["bound"]["mean"] > 0
         for alg in rp.CH4_ALGORITHMS:
             assert row[alg]["pct_bound"] <= 100.0 + 3 * row[alg]["pct_bound_sem"] + 1e-9
+            assert row[alg]["pct_bound_plain"] <= 100.0 + 3 * row[alg]["pct_bound_plain_sem"] + 1e-9
+    # the fraction is controlled by the bound's penalty: without conflicts SSAP is optimal and its
+    # controlled reward is the optimum on every trial, so it is at 100% with zero spread
+    ssap = results["4.2"]["rows"]["0"]["ssap"]
+    assert ssap["pct_bound"] == pytest.approx(100.0) and ssap["pct_bound_sem"] == pytest.approx(0.0, abs=1e-9)
+    assert ssap["pct_bound_plain_sem"] > 0
     # the one Fig. 4.2 generator: the overlaps the tables were made with are fig42_problem's
     expected = fig42_problem(4, settings.seed).conflicts.overlaps
     assert results["4.2"]["overlaps"]["4"] == [[list(map(int, sorted(p))) for p in o] for o in expected]
@@ -45,7 +51,7 @@ def test_tiny_run_tables_and_plots(tmp_path):
     assert json.loads((tmp_path / "results.json").read_text())["settings"]["iterations"] == 32
     md = (tmp_path / "results.md").read_text()
     assert "Fig. 4.2" in md and "marsupial-deploy reproduce --tiny" in md
-    assert "upper bound" in md and "% of the upper bound" in md
+    assert "upper bound" in md and "% of the upper bound" in md and "controlled" in md
 
 
 def test_parse_arguments():
