@@ -39,7 +39,7 @@ def register(subparsers: Any) -> None:
         metavar="KIND",
         help=(
             "value function of the penalty: auto (default: the tightest on pilot trials of their own), "
-            "conflict, share, ssap, or none (the hindsight oracle)"
+            "conflict, loss, share, ssap, or none (the hindsight oracle)"
         ),
     )
     p.add_argument(

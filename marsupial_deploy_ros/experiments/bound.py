@@ -51,6 +51,7 @@ class Penalty(enum.Enum):
 
     AUTO = "auto"  # the one of the others with the smallest bound on pilot trials of their own
     CONFLICT = "conflict"  # b * x / (1 + k): k the conflicting deployments made, b later ones' share
+    LOSS = "loss"  # CONFLICT minus what the deployment takes from the k it conflicts with (their values)
     SHARE = "share"  # b * x: b the expected share of each point (all its conflicts)
     SSAP = "ssap"  # x: per-carrier SSAP values, conflicts ignored
     NONE = "none"  # no penalty: the plain hindsight oracle
@@ -74,6 +75,9 @@ class BaseStats:
 
     share: np.ndarray  # (C, N) mean of 1 / (1 + k), k the point's conflicting deployments
     share_later: np.ndarray  # (C, N) the same, k counting deployments at the same or later stages
+    # (C, N) where the point is deployed, the mean of 1 / ((1 + k) (2 + k)): the part of its value one
+    # more conflicting deployment takes (1/2 where the base policy never deploys there)
+    loss: np.ndarray | None = None
 
     @classmethod
     def of(cls, problem: Problem, trials: int = SHARE_TRIALS, seed: int = SHARE_SEED) -> BaseStats:
@@ -82,18 +86,23 @@ class BaseStats:
         stage = np.tile(np.arange(N), C)
         later = adj & (stage[None, :] >= stage[:, None])
         share, share_later = np.zeros(C * N), np.zeros(C * N)
+        loss, deployed = np.zeros(C * N), np.zeros(C * N)
         planner = make_planner("ssap_conflict")
         for obs in sample_trials(problem, trials, seed):
             flat = run_trial(problem, planner, obs).deployments.reshape(-1)
-            share += 1.0 / (1.0 + adj[:, flat].sum(axis=1))
+            k = adj[:, flat].sum(axis=1)
+            share += 1.0 / (1.0 + k)
             share_later += 1.0 / (1.0 + later[:, flat].sum(axis=1))
-        return cls((share / trials).reshape(C, N), (share_later / trials).reshape(C, N))
+            loss += np.where(flat, 1.0 / ((1.0 + k) * (2.0 + k)), 0.0)
+            deployed += flat
+        loss = np.divide(loss, deployed, out=np.full(C * N, 0.5), where=deployed > 0)
+        return cls((share / trials).reshape(C, N), (share_later / trials).reshape(C, N), loss.reshape(C, N))
 
 
-def _stage_value(x: float, a: float, nxt: np.ndarray, n: int) -> np.ndarray:
-    """V(r, x) for r = 0..D at a stage with gain a * x, continuation nxt (D + 1,), n stages left."""
+def _stage_value(x: float, a: float, nxt: np.ndarray, n: int, offset: float = 0.0) -> np.ndarray:
+    """V(r, x) for r = 0..D at a stage with gain a * x - offset, continuation nxt (D + 1,), n stages left."""
     out = np.zeros(nxt.size)
-    g = a * x
+    g = a * x - offset
     for r in range(1, nxt.size):
         if r > n:
             out[r] = -math.inf  # more passengers than valid stages: unreachable
@@ -104,7 +113,7 @@ def _stage_value(x: float, a: float, nxt: np.ndarray, n: int) -> np.ndarray:
     return out
 
 
-def _expected_stage_value(prior, a: float, nxt: np.ndarray, n: int) -> np.ndarray:
+def _expected_stage_value(prior, a: float, nxt: np.ndarray, n: int, offset: float = 0.0) -> np.ndarray:
     """E_x[V(r, x)] for r = 0..D (``_stage_value`` with x drawn from ``prior``, a >= 0)."""
     out = np.zeros(nxt.size)
     mean = float(prior.mean())
@@ -112,11 +121,11 @@ def _expected_stage_value(prior, a: float, nxt: np.ndarray, n: int) -> np.ndarra
         if r > n:
             out[r] = -math.inf
         elif r == n:
-            out[r] = a * mean + nxt[r - 1]
+            out[r] = a * mean - offset + nxt[r - 1]
         elif a <= 0:
-            out[r] = max(nxt[r - 1], nxt[r])
-        else:  # E[max(a X + A, B)] = B + a (E[max(X, z)] - z), z = (B - A) / a
-            z = (nxt[r] - nxt[r - 1]) / a
+            out[r] = max(nxt[r - 1] - offset, nxt[r])
+        else:  # E[max(a X + A, B)] = B + a (E[max(X, z)] - z), z = (B - A) / a, A = nxt[r - 1] - offset
+            z = (nxt[r] - nxt[r - 1] + offset) / a
             out[r] = nxt[r] + a * (float(prior.expect_clip(z, math.inf)) - z)
     return out
 
@@ -135,6 +144,7 @@ class ValuePenalty:
     values: tuple[np.ndarray, ...]  # per carrier (N + 1, D_c + 1)
     counted: tuple[tuple[tuple[int, ...], ...], ...] = ()
     count_above: float = 0.0  # count only points whose value is >= this multiple of their prior's mean
+    loss: np.ndarray | None = None  # LOSS: (C, N) the base policy's ``BaseStats.loss``
 
     @classmethod
     def for_problem(
@@ -158,9 +168,12 @@ class ValuePenalty:
         kind = Penalty(kind)
         adj = np.asarray(problem.conflicts.adjacency, dtype=bool)
         share = np.ones((C, N))
-        if kind in (Penalty.SHARE, Penalty.CONFLICT) and adj.any():
+        loss = None
+        if kind in (Penalty.SHARE, Penalty.CONFLICT, Penalty.LOSS) and adj.any():
             stats = stats or BaseStats.of(problem)
             share = stats.share if kind is Penalty.SHARE else stats.share_later
+            if kind is Penalty.LOSS:
+                loss = stats.loss if stats.loss is not None else np.full((C, N), 0.5)
         valid = np.asarray(problem.valid, dtype=bool)
         n_left = stages_left(valid)
         tables = []
@@ -174,7 +187,7 @@ class ValuePenalty:
                         w[t] = _expected_stage_value(prior, share[c, t], w[t + 1], int(n_left[c, t]))
             tables.append(w)
         counted: tuple = ()
-        if kind is Penalty.CONFLICT and adj.any():
+        if kind in (Penalty.CONFLICT, Penalty.LOSS) and adj.any():
             stage = np.tile(np.arange(N), C)
             counted = tuple(
                 tuple(
@@ -185,12 +198,12 @@ class ValuePenalty:
                 )
                 for c in range(C)
             )
-        return cls(problem, kind, share, tuple(tables), counted, float(count_above))
+        return cls(problem, kind, share, tuple(tables), counted, float(count_above), loss)
 
     @property
     def label(self) -> str:
         """'conflict' (counting values >= COUNT_ABOVE x the prior mean), 'conflict@1.5', 'share', ..."""
-        if self.kind is Penalty.CONFLICT and self.counted and self.count_above != COUNT_ABOVE:
+        if self.kind in (Penalty.CONFLICT, Penalty.LOSS) and self.counted and self.count_above != COUNT_ABOVE:
             return f"{self.kind.value}@{self.count_above:g}"
         return self.kind.value
 
@@ -201,8 +214,8 @@ class ValuePenalty:
         obs = np.asarray(observations, dtype=float)
         C, N = obs.shape
         counted = self.counted
+        flat = obs.reshape(-1)
         if counted and self.count_above > 0:  # x_q of a counted q is observed by stage t: F_t-measurable
-            flat = obs.reshape(-1)
             means = np.array([[float(pr.mean()) for pr in row] for row in prob.priors]).reshape(-1)
             keep = np.nan_to_num(flat, nan=-np.inf) >= self.count_above * means
             counted = tuple(tuple(tuple(q for q in pts if keep[q]) for pts in row) for row in counted)
@@ -222,10 +235,19 @@ class ValuePenalty:
                     continue  # nothing observed: V is its mean, the term is 0
                 n = int(n_left[c, s])
                 ks = len(counted[c][t]) + 1 if counted and t >= 0 else 1
+                # LOSS: each of the k takes the mean of what one more conflict takes from the counted
+                # points (their observed values: F_t-measurable)
+                each = 0.0
+                if self.loss is not None and ks > 1:
+                    pts = list(counted[c][t])
+                    each = float(np.mean(flat[pts] * self.loss.reshape(-1)[pts]))
                 for k in range(ks):
                     share = self.share[c, s] / (1.0 + k)
-                    v = _stage_value(obs[c, s], share, w[s + 1], n)
-                    mean = w[s] if k == 0 else _expected_stage_value(prob.priors[c][s], share, w[s + 1], n)
+                    off = k * each
+                    v = _stage_value(obs[c, s], share, w[s + 1], n, off)
+                    mean = (
+                        w[s] if k == 0 else _expected_stage_value(prob.priors[c][s], share, w[s + 1], n, off)
+                    )
                     with np.errstate(invalid="ignore"):
                         diff = np.where(np.isfinite(v) & np.isfinite(mean), v - mean, 0.0)
                     if t < 0:
@@ -303,34 +325,28 @@ def trial_bound(problem: Problem, observations: np.ndarray, penalty: ValuePenalt
 def choose_penalty(
     problem: Problem, scale: float = 1.0, *, node_budget: int = NODE_BUDGET, avoid_seed: int | None = None
 ) -> tuple[ValuePenalty, dict[str, float]]:
-    """The candidate penalty with the smallest bound on ``PILOT_TRIALS`` pilot trials.
+    """The candidate penalty (``CANDIDATES``, the plain oracle among them) with the smallest mean bound
+    on ``PILOT_TRIALS`` pilot trials (the first of equal ones).
 
-    Candidates in ``CANDIDATES`` order; a later one replaces the choice only if its pilot bound is
-    lower by more than two paired standard errors (few pilots: no switch on noise). The pilot trials
-    have a seed of their own (not ``avoid_seed``, the reported trials'), so the choice is independent
-    of the reported trials and their bound stays valid. Pilot searches stop after ``PILOT_NODES`` nodes
-    each and never on the clock (the choice does not depend on the machine's load): a penalty whose
-    search does not finish loses by its looser bound. Returns the choice and
-    each candidate's mean pilot bound."""
+    The pilot trials have a seed of their own (not ``avoid_seed``, the reported trials'), so the
+    choice is independent of the reported trials and their bound stays valid whichever wins. Pilot
+    searches stop after ``PILOT_NODES`` nodes each and never on the clock (the choice does not depend
+    on the machine's load): a penalty whose search does not finish loses by its looser bound. Returns
+    the choice and each candidate's mean pilot bound."""
     seed = PILOT_SEED if avoid_seed != PILOT_SEED else PILOT_SEED + 1
     pilot = sample_trials(problem, PILOT_TRIALS, seed)
     means: dict[str, float] = {}
-    best: tuple[ValuePenalty, np.ndarray] | None = None
+    best: ValuePenalty | None = None
     adj = np.asarray(problem.conflicts.adjacency, dtype=bool)
     stats = BaseStats.of(problem) if adj.any() else None
     budget = {"node_budget": min(node_budget, PILOT_NODES), "time_budget": math.inf}
     for kind, count_above in CANDIDATES:
         pen = ValuePenalty.for_problem(problem, kind, count_above, stats)
-        values = np.array([_solve(problem, o, pen, scale, **budget)[0] for o in pilot])
-        means[pen.label] = float(values.mean())
-        if best is None:
-            best = (pen, values)
-            continue
-        diff, se = mean_sem(values - best[1])
-        if diff < -2.0 * se:
-            best = (pen, values)
+        means[pen.label] = float(np.mean([_solve(problem, o, pen, scale, **budget)[0] for o in pilot]))
+        if best is None or means[pen.label] < means[best.label]:
+            best = pen
     assert best is not None
-    return best[0], means
+    return best, means
 
 
 def upper_bound(

@@ -73,6 +73,8 @@ def test_the_search_finds_the_best_penalised_set(instance):
     for kind, above in (
         (Penalty.CONFLICT, 0.0),
         (Penalty.CONFLICT, 1.0),
+        (Penalty.LOSS, 0.0),
+        (Penalty.LOSS, 1.0),
         (Penalty.SHARE, 0),
         (Penalty.SSAP, 0),
     ):
@@ -101,7 +103,7 @@ def test_without_conflicts_the_bound_is_the_ssap_optimum_on_every_trial():
         assert controlled == pytest.approx(optimum, abs=1e-9)
 
 
-@pytest.mark.parametrize("kind", [Penalty.CONFLICT, Penalty.SHARE])
+@pytest.mark.parametrize("kind", [Penalty.CONFLICT, Penalty.LOSS, Penalty.SHARE])
 def test_penalty_has_mean_zero_along_a_non_anticipative_policy(kind):
     prob = fig42_problem(10)
     pen = ValuePenalty.for_problem(prob, kind)
@@ -120,21 +122,28 @@ def test_penalty_has_mean_zero_along_a_non_anticipative_policy(kind):
 def test_bound_is_never_below_the_exact_optimum(instance):
     prob = random_instance(instance)
     optimum = exact_value(prob)
-    runs = [(0, Penalty.CONFLICT), (1, Penalty.CONFLICT)] + [(2, Penalty.SHARE)] * (instance % 2 == 0)
+    runs = [(0, Penalty.CONFLICT), (1, Penalty.CONFLICT), (1, Penalty.LOSS)] + [(2, Penalty.SHARE)] * (
+        instance % 2 == 0
+    )
     for seed, kind in runs:
         res = upper_bound(prob, 40, seed=seed, penalty=kind)
         assert res.upper_bound + 3 * res.sem >= optimum
         assert res.upper_bound < res.oracle  # and tighter than the plain oracle
 
 
-def test_auto_keeps_the_first_candidate_unless_a_pilot_shows_better():
+def test_auto_picks_the_lowest_pilot_bound_the_oracle_included():
+    """The choice is the candidate with the lowest pilot mean, the plain oracle among them; the pilots
+    have their own seed, so the choice does not depend on the reported trials."""
     prob = random_instance(1)
     res = upper_bound(prob, 5, seed=3)
     assert (
         set(res.pilot) == {"conflict", "conflict@1.5", "share", "ssap", "none"} == set(res.as_dict()["pilot"])
     )
-    assert res.pilot["none"] < res.pilot["conflict"]  # on these pilots the oracle's noisy mean is lower,
-    assert res.penalty == "conflict"  # but not by two paired standard errors: no switch on noise
+    assert res.pilot["none"] < res.pilot["conflict"]  # on these pilots the oracle's mean is lower
+    assert res.penalty == min(res.pilot, key=res.pilot.get) == "none"
+    assert res.upper_bound == pytest.approx(res.oracle)
+    other = upper_bound(prob, 3, seed=11)
+    assert other.pilot == res.pilot and other.penalty == res.penalty
 
 
 def test_the_pilot_choice_does_not_depend_on_the_clock(monkeypatch):
