@@ -438,30 +438,49 @@ def latency(
     trials: int = 10,
     iterations: int = 2000,
     seed: int = 0,
-    learners: Sequence[str] = ("poisson_gamma:shape=8,rate=2", "cmp_refit:lam=4,nu=1,weight=10"),
+    learners: Sequence[str] = (
+        "poisson_gamma:shape=8,rate=2",
+        "cmp_refit:lam=4,nu=1,weight=10",
+        "cmp_refit:lam=4,nu=1,weight=10@team",
+    ),
 ) -> list[dict]:
     """Median decide time per learning prior and algorithm on the thesis's Fig. 4.2 instance (4 carriers
     x 3 passengers x 10 stages, ``overlaps`` overlaps) with the prior Poisson(4) fixed and with each of
-    ``learners`` (specs, predictive mean 4 before any value) learning from each carrier's values, on
-    the same missions (drawn from poisson_gamma(8, 2)). Learning is timed twice: ``prepared``, with
-    ``evaluation.prepare_stage`` run after each decision (as the planner node does between decision
-    points; its own time is ``prepare_ms``, the median per stage), and ``cold``, without it. Each
+    ``learners`` (specs, predictive mean 4 before any value) learning from each carrier's values
+    (``spec@team``: from the whole team's, ``learning: team``), on the same missions (drawn from
+    poisson_gamma(8, 2)). Learning is timed twice: ``prepared``, with ``evaluation.prepare_stage``
+    run before the first decision (``prepare_start_ms``) and after each decision (as the planner
+    node does between decision points; its own time is ``prepare_ms``, the median per stage), and
+    ``cold``, without it. Each
     (learner, algorithm) gets fresh problems (the posterior tables are cached across its missions)
     and each run of a mission its own memo of posteriors, empty at the start; the stages of a
     mission are stepped together, the three decisions of a stage back to back (their order rotating
     by mission) after the previous stage's preparation, so that they meet the same machine state.
     The decisions of the prepared and the cold runs are compared (``same_decisions``). The very
-    first decision (``*_first_decision_ms``) computes the fixed prior's table or warms up the
-    posterior tables."""
+    first decision (``*_first_decision_ms``) computes the fixed prior's table, or warms up the
+    posterior tables (cold), or reads the prepared ones."""
     from marsupial_deploy_ros.experiments.instances import fig42_problem
-    from marsupial_deploy_ros.planning.evaluation import decide_stage, prepare_stage, stage_state
+    from marsupial_deploy_ros.planning.evaluation import (
+        before_start,
+        decide_stage,
+        prepare_stage,
+        stage_state,
+    )
     from marsupial_deploy_ros.planning.learning import poisson_gamma, use_memo
     from marsupial_deploy_ros.planning.planner import make_planner
     from marsupial_deploy_ros.planning.priors import parse_prior
 
-    def with_prior(fixed: Problem, learner) -> Problem:
+    def with_prior(fixed: Problem, learner, learning: str = "carrier") -> Problem:
         priors = tuple((learner,) * fixed.stages for _ in fixed.carriers)
-        return Problem(fixed.carriers, fixed.passengers, fixed.stages, priors, fixed.conflicts, fixed.valid)
+        return Problem(
+            fixed.carriers,
+            fixed.passengers,
+            fixed.stages,
+            priors,
+            fixed.conflicts,
+            fixed.valid,
+            learning=learning,
+        )
 
     base = fig42_problem(overlaps, seed)
     obs = sample_trials(with_prior(base, poisson_gamma(8.0, 2.0)), trials, seed)
@@ -469,21 +488,29 @@ def latency(
     out = []
     kept = use_memo(OrderedDict())
     try:
-        for spec in learners:
+        for name in learners:
+            spec, _, mode = name.partition("@")
             for alg in algorithms:
                 learner = parse_prior(spec)
                 problems = {"fixed": fig42_problem(overlaps, seed)}
-                problems["cold"] = with_prior(problems["fixed"], learner)
-                problems["prepared"] = with_prior(problems["fixed"], learner)
+                problems["cold"] = with_prior(problems["fixed"], learner, mode or "carrier")
+                problems["prepared"] = with_prior(problems["fixed"], learner, mode or "carrier")
                 its = iterations if alg.startswith("mcts") else None
                 times: dict[str, list[float]] = {label: [] for label in labels}
                 prep: list[float] = []
+                prep_start: list[float] = []
                 same = True
                 for i, t in enumerate(obs):
                     memos: dict = {label: OrderedDict() for label in labels}  # each run's own, empty
                     planners = {label: make_planner(alg, seed=seed + i, iterations=its) for label in labels}
                     dep = {label: np.zeros(t.shape, dtype=bool) for label in labels}
                     order = labels[i % 3 :] + labels[: i % 3]
+                    use_memo(memos["prepared"])
+                    t0 = time.perf_counter()
+                    prepare_stage(
+                        problems["prepared"], planners["prepared"], before_start(problems["prepared"])
+                    )
+                    prep_start.append(time.perf_counter() - t0)
                     for j in range(base.stages):
                         states = {}
                         for label in order:
@@ -503,13 +530,15 @@ def latency(
                 out.append(
                     {
                         "algorithm": alg,
-                        "learner": spec.split(":")[0],
+                        "learner": spec.split(":")[0] + (f" ({mode})" if mode else ""),
                         "fixed_ms": med["fixed"],
                         "learning_ms": med["prepared"],
                         "learning_cold_ms": med["cold"],
                         "prepare_ms": 1e3 * float(np.median(prep)),
+                        "prepare_start_ms": 1e3 * float(np.median(prep_start)),
                         "fixed_first_decision_ms": 1e3 * times["fixed"][0],
                         "learning_first_decision_ms": 1e3 * times["prepared"][0],
+                        "cold_first_decision_ms": 1e3 * times["cold"][0],
                         "ratio": med["prepared"] / med["fixed"],
                         "cold_ratio": med["cold"] / med["fixed"],
                         "same_decisions": same,
@@ -603,17 +632,20 @@ def markdown(results: dict, command: str) -> str:
     if "latency" in results:
         lines += [
             "| planner | learning prior | decide, fixed prior (ms) | decide, learning, prepared (ms) | ratio "
-            "| decide, learning, cold (ms) | ratio | prepare, per stage (ms) | same decisions "
-            "| first decision, fixed / learning (ms) |",
-            "|---|---|---:|---:|---:|---:|---:|---:|---|---:|",
+            "| decide, learning, cold (ms) | ratio | prepare, per stage (ms) | prepare, start (ms) "
+            "| same decisions | first decision, fixed / prepared / cold (ms) |",
+            "|---|---|---:|---:|---:|---:|---:|---:|---:|---|---:|",
         ]
         for r in results["latency"]:
-            first = f"{r['fixed_first_decision_ms']:.1f} / {r['learning_first_decision_ms']:.1f}"
+            first = (
+                f"{r['fixed_first_decision_ms']:.1f} / {r['learning_first_decision_ms']:.1f}"
+                f" / {r['cold_first_decision_ms']:.1f}"
+            )
             lines.append(
                 f"| {r['algorithm']} | {r['learner']} | {r['fixed_ms']:.2f} "
                 f"| {r['learning_ms']:.2f} | {r['ratio']:.2f} "
                 f"| {r['learning_cold_ms']:.2f} | {r['cold_ratio']:.2f} | {r['prepare_ms']:.2f} "
-                f"| {'yes' if r['same_decisions'] else 'no'} | {first} |"
+                f"| {r['prepare_start_ms']:.2f} | {'yes' if r['same_decisions'] else 'no'} | {first} |"
             )
         lines.append("")
     return "\n".join(lines)

@@ -85,9 +85,10 @@ from __future__ import annotations
 import math
 import operator
 import time
+from collections.abc import Generator
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -96,6 +97,9 @@ from marsupial_deploy_ros.mission.config import PlannerConfig
 from marsupial_deploy_ros.mission.errors import MissionError
 from marsupial_deploy_ros.mission.journal import AnnouncedEntry, Fact, Journal
 from marsupial_deploy_ros.planning.conflicts import MAX_COORDINATE, usable_position
+
+if TYPE_CHECKING:
+    from marsupial_deploy_ros.planning.problem import StageState
 
 NAN = float("nan")
 # Reports of rejected inputs: at most REPORT_BURST per (carrier, field) in REPORT_PERIOD seconds.
@@ -254,8 +258,9 @@ class Coordinator:
         self._report_window: dict[tuple[str, str], tuple[float, int]] = {}
         self._said: dict[tuple[int, str], Any] = {}  # once-per-carrier reports already made
         self.decide_seconds: list[float] = []
-        self.prepare_seconds: list[float] = []  # wall time of each prepare()
-        self._prepared_after = -1  # the last decided stage prepare() ran after
+        self.prepare_seconds: list[float] = []  # time of each preparation (its steps summed)
+        self.prepares_stopped = 0  # preparations the next decision overtook (``preparing``)
+        self._prepared_after = -2  # the last decided stage a preparation ran after (-1: the start)
         self._journal: Journal | None = None
         if journal_path:
             self._open_journal(journal_path)
@@ -354,33 +359,71 @@ class Coordinator:
         return self._advance(now, timed_out=False)
 
     def prepare(self) -> int:
-        """Between decision points (the node calls it once a stage's commands are out): get the
-        planner ready for the next stage from the values seen so far (``evaluation.prepare_stage``:
-        with a refitting prior, the next stage's posteriors and thresholds), off that decision's path;
-        once per decided stage. Decisions are the same without it. Returns the posteriors prepared."""
-        from marsupial_deploy_ros.planning.evaluation import prepare_stage, stage_state
+        """Between decision points (the node calls it once a stage's commands are out, and before the
+        first stage): get the planner ready for the next stage from the values seen so far
+        (``evaluation.prepare_stage``: with a refitting prior, the next stage's posteriors and
+        thresholds), off that decision's path; once per decided stage and once before the first.
+        Decisions are the same without it. Returns the posteriors prepared."""
+        from marsupial_deploy_ros.planning.learning import completed
 
-        j = self.stage - 1
-        if j < 0 or j == self._prepared_after or self.finished or self.config.positions_matter:
-            return 0  # nothing decided yet, done already, or the next stage plans on a rebuilt problem
+        steps = self.preparing()
+        return 0 if steps is None else completed(steps)
+
+    def preparing(self) -> Generator[None, None, int] | None:
+        """``prepare`` in steps (``evaluation.preparing_stage``), for a caller that handles decision
+        points between them: a generator yielding between steps and returning the posteriors
+        prepared; None when there is nothing to prepare (``prepare`` has run for this stage, the
+        mission is over, the priors are fixed, or the next stage plans on a rebuilt problem). Once the
+        next stage is decided while it is paused, it stops at its next step without finishing (that
+        decision was made as without preparing; ``prepares_stopped`` counts these)."""
+        from marsupial_deploy_ros.planning.evaluation import before_start, stage_state
+
+        j = self.stage - 1  # -1: nothing decided yet, the first stage is prepared
+        if j == self._prepared_after or self.finished or self.config.positions_matter:
+            return None
         if not self._problem.learns:
-            return 0  # nothing to prepare (the fixed priors' tables serve every stage)
+            return None  # nothing to prepare (the fixed priors' tables serve every stage)
         self._prepared_after = j
-        state = stage_state(self._problem, self._observed, self._deployed, j)  # as the next stage sees it
-        start = time.perf_counter()
-        try:
-            count = prepare_stage(self._problem, self._planner, state)
-        except Exception as exc:  # preparing only saves time: it must never stop the mission
-            self._report(
-                "warning",
-                "",
-                "algorithm",
-                f"preparing stage {j + 1} failed ({type(exc).__name__}: {brief(str(exc), 120)}); "
-                "it is decided without",
-            )
-            return 0
-        self.prepare_seconds.append(time.perf_counter() - start)
-        return count
+        problem = self._problem
+        if j < 0:
+            state = before_start(problem)
+        else:
+            state = stage_state(problem, self._observed, self._deployed, j)  # as the next stage sees it
+        return self._stepped(j, state)
+
+    def _stepped(self, j: int, state: StageState) -> Generator[None, None, int]:
+        """The preparation after stage j from ``state`` (``evaluation.preparing_stage``) timed step by
+        step (``prepare_seconds`` gets their sum), stopped once stage j + 1 is decided; a failure is a
+        warning, never the mission's end."""
+        from marsupial_deploy_ros.planning.evaluation import preparing_stage
+
+        steps: Generator[None, None, int] | None = None
+        seconds = 0.0
+        while True:
+            if self.stage != j + 1:  # decided meanwhile, without it
+                if steps is not None:
+                    steps.close()
+                self.prepares_stopped += 1
+                return 0
+            start = time.perf_counter()
+            try:
+                if steps is None:
+                    steps = preparing_stage(self._problem, self._planner, state)
+                next(steps)
+            except StopIteration as done:
+                self.prepare_seconds.append(seconds + time.perf_counter() - start)
+                return int(done.value)
+            except Exception as exc:  # preparing only saves time: it must never stop the mission
+                self._report(
+                    "warning",
+                    "",
+                    "algorithm",
+                    f"preparing stage {j + 1} failed ({type(exc).__name__}: {brief(str(exc), 120)}); "
+                    "it is decided without",
+                )
+                return 0
+            seconds += time.perf_counter() - start
+            yield
 
     def on_tick(self, now: float | None = None) -> list[CommandOut]:
         """Apply stage_timeout: decide the current stage without the carriers still missing."""

@@ -31,7 +31,7 @@ import re
 import sys
 import time
 from collections import deque
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Generator, Iterable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Unpack
 
@@ -40,6 +40,7 @@ from marsupial_deploy_msgs.msg import CarrierStatus, DecisionPoint, DeployComman
 from marsupial_deploy_msgs.srv import GetThresholds
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.duration import Duration
+from rclpy.guard_condition import GuardCondition
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from rclpy.publisher import Publisher
@@ -443,6 +444,9 @@ class DeployPlanner(LifecycleNode):
         self._recovered = False
         self._starting = False
         self._said_full = False
+        # the next stage's preparation (Coordinator.preparing), a step per guard-condition callback
+        self._prep: Generator[None, None, int] | None = None
+        self._prep_gc: GuardCondition = self.create_guard_condition(self._on_prepare_step)
         self._diagnostics = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 100)
         self._status_pub = self.create_publisher(MissionStatus, STATUS_TOPIC, latched_qos())
         self._markers = self.create_publisher(MarkerArray, MARKERS_TOPIC, latched_qos())
@@ -500,6 +504,7 @@ class DeployPlanner(LifecycleNode):
         kept, self._buffer = self._buffer, []
         for point in kept:
             self._take(point)
+        self._prepare_next()  # the first stage too, before its points come
         self._publish_status()
         return super().on_activate(state)
 
@@ -566,6 +571,7 @@ class DeployPlanner(LifecycleNode):
         for cid, number in self._fleet_mission.items():  # the next mission ignores these numbers
             self._fleet_floor[cid] = max(self._fleet_floor.get(cid, 0), number)
         self._fleet_mission, self._said_missions = {}, set()
+        self._stop_preparing()
         if self.coordinator is not None:
             self.coordinator.close()
             if self.config is not None and self.config.journal:
@@ -593,6 +599,7 @@ class DeployPlanner(LifecycleNode):
             )
             self.mission += 1
             self._open_topics()
+            self._prepare_next()
         except Exception as exc:
             response.success = False
             response.message = f"reset failed: {exc}"
@@ -756,7 +763,7 @@ class DeployPlanner(LifecycleNode):
         if isinstance(point, Announcement):
             self._publish(self.coordinator.on_announcement(point, now=self.now_seconds()))
             self._publish_status()  # a fact may change a carrier's count without a new command
-            self.coordinator.prepare()
+            self._prepare_next()
             return
         if 0 <= point.stage < self.coordinator.num_stages:  # markers only for real stages: bounded
             self._points.setdefault(
@@ -764,14 +771,54 @@ class DeployPlanner(LifecycleNode):
                 SeenPoint(tuple(point.position), bool(point.valid), float(point.value)),  # type: ignore[arg-type]
             )
         self._publish(self.coordinator.on_point(point, now=self.now_seconds()))
-        self.coordinator.prepare()  # the commands are out: get ready for the next stage meanwhile
+        self._prepare_next()  # the commands are out: get ready for the next stage meanwhile
+
+    @property
+    def preparing(self) -> bool:
+        """True while a preparation of the next stage is under way (between its steps)."""
+        return self._prep is not None
+
+    def _prepare_next(self) -> None:
+        """Start preparing the next stage (``Coordinator.preparing``) unless a preparation is under
+        way. Its steps run one per guard-condition callback, so the executor takes the decision
+        points that arrive meanwhile between two steps; such a point is decided without the
+        preparation it overtakes (as ``evaluate`` decides), which then stops."""
+        if self._prep is None and self.coordinator is not None and self._active:
+            self._prep = self.coordinator.preparing()
+            if self._prep is not None:
+                self._prep_gc.trigger()
+
+    def _on_prepare_step(self) -> None:
+        """One step of the preparation under way; at its end, the next one (the stage that is next
+        now, when the mission moved on meanwhile)."""
+        steps = self._prep
+        if steps is None:
+            return
+        try:
+            next(steps)
+        except StopIteration:
+            self._prep = None
+            self._flush_reports()  # a failed preparation's warning
+            self._prepare_next()
+            return
+        except Exception as exc:  # never crash the executor: the next stage is decided without it
+            self._prep = None
+            self.get_logger().error(f"preparing the next stage failed: {exc!r}")
+            return
+        self._prep_gc.trigger()
+
+    def _stop_preparing(self) -> None:
+        """Drop the preparation under way (its mission ends)."""
+        if self._prep is not None:
+            self._prep.close()
+            self._prep = None
 
     def _on_tick(self) -> None:
         if not self._active or self.coordinator is None:
             return
         try:
             self._publish(self.coordinator.on_tick(self.now_seconds()))
-            self.coordinator.prepare()
+            self._prepare_next()
         except Exception as exc:
             self.get_logger().error(f"stage_timeout check failed: {exc!r}")
         if self.coordinator.finished:

@@ -10,11 +10,13 @@ observation matrix and their deployment set is checked for feasibility.
 from __future__ import annotations
 
 import time
+from collections.abc import Generator
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.learning import completed
 from marsupial_deploy_ros.planning.planner import is_hindsight, make_planner
 from marsupial_deploy_ros.planning.priors import PointPriors
 from marsupial_deploy_ros.planning.problem import Problem, StageState
@@ -126,11 +128,30 @@ def prepare_stage(problem: Problem, planner, state: StageState) -> int:
     arrive: get the planner ready for that decision, off its path. The online planners plan with the
     posterior predictives through the problem's tables (StageView), so their preparation is the
     tables' (``ThresholdTables.prepare``: the next stage's refitted posteriors and their thresholds);
-    decisions are the same with or without it. Returns the number of posteriors prepared (0 for a
-    problem that does not learn and for a hindsight planner)."""
+    decisions are the same with or without it. ``before_start(problem)`` as the state prepares the
+    first decision. Returns the number of posteriors prepared (0 for a problem that does not learn
+    and for a hindsight planner)."""
+    return completed(preparing_stage(problem, planner, state))
+
+
+def preparing_stage(problem: Problem, planner, state: StageState) -> Generator[None, None, int]:
+    """``prepare_stage`` in steps (``ThresholdTables.preparing``): yields between them and returns its
+    result; a caller may stop between two steps (nothing prepared is used then)."""
     if not problem.learns or is_hindsight(planner):
         return 0
-    return problem.tables.prepare(state)
+    return (yield from problem.tables.preparing(state))
+
+
+def before_start(problem: Problem) -> StageState:
+    """The state before the first stage (stage -1): nothing seen, deployed or decided yet."""
+    C, N = len(problem.carriers), problem.stages
+    return StageState(
+        stage=-1,
+        observed=np.full((C, N), np.nan),
+        valid=np.asarray(problem.valid, dtype=bool).copy(),
+        deployed=np.zeros((C, N), dtype=bool),
+        remaining=np.asarray(problem.passengers, dtype=np.int64).copy(),
+    )
 
 
 def stage_state(problem: Problem, observations: np.ndarray, deployed: np.ndarray, stage: int) -> StageState:
@@ -159,8 +180,9 @@ def run_trial(
 
     ``last`` (C,): the last stage each carrier reaches (a random horizon's draw); the stages after it
     are not reached (invalid, and unknown to the planner until then). Passengers not deployed by then
-    are reported in ``aboard``; the reward counts only what was deployed. ``prepare``: between two
-    decisions ``prepare_stage`` runs (as the planner node does), timed apart from the decisions.
+    are reported in ``aboard``; the reward counts only what was deployed. ``prepare``: before the
+    first decision and between two decisions ``prepare_stage`` runs (as the planner node does),
+    timed apart from the decisions.
     """
     full = check_observations(problem, observations)
     C, N = len(problem.carriers), problem.stages
@@ -180,6 +202,10 @@ def run_trial(
     else:
         dep = np.zeros((C, N), dtype=bool)
         seconds = []
+        if prepare:
+            t0 = time.perf_counter()
+            prepare_stage(problem, planner, before_start(problem))
+            prepared.append(time.perf_counter() - t0)
         for j in range(N):
             state = stage_state(problem, obs, dep, j)
             gone = last < j  # missions that have ended: known from now on, as a `last` point tells the node

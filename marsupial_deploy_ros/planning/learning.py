@@ -23,8 +23,8 @@ from __future__ import annotations
 
 import math
 from collections import Counter, OrderedDict
-from collections.abc import Callable, Iterable, Mapping, Sequence
-from typing import TYPE_CHECKING, Any
+from collections.abc import Callable, Generator, Iterable, Iterator, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 from scipy import special
@@ -62,6 +62,7 @@ MEMO_SIZE = 4096
 MAX_MEAN = 1e7
 
 _MEMO: OrderedDict[tuple, UncertainPrior] = OrderedDict()
+T = TypeVar("T")
 
 
 def _memo(key: tuple, build) -> Any:
@@ -94,6 +95,15 @@ def forget_posteriors() -> None:
     """Empty the memo of posterior objects (a benchmark's fresh start: no refit of one run serves the
     next); objects still held elsewhere stay valid."""
     _MEMO.clear()
+
+
+def completed(steps: Generator[None, None, T]) -> T:
+    """The result of a computation done in steps (a generator yielding between them), run to its end."""
+    while True:
+        try:
+            next(steps)
+        except StopIteration as done:
+            return done.value
 
 
 def _values(values: Iterable[float]) -> np.ndarray:
@@ -518,15 +528,18 @@ class CMPRefit(UncertainPrior):
         likely values of the predictive, the memo's object where it holds one, else a new one kept
         out of the memo (``adopt`` enters it when it is used), so preparing changes no later
         ``posterior`` call."""
+        return dict(self.iter_next_posteriors(limit))
+
+    def iter_next_posteriors(self, limit: int) -> Iterator[tuple[float, tuple[tuple, CMPRefit]]]:
+        """The items of ``next_posteriors(limit)`` in value order, each refitted when it is reached (a
+        caller may stop between two refits)."""
         v, p = self.support()
         if v.size > limit:
             v = np.sort(v[np.argsort(p, kind="stable")[::-1][:limit]])
-        out: dict[float, tuple[tuple, CMPRefit]] = {}
         for value in v.tolist():
             key, build = self._after(np.array([value]))
             hit = _MEMO.get(key)
-            out[value] = (key, hit if hit is not None else build())  # type: ignore[assignment]
-        return out
+            yield value, (key, hit if hit is not None else build())  # type: ignore[misc]
 
     def sample_world(self, rng: np.random.Generator) -> DiscretePrior:
         """The refit has no hyperprior to draw from: every world is the current fit."""
@@ -885,6 +898,8 @@ _EXACT_SUM = float(2**53)
 CACHED_STATES = 1024
 # Next values a carrier's refitted posterior is prepared for (the predictive's most likely ones).
 PREPARED_VALUES = 256
+# What PosteriorCache.prepare returns: carrier -> next value -> (memo key, posterior given it).
+Prepared = dict[int, dict[float, tuple[tuple, Any]]]
 
 
 class PosteriorCache:
@@ -929,20 +944,28 @@ class PosteriorCache:
         """Per carrier whose posterior at ``state`` refits a CMP: value -> (memo key, its posterior
         given that value at the next stage) for its PREPARED_VALUES most likely next values
         (``CMPRefit.next_posteriors``), kept with the state's entry (built once); empty when the
-        posteriors do not chain (another family, ``learning: team``) or no stage follows."""
-        if not self._chain or not 0 <= int(state.stage) < state.stages - 1:
+        posteriors do not chain (another family, ``learning: team``) or no stage follows.
+        ``state.stage`` -1 is the state before the first stage (nothing seen: the priors themselves)."""
+        return completed(self.preparing(state))
+
+    def preparing(self, state: StageState) -> Generator[None, None, Prepared]:
+        """``prepare`` in steps: yields after each refit and returns its result; the result is kept
+        with the state's entry only after the last refit (a caller that stops early keeps none)."""
+        if not self._chain or not -1 <= int(state.stage) < state.stages - 1:
             return {}
         entry = self._entry(state)
         if entry is None:
             return {}
         if len(entry) < 4:
-            entry.append(
-                {
-                    c: post.next_posteriors(PREPARED_VALUES)
-                    for c, post in enumerate(entry[0])
-                    if isinstance(post, CMPRefit)
-                }
-            )
+            ready: Prepared = {}
+            for c, post in enumerate(entry[0]):
+                if isinstance(post, CMPRefit):
+                    options = ready[c] = {}
+                    for value, item in post.iter_next_posteriors(PREPARED_VALUES):
+                        options[value] = item
+                        yield
+            if len(entry) < 4:
+                entry.append(ready)
         return entry[3]
 
     def stats(self, state: StageState) -> tuple[list[float], list[int]] | None:
@@ -953,18 +976,23 @@ class PosteriorCache:
         return None if entry is None or entry[1] is None else (entry[1], entry[2])
 
     def _entry(self, state: StageState) -> list | None:
-        """[priors or None (not formed yet), totals, counts] of the state; None for a stage out of range."""
+        """[priors or None (not formed yet), totals, counts] of the state; None for a stage out of range.
+        Stage -1 (before the first stage, when the posteriors chain) holds the learning carriers' priors."""
         j = int(state.stage)
         obs = state.observed
         if type(obs) is not np.ndarray or obs.dtype != np.float64:
             obs = np.asarray(obs, dtype=np.float64)
-        if not 0 <= j < obs.shape[1]:
+        if not -1 <= j < obs.shape[1] or (j < 0 and not self._chain):
             return None
         key = obs[:, : j + 1].tobytes()
         hit = self._entries.get(key)
         if hit is not None:
             return hit
-        entry = self._update(j, obs) if self._fast else self._chained(j, obs) if self._chain else None
+        if j < 0:
+            first = tuple(row[0] if is_uncertain(row[0]) else None for row in self.problem.priors)
+            entry: list | None = [first, None, None]
+        else:
+            entry = self._update(j, obs) if self._fast else self._chained(j, obs) if self._chain else None
         if entry is None:
             priors = planning_priors(self.problem, state)
             entry = self._from_scratch(j, obs, priors) if self._fast else [priors, None, None]
@@ -974,9 +1002,9 @@ class PosteriorCache:
         return entry
 
     def _chained(self, j: int, obs: np.ndarray) -> list | None:
-        """The entry at stage j > 0 from the one at j - 1: each learning carrier's posterior conditioned
-        on its value at stage j (None when that entry is missing)."""
-        prev = self._entries.get(obs[:, :j].tobytes()) if j > 0 else None
+        """The entry at stage j from the one at j - 1 (stage -1: before the first): each learning
+        carrier's posterior conditioned on its value at stage j (None when that entry is missing)."""
+        prev = self._entries.get(obs[:, :j].tobytes())
         if prev is None:
             return None
         out = list(prev[0])

@@ -28,7 +28,7 @@ random horizon (planning.horizon) adds its survival factors to the recurrence.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Generator, Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from typing import TYPE_CHECKING
@@ -315,8 +315,17 @@ class ThresholdTables:
         thresholds by each carrier's value). A decision reads the tables of a prepared posterior only
         when it plans with that very object (otherwise it computes its own), so decisions are those
         without preparing, up to the rounding of the batched recurrence. Keeps the last call's tables
-        only; returns the number of posteriors prepared."""
-        ready = self.posteriors.prepare(state)
+        only; returns the number of posteriors prepared. ``state.stage`` -1 (nothing seen yet)
+        prepares the first decision."""
+        from marsupial_deploy_ros.planning.learning import completed
+
+        return completed(self.preparing(state))
+
+    def preparing(self, state: StageState) -> Generator[None, None, int]:
+        """``prepare`` in steps (``PosteriorCache.preparing``'s refits, then the tables): yields between
+        them and returns its result; what it prepares is read by decisions only once it has returned
+        (a caller that stops early leaves the tables as they were, the decisions the same)."""
+        ready = yield from self.posteriors.preparing(state)
         stage = int(state.stage) + 1
         valid = np.asarray(state.valid, dtype=bool)
         todo: list[tuple[int, tuple, int, float | None]] = []
@@ -346,6 +355,8 @@ class ThresholdTables:
                 todo.append((c, key, n, found[1]))
                 posts.append(post)
             by_value.append(keys if len(keys) == len(options) + 1 else None)
+        if todo:
+            yield
         for (_, key, _, _), table in zip(todo, self._tabulate(todo, posts), strict=True):
             prepared[key] = (prepared[key][0], table)
         self._prepared = prepared

@@ -13,13 +13,16 @@ def test_latency_rows_per_learner_and_planner():
     assert [(r["learner"], r["algorithm"]) for r in rows] == [
         ("poisson_gamma", "ssap"),
         ("cmp_refit", "ssap"),
+        ("cmp_refit (team)", "ssap"),
     ]
     for r in rows:
         assert (
             r["fixed_ms"] > 0 and r["learning_ms"] > 0 and r["learning_cold_ms"] > 0 and r["prepare_ms"] > 0
         )
+        assert r["prepare_start_ms"] > 0 and r["cold_first_decision_ms"] > 0
         assert math.isclose(r["ratio"], r["learning_ms"] / r["fixed_ms"])
         assert math.isclose(r["cold_ratio"], r["learning_cold_ms"] / r["fixed_ms"])
         assert r["same_decisions"] is True
     table = markdown({"latency": rows}, "cmd")
     assert "| ssap | poisson_gamma |" in table and "| ssap | cmp_refit |" in table
+    assert "| ssap | cmp_refit (team) |" in table

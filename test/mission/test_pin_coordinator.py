@@ -1598,7 +1598,7 @@ def test_prepare_does_nothing_for_fixed_priors_and_a_failure_only_warns(monkeypa
         raise RuntimeError("no tables")
 
     coord = Coordinator(make_config(prior="cmp_refit:lam=3,nu=0.9,weight=4"))
-    monkeypatch.setattr(evaluation, "prepare_stage", broken)
+    monkeypatch.setattr(evaluation, "preparing_stage", broken)
     feed_stage(coord, 0, [1.0, 1.0, 1.0])
     coord.drain_reports()
     assert coord.prepare() == 0 and coord.prepare_seconds == []

@@ -24,11 +24,38 @@ def test_a_prepared_mission_decides_as_evaluate(monkeypatch):
         want = run_trial(prob, cfg.new_planner(), obs)
         forget_posteriors()
         coord = Coordinator(cfg)
-        assert coord.prepare() == 0  # nothing decided yet
+        assert coord.prepare() > 0  # the first stage, before any point
+        assert coord.prepare() == 0  # once
         for j in range(prob.stages):
             feed_stage(coord, j, obs[:, j], now=float(j))
             prepared = coord.prepare()
             assert (prepared > 0) == (j + 1 < prob.stages), (trial, j)
             assert coord.prepare() == 0  # once per decided stage
-        assert coord.finished and len(coord.prepare_seconds) == prob.stages - 1
+        assert coord.finished and len(coord.prepare_seconds) == prob.stages
         assert np.array_equal(coord.deployments, want.deployments), trial
+
+
+def test_a_preparation_the_next_stage_overtakes_stops_and_the_mission_decides_as_evaluate(monkeypatch):
+    """The node's way: the preparation in steps, and the next stage's points arriving after a few of
+    them; the decision is made without it (the same as evaluate), the preparation stops at its
+    next step, and the stage after is prepared afresh."""
+    monkeypatch.setattr(learning, "PREPARED_VALUES", 8)
+    cfg = make_config(prior=PRIOR, algorithm="ssap", num_stages=4)
+    prob = cfg.problem()
+    obs = sample_trials(prob, 1, 9)[0]
+    forget_posteriors()
+    want = run_trial(prob, cfg.new_planner(), obs)
+    forget_posteriors()
+    coord = Coordinator(cfg)
+    for j in range(prob.stages):
+        steps = coord.preparing()
+        assert steps is not None and coord.preparing() is None  # one per stage
+        if j % 2:
+            for _ in range(3):
+                next(steps)  # a few steps, then the points come
+        else:
+            assert sum(1 for _ in steps) > 3  # done before the points come
+        feed_stage(coord, j, obs[:, j], now=float(j))
+        assert list(steps) == [] and coord.prepares_stopped == (j + 1) // 2  # an overtaken one stops
+    assert coord.finished and coord.preparing() is None and len(coord.prepare_seconds) == 2
+    assert np.array_equal(coord.deployments, want.deployments)

@@ -10,11 +10,19 @@ import pytest
 
 import marsupial_deploy_ros.planning.learning as learning
 from marsupial_deploy_ros.planning.conflicts import Conflicts
-from marsupial_deploy_ros.planning.evaluation import decide_stage, prepare_stage, run_trial, stage_state
+from marsupial_deploy_ros.planning.evaluation import (
+    before_start,
+    decide_stage,
+    prepare_stage,
+    preparing_stage,
+    run_trial,
+    stage_state,
+)
 from marsupial_deploy_ros.planning.learning import poisson_gamma, uncertain_from_spec
 from marsupial_deploy_ros.planning.planner import make_planner
 from marsupial_deploy_ros.planning.priors import Poisson
 from marsupial_deploy_ros.planning.problem import Problem
+from marsupial_deploy_ros.planning.stage_view import StageView
 
 C, N = 3, 4
 CMP_SPEC = {"family": "cmp_refit", "lam": 3.0, "nu": 0.9, "weight": 4.0}
@@ -57,7 +65,7 @@ def test_commands_are_the_same_with_and_without_preparing(algorithm, monkeypatch
     for cold, ready in zip(got[False], got[True], strict=True):
         assert np.array_equal(cold.deployments, ready.deployments)
         assert cold.reward == ready.reward
-        assert not cold.prepare_seconds and len(ready.prepare_seconds) == N - 1
+        assert not cold.prepare_seconds and len(ready.prepare_seconds) == N  # before every stage
 
 
 def test_a_prepared_decision_refits_nothing_and_reads_the_prepared_thresholds(monkeypatch):
@@ -70,12 +78,13 @@ def test_a_prepared_decision_refits_nothing_and_reads_the_prepared_thresholds(mo
     refits = []
     real = learning.refit_cmp_counted
     monkeypatch.setattr(learning, "refit_cmp_counted", lambda *a: refits.append(a) or real(*a))
+    assert prepare_stage(problem, planner, before_start(problem)) > 0  # the first decision too
     for j in range(N):
         state = stage_state(problem, obs, deployed, j)
         refits.clear()
         deployed[:, j] = decide_stage(problem, planner, state)
+        assert refits == []  # every value of this mission lies in the prepared window
         if j > 0:
-            assert refits == []  # every value of this mission lies in the prepared window
             want = learning.planning_priors(problem, state)  # the posteriors from scratch
             got = problem.tables.posteriors.priors(state)
             assert [p.state for p in got] == [p.state for p in want]
@@ -104,4 +113,61 @@ def test_prepared_seconds_are_end_less_start(monkeypatch):
     clock = (10.0**k for k in itertools.count())  # every reading 10x the last: end % start would be 0
     monkeypatch.setattr(evaluation, "time", SimpleNamespace(perf_counter=lambda: next(clock)))
     res = run_trial(_refitting(), make_planner("ssap"), _missions(1, 3)[0], prepare=True)
-    assert len(res.prepare_seconds) == N - 1 and all(s >= 9.0 for s in res.prepare_seconds)
+    assert len(res.prepare_seconds) == N and all(s >= 9.0 for s in res.prepare_seconds)
+
+
+def test_the_first_decision_reads_the_prepared_thresholds_of_the_priors(monkeypatch):
+    """Before the first stage the posteriors are the priors: each carrier's first value selects its
+    prepared posterior and table, and the decision is the unprepared one."""
+    monkeypatch.setattr(learning, "PREPARED_VALUES", 12)
+    obs = _missions(1, 4)[0]
+    got = {}
+    for prepare in (False, True):
+        learning.forget_posteriors()
+        problem = _refitting()
+        start = before_start(problem)
+        assert start.stage == -1 and np.isnan(start.observed).all() and not start.deployed.any()
+        if prepare:
+            assert prepare_stage(problem, make_planner("ssap"), start) > 0
+        state = stage_state(problem, obs, np.zeros((C, N), dtype=bool), 0)
+        view = StageView.of(problem, state)
+        ready = problem.tables.prepared_entries(state, view.n, view.passengers)
+        assert (ready is not None) == prepare
+        got[prepare] = (view.threshold_now(), decide_stage(problem, make_planner("ssap"), state))
+        want = learning.planning_priors(problem, state)
+        assert [p.state for p in problem.tables.posteriors.priors(state)] == [p.state for p in want]
+    np.testing.assert_allclose(got[True][0], got[False][0], rtol=1e-12)  # the batched recurrence's rounding
+    np.testing.assert_array_equal(got[True][1], got[False][1])
+
+
+def test_a_preparation_stopped_between_steps_leaves_the_decision_as_it_was(monkeypatch):
+    """Stepping ``preparing_stage`` and stopping before its end keeps nothing prepared (the next
+    decision refits as without preparing, and decides the same); run to its end it prepares."""
+    monkeypatch.setattr(learning, "PREPARED_VALUES", 6)
+    learning.forget_posteriors()
+    problem = _refitting()
+    obs = _missions(1, 3)[0]
+    deployed = np.zeros((C, N), dtype=bool)
+    state = stage_state(problem, obs, deployed, 0)
+    deployed[:, 0] = decide_stage(problem, make_planner("ssap"), state)
+    steps = preparing_stage(problem, make_planner("ssap"), state)
+    for _ in range(5):
+        next(steps)
+    steps.close()
+    nxt = stage_state(problem, obs, deployed, 1)
+    view = StageView.of(problem, nxt)
+    assert problem.tables.prepared_entries(nxt, view.n, view.passengers) is None
+    refits = []
+    real = learning.refit_cmp_counted
+    monkeypatch.setattr(learning, "refit_cmp_counted", lambda *a: refits.append(a) or real(*a))
+    decided = decide_stage(problem, make_planner("ssap"), nxt)
+    assert len(refits) == int((~np.isnan(obs[:, 1])).sum())  # each carrier with a value refits
+    learning.forget_posteriors()
+    fresh = _refitting()
+    want = run_trial(fresh, make_planner("ssap"), obs)
+    np.testing.assert_array_equal(decided, want.deployments[:, 1])
+    assert sum(1 for _ in preparing_stage(problem, make_planner("ssap"), nxt)) == C * 6 + 1  # a step
+    # per carrier and prepared value, then the tables
+    nxt2 = stage_state(problem, obs, np.zeros((C, N), dtype=bool), 2)
+    view = StageView.of(problem, nxt2)
+    assert problem.tables.prepared_entries(nxt2, view.n, view.passengers) is not None
