@@ -59,3 +59,29 @@ def test_a_preparation_the_next_stage_overtakes_stops_and_the_mission_decides_as
         assert list(steps) == [] and coord.prepares_stopped == (j + 1) // 2  # an overtaken one stops
     assert coord.finished and coord.preparing() is None and len(coord.prepare_seconds) == 2
     assert np.array_equal(coord.deployments, want.deployments)
+
+
+def test_a_preparation_is_timed_by_its_steps_and_one_never_started_stops_too(monkeypatch):
+    """prepare_seconds holds the sum of a preparation's steps (a scripted clock: every reading one
+    second later, so each step, the last included, takes one second); a preparation overtaken before
+    its first step stops without one."""
+    import itertools
+    from types import SimpleNamespace
+
+    import marsupial_deploy_ros.mission.coordinator as coordinator
+
+    monkeypatch.setattr(learning, "PREPARED_VALUES", 4)
+    cfg = make_config(prior=PRIOR, algorithm="ssap", num_stages=3)
+    obs = sample_trials(cfg.problem(), 1, 2)[0]
+    forget_posteriors()
+    coord = Coordinator(cfg)
+    steps = coord.preparing()
+    clock = itertools.count()
+    monkeypatch.setattr(coordinator, "time", SimpleNamespace(perf_counter=lambda: float(next(clock))))
+    count = sum(1 for _ in steps)
+    assert coord.prepare_seconds == [count + 1.0]  # count yields, then the step that returns
+    assert count == len(cfg.carrier_ids) * 4 + 1  # a refit per carrier and value, then the tables
+    feed_stage(coord, 0, obs[:, 0], now=0.0)
+    steps = coord.preparing()
+    feed_stage(coord, 1, obs[:, 1], now=1.0)
+    assert list(steps) == [] and coord.prepares_stopped == 1 and len(coord.prepare_seconds) == 1

@@ -5,6 +5,8 @@ refits nothing; a problem that does not refit prepares nothing."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -127,6 +129,8 @@ def test_the_first_decision_reads_the_prepared_thresholds_of_the_priors(monkeypa
         problem = _refitting()
         start = before_start(problem)
         assert start.stage == -1 and np.isnan(start.observed).all() and not start.deployed.any()
+        assert np.array_equal(start.valid, problem.valid) and start.remaining.tolist() == [2, 1, 2]
+        assert start.observed.shape == start.deployed.shape == (C, N)
         if prepare:
             assert prepare_stage(problem, make_planner("ssap"), start) > 0
         state = stage_state(problem, obs, np.zeros((C, N), dtype=bool), 0)
@@ -171,3 +175,30 @@ def test_a_preparation_stopped_between_steps_leaves_the_decision_as_it_was(monke
     nxt2 = stage_state(problem, obs, np.zeros((C, N), dtype=bool), 2)
     view = StageView.of(problem, nxt2)
     assert problem.tables.prepared_entries(nxt2, view.n, view.passengers) is not None
+
+
+def test_before_the_first_stage_only_chained_posteriors_prepare():
+    """Stage -1 holds the priors when the posteriors chain (every learner refits its own values); a
+    Poisson-Gamma problem, team learning and a stage before -1 have nothing to prepare there."""
+    learning.forget_posteriors()
+    mixed = _problem(((Poisson(2.0),) * N, *((uncertain_from_spec(CMP_SPEC),) * N,) * (C - 1)))
+    start = before_start(mixed)
+    priors = mixed.tables.posteriors.priors(start)
+    assert priors[0] is None and priors[1] is mixed.priors[1][0] and priors[2] is mixed.priors[2][0]
+    ready = mixed.tables.posteriors.prepare(start)
+    assert sorted(ready) == [1, 2] and all(len(v) > 0 for v in ready.values())
+    before = dataclasses.replace(before_start(mixed), stage=-2)
+    assert mixed.tables.posteriors.prepare(before) == {}
+    for problem in (
+        _problem(((poisson_gamma(3.0, 1.0),) * N,) * C),
+        Problem(
+            ("a", "b", "c"),
+            (2, 1, 2),
+            N,
+            ((uncertain_from_spec(CMP_SPEC),) * N,) * C,
+            Conflicts.none(C, N),
+            learning="team",
+        ),
+    ):
+        assert problem.tables.posteriors.prepare(before_start(problem)) == {}
+        assert prepare_stage(problem, make_planner("ssap"), before_start(problem)) == 0
