@@ -57,6 +57,9 @@ class LinkOverride:
     between: tuple[str, str]
     link: Link
 
+    def __post_init__(self) -> None:
+        check_between(self.between, "comms.links.between")
+
 
 @dataclass(frozen=True)
 class Comms:
@@ -127,6 +130,17 @@ def check_link(loss: Any, delay: Any, blackouts: Any, where: str) -> None:
             ) from None
 
 
+def check_between(pair: Any, where: str) -> tuple[str, str]:
+    """The two different carrier ids an override names (an override of one carrier with itself would
+    never apply); one-line PlanningError naming the field."""
+    if isinstance(pair, str | bytes) or not isinstance(pair, Sequence) or len(pair) != 2:
+        raise PlanningError(f"{where}: must be two carrier ids, got {brief(pair)}") from None
+    a, b = (str(v) for v in pair)
+    if a == b:
+        raise PlanningError(f"{where}: must name two different carriers, got {brief(a)} twice") from None
+    return a, b
+
+
 def _int(value: Any, where: str) -> int:
     if isinstance(value, float) and value.is_integer():
         return int(value)
@@ -190,14 +204,7 @@ def comms_from_dict(data: Any, where: str = "comms") -> Comms:
         at = f"{where}.links[{i}]"
         if not isinstance(item, Mapping):
             raise PlanningError(f"{at}: must be a mapping with between: [a, b]") from None
-        pair = item.get("between")
-        if isinstance(pair, str | bytes) or not isinstance(pair, Sequence) or len(pair) != 2:
-            raise PlanningError(f"{at}.between: must be two carrier ids, got {brief(pair)}") from None
-        a, b = (str(v) for v in pair)
-        if a == b:
-            raise PlanningError(
-                f"{at}.between: must name two different carriers, got {brief(a)} twice"
-            ) from None
+        a, b = check_between(item.get("between"), f"{at}.between")
         rest = {k: v for k, v in item.items() if k != "between"}
         links.append(LinkOverride((a, b), _link(rest, at)))
     return Comms(default, tuple(links))

@@ -324,10 +324,26 @@ def test_a_carriers_link_to_itself_is_the_default() -> None:
 
 
 def test_an_override_applies_to_exactly_the_pair_it_names() -> None:
-    # An override naming one carrier twice (built in Python; the mapping form refuses it) or another
-    # pair is not the link of (a, b): the default is.
+    # An override naming another pair, even one sharing a carrier, is not the link of (a, b): the
+    # default is.
     ids = ["a", "b", "c"]
-    for between in (("a", "a"), ("b", "b"), ("a", "c")):
+    for between in (("a", "c"), ("c", "b")):
         comms = Comms(Link(0.0, 1), (LinkOverride(between, Link(1.0, 0)),))
         assert comms.link(ids, 0, 1) == Link(0.0, 1) == comms.link(ids, 1, 0)
         assert comms.arrivals(ids, 2, 0)[:, 0, 1].tolist() == [2, 3]
+
+
+@pytest.mark.parametrize(
+    ("between", "message"),
+    [
+        (("a", "a"), "comms.links.between: must name two different carriers, got 'a' twice"),
+        (("r1",), "comms.links.between: must be two carrier ids, got ('r1',)"),
+        (("a", "b", "c"), "comms.links.between: must be two carrier ids, got ('a', 'b', 'c')"),
+        ("ab", "comms.links.between: must be two carrier ids, got 'ab'"),
+    ],
+)
+def test_an_override_built_in_python_names_two_different_carriers(between, message) -> None:
+    # Such an override would never apply (no link joins a carrier to itself): refused, not ignored.
+    with pytest.raises(PlanningError) as err:
+        LinkOverride(between, Link(1.0))
+    assert str(err.value) == message
