@@ -196,9 +196,11 @@ class ThresholdTables:
         """(thresholds, values), each (C, N + 1, R + 1) read-only, for deciding at ``stage`` or later.
 
         ``[c, n, r]`` = the carrier's table at n valid stages left and r passengers, R = the largest
-        payload. Row 0 (no valid stage left) and the entries a carrier cannot reach (more passengers than
-        it carries, rows beyond its valid stages left) hold +inf thresholds and 0 values. ``priors``
-        (per carrier, None = its own) are a learning planner's posterior predictives.
+        payload. Row 0 (no valid stage left) and the columns beyond a carrier's payload hold +inf
+        thresholds and 0 values; so do the rows beyond its valid stages left, except for a carrier with
+        one prior object for every stage under a known horizon and no posterior, whose rows n = 1..N
+        are all its prior's (row n depends on n only). ``priors`` (per carrier, None = its own) are a
+        learning planner's posterior predictives.
         """
         problem = self.problem
         C, N = problem.n_carriers, problem.stages

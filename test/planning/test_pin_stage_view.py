@@ -3,6 +3,8 @@ written in the tests (pin_helpers): a constant hazard, per-stage hazards, decisi
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from pin_helpers import discounted_stopping
@@ -535,3 +537,54 @@ def test_enforce_raises_no_floating_point_warning():
     with np.errstate(all="raise"):
         done = view.enforce(np.array([True, True, True]))
     assert done.dtype == bool and done.tolist() == [True, False, False]
+
+
+def _prepared_problem():
+    """Three carriers refitting a CMP prior (payloads 2, 1, 2; carrier b invalid at stage 2)."""
+    from marsupial_deploy_ros.planning.conflicts import Conflicts
+    from marsupial_deploy_ros.planning.learning import uncertain_from_spec
+
+    C, N = 3, 4
+    valid = np.ones((C, N), dtype=bool)
+    valid[1, 2] = False
+    prior = uncertain_from_spec({"family": "cmp_refit", "lam": 3.0, "nu": 0.9, "weight": 4.0})
+    return Problem(("a", "b", "c"), (2, 1, 2), N, ((prior,) * N,) * C, Conflicts.none(C, N), valid)
+
+
+def test_prepared_entries_are_the_next_posteriors_ssap_entries(monkeypatch):
+    # After preparing at stage 0, the decision at stage 1 reads each carrier's (threshold, value) at
+    # (valid stages left, passengers left) from the prepared tables; they are the SSAP entries of the
+    # posterior predictive computed from scratch. Carrier b (one passenger) has 2 valid stages left:
+    # more than its payload, fewer than its prepared rows (3).
+    import marsupial_deploy_ros.planning.learning as learning
+    from marsupial_deploy_ros.planning.ssap import compute_thresholds
+    from marsupial_deploy_ros.planning.stage_view import stages_left
+
+    monkeypatch.setattr(learning, "PREPARED_VALUES", 12)
+    learning.forget_posteriors()
+    problem = _prepared_problem()
+    obs = np.array([[3.0, 2.0, 4.0, 1.0], [1.0, 3.0, 0.0, 2.0], [4.0, 4.0, 2.0, 5.0]])
+    deployed = np.zeros((3, 4), dtype=bool)
+    assert problem.tables.prepare(stage_state(problem, obs, deployed, 0)) > 0
+    state = stage_state(problem, obs, deployed, 1)
+    n, r = stages_left(state.valid)[:, 1], state.remaining
+    assert n.tolist() == [3, 2, 3] and r.tolist() == [2, 1, 2]
+    got = problem.tables.prepared_entries(state, n, r)
+    assert got is not None
+    posts = learning.planning_priors(problem, state)
+    for c in range(3):
+        want = compute_thresholds(posts[c], int(n[c]), int(problem.passengers[c]))
+        assert got[0][c] == pytest.approx(want.table[n[c], r[c]], rel=1e-9), c
+        assert got[1][c] == pytest.approx(want.values[n[c], r[c]], rel=1e-9), c
+    # the same state with its observations as nested lists: the same entries
+    listed = replace(state, observed=state.observed.tolist())
+    again = problem.tables.prepared_entries(listed, n, r)
+    assert again is not None and again[0].tolist() == got[0].tolist() and again[1].tolist() == got[1].tolist()
+    # stages left beyond a carrier's prepared rows, or another value before the stage: not prepared
+    assert problem.tables.prepared_entries(state, np.array([4, 2, 3]), r) is None
+    other = obs.copy()
+    other[2, 0] = 5.0
+    assert problem.tables.prepared_entries(stage_state(problem, other, deployed, 1), n, r) is None
+    # a carrier with nothing left reads +inf / 0
+    none_left = problem.tables.prepared_entries(state, np.array([0, 2, 3]), np.array([2, 0, 2]))
+    assert none_left[0].tolist()[:2] == [np.inf, np.inf] and none_left[1].tolist()[:2] == [0.0, 0.0]
