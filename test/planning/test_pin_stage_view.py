@@ -588,3 +588,118 @@ def test_prepared_entries_are_the_next_posteriors_ssap_entries(monkeypatch):
     # a carrier with nothing left reads +inf / 0
     none_left = problem.tables.prepared_entries(state, np.array([0, 2, 3]), np.array([2, 0, 2]))
     assert none_left[0].tolist()[:2] == [np.inf, np.inf] and none_left[1].tolist()[:2] == [0.0, 0.0]
+
+
+def test_every_prepared_value_reads_its_posteriors_entries(monkeypatch):
+    # Preparing at stage 0 with the 12 likeliest next values of each of the three refitting carriers
+    # (36 posteriors): at stage 1, whichever of those values each carrier sees (or none: NaN), the
+    # prepared entries are the SSAP entries of the posteriors computed from scratch.
+    import marsupial_deploy_ros.planning.learning as learning
+    from marsupial_deploy_ros.planning.ssap import compute_thresholds
+    from marsupial_deploy_ros.planning.stage_view import stages_left
+
+    monkeypatch.setattr(learning, "PREPARED_VALUES", 12)
+    learning.forget_posteriors()
+    problem = _prepared_problem()
+    obs = np.array([[3.0, 0.0, 4.0, 1.0], [1.0, 0.0, 0.0, 2.0], [4.0, 0.0, 2.0, 5.0]])
+    deployed = np.zeros((3, 4), dtype=bool)
+    assert problem.tables.prepare(stage_state(problem, obs, deployed, 0)) == 36
+    for k in range(13):
+        x = obs.copy()
+        x[:, 1] = [k, (k + 5) % 12, 11 - k] if k < 12 else [np.nan, 6.0, np.nan]
+        state = stage_state(problem, x, deployed, 1)
+        n, r = stages_left(state.valid)[:, 1], state.remaining
+        got = problem.tables.prepared_entries(state, n, r)
+        assert got is not None, k
+        posts = learning.planning_priors(problem, state)
+        for c in range(3):
+            want = compute_thresholds(posts[c], int(n[c]), int(problem.passengers[c]))
+            assert got[0][c] == pytest.approx(want.table[n[c], r[c]], rel=1e-9), (k, c)
+            assert got[1][c] == pytest.approx(want.values[n[c], r[c]], rel=1e-9), (k, c)
+
+
+def test_a_carrier_that_does_not_refit_leaves_nothing_ready(monkeypatch):
+    # One carrier of three plans with a fixed prior: the refitting ones' posteriors are prepared
+    # (12 values each), but the entries are not ready for the whole state: the decision at stage 1
+    # reads the refitting carriers' prepared tables and the other one's own, each carrier's SSAP entry.
+    import marsupial_deploy_ros.planning.learning as learning
+    import marsupial_deploy_ros.planning.stage_view as stage_view
+    from marsupial_deploy_ros.planning.conflicts import Conflicts
+    from marsupial_deploy_ros.planning.priors import poisson
+    from marsupial_deploy_ros.planning.ssap import compute_thresholds
+
+    monkeypatch.setattr(learning, "PREPARED_VALUES", 12)
+    learning.forget_posteriors()
+    refit = _prepared_problem().priors[0]
+    fixed = (poisson(3.0),) * 4
+    problem = Problem(("a", "b", "c"), (2, 1, 2), 4, (refit, fixed, refit), Conflicts.none(3, 4))
+    obs = np.array([[3.0, 2.0, 4.0, 1.0], [1.0, 3.0, 0.0, 2.0], [4.0, 4.0, 2.0, 5.0]])
+    deployed = np.zeros((3, 4), dtype=bool)
+    assert problem.tables.prepare(stage_state(problem, obs, deployed, 0)) == 24
+    view = StageView.of(problem, stage_state(problem, obs, deployed, 1))
+    assert problem.tables.prepared_entries(view.state, view.n, view.passengers) is None
+    batches = []  # the decision reads the refitting carriers' prepared tables: it computes none
+    real = stage_view.batch_thresholds
+    monkeypatch.setattr(stage_view, "batch_thresholds", lambda *a, **k: batches.append(a) or real(*a, **k))
+    view.threshold_now()
+    assert batches == []
+    posts = learning.planning_priors(problem, view.state)
+    assert posts[1] is None
+    for c, prior in enumerate((posts[0], fixed[0], posts[2])):
+        want = compute_thresholds(prior, 3, int(problem.passengers[c]))
+        r = int(view.passengers[c])
+        assert view.threshold_now()[c] == pytest.approx(want.table[3, r], rel=1e-9)
+        assert view.value_now()[c] == pytest.approx(want.values[3, r], rel=1e-9)
+
+
+def test_preparing_the_same_state_again_reuses_its_tables(monkeypatch):
+    # A second preparation of the same state finds the last call's tables of the very same
+    # posteriors: it computes none, and the prepared entries are the same numbers.
+    import marsupial_deploy_ros.planning.learning as learning
+    import marsupial_deploy_ros.planning.stage_view as stage_view
+    from marsupial_deploy_ros.planning.stage_view import stages_left
+
+    monkeypatch.setattr(learning, "PREPARED_VALUES", 12)
+    learning.forget_posteriors()
+    problem = _prepared_problem()
+    obs = np.array([[3.0, 2.0, 4.0, 1.0], [1.0, 3.0, 0.0, 2.0], [4.0, 4.0, 2.0, 5.0]])
+    deployed = np.zeros((3, 4), dtype=bool)
+    now = stage_state(problem, obs, deployed, 0)
+    state = stage_state(problem, obs, deployed, 1)
+    n, r = stages_left(state.valid)[:, 1], state.remaining
+    assert problem.tables.prepare(now) == 36
+    first = problem.tables.prepared_entries(state, n, r)
+    batches = []
+    real = stage_view.batch_thresholds
+    monkeypatch.setattr(stage_view, "batch_thresholds", lambda *a, **k: batches.append(a) or real(*a, **k))
+    assert problem.tables.prepare(now) == 36
+    assert batches == []
+    again = problem.tables.prepared_entries(state, n, r)
+    assert again[0].tolist() == first[0].tolist() and again[1].tolist() == first[1].tolist()
+
+
+def test_the_posterior_tables_kept_start_afresh_at_their_limit(monkeypatch):
+    # At most _POSTERIOR_LIMIT posterior tables are kept: a batch that would pass it clears them
+    # first (here 4: two carriers, two new posterior states per stage), and the decisions after a
+    # clear are each posterior's SSAP entries.
+    import marsupial_deploy_ros.planning.stage_view as stage_view
+    from marsupial_deploy_ros.planning.conflicts import Conflicts
+    from marsupial_deploy_ros.planning.learning import dirichlet
+    from marsupial_deploy_ros.planning.ssap import compute_thresholds
+
+    monkeypatch.setattr(stage_view, "_POSTERIOR_LIMIT", 4)
+    N = 4
+    prior = dirichlet([1.0, 4.0, 9.0], [1.0, 1.0, 1.0])
+    problem = Problem(("a", "b"), (2, 2), N, ((prior,) * N,) * 2, Conflicts.none(2, N))
+    obs = np.array([[1.0, 4.0, 9.0, 4.0], [9.0, 9.0, 1.0, 1.0]])
+    deployed = np.zeros((2, N), dtype=bool)
+    kept = []
+    for j in range(N):
+        view = StageView.of(problem, stage_state(problem, obs, deployed, j))
+        got = view.threshold_now(), view.value_now()
+        kept.append(len(problem.tables._posterior))
+        for c in range(2):
+            want = compute_thresholds(view.priors[c], N - j, 2)
+            assert got[0][c] == pytest.approx(want.table[N - j, 2], rel=1e-9), (j, c)
+            assert got[1][c] == pytest.approx(want.values[N - j, 2], rel=1e-9), (j, c)
+    assert kept == [2, 4, 2, 4]
