@@ -224,3 +224,19 @@ def test_positions_of_any_other_shape_than_c_n_2_or_3_are_refused(shape):
     message = rf"^positions: must have shape \(C, N, 3\), got {re.escape(str(shape))}$"
     with pytest.raises(PlanningError, match=message):
         Conflicts.from_positions(np.zeros(shape), 1.0)
+
+
+def test_the_point_limit_is_20000_decision_points():
+    # the documented size: 20,000 points (C * N) are accepted, one more is refused
+    from marsupial_deploy_ros.planning.conflicts import check_points
+
+    check_points(2, 10_000)
+    check_points(1, 20_000)
+    limit = r"^stages: 1 carriers x 20001 stages = 20001 decision points \(limit 20000\)$"
+    with pytest.raises(PlanningError, match=limit):
+        check_points(1, 20_001)
+
+
+def test_an_empty_conflict_structure_has_no_carriers_and_no_stages():
+    cf = Conflicts(np.zeros((0, 0), dtype=bool), ())
+    assert (cf.carriers, cf.stages) == (0, 0) and not cf.any
