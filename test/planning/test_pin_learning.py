@@ -857,3 +857,47 @@ def test_a_normal_gamma_world_across_two_to_the_16_is_its_integers():
     post = normal_gamma(65536.0, 100.0, 50.0).posterior([65539.0, 65534.0])
     fv = post.sample_world(np.random.default_rng(0)).support()[0]
     assert fv[0] < 65536 < fv[-1] and np.all(np.diff(fv) == 1.0) and fv.size < 1000
+
+
+def test_a_state_is_prepared_once_and_the_next_stage_takes_its_preparation_once(monkeypatch):
+    """``preparing`` yields after each refit (carriers x PREPARED_VALUES), for the most likely next
+    values of each posterior; of two preparations of one state under way at once the first to end
+    is kept; a state prepared already yields nothing and returns the same result;
+    the next stage's entry takes the prepared posterior of a value it holds (the same object), refits
+    one it does not, and drops that stage's preparation (preparing it again refits anew)."""
+    monkeypatch.setattr(learning, "PREPARED_VALUES", 3)
+    learning.forget_posteriors()
+    spec = {"family": "cmp_refit", "lam": 3.0, "nu": 0.9, "weight": 4.0}
+    a, b = uncertain_from_spec(spec), uncertain_from_spec({**spec, "lam": 6.0})
+    prob = _problem([a, b], stages=3)
+    cache = learning.PosteriorCache(prob)
+    obs = [[2.0, np.nan, 1.0], [5.0, 40.0, 3.0]]
+    first = _state(obs, 0)
+    posts = [a.posterior([2.0]), b.posterior([5.0])]
+    def run(steps):
+        count = 0
+        while True:
+            try:
+                next(steps)
+            except StopIteration as done:
+                return count, done.value
+            count += 1
+
+    one, two = cache.preparing(first), cache.preparing(first)
+    next(one), next(two)  # two preparations under way at once: the first to end keeps its result
+    (n1, ready), (n2, other) = run(one), run(two)
+    assert (n1 + 1, n2 + 1) == (2 * 3, 2 * 3) and other is ready is cache.prepare(first)
+    assert sum(1 for _ in cache.preparing(first)) == 0 and cache.prepare(first) is ready
+    for c, post in enumerate(posts):
+        v, p = post.support()
+        top = sorted(float(x) for x in v[np.argsort(-p, kind="stable")[:3]])
+        assert sorted(ready[c]) == top
+        for value, (key, nxt) in ready[c].items():  # its state by hand (posterior() would memoise it)
+            seen = sorted({**dict(post.observed), value: dict(post.observed).get(value, 0) + 1}.items())
+            assert key == nxt.state == ("cmp_refit", post.lam, post.nu, 4.0, tuple(seen))
+    taken = ready[1][max(ready[1])]
+    obs[1][1] = max(ready[1])  # carrier 1's next value is prepared; carrier 0 has none
+    second = cache.priors(_state(obs, 1))
+    assert second[0] is posts[0] and second[1] is taken[1]
+    again = cache.prepare(first)
+    assert again is not ready and sorted(again[1]) == sorted(ready[1])
