@@ -542,7 +542,7 @@ def run_demo(
     out: Path, name: str | None, algorithm: str, iterations: int, seed: int, trials: int = 0, workers: int = 1
 ) -> int:
     """The whole demo; returns the exit status."""
-    from marsupial_deploy_ros.planning.scenario import load_scenario
+    from marsupial_deploy_ros.io.specs import load_scenario
 
     bag, scen_path = shipped_recording(name)
     scenario = load_scenario(scen_path)

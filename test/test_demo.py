@@ -7,7 +7,7 @@ import pytest
 
 from marsupial_deploy_ros import demo
 from marsupial_deploy_ros.experiments.sweep import evaluate
-from marsupial_deploy_ros.planning.scenario import load_scenario
+from marsupial_deploy_ros.io.specs import load_scenario
 
 
 @pytest.fixture(scope="module")

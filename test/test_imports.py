@@ -1,5 +1,5 @@
 """The import structure, read from the AST of every module: the core (``planning/``) imports numpy,
-scipy and itself only (PyYAML in the scenario reader alone); the lab (``experiments/``) may import
+scipy and itself only (files and YAML reach it through ``io``); the lab (``experiments/``) may import
 the core, the core never the lab; nothing in the core reads recordings or draws."""
 
 from __future__ import annotations
@@ -13,12 +13,11 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "marsupial_deploy_ros"
 CORE = PACKAGE / "planning"
 # Third-party modules the core may import, and where.
-CORE_THIRD_PARTY = {"numpy": None, "scipy": None, "yaml": {"scenario.py"}}
-# The core reads scenario files through the one bounded reader, which itself imports no more than
-# the core may (test_the_bounded_reader_imports_what_the_core_may below).
-BOUNDED_READER = "marsupial_deploy_ros.io.files"
+CORE_THIRD_PARTY = {"numpy": None, "scipy": None}
 # Never in the core, whatever the route (these are also not stdlib-allowed in the core).
 CORE_FORBIDDEN = ("argparse", "tqdm", "matplotlib", "rclpy", "rosbags", "mcap", "dask")
+# Stdlib modules of file and text-format input, which belong to the input layer (io/), not the core.
+CORE_FILE_MODULES = ("json", "csv", "pathlib", "tomllib", "io")
 
 
 def imports(path: Path) -> list[tuple[str, int]]:
@@ -57,8 +56,6 @@ def test_core_imports_numpy_scipy_and_itself_only(path):
         if top == "marsupial_deploy_ros":
             if module.startswith("marsupial_deploy_ros.planning") or module == "marsupial_deploy_ros":
                 continue
-            if module.startswith(BOUNDED_READER) and path.name in ("scenario.py",):
-                continue  # the one bounded file reader (stdlib, numpy, PyYAML and planning.errors only)
             bad.append((line, module))
         elif top in CORE_FORBIDDEN or top.endswith("_msgs"):
             bad.append((line, module))
@@ -67,6 +64,8 @@ def test_core_imports_numpy_scipy_and_itself_only(path):
             if where is not None and path.name not in where:
                 bad.append((line, module))
         elif top not in sys.stdlib_module_names and top != "__future__":
+            bad.append((line, module))
+        elif top in CORE_FILE_MODULES:
             bad.append((line, module))
     assert not bad, f"{path.relative_to(PACKAGE)} imports outside the core: {bad}"
 
@@ -91,12 +90,8 @@ def test_nothing_below_the_lab_imports_it():
     assert not users, users
 
 
-def test_the_bounded_reader_imports_what_the_core_may():
-    path = PACKAGE / "io" / "files.py"
-    for module, line in imports(path):
-        top = module.split(".")[0]
-        if top == "marsupial_deploy_ros":
+def test_the_bounded_reader_imports_no_package_module_but_the_errors():
+    # io.files is the bottom of the input layer: every other reader (io.specs, io.values) builds on it.
+    for module, line in imports(PACKAGE / "io" / "files.py"):
+        if module.split(".")[0] == "marsupial_deploy_ros":
             assert module.startswith("marsupial_deploy_ros.planning.errors"), (line, module)
-        else:
-            allowed = top in CORE_THIRD_PARTY or top in sys.stdlib_module_names or top == "__future__"
-            assert allowed, (line, module)

@@ -55,7 +55,7 @@ def register(subparsers: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.experiments.bound import upper_bound
-    from marsupial_deploy_ros.planning.scenario import load_scenario
+    from marsupial_deploy_ros.io.specs import load_scenario
 
     scenario = load_scenario(args.scenario)
     result = upper_bound(

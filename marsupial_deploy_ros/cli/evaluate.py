@@ -110,9 +110,9 @@ def ended_with_passengers(result) -> float:
 def run(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.experiments import faithful_mcts  # noqa: F401  (registers mcts_ssap_loop)
     from marsupial_deploy_ros.experiments.sweep import evaluate
+    from marsupial_deploy_ros.io.specs import load_scenario
     from marsupial_deploy_ros.planning.comms import comms_to_dict, parse_comms
     from marsupial_deploy_ros.planning.planner import load_planners, make_planner
-    from marsupial_deploy_ros.planning.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
     problem = scenario.problem

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import math
-from pathlib import Path
 from typing import Any
 
 from marsupial_deploy_ros.cli._common import nonneg_int, write_json
@@ -46,18 +45,13 @@ def register(subparsers: Any) -> None:
 
 def load_prior_arg(text: str):
     """A prior from the command line: a file holding a spec, or the compact/YAML text form."""
-    from marsupial_deploy_ros.planning.priors import parse_prior, prior_from_spec
+    from marsupial_deploy_ros.io.files import FileError
+    from marsupial_deploy_ros.io.specs import prior_from_text
 
-    path = Path(text)
-    if path.suffix.lower() in (".json", ".yaml", ".yml") and path.is_file():
-        from marsupial_deploy_ros.io.files import FileError, read_structured
-
-        try:
-            spec = read_structured(path, "prior spec file")
-        except FileError as exc:
-            raise PlanningError(f"--prior: {exc}") from None
-        return prior_from_spec(spec, "prior")
-    return parse_prior(text)
+    try:
+        return prior_from_text(text, "prior", "prior spec file")
+    except FileError as exc:
+        raise PlanningError(f"--prior: {exc}") from None
 
 
 def _cell(v: float) -> str:
@@ -69,7 +63,8 @@ def _cell(v: float) -> str:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from marsupial_deploy_ros.planning.horizon import KNOWN, parse_hazard
+    from marsupial_deploy_ros.io.specs import hazard_from_text
+    from marsupial_deploy_ros.planning.horizon import KNOWN
     from marsupial_deploy_ros.planning.ssap import compute_thresholds
 
     prior = load_prior_arg(args.prior)
@@ -87,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
         except ValueError:
             raise PlanningError(f"--observed: not a list of numbers: {args.observed!r}") from None
         prior = prior.posterior(seen)
-    horizon = parse_hazard(args.hazard) if args.hazard is not None else KNOWN
+    horizon = hazard_from_text(args.hazard) if args.hazard is not None else KNOWN
     survival = None if horizon.known else horizon.survival(np.ones(args.stages, dtype=bool))
     th = compute_thresholds(prior, args.stages, args.passengers, survival=survival)
     if args.json:

@@ -28,10 +28,10 @@ import numpy as np
 from marsupial_deploy_ros.experiments import faithful_mcts  # noqa: F401  (registers mcts_ssap_loop)
 from marsupial_deploy_ros.experiments.instances import fig42_problem
 from marsupial_deploy_ros.experiments.sweep import mean_sem
+from marsupial_deploy_ros.io.specs import load_scenario
 from marsupial_deploy_ros.planning.evaluation import run_trial, sample_trials, stage_state
 from marsupial_deploy_ros.planning.planner import make_planner
 from marsupial_deploy_ros.planning.priors import Poisson
-from marsupial_deploy_ros.planning.scenario import load_scenario
 from marsupial_deploy_ros.planning.ssap import compute_thresholds
 
 SUBT_TEAM = Path(__file__).resolve().parents[2] / "config" / "scenarios" / "subt_alpha_team.yaml"

@@ -169,7 +169,7 @@ def run(settings: Settings) -> dict:
             for k in settings.overlaps
         }
     if "subt" not in settings.skip:
-        from marsupial_deploy_ros.planning.scenario import load_scenario
+        from marsupial_deploy_ros.io.specs import load_scenario
 
         path = Path(settings.subt_scenario) if settings.subt_scenario else SUBT_SCENARIO
         scenario = load_scenario(path)

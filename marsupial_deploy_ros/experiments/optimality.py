@@ -331,7 +331,7 @@ def pooled(part: dict) -> dict:
 
 
 def subt_part(args, specs, reference) -> dict | None:
-    from marsupial_deploy_ros.planning.scenario import load_scenario
+    from marsupial_deploy_ros.io.specs import load_scenario
 
     path = Path(args.subt_scenario) if args.subt_scenario else None
     if path is None:

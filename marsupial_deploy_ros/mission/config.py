@@ -8,14 +8,14 @@ value raises ``MissionError("parameter '<name>': ...")``. `retune` applies the t
 
 Two ways to describe the mission:
 
-* ``scenario: path/to/file.yaml`` -- the scenario (planning.scenario.load_scenario) fixes carriers,
+* ``scenario: path/to/file.yaml`` -- the scenario (io.specs.load_scenario) fixes carriers,
   passengers, stages, priors, conflicts and the validity schedule exactly as
   ``marsupial-deploy evaluate --scenario`` sees them. ``carrier_ids`` / ``passengers`` /
   ``num_stages`` may be left unset or must agree; ``prior`` / ``prior_recording`` / ``overlaps`` /
   ``conflict_radius`` must be left at their defaults.
 * otherwise ``carrier_ids``, ``passengers`` (one int per carrier, or one int for all) and
   ``num_stages`` are required; the prior is ``prior`` (a spec string such as ``poisson:lam=4``,
-  ``cmp:lam=3,nu=0.7``, parsed by planning.priors.parse_prior) or, with ``prior_recording``, the
+  ``cmp:lam=3,nu=0.7``, parsed by io.specs.prior_from_text) or, with ``prior_recording``, the
   family named by ``prior`` fitted to that recording's valid values; conflicts come from explicit
   ``overlaps`` (YAML/JSON text) or from ``conflict_radius`` on the positions carriers report.
   Future stages are assumed valid unless a carrier reports otherwise.
@@ -310,8 +310,9 @@ def _is_file_spec(text: str) -> bool:
 
 def _parse_hazard(text: str, carriers: tuple[str, ...]) -> Any:
     """The ``hazard`` parameter: None (known horizon) or a spec Problem.stationary accepts."""
+    from marsupial_deploy_ros.io.specs import hazard_from_text
     from marsupial_deploy_ros.planning.errors import PlanningError
-    from marsupial_deploy_ros.planning.horizon import horizon_from_spec, parse_hazard
+    from marsupial_deploy_ros.planning.horizon import horizon_from_spec
 
     if not text.strip():
         return None
@@ -328,17 +329,17 @@ def _parse_hazard(text: str, carriers: tuple[str, ...]) -> Any:
                     if str(k) not in carriers:
                         raise fail("hazard", f"unknown carrier {k!r} (carriers: {', '.join(carriers)})")
                 return {str(k): horizon_from_spec(h, f"hazard.{k}") for k, h in data.items()}
-        return parse_hazard(text, "hazard")
+        return hazard_from_text(text, "hazard")
     except PlanningError as exc:
         raise fail("hazard", str(exc)) from None
 
 
 def _parse_prior(name: str, text: str) -> Any:
+    from marsupial_deploy_ros.io.specs import prior_from_text
     from marsupial_deploy_ros.planning.errors import PlanningError
-    from marsupial_deploy_ros.planning.priors import parse_prior
 
     try:
-        return parse_prior(text)
+        return prior_from_text(text)
     except PlanningError as exc:
         raise fail(name, str(exc)) from None
     except Exception as exc:  # a parser bug must still not become a traceback for the user
@@ -537,7 +538,7 @@ def _check_carrier_id(carrier: str, name: str = "carrier_ids") -> None:
 
 def _load_scenario(path: str) -> Any:
     from marsupial_deploy_ros.errors import USER_ERRORS
-    from marsupial_deploy_ros.planning.scenario import load_scenario
+    from marsupial_deploy_ros.io.specs import load_scenario
 
     try:
         return load_scenario(path)

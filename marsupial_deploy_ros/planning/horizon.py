@@ -141,12 +141,9 @@ def horizon_from_spec(spec: Any, field: str = "hazard") -> Horizon:
 
 
 def parse_hazard(text: str, field: str = "--hazard") -> Horizon:
-    """A hazard from the command line: ``0.05``, ``0.1;0.1;0.5`` (per stage) or YAML/JSON."""
+    """A hazard from its compact text: ``0.05`` or ``0.1;0.1;0.5`` (per stage). The YAML/JSON forms are
+    user input, read by ``io.specs.hazard_from_text``."""
     text = text.strip()
-    if text.startswith(("{", "[")):
-        from marsupial_deploy_ros.planning.scenario import parse_yaml_text  # scenario parsing is YAML's home
-
-        return horizon_from_spec(parse_yaml_text(text, field), field)
     parts = [p for p in text.split(";") if p.strip()]
     try:
         values = [float(p) for p in parts]

@@ -739,22 +739,11 @@ def parse_prior(text: str, field: str = "prior") -> Prior:
     ``"pmf:support=0;1;2,probs=0.2;0.3;0.5"``, ``"histogram:values=1;2;2;5"``, the uncertain forms
     ``"poisson_gamma:shape=8,rate=2"``, ``"dirichlet:support=[0,1,2],concentration=[1,1,1]"``,
     ``"dirichlet:values=[1,2,2,5],weight=10"``, ``"cmp_refit:lam=3,nu=0.7,weight=10"``,
-    ``"normal_gamma:mean=400,var=40000,weight=1"``, or a YAML/JSON
-    mapping, or the name of a YAML/JSON file holding a spec (``*.yaml``, ``*.yml``, ``*.json``).
-    Lists are ``a;b;c`` or ``[a,b,c]``."""
+    ``"normal_gamma:mean=400,var=40000,weight=1"``. Lists are ``a;b;c`` or ``[a,b,c]``. A YAML/JSON
+    mapping or the name of a spec file is user input, read by ``io.specs.prior_from_text``."""
     if not isinstance(text, str) or not text.strip():
         raise PlanningError(f"{field}: empty prior text") from None
     text = text.strip()
-    if not text.startswith("{") and text.lower().endswith((".yaml", ".yml", ".json")):
-        from pathlib import Path
-
-        from marsupial_deploy_ros.planning.scenario import read_structured
-
-        return prior_from_spec(read_structured(Path(text), "prior file"), field)
-    if text.startswith("{"):
-        from marsupial_deploy_ros.planning.scenario import parse_yaml_text  # scenario parsing is YAML's home
-
-        return prior_from_spec(parse_yaml_text(text, field), field)
     family, _, rest = text.partition(":")
     spec: dict[str, Any] = {"family": family.strip()}
     if rest.strip():

@@ -1,4 +1,4 @@
-"""Scenario files (YAML or JSON): a mission's carriers, passengers, stages, prior, conflicts
+"""Scenarios: a mission's carriers, passengers, stages, prior, conflicts
 and optionally its observed values, turned into a Problem plus trials.
 
     carriers: [r1, r2, r3]
@@ -19,7 +19,7 @@ and optionally its observed values, turned into a Problem plus trials.
 ``null`` in observations marks an invalid stage (carrier not started, stalled, finished). The validity
 schedule is part of the Problem (planners know it in advance), so every trial must have its nulls at
 the same stages, and they must agree with ``valid`` when both are given. Every bad input raises a
-one-line PlanningError naming the field.
+one-line PlanningError naming the field. Files (YAML or JSON) are read by ``io.specs.load_scenario``.
 """
 
 from __future__ import annotations
@@ -27,12 +27,10 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from marsupial_deploy_ros.io.files import read_structured as _read_structured
 from marsupial_deploy_ros.planning.comms import Comms, comms_from_dict, comms_to_dict
 from marsupial_deploy_ros.planning.conflicts import (
     Conflicts,
@@ -74,27 +72,6 @@ class Scenario:
     name: str | None = None
     conflict_radius: float | None = None
     comms: Comms | None = None  # the communication model decentralized planners are evaluated with
-
-
-def load_scenario(path: str | Path) -> Scenario:
-    """Read a YAML or JSON scenario file (JSON by the .json suffix, otherwise YAML)."""
-    p = Path(path)
-    return scenario_from_dict(read_structured(p, "scenario file"), source=str(p))
-
-
-def read_structured(p: Path, what: str = "file") -> Any:
-    """Parsed content of a YAML or JSON file through the bounded reader (io.files.read_structured)."""
-    return _read_structured(p, what)
-
-
-def parse_yaml_text(text: str, field: str) -> Any:
-    """Parsed inline YAML/JSON text (e.g. a prior given as a mapping); one-line PlanningError naming field."""
-    from marsupial_deploy_ros.io.files import FileError, load_yaml
-
-    try:
-        return load_yaml(text, field)
-    except FileError as exc:
-        raise PlanningError(f"{field}: not a valid YAML/JSON mapping ({exc})") from None
 
 
 def _int(value: Any, field: str, minimum: int) -> int:

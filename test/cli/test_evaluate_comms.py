@@ -8,7 +8,8 @@ import pytest
 from child_runs import run_main
 
 from marsupial_deploy_ros.cli import main
-from marsupial_deploy_ros.planning.scenario import load_scenario, scenario_from_dict, scenario_to_dict
+from marsupial_deploy_ros.io.specs import load_scenario
+from marsupial_deploy_ros.planning.scenario import scenario_from_dict, scenario_to_dict
 
 SCENARIO = """
 carriers: [r1, r2, r3]

@@ -24,10 +24,10 @@ from hypothesis import strategies as st
 
 from marsupial_deploy_ros.cli import build_parser, main
 from marsupial_deploy_ros.errors import USER_ERRORS
+from marsupial_deploy_ros.io.specs import load_scenario
 from marsupial_deploy_ros.mission.config import config_from_parameters
 from marsupial_deploy_ros.mission.errors import MissionError
 from marsupial_deploy_ros.planning.errors import PlanningError
-from marsupial_deploy_ros.planning.scenario import load_scenario
 
 CALL_SECONDS = 1.0  # a call still running after this is valid work, not an error: stop it
 FUZZ = settings(

@@ -293,7 +293,7 @@ def test_bad_record_values_rejected_on_write(tmp_path):
 
 def test_shipped_recordings_match_their_scenarios():
     """Every data/*.mcap has config/scenarios/<name>.yaml with the same observations."""
-    from marsupial_deploy_ros.planning.scenario import load_scenario
+    from marsupial_deploy_ros.io.specs import load_scenario
 
     root = Path(__file__).resolve().parents[2]
     bags = sorted((root / "marsupial_deploy_ros" / "data").glob("*.mcap"))

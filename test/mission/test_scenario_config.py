@@ -10,10 +10,10 @@ import yaml
 from mission_helpers import point
 
 from marsupial_deploy_ros.experiments.sweep import evaluate
+from marsupial_deploy_ros.io.specs import load_scenario
 from marsupial_deploy_ros.mission.config import config_from_parameters
 from marsupial_deploy_ros.mission.coordinator import Coordinator
 from marsupial_deploy_ros.mission.errors import MissionError
-from marsupial_deploy_ros.planning.scenario import load_scenario
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "config" / "scenarios" / "example.yaml"
 

@@ -147,7 +147,6 @@ def test_horizon_specs_and_errors():
     assert horizon_from_spec([0.0, 0.1]).hazard(7) == 0.1
     assert parse_hazard("0.05") == Horizon((0.05,))
     assert parse_hazard("0;0.5").hazards == (0.0, 0.5)
-    assert parse_hazard("{stages: [2], probs: [1]}").hazards == (0.0, 1.0)
     for bad, match in [
         (1.5, r"hazard: must be in \[0, 1\]"),
         (1.0, "must be < 1"),

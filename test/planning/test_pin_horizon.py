@@ -175,8 +175,9 @@ def test_parse_hazard_forms():
     assert parse_hazard("  0.25 ").hazards == (0.25,)
     assert parse_hazard("0.1;0.2;").hazards == (0.1, 0.2)
     assert parse_hazard("0.1; ;0.2").hazards == (0.1, 0.2)
-    assert parse_hazard("[0.1, 0.3]").hazards == (0.1, 0.3)
-    assert parse_hazard(" {stages: [1, 2], probs: [0.5, 0.5]}").hazards == pytest.approx((0.5, 1.0))
+    for text in ("[0.1, 0.3]", "{stages: [1, 2], probs: [0.5, 0.5]}"):  # YAML is io.specs' to read
+        with pytest.raises(PlanningError, match=r"^--hazard: not a number"):
+            parse_hazard(text)
     with pytest.raises(
         PlanningError, match=r"^--hazard: must be < 1|^--hazard: a constant hazard must be < 1"
     ):

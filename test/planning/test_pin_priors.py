@@ -204,12 +204,10 @@ def test_objects_and_helpers_pass_through():
         normal(0.0, 1.0).support()
 
 
-def test_parse_prior_lists_spaces_and_yaml_errors():
+def test_parse_prior_lists_spaces_and_errors():
     h = parse_prior("histogram:values=1 2;2 5")
     assert h.support()[0].tolist() == [1.0, 2.0, 5.0]
     assert parse_prior("  poisson : lam = 3 ").to_spec() == {"family": "poisson", "lam": 3.0}
-    with pytest.raises(PlanningError, match=r"^prior: not a valid YAML/JSON mapping"):
-        parse_prior("{family: [")
     with pytest.raises(PlanningError, match=r"^prior\.lam: missing$"):
         parse_prior("poisson:")
     with pytest.raises(PlanningError, match=r"^scenario\.prior: expected key=value, got '=3'"):
@@ -418,20 +416,6 @@ def test_compact_lists_in_brackets_keep_their_commas_inside():
         parse_prior("pmf:support=[0,5,probs=1")
     with pytest.raises(PlanningError, match=r"^prior: 'lam' given twice in 'poisson:lam=1,lam=2'$"):
         parse_prior("poisson:lam=1,lam=2")
-
-
-def test_a_prior_file_name_is_read_as_its_spec(tmp_path):
-    files = (
-        ("p.yaml", "family: poisson\nlam: 2.5\n", {"family": "poisson", "lam": 2.5}),
-        ("p.JSON", '{"family": "cmp", "lam": 2, "nu": 1.5}', {"family": "cmp", "lam": 2.0, "nu": 1.5}),
-    )
-    for name, text, want in files:
-        path = tmp_path / name
-        path.write_text(text)
-        assert parse_prior(f"  {path}  ").to_spec() == want
-    with pytest.raises(PlanningError, match=r"^r1\.lam: must be > 0"):
-        (tmp_path / "bad.yml").write_text("family: poisson\nlam: -1\n")
-        parse_prior(str(tmp_path / "bad.yml"), "r1")
 
 
 def test_cmp_value_limit_is_inclusive(monkeypatch):

@@ -10,13 +10,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from marsupial_deploy_ros.io.files import FileError
 from marsupial_deploy_ros.planning.conflicts import MAX_POINTS
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.horizon import Horizon
 from marsupial_deploy_ros.planning.scenario import (
-    load_scenario,
-    parse_yaml_text,
     scenario_from_dict,
     scenario_to_dict,
 )
@@ -43,13 +40,6 @@ def round_trip(data):
     again = scenario_from_dict(out)
     assert scenario_to_dict(again) == out
     return sc, out, again
-
-
-def test_parse_yaml_text_returns_the_mapping_or_names_the_field():
-    assert parse_yaml_text("{family: poisson, lam: 3}", "prior") == {"family": "poisson", "lam": 3}
-    with pytest.raises(PlanningError, match=r"^my\.field: not a valid YAML/JSON mapping \(") as info:
-        parse_yaml_text("{family: [", "my.field")
-    assert "\n" not in str(info.value)
 
 
 def test_integer_fields_at_their_bounds():
@@ -217,25 +207,6 @@ def test_the_mapping_form_writes_each_field_in_its_shortest_form():
     assert type(obs["r1"][0]) is int and type(obs["r2"][0]) is float and "valid" not in scenario_to_dict(sc)
     two = scenario_to_dict(scenario_from_dict(make(observations=[{"r1": [1, 1, 1], "r2": [2, 2, 2]}] * 2)))
     assert two["observations"] == [{"r1": [1, 1, 1], "r2": [2, 2, 2]}] * 2
-
-
-def test_files_load_by_their_suffix_and_name_their_source(tmp_path):
-    import json
-
-    import yaml
-
-    data = make(observations={"r1": [1, None, 3], "r2": [0, 2, 2]}, hazard=0.1, name="f")
-    for name, text in (("s.yml", yaml.safe_dump(data)), ("s.json", json.dumps(data))):
-        path = tmp_path / name
-        path.write_text(text)
-        sc = load_scenario(path)
-        assert sc.source == str(path) and sc.name == "f" and sc.problem.carriers == IDS
-        assert np.isnan(sc.trials[0][0, 1]) and sc.trials[0][1].tolist() == [0.0, 2.0, 2.0]
-        assert scenario_to_dict(sc) == scenario_to_dict(scenario_from_dict(data))
-    assert scenario_from_dict(data).source == "scenario"
-    (tmp_path / "yaml.json").write_text("carriers: [r1]\n")  # a .json file is read as JSON only
-    with pytest.raises(FileError, match=r"yaml\.json: invalid JSON"):
-        load_scenario(tmp_path / "yaml.json")
 
 
 def test_a_prior_mapping_is_per_carrier_only_when_every_key_is_a_carrier():

@@ -272,8 +272,6 @@ def test_parse_prior_forms():
     np.testing.assert_allclose(q.support()[1], [0.2, 0.3, 0.5])
     h = parse_prior("histogram:values=1;2;2;5")
     assert h.mean() == pytest.approx(2.5)
-    assert parse_prior('{"family": "poisson", "lam": 2}').to_spec() == {"family": "poisson", "lam": 2.0}
-    assert parse_prior("{family: cmp, lam: 2, nu: 1.5}").to_spec() == {"family": "cmp", "lam": 2.0, "nu": 1.5}
 
 
 @pytest.mark.parametrize(

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 import yaml
 
-from marsupial_deploy_ros.io.files import FileError
+from marsupial_deploy_ros.io.specs import load_scenario
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.priors import CMP, Normal, Poisson
-from marsupial_deploy_ros.planning.scenario import load_scenario, scenario_from_dict, scenario_to_dict
+from marsupial_deploy_ros.planning.scenario import scenario_from_dict, scenario_to_dict
 
 ROOT = Path(__file__).resolve().parents[2]
 EXAMPLE = ROOT / "config" / "scenarios" / "example.yaml"
@@ -237,20 +237,3 @@ def test_size_limits():
         scenario_from_dict(with_(stages=100_000, overlaps=None))
     with pytest.raises(PlanningError, match=r"^passengers: must be <= 1000000"):
         scenario_from_dict(with_(passengers=10**30))
-
-
-def test_file_errors(tmp_path):
-    with pytest.raises(FileError, match="no such scenario file"):
-        load_scenario(tmp_path / "missing.yaml")
-    bad = tmp_path / "bad.yaml"
-    bad.write_text("carriers: [r1\nstages: 3\n")
-    with pytest.raises(FileError, match=r"bad\.yaml: invalid YAML at line"):
-        load_scenario(bad)
-    badj = tmp_path / "bad.json"
-    badj.write_text("{")
-    with pytest.raises(FileError, match=r"bad\.json: invalid JSON at line 1"):
-        load_scenario(badj)
-    empty = tmp_path / "empty.yaml"
-    empty.write_text("")
-    with pytest.raises(PlanningError, match="must be a mapping"):
-        load_scenario(empty)

@@ -119,7 +119,7 @@ def evaluate_deployments(
 ) -> np.ndarray:
     """Deployments of `marsupial-deploy evaluate SCENARIO --algorithm A --seed S --json` (trial 0)."""
     from marsupial_deploy_ros.cli import main as cli_main
-    from marsupial_deploy_ros.planning.scenario import load_scenario
+    from marsupial_deploy_ros.io.specs import load_scenario
 
     out = tmp_path / f"evaluate_{algorithm}.json"
     argv = ["evaluate", str(scenario), "--algorithm", algorithm, "--seed", str(seed), "--json", str(out)]

@@ -198,7 +198,7 @@ def test_decision_point_recording_drives_the_planner(ros_context, tmp_path, name
 
     from marsupial_deploy_ros.io.messages import command_from_msg, deploy_command_topic
     from marsupial_deploy_ros.io.share import Resource, find
-    from marsupial_deploy_ros.planning.scenario import load_scenario
+    from marsupial_deploy_ros.io.specs import load_scenario
 
     if name == "written":
         mission = make_mission(tmp_path)

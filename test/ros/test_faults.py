@@ -261,7 +261,7 @@ def test_replay_resumes_from_the_journals_next_stage(ros_env, tmp_path, procs) -
     assert not np.any(dep & ~mission["valid"])
     # a deterministic planner resumed from the journal decides what an uninterrupted run decides
     from marsupial_deploy_ros.experiments.sweep import evaluate
-    from marsupial_deploy_ros.planning.scenario import load_scenario
+    from marsupial_deploy_ros.io.specs import load_scenario
 
     scenario = load_scenario(mission["scenario"])
     whole = evaluate(scenario.problem, "ssap", scenario.trials, seed=0).trials[0].deployments

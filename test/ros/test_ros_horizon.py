@@ -16,11 +16,11 @@ from marsupial_deploy_ros.demo import write_scenario
 from marsupial_deploy_ros.experiments.sweep import evaluate
 from marsupial_deploy_ros.io.bags import read_deploy_commands, write_decision_points
 from marsupial_deploy_ros.io.messages import DecisionPointRecord
+from marsupial_deploy_ros.io.specs import load_scenario
 from marsupial_deploy_ros.nodes.common import latched_qos
 from marsupial_deploy_ros.nodes.decision_point_replay import DecisionPointReplay, load_plan, replay_config
 from marsupial_deploy_ros.nodes.deploy_planner import DeployPlanner
 from marsupial_deploy_ros.planning.learning import poisson_gamma
-from marsupial_deploy_ros.planning.scenario import load_scenario
 
 CARRIERS = ("a", "b", "c")
 STAGES = 6

@@ -122,7 +122,7 @@ def test_frontier_counts_cli(raw_bag, tmp_path, capsys):
     assert code == 0
     mission = read_mission(out)
     assert mission.carriers == ("r1",) and mission.values.shape == (1, 4)  # 0, 2, 4, 6 m
-    from marsupial_deploy_ros.planning.scenario import load_scenario
+    from marsupial_deploy_ros.io.specs import load_scenario
 
     s = load_scenario(scen)
     assert np.allclose(s.trials[0], mission.values)

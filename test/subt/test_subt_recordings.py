@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from marsupial_deploy_ros.io.bags import read_decision_points, read_mission
+from marsupial_deploy_ros.io.specs import load_scenario
 from marsupial_deploy_ros.planning.conflicts import Conflicts
-from marsupial_deploy_ros.planning.scenario import load_scenario
 from marsupial_deploy_ros.subt.frontiers import FrontierRule
 from marsupial_deploy_ros.subt.lidar import LidarModel
 from marsupial_deploy_ros.subt.pipeline import PipelineConfig, run
