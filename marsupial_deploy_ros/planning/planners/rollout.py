@@ -51,7 +51,13 @@ from marsupial_deploy_ros.planning.horizon import sample_alive
 from marsupial_deploy_ros.planning.planner import register_planner
 from marsupial_deploy_ros.planning.priors import PointPriors, Prior
 from marsupial_deploy_ros.planning.problem import Problem, StageState
-from marsupial_deploy_ros.planning.stage_view import StageView, deploy_masks, enumerate_actions, ssap_deploy
+from marsupial_deploy_ros.planning.stage_view import (
+    StageView,
+    deploy_masks,
+    enumerate_actions,
+    ssap_deploy,
+    stages_left,
+)
 
 
 class BasePolicy(enum.Enum):
@@ -113,9 +119,9 @@ def _static(problem: Problem) -> _Static:
     kept = 1.0 / (1.0 + e_later.reshape(C, N))
     f = np.where(valid, 1.0 / (1.0 + e.reshape(C, N)), 0.0)
     tail = np.cumsum(f[:, ::-1], axis=1)[:, ::-1]  # sum over t >= s
-    count = np.cumsum(valid[:, ::-1], axis=1)[:, ::-1]
+    count = stages_left(valid)[:, 1:N]  # valid stages >= s + 1
     discount = np.ones((C, N + 1))
-    discount[:, : N - 1] = np.where(count[:, 1:] > 0, tail[:, 1:] / np.maximum(count[:, 1:], 1), 1.0)
+    discount[:, : N - 1] = np.where(count > 0, tail[:, 1:] / np.maximum(count, 1), 1.0)
     return _Static(problem, C, N, adj, conflicted, adj_c, stage_q, stage_q2, discount, kept)
 
 
