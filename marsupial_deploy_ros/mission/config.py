@@ -318,12 +318,12 @@ def _parse_hazard(text: str, carriers: tuple[str, ...]) -> Any:
         return None
     try:
         if text.strip().startswith("{"):
-            import yaml
+            from marsupial_deploy_ros.io.files import FileError, load_yaml
 
             try:
-                data = yaml.safe_load(text)
-            except yaml.YAMLError:
-                raise fail("hazard", f"not YAML/JSON: {text!r}") from None
+                data = load_yaml(text, "hazard")
+            except FileError as exc:
+                raise fail("hazard", f"not YAML/JSON: {str(exc).removeprefix('hazard: ')}") from None
             if isinstance(data, Mapping) and set(map(str, data)) != {"stages", "probs"}:
                 for k in data:
                     if str(k) not in carriers:

@@ -118,3 +118,17 @@ def test_prior_out_is_the_next_missions_prior(tmp_path):
     assert nxt.problem().priors[0][0] is poisson_gamma(8.0 + obs.sum(), 2.0 + obs.size)
     # The journal of the next mission is tied to the prior's content, not the file name.
     assert nxt.prior_text != str(out)
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("{c1: 0.1, c1: 0.5}", r"^parameter 'hazard': not YAML/JSON: YAML at line 1: duplicate key 'c1'"),
+        ("{c1: [0.1, ", r"^parameter 'hazard': not YAML/JSON: invalid YAML at line 1"),
+    ],
+)
+def test_a_per_carrier_hazard_text_is_read_by_the_bounded_reader(text, match):
+    # A carrier named twice is refused, not read as its last value.
+    with pytest.raises(MissionError, match=match) as info:
+        make_config(hazard=text)
+    assert "\n" not in str(info.value)
