@@ -152,7 +152,8 @@ def register(subparsers: Any) -> None:
     lp.add_argument(
         "--parts",
         default="subt,synthetic,hazard,bayes,bayes_fleet,latency",
-        help="comma-separated parts: subt, synthetic, hazard, bayes, bayes_fleet, latency (default all)",
+        help="comma-separated parts: subt, synthetic, hazard, bayes, bayes_fleet, latency (the default: "
+        "all of these), order (the SubT recorded order against random orders)",
     )
     lp.add_argument("--permutations", type=pos_int, default=10, help="SubT trials per carrier (10)")
     lp.add_argument("--synthetic-trials", type=pos_int, default=300, help="synthetic worlds (300)")
@@ -203,7 +204,7 @@ def run_learning(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.planning.errors import PlanningError
 
     parts = [p.strip() for p in args.parts.split(",") if p.strip()]
-    known = ("subt", "synthetic", "hazard", "bayes", "bayes_fleet", "latency")
+    known = ("subt", "synthetic", "hazard", "bayes", "bayes_fleet", "latency", "order")
     for part in parts:
         if part not in known:
             raise PlanningError(f"--parts: unknown part {part!r} (one of {', '.join(known)})") from None

@@ -23,6 +23,8 @@
   all, on the same trials drawn from the hyperprior.
 - ``latency``: decide time of a planner with learning on (prepared between decision points, and cold)
   and off on the same missions, and the preparation's time.
+- ``order`` (not in the default parts): whether the SubT recordings are exchangeable in time, and the
+  recorded order against random orders for learners started from the carrier's own values.
 """
 
 from __future__ import annotations
@@ -64,6 +66,7 @@ class LearningConfig:
     rate: float = 0.25
     hazard_trials: int = 2000
     hazards: tuple[float, ...] = (0.0, 0.02, 0.05, 0.1)
+    order_trials: int = 99  # random orders (and draws with replacement) per SubT carrier in ``order``
 
 
 def _paired(values: np.ndarray, reference: np.ndarray) -> tuple[float, float]:
@@ -272,6 +275,92 @@ def subt_table(values: dict[str, np.ndarray], config: LearningConfig) -> dict:
             "gain_sem": float(math.sqrt(float((gain_sem**2).sum())) / pct.size),
         }
     return {"table": table, "cases": cases}
+
+
+def subt_order(config: LearningConfig, data=None, orders: int = 49) -> dict:
+    """Are the SubT recordings exchangeable in time, and what does their order cost learners?
+
+    - ``carriers``: Kendall's tau between each carrier's values and their stage, with scipy's
+      two-sided p-value (under exchangeability every order is equally likely and tau is near 0).
+    - ``rows``: per case (carrier, passengers R) and learner started from the carrier's own values
+      (the ``normal_gamma`` learners from its true mean and variance, and the Dirichlet whose base is
+      its own histogram at the weight of its count: a start that is the truth, trusted like the
+      values it was estimated from), the reward over that of SSAP with the true histogram on the
+      recorded order and on each of ``orders`` seeded random orders (a stream apart from ``subt``'s
+      trials); ``rank_p``: the fraction of the ``orders + 1`` orders (the recorded one included) on
+      which the learner does no better than on the recorded one, a one-sided permutation p-value
+      (under exchangeability the recorded order is one more random order).
+    - ``borrowed``: the Dirichlet learner from another carrier's histogram at the weight of its
+      count minus the fixed borrowed histogram, in points of the true-histogram policy's reward
+      (paired SEM), on those random orders (draws without replacement from the recording, as in
+      ``subt``) and on as many draws with replacement (i.i.d. from the carrier's histogram)."""
+    from scipy import stats
+
+    from marsupial_deploy_ros.planning.fitting import fit_histogram
+    from marsupial_deploy_ros.planning.priors import prior_from_spec
+    from marsupial_deploy_ros.subt.compare import _values, load_recordings
+
+    def dirichlet_from(v: np.ndarray) -> Prior:
+        return prior_from_spec({"family": "dirichlet", "values": v.tolist(), "weight": float(v.size)})
+
+    singles, _team_mission = load_recordings(data)
+    values = {c: _values(m) for c, m in singles.items()}
+    rng = np.random.default_rng([config.seed, 1])
+    carriers, rows = [], []
+    borrowed: dict[str, list[tuple[float, float]]] = {"random orders": [], "draws with replacement": []}
+    for c, v in values.items():
+        tau = stats.kendalltau(np.arange(v.size), v)
+        carriers.append(
+            {"carrier": c, "values": int(v.size), "tau": float(tau.statistic), "p": float(tau.pvalue)}
+        )
+        shuffled = [rng.permutation(v)[None, :] for _ in range(orders)]
+        draws = [rng.choice(v, v.size)[None, :] for _ in range(orders)]
+        learners = {
+            f"learn (normal_gamma, weight {w:g}) from the true mean and variance": prior
+            for w, prior in _learners(float(v.mean()), float(v.var()), config.normal_gamma_weights).items()
+        }
+        learners["learn (dirichlet, weight = its count) from the true histogram"] = dirichlet_from(v)
+        for r in config.passengers:
+            if r > v.size:
+                continue
+
+            def rewards(prior: Prior, trials: list, r: int = r, n: int = v.size, c: str = c) -> np.ndarray:
+                return _rewards(Problem.stationary([c], r, n, prior), trials)
+
+            truth = fit_histogram(v)
+            ref = rewards(truth, [v[None, :], *shuffled])
+            for name, prior in learners.items():
+                ratio = 100.0 * rewards(prior, [v[None, :], *shuffled]) / ref
+                rows.append(
+                    {
+                        "carrier": c,
+                        "passengers": r,
+                        "learner": name,
+                        "recorded_pct": float(ratio[0]),
+                        "random_median_pct": float(np.median(ratio[1:])),
+                        "random_min_pct": float(ratio[1:].min()),
+                        "rank_p": float((ratio <= ratio[0]).sum() / ratio.size),
+                    }
+                )
+            refs = {"random orders": ref[1:], "draws with replacement": rewards(truth, draws)}
+            for o in values:
+                if o == c:
+                    continue
+                for kind, trials in (("random orders", shuffled), ("draws with replacement", draws)):
+                    d = rewards(dirichlet_from(values[o]), trials) - rewards(fit_histogram(values[o]), trials)
+                    pts = 100.0 / float(refs[kind].mean())
+                    borrowed[kind].append(
+                        (pts * float(d.mean()), pts * float(d.std(ddof=1)) / math.sqrt(d.size))
+                    )
+    summary = {
+        kind: {
+            "points": float(np.mean([m for m, _ in cells])),
+            "sem": float(math.sqrt(sum(e * e for _, e in cells)) / len(cells)),
+            "cases": len(cells),
+        }
+        for kind, cells in borrowed.items()
+    }
+    return {"orders": orders, "carriers": carriers, "rows": rows, "borrowed": summary}
 
 
 def synthetic(config: LearningConfig) -> dict:
@@ -629,6 +718,34 @@ def markdown(results: dict, command: str) -> str:
                 f" | {r['pct_of_optimum']:.1f} | {r['sem_pct']:.1f} |"
             )
         lines.append("")
+    if "order" in results:
+        od = results["order"]
+        lines += [
+            "| carrier | values | Kendall tau (value vs stage) | p |",
+            "|---|---:|---:|---:|",
+        ]
+        for r in od["carriers"]:
+            lines.append(f"| {r['carrier']} | {r['values']} | {r['tau']:+.3f} | {r['p']:.1e} |")
+        lines += [
+            "",
+            f"| carrier | R | learner (started right) | recorded order (%) | {od['orders']} random orders: "
+            "median (%) | min (%) | rank p (recorded among all) |",
+            "|---|---:|---|---:|---:|---:|---:|",
+        ]
+        for r in od["rows"]:
+            lines.append(
+                f"| {r['carrier']} | {r['passengers']} | {r['learner']} | {r['recorded_pct']:.1f} "
+                f"| {r['random_median_pct']:.1f} | {r['random_min_pct']:.1f} | {r['rank_p']:.2f} |"
+            )
+        lines += [
+            "",
+            "| learn (dirichlet, weight = its count) from borrowed, against the fixed borrowed histogram "
+            "| points (paired SEM) | cases |",
+            "|---|---:|---:|",
+        ]
+        for kind, b in od["borrowed"].items():
+            lines.append(f"| {od['orders']} {kind} | {b['points']:+.2f} ± {b['sem']:.2f} | {b['cases']} |")
+        lines.append("")
     if "latency" in results:
         lines += [
             "| planner | learning prior | decide, fixed prior (ms) | decide, learning, prepared (ms) | ratio "
@@ -652,7 +769,8 @@ def markdown(results: dict, command: str) -> str:
 
 
 def run(parts: Sequence[str], config: LearningConfig) -> dict:
-    """Run the named parts (subt, synthetic, hazard, bayes, bayes_fleet, latency) and time the whole."""
+    """Run the named parts (subt, synthetic, hazard, bayes, bayes_fleet, latency, order) and time the
+    whole."""
     t0 = time.perf_counter()
     out: dict = {}
     for part in parts:
@@ -668,6 +786,8 @@ def run(parts: Sequence[str], config: LearningConfig) -> dict:
             out["bayes_fleet"] = bayes_fleet(seed=config.seed)
         elif part == "latency":
             out["latency"] = latency(seed=config.seed)
+        elif part == "order":
+            out["order"] = subt_order(config, orders=config.order_trials)
     out["wall_seconds"] = time.perf_counter() - t0
     return out
 
@@ -681,6 +801,7 @@ __all__ = [
     "markdown",
     "run",
     "subt",
+    "subt_order",
     "subt_table",
     "synthetic",
 ]
