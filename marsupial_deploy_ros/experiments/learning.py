@@ -294,17 +294,22 @@ def subt_order(config: LearningConfig, data=None, orders: int = 49) -> dict:
       count minus the fixed borrowed histogram, in points of the true-histogram policy's reward
       (paired SEM), on those random orders (draws without replacement from the recording, as in
       ``subt``) and on as many draws with replacement (i.i.d. from the carrier's histogram)."""
+    from marsupial_deploy_ros.subt.compare import _values, load_recordings
+
+    singles, _team_mission = load_recordings(data)
+    return subt_order_table({c: _values(m) for c, m in singles.items()}, config, orders)
+
+
+def subt_order_table(values: dict[str, np.ndarray], config: LearningConfig, orders: int) -> dict:
+    """``subt_order`` for these carriers' recorded values (in recorded order; at least two carriers)."""
     from scipy import stats
 
     from marsupial_deploy_ros.planning.fitting import fit_histogram
     from marsupial_deploy_ros.planning.priors import prior_from_spec
-    from marsupial_deploy_ros.subt.compare import _values, load_recordings
 
     def dirichlet_from(v: np.ndarray) -> Prior:
         return prior_from_spec({"family": "dirichlet", "values": v.tolist(), "weight": float(v.size)})
 
-    singles, _team_mission = load_recordings(data)
-    values = {c: _values(m) for c, m in singles.items()}
     rng = np.random.default_rng([config.seed, 1])
     carriers, rows = [], []
     borrowed: dict[str, list[tuple[float, float]]] = {"random orders": [], "draws with replacement": []}
@@ -802,6 +807,7 @@ __all__ = [
     "run",
     "subt",
     "subt_order",
+    "subt_order_table",
     "subt_table",
     "synthetic",
 ]
