@@ -641,3 +641,41 @@ def test_cmp_terms_widen_only_within_max_support_at_its_edge():
             assert wider is t, hi
         else:
             assert (wider.lo, wider.hi) == (40_000 - pad, 40_000 + hi + pad), hi
+
+
+def test_an_integer_window_is_normalised_with_the_log_of_its_sum():
+    # The unnormalised Poisson weights lam^x / x! over 0..60 sum to e^lam (up to a tail below 1e-40):
+    # log Z = lam. A window of 2 (MAX_SUPPORT - 1) + 1 integers is lumped onto every second one, each
+    # standing for 2 integers: a flat log-weight gives log Z = log(MAX_SUPPORT) + log 2.
+    from scipy import special
+
+    from marsupial_deploy_ros.planning.priors import _integer_window_probs
+
+    lam = 3.0
+    x, p, log_z = _integer_window_probs(lambda x: x * math.log(lam) - special.gammaln(x + 1.0), 0, 60)
+    assert x.tolist() == list(range(61))
+    np.testing.assert_allclose(p, [math.exp(-lam) * lam**k / math.factorial(k) for k in range(61)],
+                               rtol=1e-12, atol=1e-300)
+    assert log_z == pytest.approx(lam, rel=1e-14)
+    hi = 2 * (MAX_SUPPORT - 1)
+    x, p, log_z = _integer_window_probs(lambda x: np.zeros_like(x), 0, hi)
+    assert x.tolist() == list(range(0, hi + 1, 2))
+    np.testing.assert_allclose(p, 1.0 / MAX_SUPPORT, rtol=1e-12)
+    assert log_z == pytest.approx(math.log(MAX_SUPPORT) + math.log(2.0), rel=1e-14)
+
+
+def test_a_cmp_is_refused_exactly_when_its_upper_edge_passes_the_value_limit(monkeypatch):
+    # CMP(30, 1) = Poisson(30): by hand, its log-weight falls 40 nats below the mode's (x = 30) first at
+    # x = 91. For every limit from the mode to past that edge the prior is refused iff 91 > limit (the
+    # upper search steps through 84 = 30 + 54 on its way, a limit it must not stop at).
+    logw = [x * math.log(30.0) - math.lgamma(x + 1.0) for x in range(200)]
+    edge = next(x for x in range(31, 200) if logw[x] <= logw[30] - 40.0)
+    assert edge == 91
+    for limit in range(30, 100):
+        monkeypatch.setattr(priors_module, "CMP_MAX_SUPPORT_VALUE", float(limit))
+        if edge > limit:
+            with pytest.raises(PlanningError, match=r"^prior\.nu: CMP\(lam=30, nu=1\) has a tail beyond "):
+                prior_from_spec({"family": "cmp", "lam": 30, "nu": 1})
+        else:
+            assert priors_module.cmp_window(30.0, 1.0)[1] == edge
+            assert isinstance(prior_from_spec({"family": "cmp", "lam": 30, "nu": 1}), CMP)
