@@ -638,11 +638,14 @@ def test_a_carrier_that_does_not_refit_leaves_nothing_ready(monkeypatch):
     assert problem.tables.prepare(stage_state(problem, obs, deployed, 0)) == 24
     view = StageView.of(problem, stage_state(problem, obs, deployed, 1))
     assert problem.tables.prepared_entries(view.state, view.n, view.passengers) is None
-    batches = []  # the decision reads the refitting carriers' prepared tables: it computes none
-    real = stage_view.batch_thresholds
+    batches, own = [], []  # the decision reads the refitting carriers' prepared tables: it computes
+    real, real_own = stage_view.batch_thresholds, stage_view.compute_thresholds  # only b's own table
     monkeypatch.setattr(stage_view, "batch_thresholds", lambda *a, **k: batches.append(a) or real(*a, **k))
+    monkeypatch.setattr(
+        stage_view, "compute_thresholds", lambda *a, **k: own.append(a[0]) or real_own(*a, **k)
+    )
     view.threshold_now()
-    assert batches == []
+    assert batches == [] and own == [fixed[0]]
     posts = learning.planning_priors(problem, view.state)
     assert posts[1] is None
     for c, prior in enumerate((posts[0], fixed[0], posts[2])):
@@ -703,3 +706,99 @@ def test_the_posterior_tables_kept_start_afresh_at_their_limit(monkeypatch):
             assert got[0][c] == pytest.approx(want.table[N - j, 2], rel=1e-9), (j, c)
             assert got[1][c] == pytest.approx(want.values[N - j, 2], rel=1e-9), (j, c)
     assert kept == [2, 4, 2, 4]
+
+
+def test_preparing_after_a_decision_tabulates_only_the_new_posteriors(monkeypatch):
+    # The decision at stage 0 computed the tables of the three posteriors in force (more rows than
+    # stage 1 needs): preparing then tabulates, in one batch, only the distinct (posterior state,
+    # payload) of the prepared next values.
+    import marsupial_deploy_ros.planning.learning as learning
+    import marsupial_deploy_ros.planning.stage_view as stage_view
+
+    monkeypatch.setattr(learning, "PREPARED_VALUES", 12)
+    learning.forget_posteriors()
+    problem = _prepared_problem()
+    obs = np.array([[3.0, 2.0, 4.0, 1.0], [1.0, 3.0, 0.0, 2.0], [4.0, 4.0, 2.0, 5.0]])
+    now = stage_state(problem, obs, np.zeros((3, 4), dtype=bool), 0)
+    StageView.of(problem, now).threshold_now()
+    ready = problem.tables.posteriors.prepare(now)
+    payload = problem.passengers
+    new = {(post.state, int(payload[c])) for c, options in ready.items() for _, post in options.values()}
+    assert len(ready) == 3 and len(new) == 35  # carrier a after a 4 and carrier c after a 3: one state
+    batches = []
+    real = stage_view.batch_thresholds
+    monkeypatch.setattr(
+        stage_view, "batch_thresholds", lambda *a, **k: batches.append(len(a[0])) or real(*a, **k)
+    )
+    assert problem.tables.prepare(now) == 36
+    assert batches == [35]
+
+
+def test_warmed_entries_refuse_stages_left_of_another_length():
+    # The warmed look-up reads one (n, r) per carrier: a shorter n is an error, not a shorter answer.
+    from marsupial_deploy_ros.planning.conflicts import Conflicts
+    from marsupial_deploy_ros.planning.learning import poisson_gamma
+
+    N = 4
+    a, b = poisson_gamma(6.0, 1.5), poisson_gamma(3.0, 1.0)
+    problem = Problem(("a", "b"), (2, 1), N, ((a,) * N, (b,) * N), Conflicts.none(2, N))
+    obs = np.array([[4.0, 3.0, 5.0, 4.0], [2.0, 3.0, 1.0, 2.0]])
+    view = StageView.of(problem, stage_state(problem, obs, np.zeros((2, N), dtype=bool), 1))
+    view.threshold_now()  # warm up
+    assert problem.tables.warmed_entries(view.state, view.n, view.passengers) is not None
+    with pytest.raises(ValueError):
+        problem.tables.warmed_entries(view.state, view.n[:1], view.passengers[:1])
+
+
+def test_kept_tables_a_row_short_for_a_longer_schedule_are_tabulated_again(monkeypatch):
+    # One refitting carrier: prepared with 2 valid stages left at stage 1 (3 rows), then prepared
+    # again for the same values with one more valid stage: the kept tables lack row 3, so they are
+    # tabulated again, and the prepared entry at 3 stages left is the posterior's.
+    import marsupial_deploy_ros.planning.learning as learning
+    from marsupial_deploy_ros.planning.conflicts import Conflicts
+    from marsupial_deploy_ros.planning.ssap import compute_thresholds
+
+    monkeypatch.setattr(learning, "PREPARED_VALUES", 12)
+    learning.forget_posteriors()
+    N = 4
+    valid = np.ones((1, N), dtype=bool)
+    valid[0, 2] = False
+    refit = _prepared_problem().priors[0]
+    problem = Problem(("b",), (1,), N, (refit,), Conflicts.none(1, N), valid)
+    obs = np.array([[1.0, 3.0, 0.0, 2.0]])
+    deployed = np.zeros((1, N), dtype=bool)
+    now = stage_state(problem, obs, deployed, 0)
+    assert problem.tables.prepare(now) == 12
+    longer = np.ones((1, N), dtype=bool)
+    assert problem.tables.prepare(replace(now, valid=longer)) == 12
+    later = replace(stage_state(problem, obs, deployed, 1), valid=longer)
+    got = problem.tables.prepared_entries(later, np.array([3]), np.array([1]))
+    assert got is not None
+    want = compute_thresholds(learning.planning_priors(problem, later)[0], 3, 1)
+    assert got[0][0] == pytest.approx(want.table[3, 1], rel=1e-9)
+    assert got[1][0] == pytest.approx(want.values[3, 1], rel=1e-9)
+
+
+def test_a_count_whose_cells_equal_the_budget_left_is_warmed_up(monkeypatch):
+    # The warm-up's budget is inclusive: with WARM_CELLS exactly the estimate of count 1's cells
+    # ((N + 2) x (R + 1) per sum of one value, plus the widest predictive's grid, mean + 10 sd + 40),
+    # count 1 is warmed up and count 2 is not.
+    import math
+
+    from marsupial_deploy_ros.planning import stage_view as stage_view_module
+    from marsupial_deploy_ros.planning.conflicts import Conflicts
+    from marsupial_deploy_ros.planning.learning import poisson_gamma
+
+    N, shape, rate = 6, 6.0, 1.5
+    count_one = 6.0 / 1.5 + 6.0 * math.sqrt(6.0 * 2.5) / 1.5 + 10.0  # poisson_gamma_reach: 0..ceil(this)
+    sums = math.ceil(count_one) + 1
+    top, post_rate = shape + (sums - 1), rate + 1.0
+    grid = top / post_rate + 10.0 * math.sqrt(top * (post_rate + 1.0)) / post_rate + 40.0
+    cells = sums * ((N + 2) * 3 + grid)
+    monkeypatch.setattr(stage_view_module, "WARM_CELLS", cells)
+    prior = poisson_gamma(shape, rate)
+    problem = Problem(("a",), (2,), N, ((prior,) * N,), Conflicts.none(1, N))
+    obs = np.full((1, N), 3.0)
+    StageView.of(problem, stage_state(problem, obs, np.zeros((1, N), dtype=bool), 0)).threshold_now()
+    warmed = problem.tables._by_count[(id(prior), 2)]
+    assert len(warmed) == 2 and warmed[1][0].shape == (sums, N + 1, 3)
