@@ -901,3 +901,17 @@ def test_a_state_is_prepared_once_and_the_next_stage_takes_its_preparation_once(
     assert second[0] is posts[0] and second[1] is taken[1]
     again = cache.prepare(first)
     assert again is not ready and sorted(again[1]) == sorted(ready[1])
+
+
+def test_a_one_stage_problem_prepares_its_stage_from_the_priors():
+    from marsupial_deploy_ros.planning.evaluation import before_start
+
+    prior = uncertain_from_spec({"family": "cmp_refit", "lam": 2.0, "nu": 1.1, "weight": 3.0})
+    prob = _problem([prior, poisson_gamma(2.0, 1.0)], stages=1)  # a Poisson-Gamma carrier: no chain
+    assert learning.PosteriorCache(prob).prepare(before_start(prob)) == {}
+    prob = _problem([prior, prior], stages=1)
+    cache = learning.PosteriorCache(prob)
+    start = before_start(prob)
+    assert cache.priors(start) == (prior, prior) and cache.priors(start)[0] is prior
+    ready = cache.prepare(start)
+    assert sorted(ready) == [0, 1] and len(ready[0]) > 0
