@@ -915,3 +915,21 @@ def test_a_one_stage_problem_prepares_its_stage_from_the_priors():
     assert cache.priors(start) == (prior, prior) and cache.priors(start)[0] is prior
     ready = cache.prepare(start)
     assert sorted(ready) == [0, 1] and len(ready[0]) > 0
+
+
+@pytest.mark.parametrize("stages", [1, 2, 3, 4])
+def test_every_stage_but_the_last_is_prepared(stages, monkeypatch):
+    """From the state before the first stage (-1) to the one before the last: the last stage, and any
+    stage outside -1..N-1, has no next stage to prepare."""
+    monkeypatch.setattr(learning, "PREPARED_VALUES", 2)
+    prior = uncertain_from_spec({"family": "cmp_refit", "lam": 2.0, "nu": 1.1, "weight": 3.0})
+    prob = _problem([prior], stages=stages)
+    cache = learning.PosteriorCache(prob)
+    obs = np.array([1.0, 2.0, 0.0, 3.0][:stages])
+    for stage in range(-2, stages + 1):
+        seen = np.full((1, stages), np.nan)
+        seen[0, : max(stage + 1, 0)] = obs[: max(stage + 1, 0)]
+        ones = np.ones((1, stages), dtype=bool)
+        state = StageState(stage, seen, ones, ~ones, np.ones(1, int))
+        ready = cache.prepare(state)
+        assert (len(ready) > 0) == (-1 <= stage < stages - 1), stage
