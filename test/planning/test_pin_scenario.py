@@ -252,3 +252,17 @@ def test_written_values_are_integers_where_whole_below_two_to_the_53():
     assert [type(v) for v in obs["r2"]] == [float, int, int] and obs["r2"][1] == 2**53 - 1
     assert [type(v) for v in out["positions"]["r1"][0]] == [int, int, int]
     assert [type(v) for v in out["positions"]["r2"][0]] == [float, int, int]
+
+
+def test_rows_of_more_than_256_stages_are_compared_by_length():
+    # one entry per stage, compared by value: 300 entries for 300 stages are accepted
+    n = 300
+    valid = [j % 7 != 3 for j in range(n)]
+    row = [float(j % 5) if valid[j] else None for j in range(n)]
+    sc = scenario_from_dict(
+        make(stages=n, valid={"r1": valid, "r2": [True] * n}, observations={"r1": row, "r2": [1.0] * n})
+    )
+    np.testing.assert_array_equal(sc.problem.valid[0], valid)
+    assert sc.problem.valid[1].all() and len(sc.trials) == 1 and sc.trials[0].shape == (2, n)
+    np.testing.assert_array_equal(sc.trials[0][0], [np.nan if v is None else v for v in row])
+    fails(make(stages=n, valid={"r1": valid[:-1], "r2": [True] * n}), rf"^valid\.r1: must have {n} entries")
