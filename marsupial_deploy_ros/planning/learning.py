@@ -964,8 +964,7 @@ class PosteriorCache:
                     for value, item in post.iter_next_posteriors(PREPARED_VALUES):
                         options[value] = item
                         yield
-            if len(entry) < 4:
-                entry.append(ready)
+            entry.append(ready)
         return entry[3]
 
     def stats(self, state: StageState) -> tuple[list[float], list[int]] | None:
