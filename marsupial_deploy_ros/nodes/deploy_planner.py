@@ -383,7 +383,9 @@ def report_entry(report: Report, previous: DiagnosticStatus | None) -> Diagnosti
 def mission_entry(
     coordinator: Coordinator | None, lifecycle_state: str, mission: int, error: Exception | None
 ) -> DiagnosticStatus:
-    """The ``deploy_planner: mission`` entry: lifecycle state, stage, lost carriers, counters."""
+    """The ``deploy_planner: mission`` entry: lifecycle state, stage, lost carriers, counters, and the
+    preparations between decision points when there were any (their count, those a decision
+    overtook, the last one's seconds: the sum of its steps)."""
     s = DiagnosticStatus(name=f"{NODE_NAME}: mission", hardware_id=NODE_NAME)
     if coordinator is None:
         s.level = DiagnosticStatus.WARN if error else DiagnosticStatus.OK
@@ -399,6 +401,15 @@ def mission_entry(
         KeyValue(key="mission", value=str(mission)),
         *(KeyValue(key=k, value=v) for k, v in status_values(status)),
     ]
+    if coordinator.prepare_seconds or coordinator.prepares_stopped:  # a learning prior was prepared
+        s.values += [
+            KeyValue(key="preparations", value=str(len(coordinator.prepare_seconds))),
+            KeyValue(key="prepares_stopped", value=str(coordinator.prepares_stopped)),
+        ]
+        if coordinator.prepare_seconds:
+            s.values.append(
+                KeyValue(key="last_prepare_seconds", value=f"{coordinator.prepare_seconds[-1]:.6f}")
+            )
     return s
 
 

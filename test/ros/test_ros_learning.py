@@ -114,6 +114,11 @@ def test_a_point_arriving_while_the_node_prepares_is_decided_as_evaluate(ros_con
         talk.shutdown()
         fleet.destroy_node()
         planner.destroy_node()
+    from marsupial_deploy_ros.nodes.deploy_planner import mission_entry
+
+    values = {kv.key: kv.value for kv in mission_entry(coord, "active", 1, None).values}
+    assert values["preparations"] == str(stages // 2) and values["prepares_stopped"] == str(stages // 2)
+    assert float(values["last_prepare_seconds"]) == pytest.approx(coord.prepare_seconds[-1], abs=1e-6)
     assert coord.prepares_stopped == stages // 2  # every odd stage overtook its preparation
     assert len(coord.prepare_seconds) == stages // 2  # every even stage's (the first at activation)
     dep = deployments_of(commands, carriers, stages)
