@@ -679,3 +679,23 @@ def test_a_cmp_is_refused_exactly_when_its_upper_edge_passes_the_value_limit(mon
         else:
             assert priors_module.cmp_window(30.0, 1.0)[1] == edge
             assert isinstance(prior_from_spec({"family": "cmp", "lam": 30, "nu": 1}), CMP)
+
+
+def test_a_cmp_window_far_wider_than_its_first_guess_ends_forty_nats_below_the_mode():
+    # CMP(lam, 1e-6) with lam = 1e8^(1e-6): mode floor(lam^(1/nu)) = 99,999,999 and sd ~ sqrt(mode / nu)
+    # = 1e7, so the first guess (10 sd, capped at 1e7 integers) is one sd on each side: the window is
+    # widened on both sides, then cut where the (concave) log-weight first lies 40 nats below the mode's.
+    nu = 1e-6
+    lam = math.exp(nu * math.log(1e8))
+    mode = math.floor(lam ** (1.0 / nu))
+    assert mode == 99_999_999
+
+    def logw(x: int) -> float:
+        return x * math.log(lam) - nu * math.lgamma(x + 1.0)
+
+    cut = logw(mode) - 40.0
+    lo, hi, _ = priors_module.cmp_window(lam, nu)
+    assert logw(lo) <= cut < logw(lo + 1) and logw(hi) <= cut < logw(hi - 1)
+    assert 0 < lo < mode - 7 * 10**7 and hi > mode + 10**8
+    values = prior_from_spec({"family": "cmp", "lam": lam, "nu": nu}).support()[0]
+    assert (values[0], values[-1]) == (lo, hi)
