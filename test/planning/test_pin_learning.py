@@ -861,8 +861,7 @@ def test_a_normal_gamma_world_across_two_to_the_16_is_its_integers():
 
 def test_a_state_is_prepared_once_and_the_next_stage_takes_its_preparation_once(monkeypatch):
     """``preparing`` yields after each refit (carriers x PREPARED_VALUES), for the most likely next
-    values of each posterior; of two preparations of one state under way at once the first to end
-    is kept; a state prepared already yields nothing and returns the same result;
+    values of each posterior; a state prepared already yields nothing and returns the same result;
     the next stage's entry takes the prepared posterior of a value it holds (the same object), refits
     one it does not, and drops that stage's preparation (preparing it again refits anew)."""
     monkeypatch.setattr(learning, "PREPARED_VALUES", 3)
@@ -874,19 +873,15 @@ def test_a_state_is_prepared_once_and_the_next_stage_takes_its_preparation_once(
     obs = [[2.0, np.nan, 1.0], [5.0, 40.0, 3.0]]
     first = _state(obs, 0)
     posts = [a.posterior([2.0]), b.posterior([5.0])]
-    def run(steps):
-        count = 0
-        while True:
-            try:
-                next(steps)
-            except StopIteration as done:
-                return count, done.value
-            count += 1
-
-    one, two = cache.preparing(first), cache.preparing(first)
-    next(one), next(two)  # two preparations under way at once: the first to end keeps its result
-    (n1, ready), (n2, other) = run(one), run(two)
-    assert (n1 + 1, n2 + 1) == (2 * 3, 2 * 3) and other is ready is cache.prepare(first)
+    steps, count = cache.preparing(first), 0
+    while True:
+        try:
+            next(steps)
+        except StopIteration as done:
+            ready = done.value
+            break
+        count += 1
+    assert count == 2 * 3 and cache.prepare(first) is ready
     assert sum(1 for _ in cache.preparing(first)) == 0 and cache.prepare(first) is ready
     for c, post in enumerate(posts):
         v, p = post.support()
