@@ -928,3 +928,28 @@ def test_every_stage_but_the_last_is_prepared(stages, monkeypatch):
         state = StageState(stage, seen, ones, ~ones, np.ones(1, int))
         ready = cache.prepare(state)
         assert (len(ready) > 0) == (-1 <= stage < stages - 1), stage
+
+
+def test_poisson_gamma_statistics_hold_large_sums_exactly():
+    """The incremental (sum, count) of each carrier, along a mission and for a state met out of order,
+    are the exact sums of its values (well beyond a few hundred), and the posteriors are
+    ``planning_priors``' (the shape limit 1e12 keeps every sum far below 2^53)."""
+    a = poisson_gamma(2.0, 1.0)
+    prob = _problem([a, a], stages=3)
+    obs = [[100.0, 150.0, 7.0], [3.0, np.nan, 9000.0]]
+    cache = learning.PosteriorCache(prob)
+    want = ([[100.0, 3.0], [250.0, 3.0], [257.0, 9003.0]], [[1, 1], [2, 1], [3, 2]])
+    for stage in range(3):
+        st = _state(obs, stage)
+        assert cache.stats(st) == (want[0][stage], want[1][stage])
+        assert cache.priors(st) == planning_priors(prob, st) == (
+            a.posterior([v for v in obs[0][: stage + 1]]),
+            a.posterior([v for v in obs[1][: stage + 1] if v == v]),
+        )
+    late = learning.PosteriorCache(prob)  # the last stage first: from scratch
+    assert late.stats(_state(obs, 2)) == ([257.0, 9003.0], [3, 2])
+    # a sum that float64 may no longer hold exactly (2^53) leaves the incremental update: the posterior's
+    # one-line error (its shape beyond the limit), as planning_priors gives it
+    big = _state([[float(2**53), 1.0, 1.0], [1.0, 1.0, 1.0]], 0)
+    with pytest.raises(PlanningError, match=r"^prior: mean shape/rate must be <= 1e\+07, got 4\.5036e\+15$"):
+        learning.PosteriorCache(prob).stats(big)
