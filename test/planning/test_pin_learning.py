@@ -953,3 +953,20 @@ def test_poisson_gamma_statistics_hold_large_sums_exactly():
     big = _state([[float(2**53), 1.0, 1.0], [1.0, 1.0, 1.0]], 0)
     with pytest.raises(PlanningError, match=r"^prior: mean shape/rate must be <= 1e\+07, got 4\.5036e\+15$"):
         learning.PosteriorCache(prob).stats(big)
+
+
+def test_nb_stoploss_grid_is_refused_just_above_its_tail_mass():
+    """The grid 0..k (k = mean + 10 sd + 40, rounded up) is used only when every predictive leaves at most
+    TAIL_EPS / 10 beyond it (scipy's survival function): two shapes either side of that mass."""
+    from marsupial_deploy_ros.planning.priors import TAIL_EPS
+
+    b = 0.9
+    for a, inside in ((0.001, True), (0.0011, False)):  # tails 0.96e-16 and 1.06e-16 beyond k = 41
+        k = math.ceil(a / b + 10.0 * math.sqrt(a * (b + 1.0)) / b + 40.0)
+        tail = stats.nbinom.sf(k, a, b / (b + 1.0))
+        assert k == 41 and (tail <= TAIL_EPS / 10) == inside
+        assert 0.9 * TAIL_EPS / 10 < tail < 1.1 * TAIL_EPS / 10
+        grid = nb_stoploss_grid([a], [b])
+        assert (grid is not None) == inside
+        if inside:
+            assert grid[0].tolist() == list(range(k + 1))
