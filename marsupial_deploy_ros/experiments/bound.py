@@ -44,6 +44,8 @@ SHARE_SEED = 1_000_003  # their seed, apart from any reported trials'
 PILOT_TRIALS = 8  # trials on which Penalty.AUTO compares the candidates
 PILOT_SEED = 1_000_004
 PILOT_NODES = 20_000  # search nodes per pilot trial (a node budget: the choice does not depend on load)
+MIX_STEPS = (0.5, 0.25)  # AUTO's weight search: step sizes, each tried up and down on every weight
+MIX_EVALUATIONS = 16  # at most this many pilot evaluations of weights
 
 
 class Penalty(enum.Enum):
@@ -257,6 +259,44 @@ class ValuePenalty:
         return PathPenalty(scale * phi, counted), scale * constant
 
 
+@dataclass(frozen=True)
+class MixedPenalty:
+    """sum_i w_i * penalty_i: any weights keep the mean zero (each term has it), so every mix is a
+    valid penalty, the one of the approximate value function sum_i w_i V_i. The bound is convex in
+    the weights, so a mix can be tighter than each part. At most one part counts conflicts (k)."""
+
+    parts: tuple[tuple[ValuePenalty, float], ...]
+
+    def __post_init__(self) -> None:
+        if not self.parts or len({id(p.problem) for p, _ in self.parts}) != 1:
+            raise PlanningError("penalty: a mix needs parts of one problem") from None
+        if sum(1 for p, _ in self.parts if p.counted) > 1:
+            raise PlanningError("penalty: at most one part of a mix may count conflicts") from None
+
+    @property
+    def problem(self) -> Problem:
+        return self.parts[0][0].problem
+
+    @property
+    def label(self) -> str:
+        """'mix(conflict 0.75, share 0.25)': the parts with nonzero weight ('none' if there is none)."""
+        used = [f"{p.label} {w:g}" for p, w in self.parts if w != 0]
+        return f"mix({', '.join(used)})" if used else Penalty.NONE.value
+
+    def path_penalty(self, observations: np.ndarray, scale: float = 1.0) -> tuple[PathPenalty, float]:
+        """The weighted sum of the parts' path penalties (the k axis broadcast over the parts without)."""
+        paths = [p.path_penalty(observations, scale * w) for p, w in self.parts]
+        kmax = max(path.phi.shape[3] for path, _ in paths)
+        phi = np.zeros((*paths[0][0].phi.shape[:3], kmax))
+        counted: tuple = ()
+        constant = 0.0
+        for path, c in paths:
+            phi = phi + path.phi  # a part without counts has a k axis of length 1
+            constant += c
+            counted = counted or path.counted
+        return PathPenalty(phi, counted), constant
+
+
 # -- the bound over trials --------------------------------------------------------------------------
 @dataclass
 class BoundResult:
@@ -272,7 +312,7 @@ class BoundResult:
     scale: float = 1.0
     penalty: str = Penalty.CONFLICT.value  # the penalty's label (``ValuePenalty.label``)
     pilot: dict[str, float] = field(default_factory=dict)  # AUTO: each candidate's pilot bound
-    value_penalty: ValuePenalty | None = field(default=None, repr=False, compare=False)  # the one used
+    value_penalty: ValuePenalty | MixedPenalty | None = field(default=None, repr=False, compare=False)
 
     def as_dict(self) -> dict:
         return {
@@ -291,7 +331,7 @@ class BoundResult:
 
 
 def controlled_reward(
-    penalty: ValuePenalty,
+    penalty: ValuePenalty | MixedPenalty,
     observations: np.ndarray,
     deployments: np.ndarray,
     reward: float,
@@ -308,7 +348,7 @@ def controlled_reward(
     return float(reward) - path.charge(np.asarray(deployments, dtype=bool), prob.passengers) - constant
 
 
-def _solve(problem: Problem, obs: np.ndarray, pen: ValuePenalty, scale: float, **budget):
+def _solve(problem: Problem, obs: np.ndarray, pen: ValuePenalty | MixedPenalty, scale: float, **budget):
     path, constant = pen.path_penalty(obs, scale)
     res = hindsight_solve(problem, obs, path, **budget)
     return res.value - constant, res
@@ -323,29 +363,63 @@ def trial_bound(problem: Problem, observations: np.ndarray, penalty: ValuePenalt
 
 
 def choose_penalty(
-    problem: Problem, scale: float = 1.0, *, node_budget: int = NODE_BUDGET, avoid_seed: int | None = None
-) -> tuple[ValuePenalty, dict[str, float]]:
-    """The candidate penalty (``CANDIDATES``, the plain oracle among them) with the smallest mean bound
-    on ``PILOT_TRIALS`` pilot trials (the first of equal ones).
+    problem: Problem,
+    scale: float = 1.0,
+    *,
+    node_budget: int = NODE_BUDGET,
+    avoid_seed: int | None = None,
+    mix_evaluations: int | None = None,
+) -> tuple[ValuePenalty | MixedPenalty, dict[str, float]]:
+    """The penalty with the smallest mean bound on ``PILOT_TRIALS`` pilot trials: the best of
+    ``CANDIDATES`` (the plain oracle among them; the first of equal ones), then, with conflicts, a
+    weight search over mixes of the better counting candidate, ``share`` and ``ssap``
+    (``MixedPenalty``): from the best candidate's weights, steps of ``MIX_STEPS`` up and down on each
+    weight (weights >= 0), moving while the pilot bound falls, at most ``mix_evaluations`` mixes
+    (None: ``MIX_EVALUATIONS``).
 
     The pilot trials have a seed of their own (not ``avoid_seed``, the reported trials'), so the
     choice is independent of the reported trials and their bound stays valid whichever wins. Pilot
     searches stop after ``PILOT_NODES`` nodes each and never on the clock (the choice does not depend
     on the machine's load): a penalty whose search does not finish loses by its looser bound. Returns
-    the choice and each candidate's mean pilot bound."""
+    the choice and each tried penalty's mean pilot bound, by label."""
     seed = PILOT_SEED if avoid_seed != PILOT_SEED else PILOT_SEED + 1
     pilot = sample_trials(problem, PILOT_TRIALS, seed)
     means: dict[str, float] = {}
-    best: ValuePenalty | None = None
     adj = np.asarray(problem.conflicts.adjacency, dtype=bool)
     stats = BaseStats.of(problem) if adj.any() else None
     budget = {"node_budget": min(node_budget, PILOT_NODES), "time_budget": math.inf}
-    for kind, count_above in CANDIDATES:
-        pen = ValuePenalty.for_problem(problem, kind, count_above, stats)
-        means[pen.label] = float(np.mean([_solve(problem, o, pen, scale, **budget)[0] for o in pilot]))
-        if best is None or means[pen.label] < means[best.label]:
-            best = pen
-    assert best is not None
+
+    def pilot_mean(pen: ValuePenalty | MixedPenalty) -> float:
+        if pen.label not in means:
+            means[pen.label] = float(np.mean([_solve(problem, o, pen, scale, **budget)[0] for o in pilot]))
+        return means[pen.label]
+
+    vertices = [ValuePenalty.for_problem(problem, kind, above, stats) for kind, above in CANDIDATES]
+    best: ValuePenalty | MixedPenalty = min(vertices, key=pilot_mean)  # min keeps the first of equals
+    limit = MIX_EVALUATIONS if mix_evaluations is None else mix_evaluations
+    if stats is None or limit < 1:
+        return best, means
+    counting = min((p for p in vertices if p.counted), key=pilot_mean, default=None)
+    parts = [p for p in vertices if p.kind in (Penalty.SHARE, Penalty.SSAP)]
+    parts = [counting, *parts] if counting is not None else parts
+    weights = tuple(1.0 if p is best else 0.0 for p in parts)
+    current, evaluations = pilot_mean(best), 0
+    for step in MIX_STEPS:
+        moved = True
+        while moved and evaluations < limit:
+            moved = False
+            for i in range(len(parts)):
+                for sign in (1.0, -1.0):
+                    w = list(weights)
+                    w[i] += sign * step
+                    if w[i] < 0 or evaluations >= limit:
+                        continue
+                    mix = MixedPenalty(tuple(zip(parts, w, strict=True)))
+                    known = mix.label in means
+                    value = pilot_mean(mix)
+                    evaluations += 0 if known else 1
+                    if value < current:
+                        current, weights, best, moved = value, tuple(w), mix, True
     return best, means
 
 
