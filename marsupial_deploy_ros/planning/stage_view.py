@@ -28,7 +28,7 @@ random horizon (planning.horizon) adds its survival factors to the recurrence.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Generator, Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from typing import TYPE_CHECKING
@@ -196,9 +196,11 @@ class ThresholdTables:
         """(thresholds, values), each (C, N + 1, R + 1) read-only, for deciding at ``stage`` or later.
 
         ``[c, n, r]`` = the carrier's table at n valid stages left and r passengers, R = the largest
-        payload. Row 0 (no valid stage left) and the entries a carrier cannot reach (more passengers than
-        it carries, rows beyond its valid stages left) hold +inf thresholds and 0 values. ``priors``
-        (per carrier, None = its own) are a learning planner's posterior predictives.
+        payload. Row 0 (no valid stage left) and the columns beyond a carrier's payload hold +inf
+        thresholds and 0 values; so do the rows beyond its valid stages left, except for a carrier with
+        one prior object for every stage under a known horizon and no posterior, whose rows n = 1..N
+        are all its prior's (row n depends on n only). ``priors`` (per carrier, None = its own) are a
+        learning planner's posterior predictives.
         """
         problem = self.problem
         C, N = problem.n_carriers, problem.stages
@@ -315,8 +317,17 @@ class ThresholdTables:
         thresholds by each carrier's value). A decision reads the tables of a prepared posterior only
         when it plans with that very object (otherwise it computes its own), so decisions are those
         without preparing, up to the rounding of the batched recurrence. Keeps the last call's tables
-        only; returns the number of posteriors prepared."""
-        ready = self.posteriors.prepare(state)
+        only; returns the number of posteriors prepared. ``state.stage`` -1 (nothing seen yet)
+        prepares the first decision."""
+        from marsupial_deploy_ros.planning.learning import completed
+
+        return completed(self.preparing(state))
+
+    def preparing(self, state: StageState) -> Generator[None, None, int]:
+        """``prepare`` in steps (``PosteriorCache.preparing``'s refits, then the tables): yields between
+        them and returns its result; what it prepares is read by decisions only once it has returned
+        (a caller that stops early leaves the tables as they were, the decisions the same)."""
+        ready = yield from self.posteriors.preparing(state)
         stage = int(state.stage) + 1
         valid = np.asarray(state.valid, dtype=bool)
         todo: list[tuple[int, tuple, int, float | None]] = []
@@ -346,6 +357,8 @@ class ThresholdTables:
                 todo.append((c, key, n, found[1]))
                 posts.append(post)
             by_value.append(keys if len(keys) == len(options) + 1 else None)
+        if todo:
+            yield
         for (_, key, _, _), table in zip(todo, self._tabulate(todo, posts), strict=True):
             prepared[key] = (prepared[key][0], table)
         self._prepared = prepared
