@@ -44,8 +44,6 @@ SHARE_SEED = 1_000_003  # their seed, apart from any reported trials'
 PILOT_TRIALS = 8  # trials on which Penalty.AUTO compares the candidates
 PILOT_SEED = 1_000_004
 PILOT_NODES = 20_000  # search nodes per pilot trial (a node budget: the choice does not depend on load)
-MIX_STEPS = (0.5, 0.25)  # AUTO's weight search: step sizes, each tried up and down on every weight
-MIX_EVALUATIONS = 16  # at most this many pilot evaluations of weights
 
 
 class Penalty(enum.Enum):
@@ -363,25 +361,16 @@ def trial_bound(problem: Problem, observations: np.ndarray, penalty: ValuePenalt
 
 
 def choose_penalty(
-    problem: Problem,
-    scale: float = 1.0,
-    *,
-    node_budget: int = NODE_BUDGET,
-    avoid_seed: int | None = None,
-    mix_evaluations: int | None = None,
-) -> tuple[ValuePenalty | MixedPenalty, dict[str, float]]:
-    """The penalty with the smallest mean bound on ``PILOT_TRIALS`` pilot trials: the best of
-    ``CANDIDATES`` (the plain oracle among them; the first of equal ones), then, with conflicts, a
-    weight search over mixes of the better counting candidate, ``share`` and ``ssap``
-    (``MixedPenalty``): from the best candidate's weights, steps of ``MIX_STEPS`` up and down on each
-    weight (weights >= 0), moving while the pilot bound falls, at most ``mix_evaluations`` mixes
-    (None: ``MIX_EVALUATIONS``).
+    problem: Problem, scale: float = 1.0, *, node_budget: int = NODE_BUDGET, avoid_seed: int | None = None
+) -> tuple[ValuePenalty, dict[str, float]]:
+    """The candidate penalty (``CANDIDATES``, the plain oracle among them) with the smallest mean bound
+    on ``PILOT_TRIALS`` pilot trials (the first of equal ones).
 
     The pilot trials have a seed of their own (not ``avoid_seed``, the reported trials'), so the
     choice is independent of the reported trials and their bound stays valid whichever wins. Pilot
     searches stop after ``PILOT_NODES`` nodes each and never on the clock (the choice does not depend
     on the machine's load): a penalty whose search does not finish loses by its looser bound. Returns
-    the choice and each tried penalty's mean pilot bound, by label."""
+    the choice and each candidate's mean pilot bound."""
     seed = PILOT_SEED if avoid_seed != PILOT_SEED else PILOT_SEED + 1
     pilot = sample_trials(problem, PILOT_TRIALS, seed)
     means: dict[str, float] = {}
@@ -389,38 +378,12 @@ def choose_penalty(
     stats = BaseStats.of(problem) if adj.any() else None
     budget = {"node_budget": min(node_budget, PILOT_NODES), "time_budget": math.inf}
 
-    def pilot_mean(pen: ValuePenalty | MixedPenalty) -> float:
-        if pen.label not in means:
-            means[pen.label] = float(np.mean([_solve(problem, o, pen, scale, **budget)[0] for o in pilot]))
+    def pilot_mean(pen: ValuePenalty) -> float:
+        means[pen.label] = float(np.mean([_solve(problem, o, pen, scale, **budget)[0] for o in pilot]))
         return means[pen.label]
 
     vertices = [ValuePenalty.for_problem(problem, kind, above, stats) for kind, above in CANDIDATES]
-    best: ValuePenalty | MixedPenalty = min(vertices, key=pilot_mean)  # min keeps the first of equals
-    limit = MIX_EVALUATIONS if mix_evaluations is None else mix_evaluations
-    if stats is None or limit < 1:
-        return best, means
-    counting = min((p for p in vertices if p.counted), key=pilot_mean, default=None)
-    parts = [p for p in vertices if p.kind in (Penalty.SHARE, Penalty.SSAP)]
-    parts = [counting, *parts] if counting is not None else parts
-    weights = tuple(1.0 if p is best else 0.0 for p in parts)
-    current, evaluations = pilot_mean(best), 0
-    for step in MIX_STEPS:
-        moved = True
-        while moved and evaluations < limit:
-            moved = False
-            for i in range(len(parts)):
-                for sign in (1.0, -1.0):
-                    w = list(weights)
-                    w[i] += sign * step
-                    if w[i] < 0 or evaluations >= limit:
-                        continue
-                    mix = MixedPenalty(tuple(zip(parts, w, strict=True)))
-                    known = mix.label in means
-                    value = pilot_mean(mix)
-                    evaluations += 0 if known else 1
-                    if value < current:
-                        current, weights, best, moved = value, tuple(w), mix, True
-    return best, means
+    return min(vertices, key=pilot_mean), means  # min keeps the first of equal ones
 
 
 def upper_bound(

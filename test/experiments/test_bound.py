@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 
 from marsupial_deploy_ros.experiments.bound import (
+    BaseStats,
+    MixedPenalty,
     Penalty,
     ValuePenalty,
     controlled_reward,
@@ -41,9 +43,21 @@ def _charged(problem, deployments, path: PathPenalty) -> float:
     return total
 
 
+def _mix(problem, weights) -> MixedPenalty:
+    kinds = (Penalty.CONFLICT, Penalty.SHARE, Penalty.SSAP)
+    stats = BaseStats.of(problem, trials=50)
+    return MixedPenalty(
+        tuple(
+            (ValuePenalty.for_problem(problem, k, stats=stats), w)
+            for k, w in zip(kinds, weights, strict=True)
+        )
+    )
+
+
 @pytest.mark.parametrize("seed", [0, 4, 7])
 def test_zero_penalty_is_the_hindsight_oracle(seed):
     prob = random_instance(seed)
+    zero_mix = _mix(prob, (0.0, 0.0, 0.0))
     for obs in sample_trials(prob, 10, seed=seed):
         res = hindsight_solve(prob, obs, _zeros(prob))
         oracle = oracle_solve(prob, obs)
@@ -55,6 +69,7 @@ def test_zero_penalty_is_the_hindsight_oracle(seed):
         assert prob.conflicts.reward(obs, res.deployments) == pytest.approx(res.value)
         none = ValuePenalty.for_problem(prob, Penalty.NONE)
         assert trial_bound(prob, obs, none) == pytest.approx(oracle.reward)
+        assert trial_bound(prob, obs, zero_mix) == pytest.approx(oracle.reward)
 
 
 @pytest.mark.parametrize("instance", [5, 12])
@@ -77,8 +92,9 @@ def test_the_search_finds_the_best_penalised_set(instance):
         (Penalty.LOSS, 1.0),
         (Penalty.SHARE, 0),
         (Penalty.SSAP, 0),
+        ("mix", 0),
     ):
-        pen = ValuePenalty.for_problem(prob, kind, above)
+        pen = _mix(prob, (0.5, 0.75, -0.25)) if kind == "mix" else ValuePenalty.for_problem(prob, kind, above)
         for obs in sample_trials(prob, 1, seed=4):
             path, _ = pen.path_penalty(obs)
             best = max(prob.conflicts.reward(obs, dep) - _charged(prob, dep, path) for dep in sets)
@@ -144,6 +160,31 @@ def test_auto_picks_the_lowest_pilot_bound_the_oracle_included():
     assert res.upper_bound == pytest.approx(res.oracle)
     other = upper_bound(prob, 3, seed=11)
     assert other.pilot == res.pilot and other.penalty == res.penalty
+
+
+def test_a_mix_is_the_weighted_sum_of_its_parts_and_a_valid_bound():
+    """Any weights (negative ones too) keep the mean zero: the mix's path penalty is the weighted sum
+    of its parts', and its bound is never below the exact optimum."""
+    prob = random_instance(3)
+    weights = (0.6, 0.3, -0.2)
+    mix = _mix(prob, weights)
+    for t, obs in enumerate(sample_trials(prob, 5, seed=2)):
+        dep = run_trial(prob, make_planner("ssap_conflict", seed=t), obs).deployments
+        path, constant = mix.path_penalty(obs)
+        parts = [(p.path_penalty(obs), w) for p, w in mix.parts]
+        assert constant == pytest.approx(sum(w * c for (_, c), w in parts))
+        assert path.charge(dep, prob.passengers) == pytest.approx(
+            sum(w * pp.charge(dep, prob.passengers) for (pp, _), w in parts)
+        )
+    assert mix.label == "mix(conflict 0.6, share 0.3, ssap -0.2)"
+    optimum = exact_value(prob)
+    for seed in (0, 1):
+        trials = sample_trials(prob, 40, seed=seed)
+        values = [trial_bound(prob, obs, mix) for obs in trials]
+        mean, sem = np.mean(values), np.std(values, ddof=1) / np.sqrt(len(values))
+        assert mean + 3 * sem >= optimum
+    with pytest.raises(PlanningError, match="at most one part"):
+        MixedPenalty(((ValuePenalty.for_problem(prob, Penalty.CONFLICT), 1.0),) * 2)
 
 
 def test_the_pilot_choice_does_not_depend_on_the_clock(monkeypatch):
