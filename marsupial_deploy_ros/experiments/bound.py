@@ -257,6 +257,44 @@ class ValuePenalty:
         return PathPenalty(scale * phi, counted), scale * constant
 
 
+@dataclass(frozen=True)
+class MixedPenalty:
+    """sum_i w_i * penalty_i: any weights keep the mean zero (each term has it), so every mix is a
+    valid penalty, the one of the approximate value function sum_i w_i V_i. The bound is convex in
+    the weights, so a mix can be tighter than each part. At most one part counts conflicts (k)."""
+
+    parts: tuple[tuple[ValuePenalty, float], ...]
+
+    def __post_init__(self) -> None:
+        if not self.parts or len({id(p.problem) for p, _ in self.parts}) != 1:
+            raise PlanningError("penalty: a mix needs parts of one problem") from None
+        if sum(1 for p, _ in self.parts if p.counted) > 1:
+            raise PlanningError("penalty: at most one part of a mix may count conflicts") from None
+
+    @property
+    def problem(self) -> Problem:
+        return self.parts[0][0].problem
+
+    @property
+    def label(self) -> str:
+        """'mix(conflict 0.75, share 0.25)': the parts with nonzero weight ('none' if there is none)."""
+        used = [f"{p.label} {w:g}" for p, w in self.parts if w != 0]
+        return f"mix({', '.join(used)})" if used else Penalty.NONE.value
+
+    def path_penalty(self, observations: np.ndarray, scale: float = 1.0) -> tuple[PathPenalty, float]:
+        """The weighted sum of the parts' path penalties (the k axis broadcast over the parts without)."""
+        paths = [p.path_penalty(observations, scale * w) for p, w in self.parts]
+        kmax = max(path.phi.shape[3] for path, _ in paths)
+        phi = np.zeros((*paths[0][0].phi.shape[:3], kmax))
+        counted: tuple = ()
+        constant = 0.0
+        for path, c in paths:
+            phi = phi + path.phi  # a part without counts has a k axis of length 1
+            constant += c
+            counted = counted or path.counted
+        return PathPenalty(phi, counted), constant
+
+
 # -- the bound over trials --------------------------------------------------------------------------
 @dataclass
 class BoundResult:
@@ -272,7 +310,7 @@ class BoundResult:
     scale: float = 1.0
     penalty: str = Penalty.CONFLICT.value  # the penalty's label (``ValuePenalty.label``)
     pilot: dict[str, float] = field(default_factory=dict)  # AUTO: each candidate's pilot bound
-    value_penalty: ValuePenalty | None = field(default=None, repr=False, compare=False)  # the one used
+    value_penalty: ValuePenalty | MixedPenalty | None = field(default=None, repr=False, compare=False)
 
     def as_dict(self) -> dict:
         return {
@@ -291,7 +329,7 @@ class BoundResult:
 
 
 def controlled_reward(
-    penalty: ValuePenalty,
+    penalty: ValuePenalty | MixedPenalty,
     observations: np.ndarray,
     deployments: np.ndarray,
     reward: float,
@@ -308,7 +346,7 @@ def controlled_reward(
     return float(reward) - path.charge(np.asarray(deployments, dtype=bool), prob.passengers) - constant
 
 
-def _solve(problem: Problem, obs: np.ndarray, pen: ValuePenalty, scale: float, **budget):
+def _solve(problem: Problem, obs: np.ndarray, pen: ValuePenalty | MixedPenalty, scale: float, **budget):
     path, constant = pen.path_penalty(obs, scale)
     res = hindsight_solve(problem, obs, path, **budget)
     return res.value - constant, res
@@ -336,17 +374,16 @@ def choose_penalty(
     seed = PILOT_SEED if avoid_seed != PILOT_SEED else PILOT_SEED + 1
     pilot = sample_trials(problem, PILOT_TRIALS, seed)
     means: dict[str, float] = {}
-    best: ValuePenalty | None = None
     adj = np.asarray(problem.conflicts.adjacency, dtype=bool)
     stats = BaseStats.of(problem) if adj.any() else None
     budget = {"node_budget": min(node_budget, PILOT_NODES), "time_budget": math.inf}
-    for kind, count_above in CANDIDATES:
-        pen = ValuePenalty.for_problem(problem, kind, count_above, stats)
+
+    def pilot_mean(pen: ValuePenalty) -> float:
         means[pen.label] = float(np.mean([_solve(problem, o, pen, scale, **budget)[0] for o in pilot]))
-        if best is None or means[pen.label] < means[best.label]:
-            best = pen
-    assert best is not None
-    return best, means
+        return means[pen.label]
+
+    vertices = [ValuePenalty.for_problem(problem, kind, above, stats) for kind, above in CANDIDATES]
+    return min(vertices, key=pilot_mean), means  # min keeps the first of equal ones
 
 
 def upper_bound(
