@@ -576,10 +576,11 @@ def test_prepared_entries_are_the_next_posteriors_ssap_entries(monkeypatch):
         want = compute_thresholds(posts[c], int(n[c]), int(problem.passengers[c]))
         assert got[0][c] == pytest.approx(want.table[n[c], r[c]], rel=1e-9), c
         assert got[1][c] == pytest.approx(want.values[n[c], r[c]], rel=1e-9), c
-    # the same state with its observations as nested lists: the same entries
-    listed = replace(state, observed=state.observed.tolist())
-    again = problem.tables.prepared_entries(listed, n, r)
-    assert again is not None and again[0].tolist() == got[0].tolist() and again[1].tolist() == got[1].tolist()
+    # the same state with its observations as nested lists or as float32: the same entries
+    for observed in (state.observed.tolist(), state.observed.astype(np.float32)):
+        again = problem.tables.prepared_entries(replace(state, observed=observed), n, r)
+        assert again is not None
+        assert again[0].tolist() == got[0].tolist() and again[1].tolist() == got[1].tolist()
     # stages left beyond a carrier's prepared rows, or another value before the stage: not prepared
     assert problem.tables.prepared_entries(state, np.array([4, 2, 3]), r) is None
     other = obs.copy()
@@ -802,3 +803,27 @@ def test_a_count_whose_cells_equal_the_budget_left_is_warmed_up(monkeypatch):
     StageView.of(problem, stage_state(problem, obs, np.zeros((1, N), dtype=bool), 0)).threshold_now()
     warmed = problem.tables._by_count[(id(prior), 2)]
     assert len(warmed) == 2 and warmed[1][0].shape == (sums, N + 1, 3)
+
+
+def test_posterior_arrays_hold_no_rows_beyond_the_valid_stages_left():
+    # A learning carrier's warmed-up posterior table after 3 values holds rows up to 3 stages left;
+    # with stage 3 off the schedule the carrier has 2 valid stages left at stage 2: the arrays keep
+    # rows 1..2 of it (the posterior's SSAP table) and hold +inf / 0 beyond.
+    from marsupial_deploy_ros.planning.conflicts import Conflicts
+    from marsupial_deploy_ros.planning.learning import poisson_gamma
+    from marsupial_deploy_ros.planning.ssap import compute_thresholds
+
+    N = 5
+    prior = poisson_gamma(6.0, 1.5)
+    valid = np.ones((1, N), dtype=bool)
+    valid[0, 3] = False
+    problem = Problem(("a",), (2,), N, ((prior,) * N,), Conflicts.none(1, N), valid)
+    obs = np.array([[4.0, 3.0, 5.0, 4.0, 2.0]])
+    deployed = np.zeros((1, N), dtype=bool)
+    StageView.of(problem, stage_state(problem, obs, deployed, 0)).threshold_now()  # warm up
+    view = StageView.of(problem, stage_state(problem, obs, deployed, 2))
+    assert view.n.tolist() == [2]
+    want = compute_thresholds(view.priors[0], 2, 2)
+    np.testing.assert_allclose(view.thresholds[0, 1:3], want.table[1:3], rtol=1e-9)
+    np.testing.assert_allclose(view.values[0, 1:3], want.values[1:3], rtol=1e-9)
+    assert np.isinf(view.thresholds[0, 3:]).all() and (view.values[0, 3:] == 0.0).all()
