@@ -682,31 +682,33 @@ def test_preparing_the_same_state_again_reuses_its_tables(monkeypatch):
     assert again[0].tolist() == first[0].tolist() and again[1].tolist() == first[1].tolist()
 
 
-def test_the_posterior_tables_kept_start_afresh_at_their_limit(monkeypatch):
-    # At most _POSTERIOR_LIMIT posterior tables are kept: a batch that would pass it clears them
-    # first (here 4: two carriers, two new posterior states per stage), and the decisions after a
-    # clear are each posterior's SSAP entries.
+@pytest.mark.parametrize(("carriers", "sizes"), [(2, [2, 4, 2, 4]), (1, [1, 2, 3, 4, 1])])
+def test_the_posterior_tables_kept_start_afresh_at_their_limit(monkeypatch, carriers, sizes):
+    # At most _POSTERIOR_LIMIT posterior tables are kept (here 4): a batch that would pass it clears
+    # them first (one new posterior state per carrier and stage), and the decisions after a clear
+    # are each posterior's SSAP entries.
     import marsupial_deploy_ros.planning.stage_view as stage_view
     from marsupial_deploy_ros.planning.conflicts import Conflicts
     from marsupial_deploy_ros.planning.learning import dirichlet
     from marsupial_deploy_ros.planning.ssap import compute_thresholds
 
     monkeypatch.setattr(stage_view, "_POSTERIOR_LIMIT", 4)
-    N = 4
+    N = len(sizes)
     prior = dirichlet([1.0, 4.0, 9.0], [1.0, 1.0, 1.0])
-    problem = Problem(("a", "b"), (2, 2), N, ((prior,) * N,) * 2, Conflicts.none(2, N))
-    obs = np.array([[1.0, 4.0, 9.0, 4.0], [9.0, 9.0, 1.0, 1.0]])
-    deployed = np.zeros((2, N), dtype=bool)
+    ids = ("a", "b")[:carriers]
+    problem = Problem(ids, (2,) * carriers, N, ((prior,) * N,) * carriers, Conflicts.none(carriers, N))
+    obs = np.array([[1.0, 4.0, 9.0, 4.0, 1.0], [9.0, 9.0, 1.0, 1.0, 4.0]])[:carriers, :N]
+    deployed = np.zeros((carriers, N), dtype=bool)
     kept = []
     for j in range(N):
         view = StageView.of(problem, stage_state(problem, obs, deployed, j))
         got = view.threshold_now(), view.value_now()
         kept.append(len(problem.tables._posterior))
-        for c in range(2):
+        for c in range(carriers):
             want = compute_thresholds(view.priors[c], N - j, 2)
             assert got[0][c] == pytest.approx(want.table[N - j, 2], rel=1e-9), (j, c)
             assert got[1][c] == pytest.approx(want.values[N - j, 2], rel=1e-9), (j, c)
-    assert kept == [2, 4, 2, 4]
+    assert kept == sizes
 
 
 def test_preparing_after_a_decision_tabulates_only_the_new_posteriors(monkeypatch):
@@ -827,3 +829,27 @@ def test_posterior_arrays_hold_no_rows_beyond_the_valid_stages_left():
     np.testing.assert_allclose(view.thresholds[0, 1:3], want.table[1:3], rtol=1e-9)
     np.testing.assert_allclose(view.values[0, 1:3], want.values[1:3], rtol=1e-9)
     assert np.isinf(view.thresholds[0, 3:]).all() and (view.values[0, 3:] == 0.0).all()
+
+
+def test_the_warm_up_covers_every_count_up_to_the_last_stage():
+    # Within its budget the warm-up tabulates every count of values a carrier can have seen, the
+    # last decision's (all N) included: each stage's decision is a warmed look-up, the posterior's
+    # SSAP entry.
+    from marsupial_deploy_ros.planning.conflicts import Conflicts
+    from marsupial_deploy_ros.planning.learning import poisson_gamma
+    from marsupial_deploy_ros.planning.ssap import compute_thresholds
+
+    N = 4
+    prior = poisson_gamma(6.0, 1.5)
+    problem = Problem(("a",), (2,), N, ((prior,) * N,), Conflicts.none(1, N))
+    obs = np.array([[4.0, 3.0, 5.0, 4.0]])
+    deployed = np.zeros((1, N), dtype=bool)
+    StageView.of(problem, stage_state(problem, obs, deployed, 0)).threshold_now()  # warm up
+    assert len(problem.tables._by_count[(id(prior), 2)]) == N + 1  # the prior and counts 1..N
+    for j in range(N):
+        view = StageView.of(problem, stage_state(problem, obs, deployed, j))
+        got = problem.tables.warmed_entries(view.state, view.n, view.passengers)
+        assert got is not None, j
+        want = compute_thresholds(view.priors[0], N - j, 2)
+        assert got[0][0] == pytest.approx(want.table[N - j, 2], rel=1e-9), j
+        assert got[1][0] == pytest.approx(want.values[N - j, 2], rel=1e-9), j
