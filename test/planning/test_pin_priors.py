@@ -683,3 +683,35 @@ def test_a_cmp_window_far_wider_than_its_first_guess_ends_forty_nats_below_the_m
     assert 0 < lo < mode - 7 * 10**7 and hi > mode + 10**8
     values = prior_from_spec({"family": "cmp", "lam": lam, "nu": nu}).support()[0]
     assert (values[0], values[-1]) == (lo, hi)
+
+
+@pytest.mark.parametrize(
+    ("lam", "nu"),
+    [
+        # Poisson(113): the first upper guess 113 + 106 = 219 lies 39.2 nats below the mode, not 40
+        (113.0, 1.0),
+        # mode ~4.0e7, sd ~ 6.3e6: the lower search's third point, mode - 4e7, lies 39.3 nats below it
+        (math.exp(1e-6 * math.log(40_119_266.0)), 1e-6),
+    ],
+)
+def test_a_cmp_window_searched_to_within_a_nat_of_its_cut_ends_below_the_cut(lam, nu):
+    # Each edge is the first integer at or below the mode's log-weight less 40 nats (by hand, with
+    # lgamma), or 0 when the log-weight never falls that low below the mode.
+    def logw(x: int) -> float:
+        return x * math.log(lam) - nu * math.lgamma(x + 1.0)
+
+    mode = math.floor(lam ** (1.0 / nu)) if lam > 1 else 0
+    cut = logw(mode) - 40.0
+    lo, hi, _ = priors_module.cmp_window(lam, nu)
+    assert logw(hi) <= cut < logw(hi - 1)
+    assert (lo == 0 and logw(0) > cut) or logw(lo) <= cut < logw(lo + 1)
+
+
+def test_the_upper_cmp_search_stops_past_the_value_limit(monkeypatch):
+    # A tail beyond the limit is not searched out: the window ends at the first point tried past it.
+    # CMP(30, 1): mode 30, first guess 30 + int(10 sqrt(30)) = 84, 33 nats below the mode (its 40-nat
+    # edge is 91); with the limit at 50 the search stops there.
+    monkeypatch.setattr(priors_module, "CMP_MAX_SUPPORT_VALUE", 50.0)
+    assert priors_module.cmp_window(30.0, 1.0)[:2] == (0, 84)
+    monkeypatch.setattr(priors_module, "CMP_MAX_SUPPORT_VALUE", 84.0)  # inclusive: searched on from 84
+    assert priors_module.cmp_window(30.0, 1.0)[:2] == (0, 91)
