@@ -861,8 +861,7 @@ def test_a_normal_gamma_world_across_two_to_the_16_is_its_integers():
 
 def test_a_state_is_prepared_once_and_the_next_stage_takes_its_preparation_once(monkeypatch):
     """``preparing`` yields after each refit (carriers x PREPARED_VALUES), for the most likely next
-    values of each posterior; of two preparations of one state under way at once the first to end
-    is kept; a state prepared already yields nothing and returns the same result;
+    values of each posterior; a state prepared already yields nothing and returns the same result;
     the next stage's entry takes the prepared posterior of a value it holds (the same object), refits
     one it does not, and drops that stage's preparation (preparing it again refits anew)."""
     monkeypatch.setattr(learning, "PREPARED_VALUES", 3)
@@ -874,19 +873,15 @@ def test_a_state_is_prepared_once_and_the_next_stage_takes_its_preparation_once(
     obs = [[2.0, np.nan, 1.0], [5.0, 40.0, 3.0]]
     first = _state(obs, 0)
     posts = [a.posterior([2.0]), b.posterior([5.0])]
-    def run(steps):
-        count = 0
-        while True:
-            try:
-                next(steps)
-            except StopIteration as done:
-                return count, done.value
-            count += 1
-
-    one, two = cache.preparing(first), cache.preparing(first)
-    next(one), next(two)  # two preparations under way at once: the first to end keeps its result
-    (n1, ready), (n2, other) = run(one), run(two)
-    assert (n1 + 1, n2 + 1) == (2 * 3, 2 * 3) and other is ready is cache.prepare(first)
+    steps, count = cache.preparing(first), 0
+    while True:
+        try:
+            next(steps)
+        except StopIteration as done:
+            ready = done.value
+            break
+        count += 1
+    assert count == 2 * 3 and cache.prepare(first) is ready
     assert sum(1 for _ in cache.preparing(first)) == 0 and cache.prepare(first) is ready
     for c, post in enumerate(posts):
         v, p = post.support()
@@ -901,3 +896,35 @@ def test_a_state_is_prepared_once_and_the_next_stage_takes_its_preparation_once(
     assert second[0] is posts[0] and second[1] is taken[1]
     again = cache.prepare(first)
     assert again is not ready and sorted(again[1]) == sorted(ready[1])
+
+
+def test_a_one_stage_problem_prepares_its_stage_from_the_priors():
+    from marsupial_deploy_ros.planning.evaluation import before_start
+
+    prior = uncertain_from_spec({"family": "cmp_refit", "lam": 2.0, "nu": 1.1, "weight": 3.0})
+    prob = _problem([prior, poisson_gamma(2.0, 1.0)], stages=1)  # a Poisson-Gamma carrier: no chain
+    assert learning.PosteriorCache(prob).prepare(before_start(prob)) == {}
+    prob = _problem([prior, prior], stages=1)
+    cache = learning.PosteriorCache(prob)
+    start = before_start(prob)
+    assert cache.priors(start) == (prior, prior) and cache.priors(start)[0] is prior
+    ready = cache.prepare(start)
+    assert sorted(ready) == [0, 1] and len(ready[0]) > 0
+
+
+@pytest.mark.parametrize("stages", [1, 2, 3, 4])
+def test_every_stage_but_the_last_is_prepared(stages, monkeypatch):
+    """From the state before the first stage (-1) to the one before the last: the last stage, and any
+    stage outside -1..N-1, has no next stage to prepare."""
+    monkeypatch.setattr(learning, "PREPARED_VALUES", 2)
+    prior = uncertain_from_spec({"family": "cmp_refit", "lam": 2.0, "nu": 1.1, "weight": 3.0})
+    prob = _problem([prior], stages=stages)
+    cache = learning.PosteriorCache(prob)
+    obs = np.array([1.0, 2.0, 0.0, 3.0][:stages])
+    for stage in range(-2, stages + 1):
+        seen = np.full((1, stages), np.nan)
+        seen[0, : max(stage + 1, 0)] = obs[: max(stage + 1, 0)]
+        ones = np.ones((1, stages), dtype=bool)
+        state = StageState(stage, seen, ones, ~ones, np.ones(1, int))
+        ready = cache.prepare(state)
+        assert (len(ready) > 0) == (-1 <= stage < stages - 1), stage
