@@ -293,3 +293,40 @@ def test_q_after_every_history_equals_the_brute_force(N):
             assert set(got) == set(want)
             for act, q in want.items():
                 assert got[act] == pytest.approx(q - banked, abs=1e-9), (t, mask, act)
+
+
+@pytest.mark.parametrize("max_cells", [1, 2, 5, 9, 26, 27])
+def test_stage_values_are_chunked_exactly_while_their_arrays_exceed_max_cells(monkeypatch, max_cells):
+    # The chunking rule (memory): a stage value is split on its first unfixed observing carrier while
+    # its Q arrays (active value axes x observation axes, a fixed observer's axis of length 1) would
+    # hold more than max_cells cells, and never further. Three carriers seeing 3 values each: 27 cells
+    # at the root, 9 with one observer fixed, 3 with two, 1 with all three.
+    prob = instance(4, carriers=3, stages=3, passengers=1)
+    whole = solver_for(prob)
+    solver = solver_for(prob)
+    solver.max_cells = max_cells
+    calls = []
+    inner = solver._q_arrays
+
+    def spy(t, remaining, active, fixed=None):
+        calls.append((t, remaining, active, dict(fixed or {})))
+        return inner(t, remaining, active, fixed)
+
+    monkeypatch.setattr(solver, "_q_arrays", spy)
+    assert solver.initial_value() == pytest.approx(whole.initial_value(), abs=1e-12)
+    support = len(solver.supports[0][0][0])
+    assert support == 3
+    chunked, peak = 0, 0
+    for t, remaining, active, fixed in calls:
+        obs = [c for c in range(3) if solver.valid[c, t] and remaining[c] > 0]
+        act = int(np.prod([len(solver._vals(p)) for p, _ in active]))
+        free = [c for c in obs if c not in fixed]
+        assert set(fixed) <= set(obs)  # split on observation axes only
+        cells = act * support ** len(free)
+        peak = max(peak, cells)
+        assert cells <= max_cells or not free  # small enough, or nothing left to split on
+        if fixed:  # split because the array with its last split observer unfixed was too big
+            chunked += 1
+            assert cells * support > max_cells
+    assert (chunked > 0) == (max_cells < 27)
+    assert solver.peak_cells == peak

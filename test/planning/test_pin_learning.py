@@ -857,3 +857,13 @@ def test_a_normal_gamma_world_across_two_to_the_16_is_its_integers():
     post = normal_gamma(65536.0, 100.0, 50.0).posterior([65539.0, 65534.0])
     fv = post.sample_world(np.random.default_rng(0)).support()[0]
     assert fv[0] < 65536 < fv[-1] and np.all(np.diff(fv) == 1.0) and fv.size < 1000
+
+
+def test_a_normal_gamma_predictive_with_all_its_mass_below_zero_is_the_value_zero():
+    # Built directly (the spec refuses a negative mean): Student-t(101 df) located at -100 with scale
+    # about 1, so P(T >= 0) is below 1e-12 (scipy: its CDF at 0 rounds to 1): one atom, 0 with mass 1.
+    prior = NormalGamma(-100.0, 1.0, 100.0)
+    mu, kappa, alpha, beta = prior.hyper
+    assert stats.t(2 * alpha).cdf(-mu / math.sqrt(beta * (kappa + 1) / (alpha * kappa))) >= 1 - 1e-12
+    values, probs = prior.support()
+    assert values.tolist() == [0.0] and probs.tolist() == [1.0]

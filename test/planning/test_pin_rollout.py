@@ -588,3 +588,58 @@ def test_marginal_loss_counts_the_neighbours_own_deployed_neighbours():
     dep[:2, 0] = True
     planner = make_planner("ssap_conflict", base="marginal")
     assert planner.decide(prob, stage_state(prob, obs, dep, 1)).tolist() == [False, False, True]
+
+
+@pytest.mark.parametrize(
+    ("one_point", "cells", "samples", "calls"),
+    [
+        # two carriers x three stages = 6 points, 2 actions: 12 cells per future
+        (False, 40, 8, [8, 3, 3, 2]),  # 40 // 12 = 3 futures per chunk
+        (False, 12, 3, [3, 1, 1, 1]),  # 12 // 12 = 1
+        (False, 5, 3, [3, 1, 1, 1]),  # fewer cells than one future holds: still one future per chunk
+        (False, 10_000, 8, [8]),  # everything in one batch
+        # one carrier, one stage, one action: 1 cell per future
+        (True, 4, 5, [5, 4, 1]),
+    ],
+)
+def test_simulated_futures_are_split_into_chunks_of_at_most_the_batch_cells(
+    monkeypatch, one_point, cells, samples, calls
+):
+    # simulate's memory bound: a batch holds at most BATCH_CELLS (actions x futures x points) cells, and
+    # at least one future; the chunked rewards are the whole batch's, bit for bit.
+    from marsupial_deploy_ros.planning.planners import rollout
+
+    if one_point:
+        prob = Problem(("0",), np.array([1]), 1, ((FIRST,),), Conflicts.from_overlaps([], 1, 1))
+        state = first_state(prob, [10.0])
+        actions = np.array([[True]])
+    else:
+        prob = two_carrier_clash()
+        state = first_state(prob, [10.0, 9.0])
+        actions = np.array([[False, False], [True, False]])
+    ctx = rollout.make_context(rollout._static(prob), state)
+    x = rollout.sample_futures(ctx, np.random.default_rng(4), samples)
+    whole = rollout.simulate(ctx, actions, x)
+    seen = []
+    inner = rollout.simulate
+
+    def spy(ctx, actions, x, *args, **kwargs):
+        seen.append(x.shape[0])
+        return inner(ctx, actions, x, *args, **kwargs)
+
+    monkeypatch.setattr(rollout, "simulate", spy)
+    monkeypatch.setattr(rollout, "BATCH_CELLS", cells)
+    chunked = rollout.simulate(ctx, actions, x)
+    assert seen == calls
+    assert chunked.shape == (len(actions), samples)
+    assert np.array_equal(chunked, whole)
+
+
+def test_simulating_no_action_gives_no_rewards():
+    # (A, S) rewards for A = 0 actions: an empty (0, S) array, whatever the batch size.
+    from marsupial_deploy_ros.planning.planners import rollout
+
+    prob = two_carrier_clash()
+    ctx = rollout.make_context(rollout._static(prob), first_state(prob, [10.0, 9.0]))
+    x = rollout.sample_futures(ctx, np.random.default_rng(0), 5)
+    assert rollout.simulate(ctx, np.zeros((0, 2), dtype=bool), x).shape == (0, 5)
