@@ -928,3 +928,13 @@ def test_every_stage_but_the_last_is_prepared(stages, monkeypatch):
         state = StageState(stage, seen, ones, ~ones, np.ones(1, int))
         ready = cache.prepare(state)
         assert (len(ready) > 0) == (-1 <= stage < stages - 1), stage
+
+
+def test_a_normal_gamma_predictive_with_all_its_mass_below_zero_is_the_value_zero():
+    # Built directly (the spec refuses a negative mean): Student-t(101 df) located at -100 with scale
+    # about 1, so P(T >= 0) is below 1e-12 (scipy: its CDF at 0 rounds to 1): one atom, 0 with mass 1.
+    prior = NormalGamma(-100.0, 1.0, 100.0)
+    mu, kappa, alpha, beta = prior.hyper
+    assert stats.t(2 * alpha).cdf(-mu / math.sqrt(beta * (kappa + 1) / (alpha * kappa))) >= 1 - 1e-12
+    values, probs = prior.support()
+    assert values.tolist() == [0.0] and probs.tolist() == [1.0]
