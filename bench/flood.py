@@ -229,7 +229,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--junk", type=int, default=5000)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # never DDS traffic off this host
     with tempfile.TemporaryDirectory(prefix="flood_") as tmp:
         r = run(args.carriers, args.stages, args.passengers, args.junk, args.seed, Path(tmp))
     n = args.carriers * args.stages

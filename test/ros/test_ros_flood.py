@@ -4,6 +4,7 @@ the log bounded (bench/flood.py measures the rate)."""
 from __future__ import annotations
 
 import importlib.util
+import os
 import re
 from collections import Counter
 from pathlib import Path
@@ -64,3 +65,19 @@ def test_the_node_keeps_nothing_per_rejected_point(ros_context) -> None:
         assert planner.published.maxlen == PUBLISHED_KEPT
     finally:
         planner.destroy_node()
+
+
+def test_the_flood_tool_keeps_dds_on_this_host(monkeypatch) -> None:
+    # Whatever the caller's environment says, the tool's own rclpy context discovers on loopback only.
+    flood = _flood_module()
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET")
+    seen = {}
+
+    def stop(*_args, **_kwargs):
+        seen["range"] = os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"]
+        raise SystemExit(0)
+
+    monkeypatch.setattr(flood, "run", stop)
+    with pytest.raises(SystemExit):
+        flood.main([])
+    assert seen["range"] == "LOCALHOST"
