@@ -117,7 +117,10 @@ class Listener:
         self.points: dict[str, list] = {c: [] for c in carriers}
         self.commands: dict[str, list] = {c: [] for c in carriers}
         self.detached: list[tuple[str, str, float]] = []  # (carrier, passenger, time)
-        self.events: list[tuple[str, str, Any]] = []  # time-ordered: ("command"|"detach", carrier, data)
+        # (carrier, passenger) -> arrival time on this node's clock (ns; the system clock, as the
+        # planner's command stamps): comparable with DeployCommandRecord.stamp_ns on one host
+        self.detached_ns: dict[tuple[str, str], list[int]] = {}
+        self.events: list[tuple[str, str, Any]] = []  # arrival order: ("command"|"detach", carrier, data)
         for c in carriers:
             self.node.create_subscription(
                 DecisionPoint,
@@ -168,6 +171,7 @@ class Listener:
 
     def _detach(self, carrier: str, name: str) -> None:
         self.detached.append((carrier, name, time.monotonic()))
+        self.detached_ns.setdefault((carrier, name), []).append(self.node.get_clock().now().nanoseconds)
         self.events.append(("detach", carrier, name))
 
     def spin_until(

@@ -156,23 +156,19 @@ def test_lidar_to_released_passengers(ros_context, ros_env, tmp_path):
     assert planned.sum(axis=1).tolist() == [2, 2, 2]
     # the planner decided what evaluate decides on the points the sources published
     np.testing.assert_array_equal(planned, evaluate_on(listener.points, tmp_path))
-    # every passenger released exactly once, in order, each right after its deploy command
+    # every passenger released exactly once, and none before its deploy command. Only causality is
+    # asserted: the command and the detach come from two processes on two topics, so their arrival
+    # order here is not guaranteed, but the release node detaches passenger k only after it received
+    # the carrier's k-th deploy command, stamped (system clock) before it was published.
     names = [(c, n) for c, n, _t in listener.detached]
     assert sorted(names) == sorted((c, n) for c in CARRIERS for n in PASSENGERS[c]), names
     for c in CARRIERS:
-        seq = [
-            ("deploy", e[2].stage) if e[0] == "command" else ("detach", e[2])
-            for e in listener.events
-            if e[1] == c and (e[0] == "detach" or e[2].deploy)
-        ]
+        deploys = [r for r in listener.commands[c] if r.deploy]
         stages = [int(j) for j in np.flatnonzero(planned[CARRIERS.index(c)])]
-        want = [
-            ("deploy", stages[0]),
-            ("detach", PASSENGERS[c][0]),
-            ("deploy", stages[1]),
-            ("detach", PASSENGERS[c][1]),
-        ]
-        assert seq[:4] == want and len(seq) == 4, seq
+        assert [r.stage for r in deploys] == stages, [(r.stage, r.stamp_ns) for r in deploys]
+        for k, name in enumerate(PASSENGERS[c]):
+            (arrived,) = listener.detached_ns[(c, name)]
+            assert arrived > deploys[k].stamp_ns, (c, name, arrived, [(r.stage, r.stamp_ns) for r in deploys])
         # the carrier's points report what is still aboard before each stage's decision
         aboard = [p.passengers_remaining for p in listener.points[c]]
         assert aboard == [2 - int(planned[CARRIERS.index(c), :j].sum()) for j in range(STAGES)], aboard
