@@ -970,3 +970,12 @@ def test_nb_stoploss_grid_is_refused_just_above_its_tail_mass():
         assert (grid is not None) == inside
         if inside:
             assert grid[0].tolist() == list(range(k + 1))
+
+def test_a_normal_gamma_predictive_with_all_its_mass_below_zero_is_the_value_zero():
+    # Built directly (the spec refuses a negative mean): Student-t(101 df) located at -100 with scale
+    # about 1, so P(T >= 0) is below 1e-12 (scipy: its CDF at 0 rounds to 1): one atom, 0 with mass 1.
+    prior = NormalGamma(-100.0, 1.0, 100.0)
+    mu, kappa, alpha, beta = prior.hyper
+    assert stats.t(2 * alpha).cdf(-mu / math.sqrt(beta * (kappa + 1) / (alpha * kappa))) >= 1 - 1e-12
+    values, probs = prior.support()
+    assert values.tolist() == [0.0] and probs.tolist() == [1.0]
