@@ -979,3 +979,14 @@ def test_a_normal_gamma_predictive_with_all_its_mass_below_zero_is_the_value_zer
     assert stats.t(2 * alpha).cdf(-mu / math.sqrt(beta * (kappa + 1) / (alpha * kappa))) >= 1 - 1e-12
     values, probs = prior.support()
     assert values.tolist() == [0.0] and probs.tolist() == [1.0]
+
+
+def test_dirichlet_specs_of_more_than_256_atoms_are_compared_by_length():
+    support = [float(v) for v in range(300)]
+    prior = uncertain_from_spec({"family": "dirichlet", "support": support, "concentration": [0.5] * 300})
+    assert prior.atoms == tuple(support) and prior.concentration == (0.5,) * 300
+    spec = {"family": "dirichlet", "support": support, "probs": [1 / 300] * 300, "weight": 3}
+    probs = uncertain_from_spec(spec)
+    assert probs.concentration == pytest.approx((3 / 300,) * 300, rel=1e-12)
+    with pytest.raises(PlanningError, match=r"^prior\.concentration: has 299 entries but support has 300$"):
+        uncertain_from_spec({"family": "dirichlet", "support": support, "concentration": [0.5] * 299})
