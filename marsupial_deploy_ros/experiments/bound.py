@@ -23,6 +23,7 @@ the oracle).
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 import time
@@ -31,10 +32,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from marsupial_deploy_ros.experiments.sweep import mean_sem
+from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.evaluation import check_observations, check_seed, run_trial, sample_trials
 from marsupial_deploy_ros.planning.planner import make_planner
-from marsupial_deploy_ros.planning.planners.baselines import PathPenalty, hindsight_solve
+from marsupial_deploy_ros.planning.planners.baselines import PathPenalty, hindsight_solve, oracle_solve
 from marsupial_deploy_ros.planning.problem import Problem
 from marsupial_deploy_ros.planning.stage_view import stages_left
 
@@ -44,6 +46,7 @@ SHARE_SEED = 1_000_003  # their seed, apart from any reported trials'
 PILOT_TRIALS = 8  # trials on which Penalty.AUTO compares the candidates
 PILOT_SEED = 1_000_004
 PILOT_NODES = 20_000  # search nodes per pilot trial (a node budget: the choice does not depend on load)
+CV_TRIALS = 2_000  # trials that estimate the mean of the pilots' control variate (conflict-free oracle)
 
 
 class Penalty(enum.Enum):
@@ -363,27 +366,40 @@ def trial_bound(problem: Problem, observations: np.ndarray, penalty: ValuePenalt
 def choose_penalty(
     problem: Problem, scale: float = 1.0, *, node_budget: int = NODE_BUDGET, avoid_seed: int | None = None
 ) -> tuple[ValuePenalty, dict[str, float]]:
-    """The candidate penalty (``CANDIDATES``, the plain oracle among them) with the smallest mean bound
+    """The candidate penalty (``CANDIDATES``, the plain oracle among them) with the smallest pilot bound
     on ``PILOT_TRIALS`` pilot trials (the first of equal ones).
 
-    The pilot trials have a seed of their own (not ``avoid_seed``, the reported trials'), so the
-    choice is independent of the reported trials and their bound stays valid whichever wins. Pilot
-    searches stop after ``PILOT_NODES`` nodes each and never on the clock (the choice does not depend
-    on the machine's load): a penalty whose search does not finish loses by its looser bound. Returns
-    the choice and each candidate's mean pilot bound."""
-    seed = PILOT_SEED if avoid_seed != PILOT_SEED else PILOT_SEED + 1
-    pilot = sample_trials(problem, PILOT_TRIALS, seed)
+    A candidate's pilot bound is its mean over the pilots with a control variate: minus beta times
+    the pilots' mean excess of the conflict-free hindsight oracle (each carrier's best values) over
+    that oracle's mean on ``CV_TRIALS`` other trials, beta fitted on the pilots. It removes the
+    trials' luck (a few pilots with high values would otherwise favour the low-variance penalties or
+    the noisy plain oracle by chance). The pilot and control-variate trials have seeds of their own
+    (not ``avoid_seed``, the reported trials'), so the choice is independent of the reported trials
+    and their bound stays valid whichever wins. Pilot searches stop after ``PILOT_NODES`` nodes each
+    and never on the clock (the choice does not depend on the machine's load): a penalty whose search
+    does not finish loses by its looser bound. Returns the choice and each candidate's pilot bound."""
+    seeds = [s for s in (PILOT_SEED, PILOT_SEED + 1, PILOT_SEED + 2) if s != avoid_seed]
+    pilot = sample_trials(problem, PILOT_TRIALS, seeds[0])
+    C, N = len(problem.carriers), problem.stages
+    free = dataclasses.replace(problem, conflicts=Conflicts.none(C, N))
+    y = np.array([oracle_solve(free, o).reward for o in pilot])
+    y_mean = float(
+        np.mean([oracle_solve(free, o).reward for o in sample_trials(problem, CV_TRIALS, seeds[1])])
+    )
     means: dict[str, float] = {}
     adj = np.asarray(problem.conflicts.adjacency, dtype=bool)
     stats = BaseStats.of(problem) if adj.any() else None
     budget = {"node_budget": min(node_budget, PILOT_NODES), "time_budget": math.inf}
 
-    def pilot_mean(pen: ValuePenalty) -> float:
-        means[pen.label] = float(np.mean([_solve(problem, o, pen, scale, **budget)[0] for o in pilot]))
+    def pilot_bound(pen: ValuePenalty) -> float:
+        v = np.array([_solve(problem, o, pen, scale, **budget)[0] for o in pilot])
+        var = float(np.var(y))
+        beta = float(np.mean((v - v.mean()) * (y - y.mean()))) / var if var > 0 else 0.0
+        means[pen.label] = float(v.mean() - beta * (y.mean() - y_mean))
         return means[pen.label]
 
     vertices = [ValuePenalty.for_problem(problem, kind, above, stats) for kind, above in CANDIDATES]
-    return min(vertices, key=pilot_mean), means  # min keeps the first of equal ones
+    return min(vertices, key=pilot_bound), means  # min keeps the first of equal ones
 
 
 def upper_bound(

@@ -148,16 +148,24 @@ def test_bound_is_never_below_the_exact_optimum(instance):
 
 
 def test_auto_picks_the_lowest_pilot_bound_the_oracle_included():
-    """The choice is the candidate with the lowest pilot mean, the plain oracle among them; the pilots
-    have their own seed, so the choice does not depend on the reported trials."""
+    """The choice is the candidate with the lowest pilot bound, the plain oracle among them; the pilots
+    have their own seed, so the choice does not depend on the reported trials. The pilot bound is
+    controlled by the conflict-free oracle: here the 8 pilots' values are high, and the oracle's raw
+    pilot mean is lower than the penalties' by that luck alone (on other trials it is far above)."""
+    from marsupial_deploy_ros.experiments import bound
+
     prob = random_instance(1)
     res = upper_bound(prob, 5, seed=3)
     assert (
         set(res.pilot) == {"conflict", "conflict@1.5", "share", "ssap", "none"} == set(res.as_dict()["pilot"])
     )
-    assert res.pilot["none"] < res.pilot["conflict"]  # on these pilots the oracle's mean is lower
-    assert res.penalty == min(res.pilot, key=res.pilot.get) == "none"
-    assert res.upper_bound == pytest.approx(res.oracle)
+    assert res.penalty == min(res.pilot, key=res.pilot.get) != "none"
+    pilot = sample_trials(prob, bound.PILOT_TRIALS, bound.PILOT_SEED)
+    raw_oracle = np.mean([trial_bound(prob, o, None) for o in pilot])
+    raw_conflict = np.mean(
+        [trial_bound(prob, o, ValuePenalty.for_problem(prob, Penalty.CONFLICT)) for o in pilot]
+    )
+    assert raw_oracle < raw_conflict and res.pilot["none"] > res.pilot["conflict"]
     other = upper_bound(prob, 3, seed=11)
     assert other.pilot == res.pilot and other.penalty == res.penalty
 
