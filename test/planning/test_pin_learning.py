@@ -857,3 +857,84 @@ def test_a_normal_gamma_world_across_two_to_the_16_is_its_integers():
     post = normal_gamma(65536.0, 100.0, 50.0).posterior([65539.0, 65534.0])
     fv = post.sample_world(np.random.default_rng(0)).support()[0]
     assert fv[0] < 65536 < fv[-1] and np.all(np.diff(fv) == 1.0) and fv.size < 1000
+
+
+def test_a_state_is_prepared_once_and_the_next_stage_takes_its_preparation_once(monkeypatch):
+    """``preparing`` yields after each refit (carriers x PREPARED_VALUES), for the most likely next
+    values of each posterior; a state prepared already yields nothing and returns the same result;
+    the next stage's entry takes the prepared posterior of a value it holds (the same object), refits
+    one it does not, and drops that stage's preparation (preparing it again refits anew)."""
+    monkeypatch.setattr(learning, "PREPARED_VALUES", 3)
+    learning.forget_posteriors()
+    spec = {"family": "cmp_refit", "lam": 3.0, "nu": 0.9, "weight": 4.0}
+    a, b = uncertain_from_spec(spec), uncertain_from_spec({**spec, "lam": 6.0})
+    prob = _problem([a, b], stages=3)
+    cache = learning.PosteriorCache(prob)
+    obs = [[2.0, np.nan, 1.0], [5.0, 40.0, 3.0]]
+    first = _state(obs, 0)
+    posts = [a.posterior([2.0]), b.posterior([5.0])]
+    steps, count = cache.preparing(first), 0
+    while True:
+        try:
+            next(steps)
+        except StopIteration as done:
+            ready = done.value
+            break
+        count += 1
+    assert count == 2 * 3 and cache.prepare(first) is ready
+    assert sum(1 for _ in cache.preparing(first)) == 0 and cache.prepare(first) is ready
+    for c, post in enumerate(posts):
+        v, p = post.support()
+        top = sorted(float(x) for x in v[np.argsort(-p, kind="stable")[:3]])
+        assert sorted(ready[c]) == top
+        for value, (key, nxt) in ready[c].items():  # its state by hand (posterior() would memoise it)
+            seen = sorted({**dict(post.observed), value: dict(post.observed).get(value, 0) + 1}.items())
+            assert key == nxt.state == ("cmp_refit", post.lam, post.nu, 4.0, tuple(seen))
+    taken = ready[1][max(ready[1])]
+    obs[1][1] = max(ready[1])  # carrier 1's next value is prepared; carrier 0 has none
+    second = cache.priors(_state(obs, 1))
+    assert second[0] is posts[0] and second[1] is taken[1]
+    again = cache.prepare(first)
+    assert again is not ready and sorted(again[1]) == sorted(ready[1])
+
+
+def test_a_one_stage_problem_prepares_its_stage_from_the_priors():
+    from marsupial_deploy_ros.planning.evaluation import before_start
+
+    prior = uncertain_from_spec({"family": "cmp_refit", "lam": 2.0, "nu": 1.1, "weight": 3.0})
+    prob = _problem([prior, poisson_gamma(2.0, 1.0)], stages=1)  # a Poisson-Gamma carrier: no chain
+    assert learning.PosteriorCache(prob).prepare(before_start(prob)) == {}
+    prob = _problem([prior, prior], stages=1)
+    cache = learning.PosteriorCache(prob)
+    start = before_start(prob)
+    assert cache.priors(start) == (prior, prior) and cache.priors(start)[0] is prior
+    ready = cache.prepare(start)
+    assert sorted(ready) == [0, 1] and len(ready[0]) > 0
+
+
+@pytest.mark.parametrize("stages", [1, 2, 3, 4])
+def test_every_stage_but_the_last_is_prepared(stages, monkeypatch):
+    """From the state before the first stage (-1) to the one before the last: the last stage, and any
+    stage outside -1..N-1, has no next stage to prepare."""
+    monkeypatch.setattr(learning, "PREPARED_VALUES", 2)
+    prior = uncertain_from_spec({"family": "cmp_refit", "lam": 2.0, "nu": 1.1, "weight": 3.0})
+    prob = _problem([prior], stages=stages)
+    cache = learning.PosteriorCache(prob)
+    obs = np.array([1.0, 2.0, 0.0, 3.0][:stages])
+    for stage in range(-2, stages + 1):
+        seen = np.full((1, stages), np.nan)
+        seen[0, : max(stage + 1, 0)] = obs[: max(stage + 1, 0)]
+        ones = np.ones((1, stages), dtype=bool)
+        state = StageState(stage, seen, ones, ~ones, np.ones(1, int))
+        ready = cache.prepare(state)
+        assert (len(ready) > 0) == (-1 <= stage < stages - 1), stage
+
+
+def test_a_normal_gamma_predictive_with_all_its_mass_below_zero_is_the_value_zero():
+    # Built directly (the spec refuses a negative mean): Student-t(101 df) located at -100 with scale
+    # about 1, so P(T >= 0) is below 1e-12 (scipy: its CDF at 0 rounds to 1): one atom, 0 with mass 1.
+    prior = NormalGamma(-100.0, 1.0, 100.0)
+    mu, kappa, alpha, beta = prior.hyper
+    assert stats.t(2 * alpha).cdf(-mu / math.sqrt(beta * (kappa + 1) / (alpha * kappa))) >= 1 - 1e-12
+    values, probs = prior.support()
+    assert values.tolist() == [0.0] and probs.tolist() == [1.0]
