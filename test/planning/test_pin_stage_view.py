@@ -853,3 +853,25 @@ def test_the_warm_up_covers_every_count_up_to_the_last_stage():
         want = compute_thresholds(view.priors[0], N - j, 2)
         assert got[0][0] == pytest.approx(want.table[N - j, 2], rel=1e-9), j
         assert got[1][0] == pytest.approx(want.values[N - j, 2], rel=1e-9), j
+
+
+def test_a_sum_just_beyond_the_warmed_sums_is_looked_up_by_posterior():
+    # After one value of a Poisson-Gamma(6, 1.5) prior the warm-up tabulates the sums 0..30
+    # (mean 4 + 6 sd (sqrt(15) / 1.5) + 10 = 29.5, rounded up): a first value of 30 is a warmed
+    # look-up, one of 31 is not (None), and both decisions are the posterior's SSAP entries.
+    from marsupial_deploy_ros.planning.conflicts import Conflicts
+    from marsupial_deploy_ros.planning.learning import poisson_gamma
+    from marsupial_deploy_ros.planning.ssap import compute_thresholds
+
+    N = 3
+    prior = poisson_gamma(6.0, 1.5)
+    problem = Problem(("a",), (2,), N, ((prior,) * N,), Conflicts.none(1, N))
+    deployed = np.zeros((1, N), dtype=bool)
+    StageView.of(problem, stage_state(problem, np.full((1, N), 4.0), deployed, 0)).threshold_now()  # warm up
+    for value in (30.0, 31.0):
+        view = StageView.of(problem, stage_state(problem, np.full((1, N), value), deployed, 0))
+        warmed = problem.tables.warmed_entries(view.state, view.n, view.passengers)
+        assert (warmed is None) is (value == 31.0)
+        want = compute_thresholds(view.priors[0], N, 2)
+        assert view.threshold_now()[0] == pytest.approx(want.table[N, 2], rel=1e-9), value
+        assert view.value_now()[0] == pytest.approx(want.values[N, 2], rel=1e-9), value
