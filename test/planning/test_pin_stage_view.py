@@ -586,6 +586,10 @@ def test_prepared_entries_are_the_next_posteriors_ssap_entries(monkeypatch):
     other = obs.copy()
     other[2, 0] = 5.0
     assert problem.tables.prepared_entries(stage_state(problem, other, deployed, 1), n, r) is None
+    # passengers beyond a carrier's payload (a's table: 4 rows, 3 columns) read +inf / 0
+    beyond = problem.tables.prepared_entries(state, n, np.array([3, 1, 2]))
+    assert beyond[0].tolist() == [np.inf, *got[0].tolist()[1:]]
+    assert beyond[1].tolist() == [0.0, *got[1].tolist()[1:]]
     # a carrier with nothing left reads +inf / 0
     none_left = problem.tables.prepared_entries(state, np.array([0, 2, 3]), np.array([2, 0, 2]))
     assert none_left[0].tolist()[:2] == [np.inf, np.inf] and none_left[1].tolist()[:2] == [0.0, 0.0]
