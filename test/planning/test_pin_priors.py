@@ -715,3 +715,36 @@ def test_the_upper_cmp_search_stops_past_the_value_limit(monkeypatch):
     assert priors_module.cmp_window(30.0, 1.0)[:2] == (0, 84)
     monkeypatch.setattr(priors_module, "CMP_MAX_SUPPORT_VALUE", 84.0)  # inclusive: searched on from 84
     assert priors_module.cmp_window(30.0, 1.0)[:2] == (0, 91)
+
+
+def test_a_window_whose_last_log_weight_is_exactly_the_cut_covers_its_cmp():
+    # CMP(1, nu) with nu = 40 / log 20!: the log-weight -nu log x! is 0 at the mode 0 and exactly
+    # -40.0 at x = 20 (by hand), so 0..20 is its window and holds it ("at or below the cut"); 0..19
+    # does not.
+    from marsupial_deploy_ros.planning.priors import CMPTerms
+
+    nu = 40.0 / math.lgamma(21.0)
+    assert -nu * math.lgamma(21.0) == -40.0
+    assert priors_module.cmp_window(1.0, nu)[:2] == (0, 20)
+    for hi, covered in ((20, True), (19, False), (30, True)):
+        t = CMPTerms(0, hi)
+        assert t.covers(0.0, nu, t.log_weights(0.0, nu)) is covered, hi
+    got = CMPTerms(0, 20).within(1.0, nu)
+    assert (got.lo, got.hi) == (0, 20)
+
+
+def test_the_cmp_float_range_limit_is_700_nats_of_mode():
+    # log(lam) / nu up to 700 (a mode lam^(1/nu) up to e^700 ~ 1.01e304, in the normal limit) is
+    # accepted; just above it, refused.
+    log_lam = math.log(1000.0)
+    for ratio, ok in ((699.5, True), (700.0, True), (700.01, False), (700.5, False)):
+        nu = log_lam / ratio
+        assert log_lam / nu == ratio
+        spec = {"family": "cmp", "lam": 1000.0, "nu": nu}
+        if ok:
+            prior = prior_from_spec(spec)
+            assert prior.log_normaliser is None
+            assert prior.mean() == pytest.approx(math.exp(ratio), rel=1e-9)
+        else:
+            with pytest.raises(PlanningError, match=r"^prior\.nu: CMP\(lam=1000, nu=.*\) has mode lam\^"):
+                prior_from_spec(spec)
