@@ -938,3 +938,49 @@ def test_a_normal_gamma_predictive_with_all_its_mass_below_zero_is_the_value_zer
     assert stats.t(2 * alpha).cdf(-mu / math.sqrt(beta * (kappa + 1) / (alpha * kappa))) >= 1 - 1e-12
     values, probs = prior.support()
     assert values.tolist() == [0.0] and probs.tolist() == [1.0]
+
+
+def test_poisson_gamma_statistics_hold_large_sums_exactly():
+    """The incremental (sum, count) of each carrier, along a mission and for a state met out of order,
+    are the exact sums of its values (well beyond a few hundred), and the posteriors are
+    ``planning_priors``' (the shape limit 1e12 keeps every sum far below 2^53)."""
+    a = poisson_gamma(2.0, 1.0)
+    prob = _problem([a, a], stages=3)
+    obs = [[100.0, 150.0, 7.0], [3.0, np.nan, 9000.0]]
+    cache = learning.PosteriorCache(prob)
+    want = ([[100.0, 3.0], [250.0, 3.0], [257.0, 9003.0]], [[1, 1], [2, 1], [3, 2]])
+    for stage in range(3):
+        st = _state(obs, stage)
+        assert cache.stats(st) == (want[0][stage], want[1][stage])
+        assert (
+            cache.priors(st)
+            == planning_priors(prob, st)
+            == (
+                a.posterior([v for v in obs[0][: stage + 1]]),
+                a.posterior([v for v in obs[1][: stage + 1] if v == v]),
+            )
+        )
+    late = learning.PosteriorCache(prob)  # the last stage first: from scratch
+    assert late.stats(_state(obs, 2)) == ([257.0, 9003.0], [3, 2])
+    # a sum that float64 may no longer hold exactly (2^53) leaves the incremental update: the posterior's
+    # one-line error (its shape beyond the limit), as planning_priors gives it
+    big = _state([[float(2**53), 1.0, 1.0], [1.0, 1.0, 1.0]], 0)
+    with pytest.raises(PlanningError, match=r"^prior: mean shape/rate must be <= 1e\+07, got 4\.5036e\+15$"):
+        learning.PosteriorCache(prob).stats(big)
+
+
+def test_nb_stoploss_grid_is_refused_just_above_its_tail_mass():
+    """The grid 0..k (k = mean + 10 sd + 40, rounded up) is used only when every predictive leaves at most
+    TAIL_EPS / 10 beyond it (scipy's survival function): two shapes either side of that mass."""
+    from marsupial_deploy_ros.planning.priors import TAIL_EPS
+
+    b = 0.9
+    for a, inside in ((0.001, True), (0.0011, False)):  # tails 0.96e-16 and 1.06e-16 beyond k = 41
+        k = math.ceil(a / b + 10.0 * math.sqrt(a * (b + 1.0)) / b + 40.0)
+        tail = stats.nbinom.sf(k, a, b / (b + 1.0))
+        assert k == 41 and (tail <= TAIL_EPS / 10) == inside
+        assert 0.9 * TAIL_EPS / 10 < tail < 1.1 * TAIL_EPS / 10
+        grid = nb_stoploss_grid([a], [b])
+        assert (grid is not None) == inside
+        if inside:
+            assert grid[0].tolist() == list(range(k + 1))
