@@ -930,6 +930,16 @@ def test_every_stage_but_the_last_is_prepared(stages, monkeypatch):
         assert (len(ready) > 0) == (-1 <= stage < stages - 1), stage
 
 
+def test_a_normal_gamma_predictive_with_all_its_mass_below_zero_is_the_value_zero():
+    # Built directly (the spec refuses a negative mean): Student-t(101 df) located at -100 with scale
+    # about 1, so P(T >= 0) is below 1e-12 (scipy: its CDF at 0 rounds to 1): one atom, 0 with mass 1.
+    prior = NormalGamma(-100.0, 1.0, 100.0)
+    mu, kappa, alpha, beta = prior.hyper
+    assert stats.t(2 * alpha).cdf(-mu / math.sqrt(beta * (kappa + 1) / (alpha * kappa))) >= 1 - 1e-12
+    values, probs = prior.support()
+    assert values.tolist() == [0.0] and probs.tolist() == [1.0]
+
+
 def test_poisson_gamma_statistics_hold_large_sums_exactly():
     """The incremental (sum, count) of each carrier, along a mission and for a state met out of order,
     are the exact sums of its values (well beyond a few hundred), and the posteriors are
@@ -942,9 +952,13 @@ def test_poisson_gamma_statistics_hold_large_sums_exactly():
     for stage in range(3):
         st = _state(obs, stage)
         assert cache.stats(st) == (want[0][stage], want[1][stage])
-        assert cache.priors(st) == planning_priors(prob, st) == (
-            a.posterior([v for v in obs[0][: stage + 1]]),
-            a.posterior([v for v in obs[1][: stage + 1] if v == v]),
+        assert (
+            cache.priors(st)
+            == planning_priors(prob, st)
+            == (
+                a.posterior([v for v in obs[0][: stage + 1]]),
+                a.posterior([v for v in obs[1][: stage + 1] if v == v]),
+            )
         )
     late = learning.PosteriorCache(prob)  # the last stage first: from scratch
     assert late.stats(_state(obs, 2)) == ([257.0, 9003.0], [3, 2])
@@ -970,15 +984,6 @@ def test_nb_stoploss_grid_is_refused_just_above_its_tail_mass():
         assert (grid is not None) == inside
         if inside:
             assert grid[0].tolist() == list(range(k + 1))
-
-def test_a_normal_gamma_predictive_with_all_its_mass_below_zero_is_the_value_zero():
-    # Built directly (the spec refuses a negative mean): Student-t(101 df) located at -100 with scale
-    # about 1, so P(T >= 0) is below 1e-12 (scipy: its CDF at 0 rounds to 1): one atom, 0 with mass 1.
-    prior = NormalGamma(-100.0, 1.0, 100.0)
-    mu, kappa, alpha, beta = prior.hyper
-    assert stats.t(2 * alpha).cdf(-mu / math.sqrt(beta * (kappa + 1) / (alpha * kappa))) >= 1 - 1e-12
-    values, probs = prior.support()
-    assert values.tolist() == [0.0] and probs.tolist() == [1.0]
 
 
 def test_dirichlet_specs_of_more_than_256_atoms_are_compared_by_length():
