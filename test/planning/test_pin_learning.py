@@ -995,3 +995,17 @@ def test_dirichlet_specs_of_more_than_256_atoms_are_compared_by_length():
     assert probs.concentration == pytest.approx((3 / 300,) * 300, rel=1e-12)
     with pytest.raises(PlanningError, match=r"^prior\.concentration: has 299 entries but support has 300$"):
         uncertain_from_spec({"family": "dirichlet", "support": support, "concentration": [0.5] * 299})
+
+
+def test_the_memo_holds_4096_posteriors():
+    # MEMO_SIZE posterior objects are kept: the 4097th distinct state drops the least recent one
+    learning.forget_posteriors()
+    a = PoissonGamma(2.0, 1.0)  # not memoised itself
+    first = a.posterior([0])
+    for k in range(1, 4096):
+        a.posterior([k])
+    assert len(learning._MEMO) == 4096 and a.posterior([0]) is first
+    a.posterior([4096])  # one more: the least recent (the value 1) is dropped
+    assert len(learning._MEMO) == 4096 and a.posterior([0]) is first
+    assert ("poisson_gamma", 3.0, 2.0) not in learning._MEMO and ("poisson_gamma", 2.0, 2.0) in learning._MEMO
+    learning.forget_posteriors()
