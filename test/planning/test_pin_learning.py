@@ -1009,3 +1009,19 @@ def test_the_memo_holds_4096_posteriors():
     assert len(learning._MEMO) == 4096 and a.posterior([0]) is first
     assert ("poisson_gamma", 3.0, 2.0) not in learning._MEMO and ("poisson_gamma", 2.0, 2.0) in learning._MEMO
     learning.forget_posteriors()
+
+
+def test_a_refit_searches_its_window_again_only_when_a_candidate_leaves_it(monkeypatch):
+    """CMP(900, 1) has a window far from 0: the next refit, warm-started from a fit, keeps that fit's
+    window (its candidates stay in it) and searches none."""
+    from marsupial_deploy_ros.planning.priors import CMPTerms
+
+    searches = []
+    real = CMPTerms.around.__func__
+    monkeypatch.setattr(CMPTerms, "around", classmethod(lambda cls, *a: searches.append(a) or real(cls, *a)))
+    start = CMP(900.0, 1.0)
+    first = refit_cmp(start, 4.0, [(880.0, 1)])
+    cold = len(searches)
+    assert cold > 0 and first.terms.lo > 0
+    _, steps = learning.refit_cmp_counted(start, 4.0, [(880.0, 1), (930.0, 1)], first)
+    assert steps > 0 and len(searches) == cold
