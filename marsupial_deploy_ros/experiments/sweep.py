@@ -1,10 +1,10 @@
 """Sweeps: many trials of many planners, on any ``concurrent.futures.Executor``, and their statistics.
 
 A sweep is a list of picklable work units mapped by a module-level function. ``None`` as the executor
-runs them in this process, in order. ``executor_for`` makes the default pool (forked worker
-processes) or connects to a Dask scheduler, whose ``Client.get_executor()`` is an Executor, so the
-same sweep runs on a cluster unchanged. Results do not depend on the executor: every work unit
-carries its own seeds.
+runs them in this process, in order. ``executor_for`` makes the default pool (worker processes
+started by a fork server, so none is forked from a process whose threads hold locks) or connects to
+a Dask scheduler, whose ``Client.get_executor()`` is an Executor, so the same sweep runs on a
+cluster unchanged. Results do not depend on the executor: every work unit carries its own seeds.
 """
 
 from __future__ import annotations
@@ -53,7 +53,7 @@ def mean_sem(values: Sequence[float]) -> tuple[float, float]:
 def executor_for(
     workers: int = 1, scheduler: str | None = None, connect_timeout: float = 10.0
 ) -> Iterator[Executor | None]:
-    """The executor of a sweep: Dask at ``scheduler`` (an address), else ``workers`` forked processes.
+    """The executor of a sweep: Dask at ``scheduler`` (an address), else ``workers`` worker processes.
 
     Yields None for one worker and no scheduler (run in this process). Closes what it opened.
     """
@@ -79,7 +79,8 @@ def executor_for(
     if workers == 1:
         yield None
         return
-    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork")) as pool:
+    context = multiprocessing.get_context("forkserver")  # no fork of a threaded (ROS, Dask) process
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
         yield pool
 
 
@@ -130,7 +131,7 @@ def evaluate(
     """Evaluate ``algorithm`` on observation trials (or ``trials`` sampled ones, with ``seed``).
 
     Trial i uses a fresh planner with seed ``seed + i``. The trials run on ``executor`` when given,
-    else in ``workers`` forked processes. ``progress(k)`` is called with the number of trials just
+    else in ``workers`` worker processes. ``progress(k)`` is called with the number of trials just
     finished. The result lists the trials in input order, whatever ran them. ``ends`` (one (C,) array
     per trial: the last stage each carrier reaches, see run_trial) defaults to draws from the
     carriers' horizons with ``seed`` (every stage when no horizon has a hazard).
