@@ -583,6 +583,7 @@ def test_prepared_entries_are_the_next_posteriors_ssap_entries(monkeypatch):
         assert again[0].tolist() == got[0].tolist() and again[1].tolist() == got[1].tolist()
     # stages left beyond a carrier's prepared rows, or another value before the stage: not prepared
     assert problem.tables.prepared_entries(state, np.array([4, 2, 3]), r) is None
+    assert problem.tables.prepared_entries(state, np.array([5, 2, 3]), r) is None
     other = obs.copy()
     other[2, 0] = 5.0
     assert problem.tables.prepared_entries(stage_state(problem, other, deployed, 1), n, r) is None
@@ -879,3 +880,25 @@ def test_a_sum_just_beyond_the_warmed_sums_is_looked_up_by_posterior():
         want = compute_thresholds(view.priors[0], N, 2)
         assert view.threshold_now()[0] == pytest.approx(want.table[N, 2], rel=1e-9), value
         assert view.value_now()[0] == pytest.approx(want.values[N, 2], rel=1e-9), value
+
+
+def test_a_view_without_learning_or_without_a_state_plans_with_the_problems_priors():
+    # StageView.priors: () without learning, and () for a view built without a state (nothing seen),
+    # whose thresholds are then the prior's own SSAP table.
+    from marsupial_deploy_ros.planning.conflicts import Conflicts
+    from marsupial_deploy_ros.planning.learning import dirichlet
+    from marsupial_deploy_ros.planning.ssap import compute_thresholds
+
+    N = 3
+    fixed = Problem.stationary(2, [2, 1], N, PRIOR)
+    obs = np.full((2, N), 4.0)
+    assert StageView.of(fixed, stage_state(fixed, obs, np.zeros((2, N), dtype=bool), 1)).priors == ()
+    prior = dirichlet([1.0, 4.0, 9.0], [1.0, 1.0, 1.0])
+    learning = Problem(("a",), (2,), N, ((prior,) * N,), Conflicts.none(1, N))
+    state = stage_state(learning, obs[:1], np.zeros((1, N), dtype=bool), 0)
+    seen = StageView.of(learning, state)
+    blind = StageView(learning, 0, seen.valid, seen.stages_left, seen.passengers, seen.allowed, seen.forced)
+    assert seen.priors[0] is not None and blind.priors == ()
+    want = compute_thresholds(prior, N, 2)
+    assert blind.threshold_now()[0] == pytest.approx(want.table[N, 2], rel=1e-12)
+    assert blind.value_now()[0] == pytest.approx(want.values[N, 2], rel=1e-12)
