@@ -1,5 +1,7 @@
-"""The stage view's threshold tables under a random horizon, pinned against discounted optimal stopping
-written in the tests (pin_helpers): a constant hazard, per-stage hazards, decisions at later stages."""
+"""The stage view's threshold tables pinned against references computed apart from its caches:
+discounted optimal stopping written in the tests (pin_helpers) under a random horizon, and the SSAP
+tables (compute_thresholds) of posteriors formed from scratch for the warmed-up, on-demand and
+prepared tables (prepare, prepared_entries), with the caches' limits and edges worked out by hand."""
 
 from __future__ import annotations
 
