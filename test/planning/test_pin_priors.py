@@ -748,3 +748,35 @@ def test_the_cmp_float_range_limit_is_700_nats_of_mode():
         else:
             with pytest.raises(PlanningError, match=r"^prior\.nu: CMP\(lam=1000, nu=.*\) has mode lam\^"):
                 prior_from_spec(spec)
+
+
+def test_a_lower_bound_of_plus_infinity_above_the_upper_one_gives_the_upper_one():
+    # numpy clip semantics: hi wins when lo > hi, an infinite lo too; both bounds at one infinity
+    # give that infinity.
+    for prior in (PMF, normal(1.0, 2.0)):
+        assert float(prior.expect_clip(INF, 3.0)) == 3.0
+        assert float(prior.expect_clip(INF, -INF)) == -INF
+        assert float(prior.expect_clip(INF, INF)) == INF
+
+
+def test_spec_keys_are_compared_by_value():
+    # keys read from JSON or built at run time are other string objects than the literal "family"
+    import json
+
+    assert prior_from_spec(json.loads('{"family": "poisson", "lam": 2}')).to_spec() == poisson(2.0).to_spec()
+    key = "".join(["fam", "ily"])
+    assert prior_from_spec({key: "cmp", "lam": 2.0, "nu": 1.5}).to_spec() == cmp(2.0, 1.5).to_spec()
+
+
+def test_a_cmp_window_below_a_rate_of_one_is_cut_at_the_log_weight_of_zero():
+    # lam < 1: the mode is 0 (log-weight 0), so the cut is -40. CMP(0.3, 0.3) by hand: its log-weight
+    # x log 0.3 - 0.3 log x! is above -40 up to 21 and at 22 between -40 + log 0.3 and -40.
+    from marsupial_deploy_ros.planning.priors import CMPTerms
+
+    logw = _cmp_logw_by_hand(0.3, 0.3, 0, 60)
+    assert logw[21] > -40.0 and -40.0 + math.log(0.3) < logw[22] <= -40.0
+    cut = CMPTerms(0, 400).within(0.3, 0.3)
+    assert (cut.lo, cut.hi) == (0, 22) == priors_module.cmp_window(0.3, 0.3)[:2]
+    for hi, covered in ((22, True), (21, False)):
+        t = CMPTerms(0, hi)
+        assert t.covers(math.log(0.3), 0.3, t.log_weights(math.log(0.3), 0.3)) is covered, hi
