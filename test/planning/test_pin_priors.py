@@ -780,3 +780,13 @@ def test_a_cmp_window_below_a_rate_of_one_is_cut_at_the_log_weight_of_zero():
     for hi, covered in ((22, True), (21, False)):
         t = CMPTerms(0, hi)
         assert t.covers(math.log(0.3), 0.3, t.log_weights(math.log(0.3), 0.3)) is covered, hi
+
+
+@pytest.mark.parametrize("lam", [300.0, 5e5, 1e7])
+def test_a_poisson_support_is_cut_where_each_tail_reaches_tail_eps(lam):
+    # The first kept value is the first whose cumulative mass reaches TAIL_EPS = 1e-15 (scipy's exact
+    # Poisson, 1% apart for the window's own sums), the last the last whose upper tail does.
+    values = poisson(lam).support()[0]
+    exact = stats.poisson(lam)
+    assert exact.cdf(values[0] - 1) < 1.01e-15 and exact.cdf(values[0]) > 0.99e-15
+    assert exact.sf(values[-1]) < 1.01e-15 and exact.sf(values[-1] - 1) > 0.99e-15
