@@ -984,3 +984,44 @@ def test_nb_stoploss_grid_is_refused_just_above_its_tail_mass():
         assert (grid is not None) == inside
         if inside:
             assert grid[0].tolist() == list(range(k + 1))
+
+
+def test_dirichlet_specs_of_more_than_256_atoms_are_compared_by_length():
+    support = [float(v) for v in range(300)]
+    prior = uncertain_from_spec({"family": "dirichlet", "support": support, "concentration": [0.5] * 300})
+    assert prior.atoms == tuple(support) and prior.concentration == (0.5,) * 300
+    spec = {"family": "dirichlet", "support": support, "probs": [1 / 300] * 300, "weight": 3}
+    probs = uncertain_from_spec(spec)
+    assert probs.concentration == pytest.approx((3 / 300,) * 300, rel=1e-12)
+    with pytest.raises(PlanningError, match=r"^prior\.concentration: has 299 entries but support has 300$"):
+        uncertain_from_spec({"family": "dirichlet", "support": support, "concentration": [0.5] * 299})
+
+
+def test_the_memo_holds_4096_posteriors():
+    # MEMO_SIZE posterior objects are kept: the 4097th distinct state drops the least recent one
+    learning.forget_posteriors()
+    a = PoissonGamma(2.0, 1.0)  # not memoised itself
+    first = a.posterior([0])
+    for k in range(1, 4096):
+        a.posterior([k])
+    assert len(learning._MEMO) == 4096 and a.posterior([0]) is first
+    a.posterior([4096])  # one more: the least recent (the value 1) is dropped
+    assert len(learning._MEMO) == 4096 and a.posterior([0]) is first
+    assert ("poisson_gamma", 3.0, 2.0) not in learning._MEMO and ("poisson_gamma", 2.0, 2.0) in learning._MEMO
+    learning.forget_posteriors()
+
+
+def test_a_refit_searches_its_window_again_only_when_a_candidate_leaves_it(monkeypatch):
+    """CMP(900, 1) has a window far from 0: the next refit, warm-started from a fit, keeps that fit's
+    window (its candidates stay in it) and searches none."""
+    from marsupial_deploy_ros.planning.priors import CMPTerms
+
+    searches = []
+    real = CMPTerms.around.__func__
+    monkeypatch.setattr(CMPTerms, "around", classmethod(lambda cls, *a: searches.append(a) or real(cls, *a)))
+    start = CMP(900.0, 1.0)
+    first = refit_cmp(start, 4.0, [(880.0, 1)])
+    cold = len(searches)
+    assert cold > 0 and first.terms.lo > 0
+    _, steps = learning.refit_cmp_counted(start, 4.0, [(880.0, 1), (930.0, 1)], first)
+    assert steps > 0 and len(searches) == cold
