@@ -317,3 +317,13 @@ def test_the_solver_cache_keys_on_the_exact_max_support():
     assert wide is not narrow and cached_solver(prob, prob.valid, max_support=2) is narrow
     assert narrow.initial_value() == pytest.approx(0.75)  # {0, 1} at 1/2 each: E[max(x, 1/2)]
     assert wide.initial_value() == pytest.approx(0.45 * 1.25 + 0.45 * 1.25 + 0.1 * 8.0)  # wait on < 1.25
+
+
+def test_a_value_outside_the_posterior_support_names_its_carrier_and_stage():
+    # The 2 that c1 sees at stage 1 (still with a passenger: it has two) is outside {1, 3, 6}: the
+    # refusal names c1 and stage 1, not the point (1 * 3) * 1 = 3 of c1 at stage 0.
+    prob = _problem([PRIOR, PRIOR], 3, [1, 2], ())
+    obs = np.array([[1.0, 3.0, 6.0], [3.0, 2.0, 6.0]])
+    message = r"^observed\[c1\]\[1\]: value outside the exact solver's prior support$"
+    with pytest.raises(PlanningError, match=message):
+        run_trial(prob, make_planner("exact"), obs)

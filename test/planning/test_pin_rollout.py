@@ -643,3 +643,16 @@ def test_simulating_no_action_gives_no_rewards():
     ctx = rollout.make_context(rollout._static(prob), first_state(prob, [10.0, 9.0]))
     x = rollout.sample_futures(ctx, np.random.default_rng(0), 5)
     assert rollout.simulate(ctx, np.zeros((0, 2), dtype=bool), x).shape == (0, 5)
+
+
+def test_a_carrier_without_a_valid_stage_gives_finite_discounts_without_a_numpy_warning():
+    # The conflict discount's mean rate divides by a carrier's valid stages, at least 1: a carrier that
+    # never has a valid stage (and so no passenger) makes no 0 / 0. Nothing overlaps carrier 0: discount 1.
+    from marsupial_deploy_ros.planning.planners import rollout
+
+    valid = np.array([[True, True, True], [False, False, False]])
+    prob = Problem.stationary(2, np.array([1, 0]), 3, COIN, Conflicts.from_overlaps([], 2, 3), valid=valid)
+    with np.errstate(all="raise"):
+        st = rollout._static(prob)
+    assert st.discount[0].tolist() == [1.0, 1.0, 1.0, 1.0] and np.isfinite(st.discount).all()
+    assert np.isfinite(st.kept).all()
