@@ -859,6 +859,77 @@ def test_a_normal_gamma_world_across_two_to_the_16_is_its_integers():
     assert fv[0] < 65536 < fv[-1] and np.all(np.diff(fv) == 1.0) and fv.size < 1000
 
 
+def test_a_state_is_prepared_once_and_the_next_stage_takes_its_preparation_once(monkeypatch):
+    """``preparing`` yields after each refit (carriers x PREPARED_VALUES), for the most likely next
+    values of each posterior; a state prepared already yields nothing and returns the same result;
+    the next stage's entry takes the prepared posterior of a value it holds (the same object), refits
+    one it does not, and drops that stage's preparation (preparing it again refits anew)."""
+    monkeypatch.setattr(learning, "PREPARED_VALUES", 3)
+    learning.forget_posteriors()
+    spec = {"family": "cmp_refit", "lam": 3.0, "nu": 0.9, "weight": 4.0}
+    a, b = uncertain_from_spec(spec), uncertain_from_spec({**spec, "lam": 6.0})
+    prob = _problem([a, b], stages=3)
+    cache = learning.PosteriorCache(prob)
+    obs = [[2.0, np.nan, 1.0], [5.0, 40.0, 3.0]]
+    first = _state(obs, 0)
+    posts = [a.posterior([2.0]), b.posterior([5.0])]
+    steps, count = cache.preparing(first), 0
+    while True:
+        try:
+            next(steps)
+        except StopIteration as done:
+            ready = done.value
+            break
+        count += 1
+    assert count == 2 * 3 and cache.prepare(first) is ready
+    assert sum(1 for _ in cache.preparing(first)) == 0 and cache.prepare(first) is ready
+    for c, post in enumerate(posts):
+        v, p = post.support()
+        top = sorted(float(x) for x in v[np.argsort(-p, kind="stable")[:3]])
+        assert sorted(ready[c]) == top
+        for value, (key, nxt) in ready[c].items():  # its state by hand (posterior() would memoise it)
+            seen = sorted({**dict(post.observed), value: dict(post.observed).get(value, 0) + 1}.items())
+            assert key == nxt.state == ("cmp_refit", post.lam, post.nu, 4.0, tuple(seen))
+    taken = ready[1][max(ready[1])]
+    obs[1][1] = max(ready[1])  # carrier 1's next value is prepared; carrier 0 has none
+    second = cache.priors(_state(obs, 1))
+    assert second[0] is posts[0] and second[1] is taken[1]
+    again = cache.prepare(first)
+    assert again is not ready and sorted(again[1]) == sorted(ready[1])
+
+
+def test_a_one_stage_problem_prepares_its_stage_from_the_priors():
+    from marsupial_deploy_ros.planning.evaluation import before_start
+
+    prior = uncertain_from_spec({"family": "cmp_refit", "lam": 2.0, "nu": 1.1, "weight": 3.0})
+    prob = _problem([prior, poisson_gamma(2.0, 1.0)], stages=1)  # a Poisson-Gamma carrier: no chain
+    assert learning.PosteriorCache(prob).prepare(before_start(prob)) == {}
+    prob = _problem([prior, prior], stages=1)
+    cache = learning.PosteriorCache(prob)
+    start = before_start(prob)
+    assert cache.priors(start) == (prior, prior) and cache.priors(start)[0] is prior
+    ready = cache.prepare(start)
+    assert sorted(ready) == [0, 1] and len(ready[0]) > 0
+
+
+@pytest.mark.parametrize("stages", [1, 2, 3, 4])
+def test_every_stage_but_the_last_is_prepared(stages, monkeypatch):
+    """From the state before the first stage (-1) to the one before the last: the last stage, and any
+    stage outside -1..N-1, has no next stage to prepare."""
+    monkeypatch.setattr(learning, "PREPARED_VALUES", 2)
+    prior = uncertain_from_spec({"family": "cmp_refit", "lam": 2.0, "nu": 1.1, "weight": 3.0})
+    prob = _problem([prior], stages=stages)
+    cache = learning.PosteriorCache(prob)
+    obs = np.array([1.0, 2.0, 0.0, 3.0][:stages])
+    for stage in range(-2, stages + 1):
+        seen = np.full((1, stages), np.nan)
+        seen[0, : max(stage + 1, 0)] = obs[: max(stage + 1, 0)]
+        ones = np.ones((1, stages), dtype=bool)
+        state = StageState(stage, seen, ones, ~ones, np.ones(1, int))
+        ready = cache.prepare(state)
+        assert (len(ready) > 0) == (-1 <= stage < stages - 1), stage
+
+
 def test_a_normal_gamma_predictive_with_all_its_mass_below_zero_is_the_value_zero():
     # Built directly (the spec refuses a negative mean): Student-t(101 df) located at -100 with scale
     # about 1, so P(T >= 0) is below 1e-12 (scipy: its CDF at 0 rounds to 1): one atom, 0 with mass 1.
@@ -867,3 +938,49 @@ def test_a_normal_gamma_predictive_with_all_its_mass_below_zero_is_the_value_zer
     assert stats.t(2 * alpha).cdf(-mu / math.sqrt(beta * (kappa + 1) / (alpha * kappa))) >= 1 - 1e-12
     values, probs = prior.support()
     assert values.tolist() == [0.0] and probs.tolist() == [1.0]
+
+
+def test_poisson_gamma_statistics_hold_large_sums_exactly():
+    """The incremental (sum, count) of each carrier, along a mission and for a state met out of order,
+    are the exact sums of its values (well beyond a few hundred), and the posteriors are
+    ``planning_priors``' (the shape limit 1e12 keeps every sum far below 2^53)."""
+    a = poisson_gamma(2.0, 1.0)
+    prob = _problem([a, a], stages=3)
+    obs = [[100.0, 150.0, 7.0], [3.0, np.nan, 9000.0]]
+    cache = learning.PosteriorCache(prob)
+    want = ([[100.0, 3.0], [250.0, 3.0], [257.0, 9003.0]], [[1, 1], [2, 1], [3, 2]])
+    for stage in range(3):
+        st = _state(obs, stage)
+        assert cache.stats(st) == (want[0][stage], want[1][stage])
+        assert (
+            cache.priors(st)
+            == planning_priors(prob, st)
+            == (
+                a.posterior([v for v in obs[0][: stage + 1]]),
+                a.posterior([v for v in obs[1][: stage + 1] if v == v]),
+            )
+        )
+    late = learning.PosteriorCache(prob)  # the last stage first: from scratch
+    assert late.stats(_state(obs, 2)) == ([257.0, 9003.0], [3, 2])
+    # a sum that float64 may no longer hold exactly (2^53) leaves the incremental update: the posterior's
+    # one-line error (its shape beyond the limit), as planning_priors gives it
+    big = _state([[float(2**53), 1.0, 1.0], [1.0, 1.0, 1.0]], 0)
+    with pytest.raises(PlanningError, match=r"^prior: mean shape/rate must be <= 1e\+07, got 4\.5036e\+15$"):
+        learning.PosteriorCache(prob).stats(big)
+
+
+def test_nb_stoploss_grid_is_refused_just_above_its_tail_mass():
+    """The grid 0..k (k = mean + 10 sd + 40, rounded up) is used only when every predictive leaves at most
+    TAIL_EPS / 10 beyond it (scipy's survival function): two shapes either side of that mass."""
+    from marsupial_deploy_ros.planning.priors import TAIL_EPS
+
+    b = 0.9
+    for a, inside in ((0.001, True), (0.0011, False)):  # tails 0.96e-16 and 1.06e-16 beyond k = 41
+        k = math.ceil(a / b + 10.0 * math.sqrt(a * (b + 1.0)) / b + 40.0)
+        tail = stats.nbinom.sf(k, a, b / (b + 1.0))
+        assert k == 41 and (tail <= TAIL_EPS / 10) == inside
+        assert 0.9 * TAIL_EPS / 10 < tail < 1.1 * TAIL_EPS / 10
+        grid = nb_stoploss_grid([a], [b])
+        assert (grid is not None) == inside
+        if inside:
+            assert grid[0].tolist() == list(range(k + 1))

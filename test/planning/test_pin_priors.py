@@ -663,3 +663,88 @@ def test_a_cmp_is_refused_exactly_when_its_upper_edge_passes_the_value_limit(mon
         else:
             assert priors_module.cmp_window(30.0, 1.0)[1] == edge
             assert isinstance(prior_from_spec({"family": "cmp", "lam": 30, "nu": 1}), CMP)
+
+
+def test_a_cmp_window_far_wider_than_its_first_guess_ends_forty_nats_below_the_mode():
+    # CMP(lam, 1e-6) with lam = 1e8^(1e-6): mode floor(lam^(1/nu)) = 99,999,999 and sd ~ sqrt(mode / nu)
+    # = 1e7, so the first guess (10 sd, capped at 1e7 integers) is one sd on each side: the window is
+    # widened on both sides, then cut where the (concave) log-weight first lies 40 nats below the mode's.
+    nu = 1e-6
+    lam = math.exp(nu * math.log(1e8))
+    mode = math.floor(lam ** (1.0 / nu))
+    assert mode == 99_999_999
+
+    def logw(x: int) -> float:
+        return x * math.log(lam) - nu * math.lgamma(x + 1.0)
+
+    cut = logw(mode) - 40.0
+    lo, hi, _ = priors_module.cmp_window(lam, nu)
+    assert logw(lo) <= cut < logw(lo + 1) and logw(hi) <= cut < logw(hi - 1)
+    assert 0 < lo < mode - 7 * 10**7 and hi > mode + 10**8
+    values = prior_from_spec({"family": "cmp", "lam": lam, "nu": nu}).support()[0]
+    assert (values[0], values[-1]) == (lo, hi)
+
+
+@pytest.mark.parametrize(
+    ("lam", "nu"),
+    [
+        # Poisson(113): the first upper guess 113 + 106 = 219 lies 39.2 nats below the mode, not 40
+        (113.0, 1.0),
+        # mode ~4.0e7, sd ~ 6.3e6: the lower search's third point, mode - 4e7, lies 39.3 nats below it
+        (math.exp(1e-6 * math.log(40_119_266.0)), 1e-6),
+    ],
+)
+def test_a_cmp_window_searched_to_within_a_nat_of_its_cut_ends_below_the_cut(lam, nu):
+    # Each edge is the first integer at or below the mode's log-weight less 40 nats (by hand, with
+    # lgamma), or 0 when the log-weight never falls that low below the mode.
+    def logw(x: int) -> float:
+        return x * math.log(lam) - nu * math.lgamma(x + 1.0)
+
+    mode = math.floor(lam ** (1.0 / nu)) if lam > 1 else 0
+    cut = logw(mode) - 40.0
+    lo, hi, _ = priors_module.cmp_window(lam, nu)
+    assert logw(hi) <= cut < logw(hi - 1)
+    assert (lo == 0 and logw(0) > cut) or logw(lo) <= cut < logw(lo + 1)
+
+
+def test_the_upper_cmp_search_stops_past_the_value_limit(monkeypatch):
+    # A tail beyond the limit is not searched out: the window ends at the first point tried past it.
+    # CMP(30, 1): mode 30, first guess 30 + int(10 sqrt(30)) = 84, 33 nats below the mode (its 40-nat
+    # edge is 91); with the limit at 50 the search stops there.
+    monkeypatch.setattr(priors_module, "CMP_MAX_SUPPORT_VALUE", 50.0)
+    assert priors_module.cmp_window(30.0, 1.0)[:2] == (0, 84)
+    monkeypatch.setattr(priors_module, "CMP_MAX_SUPPORT_VALUE", 84.0)  # inclusive: searched on from 84
+    assert priors_module.cmp_window(30.0, 1.0)[:2] == (0, 91)
+
+
+def test_a_window_whose_last_log_weight_is_exactly_the_cut_covers_its_cmp():
+    # CMP(1, nu) with nu = 40 / log 20!: the log-weight -nu log x! is 0 at the mode 0 and exactly
+    # -40.0 at x = 20 (by hand), so 0..20 is its window and holds it ("at or below the cut"); 0..19
+    # does not.
+    from marsupial_deploy_ros.planning.priors import CMPTerms
+
+    nu = 40.0 / math.lgamma(21.0)
+    assert -nu * math.lgamma(21.0) == -40.0
+    assert priors_module.cmp_window(1.0, nu)[:2] == (0, 20)
+    for hi, covered in ((20, True), (19, False), (30, True)):
+        t = CMPTerms(0, hi)
+        assert t.covers(0.0, nu, t.log_weights(0.0, nu)) is covered, hi
+    got = CMPTerms(0, 20).within(1.0, nu)
+    assert (got.lo, got.hi) == (0, 20)
+
+
+def test_the_cmp_float_range_limit_is_700_nats_of_mode():
+    # log(lam) / nu up to 700 (a mode lam^(1/nu) up to e^700 ~ 1.01e304, in the normal limit) is
+    # accepted; just above it, refused.
+    log_lam = math.log(1000.0)
+    for ratio, ok in ((699.5, True), (700.0, True), (700.01, False), (700.5, False)):
+        nu = log_lam / ratio
+        assert log_lam / nu == ratio
+        spec = {"family": "cmp", "lam": 1000.0, "nu": nu}
+        if ok:
+            prior = prior_from_spec(spec)
+            assert prior.log_normaliser is None
+            assert prior.mean() == pytest.approx(math.exp(ratio), rel=1e-9)
+        else:
+            with pytest.raises(PlanningError, match=r"^prior\.nu: CMP\(lam=1000, nu=.*\) has mode lam\^"):
+                prior_from_spec(spec)
