@@ -304,3 +304,15 @@ def test_a_hindsight_trial_raises_no_numpy_warning():
     with np.errstate(all="raise"):
         res = run_trial(prob, make_planner("oracle"), obs)
     assert res.deployments.tolist() == [[False, True, False], [False, False, True]]  # each its largest
+
+
+def test_a_hindsight_solve_is_timed_as_its_end_less_its_start(monkeypatch):
+    # 5.0 - 2.0 = 3.0 (5.0 % 2.0 would be 1.0, 5.0 + 2.0 would be 7.0)
+    from types import SimpleNamespace
+
+    from marsupial_deploy_ros.planning import evaluation
+
+    clock = iter([2.0, 5.0])
+    monkeypatch.setattr(evaluation, "time", SimpleNamespace(perf_counter=lambda: next(clock)))
+    dep = np.array([[False, True, False, False], [False, True, True, False]])
+    assert run_trial(problem(), Fixed(dep), OBS).decide_seconds == [3.0]

@@ -202,3 +202,27 @@ def test_before_the_first_stage_only_chained_posteriors_prepare():
     ):
         assert problem.tables.posteriors.prepare(before_start(problem)) == {}
         assert prepare_stage(problem, make_planner("ssap"), before_start(problem)) == 0
+
+
+def test_each_prepared_stage_is_timed_as_its_end_less_its_start(monkeypatch):
+    # A scripted clock whose readings are recorded: decisions and preparations read it in pairs
+    # (start, end), so each reported second is the difference of two consecutive readings.
+    import itertools
+    from types import SimpleNamespace
+
+    import marsupial_deploy_ros.planning.evaluation as evaluation
+
+    readings = []
+
+    def now():
+        readings.append(10.0 ** next(ticks))
+        return readings[-1]
+
+    ticks = itertools.count()
+    monkeypatch.setattr(evaluation, "time", SimpleNamespace(perf_counter=now))
+    res = run_trial(_refitting(), make_planner("ssap"), _missions(1, 3)[0], prepare=True)
+    pairs = [b - a for a, b in zip(readings[::2], readings[1::2], strict=True)]
+    # the first preparation, then each stage's decision and (but the last) its next stage's preparation
+    assert res.prepare_seconds == [pairs[0], *pairs[2::2]]
+    assert res.decide_seconds == pairs[1::2]
+    assert pairs[:3] == [9.0, 900.0, 90000.0]
