@@ -1618,3 +1618,55 @@ def test_a_carrier_whose_count_agrees_does_not_stop_the_next_take_back() -> None
     coord.on_point(point("c1", 1, 0.0, remaining=2), 1.0)  # c1's stage-0 release failed
     assert coord.deployments[:, 0].tolist() == [False, False]
     assert coord.status()["counters"]["returned"] == 1
+
+
+def test_a_decision_is_timed_as_its_end_less_its_start(monkeypatch) -> None:
+    # A scripted clock whose readings are 1, 10, 100, ...: each decision's seconds is the difference of
+    # two of its readings (end % start would be 0).
+    import itertools
+    import time
+    from types import SimpleNamespace
+
+    import marsupial_deploy_ros.mission.coordinator as coordinator
+
+    readings: list[float] = []
+    ticks = itertools.count()
+
+    def now() -> float:
+        readings.append(10.0 ** next(ticks))
+        return readings[-1]
+
+    monkeypatch.setattr(coordinator, "time", SimpleNamespace(perf_counter=now, monotonic=time.monotonic))
+    coord = Coordinator(make_config(carrier_ids=["c0", "c1"], passengers=[1, 1], num_stages=4))
+    feed_stage(coord, 0, [1.0, 1.0])
+    diffs = {b - a for i, a in enumerate(readings) for b in readings[i + 1 :]}
+    assert len(coord.decide_seconds) == 1 and coord.decide_seconds[0] in diffs
+
+
+def test_a_posterior_that_cannot_be_written_is_one_error_with_the_system_reason(tmp_path) -> None:
+    from mission_helpers import feed_mission
+
+    out = tmp_path / "missing" / "posterior.yaml"  # its directory does not exist
+    coord = Coordinator(make_config(prior="poisson_gamma:shape=8,rate=2", prior_out=str(out)))
+    feed_mission(coord, np.ones((3, 6)))
+    assert coord.finished and not out.exists()
+    errors = [r.message for r in coord.drain_reports() if r.field == "prior_out" and r.level == "error"]
+    assert errors == [f"cannot write {out}: No such file or directory"]
+
+
+def test_the_report_window_restarts_after_its_period_whatever_the_clock_reads(monkeypatch) -> None:
+    # The window opened at 2.0 s has passed at 4.0 s (4.0 - 2.0 >= 1 s; 4.0 % 2.0 would be 0).
+    import marsupial_deploy_ros.mission.coordinator as coordinator
+
+    clock = [2.0]
+    monkeypatch.setattr(coordinator.time, "monotonic", lambda: clock[0])
+    coord = Coordinator(make_config())
+    for _ in range(coordinator.REPORT_BURST + 1):
+        coord.on_point(point("c0", 0, -1.0), 0.0)
+    assert coord.counters["reports_suppressed"] == 1
+    coord.drain_reports()
+    clock[0] = 4.0
+    for _ in range(coordinator.REPORT_BURST):
+        coord.on_point(point("c0", 0, -1.0), 0.0)
+    assert len([r for r in coord.drain_reports() if r.field == "value"]) == coordinator.REPORT_BURST
+    assert coord.counters["reports_suppressed"] == 1
