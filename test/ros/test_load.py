@@ -1,8 +1,19 @@
 """Load: 20 carriers x 200 stages replayed at the fastest rate through planner and replay processes;
-every message is counted and none may be lost. (Latency numbers: bench/latency.py, not a test.)"""
+every message is counted and none may be lost once the planner listens. (Latency numbers:
+bench/latency.py, not a test.)
+
+What the transport guarantees, and so what is asserted: a reliable, volatile topic delivers every
+point published after the planner's subscription has matched the replay's publisher, in order. The
+replay starts when its publishers see the planner's subscriptions (it is told to wait for a slow
+start-up, not to play past it), but the planner may match a publisher a moment later (discovery
+runs on each side apart), and a point published in that moment never reaches it. So each carrier
+may lose a first few points, never a later one, and each loss is logged ("skipped stage"); the
+planner then decides exactly as ``evaluate`` on the points it received (each command's ``value``
+says which: NaN where it counted the carrier invalid)."""
 
 from __future__ import annotations
 
+import re
 import subprocess
 
 import numpy as np
@@ -60,6 +71,7 @@ def test_twenty_carriers_two_hundred_stages_fastest_replay_loses_nothing(ros_env
         "mode": "clock",
         "rate": 0.0,  # as fast as possible
         "drain_timeout": 240.0,
+        "wait_for_subscribers": 300.0,  # a planner starting under load is waited for, not played past
     }
     planner_file = write_params(tmp_path / "planner.yaml", "deploy_planner", planner_params)
     replay_file = write_params(tmp_path / "replay.yaml", "decision_point_replay", replay_params)
@@ -91,15 +103,28 @@ def test_twenty_carriers_two_hundred_stages_fastest_replay_loses_nothing(ros_env
     keys = [(c.carrier_id, c.stage) for c in commands]
     assert len(keys) == len(set(keys)) == CARRIERS * STAGES  # every command arrived, each once
     assert "timed out" not in log and "within stage_timeout" not in log
+    assert "playing anyway" not in replay.stdout + replay.stderr
 
     dep = np.zeros((CARRIERS, STAGES), dtype=bool)
+    seen = np.full((CARRIERS, STAGES), np.nan)  # what the planner decided on (NaN: counted invalid)
     for c in commands:
         dep[ids.index(c.carrier_id), c.stage] = c.deploy
+        seen[ids.index(c.carrier_id), c.stage] = c.value
     assert dep.sum(axis=1).tolist() == [PASSENGERS] * CARRIERS
-    assert not np.any(dep & np.isnan(obs))
-    # the same decisions as evaluate (run_trial) on these observations: nothing dropped or reordered
+    assert not np.any(dep & np.isnan(seen))
+    # every value received is the one sent; the points not received are each carrier's first ones,
+    # and each is said in the log (a stage decided without a carrier that reported a later one)
+    np.testing.assert_array_equal(seen[~np.isnan(seen)], obs[~np.isnan(seen)])
+    skipped = np.zeros((CARRIERS, STAGES), dtype=bool)
+    for cid, j in re.findall(r"carrier '(c\d\d)' stage: skipped stage (\d+) ", log):
+        skipped[ids.index(cid), int(j)] = True
+    assert not np.any(np.isnan(seen) & ~np.isnan(obs) & ~skipped)
+    for c in range(CARRIERS):
+        first = int(np.argmin(skipped[c]))  # stages 0..first-1 were not received, all later ones were
+        assert not skipped[c, first:].any(), f"{ids[c]}: points lost after its first received one"
+    # the same decisions as evaluate (run_trial) on the points received: nothing dropped or reordered
     from marsupial_deploy_ros.mission.config import config_from_parameters
     from marsupial_deploy_ros.planning.evaluation import run_trial
 
     cfg = config_from_parameters({k: v for k, v in planner_params.items() if k != "exit_when_finished"})
-    np.testing.assert_array_equal(dep, run_trial(cfg.problem(), cfg.new_planner(), obs).deployments)
+    np.testing.assert_array_equal(dep, run_trial(cfg.problem(), cfg.new_planner(), seen).deployments)
