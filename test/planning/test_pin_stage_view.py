@@ -553,13 +553,26 @@ def _prepared_problem():
     return Problem(("a", "b", "c"), (2, 1, 2), N, ((prior,) * N,) * C, Conflicts.none(C, N), valid)
 
 
+def _assert_scratch_entries(problem, state, n, r, got, label=()):
+    """``got`` (thresholds, values) are each carrier's SSAP entries at (n, r) of its posterior
+    predictive computed from scratch."""
+    from marsupial_deploy_ros.planning.learning import planning_priors
+    from marsupial_deploy_ros.planning.ssap import compute_thresholds
+
+    assert got is not None, label
+    posts = planning_priors(problem, state)
+    for c in range(len(problem.passengers)):
+        want = compute_thresholds(posts[c], int(n[c]), int(problem.passengers[c]))
+        assert got[0][c] == pytest.approx(want.table[n[c], r[c]], rel=1e-9), (*label, c)
+        assert got[1][c] == pytest.approx(want.values[n[c], r[c]], rel=1e-9), (*label, c)
+
+
 def test_prepared_entries_are_the_next_posteriors_ssap_entries(monkeypatch):
     # After preparing at stage 0, the decision at stage 1 reads each carrier's (threshold, value) at
     # (valid stages left, passengers left) from the prepared tables; they are the SSAP entries of the
     # posterior predictive computed from scratch. Carrier b (one passenger) has 2 valid stages left:
     # more than its payload, fewer than its prepared rows (3).
     import marsupial_deploy_ros.planning.learning as learning
-    from marsupial_deploy_ros.planning.ssap import compute_thresholds
     from marsupial_deploy_ros.planning.stage_view import stages_left
 
     monkeypatch.setattr(learning, "PREPARED_VALUES", 12)
@@ -572,12 +585,7 @@ def test_prepared_entries_are_the_next_posteriors_ssap_entries(monkeypatch):
     n, r = stages_left(state.valid)[:, 1], state.remaining
     assert n.tolist() == [3, 2, 3] and r.tolist() == [2, 1, 2]
     got = problem.tables.prepared_entries(state, n, r)
-    assert got is not None
-    posts = learning.planning_priors(problem, state)
-    for c in range(3):
-        want = compute_thresholds(posts[c], int(n[c]), int(problem.passengers[c]))
-        assert got[0][c] == pytest.approx(want.table[n[c], r[c]], rel=1e-9), c
-        assert got[1][c] == pytest.approx(want.values[n[c], r[c]], rel=1e-9), c
+    _assert_scratch_entries(problem, state, n, r, got)
     # the same state with its observations as nested lists or as float32: the same entries
     for observed in (state.observed.tolist(), state.observed.astype(np.float32)):
         again = problem.tables.prepared_entries(replace(state, observed=observed), n, r)
@@ -603,7 +611,6 @@ def test_every_prepared_value_reads_its_posteriors_entries(monkeypatch):
     # (36 posteriors): at stage 1, whichever of those values each carrier sees (or none: NaN), the
     # prepared entries are the SSAP entries of the posteriors computed from scratch.
     import marsupial_deploy_ros.planning.learning as learning
-    from marsupial_deploy_ros.planning.ssap import compute_thresholds
     from marsupial_deploy_ros.planning.stage_view import stages_left
 
     monkeypatch.setattr(learning, "PREPARED_VALUES", 12)
@@ -618,12 +625,7 @@ def test_every_prepared_value_reads_its_posteriors_entries(monkeypatch):
         state = stage_state(problem, x, deployed, 1)
         n, r = stages_left(state.valid)[:, 1], state.remaining
         got = problem.tables.prepared_entries(state, n, r)
-        assert got is not None, k
-        posts = learning.planning_priors(problem, state)
-        for c in range(3):
-            want = compute_thresholds(posts[c], int(n[c]), int(problem.passengers[c]))
-            assert got[0][c] == pytest.approx(want.table[n[c], r[c]], rel=1e-9), (k, c)
-            assert got[1][c] == pytest.approx(want.values[n[c], r[c]], rel=1e-9), (k, c)
+        _assert_scratch_entries(problem, state, n, r, got, (k,))
 
 
 def test_a_carrier_that_does_not_refit_leaves_nothing_ready(monkeypatch):
