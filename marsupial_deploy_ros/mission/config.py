@@ -309,10 +309,11 @@ def _is_file_spec(text: str) -> bool:
 
 
 def _parse_hazard(text: str, carriers: tuple[str, ...]) -> Any:
-    """The ``hazard`` parameter: None (known horizon) or a spec Problem.stationary accepts."""
+    """The ``hazard`` parameter: None (known horizon), a Horizon, or carrier -> Horizon (a mapping read
+    by ``horizon.horizons_from_spec``)."""
     from marsupial_deploy_ros.io.specs import hazard_from_text
     from marsupial_deploy_ros.planning.errors import PlanningError
-    from marsupial_deploy_ros.planning.horizon import horizon_from_spec
+    from marsupial_deploy_ros.planning.horizon import horizons_from_spec
 
     if not text.strip():
         return None
@@ -324,11 +325,7 @@ def _parse_hazard(text: str, carriers: tuple[str, ...]) -> Any:
                 data = load_yaml(text, "hazard")
             except FileError as exc:
                 raise fail("hazard", f"not YAML/JSON: {str(exc).removeprefix('hazard: ')}") from None
-            if isinstance(data, Mapping) and set(map(str, data)) != {"stages", "probs"}:
-                for k in data:
-                    if str(k) not in carriers:
-                        raise fail("hazard", f"unknown carrier {k!r} (carriers: {', '.join(carriers)})")
-                return {str(k): horizon_from_spec(h, f"hazard.{k}") for k, h in data.items()}
+            return dict(zip(carriers, horizons_from_spec(data, carriers), strict=True))
         return hazard_from_text(text, "hazard")
     except PlanningError as exc:
         raise fail("hazard", str(exc)) from None

@@ -140,6 +140,20 @@ def horizon_from_spec(spec: Any, field: str = "hazard") -> Horizon:
     return Horizon((h,))
 
 
+def horizons_from_spec(spec: Any, carriers: Sequence[str], field: str = "hazard") -> tuple[Horizon, ...]:
+    """One Horizon per carrier from a ``hazard`` spec: one spec for every carrier, or a mapping carrier
+    -> spec. A mapping is per carrier unless its keys are exactly {stages, probs} (a distribution over
+    N); a carrier it leaves out has the known horizon, and a key naming no carrier is refused."""
+    ids = tuple(str(c) for c in carriers)
+    if isinstance(spec, Mapping) and set(map(str, spec)) != {"stages", "probs"}:
+        by = {str(k): v for k, v in spec.items()}
+        for k in by:
+            if k not in ids:
+                raise PlanningError(f"{field}.{k}: no such carrier (carriers: {', '.join(ids)})") from None
+        return tuple(horizon_from_spec(by.get(c), f"{field}.{c}") for c in ids)
+    return (horizon_from_spec(spec, field),) * len(ids)
+
+
 def parse_hazard(text: str, field: str = "--hazard") -> Horizon:
     """A hazard from its compact text: ``0.05`` or ``0.1;0.1;0.5`` (per stage). The YAML/JSON forms are
     user input, read by ``io.specs.hazard_from_text``."""

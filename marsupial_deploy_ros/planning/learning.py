@@ -42,6 +42,7 @@ from marsupial_deploy_ros.planning.priors import (
     _integer_window_probs,
     _number,
     _number_list,
+    check_spec_fields,
     prior_from_spec,
 )
 
@@ -677,12 +678,7 @@ def normal_gamma(mean: float, var: float, weight: float = 1.0) -> NormalGamma:
 def uncertain_from_spec(spec: Mapping, field: str = "prior") -> UncertainPrior:
     """Build an uncertain prior from its spec mapping (family one of UNCERTAIN_FAMILIES); memoised."""
     family = str(spec["family"]).lower()
-    for key in spec:
-        if key != "family" and key not in UNCERTAIN_FIELDS[family]:
-            raise PlanningError(
-                f"{field}.{key}: unknown field for family {family} "
-                f"(fields: {', '.join(UNCERTAIN_FIELDS[family])})"
-            ) from None
+    check_spec_fields(spec, family, UNCERTAIN_FIELDS[family], field)
     if family == "poisson_gamma":
         shape = _number(spec, "shape", field, positive=True)
         rate = _number(spec, "rate", field, positive=True)

@@ -583,6 +583,15 @@ _FIELDS = {
 }
 
 
+def check_spec_fields(spec: Mapping, family: str, fields: Sequence[str], field: str) -> None:
+    """Refuse a key of a prior spec that is neither ``family`` nor one of its family's ``fields``."""
+    for key in spec:
+        if key != "family" and key not in fields:
+            raise PlanningError(
+                f"{field}.{key}: unknown field for family {family} (fields: {', '.join(fields)})"
+            ) from None
+
+
 def prior_from_spec(spec: Any, field: str = "prior") -> Prior:
     """Build a prior from ``{family: poisson, lam: 4}`` etc.; a bad field raises a one-line PlanningError."""
     if isinstance(spec, Prior) and not isinstance(spec, Mapping):
@@ -602,11 +611,7 @@ def prior_from_spec(spec: Any, field: str = "prior") -> Prior:
     if not isinstance(family, str) or family.lower() not in _FIELDS:
         raise PlanningError(f"{field}.family: unknown family {brief(family)} (one of {known})") from None
     family = family.lower()
-    for key in spec:
-        if key != "family" and key not in _FIELDS[family]:
-            raise PlanningError(
-                f"{field}.{key}: unknown field for family {family} (fields: {', '.join(_FIELDS[family])})"
-            ) from None
+    check_spec_fields(spec, family, _FIELDS[family], field)
     if family == "poisson":
         lam = _number(spec, "lam", field, positive=True)
         if lam > 1e7:

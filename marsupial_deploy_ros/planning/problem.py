@@ -17,7 +17,7 @@ import numpy as np
 
 from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.errors import PlanningError, brief
-from marsupial_deploy_ros.planning.horizon import KNOWN, Horizon, horizon_from_spec
+from marsupial_deploy_ros.planning.horizon import KNOWN, Horizon, horizon_from_spec, horizons_from_spec
 from marsupial_deploy_ros.planning.priors import Prior, prior_from_spec
 from marsupial_deploy_ros.planning.ssap import Thresholds
 from marsupial_deploy_ros.planning.stage_view import ThresholdTables, stages_left
@@ -121,8 +121,8 @@ class Problem:
     ) -> Problem:
         """One prior for every stage (or one per carrier); carriers may be a count (ids "0", "1", ...).
 
-        ``hazard``: a hazard spec (planning.horizon) for every carrier, or a mapping carrier -> spec
-        (carriers left out have the known horizon).
+        ``hazard``: a hazard spec for every carrier, or a mapping carrier -> spec
+        (``horizon.horizons_from_spec``).
         """
         ids = (
             tuple(str(c) for c in range(carriers)) if isinstance(carriers, int) else tuple(map(str, carriers))
@@ -142,14 +142,7 @@ class Problem:
         priors = tuple((per[c],) * int(stages) for c in range(n_c))
         if conflicts is None:
             conflicts = Conflicts.none(n_c, int(stages))
-        if isinstance(hazard, Mapping) and set(map(str, hazard)) != {"stages", "probs"}:
-            by = {str(k): v for k, v in hazard.items()}
-            for k in by:
-                if k not in ids:
-                    raise PlanningError(f"hazard.{k}: unknown carrier (carriers: {', '.join(ids)})") from None
-            horizons = tuple(horizon_from_spec(by.get(cid), f"hazard.{cid}") for cid in ids)
-        else:
-            horizons = (horizon_from_spec(hazard),) * n_c
+        horizons = horizons_from_spec(hazard, ids)
         return cls(ids, pas, int(stages), priors, conflicts, valid, horizons, learning)
 
     # -- derived --------------------------------------------------------------------------------------

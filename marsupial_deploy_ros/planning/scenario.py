@@ -39,7 +39,7 @@ from marsupial_deploy_ros.planning.conflicts import (
     check_radius,
 )
 from marsupial_deploy_ros.planning.errors import PlanningError, brief
-from marsupial_deploy_ros.planning.horizon import Horizon, horizon_from_spec
+from marsupial_deploy_ros.planning.horizon import horizons_from_spec
 from marsupial_deploy_ros.planning.learning import check_learning
 from marsupial_deploy_ros.planning.priors import Prior, prior_from_spec
 from marsupial_deploy_ros.planning.problem import Problem, _passengers
@@ -145,14 +145,6 @@ def _priors(spec: Any, ids: tuple[str, ...], stages: int) -> tuple[tuple[Prior, 
         return tuple(rows)
     prior = prior_from_spec(spec, "prior")
     return tuple((prior,) * stages for _ in ids)
-
-
-def _horizons(spec: Any, ids: tuple[str, ...]) -> tuple[Horizon, ...]:
-    """``hazard``: one spec for every carrier, or a mapping carrier -> spec."""
-    if isinstance(spec, Mapping) and set(map(str, spec)) != {"stages", "probs"}:
-        per = _per_carrier(spec, ids, "hazard")
-        return tuple(horizon_from_spec(per[c], f"hazard.{c}") for c in ids)
-    return (horizon_from_spec(spec, "hazard"),) * len(ids)
 
 
 def scenario_from_dict(data: Any, source: str = "scenario") -> Scenario:
@@ -262,7 +254,7 @@ def scenario_from_dict(data: Any, source: str = "scenario") -> Scenario:
     else:
         conflicts = Conflicts.none(n_c, stages)
 
-    horizons = _horizons(data.get("hazard"), ids)
+    horizons = horizons_from_spec(data.get("hazard"), ids)
     learning = check_learning(data.get("learning", "carrier"))
     problem = Problem(ids, passengers, stages, priors, conflicts, valid, horizons, learning)
     comms = None

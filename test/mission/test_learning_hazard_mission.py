@@ -3,10 +3,13 @@ evaluate, the `last` signal, restarts from the journal with the same posterior, 
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import yaml
 from mission_helpers import feed_mission, feed_stage, make_config, point
+from per_carrier_hazard import CARRIERS, HORIZONS, SPEC, UNKNOWN, UNKNOWN_MESSAGE
 
 from marsupial_deploy_ros.mission.coordinator import Coordinator, PointIn
 from marsupial_deploy_ros.mission.errors import MissionError
@@ -27,11 +30,18 @@ def test_parameters_hazard_learning_prior_out(tmp_path):
     assert "hazard" in cfg.summary() and cfg.fingerprint() != make_config(prior=PRIOR).fingerprint()
 
 
+def test_the_per_carrier_hazard_rule_of_every_reader():
+    ids = {"carrier_ids": list(CARRIERS), "passengers": [1]}
+    assert make_config(**ids, hazard=json.dumps(SPEC)).problem().horizons == HORIZONS
+    with pytest.raises(MissionError, match=r"^parameter 'hazard': " + UNKNOWN_MESSAGE):
+        make_config(**ids, hazard=json.dumps(UNKNOWN))
+
+
 @pytest.mark.parametrize(
     ("changes", "match"),
     [
         ({"hazard": "2"}, r"parameter 'hazard': .*must be in \[0, 1\]"),
-        ({"hazard": "{zz: 0.1}"}, r"parameter 'hazard': unknown carrier 'zz'"),
+        ({"hazard": "{zz: 0.1}"}, r"parameter 'hazard': hazard\.zz: no such carrier \(carriers: c0, c1"),
         ({"learning": "maybe"}, r"parameter 'learning': must be one of carrier, team, off"),
         ({"prior_out": "x.yaml"}, r"parameter 'prior_out': needs an uncertain prior"),
         ({"prior": "missing_prior.yaml"}, r"parameter 'prior': .*no such prior file"),

@@ -100,10 +100,16 @@ def test_max_support_truncates_to_the_most_probable_values():
     want = BayesOptimum(truncated).initial_value()
     assert exact_value(prob, max_support=3) == pytest.approx(want, abs=1e-9)
     assert exact_value(prob) == pytest.approx(BayesOptimum(prob).initial_value(), abs=1e-9)
-    obs = sample_trials(truncated, 1, seed=1)[0]
-    check_trial(prob, make_planner("exact", max_support=3), obs, BayesOptimum(truncated))
-    with pytest.raises(PlanningError, match="value outside the exact solver's prior support"):
-        run_trial(prob, make_planner("exact", max_support=3), np.full((2, 4), 9.0))
+    # the planner plays the whole support or refuses: a trial may show a value truncation leaves out
+    obs = sample_trials(prob, 1, seed=1)[0]
+    check_trial(prob, make_planner("exact", max_support=5), obs, BayesOptimum(prob))
+    message = (
+        r"^prior: \{'family': 'pmf', 'support': \[0\.0, 1\.0, 3\.0, 6\.0, 9\.0\], 'probs': "
+        r"\[0\.1, 0\.3, 0\.35, 0\.2, 0\.05\]\} has 5 values \(carrier 0, stage 0\) and the exact "
+        r"planner holds at most max_support=4; give a pmf of at most 4 values or a larger max_support$"
+    )
+    with pytest.raises(PlanningError, match=message):
+        run_trial(prob, make_planner("exact", max_support=4), obs)
 
 
 def test_chunked_stage_values_equal_the_unchunked_ones():
@@ -330,3 +336,33 @@ def test_stage_values_are_chunked_exactly_while_their_arrays_exceed_max_cells(mo
             assert cells * support > max_cells
     assert (chunked > 0) == (max_cells < 27)
     assert solver.peak_cells == peak
+
+
+def test_the_planner_refuses_a_prior_wider_than_max_support_before_any_solve(monkeypatch):
+    from marsupial_deploy_ros.planning.learning import dirichlet
+    from marsupial_deploy_ros.planning.planners import exact
+    from marsupial_deploy_ros.planning.priors import normal
+
+    def no_solve(*args, **kwargs):
+        raise AssertionError("solved")
+
+    monkeypatch.setattr(exact, "cached_solver", no_solve)
+    narrow, wide = pmf([0, 1], [0.5, 0.5]), pmf([0, 1, 2], [0.2, 0.3, 0.5])
+    prob = Problem(("a", "b"), (1, 1), 2, ((narrow, narrow), (narrow, wide)), Conflicts.none(2, 2))
+    message = (
+        r"^prior: \{'family': 'pmf', 'support': \[0\.0, 1\.0, 2\.0\], 'probs': \[0\.2, 0\.3, 0\.5\]\} has 3 "
+        r"values \(carrier b, stage 1\) and the exact planner holds at most max_support=2; give a pmf of "
+        r"at most 2 values or a larger max_support$"
+    )
+    with pytest.raises(PlanningError, match=message):
+        make_planner("exact", max_support=2).decide(prob, prob.initial_state(np.array([0.0, 0.0])))
+    exact.check_playable(prob, 3)  # three values fit in three
+    learns = Problem.stationary(1, 1, 2, dirichlet([1.0, 3.0, 6.0], [0.6, 0.8, 0.4]))
+    with pytest.raises(PlanningError, match=r"'dirichlet'.* has 3 values \(carrier 0, stage 0\)"):
+        make_planner("exact", max_support=2).decide(learns, learns.initial_state(np.array([1.0])))
+    exact.check_playable(learns, 3)
+    # a continuous prior has no support to count: solver_for refuses it
+    monkeypatch.undo()
+    smooth = Problem.stationary(1, 1, 2, normal(3.0, 1.0))
+    with pytest.raises(PlanningError, match=r"^prior: exact needs a discrete prior \(carrier 0, stage 0\)$"):
+        make_planner("exact").decide(smooth, smooth.initial_state(np.array([1.0])))

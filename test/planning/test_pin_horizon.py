@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from per_carrier_hazard import CARRIERS, HORIZONS, SPEC, UNKNOWN, UNKNOWN_MESSAGE
 
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.horizon import (
@@ -13,6 +14,7 @@ from marsupial_deploy_ros.planning.horizon import (
     constant,
     from_distribution,
     horizon_from_spec,
+    horizons_from_spec,
     parse_hazard,
     sample_alive,
 )
@@ -216,3 +218,28 @@ def test_sample_alive_warns_nothing():
     with np.errstate(all="raise"):
         alive = sample_alive((Horizon((0.5,)), Horizon((1.0,))), 0, 4, np.random.default_rng(0), 8)
     assert not alive[1, 1:].any() and not alive[0].all()
+
+
+def test_a_hazard_mapping_is_per_carrier_and_a_carrier_left_out_has_the_known_horizon():
+    assert horizons_from_spec(SPEC, CARRIERS) == HORIZONS
+    assert horizons_from_spec({}, CARRIERS) == (KNOWN,) * 3
+    assert horizons_from_spec(None, CARRIERS) == (KNOWN,) * 3
+    assert horizons_from_spec(0.05, CARRIERS) == (Horizon((0.05,)),) * 3
+    assert horizons_from_spec([0.1, 0.2], CARRIERS) == (Horizon((0.1, 0.2)),) * 3
+    assert horizons_from_spec({1: 0.25}, ("0", "1")) == (KNOWN, Horizon((0.25,)))  # ids by their text
+    # {stages, probs} is one distribution over N for every carrier
+    over_n = {"stages": [2, 3], "probs": [0.5, 0.5]}
+    assert horizons_from_spec(over_n, CARRIERS) == (Horizon((0.0, 0.5, 1.0)),) * 3
+
+
+def test_a_hazard_key_naming_no_carrier_is_refused_by_name():
+    with pytest.raises(PlanningError, match="^" + UNKNOWN_MESSAGE):
+        horizons_from_spec(UNKNOWN, CARRIERS)
+    with pytest.raises(PlanningError, match=r"^hazard\.stages: no such carrier \(carriers: r1, r2, r3\)$"):
+        horizons_from_spec({"stages": [2], "probs": [1.0], "r1": 0.1}, CARRIERS)
+    with pytest.raises(PlanningError, match=r"^h\.r9: no such carrier"):
+        horizons_from_spec(UNKNOWN, CARRIERS, "h")
+    with pytest.raises(PlanningError, match=r"^hazard\.r3: must be in \[0, 1\], got 2$"):
+        horizons_from_spec({"r3": 2}, CARRIERS)
+    with pytest.raises(PlanningError, match=r"^h: must be in \[0, 1\], got 2$"):
+        horizons_from_spec(2, CARRIERS, "h")

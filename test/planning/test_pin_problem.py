@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+from per_carrier_hazard import CARRIERS, HORIZONS, SPEC, UNKNOWN, UNKNOWN_MESSAGE
 from pin_helpers import single_carrier_dp
 
 from marsupial_deploy_ros.planning import stage_view as stage_view_module
@@ -219,7 +220,7 @@ def test_one_horizon_per_carrier_or_one_for_all():
 def test_stationary_checks_the_stages_before_the_hazard():
     with pytest.raises(PlanningError, match=r"^stages: must be an integer >= 1, got 0$"):
         Problem.stationary(1, 0, 0, poisson(2.0), hazard={"nobody": 0.1})
-    with pytest.raises(PlanningError, match=r"^hazard\.nobody: unknown carrier \(carriers: 0\)$"):
+    with pytest.raises(PlanningError, match=r"^hazard\.nobody: no such carrier \(carriers: 0\)$"):
         Problem.stationary(1, 0, 1, poisson(2.0), hazard={"nobody": 0.1})
 
 
@@ -256,12 +257,18 @@ def test_an_uncertain_prior_is_one_object_over_the_stages_and_learns_unless_off(
     assert Problem.stationary(2, 1, 2, world, learning="team").learns
 
 
+def test_the_per_carrier_hazard_rule_of_every_reader():
+    assert Problem.stationary(CARRIERS, 1, 3, poisson(2.0), hazard=SPEC).horizons == HORIZONS
+    with pytest.raises(PlanningError, match="^" + UNKNOWN_MESSAGE):
+        Problem.stationary(CARRIERS, 1, 3, poisson(2.0), hazard=UNKNOWN)
+
+
 def test_a_hazard_per_carrier_by_id():
     prob = Problem.stationary(("a", "b", "c"), 1, 3, poisson(2.0), hazard={"b": 0.25, "c": None})
     assert [h.known for h in prob.horizons] == [True, False, True]
     assert prob.has_hazard and prob.survival(0) is None and prob.survival(2) is None
     assert prob.survival(1).tolist() == pytest.approx([0.75, 0.75, 1.0])
-    with pytest.raises(PlanningError, match=r"^hazard\.d: unknown carrier \(carriers: a, b, c\)$"):
+    with pytest.raises(PlanningError, match=r"^hazard\.d: no such carrier \(carriers: a, b, c\)$"):
         Problem.stationary(("a", "b", "c"), 1, 3, poisson(2.0), hazard={"b": 0.25, "d": 0.1})
     with pytest.raises(PlanningError, match=r"^hazard\.b: "):
         Problem.stationary(("a", "b", "c"), 1, 3, poisson(2.0), hazard={"b": 2.0})

@@ -9,10 +9,11 @@ import dataclasses
 
 import numpy as np
 import pytest
+from per_carrier_hazard import CARRIERS, HORIZONS, SPEC, UNKNOWN, UNKNOWN_MESSAGE
 
 from marsupial_deploy_ros.planning.conflicts import MAX_POINTS
 from marsupial_deploy_ros.planning.errors import PlanningError
-from marsupial_deploy_ros.planning.horizon import Horizon
+from marsupial_deploy_ros.planning.horizon import KNOWN, Horizon
 from marsupial_deploy_ros.planning.scenario import (
     scenario_from_dict,
     scenario_to_dict,
@@ -160,7 +161,9 @@ def test_hazard_per_carrier_and_shared():
     sc = scenario_from_dict(make(hazard={"r1": 0.1, "r2": [0.2, 0.3]}))
     assert sc.problem.horizons == (Horizon((0.1,)), Horizon((0.2, 0.3)))
     assert scenario_to_dict(sc)["hazard"] == {"r1": 0.1, "r2": [0.2, 0.3]}
-    fails(make(hazard={"r1": 0.1}), r"^hazard\.r2: missing$")
+    left_out = scenario_from_dict(make(hazard={"r1": 0.1}))
+    assert left_out.problem.horizons == (Horizon((0.1,)), KNOWN)  # r2 left out: the known horizon
+    assert scenario_to_dict(left_out)["hazard"] == {"r1": 0.1, "r2": 0.0}
     fails(make(hazard={"r1": 0.1, "r2": 2.0}), r"^hazard\.r2: ")
     same = scenario_from_dict(make(hazard={"r1": 0.1, "r2": 0.1}))
     assert scenario_to_dict(same)["hazard"] == 0.1  # equal horizons: written once
@@ -170,6 +173,14 @@ def test_hazard_per_carrier_and_shared():
     *_, again = round_trip(make(hazard={"stages": [2, 3], "probs": [0.5, 0.5]}))
     assert again.problem.horizons == dist.problem.horizons
     assert "hazard" not in scenario_to_dict(scenario_from_dict(make(hazard=0.0)))  # known: not written
+
+
+def test_the_per_carrier_hazard_rule_of_every_reader():
+    three = make(carriers=list(CARRIERS))
+    sc = scenario_from_dict({**three, "hazard": SPEC})
+    assert sc.problem.horizons == HORIZONS
+    assert scenario_from_dict(scenario_to_dict(sc)).problem.horizons == HORIZONS
+    fails({**three, "hazard": UNKNOWN}, "^" + UNKNOWN_MESSAGE)
 
 
 def test_learning_and_comms_round_trip():

@@ -15,7 +15,8 @@ At each stage the joint observation of the valid carriers is enumerated over the
 discrete supports (vectorised in numpy); the joint action maximises immediate banked reward plus the
 memoised continuation. Priors are discrete; a support larger than ``max_support`` (default 10) is
 truncated to its ``max_support`` most probable values and renormalised (the exact value is then the
-optimum *for the truncated prior*; pmf priors with a small support need no truncation).
+optimum *for the truncated prior*; pmf priors with a small support need no truncation). The exact
+*planner* refuses such a prior before solving: a trial could show a value the truncation left out.
 """
 
 from __future__ import annotations
@@ -476,12 +477,28 @@ def cached_solver(
     return solver
 
 
+def check_playable(problem, max_support: int = MAX_SUPPORT) -> None:
+    """Refuse (PlanningError, one line, before any solving) a discrete prior (an uncertain one's
+    predictive) with more than ``max_support`` values: the solver would truncate it, and a trial
+    showing a value left out could not be played. Continuous priors are ``solver_for``'s to refuse."""
+    for c, row in enumerate(problem.priors):
+        for j, prior in enumerate(row):
+            n = prior.support()[0].size if prior.discrete else 0  # a support holds no zero probability
+            if n > max_support:
+                raise PlanningError(
+                    f"prior: {prior.to_spec()} has {n} values (carrier {problem.carriers[c]}, stage {j}) "
+                    f"and the exact planner holds at most max_support={max_support}; give a pmf of at "
+                    f"most {max_support} values or a larger max_support"
+                ) from None
+
+
 @dataclass
 class ExactPlanner:
     """Online planner that plays the Bayes-optimal policy (memoised values shared across trials).
 
-    An observed value outside the (truncated) support of its prior is not covered by the memo; the
-    planner then raises PlanningError (use priors with a small support, e.g. pmf priors).
+    A prior with more than ``max_support`` values is refused before solving (``check_playable``). A
+    given observed value outside its prior's support is not covered by the memo either; the planner
+    then raises PlanningError naming it.
     """
 
     max_support: int = MAX_SUPPORT
@@ -493,6 +510,7 @@ class ExactPlanner:
     def decide(self, problem, state) -> np.ndarray:
         start = time.perf_counter()
         valid = np.asarray(state.valid, dtype=bool)
+        check_playable(problem, self.max_support)
         solver = cached_solver(
             problem, valid, self.max_support, max_work=self.max_work, progress=self.solve_progress
         )
