@@ -361,8 +361,12 @@ def test_the_planner_refuses_a_prior_wider_than_max_support_before_any_solve(mon
     with pytest.raises(PlanningError, match=r"'dirichlet'.* has 3 values \(carrier 0, stage 0\)"):
         make_planner("exact", max_support=2).decide(learns, learns.initial_state(np.array([1.0])))
     exact.check_playable(learns, 3)
-    # a continuous prior has no support to count: solver_for refuses it
+    # a continuous prior has no support to count (solver_for refuses it); the stages after it are checked
+    smooth = normal(3.0, 1.0)
+    mixed = Problem(("a", "b"), (1, 1), 2, ((narrow, narrow), (smooth, wide)), Conflicts.none(2, 2))
+    with pytest.raises(PlanningError, match=r"has 3 values \(carrier b, stage 1\) and the exact planner"):
+        make_planner("exact", max_support=2).decide(mixed, mixed.initial_state(np.array([0.0, 0.0])))
     monkeypatch.undo()
-    smooth = Problem.stationary(1, 1, 2, normal(3.0, 1.0))
+    one = Problem.stationary(1, 1, 2, smooth)
     with pytest.raises(PlanningError, match=r"^prior: exact needs a discrete prior \(carrier 0, stage 0\)$"):
-        make_planner("exact").decide(smooth, smooth.initial_state(np.array([1.0])))
+        make_planner("exact").decide(one, one.initial_state(np.array([1.0])))

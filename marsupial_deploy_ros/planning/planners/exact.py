@@ -483,10 +483,13 @@ def check_playable(problem, max_support: int = MAX_SUPPORT) -> None:
     showing a value left out could not be played. Continuous priors are ``solver_for``'s to refuse."""
     for c, row in enumerate(problem.priors):
         for j, prior in enumerate(row):
-            n = prior.support()[0].size if prior.discrete else 0  # a support holds no zero probability
-            if n > max_support:
+            if not prior.discrete:
+                continue
+            values, _ = prior.support()  # every support value has a probability > 0
+            if values.size > max_support:
                 raise PlanningError(
-                    f"prior: {prior.to_spec()} has {n} values (carrier {problem.carriers[c]}, stage {j}) "
+                    f"prior: {prior.to_spec()} has {values.size} values (carrier {problem.carriers[c]}, "
+                    f"stage {j}) "
                     f"and the exact planner holds at most max_support={max_support}; give a pmf of at "
                     f"most {max_support} values or a larger max_support"
                 ) from None
