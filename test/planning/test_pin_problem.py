@@ -305,3 +305,24 @@ def test_observe_raises_no_floating_point_warning():
 def test_more_priors_than_carriers_are_refused_with_one_line():
     with pytest.raises(PlanningError, match=r"^prior: 3 priors given for 2 carriers$"):
         Problem.stationary(2, 1, 3, [poisson(1.0), poisson(2.0), poisson(3.0)])
+
+
+def test_conflicts_of_many_stages_are_compared_by_count_not_identity():
+    stages = int("300")  # another int object than the conflicts' own count (ints above 256 are not shared)
+    conflicts = Conflicts.none(1, int("300"))
+    assert conflicts.stages == stages and conflicts.stages is not stages
+    prob = Problem(("a",), np.array([0]), stages, ((poisson(2.0),) * stages,), conflicts)
+    assert prob.stages == 300
+
+
+def test_a_state_past_the_last_stage_is_done():
+    def state(stage):
+        ones = np.ones((1, 2))
+        return StageState(stage, ones, ones.astype(bool), np.zeros((1, 2), bool), np.array([0]))
+
+    assert [state(j).done for j in range(4)] == [False, False, True, True]
+
+
+def test_the_first_carrier_missing_from_passengers_is_named():
+    with pytest.raises(PlanningError, match=r"^passengers\.b: missing$"):
+        Problem.stationary(("a", "b", "c"), {"a": 1}, 3, poisson(2.0))

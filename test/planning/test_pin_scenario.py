@@ -45,7 +45,9 @@ def round_trip(data):
 
 def test_integer_fields_at_their_bounds():
     assert scenario_from_dict(make(stages=3.0)).problem.stages == 3  # an integral float is an integer
-    assert scenario_from_dict(make(stages=1, passengers=0)).problem.stages == 1  # the minimum itself
+    one = scenario_from_dict(make(stages=1, passengers=0))
+    assert one.problem.stages == 1  # the minimum itself
+    assert scenario_to_dict(one)["prior"] == {"family": "poisson", "lam": 2.0}  # its one stage's prior
     fails(make(stages=2.5), r"^stages: must be an integer, got 2\.5$")
     fails(make(stages=True), r"^stages: must be an integer, got True$")
     fails(make(stages=0), r"^stages: must be >= 1, got 0$")
