@@ -566,7 +566,8 @@ def _check_overlaps(overlaps: Any, carriers: tuple[str, ...], stages: int) -> No
 
 
 def _check_algorithm(config: PlannerConfig) -> None:
-    """The algorithm must exist and be an online planner (hindsight planners cannot run live)."""
+    """The algorithm must exist and be an online planner (hindsight planners cannot run live), and a
+    planner with a ``check_problem`` must accept the mission's problem (exact: a prior it holds whole)."""
     from marsupial_deploy_ros.errors import USER_ERRORS
 
     try:
@@ -580,3 +581,9 @@ def _check_algorithm(config: PlannerConfig) -> None:
         raise fail(
             "algorithm", f"{brief(config.algorithm)} is an offline (hindsight) planner; use an online one"
         )
+    check = getattr(planner, "check_problem", None)
+    if check is not None:
+        try:
+            check(config.problem())
+        except USER_ERRORS as exc:
+            raise fail("algorithm", str(exc)) from None

@@ -10,6 +10,7 @@ from marsupial_deploy_ros.mission.config import (
     TUNABLE,
     PlannerConfig,
     config_from_parameters,
+    retune,
 )
 from marsupial_deploy_ros.mission.errors import MissionError
 from marsupial_deploy_ros.mission.parameters import Kind
@@ -204,3 +205,17 @@ def test_prior_recording_needs_a_fittable_family(tmp_path) -> None:
         make(prior="normal:mean=1,std=1", prior_recording=str(path))
     with pytest.raises(MissionError, match=r"^parameter 'prior_recording':"):
         make(prior="poisson", prior_recording=str(tmp_path / "missing.mcap"))
+
+
+def test_exact_with_a_prior_wider_than_it_holds_is_refused_at_start() -> None:
+    """The node refuses at start what `evaluate -a exact` refuses before its first solve."""
+    message = (
+        r"^parameter 'algorithm': prior: \{'family': 'poisson', 'lam': 4\.0\} has 29 values \(carrier c0, "
+        r"stage 0\) and the exact planner holds at most max_support=10; give a pmf of at most 10 values or "
+        r"a larger max_support$"
+    )
+    with pytest.raises(MissionError, match=message):
+        make(algorithm="exact")
+    assert make(algorithm="exact", prior="pmf:support=0;2;5,probs=0.5;0.3;0.2").algorithm == "exact"
+    with pytest.raises(MissionError, match=message):
+        retune(make(), {"algorithm": "exact"})  # switching to exact while the node runs: refused alike

@@ -510,10 +510,14 @@ class ExactPlanner:
     name: str = "exact"
     last_info: dict = field(default_factory=dict, init=False)
 
+    def check_problem(self, problem) -> None:
+        """Refuse, before any solving, a problem whose trials can show a value this planner cannot play."""
+        check_playable(problem, self.max_support)
+
     def decide(self, problem, state) -> np.ndarray:
         start = time.perf_counter()
         valid = np.asarray(state.valid, dtype=bool)
-        check_playable(problem, self.max_support)
+        self.check_problem(problem)
         solver = cached_solver(
             problem, valid, self.max_support, max_work=self.max_work, progress=self.solve_progress
         )
