@@ -253,8 +253,9 @@ def test_an_open_deployment_with_a_deployed_neighbour_carries_its_k():
 def test_exact_solver_guards():
     from marsupial_deploy_ros.planning.planners.exact import ExactSolver, bayes_value
 
-    with pytest.raises(PlanningError, match=r"^conflicts\.adjacency: shape must be \(C\*N, C\*N\)$"):
-        ExactSolver(np.ones((1, 2), dtype=bool), [1], [[None, None]], np.zeros((3, 3), dtype=bool))
+    for shape in ((3, 3), (1, 1), (2, 1), (1, 2), (2, 3)):  # larger and smaller than (C*N, C*N) = (2, 2)
+        with pytest.raises(PlanningError, match=r"^conflicts\.adjacency: shape must be \(C\*N, C\*N\)$"):
+            ExactSolver(np.ones((1, 2), dtype=bool), [1], [[None, None]], np.zeros(shape, dtype=bool))
     plain = Pmf([0.0, 1.0], [0.5, 0.5])
     solver = ExactSolver(
         np.ones((1, 2), dtype=bool), [1], [[plain.support()] * 2], np.zeros((2, 2), dtype=bool)
