@@ -557,6 +557,7 @@ def latency(
     from marsupial_deploy_ros.planning.evaluation import (
         before_start,
         decide_stage,
+        prepare_last,
         prepare_stage,
         stage_state,
     )
@@ -578,34 +579,52 @@ def latency(
 
     base = fig42_problem(overlaps, seed)
     obs = sample_trials(with_prior(base, poisson_gamma(8.0, 2.0)), trials, seed)
-    labels = ("fixed", "cold", "prepared")
     out = []
     kept = use_memo(OrderedDict())
     try:
         for name in learners:
             spec, _, mode = name.partition("@")
+            labels = ("fixed", "cold", "prepared") + (("spread",) if mode == "team" else ())
             for alg in algorithms:
                 learner = parse_prior(spec)
                 problems = {"fixed": fig42_problem(overlaps, seed)}
-                problems["cold"] = with_prior(problems["fixed"], learner, mode or "carrier")
-                problems["prepared"] = with_prior(problems["fixed"], learner, mode or "carrier")
+                for label in labels[1:]:
+                    problems[label] = with_prior(problems["fixed"], learner, mode or "carrier")
                 its = iterations if alg.startswith("mcts") else None
                 times: dict[str, list[float]] = {label: [] for label in labels}
                 prep: list[float] = []
                 prep_start: list[float] = []
-                same = True
+                prep_last: list[float] = []
+                same = spread_same = True
                 for i, t in enumerate(obs):
                     memos: dict = {label: OrderedDict() for label in labels}  # each run's own, empty
                     planners = {label: make_planner(alg, seed=seed + i, iterations=its) for label in labels}
                     dep = {label: np.zeros(t.shape, dtype=bool) for label in labels}
-                    order = labels[i % 3 :] + labels[: i % 3]
+                    k = i % len(labels)
+                    order = labels[k:] + labels[:k]
                     use_memo(memos["prepared"])
                     t0 = time.perf_counter()
                     prepare_stage(
                         problems["prepared"], planners["prepared"], before_start(problems["prepared"])
                     )
                     prep_start.append(time.perf_counter() - t0)
+                    if "spread" in labels:
+                        use_memo(memos["spread"])
+                        prepare_stage(
+                            problems["spread"], planners["spread"], before_start(problems["spread"])
+                        )
                     for j in range(base.stages):
+                        if "spread" in labels:  # the stage's last point comes after the others
+                            use_memo(memos["spread"])
+                            late = np.flatnonzero(base.valid[:, j])
+                            m = int(late[(i + j) % late.size])
+                            early = t.copy()
+                            early[m, j] = np.nan
+                            part = stage_state(problems["spread"], early, dep["spread"], j)
+                            part.valid[m, j] = base.valid[m, j]
+                            t0 = time.perf_counter()
+                            prepare_last(problems["spread"], planners["spread"], part, m)
+                            prep_last.append(time.perf_counter() - t0)
                         states = {}
                         for label in order:
                             prob = problems[label]
@@ -619,7 +638,12 @@ def latency(
                             t0 = time.perf_counter()
                             prepare_stage(problems["prepared"], planners["prepared"], states["prepared"])
                             prep.append(time.perf_counter() - t0)
+                            if "spread" in labels:
+                                use_memo(memos["spread"])
+                                prepare_stage(problems["spread"], planners["spread"], states["spread"])
                     same = same and bool(np.array_equal(dep["cold"], dep["prepared"]))
+                    if "spread" in labels:
+                        spread_same = spread_same and bool(np.array_equal(dep["cold"], dep["spread"]))
                 med = {label: 1e3 * float(np.median(secs)) for label, secs in times.items()}
                 out.append(
                     {
@@ -638,6 +662,18 @@ def latency(
                         "same_decisions": same,
                     }
                 )
+                if "spread" in labels:
+                    out.append(
+                        {
+                            **out[-1],
+                            "learner": out[-1]["learner"][:-1] + ", last point late)",
+                            "learning_ms": med["spread"],
+                            "prepare_ms": 1e3 * float(np.median(prep_last)),
+                            "learning_first_decision_ms": 1e3 * times["spread"][0],
+                            "ratio": med["spread"] / med["fixed"],
+                            "same_decisions": spread_same,
+                        }
+                    )
     finally:
         use_memo(kept)
     return out

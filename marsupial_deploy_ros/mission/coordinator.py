@@ -85,7 +85,7 @@ from __future__ import annotations
 import math
 import operator
 import time
-from collections.abc import Generator
+from collections.abc import Callable, Generator
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -261,6 +261,7 @@ class Coordinator:
         self.prepare_seconds: list[float] = []  # time of each preparation (its steps summed)
         self.prepares_stopped = 0  # preparations the next decision overtook (``preparing``)
         self._prepared_after = -2  # the last decided stage a preparation ran after (-1: the start)
+        self._prepared_last = -1  # the last stage prepared for its last point (``_preparing_last``)
         self._journal: Journal | None = None
         if journal_path:
             self._open_journal(journal_path)
@@ -373,16 +374,20 @@ class Coordinator:
         """``prepare`` in steps (``evaluation.preparing_stage``), for a caller that handles decision
         points between them: a generator yielding between steps and returning the posteriors
         prepared; None when there is nothing to prepare (``prepare`` has run for this stage, the
-        mission is over, the priors are fixed, or the next stage plans on a rebuilt problem). Once the
+        mission is over, the priors are fixed, or the next stage plans on a rebuilt problem). Once it
+        has run, with ``learning: team`` and the current stage waiting for one point only, it is that
+        stage's preparation for the point's likely values (``_preparing_last``). Once the
         next stage is decided while it is paused, it stops at its next step without finishing (that
         decision was made as without preparing; ``prepares_stopped`` counts these)."""
         from marsupial_deploy_ros.planning.evaluation import before_start, stage_state
 
         j = self.stage - 1  # -1: nothing decided yet, the first stage is prepared
-        if j == self._prepared_after or self.finished or self.config.positions_matter:
+        if self.finished or self.config.positions_matter:
             return None
         if not self._problem.learns:
             return None  # nothing to prepare (the fixed priors' tables serve every stage)
+        if j == self._prepared_after:
+            return self._preparing_last()
         self._prepared_after = j
         problem = self._problem
         if j < 0:
@@ -391,10 +396,40 @@ class Coordinator:
             state = stage_state(problem, self._observed, self._deployed, j)  # as the next stage sees it
         return self._stepped(j, state)
 
-    def _stepped(self, j: int, state: StageState) -> Generator[None, None, int]:
-        """The preparation after stage j from ``state`` (``evaluation.preparing_stage``) timed step by
-        step (``prepare_seconds`` gets their sum), stopped once stage j + 1 is decided; a failure is a
-        warning, never the mission's end."""
+    def _preparing_last(self) -> Generator[None, None, int] | None:
+        """With ``learning: team``, once the current stage waits for one carrier's point only (no
+        carrier decided it by itself): the stage's preparation for each likely value of that point
+        (``evaluation.preparing_last``), once per stage; None otherwise."""
+        from marsupial_deploy_ros.planning.evaluation import preparing_last, stage_state
+
+        j = self.stage
+        if self._problem.learning != "team" or j == self._prepared_last or self._hybrid:
+            return None
+        pend = self._pending.get(j, {})
+        waiting = self._waiting(j)
+        if len(waiting) != 1 or any((c, j) in self._facts for c in range(len(self.carriers))):
+            return None
+        missing = waiting[0]
+        self._prepared_last = j
+        observed = self._observed.copy()
+        for c, e in pend.items():
+            observed[c, j] = e.value if e.valid else np.nan
+        state = stage_state(self._problem, observed, self._deployed, j)  # as the decision will see it
+        state.valid[missing, j] = self._valid[missing, j]
+        for c in np.flatnonzero(self._ended >= 0):
+            state.valid[c, self._ended[c] + 1 :] = False
+
+        def steps() -> Generator[None, None, int]:
+            return (yield from preparing_last(self._problem, self._planner, state, missing))
+
+        return self._stepped(j - 1, state, steps)
+
+    def _stepped(
+        self, j: int, state: StageState, make: Callable[[], Generator[None, None, int]] | None = None
+    ) -> Generator[None, None, int]:
+        """The preparation after stage j from ``state`` (``evaluation.preparing_stage``, or ``make``'s
+        steps) timed step by step (``prepare_seconds`` gets their sum), stopped once stage j + 1 is
+        decided; a failure is a warning, never the mission's end."""
         from marsupial_deploy_ros.planning.evaluation import preparing_stage
 
         steps: Generator[None, None, int] | None = None
@@ -408,7 +443,7 @@ class Coordinator:
             start = time.perf_counter()
             try:
                 if steps is None:
-                    steps = preparing_stage(self._problem, self._planner, state)
+                    steps = preparing_stage(self._problem, self._planner, state) if make is None else make()
                 next(steps)
             except StopIteration as done:
                 self.prepare_seconds.append(seconds + time.perf_counter() - start)

@@ -142,6 +142,22 @@ def preparing_stage(problem: Problem, planner, state: StageState) -> Generator[N
     return (yield from problem.tables.preparing(state))
 
 
+def prepare_last(problem: Problem, planner, state: StageState, missing: int) -> int:
+    """While stage ``state.stage``'s decision waits for carrier ``missing``'s point only (its value NaN
+    in ``state.observed``, its schedule in ``state.valid``), with ``learning: team``: get that
+    decision ready for each likely value of it (``ThresholdTables.prepare_last``: the team's refitted
+    posteriors and their thresholds); decisions are the same with or without it. Returns the number
+    of posteriors prepared (0 when the carrier learns alone or the problem does not refit)."""
+    return completed(preparing_last(problem, planner, state, missing))
+
+
+def preparing_last(problem: Problem, planner, state: StageState, missing: int) -> Generator[None, None, int]:
+    """``prepare_last`` in steps (``ThresholdTables.preparing_last``), as ``preparing_stage``."""
+    if not problem.learns or is_hindsight(planner):
+        return 0
+    return (yield from problem.tables.preparing_last(state, missing))
+
+
 def before_start(problem: Problem) -> StageState:
     """The state before the first stage (stage -1): nothing seen, deployed or decided yet."""
     C, N = len(problem.carriers), problem.stages

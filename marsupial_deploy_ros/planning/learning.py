@@ -900,6 +900,8 @@ CACHED_STATES = 1024
 PREPARED_VALUES = 256
 # What PosteriorCache.prepare returns: carrier -> next value -> (memo key, posterior given it).
 Prepared = dict[int, dict[float, tuple[tuple, Any]]]
+# What PosteriorCache.prepare_last returns: the missing value (None: no value) -> (memo key, posterior).
+LastPrepared = dict[float | None, tuple[tuple, Any]]
 
 
 class PosteriorCache:
@@ -908,25 +910,36 @@ class PosteriorCache:
     sufficient statistics (sum, count) of every carrier, so the next stage of the same mission (the same
     values plus one column) updates them in O(1) per carrier instead of re-reading the history; the
     statistics are exact integers, so the posteriors are those ``planning_priors`` returns (same state).
-    When every learning carrier refits a CMP (``cmp_refit``) to its own values, the next stage's
-    posterior is the previous stage's conditioned on the new value: the same state, its refit started
-    from the previous fit (a warm start). Other states (another family, ``learning: team``, a value
-    the update does not take) are computed by ``planning_priors`` and cached the same way.
+    When every learning carrier refits a CMP (``cmp_refit``), the next stage's posterior is the
+    previous stage's conditioned on the new values it learns from (its own, or with ``learning: team``
+    those of every carrier sharing its prior, which share one posterior object): the same state, its
+    refit started from the previous fit (a warm start). Other states (another family, a value the
+    update does not take, a stage whose previous one is not cached) are computed by
+    ``planning_priors`` and cached the same way.
 
     ``prepare`` (between decision points) builds the refitted posteriors of the next stage for each
-    likely value; the next stage's entry takes them instead of refitting (and drops the others): the
-    same objects ``posterior`` returns, so decisions do not depend on whether it was called."""
+    likely value of a carrier learning alone; the next stage's entry takes them instead of refitting
+    (and drops the others): the same objects ``posterior`` returns, so decisions do not depend on
+    whether it was called."""
 
     def __init__(self, problem: Problem) -> None:
         self.problem = problem
         self._fast = _poisson_gamma_fast(problem)
         self._chain = (
             problem.learns
-            and problem.learning == "carrier"
+            and problem.learning in ("carrier", "team")
             and all(isinstance(row[0], CMPRefit) or not is_uncertain(row[0]) for row in problem.priors)
+        )
+        # per carrier, the carriers whose values its posterior learns from (``seen_values``)
+        mine = [row[0] for row in problem.priors]
+        self._sharing = tuple(
+            tuple(k for k, other in enumerate(mine) if other is prior) if problem.learning == "team" else (c,)
+            for c, prior in enumerate(mine)
         )
         # observed[:, :stage + 1] bytes -> [priors, totals, counts]; totals None off the fast path
         self._entries: dict[bytes, list] = {}
+        # prepare_last's: (stage, observed[:, :stage] bytes, missing carrier, the stage's values, options)
+        self._last: tuple | None = None
 
     def priors(self, state: StageState) -> tuple[Prior | None, ...]:
         """``planning_priors(problem, state)``, from the cache or the previous stage's entry."""
@@ -944,7 +957,8 @@ class PosteriorCache:
         """Per carrier whose posterior at ``state`` refits a CMP: value -> (memo key, its posterior
         given that value at the next stage) for its PREPARED_VALUES most likely next values
         (``CMPRefit.next_posteriors``), kept with the state's entry (built once); empty when the
-        posteriors do not chain (another family, ``learning: team``) or no stage follows.
+        posteriors do not chain (another family), the carrier shares its posterior (``learning: team``:
+        ``prepare_last`` prepares it once one value of the stage is missing) or no stage follows.
         ``state.stage`` -1 is the state before the first stage (nothing seen: the priors themselves)."""
         return completed(self.preparing(state))
 
@@ -959,13 +973,64 @@ class PosteriorCache:
         if len(entry) < 4:
             ready: Prepared = {}
             for c, post in enumerate(entry[0]):
-                if isinstance(post, CMPRefit):
+                if isinstance(post, CMPRefit) and len(self._sharing[c]) == 1:
                     options = ready[c] = {}
                     for value, item in post.iter_next_posteriors(PREPARED_VALUES):
                         options[value] = item
                         yield
             entry.append(ready)
         return entry[3]
+
+    def sharing(self, carrier: int) -> tuple[int, ...]:
+        """The carriers whose values the carrier's posterior learns from (it among them): itself, or
+        with ``learning: team`` every carrier holding its prior object (``seen_values``)."""
+        return self._sharing[carrier]
+
+    def prepare_last(self, state: StageState, missing: int) -> LastPrepared:
+        """With ``learning: team``, when every value of stage ``state.stage`` is in but carrier
+        ``missing``'s (NaN in ``state.observed``): value of that carrier (None: no value) -> (memo key,
+        the posterior the carriers sharing its prior plan with at that stage given it), for the
+        PREPARED_VALUES most likely values of the posterior before the stage; built as the decision
+        builds it (conditioned on the stage's values, its refit started from the previous stage's fit),
+        the memo's object where it holds one. The decision at that stage takes the object of the
+        value that came, when the other values are those seen here (kept until then; the last call
+        only). Empty when the posteriors do not chain, the carrier learns alone or a value the update
+        does not take is among the others (the decision reports it)."""
+        return completed(self.preparing_last(state, missing))
+
+    def preparing_last(self, state: StageState, missing: int) -> Generator[None, None, LastPrepared]:
+        """``prepare_last`` in steps: yields after each refit; kept only after the last one."""
+        j = int(state.stage)
+        C = self.problem.n_carriers
+        if (
+            not (self._chain and 0 <= j < state.stages and 0 <= missing < C)
+            or len(self._sharing[missing]) < 2
+        ):
+            return {}
+        obs = np.array(state.observed, dtype=np.float64)
+        obs[missing, j] = np.nan
+        prev = self._entry(_at_stage(state, j - 1, obs))
+        post = None if prev is None else prev[0][missing]
+        if not isinstance(post, CMPRefit):
+            return {}
+        column = obs[:, j].tolist()
+        known = [column[k] for k in self._sharing[missing] if column[k] == column[k]]
+        if not all(0.0 <= v < _EXACT_SUM and v == math.floor(v) for v in known):
+            return {}
+        v, p = post.support()
+        if v.size > PREPARED_VALUES:
+            v = np.sort(v[np.argsort(p, kind="stable")[::-1][:PREPARED_VALUES]])
+        options: LastPrepared = {}
+        for value in [None, *v.tolist()]:
+            x = known if value is None else [*known, value]
+            if not x:
+                continue  # no value at the stage: the posterior before it
+            key, build = post._after(np.array(x))
+            hit = _MEMO.get(key)
+            options[value] = (key, hit if hit is not None else build())
+            yield
+        self._last = (j, obs[:, :j].tobytes(), missing, column, options)
+        return options
 
     def stats(self, state: StageState) -> tuple[list[float], list[int]] | None:
         """Per carrier, the sum and the count of the values its Poisson-Gamma posterior has learnt from
@@ -1008,10 +1073,35 @@ class PosteriorCache:
             return None
         out = list(prev[0])
         ready = prev.pop() if len(prev) > 3 else {}  # used once: the mission has moved on
-        for c, v in enumerate(obs[:, j].tolist()):
-            if out[c] is not None and v == v:  # a learning carrier with a value at this stage
-                hit = ready.get(c, {}).get(v)
-                out[c] = out[c].posterior([v]) if hit is None else adopt(*hit)
+        column = obs[:, j].tolist()
+        last = self._last
+        if last is not None and last[0] == j and last[1] == obs[:, :j].tobytes():
+            self._last = None  # used once
+            m = last[2]
+            if all(
+                a == b or (a != a and b != b)
+                for k, (a, b) in enumerate(zip(column, last[3], strict=True))
+                if k != m
+            ):
+                found = last[4].get(column[m] if column[m] == column[m] else None)
+                if found is not None:
+                    ready = {**ready, m: {column[m]: found}}
+        done: dict[int, UncertainPrior] = {}  # first carrier of a shared posterior -> its update
+        for c, post in enumerate(prev[0]):
+            if post is None:
+                continue
+            sharing = self._sharing[c]
+            if sharing[0] in done:
+                out[c] = done[sharing[0]]
+                continue
+            x = [column[k] for k in sharing if column[k] == column[k]]  # the values seen at stage j
+            hit = None
+            if len(sharing) == 1 and len(x) == 1:
+                hit = ready.get(c, {}).get(x[0])
+            elif len(sharing) > 1:  # prepare_last's object for the missing carrier's value (or none)
+                m = next((k for k in sharing if k in ready), None)
+                hit = None if m is None else next(iter(ready[m].values()))
+            out[c] = done[sharing[0]] = post if not x else post.posterior(x) if hit is None else adopt(*hit)
         return [tuple(out), None, None]
 
     @staticmethod
@@ -1044,6 +1134,13 @@ class PosteriorCache:
             totals[c] = total
             counts[c] += 1
         return [None, totals, counts]
+
+
+def _at_stage(state: StageState, stage: int, observed: np.ndarray) -> StageState:
+    """``state`` at another stage with other observations (the cache reads only these two)."""
+    import dataclasses
+
+    return dataclasses.replace(state, stage=stage, observed=observed)
 
 
 def posterior_knots(priors: Sequence[DiscretePrior]) -> list[tuple[np.ndarray, np.ndarray]]:

@@ -372,6 +372,47 @@ class ThresholdTables:
             self._ready = (stage, obs[:, :stage].tobytes(), rows)
         return sum(len(options) for options in ready.values())
 
+    def prepare_last(self, state: StageState, missing: int) -> int:
+        """With ``learning: team``, when every value of stage ``state.stage`` is in but carrier
+        ``missing``'s (NaN in ``state.observed``, its schedule in ``state.valid``): the posteriors
+        that decision may plan with, one per likely value of that carrier
+        (``PosteriorCache.prepare_last``), and their threshold tables for every carrier sharing them,
+        so that decision looks them up instead of refitting; decisions are those without preparing.
+        Returns the number of posteriors prepared."""
+        from marsupial_deploy_ros.planning.learning import completed
+
+        return completed(self.preparing_last(state, missing))
+
+    def preparing_last(self, state: StageState, missing: int) -> Generator[None, None, int]:
+        """``prepare_last`` in steps (the refits, then the tables): yields between them; the tables are
+        read by decisions only once it has returned."""
+        ready = yield from self.posteriors.preparing_last(state, missing)
+        if not ready:
+            return 0
+        stage = int(state.stage)
+        valid = np.asarray(state.valid, dtype=bool)
+        todo: list[tuple[int, tuple, int, float | None]] = []
+        posts: list = []
+        prepared = dict(self._prepared)
+        for _, post in ready.values():
+            for c in self.posteriors.sharing(missing):
+                n = int(valid[c, stage:].sum())
+                found = self._posterior_key(c, post, valid, stage)
+                if found is None:
+                    continue
+                key = found[0]
+                if key in prepared or (key in self._posterior and self._posterior[key][0].shape[0] > n):
+                    continue
+                prepared[key] = (post, (np.empty((0, 0)), np.empty((0, 0))))
+                todo.append((c, key, n, found[1]))
+                posts.append(post)
+        if todo:
+            yield
+        for (_, key, _, _), table in zip(todo, self._tabulate(todo, posts), strict=True):
+            prepared[key] = (prepared[key][0], table)
+        self._prepared = prepared
+        return len(ready)
+
     def prepared_entries(
         self, state: StageState, n: np.ndarray, r: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray] | None:

@@ -85,3 +85,33 @@ def test_a_preparation_is_timed_by_its_steps_and_one_never_started_stops_too(mon
     steps = coord.preparing()
     feed_stage(coord, 1, obs[:, 1], now=1.0)
     assert list(steps) == [] and coord.prepares_stopped == 1 and len(coord.prepare_seconds) == 1
+
+
+def test_team_learning_prepares_a_stage_once_its_last_point_is_missing(monkeypatch):
+    """With ``learning: team`` the stage waiting for one point is prepared for that point's values
+    (once, whichever carrier comes last), and the mission decides as evaluate."""
+    from mission_helpers import point
+
+    monkeypatch.setattr(learning, "PREPARED_VALUES", 8)
+    cfg = make_config(prior=PRIOR, algorithm="ssap", num_stages=4, learning="team")
+    prob = cfg.problem()
+    obs = sample_trials(prob, 1, 3)[0]
+    obs[1, 2] = np.nan  # an invalid point among the first ones
+    forget_posteriors()
+    want = run_trial(prob, cfg.new_planner(), obs)
+    forget_posteriors()
+    coord = Coordinator(cfg)
+    assert coord.prepare() == 0  # before the first stage: nothing the team can prepare
+    for j in range(prob.stages):
+        order = [(j + k) % 3 for k in range(3)]  # a different carrier comes last at each stage
+        for k, c in enumerate(order):
+            x = float(obs[c, j])
+            coord.on_point(
+                point(coord.carriers[c], j, 0.0 if np.isnan(x) else x, valid=not np.isnan(x)), float(j)
+            )
+            if k == 1:  # one point missing: its likely values are prepared
+                assert coord.prepare() > 0 and coord.prepare() == 0, j
+        assert coord.stage == j + 1
+        coord.prepare()
+    assert coord.finished
+    assert np.array_equal(coord.deployments, want.deployments)
