@@ -334,8 +334,9 @@ def run_node(
     parameters given as other arguments. `make_node(values, strict)` builds the node (`strict`:
     the names from node-specific sections, which must be known). Every start-up failure (a bad
     params file or ROS argument, `user_errors` or any other exception from the node's
-    constructor) is one ``<name>: error: ...`` line and exit 2. `spin(node)` runs the node and
-    returns the exit status; Ctrl-C / external shutdown returns `interrupted`.
+    constructor) is one ``<name>: error: ...`` line and exit 2; a Ctrl-C before the node is built
+    is one ``<name>: interrupted during start-up`` line and exit 130. `spin(node)` runs the node
+    and returns the exit status; Ctrl-C / external shutdown while it runs returns `interrupted`.
     """
     import rclpy
     from rclpy.executors import ExternalShutdownException
@@ -363,19 +364,21 @@ def run_node(
     if problem:
         print(f"{name}: error: {problem}", file=sys.stderr)
         return 2
+    from marsupial_deploy_ros.nodes import console
+
     try:
         rclpy.init(args=argv)
     except Exception as exc:  # e.g. an unparsable --ros-args params file
         print(f"{name}: error: ROS arguments: {ros_error(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        return interrupted
-    from marsupial_deploy_ros.nodes import console
-
+        rclpy.try_shutdown()
+        return console.say_interrupted(name)
     if console.interrupted():  # a Ctrl-C before rclpy took over the signal that Python swallowed
         rclpy.try_shutdown()
-        return interrupted
+        return console.say_interrupted(name)
     node = None
+    running = False
     try:
         try:
             node = make_node(values, strict)
@@ -384,13 +387,15 @@ def run_node(
             return 2
         except Exception as exc:  # rclpy parameter errors (e.g. wrong override type): one line
             if not rclpy.ok():  # a Ctrl-C during construction shut the context down under it
-                return interrupted
+                return console.say_interrupted(name)
             print(f"{name}: error: {type(exc).__name__}: {one_line(exc)}", file=sys.stderr)
             return 2
+        running = True
         return spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
-        return interrupted
+        return interrupted if running else console.say_interrupted(name)
     finally:
+        console.stop_raising()  # a Ctrl-C while shutting down is recorded; the shutdown completes
         if node is not None:
             node.destroy_node()
         if rclpy.ok():

@@ -14,6 +14,7 @@ from marsupial_deploy_ros.nodes import console
 @pytest.fixture
 def fresh_console(monkeypatch):
     monkeypatch.setattr(console, "_interrupted", False)
+    monkeypatch.setattr(console, "_raising", False)
     previous = signal.getsignal(signal.SIGINT)
     yield console
     signal.signal(signal.SIGINT, previous)
@@ -50,6 +51,53 @@ def test_a_swallowed_ctrl_c_during_the_import_stops_before_main(fresh_console, m
     monkeypatch.setattr(console.importlib, "import_module", swallowing_import)
     assert fresh_console._run("deploy_planner") == 130
     assert ran == []
+
+
+def test_a_ctrl_c_during_the_import_lets_it_finish_then_stops_with_one_line(
+    fresh_console, monkeypatch, capsys
+) -> None:
+    steps = []
+    module = types.ModuleType("fake")
+    module.main = lambda: steps.append("main") or 0
+
+    def importing(name, package=None):
+        signal.raise_signal(signal.SIGINT)  # Python's own handler would raise here
+        steps.append("imported")
+        return module
+
+    monkeypatch.setattr(console.importlib, "import_module", importing)
+    assert fresh_console._run("deploy_planner") == 130
+    assert steps == ["imported"]
+    assert capsys.readouterr().err == "deploy_planner: interrupted during start-up (Ctrl-C)\n"
+
+
+def test_a_ctrl_c_raises_in_main_and_is_only_recorded_after_it(fresh_console, monkeypatch, capsys) -> None:
+    module = types.ModuleType("fake")
+
+    def main():
+        signal.raise_signal(signal.SIGINT)  # KeyboardInterrupt, as rclpy and the spin loops expect
+        raise AssertionError("not reached")
+
+    module.main = main
+    monkeypatch.setattr(console.importlib, "import_module", lambda name, package=None: module)
+    assert fresh_console._run("deploy_planner") == 130
+    assert capsys.readouterr().err == "deploy_planner: interrupted during start-up (Ctrl-C)\n"
+    signal.raise_signal(signal.SIGINT)  # after main: recorded, never a traceback at exit
+    assert fresh_console.interrupted()
+
+
+def test_a_console_script_has_the_handler_from_the_console_modules_import(ros_env) -> None:
+    import subprocess
+
+    code = (
+        "import sys, signal; sys.argv[0] = '/opt/lib/marsupial_deploy_ros/deploy_planner'; "
+        "from marsupial_deploy_ros.nodes import console; "
+        "print(signal.getsignal(signal.SIGINT) is console._on_sigint)"
+    )
+    command = [sys.executable, "-c", code]
+    out = subprocess.run(command, env=ros_env, capture_output=True, text=True, timeout=60)
+    assert out.stdout.split() == ["True"], out.stderr
+    assert signal.getsignal(signal.SIGINT) is not console._on_sigint  # other importers: untouched
 
 
 def test_an_import_error_without_ctrl_c_is_not_hidden(fresh_console, monkeypatch) -> None:

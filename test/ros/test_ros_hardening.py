@@ -3,8 +3,10 @@ exit 2 for bad arguments and files, no death on a negative /clock, no traceback 
 
 from __future__ import annotations
 
+import json
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -165,37 +167,75 @@ def test_a_negative_clock_message_does_not_kill_a_sim_time_planner(ros_env, ros_
     assert "Traceback" not in text, text[-3000:]
 
 
-def _loaded(pid: int, library: str) -> bool:
-    try:
-        return library in Path(f"/proc/{pid}/maps").read_text()
-    except OSError:
-        return False
+# The child: runs the deploy_planner console script file as `python SCRIPT` would (runpy, argv[0] =
+# the script), with an audit hook (imports) and a profile function (calls and returns) that send the
+# process a SIGINT once, the moment it reaches the named state. The signal goes through the real
+# handlers of that moment (Python's, the console script's, rclpy's), so every state is hit exactly,
+# whatever the load.
+_AT_STATE = r"""
+import json, runpy, signal, sys
+
+script, import_name, call = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
+fired = False
+
+def interrupt():
+    global fired
+    fired = True
+    sys.setprofile(None)
+    signal.raise_signal(signal.SIGINT)
+
+def on_audit(event, args):
+    if not fired and event == "import" and args[0] == import_name:
+        interrupt()
+
+def on_profile(frame, event, arg):
+    code = frame.f_code
+    if fired or event != call[0] or code.co_name != call[1] or not code.co_filename.endswith(call[2]):
+        return
+    if call[3] and not frame.f_back.f_code.co_filename.endswith(call[3]):
+        return
+    interrupt()
+
+if import_name:
+    sys.addaudithook(on_audit)
+else:
+    sys.setprofile(on_profile)
+sys.argv = [script, *sys.argv[4:]]
+runpy.run_path(script, run_name="__main__")
+"""
+
+NO_CALL = ["", "", "", ""]
+# state: (module whose import is interrupted, or [event, function, its file, its caller's file])
+START_UP_STATES: dict[str, tuple[str, list[str]]] = {
+    "console module loaded": ("", ["return", "signal", "/signal.py", "/nodes/console.py"]),
+    "importing the node module": ("", ["call", "<module>", "/nodes/deploy_planner.py", ""]),
+    "importing rclpy's extension": ("rclpy._rclpy_pybind11", NO_CALL),
+    "loading the interfaces": ("marsupial_deploy_msgs.msg._decision_point", NO_CALL),
+    "reading the arguments": ("", ["call", "run_node", "/nodes/common.py", ""]),
+    "entering rclpy.init": ("", ["call", "init", "/rclpy/__init__.py", "/nodes/common.py"]),
+    "leaving rclpy.init": ("", ["return", "init", "/rclpy/__init__.py", "/nodes/common.py"]),
+    "building the node": ("", ["call", "__init__", "/nodes/deploy_planner.py", ""]),
+    "configuring the mission": ("", ["call", "on_configure", "/nodes/deploy_planner.py", ""]),
+}
 
 
-@pytest.mark.parametrize("moment", ["importing rclpy", "loading the interfaces", "0.3 s", "0.6 s"])
-def test_ctrl_c_during_start_up_prints_no_traceback(ros_env, moment) -> None:
-    proc = subprocess.Popen(
-        [*node_command("deploy_planner"), "--ros-args", *MISSION],
-        env=ros_env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    deadline = time.monotonic() + 30
-    if moment == "importing rclpy":
-        while not _loaded(proc.pid, "_rclpy_pybind11") and time.monotonic() < deadline:
-            time.sleep(0.001)
-    elif moment == "loading the interfaces":
-        while not _loaded(proc.pid, "marsupial_deploy_msgs") and time.monotonic() < deadline:
-            time.sleep(0.001)
-    else:
-        time.sleep(float(moment.split()[0]))
-    proc.send_signal(signal.SIGINT)
-    try:
-        _out, err = proc.communicate(timeout=60)
-    except subprocess.TimeoutExpired:
-        proc.kill()  # a node that ignored the Ctrl-C must not outlive the test
-        proc.communicate()
-        raise
+def _interrupt_at(ros_env: dict[str, str], import_name: str, call: list[str]) -> subprocess.CompletedProcess:
+    script = node_command("deploy_planner")[0]
+    assert Path(script).name == "deploy_planner", "the console script is installed (make setup)"
+    command = [sys.executable, "-c", _AT_STATE, script, import_name, json.dumps(call), "--ros-args", *MISSION]
+    return subprocess.run(command, env=ros_env, capture_output=True, text=True, timeout=120)
+
+
+@pytest.mark.parametrize("state", list(START_UP_STATES))
+def test_ctrl_c_during_start_up_is_one_line_and_exit_130(ros_env, state) -> None:
+    proc = _interrupt_at(ros_env, *START_UP_STATES[state])
+    err = proc.stderr.strip()
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err[-3000:]
-    assert proc.returncode in (0, 130), (proc.returncode, err[-2000:])
+    assert proc.returncode == 130, (proc.returncode, err[-2000:])
+    assert err.splitlines()[-1:] == ["deploy_planner: interrupted during start-up (Ctrl-C)"], err[-2000:]
+
+
+def test_ctrl_c_while_spinning_is_a_clean_shutdown(ros_env) -> None:
+    proc = _interrupt_at(ros_env, "", ["call", "spin_once", "/rclpy/__init__.py", "/nodes/deploy_planner.py"])
+    assert "Traceback" not in proc.stderr and "KeyboardInterrupt" not in proc.stderr, proc.stderr[-3000:]
+    assert proc.returncode == 0, (proc.returncode, proc.stderr[-2000:])
