@@ -10,15 +10,19 @@ Modes:
   as fast as possible), paced by the steady clock; with ``publish_clock`` the node publishes that
   recorded clock on ``/clock`` (rosgraph_msgs/Clock), so nodes with ``use_sim_time`` run on it.
 
+Nothing is played until every point topic has a subscriber (the planner, which may start later):
+the node says so every WAIT_LOG_PERIOD seconds, and after ``wait_for_subscribers`` without one it
+logs an error and exits 1.
+
 Topics are relative (``<carrier_id>/decision_point``, ``<carrier_id>/deploy_command``): a
 namespace or remap moves them as it moves the planner's. ``start_stage`` skips the stages before
 it (resuming a mission, e.g. after a planner restart). The commands received for the played
 stages (the first one per (carrier, stage); repeats and commands for other stages are counted,
 not stored) are written to ``output`` (a rosbag2 MCAP file) when the replay ends. Each carrier's
 final recorded point goes out with ``last: true`` (its mission ends there) unless ``mark_last`` is
-false (a recording cut short that a later replay continues). Exit status: 0
-when every expected command arrived, 1 when some did not, 2 for a bad parameter or an unreadable
-recording (damaged files are replayed only with ``allow_partial: true``).
+false (a recording cut short that a later replay continues). Exit status: 0 when every expected
+command arrived, 1 when some did not (or no planner subscribed), 2 for a bad parameter or an
+unreadable recording (damaged files are replayed only with ``allow_partial: true``).
 """
 
 from __future__ import annotations
@@ -60,6 +64,9 @@ from marsupial_deploy_ros.nodes.common import (
 NODE_NAME = "decision_point_replay"
 MODES = ("lockstep", "clock")
 CLOCK_TOPIC = "/clock"
+# Bring-up: the planner may start after the replay and take a while on a busy robot computer.
+WAIT_FOR_SUBSCRIBERS = 120.0
+WAIT_LOG_PERIOD = 10.0  # seconds between the "waiting for the planner" lines
 
 PARAMETERS: tuple[ParameterSpec, ...] = (
     ParameterSpec(
@@ -85,9 +92,10 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     ParameterSpec("allow_partial", False, Kind.BOOL, "replay the readable part of a damaged recording"),
     ParameterSpec(
         "wait_for_subscribers",
-        10.0,
+        WAIT_FOR_SUBSCRIBERS,
         Kind.DOUBLE,
-        "seconds to wait for the planner's subscriptions (0 = no wait)",
+        "seconds to wait for the planner's subscription on every point topic before playing (a line "
+        "every 10 s while waiting); none by then: an error and exit 1 (0 = play at once)",
         minimum=0.0,
     ),
     ParameterSpec(
@@ -165,7 +173,7 @@ class ReplayConfig:
     rate: float = 1.0
     start_stage: int = 0
     allow_partial: bool = False
-    wait_for_subscribers: float = 10.0
+    wait_for_subscribers: float = WAIT_FOR_SUBSCRIBERS
     lockstep_timeout: float = 30.0
     resend_period: float = 0.0
     drain_timeout: float = 10.0
@@ -331,6 +339,7 @@ class DecisionPointReplay(Node):
         self.summary = ""
         self._phase = "wait"
         self._phase_start = self._now()
+        self._wait_logged = 0.0  # waited seconds at which the next "waiting" line is due
         self._stage_index = 0
         self._clock_index = 0
         self._clock_origin: float | None = None
@@ -381,22 +390,31 @@ class DecisionPointReplay(Node):
 
     # -------------------------------------------------------------- phases
     def _wait(self, now: float) -> None:
+        """Bring-up: play once every point topic has a subscriber (the planner), saying so every
+        WAIT_LOG_PERIOD seconds meanwhile; none after wait_for_subscribers: error, exit 1."""
+        limit = self.config.wait_for_subscribers
         missing = [c for c, pub in self._pubs.items() if pub.get_subscription_count() == 0]
         waited = now - self._phase_start
-        if missing and waited < self.config.wait_for_subscribers:
+        if missing and limit > 0:
+            topics = ", ".join(self._pubs[c].topic_name for c in missing)
+            if waited >= limit:
+                self.get_logger().error(
+                    f"no subscriber on {topics} after wait_for_subscribers {limit:g}s: is the planner "
+                    "running, in this namespace and ROS_DOMAIN_ID? Nothing was played"
+                )
+                self._finish(1)
+            elif waited >= self._wait_logged:
+                self._wait_logged += WAIT_LOG_PERIOD
+                self.get_logger().info(
+                    f"waiting for the planner: no subscriber on {topics} yet "
+                    f"({waited:.0f}s of wait_for_subscribers {limit:g}s)"
+                )
             return
         clock_pub = self._clock_pub
-        if (
-            clock_pub is not None
-            and clock_pub.get_subscription_count() == 0
-            and waited < min(1.0, self.config.wait_for_subscribers)
-        ):
+        if clock_pub is not None and clock_pub.get_subscription_count() == 0 and waited < min(1.0, limit):
             return  # a moment for use_sim_time nodes' /clock subscriptions to be matched too
-        if missing and self.config.wait_for_subscribers > 0:
-            self.get_logger().warning(
-                f"no subscriber on {', '.join(self._pubs[c].topic_name for c in missing)} after "
-                f"{self.config.wait_for_subscribers:g}s; playing anyway"
-            )
+        if self._wait_logged > 0:
+            self.get_logger().info(f"the planner subscribed after {waited:.1f}s; playing")
         self._set_phase(self.config.mode, now)
         self._new_subscriber()  # remember who is there now
         if self.config.mode == "lockstep":

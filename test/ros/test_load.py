@@ -4,8 +4,8 @@ bench/latency.py, not a test.)
 
 What the transport guarantees, and so what is asserted: a reliable, volatile topic delivers every
 point published after the planner's subscription has matched the replay's publisher, in order. The
-replay starts when its publishers see the planner's subscriptions (it is told to wait for a slow
-start-up, not to play past it), but the planner may match a publisher a moment later (discovery
+replay starts when its publishers see the planner's subscriptions (it waits for a slow start-up,
+and never plays past it), but the planner may match a publisher a moment later (discovery
 runs on each side apart), and a point published in that moment never reaches it. So each carrier
 may lose a first few points, never a later one, and each loss is logged ("skipped stage"); the
 planner then decides exactly as ``evaluate`` on the points it received (each command's ``value``
@@ -71,7 +71,6 @@ def test_twenty_carriers_two_hundred_stages_fastest_replay_loses_nothing(ros_env
         "mode": "clock",
         "rate": 0.0,  # as fast as possible
         "drain_timeout": 240.0,
-        "wait_for_subscribers": 300.0,  # a planner starting under load is waited for, not played past
     }
     planner_file = write_params(tmp_path / "planner.yaml", "deploy_planner", planner_params)
     replay_file = write_params(tmp_path / "replay.yaml", "decision_point_replay", replay_params)
@@ -103,7 +102,6 @@ def test_twenty_carriers_two_hundred_stages_fastest_replay_loses_nothing(ros_env
     keys = [(c.carrier_id, c.stage) for c in commands]
     assert len(keys) == len(set(keys)) == CARRIERS * STAGES  # every command arrived, each once
     assert "timed out" not in log and "within stage_timeout" not in log
-    assert "playing anyway" not in replay.stdout + replay.stderr
 
     dep = np.zeros((CARRIERS, STAGES), dtype=bool)
     seen = np.full((CARRIERS, STAGES), np.nan)  # what the planner decided on (NaN: counted invalid)
