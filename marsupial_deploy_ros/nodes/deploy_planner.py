@@ -5,7 +5,9 @@ points to `mission.coordinator.Coordinator` (stage aggregation, validation, stag
 node clock, decisions through planning.evaluation.decide_stage, journal) and publishes what it
 returns as DeployCommand on ``<carrier_id>/deploy_command``. Also publishes ``~/mission_status``
 (MissionStatus, transient-local, on change), ``~/markers`` (MarkerArray, transient-local, every
-decision point and deployment so far) and ``/diagnostics`` (every status entry each period).
+decision point and deployment so far) and ``/diagnostics`` (every status entry each period; the
+``decision points`` entry turns WARN after ``silence_timeout`` seconds without a point while active,
+from mission.silence).
 
 Hybrid mode (docs/decentralized.md): with ``fleet_topic`` set (default ``/fleet/state``) the node
 subscribes the carriers' FleetState messages and hands each to the coordinator as an
@@ -69,6 +71,7 @@ from marsupial_deploy_ros.mission.coordinator import (
     Report,
 )
 from marsupial_deploy_ros.mission.parameters import Kind, ParameterSpec, Value, fail, validate
+from marsupial_deploy_ros.mission.silence import PointSilence, SilenceStatus
 from marsupial_deploy_ros.nodes.common import (
     DEPLOY_COMMAND,
     DIAGNOSTICS_TOPIC,
@@ -112,6 +115,16 @@ NODE_PARAMETERS: tuple[ParameterSpec, ...] = (
         exclusive_minimum=True,
         tunable=True,
     ),
+    ParameterSpec(
+        "silence_timeout",
+        60.0,
+        Kind.DOUBLE,
+        "seconds (node clock) without any decision point while active (mission not finished) before "
+        "the 'deploy_planner: decision points' diagnostics entry turns WARN (0 = never)",
+        minimum=0.0,
+        maximum=86400.0,
+        tunable=True,
+    ),
     ParameterSpec("exit_when_finished", False, Kind.BOOL, "shut down (exit 0) once every stage is decided"),
     ParameterSpec("frame_id", "map", Kind.STRING, "frame of the RViz markers"),
     ParameterSpec(
@@ -143,6 +156,7 @@ class PlannerOptions:
 
     tick_period: float
     diagnostics_period: float
+    silence_timeout: float
     exit_when_finished: bool
     frame_id: str
     autostart: bool
@@ -413,6 +427,24 @@ def mission_entry(
     return s
 
 
+def silence_entry(
+    status: SilenceStatus, silence: PointSilence, now: float, timeout: float
+) -> DiagnosticStatus:
+    """The ``deploy_planner: decision points`` entry: WARN after `timeout` seconds without a point
+    while active, with the seconds since each carrier's last point."""
+    return DiagnosticStatus(
+        level=DiagnosticStatus.WARN if status.warn else DiagnosticStatus.OK,
+        name=f"{NODE_NAME}: decision points",
+        message=status.message,
+        hardware_id=NODE_NAME,
+        values=[
+            KeyValue(key="silent_for", value="" if status.silent_for is None else f"{status.silent_for:.3f}"),
+            KeyValue(key="silence_timeout", value=f"{timeout:g}"),
+            *(KeyValue(key=f"last_point_{c}", value=ago) for c, ago in silence.ago(now)),
+        ],
+    )
+
+
 # --------------------------------------------------------------------------- the node
 
 
@@ -451,6 +483,7 @@ class DeployPlanner(LifecycleNode):
         self._fleet_floor: dict[str, int] = {}
         self._said_missions: set[tuple[str, int]] = set()
         self._entries: dict[tuple[str, str], DiagnosticStatus] = {}
+        self._silence = PointSilence(())  # carriers set at configure
         self._last_status: MissionStatus | None = None
         self._recovered = False
         self._starting = False
@@ -493,6 +526,7 @@ class DeployPlanner(LifecycleNode):
             return TransitionCallbackReturn.FAILURE
         self.error = None
         self.mission += 1
+        self._silence = PointSilence(tuple(self.config.carrier_ids))
         self._recovered = self.coordinator.stage > 0
         self._open_topics()
         self.lifecycle_state = "inactive"
@@ -509,6 +543,7 @@ class DeployPlanner(LifecycleNode):
         """Publish commands from now on: the journal's recovered ones, then the kept points'."""
         self._active = True
         self.lifecycle_state = "active"
+        self._silence.start(self.now_seconds())
         if self._recovered:
             self._recovered = False
             self._republish_recovered()
@@ -523,6 +558,7 @@ class DeployPlanner(LifecycleNode):
         """Stop publishing commands; points that arrive are kept for activation."""
         self._active = False
         self.lifecycle_state = "inactive"
+        self._silence.stop()
         self._publish_status()
         return super().on_deactivate(state)
 
@@ -582,6 +618,7 @@ class DeployPlanner(LifecycleNode):
         for cid, number in self._fleet_mission.items():  # the next mission ignores these numbers
             self._fleet_floor[cid] = max(self._fleet_floor.get(cid, 0), number)
         self._fleet_mission, self._said_missions = {}, set()
+        self._silence.stop()
         self._stop_preparing()
         if self.coordinator is not None:
             self.coordinator.close()
@@ -610,6 +647,8 @@ class DeployPlanner(LifecycleNode):
             )
             self.mission += 1
             self._open_topics()
+            if self._active:
+                self._silence.start(self.now_seconds())
             self._prepare_next()
         except Exception as exc:
             response.success = False
@@ -705,6 +744,9 @@ class DeployPlanner(LifecycleNode):
                 )
                 return
             point = point_in_from_msg(msg)
+            self._silence.heard(topic_carrier, self.now_seconds())
+            if self._silence.warned:  # the silence is over: say so now, not at the next period
+                self.publish_diagnostics()
             if self._active:
                 self._take(point)
             else:
@@ -913,10 +955,22 @@ class DeployPlanner(LifecycleNode):
             array = DiagnosticArray()
             array.header.stamp = self.get_clock().now().to_msg()
             entry = mission_entry(self.coordinator, self.lifecycle_state, self.mission, self.error)
-            array.status = [entry, *self._entries.values()]
+            array.status = [entry, self._silence_entry(), *self._entries.values()]
             self._diagnostics.publish(array)
         except Exception as exc:
             self.get_logger().error(f"diagnostics failed: {exc!r}")
+
+    def _silence_entry(self) -> DiagnosticStatus:
+        """The decision points entry now; a line in the log when it turns WARN or back to OK."""
+        now, timeout = self.now_seconds(), self.options.silence_timeout
+        stage = self.coordinator.stage if self.coordinator is not None else 0
+        finished = self.coordinator is not None and self.coordinator.finished
+        status = self._silence.status(now, timeout, stage, finished)
+        if status.changed and status.warn:
+            self.get_logger().warning(status.message)
+        elif status.changed:
+            self.get_logger().info(f"decision points again ({status.message})")
+        return silence_entry(status, self._silence, now, timeout)
 
     def _publish_status(self) -> None:
         """MissionStatus on change (transient-local: a late subscriber gets the latest)."""

@@ -92,3 +92,55 @@ def test_bad_points_reported_on_diagnostics(ros_context):
         ex.shutdown()
         probe.destroy_node()
         planner.destroy_node()
+
+
+def test_a_planner_without_points_warns_on_diagnostics_and_is_ok_again_when_one_comes(ros_context):
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+
+    planner = DeployPlanner(
+        {
+            "carrier_ids": ["a", "b"],
+            "passengers": [1],
+            "num_stages": 3,
+            "algorithm": "ssap",
+            "diagnostics_period": 0.05,
+            "silence_timeout": 0.2,
+        },
+        context=ros_context,
+    )
+    probe = Node("probe", context=ros_context)
+    entries: list = []
+
+    def on_diagnostics(array) -> None:
+        entries.extend(s for s in array.status if s.name == "deploy_planner: decision points")
+
+    probe.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 100)
+    point = probe.create_publisher(DecisionPoint, "/a/decision_point", qos_points(3))
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(planner)
+    ex.add_node(probe)
+    try:
+        assert spin_until(ex, lambda: any(s.level == DiagnosticStatus.WARN for s in entries), 30)
+        warn = next(s for s in entries if s.level == DiagnosticStatus.WARN)
+        assert warn.message.startswith("no decision point for ") and "at stage 0" in warn.message
+        assert "waiting on a/decision_point, b/decision_point" in warn.message
+        values = {v.key: v.value for v in warn.values}
+        assert float(values["silent_for"]) > 0.2 and values["silence_timeout"] == "0.2"
+        assert values["last_point_a"] == values["last_point_b"] == "never"
+        assert spin_until(ex, lambda: point.get_subscription_count() > 0, 10)
+        entries.clear()
+        record = DecisionPointRecord(stamp_ns=0, carrier_id="a", stage=0, valid=True, value=1.0)
+        point.publish(fill_point(DecisionPoint(), record))
+        # the point ends the silence: the OK entry goes out at once (not only at the next period)
+        assert spin_until(ex, lambda: any(s.level == DiagnosticStatus.OK for s in entries), 30)
+        ok = next(s for s in entries if s.level == DiagnosticStatus.OK)
+        assert {v.key: v.value for v in ok.values}["last_point_b"] == "never"
+        assert {v.key: v.value for v in ok.values}["last_point_a"] != "never"
+        # no point for the next silence_timeout either: WARN again (the silence counts from the point)
+        assert spin_until(ex, lambda: entries[-1].level == DiagnosticStatus.WARN if entries else False, 30)
+    finally:
+        ex.shutdown()
+        probe.destroy_node()
+        planner.destroy_node()
