@@ -91,15 +91,21 @@ def test_bad_start_up_input_is_one_line_and_exit_2(bad_started, case) -> None:
 
 
 def test_the_documented_string_form_of_overlaps_is_accepted(ros_env, tmp_path) -> None:
-    args = ["--ros-args", *MISSION, "-p", 'overlaps:="[[[a, 0], [b, 0]]]"', "-p", "autostart:=false"]
-    command = [*node_command("deploy_planner"), *args]
-    proc = subprocess.Popen(command, env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    args = ["--ros-args", *MISSION, "-p", 'overlaps:="[[[a, 0], [b, 0]]]"']
+    log = tmp_path / "planner.log"
+    with open(log, "w") as out:
+        proc = subprocess.Popen([*node_command("deploy_planner"), *args], env=ros_env, stdout=out, stderr=out)
+    configured = "mission 1: 2 carriers x 3 stages"  # configure parsed the overlaps and opened the mission
     try:
-        time.sleep(6.0)
-        assert proc.poll() is None, proc.stdout.read().decode(errors="replace")  # type: ignore[union-attr]
+        deadline = time.monotonic() + 120  # a hang guard, not a pace: the log line ends the wait
+        while configured not in log.read_text() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert configured in log.read_text(), (proc.poll(), log.read_text()[-2000:])
     finally:
         proc.send_signal(signal.SIGINT)
-        proc.wait(timeout=30)
+        proc.wait(timeout=60)
+    # the Ctrl-C may land while the node still activates (130, one line) or once it spins (0)
+    assert proc.returncode in (0, 130) and "Traceback" not in log.read_text(), log.read_text()[-2000:]
 
 
 @pytest.mark.slow
