@@ -58,6 +58,7 @@ def test_grid_from_the_alpha_scan_with_a_route(ros_context, ros_env, tmp_path):
     assert sum(v > 0 for v in expected) >= 2  # openings and the mapped range's edge are frontiers
 
     listener = Listener(ros_context, ["r1"], {})
+    listener.listen_diagnostics()
     node = listener.node
     map_pub = node.create_publisher(type(grid_message(data, res, origin)), "/r1/map", latched_qos())
     route_pub = node.create_publisher(PathMsg, "/r1/route", latched_qos())
@@ -80,7 +81,12 @@ def test_grid_from_the_alpha_scan_with_a_route(ros_context, ros_env, tmp_path):
     procs = [start(source_command("r1", params), ros_env, tmp_path / "source_r1.log")]
     try:
         assert listener.spin_until(lambda: odom_pub.get_subscription_count() > 0, 60.0, procs), logs(tmp_path)
-        listener.spin_until(lambda: False, 1.0)  # the latched map and route arrive
+
+        def has_map_and_route() -> bool:  # the source's own word: the latched map and route arrived
+            status = listener.status.get("frontier_value_source: r1", {})
+            return status.get("maps", "0") != "0" and status.get("num_stages") == str(len(points))
+
+        assert listener.spin_until(has_map_and_route, 60.0, procs), (listener.status, logs(tmp_path))
         # drive the route in 0.25 m steps
         seg = np.linalg.norm(np.diff(route, axis=0), axis=1)
         arc = np.concatenate([[0.0], np.cumsum(seg)])

@@ -117,8 +117,8 @@ def test_lifecycle_transitions_through_lifecycle_services(ros_context, rig, tmp_
     assert spin_until(executor, lambda: all(p.get_subscription_count() > 0 for p in probe.pubs.values()), 10)
     probe.send("a", 0, 9.0)
     probe.send("b", 0, 1.0)
-    spin_until(executor, lambda: bool(probe.commands), 1.5)
-    assert probe.commands == []  # inactive: kept, not decided
+    assert spin_until(executor, lambda: len(planner._buffer) == 2, 30)  # both points arrived ...
+    assert not planner.published and probe.commands == []  # ... inactive: kept, not decided
     assert spin_until(executor, lambda: probe.status and probe.status[-1].lifecycle_state == "inactive", 5)
 
     assert change_state(probe, executor, "activate")
@@ -130,8 +130,8 @@ def test_lifecycle_transitions_through_lifecycle_services(ros_context, rig, tmp_
     assert change_state(probe, executor, "deactivate")
     probe.send("a", 1)
     probe.send("b", 1)
-    spin_until(executor, lambda: len(probe.stage_commands(1)) > 0, 1.5)
-    assert probe.stage_commands(1) == {}
+    assert spin_until(executor, lambda: len(planner._buffer) == 2, 30)  # both points arrived, kept
+    assert not [c for c in planner.published if c.stage == 1] and probe.stage_commands(1) == {}
 
     assert change_state(probe, executor, "cleanup")
     assert get_state(probe, executor) == "unconfigured"
