@@ -224,3 +224,52 @@ def test_only_shared_refitting_posteriors_prepare_a_last_point():
     assert cache.prepare_last(dataclasses.replace(late, stage=N), 0) == {}  # no such stage
     assert cache.prepare_last(late, C) == {}  # no such carrier
     assert cache.sharing(0) == (0, 1, 2, 3)
+
+
+def test_the_last_point_is_prepared_for_the_likeliest_values_only(monkeypatch):
+    """``PREPARED_VALUES`` caps the values prepared: the likeliest of the posterior before the stage,
+    each posterior the memo's object once a decision has used it; a value beyond them is refitted
+    at the decision (the same posterior)."""
+    monkeypatch.setattr(learning, "PREPARED_VALUES", 5)
+    learning.forget_posteriors()
+    problem = _problem()
+    obs = np.full((C, N), 3.0)
+    obs[0, 1] = 40.0  # no preparation covers it
+    deployed = np.zeros((C, N), dtype=bool)
+    cache = problem.tables.posteriors
+    ready = cache.prepare_last(_late(problem, obs, deployed, 0, 3), 3)
+    v, p = problem.priors[0][0].support()
+    likeliest = sorted(v[np.argsort(-p, kind="stable")[:5]].tolist())
+    assert sorted(k for k in ready if k is not None) == likeliest
+    assert None in ready and ready[None][1].observed == ((3.0, 3),)
+    used = cache.priors(stage_state(problem, obs, deployed, 0))[0]
+    assert used is ready[3.0][1] and used.observed == ((3.0, 4),)
+    again = cache.prepare_last(_late(problem, obs, deployed, 0, 3), 3)
+    assert again[3.0][1] is used  # the memo's object
+    ready = cache.prepare_last(_late(problem, obs, deployed, 1, 0), 0)
+    assert 40.0 not in ready
+    got = cache.priors(stage_state(problem, obs, deployed, 1))[0]
+    assert got.observed == ((3.0, 7), (40.0, 1)) and got.fit.lam == pytest.approx(
+        CMPRefit(SPEC["lam"], SPEC["nu"], SPEC["weight"], got.observed).fit.lam, rel=1e-8
+    )
+
+
+def test_a_last_point_alone_at_its_stage_and_a_value_the_update_does_not_take(monkeypatch):
+    """No other value at the stage: the missing point's values only (no value: the posterior before);
+    a value the refit cannot take among the others: nothing prepared, the decision's error as
+    without preparing."""
+    from marsupial_deploy_ros.planning.errors import PlanningError
+
+    monkeypatch.setattr(learning, "PREPARED_VALUES", 4)
+    learning.forget_posteriors()
+    problem = _problem()
+    obs = np.full((C, N), np.nan)
+    obs[2, 0] = 5.0
+    deployed = np.zeros((C, N), dtype=bool)
+    ready = problem.tables.posteriors.prepare_last(_late(problem, obs, deployed, 0, 2), 2)
+    assert len(ready) == 4 and None not in ready
+    assert all(post.observed == ((value, 1),) for value, (_, post) in ready.items())
+    obs[1, 0] = 2.5
+    assert prepare_last(problem, make_planner("ssap"), _late(problem, obs, deployed, 0, 2), 2) == 0
+    with pytest.raises(PlanningError, match="integer counts"):
+        decide_stage(problem, make_planner("ssap"), stage_state(problem, obs, deployed, 0))
