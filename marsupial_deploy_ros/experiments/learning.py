@@ -645,6 +645,10 @@ def latency(
                     if "spread" in labels:
                         spread_same = spread_same and bool(np.array_equal(dep["cold"], dep["spread"]))
                 med = {label: 1e3 * float(np.median(secs)) for label, secs in times.items()}
+                used = {}
+                for label in labels[2:]:  # the share of the posterior updates taken prepared
+                    refitted, taken = problems[label].tables.posteriors.updates
+                    used[label] = 100.0 * taken / max(refitted + taken, 1)
                 out.append(
                     {
                         "algorithm": alg,
@@ -660,6 +664,7 @@ def latency(
                         "ratio": med["prepared"] / med["fixed"],
                         "cold_ratio": med["cold"] / med["fixed"],
                         "same_decisions": same,
+                        "prepared_pct": used["prepared"],
                     }
                 )
                 if "spread" in labels:
@@ -672,6 +677,7 @@ def latency(
                             "learning_first_decision_ms": 1e3 * times["spread"][0],
                             "ratio": med["spread"] / med["fixed"],
                             "same_decisions": spread_same,
+                            "prepared_pct": used["spread"],
                         }
                     )
     finally:
@@ -791,8 +797,9 @@ def markdown(results: dict, command: str) -> str:
         lines += [
             "| planner | learning prior | decide, fixed prior (ms) | decide, learning, prepared (ms) | ratio "
             "| decide, learning, cold (ms) | ratio | prepare, per stage (ms) | prepare, start (ms) "
-            "| same decisions | first decision, fixed / prepared / cold (ms) |",
-            "|---|---|---:|---:|---:|---:|---:|---:|---:|---|---:|",
+            "| same decisions | prepared posteriors used (%) "
+            "| first decision, fixed / prepared / cold (ms) |",
+            "|---|---|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|",
         ]
         for r in results["latency"]:
             first = (
@@ -803,7 +810,8 @@ def markdown(results: dict, command: str) -> str:
                 f"| {r['algorithm']} | {r['learner']} | {r['fixed_ms']:.2f} "
                 f"| {r['learning_ms']:.2f} | {r['ratio']:.2f} "
                 f"| {r['learning_cold_ms']:.2f} | {r['cold_ratio']:.2f} | {r['prepare_ms']:.2f} "
-                f"| {r['prepare_start_ms']:.2f} | {'yes' if r['same_decisions'] else 'no'} | {first} |"
+                f"| {r['prepare_start_ms']:.2f} | {'yes' if r['same_decisions'] else 'no'} "
+                f"| {r['prepared_pct']:.0f} | {first} |"
             )
         lines.append("")
     return "\n".join(lines)

@@ -21,6 +21,7 @@ the same object (memoised), so threshold tables cache by posterior state.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections import Counter, OrderedDict
 from collections.abc import Callable, Generator, Iterable, Iterator, Mapping, Sequence
@@ -899,7 +900,13 @@ CACHED_STATES = 1024
 # Next values a carrier's refitted posterior is prepared for (the predictive's most likely ones).
 PREPARED_VALUES = 256
 # What PosteriorCache.prepare returns: carrier -> next value -> (memo key, posterior given it).
-Prepared = dict[int, dict[float, tuple[tuple, Any]]]
+# With ``learning: team`` a shared posterior's entry is ("team", its first carrier) -> the stage's
+# values (sorted) -> (memo key, posterior given them).
+Prepared = dict[Any, dict[Any, tuple[tuple, Any]]]
+# Multisets of the next stage's values a shared refitted posterior is prepared for (the likeliest),
+# and the most a preparation enumerates to find them.
+PREPARED_MULTISETS = 256
+MULTISET_CANDIDATES = 20000
 # What PosteriorCache.prepare_last returns: the missing value (None: no value) -> (memo key, posterior).
 LastPrepared = dict[float | None, tuple[tuple, Any]]
 
@@ -940,6 +947,10 @@ class PosteriorCache:
         self._entries: dict[bytes, list] = {}
         # prepare_last's: (stage, observed[:, :stage] bytes, missing carrier, the stage's values, options)
         self._last: tuple | None = None
+        # prepared posteriors a decision has passed (freeing hundreds of them takes a millisecond)
+        self._spent: list = []
+        # chained posteriors conditioned on a stage's values: [refitted then, taken prepared]
+        self.updates = [0, 0]
 
     def priors(self, state: StageState) -> tuple[Prior | None, ...]:
         """``planning_priors(problem, state)``, from the cache or the previous stage's entry."""
@@ -965,6 +976,7 @@ class PosteriorCache:
     def preparing(self, state: StageState) -> Generator[None, None, Prepared]:
         """``prepare`` in steps: yields after each refit and returns its result; the result is kept
         with the state's entry only after the last refit (a caller that stops early keeps none)."""
+        self._spent.clear()
         if not self._chain or not -1 <= int(state.stage) < state.stages - 1:
             return {}
         entry = self._entry(state)
@@ -973,10 +985,22 @@ class PosteriorCache:
         if len(entry) < 4:
             ready: Prepared = {}
             for c, post in enumerate(entry[0]):
-                if isinstance(post, CMPRefit) and len(self._sharing[c]) == 1:
+                if not isinstance(post, CMPRefit):
+                    continue
+                sharing = self._sharing[c]
+                if len(sharing) == 1:
                     options = ready[c] = {}
                     for value, item in post.iter_next_posteriors(PREPARED_VALUES):
                         options[value] = item
+                        yield
+                elif sharing[0] == c:
+                    scheduled = np.asarray(state.valid, dtype=bool)[list(sharing), state.stage + 1]
+                    g = int(np.count_nonzero(scheduled))  # the values the next stage brings
+                    team = ready[("team", c)] = {}
+                    for values in likeliest_multisets(post, g, PREPARED_MULTISETS):
+                        key, build = post._after(np.array(values))
+                        hit = _MEMO.get(key)
+                        team[values] = (key, hit if hit is not None else build())
                         yield
             entry.append(ready)
         return entry[3]
@@ -1000,6 +1024,7 @@ class PosteriorCache:
 
     def preparing_last(self, state: StageState, missing: int) -> Generator[None, None, LastPrepared]:
         """``prepare_last`` in steps: yields after each refit; kept only after the last one."""
+        self._spent.clear()
         j = int(state.stage)
         C = self.problem.n_carriers
         if (
@@ -1073,9 +1098,13 @@ class PosteriorCache:
             return None
         out = list(prev[0])
         ready = prev.pop() if len(prev) > 3 else {}  # used once: the mission has moved on
+        if ready:
+            self._spent.append(ready)  # freed by the next preparation, off the decision's path
         column = obs[:, j].tolist()
+        late = None  # prepare_last's (missing carrier, posterior) for the values that came
         last = self._last
         if last is not None and last[0] == j and last[1] == obs[:, :j].tobytes():
+            self._spent.append(last)
             self._last = None  # used once
             m = last[2]
             if all(
@@ -1084,8 +1113,7 @@ class PosteriorCache:
                 if k != m
             ):
                 found = last[4].get(column[m] if column[m] == column[m] else None)
-                if found is not None:
-                    ready = {**ready, m: {column[m]: found}}
+                late = None if found is None else (m, found)
         done: dict[int, UncertainPrior] = {}  # first carrier of a shared posterior -> its update
         for c, post in enumerate(prev[0]):
             if post is None:
@@ -1098,9 +1126,12 @@ class PosteriorCache:
             hit = None
             if len(sharing) == 1 and len(x) == 1:
                 hit = ready.get(c, {}).get(x[0])
-            elif len(sharing) > 1:  # prepare_last's object for the missing carrier's value (or none)
-                m = next((k for k in sharing if k in ready), None)
-                hit = None if m is None else next(iter(ready[m].values()))
+            elif len(sharing) > 1:  # prepared for the stage's values, or for its last point's
+                hit = ready.get(("team", sharing[0]), {}).get(tuple(sorted(x)))
+                if hit is None and late is not None and late[0] in sharing:
+                    hit = late[1]
+            if x:
+                self.updates[hit is not None] += 1
             out[c] = done[sharing[0]] = post if not x else post.posterior(x) if hit is None else adopt(*hit)
         return [tuple(out), None, None]
 
@@ -1134,6 +1165,27 @@ class PosteriorCache:
             totals[c] = total
             counts[c] += 1
         return [None, totals, counts]
+
+
+def likeliest_multisets(prior: DiscretePrior, size: int, count: int) -> list[tuple[float, ...]]:
+    """The ``count`` likeliest multisets of ``size`` independent values of ``prior`` (each a sorted
+    tuple; ties by the order of enumeration), drawn from its likeliest values, as many as keep
+    the multisets enumerated within MULTISET_CANDIDATES; [] for ``size`` 0."""
+    if size <= 0 or count <= 0:
+        return []
+    v, p = prior.support()
+    order = np.argsort(p, kind="stable")[::-1]
+    top = 1
+    while top < v.size and math.comb(top + size, size) <= MULTISET_CANDIDATES:
+        top += 1
+    idx = np.array(list(itertools.combinations_with_replacement(range(top), size)), dtype=np.int64)
+    logp = np.log(np.maximum(p[order[:top]], 1e-300))
+    counts = np.zeros((idx.shape[0], top))
+    np.add.at(counts, (np.arange(idx.shape[0])[:, None], idx), 1.0)
+    score = logp[idx].sum(axis=1) - special.gammaln(counts + 1.0).sum(axis=1)
+    best = np.argsort(-score, kind="stable")[:count]
+    values = v[order[:top]]
+    return [tuple(sorted(values[row].tolist())) for row in idx[best]]
 
 
 def _at_stage(state: StageState, stage: int, observed: np.ndarray) -> StageState:

@@ -339,6 +339,9 @@ class ThresholdTables:
             n = int(valid[c, stage:].sum())
             options = ready.get(c)
             if options is None:
+                team = ready.get(("team", c))
+                for _, post in () if team is None else team.values():
+                    self._todo_tables(post, self.posteriors.sharing(c), valid, stage, prepared, todo, posts)
                 by_value.append(None)
                 continue
             keys: dict = {}  # value (None: no value at that stage) -> table key
@@ -395,23 +398,37 @@ class ThresholdTables:
         posts: list = []
         prepared = dict(self._prepared)
         for _, post in ready.values():
-            for c in self.posteriors.sharing(missing):
-                n = int(valid[c, stage:].sum())
-                found = self._posterior_key(c, post, valid, stage)
-                if found is None:
-                    continue
-                key = found[0]
-                if key in prepared or (key in self._posterior and self._posterior[key][0].shape[0] > n):
-                    continue
-                prepared[key] = (post, (np.empty((0, 0)), np.empty((0, 0))))
-                todo.append((c, key, n, found[1]))
-                posts.append(post)
+            self._todo_tables(post, self.posteriors.sharing(missing), valid, stage, prepared, todo, posts)
         if todo:
             yield
         for (_, key, _, _), table in zip(todo, self._tabulate(todo, posts), strict=True):
             prepared[key] = (prepared[key][0], table)
         self._prepared = prepared
         return len(ready)
+
+    def _todo_tables(
+        self,
+        post: Prior,
+        carriers: Sequence[int],
+        valid: np.ndarray,
+        stage: int,
+        prepared: dict,
+        todo: list[tuple[int, tuple, int, float | None]],
+        posts: list,
+    ) -> None:
+        """Enter in ``prepared`` (a placeholder), ``todo`` and ``posts`` the tables of ``post`` that
+        ``carriers`` plan with from ``stage`` on and that are neither prepared nor cached yet."""
+        for c in carriers:
+            n = int(valid[c, stage:].sum())
+            found = self._posterior_key(c, post, valid, stage)
+            if found is None:
+                continue
+            key = found[0]
+            if key in prepared or (key in self._posterior and self._posterior[key][0].shape[0] > n):
+                continue
+            prepared[key] = (post, (np.empty((0, 0)), np.empty((0, 0))))
+            todo.append((c, key, n, found[1]))
+            posts.append(post)
 
     def prepared_entries(
         self, state: StageState, n: np.ndarray, r: np.ndarray

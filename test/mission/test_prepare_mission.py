@@ -93,6 +93,7 @@ def test_team_learning_prepares_a_stage_once_its_last_point_is_missing(monkeypat
     from mission_helpers import point
 
     monkeypatch.setattr(learning, "PREPARED_VALUES", 8)
+    monkeypatch.setattr(learning, "PREPARED_MULTISETS", 8)
     cfg = make_config(prior=PRIOR, algorithm="ssap", num_stages=4, learning="team")
     prob = cfg.problem()
     obs = sample_trials(prob, 1, 3)[0]
@@ -101,7 +102,7 @@ def test_team_learning_prepares_a_stage_once_its_last_point_is_missing(monkeypat
     want = run_trial(prob, cfg.new_planner(), obs)
     forget_posteriors()
     coord = Coordinator(cfg)
-    assert coord.prepare() == 0  # before the first stage: nothing the team can prepare
+    assert coord.prepare() > 0  # the first stage's likeliest values
     for j in range(prob.stages):
         order = [(j + k) % 3 for k in range(3)]  # a different carrier comes last at each stage
         for k, c in enumerate(order):

@@ -178,8 +178,8 @@ def test_a_preparation_stopped_between_steps_leaves_the_decision_as_it_was(monke
 
 
 def test_before_the_first_stage_only_chained_posteriors_prepare():
-    """Stage -1 holds the priors when the posteriors chain (every learner refits its own values); a
-    Poisson-Gamma problem, team learning and a stage before -1 have nothing to prepare there."""
+    """Stage -1 holds the priors when the posteriors chain (every learner refits, from its own values
+    or the team's); a Poisson-Gamma problem and a stage before -1 have nothing to prepare there."""
     learning.forget_posteriors()
     mixed = _problem(((Poisson(2.0),) * N, *((uncertain_from_spec(CMP_SPEC),) * N,) * (C - 1)))
     start = before_start(mixed)
@@ -189,19 +189,18 @@ def test_before_the_first_stage_only_chained_posteriors_prepare():
     assert sorted(ready) == [1, 2] and all(len(v) > 0 for v in ready.values())
     before = dataclasses.replace(before_start(mixed), stage=-2)
     assert mixed.tables.posteriors.prepare(before) == {}
-    for problem in (
-        _problem(((poisson_gamma(3.0, 1.0),) * N,) * C),
-        Problem(
-            ("a", "b", "c"),
-            (2, 1, 2),
-            N,
-            ((uncertain_from_spec(CMP_SPEC),) * N,) * C,
-            Conflicts.none(C, N),
-            learning="team",
-        ),
-    ):
-        assert problem.tables.posteriors.prepare(before_start(problem)) == {}
-        assert prepare_stage(problem, make_planner("ssap"), before_start(problem)) == 0
+    problem = _problem(((poisson_gamma(3.0, 1.0),) * N,) * C)
+    assert problem.tables.posteriors.prepare(before_start(problem)) == {}
+    assert prepare_stage(problem, make_planner("ssap"), before_start(problem)) == 0
+    team = Problem(
+        ("a", "b", "c"),
+        (2, 1, 2),
+        N,
+        ((uncertain_from_spec(CMP_SPEC),) * N,) * C,
+        Conflicts.none(C, N),
+        learning="team",
+    )
+    assert list(team.tables.posteriors.prepare(before_start(team))) == [("team", 0)]  # one shared posterior
 
 
 def test_each_prepared_stage_is_timed_as_its_end_less_its_start(monkeypatch):

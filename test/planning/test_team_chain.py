@@ -124,6 +124,7 @@ def test_decisions_are_the_same_with_the_last_point_prepared_and_without(algorit
     carrier's point (each in turn) is missing deploys as ``run_trial`` without preparing, and as a
     mission decided from a cache that chains nothing (every stage out of order, from scratch)."""
     monkeypatch.setattr(learning, "PREPARED_VALUES", 10)
+    monkeypatch.setattr(learning, "PREPARED_MULTISETS", 12)  # some stages prepared, most not
     for i, obs in enumerate(_missions(3, 11)):
         learning.forget_posteriors()
         problem = _problem(split)
@@ -273,3 +274,94 @@ def test_a_last_point_alone_at_its_stage_and_a_value_the_update_does_not_take(mo
     assert prepare_last(problem, make_planner("ssap"), _late(problem, obs, deployed, 0, 2), 2) == 0
     with pytest.raises(PlanningError, match="integer counts"):
         decide_stage(problem, make_planner("ssap"), stage_state(problem, obs, deployed, 0))
+
+
+def _multiset_probabilities(prior, size: int) -> dict[tuple, float]:
+    """Every multiset of ``size`` independent values of ``prior`` with its probability, by brute force
+    over the ordered draws."""
+    import itertools
+
+    v, p = prior.support()
+    out: dict[tuple, float] = {}
+    for draw in itertools.product(range(v.size), repeat=size):
+        key = tuple(sorted(v[list(draw)].tolist()))
+        out[key] = out.get(key, 0.0) + float(np.prod(p[list(draw)]))
+    return out
+
+
+@pytest.mark.parametrize("size", [1, 2, 3])
+def test_likeliest_multisets_are_the_brute_force_ones(size):
+    from marsupial_deploy_ros.planning.priors import DiscretePrior
+
+    prior = DiscretePrior(np.arange(7.0), np.array([0.05, 0.3, 0.21, 0.16, 0.14, 0.1, 0.04]))
+    every = _multiset_probabilities(prior, size)
+    for count in (1, 5, 20):
+        got = learning.likeliest_multisets(prior, size, count)
+        assert len(got) == min(count, len(every)) and len(set(got)) == len(got)
+        want = sorted(every.values(), reverse=True)[: len(got)]
+        np.testing.assert_allclose(sorted((every[m] for m in got), reverse=True), want, rtol=1e-12)
+    assert learning.likeliest_multisets(prior, 0, 5) == []
+    assert learning.likeliest_multisets(prior, size, 0) == []
+
+
+def test_likeliest_multisets_draw_from_the_likeliest_values_within_the_candidates(monkeypatch):
+    from marsupial_deploy_ros.planning.priors import DiscretePrior
+
+    prior = DiscretePrior(np.arange(7.0), np.array([0.05, 0.3, 0.21, 0.16, 0.14, 0.1, 0.04]))
+    monkeypatch.setattr(learning, "MULTISET_CANDIDATES", 10)  # pairs of the 4 likeliest values: 10
+    got = learning.likeliest_multisets(prior, 2, 100)
+    assert sorted(got) == sorted(_multisets_of((1.0, 2.0, 3.0, 4.0), 2))
+    monkeypatch.setattr(learning, "MULTISET_CANDIDATES", 9)
+    got = learning.likeliest_multisets(prior, 2, 100)
+    assert sorted(got) == sorted(_multisets_of((1.0, 2.0, 3.0), 2))
+
+
+def _multisets_of(values: tuple, size: int) -> list[tuple]:
+    import itertools
+
+    return [tuple(sorted(m)) for m in itertools.combinations_with_replacement(values, size)]
+
+
+def test_a_stage_whose_values_were_prepared_refits_nothing(monkeypatch):
+    """After a stage, the shared posterior is prepared for the likeliest multisets of the next stage's
+    values of the carriers scheduled then; a stage whose values are among them takes that object and
+    its tables (no refit, thresholds as from scratch); the others refit (``updates`` counts both)."""
+    monkeypatch.setattr(learning, "PREPARED_MULTISETS", 30)
+    learning.forget_posteriors()
+    problem = _problem()
+    planner = make_planner("ssap")
+    obs = np.full((C, N), np.nan)
+    deployed = np.zeros((C, N), dtype=bool)
+
+    def take(j: int, ready: dict) -> None:
+        """Stage j's values: the k-th likeliest prepared multiset (k = j), or unlikely ones at stage 3."""
+        rows = [c for c in range(C) if problem.valid[c, j]]
+        options = list(ready[("team", 0)])
+        obs[rows, j] = (0.0, 9.0, 12.0, 1.0) if j == 3 else options[j][::-1]
+
+    refits = []
+    real = learning.refit_cmp_counted
+    monkeypatch.setattr(learning, "refit_cmp_counted", lambda *a: refits.append(a) or real(*a))
+    cache = problem.tables.posteriors
+    ready = cache.prepare(before_start(problem))
+    assert list(ready) == [("team", 0)] and all(len(m) == C for m in ready[("team", 0)])
+    prepare_stage(problem, planner, before_start(problem))
+    take(0, ready)
+    fresh = _problem()
+    for j in range(N):
+        refits.clear()
+        state = stage_state(problem, obs, deployed, j)
+        view = StageView.of(problem, state)
+        view.threshold_now()
+        assert (refits == []) == (j != 3), j
+        want = fresh.tables.arrays(state.valid, j, learning.planning_priors(fresh, state))[0]
+        r = np.minimum(view.passengers, want.shape[2] - 1)
+        np.testing.assert_allclose(view.threshold_now(), want[np.arange(C), view.n, r], rtol=1e-12)
+        deployed[:, j] = decide_stage(problem, planner, state)
+        if j + 1 < N:
+            assert prepare_stage(problem, planner, state) == 30
+            ready = cache.prepare(state)
+            sizes = {len(m) for m in ready[("team", 0)]}
+            assert sizes == {3 if j + 1 == 2 else 4}  # carrier 1 is not scheduled at stage 2
+            take(j + 1, ready)
+    assert cache.updates == [1, 4]
