@@ -100,6 +100,25 @@ def spin_until(executor: Any, done: Callable[[], bool], timeout: float = 60.0) -
     return done()
 
 
+def shutdown_executor(executor: Any) -> None:
+    """Shut `executor` down after the callbacks it still runs; raise the first one that failed.
+
+    rclpy's MultiThreadedExecutor keeps running the callbacks its last spin handed to its thread
+    pool, and Executor.shutdown does not wait for them: one cut off by the shutdown (its guard
+    condition destroyed, then its nodes) fails with an exception nobody fetches, which rclpy prints
+    when the garbage collector finds it, into the output of whichever test runs then. So the pool
+    is drained first (its nodes and the guard still live), then the executor shut down, and the
+    callbacks' own exceptions come out here instead of never.
+    """
+    pool = getattr(executor, "_executor", None)  # MultiThreadedExecutor's ThreadPoolExecutor
+    if pool is not None:
+        pool.shutdown(wait=True)
+    executor.shutdown()
+    for handler in getattr(executor, "_futures", ()):
+        if handler.done() and handler.exception() is not None:
+            raise handler.exception()
+
+
 def deployments_of(
     commands: Sequence[DeployCommandRecord], carriers: Sequence[str], stages: int
 ) -> np.ndarray:

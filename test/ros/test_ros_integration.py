@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from ros_helpers import deployments_of, evaluate_deployments, make_mission, spin_until
+from ros_helpers import deployments_of, evaluate_deployments, make_mission, shutdown_executor, spin_until
 
 from marsupial_deploy_ros.io.bags import read_deploy_commands
 from marsupial_deploy_ros.nodes.decision_point_replay import DecisionPointReplay
@@ -35,7 +35,7 @@ def run_in_process(ctx, mission, tmp_path, planner_params, replay_params=None, m
     try:
         assert spin_until(executor, lambda: replay.done, timeout=120.0), "replay did not finish"
     finally:
-        executor.shutdown()
+        shutdown_executor(executor)
         replay.destroy_node()
         planner.destroy_node()
     return replay, planner
