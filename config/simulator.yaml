@@ -15,5 +15,5 @@ carrier_simulator:
     seed: 0
     period: 1.0                    # s per stage (or lockstep timeout)
     lockstep: true
-    start_delay: 1.0
+    start_delay: 120.0             # s at most to wait for the planner before stage 0
     exit_when_finished: true

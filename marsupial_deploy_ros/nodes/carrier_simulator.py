@@ -4,6 +4,9 @@ The node publishes one DecisionPoint per carrier per stage on ``<carrier_id>/dec
 counts down ``passengers_remaining`` on every deploy command it receives on
 ``<carrier_id>/deploy_command``, and moves to the next stage when every carrier's command arrived
 (``lockstep``) or after ``period`` seconds of the node clock (simulated time with use_sim_time).
+Stage 0 waits for a subscriber on every point topic (the planner, which may start later; a line
+every ``common.WAIT_LOG_PERIOD`` seconds), at most ``start_delay`` seconds: a point published to nobody is
+lost.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from marsupial_deploy_ros.mission.world import PoissonWorld, carrier_paths, simu
 from marsupial_deploy_ros.nodes.common import (
     ConfigError,
     RosArgs,
+    SubscriberWait,
     command_topic,
     declare,
     node_init,
@@ -92,9 +96,10 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     ParameterSpec("lockstep", True, Kind.BOOL, "next stage as soon as every carrier's command arrived"),
     ParameterSpec(
         "start_delay",
-        1.0,
+        120.0,
         Kind.DOUBLE,
-        "seconds (node clock) to wait for subscribers before stage 0",
+        "at most this many seconds (node clock) to wait before stage 0 for a subscriber on every "
+        "point topic (the planner); stage 0 goes out as soon as they are all there",
         minimum=0.0,
     ),
     ParameterSpec("exit_when_finished", True, Kind.BOOL, "exit after the last stage's commands (or period)"),
@@ -182,7 +187,10 @@ class CarrierSimulator(Node):
         self.commands: set[tuple[str, int]] = set()
         self.stage = -1
         self.done = False
-        self._stage_start = self._now() + self.cfg.start_delay - self.cfg.period
+        self._stage_start = self._now()
+        self._subscribers = SubscriberWait(
+            self._pubs.values(), self.cfg.start_delay, self._stage_start, "the planner", "start_delay"
+        )
         self.create_timer(0.02, self._step)
 
     def _now(self) -> float:
@@ -209,14 +217,29 @@ class CarrierSimulator(Node):
                 f"{self.remaining[cmd.carrier_id]} left"
             )
 
+    def _subscribed(self, now: float) -> bool:
+        """Before stage 0: True once every point topic has a subscriber, or start_delay passed
+        (then said once: the world does not wait for ever)."""
+        state = self._subscribers.check(now, self.get_logger().info)
+        if state == "timeout" and self.cfg.start_delay > 0:
+            self.get_logger().warning(
+                f"no subscriber on {', '.join(self._subscribers.missing())} after start_delay "
+                f"{self.cfg.start_delay:g}s; starting anyway"
+            )
+        return state != "waiting"
+
     def _step(self) -> None:
         if self.done:
             return
         now = self._now()
         ids = self.cfg.carrier_ids
-        answered = self.stage >= 0 and all((c, self.stage) in self.commands for c in ids)
-        if not ((self.cfg.lockstep and answered) or now - self._stage_start >= self.cfg.period):
-            return
+        if self.stage < 0:
+            if not self._subscribed(now):
+                return
+        else:
+            answered = all((c, self.stage) in self.commands for c in ids)
+            if not ((self.cfg.lockstep and answered) or now - self._stage_start >= self.cfg.period):
+                return
         if self.stage + 1 >= self.cfg.num_stages:
             self.done = True
             self.get_logger().info(f"mission over; passengers left {self.remaining}")

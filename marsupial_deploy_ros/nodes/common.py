@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, TypedDict, TypeVar
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.publisher import Publisher
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from marsupial_deploy_ros.io.files import FileError, load_yaml, read_text
@@ -107,6 +108,46 @@ def qos_fleet(carriers: int) -> QoSProfile:
 def latched_qos(depth: int = 1) -> QoSProfile:
     """Status-like topics: reliable, transient-local, keep-last `depth` (late subscribers get it)."""
     return reliable_qos(depth, transient_local=True)
+
+
+# --------------------------------------------------------------------------- bring-up
+
+WAIT_LOG_PERIOD = 10.0  # seconds between the "waiting for ..." lines of a node waiting at bring-up
+
+
+class SubscriberWait:
+    """Bring-up of a node whose first messages must not go to nobody: wait until every one of
+    `publishers` has a subscriber, at most `limit` seconds (node clock) from `start`, saying so
+    every WAIT_LOG_PERIOD seconds through `say` (``waiting for <what>: no subscriber on ... yet``)."""
+
+    def __init__(
+        self, publishers: Iterable[Publisher], limit: float, start: float, what: str, parameter: str
+    ) -> None:
+        self.publishers = list(publishers)
+        self.limit, self.start, self.what, self.parameter = float(limit), float(start), what, parameter
+        self._next_line = 0.0  # waited seconds at which the next line is due
+        self.said = False  # a "waiting" line went out
+
+    def missing(self) -> list[str]:
+        """The topics that have no subscriber yet."""
+        return [p.topic_name for p in self.publishers if p.get_subscription_count() == 0]
+
+    def check(self, now: float, say: Callable[[str], object]) -> str:
+        """ "ready" (every topic has a subscriber), "waiting" or "timeout" (`limit` passed first)."""
+        missing = self.missing()
+        if not missing:
+            return "ready"
+        waited = now - self.start
+        if waited >= self.limit:
+            return "timeout"
+        if waited >= self._next_line:
+            self._next_line += WAIT_LOG_PERIOD
+            self.said = True
+            say(
+                f"waiting for {self.what}: no subscriber on {', '.join(missing)} yet "
+                f"({waited:.0f}s of {self.parameter} {self.limit:g}s)"
+            )
+        return "waiting"
 
 
 # --------------------------------------------------------------------------- parameters

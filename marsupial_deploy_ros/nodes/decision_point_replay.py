@@ -11,7 +11,7 @@ Modes:
   recorded clock on ``/clock`` (rosgraph_msgs/Clock), so nodes with ``use_sim_time`` run on it.
 
 Nothing is played until every point topic has a subscriber (the planner, which may start later):
-the node says so every WAIT_LOG_PERIOD seconds, and after ``wait_for_subscribers`` without one it
+the node says so every ``common.WAIT_LOG_PERIOD`` seconds, and after ``wait_for_subscribers`` without one it
 logs an error and exits 1.
 
 Topics are relative (``<carrier_id>/decision_point``, ``<carrier_id>/deploy_command``): a
@@ -52,6 +52,7 @@ from marsupial_deploy_ros.mission.parameters import Kind, ParameterError, Parame
 from marsupial_deploy_ros.nodes.common import (
     ConfigError,
     RosArgs,
+    SubscriberWait,
     command_topic,
     declare,
     node_init,
@@ -66,7 +67,6 @@ MODES = ("lockstep", "clock")
 CLOCK_TOPIC = "/clock"
 # Bring-up: the planner may start after the replay and take a while on a busy robot computer.
 WAIT_FOR_SUBSCRIBERS = 120.0
-WAIT_LOG_PERIOD = 10.0  # seconds between the "waiting for the planner" lines
 
 PARAMETERS: tuple[ParameterSpec, ...] = (
     ParameterSpec(
@@ -339,7 +339,13 @@ class DecisionPointReplay(Node):
         self.summary = ""
         self._phase = "wait"
         self._phase_start = self._now()
-        self._wait_logged = 0.0  # waited seconds at which the next "waiting" line is due
+        self._subscribers = SubscriberWait(
+            self._pubs.values(),
+            self.config.wait_for_subscribers,
+            self._phase_start,
+            "the planner",
+            "wait_for_subscribers",
+        )
         self._stage_index = 0
         self._clock_index = 0
         self._clock_origin: float | None = None
@@ -393,27 +399,21 @@ class DecisionPointReplay(Node):
         """Bring-up: play once every point topic has a subscriber (the planner), saying so every
         WAIT_LOG_PERIOD seconds meanwhile; none after wait_for_subscribers: error, exit 1."""
         limit = self.config.wait_for_subscribers
-        missing = [c for c, pub in self._pubs.items() if pub.get_subscription_count() == 0]
         waited = now - self._phase_start
-        if missing and limit > 0:
-            topics = ", ".join(self._pubs[c].topic_name for c in missing)
-            if waited >= limit:
-                self.get_logger().error(
-                    f"no subscriber on {topics} after wait_for_subscribers {limit:g}s: is the planner "
-                    "running, in this namespace and ROS_DOMAIN_ID? Nothing was played"
-                )
-                self._finish(1)
-            elif waited >= self._wait_logged:
-                self._wait_logged += WAIT_LOG_PERIOD
-                self.get_logger().info(
-                    f"waiting for the planner: no subscriber on {topics} yet "
-                    f"({waited:.0f}s of wait_for_subscribers {limit:g}s)"
-                )
+        state = self._subscribers.check(now, self.get_logger().info)
+        if state == "waiting":
+            return
+        if state == "timeout" and limit > 0:
+            self.get_logger().error(
+                f"no subscriber on {', '.join(self._subscribers.missing())} after wait_for_subscribers "
+                f"{limit:g}s: is the planner running, in this namespace and ROS_DOMAIN_ID? Nothing was played"
+            )
+            self._finish(1)
             return
         clock_pub = self._clock_pub
         if clock_pub is not None and clock_pub.get_subscription_count() == 0 and waited < min(1.0, limit):
             return  # a moment for use_sim_time nodes' /clock subscriptions to be matched too
-        if self._wait_logged > 0:
+        if self._subscribers.said:
             self.get_logger().info(f"the planner subscribed after {waited:.1f}s; playing")
         self._set_phase(self.config.mode, now)
         self._new_subscriber()  # remember who is there now

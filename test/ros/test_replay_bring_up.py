@@ -18,7 +18,7 @@ def test_the_replay_waits_for_a_planner_started_after_it(ros_context, tmp_path, 
     executor.add_node(replay)
     planner = None
     try:
-        assert spin_until(executor, lambda: replay._wait_logged > 0, 30)  # it said it is waiting
+        assert spin_until(executor, lambda: replay._subscribers.said, 30)  # it said it is waiting
         assert replay.published == 0 and not replay.done
         assert "waiting for the planner: no subscriber on /a/decision_point" in capfd.readouterr().err
         planner = DeployPlanner(
