@@ -906,7 +906,7 @@ Prepared = dict[Any, dict[Any, tuple[tuple, Any]]]
 # Multisets of the next stage's values a shared refitted posterior is prepared for (the likeliest),
 # and the most a preparation enumerates to find them.
 PREPARED_MULTISETS = 256
-MULTISET_CANDIDATES = 20000
+MULTISET_CANDIDATES = 5000
 # What PosteriorCache.prepare_last returns: the missing value (None: no value) -> (memo key, posterior).
 LastPrepared = dict[float | None, tuple[tuple, Any]]
 
@@ -1180,9 +1180,13 @@ def likeliest_multisets(prior: DiscretePrior, size: int, count: int) -> list[tup
         top += 1
     idx = np.array(list(itertools.combinations_with_replacement(range(top), size)), dtype=np.int64)
     logp = np.log(np.maximum(p[order[:top]], 1e-300))
-    counts = np.zeros((idx.shape[0], top))
-    np.add.at(counts, (np.arange(idx.shape[0])[:, None], idx), 1.0)
-    score = logp[idx].sum(axis=1) - special.gammaln(counts + 1.0).sum(axis=1)
+    # log prod(count!) of a sorted row: the sum of log(rank within its run of equal values)
+    run = np.ones(idx.shape[0])
+    log_counts = np.zeros(idx.shape[0])
+    for i in range(1, size):
+        run = np.where(idx[:, i] == idx[:, i - 1], run + 1.0, 1.0)
+        log_counts += np.log(run)
+    score = logp[idx].sum(axis=1) - log_counts
     best = np.argsort(-score, kind="stable")[:count]
     values = v[order[:top]]
     return [tuple(sorted(values[row].tolist())) for row in idx[best]]
