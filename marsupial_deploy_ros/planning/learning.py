@@ -925,9 +925,10 @@ class PosteriorCache:
     ``planning_priors`` and cached the same way.
 
     ``prepare`` (between decision points) builds the refitted posteriors of the next stage for each
-    likely value of a carrier learning alone; the next stage's entry takes them instead of refitting
-    (and drops the others): the same objects ``posterior`` returns, so decisions do not depend on
-    whether it was called."""
+    likely value of a carrier learning alone, and for each likely multiset of the next stage's values
+    of a shared posterior; ``prepare_last``, for each likely value of the one point a stage still
+    waits for. The next stage's entry takes them instead of refitting (and drops the others): the
+    same objects ``posterior`` returns, so decisions do not depend on whether they were called."""
 
     def __init__(self, problem: Problem) -> None:
         self.problem = problem
@@ -965,11 +966,13 @@ class PosteriorCache:
         return entry[0]
 
     def prepare(self, state: StageState) -> dict[int, dict[float, tuple[tuple, UncertainPrior]]]:
-        """Per carrier whose posterior at ``state`` refits a CMP: value -> (memo key, its posterior
-        given that value at the next stage) for its PREPARED_VALUES most likely next values
-        (``CMPRefit.next_posteriors``), kept with the state's entry (built once); empty when the
-        posteriors do not chain (another family), the carrier shares its posterior (``learning: team``:
-        ``prepare_last`` prepares it once one value of the stage is missing) or no stage follows.
+        """Per carrier whose posterior at ``state`` refits a CMP from its own values: value -> (memo key,
+        its posterior given that value at the next stage) for its PREPARED_VALUES most likely next
+        values (``CMPRefit.next_posteriors``); per posterior shared with ``learning: team``, under
+        ("team", its first carrier): the sorted values of the carriers scheduled at the next stage
+        -> (memo key, the posterior given them) for the PREPARED_MULTISETS likeliest of them
+        (``likeliest_multisets`` of its predictive); kept with the state's entry (built once).
+        Empty when the posteriors do not chain (another family) or no stage follows.
         ``state.stage`` -1 is the state before the first stage (nothing seen: the priors themselves)."""
         return completed(self.preparing(state))
 

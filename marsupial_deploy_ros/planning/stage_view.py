@@ -312,13 +312,14 @@ class ThresholdTables:
     def prepare(self, state: StageState) -> int:
         """Between decision points, off a decision's path: the posteriors the decision after ``state``
         (at stage ``state.stage + 1``) may plan with, one per likely value of each refitting carrier
+        and one per likely multiset of the values of the carriers sharing a posterior
         (``PosteriorCache.prepare``), and their threshold tables for the stages that can be left
         then, so that decision looks both up instead of refitting (``prepared_entries`` reads its
-        thresholds by each carrier's value). A decision reads the tables of a prepared posterior only
-        when it plans with that very object (otherwise it computes its own), so decisions are those
-        without preparing, up to the rounding of the batched recurrence. Keeps the last call's tables
-        only; returns the number of posteriors prepared. ``state.stage`` -1 (nothing seen yet)
-        prepares the first decision."""
+        thresholds by each carrier's value when no posterior is shared). A decision reads the tables
+        of a prepared posterior only when it plans with that very object (otherwise it computes its
+        own), so decisions are those without preparing, up to the rounding of the batched
+        recurrence. Keeps the last call's tables only; returns the number of posteriors prepared.
+        ``state.stage`` -1 (nothing seen yet) prepares the first decision."""
         from marsupial_deploy_ros.planning.learning import completed
 
         return completed(self.preparing(state))
