@@ -365,3 +365,16 @@ def test_a_stage_whose_values_were_prepared_refits_nothing(monkeypatch):
             assert sizes == {3 if j + 1 == 2 else 4}  # carrier 1 is not scheduled at stage 2
             take(j + 1, ready)
     assert cache.updates == [1, 4]
+
+
+def test_a_hindsight_planner_and_a_problem_that_does_not_learn_prepare_no_last_point():
+    obs = _missions(1, 6)[0]
+    deployed = np.zeros((C, N), dtype=bool)
+    problem = _problem()
+    late = _late(problem, obs, deployed, 1, 0)
+    assert prepare_last(problem, make_planner("oracle"), late, 0) == 0
+    assert problem.tables.posteriors._last is None  # nothing prepared
+    off = _problem(learning_mode="off")
+    assert prepare_last(off, make_planner("ssap"), _late(off, obs, deployed, 1, 0), 0) == 0
+    assert prepare_last(problem, make_planner("ssap"), late, 0) > 0
+    assert problem.tables.posteriors._last is not None
