@@ -648,7 +648,7 @@ def latency(
                 used = {}
                 for label in labels[2:]:  # the share of the posterior updates taken prepared
                     refitted, taken = problems[label].tables.posteriors.updates
-                    used[label] = 100.0 * taken / max(refitted + taken, 1)
+                    used[label] = 100.0 * taken / (refitted + taken) if refitted + taken else None
                 out.append(
                     {
                         "algorithm": alg,
@@ -811,7 +811,7 @@ def markdown(results: dict, command: str) -> str:
                 f"| {r['learning_ms']:.2f} | {r['ratio']:.2f} "
                 f"| {r['learning_cold_ms']:.2f} | {r['cold_ratio']:.2f} | {r['prepare_ms']:.2f} "
                 f"| {r['prepare_start_ms']:.2f} | {'yes' if r['same_decisions'] else 'no'} "
-                f"| {r['prepared_pct']:.0f} | {first} |"
+                f"| {'–' if r['prepared_pct'] is None else format(r['prepared_pct'], '.0f')} | {first} |"
             )
         lines.append("")
     return "\n".join(lines)
