@@ -1182,7 +1182,7 @@ def likeliest_multisets(prior: DiscretePrior, size: int, count: int) -> list[tup
     while top < v.size and math.comb(top + size, size) <= MULTISET_CANDIDATES:
         top += 1
     idx = np.array(list(itertools.combinations_with_replacement(range(top), size)), dtype=np.int64)
-    logp = np.log(np.maximum(p[order[:top]], 1e-300))
+    logp = np.log(p[order[:top]])  # a support's probabilities are > 0
     # log prod(count!) of a sorted row: the sum of log(rank within its run of equal values)
     run = np.ones(idx.shape[0])
     log_counts = np.zeros(idx.shape[0])

@@ -195,7 +195,13 @@ def test_a_prepared_last_point_whose_other_values_changed_is_not_used(monkeypatc
     monkeypatch.setattr(learning, "refit_cmp_counted", lambda *a: refits.append(a) or real(*a))
     got = problem.tables.posteriors.priors(stage_state(problem, obs, deployed, 0))[0]
     assert len(refits) == 1 and got.observed == ((2.0, 3), (3.0, 1))
-    steps = preparing_last(problem, make_planner("ssap"), _late(problem, obs, deployed, 1, 2), 2)
+    obs[1, 1] = 4.0
+    assert prepare_last(problem, make_planner("ssap"), _late(problem, obs, deployed, 1, 2), 2) > 0
+    obs[1, 1] = np.nan  # an invalid point where the preparation saw a value
+    refits.clear()
+    got = problem.tables.posteriors.priors(stage_state(problem, obs, deployed, 1))[0]
+    assert len(refits) == 1 and got.observed == ((2.0, 6), (3.0, 1))
+    steps = preparing_last(problem, make_planner("ssap"), _late(problem, obs, deployed, 2, 2), 2)
     next(steps)
     steps.close()
     assert problem.tables.posteriors._last is None  # the first one was used up, the second stopped
@@ -219,6 +225,13 @@ def test_only_shared_refitting_posteriors_prepare_a_last_point():
     ):
         for m in missing:
             assert prepare_last(problem, make_planner("ssap"), _late(problem, obs, deployed, 0, m), m) == 0
+    fixed = Poisson(2.0)
+    shared = uncertain_from_spec(SPEC)
+    rows = ((fixed,) * N, (fixed,) * N, (shared,) * N, (shared,) * N)  # two carriers share a fixed prior
+    mixed = Problem(("a", "b", "c", "d"), (1,) * C, N, rows, Conflicts.none(C, N), learning="team")
+    assert mixed.tables.posteriors.sharing(0) == (0, 1)
+    assert mixed.tables.posteriors.prepare_last(_late(mixed, obs, deployed, 1, 0), 0) == {}
+    assert len(mixed.tables.posteriors.prepare_last(_late(mixed, obs, deployed, 1, 3), 3)) > 0
     problem = _problem()
     cache = PosteriorCache(problem)
     late = _late(problem, obs, deployed, 0, 0)
@@ -302,6 +315,9 @@ def test_likeliest_multisets_are_the_brute_force_ones(size):
         np.testing.assert_allclose(sorted((every[m] for m in got), reverse=True), want, rtol=1e-12)
     assert learning.likeliest_multisets(prior, 0, 5) == []
     assert learning.likeliest_multisets(prior, size, 0) == []
+    assert learning.likeliest_multisets(DiscretePrior(np.array([4.0]), np.array([1.0])), size, 3) == [
+        (4.0,) * size
+    ]
 
 
 def test_likeliest_multisets_draw_from_the_likeliest_values_within_the_candidates(monkeypatch):
