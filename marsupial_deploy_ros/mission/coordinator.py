@@ -414,10 +414,8 @@ class Coordinator:
         observed = self._observed.copy()
         for c, e in pend.items():
             observed[c, j] = e.value if e.valid else np.nan
-        state = stage_state(self._problem, observed, self._deployed, j)  # as the decision will see it
-        state.valid[missing, j] = self._valid[missing, j]
-        for c in np.flatnonzero(self._ended >= 0):
-            state.valid[c, self._ended[c] + 1 :] = False
+        state = stage_state(self._problem, observed, self._deployed, j)  # the values the decision sees
+        state.valid[missing, j] = self._valid[missing, j]  # its point is due: its tables reach this stage
 
         def steps() -> Generator[None, None, int]:
             return (yield from preparing_last(self._problem, self._planner, state, missing))

@@ -110,6 +110,8 @@ def test_team_learning_prepares_a_stage_once_its_last_point_is_missing(monkeypat
             coord.on_point(
                 point(coord.carriers[c], j, 0.0 if np.isnan(x) else x, valid=not np.isnan(x)), float(j)
             )
+            if k == 0:  # two points missing: nothing to prepare yet
+                assert coord.prepare() == 0, j
             if k == 1:  # one point missing: its likely values are prepared
                 assert coord.prepare() > 0 and coord.prepare() == 0, j
         assert coord.stage == j + 1

@@ -394,3 +394,40 @@ def test_a_hindsight_planner_and_a_problem_that_does_not_learn_prepare_no_last_p
     assert prepare_last(off, make_planner("ssap"), _late(off, obs, deployed, 1, 0), 0) == 0
     assert prepare_last(problem, make_planner("ssap"), late, 0) > 0
     assert problem.tables.posteriors._last is not None
+
+
+def test_tables_are_prepared_for_the_carriers_whose_posterior_tables_are_cached(monkeypatch):
+    """``ThresholdTables.prepare_last`` tabulates the prepared posteriors for the sharing carriers under
+    a known or constant-hazard horizon; a carrier with per-stage hazards gets none (its decision
+    computes its own); the decisions are those without preparing."""
+    from marsupial_deploy_ros.planning.horizon import Horizon
+
+    monkeypatch.setattr(learning, "PREPARED_VALUES", 6)
+    known = _problem()
+    horizons = (Horizon((0.0,)), Horizon((0.05, 0.1)), Horizon((0.1,)), Horizon((0.0,)))
+
+    def make() -> Problem:
+        return Problem(
+            known.carriers,
+            known.passengers,
+            N,
+            known.priors,
+            known.conflicts,
+            known.valid,
+            horizons=horizons,
+            learning="team",
+        )
+
+    obs = np.nan_to_num(_missions(1, 9)[0], nan=2.0)  # every point valid but carrier 1's at stage 2
+    obs[1, 2] = np.nan
+    learning.forget_posteriors()
+    want = run_trial(make(), make_planner("ssap"), obs).deployments
+    learning.forget_posteriors()
+    problem = make()
+    deployed = np.zeros((C, N), dtype=bool)
+    for j in range(N):
+        assert problem.tables.prepare_last(_late(problem, obs, deployed, j, 0), 0) == 7
+        carriers = {key[1:] for key, (post, _) in problem.tables._prepared.items()}
+        assert carriers == {(2, None), (2, 0.9), (3, None)}  # by passengers and survival: not carrier 1's
+        deployed[:, j] = decide_stage(problem, make_planner("ssap"), stage_state(problem, obs, deployed, j))
+    assert np.array_equal(deployed, want)
