@@ -902,7 +902,7 @@ Prepared = dict[Any, dict[Any, tuple[tuple, Any]]]
 # Multisets of the next stage's values a shared refitted posterior is prepared for (the likeliest),
 # and the most a preparation enumerates to find them.
 PREPARED_MULTISETS = 256
-MULTISET_CANDIDATES = 20000
+MULTISET_CANDIDATES = 5000
 # What PosteriorCache.prepare_last returns: the missing value (None: no value) -> (memo key, posterior).
 LastPrepared = dict[float | None, tuple[tuple, Any]]
 
@@ -921,9 +921,10 @@ class PosteriorCache:
     ``planning_priors`` and cached the same way.
 
     ``prepare`` (between decision points) builds the refitted posteriors of the next stage for each
-    likely value of a carrier learning alone; the next stage's entry takes them instead of refitting
-    (and drops the others): the same objects ``posterior`` returns, so decisions do not depend on
-    whether it was called."""
+    likely value of a carrier learning alone, and for each likely multiset of the next stage's values
+    of a shared posterior; ``prepare_last``, for each likely value of the one point a stage still
+    waits for. The next stage's entry takes them instead of refitting (and drops the others): the
+    same objects ``posterior`` returns, so decisions do not depend on whether they were called."""
 
     def __init__(self, problem: Problem) -> None:
         self.problem = problem
@@ -961,11 +962,13 @@ class PosteriorCache:
         return entry[0]
 
     def prepare(self, state: StageState) -> dict[int, dict[float, tuple[tuple, UncertainPrior]]]:
-        """Per carrier whose posterior at ``state`` refits a CMP: value -> (memo key, its posterior
-        given that value at the next stage) for its PREPARED_VALUES most likely next values
-        (``CMPRefit.next_posteriors``), kept with the state's entry (built once); empty when the
-        posteriors do not chain (another family), the carrier shares its posterior (``learning: team``:
-        ``prepare_last`` prepares it once one value of the stage is missing) or no stage follows.
+        """Per carrier whose posterior at ``state`` refits a CMP from its own values: value -> (memo key,
+        its posterior given that value at the next stage) for its PREPARED_VALUES most likely next
+        values (``CMPRefit.next_posteriors``); per posterior shared with ``learning: team``, under
+        ("team", its first carrier): the sorted values of the carriers scheduled at the next stage
+        -> (memo key, the posterior given them) for the PREPARED_MULTISETS likeliest of them
+        (``likeliest_multisets`` of its predictive); kept with the state's entry (built once).
+        Empty when the posteriors do not chain (another family) or no stage follows.
         ``state.stage`` -1 is the state before the first stage (nothing seen: the priors themselves)."""
         return completed(self.preparing(state))
 
@@ -1175,10 +1178,14 @@ def likeliest_multisets(prior: DiscretePrior, size: int, count: int) -> list[tup
     while top < v.size and math.comb(top + size, size) <= MULTISET_CANDIDATES:
         top += 1
     idx = np.array(list(itertools.combinations_with_replacement(range(top), size)), dtype=np.int64)
-    logp = np.log(np.maximum(p[order[:top]], 1e-300))
-    counts = np.zeros((idx.shape[0], top))
-    np.add.at(counts, (np.arange(idx.shape[0])[:, None], idx), 1.0)
-    score = logp[idx].sum(axis=1) - special.gammaln(counts + 1.0).sum(axis=1)
+    logp = np.log(p[order[:top]])  # a support's probabilities are > 0
+    # log prod(count!) of a sorted row: the sum of log(rank within its run of equal values)
+    run = np.ones(idx.shape[0])
+    log_counts = np.zeros(idx.shape[0])
+    for i in range(1, size):
+        run = np.where(idx[:, i] == idx[:, i - 1], run + 1.0, 1.0)
+        log_counts += np.log(run)
+    score = logp[idx].sum(axis=1) - log_counts
     best = np.argsort(-score, kind="stable")[:count]
     values = v[order[:top]]
     return [tuple(sorted(values[row].tolist())) for row in idx[best]]

@@ -195,7 +195,13 @@ def test_a_prepared_last_point_whose_other_values_changed_is_not_used(monkeypatc
     monkeypatch.setattr(learning, "refit_cmp_counted", lambda *a: refits.append(a) or real(*a))
     got = problem.tables.posteriors.priors(stage_state(problem, obs, deployed, 0))[0]
     assert len(refits) == 1 and got.observed == ((2.0, 3), (3.0, 1))
-    steps = preparing_last(problem, make_planner("ssap"), _late(problem, obs, deployed, 1, 2), 2)
+    obs[1, 1] = 4.0
+    assert prepare_last(problem, make_planner("ssap"), _late(problem, obs, deployed, 1, 2), 2) > 0
+    obs[1, 1] = np.nan  # an invalid point where the preparation saw a value
+    refits.clear()
+    got = problem.tables.posteriors.priors(stage_state(problem, obs, deployed, 1))[0]
+    assert len(refits) == 1 and got.observed == ((2.0, 6), (3.0, 1))
+    steps = preparing_last(problem, make_planner("ssap"), _late(problem, obs, deployed, 2, 2), 2)
     next(steps)
     steps.close()
     assert problem.tables.posteriors._last is None  # the first one was used up, the second stopped
@@ -219,6 +225,13 @@ def test_only_shared_refitting_posteriors_prepare_a_last_point():
     ):
         for m in missing:
             assert prepare_last(problem, make_planner("ssap"), _late(problem, obs, deployed, 0, m), m) == 0
+    fixed = Poisson(2.0)
+    shared = uncertain_from_spec(SPEC)
+    rows = ((fixed,) * N, (fixed,) * N, (shared,) * N, (shared,) * N)  # two carriers share a fixed prior
+    mixed = Problem(("a", "b", "c", "d"), (1,) * C, N, rows, Conflicts.none(C, N), learning="team")
+    assert mixed.tables.posteriors.sharing(0) == (0, 1)
+    assert mixed.tables.posteriors.prepare_last(_late(mixed, obs, deployed, 1, 0), 0) == {}
+    assert len(mixed.tables.posteriors.prepare_last(_late(mixed, obs, deployed, 1, 3), 3)) > 0
     problem = _problem()
     cache = PosteriorCache(problem)
     late = _late(problem, obs, deployed, 0, 0)
@@ -302,6 +315,9 @@ def test_likeliest_multisets_are_the_brute_force_ones(size):
         np.testing.assert_allclose(sorted((every[m] for m in got), reverse=True), want, rtol=1e-12)
     assert learning.likeliest_multisets(prior, 0, 5) == []
     assert learning.likeliest_multisets(prior, size, 0) == []
+    assert learning.likeliest_multisets(DiscretePrior(np.array([4.0]), np.array([1.0])), size, 3) == [
+        (4.0,) * size
+    ]
 
 
 def test_likeliest_multisets_draw_from_the_likeliest_values_within_the_candidates(monkeypatch):
@@ -365,3 +381,53 @@ def test_a_stage_whose_values_were_prepared_refits_nothing(monkeypatch):
             assert sizes == {3 if j + 1 == 2 else 4}  # carrier 1 is not scheduled at stage 2
             take(j + 1, ready)
     assert cache.updates == [1, 4]
+
+
+def test_a_hindsight_planner_and_a_problem_that_does_not_learn_prepare_no_last_point():
+    obs = _missions(1, 6)[0]
+    deployed = np.zeros((C, N), dtype=bool)
+    problem = _problem()
+    late = _late(problem, obs, deployed, 1, 0)
+    assert prepare_last(problem, make_planner("oracle"), late, 0) == 0
+    assert problem.tables.posteriors._last is None  # nothing prepared
+    off = _problem(learning_mode="off")
+    assert prepare_last(off, make_planner("ssap"), _late(off, obs, deployed, 1, 0), 0) == 0
+    assert prepare_last(problem, make_planner("ssap"), late, 0) > 0
+    assert problem.tables.posteriors._last is not None
+
+
+def test_tables_are_prepared_for_the_carriers_whose_posterior_tables_are_cached(monkeypatch):
+    """``ThresholdTables.prepare_last`` tabulates the prepared posteriors for the sharing carriers under
+    a known or constant-hazard horizon; a carrier with per-stage hazards gets none (its decision
+    computes its own); the decisions are those without preparing."""
+    from marsupial_deploy_ros.planning.horizon import Horizon
+
+    monkeypatch.setattr(learning, "PREPARED_VALUES", 6)
+    known = _problem()
+    horizons = (Horizon((0.0,)), Horizon((0.05, 0.1)), Horizon((0.1,)), Horizon((0.0,)))
+
+    def make() -> Problem:
+        return Problem(
+            known.carriers,
+            known.passengers,
+            N,
+            known.priors,
+            known.conflicts,
+            known.valid,
+            horizons=horizons,
+            learning="team",
+        )
+
+    obs = np.nan_to_num(_missions(1, 9)[0], nan=2.0)  # every point valid but carrier 1's at stage 2
+    obs[1, 2] = np.nan
+    learning.forget_posteriors()
+    want = run_trial(make(), make_planner("ssap"), obs).deployments
+    learning.forget_posteriors()
+    problem = make()
+    deployed = np.zeros((C, N), dtype=bool)
+    for j in range(N):
+        assert problem.tables.prepare_last(_late(problem, obs, deployed, j, 0), 0) == 7
+        carriers = {key[1:] for key, (post, _) in problem.tables._prepared.items()}
+        assert carriers == {(2, None), (2, 0.9), (3, None)}  # by passengers and survival: not carrier 1's
+        deployed[:, j] = decide_stage(problem, make_planner("ssap"), stage_state(problem, obs, deployed, j))
+    assert np.array_equal(deployed, want)
