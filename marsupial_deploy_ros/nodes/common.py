@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, TypedDict, TypeVar
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.publisher import Publisher
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from marsupial_deploy_ros.io.files import FileError, load_yaml, read_text
@@ -107,6 +108,46 @@ def qos_fleet(carriers: int) -> QoSProfile:
 def latched_qos(depth: int = 1) -> QoSProfile:
     """Status-like topics: reliable, transient-local, keep-last `depth` (late subscribers get it)."""
     return reliable_qos(depth, transient_local=True)
+
+
+# --------------------------------------------------------------------------- bring-up
+
+WAIT_LOG_PERIOD = 10.0  # seconds between the "waiting for ..." lines of a node waiting at bring-up
+
+
+class SubscriberWait:
+    """Bring-up of a node whose first messages must not go to nobody: wait until every one of
+    `publishers` has a subscriber, at most `limit` seconds (node clock) from `start`, saying so
+    every WAIT_LOG_PERIOD seconds through `say` (``waiting for <what>: no subscriber on ... yet``)."""
+
+    def __init__(
+        self, publishers: Iterable[Publisher], limit: float, start: float, what: str, parameter: str
+    ) -> None:
+        self.publishers = list(publishers)
+        self.limit, self.start, self.what, self.parameter = float(limit), float(start), what, parameter
+        self._next_line = 0.0  # waited seconds at which the next line is due
+        self.said = False  # a "waiting" line went out
+
+    def missing(self) -> list[str]:
+        """The topics that have no subscriber yet."""
+        return [p.topic_name for p in self.publishers if p.get_subscription_count() == 0]
+
+    def check(self, now: float, say: Callable[[str], object]) -> str:
+        """ "ready" (every topic has a subscriber), "waiting" or "timeout" (`limit` passed first)."""
+        missing = self.missing()
+        if not missing:
+            return "ready"
+        waited = now - self.start
+        if waited >= self.limit:
+            return "timeout"
+        if waited >= self._next_line:
+            self._next_line += WAIT_LOG_PERIOD
+            self.said = True
+            say(
+                f"waiting for {self.what}: no subscriber on {', '.join(missing)} yet "
+                f"({waited:.0f}s of {self.parameter} {self.limit:g}s)"
+            )
+        return "waiting"
 
 
 # --------------------------------------------------------------------------- parameters
@@ -334,8 +375,9 @@ def run_node(
     parameters given as other arguments. `make_node(values, strict)` builds the node (`strict`:
     the names from node-specific sections, which must be known). Every start-up failure (a bad
     params file or ROS argument, `user_errors` or any other exception from the node's
-    constructor) is one ``<name>: error: ...`` line and exit 2. `spin(node)` runs the node and
-    returns the exit status; Ctrl-C / external shutdown returns `interrupted`.
+    constructor) is one ``<name>: error: ...`` line and exit 2; a Ctrl-C before the node is built
+    is one ``<name>: interrupted during start-up`` line and exit 130. `spin(node)` runs the node
+    and returns the exit status; Ctrl-C / external shutdown while it runs returns `interrupted`.
     """
     import rclpy
     from rclpy.executors import ExternalShutdownException
@@ -363,19 +405,21 @@ def run_node(
     if problem:
         print(f"{name}: error: {problem}", file=sys.stderr)
         return 2
+    from marsupial_deploy_ros.nodes import console
+
     try:
         rclpy.init(args=argv)
     except Exception as exc:  # e.g. an unparsable --ros-args params file
         print(f"{name}: error: ROS arguments: {ros_error(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        return interrupted
-    from marsupial_deploy_ros.nodes import console
-
+        rclpy.try_shutdown()
+        return console.say_interrupted(name)
     if console.interrupted():  # a Ctrl-C before rclpy took over the signal that Python swallowed
         rclpy.try_shutdown()
-        return interrupted
+        return console.say_interrupted(name)
     node = None
+    running = False
     try:
         try:
             node = make_node(values, strict)
@@ -384,13 +428,15 @@ def run_node(
             return 2
         except Exception as exc:  # rclpy parameter errors (e.g. wrong override type): one line
             if not rclpy.ok():  # a Ctrl-C during construction shut the context down under it
-                return interrupted
+                return console.say_interrupted(name)
             print(f"{name}: error: {type(exc).__name__}: {one_line(exc)}", file=sys.stderr)
             return 2
+        running = True
         return spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
-        return interrupted
+        return interrupted if running else console.say_interrupted(name)
     finally:
+        console.stop_raising()  # a Ctrl-C while shutting down is recorded; the shutdown completes
         if node is not None:
             node.destroy_node()
         if rclpy.ok():

@@ -21,6 +21,7 @@ the same object (memoised), so threshold tables cache by posterior state.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections import Counter, OrderedDict
 from collections.abc import Callable, Generator, Iterable, Iterator, Mapping, Sequence
@@ -895,7 +896,15 @@ CACHED_STATES = 1024
 # Next values a carrier's refitted posterior is prepared for (the predictive's most likely ones).
 PREPARED_VALUES = 256
 # What PosteriorCache.prepare returns: carrier -> next value -> (memo key, posterior given it).
-Prepared = dict[int, dict[float, tuple[tuple, Any]]]
+# With ``learning: team`` a shared posterior's entry is ("team", its first carrier) -> the stage's
+# values (sorted) -> (memo key, posterior given them).
+Prepared = dict[Any, dict[Any, tuple[tuple, Any]]]
+# Multisets of the next stage's values a shared refitted posterior is prepared for (the likeliest),
+# and the most a preparation enumerates to find them.
+PREPARED_MULTISETS = 256
+MULTISET_CANDIDATES = 5000
+# What PosteriorCache.prepare_last returns: the missing value (None: no value) -> (memo key, posterior).
+LastPrepared = dict[float | None, tuple[tuple, Any]]
 
 
 class PosteriorCache:
@@ -904,25 +913,41 @@ class PosteriorCache:
     sufficient statistics (sum, count) of every carrier, so the next stage of the same mission (the same
     values plus one column) updates them in O(1) per carrier instead of re-reading the history; the
     statistics are exact integers, so the posteriors are those ``planning_priors`` returns (same state).
-    When every learning carrier refits a CMP (``cmp_refit``) to its own values, the next stage's
-    posterior is the previous stage's conditioned on the new value: the same state, its refit started
-    from the previous fit (a warm start). Other states (another family, ``learning: team``, a value
-    the update does not take) are computed by ``planning_priors`` and cached the same way.
+    When every learning carrier refits a CMP (``cmp_refit``), the next stage's posterior is the
+    previous stage's conditioned on the new values it learns from (its own, or with ``learning: team``
+    those of every carrier sharing its prior, which share one posterior object): the same state, its
+    refit started from the previous fit (a warm start). Other states (another family, a value the
+    update does not take, a stage whose previous one is not cached) are computed by
+    ``planning_priors`` and cached the same way.
 
     ``prepare`` (between decision points) builds the refitted posteriors of the next stage for each
-    likely value; the next stage's entry takes them instead of refitting (and drops the others): the
-    same objects ``posterior`` returns, so decisions do not depend on whether it was called."""
+    likely value of a carrier learning alone, and for each likely multiset of the next stage's values
+    of a shared posterior; ``prepare_last``, for each likely value of the one point a stage still
+    waits for. The next stage's entry takes them instead of refitting (and drops the others): the
+    same objects ``posterior`` returns, so decisions do not depend on whether they were called."""
 
     def __init__(self, problem: Problem) -> None:
         self.problem = problem
         self._fast = _poisson_gamma_fast(problem)
         self._chain = (
             problem.learns
-            and problem.learning == "carrier"
+            and problem.learning in ("carrier", "team")
             and all(isinstance(row[0], CMPRefit) or not is_uncertain(row[0]) for row in problem.priors)
+        )
+        # per carrier, the carriers whose values its posterior learns from (``seen_values``)
+        mine = [row[0] for row in problem.priors]
+        self._sharing = tuple(
+            tuple(k for k, other in enumerate(mine) if other is prior) if problem.learning == "team" else (c,)
+            for c, prior in enumerate(mine)
         )
         # observed[:, :stage + 1] bytes -> [priors, totals, counts]; totals None off the fast path
         self._entries: dict[bytes, list] = {}
+        # prepare_last's: (stage, observed[:, :stage] bytes, missing carrier, the stage's values, options)
+        self._last: tuple | None = None
+        # prepared posteriors a decision has passed (freeing hundreds of them takes a millisecond)
+        self._spent: list = []
+        # chained posteriors conditioned on a stage's values: [refitted then, taken prepared]
+        self.updates = [0, 0]
 
     def priors(self, state: StageState) -> tuple[Prior | None, ...]:
         """``planning_priors(problem, state)``, from the cache or the previous stage's entry."""
@@ -937,16 +962,20 @@ class PosteriorCache:
         return entry[0]
 
     def prepare(self, state: StageState) -> dict[int, dict[float, tuple[tuple, UncertainPrior]]]:
-        """Per carrier whose posterior at ``state`` refits a CMP: value -> (memo key, its posterior
-        given that value at the next stage) for its PREPARED_VALUES most likely next values
-        (``CMPRefit.next_posteriors``), kept with the state's entry (built once); empty when the
-        posteriors do not chain (another family, ``learning: team``) or no stage follows.
+        """Per carrier whose posterior at ``state`` refits a CMP from its own values: value -> (memo key,
+        its posterior given that value at the next stage) for its PREPARED_VALUES most likely next
+        values (``CMPRefit.next_posteriors``); per posterior shared with ``learning: team``, under
+        ("team", its first carrier): the sorted values of the carriers scheduled at the next stage
+        -> (memo key, the posterior given them) for the PREPARED_MULTISETS likeliest of them
+        (``likeliest_multisets`` of its predictive); kept with the state's entry (built once).
+        Empty when the posteriors do not chain (another family) or no stage follows.
         ``state.stage`` -1 is the state before the first stage (nothing seen: the priors themselves)."""
         return completed(self.preparing(state))
 
     def preparing(self, state: StageState) -> Generator[None, None, Prepared]:
         """``prepare`` in steps: yields after each refit and returns its result; the result is kept
         with the state's entry only after the last refit (a caller that stops early keeps none)."""
+        self._spent.clear()
         if not self._chain or not -1 <= int(state.stage) < state.stages - 1:
             return {}
         entry = self._entry(state)
@@ -955,13 +984,77 @@ class PosteriorCache:
         if len(entry) < 4:
             ready: Prepared = {}
             for c, post in enumerate(entry[0]):
-                if isinstance(post, CMPRefit):
+                if not isinstance(post, CMPRefit):
+                    continue
+                sharing = self._sharing[c]
+                if len(sharing) == 1:
                     options = ready[c] = {}
                     for value, item in post.iter_next_posteriors(PREPARED_VALUES):
                         options[value] = item
                         yield
+                elif sharing[0] == c:
+                    scheduled = np.asarray(state.valid, dtype=bool)[list(sharing), state.stage + 1]
+                    g = int(np.count_nonzero(scheduled))  # the values the next stage brings
+                    team = ready[("team", c)] = {}
+                    for values in likeliest_multisets(post, g, PREPARED_MULTISETS):
+                        key, build = post._after(np.array(values))
+                        hit = _MEMO.get(key)
+                        team[values] = (key, hit if hit is not None else build())
+                        yield
             entry.append(ready)
         return entry[3]
+
+    def sharing(self, carrier: int) -> tuple[int, ...]:
+        """The carriers whose values the carrier's posterior learns from (it among them): itself, or
+        with ``learning: team`` every carrier holding its prior object (``seen_values``)."""
+        return self._sharing[carrier]
+
+    def prepare_last(self, state: StageState, missing: int) -> LastPrepared:
+        """With ``learning: team``, when every value of stage ``state.stage`` is in but carrier
+        ``missing``'s (NaN in ``state.observed``): value of that carrier (None: no value) -> (memo key,
+        the posterior the carriers sharing its prior plan with at that stage given it), for the
+        PREPARED_VALUES most likely values of the posterior before the stage; built as the decision
+        builds it (conditioned on the stage's values, its refit started from the previous stage's fit),
+        the memo's object where it holds one. The decision at that stage takes the object of the
+        value that came, when the other values are those seen here (kept until then; the last call
+        only). Empty when the posteriors do not chain, the carrier learns alone or a value the update
+        does not take is among the others (the decision reports it)."""
+        return completed(self.preparing_last(state, missing))
+
+    def preparing_last(self, state: StageState, missing: int) -> Generator[None, None, LastPrepared]:
+        """``prepare_last`` in steps: yields after each refit; kept only after the last one."""
+        self._spent.clear()
+        j = int(state.stage)
+        C = self.problem.n_carriers
+        if (
+            not (self._chain and 0 <= j < state.stages and 0 <= missing < C)
+            or len(self._sharing[missing]) < 2
+        ):
+            return {}
+        obs = np.array(state.observed, dtype=np.float64)
+        obs[missing, j] = np.nan
+        prev = self._entry(_at_stage(state, j - 1, obs))
+        post = None if prev is None else prev[0][missing]
+        if not isinstance(post, CMPRefit):
+            return {}
+        column = obs[:, j].tolist()
+        known = [column[k] for k in self._sharing[missing] if column[k] == column[k]]
+        if not all(0.0 <= v < _EXACT_SUM and v == math.floor(v) for v in known):
+            return {}
+        v, p = post.support()
+        if v.size > PREPARED_VALUES:
+            v = np.sort(v[np.argsort(p, kind="stable")[::-1][:PREPARED_VALUES]])
+        options: LastPrepared = {}
+        for value in [None, *v.tolist()]:
+            x = known if value is None else [*known, value]
+            if not x:
+                continue  # no value at the stage: the posterior before it
+            key, build = post._after(np.array(x))
+            hit = _MEMO.get(key)
+            options[value] = (key, hit if hit is not None else build())
+            yield
+        self._last = (j, obs[:, :j].tobytes(), missing, column, options)
+        return options
 
     def stats(self, state: StageState) -> tuple[list[float], list[int]] | None:
         """Per carrier, the sum and the count of the values its Poisson-Gamma posterior has learnt from
@@ -1004,10 +1097,41 @@ class PosteriorCache:
             return None
         out = list(prev[0])
         ready = prev.pop() if len(prev) > 3 else {}  # used once: the mission has moved on
-        for c, v in enumerate(obs[:, j].tolist()):
-            if out[c] is not None and v == v:  # a learning carrier with a value at this stage
-                hit = ready.get(c, {}).get(v)
-                out[c] = out[c].posterior([v]) if hit is None else adopt(*hit)
+        if ready:
+            self._spent.append(ready)  # freed by the next preparation, off the decision's path
+        column = obs[:, j].tolist()
+        late = None  # prepare_last's (missing carrier, posterior) for the values that came
+        last = self._last
+        if last is not None and last[0] == j and last[1] == obs[:, :j].tobytes():
+            self._spent.append(last)
+            self._last = None  # used once
+            m = last[2]
+            if all(
+                a == b or (a != a and b != b)
+                for k, (a, b) in enumerate(zip(column, last[3], strict=True))
+                if k != m
+            ):
+                found = last[4].get(column[m] if column[m] == column[m] else None)
+                late = None if found is None else (m, found)
+        done: dict[int, UncertainPrior] = {}  # first carrier of a shared posterior -> its update
+        for c, post in enumerate(prev[0]):
+            if post is None:
+                continue
+            sharing = self._sharing[c]
+            if sharing[0] in done:
+                out[c] = done[sharing[0]]
+                continue
+            x = [column[k] for k in sharing if column[k] == column[k]]  # the values seen at stage j
+            hit = None
+            if len(sharing) == 1 and len(x) == 1:
+                hit = ready.get(c, {}).get(x[0])
+            elif len(sharing) > 1:  # prepared for the stage's values, or for its last point's
+                hit = ready.get(("team", sharing[0]), {}).get(tuple(sorted(x)))
+                if hit is None and late is not None and late[0] in sharing:
+                    hit = late[1]
+            if x:
+                self.updates[hit is not None] += 1
+            out[c] = done[sharing[0]] = post if not x else post.posterior(x) if hit is None else adopt(*hit)
         return [tuple(out), None, None]
 
     @staticmethod
@@ -1040,6 +1164,38 @@ class PosteriorCache:
             totals[c] = total
             counts[c] += 1
         return [None, totals, counts]
+
+
+def likeliest_multisets(prior: DiscretePrior, size: int, count: int) -> list[tuple[float, ...]]:
+    """The ``count`` likeliest multisets of ``size`` independent values of ``prior`` (each a sorted
+    tuple; ties by the order of enumeration), drawn from its likeliest values, as many as keep
+    the multisets enumerated within MULTISET_CANDIDATES; [] for ``size`` 0."""
+    if size <= 0 or count <= 0:
+        return []
+    v, p = prior.support()
+    order = np.argsort(p, kind="stable")[::-1]
+    top = 1
+    while top < v.size and math.comb(top + size, size) <= MULTISET_CANDIDATES:
+        top += 1
+    idx = np.array(list(itertools.combinations_with_replacement(range(top), size)), dtype=np.int64)
+    logp = np.log(p[order[:top]])  # a support's probabilities are > 0
+    # log prod(count!) of a sorted row: the sum of log(rank within its run of equal values)
+    run = np.ones(idx.shape[0])
+    log_counts = np.zeros(idx.shape[0])
+    for i in range(1, size):
+        run = np.where(idx[:, i] == idx[:, i - 1], run + 1.0, 1.0)
+        log_counts += np.log(run)
+    score = logp[idx].sum(axis=1) - log_counts
+    best = np.argsort(-score, kind="stable")[:count]
+    values = v[order[:top]]
+    return [tuple(sorted(values[row].tolist())) for row in idx[best]]
+
+
+def _at_stage(state: StageState, stage: int, observed: np.ndarray) -> StageState:
+    """``state`` at another stage with other observations (the cache reads only these two)."""
+    import dataclasses
+
+    return dataclasses.replace(state, stage=stage, observed=observed)
 
 
 def posterior_knots(priors: Sequence[DiscretePrior]) -> list[tuple[np.ndarray, np.ndarray]]:

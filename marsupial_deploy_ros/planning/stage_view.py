@@ -312,13 +312,14 @@ class ThresholdTables:
     def prepare(self, state: StageState) -> int:
         """Between decision points, off a decision's path: the posteriors the decision after ``state``
         (at stage ``state.stage + 1``) may plan with, one per likely value of each refitting carrier
+        and one per likely multiset of the values of the carriers sharing a posterior
         (``PosteriorCache.prepare``), and their threshold tables for the stages that can be left
         then, so that decision looks both up instead of refitting (``prepared_entries`` reads its
-        thresholds by each carrier's value). A decision reads the tables of a prepared posterior only
-        when it plans with that very object (otherwise it computes its own), so decisions are those
-        without preparing, up to the rounding of the batched recurrence. Keeps the last call's tables
-        only; returns the number of posteriors prepared. ``state.stage`` -1 (nothing seen yet)
-        prepares the first decision."""
+        thresholds by each carrier's value when no posterior is shared). A decision reads the tables
+        of a prepared posterior only when it plans with that very object (otherwise it computes its
+        own), so decisions are those without preparing, up to the rounding of the batched
+        recurrence. Keeps the last call's tables only; returns the number of posteriors prepared.
+        ``state.stage`` -1 (nothing seen yet) prepares the first decision."""
         from marsupial_deploy_ros.planning.learning import completed
 
         return completed(self.preparing(state))
@@ -339,6 +340,9 @@ class ThresholdTables:
             n = int(valid[c, stage:].sum())
             options = ready.get(c)
             if options is None:
+                team = ready.get(("team", c))
+                for _, post in () if team is None else team.values():
+                    self._todo_tables(post, self.posteriors.sharing(c), valid, stage, prepared, todo, posts)
                 by_value.append(None)
                 continue
             keys: dict = {}  # value (None: no value at that stage) -> table key
@@ -371,6 +375,61 @@ class ThresholdTables:
             obs = np.asarray(state.observed, dtype=np.float64)
             self._ready = (stage, obs[:, :stage].tobytes(), rows)
         return sum(len(options) for options in ready.values())
+
+    def prepare_last(self, state: StageState, missing: int) -> int:
+        """With ``learning: team``, when every value of stage ``state.stage`` is in but carrier
+        ``missing``'s (NaN in ``state.observed``, its schedule in ``state.valid``): the posteriors
+        that decision may plan with, one per likely value of that carrier
+        (``PosteriorCache.prepare_last``), and their threshold tables for every carrier sharing them,
+        so that decision looks them up instead of refitting; decisions are those without preparing.
+        Returns the number of posteriors prepared."""
+        from marsupial_deploy_ros.planning.learning import completed
+
+        return completed(self.preparing_last(state, missing))
+
+    def preparing_last(self, state: StageState, missing: int) -> Generator[None, None, int]:
+        """``prepare_last`` in steps (the refits, then the tables): yields between them; the tables are
+        read by decisions only once it has returned."""
+        ready = yield from self.posteriors.preparing_last(state, missing)
+        if not ready:
+            return 0
+        stage = int(state.stage)
+        valid = np.asarray(state.valid, dtype=bool)
+        todo: list[tuple[int, tuple, int, float | None]] = []
+        posts: list = []
+        prepared = dict(self._prepared)
+        for _, post in ready.values():
+            self._todo_tables(post, self.posteriors.sharing(missing), valid, stage, prepared, todo, posts)
+        if todo:
+            yield
+        for (_, key, _, _), table in zip(todo, self._tabulate(todo, posts), strict=True):
+            prepared[key] = (prepared[key][0], table)
+        self._prepared = prepared
+        return len(ready)
+
+    def _todo_tables(
+        self,
+        post: Prior,
+        carriers: Sequence[int],
+        valid: np.ndarray,
+        stage: int,
+        prepared: dict,
+        todo: list[tuple[int, tuple, int, float | None]],
+        posts: list,
+    ) -> None:
+        """Enter in ``prepared`` (a placeholder), ``todo`` and ``posts`` the tables of ``post`` that
+        ``carriers`` plan with from ``stage`` on and that are neither prepared nor cached yet."""
+        for c in carriers:
+            n = int(valid[c, stage:].sum())
+            found = self._posterior_key(c, post, valid, stage)
+            if found is None:
+                continue
+            key = found[0]
+            if key in prepared or (key in self._posterior and self._posterior[key][0].shape[0] > n):
+                continue
+            prepared[key] = (post, (np.empty((0, 0)), np.empty((0, 0))))
+            todo.append((c, key, n, found[1]))
+            posts.append(post)
 
     def prepared_entries(
         self, state: StageState, n: np.ndarray, r: np.ndarray
