@@ -219,3 +219,6 @@ def test_exact_with_a_prior_wider_than_it_holds_is_refused_at_start() -> None:
     assert make(algorithm="exact", prior="pmf:support=0;2;5,probs=0.5;0.3;0.2").algorithm == "exact"
     with pytest.raises(MissionError, match=message):
         retune(make(), {"algorithm": "exact"})  # switching to exact while the node runs: refused alike
+    hazard = r"^parameter 'algorithm': hazard: the exact solver needs known horizons"
+    with pytest.raises(MissionError, match=hazard):
+        make(algorithm="exact", prior="pmf:support=0;2;5,probs=0.5;0.3;0.2", hazard="0.1")

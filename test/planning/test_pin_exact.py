@@ -370,3 +370,22 @@ def test_the_planner_refuses_a_prior_wider_than_max_support_before_any_solve(mon
     one = Problem.stationary(1, 1, 2, smooth)
     with pytest.raises(PlanningError, match=r"^prior: exact needs a discrete prior \(carrier 0, stage 0\)$"):
         make_planner("exact").decide(one, one.initial_state(np.array([1.0])))
+
+
+def test_a_random_horizon_is_refused_before_any_solve(monkeypatch):
+    from marsupial_deploy_ros.planning.planners import exact
+
+    prob = Problem.stationary(2, 1, 3, pmf([0, 2], [0.5, 0.5]), hazard={"1": 0.1})
+    message = r"^hazard: the exact solver needs known horizons \(a random one is not modelled\)$"
+    with pytest.raises(PlanningError, match=message):
+        exact_value(prob)
+    with pytest.raises(PlanningError, match=message):
+        solver_for(prob)
+
+    def no_solve(*args, **kwargs):
+        raise AssertionError("solved")
+
+    monkeypatch.setattr(exact, "cached_solver", no_solve)
+    with pytest.raises(PlanningError, match=message):
+        make_planner("exact").decide(prob, prob.initial_state(np.array([0.0, 2.0])))
+    exact.known_horizons(Problem.stationary(2, 1, 3, pmf([0, 2], [0.5, 0.5]), hazard={"1": 0.0}))

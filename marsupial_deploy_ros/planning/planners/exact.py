@@ -392,6 +392,14 @@ class ExactSolver:
 
 
 # -- Problem adapter and planner ------------------------------------------------------------------
+def known_horizons(problem) -> None:
+    """Refuse (one line) a problem whose missions may end early: the solvers model the known horizon."""
+    if problem.has_hazard:
+        raise PlanningError(
+            "hazard: the exact solver needs known horizons (a random one is not modelled)"
+        ) from None
+
+
 def solver_for(
     problem,
     valid: np.ndarray | None = None,
@@ -400,7 +408,9 @@ def solver_for(
     max_work: float = MAX_WORK,
     progress: SolveProgress | None = None,
 ) -> ExactSolver:
-    """An ExactSolver for a planning Problem (discrete priors only), refused when too large to solve."""
+    """An ExactSolver for a planning Problem (discrete priors, known horizons), refused when too large
+    to solve."""
+    known_horizons(problem)
     valid = np.asarray(problem.valid if valid is None else valid, dtype=bool)
     c_count, n_stages = valid.shape
     supports: list[list] = []
@@ -511,7 +521,9 @@ class ExactPlanner:
     last_info: dict = field(default_factory=dict, init=False)
 
     def check_problem(self, problem) -> None:
-        """Refuse, before any solving, a problem whose trials can show a value this planner cannot play."""
+        """Refuse, before any solving, a problem this planner cannot play: a random horizon, or trials
+        that can show a value the solver would not hold."""
+        known_horizons(problem)
         check_playable(problem, self.max_support)
 
     def decide(self, problem, state) -> np.ndarray:
@@ -633,8 +645,7 @@ class BayesSolver:
     ) -> None:
         from marsupial_deploy_ros.planning.learning import UncertainPrior
 
-        if problem.has_hazard:
-            raise PlanningError("hazard: the exact solver with learning needs known horizons") from None
+        known_horizons(problem)
         self.problem = problem
         self.max_support = int(max_support)
         self.max_states = int(max_states)
