@@ -256,12 +256,20 @@ def test_solve_progress_whatever_the_clock_origin(monkeypatch):
     assert seen == [3.0, 5.0, 7.0]
 
 
+@pytest.mark.parametrize(
+    "overlaps",
+    [
+        [[[0, 0], [1, 0], [1, 2]], [[0, 1], [1, 1]]],
+        [[[0, 1], [1, 2]], [[1, 0], [0, 2]]],  # open deployments at stage 1 and of carrier 1
+    ],
+)
 @pytest.mark.parametrize("N", [3, 4])
-def test_q_after_every_history_equals_the_brute_force(N):
+def test_q_after_every_history_equals_the_brute_force(N, overlaps):
     """Mid-trial Q values: the open deployments rebuilt from the history carry their k (one per
-    deployed conflicting point); each action's Q is the brute force's less the rewards settled. With
-    four stages, a deployment whose last open neighbour was at the stage before is settled."""
-    conf = Conflicts.from_overlaps([[[0, 0], [1, 0], [1, 2]], [[0, 1], [1, 1]]], 2, N)
+    deployed conflicting point) and their own value; each action's Q is the brute force's less the
+    rewards settled. With four stages, a deployment whose last open neighbour was at the stage before
+    is settled."""
+    conf = Conflicts.from_overlaps(overlaps, 2, N)
     prob = Problem.stationary(2, [1, 2], N, pmf([1, 4], [0.5, 0.5]), conf)
     solver = solver_for(prob)
     bayes = BayesOptimum(prob)
@@ -269,7 +277,8 @@ def test_q_after_every_history_equals_the_brute_force(N):
     obs = np.array([[4.0, 1.0, 4.0, 1.0], [1.0, 4.0, 4.0, 4.0]])[:, :N]
     dep = np.zeros((2, N), dtype=bool)
     dep[0, 0] = dep[1, 0] = True
-    assert solver.active_from_history(1, (0, 1), dep) == ((0, 1), (N, 1))
+    if overlaps[0][0] == [0, 0]:
+        assert solver.active_from_history(1, (0, 1), dep) == ((0, 1), (N, 1))
     for t in range(1, N):
         for mask in range(1 << (2 * t)):
             dep = np.zeros((2, N), dtype=bool)

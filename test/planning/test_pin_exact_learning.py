@@ -240,6 +240,16 @@ def test_q_values_after_every_history_equal_the_brute_force():
     assert solver.active_from_history(2, (0, 1), dep, obs) == ()
 
 
+def test_an_open_deployment_of_the_second_carrier_carries_its_own_value():
+    """(1, 0) overlaps (0, 2): carrier 1's deployment at stage 0 stays open while carrier 0 can deploy."""
+    prob = _problem([PRIOR, PRIOR], 3, [1, 1], [((1, 0), (0, 2))], "carrier")
+    obs = np.array([[6.0, 3.0, 1.0], [3.0, 6.0, 1.0]])
+    assert (3, 3.0, 0) in _every_history_equals_the_brute_force(prob, obs)
+    dep = np.zeros((2, 3), dtype=bool)
+    dep[1, 0] = True
+    assert BayesSolver(prob).active_from_history(1, (1, 0), dep, obs) == ((3, 3.0, 0),)
+
+
 def test_an_open_deployment_with_a_deployed_neighbour_carries_its_k():
     """(0, 0) overlaps (1, 0) and (1, 2): after both deploy at stage 0, (0, 0) stays open (carrier 1
     can still deploy at (1, 2)) with k = 1, and every Q after every history is the brute force's."""
@@ -267,6 +277,22 @@ def test_exact_solver_guards():
     assert bayes_value(PRIOR, 2, 1, max_states=3) == pytest.approx(bayes_value(PRIOR, 2, 1))
     with pytest.raises(PlanningError, match=r"^stages: more than 2 posterior states \(instance too large\)$"):
         bayes_value(PRIOR, 2, 1, max_states=2)
+    # a limit above 256 counted by value (10 stages, 3 passengers: more than 300 states, not 10**6)
+    assert bayes_value(PRIOR, 10, 3, max_states=10**6) > 0
+    with pytest.raises(PlanningError, match=r"^stages: more than 300 posterior states"):
+        bayes_value(PRIOR, 10, 3, max_states=300)
+
+
+def test_a_carrier_that_can_neither_deploy_nor_teach_is_not_observed():
+    """c0 has no passenger and learns alone: its value, even one outside its support, does not matter."""
+    fixed = Pmf([0.0, 2.0], [0.5, 0.5])
+    prob = Problem(("c0", "c1"), (0, 1), 2, ((PRIOR, PRIOR), (fixed, fixed)), Conflicts.none(2, 2))
+    assert prob.learns
+    decide = [
+        make_planner("exact").decide(prob, prob.initial_state(np.array([x, 2.0]))).tolist()
+        for x in (99.0, 1.0)
+    ]
+    assert decide == [[False, True], [False, True]]  # 2 > E[x] = 1: c1 deploys
 
 
 def test_the_planner_reports_its_value_states_and_seconds(monkeypatch):
