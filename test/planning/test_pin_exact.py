@@ -398,3 +398,16 @@ def test_a_random_horizon_is_refused_before_any_solve(monkeypatch):
     with pytest.raises(PlanningError, match=message):
         make_planner("exact").decide(prob, prob.initial_state(np.array([0.0, 2.0])))
     exact.known_horizons(Problem.stationary(2, 1, 3, pmf([0, 2], [0.5, 0.5]), hazard={"1": 0.0}))
+
+
+def test_many_stages_and_a_wide_max_support_are_compared_by_value():
+    """Counts above 256 (distinct int objects): the size walk stops at the last of 300 stages, and a
+    solver cached for max_support 300 is served again for another 300."""
+    from marsupial_deploy_ros.planning.planners.exact import cached_solver
+
+    prob = Problem.stationary(1, 1, 300, pmf([0, 2], [0.5, 0.5]))
+    solver = solver_for(prob)
+    assert solver.size() == (300, 300.0, 300.0)  # one state per stage: the carrier alone, by SSAP
+    assert solver.initial_value() == pytest.approx(2.0)  # 2 unless all 300 values are 0 (2^-300)
+    wide = cached_solver(prob, prob.valid, max_support=int("300"))
+    assert cached_solver(prob, prob.valid, max_support=int("300")) is wide
