@@ -256,8 +256,8 @@ def run_nodes(
                 break
             time.sleep(0.1)
         replay_rc = replay.wait()
-        try:
-            planner_rc = planner.wait(timeout=15)
+        try:  # exit_when_finished: the planner exits by itself; this is a hang guard, not a pace
+            planner_rc = planner.wait(timeout=60)
         except subprocess.TimeoutExpired:
             planner.terminate()
             try:
