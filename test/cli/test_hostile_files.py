@@ -8,8 +8,8 @@ address-space limit and a timeout per run, so a reader that blows up (a YAML bom
 from __future__ import annotations
 
 import os
+import sys
 import threading
-import time
 from pathlib import Path
 
 import pytest
@@ -150,9 +150,19 @@ def test_brief_is_bounded_on_shared_and_huge_values() -> None:
     shared: list = ["lol"] * 9
     for _ in range(30):  # 9**30 leaves if expanded
         shared = [shared] * 9
-    start = time.perf_counter()
-    text = brief(shared)
-    assert len(text) <= files.BRIEF_CHARS and time.perf_counter() - start < 1.0
+    calls = 0
+
+    def count(frame, event, arg) -> None:
+        nonlocal calls
+        calls += event == "call"
+
+    sys.setprofile(count)  # work counted in calls, not timed: the same on a loaded machine
+    try:
+        text = brief(shared)
+    finally:
+        sys.setprofile(None)
+    assert len(text) <= files.BRIEF_CHARS
+    assert calls < 2000  # a prefix of at most 4 items x 3 levels; expanding it: ~9**30 calls
     assert len(brief("x" * 10**7)) <= files.BRIEF_CHARS
     assert brief(10**5000)  # beyond the interpreter's int -> str digit limit: still a quotation
 
