@@ -228,7 +228,8 @@ START_UP_STATES: dict[str, tuple[str, list[str]]] = {
 def _interrupt_at(ros_env: dict[str, str], import_name: str, call: list[str]) -> subprocess.CompletedProcess:
     script = node_command("deploy_planner")[0]
     assert Path(script).name == "deploy_planner", "the console script is installed (make setup)"
-    command = [sys.executable, "-c", _AT_STATE, script, import_name, json.dumps(call), "--ros-args", *MISSION]
+    mission = [*MISSION, "-p", "algorithm:=ssap"]  # the least work under the profile hook
+    command = [sys.executable, "-c", _AT_STATE, script, import_name, json.dumps(call), "--ros-args", *mission]
     return subprocess.run(command, env=ros_env, capture_output=True, text=True, timeout=120)
 
 
