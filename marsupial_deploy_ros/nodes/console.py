@@ -16,7 +16,7 @@ records again, so a late Ctrl-C cannot turn a finished run into a traceback at e
 
 from __future__ import annotations
 
-import signal
+import _signal  # signal.py's own import (its enums) takes a moment a Ctrl-C could land in
 import sys
 from types import FrameType
 
@@ -49,7 +49,7 @@ def _started_by_script() -> bool:
 
 
 if _started_by_script():
-    signal.signal(signal.SIGINT, _on_sigint)
+    _signal.signal(_signal.SIGINT, _on_sigint)
 
 import importlib  # noqa: E402  (after the handler: a Ctrl-C from here on is recorded)
 
@@ -79,7 +79,7 @@ def _run(module: str) -> int:
     """Import ``nodes.<module>`` with Ctrl-C recorded, then run its main with Ctrl-C raising."""
     global _raising
     _raising = False
-    signal.signal(signal.SIGINT, _on_sigint)
+    _signal.signal(_signal.SIGINT, _on_sigint)
     try:
         node_module = importlib.import_module(f"marsupial_deploy_ros.nodes.{module}")
     except BaseException:

@@ -195,8 +195,9 @@ def on_audit(event, args):
         interrupt()
 
 def on_profile(frame, event, arg):
-    code = frame.f_code
-    if fired or event != call[0] or code.co_name != call[1] or not code.co_filename.endswith(call[2]):
+    code = frame.f_code  # for a C function (c_call, c_return): the frame calling it, and arg is it
+    name = getattr(arg, "__name__", "") if event.startswith("c_") else code.co_name
+    if fired or event != call[0] or name != call[1] or not code.co_filename.endswith(call[2]):
         return
     if call[3] and not frame.f_back.f_code.co_filename.endswith(call[3]):
         return
@@ -211,9 +212,10 @@ runpy.run_path(script, run_name="__main__")
 """
 
 NO_CALL = ["", "", "", ""]
-# state: (module whose import is interrupted, or [event, function, its file, its caller's file])
+# state: (module whose import is interrupted, or [event, function, its file (a C function: the file
+# calling it), its caller's file])
 START_UP_STATES: dict[str, tuple[str, list[str]]] = {
-    "console module loaded": ("", ["return", "signal", "/signal.py", "/nodes/console.py"]),
+    "console module loaded": ("", ["c_return", "signal", "/nodes/console.py", ""]),
     "importing the node module": ("", ["call", "<module>", "/nodes/deploy_planner.py", ""]),
     "importing rclpy's extension": ("rclpy._rclpy_pybind11", NO_CALL),
     "loading the interfaces": ("marsupial_deploy_msgs.msg._decision_point", NO_CALL),
