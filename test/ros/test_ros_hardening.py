@@ -195,8 +195,9 @@ def on_audit(event, args):
         interrupt()
 
 def on_profile(frame, event, arg):
-    code = frame.f_code
-    if fired or event != call[0] or code.co_name != call[1] or not code.co_filename.endswith(call[2]):
+    code = frame.f_code  # for a C function (c_call, c_return): the frame calling it, and arg is it
+    name = getattr(arg, "__name__", "") if event.startswith("c_") else code.co_name
+    if fired or event != call[0] or name != call[1] or not code.co_filename.endswith(call[2]):
         return
     if call[3] and not frame.f_back.f_code.co_filename.endswith(call[3]):
         return
@@ -211,9 +212,10 @@ runpy.run_path(script, run_name="__main__")
 """
 
 NO_CALL = ["", "", "", ""]
-# state: (module whose import is interrupted, or [event, function, its file, its caller's file])
+# state: (module whose import is interrupted, or [event, function, its file (a C function: the file
+# calling it), its caller's file])
 START_UP_STATES: dict[str, tuple[str, list[str]]] = {
-    "console module loaded": ("", ["return", "signal", "/signal.py", "/nodes/console.py"]),
+    "console module loaded": ("", ["c_return", "signal", "/nodes/console.py", ""]),
     "importing the node module": ("", ["call", "<module>", "/nodes/deploy_planner.py", ""]),
     "importing rclpy's extension": ("rclpy._rclpy_pybind11", NO_CALL),
     "loading the interfaces": ("marsupial_deploy_msgs.msg._decision_point", NO_CALL),
@@ -228,7 +230,8 @@ START_UP_STATES: dict[str, tuple[str, list[str]]] = {
 def _interrupt_at(ros_env: dict[str, str], import_name: str, call: list[str]) -> subprocess.CompletedProcess:
     script = node_command("deploy_planner")[0]
     assert Path(script).name == "deploy_planner", "the console script is installed (make setup)"
-    command = [sys.executable, "-c", _AT_STATE, script, import_name, json.dumps(call), "--ros-args", *MISSION]
+    mission = [*MISSION, "-p", "algorithm:=ssap"]  # the least work under the profile hook
+    command = [sys.executable, "-c", _AT_STATE, script, import_name, json.dumps(call), "--ros-args", *mission]
     return subprocess.run(command, env=ros_env, capture_output=True, text=True, timeout=120)
 
 
