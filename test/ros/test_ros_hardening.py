@@ -145,23 +145,37 @@ def test_a_negative_clock_message_does_not_kill_a_sim_time_planner(ros_env, ros_
         clock = node.create_publisher(Clock, "/clock", 10)
         points = node.create_publisher(DecisionPoint, "/a/decision_point", qos_points(2))
         node.create_subscription(DeployCommand, "/a/deploy_command", got.append, qos_commands(2))
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and (
-            clock.get_subscription_count() == 0 or points.get_subscription_count() == 0
-        ):
-            executor.spin_once(timeout_sec=0.1)
-        time.sleep(1.0)
-        clock.publish(Clock(clock=Time(sec=-5, nanosec=0)))  # one bad message
-        for _ in range(10):
-            executor.spin_once(timeout_sec=0.1)
-        assert planner.poll() is None, (tmp_path / "planner.log").read_text()[-3000:]
+        planner_log = tmp_path / "planner.log"
+
+        def tail() -> str:
+            return planner_log.read_text()[-3000:]
+
+        def spin_until(done, timeout: float, every=None) -> bool:
+            """Spin until done() (`timeout` is a hang guard), calling every() each 0.5 s meanwhile."""
+            deadline, last = time.monotonic() + timeout, -1.0
+            while not done() and time.monotonic() < deadline and planner.poll() is None:
+                if every is not None and time.monotonic() - last >= 0.5:
+                    every()
+                    last = time.monotonic()
+                executor.spin_once(timeout_sec=0.05)
+            return done()
+
+        assert spin_until(lambda: clock.get_subscription_count() and points.get_subscription_count(), 60)
+        # the bad message, again until the planner says it had it (one sent while discovery still
+        # settles on the planner's side is lost), and the planner goes on
+        bad = lambda: clock.publish(Clock(clock=Time(sec=-5, nanosec=0)))  # noqa: E731
+        assert spin_until(lambda: "a callback failed" in planner_log.read_text(), 60, bad), tail()
+        assert planner.poll() is None, tail()
         clock.publish(Clock(clock=Time(sec=100, nanosec=0)))
-        for j in range(2):
-            points.publish(DecisionPoint(carrier_id="a", stage=j, valid=True, value=3.0))
-        deadline = time.monotonic() + 30
-        while len(got) < 2 and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.1)
-        assert [m.stage for m in got] == [0, 1], (tmp_path / "planner.log").read_text()[-3000:]
+
+        def resend() -> None:  # as a carrier does: its unanswered points again (duplicates are ignored)
+            answered = {m.stage for m in got}
+            for j in (j for j in range(2) if j not in answered):
+                points.publish(DecisionPoint(carrier_id="a", stage=j, valid=True, value=3.0))
+
+        assert spin_until(lambda: {m.stage for m in got} == {0, 1}, 60, resend), tail()
+        assert [m.stage for m in got][:2] == [0, 1]  # decided in order; a re-sent point gets the same command
+        assert len({(m.stage, m.deploy) for m in got}) == 2
         assert planner.poll() is None
     finally:
         executor.shutdown()
