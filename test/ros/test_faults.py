@@ -319,26 +319,36 @@ def test_silent_carrier_times_out_and_rejoins(ros_env, ros_context, tmp_path, pr
         QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE),
     )
 
-    def spin_until(done, timeout):
-        deadline = time.monotonic() + timeout
+    def spin_until(done, timeout, every=None):
+        """Spin until done() (`timeout` is a hang guard), calling every() each 0.5 s meanwhile."""
+        deadline, last = time.monotonic() + timeout, -1.0
         while not done() and time.monotonic() < deadline and planner.poll() is None:
+            if every is not None and time.monotonic() - last >= 0.5:
+                every()
+                last = time.monotonic()
             executor.spin_once(timeout_sec=0.05)
         return done()
+
+    values = {"a": [1, 1, 1, 1, 9, 1, 1, 1], "b": [1, 1, 0, 0, 1, 1, 1, 1], "c": [9, 1, 1, 1, 1, 1, 1, 1]}
+
+    def send(j: int) -> None:
+        """Stage j's unanswered points, as the carriers (re-)send them (b is out of radio range at
+        stages 2 and 3); a point lost while discovery settles is so sent again, not assumed away."""
+        for c in carriers:
+            if (c == "b" and j in (2, 3)) or (c, j) in got:
+                continue
+            record = DecisionPointRecord(
+                stamp_ns=time.time_ns(), carrier_id=c, stage=j, valid=True, value=float(values[c][j])
+            )
+            pubs[c].publish(fill_point(DecisionPoint(), record))
 
     try:
         assert spin_until(lambda: all(p.get_subscription_count() > 0 for p in pubs.values()), 60.0), (
             procs.log(planner)
         )
-        values = {"a": [1, 1, 1, 1, 9, 1, 1, 1], "b": [1, 1, 0, 0, 1, 1, 1, 1], "c": [9, 1, 1, 1, 1, 1, 1, 1]}
         for j in range(stages):
-            for c in carriers:
-                if c == "b" and j in (2, 3):
-                    continue  # b is out of radio range
-                record = DecisionPointRecord(
-                    stamp_ns=time.time_ns(), carrier_id=c, stage=j, valid=True, value=float(values[c][j])
-                )
-                pubs[c].publish(fill_point(DecisionPoint(), record))
-            assert spin_until(lambda j=j: all((c, j) in got for c in carriers), 30.0), (j, procs.log(planner))
+            done = lambda j=j: all((c, j) in got for c in carriers)  # noqa: E731
+            assert spin_until(done, 30.0, lambda j=j: send(j)), (j, procs.log(planner))
         assert spin_until(lambda: any(h == "b" and "stage_timeout" in m for h, m in diagnostics), 10.0)
     finally:
         executor.shutdown()
