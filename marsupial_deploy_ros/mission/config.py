@@ -309,10 +309,11 @@ def _is_file_spec(text: str) -> bool:
 
 
 def _parse_hazard(text: str, carriers: tuple[str, ...]) -> Any:
-    """The ``hazard`` parameter: None (known horizon) or a spec Problem.stationary accepts."""
+    """The ``hazard`` parameter: None (known horizon), a Horizon, or carrier -> Horizon (a mapping read
+    by ``horizon.horizons_from_spec``)."""
     from marsupial_deploy_ros.io.specs import hazard_from_text
     from marsupial_deploy_ros.planning.errors import PlanningError
-    from marsupial_deploy_ros.planning.horizon import horizon_from_spec
+    from marsupial_deploy_ros.planning.horizon import horizons_from_spec
 
     if not text.strip():
         return None
@@ -324,11 +325,7 @@ def _parse_hazard(text: str, carriers: tuple[str, ...]) -> Any:
                 data = load_yaml(text, "hazard")
             except FileError as exc:
                 raise fail("hazard", f"not YAML/JSON: {str(exc).removeprefix('hazard: ')}") from None
-            if isinstance(data, Mapping) and set(map(str, data)) != {"stages", "probs"}:
-                for k in data:
-                    if str(k) not in carriers:
-                        raise fail("hazard", f"unknown carrier {k!r} (carriers: {', '.join(carriers)})")
-                return {str(k): horizon_from_spec(h, f"hazard.{k}") for k, h in data.items()}
+            return dict(zip(carriers, horizons_from_spec(data, carriers), strict=True))
         return hazard_from_text(text, "hazard")
     except PlanningError as exc:
         raise fail("hazard", str(exc)) from None
@@ -569,7 +566,8 @@ def _check_overlaps(overlaps: Any, carriers: tuple[str, ...], stages: int) -> No
 
 
 def _check_algorithm(config: PlannerConfig) -> None:
-    """The algorithm must exist and be an online planner (hindsight planners cannot run live)."""
+    """The algorithm must exist and be an online planner (hindsight planners cannot run live), and a
+    planner with a ``check_problem`` must accept the mission's problem (exact: a prior it holds whole)."""
     from marsupial_deploy_ros.errors import USER_ERRORS
 
     try:
@@ -583,3 +581,9 @@ def _check_algorithm(config: PlannerConfig) -> None:
         raise fail(
             "algorithm", f"{brief(config.algorithm)} is an offline (hindsight) planner; use an online one"
         )
+    check = getattr(planner, "check_problem", None)
+    if check is not None:
+        try:
+            check(config.problem())
+        except USER_ERRORS as exc:
+            raise fail("algorithm", str(exc)) from None

@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+from per_carrier_hazard import CARRIERS, HORIZONS, SPEC, UNKNOWN, UNKNOWN_MESSAGE
 from pin_helpers import single_carrier_dp
 
 from marsupial_deploy_ros.planning import stage_view as stage_view_module
@@ -219,7 +220,7 @@ def test_one_horizon_per_carrier_or_one_for_all():
 def test_stationary_checks_the_stages_before_the_hazard():
     with pytest.raises(PlanningError, match=r"^stages: must be an integer >= 1, got 0$"):
         Problem.stationary(1, 0, 0, poisson(2.0), hazard={"nobody": 0.1})
-    with pytest.raises(PlanningError, match=r"^hazard\.nobody: unknown carrier \(carriers: 0\)$"):
+    with pytest.raises(PlanningError, match=r"^hazard\.nobody: no such carrier \(carriers: 0\)$"):
         Problem.stationary(1, 0, 1, poisson(2.0), hazard={"nobody": 0.1})
 
 
@@ -256,12 +257,18 @@ def test_an_uncertain_prior_is_one_object_over_the_stages_and_learns_unless_off(
     assert Problem.stationary(2, 1, 2, world, learning="team").learns
 
 
+def test_the_per_carrier_hazard_rule_of_every_reader():
+    assert Problem.stationary(CARRIERS, 1, 3, poisson(2.0), hazard=SPEC).horizons == HORIZONS
+    with pytest.raises(PlanningError, match="^" + UNKNOWN_MESSAGE):
+        Problem.stationary(CARRIERS, 1, 3, poisson(2.0), hazard=UNKNOWN)
+
+
 def test_a_hazard_per_carrier_by_id():
     prob = Problem.stationary(("a", "b", "c"), 1, 3, poisson(2.0), hazard={"b": 0.25, "c": None})
     assert [h.known for h in prob.horizons] == [True, False, True]
     assert prob.has_hazard and prob.survival(0) is None and prob.survival(2) is None
     assert prob.survival(1).tolist() == pytest.approx([0.75, 0.75, 1.0])
-    with pytest.raises(PlanningError, match=r"^hazard\.d: unknown carrier \(carriers: a, b, c\)$"):
+    with pytest.raises(PlanningError, match=r"^hazard\.d: no such carrier \(carriers: a, b, c\)$"):
         Problem.stationary(("a", "b", "c"), 1, 3, poisson(2.0), hazard={"b": 0.25, "d": 0.1})
     with pytest.raises(PlanningError, match=r"^hazard\.b: "):
         Problem.stationary(("a", "b", "c"), 1, 3, poisson(2.0), hazard={"b": 2.0})
@@ -298,3 +305,24 @@ def test_observe_raises_no_floating_point_warning():
 def test_more_priors_than_carriers_are_refused_with_one_line():
     with pytest.raises(PlanningError, match=r"^prior: 3 priors given for 2 carriers$"):
         Problem.stationary(2, 1, 3, [poisson(1.0), poisson(2.0), poisson(3.0)])
+
+
+def test_conflicts_of_many_stages_are_compared_by_count_not_identity():
+    stages = int("300")  # another int object than the conflicts' own count (ints above 256 are not shared)
+    conflicts = Conflicts.none(1, int("300"))
+    assert conflicts.stages == stages and conflicts.stages is not stages
+    prob = Problem(("a",), np.array([0]), stages, ((poisson(2.0),) * stages,), conflicts)
+    assert prob.stages == 300
+
+
+def test_a_state_past_the_last_stage_is_done():
+    def state(stage):
+        ones = np.ones((1, 2))
+        return StageState(stage, ones, ones.astype(bool), np.zeros((1, 2), bool), np.array([0]))
+
+    assert [state(j).done for j in range(4)] == [False, False, True, True]
+
+
+def test_the_first_carrier_missing_from_passengers_is_named():
+    with pytest.raises(PlanningError, match=r"^passengers\.b: missing$"):
+        Problem.stationary(("a", "b", "c"), {"a": 1}, 3, poisson(2.0))
