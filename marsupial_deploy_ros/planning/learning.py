@@ -535,13 +535,23 @@ class CMPRefit(UncertainPrior):
     def iter_next_posteriors(self, limit: int) -> Iterator[tuple[float, tuple[tuple, CMPRefit]]]:
         """The items of ``next_posteriors(limit)`` in value order, each refitted when it is reached (a
         caller may stop between two refits)."""
+        for value in self.likeliest_values(limit):
+            yield value, self.prepared([value])
+
+    def likeliest_values(self, limit: int) -> list[float]:
+        """The ``limit`` most likely values of the predictive (of equal ones, the larger), in value order."""
         v, p = self.support()
         if v.size > limit:
             v = np.sort(v[np.argsort(p, kind="stable")[::-1][:limit]])
-        for value in v.tolist():
-            key, build = self._after(np.array([value]))
-            hit = _MEMO.get(key)
-            yield value, (key, hit if hit is not None else build())  # type: ignore[misc]
+        return v.tolist()
+
+    def prepared(self, values: Sequence[float]) -> tuple[tuple, CMPRefit]:
+        """(memo key, ``posterior(values)`` built as it would be) for integer ``values`` (at least
+        one): the memo's object where it holds one, else a new one kept out of the memo (``adopt``
+        enters it when it is used), so preparing changes no later ``posterior`` call."""
+        key, build = self._after(np.array(values, dtype=np.float64))
+        hit = _MEMO.get(key)
+        return key, hit if hit is not None else build()
 
     def sample_world(self, rng: np.random.Generator) -> DiscretePrior:
         """The refit has no hyperprior to draw from: every world is the current fit."""
@@ -997,9 +1007,7 @@ class PosteriorCache:
                     g = int(np.count_nonzero(scheduled))  # the values the next stage brings
                     team = ready[("team", c)] = {}
                     for values in likeliest_multisets(post, g, PREPARED_MULTISETS):
-                        key, build = post._after(np.array(values))
-                        hit = _MEMO.get(key)
-                        team[values] = (key, hit if hit is not None else build())
+                        team[values] = post.prepared(values)
                         yield
             entry.append(ready)
         return entry[3]
@@ -1041,17 +1049,12 @@ class PosteriorCache:
         known = [column[k] for k in self._sharing[missing] if column[k] == column[k]]
         if not all(0.0 <= v < _EXACT_SUM and v == math.floor(v) for v in known):
             return {}
-        v, p = post.support()
-        if v.size > PREPARED_VALUES:
-            v = np.sort(v[np.argsort(p, kind="stable")[::-1][:PREPARED_VALUES]])
         options: LastPrepared = {}
-        for value in [None, *v.tolist()]:
+        for value in [None, *post.likeliest_values(PREPARED_VALUES)]:
             x = known if value is None else [*known, value]
             if not x:
                 continue  # no value at the stage: the posterior before it
-            key, build = post._after(np.array(x))
-            hit = _MEMO.get(key)
-            options[value] = (key, hit if hit is not None else build())
+            options[value] = post.prepared(x)
             yield
         self._last = (j, obs[:, :j].tobytes(), missing, column, options)
         return options

@@ -361,11 +361,7 @@ class ThresholdTables:
                 todo.append((c, key, n, found[1]))
                 posts.append(post)
             by_value.append(keys if len(keys) == len(options) + 1 else None)
-        if todo:
-            yield
-        for (_, key, _, _), table in zip(todo, self._tabulate(todo, posts), strict=True):
-            prepared[key] = (prepared[key][0], table)
-        self._prepared = prepared
+        yield from self._fill(prepared, todo, posts)
         self._ready = None
         if now and all(self._known) and all(keys is not None for keys in by_value):
             rows = []
@@ -400,12 +396,19 @@ class ThresholdTables:
         prepared = dict(self._prepared)
         for _, post in ready.values():
             self._todo_tables(post, self.posteriors.sharing(missing), valid, stage, prepared, todo, posts)
+        yield from self._fill(prepared, todo, posts)
+        return len(ready)
+
+    def _fill(
+        self, prepared: dict, todo: list[tuple[int, tuple, int, float | None]], posts: list
+    ) -> Generator[None, None, None]:
+        """Tabulate ``todo`` (a step of its own when there is any) into ``prepared``'s placeholders and
+        make ``prepared`` the tables decisions read."""
         if todo:
             yield
         for (_, key, _, _), table in zip(todo, self._tabulate(todo, posts), strict=True):
             prepared[key] = (prepared[key][0], table)
         self._prepared = prepared
-        return len(ready)
 
     def _todo_tables(
         self,
