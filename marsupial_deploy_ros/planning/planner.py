@@ -31,6 +31,7 @@ PLANNER_MODULES = (
     "marsupial_deploy_ros.planning.planners.exact",
     "marsupial_deploy_ros.planning.planners.rollout",
     "marsupial_deploy_ros.planning.planners.decentralized",
+    "marsupial_deploy_ros.planning.planners.nested",
 )
 # Init fields that are never options.
 _NOT_OPTIONS = frozenset({"name", "seed", "time_budget", "last_info"})
