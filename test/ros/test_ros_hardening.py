@@ -188,8 +188,9 @@ def test_a_negative_clock_message_does_not_kill_a_sim_time_planner(ros_env, ros_
 
 
 # The child: runs the deploy_planner console script file as `python SCRIPT` would (runpy, argv[0] =
-# the script), with an audit hook (imports) and a profile function (calls and returns) that send the
-# process a SIGINT once, the moment it reaches the named state. The signal goes through the real
+# the script), with an audit hook (imports), a profile function (calls and returns) or a wrapped
+# function (its first call) that sends the process a SIGINT once, the moment it reaches the named
+# state. The signal goes through the real
 # handlers of that moment (Python's, the console script's, rclpy's), so every state is hit exactly,
 # whatever the load.
 _AT_STATE = r"""
@@ -219,6 +220,18 @@ def on_profile(frame, event, arg):
 
 if import_name:
     sys.addaudithook(on_audit)
+elif call[0] == "patch":  # a state after the imports: wrap the function (no profile hook's cost)
+    import importlib
+
+    module = importlib.import_module(call[2])
+    real = getattr(module, call[1])
+
+    def first_call(*args, **kwargs):
+        if not fired:
+            interrupt()
+        return real(*args, **kwargs)
+
+    setattr(module, call[1], first_call)
 else:
     sys.setprofile(on_profile)
 sys.argv = [script, *sys.argv[4:]]
@@ -259,6 +272,6 @@ def test_ctrl_c_during_start_up_is_one_line_and_exit_130(ros_env, state) -> None
 
 
 def test_ctrl_c_while_spinning_is_a_clean_shutdown(ros_env) -> None:
-    proc = _interrupt_at(ros_env, "", ["call", "spin_once", "/rclpy/__init__.py", "/nodes/deploy_planner.py"])
+    proc = _interrupt_at(ros_env, "", ["patch", "spin_once", "rclpy", ""])  # the first rclpy.spin_once
     assert "Traceback" not in proc.stderr and "KeyboardInterrupt" not in proc.stderr, proc.stderr[-3000:]
     assert proc.returncode == 0, (proc.returncode, proc.stderr[-2000:])
