@@ -88,7 +88,8 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         Kind.STRING,
         "random horizon: the mission may end after any stage with this probability, e.g. 0.05; per stage "
         "'0.1;0.2', a distribution over N '{stages: [8, 10], probs: [0.3, 0.7]}', or per carrier "
-        "'{r1: 0.05}' (empty = the known horizon)",
+        "'{r1: 0.05}' (a carrier left out has the known horizon, a key naming no carrier is refused); "
+        "empty = the known horizon",
     ),
     ParameterSpec(
         "prior_recording",
