@@ -10,7 +10,7 @@ decision_point_replay:
     allow_partial: false           # replay the readable part of a damaged recording
     wait_for_subscribers: 120.0    # s to wait for the planner at bring-up (then: error, exit 1)
     lockstep_timeout: 30.0         # s to wait for one stage's commands
-    resend_period: 0.0             # s between re-sends of unanswered points (0 = only to a new planner)
+    resend_period: 5.0             # s between re-sends of unanswered points (0 = only to a new planner)
     drain_timeout: 10.0            # s to wait for outstanding commands at the end
     restamp: true                  # stamp points with the current time
     track_passengers: true         # passengers_remaining from the commands received

@@ -108,10 +108,10 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     ),
     ParameterSpec(
         "resend_period",
-        0.0,
+        5.0,
         Kind.DOUBLE,
-        "lockstep: also re-send a stage's unanswered points every this many seconds (0 = only when "
-        "a new planner subscribes, e.g. after a restart)",
+        "lockstep: also re-send a stage's unanswered points every this many seconds (a point lost "
+        "while discovery settles or in a radio gap; 0 = only when a new planner subscribes)",
         minimum=0.0,
     ),
     ParameterSpec(
@@ -175,7 +175,7 @@ class ReplayConfig:
     allow_partial: bool = False
     wait_for_subscribers: float = WAIT_FOR_SUBSCRIBERS
     lockstep_timeout: float = 30.0
-    resend_period: float = 0.0
+    resend_period: float = 5.0
     drain_timeout: float = 10.0
     restamp: bool = True
     track_passengers: bool = True
