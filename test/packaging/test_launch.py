@@ -117,6 +117,17 @@ def test_every_executable_is_a_console_script(tree):
         assert keyword(node, "namespace") is not None  # every node follows the namespace argument
 
 
+def test_the_console_module_knows_every_node_script_by_name():
+    """nodes.console installs its Ctrl-C handler at import when argv[0] names one of its SCRIPTS:
+    exactly the console scripts that run through it, each calling its function of that name."""
+    from marsupial_deploy_ros.nodes import console
+
+    prefix = console.__name__ + ":"
+    through_console = {n: target for n, target in console_scripts().items() if target.startswith(prefix)}
+    assert set(console.SCRIPTS) == set(through_console)
+    assert all(target.endswith(f":{name}") for name, target in through_console.items())
+
+
 def test_every_named_file_is_installed(tree, declared):
     installed = installed_data_files()
     assert f"share/{PACKAGE}/launch/{LAUNCH.name}" in installed
