@@ -3,6 +3,8 @@ per reading), and the first level's share of the work."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -10,6 +12,7 @@ from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.evaluation import sample_trials, stage_state
 from marsupial_deploy_ros.planning.planner import make_planner
 from marsupial_deploy_ros.planning.planners import nested
+from marsupial_deploy_ros.planning.planners.rollout import FleetRolloutPlanner
 from marsupial_deploy_ros.planning.priors import Pmf
 from marsupial_deploy_ros.planning.problem import Problem
 
@@ -44,3 +47,71 @@ def test_time_budget_buys_futures_until_the_clock_passes_it(monkeypatch, budget,
     planner = make_planner("rollout_nested", seed=0, iterations=6, inner=4, samples=8, time_budget=budget)
     planner.decide(prob, state)
     assert planner.last_info["rollouts"] == used
+
+
+class Recording(FleetRolloutPlanner):
+    """rollout_fleet that records the observations each of its decisions is given."""
+
+    def decide(self, problem, state):
+        self.seen.append((state.stage, np.array(state.observed)))
+        return super().decide(problem, state)
+
+
+def test_inner_decisions_see_the_past_as_observed_and_the_sampled_future():
+    """Decision at stage 3 after a stall at stages 1 and 2 (valid points, nothing observed): every
+    inner decision sees NaN there and the real values up to stage 3 (also one that cannot be deployed
+    now), the sampled values after stage 3 only."""
+    prob, _ = conflicted()
+    C, N = 3, 5
+    obs = sample_trials(prob, 1, seed=3)[0]
+    obs[0, 1] = obs[1, 2] = np.nan
+    dep = np.zeros((C, N), dtype=bool)
+    state = stage_state(prob, obs, dep, 3)
+    valid = state.valid.copy()
+    valid[2, 3] = False  # observed, but carrier 2 cannot deploy now: its value is still what was seen
+    state = dataclasses.replace(state, valid=valid)
+    planner = make_planner("rollout_nested", seed=0, iterations=2, inner=4, samples=8)
+    planner._inner = Recording(samples=4)
+    planner._inner.seen = []
+    planner.nested_rewards(prob, state, np.eye(C, dtype=bool))
+    assert len(planner._inner.seen) == 2 * C  # stage 4 only, per future and candidate
+    for stage, seen in planner._inner.seen:
+        assert stage == 4
+        assert np.isnan(seen[0, 1]) and np.isnan(seen[1, 2])
+        known = ~np.isnan(obs[:, :4])
+        assert np.array_equal(seen[:, :4][known], obs[:, :4][known]) and seen[2, 3] == obs[2, 3]
+        assert np.isin(seen[:, 4], PRIOR.support()[0]).all()
+
+
+def test_large_fleets_take_rollout_fleets_coordinate_rounds():
+    """More candidates than max_actions: rollout_fleet's decision (same seed, same futures)."""
+    prob, state = conflicted()
+    planner = make_planner("rollout_nested", seed=2, iterations=2, inner=4, samples=8, max_actions=4)
+    fleet = make_planner("rollout_fleet", seed=2, iterations=8, max_actions=4)
+    assert np.array_equal(planner.decide(prob, state), fleet.decide(prob, state))
+    assert "rounds" in planner.last_info and "rollouts" not in planner.last_info
+
+
+def test_two_kept_candidates_are_rolled_out():
+    prob, state = conflicted()
+    planner = make_planner("rollout_nested", seed=0, iterations=3, inner=4, samples=8, keep=2)
+    planner.decide(prob, state)
+    assert planner.last_info["rollouts"] == 3 and planner.last_info["candidates"] == 8
+
+
+def test_the_default_takes_the_best_mean():
+    assert make_planner("rollout_nested").confidence == 0.0
+
+
+def test_one_future_switches_on_any_lead():
+    """With one nested future there is no standard error: any lead over rollout_fleet's choice switches
+    (the action is the best of the 8 on that future)."""
+    prob, state = conflicted()
+    fleet = make_planner("rollout_fleet", seed=0, iterations=8).decide(prob, state)
+    planner = make_planner("rollout_nested", seed=0, iterations=1, inner=4, samples=8, keep=8)
+    action = planner.decide(prob, state)
+    acts = np.array([[bool(a >> c & 1) for c in range(3)] for a in range(8)])
+    rewards = make_planner("rollout_nested", seed=0, iterations=1, inner=4).nested_rewards(prob, state, acts)
+    assert rewards.shape == (8, 1)
+    assert not np.array_equal(action, fleet) and planner.last_info["switched"]
+    assert np.array_equal(action, acts[int(np.argmax(rewards[:, 0]))])

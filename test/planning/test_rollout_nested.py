@@ -128,7 +128,7 @@ def test_confidence_keeps_rollout_fleets_choice_unless_the_lead_is_clear():
     lead = rewards[best] - rewards[first]
     assert best != first and lead.mean() > 0
     z = lead.mean() / (lead.std(ddof=1) / np.sqrt(lead.size))
-    for confidence in (0.5 * z, 2.0 * z):
+    for confidence in (0.99 * z, 1.01 * z):  # just below and above the lead in standard errors
         planner = make_planner("rollout_nested", seed=1, keep=8, confidence=confidence, **FAST)
         expected = acts[best] if confidence < z else fleet
         assert np.array_equal(planner.decide(prob, state), expected)

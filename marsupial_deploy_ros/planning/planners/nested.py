@@ -120,7 +120,6 @@ class NestedRolloutPlanner(FleetRolloutPlanner):
         later = np.zeros((C, N), dtype=bool)
         later[:, j + 1 :] = True
         rewards = np.zeros((len(candidates), len(futures)))
-        used = 0
         for f, future in enumerate(futures):
             obs = np.array(state.observed, dtype=float)
             obs[later] = future.reshape(C, N)[later]
@@ -132,9 +131,9 @@ class NestedRolloutPlanner(FleetRolloutPlanner):
                 for s in range(j + 1, N):
                     dep[:, s] = decide_stage(problem, self._inner, stage_state(problem, obs, dep, s))
                 rewards[i, f] = float(problem.conflicts.reward(np.nan_to_num(obs, nan=0.0), dep))
-            used = f + 1
             if deadline is not None and time.perf_counter() >= deadline:
                 break
-        return rewards[:, :used]
+        return rewards[:, : f + 1]  # rollouts >= 1: the loop ran
+
 
 register_planner("rollout_nested", NestedRolloutPlanner, iterations="rollouts")
