@@ -189,3 +189,25 @@ def test_cached_cmp_refits_start_from_the_previous_fit():
                 warm += post.iterations
                 cold += again.iterations
     assert warm < cold
+
+
+def test_each_stage_of_a_poisson_gamma_mission_updates_the_previous_statistics(monkeypatch):
+    """Along a mission with invalid stages (NaN) every stage's entry is the previous one's statistics
+    plus the stage's valid values, never recomputed by ``planning_priors`` from the history: the
+    statistics are the sums and counts of the valid values so far."""
+    import marsupial_deploy_ros.planning.learning as learning
+
+    problem = CASES["poisson_gamma"]()
+    calls = []
+    real = learning.planning_priors
+    monkeypatch.setattr(learning, "planning_priors", lambda *a: calls.append(a) or real(*a))
+    cache = PosteriorCache(problem)
+    obs = np.array([[1.0, np.nan, 3.0, 0.0, 2.0, 5.0], [np.nan] * N, [2.0, 2.0, np.nan, np.nan, 4.0, 1.0]])
+    deployed = np.zeros((C, N), dtype=bool)
+    for j in range(N):
+        state = stage_state(problem, obs, deployed, j)
+        totals, counts = cache.stats(state)
+        seen = state.observed[:, : j + 1]  # the schedule's invalid stages NaN too
+        assert totals == np.nansum(seen, axis=1).tolist()
+        assert counts == (~np.isnan(seen)).sum(axis=1).tolist()
+    assert calls == []
