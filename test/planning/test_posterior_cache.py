@@ -211,3 +211,18 @@ def test_each_stage_of_a_poisson_gamma_mission_updates_the_previous_statistics(m
         assert totals == np.nansum(seen, axis=1).tolist()
         assert counts == (~np.isnan(seen)).sum(axis=1).tolist()
     assert calls == []
+
+
+def test_poisson_gamma_reach_with_a_mean_that_is_not_an_integer():
+    """The sums a mission may see: 0 .. mean + sd-multiple + 10 of the predictive of the sum,
+    NB(shape, rate / (rate + count)) (scipy), also when that mean is not a whole number."""
+    import math
+
+    from scipy import stats
+
+    from marsupial_deploy_ros.planning.learning import poisson_gamma_reach
+
+    prior = poisson_gamma(5.0, 2.0)
+    for count in (1, 3):
+        ref = stats.nbinom(5.0, 2.0 / (2.0 + count))  # mean 2.5, 7.5
+        assert poisson_gamma_reach(prior, count) == range(math.ceil(ref.mean() + 6.0 * ref.std() + 10.0) + 1)
