@@ -145,23 +145,37 @@ def test_a_negative_clock_message_does_not_kill_a_sim_time_planner(ros_env, ros_
         clock = node.create_publisher(Clock, "/clock", 10)
         points = node.create_publisher(DecisionPoint, "/a/decision_point", qos_points(2))
         node.create_subscription(DeployCommand, "/a/deploy_command", got.append, qos_commands(2))
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and (
-            clock.get_subscription_count() == 0 or points.get_subscription_count() == 0
-        ):
-            executor.spin_once(timeout_sec=0.1)
-        time.sleep(1.0)
-        clock.publish(Clock(clock=Time(sec=-5, nanosec=0)))  # one bad message
-        for _ in range(10):
-            executor.spin_once(timeout_sec=0.1)
-        assert planner.poll() is None, (tmp_path / "planner.log").read_text()[-3000:]
+        planner_log = tmp_path / "planner.log"
+
+        def tail() -> str:
+            return planner_log.read_text()[-3000:]
+
+        def spin_until(done, timeout: float, every=None) -> bool:
+            """Spin until done() (`timeout` is a hang guard), calling every() each 0.5 s meanwhile."""
+            deadline, last = time.monotonic() + timeout, -1.0
+            while not done() and time.monotonic() < deadline and planner.poll() is None:
+                if every is not None and time.monotonic() - last >= 0.5:
+                    every()
+                    last = time.monotonic()
+                executor.spin_once(timeout_sec=0.05)
+            return done()
+
+        assert spin_until(lambda: clock.get_subscription_count() and points.get_subscription_count(), 60)
+        # the bad message, again until the planner says it had it (one sent while discovery still
+        # settles on the planner's side is lost), and the planner goes on
+        bad = lambda: clock.publish(Clock(clock=Time(sec=-5, nanosec=0)))  # noqa: E731
+        assert spin_until(lambda: "a callback failed" in planner_log.read_text(), 60, bad), tail()
+        assert planner.poll() is None, tail()
         clock.publish(Clock(clock=Time(sec=100, nanosec=0)))
-        for j in range(2):
-            points.publish(DecisionPoint(carrier_id="a", stage=j, valid=True, value=3.0))
-        deadline = time.monotonic() + 30
-        while len(got) < 2 and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.1)
-        assert [m.stage for m in got] == [0, 1], (tmp_path / "planner.log").read_text()[-3000:]
+
+        def resend() -> None:  # as a carrier does: its unanswered points again (duplicates are ignored)
+            answered = {m.stage for m in got}
+            for j in (j for j in range(2) if j not in answered):
+                points.publish(DecisionPoint(carrier_id="a", stage=j, valid=True, value=3.0))
+
+        assert spin_until(lambda: {m.stage for m in got} == {0, 1}, 60, resend), tail()
+        assert [m.stage for m in got][:2] == [0, 1]  # decided in order; a re-sent point gets the same command
+        assert len({(m.stage, m.deploy) for m in got}) == 2
         assert planner.poll() is None
     finally:
         executor.shutdown()
@@ -174,8 +188,9 @@ def test_a_negative_clock_message_does_not_kill_a_sim_time_planner(ros_env, ros_
 
 
 # The child: runs the deploy_planner console script file as `python SCRIPT` would (runpy, argv[0] =
-# the script), with an audit hook (imports) and a profile function (calls and returns) that send the
-# process a SIGINT once, the moment it reaches the named state. The signal goes through the real
+# the script), with an audit hook (imports), a profile function (calls and returns) or a wrapped
+# function (its first call) that sends the process a SIGINT once, the moment it reaches the named
+# state. The signal goes through the real
 # handlers of that moment (Python's, the console script's, rclpy's), so every state is hit exactly,
 # whatever the load.
 _AT_STATE = r"""
@@ -195,8 +210,9 @@ def on_audit(event, args):
         interrupt()
 
 def on_profile(frame, event, arg):
-    code = frame.f_code
-    if fired or event != call[0] or code.co_name != call[1] or not code.co_filename.endswith(call[2]):
+    code = frame.f_code  # for a C function (c_call, c_return): the frame calling it, and arg is it
+    name = getattr(arg, "__name__", "") if event.startswith("c_") else code.co_name
+    if fired or event != call[0] or name != call[1] or not code.co_filename.endswith(call[2]):
         return
     if call[3] and not frame.f_back.f_code.co_filename.endswith(call[3]):
         return
@@ -204,6 +220,18 @@ def on_profile(frame, event, arg):
 
 if import_name:
     sys.addaudithook(on_audit)
+elif call[0] == "patch":  # a state after the imports: wrap the function (no profile hook's cost)
+    import importlib
+
+    module = importlib.import_module(call[2])
+    real = getattr(module, call[1])
+
+    def first_call(*args, **kwargs):
+        if not fired:
+            interrupt()
+        return real(*args, **kwargs)
+
+    setattr(module, call[1], first_call)
 else:
     sys.setprofile(on_profile)
 sys.argv = [script, *sys.argv[4:]]
@@ -211,9 +239,10 @@ runpy.run_path(script, run_name="__main__")
 """
 
 NO_CALL = ["", "", "", ""]
-# state: (module whose import is interrupted, or [event, function, its file, its caller's file])
+# state: (module whose import is interrupted, or [event, function, its file (a C function: the file
+# calling it), its caller's file])
 START_UP_STATES: dict[str, tuple[str, list[str]]] = {
-    "console module loaded": ("", ["return", "signal", "/signal.py", "/nodes/console.py"]),
+    "console module loaded": ("", ["c_return", "signal", "/nodes/console.py", ""]),
     "importing the node module": ("", ["call", "<module>", "/nodes/deploy_planner.py", ""]),
     "importing rclpy's extension": ("rclpy._rclpy_pybind11", NO_CALL),
     "loading the interfaces": ("marsupial_deploy_msgs.msg._decision_point", NO_CALL),
@@ -228,7 +257,8 @@ START_UP_STATES: dict[str, tuple[str, list[str]]] = {
 def _interrupt_at(ros_env: dict[str, str], import_name: str, call: list[str]) -> subprocess.CompletedProcess:
     script = node_command("deploy_planner")[0]
     assert Path(script).name == "deploy_planner", "the console script is installed (make setup)"
-    command = [sys.executable, "-c", _AT_STATE, script, import_name, json.dumps(call), "--ros-args", *MISSION]
+    mission = [*MISSION, "-p", "algorithm:=ssap"]  # the least work under the profile hook
+    command = [sys.executable, "-c", _AT_STATE, script, import_name, json.dumps(call), "--ros-args", *mission]
     return subprocess.run(command, env=ros_env, capture_output=True, text=True, timeout=120)
 
 
@@ -242,6 +272,6 @@ def test_ctrl_c_during_start_up_is_one_line_and_exit_130(ros_env, state) -> None
 
 
 def test_ctrl_c_while_spinning_is_a_clean_shutdown(ros_env) -> None:
-    proc = _interrupt_at(ros_env, "", ["call", "spin_once", "/rclpy/__init__.py", "/nodes/deploy_planner.py"])
+    proc = _interrupt_at(ros_env, "", ["patch", "spin_once", "rclpy", ""])  # the first rclpy.spin_once
     assert "Traceback" not in proc.stderr and "KeyboardInterrupt" not in proc.stderr, proc.stderr[-3000:]
     assert proc.returncode == 0, (proc.returncode, proc.stderr[-2000:])
