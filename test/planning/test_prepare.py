@@ -225,3 +225,12 @@ def test_each_prepared_stage_is_timed_as_its_end_less_its_start(monkeypatch):
     assert res.prepare_seconds == [pairs[0], *pairs[2::2]]
     assert res.decide_seconds == pairs[1::2]
     assert pairs[:3] == [9.0, 900.0, 90000.0]
+
+
+def test_a_mission_of_more_than_256_stages_is_prepared_before_each_stage_only():
+    """Before the first stage and after every stage but the last: N preparations, also where stage
+    numbers are not small integers (300 stages)."""
+    n = 300
+    problem = Problem(("a",), (1,), n, ((Poisson(3.0),) * n,), Conflicts.none(1, n))
+    res = run_trial(problem, make_planner("ssap"), np.full((1, n), 2.0), prepare=True)
+    assert len(res.prepare_seconds) == n and len(res.decide_seconds) == n
