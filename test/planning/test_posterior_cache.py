@@ -226,3 +226,18 @@ def test_poisson_gamma_reach_with_a_mean_that_is_not_an_integer():
     for count in (1, 3):
         ref = stats.nbinom(5.0, 2.0 / (2.0 + count))  # mean 2.5, 7.5
         assert poisson_gamma_reach(prior, count) == range(math.ceil(ref.mean() + 6.0 * ref.std() + 10.0) + 1)
+
+
+def test_the_stoploss_grid_holds_up_to_max_support_points():
+    """The grid 0..K with K = ceil(mean + 10 sd + 40) of the widest predictive: at most MAX_SUPPORT
+    points. NB(61974, 1/2) needs K = 65535 (65,536 points: taken); NB(61975, 1/2) K = 65536 (refused)."""
+    import math
+
+    from marsupial_deploy_ros.planning.learning import nb_stoploss_grid
+    from marsupial_deploy_ros.planning.priors import MAX_SUPPORT
+
+    for shape, top in ((61974.0, 65535), (61975.0, 65536)):  # mean shape, sd sqrt(2 shape) at rate 1
+        assert math.ceil(shape + 10.0 * math.sqrt(2.0 * shape) + 40.0) == top
+    grid = nb_stoploss_grid([61974.0], [1.0])
+    assert grid is not None and grid[0].size == MAX_SUPPORT and grid[0][-1] == 65535.0
+    assert nb_stoploss_grid([61975.0], [1.0]) is None
