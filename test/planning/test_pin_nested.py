@@ -99,8 +99,38 @@ def test_two_kept_candidates_are_rolled_out():
     assert planner.last_info["rollouts"] == 3 and planner.last_info["candidates"] == 8
 
 
-def test_the_default_takes_the_best_mean():
-    assert make_planner("rollout_nested").confidence == 0.0
+def test_defaults():
+    planner = make_planner("rollout_nested")
+    assert (planner.confidence, planner.rollouts, planner.keep, planner.inner) == (0.0, 32, 4, 128)
+    assert planner.samples == 512  # the first level: rollout_fleet's
+
+
+def test_exactly_max_actions_candidates_are_still_enumerated():
+    """3 free carriers: 8 candidates; max_actions = 8 keeps the nested level (9 would not be needed)."""
+    prob, state = conflicted()
+    planner = make_planner("rollout_nested", seed=0, iterations=2, inner=4, samples=8, max_actions=8)
+    planner.decide(prob, state)
+    info = planner.last_info
+    assert info["candidates"] == 8 and info["rollouts"] == 2 and info["samples"] == 8
+
+
+def test_no_free_carrier_draws_nothing():
+    """Every carrier forced or done: the base action, no future sampled (the seeds' streams untouched)."""
+    prob, _ = conflicted()
+    obs = sample_trials(prob, 1, seed=3)[0]
+    dep = np.zeros((3, 5), dtype=bool)
+    dep[:, :2] = True  # every carrier has deployed both passengers
+    state = stage_state(prob, obs, dep, 2)
+    planner = make_planner("rollout_nested", seed=0, iterations=2, inner=4, samples=8)
+    before = planner.rng.bit_generator.state
+    assert not planner.decide(prob, state).any()
+    assert planner.last_info == {
+        "threshold": planner.last_info["threshold"],
+        "candidates": 1,
+        "samples": 0,
+        "rollouts": 0,
+    }
+    assert planner.rng.bit_generator.state == before
 
 
 def test_one_future_switches_on_any_lead():
@@ -108,10 +138,13 @@ def test_one_future_switches_on_any_lead():
     (the action is the best of the 8 on that future)."""
     prob, state = conflicted()
     fleet = make_planner("rollout_fleet", seed=0, iterations=8).decide(prob, state)
-    planner = make_planner("rollout_nested", seed=0, iterations=1, inner=4, samples=8, keep=8)
-    action = planner.decide(prob, state)
     acts = np.array([[bool(a >> c & 1) for c in range(3)] for a in range(8)])
     rewards = make_planner("rollout_nested", seed=0, iterations=1, inner=4).nested_rewards(prob, state, acts)
     assert rewards.shape == (8, 1)
-    assert not np.array_equal(action, fleet) and planner.last_info["switched"]
-    assert np.array_equal(action, acts[int(np.argmax(rewards[:, 0]))])
+    for confidence in (0.0, 1e9):  # no standard error: even a huge confidence lets any lead switch
+        planner = make_planner(
+            "rollout_nested", seed=0, iterations=1, inner=4, samples=8, keep=8, confidence=confidence
+        )
+        action = planner.decide(prob, state)
+        assert not np.array_equal(action, fleet) and planner.last_info["switched"]
+        assert np.array_equal(action, acts[int(np.argmax(rewards[:, 0]))])
