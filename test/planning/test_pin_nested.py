@@ -148,3 +148,33 @@ def test_one_future_switches_on_any_lead():
         action = planner.decide(prob, state)
         assert not np.array_equal(action, fleet) and planner.last_info["switched"]
         assert np.array_equal(action, acts[int(np.argmax(rewards[:, 0]))])
+
+
+def test_one_kept_candidate_is_not_rolled_out():
+    prob, state = conflicted()
+    planner = make_planner("rollout_nested", seed=0, iterations=2, inner=4, samples=8, keep=1)
+    before = planner._nested_rng.bit_generator.state
+    planner.decide(prob, state)
+    assert planner.last_info["rollouts"] == 0 and "nested_reward" not in planner.last_info
+    assert planner._nested_rng.bit_generator.state == before
+
+
+def test_a_point_with_nothing_observed_is_worth_nothing():
+    """A candidate deploying where nothing was observed (a stall at the decision's stage) gains 0 there,
+    and that deployment still counts in its neighbours' conflicts: one-point priors make every future
+    the same, so the nested reward is the direct loop's with the point's value 0."""
+    C, N = 2, 3
+    priors = [[pmf_one(3.0) for _ in range(N)] for _ in range(C)]
+    conflicts = Conflicts.from_overlaps([[[0, 0], [1, 0]]], C, N)
+    prob = Problem(("0", "1"), np.array([1, 1]), N, priors, conflicts)
+    obs = np.array([[np.nan, 3.0, 3.0], [6.0, 3.0, 3.0]])
+    state = stage_state(prob, obs, np.zeros((C, N), dtype=bool), 0)
+    rewards = make_planner("rollout_nested", seed=0, iterations=1, inner=4).nested_rewards(
+        prob, state, np.array([[True, True]])
+    )
+    # carrier 0 gains 0 at its stalled point, carrier 1 gets 6 / (1 + 1): both deployed, nothing after
+    assert rewards[0, 0] == pytest.approx(3.0)
+
+
+def pmf_one(value):
+    return Pmf([value], [1.0])
