@@ -178,3 +178,16 @@ def test_a_point_with_nothing_observed_is_worth_nothing():
 
 def pmf_one(value):
     return Pmf([value], [1.0])
+
+
+def test_one_base_policy_and_the_repr():
+    """futures=thesis (one base policy, one context) works like the default pair; the repr shows the
+    options, not the planner's generators and inner planner."""
+    prob, state = conflicted()
+    planner = make_planner(
+        "rollout_nested", seed=0, iterations=2, inner=4, samples=8, keep=1, futures="thesis"
+    )
+    fleet = make_planner("rollout_fleet", seed=0, iterations=8, futures="thesis")
+    assert np.array_equal(planner.decide(prob, state), fleet.decide(prob, state))
+    text = repr(planner)
+    assert "keep=1" in text and "_nested_rng" not in text and "_inner" not in text

@@ -92,13 +92,13 @@ def test_nested_scores_follow_rollout_fleet_to_the_end():
         assert row == pytest.approx([float(prob.conflicts.reward(future, dep))] * 2)
 
 
-def fully_conflicted():
+def fully_conflicted(trial=10):
     """3 carriers, every one with a conflict at the last stage: all 8 joint actions at stage 0 are
     candidates."""
     C, N = 3, 6
     overlaps = [[[0, 5], [1, 5], [2, 5]], [[0, 1], [1, 2]], [[1, 1], [2, 0]], [[0, 0], [2, 1]]]
     prob = Problem.stationary(C, 2, N, PRIOR, Conflicts.from_overlaps(overlaps, C, N))
-    obs = sample_trials(prob, 1, seed=10)[0]  # a trial where the nested best is not rollout_fleet's
+    obs = sample_trials(prob, 1, seed=trial)[0]  # trials where the nested best is not rollout_fleet's
     acts = np.array([[bool(a >> c & 1) for c in range(C)] for a in range(8)])
     return prob, stage_state(prob, obs, np.zeros((C, N), dtype=bool), 0), acts
 
@@ -117,8 +117,9 @@ def test_without_confidence_takes_the_best_nested_score():
     assert np.array_equal(action, acts[int(np.argmax(means))])
 
 
-def test_confidence_keeps_rollout_fleets_choice_unless_the_lead_is_clear():
-    prob, state, acts = fully_conflicted()
+@pytest.mark.parametrize("trial", [10, 4])  # trial 4: the best trails rollout_fleet's on some futures
+def test_confidence_keeps_rollout_fleets_choice_unless_the_lead_is_clear(trial):
+    prob, state, acts = fully_conflicted(trial)
     fleet = make_planner("rollout_fleet", seed=1, iterations=16).decide(prob, state)
     sure = make_planner("rollout_nested", seed=1, keep=8, confidence=1e9, **FAST)
     assert np.array_equal(sure.decide(prob, state), fleet) and not sure.last_info["switched"]
