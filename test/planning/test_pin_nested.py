@@ -191,3 +191,12 @@ def test_one_base_policy_and_the_repr():
     assert np.array_equal(planner.decide(prob, state), fleet.decide(prob, state))
     text = repr(planner)
     assert "keep=1" in text and "_nested_rng" not in text and "_inner" not in text
+
+
+def test_expected_reward_is_the_first_levels_best_score():
+    prob, state = conflicted()
+    planner = make_planner("rollout_nested", seed=0, iterations=2, inner=4, samples=8, keep=3)
+    planner.decide(prob, state)
+    fleet = make_planner("rollout_fleet", seed=0, iterations=8)
+    fleet.decide(prob, state)
+    assert planner.last_info["expected_reward"] == pytest.approx(fleet.last_info["expected_reward"])
