@@ -99,8 +99,38 @@ def test_two_kept_candidates_are_rolled_out():
     assert planner.last_info["rollouts"] == 3 and planner.last_info["candidates"] == 8
 
 
-def test_the_default_takes_the_best_mean():
-    assert make_planner("rollout_nested").confidence == 0.0
+def test_defaults():
+    planner = make_planner("rollout_nested")
+    assert (planner.confidence, planner.rollouts, planner.keep, planner.inner) == (0.0, 32, 4, 128)
+    assert planner.samples == 512  # the first level: rollout_fleet's
+
+
+def test_exactly_max_actions_candidates_are_still_enumerated():
+    """3 free carriers: 8 candidates; max_actions = 8 keeps the nested level (9 would not be needed)."""
+    prob, state = conflicted()
+    planner = make_planner("rollout_nested", seed=0, iterations=2, inner=4, samples=8, max_actions=8)
+    planner.decide(prob, state)
+    info = planner.last_info
+    assert info["candidates"] == 8 and info["rollouts"] == 2 and info["samples"] == 8
+
+
+def test_no_free_carrier_draws_nothing():
+    """Every carrier forced or done: the base action, no future sampled (the seeds' streams untouched)."""
+    prob, _ = conflicted()
+    obs = sample_trials(prob, 1, seed=3)[0]
+    dep = np.zeros((3, 5), dtype=bool)
+    dep[:, :2] = True  # every carrier has deployed both passengers
+    state = stage_state(prob, obs, dep, 2)
+    planner = make_planner("rollout_nested", seed=0, iterations=2, inner=4, samples=8)
+    before = planner.rng.bit_generator.state
+    assert not planner.decide(prob, state).any()
+    assert planner.last_info == {
+        "threshold": planner.last_info["threshold"],
+        "candidates": 1,
+        "samples": 0,
+        "rollouts": 0,
+    }
+    assert planner.rng.bit_generator.state == before
 
 
 def test_one_future_switches_on_any_lead():
@@ -108,10 +138,65 @@ def test_one_future_switches_on_any_lead():
     (the action is the best of the 8 on that future)."""
     prob, state = conflicted()
     fleet = make_planner("rollout_fleet", seed=0, iterations=8).decide(prob, state)
-    planner = make_planner("rollout_nested", seed=0, iterations=1, inner=4, samples=8, keep=8)
-    action = planner.decide(prob, state)
     acts = np.array([[bool(a >> c & 1) for c in range(3)] for a in range(8)])
     rewards = make_planner("rollout_nested", seed=0, iterations=1, inner=4).nested_rewards(prob, state, acts)
     assert rewards.shape == (8, 1)
-    assert not np.array_equal(action, fleet) and planner.last_info["switched"]
-    assert np.array_equal(action, acts[int(np.argmax(rewards[:, 0]))])
+    for confidence in (0.0, 1e9):  # no standard error: even a huge confidence lets any lead switch
+        planner = make_planner(
+            "rollout_nested", seed=0, iterations=1, inner=4, samples=8, keep=8, confidence=confidence
+        )
+        action = planner.decide(prob, state)
+        assert not np.array_equal(action, fleet) and planner.last_info["switched"]
+        assert np.array_equal(action, acts[int(np.argmax(rewards[:, 0]))])
+
+
+def test_one_kept_candidate_is_not_rolled_out():
+    prob, state = conflicted()
+    planner = make_planner("rollout_nested", seed=0, iterations=2, inner=4, samples=8, keep=1)
+    before = planner._nested_rng.bit_generator.state
+    planner.decide(prob, state)
+    assert planner.last_info["rollouts"] == 0 and "nested_reward" not in planner.last_info
+    assert planner._nested_rng.bit_generator.state == before
+
+
+def test_a_point_with_nothing_observed_is_worth_nothing():
+    """A candidate deploying where nothing was observed (a stall at the decision's stage) gains 0 there,
+    and that deployment still counts in its neighbours' conflicts: one-point priors make every future
+    the same, so the nested reward is the direct loop's with the point's value 0."""
+    C, N = 2, 3
+    priors = [[pmf_one(3.0) for _ in range(N)] for _ in range(C)]
+    conflicts = Conflicts.from_overlaps([[[0, 0], [1, 0]]], C, N)
+    prob = Problem(("0", "1"), np.array([1, 1]), N, priors, conflicts)
+    obs = np.array([[np.nan, 3.0, 3.0], [6.0, 3.0, 3.0]])
+    state = stage_state(prob, obs, np.zeros((C, N), dtype=bool), 0)
+    rewards = make_planner("rollout_nested", seed=0, iterations=1, inner=4).nested_rewards(
+        prob, state, np.array([[True, True]])
+    )
+    # carrier 0 gains 0 at its stalled point, carrier 1 gets 6 / (1 + 1): both deployed, nothing after
+    assert rewards[0, 0] == pytest.approx(3.0)
+
+
+def pmf_one(value):
+    return Pmf([value], [1.0])
+
+
+def test_one_base_policy_and_the_repr():
+    """futures=thesis (one base policy, one context) works like the default pair; the repr shows the
+    options, not the planner's generators and inner planner."""
+    prob, state = conflicted()
+    planner = make_planner(
+        "rollout_nested", seed=0, iterations=2, inner=4, samples=8, keep=1, futures="thesis"
+    )
+    fleet = make_planner("rollout_fleet", seed=0, iterations=8, futures="thesis")
+    assert np.array_equal(planner.decide(prob, state), fleet.decide(prob, state))
+    text = repr(planner)
+    assert "keep=1" in text and "_nested_rng" not in text and "_inner" not in text
+
+
+def test_expected_reward_is_the_first_levels_best_score():
+    prob, state = conflicted()
+    planner = make_planner("rollout_nested", seed=0, iterations=2, inner=4, samples=8, keep=3)
+    planner.decide(prob, state)
+    fleet = make_planner("rollout_fleet", seed=0, iterations=8)
+    fleet.decide(prob, state)
+    assert planner.last_info["expected_reward"] == pytest.approx(fleet.last_info["expected_reward"])
