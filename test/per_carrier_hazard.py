@@ -10,4 +10,4 @@ CARRIERS = ("r1", "r2", "r3")
 SPEC = {"r1": 0.05, "r3": [0.1, 0.2]}
 HORIZONS = (Horizon((0.05,)), KNOWN, Horizon((0.1, 0.2)))
 UNKNOWN = {"r1": 0.05, "r9": 0.1}
-UNKNOWN_MESSAGE = r"hazard\.r9: no such carrier \(carriers: r1, r2, r3\)$"
+UNKNOWN_MESSAGE = r"hazard: unknown carrier 'r9' \(carriers: r1, r2, r3\)$"

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from marsupial_deploy_ros.planning.errors import PlanningError, brief
+from marsupial_deploy_ros.planning.errors import PlanningError, brief, carrier_index
 
 # Largest accepted delay, in stages.
 MAX_DELAY = 1_000_000
@@ -89,10 +89,7 @@ class Comms:
         ids = [str(c) for c in carriers]
         for o in self.links:
             for cid in o.between:
-                if cid not in ids:
-                    raise PlanningError(
-                        f"comms.links: unknown carrier {brief(cid)} (carriers: {', '.join(ids)})"
-                    ) from None
+                carrier_index(cid, ids, "comms.links")
         C, N = len(ids), int(stages)
         u = np.random.default_rng(seed).random((N, C, C))
         sent = np.arange(N)

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from marsupial_deploy_ros.planning.errors import PlanningError, brief
+from marsupial_deploy_ros.planning.errors import PlanningError, brief, carrier_index
 
 # At most this many decision points C * N: the adjacency is a dense (C*N, C*N) matrix.
 MAX_POINTS = 20_000
@@ -111,7 +111,6 @@ class Conflicts:
         With ``ids_only`` (scenario files) a carrier is always an id: ``1`` means the carrier named "1".
         """
         ids = [str(c) for c in range(carriers)] if isinstance(carriers, int) else [str(c) for c in carriers]
-        index = {c: i for i, c in enumerate(ids)}
         n_c = len(ids)
         if isinstance(overlaps, str | bytes) or not isinstance(overlaps, Iterable):
             raise PlanningError(
@@ -132,11 +131,7 @@ class Conflicts:
                 if ids_only and isinstance(carrier, int) and not isinstance(carrier, bool):
                     carrier = str(carrier)
                 if isinstance(carrier, str):
-                    if carrier not in index:
-                        raise PlanningError(
-                            f"{where}: unknown carrier {brief(carrier)} (carriers: {', '.join(ids)})"
-                        ) from None
-                    c = index[carrier]
+                    c = carrier_index(carrier, ids, where)
                 elif isinstance(carrier, int | np.integer) and not isinstance(carrier, bool):
                     if not 0 <= int(carrier) < n_c:
                         raise PlanningError(

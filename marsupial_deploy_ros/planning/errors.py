@@ -1,6 +1,8 @@
-"""The one error class of the planning core, and `brief` for quoting values in its messages."""
+"""The one error class of the planning core, `brief` for quoting values in its messages, and
+`carrier_index`, the one check that a key names a carrier of the problem."""
 
 import reprlib
+from collections.abc import Sequence
 
 
 class PlanningError(ValueError):
@@ -30,3 +32,17 @@ def brief(value: object, limit: int = 60) -> str:
         text = f"<{type(value).__name__}>"
     text = " ".join(text.split())
     return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def carrier_index(key: object, carriers: Sequence[str], field: str) -> int:
+    """Index of the carrier whose id is ``str(key)`` in `carriers` (the problem's carrier ids).
+
+    The one home of the rule "a key names a carrier of the problem", for a mapping key and a value
+    alike: for none, PlanningError ``"<field>: unknown carrier 'x' (carriers: a, b, c)"``.
+    """
+    try:
+        return carriers.index(str(key))
+    except ValueError:
+        raise PlanningError(
+            f"{field}: unknown carrier {brief(key)} (carriers: {', '.join(map(str, carriers))})"
+        ) from None

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.errors import PlanningError, carrier_index
 
 
 @dataclass(frozen=True)
@@ -147,9 +147,8 @@ def horizons_from_spec(spec: Any, carriers: Sequence[str], field: str = "hazard"
     ids = tuple(str(c) for c in carriers)
     if isinstance(spec, Mapping) and set(map(str, spec)) != {"stages", "probs"}:
         by = {str(k): v for k, v in spec.items()}
-        for k in by:
-            if k not in ids:
-                raise PlanningError(f"{field}.{k}: no such carrier (carriers: {', '.join(ids)})") from None
+        for k in spec:
+            carrier_index(k, ids, field)
         return tuple(horizon_from_spec(by.get(c), f"{field}.{c}") for c in ids)
     return (horizon_from_spec(spec, field),) * len(ids)
 

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from marsupial_deploy_ros.planning.conflicts import Conflicts
-from marsupial_deploy_ros.planning.errors import PlanningError, brief
+from marsupial_deploy_ros.planning.errors import PlanningError, brief, carrier_index
 from marsupial_deploy_ros.planning.horizon import KNOWN, Horizon, horizon_from_spec, horizons_from_spec
 from marsupial_deploy_ros.planning.priors import Prior, prior_from_spec
 from marsupial_deploy_ros.planning.ssap import Thresholds
@@ -152,10 +152,7 @@ class Problem:
 
     def carrier_index(self, carrier_id: str) -> int:
         """Index of a carrier id (PlanningError if unknown)."""
-        try:
-            return self.carriers.index(str(carrier_id))
-        except ValueError:
-            raise PlanningError(f"carrier: unknown carrier {brief(carrier_id)}") from None
+        return carrier_index(carrier_id, self.carriers, "carrier")
 
     @cached_property
     def is_stationary(self) -> bool:
@@ -302,11 +299,8 @@ def _passengers(passengers: Any, ids: tuple[str, ...], field: str = "passengers"
         return int(v)
 
     if isinstance(passengers, Mapping):
-        unknown = [k for k in passengers if str(k) not in ids]
-        if unknown:
-            raise PlanningError(
-                f"{field}.{unknown[0]}: unknown carrier (carriers: {', '.join(ids)})"
-            ) from None
+        for k in passengers:
+            carrier_index(k, ids, field)
         missing = [c for c in ids if c not in {str(k) for k in passengers}]
         if missing:
             raise PlanningError(f"{field}.{missing[0]}: missing") from None

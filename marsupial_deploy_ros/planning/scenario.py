@@ -38,7 +38,7 @@ from marsupial_deploy_ros.planning.conflicts import (
     check_points,
     check_radius,
 )
-from marsupial_deploy_ros.planning.errors import PlanningError, brief
+from marsupial_deploy_ros.planning.errors import PlanningError, brief, carrier_index
 from marsupial_deploy_ros.planning.horizon import horizons_from_spec
 from marsupial_deploy_ros.planning.learning import check_learning
 from marsupial_deploy_ros.planning.priors import Prior, prior_from_spec
@@ -92,9 +92,8 @@ def _per_carrier(data: Any, ids: tuple[str, ...], field: str) -> dict[str, Any]:
             f"{field}: must be a mapping carrier -> list, got {type(data).__name__}"
         ) from None
     keys = [str(k) for k in data]
-    for k in keys:
-        if k not in ids:
-            raise PlanningError(f"{field}.{k}: unknown carrier (carriers: {', '.join(ids)})") from None
+    for k in data:
+        carrier_index(k, ids, field)
     for c in ids:
         if c not in keys:
             raise PlanningError(f"{field}.{c}: missing") from None

@@ -33,7 +33,8 @@ def test_parameters_hazard_learning_prior_out(tmp_path):
 def test_the_per_carrier_hazard_rule_of_every_reader():
     ids = {"carrier_ids": list(CARRIERS), "passengers": [1]}
     assert make_config(**ids, hazard=json.dumps(SPEC)).problem().horizons == HORIZONS
-    with pytest.raises(MissionError, match=r"^parameter 'hazard': " + UNKNOWN_MESSAGE):
+    message = UNKNOWN_MESSAGE.removeprefix("hazard: ")  # the parameter's name stands for the field
+    with pytest.raises(MissionError, match=r"^parameter 'hazard': " + message):
         make_config(**ids, hazard=json.dumps(UNKNOWN))
 
 
@@ -41,7 +42,7 @@ def test_the_per_carrier_hazard_rule_of_every_reader():
     ("changes", "match"),
     [
         ({"hazard": "2"}, r"parameter 'hazard': .*must be in \[0, 1\]"),
-        ({"hazard": "{zz: 0.1}"}, r"parameter 'hazard': hazard\.zz: no such carrier \(carriers: c0, c1"),
+        ({"hazard": "{zz: 0.1}"}, r"parameter 'hazard': unknown carrier 'zz' \(carriers: c0, c1"),
         ({"learning": "maybe"}, r"parameter 'learning': must be one of carrier, team, off"),
         ({"prior_out": "x.yaml"}, r"parameter 'prior_out': needs an uncertain prior"),
         ({"prior": "missing_prior.yaml"}, r"parameter 'prior': .*no such prior file"),

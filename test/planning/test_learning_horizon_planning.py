@@ -43,7 +43,7 @@ def test_scenario_fields_hazard_and_learning_round_trip():
     ("patch", "match"),
     [
         ({"hazard": 2}, r"hazard: must be in \[0, 1\]"),
-        ({"hazard": {"a": 0.1, "z": 0.1}}, r"hazard\.z: no such carrier \(carriers: a, b\)"),
+        ({"hazard": {"a": 0.1, "z": 0.1}}, r"hazard: unknown carrier 'z' \(carriers: a, b\)"),
         ({"hazard": {"a": 0.1, "b": "x"}}, r"hazard\.b: must be a number"),
         ({"learning": "yes"}, r"learning: must be one of carrier, team, off"),
         (

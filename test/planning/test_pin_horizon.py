@@ -235,9 +235,9 @@ def test_a_hazard_mapping_is_per_carrier_and_a_carrier_left_out_has_the_known_ho
 def test_a_hazard_key_naming_no_carrier_is_refused_by_name():
     with pytest.raises(PlanningError, match="^" + UNKNOWN_MESSAGE):
         horizons_from_spec(UNKNOWN, CARRIERS)
-    with pytest.raises(PlanningError, match=r"^hazard\.stages: no such carrier \(carriers: r1, r2, r3\)$"):
+    with pytest.raises(PlanningError, match=r"^hazard: unknown carrier 'stages' \(carriers: r1, r2, r3\)$"):
         horizons_from_spec({"stages": [2], "probs": [1.0], "r1": 0.1}, CARRIERS)
-    with pytest.raises(PlanningError, match=r"^h\.r9: no such carrier"):
+    with pytest.raises(PlanningError, match=r"^h: unknown carrier 'r9' \("):
         horizons_from_spec(UNKNOWN, CARRIERS, "h")
     with pytest.raises(PlanningError, match=r"^hazard\.r3: must be in \[0, 1\], got 2$"):
         horizons_from_spec({"r3": 2}, CARRIERS)

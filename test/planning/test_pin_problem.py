@@ -220,7 +220,7 @@ def test_one_horizon_per_carrier_or_one_for_all():
 def test_stationary_checks_the_stages_before_the_hazard():
     with pytest.raises(PlanningError, match=r"^stages: must be an integer >= 1, got 0$"):
         Problem.stationary(1, 0, 0, poisson(2.0), hazard={"nobody": 0.1})
-    with pytest.raises(PlanningError, match=r"^hazard\.nobody: no such carrier \(carriers: 0\)$"):
+    with pytest.raises(PlanningError, match=r"^hazard: unknown carrier 'nobody' \(carriers: 0\)$"):
         Problem.stationary(1, 0, 1, poisson(2.0), hazard={"nobody": 0.1})
 
 
@@ -268,7 +268,7 @@ def test_a_hazard_per_carrier_by_id():
     assert [h.known for h in prob.horizons] == [True, False, True]
     assert prob.has_hazard and prob.survival(0) is None and prob.survival(2) is None
     assert prob.survival(1).tolist() == pytest.approx([0.75, 0.75, 1.0])
-    with pytest.raises(PlanningError, match=r"^hazard\.d: no such carrier \(carriers: a, b, c\)$"):
+    with pytest.raises(PlanningError, match=r"^hazard: unknown carrier 'd' \(carriers: a, b, c\)$"):
         Problem.stationary(("a", "b", "c"), 1, 3, poisson(2.0), hazard={"b": 0.25, "d": 0.1})
     with pytest.raises(PlanningError, match=r"^hazard\.b: "):
         Problem.stationary(("a", "b", "c"), 1, 3, poisson(2.0), hazard={"b": 2.0})

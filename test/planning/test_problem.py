@@ -29,7 +29,7 @@ def test_stationary_builds_shared_priors_and_defaults():
     assert all(prior is p.priors[0][0] for row in p.priors for prior in row)
     assert not p.conflicts.any
     assert p.carrier_index("b") == 1
-    with pytest.raises(PlanningError, match="unknown carrier 'z'"):
+    with pytest.raises(PlanningError, match=r"^carrier: unknown carrier 'z' \(carriers: a, b, c\)$"):
         p.carrier_index("z")
     q = Problem.stationary(2, {"0": 1, "1": 3}, 4, poisson(2.0))
     assert q.carriers == ("0", "1")
@@ -44,7 +44,10 @@ def test_stationary_builds_shared_priors_and_defaults():
         ({"passengers": 6}, r"^passengers\.a: 6 passengers but only 5 valid stages$"),
         ({"passengers": -1}, r"^passengers: must be >= 0"),
         ({"passengers": {"a": 1, "b": 1}}, r"^passengers\.c: missing$"),
-        ({"passengers": {"a": 1, "b": 1, "c": 1, "d": 1}}, r"^passengers\.d: unknown carrier"),
+        (
+            {"passengers": {"a": 1, "b": 1, "c": 1, "d": 1}},
+            r"^passengers: unknown carrier 'd' \(carriers: a, b, c\)$",
+        ),
         ({"passengers": [1, 2]}, r"^passengers: 2 values given for 3 carriers$"),
         ({"passengers": 1.5}, r"^passengers: must be an integer"),
         ({"carriers": ("a", "a")}, r"^carriers: duplicate carrier id 'a'$"),

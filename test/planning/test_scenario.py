@@ -148,7 +148,10 @@ def obs_with(carrier, index, value):
         (with_(carriers=["r1", "r1", "r2"]), r"^carriers: duplicate carrier id 'r1'$"),
         (with_(passengers=11), r"^passengers\.r1: 11 passengers but only 10 valid stages$"),
         (with_(passengers={"r1": 1, "r2": 1}), r"^passengers\.r3: missing$"),
-        (with_(passengers={"r1": 1, "r2": 1, "r3": 1, "r4": 1}), r"^passengers\.r4: unknown carrier"),
+        (
+            with_(passengers={"r1": 1, "r2": 1, "r3": 1, "r4": 1}),
+            r"^passengers: unknown carrier 'r4' \(carriers: r1, r2, r3\)$",
+        ),
         (with_(passengers=-1), r"^passengers: must be >= 0"),
         (with_(prior={"family": "zipf", "a": 2}), r"^prior\.family: unknown family 'zipf'"),
         (with_(prior={"family": "poisson", "lam": -1}), r"^prior\.lam: must be > 0, got -1$"),
@@ -173,7 +176,10 @@ def obs_with(carrier, index, value):
         (with_(observations=obs_with("r2", 4, float("inf"))), r"^observations\.r2\[4\]: must be finite"),
         (with_(observations={"r1": [1] * 10, "r2": [1] * 10}), r"^observations\.r3: missing$"),
         (with_(observations={**OBS_OK, "r1": [1] * 9}), r"^observations\.r1: must have 10 entries"),
-        (with_(observations={**OBS_OK, "r4": [1] * 10}), r"^observations\.r4: unknown carrier"),
+        (
+            with_(observations={**OBS_OK, "r4": [1] * 10}),
+            r"^observations: unknown carrier 'r4' \(carriers: r1, r2, r3\)$",
+        ),
         (
             with_(observations=[OBS_OK, obs_with("r3", 2, None)]),
             r"^observations\[1\]\.r3\[2\]: null here disagrees with observations\[0\]",
