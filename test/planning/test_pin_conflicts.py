@@ -34,6 +34,8 @@ def test_integer_count_carriers_floats_as_stages_and_single_points():
     assert cf.overlaps[1] == frozenset({(1, 0)})
     with pytest.raises(PlanningError, match=r"^overlaps\[0\]\[0\]: carrier index 2 out of range 0\.\.1$"):
         Conflicts.from_overlaps([[[2, 0]]], 2, 3)
+    with pytest.raises(PlanningError, match=r"^overlaps\[0\]\[1\]: carrier index 5 out of range 0\.\.4$"):
+        Conflicts.from_overlaps([[[0, 0], [5, 0]]], 5, 3)
     with pytest.raises(PlanningError, match=r"^overlaps\[0\]\[0\]: carrier must be an id string, got True"):
         Conflicts.from_overlaps([[[True, 0]]], 2, 3)
     with pytest.raises(PlanningError, match=r"^overlaps\[0\]\[0\]: stage must be an integer, got True"):
@@ -146,6 +148,9 @@ def test_adjacency_is_checked_and_stored_as_bool():
         Conflicts(np.zeros((4, 2), dtype=bool), (), 2, 2)
     with pytest.raises(PlanningError, match=r"must be square"):
         Conflicts(np.zeros(4, dtype=bool), (), 2, 2)
+    # more than two axes is not square either, even with the first two equal to the points
+    with pytest.raises(PlanningError, match=r"^conflicts\.adjacency: must be square, got shape \(4, 4, 1\)$"):
+        Conflicts(np.zeros((4, 4, 1), dtype=bool), (), 2, 2)
 
 
 def test_a_position_coordinate_is_a_finite_number_within_range():

@@ -191,6 +191,17 @@ def test_parse_hazard_forms():
             parse_hazard(bad)
 
 
+def test_a_draw_equal_to_the_hazard_survives_the_stage_in_both_samplers():
+    # the mission ends after stage j when its uniform draw u_j < h_j (P = h_j): a draw equal to the hazard
+    # survives, in sample_last as in sample_alive (survival: u >= h)
+    u = np.random.default_rng(7).random(3)
+    h = Horizon((float(u[0]), 0.0, 0.0))
+    assert h.sample_last(np.random.default_rng(7), 4) == 3
+    alive = sample_alive([h], 0, 2, np.random.default_rng(7), 1)
+    assert alive is not None and alive[0, 1, 0]
+    assert Horizon((float(np.nextafter(u[0], 1.0)), 0.0, 0.0)).sample_last(np.random.default_rng(7), 4) == 0
+
+
 def test_sample_alive_against_the_same_stream():
     hz = [Horizon((0.3,)), KNOWN, Horizon((0.0, 0.5, 0.9))]
     stage, stages, size = 1, 5, 64

@@ -236,8 +236,16 @@ def test_one_carrier_is_stationary_with_one_prior_and_counts_are_checked_both_wa
             state.observe(bad.astype(float))
 
 
+def test_passenger_counts_of_more_than_256_carriers():
+    # the counts are compared by value (len() of more than 256 items is a fresh int object each time)
+    prob = Problem.stationary(300, [1] * 300, 2, poisson(2.0))
+    assert prob.n_carriers == 300 and prob.passengers.tolist() == [1] * 300
+    with pytest.raises(PlanningError, match=r"^passengers: 299 values given for 300 carriers$"):
+        Problem.stationary(300, [1] * 299, 2, poisson(2.0))
+
+
 def test_an_uncertain_prior_is_one_object_over_the_stages_and_learns_unless_off():
-    from marsupial_deploy_ros.planning.learning import dirichlet
+    from marsupial_deploy_ros.planning.learning import DirichletPmf, dirichlet
 
     world = dirichlet([1.0, 3.0], [1.0, 1.0])
     other = dirichlet([1.0, 3.0], [2.0, 1.0])
@@ -248,6 +256,13 @@ def test_an_uncertain_prior_is_one_object_over_the_stages_and_learns_unless_off(
         Problem(("a", "b"), (1, 1), 2, ((fixed, fixed), (world, other)), conf)
     with pytest.raises(PlanningError, match=r"^prior\.a: an uncertain"):
         Problem(("a", "b"), (1, 1), 2, ((world, fixed), (fixed, fixed)), conf)
+    # one object, not two equal ones (the posterior is the object's): equal specs are still refused
+    twin = DirichletPmf([1.0, 3.0], [1.0, 1.0])
+    assert twin == world and twin is not world
+    with pytest.raises(PlanningError, match=message):
+        Problem(("a", "b"), (1, 1), 2, ((fixed, fixed), (world, twin)), conf)
+    # a one-stage row holds its uncertain prior once
+    assert Problem(("a",), (1,), 1, ((world,),), Conflicts.none(1, 1)).learns
     # certain priors may differ per stage; an uncertain one held at every stage is fine
     mixed = Problem(("a", "b"), (1, 1), 2, ((fixed, pmf([2], [1.0])), (world, world)), conf)
     assert mixed.learns and not mixed.is_stationary

@@ -177,6 +177,11 @@ def test_hazard_per_carrier_and_shared():
     assert "hazard" not in scenario_to_dict(scenario_from_dict(make(hazard=0.0)))  # known: not written
 
 
+def test_a_one_carrier_hazard_is_written_as_its_spec():
+    sc, out, again = round_trip(make(carriers=["r1"], hazard=[0.1, 0.2]))
+    assert out["hazard"] == [0.1, 0.2] and again.problem.horizons == sc.problem.horizons
+
+
 def test_the_per_carrier_hazard_rule_of_every_reader():
     three = make(carriers=list(CARRIERS))
     sc = scenario_from_dict({**three, "hazard": SPEC})
