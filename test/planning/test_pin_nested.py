@@ -1,5 +1,5 @@
 """rollout_nested pinned: how many nested futures a time budget buys (a clock that moves one second
-per reading), and the first level's share of the work."""
+per reading), the first level's share of the work, the switch rule at its edge, the random streams."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import pytest
 from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.evaluation import sample_trials, stage_state
 from marsupial_deploy_ros.planning.planner import make_planner
-from marsupial_deploy_ros.planning.planners import nested
+from marsupial_deploy_ros.planning.planners import nested, rollout
 from marsupial_deploy_ros.planning.planners.rollout import FleetRolloutPlanner
 from marsupial_deploy_ros.planning.priors import Pmf
 from marsupial_deploy_ros.planning.problem import Problem
@@ -200,3 +200,72 @@ def test_expected_reward_is_the_first_levels_best_score():
     fleet = make_planner("rollout_fleet", seed=0, iterations=8)
     fleet.decide(prob, state)
     assert planner.last_info["expected_reward"] == pytest.approx(fleet.last_info["expected_reward"])
+
+
+def test_a_lead_of_exactly_confidence_standard_errors_does_not_switch(monkeypatch):
+    """The switch needs a lead of more than ``confidence`` paired standard errors. Given nested rewards
+    (decide's rule alone): on two futures the second kept candidate leads rollout_fleet's choice by 3 and 1
+    (mean 2, standard error sqrt(2) / sqrt(2) = 1), so confidence 2 keeps rollout_fleet's choice and
+    1.99 switches."""
+    prob, state = conflicted()
+    given = {}
+
+    def rewards(problem, state, kept, deadline=None):
+        given["kept"] = kept
+        out = np.full((len(kept), 2), -10.0)
+        out[0] = [0.0, 0.0]
+        out[1] = [3.0, 1.0]
+        return out
+
+    for confidence, pick in ((2.0, 0), (1.99, 1)):
+        planner = make_planner(
+            "rollout_nested", seed=0, iterations=2, inner=4, samples=8, keep=4, confidence=confidence
+        )
+        monkeypatch.setattr(planner, "nested_rewards", rewards)
+        action = planner.decide(prob, state)
+        assert len(given["kept"]) == 4
+        assert np.array_equal(action, given["kept"][pick])
+        info = planner.last_info
+        assert info["switched"] == (pick > 0) and info["rollouts"] == 2
+        assert info["nested_reward"] == pytest.approx(0.0 if pick == 0 else 2.0)
+
+
+class Streams(FleetRolloutPlanner):
+    """rollout_fleet that records its stage and its generator's state when each decision starts."""
+
+    def decide(self, problem, state):
+        self.seen.append((state.stage, self.rng.bit_generator.state))
+        return super().decide(problem, state)
+
+
+def test_each_random_stream_of_its_own(monkeypatch):
+    """Reproducible and independent streams: the nested futures are drawn from the stream (seed, 1); on
+    nested future f of a decision at stage j, every candidate's inner rollout_fleet starts from the
+    stream (seed, 2, j, f) (the first level's futures are rollout_fleet's own stream, seed)."""
+    drawn = []
+
+    def recording(ctx, rng, samples, **options):
+        x = rollout.sample_futures(ctx, rng, samples, **options)
+        drawn.append((ctx, rng, samples, options, x))
+        return x
+
+    monkeypatch.setattr(nested, "sample_futures", recording)
+    prob, _ = conflicted()
+    obs = sample_trials(prob, 1, seed=3)[0]
+    C, N = 3, 5
+    planner = make_planner("rollout_nested", seed=7, iterations=3, inner=4, samples=8)
+    planner._inner = Streams(samples=4)
+    for j in (0, 2):
+        planner._inner.seen = []
+        drawn.clear()
+        planner.nested_rewards(
+            prob, stage_state(prob, obs, np.zeros((C, N), dtype=bool), j), np.eye(C, dtype=bool)
+        )
+        ((ctx, rng, samples, options, x),) = drawn
+        assert rng is planner._nested_rng and samples == 3 and options == {}
+        if j == 0:  # the stream's first draw
+            assert np.array_equal(x, rollout.sample_futures(ctx, np.random.default_rng([7, 1]), 3))
+        first = [s for stage, s in planner._inner.seen if stage == j + 1]
+        assert len(first) == 3 * C  # per future, per candidate (futures outer)
+        for k, seen in enumerate(first):
+            assert seen == np.random.default_rng([7, 2, j, k // C]).bit_generator.state
