@@ -1,5 +1,5 @@
-"""rollout_nested pinned: how many nested futures a time budget buys (a clock that moves one second
-per reading), the first level's share of the work, the switch rule at its edge, the random streams."""
+"""rollout_nested pinned: the nested futures a time budget lets finish (a scripted clock), the first
+level's share of the budget, its share of the work, the switch rule at its edge, the random streams."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from pin_helpers import SimulatedClock
 
 from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.evaluation import sample_trials, stage_state
@@ -19,17 +20,6 @@ from marsupial_deploy_ros.planning.problem import Problem
 PRIOR = Pmf([0, 1, 2, 3, 5, 8], [0.1, 0.2, 0.3, 0.2, 0.15, 0.05])
 
 
-class Ticks:
-    """perf_counter for the nested module: 0, 1, 2, ... one second per reading."""
-
-    def __init__(self):
-        self.now = -1.0
-
-    def perf_counter(self):
-        self.now += 1.0
-        return self.now
-
-
 def conflicted():
     C, N = 3, 5
     overlaps = [[[0, 4], [1, 4], [2, 4]], [[0, 1], [1, 2]], [[1, 1], [2, 0]]]
@@ -38,15 +28,187 @@ def conflicted():
     return prob, stage_state(prob, obs, np.zeros((C, N), dtype=bool), 0)
 
 
-@pytest.mark.parametrize(("budget", "used"), [(3.0, 3), (2.5, 3), (0.5, 1), (100.0, 6)])
-def test_time_budget_buys_futures_until_the_clock_passes_it(monkeypatch, budget, used):
-    """decide reads the clock once at the start (0); each nested future is followed by one reading
-    (1, 2, ...): the futures stop at the first reading >= the budget, never past ``rollouts`` (6)."""
-    monkeypatch.setattr(nested, "time", Ticks())
+class Clock:
+    """A scripted clock for both rollout modules: it moves only when a test moves it."""
+
+    def __init__(self, now=1000.0):  # perf_counter's origin is arbitrary: not 0
+        self.now = now
+
+    def perf_counter(self):
+        return self.now
+
+
+@pytest.fixture
+def ticking(monkeypatch):
+    """Every inner rollout_fleet decision of the nested level takes one second; the first level none."""
+    clock = Clock()
+    monkeypatch.setattr(nested, "time", clock)
+    monkeypatch.setattr(rollout, "time", clock)
+    inner = nested.decide_stage
+    clock.decisions = 0
+
+    def decide_stage(problem, planner, state):
+        clock.now += 1.0
+        clock.decisions += 1
+        return inner(problem, planner, state)
+
+    monkeypatch.setattr(nested, "decide_stage", decide_stage)
+    return clock
+
+
+def recorded(monkeypatch, planner):
+    """planner.nested_rewards recording what it is given and returns."""
+    seen = {}
+    rewards = planner.nested_rewards
+
+    def recording(problem, state, kept, deadline=None):
+        seen["kept"], seen["deadline"] = kept, deadline
+        seen["rewards"] = rewards(problem, state, kept, deadline)
+        return seen["rewards"]
+
+    monkeypatch.setattr(planner, "nested_rewards", recording)
+    return seen
+
+
+# 8 kept candidates at stage 0 of 5: a nested future is 8 x 4 = 32 inner decisions (32 s on the clock).
+NESTED = {"iterations": 3, "inner": 4, "samples": 8, "keep": 8}
+
+
+@pytest.mark.parametrize(
+    ("budget", "used", "decisions"),
+    [
+        (32.0, 1, 32),  # future 1 would start at the deadline: not started
+        (40.0, 1, 40),  # future 1 reaches the deadline before its 9th inner decision: discarded
+        (64.0, 2, 64),
+        (70.5, 2, 71),  # the clock read 71 >= 70.5 before future 2's 8th decision
+        (1e9, 3, 96),  # every future (``rollouts`` = 3)
+    ],
+)
+def test_the_nested_futures_finished_before_the_deadline_are_all_used(
+    ticking, monkeypatch, budget, used, decisions
+):
+    """The clock is read before each nested future and each inner decision: the futures finished before
+    it reads the deadline are used, the one in progress then is discarded (none past ``rollouts``), and
+    the decision is the best nested mean over the futures used, the same as without a budget on them."""
     prob, state = conflicted()
-    planner = make_planner("rollout_nested", seed=0, iterations=6, inner=4, samples=8, time_budget=budget)
+    planner = make_planner("rollout_nested", seed=0, time_budget=budget, **NESTED)
+    seen = recorded(monkeypatch, planner)
+    action = planner.decide(prob, state)
+    assert seen["deadline"] == 1000.0 + budget
+    assert ticking.decisions == decisions and planner.last_info["rollouts"] == used
+    assert planner.last_info["samples"] == 8  # the first level took no time: all its samples
+    full = make_planner("rollout_nested", seed=0, **NESTED).nested_rewards(prob, state, seen["kept"])
+    assert full.shape == (8, 3)
+    assert np.array_equal(seen["rewards"], full[:, :used])
+    means = full[:, :used].mean(axis=1)
+    assert np.array_equal(action, seen["kept"][int(np.argmax(means))])
+    assert planner.last_info["nested_reward"] == pytest.approx(means.max())
+
+
+@pytest.mark.parametrize("budget", [32.0, 40.0])
+def test_one_nested_future_in_the_budget_is_not_rollout_fleets_choice(ticking, budget):
+    """The futures of the test above: with one future finished the nested level switches here (so the
+    expired deadline below is seen in the decision)."""
+    prob, state = conflicted()
+    fleet = make_planner("rollout_fleet", seed=0, iterations=8).decide(prob, state)
+    planner = make_planner("rollout_nested", seed=0, time_budget=budget, **NESTED)
+    assert not np.array_equal(planner.decide(prob, state), fleet) and planner.last_info["switched"]
+
+
+@pytest.mark.parametrize("cost", [1.0, 2.0])  # the first level ends at or past the deadline (1 s)
+def test_a_deadline_passed_by_the_first_level_gives_rollout_fleets_decision(ticking, monkeypatch, cost):
+    """No nested future finished: rollout_fleet's decision on the same futures (``samples`` = 8 is the
+    probe, so the same as without a budget), ``rollouts`` 0, no nested reward, no inner decision; the
+    nested futures are still drawn from their stream (the next decision's streams do not depend on
+    the clock)."""
+    prob, state = conflicted()
+    fleet = make_planner("rollout_fleet", seed=0, iterations=8)
+    expected = fleet.decide(prob, state)
+    planner = make_planner("rollout_nested", seed=0, time_budget=1.0, **NESTED)
+    score = planner._score
+
+    def slow(*args):
+        ticking.now += cost / 2  # the probe's scoring, then the candidates' scoring
+        return score(*args)
+
+    monkeypatch.setattr(planner, "_score", slow)
+    before = planner._nested_rng.bit_generator.state
+    assert np.array_equal(planner.decide(prob, state), expected)
+    assert ticking.decisions == 0
+    info = planner.last_info
+    assert info == {
+        "threshold": info["threshold"],
+        "candidates": 8,
+        "samples": 8,
+        "rollouts": 0,
+        "expected_reward": pytest.approx(fleet.last_info["expected_reward"]),
+    }
+    assert planner._nested_rng.bit_generator.state != before
+
+
+def test_an_expired_deadline_draws_the_nested_futures_and_returns_none():
+    prob, state = conflicted()
+    planner = make_planner("rollout_nested", seed=0, **NESTED)
+    other = make_planner("rollout_nested", seed=0, **NESTED)
+    rewards = planner.nested_rewards(prob, state, np.eye(3, dtype=bool), deadline=-1e300)
+    assert rewards.shape == (3, 0)
+    other.nested_rewards(prob, state, np.eye(3, dtype=bool))
+    assert planner._nested_rng.bit_generator.state == other._nested_rng.bit_generator.state
+
+
+@pytest.fixture
+def simulated(monkeypatch):
+    """rollout_fleet's clock of its sizing tests (pin_helpers.SimulatedClock): ``COST`` per future
+    simulated, for the first level's probe and for the inner decisions alike."""
+    clock = SimulatedClock(rollout.simulate, COST)
+    clock.now = 64.0  # an origin that is not 0
+    monkeypatch.setattr(nested, "time", clock)
+    monkeypatch.setattr(rollout, "time", clock)
+    monkeypatch.setattr(rollout, "simulate", clock.simulate)
+    return clock
+
+
+COST = 1.0 / 1024  # a power of two: the arithmetic below is exact
+
+
+@pytest.mark.parametrize(
+    ("share", "budget", "samples"),
+    [
+        # rollout_fleet's rule on first_share x budget: a probe of 16 futures, then as many as the rest
+        # of the share buys (16 + 100 -> 100 futures, as rollout_fleet with a budget of 16 + 100)
+        (0.5, 2 * (16 + 100), 100),
+        (0.25, 4 * (16 + 100), 100),
+        (1.0, 16 + 100, 100),
+        (0.5, 2 * 10, 16),  # the probe alone passes the share: the probe only
+        (0.5, 2 * 10_000, 512),  # at most ``samples``
+    ],
+)
+def test_the_first_level_is_sized_to_its_share_of_the_budget(simulated, share, budget, samples):
+    prob, state = conflicted()
+    planner = make_planner(
+        "rollout_nested",
+        seed=0,
+        futures="thesis",
+        horizon=0,
+        iterations=2,
+        inner=4,
+        keep=2,
+        first_share=share,
+        time_budget=budget * COST,
+    )
     planner.decide(prob, state)
-    assert planner.last_info["rollouts"] == used
+    assert planner.last_info["samples"] == samples
+
+
+def test_first_share_at_one_leaves_the_nested_level_nothing(simulated):
+    """The first level's futures fill the whole budget: rollout_fleet's decision with that budget."""
+    prob, state = conflicted()
+    options = {"seed": 0, "futures": "thesis", "horizon": 0, "time_budget": 116 * COST}
+    planner = make_planner("rollout_nested", iterations=2, inner=4, first_share=1.0, **options)
+    action = planner.decide(prob, state)
+    assert (planner.last_info["samples"], planner.last_info["rollouts"]) == (100, 0)
+    fleet = make_planner("rollout_fleet", **options)
+    assert np.array_equal(action, fleet.decide(prob, state)) and fleet.last_info["samples"] == 100
 
 
 class Recording(FleetRolloutPlanner):
@@ -102,6 +264,7 @@ def test_two_kept_candidates_are_rolled_out():
 def test_defaults():
     planner = make_planner("rollout_nested")
     assert (planner.confidence, planner.rollouts, planner.keep, planner.inner) == (0.0, 32, 4, 128)
+    assert (planner.time_budget, planner.first_share) == (None, 0.5)
     assert planner.samples == 512  # the first level: rollout_fleet's
 
 

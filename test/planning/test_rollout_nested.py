@@ -1,5 +1,5 @@
-"""rollout_nested: rollout_fleet exactly at keep = 1, feasibility, no look-ahead, the nested scores
-against a direct loop, the candidate it picks, the time budget, options."""
+"""rollout_nested: rollout_fleet exactly at keep = 1, feasibility, no look-ahead, the decisions without
+a budget, the nested scores against a direct loop, the candidate it picks, a tiny budget, options."""
 
 from __future__ import annotations
 
@@ -135,15 +135,40 @@ def test_confidence_keeps_rollout_fleets_choice_unless_the_lead_is_clear(trial):
         assert np.array_equal(planner.decide(prob, state), expected)
 
 
-def test_time_budget_uses_at_least_one_rollout():
+def test_a_tiny_time_budget_still_decides_feasibly():
     prob = instance(seed=9)
     obs = sample_trials(prob, 1, seed=9)[0]
     planner = make_planner("rollout_nested", seed=0, time_budget=1e-6, iterations=50, inner=8)
     res = run_trial(prob, planner, obs)
     assert res.deployments.sum(axis=1).tolist() == [2, 2, 2]
-    state = stage_state(prob, obs, np.zeros((3, 6), dtype=bool), 0)
-    rewards = planner.nested_rewards(prob, state, np.eye(3, dtype=bool), deadline=0.0)
-    assert rewards.shape == (3, 1)
+    assert planner.last_info["rollouts"] < 50
+
+
+# Decisions without a time budget, recorded before the budget covered the first level and the inner
+# decisions (and again after): for each (instance seed, trial), the stages each carrier deploys at and
+# how many of the 6 decisions switched away from rollout_fleet's choice.
+WITHOUT_BUDGET = {
+    (1, 0): ([[1, 5], [2, 3], [0, 5]], 2),
+    (1, 1): ([[0, 3], [2, 5], [0, 4]], 1),
+    (1, 2): ([[2, 3], [0, 5], [2, 3]], 2),
+    (4, 0): ([[0, 3], [0, 2], [0, 2]], 2),
+    (4, 1): ([[0, 2], [1, 5], [0, 1]], 1),
+    (4, 2): ([[3, 5], [1, 4], [1, 4]], 3),
+}
+
+
+@pytest.mark.parametrize("seed", [1, 4])
+def test_decisions_without_a_budget_are_unchanged(seed):
+    prob = instance(seed=seed, n_overlaps=5)
+    for t, obs in enumerate(sample_trials(prob, 3, seed=20 + seed)):
+        planner = make_planner("rollout_nested", seed=t, keep=4, **FAST)
+        dep = np.zeros((3, 6), dtype=bool)
+        switched = 0
+        for j in range(6):
+            dep[:, j] = decide_stage(prob, planner, stage_state(prob, obs, dep, j))
+            switched += bool(planner.last_info.get("switched"))
+        stages, switches = WITHOUT_BUDGET[seed, t]
+        assert [np.flatnonzero(row).tolist() for row in dep] == stages and switched == switches
 
 
 @pytest.mark.parametrize("key", ["rollouts", "keep", "inner", "samples"])
@@ -152,3 +177,10 @@ def test_bad_options_name_the_field(key):
         NestedRolloutPlanner(**{key: 0})
     with pytest.raises(PlanningError, match=r"^confidence: must be >= 0 standard errors, got -1.0$"):
         make_planner("rollout_nested", confidence=-1.0)
+
+
+@pytest.mark.parametrize("share", [0.0, -0.5, 1.5, float("nan")])
+def test_first_share_is_a_share(share):
+    with pytest.raises(PlanningError, match=rf"^first_share: must be in \(0, 1\], got {share}$"):
+        make_planner("rollout_nested", first_share=share)
+    assert make_planner("rollout_nested", first_share=1.0).first_share == 1.0

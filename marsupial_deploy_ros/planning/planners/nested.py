@@ -14,8 +14,13 @@ rollout_fleet decisions per decision.
 
 With more candidates than ``max_actions`` (large fleets) it takes rollout_fleet's decision (its
 coordinate rounds). ``keep`` = 1 is rollout_fleet exactly (the same futures, the same decisions).
-``time_budget``: the nested futures are evaluated one at a time (every kept candidate on each)
-until the budget is used, at least one and at most ``rollouts``.
+``time_budget``: a decision ends within the budget, up to one inner rollout_fleet decision's overrun
+(and the first level's probe batch of ``min_samples`` futures, which rollout_fleet always scores). The
+first level's futures are sized by rollout_fleet's rule to ``first_share`` of the budget; the nested
+futures are then followed one at a time (every kept candidate on each), the clock read before each
+future and before each inner decision; a future not finished by the deadline is discarded, and with
+none finished the decision is the first level's choice (rollout_fleet's on those futures). Without a
+budget all ``rollouts`` futures are used.
 """
 
 from __future__ import annotations
@@ -41,12 +46,15 @@ from marsupial_deploy_ros.planning.stage_view import enumerate_actions
 class NestedRolloutPlanner(FleetRolloutPlanner):
     """rollout_nested: rollout_fleet's ``keep`` best candidates re-scored by rollouts of rollout_fleet
     itself (module docstring). The other fields are rollout_fleet's and apply to both levels, except
-    ``samples`` (the first level's futures; the inner decisions use ``inner``)."""
+    ``samples`` (the first level's futures; the inner decisions use ``inner``) and ``time_budget`` (the
+    whole decision's, ``first_share`` of it for the first level's futures; module docstring).
+    ``last_info["rollouts"]`` is the number of nested futures used (0: rollout_fleet's choice)."""
 
     rollouts: int = 32
     keep: int = 4
     inner: int = 128
     confidence: float = 0.0
+    first_share: float = 0.5
     name: str = "rollout_nested"
     _inner: FleetRolloutPlanner = field(init=False, repr=False)
     _nested_rng: np.random.Generator = field(init=False, repr=False)
@@ -58,6 +66,8 @@ class NestedRolloutPlanner(FleetRolloutPlanner):
                 raise PlanningError(f"{key}: must be >= 1, got {value}") from None
         if not float(self.confidence) >= 0:
             raise PlanningError(f"confidence: must be >= 0 standard errors, got {self.confidence}") from None
+        if not 0.0 < float(self.first_share) <= 1.0:
+            raise PlanningError(f"first_share: must be in (0, 1], got {self.first_share}") from None
         super().__post_init__()
         self._inner = FleetRolloutPlanner(
             samples=int(self.inner),
@@ -85,24 +95,29 @@ class NestedRolloutPlanner(FleetRolloutPlanner):
             return base
         acts = enumerate_actions(base, free)
         end = self._end(ctx)
-        x = sample_futures(ctx, self.rng, int(self.samples), stop=end)
+        deadline, first = None, None
+        if self.time_budget is not None:
+            deadline = start + float(self.time_budget)
+            first = start + float(self.first_share) * float(self.time_budget)
+        x = self._sized(ctxs, acts, end, first, 1)  # rollout_fleet's futures: ``samples`` without a budget
         means = self._score(ctxs, acts, x, end)
         order = np.argsort(-means, kind="stable")[: int(self.keep)]
         kept = acts[order]
         info.update(candidates=len(acts), samples=int(x.shape[0]), expected_reward=float(means[order[0]]))
+        best = 0  # rollout_fleet's own choice
         if len(kept) > 1:
-            deadline = None if self.time_budget is None else start + float(self.time_budget)
             rewards = self.nested_rewards(problem, state, kept, deadline)
-            means = rewards.mean(axis=1)
-            best = int(np.argmax(means))
-            lead = rewards[best] - rewards[0]  # over rollout_fleet's own choice, paired by future
-            se = float(lead.std(ddof=1)) / np.sqrt(lead.size) if lead.size > 1 else 0.0
-            if not float(lead.mean()) > float(self.confidence) * se:
-                best = 0
-            info.update(rollouts=int(rewards.shape[1]), nested_reward=float(means[best]), switched=best > 0)
-            kept = kept[best : best + 1]
+            info.update(rollouts=int(rewards.shape[1]))
+            if rewards.shape[1] > 0:  # else no nested future finished before the deadline
+                means = rewards.mean(axis=1)
+                best = int(np.argmax(means))
+                lead = rewards[best] - rewards[0]  # over rollout_fleet's own choice, paired by future
+                se = float(lead.std(ddof=1)) / np.sqrt(lead.size) if lead.size > 1 else 0.0
+                if not float(lead.mean()) > float(self.confidence) * se:
+                    best = 0
+                info.update(nested_reward=float(means[best]), switched=best > 0)
         self.last_info = info
-        return np.asarray(kept[0], dtype=bool)
+        return np.asarray(kept[best], dtype=bool)
 
     def nested_rewards(
         self,
@@ -113,14 +128,22 @@ class NestedRolloutPlanner(FleetRolloutPlanner):
     ) -> np.ndarray:
         """(K, F) final mission reward of each candidate action (K, C) at ``state.stage`` followed by
         rollout_fleet with ``inner`` futures, on each of F sampled futures (the same for every
-        candidate): F = ``rollouts``, or as many as are done before ``deadline`` (at least one)."""
+        candidate): F = ``rollouts``, or the futures finished before ``deadline`` (0 to ``rollouts``;
+        the clock is read before each future and each inner decision, and a future not finished when it
+        reads ``deadline`` or later is discarded). ``rollouts`` futures are drawn whatever the deadline."""
         ctx = next(iter(self._contexts.values()))(problem, state)
         j, C, N, valid = state.stage, ctx.C, ctx.N, ctx.valid
         futures = sample_futures(ctx, self._nested_rng, int(self.rollouts))
         later = np.zeros((C, N), dtype=bool)
         later[:, j + 1 :] = True
         rewards = np.zeros((len(candidates), len(futures)))
+
+        def late() -> bool:
+            return deadline is not None and time.perf_counter() >= deadline
+
         for f, future in enumerate(futures):
+            if late():
+                return rewards[:, :f]
             obs = np.array(state.observed, dtype=float)
             obs[later] = future.reshape(C, N)[later]
             obs[later & ~valid] = np.nan
@@ -129,11 +152,11 @@ class NestedRolloutPlanner(FleetRolloutPlanner):
                 dep[:, j] = action
                 self._inner.rng = np.random.default_rng([self.seed, 2, j, f])
                 for s in range(j + 1, N):
+                    if late():
+                        return rewards[:, :f]  # future f unfinished: discarded
                     dep[:, s] = decide_stage(problem, self._inner, stage_state(problem, obs, dep, s))
                 rewards[i, f] = float(problem.conflicts.reward(np.nan_to_num(obs, nan=0.0), dep))
-            if deadline is not None and time.perf_counter() >= deadline:
-                break
-        return rewards[:, : f + 1]  # rollouts >= 1: the loop ran
+        return rewards
 
 
 register_planner("rollout_nested", NestedRolloutPlanner, iterations="rollouts")
