@@ -1,6 +1,8 @@
-"""The one error class of the planning core, `brief` for quoting values in its messages, and
-`carrier_index`, the one check that a key names a carrier of the problem."""
+"""The one error class of the planning core, `brief` for quoting values in its messages,
+`carrier_index`, the one check that a key names a carrier of the problem, and `at_least` and
+`positive`, the planners' checks of a numeric option's range."""
 
+import numbers
 import reprlib
 from collections.abc import Sequence
 
@@ -46,3 +48,32 @@ def carrier_index(key: object, carriers: Sequence[str], field: str) -> int:
         raise PlanningError(
             f"{field}: unknown carrier {brief(key)} (carriers: {', '.join(map(str, carriers))})"
         ) from None
+
+
+def _shown(value: object) -> str:
+    """`value` as a range message quotes it: a float as ``str`` (np.float64(0.5) -> 0.5), else `brief`."""
+    return str(value) if isinstance(value, numbers.Real) and not isinstance(value, int) else brief(value)
+
+
+def at_least(field: str, value: object, low: int | float, unit: str = "") -> None:
+    """Check that `value` is a number >= `low` (an int, a float or a numpy scalar; never a bool).
+
+    The one home of the planners' option ranges. Else PlanningError
+    ``"<field>: must be >= <low>[ unit], got <value>"``, for a value too small, NaN, a bool or a
+    non-number alike.
+    """
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not value >= low:
+        what = f"{low} {unit}".strip()
+        raise PlanningError(f"{field}: must be >= {what}, got {_shown(value)}") from None
+
+
+def positive(field: str, value: object, unit: str = "", *, at_most: int | float | None = None) -> None:
+    """Check that `value` is a number > 0 (and <= `at_most` when given; never a bool), as `at_least`.
+
+    Else PlanningError ``"<field>: must be > 0[ unit], got <value>"`` (with `at_most`:
+    ``"must be in (0, <at_most>][ unit]"``).
+    """
+    number = not isinstance(value, bool) and isinstance(value, numbers.Real)
+    if not (number and value > 0 and (at_most is None or value <= at_most)):
+        what = ("> 0" if at_most is None else f"in (0, {at_most}]") + (f" {unit}" if unit else "")
+        raise PlanningError(f"{field}: must be {what}, got {_shown(value)}") from None

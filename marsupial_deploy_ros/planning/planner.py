@@ -21,7 +21,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.errors import PlanningError, at_least, positive
 from marsupial_deploy_ros.planning.problem import Problem, StageState
 
 # Modules that register planners when imported, in registry order.
@@ -147,10 +147,10 @@ def make_planner(
     if name not in registry:
         known = ", ".join(sorted(registry)) or "(none registered)"
         raise PlanningError(f"algorithm: unknown planner {name!r} (known: {known})") from None
-    if iterations is not None and (isinstance(iterations, bool) or int(iterations) < 1):
-        raise PlanningError(f"iterations: must be >= 1, got {iterations!r}") from None
-    if time_budget is not None and not float(time_budget) > 0:
-        raise PlanningError(f"time_budget: must be > 0 seconds, got {time_budget!r}") from None
+    if iterations is not None:
+        at_least("iterations", iterations, 1)
+    if time_budget is not None:
+        positive("time_budget", time_budget, "seconds")
     return registry[name].build(seed, iterations, time_budget, options)
 
 

@@ -9,6 +9,7 @@ import pytest
 from marsupial_deploy_ros.experiments import faithful_mcts  # noqa: F401  (registers mcts_ssap_loop)
 from marsupial_deploy_ros.experiments.sweep import mean_sem
 from marsupial_deploy_ros.planning.conflicts import Conflicts
+from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.evaluation import run_trial, sample_trials, stage_state
 from marsupial_deploy_ros.planning.planner import make_planner
 from marsupial_deploy_ros.planning.planners import mcts
@@ -214,7 +215,7 @@ def test_batch_shape_scales_with_the_iteration_budget():
 
 @pytest.mark.parametrize("option", ["rollouts_per_leaf", "leaves_per_batch"])
 def test_batch_shape_options_validated(option):
-    with pytest.raises(mcts.PlanningError, match=option):
+    with pytest.raises(PlanningError, match=option):
         make_planner("mcts_ssap", iterations=10, **{option: 0})
 
 
@@ -233,5 +234,5 @@ def test_final_child_by_mean_or_by_visits():
         if final == "visits":
             assert info["best"] == int(np.argmax(info["visits"]))
         assert any(np.array_equal(action, a) for a in actions)
-    with pytest.raises(mcts.PlanningError, match="final"):
+    with pytest.raises(PlanningError, match="final"):
         make_planner("mcts_ssap", iterations=10, final="max")

@@ -402,8 +402,8 @@ def test_option_limits():
     for options, message in (
         ({"samples": 0}, "iterations: must be >= 1 samples, got 0"),
         ({"samples": True}, "iterations: must be >= 1 samples, got True"),
-        ({"horizon": -1}, "horizon: must be an integer >= 0 stages, got -1"),
-        ({"horizon": True}, "horizon: must be an integer >= 0 stages, got True"),
+        ({"horizon": -1}, "horizon: must be >= 0 stages, got -1"),
+        ({"horizon": True}, "horizon: must be >= 0 stages, got True"),
     ):
         with pytest.raises(PlanningError) as err:
             DecentralizedPlanner(**options)

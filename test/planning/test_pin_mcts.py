@@ -528,10 +528,13 @@ def test_a_sampled_node_keeps_the_children_it_has_when_no_new_action_is_found():
     ("options", "message"),
     [
         ({"iterations": 0}, "iterations: must be >= 1, got 0"),
-        ({"iterations": None, "time_budget": 0.0}, "time_budget: must be > 0, got 0.0"),
-        ({"iterations": None, "time_budget": -1.0}, "time_budget: must be > 0, got -1.0"),
+        ({"iterations": None, "time_budget": 0.0}, "time_budget: must be > 0 seconds, got 0.0"),
+        ({"iterations": None, "time_budget": -1.0}, "time_budget: must be > 0 seconds, got -1.0"),
         ({"leaves_per_batch": 0}, "leaves_per_batch: must be >= 1, got 0"),
         ({"rollouts_per_leaf": 0}, "rollouts_per_leaf: must be >= 1, got 0"),
+        ({"iterations": True}, "iterations: must be >= 1, got True"),  # a count is never a bool
+        ({"iterations": None, "time_budget": True}, "time_budget: must be > 0 seconds, got True"),
+        ({"leaves_per_batch": "8"}, "leaves_per_batch: must be >= 1, got '8'"),
     ],
 )
 def test_the_planner_class_checks_its_options(options, message):

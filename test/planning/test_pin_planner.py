@@ -233,3 +233,26 @@ def test_a_fixed_registry_field_is_never_an_option():
     e = entry(fixed={"time_budget": 2.0, "seed": 4})
     assert "time_budget" not in e.options and "seed" not in e.options
     assert sorted(e.options) == ["budget", "count", "flag", "limit", "mode", "policy", "scale"]
+
+
+@pytest.mark.parametrize(
+    ("name", "options", "message"),
+    [
+        ("rollout_ssap", {"max_actions": 1}, "max_actions: must be >= 2, got 1"),
+        ("lookahead_ssap", {"prune_samples": 0}, "prune_samples: must be >= 1, got 0"),
+        ("rollout_fleet", {"rounds": 0}, "rounds: must be >= 1, got 0"),
+        ("mcts_ssap", {"leaves_per_batch": 0}, "leaves_per_batch: must be >= 1, got 0"),
+        ("dec_rollout", {"horizon": -1}, "horizon: must be >= 0 stages, got -1"),
+        ("rollout_nested", {"first_share": 0}, "first_share: must be in (0, 1], got 0.0"),
+        ("rollout_nested", {"keep": 0}, "keep: must be >= 1, got 0"),
+        ("rollout_ssap", {"iterations": "abc"}, "iterations: must be >= 1, got 'abc'"),
+        ("mcts_ssap", {"iterations": None, "time_budget": "x"}, "time_budget: must be > 0 seconds, got 'x'"),
+        ("rollout_fleet", {"time_budget": True}, "time_budget: must be > 0 seconds, got True"),
+        ("dec_rollout", {"iterations": float("nan")}, "iterations: must be >= 1, got nan"),
+    ],
+)
+def test_every_planner_family_refuses_an_option_out_of_range_in_one_line(name, options, message):
+    with pytest.raises(PlanningError) as err:
+        make_planner(name, **options)
+    assert str(err.value) == message
+    assert err.value.__suppress_context__ and err.value.__cause__ is None

@@ -277,7 +277,7 @@ def test_options_are_checked():
         make_planner("rollout_ssap", iterations=0)
     with pytest.raises(PlanningError, match=r"^keep: must be >= 0"):
         make_planner("lookahead_ssap", keep=-1)
-    with pytest.raises(PlanningError, match=r"^keep: must be >= 0"):
+    with pytest.raises(PlanningError, match=r"^prune_samples: must be >= 1, got 0$"):
         make_planner("lookahead_ssap", prune_samples=0)
     with pytest.raises(PlanningError, match=r"^max_cells: unknown option for ssap_conflict"):
         make_planner("ssap_conflict", max_cells=4)

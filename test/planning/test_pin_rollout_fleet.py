@@ -311,6 +311,8 @@ def test_fleet_defaults_are_the_registry_defaults():
         ({"horizon": -1}, "horizon: must be >= 0 stages (0 = to the end), got -1"),
         ({"rounds": 0}, "rounds: must be >= 1, got 0"),
         ({"min_samples": 0}, "min_samples: must be >= 1, got 0"),
+        ({"samples": True}, "iterations: must be >= 1 samples, got True"),  # a count is never a bool
+        ({"rounds": "2"}, "rounds: must be >= 1, got '2'"),
     ],
 )
 def test_fleet_option_limits(options, message):
@@ -329,6 +331,12 @@ def test_the_lowest_allowed_options_are_accepted():
     with pytest.raises(PlanningError, match=r"^inner: must be >= 1 samples, got 0$"):
         LookaheadPlanner(inner=0)
     assert LookaheadPlanner(inner=1, keep=0, prune_samples=1).inner == 1
+    with pytest.raises(PlanningError, match=r"^max_actions: must be >= 2, got True$"):
+        RolloutPlanner(max_actions=True)
+    with pytest.raises(PlanningError, match=r"^keep: must be >= 0, got True$"):
+        LookaheadPlanner(keep=True)
+    with pytest.raises(PlanningError, match=r"^prune_samples: must be >= 1, got 0$"):
+        LookaheadPlanner(prune_samples=0)
 
 
 # -- a stage nobody can deploy at -----------------------------------------------------------------------

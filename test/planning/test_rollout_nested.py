@@ -175,6 +175,9 @@ def test_decisions_without_a_budget_are_unchanged(seed):
 def test_bad_options_name_the_field(key):
     with pytest.raises(PlanningError, match=rf"^{key}: must be >= 1, got 0$"):
         NestedRolloutPlanner(**{key: 0})
+    with pytest.raises(PlanningError, match=rf"^{key}: must be >= 1, got True$"):
+        NestedRolloutPlanner(**{key: True})
+    assert getattr(NestedRolloutPlanner(**{key: 1}), key) == 1
     with pytest.raises(PlanningError, match=r"^confidence: must be >= 0 standard errors, got -1.0$"):
         make_planner("rollout_nested", confidence=-1.0)
 

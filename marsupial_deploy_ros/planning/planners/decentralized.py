@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from marsupial_deploy_ros.planning.comms import NEVER, Comms
-from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.errors import PlanningError, at_least
 from marsupial_deploy_ros.planning.planner import register_planner
 from marsupial_deploy_ros.planning.priors import PointPriors
 from marsupial_deploy_ros.planning.problem import Problem, StageState
@@ -157,10 +157,8 @@ class DecentralizedPlanner:
     _next_stage: int = field(default=0, init=False, repr=False)  # the stage the mission expects next
 
     def __post_init__(self) -> None:
-        if isinstance(self.samples, bool) or int(self.samples) < 1:
-            raise PlanningError(f"iterations: must be >= 1 samples, got {self.samples}") from None
-        if isinstance(self.horizon, bool) or int(self.horizon) < 0:
-            raise PlanningError(f"horizon: must be an integer >= 0 stages, got {self.horizon!r}") from None
+        at_least("iterations", self.samples, 1, "samples")
+        at_least("horizon", self.horizon, 0, "stages")
         if self.comms is not None and not isinstance(self.comms, Comms):
             raise PlanningError(f"comms: must be a communication model, got {self.comms!r}") from None
 

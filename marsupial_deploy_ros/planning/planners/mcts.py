@@ -43,7 +43,7 @@ from typing import Protocol
 import numpy as np
 import scipy.sparse as sp
 
-from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.errors import at_least, positive
 from marsupial_deploy_ros.planning.evaluation import check_seed
 from marsupial_deploy_ros.planning.horizon import sample_alive
 from marsupial_deploy_ros.planning.planner import register_planner
@@ -440,10 +440,10 @@ class MCTSSearch:
     def __post_init__(self) -> None:
         if self.iterations is None and self.time_budget is None:
             self.iterations = DEFAULT_ITERATIONS
-        if self.iterations is not None and self.iterations < 1:
-            raise PlanningError(f"iterations: must be >= 1, got {self.iterations}") from None
-        if self.time_budget is not None and not self.time_budget > 0:
-            raise PlanningError(f"time_budget: must be > 0, got {self.time_budget}") from None
+        if self.iterations is not None:
+            at_least("iterations", self.iterations, 1)
+        if self.time_budget is not None:
+            positive("time_budget", self.time_budget, "seconds")
         check_seed(self.seed)
         self._rng = np.random.default_rng(self.seed)
 
@@ -465,10 +465,9 @@ class MCTSPlanner(MCTSSearch):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if self.leaves_per_batch < 1:
-            raise PlanningError(f"leaves_per_batch: must be >= 1, got {self.leaves_per_batch}") from None
-        if self.rollouts_per_leaf is not None and self.rollouts_per_leaf < 1:
-            raise PlanningError(f"rollouts_per_leaf: must be >= 1, got {self.rollouts_per_leaf}") from None
+        at_least("leaves_per_batch", self.leaves_per_batch, 1)
+        if self.rollouts_per_leaf is not None:
+            at_least("rollouts_per_leaf", self.rollouts_per_leaf, 1)
 
     def decide(self, problem: Problem, state: StageState) -> np.ndarray:
         t0 = time.perf_counter()

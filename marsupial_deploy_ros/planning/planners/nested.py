@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.errors import at_least, positive
 from marsupial_deploy_ros.planning.evaluation import decide_stage, stage_state
 from marsupial_deploy_ros.planning.planner import register_planner
 from marsupial_deploy_ros.planning.planners.rollout import (
@@ -61,13 +61,9 @@ class NestedRolloutPlanner(FleetRolloutPlanner):
 
     def __post_init__(self) -> None:
         for key in ("rollouts", "keep", "inner", "samples"):
-            value = getattr(self, key)
-            if isinstance(value, bool) or int(value) < 1:
-                raise PlanningError(f"{key}: must be >= 1, got {value}") from None
-        if not float(self.confidence) >= 0:
-            raise PlanningError(f"confidence: must be >= 0 standard errors, got {self.confidence}") from None
-        if not 0.0 < float(self.first_share) <= 1.0:
-            raise PlanningError(f"first_share: must be in (0, 1], got {self.first_share}") from None
+            at_least(key, getattr(self, key), 1)
+        at_least("confidence", self.confidence, 0, "standard errors")
+        positive("first_share", self.first_share, at_most=1)
         super().__post_init__()
         self._inner = FleetRolloutPlanner(
             samples=int(self.inner),

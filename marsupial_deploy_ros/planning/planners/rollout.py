@@ -46,7 +46,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.errors import at_least
 from marsupial_deploy_ros.planning.horizon import sample_alive
 from marsupial_deploy_ros.planning.planner import register_planner
 from marsupial_deploy_ros.planning.priors import PointPriors, Prior
@@ -421,10 +421,8 @@ class RolloutPlanner:
     _context: _Contexts = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        if int(self.samples) < 1:
-            raise PlanningError(f"iterations: must be >= 1 samples, got {self.samples}") from None
-        if int(self.max_actions) < 2:
-            raise PlanningError(f"max_actions: must be >= 2, got {self.max_actions}") from None
+        at_least("iterations", self.samples, 1, "samples")
+        at_least("max_actions", self.max_actions, 2)
         self.rng = np.random.default_rng(self.seed)
         self._context = _Contexts(self.base)
 
@@ -544,10 +542,10 @@ class LookaheadPlanner(RolloutPlanner):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if self.inner is not None and int(self.inner) < 1:
-            raise PlanningError(f"inner: must be >= 1 samples, got {self.inner}") from None
-        if int(self.keep) < 0 or int(self.prune_samples) < 1:
-            raise PlanningError("keep: must be >= 0 (and prune_samples >= 1)") from None
+        if self.inner is not None:
+            at_least("inner", self.inner, 1, "samples")
+        at_least("keep", self.keep, 0)
+        at_least("prune_samples", self.prune_samples, 1)
 
     def decide(self, problem: Problem, state: StageState) -> np.ndarray:
         start = time.perf_counter()
@@ -683,17 +681,11 @@ class FleetRolloutPlanner:
     _contexts: dict = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        checks = (
-            ("iterations", self.samples, 1, "samples"),
-            ("max_actions", self.max_actions, 2, ""),
-            ("horizon", self.horizon, 0, "stages (0 = to the end)"),
-            ("rounds", self.rounds, 1, ""),
-            ("min_samples", self.min_samples, 1, ""),
-        )
-        for key, value, low, unit in checks:
-            if int(value) < low:
-                what = f"{low} {unit}".strip()
-                raise PlanningError(f"{key}: must be >= {what}, got {value}") from None
+        at_least("iterations", self.samples, 1, "samples")
+        at_least("max_actions", self.max_actions, 2)
+        at_least("horizon", self.horizon, 0, "stages (0 = to the end)")
+        at_least("rounds", self.rounds, 1)
+        at_least("min_samples", self.min_samples, 1)
         self.rng = np.random.default_rng(self.seed)
         self._contexts = {b: _Contexts(b) for b in self.futures.bases}
 

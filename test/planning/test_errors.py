@@ -1,0 +1,89 @@
+"""planning.errors.at_least and positive: the planners' one range check (bounds, bools, non-numbers)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from marsupial_deploy_ros.planning.errors import PlanningError, at_least, positive
+
+
+@pytest.mark.parametrize("value", [1, 2, 1.0, 1e300, np.int64(1), np.float32(1.5)])
+def test_at_least_takes_every_number_at_or_above_its_bound(value):
+    assert at_least("iterations", value, 1) is None
+
+
+@pytest.mark.parametrize(
+    ("value", "shown"),
+    [
+        (0, "0"),
+        (-1, "-1"),
+        (0.5, "0.5"),
+        (np.int64(0), "0"),
+        (np.float64(0.25), "0.25"),
+        (float("nan"), "nan"),
+        (True, "True"),
+        (np.bool_(True), "np.True_"),
+        ("abc", "'abc'"),
+        ("5", "'5'"),
+        (None, "None"),
+        ([3], "[3]"),
+    ],
+)
+def test_at_least_refuses_in_one_line_naming_the_field(value, shown):
+    with pytest.raises(PlanningError) as err:
+        at_least("iterations", value, 1, "samples")
+    assert str(err.value) == f"iterations: must be >= 1 samples, got {shown}"
+    assert err.value.__suppress_context__ and err.value.__cause__ is None
+
+
+def test_at_least_on_integers_beyond_the_digit_limit():
+    at_least("iterations", 10**5000, 1)
+    with pytest.raises(PlanningError, match=r"^iterations: must be >= 1, got <int>$"):
+        at_least("iterations", -(10**5000), 1)
+
+
+def test_at_least_without_a_unit_and_at_a_zero_bound():
+    at_least("keep", 0, 0)
+    with pytest.raises(PlanningError, match=r"^keep: must be >= 0, got -1$"):
+        at_least("keep", -1, 0)
+    with pytest.raises(PlanningError, match=r"^keep: must be >= 0, got False$"):
+        at_least("keep", False, 0)
+    with pytest.raises(PlanningError, match=r"^max_actions: must be >= 2, got 1$"):
+        at_least("max_actions", 1, 2)
+
+
+@pytest.mark.parametrize("value", [1e-300, 0.5, 3, np.float64(2.0)])
+def test_positive_takes_every_number_above_zero(value):
+    assert positive("time_budget", value, "seconds") is None
+
+
+@pytest.mark.parametrize(
+    ("value", "shown"),
+    [
+        (0, "0"),
+        (0.0, "0.0"),
+        (-0.5, "-0.5"),
+        (float("nan"), "nan"),
+        (True, "True"),
+        ("x", "'x'"),
+        (None, "None"),
+    ],
+)
+def test_positive_refuses_in_one_line_naming_the_field(value, shown):
+    with pytest.raises(PlanningError) as err:
+        positive("time_budget", value, "seconds")
+    assert str(err.value) == f"time_budget: must be > 0 seconds, got {shown}"
+    assert err.value.__suppress_context__ and err.value.__cause__ is None
+    with pytest.raises(PlanningError, match=rf"^time_budget: must be > 0, got {shown}$"):
+        positive("time_budget", value)
+
+
+def test_positive_with_an_upper_bound_includes_it():
+    positive("first_share", 1, at_most=1)
+    positive("first_share", 1e-9, at_most=1)
+    for bad, shown in ((0, "0"), (1.0000001, "1.0000001"), (2, "2"), (float("nan"), "nan"), (True, "True")):
+        with pytest.raises(PlanningError, match=rf"^first_share: must be in \(0, 1\], got {shown}$"):
+            positive("first_share", bad, at_most=1)
+    with pytest.raises(PlanningError, match=r"^share: must be in \(0, 0.5\] of the budget, got 0.75$"):
+        positive("share", 0.75, "of the budget", at_most=0.5)
