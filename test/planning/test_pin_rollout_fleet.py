@@ -303,6 +303,12 @@ def test_fleet_defaults_are_the_registry_defaults():
         assert (p.futures, p.horizon, p.rounds, p.min_samples) == (Futures.BEST, 32, 4, 16)
 
 
+def test_rollout_ssap_defaults_are_the_registry_defaults():
+    for p in (make_planner("rollout_ssap"), RolloutPlanner()):
+        assert (p.samples, p.time_budget, p.seed, p.max_actions) == (256, None, 0, 64)
+        assert p.base is BasePolicy.THESIS
+
+
 @pytest.mark.parametrize(
     ("options", "message"),
     [
@@ -361,6 +367,18 @@ def test_a_stage_no_carrier_can_deploy_at_is_skipped_not_the_end(algorithm):
     res = run_trial(prob, make_planner(algorithm, seed=0, iterations=8), obs)
     assert res.deployments.astype(int).tolist() == [[1, 0, 0], [0, 0, 1]]
     assert res.reward == pytest.approx(15.0)
+
+
+def test_rollout_ssap_spends_no_future_on_a_stage_with_no_free_carrier():
+    # The problem above at stage 1, where neither carrier can deploy: the base action, no rollout.
+    row = (certain(10.0), certain(7.0), certain(5.0))
+    valid = np.array([[1, 0, 1], [1, 0, 1]], dtype=bool)
+    prob = Problem(("a", "b"), np.array([1, 1]), 3, (row, row), Conflicts.from_overlaps([], 2, 3), valid)
+    obs = np.array([[10.0, np.nan, np.nan], [9.0, np.nan, np.nan]])
+    planner = make_planner("rollout_ssap", seed=0, iterations=8)
+    action = planner.decide(prob, stage_state(prob, obs, np.zeros((2, 3), dtype=bool), 1))
+    assert action.tolist() == [False, False]
+    assert {k: v for k, v in planner.last_info.items() if k != "threshold"} == {"candidates": 1, "samples": 0}
 
 
 def test_futures_are_sampled_before_the_rollouts_stop_only():
