@@ -456,6 +456,20 @@ def test_a_shallower_rollout_in_the_batch_follows_its_policy_below_its_depth():
     assert per_c[:, 0].tolist() == [20.0, 10.0]
 
 
+def test_one_rollout_follows_imposed_actions_deeper_than_the_batch_is_wide():
+    # The instance above, one rollout (a batch of 1) imposing wait, deploy, wait (depth 3): the 10.
+    from marsupial_deploy_ros.planning.planners import mcts
+
+    prob = Problem(("0",), np.array([1]), 3, (certain(1.0, 10.0, 20.0),), Conflicts.none(1, 3))
+    ctx = mcts._build_context(prob, first_state(prob, [1.0]), mcts._ProblemData.of(prob, mcts.Normalize.SUM))
+    imposed = np.zeros((3, 1, 1), dtype=bool)
+    imposed[1, 0, 0] = True
+    x = np.array([[1.0], [10.0], [20.0]])
+    rng, depth, dep0 = np.random.default_rng(0), np.array([3]), np.zeros((1, 3), dtype=bool)
+    per_c, _ = mcts.rollout_batch(ctx, rng, imposed, depth, np.array([1]), dep0, mcts.SSAPRollout(), x)
+    assert per_c[:, 0].tolist() == [10.0]
+
+
 def test_sampled_children_are_distinct_feasible_actions_after_the_first_candidates():
     # Three free carriers, 8 joint actions > max_children = 4: the node is sampled. Its first rows
     # are the forced-only action and the extra (SSAP) one; every later row is drawn, distinct.
