@@ -1,0 +1,180 @@
+"""The CMP refit's optimiser path against an independent computation of it: projected Newton on the
+pooled negative mean log-likelihood log Z - theta . (t1, t2) over the box of theta = (log lam, -nu),
+each step the full Newton step (on the coordinates not held at a bound by an outward gradient), halved
+until it does not raise the loss, else the projected gradient step, first of length 1 / trace(H),
+halved likewise; stopped where Newton's predicted decrease is below what a step could confirm or a step
+changes the loss by less than 1e-13 at a gradient below 1e-9. The reference evaluates log Z and the
+moments on its own window (every integer whose log-weight is within 60 nats of the mode's, by scipy),
+with no window kept between steps and no early refusal of a candidate: the refit's step count and fit
+must be the reference's, on hard starts (borrowed fits far from the data, under- and over-dispersed
+data, optima on the box's edges, steps where Newton's direction fails)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy import special
+
+from marsupial_deploy_ros.planning.learning import refit_cmp_counted
+from marsupial_deploy_ros.planning.priors import CMP, LOG_LAM_BOUNDS, LOG_NU_BOUNDS
+
+LO = (LOG_LAM_BOUNDS[0], -math.exp(LOG_NU_BOUNDS[1]))
+HI = (LOG_LAM_BOUNDS[1], -math.exp(LOG_NU_BOUNDS[0]))
+
+
+def _window(a: float, b: float) -> np.ndarray | None:
+    """The integers holding CMP(e^a, -b) but e^-60 of it (the log-weight is concave in x); None when
+    its mode lies beyond 1e7 (outside the refit's domain)."""
+    nu = -b
+    if a / nu > math.log(1e7):
+        return None
+    mode = math.floor(math.exp(a / nu))
+
+    def logw(x: int) -> float:
+        return a * x - nu * math.lgamma(x + 1.0)
+
+    top = logw(mode)
+    lo, step = mode, 1
+    while lo > 0 and logw(lo) > top - 60:
+        lo, step = max(0, lo - step), 2 * step
+    hi, step = mode, 1
+    while logw(hi) > top - 60:
+        hi, step = hi + step, 2 * step
+    return np.arange(lo, hi + 1, dtype=float)
+
+
+def _stats(a: float, b: float) -> tuple[float, ...] | None:
+    """(log Z, E[x], E[log x!], Var x, Cov(x, log x!), Var log x!) of CMP(e^a, -b)."""
+    x = _window(a, b)
+    if x is None:
+        return None
+    s = np.vstack([x, special.gammaln(x + 1.0)])
+    logw = a * s[0] + b * s[1]
+    log_z = float(special.logsumexp(logw))
+    p = np.exp(logw - log_z)
+    m = s @ p
+    c = (s * p) @ s.T - np.outer(m, m)
+    return log_z, float(m[0]), float(m[1]), float(c[0, 0]), float(c[0, 1]), float(c[1, 1])
+
+
+def reference_refit(lam: float, nu: float, weight: float, observed: list) -> tuple[float, float, int]:
+    """(lam, nu, steps) of the projected Newton path described above, from the start CMP(lam, nu)."""
+    a, b = math.log(lam), -nu
+    start = _stats(a, b)
+    vals = np.array([v for v, _ in observed], dtype=float)
+    cnt = np.array([k for _, k in observed], dtype=float)
+    total = weight + float(cnt.sum())
+    t1 = (weight * start[1] + float(cnt @ vals)) / total
+    t2 = (weight * start[2] + float(cnt @ special.gammaln(vals + 1.0))) / total
+
+    def loss(a: float, b: float) -> tuple[float, ...] | None:
+        st = _stats(a, b)
+        if st is None:
+            return None
+        log_z, m0, m1, c00, c01, c11 = st
+        return log_z - a * t1 - b * t2, m0 - t1, m1 - t2, c00, c01, c11
+
+    def free(a: float, b: float, g0: float, g1: float) -> tuple[bool, bool]:
+        return (
+            not ((a <= LO[0] and g0 > 0) or (a >= HI[0] and g0 < 0)),
+            not ((b <= LO[1] and g1 > 0) or (b >= HI[1] and g1 < 0)),
+        )
+
+    f, g0, g1, h00, h01, h11 = loss(a, b)
+    steps = 0
+    for _ in range(100):
+        on0, on1 = free(a, b, g0, g1)
+        if not (on0 or on1):
+            break
+        d0, d1 = (g0 if on0 else 0.0), (g1 if on1 else 0.0)
+        e00, e11 = h00 + 1e-12, h11 + 1e-12
+        if on0 and on1:
+            det = e00 * e11 - h01 * h01
+            n0, n1 = (e11 * g0 - h01 * g1) / det, (e00 * g1 - h01 * g0) / det
+        else:
+            n0, n1 = (g0 / e00, 0.0) if on0 else (0.0, g1 / e11)
+        if max(abs(d0), abs(d1)) < 1e-9 and 0.5 * (d0 * n0 + d1 * n1) < 1e-14:
+            break
+        found = None
+        for (s0, s1), size in (((n0, n1), 1.0), ((d0, d1), 1.0 / (h00 + h11))):
+            while found is None and size > 1e-9:
+                cand = (min(max(a - size * s0, LO[0]), HI[0]), min(max(b - size * s1, LO[1]), HI[1]))
+                res = loss(*cand)
+                if res is not None and res[0] <= f + 1e-12:
+                    found = cand, res
+                size /= 2
+        if found is None:
+            break
+        (a, b), (f2, g0, g1, h00, h01, h11) = found
+        steps += 1
+        p0, p1 = free(a, b, g0, g1)
+        if abs(f - f2) < 1e-13 and max(abs(g0) if p0 else 0.0, abs(g1) if p1 else 0.0) < 1e-9:
+            break
+        f = f2
+    return math.exp(a), -b, steps
+
+
+# (start lam, start nu, weight, observed (value, count))
+CASES = [
+    (3.0, 1.0, 1e-3, [(30, 200)]),  # the optimum beyond lam's bound: on the edge lam = 1e3
+    (3.0, 0.7, 10.0, [(8, 1), (9, 1), (10, 1), (11, 2), (12, 1), (15, 1)]),  # under-dispersed
+    (3.0, 1.0, 5.0, [(0, 50)]),  # all zero: nu at its lower bound
+    (2.0, 0.5, 1.0, [(1, 3), (40, 2)]),  # over-dispersed
+    (0.01, 2.0, 0.5, [(200, 3), (180, 2), (220, 1)]),  # a start far below the data
+    (500.0, 1.0, 0.5, [(0, 3), (1, 2), (2, 1)]),  # a start far above the data
+    (3.0, 1.0, 1e-3, [(4, 200)]),  # more regular than nu = 5 allows
+    (5.0, 0.2, 2.0, [(0, 5), (300, 3), (1000, 2)]),
+    (1e-6, 5.0, 1.0, [(3, 4), (5, 1)]),  # from the box's corner
+    (50.0, 0.3, 1e-3, [(2, 1), (3, 1)]),
+    (2.7, 0.65, 3.5, [(11, 1)]),
+    (1.0, 0.05, 1.0, [(0, 2), (1, 1), (2, 1), (50, 1), (120, 1)]),
+    (
+        1.88499e-06,
+        0.0117133,
+        0.0616598,
+        [(15, 15), (16, 8), (69, 15), (71, 14), (79, 17), (171, 18), (186, 1)],
+    ),
+    (9.66936e-06, 0.485649, 0.136595, [(0, 27)]),  # lam held at its lower bound
+    (0.135683, 0.0290348, 0.00266631, [(347, 12)]),
+    (0.0696385, 0.833139, 0.0120797, [(73, 20), (75, 3)]),
+    (9.50437e-05, 3.28788, 0.00148413, [(0, 18)]),
+    (0.983085, 0.0838023, 1.14981, [(9, 20)]),
+    # Newton's direction refused at some steps: projected gradient steps
+    (2.59457e-05, 0.031326, 0.00447984, [(303, 8)]),
+    (0.00011215, 0.0139999, 6.02512, [(62, 13), (242, 16), (252, 2), (266, 20), (308, 19), (1527, 15)]),
+    (1.99618e-05, 0.0697466, 0.51031, [(190, 18), (468, 3), (717, 15)]),
+    (8.16751e-06, 0.0106866, 0.393203, [(340, 4), (530, 13), (560, 8), (765, 6), (798, 11), (885, 17)]),
+    (1.02374e-05, 0.0200319, 0.0055433, [(100, 1)]),
+]
+
+
+@pytest.mark.parametrize("case", range(len(CASES)))
+def test_the_refit_takes_the_reference_path_to_the_reference_fit(case):
+    lam, nu, weight, observed = CASES[case]
+    observed = [(float(v), k) for v, k in observed]
+    fit, steps = refit_cmp_counted(CMP(lam, nu), weight, observed)
+    want_lam, want_nu, want_steps = reference_refit(lam, nu, weight, observed)
+    assert steps == want_steps
+    assert fit.lam == pytest.approx(want_lam, rel=1e-9)
+    assert fit.nu == pytest.approx(want_nu, rel=1e-9)
+
+
+def test_the_reference_path_ends_at_the_maximum_likelihood_fit():
+    """The reference's own check: where it stops, each coordinate's gradient (the fit's moment less the
+    pooled one) is below 1e-9, or the coordinate is held at a bound by a gradient pointing out."""
+    for lam, nu, weight, observed in CASES:
+        observed = [(float(v), k) for v, k in observed]
+        got_lam, got_nu, _ = reference_refit(lam, nu, weight, observed)
+        start = _stats(math.log(lam), -nu)
+        vals = np.array([v for v, _ in observed])
+        cnt = np.array([k for _, k in observed], dtype=float)
+        total = weight + cnt.sum()
+        t1 = (weight * start[1] + cnt @ vals) / total
+        t2 = (weight * start[2] + cnt @ special.gammaln(vals + 1.0)) / total
+        a, b = math.log(got_lam), -got_nu
+        _, m0, m1, *_ = _stats(a, b)
+        g0, g1 = m0 - t1, m1 - t2
+        assert abs(g0) < 1e-8 or (a <= LO[0] + 1e-12 and g0 > 0) or (a >= HI[0] - 1e-12 and g0 < 0)
+        assert abs(g1) < 1e-8 or (b <= LO[1] + 1e-12 and g1 > 0) or (b >= HI[1] - 1e-12 and g1 < 0)
