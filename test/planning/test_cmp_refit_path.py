@@ -1,13 +1,14 @@
 """The CMP refit's optimiser path against an independent computation of it: projected Newton on the
 pooled negative mean log-likelihood log Z - theta . (t1, t2) over the box of theta = (log lam, -nu),
 each step the full Newton step (on the coordinates not held at a bound by an outward gradient), halved
-until it does not raise the loss, else the projected gradient step, first of length 1 / trace(H),
-halved likewise; stopped where Newton's predicted decrease is below what a step could confirm or a step
-changes the loss by less than 1e-13 at a gradient below 1e-9. The reference evaluates log Z and the
-moments on its own window (every integer whose log-weight is within 60 nats of the mode's, by scipy),
-with no window kept between steps and no early refusal of a candidate: the refit's step count and fit
-must be the reference's, on hard starts (borrowed fits far from the data, under- and over-dispersed
-data, optima on the box's edges, steps where Newton's direction fails)."""
+until it does not raise the loss, else the projected gradient step, first of length 1 / trace(H) (the
+trace taken as at least 1e-12), halved likewise; stopped where Newton's predicted decrease is below
+what a step could confirm or a step changes the loss by less than 1e-13 at a gradient below 1e-9. The
+reference evaluates log Z and the moments on its own window (every integer whose log-weight is within
+60 nats of the mode's, by scipy), with no window kept between steps and no early refusal of a
+candidate: the refit's step count and fit must be the reference's, on hard starts (borrowed fits far
+from the data, under- and over-dispersed data, optima on the box's edges, steps where Newton's
+direction fails, starts below the box)."""
 
 from __future__ import annotations
 
@@ -98,7 +99,7 @@ def reference_refit(lam: float, nu: float, weight: float, observed: list) -> tup
         if max(abs(d0), abs(d1)) < 1e-9 and 0.5 * (d0 * n0 + d1 * n1) < 1e-14:
             break
         found = None
-        for (s0, s1), size in (((n0, n1), 1.0), ((d0, d1), 1.0 / (h00 + h11))):
+        for (s0, s1), size in (((n0, n1), 1.0), ((d0, d1), 1.0 / max(h00 + h11, 1e-12))):
             while found is None and size > 1e-9:
                 cand = (min(max(a - size * s0, LO[0]), HI[0]), min(max(b - size * s1, LO[1]), HI[1]))
                 res = loss(*cand)
@@ -147,6 +148,9 @@ CASES = [
     (1.99618e-05, 0.0697466, 0.51031, [(190, 18), (468, 3), (717, 15)]),
     (8.16751e-06, 0.0106866, 0.393203, [(340, 4), (530, 13), (560, 8), (765, 6), (798, 11), (885, 17)]),
     (1.02374e-05, 0.0200319, 0.0055433, [(100, 1)]),
+    # starts below the box (lam < 1e-6, a CMP's lam only > 0): a Hessian trace below 1e-12 there
+    (1e-20, 1.0, 1.0, [(3, 5)]),
+    (1e-15, 2.0, 1.0, [(1, 1)]),
 ]
 
 
