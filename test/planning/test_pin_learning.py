@@ -177,6 +177,18 @@ def test_poisson_gamma_support_never_exceeds_max_support(rate):
     assert ref.sf(v[-1]) <= EPS * 1.01 and ref.cdf(v[0] - 1) <= EPS * 1.01
 
 
+def test_poisson_gamma_window_from_zero_to_max_support_is_lumped():
+    """lo..hi = 0..MAX_SUPPORT holds one integer more than MAX_SUPPORT: lumped onto at most MAX_SUPPORT
+    of them, its ends kept (the rate is where the upper end is exactly MAX_SUPPORT, for shape 1)."""
+    rate = 0.0005623104546761651
+    v, p = poisson_gamma(1.0, rate).support()
+    assert (v[0], v[-1]) == (0.0, float(MAX_SUPPORT))
+    assert v.size <= MAX_SUPPORT and np.any(np.diff(v) > 1)
+    ref = stats.nbinom(1.0, rate / (rate + 1.0))
+    assert ref.sf(v[-1]) <= EPS * (1 + 1e-9) and ref.sf(v[-1] - 1) > EPS * (1 - 1e-9)
+    assert float(np.dot(v, p)) == pytest.approx(1.0 / rate, rel=1e-4)
+
+
 def test_poisson_gamma_lazy_attributes_and_copies():
     prior = PoissonGamma(6.0, 1.5)
     assert not hasattr(prior, "no_such_attribute")

@@ -241,3 +241,18 @@ def test_the_stoploss_grid_holds_up_to_max_support_points():
     grid = nb_stoploss_grid([61974.0], [1.0])
     assert grid is not None and grid[0].size == MAX_SUPPORT and grid[0][-1] == 65535.0
     assert nb_stoploss_grid([61975.0], [1.0]) is None
+
+
+@pytest.mark.parametrize("case", ["poisson_gamma", "poisson_gamma per carrier"])
+def test_observed_values_held_as_lists_are_read_as_the_array(case):
+    """The Poisson-Gamma statistics read a state's observed values as a float64 array whatever holds
+    them: a state with nested lists gives the posteriors and statistics of the same state with the
+    array (each from a cache of its own, in mission order)."""
+    import dataclasses
+
+    problem = CASES[case]()
+    arrays, lists = PosteriorCache(problem), PosteriorCache(problem)
+    for state in _states(problem, _missions(2, 5)):
+        listed = dataclasses.replace(state, observed=state.observed.tolist())
+        _same(lists.priors(listed), arrays.priors(state))
+        assert lists.stats(listed) == arrays.stats(state)
