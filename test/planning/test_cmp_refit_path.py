@@ -60,15 +60,27 @@ def _stats(a: float, b: float) -> tuple[float, ...] | None:
     return log_z, float(m[0]), float(m[1]), float(c[0, 0]), float(c[0, 1]), float(c[1, 1])
 
 
-def reference_refit(lam: float, nu: float, weight: float, observed: list) -> tuple[float, float, int]:
-    """(lam, nu, steps) of the projected Newton path described above, from the start CMP(lam, nu)."""
-    a, b = math.log(lam), -nu
-    start = _stats(a, b)
+def _pooled(lam: float, nu: float, weight: float, observed: list) -> tuple[float, float]:
+    """(t1, t2): the pooled means of x and log x! (``weight`` pseudo-observations of the start)."""
+    start = _stats(math.log(lam), -nu)
     vals = np.array([v for v, _ in observed], dtype=float)
     cnt = np.array([k for _, k in observed], dtype=float)
     total = weight + float(cnt.sum())
     t1 = (weight * start[1] + float(cnt @ vals)) / total
     t2 = (weight * start[2] + float(cnt @ special.gammaln(vals + 1.0))) / total
+    return t1, t2
+
+
+def reference_refit(
+    lam: float, nu: float, weight: float, observed: list, trace: list | None = None
+) -> tuple[float, float, int]:
+    """(lam, nu, steps) of the projected Newton path described above, from the start CMP(lam, nu);
+    ``trace`` gets (a, b, ceiling) of each point evaluated: the start (ceiling +inf), then each line
+    search candidate (ceiling: the loss it must not exceed)."""
+    a, b = math.log(lam), -nu
+    t1, t2 = _pooled(lam, nu, weight, observed)
+    trace = [] if trace is None else trace
+    trace.append((a, b, math.inf))
 
     def loss(a: float, b: float) -> tuple[float, ...] | None:
         st = _stats(a, b)
@@ -103,6 +115,7 @@ def reference_refit(lam: float, nu: float, weight: float, observed: list) -> tup
             while found is None and size > 1e-9:
                 cand = (min(max(a - size * s0, LO[0]), HI[0]), min(max(b - size * s1, LO[1]), HI[1]))
                 res = loss(*cand)
+                trace.append((*cand, f + 1e-12))
                 if res is not None and res[0] <= f + 1e-12:
                     found = cand, res
                 size /= 2
@@ -167,18 +180,47 @@ def test_the_refit_takes_the_reference_path_to_the_reference_fit(case):
 
 def test_the_reference_path_ends_at_the_maximum_likelihood_fit():
     """The reference's own check: where it stops, each coordinate's gradient (the fit's moment less the
-    pooled one) is below 1e-9, or the coordinate is held at a bound by a gradient pointing out."""
+    pooled one) is below 1e-8, or the coordinate is held at a bound by a gradient pointing out."""
     for lam, nu, weight, observed in CASES:
         observed = [(float(v), k) for v, k in observed]
         got_lam, got_nu, _ = reference_refit(lam, nu, weight, observed)
-        start = _stats(math.log(lam), -nu)
-        vals = np.array([v for v, _ in observed])
-        cnt = np.array([k for _, k in observed], dtype=float)
-        total = weight + cnt.sum()
-        t1 = (weight * start[1] + cnt @ vals) / total
-        t2 = (weight * start[2] + cnt @ special.gammaln(vals + 1.0)) / total
+        t1, t2 = _pooled(lam, nu, weight, observed)
         a, b = math.log(got_lam), -got_nu
         _, m0, m1, *_ = _stats(a, b)
         g0, g1 = m0 - t1, m1 - t2
         assert abs(g0) < 1e-8 or (a <= LO[0] + 1e-12 and g0 > 0) or (a >= HI[0] - 1e-12 and g0 < 0)
         assert abs(g1) < 1e-8 or (b <= LO[1] + 1e-12 and g1 > 0) or (b >= HI[1] - 1e-12 and g1 < 0)
+
+
+@pytest.mark.parametrize("case", range(len(CASES)))
+def test_no_window_is_searched_for_a_candidate_surely_refused(case, monkeypatch):
+    """log Z is at least the log-weight at the mode, so a candidate whose loss that bound puts above the
+    line search's ceiling (beyond a relative 1e-9 for rounding) is refused without searching its
+    window: every window the refit searches is for a point of the reference path's evaluations whose
+    bound is not above its ceiling (the start: none; to 1e-7 relative, as the two paths' losses agree)."""
+    from marsupial_deploy_ros.planning.priors import CMPTerms
+
+    lam, nu, weight, observed = CASES[case]
+    observed = [(float(v), k) for v, k in observed]
+    trace: list = []
+    reference_refit(lam, nu, weight, observed, trace)
+    t1, t2 = _pooled(lam, nu, weight, observed)
+    start = CMP(lam, nu)
+    searched = []
+    real = CMPTerms.around.__func__
+    monkeypatch.setattr(CMPTerms, "around", classmethod(lambda cls, *x: searched.append(x) or real(cls, *x)))
+    refit_cmp_counted(start, weight, observed)
+    fit_search = searched[-1:]  # the fit itself may search its own window when it leaves the last one
+    for lam_s, nu_s in searched:
+        a, b = math.log(lam_s), -nu_s
+        # the same point of the path (the two compute it to about 1e-8; the candidates of a line search
+        # lie a factor of 2 apart)
+        hits = [c for ca, cb, c in trace if abs(ca - a) <= 1e-6 * (1.0 + abs(a)) and abs(cb - b) <= 1e-6]
+        assert hits, (lam_s, nu_s)
+        x = _window(a, b)
+        bound = float(np.max(a * x + b * special.gammaln(x + 1.0))) - a * t1 - b * t2
+        if (lam_s, nu_s) in fit_search or max(hits) == math.inf:
+            continue
+        ceiling = max(hits)
+        slack = 1e-9 * (1.0 + abs(bound)) + 1e-7 * (1.0 + abs(ceiling))
+        assert bound <= ceiling + slack, (a, b, bound, ceiling)
