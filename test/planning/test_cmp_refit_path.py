@@ -170,9 +170,10 @@ CASES = [
         12.4311,
         [(25, 4), (505, 3), (542, 16), (1250, 7), (1293, 19), (1312, 14), (1453, 16), (2110, 19)],
     ),
-    # starts below the box (lam < 1e-6, a CMP's lam only > 0): a Hessian trace below 1e-12 there
+    # starts outside the box (lam < 1e-6: a CMP's lam is only > 0): a Hessian trace below 1e-12 there
     (1e-20, 1.0, 1.0, [(3, 5)]),
     (1e-15, 2.0, 1.0, [(1, 1)]),
+    (3.0, 6.0, 1.0, [(1, 20)]),  # nu above the box (a CMP built directly), held there at the start
 ]
 
 
