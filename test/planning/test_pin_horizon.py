@@ -191,6 +191,17 @@ def test_parse_hazard_forms():
             parse_hazard(bad)
 
 
+def test_a_draw_equal_to_the_hazard_survives_the_stage_in_both_samplers():
+    # the mission ends after stage j when its uniform draw u_j < h_j (P = h_j): a draw equal to the hazard
+    # survives, in sample_last as in sample_alive (survival: u >= h)
+    u = np.random.default_rng(7).random(3)
+    h = Horizon((float(u[0]), 0.0, 0.0))
+    assert h.sample_last(np.random.default_rng(7), 4) == 3
+    alive = sample_alive([h], 0, 2, np.random.default_rng(7), 1)
+    assert alive is not None and alive[0, 1, 0]
+    assert Horizon((float(np.nextafter(u[0], 1.0)), 0.0, 0.0)).sample_last(np.random.default_rng(7), 4) == 0
+
+
 def test_sample_alive_against_the_same_stream():
     hz = [Horizon((0.3,)), KNOWN, Horizon((0.0, 0.5, 0.9))]
     stage, stages, size = 1, 5, 64
@@ -235,9 +246,9 @@ def test_a_hazard_mapping_is_per_carrier_and_a_carrier_left_out_has_the_known_ho
 def test_a_hazard_key_naming_no_carrier_is_refused_by_name():
     with pytest.raises(PlanningError, match="^" + UNKNOWN_MESSAGE):
         horizons_from_spec(UNKNOWN, CARRIERS)
-    with pytest.raises(PlanningError, match=r"^hazard\.stages: no such carrier \(carriers: r1, r2, r3\)$"):
+    with pytest.raises(PlanningError, match=r"^hazard: unknown carrier 'stages' \(carriers: r1, r2, r3\)$"):
         horizons_from_spec({"stages": [2], "probs": [1.0], "r1": 0.1}, CARRIERS)
-    with pytest.raises(PlanningError, match=r"^h\.r9: no such carrier"):
+    with pytest.raises(PlanningError, match=r"^h: unknown carrier 'r9' \("):
         horizons_from_spec(UNKNOWN, CARRIERS, "h")
     with pytest.raises(PlanningError, match=r"^hazard\.r3: must be in \[0, 1\], got 2$"):
         horizons_from_spec({"r3": 2}, CARRIERS)
