@@ -8,6 +8,8 @@
   `MAX_ALIASES` alias uses or aliases expanding to more than `MAX_ALIAS_NODES` nodes in all (a
   "billion laughs" file), recursive aliases and duplicate mapping keys.
 * JSON with the same depth limit, checked before parsing.
+* No integer beyond float64's range (about 1.8e308) in a parsed document: it is refused naming its
+  path in the document (``prior.lam``): every number the package reads is used as a float.
 * Error messages quote a value through `brief`: a short prefix, never a whole ``repr()``.
 
 Every failure is a one-line `FileError` naming the path (or what the text is).
@@ -127,6 +129,68 @@ def read_structured(path: str | os.PathLike[str], what: str = "file") -> Any:
     return load_yaml(text, str(p))
 
 
+# ---------------------------------------------------------------------------------------------- numbers
+
+_FLOAT_BITS = 1024  # an integer of fewer bits always converts to a float64
+_JSON_LONG_DIGITS = re.compile(r"\d{309}")  # an integer beyond float64's range has >= 309 digits
+
+
+class NumberError(FileError):
+    """A document holds an integer float64 cannot hold; `path` locates it in the document."""
+
+    def __init__(self, where: str, path: str, reason: str) -> None:
+        super().__init__(f"{where}: {path}: {reason}" if path else f"{where}: {reason}")
+        self.path = path
+        self.reason = reason
+
+    def under(self, field: str) -> str:
+        """The message, its path under `field` (``prior.lam``, ``--hazard[0]``) instead of the text's name."""
+        sep = "" if not self.path or self.path.startswith("[") else "."
+        return f"{field}{sep}{self.path}: {self.reason}"
+
+
+def beyond_float(value: Any) -> bool:
+    """True for an integer (not a bool) that ``float()`` cannot convert (OverflowError)."""
+    if not isinstance(value, int) or isinstance(value, bool) or value.bit_length() < _FLOAT_BITS:
+        return False
+    try:
+        float(value)
+    except OverflowError:
+        return True
+    return False
+
+
+def _segment(key: Any) -> str:
+    """A mapping key as one part of a document path (a short key as it is, else quoted by `brief`)."""
+    return key if isinstance(key, str) and len(key) <= 30 and key.strip() == key else brief(key, 30)
+
+
+def check_numbers(data: Any, where: str) -> Any:
+    """`data` (a parsed YAML/JSON document) unless it holds an integer float64 cannot hold; then the
+    one-line NumberError ``"<where>: <path>: number too large (<brief>, beyond float64)"``, the path
+    naming the first such value in document order (``prior.lam``, ``observations[0][2]``).
+
+    Shared (aliased) collections are visited once, so the work is bounded by the document's size.
+    """
+    seen: set[int] = set()
+    stack: list[tuple[Any, str]] = [(data, "")]
+    while stack:
+        item, path = stack.pop()
+        if beyond_float(item):
+            raise NumberError(where, path, f"number too large ({brief(item)}, beyond float64)") from None
+        if not isinstance(item, dict | list | tuple | set | frozenset) or id(item) in seen:
+            continue
+        seen.add(id(item))
+        if isinstance(item, dict):
+            pairs = [(f"{path}.{_segment(k)}" if path else _segment(k), k, v) for k, v in item.items()]
+            stack.extend(x for name, k, v in reversed(pairs) for x in ((v, name), (k, name)))
+        elif isinstance(item, set | frozenset):
+            stack.extend((v, path) for v in item)
+        else:
+            stack.extend((v, f"{path}[{i}]") for i, v in reversed(list(enumerate(item))))
+    return data
+
+
 # ---------------------------------------------------------------------------------------------- JSON
 
 _JSON_STRING = re.compile(r'"(?:[^"\\]|\\.)*"', re.DOTALL)
@@ -148,11 +212,12 @@ def load_json(text: str, where: str = "JSON text", max_depth: int = MAX_DEPTH) -
     if depth > max_depth:
         raise FileError(f"{where}: JSON nested {depth} levels deep (limit {max_depth})") from None
     try:
-        return json.loads(text)
+        data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise FileError(f"{where}: invalid JSON at line {exc.lineno}: {exc.msg}") from None
     except (ValueError, RecursionError) as exc:  # e.g. an integer beyond the digit limit
         raise FileError(f"{where}: invalid JSON: {_clip(str(exc))}") from None
+    return check_numbers(data, where) if _JSON_LONG_DIGITS.search(text) else data
 
 
 # ---------------------------------------------------------------------------------------------- YAML
@@ -266,7 +331,7 @@ def load_yaml(text: str, where: str = "YAML text") -> Any:
         _LOADER = _loader_class()
     loader = _LOADER(text)
     try:
-        return loader.get_single_data()
+        data = loader.get_single_data()
     except _Limit as exc:
         at = f" at line {exc.line}" if exc.line is not None else ""
         raise FileError(f"{where}: YAML{at}: {exc}") from None
@@ -279,3 +344,4 @@ def load_yaml(text: str, where: str = "YAML text") -> Any:
         raise FileError(f"{where}: invalid YAML: {_clip(str(exc))}") from None
     finally:
         loader.dispose()
+    return check_numbers(data, where)

@@ -12,7 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from marsupial_deploy_ros.io.files import FileError, load_yaml, read_structured
+from marsupial_deploy_ros.io.files import FileError, NumberError, load_yaml, read_structured
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.horizon import Horizon, horizon_from_spec, parse_hazard
 from marsupial_deploy_ros.planning.priors import Prior, parse_prior, prior_from_spec
@@ -32,6 +32,8 @@ def parse_yaml_text(text: str, field: str) -> Any:
     """Parsed inline YAML/JSON text (e.g. a prior given as a mapping); one-line PlanningError naming field."""
     try:
         return load_yaml(text, field)
+    except NumberError as exc:  # a valid text holding an integer beyond float64: name it under field
+        raise PlanningError(exc.under(field)) from None
     except FileError as exc:
         raise PlanningError(f"{field}: not a valid YAML/JSON mapping ({exc})") from None
 

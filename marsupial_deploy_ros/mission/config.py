@@ -320,10 +320,12 @@ def _parse_hazard(text: str, carriers: tuple[str, ...]) -> Any:
         return None
     try:
         if text.strip().startswith("{"):
-            from marsupial_deploy_ros.io.files import FileError, load_yaml
+            from marsupial_deploy_ros.io.files import FileError, NumberError, load_yaml
 
             try:
                 data = load_yaml(text, "hazard")
+            except NumberError as exc:
+                raise fail("hazard", exc.under("hazard")) from None
             except FileError as exc:
                 raise fail("hazard", f"not YAML/JSON: {str(exc).removeprefix('hazard: ')}") from None
             return dict(zip(carriers, horizons_from_spec(data, carriers), strict=True))
@@ -370,10 +372,12 @@ def _fit_prior(family_text: str, path: str) -> Any:
 
 
 def _parse_overlaps(text: str) -> Any:
-    from marsupial_deploy_ros.io.files import FileError, load_yaml
+    from marsupial_deploy_ros.io.files import FileError, NumberError, load_yaml
 
     try:
         data = load_yaml(text, "overlaps")
+    except NumberError as exc:
+        raise fail("overlaps", exc.under("overlaps")) from None
     except FileError as exc:
         raise fail("overlaps", f"not YAML/JSON: {exc}") from None
     if data is None:

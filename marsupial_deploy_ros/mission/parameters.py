@@ -13,7 +13,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from enum import Enum
 
-from marsupial_deploy_ros.io.files import brief
+from marsupial_deploy_ros.io.files import beyond_float, brief
 from marsupial_deploy_ros.mission.errors import MissionError
 
 #: A parameter value as ROS params files and rclpy hold them.
@@ -99,6 +99,8 @@ class ParameterSpec:
         if kind is Kind.DOUBLE:
             if isinstance(value, bool) or not isinstance(value, int | float):
                 raise fail(name, f"expected a number, got {brief(value)}")
+            if beyond_float(value):
+                raise fail(name, f"number too large ({brief(value)}, beyond float64)")
             if not math.isfinite(float(value)):
                 raise fail(name, f"must be finite, got {value}")
             self._check_range(float(value))
@@ -129,7 +131,7 @@ class ParameterSpec:
 
 
 def _num(x: float) -> str:
-    return f"{x:g}" if isinstance(x, float) else str(x)
+    return f"{x:g}" if isinstance(x, float) else brief(x)
 
 
 def by_name(specs: Iterable[ParameterSpec]) -> dict[str, ParameterSpec]:
