@@ -1,11 +1,11 @@
-"""planning.errors.at_least and positive: the planners' one range check (bounds, bools, non-numbers)."""
+"""planning.errors: brief's quotation; at_least and positive, the planners' one range check."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from marsupial_deploy_ros.planning.errors import PlanningError, at_least, positive
+from marsupial_deploy_ros.planning.errors import PlanningError, at_least, brief, positive
 
 
 @pytest.mark.parametrize("value", [1, 2, 1.0, 1e300, np.int64(1), np.float32(1.5)])
@@ -87,3 +87,26 @@ def test_positive_with_an_upper_bound_includes_it():
             positive("first_share", bad, at_most=1)
     with pytest.raises(PlanningError, match=r"^share: must be in \(0, 0.5\] of the budget, got 0.75$"):
         positive("share", 0.75, "of the budget", at_most=0.5)
+
+
+def test_brief_cuts_a_long_quotation_to_its_limit_with_an_ellipsis():
+    assert brief("x" * 30) == repr("x" * 30)
+    assert brief("y" * 200, limit=20) == "'" + "y" * 16 + "..."  # limit - 3 characters, then "..."
+    assert brief(list(range(100)), limit=10) == "[0, 1, ..."
+    shown = {"k1": "a" * 20, "k2": "b" * 20, "k3": "c" * 20}  # a repr of 78 characters, none elided
+    assert brief(shown) == repr(shown)[:57] + "..."  # 60 in all by default
+
+
+def test_brief_shows_four_items_and_three_levels():
+    assert brief([1, 2, 3, 4]) == "[1, 2, 3, 4]"
+    assert brief([1, 2, 3, 4, 5]) == "[1, 2, 3, 4, ...]"
+    assert brief({"a": 1, "b": 2, "c": 3, "d": 4, "e": 5}) == "{'a': 1, 'b': 2, 'c': 3, 'd': 4, ...}"
+    assert brief([[[1]]]) == "[[[1]]]"
+    assert brief([[[[1]]]]) == "[[[[...]]]]"
+
+
+def test_positive_takes_its_unit_and_bound_by_keyword_only_the_bound():
+    positive(field="time_budget", value=0.5, unit="seconds")
+    positive("first_share", 0.5, at_most=1)
+    with pytest.raises(TypeError):
+        positive("first_share", 0.5, "", 1)  # at_most is keyword-only: never taken for a unit's neighbour
