@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any
 import yaml
 
 from marsupial_deploy_ros.io.errors import RecordingError, one_line
-from marsupial_deploy_ros.io.files import FileError, load_yaml
+from marsupial_deploy_ros.io.files import FileError, brief, load_yaml
 from marsupial_deploy_ros.io.messages import topic_durability, typestore
 
 if TYPE_CHECKING:
@@ -121,7 +121,9 @@ def parse_qos(value: str | list | None, version: int) -> tuple[QosProfile, ...]:
     if not items:
         return ()
     if not isinstance(items, list) or not all(isinstance(item, dict) for item in items):
-        raise RecordingError(f"offered_qos_profiles: expected a list of profiles, got {value!r}")
+        raise RecordingError(
+            f"offered_qos_profiles: expected a list of profiles, got {brief(value)}"
+        ) from None
     out = []
     for item in items:
         profile = dict(item)
@@ -133,7 +135,7 @@ def parse_qos(value: str | list | None, version: int) -> tuple[QosProfile, ...]:
                 profile[policy] = names[raw] if 0 <= raw < len(names) else "unknown"
             elif not (isinstance(raw, str) and raw in names and as_name):
                 raise RecordingError(
-                    f"offered_qos_profiles: {policy} {raw!r} unreadable in a version-{version} bag"
+                    f"offered_qos_profiles: {policy} {brief(raw)} unreadable in a version-{version} bag"
                 ) from None
         out.append(profile)
     return tuple(out)

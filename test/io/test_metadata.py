@@ -201,3 +201,18 @@ def test_parse_qos_follows_the_bag_version():
     with pytest.raises(RecordingError, match="version-9"):
         md.parse_qos(old_form, 9)
     assert md.parse_qos("", 9) == ()
+
+
+def test_parse_qos_quotes_a_bad_value_briefly():
+    huge = "x" * 10_000
+    with pytest.raises(RecordingError) as err:
+        md.parse_qos([huge], 9)
+    text = str(err.value)
+    assert text.startswith("offered_qos_profiles: expected a list of profiles, got ")
+    assert "\n" not in text and len(text) < 150
+    with pytest.raises(RecordingError) as err:
+        md.parse_qos([{"history": "keep_last", "reliability": huge}], 9)
+    text = str(err.value)
+    assert text.startswith("offered_qos_profiles: reliability ")
+    assert text.endswith("unreadable in a version-9 bag")
+    assert len(text) < 150
