@@ -16,7 +16,8 @@ the same object (memoised), so threshold tables cache by posterior state.
   pseudo-count ``weight``. Predictive: Student-t truncated to >= 0, as equal-probability atoms;
   posterior: the conjugate update by the values' count, sum and sum of squares.
 - ``cmp_refit``: CMP refitted by maximum likelihood to the values seen so far plus ``weight`` pseudo-
-  observations drawn from the starting CMP(lam, nu) (a borrowed fit); with no values it is that start.
+  observations drawn from the starting CMP(lam, nu) (a borrowed fit), within the CMP fit's box (lam in
+  [1e-6, 1e3], nu in [1e-2, 5]; a spec's start outside it is refused); with no values it is that start.
 """
 
 from __future__ import annotations
@@ -30,9 +31,11 @@ from typing import TYPE_CHECKING, Any, TypeVar
 import numpy as np
 from scipy import special
 
-from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.errors import PlanningError, brief
 from marsupial_deploy_ros.planning.priors import (
     CMP,
+    LOG_LAM_BOUNDS,
+    LOG_NU_BOUNDS,
     MAX_SUPPORT,
     MAX_VALUE,
     TAIL_EPS,
@@ -341,6 +344,16 @@ REFIT_MAX_VALUE = 1e7
 _LOG_REFIT_MAX = math.log(REFIT_MAX_VALUE)
 
 
+def _outside_box(lam: float, nu: float) -> str | None:
+    """The parameter of CMP(lam, nu) outside the CMP fit's box (``priors.LOG_LAM_BOUNDS`` for log lam,
+    ``LOG_NU_BOUNDS`` for log nu: lam in [1e-6, 1e3], nu in [1e-2, 5], edges included), ``lam``
+    first; None when it lies in the box."""
+    for name, value, (low, high) in (("lam", lam, LOG_LAM_BOUNDS), ("nu", nu, LOG_NU_BOUNDS)):
+        if not low <= math.log(value) <= high:
+            return name
+    return None
+
+
 def refit_cmp(
     start: CMP, weight: float, observed: Sequence[tuple[float, int]], init: CMP | None = None
 ) -> CMP:
@@ -353,31 +366,51 @@ def refit_cmp_counted(
     start: CMP, weight: float, observed: Sequence[tuple[float, int]], init: CMP | None = None
 ) -> tuple[CMP, int]:
     """(fit, iterations): the maximum-likelihood CMP for ``observed`` (value, count) pairs plus ``weight``
-    pseudo-observations from ``start``, i.e. the CMP whose E[X] and E[log X!] equal the pooled ones
-    (exponential family), within the CMP fit's box of (lam, nu) (``priors.LOG_LAM_BOUNDS`` and
+    (>= 0) pseudo-observations from ``start``, i.e. the CMP whose E[X] and E[log X!] equal the pooled
+    ones (exponential family), within the CMP fit's box of (lam, nu) (``priors.LOG_LAM_BOUNDS`` and
     ``LOG_NU_BOUNDS``). The negative log-likelihood is convex in the natural parameters (log lam,
     -nu), so projected Newton steps (a projected gradient step where Newton's does not descend) from
-    ``init`` (default ``start``; a warm start: the previous fit) reach the optimum, on the box's edge
-    when it lies beyond. ``iterations`` counts the steps taken.
+    ``init`` (default ``start``; a warm start: the previous fit), projected into the box first when it
+    lies outside, reach the optimum, on the box's edge when it lies beyond. ``iterations`` counts the
+    steps taken. The fit lies in the box whatever the start: with no values it is ``start`` itself
+    when ``start`` lies in the box (the optimum of its own statistics); where no step is taken (no
+    data at all, a start in the normal limit with no window to step from, a first step refused) it
+    is the start, projected into the box when it lies outside.
 
     The data enter through their sufficient statistics only (the pooled means of x and log x!); a step
     needs log Z and the first two moments of (x, log x!) under the candidate CMP, from one window of
     integers (``priors.CMPTerms``) kept while it holds the candidates (searched again when one leaves
     it); a candidate whose window is not exact or reaches beyond REFIT_MAX_VALUE is outside the
     refit's domain."""
-    from marsupial_deploy_ros.planning.priors import LOG_LAM_BOUNDS, LOG_NU_BOUNDS, CMPTerms
+    from marsupial_deploy_ros.planning.priors import CMPTerms
 
-    if not observed:
+    inside = _outside_box(start.lam, start.nu) is None
+    if not observed and inside:
         return start, 0
     vals = np.array([v for v, _ in observed], dtype=np.float64)
     cnt = np.array([k for _, k in observed], dtype=np.float64)
     m_start = _cmp_moments(start)
     total = weight + float(cnt.sum())
-    t1 = (weight * m_start[0] + float(np.dot(cnt, vals))) / total
-    t2 = (weight * m_start[1] + float(np.dot(cnt, special.gammaln(vals + 1.0)))) / total
     # the box in theta = (log lam, -nu)
     lo = (LOG_LAM_BOUNDS[0], -math.exp(LOG_NU_BOUNDS[1]))
     hi = (LOG_LAM_BOUNDS[1], -math.exp(LOG_NU_BOUNDS[0]))
+
+    def clip(a: float, b: float) -> tuple[float, float]:
+        return min(max(a, lo[0]), hi[0]), min(max(b, lo[1]), hi[1])
+
+    # the start, projected into the box when it lies outside
+    s0, s1 = math.log(start.lam), -start.nu
+    if not inside:
+        s0, s1 = clip(s0, s1)
+
+    def at_start() -> tuple[CMP, int]:
+        """The fit where no step is taken: the start, or its projection into the box."""
+        return (start if inside else CMP(math.exp(s0), -s1)), 0
+
+    if not total > 0.0:
+        return at_start()  # no data: nothing to fit
+    t1 = (weight * m_start[0] + float(np.dot(cnt, vals))) / total
+    t2 = (weight * m_start[1] + float(np.dot(cnt, special.gammaln(vals + 1.0)))) / total
     terms: CMPTerms | None = None if init is None else init.terms
 
     def loss(
@@ -419,9 +452,6 @@ def refit_cmp_counted(
             c11 - m1 * m1,
         )
 
-    def clip(a: float, b: float) -> tuple[float, float]:
-        return min(max(a, lo[0]), hi[0]), min(max(b, lo[1]), hi[1])
-
     def free(a: float, b: float, g0: float, g1: float) -> tuple[bool, bool]:
         """The coordinates not held at a bound by a gradient pointing out of the box."""
         return (
@@ -429,7 +459,7 @@ def refit_cmp_counted(
             not ((b <= lo[1] and g1 > 0) or (b >= hi[1] and g1 < 0)),
         )
 
-    a, b = math.log(start.lam), -start.nu
+    a, b = s0, s1
     here = None
     if init is not None:
         warm = clip(math.log(init.lam), -init.nu)
@@ -439,7 +469,7 @@ def refit_cmp_counted(
     if here is None:
         here = loss(a, b, anywhere=True)
         if here is None:  # the start in the normal limit: nothing to step from
-            return start, 0
+            return at_start()
     f, g0, g1, h00, h01, h11 = here
     steps = 0
     for _ in range(100):
@@ -481,9 +511,11 @@ def refit_cmp_counted(
 class CMPRefit(UncertainPrior):
     """CMP refitted to the values seen so far plus ``weight`` pseudo-observations of the start CMP (the
     borrowed fit, also where learning starts: the prior before any value, and the first refit's
-    starting point). ``init``: where the refit's optimiser starts (a posterior starts from the fit it
-    updates, a warm start); ``iterations``: the steps its refit took; ``start``: CMP(lam, nu) when it is
-    built already (a posterior shares its prior's). The predictive is the fit (its support and tables)."""
+    starting point; ``uncertain_from_spec`` takes a start in the box of ``refit_cmp_counted`` only,
+    whose fit lies in that box whatever the start). ``init``: where the refit's optimiser starts (a
+    posterior starts from the fit it updates, a warm start); ``iterations``: the steps its refit
+    took; ``start``: CMP(lam, nu) when it is built already (a posterior shares its prior's). The
+    predictive is the fit (its support and tables)."""
 
     family = "cmp_refit"
 
@@ -687,8 +719,14 @@ def normal_gamma(mean: float, var: float, weight: float = 1.0) -> NormalGamma:
 
 
 def uncertain_from_spec(spec: Mapping, field: str = "prior") -> UncertainPrior:
-    """Build an uncertain prior from its spec mapping (family one of UNCERTAIN_FAMILIES); memoised."""
-    family = str(spec["family"]).lower()
+    """Build an uncertain prior from its spec mapping (family one of UNCERTAIN_FAMILIES, any case);
+    memoised. A bad field, another family or none raises a one-line PlanningError naming the field."""
+    family = spec.get("family")
+    if not isinstance(family, str) or family.lower() not in UNCERTAIN_FIELDS:
+        raise PlanningError(
+            f"{field}.family: must be one of {', '.join(UNCERTAIN_FAMILIES)}, got {brief(family)}"
+        ) from None
+    family = family.lower()
     check_spec_fields(spec, family, UNCERTAIN_FIELDS[family], field)
     if family == "poisson_gamma":
         shape = _number(spec, "shape", field, positive=True)
@@ -697,7 +735,7 @@ def uncertain_from_spec(spec: Mapping, field: str = "prior") -> UncertainPrior:
             raise PlanningError(
                 f"{field}: mean shape/rate must be <= {MAX_MEAN:g}, got {shape / rate:g}"
             ) from None
-        if shape > 1e12 or rate > 1e12 or rate < 1e-9:
+        if shape > 1e12 or rate > 1e12 or shape < 1e-9 or rate < 1e-9:
             raise PlanningError(f"{field}: shape and rate must be within [1e-9, 1e12]") from None
         key = (family, shape, rate)
         return _memo(key, lambda: PoissonGamma(shape, rate))
@@ -710,6 +748,13 @@ def uncertain_from_spec(spec: Mapping, field: str = "prior") -> UncertainPrior:
     weight = _number(spec, "weight", field, positive=True) if "weight" in spec else 1.0
     start = prior_from_spec({"family": "cmp", "lam": lam, "nu": nu}, field)
     del start  # validated there
+    outside = _outside_box(lam, nu)
+    if outside is not None:
+        low, high = LOG_LAM_BOUNDS if outside == "lam" else LOG_NU_BOUNDS
+        raise PlanningError(
+            f"{field}.{outside}: must be in [{math.exp(low):g}, {math.exp(high):g}] for cmp_refit "
+            f"(the refit's box), got {lam if outside == 'lam' else nu:g}"
+        ) from None
     observed: list[tuple[float, int]] = []
     if "observed" in spec:
         items = spec["observed"]
@@ -827,7 +872,8 @@ def is_uncertain(prior: Any) -> bool:
 def check_learning(mode: Any, field: str = "learning") -> str:
     """One of LEARNING_MODES (``carrier``: each carrier learns from its own values; ``team``: from all)."""
     if not isinstance(mode, str) or mode not in LEARNING_MODES:
-        raise PlanningError(f"{field}: must be one of {', '.join(LEARNING_MODES)}, got {mode!r}") from None
+        modes = ", ".join(LEARNING_MODES)
+        raise PlanningError(f"{field}: must be one of {modes}, got {brief(mode)}") from None
     return mode
 
 

@@ -98,3 +98,38 @@ def test_fit_prior_emits_the_hyperprior_form(tmp_path, capsys):
     capsys.readouterr()
     assert main(["fit-prior", str(values), "--family", "poisson", "--hyperprior", "0"]) == 2
     assert "weight: must be a number > 0" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("prior", "message"),
+    [
+        (
+            "cmp_refit:lam=1e-7,nu=1",
+            "prior.lam: must be in [1e-06, 1000] for cmp_refit (the refit's box), got 1e-07",
+        ),
+        (
+            "cmp_refit:lam=2,nu=0.005,weight=3",
+            "prior.nu: must be in [0.01, 5] for cmp_refit (the refit's box), got 0.005",
+        ),
+    ],
+)
+def test_a_cmp_refit_start_outside_the_refits_box_is_one_line_exit_2(tmp_path, capsys, prior, message):
+    """From the command line and from a scenario file alike."""
+    assert main(["thresholds", "--prior", prior, "--stages", "5", "--passengers", "1"]) == 2
+    err = capsys.readouterr().err
+    assert err.strip().endswith(message) and err.count("\n") == 1 and "Traceback" not in err
+    spec = dict(item.split("=") for item in prior.split(":")[1].split(","))
+    scenario = tmp_path / "s.yaml"
+    scenario.write_text(
+        yaml.safe_dump(
+            {
+                "carriers": ["a", "b"],
+                "passengers": 1,
+                "stages": 4,
+                "prior": {"family": "cmp_refit", **{k: float(v) for k, v in spec.items()}},
+            }
+        )
+    )
+    assert main(["evaluate", str(scenario), "-a", "ssap", "--trials", "2"]) == 2
+    err = capsys.readouterr().err
+    assert err.strip().endswith(message) and err.count("\n") == 1 and "Traceback" not in err

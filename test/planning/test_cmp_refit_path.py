@@ -8,7 +8,7 @@ reference evaluates log Z and the moments on its own window (every integer whose
 60 nats of the mode's, by scipy), with no window kept between steps and no early refusal of a
 candidate: the refit's step count and fit must be the reference's, on hard starts (borrowed fits far
 from the data, under- and over-dispersed data, optima on the box's edges, steps where Newton's
-direction fails, starts below the box)."""
+direction fails, starts outside the box, which the refit projects into it first)."""
 
 from __future__ import annotations
 
@@ -75,9 +75,14 @@ def reference_refit(
     lam: float, nu: float, weight: float, observed: list, trace: list | None = None
 ) -> tuple[float, float, int]:
     """(lam, nu, steps) of the projected Newton path described above, from the start CMP(lam, nu);
-    ``trace`` gets (a, b, ceiling) of each point evaluated: the start (ceiling +inf), then each line
+    ``trace`` gets (a, b, ceiling) of each point evaluated: the start (projected into the box when
+    it lies outside; ceiling +inf), then each line
     search candidate (ceiling: the loss it must not exceed)."""
     a, b = math.log(lam), -nu
+    if not (
+        LOG_LAM_BOUNDS[0] <= a <= LOG_LAM_BOUNDS[1] and LOG_NU_BOUNDS[0] <= math.log(nu) <= LOG_NU_BOUNDS[1]
+    ):
+        a, b = min(max(a, LO[0]), HI[0]), min(max(b, LO[1]), HI[1])  # a start outside the box: projected
     t1, t2 = _pooled(lam, nu, weight, observed)
     trace = [] if trace is None else trace
     trace.append((a, b, math.inf))
@@ -170,10 +175,21 @@ CASES = [
         12.4311,
         [(25, 4), (505, 3), (542, 16), (1250, 7), (1293, 19), (1312, 14), (1453, 16), (2110, 19)],
     ),
-    # starts outside the box (lam < 1e-6: a CMP's lam is only > 0): a Hessian trace below 1e-12 there
+    # starts outside the box (a CMP built directly: its lam and nu are only > 0), projected into it
+    # first, on each side of each bound, with values and without (the start's pseudo-observations
+    # alone, whose optimum in the box is then not the start)
     (1e-20, 1.0, 1.0, [(3, 5)]),
     (1e-15, 2.0, 1.0, [(1, 1)]),
-    (3.0, 6.0, 1.0, [(1, 20)]),  # nu above the box (a CMP built directly), held there at the start
+    (1e-9, 1.0, 1.0, []),
+    (1e-9, 1.0, 1.0, [(0, 50)]),  # held at lam's lower bound from the start: no step beyond it
+    (2000.0, 2.0, 1.0, []),
+    (2000.0, 2.0, 1.0, [(30, 2)]),
+    (0.5, 0.005, 1.0, []),
+    (0.5, 0.005, 2.0, [(3, 2)]),
+    (3.0, 6.0, 1.0, []),
+    (3.0, 6.0, 1.0, [(1, 20)]),
+    (3.0, 6.0, 1e-3, [(4, 200)]),  # more regular than nu = 5 allows: held at nu's upper bound
+    (1e-9, 7.0, 1.0, []),  # below lam's bound and above nu's: the corner (1e-6, 5)
 ]
 
 

@@ -15,7 +15,7 @@ from scipy import integrate, special, stats
 
 from marsupial_deploy_ros.planning import learning
 from marsupial_deploy_ros.planning.conflicts import Conflicts
-from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.errors import PlanningError, brief
 from marsupial_deploy_ros.planning.learning import (
     NG_BINS,
     CMPRefit,
@@ -37,7 +37,15 @@ from marsupial_deploy_ros.planning.learning import (
     seen_values,
     uncertain_from_spec,
 )
-from marsupial_deploy_ros.planning.priors import CMP, MAX_SUPPORT, Pmf, Poisson, prior_from_spec
+from marsupial_deploy_ros.planning.priors import (
+    CMP,
+    LOG_LAM_BOUNDS,
+    LOG_NU_BOUNDS,
+    MAX_SUPPORT,
+    Pmf,
+    Poisson,
+    prior_from_spec,
+)
 from marsupial_deploy_ros.planning.problem import Problem, StageState
 from marsupial_deploy_ros.planning.ssap import stoploss_knots
 
@@ -253,8 +261,15 @@ def test_poisson_gamma_spec_limits(spec, match):
         uncertain_from_spec({"family": "poisson_gamma", **spec})
 
 
+def test_poisson_gamma_shape_below_its_limit_is_refused():
+    for shape in (9.99e-10, 1e-300):
+        with pytest.raises(PlanningError, match=r"^prior: shape and rate must be within \[1e-9, 1e12\]$"):
+            uncertain_from_spec({"family": "poisson_gamma", "shape": shape, "rate": 1.0})
+    assert poisson_gamma(1e-9, 1e-9).shape == 1e-9
+
+
 def test_poisson_gamma_spec_at_its_limits():
-    for shape, rate in [(2e7, 2.0), (1e12, 2e5), (1e-3, 1e12), (1e-3, 1e-9), (0.5, 0.5)]:
+    for shape, rate in [(2e7, 2.0), (1e12, 2e5), (1e-3, 1e12), (1e-3, 1e-9), (0.5, 0.5), (1e-9, 1.0)]:
         prior = uncertain_from_spec({"family": "POISSON_GAMMA", "shape": shape, "rate": rate})
         assert (prior.shape, prior.rate) == (shape, rate)
     with pytest.raises(
@@ -642,6 +657,16 @@ def test_check_learning():
         check_learning("on")
 
 
+def test_check_learning_quotes_a_bad_mode_briefly():
+    for bad in ("x" * 500, list(range(100_000)), "on"):
+        with pytest.raises(PlanningError) as err:
+            check_learning(bad)
+        assert str(err.value) == f"learning: must be one of carrier, team, off, got {brief(bad)}"
+        assert len(str(err.value)) <= 110
+    with pytest.raises(PlanningError, match=r"^learning: must be one of carrier, team, off, got 'on'$"):
+        check_learning("on")
+
+
 def _problem(priors, learning_mode="carrier", stages=4):
     C = len(priors)
     return Problem(
@@ -753,6 +778,18 @@ def test_planning_priors_refuse_bad_values(value, match):
     assert planning_priors(_problem([a, a]), _state(obs, 0))[0] is a.posterior([1])
 
 
+@pytest.mark.parametrize(
+    ("spec", "shown"),
+    [({"family": "gamma"}, "'gamma'"), ({}, "None"), ({"family": 3}, "3"), ({"family": "cmp"}, "'cmp'")],
+)
+def test_uncertain_from_spec_of_another_family_is_one_line(spec, shown):
+    with pytest.raises(PlanningError) as err:
+        uncertain_from_spec({**spec, "lam": 1.0}, "x")
+    assert str(err.value) == (
+        f"x.family: must be one of poisson_gamma, dirichlet, cmp_refit, normal_gamma, got {shown}"
+    )
+
+
 def test_uncertain_from_spec_families_and_fields():
     for spec in (
         {"family": "poisson_gamma", "shape": 1, "rate": 1},
@@ -784,6 +821,112 @@ def test_refit_from_a_held_corner_takes_no_step():
     fit, steps = learning.refit_cmp_counted(CMP(1e-6, 5.0), 1e-3, [(0.0, 50)])
     assert steps == 0
     assert fit.lam == pytest.approx(1e-6, rel=1e-12) and fit.nu == pytest.approx(5.0, rel=1e-12)
+
+
+def _in_the_box(fit: CMP) -> bool:
+    """CMP(lam, nu) within the refit's box, log lam and log nu to 1e-12 (exp and log round)."""
+    lam_lo, lam_hi = LOG_LAM_BOUNDS
+    nu_lo, nu_hi = LOG_NU_BOUNDS
+    a, n = math.log(fit.lam), math.log(fit.nu)
+    return lam_lo - 1e-12 <= a <= lam_hi + 1e-12 and nu_lo - 1e-12 <= n <= nu_hi + 1e-12
+
+
+# CMPs outside the refit's box (built directly: a CMP's lam and nu are only > 0), on each side of each
+# bound, with (lam, nu) of their projection into the box
+OUTSIDE = [
+    ((1e-9, 1.0), (1e-6, 1.0)),
+    ((2000.0, 2.0), (1e3, 2.0)),
+    ((0.5, 0.005), (0.5, 0.01)),
+    ((3.0, 6.0), (3.0, 5.0)),
+    ((1e-9, 7.0), (1e-6, 5.0)),
+]
+
+
+@pytest.mark.parametrize(("start", "projected"), OUTSIDE)
+def test_a_refit_from_a_start_outside_the_box_lies_in_the_box(start, projected):
+    """Whatever the start, with values or without, and from a warm start outside the box too: the fit
+    lies in the box. With no values (the start's pseudo-observations alone) it is not the start.
+    Where the optimum is one point (values on both sides of the mode), the warm fit is the cold one."""
+    start = CMP(*start)
+    for weight, observed in (
+        (1.0, []),
+        (2.0, [(0.0, 50)]),
+        (1e-3, [(4.0, 200)]),
+        (1.0, [(3.0, 2), (30.0, 1)]),
+    ):
+        fit, _ = learning.refit_cmp_counted(start, weight, observed)
+        assert _in_the_box(fit), (start.lam, start.nu, observed, fit.lam, fit.nu)
+        assert fit is not start
+        for init in (CMP(*s) for s, _ in OUTSIDE):
+            warm, _ = learning.refit_cmp_counted(start, weight, observed, init=init)
+            assert _in_the_box(warm), (start.lam, start.nu, observed, init.lam, init.nu)
+            if len(observed) == 2:
+                assert warm.lam == pytest.approx(fit.lam, rel=1e-6) and warm.nu == pytest.approx(
+                    fit.nu, rel=1e-6
+                )
+
+
+@pytest.mark.parametrize(("start", "projected"), OUTSIDE)
+def test_with_no_data_the_fit_is_the_start_projected_into_the_box(start, projected):
+    """No pseudo-observations (weight 0) and no values: nothing to fit, no step; the fit is the start
+    projected into the box, the start itself when it lies there (the box's edges included)."""
+    fit, steps = learning.refit_cmp_counted(CMP(*start), 0.0, [])
+    assert steps == 0
+    assert fit.lam == pytest.approx(projected[0], rel=1e-12) and fit.nu == pytest.approx(
+        projected[1], rel=1e-12
+    )
+    for edge in ((1e-6, 0.01), (1e3, 5.0), (1e-6, 5.0), (1e3, 0.01), (2.0, 1.0)):
+        inside = CMP(*edge)
+        for weight in (0.0, 1.0):
+            assert learning.refit_cmp_counted(inside, weight, []) == (inside, 0)
+
+
+def test_a_start_outside_the_box_in_the_normal_limit_gives_its_projection():
+    """No window to step from (a mode beyond CMP_EXACT_MODE): the fit is the start projected into the
+    box, in no step (the start itself when it lies in the box: see the normal-limit test below)."""
+    start = CMP(2000.0, 0.1)
+    for observed in ([], [(3.0, 1)]):
+        fit, steps = learning.refit_cmp_counted(start, 1.0, observed)
+        assert steps == 0 and fit is not start
+        assert fit.lam == pytest.approx(1e3, rel=1e-12) and fit.nu == 0.1
+
+
+@pytest.mark.parametrize(
+    ("spec", "message"),
+    [
+        (
+            {"lam": 9.99e-7, "nu": 1.0},
+            "prior.lam: must be in [1e-06, 1000] for cmp_refit (the refit's box), got 9.99e-07",
+        ),
+        (
+            {"lam": 2.0, "nu": 0.0099},
+            "prior.nu: must be in [0.01, 5] for cmp_refit (the refit's box), got 0.0099",
+        ),
+        (
+            {"lam": 1e-9, "nu": 1e-3},
+            "prior.lam: must be in [1e-06, 1000] for cmp_refit (the refit's box), got 1e-09",
+        ),
+        # above the box: the start's own CMP checks
+        ({"lam": 1000.5, "nu": 1.0}, "prior.lam: must be <= 1e3 for cmp, got 1000.5"),
+        ({"lam": 2.0, "nu": 5.01}, "prior.nu: must be in (0, 5], got 5.01"),
+    ],
+)
+def test_a_cmp_refit_start_outside_the_box_is_refused(spec, message):
+    with pytest.raises(PlanningError) as err:
+        uncertain_from_spec({"family": "cmp_refit", **spec, "weight": 2.0})
+    assert str(err.value) == message
+    with pytest.raises(PlanningError) as err:
+        prior_from_spec({"family": "cmp_refit", **spec}, "scenario.prior")
+    assert str(err.value) == message.replace("prior.", "scenario.prior.", 1)
+
+
+@pytest.mark.parametrize(("lam", "nu"), [(1e-6, 0.01), (1e3, 5.0), (1e-6, 5.0), (1e3, 0.01)])
+def test_a_cmp_refit_start_on_the_box_edges_is_the_prior_before_any_value(lam, nu):
+    prior = uncertain_from_spec({"family": "cmp_refit", "lam": lam, "nu": nu, "weight": 2.0})
+    assert prior.fit is prior.start and prior.iterations == 0
+    assert (prior.start.lam, prior.start.nu) == (lam, nu)
+    post = prior.posterior([1, 2])
+    assert _in_the_box(post.fit)
 
 
 def test_posterior_cache_outside_the_stages_and_other_arrays():

@@ -102,6 +102,16 @@ def test_bad_mission_parameters_name_the_parameter(params, name):
         mission_config(params)
 
 
+def test_a_cmp_refit_start_outside_the_refits_box_names_the_prior_parameter():
+    with pytest.raises(ParameterError) as err:
+        mission_config(
+            {"carrier_ids": ["a"], "passengers": [1], "num_stages": 3, "prior": "cmp_refit:lam=2,nu=0.001"}
+        )
+    assert str(err.value) == (
+        "parameter 'prior': prior.nu: must be in [0.01, 5] for cmp_refit (the refit's box), got 0.001"
+    )
+
+
 def test_replay_config_errors():
     with pytest.raises(ReplayError, match="'bag'"):
         replay_config({})
