@@ -175,13 +175,17 @@ CASES = [
         12.4311,
         [(25, 4), (505, 3), (542, 16), (1250, 7), (1293, 19), (1312, 14), (1453, 16), (2110, 19)],
     ),
+    # flat objectives (all zeros, lam held at its lower bound): Newton's predicted decrease near the
+    # converged test's 1e-14 at gradients below 1e-9
+    (5.22611e-06, 0.0225457, 0.00738601, [(0, 139)]),
+    (7.03395e-05, 0.213789, 3.52468, [(0, 88)]),
     # starts outside the box (a CMP built directly: its lam and nu are only > 0), projected into it
     # first, on each side of each bound, with values and without (the start's pseudo-observations
     # alone, whose optimum in the box is then not the start)
     (1e-20, 1.0, 1.0, [(3, 5)]),
     (1e-15, 2.0, 1.0, [(1, 1)]),
     (1e-9, 1.0, 1.0, []),
-    (1e-9, 1.0, 1.0, [(0, 50)]),  # held at lam's lower bound from the start: no step beyond it
+    (1e-9, 1.0, 1.0, [(0, 50)]),  # all zeros: lam held at its lower bound (the start lies below it)
     (2000.0, 2.0, 1.0, []),
     (2000.0, 2.0, 1.0, [(30, 2)]),
     (0.5, 0.005, 1.0, []),

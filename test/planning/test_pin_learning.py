@@ -758,6 +758,15 @@ def test_posterior_prior_uses_the_current_stage_prior():
     assert posterior_prior(prob, _state([[1, 2]], 0), 0) is p0
     done = StageState(2, np.array([[1.0, 2.0]]), st.valid, st.deployed, st.remaining)
     assert posterior_prior(prob, done, 0) is p1
+    # four stages: each stage's own prior, the last one's from the last stage on
+    row = tuple(Poisson(float(k + 1)) for k in range(4))
+    prob = Problem(("a",), (1,), 4, (row,), Conflicts.none(1, 4), np.ones((1, 4), dtype=bool))
+    values = [[1, 2, 3, 4]]
+    assert [posterior_prior(prob, _state(values, j), 0) for j in range(4)] == list(row)
+    st = _state(values, 3)
+    for stage in (4, 5):
+        after = StageState(stage, st.observed, st.valid, st.deployed, st.remaining)
+        assert posterior_prior(prob, after, 0) is row[3]
 
 
 @pytest.mark.parametrize(
@@ -937,6 +946,12 @@ def test_posterior_cache_outside_the_stages_and_other_arrays():
     done = StageState(4, obs, np.ones((2, 4), dtype=bool), np.zeros((2, 4), dtype=bool), np.ones(2, int))
     assert cache.priors(done) == planning_priors(prob, done) == (a.posterior([1, 2, 4]), a.posterior(obs[1]))
     assert cache.stats(done) is None
+    # with the last stage's entry cached, a stage beyond it (its observations the same) is out of range too
+    assert cache.stats(_state(OBS[:2], 3)) == ([7.0, 100.0], [3, 4])
+    for stage in (5, 6):
+        beyond = StageState(stage, obs, done.valid, done.deployed, done.remaining)
+        assert cache.stats(beyond) is None
+        assert cache.priors(beyond) == planning_priors(prob, beyond) == cache.priors(done)
     # observed as float32 (or a list) is read as float64: the same entries as the float64 state
     st = _state(OBS[:2], 2)
     want = cache.priors(st)
