@@ -142,6 +142,19 @@ def test_poisson_gamma_support_is_the_smallest_window(shape, rate):
     assert p.sum() == pytest.approx(1.0, abs=1e-14)
 
 
+def test_a_heavy_tailed_poisson_gamma_window_reaches_far_beyond_its_first_guess():
+    """The spec's corner shape 1e-3, rate 1e-9: the upper tail holds more than EPS some 80 times beyond
+    the first guess mean + 10 sd + 40, where the window's end is found by doubling and bisection (the
+    support then lumped onto MAX_SUPPORT points)."""
+    shape, rate = 1e-3, 1e-9
+    p = rate / (rate + 1.0)
+    guess = math.ceil(shape * (1 - p) / p + 10 * math.sqrt(shape * (1 - p)) / p + 40)
+    v, _ = poisson_gamma(shape, rate).support()
+    ref = stats.nbinom(shape, p)
+    assert v[0] == 0 and v.size == MAX_SUPPORT and v[-1] > 80 * guess
+    assert ref.sf(v[-1]) <= EPS * (1 + 1e-9) and ref.sf(v[-1] / 2) > EPS
+
+
 def test_poisson_gamma_support_from_zero_when_the_guess_reaches_it():
     """The left edge is searched only when mean - 10 sd - 40 > 0; below that the support starts at 0
     (here P(0) ~ 6e-22, kept with its own probability)."""
@@ -825,6 +838,15 @@ def test_forget_posteriors_empties_the_memo(monkeypatch):
     assert fresh is not a and fresh == a and fresh.posterior([3]) is not post and post.shape == 5.0
 
 
+def test_a_refit_stops_after_100_steps():
+    """A start whose mode (about 1e8) lies beyond the refit's domain, with values near 0: the steps
+    along nu's lower edge shrink so slowly that the refit stops at its cap of 100 steps, in the box."""
+    start = CMP(220.61961138672027, 0.29247213507449815)
+    fit, steps = learning.refit_cmp_counted(start, 0.12594930220654466, [(0.0, 1), (1.0, 7)])
+    assert steps == 100
+    assert _in_the_box(fit) and fit.nu == pytest.approx(0.01, rel=1e-12)
+
+
 def test_refit_from_a_held_corner_takes_no_step():
     """All zeros pull lam down and nu up: from the corner (1e-6, 5) no coordinate may move."""
     fit, steps = learning.refit_cmp_counted(CMP(1e-6, 5.0), 1e-3, [(0.0, 50)])
@@ -958,6 +980,11 @@ def test_posterior_cache_outside_the_stages_and_other_arrays():
     as32 = StageState(2, st.observed.astype(np.float32), st.valid, st.deployed, st.remaining)
     assert cache.priors(as32) is want
     assert cache.stats(as32) == ([3.0, 60.0], [2, 3])
+    # and so is observed held in any other dtype (long double, objects): the same entries
+    for dtype in (np.longdouble, object):
+        other = StageState(2, st.observed.astype(dtype), st.valid, st.deployed, st.remaining)
+        assert cache.priors(other) is want
+        assert cache.stats(other) == ([3.0, 60.0], [2, 3])
 
 
 def test_no_values_give_the_prior_itself_even_unmemoised():
@@ -996,6 +1023,10 @@ def test_one_stage_problem_after_its_stage():
     got = planning_priors(prob, done)
     assert got[0] is a.posterior([3]) and got[1] is a.posterior([4])
     assert posterior_prior(prob, done, 1) is a.posterior([4])
+    # with learning: team, both carriers learn from both values
+    team = _problem([a, a], "team", stages=1)
+    assert seen_values(team, done, 0).tolist() == [3.0, 4.0]
+    assert planning_priors(team, done) == (a.posterior([3, 4]),) * 2
 
 
 # CMP(40.4, 0.165): mode about 40.4^(1 / 0.165) ~ 5e9, in the normal limit (no exact normaliser)
