@@ -287,6 +287,11 @@ def test_a_last_point_alone_at_its_stage_and_a_value_the_update_does_not_take(mo
     assert prepare_last(problem, make_planner("ssap"), _late(problem, obs, deployed, 0, 2), 2) == 0
     with pytest.raises(PlanningError, match="integer counts"):
         decide_stage(problem, make_planner("ssap"), stage_state(problem, obs, deployed, 0))
+    obs[1, 0] = -1.0  # an integer, but below 0
+    assert problem.tables.posteriors.prepare_last(_late(problem, obs, deployed, 0, 2), 2) == {}
+    assert prepare_last(problem, make_planner("ssap"), _late(problem, obs, deployed, 0, 2), 2) == 0
+    with pytest.raises(PlanningError, match="finite values >= 0"):
+        decide_stage(problem, make_planner("ssap"), stage_state(problem, obs, deployed, 0))
 
 
 def _multiset_probabilities(prior, size: int) -> dict[tuple, float]:
