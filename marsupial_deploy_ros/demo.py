@@ -543,7 +543,9 @@ def run_demo(
 ) -> int:
     """The whole demo; returns the exit status."""
     from marsupial_deploy_ros.io.specs import load_scenario
+    from marsupial_deploy_ros.planning.evaluation import check_trials
 
+    trials = check_trials(trials, "--trials")  # before any work
     bag, scen_path = shipped_recording(name)
     scenario = load_scenario(scen_path)
     mission = read_mission(bag)

@@ -46,6 +46,18 @@ seed = checked(int, lambda v: v >= 0, "an integer >= 0")  # numpy generators rej
 pos_float = checked(float, lambda v: math.isfinite(v) and v > 0, "a number > 0", show_text=True)
 
 
+def check_trial_counts(args: argparse.Namespace, *names: str) -> None:
+    """The trial counts among ``args`` (attribute names; unset ones skipped) within the core's one
+    limit (``planning.evaluation.check_trials``), checked before a command does any work; the
+    PlanningError names the option (``--trials: must be <= 1000000, got ...``)."""
+    from marsupial_deploy_ros.planning.evaluation import check_trials
+
+    for name in names:
+        value = getattr(args, name)
+        if value is not None:
+            check_trials(value, "--" + name.replace("_", "-"))
+
+
 def add_executor_arguments(parser: argparse.ArgumentParser) -> None:
     """--workers N (local processes) and --scheduler ADDRESS (a Dask cluster) for the sweeps."""
     parser.add_argument("--workers", type=pos_int, default=1, help="worker processes (default 1)")

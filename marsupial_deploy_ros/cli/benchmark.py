@@ -6,7 +6,14 @@ import argparse
 import dataclasses
 from typing import Any
 
-from marsupial_deploy_ros.cli._common import add_executor_arguments, nonneg_int, pos_int, seed, write_json
+from marsupial_deploy_ros.cli._common import (
+    add_executor_arguments,
+    check_trial_counts,
+    nonneg_int,
+    pos_int,
+    seed,
+    write_json,
+)
 
 
 def _int_list(text: str) -> list[int]:
@@ -97,6 +104,7 @@ def run_comms(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.experiments import decentralized
     from marsupial_deploy_ros.planning.errors import PlanningError
 
+    check_trial_counts(args, "trials")
     for opt in ("json", "markdown", "plot"):
         out = getattr(args, opt)
         if out and out != "-" and (Path(out).is_dir() or not Path(out).parent.is_dir()):
@@ -173,6 +181,7 @@ def register(subparsers: Any) -> None:
 def run_speed(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.experiments.benchmark import speed
 
+    check_trial_counts(args, "decisions", "quality_trials", "fleet_trials", "fleet_missions")
     if args.json and args.json != "-":
         from pathlib import Path
 
@@ -203,6 +212,7 @@ def run_learning(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.experiments.learning import LearningConfig, markdown, run
     from marsupial_deploy_ros.planning.errors import PlanningError
 
+    check_trial_counts(args, "permutations", "synthetic_trials", "hazard_trials")
     parts = [p.strip() for p in args.parts.split(",") if p.strip()]
     known = ("subt", "synthetic", "hazard", "bayes", "bayes_fleet", "latency", "order")
     for part in parts:
@@ -233,6 +243,7 @@ def run_optimality(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.planning.evaluation import check_seed
 
     check_seed(getattr(args, "seed", 0), "--seed")  # numpy generators reject negative seeds
+    check_trial_counts(args, "trials", "fig42_trials", "subt_trials")
     return int(optimality.run(optimality_settings(args)) or 0)
 
 

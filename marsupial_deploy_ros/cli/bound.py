@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from marsupial_deploy_ros.cli._common import nonneg_int, pos_int, seed, write_json
+from marsupial_deploy_ros.cli._common import check_trial_counts, nonneg_int, pos_int, seed, write_json
 
 
 def register(subparsers: Any) -> None:
@@ -57,6 +57,7 @@ def run(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.experiments.bound import upper_bound
     from marsupial_deploy_ros.io.specs import load_scenario
 
+    check_trial_counts(args, "trials")
     scenario = load_scenario(args.scenario)
     result = upper_bound(
         scenario.problem,

@@ -12,7 +12,14 @@ from typing import Any
 
 import numpy as np
 
-from marsupial_deploy_ros.cli._common import ProgressBar, pos_float, pos_int, seed, write_json
+from marsupial_deploy_ros.cli._common import (
+    ProgressBar,
+    check_trial_counts,
+    pos_float,
+    pos_int,
+    seed,
+    write_json,
+)
 from marsupial_deploy_ros.planning.errors import PlanningError
 
 
@@ -114,6 +121,7 @@ def run(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.planning.comms import comms_to_dict, parse_comms
     from marsupial_deploy_ros.planning.planner import load_planners, make_planner
 
+    check_trial_counts(args, "trials")
     scenario = load_scenario(args.scenario)
     problem = scenario.problem
     options: dict[str, Any] = {}

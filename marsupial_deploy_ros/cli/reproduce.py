@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from marsupial_deploy_ros.cli._common import add_executor_arguments, pos_int, seed
+from marsupial_deploy_ros.cli._common import add_executor_arguments, check_trial_counts, pos_int, seed
 
 
 def register(subparsers: Any) -> None:
@@ -64,6 +64,7 @@ def run(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.experiments import reproduce as rp
     from marsupial_deploy_ros.planning.errors import PlanningError
 
+    check_trial_counts(args, "trials")
     out = Path(args.out)
     try:  # fail before hours of work, not after
         out.mkdir(parents=True, exist_ok=True)

@@ -15,12 +15,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.errors import PlanningError, brief
 from marsupial_deploy_ros.planning.learning import completed
 from marsupial_deploy_ros.planning.planner import is_hindsight, make_planner
 from marsupial_deploy_ros.planning.priors import PointPriors
 from marsupial_deploy_ros.planning.problem import Problem, StageState
 from marsupial_deploy_ros.planning.stage_view import StageView
+
+# The most trials one run samples: each is a (C, N) observation matrix held in memory until the run
+# ends (1,000,000 trials of 40 decision points: about 320 MB), and a planner decides every stage of
+# each, so a larger count is a mistake, never a run that finishes.
+MAX_TRIALS = 1_000_000
 
 
 @dataclass
@@ -48,21 +53,30 @@ def check_seed(seed: int, field_name: str = "seed") -> int:
     return int(seed)
 
 
+def check_trials(count: object, field_name: str = "trials") -> int:
+    """A trial count: an integer in 0..MAX_TRIALS, the one limit of every run's trials (checked by
+    ``sample_trials`` and ``sample_ends``, and by each command before it does any work)."""
+    if isinstance(count, bool) or not isinstance(count, int | np.integer) or count < 0:
+        raise PlanningError(f"{field_name}: must be an integer >= 0, got {brief(count)}") from None
+    if count > MAX_TRIALS:
+        raise PlanningError(f"{field_name}: must be <= {MAX_TRIALS}, got {brief(count)}") from None
+    return int(count)
+
+
 def sample_trials(problem: Problem, count: int, seed: int) -> list[np.ndarray]:
     """``count`` observation matrices (C, N) sampled from the priors; NaN at invalid stages.
 
     An uncertain prior (planning.learning) first draws the trial's world from its hyperprior (one per
     trial, shared by the carriers holding that prior object), then the values from that world.
     """
-    if isinstance(count, bool) or not isinstance(count, int | np.integer) or count < 0:
-        raise PlanningError(f"trials: must be an integer >= 0, got {count!r}") from None
+    count = check_trials(count)
     check_seed(seed)
     rng = np.random.default_rng(seed)
     C, N = len(problem.carriers), problem.stages
     points = PointPriors([p for row in problem.priors for p in row])
     valid = np.asarray(problem.valid, dtype=bool).reshape(-1)
     out = []
-    for _ in range(int(count)):
+    for _ in range(count):
         x = points.sample_trial(rng)
         x[~valid] = np.nan
         out.append(x.reshape(C, N))
@@ -72,12 +86,11 @@ def sample_trials(problem: Problem, count: int, seed: int) -> list[np.ndarray]:
 def sample_ends(problem: Problem, count: int, seed: int) -> list[np.ndarray]:
     """``count`` arrays (C,): the last stage each carrier reaches, drawn from its horizon with a stream of
     its own (so the same seed gives the same observations with or without a hazard)."""
+    count = check_trials(count)
     check_seed(seed)
     rng = np.random.default_rng([seed, 0x4A7A])
     N = problem.stages
-    return [
-        np.array([h.sample_last(rng, N) for h in problem.horizons], dtype=np.int64) for _ in range(int(count))
-    ]
+    return [np.array([h.sample_last(rng, N) for h in problem.horizons], dtype=np.int64) for _ in range(count)]
 
 
 def check_last(problem: Problem, last: np.ndarray | None, field_name: str = "last") -> np.ndarray:

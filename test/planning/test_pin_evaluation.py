@@ -4,16 +4,20 @@ last stages at their limits, the hindsight feasibility checks, and the trial's r
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
 from marsupial_deploy_ros.planning.conflicts import Conflicts
-from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.errors import PlanningError, brief
 from marsupial_deploy_ros.planning.evaluation import (
+    MAX_TRIALS,
     TrialResult,
     check_last,
     check_observations,
     check_seed,
+    check_trials,
     decide_stage,
     evaluate_one,
     reached,
@@ -87,6 +91,36 @@ def test_sample_trials_count_and_validity():
     (x,) = sample_trials(problem(valid=valid), 1, 5)
     assert x.shape == (2, 4)
     assert np.isnan(x).tolist() == (~valid).tolist()
+
+
+def test_the_trial_limit_is_a_million_trials_inclusive():
+    # the documented limit of every run's trial count, checked before anything is sampled
+    assert MAX_TRIALS == 1_000_000
+    assert check_trials(MAX_TRIALS) == MAX_TRIALS and check_trials(0) == 0
+    kept = check_trials(np.int64(7))
+    assert kept == 7 and type(kept) is int
+    for huge in (MAX_TRIALS + 1, 100_000_000_000, 10**28, 10**400, np.int64(2**62)):
+        message = rf"^trials: must be <= 1000000, got {re.escape(brief(huge))}$"
+        with pytest.raises(PlanningError, match=message):
+            check_trials(huge)
+        with pytest.raises(PlanningError, match=message):
+            sample_trials(problem(), huge, 0)
+        with pytest.raises(PlanningError, match=message):
+            sample_ends(problem(), huge, 0)
+    with pytest.raises(PlanningError, match=r"^--trials: must be <= 1000000, got 1000001$"):
+        check_trials(MAX_TRIALS + 1, "--trials")
+    with pytest.raises(PlanningError, match=r"^--trials: must be an integer >= 0, got -1$"):
+        check_trials(-1, "--trials")
+    assert "..." in brief(10**400)  # a huge count is quoted, never written out whole
+
+
+def test_sample_ends_checks_its_count():
+    prob = problem()
+    assert sample_ends(prob, 0, 1) == []
+    assert len(sample_ends(prob, np.int64(3), 1)) == 3
+    for bad in (-1, True, 1.5, "2"):
+        with pytest.raises(PlanningError, match=rf"^trials: must be an integer >= 0, got {bad!r}$"):
+            sample_ends(prob, bad, 0)
 
 
 def test_sample_ends_has_a_stream_of_its_own():
