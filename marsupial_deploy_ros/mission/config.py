@@ -39,7 +39,8 @@ from marsupial_deploy_ros.io.files import brief
 from marsupial_deploy_ros.io.share import Resource, resolve
 from marsupial_deploy_ros.mission.errors import MissionError
 from marsupial_deploy_ros.mission.parameters import Kind, ParameterSpec, fail, validate
-from marsupial_deploy_ros.planning.conflicts import MAX_RADIUS
+from marsupial_deploy_ros.planning.conflicts import MAX_RADIUS, check_points
+from marsupial_deploy_ros.planning.problem import MAX_STAGES
 
 DEFAULT_ALGORITHM = "rollout_fleet"
 DEFAULT_PRIOR = "poisson:lam=4"
@@ -62,7 +63,14 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         "passengers per carrier, in carrier_ids order; one value applies to every carrier",
         minimum=0,
     ),
-    ParameterSpec("num_stages", 0, Kind.INTEGER, "number of stages N (required without scenario)", minimum=0),
+    ParameterSpec(
+        "num_stages",
+        0,
+        Kind.INTEGER,
+        "number of stages N (required without scenario)",
+        minimum=0,
+        maximum=MAX_STAGES,
+    ),
     ParameterSpec(
         "prior",
         DEFAULT_PRIOR,
@@ -445,6 +453,10 @@ def config_from_parameters(params: Mapping[str, Any]) -> PlannerConfig:
         stages = v["num_stages"]
         if stages < 1:
             raise fail("num_stages", f"required: an integer >= 1, got {stages}")
+        try:
+            check_points(len(carriers), stages, "num_stages")
+        except PlanningError as exc:
+            raise fail("num_stages", str(exc)) from None
         given = v["passengers"]
         if not given:
             raise fail("passengers", "required: one integer per carrier (or one integer for all)")
@@ -456,9 +468,11 @@ def config_from_parameters(params: Mapping[str, Any]) -> PlannerConfig:
             passengers = tuple(given)
         for c, p in zip(carriers, passengers, strict=True):
             if p < 0:
-                raise fail("passengers", f"must be >= 0, got {p} for carrier {brief(c)}")
+                raise fail("passengers", f"must be >= 0, got {brief(p)} for carrier {brief(c)}")
             if p > stages:
-                raise fail("passengers", f"{p} passengers but only {stages} stages for carrier {brief(c)}")
+                raise fail(
+                    "passengers", f"{brief(p)} passengers but only {stages} stages for carrier {brief(c)}"
+                )
         if v["prior_recording"]:
             prior = _fit_prior(v["prior"], v["prior_recording"])
             prior_text = _prior_spec_text(prior, v["prior"])

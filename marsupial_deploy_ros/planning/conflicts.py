@@ -59,12 +59,13 @@ def usable_position(xyz: Any) -> bool:
         return False
 
 
-def check_points(carriers: int, stages: int) -> None:
-    """Refuse more decision points than MAX_POINTS (the one size limit of a problem or scenario)."""
+def check_points(carriers: int, stages: int, field: str = "stages") -> None:
+    """Refuse more decision points than MAX_POINTS (the one size limit of a problem or scenario); the
+    PlanningError names `field`, the stage count as the caller's input calls it."""
     if carriers * stages > MAX_POINTS:
         raise PlanningError(
-            f"stages: {carriers} carriers x {stages} stages = {carriers * stages} decision points "
-            f"(limit {MAX_POINTS})"
+            f"{field}: {carriers} carriers x {brief(stages)} stages = {brief(carriers * stages)} decision "
+            f"points (limit {MAX_POINTS})"
         ) from None
 
 

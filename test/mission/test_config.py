@@ -222,3 +222,44 @@ def test_exact_with_a_prior_wider_than_it_holds_is_refused_at_start() -> None:
     hazard = r"^parameter 'algorithm': hazard: the exact solver needs known horizons"
     with pytest.raises(MissionError, match=hazard):
         make(algorithm="exact", prior="pmf:support=0;2;5,probs=0.5;0.3;0.2", hazard="0.1")
+
+
+def test_num_stages_has_the_problem_size_limits() -> None:
+    """num_stages is refused by the core's own size rules (MAX_STAGES, then MAX_POINTS decision points
+    for carriers x stages) in one line naming it, a huge integer quoted, never kept in the config."""
+    from marsupial_deploy_ros.planning.conflicts import MAX_POINTS
+    from marsupial_deploy_ros.planning.errors import brief
+    from marsupial_deploy_ros.planning.problem import MAX_STAGES
+
+    one = {"carrier_ids": ["a"], "passengers": [2], "prior": "poisson:lam=4", "algorithm": ...}
+    cases = [
+        (10**400, f"must be 0 <= x <= {MAX_STAGES}, got {brief(10**400)}"),
+        (10**5000, f"must be 0 <= x <= {MAX_STAGES}, got <int>"),
+        (MAX_STAGES + 1, f"must be 0 <= x <= {MAX_STAGES}, got {MAX_STAGES + 1}"),
+        (
+            MAX_POINTS + 1,
+            f"1 carriers x {MAX_POINTS + 1} stages = {MAX_POINTS + 1} decision points (limit 20000)",
+        ),
+    ]
+    for stages, message in cases:
+        with pytest.raises(MissionError) as info:
+            make(**one, num_stages=stages)
+        assert str(info.value) == f"parameter 'num_stages': {message}"
+    assert make(**one, num_stages=MAX_POINTS).num_stages == MAX_POINTS
+    with pytest.raises(MissionError) as info:
+        make(carrier_ids=["a", "b"], num_stages=MAX_POINTS // 2 + 1)
+    assert str(info.value) == (
+        "parameter 'num_stages': 2 carriers x 10001 stages = 20002 decision points (limit 20000)"
+    )
+    assert make(carrier_ids=["a", "b"], num_stages=MAX_POINTS // 2).num_stages == MAX_POINTS // 2
+
+
+def test_huge_passenger_counts_are_quoted() -> None:
+    from marsupial_deploy_ros.planning.errors import brief
+
+    for huge in (10**400, 10**5000):
+        with pytest.raises(MissionError) as info:
+            make(passengers=[huge])
+        assert str(info.value) == (
+            f"parameter 'passengers': {brief(huge)} passengers but only 5 stages for carrier 'c0'"
+        )

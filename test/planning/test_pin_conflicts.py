@@ -12,7 +12,7 @@ from pin_helpers import mission_reward
 
 from marsupial_deploy_ros.planning import conflicts as conflicts_module
 from marsupial_deploy_ros.planning.conflicts import Conflicts
-from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.errors import PlanningError, brief
 
 
 def test_ids_only_reads_integers_as_carrier_names():
@@ -240,6 +240,18 @@ def test_the_point_limit_is_20000_decision_points():
     limit = r"^stages: 1 carriers x 20001 stages = 20001 decision points \(limit 20000\)$"
     with pytest.raises(PlanningError, match=limit):
         check_points(1, 20_001)
+    # the field the caller's input names, and a huge count quoted (never 401 digits, never a failure
+    # to write an integer beyond the interpreter's digit limit)
+    limit = r"^num_stages: 3 carriers x 10000 stages = 30000 decision points \(limit 20000\)$"
+    with pytest.raises(PlanningError, match=limit):
+        check_points(3, 10_000, "num_stages")
+    for huge in (10**400, 10**5000):
+        with pytest.raises(PlanningError) as err:
+            check_points(2, huge, "num_stages")
+        stages, _, tail = str(err.value).partition(" carriers x ")[2].partition(" stages = ")
+        assert str(err.value).startswith("num_stages: 2 carriers x ")
+        assert stages == brief(huge) and tail == f"{brief(2 * huge)} decision points (limit 20000)"
+        assert len(str(err.value)) < 200
 
 
 def test_an_empty_conflict_structure_has_no_carriers_and_no_stages():

@@ -5,6 +5,7 @@ and the state transitions' copies."""
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -13,7 +14,7 @@ from pin_helpers import single_carrier_dp
 
 from marsupial_deploy_ros.planning import stage_view as stage_view_module
 from marsupial_deploy_ros.planning.conflicts import Conflicts
-from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.errors import PlanningError, brief
 from marsupial_deploy_ros.planning.priors import pmf, poisson
 from marsupial_deploy_ros.planning.problem import MAX_STAGES, Problem, StageState
 from marsupial_deploy_ros.planning.stage_view import StageView
@@ -181,6 +182,15 @@ def test_limits_and_checks_at_their_edges():
         Problem.stationary(1, 1_000_000, 3, poisson(2.0))
     with pytest.raises(PlanningError, match=r"^passengers: must be <= 1000000, got 1000001$"):
         Problem.stationary(1, 1_000_001, 3, poisson(2.0))
+    # huge integers are quoted (never hundreds of digits, never a failure to write one out)
+    for huge in (10**400, 10**5000):
+        shown, negative = re.escape(brief(huge)), re.escape(brief(-huge))
+        with pytest.raises(PlanningError, match=rf"^stages: must be <= 1000000, got {shown}$"):
+            Problem.stationary(1, 1, huge, poisson(2.0))
+        with pytest.raises(PlanningError, match=rf"^passengers: must be <= 1000000, got {shown}$"):
+            Problem.stationary(1, huge, 3, poisson(2.0))
+        with pytest.raises(PlanningError, match=rf"^passengers\.b: must be >= 0, got {negative}$"):
+            Problem.stationary(["a", "b"], {"a": 1, "b": -huge}, 3, poisson(2.0))
     pr = poisson(1.0)
     for stages in (2.5, True, 3.0):
         with pytest.raises(PlanningError, match=r"^stages: must be an integer >= 1, got "):

@@ -152,6 +152,20 @@ def test_node_declares_every_parameter_from_ros_overrides(ros_context, tmp_path)
         node.destroy_node()
 
 
+@pytest.mark.parametrize(
+    ("stages", "message"),
+    [
+        (100_000_000_000, "must be 0 <= x <= 1000000, got 100000000000"),
+        (30_000, "1 carriers x 30000 stages = 30000 decision points (limit 20000)"),
+    ],
+)
+def test_node_refuses_num_stages_beyond_the_problem_size_limits(ros_context, stages, message):
+    """The planner node's parameters meet the same one-line refusal as config_from_parameters."""
+    with pytest.raises(MissionError) as info:
+        DeployPlanner({"carrier_ids": ["a"], "passengers": [2], "num_stages": stages}, context=ros_context)
+    assert str(info.value) == f"parameter 'num_stages': {message}"
+
+
 def test_node_rejects_unknown_own_parameter(ros_context):
     """A typo among the node's own parameters is an error naming it."""
     with pytest.raises(MissionError, match="num_stage"):
