@@ -182,6 +182,36 @@ def test_bad_options_name_the_field(key):
         make_planner("rollout_nested", confidence=-1.0)
 
 
+def test_samples_is_checked_once_under_its_own_name(monkeypatch):
+    """``samples`` is an option of rollout_nested (``iterations`` sets ``rollouts``): its one range
+    check, rollout_fleet's, names it as the user set it, without rollout_fleet's unit; rollout_fleet
+    itself names the iterations budget that sets it there."""
+    from marsupial_deploy_ros.planning import errors
+    from marsupial_deploy_ros.planning.planners import nested, rollout
+
+    checked = []
+
+    def at_least(field, value, low, unit=""):
+        checked.append((field, value))
+        errors.at_least(field, value, low, unit)
+
+    monkeypatch.setattr(nested, "at_least", at_least)
+    monkeypatch.setattr(rollout, "at_least", at_least)
+    NestedRolloutPlanner(samples=3, inner=5)
+    # the first level's samples once; the inner rollout_fleet (samples = inner) checks its own
+    assert [c for c in checked if c[1] == 3] == [("samples", 3)]
+    assert [c for c in checked if c[1] == 5] == [("inner", 5), ("iterations", 5)]
+    with pytest.raises(PlanningError) as err:
+        make_planner("rollout_nested", samples=0)
+    assert str(err.value) == "samples: must be >= 1, got 0"
+    with pytest.raises(PlanningError) as err:
+        make_planner("rollout_nested", iterations=0)
+    assert str(err.value) == "iterations: must be >= 1, got 0"
+    with pytest.raises(PlanningError) as err:
+        FleetRolloutPlanner(samples=0)
+    assert str(err.value) == "iterations: must be >= 1 samples, got 0"
+
+
 @pytest.mark.parametrize("share", [0.0, -0.5, 1.5, float("nan")])
 def test_first_share_is_a_share(share):
     with pytest.raises(PlanningError, match=rf"^first_share: must be in \(0, 1\], got {share}$"):

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
@@ -58,9 +59,10 @@ class NestedRolloutPlanner(FleetRolloutPlanner):
     name: str = "rollout_nested"
     _inner: FleetRolloutPlanner = field(init=False, repr=False)
     _nested_rng: np.random.Generator = field(init=False, repr=False)
+    samples_option: ClassVar[str] = "samples"  # an option of its own here (iterations sets ``rollouts``)
 
     def __post_init__(self) -> None:
-        for key in ("rollouts", "keep", "inner", "samples"):
+        for key in ("rollouts", "keep", "inner"):
             at_least(key, getattr(self, key), 1)
         at_least("confidence", self.confidence, 0, "standard errors")
         positive("first_share", self.first_share, at_most=1)

@@ -42,6 +42,7 @@ from __future__ import annotations
 import enum
 import time
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 import scipy.sparse as sp
@@ -679,9 +680,12 @@ class FleetRolloutPlanner:
     last_info: dict = field(default_factory=dict, init=False)
     rng: np.random.Generator = field(init=False, repr=False)
     _contexts: dict = field(init=False, repr=False)
+    # the name a user sets ``samples`` by (the registry's iterations budget), which its range error
+    # names, with the unit "samples" when that is another name
+    samples_option: ClassVar[str] = "iterations"
 
     def __post_init__(self) -> None:
-        at_least("iterations", self.samples, 1, "samples")
+        at_least(self.samples_option, self.samples, 1, "" if self.samples_option == "samples" else "samples")
         at_least("max_actions", self.max_actions, 2)
         at_least("horizon", self.horizon, 0, "stages (0 = to the end)")
         at_least("rounds", self.rounds, 1)
