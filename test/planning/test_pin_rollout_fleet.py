@@ -517,3 +517,20 @@ def test_a_context_factory_builds_the_static_part_of_each_new_problem():
     assert st_a.problem is a
     assert factory(a, stage_state(a, np.zeros((2, 4)), np.zeros((2, 4), dtype=bool), 0)).st is st_a
     assert factory(b, stage_state(b, np.zeros((2, 4)), np.zeros((2, 4), dtype=bool), 0)).st.problem is b
+
+
+def test_the_samples_check_names_the_name_a_user_sets_samples_by():
+    """rollout_fleet's samples are set by the iterations budget (the unit says what it counts); a
+    planner that takes ``samples`` as an option of its own (rollout_nested) names it so, no unit."""
+    assert FleetRolloutPlanner.samples_option == "iterations"
+
+    class OwnOption(FleetRolloutPlanner):
+        samples_option = "samples"
+
+    with pytest.raises(PlanningError) as err:
+        OwnOption(samples=0)
+    assert str(err.value) == "samples: must be >= 1, got 0"
+    assert OwnOption(samples=1).samples == 1
+    with pytest.raises(PlanningError) as err:
+        FleetRolloutPlanner(samples=0.5)
+    assert str(err.value) == "iterations: must be >= 1 samples, got 0.5"
