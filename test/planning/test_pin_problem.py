@@ -238,6 +238,9 @@ def test_one_carrier_is_stationary_with_one_prior_and_counts_are_checked_both_wa
     assert Problem.stationary(1, 1, 3, poisson(2.0)).is_stationary
     two = Problem(("a",), np.array([1]), 2, ((poisson(2.0), poisson(2.0)),), Conflicts.none(1, 2))
     assert not two.is_stationary  # equal priors, but two objects
+    # one stage: the first stage's prior is the only one each carrier has
+    assert Problem.stationary(2, 1, 1, poisson(2.0)).is_stationary
+    assert not Problem.stationary(2, 1, 1, [poisson(2.0), poisson(3.0)]).is_stationary
     state = Problem.stationary(2, 1, 3, poisson(2.0)).initial_state(np.array([4.0, 5.0]))
     for bad in (np.array([True]), np.array([True, True, True])):
         with pytest.raises(PlanningError, match=rf"^valid: must have 2 values, got \({bad.size},\)"):
