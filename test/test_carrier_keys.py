@@ -120,9 +120,34 @@ def test_evaluate_exits_2_with_one_line(tmp_path, capfd, changes, field):
     assert proc.stderr.splitlines() == [f"marsupial-deploy evaluate: error: {unknown(field, 'zz')}"]
 
 
-def test_a_prior_mapping_naming_an_unknown_carrier_is_read_as_one_prior_spec():
-    # a prior mapping is per carrier only when every key is a carrier: otherwise it is one spec
-    # (without a family), still refused on one line naming the field
-    data = scenario(prior={"r1": POISSON, "r2": POISSON, "r3": POISSON, "r9": POISSON})
-    with pytest.raises(PlanningError, match=r"^prior\.family: missing \(one of [a-z_, ]+\)$"):
-        scenario_from_dict(data)
+@pytest.mark.parametrize(
+    "prior",
+    [
+        {"r1": POISSON, "r2": POISSON, "r3": POISSON, "r9": POISSON},
+        {"r1": POISSON, "r9": POISSON},  # the mapping form of a mistyped carrier
+        {"r1": "poisson:lam=4", "r9": "poisson:lam=5"},  # the compact texts of a mistyped carrier
+        {"r9": [POISSON] * 4},
+    ],
+)
+def test_a_per_carrier_prior_naming_an_unknown_carrier(prior):
+    # a prior mapping without family is per carrier when a key names a carrier or a value is a prior
+    with pytest.raises(PlanningError) as err:
+        scenario_from_dict(scenario(prior=prior))
+    assert str(err.value) == unknown("prior")
+
+
+def test_the_mission_layer_words_an_unknown_carrier_alike():
+    from marsupial_deploy_ros.mission.coordinator import Announcement, Coordinator, PointIn
+    from marsupial_deploy_ros.planning.errors import unknown_carrier
+
+    assert unknown_carrier("r9", CARRIERS) == f"unknown carrier 'r9' {LIST}"
+    coord = Coordinator(config_from_parameters(NODE))
+    with pytest.raises(MissionError) as err:
+        coord.thresholds("r9")
+    assert str(err.value) == unknown("carrier_id")
+    coord.on_point(PointIn("r9", 0, True, 1.0), 0.0)
+    (rep,) = [r for r in coord.drain_reports() if r.field == "carrier_id"]
+    assert rep.line() == unknown("carrier_id") + "; point ignored"
+    coord.on_announcement(Announcement("r9", 0, True, local=True), now=0.0)
+    (rep,) = [r for r in coord.drain_reports() if r.field == "carrier_id"]
+    assert rep.line() == unknown("carrier_id") + "; announcement ignored"

@@ -25,13 +25,14 @@ def _convert(text: str, kind: type) -> Any:
 def checked(kind: type, test: Callable[[Any], bool], need: str, *, show_text: bool = False) -> Callable:
     """An argparse type: ``kind(text)`` that passes `test`, else "must be <need>, got <value>".
 
-    `show_text` quotes the text as given in the message (else the converted value is shown).
+    `show_text` quotes the text as given in the message (else the converted value is shown); either
+    through `brief`, so a huge number is quoted in a bounded prefix.
     """
 
     def parse(text: str) -> Any:
         value = _convert(text, kind)
         if not test(value):
-            shown = repr(text) if show_text else value
+            shown = brief(text if show_text else value)
             raise argparse.ArgumentTypeError(f"must be {need}, got {shown}")
         return value
 

@@ -7,7 +7,7 @@ import math
 from typing import Any
 
 from marsupial_deploy_ros.cli._common import nonneg_int, write_json
-from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.errors import PlanningError, brief
 
 
 def register(subparsers: Any) -> None:
@@ -70,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
     prior = load_prior_arg(args.prior)
     if args.passengers > args.stages:
         raise PlanningError(
-            f"passengers: {args.passengers} passengers but only {args.stages} stages"
+            f"passengers: {brief(args.passengers)} passengers but only {brief(args.stages)} stages"
         ) from None
     if args.observed is not None:
         if not hasattr(prior, "posterior"):
@@ -93,9 +93,9 @@ def run(args: argparse.Namespace) -> int:
         write_json(data, args.json)
         return 0
     spec = prior.to_spec()
-    brief = ", ".join(f"{k}={v}" for k, v in spec.items() if k != "family" and not isinstance(v, list))
+    params = ", ".join(f"{k}={v}" for k, v in spec.items() if k != "family" and not isinstance(v, list))
     hz = "" if horizon.known else f"  hazard {horizon.to_spec()}"
-    print(f"prior: {spec['family']}({brief})  stages N={args.stages}  passengers R={args.passengers}{hz}")
+    print(f"prior: {spec['family']}({params})  stages N={args.stages}  passengers R={args.passengers}{hz}")
     print(f"optimal expected reward: {th.expected_value:.6f}")
     print(
         "deploy iff value > threshold[n, r] (n = valid stages remaining incl. this one, r = passengers left)"

@@ -33,7 +33,7 @@ import numpy as np
 
 from marsupial_deploy_ros.experiments.sweep import mean_sem
 from marsupial_deploy_ros.planning.conflicts import Conflicts
-from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.errors import PlanningError, brief
 from marsupial_deploy_ros.planning.evaluation import check_observations, check_seed, run_trial, sample_trials
 from marsupial_deploy_ros.planning.planner import make_planner
 from marsupial_deploy_ros.planning.planners.baselines import PathPenalty, hindsight_solve, oracle_solve
@@ -420,15 +420,15 @@ def upper_bound(
     the choice itself biases the bound down."""
     check_seed(seed)
     if isinstance(scale, bool) or not isinstance(scale, int | float) or not math.isfinite(scale):
-        raise PlanningError(f"penalty_scale: must be a finite number, got {scale!r}") from None
+        raise PlanningError(f"penalty_scale: must be a finite number, got {brief(scale)}") from None
     try:
         kind = Penalty(penalty)
     except ValueError:
         choices = ", ".join(p.value for p in Penalty)
-        raise PlanningError(f"penalty: must be one of {choices}, got {penalty!r}") from None
+        raise PlanningError(f"penalty: must be one of {choices}, got {brief(penalty)}") from None
     if isinstance(trials, int):
         if trials < 1:
-            raise PlanningError(f"trials: must be >= 1, got {trials}") from None
+            raise PlanningError(f"trials: must be >= 1, got {brief(trials)}") from None
         trials = sample_trials(problem, trials, seed)
     if not trials:
         raise PlanningError("trials: need at least one trial") from None

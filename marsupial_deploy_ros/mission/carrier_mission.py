@@ -32,6 +32,7 @@ from marsupial_deploy_ros.io.files import brief
 from marsupial_deploy_ros.io.messages import FleetStateRecord
 from marsupial_deploy_ros.mission.coordinator import Report
 from marsupial_deploy_ros.mission.errors import MissionError
+from marsupial_deploy_ros.planning.errors import unknown_carrier
 from marsupial_deploy_ros.planning.evaluation import stage_state
 from marsupial_deploy_ros.planning.planners.decentralized import (
     PRIOR_SAMPLES,
@@ -247,7 +248,7 @@ class CarrierMission:
         if r.carrier_id == self.carrier_id:
             return ""
         if r.carrier_id not in self.problem.carriers:
-            return f"message from unknown carrier {r.carrier_id!r}; ignored"
+            return f"{unknown_carrier(r.carrier_id, self.problem.carriers)}; message ignored"
         if int(r.mission) != self.mission:
             return ""  # a teammate's other mission (before a reset or after a restart)
         N = self.num_stages

@@ -97,6 +97,7 @@ from marsupial_deploy_ros.mission.config import PlannerConfig
 from marsupial_deploy_ros.mission.errors import MissionError
 from marsupial_deploy_ros.mission.journal import AnnouncedEntry, Fact, Journal
 from marsupial_deploy_ros.planning.conflicts import MAX_COORDINATE, usable_position
+from marsupial_deploy_ros.planning.errors import unknown_carrier
 
 if TYPE_CHECKING:
     from marsupial_deploy_ros.planning.problem import StageState
@@ -302,9 +303,7 @@ class Coordinator:
             return []
         c = self._index.get(cid)
         if c is None:
-            self.reject(
-                "", "carrier_id", f"unknown carrier {brief(cid)} (known: {', '.join(self.carriers)}); ignored"
-            )
+            self.reject("", "carrier_id", f"{unknown_carrier(cid, self.carriers)}; point ignored")
             return []
         stage = getattr(point, "stage", None)
         if isinstance(stage, bool) or not isinstance(stage, int | np.integer):
@@ -576,9 +575,7 @@ class Coordinator:
 
         c = self._index.get(carrier_id)
         if c is None:
-            raise MissionError(
-                f"carrier_id: unknown carrier {carrier_id!r} (known: {', '.join(self.carriers)})"
-            )
+            raise MissionError(f"carrier_id: {unknown_carrier(carrier_id, self.carriers)}") from None
         j = min(self.stage, self.num_stages - 1)
         n = int(stages_left(self._schedule)[c, self.stage])
         r = int(self.remaining[c])
@@ -643,7 +640,7 @@ class Coordinator:
         cid = getattr(note, "carrier_id", None)
         c = self._index.get(cid) if isinstance(cid, str) else None
         if c is None:
-            self.reject("", "carrier_id", f"announcement from unknown carrier {brief(cid)}; ignored")
+            self.reject("", "carrier_id", f"{unknown_carrier(cid, self.carriers)}; announcement ignored")
             return None
         t = getattr(note, "stage", None)
         if isinstance(t, bool) or not isinstance(t, int | np.integer) or not 0 <= t < self.num_stages:

@@ -1,6 +1,6 @@
 """The one error class of the planning core, `brief` for quoting values in its messages,
-`carrier_index`, the one check that a key names a carrier of the problem, and `at_least` and
-`positive`, the planners' checks of a numeric option's range."""
+`carrier_index`, the one check that a key names a carrier of the problem (`unknown_carrier`, its
+words), and `at_least` and `positive`, the planners' checks of a numeric option's range."""
 
 import numbers
 import reprlib
@@ -45,9 +45,13 @@ def carrier_index(key: object, carriers: Sequence[str], field: str) -> int:
     try:
         return carriers.index(str(key))
     except ValueError:
-        raise PlanningError(
-            f"{field}: unknown carrier {brief(key)} (carriers: {', '.join(map(str, carriers))})"
-        ) from None
+        raise PlanningError(f"{field}: {unknown_carrier(key, carriers)}") from None
+
+
+def unknown_carrier(key: object, carriers: Sequence[str]) -> str:
+    """The words of the fault "`key` names no carrier", after its field: ``"unknown carrier 'x'
+    (carriers: a, b, c)"``; for a layer that reports the field apart (the mission coordinator)."""
+    return f"unknown carrier {brief(key)} (carriers: {', '.join(map(str, carriers))})"
 
 
 def _shown(value: object) -> str:

@@ -4,7 +4,7 @@ and optionally its observed values, turned into a Problem plus trials.
     carriers: [r1, r2, r3]
     passengers: 3                        # per carrier, or {r1: 3, r2: 2, r3: 1}
     stages: 10
-    prior: {family: poisson, lam: 4.0}   # or {r1: spec | [spec per stage], ...}
+    prior: {family: poisson, lam: 4.0}   # or {r1: spec | [spec per stage], ...} (every carrier)
     overlaps: [[[r1, 3], [r2, 7], [r3, 6]], [[r1, 6], [r3, 3]]]   # or conflict_radius: 30 with positions
     positions: {r1: [[x, y, z], ...], ...}                         # optional, null = unknown
     observations: {r1: [3, 5, null, ...], ...}                     # optional; a list = one trial each
@@ -81,7 +81,7 @@ def _int(value: Any, field: str, minimum: int) -> int:
         else:
             raise PlanningError(f"{field}: must be an integer, got {brief(value)}") from None
     if value < minimum:
-        raise PlanningError(f"{field}: must be >= {minimum}, got {value}") from None
+        raise PlanningError(f"{field}: must be >= {minimum}, got {brief(value)}") from None
     return int(value)
 
 
@@ -125,13 +125,29 @@ def _observation_row(row: Any, field: str, stages: int) -> np.ndarray:
         if math.isinf(x):
             raise PlanningError(f"{field}[{j}]: must be finite, got {x}") from None
         if x < 0:
-            raise PlanningError(f"{field}[{j}]: negative observation {v}") from None
+            raise PlanningError(f"{field}[{j}]: negative observation {brief(v)}") from None
         out[j] = x
     return out
 
 
+def _is_prior(value: Any) -> bool:
+    """Whether a value of a ``prior`` mapping is itself a prior: a spec mapping or a Prior, or a list
+    holding one (a spec's own values are numbers or lists of numbers)."""
+    items = value if isinstance(value, list | tuple) else [value]
+    return any(isinstance(v, Mapping | Prior) for v in items)
+
+
+def _per_carrier_priors(spec: Any, ids: tuple[str, ...]) -> bool:
+    """Whether a ``prior`` value is the per-carrier form {carrier: spec | [spec per stage]}: a mapping
+    without ``family`` of which a key names a carrier or a value is a prior. Every other mapping is one
+    spec; so a per-carrier mapping with a mistyped carrier is refused by that key's name."""
+    if not isinstance(spec, Mapping) or "family" in spec:
+        return False
+    return any(str(k) in ids or _is_prior(v) for k, v in spec.items())
+
+
 def _priors(spec: Any, ids: tuple[str, ...], stages: int) -> tuple[tuple[Prior, ...], ...]:
-    if isinstance(spec, Mapping) and "family" not in spec and spec and all(str(k) in ids for k in spec):
+    if _per_carrier_priors(spec, ids):
         per = _per_carrier(spec, ids, "prior")
         rows = []
         for c in ids:

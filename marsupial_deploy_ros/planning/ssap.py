@@ -30,7 +30,7 @@ try:  # the compiled np.interp without its Python-level argument checks (hot loo
 except ImportError:  # pragma: no cover - older numpy
     _interp = np.interp
 
-from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.errors import PlanningError, brief
 from marsupial_deploy_ros.planning.priors import DiscretePrior, Prior
 
 
@@ -219,13 +219,14 @@ def compute_thresholds(
     from a stage that was reached. None or all ones is the known horizon, computed unchanged.
     """
     if isinstance(stages, bool) or not isinstance(stages, int | np.integer) or stages < 0:
-        raise PlanningError(f"stages: must be an integer >= 0, got {stages!r}") from None
+        raise PlanningError(f"stages: must be an integer >= 0, got {brief(stages)}") from None
     if isinstance(passengers, bool) or not isinstance(passengers, int | np.integer) or passengers < 0:
-        raise PlanningError(f"passengers: must be an integer >= 0, got {passengers!r}") from None
+        raise PlanningError(f"passengers: must be an integer >= 0, got {brief(passengers)}") from None
     n_max, r_max = int(stages), int(passengers)
     if (n_max + 2) * (r_max + 1) > MAX_TABLE_CELLS:
         raise PlanningError(
-            f"stages: a {n_max} x {r_max} threshold table is too large (limit {MAX_TABLE_CELLS} cells)"
+            f"stages: a {brief(n_max)} x {brief(r_max)} threshold table is too large "
+            f"(limit {MAX_TABLE_CELLS} cells)"
         ) from None
     if isinstance(prior, Sequence | np.ndarray) and not isinstance(prior, str):
         seq = list(prior)

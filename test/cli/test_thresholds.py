@@ -99,6 +99,57 @@ def test_bad_input_is_one_line_exit_2(argv, message, capsys):
     assert err.count("\n") == 1 and message in err and "Traceback" not in err
 
 
+BIG = "1" + "0" * 80  # a user's huge integer is quoted briefly (planning.errors.brief), never whole
+SHOWN = "100000000000000000...0000000000000000000"
+NEGATIVE = "-10000000000000000...0000000000000000000"
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (
+            ["--stages", BIG, "--passengers", "2"],
+            f"stages: a {SHOWN} x 2 threshold table is too large (limit 50000000 cells)",
+        ),
+        (["--stages", "3", "--passengers", BIG], f"passengers: {SHOWN} passengers but only 3 stages"),
+    ],
+)
+def test_a_huge_integer_option_is_quoted_briefly(argv, message, capsys):
+    assert main(["thresholds", "--prior", "poisson:lam=4", *argv]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err and BIG not in err and len(err) < 200
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (
+            ["thresholds", "--prior", "poisson:lam=4", "--stages", "-" + BIG, "--passengers", "2"],
+            "argument --stages: must be >= 0, got " + NEGATIVE,
+        ),
+        (
+            ["evaluate", "x.yaml", "-a", "ssap", "--trials", "-" + BIG],
+            "argument --trials: must be >= 1, got -1",
+        ),
+        (
+            ["evaluate", "x.yaml", "-a", "ssap", "--seed", "-" + BIG],
+            "argument --seed: must be an integer >= 0",
+        ),
+        (
+            ["evaluate", "x.yaml", "-a", "mcts_ssap", "--time-budget", "-" + BIG],
+            "must be a number > 0, got '-1",
+        ),
+        (["bound", "x.yaml", "--trials", "-" + BIG], "argument --trials: must be >= 1, got -1"),
+    ],
+)
+def test_a_huge_integer_refused_by_the_option_parser_is_quoted_briefly(argv, message, capsys):
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    assert info.value.code == 2
+    last = capsys.readouterr().err.splitlines()[-1]
+    assert message in last and "..." in last and len(last) < 160
+
+
 def test_console_script_subprocess(tmp_path):
     exe = Path(sys.executable).parent / "marsupial-deploy"
     if not exe.exists():

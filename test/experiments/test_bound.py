@@ -243,6 +243,13 @@ def test_bad_input_is_one_line():
         upper_bound(prob, 3, seed=-1)
     with pytest.raises(PlanningError, match="penalty"):
         upper_bound(prob, 3, penalty="blind")
+    # a huge value is quoted briefly (planning.errors.brief), never whole
+    neg = r"-10000000000000000\.\.\.0000000000000000000"
+    with pytest.raises(PlanningError, match=rf"^trials: must be >= 1, got {neg}$"):
+        upper_bound(prob, -(10**80))
+    with pytest.raises(PlanningError, match=r"^penalty: must be one of .*, got 'x+\.\.\.x+'$") as info:
+        upper_bound(prob, 3, penalty="x" * 10**5)
+    assert len(str(info.value)) < 200
 
 
 def test_every_penalty_scale_is_a_valid_bound_and_scale_zero_is_the_oracle():

@@ -156,7 +156,10 @@ def test_fleet_messages_that_do_not_fit_are_ignored():
     assert not any(m.on_fleet(r) for r in bad)
     assert not m.on_fleet(good.__class__(**{**good.__dict__, "mission": 2}))  # another mission: silent
     assert not m.on_fleet(m.fleet_record(d, 0).__class__(**{**good.__dict__, "carrier_id": "a"}))
-    assert len(m.drain_reports()) == 4
+    reports = m.drain_reports()
+    assert len(reports) == 4
+    # worded as planning.errors.carrier_index words it
+    assert reports[0].line() == "carrier 'a' fleet: unknown carrier 'zz' (carriers: a, b, c); message ignored"
 
 
 def test_configuration_errors_name_the_field():

@@ -278,7 +278,8 @@ def test_report_line_names_the_carrier_and_field() -> None:
     )
     coord.on_point(point("ghost", 0, 1.0), 0.0)
     (rep,) = coord.drain_reports()
-    assert rep.line().startswith("carrier_id: unknown carrier 'ghost'")
+    # the words of planning.errors.carrier_index, as every layer gives an unknown carrier
+    assert rep.line() == "carrier_id: unknown carrier 'ghost' (carriers: c0, c1, c2); point ignored"
 
 
 # -- the thresholds service, retuning, and the coordinator's own guards ---------------------------------
@@ -310,7 +311,7 @@ def test_thresholds_of_a_carrier_now() -> None:
     feed_stage(coord, 5, [0.0, 0.0, 0.0])
     th = coord.thresholds("c2")
     assert coord.finished and th.stages_remaining == 0 and th.threshold == math.inf
-    with pytest.raises(MissionError, match=r"^carrier_id: unknown carrier 'ghost' \(known: c0, c1, c2\)$"):
+    with pytest.raises(MissionError, match=r"^carrier_id: unknown carrier 'ghost' \(carriers: c0, c1, c2\)$"):
         coord.thresholds("ghost")
 
 
@@ -1220,7 +1221,7 @@ def test_announcement_reports_word_for_word() -> None:
         "carrier 'c0' deployed_stages: [1, 0] is not ascending distinct stages in 0..1; announcement ignored",
         "carrier 'c0' deployed_stages: [1] and deploy = False disagree at stage 1; announcement ignored",
         "carrier 'c0' deploy: not a bool ('yes'); announcement ignored",
-        "carrier_id: announcement from unknown carrier 'ghost'; ignored",
+        "carrier_id: unknown carrier 'ghost' (carriers: c0, c1, c2); announcement ignored",
         "carrier 'c2' deployed_stages: announces 3 deployments, more than its 2 passengers; "
         "announcement ignored",
     ]
@@ -1308,7 +1309,7 @@ def test_thresholds_after_the_mission_finished() -> None:
     th = coord.thresholds("c0")
     assert (th.stage, th.stages_remaining, th.passengers, th.table.shape) == (2, 0, 0, (0, 0))
     assert th.prior_spec == {"family": "poisson", "lam": 4.0}
-    with pytest.raises(MissionError, match=r"^carrier_id: unknown carrier 'zz' \(known: c0\)$"):
+    with pytest.raises(MissionError, match=r"^carrier_id: unknown carrier 'zz' \(carriers: c0\)$"):
         coord.thresholds("zz")
 
 

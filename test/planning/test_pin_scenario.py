@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import re
 
 import numpy as np
 import pytest
@@ -14,6 +15,7 @@ from per_carrier_hazard import CARRIERS, HORIZONS, SPEC, UNKNOWN, UNKNOWN_MESSAG
 from marsupial_deploy_ros.planning.conflicts import MAX_POINTS
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.horizon import KNOWN, Horizon
+from marsupial_deploy_ros.planning.priors import poisson
 from marsupial_deploy_ros.planning.scenario import (
     scenario_from_dict,
     scenario_to_dict,
@@ -227,12 +229,37 @@ def test_the_mapping_form_writes_each_field_in_its_shortest_form():
     assert two["observations"] == [{"r1": [1, 1, 1], "r2": [2, 2, 2]}] * 2
 
 
-def test_a_prior_mapping_is_per_carrier_only_when_every_key_is_a_carrier():
+def test_a_prior_mapping_without_family_is_per_carrier_when_a_key_or_a_value_says_so():
+    spec = {"family": "poisson", "lam": 1}
+    unknown = r"^prior: unknown carrier 'r3' \(carriers: r1, r2\)$"
+    # a key naming a carrier makes it per carrier, whatever the values: a mistyped key is named
+    fails(make(prior={"r1": "poisson:lam=4", "r3": "poisson:lam=5"}), unknown)
+    fails(make(prior={"r1": spec, "lam": 2}), r"^prior: unknown carrier 'lam' \(carriers: r1, r2\)$")
+    # so does a value that is a prior: a spec mapping, a Prior, a list holding one (a list or a tuple)
+    fails(make(prior={"r3": spec}), unknown)
+    fails(make(prior={"r3": poisson(1.0)}), unknown)
+    fails(make(prior={"r3": [3, spec]}), unknown)
+    fails(make(prior={"r3": (spec,)}), unknown)
+    # else it is one spec: numbers, lists of numbers or text are a spec's values
     fails(make(prior={}), r"^prior\.family: missing \(one of ")
-    fails(make(prior={"r1": {"family": "poisson", "lam": 1}, "lam": 2}), r"^prior\.family: missing \(one of ")
+    fails(make(prior={"lam": 2}), r"^prior\.family: missing \(one of ")
+    fails(make(prior={"values": [1, 2]}), r"^prior\.family: missing \(one of ")
+    fails(make(prior={"r3": "poisson:lam=4"}), r"^prior\.family: missing \(one of ")
+    # the per-carrier form names every carrier; one with family is one spec however its keys read
+    fails(make(prior={"r1": spec}), r"^prior\.r2: missing$")
+    fails(make(prior={"family": "poisson", "r1": spec}), r"^prior\.r1: unknown field for family poisson")
+    sc = scenario_from_dict(make(prior={"r1": spec, "r2": [spec, spec, {"family": "poisson", "lam": 2}]}))
+    assert sc.problem.priors[0][2].lam == 1.0 and sc.problem.priors[1][2].lam == 2.0
     # a carrier named "family" still has the shared spec read as one prior
     sc = scenario_from_dict(make(carriers=["family", "r2"], prior={"family": "poisson", "lam": 3.0}))
     assert sc.problem.priors[0][0].lam == 3.0 and sc.problem.priors[1][0] is sc.problem.priors[0][0]
+
+
+def test_a_huge_integer_is_quoted_briefly():
+    big = "-10000000000000000...0000000000000000000"  # -10**80 through planning.errors.brief
+    fails(make(stages=-(10**80)), rf"^stages: must be >= 1, got {re.escape(big)}$")
+    obs = {"r1": [-(10**80), 1, 1], "r2": [1, 1, 1]}
+    fails(make(observations=obs), rf"^observations\.r1\[0\]: negative observation {re.escape(big)}$")
 
 
 def test_the_parser_compiles_without_warnings():

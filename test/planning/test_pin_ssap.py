@@ -5,6 +5,7 @@ supports, rows after the forced head, repeated and alternating priors, the table
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -209,6 +210,20 @@ def test_the_table_size_limit_is_fifty_million_cells_inclusive():
     too_large = r"^stages: a 16666665 x 2 threshold table is too large \(limit 50000000 cells\)$"
     with pytest.raises(PlanningError, match=too_large):
         compute_thresholds([poisson(1.0)], 16_666_665, 2)
+
+
+def test_a_huge_integer_is_quoted_briefly():
+    big = "100000000000000000...0000000000000000000"  # 10**80 through planning.errors.brief
+    neg = "-10000000000000000...0000000000000000000"  # -10**80
+    too_large = rf"^stages: a {re.escape(big)} x 2 threshold table is too large \(limit 50000000 cells\)$"
+    with pytest.raises(PlanningError, match=too_large):
+        compute_thresholds(poisson(1.0), 10**80, 2)
+    with pytest.raises(PlanningError, match=rf"^stages: a 3 x {re.escape(big)} threshold table is too large"):
+        compute_thresholds(poisson(1.0), 3, 10**80)
+    with pytest.raises(PlanningError, match=rf"^stages: must be an integer >= 0, got {re.escape(neg)}$"):
+        compute_thresholds(poisson(1.0), -(10**80), 2)
+    with pytest.raises(PlanningError, match=rf"^passengers: must be an integer >= 0, got {re.escape(neg)}$"):
+        compute_thresholds(poisson(1.0), 3, -(10**80))
 
 
 @pytest.mark.parametrize(
