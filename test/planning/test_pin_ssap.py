@@ -227,7 +227,16 @@ def test_a_huge_integer_is_quoted_briefly():
 
 
 @pytest.mark.parametrize(
-    "survival", [(0.5, math.nan, 0.5), (0.5, -0.5, 1.0), -0.5, (1.0, -1e-9, 1.0), math.nan]
+    "survival",
+    [
+        (0.5, math.nan, 0.5),
+        (0.5, -0.5, 1.0),
+        -0.5,
+        (1.0, -1e-9, 1.0),
+        math.nan,
+        -math.inf,
+        (0.5, -math.inf, 1.0),
+    ],
 )
 def test_a_survival_factor_outside_zero_to_one_or_nan_is_refused(survival):
     with pytest.raises(PlanningError, match=r"^survival: factors must be in \[0, 1\]$"):
@@ -253,6 +262,20 @@ def test_batch_thresholds_with_first_knots_below_zero_equal_each_carriers_table(
         assert np.array_equal(np.isfinite(table[c]), finite) and np.array_equal(table[c] > 0, want.table > 0)
         np.testing.assert_allclose(table[c][finite], want.table[finite], rtol=1e-12)
         np.testing.assert_allclose(values[c], want.values, rtol=1e-12, atol=1e-12)
+
+
+def test_batch_thresholds_below_a_support_above_zero_hold_the_mean():
+    # A support starting in (0, 1] still gets its knot at 0: a hazard scales the thresholds below the
+    # support's first value, where H(t) = t + S(t) is the mean, not t + S(first value).
+    from marsupial_deploy_ros.planning.ssap import batch_thresholds, stoploss_knots
+
+    prior = pmf([0.5, 2.0], [0.5, 0.5])
+    assert stoploss_knots(prior)[0].tolist() == [0.0, 0.5, 2.0]
+    table, values = batch_thresholds([stoploss_knots(prior)], 5, 1, np.array([0.1]))
+    want = compute_thresholds(prior, 5, 1, survival=0.1)
+    assert 0 < want.table[2, 1] < 0.5  # a threshold below the support
+    np.testing.assert_allclose(table[0], want.table, rtol=1e-12)
+    np.testing.assert_allclose(values[0], want.values, rtol=1e-12)
 
 
 def test_survival_thresholds_below_one_are_exact():
