@@ -63,8 +63,8 @@ def check_points(carriers: int, stages: int) -> None:
     """Refuse more decision points than MAX_POINTS (the one size limit of a problem or scenario)."""
     if carriers * stages > MAX_POINTS:
         raise PlanningError(
-            f"stages: {carriers} carriers x {stages} stages = {carriers * stages} decision points "
-            f"(limit {MAX_POINTS})"
+            f"stages: {carriers} carriers x {brief(stages)} stages = {brief(carriers * stages)} decision "
+            f"points (limit {MAX_POINTS})"
         ) from None
 
 

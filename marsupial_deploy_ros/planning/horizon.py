@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from marsupial_deploy_ros.planning.errors import PlanningError, carrier_index
+from marsupial_deploy_ros.planning.errors import PlanningError, brief, carrier_index
 
 
 @dataclass(frozen=True)
@@ -83,10 +83,10 @@ def from_distribution(stages: Sequence[int], probs: Sequence[float], field: str 
 
 def _hazard_number(v: Any, field: str) -> float:
     if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating):
-        raise PlanningError(f"{field}: must be a number in [0, 1], got {v!r}") from None
+        raise PlanningError(f"{field}: must be a number in [0, 1], got {brief(v)}") from None
     x = float(v)
     if not (0.0 <= x <= 1.0):
-        raise PlanningError(f"{field}: must be in [0, 1], got {v!r}") from None
+        raise PlanningError(f"{field}: must be in [0, 1], got {brief(v)}") from None
     return x
 
 
@@ -112,7 +112,7 @@ def horizon_from_spec(spec: Any, field: str = "hazard") -> Horizon:
         for i, (n, p) in enumerate(zip(ns, ps, strict=True)):
             if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1 or n > 1_000_000:
                 raise PlanningError(
-                    f"{field}.stages[{i}]: must be an integer in 1..1000000, got {n!r}"
+                    f"{field}.stages[{i}]: must be an integer in 1..1000000, got {brief(n)}"
                 ) from None
             if int(n) in counts:
                 raise PlanningError(f"{field}.stages[{i}]: {n} given twice") from None

@@ -566,11 +566,11 @@ def _number_list(spec: Mapping, key: str, field: str) -> np.ndarray:
         if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating):
             raise PlanningError(f"{field}.{key}[{i}]: must be a number, got {brief(v)}") from None
         if not math.isfinite(float(v)):
-            raise PlanningError(f"{field}.{key}[{i}]: must be finite, got {v}") from None
+            raise PlanningError(f"{field}.{key}[{i}]: must be finite, got {brief(v)}") from None
         if float(v) < 0:
-            raise PlanningError(f"{field}.{key}[{i}]: must be >= 0, got {v}") from None
+            raise PlanningError(f"{field}.{key}[{i}]: must be >= 0, got {brief(v)}") from None
         if float(v) > MAX_VALUE:
-            raise PlanningError(f"{field}.{key}[{i}]: must be <= {MAX_VALUE:g}, got {v}") from None
+            raise PlanningError(f"{field}.{key}[{i}]: must be <= {MAX_VALUE:g}, got {brief(v)}") from None
     return np.asarray(value, dtype=np.float64)
 
 

@@ -138,7 +138,7 @@ class Problem:
         if isinstance(stages, bool) or not isinstance(stages, int | np.integer) or stages < 1:
             raise PlanningError(f"stages: must be an integer >= 1, got {brief(stages)}") from None
         if stages > MAX_STAGES:
-            raise PlanningError(f"stages: must be <= {MAX_STAGES}, got {stages}") from None
+            raise PlanningError(f"stages: must be <= {MAX_STAGES}, got {brief(stages)}") from None
         priors = tuple((per[c],) * int(stages) for c in range(n_c))
         if conflicts is None:
             conflicts = Conflicts.none(n_c, int(stages))
@@ -293,9 +293,9 @@ def _passengers(passengers: Any, ids: tuple[str, ...], field: str = "passengers"
             else:
                 raise PlanningError(f"{where}: must be an integer, got {brief(v)}") from None
         if v < 0:
-            raise PlanningError(f"{where}: must be >= 0, got {v}") from None
+            raise PlanningError(f"{where}: must be >= 0, got {brief(v)}") from None
         if v > MAX_STAGES:
-            raise PlanningError(f"{where}: must be <= {MAX_STAGES}, got {v}") from None
+            raise PlanningError(f"{where}: must be <= {MAX_STAGES}, got {brief(v)}") from None
         return int(v)
 
     if isinstance(passengers, Mapping):

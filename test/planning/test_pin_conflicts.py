@@ -245,3 +245,20 @@ def test_the_point_limit_is_20000_decision_points():
 def test_an_empty_conflict_structure_has_no_carriers_and_no_stages():
     cf = Conflicts(np.zeros((0, 0), dtype=bool), ())
     assert (cf.carriers, cf.stages) == (0, 0) and not cf.any
+
+
+BIG = "100000000000000000...0000000000000000000"  # 10**80 through planning.errors.brief
+NEG = "-10000000000000000...0000000000000000000"  # -(10**80)
+
+
+def message(call, *args, **kwargs) -> str:
+    with pytest.raises(PlanningError) as info:
+        call(*args, **kwargs)
+    return str(info.value)
+
+
+def test_a_huge_stage_count_is_quoted_briefly():
+    from marsupial_deploy_ros.planning.conflicts import MAX_POINTS, check_points
+
+    text = message(check_points, 2, 10**80)
+    assert text == f"stages: 2 carriers x {BIG} stages = 2{BIG[1:]} decision points (limit {MAX_POINTS})"

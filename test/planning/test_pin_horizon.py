@@ -254,3 +254,22 @@ def test_a_hazard_key_naming_no_carrier_is_refused_by_name():
         horizons_from_spec({"r3": 2}, CARRIERS)
     with pytest.raises(PlanningError, match=r"^h: must be in \[0, 1\], got 2$"):
         horizons_from_spec(2, CARRIERS, "h")
+
+
+BIG = "100000000000000000...0000000000000000000"  # 10**80 through planning.errors.brief
+NEG = "-10000000000000000...0000000000000000000"  # -(10**80)
+
+
+def message(call, *args, **kwargs) -> str:
+    with pytest.raises(PlanningError) as info:
+        call(*args, **kwargs)
+    return str(info.value)
+
+
+def test_a_huge_integer_is_quoted_briefly():
+    assert message(horizon_from_spec, 10**80) == f"hazard: must be in [0, 1], got {BIG}"
+    assert message(horizon_from_spec, [0.1, -(10**80)]) == f"hazard[1]: must be in [0, 1], got {NEG}"
+    over_n = message(horizon_from_spec, {"stages": [10**80], "probs": [1.0]})
+    assert over_n == f"hazard.stages[0]: must be an integer in 1..1000000, got {BIG}"
+    text = message(horizon_from_spec, "x" * 10**5)  # not a number: quoted briefly too
+    assert text.startswith("hazard: must be a number in [0, 1], got 'xxx") and len(text) < 110

@@ -341,3 +341,22 @@ def test_a_state_past_the_last_stage_is_done():
 def test_the_first_carrier_missing_from_passengers_is_named():
     with pytest.raises(PlanningError, match=r"^passengers\.b: missing$"):
         Problem.stationary(("a", "b", "c"), {"a": 1}, 3, poisson(2.0))
+
+
+BIG = "100000000000000000...0000000000000000000"  # 10**80 through planning.errors.brief
+NEG = "-10000000000000000...0000000000000000000"  # -(10**80)
+
+
+def message(call, *args, **kwargs) -> str:
+    with pytest.raises(PlanningError) as info:
+        call(*args, **kwargs)
+    return str(info.value)
+
+
+def test_a_huge_integer_is_quoted_briefly():
+    stages = message(Problem.stationary, ("a",), 1, 10**80, poisson(2.0))
+    assert stages == f"stages: must be <= {MAX_STAGES}, got {BIG}"
+    negative = message(Problem.stationary, ("a",), -(10**80), 4, poisson(2.0))
+    assert negative == f"passengers: must be >= 0, got {NEG}"
+    big = message(Problem.stationary, ("a", "b"), {"a": 1, "b": 10**80}, 4, poisson(2.0))
+    assert big == f"passengers.b: must be <= {MAX_STAGES}, got {BIG}"
