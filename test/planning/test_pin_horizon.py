@@ -140,6 +140,7 @@ def test_distribution_hazards_by_hand():
         ({"stages": [2], "probs": 1}, r"^hazard\.probs: must be a non-empty list"),
         ({"stages": [2], "probs": b"1"}, r"^hazard\.probs: must be a non-empty list"),
         ({"stages": [2, 3], "probs": [1]}, r"^hazard\.probs: has 1 entries but stages has 2"),
+        ({"stages": [2], "probs": [0.5, 0.5]}, r"^hazard\.probs: has 2 entries but stages has 1"),
         ({"stages": [True], "probs": [1]}, r"^hazard\.stages\[0\]: must be an integer in 1\.\.1000000"),
         ({"stages": [2.0], "probs": [1]}, r"^hazard\.stages\[0\]: must be an integer"),
         ({"stages": [2, 0], "probs": [1, 0]}, r"^hazard\.stages\[1\]: must be an integer"),

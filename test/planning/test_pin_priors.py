@@ -809,3 +809,19 @@ def test_a_huge_integer_in_a_list_of_values_is_quoted_briefly():
     assert too_big == f"prior.values[1]: must be <= {MAX_VALUE:g}, got {BIG}"
     negative = message(prior_from_spec, {"family": "pmf", "support": [-(10**80)], "probs": [1.0]})
     assert negative == f"prior.support[0]: must be >= 0, got {NEG}"
+
+
+def test_vector_draws_are_the_inverse_cdf_of_each_draw_alone():
+    # the bucket table serves a draw in a bucket without a CDF step; a bucket holding a step (here
+    # most: fifty steps) is searched, so every vector draw equals the exact inverse CDF of its u
+    prior = pmf(list(range(50)), [0.02] * 50)
+    vector = prior.draw(np.random.default_rng(7), 4000)
+    one_rng = np.random.default_rng(7)
+    alone = np.array([prior.draw(one_rng) for _ in range(4000)])
+    assert np.array_equal(vector, alone)
+
+
+def test_normals_are_equal_only_with_equal_parameters():
+    assert normal(1.0, 2.0) == normal(1.0, 2.0)
+    assert normal(1.0, 2.0) != normal(1.0, 3.0) and normal(1.0, 2.0) != normal(0.0, 2.0)
+    assert normal(1.0, 2.0) != poisson(1.0)

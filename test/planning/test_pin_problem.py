@@ -226,6 +226,7 @@ def test_stationary_checks_the_stages_before_the_hazard():
 
 def test_one_carrier_is_stationary_with_one_prior_and_counts_are_checked_both_ways():
     assert Problem.stationary(1, 1, 3, poisson(2.0)).is_stationary
+    assert Problem.stationary(1, 1, 1, poisson(2.0)).is_stationary  # one stage: its only prior
     two = Problem(("a",), np.array([1]), 2, ((poisson(2.0), poisson(2.0)),), Conflicts.none(1, 2))
     assert not two.is_stationary  # equal priors, but two objects
     state = Problem.stationary(2, 1, 3, poisson(2.0)).initial_state(np.array([4.0, 5.0]))
