@@ -790,3 +790,38 @@ def test_a_poisson_support_is_cut_where_each_tail_reaches_tail_eps(lam):
     exact = stats.poisson(lam)
     assert exact.cdf(values[0] - 1) < 1.01e-15 and exact.cdf(values[0]) > 0.99e-15
     assert exact.sf(values[-1]) < 1.01e-15 and exact.sf(values[-1] - 1) > 0.99e-15
+
+
+BIG = "100000000000000000...0000000000000000000"  # 10**80 through planning.errors.brief
+NEG = "-10000000000000000...0000000000000000000"  # -(10**80)
+
+
+def message(call, *args, **kwargs) -> str:
+    with pytest.raises(PlanningError) as info:
+        call(*args, **kwargs)
+    return str(info.value)
+
+
+def test_a_huge_integer_in_a_list_of_values_is_quoted_briefly():
+    from marsupial_deploy_ros.planning.priors import MAX_VALUE, prior_from_spec
+
+    too_big = message(prior_from_spec, {"family": "histogram", "values": [1, 10**80]})
+    assert too_big == f"prior.values[1]: must be <= {MAX_VALUE:g}, got {BIG}"
+    negative = message(prior_from_spec, {"family": "pmf", "support": [-(10**80)], "probs": [1.0]})
+    assert negative == f"prior.support[0]: must be >= 0, got {NEG}"
+
+
+def test_vector_draws_are_the_inverse_cdf_of_each_draw_alone():
+    # the bucket table serves a draw in a bucket without a CDF step; a bucket holding a step (here
+    # most: fifty steps) is searched, so every vector draw equals the exact inverse CDF of its u
+    prior = pmf(list(range(50)), [0.02] * 50)
+    vector = prior.draw(np.random.default_rng(7), 4000)
+    one_rng = np.random.default_rng(7)
+    alone = np.array([prior.draw(one_rng) for _ in range(4000)])
+    assert np.array_equal(vector, alone)
+
+
+def test_normals_are_equal_only_with_equal_parameters():
+    assert normal(1.0, 2.0) == normal(1.0, 2.0)
+    assert normal(1.0, 2.0) != normal(1.0, 3.0) and normal(1.0, 2.0) != normal(0.0, 2.0)
+    assert normal(1.0, 2.0) != poisson(1.0)

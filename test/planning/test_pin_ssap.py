@@ -5,6 +5,7 @@ supports, rows after the forced head, repeated and alternating priors, the table
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -211,8 +212,31 @@ def test_the_table_size_limit_is_fifty_million_cells_inclusive():
         compute_thresholds([poisson(1.0)], 16_666_665, 2)
 
 
+def test_a_huge_integer_is_quoted_briefly():
+    big = "100000000000000000...0000000000000000000"  # 10**80 through planning.errors.brief
+    neg = "-10000000000000000...0000000000000000000"  # -10**80
+    too_large = rf"^stages: a {re.escape(big)} x 2 threshold table is too large \(limit 50000000 cells\)$"
+    with pytest.raises(PlanningError, match=too_large):
+        compute_thresholds(poisson(1.0), 10**80, 2)
+    with pytest.raises(PlanningError, match=rf"^stages: a 3 x {re.escape(big)} threshold table is too large"):
+        compute_thresholds(poisson(1.0), 3, 10**80)
+    with pytest.raises(PlanningError, match=rf"^stages: must be an integer >= 0, got {re.escape(neg)}$"):
+        compute_thresholds(poisson(1.0), -(10**80), 2)
+    with pytest.raises(PlanningError, match=rf"^passengers: must be an integer >= 0, got {re.escape(neg)}$"):
+        compute_thresholds(poisson(1.0), 3, -(10**80))
+
+
 @pytest.mark.parametrize(
-    "survival", [(0.5, math.nan, 0.5), (0.5, -0.5, 1.0), -0.5, (1.0, -1e-9, 1.0), math.nan]
+    "survival",
+    [
+        (0.5, math.nan, 0.5),
+        (0.5, -0.5, 1.0),
+        -0.5,
+        (1.0, -1e-9, 1.0),
+        math.nan,
+        -math.inf,
+        (0.5, -math.inf, 1.0),
+    ],
 )
 def test_a_survival_factor_outside_zero_to_one_or_nan_is_refused(survival):
     with pytest.raises(PlanningError, match=r"^survival: factors must be in \[0, 1\]$"):
@@ -238,6 +262,20 @@ def test_batch_thresholds_with_first_knots_below_zero_equal_each_carriers_table(
         assert np.array_equal(np.isfinite(table[c]), finite) and np.array_equal(table[c] > 0, want.table > 0)
         np.testing.assert_allclose(table[c][finite], want.table[finite], rtol=1e-12)
         np.testing.assert_allclose(values[c], want.values, rtol=1e-12, atol=1e-12)
+
+
+def test_batch_thresholds_below_a_support_above_zero_hold_the_mean():
+    # A support starting in (0, 1] still gets its knot at 0: a hazard scales the thresholds below the
+    # support's first value, where H(t) = t + S(t) is the mean, not t + S(first value).
+    from marsupial_deploy_ros.planning.ssap import batch_thresholds, stoploss_knots
+
+    prior = pmf([0.5, 2.0], [0.5, 0.5])
+    assert stoploss_knots(prior)[0].tolist() == [0.0, 0.5, 2.0]
+    table, values = batch_thresholds([stoploss_knots(prior)], 5, 1, np.array([0.1]))
+    want = compute_thresholds(prior, 5, 1, survival=0.1)
+    assert 0 < want.table[2, 1] < 0.5  # a threshold below the support
+    np.testing.assert_allclose(table[0], want.table, rtol=1e-12)
+    np.testing.assert_allclose(values[0], want.values, rtol=1e-12)
 
 
 def test_survival_thresholds_below_one_are_exact():
