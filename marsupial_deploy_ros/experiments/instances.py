@@ -13,6 +13,10 @@ The same seed always gives the same instance.
 Fig. 4.2 set-up (thesis Sec. 4.3.2): 4 carriers, D = 3, N = 10, Poisson(lam = 4) (not truncated),
 ``overlaps`` random overlaps drawn the same way, fixed over the trials. The thesis does not state lam
 nor the distribution of its overlaps; these are our choices (docs/reproduction.md says why).
+
+Truncated team missions (``truncated_team``): a recorded team scenario (e.g. the SubT team) cut to
+each carrier's first n valid stages, with its own conflicts among the kept points and each prior
+coarsened to a few values (``coarsened``), small enough for ``exact``.
 """
 
 from __future__ import annotations
@@ -107,3 +111,67 @@ def describe(problem: Problem) -> dict:
         "prior": prior.to_spec(),
         "overlaps": [sorted([list(p) for p in o]) for o in problem.conflicts.overlaps],
     }
+
+
+def coarsened(prior, support: int):
+    """``prior`` as a pmf on ``support`` equal-probability quantile bins, each at its conditional mean.
+
+    The mean is kept exactly; the spread shrinks (a mean-preserving contraction), so the value of
+    waiting for a high value is somewhat lower than under ``prior``. An atom that straddles bin
+    edges is split between them in proportion to its mass; bins that land on the same value merge.
+    """
+    if isinstance(support, bool) or not isinstance(support, int) or support < 1:
+        raise PlanningError(f"support: must be an integer >= 1, got {support!r}") from None
+    values, probs = (np.asarray(a, dtype=float) for a in prior.support())
+    order = np.argsort(values, kind="stable")
+    values, probs = values[order], probs[order] / probs.sum()
+    hi = np.cumsum(probs)
+    lo = hi - probs
+    edges = np.linspace(0.0, 1.0, support + 1)
+    # w[k, i]: the part of atom i's mass interval [lo_i, hi_i] inside bin k's [edges_k, edges_k+1].
+    w = np.clip(np.minimum(hi[None], edges[1:, None]) - np.maximum(lo[None], edges[:-1, None]), 0.0, None)
+    mass = w.sum(axis=1)
+    keep = mass > 0
+    means = (w[keep] @ values) / mass[keep]
+    merged: dict[float, float] = {}
+    for v, m in zip(np.round(means, 9), mass[keep], strict=True):
+        merged[float(v)] = merged.get(float(v), 0.0) + float(m)
+    total = sum(merged.values())
+    return pmf(list(merged), [m / total for m in merged.values()])
+
+
+def truncated_team(
+    problem: Problem, stages_per_carrier: int, support: int | None = None, passengers: int | None = None
+) -> Problem:
+    """A team mission cut to each carrier's first ``stages_per_carrier`` valid stages.
+
+    The stages keep their places (staggered starts stay staggered): the result spans the stages from
+    the first carrier's start to the last kept stage, every other point invalid. The conflicts are
+    the original ones among the kept points. ``support``: each carrier's (stationary) prior coarsened
+    to that many values (``coarsened``), so ``exact`` can solve it; ``passengers`` overrides D.
+    """
+    n = stages_per_carrier
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise PlanningError(f"stages_per_carrier: must be an integer >= 1, got {n!r}") from None
+    if any(any(p is not row[0] for p in row) for row in problem.priors):
+        raise PlanningError("prior: truncated_team needs one prior per carrier for every stage") from None
+    C, N = problem.n_carriers, problem.stages
+    keep = np.zeros((C, N), dtype=bool)
+    for c in range(C):
+        stages = np.flatnonzero(problem.valid[c])[:n]
+        keep[c, stages] = True
+    cols = np.flatnonzero(keep.any(axis=0))
+    first, last = int(cols[0]), int(cols[-1]) + 1
+    width = last - first
+    valid = keep[:, first:last]
+    idx = np.array([c * N + j for c in range(C) for j in range(first, last)], dtype=np.int64)
+    adj = np.asarray(problem.conflicts.adjacency, dtype=bool)[np.ix_(idx, idx)].copy()
+    flat = valid.reshape(-1)
+    adj[~flat] = False
+    adj[:, ~flat] = False
+    shifted = (frozenset((c, j - first) for c, j in o if keep[c, j]) for o in problem.conflicts.overlaps)
+    overlaps = tuple(o for o in shifted if len(o) > 1)
+    conflicts = Conflicts(adj, overlaps, C, width)
+    priors = [row[0] if support is None else coarsened(row[0], support) for row in problem.priors]
+    d = [int(v) for v in problem.passengers] if passengers is None else passengers
+    return Problem.stationary(problem.carriers, d, width, priors, conflicts, valid)

@@ -76,3 +76,79 @@ def test_fig42_overlaps_follow_the_thesis_definition():
     assert sizes == {2, 3, 4}
     capped = fig42_problem(50, seed=1, carriers=20, stages=30, max_size=3)
     assert max(len(o) for o in capped.conflicts.overlaps) <= 3
+
+
+def _subt_team():
+    from marsupial_deploy_ros.experiments.benchmark import SUBT_TEAM
+    from marsupial_deploy_ros.io.specs import load_scenario
+
+    return load_scenario(SUBT_TEAM).problem
+
+
+def test_coarsened_keeps_the_mean_on_equal_mass_bins_and_splits_straddling_atoms():
+    from marsupial_deploy_ros.experiments.instances import coarsened
+    from marsupial_deploy_ros.planning.priors import histogram, pmf
+
+    prior = histogram([1.0, 2.0, 3.0, 4.0, 5.0, 6.0])
+    q = coarsened(prior, 3)
+    values, probs = q.support()
+    assert values.tolist() == [1.5, 3.5, 5.5] and probs == pytest.approx([1 / 3] * 3)
+    # An atom of mass 1/2 at 0 straddles the first two of 4 bins; the rest is 1/2 at 10.
+    values, probs = coarsened(pmf([0.0, 10.0], [0.5, 0.5]), 4).support()
+    assert values.tolist() == [0.0, 10.0] and probs == pytest.approx([0.5, 0.5])
+    values, probs = coarsened(pmf([0.0, 4.0], [0.25, 0.75]), 2).support()
+    assert values.tolist() == pytest.approx([2.0, 4.0]) and probs == pytest.approx([0.5, 0.5])
+    team = _subt_team()
+    for c in range(3):
+        p = team.priors[c][0]
+        values, probs = coarsened(p, 6).support()
+        assert values.size == 6 and probs == pytest.approx([1 / 6] * 6)
+        assert float(values @ probs) == pytest.approx(p.mean(), rel=1e-9)
+        assert np.all(np.diff(values) > 0) and values[0] >= p.support()[0][0]
+    with pytest.raises(PlanningError, match="support"):
+        coarsened(prior, 0)
+
+
+def test_truncated_team_keeps_each_carriers_first_stages_in_place_and_their_conflicts():
+    from marsupial_deploy_ros.experiments.instances import truncated_team
+
+    team = _subt_team()
+    starts = [int(np.flatnonzero(team.valid[c])[0]) for c in range(3)]
+    assert starts == [0, 1, 3]  # staggered starts
+    p = truncated_team(team, 6, support=6, passengers=1)
+    assert p.stages == 9 and p.valid.sum(axis=1).tolist() == [6, 6, 6]
+    assert p.passengers.tolist() == [1, 1, 1]
+    for c in range(3):
+        assert np.flatnonzero(p.valid[c]).tolist() == list(range(starts[c], starts[c] + 6))
+        assert p.priors[c][0].support()[0].size == 6
+    N, M = team.stages, p.stages
+    for a in range(3 * M):
+        for b in range(3 * M):
+            ca, ja, cb, jb = a // M, a % M, b // M, b % M
+            kept = p.valid[ca, ja] and p.valid[cb, jb]
+            expect = kept and team.conflicts.adjacency[ca * N + ja, cb * N + jb]
+            assert p.conflicts.adjacency[a, b] == expect
+    assert all(len(o) > 1 and all(p.valid[c, j] for c, j in o) for o in p.conflicts.overlaps)
+    same = truncated_team(team, 30)  # more stages than any carrier has: the whole mission
+    assert same.stages == N and np.array_equal(same.valid, team.valid)
+    assert np.array_equal(same.conflicts.adjacency, team.conflicts.adjacency)
+    assert same.priors[0][0] is team.priors[0][0]
+    with pytest.raises(PlanningError, match="stages_per_carrier"):
+        truncated_team(team, 0)
+
+
+def test_truncated_team_is_played_by_exact_at_its_optimum_below_the_oracle():
+    from marsupial_deploy_ros.experiments.bound import upper_bound
+    from marsupial_deploy_ros.experiments.instances import truncated_team
+    from marsupial_deploy_ros.planning.evaluation import run_trial, sample_trials
+    from marsupial_deploy_ros.planning.planner import make_planner
+    from marsupial_deploy_ros.planning.planners.exact import exact_value
+
+    p = truncated_team(_subt_team(), 3, support=3, passengers=1)
+    v = exact_value(p)
+    trials = sample_trials(p, 200, 3)
+    played = np.array([run_trial(p, make_planner("exact"), o).reward for o in trials])
+    assert abs(played.mean() - v) < 3 * played.std(ddof=1) / np.sqrt(played.size)
+    oracle = upper_bound(p, trials, penalty="none")
+    assert float(np.mean(np.array(oracle.values) - played)) > 0  # the oracle gains on these trials
+    assert v < oracle.upper_bound + 3 * oracle.sem
