@@ -113,13 +113,8 @@ def describe(problem: Problem) -> dict:
     }
 
 
-def coarsened(prior, support: int):
-    """``prior`` as a pmf on ``support`` equal-probability quantile bins, each at its conditional mean.
-
-    The mean is kept exactly; the spread shrinks (a mean-preserving contraction), so the value of
-    waiting for a high value is somewhat lower than under ``prior``. An atom that straddles bin
-    edges is split between them in proportion to its mass; bins that land on the same value merge.
-    """
+def _quantile_bins(prior, support: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(sorted values, their probs, each bin's mean, each bin's mass) of ``support`` equal-mass bins."""
     if isinstance(support, bool) or not isinstance(support, int) or support < 1:
         raise PlanningError(f"support: must be an integer >= 1, got {support!r}") from None
     values, probs = (np.asarray(a, dtype=float) for a in prior.support())
@@ -131,13 +126,51 @@ def coarsened(prior, support: int):
     # w[k, i]: the part of atom i's mass interval [lo_i, hi_i] inside bin k's [edges_k, edges_k+1].
     w = np.clip(np.minimum(hi[None], edges[1:, None]) - np.maximum(lo[None], edges[:-1, None]), 0.0, None)
     mass = w.sum(axis=1)
-    keep = mass > 0
-    means = (w[keep] @ values) / mass[keep]
+    means = np.round((w @ values) / np.where(mass > 0, mass, 1.0), 9)
+    return values, probs, means, mass
+
+
+def coarsened(prior, support: int):
+    """``prior`` as a pmf on ``support`` equal-probability quantile bins, each at its conditional mean.
+
+    The mean is kept exactly; the spread shrinks (a mean-preserving contraction), so the value of
+    waiting for a high value is somewhat lower than under ``prior``. An atom that straddles bin
+    edges is split between them in proportion to its mass; bins that land on the same value merge.
+    """
+    _, _, means, mass = _quantile_bins(prior, support)
     merged: dict[float, float] = {}
-    for v, m in zip(np.round(means, 9), mass[keep], strict=True):
+    for v, m in zip(means[mass > 0], mass[mass > 0], strict=True):
         merged[float(v)] = merged.get(float(v), 0.0) + float(m)
     total = sum(merged.values())
     return pmf(list(merged), [m / total for m in merged.values()])
+
+
+def coarse_observations(problem: Problem, support: int, observations: np.ndarray) -> np.ndarray:
+    """A trial of ``problem`` (C, N) seen through ``coarsened(prior, support)``: each value replaced by
+    its bin's value (NaN stays NaN).
+
+    A value goes to the bin holding the middle of its atom's probability mass, so a policy of the
+    coarsened problem can be played on the real values (its decisions see only the bins)."""
+    obs = np.asarray(observations, dtype=float)
+    if obs.shape != (problem.n_carriers, problem.stages):
+        raise PlanningError(
+            f"observations: must have shape ({problem.n_carriers}, {problem.stages}), got {obs.shape}"
+        ) from None
+    out = np.full(obs.shape, np.nan)
+    bins: dict[int, tuple] = {}
+    for c, j in zip(*np.nonzero(np.isfinite(obs)), strict=True):
+        prior = problem.priors[c][j]
+        if id(prior) not in bins:
+            bins[id(prior)] = _quantile_bins(prior, support)
+        values, probs, means, _ = bins[id(prior)]
+        i = int(np.searchsorted(values, obs[c, j]))
+        if i >= values.size or values[i] != obs[c, j]:
+            raise PlanningError(
+                f"observations[{problem.carriers[c]}][{j}]: {obs[c, j]} is not in the prior's support"
+            ) from None
+        middle = float(np.cumsum(probs)[i] - probs[i] / 2)
+        out[c, j] = means[min(int(middle * support), support - 1)]
+    return out
 
 
 def truncated_team(

@@ -152,3 +152,35 @@ def test_truncated_team_is_played_by_exact_at_its_optimum_below_the_oracle():
     oracle = upper_bound(p, trials, penalty="none")
     assert float(np.mean(np.array(oracle.values) - played)) > 0  # the oracle gains on these trials
     assert v < oracle.upper_bound + 3 * oracle.sem
+
+
+def test_coarse_observations_map_values_to_their_bins_and_play_the_coarse_optimum_on_real_values():
+    from marsupial_deploy_ros.experiments.instances import coarse_observations, truncated_team
+    from marsupial_deploy_ros.experiments.optimality import run_stepped
+    from marsupial_deploy_ros.planning.evaluation import sample_trials
+    from marsupial_deploy_ros.planning.planner import make_planner
+    from marsupial_deploy_ros.planning.planners.exact import exact_value
+    from marsupial_deploy_ros.planning.priors import histogram
+    from marsupial_deploy_ros.planning.problem import Problem
+
+    p = Problem.stationary(1, 1, 3, histogram([1.0, 2.0, 3.0, 4.0, 5.0, 6.0]))
+    seen = coarse_observations(p, 3, np.array([[1.0, 4.0, np.nan]]))
+    assert seen[0, :2].tolist() == [1.5, 3.5] and np.isnan(seen[0, 2])
+    with pytest.raises(PlanningError, match=r"observations\[0\]\[0\]"):
+        coarse_observations(p, 3, np.array([[1.25, 4.0, 5.0]]))
+    with pytest.raises(PlanningError, match="observations: must have shape"):
+        coarse_observations(p, 3, np.zeros((2, 3)))
+    # The coarse problem's optimal policy, fed the bins of real values, earns the coarse optimum
+    # on average (the reward is linear in the values): a lower bound on the real optimum.
+    team = truncated_team(_subt_team(), 3, passengers=1)
+    coarse = truncated_team(team, 3, support=3)
+    v = exact_value(coarse)
+    points = list(zip(*np.nonzero(team.valid), strict=True))
+    rewards = []
+    for t, obs in enumerate(sample_trials(team, 300, 5)):
+        seen = coarse_observations(team, 3, obs)
+        assert all(seen[c, j] in coarse.priors[c][j].support()[0] for c, j in points)
+        dep = run_stepped(coarse, make_planner("exact", seed=t), seen)[3]
+        rewards.append(team.conflicts.reward(np.nan_to_num(obs), dep))
+    rewards = np.array(rewards)
+    assert abs(rewards.mean() - v) < 3 * rewards.std(ddof=1) / np.sqrt(rewards.size)
