@@ -29,6 +29,7 @@ PLANNER_MODULES = (
     "marsupial_deploy_ros.planning.planners.baselines",
     "marsupial_deploy_ros.planning.planners.mcts",
     "marsupial_deploy_ros.planning.planners.exact",
+    "marsupial_deploy_ros.planning.planners.binned",
     "marsupial_deploy_ros.planning.planners.rollout",
     "marsupial_deploy_ros.planning.planners.decentralized",
     "marsupial_deploy_ros.planning.planners.nested",
