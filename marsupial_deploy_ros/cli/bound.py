@@ -39,8 +39,16 @@ def register(subparsers: Any) -> None:
         metavar="KIND",
         help=(
             "value function of the penalty: auto (default: the tightest on pilot trials of their own), "
-            "conflict, loss, share, ssap, or none (the hindsight oracle)"
+            "conflict, loss, share, ssap, none (the hindsight oracle), or binned (the value function of "
+            "the exact optimum with each prior cut into --bins bins: the whole team's state)"
         ),
+    )
+    p.add_argument(
+        "--bins",
+        type=pos_int,
+        default=4,
+        metavar="K",
+        help="bins per prior for --penalty binned (default 4; at most 10, the exact solver's support)",
     )
     p.add_argument(
         "--penalty-scale",
@@ -66,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
         node_budget=args.node_budget,
         scale=args.penalty_scale,
         penalty=args.penalty,
+        bins=args.bins,
     )
     data = {"scenario": scenario.source, "seed": args.seed, **result.as_dict()}
     if args.json:

@@ -58,6 +58,7 @@ class Penalty(enum.Enum):
     SHARE = "share"  # b * x: b the expected share of each point (all its conflicts)
     SSAP = "ssap"  # x: per-carrier SSAP values, conflicts ignored
     NONE = "none"  # no penalty: the plain hindsight oracle
+    BINNED = "binned"  # the joint value function of the binned mission's optimum (planners.binned)
 
 
 COUNT_ABOVE = 1.0  # CONFLICT counts conflicting deployments at values >= this multiple of the prior mean
@@ -298,6 +299,40 @@ class MixedPenalty:
         return PathPenalty(phi, counted), constant
 
 
+@dataclass(frozen=True)
+class BinnedPenalty:
+    """The penalty from the Bayes optimum of the mission with each prior cut into ``bins`` bins
+    (``planners.binned``): a value function of the whole team's state, not one per carrier. Its inner
+    problem is a dynamic program over the binned solver's states, solved exactly on every trial."""
+
+    problem: Problem
+    bins: int = 4
+    counted: tuple = ()
+
+    @property
+    def label(self) -> str:
+        return f"{Penalty.BINNED.value}@{self.bins}"
+
+    def mission(self):
+        from marsupial_deploy_ros.planning.planners.binned import binned_mission
+
+        return binned_mission(self.problem, self.bins)
+
+    def trial_value(self, observations: np.ndarray, scale: float = 1.0) -> float:
+        """The best penalised reward of one trial (``scale`` 0: the plain hindsight oracle's)."""
+        from marsupial_deploy_ros.planning.planners.binned import binned_hindsight
+
+        if scale != 1.0:
+            raise PlanningError("penalty_scale: the binned penalty is used at scale 1 only") from None
+        return binned_hindsight(self.mission(), observations)
+
+    def path_charge(self, observations: np.ndarray, deployments: np.ndarray) -> float:
+        """The penalty a deployment set pays on one trial (first stage's term included)."""
+        from marsupial_deploy_ros.planning.planners.binned import binned_path_penalty
+
+        return binned_path_penalty(self.mission(), observations, deployments)
+
+
 # -- the bound over trials --------------------------------------------------------------------------
 @dataclass
 class BoundResult:
@@ -313,7 +348,9 @@ class BoundResult:
     scale: float = 1.0
     penalty: str = Penalty.CONFLICT.value  # the penalty's label (``ValuePenalty.label``)
     pilot: dict[str, float] = field(default_factory=dict)  # AUTO: each candidate's pilot bound
-    value_penalty: ValuePenalty | MixedPenalty | None = field(default=None, repr=False, compare=False)
+    value_penalty: ValuePenalty | MixedPenalty | BinnedPenalty | None = field(
+        default=None, repr=False, compare=False
+    )
 
     def as_dict(self) -> dict:
         return {
@@ -332,7 +369,7 @@ class BoundResult:
 
 
 def controlled_reward(
-    penalty: ValuePenalty | MixedPenalty,
+    penalty: ValuePenalty | MixedPenalty | BinnedPenalty,
     observations: np.ndarray,
     deployments: np.ndarray,
     reward: float,
@@ -345,7 +382,10 @@ def controlled_reward(
     (without conflicts, and for an optimal planner, it is the optimum on every trial). A control
     variate for a planner's fraction of the bound, paired with the bound's trials."""
     prob = penalty.problem
-    path, constant = penalty.path_penalty(check_observations(prob, observations), scale)
+    obs = check_observations(prob, observations)
+    if isinstance(penalty, BinnedPenalty):
+        return float(reward) - scale * penalty.path_charge(obs, np.asarray(deployments, dtype=bool))
+    path, constant = penalty.path_penalty(obs, scale)
     return float(reward) - path.charge(np.asarray(deployments, dtype=bool), prob.passengers) - constant
 
 
@@ -410,12 +450,14 @@ def upper_bound(
     node_budget: int = NODE_BUDGET,
     scale: float = 1.0,
     penalty: Penalty | str = Penalty.AUTO,
+    bins: int = 4,
 ) -> BoundResult:
     """The information-relaxation upper bound and the plain oracle on the same trials.
 
     Every search (pilot or reported) stops after its node budget only, never on the clock, so the
     same trials give the same bound on any machine at any load. ``penalty`` AUTO picks the candidate
-    by pilot trials (``choose_penalty``). ``scale`` multiplies the penalty: any scale keeps its mean
+    by pilot trials (``choose_penalty``); BINNED (never chosen by AUTO: its solve can take minutes) uses
+    ``BinnedPenalty(problem, bins)``. ``scale`` multiplies the penalty: any scale keeps its mean
     zero, so every scale gives a valid bound; choose it on other trials than the ones reported, or
     the choice itself biases the bound down."""
     check_seed(seed)
@@ -435,16 +477,24 @@ def upper_bound(
     trials = [check_observations(problem, obs) for obs in trials]
     start = time.perf_counter()
     pilot: dict[str, float] = {}
+    pen: ValuePenalty | BinnedPenalty
     if kind is Penalty.AUTO:
         pen, pilot = choose_penalty(problem, scale, node_budget=node_budget, avoid_seed=seed)
+    elif kind is Penalty.BINNED:
+        pen = BinnedPenalty(problem, bins)
+        pen.mission()  # refuses (one line) what the binned solver cannot take, before any trial
     else:
         pen = ValuePenalty.for_problem(problem, kind)
     budget = {"node_budget": node_budget, "time_budget": math.inf}
     values, oracle_values, exact = [], [], 0
     for obs in trials:
-        value, res = _solve(problem, obs, pen, scale, **budget)
-        values.append(value)
-        exact += int(res.exact)
+        if isinstance(pen, BinnedPenalty):
+            values.append(pen.trial_value(obs, scale))
+            exact += 1  # a dynamic program: always solved to the end
+        else:
+            value, res = _solve(problem, obs, pen, scale, **budget)
+            values.append(value)
+            exact += int(res.exact)
         oracle_values.append(float(hindsight_solve(problem, obs, **budget).reward))
     ub, sem = mean_sem(values)
     om, osem = mean_sem(oracle_values)

@@ -59,3 +59,16 @@ def test_penalty_choice_is_reported_and_checked(capsys):
     assert main(["bound", SCENARIO, "--trials", "3", "--penalty", "blind"]) == 2
     err = capsys.readouterr().err.strip()
     assert "penalty" in err and "\n" not in err
+
+
+def test_binned_penalty_from_the_command_line(capsys):
+    """--penalty binned --bins K: the binned optimum's value function as the penalty, every trial solved."""
+    argv = ["bound", SCENARIO, "--trials", "4", "--penalty", "binned", "--bins", "3", "--json", "-"]
+    assert main(argv) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["penalty"] == "binned@3" and data["exact_trials"] == 4
+    assert main(["bound", SCENARIO, "--trials", "2", "--penalty", "binned", "--bins", "11"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.endswith("got 11") and "bins: " in err and "\n" not in err
+    assert main(["bound", SCENARIO, "--trials", "2", "--penalty", "binned", "--penalty-scale", "0.5"]) == 2
+    assert "penalty_scale: " in capsys.readouterr().err

@@ -263,3 +263,27 @@ def test_every_penalty_scale_is_a_valid_bound_and_scale_zero_is_the_oracle():
         assert res.upper_bound + 3 * res.sem >= optimum and res.as_dict()["penalty_scale"] == scale
     with pytest.raises(PlanningError, match="penalty_scale"):
         upper_bound(prob, 2, scale=float("nan"))
+
+
+def test_binned_penalty_through_upper_bound_and_controlled_reward():
+    """penalty="binned": the mean of binned_hindsight over the trials, every trial solved; without
+    binning (a 3-value pmf, 3 bins) the bound is the optimum on every trial and an optimal planner's
+    controlled reward is the optimum on every trial too."""
+    from marsupial_deploy_ros.experiments.bound import BinnedPenalty
+    from marsupial_deploy_ros.planning.planners.binned import binned_hindsight, binned_mission
+    from marsupial_deploy_ros.planning.planners.exact import exact_value
+    from marsupial_deploy_ros.planning.priors import pmf
+
+    base = fig42_problem(4, 0, carriers=2, passengers=2, stages=5)
+    p = Problem.stationary(base.carriers, 2, 5, pmf([0, 2, 5], [0.4, 0.4, 0.2]), base.conflicts)
+    trials = sample_trials(p, 8, 21)
+    b = upper_bound(p, trials, penalty="binned", bins=3)
+    assert b.penalty == "binned@3" and b.exact_trials == 8 and isinstance(b.value_penalty, BinnedPenalty)
+    vstar = exact_value(p)
+    assert b.values == pytest.approx([vstar] * 8, rel=1e-9)
+    assert b.values == pytest.approx([binned_hindsight(binned_mission(p, 3), o) for o in trials])
+    for obs in trials:
+        r = run_trial(p, make_planner("exact_binned", bins=3), obs)
+        assert controlled_reward(b.value_penalty, obs, r.deployments, r.reward) == pytest.approx(vstar)
+    with pytest.raises(PlanningError, match=r"^bins: "):
+        upper_bound(p, 2, penalty="binned", bins=0)
