@@ -1226,3 +1226,29 @@ def test_a_refit_searches_its_window_again_only_when_a_candidate_leaves_it(monke
     assert cold > 0 and first.terms.lo > 0
     _, steps = learning.refit_cmp_counted(start, 4.0, [(880.0, 1), (930.0, 1)], first)
     assert steps > 0 and len(searches) == cold
+
+
+def test_a_zero_gradient_does_not_hold_nu_at_its_upper_bound(monkeypatch):
+    """Only a gradient pointing out of the box holds a coordinate at its bound. This warm start lies on
+    nu's upper bound (5) where the loss's gradient in -nu is exactly 0 in float64 (the start, weight
+    and values found by a search for that), with lam far from its optimum: nu is free there, so the
+    first candidate is the Newton step on both coordinates, which leaves the bound; the fit is the
+    cold refit's."""
+    from marsupial_deploy_ros.planning.priors import CMPTerms
+
+    start, weight, observed = CMP(3.305703899918752, 1.6203612943819066), 0.5, [(2.0, 4), (4.0, 4)]
+    warm = CMP(453.4441471805736, 5.0)
+    points = []
+    real = CMPTerms.log_weights
+    monkeypatch.setattr(
+        CMPTerms, "log_weights", lambda self, a, nu: points.append((a, nu)) or real(self, a, nu)
+    )
+    fit, steps = learning.refit_cmp_counted(start, weight, observed, warm)
+    at_warm = [i for i, (a, nu) in enumerate(points) if a == math.log(warm.lam) and nu >= 5.0 - 1e-12]
+    assert at_warm and steps > 0
+    a, nu = points[at_warm[-1] + 1]  # the first line-search candidate
+    assert a != math.log(warm.lam) and nu < 5.0 - 1e-3
+    monkeypatch.undo()
+    cold, _ = learning.refit_cmp_counted(start, weight, observed)
+    assert fit.lam == pytest.approx(cold.lam, rel=1e-7)
+    assert fit.nu == pytest.approx(cold.nu, rel=1e-7)
