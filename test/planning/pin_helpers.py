@@ -10,6 +10,19 @@ import itertools
 from functools import cache
 
 import numpy as np
+import pytest
+
+from marsupial_deploy_ros.planning.errors import PlanningError
+
+BIG = "100000000000000000...0000000000000000000"  # 10**80 through planning.errors.brief
+NEG = "-10000000000000000...0000000000000000000"  # -(10**80)
+
+
+def message(call, *args, **kwargs) -> str:
+    """The one-line PlanningError that call(*args, **kwargs) raises."""
+    with pytest.raises(PlanningError) as info:
+        call(*args, **kwargs)
+    return str(info.value)
 
 
 def single_carrier_dp(supports: list[tuple[list[float], list[float]]], passengers: int):

@@ -8,7 +8,7 @@ import re
 
 import numpy as np
 import pytest
-from pin_helpers import mission_reward
+from pin_helpers import BIG, message, mission_reward
 
 from marsupial_deploy_ros.planning import conflicts as conflicts_module
 from marsupial_deploy_ros.planning.conflicts import Conflicts
@@ -257,16 +257,6 @@ def test_the_point_limit_is_20000_decision_points():
 def test_an_empty_conflict_structure_has_no_carriers_and_no_stages():
     cf = Conflicts(np.zeros((0, 0), dtype=bool), ())
     assert (cf.carriers, cf.stages) == (0, 0) and not cf.any
-
-
-BIG = "100000000000000000...0000000000000000000"  # 10**80 through planning.errors.brief
-NEG = "-10000000000000000...0000000000000000000"  # -(10**80)
-
-
-def message(call, *args, **kwargs) -> str:
-    with pytest.raises(PlanningError) as info:
-        call(*args, **kwargs)
-    return str(info.value)
 
 
 def test_a_huge_stage_count_is_quoted_briefly():

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from per_carrier_hazard import CARRIERS, HORIZONS, SPEC, UNKNOWN, UNKNOWN_MESSAGE
+from pin_helpers import BIG, NEG, message
 
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.horizon import (
@@ -255,16 +256,6 @@ def test_a_hazard_key_naming_no_carrier_is_refused_by_name():
         horizons_from_spec({"r3": 2}, CARRIERS)
     with pytest.raises(PlanningError, match=r"^h: must be in \[0, 1\], got 2$"):
         horizons_from_spec(2, CARRIERS, "h")
-
-
-BIG = "100000000000000000...0000000000000000000"  # 10**80 through planning.errors.brief
-NEG = "-10000000000000000...0000000000000000000"  # -(10**80)
-
-
-def message(call, *args, **kwargs) -> str:
-    with pytest.raises(PlanningError) as info:
-        call(*args, **kwargs)
-    return str(info.value)
 
 
 def test_a_huge_integer_is_quoted_briefly():

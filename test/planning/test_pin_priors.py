@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+from pin_helpers import BIG, NEG, message
 from scipy import stats
 
 from marsupial_deploy_ros.planning import priors as priors_module
@@ -790,16 +791,6 @@ def test_a_poisson_support_is_cut_where_each_tail_reaches_tail_eps(lam):
     exact = stats.poisson(lam)
     assert exact.cdf(values[0] - 1) < 1.01e-15 and exact.cdf(values[0]) > 0.99e-15
     assert exact.sf(values[-1]) < 1.01e-15 and exact.sf(values[-1] - 1) > 0.99e-15
-
-
-BIG = "100000000000000000...0000000000000000000"  # 10**80 through planning.errors.brief
-NEG = "-10000000000000000...0000000000000000000"  # -(10**80)
-
-
-def message(call, *args, **kwargs) -> str:
-    with pytest.raises(PlanningError) as info:
-        call(*args, **kwargs)
-    return str(info.value)
 
 
 def test_a_huge_integer_in_a_list_of_values_is_quoted_briefly():

@@ -10,7 +10,7 @@ import re
 import numpy as np
 import pytest
 from per_carrier_hazard import CARRIERS, HORIZONS, SPEC, UNKNOWN, UNKNOWN_MESSAGE
-from pin_helpers import single_carrier_dp
+from pin_helpers import BIG, NEG, message, single_carrier_dp
 
 from marsupial_deploy_ros.planning import stage_view as stage_view_module
 from marsupial_deploy_ros.planning.conflicts import Conflicts
@@ -355,16 +355,6 @@ def test_a_state_past_the_last_stage_is_done():
 def test_the_first_carrier_missing_from_passengers_is_named():
     with pytest.raises(PlanningError, match=r"^passengers\.b: missing$"):
         Problem.stationary(("a", "b", "c"), {"a": 1}, 3, poisson(2.0))
-
-
-BIG = "100000000000000000...0000000000000000000"  # 10**80 through planning.errors.brief
-NEG = "-10000000000000000...0000000000000000000"  # -(10**80)
-
-
-def message(call, *args, **kwargs) -> str:
-    with pytest.raises(PlanningError) as info:
-        call(*args, **kwargs)
-    return str(info.value)
 
 
 def test_a_huge_integer_is_quoted_briefly():
