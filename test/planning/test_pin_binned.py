@@ -1,13 +1,16 @@
-"""exact_binned's bins pinned: which bin holds a value whose mass interval straddles a bin edge, the
-last bin when the mass's middle rounds to 1, and the bounds of the ``bins`` option."""
+"""exact_binned's bins pinned: which bin holds a value whose mass interval straddles a bin edge or has
+its middle on one, the last bin when the mass's middle rounds to 1, the bounds of the ``bins`` option,
+and the binned missions shared while among the last few used."""
 
 from __future__ import annotations
 
 import pytest
 
-from marsupial_deploy_ros.planning.planners.binned import Bins, check_bins
+from marsupial_deploy_ros.experiments.instances import fig42_problem
+from marsupial_deploy_ros.planning.planners.binned import Bins, binned_mission, check_bins
 from marsupial_deploy_ros.planning.planners.exact import MAX_SUPPORT
-from marsupial_deploy_ros.planning.priors import pmf
+from marsupial_deploy_ros.planning.priors import pmf, prior_from_spec
+from marsupial_deploy_ros.planning.problem import Problem
 
 
 def test_a_value_goes_to_the_bin_of_its_mass_middle():
@@ -36,3 +39,29 @@ def test_one_bin_holds_the_whole_mass():
 @pytest.mark.parametrize("good", [1, 4, MAX_SUPPORT])
 def test_bins_bounds_are_accepted(good):
     assert check_bins(good) == good
+
+
+def test_a_mass_middle_on_a_bin_edge_is_in_the_bin_above():
+    """Counts 3, 10, 7, 4 of 24: value 1's mass is [3/24, 13/24), its middle exactly 1/3, the lower edge
+    of bin 1 of 3 (a histogram's probabilities sum to 1 only up to rounding, as they are renormalised)."""
+    values = [0] * 3 + [1] * 10 + [2] * 7 + [3] * 4
+    b = Bins.of(prior_from_spec({"family": "histogram", "values": values}), 3)
+    assert b.bin_of.tolist() == [0, 1, 2, 2]
+    assert b.masses == pytest.approx([3 / 24, 10 / 24, 11 / 24])
+
+
+def test_binned_missions_are_shared_while_among_the_last_four_used():
+    """The same problem and bins give the same mission (so the exact solver's memo, keyed by its binned
+    problem, is reused) until four other missions were used since."""
+    base = fig42_problem(4, 0, carriers=2, passengers=1, stages=3)
+    prior = pmf([0, 1, 2, 4, 6], [0.3, 0.2, 0.2, 0.2, 0.1])
+    first = Problem.stationary(base.carriers, 1, 3, prior, base.conflicts)
+    m = binned_mission(first, 2)
+    assert binned_mission(first, 2) is m
+    o1, o2, o3 = (Problem.stationary(base.carriers, 1, 3, prior, base.conflicts) for _ in range(3))
+    for other, bins in [(first, 3), (o1, 2), (o2, 2)]:
+        assert binned_mission(other, bins) is not m
+    assert binned_mission(first, 2) is m  # three others used since its last use
+    for other, bins in [(o3, 2), (o1, 3), (o2, 3), (o3, 3)]:
+        binned_mission(other, bins)
+    assert binned_mission(first, 2) is not m  # four others used since
