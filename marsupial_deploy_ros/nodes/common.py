@@ -413,10 +413,10 @@ def run_node(
         print(f"{name}: error: ROS arguments: {ros_error(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        rclpy.try_shutdown()
+        shutdown_quietly()
         return console.say_interrupted(name)
     if console.interrupted():  # a Ctrl-C before rclpy took over the signal that Python swallowed
-        rclpy.try_shutdown()
+        shutdown_quietly()
         return console.say_interrupted(name)
     node = None
     running = False
@@ -440,7 +440,19 @@ def run_node(
         if node is not None:
             node.destroy_node()
         if rclpy.ok():
-            rclpy.try_shutdown()
+            shutdown_quietly()
+
+
+def shutdown_quietly() -> None:
+    """``rclpy.try_shutdown()``, where rclpy's own Ctrl-C handler may be shutting the context down at
+    the same moment: its "rcl_shutdown already called" is no error once the context is down."""
+    import rclpy
+
+    try:
+        rclpy.try_shutdown()
+    except Exception:
+        if rclpy.ok():
+            raise
 
 
 def ros_error(exc: BaseException) -> str:
