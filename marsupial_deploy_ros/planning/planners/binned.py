@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import math
 import numbers
-from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
@@ -67,7 +66,8 @@ class Bins:
     @classmethod
     def of(cls, prior: Prior, bins: int) -> Bins:
         """A support of at most ``bins`` values is kept (a bin per value); else bin k holds the support
-        values whose mass interval has its middle in [k / K, (k + 1) / K), empty bins dropped."""
+        values whose mass interval has its middle in [k / K, (k + 1) / K) (a middle on an edge goes by
+        floating-point rounding), empty bins dropped."""
         if not getattr(prior, "discrete", False):
             raise PlanningError(f"prior: exact_binned needs discrete priors, got {prior.to_spec()}") from None
         values, probs = (np.asarray(a, dtype=np.float64) for a in prior.support())
@@ -279,11 +279,6 @@ def binned_path_penalty(
         active = tuple(sorted((p, k) for p, k, _, kept in items if kept))
         total += vals.term(t + 1, remaining, active)
     return total
-
-
-def observe_all(mission: BinnedMission, trials: Sequence[np.ndarray]) -> list[np.ndarray]:
-    """Each trial seen through the bins (``BinnedMission.observe``)."""
-    return [mission.observe(o) for o in trials]
 
 
 register_planner("exact_binned", BinnedExactPlanner)
