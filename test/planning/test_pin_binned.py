@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 
 from marsupial_deploy_ros.experiments.instances import fig42_problem
-from marsupial_deploy_ros.planning.planners.binned import Bins, binned_mission, check_bins
+from marsupial_deploy_ros.planning.planners.binned import BinnedMission, Bins, binned_mission, check_bins
 from marsupial_deploy_ros.planning.planners.exact import MAX_SUPPORT
 from marsupial_deploy_ros.planning.priors import pmf, prior_from_spec
 from marsupial_deploy_ros.planning.problem import Problem
@@ -65,3 +65,31 @@ def test_binned_missions_are_shared_while_among_the_last_four_used():
     for other, bins in [(o3, 2), (o1, 3), (o2, 3), (o3, 3)]:
         binned_mission(other, bins)
     assert binned_mission(first, 2) is not m  # four others used since
+
+
+def test_bins_and_missions_are_immutable_and_missions_compare_by_identity():
+    """Bins are shared by every point of a prior and a mission is the exact solver's cache key: neither
+    can be changed, and two missions built apart are different objects that compare unequal."""
+    import dataclasses
+
+    b = Bins.of(pmf([0, 1, 2], [0.2, 0.5, 0.3]), 2)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        b.means = b.means  # type: ignore[misc]
+    base = fig42_problem(4, 0, carriers=2, passengers=1, stages=3)
+    p = Problem.stationary(base.carriers, 1, 3, pmf([0, 1, 2, 4], [0.3, 0.3, 0.2, 0.2]), base.conflicts)
+    one, two = BinnedMission.of(p, 2), BinnedMission.of(p, 2)
+    assert one == one and one != two and hash(one) != hash(two)
+
+
+def test_the_bound_ends_at_the_last_stage_of_a_long_mission():
+    """More stages than Python caches small integers for (the last stage's index is a fresh int): the
+    penalty after the last stage is 0, and without binning the bound is the optimum on every trial."""
+    from marsupial_deploy_ros.planning.evaluation import sample_trials
+    from marsupial_deploy_ros.planning.planners.binned import binned_hindsight
+    from marsupial_deploy_ros.planning.planners.exact import exact_value
+
+    p = Problem.stationary(["a"], 1, 300, pmf([0, 3], [0.9, 0.1]))
+    m = binned_mission(p, 2)
+    vstar = exact_value(p)
+    for obs in sample_trials(p, 2, 4):
+        assert binned_hindsight(m, obs) == pytest.approx(vstar, rel=1e-9)
