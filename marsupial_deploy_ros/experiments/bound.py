@@ -318,12 +318,17 @@ class BinnedPenalty:
 
         return binned_mission(self.problem, self.bins)
 
-    def trial_value(self, observations: np.ndarray, scale: float = 1.0) -> float:
-        """The best penalised reward of one trial (``scale`` 0: the plain hindsight oracle's)."""
-        from marsupial_deploy_ros.planning.planners.binned import binned_hindsight
-
+    @staticmethod
+    def check_scale(scale: float) -> None:
+        """Refuse (one line) any scale but 1: the dynamic program charges the penalty as it is."""
         if scale != 1.0:
             raise PlanningError("penalty_scale: the binned penalty is used at scale 1 only") from None
+
+    def trial_value(self, observations: np.ndarray, scale: float = 1.0) -> float:
+        """The best penalised reward of one trial (``scale`` must be 1: ``check_scale``)."""
+        from marsupial_deploy_ros.planning.planners.binned import binned_hindsight
+
+        self.check_scale(scale)
         return binned_hindsight(self.mission(), observations)
 
     def path_charge(self, observations: np.ndarray, deployments: np.ndarray) -> float:
@@ -482,6 +487,7 @@ def upper_bound(
         pen, pilot = choose_penalty(problem, scale, node_budget=node_budget, avoid_seed=seed)
     elif kind is Penalty.BINNED:
         pen = BinnedPenalty(problem, bins)
+        pen.check_scale(scale)  # before the binned mission is solved (minutes on a large one)
         pen.mission()  # refuses (one line) what the binned solver cannot take, before any trial
     else:
         pen = ValuePenalty.for_problem(problem, kind)
