@@ -38,7 +38,7 @@ def register(subparsers: Any) -> None:
         default="auto",
         metavar="KIND",
         help=(
-            "value function of the penalty: auto (default: the tightest on pilot trials of their own), "
+            "value function of the penalty: auto (default: chosen on pilot trials of their own), "
             "conflict, loss, share, ssap, none (the hindsight oracle), or binned (the value function of "
             "the exact optimum with each prior cut into --bins bins: the whole team's state)"
         ),
@@ -85,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"trials       {result.trials} sampled from the priors (seed {args.seed})")
     print(f"upper bound  {result.upper_bound:.4f} +- {result.sem:.4f} (95% CI {lo:.4f} .. {hi:.4f})")
     print(f"oracle       {result.oracle:.4f} +- {result.oracle_sem:.4f} (hindsight, no penalty)")
-    pilot = ", ".join(f"{k} {v:.2f}" for k, v in result.pilot.items())
+    pilot = ", ".join(f"{k} {v:.2f} +- {result.pilot_se.get(k, 0.0):.2f}" for k, v in result.pilot.items())
     print(f"penalty      {result.penalty}" + (f" (pilot bounds: {pilot})" if pilot else ""))
     if result.exact_trials < result.trials:
         print(f"note         {result.trials - result.exact_trials} trials hit the node budget (still valid)")

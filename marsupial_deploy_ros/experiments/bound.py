@@ -52,7 +52,7 @@ CV_TRIALS = 2_000  # trials that estimate the mean of the pilots' control variat
 class Penalty(enum.Enum):
     """The approximate value function the penalty is built from."""
 
-    AUTO = "auto"  # the one of the others with the smallest bound on pilot trials of their own
+    AUTO = "auto"  # one of the others, chosen on pilot trials of their own (``choose_penalty``)
     CONFLICT = "conflict"  # b * x / (1 + k): k the conflicting deployments made, b later ones' share
     LOSS = "loss"  # CONFLICT minus what the deployment takes from the k it conflicts with (their values)
     SHARE = "share"  # b * x: b the expected share of each point (all its conflicts)
@@ -353,6 +353,7 @@ class BoundResult:
     scale: float = 1.0
     penalty: str = Penalty.CONFLICT.value  # the penalty's label (``ValuePenalty.label``)
     pilot: dict[str, float] = field(default_factory=dict)  # AUTO: each candidate's pilot bound
+    pilot_se: dict[str, float] = field(default_factory=dict)  # AUTO: the standard error of each
     value_penalty: ValuePenalty | MixedPenalty | BinnedPenalty | None = field(
         default=None, repr=False, compare=False
     )
@@ -369,6 +370,7 @@ class BoundResult:
             "penalty": self.penalty,
             "penalty_scale": self.scale,
             "pilot": dict(self.pilot),
+            "pilot_se": dict(self.pilot_se),
             "seconds": self.seconds,
         }
 
@@ -408,43 +410,93 @@ def trial_bound(problem: Problem, observations: np.ndarray, penalty: ValuePenalt
     return _solve(problem, obs, penalty, 1.0, **budget)[0]
 
 
+def pilot_estimate(
+    values: np.ndarray, control: np.ndarray, control_mean: float, control_mean_se: float = 0.0
+) -> tuple[float, float]:
+    """(estimate, standard error) of the mean of ``values`` (one per pilot trial) with the control
+    variate ``control`` (paired with them), whose mean is ``control_mean`` (itself estimated with
+    standard error ``control_mean_se``).
+
+    The estimate is the least-squares line of the values on the control, read at the control's mean:
+    mean(values) - beta (mean(control) - control_mean). Its variance is the line's there,
+    s^2 (1/n + (control_mean - mean(control))^2 / Sxx) with s^2 the residual variance on n - 2
+    degrees of freedom, plus beta^2 control_mean_se^2. Without spread in the control (or with fewer
+    than 3 pilots): the plain mean and its standard error."""
+    v = np.asarray(values, dtype=float)
+    y = np.asarray(control, dtype=float)
+    n = v.size
+    sxx = float(np.sum((y - y.mean()) ** 2))
+    if n < 3 or sxx <= 0:
+        return float(v.mean()), float(np.std(v, ddof=1) / math.sqrt(n)) if n > 1 else 0.0
+    beta = float(np.sum((v - v.mean()) * (y - y.mean()))) / sxx
+    gap = float(control_mean) - float(y.mean())
+    residual = v - v.mean() - beta * (y - y.mean())
+    s2 = float(residual @ residual) / (n - 2)
+    var = s2 * (1.0 / n + gap * gap / sxx) + beta * beta * float(control_mean_se) ** 2
+    return float(v.mean() + beta * gap), math.sqrt(var)
+
+
+def pick_candidate(
+    values: dict[str, np.ndarray], control: np.ndarray, control_mean: float, control_mean_se: float = 0.0
+) -> tuple[str, dict[str, float], dict[str, float]]:
+    """The candidate chosen from their pilot values (label -> one value per pilot, in order of
+    preference), with each one's pilot bound and its standard error (``pilot_estimate``).
+
+    Down the list, a candidate replaces the current choice when it is better on the pilots: lower by
+    more than one standard error of the paired difference (their values' difference, trial by trial,
+    with the same control variate), or lower in both its pilot bound and its standard error (better
+    and more precise). A noisier candidate has to lead by more than the noise of the comparison, so
+    a few lucky pilots do not make it win."""
+    y = np.asarray(control, dtype=float)
+    means: dict[str, float] = {}
+    errors: dict[str, float] = {}
+    for label, v in values.items():
+        means[label], errors[label] = pilot_estimate(v, y, control_mean, control_mean_se)
+    labels = list(values)
+    choice = labels[0]
+    for label in labels[1:]:
+        diff = np.asarray(values[label], dtype=float) - np.asarray(values[choice], dtype=float)
+        lead, lead_se = pilot_estimate(diff, y, control_mean, control_mean_se)
+        precise = means[label] < means[choice] and errors[label] < errors[choice]
+        if lead < -lead_se or precise:
+            choice = label
+    return choice, means, errors
+
+
 def choose_penalty(
     problem: Problem, scale: float = 1.0, *, node_budget: int = NODE_BUDGET, avoid_seed: int | None = None
-) -> tuple[ValuePenalty, dict[str, float]]:
-    """The candidate penalty (``CANDIDATES``, the plain oracle among them) with the smallest pilot bound
-    on ``PILOT_TRIALS`` pilot trials (the first of equal ones).
+) -> tuple[ValuePenalty, dict[str, float], dict[str, float]]:
+    """The candidate penalty (``CANDIDATES``, the plain oracle among them) that ``pick_candidate``
+    chooses on ``PILOT_TRIALS`` pilot trials.
 
-    A candidate's pilot bound is its mean over the pilots with a control variate: minus beta times
-    the pilots' mean excess of the conflict-free hindsight oracle (each carrier's best values) over
-    that oracle's mean on ``CV_TRIALS`` other trials, beta fitted on the pilots. It removes the
-    trials' luck (a few pilots with high values would otherwise favour the low-variance penalties or
-    the noisy plain oracle by chance). The pilot and control-variate trials have seeds of their own
-    (not ``avoid_seed``, the reported trials'), so the choice is independent of the reported trials
-    and their bound stays valid whichever wins. Pilot searches stop after ``PILOT_NODES`` nodes each
-    and never on the clock (the choice does not depend on the machine's load): a penalty whose search
-    does not finish loses by its looser bound. Returns the choice and each candidate's pilot bound."""
+    A candidate's pilot bound is its mean over the pilots with a control variate (``pilot_estimate``):
+    minus beta times the pilots' mean excess of the conflict-free hindsight oracle (each carrier's best
+    values) over that oracle's mean on ``CV_TRIALS`` other trials, beta fitted on the pilots. It
+    removes most of the trials' luck; its standard error is what is left. The plain oracle's values
+    carry every conflict's luck, so it must lead by more than that noise. The pilot and
+    control-variate trials have seeds of their own (not ``avoid_seed``, the reported trials'), so the
+    choice is independent of the reported trials and their bound stays valid whichever wins. Pilot
+    searches stop after ``PILOT_NODES`` nodes each and never on the clock (the choice does not depend
+    on the machine's load): a penalty whose search does not finish loses by its looser bound. Returns
+    the choice and each candidate's pilot bound and its standard error."""
     seeds = [s for s in (PILOT_SEED, PILOT_SEED + 1, PILOT_SEED + 2) if s != avoid_seed]
     pilot = sample_trials(problem, PILOT_TRIALS, seeds[0])
     C, N = len(problem.carriers), problem.stages
     free = dataclasses.replace(problem, conflicts=Conflicts.none(C, N))
     y = np.array([oracle_solve(free, o).reward for o in pilot])
-    y_mean = float(
-        np.mean([oracle_solve(free, o).reward for o in sample_trials(problem, CV_TRIALS, seeds[1])])
-    )
-    means: dict[str, float] = {}
+    y_cv = np.array([oracle_solve(free, o).reward for o in sample_trials(problem, CV_TRIALS, seeds[1])])
+    y_mean, y_mean_se = mean_sem(y_cv)
     adj = np.asarray(problem.conflicts.adjacency, dtype=bool)
     stats = BaseStats.of(problem) if adj.any() else None
     budget = {"node_budget": min(node_budget, PILOT_NODES), "time_budget": math.inf}
-
-    def pilot_bound(pen: ValuePenalty) -> float:
-        v = np.array([_solve(problem, o, pen, scale, **budget)[0] for o in pilot])
-        var = float(np.var(y))
-        beta = float(np.mean((v - v.mean()) * (y - y.mean()))) / var if var > 0 else 0.0
-        means[pen.label] = float(v.mean() - beta * (y.mean() - y_mean))
-        return means[pen.label]
-
-    vertices = [ValuePenalty.for_problem(problem, kind, above, stats) for kind, above in CANDIDATES]
-    return min(vertices, key=pilot_bound), means  # min keeps the first of equal ones
+    penalties = {}
+    values = {}
+    for kind, above in CANDIDATES:
+        pen = ValuePenalty.for_problem(problem, kind, above, stats)
+        penalties[pen.label] = pen
+        values[pen.label] = np.array([_solve(problem, o, pen, scale, **budget)[0] for o in pilot])
+    choice, means, errors = pick_candidate(values, y, y_mean, y_mean_se)
+    return penalties[choice], means, errors
 
 
 def upper_bound(
@@ -461,7 +513,7 @@ def upper_bound(
 
     Every search (pilot or reported) stops after its node budget only, never on the clock, so the
     same trials give the same bound on any machine at any load. ``penalty`` AUTO picks the candidate
-    by pilot trials (``choose_penalty``); BINNED (never chosen by AUTO: its solve can take minutes) uses
+    on pilot trials (``choose_penalty``); BINNED (never chosen by AUTO: its solve can take minutes) uses
     ``BinnedPenalty(problem, bins)``. ``scale`` multiplies the penalty: any scale keeps its mean
     zero, so every scale gives a valid bound; choose it on other trials than the ones reported, or
     the choice itself biases the bound down."""
@@ -482,9 +534,10 @@ def upper_bound(
     trials = [check_observations(problem, obs) for obs in trials]
     start = time.perf_counter()
     pilot: dict[str, float] = {}
+    pilot_se: dict[str, float] = {}
     pen: ValuePenalty | BinnedPenalty
     if kind is Penalty.AUTO:
-        pen, pilot = choose_penalty(problem, scale, node_budget=node_budget, avoid_seed=seed)
+        pen, pilot, pilot_se = choose_penalty(problem, scale, node_budget=node_budget, avoid_seed=seed)
     elif kind is Penalty.BINNED:
         pen = BinnedPenalty(problem, bins)
         pen.check_scale(scale)  # before the binned mission is solved (minutes on a large one)
@@ -517,5 +570,6 @@ def upper_bound(
         float(scale),
         pen.label,
         pilot,
+        pilot_se,
         pen,
     )

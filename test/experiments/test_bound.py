@@ -147,8 +147,8 @@ def test_bound_is_never_below_the_exact_optimum(instance):
         assert res.upper_bound < res.oracle  # and tighter than the plain oracle
 
 
-def test_auto_picks_the_lowest_pilot_bound_the_oracle_included():
-    """The choice is the candidate with the lowest pilot bound, the plain oracle among them; the pilots
+def test_auto_picks_on_pilot_bounds_the_oracle_included():
+    """The choice is made on the candidates' pilot bounds, the plain oracle among them; the pilots
     have their own seed, so the choice does not depend on the reported trials. The pilot bound is
     controlled by the conflict-free oracle: here the 8 pilots' values are high, and the oracle's raw
     pilot mean is lower than the penalties' by that luck alone (on other trials it is far above)."""
@@ -159,7 +159,9 @@ def test_auto_picks_the_lowest_pilot_bound_the_oracle_included():
     assert (
         set(res.pilot) == {"conflict", "conflict@1.5", "share", "ssap", "none"} == set(res.as_dict()["pilot"])
     )
-    assert res.penalty == min(res.pilot, key=res.pilot.get) != "none"
+    assert set(res.pilot_se) == set(res.pilot) == set(res.as_dict()["pilot_se"])
+    assert res.penalty == "conflict"  # share's pilot bound is lower, within the paired comparison's noise
+    assert res.pilot["share"] < res.pilot["conflict"]
     pilot = sample_trials(prob, bound.PILOT_TRIALS, bound.PILOT_SEED)
     raw_oracle = np.mean([trial_bound(prob, o, None) for o in pilot])
     raw_conflict = np.mean(
@@ -168,6 +170,68 @@ def test_auto_picks_the_lowest_pilot_bound_the_oracle_included():
     assert raw_oracle < raw_conflict and res.pilot["none"] > res.pilot["conflict"]
     other = upper_bound(prob, 3, seed=11)
     assert other.pilot == res.pilot and other.penalty == res.penalty
+
+
+def test_the_pilot_estimate_is_the_control_variate_line_at_the_controls_mean():
+    """The estimate is mean(v) - beta (mean(y) - known mean); its standard error is the regression
+    line's at the known mean (plus the known mean's own error through beta), zero on an exact line."""
+    from marsupial_deploy_ros.experiments.bound import pilot_estimate
+
+    y = np.array([10.0, 12.0, 9.0, 15.0, 11.0, 13.0, 8.0, 14.0])
+    line = 3.0 + 0.5 * y
+    assert pilot_estimate(line, y, 11.0) == pytest.approx((3.0 + 0.5 * 11.0, 0.0))
+    assert pilot_estimate(line, y, 11.0, 0.2)[1] == pytest.approx(0.5 * 0.2)
+    noise = np.array([1.0, -1.0, 2.0, 0.0, -2.0, 1.0, 0.0, -1.0])
+    v = line + noise
+    fit = np.polyfit(y, v, 1)
+    s2 = np.sum((v - np.polyval(fit, y)) ** 2) / (y.size - 2)
+    se = np.sqrt(s2 * (1 / y.size + (11.0 - y.mean()) ** 2 / np.sum((y - y.mean()) ** 2)))
+    assert pilot_estimate(v, y, 11.0) == pytest.approx((np.polyval(fit, 11.0), se))
+    flat = np.full(8, 5.0)  # no spread in the control: the plain mean and its standard error
+    assert pilot_estimate(v, flat, 7.0) == pytest.approx((v.mean(), np.std(v, ddof=1) / np.sqrt(8)))
+
+
+def test_a_noisy_candidates_lucky_pilots_do_not_win():
+    """A candidate whose pilot values scatter about the control variate's line (the plain oracle) has
+    the lowest pilot bound here by luck, within the paired comparison's standard error: the earlier
+    candidate stays. A lead of more than that standard error wins, and so does a later candidate that
+    is both lower and more precise."""
+    from marsupial_deploy_ros.experiments.bound import pick_candidate
+
+    y = np.array([10.0, 12.0, 9.0, 15.0, 11.0, 13.0, 8.0, 14.0])
+    wobble = np.array([0.1, -0.1, 0.0, 0.1, -0.1, 0.0, 0.1, -0.1])
+    precise = 20.0 + 0.5 * (y - 11.0) + wobble
+    raw = np.array([3.0, -4.0, 2.0, -3.0, 4.0, -2.0, 3.0, -3.0])
+    scatter = raw - np.polyval(np.polyfit(y, raw, 1), y)  # off the line: the control cannot remove it
+    for lead, winner in ((0.5, "share"), (6.0, "none")):
+        noisy = 20.0 - lead + 0.5 * (y - 11.0) + scatter
+        choice, means, errors = pick_candidate({"share": precise, "none": noisy}, y, 11.0)
+        assert means["none"] < means["share"] and errors["none"] > 10 * errors["share"]
+        assert choice == winner
+    # noisy first: a precise candidate with a lower pilot bound replaces it however small its lead
+    noisy = 20.0 + 0.5 * (y - 11.0) + scatter
+    assert pick_candidate({"none": noisy, "share": precise - 0.01}, y, 11.0)[0] == "share"
+    assert pick_candidate({"none": noisy, "share": precise + 0.01}, y, 11.0)[0] == "none"
+    # equal candidates: the first
+    assert pick_candidate({"a": precise, "b": precise.copy()}, y, 11.0)[0] == "a"
+
+
+def test_on_the_truncated_subt_team_the_oracles_lucky_pilots_do_not_win():
+    """The SubT team cut to 6 stages per carrier (priors coarsened to 6 values): the plain oracle's
+    pilot bound is the lowest (below the optimum itself, by the pilots' luck), but its lead over
+    ``share`` (lower and more precise than ``conflict``) is within the paired standard error, and
+    ``auto`` picks ``share``."""
+    from marsupial_deploy_ros.experiments.benchmark import SUBT_TEAM
+    from marsupial_deploy_ros.experiments.bound import choose_penalty
+    from marsupial_deploy_ros.experiments.instances import truncated_team
+    from marsupial_deploy_ros.io.specs import load_scenario
+
+    prob = truncated_team(load_scenario(SUBT_TEAM).problem, 6, support=6)
+    pen, means, errors = choose_penalty(prob)
+    assert min(means, key=means.get) == "none" and means["none"] < 1615.13  # V* (``exact``)
+    assert means["share"] < means["conflict"] and errors["share"] < errors["conflict"]
+    assert errors["none"] > 2 * errors["share"]
+    assert pen.label == "share"
 
 
 def test_a_mix_is_the_weighted_sum_of_its_parts_and_a_valid_bound():
@@ -202,11 +266,11 @@ def test_the_pilot_choice_does_not_depend_on_the_clock(monkeypatch):
     from marsupial_deploy_ros.planning.planners import baselines
 
     prob = fig42_problem(10)
-    calm, calm_means = choose_penalty(prob, node_budget=2048)
+    calm, calm_means, calm_se = choose_penalty(prob, node_budget=2048)
     clock = iter(range(0, 10**9, 1000))
     monkeypatch.setattr(baselines.time, "perf_counter", lambda: float(next(clock)))
-    slow, slow_means = choose_penalty(prob, node_budget=2048)
-    assert slow.label == calm.label and slow_means == calm_means
+    slow, slow_means, slow_se = choose_penalty(prob, node_budget=2048)
+    assert slow.label == calm.label and slow_means == calm_means and slow_se == calm_se
 
 
 def test_the_reported_searches_do_not_depend_on_the_clock(monkeypatch):
