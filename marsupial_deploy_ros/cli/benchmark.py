@@ -64,6 +64,15 @@ def _optimality_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--subt-seeds", type=int, default=d.subt_seeds, help="planner seeds on each recorded trial"
     )
+    parser.add_argument(
+        "--subt-penalty",
+        default=d.subt_penalty,
+        metavar="KIND",
+        help="penalty of the SubT part's bound, as in `bound --penalty` (auto; binned: --subt-bins bins)",
+    )
+    parser.add_argument(
+        "--subt-bins", type=int, default=d.subt_bins, metavar="K", help="bins of --subt-penalty binned (4)"
+    )
     parser.add_argument("--skip", default="", help="comma list of parts to skip: optimality,fig42,subt")
     parser.add_argument("--json", dest="json_out", default=None, help="write the JSON here ('-' = stdout)")
     parser.add_argument("--markdown", default=None, help="also write the Markdown table to this file")

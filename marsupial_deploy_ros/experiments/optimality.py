@@ -34,12 +34,13 @@ from pathlib import Path
 
 import numpy as np
 
-from marsupial_deploy_ros.experiments.bound import controlled_reward, upper_bound
+from marsupial_deploy_ros.experiments.bound import Penalty, controlled_reward, upper_bound
 from marsupial_deploy_ros.experiments.instances import describe, fig42_problem, random_instance
 from marsupial_deploy_ros.experiments.sweep import executor_for, mean_sem, run_jobs
-from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.errors import PlanningError, brief
 from marsupial_deploy_ros.planning.evaluation import decide_stage, sample_trials, stage_state
 from marsupial_deploy_ros.planning.planner import make_planner
+from marsupial_deploy_ros.planning.planners.binned import check_bins
 from marsupial_deploy_ros.planning.planners.exact import cached_solver
 
 
@@ -58,6 +59,8 @@ class Settings:
     subt_scenario: str | None = None
     subt_trials: int = 30
     subt_seeds: int = 5
+    subt_penalty: str = "auto"  # the SubT part's bound (experiments.bound.Penalty; "binned": subt_bins bins)
+    subt_bins: int = 4
     skip: str = ""
     json_out: str | None = None
     markdown: str | None = None
@@ -232,14 +235,24 @@ def optimality_part(args: Settings, specs, executor: Executor | None = None) -> 
 
 
 def paired_part(
-    problem, trials, specs, reference: str, seed: int, progress: bool, tag: str, bound: bool = True
+    problem,
+    trials,
+    specs,
+    reference: str,
+    seed: int,
+    progress: bool,
+    tag: str,
+    bound: bool = True,
+    penalty: str = "auto",
+    bins: int = 4,
 ) -> dict:
     """Planners on the same trials; paired differences against ``reference`` (a label in specs).
 
     ``bound``: also the upper bound on the optimum and each planner's fraction of it (trials sampled
     from the priors only; the bound says nothing about one recorded trial), its reward controlled by
     the bound's penalty along its own path (``bound.controlled_reward``: the same mean, less noise);
-    ``fraction_of_bound_plain`` is the uncontrolled fraction."""
+    ``fraction_of_bound_plain`` is the uncontrolled fraction. ``penalty`` and ``bins``: the bound's
+    (``bound.upper_bound``)."""
     rewards = {label: [] for label, _, _ in specs}
     seconds = {label: [] for label, _, _ in specs}
     paths = {label: [] for label, _, _ in specs}
@@ -255,7 +268,7 @@ def paired_part(
             progress,
             f"[{tag}] {label}: mean {rewards[label].mean():.3f}, {_ms(seconds[label]):.1f} ms/decision",
         )
-    result = upper_bound(problem, trials) if bound else None
+    result = upper_bound(problem, trials, penalty=penalty, bins=bins) if bound else None
     if result is not None:
         _progress(progress, f"[{tag}] upper bound {result.upper_bound:.3f} +- {result.sem:.3f}")
     out = {}
@@ -360,7 +373,17 @@ def subt_part(args, specs, reference) -> dict | None:
         rec["note"] = f"recorded trial(s) x {args.subt_seeds} planner seeds"
         out["recorded"] = rec
     trials = sample_trials(problem, args.subt_trials, args.seed + 30_000)
-    out["sampled"] = paired_part(problem, trials, specs, reference, args.seed, args.progress, "subt sampled")
+    out["sampled"] = paired_part(
+        problem,
+        trials,
+        specs,
+        reference,
+        args.seed,
+        args.progress,
+        "subt sampled",
+        penalty=args.subt_penalty,
+        bins=args.subt_bins,
+    )
     return out
 
 
@@ -491,6 +514,18 @@ def run(args: Settings, executor: Executor | None = None) -> int:
     unknown = skip - {"optimality", "fig42", "subt"}
     if unknown:
         raise PlanningError(f"skip: unknown part {sorted(unknown)[0]!r} (optimality, fig42, subt)") from None
+    try:
+        subt_penalty = Penalty(args.subt_penalty)
+    except ValueError:
+        choices = ", ".join(p.value for p in Penalty)
+        raise PlanningError(
+            f"subt-penalty: must be one of {choices}, got {brief(args.subt_penalty)}"
+        ) from None
+    if subt_penalty is Penalty.BINNED:
+        try:
+            check_bins(args.subt_bins)
+        except PlanningError as exc:
+            raise PlanningError(f"subt-{exc}") from None  # "subt-bins: must be ..."
     specs = [_parse_spec(s, args.mcts_iterations) for s in args.planners.split(",") if s.strip()]
     for _, name, options in specs:  # validate names/options before any work
         _planner(name, options, 0)

@@ -12,6 +12,7 @@ from marsupial_deploy_ros.cli import main
 from marsupial_deploy_ros.cli.benchmark import _optimality_args, optimality_settings
 from marsupial_deploy_ros.experiments import optimality
 from marsupial_deploy_ros.experiments.instances import random_instance
+from marsupial_deploy_ros.io.specs import load_scenario
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.evaluation import run_trial, sample_trials
 from marsupial_deploy_ros.planning.planner import make_planner
@@ -82,6 +83,49 @@ def test_tiny_run_writes_markdown_and_json(tmp_path, capsys):
     assert "best certified" in text and f"{100 * best:.1f}% (" in text  # the certified fraction, printed
     assert f"({fig['bound']['penalty']})" in text
     assert "| exact |" in capsys.readouterr().out
+
+
+TINY_TEAM = """\
+name: tiny_team
+carriers: [r1, r2]
+passengers: 1
+stages: 4
+prior: {family: pmf, support: [1, 4, 9], probs: [0.5, 0.3, 0.2]}
+overlaps:
+  - [[r1, 1], [r2, 2]]
+  - [[r1, 3], [r2, 3]]
+"""
+
+
+def test_subt_part_with_the_binned_bound_and_exact_binned(tmp_path):
+    """``--subt-penalty binned`` bounds the SubT part with the binned penalty, and ``exact_binned`` runs
+    among the closed-loop planners. With a bin per support value the binned optimum is the optimum:
+    the bound is V* on every trial and the optimal policy's controlled reward too, so exact_binned is
+    certified at exactly 100% (zero SE), and a conflict-blind planner below it."""
+    scenario = tmp_path / "tiny.yaml"
+    scenario.write_text(TINY_TEAM)
+    out = tmp_path / "o.json"
+    args = parse(
+        [
+            "--skip", "optimality,fig42", "--subt-scenario", str(scenario), "--subt-trials", "6",
+            "--subt-penalty", "binned", "--subt-bins", "3", "--mcts-iterations", "20",
+            "--closed-loop", "exact_binned:bins=3,ssap", "--json", str(out), "--quiet",
+        ]
+    )  # fmt: skip
+    assert optimality.run(args) == 0
+    sampled = json.loads(out.read_text())["subt"]["sampled"]
+    bound = sampled["bound"]
+    assert bound["penalty"] == "binned@3" and bound["trials"] == 6
+    v_star = solver_for(load_scenario(scenario).problem).initial_value()
+    assert bound["values"] == pytest.approx([v_star] * 6)
+    best = sampled["planners"]["exact_binned:bins=3"]
+    assert best["fraction_of_bound"] == pytest.approx(1.0)
+    assert best["fraction_of_bound_se"] == pytest.approx(0.0)
+    assert sampled["planners"]["ssap"]["fraction_of_bound"] < 1.0
+    with pytest.raises(PlanningError, match="subt-bins"):
+        optimality.run(parse(["--subt-penalty", "binned", "--subt-bins", "0"]))
+    with pytest.raises(PlanningError, match="subt-penalty"):
+        optimality.run(parse(["--subt-penalty", "tight"]))
 
 
 def test_bad_arguments_raise_planning_error():
