@@ -4,7 +4,9 @@
 # Without `scenario`, carrier_ids / passengers / num_stages / prior describe the mission; with
 # `scenario: <name>.yaml` (a scenario installed with the package, e.g. subt_alpha_team.yaml, or a
 # path) the scenario fixes them (leave them out then). prior_recording takes a path or a name too.
-deploy_planner:
+# The section key /**/deploy_planner reaches the node in any namespace (-r __ns:=/fleet_a, a launch
+# file's namespace); a bare `deploy_planner:` would reach only /deploy_planner.
+/**/deploy_planner:
   ros__parameters:
     carrier_ids: [c0, c1, c2]
     passengers: [3, 3, 3]          # per carrier (one value = every carrier)

@@ -1,6 +1,6 @@
 # decision_point_replay parameters (ROS 2 params-file format):
 #   decision_point_replay --ros-args --params-file config/replay.yaml
-decision_point_replay:
+/**/decision_point_replay:
   ros__parameters:
     bag: demo_synthetic.mcap       # .mcap / .db3 file, rosbag2 directory, or an installed recording
     output: out/deploy_commands.mcap                      # commands received ("" = not written)

@@ -1,7 +1,7 @@
 # carrier_simulator parameters (ROS 2 params-file format):
 #   carrier_simulator --ros-args --params-file config/simulator.yaml
 # Pair it with deploy_planner configured for the same carriers (conflict_radius = 2 * sensing_radius).
-carrier_simulator:
+/**/carrier_simulator:
   ros__parameters:
     carrier_ids: [c0, c1, c2]
     passengers: [3]                # one value = every carrier

@@ -258,9 +258,11 @@ def _read_yaml(path: Path) -> object:
 
 
 def section_keys(node_name: str, namespace: str = "/") -> set[str]:
-    """The keys of a params file that address this node: its name, ``/name`` and ``/ns/name``."""
-    ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
-    return {node_name, f"/{node_name}", f"{ns}/{node_name}"}
+    """The keys of a params file that address this node, as rcl matches them: ``/**/name`` (any
+    namespace) and its fully qualified name with or without the leading slash (``/ns/name``,
+    ``ns/name``). A bare ``name`` is ``/name``: the node in the root namespace only."""
+    qualified = ("/" + namespace.strip("/") if namespace.strip("/") else "") + f"/{node_name}"
+    return {f"/**/{node_name}", qualified, qualified.lstrip("/")}
 
 
 def params_sections(
@@ -268,9 +270,9 @@ def params_sections(
 ) -> tuple[dict[str, Value], dict[str, Value]]:
     """(``/**`` parameters, the node's own parameters) of a ROS 2 params file.
 
-    The node's own section is keyed by its name, ``/name`` or ``/namespace/name``::
+    The node's own section is keyed as `section_keys` says (``/**/name`` in any namespace)::
 
-        deploy_planner:
+        /**/deploy_planner:
           ros__parameters:
             carrier_ids: [c0, c1]
 
@@ -299,7 +301,8 @@ def params_sections(
             raise ConfigError(f"params file {path}: '{key}' must hold a 'ros__parameters' mapping")
         (wildcard if is_wild else own).update(params)
     if require and not found:
-        raise ConfigError(f"params file {path}: no '{node_name}: ros__parameters:' section")
+        here = f"/{namespace.strip('/')}/{node_name}" if namespace.strip("/") else node_name
+        raise ConfigError(f"params file {path}: no '/**/{node_name}:' or '{here}:' section (ros__parameters)")
     return wildcard, own
 
 

@@ -141,7 +141,8 @@ def test_every_named_file_is_installed(tree, declared):
 
 
 def test_node_names_match_their_parameter_files(tree, declared):
-    """Each node's default parameter file has a section for its name, so the parameters apply."""
+    """Each node's default parameter file has a `/**/<name>` section, so the parameters apply in the
+    launch file's namespace (rcl reads a bare `<name>:` as `/<name>`, the root namespace only)."""
     installed = installed_data_files()
     files = {
         "deploy_planner": "params_file",
@@ -153,16 +154,17 @@ def test_node_names_match_their_parameter_files(tree, declared):
         assert name == literal(keyword(node, "executable"))
         source = installed[share_path(keyword(declared[files[name]], "default_value"))]
         sections = yaml.safe_load(source.read_text())
-        assert "ros__parameters" in sections[name]
+        own = sections[f"/**/{name}"]
+        assert "ros__parameters" in own
         overrides = [e for e in keyword(node, "parameters").elts if isinstance(e, ast.Dict)]
         for override in overrides:
             for key in override.keys:
                 # an override names a parameter the node's file documents (or ROS's use_sim_time)
-                assert literal(key) == "use_sim_time" or literal(key) in sections[name]["ros__parameters"]
+                assert literal(key) == "use_sim_time" or literal(key) in own["ros__parameters"]
 
 
 def test_replay_parameter_file_names_an_installed_recording_not_a_source_path():
     params = yaml.safe_load((ROOT / "config" / "replay.yaml").read_text())
-    bag = params["decision_point_replay"]["ros__parameters"]["bag"]
+    bag = params["/**/decision_point_replay"]["ros__parameters"]["bag"]
     assert "/" not in bag, "config/replay.yaml names its recording by a source-tree path"
     assert f"share/{PACKAGE}/data/{bag}" in installed_data_files()

@@ -1,6 +1,6 @@
 """launch/carrier_onboard.launch.py and config/onboard.yaml, checked without the launch runtime: the
 executables are console scripts, the files are installed, each node's section of the params file
-is its node name, and the shipped parameters pass the nodes' schemas."""
+is `/**/<node name>` (any carrier namespace), and the shipped parameters pass the nodes' schemas."""
 
 from __future__ import annotations
 
@@ -44,9 +44,9 @@ def test_shipped_parameters_pass_the_schemas():
 
     data = yaml.safe_load(CONFIG.read_text())
     for module in (frontier_value_source, passenger_release, carrier_planner):
-        values = validate(module.PARAMETERS, data[module.NODE_NAME]["ros__parameters"])
+        values = validate(module.PARAMETERS, data[f"/**/{module.NODE_NAME}"]["ros__parameters"])
         assert values  # every name known, every value in range
-    release = data["passenger_release"]["ros__parameters"]
+    release = data["/**/passenger_release"]["ros__parameters"]
     passenger_release.release_settings(validate(passenger_release.PARAMETERS, release))
-    planner = data["carrier_planner"]["ros__parameters"]
+    planner = data["/**/carrier_planner"]["ros__parameters"]
     carrier_planner.carrier_config(validate(carrier_planner.PARAMETERS, planner))

@@ -446,7 +446,7 @@ def test_bad_configuration_fails_the_configure_transition(ros_context):
 
 
 def test_params_file_sections_follow_the_namespace(tmp_path):
-    """A node in /fleet_a reads `/**`, `deploy_planner` and `/fleet_a/deploy_planner`, not
+    """A node in /fleet_a reads `/**`, `/**/deploy_planner` and `/fleet_a/deploy_planner`, not
     `/fleet_b/deploy_planner`; a ROS-args file without a section for it is not an error."""
     from marsupial_deploy_ros.nodes.common import own_unknown, params_sections, plain_overrides, ros_namespace
     from marsupial_deploy_ros.nodes.deploy_planner import PARAMETERS
@@ -466,3 +466,74 @@ def test_params_file_sections_follow_the_namespace(tmp_path):
     other = tmp_path / "other.yaml"
     other.write_text("controller_server:\n  ros__parameters:\n    frequency: 20.0\n")
     assert own_unknown([str(other)], "deploy_planner", PARAMETERS) is None
+
+
+@pytest.mark.parametrize(
+    "key",
+    [
+        "deploy_planner",
+        "/deploy_planner",
+        "/**/deploy_planner",
+        "/**",
+        "fleet_a/deploy_planner",
+        "/fleet_a/deploy_planner",
+        "/fleet_b/deploy_planner",
+    ],
+)
+@pytest.mark.parametrize("namespace", ["/", "/fleet_a"])
+def test_params_file_sections_are_the_ones_rcl_applies(ros_context, tmp_path, key, namespace):
+    """The package's reader (plain --params-file, the unknown-name check) takes a section for this
+    node exactly when rcl applies it to the node under --ros-args --params-file."""
+    from rclpy.node import Node
+
+    from marsupial_deploy_ros.nodes.common import params_sections
+
+    params = tmp_path / "p.yaml"
+    params.write_text(f"{key}:\n  ros__parameters:\n    probe_value: 7\n")
+    node = Node(
+        "deploy_planner",
+        namespace=namespace,
+        context=ros_context,
+        cli_args=["--ros-args", "--params-file", str(params)],
+        automatically_declare_parameters_from_overrides=True,
+    )
+    try:
+        by_rcl = node.has_parameter("probe_value")
+    finally:
+        node.destroy_node()
+    wildcard, own = params_sections(params, "deploy_planner", namespace, require=False)
+    assert ("probe_value" in {**wildcard, **own}) == by_rcl
+
+
+@pytest.mark.parametrize(
+    ("script", "config"),
+    [
+        ("deploy_planner", "planner.yaml"),
+        ("decision_point_replay", "replay.yaml"),
+        ("carrier_simulator", "simulator.yaml"),
+        ("frontier_value_source", "onboard.yaml"),
+        ("passenger_release", "onboard.yaml"),
+        ("carrier_planner", "onboard.yaml"),
+    ],
+)
+def test_shipped_params_files_reach_a_namespaced_node(ros_context, script, config):
+    """`-r __ns:=/fleet_a --params-file config/<file>` (the launch files' namespaces): rcl applies
+    the shipped file's section for the node in any namespace."""
+    from rclpy.node import Node
+
+    path = Path(__file__).resolve().parents[2] / "config" / config
+    node = Node(
+        script,
+        namespace="/fleet_a",
+        context=ros_context,
+        cli_args=["--ros-args", "--params-file", str(path)],
+        automatically_declare_parameters_from_overrides=True,
+    )
+    try:
+        applied = set(node.get_parameters_by_prefix(""))
+    finally:
+        node.destroy_node()
+    from marsupial_deploy_ros.nodes.common import params_sections
+
+    _wildcard, own = params_sections(path, script, "/fleet_a")
+    assert own and set(own) <= applied

@@ -62,7 +62,7 @@ def test_params_file_wildcard_and_node_sections(tmp_path):
     [
         ("deploy_planner: [1, 2\n", "invalid YAML"),
         ("- a\n- b\n", "mapping of node names"),
-        ("other:\n  ros__parameters: {a: 1}\n", "no 'deploy_planner: ros__parameters:' section"),
+        ("other:\n  ros__parameters: {a: 1}\n", r"no '/\*\*/deploy_planner:' or 'deploy_planner:' section"),
         ("deploy_planner:\n  ros__parameters: [1]\n", "ros__parameters"),
     ],
 )
