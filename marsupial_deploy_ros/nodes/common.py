@@ -1,7 +1,7 @@
-"""What the three nodes share: topic names, QoS, typed parameter declaration, params files, start-up.
+"""What the nodes share: topic names, QoS, typed parameter declaration, params files, start-up.
 
 Topic names are relative (``<carrier_id>/decision_point``), so ``__ns`` and remaps move them;
-``/diagnostics`` is the one absolute name. Parameters come from one schema
+``/diagnostics``, ``/clock`` and the fleet topic (``/fleet/state``) are absolute. Parameters come from one schema
 (mission.parameters.ParameterSpec) and are declared with typed, ranged, read-only-unless-tunable
 ROS descriptors. An unknown parameter name that reaches the node through ROS (a ``/**:``
 section, ``-p``) is a warning; one in the node's own section of a params file is an error.
