@@ -1,10 +1,11 @@
 """What the nodes share: topic names, QoS, typed parameter declaration, params files, start-up.
 
 Topic names are relative (``<carrier_id>/decision_point``), so ``__ns`` and remaps move them;
-``/diagnostics``, ``/clock`` and the fleet topic (``/fleet/state``) are absolute. Parameters come from one schema
-(mission.parameters.ParameterSpec) and are declared with typed, ranged, read-only-unless-tunable
-ROS descriptors. An unknown parameter name that reaches the node through ROS (a ``/**:``
-section, ``-p``) is a warning; one in the node's own section of a params file is an error.
+``/diagnostics``, ``/clock`` and the fleet topic (``/fleet/state``) are absolute. Parameters come
+from one schema (mission.parameters.ParameterSpec) and are declared with typed, ranged,
+read-only-unless-tunable ROS descriptors. An unknown parameter name that reaches the node through
+ROS (a ``/**:`` section, ``-p``) is a warning; one in the node's own section of a params file
+(``/**/<node>:`` or its full name) is an error.
 """
 
 from __future__ import annotations
