@@ -137,3 +137,12 @@ def test_every_launch_argument_shown_is_declared(page):
         declared = _launch_arguments(words[3])
         for name in re.findall(r"(?<![\w-])(\w+):=", " ".join(words[4:])):
             assert name in declared, f"{page.name}: {command!r}: {words[3]} declares no argument {name!r}"
+
+
+def test_the_readme_node_table_lists_every_node():
+    """Every node console script of setup.py has its row in the README's node table."""
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    scripts = re.findall(r'"(\w+) = marsupial_deploy_ros\.nodes\.console:', (ROOT / "setup.py").read_text())
+    assert sorted(scripts) == sorted(NODE_SCRIPTS)
+    for script in scripts:
+        assert f"\n| `{script}` |" in readme, script
