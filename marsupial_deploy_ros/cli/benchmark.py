@@ -49,20 +49,40 @@ def _optimality_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--trials", type=int, default=d.trials, help="paired trials per instance (default 30)"
     )
-    parser.add_argument("--seed", type=int, default=d.seed)
+    parser.add_argument(
+        "--seed", type=int, default=d.seed, help="seed of instances, trials and planners (default 0)"
+    )
     parser.add_argument(
         "--planners",
         default=d.planners,
-        help="comma list; options as name:key=value, e.g. rollout_ssap:iterations=1024",
+        help=f"comma list, options as name:key=value (rollout_ssap:iterations=1024); default {d.planners}",
     )
-    parser.add_argument("--mcts-iterations", type=int, default=d.mcts_iterations)
-    parser.add_argument("--closed-loop", default=d.closed_loop, help="planners compared with mcts_ssap")
-    parser.add_argument("--fig42-overlaps", type=_int_list, default=list(d.fig42_overlaps))
-    parser.add_argument("--fig42-trials", type=int, default=d.fig42_trials)
-    parser.add_argument("--subt-scenario", default=None, help="SubT 3-carrier scenario (default: shipped)")
-    parser.add_argument("--subt-trials", type=int, default=d.subt_trials)
     parser.add_argument(
-        "--subt-seeds", type=int, default=d.subt_seeds, help="planner seeds on each recorded trial"
+        "--mcts-iterations",
+        type=int,
+        default=d.mcts_iterations,
+        help="mcts_ssap iterations per decision (10000)",
+    )
+    parser.add_argument(
+        "--closed-loop",
+        default=d.closed_loop,
+        help=f"planners compared with mcts_ssap (default {d.closed_loop})",
+    )
+    parser.add_argument(
+        "--fig42-overlaps",
+        type=_int_list,
+        default=list(d.fig42_overlaps),
+        help="Fig. 4.2 overlap counts (0,5,10,15,20)",
+    )
+    parser.add_argument(
+        "--fig42-trials", type=int, default=d.fig42_trials, help="Fig. 4.2 trials per overlap count (30)"
+    )
+    parser.add_argument("--subt-scenario", default=None, help="SubT 3-carrier scenario (default: shipped)")
+    parser.add_argument(
+        "--subt-trials", type=int, default=d.subt_trials, help="SubT trials sampled from its priors (30)"
+    )
+    parser.add_argument(
+        "--subt-seeds", type=int, default=d.subt_seeds, help="planner seeds on each recorded trial (5)"
     )
     parser.add_argument("--skip", default="", help="comma list of parts to skip: optimality,fig42,subt")
     parser.add_argument("--json", dest="json_out", default=None, help="write the JSON here ('-' = stdout)")
@@ -82,9 +102,16 @@ def _comms_args(p: argparse.ArgumentParser) -> None:
     """Options of `marsupial-deploy benchmark comms` (experiments.decentralized.Settings)."""
     p.add_argument("--trials", type=pos_int, default=30, help="paired trials per instance (30)")
     p.add_argument("--seed", type=seed, default=0, help="seed of trials and planners (0)")
-    p.add_argument("--losses", type=_float_list, default=[0.0, 0.25, 0.5, 0.9, 1.0], help="message losses")
+    p.add_argument(
+        "--losses",
+        type=_float_list,
+        default=[0.0, 0.25, 0.5, 0.9, 1.0],
+        help="message losses (0,0.25,0.5,0.9,1)",
+    )
     p.add_argument("--delays", type=_int_list, default=[0, 1, 2], help="message delays in stages (0,1,2)")
-    p.add_argument("--overlaps", type=_int_list, default=[5, 10, 20], help="Fig. 4.2 overlap counts")
+    p.add_argument(
+        "--overlaps", type=_int_list, default=[5, 10, 20], help="Fig. 4.2 overlap counts (5,10,20)"
+    )
     p.add_argument("--samples", type=pos_int, default=256, help="dec_rollout futures per decision (256)")
     p.add_argument("--rollout-samples", type=pos_int, default=256, help="rollout_ssap futures (256)")
     p.add_argument("--subt-scenario", default=None, help="SubT team scenario (default: shipped)")
