@@ -13,7 +13,8 @@
     num_stages: 10
     prior: "poisson:lam=4"         # or cmp:lam=3,nu=0.7, normal:mean=1,std=2, ...
     prior_recording: ""            # fit the family of `prior` to this recording's values instead
-    algorithm: rollout_fleet       # rollout_fleet | rollout_ssap | lookahead_ssap | mcts_ssap | mcts_random | ssap | random | exact
+    algorithm: rollout_fleet       # any online planner (docs/planners.md): rollout_fleet | rollout_ssap | lookahead_ssap |
+                                   # mcts_ssap | mcts_random | ssap | ssap_conflict | exact | exact_binned | random | ...
     iterations: 0                  # samples (rollout) / iterations (MCTS) per decision (0 = planner default)
     time_budget: 0.0               # seconds per decision (0 = none; iterations keep it deterministic)
     exploration: 0.0               # MCTS exploration constant (0 = planner default)
