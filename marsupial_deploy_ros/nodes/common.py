@@ -359,6 +359,26 @@ def own_unknown(
     return None
 
 
+def unreached_section(paths: Iterable[str], node_name: str, namespace: str = "/") -> str | None:
+    """A ``--ros-args`` params file that holds a section keyed by the node's bare name but none that
+    reaches it in its namespace: rcl reads ``name:`` as ``/name`` and would skip it without a word."""
+    if not namespace.strip("/"):
+        return None
+    here = f"/{namespace.strip('/')}/{node_name}"
+    for path in paths:
+        data = _read_yaml(Path(path))
+        if not isinstance(data, dict):
+            continue
+        keys = {str(k) for k in data}
+        bare = keys & {node_name, f"/{node_name}"}
+        if bare and not keys & section_keys(node_name, namespace):
+            return (
+                f"params file {path}: section '{min(bare)}' is /{node_name} and does not reach {here}; "
+                f"key it '/**/{node_name}:' (any namespace) or '{here}:'"
+            )
+    return None
+
+
 N = TypeVar("N", bound=Node)
 
 
@@ -390,7 +410,8 @@ def run_node(
     argv = list(sys.argv if argv is None else argv)
     try:
         # the --ros-args params files through the bounded reader first: rcl never sees a hostile one
-        problem = own_unknown(ros_params_files(argv), name, specs, ros_namespace(argv))
+        files, namespace = ros_params_files(argv), ros_namespace(argv)
+        problem = own_unknown(files, name, specs, namespace) or unreached_section(files, name, namespace)
         plain = remove_ros_args(args=argv)[1:]
     except ConfigError as exc:
         print(f"{name}: error: {exc}", file=sys.stderr)

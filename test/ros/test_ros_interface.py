@@ -505,6 +505,28 @@ def test_params_file_sections_are_the_ones_rcl_applies(ros_context, tmp_path, ke
     assert ("probe_value" in {**wildcard, **own}) == by_rcl
 
 
+def test_a_bare_section_rcl_would_skip_is_one_line_and_exit_2(tmp_path, capsys):
+    """`deploy_planner:` given to /fleet_a/deploy_planner through --ros-args: rcl reads it as
+    /deploy_planner and would ignore it, so the start-up stops with the keys that reach the node."""
+    from marsupial_deploy_ros.nodes.common import unreached_section
+    from marsupial_deploy_ros.nodes.deploy_planner import main
+
+    bare = tmp_path / "bare.yaml"
+    bare.write_text("deploy_planner:\n  ros__parameters:\n    num_stages: 4\n")
+    argv = ["deploy_planner", "--ros-args", "-r", "__ns:=/fleet_a", "--params-file", str(bare)]
+    assert main(argv) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "'/**/deploy_planner:'" in lines[0], lines
+    assert "'/fleet_a/deploy_planner:'" in lines[0]
+    assert unreached_section([str(bare)], "deploy_planner", "/") is None  # the root node: rcl applies it
+    both = tmp_path / "both.yaml"
+    both.write_text(bare.read_text() + "/fleet_a/deploy_planner:\n  ros__parameters:\n    num_stages: 5\n")
+    assert unreached_section([str(both)], "deploy_planner", "/fleet_a") is None  # a root and a fleet_a one
+    other = tmp_path / "other.yaml"
+    other.write_text("decision_point_replay:\n  ros__parameters:\n    rate: 0.0\n")
+    assert unreached_section([str(other)], "deploy_planner", "/fleet_a") is None
+
+
 @pytest.mark.parametrize(
     ("script", "config"),
     [
