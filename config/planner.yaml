@@ -4,14 +4,17 @@
 # Without `scenario`, carrier_ids / passengers / num_stages / prior describe the mission; with
 # `scenario: <name>.yaml` (a scenario installed with the package, e.g. subt_alpha_team.yaml, or a
 # path) the scenario fixes them (leave them out then). prior_recording takes a path or a name too.
-deploy_planner:
+# The section key /**/deploy_planner reaches the node in any namespace (-r __ns:=/fleet_a, a launch
+# file's namespace); a bare `deploy_planner:` would reach only /deploy_planner.
+/**/deploy_planner:
   ros__parameters:
     carrier_ids: [c0, c1, c2]
     passengers: [3, 3, 3]          # per carrier (one value = every carrier)
     num_stages: 10
     prior: "poisson:lam=4"         # or cmp:lam=3,nu=0.7, normal:mean=1,std=2, ...
     prior_recording: ""            # fit the family of `prior` to this recording's values instead
-    algorithm: rollout_fleet       # rollout_fleet | rollout_ssap | lookahead_ssap | mcts_ssap | mcts_random | ssap | random | exact
+    algorithm: rollout_fleet       # any online planner (docs/planners.md): rollout_fleet | rollout_ssap | lookahead_ssap |
+                                   # mcts_ssap | mcts_random | ssap | ssap_conflict | exact | exact_binned | random | ...
     iterations: 0                  # samples (rollout) / iterations (MCTS) per decision (0 = planner default)
     time_budget: 0.0               # seconds per decision (0 = none; iterations keep it deterministic)
     exploration: 0.0               # MCTS exploration constant (0 = planner default)

@@ -1,10 +1,11 @@
-"""What the three nodes share: topic names, QoS, typed parameter declaration, params files, start-up.
+"""What the nodes share: topic names, QoS, typed parameter declaration, params files, start-up.
 
 Topic names are relative (``<carrier_id>/decision_point``), so ``__ns`` and remaps move them;
-``/diagnostics`` is the one absolute name. Parameters come from one schema
-(mission.parameters.ParameterSpec) and are declared with typed, ranged, read-only-unless-tunable
-ROS descriptors. An unknown parameter name that reaches the node through ROS (a ``/**:``
-section, ``-p``) is a warning; one in the node's own section of a params file is an error.
+``/diagnostics``, ``/clock`` and the fleet topic (``/fleet/state``) are absolute. Parameters come
+from one schema (mission.parameters.ParameterSpec) and are declared with typed, ranged,
+read-only-unless-tunable ROS descriptors. An unknown parameter name that reaches the node through
+ROS (a ``/**:`` section, ``-p``) is a warning; one in the node's own section of a params file
+(``/**/<node>:`` or its full name) is an error.
 """
 
 from __future__ import annotations
@@ -258,9 +259,11 @@ def _read_yaml(path: Path) -> object:
 
 
 def section_keys(node_name: str, namespace: str = "/") -> set[str]:
-    """The keys of a params file that address this node: its name, ``/name`` and ``/ns/name``."""
-    ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
-    return {node_name, f"/{node_name}", f"{ns}/{node_name}"}
+    """The keys of a params file that address this node, as rcl matches them: ``/**/name`` (any
+    namespace) and its fully qualified name with or without the leading slash (``/ns/name``,
+    ``ns/name``). A bare ``name`` is ``/name``: the node in the root namespace only."""
+    qualified = ("/" + namespace.strip("/") if namespace.strip("/") else "") + f"/{node_name}"
+    return {f"/**/{node_name}", qualified, qualified.lstrip("/")}
 
 
 def params_sections(
@@ -268,9 +271,9 @@ def params_sections(
 ) -> tuple[dict[str, Value], dict[str, Value]]:
     """(``/**`` parameters, the node's own parameters) of a ROS 2 params file.
 
-    The node's own section is keyed by its name, ``/name`` or ``/namespace/name``::
+    The node's own section is keyed as `section_keys` says (``/**/name`` in any namespace)::
 
-        deploy_planner:
+        /**/deploy_planner:
           ros__parameters:
             carrier_ids: [c0, c1]
 
@@ -299,7 +302,8 @@ def params_sections(
             raise ConfigError(f"params file {path}: '{key}' must hold a 'ros__parameters' mapping")
         (wildcard if is_wild else own).update(params)
     if require and not found:
-        raise ConfigError(f"params file {path}: no '{node_name}: ros__parameters:' section")
+        here = f"/{namespace.strip('/')}/{node_name}" if namespace.strip("/") else node_name
+        raise ConfigError(f"params file {path}: no '/**/{node_name}:' or '{here}:' section (ros__parameters)")
     return wildcard, own
 
 
@@ -355,6 +359,26 @@ def own_unknown(
     return None
 
 
+def unreached_section(paths: Iterable[str], node_name: str, namespace: str = "/") -> str | None:
+    """A ``--ros-args`` params file that holds a section keyed by the node's bare name but none that
+    reaches it in its namespace: rcl reads ``name:`` as ``/name`` and would skip it without a word."""
+    if not namespace.strip("/"):
+        return None
+    here = f"/{namespace.strip('/')}/{node_name}"
+    for path in paths:
+        data = _read_yaml(Path(path))
+        if not isinstance(data, dict):
+            continue
+        keys = {str(k) for k in data}
+        bare = keys & {node_name, f"/{node_name}"}
+        if bare and not keys & section_keys(node_name, namespace):
+            return (
+                f"params file {path}: section '{min(bare)}' is /{node_name} and does not reach {here}; "
+                f"key it '/**/{node_name}:' (any namespace) or '{here}:'"
+            )
+    return None
+
+
 N = TypeVar("N", bound=Node)
 
 
@@ -386,7 +410,8 @@ def run_node(
     argv = list(sys.argv if argv is None else argv)
     try:
         # the --ros-args params files through the bounded reader first: rcl never sees a hostile one
-        problem = own_unknown(ros_params_files(argv), name, specs, ros_namespace(argv))
+        files, namespace = ros_params_files(argv), ros_namespace(argv)
+        problem = own_unknown(files, name, specs, namespace) or unreached_section(files, name, namespace)
         plain = remove_ros_args(args=argv)[1:]
     except ConfigError as exc:
         print(f"{name}: error: {exc}", file=sys.stderr)
