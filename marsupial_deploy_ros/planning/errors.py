@@ -6,6 +6,8 @@ import numbers
 import reprlib
 from collections.abc import Sequence
 
+import numpy as np
+
 
 class PlanningError(ValueError):
     """Invalid input to the planning core; the message names the offending field or path.
@@ -26,10 +28,11 @@ def brief(value: object, limit: int = 60) -> str:
     """A short quotation of `value` for an error message: at most `limit` characters.
 
     Bounded work whatever the value (a huge, deep or alias-shared structure, a huge integer):
-    only a prefix is ever formatted. Every error message that quotes a user value uses it.
+    only a prefix is ever formatted. Every error message that quotes a user value uses it. A numpy
+    scalar is quoted as the Python value it holds (``0``, not ``np.int64(0)``).
     """
     try:
-        text = _REPR.repr(value)
+        text = _REPR.repr(value.item() if isinstance(value, np.generic) else value)
     except Exception:  # e.g. an int beyond the interpreter's digit limit
         text = f"<{type(value).__name__}>"
     text = " ".join(text.split())

@@ -49,7 +49,7 @@ class TrialResult:
 def check_seed(seed: int, field_name: str = "seed") -> int:
     """Seeds are integers >= 0 (numpy generators reject negative ones)."""
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
-        raise PlanningError(f"{field_name}: must be an integer >= 0, got {seed!r}") from None
+        raise PlanningError(f"{field_name}: must be an integer >= 0, got {brief(seed)}") from None
     return int(seed)
 
 
@@ -100,7 +100,9 @@ def check_last(problem: Problem, last: np.ndarray | None, field_name: str = "las
         return np.full(C, N - 1, dtype=np.int64)
     arr = np.asarray(last)
     if arr.shape != (C,) or not np.issubdtype(arr.dtype, np.integer) or np.any((arr < 0) | (arr >= N)):
-        raise PlanningError(f"{field_name}: must be {C} stage indices in 0..{N - 1}, got {last!r}") from None
+        raise PlanningError(
+            f"{field_name}: must be {C} stage indices in 0..{N - 1}, got {brief(last)}"
+        ) from None
     return arr.astype(np.int64)
 
 

@@ -6,13 +6,14 @@ The values are a sequence of numbers; reading them from files and recordings is 
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 from scipy import optimize, special
 
-from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.errors import PlanningError, brief
 from marsupial_deploy_ros.planning.priors import (
     CMP,
     CMP_EXACT_MODE,
@@ -26,6 +27,7 @@ from marsupial_deploy_ros.planning.priors import (
 
 FIT_FAMILIES = ("poisson", "cmp", "histogram")
 CMP_METHODS = ("mse", "mle")
+_LARGEST = sys.float_info.max  # a weight above it (an integer) is no float64
 # The CMP fit searches priors.LOG_LAM_BOUNDS x LOG_NU_BOUNDS with mode lam^(1/nu) <= CMP_EXACT_MODE.
 
 
@@ -36,15 +38,18 @@ def check_values(values: Any, field: str = "values", integer: bool = False) -> n
     arr = np.empty(len(values))
     for i, v in enumerate(values):
         if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating):
-            raise PlanningError(f"{field}[{i}]: must be a number, got {v!r}") from None
-        x = float(v)
+            raise PlanningError(f"{field}[{i}]: must be a number, got {brief(v)}") from None
+        try:
+            x = float(v)
+        except OverflowError:  # an integer beyond float64
+            x = math.inf
         if not math.isfinite(x):
-            raise PlanningError(f"{field}[{i}]: must be finite, got {x}") from None
+            raise PlanningError(f"{field}[{i}]: must be finite, got {brief(v)}") from None
         if x < 0:
-            raise PlanningError(f"{field}[{i}]: must be >= 0, got {v}") from None
+            raise PlanningError(f"{field}[{i}]: must be >= 0, got {brief(v)}") from None
         if integer and not x.is_integer():
             raise PlanningError(
-                f"{field}[{i}]: Poisson/CMP fits need integer counts, got {v} (use --family histogram)"
+                f"{field}[{i}]: Poisson/CMP fits need integer counts, got {brief(v)} (use --family histogram)"
             ) from None
         arr[i] = x
     if arr.size == 0:
@@ -94,7 +99,7 @@ def fit_cmp(values: Sequence[float], method: str = "mse") -> CMP:
     """CMP(lam, nu) fitted by ``mse`` (mean-squared error between the CMP pmf and the histogram on
     0..max(values), the thesis's method) or ``mle`` (maximum likelihood)."""
     if method not in CMP_METHODS:
-        raise PlanningError(f"method: must be one of {', '.join(CMP_METHODS)}, got {method!r}") from None
+        raise PlanningError(f"method: must be one of {', '.join(CMP_METHODS)}, got {brief(method)}") from None
     x = check_values(values, integer=True)
     if float(x.max()) == 0:
         raise PlanningError("values: all zero; a CMP prior needs lam > 0") from None
@@ -143,20 +148,15 @@ def fit_prior(values: Sequence[float], family: str, method: str = "mse"):
         return fit_cmp(values, method)
     if family == "histogram":
         return fit_histogram(values)
-    raise PlanningError(f"family: must be one of {', '.join(FIT_FAMILIES)}, got {family!r}") from None
+    raise PlanningError(f"family: must be one of {', '.join(FIT_FAMILIES)}, got {brief(family)}") from None
 
 
 def hyperprior_of(prior, weight: float):
     """The uncertain (learning) form of a fitted prior, trusting it like ``weight`` observations:
     Poisson(lam) -> poisson_gamma(shape = weight lam, rate = weight) (predictive mean lam);
     a histogram -> dirichlet with concentration weight x its pmf; CMP(lam, nu) -> cmp_refit."""
-    if (
-        isinstance(weight, bool)
-        or not isinstance(weight, int | float)
-        or not math.isfinite(weight)
-        or weight <= 0
-    ):
-        raise PlanningError(f"weight: must be a number > 0, got {weight!r}") from None
+    if isinstance(weight, bool) or not isinstance(weight, int | float) or not 0 < weight <= _LARGEST:
+        raise PlanningError(f"weight: must be a number > 0, got {brief(weight)}") from None
     if isinstance(prior, Poisson):
         spec = {"family": "poisson_gamma", "shape": weight * prior.lam, "rate": float(weight)}
     elif isinstance(prior, CMP):

@@ -100,7 +100,7 @@ def horizon_from_spec(spec: Any, field: str = "hazard") -> Horizon:
         if set(spec) != {"stages", "probs"}:
             raise PlanningError(
                 f"{field}: a distribution over N is {{stages: [N, ...], probs: [p, ...]}}, got keys "
-                f"{sorted(map(str, spec))}"
+                f"{brief(sorted(map(str, spec)))}"
             ) from None
         ns, ps = spec["stages"], spec["probs"]
         for key, seq in (("stages", ns), ("probs", ps)):
@@ -142,10 +142,11 @@ def horizon_from_spec(spec: Any, field: str = "hazard") -> Horizon:
 
 def horizons_from_spec(spec: Any, carriers: Sequence[str], field: str = "hazard") -> tuple[Horizon, ...]:
     """One Horizon per carrier from a ``hazard`` spec: one spec for every carrier, or a mapping carrier
-    -> spec. A mapping is per carrier unless its keys are exactly {stages, probs} (a distribution over
-    N); a carrier it leaves out has the known horizon, and a key naming no carrier is refused."""
+    -> spec. A mapping is per carrier unless a key is stages or probs and names no carrier: a
+    distribution over N, whose own check names a mistyped or missing key; a carrier a per-carrier
+    mapping leaves out has the known horizon, and a key naming no carrier is refused."""
     ids = tuple(str(c) for c in carriers)
-    if isinstance(spec, Mapping) and set(map(str, spec)) != {"stages", "probs"}:
+    if isinstance(spec, Mapping) and not {"stages", "probs"} - set(ids) & set(map(str, spec)):
         by = {str(k): v for k, v in spec.items()}
         for k in spec:
             carrier_index(k, ids, field)
@@ -161,9 +162,9 @@ def parse_hazard(text: str, field: str = "--hazard") -> Horizon:
     try:
         values = [float(p) for p in parts]
     except ValueError:
-        raise PlanningError(f"{field}: not a number: {text!r}") from None
+        raise PlanningError(f"{field}: not a number: {brief(text)}") from None
     if not values or any(math.isnan(v) for v in values):
-        raise PlanningError(f"{field}: not a number: {text!r}") from None
+        raise PlanningError(f"{field}: not a number: {brief(text)}") from None
     return horizon_from_spec(values[0] if len(values) == 1 else values, field)
 
 

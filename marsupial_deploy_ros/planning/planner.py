@@ -21,7 +21,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from marsupial_deploy_ros.planning.errors import PlanningError, at_least, positive
+from marsupial_deploy_ros.planning.errors import PlanningError, at_least, brief, positive
 from marsupial_deploy_ros.planning.problem import Problem, StageState
 
 # Modules that register planners when imported, in registry order.
@@ -34,6 +34,13 @@ PLANNER_MODULES = (
     "marsupial_deploy_ros.planning.planners.decentralized",
     "marsupial_deploy_ros.planning.planners.nested",
 )
+# The per-decision budgets' upper limits, checked by make_planner (and by every command and the planner
+# node's parameters, before any work). Generous: a decision is taken while the carrier waits at its
+# point, so an hour of planning or 1,000 times the default 10,000 MCTS iterations (sampled futures:
+# 40,000 times rollout's 256) is never a plan, only a typo that would keep a run going for ever.
+MAX_ITERATIONS = 10_000_000
+MAX_TIME_BUDGET = 3600.0  # seconds
+
 # Init fields that are never options.
 _NOT_OPTIONS = frozenset({"name", "seed", "time_budget", "last_info"})
 
@@ -147,12 +154,25 @@ def make_planner(
     registry = load_planners()
     if name not in registry:
         known = ", ".join(sorted(registry)) or "(none registered)"
-        raise PlanningError(f"algorithm: unknown planner {name!r} (known: {known})") from None
+        raise PlanningError(f"algorithm: unknown planner {brief(name)} (known: {known})") from None
     if iterations is not None:
-        at_least("iterations", iterations, 1)
+        check_iterations(iterations)
     if time_budget is not None:
-        positive("time_budget", time_budget, "seconds")
+        check_time_budget(time_budget)
     return registry[name].build(seed, iterations, time_budget, options)
+
+
+def check_iterations(value: object, field: str = "iterations") -> None:
+    """An iteration budget (MCTS iterations or sampled futures per decision): a number in
+    1..MAX_ITERATIONS; else PlanningError naming `field`."""
+    at_least(field, value, 1)
+    if value > MAX_ITERATIONS:  # type: ignore[operator]  # a number: at_least checked it
+        raise PlanningError(f"{field}: must be <= {MAX_ITERATIONS}, got {brief(value)}") from None
+
+
+def check_time_budget(value: object, field: str = "time_budget") -> None:
+    """A time budget per decision: seconds in (0, MAX_TIME_BUDGET]; else PlanningError naming `field`."""
+    positive(field, value, "seconds", at_most=MAX_TIME_BUDGET)
 
 
 def _convert(key: str, value: Any, hint: Any) -> Any:
@@ -168,25 +188,25 @@ def _convert(key: str, value: Any, hint: Any) -> Any:
             return kind(value)
         except ValueError:
             allowed = ", ".join(str(m.value) for m in kind)
-            raise PlanningError(f"{key}: must be one of {allowed}, got {value!r}") from None
+            raise PlanningError(f"{key}: must be one of {allowed}, got {brief(value)}") from None
     if kind is bool:
         if not isinstance(value, bool | np.bool_):
-            raise PlanningError(f"{key}: must be true or false, got {value!r}") from None
+            raise PlanningError(f"{key}: must be true or false, got {brief(value)}") from None
         return bool(value)
     if isinstance(value, str) and kind in (int, float):
         try:
             value = kind(value.strip())
         except ValueError:
             what = "an integer" if kind is int else "a number"
-            raise PlanningError(f"{key}: must be {what}, got {value!r}") from None
+            raise PlanningError(f"{key}: must be {what}, got {brief(value)}") from None
     if kind is int:
         if isinstance(value, bool) or not (
             isinstance(value, int | np.integer) or (isinstance(value, float) and value.is_integer())
         ):
-            raise PlanningError(f"{key}: must be an integer, got {value!r}") from None
+            raise PlanningError(f"{key}: must be an integer, got {brief(value)}") from None
         return int(value)
     if kind is float:
         if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-            raise PlanningError(f"{key}: must be a number, got {value!r}") from None
+            raise PlanningError(f"{key}: must be a number, got {brief(value)}") from None
         return float(value)
     return value

@@ -28,7 +28,7 @@ def test_evaluate_refuses_a_non_number_iteration_budget(tmp_path, capfd):
     ("spec", "message"),
     [
         ("rollout_ssap:iterations=abc", "iterations: must be >= 1, got 'abc'"),
-        ("rollout_ssap:time_budget=soon", "time_budget: must be > 0 seconds, got 'soon'"),
+        ("rollout_ssap:time_budget=soon", "time_budget: must be in (0, 3600.0] seconds, got 'soon'"),
         ("rollout_fleet:rounds=0", "rounds: must be >= 1, got 0"),
         ("rollout_nested:first_share=2", "first_share: must be in (0, 1], got 2.0"),
     ],

@@ -23,7 +23,7 @@ def test_at_least_takes_every_number_at_or_above_its_bound(value):
         (np.float64(0.25), "0.25"),
         (float("nan"), "nan"),
         (True, "True"),
-        (np.bool_(True), "np.True_"),
+        (np.bool_(True), "True"),
         ("abc", "'abc'"),
         ("5", "'5'"),
         (None, "None"),
@@ -110,3 +110,25 @@ def test_positive_takes_its_unit_and_bound_by_keyword_only_the_bound():
     positive("first_share", 0.5, at_most=1)
     with pytest.raises(TypeError):
         positive("first_share", 0.5, "", 1)  # at_most is keyword-only: never taken for a unit's neighbour
+
+
+@pytest.mark.parametrize(
+    ("value", "shown"),
+    [
+        (np.int64(0), "0"),
+        (np.int32(-7), "-7"),
+        (np.uint8(255), "255"),
+        (np.float64(0.5), "0.5"),
+        (np.float32(1.5), "1.5"),
+        (np.float64("nan"), "nan"),
+        (np.bool_(False), "False"),
+        (np.str_("ab"), "'ab'"),
+    ],
+)
+def test_brief_quotes_a_numpy_scalar_as_the_python_value_it_holds(value, shown):
+    assert brief(value) == shown
+
+
+def test_brief_keeps_an_array_and_cuts_a_long_numpy_string():
+    assert brief(np.array([1, 2])) == "array([1, 2])"
+    assert brief(np.str_("x" * 500)) == brief("x" * 500) == "'" + "x" * 27 + "..." + "x" * 28 + "'"

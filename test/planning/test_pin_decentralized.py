@@ -514,3 +514,12 @@ def test_messages_are_delivered_at_their_stage_beyond_256():
     planner.decide(prob, stage_state(prob, obs, np.zeros((2, 259), dtype=bool), 257))
     assert planner.last_info["heard"] == [1, 1]
     assert planner.heard(0)[1].stage == 256 and planner.heard(1)[0].stage == 256
+
+
+def test_a_comms_that_is_no_model_is_one_brief_line():
+    with pytest.raises(PlanningError) as err:
+        DecentralizedPlanner(samples=4, comms="x" * 10**5)
+    text = str(err.value)
+    assert text.startswith("comms: must be a communication model, got 'xxx") and len(text) < 110
+    with pytest.raises(PlanningError, match=r"^comms: must be a communication model, got 3$"):
+        DecentralizedPlanner(samples=4, comms=np.int64(3))

@@ -8,6 +8,7 @@ import re
 
 import numpy as np
 import pytest
+from pin_helpers import NEG, message
 
 from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.errors import PlanningError, brief
@@ -75,6 +76,9 @@ def test_check_seed_at_its_limits():
             check_seed(bad)
     with pytest.raises(PlanningError, match=r"^trial_seed: must be an integer >= 0, got -2$"):
         check_seed(-2, "trial_seed")
+    assert message(check_seed, np.int64(-4)) == "seed: must be an integer >= 0, got -4"
+    assert message(check_seed, -(10**80)) == f"seed: must be an integer >= 0, got {NEG}"
+    assert len(message(check_seed, "7" * 10**5)) < 100
 
 
 def test_sample_trials_count_and_validity():
@@ -151,6 +155,8 @@ def test_check_last_at_its_limits():
             check_last(prob, np.array(bad))
     with pytest.raises(PlanningError, match=r"^ends: must be 2 "):
         check_last(prob, np.array([9, 9]), "ends")
+    huge = message(check_last, prob, np.arange(10**5))  # a huge array is quoted briefly
+    assert huge.startswith("last: must be 2 stage indices in 0..3, got array([") and len(huge) < 120
 
 
 def test_reached_keeps_the_last_stage():
@@ -282,7 +288,7 @@ def test_evaluate_one_builds_the_named_planner_with_its_seed_and_options():
         evaluate_one(prob, "ssap", obs, seed=0, max_support=3)
     with pytest.raises(PlanningError, match=r"^iterations: must be >= 1"):
         evaluate_one(prob, "mcts_ssap", obs, seed=0, iterations=0)
-    with pytest.raises(PlanningError, match=r"^time_budget: must be > 0"):
+    with pytest.raises(PlanningError, match=r"^time_budget: must be in \(0, 3600.0\] seconds, got 0$"):
         evaluate_one(prob, "oracle", obs, seed=0, time_budget=0)
     assert evaluate_one(prob, "oracle", obs, seed=0, time_budget=1.0).deployments.tolist() == [
         [True, False, False, False]

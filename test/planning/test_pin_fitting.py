@@ -5,9 +5,11 @@ hyperprior forms of each fitted family."""
 from __future__ import annotations
 
 import math
+import sys
 
 import numpy as np
 import pytest
+from pin_helpers import BIG, NEG, message
 from scipy import special
 
 from marsupial_deploy_ros.planning import fitting
@@ -286,3 +288,23 @@ def test_the_poisson_start_of_a_mean_below_one(monkeypatch, values):
     spy = _Spy(monkeypatch)
     fit_cmp(values, "mle")
     assert spy.calls[1]["x0"].tolist() == pytest.approx([math.log(np.mean(values)), 0.0], rel=1e-15)
+
+
+def test_values_and_weights_beyond_float64_and_huge_quotations_are_one_line():
+    # an integer beyond float64 is not finite (no OverflowError), and every quotation is brief
+    assert message(check_values, [10**400]) == f"values[0]: must be finite, got {BIG}"
+    assert message(check_values, [1, -(10**400)]) == f"values[1]: must be finite, got {NEG}"
+    assert message(check_values, [np.int64(-3)]) == "values[0]: must be >= 0, got -3"
+    assert message(check_values, [np.float64(2.5)], integer=True).startswith(
+        "values[0]: Poisson/CMP fits need integer counts, got 2.5 (use"
+    )
+    assert message(check_values, ["x" * 10**5]).startswith("values[0]: must be a number, got 'xxx")
+    assert len(message(check_values, ["x" * 10**5])) < 100
+    assert check_values([sys.float_info.max]).tolist() == [sys.float_info.max]
+    assert message(hyperprior_of, Poisson(2.0), 10**400) == f"weight: must be a number > 0, got {BIG}"
+    assert message(hyperprior_of, Poisson(2.0), -(10**400)) == f"weight: must be a number > 0, got {NEG}"
+    # the largest float passes the weight's check; the prior's own range then refuses its shape
+    assert message(hyperprior_of, Poisson(2.0), sys.float_info.max).startswith("prior.shape: ")
+    assert hyperprior_of(Poisson(2.0), 1e11).rate == 1e11
+    assert message(fit_cmp, [1, 2], "m" * 10**5).startswith("method: must be one of mse, mle, got 'mmm")
+    assert len(message(fit_prior, [1, 2], "f" * 10**5)) < 120

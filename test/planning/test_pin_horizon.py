@@ -248,8 +248,41 @@ def test_a_hazard_mapping_is_per_carrier_and_a_carrier_left_out_has_the_known_ho
 def test_a_hazard_key_naming_no_carrier_is_refused_by_name():
     with pytest.raises(PlanningError, match="^" + UNKNOWN_MESSAGE):
         horizons_from_spec(UNKNOWN, CARRIERS)
-    with pytest.raises(PlanningError, match=r"^hazard: unknown carrier 'stages' \(carriers: r1, r2, r3\)$"):
-        horizons_from_spec({"stages": [2], "probs": [1.0], "r1": 0.1}, CARRIERS)
+    with pytest.raises(PlanningError, match=r"^hazard: unknown carrier 'prob' \(carriers: r1, r2, r3\)$"):
+        horizons_from_spec({"r1": 0.1, "prob": [1.0]}, CARRIERS)
+
+
+@pytest.mark.parametrize(
+    ("spec", "keys"),
+    [
+        ({"stages": [2, 3]}, "['stages']"),
+        ({"probs": [1.0]}, "['probs']"),
+        ({"stage": [2], "probs": [1.0]}, "['probs', 'stage']"),
+        ({"stages": [2], "prob": [1.0]}, "['prob', 'stages']"),
+        ({"stages": [2], "probs": [1.0], "r1": 0.1}, "['probs', 'r1', 'stages']"),
+    ],
+)
+def test_a_mapping_with_stages_or_probs_naming_no_carrier_is_a_distribution_over_n(spec, keys):
+    # a mistyped or missing key of a distribution is named as such, not as an unknown carrier
+    with pytest.raises(PlanningError) as err:
+        horizons_from_spec(spec, CARRIERS)
+    form = "{stages: [N, ...], probs: [p, ...]}"
+    assert str(err.value) == f"hazard: a distribution over N is {form}, got keys {keys}"
+
+
+def test_a_carrier_named_stages_or_probs_keeps_its_per_carrier_hazard():
+    ids = ("stages", "r2")
+    assert horizons_from_spec({"stages": 0.5}, ids) == (Horizon((0.5,)), KNOWN)
+    assert horizons_from_spec({"stages": 0.5, "probs": 0.25}, ("stages", "probs")) == (
+        Horizon((0.5,)),
+        Horizon((0.25,)),
+    )
+    assert horizons_from_spec({"stages": [2], "probs": [1.0]}, ids) == (Horizon((0.0, 1.0)),) * 2
+    with pytest.raises(PlanningError, match=r"^hazard: a distribution over N is .* keys \['probs', 'r2'\]$"):
+        horizons_from_spec({"r2": 0.1, "probs": [1.0]}, ids)
+    huge = {f"k{i}": 0.1 for i in range(10_000)} | {"stages": [2]}
+    text = message(lambda s: horizons_from_spec(s, CARRIERS), huge)
+    assert text.startswith("hazard: a distribution over N is") and len(text) < 200
     with pytest.raises(PlanningError, match=r"^h: unknown carrier 'r9' \("):
         horizons_from_spec(UNKNOWN, CARRIERS, "h")
     with pytest.raises(PlanningError, match=r"^hazard\.r3: must be in \[0, 1\], got 2$"):

@@ -13,11 +13,15 @@ import pytest
 from marsupial_deploy_ros.planning import planner as registry
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.planner import (
+    MAX_ITERATIONS,
+    MAX_TIME_BUDGET,
     PLANNER_MODULES,
     HindsightPlanner,
     Planner,
     PlannerEntry,
     _convert,
+    check_iterations,
+    check_time_budget,
     is_hindsight,
     load_planners,
     make_planner,
@@ -191,9 +195,35 @@ def test_iteration_and_time_budgets_at_their_limits():
         with pytest.raises(PlanningError, match=rf"^iterations: must be >= 1, got {bad!r}$"):
             make_planner("mcts_ssap", iterations=bad)
     assert make_planner("oracle", time_budget=1e-9).time_budget == 1e-9
-    for bad in (0, -0.5, float("nan")):
-        with pytest.raises(PlanningError, match=r"^time_budget: must be > 0 seconds, got "):
+    for bad in (0, -0.5, float("nan"), float("inf"), 3600.5, 1e80, 10**400):
+        with pytest.raises(PlanningError, match=r"^time_budget: must be in \(0, 3600.0\] seconds, got "):
             make_planner("oracle", time_budget=bad)
+
+
+def test_the_budgets_upper_limits_are_the_documented_ones_inclusive():
+    # ten million iterations (or sampled futures) and an hour per decision: the planner node's
+    # parameter ranges and every command's flags
+    assert (MAX_ITERATIONS, MAX_TIME_BUDGET) == (10_000_000, 3600.0)
+    assert make_planner("mcts_ssap", iterations=10_000_000).iterations == 10_000_000
+    assert make_planner("rollout_ssap", iterations=10_000_000).samples == 10_000_000
+    assert make_planner("oracle", time_budget=3600.0).time_budget == 3600.0
+    assert make_planner("rollout_ssap", time_budget=3600).time_budget == 3600.0
+    huge = "100000000000000000...000"
+    for bad, shown in ((10_000_001, "10000001"), (1e13, "10000000000000.0"), (10**400, huge)):
+        with pytest.raises(PlanningError) as err:
+            make_planner("mcts_ssap", iterations=bad)
+        assert str(err.value).startswith(f"iterations: must be <= 10000000, got {shown}")
+        assert len(str(err.value)) < 120
+    over = r"^time_budget: must be in \(0, 3600.0\] seconds, got 3600.000001$"
+    with pytest.raises(PlanningError, match=over):
+        make_planner("rollout_ssap", time_budget=3600.000001)
+    with pytest.raises(PlanningError, match=r"^--time-budget: must be in \(0, 3600.0\] seconds, got 7200$"):
+        check_time_budget(7200, "--time-budget")
+    with pytest.raises(PlanningError, match=r"^--iterations: must be <= 10000000, got 10000001$"):
+        check_iterations(10_000_001, "--iterations")
+    with pytest.raises(PlanningError, match=r"^--iterations: must be >= 1, got 0$"):
+        check_iterations(0, "--iterations")
+    assert check_iterations(np.int64(10_000_000)) is None and check_time_budget(np.float64(1.5)) is None
 
 
 def test_the_registry_loads_every_planner_module_once():
@@ -246,8 +276,12 @@ def test_a_fixed_registry_field_is_never_an_option():
         ("rollout_nested", {"first_share": 0}, "first_share: must be in (0, 1], got 0.0"),
         ("rollout_nested", {"keep": 0}, "keep: must be >= 1, got 0"),
         ("rollout_ssap", {"iterations": "abc"}, "iterations: must be >= 1, got 'abc'"),
-        ("mcts_ssap", {"iterations": None, "time_budget": "x"}, "time_budget: must be > 0 seconds, got 'x'"),
-        ("rollout_fleet", {"time_budget": True}, "time_budget: must be > 0 seconds, got True"),
+        (
+            "mcts_ssap",
+            {"iterations": None, "time_budget": "x"},
+            "time_budget: must be in (0, 3600.0] seconds, got 'x'",
+        ),
+        ("rollout_fleet", {"time_budget": True}, "time_budget: must be in (0, 3600.0] seconds, got True"),
         ("dec_rollout", {"iterations": float("nan")}, "iterations: must be >= 1, got nan"),
     ],
 )

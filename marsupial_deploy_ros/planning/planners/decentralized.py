@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from marsupial_deploy_ros.planning.comms import NEVER, Comms
-from marsupial_deploy_ros.planning.errors import PlanningError, at_least
+from marsupial_deploy_ros.planning.errors import PlanningError, at_least, brief
 from marsupial_deploy_ros.planning.planner import register_planner
 from marsupial_deploy_ros.planning.priors import PointPriors
 from marsupial_deploy_ros.planning.problem import Problem, StageState
@@ -160,7 +160,7 @@ class DecentralizedPlanner:
         at_least("iterations", self.samples, 1, "samples")
         at_least("horizon", self.horizon, 0, "stages")
         if self.comms is not None and not isinstance(self.comms, Comms):
-            raise PlanningError(f"comms: must be a communication model, got {self.comms!r}") from None
+            raise PlanningError(f"comms: must be a communication model, got {brief(self.comms)}") from None
 
     # -- mission bookkeeping ---------------------------------------------------------------------------
     def reset(self, problem: Problem) -> None:
