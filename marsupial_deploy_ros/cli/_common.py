@@ -47,16 +47,37 @@ seed = checked(int, lambda v: v >= 0, "an integer >= 0")  # numpy generators rej
 pos_float = checked(float, lambda v: math.isfinite(v) and v > 0, "a number > 0", show_text=True)
 
 
+def _check_options(args: argparse.Namespace, names: tuple[str, ...], check: Callable[..., Any]) -> None:
+    """``check(value, "--option-name")`` for each of ``names`` (attributes of ``args``) that is set."""
+    for name in names:
+        value = getattr(args, name)
+        if value is not None:
+            check(value, "--" + name.replace("_", "-"))
+
+
 def check_trial_counts(args: argparse.Namespace, *names: str) -> None:
     """The trial counts among ``args`` (attribute names; unset ones skipped) within the core's one
     limit (``planning.evaluation.check_trials``), checked before a command does any work; the
     PlanningError names the option (``--trials: must be <= 1000000, got ...``)."""
     from marsupial_deploy_ros.planning.evaluation import check_trials
 
-    for name in names:
-        value = getattr(args, name)
-        if value is not None:
-            check_trials(value, "--" + name.replace("_", "-"))
+    _check_options(args, names, check_trials)
+
+
+def check_iteration_counts(args: argparse.Namespace, *names: str) -> None:
+    """Per-decision iteration budgets (MCTS iterations, sampled futures) among ``args`` within the
+    core's limit (``planning.planner.check_iterations``: 1..MAX_ITERATIONS), as ``check_trial_counts``."""
+    from marsupial_deploy_ros.planning.planner import check_iterations
+
+    _check_options(args, names, check_iterations)
+
+
+def check_time_budgets(args: argparse.Namespace, *names: str) -> None:
+    """Per-decision time budgets among ``args`` within the core's limit
+    (``planning.planner.check_time_budget``: (0, MAX_TIME_BUDGET] seconds), as ``check_trial_counts``."""
+    from marsupial_deploy_ros.planning.planner import check_time_budget
+
+    _check_options(args, names, check_time_budget)
 
 
 def add_executor_arguments(parser: argparse.ArgumentParser) -> None:
@@ -94,7 +115,12 @@ class ProgressBar:
             from tqdm import tqdm
 
             self._bar = tqdm(  # starts at `done`: the rate counts the work seen while the bar shows
-                total=total, initial=done, desc=self.desc, unit=self.unit, unit_scale=True, file=sys.stderr,
+                total=total,
+                initial=done,
+                desc=self.desc,
+                unit=self.unit,
+                unit_scale=True,
+                file=sys.stderr,
                 leave=False,
             )
         self._bar.total = total

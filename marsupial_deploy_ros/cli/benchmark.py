@@ -8,25 +8,33 @@ from typing import Any
 
 from marsupial_deploy_ros.cli._common import (
     add_executor_arguments,
+    check_iteration_counts,
     check_trial_counts,
     nonneg_int,
     pos_int,
     seed,
     write_json,
 )
+from marsupial_deploy_ros.planning.errors import brief
+from marsupial_deploy_ros.planning.planner import MAX_ITERATIONS
 
 
 def _int_list(text: str) -> list[int]:
     try:
         return [int(v) for v in text.split(",") if v.strip()]
     except ValueError:
-        raise argparse.ArgumentTypeError(f"must be comma-separated integers, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"must be comma-separated integers, got {brief(text)}") from None
 
 
 def _speed_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--decisions", type=pos_int, default=20, help="decisions timed per planner (20)")
     p.add_argument("--quality-trials", type=pos_int, default=10, help="trials for the reward comparison (10)")
-    p.add_argument("--iterations", type=pos_int, default=10_000, help="MCTS iterations per decision (10000)")
+    p.add_argument(
+        "--iterations",
+        type=pos_int,
+        default=10_000,
+        help=f"MCTS iterations per decision (10000; <= {MAX_ITERATIONS})",
+    )
     p.add_argument("--fleet-trials", type=pos_int, default=30, help="rollout_fleet's paired trials (30)")
     p.add_argument(
         "--fleet-missions",
@@ -44,25 +52,30 @@ def _optimality_args(parser: argparse.ArgumentParser) -> None:
 
     d = Settings()
     parser.add_argument(
-        "--instances", type=int, default=d.instances, help="random small instances (default 20)"
+        "--instances", type=pos_int, default=d.instances, help="random small instances (default 20)"
     )
     parser.add_argument(
-        "--trials", type=int, default=d.trials, help="paired trials per instance (default 30)"
+        "--trials", type=pos_int, default=d.trials, help="paired trials per instance (default 30)"
     )
-    parser.add_argument("--seed", type=int, default=d.seed)
+    parser.add_argument("--seed", type=seed, default=d.seed)
     parser.add_argument(
         "--planners",
         default=d.planners,
         help="comma list; options as name:key=value, e.g. rollout_ssap:iterations=1024",
     )
-    parser.add_argument("--mcts-iterations", type=int, default=d.mcts_iterations)
+    parser.add_argument(
+        "--mcts-iterations",
+        type=pos_int,
+        default=d.mcts_iterations,
+        help=f"MCTS iterations per decision (default {d.mcts_iterations}; at most {MAX_ITERATIONS})",
+    )
     parser.add_argument("--closed-loop", default=d.closed_loop, help="planners compared with mcts_ssap")
     parser.add_argument("--fig42-overlaps", type=_int_list, default=list(d.fig42_overlaps))
-    parser.add_argument("--fig42-trials", type=int, default=d.fig42_trials)
+    parser.add_argument("--fig42-trials", type=pos_int, default=d.fig42_trials)
     parser.add_argument("--subt-scenario", default=None, help="SubT 3-carrier scenario (default: shipped)")
-    parser.add_argument("--subt-trials", type=int, default=d.subt_trials)
+    parser.add_argument("--subt-trials", type=pos_int, default=d.subt_trials)
     parser.add_argument(
-        "--subt-seeds", type=int, default=d.subt_seeds, help="planner seeds on each recorded trial"
+        "--subt-seeds", type=pos_int, default=d.subt_seeds, help="planner seeds on each recorded trial"
     )
     parser.add_argument("--skip", default="", help="comma list of parts to skip: optimality,fig42,subt")
     parser.add_argument("--json", dest="json_out", default=None, help="write the JSON here ('-' = stdout)")
@@ -75,7 +88,7 @@ def _float_list(text: str) -> list[float]:
     try:
         return [float(v) for v in text.split(",") if v.strip()]
     except ValueError:
-        raise argparse.ArgumentTypeError(f"must be comma-separated numbers, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"must be comma-separated numbers, got {brief(text)}") from None
 
 
 def _comms_args(p: argparse.ArgumentParser) -> None:
@@ -85,8 +98,18 @@ def _comms_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--losses", type=_float_list, default=[0.0, 0.25, 0.5, 0.9, 1.0], help="message losses")
     p.add_argument("--delays", type=_int_list, default=[0, 1, 2], help="message delays in stages (0,1,2)")
     p.add_argument("--overlaps", type=_int_list, default=[5, 10, 20], help="Fig. 4.2 overlap counts")
-    p.add_argument("--samples", type=pos_int, default=256, help="dec_rollout futures per decision (256)")
-    p.add_argument("--rollout-samples", type=pos_int, default=256, help="rollout_ssap futures (256)")
+    p.add_argument(
+        "--samples",
+        type=pos_int,
+        default=256,
+        help=f"dec_rollout futures per decision (256; <= {MAX_ITERATIONS})",
+    )
+    p.add_argument(
+        "--rollout-samples",
+        type=pos_int,
+        default=256,
+        help=f"rollout_ssap futures (256; <= {MAX_ITERATIONS})",
+    )
     p.add_argument("--subt-scenario", default=None, help="SubT team scenario (default: shipped)")
     p.add_argument("--scale-carriers", type=pos_int, default=20, help="carriers of the timing part (20)")
     p.add_argument("--scale-stages", type=pos_int, default=200, help="stages of the timing part (200)")
@@ -105,6 +128,7 @@ def run_comms(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.planning.errors import PlanningError
 
     check_trial_counts(args, "trials")
+    check_iteration_counts(args, "samples", "rollout_samples")
     for opt in ("json", "markdown", "plot"):
         out = getattr(args, opt)
         if out and out != "-" and (Path(out).is_dir() or not Path(out).parent.is_dir()):
@@ -182,6 +206,7 @@ def run_speed(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.experiments.benchmark import speed
 
     check_trial_counts(args, "decisions", "quality_trials", "fleet_trials", "fleet_missions")
+    check_iteration_counts(args, "iterations")
     if args.json and args.json != "-":
         from pathlib import Path
 
@@ -217,7 +242,7 @@ def run_learning(args: argparse.Namespace) -> int:
     known = ("subt", "synthetic", "hazard", "bayes", "bayes_fleet", "latency", "order")
     for part in parts:
         if part not in known:
-            raise PlanningError(f"--parts: unknown part {part!r} (one of {', '.join(known)})") from None
+            raise PlanningError(f"--parts: unknown part {brief(part)} (one of {', '.join(known)})") from None
     config = LearningConfig(
         permutations=args.permutations,
         synthetic_trials=args.synthetic_trials,
@@ -243,7 +268,8 @@ def run_optimality(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.planning.evaluation import check_seed
 
     check_seed(getattr(args, "seed", 0), "--seed")  # numpy generators reject negative seeds
-    check_trial_counts(args, "trials", "fig42_trials", "subt_trials")
+    check_trial_counts(args, "instances", "trials", "fig42_trials", "subt_trials", "subt_seeds")
+    check_iteration_counts(args, "mcts_iterations")
     return int(optimality.run(optimality_settings(args)) or 0)
 
 

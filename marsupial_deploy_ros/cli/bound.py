@@ -13,6 +13,8 @@ from marsupial_deploy_ros.cli._common import check_trial_counts, nonneg_int, pos
 
 
 def register(subparsers: Any) -> None:
+    from marsupial_deploy_ros.experiments.bound import MAX_PENALTY_SCALE
+
     p = subparsers.add_parser(
         "bound",
         help="upper bound on the Bayes-optimal value (information relaxation)",
@@ -55,17 +57,21 @@ def register(subparsers: Any) -> None:
         type=float,
         default=1.0,
         metavar="S",
-        help="multiply the penalty by S (default 1; every S is valid, 0 = hindsight oracle)",
+        help=(
+            f"multiply the penalty by S (default 1; every S is valid, 0 = hindsight oracle; "
+            f"|S| at most {MAX_PENALTY_SCALE:g})"
+        ),
     )
     p.add_argument("--json", metavar="OUT", help="write JSON to OUT ('-' = stdout) instead of the summary")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from marsupial_deploy_ros.experiments.bound import upper_bound
+    from marsupial_deploy_ros.experiments.bound import check_penalty_scale, upper_bound
     from marsupial_deploy_ros.io.specs import load_scenario
 
     check_trial_counts(args, "trials")
+    check_penalty_scale(args.penalty_scale, "--penalty-scale")
     scenario = load_scenario(args.scenario)
     result = upper_bound(
         scenario.problem,

@@ -14,6 +14,8 @@ import numpy as np
 
 from marsupial_deploy_ros.cli._common import (
     ProgressBar,
+    check_iteration_counts,
+    check_time_budgets,
     check_trial_counts,
     pos_float,
     pos_int,
@@ -24,6 +26,8 @@ from marsupial_deploy_ros.planning.errors import PlanningError
 
 
 def register(subparsers: Any) -> None:
+    from marsupial_deploy_ros.planning.planner import MAX_ITERATIONS, MAX_TIME_BUDGET
+
     p = subparsers.add_parser(
         "evaluate",
         help="evaluate a deployment planner on a scenario file",
@@ -45,8 +49,18 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("--seed", type=seed, default=0, help="seed for sampled trials and planners (default 0)")
     budget = p.add_mutually_exclusive_group()
-    budget.add_argument("--iterations", type=pos_int, metavar="I", help="MCTS iterations per decision")
-    budget.add_argument("--time-budget", type=pos_float, metavar="SECONDS", help="seconds per decision")
+    budget.add_argument(
+        "--iterations",
+        type=pos_int,
+        metavar="I",
+        help=f"MCTS iterations (or sampled futures) per decision, at most {MAX_ITERATIONS}",
+    )
+    budget.add_argument(
+        "--time-budget",
+        type=pos_float,
+        metavar="SECONDS",
+        help=f"seconds per decision, at most {MAX_TIME_BUDGET:g}",
+    )
     p.add_argument(
         "--comms",
         metavar="SPEC",
@@ -122,6 +136,8 @@ def run(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.planning.planner import load_planners, make_planner
 
     check_trial_counts(args, "trials")
+    check_iteration_counts(args, "iterations")
+    check_time_budgets(args, "time_budget")
     scenario = load_scenario(args.scenario)
     problem = scenario.problem
     options: dict[str, Any] = {}

@@ -8,10 +8,18 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from marsupial_deploy_ros.cli._common import add_executor_arguments, check_trial_counts, pos_int, seed
+from marsupial_deploy_ros.cli._common import (
+    add_executor_arguments,
+    check_iteration_counts,
+    check_trial_counts,
+    pos_int,
+    seed,
+)
 
 
 def register(subparsers: Any) -> None:
+    from marsupial_deploy_ros.planning.planner import MAX_ITERATIONS
+
     p = subparsers.add_parser(
         "reproduce",
         help="reproduce the thesis's simulated comparisons (Figs. 3.3, 3.4, 4.2, 4.3)",
@@ -24,7 +32,12 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--trials", type=pos_int, help="trials per point for every figure (default 150 ch. 3, 50 ch. 4)"
     )
-    p.add_argument("--iterations", type=pos_int, default=10_000, help="MCTS iterations per stage (10000)")
+    p.add_argument(
+        "--iterations",
+        type=pos_int,
+        default=10_000,
+        help=f"MCTS iterations per stage (10000; at most {MAX_ITERATIONS})",
+    )
     p.add_argument("--overlaps", default="0-20", help="Fig. 4.2 overlap counts, e.g. '0-20' or '0-20:2'")
     p.add_argument("--carriers", default="2-6", help="Fig. 4.3 carrier counts (default 2-6)")
     add_executor_arguments(p)
@@ -43,14 +56,14 @@ def register(subparsers: Any) -> None:
 
 def _options(items: list[str]) -> dict:
     """KEY=VALUE strings -> dict (numbers parsed); checked by make_planner before any work."""
-    from marsupial_deploy_ros.planning.errors import PlanningError
+    from marsupial_deploy_ros.planning.errors import PlanningError, brief
     from marsupial_deploy_ros.planning.planner import make_planner
 
     out: dict = {}
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
-            raise PlanningError(f"--mcts-option: expected KEY=VALUE, got {item!r}") from None
+            raise PlanningError(f"--mcts-option: expected KEY=VALUE, got {brief(item)}") from None
         try:
             out[key.strip()] = int(value) if value.strip().lstrip("-").isdigit() else float(value)
         except ValueError:
@@ -65,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.planning.errors import PlanningError
 
     check_trial_counts(args, "trials")
+    check_iteration_counts(args, "iterations")
     out = Path(args.out)
     try:  # fail before hours of work, not after
         out.mkdir(parents=True, exist_ok=True)

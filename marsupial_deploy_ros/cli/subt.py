@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from marsupial_deploy_ros.cli._common import checked
+from marsupial_deploy_ros.cli._common import check_iteration_counts, check_trial_counts, checked
 
 # These accept inf (unlike evaluate's pos_float) and quote the text in their messages, as before.
 _positive = checked(float, lambda v: v > 0, "> 0", show_text=True)
@@ -102,6 +102,8 @@ def register(subparsers: Any) -> None:
     _frontier_options(q)
     q.set_defaults(func=run_frontier_counts)
 
+    from marsupial_deploy_ros.planning.planner import MAX_ITERATIONS
+
     r = subparsers.add_parser(
         "subt-compare",
         help="rerun the thesis's SubT comparisons (chapter 3 and 4) on the SubT recordings",
@@ -121,7 +123,12 @@ def register(subparsers: Any) -> None:
         "--variants", type=int, default=5, help="chapter 4 launch-schedule variants besides the base"
     )
     r.add_argument("--seeds", type=_count, default=5, help="seeds per stochastic planner per mission")
-    r.add_argument("--iterations", type=_count, default=2000, help="MCTS iterations per decision")
+    r.add_argument(
+        "--iterations",
+        type=_count,
+        default=2000,
+        help=f"MCTS iterations per decision (2000; at most {MAX_ITERATIONS})",
+    )
     r.add_argument("--extra", nargs="*", default=[], help="more chapter-4 planners (e.g. closed-loop ones)")
     r.add_argument("--seed", type=int, default=0, help="base seed")
     r.set_defaults(func=run_compare)
@@ -242,6 +249,8 @@ def run_frontier_counts(args: argparse.Namespace) -> int:
 def run_compare(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.subt.compare import CompareConfig, compare
 
+    check_iteration_counts(args, "iterations")
+    check_trial_counts(args, "seeds", "variants")
     config = CompareConfig(
         passengers=tuple(args.passengers),
         team_passengers=args.team_passengers,

@@ -26,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import math
+import numbers
 import time
 from dataclasses import dataclass, field
 
@@ -47,6 +48,21 @@ PILOT_TRIALS = 8  # trials on which Penalty.AUTO compares the candidates
 PILOT_SEED = 1_000_004
 PILOT_NODES = 20_000  # search nodes per pilot trial (a node budget: the choice does not depend on load)
 CV_TRIALS = 2_000  # trials that estimate the mean of the pilots' control variate (conflict-free oracle)
+# The largest penalty scale, either sign. Any finite scale keeps the penalty's mean zero, so every one
+# gives a valid bound, but the useful ones are near 1 (1 is exact without conflicts): the bound's
+# spread grows with the scale, and at 100 it is already a hundred times the penalty's own, so a larger
+# scale is a typo that prints absurd bounds (and, far enough, overflows).
+MAX_PENALTY_SCALE = 100.0
+
+
+def check_penalty_scale(scale: object, field: str = "penalty_scale") -> float:
+    """The one rule of a penalty scale (every penalty's, and the CLI's ``--penalty-scale``): a number in
+    [-MAX_PENALTY_SCALE, MAX_PENALTY_SCALE], 0 the hindsight oracle; else one PlanningError naming
+    `field`. Returns it as a float."""
+    if isinstance(scale, bool) or not isinstance(scale, numbers.Real) or not abs(scale) <= MAX_PENALTY_SCALE:
+        top = f"{MAX_PENALTY_SCALE:g}"
+        raise PlanningError(f"{field}: must be a number in [-{top}, {top}], got {brief(scale)}") from None
+    return float(scale)
 
 
 class Penalty(enum.Enum):
@@ -321,7 +337,7 @@ class BinnedPenalty:
     @staticmethod
     def check_scale(scale: float) -> None:
         """Refuse (one line) any scale but 1: the dynamic program charges the penalty as it is."""
-        if scale != 1.0:
+        if check_penalty_scale(scale) != 1.0:
             raise PlanningError("penalty_scale: the binned penalty is used at scale 1 only") from None
 
     def trial_value(self, observations: np.ndarray, scale: float = 1.0) -> float:
@@ -387,6 +403,7 @@ def controlled_reward(
     (without conflicts, and for an optimal planner, it is the optimum on every trial). A control
     variate for a planner's fraction of the bound, paired with the bound's trials."""
     prob = penalty.problem
+    scale = check_penalty_scale(scale)
     obs = check_observations(prob, observations)
     if isinstance(penalty, BinnedPenalty):
         return float(reward) - scale * penalty.path_charge(obs, np.asarray(deployments, dtype=bool))
@@ -423,6 +440,7 @@ def choose_penalty(
     and their bound stays valid whichever wins. Pilot searches stop after ``PILOT_NODES`` nodes each
     and never on the clock (the choice does not depend on the machine's load): a penalty whose search
     does not finish loses by its looser bound. Returns the choice and each candidate's pilot bound."""
+    scale = check_penalty_scale(scale)
     seeds = [s for s in (PILOT_SEED, PILOT_SEED + 1, PILOT_SEED + 2) if s != avoid_seed]
     pilot = sample_trials(problem, PILOT_TRIALS, seeds[0])
     C, N = len(problem.carriers), problem.stages
@@ -466,8 +484,7 @@ def upper_bound(
     zero, so every scale gives a valid bound; choose it on other trials than the ones reported, or
     the choice itself biases the bound down."""
     check_seed(seed)
-    if isinstance(scale, bool) or not isinstance(scale, int | float) or not math.isfinite(scale):
-        raise PlanningError(f"penalty_scale: must be a finite number, got {brief(scale)}") from None
+    scale = check_penalty_scale(scale)
     try:
         kind = Penalty(penalty)
     except ValueError:

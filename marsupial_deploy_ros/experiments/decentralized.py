@@ -20,9 +20,10 @@ import numpy as np
 from marsupial_deploy_ros.experiments.instances import fig42_problem
 from marsupial_deploy_ros.experiments.sweep import evaluate, mean_sem
 from marsupial_deploy_ros.planning.comms import Comms, Link
-from marsupial_deploy_ros.planning.errors import PlanningError
-from marsupial_deploy_ros.planning.evaluation import sample_trials, stage_state
-from marsupial_deploy_ros.planning.planner import make_planner
+from marsupial_deploy_ros.planning.conflicts import check_points
+from marsupial_deploy_ros.planning.errors import PlanningError, at_least, brief
+from marsupial_deploy_ros.planning.evaluation import check_trials, sample_trials, stage_state
+from marsupial_deploy_ros.planning.planner import check_iterations, make_planner
 from marsupial_deploy_ros.planning.problem import Problem
 
 CENTRAL = ("ssap", "ssap_conflict", "rollout_ssap")
@@ -50,9 +51,12 @@ class Settings:
     cells: list[tuple[float, int]] = field(init=False)
 
     def __post_init__(self) -> None:
-        for name in ("trials", "samples", "rollout_samples", "scale_carriers", "scale_stages", "workers"):
-            if int(getattr(self, name)) < 1:
-                raise PlanningError(f"{name}: must be >= 1, got {getattr(self, name)}") from None
+        for name in ("trials", "scale_carriers", "scale_stages", "workers"):
+            at_least(name, getattr(self, name), 1)
+        check_trials(self.trials)
+        check_iterations(self.samples, "samples")
+        check_iterations(self.rollout_samples, "rollout_samples")
+        check_points(self.scale_carriers, self.scale_stages, "scale_stages")
         for x in self.losses:
             Link(float(x))  # checks the range
         for d in self.delays:
@@ -60,7 +64,7 @@ class Settings:
         unknown = set(self.skip) - {"fig42", "subt", "scale"}
         if unknown:
             raise PlanningError(
-                f"skip: unknown part {sorted(unknown)[0]!r} (parts: fig42, subt, scale)"
+                f"skip: unknown part {brief(sorted(unknown)[0])} (parts: fig42, subt, scale)"
             ) from None
         # every delay at each loss below 1; a delay means nothing when every message is lost
         self.cells = [(float(x), int(d)) for x in self.losses for d in (self.delays if x < 1 else (0,))]

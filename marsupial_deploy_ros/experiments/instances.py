@@ -24,8 +24,8 @@ from __future__ import annotations
 import numpy as np
 from scipy import stats
 
-from marsupial_deploy_ros.planning.conflicts import Conflicts
-from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.conflicts import Conflicts, check_points
+from marsupial_deploy_ros.planning.errors import PlanningError, brief
 from marsupial_deploy_ros.planning.priors import pmf, poisson
 from marsupial_deploy_ros.planning.problem import Problem
 
@@ -93,7 +93,8 @@ def fig42_problem(
     the overlap count adds conflicts to the same instance. ``max_size`` caps the points per overlap.
     """
     if overlaps < 0:
-        raise PlanningError(f"overlaps: must be >= 0, got {overlaps}") from None
+        raise PlanningError(f"overlaps: must be >= 0, got {brief(overlaps)}") from None
+    check_points(carriers, stages)  # before any overlap is drawn
     rng = np.random.default_rng(seed)
     ov = random_overlaps(rng, carriers, stages, int(overlaps), max_size)
     ids = [f"r{c + 1}" for c in range(carriers)]
@@ -116,7 +117,7 @@ def describe(problem: Problem) -> dict:
 def _quantile_bins(prior, support: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(sorted values, their probs, each bin's mean, each bin's mass) of ``support`` equal-mass bins."""
     if isinstance(support, bool) or not isinstance(support, int) or support < 1:
-        raise PlanningError(f"support: must be an integer >= 1, got {support!r}") from None
+        raise PlanningError(f"support: must be an integer >= 1, got {brief(support)}") from None
     values, probs = (np.asarray(a, dtype=float) for a in prior.support())
     order = np.argsort(values, kind="stable")
     values, probs = values[order], probs[order] / probs.sum()
@@ -185,7 +186,7 @@ def truncated_team(
     """
     n = stages_per_carrier
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-        raise PlanningError(f"stages_per_carrier: must be an integer >= 1, got {n!r}") from None
+        raise PlanningError(f"stages_per_carrier: must be an integer >= 1, got {brief(n)}") from None
     if any(any(p is not row[0] for p in row) for row in problem.priors):
         raise PlanningError("prior: truncated_team needs one prior per carrier for every stage") from None
     C, N = problem.n_carriers, problem.stages

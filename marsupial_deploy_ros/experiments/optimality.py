@@ -37,9 +37,9 @@ import numpy as np
 from marsupial_deploy_ros.experiments.bound import controlled_reward, upper_bound
 from marsupial_deploy_ros.experiments.instances import describe, fig42_problem, random_instance
 from marsupial_deploy_ros.experiments.sweep import executor_for, mean_sem, run_jobs
-from marsupial_deploy_ros.planning.errors import PlanningError
-from marsupial_deploy_ros.planning.evaluation import decide_stage, sample_trials, stage_state
-from marsupial_deploy_ros.planning.planner import make_planner
+from marsupial_deploy_ros.planning.errors import PlanningError, at_least, brief
+from marsupial_deploy_ros.planning.evaluation import check_trials, decide_stage, sample_trials, stage_state
+from marsupial_deploy_ros.planning.planner import check_iterations, make_planner
 from marsupial_deploy_ros.planning.planners.exact import cached_solver
 
 
@@ -77,7 +77,9 @@ def _parse_spec(spec: str, mcts_iterations: int) -> tuple[str, str, dict]:
     name, options = parts[0], {}
     for item in parts[1:]:
         if "=" not in item:
-            raise PlanningError(f"planners: option {item!r} of {name} must be key=value") from None
+            raise PlanningError(
+                f"planners: option {brief(item)} of {brief(name)} must be key=value"
+            ) from None
         key, value = item.split("=", 1)
         try:
             options[key] = int(value)
@@ -482,15 +484,16 @@ def markdown(result: dict) -> str:
 def run(args: Settings, executor: Executor | None = None) -> int:
     """Run the benchmark parts on ``executor`` (default: ``executor_for(args.workers, args.scheduler)``);
     prints the Markdown table; returns 0."""
-    for name in ("instances", "trials", "fig42_trials", "subt_trials", "subt_seeds", "mcts_iterations"):
-        if getattr(args, name) < 1:
-            raise PlanningError(
-                f"{name.replace('_', '-')}: must be >= 1, got {getattr(args, name)}"
-            ) from None
+    for name in ("instances", "trials", "fig42_trials", "subt_trials", "subt_seeds"):
+        at_least(name, getattr(args, name), 1)  # each a count of trials, instances or seeds
+        check_trials(getattr(args, name), name)
+    check_iterations(args.mcts_iterations, "mcts_iterations")
     skip = {s.strip() for s in args.skip.split(",") if s.strip()}
     unknown = skip - {"optimality", "fig42", "subt"}
     if unknown:
-        raise PlanningError(f"skip: unknown part {sorted(unknown)[0]!r} (optimality, fig42, subt)") from None
+        raise PlanningError(
+            f"skip: unknown part {brief(sorted(unknown)[0])} (optimality, fig42, subt)"
+        ) from None
     specs = [_parse_spec(s, args.mcts_iterations) for s in args.planners.split(",") if s.strip()]
     for _, name, options in specs:  # validate names/options before any work
         _planner(name, options, 0)

@@ -40,6 +40,7 @@ from marsupial_deploy_ros.io.share import Resource, resolve
 from marsupial_deploy_ros.mission.errors import MissionError
 from marsupial_deploy_ros.mission.parameters import Kind, ParameterSpec, fail, validate
 from marsupial_deploy_ros.planning.conflicts import MAX_RADIUS, check_points
+from marsupial_deploy_ros.planning.planner import MAX_ITERATIONS, MAX_TIME_BUDGET
 from marsupial_deploy_ros.planning.problem import MAX_STAGES
 
 DEFAULT_ALGORITHM = "rollout_fleet"
@@ -119,7 +120,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         Kind.INTEGER,
         "planner iterations per decision (0 = planner default)",
         minimum=0,
-        maximum=10_000_000,
+        maximum=MAX_ITERATIONS,
         tunable=True,
     ),
     ParameterSpec(
@@ -128,7 +129,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         Kind.DOUBLE,
         "planner time budget per decision in seconds (0 = none)",
         minimum=0.0,
-        maximum=3600.0,
+        maximum=MAX_TIME_BUDGET,
         tunable=True,
     ),
     ParameterSpec(

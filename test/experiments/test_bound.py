@@ -287,3 +287,47 @@ def test_binned_penalty_through_upper_bound_and_controlled_reward():
         assert controlled_reward(b.value_penalty, obs, r.deployments, r.reward) == pytest.approx(vstar)
     with pytest.raises(PlanningError, match=r"^bins: "):
         upper_bound(p, 2, penalty="binned", bins=0)
+
+
+def test_the_penalty_scale_has_one_range_for_every_penalty():
+    """check_penalty_scale: a number within +-MAX_PENALTY_SCALE (inclusive), checked by upper_bound,
+    choose_penalty, controlled_reward and the binned penalty (which then asks for 1); a huge integer is
+    one line, not an OverflowError."""
+    from marsupial_deploy_ros.experiments.bound import (
+        MAX_PENALTY_SCALE,
+        BinnedPenalty,
+        check_penalty_scale,
+        choose_penalty,
+        controlled_reward,
+    )
+
+    assert MAX_PENALTY_SCALE == 100.0
+    assert check_penalty_scale(100) == 100.0 and check_penalty_scale(-100.0) == -100.0
+    assert check_penalty_scale(np.float64(0.5)) == 0.5 and check_penalty_scale(0) == 0.0
+    prob = random_instance(2)
+    for bad, shown in (
+        (10**400, "100000000000000000...0000000000000000000"),
+        (100.5, "100.5"),
+        (True, "True"),
+    ):
+        with pytest.raises(PlanningError) as err:
+            upper_bound(prob, 2, scale=bad)
+        assert str(err.value) == f"penalty_scale: must be a number in [-100, 100], got {shown}"
+    for bad in (float("nan"), float("-inf"), "1", None):
+        with pytest.raises(PlanningError, match=r"^penalty_scale: must be a number in \[-100, 100\], got "):
+            upper_bound(prob, 2, scale=bad)
+    with pytest.raises(
+        PlanningError, match=r"^penalty_scale: must be a number in \[-100, 100\], got 1e\+80$"
+    ):
+        choose_penalty(prob, 1e80)
+    with pytest.raises(
+        PlanningError, match=r"^penalty_scale: must be a number in \[-100, 100\], got 1e\+80$"
+    ):
+        BinnedPenalty.check_scale(1e80)
+    with pytest.raises(PlanningError, match=r"^penalty_scale: the binned penalty is used at scale 1 only$"):
+        BinnedPenalty.check_scale(2.0)
+    res = upper_bound(prob, 2, penalty=Penalty.CONFLICT)
+    obs = sample_trials(prob, 1, 3)[0]
+    dep = np.zeros((len(prob.carriers), prob.stages), dtype=bool)
+    with pytest.raises(PlanningError, match=r"^penalty_scale: must be a number in \[-100, 100\], got -101$"):
+        controlled_reward(res.value_penalty, obs, dep, 0.0, -101)

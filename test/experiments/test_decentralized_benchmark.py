@@ -40,3 +40,29 @@ def test_bad_options_exit_2(capsys):
 def test_cells_skip_delays_at_total_loss():
     s = decentralized.Settings(losses=(0.0, 1.0), delays=(0, 2))
     assert s.cells == [(0.0, 0), (0.0, 2), (1.0, 0)]
+
+
+def test_settings_counts_and_budgets_have_the_core_limits():
+    import pytest
+
+    from marsupial_deploy_ros.planning.errors import PlanningError
+
+    cases = [
+        ({"trials": 0}, "trials: must be >= 1, got 0"),
+        ({"trials": 1_000_001}, "trials: must be <= 1000000, got 1000001"),
+        ({"samples": 10_000_001}, "samples: must be <= 10000000, got 10000001"),
+        ({"rollout_samples": 0}, "rollout_samples: must be >= 1, got 0"),
+        ({"scale_carriers": 0}, "scale_carriers: must be >= 1, got 0"),
+        (
+            {"scale_stages": 10**6},
+            "scale_stages: 20 carriers x 1000000 stages = 20000000 decision points (limit 20000)",
+        ),
+        (
+            {"skip": ("x" * 500,)},
+            "skip: unknown part '" + "x" * 27 + "..." + "x" * 28 + "' (parts: fig42, subt, scale)",
+        ),
+    ]
+    for changes, message in cases:
+        with pytest.raises(PlanningError) as err:
+            decentralized.Settings(**changes)
+        assert str(err.value) == message

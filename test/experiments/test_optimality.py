@@ -85,8 +85,14 @@ def test_tiny_run_writes_markdown_and_json(tmp_path, capsys):
 
 
 def test_bad_arguments_raise_planning_error():
-    with pytest.raises(PlanningError, match="instances"):
-        optimality.run(parse(["--instances", "0"]))
+    with pytest.raises(PlanningError, match=r"^instances: must be >= 1, got 0$"):
+        optimality.run(optimality.Settings(instances=0))
+    with pytest.raises(PlanningError, match=r"^subt_seeds: must be <= 1000000, got 1000001$"):
+        optimality.run(optimality.Settings(subt_seeds=1_000_001))
+    with pytest.raises(PlanningError, match=r"^mcts_iterations: must be <= 10000000, got 10000001$"):
+        optimality.run(optimality.Settings(mcts_iterations=10_000_001))
+    with pytest.raises(PlanningError, match=r"^trials: must be >= 1, got True$"):
+        optimality.run(optimality.Settings(trials=True))
     with pytest.raises(PlanningError, match="skip"):
         optimality.run(parse(["--skip", "everything"]))
     with pytest.raises(PlanningError, match="unknown planner"):
@@ -94,8 +100,11 @@ def test_bad_arguments_raise_planning_error():
 
 
 def test_cli_exit_status_on_bad_input(capsys):
-    assert main(["benchmark", "optimality", "--instances", "0"]) == 2
-    assert "instances" in capsys.readouterr().err
+    assert main(["benchmark", "optimality", "--instances", "1000001"]) == 2
+    assert "--instances: must be <= 1000000" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_info:
+        main(["benchmark", "optimality", "--instances", "0"])
+    assert exit_info.value.code == 2 and "argument --instances: must be >= 1" in capsys.readouterr().err
 
 
 def test_defaults_are_the_documented_benchmark():

@@ -263,3 +263,19 @@ def test_huge_passenger_counts_are_quoted() -> None:
         assert str(info.value) == (
             f"parameter 'passengers': {brief(huge)} passengers but only 5 stages for carrier 'c0'"
         )
+
+
+def test_the_budget_parameters_have_the_planner_limits() -> None:
+    """iterations and time_budget: the descriptor ranges are planning.planner's MAX_ITERATIONS and
+    MAX_TIME_BUDGET (make_planner's and every command's limits), inclusive; one step beyond is one line."""
+    from marsupial_deploy_ros.planning.planner import MAX_ITERATIONS, MAX_TIME_BUDGET
+
+    by = {p.name: p for p in PARAMETERS}
+    assert (by["iterations"].maximum, by["time_budget"].maximum) == (MAX_ITERATIONS, MAX_TIME_BUDGET)
+    assert make(algorithm="mcts_ssap", iterations=MAX_ITERATIONS).iterations == MAX_ITERATIONS
+    assert make(algorithm="mcts_ssap", time_budget=MAX_TIME_BUDGET).time_budget == MAX_TIME_BUDGET
+    for changes in ({"iterations": MAX_ITERATIONS + 1}, {"time_budget": 3600.5}, {"time_budget": 1e80}):
+        with pytest.raises(MissionError) as info:
+            make(algorithm="mcts_ssap", **changes)
+        (name,) = changes
+        assert str(info.value).startswith(f"parameter '{name}': must be 0") and "\n" not in str(info.value)
