@@ -75,6 +75,7 @@ def _options(items: list[str]) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.experiments import reproduce as rp
+    from marsupial_deploy_ros.experiments.instances import MAX_OVERLAPS
     from marsupial_deploy_ros.planning.errors import PlanningError
 
     check_trial_counts(args, "trials")
@@ -88,8 +89,8 @@ def run(args: argparse.Namespace) -> int:
     settings = rp.Settings(
         figures=rp.parse_figures(args.figures),
         iterations=args.iterations,
-        overlaps=rp.parse_grid(args.overlaps, "--overlaps", 0),
-        carriers=rp.parse_grid(args.carriers, "--carriers", 1),
+        overlaps=rp.parse_grid(args.overlaps, "--overlaps", 0, MAX_OVERLAPS),
+        carriers=rp.parse_grid(args.carriers, "--carriers", 1, rp.MAX_CARRIERS),
         seed=args.seed,
         workers=args.workers,
         scheduler=args.scheduler,

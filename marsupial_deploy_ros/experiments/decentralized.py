@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from marsupial_deploy_ros.experiments.instances import fig42_problem
+from marsupial_deploy_ros.experiments.instances import check_overlaps, fig42_problem
 from marsupial_deploy_ros.experiments.sweep import evaluate, mean_sem
 from marsupial_deploy_ros.planning.comms import Comms, Link
 from marsupial_deploy_ros.planning.conflicts import check_points
@@ -57,6 +57,8 @@ class Settings:
         check_iterations(self.samples, "samples")
         check_iterations(self.rollout_samples, "rollout_samples")
         check_points(self.scale_carriers, self.scale_stages, "scale_stages")
+        for k in self.overlaps:
+            check_overlaps(k)
         for x in self.losses:
             Link(float(x))  # checks the range
         for d in self.delays:

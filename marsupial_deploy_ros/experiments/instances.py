@@ -24,12 +24,23 @@ from __future__ import annotations
 import numpy as np
 from scipy import stats
 
-from marsupial_deploy_ros.planning.conflicts import Conflicts, check_points
+from marsupial_deploy_ros.planning.conflicts import MAX_POINTS, Conflicts, check_points
 from marsupial_deploy_ros.planning.errors import PlanningError, brief
 from marsupial_deploy_ros.planning.priors import pmf, poisson
 from marsupial_deploy_ros.planning.problem import Problem
 
 SUPPORT = 10
+# The most random overlaps one instance draws (the figures sweep 0 to 20): each is at least a pair of
+# the instance's points, at most MAX_POINTS of them, so a larger count only repeats pairs; it is a typo
+# that would keep the drawing going for ever, never an instance.
+MAX_OVERLAPS = MAX_POINTS
+
+
+def check_overlaps(count: object, field: str = "overlaps") -> int:
+    """A random-overlap count: an integer in 0..MAX_OVERLAPS; else one PlanningError naming `field`."""
+    if isinstance(count, bool) or not isinstance(count, int | np.integer) or not 0 <= count <= MAX_OVERLAPS:
+        raise PlanningError(f"{field}: must be an integer in 0..{MAX_OVERLAPS}, got {brief(count)}") from None
+    return int(count)
 
 
 def truncated_poisson(lam: float, support: int = SUPPORT):
@@ -92,8 +103,7 @@ def fig42_problem(
     The overlaps of ``k`` and ``k + 1`` share their first ``k`` (one seeded sequence), so a sweep over
     the overlap count adds conflicts to the same instance. ``max_size`` caps the points per overlap.
     """
-    if overlaps < 0:
-        raise PlanningError(f"overlaps: must be >= 0, got {brief(overlaps)}") from None
+    overlaps = check_overlaps(overlaps)
     check_points(carriers, stages)  # before any overlap is drawn
     rng = np.random.default_rng(seed)
     ov = random_overlaps(rng, carriers, stages, int(overlaps), max_size)

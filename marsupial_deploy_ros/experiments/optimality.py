@@ -35,7 +35,12 @@ from pathlib import Path
 import numpy as np
 
 from marsupial_deploy_ros.experiments.bound import controlled_reward, upper_bound
-from marsupial_deploy_ros.experiments.instances import describe, fig42_problem, random_instance
+from marsupial_deploy_ros.experiments.instances import (
+    check_overlaps,
+    describe,
+    fig42_problem,
+    random_instance,
+)
 from marsupial_deploy_ros.experiments.sweep import executor_for, mean_sem, run_jobs
 from marsupial_deploy_ros.planning.errors import PlanningError, at_least, brief
 from marsupial_deploy_ros.planning.evaluation import check_trials, decide_stage, sample_trials, stage_state
@@ -488,6 +493,8 @@ def run(args: Settings, executor: Executor | None = None) -> int:
         at_least(name, getattr(args, name), 1)  # each a count of trials, instances or seeds
         check_trials(getattr(args, name), name)
     check_iterations(args.mcts_iterations, "mcts_iterations")
+    for k in args.fig42_overlaps:
+        check_overlaps(k, "fig42_overlaps")
     skip = {s.strip() for s in args.skip.split(",") if s.strip()}
     unknown = skip - {"optimality", "fig42", "subt"}
     if unknown:

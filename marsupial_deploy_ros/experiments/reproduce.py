@@ -26,7 +26,8 @@ import numpy as np
 from marsupial_deploy_ros.experiments.bound import controlled_reward, upper_bound
 from marsupial_deploy_ros.experiments.instances import fig42_problem
 from marsupial_deploy_ros.experiments.sweep import executor_for, mean_sem, run_jobs
-from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.conflicts import MAX_POINTS
+from marsupial_deploy_ros.planning.errors import PlanningError, brief
 from marsupial_deploy_ros.planning.evaluation import evaluate_one, sample_trials
 from marsupial_deploy_ros.planning.priors import Poisson
 from marsupial_deploy_ros.planning.problem import Problem
@@ -50,6 +51,8 @@ CH3_LABELS = {
     "random": "Random",
 }
 CH4_ALGORITHMS = ("mcts_ssap", "mcts_random", "ssap", "random")
+FIG43_STAGES = 10  # Fig. 4.3's stages per carrier
+MAX_CARRIERS = MAX_POINTS // FIG43_STAGES  # Fig. 4.3's largest carrier count: the problem's point limit
 BOUND = "bound"  # the information-relaxation upper bound on the optimum, on the same trials
 CH4_LABELS = {
     "mcts_ssap": "MCTS SSAP Rollout",
@@ -122,7 +125,7 @@ def _jobs(settings: Settings) -> tuple[list[tuple], dict]:
     chunk = 2
     for fig, grid, make in (
         ("4.2", s.overlaps, lambda o: fig42_problem(o, s.seed)),
-        ("4.3", s.carriers, lambda c: fig42_problem(10, s.seed, carriers=c)),
+        ("4.3", s.carriers, lambda c: fig42_problem(10, s.seed, carriers=c, stages=FIG43_STAGES)),
     ):
         if fig not in s.figures:
             continue
@@ -421,23 +424,31 @@ def parse_figures(text: str) -> tuple[str, ...]:
     return tuple(f for f in FIGURES if f in out)
 
 
-def parse_grid(text: str, field: str, minimum: int) -> tuple[int, ...]:
-    """'0,5,10' or '0-20' or '0-20:2' -> integers."""
+def parse_grid(text: str, field: str, minimum: int, maximum: int) -> tuple[int, ...]:
+    """'0,5,10' or '0-20' or '0-20:2' -> integers in minimum..maximum (checked before a range is
+    listed, so a mistyped bound is one line, never a list that fills the memory)."""
+    spans: list[tuple[int, int, int]] = []  # (first, last, step); a single value is (v, v, 1)
     try:
-        vals: list[int] = []
         for part in text.split(","):
             part = part.strip()
             if "-" in part:
                 rng, _, step = part.partition(":")
                 a, b = (int(v) for v in rng.split("-"))
-                vals += list(range(a, b + 1, int(step) if step else 1))
+                spans.append((a, b, int(step) if step else 1))
             elif part:
-                vals.append(int(part))
+                spans.append((int(part), int(part), 1))
+        if any(step < 1 for _, _, step in spans):
+            raise ValueError
     except ValueError:
-        raise PlanningError(f"{field}: expected integers like '0,5,10' or '0-20:2', got {text!r}") from None
-    if not vals or min(vals) < minimum:
-        raise PlanningError(f"{field}: values must be >= {minimum}, got {text!r}") from None
-    return tuple(sorted(set(vals)))
+        raise PlanningError(
+            f"{field}: expected integers like '0,5,10' or '0-20:2', got {brief(text)}"
+        ) from None
+    if not spans or any(a < minimum or b > maximum for a, b, _ in spans):
+        raise PlanningError(f"{field}: values must be in {minimum}..{maximum}, got {brief(text)}") from None
+    vals = {v for a, b, step in spans for v in range(a, b + 1, step)}
+    if not vals:
+        raise PlanningError(f"{field}: no values in {brief(text)}") from None
+    return tuple(sorted(vals))
 
 
 def write_outputs(results: dict, out: Path, command: str) -> list[Path]:

@@ -112,3 +112,27 @@ def test_a_mistyped_hazard_distribution_is_named_as_one(tmp_path, capfd):
     assert one_error_line(proc, "evaluate") == (
         "hazard: a distribution over N is {stages: [N, ...], probs: [p, ...]}, got keys ['prob', 'stages']"
     )
+
+
+@pytest.mark.parametrize(
+    ("argv", "line"),
+    [
+        (
+            ["reproduce", "--overlaps", "0-1000000000000"],
+            "--overlaps: values must be in 0..20000, got '0-1000000000000'",
+        ),
+        (["reproduce", "--carriers", "2-3000"], "--carriers: values must be in 1..2000, got '2-3000'"),
+        (
+            ["benchmark", "comms", "--overlaps", "5,100000000000"],
+            "overlaps: must be an integer in 0..20000, got 100000000000",
+        ),
+        (
+            ["benchmark", "optimality", "--fig42-overlaps", "100000000000"],
+            "fig42_overlaps: must be an integer in 0..20000, got 100000000000",
+        ),
+    ],
+)
+def test_an_overlap_count_beyond_the_limit_is_one_line_not_a_run_for_ever(argv, line, tmp_path, capfd):
+    extra = ["--out", str(tmp_path / "out")] if argv[0] == "reproduce" else ["--quiet"]
+    proc = run_main([*argv, *extra], capfd)
+    assert one_error_line(proc, argv[0]) == line

@@ -184,3 +184,18 @@ def test_coarse_observations_map_values_to_their_bins_and_play_the_coarse_optimu
         rewards.append(team.conflicts.reward(np.nan_to_num(obs), dep))
     rewards = np.array(rewards)
     assert abs(rewards.mean() - v) < 3 * rewards.std(ddof=1) / np.sqrt(rewards.size)
+
+
+def test_the_overlap_count_and_the_size_are_checked_before_any_overlap_is_drawn():
+    import pytest
+
+    from marsupial_deploy_ros.experiments.instances import MAX_OVERLAPS, check_overlaps, fig42_problem
+    from marsupial_deploy_ros.planning.errors import PlanningError
+
+    assert MAX_OVERLAPS == 20_000 and check_overlaps(20_000) == 20_000 and check_overlaps(np.int64(0)) == 0
+    for bad, shown in ((20_001, "20001"), (-1, "-1"), (True, "True"), (2.0, "2.0"), (10**400, "1000000")):
+        with pytest.raises(PlanningError) as err:
+            fig42_problem(bad)
+        assert str(err.value).startswith(f"overlaps: must be an integer in 0..20000, got {shown}")
+    with pytest.raises(PlanningError, match=r"^stages: 4 carriers x 10000 stages = 40000 decision points"):
+        fig42_problem(3, stages=10_000)

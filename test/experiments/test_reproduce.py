@@ -57,11 +57,22 @@ def test_tiny_run_tables_and_plots(tmp_path):
 def test_parse_arguments():
     assert rp.parse_figures("4.2") == ("4.2",)
     assert rp.parse_figures("3.3") == ("3.3", "3.4")
-    assert rp.parse_grid("0-20:5", "--overlaps", 0) == (0, 5, 10, 15, 20)
-    assert rp.parse_grid("2,4,3", "--carriers", 1) == (2, 3, 4)
+    assert rp.parse_grid("0-20:5", "--overlaps", 0, 20) == (0, 5, 10, 15, 20)
+    assert rp.parse_grid("2,4,3", "--carriers", 1, 2000) == (2, 3, 4)
     with pytest.raises(PlanningError, match="--figures"):
         rp.parse_figures("9.9")
     with pytest.raises(PlanningError, match="--carriers"):
-        rp.parse_grid("0", "--carriers", 1)
+        rp.parse_grid("0", "--carriers", 1, 2000)
     with pytest.raises(PlanningError, match="--overlaps"):
-        rp.parse_grid("a-b", "--overlaps", 0)
+        rp.parse_grid("a-b", "--overlaps", 0, 20)
+    # a bound beyond the maximum is refused before the range is listed (no MemoryError)
+    assert rp.MAX_CARRIERS == 2000
+    for text in ("0-1000000000000", "5,21", "0-21:3", "30-40"):
+        with pytest.raises(PlanningError, match=r"^--overlaps: values must be in 0\.\.20, got '"):
+            rp.parse_grid(text, "--overlaps", 0, 20)
+    for text in ("0-5:0", "0-5:-1", "x" * 10**5):
+        with pytest.raises(PlanningError) as err:
+            rp.parse_grid(text, "--overlaps", 0, 20)
+        assert str(err.value).startswith("--overlaps: expected integers") and len(str(err.value)) < 140
+    with pytest.raises(PlanningError, match=r"^--overlaps: no values in '5-4'$"):
+        rp.parse_grid("5-4", "--overlaps", 0, 20)
