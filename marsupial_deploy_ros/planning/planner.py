@@ -40,6 +40,9 @@ PLANNER_MODULES = (
 # 40,000 times rollout's 256) is never a plan, only a typo that would keep a run going for ever.
 MAX_ITERATIONS = 10_000_000
 MAX_TIME_BUDGET = 3600.0  # seconds
+# Options that count sampled futures or rollouts per decision besides the iteration budget: they have
+# its upper limit (their lower limits are their planners' own checks).
+_SAMPLE_OPTIONS = frozenset({"samples", "inner", "prune_samples", "min_samples", "rollouts_per_leaf"})
 
 # Init fields that are never options.
 _NOT_OPTIONS = frozenset({"name", "seed", "time_budget", "last_info"})
@@ -94,6 +97,8 @@ class PlannerEntry:
                 listed = ", ".join(sorted([*known, *self.aliases])) or "none"
                 raise PlanningError(f"{key}: unknown option for {self.name} (known: {listed})") from None
             kwargs[name] = _convert(key, value, hints[name])
+            if name in _SAMPLE_OPTIONS and kwargs[name] is not None:
+                _within_budget(kwargs[name], key)
         fields = {f.name for f in dataclasses.fields(self.cls) if f.init}
         if "name" in fields:
             kwargs["name"] = self.name
@@ -166,7 +171,12 @@ def check_iterations(value: object, field: str = "iterations") -> None:
     """An iteration budget (MCTS iterations or sampled futures per decision): a number in
     1..MAX_ITERATIONS; else PlanningError naming `field`."""
     at_least(field, value, 1)
-    if value > MAX_ITERATIONS:  # type: ignore[operator]  # a number: at_least checked it
+    _within_budget(value, field)
+
+
+def _within_budget(value: Any, field: str) -> None:
+    """Refuse iterations or samples per decision above MAX_ITERATIONS (one line naming `field`)."""
+    if value > MAX_ITERATIONS:
         raise PlanningError(f"{field}: must be <= {MAX_ITERATIONS}, got {brief(value)}") from None
 
 

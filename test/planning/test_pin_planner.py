@@ -290,3 +290,40 @@ def test_every_planner_family_refuses_an_option_out_of_range_in_one_line(name, o
         make_planner(name, **options)
     assert str(err.value) == message
     assert err.value.__suppress_context__ and err.value.__cause__ is None
+
+
+@pytest.mark.parametrize(
+    ("name", "option", "field"),
+    [
+        ("rollout_nested", "samples", "samples"),
+        ("rollout_nested", "inner", "inner"),
+        ("lookahead_ssap", "inner", "inner"),
+        ("lookahead_ssap", "prune_samples", "prune_samples"),
+        ("rollout_fleet", "min_samples", "min_samples"),
+        ("rollout_nested", "min_samples", "min_samples"),
+        ("mcts_ssap", "rollouts_per_leaf", "rollouts_per_leaf"),
+    ],
+)
+def test_every_sample_count_option_has_the_iteration_budgets_upper_limit(name, option, field):
+    """Sampled futures or rollouts per decision, set as an option, are at most MAX_ITERATIONS (inclusive;
+    a larger count is one line naming the option, not a run that goes on for ever or fills the memory);
+    their lower limits stay their planners' own."""
+    assert getattr(make_planner(name, **{option: 10_000_000}), field) == 10_000_000
+    for bad, shown in (
+        (10_000_001, "10000001"),
+        ("10000001", "10000001"),
+        (10**400, "100000000000000000...000"),
+    ):
+        with pytest.raises(PlanningError) as err:
+            make_planner(name, **{option: bad})
+        assert str(err.value).startswith(f"{option}: must be <= 10000000, got {shown}")
+        assert err.value.__suppress_context__ and err.value.__cause__ is None
+
+
+def test_other_options_and_an_unset_sample_count_are_not_budgets():
+    assert make_planner("lookahead_ssap", inner=None).inner is None
+    assert make_planner("mcts_ssap", rollouts_per_leaf=None).rollouts_per_leaf is None
+    assert make_planner("rollout_fleet", rounds=10**9).rounds == 10**9  # rounds stop when nothing improves
+    assert make_planner("oracle", node_budget=10**9).node_budget == 10**9
+    assert make_planner("rollout_nested", keep=10**8).keep == 10**8
+    assert make_planner("mcts_ssap", leaves_per_batch=10**8).leaves_per_batch == 10**8
