@@ -80,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             seen = [float(v) for v in args.observed.replace(",", ";").split(";") if v.strip()]
         except ValueError:
-            raise PlanningError(f"--observed: not a list of numbers: {args.observed!r}") from None
+            raise PlanningError(f"--observed: not a list of numbers: {brief(args.observed)}") from None
         prior = prior.posterior(seen)
     horizon = hazard_from_text(args.hazard) if args.hazard is not None else KNOWN
     survival = None if horizon.known else horizon.survival(np.ones(args.stages, dtype=bool))

@@ -22,7 +22,7 @@ from typing import Any, TypeVar
 import numpy as np
 from scipy import stats
 
-from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.errors import PlanningError, brief
 from marsupial_deploy_ros.planning.evaluation import (
     TrialResult,
     check_last,
@@ -60,7 +60,7 @@ def executor_for(
     if scheduler is not None:
         if not _ADDRESS.fullmatch(scheduler):
             raise PlanningError(
-                f"--scheduler: expected an address like tcp://host:8786, got {scheduler!r}"
+                f"--scheduler: expected an address like tcp://host:8786, got {brief(scheduler)}"
             ) from None
         try:
             from dask.distributed import Client

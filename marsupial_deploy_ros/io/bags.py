@@ -48,6 +48,7 @@ from marsupial_deploy_ros.io.metadata import (
     serialized_metadata,
 )
 from marsupial_deploy_ros.io.salvage import check_mcap_checksums, salvage
+from marsupial_deploy_ros.planning.errors import brief
 
 __all__ = [
     "PointsRead",
@@ -88,7 +89,7 @@ def write_messages(
     rows: list[tuple[str, str, bytes, int]] = []
     for topic, msgtype, msg, stamp_ns in messages:
         if msgtype not in store.fielddefs:
-            raise RecordingError(f"{path}: unknown message type {msgtype!r} on topic {topic!r}")
+            raise RecordingError(f"{path}: unknown message type {brief(msgtype)} on topic {brief(topic)}")
         obj = message_from_dict(msgtype, msg)
         try:
             raw = bytes(store.serialize_cdr(obj, msgtype))
@@ -100,7 +101,7 @@ def write_messages(
         rows.append((topic, msgtype, raw, stamp))
     rows.sort(key=lambda row: row[3])  # stable: equal stamps keep the given order
     if storage not in ("mcap", "sqlite3"):
-        raise RecordingError(f"storage: must be 'mcap' or 'sqlite3', got {storage!r}")
+        raise RecordingError(f"storage: must be 'mcap' or 'sqlite3', got {brief(storage)}")
     path.parent.mkdir(parents=True, exist_ok=True)
     if path.suffix == ".mcap":
         _write_mcap_file(path, rows)
@@ -302,7 +303,9 @@ def load_decision_points(path: str | Path, *, allow_partial: bool = False) -> Po
     for topic, _msgtype, msg, _stamp in rows:
         record = point_from_msg(msg)
         if record.carrier_id != carrier_of_topic(topic):
-            raise RecordingError(f"{path}: topic {topic} carries a point of carrier {record.carrier_id!r}")
+            raise RecordingError(
+                f"{path}: topic {topic} carries a point of carrier {brief(record.carrier_id)}"
+            )
         records.append(record)
     return PointsRead(records, damage)
 

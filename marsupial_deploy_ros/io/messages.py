@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from marsupial_deploy_ros.io.errors import RecordingError
+from marsupial_deploy_ros.planning.errors import brief
 
 DECISION_POINT_TYPE = "marsupial_deploy_msgs/msg/DecisionPoint"
 DEPLOY_COMMAND_TYPE = "marsupial_deploy_msgs/msg/DeployCommand"
@@ -194,7 +195,7 @@ def _uint32(value: Any, name: str) -> int:
     try:
         number = int(value)
     except (TypeError, ValueError):
-        raise RecordingError(f"{name}: must be an integer, got {value!r}") from None
+        raise RecordingError(f"{name}: must be an integer, got {brief(value)}") from None
     if not 0 <= number <= _UINT32_MAX:
         raise RecordingError(f"{name}: must be in 0..{_UINT32_MAX}, got {number}")
     return number

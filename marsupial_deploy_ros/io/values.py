@@ -76,7 +76,7 @@ def values_from_csv(path: str | Path, column: str | None = None) -> np.ndarray:
         try:
             out.append(float(cell))
         except ValueError:
-            raise PlanningError(f"{p}:{column or idx} line {line}: not a number: {cell!r}") from None
+            raise PlanningError(f"{p}:{column or idx} line {line}: not a number: {brief(cell)}") from None
     return np.asarray(out)
 
 

@@ -83,7 +83,8 @@ class CarrierMission:
         self.problem = config.problem()
         if str(carrier_id) not in self.problem.carriers:
             raise MissionError(
-                f"carrier_id: {carrier_id!r} is not one of carrier_ids ({', '.join(self.problem.carriers)})"
+                f"carrier_id: {brief(carrier_id)} is not one of carrier_ids "
+                f"({', '.join(self.problem.carriers)})"
             )
         if not (math.isfinite(command_deadline) and command_deadline >= 0):
             raise MissionError(f"command_deadline: must be a number of seconds >= 0, got {command_deadline}")
@@ -93,7 +94,9 @@ class CarrierMission:
         self.mission = int(mission)
         planner = config.new_planner()
         if not isinstance(planner, DecentralizedPlanner):
-            raise MissionError(f"algorithm: carrier_planner plans with dec_rollout, got {config.algorithm!r}")
+            raise MissionError(
+                f"algorithm: carrier_planner plans with dec_rollout, got {brief(config.algorithm)}"
+            )
         self.planner = planner
         planner.reset(self.problem)
         C, N = self.problem.n_carriers, self.problem.stages
@@ -165,7 +168,9 @@ class CarrierMission:
         ok = bool(valid) and math.isfinite(float(value)) and float(value) >= 0
         if bool(valid) and not ok:
             self._report(
-                "warning", "value", f"{value!r} is not a finite value >= 0; stage {stage} taken as invalid"
+                "warning",
+                "value",
+                f"{brief(value)} is not a finite value >= 0; stage {stage} taken as invalid",
             )
         out = self._pass_to(stage)
         if last:

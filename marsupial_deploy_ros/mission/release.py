@@ -22,6 +22,7 @@ from enum import StrEnum
 from typing import Any
 
 from marsupial_deploy_ros.mission.errors import MissionError
+from marsupial_deploy_ros.planning.errors import brief
 
 
 class OnNoAnswer(StrEnum):
@@ -58,14 +59,16 @@ class ReleaseSettings:
         if any(not isinstance(n, str) or not n.strip() for n in names):
             raise MissionError("passengers: every name must be a non-empty string")
         if len(set(names)) != len(names):
-            raise MissionError(f"passengers: names must be distinct, got {names}")
+            raise MissionError(f"passengers: names must be distinct, got {brief(names)}")
         for name in ("confirm_deadline", "retry_period", "release_deadline"):
             if not getattr(self, name) > 0:
                 raise MissionError(f"{name}: must be > 0, got {getattr(self, name)}")
         try:
             OnNoAnswer(self.on_no_answer)
         except ValueError:
-            raise MissionError(f"on_no_answer: must be deploy or skip, got {self.on_no_answer!r}") from None
+            raise MissionError(
+                f"on_no_answer: must be deploy or skip, got {brief(self.on_no_answer)}"
+            ) from None
 
 
 @dataclass

@@ -36,6 +36,7 @@ from marsupial_deploy_ros.nodes.common import (
     qos_points,
     run_node,
 )
+from marsupial_deploy_ros.planning.errors import brief
 
 __all__ = ["CarrierSimulator", "PoissonWorld", "SimulatorConfig", "carrier_paths", "simulate_mission"]
 
@@ -136,7 +137,7 @@ def simulator_config(params: Mapping[str, Value]) -> SimulatorConfig:
     ids = v["carrier_ids"]
     assert isinstance(ids, list)
     if not ids or not all(ids):
-        raise SimulatorError(f"parameter 'carrier_ids': expected a non-empty list of ids, got {ids!r}")
+        raise SimulatorError(f"parameter 'carrier_ids': expected a non-empty list of ids, got {brief(ids)}")
     if len(set(ids)) != len(ids):
         raise SimulatorError("parameter 'carrier_ids': duplicate carrier id")
     pas = v["passengers"]
@@ -144,7 +145,7 @@ def simulator_config(params: Mapping[str, Value]) -> SimulatorConfig:
     if len(pas) == 1:
         pas = pas * len(ids)
     if len(pas) != len(ids):
-        raise SimulatorError(f"parameter 'passengers': need {len(ids)} values, got {v['passengers']!r}")
+        raise SimulatorError(f"parameter 'passengers': need {len(ids)} values, got {brief(v['passengers'])}")
     return SimulatorConfig(**{**v, "carrier_ids": tuple(ids), "passengers": tuple(pas)})  # type: ignore[arg-type]
 
 

@@ -722,7 +722,7 @@ class DeployPlanner(LifecycleNode):
             if self.coordinator is not None:
                 self.coordinator.retune(self.config)
             self.get_logger().info(
-                "from the next decision on: " + ", ".join(f"{k} = {v!r}" for k, v in changes.items())
+                "from the next decision on: " + ", ".join(f"{k} = {brief(v)}" for k, v in changes.items())
             )
         self._publish_status()
 

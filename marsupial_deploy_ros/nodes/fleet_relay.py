@@ -40,7 +40,7 @@ from marsupial_deploy_ros.nodes.common import (
     run_node,
 )
 from marsupial_deploy_ros.planning.comms import Comms, parse_comms
-from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.errors import PlanningError, brief
 
 NODE_NAME = "fleet_relay"
 _MISSION = by_name(MISSION_PARAMETERS)
@@ -76,7 +76,9 @@ def relay_settings(values: Mapping[str, Value]) -> tuple[tuple[str, ...], int, C
     if stages < 1:
         raise MissionError(f"parameter 'num_stages': required: an integer >= 1, got {stages}")
     if "<carrier>" not in str(values["inbox_topic"]):
-        raise MissionError(f"parameter 'inbox_topic': must contain <carrier>, got {values['inbox_topic']!r}")
+        raise MissionError(
+            f"parameter 'inbox_topic': must contain <carrier>, got {brief(values['inbox_topic'])}"
+        )
     try:
         comms = parse_comms(str(values["comms"]), "comms")
         comms.arrivals(carriers, 1, 0)  # the carrier ids of its links

@@ -41,6 +41,7 @@ from marsupial_deploy_ros.nodes.common import (
     one_line,
     reliable_qos,
 )
+from marsupial_deploy_ros.planning.errors import brief
 
 NODE_NAME = "passenger_release"
 
@@ -85,7 +86,7 @@ def release_settings(v: dict[str, Any]) -> ReleaseSettings:
         raise MissionError("release_topic/release_service: at least one must be set")
     for key in ("release_topic", "release_service"):
         if v[key] and "<passenger>" not in v[key]:
-            raise MissionError(f"{key}: must contain <passenger>, got {v[key]!r}")
+            raise MissionError(f"{key}: must contain <passenger>, got {brief(v[key])}")
     return ReleaseSettings(
         passengers=names,
         require_confirmation=bool(v["require_confirmation"]),
@@ -152,7 +153,7 @@ class PassengerRelease(CarrierNode):
             return
         if msg.carrier_id != self.carrier_id:
             self.get_logger().warning(
-                f"command for {msg.carrier_id!r} on {self.carrier_id}'s deploy_command; ignored"
+                f"command for {brief(msg.carrier_id)} on {self.carrier_id}'s deploy_command; ignored"
             )
             return
         stage = int(msg.stage)

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from marsupial_deploy_ros.planning.errors import brief
 from marsupial_deploy_ros.subt.errors import SubtError
 
 _PCD_NUMPY = {
@@ -73,7 +74,7 @@ def _parse_pcd(data: bytes, source: str) -> np.ndarray:
         points = int(header.get("POINTS", ["0"])[0])
         records = np.frombuffer(data, dtype=dtype, count=points, offset=offset)
         return np.stack([records[n][:, 0].astype(np.float64) for n in ("x", "y", "z")], axis=1)
-    raise SubtError(f"{source}: PCD DATA {kind!r} not supported (ascii or binary)") from None
+    raise SubtError(f"{source}: PCD DATA {brief(kind)} not supported (ascii or binary)") from None
 
 
 def load_scan(path: str | Path) -> np.ndarray:

@@ -18,6 +18,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 
 from marsupial_deploy_ros.io.files import FileError, load_yaml, read_text
+from marsupial_deploy_ros.planning.errors import brief
 from marsupial_deploy_ros.subt.errors import SubtError
 from marsupial_deploy_ros.subt.grid import VoxelGrid
 
@@ -49,9 +50,11 @@ def load_waypoints(path: str | Path, z_max: float | None = -4.0) -> list[Waypoin
         try:
             xyz = np.asarray(pos, dtype=np.float64).reshape(3)
         except (TypeError, ValueError):
-            raise SubtError(f"waypoints: artifacts[{n}].position must be [x, y, z], got {pos!r}") from None
+            raise SubtError(
+                f"waypoints: artifacts[{n}].position must be [x, y, z], got {brief(pos)}"
+            ) from None
         if not np.all(np.isfinite(xyz)):
-            raise SubtError(f"waypoints: artifacts[{n}].position must be finite, got {pos!r}") from None
+            raise SubtError(f"waypoints: artifacts[{n}].position must be finite, got {brief(pos)}") from None
         if z_max is None or xyz[2] < z_max:
             out.append(Waypoint(name=f"{item.get('type', 'artifact')}#{n}", position=xyz))
     if not out:
