@@ -105,6 +105,7 @@ NODE_PARAMETERS: tuple[ParameterSpec, ...] = (
         "seconds (node clock) between stage_timeout checks",
         minimum=0.0,
         exclusive_minimum=True,
+        maximum=60.0,
     ),
     ParameterSpec(
         "diagnostics_period",
@@ -113,6 +114,7 @@ NODE_PARAMETERS: tuple[ParameterSpec, ...] = (
         "seconds (node clock) between /diagnostics messages (every status entry each time)",
         minimum=0.0,
         exclusive_minimum=True,
+        maximum=3600.0,
         tunable=True,
     ),
     ParameterSpec(

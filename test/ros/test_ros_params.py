@@ -83,6 +83,14 @@ def test_node_parameters_validated():
     assert mission == {"carrier_ids": ["a"]} and node.tick_period == 0.5
     with pytest.raises(ParameterError, match="'tick_period'"):
         split_parameters({"tick_period": 0})
+    # a period beyond the node's range (a timer rclpy could not even create) is one line naming it
+    assert split_parameters({"tick_period": 60.0, "diagnostics_period": 3600.0})[1].tick_period == 60.0
+    for name, value in (("tick_period", 60.5), ("tick_period", 1e300), ("diagnostics_period", 1e10)):
+        with pytest.raises(ParameterError) as err:
+            split_parameters({name: value})
+        assert str(err.value).startswith(f"parameter '{name}': must be 0 < x <= ") and "\n" not in str(
+            err.value
+        )
     with pytest.raises(ParameterError, match="'exit_when_finished'"):
         split_parameters({"exit_when_finished": "yes"})
 
