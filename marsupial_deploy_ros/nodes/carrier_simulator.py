@@ -36,7 +36,9 @@ from marsupial_deploy_ros.nodes.common import (
     qos_points,
     run_node,
 )
-from marsupial_deploy_ros.planning.errors import brief
+from marsupial_deploy_ros.planning.conflicts import check_points
+from marsupial_deploy_ros.planning.errors import PlanningError, brief
+from marsupial_deploy_ros.planning.problem import MAX_STAGES
 
 __all__ = ["CarrierSimulator", "PoissonWorld", "SimulatorConfig", "carrier_paths", "simulate_mission"]
 
@@ -49,7 +51,9 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     ParameterSpec(
         "passengers", [3], Kind.INTEGER_ARRAY, "passengers per carrier (one value = every carrier)", minimum=0
     ),
-    ParameterSpec("num_stages", 10, Kind.INTEGER, "decision points per carrier", minimum=1),
+    ParameterSpec(
+        "num_stages", 10, Kind.INTEGER, "decision points per carrier", minimum=1, maximum=MAX_STAGES
+    ),
     ParameterSpec(
         "lam",
         4.0,
@@ -146,6 +150,10 @@ def simulator_config(params: Mapping[str, Value]) -> SimulatorConfig:
         pas = pas * len(ids)
     if len(pas) != len(ids):
         raise SimulatorError(f"parameter 'passengers': need {len(ids)} values, got {brief(v['passengers'])}")
+    try:  # the problem's one size limit, before any path is drawn
+        check_points(len(ids), int(v["num_stages"]), "parameter 'num_stages'")  # type: ignore[arg-type]
+    except PlanningError as exc:
+        raise SimulatorError(str(exc)) from None
     return SimulatorConfig(**{**v, "carrier_ids": tuple(ids), "passengers": tuple(pas)})  # type: ignore[arg-type]
 
 

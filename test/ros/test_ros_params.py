@@ -141,6 +141,17 @@ def test_simulator_config_errors():
         simulator_config({"carrier_ids": ["a", "b"], "passengers": [1, 2, 3]})
     with pytest.raises(ParameterError, match="'lam'"):
         simulator_config({"lam": -1.0})
+    # the problem's size limits, before any path is drawn
+    with pytest.raises(
+        ParameterError, match=r"^parameter 'num_stages': must be 1 <= x <= 1000000, got 10000000$"
+    ):
+        simulator_config({"num_stages": 10_000_000})
+    with pytest.raises(SimulatorError) as err:
+        simulator_config({"carrier_ids": ["a", "b", "c"], "num_stages": 10_000})
+    assert str(err.value) == (
+        "parameter 'num_stages': 3 carriers x 10000 stages = 30000 decision points (limit 20000)"
+    )
+    assert simulator_config({"carrier_ids": ["a"], "num_stages": 20_000}).num_stages == 20_000
 
 
 def test_node_declares_every_parameter_from_ros_overrides(ros_context, tmp_path):
