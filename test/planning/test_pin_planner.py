@@ -136,6 +136,19 @@ def test_register_planner_stores_the_entry():
         registry.PLANNERS.update(saved)
 
 
+def test_register_planner_takes_its_name_and_class_by_position_or_keyword_and_the_rest_by_keyword():
+    saved = dict(load_planners())
+    try:
+        register_planner(name="toy_keywords", cls=Toy)
+        assert registry.PLANNERS["toy_keywords"] == PlannerEntry("toy_keywords", Toy, None, {}, {})
+        with pytest.raises(TypeError):  # the iteration field by position: refused, never taken as one
+            register_planner("toy_positional", Toy, "budget")
+        assert "toy_positional" not in registry.PLANNERS
+    finally:
+        registry.PLANNERS.clear()
+        registry.PLANNERS.update(saved)
+
+
 def test_the_entry_is_frozen():
     e = entry()
     with pytest.raises(AttributeError):
