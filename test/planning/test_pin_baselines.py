@@ -184,7 +184,7 @@ def big_oracle_instance():
     return prob, obs
 
 
-@pytest.mark.parametrize(("budget", "exact"), [(1e6, True), (0.95, True), (1e-9, False)])
+@pytest.mark.parametrize(("budget", "exact"), [(3600.0, True), (0.95, True), (1e-9, False)])
 def test_oracle_time_budget(budget, exact):
     # The clock is checked every 1,024 nodes; a search of ~2,000 nodes takes well under a second.
     prob, obs = big_oracle_instance()

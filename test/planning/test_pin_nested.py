@@ -81,7 +81,7 @@ NESTED = {"iterations": 3, "inner": 4, "samples": 8, "keep": 8}
         (40.0, 1, 40),  # future 1 reaches the deadline before its 9th inner decision: discarded
         (64.0, 2, 64),
         (70.5, 2, 71),  # the clock read 71 >= 70.5 before future 2's 8th decision
-        (1e9, 3, 96),  # every future (``rollouts`` = 3)
+        (3600.0, 3, 96),  # every future (``rollouts`` = 3) within the largest budget
     ],
 )
 def test_the_nested_futures_finished_before_the_deadline_are_all_used(
