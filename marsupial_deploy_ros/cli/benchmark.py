@@ -8,25 +8,33 @@ from typing import Any
 
 from marsupial_deploy_ros.cli._common import (
     add_executor_arguments,
+    check_iteration_counts,
     check_trial_counts,
     nonneg_int,
     pos_int,
     seed,
     write_json,
 )
+from marsupial_deploy_ros.planning.errors import brief
+from marsupial_deploy_ros.planning.planner import MAX_ITERATIONS
 
 
 def _int_list(text: str) -> list[int]:
     try:
         return [int(v) for v in text.split(",") if v.strip()]
     except ValueError:
-        raise argparse.ArgumentTypeError(f"must be comma-separated integers, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"must be comma-separated integers, got {brief(text)}") from None
 
 
 def _speed_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--decisions", type=pos_int, default=20, help="decisions timed per planner (20)")
     p.add_argument("--quality-trials", type=pos_int, default=10, help="trials for the reward comparison (10)")
-    p.add_argument("--iterations", type=pos_int, default=10_000, help="MCTS iterations per decision (10000)")
+    p.add_argument(
+        "--iterations",
+        type=pos_int,
+        default=10_000,
+        help=f"MCTS iterations per decision (10000; <= {MAX_ITERATIONS})",
+    )
     p.add_argument("--fleet-trials", type=pos_int, default=30, help="rollout_fleet's paired trials (30)")
     p.add_argument(
         "--fleet-missions",
@@ -44,13 +52,13 @@ def _optimality_args(parser: argparse.ArgumentParser) -> None:
 
     d = Settings()
     parser.add_argument(
-        "--instances", type=int, default=d.instances, help="random small instances (default 20)"
+        "--instances", type=pos_int, default=d.instances, help="random small instances (default 20)"
     )
     parser.add_argument(
-        "--trials", type=int, default=d.trials, help="paired trials per instance (default 30)"
+        "--trials", type=pos_int, default=d.trials, help="paired trials per instance (default 30)"
     )
     parser.add_argument(
-        "--seed", type=int, default=d.seed, help="seed of instances, trials and planners (default 0)"
+        "--seed", type=seed, default=d.seed, help="seed of instances, trials and planners (default 0)"
     )
     parser.add_argument(
         "--planners",
@@ -59,9 +67,9 @@ def _optimality_args(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--mcts-iterations",
-        type=int,
+        type=pos_int,
         default=d.mcts_iterations,
-        help="mcts_ssap iterations per decision (10000)",
+        help=f"mcts_ssap iterations per decision (default {d.mcts_iterations}; at most {MAX_ITERATIONS})",
     )
     parser.add_argument(
         "--closed-loop",
@@ -75,14 +83,14 @@ def _optimality_args(parser: argparse.ArgumentParser) -> None:
         help="Fig. 4.2 overlap counts (0,5,10,15,20)",
     )
     parser.add_argument(
-        "--fig42-trials", type=int, default=d.fig42_trials, help="Fig. 4.2 trials per overlap count (30)"
+        "--fig42-trials", type=pos_int, default=d.fig42_trials, help="Fig. 4.2 trials per overlap count (30)"
     )
     parser.add_argument("--subt-scenario", default=None, help="SubT 3-carrier scenario (default: shipped)")
     parser.add_argument(
-        "--subt-trials", type=int, default=d.subt_trials, help="SubT trials sampled from its priors (30)"
+        "--subt-trials", type=pos_int, default=d.subt_trials, help="SubT trials sampled from its priors (30)"
     )
     parser.add_argument(
-        "--subt-seeds", type=int, default=d.subt_seeds, help="planner seeds on each recorded trial (5)"
+        "--subt-seeds", type=pos_int, default=d.subt_seeds, help="planner seeds on each recorded trial (5)"
     )
     parser.add_argument(
         "--subt-penalty",
@@ -104,7 +112,7 @@ def _float_list(text: str) -> list[float]:
     try:
         return [float(v) for v in text.split(",") if v.strip()]
     except ValueError:
-        raise argparse.ArgumentTypeError(f"must be comma-separated numbers, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"must be comma-separated numbers, got {brief(text)}") from None
 
 
 def _comms_args(p: argparse.ArgumentParser) -> None:
@@ -121,8 +129,18 @@ def _comms_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--overlaps", type=_int_list, default=[5, 10, 20], help="Fig. 4.2 overlap counts (5,10,20)"
     )
-    p.add_argument("--samples", type=pos_int, default=256, help="dec_rollout futures per decision (256)")
-    p.add_argument("--rollout-samples", type=pos_int, default=256, help="rollout_ssap futures (256)")
+    p.add_argument(
+        "--samples",
+        type=pos_int,
+        default=256,
+        help=f"dec_rollout futures per decision (256; <= {MAX_ITERATIONS})",
+    )
+    p.add_argument(
+        "--rollout-samples",
+        type=pos_int,
+        default=256,
+        help=f"rollout_ssap futures (256; <= {MAX_ITERATIONS})",
+    )
     p.add_argument("--subt-scenario", default=None, help="SubT team scenario (default: shipped)")
     p.add_argument("--scale-carriers", type=pos_int, default=20, help="carriers of the timing part (20)")
     p.add_argument("--scale-stages", type=pos_int, default=200, help="stages of the timing part (200)")
@@ -141,6 +159,7 @@ def run_comms(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.planning.errors import PlanningError
 
     check_trial_counts(args, "trials")
+    check_iteration_counts(args, "samples", "rollout_samples")
     for opt in ("json", "markdown", "plot"):
         out = getattr(args, opt)
         if out and out != "-" and (Path(out).is_dir() or not Path(out).parent.is_dir()):
@@ -218,6 +237,7 @@ def run_speed(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.experiments.benchmark import speed
 
     check_trial_counts(args, "decisions", "quality_trials", "fleet_trials", "fleet_missions")
+    check_iteration_counts(args, "iterations")
     if args.json and args.json != "-":
         from pathlib import Path
 
@@ -253,7 +273,7 @@ def run_learning(args: argparse.Namespace) -> int:
     known = ("subt", "synthetic", "hazard", "bayes", "bayes_fleet", "latency", "order")
     for part in parts:
         if part not in known:
-            raise PlanningError(f"--parts: unknown part {part!r} (one of {', '.join(known)})") from None
+            raise PlanningError(f"--parts: unknown part {brief(part)} (one of {', '.join(known)})") from None
     config = LearningConfig(
         permutations=args.permutations,
         synthetic_trials=args.synthetic_trials,
@@ -279,7 +299,8 @@ def run_optimality(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.planning.evaluation import check_seed
 
     check_seed(getattr(args, "seed", 0), "--seed")  # numpy generators reject negative seeds
-    check_trial_counts(args, "trials", "fig42_trials", "subt_trials")
+    check_trial_counts(args, "instances", "trials", "fig42_trials", "subt_trials", "subt_seeds")
+    check_iteration_counts(args, "mcts_iterations")
     return int(optimality.run(optimality_settings(args)) or 0)
 
 

@@ -35,11 +35,16 @@ from pathlib import Path
 import numpy as np
 
 from marsupial_deploy_ros.experiments.bound import Penalty, controlled_reward, upper_bound
-from marsupial_deploy_ros.experiments.instances import describe, fig42_problem, random_instance
+from marsupial_deploy_ros.experiments.instances import (
+    check_overlaps,
+    describe,
+    fig42_problem,
+    random_instance,
+)
 from marsupial_deploy_ros.experiments.sweep import executor_for, mean_sem, run_jobs
-from marsupial_deploy_ros.planning.errors import PlanningError, brief
-from marsupial_deploy_ros.planning.evaluation import decide_stage, sample_trials, stage_state
-from marsupial_deploy_ros.planning.planner import make_planner
+from marsupial_deploy_ros.planning.errors import PlanningError, at_least, brief
+from marsupial_deploy_ros.planning.evaluation import check_trials, decide_stage, sample_trials, stage_state
+from marsupial_deploy_ros.planning.planner import check_iterations, make_planner
 from marsupial_deploy_ros.planning.planners.binned import check_bins
 from marsupial_deploy_ros.planning.planners.exact import cached_solver
 
@@ -80,7 +85,9 @@ def _parse_spec(spec: str, mcts_iterations: int) -> tuple[str, str, dict]:
     name, options = parts[0], {}
     for item in parts[1:]:
         if "=" not in item:
-            raise PlanningError(f"planners: option {item!r} of {name} must be key=value") from None
+            raise PlanningError(
+                f"planners: option {brief(item)} of {brief(name)} must be key=value"
+            ) from None
         key, value = item.split("=", 1)
         try:
             options[key] = int(value)
@@ -505,15 +512,18 @@ def markdown(result: dict) -> str:
 def run(args: Settings, executor: Executor | None = None) -> int:
     """Run the benchmark parts on ``executor`` (default: ``executor_for(args.workers, args.scheduler)``);
     prints the Markdown table; returns 0."""
-    for name in ("instances", "trials", "fig42_trials", "subt_trials", "subt_seeds", "mcts_iterations"):
-        if getattr(args, name) < 1:
-            raise PlanningError(
-                f"{name.replace('_', '-')}: must be >= 1, got {getattr(args, name)}"
-            ) from None
+    for name in ("instances", "trials", "fig42_trials", "subt_trials", "subt_seeds"):
+        at_least(name, getattr(args, name), 1)  # each a count of trials, instances or seeds
+        check_trials(getattr(args, name), name)
+    check_iterations(args.mcts_iterations, "mcts_iterations")
+    for k in args.fig42_overlaps:
+        check_overlaps(k, "fig42_overlaps")
     skip = {s.strip() for s in args.skip.split(",") if s.strip()}
     unknown = skip - {"optimality", "fig42", "subt"}
     if unknown:
-        raise PlanningError(f"skip: unknown part {sorted(unknown)[0]!r} (optimality, fig42, subt)") from None
+        raise PlanningError(
+            f"skip: unknown part {brief(sorted(unknown)[0])} (optimality, fig42, subt)"
+        ) from None
     try:
         subt_penalty = Penalty(args.subt_penalty)
     except ValueError:

@@ -105,6 +105,7 @@ NODE_PARAMETERS: tuple[ParameterSpec, ...] = (
         "seconds (node clock) between stage_timeout checks",
         minimum=0.0,
         exclusive_minimum=True,
+        maximum=60.0,
     ),
     ParameterSpec(
         "diagnostics_period",
@@ -113,6 +114,7 @@ NODE_PARAMETERS: tuple[ParameterSpec, ...] = (
         "seconds (node clock) between /diagnostics messages (every status entry each time)",
         minimum=0.0,
         exclusive_minimum=True,
+        maximum=3600.0,
         tunable=True,
     ),
     ParameterSpec(
@@ -722,7 +724,7 @@ class DeployPlanner(LifecycleNode):
             if self.coordinator is not None:
                 self.coordinator.retune(self.config)
             self.get_logger().info(
-                "from the next decision on: " + ", ".join(f"{k} = {v!r}" for k, v in changes.items())
+                "from the next decision on: " + ", ".join(f"{k} = {brief(v)}" for k, v in changes.items())
             )
         self._publish_status()
 

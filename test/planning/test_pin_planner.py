@@ -13,11 +13,15 @@ import pytest
 from marsupial_deploy_ros.planning import planner as registry
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.planner import (
+    MAX_ITERATIONS,
+    MAX_TIME_BUDGET,
     PLANNER_MODULES,
     HindsightPlanner,
     Planner,
     PlannerEntry,
     _convert,
+    check_iterations,
+    check_time_budget,
     is_hindsight,
     load_planners,
     make_planner,
@@ -132,6 +136,19 @@ def test_register_planner_stores_the_entry():
         registry.PLANNERS.update(saved)
 
 
+def test_register_planner_takes_its_name_and_class_by_position_or_keyword_and_the_rest_by_keyword():
+    saved = dict(load_planners())
+    try:
+        register_planner(name="toy_keywords", cls=Toy)
+        assert registry.PLANNERS["toy_keywords"] == PlannerEntry("toy_keywords", Toy, None, {}, {})
+        with pytest.raises(TypeError):  # the iteration field by position: refused, never taken as one
+            register_planner("toy_positional", Toy, "budget")
+        assert "toy_positional" not in registry.PLANNERS
+    finally:
+        registry.PLANNERS.clear()
+        registry.PLANNERS.update(saved)
+
+
 def test_the_entry_is_frozen():
     e = entry()
     with pytest.raises(AttributeError):
@@ -191,9 +208,35 @@ def test_iteration_and_time_budgets_at_their_limits():
         with pytest.raises(PlanningError, match=rf"^iterations: must be >= 1, got {bad!r}$"):
             make_planner("mcts_ssap", iterations=bad)
     assert make_planner("oracle", time_budget=1e-9).time_budget == 1e-9
-    for bad in (0, -0.5, float("nan")):
-        with pytest.raises(PlanningError, match=r"^time_budget: must be > 0 seconds, got "):
+    for bad in (0, -0.5, float("nan"), float("inf"), 3600.5, 1e80, 10**400):
+        with pytest.raises(PlanningError, match=r"^time_budget: must be in \(0, 3600.0\] seconds, got "):
             make_planner("oracle", time_budget=bad)
+
+
+def test_the_budgets_upper_limits_are_the_documented_ones_inclusive():
+    # ten million iterations (or sampled futures) and an hour per decision: the planner node's
+    # parameter ranges and every command's flags
+    assert (MAX_ITERATIONS, MAX_TIME_BUDGET) == (10_000_000, 3600.0)
+    assert make_planner("mcts_ssap", iterations=10_000_000).iterations == 10_000_000
+    assert make_planner("rollout_ssap", iterations=10_000_000).samples == 10_000_000
+    assert make_planner("oracle", time_budget=3600.0).time_budget == 3600.0
+    assert make_planner("rollout_ssap", time_budget=3600).time_budget == 3600.0
+    huge = "100000000000000000...000"
+    for bad, shown in ((10_000_001, "10000001"), (1e13, "10000000000000.0"), (10**400, huge)):
+        with pytest.raises(PlanningError) as err:
+            make_planner("mcts_ssap", iterations=bad)
+        assert str(err.value).startswith(f"iterations: must be <= 10000000, got {shown}")
+        assert len(str(err.value)) < 120
+    over = r"^time_budget: must be in \(0, 3600.0\] seconds, got 3600.000001$"
+    with pytest.raises(PlanningError, match=over):
+        make_planner("rollout_ssap", time_budget=3600.000001)
+    with pytest.raises(PlanningError, match=r"^--time-budget: must be in \(0, 3600.0\] seconds, got 7200$"):
+        check_time_budget(7200, "--time-budget")
+    with pytest.raises(PlanningError, match=r"^--iterations: must be <= 10000000, got 10000001$"):
+        check_iterations(10_000_001, "--iterations")
+    with pytest.raises(PlanningError, match=r"^--iterations: must be >= 1, got 0$"):
+        check_iterations(0, "--iterations")
+    assert check_iterations(np.int64(10_000_000)) is None and check_time_budget(np.float64(1.5)) is None
 
 
 def test_the_registry_loads_every_planner_module_once():
@@ -246,8 +289,12 @@ def test_a_fixed_registry_field_is_never_an_option():
         ("rollout_nested", {"first_share": 0}, "first_share: must be in (0, 1], got 0.0"),
         ("rollout_nested", {"keep": 0}, "keep: must be >= 1, got 0"),
         ("rollout_ssap", {"iterations": "abc"}, "iterations: must be >= 1, got 'abc'"),
-        ("mcts_ssap", {"iterations": None, "time_budget": "x"}, "time_budget: must be > 0 seconds, got 'x'"),
-        ("rollout_fleet", {"time_budget": True}, "time_budget: must be > 0 seconds, got True"),
+        (
+            "mcts_ssap",
+            {"iterations": None, "time_budget": "x"},
+            "time_budget: must be in (0, 3600.0] seconds, got 'x'",
+        ),
+        ("rollout_fleet", {"time_budget": True}, "time_budget: must be in (0, 3600.0] seconds, got True"),
         ("dec_rollout", {"iterations": float("nan")}, "iterations: must be >= 1, got nan"),
     ],
 )
@@ -256,3 +303,40 @@ def test_every_planner_family_refuses_an_option_out_of_range_in_one_line(name, o
         make_planner(name, **options)
     assert str(err.value) == message
     assert err.value.__suppress_context__ and err.value.__cause__ is None
+
+
+@pytest.mark.parametrize(
+    ("name", "option", "field"),
+    [
+        ("rollout_nested", "samples", "samples"),
+        ("rollout_nested", "inner", "inner"),
+        ("lookahead_ssap", "inner", "inner"),
+        ("lookahead_ssap", "prune_samples", "prune_samples"),
+        ("rollout_fleet", "min_samples", "min_samples"),
+        ("rollout_nested", "min_samples", "min_samples"),
+        ("mcts_ssap", "rollouts_per_leaf", "rollouts_per_leaf"),
+    ],
+)
+def test_every_sample_count_option_has_the_iteration_budgets_upper_limit(name, option, field):
+    """Sampled futures or rollouts per decision, set as an option, are at most MAX_ITERATIONS (inclusive;
+    a larger count is one line naming the option, not a run that goes on for ever or fills the memory);
+    their lower limits stay their planners' own."""
+    assert getattr(make_planner(name, **{option: 10_000_000}), field) == 10_000_000
+    for bad, shown in (
+        (10_000_001, "10000001"),
+        ("10000001", "10000001"),
+        (10**400, "100000000000000000...000"),
+    ):
+        with pytest.raises(PlanningError) as err:
+            make_planner(name, **{option: bad})
+        assert str(err.value).startswith(f"{option}: must be <= 10000000, got {shown}")
+        assert err.value.__suppress_context__ and err.value.__cause__ is None
+
+
+def test_other_options_and_an_unset_sample_count_are_not_budgets():
+    assert make_planner("lookahead_ssap", inner=None).inner is None
+    assert make_planner("mcts_ssap", rollouts_per_leaf=None).rollouts_per_leaf is None
+    assert make_planner("rollout_fleet", rounds=10**9).rounds == 10**9  # rounds stop when nothing improves
+    assert make_planner("oracle", node_budget=10**9).node_budget == 10**9
+    assert make_planner("rollout_nested", keep=10**8).keep == 10**8
+    assert make_planner("mcts_ssap", leaves_per_batch=10**8).leaves_per_batch == 10**8

@@ -83,6 +83,14 @@ def test_node_parameters_validated():
     assert mission == {"carrier_ids": ["a"]} and node.tick_period == 0.5
     with pytest.raises(ParameterError, match="'tick_period'"):
         split_parameters({"tick_period": 0})
+    # a period beyond the node's range (a timer rclpy could not even create) is one line naming it
+    assert split_parameters({"tick_period": 60.0, "diagnostics_period": 3600.0})[1].tick_period == 60.0
+    for name, value in (("tick_period", 60.5), ("tick_period", 1e300), ("diagnostics_period", 1e10)):
+        with pytest.raises(ParameterError) as err:
+            split_parameters({name: value})
+        assert str(err.value).startswith(f"parameter '{name}': must be 0 < x <= ") and "\n" not in str(
+            err.value
+        )
     with pytest.raises(ParameterError, match="'exit_when_finished'"):
         split_parameters({"exit_when_finished": "yes"})
 
@@ -133,6 +141,17 @@ def test_simulator_config_errors():
         simulator_config({"carrier_ids": ["a", "b"], "passengers": [1, 2, 3]})
     with pytest.raises(ParameterError, match="'lam'"):
         simulator_config({"lam": -1.0})
+    # the problem's size limits, before any path is drawn
+    with pytest.raises(
+        ParameterError, match=r"^parameter 'num_stages': must be 1 <= x <= 1000000, got 10000000$"
+    ):
+        simulator_config({"num_stages": 10_000_000})
+    with pytest.raises(SimulatorError) as err:
+        simulator_config({"carrier_ids": ["a", "b", "c"], "num_stages": 10_000})
+    assert str(err.value) == (
+        "parameter 'num_stages': 3 carriers x 10000 stages = 30000 decision points (limit 20000)"
+    )
+    assert simulator_config({"carrier_ids": ["a"], "num_stages": 20_000}).num_stages == 20_000
 
 
 def test_node_declares_every_parameter_from_ros_overrides(ros_context, tmp_path):
