@@ -176,6 +176,22 @@ def test_refusal_marks_the_limit_that_was_passed():
     assert "3 states (limits 1e+09 cells, 2 states); planners that fit: rollout_ssap" in line
 
 
+def test_the_first_state_and_the_active_deployments_after_each_move():
+    """start(): stage 0, every carrier's passengers, nothing active. after(items): the kept (point, k)
+    of a move, by point. Carrier 0's stage 0 (point 0) conflicts with carrier 1's stage 1 (point 3):
+    deploying point 0 alone keeps it active (point 3 can still deploy) with k = 0; deploying both
+    carriers at stage 0 leaves carrier 1 no passenger for point 3, so point 0 is banked at once."""
+    solver = solver_for(_two_by_two([[[0, 0], [1, 1]]]))
+    assert solver.start() == (0, (1, 1), ())
+    assert solver.initial_value() == pytest.approx(float(solver.value(0, (1, 1), ())))
+    moves = solver._transitions(*solver.start())
+    moves = {deploy: (rem, solver.after(items)) for deploy, rem, items in moves}
+    assert moves == {(): ((1, 1), ()), (0,): ((0, 1), ((0, 0),)), (1,): ((1, 0), ()), (0, 1): ((0, 0), ())}
+    items = [(3, 2, 1, True), (0, 1, 0, True), (2, 0, 2, False), (1, 4, 3, True)]
+    assert solver.after(items) == ((0, 1), (1, 4), (3, 2))
+    assert solver.after([(2, 0, 0, False)]) == ()
+
+
 def test_the_solve_counts_the_cells_the_size_walk_estimated():
     """Progress is reported in the size walk's unit: a whole solve evaluates exactly its estimate."""
     for overlaps in ([[[0, 0], [1, 0]], [[0, 1], [1, 1]]], [[[0, 0], [1, 1]]]):

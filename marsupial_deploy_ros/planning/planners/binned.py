@@ -225,10 +225,6 @@ class _Values:
         return self.seen_value(t, remaining, active) - self.mean(t, remaining, active)
 
 
-def _start(solver: ExactSolver) -> tuple[int, ...]:
-    return tuple(int(r) for r in solver.passengers)
-
-
 def binned_hindsight(mission: BinnedMission, observations: np.ndarray, max_work: float = MAX_WORK) -> float:
     """The best penalised reward of one real trial (C, N): max over feasible deployment sets of the
     reward minus the penalties of the module docstring (the first stage's term included)."""
@@ -248,13 +244,13 @@ def binned_hindsight(mission: BinnedMission, observations: np.ndarray, max_work:
         out = -math.inf
         for _, rem, items in solver._transitions(t, remaining, active):
             banked = sum(x[p] / (1.0 + k) for p, k, _, kept in items if not kept)
-            nxt = tuple(sorted((p, k) for p, k, _, kept in items if kept))
+            nxt = solver.after(items)
             out = max(out, banked - vals.term(t + 1, rem, nxt) + best(t + 1, rem, nxt))
         memo[key] = out
         return out
 
-    start = _start(solver)
-    return best(0, start, ()) - vals.term(0, start, ())
+    start = solver.start()
+    return best(*start) - vals.term(*start)
 
 
 def binned_path_penalty(
@@ -266,7 +262,7 @@ def binned_path_penalty(
     obs = np.asarray(observations, dtype=np.float64)
     dep = np.asarray(deployments, dtype=bool)
     vals = _Values(solver, mission.observe(obs))
-    remaining, active = _start(solver), ()
+    _, remaining, active = solver.start()
     total = vals.term(0, remaining, active)
     for t in range(solver.N):
         deploy = tuple(int(c) for c in np.flatnonzero(dep[:, t]))
@@ -276,7 +272,7 @@ def binned_path_penalty(
                 f"deployments: stage {t} deploys {list(deploy)}, not a feasible action"
             ) from None
         remaining, items = moves[deploy]
-        active = tuple(sorted((p, k) for p, k, _, kept in items if kept))
+        active = solver.after(items)
         total += vals.term(t + 1, remaining, active)
     return total
 

@@ -66,26 +66,62 @@ def truncate_support(values: np.ndarray, probs: np.ndarray, max_support: int = M
     return values[order], probs[order] / probs.sum()
 
 
-def _alive(valid: np.ndarray, q: int, t: int, remaining) -> bool:
-    """Can point q (= c * N + j) still be deployed after stage t, given passengers remaining?"""
-    c, j = divmod(q, valid.shape[1])
-    return j > t and bool(valid[c, j]) and remaining[c] > 0
+class _Moves:
+    """The conflict model's moves, shared by both solvers: set ``valid`` (C, N), ``N``, ``_nvalid``
+    (``stages_left(valid)``) and ``_nbrs`` (each point's conflicting points, p = c * N + j)."""
 
+    def _alive(self, q: int, t: int, remaining) -> bool:
+        """Can point q (= c * N + j) still be deployed after stage t, given passengers remaining?"""
+        c, j = divmod(q, self.N)
+        return j > t and bool(self.valid[c, j]) and remaining[c] > 0
 
-def _actions(valid: np.ndarray, nvalid: np.ndarray, t: int, remaining) -> list[tuple[int, ...]]:
-    """Feasible joint actions at stage t as sorted tuples of deploying carriers (forced ones always)."""
-    allowed, must = deploy_masks(valid[:, t], np.asarray(remaining), nvalid[:, t])
-    forced = np.flatnonzero(must).tolist()
-    free = np.flatnonzero(allowed & ~must).tolist()
-    out = []
-    for size in range(len(free) + 1):
-        for sub in itertools.combinations(free, size):
-            out.append(tuple(sorted(forced + list(sub))))
-    return out
+    def _open(self, p: int, t: int, remaining) -> bool:
+        """Does the deployment at point p stay active after stage t (a conflicting point can still be
+        deployed), given passengers remaining?"""
+        return any(self._alive(nb, t, remaining) for nb in self._nbrs[p])
+
+    def _actions(self, t: int, remaining) -> list[tuple[int, ...]]:
+        """Feasible joint actions at stage t as sorted tuples of deploying carriers (forced ones always)."""
+        allowed, must = deploy_masks(self.valid[:, t], np.asarray(remaining), self._nvalid[:, t])
+        forced = np.flatnonzero(must).tolist()
+        free = np.flatnonzero(allowed & ~must).tolist()
+        out = []
+        for size in range(len(free) + 1):
+            for sub in itertools.combinations(free, size):
+                out.append(tuple(sorted(forced + list(sub))))
+        return out
+
+    def _move(self, t: int, remaining, active, deploy: tuple[int, ...]) -> tuple[tuple[int, ...], list]:
+        """(remaining after, [(point, k, kept)]) of deploying ``deploy`` at stage t with ``active``
+        ((point, k) entries) before it: the active points, then the new ones in ``deploy``'s order;
+        k counts the deployed conflicting points, ``kept`` = still active after stage t."""
+        rem = list(remaining)
+        for c in deploy:
+            rem[c] -= 1
+        new_points = {c * self.N + t for c in deploy}
+        active_points = {p for p, _ in active}
+        out = []
+        for p, k in active:
+            out.append((p, k + sum(1 for nb in self._nbrs[p] if nb in new_points), self._open(p, t, rem)))
+        for c in deploy:
+            p = c * self.N + t
+            k = sum(1 for nb in self._nbrs[p] if nb in active_points or (nb in new_points and nb != p))
+            out.append((p, k, self._open(p, t, rem)))
+        return tuple(rem), out
+
+    def _history(self, t: int, remaining, deployed: np.ndarray) -> tuple:
+        """Active (point, k) entries at the start of stage t from the past deployments, by point."""
+        points = [c * self.N + j for c in range(self.C) for j in range(t) if deployed[c, j]]
+        dep = set(points)
+        active = []
+        for p in points:
+            if self._open(p, t - 1, remaining):
+                active.append((p, sum(1 for nb in self._nbrs[p] if nb in dep)))
+        return tuple(sorted(active))
 
 
 @dataclass
-class ExactSolver:
+class ExactSolver(_Moves):
     """Memoised expectimax on plain arrays, vectorised over the values of the active deployments.
 
     valid (C, N) bool schedule; passengers (C,) int; supports[c][j] = (values, probs) for valid
@@ -174,11 +210,23 @@ class ExactSolver:
     def _vals(self, p: int) -> np.ndarray:
         return self.supports[p // self.N][p % self.N][0]
 
-    def _alive(self, q: int, t: int, remaining) -> bool:
-        return _alive(self.valid, q, t, remaining)
+    def _observers(self, t: int, remaining) -> list[int]:
+        """Carriers that observe a value at stage t: valid there, with a passenger left."""
+        return [c for c in range(self.C) if self.valid[c, t] and remaining[c] > 0]
 
-    def _actions(self, t: int, remaining) -> list[tuple[int, ...]]:
-        return _actions(self.valid, self._nvalid, t, remaining)
+    def start(self) -> tuple[int, tuple[int, ...], tuple]:
+        """The mission's first state: (stage 0, every carrier's passengers, no active deployment)."""
+        return 0, tuple(int(r) for r in self.passengers), ()
+
+    @staticmethod
+    def after(items) -> tuple:
+        """The active (point, k) entries after a move of ``_transitions`` (its ``items``): the kept
+        ones, by point."""
+        return tuple(sorted((p, k) for p, k, _, kept in items if kept))
+
+    def _state(self, t: int, remaining: tuple[int, ...], active: tuple) -> tuple:
+        """The memo's key of a state: its remaining with the independent carriers set to 0."""
+        return t, self._reduce(t, remaining, active)[0], active
 
     def _transitions(self, t: int, remaining: tuple[int, ...], active: tuple) -> list:
         """[(deploying carriers, remaining after, items)] for each feasible joint action at stage t.
@@ -191,24 +239,14 @@ class ExactSolver:
         hit = self._moves.get(key)
         if hit is not None:
             return hit
-        obs = [c for c in range(self.C) if self.valid[c, t] and remaining[c] > 0]
+        obs = self._observers(t, remaining)
         m = len(active)
-        active_points = {p for p, _ in active}
         out = []
         for deploy in self._actions(t, remaining):
-            rem = list(remaining)
-            for c in deploy:
-                rem[c] -= 1
-            new_points = {c * self.N + t for c in deploy}
-            items = []
-            for i, (p, k) in enumerate(active):
-                k2 = k + sum(1 for nb in self._nbrs[p] if nb in new_points)
-                items.append((p, k2, i, any(self._alive(nb, t, rem) for nb in self._nbrs[p])))
-            for c in deploy:
-                p = c * self.N + t
-                k = sum(1 for nb in self._nbrs[p] if nb in active_points or (nb in new_points and nb != p))
-                items.append((p, k, m + obs.index(c), any(self._alive(nb, t, rem) for nb in self._nbrs[p])))
-            out.append((deploy, tuple(rem), items))
+            rem, moved = self._move(t, remaining, active, deploy)
+            axes = list(range(m)) + [m + obs.index(c) for c in deploy]
+            items = [(p, k, axis, kept) for (p, k, kept), axis in zip(moved, axes, strict=True)]
+            out.append((deploy, rem, items))
         self._moves[key] = out
         return out
 
@@ -217,15 +255,13 @@ class ExactSolver:
 
         Stops early once the cells evaluated pass ``max_cells`` or the states pass ``max_states``.
         """
-        start = (0, self._reduce(0, tuple(int(r) for r in self.passengers), ())[0], ())
+        start = self._state(*self.start())
         seen = {start}
         stack = [start]
         work = held = 0.0
         while stack:
             t, rem, active = stack.pop()
-            obs_cells = math.prod(
-                len(self.supports[c][t][0]) for c in range(self.C) if self.valid[c, t] and rem[c] > 0
-            )
+            obs_cells = math.prod(len(self.supports[c][t][0]) for c in self._observers(t, rem))
             act_cells = math.prod(len(self._vals(p)) for p, _ in active)
             moves = self._transitions(t, rem, active)
             held += act_cells
@@ -234,8 +270,7 @@ class ExactSolver:
                 break
             if t + 1 < self.N:
                 for _, rem2, items in moves:
-                    act2 = tuple(sorted((p, k) for p, k, _, kept in items if kept))
-                    key = (t + 1, self._reduce(t + 1, rem2, act2)[0], act2)
+                    key = self._state(t + 1, rem2, self.after(items))
                     if key not in seen:
                         seen.add(key)
                         stack.append(key)
@@ -260,7 +295,7 @@ class ExactSolver:
         (used to chunk big stages and to evaluate one actual observation in decide).
         """
         fixed = fixed or {}
-        obs = [c for c in range(self.C) if self.valid[c, t] and remaining[c] > 0]
+        obs = self._observers(t, remaining)
         m = len(active)
         act_sizes = [len(self._vals(p)) for p, _ in active]
         obs_sizes = [1 if c in fixed else len(self.supports[c][t][0]) for c in obs]
@@ -288,8 +323,8 @@ class ExactSolver:
                     child_items.append((p, k, axis, fixed.get(p // self.N) if new else None))
                 else:
                     q = q + along((obs_vals(p // self.N) if new else self._vals(p)) / (1.0 + k), axis)
-            child_items.sort(key=lambda item: item[0])
-            child = self.value(t + 1, rem, tuple((p, k) for p, k, _, _ in child_items))
+            child_items.sort(key=lambda item: item[0])  # the order of after(items)
+            child = self.value(t + 1, rem, self.after(items))
             if child_items:
                 for pos, (_, _, _, idx) in enumerate(child_items):
                     if idx is not None:
@@ -305,7 +340,7 @@ class ExactSolver:
 
     def _stage_value(self, t: int, remaining, active, fixed: dict) -> np.ndarray:
         """E over the unfixed observations of max_a Q, chunking on observations when too big."""
-        obs = [c for c in range(self.C) if self.valid[c, t] and remaining[c] > 0]
+        obs = self._observers(t, remaining)
         sizes = [len(self._vals(p)) for p, _ in active]
         sizes += [1 if c in fixed else len(self.supports[c][t][0]) for c in obs]
         free = [c for c in obs if c not in fixed]
@@ -361,23 +396,16 @@ class ExactSolver:
 
     def initial_value(self) -> float:
         """Bayes-optimal expected reward of the whole mission."""
-        return float(self.value(0, tuple(int(r) for r in self.passengers), ()))
+        return float(self.value(*self.start()))
 
     def active_from_history(self, t: int, remaining, deployed: np.ndarray) -> tuple:
         """Active (point, k) entries at the start of stage t from the past deployments."""
-        deployed = np.asarray(deployed, dtype=bool)
-        points = [c * self.N + j for c in range(self.C) for j in range(t) if deployed[c, j]]
-        dep = set(points)
-        active = []
-        for p in points:
-            if any(self._alive(nb, t - 1, remaining) for nb in self._nbrs[p]):
-                active.append((p, sum(1 for nb in self._nbrs[p] if nb in dep)))
-        return tuple(sorted(active))
+        return self._history(t, remaining, np.asarray(deployed, dtype=bool))
 
     def q_at(self, t: int, remaining, active: tuple, observed: np.ndarray):
         """[(deploying carriers, Q)] at stage t for the observed values (C, N)."""
         remaining = tuple(int(r) for r in remaining)
-        obs = [c for c in range(self.C) if self.valid[c, t] and remaining[c] > 0]
+        obs = self._observers(t, remaining)
         fixed = {c: self._index(c * self.N + t, observed[c, t]) for c in obs}
         _, shape, qs = self._q_arrays(t, remaining, active, fixed)
         index = tuple(self._index(p, observed[p // self.N, p % self.N]) for p, _ in active)
@@ -619,7 +647,7 @@ def bayes_value(
 # Several carriers under uncertain priors: the posteriors are part of the state
 
 
-class BayesSolver:
+class BayesSolver(_Moves):
     """Bayes-optimal multi-carrier deployment when priors learn (planning.learning): expectimax over
     (stage, passengers left, active deployments with their values, posterior state of every learning
     group), so the value of waiting includes what the next values teach.
@@ -729,29 +757,18 @@ class BayesSolver:
                 out[g] = self._key(self._posts[posts[g]].posterior(seen))
         return tuple(out)
 
-    def _alive(self, q: int, t: int, remaining) -> bool:
-        return _alive(self.valid, q, t, remaining)
-
-    def _actions(self, t: int, remaining) -> list[tuple[int, ...]]:
-        return _actions(self.valid, self._nvalid, t, remaining)
-
     def step(self, t: int, remaining: tuple, active: tuple, deploy: tuple, xs: dict[int, float]):
         """(banked reward, remaining after, active after) of deploying ``deploy`` at stage t."""
-        new = {c * self.N + t: xs[c] for c in deploy}
-        rem = list(remaining)
-        for c in deploy:
-            rem[c] -= 1
-        items = [(p, v, k + sum(1 for nb in self._nbrs[p] if nb in new)) for p, v, k in active]
-        points = {p for p, _, _ in active} | set(new)
-        items += [(p, v, sum(1 for nb in self._nbrs[p] if nb in points and nb != p)) for p, v in new.items()]
+        rem, moved = self._move(t, remaining, tuple((p, k) for p, _, k in active), deploy)
+        values = [v for _, v, _ in active] + [xs[c] for c in deploy]
         banked = 0.0
         kept = []
-        for p, v, k in items:
-            if any(self._alive(nb, t, rem) for nb in self._nbrs[p]):
+        for (p, k, keep), v in zip(moved, values, strict=True):
+            if keep:
                 kept.append((p, v, k))
             else:
                 banked += v / (1.0 + k)
-        return banked, tuple(rem), tuple(sorted(kept))
+        return banked, rem, tuple(sorted(kept))
 
     # -- values ------------------------------------------------------------------------------------
     def value(self, t: int, remaining: tuple, active: tuple, posts: tuple) -> float:
@@ -809,11 +826,5 @@ class BayesSolver:
 
     def active_from_history(self, t: int, remaining: tuple, deployed: np.ndarray, observed: np.ndarray):
         """Active (point, value, k) entries at the start of stage t from the past deployments."""
-        points = [c * self.N + j for c in range(self.C) for j in range(t) if deployed[c, j]]
-        dep = set(points)
-        out = []
-        for p in points:
-            if any(self._alive(nb, t - 1, remaining) for nb in self._nbrs[p]):
-                k = sum(1 for nb in self._nbrs[p] if nb in dep)
-                out.append((p, float(observed[p // self.N, p % self.N]), k))
-        return tuple(sorted(out))
+        n = self.N
+        return tuple((p, float(observed[p // n, p % n]), k) for p, k in self._history(t, remaining, deployed))
