@@ -71,6 +71,14 @@ def deploy_masks(
     return allowed, allowed & (passengers >= left)
 
 
+def _entry(table: np.ndarray, values: np.ndarray, nc: int, rc: int) -> tuple[float, float]:
+    """(threshold, value) of a carrier with nc valid stages and rc passengers left, from its tables
+    (rows n, columns r): (inf, 0.0) when none of its rows or columns holds them."""
+    if 0 < nc < table.shape[0] and rc < table.shape[1]:
+        return table.item(nc, rc), values.item(nc, rc)
+    return math.inf, 0.0
+
+
 def ssap_deploy(x: np.ndarray, threshold: np.ndarray, allowed: np.ndarray, forced: np.ndarray) -> np.ndarray:
     """The SSAP test (thesis Alg. 1): an allowed carrier deploys iff forced or x > threshold (NaN x never)."""
     return allowed & (forced | (x > threshold))
@@ -243,9 +251,7 @@ class ThresholdTables:
         if len(tables) < C:
             tables = dict(enumerate(self._carrier_tables(valid, stage, priors, False, n)))
         for c, (table, values) in tables.items():
-            nc, rc = n_left[c], r_left[c]
-            if 0 < nc < table.shape[0] and rc < table.shape[1]:
-                th[c], val[c] = table.item(nc, rc), values.item(nc, rc)
+            th[c], val[c] = _entry(table, values, n_left[c], r_left[c])
         return np.array(th, dtype=np.float64), np.array(val, dtype=np.float64)
 
     def warmed_entries(
@@ -268,12 +274,9 @@ class ThresholdTables:
             i = int(total)
             if i >= table.shape[0] or nc >= table.shape[1]:
                 return None
-            if nc > 0 and rc < table.shape[2]:
-                th.append(table.item(i, nc, rc))
-                val.append(values.item(i, nc, rc))
-            else:
-                th.append(math.inf)
-                val.append(0.0)
+            th_c, val_c = _entry(table[i], values[i], nc, rc)
+            th.append(th_c)
+            val.append(val_c)
         return np.array(th, dtype=np.float64), np.array(val, dtype=np.float64)
 
     def _carrier_tables(
@@ -457,12 +460,9 @@ class ThresholdTables:
             table, values = stay if v != v else tables.get(v, (None, None))
             if table is None or nc >= table.shape[0]:
                 return None
-            if nc > 0 and rc < table.shape[1]:
-                th.append(table.item(nc, rc))
-                val.append(values.item(nc, rc))
-            else:
-                th.append(math.inf)
-                val.append(0.0)
+            th_c, val_c = _entry(table, values, nc, rc)
+            th.append(th_c)
+            val.append(val_c)
         return np.array(th, dtype=np.float64), np.array(val, dtype=np.float64)
 
     def _posterior_key(
