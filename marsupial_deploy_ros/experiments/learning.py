@@ -78,6 +78,13 @@ def _paired(values: np.ndarray, reference: np.ndarray) -> tuple[float, float]:
     )
 
 
+def _points(diff: np.ndarray, reference: np.ndarray) -> tuple[float, float]:
+    """A paired reward difference in points of the reference's mean reward: 100 x mean(diff) /
+    mean(reference) and its SEM."""
+    pts = 100.0 / float(reference.mean())
+    return pts * float(diff.mean()), pts * float(diff.std(ddof=1)) / math.sqrt(diff.size)
+
+
 def _orders(values: np.ndarray, reference: np.ndarray) -> tuple[float, float]:
     """100 x the reward ratio on the first trial (the recorded order) and on the others (random
     orders; NaN when there are none)."""
@@ -256,9 +263,7 @@ def subt_table(values: dict[str, np.ndarray], config: LearningConfig) -> dict:
                 if start is None:
                     gain = (math.nan, math.nan)
                 else:  # points of the true-histogram reward gained over the fixed start, paired
-                    d = rew - rewards[start]
-                    pts = 100.0 / float(ref.mean())
-                    gain = (pts * float(d.mean()), pts * float(d.std(ddof=1)) / math.sqrt(d.size))
+                    gain = _points(rew - rewards[start], ref)
                 rows.setdefault(key, []).append(_paired(rew, ref) + _orders(rew, ref) + gain)
             cases.append({"carrier": c, "passengers": r, "stages": n, "true_reward": float(ref.mean())})
     table = {}
@@ -353,10 +358,7 @@ def subt_order_table(values: dict[str, np.ndarray], config: LearningConfig, orde
                     continue
                 for kind, trials in (("random orders", shuffled), ("draws with replacement", draws)):
                     d = rewards(dirichlet_from(values[o]), trials) - rewards(fit_histogram(values[o]), trials)
-                    pts = 100.0 / float(refs[kind].mean())
-                    borrowed[kind].append(
-                        (pts * float(d.mean()), pts * float(d.std(ddof=1)) / math.sqrt(d.size))
-                    )
+                    borrowed[kind].append(_points(d, refs[kind]))
     summary = {
         kind: {
             "points": float(np.mean([m for m, _ in cells])),
