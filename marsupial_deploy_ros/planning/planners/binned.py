@@ -201,14 +201,10 @@ class _Values:
         self.solver, self.seen = solver, seen
         self._u: dict = {}
 
-    def _index(self, active: tuple) -> tuple[int, ...]:
-        n = self.solver.N
-        return tuple(self.solver._index(p, self.seen[p // n, p % n]) for p, _ in active)
-
     def mean(self, t: int, remaining: tuple[int, ...], active: tuple) -> float:
         """W: the binned optimum from the start of stage t, before its values are seen."""
         v = self.solver.value(t, remaining, active)
-        return float(v[self._index(active)]) if active else float(v)
+        return float(v[self.solver._indices(active, self.seen)]) if active else float(v)
 
     def seen_value(self, t: int, remaining: tuple[int, ...], active: tuple) -> float:
         """U: the binned optimum at stage t once its values are seen (the best action's Q)."""

@@ -261,11 +261,10 @@ class ExactSolver(_Moves):
         work = held = 0.0
         while stack:
             t, rem, active = stack.pop()
-            obs_cells = math.prod(len(self.supports[c][t][0]) for c in self._observers(t, rem))
-            act_cells = math.prod(len(self._vals(p)) for p, _ in active)
+            _, shape = self._shape(t, rem, active, {})
             moves = self._transitions(t, rem, active)
-            held += act_cells
-            work += act_cells * obs_cells * len(moves)
+            held += math.prod(shape[: len(active)])
+            work += math.prod(shape) * len(moves)
             if work > max_cells or len(seen) > self.max_states:
                 break
             if t + 1 < self.N:
@@ -295,11 +294,8 @@ class ExactSolver(_Moves):
         (used to chunk big stages and to evaluate one actual observation in decide).
         """
         fixed = fixed or {}
-        obs = self._observers(t, remaining)
+        obs, shape = self._shape(t, remaining, active, fixed)
         m = len(active)
-        act_sizes = [len(self._vals(p)) for p, _ in active]
-        obs_sizes = [1 if c in fixed else len(self.supports[c][t][0]) for c in obs]
-        shape = tuple(act_sizes + obs_sizes)
         ndim = len(shape)
         cells = int(np.prod(shape)) if shape else 1
         self.peak_cells = max(self.peak_cells, cells)
@@ -338,11 +334,17 @@ class ExactSolver(_Moves):
             out.append((deploy, q + child))
         return obs, shape, out
 
-    def _stage_value(self, t: int, remaining, active, fixed: dict) -> np.ndarray:
-        """E over the unfixed observations of max_a Q, chunking on observations when too big."""
+    def _shape(self, t: int, remaining, active: tuple, fixed: dict) -> tuple[list[int], tuple[int, ...]]:
+        """(observing carriers, shape of the stage-t value arrays): one axis per active deployment
+        (its support), then one per observing carrier (its support; length 1 when in ``fixed``)."""
         obs = self._observers(t, remaining)
         sizes = [len(self._vals(p)) for p, _ in active]
         sizes += [1 if c in fixed else len(self.supports[c][t][0]) for c in obs]
+        return obs, tuple(sizes)
+
+    def _stage_value(self, t: int, remaining, active, fixed: dict) -> np.ndarray:
+        """E over the unfixed observations of max_a Q, chunking on observations when too big."""
+        obs, sizes = self._shape(t, remaining, active, fixed)
         free = [c for c in obs if c not in fixed]
         if int(np.prod(sizes)) > self.max_cells and free:
             c = free[0]
@@ -408,15 +410,21 @@ class ExactSolver(_Moves):
         obs = self._observers(t, remaining)
         fixed = {c: self._index(c * self.N + t, observed[c, t]) for c in obs}
         _, shape, qs = self._q_arrays(t, remaining, active, fixed)
-        index = tuple(self._index(p, observed[p // self.N, p % self.N]) for p, _ in active)
+        index = self._indices(active, observed)
         index += (0,) * len(obs)
         return [(deploy, float(np.broadcast_to(q, shape)[index])) for deploy, q in qs]
 
     def _index(self, p: int, x: float) -> int:
+        """The index of x in point p's support (KeyError(p) when it is not there)."""
         hit = np.flatnonzero(self._vals(p) == x)
         if hit.size == 0:
             raise KeyError(p)
         return int(hit[0])
+
+    def _indices(self, active: tuple, observed: np.ndarray) -> tuple[int, ...]:
+        """The cell of a value array over ``active`` (one axis per entry) that the values in
+        ``observed`` (C, N) pick: each active point's support index."""
+        return tuple(self._index(p, observed[p // self.N, p % self.N]) for p, _ in active)
 
 
 # -- Problem adapter and planner ------------------------------------------------------------------
