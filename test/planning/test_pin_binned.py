@@ -1,6 +1,7 @@
 """exact_binned's bins pinned: which bin holds a value whose mass interval straddles a bin edge or has
-its middle on one, the last bin when the mass's middle rounds to 1, the bounds of the ``bins`` option,
-and the binned missions shared while among the last few used."""
+its middle on one, the last bin when the mass's middle rounds to 1, a support of fewer values than bins,
+the bounds of the ``bins`` option, the binned missions shared while among the last few used, and the
+bound of a mission with a single feasible deployment set."""
 
 from __future__ import annotations
 
@@ -28,6 +29,30 @@ def test_a_last_value_of_negligible_mass_stays_in_the_last_bin():
     assert b.bin_of.tolist() == [0, 0, 1, 1, 1]
     assert b.masses == pytest.approx([0.5, 0.5])
     assert b.means == pytest.approx([0.5, 2.5])
+
+
+def test_a_support_of_fewer_values_than_bins_is_kept_value_by_value():
+    """Three values, four bins: a bin per value, although the mass middles of the two light ones
+    (0.025 and 0.075) fall in the same quarter."""
+    b = Bins.of(pmf([0, 1, 2], [0.05, 0.05, 0.9]), 4)
+    assert b.bin_of.tolist() == [0, 1, 2]
+    assert b.means.tolist() == [0.0, 1.0, 2.0]
+    assert b.masses == pytest.approx([0.05, 0.05, 0.9])
+
+
+def test_the_bound_of_a_forced_mission_is_its_one_set_s_reward_minus_charge():
+    """Two passengers, two stages: both deploy, so a trial's bound is that set's reward minus its charge,
+    although the penalised value before the first stage's term is negative. Bins {0} and {1, 10} (mean
+    7; the binned mean 4.2); values 0, then 1 (seen as 7): reward 1, charge (U0 - W0) + (U1 - W1) =
+    (0 + 4.2 - 8.4) + (7 - 4.2) = -1.4, bound 2.4."""
+    import numpy as np
+
+    from marsupial_deploy_ros.planning.planners.binned import binned_hindsight, binned_path_penalty
+
+    m = binned_mission(Problem.stationary(["a"], 2, 2, pmf([0, 1, 10], [0.4, 0.2, 0.4])), 2)
+    obs = np.array([[0.0, 1.0]])
+    assert binned_path_penalty(m, obs, np.ones((1, 2), dtype=bool)) == pytest.approx(-1.4, abs=1e-12)
+    assert binned_hindsight(m, obs) == pytest.approx(2.4, abs=1e-12)
 
 
 def test_one_bin_holds_the_whole_mass():
