@@ -104,6 +104,9 @@ def test_bins_and_missions_are_immutable_and_missions_compare_by_identity():
     p = Problem.stationary(base.carriers, 1, 3, pmf([0, 1, 2, 4], [0.3, 0.3, 0.2, 0.2]), base.conflicts)
     one, two = BinnedMission.of(p, 2), BinnedMission.of(p, 2)
     assert one == one and one != two and hash(one) != hash(two)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        one.coarse = two.coarse  # type: ignore[misc]
+    assert one.coarse is not two.coarse
 
 
 def test_the_bound_ends_at_the_last_stage_of_a_long_mission():
