@@ -201,14 +201,10 @@ class _Values:
         self.solver, self.seen = solver, seen
         self._u: dict = {}
 
-    def _index(self, active: tuple) -> tuple[int, ...]:
-        n = self.solver.N
-        return tuple(self.solver._index(p, self.seen[p // n, p % n]) for p, _ in active)
-
     def mean(self, t: int, remaining: tuple[int, ...], active: tuple) -> float:
         """W: the binned optimum from the start of stage t, before its values are seen."""
         v = self.solver.value(t, remaining, active)
-        return float(v[self._index(active)]) if active else float(v)
+        return float(v[self.solver._indices(active, self.seen)]) if active else float(v)
 
     def seen_value(self, t: int, remaining: tuple[int, ...], active: tuple) -> float:
         """U: the binned optimum at stage t once its values are seen (the best action's Q)."""
@@ -223,10 +219,6 @@ class _Values:
         if t >= self.solver.N:
             return 0.0
         return self.seen_value(t, remaining, active) - self.mean(t, remaining, active)
-
-
-def _start(solver: ExactSolver) -> tuple[int, ...]:
-    return tuple(int(r) for r in solver.passengers)
 
 
 def binned_hindsight(mission: BinnedMission, observations: np.ndarray, max_work: float = MAX_WORK) -> float:
@@ -248,13 +240,13 @@ def binned_hindsight(mission: BinnedMission, observations: np.ndarray, max_work:
         out = -math.inf
         for _, rem, items in solver._transitions(t, remaining, active):
             banked = sum(x[p] / (1.0 + k) for p, k, _, kept in items if not kept)
-            nxt = tuple(sorted((p, k) for p, k, _, kept in items if kept))
+            nxt = solver.after(items)
             out = max(out, banked - vals.term(t + 1, rem, nxt) + best(t + 1, rem, nxt))
         memo[key] = out
         return out
 
-    start = _start(solver)
-    return best(0, start, ()) - vals.term(0, start, ())
+    start = solver.start()
+    return best(*start) - vals.term(*start)
 
 
 def binned_path_penalty(
@@ -266,7 +258,7 @@ def binned_path_penalty(
     obs = np.asarray(observations, dtype=np.float64)
     dep = np.asarray(deployments, dtype=bool)
     vals = _Values(solver, mission.observe(obs))
-    remaining, active = _start(solver), ()
+    _, remaining, active = solver.start()
     total = vals.term(0, remaining, active)
     for t in range(solver.N):
         deploy = tuple(int(c) for c in np.flatnonzero(dep[:, t]))
@@ -276,7 +268,7 @@ def binned_path_penalty(
                 f"deployments: stage {t} deploys {list(deploy)}, not a feasible action"
             ) from None
         remaining, items = moves[deploy]
-        active = tuple(sorted((p, k) for p, k, _, kept in items if kept))
+        active = solver.after(items)
         total += vals.term(t + 1, remaining, active)
     return total
 
