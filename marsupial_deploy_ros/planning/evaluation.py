@@ -114,6 +114,12 @@ def reached(observations: np.ndarray, last: np.ndarray) -> np.ndarray:
     return obs
 
 
+def deployable(problem: Problem, observations: np.ndarray) -> np.ndarray:
+    """(C, N) bool: the points a trial can deploy at, a valid stage of the schedule with an observed
+    (not NaN) value."""
+    return np.asarray(problem.valid, dtype=bool) & ~np.isnan(np.asarray(observations, dtype=np.float64))
+
+
 def check_observations(
     problem: Problem, observations: np.ndarray, field_name: str = "observations"
 ) -> np.ndarray:
@@ -224,8 +230,7 @@ def run_trial(
         t0 = time.perf_counter()
         dep = np.asarray(planner.solve(problem, obs), dtype=bool).reshape(C, N)
         seconds = [time.perf_counter() - t0]
-        valid = np.asarray(problem.valid, dtype=bool) & ~np.isnan(obs)
-        if np.any(dep & ~valid):
+        if np.any(dep & ~deployable(problem, obs)):
             raise PlanningError(f"{planner.name}: deployed at an invalid stage") from None
         if np.any(dep.sum(axis=1) > np.asarray(problem.passengers)):
             raise PlanningError(f"{planner.name}: deployed more passengers than a carrier has") from None

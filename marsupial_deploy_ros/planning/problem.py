@@ -26,6 +26,16 @@ from marsupial_deploy_ros.planning.stage_view import ThresholdTables, stages_lef
 MAX_STAGES = 1_000_000
 
 
+def check_passengers_fit(carrier_id: str, passengers: int | np.integer, valid: np.ndarray) -> None:
+    """PlanningError naming ``passengers.<carrier_id>`` when a carrier has more passengers than the
+    stages its row ``valid`` (N,) bool marks (the schedule's, or those a trial can deploy at)."""
+    n_valid = int(valid.sum())
+    if passengers > n_valid:
+        raise PlanningError(
+            f"passengers.{carrier_id}: {passengers} passengers but only {n_valid} valid stages"
+        ) from None
+
+
 @dataclass(frozen=True, eq=False)
 class Problem:
     """Carriers, passengers, stages, per-stage priors, the validity schedule and the conflicts.
@@ -67,11 +77,7 @@ class Problem:
         for c, cid in enumerate(carriers):
             if pas[c] < 0:
                 raise PlanningError(f"passengers.{cid}: must be >= 0, got {pas[c]}") from None
-            n_valid = int(valid[c].sum())
-            if pas[c] > n_valid:
-                raise PlanningError(
-                    f"passengers.{cid}: {pas[c]} passengers but only {n_valid} valid stages"
-                ) from None
+            check_passengers_fit(cid, pas[c], valid[c])
         if len(self.priors) != n_c or any(len(row) != n_s for row in self.priors):
             raise PlanningError(f"priors: must be {n_c} rows of {n_s} priors") from None
         if self.conflicts.carriers != n_c or self.conflicts.stages != n_s:

@@ -8,7 +8,13 @@ import pytest
 from marsupial_deploy_ros.experiments.sweep import evaluate, mean_sem
 from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.errors import PlanningError
-from marsupial_deploy_ros.planning.evaluation import decide_stage, run_trial, sample_trials, stage_state
+from marsupial_deploy_ros.planning.evaluation import (
+    decide_stage,
+    deployable,
+    run_trial,
+    sample_trials,
+    stage_state,
+)
 from marsupial_deploy_ros.planning.planner import make_planner
 from marsupial_deploy_ros.planning.priors import Poisson
 from marsupial_deploy_ros.planning.problem import Problem
@@ -119,3 +125,22 @@ def test_evaluate_hindsight_and_bad_input():
         evaluate(prob, "ssap", [np.full((2, 5), -1.0)])
     with pytest.raises(PlanningError, match="algorithm"):
         evaluate(prob, "no_such_planner", 1)
+
+
+def test_deployable_is_the_valid_schedule_where_a_value_was_observed():
+    valid = np.ones((2, 5), dtype=bool)
+    valid[1, 0] = valid[0, 4] = False
+    prob = problem(valid)
+    nan = np.nan
+    obs = [[1.0, nan, 0.0, 2.0, 3.0], [4.0, 5.0, nan, 0.0, nan]]  # a list is read as an array
+    expected = [[True, False, True, True, False], [False, True, False, True, False]]
+    out = deployable(prob, obs)
+    assert out.dtype == bool and out.tolist() == expected
+    # a hindsight set outside them is refused by run_trial: here stage 1 of carrier 0 (no value seen)
+
+    class At:
+        name = "at"
+        solve = staticmethod(lambda problem, observations: np.array([[False, True, False, False, False]] * 2))
+
+    with pytest.raises(PlanningError, match=r"^at: deployed at an invalid stage$"):
+        run_trial(prob, At(), np.array(obs))

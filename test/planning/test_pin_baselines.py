@@ -400,7 +400,7 @@ def test_the_oracle_takes_every_valid_stage_when_it_must_and_refuses_more_passen
     too_many = Problem.stationary(1, 2, 3, poisson(3.0), valid=np.array([[True, False, True]]))
     from marsupial_deploy_ros.planning.planners.baselines import oracle_solve
 
-    with pytest.raises(PlanningError, match=r"^passengers\[0\]: 2 but only 1 valid stages"):
+    with pytest.raises(PlanningError, match=r"^passengers\.0: 2 passengers but only 1 valid stages$"):
         oracle_solve(too_many, np.array([[4.0, 5.0, np.nan]]))
 
 

@@ -8,7 +8,7 @@ import pytest
 from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.priors import normal, poisson
-from marsupial_deploy_ros.planning.problem import Problem
+from marsupial_deploy_ros.planning.problem import Problem, check_passengers_fit
 from marsupial_deploy_ros.planning.ssap import compute_thresholds
 
 NAN = np.nan
@@ -65,6 +65,16 @@ def test_passengers_checked_against_the_valid_schedule():
     valid[1, :4] = False
     with pytest.raises(PlanningError, match=r"^passengers\.b: 2 passengers but only 1 valid stages$"):
         make(valid=valid)
+
+
+def test_check_passengers_fit_counts_the_marked_stages():
+    # The one rule the problem and the hindsight planners apply: passengers <= the stages marked.
+    check_passengers_fit("a", 2, np.array([True, False, True]))  # as many as marked: accepted
+    check_passengers_fit("a", 0, np.zeros(3, dtype=bool))
+    with pytest.raises(PlanningError, match=r"^passengers\.a: 3 passengers but only 2 valid stages$"):
+        check_passengers_fit("a", 3, np.array([True, False, True]))
+    with pytest.raises(PlanningError, match=r"^passengers\.r1: 1 passengers but only 0 valid stages$"):
+        check_passengers_fit("r1", np.int64(1), np.zeros(4, dtype=bool))
 
 
 def test_initial_state_observe_and_after():

@@ -18,9 +18,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from marsupial_deploy_ros.planning.errors import PlanningError
-from marsupial_deploy_ros.planning.evaluation import check_seed
+from marsupial_deploy_ros.planning.evaluation import check_seed, deployable
 from marsupial_deploy_ros.planning.planner import register_planner
-from marsupial_deploy_ros.planning.problem import Problem, StageState
+from marsupial_deploy_ros.planning.problem import Problem, StageState, check_passengers_fit
 from marsupial_deploy_ros.planning.stage_view import StageView
 
 # --------------------------------------------------------------------------------------------------
@@ -183,16 +183,12 @@ def hindsight_solve(
     """
     C, N = len(problem.carriers), problem.stages
     obs = np.asarray(observations, dtype=np.float64)
-    valid = np.asarray(problem.valid, dtype=bool) & ~np.isnan(obs)
+    valid = deployable(problem, obs)
     x = np.where(valid, obs, 0.0)
     adj = _adjacency(problem)
     passengers = [int(p) for p in problem.passengers]
     for c in range(C):
-        n_valid = int(valid[c].sum())
-        if passengers[c] > n_valid:
-            raise PlanningError(
-                f"passengers[{problem.carriers[c]}]: {passengers[c]} but only {n_valid} valid stages"
-            ) from None
+        check_passengers_fit(problem.carriers[c], passengers[c], valid[c])
     phi = np.zeros((C, N, max(passengers, default=0) + 1, 1)) if penalty is None else np.asarray(penalty.phi)
     counted = penalty.counted if penalty is not None else ()
     has_conflict = adj.any(axis=1).reshape(C, N) & valid
@@ -393,7 +389,7 @@ class PartitionOraclePlanner:
 
     def solve(self, problem: Problem, observations: np.ndarray) -> np.ndarray:
         obs = np.asarray(observations, dtype=np.float64)
-        valid = np.asarray(problem.valid, dtype=bool) & ~np.isnan(obs)
+        valid = deployable(problem, obs)
         deployed = np.zeros(obs.shape, dtype=bool)
         for c in range(len(problem.carriers)):
             for part in _carrier_partitions(problem, valid, c):
