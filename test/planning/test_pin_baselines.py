@@ -488,3 +488,75 @@ def test_set_reward_counts_a_deployment_without_a_value_as_zero():
 
     adj = np.array([[False, True], [True, False]])
     assert set_reward(np.array([6.0, np.nan]), np.array([True, True]), adj) == pytest.approx(3.0)
+
+
+def test_a_carrier_without_passengers_still_pays_its_counted_penalty():
+    # Carrier 0 has no passenger; after each stage it pays 5 for each of carrier 1's deployed points
+    # counted there (stage 0 counts (1, 0), stage 1 counts (1, 0) and (1, 1)). Carrier 1 at stage 0:
+    # 4 - 5 - 5 = -6; at stage 1: 6 - 5 = 1.
+    from marsupial_deploy_ros.planning.planners.baselines import PathPenalty, hindsight_solve
+
+    conf = Conflicts.from_overlaps([[[0, 0], [1, 0]], [[0, 1], [1, 1]]], 2, 2)
+    prob = Problem.stationary(2, [0, 1], 2, poisson(3.0), conf)
+    phi = np.zeros((2, 2, 2, 3))
+    phi[0, :, 0, :] = 5.0 * np.arange(3)
+    res = hindsight_solve(
+        prob, np.array([[1.0, 1.0], [4.0, 6.0]]), PathPenalty(phi, (((2,), (2, 3)), ((), ())))
+    )
+    assert res.exact and res.deployments.tolist() == [[False, False], [False, True]]
+    assert res.reward == 6.0 and res.objective == 1.0 == res.value
+
+
+def test_the_oracle_never_deploys_at_a_conflict_point_without_a_value():
+    # (0, 0) is scheduled and shares an overlap with (1, 0), but has no value: carrier 0 must deploy
+    # at (0, 1) (value 0), and carrier 1 then shares (1, 1): 0/2 + 10/2 = 5 > 0 + 1 (at (1, 0)).
+    # Deploying at (0, 0) instead would leave carrier 1 its 10 alone.
+    from marsupial_deploy_ros.planning.planners.baselines import oracle_solve
+
+    conf = Conflicts.from_overlaps([[[0, 0], [1, 0]], [[0, 1], [1, 1]]], 2, 2)
+    prob = Problem.stationary(2, 1, 2, poisson(3.0), conf)
+    obs = np.array([[np.nan, 0.0], [1.0, 10.0]])
+    res = oracle_solve(prob, obs)
+    assert res.exact and res.deployments.tolist() == [[False, True], [False, True]] and res.reward == 5.0
+    assert run_trial(prob, make_planner("oracle"), obs).reward == 5.0
+
+
+def test_random_gives_probability_zero_to_a_carrier_without_stages_left():
+    import warnings
+
+    prob = Problem.stationary(2, 1, 2, poisson(3.0), valid=np.array([[True, False], [True, True]]))
+    dep = np.array([[True, False], [False, False]])
+    state = stage_state(prob, np.array([[2.0, np.nan], [1.0, 3.0]]), dep, 1)  # carrier 0: done, none left
+    planner = make_planner("random")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        action = planner.decide(prob, state)
+    assert action.tolist() == [False, True]
+    assert planner.last_info["expected_reward"].tolist() == [0.0, 1.0]
+
+
+def test_an_infeasible_carrier_program_has_no_deployment_set():
+    # two points that must deploy and one passenger: no set, as the penalty-free bound says
+    from marsupial_deploy_ros.planning.planners.baselines import _carrier_dp
+
+    value, stages = _carrier_dp([1.0, 2.0], [1, 1], [[0.0, 0.0], [0.0, 0.0]], 1)
+    assert value == -math.inf and stages == []
+
+
+@pytest.mark.parametrize("name", ["partition_cayley_moser", "partition_secretary"])
+def test_a_partition_end_deploys_while_an_earlier_carrier_may_not(name):
+    # Carrier 0 is off the schedule at stage 1; carrier 1 (2 passengers: partitions [0, 1], [2, 3])
+    # is at the end of its first partition without a deployment there: it deploys.
+    valid = np.array([[True, False, True, True], [True, True, True, True]])
+    prob = Problem.stationary(2, [1, 2], 4, poisson(3.0), valid=valid)
+    obs = np.array([[0.0, np.nan, 1.0, 1.0], [0.0, 1.0, 1.0, 1.0]])
+    planner = make_planner(name)
+    action = planner.decide(prob, stage_state(prob, obs, np.zeros((2, 4), dtype=bool), 1))
+    assert action.tolist() == [False, True]
+    assert planner.last_info["threshold"].tolist() == [math.inf, -math.inf]
+
+
+@pytest.mark.parametrize("name", ["partition_cayley_moser", "partition_secretary"])
+def test_a_fresh_partition_planner_has_its_own_empty_info(name):
+    first, second = make_planner(name), make_planner(name)
+    assert first.last_info == {} and second.last_info == {} and first.last_info is not second.last_info
