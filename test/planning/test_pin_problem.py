@@ -208,6 +208,22 @@ def test_a_stage_state_is_frozen():
         state.stage = 1
 
 
+def test_a_problem_is_frozen():
+    import dataclasses
+
+    prob = Problem.stationary(2, 1, 3, poisson(2.0))
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        prob.stages = 4
+    assert prob.stages == 3
+
+
+def test_the_stage_limit_is_inclusive():
+    # MAX_STAGES stages pass the stage limit; the decision-point limit then refuses them
+    points = r"^stages: 1 carriers x 1000000 stages = 1000000 decision points \(limit 20000\)$"
+    with pytest.raises(PlanningError, match=points):
+        Problem.stationary(1, 1, MAX_STAGES, poisson(2.0))
+
+
 def test_one_horizon_per_carrier_or_one_for_all():
     from marsupial_deploy_ros.planning.horizon import KNOWN, constant
 
