@@ -560,3 +560,26 @@ def test_a_partition_end_deploys_while_an_earlier_carrier_may_not(name):
 def test_a_fresh_partition_planner_has_its_own_empty_info(name):
     first, second = make_planner(name), make_planner(name)
     assert first.last_info == {} and second.last_info == {} and first.last_info is not second.last_info
+
+
+def test_a_penalty_charged_only_with_every_passenger_aboard_counts():
+    # One passenger over two stages; waiting past stage 0 with the passenger aboard costs 10. Stage 0:
+    # 1 - 0 = 1; stage 1: 5 - 10 = -5 (the penalty-free choice).
+    from marsupial_deploy_ros.planning.planners.baselines import PathPenalty, hindsight_solve
+
+    prob = Problem.stationary(1, 1, 2, poisson(3.0))
+    phi = np.zeros((1, 2, 2, 1))
+    phi[0, 0, 1, 0] = 10.0
+    res = hindsight_solve(prob, np.array([[1.0, 5.0]]), PathPenalty(phi))
+    assert res.exact and res.deployments.tolist() == [[True, False]]
+    assert res.reward == 1.0 and res.objective == 1.0 == res.value
+
+
+def test_the_oracle_takes_its_budgets_by_keyword_only():
+    from marsupial_deploy_ros.planning.planners.baselines import oracle_solve
+
+    prob = Problem.stationary(1, 1, 2, poisson(3.0))
+    obs = np.array([[1.0, 5.0]])
+    assert oracle_solve(problem=prob, observations=obs).deployments.tolist() == [[False, True]]
+    with pytest.raises(TypeError):
+        oracle_solve(prob, obs, 10)
