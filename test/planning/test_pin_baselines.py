@@ -583,3 +583,17 @@ def test_the_oracle_takes_its_budgets_by_keyword_only():
     assert oracle_solve(problem=prob, observations=obs).deployments.tolist() == [[False, True]]
     with pytest.raises(TypeError):
         oracle_solve(prob, obs, 10)
+
+
+def test_a_penalty_row_a_carrier_never_reaches_changes_nothing():
+    # phi has rows for up to 2 passengers left (carrier 1's); carrier 0 has 1, so its row r = 2 is never
+    # charged: the result is the penalty-free search's, ties included (carrier 0's two equal values).
+    from marsupial_deploy_ros.planning.planners.baselines import PathPenalty, hindsight_solve
+
+    prob = Problem.stationary(2, [1, 2], 2, poisson(3.0))
+    obs = np.array([[5.0, 5.0], [1.0, 2.0]])
+    phi = np.zeros((2, 2, 3, 1))
+    phi[0, :, 2, 0] = 7.0
+    res, free = hindsight_solve(prob, obs, PathPenalty(phi)), hindsight_solve(prob, obs)
+    assert res.deployments.tolist() == free.deployments.tolist() == [[True, False], [True, True]]
+    assert res.objective == free.objective == 8.0
