@@ -97,6 +97,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         "seconds (node clock) per stage (without lockstep, or as its timeout)",
         minimum=0.0,
         exclusive_minimum=True,
+        maximum=3600.0,
     ),
     ParameterSpec("lockstep", True, Kind.BOOL, "next stage as soon as every carrier's command arrived"),
     ParameterSpec(
@@ -106,6 +107,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         "at most this many seconds (node clock) to wait before stage 0 for a subscriber on every "
         "point topic (the planner); stage 0 goes out as soon as they are all there",
         minimum=0.0,
+        maximum=3600.0,
     ),
     ParameterSpec("exit_when_finished", True, Kind.BOOL, "exit after the last stage's commands (or period)"),
 )

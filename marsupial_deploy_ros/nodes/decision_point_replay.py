@@ -61,12 +61,15 @@ from marsupial_deploy_ros.nodes.common import (
     reliable_qos,
     run_node,
 )
+from marsupial_deploy_ros.planning.errors import brief
 
 NODE_NAME = "decision_point_replay"
 MODES = ("lockstep", "clock")
 CLOCK_TOPIC = "/clock"
 # Bring-up: the planner may start after the replay and take a while on a busy robot computer.
 WAIT_FOR_SUBSCRIBERS = 120.0
+# The slowest clock-mode playback (a recorded second in at most 1000 s): a mistyped rate cannot stall it.
+MIN_RATE = 0.001
 
 PARAMETERS: tuple[ParameterSpec, ...] = (
     ParameterSpec(
@@ -86,7 +89,12 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         choices=MODES,
     ),
     ParameterSpec(
-        "rate", 1.0, Kind.DOUBLE, "clock mode: playback speed factor (0 = as fast as possible)", minimum=0.0
+        "rate",
+        1.0,
+        Kind.DOUBLE,
+        f"clock mode: playback speed factor (0 = as fast as possible; else at least {MIN_RATE:g})",
+        minimum=0.0,
+        maximum=1e6,
     ),
     ParameterSpec("start_stage", 0, Kind.INTEGER, "first stage to play (resume a mission)", minimum=0),
     ParameterSpec("allow_partial", False, Kind.BOOL, "replay the readable part of a damaged recording"),
@@ -97,6 +105,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         "seconds to wait for the planner's subscription on every point topic before playing (a line "
         "every 10 s while waiting); none by then: an error and exit 1 (0 = play at once)",
         minimum=0.0,
+        maximum=3600.0,
     ),
     ParameterSpec(
         "lockstep_timeout",
@@ -105,6 +114,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         "lockstep: seconds (node clock) to wait for one stage's commands",
         minimum=0.0,
         exclusive_minimum=True,
+        maximum=3600.0,
     ),
     ParameterSpec(
         "resend_period",
@@ -113,6 +123,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         "lockstep: also re-send a stage's unanswered points every this many seconds (a point lost "
         "while discovery settles or in a radio gap; 0 = only when a new planner subscribes)",
         minimum=0.0,
+        maximum=3600.0,
     ),
     ParameterSpec(
         "drain_timeout",
@@ -121,6 +132,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         "seconds to wait for outstanding commands after the last point",
         minimum=0.0,
         exclusive_minimum=True,
+        maximum=3600.0,
     ),
     ParameterSpec(
         "restamp",
@@ -187,6 +199,8 @@ class ReplayConfig:
 def replay_config(params: Mapping[str, Value]) -> ReplayConfig:
     """Validate replay parameters (missing ones take their defaults); ParameterError names the culprit."""
     v = validate(PARAMETERS, params)
+    if 0 < v["rate"] < MIN_RATE:
+        raise ReplayError(f"parameter 'rate': must be 0 or >= {MIN_RATE:g}, got {brief(v['rate'])}")
     if not v["bag"]:
         raise ReplayError("parameter 'bag': required: the recording to play")
     v["bag"] = resolve(str(v["bag"]), Resource.RECORDING)  # a path, or an installed recording's name

@@ -16,6 +16,15 @@ BAD = [
     ("passenger_release", ["-p", "passengers:=[a, a]"], "distinct"),
     ("passenger_release", ["-p", "passengers:=[a]", "-p", "release_topic:=detach"], "<passenger>"),
     ("passenger_release", ["-p", "passengers:=[a]", "-p", "on_no_answer:=maybe"], "on_no_answer"),
+    # timing parameters have an upper limit (an hour): a mistyped one is refused, not waited out
+    ("carrier_simulator", ["-p", "period:=1e9"], "parameter 'period': must be 0 < x <= 3600, got 1e+09"),
+    ("carrier_simulator", ["-p", "start_delay:=3601.0"], "parameter 'start_delay': must be 0 <= x <= 3600"),
+    *(
+        ("decision_point_replay", ["-p", f"{name}:=1e12"], f"parameter '{name}': must be")
+        for name in ("wait_for_subscribers", "lockstep_timeout", "resend_period", "drain_timeout")
+    ),
+    ("decision_point_replay", ["-p", "rate:=1e-9"], "parameter 'rate': must be 0 or >= 0.001, got 1e-09"),
+    ("decision_point_replay", ["-p", "rate:=1e9"], "parameter 'rate': must be 0 <= x <= 1e+06"),
 ]
 
 

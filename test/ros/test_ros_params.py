@@ -132,6 +132,15 @@ def test_replay_config_errors():
     with pytest.raises(ParameterError, match="'bogus'"):
         replay_config({"bag": "x.mcap", "bogus": 1})
     assert replay_config({"bag": "x.mcap", "rate": 0}).rate == 0.0
+    for name in ("wait_for_subscribers", "lockstep_timeout", "resend_period", "drain_timeout"):
+        with pytest.raises(
+            ParameterError, match=f"^parameter '{name}': must be 0 <?=? ?x <= 3600, got 3600.5$"
+        ):
+            replay_config({"bag": "x.mcap", name: 3600.5})
+        assert getattr(replay_config({"bag": "x.mcap", name: 3600.0}), name) == 3600.0
+    with pytest.raises(ReplayError, match=r"^parameter 'rate': must be 0 or >= 0.001, got 0.0005$"):
+        replay_config({"bag": "x.mcap", "rate": 0.0005})
+    assert replay_config({"bag": "x.mcap", "rate": 0.001}).rate == 0.001
 
 
 def test_simulator_config_errors():
@@ -146,6 +155,12 @@ def test_simulator_config_errors():
         ParameterError, match=r"^parameter 'num_stages': must be 1 <= x <= 1000000, got 10000000$"
     ):
         simulator_config({"num_stages": 10_000_000})
+    for name in ("period", "start_delay"):
+        with pytest.raises(
+            ParameterError, match=f"^parameter '{name}': must be 0 <?=? ?x <= 3600, got 1e\\+80$"
+        ):
+            simulator_config({name: 1e80})
+        assert getattr(simulator_config({name: 3600.0}), name) == 3600.0
     with pytest.raises(SimulatorError) as err:
         simulator_config({"carrier_ids": ["a", "b", "c"], "num_stages": 10_000})
     assert str(err.value) == (
