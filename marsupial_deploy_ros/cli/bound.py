@@ -13,7 +13,7 @@ from marsupial_deploy_ros.cli._common import check_trial_counts, nonneg_int, pos
 
 
 def register(subparsers: Any) -> None:
-    from marsupial_deploy_ros.experiments.bound import MAX_PENALTY_SCALE
+    from marsupial_deploy_ros.experiments.bound import MAX_NODE_BUDGET, MAX_PENALTY_SCALE, NODE_BUDGET
 
     p = subparsers.add_parser(
         "bound",
@@ -31,9 +31,12 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--node-budget",
         type=nonneg_int,
-        default=200_000,
+        default=NODE_BUDGET,
         metavar="NODES",
-        help="branch-and-bound nodes per trial (default 200000); a cut search still gives a valid bound",
+        help=(
+            f"branch-and-bound nodes per trial (default {NODE_BUDGET}, at most {MAX_NODE_BUDGET}); a cut "
+            "search still gives a valid bound"
+        ),
     )
     p.add_argument(
         "--penalty",
@@ -67,10 +70,11 @@ def register(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from marsupial_deploy_ros.experiments.bound import check_penalty_scale, upper_bound
+    from marsupial_deploy_ros.experiments.bound import check_node_budget, check_penalty_scale, upper_bound
     from marsupial_deploy_ros.io.specs import load_scenario
 
     check_trial_counts(args, "trials")
+    check_node_budget(args.node_budget, "--node-budget")
     check_penalty_scale(args.penalty_scale, "--penalty-scale")
     scenario = load_scenario(args.scenario)
     result = upper_bound(

@@ -395,3 +395,17 @@ def test_the_penalty_scale_has_one_range_for_every_penalty():
     dep = np.zeros((len(prob.carriers), prob.stages), dtype=bool)
     with pytest.raises(PlanningError, match=r"^penalty_scale: must be a number in \[-100, 100\], got -101$"):
         controlled_reward(res.value_penalty, obs, dep, 0.0, -101)
+
+
+def test_the_node_budget_has_one_range():
+    """check_node_budget: an integer in 0..MAX_NODE_BUDGET, checked by upper_bound and choose_penalty
+    before any trial is solved; the error names the field."""
+    from marsupial_deploy_ros.experiments.bound import MAX_NODE_BUDGET, check_node_budget, choose_penalty
+
+    assert check_node_budget(0) == 0 and check_node_budget(np.int64(MAX_NODE_BUDGET)) == MAX_NODE_BUDGET
+    problem = fig42_problem(2)
+    for bad in (MAX_NODE_BUDGET + 1, -1, 2.5, True, "7"):
+        with pytest.raises(PlanningError, match=r"^node_budget: must be an integer in 0\.\.20000000, got "):
+            upper_bound(problem, 1, node_budget=bad)
+        with pytest.raises(PlanningError, match=r"^node_budget: must be an integer in 0\.\.20000000, got "):
+            choose_penalty(problem, 1.0, node_budget=bad)

@@ -1,0 +1,47 @@
+"""Counts, budgets and grids the commands take have upper limits, checked before any work, and a bad
+value is one error line naming the option as typed (never the core's field), exit 2, no traceback."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from child_runs import run_main
+
+from marsupial_deploy_ros.experiments.bound import MAX_NODE_BUDGET
+from marsupial_deploy_ros.planning.errors import brief
+
+EXAMPLE = str(Path(__file__).resolve().parents[2] / "config" / "scenarios" / "example.yaml")
+
+
+def help_text(command: str, capfd) -> str:
+    """`marsupial-deploy COMMAND --help`, whitespace folded."""
+    from marsupial_deploy_ros.cli import build_parser
+
+    capfd.readouterr()
+    with pytest.raises(SystemExit):
+        build_parser(command).parse_args([command, "--help"])
+    return " ".join(capfd.readouterr().out.split())
+
+
+def one_error_line(proc, command: str) -> str:
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    lines = proc.stderr.splitlines()
+    assert len(lines) == 1, lines
+    prefix = f"marsupial-deploy {command}: error: "
+    assert lines[0].startswith(prefix)
+    return lines[0][len(prefix) :]
+
+
+@pytest.mark.parametrize("nodes", [MAX_NODE_BUDGET + 1, 10**13, 10**400], ids=["limit+1", "1e13", "1e400"])
+def test_a_node_budget_beyond_the_limit_is_one_line(nodes, capfd):
+    proc = run_main(["bound", EXAMPLE, "--trials", "2", "--node-budget", str(nodes)], capfd)
+    assert one_error_line(proc, "bound") == (
+        f"--node-budget: must be an integer in 0..{MAX_NODE_BUDGET}, got {brief(nodes)}"
+    )
+
+
+def test_the_node_budget_limit_is_accepted_and_in_the_help(capfd):
+    proc = run_main(["bound", EXAMPLE, "--trials", "1", "--node-budget", str(MAX_NODE_BUDGET)], capfd)
+    assert proc.returncode == 0, proc.stderr
+    assert f"at most {MAX_NODE_BUDGET}" in help_text("bound", capfd)
