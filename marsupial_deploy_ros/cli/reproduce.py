@@ -18,6 +18,8 @@ from marsupial_deploy_ros.cli._common import (
 
 
 def register(subparsers: Any) -> None:
+    from marsupial_deploy_ros.experiments.instances import MAX_OVERLAPS
+    from marsupial_deploy_ros.experiments.reproduce import MAX_CARRIERS
     from marsupial_deploy_ros.planning.planner import MAX_ITERATIONS
 
     p = subparsers.add_parser(
@@ -38,8 +40,16 @@ def register(subparsers: Any) -> None:
         default=10_000,
         help=f"MCTS iterations per stage (10000; at most {MAX_ITERATIONS})",
     )
-    p.add_argument("--overlaps", default="0-20", help="Fig. 4.2 overlap counts, e.g. '0-20' or '0-20:2'")
-    p.add_argument("--carriers", default="2-6", help="Fig. 4.3 carrier counts (default 2-6)")
+    p.add_argument(
+        "--overlaps",
+        default="0-20",
+        help=f"Fig. 4.2 overlap counts, e.g. '0-20' or '0-20:2' (each at most {MAX_OVERLAPS})",
+    )
+    p.add_argument(
+        "--carriers",
+        default="2-6",
+        help=f"Fig. 4.3 carrier counts (default 2-6; each at most {MAX_CARRIERS})",
+    )
     add_executor_arguments(p)
     p.add_argument("--seed", type=seed, default=0, help="seed (default 0)")
     p.add_argument("--out", default="out/reproduce", help="output directory (default out/reproduce)")
@@ -68,8 +78,11 @@ def _options(items: list[str]) -> dict:
             out[key.strip()] = int(value) if value.strip().lstrip("-").isdigit() else float(value)
         except ValueError:
             out[key.strip()] = value.strip()
-    for name in ("mcts_ssap", "mcts_random"):
-        make_planner(name, iterations=1, **out)
+    try:
+        for name in ("mcts_ssap", "mcts_random"):
+            make_planner(name, iterations=1, **out)
+    except PlanningError as exc:
+        raise PlanningError(f"--mcts-option: {exc}") from None
     return out
 
 
@@ -80,12 +93,6 @@ def run(args: argparse.Namespace) -> int:
 
     check_trial_counts(args, "trials")
     check_iteration_counts(args, "iterations")
-    out = Path(args.out)
-    try:  # fail before hours of work, not after
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise PlanningError(f"--out: cannot create directory {out}: {exc.strerror or exc}") from None
-
     settings = rp.Settings(
         figures=rp.parse_figures(args.figures),
         iterations=args.iterations,
@@ -98,6 +105,13 @@ def run(args: argparse.Namespace) -> int:
     )
     if args.trials:
         settings.trials_ch3 = settings.trials_ch4 = args.trials
+    # every option checked, then the output directory: a refused run leaves nothing behind, and a
+    # directory that cannot be made fails before hours of work, not after
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise PlanningError(f"--out: cannot create directory {out}: {exc.strerror or exc}") from None
     results = rp.run(settings, progress=not args.no_progress)
     command = "marsupial-deploy reproduce " + shlex.join(sys.argv[2:] if len(sys.argv) > 2 else [])
     files = rp.write_outputs(results, out, command.strip())

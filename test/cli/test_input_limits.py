@@ -45,3 +45,25 @@ def test_the_node_budget_limit_is_accepted_and_in_the_help(capfd):
     proc = run_main(["bound", EXAMPLE, "--trials", "1", "--node-budget", str(MAX_NODE_BUDGET)], capfd)
     assert proc.returncode == 0, proc.stderr
     assert f"at most {MAX_NODE_BUDGET}" in help_text("bound", capfd)
+
+
+@pytest.mark.parametrize(
+    ("option", "value", "line"),
+    [
+        ("--overlaps", "0-1000000000000", "--overlaps: values must be in 0..20000, got '0-1000000000000'"),
+        ("--carriers", "2-3000", "--carriers: values must be in 1..2000, got '2-3000'"),
+        ("--figures", "9.9", "--figures: unknown figure(s) 9.9 (known: 3.3, 3.4, 4.2, 4.3)"),
+        ("--mcts-option", "normalize=x", "--mcts-option: normalize: must be one of deployment, sum, got 'x'"),
+        ("--mcts-option", "depth=2", "--mcts-option: depth: unknown option for mcts_ssap (known: "),
+    ],
+)
+def test_reproduce_checks_every_option_before_it_creates_out(option, value, line, tmp_path, capfd):
+    out = tmp_path / "new" / "out"
+    proc = run_main(["reproduce", "--out", str(out), option, value], capfd)
+    assert one_error_line(proc, "reproduce").startswith(line)
+    assert not out.exists() and not out.parent.exists()
+
+
+def test_reproduce_help_gives_the_grid_limits(capfd):
+    text = help_text("reproduce", capfd)
+    assert "(each at most 20000)" in text and "each at most 2000)" in text
