@@ -6,7 +6,8 @@ import argparse
 import json
 import math
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -78,6 +79,27 @@ def check_time_budgets(args: argparse.Namespace, *names: str) -> None:
     from marsupial_deploy_ros.planning.planner import check_time_budget
 
     _check_options(args, names, check_time_budget)
+
+
+def option_names(args: argparse.Namespace, *fields: str) -> dict[str, str]:
+    """``{field: "--field-with-dashes"}`` for the fields that are options of ``args`` (dest = field)."""
+    return {f: "--" + f.replace("_", "-") for f in fields if hasattr(args, f)}
+
+
+@contextmanager
+def as_options(names: Mapping[str, str]) -> Iterator[None]:
+    """A user error raised inside whose message starts with a core field of `names` (``field: ...``)
+    is raised again naming what the user typed instead (``--option: ...``), the rest of the core's
+    wording kept; any other error passes unchanged."""
+    from marsupial_deploy_ros.errors import USER_ERRORS
+
+    try:
+        yield
+    except USER_ERRORS as exc:
+        field, sep, rest = str(exc).partition(": ")
+        if not sep or field not in names:
+            raise
+        raise type(exc)(f"{names[field]}: {rest}") from None
 
 
 def add_executor_arguments(parser: argparse.ArgumentParser) -> None:

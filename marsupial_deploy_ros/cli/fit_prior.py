@@ -11,6 +11,9 @@ import numpy as np
 # parser does not import scipy.optimize.
 FIT_FAMILIES = ("poisson", "cmp", "histogram")
 CMP_METHODS = ("mse", "mle")
+# Fields of the learning priors --hyperprior gives (poisson_gamma, cmp_refit, dirichlet) that the core's
+# errors name
+HYPERPRIOR_FIELDS = ("shape", "rate", "lam", "nu", "weight", "support", "concentration")
 
 
 def register(subparsers: Any) -> None:
@@ -44,14 +47,18 @@ def register(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from marsupial_deploy_ros.cli._common import write_json
+    from marsupial_deploy_ros.cli._common import as_options, write_json
     from marsupial_deploy_ros.io.values import load_values
     from marsupial_deploy_ros.planning.fitting import fit_prior, hyperprior_of
 
     values = load_values(args.file, args.column)
     prior = fit_prior(values, args.family, args.method)
     if args.hyperprior is not None:
-        prior = hyperprior_of(prior, args.hyperprior)
+        # the core names the weight, or a field of the learning prior it gives: the user typed --hyperprior
+        names = {f"prior.{k}": f"--hyperprior (the learning prior's {k})" for k in HYPERPRIOR_FIELDS}
+        names |= {"weight": "--hyperprior", "prior": "--hyperprior (the learning prior it gives)"}
+        with as_options(names):
+            prior = hyperprior_of(prior, args.hyperprior)
     spec = prior.to_spec()
     if args.json:
         write_json(spec, args.json)

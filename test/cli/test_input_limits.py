@@ -67,3 +67,24 @@ def test_reproduce_checks_every_option_before_it_creates_out(option, value, line
 def test_reproduce_help_gives_the_grid_limits(capfd):
     text = help_text("reproduce", capfd)
     assert "(each at most 20000)" in text and "each at most 2000)" in text
+
+
+@pytest.mark.parametrize(
+    ("family", "weight", "line"),
+    [
+        ("poisson", "-1", "--hyperprior: must be a number > 0, got -1.0"),
+        ("histogram", "nan", "--hyperprior: must be a number > 0, got nan"),
+        ("cmp", "1e400", "--hyperprior: must be a number > 0, got inf"),
+        (
+            "poisson",
+            "1e300",
+            "--hyperprior (the learning prior it gives): shape and rate must be within [1e-9, 1e12]",
+        ),
+        ("poisson", "1e308", "--hyperprior (the learning prior's shape): must be finite, got inf"),
+    ],
+)
+def test_a_bad_hyperprior_weight_names_the_flag(family, weight, line, tmp_path, capfd):
+    values = tmp_path / "v.txt"
+    values.write_text("3\n4\n5\n2\n4\n")
+    proc = run_main(["fit-prior", str(values), "--family", family, f"--hyperprior={weight}"], capfd)
+    assert one_error_line(proc, "fit-prior") == line

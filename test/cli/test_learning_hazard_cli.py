@@ -97,7 +97,7 @@ def test_fit_prior_emits_the_hyperprior_form(tmp_path, capsys):
     assert main(["thresholds", "--prior", str(out), "--stages", "5", "--passengers", "1"]) == 0
     capsys.readouterr()
     assert main(["fit-prior", str(values), "--family", "poisson", "--hyperprior", "0"]) == 2
-    assert "weight: must be a number > 0" in capsys.readouterr().err
+    assert "fit-prior: error: --hyperprior: must be a number > 0, got 0.0" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(
