@@ -8,9 +8,11 @@ from typing import Any
 
 from marsupial_deploy_ros.cli._common import (
     add_executor_arguments,
+    as_options,
     check_iteration_counts,
     check_trial_counts,
     nonneg_int,
+    option_names,
     pos_int,
     seed,
     write_json,
@@ -164,21 +166,25 @@ def run_comms(args: argparse.Namespace) -> int:
         out = getattr(args, opt)
         if out and out != "-" and (Path(out).is_dir() or not Path(out).parent.is_dir()):
             raise PlanningError(f"--{opt}: cannot write {out}") from None
-    settings = decentralized.Settings(
-        trials=args.trials,
-        seed=args.seed,
-        losses=tuple(args.losses),
-        delays=tuple(args.delays),
-        overlaps=tuple(args.overlaps),
-        samples=args.samples,
-        rollout_samples=args.rollout_samples,
-        subt_scenario=args.subt_scenario,
-        scale_carriers=args.scale_carriers,
-        scale_stages=args.scale_stages,
-        skip=tuple(s.strip() for s in args.skip.split(",") if s.strip()),
-        workers=args.workers,
-        progress=args.progress,
-    )
+    # the Settings' checks name their fields; the user typed the options
+    fields = ("trials", "samples", "rollout_samples", "overlaps", "scale_carriers", "scale_stages", "skip")
+    names = {**option_names(args, *fields, "workers"), "comms.loss": "--losses", "comms.delay": "--delays"}
+    with as_options(names):
+        settings = decentralized.Settings(
+            trials=args.trials,
+            seed=args.seed,
+            losses=tuple(args.losses),
+            delays=tuple(args.delays),
+            overlaps=tuple(args.overlaps),
+            samples=args.samples,
+            rollout_samples=args.rollout_samples,
+            subt_scenario=args.subt_scenario,
+            scale_carriers=args.scale_carriers,
+            scale_stages=args.scale_stages,
+            skip=tuple(s.strip() for s in args.skip.split(",") if s.strip()),
+            workers=args.workers,
+            progress=args.progress,
+        )
     report = decentralized.run(settings)
     table = decentralized.markdown(report)
     if args.json != "-":
@@ -301,7 +307,11 @@ def run_optimality(args: argparse.Namespace) -> int:
     check_seed(getattr(args, "seed", 0), "--seed")  # numpy generators reject negative seeds
     check_trial_counts(args, "instances", "trials", "fig42_trials", "subt_trials", "subt_seeds")
     check_iteration_counts(args, "mcts_iterations")
-    return int(optimality.run(optimality_settings(args)) or 0)
+    settings = optimality_settings(args)
+    fields = ("fig42_overlaps", "skip", "subt_penalty", "subt_bins", "planners", "closed_loop", "workers")
+    with as_options(option_names(args, *fields)):  # the checks name Settings fields, the user typed options
+        optimality.check(settings)
+    return int(optimality.run(settings) or 0)
 
 
 def run_all(args: argparse.Namespace) -> int:

@@ -79,15 +79,14 @@ DEFAULT_CLOSED_LOOP = Settings.closed_loop
 SUBT_SCENARIOS = ("subt_alpha_3carriers.yaml", "subt_alpha_team.yaml")
 
 
-def _parse_spec(spec: str, mcts_iterations: int) -> tuple[str, str, dict]:
-    """'name' or 'name:key=value:key=value' -> (label, name, options); mcts gets the iteration budget."""
+def _parse_spec(spec: str, mcts_iterations: int, field: str = "planners") -> tuple[str, str, dict]:
+    """'name' or 'name:key=value:key=value' -> (label, name, options); mcts gets the iteration budget.
+    A malformed option is a PlanningError naming `field` (the list it came from)."""
     parts = spec.strip().split(":")
     name, options = parts[0], {}
     for item in parts[1:]:
         if "=" not in item:
-            raise PlanningError(
-                f"planners: option {brief(item)} of {brief(name)} must be key=value"
-            ) from None
+            raise PlanningError(f"{field}: option {brief(item)} of {brief(name)} must be key=value") from None
         key, value = item.split("=", 1)
         try:
             options[key] = int(value)
@@ -509,9 +508,31 @@ def markdown(result: dict) -> str:
     return "\n".join(lines)
 
 
-def run(args: Settings, executor: Executor | None = None) -> int:
-    """Run the benchmark parts on ``executor`` (default: ``executor_for(args.workers, args.scheduler)``);
-    prints the Markdown table; returns 0."""
+def _planner_list(text: str, field: str, mcts_iterations: int) -> list[tuple[str, str, dict]]:
+    """A comma list of planner specs, each made once (its name and options checked) before any work;
+    a PlanningError names `field`."""
+    specs = [_parse_spec(s, mcts_iterations, field) for s in text.split(",") if s.strip()]
+    for _, name, options in specs:
+        try:
+            _planner(name, options, 0)
+        except PlanningError as exc:
+            raise PlanningError(f"{field}: {str(exc).removeprefix('algorithm: ')}") from None
+    return specs
+
+
+@dataclass(frozen=True)
+class Checked:
+    """What ``check`` derived from valid Settings."""
+
+    skip: frozenset[str]
+    subt_penalty: Penalty
+    specs: list[tuple[str, str, dict]]
+    mcts_ref: tuple[str, str, dict]
+    closed: list[tuple[str, str, dict]]
+
+
+def check(args: Settings) -> Checked:
+    """Every setting checked before any work; a PlanningError names the Settings field."""
     for name in ("instances", "trials", "fig42_trials", "subt_trials", "subt_seeds"):
         at_least(name, getattr(args, name), 1)  # each a count of trials, instances or seeds
         check_trials(getattr(args, name), name)
@@ -529,20 +550,27 @@ def run(args: Settings, executor: Executor | None = None) -> int:
     except ValueError:
         choices = ", ".join(p.value for p in Penalty)
         raise PlanningError(
-            f"subt-penalty: must be one of {choices}, got {brief(args.subt_penalty)}"
+            f"subt_penalty: must be one of {choices}, got {brief(args.subt_penalty)}"
         ) from None
     if subt_penalty is Penalty.BINNED:
         try:
             check_bins(args.subt_bins)
         except PlanningError as exc:
-            raise PlanningError(f"subt-{exc}") from None  # "subt-bins: must be ..."
-    specs = [_parse_spec(s, args.mcts_iterations) for s in args.planners.split(",") if s.strip()]
-    for _, name, options in specs:  # validate names/options before any work
-        _planner(name, options, 0)
-    mcts_ref = _parse_spec("mcts_ssap", args.mcts_iterations)
-    closed = [_parse_spec(s, args.mcts_iterations) for s in args.closed_loop.split(",") if s.strip()]
-    for _, name, options in closed:
-        _planner(name, options, 0)
+            raise PlanningError(f"subt_{exc}") from None  # "subt_bins: must be ..."
+    return Checked(
+        frozenset(skip),
+        subt_penalty,
+        _planner_list(args.planners, "planners", args.mcts_iterations),
+        _parse_spec("mcts_ssap", args.mcts_iterations),
+        _planner_list(args.closed_loop, "closed_loop", args.mcts_iterations),
+    )
+
+
+def run(args: Settings, executor: Executor | None = None) -> int:
+    """Run the benchmark parts on ``executor`` (default: ``executor_for(args.workers, args.scheduler)``)
+    after ``check``; prints the Markdown table; returns 0."""
+    checked = check(args)
+    skip, specs, mcts_ref, closed = checked.skip, checked.specs, checked.mcts_ref, checked.closed
     result: dict = {"argv": sys.argv[1:]}
     t0 = time.perf_counter()
     with contextlib.ExitStack() as stack:

@@ -90,7 +90,7 @@ def test_the_optimality_benchmarks_counts_are_whole_numbers_from_1(option, capfd
 def test_the_comms_benchmarks_scale_part_has_the_problem_size_limit(capfd):
     argv = ["benchmark", "comms", "--skip", "fig42,subt", "--quiet", "--scale-carriers", "100000"]
     proc = run_main(argv, capfd)
-    assert one_error_line(proc, "benchmark").startswith("scale_stages: 100000 carriers x 200 stages = ")
+    assert one_error_line(proc, "benchmark").startswith("--scale-stages: 100000 carriers x 200 stages = ")
 
 
 @pytest.mark.parametrize("scale", ["1e80", "-1e80", "100.5", "nan", "inf", "1e400"])
@@ -124,11 +124,11 @@ def test_a_mistyped_hazard_distribution_is_named_as_one(tmp_path, capfd):
         (["reproduce", "--carriers", "2-3000"], "--carriers: values must be in 1..2000, got '2-3000'"),
         (
             ["benchmark", "comms", "--overlaps", "5,100000000000"],
-            "overlaps: must be an integer in 0..20000, got 100000000000",
+            "--overlaps: must be an integer in 0..20000, got 100000000000",
         ),
         (
             ["benchmark", "optimality", "--fig42-overlaps", "100000000000"],
-            "fig42_overlaps: must be an integer in 0..20000, got 100000000000",
+            "--fig42-overlaps: must be an integer in 0..20000, got 100000000000",
         ),
     ],
 )

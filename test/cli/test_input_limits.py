@@ -88,3 +88,24 @@ def test_a_bad_hyperprior_weight_names_the_flag(family, weight, line, tmp_path, 
     values.write_text("3\n4\n5\n2\n4\n")
     proc = run_main(["fit-prior", str(values), "--family", family, f"--hyperprior={weight}"], capfd)
     assert one_error_line(proc, "fit-prior") == line
+
+
+@pytest.mark.parametrize(
+    ("argv", "line"),
+    [
+        (["comms", "--scale-carriers", "100000"], "--scale-stages: 100000 carriers x 200 stages = "),
+        (["comms", "--scale-stages", "100000"], "--scale-stages: 20 carriers x 100000 stages = "),
+        (["comms", "--losses", "2"], "--losses: must be in [0, 1], got 2.0"),
+        (["comms", "--delays", "-1"], "--delays: must be an integer number of stages >= 0, got -1"),
+        (["comms", "--skip", "bogus"], "--skip: unknown part 'bogus' (parts: fig42, subt, scale)"),
+        (["optimality", "--planners", "bogus"], "--planners: unknown planner 'bogus' (known: "),
+        (["optimality", "--planners", "ssap:x"], "--planners: option 'x' of 'ssap' must be key=value"),
+        (["optimality", "--closed-loop", "ssap:c=1"], "--closed-loop: c: unknown option for ssap"),
+        (["optimality", "--subt-penalty", "nope"], "--subt-penalty: must be one of auto, "),
+        (["optimality", "--subt-penalty", "binned", "--subt-bins", "11"], "--subt-bins: must be an integer"),
+        (["optimality", "--skip", "bogus"], "--skip: unknown part 'bogus' (optimality, fig42, subt)"),
+    ],
+)
+def test_the_benchmarks_errors_name_the_option_typed(argv, line, capfd):
+    proc = run_main(["benchmark", *argv, "--quiet"], capfd)
+    assert one_error_line(proc, "benchmark").startswith(line)

@@ -122,9 +122,9 @@ def test_subt_part_with_the_binned_bound_and_exact_binned(tmp_path):
     assert best["fraction_of_bound"] == pytest.approx(1.0)
     assert best["fraction_of_bound_se"] == pytest.approx(0.0)
     assert sampled["planners"]["ssap"]["fraction_of_bound"] < 1.0
-    with pytest.raises(PlanningError, match="subt-bins"):
+    with pytest.raises(PlanningError, match=r"^subt_bins: must be an integer in"):
         optimality.run(parse(["--subt-penalty", "binned", "--subt-bins", "0"]))
-    with pytest.raises(PlanningError, match="subt-penalty"):
+    with pytest.raises(PlanningError, match=r"^subt_penalty: must be one of"):
         optimality.run(parse(["--subt-penalty", "tight"]))
 
 
