@@ -15,7 +15,14 @@ import time
 from pathlib import Path
 from typing import Any
 
-from marsupial_deploy_ros.cli._common import check_iteration_counts, check_trial_counts, checked
+from marsupial_deploy_ros.cli._common import (
+    as_options,
+    check_iteration_counts,
+    check_trial_counts,
+    checked,
+    option_names,
+    seed,
+)
 
 # These accept inf (unlike evaluate's pos_float) and quote the text in their messages, as before.
 _positive = checked(float, lambda v: v > 0, "> 0", show_text=True)
@@ -35,6 +42,9 @@ def _frontier_options(p: argparse.ArgumentParser) -> None:
 
 
 def register(subparsers: Any) -> None:
+    from marsupial_deploy_ros.planning.conflicts import MAX_POINTS
+
+    rays, reach = 1 << 20, 1000  # subt.lidar.MAX_RAYS, MAX_RANGE (a test checks; no numpy import here)
     p = subparsers.add_parser(
         "subt-recordings",
         help="regenerate the SubT Alpha decision-point recordings from the DARPA survey scan",
@@ -55,19 +65,31 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("--all-waypoints", action="store_true", help="keep every waypoint (ignore --z-max)")
     p.add_argument("--start", type=float, nargs=2, default=(0.0, 0.0), metavar=("X", "Y"), help="start x y")
-    p.add_argument("--carriers", type=_count, default=3, help="number of carriers (ids r1, r2, ...)")
+    p.add_argument(
+        "--carriers",
+        type=_count,
+        default=3,
+        help=f"number of carriers (ids r1, r2, ...); carriers x --stages at most {MAX_POINTS}",
+    )
     p.add_argument("--speed", type=_positive, default=0.15, help="carrier speed (m/s)")
     p.add_argument("--stagger", type=_nonneg, default=150.0, help="start offset between carriers (s)")
     p.add_argument("--resolution", type=_positive, default=0.25, help="scan voxel size (m)")
     p.add_argument("--scan-spacing", type=_positive, default=1.25, help="metres between simulated scans")
     p.add_argument("--spacing", type=_positive, default=2.5, help="one-carrier decision spacing (m)")
     p.add_argument("--interval", type=_positive, default=100.0, help="team decision interval (s)")
-    p.add_argument("--stages", type=_count, default=19, help="team stages")
+    p.add_argument(
+        "--stages", type=_count, default=19, help=f"team stages (x --carriers at most {MAX_POINTS})"
+    )
     p.add_argument("--conflict-radius", type=_positive, default=30.0, help="team overlap radius (m)")
-    p.add_argument("--channels", type=_count, default=32, help="LiDAR channels over +-30 degrees")
+    p.add_argument(
+        "--channels",
+        type=_count,
+        default=32,
+        help=f"LiDAR channels over +-30 degrees (x --horizontal at most {rays} rays per scan)",
+    )
     p.add_argument("--horizontal", type=_count, default=360, help="LiDAR azimuths per revolution")
-    p.add_argument("--max-range", type=_positive, default=20.0, help="LiDAR range (m)")
-    p.add_argument("--seed", type=int, default=0, help="seed (waypoint orders of carriers 3+)")
+    p.add_argument("--max-range", type=_positive, default=20.0, help=f"LiDAR range (m; at most {reach})")
+    p.add_argument("--seed", type=seed, default=0, help="seed (waypoint orders of carriers 3+)")
     p.add_argument("--prefix", default="subt_alpha", help="file name prefix")
     _frontier_options(p)
     p.set_defaults(func=run_recordings)
@@ -93,10 +115,17 @@ def register(subparsers: Any) -> None:
     q.add_argument("--scenario", help="also write a companion scenario YAML here")
     q.add_argument("--passengers", type=_count, default=3, help="passengers per carrier (scenario, messages)")
     q.add_argument("--sensor-height", type=float, default=0.6, help="sensor above the odometry pose (m)")
-    q.add_argument("--max-range", type=_positive, default=20.0, help="LiDAR range (m; sizes the map)")
+    q.add_argument(
+        "--max-range", type=_positive, default=20.0, help=f"LiDAR range (m; sizes the map; at most {reach})"
+    )
     q.add_argument("--spacing", type=_positive, default=2.5, help="decision spacing along the path (m)")
     q.add_argument("--interval", type=_positive, help="decision interval of mission time (s)")
-    q.add_argument("--stages", type=_count, default=19, help="stages in --interval mode")
+    q.add_argument(
+        "--stages",
+        type=_count,
+        default=19,
+        help=f"stages in --interval mode (x carriers at most {MAX_POINTS})",
+    )
     q.add_argument("--start-ns", type=int, help="mission clock start (default: the first scan)")
     q.add_argument("--conflict-radius", type=_positive, help="scenario overlap radius (m)")
     _frontier_options(q)
@@ -130,7 +159,7 @@ def register(subparsers: Any) -> None:
         help=f"MCTS iterations per decision (2000; at most {MAX_ITERATIONS})",
     )
     r.add_argument("--extra", nargs="*", default=[], help="more chapter-4 planners (e.g. closed-loop ones)")
-    r.add_argument("--seed", type=int, default=0, help="base seed")
+    r.add_argument("--seed", type=seed, default=0, help="base seed")
     r.set_defaults(func=run_compare)
 
 
@@ -139,6 +168,23 @@ def _peak_mb() -> float:
 
 
 def run_recordings(args: argparse.Namespace) -> int:
+    from marsupial_deploy_ros.planning.conflicts import check_points
+
+    check_points(args.carriers, args.stages, "--stages")  # the team recording's size, before the ids
+    carriers = tuple(f"r{i + 1}" for i in range(args.carriers))
+    # the checks name the config's fields (lidar.channels, scan_spacing, ...); the user typed the options
+    names = {f"lidar.{f}": f"--{f.replace('_', '-')}" for f in ("horizontal", "channels", "max_range")}
+    names["lidar.horizontal x lidar.channels"] = "--horizontal x --channels"
+    names |= option_names(args, "resolution", "scan_spacing", "speed", "interval", "stages")
+    names |= {"counter-resolution": "--counter-resolution", "speed": "--speed/--stagger"}
+    with as_options(names):
+        from marsupial_deploy_ros.subt.counter import IntervalStages
+
+        IntervalStages(args.interval, args.stages)  # the team schedule's rules, before any scan is cast
+        return _recordings(args, carriers)
+
+
+def _recordings(args: argparse.Namespace, carriers: tuple[str, ...]) -> int:
     from marsupial_deploy_ros.subt.frontiers import FrontierRule
     from marsupial_deploy_ros.subt.lidar import LidarModel
     from marsupial_deploy_ros.subt.pipeline import (
@@ -149,7 +195,6 @@ def run_recordings(args: argparse.Namespace) -> int:
         stages_summary,
     )
 
-    carriers = tuple(f"r{i + 1}" for i in range(args.carriers))
     config = PipelineConfig(
         resolution=args.resolution,
         counter_resolution=args.counter_resolution,
@@ -203,10 +248,18 @@ def run_recordings(args: argparse.Namespace) -> int:
 
 def run_frontier_counts(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.io.bags import write_decision_points
+    from marsupial_deploy_ros.planning.conflicts import check_points
     from marsupial_deploy_ros.subt.bags import Stream
-    from marsupial_deploy_ros.subt.counter import by_distance, by_interval, count_frontiers, decision_records
+    from marsupial_deploy_ros.subt.counter import (
+        IntervalStages,
+        by_distance,
+        by_interval,
+        count_frontiers,
+        decision_records,
+    )
     from marsupial_deploy_ros.subt.errors import SubtError
     from marsupial_deploy_ros.subt.frontiers import FrontierRule
+    from marsupial_deploy_ros.subt.lidar import check_range
     from marsupial_deploy_ros.subt.pipeline import histogram_spec, scenario_dict, write_scenario
 
     clouds, odoms = args.cloud_topic, args.odom_topic
@@ -215,6 +268,11 @@ def run_frontier_counts(args: argparse.Namespace) -> int:
     ids = args.carrier_id or [f"r{i + 1}" for i in range(len(clouds))]
     if len(ids) != len(clouds):
         raise SubtError(f"--carrier-id: {len(ids)} given for {len(clouds)} cloud/odom pairs") from None
+    check_points(len(clouds), args.stages, "--stages")
+    check_range(args.max_range, "--max-range")
+    if args.interval is not None:
+        with as_options({"interval": "--interval", "stages": "--stages"}):
+            IntervalStages(args.interval, args.stages)  # before the bag is read
     streams = [Stream(c, cl, od) for c, cl, od in zip(ids, clouds, odoms, strict=True)]
     tracks = count_frontiers(
         args.bag,

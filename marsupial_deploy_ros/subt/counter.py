@@ -20,6 +20,7 @@ from marsupial_deploy_ros.subt.errors import SubtError
 from marsupial_deploy_ros.subt.frontiers import FrontierRule, KnowledgeMap
 
 MAX_MAP_CELLS = 4e8  # two bytes per cell: about 800 MB per carrier
+MAX_STAMP_SECONDS = 2**31 - 1  # the latest message stamp (s): builtin_interfaces/Time.sec is int32
 
 
 @dataclass(frozen=True)
@@ -163,6 +164,11 @@ class IntervalStages:
             raise SubtError(f"interval: must be > 0, got {interval}") from None
         if stages < 1:
             raise SubtError(f"stages: must be >= 1, got {stages}") from None
+        if not interval * stages <= MAX_STAMP_SECONDS:
+            raise SubtError(
+                f"interval: {stages} stages of {interval:.3g} s end at {interval * stages:.3g} s, beyond a "
+                f"message stamp's {MAX_STAMP_SECONDS} s"
+            ) from None
         self.interval = float(interval)
         self.num_stages = int(stages)
         self.times: np.ndarray | None = None

@@ -123,9 +123,17 @@ class VoxelGrid:
         """Occupancy of the cells holding at least min_points points, with `padding` free cells around."""
         if not resolution > 0:
             raise SubtError(f"resolution: must be > 0, got {resolution}") from None
+        from marsupial_deploy_ros.subt.counter import MAX_MAP_CELLS  # the one limit of a map's size
+
         points = np.asarray(points, dtype=np.float64)
         lo = np.floor(points.min(axis=0) / resolution) * resolution - padding * resolution
         hi = points.max(axis=0) + padding * resolution
+        cells = float(np.prod(np.floor((hi - lo) / resolution) + 1))
+        if not cells <= MAX_MAP_CELLS:
+            raise SubtError(
+                f"resolution: a {brief(resolution)} m grid of the scan needs {cells:.2e} cells "
+                f"(limit {MAX_MAP_CELLS:.0e}); use a coarser resolution"
+            ) from None
         shape = np.floor((hi - lo) / resolution).astype(np.int64) + 1
         idx = np.floor((points - lo) / resolution).astype(np.int64)
         flat = np.ravel_multi_index(idx.T, shape)

@@ -11,8 +11,22 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from marsupial_deploy_ros.planning.errors import brief
 from marsupial_deploy_ros.subt.errors import SubtError
 from marsupial_deploy_ros.subt.grid import VoxelGrid
+
+# The most rays of one scan, horizontal x channels: four times a 128-channel, 2048-azimuth spinning
+# LiDAR (a scan's directions are then 25 MB); more is a typo, not a sensor.
+MAX_RAYS = 1 << 20
+# The longest range (m): rays are sampled every `step` metres up to it (10,000 samples at 0.1 m).
+MAX_RANGE = 1000.0
+
+
+def check_range(max_range: float, field: str = "lidar.max_range") -> None:
+    """The one rule of a LiDAR range (the simulator's and the frontier counter's): within
+    (0, MAX_RANGE] m; else a SubtError naming `field`."""
+    if not 0 < max_range <= MAX_RANGE:
+        raise SubtError(f"{field}: must be in (0, {MAX_RANGE:g}] m, got {brief(max_range)}") from None
 
 
 @dataclass(frozen=True)
@@ -26,12 +40,22 @@ class LidarModel:
     step: float = 0.1  # sample spacing along a ray, metres
 
     def __post_init__(self) -> None:
+        """Beam counts within 1..MAX_RAYS (their product too), max_range within (0, MAX_RANGE] m, step > 0;
+        else a SubtError naming the field (``lidar.channels: ...``)."""
         for name in ("horizontal", "channels"):
-            if getattr(self, name) < 1:
-                raise SubtError(f"lidar.{name}: must be >= 1, got {getattr(self, name)}") from None
-        for name in ("max_range", "step"):
-            if not getattr(self, name) > 0:
-                raise SubtError(f"lidar.{name}: must be > 0, got {getattr(self, name)}") from None
+            value = getattr(self, name)
+            if value < 1:
+                raise SubtError(f"lidar.{name}: must be >= 1, got {brief(value)}") from None
+            if value > MAX_RAYS:
+                raise SubtError(f"lidar.{name}: must be <= {MAX_RAYS}, got {brief(value)}") from None
+        if self.horizontal * self.channels > MAX_RAYS:
+            raise SubtError(
+                f"lidar.horizontal x lidar.channels: {self.horizontal} azimuths x {self.channels} channels = "
+                f"{self.horizontal * self.channels} rays per scan (limit {MAX_RAYS})"
+            ) from None
+        check_range(self.max_range)
+        if not self.step > 0:
+            raise SubtError(f"lidar.step: must be > 0, got {brief(self.step)}") from None
 
     def directions(self) -> np.ndarray:
         """Unit ray directions (R, 3) in the sensor frame (x forward, z up)."""

@@ -23,8 +23,10 @@ import numpy as np
 import yaml
 from scipy import ndimage
 
+from marsupial_deploy_ros.planning.errors import brief
 from marsupial_deploy_ros.subt.bags import Stream, cloud_message, odometry_message
 from marsupial_deploy_ros.subt.counter import (
+    MAX_STAMP_SECONDS,
     DecisionSchedule,
     ValueTrack,
     by_distance,
@@ -42,6 +44,31 @@ from marsupial_deploy_ros.subt.paths import (
     plan_path,
     resample,
 )
+
+# The most simulated scans per carrier (one every scan_spacing metres of its path): a scan every
+# centimetre of a kilometre; a finer spacing is a typo that would cast rays for days.
+MAX_SCANS = 100_000
+
+
+def check_scans(paths: dict[str, np.ndarray], config: PipelineConfig) -> None:
+    """Each carrier's scan count within MAX_SCANS and its last scan's stamp (start offset + path length /
+    speed) within MAX_STAMP_SECONDS, before any ray is cast; else a SubtError naming the field."""
+    for ci, (carrier, path) in enumerate(paths.items()):
+        length = path_length(path)
+        scans = length / config.scan_spacing + 1
+        if not scans <= MAX_SCANS:
+            raise SubtError(
+                f"scan_spacing: {brief(config.scan_spacing)} m gives {scans:.3g} scans along {carrier}'s "
+                f"{length:.0f} m path (limit {MAX_SCANS})"
+            ) from None
+        offset = config.start_offsets[ci] if ci < len(config.start_offsets) else 0.0
+        end = offset + length / config.speed
+        if not end <= MAX_STAMP_SECONDS:
+            raise SubtError(
+                f"speed: {carrier}'s last scan would be at {end:.3g} s (start offset {offset:.3g} s + "
+                f"{length:.0f} m at {config.speed:.3g} m/s), beyond a message stamp's {MAX_STAMP_SECONDS} s"
+            ) from None
+
 
 _GROUND_TRUTH = (
     "DARPA Subterranean Challenge Urban Circuit ground truth (subtchallenge/systems_urban_ground_truth)"
@@ -132,6 +159,7 @@ def simulate_bag(
     """Ray-cast a scan every scan_spacing metres of each path and write the raw MCAP."""
     from marsupial_deploy_ros.io.bags import write_messages
 
+    check_scans(paths, config)
     world = grid
     if config.close_walls:
         world = replace(grid, occupied=ndimage.binary_dilation(grid.occupied))

@@ -109,3 +109,99 @@ def test_a_bad_hyperprior_weight_names_the_flag(family, weight, line, tmp_path, 
 def test_the_benchmarks_errors_name_the_option_typed(argv, line, capfd):
     proc = run_main(["benchmark", *argv, "--quiet"], capfd)
     assert one_error_line(proc, "benchmark").startswith(line)
+
+
+def corridor(folder: Path) -> list[str]:
+    """A 14 m x 4 m walled corridor scan (x y z text) and one waypoint: subt-recordings' inputs."""
+    import numpy as np
+
+    pts = []
+    for x in np.arange(-2, 12, 0.2):
+        for y in np.arange(-2, 2.01, 0.2):
+            pts += [(x, y, -1.0), (x, y, 2.0)]
+        for z in np.arange(-1, 2, 0.2):
+            pts += [(x, -2, z), (x, 2, z)]
+    np.savetxt(folder / "scan.xyz", np.array(pts))
+    (folder / "wp.yaml").write_text("artifacts:\n  - type: vent\n    position: [8.0, 0.0, -0.5]\n")
+    return ["--scan", str(folder / "scan.xyz"), "--waypoints", str(folder / "wp.yaml"), "--all-waypoints"]
+
+
+# refused before the scan is read (no --out directory made), then ones that need the scan's extent
+RECORDINGS_BEFORE = [
+    (["--channels", "1000000000"], "--channels: must be <= 1048576, got 1000000000"),
+    (["--horizontal", str(10**13)], f"--horizontal: must be <= 1048576, got {10**13}"),
+    (["--horizontal", "100000"], "--horizontal x --channels: 100000 azimuths x 32 channels = 3200000 rays"),
+    (
+        ["--carriers", "100000"],
+        "--stages: 100000 carriers x 19 stages = 1900000 decision points (limit 20000)",
+    ),
+    (["--stages", "1000000000"], "--stages: 3 carriers x 1000000000 stages = 3000000000 decision points"),
+    (["--max-range", "1e12"], "--max-range: must be in (0, 1000] m, got 1000000000000.0"),
+    (["--max-range", "inf"], "--max-range: must be in (0, 1000] m, got inf"),
+    (
+        ["--interval", "1e300"],
+        "--interval: 19 stages of 1e+300 s end at 1.9e+301 s, beyond a message stamp's",
+    ),
+]
+RECORDINGS_SCAN = [
+    (["--resolution", "1e-6"], "--resolution: a 1e-06 m grid of the scan needs 1.66e+20 cells (limit 4e+08)"),
+    (
+        ["--scan-spacing", "1e-9"],
+        "--scan-spacing: 1e-09 m gives 8e+09 scans along r1's 8 m path (limit 100000)",
+    ),
+    (["--speed", "1e-300"], "--speed/--stagger: r1's last scan would be at 8e+300 s"),
+    (["--stagger", "1e300"], "--speed/--stagger: r2's last scan would be at 1e+300 s"),
+]
+
+
+@pytest.mark.parametrize(("argv", "line"), RECORDINGS_BEFORE + RECORDINGS_SCAN)
+def test_subt_recordings_refuses_a_count_or_size_beyond_its_limit(argv, line, tmp_path, capfd):
+    out = tmp_path / "out"
+    proc = run_main(["subt-recordings", *corridor(tmp_path), "--out", str(out), *argv], capfd)
+    assert one_error_line(proc, "subt-recordings").startswith(line)
+    if (argv, line) in RECORDINGS_BEFORE:
+        assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("argv", "line"),
+    [
+        (
+            ["--stages", "100000"],
+            "--stages: 1 carriers x 100000 stages = 100000 decision points (limit 20000)",
+        ),
+        (["--max-range", "1e9"], "--max-range: must be in (0, 1000] m, got 1000000000.0"),
+        (["--interval", "1e300"], "--interval: 19 stages of 1e+300 s end at 1.9e+301 s"),
+    ],
+)
+def test_frontier_counts_checks_its_sizes_before_reading_the_bag(argv, line, tmp_path, capfd):
+    bag = tmp_path / "absent.mcap"
+    base = [
+        "frontier-counts",
+        str(bag),
+        "--cloud-topic",
+        "c",
+        "--odom-topic",
+        "o",
+        "--out",
+        str(tmp_path / "f"),
+    ]
+    proc = run_main([*base, *argv], capfd)
+    assert one_error_line(proc, "frontier-counts").startswith(line)
+
+
+@pytest.mark.parametrize("command", ["subt-recordings", "subt-compare"])
+def test_the_subt_seeds_are_numpy_seeds(command, tmp_path, capfd):
+    extra = ["--scan", "s", "--waypoints", "w"] if command == "subt-recordings" else []
+    proc = run_main([command, "--out", str(tmp_path / "o"), *extra, "--seed", "-1"], capfd)
+    assert proc.returncode == 2 and "--seed: must be an integer >= 0, got -1" in proc.stderr
+    assert "Traceback" not in proc.stderr and not (tmp_path / "o").exists()
+
+
+def test_the_subt_limits_are_the_modules_and_in_the_help(capfd):
+    from marsupial_deploy_ros.planning.conflicts import MAX_POINTS
+    from marsupial_deploy_ros.subt.lidar import MAX_RANGE, MAX_RAYS
+
+    text = help_text("subt-recordings", capfd)
+    assert f"at most {MAX_RAYS} rays per scan" in text and f"at most {MAX_RANGE:g})" in text
+    assert f"--stages at most {MAX_POINTS}" in text

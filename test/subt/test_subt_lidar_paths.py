@@ -149,3 +149,17 @@ def test_scan_formats(tmp_path):
     grid = VoxelGrid.from_points(pts, 0.5, padding=1)
     assert grid.occupied.sum() == 2
     assert np.all(grid.occupied[tuple(grid.index_of(pts).T)])
+
+
+def test_the_lidar_model_has_upper_limits():
+    """Beam counts and their product within MAX_RAYS, the range within MAX_RANGE (the CLI's limits)."""
+    from marsupial_deploy_ros.subt.lidar import MAX_RANGE, MAX_RAYS
+
+    LidarModel(horizontal=MAX_RAYS, channels=1, max_range=MAX_RANGE)
+    with pytest.raises(SubtError, match=rf"^lidar\.channels: must be <= {MAX_RAYS}, got {MAX_RAYS + 1}$"):
+        LidarModel(channels=MAX_RAYS + 1)
+    with pytest.raises(SubtError, match=r"^lidar\.horizontal x lidar\.channels: 2048 azimuths x 1024 "):
+        LidarModel(horizontal=2048, channels=1024)
+    for bad in (MAX_RANGE * 1.001, float("inf"), float("nan"), 0.0):
+        with pytest.raises(SubtError, match=r"^lidar\.max_range: must be in \(0, 1000\] m, got "):
+            LidarModel(max_range=bad)
