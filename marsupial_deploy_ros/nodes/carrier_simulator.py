@@ -49,7 +49,12 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         "carrier_ids", ["c0", "c1", "c2"], Kind.STRING_ARRAY, "carrier ids (one topic namespace each)"
     ),
     ParameterSpec(
-        "passengers", [3], Kind.INTEGER_ARRAY, "passengers per carrier (one value = every carrier)", minimum=0
+        "passengers",
+        [3],
+        Kind.INTEGER_ARRAY,
+        "passengers per carrier (one value = every carrier; at most one deploys per stage)",
+        minimum=0,
+        maximum=MAX_STAGES,
     ),
     ParameterSpec(
         "num_stages", 10, Kind.INTEGER, "decision points per carrier", minimum=1, maximum=MAX_STAGES

@@ -155,6 +155,10 @@ def test_simulator_config_errors():
         ParameterError, match=r"^parameter 'num_stages': must be 1 <= x <= 1000000, got 10000000$"
     ):
         simulator_config({"num_stages": 10_000_000})
+    with pytest.raises(
+        ParameterError, match=r"^parameter 'passengers': must be 0 <= x <= 1000000, got 9223372036854775808$"
+    ):
+        simulator_config({"carrier_ids": ["a"], "passengers": [2**63]})
     for name in ("period", "start_delay"):
         with pytest.raises(
             ParameterError, match=f"^parameter '{name}': must be 0 <?=? ?x <= 3600, got 1e\\+80$"
