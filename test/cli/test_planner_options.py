@@ -37,4 +37,5 @@ def test_a_planner_spec_out_of_range_is_one_line_naming_the_option(spec, message
     argv = ["benchmark", "optimality", "--instances", "1", "--trials", "1", "--planners", spec]
     proc = run_main(argv, capfd)
     assert proc.returncode == 2
-    assert proc.stderr.strip().splitlines() == [f"marsupial-deploy benchmark: error: {message}"]
+    # the option typed, then the planner option within it
+    assert proc.stderr.strip().splitlines() == [f"marsupial-deploy benchmark: error: --planners: {message}"]
