@@ -49,7 +49,12 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         "carrier_ids", ["c0", "c1", "c2"], Kind.STRING_ARRAY, "carrier ids (one topic namespace each)"
     ),
     ParameterSpec(
-        "passengers", [3], Kind.INTEGER_ARRAY, "passengers per carrier (one value = every carrier)", minimum=0
+        "passengers",
+        [3],
+        Kind.INTEGER_ARRAY,
+        "passengers per carrier (one value = every carrier; at most one deploys per stage)",
+        minimum=0,
+        maximum=MAX_STAGES,
     ),
     ParameterSpec(
         "num_stages", 10, Kind.INTEGER, "decision points per carrier", minimum=1, maximum=MAX_STAGES
@@ -97,6 +102,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         "seconds (node clock) per stage (without lockstep, or as its timeout)",
         minimum=0.0,
         exclusive_minimum=True,
+        maximum=3600.0,
     ),
     ParameterSpec("lockstep", True, Kind.BOOL, "next stage as soon as every carrier's command arrived"),
     ParameterSpec(
@@ -106,6 +112,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         "at most this many seconds (node clock) to wait before stage 0 for a subscriber on every "
         "point topic (the planner); stage 0 goes out as soon as they are all there",
         minimum=0.0,
+        maximum=3600.0,
     ),
     ParameterSpec("exit_when_finished", True, Kind.BOOL, "exit after the last stage's commands (or period)"),
 )
