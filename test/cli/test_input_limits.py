@@ -55,6 +55,8 @@ def test_the_node_budget_limit_is_accepted_and_in_the_help(capfd):
         ("--figures", "9.9", "--figures: unknown figure(s) 9.9 (known: 3.3, 3.4, 4.2, 4.3)"),
         ("--mcts-option", "normalize=x", "--mcts-option: normalize: must be one of deployment, sum, got 'x'"),
         ("--mcts-option", "depth=2", "--mcts-option: depth: unknown option for mcts_ssap (known: "),
+        ("--mcts-option", "c=-1", "--mcts-option: exploration: must be in (0, 1000000], got -1.0"),
+        ("--mcts-option", "max_children=0", "--mcts-option: max_children: must be >= 2, got 0"),
     ],
 )
 def test_reproduce_checks_every_option_before_it_creates_out(option, value, line, tmp_path, capfd):

@@ -87,12 +87,12 @@ def test_exploration_constant_spreads_the_visits():
     prob = clash()
     state = first_state(prob, [10.0, 9.0])
     shares = {}
-    for c in (0.0, 5.0):
+    for c in (1e-9, 5.0):  # about greedy (exploration must be > 0), then wide
         planner = make_planner("mcts_ssap", seed=1, iterations=2000, c=c)
         assert planner.decide(prob, state).tolist() == [True, False]
         v = planner.last_info["visits"]
         shares[c] = v.max() / v.sum()
-    assert shares[0.0] > 0.9 > 0.6 > shares[5.0]
+    assert shares[1e-9] > 0.9 > 0.6 > shares[5.0]
     assert make_planner("mcts_ssap", exploration=0.3).exploration == 0.3
 
 
@@ -195,11 +195,27 @@ def test_continuous_prior_rollouts():
         ({"leaves_per_batch": 0}, r"^leaves_per_batch: must be >= 1"),
         ({"rollouts_per_leaf": 0}, r"^rollouts_per_leaf: must be >= 1"),
         ({"depth": 2}, r"^depth: unknown option for mcts_ssap \(known: c, exploration, "),
+        ({"c": -1}, r"^exploration: must be in \(0, 1000000\], got -1\.0$"),
+        ({"exploration": 0}, r"^exploration: must be in \(0, 1000000\], got 0\.0$"),
+        ({"c": float("inf")}, r"^exploration: must be in \(0, 1000000\], got inf$"),
+        ({"c": 1e6 * (1 + 1e-15)}, r"^exploration: must be in \(0, 1000000\]"),
+        ({"c": "nan"}, r"^exploration: must be in \(0, 1000000\], got nan$"),
+        ({"max_children": 0}, r"^max_children: must be >= 2, got 0$"),
+        ({"max_children": 1}, r"^max_children: must be >= 2, got 1$"),
     ],
 )
 def test_options_are_checked(options, message):
     with pytest.raises(PlanningError, match=message):
         make_planner("mcts_ssap", **options)
+
+
+def test_option_ranges_include_their_ends():
+    # The smallest max_children (forced-only + SSAP candidates) and the largest exploration still plan.
+    prob = clash()
+    for options in ({"c": 1e6}, {"c": 5e-324}, {"max_children": 2}, {"exploration": 1e6, "max_children": 2}):
+        planner = make_planner("mcts_ssap", seed=0, iterations=64, **options)
+        action = planner.decide(prob, first_state(prob, [10.0, 9.0]))
+        assert action.shape == (2,) and action.dtype == bool
 
 
 def test_loop_options_are_checked():

@@ -52,6 +52,7 @@ from marsupial_deploy_ros.planning.problem import Problem, StageState
 from marsupial_deploy_ros.planning.stage_view import StageView, deploy_masks, enumerate_actions, ssap_deploy
 
 DEFAULT_C = 0.05 * math.sqrt(2.0)
+MAX_EXPLORATION = 1_000_000  # the deploy_planner node's `exploration` range ends there too
 DEFAULT_ITERATIONS = 10_000
 # Budget-scaled batch shape: rollouts per leaf = clip(iterations // LEAVES_TARGET, 1, MAX_ROLLOUTS_PER_LEAF),
 # i.e. at least ~LEAVES_TARGET expanded leaves per decision; 16 per leaf with a wall-clock budget.
@@ -444,6 +445,8 @@ class MCTSSearch:
             at_least("iterations", self.iterations, 1)
         if self.time_budget is not None:
             positive("time_budget", self.time_budget, "seconds")
+        positive("exploration", self.exploration, at_most=MAX_EXPLORATION)
+        at_least("max_children", self.max_children, 2)  # a sampled node holds forced-only + SSAP
         check_seed(self.seed)
         self._rng = np.random.default_rng(self.seed)
 
