@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING, Any, TypeVar
 import numpy as np
 from scipy import special
 
-from marsupial_deploy_ros.planning.errors import PlanningError, brief
+from marsupial_deploy_ros.planning.errors import PlanningError, at_least, brief
 from marsupial_deploy_ros.planning.priors import (
     CMP,
     LOG_LAM_BOUNDS,
@@ -830,6 +830,7 @@ def _dirichlet_from_spec(spec: Mapping, field: str) -> DirichletPmf:
         if "weight" not in spec:
             raise PlanningError(f"{field}.weight: missing (the pseudo-count of the borrowed pmf)") from None
         weight = _number(spec, "weight", field, positive=True)
+        at_least(f"{field}.weight", weight, 1e-9)  # as poisson_gamma's shape and rate: no vanishing pmf
         if has == {"values"}:
             values = _number_list(spec, "values", field)
             support, counts = np.unique(values, return_counts=True)

@@ -83,6 +83,7 @@ def test_reproduce_help_gives_the_grid_limits(capfd):
             "--hyperprior (the learning prior it gives): shape and rate must be within [1e-9, 1e12]",
         ),
         ("poisson", "1e308", "--hyperprior (the learning prior's shape): must be finite, got inf"),
+        ("histogram", "5e-324", "--hyperprior (the learning prior's weight): must be >= 1e-09, got 5e-324"),
     ],
 )
 def test_a_bad_hyperprior_weight_names_the_flag(family, weight, line, tmp_path, capfd):

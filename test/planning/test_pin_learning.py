@@ -390,6 +390,11 @@ def test_dirichlet_world_is_a_dirichlet_draw():
         ({"support": [0, 1], "probs": [0.5, 0.5]}, r"^prior\.weight: missing"),
         ({"values": [1, 2]}, r"^prior\.weight: missing"),
         ({"support": [0, 1], "probs": [0.5, 0.5], "weight": 0}, r"^prior\.weight: must be > 0"),
+        ({"values": [1, 2], "weight": 5e-324}, r"^prior\.weight: must be >= 1e-09, got 5e-324$"),
+        (
+            {"support": [0, 1], "probs": [0.5, 0.5], "weight": 9.999999999999999e-10},
+            r"^prior\.weight: must be >= 1e-09",
+        ),
         ({"support": [0, 1], "probs": [1.0], "weight": 2}, r"^prior\.probs: has 1 entries but support has 2"),
         (
             {"support": [0, 1], "probs": [0.5, 0.5 + 2e-6], "weight": 2},
@@ -412,6 +417,15 @@ def test_dirichlet_world_is_a_dirichlet_draw():
 def test_dirichlet_spec_errors(spec, match):
     with pytest.raises(PlanningError, match=match):
         uncertain_from_spec({"family": "dirichlet", **spec})
+
+
+def test_dirichlet_weight_may_be_its_lower_limit():
+    # 1e-9 (poisson_gamma's lowest shape and rate) is the smallest weight: its predictive is still the pmf
+    a = uncertain_from_spec({"family": "dirichlet", "values": [1, 2, 2, 5], "weight": 1e-9})
+    assert a.concentration == pytest.approx((0.25e-9, 0.5e-9, 0.25e-9), rel=1e-12)
+    values, probs = a.support()
+    assert values.tolist() == [1.0, 2.0, 5.0]
+    assert probs.tolist() == pytest.approx([0.25, 0.5, 0.25], rel=1e-12)
 
 
 def test_dirichlet_spec_forms():
