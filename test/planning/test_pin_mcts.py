@@ -761,3 +761,40 @@ def test_the_extra_first_child_deploys_the_forced_carriers():
             ctx, 0, np.array([1, 1, 1]), np.random.default_rng(0), 3, extra=np.array(extra, dtype=bool)
         )
         assert acts.tolist() == [[True, False, False], second] and len(lazy[2]) == 2
+
+
+@pytest.mark.parametrize(("free", "enumerated"), [(20, True), (21, False)])
+def test_up_to_20_free_carriers_are_enumerated_when_max_children_allows(free, enumerated):
+    # 2^20 joint actions are enumerated when max_children allows them all; 21 free carriers are always
+    # sampled, whatever max_children says.
+    from marsupial_deploy_ros.planning.planners import mcts
+
+    prob = Problem.stationary(free, 1, 2, poisson(4.0))
+    obs = np.full((free, 2), np.nan)
+    obs[:, 0] = 4.0
+    state = stage_state(prob, obs, np.zeros((free, 2), bool), 0)
+    ctx = mcts._build_context(prob, state, mcts._ProblemData.of(prob, mcts.Normalize.SUM))
+    acts, lazy = mcts._feasible_children(ctx, 0, np.ones(free, int), np.random.default_rng(0), 1 << free)
+    assert (lazy is None) is enumerated
+    assert acts.shape == ((1 << free, free) if enumerated else (1, free))
+
+
+def test_the_sampled_ssap_candidate_keeps_only_allowed_carriers():
+    # c2 has no passenger left: the SSAP candidate (everyone) is cut to the allowed carriers, in bools
+    # and without a warning.
+    import warnings
+
+    from marsupial_deploy_ros.planning.planners import mcts
+
+    prob = Problem.stationary(3, 1, 3, poisson(4.0))
+    obs = np.full((3, 3), np.nan)
+    obs[:, 0] = 4.0
+    state = stage_state(prob, obs, np.zeros((3, 3), bool), 0)
+    ctx = mcts._build_context(prob, state, mcts._ProblemData.of(prob, mcts.Normalize.SUM))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        acts, lazy = mcts._feasible_children(
+            ctx, 0, np.array([1, 1, 0]), np.random.default_rng(0), 2, extra=np.ones(3, bool)
+        )
+    assert lazy is not None
+    assert acts.tolist() == [[False, False, False], [True, True, False]]
