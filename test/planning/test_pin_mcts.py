@@ -87,12 +87,12 @@ def test_exploration_constant_spreads_the_visits():
     prob = clash()
     state = first_state(prob, [10.0, 9.0])
     shares = {}
-    for c in (0.0, 5.0):
+    for c in (1e-9, 5.0):  # about greedy (exploration must be > 0), then wide
         planner = make_planner("mcts_ssap", seed=1, iterations=2000, c=c)
         assert planner.decide(prob, state).tolist() == [True, False]
         v = planner.last_info["visits"]
         shares[c] = v.max() / v.sum()
-    assert shares[0.0] > 0.9 > 0.6 > shares[5.0]
+    assert shares[1e-9] > 0.9 > 0.6 > shares[5.0]
     assert make_planner("mcts_ssap", exploration=0.3).exploration == 0.3
 
 
@@ -195,11 +195,27 @@ def test_continuous_prior_rollouts():
         ({"leaves_per_batch": 0}, r"^leaves_per_batch: must be >= 1"),
         ({"rollouts_per_leaf": 0}, r"^rollouts_per_leaf: must be >= 1"),
         ({"depth": 2}, r"^depth: unknown option for mcts_ssap \(known: c, exploration, "),
+        ({"c": -1}, r"^exploration: must be in \(0, 1000000\], got -1\.0$"),
+        ({"exploration": 0}, r"^exploration: must be in \(0, 1000000\], got 0\.0$"),
+        ({"c": float("inf")}, r"^exploration: must be in \(0, 1000000\], got inf$"),
+        ({"c": 1e6 * (1 + 1e-15)}, r"^exploration: must be in \(0, 1000000\]"),
+        ({"c": "nan"}, r"^exploration: must be in \(0, 1000000\], got nan$"),
+        ({"max_children": 0}, r"^max_children: must be >= 2, got 0$"),
+        ({"max_children": 1}, r"^max_children: must be >= 2, got 1$"),
     ],
 )
 def test_options_are_checked(options, message):
     with pytest.raises(PlanningError, match=message):
         make_planner("mcts_ssap", **options)
+
+
+def test_option_ranges_include_their_ends():
+    # The smallest max_children (forced-only + SSAP candidates) and the largest exploration still plan.
+    prob = clash()
+    for options in ({"c": 1e6}, {"c": 5e-324}, {"max_children": 2}, {"exploration": 1e6, "max_children": 2}):
+        planner = make_planner("mcts_ssap", seed=0, iterations=64, **options)
+        action = planner.decide(prob, first_state(prob, [10.0, 9.0]))
+        assert action.shape == (2,) and action.dtype == bool
 
 
 def test_loop_options_are_checked():
@@ -745,3 +761,40 @@ def test_the_extra_first_child_deploys_the_forced_carriers():
             ctx, 0, np.array([1, 1, 1]), np.random.default_rng(0), 3, extra=np.array(extra, dtype=bool)
         )
         assert acts.tolist() == [[True, False, False], second] and len(lazy[2]) == 2
+
+
+@pytest.mark.parametrize(("free", "enumerated"), [(20, True), (21, False)])
+def test_up_to_20_free_carriers_are_enumerated_when_max_children_allows(free, enumerated):
+    # 2^20 joint actions are enumerated when max_children allows them all; 21 free carriers are always
+    # sampled, whatever max_children says.
+    from marsupial_deploy_ros.planning.planners import mcts
+
+    prob = Problem.stationary(free, 1, 2, poisson(4.0))
+    obs = np.full((free, 2), np.nan)
+    obs[:, 0] = 4.0
+    state = stage_state(prob, obs, np.zeros((free, 2), bool), 0)
+    ctx = mcts._build_context(prob, state, mcts._ProblemData.of(prob, mcts.Normalize.SUM))
+    acts, lazy = mcts._feasible_children(ctx, 0, np.ones(free, int), np.random.default_rng(0), 1 << free)
+    assert (lazy is None) is enumerated
+    assert acts.shape == ((1 << free, free) if enumerated else (1, free))
+
+
+def test_the_sampled_ssap_candidate_keeps_only_allowed_carriers():
+    # c2 has no passenger left: the SSAP candidate (everyone) is cut to the allowed carriers, in bools
+    # and without a warning.
+    import warnings
+
+    from marsupial_deploy_ros.planning.planners import mcts
+
+    prob = Problem.stationary(3, 1, 3, poisson(4.0))
+    obs = np.full((3, 3), np.nan)
+    obs[:, 0] = 4.0
+    state = stage_state(prob, obs, np.zeros((3, 3), bool), 0)
+    ctx = mcts._build_context(prob, state, mcts._ProblemData.of(prob, mcts.Normalize.SUM))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        acts, lazy = mcts._feasible_children(
+            ctx, 0, np.array([1, 1, 0]), np.random.default_rng(0), 2, extra=np.ones(3, bool)
+        )
+    assert lazy is not None
+    assert acts.tolist() == [[False, False, False], [True, True, False]]
