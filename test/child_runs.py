@@ -50,6 +50,17 @@ def run_main(argv: Sequence[str], capfd) -> Run:
     return Run(int(code), err)
 
 
+def one_error_line(run: Run, command: str) -> str:
+    """The one stderr line of a refused `marsupial-deploy COMMAND` run, after its
+    ``marsupial-deploy COMMAND: error: `` prefix; asserts exit 2, no traceback and nothing else."""
+    assert run.returncode == 2 and "Traceback" not in run.stderr, run.stderr
+    lines = run.stderr.splitlines()
+    assert len(lines) == 1, lines
+    prefix = f"marsupial-deploy {command}: error: "
+    assert lines[0].startswith(prefix)
+    return lines[0][len(prefix) :]
+
+
 # The child: imports the script's function, then calls it once per argv of a JSON list (as
 # sys.argv, the way the console script sees it) with fds 1 and 2 redirected to files per run and an
 # alarm per run, and appends one JSON line per run (status, stderr, stdout, timed out) to the results.

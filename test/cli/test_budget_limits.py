@@ -9,7 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from child_runs import run_main
+from child_runs import one_error_line, run_main
 
 from marsupial_deploy_ros.experiments.bound import MAX_PENALTY_SCALE
 from marsupial_deploy_ros.planning.errors import brief
@@ -30,15 +30,6 @@ ITERATIONS = [
     (["benchmark", "comms"], "--rollout-samples", "benchmark"),
     (["subt-compare"], "--iterations", "subt-compare"),
 ]
-
-
-def one_error_line(proc, command: str) -> str:
-    assert proc.returncode == 2 and "Traceback" not in proc.stderr
-    lines = proc.stderr.splitlines()
-    assert len(lines) == 1, lines
-    prefix = f"marsupial-deploy {command}: error: "
-    assert lines[0].startswith(prefix)
-    return lines[0][len(prefix) :]
 
 
 @pytest.mark.parametrize("count", [MAX_ITERATIONS + 1, 10**13, 10**400], ids=["limit+1", "1e13", "1e400"])

@@ -6,7 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from child_runs import run_main
+from child_runs import one_error_line, run_main
 
 from marsupial_deploy_ros.experiments.bound import MAX_NODE_BUDGET
 from marsupial_deploy_ros.planning.errors import brief
@@ -22,15 +22,6 @@ def help_text(command: str, capfd) -> str:
     with pytest.raises(SystemExit):
         build_parser(command).parse_args([command, "--help"])
     return " ".join(capfd.readouterr().out.split())
-
-
-def one_error_line(proc, command: str) -> str:
-    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
-    lines = proc.stderr.splitlines()
-    assert len(lines) == 1, lines
-    prefix = f"marsupial-deploy {command}: error: "
-    assert lines[0].startswith(prefix)
-    return lines[0][len(prefix) :]
 
 
 @pytest.mark.parametrize("nodes", [MAX_NODE_BUDGET + 1, 10**13, 10**400], ids=["limit+1", "1e13", "1e400"])
