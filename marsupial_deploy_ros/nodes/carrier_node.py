@@ -16,7 +16,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 
 from marsupial_deploy_ros.mission.parameters import Kind, ParameterError, ParameterSpec, Value
-from marsupial_deploy_ros.nodes.common import RosArgs, declare, node_init, params_parser, run_node
+from marsupial_deploy_ros.nodes.common import RosArgs, declare, give_up, node_init, params_parser, run_node
 
 # The parameters every CarrierNode has, last in each node's PARAMETERS: its /diagnostics period and
 # its lifecycle start.
@@ -65,7 +65,7 @@ class CarrierNode(LifecycleNode):
         if self.values["autostart"]:
             if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
                 error = self.error
-                self.destroy_node()
+                give_up(self)
                 raise error or ParameterError("configure failed")
             self.trigger_activate()
 

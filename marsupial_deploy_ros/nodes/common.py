@@ -402,11 +402,14 @@ def run_node(
     constructor) is one ``<name>: error: ...`` line and exit 2; a Ctrl-C before the node is built
     is one ``<name>: interrupted during start-up`` line and exit 130. `spin(node)` runs the node
     and returns the exit status; Ctrl-C / external shutdown while it runs returns `interrupted`.
+    The middleware teardown then has TEARDOWN_LIMIT seconds (`_teardown`): past them the process
+    says so in one line and exits with that status.
     """
     import rclpy
     from rclpy.executors import ExternalShutdownException
     from rclpy.utilities import remove_ros_args
 
+    global _given_up
     argv = list(sys.argv if argv is None else argv)
     try:
         # the --ros-args params files through the bounded reader first: rcl never sees a hostile one
@@ -443,29 +446,101 @@ def run_node(
     if console.interrupted():  # a Ctrl-C before rclpy took over the signal that Python swallowed
         shutdown_quietly()
         return console.say_interrupted(name)
-    node = None
-    running = False
+    built: list[Node] = []  # the node once its constructor returned
+    status, failure = 1, None  # 1: an exception on its way out (Python's own status for it)
+    _given_up = []
     try:
-        try:
-            node = make_node(values, strict)
-        except (ParameterError, *user_errors) as exc:
-            print(f"{name}: error: {exc}", file=sys.stderr)
-            return 2
-        except Exception as exc:  # rclpy parameter errors (e.g. wrong override type): one line
-            if not rclpy.ok():  # a Ctrl-C during construction shut the context down under it
-                return console.say_interrupted(name)
-            print(f"{name}: error: {type(exc).__name__}: {one_line(exc)}", file=sys.stderr)
-            return 2
-        running = True
-        return spin(node)
+        status = _build_and_spin(name, values, strict, make_node, user_errors, spin, built)
     except (KeyboardInterrupt, ExternalShutdownException):
-        return interrupted if running else console.say_interrupted(name)
+        status = interrupted if built else console.say_interrupted(name)
+    except BaseException as exc:
+        failure = exc
+        raise
     finally:
         console.stop_raising()  # a Ctrl-C while shutting down is recorded; the shutdown completes
-        if node is not None:
+        nodes, _given_up = [*(_given_up or []), *built], None
+        _teardown(name, nodes, status, failure)
+    return status
+
+
+def _build_and_spin(
+    name: str,
+    values: dict[str, Value],
+    strict: set[str],
+    make_node: Callable[[dict[str, Value], set[str]], N],
+    user_errors: tuple[type[Exception], ...],
+    spin: Callable[[N], int],
+    built: list[Node],
+) -> int:
+    """run_node's life of the node: build it (a failure is one line and 2), spin it (its status)."""
+    import rclpy
+
+    from marsupial_deploy_ros.nodes import console
+
+    try:
+        node = make_node(values, strict)
+    except (ParameterError, *user_errors) as exc:
+        print(f"{name}: error: {exc}", file=sys.stderr)
+        return 2
+    except Exception as exc:  # rclpy parameter errors (e.g. wrong override type): one line
+        if not rclpy.ok():  # a Ctrl-C during construction shut the context down under it
+            return console.say_interrupted(name)
+        print(f"{name}: error: {type(exc).__name__}: {one_line(exc)}", file=sys.stderr)
+        return 2
+    built.append(node)
+    return spin(node)
+
+
+# Seconds the middleware teardown (destroy_node, rclpy shutdown) of a console script may take
+# before the process ends without it: far above the well under a second it takes, also on a loaded
+# 2-core machine with hundreds of publishers, and short enough for launch and CI to go on.
+TEARDOWN_LIMIT = 10.0
+
+# Inside run_node: the nodes whose constructors failed after rcl created them (`give_up`).
+_given_up: list[Node] | None = None
+
+
+def give_up(node: Node) -> None:
+    """Destroy a node whose constructor fails: at once, or inside a console script (run_node)
+    in its bounded teardown, after the error line."""
+    if _given_up is None:
+        node.destroy_node()
+    else:
+        _given_up.append(node)
+
+
+def _teardown(name: str, nodes: Sequence[Node], status: int, failure: BaseException | None) -> None:
+    """Close the nodes' outputs (``close_outputs()``, where a node has it), flush stdout and stderr,
+    then destroy the nodes and shut rclpy down within TEARDOWN_LIMIT seconds; past that, one
+    ``<name>: warning: ...`` line (after `failure`'s traceback, as Python would print it) and the
+    process exits with `status`."""
+    import traceback
+
+    import rclpy
+
+    from marsupial_deploy_ros.nodes.watchdog import TeardownWatchdog
+
+    for node in nodes:
+        close = getattr(node, "close_outputs", None)
+        if close is not None:
+            close()
+    code = 1 if failure is not None else status
+    text = "".join(traceback.format_exception(failure)) if failure is not None else ""
+    text += (
+        f"{name}: warning: the middleware did not shut down within {TEARDOWN_LIMIT:g} s; "
+        f"exiting with the node's status {code}\n"
+    )
+    for stream in (sys.stdout, sys.stderr):
+        if stream is not None:
+            stream.flush()
+    watchdog = TeardownWatchdog(text, code, TEARDOWN_LIMIT)
+    try:
+        for node in nodes:
             node.destroy_node()
         if rclpy.ok():
             shutdown_quietly()
+    finally:
+        watchdog.cancel()
 
 
 def shutdown_quietly() -> None:

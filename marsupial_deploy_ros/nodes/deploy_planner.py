@@ -80,6 +80,7 @@ from marsupial_deploy_ros.nodes.common import (
     RosArgs,
     command_topic,
     declare,
+    give_up,
     latched_qos,
     node_init,
     params_parser,
@@ -508,7 +509,7 @@ class DeployPlanner(LifecycleNode):
             self.trigger_configure()
             self._starting = False
             if self.error is not None:
-                self.destroy_node()
+                give_up(self)
                 raise self.error
             self.trigger_activate()
 
@@ -1013,10 +1014,14 @@ class DeployPlanner(LifecycleNode):
             ok = pub.wait_for_all_acked(Duration(seconds=left)) and ok
         return ok
 
+    def close_outputs(self) -> None:
+        """Close the journal (its stages are on disk already): before the middleware teardown."""
+        if self.coordinator is not None:
+            self.coordinator.close()
+
     def destroy_node(self) -> None:
         try:
-            if self.coordinator is not None:
-                self.coordinator.close()
+            self.close_outputs()
         finally:
             super().destroy_node()
 
