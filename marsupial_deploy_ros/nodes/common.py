@@ -4,16 +4,19 @@ Topic names are relative (``<carrier_id>/decision_point``), so ``__ns`` and rema
 ``/diagnostics``, ``/clock`` and the fleet topic (``/fleet/state``) are absolute. Parameters come
 from one schema (mission.parameters.ParameterSpec) and are declared with typed, ranged,
 read-only-unless-tunable ROS descriptors. An unknown parameter name that reaches the node through
-ROS (a ``/**:`` section, ``-p``) is a warning; one in the node's own section of a params file
-(``/**/<node>:`` or its full name) is an error.
+ROS (a shared section such as ``/**:`` or ``/ns/*:``, ``-p``) is a warning; one in the node's own
+section of a params file (a key naming it: ``/**/<node>:``, ``/*/<node>:``, its full name) is an
+error. Params-file keys are matched as rcl matches them (`key_matches`).
 """
 
 from __future__ import annotations
 
 import argparse
 import itertools
+import re
 import sys
 from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, TypedDict, TypeVar
 
@@ -258,59 +261,141 @@ def _read_yaml(path: Path) -> object:
         raise ConfigError(str(exc)) from None
 
 
-def section_keys(node_name: str, namespace: str = "/") -> set[str]:
-    """The keys of a params file that address this node, as rcl matches them: ``/**/name`` (any
-    namespace) and its fully qualified name with or without the leading slash (``/ns/name``,
-    ``ns/name``). A bare ``name`` is ``/name``: the node in the root namespace only."""
-    qualified = ("/" + namespace.strip("/") if namespace.strip("/") else "") + f"/{node_name}"
-    return {f"/**/{node_name}", qualified, qualified.lstrip("/")}
+# A token of a node name or namespace; a params-file key's token may also be "*" or "**".
+_NAME_TOKEN = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+_PARAMS_KEY = "ros__parameters"  # rcl takes any key that starts with it for this one
+
+
+@dataclass(frozen=True)
+class Section:
+    """One ``ros__parameters`` mapping of a params file: `key` is its node name as rcl records it
+    (nested name levels joined with ``/``), `params` its parameters (nested mappings as dotted names)."""
+
+    key: str
+    params: dict[str, Value]
+
+
+def node_name_tokens(key: str) -> list[str] | None:
+    """The tokens of a params-file node key (one leading ``/`` optional): names, ``*`` and ``**``
+    whole tokens; None for a key rcl refuses (an empty token, ``deploy_*``, other characters)."""
+    tokens = key.removeprefix("/").split("/")
+    ok = all(t in ("*", "**") or _NAME_TOKEN.fullmatch(t) for t in tokens)
+    return tokens if ok else None
+
+
+def key_matches(key: str, node_name: str, namespace: str = "/") -> bool:
+    """True when rcl applies a params-file section keyed `key` to the node `node_name` in
+    `namespace`: the key (a leading ``/`` added) matches the node's whole fully qualified name,
+    token by token, ``*`` standing for exactly one token and ``**`` for any number, none included
+    (``/**``, ``/**/name``, ``/*/name``, ``/ns/*``, ``/ns/**``, ``name`` = ``/name``)."""
+    tokens = node_name_tokens(key)
+    if tokens is None:
+        return False
+    names = [*namespace.strip("/").split("/"), node_name] if namespace.strip("/") else [node_name]
+    reached = {0}  # how many of `names` the tokens so far can cover
+    for token in tokens:
+        if token == "**":
+            reached = set(range(min(reached), len(names) + 1)) if reached else set()
+        else:
+            reached = {i + 1 for i in reached if i < len(names) and token in ("*", names[i])}
+    return len(names) in reached
+
+
+def names_the_node(key: str) -> bool:
+    """A key whose last token is a node name (not ``*`` / ``**``): a section that reaches a node
+    this way is that node's own (its unknown names are errors); the others are shared."""
+    tokens = node_name_tokens(key)
+    return tokens is not None and tokens[-1] not in ("*", "**")
+
+
+def _flat(params: Mapping[object, object], prefix: str = "") -> dict[str, Value]:
+    """A ``ros__parameters`` mapping with its nested mappings as dotted names, as rcl reads them."""
+    out: dict[str, Value] = {}
+    for name, value in params.items():
+        full = f"{prefix}{name}"
+        if isinstance(value, dict):
+            out.update(_flat(value, f"{full}."))
+        else:
+            out[full] = value  # type: ignore[assignment]
+    return out
+
+
+def file_sections(path: str | Path) -> list[Section]:
+    """Every ``ros__parameters`` mapping of a params file, in file order, with rcl's node-name
+    keys: nested name levels (``fleet: {deploy_planner: {ros__parameters: ...}}`` is
+    ``fleet/deploy_planner``). A layout or key rcl refuses is a ConfigError naming the key."""
+    path = Path(path)
+    data = _read_yaml(path)
+    if data is None:
+        return []
+    if not isinstance(data, dict):
+        raise ConfigError(f"params file {path}: expected a mapping of node names")
+    out: list[Section] = []
+
+    def walk(level: dict[object, object], prefix: str) -> None:
+        for name, value in level.items():
+            name = str(name)
+            if name.startswith(_PARAMS_KEY):
+                if not prefix:
+                    raise ConfigError(f"params file {path}: '{name}' without a node name above it")
+                if not isinstance(value, dict):
+                    raise ConfigError(f"params file {path}: '{prefix}' {_PARAMS_KEY} must be a mapping")
+                if node_name_tokens(prefix) is None:
+                    raise ConfigError(
+                        f"params file {path}: '{prefix}' is not a node name (tokens of letters, digits "
+                        "and '_' not starting with a digit, or '*' or '**', '/' apart)"
+                    )
+                out.append(Section(prefix, _flat(value)))
+                continue
+            key = f"{prefix}/{name}" if prefix else name
+            if not isinstance(value, dict):
+                raise ConfigError(f"params file {path}: '{key}' must hold a '{_PARAMS_KEY}' mapping")
+            walk(value, key)
+
+    walk(data, "")
+    return out
+
+
+def node_fqn(node_name: str, namespace: str = "/") -> str:
+    """The fully qualified name of `node_name` in `namespace` (``/name``, ``/ns/name``)."""
+    return f"/{namespace.strip('/')}/{node_name}" if namespace.strip("/") else f"/{node_name}"
+
+
+def _no_section(path: Path, node_name: str, namespace: str) -> ConfigError:
+    here = node_fqn(node_name, namespace) if namespace.strip("/") else node_name
+    return ConfigError(f"params file {path}: no '/**/{node_name}:' or '{here}:' section (ros__parameters)")
 
 
 def params_sections(
     path: str | Path, node_name: str, namespace: str = "/", *, require: bool = True
 ) -> tuple[dict[str, Value], dict[str, Value]]:
-    """(``/**`` parameters, the node's own parameters) of a ROS 2 params file.
-
-    The node's own section is keyed as `section_keys` says (``/**/name`` in any namespace)::
+    """(shared parameters, the node's own parameters) of a ROS 2 params file, each merged in file
+    order from the sections rcl applies to the node (`key_matches`); own are the sections whose
+    key names the node (`names_the_node`: ``/**/name``, ``/ns/name``, ``/*/name``), shared the
+    others (``/**``, ``/ns/*``)::
 
         /**/deploy_planner:
           ros__parameters:
             carrier_ids: [c0, c1]
 
-    `require`: a file with neither section is a ConfigError (a file given to this node only).
+    `require`: a file with no section for the node is a ConfigError (a file given to this node only).
     """
-    path = Path(path)
-    data = _read_yaml(path)
-    if data is None:
-        return {}, {}
-    if not isinstance(data, dict):
-        raise ConfigError(f"params file {path}: expected a mapping of node names")
-    keys = section_keys(node_name, namespace)
-    wildcard: dict[str, Value] = {}
+    shared: dict[str, Value] = {}
     own: dict[str, Value] = {}
     found = False
-    for key, section in data.items():
-        key = str(key)
-        is_wild = key in ("/**", "**")
-        if not (is_wild or key in keys):
-            continue
-        found = True
-        params = section.get("ros__parameters", {}) if isinstance(section, dict) else None
-        if not isinstance(params, dict | None):
-            params = None
-        if params is None:
-            raise ConfigError(f"params file {path}: '{key}' must hold a 'ros__parameters' mapping")
-        (wildcard if is_wild else own).update(params)
+    for section in file_sections(path):
+        if key_matches(section.key, node_name, namespace):
+            found = True
+            (own if names_the_node(section.key) else shared).update(section.params)
     if require and not found:
-        here = f"/{namespace.strip('/')}/{node_name}" if namespace.strip("/") else node_name
-        raise ConfigError(f"params file {path}: no '/**/{node_name}:' or '{here}:' section (ros__parameters)")
-    return wildcard, own
+        raise _no_section(Path(path), node_name, namespace)
+    return shared, own
 
 
 def load_params_file(path: str | Path, node_name: str = "deploy_planner") -> dict[str, Value]:
-    """Parameters for `node_name` from a ROS 2 params file (``/**`` entries first, then the node's)."""
-    wildcard, own = params_sections(path, node_name)
-    return {**wildcard, **own}
+    """Parameters for `node_name` (root namespace) from a ROS 2 params file, as rcl merges them."""
+    values, _own = plain_overrides([str(path)], node_name)
+    return values
 
 
 def _ros_args(argv: Sequence[str]) -> list[list[str]]:
@@ -349,10 +434,11 @@ def ros_namespace(argv: Sequence[str]) -> str:
 def own_unknown(
     paths: Iterable[str], node_name: str, specs: Sequence[ParameterSpec], namespace: str = "/"
 ) -> str | None:
-    """The first parameter name in a section of `paths` addressing this node that it does not have."""
+    """The first parameter name in a section of `paths` that is this node's own (see
+    `params_sections`) and that the node does not have."""
     known = {s.name for s in specs} | {"use_sim_time"}
     for path in paths:
-        _wildcard, own = params_sections(path, node_name, namespace, require=False)
+        _shared, own = params_sections(path, node_name, namespace, require=False)
         for name in own:
             if name not in known:
                 return f"parameter '{name}': unknown parameter in {path} (known: {', '.join(sorted(known))})"
@@ -360,18 +446,17 @@ def own_unknown(
 
 
 def unreached_section(paths: Iterable[str], node_name: str, namespace: str = "/") -> str | None:
-    """A ``--ros-args`` params file that holds a section keyed by the node's bare name but none that
-    reaches it in its namespace: rcl reads ``name:`` as ``/name`` and would skip it without a word."""
+    """A ``--ros-args`` params file that holds a section keyed by the node's bare name but none of
+    its own that reaches it in its namespace: rcl reads ``name:`` as ``/name`` and would skip it
+    without a word."""
     if not namespace.strip("/"):
         return None
-    here = f"/{namespace.strip('/')}/{node_name}"
+    here = node_fqn(node_name, namespace)
     for path in paths:
-        data = _read_yaml(Path(path))
-        if not isinstance(data, dict):
-            continue
-        keys = {str(k) for k in data}
-        bare = keys & {node_name, f"/{node_name}"}
-        if bare and not keys & section_keys(node_name, namespace):
+        keys = [s.key for s in file_sections(path)]
+        bare = [k for k in keys if k in (node_name, f"/{node_name}")]
+        reached = any(names_the_node(k) and key_matches(k, node_name, namespace) for k in keys)
+        if bare and not reached:
             return (
                 f"params file {path}: section '{min(bare)}' is /{node_name} and does not reach {here}; "
                 f"key it '/**/{node_name}:' (any namespace) or '{here}:'"
@@ -580,13 +665,24 @@ def params_parser(name: str, description: str) -> argparse.ArgumentParser:
 def plain_overrides(
     paths: Iterable[str], node_name: str, namespace: str = "/"
 ) -> tuple[dict[str, Value], set[str]]:
-    """(parameters of every plain ``--params-file`` in order, later files winning; the names from
-    node-specific sections, which must all be known)."""
+    """(parameters of every plain ``--params-file`` as rcl merges its ``--params-file`` files; the
+    names from the node's own sections, which must all be known).
+
+    As rcl does: a section key seen again (in a later file, or by nesting) updates that key's
+    parameters where the key first appeared; then the sections that reach the node apply in that
+    order, a later one overriding an earlier one. Each file must hold a section for the node."""
+    by_key: dict[str, dict[str, Value]] = {}
+    for path in paths:
+        sections = file_sections(path)
+        if not any(key_matches(s.key, node_name, namespace) for s in sections):
+            raise _no_section(Path(path), node_name, namespace)
+        for section in sections:
+            by_key.setdefault(section.key, {}).update(section.params)
     merged: dict[str, Value] = {}
     own_names: set[str] = set()
-    for path in paths:
-        wildcard, own = params_sections(path, node_name, namespace)
-        merged.update(wildcard)
-        merged.update(own)
-        own_names |= set(own)
+    for key, params in by_key.items():
+        if key_matches(key, node_name, namespace):
+            merged.update(params)
+            if names_the_node(key):
+                own_names |= set(params)
     return merged, own_names
