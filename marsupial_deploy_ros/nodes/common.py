@@ -577,8 +577,8 @@ def _build_and_spin(
 
 
 # Seconds the middleware teardown (destroy_node, rclpy shutdown) of a console script may take
-# before the process ends without it: far above the well under a second it takes, also on a loaded
-# 2-core machine with hundreds of publishers, and short enough for launch and CI to go on.
+# before the process ends without it: many times what a normal teardown takes on a loaded machine
+# (a node with hundreds of publishers included), short enough for launch and CI to go on.
 TEARDOWN_LIMIT = 10.0
 
 # Inside run_node: the nodes whose constructors failed after rcl created them (`give_up`).

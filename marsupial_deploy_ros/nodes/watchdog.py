@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import ctypes
 import os
-import sys
 import threading
 from types import SimpleNamespace
 
@@ -104,7 +103,10 @@ class TeardownWatchdog:
             if libc.at_quick_exit(fflush, None) != 0:
                 return False
             _exit_flush_registered = True
-        fd = os.dup(sys.stderr.fileno() if sys.stderr is not None else 2)
+        try:
+            fd = os.dup(2)  # the process's stderr, whatever sys.stderr is
+        except OSError:
+            return False
         stream = libc.fdopen(fd, b"w")
         if not stream:
             os.close(fd)
@@ -142,8 +144,7 @@ class TeardownWatchdog:
             if self._done:
                 return
             try:
-                sys.stderr.write(text)
-                sys.stderr.flush()
+                os.write(2, text.encode(errors="replace"))
             finally:
                 os._exit(status)
 

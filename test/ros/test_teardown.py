@@ -107,3 +107,34 @@ def test_a_stuck_teardown_after_a_failed_start_up_ends_with_2_after_the_error_li
     assert proc.returncode == 2, err
     assert len(lines) == 2 and lines[0].startswith("deploy_planner: error: parameter 'passengers'"), err
     assert lines[1] == _warning("deploy_planner", 2)
+
+
+_ALONE = r"""
+import ctypes, sys, threading
+from marsupial_deploy_ros.nodes import watchdog
+
+kind, cancel = sys.argv[1], sys.argv[2] == "cancel"
+if kind == "thread":
+    watchdog._LIBC = None
+dog = watchdog.TeardownWatchdog("probe: warning: stuck\n", 7, 0.5)
+if cancel:
+    dog.cancel()
+    threading.Event().wait(1.0)  # past the limit: nothing fires
+    print("went on")
+elif kind == "native":
+    ctypes.PyDLL(None).sleep(3600)
+else:
+    threading.Event().wait()
+"""
+
+
+@pytest.mark.parametrize("kind", ["native", "thread"])
+def test_the_watchdog_alone_fires_with_its_status_or_stays_silent_once_cancelled(kind) -> None:
+    fired = subprocess.run(
+        [sys.executable, "-c", _ALONE, kind, "fire"], capture_output=True, text=True, timeout=60
+    )
+    assert (fired.returncode, fired.stderr, fired.stdout) == (7, "probe: warning: stuck\n", "")
+    cancelled = subprocess.run(
+        [sys.executable, "-c", _ALONE, kind, "cancel"], capture_output=True, text=True, timeout=60
+    )
+    assert (cancelled.returncode, cancelled.stderr, cancelled.stdout) == (0, "", "went on\n")
