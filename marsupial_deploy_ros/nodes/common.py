@@ -316,7 +316,7 @@ def _flat(params: Mapping[object, object], prefix: str = "") -> dict[str, Value]
         if isinstance(value, dict):
             out.update(_flat(value, f"{full}."))
         else:
-            out[full] = value  # type: ignore[assignment]
+            out[full] = value
     return out
 
 
