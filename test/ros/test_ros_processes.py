@@ -33,6 +33,7 @@ def test_processes_match_evaluate(ros_env, tmp_path):
     assert replay_rc == 0, replay_text + planner_text
     assert planner_rc == 0, planner_text  # exit_when_finished
     assert "received 18/18 expected commands" in replay_text
+    assert "warning: the middleware" not in replay_text + planner_text  # a normal teardown: silent
     dep = deployments_of(read_deploy_commands(output), mission["carriers"], mission["stages"])
     assert dep.sum(axis=1).tolist() == mission["passengers"].tolist()
     assert not np.any(dep & ~mission["valid"])

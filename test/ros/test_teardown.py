@@ -6,6 +6,7 @@ call that sleeps with the GIL held, as a stuck ``rcl_node_fini`` does, and the l
 
 from __future__ import annotations
 
+import signal
 import subprocess
 import sys
 
@@ -26,10 +27,13 @@ script, kind = sys.argv[1], sys.argv[2]
 common.TEARDOWN_LIMIT = 1.0
 if kind == "native":
     def stuck(self):
-        ctypes.PyDLL(None).sleep(3600)  # no Python thread or signal handler runs in here
+        print("stuck", flush=True)
+        while True:  # a signal cuts a sleep short: back into it
+            ctypes.PyDLL(None).sleep(3600)  # no Python thread or signal handler runs in here
 else:
     watchdog._LIBC = None
     def stuck(self):
+        print("stuck", flush=True)
         threading.Event().wait()
 rclpy.node.Node.destroy_node = stuck
 sys.argv = [script, *sys.argv[3:]]
@@ -49,7 +53,9 @@ def _warning(name: str, status: int) -> str:
 
 def test_a_stuck_replay_teardown_ends_with_its_status_its_output_and_one_warning(ros_env, tmp_path) -> None:
     """The replay of a whole mission against a real planner: its recording of the commands and its
-    summary are complete, then one warning and status 0; the planner's normal teardown says nothing."""
+    summary are complete, then one warning and status 0. (The planner, whose reliable writers now
+    wait for acknowledgements from a reader that is gone without a word, is not waited for: the
+    normal teardown's silence is checked in test_ros_processes.py.)"""
     mission = make_mission(tmp_path)
     output = tmp_path / "commands.mcap"
     planner_file = write_params(
@@ -63,16 +69,14 @@ def test_a_stuck_replay_teardown_ends_with_its_status_its_output_and_one_warning
     planner = subprocess.Popen(
         [*node_command("deploy_planner"), "--ros-args", "--params-file", str(planner_file)],
         env=ros_env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
     )
     replay = _stuck(
         "decision_point_replay", "native", ["--ros-args", "--params-file", str(replay_file)], ros_env
     )
     try:
         replay_out, replay_err = replay.communicate(timeout=120)
-        planner_out, planner_err = planner.communicate(timeout=60)
     finally:
         for proc in (replay, planner):
             if proc.poll() is None:
@@ -80,24 +84,28 @@ def test_a_stuck_replay_teardown_ends_with_its_status_its_output_and_one_warning
                 proc.communicate()
     expected = len(mission["carriers"]) * mission["stages"]
     assert replay.returncode == 0, replay_err
-    assert replay_out.splitlines()[-1].startswith(
+    assert replay_out.splitlines()[-1] == "stuck"  # the summary went out before the teardown
+    assert replay_out.splitlines()[-2].startswith(
         f"replay: published {expected} points, received {expected}/"
     )
     assert len(read_deploy_commands(output)) == expected
     lines = replay_err.splitlines()
     assert [line for line in lines if "warning" in line] == [_warning("decision_point_replay", 0)], replay_err
     assert lines[-1] == _warning("decision_point_replay", 0) and "Traceback" not in replay_err
-    assert planner.returncode == 0, planner_err
-    assert "middleware" not in planner_out + planner_err and "Traceback" not in planner_err
 
 
 @pytest.mark.parametrize("kind", ["native", "thread"])
-def test_a_stuck_teardown_after_a_failed_start_up_ends_with_2_after_the_error_line(kind, ros_env) -> None:
+def test_a_stuck_teardown_after_a_failed_start_up_ends_with_2_a_ctrl_c_in_it_only_recorded(
+    kind, ros_env
+) -> None:
     """The planner's configure fails (its constructor gives the half-built node to run_node): the
-    error line, then the warning, and status 2."""
+    error line, then the teardown hangs and a Ctrl-C comes, which is only recorded (no traceback,
+    no line of its own); the watchdog ends the process with the warning and status 2."""
     args = ["--ros-args", "-p", "carrier_ids:=[a]", "-p", "passengers:=[5]", "-p", "num_stages:=3"]
     proc = _stuck("deploy_planner", kind, args, ros_env)
     try:
+        assert proc.stdout is not None and proc.stdout.readline() == "stuck\n"
+        proc.send_signal(signal.SIGINT)
         _out, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
