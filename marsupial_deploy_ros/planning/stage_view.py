@@ -8,7 +8,7 @@ these rules from here, so a rule is written once:
   must deploy);
 - the SSAP test: an allowed carrier deploys iff it is forced or its value beats the threshold;
 - joint actions: the free carriers (allowed, not forced) in binary order, carrier ``free[0]`` the
-  lowest bit, the others as the base action says;
+  lowest bit, the others as the base action says (or by size, the exact solvers' tie-break order);
 - threshold tables ``[C, N + 1, R + 1]`` from one cache per problem (``ThresholdTables``).
 
 Threshold tables follow the actual validity schedule: with n valid stages left, row n uses the prior
@@ -85,12 +85,21 @@ def ssap_deploy(x: np.ndarray, threshold: np.ndarray, allowed: np.ndarray, force
 
 
 def enumerate_actions(
-    base: np.ndarray, free: np.ndarray, limit: int | None = None, stage: int | None = None
+    base: np.ndarray,
+    free: np.ndarray,
+    limit: int | None = None,
+    stage: int | None = None,
+    *,
+    by_size: bool = False,
 ) -> np.ndarray:
     """(2^F, C) bool: ``base`` (C,) with the F ``free`` carriers set to every bit pattern.
 
     Row k sets carrier ``free[i]`` to bit i of k, so row 0 leaves every free carrier idle. More than
     ``limit`` (default MAX_JOINT_ACTIONS) rows is refused (``stage`` only names where in the message).
+    ``by_size``: the same rows by how many free carriers deploy, then lexicographically by which
+    (``itertools.combinations`` over ``free``: {}, {f0}, {f1}, ..., {f0, f1}, {f0, f2}, ...). It is the
+    exact solvers' tie-break rule: they play the first of the joint actions with the best value, so
+    of equally good ones the one deploying the fewest passengers, then the lowest carriers.
     """
     limit = MAX_JOINT_ACTIONS if limit is None else limit
     count = 1 << int(free.size)
@@ -102,6 +111,10 @@ def enumerate_actions(
     acts = np.repeat(np.asarray(base, dtype=bool)[None, :], count, axis=0)
     if free.size:
         acts[:, free] = ((np.arange(count)[:, None] >> np.arange(free.size)[None, :]) & 1).astype(bool)
+        if by_size:
+            # lexsort: the last key first; a deploying free[0] (False under ~) sorts before an idle one
+            keys = [~acts[:, c] for c in free[::-1]] + [acts[:, free].sum(axis=1)]
+            acts = acts[np.lexsort(keys)]
     return acts
 
 

@@ -427,3 +427,118 @@ def test_many_stages_and_a_wide_max_support_are_compared_by_value():
     assert solver.initial_value() == pytest.approx(2.0)  # 2 unless all 300 values are 0 (2^-300)
     wide = cached_solver(prob, prob.valid, max_support=int("300"))
     assert cached_solver(prob, prob.valid, max_support=int("300")) is wide
+
+
+# -- the joint actions: enumerate_actions' rows, in the solvers' tie-break order -----------------------
+def main_actions(valid, passengers_left, stage):
+    """The exact solvers' joint actions as they were written before they came from enumerate_actions:
+    forced carriers always, the free ones by itertools.combinations (by size, then lexicographic)."""
+    import itertools
+
+    forced, free = [], []
+    for c in range(valid.shape[0]):
+        left = int(valid[c, stage:].sum())
+        if valid[c, stage] and passengers_left[c] > 0:
+            (forced if passengers_left[c] >= left else free).append(c)
+    return [
+        tuple(sorted(forced + list(sub)))
+        for size in range(len(free) + 1)
+        for sub in itertools.combinations(free, size)
+    ]
+
+
+def test_the_exact_solvers_actions_are_the_enumerations_rows_in_the_combinations_order():
+    from marsupial_deploy_ros.planning.learning import PoissonGamma
+    from marsupial_deploy_ros.planning.planners.exact import BayesSolver
+    from marsupial_deploy_ros.planning.problem import StageState
+    from marsupial_deploy_ros.planning.stage_view import StageView
+
+    valid = np.array(
+        [[True, True, True, True], [True, False, True, True], [False, True, True, False], [True] * 4]
+    )
+    prob = Problem.stationary(4, [2, 1, 1, 3], 4, pmf([0, 2], [0.5, 0.5]), Conflicts.none(4, 4), valid=valid)
+    learns = Problem.stationary(4, [2, 1, 1, 3], 4, PoissonGamma(2.0, 1.0), Conflicts.none(4, 4), valid=valid)
+    solvers = [solver_for(prob), BayesSolver(learns, max_support=4)]
+    states = {  # (stage, passengers left): what the stage holds
+        (0, (2, 1, 1, 3)): "free and forced (carrier 3: 3 passengers, 4 stages: free)",
+        (1, (2, 1, 1, 3)): "carrier 3 forced, carrier 1 invalid",
+        (1, (2, 0, 1, 1)): "free ones only",
+        (2, (2, 1, 1, 2)): "every allowed one forced",
+        (3, (0, 1, 0, 1)): "forced, the others empty or invalid",
+        (2, (0, 0, 0, 0)): "nobody allowed",
+    }
+    seen = set()
+    for t, rem in states:
+        state = StageState(t, np.full((4, 4), np.nan), valid, np.zeros((4, 4), bool), np.array(rem))
+        view = StageView.of(prob, state)
+        rows = {tuple(np.flatnonzero(row).tolist()) for row in view.joint_actions()}
+        for solver in solvers:
+            acts = solver._actions(t, rem)
+            assert set(acts) == rows and len(acts) == len(rows)
+            assert acts == main_actions(valid, rem, t)  # the order ties are broken in
+        assert solvers[0]._observers(t, rem) == np.flatnonzero(view.allowed).tolist()
+        seen.add((bool(view.forced.any()), view.free.size > 0))
+    assert seen == {(True, True), (True, False), (False, True), (False, False)}
+
+
+def tie_heavy_instances():
+    """Values 0 or 2 (or 0 or 4) with probability 1/2 each, or a sure 2, and conflicting points in
+    disjoint pairs (k <= 1): every value, share and expectation is a dyadic rational, exact in
+    floating point, so equally good actions tie exactly in the solver and in the brute force."""
+    coin, coin4, sure = pmf([0, 2], [0.5, 0.5]), pmf([0, 4], [0.5, 0.5]), pmf([2], [1.0])
+
+    def make(priors, passengers, stages, overlaps):
+        rows = tuple((p,) * stages for p in priors)
+        conflicts = Conflicts.from_overlaps(overlaps, len(priors), stages)
+        return Problem(tuple(map(str, range(len(priors)))), np.array(passengers), stages, rows, conflicts)
+
+    return [
+        make([coin] * 3, [1, 1, 2], 3, [[[0, 0], [1, 0]], [[1, 1], [2, 1]], [[0, 2], [2, 2]]]),
+        make([sure, coin, coin], [1, 1, 1], 2, [[[2, 0], [1, 0]], [[0, 0], [1, 1]], [[2, 1], [0, 1]]]),
+        make([coin, coin, coin4, sure], [1] * 4, 2, [[[0, 0], [2, 0]], [[0, 1], [1, 0]]]),
+    ]
+
+
+def test_the_exact_policy_on_tie_heavy_instances_is_the_first_best_action_in_combinations_order():
+    # The reference: the brute-force expectimax's first best action in the order the solvers had
+    # (BayesOptimum's: by size, then lexicographic), on every observation matrix of the supports.
+    import itertools
+
+    ties = order_matters = 0
+    for prob in tie_heavy_instances():
+        C, N = prob.n_carriers, prob.stages
+        bayes = BayesOptimum(prob)
+        for values in itertools.product(*[bayes.supports[c][j][0] for c in range(C) for j in range(N)]):
+            obs = np.array(values, dtype=float).reshape(C, N)
+            dep = np.zeros((C, N), dtype=bool)
+            rem = [int(r) for r in prob.passengers]
+            for j in range(N):
+                x = {c: float(obs[c, j]) for c in range(C) if rem[c] > 0}
+                q = bayes.q(j, tuple(rem), history(dep, obs, N), x)
+                best = max(q, key=q.get)  # the first of the best
+                top = [a for a in q if q[a] == q[best]]
+                ties += len(top) > 1
+                order_matters += min(top, key=lambda a: sum(1 << c for c in a)) != best  # bit order's
+                for c in best:
+                    dep[c, j] = True
+                    rem[c] -= 1
+            got = run_trial(prob, make_planner("exact"), obs).deployments
+            assert got.tolist() == dep.tolist(), values
+    assert ties > 400 and order_matters >= 16  # the order decides some of these decisions
+
+
+def test_exact_refuses_a_stage_beyond_the_joint_action_limit_in_its_own_words(monkeypatch):
+    from marsupial_deploy_ros.planning import stage_view
+
+    prob = Problem.stationary(
+        3, 1, 2, pmf([1, 2], [0.5, 0.5]), Conflicts.from_overlaps([[[0, 0], [1, 0], [2, 0]]], 3, 2)
+    )
+    monkeypatch.setattr(stage_view, "MAX_JOINT_ACTIONS", 8)  # 3 free carriers at stage 0: 2^3 actions
+    assert exact_value(prob) == pytest.approx(BayesOptimum(prob).initial_value(), abs=1e-12)
+    monkeypatch.setattr(stage_view, "MAX_JOINT_ACTIONS", 7)
+    want = (
+        r"^exact: instance too large, carriers: 3 carriers free to deploy at stage 0 give 8 joint actions "
+        r"\(limit 7\); planners that fit: ssap, .*rollout_ssap"
+    )
+    with pytest.raises(PlanningError, match=want):
+        solver_for(prob)

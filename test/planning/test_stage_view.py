@@ -72,6 +72,34 @@ def test_enumerate_actions_binary_order_over_the_free_carriers():
         enumerate_actions(np.zeros(21, bool), np.arange(21), limit=1 << 20)
 
 
+def test_enumerate_actions_by_size_is_the_combinations_order_of_the_same_rows():
+    # by_size (the exact solvers' tie-break rule): the bit-order rows reordered as
+    # itertools.combinations over the free carriers, smaller sets first, base carriers kept
+    rng = np.random.default_rng(5)
+    for _ in range(60):
+        c_count = int(rng.integers(1, 8))
+        free = np.sort(rng.choice(c_count, int(rng.integers(0, c_count + 1)), replace=False))
+        base = rng.random(c_count) < 0.5
+        base[free] = rng.random(free.size) < 0.5  # whatever base says of a free carrier is overridden
+        fixed = [c for c in np.flatnonzero(base).tolist() if c not in free]
+        want = [
+            tuple(sorted(fixed + list(sub)))
+            for size in range(free.size + 1)
+            for sub in itertools.combinations(free.tolist(), size)
+        ]
+        rows = enumerate_actions(base, free, by_size=True)
+        assert [tuple(np.flatnonzero(r).tolist()) for r in rows] == want
+        bits = enumerate_actions(base, free)
+        assert rows.dtype == bool and sorted(map(tuple, rows.tolist())) == sorted(map(tuple, bits.tolist()))
+    assert enumerate_actions(np.array([True, False, False, False]), np.array([1, 2, 3]), by_size=True)[
+        :, 1:
+    ].tolist() == [[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0], [1, 0, 1], [0, 1, 1], [1, 1, 1]]
+    with pytest.raises(
+        PlanningError, match=r"^carriers: 3 carriers free to deploy give 8 joint actions \(limit 7\)$"
+    ):
+        enumerate_actions(np.zeros(3, bool), np.arange(3), limit=7, by_size=True)
+
+
 def test_view_masks_and_enforce():
     p = make(passengers=2, stages=4)
     s = StageState(

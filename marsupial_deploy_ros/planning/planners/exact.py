@@ -32,7 +32,7 @@ import numpy as np
 
 from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.planner import register_planner
-from marsupial_deploy_ros.planning.stage_view import deploy_masks, stages_left
+from marsupial_deploy_ros.planning.stage_view import deploy_masks, enumerate_actions, stages_left
 
 MAX_SUPPORT = 10
 MAX_STATES = 2_000_000
@@ -68,7 +68,8 @@ def truncate_support(values: np.ndarray, probs: np.ndarray, max_support: int = M
 
 class _Moves:
     """The conflict model's moves, shared by both solvers: set ``valid`` (C, N), ``N``, ``_nvalid``
-    (``stages_left(valid)``) and ``_nbrs`` (each point's conflicting points, p = c * N + j)."""
+    (``stages_left(valid)``), ``_nbrs`` (each point's conflicting points, p = c * N + j) and ``_acts``
+    (an empty dict, the memo of ``_rules``)."""
 
     def _alive(self, q: int, t: int, remaining) -> bool:
         """Can point q (= c * N + j) still be deployed after stage t, given passengers remaining?"""
@@ -80,16 +81,23 @@ class _Moves:
         deployed), given passengers remaining?"""
         return any(self._alive(nb, t, remaining) for nb in self._nbrs[p])
 
+    def _rules(self, t: int, remaining) -> tuple[list[int], list[tuple[int, ...]]]:
+        """(carriers allowed to deploy at stage t, its feasible joint actions as sorted tuples of
+        deploying carriers), memoised by (t, remaining): ``deploy_masks``, and the rows of
+        ``enumerate_actions`` (forced carriers always, refused beyond MAX_JOINT_ACTIONS as by every
+        planner) in its ``by_size`` order, the solvers' tie-break rule."""
+        key = (t, tuple(remaining))
+        hit = self._acts.get(key)
+        if hit is None:
+            allowed, must = deploy_masks(self.valid[:, t], np.asarray(remaining), self._nvalid[:, t])
+            rows = enumerate_actions(must, np.flatnonzero(allowed & ~must), stage=t, by_size=True)
+            hit = np.flatnonzero(allowed).tolist(), [tuple(np.flatnonzero(row).tolist()) for row in rows]
+            self._acts[key] = hit
+        return hit
+
     def _actions(self, t: int, remaining) -> list[tuple[int, ...]]:
-        """Feasible joint actions at stage t as sorted tuples of deploying carriers (forced ones always)."""
-        allowed, must = deploy_masks(self.valid[:, t], np.asarray(remaining), self._nvalid[:, t])
-        forced = np.flatnonzero(must).tolist()
-        free = np.flatnonzero(allowed & ~must).tolist()
-        out = []
-        for size in range(len(free) + 1):
-            for sub in itertools.combinations(free, size):
-                out.append(tuple(sorted(forced + list(sub))))
-        return out
+        """Feasible joint actions at stage t (``_rules``), in the solvers' tie-break order."""
+        return self._rules(t, remaining)[1]
 
     def _move(self, t: int, remaining, active, deploy: tuple[int, ...]) -> tuple[tuple[int, ...], list]:
         """(remaining after, [(point, k, kept)]) of deploying ``deploy`` at stage t with ``active``
@@ -149,6 +157,7 @@ class ExactSolver(_Moves):
         if self.adjacency.shape != (c_count * n_stages, c_count * n_stages):
             raise PlanningError("conflicts.adjacency: shape must be (C*N, C*N)") from None
         self._nvalid = stages_left(self.valid)
+        self._acts: dict = {}
         self._nbrs = [
             tuple(int(q) for q in np.flatnonzero(self.adjacency[p])) for p in range(c_count * n_stages)
         ]
@@ -211,8 +220,8 @@ class ExactSolver(_Moves):
         return self.supports[p // self.N][p % self.N][0]
 
     def _observers(self, t: int, remaining) -> list[int]:
-        """Carriers that observe a value at stage t: valid there, with a passenger left."""
-        return [c for c in range(self.C) if self.valid[c, t] and remaining[c] > 0]
+        """Carriers that observe a value at stage t: those allowed to deploy (valid, a passenger left)."""
+        return self._rules(t, remaining)[0]
 
     def start(self) -> tuple[int, tuple[int, ...], tuple]:
         """The mission's first state: (stage 0, every carrier's passengers, no active deployment)."""
@@ -277,8 +286,12 @@ class ExactSolver(_Moves):
 
     def check_size(self, max_work: float = MAX_WORK, fits: str = "") -> None:
         """Refuse (PlanningError, one line) an instance whose solve would evaluate more than
-        ``max_work`` cells or hold more than ``max_states`` states, before any solving."""
-        states, work, _ = self.size(max_cells=max_work)
+        ``max_work`` cells or hold more than ``max_states`` states, or with a stage of more joint
+        actions than ``enumerate_actions`` lists (MAX_JOINT_ACTIONS), before any solving."""
+        try:
+            states, work, _ = self.size(max_cells=max_work)
+        except PlanningError as exc:  # the walk's one refusal: enumerate_actions' limit
+            raise PlanningError(f"exact: instance too large, {exc}; planners that fit: {fits}") from None
         self._total = work
         if work > max_work or states > self.max_states:
             more = "+" if work > max_work else ""
@@ -633,12 +646,13 @@ def bayes_value(
                 f"stages: more than {max_states} posterior states (instance too large)"
             ) from None
         xs, ps = support(post)
+        forced = deploy_masks(True, r, n)[1]
         total = 0.0
         for x, p in zip(xs, ps, strict=True):
             nxt = post.posterior([x]) if hasattr(post, "posterior") else post
             deploy_v = x + survival * value(n - 1, r - 1, nxt)
             wait_v = survival * value(n - 1, r, nxt)
-            if r >= n:
+            if forced:
                 v = deploy_v
             elif policy is None:
                 v = max(deploy_v, wait_v)
@@ -691,6 +705,7 @@ class BayesSolver(_Moves):
         adj = np.asarray(problem.conflicts.adjacency, dtype=bool)
         self._nbrs = [tuple(int(q) for q in np.flatnonzero(adj[p])) for p in range(self.C * self.N)]
         self._nvalid = stages_left(self.valid)
+        self._acts: dict = {}
         # group[c]: index into the posterior tuple, one per uncertain prior object (None: own priors)
         self.group: list[int | None] = [None] * self.C
         self.starts: list = []
