@@ -343,6 +343,7 @@ def explain(problem: Any, observations: np.ndarray, algorithm: str, seed: int, i
     """
     from marsupial_deploy_ros.planning.evaluation import check_observations, decide_stage, stage_state
     from marsupial_deploy_ros.planning.planner import make_planner
+    from marsupial_deploy_ros.planning.stage_view import StageView
 
     obs = check_observations(problem, observations)
     planner = make_planner(algorithm, seed=seed, iterations=iterations or None)
@@ -354,7 +355,7 @@ def explain(problem: Any, observations: np.ndarray, algorithm: str, seed: int, i
         state = stage_state(problem, obs, deployed, j)
         deployed[:, j] = decide_stage(problem, planner, state)
         info = getattr(planner, "last_info", None) or {}
-        live = state.valid[:, j] & (state.remaining > 0)
+        live = StageView.of(problem, state).allowed  # the carriers that could deploy: they report
         for k in keys:
             if k in info:
                 value = np.broadcast_to(np.asarray(info[k], dtype=np.float64), (c_n,))
