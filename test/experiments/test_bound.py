@@ -409,3 +409,19 @@ def test_the_node_budget_has_one_range():
             upper_bound(problem, 1, node_budget=bad)
         with pytest.raises(PlanningError, match=r"^node_budget: must be an integer in 0\.\.20000000, got "):
             choose_penalty(problem, 1.0, node_budget=bad)
+
+
+def test_the_bound_refuses_a_trial_with_fewer_values_than_passengers():
+    # The oracle planner keeps what such a trial cannot take aboard; the bound's inner problem and its
+    # oracle column count every passenger, so the trial is refused in one line.
+    prob = Problem.stationary(
+        2, 2, 3, truncated_poisson(3.0, 6), Conflicts.from_overlaps([[[0, 0], [1, 1]]], 2, 3)
+    )
+    short = np.array([[4.0, np.nan, np.nan], [1.0, 4.0, 4.0]])
+    for penalty in ("none", "conflict", "auto"):
+        with pytest.raises(PlanningError, match=r"^passengers\.0: 2 passengers but only 1 valid stages$"):
+            upper_bound(prob, [short], penalty=penalty)
+    with pytest.raises(PlanningError, match=r"^passengers\.0: 2 passengers but only 1 valid stages$"):
+        trial_bound(prob, short, None)
+    res = run_trial(prob, make_planner("oracle"), short)
+    assert res.aboard.tolist() == [1, 0] and res.reward == oracle_solve(prob, short).reward

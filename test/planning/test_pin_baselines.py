@@ -23,9 +23,7 @@ def per_stage_problem(valid=None, passengers=(2, 1, 3)):
     rows = []
     for _c in range(3):
         rows.append(
-            tuple(
-                pmf([b, b + 2, b + 9], [0.5, 0.3, 0.2]) for b in rng.choice([0.0, 15.0, 70.0], size=7)
-            )
+            tuple(pmf([b, b + 2, b + 9], [0.5, 0.3, 0.2]) for b in rng.choice([0.0, 15.0, 70.0], size=7))
         )
     return Problem(("a", "b", "c"), np.array(passengers), 7, tuple(rows), Conflicts.none(3, 7), valid)
 
@@ -393,15 +391,24 @@ def test_hindsight_search_with_a_penalty_is_the_enumerated_optimum(seed):
     assert res.deployments.sum(axis=1).tolist() == [2, 1]
 
 
-def test_the_oracle_takes_every_valid_stage_when_it_must_and_refuses_more_passengers():
+def test_the_oracle_takes_every_valid_stage_when_it_must_and_keeps_what_a_trial_cannot_take_aboard():
     prob = Problem.stationary(2, [2, 1], 2, poisson(3.0), Conflicts.from_overlaps([[[0, 0], [1, 0]]], 2, 2))
     res = run_trial(prob, make_planner("oracle"), np.array([[4.0, 2.0], [6.0, 2.0]]))  # 4 + 2 + 2 > 2 + 2 + 3
     assert res.deployments.tolist() == [[True, True], [False, True]]
     too_many = Problem.stationary(1, 2, 3, poisson(3.0), valid=np.array([[True, False, True]]))
-    from marsupial_deploy_ros.planning.planners.baselines import oracle_solve
+    from marsupial_deploy_ros.planning.planners.baselines import PathPenalty, hindsight_solve, oracle_solve
 
+    short = np.array([[4.0, 5.0, np.nan]])  # one point the trial can deploy at, for two passengers
+    res = run_trial(too_many, make_planner("oracle"), short)
+    assert res.deployments.tolist() == [[True, False, False]] and res.aboard.tolist() == [1]
+    assert res.reward == 4.0 == oracle_solve(too_many, short).reward
+    # the bound's inner problem still counts every passenger
     with pytest.raises(PlanningError, match=r"^passengers\.0: 2 passengers but only 1 valid stages$"):
-        oracle_solve(too_many, np.array([[4.0, 5.0, np.nan]]))
+        hindsight_solve(too_many, short)
+    with pytest.raises(
+        PlanningError, match=r"^penalty: the hindsight oracle's passengers aboard take no penalty$"
+    ):
+        hindsight_solve(too_many, short, PathPenalty(np.zeros((1, 3, 3, 1))), aboard=True)
 
 
 def test_the_search_reads_the_clock_every_1024_nodes():
@@ -597,3 +604,83 @@ def test_a_penalty_row_a_carrier_never_reaches_changes_nothing():
     res, free = hindsight_solve(prob, obs, PathPenalty(phi)), hindsight_solve(prob, obs)
     assert res.deployments.tolist() == free.deployments.tolist() == [[True, False], [True, True]]
     assert res.objective == free.objective == 8.0
+
+
+# -- the oracle of a trial that misses values -----------------------------------------------------------
+class Scripted:
+    """An online planner that asks for the deployments of a fixed set (C, N); run_trial enforces them."""
+
+    name = "scripted"
+
+    def __init__(self, deployments):
+        self.deployments = np.asarray(deployments, dtype=bool)
+
+    def decide(self, problem, state):
+        return self.deployments[:, state.stage]
+
+
+def stepped_sets(prob, obs, last):
+    """Every deployment set a planner stepping the trial can end with, by brute force: each
+    combination of per-carrier subsets of the deployable points with at most its passengers that
+    run_trial plays back unchanged (forced deployments and the horizon's end applied by it)."""
+    import itertools
+
+    C, N = obs.shape
+    seen = np.asarray(prob.valid) & ~np.isnan(obs) & (np.arange(N)[None, :] <= np.asarray(last)[:, None])
+    per = []
+    for c in range(C):
+        pts = np.flatnonzero(seen[c]).tolist()
+        per.append([s for k in range(int(prob.passengers[c]) + 1) for s in itertools.combinations(pts, k)])
+    for choice in itertools.product(*per):
+        dep = np.zeros((C, N), dtype=bool)
+        for c, stages in enumerate(choice):
+            dep[c, list(stages)] = True
+        if run_trial(prob, Scripted(dep), obs, last).deployments.tolist() == dep.tolist():
+            yield dep
+
+
+def missing_value_trials():
+    """Small instances with conflicts, and trials that miss values: horizons that end early (``last``)
+    and recorded gaps (NaN at a valid stage of the schedule)."""
+    rng = np.random.default_rng(11)
+    for _ in range(14):
+        C, N = 2, int(rng.integers(3, 5))
+        passengers = [int(rng.integers(1, 3)) for _ in range(C)]
+        overlaps = []
+        for _ in range(int(rng.integers(1, 4))):
+            overlaps.append([[0, int(rng.integers(N))], [1, int(rng.integers(N))]])
+        prob = Problem.stationary(
+            C, passengers, N, pmf([1, 4, 9], [0.4, 0.4, 0.2]), Conflicts.from_overlaps(overlaps, C, N)
+        )
+        obs = rng.choice([1.0, 4.0, 9.0], size=(C, N))
+        obs[rng.random((C, N)) < 0.2] = np.nan
+        last = rng.integers(0, N, size=C)
+        yield prob, obs, last
+
+
+def test_the_oracle_of_a_trial_missing_values_is_the_best_set_a_stepped_planner_can_end_with():
+    from marsupial_deploy_ros.planning.planners.baselines import oracle_solve
+
+    short = 0
+    for prob, obs, last in missing_value_trials():
+        sets = list(stepped_sets(prob, obs, last))
+        best = max(mission_reward(np.nan_to_num(obs), dep, prob.conflicts.adjacency) for dep in sets)
+        res = run_trial(prob, make_planner("oracle"), obs, last)
+        assert res.label == "oracle" and res.reward == pytest.approx(best, abs=1e-12)
+        assert any(res.deployments.tolist() == dep.tolist() for dep in sets)  # one of those sets
+        assert res.aboard.tolist() == (prob.passengers - res.deployments.sum(axis=1)).tolist()
+        short += int(res.aboard.sum() > 0)
+        reached = np.where(np.arange(prob.stages)[None, :] <= last[:, None], obs, np.nan)
+        assert oracle_solve(prob, reached).reward == pytest.approx(best, abs=1e-12)
+    assert short >= 5  # many of these trials end with passengers aboard
+
+
+def test_the_oracle_of_a_trial_missing_values_is_never_below_an_online_planner():
+    # Every online planner's deployments are a set the stepped trial can end with, so the oracle,
+    # the best of those, is an upper reference on every trial (with conflicts a planner that keeps a
+    # passenger aboard can beat one that must deploy it).
+    for prob, obs, last in missing_value_trials():
+        oracle = run_trial(prob, make_planner("oracle"), obs, last).reward
+        for name in ("ssap", "random", "ssap_conflict", "rollout_ssap"):
+            online = run_trial(prob, make_planner(name, seed=3), obs, last).reward
+            assert online <= oracle + 1e-12, name

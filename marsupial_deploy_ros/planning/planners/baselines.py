@@ -21,7 +21,7 @@ from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.evaluation import check_seed, deployable
 from marsupial_deploy_ros.planning.planner import register_planner
 from marsupial_deploy_ros.planning.problem import Problem, StageState, check_passengers_fit
-from marsupial_deploy_ros.planning.stage_view import StageView
+from marsupial_deploy_ros.planning.stage_view import StageView, stages_left
 
 # --------------------------------------------------------------------------------------------------
 # ssap: Single Robot SSAP
@@ -120,7 +120,7 @@ class PathPenalty:
 class HindsightResult:
     """The best deployment set found for one trial's hindsight problem (reward minus penalty)."""
 
-    deployments: np.ndarray  # (C, N) bool, feasible: every passenger deployed at a valid stage
+    deployments: np.ndarray  # (C, N) bool, feasible (``hindsight_solve``)
     reward: float  # its mission reward
     objective: float  # its reward minus its penalty
     value: float  # an upper bound on the best objective (equal to ``objective`` when exact)
@@ -163,6 +163,39 @@ def _carrier_dp(gain: list, status: list, rows: list, d: int) -> tuple[float, li
     return value, stages
 
 
+def _stepped_dp(gain: list, status: list, can: list, later: list, d: int) -> tuple[float, list]:
+    """Best sum of gains over the deployment sets one carrier with d passengers can end a trial with
+    when a planner steps it (``evaluation.run_trial``): at a point the trial can deploy at (``can``),
+    status[t] 0 free, 1 must deploy (its gain counted elsewhere: pass 0), 2 may not, and a carrier
+    with r passengers left passes it only if r <= later[t], the schedule's valid stages after t (else
+    it is forced: r >= n); the other points are passed, and passengers left at the end stay aboard.
+    Returns (value, deployed stages); value -inf when infeasible. On a tie it deploys."""
+    n = len(gain)
+    ninf = -math.inf
+    best = [0.0] * (d + 1)
+    take = [[False] * (d + 1) for _ in range(n)]
+    for t in range(n - 1, -1, -1):
+        if not can[t]:
+            continue
+        st = status[t]
+        new = [best[r] if st != 1 and r <= later[t] else ninf for r in range(d + 1)]
+        if st != 2:
+            row = take[t]
+            for r in range(1, d + 1):
+                v = gain[t] + best[r - 1]
+                if v >= new[r]:
+                    new[r] = v
+                    row[r] = True
+        best = new
+    stages = []
+    r = d
+    for t in range(n):
+        if r > 0 and take[t][r]:
+            stages.append(t)
+            r -= 1
+    return best[d], stages
+
+
 def hindsight_solve(
     problem: Problem,
     observations: np.ndarray,
@@ -170,8 +203,17 @@ def hindsight_solve(
     *,
     node_budget: int = 200_000,
     time_budget: float = 10.0,
+    aboard: bool = False,
 ) -> HindsightResult:
     """max over feasible deployment sets of reward - penalty, for one observation matrix (C, N).
+
+    Feasible: every passenger deployed at a point the trial can deploy at (``evaluation.deployable``);
+    a carrier with fewer such points than passengers is refused (PlanningError naming
+    ``passengers.<carrier>``): the bound's inner problem counts every passenger. ``aboard`` (the
+    oracle, no penalty): a carrier whose trial misses a value at a valid stage of the schedule (its
+    mission ended early, a recorded one has gaps) takes any set a planner stepping the trial can end
+    with instead (``_stepped_dp``: at most min(passengers, its points), the rest staying aboard); the
+    others deploy every passenger, as forced deployments make every planner do.
 
     Branch and bound over the points that have conflicts, in decreasing value; each carrier's other
     points are chosen by a dynamic program over (stage, passengers left) that carries the penalty. The
@@ -187,8 +229,15 @@ def hindsight_solve(
     x = np.where(valid, obs, 0.0)
     adj = _adjacency(problem)
     passengers = [int(p) for p in problem.passengers]
+    if aboard and penalty is not None:
+        raise PlanningError("penalty: the hindsight oracle's passengers aboard take no penalty") from None
+    scheduled = np.asarray(problem.valid, dtype=bool)
+    gaps = [aboard and bool(np.any(scheduled[c] & ~valid[c])) for c in range(C)]
+    later = stages_left(scheduled)[:, 1:].tolist()  # [c][t]: the schedule's valid stages after t
+    can = valid.tolist()
     for c in range(C):
-        check_passengers_fit(problem.carriers[c], passengers[c], valid[c])
+        if not gaps[c]:
+            check_passengers_fit(problem.carriers[c], passengers[c], valid[c])
     phi = np.zeros((C, N, max(passengers, default=0) + 1, 1)) if penalty is None else np.asarray(penalty.phi)
     counted = penalty.counted if penalty is not None else ()
     has_conflict = adj.any(axis=1).reshape(C, N) & valid
@@ -225,6 +274,9 @@ def hindsight_solve(
         """Carrier c's best completion: undecided conflict points at their raw value, chosen ones at 0
         (their reward is counted with the chosen points), skipped ones forbidden; each term at its best k."""
         row = status[c]
+        if gaps[c]:  # the oracle's carrier that misses values: the sets a stepped trial can end with
+            gain = [0.0 if row[j] == 1 else xs[c][j] for j in range(N)]
+            return _stepped_dp(gain, row, can[c], later[c], passengers[c])
         if plain[c]:  # no penalty: the chosen points and the top other values
             forced = [j for j in range(N) if row[j] == 1]
             free = sorted((j for j in range(N) if row[j] == 0), key=lambda j: -xs[c][j])
@@ -338,18 +390,25 @@ class OracleResult:
 def oracle_solve(
     problem: Problem, observations: np.ndarray, *, node_budget: int = 200_000, time_budget: float = 10.0
 ) -> OracleResult:
-    """Hindsight-best feasible deployment set (each carrier deploys all passengers at valid stages).
+    """Hindsight-best feasible deployment set: each carrier deploys all its passengers at points the
+    trial can deploy at, or, with fewer such points than passengers (a mission that ended early, a
+    recorded one with gaps), at every one of them, the rest staying aboard (``run_trial`` reports them
+    in ``TrialResult.aboard``).
 
-    ``hindsight_solve`` without a penalty: without conflicts the top D values per carrier. Stops after
-    ``node_budget`` nodes or ``time_budget`` s with the best set found (``exact=False``).
+    ``hindsight_solve`` without a penalty, with ``aboard``: without conflicts the top D values per
+    carrier (all its values when it has fewer). Stops after ``node_budget`` nodes or ``time_budget``
+    s with the best set found (``exact=False``).
     """
-    res = hindsight_solve(problem, observations, node_budget=node_budget, time_budget=time_budget)
+    res = hindsight_solve(
+        problem, observations, node_budget=node_budget, time_budget=time_budget, aboard=True
+    )
     return OracleResult(res.deployments, res.reward, res.exact, res.nodes)
 
 
 @dataclass
 class OraclePlanner:
-    """Hindsight oracle: the best feasible deployment set with conflicts (exact B&B, else labelled bound)."""
+    """Hindsight oracle: the best feasible deployment set with conflicts (exact B&B, else labelled bound);
+    a carrier whose trial misses values deploys what it can (``oracle_solve``)."""
 
     node_budget: int = 200_000
     time_budget: float = 10.0
