@@ -684,3 +684,52 @@ def test_the_oracle_of_a_trial_missing_values_is_never_below_an_online_planner()
         for name in ("ssap", "random", "ssap_conflict", "rollout_ssap"):
             online = run_trial(prob, make_planner(name, seed=3), obs, last).reward
             assert online <= oracle + 1e-12, name
+
+
+def test_the_stepped_carriers_dynamic_program_against_every_playable_set():
+    # _stepped_dp: the best sum of gains over the sets a stepped carrier can end with (forced while its
+    # passengers left exceed the schedule's valid stages after the point), the search's must-deploy
+    # and may-not marks honoured, deploying on a tie; checked against every subset of its points.
+    import itertools
+
+    from marsupial_deploy_ros.planning.planners.baselines import _stepped_dp
+
+    def playable(stages, status, can, later, d):
+        r = d
+        for t in range(len(can)):
+            if not can[t]:
+                continue
+            go = t in stages
+            if (go and (status[t] == 2 or r == 0)) or (not go and (status[t] == 1 or r > later[t])):
+                return False
+            r -= int(go)
+        return True
+
+    rng = np.random.default_rng(4)
+    for _ in range(300):
+        n = int(rng.integers(1, 6))
+        scheduled = rng.random(n) < 0.85
+        can = (scheduled & (rng.random(n) < 0.75)).tolist()
+        later = [int(scheduled[t + 1 :].sum()) for t in range(n)]
+        d = int(rng.integers(0, int(scheduled.sum()) + 1))
+        status = [int(rng.choice([0, 0, 0, 1, 2])) if can[t] else 2 for t in range(n)]
+        gain = [float(rng.choice([0.0, 1.0, 2.5])) if can[t] else 0.0 for t in range(n)]
+        value, stages = _stepped_dp(gain, status, can, later, d)
+        sets = [
+            s
+            for k in range(d + 1)
+            for s in itertools.combinations([t for t in range(n) if can[t]], k)
+            if playable(s, status, can, later, d)
+        ]
+        if not sets:
+            assert value == -math.inf
+            continue
+        assert value == max(sum(gain[t] for t in s) for s in sets)
+        assert tuple(stages) in sets and sum(gain[t] for t in stages) == value
+    # on a tie it deploys: one passenger, two points of gain 0 it may pass
+    assert _stepped_dp([0.0, 0.0], [0, 0], [True, True], [2, 1], 1) == (0.0, [0])
+    # forced at the last point of the schedule, a point it may not take before it: infeasible
+    assert _stepped_dp([3.0, 1.0], [0, 2], [True, True], [1, 0], 1) == (3.0, [0])
+    assert _stepped_dp([3.0, 1.0], [2, 2], [True, True], [1, 0], 1)[0] == -math.inf
+    # a point the trial cannot deploy at is passed whatever is left; passengers stay aboard at the end
+    assert _stepped_dp([0.0, 5.0, 0.0], [2, 0, 2], [False, True, False], [2, 1, 0], 2) == (5.0, [1])

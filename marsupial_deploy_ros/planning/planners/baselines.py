@@ -190,7 +190,7 @@ def _stepped_dp(gain: list, status: list, can: list, later: list, d: int) -> tup
     stages = []
     r = d
     for t in range(n):
-        if r > 0 and take[t][r]:
+        if take[t][r]:  # never at r = 0
             stages.append(t)
             r -= 1
     return best[d], stages
