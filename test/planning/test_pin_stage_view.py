@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from pin_helpers import discounted_stopping
 
+from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.evaluation import stage_state
 from marsupial_deploy_ros.planning.priors import pmf
 from marsupial_deploy_ros.planning.problem import Problem
@@ -906,3 +907,42 @@ def test_a_view_without_learning_or_without_a_state_plans_with_the_problems_prio
     want = compute_thresholds(prior, N, 2)
     assert blind.threshold_now()[0] == pytest.approx(want.table[N, 2], rel=1e-12)
     assert blind.value_now()[0] == pytest.approx(want.values[N, 2], rel=1e-12)
+
+
+def test_a_carrier_prepared_for_more_than_256_values_reads_its_prepared_tables(monkeypatch):
+    # ThresholdTables.preparing keeps the by-value look-up when a table key was found for every
+    # prepared value and the no-value case: 300 values + 1 (counts compared as numbers, not as objects)
+    import marsupial_deploy_ros.planning.learning as learning
+    from marsupial_deploy_ros.planning.evaluation import before_start
+    from marsupial_deploy_ros.planning.learning import uncertain_from_spec
+
+    monkeypatch.setattr(learning, "PREPARED_VALUES", 300)
+    learning.forget_posteriors()
+    prior = uncertain_from_spec({"family": "cmp_refit", "lam": 400.0, "nu": 1.0, "weight": 4.0})
+    problem = Problem(("a",), (1,), 2, ((prior, prior),), Conflicts.none(1, 2))
+    ready = problem.tables.posteriors.prepare(before_start(problem))
+    assert len(ready[0]) == 300
+    assert problem.tables.prepare(before_start(problem)) == 300
+    state = stage_state(problem, np.array([[float(next(iter(ready[0]))), 1.0]]), np.zeros((1, 2), bool), 0)
+    view = StageView.of(problem, state)
+    assert problem.tables.prepared_entries(state, view.n, view.passengers) is not None
+
+
+def test_a_cached_posterior_table_too_short_for_a_preparation_is_prepared_again():
+    # A posterior's table cached for fewer valid stages than the prepared decision can leave (here
+    # one, from a schedule with one valid stage) is tabulated again, so the decision reads its
+    # prepared table (the no-value one: the carrier's first point has no value).
+    import marsupial_deploy_ros.planning.learning as learning
+    from marsupial_deploy_ros.planning.evaluation import before_start
+    from marsupial_deploy_ros.planning.learning import uncertain_from_spec
+
+    learning.forget_posteriors()
+    prior = uncertain_from_spec({"family": "cmp_refit", "lam": 3.0, "nu": 0.9, "weight": 4.0})
+    problem = Problem(("a",), (1,), 4, ((prior,) * 4,), Conflicts.none(1, 4))
+    short = np.array([[False, False, False, True]])
+    problem.tables.entries(short, 3, (prior,), np.array([1]), np.array([1]))  # rows 0..1 cached
+    assert problem.tables.prepare(before_start(problem)) > 0
+    state = stage_state(problem, np.array([[np.nan, 1.0, 2.0, 3.0]]), np.zeros((1, 4), bool), 0)
+    view = StageView.of(problem, state)
+    assert view.n.tolist() == [3]
+    assert problem.tables.prepared_entries(state, view.n, view.passengers) is not None
