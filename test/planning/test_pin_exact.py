@@ -167,6 +167,7 @@ def test_refusal_marks_the_limit_that_was_passed():
     with pytest.raises(PlanningError) as err:
         solver_for(prob, max_work=20)
     assert "about 2.1e+01+ cell evaluations over 3+ states" in str(err.value)
+    assert "(limits 2e+01 cells, 2000000 states)" in str(err.value)  # the default state limit, 2·10⁶
     solver = solver_for(prob)
     solver.max_states = 2
     with pytest.raises(PlanningError) as err:
