@@ -733,3 +733,14 @@ def test_the_stepped_carriers_dynamic_program_against_every_playable_set():
     assert _stepped_dp([3.0, 1.0], [2, 2], [True, True], [1, 0], 1)[0] == -math.inf
     # a point the trial cannot deploy at is passed whatever is left; passengers stay aboard at the end
     assert _stepped_dp([0.0, 5.0, 0.0], [2, 0, 2], [False, True, False], [2, 1, 0], 2) == (5.0, [1])
+
+
+def test_a_path_penalty_is_immutable():
+    # The bound hands one PathPenalty per trial to the search, which reads phi and counted throughout.
+    import dataclasses
+
+    from marsupial_deploy_ros.planning.planners.baselines import PathPenalty
+
+    penalty = PathPenalty(np.zeros((1, 2, 2, 1)))
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        penalty.counted = ((), ())
