@@ -909,20 +909,22 @@ def test_a_view_without_learning_or_without_a_state_plans_with_the_problems_prio
     assert blind.value_now()[0] == pytest.approx(want.values[N, 2], rel=1e-12)
 
 
-def test_a_carrier_prepared_for_more_than_256_values_reads_its_prepared_tables(monkeypatch):
+@pytest.mark.parametrize("count", [300, 7])
+def test_a_carrier_prepared_for_any_number_of_values_reads_its_prepared_tables(count, monkeypatch):
     # ThresholdTables.preparing keeps the by-value look-up when a table key was found for every
-    # prepared value and the no-value case: 300 values + 1 (counts compared as numbers, not as objects)
+    # prepared value and the no-value case: count + 1 keys (300 + 1: compared as numbers, not as
+    # objects; 7 + 1: an odd count of values)
     import marsupial_deploy_ros.planning.learning as learning
     from marsupial_deploy_ros.planning.evaluation import before_start
     from marsupial_deploy_ros.planning.learning import uncertain_from_spec
 
-    monkeypatch.setattr(learning, "PREPARED_VALUES", 300)
+    monkeypatch.setattr(learning, "PREPARED_VALUES", count)
     learning.forget_posteriors()
     prior = uncertain_from_spec({"family": "cmp_refit", "lam": 400.0, "nu": 1.0, "weight": 4.0})
     problem = Problem(("a",), (1,), 2, ((prior, prior),), Conflicts.none(1, 2))
     ready = problem.tables.posteriors.prepare(before_start(problem))
-    assert len(ready[0]) == 300
-    assert problem.tables.prepare(before_start(problem)) == 300
+    assert len(ready[0]) == count
+    assert problem.tables.prepare(before_start(problem)) == count
     state = stage_state(problem, np.array([[float(next(iter(ready[0]))), 1.0]]), np.zeros((1, 2), bool), 0)
     view = StageView.of(problem, state)
     assert problem.tables.prepared_entries(state, view.n, view.passengers) is not None

@@ -436,3 +436,24 @@ def test_tables_are_prepared_for_the_carriers_whose_posterior_tables_are_cached(
         assert carriers == {(2, None), (2, 0.9), (3, None)}  # by passengers and survival: not carrier 1's
         deployed[:, j] = decide_stage(problem, make_planner("ssap"), stage_state(problem, obs, deployed, j))
     assert np.array_equal(deployed, want)
+
+
+def test_a_posterior_table_cached_for_enough_stages_is_not_prepared_again(monkeypatch):
+    """The decision reads (and caches) the prepared table of its posterior; preparing the same last
+    point again tabulates the other likely values' tables only (``_todo_tables``: neither prepared nor
+    cached with rows enough)."""
+    monkeypatch.setattr(learning, "PREPARED_VALUES", 6)
+    learning.forget_posteriors()
+    problem = _problem()
+    obs = np.nan_to_num(_missions(1, 9)[0], nan=2.0)
+    deployed = np.zeros((C, N), dtype=bool)
+    late = _late(problem, obs, deployed, 0, 0)
+    obs[0, 0] = next(v for v in problem.tables.posteriors.prepare_last(late, 0) if v is not None)
+    assert problem.tables.prepare_last(late, 0) == 7
+    before = set(problem.tables._prepared)
+    decide_stage(problem, make_planner("ssap"), stage_state(problem, obs, deployed, 0))
+    used = before - set(problem.tables._prepared)
+    assert used and used <= set(problem.tables._posterior)  # read by the decision, cached since
+    assert problem.tables.prepare_last(late, 0) == 7
+    assert not used & set(problem.tables._prepared)  # cached with rows enough: not tabulated again
+    assert before - used <= set(problem.tables._prepared)
