@@ -13,7 +13,8 @@ from marsupial_deploy_ros.cli._common import check_trial_counts, nonneg_int, pos
 
 
 def register(subparsers: Any) -> None:
-    from marsupial_deploy_ros.experiments.bound import MAX_NODE_BUDGET, MAX_PENALTY_SCALE, NODE_BUDGET
+    from marsupial_deploy_ros.experiments.bound import MAX_PENALTY_SCALE
+    from marsupial_deploy_ros.planning.planners.baselines import MAX_NODE_BUDGET, NODE_BUDGET
 
     p = subparsers.add_parser(
         "bound",
@@ -70,8 +71,9 @@ def register(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from marsupial_deploy_ros.experiments.bound import check_node_budget, check_penalty_scale, upper_bound
+    from marsupial_deploy_ros.experiments.bound import check_penalty_scale, upper_bound
     from marsupial_deploy_ros.io.specs import load_scenario
+    from marsupial_deploy_ros.planning.planners.baselines import check_node_budget
 
     check_trial_counts(args, "trials")
     check_node_budget(args.node_budget, "--node-budget")

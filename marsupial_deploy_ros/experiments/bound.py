@@ -37,14 +37,18 @@ from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.errors import PlanningError, brief
 from marsupial_deploy_ros.planning.evaluation import check_observations, check_seed, run_trial, sample_trials
 from marsupial_deploy_ros.planning.planner import make_planner
-from marsupial_deploy_ros.planning.planners.baselines import PathPenalty, hindsight_solve, oracle_solve
+from marsupial_deploy_ros.planning.planners.baselines import (
+    NODE_BUDGET,
+    PathPenalty,
+    check_node_budget,
+    hindsight_solve,
+    oracle_solve,
+)
 from marsupial_deploy_ros.planning.problem import Problem
 from marsupial_deploy_ros.planning.stage_view import stages_left
 
-NODE_BUDGET = 200_000  # search nodes per reported trial (never a clock: the bound does not depend on load)
-# The largest node budget per trial: 100 times the default. A cut search still gives a valid bound, so a
-# larger budget only tightens it, and a mistyped one (1e12) would keep a large scenario's search running.
-MAX_NODE_BUDGET = 100 * NODE_BUDGET
+# Search nodes per reported trial: NODE_BUDGET by default, at most MAX_NODE_BUDGET (the one rule:
+# baselines.check_node_budget); never a clock, so the bound does not depend on load.
 SHARE_TRIALS = 200  # base-policy trials that estimate each point's expected share b
 SHARE_SEED = 1_000_003  # their seed, apart from any reported trials'
 PILOT_TRIALS = 8  # trials on which Penalty.AUTO compares the candidates
@@ -56,20 +60,6 @@ CV_TRIALS = 2_000  # trials that estimate the mean of the pilots' control variat
 # spread grows with the scale, and at 100 it is already a hundred times the penalty's own, so a larger
 # scale is a typo that prints absurd bounds (and, far enough, overflows).
 MAX_PENALTY_SCALE = 100.0
-
-
-def check_node_budget(nodes: object, field: str = "node_budget") -> int:
-    """The one rule of a search's node budget (``upper_bound``'s, ``choose_penalty``'s and the CLI's
-    ``--node-budget``): an integer in 0..MAX_NODE_BUDGET; else one PlanningError naming `field`."""
-    if (
-        isinstance(nodes, bool)
-        or not isinstance(nodes, numbers.Integral)
-        or not 0 <= nodes <= MAX_NODE_BUDGET
-    ):
-        raise PlanningError(
-            f"{field}: must be an integer in 0..{MAX_NODE_BUDGET}, got {brief(nodes)}"
-        ) from None
-    return int(nodes)
 
 
 def check_penalty_scale(scale: object, field: str = "penalty_scale") -> float:

@@ -41,6 +41,7 @@ from marsupial_deploy_ros.mission.errors import MissionError
 from marsupial_deploy_ros.mission.parameters import Kind, ParameterSpec, fail, validate
 from marsupial_deploy_ros.planning.conflicts import MAX_RADIUS, check_points
 from marsupial_deploy_ros.planning.planner import MAX_ITERATIONS, MAX_TIME_BUDGET
+from marsupial_deploy_ros.planning.planners.mcts import MAX_EXPLORATION
 from marsupial_deploy_ros.planning.problem import MAX_STAGES
 
 DEFAULT_ALGORITHM = "rollout_fleet"
@@ -138,7 +139,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         Kind.DOUBLE,
         "MCTS exploration constant (0 = planner default)",
         minimum=0.0,
-        maximum=1e6,
+        maximum=MAX_EXPLORATION,
         tunable=True,
     ),
     ParameterSpec(

@@ -113,7 +113,7 @@ def check_link(loss: Any, delay: Any, blackouts: Any, where: str) -> None:
         raise PlanningError(f"{where}.loss: must be in [0, 1], got {loss}") from None
     if isinstance(delay, bool) or not isinstance(delay, int) or not 0 <= delay <= MAX_DELAY:
         raise PlanningError(
-            f"{where}.delay: must be an integer number of stages >= 0, got {brief(delay)}"
+            f"{where}.delay: must be an integer number of stages in 0..{MAX_DELAY}, got {brief(delay)}"
         ) from None
     for i, iv in enumerate(blackouts):
         ok = (

@@ -62,16 +62,20 @@ def _shown(value: object) -> str:
     return str(value) if isinstance(value, numbers.Real) and not isinstance(value, int) else brief(value)
 
 
-def at_least(field: str, value: object, low: int | float, unit: str = "") -> None:
-    """Check that `value` is a number >= `low` (an int, a float or a numpy scalar; never a bool).
+def at_least(
+    field: str, value: object, low: int | float, unit: str = "", *, at_most: int | float | None = None
+) -> None:
+    """Check that `value` is a number >= `low` (and <= `at_most` when given; an int, a float or a
+    numpy scalar; never a bool).
 
     The one home of the planners' option ranges. Else PlanningError
-    ``"<field>: must be >= <low>[ unit], got <value>"``, for a value too small, NaN, a bool or a
-    non-number alike.
+    ``"<field>: must be >= <low>[ unit], got <value>"`` (with `at_most`: ``"must be in [<low>,
+    <at_most>][ unit]"``), for a value out of range, NaN, a bool or a non-number alike.
     """
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not value >= low:
-        what = f"{low} {unit}".strip()
-        raise PlanningError(f"{field}: must be >= {what}, got {_shown(value)}") from None
+    number = not isinstance(value, bool) and isinstance(value, numbers.Real)
+    if not (number and value >= low and (at_most is None or value <= at_most)):
+        what = (f">= {low}" if at_most is None else f"in [{low}, {at_most}]") + (f" {unit}" if unit else "")
+        raise PlanningError(f"{field}: must be {what}, got {_shown(value)}") from None
 
 
 def positive(field: str, value: object, unit: str = "", *, at_most: int | float | None = None) -> None:

@@ -65,6 +65,10 @@ UNCERTAIN_FIELDS = {
 MEMO_SIZE = 4096
 # Largest predictive mean of a Poisson-Gamma prior (as for a Poisson's lam).
 MAX_MEAN = 1e7
+# The smallest pseudo-count: every learning prior's weight (dirichlet, cmp_refit, normal_gamma) and
+# poisson_gamma's shape and rate. Below it a borrowed pmf vanishes, a refit forgets its start and
+# normal_gamma's predictive scale divides by zero.
+MIN_PSEUDO_COUNT = 1e-9
 
 _MEMO: OrderedDict[tuple, UncertainPrior] = OrderedDict()
 T = TypeVar("T")
@@ -735,8 +739,10 @@ def uncertain_from_spec(spec: Mapping, field: str = "prior") -> UncertainPrior:
             raise PlanningError(
                 f"{field}: mean shape/rate must be <= {MAX_MEAN:g}, got {shape / rate:g}"
             ) from None
-        if shape > 1e12 or rate > 1e12 or shape < 1e-9 or rate < 1e-9:
-            raise PlanningError(f"{field}: shape and rate must be within [1e-9, 1e12]") from None
+        if shape > 1e12 or rate > 1e12 or shape < MIN_PSEUDO_COUNT or rate < MIN_PSEUDO_COUNT:
+            raise PlanningError(
+                f"{field}: shape and rate must be within [{MIN_PSEUDO_COUNT:g}, 1e12]"
+            ) from None
         key = (family, shape, rate)
         return _memo(key, lambda: PoissonGamma(shape, rate))
     if family == "dirichlet":
@@ -745,7 +751,7 @@ def uncertain_from_spec(spec: Mapping, field: str = "prior") -> UncertainPrior:
         return _normal_gamma_from_spec(spec, field)
     lam = _number(spec, "lam", field, positive=True)
     nu = _number(spec, "nu", field, positive=True)
-    weight = _number(spec, "weight", field, positive=True) if "weight" in spec else 1.0
+    weight = _weight(spec, field)
     start = prior_from_spec({"family": "cmp", "lam": lam, "nu": nu}, field)
     del start  # validated there
     outside = _outside_box(lam, nu)
@@ -785,10 +791,19 @@ def uncertain_from_spec(spec: Mapping, field: str = "prior") -> UncertainPrior:
     return _memo(key, lambda: CMPRefit(lam, nu, weight, obs))
 
 
+def _weight(spec: Mapping, field: str) -> float:
+    """A learning prior's ``weight`` (1 when not given): a finite number >= MIN_PSEUDO_COUNT."""
+    if "weight" not in spec:
+        return 1.0
+    weight = _number(spec, "weight", field, positive=True)
+    at_least(f"{field}.weight", weight, MIN_PSEUDO_COUNT)
+    return weight
+
+
 def _normal_gamma_from_spec(spec: Mapping, field: str) -> NormalGamma:
     mean = _number(spec, "mean", field, nonneg=True)
     var = _number(spec, "var", field, positive=True)
-    weight = _number(spec, "weight", field, positive=True) if "weight" in spec else 1.0
+    weight = _weight(spec, field)
     if mean > MAX_VALUE or var > MAX_VALUE**2:
         raise PlanningError(f"{field}: mean must be <= {MAX_VALUE:g} and var <= {MAX_VALUE**2:g}") from None
     obs: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -829,8 +844,7 @@ def _dirichlet_from_spec(spec: Mapping, field: str) -> DirichletPmf:
     elif has in ({"support", "probs"}, {"values"}):
         if "weight" not in spec:
             raise PlanningError(f"{field}.weight: missing (the pseudo-count of the borrowed pmf)") from None
-        weight = _number(spec, "weight", field, positive=True)
-        at_least(f"{field}.weight", weight, 1e-9)  # as poisson_gamma's shape and rate: no vanishing pmf
+        weight = _weight(spec, field)
         if has == {"values"}:
             values = _number_list(spec, "values", field)
             support, counts = np.unique(values, return_counts=True)

@@ -268,7 +268,8 @@ def run(
     raw_bag: str | Path | None = None,
     keep_raw: bool = False,
 ) -> PipelineResult:
-    """Run everything; recordings go to `out`, scenarios to `scenario_dir` (default: `out`)."""
+    """Run everything; recordings go to `out`, scenarios to `scenario_dir` (default: `out`). `out` is
+    created after every check of the inputs (scan, grid, waypoints, paths, scan counts and stamps)."""
     import tempfile
 
     from marsupial_deploy_ros.io.bags import write_decision_points
@@ -278,9 +279,6 @@ def run(
         raise SubtError("carriers: need at least one carrier") from None
     if not config.speed > 0:
         raise SubtError(f"speed: must be > 0, got {config.speed}") from None
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    scen_dir = Path(scenario_dir) if scenario_dir is not None else out
     timings: dict[str, float] = {}
     t = time.perf_counter()
     points = load_scan(scan)
@@ -288,8 +286,12 @@ def run(
     timings["grid"] = time.perf_counter() - t
     t = time.perf_counter()
     paths, names = plan_carrier_paths(grid, waypoints, config)
+    check_scans(paths, config)  # the last check of the inputs: a refused run leaves no `out` behind
     data_source = provenance(scan, waypoints)
     timings["paths"] = time.perf_counter() - t
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    scen_dir = Path(scenario_dir) if scenario_dir is not None else out
     tmp = None
     if raw_bag is None:
         if keep_raw:

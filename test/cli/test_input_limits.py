@@ -3,13 +3,14 @@ value is one error line naming the option as typed (never the core's field), exi
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
 from child_runs import one_error_line, run_main
 
-from marsupial_deploy_ros.experiments.bound import MAX_NODE_BUDGET
 from marsupial_deploy_ros.planning.errors import brief
+from marsupial_deploy_ros.planning.planners.baselines import MAX_NODE_BUDGET
 
 EXAMPLE = str(Path(__file__).resolve().parents[2] / "config" / "scenarios" / "example.yaml")
 
@@ -47,7 +48,13 @@ def test_the_node_budget_limit_is_accepted_and_in_the_help(capfd):
         ("--mcts-option", "normalize=x", "--mcts-option: normalize: must be one of deployment, sum, got 'x'"),
         ("--mcts-option", "depth=2", "--mcts-option: depth: unknown option for mcts_ssap (known: "),
         ("--mcts-option", "c=-1", "--mcts-option: exploration: must be in (0, 1000000], got -1.0"),
-        ("--mcts-option", "max_children=0", "--mcts-option: max_children: must be >= 2, got 0"),
+        ("--mcts-option", "max_children=0", "--mcts-option: max_children: must be in [2, 4096], got 0"),
+        ("--mcts-option", "max_children=4097", "--mcts-option: max_children: must be in [2, 4096], got 4097"),
+        (
+            "--mcts-option",
+            "leaves_per_batch=4097",
+            "--mcts-option: leaves_per_batch: must be in [1, 4096], got 4097",
+        ),
     ],
 )
 def test_reproduce_checks_every_option_before_it_creates_out(option, value, line, tmp_path, capfd):
@@ -71,10 +78,12 @@ def test_reproduce_help_gives_the_grid_limits(capfd):
         (
             "poisson",
             "1e300",
-            "--hyperprior (the learning prior it gives): shape and rate must be within [1e-9, 1e12]",
+            "--hyperprior (the learning prior it gives): shape and rate must be within [1e-09, 1e12]",
         ),
         ("poisson", "1e308", "--hyperprior (the learning prior's shape): must be finite, got inf"),
         ("histogram", "5e-324", "--hyperprior (the learning prior's weight): must be >= 1e-09, got 5e-324"),
+        ("cmp", "5e-324", "--hyperprior (the learning prior's weight): must be >= 1e-09, got 5e-324"),
+        ("cmp", "9.99e-10", "--hyperprior (the learning prior's weight): must be >= 1e-09, got 9.99e-10"),
     ],
 )
 def test_a_bad_hyperprior_weight_names_the_flag(family, weight, line, tmp_path, capfd):
@@ -84,13 +93,26 @@ def test_a_bad_hyperprior_weight_names_the_flag(family, weight, line, tmp_path, 
     assert one_error_line(proc, "fit-prior") == line
 
 
+@pytest.mark.parametrize(("family", "learning"), [("cmp", "cmp_refit"), ("histogram", "dirichlet")])
+def test_the_smallest_hyperprior_weight_is_accepted(family, learning, tmp_path, capfd):
+    values = tmp_path / "v.txt"
+    values.write_text("3\n4\n5\n2\n4\n")
+    out = tmp_path / "prior.json"
+    argv = ["fit-prior", str(values), "--family", family, "--hyperprior=1e-9", "--json", str(out)]
+    proc = run_main(argv, capfd)
+    assert proc.returncode == 0, proc.stderr
+    spec = json.loads(out.read_text())
+    weight = sum(spec["concentration"]) if learning == "dirichlet" else spec["weight"]
+    assert spec["family"] == learning and weight == pytest.approx(1e-9, rel=1e-12)
+
+
 @pytest.mark.parametrize(
     ("argv", "line"),
     [
         (["comms", "--scale-carriers", "100000"], "--scale-stages: 100000 carriers x 200 stages = "),
         (["comms", "--scale-stages", "100000"], "--scale-stages: 20 carriers x 100000 stages = "),
         (["comms", "--losses", "2"], "--losses: must be in [0, 1], got 2.0"),
-        (["comms", "--delays", "-1"], "--delays: must be an integer number of stages >= 0, got -1"),
+        (["comms", "--delays", "-1"], "--delays: must be an integer number of stages in 0..1000000, got -1"),
         (["comms", "--skip", "bogus"], "--skip: unknown part 'bogus' (parts: fig42, subt, scale)"),
         (["optimality", "--planners", "bogus"], "--planners: unknown planner 'bogus' (known: "),
         (["optimality", "--planners", "ssap:x"], "--planners: option 'x' of 'ssap' must be key=value"),
@@ -150,11 +172,11 @@ RECORDINGS_SCAN = [
 
 @pytest.mark.parametrize(("argv", "line"), RECORDINGS_BEFORE + RECORDINGS_SCAN)
 def test_subt_recordings_refuses_a_count_or_size_beyond_its_limit(argv, line, tmp_path, capfd):
-    out = tmp_path / "out"
+    # every refusal, before the scan is read or after (its extent), leaves no --out directory behind
+    out = tmp_path / "new" / "out"
     proc = run_main(["subt-recordings", *corridor(tmp_path), "--out", str(out), *argv], capfd)
     assert one_error_line(proc, "subt-recordings").startswith(line)
-    if (argv, line) in RECORDINGS_BEFORE:
-        assert not out.exists()
+    assert not out.exists() and not out.parent.exists()
 
 
 @pytest.mark.parametrize(

@@ -29,7 +29,11 @@ def test_evaluate_refuses_a_non_number_iteration_budget(tmp_path, capfd):
     [
         ("rollout_ssap:iterations=abc", "iterations: must be >= 1, got 'abc'"),
         ("rollout_ssap:time_budget=soon", "time_budget: must be in (0, 3600.0] seconds, got 'soon'"),
-        ("rollout_fleet:rounds=0", "rounds: must be >= 1, got 0"),
+        ("rollout_fleet:rounds=0", "rounds: must be in [1, 20000], got 0"),
+        ("rollout_fleet:rounds=20001", "rounds: must be in [1, 20000], got 20001"),
+        ("rollout_nested:keep=1048577", "keep: must be in [1, 1048576], got 1048577"),
+        ("oracle:node_budget=1e12", "node_budget: must be an integer in 0..20000000, got 1000000000000"),
+        ("mcts_ssap:leaves_per_batch=4097", "leaves_per_batch: must be in [1, 4096], got 4097"),
         ("rollout_nested:first_share=2", "first_share: must be in (0, 1], got 2.0"),
     ],
 )

@@ -400,7 +400,8 @@ def test_the_penalty_scale_has_one_range_for_every_penalty():
 def test_the_node_budget_has_one_range():
     """check_node_budget: an integer in 0..MAX_NODE_BUDGET, checked by upper_bound and choose_penalty
     before any trial is solved; the error names the field."""
-    from marsupial_deploy_ros.experiments.bound import MAX_NODE_BUDGET, check_node_budget, choose_penalty
+    from marsupial_deploy_ros.experiments.bound import choose_penalty
+    from marsupial_deploy_ros.planning.planners.baselines import MAX_NODE_BUDGET, check_node_budget
 
     assert check_node_budget(0) == 0 and check_node_budget(np.int64(MAX_NODE_BUDGET)) == MAX_NODE_BUDGET
     problem = fig42_problem(2)

@@ -77,6 +77,20 @@ def test_planner_parameters_beyond_what_a_decision_can_hold_are_refused(name, va
         make_config(**{name: value})
 
 
+def test_the_exploration_parameter_has_the_planners_one_limit() -> None:
+    """The node's `exploration` range is MCTS's MAX_EXPLORATION (one home): the limit plans, above it
+    the parameter is refused naming the range."""
+    from marsupial_deploy_ros.mission.config import PARAMETERS
+    from marsupial_deploy_ros.planning.planners.mcts import MAX_EXPLORATION
+
+    (spec,) = [p for p in PARAMETERS if p.name == "exploration"]
+    assert spec.maximum == MAX_EXPLORATION == 1_000_000
+    cfg = make_config(algorithm="mcts_ssap", exploration=float(MAX_EXPLORATION))
+    assert cfg.new_planner().exploration == MAX_EXPLORATION
+    with pytest.raises(MissionError, match=r"^parameter 'exploration': must be "):
+        make_config(algorithm="mcts_ssap", exploration=MAX_EXPLORATION * (1 + 1e-15))
+
+
 def test_a_duplicate_prior_key_is_refused() -> None:
     with pytest.raises(MissionError, match=r"^parameter 'prior': 'lam' given twice"):
         make_config(prior="poisson:lam=4,lam=5")

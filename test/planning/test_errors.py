@@ -132,3 +132,19 @@ def test_brief_quotes_a_numpy_scalar_as_the_python_value_it_holds(value, shown):
 def test_brief_keeps_an_array_and_cuts_a_long_numpy_string():
     assert brief(np.array([1, 2])) == "array([1, 2])"
     assert brief(np.str_("x" * 500)) == brief("x" * 500) == "'" + "x" * 27 + "..." + "x" * 28 + "'"
+
+
+def test_at_least_with_an_upper_bound_includes_both_ends_and_states_the_range():
+    at_least("max_children", 2, 2, at_most=4096)
+    at_least("max_children", 4096, 2, at_most=4096)
+    at_least("keep", 0, 0, at_most=8)
+    huge = 10**400
+    for bad, shown in ((1, "1"), (4097, "4097"), (huge, brief(huge)), (float("nan"), "nan"), (True, "True")):
+        with pytest.raises(PlanningError) as err:
+            at_least("max_children", bad, 2, at_most=4096)
+        assert str(err.value) == f"max_children: must be in [2, 4096], got {shown}"
+        assert err.value.__suppress_context__ and err.value.__cause__ is None
+    with pytest.raises(PlanningError, match=r"^rounds: must be in \[1, 4\] rounds, got 5$"):
+        at_least("rounds", 5, 1, "rounds", at_most=4)
+    with pytest.raises(TypeError):
+        at_least("keep", 1, 0, "", 8)  # at_most is keyword-only, as positive's

@@ -597,3 +597,32 @@ def test_a_penalty_row_a_carrier_never_reaches_changes_nothing():
     res, free = hindsight_solve(prob, obs, PathPenalty(phi)), hindsight_solve(prob, obs)
     assert res.deployments.tolist() == free.deployments.tolist() == [[True, False], [True, True]]
     assert res.objective == free.objective == 8.0
+
+
+def test_the_oracle_planner_checks_its_budgets_itself():
+    """node_budget in 0..MAX_NODE_BUDGET (the bound's rule, one home) and time_budget in (0, 3600] s,
+    checked by the class (make_planner builds it): the largest budget solves exactly, 0 nodes returns
+    the incumbent labelled a bound."""
+    from marsupial_deploy_ros.planning.planners.baselines import MAX_NODE_BUDGET, NODE_BUDGET, OraclePlanner
+
+    assert (NODE_BUDGET, MAX_NODE_BUDGET) == (200_000, 20_000_000)
+    prob, obs = big_oracle_instance()
+    largest = OraclePlanner(node_budget=MAX_NODE_BUDGET, time_budget=3600.0)
+    assert run_trial(prob, largest, obs).reward == run_trial(prob, make_planner("oracle"), obs).reward
+    assert largest.last_info["exact"] is True and largest.label == "oracle"
+    none = OraclePlanner(node_budget=0)
+    run_trial(prob, none, obs)
+    assert none.last_info["exact"] is False and none.label == "oracle(bound)"
+    for options, message in (
+        ({"node_budget": 20_000_001}, "node_budget: must be an integer in 0..20000000, got 20000001"),
+        ({"node_budget": -1}, "node_budget: must be an integer in 0..20000000, got -1"),
+        ({"node_budget": 2.5}, "node_budget: must be an integer in 0..20000000, got 2.5"),
+        ({"time_budget": 0}, "time_budget: must be in (0, 3600.0] seconds, got 0"),
+        ({"time_budget": 3600.5}, "time_budget: must be in (0, 3600.0] seconds, got 3600.5"),
+    ):
+        with pytest.raises(PlanningError) as err:
+            OraclePlanner(**options)
+        assert str(err.value) == message
+    with pytest.raises(PlanningError) as made:
+        make_planner("oracle", node_budget=MAX_NODE_BUDGET + 1)
+    assert str(made.value) == "node_budget: must be an integer in 0..20000000, got 20000001"

@@ -19,7 +19,7 @@ from marsupial_deploy_ros.planning.comms import (
     comms_to_dict,
     parse_comms,
 )
-from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.errors import PlanningError, brief
 
 IDS = ("r1", "r2", "r3")
 
@@ -146,8 +146,12 @@ def test_delay_edges_accepted(delay) -> None:
 
 @pytest.mark.parametrize("delay", [-1, MAX_DELAY + 1, True, 1.0, "1", None])
 def test_delay_outside_refused(delay) -> None:
-    with pytest.raises(PlanningError, match=r"^comms\.delay: must be an integer number of stages >= 0"):
+    # the message states the allowed range, for a value above it as for one below
+    with pytest.raises(PlanningError) as err:
         Link(delay=delay)
+    assert str(err.value) == (
+        f"comms.delay: must be an integer number of stages in 0..1000000, got {brief(delay)}"
+    )
 
 
 def test_max_delay_is_a_million_stages() -> None:
@@ -267,7 +271,7 @@ def test_mapping_defaults_and_empty_lists() -> None:
         ({"loss": None}, "comms.loss: must be a number, got None"),
         ({"loss": "x"}, "comms.loss: must be a number, got 'x'"),
         ({"delay": True}, "comms.delay: must be an integer, got True"),
-        ({"delay": -2}, "comms.delay: must be an integer number of stages >= 0, got -2"),
+        ({"delay": -2}, "comms.delay: must be an integer number of stages in 0..1000000, got -2"),
         ({"links": "r1,r2"}, "comms.links: must be a list of {between: [a, b], ...}"),
         ({"links": {"between": ["r1", "r2"]}}, "comms.links: must be a list of {between: [a, b], ...}"),
         ({"links": 5}, "comms.links: must be a list of {between: [a, b], ...}"),

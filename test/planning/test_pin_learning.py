@@ -249,7 +249,7 @@ def test_poisson_gamma_posterior_limits():
     # shape and rate up to 1e12
     ok = poisson_gamma(1e12 - 3.0, 2e5).posterior([3])
     assert ok.shape == 1e12
-    with pytest.raises(PlanningError, match=r"^prior: shape and rate must be within \[1e-9, 1e12\]$"):
+    with pytest.raises(PlanningError, match=r"^prior: shape and rate must be within \[1e-09, 1e12\]$"):
         poisson_gamma(1e12 - 3.0, 2e5).posterior([3, 0.0, 1])
     with pytest.raises(PlanningError, match=r"^prior: shape and rate must be within"):
         poisson_gamma(1.0, 1e12 - 0.5).posterior([0])
@@ -262,7 +262,7 @@ def test_poisson_gamma_posterior_limits():
     ("spec", "match"),
     [
         ({"shape": 1e7 * 2.0 + 1.0, "rate": 2.0}, r"^prior: mean shape/rate must be <= 1e\+07"),
-        ({"shape": 1e12 + 1.0, "rate": 2e5}, r"^prior: shape and rate must be within \[1e-9, 1e12\]"),
+        ({"shape": 1e12 + 1.0, "rate": 2e5}, r"^prior: shape and rate must be within \[1e-09, 1e12\]"),
         ({"shape": 1e-3, "rate": 1e12 + 1.0}, r"^prior: shape and rate must be within"),
         ({"shape": 1e-3, "rate": 5e-10}, r"^prior: shape and rate must be within"),
         ({"shape": -1.0, "rate": 1.0}, r"^prior\.shape: must be > 0"),
@@ -276,7 +276,7 @@ def test_poisson_gamma_spec_limits(spec, match):
 
 def test_poisson_gamma_shape_below_its_limit_is_refused():
     for shape in (9.99e-10, 1e-300):
-        with pytest.raises(PlanningError, match=r"^prior: shape and rate must be within \[1e-9, 1e12\]$"):
+        with pytest.raises(PlanningError, match=r"^prior: shape and rate must be within \[1e-09, 1e12\]$"):
             uncertain_from_spec({"family": "poisson_gamma", "shape": shape, "rate": 1.0})
     assert poisson_gamma(1e-9, 1e-9).shape == 1e-9
 
@@ -1266,3 +1266,27 @@ def test_a_zero_gradient_does_not_hold_nu_at_its_upper_bound(monkeypatch):
     cold, _ = learning.refit_cmp_counted(start, weight, observed)
     assert fit.lam == pytest.approx(cold.lam, rel=1e-7)
     assert fit.nu == pytest.approx(cold.nu, rel=1e-7)
+
+
+@pytest.mark.parametrize(
+    ("family", "spec"),
+    [
+        ("cmp_refit", {"lam": 3.0, "nu": 0.7}),
+        ("normal_gamma", {"mean": 4.0, "var": 2.0}),
+        ("dirichlet", {"values": [1, 2, 2, 5]}),
+    ],
+)
+def test_every_learning_weight_has_the_smallest_pseudo_count(family, spec):
+    # one floor for every weight (and poisson_gamma's shape and rate): below it cmp_refit forgot its start
+    # and normal_gamma divided by zero; at it each still learns
+    assert learning.MIN_PSEUDO_COUNT == 1e-9
+    for weight in (5e-324, 9.999999999999999e-10):
+        with pytest.raises(PlanningError) as err:
+            uncertain_from_spec({"family": family, **spec, "weight": weight})
+        assert str(err.value) == f"prior.weight: must be >= 1e-09, got {weight}"
+        assert err.value.__suppress_context__ and err.value.__cause__ is None
+    lowest = uncertain_from_spec({"family": family, **spec, "weight": 1e-9})
+    weight = sum(lowest.concentration) if family == "dirichlet" else lowest.weight
+    assert weight == pytest.approx(1e-9, rel=1e-12)
+    values, probs = lowest.posterior([3, 4, 5]).support()
+    assert np.all(np.isfinite(values)) and probs.sum() == pytest.approx(1.0)

@@ -192,7 +192,7 @@ def test_continuous_prior_rollouts():
     [
         ({"normalize": "max"}, r"^normalize: must be one of deployment, sum"),
         ({"final": "best"}, r"^final: must be one of mean, visits"),
-        ({"leaves_per_batch": 0}, r"^leaves_per_batch: must be >= 1"),
+        ({"leaves_per_batch": 0}, r"^leaves_per_batch: must be in \[1, 4096\], got 0$"),
         ({"rollouts_per_leaf": 0}, r"^rollouts_per_leaf: must be >= 1"),
         ({"depth": 2}, r"^depth: unknown option for mcts_ssap \(known: c, exploration, "),
         ({"c": -1}, r"^exploration: must be in \(0, 1000000\], got -1\.0$"),
@@ -200,8 +200,12 @@ def test_continuous_prior_rollouts():
         ({"c": float("inf")}, r"^exploration: must be in \(0, 1000000\], got inf$"),
         ({"c": 1e6 * (1 + 1e-15)}, r"^exploration: must be in \(0, 1000000\]"),
         ({"c": "nan"}, r"^exploration: must be in \(0, 1000000\], got nan$"),
-        ({"max_children": 0}, r"^max_children: must be >= 2, got 0$"),
-        ({"max_children": 1}, r"^max_children: must be >= 2, got 1$"),
+        ({"max_children": 0}, r"^max_children: must be in \[2, 4096\], got 0$"),
+        ({"max_children": 1}, r"^max_children: must be in \[2, 4096\], got 1$"),
+        ({"max_children": 4097}, r"^max_children: must be in \[2, 4096\], got 4097$"),
+        ({"max_children": 2**20}, r"^max_children: must be in \[2, 4096\], got 1048576$"),
+        ({"leaves_per_batch": 4097}, r"^leaves_per_batch: must be in \[1, 4096\], got 4097$"),
+        ({"leaves_per_batch": 10**12}, r"^leaves_per_batch: must be in \[1, 4096\], got 1000000000000$"),
     ],
 )
 def test_options_are_checked(options, message):
@@ -210,9 +214,23 @@ def test_options_are_checked(options, message):
 
 
 def test_option_ranges_include_their_ends():
-    # The smallest max_children (forced-only + SSAP candidates) and the largest exploration still plan.
+    # The smallest and largest max_children (forced-only + SSAP candidates; MAX_CHILDREN), the largest
+    # leaves_per_batch and the largest exploration still plan.
+    from marsupial_deploy_ros.planning.planners.mcts import (
+        MAX_CHILDREN,
+        MAX_EXPLORATION,
+        MAX_LEAVES_PER_BATCH,
+    )
+
+    assert (MAX_CHILDREN, MAX_LEAVES_PER_BATCH, MAX_EXPLORATION) == (4096, 4096, 1_000_000)
     prob = clash()
-    for options in ({"c": 1e6}, {"c": 5e-324}, {"max_children": 2}, {"exploration": 1e6, "max_children": 2}):
+    for options in (
+        {"c": 1e6},
+        {"c": 5e-324},
+        {"max_children": 2},
+        {"exploration": 1e6, "max_children": 2},
+        {"max_children": 4096, "leaves_per_batch": 4096},
+    ):
         planner = make_planner("mcts_ssap", seed=0, iterations=64, **options)
         action = planner.decide(prob, first_state(prob, [10.0, 9.0]))
         assert action.shape == (2,) and action.dtype == bool
@@ -560,11 +578,13 @@ def test_a_sampled_node_keeps_the_children_it_has_when_no_new_action_is_found():
         ({"iterations": 0}, "iterations: must be >= 1, got 0"),
         ({"iterations": None, "time_budget": 0.0}, "time_budget: must be > 0 seconds, got 0.0"),
         ({"iterations": None, "time_budget": -1.0}, "time_budget: must be > 0 seconds, got -1.0"),
-        ({"leaves_per_batch": 0}, "leaves_per_batch: must be >= 1, got 0"),
+        ({"leaves_per_batch": 0}, "leaves_per_batch: must be in [1, 4096], got 0"),
+        ({"leaves_per_batch": 4097}, "leaves_per_batch: must be in [1, 4096], got 4097"),
+        ({"max_children": 4097}, "max_children: must be in [2, 4096], got 4097"),
         ({"rollouts_per_leaf": 0}, "rollouts_per_leaf: must be >= 1, got 0"),
         ({"iterations": True}, "iterations: must be >= 1, got True"),  # a count is never a bool
         ({"iterations": None, "time_budget": True}, "time_budget: must be > 0 seconds, got True"),
-        ({"leaves_per_batch": "8"}, "leaves_per_batch: must be >= 1, got '8'"),
+        ({"leaves_per_batch": "8"}, "leaves_per_batch: must be in [1, 4096], got '8'"),
     ],
 )
 def test_the_planner_class_checks_its_options(options, message):

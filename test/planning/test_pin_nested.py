@@ -10,9 +10,11 @@ import pytest
 from pin_helpers import SimulatedClock
 
 from marsupial_deploy_ros.planning.conflicts import Conflicts
+from marsupial_deploy_ros.planning.errors import PlanningError
 from marsupial_deploy_ros.planning.evaluation import sample_trials, stage_state
 from marsupial_deploy_ros.planning.planner import make_planner
 from marsupial_deploy_ros.planning.planners import nested, rollout
+from marsupial_deploy_ros.planning.planners.nested import NestedRolloutPlanner
 from marsupial_deploy_ros.planning.planners.rollout import FleetRolloutPlanner
 from marsupial_deploy_ros.planning.priors import Pmf
 from marsupial_deploy_ros.planning.problem import Problem
@@ -432,3 +434,19 @@ def test_each_random_stream_of_its_own(monkeypatch):
         assert len(first) == 3 * C  # per future, per candidate (futures outer)
         for k, seen in enumerate(first):
             assert seen == np.random.default_rng([7, 2, j, k // C]).bit_generator.state
+
+
+def test_the_largest_keep_keeps_every_candidate_as_keep_8_does():
+    # 3 free carriers: 8 candidates, all kept at keep = 8 and at the limit MAX_JOINT_ACTIONS alike
+    from marsupial_deploy_ros.planning.stage_view import MAX_JOINT_ACTIONS
+
+    prob, state = conflicted()
+    largest = make_planner("rollout_nested", seed=0, **{**NESTED, "keep": MAX_JOINT_ACTIONS})
+    usual = make_planner("rollout_nested", seed=0, **NESTED)
+    assert largest.decide(prob, state).tolist() == usual.decide(prob, state).tolist()
+    for key in ("candidates", "samples", "rollouts", "expected_reward", "nested_reward", "switched"):
+        assert largest.last_info[key] == usual.last_info[key]
+    assert largest.last_info["candidates"] == 8
+    with pytest.raises(PlanningError) as err:
+        NestedRolloutPlanner(keep=MAX_JOINT_ACTIONS + 1)
+    assert str(err.value) == "keep: must be in [1, 1048576], got 1048577"

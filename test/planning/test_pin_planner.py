@@ -281,13 +281,13 @@ def test_a_fixed_registry_field_is_never_an_option():
 @pytest.mark.parametrize(
     ("name", "options", "message"),
     [
-        ("rollout_ssap", {"max_actions": 1}, "max_actions: must be >= 2, got 1"),
+        ("rollout_ssap", {"max_actions": 1}, "max_actions: must be in [2, 1048576], got 1"),
         ("lookahead_ssap", {"prune_samples": 0}, "prune_samples: must be >= 1, got 0"),
-        ("rollout_fleet", {"rounds": 0}, "rounds: must be >= 1, got 0"),
-        ("mcts_ssap", {"leaves_per_batch": 0}, "leaves_per_batch: must be >= 1, got 0"),
+        ("rollout_fleet", {"rounds": 0}, "rounds: must be in [1, 20000], got 0"),
+        ("mcts_ssap", {"leaves_per_batch": 0}, "leaves_per_batch: must be in [1, 4096], got 0"),
         ("dec_rollout", {"horizon": -1}, "horizon: must be >= 0 stages, got -1"),
         ("rollout_nested", {"first_share": 0}, "first_share: must be in (0, 1], got 0.0"),
-        ("rollout_nested", {"keep": 0}, "keep: must be >= 1, got 0"),
+        ("rollout_nested", {"keep": 0}, "keep: must be in [1, 1048576], got 0"),
         ("rollout_ssap", {"iterations": "abc"}, "iterations: must be >= 1, got 'abc'"),
         (
             "mcts_ssap",
@@ -333,10 +333,37 @@ def test_every_sample_count_option_has_the_iteration_budgets_upper_limit(name, o
         assert err.value.__suppress_context__ and err.value.__cause__ is None
 
 
-def test_other_options_and_an_unset_sample_count_are_not_budgets():
+def test_an_unset_sample_count_is_not_a_budget():
     assert make_planner("lookahead_ssap", inner=None).inner is None
     assert make_planner("mcts_ssap", rollouts_per_leaf=None).rollouts_per_leaf is None
-    assert make_planner("rollout_fleet", rounds=10**9).rounds == 10**9  # rounds stop when nothing improves
-    assert make_planner("oracle", node_budget=10**9).node_budget == 10**9
-    assert make_planner("rollout_nested", keep=10**8).keep == 10**8
-    assert make_planner("mcts_ssap", leaves_per_batch=10**8).leaves_per_batch == 10**8
+
+
+@pytest.mark.parametrize(
+    ("name", "option", "limit", "low"),
+    [
+        ("mcts_ssap", "max_children", 4096, "in [2, 4096]"),
+        ("mcts_random", "leaves_per_batch", 4096, "in [1, 4096]"),
+        ("rollout_ssap", "max_actions", 1 << 20, "in [2, 1048576]"),
+        ("lookahead_ssap", "max_actions", 1 << 20, "in [2, 1048576]"),
+        ("lookahead_ssap", "keep", 1 << 20, "in [0, 1048576]"),
+        ("rollout_fleet", "max_actions", 1 << 20, "in [2, 1048576]"),
+        ("rollout_fleet", "rounds", 20_000, "in [1, 20000]"),
+        ("rollout_nested", "rounds", 20_000, "in [1, 20000]"),
+        ("rollout_nested", "keep", 1 << 20, "in [1, 1048576]"),
+        ("oracle", "node_budget", 20_000_000, "an integer in 0..20000000"),
+    ],
+)
+def test_every_cap_option_has_an_upper_limit_checked_by_its_class(name, option, limit, low):
+    """Candidates, rounds, batches and search nodes have an upper limit as the budgets do: the largest
+    is accepted, one more is one line stating the range, and the planner class itself refuses it (the
+    check make_planner runs), so constructing the class directly bypasses nothing."""
+    entry = registry.load_planners()[name]
+    assert getattr(make_planner(name, **{option: limit}), option) == limit
+    for bad in (limit + 1, 10**12):
+        with pytest.raises(PlanningError) as err:
+            make_planner(name, **{option: bad})
+        assert str(err.value) == f"{option}: must be {low}, got {bad}"
+        assert err.value.__suppress_context__ and err.value.__cause__ is None
+        with pytest.raises(PlanningError) as direct:
+            entry.cls(**{**entry.fixed, option: bad})
+        assert str(direct.value) == str(err.value)

@@ -271,11 +271,11 @@ def test_a_time_budget_is_used_until_its_deadline(algorithm, max_actions):
 
 
 def test_options_are_checked():
-    with pytest.raises(PlanningError, match=r"^max_actions: must be >= 2"):
+    with pytest.raises(PlanningError, match=r"^max_actions: must be in \[2, 1048576\], got 1$"):
         make_planner("rollout_ssap", max_actions=1)
     with pytest.raises(PlanningError, match=r"^iterations: must be >= 1"):
         make_planner("rollout_ssap", iterations=0)
-    with pytest.raises(PlanningError, match=r"^keep: must be >= 0"):
+    with pytest.raises(PlanningError, match=r"^keep: must be in \[0, 1048576\], got -1$"):
         make_planner("lookahead_ssap", keep=-1)
     with pytest.raises(PlanningError, match=r"^prune_samples: must be >= 1, got 0$"):
         make_planner("lookahead_ssap", prune_samples=0)
@@ -656,3 +656,29 @@ def test_a_carrier_without_a_valid_stage_gives_finite_discounts_without_a_numpy_
         st = rollout._static(prob)
     assert st.discount[0].tolist() == [1.0, 1.0, 1.0, 1.0] and np.isfinite(st.discount).all()
     assert np.isfinite(st.kept).all()
+
+
+def test_the_largest_max_actions_and_keep_decide_as_any_limit_above_the_candidates():
+    # max_actions and keep at their limit (MAX_JOINT_ACTIONS) enumerate and keep every candidate: the
+    # same decision, estimate and futures as the defaults, which already hold the 4 joint actions here;
+    # one more is refused by the class itself.
+    from marsupial_deploy_ros.planning.planners.rollout import LookaheadPlanner, RolloutPlanner
+    from marsupial_deploy_ros.planning.stage_view import MAX_JOINT_ACTIONS
+
+    prob = two_carrier_clash()
+    state = first_state(prob, [10.0, 9.0])
+    for algorithm, limit, usual in (
+        ("rollout_ssap", {"max_actions": MAX_JOINT_ACTIONS}, {}),
+        ("lookahead_ssap", {"max_actions": MAX_JOINT_ACTIONS, "keep": MAX_JOINT_ACTIONS}, {"keep": 0}),
+    ):
+        largest = make_planner(algorithm, seed=0, iterations=64, **limit)
+        default = make_planner(algorithm, seed=0, iterations=64, **usual)
+        assert largest.decide(prob, state).tolist() == default.decide(prob, state).tolist()
+        assert largest.last_info["expected_reward"] == default.last_info["expected_reward"]
+        assert largest.last_info["candidates"] == default.last_info["candidates"] == 4
+    with pytest.raises(PlanningError, match=r"^max_actions: must be in \[2, 1048576\], got 1048577$"):
+        RolloutPlanner(max_actions=MAX_JOINT_ACTIONS + 1)
+    with pytest.raises(PlanningError, match=r"^keep: must be in \[0, 1048576\], got 1048577$"):
+        LookaheadPlanner(keep=MAX_JOINT_ACTIONS + 1)
+    with pytest.raises(PlanningError, match=r"^max_actions: must be in \[2, 1048576\], got 1048577$"):
+        LookaheadPlanner(max_actions=MAX_JOINT_ACTIONS + 1)

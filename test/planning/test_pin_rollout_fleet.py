@@ -313,12 +313,14 @@ def test_rollout_ssap_defaults_are_the_registry_defaults():
     ("options", "message"),
     [
         ({"samples": 0}, "iterations: must be >= 1 samples, got 0"),
-        ({"max_actions": 1}, "max_actions: must be >= 2, got 1"),
+        ({"max_actions": 1}, "max_actions: must be in [2, 1048576], got 1"),
+        ({"max_actions": 2**20 + 1}, "max_actions: must be in [2, 1048576], got 1048577"),
         ({"horizon": -1}, "horizon: must be >= 0 stages (0 = to the end), got -1"),
-        ({"rounds": 0}, "rounds: must be >= 1, got 0"),
+        ({"rounds": 0}, "rounds: must be in [1, 20000], got 0"),
+        ({"rounds": 20001}, "rounds: must be in [1, 20000], got 20001"),
         ({"min_samples": 0}, "min_samples: must be >= 1, got 0"),
         ({"samples": True}, "iterations: must be >= 1 samples, got True"),  # a count is never a bool
-        ({"rounds": "2"}, "rounds: must be >= 1, got '2'"),
+        ({"rounds": "2"}, "rounds: must be in [1, 20000], got '2'"),
     ],
 )
 def test_fleet_option_limits(options, message):
@@ -337,9 +339,9 @@ def test_the_lowest_allowed_options_are_accepted():
     with pytest.raises(PlanningError, match=r"^inner: must be >= 1 samples, got 0$"):
         LookaheadPlanner(inner=0)
     assert LookaheadPlanner(inner=1, keep=0, prune_samples=1).inner == 1
-    with pytest.raises(PlanningError, match=r"^max_actions: must be >= 2, got True$"):
+    with pytest.raises(PlanningError, match=r"^max_actions: must be in \[2, 1048576\], got True$"):
         RolloutPlanner(max_actions=True)
-    with pytest.raises(PlanningError, match=r"^keep: must be >= 0, got True$"):
+    with pytest.raises(PlanningError, match=r"^keep: must be in \[0, 1048576\], got True$"):
         LookaheadPlanner(keep=True)
     with pytest.raises(PlanningError, match=r"^prune_samples: must be >= 1, got 0$"):
         LookaheadPlanner(prune_samples=0)
@@ -534,3 +536,23 @@ def test_the_samples_check_names_the_name_a_user_sets_samples_by():
     with pytest.raises(PlanningError) as err:
         FleetRolloutPlanner(samples=0.5)
     assert str(err.value) == "iterations: must be >= 1 samples, got 0.5"
+
+
+def test_the_largest_rounds_and_max_actions_decide_as_the_defaults():
+    # rounds at MAX_ROUNDS stop when no flip improves (two carriers: within the default 4); max_actions at
+    # MAX_JOINT_ACTIONS enumerates the 4 joint actions as the default 64 does
+    from marsupial_deploy_ros.planning.planners.rollout import MAX_ROUNDS
+    from marsupial_deploy_ros.planning.stage_view import MAX_JOINT_ACTIONS
+
+    assert MAX_ROUNDS == 20_000
+    prob, state = pair_state()
+    for largest, usual in (
+        ({"max_actions": 2, "rounds": MAX_ROUNDS}, {"max_actions": 2}),
+        ({"max_actions": MAX_JOINT_ACTIONS}, {}),
+    ):
+        a = FleetRolloutPlanner(samples=64, seed=0, **largest)
+        b = FleetRolloutPlanner(samples=64, seed=0, **usual)
+        assert a.decide(prob, state).tolist() == b.decide(prob, state).tolist()
+        assert a.last_info["rounds"] == b.last_info["rounds"] >= 1
+        assert a.last_info["candidates"] == b.last_info["candidates"]
+        assert a.last_info["expected_reward"] == b.last_info["expected_reward"]

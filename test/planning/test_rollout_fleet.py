@@ -149,7 +149,7 @@ def test_options_checked_once():
     assert make_planner("rollout_fleet", futures="discounted").futures is Futures.DISCOUNTED
     assert make_planner("rollout_fleet", iterations=99).samples == 99
     for key, value in (("horizon", -1), ("rounds", 0), ("min_samples", 0), ("max_actions", 1)):
-        with pytest.raises(PlanningError, match=f"^{key}: must be >= "):
+        with pytest.raises(PlanningError, match=rf"^{key}: must be (>= |in \[)"):
             make_planner("rollout_fleet", **{key: value})
     with pytest.raises(PlanningError, match="futures: must be one of thesis, discounted, kept, best"):
         make_planner("rollout_fleet", futures="greedy")

@@ -173,9 +173,10 @@ def test_decisions_without_a_budget_are_unchanged(seed):
 
 @pytest.mark.parametrize("key", ["rollouts", "keep", "inner", "samples"])
 def test_bad_options_name_the_field(key):
-    with pytest.raises(PlanningError, match=rf"^{key}: must be >= 1, got 0$"):
+    low = r"in \[1, 1048576\]" if key == "keep" else ">= 1"
+    with pytest.raises(PlanningError, match=rf"^{key}: must be {low}, got 0$"):
         NestedRolloutPlanner(**{key: 0})
-    with pytest.raises(PlanningError, match=rf"^{key}: must be >= 1, got True$"):
+    with pytest.raises(PlanningError, match=rf"^{key}: must be {low}, got True$"):
         NestedRolloutPlanner(**{key: True})
     assert getattr(NestedRolloutPlanner(**{key: 1}), key) == 1
     with pytest.raises(PlanningError, match=r"^confidence: must be >= 0 standard errors, got -1.0$"):
@@ -191,9 +192,9 @@ def test_samples_is_checked_once_under_its_own_name(monkeypatch):
 
     checked = []
 
-    def at_least(field, value, low, unit=""):
+    def at_least(field, value, low, unit="", **limit):
         checked.append((field, value))
-        errors.at_least(field, value, low, unit)
+        errors.at_least(field, value, low, unit, **limit)
 
     monkeypatch.setattr(nested, "at_least", at_least)
     monkeypatch.setattr(rollout, "at_least", at_least)

@@ -11,17 +11,40 @@ partition. With several carriers every method here runs per carrier; only ``orac
 from __future__ import annotations
 
 import math
+import numbers
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from marsupial_deploy_ros.planning.errors import PlanningError
+from marsupial_deploy_ros.planning.errors import PlanningError, brief
 from marsupial_deploy_ros.planning.evaluation import check_seed, deployable
-from marsupial_deploy_ros.planning.planner import register_planner
+from marsupial_deploy_ros.planning.planner import check_time_budget, register_planner
 from marsupial_deploy_ros.planning.problem import Problem, StageState, check_passengers_fit
 from marsupial_deploy_ros.planning.stage_view import StageView
+
+# The branch and bound's node budget (hindsight_solve: the oracle's and the bound's search): the default,
+# and the largest, 100 times it. A search cut by its budget still gives a valid bound (and the oracle a
+# labelled one), so a larger budget only tightens it, and a mistyped one (1e12) would keep a large
+# scenario's search running.
+NODE_BUDGET = 200_000
+MAX_NODE_BUDGET = 100 * NODE_BUDGET
+
+
+def check_node_budget(nodes: object, field: str = "node_budget") -> int:
+    """The one rule of a search's node budget (the oracle planner's, ``upper_bound``'s, ``choose_penalty``'s
+    and the CLI's ``--node-budget``): an integer in 0..MAX_NODE_BUDGET; else one PlanningError naming
+    `field`."""
+    if (
+        isinstance(nodes, bool)
+        or not isinstance(nodes, numbers.Integral)
+        or not 0 <= nodes <= MAX_NODE_BUDGET
+    ):
+        raise PlanningError(
+            f"{field}: must be an integer in 0..{MAX_NODE_BUDGET}, got {brief(nodes)}"
+        ) from None
+    return int(nodes)
 
 # --------------------------------------------------------------------------------------------------
 # ssap: Single Robot SSAP
@@ -168,7 +191,7 @@ def hindsight_solve(
     observations: np.ndarray,
     penalty: PathPenalty | None = None,
     *,
-    node_budget: int = 200_000,
+    node_budget: int = NODE_BUDGET,
     time_budget: float = 10.0,
 ) -> HindsightResult:
     """max over feasible deployment sets of reward - penalty, for one observation matrix (C, N).
@@ -336,7 +359,7 @@ class OracleResult:
 
 
 def oracle_solve(
-    problem: Problem, observations: np.ndarray, *, node_budget: int = 200_000, time_budget: float = 10.0
+    problem: Problem, observations: np.ndarray, *, node_budget: int = NODE_BUDGET, time_budget: float = 10.0
 ) -> OracleResult:
     """Hindsight-best feasible deployment set (each carrier deploys all passengers at valid stages).
 
@@ -351,11 +374,15 @@ def oracle_solve(
 class OraclePlanner:
     """Hindsight oracle: the best feasible deployment set with conflicts (exact B&B, else labelled bound)."""
 
-    node_budget: int = 200_000
+    node_budget: int = NODE_BUDGET
     time_budget: float = 10.0
     name: str = "oracle"
     last_info: dict = field(default_factory=dict, init=False)
     label: str = field(default="oracle", init=False)  # "oracle(bound)" when the search hit its budget
+
+    def __post_init__(self) -> None:
+        check_node_budget(self.node_budget)
+        check_time_budget(self.time_budget)
 
     def solve(self, problem: Problem, observations: np.ndarray) -> np.ndarray:
         res = oracle_solve(problem, observations, node_budget=self.node_budget, time_budget=self.time_budget)

@@ -52,7 +52,16 @@ from marsupial_deploy_ros.planning.problem import Problem, StageState
 from marsupial_deploy_ros.planning.stage_view import StageView, deploy_masks, enumerate_actions, ssap_deploy
 
 DEFAULT_C = 0.05 * math.sqrt(2.0)
-MAX_EXPLORATION = 1_000_000  # the deploy_planner node's `exploration` range ends there too
+MAX_EXPLORATION = 1_000_000  # the one limit of `exploration` (the deploy_planner node's parameter too)
+# The most children a node holds. A node's statistics are allocated for all of them when it is made (one
+# node per expanded leaf), so this bounds a decision's memory per leaf: about 0.4 MB at 22 carriers (2^20,
+# the joint actions enumerate_actions lists at most, took 10 GB for 200 iterations); the default
+# budget expands about 625 leaves (LEAVES_TARGET), far fewer than 4096 children per node.
+MAX_CHILDREN = 1 << 12
+# The most leaves one batch selects (128 times the default 32): a batch's leaves x rollouts_per_leaf
+# rollouts are simulated in one numpy call, and with a time budget the batches are sized by the time
+# left, so more leaves only cost memory (and select more of the tree before any of them is scored).
+MAX_LEAVES_PER_BATCH = 1 << 12
 DEFAULT_ITERATIONS = 10_000
 # Budget-scaled batch shape: rollouts per leaf = clip(iterations // LEAVES_TARGET, 1, MAX_ROLLOUTS_PER_LEAF),
 # i.e. at least ~LEAVES_TARGET expanded leaves per decision; 16 per leaf with a wall-clock budget.
@@ -446,7 +455,8 @@ class MCTSSearch:
         if self.time_budget is not None:
             positive("time_budget", self.time_budget, "seconds")
         positive("exploration", self.exploration, at_most=MAX_EXPLORATION)
-        at_least("max_children", self.max_children, 2)  # a sampled node holds forced-only + SSAP
+        # a sampled node holds forced-only + SSAP
+        at_least("max_children", self.max_children, 2, at_most=MAX_CHILDREN)
         check_seed(self.seed)
         self._rng = np.random.default_rng(self.seed)
 
@@ -468,7 +478,7 @@ class MCTSPlanner(MCTSSearch):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        at_least("leaves_per_batch", self.leaves_per_batch, 1)
+        at_least("leaves_per_batch", self.leaves_per_batch, 1, at_most=MAX_LEAVES_PER_BATCH)
         if self.rollouts_per_leaf is not None:
             at_least("rollouts_per_leaf", self.rollouts_per_leaf, 1)
 

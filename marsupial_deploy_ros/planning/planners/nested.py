@@ -40,7 +40,7 @@ from marsupial_deploy_ros.planning.planners.rollout import (
     sample_futures,
 )
 from marsupial_deploy_ros.planning.problem import Problem, StageState
-from marsupial_deploy_ros.planning.stage_view import enumerate_actions
+from marsupial_deploy_ros.planning.stage_view import MAX_JOINT_ACTIONS, enumerate_actions
 
 
 @dataclass
@@ -62,8 +62,9 @@ class NestedRolloutPlanner(FleetRolloutPlanner):
     samples_option: ClassVar[str] = "samples"  # an option of its own here (iterations sets ``rollouts``)
 
     def __post_init__(self) -> None:
-        for key in ("rollouts", "keep", "inner"):
+        for key in ("rollouts", "inner"):
             at_least(key, getattr(self, key), 1)
+        at_least("keep", self.keep, 1, at_most=MAX_JOINT_ACTIONS)  # as lookahead_ssap's keep
         at_least("confidence", self.confidence, 0, "standard errors")
         positive("first_share", self.first_share, at_most=1)
         super().__post_init__()

@@ -47,12 +47,14 @@ from typing import ClassVar
 import numpy as np
 import scipy.sparse as sp
 
+from marsupial_deploy_ros.planning.conflicts import MAX_POINTS
 from marsupial_deploy_ros.planning.errors import at_least
 from marsupial_deploy_ros.planning.horizon import sample_alive
 from marsupial_deploy_ros.planning.planner import register_planner
 from marsupial_deploy_ros.planning.priors import PointPriors, Prior
 from marsupial_deploy_ros.planning.problem import Problem, StageState
 from marsupial_deploy_ros.planning.stage_view import (
+    MAX_JOINT_ACTIONS,
     StageView,
     deploy_masks,
     enumerate_actions,
@@ -72,6 +74,11 @@ class BasePolicy(enum.Enum):
 
 DEFAULT_SAMPLES = 256
 DEFAULT_MAX_ACTIONS = 64
+# max_actions and keep are at most MAX_JOINT_ACTIONS, the most joint actions a decision enumerates (a
+# larger max_actions would have enumerate_actions refuse 21 free carriers mid-mission; no decision has
+# more candidates to keep). rollout_fleet's coordinate rounds are at most as many as a problem can have
+# carriers (MAX_POINTS decision points, one stage each): enough to flip every carrier once, one a round.
+MAX_ROUNDS = MAX_POINTS
 BATCH_CELLS = 4_000_000  # (actions x samples x points) per simulated batch
 
 
@@ -423,7 +430,7 @@ class RolloutPlanner:
 
     def __post_init__(self) -> None:
         at_least("iterations", self.samples, 1, "samples")
-        at_least("max_actions", self.max_actions, 2)
+        at_least("max_actions", self.max_actions, 2, at_most=MAX_JOINT_ACTIONS)
         self.rng = np.random.default_rng(self.seed)
         self._context = _Contexts(self.base)
 
@@ -545,7 +552,7 @@ class LookaheadPlanner(RolloutPlanner):
         super().__post_init__()
         if self.inner is not None:
             at_least("inner", self.inner, 1, "samples")
-        at_least("keep", self.keep, 0)
+        at_least("keep", self.keep, 0, at_most=MAX_JOINT_ACTIONS)
         at_least("prune_samples", self.prune_samples, 1)
 
     def decide(self, problem: Problem, state: StageState) -> np.ndarray:
@@ -686,9 +693,9 @@ class FleetRolloutPlanner:
 
     def __post_init__(self) -> None:
         at_least(self.samples_option, self.samples, 1, "" if self.samples_option == "samples" else "samples")
-        at_least("max_actions", self.max_actions, 2)
+        at_least("max_actions", self.max_actions, 2, at_most=MAX_JOINT_ACTIONS)
         at_least("horizon", self.horizon, 0, "stages (0 = to the end)")
-        at_least("rounds", self.rounds, 1)
+        at_least("rounds", self.rounds, 1, at_most=MAX_ROUNDS)
         at_least("min_samples", self.min_samples, 1)
         self.rng = np.random.default_rng(self.seed)
         self._contexts = {b: _Contexts(b) for b in self.futures.bases}
