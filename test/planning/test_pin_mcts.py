@@ -419,6 +419,26 @@ def test_normalisation_falls_back_to_one_when_the_quantiles_are_zero():
     assert _ProblemData.of(mostly_zero, Normalize.SUM).norm == 1.0
     assert _ProblemData.of(mostly_zero, Normalize.DEPLOYMENT).norm == 2.0  # x 2 passengers
     assert _ProblemData.of(clash(), Normalize.SUM).norm == pytest.approx((10 + 1) / 2)
+    # a quantile in (0, 1] is kept as it is: values below one are rescaled up, not left as they are
+    small = Problem.stationary(2, 1, 3, pmf([0.0, 0.25, 0.5], [0.4, 0.4, 0.2]))
+    assert _ProblemData.of(small, Normalize.SUM).norm == 0.5
+    assert _ProblemData.of(small, Normalize.DEPLOYMENT).norm == 1.0  # x 2 passengers
+
+
+def test_a_past_deployment_of_another_carrier_counts_against_a_future_point():
+    # c1 deployed at stage 0, whose point overlaps c0's stage 2; at stage 1 c0 sees 5, and its certain
+    # 8 at stage 2 would be worth 8 / 2 = 4 there, so it deploys now. The rollouts clear the deployments
+    # of the stages still to come only: had they cleared c1's stage 0 too, waiting would look worth 8.
+    first = pmf([0, 30], [0.5, 0.5])
+    priors = ((first, first, *certain(8.0)), (first, first, first))
+    overlap = Conflicts.from_overlaps([[[0, 2], [1, 0]]], 2, 3)
+    prob = Problem(("c0", "c1"), np.array([1, 1]), 3, priors, overlap)
+    obs = np.array([[0.0, 5.0, np.nan], [30.0, 0.0, np.nan]])
+    deployed = np.array([[False, False, False], [True, False, False]])
+    planner = make_planner("mcts_ssap", seed=0, iterations=200)
+    action = planner.decide(prob, stage_state(prob, obs, deployed, 1))
+    assert action.tolist() == [True, False]
+    assert planner.last_info["expected_reward"][0] == pytest.approx(5.0)
 
 
 def test_rollouts_follow_the_imposed_actions_only_to_their_depth():
