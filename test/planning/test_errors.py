@@ -148,3 +148,11 @@ def test_at_least_with_an_upper_bound_includes_both_ends_and_states_the_range():
         at_least("rounds", 5, 1, "rounds", at_most=4)
     with pytest.raises(TypeError):
         at_least("keep", 1, 0, "", 8)  # at_most is keyword-only, as positive's
+
+
+def test_brief_quotes_a_huge_integer_in_forty_characters():
+    # reprlib's maxlong: the leading and trailing digits around "...", 40 characters in all, sign included
+    assert brief(10**400) == "1" + "0" * 17 + "..." + "0" * 19
+    assert brief(-(10**100)) == "-1" + "0" * 16 + "..." + "0" * 19
+    assert len(brief(10**400)) == len(brief(-(10**100))) == 40
+    assert brief(10**39) == str(10**39)  # 40 digits: quoted whole
