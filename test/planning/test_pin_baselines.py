@@ -347,9 +347,10 @@ def test_carrier_dp_is_the_best_penalised_set(seed):
         assert v == value
 
 
-def penalised_instance(seed):
+def penalised_instance(seed, per_counted=4.0):
     """2 carriers x 4 stages (2 and 1 passengers), random overlaps, values and a penalty that counts,
-    after each stage, the deployed conflict points of the other carrier up to that stage (4 each)."""
+    after each stage, the deployed conflict points of the other carrier up to that stage (`per_counted`
+    each: a charge, or with a negative one a gain)."""
     from marsupial_deploy_ros.planning.planners.baselines import PathPenalty
 
     rng = np.random.default_rng(seed)
@@ -363,18 +364,21 @@ def penalised_instance(seed):
         for c in range(C)
     )
     k_max = max(len(p) for row in counted for p in row)
-    phi = rng.integers(0, 3, (C, N, 3, k_max + 1)) + 4.0 * np.arange(k_max + 1)  # each counted one: 4 more
+    phi = rng.integers(0, 3, (C, N, 3, k_max + 1)) + per_counted * np.arange(k_max + 1)
     obs = rng.integers(0, 10, (C, N)).astype(float)
     return prob, obs, PathPenalty(phi, counted), adj
 
 
+@pytest.mark.parametrize("per_counted", [4.0, -4.0])
 @pytest.mark.parametrize("seed", range(5))
-def test_hindsight_search_with_a_penalty_is_the_enumerated_optimum(seed):
+def test_hindsight_search_with_a_penalty_is_the_enumerated_optimum(seed, per_counted):
+    # a penalty growing with the counted deployments, and one falling with them: the bound of a node takes
+    # each term at its smallest over the k still possible there (deployed ones up to deployed + undecided)
     import itertools
 
     from marsupial_deploy_ros.planning.planners.baselines import hindsight_solve
 
-    prob, obs, penalty, adj = penalised_instance(seed)
+    prob, obs, penalty, adj = penalised_instance(seed, per_counted)
     C, N = obs.shape
     best = -math.inf
     for sets in itertools.product(*(itertools.combinations(range(N), int(p)) for p in prob.passengers)):
@@ -626,3 +630,30 @@ def test_the_oracle_planner_checks_its_budgets_itself():
     with pytest.raises(PlanningError) as made:
         make_planner("oracle", node_budget=MAX_NODE_BUDGET + 1)
     assert str(made.value) == "node_budget: must be an integer in 0..20000000, got 20000001"
+
+
+def test_a_carrier_without_passengers_still_pays_its_penalty():
+    # c0 has no passenger but its path's penalty is a gain of 5 a stage; c1 and c2 clash at stage 0. The
+    # optimum spreads them (10 + 7) and adds c0's 10: 27. A bound that left c0's penalty out would prune
+    # it and keep the conflict-blind start (10 / 2 + 10 / 2 + 10 = 20).
+    from marsupial_deploy_ros.planning.planners.baselines import PathPenalty, hindsight_solve
+
+    clash = Conflicts.from_overlaps([[[1, 0], [2, 0]]], 3, 2)
+    prob = Problem.stationary(3, [0, 1, 1], 2, poisson(3.0), clash)
+    phi = np.zeros((3, 2, 2, 1))
+    phi[0, :, 0, 0] = -5.0
+    res = hindsight_solve(prob, np.array([[1.0, 1.0], [10.0, 6.0], [10.0, 7.0]]), PathPenalty(phi))
+    assert res.exact and res.deployments.astype(int).tolist() == [[0, 0], [1, 0], [0, 1]]
+    assert (res.reward, res.objective, res.value) == (17.0, 27.0, 27.0)
+
+
+@pytest.mark.parametrize("name", ["partition_secretary", "partition_cayley_moser"])
+def test_the_last_stage_of_a_long_partition_is_forced(name):
+    # one passenger over 300 stages: one partition; nothing beats the rule, so its last stage (index 299,
+    # beyond the small integers Python caches) deploys, threshold -inf
+    prob = Problem.stationary(1, 1, 300, poisson(3.0))
+    obs = np.zeros((1, 300))
+    state = stage_state(prob, obs, np.zeros((1, 300), dtype=bool), 299)
+    planner = make_planner(name)
+    assert planner.decide(prob, state).tolist() == [True]
+    assert planner.last_info["threshold"].tolist() == [-math.inf]
