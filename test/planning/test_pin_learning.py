@@ -1290,3 +1290,18 @@ def test_every_learning_weight_has_the_smallest_pseudo_count(family, spec):
     assert weight == pytest.approx(1e-9, rel=1e-12)
     values, probs = lowest.posterior([3, 4, 5]).support()
     assert np.all(np.isfinite(values)) and probs.sum() == pytest.approx(1.0)
+
+
+def test_a_learning_mode_read_at_run_time_takes_the_poisson_gamma_statistics():
+    # "carrier" read from a file or built at run time is another string object than the literal: the
+    # mode is compared by value, so its Poisson-Gamma posteriors still come from the running sums and
+    # counts (PosteriorCache.stats), as with the literal
+    from marsupial_deploy_ros.planning.evaluation import stage_state
+    from marsupial_deploy_ros.planning.learning import PosteriorCache
+
+    mode = "".join(["car", "rier"])
+    for learning_mode in (mode, "carrier"):
+        problem = Problem.stationary(2, 1, 3, poisson_gamma(8.0, 2.0), learning=learning_mode)
+        obs = np.array([[3.0, 5.0, np.nan], [np.nan, 1.0, 2.0]])
+        state = stage_state(problem, obs, np.zeros((2, 3), dtype=bool), 1)
+        assert PosteriorCache(problem).stats(state) == ([8.0, 1.0], [2, 1])
