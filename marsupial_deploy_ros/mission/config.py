@@ -139,7 +139,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         Kind.DOUBLE,
         "MCTS exploration constant (0 = planner default)",
         minimum=0.0,
-        maximum=MAX_EXPLORATION,
+        maximum=float(MAX_EXPLORATION),  # a DOUBLE parameter: its range is a float
         tunable=True,
     ),
     ParameterSpec(

@@ -84,7 +84,7 @@ def test_the_exploration_parameter_has_the_planners_one_limit() -> None:
     from marsupial_deploy_ros.planning.planners.mcts import MAX_EXPLORATION
 
     (spec,) = [p for p in PARAMETERS if p.name == "exploration"]
-    assert spec.maximum == MAX_EXPLORATION == 1_000_000
+    assert spec.maximum == MAX_EXPLORATION == 1_000_000 and isinstance(spec.maximum, float)
     cfg = make_config(algorithm="mcts_ssap", exploration=float(MAX_EXPLORATION))
     assert cfg.new_planner().exploration == MAX_EXPLORATION
     with pytest.raises(MissionError, match=r"^parameter 'exploration': must be "):
