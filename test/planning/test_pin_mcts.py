@@ -192,7 +192,7 @@ def test_continuous_prior_rollouts():
     [
         ({"normalize": "max"}, r"^normalize: must be one of deployment, sum"),
         ({"final": "best"}, r"^final: must be one of mean, visits"),
-        ({"leaves_per_batch": 0}, r"^leaves_per_batch: must be >= 1"),
+        ({"leaves_per_batch": 0}, r"^leaves_per_batch: must be in \[1, 4096\], got 0$"),
         ({"rollouts_per_leaf": 0}, r"^rollouts_per_leaf: must be >= 1"),
         ({"depth": 2}, r"^depth: unknown option for mcts_ssap \(known: c, exploration, "),
         ({"c": -1}, r"^exploration: must be in \(0, 1000000\], got -1\.0$"),
@@ -200,8 +200,12 @@ def test_continuous_prior_rollouts():
         ({"c": float("inf")}, r"^exploration: must be in \(0, 1000000\], got inf$"),
         ({"c": 1e6 * (1 + 1e-15)}, r"^exploration: must be in \(0, 1000000\]"),
         ({"c": "nan"}, r"^exploration: must be in \(0, 1000000\], got nan$"),
-        ({"max_children": 0}, r"^max_children: must be >= 2, got 0$"),
-        ({"max_children": 1}, r"^max_children: must be >= 2, got 1$"),
+        ({"max_children": 0}, r"^max_children: must be in \[2, 4096\], got 0$"),
+        ({"max_children": 1}, r"^max_children: must be in \[2, 4096\], got 1$"),
+        ({"max_children": 4097}, r"^max_children: must be in \[2, 4096\], got 4097$"),
+        ({"max_children": 2**20}, r"^max_children: must be in \[2, 4096\], got 1048576$"),
+        ({"leaves_per_batch": 4097}, r"^leaves_per_batch: must be in \[1, 4096\], got 4097$"),
+        ({"leaves_per_batch": 10**12}, r"^leaves_per_batch: must be in \[1, 4096\], got 1000000000000$"),
     ],
 )
 def test_options_are_checked(options, message):
@@ -210,9 +214,23 @@ def test_options_are_checked(options, message):
 
 
 def test_option_ranges_include_their_ends():
-    # The smallest max_children (forced-only + SSAP candidates) and the largest exploration still plan.
+    # The smallest and largest max_children (forced-only + SSAP candidates; MAX_CHILDREN), the largest
+    # leaves_per_batch and the largest exploration still plan.
+    from marsupial_deploy_ros.planning.planners.mcts import (
+        MAX_CHILDREN,
+        MAX_EXPLORATION,
+        MAX_LEAVES_PER_BATCH,
+    )
+
+    assert (MAX_CHILDREN, MAX_LEAVES_PER_BATCH, MAX_EXPLORATION) == (4096, 4096, 1_000_000)
     prob = clash()
-    for options in ({"c": 1e6}, {"c": 5e-324}, {"max_children": 2}, {"exploration": 1e6, "max_children": 2}):
+    for options in (
+        {"c": 1e6},
+        {"c": 5e-324},
+        {"max_children": 2},
+        {"exploration": 1e6, "max_children": 2},
+        {"max_children": 4096, "leaves_per_batch": 4096},
+    ):
         planner = make_planner("mcts_ssap", seed=0, iterations=64, **options)
         action = planner.decide(prob, first_state(prob, [10.0, 9.0]))
         assert action.shape == (2,) and action.dtype == bool
@@ -401,6 +419,26 @@ def test_normalisation_falls_back_to_one_when_the_quantiles_are_zero():
     assert _ProblemData.of(mostly_zero, Normalize.SUM).norm == 1.0
     assert _ProblemData.of(mostly_zero, Normalize.DEPLOYMENT).norm == 2.0  # x 2 passengers
     assert _ProblemData.of(clash(), Normalize.SUM).norm == pytest.approx((10 + 1) / 2)
+    # a quantile in (0, 1] is kept as it is: values below one are rescaled up, not left as they are
+    small = Problem.stationary(2, 1, 3, pmf([0.0, 0.25, 0.5], [0.4, 0.4, 0.2]))
+    assert _ProblemData.of(small, Normalize.SUM).norm == 0.5
+    assert _ProblemData.of(small, Normalize.DEPLOYMENT).norm == 1.0  # x 2 passengers
+
+
+def test_a_past_deployment_of_another_carrier_counts_against_a_future_point():
+    # c1 deployed at stage 0, whose point overlaps c0's stage 2; at stage 1 c0 sees 5, and its certain
+    # 8 at stage 2 would be worth 8 / 2 = 4 there, so it deploys now. The rollouts clear the deployments
+    # of the stages still to come only: had they cleared c1's stage 0 too, waiting would look worth 8.
+    first = pmf([0, 30], [0.5, 0.5])
+    priors = ((first, first, *certain(8.0)), (first, first, first))
+    overlap = Conflicts.from_overlaps([[[0, 2], [1, 0]]], 2, 3)
+    prob = Problem(("c0", "c1"), np.array([1, 1]), 3, priors, overlap)
+    obs = np.array([[0.0, 5.0, np.nan], [30.0, 0.0, np.nan]])
+    deployed = np.array([[False, False, False], [True, False, False]])
+    planner = make_planner("mcts_ssap", seed=0, iterations=200)
+    action = planner.decide(prob, stage_state(prob, obs, deployed, 1))
+    assert action.tolist() == [True, False]
+    assert planner.last_info["expected_reward"][0] == pytest.approx(5.0)
 
 
 def test_rollouts_follow_the_imposed_actions_only_to_their_depth():
@@ -560,11 +598,13 @@ def test_a_sampled_node_keeps_the_children_it_has_when_no_new_action_is_found():
         ({"iterations": 0}, "iterations: must be >= 1, got 0"),
         ({"iterations": None, "time_budget": 0.0}, "time_budget: must be > 0 seconds, got 0.0"),
         ({"iterations": None, "time_budget": -1.0}, "time_budget: must be > 0 seconds, got -1.0"),
-        ({"leaves_per_batch": 0}, "leaves_per_batch: must be >= 1, got 0"),
+        ({"leaves_per_batch": 0}, "leaves_per_batch: must be in [1, 4096], got 0"),
+        ({"leaves_per_batch": 4097}, "leaves_per_batch: must be in [1, 4096], got 4097"),
+        ({"max_children": 4097}, "max_children: must be in [2, 4096], got 4097"),
         ({"rollouts_per_leaf": 0}, "rollouts_per_leaf: must be >= 1, got 0"),
         ({"iterations": True}, "iterations: must be >= 1, got True"),  # a count is never a bool
         ({"iterations": None, "time_budget": True}, "time_budget: must be > 0 seconds, got True"),
-        ({"leaves_per_batch": "8"}, "leaves_per_batch: must be >= 1, got '8'"),
+        ({"leaves_per_batch": "8"}, "leaves_per_batch: must be in [1, 4096], got '8'"),
     ],
 )
 def test_the_planner_class_checks_its_options(options, message):
