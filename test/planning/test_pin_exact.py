@@ -543,3 +543,28 @@ def test_exact_refuses_a_stage_beyond_the_joint_action_limit_in_its_own_words(mo
     )
     with pytest.raises(PlanningError, match=want):
         solver_for(prob)
+
+
+def test_the_planners_that_fit_are_the_ones_that_play_the_refused_instance():
+    """The refusal names only planners that play the instance it refuses: every listed one plays a
+    trial of it; exact and exact_binned (both bounded by the size walk) are left out and refused on it
+    the same way, at a stage of too many joint actions and at the work limit."""
+    from marsupial_deploy_ros.planning.planner import load_planners
+
+    wide = Problem.stationary(
+        21, 1, 2, pmf([1.0], [1.0]), Conflicts.from_overlaps([[[c, 0] for c in range(21)]], 21, 2)
+    )
+    small = _two_by_two([[[0, 0], [1, 0]], [[0, 1], [1, 1]]])
+    for prob, max_work in ((wide, 1e10), (small, 20.0)):
+        with pytest.raises(PlanningError) as err:
+            solver_for(prob, max_work=max_work)
+        listed = str(err.value).split("; planners that fit: ")[1].split(", ")
+        online = [n for n, e in load_planners().items() if hasattr(e.cls, "decide")]
+        assert set(online) - set(listed) == {"exact", "exact_binned"} and set(listed) < set(online)
+        obs = sample_trials(prob, 1, 0)[0]
+        for name in listed:
+            assert run_trial(prob, make_planner(name), obs).deployments.sum() == len(prob.carriers)
+        refused = r"^exact: instance too large, .*; planners that fit: ssap, "
+        for name in ("exact", "exact_binned"):
+            with pytest.raises(PlanningError, match=refused):
+                run_trial(prob, make_planner(name, max_work=max_work), obs)

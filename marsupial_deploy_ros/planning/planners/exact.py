@@ -484,10 +484,13 @@ def solver_for(
 
 
 def _planners_that_fit() -> list[str]:
-    """The registered online planners other than exact (they scale to any instance)."""
+    """The registered online planners without a ``max_work`` limit: they scale to any instance. One
+    with it plays an exact solve bounded by a size walk (``exact``; ``exact_binned``, whose binned
+    mission may be smaller but is refused the same way at a stage of too many joint actions)."""
     from marsupial_deploy_ros.planning.planner import load_planners
 
-    return [n for n, e in load_planners().items() if n != "exact" and hasattr(e.cls, "decide")]
+    planners = load_planners().items()
+    return [n for n, e in planners if hasattr(e.cls, "decide") and not hasattr(e.cls, "max_work")]
 
 
 def exact_value(
