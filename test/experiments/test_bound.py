@@ -418,10 +418,39 @@ def test_the_bound_refuses_a_trial_with_fewer_values_than_passengers():
         2, 2, 3, truncated_poisson(3.0, 6), Conflicts.from_overlaps([[[0, 0], [1, 1]]], 2, 3)
     )
     short = np.array([[4.0, np.nan, np.nan], [1.0, 4.0, 4.0]])
-    for penalty in ("none", "conflict", "auto"):
+    for penalty in ("none", "conflict", "auto", "binned"):
         with pytest.raises(PlanningError, match=r"^passengers\.0: 2 passengers but only 1 valid stages$"):
             upper_bound(prob, [short], penalty=penalty)
     with pytest.raises(PlanningError, match=r"^passengers\.0: 2 passengers but only 1 valid stages$"):
         trial_bound(prob, short, None)
     res = run_trial(prob, make_planner("oracle"), short)
     assert res.aboard.tolist() == [1, 0] and res.reward == oracle_solve(prob, short).reward
+
+
+def test_every_penalty_bounds_a_trial_that_misses_a_value_with_enough_points_left():
+    """A value missing at a valid stage: the point is not deployable and its penalty term is its mean
+    (binned: averaged over its bins), for every penalty; the binned bound is the best reward minus
+    charge over the sets that deploy every passenger elsewhere (brute force)."""
+    import itertools
+
+    from marsupial_deploy_ros.planning.planners.baselines import set_reward
+    from marsupial_deploy_ros.planning.planners.binned import binned_path_penalty
+
+    prob = Problem.stationary(
+        2, 2, 4, truncated_poisson(3.0, 6), Conflicts.from_overlaps([[[0, 0], [1, 1]]], 2, 4)
+    )
+    gap = np.array([[4.0, np.nan, 2.0, 5.0], [1.0, 4.0, 4.0, 3.0]])
+    oracle = float(hindsight_solve(prob, gap).reward)
+    for penalty in ("none", "conflict", "share", "binned"):
+        b = upper_bound(prob, [gap], penalty=penalty, bins=3)
+        assert b.oracle == oracle and np.isfinite(b.upper_bound)
+        assert penalty != "none" or b.upper_bound == oracle
+    mission = b.value_penalty.mission()
+    adj = np.asarray(prob.conflicts.adjacency, dtype=bool)
+    values = []
+    pairs = itertools.combinations
+    for s0, s1 in itertools.product(pairs([0, 2, 3], 2), pairs(range(4), 2)):
+        dep = np.zeros((2, 4), dtype=bool)
+        dep[0, list(s0)] = dep[1, list(s1)] = True
+        values.append(set_reward(np.nan_to_num(gap), dep, adj) - binned_path_penalty(mission, gap, dep))
+    assert b.upper_bound == pytest.approx(max(values), abs=1e-9)

@@ -126,9 +126,11 @@ def test_penalty_has_mean_zero_along_real_planners_and_is_the_bound_s_charge():
     best = binned_hindsight(m, obs)
     some = run_trial(p, make_planner("ssap_conflict"), obs).deployments
     assert set_reward(obs, some, adj) - binned_path_penalty(m, obs, some) <= best + 1e-9
-    infeasible = np.zeros_like(some)
-    with pytest.raises(PlanningError, match=r"^deployments: stage "):
-        binned_path_penalty(m, obs, infeasible)
+    with pytest.raises(PlanningError, match=r"^deployments: carrier r1 keeps 2 passengers aboard; the "):
+        binned_path_penalty(m, obs, np.zeros_like(some))
+    too_many = r"^deployments: stage 2 deploys \[0, 1, 2\], not a feasible action$"
+    with pytest.raises(PlanningError, match=too_many):
+        binned_path_penalty(m, obs, np.ones_like(some))  # more than the passengers
 
 
 def test_bound_attains_its_value_on_a_brute_forced_tiny_instance():
@@ -155,3 +157,82 @@ def test_planner_plays_values_off_the_support():
     r = run_trial(p, make_planner("exact_binned", bins=3), obs)
     assert r.deployments.sum(axis=1).tolist() == [2, 2, 2]
     assert math.isfinite(r.reward)
+
+
+def _gapped(p: Problem, obs: np.ndarray, rng: np.random.Generator, rate: float = 0.3) -> np.ndarray:
+    """``obs`` missing (NaN) some values at valid stages, each carrier keeping a point per passenger."""
+    out = obs.copy()
+    for c in range(len(p.carriers)):
+        for j in rng.permutation(p.stages):
+            if rng.random() < rate and np.isfinite(out[c]).sum() > p.passengers[c]:
+                out[c, j] = np.nan
+    return out
+
+
+def test_a_trial_missing_values_is_bounded_as_by_the_per_carrier_penalty():
+    """A missing value cannot be deployed at and is averaged over its bins: without conflicts and
+    binning the joint value function is the per-carrier one, so the bound and the charge of a
+    planner's path are the SSAP penalty's on every gapped trial (a stage missing all its values pays
+    nothing, as a carrier missing its value does there)."""
+    from marsupial_deploy_ros.experiments.bound import (
+        BinnedPenalty,
+        ValuePenalty,
+        controlled_reward,
+        trial_bound,
+    )
+    from marsupial_deploy_ros.planning.conflicts import Conflicts
+
+    p = Problem.stationary(3, 2, 5, pmf([0, 2, 5], [0.5, 0.3, 0.2]), Conflicts.none(3, 5))
+    ssap, binned = ValuePenalty.for_problem(p, "ssap"), BinnedPenalty(p, 3)
+    rng = np.random.default_rng(5)
+    gaps = aboard = 0
+    for obs in sample_trials(p, 30, 8):
+        o = _gapped(p, obs, rng)
+        gaps += int(np.isnan(o).sum())
+        assert binned_hindsight(binned.mission(), o) == pytest.approx(trial_bound(p, o, ssap), abs=1e-9)
+        res = run_trial(p, make_planner("ssap"), o)
+        if res.aboard.any():  # forced where the trial misses the value: outside the binned solver's states
+            c = int(np.flatnonzero(res.aboard)[0])
+            want = rf"^deployments: carrier {p.carriers[c]} keeps {res.aboard[c]} passengers aboard; the "
+            with pytest.raises(PlanningError, match=want):
+                controlled_reward(binned, o, res.deployments, res.reward)
+            aboard += 1
+            continue
+        assert controlled_reward(binned, o, res.deployments, res.reward) == pytest.approx(
+            controlled_reward(ssap, o, res.deployments, res.reward), abs=1e-9
+        )
+    assert gaps > 40 and 0 < aboard < 15
+
+
+def test_the_penalty_of_a_trial_missing_values_has_mean_zero_exactly():
+    """Every trial of a binned mission with conflicts, one value always missing: along real planners'
+    paths the charge has mean zero (exactly, over the trials' probabilities), and no path's reward
+    minus charge is above the trial's bound."""
+    import itertools
+
+    prior = pmf([0, 1, 3], [0.3, 0.4, 0.3])
+    p = problem(prior, carriers=2, passengers=1, stages=3, overlaps=3)
+    assert np.asarray(p.conflicts.adjacency).any()
+    m = binned_mission(p, 2)
+    assert len(m.point_bins[0][0].means) == 2  # binned: two of the three values share a bin
+    adj = np.asarray(p.conflicts.adjacency, dtype=bool)
+    points = [(0, 0), (0, 2), (1, 0), (1, 1), (1, 2)]  # carrier 0 misses stage 1
+    values, probs = prior.support()
+    mean = {"ssap_conflict": 0.0, "exact_binned": 0.0}
+    for combo in itertools.product(range(len(values)), repeat=len(points)):
+        obs = np.full((2, 3), np.nan)
+        for (c, j), i in zip(points, combo, strict=True):
+            obs[c, j] = values[i]
+        weight = math.prod(probs[i] for i in combo)
+        best = binned_hindsight(m, obs)
+        for name in mean:
+            planner = make_planner(name, bins=2) if name == "exact_binned" else make_planner(name)
+            dep = run_trial(p, planner, obs).deployments
+            charge = binned_path_penalty(m, obs, dep)
+            assert set_reward(np.nan_to_num(obs), dep, adj) - charge <= best + 1e-9
+            mean[name] += weight * charge
+    assert mean == pytest.approx({"ssap_conflict": 0.0, "exact_binned": 0.0}, abs=1e-12)
+    at_gap = np.zeros((2, 3), dtype=bool)
+    at_gap[0, 1] = at_gap[1, 0] = True
+    with pytest.raises(PlanningError, match=r"^deployments: stage 1 deploys \[0\], not a feasible action$"):
+        binned_path_penalty(m, obs, at_gap)

@@ -14,11 +14,15 @@ once the next stage's values x' are seen (through their bins) and W its mean bef
 mean zero under the real priors for any non-anticipative planner (the bins have the real masses),
 so the mean over trials of the best penalised reward is at least the real optimum. The inner
 problem is a dynamic program over the solver's own states (passengers left, active deployments);
-without binning (every support within ``bins`` values) the bound is the optimum on every trial.
+without binning (every support within ``bins`` values) the bound is the optimum on every trial. A
+value the trial misses (NaN at a valid stage: the point cannot be deployed at, as in the other
+penalties) is not seen: U averages it over its bins, given the values seen (mean zero still, for a
+trial whose gaps do not depend on its values); a stage missing all its values pays no penalty.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 import numbers
 from dataclasses import dataclass, field, replace
@@ -27,6 +31,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from marsupial_deploy_ros.planning.errors import PlanningError, brief
+from marsupial_deploy_ros.planning.evaluation import deployable
 from marsupial_deploy_ros.planning.planner import register_planner
 from marsupial_deploy_ros.planning.planners.exact import (
     MAX_SUPPORT,
@@ -36,6 +41,7 @@ from marsupial_deploy_ros.planning.planners.exact import (
     cached_solver,
     known_horizons,
 )
+from marsupial_deploy_ros.planning.problem import check_passengers_fit
 
 if TYPE_CHECKING:
     from marsupial_deploy_ros.planning.priors import Prior
@@ -207,11 +213,22 @@ class _Values:
         return float(v[self.solver._indices(active, self.seen)]) if active else float(v)
 
     def seen_value(self, t: int, remaining: tuple[int, ...], active: tuple) -> float:
-        """U: the binned optimum at stage t once its values are seen (the best action's Q)."""
+        """U: the binned optimum at stage t once its values are seen (the best action's Q); the values
+        of the stage the trial misses averaged over their bins."""
         key = (t, remaining, active)
         hit = self._u.get(key)
         if hit is None:
-            hit = self._u[key] = max(q for _, q in self.solver.q_at(t, remaining, active, self.seen))
+            solver = self.solver
+            missing = [c for c in solver._observers(t, remaining) if math.isnan(self.seen[c, t])]
+            bins = [zip(*solver.supports[c][t], strict=True) for c in missing]
+            seen = self.seen.copy()
+            hit = 0.0
+            for combo in itertools.product(*bins):
+                for c, (x, _) in zip(missing, combo, strict=True):
+                    seen[c, t] = x
+                best = max(q for _, q in solver.q_at(t, remaining, active, seen))
+                hit += math.prod(p for _, p in combo) * best
+            self._u[key] = hit
         return hit
 
     def term(self, t: int, remaining: tuple[int, ...], active: tuple) -> float:
@@ -221,11 +238,23 @@ class _Values:
         return self.seen_value(t, remaining, active) - self.mean(t, remaining, active)
 
 
+def _moves(solver: ExactSolver, can: np.ndarray, t: int, remaining: tuple[int, ...], active: tuple) -> list:
+    """The solver's moves at stage t (``_transitions``) that deploy only where the trial can (``can``,
+    ``evaluation.deployable``)."""
+    return [m for m in solver._transitions(t, remaining, active) if all(can[c, t] for c in m[0])]
+
+
 def binned_hindsight(mission: BinnedMission, observations: np.ndarray, max_work: float = MAX_WORK) -> float:
-    """The best penalised reward of one real trial (C, N): max over feasible deployment sets of the
-    reward minus the penalties of the module docstring (the first stage's term included)."""
+    """The best penalised reward of one real trial (C, N): max over feasible deployment sets (every
+    passenger deployed where the trial can deploy, ``evaluation.deployable``) of the reward minus the
+    penalties of the module docstring (the first stage's term included). A carrier with fewer such
+    points than passengers is refused (PlanningError naming ``passengers.<carrier>``), as by
+    ``baselines.hindsight_solve``."""
     solver = _solver(mission, max_work)
     obs = np.asarray(observations, dtype=np.float64)
+    can = deployable(mission.problem, obs)
+    for c, carrier in enumerate(mission.problem.carriers):
+        check_passengers_fit(carrier, mission.problem.passengers[c], can[c])
     x = np.nan_to_num(obs.reshape(-1), nan=0.0)
     vals = _Values(solver, mission.observe(obs))
     memo: dict = {}
@@ -238,7 +267,7 @@ def binned_hindsight(mission: BinnedMission, observations: np.ndarray, max_work:
         if hit is not None:
             return hit
         out = -math.inf
-        for _, rem, items in solver._transitions(t, remaining, active):
+        for _, rem, items in _moves(solver, can, t, remaining, active):
             banked = sum(x[p] / (1.0 + k) for p, k, _, kept in items if not kept)
             nxt = solver.after(items)
             out = max(out, banked - vals.term(t + 1, rem, nxt) + best(t + 1, rem, nxt))
@@ -253,16 +282,26 @@ def binned_path_penalty(
     mission: BinnedMission, observations: np.ndarray, deployments: np.ndarray, max_work: float = MAX_WORK
 ) -> float:
     """The total penalty (first stage's term included) along one deployment set (C, N) of a trial:
-    its reward minus this has the planner's expected reward as its mean (a control variate)."""
+    its reward minus this has the planner's expected reward as its mean (a control variate). A set
+    that keeps passengers aboard (a planner forced where the trial misses the value) or is off the
+    solver's moves (a deployment there) is refused in one line naming ``deployments``."""
     solver = _solver(mission, max_work)
     obs = np.asarray(observations, dtype=np.float64)
+    can = deployable(mission.problem, obs)
     dep = np.asarray(deployments, dtype=bool)
+    aboard = np.asarray(mission.problem.passengers) - dep.sum(axis=1)
+    if np.any(aboard > 0):
+        c = int(np.argmax(aboard > 0))
+        raise PlanningError(
+            f"deployments: carrier {mission.problem.carriers[c]} keeps {aboard[c]} passengers aboard; "
+            "the binned penalty charges sets that deploy every passenger"
+        ) from None
     vals = _Values(solver, mission.observe(obs))
     _, remaining, active = solver.start()
     total = vals.term(0, remaining, active)
     for t in range(solver.N):
         deploy = tuple(int(c) for c in np.flatnonzero(dep[:, t]))
-        moves = {tuple(move): (rem, items) for move, rem, items in solver._transitions(t, remaining, active)}
+        moves = {tuple(move): (rem, items) for move, rem, items in _moves(solver, can, t, remaining, active)}
         if deploy not in moves:
             raise PlanningError(
                 f"deployments: stage {t} deploys {list(deploy)}, not a feasible action"
