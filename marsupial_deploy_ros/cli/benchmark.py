@@ -101,7 +101,11 @@ def _optimality_args(parser: argparse.ArgumentParser) -> None:
         help="penalty of the SubT part's bound, as in `bound --penalty` (auto; binned: --subt-bins bins)",
     )
     parser.add_argument(
-        "--subt-bins", type=int, default=d.subt_bins, metavar="K", help="bins of --subt-penalty binned (4)"
+        "--subt-bins",
+        type=int,
+        default=d.subt_bins,
+        metavar="K",
+        help=f"bins of --subt-penalty binned ({d.subt_bins})",
     )
     parser.add_argument("--skip", default="", help="comma list of parts to skip: optimality,fig42,subt")
     parser.add_argument("--json", dest="json_out", default=None, help="write the JSON here ('-' = stdout)")

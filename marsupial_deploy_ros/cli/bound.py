@@ -14,6 +14,7 @@ from marsupial_deploy_ros.cli._common import check_trial_counts, nonneg_int, pos
 
 def register(subparsers: Any) -> None:
     from marsupial_deploy_ros.experiments.bound import MAX_NODE_BUDGET, MAX_PENALTY_SCALE, NODE_BUDGET
+    from marsupial_deploy_ros.planning.planners.binned import DEFAULT_BINS, MAX_SUPPORT
 
     p = subparsers.add_parser(
         "bound",
@@ -51,9 +52,12 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--bins",
         type=pos_int,
-        default=4,
+        default=DEFAULT_BINS,
         metavar="K",
-        help="bins per prior for --penalty binned (default 4; at most 10, the exact solver's support)",
+        help=(
+            f"bins per prior for --penalty binned (default {DEFAULT_BINS}; at most {MAX_SUPPORT}, the exact "
+            "solver's support)"
+        ),
     )
     p.add_argument(
         "--penalty-scale",

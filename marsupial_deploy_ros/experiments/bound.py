@@ -38,6 +38,7 @@ from marsupial_deploy_ros.planning.errors import PlanningError, brief
 from marsupial_deploy_ros.planning.evaluation import check_observations, check_seed, run_trial, sample_trials
 from marsupial_deploy_ros.planning.planner import make_planner
 from marsupial_deploy_ros.planning.planners.baselines import PathPenalty, hindsight_solve, oracle_solve
+from marsupial_deploy_ros.planning.planners.binned import DEFAULT_BINS
 from marsupial_deploy_ros.planning.problem import Problem
 from marsupial_deploy_ros.planning.stage_view import stages_left
 
@@ -339,7 +340,7 @@ class BinnedPenalty:
     problem is a dynamic program over the binned solver's states, solved exactly on every trial."""
 
     problem: Problem
-    bins: int = 4
+    bins: int = DEFAULT_BINS
     counted: tuple = ()
 
     @property
@@ -543,7 +544,7 @@ def upper_bound(
     node_budget: int = NODE_BUDGET,
     scale: float = 1.0,
     penalty: Penalty | str = Penalty.AUTO,
-    bins: int = 4,
+    bins: int = DEFAULT_BINS,
 ) -> BoundResult:
     """The information-relaxation upper bound and the plain oracle on the same trials.
 

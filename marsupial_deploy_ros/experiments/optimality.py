@@ -45,7 +45,7 @@ from marsupial_deploy_ros.experiments.sweep import executor_for, mean_sem, run_j
 from marsupial_deploy_ros.planning.errors import PlanningError, at_least, brief
 from marsupial_deploy_ros.planning.evaluation import check_trials, decide_stage, sample_trials, stage_state
 from marsupial_deploy_ros.planning.planner import check_iterations, make_planner
-from marsupial_deploy_ros.planning.planners.binned import check_bins
+from marsupial_deploy_ros.planning.planners.binned import DEFAULT_BINS, check_bins
 from marsupial_deploy_ros.planning.planners.exact import cached_solver
 
 
@@ -65,7 +65,7 @@ class Settings:
     subt_trials: int = 30
     subt_seeds: int = 5
     subt_penalty: str = "auto"  # the SubT part's bound (experiments.bound.Penalty; "binned": subt_bins bins)
-    subt_bins: int = 4
+    subt_bins: int = DEFAULT_BINS
     skip: str = ""
     json_out: str | None = None
     markdown: str | None = None
@@ -250,7 +250,7 @@ def paired_part(
     tag: str,
     bound: bool = True,
     penalty: str = "auto",
-    bins: int = 4,
+    bins: int = DEFAULT_BINS,
 ) -> dict:
     """Planners on the same trials; paired differences against ``reference`` (a label in specs).
 

@@ -121,3 +121,31 @@ def test_the_bound_ends_at_the_last_stage_of_a_long_mission():
     vstar = exact_value(p)
     for obs in sample_trials(p, 2, 4):
         assert binned_hindsight(m, obs) == pytest.approx(vstar, rel=1e-9)
+
+
+def test_the_default_is_four_bins_for_the_planner_and_the_bound():
+    """The documented default (planners.md, bound.md, ``--bins``): four bins, in the planner and in the
+    bound's penalty, which the bound's label names."""
+    from marsupial_deploy_ros.experiments.bound import BinnedPenalty, upper_bound
+    from marsupial_deploy_ros.planning.planner import make_planner
+
+    p = Problem.stationary(["a"], 1, 2, pmf([0, 1, 2, 3, 4, 5], [1 / 6] * 6))
+    assert make_planner("exact_binned").bins == 4 and BinnedPenalty(p).bins == 4
+    assert upper_bound(p, 1, penalty="binned").penalty == "binned@4"
+
+
+def test_a_conflicting_deployment_banks_its_share_of_an_odd_value():
+    """Two carriers forced to deploy at one conflicting point each, values 3 and 3: the set banks
+    3/2 + 3/2 = 3, its charge is U0 - W0 = 3 - 2, so the bound is 2, the optimum (no binning)."""
+    import numpy as np
+
+    from marsupial_deploy_ros.planning.conflicts import Conflicts
+    from marsupial_deploy_ros.planning.planners.binned import binned_hindsight, binned_path_penalty
+    from marsupial_deploy_ros.planning.planners.exact import exact_value
+
+    conflicts = Conflicts.from_overlaps([[[0, 0], [1, 0]]], 2, 1)
+    p = Problem.stationary(2, 1, 1, pmf([1, 3], [0.5, 0.5]), conflicts)
+    m = binned_mission(p, 2)
+    obs = np.array([[3.0], [3.0]])
+    assert binned_path_penalty(m, obs, np.ones((2, 1), dtype=bool)) == pytest.approx(1.0, abs=1e-12)
+    assert binned_hindsight(m, obs) == pytest.approx(2.0, abs=1e-12) == exact_value(p)
