@@ -35,7 +35,13 @@ import numpy as np
 from marsupial_deploy_ros.experiments.sweep import mean_sem
 from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.errors import PlanningError, brief
-from marsupial_deploy_ros.planning.evaluation import check_observations, check_seed, run_trial, sample_trials
+from marsupial_deploy_ros.planning.evaluation import (
+    check_observations,
+    check_seed,
+    deployable,
+    run_trial,
+    sample_trials,
+)
 from marsupial_deploy_ros.planning.planner import make_planner
 from marsupial_deploy_ros.planning.planners.baselines import PathPenalty, hindsight_solve, oracle_solve
 from marsupial_deploy_ros.planning.planners.binned import DEFAULT_BINS
@@ -261,7 +267,7 @@ class ValuePenalty:
         phi = np.zeros((C, N, int(max(prob.passengers, default=0)) + 1, kmax + 1))
         if self.kind is Penalty.NONE:
             return PathPenalty(phi), 0.0
-        valid = np.asarray(prob.valid, dtype=bool) & np.isfinite(obs)
+        valid = deployable(prob, obs)
         n_left = stages_left(np.asarray(prob.valid, dtype=bool))
         constant = 0.0
         for c in range(C):
