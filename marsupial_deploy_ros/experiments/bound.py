@@ -35,7 +35,13 @@ import numpy as np
 from marsupial_deploy_ros.experiments.sweep import mean_sem
 from marsupial_deploy_ros.planning.conflicts import Conflicts
 from marsupial_deploy_ros.planning.errors import PlanningError, brief
-from marsupial_deploy_ros.planning.evaluation import check_observations, check_seed, run_trial, sample_trials
+from marsupial_deploy_ros.planning.evaluation import (
+    check_observations,
+    check_seed,
+    deployable,
+    run_trial,
+    sample_trials,
+)
 from marsupial_deploy_ros.planning.planner import make_planner
 from marsupial_deploy_ros.planning.planners.baselines import (
     NODE_BUDGET,
@@ -44,6 +50,7 @@ from marsupial_deploy_ros.planning.planners.baselines import (
     hindsight_solve,
     oracle_solve,
 )
+from marsupial_deploy_ros.planning.planners.binned import DEFAULT_BINS
 from marsupial_deploy_ros.planning.problem import Problem
 from marsupial_deploy_ros.planning.stage_view import stages_left
 
@@ -250,7 +257,7 @@ class ValuePenalty:
         phi = np.zeros((C, N, int(max(prob.passengers, default=0)) + 1, kmax + 1))
         if self.kind is Penalty.NONE:
             return PathPenalty(phi), 0.0
-        valid = np.asarray(prob.valid, dtype=bool) & np.isfinite(obs)
+        valid = deployable(prob, obs)
         n_left = stages_left(np.asarray(prob.valid, dtype=bool))
         constant = 0.0
         for c in range(C):
@@ -329,7 +336,7 @@ class BinnedPenalty:
     problem is a dynamic program over the binned solver's states, solved exactly on every trial."""
 
     problem: Problem
-    bins: int = 4
+    bins: int = DEFAULT_BINS
     counted: tuple = ()
 
     @property
@@ -533,7 +540,7 @@ def upper_bound(
     node_budget: int = NODE_BUDGET,
     scale: float = 1.0,
     penalty: Penalty | str = Penalty.AUTO,
-    bins: int = 4,
+    bins: int = DEFAULT_BINS,
 ) -> BoundResult:
     """The information-relaxation upper bound and the plain oracle on the same trials.
 
