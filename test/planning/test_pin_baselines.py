@@ -299,6 +299,18 @@ def test_partition_secretary_with_nothing_to_observe_takes_the_first_point(stage
     assert planner.last_info["threshold"].tolist() == [-math.inf]
 
 
+def test_partition_secretary_with_every_observed_value_missing_takes_the_first_point_after():
+    # Both points of the observation phase (int(6 / e) = 2) miss their value: nothing was seen, so
+    # the best seen is -inf and the first valid value after the phase is taken.
+    prob = Problem.stationary(1, 1, 6, poisson(3.0))
+    obs = np.array([[np.nan, np.nan, 4.0, 6.0, 9.0, 2.0]])
+    planner = make_planner("partition_secretary")
+    action = planner.decide(prob, stage_state(prob, obs, np.zeros((1, 6), dtype=bool), 2))
+    assert action.tolist() == [True]
+    assert planner.last_info["threshold"].tolist() == [-math.inf]
+    assert np.flatnonzero(run_trial(prob, make_planner("partition_secretary"), obs).deployments[0]).tolist() == [2]
+
+
 # -- the hindsight search with a path penalty, against enumeration --------------------------------------
 
 
