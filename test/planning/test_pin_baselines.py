@@ -308,7 +308,8 @@ def test_partition_secretary_with_every_observed_value_missing_takes_the_first_p
     action = planner.decide(prob, stage_state(prob, obs, np.zeros((1, 6), dtype=bool), 2))
     assert action.tolist() == [True]
     assert planner.last_info["threshold"].tolist() == [-math.inf]
-    assert np.flatnonzero(run_trial(prob, make_planner("partition_secretary"), obs).deployments[0]).tolist() == [2]
+    played = run_trial(prob, make_planner("partition_secretary"), obs)
+    assert np.flatnonzero(played.deployments[0]).tolist() == [2]
 
 
 # -- the hindsight search with a path penalty, against enumeration --------------------------------------
