@@ -815,3 +815,23 @@ def test_the_last_stage_of_a_long_partition_is_forced(name):
     planner = make_planner(name)
     assert planner.decide(prob, state).tolist() == [True]
     assert planner.last_info["threshold"].tolist() == [-math.inf]
+
+
+def test_a_penalised_search_cut_by_its_budget_counts_a_chosen_conflict_point_once():
+    # Two carriers with one passenger each; their stage-0 points (6 each) conflict, their stage-1
+    # points (5.5) do not, and a constant penalty (0.25 per carrier and stage) makes both carriers'
+    # completions dynamic programs. Cut after the root, the bound is the largest of the unexplored
+    # nodes: deploying carrier 0 at stage 0 gives 6 + (0 - 0.5) + (6 - 0.5) = 11 (the chosen point's
+    # value counted once, with the chosen points), skipping it 10.5; the optimum is 11.5 - 1 = 10.5.
+    from marsupial_deploy_ros.planning.planners.baselines import PathPenalty, hindsight_solve
+
+    prob = Problem.stationary(2, 1, 2, poisson(3.0), Conflicts.from_overlaps([[[0, 0], [1, 0]]], 2, 2))
+    obs = np.array([[6.0, 5.5], [6.0, 5.5]])
+    penalty = PathPenalty(np.full((2, 2, 2, 1), 0.25))
+    cut = hindsight_solve(prob, obs, penalty, node_budget=1)
+    assert not cut.exact
+    assert cut.value == 11.0
+    full = hindsight_solve(prob, obs, penalty)
+    assert full.exact
+    assert full.objective == full.value == 10.5
+    assert full.reward == 11.5
