@@ -11,7 +11,10 @@ a recording without decision-point topics raises `RecordingError` with one line 
 
 from __future__ import annotations
 
+import os
+import re
 import shutil
+import stat
 import tempfile
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -82,9 +85,11 @@ def write_messages(
     """Write (topic, msgtype, msg_dict_or_obj, stamp_ns) tuples to a new recording at path.
 
     Any type known to the Jazzy typestore (or ours) works, e.g. sensor_msgs/msg/PointCloud2 or
-    nav_msgs/msg/Odometry given as nested dicts. An existing path is replaced.
+    nav_msgs/msg/Odometry given as nested dicts. An existing path is replaced when it is what a
+    writer leaves (`check_replaceable`); anything else is refused before any work.
     """
     path = Path(path)
+    check_replaceable(path)
     store = typestore()
     rows: list[tuple[str, str, bytes, int]] = []
     for topic, msgtype, msg, stamp_ns in messages:
@@ -112,8 +117,48 @@ def write_messages(
     return path
 
 
+# What a rosbag2 directory holds: its metadata and storage files (sqlite3's journal files too).
+_BAG_DIR_FILE = re.compile(r"^metadata\.yaml$|\.(mcap|db3|db3-shm|db3-wal)$")
+_NOT_REPLACED = (
+    (stat.S_ISCHR, "a character device"),
+    (stat.S_ISBLK, "a block device"),
+    (stat.S_ISFIFO, "a FIFO"),
+    (stat.S_ISSOCK, "a socket"),
+)
+
+
+def check_replaceable(path: Path) -> None:
+    """Nothing at `path`, or what a writer may replace: a file, a link (the link itself is
+    replaced, never its target) or a rosbag2 directory (only metadata.yaml and storage files; or
+    empty). Anything else, a device such as /dev/null, a FIFO or a directory holding other files,
+    is a one-line RecordingError: it is never deleted."""
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        return
+    except OSError as exc:
+        raise RecordingError(f"{path}: cannot write a recording here ({exc.strerror})") from None
+    if stat.S_ISREG(st.st_mode) or stat.S_ISLNK(st.st_mode):
+        return
+    if stat.S_ISDIR(st.st_mode):
+        try:
+            names = os.listdir(path)
+        except OSError as exc:
+            raise RecordingError(f"{path}: cannot write a recording here ({exc.strerror})") from None
+        if not names or ("metadata.yaml" in names and all(_BAG_DIR_FILE.search(n) for n in names)):
+            return
+        raise RecordingError(
+            f"{path}: is a directory holding other files than a rosbag2 recording; not replaced"
+        ) from None
+    kind = next((name for test, name in _NOT_REPLACED if test(st.st_mode)), "not a regular file")
+    raise RecordingError(f"{path}: is {kind}, not a recording; not replaced") from None
+
+
 def _remove(path: Path) -> None:
-    if path.is_dir():
+    check_replaceable(path)
+    if path.is_symlink():
+        path.unlink()
+    elif path.is_dir():
         shutil.rmtree(path)
     elif path.exists():
         path.unlink()
