@@ -62,6 +62,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         # interpreter's final flush does not raise again.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
+    except OSError as exc:
+        if exc.filename is None:
+            raise
+        # A path the user gave that the system refuses (a name too long, a loop of links, ...),
+        # met by a check outside the readers' own: one line naming it.
+        from marsupial_deploy_ros.planning.errors import brief
+
+        name = brief(os.fsdecode(exc.filename), 120)
+        print(f"marsupial-deploy {args.command}: error: {name}: {exc.strerror}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

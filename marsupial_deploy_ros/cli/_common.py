@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
@@ -46,6 +47,14 @@ pos_int = checked(int, lambda v: v >= 1, ">= 1")
 nonneg_int = checked(int, lambda v: v >= 0, ">= 0")
 seed = checked(int, lambda v: v >= 0, "an integer >= 0")  # numpy generators reject negative seeds
 pos_float = checked(float, lambda v: math.isfinite(v) and v > 0, "a number > 0", show_text=True)
+
+
+def path_text(text: str) -> str:
+    """An argparse type for a file or directory name: an empty or blank one is refused ("must be a
+    path, got ''"); it would otherwise name the current directory, or be taken for "not given"."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError(f"must be a path, got {brief(text)}")
+    return text
 
 
 def _check_options(args: argparse.Namespace, names: tuple[str, ...], check: Callable[..., Any]) -> None:
@@ -111,6 +120,32 @@ def add_executor_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="run the sweep on the Dask scheduler at ADDRESS (e.g. tcp://host:8786) instead of --workers",
     )
+
+
+def check_output_file(out: str | None, option: str) -> None:
+    """Refuse, before a command does any work, an output file it could not write at its end: a
+    directory, a path whose parent is no directory, or one not writable ('-' = stdout, None = not
+    asked for). One-line PlanningError "<option>: cannot write <out>: <why>"."""
+    if not out or out == "-":
+        return
+    p = Path(out)
+    try:
+        if p.is_dir():
+            why = "is a directory"
+        elif not p.parent.is_dir():
+            why = "no such directory" if not p.parent.exists() else "its parent is not a directory"
+        elif not os.access(p if p.exists() else p.parent, os.W_OK):
+            why = "permission denied"
+        else:
+            return
+    except OSError as exc:  # e.g. a name too long
+        why = str(exc.strerror)
+    raise PlanningError(f"{option}: cannot write {brief(out, 120)}: {why}") from None
+
+
+def check_output_files(args: argparse.Namespace, *names: str) -> None:
+    """`check_output_file` for each of ``names`` (attributes of ``args``; the option is --name)."""
+    _check_options(args, names, check_output_file)
 
 
 def write_json(data: Any, out: str) -> None:

@@ -10,9 +10,12 @@ from marsupial_deploy_ros.cli._common import (
     add_executor_arguments,
     as_options,
     check_iteration_counts,
+    check_output_file,
+    check_output_files,
     check_trial_counts,
     nonneg_int,
     option_names,
+    path_text,
     pos_int,
     seed,
     write_json,
@@ -45,7 +48,9 @@ def _speed_args(p: argparse.ArgumentParser) -> None:
         help="paired 20 x 200 missions of rollout_fleet (0; ~4 min each)",
     )
     p.add_argument("--seed", type=seed, default=0, help="seed (0)")
-    p.add_argument("--json", metavar="OUT", help="also write the measured figures as JSON ('-' = stdout)")
+    p.add_argument(
+        "--json", type=path_text, metavar="OUT", help="also write the measured figures as JSON ('-' = stdout)"
+    )
 
 
 def _optimality_args(parser: argparse.ArgumentParser) -> None:
@@ -87,7 +92,9 @@ def _optimality_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--fig42-trials", type=pos_int, default=d.fig42_trials, help="Fig. 4.2 trials per overlap count (30)"
     )
-    parser.add_argument("--subt-scenario", default=None, help="SubT 3-carrier scenario (default: shipped)")
+    parser.add_argument(
+        "--subt-scenario", type=path_text, default=None, help="SubT 3-carrier scenario (default: shipped)"
+    )
     parser.add_argument(
         "--subt-trials", type=pos_int, default=d.subt_trials, help="SubT trials sampled from its priors (30)"
     )
@@ -104,8 +111,12 @@ def _optimality_args(parser: argparse.ArgumentParser) -> None:
         "--subt-bins", type=int, default=d.subt_bins, metavar="K", help="bins of --subt-penalty binned (4)"
     )
     parser.add_argument("--skip", default="", help="comma list of parts to skip: optimality,fig42,subt")
-    parser.add_argument("--json", dest="json_out", default=None, help="write the JSON here ('-' = stdout)")
-    parser.add_argument("--markdown", default=None, help="also write the Markdown table to this file")
+    parser.add_argument(
+        "--json", type=path_text, dest="json_out", default=None, help="write the JSON here ('-' = stdout)"
+    )
+    parser.add_argument(
+        "--markdown", type=path_text, default=None, help="also write the Markdown table to this file"
+    )
     parser.add_argument("--quiet", dest="progress", action="store_false", help="no progress lines on stderr")
     add_executor_arguments(parser)
 
@@ -143,14 +154,18 @@ def _comms_args(p: argparse.ArgumentParser) -> None:
         default=256,
         help=f"rollout_ssap futures (256; <= {MAX_ITERATIONS})",
     )
-    p.add_argument("--subt-scenario", default=None, help="SubT team scenario (default: shipped)")
+    p.add_argument(
+        "--subt-scenario", type=path_text, default=None, help="SubT team scenario (default: shipped)"
+    )
     p.add_argument("--scale-carriers", type=pos_int, default=20, help="carriers of the timing part (20)")
     p.add_argument("--scale-stages", type=pos_int, default=200, help="stages of the timing part (200)")
     p.add_argument("--skip", default="", help="comma list of parts to skip: fig42,subt,scale")
     p.add_argument("--workers", type=pos_int, default=1, help="processes for trials (1)")
-    p.add_argument("--json", metavar="OUT", help="write the measured figures as JSON ('-' = stdout)")
-    p.add_argument("--markdown", metavar="OUT", help="also write the Markdown table to OUT")
-    p.add_argument("--plot", metavar="PNG", help="also write the reward-vs-loss plot to PNG")
+    p.add_argument(
+        "--json", type=path_text, metavar="OUT", help="write the measured figures as JSON ('-' = stdout)"
+    )
+    p.add_argument("--markdown", type=path_text, metavar="OUT", help="also write the Markdown table to OUT")
+    p.add_argument("--plot", type=path_text, metavar="PNG", help="also write the reward-vs-loss plot to PNG")
     p.add_argument("--quiet", dest="progress", action="store_false", help="no progress lines on stderr")
 
 
@@ -158,14 +173,10 @@ def run_comms(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from marsupial_deploy_ros.experiments import decentralized
-    from marsupial_deploy_ros.planning.errors import PlanningError
 
     check_trial_counts(args, "trials")
     check_iteration_counts(args, "samples", "rollout_samples")
-    for opt in ("json", "markdown", "plot"):
-        out = getattr(args, opt)
-        if out and out != "-" and (Path(out).is_dir() or not Path(out).parent.is_dir()):
-            raise PlanningError(f"--{opt}: cannot write {out}") from None
+    check_output_files(args, "json", "markdown", "plot")
     # the Settings' checks name their fields; the user typed the options
     fields = ("trials", "samples", "rollout_samples", "overlaps", "scale_carriers", "scale_stages", "skip")
     names = {**option_names(args, *fields, "workers"), "comms.loss": "--losses", "comms.delay": "--delays"}
@@ -228,8 +239,10 @@ def register(subparsers: Any) -> None:
     lp.add_argument("--synthetic-trials", type=pos_int, default=300, help="synthetic worlds (300)")
     lp.add_argument("--hazard-trials", type=pos_int, default=2000, help="missions per hazard (2000)")
     lp.add_argument("--seed", type=seed, default=0, help="seed (0)")
-    lp.add_argument("--out", metavar="MD", help="also write the markdown tables to MD")
-    lp.add_argument("--json", metavar="OUT", help="also write the measured figures as JSON ('-' = stdout)")
+    lp.add_argument("--out", type=path_text, metavar="MD", help="also write the markdown tables to MD")
+    lp.add_argument(
+        "--json", type=path_text, metavar="OUT", help="also write the measured figures as JSON ('-' = stdout)"
+    )
     lp.set_defaults(func=run_learning)
     c = sub.add_parser("comms", help="decentralized dec_rollout vs central planners under message loss")
     _comms_args(c)
@@ -244,14 +257,7 @@ def run_speed(args: argparse.Namespace) -> int:
 
     check_trial_counts(args, "decisions", "quality_trials", "fleet_trials", "fleet_missions")
     check_iteration_counts(args, "iterations")
-    if args.json and args.json != "-":
-        from pathlib import Path
-
-        from marsupial_deploy_ros.planning.errors import PlanningError
-
-        target = Path(args.json)
-        if target.is_dir() or not target.parent.is_dir():
-            raise PlanningError(f"--json: cannot write {target}") from None
+    check_output_files(args, "json")
     rep = speed(
         args.decisions,
         args.quality_trials,
@@ -275,6 +281,7 @@ def run_learning(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.planning.errors import PlanningError
 
     check_trial_counts(args, "permutations", "synthetic_trials", "hazard_trials")
+    check_output_files(args, "out", "json")
     parts = [p.strip() for p in args.parts.split(",") if p.strip()]
     known = ("subt", "synthetic", "hazard", "bayes", "bayes_fleet", "latency", "order")
     for part in parts:
@@ -307,6 +314,8 @@ def run_optimality(args: argparse.Namespace) -> int:
     check_seed(getattr(args, "seed", 0), "--seed")  # numpy generators reject negative seeds
     check_trial_counts(args, "instances", "trials", "fig42_trials", "subt_trials", "subt_seeds")
     check_iteration_counts(args, "mcts_iterations")
+    check_output_files(args, "markdown")
+    check_output_file(args.json_out, "--json")
     settings = optimality_settings(args)
     fields = ("fig42_overlaps", "skip", "subt_penalty", "subt_bins", "planners", "closed_loop", "workers")
     with as_options(option_names(args, *fields)):  # the checks name Settings fields, the user typed options

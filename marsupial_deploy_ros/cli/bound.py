@@ -9,7 +9,16 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from marsupial_deploy_ros.cli._common import check_trial_counts, nonneg_int, pos_int, seed, write_json
+from marsupial_deploy_ros.cli._common import (
+    as_options,
+    check_output_files,
+    check_trial_counts,
+    nonneg_int,
+    path_text,
+    pos_int,
+    seed,
+    write_json,
+)
 
 
 def register(subparsers: Any) -> None:
@@ -25,7 +34,7 @@ def register(subparsers: Any) -> None:
             "hindsight oracle on the same trials is printed for comparison."
         ),
     )
-    p.add_argument("scenario", metavar="SCENARIO", help="scenario YAML or JSON file")
+    p.add_argument("scenario", type=path_text, metavar="SCENARIO", help="scenario YAML or JSON file")
     p.add_argument("--trials", type=pos_int, default=100, metavar="K", help="sampled trials (default 100)")
     p.add_argument("--seed", type=seed, default=0, help="seed of the sampled trials (default 0)")
     p.add_argument(
@@ -65,27 +74,37 @@ def register(subparsers: Any) -> None:
             f"|S| at most {MAX_PENALTY_SCALE:g})"
         ),
     )
-    p.add_argument("--json", metavar="OUT", help="write JSON to OUT ('-' = stdout) instead of the summary")
+    p.add_argument(
+        "--json",
+        type=path_text,
+        metavar="OUT",
+        help="write JSON to OUT ('-' = stdout) instead of the summary",
+    )
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.experiments.bound import check_node_budget, check_penalty_scale, upper_bound
     from marsupial_deploy_ros.io.specs import load_scenario
+    from marsupial_deploy_ros.planning.planners.binned import check_bins
 
     check_trial_counts(args, "trials")
+    check_output_files(args, "json")
     check_node_budget(args.node_budget, "--node-budget")
     check_penalty_scale(args.penalty_scale, "--penalty-scale")
+    with as_options({"bins": "--bins"}):
+        check_bins(args.bins)  # given, it must be valid even when --penalty does not use it
     scenario = load_scenario(args.scenario)
-    result = upper_bound(
-        scenario.problem,
-        args.trials,
-        args.seed,
-        node_budget=args.node_budget,
-        scale=args.penalty_scale,
-        penalty=args.penalty,
-        bins=args.bins,
-    )
+    with as_options({"penalty": "--penalty", "bins": "--bins"}):
+        result = upper_bound(
+            scenario.problem,
+            args.trials,
+            args.seed,
+            node_budget=args.node_budget,
+            scale=args.penalty_scale,
+            penalty=args.penalty,
+            bins=args.bins,
+        )
     data = {"scenario": scenario.source, "seed": args.seed, **result.as_dict()}
     if args.json:
         write_json(data, args.json)

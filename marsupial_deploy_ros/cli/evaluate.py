@@ -14,9 +14,13 @@ import numpy as np
 
 from marsupial_deploy_ros.cli._common import (
     ProgressBar,
+    as_options,
     check_iteration_counts,
+    check_output_files,
     check_time_budgets,
     check_trial_counts,
+    option_names,
+    path_text,
     pos_float,
     pos_int,
     seed,
@@ -37,7 +41,7 @@ def register(subparsers: Any) -> None:
             "each trial's deployments."
         ),
     )
-    p.add_argument("scenario", metavar="SCENARIO", help="scenario YAML or JSON file")
+    p.add_argument("scenario", type=path_text, metavar="SCENARIO", help="scenario YAML or JSON file")
     p.add_argument(
         "--algorithm", "-a", required=True, metavar="ALG", help="planner name (e.g. mcts_ssap, ssap)"
     )
@@ -70,7 +74,12 @@ def register(subparsers: Any) -> None:
         ),
     )
     p.add_argument("--workers", type=pos_int, default=1, help="processes for trials (default 1)")
-    p.add_argument("--json", metavar="OUT", help="write JSON to OUT ('-' = stdout) instead of the summary")
+    p.add_argument(
+        "--json",
+        type=path_text,
+        metavar="OUT",
+        help="write JSON to OUT ('-' = stdout) instead of the summary",
+    )
     p.set_defaults(func=run)
 
 
@@ -136,6 +145,7 @@ def run(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.planning.planner import load_planners, make_planner
 
     check_trial_counts(args, "trials")
+    check_output_files(args, "json")
     check_iteration_counts(args, "iterations")
     check_time_budgets(args, "time_budget")
     scenario = load_scenario(args.scenario)
@@ -152,9 +162,14 @@ def run(args: argparse.Namespace) -> int:
                 "(decentralized: dec_rollout)"
             ) from None
     # Check the algorithm name and budget before sampling anything.
-    make_planner(
-        args.algorithm, seed=args.seed, iterations=args.iterations, time_budget=args.time_budget, **options
-    )
+    with as_options(option_names(args, "algorithm", "iterations", "time_budget")):
+        make_planner(
+            args.algorithm,
+            seed=args.seed,
+            iterations=args.iterations,
+            time_budget=args.time_budget,
+            **options,
+        )
     trials = build_trials(scenario, args.trials, args.seed)
     if not trials:
         raise PlanningError("trials: nothing to evaluate") from None

@@ -7,6 +7,8 @@ from typing import Any
 
 import numpy as np
 
+from marsupial_deploy_ros.cli._common import path_text
+
 # Same as planning.fitting.FIT_FAMILIES / CMP_METHODS (a test checks), kept here so that building the
 # parser does not import scipy.optimize.
 FIT_FAMILIES = ("poisson", "cmp", "histogram")
@@ -26,7 +28,7 @@ def register(subparsers: Any) -> None:
             "its directory; the values of the valid DecisionPoint messages)."
         ),
     )
-    p.add_argument("file", metavar="FILE", help="values source")
+    p.add_argument("file", type=path_text, metavar="FILE", help="values source")
     p.add_argument("--family", required=True, choices=FIT_FAMILIES, help="prior family to fit")
     p.add_argument(
         "--method",
@@ -42,15 +44,21 @@ def register(subparsers: Any) -> None:
         help="emit the uncertain (learning) form, trusting the fit like WEIGHT observations: poisson -> "
         "poisson_gamma, histogram -> dirichlet, cmp -> cmp_refit",
     )
-    p.add_argument("--json", metavar="OUT", help="write the fitted prior spec as JSON to OUT ('-' = stdout)")
+    p.add_argument(
+        "--json",
+        type=path_text,
+        metavar="OUT",
+        help="write the fitted prior spec as JSON to OUT ('-' = stdout)",
+    )
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from marsupial_deploy_ros.cli._common import as_options, write_json
+    from marsupial_deploy_ros.cli._common import as_options, check_output_files, write_json
     from marsupial_deploy_ros.io.values import load_values
     from marsupial_deploy_ros.planning.fitting import fit_prior, hyperprior_of
 
+    check_output_files(args, "json")
     values = load_values(args.file, args.column)
     prior = fit_prior(values, args.family, args.method)
     if args.hyperprior is not None:

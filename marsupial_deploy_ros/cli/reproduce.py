@@ -12,6 +12,7 @@ from marsupial_deploy_ros.cli._common import (
     add_executor_arguments,
     check_iteration_counts,
     check_trial_counts,
+    path_text,
     pos_int,
     seed,
 )
@@ -52,7 +53,9 @@ def register(subparsers: Any) -> None:
     )
     add_executor_arguments(p)
     p.add_argument("--seed", type=seed, default=0, help="seed (default 0)")
-    p.add_argument("--out", default="out/reproduce", help="output directory (default out/reproduce)")
+    p.add_argument(
+        "--out", type=path_text, default="out/reproduce", help="output directory (default out/reproduce)"
+    )
     p.add_argument(
         "--mcts-option",
         action="append",

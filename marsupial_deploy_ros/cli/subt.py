@@ -21,6 +21,7 @@ from marsupial_deploy_ros.cli._common import (
     check_trial_counts,
     checked,
     option_names,
+    path_text,
     seed,
 )
 
@@ -55,11 +56,24 @@ def register(subparsers: Any) -> None:
             "stages, overlaps within --conflict-radius), each with a companion scenario YAML."
         ),
     )
-    p.add_argument("--scan", required=True, help="survey scan (.pcd, .pcd.zip, .npy or x y z text)")
-    p.add_argument("--waypoints", required=True, help="DARPA artifact YAML (artifacts: [{type, position}])")
-    p.add_argument("--out", required=True, help="directory for the recordings (.mcap)")
-    p.add_argument("--scenario-dir", help="directory for the companion scenarios (default: --out)")
-    p.add_argument("--raw-bag", help="where to keep the raw LiDAR MCAP (default: a temporary file, deleted)")
+    p.add_argument(
+        "--scan", type=path_text, required=True, help="survey scan (.pcd, .pcd.zip, .npy or x y z text)"
+    )
+    p.add_argument(
+        "--waypoints",
+        type=path_text,
+        required=True,
+        help="DARPA artifact YAML (artifacts: [{type, position}])",
+    )
+    p.add_argument("--out", type=path_text, required=True, help="directory for the recordings (.mcap)")
+    p.add_argument(
+        "--scenario-dir", type=path_text, help="directory for the companion scenarios (default: --out)"
+    )
+    p.add_argument(
+        "--raw-bag",
+        type=path_text,
+        help="where to keep the raw LiDAR MCAP (default: a temporary file, deleted)",
+    )
     p.add_argument(
         "--z-max", type=float, default=-4.0, help="keep waypoints below this z (Alpha lower floor)"
     )
@@ -106,13 +120,16 @@ def register(subparsers: Any) -> None:
         ),
     )
     q.add_argument(
-        "bag", metavar="BAG", help="rosbag2 directory, .mcap or .db3 (ROS 1 bags: convert with rosbags)"
+        "bag",
+        type=path_text,
+        metavar="BAG",
+        help="rosbag2 directory, .mcap or .db3 (ROS 1 bags: convert with rosbags)",
     )
     q.add_argument("--cloud-topic", action="append", required=True, help="sensor_msgs/PointCloud2 topic")
     q.add_argument("--odom-topic", action="append", required=True, help="nav_msgs/Odometry topic")
     q.add_argument("--carrier-id", action="append", help="carrier id per pair (default r1, r2, ...)")
-    q.add_argument("--out", required=True, help="DecisionPoint recording to write (.mcap)")
-    q.add_argument("--scenario", help="also write a companion scenario YAML here")
+    q.add_argument("--out", type=path_text, required=True, help="DecisionPoint recording to write (.mcap)")
+    q.add_argument("--scenario", type=path_text, help="also write a companion scenario YAML here")
     q.add_argument("--passengers", type=_count, default=3, help="passengers per carrier (scenario, messages)")
     q.add_argument("--sensor-height", type=float, default=0.6, help="sensor above the odometry pose (m)")
     q.add_argument(
@@ -143,9 +160,22 @@ def register(subparsers: Any) -> None:
             "launch-schedule variants."
         ),
     )
-    r.add_argument("--data", help="directory with the subt_alpha_*.mcap recordings (default: shipped data)")
-    r.add_argument("--out", default="out/subt", help="directory for tables (Markdown, JSON) and the map PNG")
-    r.add_argument("--scan", help="survey scan for the map background (default: ../shared/subt if present)")
+    r.add_argument(
+        "--data",
+        type=path_text,
+        help="directory with the subt_alpha_*.mcap recordings (default: shipped data)",
+    )
+    r.add_argument(
+        "--out",
+        type=path_text,
+        default="out/subt",
+        help="directory for tables (Markdown, JSON) and the map PNG",
+    )
+    r.add_argument(
+        "--scan",
+        type=path_text,
+        help="survey scan for the map background (default: ../shared/subt if present)",
+    )
     r.add_argument("--passengers", type=_count, nargs="+", default=[1, 2, 3, 4, 5], help="chapter 3 R values")
     r.add_argument("--team-passengers", type=_count, default=2, help="chapter 4 passengers per carrier")
     r.add_argument(
@@ -185,6 +215,7 @@ def run_recordings(args: argparse.Namespace) -> int:
 
 
 def _recordings(args: argparse.Namespace, carriers: tuple[str, ...]) -> int:
+    from marsupial_deploy_ros.io.bags import check_replaceable
     from marsupial_deploy_ros.subt.frontiers import FrontierRule
     from marsupial_deploy_ros.subt.lidar import LidarModel
     from marsupial_deploy_ros.subt.pipeline import (
@@ -195,6 +226,8 @@ def _recordings(args: argparse.Namespace, carriers: tuple[str, ...]) -> int:
         stages_summary,
     )
 
+    if args.raw_bag is not None:
+        check_replaceable(Path(args.raw_bag))  # before the scan is read
     config = PipelineConfig(
         resolution=args.resolution,
         counter_resolution=args.counter_resolution,
@@ -247,7 +280,7 @@ def _recordings(args: argparse.Namespace, carriers: tuple[str, ...]) -> int:
 
 
 def run_frontier_counts(args: argparse.Namespace) -> int:
-    from marsupial_deploy_ros.io.bags import write_decision_points
+    from marsupial_deploy_ros.io.bags import check_replaceable, write_decision_points
     from marsupial_deploy_ros.planning.conflicts import check_points
     from marsupial_deploy_ros.subt.bags import Stream
     from marsupial_deploy_ros.subt.counter import (
@@ -262,6 +295,7 @@ def run_frontier_counts(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.subt.lidar import check_range
     from marsupial_deploy_ros.subt.pipeline import histogram_spec, scenario_dict, write_scenario
 
+    check_replaceable(Path(args.out))  # before the bag is read, not after the counting
     clouds, odoms = args.cloud_topic, args.odom_topic
     if len(clouds) != len(odoms):
         raise SubtError(f"--cloud-topic: {len(clouds)} given but {len(odoms)} --odom-topic") from None

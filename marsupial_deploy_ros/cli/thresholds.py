@@ -6,7 +6,7 @@ import argparse
 import math
 from typing import Any
 
-from marsupial_deploy_ros.cli._common import nonneg_int, write_json
+from marsupial_deploy_ros.cli._common import as_options, check_output_files, nonneg_int, path_text, write_json
 from marsupial_deploy_ros.planning.errors import PlanningError, brief
 
 
@@ -39,7 +39,9 @@ def register(subparsers: Any) -> None:
         help="with an uncertain prior (poisson_gamma, dirichlet, cmp_refit, normal_gamma): the values seen "
         "so far; the thresholds are those of the posterior predictive",
     )
-    p.add_argument("--json", metavar="OUT", help="write JSON to OUT ('-' = stdout) instead of the table")
+    p.add_argument(
+        "--json", type=path_text, metavar="OUT", help="write JSON to OUT ('-' = stdout) instead of the table"
+    )
     p.set_defaults(func=run)
 
 
@@ -67,10 +69,12 @@ def run(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.planning.horizon import KNOWN
     from marsupial_deploy_ros.planning.ssap import compute_thresholds
 
-    prior = load_prior_arg(args.prior)
+    check_output_files(args, "json")
+    with as_options({"prior": "--prior"}):
+        prior = load_prior_arg(args.prior)
     if args.passengers > args.stages:
         raise PlanningError(
-            f"passengers: {brief(args.passengers)} passengers but only {brief(args.stages)} stages"
+            f"--passengers: {brief(args.passengers)} passengers but only {brief(args.stages)} --stages"
         ) from None
     if args.observed is not None:
         if not hasattr(prior, "posterior"):
@@ -84,7 +88,8 @@ def run(args: argparse.Namespace) -> int:
         prior = prior.posterior(seen)
     horizon = hazard_from_text(args.hazard) if args.hazard is not None else KNOWN
     survival = None if horizon.known else horizon.survival(np.ones(args.stages, dtype=bool))
-    th = compute_thresholds(prior, args.stages, args.passengers, survival=survival)
+    with as_options({"stages": "--stages", "passengers": "--passengers"}):
+        th = compute_thresholds(prior, args.stages, args.passengers, survival=survival)
     if args.json:
         data = th.as_dict()
         data.update({"prior": prior.to_spec(), "stages": args.stages, "passengers": args.passengers})

@@ -552,11 +552,10 @@ def check(args: Settings) -> Checked:
         raise PlanningError(
             f"subt_penalty: must be one of {choices}, got {brief(args.subt_penalty)}"
         ) from None
-    if subt_penalty is Penalty.BINNED:
-        try:
-            check_bins(args.subt_bins)
-        except PlanningError as exc:
-            raise PlanningError(f"subt_{exc}") from None  # "subt_bins: must be ..."
+    try:  # given, it must be valid even when the penalty is not binned
+        check_bins(args.subt_bins)
+    except PlanningError as exc:
+        raise PlanningError(f"subt_{exc}") from None  # "subt_bins: must be ..."
     return Checked(
         frozenset(skip),
         subt_penalty,

@@ -329,8 +329,9 @@ def load_yaml(text: str, where: str = "YAML text") -> Any:
     yaml = _yaml()
     if _LOADER is None:
         _LOADER = _loader_class()
-    loader = _LOADER(text)
+    loader = None
     try:
+        loader = _LOADER(text)  # the reader refuses a control character here, before any parsing
         data = loader.get_single_data()
     except _Limit as exc:
         at = f" at line {exc.line}" if exc.line is not None else ""
@@ -339,9 +340,12 @@ def load_yaml(text: str, where: str = "YAML text") -> Any:
         mark = getattr(exc, "problem_mark", None)
         at = f" at line {mark.line + 1}" if mark is not None else ""
         problem = getattr(exc, "problem", None) or "parse error"
+        if isinstance(exc, yaml.reader.ReaderError):  # a control character: no mark, its offset instead
+            at, problem = f" at character {exc.position}", f"unacceptable character #x{exc.character:04x}"
         raise FileError(f"{where}: invalid YAML{at}: {_clip(problem)}") from None
     except (ValueError, RecursionError, OverflowError) as exc:  # e.g. an integer beyond the digit limit
         raise FileError(f"{where}: invalid YAML: {_clip(str(exc))}") from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
     return check_numbers(data, where)

@@ -111,7 +111,7 @@ NEGATIVE = "-10000000000000000...0000000000000000000"
             ["--stages", BIG, "--passengers", "2"],
             f"stages: a {SHOWN} x 2 threshold table is too large (limit 50000000 cells)",
         ),
-        (["--stages", "3", "--passengers", BIG], f"passengers: {SHOWN} passengers but only 3 stages"),
+        (["--stages", "3", "--passengers", BIG], f"--passengers: {SHOWN} passengers but only 3 --stages"),
     ],
 )
 def test_a_huge_integer_option_is_quoted_briefly(argv, message, capsys):
