@@ -143,6 +143,21 @@ def check_output_file(out: str | None, option: str) -> None:
     raise PlanningError(f"{option}: cannot write {brief(out, 120)}: {why}") from None
 
 
+def check_image_format(out: str, option: str) -> None:
+    """An image file name whose suffix matplotlib can write (none = its default, PNG); else a
+    one-line PlanningError naming `option`, before the run whose end draws the image."""
+    suffix = Path(out).suffix.lstrip(".").lower()
+    if not suffix:
+        return
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    formats = FigureCanvasBase.get_supported_filetypes()
+    if suffix not in formats:
+        raise PlanningError(
+            f"{option}: cannot draw a .{brief(suffix)[1:-1]} image (formats: {', '.join(sorted(formats))})"
+        ) from None
+
+
 def check_output_files(args: argparse.Namespace, *names: str) -> None:
     """`check_output_file` for each of ``names`` (attributes of ``args``; the option is --name)."""
     _check_options(args, names, check_output_file)

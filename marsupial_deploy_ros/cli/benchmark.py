@@ -9,6 +9,7 @@ from typing import Any
 from marsupial_deploy_ros.cli._common import (
     add_executor_arguments,
     as_options,
+    check_image_format,
     check_iteration_counts,
     check_output_file,
     check_output_files,
@@ -177,6 +178,8 @@ def run_comms(args: argparse.Namespace) -> int:
     check_trial_counts(args, "trials")
     check_iteration_counts(args, "samples", "rollout_samples")
     check_output_files(args, "json", "markdown", "plot")
+    if args.plot:
+        check_image_format(args.plot, "--plot")
     # the Settings' checks name their fields; the user typed the options
     fields = ("trials", "samples", "rollout_samples", "overlaps", "scale_carriers", "scale_stages", "skip")
     names = {**option_names(args, *fields, "workers"), "comms.loss": "--losses", "comms.delay": "--delays"}
@@ -301,7 +304,8 @@ def run_learning(args: argparse.Namespace) -> int:
     if args.out:
         from pathlib import Path
 
-        Path(args.out).write_text(text + "\n", encoding="utf-8")
+        # the text echoes the command line: a non-UTF-8 path in it is written back as its bytes
+        Path(args.out).write_text(text + "\n", encoding="utf-8", errors="surrogateescape")
     if args.json:
         write_json(results, args.json)
     return 0

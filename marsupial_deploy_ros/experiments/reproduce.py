@@ -416,7 +416,8 @@ def parse_figures(text: str) -> tuple[str, ...]:
     bad = [f for f in figs if f not in FIGURES]
     if bad or not figs:
         raise PlanningError(
-            f"--figures: unknown figure(s) {', '.join(bad) or '(none)'} (known: {', '.join(FIGURES)})"
+            f"--figures: unknown figure(s) {brief(', '.join(bad)) if bad else '(none)'} "
+            f"(known: {', '.join(FIGURES)})"
         )
     out = set(figs)
     if "3.3" in out or "3.4" in out:

@@ -181,3 +181,27 @@ def test_the_recording_writer_replaces_only_a_file_a_link_or_a_recording(tmp_pat
     with pytest.raises(RecordingError, match=r"holding other files than a rosbag2 recording; not replaced$"):
         write_decision_points(bag, [record])
     assert (bag / "notes.txt").read_text() == "mine"
+
+
+def test_a_plot_format_matplotlib_cannot_draw_is_refused_before_the_run(tmp_path, capfd):
+    # was: the whole benchmark, then matplotlib's ValueError as a traceback
+    run = run_main(["benchmark", "comms", "--plot", str(tmp_path / "plot.yaml"), "--quiet"], capfd)
+    line = one_error_line(run, "benchmark")
+    assert line.startswith("--plot: cannot draw a .yaml image (formats: ") and "png" in line
+
+
+def test_an_unknown_figure_is_quoted_briefly(capfd):
+    line = one_error_line(run_main(["reproduce", "--figures", "x" * 5000], capfd), "reproduce")
+    assert line.startswith("--figures: unknown figure(s) 'xxx") and len(line) < 200
+
+
+def test_the_learning_tables_keep_a_non_utf8_path_of_the_command_line(tmp_path, capfd, monkeypatch):
+    import os
+    import sys
+
+    out = os.fsdecode(os.fsencode(str(tmp_path)) + b"/\xff.md")  # as Python gives such an argv
+    argv = ["benchmark", "learning", "--parts", "synthetic", "--synthetic-trials", "2", "--out", out]
+    monkeypatch.setattr(sys, "argv", ["marsupial-deploy", *argv])
+    run = run_main(argv, capfd)
+    assert run.returncode == 0, run.stderr  # was: UnicodeEncodeError writing the tables
+    assert b"\xff.md" in (tmp_path / os.fsdecode(b"\xff.md")).read_bytes()

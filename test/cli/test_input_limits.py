@@ -43,7 +43,7 @@ def test_the_node_budget_limit_is_accepted_and_in_the_help(capfd):
     [
         ("--overlaps", "0-1000000000000", "--overlaps: values must be in 0..20000, got '0-1000000000000'"),
         ("--carriers", "2-3000", "--carriers: values must be in 1..2000, got '2-3000'"),
-        ("--figures", "9.9", "--figures: unknown figure(s) 9.9 (known: 3.3, 3.4, 4.2, 4.3)"),
+        ("--figures", "9.9", "--figures: unknown figure(s) '9.9' (known: 3.3, 3.4, 4.2, 4.3)"),
         ("--mcts-option", "normalize=x", "--mcts-option: normalize: must be one of deployment, sum, got 'x'"),
         ("--mcts-option", "depth=2", "--mcts-option: depth: unknown option for mcts_ssap (known: "),
         ("--mcts-option", "c=-1", "--mcts-option: exploration: must be in (0, 1000000], got -1.0"),
