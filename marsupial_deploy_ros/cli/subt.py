@@ -31,6 +31,15 @@ _nonneg = checked(float, lambda v: v >= 0, ">= 0", show_text=True)
 _count = checked(int, lambda v: v >= 1, ">= 1", show_text=True)
 
 
+# The frontier rule's and map's fields as their errors name them, and the options the user typed.
+FRONTIER_OPTIONS = {
+    "frontier.radius": "--radius",
+    "radius": "--radius",
+    "frontier.above/below": "--above/--below",
+    "counter-resolution": "--counter-resolution",
+}
+
+
 def _frontier_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--radius", type=_positive, default=10.0, help="value radius around the robot (m; thesis 10)"
@@ -206,7 +215,7 @@ def run_recordings(args: argparse.Namespace) -> int:
     names = {f"lidar.{f}": f"--{f.replace('_', '-')}" for f in ("horizontal", "channels", "max_range")}
     names["lidar.horizontal x lidar.channels"] = "--horizontal x --channels"
     names |= option_names(args, "resolution", "scan_spacing", "speed", "interval", "stages")
-    names |= {"counter-resolution": "--counter-resolution", "speed": "--speed/--stagger"}
+    names |= FRONTIER_OPTIONS | {"speed": "--speed/--stagger"}
     with as_options(names):
         from marsupial_deploy_ros.subt.counter import IntervalStages
 
@@ -281,7 +290,11 @@ def _recordings(args: argparse.Namespace, carriers: tuple[str, ...]) -> int:
 
 def run_frontier_counts(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.io.bags import check_replaceable, write_decision_points
+    from marsupial_deploy_ros.mission.config import _check_carrier_id
+    from marsupial_deploy_ros.mission.errors import MissionError
     from marsupial_deploy_ros.planning.conflicts import check_points
+    from marsupial_deploy_ros.planning.errors import brief
+    from marsupial_deploy_ros.planning.problem import MAX_STAGES
     from marsupial_deploy_ros.subt.bags import Stream
     from marsupial_deploy_ros.subt.counter import (
         IntervalStages,
@@ -302,20 +315,28 @@ def run_frontier_counts(args: argparse.Namespace) -> int:
     ids = args.carrier_id or [f"r{i + 1}" for i in range(len(clouds))]
     if len(ids) != len(clouds):
         raise SubtError(f"--carrier-id: {len(ids)} given for {len(clouds)} cloud/odom pairs") from None
+    for carrier in ids:  # it names the recording's topics: the nodes' rule for a carrier id
+        try:
+            _check_carrier_id(carrier, "--carrier-id")
+        except MissionError as exc:
+            raise SubtError(f"--carrier-id: {str(exc).partition(': ')[2]}") from None
+    if args.passengers > MAX_STAGES:
+        raise SubtError(f"--passengers: must be <= {MAX_STAGES}, got {brief(args.passengers)}") from None
     check_points(len(clouds), args.stages, "--stages")
     check_range(args.max_range, "--max-range")
     if args.interval is not None:
         with as_options({"interval": "--interval", "stages": "--stages"}):
             IntervalStages(args.interval, args.stages)  # before the bag is read
     streams = [Stream(c, cl, od) for c, cl, od in zip(ids, clouds, odoms, strict=True)]
-    tracks = count_frontiers(
-        args.bag,
-        streams,
-        resolution=args.counter_resolution,
-        rule=FrontierRule(args.radius, args.above, args.below),
-        sensor_height=args.sensor_height,
-        max_range=args.max_range,
-    )
+    with as_options(FRONTIER_OPTIONS | {"sensor-height": "--sensor-height"}):
+        tracks = count_frontiers(
+            args.bag,
+            streams,
+            resolution=args.counter_resolution,
+            rule=FrontierRule(args.radius, args.above, args.below),
+            sensor_height=args.sensor_height,
+            max_range=args.max_range,
+        )
     if len(tracks) == 1 and args.interval is None:
         schedule = by_distance(tracks[0], args.spacing)
     else:

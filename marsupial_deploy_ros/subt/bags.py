@@ -9,6 +9,7 @@ odometry pose at or before its header stamp. Clouds are in the sensor frame, whi
 from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -140,7 +141,10 @@ class Stream:
     odom_topic: str
 
 
-def _open(path: Path):
+@contextmanager
+def _open(path: Path) -> Iterator[Any]:
+    """An opened AnyReader of `path`: a damaged or unreadable recording (rosbags reads its metadata
+    and summary on opening) is one SubtError line naming it."""
     from rosbags.highlevel import AnyReader
 
     from marsupial_deploy_ros.io.messages import typestore
@@ -148,9 +152,14 @@ def _open(path: Path):
     if not path.exists():
         raise SubtError(f"bag: no such recording {path}") from None
     try:
-        return AnyReader([path], default_typestore=typestore())
-    except Exception as exc:
+        reader = AnyReader([path], default_typestore=typestore())
+        reader.open()
+    except Exception as exc:  # rosbags raises several types (AnyReaderError, YAML, sqlite3, OSError)
         raise SubtError(f"bag: cannot open {path} ({' '.join(str(exc).split())[:150]})") from None
+    try:
+        yield reader
+    finally:
+        reader.close()
 
 
 def _connections(reader: Any, path: Path, topic: str, msgtype: str) -> list:

@@ -9,6 +9,7 @@ this per-scan track: every `spacing` metres of travelled path (thesis chapter 3)
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -48,9 +49,17 @@ def count_frontiers(
     max_range: float = 20.0,
 ) -> list[ValueTrack]:
     """Per-scan frontier values of every carrier of a raw recording (one map per carrier)."""
-    if not resolution > 0:
-        raise SubtError(f"resolution: must be > 0, got {resolution}") from None
+    if not (resolution > 0 and math.isfinite(resolution)):
+        raise SubtError(f"counter-resolution: must be a finite number > 0, got {resolution}") from None
+    if not math.isfinite(sensor_height):
+        raise SubtError(f"sensor-height: must be a finite number, got {sensor_height}") from None
     rule = rule or FrontierRule()
+    side = 2 * (math.ceil(rule.radius / resolution) + 2) + 3  # the box a value counts in (KnowledgeMap.value)
+    if side**3 > MAX_MAP_CELLS:
+        raise SubtError(
+            f"radius: a {rule.radius:g} m value radius counts in {side**3:.2e} cells per value on a "
+            f"{resolution:g} m counter-resolution map (limit {MAX_MAP_CELLS:.0e})"
+        ) from None
     if len({s.carrier for s in streams}) != len(streams):
         raise SubtError("carriers: each cloud/odom pair needs its own carrier id") from None
     odom = odometry_positions(bag, streams)
@@ -63,7 +72,7 @@ def count_frontiers(
         box = np.concatenate([pos - reach, pos + reach])
         extent = (box.max(axis=0) - box.min(axis=0)) / resolution + 1
         cells = float(np.prod(extent))
-        if cells > MAX_MAP_CELLS:
+        if not cells <= MAX_MAP_CELLS:
             raise SubtError(
                 f"counter-resolution: a {resolution} m map of {s.carrier}'s area needs {cells:.2e} cells "
                 f"(limit {MAX_MAP_CELLS:.0e}); use a coarser resolution"

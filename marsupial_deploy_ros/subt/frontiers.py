@@ -11,6 +11,7 @@ openings a drone can use and the ground carrier cannot.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,9 +30,9 @@ class FrontierRule:
     below: float = 0.1
 
     def __post_init__(self) -> None:
-        if not self.radius > 0:
-            raise SubtError(f"frontier.radius: must be > 0, got {self.radius}") from None
-        if self.above < 0 or self.below < 0:
+        if not (self.radius > 0 and math.isfinite(self.radius)):
+            raise SubtError(f"frontier.radius: must be a finite number > 0, got {self.radius}") from None
+        if not (self.above >= 0 and self.below >= 0):  # NaN too
             raise SubtError("frontier.above/below: must be >= 0") from None
 
 

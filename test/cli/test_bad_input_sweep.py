@@ -205,3 +205,47 @@ def test_the_learning_tables_keep_a_non_utf8_path_of_the_command_line(tmp_path, 
     run = run_main(argv, capfd)
     assert run.returncode == 0, run.stderr  # was: UnicodeEncodeError writing the tables
     assert b"\xff.md" in (tmp_path / os.fsdecode(b"\xff.md")).read_bytes()
+
+
+FRONTIER = ["frontier-counts", "--cloud-topic", "/r1/lidar/points", "--odom-topic", "/r1/odom"]
+
+
+@pytest.mark.parametrize(
+    ("argv", "line"),
+    [
+        (["--radius", "inf"], "--radius: must be a finite number > 0, got inf"),
+        (
+            ["--radius", "1e3"],
+            "--radius: a 1000 m value radius counts in 6.43e+10 cells per value on a 0.5 m",
+        ),
+        (["--sensor-height", "nan"], "--sensor-height: must be a finite number, got nan"),
+        (["--counter-resolution", "inf"], "--counter-resolution: must be a finite number > 0, got inf"),
+        (["--passengers", str(10**30)], "--passengers: must be <= 1000000, got 1000000000000000000"),
+        (["--carrier-id", "a,,b"], "--carrier-id: carrier id 'a,,b' is not a ROS name token"),
+        (["--carrier-id", ""], "--carrier-id: empty carrier id"),
+    ],
+)
+def test_frontier_counts_refuses_a_value_it_cannot_count_with(argv, line, tmp_path, capfd):
+    # was: numpy's OverflowError / ValueError / a 60 GiB allocation as a traceback, or an empty carrier id
+    # written into the recording's topics; all refused before the bag is read
+    bag = tmp_path / "absent.mcap"
+    bag.write_bytes(b"")
+    run = run_main([FRONTIER[0], str(bag), *FRONTIER[1:], "--out", str(tmp_path / "o.mcap"), *argv], capfd)
+    assert one_error_line(run, "frontier-counts").startswith(line)
+
+
+@pytest.mark.parametrize(
+    ("content", "why"),
+    [
+        (b"", "seems to be empty"),
+        (b"\x89MCAP0\r\n" + b"\x00" * 40, "Unexpected record"),
+        (b"garbage" * 100, "File magic is invalid"),
+    ],
+)
+def test_a_damaged_raw_bag_is_one_line(content, why, tmp_path, capfd):
+    # was: rosbags' AnyReaderError as a traceback (the reader opens its file on entering its context)
+    bag = tmp_path / "raw.mcap"
+    bag.write_bytes(content)
+    run = run_main([FRONTIER[0], str(bag), *FRONTIER[1:], "--out", str(tmp_path / "o.mcap")], capfd)
+    line = one_error_line(run, "frontier-counts")
+    assert line.startswith(f"bag: cannot open {bag} (") and why in line
