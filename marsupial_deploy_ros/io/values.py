@@ -113,6 +113,8 @@ def load_values(source: Any, column: str | None = None) -> np.ndarray:
             raise PlanningError(f"{p}: a recording has no columns (drop --column)") from None
         values = values_from_recording(p)
     elif p.suffix.lower() in (".yaml", ".yml", ".json"):
+        if column is not None:
+            raise PlanningError(f"{p}: a YAML/JSON file has no columns (drop --column)") from None
         values = _values_from_structured(p)
     else:
         values = values_from_csv(p, column)

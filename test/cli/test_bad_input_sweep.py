@@ -249,3 +249,9 @@ def test_a_damaged_raw_bag_is_one_line(content, why, tmp_path, capfd):
     run = run_main([FRONTIER[0], str(bag), *FRONTIER[1:], "--out", str(tmp_path / "o.mcap")], capfd)
     line = one_error_line(run, "frontier-counts")
     assert line.startswith(f"bag: cannot open {bag} (") and why in line
+
+
+def test_fit_prior_refuses_a_column_of_a_yaml_file(capfd):
+    # was: --column silently ignored (exit 0), as it is refused for a recording
+    run = run_main(["fit-prior", EXAMPLE, "--family", "poisson", "--column", "r1"], capfd)
+    assert one_error_line(run, "fit-prior") == f"{EXAMPLE}: a YAML/JSON file has no columns (drop --column)"
