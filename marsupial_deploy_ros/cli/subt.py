@@ -360,10 +360,17 @@ def run_frontier_counts(args: argparse.Namespace) -> int:
 
 
 def run_compare(args: argparse.Namespace) -> int:
+    from marsupial_deploy_ros.planning.errors import brief
+    from marsupial_deploy_ros.planning.problem import MAX_STAGES
     from marsupial_deploy_ros.subt.compare import CompareConfig, compare
+    from marsupial_deploy_ros.subt.errors import SubtError
 
     check_iteration_counts(args, "iterations")
     check_trial_counts(args, "seeds", "variants")
+    for option, counts in (("--passengers", args.passengers), ("--team-passengers", [args.team_passengers])):
+        for count in counts:  # the core's limit on a passenger count (was: 10**30 run, exit 0)
+            if count > MAX_STAGES:
+                raise SubtError(f"{option}: must be <= {MAX_STAGES}, got {brief(count)}") from None
     config = CompareConfig(
         passengers=tuple(args.passengers),
         team_passengers=args.team_passengers,
@@ -374,7 +381,8 @@ def run_compare(args: argparse.Namespace) -> int:
         seed=args.seed,
     )
     t = time.perf_counter()
-    report = compare(args.data, args.out, config, scan=args.scan)
+    with as_options({"algorithm": "--extra"}):  # the only planner names the user gives
+        report = compare(args.data, args.out, config, scan=args.scan)
     print(report["markdown"])
     print(f"total {time.perf_counter() - t:.1f} s; wrote {', '.join(report['files'])}")
     Path(args.out, "subt_compare.json").write_text(json.dumps(report["tables"], indent=1))

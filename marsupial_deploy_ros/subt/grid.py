@@ -8,6 +8,7 @@ origin + [i, i+1) * resolution along x (same for y, z).
 from __future__ import annotations
 
 import io
+import warnings
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -83,21 +84,23 @@ def load_scan(path: str | Path) -> np.ndarray:
     if not path.is_file():
         raise SubtError(f"scan: no such file {path}") from None
     name = path.name.lower()
-    if name.endswith(".zip"):
-        with zipfile.ZipFile(path) as archive:
-            members = [m for m in archive.namelist() if m.lower().endswith(".pcd")]
-            if not members:
-                raise SubtError(f"scan: {path} holds no .pcd file") from None
-            points = _parse_pcd(archive.read(members[0]), f"scan {path}:{members[0]}")
-    elif name.endswith(".pcd"):
-        points = _parse_pcd(path.read_bytes(), f"scan {path}")
-    elif name.endswith(".npy"):
-        points = np.load(path).astype(np.float64)
-    else:
-        try:
-            points = np.loadtxt(path, usecols=(0, 1, 2), ndmin=2)
-        except ValueError as exc:
-            raise SubtError(f"scan: cannot read {path} as x y z text ({exc})") from None
+    try:
+        if name.endswith(".zip"):
+            with zipfile.ZipFile(path) as archive:
+                members = [m for m in archive.namelist() if m.lower().endswith(".pcd")]
+                if not members:
+                    raise SubtError(f"scan: {path} holds no .pcd file") from None
+                points = _parse_pcd(archive.read(members[0]), f"scan {path}:{members[0]}")
+        elif name.endswith(".pcd"):
+            points = _parse_pcd(path.read_bytes(), f"scan {path}")
+        elif name.endswith(".npy"):
+            points = np.load(path).astype(np.float64)
+        else:
+            with warnings.catch_warnings():  # an empty file: refused below in one line, not warned about
+                warnings.simplefilter("ignore", UserWarning)
+                points = np.loadtxt(path, usecols=(0, 1, 2), ndmin=2)
+    except (ValueError, EOFError, zipfile.BadZipFile) as exc:  # a damaged archive, .npy or text
+        raise SubtError(f"scan: cannot read {path} ({' '.join(str(exc).split())[:150]})") from None
     if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0:
         raise SubtError(f"scan: {path} has no (x, y, z) points") from None
     points = points[np.all(np.isfinite(points), axis=1)]

@@ -255,3 +255,38 @@ def test_fit_prior_refuses_a_column_of_a_yaml_file(capfd):
     # was: --column silently ignored (exit 0), as it is refused for a recording
     run = run_main(["fit-prior", EXAMPLE, "--family", "poisson", "--column", "r1"], capfd)
     assert one_error_line(run, "fit-prior") == f"{EXAMPLE}: a YAML/JSON file has no columns (drop --column)"
+
+
+@pytest.mark.parametrize(
+    ("name", "content", "line"),
+    [
+        ("empty.xyz", b"", "has no (x, y, z) points"),  # was: numpy's UserWarning lines before it
+        ("bad.pcd.zip", b"garbage", "cannot read"),  # was: zipfile.BadZipFile as a traceback
+    ],
+)
+def test_a_damaged_or_empty_scan_is_one_line(name, content, line, tmp_path):
+    import warnings
+
+    from marsupial_deploy_ros.subt.errors import SubtError
+    from marsupial_deploy_ros.subt.grid import load_scan
+
+    scan = tmp_path / name
+    scan.write_bytes(content)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no warning line either
+        with pytest.raises(SubtError) as err:
+            load_scan(scan)
+    assert str(err.value).startswith("scan: ") and str(scan) in str(err.value) and line in str(err.value)
+
+
+@pytest.mark.parametrize(
+    ("argv", "line"),
+    [
+        (["--passengers", "1", str(10**30)], "--passengers: must be <= 1000000, got 1000000000000000000"),
+        (["--team-passengers", str(10**30)], "--team-passengers: must be <= 1000000, got 100000000000"),
+    ],
+)
+def test_subt_compare_refuses_a_passenger_count_beyond_the_limit(argv, line, tmp_path, capfd):
+    # was: a run with 10**30 passengers and exit 0
+    run = run_main(["subt-compare", "--out", str(tmp_path / "o"), *argv], capfd)
+    assert one_error_line(run, "subt-compare").startswith(line)
