@@ -9,6 +9,9 @@ pytestmark = pytest.mark.ros
 
 
 BAD = [
+    # a carrier id names topics and FleetState: the carrier_ids rule (was: any text taken, a path too)
+    ("passenger_release", ["-p", "carrier_id:=a/b"], "parameter 'carrier_id': carrier id 'a/b' is not a ROS"),
+    ("frontier_value_source", ["-p", "carrier_id:=a-b"], "parameter 'carrier_id': carrier id 'a-b' is not"),
     ("frontier_value_source", ["-p", "spacing:=-1.0"], "parameter 'spacing'"),
     ("frontier_value_source", ["-p", "stage_rule:=sometimes"], "parameter 'stage_rule'"),
     ("frontier_value_source", ["-p", "free_threshold:=70"], "free_threshold"),
