@@ -21,6 +21,7 @@ from marsupial_deploy_msgs.msg import DecisionPoint, DeployCommand
 from rclpy.node import Node
 
 from marsupial_deploy_ros.io.messages import DecisionPointRecord, command_from_msg, fill_point
+from marsupial_deploy_ros.mission.config import _check_carrier_id
 from marsupial_deploy_ros.mission.parameters import Kind, ParameterError, ParameterSpec, Value, validate
 from marsupial_deploy_ros.mission.world import PoissonWorld, carrier_paths, simulate_mission
 from marsupial_deploy_ros.nodes.common import (
@@ -151,6 +152,8 @@ def simulator_config(params: Mapping[str, Value]) -> SimulatorConfig:
         raise SimulatorError(f"parameter 'carrier_ids': expected a non-empty list of ids, got {brief(ids)}")
     if len(set(ids)) != len(ids):
         raise SimulatorError("parameter 'carrier_ids': duplicate carrier id")
+    for carrier in ids:  # each names a topic namespace: the planner's rule (was rclpy's InvalidTopicName)
+        _check_carrier_id(str(carrier))
     pas = v["passengers"]
     assert isinstance(pas, list)
     if len(pas) == 1:

@@ -54,8 +54,8 @@ def count_frontiers(
     if not math.isfinite(sensor_height):
         raise SubtError(f"sensor-height: must be a finite number, got {sensor_height}") from None
     rule = rule or FrontierRule()
-    side = 2 * (math.ceil(rule.radius / resolution) + 2) + 3  # the box a value counts in (KnowledgeMap.value)
-    if side**3 > MAX_MAP_CELLS:
+    side = 2 * (rule.radius / resolution + 3) + 3  # at least the box a value counts in (KnowledgeMap.value)
+    if not side**3 <= MAX_MAP_CELLS:  # a float: a tiny resolution makes it inf, never an OverflowError
         raise SubtError(
             f"radius: a {rule.radius:g} m value radius counts in {side**3:.2e} cells per value on a "
             f"{resolution:g} m counter-resolution map (limit {MAX_MAP_CELLS:.0e})"

@@ -8,6 +8,7 @@ origin + [i, i+1) * resolution along x (same for y, z).
 from __future__ import annotations
 
 import io
+import math
 import warnings
 import zipfile
 from dataclasses import dataclass
@@ -124,14 +125,15 @@ class VoxelGrid:
         cls, points: np.ndarray, resolution: float = 0.25, padding: int = 2, min_points: int = 1
     ) -> VoxelGrid:
         """Occupancy of the cells holding at least min_points points, with `padding` free cells around."""
-        if not resolution > 0:
-            raise SubtError(f"resolution: must be > 0, got {resolution}") from None
+        if not (resolution > 0 and math.isfinite(resolution)):
+            raise SubtError(f"resolution: must be a finite number > 0, got {resolution}") from None
         from marsupial_deploy_ros.subt.counter import MAX_MAP_CELLS  # the one limit of a map's size
 
         points = np.asarray(points, dtype=np.float64)
-        lo = np.floor(points.min(axis=0) / resolution) * resolution - padding * resolution
-        hi = points.max(axis=0) + padding * resolution
-        cells = float(np.prod(np.floor((hi - lo) / resolution) + 1))
+        with np.errstate(over="ignore", invalid="ignore"):  # a tiny resolution: refused below, not warned
+            lo = np.floor(points.min(axis=0) / resolution) * resolution - padding * resolution
+            hi = points.max(axis=0) + padding * resolution
+            cells = float(np.prod(np.floor((hi - lo) / resolution) + 1))
         if not cells <= MAX_MAP_CELLS:
             raise SubtError(
                 f"resolution: a {brief(resolution)} m grid of the scan needs {cells:.2e} cells "

@@ -242,7 +242,7 @@ def write_scenario(path: Path, data: dict) -> None:
     text = "".join(f"# {line}\n" for line in comment.splitlines())
     text += yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=100)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(text)
+    path.write_text(text, errors="surrogateescape")  # the comment may quote a non-UTF-8 path as its bytes
 
 
 def histogram_spec(values: np.ndarray) -> dict:

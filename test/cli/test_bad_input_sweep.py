@@ -216,7 +216,7 @@ FRONTIER = ["frontier-counts", "--cloud-topic", "/r1/lidar/points", "--odom-topi
         (["--radius", "inf"], "--radius: must be a finite number > 0, got inf"),
         (
             ["--radius", "1e3"],
-            "--radius: a 1000 m value radius counts in 6.43e+10 cells per value on a 0.5 m",
+            "--radius: a 1000 m value radius counts in 6.44e+10 cells per value on a 0.5 m",
         ),
         (["--sensor-height", "nan"], "--sensor-height: must be a finite number, got nan"),
         (["--counter-resolution", "inf"], "--counter-resolution: must be a finite number > 0, got inf"),
@@ -290,3 +290,18 @@ def test_subt_compare_refuses_a_passenger_count_beyond_the_limit(argv, line, tmp
     # was: a run with 10**30 passengers and exit 0
     run = run_main(["subt-compare", "--out", str(tmp_path / "o"), *argv], capfd)
     assert one_error_line(run, "subt-compare").startswith(line)
+
+
+@pytest.mark.parametrize(
+    ("argv", "line"),
+    [
+        # were: numpy RuntimeWarning lines before the error; an OverflowError traceback
+        (["--resolution", "inf"], "--resolution: must be a finite number > 0, got inf"),
+        (["--counter-resolution", "1e-320"], "--radius: a 10 m value radius counts in inf cells"),
+    ],
+)
+def test_subt_recordings_refuses_a_resolution_it_cannot_grid(argv, line, tmp_path, capfd):
+    from test_input_limits import corridor
+
+    run = run_main(["subt-recordings", *corridor(tmp_path), "--out", str(tmp_path / "out"), *argv], capfd)
+    assert one_error_line(run, "subt-recordings").startswith(line)

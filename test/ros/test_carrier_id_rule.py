@@ -1,4 +1,4 @@
-"""fleet_relay's parameters (relay_settings, no ROS graph): one line naming the parameter."""
+"""The carrier-id rule in fleet_relay and carrier_simulator (no ROS graph): one line naming the parameter."""
 
 from __future__ import annotations
 
@@ -32,3 +32,11 @@ def test_a_carrier_id_that_cannot_name_a_topic_is_refused(ids, line):
     with pytest.raises(MissionError) as err:
         settings(carrier_ids=ids)
     assert str(err.value).startswith(line) and "\n" not in str(err.value)
+
+
+def test_the_simulator_checks_its_carrier_ids_by_the_same_rule():
+    # was: rclpy's InvalidTopicNameException on ' /decision_point', naming no parameter
+    from marsupial_deploy_ros.nodes.carrier_simulator import simulator_config
+
+    with pytest.raises(MissionError, match=r"^parameter 'carrier_ids': carrier id ' ' is not a ROS name"):
+        simulator_config({"carrier_ids": [" ", "b"], "passengers": [1], "num_stages": 3})
