@@ -21,6 +21,7 @@ from marsupial_deploy_ros.cli._common import (
     check_trial_counts,
     checked,
     option_names,
+    path_text,
     seed,
 )
 
@@ -28,6 +29,15 @@ from marsupial_deploy_ros.cli._common import (
 _positive = checked(float, lambda v: v > 0, "> 0", show_text=True)
 _nonneg = checked(float, lambda v: v >= 0, ">= 0", show_text=True)
 _count = checked(int, lambda v: v >= 1, ">= 1", show_text=True)
+
+
+# The frontier rule's and map's fields as their errors name them, and the options the user typed.
+FRONTIER_OPTIONS = {
+    "frontier.radius": "--radius",
+    "radius": "--radius",
+    "frontier.above/below": "--above/--below",
+    "counter-resolution": "--counter-resolution",
+}
 
 
 def _frontier_options(p: argparse.ArgumentParser) -> None:
@@ -55,11 +65,24 @@ def register(subparsers: Any) -> None:
             "stages, overlaps within --conflict-radius), each with a companion scenario YAML."
         ),
     )
-    p.add_argument("--scan", required=True, help="survey scan (.pcd, .pcd.zip, .npy or x y z text)")
-    p.add_argument("--waypoints", required=True, help="DARPA artifact YAML (artifacts: [{type, position}])")
-    p.add_argument("--out", required=True, help="directory for the recordings (.mcap)")
-    p.add_argument("--scenario-dir", help="directory for the companion scenarios (default: --out)")
-    p.add_argument("--raw-bag", help="where to keep the raw LiDAR MCAP (default: a temporary file, deleted)")
+    p.add_argument(
+        "--scan", type=path_text, required=True, help="survey scan (.pcd, .pcd.zip, .npy or x y z text)"
+    )
+    p.add_argument(
+        "--waypoints",
+        type=path_text,
+        required=True,
+        help="DARPA artifact YAML (artifacts: [{type, position}])",
+    )
+    p.add_argument("--out", type=path_text, required=True, help="directory for the recordings (.mcap)")
+    p.add_argument(
+        "--scenario-dir", type=path_text, help="directory for the companion scenarios (default: --out)"
+    )
+    p.add_argument(
+        "--raw-bag",
+        type=path_text,
+        help="where to keep the raw LiDAR MCAP (default: a temporary file, deleted)",
+    )
     p.add_argument(
         "--z-max", type=float, default=-4.0, help="keep waypoints below this z (Alpha lower floor)"
     )
@@ -106,13 +129,16 @@ def register(subparsers: Any) -> None:
         ),
     )
     q.add_argument(
-        "bag", metavar="BAG", help="rosbag2 directory, .mcap or .db3 (ROS 1 bags: convert with rosbags)"
+        "bag",
+        type=path_text,
+        metavar="BAG",
+        help="rosbag2 directory, .mcap or .db3 (ROS 1 bags: convert with rosbags)",
     )
     q.add_argument("--cloud-topic", action="append", required=True, help="sensor_msgs/PointCloud2 topic")
     q.add_argument("--odom-topic", action="append", required=True, help="nav_msgs/Odometry topic")
     q.add_argument("--carrier-id", action="append", help="carrier id per pair (default r1, r2, ...)")
-    q.add_argument("--out", required=True, help="DecisionPoint recording to write (.mcap)")
-    q.add_argument("--scenario", help="also write a companion scenario YAML here")
+    q.add_argument("--out", type=path_text, required=True, help="DecisionPoint recording to write (.mcap)")
+    q.add_argument("--scenario", type=path_text, help="also write a companion scenario YAML here")
     q.add_argument("--passengers", type=_count, default=3, help="passengers per carrier (scenario, messages)")
     q.add_argument("--sensor-height", type=float, default=0.6, help="sensor above the odometry pose (m)")
     q.add_argument(
@@ -143,9 +169,22 @@ def register(subparsers: Any) -> None:
             "launch-schedule variants."
         ),
     )
-    r.add_argument("--data", help="directory with the subt_alpha_*.mcap recordings (default: shipped data)")
-    r.add_argument("--out", default="out/subt", help="directory for tables (Markdown, JSON) and the map PNG")
-    r.add_argument("--scan", help="survey scan for the map background (default: ../shared/subt if present)")
+    r.add_argument(
+        "--data",
+        type=path_text,
+        help="directory with the subt_alpha_*.mcap recordings (default: shipped data)",
+    )
+    r.add_argument(
+        "--out",
+        type=path_text,
+        default="out/subt",
+        help="directory for tables (Markdown, JSON) and the map PNG",
+    )
+    r.add_argument(
+        "--scan",
+        type=path_text,
+        help="survey scan for the map background (default: ../shared/subt if present)",
+    )
     r.add_argument("--passengers", type=_count, nargs="+", default=[1, 2, 3, 4, 5], help="chapter 3 R values")
     r.add_argument("--team-passengers", type=_count, default=2, help="chapter 4 passengers per carrier")
     r.add_argument(
@@ -176,7 +215,7 @@ def run_recordings(args: argparse.Namespace) -> int:
     names = {f"lidar.{f}": f"--{f.replace('_', '-')}" for f in ("horizontal", "channels", "max_range")}
     names["lidar.horizontal x lidar.channels"] = "--horizontal x --channels"
     names |= option_names(args, "resolution", "scan_spacing", "speed", "interval", "stages")
-    names |= {"counter-resolution": "--counter-resolution", "speed": "--speed/--stagger"}
+    names |= FRONTIER_OPTIONS | {"speed": "--speed/--stagger"}
     with as_options(names):
         from marsupial_deploy_ros.subt.counter import IntervalStages
 
@@ -185,6 +224,7 @@ def run_recordings(args: argparse.Namespace) -> int:
 
 
 def _recordings(args: argparse.Namespace, carriers: tuple[str, ...]) -> int:
+    from marsupial_deploy_ros.io.bags import check_replaceable
     from marsupial_deploy_ros.subt.frontiers import FrontierRule
     from marsupial_deploy_ros.subt.lidar import LidarModel
     from marsupial_deploy_ros.subt.pipeline import (
@@ -195,6 +235,8 @@ def _recordings(args: argparse.Namespace, carriers: tuple[str, ...]) -> int:
         stages_summary,
     )
 
+    if args.raw_bag is not None:
+        check_replaceable(Path(args.raw_bag))  # before the scan is read
     config = PipelineConfig(
         resolution=args.resolution,
         counter_resolution=args.counter_resolution,
@@ -247,8 +289,12 @@ def _recordings(args: argparse.Namespace, carriers: tuple[str, ...]) -> int:
 
 
 def run_frontier_counts(args: argparse.Namespace) -> int:
-    from marsupial_deploy_ros.io.bags import write_decision_points
+    from marsupial_deploy_ros.io.bags import check_replaceable, write_decision_points
+    from marsupial_deploy_ros.mission.config import _check_carrier_id
+    from marsupial_deploy_ros.mission.errors import MissionError
     from marsupial_deploy_ros.planning.conflicts import check_points
+    from marsupial_deploy_ros.planning.errors import brief
+    from marsupial_deploy_ros.planning.problem import MAX_STAGES
     from marsupial_deploy_ros.subt.bags import Stream
     from marsupial_deploy_ros.subt.counter import (
         IntervalStages,
@@ -262,26 +308,35 @@ def run_frontier_counts(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.subt.lidar import check_range
     from marsupial_deploy_ros.subt.pipeline import histogram_spec, scenario_dict, write_scenario
 
+    check_replaceable(Path(args.out))  # before the bag is read, not after the counting
     clouds, odoms = args.cloud_topic, args.odom_topic
     if len(clouds) != len(odoms):
         raise SubtError(f"--cloud-topic: {len(clouds)} given but {len(odoms)} --odom-topic") from None
     ids = args.carrier_id or [f"r{i + 1}" for i in range(len(clouds))]
     if len(ids) != len(clouds):
         raise SubtError(f"--carrier-id: {len(ids)} given for {len(clouds)} cloud/odom pairs") from None
+    for carrier in ids:  # it names the recording's topics: the nodes' rule for a carrier id
+        try:
+            _check_carrier_id(carrier, "--carrier-id")
+        except MissionError as exc:
+            raise SubtError(f"--carrier-id: {str(exc).partition(': ')[2]}") from None
+    if args.passengers > MAX_STAGES:
+        raise SubtError(f"--passengers: must be <= {MAX_STAGES}, got {brief(args.passengers)}") from None
     check_points(len(clouds), args.stages, "--stages")
     check_range(args.max_range, "--max-range")
     if args.interval is not None:
         with as_options({"interval": "--interval", "stages": "--stages"}):
             IntervalStages(args.interval, args.stages)  # before the bag is read
     streams = [Stream(c, cl, od) for c, cl, od in zip(ids, clouds, odoms, strict=True)]
-    tracks = count_frontiers(
-        args.bag,
-        streams,
-        resolution=args.counter_resolution,
-        rule=FrontierRule(args.radius, args.above, args.below),
-        sensor_height=args.sensor_height,
-        max_range=args.max_range,
-    )
+    with as_options(FRONTIER_OPTIONS | {"sensor-height": "--sensor-height"}):
+        tracks = count_frontiers(
+            args.bag,
+            streams,
+            resolution=args.counter_resolution,
+            rule=FrontierRule(args.radius, args.above, args.below),
+            sensor_height=args.sensor_height,
+            max_range=args.max_range,
+        )
     if len(tracks) == 1 and args.interval is None:
         schedule = by_distance(tracks[0], args.spacing)
     else:
@@ -305,10 +360,17 @@ def run_frontier_counts(args: argparse.Namespace) -> int:
 
 
 def run_compare(args: argparse.Namespace) -> int:
+    from marsupial_deploy_ros.planning.errors import brief
+    from marsupial_deploy_ros.planning.problem import MAX_STAGES
     from marsupial_deploy_ros.subt.compare import CompareConfig, compare
+    from marsupial_deploy_ros.subt.errors import SubtError
 
     check_iteration_counts(args, "iterations")
     check_trial_counts(args, "seeds", "variants")
+    for option, counts in (("--passengers", args.passengers), ("--team-passengers", [args.team_passengers])):
+        for count in counts:  # the core's limit on a passenger count (was: 10**30 run, exit 0)
+            if count > MAX_STAGES:
+                raise SubtError(f"{option}: must be <= {MAX_STAGES}, got {brief(count)}") from None
     config = CompareConfig(
         passengers=tuple(args.passengers),
         team_passengers=args.team_passengers,
@@ -319,7 +381,8 @@ def run_compare(args: argparse.Namespace) -> int:
         seed=args.seed,
     )
     t = time.perf_counter()
-    report = compare(args.data, args.out, config, scan=args.scan)
+    with as_options({"algorithm": "--extra"}):  # the only planner names the user gives
+        report = compare(args.data, args.out, config, scan=args.scan)
     print(report["markdown"])
     print(f"total {time.perf_counter() - t:.1f} s; wrote {', '.join(report['files'])}")
     Path(args.out, "subt_compare.json").write_text(json.dumps(report["tables"], indent=1))

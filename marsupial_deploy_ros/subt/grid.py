@@ -8,6 +8,8 @@ origin + [i, i+1) * resolution along x (same for y, z).
 from __future__ import annotations
 
 import io
+import math
+import warnings
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -83,21 +85,23 @@ def load_scan(path: str | Path) -> np.ndarray:
     if not path.is_file():
         raise SubtError(f"scan: no such file {path}") from None
     name = path.name.lower()
-    if name.endswith(".zip"):
-        with zipfile.ZipFile(path) as archive:
-            members = [m for m in archive.namelist() if m.lower().endswith(".pcd")]
-            if not members:
-                raise SubtError(f"scan: {path} holds no .pcd file") from None
-            points = _parse_pcd(archive.read(members[0]), f"scan {path}:{members[0]}")
-    elif name.endswith(".pcd"):
-        points = _parse_pcd(path.read_bytes(), f"scan {path}")
-    elif name.endswith(".npy"):
-        points = np.load(path).astype(np.float64)
-    else:
-        try:
-            points = np.loadtxt(path, usecols=(0, 1, 2), ndmin=2)
-        except ValueError as exc:
-            raise SubtError(f"scan: cannot read {path} as x y z text ({exc})") from None
+    try:
+        if name.endswith(".zip"):
+            with zipfile.ZipFile(path) as archive:
+                members = [m for m in archive.namelist() if m.lower().endswith(".pcd")]
+                if not members:
+                    raise SubtError(f"scan: {path} holds no .pcd file") from None
+                points = _parse_pcd(archive.read(members[0]), f"scan {path}:{members[0]}")
+        elif name.endswith(".pcd"):
+            points = _parse_pcd(path.read_bytes(), f"scan {path}")
+        elif name.endswith(".npy"):
+            points = np.load(path).astype(np.float64)
+        else:
+            with warnings.catch_warnings():  # an empty file: refused below in one line, not warned about
+                warnings.simplefilter("ignore", UserWarning)
+                points = np.loadtxt(path, usecols=(0, 1, 2), ndmin=2)
+    except (ValueError, EOFError, zipfile.BadZipFile) as exc:  # a damaged archive, .npy or text
+        raise SubtError(f"scan: cannot read {path} ({' '.join(str(exc).split())[:150]})") from None
     if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0:
         raise SubtError(f"scan: {path} has no (x, y, z) points") from None
     points = points[np.all(np.isfinite(points), axis=1)]
@@ -121,14 +125,15 @@ class VoxelGrid:
         cls, points: np.ndarray, resolution: float = 0.25, padding: int = 2, min_points: int = 1
     ) -> VoxelGrid:
         """Occupancy of the cells holding at least min_points points, with `padding` free cells around."""
-        if not resolution > 0:
-            raise SubtError(f"resolution: must be > 0, got {resolution}") from None
+        if not (resolution > 0 and math.isfinite(resolution)):
+            raise SubtError(f"resolution: must be a finite number > 0, got {resolution}") from None
         from marsupial_deploy_ros.subt.counter import MAX_MAP_CELLS  # the one limit of a map's size
 
         points = np.asarray(points, dtype=np.float64)
-        lo = np.floor(points.min(axis=0) / resolution) * resolution - padding * resolution
-        hi = points.max(axis=0) + padding * resolution
-        cells = float(np.prod(np.floor((hi - lo) / resolution) + 1))
+        with np.errstate(over="ignore", invalid="ignore"):  # a tiny resolution: refused below, not warned
+            lo = np.floor(points.min(axis=0) / resolution) * resolution - padding * resolution
+            hi = points.max(axis=0) + padding * resolution
+            cells = float(np.prod(np.floor((hi - lo) / resolution) + 1))
         if not cells <= MAX_MAP_CELLS:
             raise SubtError(
                 f"resolution: a {brief(resolution)} m grid of the scan needs {cells:.2e} cells "
