@@ -26,10 +26,16 @@ from marsupial_deploy_ros.planning.planner import MAX_ITERATIONS
 
 
 def _int_list(text: str) -> list[int]:
+    """A non-empty comma list of integers (argparse names the option of a refused one)."""
     try:
-        return [int(v) for v in text.split(",") if v.strip()]
+        values = [int(v) for v in text.split(",") if v.strip()]
     except ValueError:
-        raise argparse.ArgumentTypeError(f"must be comma-separated integers, got {brief(text)}") from None
+        values = []
+    if not values:
+        raise argparse.ArgumentTypeError(
+            f"must be comma-separated integers (at least one), got {brief(text)}"
+        )
+    return values
 
 
 def _speed_args(p: argparse.ArgumentParser) -> None:
@@ -127,10 +133,14 @@ def _optimality_args(parser: argparse.ArgumentParser) -> None:
 
 
 def _float_list(text: str) -> list[float]:
+    """A non-empty comma list of numbers (argparse names the option of a refused one)."""
     try:
-        return [float(v) for v in text.split(",") if v.strip()]
+        values = [float(v) for v in text.split(",") if v.strip()]
     except ValueError:
-        raise argparse.ArgumentTypeError(f"must be comma-separated numbers, got {brief(text)}") from None
+        values = []
+    if not values:
+        raise argparse.ArgumentTypeError(f"must be comma-separated numbers (at least one), got {brief(text)}")
+    return values
 
 
 def _comms_args(p: argparse.ArgumentParser) -> None:
@@ -290,6 +300,8 @@ def run_learning(args: argparse.Namespace) -> int:
     check_trial_counts(args, "permutations", "synthetic_trials", "hazard_trials")
     check_output_files(args, "out", "json")
     parts = [p.strip() for p in args.parts.split(",") if p.strip()]
+    if not parts:
+        raise PlanningError(f"--parts: must name at least one part, got {brief(args.parts)}")
     known = ("subt", "synthetic", "hazard", "bayes", "bayes_fleet", "latency", "order")
     for part in parts:
         if part not in known:

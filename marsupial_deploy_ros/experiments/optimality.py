@@ -512,6 +512,8 @@ def _planner_list(text: str, field: str, mcts_iterations: int) -> list[tuple[str
     """A comma list of planner specs, each made once (its name and options checked) before any work;
     a PlanningError names `field`."""
     specs = [_parse_spec(s, mcts_iterations, field) for s in text.split(",") if s.strip()]
+    if not specs:
+        raise PlanningError(f"{field}: must name at least one planner, got {brief(text)}")
     for _, name, options in specs:
         try:
             _planner(name, options, 0)

@@ -305,3 +305,48 @@ def test_subt_recordings_refuses_a_resolution_it_cannot_grid(argv, line, tmp_pat
 
     run = run_main(["subt-recordings", *corridor(tmp_path), "--out", str(tmp_path / "out"), *argv], capfd)
     assert one_error_line(run, "subt-recordings").startswith(line)
+
+
+@pytest.mark.parametrize(
+    ("argv", "line"),
+    [
+        (
+            ["benchmark", "comms", "--losses", ","],
+            "argument --losses: must be comma-separated numbers (at least one), got ','",
+        ),
+        (
+            ["benchmark", "comms", "--delays", ""],
+            "argument --delays: must be comma-separated integers (at least one), got ''",
+        ),
+        (
+            ["benchmark", "comms", "--overlaps", " "],
+            "argument --overlaps: must be comma-separated integers (at least one), got ' '",
+        ),
+        (
+            ["benchmark", "optimality", "--fig42-overlaps", ","],
+            "argument --fig42-overlaps: must be comma-separated integers (at least one), got ','",
+        ),
+    ],
+)
+def test_an_empty_number_list_is_refused_naming_its_option(argv, line, capfd):
+    # was: an empty list ran nothing of that part, with exit 0
+    assert argparse_error(run_main(argv, capfd), " ".join(argv[:2])) == line
+
+
+@pytest.mark.parametrize(
+    ("argv", "line"),
+    [
+        (
+            ["benchmark", "optimality", "--planners", ","],
+            "--planners: must name at least one planner, got ','",
+        ),
+        (
+            ["benchmark", "optimality", "--closed-loop", " "],
+            "--closed-loop: must name at least one planner, got ' '",
+        ),
+        (["benchmark", "learning", "--parts", ""], "--parts: must name at least one part, got ''"),
+    ],
+)
+def test_an_empty_name_list_is_refused_naming_its_option(argv, line, capfd):
+    # was: no planner or no part ran, with exit 0
+    assert one_error_line(run_main(argv, capfd), "benchmark") == line
