@@ -290,7 +290,7 @@ def _recordings(args: argparse.Namespace, carriers: tuple[str, ...]) -> int:
 
 def run_frontier_counts(args: argparse.Namespace) -> int:
     from marsupial_deploy_ros.io.bags import check_replaceable, write_decision_points
-    from marsupial_deploy_ros.mission.config import _check_carrier_id
+    from marsupial_deploy_ros.mission.config import check_carrier_id
     from marsupial_deploy_ros.mission.errors import MissionError
     from marsupial_deploy_ros.planning.conflicts import check_points
     from marsupial_deploy_ros.planning.errors import brief
@@ -317,7 +317,7 @@ def run_frontier_counts(args: argparse.Namespace) -> int:
         raise SubtError(f"--carrier-id: {len(ids)} given for {len(clouds)} cloud/odom pairs") from None
     for carrier in ids:  # it names the recording's topics: the nodes' rule for a carrier id
         try:
-            _check_carrier_id(carrier, "--carrier-id")
+            check_carrier_id(carrier, "--carrier-id")
         except MissionError as exc:
             raise SubtError(f"--carrier-id: {str(exc).partition(': ')[2]}") from None
     if args.passengers > MAX_STAGES:

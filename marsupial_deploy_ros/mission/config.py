@@ -442,13 +442,13 @@ def config_from_parameters(params: Mapping[str, Any]) -> PlannerConfig:
                 raise fail(name, "the scenario fixes it; leave it at its default")
         prior_text = ""
         for c in carriers:
-            _check_carrier_id(c, "scenario")
+            check_carrier_id(c, "scenario")
     else:
         carriers = tuple(v["carrier_ids"])
         if not carriers:
             raise fail("carrier_ids", "required: a non-empty list of carrier ids (or give 'scenario')")
         for c in carriers:
-            _check_carrier_id(c)
+            check_carrier_id(c)
         if len(set(carriers)) != len(carriers):
             dupes = sorted({c for c in carriers if carriers.count(c) > 1})
             raise fail("carrier_ids", f"duplicate carrier id {brief(dupes[0])}")
@@ -544,7 +544,8 @@ def retune(config: PlannerConfig, changes: Mapping[str, object]) -> PlannerConfi
     return new
 
 
-def _check_carrier_id(carrier: str, name: str = "carrier_ids") -> None:
+def check_carrier_id(carrier: str, name: str = "carrier_ids") -> None:
+    """The one rule for a carrier id (a ROS name token: it names topics); a ParameterError names `name`."""
     if not carrier:
         raise fail(name, "empty carrier id")
     if not _CARRIER_ID.match(carrier):

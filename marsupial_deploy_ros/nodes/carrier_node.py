@@ -15,7 +15,7 @@ from typing import Any, ClassVar, Unpack
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 
-from marsupial_deploy_ros.mission.config import _check_carrier_id
+from marsupial_deploy_ros.mission.config import check_carrier_id
 from marsupial_deploy_ros.mission.parameters import Kind, ParameterError, ParameterSpec, Value
 from marsupial_deploy_ros.nodes.common import RosArgs, declare, give_up, node_init, params_parser, run_node
 
@@ -58,7 +58,7 @@ class CarrierNode(LifecycleNode):
         self.carrier_id = str(self.values["carrier_id"]) or ns.replace("/", "_")
         if not self.carrier_id:
             raise ParameterError("parameter 'carrier_id': empty and the node has no namespace")
-        _check_carrier_id(self.carrier_id, "carrier_id")  # the carrier_ids rule (was: any text, paths too)
+        check_carrier_id(self.carrier_id, "carrier_id")  # the carrier_ids rule (was: any text, paths too)
         self._active = False
         self._configured = False
         self.error: Exception | None = None  # why the last configure failed

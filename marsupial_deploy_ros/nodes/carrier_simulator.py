@@ -21,7 +21,7 @@ from marsupial_deploy_msgs.msg import DecisionPoint, DeployCommand
 from rclpy.node import Node
 
 from marsupial_deploy_ros.io.messages import DecisionPointRecord, command_from_msg, fill_point
-from marsupial_deploy_ros.mission.config import _check_carrier_id
+from marsupial_deploy_ros.mission.config import check_carrier_id
 from marsupial_deploy_ros.mission.parameters import Kind, ParameterError, ParameterSpec, Value, validate
 from marsupial_deploy_ros.mission.world import PoissonWorld, carrier_paths, simulate_mission
 from marsupial_deploy_ros.nodes.common import (
@@ -153,7 +153,7 @@ def simulator_config(params: Mapping[str, Value]) -> SimulatorConfig:
     if len(set(ids)) != len(ids):
         raise SimulatorError("parameter 'carrier_ids': duplicate carrier id")
     for carrier in ids:  # each names a topic namespace: the planner's rule (was rclpy's InvalidTopicName)
-        _check_carrier_id(str(carrier))
+        check_carrier_id(str(carrier))
     pas = v["passengers"]
     assert isinstance(pas, list)
     if len(pas) == 1:

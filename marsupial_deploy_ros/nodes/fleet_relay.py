@@ -27,7 +27,7 @@ from rclpy.publisher import Publisher
 
 from marsupial_deploy_ros.io.messages import FleetStateRecord, fill_fleet_state, fleet_state_from_msg
 from marsupial_deploy_ros.mission.config import PARAMETERS as MISSION_PARAMETERS
-from marsupial_deploy_ros.mission.config import _check_carrier_id
+from marsupial_deploy_ros.mission.config import check_carrier_id
 from marsupial_deploy_ros.mission.errors import MissionError
 from marsupial_deploy_ros.mission.fleet_relay import FleetRelay
 from marsupial_deploy_ros.mission.parameters import Kind, ParameterSpec, Value, by_name, fail
@@ -74,7 +74,7 @@ def relay_settings(values: Mapping[str, Value]) -> tuple[tuple[str, ...], int, C
     if not carriers or len(set(carriers)) != len(carriers):
         raise MissionError("parameter 'carrier_ids': required, distinct carrier ids")
     for carrier in carriers:  # each names topics: the planner's rule (was rclpy's InvalidTopicNameException)
-        _check_carrier_id(carrier)
+        check_carrier_id(carrier)
     stages = int(values["num_stages"])  # type: ignore[arg-type]
     if stages < 1:
         raise MissionError(f"parameter 'num_stages': required: an integer >= 1, got {stages}")
