@@ -15,6 +15,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+# The largest mean feature count of a world: a few hundred MB of features and a count over them at
+# every decision point (a mistyped lam, step or sensing radius cannot exhaust memory).
+MAX_FEATURES = 10**7
+
 
 @dataclass(frozen=True)
 class PoissonWorld:
@@ -27,11 +31,17 @@ class PoissonWorld:
     def sample(
         cls, rng: np.random.Generator, lo: np.ndarray, hi: np.ndarray, lam: float, sensing_radius: float
     ) -> PoissonWorld:
-        """Features in the box [lo, hi] with intensity lam / (pi r^2) (lam = mean count per disk)."""
+        """Features in the box [lo, hi] with intensity lam / (pi r^2) (lam = mean count per disk).
+        ValueError if the mean count is not finite or above MAX_FEATURES."""
         lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-        intensity = lam / (math.pi * sensing_radius**2)
-        area = float(np.prod(hi - lo))
-        count = int(rng.poisson(intensity * area))
+        disk = math.pi * sensing_radius * sensing_radius  # inf, not OverflowError, for a huge radius
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            mean = float(np.float64(lam) / disk * np.prod(hi - lo))
+        if not math.isfinite(mean):
+            raise ValueError(f"the world's feature count overflows (at most {MAX_FEATURES:g} features)")
+        if mean > MAX_FEATURES:
+            raise ValueError(f"the world would hold about {mean:.3g} features (at most {MAX_FEATURES:g})")
+        count = int(rng.poisson(mean))
         return cls(rng.uniform(lo, hi, size=(count, 2)), float(sensing_radius))
 
     def count(self, xy: Sequence[float]) -> int:
@@ -91,7 +101,8 @@ def simulate_mission(
     marks further stages invalid at random.
     """
     rng = np.random.default_rng(seed)
-    positions = carrier_paths(carriers, stages, rng, step, spread, turn_std)
+    with np.errstate(over="ignore", invalid="ignore"):  # a huge step: PoissonWorld.sample refuses it
+        positions = carrier_paths(carriers, stages, rng, step, spread, turn_std)
     xy = positions[..., :2].reshape(-1, 2)
     margin = sensing_radius + 1e-9
     world = PoissonWorld.sample(rng, xy.min(axis=0) - margin, xy.max(axis=0) + margin, lam, sensing_radius)

@@ -185,17 +185,20 @@ class CarrierSimulator(Node):
         self.cfg = simulator_config(params)
         ids = self.cfg.carrier_ids
         n = self.cfg.num_stages
-        self.mission = simulate_mission(
-            len(ids),
-            n,
-            self.cfg.lam,
-            self.cfg.seed,
-            self.cfg.sensing_radius,
-            self.cfg.step,
-            self.cfg.spread,
-            self.cfg.turn_std,
-            self.cfg.invalid_probability,
-        )
+        try:
+            self.mission = simulate_mission(
+                len(ids),
+                n,
+                self.cfg.lam,
+                self.cfg.seed,
+                self.cfg.sensing_radius,
+                self.cfg.step,
+                self.cfg.spread,
+                self.cfg.turn_std,
+                self.cfg.invalid_probability,
+            )
+        except ValueError as exc:  # the world's size: numpy's "lam value too large" before
+            raise SimulatorError(f"parameters 'lam', 'sensing_radius', 'step', 'num_stages': {exc}") from None
         self._pubs = {c: self.create_publisher(DecisionPoint, point_topic(c), qos_points(n)) for c in ids}
         self._subs = [
             self.create_subscription(DeployCommand, command_topic(c), self._on_command, qos_commands(n))
