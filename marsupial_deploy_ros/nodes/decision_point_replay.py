@@ -39,7 +39,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 
-from marsupial_deploy_ros.io.bags import load_decision_points, write_deploy_commands
+from marsupial_deploy_ros.io.bags import check_replaceable, load_decision_points, write_deploy_commands
 from marsupial_deploy_ros.io.errors import RecordingError
 from marsupial_deploy_ros.io.messages import (
     DecisionPointRecord,
@@ -204,6 +204,14 @@ def replay_config(params: Mapping[str, Value]) -> ReplayConfig:
     if not v["bag"]:
         raise ReplayError("parameter 'bag': required: the recording to play")
     v["bag"] = resolve(str(v["bag"]), Resource.RECORDING)  # a path, or an installed recording's name
+    output = str(v["output"])
+    if output and not output.strip():
+        raise ReplayError(f"parameter 'output': must be a path (empty = not written), got {brief(output)}")
+    if output:  # before the replay, not after it (the commands received would be lost)
+        try:
+            check_replaceable(Path(output))
+        except RecordingError as exc:
+            raise ReplayError(f"parameter 'output': {exc}") from None
     return ReplayConfig(**v)  # type: ignore[arg-type]
 
 
