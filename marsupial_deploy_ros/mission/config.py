@@ -496,6 +496,9 @@ def config_from_parameters(params: Mapping[str, Any]) -> PlannerConfig:
             raise fail(
                 "prior_out", "needs an uncertain prior (poisson_gamma, dirichlet, cmp_refit, normal_gamma)"
             )
+        _check_prior_out(str(v["prior_out"]))
+    if v["journal"] and not str(v["journal"]).strip():
+        raise fail("journal", f"must be a path (empty = none), got {brief(v['journal'])}")
     config = PlannerConfig(
         carrier_ids=carriers,
         passengers=passengers,
@@ -542,6 +545,20 @@ def retune(config: PlannerConfig, changes: Mapping[str, object]) -> PlannerConfi
     new = replace(config, **updates, raw={**config.raw, **{k: specs[k].check(v) for k, v in changes.items()}})
     _check_algorithm(new)
     return new
+
+
+def _check_prior_out(path: str) -> None:
+    """At start-up, not when the mission ends: nothing at `path` or a regular file (the posterior
+    replaces it with a rename, which would replace a device or a FIFO too).
+    A missing directory is the coordinator's error report at the end (it may be made meanwhile)."""
+    from marsupial_deploy_ros.io.files import FileError, check_file
+
+    if not path.strip():
+        raise fail("prior_out", f"must be a path (empty = not written), got {brief(path)}")
+    try:
+        check_file(path, "prior_out")
+    except FileError as exc:
+        raise fail("prior_out", f"{exc}; not replaced") from None
 
 
 def check_carrier_id(carrier: str, name: str = "carrier_ids") -> None:
