@@ -56,6 +56,7 @@ from marsupial_deploy_ros.nodes.common import (
     DECISION_POINT,
     DEPLOY_COMMAND,
     FLEET_TOPIC,
+    is_topic_name,
     qos_commands,
     qos_fleet,
     qos_points,
@@ -122,9 +123,11 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
 def carrier_config(values: dict[str, Any]) -> PlannerConfig:
     """The mission parameters as a PlannerConfig planning with dec_rollout (MissionError names one)."""
     config = config_from_parameters({**{n: values[n] for n in _MISSION_NAMES}, "algorithm": ALGORITHM})
-    for name in ("fleet_topic", "central_command_topic"):
-        if not str(values[name]).strip():
-            raise MissionError(f"parameter '{name}': must be a topic name")
+    for name in ("fleet_topic", "fleet_inbox_topic", "central_command_topic"):
+        topic = str(values[name])
+        if not (is_topic_name(topic) or (name == "fleet_inbox_topic" and not topic)):
+            empty = " ('' = fleet_topic)" if name == "fleet_inbox_topic" else ""
+            raise MissionError(f"parameter '{name}': {brief(topic)} is not a topic name{empty}")
     return config
 
 

@@ -37,6 +37,15 @@ DECISION_POINT = "decision_point"
 DEPLOY_COMMAND = "deploy_command"
 # The fleet topic carriers exchange FleetState on (absolute: one topic for the whole fleet).
 FLEET_TOPIC = "/fleet/state"
+# A ROS topic name: tokens of letters, digits and underscores (not starting with a digit), '/' apart.
+_TOPIC = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*")
+
+
+def is_topic_name(text: str, relative: bool = False) -> bool:
+    """Whether `text` is a topic name the nodes take (tokens as above, '/' apart; one leading '/'
+    too unless `relative`): the one rule, checked before rclpy would raise InvalidTopicName."""
+    return bool(_TOPIC.fullmatch(text if relative else text.removeprefix("/")))
+
 
 _INT_MAX = 2**63 - 1
 _FLOAT_MAX = sys.float_info.max

@@ -29,7 +29,6 @@ structural ones are read-only, the tunables apply from the next decision on.
 from __future__ import annotations
 
 import math
-import re
 import sys
 import time
 from collections import deque
@@ -81,6 +80,7 @@ from marsupial_deploy_ros.nodes.common import (
     command_topic,
     declare,
     give_up,
+    is_topic_name,
     latched_qos,
     node_init,
     params_parser,
@@ -95,8 +95,6 @@ NODE_NAME = "deploy_planner"
 PUBLISHED_KEPT = 100_000  # commands kept in `published` (tests, demo): bounded under a re-send flood
 MARKERS_TOPIC = "~/markers"
 STATUS_TOPIC = "~/mission_status"
-# A ROS topic name: tokens of letters, digits and underscores (not starting with a digit), '/' apart.
-_TOPIC = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*")
 
 NODE_PARAMETERS: tuple[ParameterSpec, ...] = (
     ParameterSpec(
@@ -181,9 +179,9 @@ def split_parameters(params: Mapping[str, Value]) -> tuple[dict[str, Value], Pla
     mission = {k: v for k, v in params.items() if k not in _NODE_NAMES}
     node = validate(NODE_PARAMETERS, {k: v for k, v in params.items() if k in _NODE_NAMES})
     fleet, commands = str(node["fleet_topic"]), str(node["command_topic"])
-    if fleet and not _TOPIC.fullmatch(fleet.removeprefix("/")):
+    if fleet and not is_topic_name(fleet):
         raise fail("fleet_topic", f"{brief(fleet)} is not a topic name (empty: off)")
-    if not _TOPIC.fullmatch(commands):
+    if not is_topic_name(commands, relative=True):
         raise fail("command_topic", f"{brief(commands)} is not a relative topic name")
     return mission, PlannerOptions(**node)  # type: ignore[arg-type]
 

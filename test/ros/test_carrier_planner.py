@@ -116,8 +116,30 @@ def test_a_bad_parameter_is_one_line_naming_it(ros_context):
 
     with pytest.raises(MissionError, match=r"^carrier_id: 'zz' is not one of carrier_ids \(a, b\)$"):
         CarrierPlanner({**PARAMS, "autostart": False}, context=ros_context, namespace="/zz")
-    with pytest.raises(MissionError, match=r"^parameter 'fleet_topic': must be a topic name$"):
+    with pytest.raises(MissionError, match=r"^parameter 'fleet_topic': ' ' is not a topic name$"):
         CarrierPlanner({**PARAMS, "fleet_topic": " "}, context=ros_context, namespace="/a")
+
+
+@pytest.mark.parametrize(
+    ("name", "topic", "line"),
+    [
+        ("fleet_topic", "a//b", "parameter 'fleet_topic': 'a//b' is not a topic name"),
+        (
+            "fleet_inbox_topic",
+            "9x",
+            "parameter 'fleet_inbox_topic': '9x' is not a topic name ('' = fleet_topic)",
+        ),
+        ("central_command_topic", "a b", "parameter 'central_command_topic': 'a b' is not a topic name"),
+    ],
+)
+def test_a_topic_rclpy_would_refuse_is_one_line_naming_it(ros_context, name, topic, line):
+    # was: "configure failed" (rclpy's InvalidTopicName inside on_configure), naming no parameter
+    from marsupial_deploy_ros.mission.errors import MissionError
+    from marsupial_deploy_ros.nodes.carrier_planner import CarrierPlanner
+
+    with pytest.raises(MissionError) as err:
+        CarrierPlanner({**PARAMS, name: topic}, context=ros_context, namespace="/a")
+    assert str(err.value) == line
 
 
 def test_parameter_table_is_current():
