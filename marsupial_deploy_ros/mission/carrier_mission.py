@@ -82,9 +82,10 @@ class CarrierMission:
         self.config = config
         self.problem = config.problem()
         if str(carrier_id) not in self.problem.carriers:
+            ids = self.problem.carriers  # at most 10 quoted: a fleet of thousands is one short line
+            more = f", ... ({len(ids)} in all)" if len(ids) > 10 else ""
             raise MissionError(
-                f"carrier_id: {brief(carrier_id)} is not one of carrier_ids "
-                f"({', '.join(self.problem.carriers)})"
+                f"carrier_id: {brief(carrier_id)} is not one of carrier_ids ({', '.join(ids[:10])}{more})"
             )
         if not (math.isfinite(command_deadline) and command_deadline >= 0):
             raise MissionError(f"command_deadline: must be a number of seconds >= 0, got {command_deadline}")

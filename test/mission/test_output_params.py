@@ -54,3 +54,15 @@ def test_what_a_rename_must_not_replace_is_refused(kind, tmp_path):
     assert refused(prior=PRIOR, prior_out=str(target)) == f"parameter 'prior_out': {target}: {why}"
     if kind == "fifo":
         assert stat.S_ISFIFO(os.lstat(target).st_mode)
+
+
+def test_a_carrier_not_in_a_large_fleet_is_one_short_line():
+    # was: all 3000 ids quoted (a 20 kB line)
+    from marsupial_deploy_ros.mission.carrier_mission import CarrierMission
+
+    ids = [f"a{i}" for i in range(3000)]
+    config = make_config(carrier_ids=ids, passengers=[1] * len(ids), num_stages=2)
+    with pytest.raises(MissionError) as err:
+        CarrierMission(config, "zz", 0.0)
+    shown = ", ".join(ids[:10])
+    assert str(err.value) == f"carrier_id: 'zz' is not one of carrier_ids ({shown}, ... (3000 in all))"
