@@ -442,13 +442,13 @@ def config_from_parameters(params: Mapping[str, Any]) -> PlannerConfig:
                 raise fail(name, "the scenario fixes it; leave it at its default")
         prior_text = ""
         for c in carriers:
-            _check_carrier_id(c, "scenario")
+            check_carrier_id(c, "scenario")
     else:
         carriers = tuple(v["carrier_ids"])
         if not carriers:
             raise fail("carrier_ids", "required: a non-empty list of carrier ids (or give 'scenario')")
         for c in carriers:
-            _check_carrier_id(c)
+            check_carrier_id(c)
         if len(set(carriers)) != len(carriers):
             dupes = sorted({c for c in carriers if carriers.count(c) > 1})
             raise fail("carrier_ids", f"duplicate carrier id {brief(dupes[0])}")
@@ -496,6 +496,9 @@ def config_from_parameters(params: Mapping[str, Any]) -> PlannerConfig:
             raise fail(
                 "prior_out", "needs an uncertain prior (poisson_gamma, dirichlet, cmp_refit, normal_gamma)"
             )
+        _check_prior_out(str(v["prior_out"]))
+    if v["journal"] and not str(v["journal"]).strip():
+        raise fail("journal", f"must be a path (empty = none), got {brief(v['journal'])}")
     config = PlannerConfig(
         carrier_ids=carriers,
         passengers=passengers,
@@ -544,7 +547,22 @@ def retune(config: PlannerConfig, changes: Mapping[str, object]) -> PlannerConfi
     return new
 
 
-def _check_carrier_id(carrier: str, name: str = "carrier_ids") -> None:
+def _check_prior_out(path: str) -> None:
+    """At start-up, not when the mission ends: nothing at `path` or a regular file (the posterior
+    replaces it with a rename, which would replace a device or a FIFO too).
+    A missing directory is the coordinator's error report at the end (it may be made meanwhile)."""
+    from marsupial_deploy_ros.io.files import FileError, check_file
+
+    if not path.strip():
+        raise fail("prior_out", f"must be a path (empty = not written), got {brief(path)}")
+    try:
+        check_file(path, "prior_out")
+    except FileError as exc:
+        raise fail("prior_out", f"{exc}; not replaced") from None
+
+
+def check_carrier_id(carrier: str, name: str = "carrier_ids") -> None:
+    """The one rule for a carrier id (a ROS name token: it names topics); a ParameterError names `name`."""
     if not carrier:
         raise fail(name, "empty carrier id")
     if not _CARRIER_ID.match(carrier):
