@@ -152,7 +152,7 @@ def simulator_config(params: Mapping[str, Value]) -> SimulatorConfig:
         raise SimulatorError(f"parameter 'carrier_ids': expected a non-empty list of ids, got {brief(ids)}")
     if len(set(ids)) != len(ids):
         raise SimulatorError("parameter 'carrier_ids': duplicate carrier id")
-    for carrier in ids:  # each names a topic namespace: the planner's rule (was rclpy's InvalidTopicName)
+    for carrier in ids:  # each names a topic namespace: the planner's rule, before rclpy builds one
         check_carrier_id(str(carrier))
     pas = v["passengers"]
     assert isinstance(pas, list)

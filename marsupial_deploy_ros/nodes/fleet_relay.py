@@ -73,7 +73,7 @@ def relay_settings(values: Mapping[str, Value]) -> tuple[tuple[str, ...], int, C
     carriers = tuple(str(c) for c in values["carrier_ids"])  # type: ignore[union-attr]
     if not carriers or len(set(carriers)) != len(carriers):
         raise MissionError("parameter 'carrier_ids': required, distinct carrier ids")
-    for carrier in carriers:  # each names topics: the planner's rule (was rclpy's InvalidTopicNameException)
+    for carrier in carriers:  # each names topics: the planner's rule, before rclpy builds a topic from it
         check_carrier_id(carrier)
     stages = int(values["num_stages"])  # type: ignore[arg-type]
     if stages < 1:
